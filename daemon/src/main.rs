@@ -1,0 +1,170 @@
+//! `lightstage`: the command-line tool over the lightstage libraries.
+//!
+//! Every failure ends in one line on stderr that names the argument or the
+//! field and the allowed values, and a non-zero exit status.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+mod plan_cmd;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "lightstage",
+    version,
+    about = "Capture control for light-stage domes"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Dome calibrations.
+    #[command(subcommand)]
+    Dome(DomeCommand),
+    /// Plan a take: its steps, statistics and a preview.
+    Plan(PlanArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum DomeCommand {
+    /// Write the default simulated dome's calibration.
+    Sim {
+        /// Number of lights.
+        #[arg(long, default_value_t = 460, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+        lights: u32,
+        /// Number of cameras.
+        #[arg(long, default_value_t = 140, value_parser = clap::value_parser!(u32).range(0..=10_000))]
+        cameras: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PatternArg {
+    Olat,
+    Random5,
+    Group5,
+    Group10,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum FormatArg {
+    Jsonl,
+    Summary,
+}
+
+#[derive(Debug, Args)]
+struct PlanArgs {
+    /// Calibration file, or `sim` for the default simulated dome.
+    #[arg(long)]
+    dome: String,
+    #[arg(long, value_enum)]
+    pattern: PatternArg,
+    /// Lights per frame for random and group patterns (overrides the 5 or 10
+    /// in the pattern's name).
+    #[arg(long, value_parser = parse_positive::<u32>)]
+    group_size: Option<u32>,
+    /// Length of the take in frames.
+    #[arg(long, conflicts_with = "seconds", value_parser = parse_positive::<u64>)]
+    frames: Option<u64>,
+    /// Length of the take in seconds (default 10).
+    #[arg(long, value_parser = parse_seconds)]
+    seconds: Option<f64>,
+    /// Trigger rate in frames per second, in (0, 10000].
+    #[arg(long, default_value_t = 90.0, value_parser = parse_fps)]
+    fps: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// A fully-lit frame every N frames; 0 for none (1 is refused).
+    #[arg(long, default_value_t = 3)]
+    fully_lit_every: u32,
+    /// Spatial cells the lights are stratified into.
+    #[arg(long, default_value_t = 8, value_parser = parse_positive::<u32>)]
+    strata: u32,
+    /// Comma-separated light ids to use (default: every light of the dome).
+    #[arg(long, value_delimiter = ',')]
+    lights: Option<Vec<u32>>,
+    /// Camera exposure and LED on-time per frame, microseconds.
+    #[arg(long)]
+    exposure_us: Option<u32>,
+    #[arg(long, value_enum, default_value_t = FormatArg::Summary)]
+    format: FormatArg,
+    /// Write a PNG preview of the strata, groups and first frames.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Refuse a plan whose fully-lit frames flash at 3-60 Hz instead of
+    /// acknowledging it with a warning.
+    #[arg(long)]
+    no_flash_ack: bool,
+}
+
+fn parse_positive<T: std::str::FromStr + PartialOrd + From<u8>>(s: &str) -> Result<T, String> {
+    match s.parse::<T>() {
+        Ok(v) if v >= T::from(1) => Ok(v),
+        _ => Err(format!("{s} is not an integer >= 1")),
+    }
+}
+
+fn parse_fps(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= lightstage_schemas::session::MAX_FPS => Ok(v),
+        _ => Err(format!("{s} is not in the range (0, 10000]")),
+    }
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{s} is not a number of seconds > 0")),
+    }
+}
+
+/// Clap's errors span several lines; scripts want one.
+fn one_line(err: &clap::Error) -> String {
+    let text = err.render().to_string();
+    let parts: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| {
+            !l.is_empty() && !l.starts_with("For more information") && !l.starts_with("Usage:")
+        })
+        .collect();
+    parts.join(" ")
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) if !err.use_stderr() => {
+            // --help and --version
+            print!("{err}");
+            return ExitCode::SUCCESS;
+        }
+        Err(err) => {
+            eprintln!("{}", one_line(&err));
+            return ExitCode::from(2);
+        }
+    };
+    let result = match cli.command {
+        Command::Dome(DomeCommand::Sim {
+            lights,
+            cameras,
+            out,
+        }) => plan_cmd::dome_sim(lights, cameras, &out),
+        Command::Plan(args) => plan_cmd::plan(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            // `{:#}` joins the causes with ": " on one line.
+            eprintln!("error: {}", format!("{err:#}").replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}

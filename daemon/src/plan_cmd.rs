@@ -1,0 +1,136 @@
+//! `lightstage dome sim` and `lightstage plan`.
+
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use lightstage_patterns::{Plan, PlanError, preview};
+use lightstage_schemas::{
+    DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, TakeLength,
+};
+
+use crate::{FormatArg, PatternArg, PlanArgs};
+
+pub(crate) fn dome_sim(lights: u32, cameras: u32, out: &Path) -> anyhow::Result<()> {
+    let dome = DomeCalibration::simulated(&SimDomeSpec {
+        lights,
+        cameras,
+        ..SimDomeSpec::default()
+    });
+    let text = serde_json::to_string_pretty(&dome)?;
+    std::fs::write(out, text + "\n").with_context(|| format!("--out {}", out.display()))?;
+    Ok(())
+}
+
+/// `--dome sim` or a calibration file.
+pub(crate) fn load_dome(arg: &str) -> anyhow::Result<DomeCalibration> {
+    if arg == "sim" {
+        return Ok(DomeCalibration::simulated(&SimDomeSpec::default()));
+    }
+    DomeCalibration::read(Path::new(arg)).context("--dome")
+}
+
+fn session_config(args: &PlanArgs, dome: &DomeCalibration) -> anyhow::Result<SessionConfig> {
+    let (kind, default_k) = match args.pattern {
+        PatternArg::Olat => (PatternKind::Olat, 1),
+        PatternArg::Random5 => (PatternKind::Random, 5),
+        PatternArg::Group5 => (PatternKind::Group, 5),
+        PatternArg::Group10 => (PatternKind::Group, 10),
+    };
+    let light_count = args.lights.as_ref().map_or(dome.lights.len(), Vec::len);
+    let k = args.group_size.unwrap_or(default_k);
+    if kind != PatternKind::Olat && k as usize > light_count {
+        bail!(
+            "--group-size: {k} is larger than the {light_count} lights of the session (allowed 1..={light_count})"
+        );
+    }
+    let length = match (args.frames, args.seconds) {
+        (Some(n), _) => TakeLength::Frames(n),
+        (None, Some(s)) => TakeLength::Seconds(s),
+        (None, None) => TakeLength::Seconds(10.0),
+    };
+    let mut spec = PatternSpec::new(kind, k);
+    spec.strata = args.strata;
+    let mut cfg = SessionConfig::new(spec, length);
+    cfg.seed = args.seed;
+    cfg.fps = args.fps;
+    cfg.fully_lit_every = args.fully_lit_every;
+    cfg.lights = args.lights.clone();
+    if let Some(us) = args.exposure_us {
+        cfg.exposure_us = us;
+    } else {
+        // Keep the default exposure inside short frame periods.
+        cfg.exposure_us = cfg
+            .exposure_us
+            .min((1e6 / args.fps).floor().max(1.0) as u32);
+    }
+    cfg.photosensitivity_acknowledged = !args.no_flash_ack;
+    Ok(cfg)
+}
+
+/// Names the CLI argument behind a planning error.
+fn cli_error(err: PlanError) -> anyhow::Error {
+    use lightstage_schemas::ValidationError;
+    let arg = |field: &str| match field {
+        "fps" => "--fps",
+        "fully_lit_every" => "--fully-lit-every",
+        "duration.frames" => "--frames",
+        "duration.seconds" => "--seconds",
+        "exposure_us" => "--exposure-us",
+        "lights" => "--lights",
+        "pattern.k" => "--group-size",
+        "pattern.strata" => "--strata",
+        _ => "",
+    };
+    match &err {
+        PlanError::Config(ValidationError { field, .. }) if !arg(field).is_empty() => {
+            anyhow::anyhow!("{}: {err}", arg(field))
+        }
+        PlanError::UnknownLight { .. } => anyhow::anyhow!("--lights: {err}"),
+        PlanError::PatternSize { .. } => anyhow::anyhow!("--group-size: {err}"),
+        PlanError::FewerLightsThanStrata { .. } => anyhow::anyhow!("--strata: {err}"),
+        PlanError::Photosensitivity { .. } => anyhow::anyhow!("--no-flash-ack: {err}"),
+        _ => err.into(),
+    }
+}
+
+pub(crate) fn plan(args: &PlanArgs) -> anyhow::Result<()> {
+    let dome = load_dome(&args.dome)?;
+    let cfg = session_config(args, &dome)?;
+    let plan = Plan::new(&dome, &cfg).map_err(cli_error)?;
+    let summary = plan.summarize().map_err(cli_error)?;
+    for w in &summary.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(path) = &args.preview {
+        let image = preview::render(&plan, 24);
+        write_png(path, &image).with_context(|| format!("--preview {}", path.display()))?;
+    }
+    let stdout = std::io::stdout();
+    let mut out = BufWriter::new(stdout.lock());
+    match args.format {
+        FormatArg::Summary => {
+            serde_json::to_writer(&mut out, &summary)?;
+            writeln!(out)?;
+        }
+        FormatArg::Jsonl => {
+            for step in plan.steps() {
+                serde_json::to_writer(&mut out, &step)?;
+                writeln!(out)?;
+            }
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+pub(crate) fn write_png(path: &Path, image: &preview::RgbImage) -> anyhow::Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut encoder = png::Encoder::new(BufWriter::new(file), image.width, image.height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(&image.pixels)?;
+    writer.finish()?;
+    Ok(())
+}

@@ -1,0 +1,63 @@
+//! Why a plan was refused.
+
+use lightstage_schemas::ValidationError;
+
+/// A limit a planned frame would break.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LimitViolation {
+    #[error("light {light} at level {level} exceeds its max_level {max}")]
+    Level { light: u32, level: f32, max: f32 },
+    #[error("frame power {watts:.1} W exceeds max_frame_power_w {max} W")]
+    FramePower { watts: f64, max: f64 },
+    #[error("average power {watts:.1} W over {window_ms} ms exceeds max_rolling_power_w {max} W")]
+    RollingPower {
+        watts: f64,
+        max: f64,
+        window_ms: f64,
+    },
+    #[error("light {light} is on {duty:.3} of {window_ms} ms, more than max_led_duty {max}")]
+    LedDuty {
+        light: u32,
+        duty: f64,
+        max: f64,
+        window_ms: f64,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("session config: {0}")]
+    Config(#[from] ValidationError),
+    #[error("dome calibration: {0}")]
+    Dome(ValidationError),
+    #[error(
+        "`lights`: light id {id} is not in the dome, whose {count} light ids are {first}..={last}"
+    )]
+    UnknownLight {
+        id: u32,
+        count: usize,
+        first: u32,
+        last: u32,
+    },
+    #[error("`cameras`: camera id {id} is not in the dome, which has {count} cameras")]
+    UnknownCamera { id: u32, count: usize },
+    #[error(
+        "`pattern.k`: {k} lights per frame is out of range; allowed 1..={lights} (the session's light count)"
+    )]
+    PatternSize { k: u32, lights: usize },
+    #[error(
+        "`pattern.strata`: {strata} strata need at least {strata} lights, but the session has {lights}"
+    )]
+    FewerLightsThanStrata { strata: u32, lights: usize },
+    #[error(
+        "`photosensitivity_acknowledged`: fully-lit frames would flash at {flash_hz} Hz, inside the 3-60 Hz photosensitive band; set it to true to accept"
+    )]
+    Photosensitivity { flash_hz: f64 },
+    #[error("frame {frame}: {violation}")]
+    Limit {
+        frame: u64,
+        violation: LimitViolation,
+    },
+    #[error("`duration`: {frames} frames need more pattern indexes than a u32 holds")]
+    TooLong { frames: u64 },
+}

@@ -1,0 +1,356 @@
+//! One pass over a plan: its statistics and its limit checks.
+
+use std::collections::VecDeque;
+
+use lightstage_schemas::{PlanSummary, StepKind};
+
+use crate::error::{LimitViolation, PlanError};
+use crate::geom::{Vec3, angle, mean_direction};
+use crate::plan::Plan;
+
+/// Numerical rank of a growing set of rows, by modified Gram-Schmidt with
+/// one re-orthogonalisation pass ("twice is enough"), in f64.
+#[derive(Debug)]
+pub(crate) struct RankTracker {
+    basis: Vec<Vec<f64>>,
+    dim: usize,
+    scratch: Vec<f64>,
+}
+
+/// A row whose remainder after projection is below this fraction of its
+/// norm is taken as dependent.
+const RANK_TOLERANCE: f64 = 1e-9;
+
+impl RankTracker {
+    pub(crate) fn new(dim: usize) -> Self {
+        Self {
+            basis: Vec::new(),
+            dim,
+            scratch: vec![0.0; dim],
+        }
+    }
+
+    pub(crate) fn rank(&self) -> usize {
+        self.basis.len()
+    }
+
+    pub(crate) fn is_full(&self) -> bool {
+        self.basis.len() == self.dim
+    }
+
+    /// Adds the row that is `value` at `cols` and zero elsewhere.
+    pub(crate) fn add_sparse(&mut self, cols: &[usize], value: f64) {
+        if self.is_full() {
+            return;
+        }
+        self.scratch.iter_mut().for_each(|x| *x = 0.0);
+        for &c in cols {
+            self.scratch[c] += value;
+        }
+        let norm0 = self.scratch.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm0 == 0.0 {
+            return;
+        }
+        for _ in 0..2 {
+            for b in &self.basis {
+                let d: f64 = b.iter().zip(&self.scratch).map(|(x, y)| x * y).sum();
+                for (s, x) in self.scratch.iter_mut().zip(b) {
+                    *s -= d * x;
+                }
+            }
+        }
+        let norm = self.scratch.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm > RANK_TOLERANCE * norm0 {
+            self.basis
+                .push(self.scratch.iter().map(|x| x / norm).collect());
+        }
+    }
+}
+
+/// Integer microwatts, so that window sums never drift over long takes.
+fn micro_watts(w: f64) -> u64 {
+    (w * 1e6).round() as u64
+}
+
+/// A rolling window of the last `len` frames: their power and their lit
+/// pattern lights, with per-light on-counts and a histogram of those counts
+/// so that the busiest light is known without a scan.
+#[derive(Debug)]
+struct Window {
+    len: usize,
+    power_uw: VecDeque<u64>,
+    power_sum_uw: u64,
+    /// Pattern lights lit in each frame of the window (empty for fully lit).
+    lit: VecDeque<Vec<usize>>,
+    fully_lit_in_window: usize,
+    fully_lit_flags: VecDeque<bool>,
+    on_count: Vec<usize>,
+    count_hist: Vec<usize>,
+    busiest: usize,
+    spare: Vec<Vec<usize>>,
+}
+
+impl Window {
+    fn new(len: usize, lights: usize) -> Self {
+        let mut count_hist = vec![0; len + 2];
+        count_hist[0] = lights;
+        Self {
+            len,
+            power_uw: VecDeque::with_capacity(len + 1),
+            power_sum_uw: 0,
+            lit: VecDeque::with_capacity(len + 1),
+            fully_lit_in_window: 0,
+            fully_lit_flags: VecDeque::with_capacity(len + 1),
+            on_count: vec![0; lights],
+            count_hist,
+            busiest: 0,
+            spare: Vec::new(),
+        }
+    }
+
+    fn bump(&mut self, light: usize, up: bool) {
+        let c = self.on_count[light];
+        self.count_hist[c] -= 1;
+        let c = if up { c + 1 } else { c - 1 };
+        self.on_count[light] = c;
+        self.count_hist[c] += 1;
+        if up {
+            self.busiest = self.busiest.max(c);
+        } else {
+            while self.busiest > 0 && self.count_hist[self.busiest] == 0 {
+                self.busiest -= 1;
+            }
+        }
+    }
+
+    fn push(&mut self, power_uw: u64, fully_lit: bool, pattern_lights: &[usize]) {
+        if self.power_uw.len() == self.len {
+            self.power_sum_uw -= self.power_uw.pop_front().expect("full window");
+            if self.fully_lit_flags.pop_front().expect("full window") {
+                self.fully_lit_in_window -= 1;
+            }
+            let mut old = self.lit.pop_front().expect("full window");
+            for &l in &old {
+                self.bump(l, false);
+            }
+            old.clear();
+            self.spare.push(old);
+        }
+        self.power_uw.push_back(power_uw);
+        self.power_sum_uw += power_uw;
+        self.fully_lit_flags.push_back(fully_lit);
+        self.fully_lit_in_window += usize::from(fully_lit);
+        let mut entry = self.spare.pop().unwrap_or_default();
+        entry.extend_from_slice(pattern_lights);
+        for &l in pattern_lights {
+            self.bump(l, true);
+        }
+        self.lit.push_back(entry);
+    }
+
+    /// Frames in the window the busiest light is on.
+    fn busiest_on_frames(&self) -> usize {
+        self.fully_lit_in_window + self.busiest
+    }
+}
+
+impl Plan {
+    /// Walks the whole plan once, checking every limit, and returns its
+    /// statistics. The first frame that breaks a limit is an error naming it.
+    pub fn summarize(&self) -> Result<PlanSummary, PlanError> {
+        let cfg = self.config();
+        let n = self.light_ids().len();
+        let exposure_ns = u128::from(cfg.exposure_us) * 1000;
+        let mhz = u128::from(self.fps_mhz);
+        // Frames in the rolling window, at least one.
+        let window_frames =
+            ((u128::from(self.limits.rolling_window_ns) * mhz / 1_000_000_000_000) as usize).max(1);
+        let window_ns = window_frames as f64 * 1e12 / mhz as f64;
+        let window_ms = window_ns / 1e6;
+        // Energy over the window / window time, for power in microwatts.
+        let avg_w = |sum_uw: u64| sum_uw as f64 * 1e-6 * exposure_ns as f64 / window_ns;
+        let duty_of = |on_frames: usize| on_frames as f64 * exposure_ns as f64 / window_ns;
+
+        let fully_lit_level = f64::from(cfg.fully_lit_level);
+        let pattern_level = f64::from(cfg.pattern_level);
+        let fully_lit_power = fully_lit_level * self.watts.iter().sum::<f64>();
+        let fully_lit_over_max = (0..n).find(|&i| cfg.fully_lit_level > self.max_level[i]);
+
+        let mut uses = vec![0u64; n];
+        let mut rank = RankTracker::new(n);
+        let mut seen_pattern: Vec<bool> = Vec::new();
+        let mut prev_centroid: Option<Vec3> = None;
+        let (mut angle_sum, mut angle_count) = (0.0f64, 0u64);
+        let mut prev_stratum = None;
+        let mut same_stratum_repeats = 0u64;
+        let mut peak_power: f64 = 0.0;
+        let mut energy_uw_frames: u128 = 0;
+        let mut max_rolling: f64 = 0.0;
+        let mut max_duty: f64 = 0.0;
+        let mut window = Window::new(window_frames, n);
+        let mut pattern_frames = 0u64;
+
+        let limit = |frame, violation| PlanError::Limit { frame, violation };
+        let mut steps = self.steps();
+        while let Some(step) = steps.advance() {
+            let lit = steps.lit();
+            let power = match step.kind {
+                StepKind::FullyLit => {
+                    if let Some(i) = fully_lit_over_max {
+                        return Err(limit(
+                            step.frame,
+                            LimitViolation::Level {
+                                light: self.light_ids()[i],
+                                level: cfg.fully_lit_level,
+                                max: self.max_level[i],
+                            },
+                        ));
+                    }
+                    fully_lit_power
+                }
+                StepKind::Pattern => {
+                    pattern_frames += 1;
+                    if let Some(&i) = lit.iter().find(|&&i| cfg.pattern_level > self.max_level[i]) {
+                        return Err(limit(
+                            step.frame,
+                            LimitViolation::Level {
+                                light: self.light_ids()[i],
+                                level: cfg.pattern_level,
+                                max: self.max_level[i],
+                            },
+                        ));
+                    }
+                    for &i in lit {
+                        uses[i] += 1;
+                    }
+                    let p = step.pattern as usize;
+                    if !rank.is_full() {
+                        if seen_pattern.len() <= p {
+                            seen_pattern.resize(p + 1, false);
+                        }
+                        if !seen_pattern[p] {
+                            seen_pattern[p] = true;
+                            rank.add_sparse(lit, pattern_level);
+                        }
+                    }
+                    if let Some(c) = mean_direction(lit.iter().map(|&i| self.dirs[i])) {
+                        if let Some(prev) = prev_centroid {
+                            angle_sum += angle(prev, c);
+                            angle_count += 1;
+                        }
+                        prev_centroid = Some(c);
+                    }
+                    if step.stratum == prev_stratum {
+                        same_stratum_repeats += 1;
+                    }
+                    prev_stratum = step.stratum;
+                    pattern_level * lit.iter().map(|&i| self.watts[i]).sum::<f64>()
+                }
+            };
+            if power > self.limits.max_frame_power_w {
+                return Err(limit(
+                    step.frame,
+                    LimitViolation::FramePower {
+                        watts: power,
+                        max: self.limits.max_frame_power_w,
+                    },
+                ));
+            }
+            peak_power = peak_power.max(power);
+            let power_uw = micro_watts(power);
+            energy_uw_frames += u128::from(power_uw);
+            let fully = step.kind == StepKind::FullyLit;
+            window.push(power_uw, fully, if fully { &[] } else { lit });
+            let rolling = avg_w(window.power_sum_uw);
+            if rolling > self.limits.max_rolling_power_w {
+                return Err(limit(
+                    step.frame,
+                    LimitViolation::RollingPower {
+                        watts: rolling,
+                        max: self.limits.max_rolling_power_w,
+                        window_ms,
+                    },
+                ));
+            }
+            max_rolling = max_rolling.max(rolling);
+            let duty = duty_of(window.busiest_on_frames());
+            if duty > self.limits.max_led_duty {
+                let busiest = (0..n)
+                    .max_by_key(|&i| window.on_count[i])
+                    .expect("at least one light");
+                return Err(limit(
+                    step.frame,
+                    LimitViolation::LedDuty {
+                        light: self.light_ids()[busiest],
+                        duty,
+                        max: self.limits.max_led_duty,
+                        window_ms,
+                    },
+                ));
+            }
+            max_duty = max_duty.max(duty);
+        }
+
+        let frames = self.frames;
+        let fps = self.fps_mhz as f64 / 1000.0;
+        let per_cycle = self.patterns_per_cycle() as u64;
+        let cycle_frames = self.cycle_frames();
+        Ok(PlanSummary {
+            pattern: cfg.pattern.name(),
+            seed: cfg.seed,
+            frames,
+            fps,
+            duration_s: frames as f64 / fps,
+            fully_lit_every: cfg.fully_lit_every,
+            cycle_frames,
+            cycle_s: cycle_frames as f64 / fps,
+            patterns_per_cycle: per_cycle as u32,
+            cycles_complete: pattern_frames / per_cycle,
+            lights: n as u32,
+            strata: self.strata().len() as u32,
+            stratum_sizes: self.strata().iter().map(|s| s.len() as u32).collect(),
+            rank: rank.rank() as u32,
+            light_use_min: uses.iter().copied().min().unwrap_or(0),
+            light_use_max: uses.iter().copied().max().unwrap_or(0),
+            mean_consecutive_angle_deg: if angle_count == 0 {
+                0.0
+            } else {
+                (angle_sum / angle_count as f64).to_degrees()
+            },
+            same_stratum_repeats,
+            flash_hz: self.flash_hz(),
+            peak_power_w: peak_power,
+            mean_power_w: energy_uw_frames as f64 * 1e-6 * exposure_ns as f64 * mhz as f64
+                / 1e12
+                / frames as f64,
+            max_rolling_power_w: max_rolling,
+            max_led_duty: max_duty,
+            warnings: self.warnings.clone(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rank_of_dependent_rows() {
+        let mut r = RankTracker::new(4);
+        r.add_sparse(&[0, 1], 1.0);
+        r.add_sparse(&[2, 3], 1.0);
+        r.add_sparse(&[0, 1, 2, 3], 0.5);
+        assert_eq!(r.rank(), 2);
+        r.add_sparse(&[0], 1.0);
+        r.add_sparse(&[2], 1.0);
+        assert_eq!(r.rank(), 4);
+        assert!(r.is_full());
+    }
+
+    #[test]
+    fn zero_rows_add_nothing() {
+        let mut r = RankTracker::new(3);
+        r.add_sparse(&[0, 1], 0.0);
+        assert_eq!(r.rank(), 0);
+    }
+}

@@ -1,0 +1,414 @@
+//! The dome calibration: where every light and camera is and how to reach it.
+
+use std::collections::HashSet;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ValidationError, check_finite};
+
+/// World axes of a calibration. Every position, normal and extrinsic in the
+/// document is expressed in this frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AxisConvention {
+    /// Right-handed, millimetres, origin at the dome centre (the subject's
+    /// head). `+y` points up, `+z` points out of the subject's face (the
+    /// direction the subject looks), `+x` points to the subject's left.
+    #[default]
+    RightHandedYUpZFront,
+}
+
+/// Hardware limits of the dome, enforced at plan time before anything
+/// reaches a device.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct DomeLimits {
+    /// Highest instantaneous electrical power of one frame, all lit LEDs.
+    pub max_frame_power_w: f64,
+    /// Highest average power over any window of `rolling_window_ns`.
+    pub max_rolling_power_w: f64,
+    /// Window of the rolling average and of the per-LED duty.
+    pub rolling_window_ns: u64,
+    /// Highest fraction of any window an LED may be on.
+    pub max_led_duty: f64,
+}
+
+impl Default for DomeLimits {
+    fn default() -> Self {
+        Self {
+            max_frame_power_w: 1500.0,
+            max_rolling_power_w: 400.0,
+            rolling_window_ns: 1_000_000_000,
+            max_led_duty: 0.5,
+        }
+    }
+}
+
+impl DomeLimits {
+    pub fn validate(&self, field: &str) -> Result<(), ValidationError> {
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ValidationError::new(
+                    format!("{field}.{name}"),
+                    "a finite number > 0",
+                    v,
+                ))
+            }
+        };
+        positive("max_frame_power_w", self.max_frame_power_w)?;
+        positive("max_rolling_power_w", self.max_rolling_power_w)?;
+        if self.rolling_window_ns == 0 {
+            return Err(ValidationError::new(
+                format!("{field}.rolling_window_ns"),
+                "an integer > 0",
+                0,
+            ));
+        }
+        if !(self.max_led_duty > 0.0 && self.max_led_duty <= 1.0) {
+            return Err(ValidationError::new(
+                format!("{field}.max_led_duty"),
+                "a fraction in (0, 1]",
+                self.max_led_duty,
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One LED and the controller channel that drives it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Light {
+    pub id: u32,
+    /// Position of the LED, in the calibration's world frame.
+    pub position_mm: [f64; 3],
+    /// Unit vector of the LED's emission axis (towards the subject).
+    pub normal: [f64; 3],
+    /// Index of the RS-485 bus the controller hangs on.
+    pub bus: u16,
+    /// Controller address on that bus.
+    pub address: u16,
+    /// Output channel of that controller.
+    pub channel: u16,
+    /// Highest level this LED may be driven to, a fraction of full drive in (0, 1].
+    pub max_level: f32,
+    /// Electrical power at level 1.0.
+    pub watts_at_full: f32,
+    /// Relative RGB output measured at calibration.
+    pub rgb_gain: [f32; 3],
+}
+
+/// Lens distortion models, with their coefficient order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DistortionModel {
+    /// No distortion; no coefficients.
+    None,
+    /// Brown-Conrady as in OpenCV: `[k1, k2, p1, p2, k3]`.
+    RadialTangential,
+}
+
+impl DistortionModel {
+    pub fn coefficient_count(self) -> usize {
+        match self {
+            Self::None => 0,
+            Self::RadialTangential => 5,
+        }
+    }
+}
+
+/// Pixel formats by their GenICam PFNC names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+pub enum PixelFormat {
+    Mono8,
+    BayerRG8,
+    BayerGR8,
+    BayerGB8,
+    BayerBG8,
+    RGB8,
+}
+
+impl PixelFormat {
+    /// The 32-bit PFNC code, as a GigE Vision or USB3 Vision device reports it.
+    pub fn pfnc_code(self) -> u32 {
+        match self {
+            Self::Mono8 => 0x0108_0001,
+            Self::BayerGR8 => 0x0108_0008,
+            Self::BayerRG8 => 0x0108_0009,
+            Self::BayerGB8 => 0x0108_000A,
+            Self::BayerBG8 => 0x0108_000B,
+            Self::RGB8 => 0x0218_0014,
+        }
+    }
+
+    pub fn from_pfnc_code(code: u32) -> Option<Self> {
+        [
+            Self::Mono8,
+            Self::BayerRG8,
+            Self::BayerGR8,
+            Self::BayerGB8,
+            Self::BayerBG8,
+            Self::RGB8,
+        ]
+        .into_iter()
+        .find(|f| f.pfnc_code() == code)
+    }
+
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            Self::RGB8 => 3,
+            _ => 1,
+        }
+    }
+
+    /// Colour of the top-left 2x2 cell, row-major, for Bayer formats.
+    /// PFNC names the pattern by its first two rows read left to right.
+    pub fn bayer_cell(self) -> Option<[char; 4]> {
+        match self {
+            Self::BayerRG8 => Some(['R', 'G', 'G', 'B']),
+            Self::BayerGR8 => Some(['G', 'R', 'B', 'G']),
+            Self::BayerGB8 => Some(['G', 'B', 'R', 'G']),
+            Self::BayerBG8 => Some(['B', 'G', 'G', 'R']),
+            Self::Mono8 | Self::RGB8 => None,
+        }
+    }
+}
+
+/// One camera: intrinsics, extrinsics, sensor and how to reach it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Camera {
+    pub id: u32,
+    pub serial: String,
+    /// Intrinsic matrix, row-major, pixels. The pixel centre convention is
+    /// that pixel (0, 0) covers [0, 1) x [0, 1), so its centre is (0.5, 0.5).
+    #[serde(rename = "K")]
+    pub k: [[f64; 3]; 3],
+    pub distortion_model: DistortionModel,
+    /// Coefficients in the order `distortion_model` documents.
+    pub distortion: Vec<f64>,
+    /// Rigid transform from world to camera coordinates, row-major, mm. The
+    /// camera frame is OpenCV's: `+x` right, `+y` down, `+z` forward.
+    pub camera_from_world: [[f64; 4]; 4],
+    pub width: u32,
+    pub height: u32,
+    pub pixel_format: PixelFormat,
+    /// Where the camera is reached: `sim://dome/camera/N`, `u3v://VID:PID/serial`,
+    /// `gige://ADDR`.
+    pub uri: String,
+}
+
+impl Camera {
+    /// Centre of projection in world coordinates.
+    pub fn position_mm(&self) -> [f64; 3] {
+        let m = &self.camera_from_world;
+        // c = -R^T t
+        let t = [m[0][3], m[1][3], m[2][3]];
+        std::array::from_fn(|j| -(0..3).map(|i| m[i][j] * t[i]).sum::<f64>())
+    }
+
+    /// Viewing direction (camera `+z`) in world coordinates.
+    pub fn forward(&self) -> [f64; 3] {
+        let m = &self.camera_from_world;
+        [m[2][0], m[2][1], m[2][2]]
+    }
+}
+
+/// The calibration of a whole dome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DomeCalibration {
+    /// Version of this document's format; see the crate docs for the policy.
+    #[serde(default = "default_version")]
+    pub schema_version: u32,
+    /// A name for the rig, e.g. `sim-460x140`.
+    pub name: String,
+    /// Radius of the sphere the lights and cameras sit on.
+    pub radius_mm: f64,
+    pub axis_convention: AxisConvention,
+    #[serde(default)]
+    pub limits: DomeLimits,
+    pub lights: Vec<Light>,
+    pub cameras: Vec<Camera>,
+}
+
+fn default_version() -> u32 {
+    crate::SCHEMA_VERSION
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+impl DomeCalibration {
+    pub fn light(&self, id: u32) -> Option<&Light> {
+        self.lights.iter().find(|l| l.id == id)
+    }
+
+    pub fn camera(&self, id: u32) -> Option<&Camera> {
+        self.cameras.iter().find(|c| c.id == id)
+    }
+
+    /// Checks every value against its allowed range. The first problem found
+    /// is returned, naming its field.
+    pub fn validate(&self) -> Result<(), ValidationError> {
+        if self.schema_version > crate::SCHEMA_VERSION {
+            return Err(ValidationError::new(
+                "schema_version",
+                format!("at most {}", crate::SCHEMA_VERSION),
+                self.schema_version,
+            ));
+        }
+        if !(self.radius_mm.is_finite() && self.radius_mm > 0.0) {
+            return Err(ValidationError::new(
+                "radius_mm",
+                "a finite number > 0",
+                self.radius_mm,
+            ));
+        }
+        self.limits.validate("limits")?;
+        if self.lights.is_empty() {
+            return Err(ValidationError::new(
+                "lights",
+                "at least one light",
+                "an empty list",
+            ));
+        }
+        let mut ids = HashSet::new();
+        let mut channels = HashSet::new();
+        for (i, l) in self.lights.iter().enumerate() {
+            let f = |name: &str| format!("lights[{i}].{name}");
+            if !ids.insert(l.id) {
+                return Err(ValidationError::new(
+                    f("id"),
+                    "an id unique among the lights",
+                    l.id,
+                ));
+            }
+            if !channels.insert((l.bus, l.address, l.channel)) {
+                return Err(ValidationError::new(
+                    f("channel"),
+                    "a (bus, address, channel) triple unique among the lights",
+                    format!("({}, {}, {})", l.bus, l.address, l.channel),
+                ));
+            }
+            check_finite(&f("position_mm"), &l.position_mm)?;
+            check_finite(&f("normal"), &l.normal)?;
+            let n = norm(l.normal);
+            if (n - 1.0).abs() > 1e-3 {
+                return Err(ValidationError::new(
+                    f("normal"),
+                    "a unit vector",
+                    format!("length {n}"),
+                ));
+            }
+            if !(l.max_level > 0.0 && l.max_level <= 1.0) {
+                return Err(ValidationError::new(
+                    f("max_level"),
+                    "a fraction in (0, 1]",
+                    l.max_level,
+                ));
+            }
+            if !(l.watts_at_full.is_finite() && l.watts_at_full >= 0.0) {
+                return Err(ValidationError::new(
+                    f("watts_at_full"),
+                    "a finite number >= 0",
+                    l.watts_at_full,
+                ));
+            }
+            if let Some(g) = l.rgb_gain.iter().find(|g| !(g.is_finite() && **g >= 0.0)) {
+                return Err(ValidationError::new(
+                    f("rgb_gain"),
+                    "finite numbers >= 0",
+                    g,
+                ));
+            }
+        }
+        let mut ids = HashSet::new();
+        for (i, c) in self.cameras.iter().enumerate() {
+            let f = |name: &str| format!("cameras[{i}].{name}");
+            if !ids.insert(c.id) {
+                return Err(ValidationError::new(
+                    f("id"),
+                    "an id unique among the cameras",
+                    c.id,
+                ));
+            }
+            if c.width == 0 || c.height == 0 {
+                return Err(ValidationError::new(
+                    f(if c.width == 0 { "width" } else { "height" }),
+                    "an integer > 0",
+                    0,
+                ));
+            }
+            check_finite(&f("K"), c.k.as_flattened())?;
+            if !(c.k[0][0] > 0.0 && c.k[1][1] > 0.0)
+                || c.k[2] != [0.0, 0.0, 1.0]
+                || c.k[1][0] != 0.0
+            {
+                return Err(ValidationError::new(
+                    f("K"),
+                    "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
+                    format!("{:?}", c.k),
+                ));
+            }
+            if c.distortion.len() != c.distortion_model.coefficient_count() {
+                return Err(ValidationError::new(
+                    f("distortion"),
+                    format!(
+                        "{} coefficients for {:?}",
+                        c.distortion_model.coefficient_count(),
+                        c.distortion_model
+                    ),
+                    format!("{} coefficients", c.distortion.len()),
+                ));
+            }
+            check_finite(&f("distortion"), &c.distortion)?;
+            check_finite(&f("camera_from_world"), c.camera_from_world.as_flattened())?;
+            let m = &c.camera_from_world;
+            if m[3] != [0.0, 0.0, 0.0, 1.0] {
+                return Err(ValidationError::new(
+                    f("camera_from_world"),
+                    "a rigid transform with last row [0, 0, 0, 1]",
+                    format!("{:?}", m[3]),
+                ));
+            }
+            for a in 0..3 {
+                for b in 0..3 {
+                    let dot: f64 = (0..3).map(|k| m[a][k] * m[b][k]).sum();
+                    let want = if a == b { 1.0 } else { 0.0 };
+                    if (dot - want).abs() > 1e-6 {
+                        return Err(ValidationError::new(
+                            f("camera_from_world"),
+                            "an orthonormal rotation block",
+                            format!("row {a} . row {b} = {dot}"),
+                        ));
+                    }
+                }
+            }
+            if !c.uri.contains("://") {
+                return Err(ValidationError::new(
+                    f("uri"),
+                    "a URI such as sim://dome/camera/0",
+                    &c.uri,
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads a calibration file and validates it.
+    pub fn read(path: &std::path::Path) -> Result<Self, crate::DocumentError> {
+        let dome: Self = crate::read_json_file(path)?;
+        if dome.schema_version > crate::SCHEMA_VERSION {
+            return Err(crate::DocumentError::UnsupportedVersion {
+                document: path.display().to_string(),
+                found: dome.schema_version,
+                supported: crate::SCHEMA_VERSION,
+            });
+        }
+        dome.validate()
+            .map_err(|e| crate::DocumentError::invalid(path.display().to_string(), e))?;
+        Ok(dome)
+    }
+}

@@ -1,0 +1,85 @@
+//! A planned take: one step per camera trigger, and the plan's statistics.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// What a frame is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StepKind {
+    /// Every light of the session lit, for face tracking.
+    FullyLit,
+    /// One pattern of the family being cycled.
+    Pattern,
+}
+
+/// One frame of a plan: when it fires and which lights it lights.
+///
+/// `pattern` indexes the pattern table; 0 is the fully-lit pattern.
+/// `lights` and `levels` have the same length.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PlanStep {
+    pub frame: u64,
+    /// Trigger time from the take's first trigger.
+    pub t_ns: u64,
+    pub kind: StepKind,
+    pub pattern: u32,
+    pub lights: Vec<u32>,
+    pub levels: Vec<f32>,
+}
+
+/// One entry of the pattern table, in the spirit of Goliath's
+/// `light_pattern_metadata.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PatternTableEntry {
+    pub index: u32,
+    pub kind: StepKind,
+    /// Stratum (spatial cell) the pattern was drawn from; absent for fully lit.
+    pub stratum: Option<u32>,
+    pub lights: Vec<u32>,
+    pub levels: Vec<f32>,
+}
+
+/// The statistics of a whole plan, computed in one pass over its steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PlanSummary {
+    /// `olat`, `random5`, `group10`, ...
+    pub pattern: String,
+    pub seed: u64,
+    pub frames: u64,
+    pub fps: f64,
+    pub duration_s: f64,
+    pub fully_lit_every: u32,
+    /// Frames in one pattern cycle, fully-lit frames included.
+    pub cycle_frames: u64,
+    pub cycle_s: f64,
+    /// Pattern frames in one cycle: lights for OLAT, groups or sets otherwise.
+    pub patterns_per_cycle: u32,
+    /// Whole cycles completed within the take.
+    pub cycles_complete: u64,
+    pub lights: u32,
+    pub strata: u32,
+    /// Lights in each stratum, in stratum order.
+    pub stratum_sizes: Vec<u32>,
+    /// Numerical rank of the frame x light matrix of pattern frames.
+    pub rank: u32,
+    /// Fewest and most pattern frames any light of the session is lit in.
+    pub light_use_min: u64,
+    pub light_use_max: u64,
+    /// Mean angle, seen from the dome centre, between the light centroids
+    /// of consecutive pattern frames.
+    pub mean_consecutive_angle_deg: f64,
+    /// Pattern frames that came from the same stratum as the one before.
+    pub same_stratum_repeats: u64,
+    /// Rate of the fully-lit flashes; 0 when there are none.
+    pub flash_hz: f64,
+    /// Highest instantaneous power of any frame.
+    pub peak_power_w: f64,
+    /// Average electrical power over the whole take.
+    pub mean_power_w: f64,
+    /// Highest average power over any rolling window.
+    pub max_rolling_power_w: f64,
+    /// Highest fraction of a rolling window any LED was on.
+    pub max_led_duty: f64,
+    pub warnings: Vec<String>,
+}

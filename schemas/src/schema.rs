@@ -1,0 +1,34 @@
+//! JSON Schemas of every file type, as committed under `schemas/json/`.
+//!
+//! `LIGHTSTAGE_BLESS=1 cargo test -p lightstage-schemas` rewrites the
+//! committed files; without it the test fails when one is stale.
+
+use schemars::{JsonSchema, schema_for};
+
+use crate::{
+    DomeCalibration, EventRecord, PatternTableEntry, PlanStep, PlanSummary, SessionConfig,
+    StepRecord, TakeManifest,
+};
+
+fn pretty<T: JsonSchema>() -> String {
+    let mut text = serde_json::to_string_pretty(&schema_for!(T)).expect("a schema serializes");
+    text.push('\n');
+    text
+}
+
+/// `(file name, schema text)` for every file and wire type.
+pub fn all() -> Vec<(&'static str, String)> {
+    vec![
+        ("dome_calibration.schema.json", pretty::<DomeCalibration>()),
+        ("session_config.schema.json", pretty::<SessionConfig>()),
+        ("plan_step.schema.json", pretty::<PlanStep>()),
+        ("plan_summary.schema.json", pretty::<PlanSummary>()),
+        (
+            "pattern_table_entry.schema.json",
+            pretty::<PatternTableEntry>(),
+        ),
+        ("take_manifest.schema.json", pretty::<TakeManifest>()),
+        ("step_record.schema.json", pretty::<StepRecord>()),
+        ("event_record.schema.json", pretty::<EventRecord>()),
+    ]
+}

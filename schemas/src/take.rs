@@ -1,0 +1,123 @@
+//! A take on disk: its manifest and its append-only journals.
+//!
+//! `take.json` holds a [`TakeManifest`] and is replaced atomically.
+//! `steps.jsonl` holds one [`StepRecord`] per line and `events.jsonl` one
+//! [`EventRecord`] per line; both are append-only. The journal lines carry no
+//! version of their own: they are read at the manifest's `schema_version`.
+
+use std::collections::BTreeMap;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::dome::DomeCalibration;
+use crate::plan::PlanSummary;
+use crate::session::SessionConfig;
+
+/// Where a take is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TakeState {
+    Planned,
+    Armed,
+    Capturing,
+    /// Every planned frame was triggered.
+    Complete,
+    /// Stopped early on request.
+    Aborted,
+    /// The daemon died while the take was armed or capturing; found so at
+    /// the next start.
+    Interrupted,
+    /// Stopped by a fault; `reason` says which.
+    Failed,
+}
+
+impl TakeState {
+    /// True once nothing will change the take any more.
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            Self::Complete | Self::Aborted | Self::Interrupted | Self::Failed
+        )
+    }
+}
+
+/// `takes/<take-id>/take.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TakeManifest {
+    pub schema_version: u32,
+    pub take_id: String,
+    pub state: TakeState,
+    /// Why the take is in its state, for every state but `complete`.
+    pub reason: Option<String>,
+    /// Wall-clock time the take was created, Unix nanoseconds.
+    pub created_unix_ns: u64,
+    pub updated_unix_ns: u64,
+    /// `lightstage <version>` of the build that wrote the take.
+    pub software_version: String,
+    pub config: SessionConfig,
+    pub plan: PlanSummary,
+    /// The calibration as it was when the take was planned.
+    pub calibration: DomeCalibration,
+    /// Cameras recorded, in file order.
+    pub cameras: Vec<u32>,
+    pub frames_planned: u64,
+    /// Frames whose step record has been journaled.
+    pub frames_journaled: u64,
+}
+
+/// Status of one camera's frame for one step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraFrameStatus {
+    /// The frame arrived and its trigger counter matches the step.
+    Ok,
+    /// No frame arrived for this step.
+    Missing,
+    /// A frame arrived whose trigger counter belongs to another step.
+    Mismatch,
+}
+
+/// One line of `steps.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StepRecord {
+    pub frame: u64,
+    pub t_ns: u64,
+    pub pattern: u32,
+    /// Status per camera id.
+    pub cameras: BTreeMap<u32, CameraFrameStatus>,
+}
+
+/// What an event line says.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum EventKind {
+    SegmentStart {
+        name: String,
+    },
+    SegmentEnd {
+        name: String,
+    },
+    /// A device or pipeline fault.
+    Fault {
+        device: String,
+        code: String,
+        message: String,
+    },
+    /// The take changed state.
+    State {
+        state: TakeState,
+        reason: Option<String>,
+    },
+}
+
+/// One line of `events.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EventRecord {
+    /// Take-relative time of the event, on the plan's clock.
+    pub t_ns: u64,
+    /// The frame the event falls in, when it has one.
+    pub frame: Option<u64>,
+    #[serde(flatten)]
+    pub kind: EventKind,
+}
