@@ -77,7 +77,7 @@ struct PlanArgs {
     #[arg(long, value_parser = parse_seconds)]
     seconds: Option<f64>,
     /// Trigger rate in frames per second, in (0, 10000].
-    #[arg(long, default_value_t = 90.0, value_parser = parse_fps)]
+    #[arg(long, default_value_t = 90.0, value_parser = parse_fps, allow_negative_numbers = true)]
     fps: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,

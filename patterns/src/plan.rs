@@ -41,7 +41,8 @@ pub struct Plan {
     light_strata: Vec<Vec<usize>>,
     /// Members of each stratum, for OLAT and Group (Random draws per cycle).
     member_strata: Vec<Vec<usize>>,
-    centroids: Vec<Vec3>,
+    /// Angle between the centroids of strata `a` and `b`, at `a * strata + b`.
+    stratum_angles: Vec<f64>,
     pub(crate) frames: u64,
     pub(crate) fps_mhz: u64,
     pub(crate) warnings: Vec<String>,
@@ -143,9 +144,13 @@ impl Plan {
                 (Members::Groups(layout.groups), layout.strata, cells)
             }
         };
-        let centroids = light_strata
+        let centroids: Vec<Vec3> = light_strata
             .iter()
             .map(|cell| mean_direction(cell.iter().map(|&i| dirs[i])).unwrap_or(dirs[cell[0]]))
+            .collect();
+        let stratum_angles = centroids
+            .iter()
+            .flat_map(|&a| centroids.iter().map(move |&b| angle(a, b)))
             .collect();
 
         let plan = Self {
@@ -157,7 +162,7 @@ impl Plan {
             members,
             light_strata,
             member_strata,
-            centroids,
+            stratum_angles,
             frames: config.frame_count(),
             fps_mhz,
             warnings,
@@ -549,11 +554,12 @@ impl<'a> Steps<'a> {
         if self.history.is_empty() || self.candidates.len() == 1 {
             return self.candidates[self.rng.below(self.candidates.len())];
         }
-        let centroids = &self.plan.centroids;
+        let angles = &self.plan.stratum_angles;
+        let strata = remaining.len();
         let score = |s: usize| {
             self.history
                 .iter()
-                .map(|&h| angle(centroids[s], centroids[h]))
+                .map(|&h| angles[s * strata + h])
                 .fold(f64::INFINITY, f64::min)
         };
         let best = self

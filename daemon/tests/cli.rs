@@ -1,0 +1,408 @@
+//! The CLI contract that session scripts depend on.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn lightstage(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// Runs a command that must fail, and returns its one-line message.
+fn refused(args: &[&str]) -> String {
+    let out = lightstage(args);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8(out.stderr).unwrap();
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "one line, got {err:?}");
+    lines[0].to_owned()
+}
+
+fn json_lines(out: &Output) -> Vec<serde_json::Value> {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout.clone())
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("each line is JSON"))
+        .collect()
+}
+
+#[test]
+fn dome_sim_writes_the_default_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("dome.json");
+    let out = lightstage(&["dome", "sim", "--out", path.to_str().unwrap()]);
+    assert!(out.status.success());
+    let dome: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(dome["lights"].as_array().unwrap().len(), 460);
+    assert_eq!(dome["cameras"].as_array().unwrap().len(), 140);
+    assert_eq!(dome["radius_mm"], 1100.0);
+    assert_eq!(dome["lights"][3]["id"], 3);
+    assert_eq!(
+        dome["lights"][3]["position_mm"].as_array().unwrap().len(),
+        3
+    );
+
+    let small = dir.path().join("small.json");
+    let out = lightstage(&[
+        "dome",
+        "sim",
+        "--lights",
+        "40",
+        "--cameras",
+        "3",
+        "--out",
+        small.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let dome: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&small).unwrap()).unwrap();
+    assert_eq!(dome["lights"].as_array().unwrap().len(), 40);
+    assert_eq!(dome["cameras"].as_array().unwrap().len(), 3);
+
+    // The written file plans like `--dome sim`.
+    let from_file = lightstage(&[
+        "plan",
+        "--dome",
+        path.to_str().unwrap(),
+        "--pattern",
+        "group5",
+        "--frames",
+        "50",
+    ]);
+    let from_sim = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "group5",
+        "--frames",
+        "50",
+    ]);
+    assert_eq!(from_file.stdout, from_sim.stdout);
+}
+
+#[test]
+fn jsonl_prints_one_step_per_line_with_the_contract_fields() {
+    let out = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "group10",
+        "--frames",
+        "30",
+        "--format",
+        "jsonl",
+    ]);
+    let steps = json_lines(&out);
+    assert_eq!(steps.len(), 30);
+    for (i, s) in steps.iter().enumerate() {
+        let obj = s.as_object().unwrap();
+        let keys: Vec<&str> = obj.keys().map(String::as_str).collect();
+        assert_eq!(
+            keys,
+            ["frame", "kind", "levels", "lights", "pattern", "t_ns"]
+        );
+        assert_eq!(s["frame"], i as u64);
+        assert_eq!(s["t_ns"], (i as u64 * 1_000_000_000) / 90);
+        let fully = i % 3 == 0;
+        assert_eq!(s["kind"], if fully { "fully_lit" } else { "pattern" });
+        assert_eq!(s["pattern"] == 0, fully);
+        let n = s["lights"].as_array().unwrap().len();
+        assert_eq!(n, if fully { 460 } else { 10 });
+        assert_eq!(s["levels"].as_array().unwrap().len(), n);
+    }
+}
+
+#[test]
+fn summary_holds_the_contract_fields() {
+    let out = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "group5",
+        "--seconds",
+        "10",
+        "--format",
+        "summary",
+    ]);
+    let s = &json_lines(&out)[0];
+    for key in [
+        "frames",
+        "fps",
+        "cycle_frames",
+        "rank",
+        "light_use_min",
+        "light_use_max",
+        "mean_consecutive_angle_deg",
+        "flash_hz",
+        "peak_power_w",
+        "mean_power_w",
+    ] {
+        assert!(s.get(key).is_some(), "summary lacks {key}");
+    }
+    assert_eq!(s["frames"], 900);
+    assert_eq!(s["cycle_frames"], 138);
+    assert_eq!(s["rank"], 92);
+    assert_eq!(s["flash_hz"], 30.0);
+    // The CLI acknowledges the 30 Hz flashes by default, with a warning.
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("warning: fully-lit frames flash at 30 Hz")
+    );
+}
+
+#[test]
+fn olat_and_group_ranks_through_the_cli() {
+    for (pattern, extra, rank) in [
+        ("olat", None, 460),
+        ("group10", None, 46),
+        ("group5", Some("7"), 66),
+    ] {
+        let mut args = vec![
+            "plan",
+            "--dome",
+            "sim",
+            "--pattern",
+            pattern,
+            "--frames",
+            "2100",
+        ];
+        if let Some(k) = extra {
+            args.extend(["--group-size", k]);
+        }
+        let s = &json_lines(&lightstage(&args))[0];
+        assert_eq!(s["rank"], rank, "{pattern} {extra:?}");
+    }
+}
+
+#[test]
+fn preview_writes_a_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let png_path = dir.path().join("preview.png");
+    let out = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "group5",
+        "--frames",
+        "60",
+        "--preview",
+        png_path.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(&png_path).unwrap(),
+    ));
+    let reader = decoder.read_info().unwrap();
+    let info = reader.info();
+    assert!(
+        info.width > 1000 && info.height > 500,
+        "{}x{}",
+        info.width,
+        info.height
+    );
+}
+
+#[test]
+fn an_unknown_pattern_is_refused_with_the_allowed_values() {
+    let msg = refused(&["plan", "--dome", "sim", "--pattern", "stripes"]);
+    assert!(
+        msg.contains("--pattern") && msg.contains("olat, random5, group5, group10"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn group_size_zero_or_over_the_light_count_is_refused() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "group5",
+        "--group-size",
+        "0",
+    ]);
+    assert!(
+        msg.contains("--group-size") && msg.contains(">= 1"),
+        "{msg}"
+    );
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "group5",
+        "--group-size",
+        "461",
+    ]);
+    assert!(
+        msg.contains("--group-size") && msg.contains("1..=460"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn zero_frames_is_refused() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--frames",
+        "0",
+    ]);
+    assert!(msg.contains("--frames") && msg.contains(">= 1"), "{msg}");
+}
+
+#[test]
+fn fps_of_zero_or_over_ten_thousand_is_refused() {
+    for fps in ["0", "10001", "-3", "nan"] {
+        let msg = refused(&["plan", "--dome", "sim", "--pattern", "olat", "--fps", fps]);
+        assert!(msg.contains("--fps") && msg.contains("(0, 10000]"), "{msg}");
+    }
+    // The top of the range is allowed.
+    let out = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--fps",
+        "10000",
+        "--frames",
+        "20",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn a_malformed_dome_file_names_the_file_and_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad-dome.json");
+    let dome = lightstage(&[
+        "dome",
+        "sim",
+        "--lights",
+        "12",
+        "--cameras",
+        "1",
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(dome.status.success());
+    let mut value: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&bad).unwrap()).unwrap();
+    value["lights"][4]["position_mm"] = serde_json::json!([1.0, "two", 3.0]);
+    std::fs::write(&bad, value.to_string()).unwrap();
+    let msg = refused(&["plan", "--dome", bad.to_str().unwrap(), "--pattern", "olat"]);
+    assert!(
+        msg.contains("bad-dome.json") && msg.contains("lights[4].position_mm"),
+        "{msg}"
+    );
+
+    // Valid JSON, invalid value.
+    value["lights"][4]["position_mm"] = serde_json::json!([1.0, 2.0, 3.0]);
+    value["lights"][2]["max_level"] = serde_json::json!(2.0);
+    std::fs::write(&bad, value.to_string()).unwrap();
+    let msg = refused(&["plan", "--dome", bad.to_str().unwrap(), "--pattern", "olat"]);
+    assert!(
+        msg.contains("bad-dome.json")
+            && msg.contains("lights[2].max_level")
+            && msg.contains("(0, 1]"),
+        "{msg}"
+    );
+
+    let missing = dir.path().join("absent.json");
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        missing.to_str().unwrap(),
+        "--pattern",
+        "olat",
+    ]);
+    assert!(msg.contains("absent.json"), "{msg}");
+    assert!(Path::new(&bad).exists());
+}
+
+#[test]
+fn light_ids_missing_from_the_dome_are_refused() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--lights",
+        "1,2,3,4,5,6,7,8,460",
+    ]);
+    assert!(
+        msg.contains("--lights") && msg.contains("460") && msg.contains("0..=459"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn fewer_lights_than_strata_is_refused() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--lights",
+        "1,2,3",
+    ]);
+    assert!(
+        msg.contains("--strata") && msg.contains("8 strata") && msg.contains("3"),
+        "{msg}"
+    );
+    // ...and allowed once the strata fit.
+    let out = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--lights",
+        "1,2,3",
+        "--strata",
+        "3",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn refusing_to_acknowledge_flashes_fails_planning() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--no-flash-ack",
+    ]);
+    assert!(
+        msg.contains("30 Hz") && msg.contains("photosensitive"),
+        "{msg}"
+    );
+}
