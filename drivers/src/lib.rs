@@ -1,7 +1,21 @@
-//! Device drivers for the dome. **Not built yet** (issue 3).
+//! Device drivers for the dome.
 //!
-//! This crate will hold, for each bus, a pure protocol layer, a tiny
-//! transport trait, a driver generic over the transport, and thin backends
-//! over `serialport` (LED controller bus), `hidapi` (sync generator), `rusb`
-//! (USB3 Vision) and UDP (GigE Vision), each behind a cargo feature. It
-//! never depends on axum or on a tokio runtime. Nothing in it works yet.
+//! Every bus is layered the same way:
+//! - `protocol`: pure encode/decode, tested on golden bytes;
+//! - `transport`: a tiny trait (bytes with a timeout, HID reports, USB
+//!   bulk/control transfers);
+//! - `driver`: generic over the transport, holding all the logic (sessions,
+//!   retries, timeouts, sequencing, statistics);
+//! - `backend`: thin adapters over `serialport`, `hidapi` and `rusb`, each
+//!   behind its cargo feature (`serial`, `hid`, `usb`), with no logic.
+//!
+//! The simulator implements the same transport traits, so tests drive the
+//! production code byte for byte. Devices are chosen at run time by URI
+//! ([`uri::DeviceUri`]). This crate never depends on axum or on a tokio
+//! runtime.
+
+pub mod camera;
+pub mod led;
+pub mod sync;
+pub mod u3v;
+pub mod uri;

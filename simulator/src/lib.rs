@@ -1,8 +1,10 @@
-//! The simulated dome. **Not built yet** (issues 3 and 5).
+//! The simulated dome, emulated at the device level.
 //!
-//! This crate will emulate the dome at the device level (LED controller
-//! boards on pseudo-terminals, the sync generator and cameras behind the
-//! drivers' transport traits, GigE Vision cameras on loopback) and form the
-//! images the cameras would see under what the controllers latched. The
-//! default simulated calibration already exists, as
-//! [`lightstage_schemas::DomeCalibration::simulated`].
+//! Device models speak the same bytes as hardware: LED controller boards on
+//! pseudo-terminals, the sync generator behind the HID transport trait, and
+//! cameras behind the USB transport trait (GigE Vision on loopback later).
+//! The [`trigger::TriggerLine`] ties them together as the trigger wire does on
+//! a rig. Image formation (issue 5) is not built yet. The default simulated
+//! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
+
+pub mod trigger;

@@ -1,0 +1,1 @@
+//! The camera abstraction shared by every camera backend. **Not built yet** (issue 3).

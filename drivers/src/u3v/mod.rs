@@ -1,0 +1,1 @@
+//! USB3 Vision cameras. **Not built yet** (issue 3).
