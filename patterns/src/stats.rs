@@ -312,6 +312,12 @@ impl Plan {
             rank: rank.rank() as u32,
             light_use_min: uses.iter().copied().min().unwrap_or(0),
             light_use_max: uses.iter().copied().max().unwrap_or(0),
+            light_uses: self
+                .light_ids()
+                .iter()
+                .copied()
+                .zip(uses.iter().copied())
+                .collect(),
             mean_consecutive_angle_deg: if angle_count == 0 {
                 0.0
             } else {

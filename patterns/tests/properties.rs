@@ -374,6 +374,16 @@ fn statistics_report_power_and_use() {
     );
     assert_eq!(s.frames, 900);
     assert_eq!(s.light_use_max - s.light_use_min, 1.min(s.light_use_max));
+    // Per-light counts, by id, agree with the steps.
+    let plan = Plan::new(&d, &config(PatternKind::Group, 5, 900)).unwrap();
+    let mut counted = std::collections::BTreeMap::new();
+    for step in pattern_steps(&plan) {
+        for id in step.lights {
+            *counted.entry(id).or_insert(0u64) += 1;
+        }
+    }
+    assert_eq!(s.light_uses.len(), 460);
+    assert_eq!(s.light_uses, counted);
 }
 
 #[test]

@@ -1,5 +1,7 @@
 //! A planned take: one step per camera trigger, and the plan's statistics.
 
+use std::collections::BTreeMap;
+
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -66,6 +68,8 @@ pub struct PlanSummary {
     /// Fewest and most pattern frames any light of the session is lit in.
     pub light_use_min: u64,
     pub light_use_max: u64,
+    /// Pattern frames each light of the session is lit in, by light id.
+    pub light_uses: BTreeMap<u32, u64>,
     /// Mean angle, seen from the dome centre, between the light centroids
     /// of consecutive pattern frames.
     pub mean_consecutive_angle_deg: f64,
