@@ -58,6 +58,8 @@ pub enum PlanError {
         frame: u64,
         violation: LimitViolation,
     },
-    #[error("`duration`: {frames} frames need more pattern indexes than a u32 holds")]
+    #[error(
+        "`duration`: {frames} frames is too long: step times or pattern indexes would overflow"
+    )]
     TooLong { frames: u64 },
 }

@@ -169,6 +169,13 @@ impl Plan {
             all_lights: (0..n).collect(),
             config: config.clone(),
         };
+        // Step times must fit u64 nanoseconds (584 years).
+        if u128::from(plan.frames) * 1_000_000_000_000 / u128::from(fps_mhz) > u128::from(u64::MAX)
+        {
+            return Err(PlanError::TooLong {
+                frames: plan.frames,
+            });
+        }
         let patterns = plan.pattern_frame_count();
         if matches!(plan.members, Members::Random { .. }) && patterns >= u64::from(u32::MAX) - 1 {
             return Err(PlanError::TooLong {

@@ -447,6 +447,28 @@ fn planning_refuses_bad_sessions_with_named_fields() {
 }
 
 #[test]
+fn absurdly_long_takes_are_refused_not_wrapped() {
+    let d = dome(20);
+    let mut cfg = config(PatternKind::Olat, 1, u64::MAX / 2);
+    cfg.pattern.strata = 4;
+    cfg.fps = 1.0;
+    cfg.exposure_us = 1000;
+    assert!(matches!(
+        Plan::new(&d, &cfg),
+        Err(PlanError::TooLong { .. })
+    ));
+    // Random numbers its patterns by first use, so they must fit a u32.
+    let mut cfg = config(PatternKind::Random, 5, 1 << 33);
+    cfg.pattern.strata = 4;
+    cfg.fps = 10_000.0;
+    cfg.exposure_us = 50;
+    assert!(matches!(
+        Plan::new(&d, &cfg),
+        Err(PlanError::TooLong { .. })
+    ));
+}
+
+#[test]
 fn group_remainder_borrows_neighbours_and_keeps_exactly_k() {
     // 460 = 65 x 7 + 5: 66 groups, the last borrowing 2 lights.
     let d = dome(460);
