@@ -7,4 +7,5 @@
 //! a rig. Image formation (issue 5) is not built yet. The default simulated
 //! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
 
+pub mod sync_gen;
 pub mod trigger;
