@@ -72,6 +72,8 @@ struct Faults {
     drop_one_in: Option<u64>,
     stalled: bool,
     unresponsive: bool,
+    /// Replies (acks, time and status) still to be lost, as on a flaky link.
+    lose_replies: u32,
 }
 
 impl Faults {
@@ -79,7 +81,7 @@ impl Faults {
         self.dropped.contains(&index)
             || self
                 .drop_one_in
-                .is_some_and(|n| n > 0 && (index + 1) % n == 0)
+                .is_some_and(|n| n > 0 && (index + 1).is_multiple_of(n))
     }
 }
 
@@ -172,9 +174,18 @@ impl Inner {
     }
 
     fn reply(&self, dev: &mut Device, report: InputReport) {
-        if !dev.faults.unresponsive {
-            self.push_input(dev, report.encode());
+        self.reply_bytes(dev, report.encode());
+    }
+
+    fn reply_bytes(&self, dev: &mut Device, bytes: [u8; REPORT_LEN]) {
+        if dev.faults.unresponsive {
+            return;
         }
+        if dev.faults.lose_replies > 0 {
+            dev.faults.lose_replies -= 1;
+            return;
+        }
+        self.push_input(dev, bytes);
     }
 
     fn status(&self, dev: &Device, seq: u16) -> DeviceStatus {
@@ -297,7 +308,7 @@ impl Inner {
             && (s, i) == (seq, id)
         {
             // A retry of the command just acked: answer again, act once.
-            self.push_input(&mut dev, reply);
+            self.reply_bytes(&mut dev, reply);
             return;
         }
         let code = match report {
@@ -330,7 +341,7 @@ impl Inner {
         }
         .encode();
         dev.last_reply = Some((seq, id, ack));
-        self.push_input(&mut dev, ack);
+        self.reply_bytes(&mut dev, ack);
         let spawn = code == AckCode::Ok
             && matches!(report, OutputReport::Start { .. })
             && self.options.pacing == Pacing::RealTime;
@@ -501,6 +512,17 @@ impl SimSyncHandle {
     /// An unresponsive device ignores every output report and answers none.
     pub fn set_unresponsive(&self, unresponsive: bool) {
         self.update_faults(|f| f.unresponsive = unresponsive);
+    }
+
+    /// Loses the next `n` replies (acks, time and status replies).
+    pub fn lose_replies(&self, n: u32) {
+        self.update_faults(|f| f.lose_replies = n);
+    }
+
+    /// Queues raw bytes as if the device had sent them (garbage on the link).
+    pub fn inject_input(&self, bytes: [u8; REPORT_LEN]) {
+        let mut dev = self.inner.lock();
+        self.inner.push_input(&mut dev, bytes);
     }
 
     fn update_faults(&self, change: impl FnOnce(&mut Faults)) {
