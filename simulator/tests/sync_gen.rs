@@ -451,6 +451,58 @@ fn garbage_and_stale_reports_are_counted_and_skipped() {
     assert_eq!(stats.reports_received, 3);
 }
 
+#[test]
+fn a_restart_the_host_did_not_ask_for_is_resynchronised() {
+    let mut rig = stepped_rig(0, 0);
+    rig.driver.configure(config(0)).unwrap();
+    rig.driver.start().unwrap();
+    rig.device.step(5);
+    // As if the generator had been reset and restarted by someone else.
+    for index in [0, 1] {
+        rig.device.inject_input(
+            InputReport::Trigger {
+                index,
+                device_time_ns: 0,
+            }
+            .encode(),
+        );
+    }
+    let seen: Vec<u64> = rig
+        .driver
+        .drain_triggers()
+        .unwrap()
+        .iter()
+        .map(|t| t.index)
+        .collect();
+    assert_eq!(seen, vec![0, 1, 2, 3, 4, 0, 1]);
+    let stats = rig.driver.stats();
+    assert_eq!(stats.trigger_index_resets, 1);
+    assert_eq!((stats.trigger_gaps, stats.missed_pulses), (0, 0));
+}
+
+#[test]
+fn a_device_clock_reset_restarts_the_clock_model() {
+    let mut rig = stepped_rig(0, 1_000_000_000_000);
+    for _ in 0..5 {
+        rig.clock.advance_ns(1_000_000_000);
+        rig.driver.sample_clock().unwrap();
+    }
+    assert_eq!(rig.driver.clock_model().fit().unwrap().samples_used, 5);
+    // A reset device: a fresh generator whose clock starts near zero.
+    let (device, transport) = sim_sync_generator(
+        TriggerLine::new(),
+        SimSyncOptions::new(Pacing::Stepped, rig.clock.clone()),
+    );
+    drop(device);
+    *rig.driver.transport_mut() = transport;
+    rig.driver.sample_clock().unwrap();
+    assert_eq!(rig.driver.stats().clock_resets, 1);
+    let fit = rig.driver.clock_model().fit().unwrap();
+    assert_eq!(fit.samples_used, 1);
+    let now = rig.clock.now_ns();
+    assert_eq!(rig.driver.device_to_host_ns(now).unwrap(), now as i64);
+}
+
 fn read(transport: &mut SimSyncTransport) -> InputReport {
     let mut buf = [0u8; REPORT_LEN];
     let n = transport

@@ -92,10 +92,15 @@ pub struct SyncStats {
     pub trigger_gaps: u64,
     /// Pulse indexes never seen, summed over the gaps.
     pub missed_pulses: u64,
-    /// Trigger reports whose index was not above the last one seen.
-    pub trigger_reorders: u64,
+    /// Trigger reports whose index went backwards: the generator restarted
+    /// without this host asking (a reset, another client). The driver
+    /// resynchronises to the new index.
+    pub trigger_index_resets: u64,
     pub trigger_queue_overflows: u64,
     pub clock_samples: u64,
+    /// Times the device clock went backwards (a device reset) and the clock
+    /// model was started afresh.
+    pub clock_resets: u64,
     /// Samples whose RTT was over the model's threshold when they arrived.
     pub clock_samples_rejected: u64,
     pub stalls_detected: u64,
@@ -120,6 +125,10 @@ enum Expect {
 }
 
 /// The sync generator, over any [`HidTransport`].
+///
+/// Reply timeouts are measured on the real clock (they bound how long a call
+/// blocks); timestamps (clock samples, trigger receipt, the watchdog) come
+/// from the given [`HostClock`], so tests can run on synthetic time.
 #[derive(Debug)]
 pub struct SyncGenerator<T> {
     transport: T,
@@ -237,7 +246,16 @@ impl<T: HidTransport> SyncGenerator<T> {
                     device_ns: device_time_ns,
                     host_recv_ns,
                 };
-                self.model.add_sample(sample)?;
+                match self.model.add_sample(sample) {
+                    Err(ClockError::DeviceTimeWentBackwards { .. }) => {
+                        // The device was reset: its old samples describe a
+                        // clock that no longer exists.
+                        self.model.clear();
+                        self.stats.clock_resets += 1;
+                        self.model.add_sample(sample)?;
+                    }
+                    other => other?,
+                }
                 self.stats.clock_samples += 1;
                 return Ok(sample);
             }
@@ -440,10 +458,11 @@ impl<T: HidTransport> SyncGenerator<T> {
 
     fn on_trigger(&mut self, event: TriggerEvent) {
         self.stats.triggers_received += 1;
+        // An interrupt pipe does not reorder reports, so an index going
+        // backwards is a restart, not a late duplicate.
         match self.expected_index {
             Some(expected) if event.index < expected => {
-                self.stats.trigger_reorders += 1;
-                return;
+                self.stats.trigger_index_resets += 1;
             }
             Some(expected) if event.index > expected => {
                 self.stats.trigger_gaps += 1;
