@@ -1,0 +1,278 @@
+//! The `rusb` backend: a thin adapter from [`UsbTransport`] to libusb.
+//!
+//! Only an explicit [`rusb::Context`] is used: rusb's global-context
+//! functions panic where there is no usbfs, so a context that cannot be
+//! created becomes [`TransportError::UsbUnavailable`].
+
+use std::time::Duration;
+
+use rusb::{Context, DeviceHandle, Direction, TransferType, UsbContext};
+
+use super::transport::{Channel, TransportError, UsbTransport};
+
+/// USB3 Vision interfaces: class Miscellaneous (0xEF), subclass 0x05.
+pub const U3V_INTERFACE_CLASS: u8 = 0xEF;
+pub const U3V_INTERFACE_SUBCLASS: u8 = 0x05;
+/// Interface protocols within the U3V subclass.
+pub const U3V_PROTOCOL_CONTROL: u8 = 0x00;
+pub const U3V_PROTOCOL_EVENT: u8 = 0x01;
+pub const U3V_PROTOCOL_STREAM: u8 = 0x02;
+
+/// One U3V device found on the bus.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct U3vDeviceInfo {
+    pub vendor_id: u16,
+    pub product_id: u16,
+    pub bus: u8,
+    pub address: u8,
+    /// `None` when the string descriptor could not be read (e.g. no permission).
+    pub serial: Option<String>,
+}
+
+impl U3vDeviceInfo {
+    /// The `u3v://VID:PID/serial` URI of this device.
+    pub fn uri(&self) -> String {
+        format!(
+            "u3v://{:04x}:{:04x}/{}",
+            self.vendor_id,
+            self.product_id,
+            self.serial.as_deref().unwrap_or("")
+        )
+    }
+}
+
+fn unavailable(e: rusb::Error) -> TransportError {
+    TransportError::UsbUnavailable {
+        reason: format!("libusb could not start ({e}); is usbfs mounted and readable?"),
+    }
+}
+
+fn map(e: rusb::Error, channel: Channel, timeout_ms: u32, buffer_len: usize) -> TransportError {
+    match e {
+        rusb::Error::Timeout => TransportError::Timeout {
+            channel,
+            timeout_ms,
+        },
+        rusb::Error::Pipe => TransportError::Stall { channel },
+        rusb::Error::Overflow => TransportError::Overflow {
+            channel,
+            buffer_len,
+        },
+        rusb::Error::NoDevice => TransportError::Disconnected,
+        other => TransportError::Io {
+            message: other.to_string(),
+        },
+    }
+}
+
+/// The U3V interface numbers and bulk endpoints of a device's active config.
+#[derive(Debug, Clone, Copy, Default)]
+struct Endpoints {
+    control_iface: Option<u8>,
+    control_in: u8,
+    control_out: u8,
+    event_iface: Option<u8>,
+    event_in: u8,
+    stream_iface: Option<u8>,
+    stream_in: u8,
+}
+
+fn endpoints(device: &rusb::Device<Context>) -> Option<Endpoints> {
+    let config = device.active_config_descriptor().ok()?;
+    let mut eps = Endpoints::default();
+    for interface in config.interfaces() {
+        for d in interface.descriptors() {
+            if d.class_code() != U3V_INTERFACE_CLASS || d.sub_class_code() != U3V_INTERFACE_SUBCLASS
+            {
+                continue;
+            }
+            for ep in d.endpoint_descriptors() {
+                if ep.transfer_type() != TransferType::Bulk {
+                    continue;
+                }
+                let inbound = ep.direction() == Direction::In;
+                match (d.protocol_code(), inbound) {
+                    (U3V_PROTOCOL_CONTROL, true) => eps.control_in = ep.address(),
+                    (U3V_PROTOCOL_CONTROL, false) => eps.control_out = ep.address(),
+                    (U3V_PROTOCOL_EVENT, true) => eps.event_in = ep.address(),
+                    (U3V_PROTOCOL_STREAM, true) => eps.stream_in = ep.address(),
+                    _ => {}
+                }
+            }
+            match d.protocol_code() {
+                U3V_PROTOCOL_CONTROL => eps.control_iface = Some(d.interface_number()),
+                U3V_PROTOCOL_EVENT => eps.event_iface = Some(d.interface_number()),
+                U3V_PROTOCOL_STREAM => eps.stream_iface = Some(d.interface_number()),
+                _ => {}
+            }
+        }
+    }
+    eps.control_iface.map(|_| eps)
+}
+
+/// Lists USB3 Vision devices. On a machine without usbfs this is
+/// `Err(UsbUnavailable)` (or an empty list), never a panic.
+pub fn enumerate() -> Result<Vec<U3vDeviceInfo>, TransportError> {
+    let context = Context::new().map_err(unavailable)?;
+    let devices = context.devices().map_err(unavailable)?;
+    let mut found = Vec::new();
+    for device in devices.iter() {
+        let Ok(desc) = device.device_descriptor() else {
+            continue;
+        };
+        if endpoints(&device).is_none() {
+            continue;
+        }
+        let serial = device
+            .open()
+            .ok()
+            .and_then(|h| h.read_serial_number_string_ascii(&desc).ok());
+        found.push(U3vDeviceInfo {
+            vendor_id: desc.vendor_id(),
+            product_id: desc.product_id(),
+            bus: device.bus_number(),
+            address: device.address(),
+            serial,
+        });
+    }
+    Ok(found)
+}
+
+/// An opened U3V device with its interfaces claimed.
+pub struct RusbTransport {
+    handle: DeviceHandle<Context>,
+    eps: Endpoints,
+}
+
+impl std::fmt::Debug for RusbTransport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RusbTransport")
+            .field("eps", &self.eps)
+            .finish()
+    }
+}
+
+impl RusbTransport {
+    /// Opens the U3V device `vendor_id:product_id` (with `serial` when given).
+    pub fn open(
+        vendor_id: u16,
+        product_id: u16,
+        serial: Option<&str>,
+    ) -> Result<Self, TransportError> {
+        let context = Context::new().map_err(unavailable)?;
+        let devices = context.devices().map_err(unavailable)?;
+        for device in devices.iter() {
+            let Ok(desc) = device.device_descriptor() else {
+                continue;
+            };
+            if desc.vendor_id() != vendor_id || desc.product_id() != product_id {
+                continue;
+            }
+            let Some(eps) = endpoints(&device) else {
+                continue;
+            };
+            let handle = device.open().map_err(|e| map(e, Channel::Control, 0, 0))?;
+            if let Some(want) = serial {
+                let got = handle.read_serial_number_string_ascii(&desc).ok();
+                if got.as_deref() != Some(want) {
+                    continue;
+                }
+            }
+            // Not supported on every platform; claiming reports real failures.
+            let _ = handle.set_auto_detach_kernel_driver(true);
+            for iface in [eps.control_iface, eps.event_iface, eps.stream_iface]
+                .into_iter()
+                .flatten()
+            {
+                handle
+                    .claim_interface(iface)
+                    .map_err(|e| map(e, Channel::Control, 0, 0))?;
+            }
+            return Ok(RusbTransport { handle, eps });
+        }
+        Err(TransportError::Io {
+            message: format!(
+                "no U3V device {vendor_id:04x}:{product_id:04x}{}",
+                serial
+                    .map(|s| format!(" with serial {s:?}"))
+                    .unwrap_or_default()
+            ),
+        })
+    }
+
+    fn endpoint(&self, channel: Channel, inbound: bool) -> u8 {
+        match (channel, inbound) {
+            (Channel::Control, true) => self.eps.control_in,
+            (Channel::Control, false) => self.eps.control_out,
+            (Channel::Event, _) => self.eps.event_in,
+            (Channel::Stream, _) => self.eps.stream_in,
+        }
+    }
+}
+
+fn ms(timeout_ms: u32) -> Duration {
+    Duration::from_millis(u64::from(timeout_ms))
+}
+
+impl UsbTransport for RusbTransport {
+    fn control_in(
+        &mut self,
+        request_type: u8,
+        request: u8,
+        value: u16,
+        index: u16,
+        buf: &mut [u8],
+        timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        let len = buf.len();
+        self.handle
+            .read_control(request_type, request, value, index, buf, ms(timeout_ms))
+            .map_err(|e| map(e, Channel::Control, timeout_ms, len))
+    }
+
+    fn control_out(
+        &mut self,
+        request_type: u8,
+        request: u8,
+        value: u16,
+        index: u16,
+        data: &[u8],
+        timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        self.handle
+            .write_control(request_type, request, value, index, data, ms(timeout_ms))
+            .map_err(|e| map(e, Channel::Control, timeout_ms, data.len()))
+    }
+
+    fn bulk_out(
+        &mut self,
+        channel: Channel,
+        data: &[u8],
+        timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        let ep = self.endpoint(channel, false);
+        self.handle
+            .write_bulk(ep, data, ms(timeout_ms))
+            .map_err(|e| map(e, channel, timeout_ms, data.len()))
+    }
+
+    fn bulk_in(
+        &mut self,
+        channel: Channel,
+        buf: &mut [u8],
+        timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        let ep = self.endpoint(channel, true);
+        let len = buf.len();
+        self.handle
+            .read_bulk(ep, buf, ms(timeout_ms))
+            .map_err(|e| map(e, channel, timeout_ms, len))
+    }
+
+    fn clear_halt(&mut self, channel: Channel) -> Result<(), TransportError> {
+        let ep = self.endpoint(channel, true);
+        self.handle
+            .clear_halt(ep)
+            .map_err(|e| map(e, channel, 0, 0))
+    }
+}
