@@ -8,3 +8,4 @@
 //! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
 
 pub mod trigger;
+pub mod u3v_camera;

@@ -1,0 +1,575 @@
+//! A simulated USB3 Vision camera, in process, behind the drivers'
+//! [`UsbTransport`]: the production `U3vCamera` talks to it byte for byte.
+//!
+//! It answers GenCP READMEM/WRITEMEM on its ABRM, SBRM, SIRM and the feature
+//! registers of [`features::SIM_FEATURE_TABLE`], and in external-trigger mode
+//! (TriggerMode=On, TriggerSource=Line0) exposes one frame per
+//! [`TriggerEdge`], sending leader, payload transfers (split as the host
+//! wrote into the SIRM) and trailer on the stream pipe.
+//!
+//! The payload is image-extended-chunk (type 0x4001): the test image of
+//! [`test_image`], tagged as a chunk, then a trigger-counter chunk holding
+//! the edge index as the camera's input saw it. Image formation comes later.
+//!
+//! Faults ([`U3vFaults`]) are keyed by trigger index (or command index).
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use lightstage_drivers::camera::PixelFormat;
+use lightstage_drivers::u3v::features::{
+    self, SIM_CHUNK_IMAGE, SIM_CHUNK_TRIGGER_COUNTER, SIM_FEATURE_BASE,
+};
+use lightstage_drivers::u3v::gencp::{self, Ack, AckKind, CommandKind, Status};
+use lightstage_drivers::u3v::registers::{abrm, sbrm, sirm};
+use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
+use lightstage_drivers::u3v::{Channel, TransportError, UsbTransport};
+
+use crate::trigger::TriggerEdge;
+
+/// Where the simulated camera puts its register maps.
+pub const SBRM_ADDRESS: u64 = 0x2000;
+pub const SIRM_ADDRESS: u64 = 0x3000;
+const FEATURE_LEN: usize = 0x28;
+/// Exposure starts this long after the trigger edge (device clock, ns).
+pub const TRIGGER_LATENCY_NS: u64 = 1_000;
+/// The chunk bytes after the image: image tag, counter data and tag.
+pub const CHUNK_OVERHEAD: usize = 8 + 8 + 8;
+/// What a PENDING ack asks the host to wait.
+pub const PENDING_TIMEOUT_MS: u16 = 50;
+
+/// Faults to inject.
+#[derive(Debug, Clone, Default)]
+pub struct U3vFaults {
+    /// Trigger indices the camera does not act on (no exposure, no block id).
+    pub ignore_triggers: BTreeSet<u64>,
+    /// Trigger indices exposed (a block id is used) but never sent.
+    pub drop_frames: BTreeSet<u64>,
+    /// Trigger indices whose frame is preceded by a stray leader of its own
+    /// block id (two leaders in a row, as in cameleon issue 196).
+    pub double_leader: BTreeSet<u64>,
+    /// Trigger index -> trailer status code (e.g. 0xA100 discarded, 0xA101 overrun).
+    pub trailer_status: BTreeMap<u64, u16>,
+    /// Trigger indices whose payload is cut to half its bytes.
+    pub short_payload: BTreeSet<u64>,
+    /// Command indices (0-based, in arrival order) answered with a PENDING ack first.
+    pub pending_commands: BTreeSet<u64>,
+    /// Command indices whose ack is lost (the host must resend).
+    pub lose_acks: BTreeSet<u64>,
+}
+
+/// Settings of one simulated camera.
+#[derive(Debug, Clone)]
+pub struct SimU3vConfig {
+    pub width: u32,
+    pub height: u32,
+    pub pixel_format: PixelFormat,
+    pub serial: String,
+    pub max_cmd_len: u32,
+    pub max_ack_len: u32,
+    /// log2 of the payload alignment reported in SI info.
+    pub alignment_log2: u8,
+    pub faults: U3vFaults,
+}
+
+impl Default for SimU3vConfig {
+    fn default() -> Self {
+        SimU3vConfig {
+            width: 16,
+            height: 8,
+            pixel_format: PixelFormat::BAYER_RG8,
+            serial: "SIM0001".into(),
+            max_cmd_len: 1024,
+            max_ack_len: 1024,
+            alignment_log2: 0,
+            faults: U3vFaults::default(),
+        }
+    }
+}
+
+/// The deterministic test image of trigger `index`: its first 8 bytes are
+/// the index (u64 LE), the rest a ramp offset by the index.
+pub fn test_image(index: u64, width: u32, height: u32, pixel_format: PixelFormat) -> Vec<u8> {
+    let len = pixel_format.image_len(width, height) as usize;
+    let mut image: Vec<u8> = (0..len)
+        .map(|i| {
+            (i as u64)
+                .wrapping_mul(7)
+                .wrapping_add(index.wrapping_mul(31)) as u8
+        })
+        .collect();
+    let n = len.min(8);
+    image[..n].copy_from_slice(&index.to_le_bytes()[..n]);
+    image
+}
+
+/// The trigger index a test image encodes, if it is long enough.
+pub fn decode_test_image_index(image: &[u8]) -> Option<u64> {
+    let b: [u8; 8] = image.get(..8)?.try_into().ok()?;
+    Some(u64::from_le_bytes(b))
+}
+
+/// The simulated camera.
+#[derive(Debug)]
+pub struct SimU3vCamera {
+    config: SimU3vConfig,
+    abrm: Vec<u8>,
+    sbrm: Vec<u8>,
+    sirm: Vec<u8>,
+    features: Vec<u8>,
+    trigger: Option<Receiver<TriggerEdge>>,
+    acks: VecDeque<Vec<u8>>,
+    stream: VecDeque<Vec<u8>>,
+    commands_seen: u64,
+    acquiring: bool,
+    next_block_id: u64,
+    free_run_index: u64,
+    software_triggers: u64,
+}
+
+fn put_u32(b: &mut [u8], at: u64, v: u32) {
+    b[at as usize..at as usize + 4].copy_from_slice(&v.to_le_bytes());
+}
+fn put_u64(b: &mut [u8], at: u64, v: u64) {
+    b[at as usize..at as usize + 8].copy_from_slice(&v.to_le_bytes());
+}
+fn put_str(b: &mut [u8], at: u64, s: &str) {
+    let n = s.len().min(abrm::STRING_LEN - 1);
+    b[at as usize..at as usize + n].copy_from_slice(&s.as_bytes()[..n]);
+}
+fn get_u32(b: &[u8], at: u64) -> u32 {
+    let at = at as usize;
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+impl SimU3vCamera {
+    /// A camera wired to `trigger` (from [`crate::trigger::TriggerLine::subscribe`]).
+    pub fn new(config: SimU3vConfig, trigger: Option<Receiver<TriggerEdge>>) -> Self {
+        let mut abrm_map = vec![0u8; 0x1000];
+        put_u32(&mut abrm_map, abrm::GENCP_VERSION, 0x0001_0000);
+        put_str(&mut abrm_map, abrm::MANUFACTURER_NAME, "lightstage");
+        put_str(&mut abrm_map, abrm::MODEL_NAME, "SimU3V");
+        put_str(&mut abrm_map, abrm::FAMILY_NAME, "sim");
+        put_str(&mut abrm_map, abrm::DEVICE_VERSION, "1.0");
+        put_str(&mut abrm_map, abrm::SERIAL_NUMBER, &config.serial);
+        put_u32(&mut abrm_map, abrm::MAX_DEVICE_RESPONSE_TIME, 100);
+        put_u64(&mut abrm_map, abrm::SBRM_ADDRESS, SBRM_ADDRESS);
+        put_u64(&mut abrm_map, abrm::TIMESTAMP_INCREMENT, 1);
+        let mut sbrm_map = vec![0u8; sbrm::LEN];
+        put_u32(&mut sbrm_map, sbrm::U3V_VERSION, 0x0001_0000);
+        put_u32(
+            &mut sbrm_map,
+            sbrm::MAX_CMD_TRANSFER_LEN,
+            config.max_cmd_len,
+        );
+        put_u32(
+            &mut sbrm_map,
+            sbrm::MAX_ACK_TRANSFER_LEN,
+            config.max_ack_len,
+        );
+        put_u32(&mut sbrm_map, sbrm::NUM_STREAM_CHANNELS, 1);
+        put_u64(&mut sbrm_map, sbrm::SIRM_ADDRESS, SIRM_ADDRESS);
+        put_u32(&mut sbrm_map, sbrm::SIRM_LENGTH, sirm::LEN as u32);
+        put_u32(&mut sbrm_map, sbrm::CURRENT_SPEED, 0b1000); // SuperSpeed
+        let mut feature_map = vec![0u8; FEATURE_LEN];
+        put_u32(&mut feature_map, 0x00, config.width);
+        put_u32(&mut feature_map, 0x04, config.height);
+        put_u32(&mut feature_map, 0x08, config.pixel_format.0);
+        put_u32(&mut feature_map, 0x0C, 5000f32.to_bits());
+        put_u32(&mut feature_map, 0x10, 0f32.to_bits());
+        let mut cam = SimU3vCamera {
+            config,
+            abrm: abrm_map,
+            sbrm: sbrm_map,
+            sirm: vec![0u8; sirm::LEN],
+            features: feature_map,
+            trigger,
+            acks: VecDeque::new(),
+            stream: VecDeque::new(),
+            commands_seen: 0,
+            acquiring: false,
+            next_block_id: 1,
+            free_run_index: 0,
+            software_triggers: 0,
+        };
+        cam.refresh_sirm();
+        cam
+    }
+
+    fn feature_u32(&self, offset: u64) -> u32 {
+        get_u32(&self.features, offset)
+    }
+    fn width(&self) -> u32 {
+        self.feature_u32(0x00)
+    }
+    fn height(&self) -> u32 {
+        self.feature_u32(0x04)
+    }
+    fn pixel_format(&self) -> PixelFormat {
+        PixelFormat(self.feature_u32(0x08))
+    }
+    fn external_trigger(&self) -> bool {
+        self.feature_u32(0x14) == 1 && self.feature_u32(0x18) == 1
+    }
+    fn software_trigger(&self) -> bool {
+        self.feature_u32(0x14) == 1 && self.feature_u32(0x18) == 0
+    }
+
+    fn payload_len(&self) -> usize {
+        self.pixel_format().image_len(self.width(), self.height()) as usize + CHUNK_OVERHEAD
+    }
+
+    /// The read-only SIRM fields follow the current image geometry.
+    fn refresh_sirm(&mut self) {
+        let info = u32::from(self.config.alignment_log2) << sirm::INFO_ALIGNMENT_SHIFT;
+        let payload = self.payload_len() as u64;
+        put_u32(&mut self.sirm, sirm::SI_INFO, info);
+        put_u64(&mut self.sirm, sirm::REQUIRED_PAYLOAD_SIZE, payload);
+        put_u32(
+            &mut self.sirm,
+            sirm::REQUIRED_LEADER_SIZE,
+            stream::IMAGE_LEADER_LEN as u32,
+        );
+        put_u32(
+            &mut self.sirm,
+            sirm::REQUIRED_TRAILER_SIZE,
+            stream::CHUNK_TRAILER_LEN as u32,
+        );
+    }
+
+    fn region(&mut self, address: u64, len: usize) -> Option<(&mut Vec<u8>, u64, u64)> {
+        let end = address.checked_add(len as u64)?;
+        let regions: [(u64, usize); 4] = [
+            (0, self.abrm.len()),
+            (SBRM_ADDRESS, self.sbrm.len()),
+            (SIRM_ADDRESS, self.sirm.len()),
+            (SIM_FEATURE_BASE, self.features.len()),
+        ];
+        let (i, base) = regions
+            .iter()
+            .enumerate()
+            .find(|(_, (base, size))| address >= *base && end <= base + *size as u64)
+            .map(|(i, (base, _))| (i, *base))?;
+        let map = match i {
+            0 => &mut self.abrm,
+            1 => &mut self.sbrm,
+            2 => &mut self.sirm,
+            _ => &mut self.features,
+        };
+        Some((map, base, address - base))
+    }
+
+    fn read_mem(&mut self, address: u64, len: u16) -> Result<Vec<u8>, Status> {
+        if usize::from(len) + gencp::PREFIX_LEN > self.config.max_ack_len as usize {
+            return Err(Status::INVALID_PARAMETER);
+        }
+        let (map, _, offset) = self
+            .region(address, usize::from(len))
+            .ok_or(Status::INVALID_ADDRESS)?;
+        let o = offset as usize;
+        Ok(map[o..o + usize::from(len)].to_vec())
+    }
+
+    fn write_mem(&mut self, address: u64, data: &[u8]) -> Result<(), Status> {
+        let acquiring = self.acquiring;
+        let (map, base, offset) = self
+            .region(address, data.len())
+            .ok_or(Status::INVALID_ADDRESS)?;
+        match base {
+            0 | SBRM_ADDRESS => return Err(Status::WRITE_PROTECT),
+            SIRM_ADDRESS if offset < sirm::MAX_LEADER_SIZE && offset != sirm::SI_CONTROL => {
+                return Err(Status::WRITE_PROTECT);
+            }
+            // Geometry is fixed while acquiring, as on real cameras.
+            SIM_FEATURE_BASE if acquiring && offset < 0x0C => return Err(Status::ACCESS_DENIED),
+            _ => {}
+        }
+        let o = offset as usize;
+        map[o..o + data.len()].copy_from_slice(data);
+        if base == SIM_FEATURE_BASE {
+            self.apply_feature_write(offset);
+        }
+        Ok(())
+    }
+
+    fn apply_feature_write(&mut self, offset: u64) {
+        let value = self.feature_u32(offset);
+        let command = |f| {
+            features::lookup(features::SIM_FEATURE_TABLE, f).map(|e| e.address - SIM_FEATURE_BASE)
+        };
+        use lightstage_drivers::camera::Feature;
+        if value == 1 && Some(offset) == command(Feature::AcquisitionStart) {
+            self.acquiring = true;
+        } else if value == 1 && Some(offset) == command(Feature::AcquisitionStop) {
+            self.acquiring = false;
+            self.stream.clear();
+        } else if value == 1 && Some(offset) == command(Feature::TriggerSoftware) {
+            self.software_triggers += 1;
+        }
+        // Command registers read back as 0 once done.
+        if offset >= 0x1C {
+            put_u32(&mut self.features, offset, 0);
+        }
+        self.refresh_sirm();
+    }
+
+    fn handle_command(&mut self, packet: &[u8]) {
+        let index = self.commands_seen;
+        self.commands_seen += 1;
+        // A command that does not decode has no request id to answer.
+        let Ok(cmd) = gencp::decode_command(packet) else {
+            return;
+        };
+        let read;
+        let (status, kind) = match cmd.kind {
+            CommandKind::ReadMem { address, length } => match self.read_mem(address, length) {
+                Ok(data) => {
+                    read = data;
+                    (Status::SUCCESS, AckKind::ReadMem { data: &read })
+                }
+                Err(s) => (s, AckKind::ReadMem { data: &[] }),
+            },
+            CommandKind::WriteMem { address, data } => {
+                let len = data.len() as u16;
+                match self.write_mem(address, data) {
+                    Ok(()) => (
+                        Status::SUCCESS,
+                        AckKind::WriteMem {
+                            length_written: len,
+                        },
+                    ),
+                    Err(s) => (s, AckKind::WriteMem { length_written: 0 }),
+                }
+            }
+        };
+        if self.config.faults.lose_acks.contains(&index) {
+            return;
+        }
+        if self.config.faults.pending_commands.contains(&index) {
+            let mut p = Vec::new();
+            let pending = Ack {
+                status: Status::SUCCESS,
+                request_id: cmd.request_id,
+                kind: AckKind::Pending {
+                    timeout_ms: PENDING_TIMEOUT_MS,
+                },
+            };
+            if gencp::encode_ack(&mut p, &pending).is_ok() {
+                self.acks.push_back(p);
+            }
+        }
+        let mut out = Vec::new();
+        let ack = Ack {
+            status,
+            request_id: cmd.request_id,
+            kind,
+        };
+        if gencp::encode_ack(&mut out, &ack).is_ok() {
+            self.acks.push_back(out);
+        }
+    }
+
+    fn si_enabled(&self) -> bool {
+        get_u32(&self.sirm, sirm::SI_CONTROL) & sirm::CONTROL_STREAM_ENABLE != 0
+    }
+
+    /// Queues the transfers of the frame exposed for trigger `index`.
+    fn expose(&mut self, index: u64, device_time_ns: u64) {
+        let faults = &self.config.faults;
+        if faults.ignore_triggers.contains(&index) {
+            return;
+        }
+        let (w, h, pf) = (self.width(), self.height(), self.pixel_format());
+        let mut leader = Leader {
+            size: stream::IMAGE_LEADER_LEN as u16,
+            block_id: self.next_block_id,
+            payload_type: stream::PAYLOAD_TYPE_IMAGE_EXTENDED_CHUNK,
+            timestamp: device_time_ns + TRIGGER_LATENCY_NS,
+            pixel_format: pf.0,
+            width: w,
+            height: h,
+            x_offset: 0,
+            y_offset: 0,
+            x_padding: 0,
+        };
+        self.next_block_id += 1;
+        if faults.drop_frames.contains(&index) {
+            return;
+        }
+        if faults.double_leader.contains(&index) {
+            self.stream
+                .push_back(stream::encode_leader(&leader).to_vec());
+            leader.block_id = self.next_block_id;
+            self.next_block_id += 1;
+        }
+        let image = test_image(index, w, h, pf);
+        let mut payload = Vec::with_capacity(image.len() + CHUNK_OVERHEAD);
+        payload.extend_from_slice(&image);
+        payload.extend_from_slice(&SIM_CHUNK_IMAGE.to_le_bytes());
+        payload.extend_from_slice(&(image.len() as u32).to_le_bytes());
+        payload.extend_from_slice(&index.to_le_bytes());
+        payload.extend_from_slice(&SIM_CHUNK_TRIGGER_COUNTER.to_le_bytes());
+        payload.extend_from_slice(&8u32.to_le_bytes());
+        let valid = payload.len() as u64;
+        let faults = &self.config.faults;
+        if faults.short_payload.contains(&index) {
+            payload.truncate(payload.len() / 2);
+        }
+        let status = PayloadStatus(faults.trailer_status.get(&index).copied().unwrap_or(0));
+        self.stream
+            .push_back(stream::encode_leader(&leader).to_vec());
+        // Split as the host configured the SIRM (one transfer if it did not).
+        let size = (get_u32(&self.sirm, sirm::PAYLOAD_TRANSFER_SIZE) as usize).max(1);
+        let count = get_u32(&self.sirm, sirm::PAYLOAD_TRANSFER_COUNT) as usize;
+        let mut at = 0;
+        for _ in 0..count {
+            if at >= payload.len() {
+                break;
+            }
+            let end = (at + size).min(payload.len());
+            self.stream.push_back(payload[at..end].to_vec());
+            at = end;
+        }
+        if at < payload.len() {
+            self.stream.push_back(payload[at..].to_vec());
+        }
+        let mut trailer = Vec::with_capacity(stream::CHUNK_TRAILER_LEN);
+        stream::encode_trailer(
+            &Trailer {
+                size: stream::CHUNK_TRAILER_LEN as u16,
+                block_id: leader.block_id,
+                status,
+                valid_payload_size: valid,
+                size_y: Some(h),
+                chunk_layout_id: Some(1),
+            },
+            &mut trailer,
+        );
+        self.stream.push_back(trailer);
+    }
+
+    /// Produces the next frame's transfers, waiting for a trigger edge up to
+    /// `timeout_ms` in external-trigger mode. Returns false on timeout.
+    fn produce(&mut self, timeout_ms: u32) -> bool {
+        if !self.acquiring || !self.si_enabled() {
+            return false;
+        }
+        if self.software_trigger() {
+            if self.software_triggers == 0 {
+                return false;
+            }
+            self.software_triggers -= 1;
+            let i = self.free_run_index;
+            self.free_run_index += 1;
+            self.expose(i, 0);
+            return true;
+        }
+        if !self.external_trigger() {
+            let i = self.free_run_index;
+            self.free_run_index += 1;
+            self.expose(i, 0);
+            return true;
+        }
+        let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
+        loop {
+            let Some(rx) = &self.trigger else {
+                return false;
+            };
+            let left = deadline.saturating_duration_since(Instant::now());
+            // An ignored or dropped trigger sends nothing: wait for the next.
+            let edge = match rx.recv_timeout(left) {
+                Ok(edge) => edge,
+                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return false,
+            };
+            self.expose(edge.index, edge.device_time_ns);
+            if !self.stream.is_empty() {
+                return true;
+            }
+        }
+    }
+}
+
+impl UsbTransport for SimU3vCamera {
+    fn control_in(
+        &mut self,
+        _request_type: u8,
+        _request: u8,
+        _value: u16,
+        _index: u16,
+        _buf: &mut [u8],
+        _timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        // No vendor requests are modelled.
+        Err(TransportError::Stall {
+            channel: Channel::Control,
+        })
+    }
+
+    fn control_out(
+        &mut self,
+        _request_type: u8,
+        _request: u8,
+        _value: u16,
+        _index: u16,
+        _data: &[u8],
+        _timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        Err(TransportError::Stall {
+            channel: Channel::Control,
+        })
+    }
+
+    fn bulk_out(
+        &mut self,
+        channel: Channel,
+        data: &[u8],
+        _timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        match channel {
+            Channel::Control => {
+                self.handle_command(data);
+                Ok(data.len())
+            }
+            other => Err(TransportError::Stall { channel: other }),
+        }
+    }
+
+    fn bulk_in(
+        &mut self,
+        channel: Channel,
+        buf: &mut [u8],
+        timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        let queue_empty_timeout = TransportError::Timeout {
+            channel,
+            timeout_ms,
+        };
+        let queue = match channel {
+            Channel::Control => &mut self.acks,
+            Channel::Stream => {
+                if self.stream.is_empty() && !self.produce(timeout_ms) {
+                    return Err(queue_empty_timeout);
+                }
+                &mut self.stream
+            }
+            Channel::Event => return Err(queue_empty_timeout),
+        };
+        let Some(mut transfer) = queue.pop_front() else {
+            return Err(queue_empty_timeout);
+        };
+        // A read shorter than the transfer takes its head; the rest stays
+        // for the next read, as bytes on a bulk pipe would.
+        let n = transfer.len().min(buf.len());
+        buf[..n].copy_from_slice(&transfer[..n]);
+        if n < transfer.len() {
+            transfer.drain(..n);
+            queue.push_front(transfer);
+        }
+        Ok(n)
+    }
+
+    fn clear_halt(&mut self, _channel: Channel) -> Result<(), TransportError> {
+        Ok(())
+    }
+}

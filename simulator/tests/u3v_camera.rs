@@ -1,0 +1,534 @@
+//! The production U3V driver against the simulated camera, byte for byte.
+
+use std::sync::Arc;
+
+use lightstage_drivers::camera::{
+    CameraControl, CameraStream, Feature, FeatureValue, Frame, FrameStatus, PixelFormat,
+};
+use lightstage_drivers::u3v::{U3vCamera, U3vConfig, U3vError};
+use lightstage_simulator::trigger::{TriggerEdge, TriggerLine};
+use lightstage_simulator::u3v_camera::{
+    SimU3vCamera, SimU3vConfig, U3vFaults, decode_test_image_index, test_image,
+};
+
+const FRAME_TIMEOUT_MS: u32 = 2_000;
+const PERIOD_NS: u64 = 11_111_111;
+
+fn open(sim: SimU3vConfig, driver: U3vConfig) -> (Arc<TriggerLine>, U3vCamera<SimU3vCamera>) {
+    let line = TriggerLine::new();
+    let cam = SimU3vCamera::new(sim, Some(line.subscribe()));
+    let cam = U3vCamera::open(cam, driver).expect("bootstrap");
+    (line, cam)
+}
+
+fn enum_value(s: &str) -> FeatureValue {
+    FeatureValue::Enumeration(s.to_owned())
+}
+
+/// Sets up external triggering at `width` x `height` and starts acquisition.
+fn arm(cam: &mut U3vCamera<SimU3vCamera>, width: i64, height: i64) {
+    cam.set_feature(Feature::Width, FeatureValue::Integer(width))
+        .unwrap();
+    cam.set_feature(Feature::Height, FeatureValue::Integer(height))
+        .unwrap();
+    cam.set_feature(Feature::PixelFormat, enum_value("BayerRG8"))
+        .unwrap();
+    cam.set_feature(Feature::TriggerMode, enum_value("On"))
+        .unwrap();
+    cam.set_feature(Feature::TriggerSource, enum_value("Line0"))
+        .unwrap();
+    cam.start_acquisition().unwrap();
+}
+
+fn fire(line: &TriggerLine, indices: std::ops::Range<u64>) {
+    for index in indices {
+        line.fire(TriggerEdge {
+            index,
+            device_time_ns: index * PERIOD_NS,
+        });
+    }
+}
+
+/// The frame's image is the one its trigger counter names.
+fn assert_image_matches_trigger(frame: &Frame) {
+    let tc = frame.trigger_counter.expect("trigger counter chunk");
+    assert_eq!(decode_test_image_index(frame.image()), Some(tc));
+    assert_eq!(
+        frame.image(),
+        test_image(tc, frame.width, frame.height, frame.pixel_format).as_slice()
+    );
+}
+
+fn small_transfers() -> U3vConfig {
+    // Several payload transfers per frame plus a final one.
+    U3vConfig {
+        max_transfer_size: 48,
+        ..U3vConfig::default()
+    }
+}
+
+#[test]
+fn bootstrap_reads_abrm_sbrm_and_sirm() {
+    let sim = SimU3vConfig {
+        serial: "CAM042".into(),
+        ..SimU3vConfig::default()
+    };
+    let (_line, mut cam) = open(sim, U3vConfig::default());
+    assert_eq!(cam.abrm().manufacturer_name, "lightstage");
+    assert_eq!(cam.abrm().model_name, "SimU3V");
+    assert_eq!(cam.abrm().serial_number, "CAM042");
+    assert_eq!(cam.abrm().sbrm_address, 0x2000);
+    assert_eq!(cam.sbrm().max_ack_transfer_len, 1024);
+    assert_eq!(cam.sbrm().sirm_address, 0x3000);
+    let si = cam.sirm().unwrap();
+    // 16 x 8 BayerRG8 plus 24 bytes of chunk data.
+    assert_eq!(si.required_payload_size, 16 * 8 + 24);
+    assert_eq!(si.required_leader_size, 52);
+    assert_eq!(si.required_trailer_size, 36);
+    // The ABRM took several READMEMs at the 64-byte bootstrap ack length.
+    assert!(cam.control_stats().commands > 9);
+}
+
+#[test]
+fn features_round_trip_through_registers() {
+    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
+    cam.set_feature(Feature::Width, FeatureValue::Integer(32))
+        .unwrap();
+    cam.set_feature(Feature::Height, FeatureValue::Integer(4))
+        .unwrap();
+    cam.set_feature(Feature::PixelFormat, enum_value("Mono16"))
+        .unwrap();
+    cam.set_feature(Feature::ExposureTime, FeatureValue::Float(2500.0))
+        .unwrap();
+    cam.set_feature(Feature::Gain, FeatureValue::Float(6.0))
+        .unwrap();
+    cam.set_feature(Feature::TriggerMode, enum_value("On"))
+        .unwrap();
+    cam.set_feature(Feature::TriggerSource, enum_value("Line0"))
+        .unwrap();
+    assert_eq!(
+        cam.feature(Feature::Width).unwrap(),
+        FeatureValue::Integer(32)
+    );
+    assert_eq!(
+        cam.feature(Feature::Height).unwrap(),
+        FeatureValue::Integer(4)
+    );
+    assert_eq!(
+        cam.feature(Feature::PixelFormat).unwrap(),
+        enum_value("Mono16")
+    );
+    assert_eq!(
+        cam.feature(Feature::ExposureTime).unwrap(),
+        FeatureValue::Float(2500.0)
+    );
+    assert_eq!(
+        cam.feature(Feature::Gain).unwrap(),
+        FeatureValue::Float(6.0)
+    );
+    assert_eq!(cam.feature(Feature::TriggerMode).unwrap(), enum_value("On"));
+    assert_eq!(
+        cam.feature(Feature::TriggerSource).unwrap(),
+        enum_value("Line0")
+    );
+    // The device's required payload follows the geometry.
+    assert_eq!(cam.sirm().unwrap().required_payload_size, 32 * 4 * 2 + 24);
+}
+
+#[test]
+fn bad_feature_values_are_typed_errors_naming_the_value() {
+    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
+    let err = cam
+        .set_feature(Feature::Width, FeatureValue::Integer(0))
+        .unwrap_err();
+    assert!(
+        matches!(
+            err,
+            U3vError::OutOfRange {
+                feature: Feature::Width,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("outside 1..=4096"), "{err}");
+    let err = cam
+        .set_feature(Feature::Gain, FeatureValue::Float(f64::NAN))
+        .unwrap_err();
+    assert!(matches!(
+        err,
+        U3vError::OutOfRange {
+            feature: Feature::Gain,
+            ..
+        }
+    ));
+    let err = cam
+        .set_feature(Feature::TriggerMode, enum_value("Maybe"))
+        .unwrap_err();
+    assert!(err.to_string().contains("\"Maybe\""), "{err}");
+    let err = cam
+        .set_feature(Feature::Width, enum_value("On"))
+        .unwrap_err();
+    assert!(matches!(
+        err,
+        U3vError::WrongValueType {
+            expected: "integer",
+            ..
+        }
+    ));
+    assert!(matches!(
+        cam.execute(Feature::Width).unwrap_err(),
+        U3vError::NotCommand { .. }
+    ));
+    // An unmapped address is the device's INVALID_ADDRESS status, typed.
+    let mut b = [0u8; 4];
+    let err = cam.read_register(0x7777_0000, &mut b).unwrap_err();
+    assert!(err.to_string().contains("invalid address"), "{err}");
+    // The ABRM is read-only.
+    let err = cam.write_register(0x0, &[1, 2, 3, 4]).unwrap_err();
+    assert!(err.to_string().contains("write protect"), "{err}");
+}
+
+#[test]
+fn acquires_triggered_frames_with_consecutive_block_ids() {
+    let (line, mut cam) = open(SimU3vConfig::default(), small_transfers());
+    arm(&mut cam, 24, 6);
+    const N: u64 = 12;
+    fire(&line, 0..N);
+    let mut block_ids = Vec::new();
+    for i in 0..N {
+        let frame = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        assert_eq!(frame.status, FrameStatus::Complete, "frame {i}");
+        assert_eq!(frame.trigger_counter, Some(i));
+        assert_eq!((frame.width, frame.height), (24, 6));
+        assert_eq!(frame.pixel_format, PixelFormat::BAYER_RG8);
+        assert_eq!(frame.device_timestamp, i * PERIOD_NS + 1_000);
+        assert_image_matches_trigger(&frame);
+        block_ids.push(frame.block_id);
+        cam.requeue(frame);
+    }
+    assert!(
+        block_ids.windows(2).all(|w| w[1] == w[0] + 1),
+        "{block_ids:?}"
+    );
+    let s = cam.stats();
+    assert_eq!(s.completed, N);
+    assert_eq!(s.failed, 0);
+    assert_eq!(
+        (s.block_id_gaps, s.trigger_counter_gaps, s.underruns),
+        (0, 0, 0)
+    );
+    assert_eq!(s.bytes, N * (24 * 6 + 24));
+    // Nothing more was triggered: the next wait times out and is counted.
+    assert!(matches!(
+        cam.next_frame(5),
+        Err(U3vError::FrameTimeout { .. })
+    ));
+    assert_eq!(cam.stats().timeouts, 1);
+    cam.stop_acquisition().unwrap();
+}
+
+#[test]
+fn ignored_trigger_is_a_trigger_counter_gap_not_a_block_gap() {
+    let faults = U3vFaults {
+        ignore_triggers: [3].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, small_transfers());
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..6);
+    let mut counters = Vec::new();
+    for _ in 0..5 {
+        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        assert!(f.status.is_complete());
+        assert_image_matches_trigger(&f);
+        counters.push(f.trigger_counter.unwrap());
+        cam.requeue(f);
+    }
+    assert_eq!(counters, vec![0, 1, 2, 4, 5]);
+    let s = cam.stats();
+    assert_eq!((s.trigger_counter_gaps, s.block_id_gaps), (1, 0));
+    assert_eq!(s.completed, 5);
+}
+
+#[test]
+fn dropped_frame_is_a_block_id_gap() {
+    let faults = U3vFaults {
+        drop_frames: [2].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, small_transfers());
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..5);
+    let mut seen = Vec::new();
+    for _ in 0..4 {
+        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        assert_image_matches_trigger(&f);
+        seen.push((f.block_id, f.trigger_counter.unwrap()));
+        cam.requeue(f);
+    }
+    assert_eq!(seen, vec![(1, 0), (2, 1), (4, 3), (5, 4)]);
+    let s = cam.stats();
+    assert_eq!((s.block_id_gaps, s.trigger_counter_gaps), (1, 1));
+    assert_eq!((s.completed, s.failed), (4, 0));
+}
+
+#[test]
+fn two_leaders_in_a_row_report_the_first_block_interrupted() {
+    let faults = U3vFaults {
+        double_leader: [1].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, small_transfers());
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..3);
+    let statuses: Vec<_> = (0..4)
+        .map(|_| {
+            let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+            let r = (f.block_id, f.status, f.trigger_counter);
+            if f.status.is_complete() {
+                assert_image_matches_trigger(&f);
+            }
+            cam.requeue(f);
+            r
+        })
+        .collect();
+    assert_eq!(
+        statuses,
+        vec![
+            (1, FrameStatus::Complete, Some(0)),
+            (2, FrameStatus::Interrupted, None),
+            (3, FrameStatus::Complete, Some(1)),
+            (4, FrameStatus::Complete, Some(2)),
+        ]
+    );
+    let s = cam.stats();
+    assert_eq!((s.completed, s.failed, s.block_id_gaps), (3, 1, 0));
+}
+
+fn trailer_fault(code: u16, expected: FrameStatus) {
+    let faults = U3vFaults {
+        trailer_status: [(1, code)].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, U3vConfig::default());
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..3);
+    let statuses: Vec<_> = (0..3)
+        .map(|_| {
+            let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+            let st = f.status;
+            cam.requeue(f);
+            st
+        })
+        .collect();
+    assert_eq!(
+        statuses,
+        vec![FrameStatus::Complete, expected, FrameStatus::Complete]
+    );
+    assert_eq!((cam.stats().completed, cam.stats().failed), (2, 1));
+}
+
+#[test]
+fn trailer_data_discarded_is_counted_failed() {
+    trailer_fault(0xA100, FrameStatus::DataDiscarded);
+}
+
+#[test]
+fn trailer_data_overrun_is_counted_failed() {
+    trailer_fault(0xA101, FrameStatus::DataOverrun);
+}
+
+#[test]
+fn trailer_unknown_status_is_kept() {
+    trailer_fault(0xC123, FrameStatus::DeviceStatus { code: 0xC123 });
+}
+
+#[test]
+fn short_payload_is_missing_data() {
+    let faults = U3vFaults {
+        short_payload: [0].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, small_transfers());
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..2);
+    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let full = 16 * 4 + 24;
+    assert_eq!(
+        f.status,
+        FrameStatus::MissingData {
+            expected_bytes: full,
+            received_bytes: full / 2
+        }
+    );
+    // No chunk tags arrived, so no trigger counter is invented.
+    assert_eq!(f.trigger_counter, None);
+    cam.requeue(f);
+    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    assert!(f.status.is_complete());
+    assert_image_matches_trigger(&f);
+    cam.requeue(f);
+    assert_eq!((cam.stats().completed, cam.stats().failed), (1, 1));
+}
+
+#[test]
+fn holding_every_buffer_counts_underruns_and_recovers() {
+    let driver = U3vConfig {
+        buffer_count: 2,
+        ..U3vConfig::default()
+    };
+    let (line, mut cam) = open(SimU3vConfig::default(), driver);
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..4);
+    let a = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let b = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    // Blocks 3 and 4 find no free buffer and are dropped.
+    assert!(matches!(
+        cam.next_frame(20),
+        Err(U3vError::FrameTimeout { .. })
+    ));
+    assert_eq!(cam.stats().underruns, 2);
+    cam.requeue(a);
+    cam.requeue(b);
+    fire(&line, 4..5);
+    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    assert_eq!(f.trigger_counter, Some(4));
+    assert!(f.status.is_complete());
+    // Underruns show as trigger-counter gaps too, not as block-id gaps.
+    assert_eq!(cam.stats().trigger_counter_gaps, 2);
+    assert_eq!(cam.stats().block_id_gaps, 0);
+}
+
+#[test]
+fn pending_ack_extends_the_wait_and_lost_ack_is_resent() {
+    let faults = U3vFaults {
+        pending_commands: [0, 5].into(),
+        lose_acks: [2].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let driver = U3vConfig {
+        control_timeout_ms: 5,
+        ..U3vConfig::default()
+    };
+    let (_line, cam) = open(sim, driver);
+    let s = cam.control_stats();
+    assert_eq!(s.pending_acks, 2);
+    assert_eq!(s.retries, 1);
+    // The resent command got a fresh answer; bootstrap still read right.
+    assert_eq!(cam.abrm().model_name, "SimU3V");
+}
+
+#[test]
+fn every_ack_lost_is_a_control_timeout() {
+    let faults = U3vFaults {
+        lose_acks: (0..10).collect(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let driver = U3vConfig {
+        control_timeout_ms: 1,
+        control_retries: 2,
+        ..U3vConfig::default()
+    };
+    let err = U3vCamera::open(SimU3vCamera::new(sim, None), driver).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            U3vError::ControlTimeout {
+                address: 0,
+                attempts: 3
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn geometry_is_locked_while_acquiring() {
+    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
+    arm(&mut cam, 16, 4);
+    let err = cam
+        .set_feature(Feature::Width, FeatureValue::Integer(8))
+        .unwrap_err();
+    assert!(err.to_string().contains("access denied"), "{err}");
+    cam.stop_acquisition().unwrap();
+    cam.set_feature(Feature::Width, FeatureValue::Integer(8))
+        .unwrap();
+}
+
+#[test]
+fn free_running_and_software_trigger_modes_stream_without_the_line() {
+    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
+    cam.set_feature(Feature::TriggerMode, enum_value("Off"))
+        .unwrap();
+    cam.start_acquisition().unwrap();
+    for i in 0..3 {
+        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        assert_eq!(f.trigger_counter, Some(i));
+        cam.requeue(f);
+    }
+    cam.stop_acquisition().unwrap();
+    cam.set_feature(Feature::TriggerMode, enum_value("On"))
+        .unwrap();
+    cam.set_feature(Feature::TriggerSource, enum_value("Software"))
+        .unwrap();
+    cam.start_acquisition().unwrap();
+    assert!(matches!(
+        cam.next_frame(5),
+        Err(U3vError::FrameTimeout { .. })
+    ));
+    cam.execute(Feature::TriggerSoftware).unwrap();
+    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    assert!(f.status.is_complete());
+}
+
+#[test]
+fn aligned_transfers_with_padding_still_assemble() {
+    // 8-byte alignment: the final transfer is padded in the plan but the
+    // device sends only the bytes it has.
+    let sim = SimU3vConfig {
+        alignment_log2: 3,
+        ..SimU3vConfig::default()
+    };
+    let driver = U3vConfig {
+        max_transfer_size: 40,
+        ..U3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, driver);
+    arm(&mut cam, 13, 3);
+    fire(&line, 0..2);
+    for _ in 0..2 {
+        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        assert!(f.status.is_complete(), "{:?}", f.status);
+        assert_image_matches_trigger(&f);
+        cam.requeue(f);
+    }
+}
