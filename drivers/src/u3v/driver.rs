@@ -485,13 +485,9 @@ impl<T: UsbTransport> U3vCamera<T> {
             Assembly::Idle | Assembly::Discarding => {
                 let discarding = matches!(assembly, Assembly::Discarding);
                 s.assembly = assembly;
-                let n = match self
+                let n = self
                     .transport
-                    .bulk_in(Channel::Stream, &mut s.scratch, timeout_ms)
-                {
-                    Ok(n) => n,
-                    Err(e) => return Err(e.into()),
-                };
+                    .bulk_in(Channel::Stream, &mut s.scratch, timeout_ms)?;
                 let t = &s.scratch[..n];
                 match stream::classify(t) {
                     PacketKind::Leader => {
