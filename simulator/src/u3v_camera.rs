@@ -57,6 +57,9 @@ pub struct U3vFaults {
     pub pending_commands: BTreeSet<u64>,
     /// Command indices whose ack is lost (the host must resend).
     pub lose_acks: BTreeSet<u64>,
+    /// Command indices whose ack is sent twice (the copy arrives while the
+    /// host waits for its next command: a stale ack).
+    pub duplicate_acks: BTreeSet<u64>,
 }
 
 /// Settings of one simulated camera.
@@ -120,6 +123,8 @@ pub struct SimU3vCamera {
     features: Vec<u8>,
     trigger: Option<Receiver<TriggerEdge>>,
     acks: VecDeque<Vec<u8>>,
+    /// Duplicated acks, queued ahead of the next command's answer.
+    stale: VecDeque<Vec<u8>>,
     stream: VecDeque<Vec<u8>>,
     commands_seen: u64,
     acquiring: bool,
@@ -186,6 +191,7 @@ impl SimU3vCamera {
             features: feature_map,
             trigger,
             acks: VecDeque::new(),
+            stale: VecDeque::new(),
             stream: VecDeque::new(),
             commands_seen: 0,
             acquiring: false,
@@ -317,6 +323,7 @@ impl SimU3vCamera {
     fn handle_command(&mut self, packet: &[u8]) {
         let index = self.commands_seen;
         self.commands_seen += 1;
+        self.acks.extend(self.stale.drain(..));
         // A command that does not decode has no request id to answer.
         let Ok(cmd) = gencp::decode_command(packet) else {
             return;
@@ -366,7 +373,12 @@ impl SimU3vCamera {
             kind,
         };
         if gencp::encode_ack(&mut out, &ack).is_ok() {
-            self.acks.push_back(out);
+            if self.config.faults.duplicate_acks.contains(&index) {
+                self.acks.push_back(out.clone());
+                self.stale.push_back(out);
+            } else {
+                self.acks.push_back(out);
+            }
         }
     }
 

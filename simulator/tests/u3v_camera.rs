@@ -532,3 +532,51 @@ fn aligned_transfers_with_padding_still_assemble() {
         cam.requeue(f);
     }
 }
+
+#[test]
+fn duplicated_ack_is_skipped_as_stale() {
+    let faults = U3vFaults {
+        duplicate_acks: [1, 4].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let (_line, cam) = open(sim, U3vConfig::default());
+    assert_eq!(cam.control_stats().stale_acks, 2);
+    assert_eq!(cam.abrm().serial_number, "SIM0001");
+}
+
+#[test]
+fn pending_acks_past_the_limit_are_a_typed_error() {
+    let faults = U3vFaults {
+        pending_commands: [0].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let driver = U3vConfig {
+        pending_limit_ms: 10,
+        ..U3vConfig::default()
+    };
+    let err = U3vCamera::open(SimU3vCamera::new(sim, None), driver).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            U3vError::PendingLimit {
+                address: 0,
+                limit_ms: 10
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn next_frame_before_start_is_not_streaming() {
+    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
+    assert!(matches!(cam.next_frame(5), Err(U3vError::NotStreaming)));
+}
