@@ -248,6 +248,11 @@ impl<T: UsbTransport> U3vCamera<T> {
         self.control_stats
     }
 
+    /// The transport, e.g. to reach a simulated device in a test.
+    pub fn transport_mut(&mut self) -> &mut T {
+        &mut self.transport
+    }
+
     /// Reads `buf.len()` bytes at `address`, split to fit the ack length.
     pub fn read_memory(&mut self, address: u64, buf: &mut [u8]) -> Result<(), U3vError> {
         let step = (self.max_ack_len as usize - gencp::PREFIX_LEN).min(usize::from(u16::MAX));
