@@ -580,3 +580,36 @@ fn next_frame_before_start_is_not_streaming() {
     let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
     assert!(matches!(cam.next_frame(5), Err(U3vError::NotStreaming)));
 }
+
+#[test]
+fn restart_recovers_buffers_of_a_half_assembled_block() {
+    let faults = U3vFaults {
+        double_leader: [0].into(),
+        ..U3vFaults::default()
+    };
+    let sim = SimU3vConfig {
+        faults,
+        ..SimU3vConfig::default()
+    };
+    let driver = U3vConfig {
+        buffer_count: 2,
+        max_transfer_size: 32,
+        ..U3vConfig::default()
+    };
+    let (line, mut cam) = open(sim, driver);
+    arm(&mut cam, 16, 4);
+    fire(&line, 0..1);
+    // The stray first leader yields an interrupted frame at once, while the
+    // real block is only begun (one buffer in assembly).
+    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    assert_eq!(f.status, FrameStatus::Interrupted);
+    cam.requeue(f);
+    cam.stop_acquisition().unwrap();
+    cam.start_acquisition().unwrap();
+    fire(&line, 1..3);
+    // Both buffers are available again: two frames held at once, no underrun.
+    let a = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let b = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    assert_eq!((a.trigger_counter, b.trigger_counter), (Some(1), Some(2)));
+    assert_eq!(cam.stats().underruns, 0);
+}

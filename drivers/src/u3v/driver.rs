@@ -451,8 +451,18 @@ impl<T: UsbTransport> U3vCamera<T> {
             .max(plan.transfer_size as usize)
             .max(plan.final1_size as usize);
         // Reuse the pool across restarts when the geometry did not change.
+        // Frames filled but not taken, and a block left half-assembled by
+        // the last stop, give their buffers back first.
         let pool = match self.stream.take() {
-            Some(s) if s.pool.buffer_len() == buffer_len as usize => s.pool,
+            Some(mut s) if s.pool.buffer_len() == buffer_len as usize => {
+                while let Some(frame) = s.filled.pop_front() {
+                    s.pool.give_back(frame.into_buffer());
+                }
+                if let Assembly::Filling { frame, .. } = s.assembly {
+                    s.pool.give_back(frame.into_buffer());
+                }
+                s.pool
+            }
             _ => BufferPool::new(self.config.buffer_count, buffer_len as usize),
         };
         self.stream = Some(StreamState {
@@ -466,6 +476,8 @@ impl<T: UsbTransport> U3vCamera<T> {
             last_trigger_counter: None,
             stats: StreamStats::default(),
         });
+        // Start from a clean pipe, as Aravis does before streaming.
+        self.transport.clear_halt(Channel::Stream)?;
         self.write_u32(base + sirm::SI_CONTROL, sirm::CONTROL_STREAM_ENABLE)?;
         self.execute(Feature::AcquisitionStart)
     }
