@@ -122,7 +122,7 @@ fn transfer() -> impl Strategy<Value = Vec<u8>> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 512, ..ProptestConfig::default() })]
 
     #[test]
     fn arbitrary_transfers_never_panic_and_are_accounted(script in proptest::collection::vec(transfer(), 0..40)) {
@@ -264,4 +264,38 @@ fn payload_bytes_that_look_like_a_leader_are_data() {
     let f = cam.next_frame(WAIT_MS).unwrap();
     assert_eq!((f.block_id, f.status), (1, FrameStatus::Complete));
     assert_eq!(f.image(), fake.as_slice());
+}
+
+#[test]
+fn valid_size_below_the_image_is_missing_data() {
+    // Found by the property test: all bytes arrived but the trailer vouches
+    // for none of them.
+    let mut cam = scripted(vec![leader(3, 1, 3), vec![1; 3], trailer(3, 0)]);
+    let f = cam.next_frame(WAIT_MS).unwrap();
+    assert_eq!(
+        f.status,
+        FrameStatus::MissingData {
+            expected_bytes: 3,
+            received_bytes: 0
+        }
+    );
+    assert!(f.image().is_empty());
+}
+
+#[test]
+fn absurd_leader_geometry_is_missing_data_not_an_overflow_panic() {
+    let mut cam = scripted(vec![
+        leader(1, u32::MAX, u32::MAX),
+        vec![1; 8],
+        trailer(1, 8),
+    ]);
+    let f = cam.next_frame(WAIT_MS).unwrap();
+    assert_eq!(
+        f.status,
+        FrameStatus::MissingData {
+            expected_bytes: u64::from(u32::MAX) * u64::from(u32::MAX),
+            received_bytes: 8
+        }
+    );
+    assert_eq!(f.image(), &[1; 8]);
 }

@@ -29,7 +29,9 @@ impl PixelFormat {
 
     /// Bytes of a packed `width` x `height` image.
     pub fn image_len(self, width: u32, height: u32) -> u64 {
-        (u64::from(width) * u64::from(height) * u64::from(self.bits_per_pixel())).div_ceil(8)
+        // In u128: width and height come from device data and may be absurd.
+        let bits = u128::from(width) * u128::from(height) * u128::from(self.bits_per_pixel());
+        u64::try_from(bits.div_ceil(8)).unwrap_or(u64::MAX)
     }
 
     pub fn name(self) -> Option<&'static str> {

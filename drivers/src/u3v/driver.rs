@@ -329,7 +329,7 @@ impl<T: UsbTransport> U3vCamera<T> {
                     .transport
                     .bulk_in(Channel::Control, &mut self.ack_buf, wait_ms)
                 {
-                    Ok(n) => n,
+                    Ok(n) => n.min(self.ack_buf.len()),
                     Err(TransportError::Timeout { .. }) => break,
                     Err(e) => return Err(e.into()),
                 };
@@ -504,7 +504,8 @@ impl<T: UsbTransport> U3vCamera<T> {
                 s.assembly = assembly;
                 let n = self
                     .transport
-                    .bulk_in(Channel::Stream, &mut s.scratch, timeout_ms)?;
+                    .bulk_in(Channel::Stream, &mut s.scratch, timeout_ms)?
+                    .min(s.scratch.len());
                 let t = &s.scratch[..n];
                 match stream::classify(t) {
                     PacketKind::Leader => {
@@ -539,8 +540,10 @@ impl<T: UsbTransport> U3vCamera<T> {
                     self.transport
                         .bulk_in(Channel::Stream, &mut s.scratch[..len], timeout_ms)
                 };
+                // A transport never reports more than the buffer; clamp anyway.
                 let n = match result {
-                    Ok(n) => n,
+                    Ok(n) if into_frame => n.min(want),
+                    Ok(n) => n.min(want.min(s.scratch.len())),
                     Err(e) => {
                         s.assembly = Assembly::Filling {
                             frame,
@@ -632,12 +635,15 @@ fn frame_status(
             buffer_bytes: received as u64,
         };
     }
+    // Bytes past the trailer's valid size do not count, and a valid size
+    // smaller than the image means lines are missing.
     let image_len = PixelFormat(leader.pixel_format).image_len(leader.width, leader.height);
+    let usable = (received as u64).min(trailer.valid_payload_size);
     let expected = trailer.valid_payload_size.max(image_len);
-    if (received as u64) < expected {
+    if usable < expected {
         return FrameStatus::MissingData {
             expected_bytes: expected,
-            received_bytes: received as u64,
+            received_bytes: usable,
         };
     }
     FrameStatus::Complete
