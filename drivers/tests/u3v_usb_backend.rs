@@ -3,6 +3,7 @@
 
 use lightstage_drivers::u3v::TransportError;
 use lightstage_drivers::u3v::backend::{RusbTransport, enumerate};
+use lightstage_drivers::uri::DeviceUri;
 
 #[test]
 fn enumerate_reports_usb_unavailable_or_lists_without_panicking() {
@@ -14,7 +15,9 @@ fn enumerate_reports_usb_unavailable_or_lists_without_panicking() {
         }
         Ok(devices) => {
             for d in devices {
-                assert!(d.uri().starts_with("u3v://"));
+                let uri = d.uri().to_string();
+                assert!(uri.starts_with("u3v://"));
+                assert_eq!(uri.parse::<DeviceUri>().ok(), Some(d.uri()));
             }
         }
         Err(other) => panic!("unexpected error kind: {other}"),
@@ -32,4 +35,17 @@ fn opening_an_absent_camera_is_an_error_naming_it() {
         }
         other => panic!("unexpected error kind: {other}"),
     }
+}
+
+#[test]
+fn open_uri_names_the_device_or_refuses_other_schemes() {
+    let uri: DeviceUri = "u3v://1234:5678/NOPE".parse().unwrap();
+    match RusbTransport::open_uri(&uri).unwrap_err() {
+        TransportError::UsbUnavailable { .. } => {}
+        TransportError::Io { message } => assert!(message.contains("NOPE"), "{message}"),
+        other => panic!("unexpected error kind: {other}"),
+    }
+    let uri: DeviceUri = "sim://dome/cam/0".parse().unwrap();
+    let err = RusbTransport::open_uri(&uri).unwrap_err();
+    assert!(err.to_string().contains("sim://dome/cam/0"), "{err}");
 }

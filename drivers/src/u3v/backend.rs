@@ -9,6 +9,7 @@ use std::time::Duration;
 use rusb::{Context, DeviceHandle, Direction, TransferType, UsbContext};
 
 use super::transport::{Channel, TransportError, UsbTransport};
+use crate::uri::DeviceUri;
 
 /// USB3 Vision interfaces: class Miscellaneous (0xEF), subclass 0x05.
 pub const U3V_INTERFACE_CLASS: u8 = 0xEF;
@@ -31,13 +32,12 @@ pub struct U3vDeviceInfo {
 
 impl U3vDeviceInfo {
     /// The `u3v://VID:PID/serial` URI of this device.
-    pub fn uri(&self) -> String {
-        format!(
-            "u3v://{:04x}:{:04x}/{}",
-            self.vendor_id,
-            self.product_id,
-            self.serial.as_deref().unwrap_or("")
-        )
+    pub fn uri(&self) -> DeviceUri {
+        DeviceUri::U3v {
+            vid: self.vendor_id,
+            pid: self.product_id,
+            serial: self.serial.clone().unwrap_or_default(),
+        }
     }
 }
 
@@ -198,6 +198,19 @@ impl RusbTransport {
                     .unwrap_or_default()
             ),
         })
+    }
+
+    /// Opens the device a `u3v://VID:PID/serial` URI names (any serial
+    /// when it is empty).
+    pub fn open_uri(uri: &DeviceUri) -> Result<Self, TransportError> {
+        match uri {
+            DeviceUri::U3v { vid, pid, serial } => {
+                Self::open(*vid, *pid, (!serial.is_empty()).then_some(serial.as_str()))
+            }
+            other => Err(TransportError::Io {
+                message: format!("`{other}` is not a u3v:// device URI"),
+            }),
+        }
     }
 
     fn endpoint(&self, channel: Channel, inbound: bool) -> u8 {
