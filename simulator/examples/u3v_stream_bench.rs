@@ -1,0 +1,207 @@
+//! Stream assembly throughput of the U3V driver on full-size dome frames
+//! (2668 x 4096 BayerRG8), against a plain copy of the same bytes measured in
+//! the same run. Control goes to the simulated camera; the stream pipe
+//! replays prebuilt transfers, so what is timed is the driver's assembly
+//! (classification, copies into pool buffers, trailer checks, counters).
+//!
+//! `cargo run --release -p lightstage-simulator --example u3v_stream_bench`
+
+use std::time::Instant;
+
+use lightstage_drivers::camera::{CameraControl, CameraStream, Feature, FeatureValue};
+use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
+use lightstage_drivers::u3v::{Channel, TransportError, U3vCamera, U3vConfig, UsbTransport};
+use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
+
+const WIDTH: u32 = 2668;
+const HEIGHT: u32 = 4096;
+const FRAMES: u64 = 60;
+const RUNS: usize = 5;
+
+struct Replay {
+    camera: SimU3vCamera,
+    streaming: bool,
+    payload: Vec<u8>,
+    transfer_size: usize,
+    block_id: u64,
+    /// 0 = leader, 1..=k = payload transfers, k+1 = trailer.
+    step: usize,
+    frames_left: u64,
+}
+
+impl Replay {
+    fn transfers(&self) -> usize {
+        self.payload.len().div_ceil(self.transfer_size)
+    }
+}
+
+impl UsbTransport for Replay {
+    fn control_in(
+        &mut self,
+        rt: u8,
+        r: u8,
+        v: u16,
+        i: u16,
+        b: &mut [u8],
+        t: u32,
+    ) -> Result<usize, TransportError> {
+        self.camera.control_in(rt, r, v, i, b, t)
+    }
+    fn control_out(
+        &mut self,
+        rt: u8,
+        r: u8,
+        v: u16,
+        i: u16,
+        d: &[u8],
+        t: u32,
+    ) -> Result<usize, TransportError> {
+        self.camera.control_out(rt, r, v, i, d, t)
+    }
+    fn bulk_out(&mut self, c: Channel, d: &[u8], t: u32) -> Result<usize, TransportError> {
+        self.camera.bulk_out(c, d, t)
+    }
+    fn bulk_in(&mut self, c: Channel, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
+        if c != Channel::Stream || !self.streaming {
+            return self.camera.bulk_in(c, buf, t);
+        }
+        if self.frames_left == 0 {
+            return Err(TransportError::Timeout {
+                channel: c,
+                timeout_ms: t,
+            });
+        }
+        let k = self.transfers();
+        let n = if self.step == 0 {
+            let l = Leader {
+                size: 52,
+                block_id: self.block_id,
+                payload_type: stream::PAYLOAD_TYPE_IMAGE,
+                timestamp: self.block_id,
+                pixel_format: 0x0108_0009,
+                width: WIDTH,
+                height: HEIGHT,
+                x_offset: 0,
+                y_offset: 0,
+                x_padding: 0,
+            };
+            buf[..52].copy_from_slice(&stream::encode_leader(&l));
+            52
+        } else if self.step <= k {
+            let at = (self.step - 1) * self.transfer_size;
+            let end = (at + self.transfer_size).min(self.payload.len());
+            buf[..end - at].copy_from_slice(&self.payload[at..end]);
+            end - at
+        } else {
+            let mut t = Vec::with_capacity(32);
+            stream::encode_trailer(
+                &Trailer {
+                    size: 32,
+                    block_id: self.block_id,
+                    status: PayloadStatus::SUCCESS,
+                    valid_payload_size: self.payload.len() as u64,
+                    size_y: Some(HEIGHT),
+                    chunk_layout_id: None,
+                },
+                &mut t,
+            );
+            buf[..32].copy_from_slice(&t);
+            32
+        };
+        self.step += 1;
+        if self.step > k + 1 {
+            self.step = 0;
+            self.block_id += 1;
+            self.frames_left -= 1;
+        }
+        Ok(n)
+    }
+    fn clear_halt(&mut self, c: Channel) -> Result<(), TransportError> {
+        self.camera.clear_halt(c)
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let sim = SimU3vConfig {
+        width: WIDTH,
+        height: HEIGHT,
+        ..SimU3vConfig::default()
+    };
+    let transport = Replay {
+        camera: SimU3vCamera::new(sim, None),
+        streaming: false,
+        payload: (0..(WIDTH * HEIGHT) as usize).map(|i| i as u8).collect(),
+        transfer_size: 0,
+        block_id: 1,
+        step: 0,
+        frames_left: 0,
+    };
+    let mut cam = U3vCamera::open(transport, U3vConfig::default()).expect("bootstrap");
+    cam.set_feature(
+        Feature::TriggerMode,
+        FeatureValue::Enumeration("Off".into()),
+    )
+    .expect("trigger mode");
+    cam.start_acquisition().expect("start");
+    let si = cam.sirm().expect("sirm");
+    let transfer_size = si.payload_transfer_size as usize;
+    cam.transport_mut().transfer_size = transfer_size;
+    cam.transport_mut().streaming = true;
+    let frame_bytes = (WIDTH * HEIGHT) as f64;
+
+    let mut driver_fps = Vec::new();
+    let mut copy_fps = Vec::new();
+    let mut sink = vec![0u8; (WIDTH * HEIGHT) as usize];
+    for _ in 0..RUNS {
+        cam.transport_mut().frames_left = FRAMES;
+        let t0 = Instant::now();
+        for _ in 0..FRAMES {
+            let f = cam.next_frame(10_000).expect("frame");
+            assert!(f.status.is_complete(), "{:?}", f.status);
+            cam.requeue(f);
+        }
+        driver_fps.push(FRAMES as f64 / t0.elapsed().as_secs_f64());
+
+        // Baseline: one copy of the same bytes, transfer by transfer, into a
+        // frame-sized buffer: what the replayed pipe costs with no driver.
+        let payload = cam.transport_mut().payload.clone();
+        let t0 = Instant::now();
+        for _ in 0..FRAMES {
+            for (i, chunk) in payload.chunks(transfer_size).enumerate() {
+                let at = i * transfer_size;
+                sink[at..at + chunk.len()].copy_from_slice(chunk);
+            }
+            std::hint::black_box(&sink);
+        }
+        copy_fps.push(FRAMES as f64 / t0.elapsed().as_secs_f64());
+    }
+    let d = median(driver_fps);
+    let c = median(copy_fps);
+    println!(
+        "frame {WIDTH}x{HEIGHT} BayerRG8 ({:.1} MB), transfers of {transfer_size} B, {FRAMES} frames x {RUNS} runs",
+        frame_bytes / 1e6
+    );
+    println!(
+        "driver assembly: median {d:.0} frames/s ({:.2} GB/s)",
+        d * frame_bytes / 1e9
+    );
+    println!(
+        "copy baseline:   median {c:.0} frames/s ({:.2} GB/s)",
+        c * frame_bytes / 1e9
+    );
+    println!("ratio driver/copy: {:.2}", d / c);
+    println!(
+        "dome need per camera: 90 frames/s ({:.2} GB/s)",
+        90.0 * frame_bytes / 1e9
+    );
+    let s = cam.stats();
+    println!(
+        "stats: completed {} failed {} underruns {}",
+        s.completed, s.failed, s.underruns
+    );
+}
