@@ -85,6 +85,8 @@ fn bootstrap_reads_abrm_sbrm_and_sirm() {
     assert_eq!(si.required_payload_size, 16 * 8 + 24);
     assert_eq!(si.required_leader_size, 52);
     assert_eq!(si.required_trailer_size, 36);
+    // The sim's ABRM says it may take 100 ms to answer; the default is 200.
+    assert_eq!(cam.control_timeout_ms(), 200);
     // The ABRM took several READMEMs at the 64-byte bootstrap ack length.
     assert!(cam.control_stats().commands > 9);
 }
@@ -436,6 +438,8 @@ fn pending_ack_extends_the_wait_and_lost_ack_is_resent() {
         ..U3vConfig::default()
     };
     let (_line, cam) = open(sim, driver);
+    // Raised from 5 ms to the device's maximum response time (100 ms).
+    assert_eq!(cam.control_timeout_ms(), 100);
     let s = cam.control_stats();
     assert_eq!(s.pending_acks, 2);
     assert_eq!(s.retries, 1);

@@ -25,6 +25,8 @@ use crate::camera::{
 pub const BOOTSTRAP_MAX_ACK_LEN: u32 = 64;
 /// ... and this command length.
 pub const BOOTSTRAP_MAX_CMD_LEN: u32 = 64;
+/// A device claiming a longer response time than this is not believed.
+pub const MAX_RESPONSE_TIME_MS: u32 = 10_000;
 
 #[derive(Debug, Error)]
 pub enum U3vError {
@@ -98,7 +100,10 @@ pub enum U3vError {
 /// Driver settings.
 #[derive(Debug, Clone)]
 pub struct U3vConfig {
-    /// Wait for each ack (a PENDING ack replaces it with the device's figure).
+    /// Wait for each ack (a PENDING ack replaces it with the device's
+    /// figure). After bootstrap it is raised to the ABRM's maximum device
+    /// response time when that is longer (capped at
+    /// [`MAX_RESPONSE_TIME_MS`]).
     pub control_timeout_ms: u32,
     /// Resends of a command whose ack did not come.
     pub control_retries: u32,
@@ -170,6 +175,7 @@ struct StreamState {
 pub struct U3vCamera<T> {
     transport: T,
     config: U3vConfig,
+    control_timeout_ms: u32,
     request_id: u16,
     max_cmd_len: u32,
     max_ack_len: u32,
@@ -201,6 +207,7 @@ impl<T: UsbTransport> U3vCamera<T> {
     pub fn open(transport: T, config: U3vConfig) -> Result<Self, U3vError> {
         let mut cam = U3vCamera {
             transport,
+            control_timeout_ms: config.control_timeout_ms,
             config,
             request_id: 0,
             max_cmd_len: BOOTSTRAP_MAX_CMD_LEN,
@@ -216,6 +223,11 @@ impl<T: UsbTransport> U3vCamera<T> {
         let mut abrm_bytes = vec![0u8; abrm::BOOTSTRAP_LEN];
         cam.read_memory(0, &mut abrm_bytes)?;
         cam.abrm = Abrm::parse(&abrm_bytes);
+        cam.control_timeout_ms = cam.control_timeout_ms.max(
+            cam.abrm
+                .max_device_response_time_ms
+                .min(MAX_RESPONSE_TIME_MS),
+        );
         let mut sbrm_bytes = vec![0u8; registers::sbrm::LEN];
         cam.read_memory(cam.abrm.sbrm_address, &mut sbrm_bytes)?;
         cam.sbrm = Sbrm::parse(&sbrm_bytes);
@@ -244,6 +256,12 @@ impl<T: UsbTransport> U3vCamera<T> {
     pub fn sbrm(&self) -> &Sbrm {
         &self.sbrm
     }
+    /// The ack wait in use: the configured one, or the device's maximum
+    /// response time when longer.
+    pub fn control_timeout_ms(&self) -> u32 {
+        self.control_timeout_ms
+    }
+
     pub fn control_stats(&self) -> ControlStats {
         self.control_stats
     }
@@ -313,16 +331,15 @@ impl<T: UsbTransport> U3vCamera<T> {
             if attempt > 0 {
                 self.control_stats.retries += 1;
             }
-            match self.transport.bulk_out(
-                Channel::Control,
-                &self.cmd_buf,
-                self.config.control_timeout_ms,
-            ) {
+            match self
+                .transport
+                .bulk_out(Channel::Control, &self.cmd_buf, self.control_timeout_ms)
+            {
                 Ok(_) => {}
                 Err(TransportError::Timeout { .. }) => continue,
                 Err(e) => return Err(e.into()),
             }
-            let mut wait_ms = self.config.control_timeout_ms;
+            let mut wait_ms = self.control_timeout_ms;
             let mut pending_total_ms: u32 = 0;
             loop {
                 let n = match self
@@ -355,7 +372,7 @@ impl<T: UsbTransport> U3vCamera<T> {
                         });
                     }
                     // The device promises an answer within timeout_ms.
-                    wait_ms = u32::from(timeout_ms).max(1) + self.config.control_timeout_ms;
+                    wait_ms = u32::from(timeout_ms).max(1) + self.control_timeout_ms;
                     continue;
                 }
                 if !ack.status.is_success() {
