@@ -9,3 +9,4 @@
 
 pub mod sync_gen;
 pub mod trigger;
+pub mod u3v_camera;
