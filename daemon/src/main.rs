@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+mod devices_cmd;
 mod plan_cmd;
 
 #[derive(Debug, Parser)]
@@ -28,6 +29,19 @@ enum Command {
     Dome(DomeCommand),
     /// Plan a take: its steps, statistics and a preview.
     Plan(PlanArgs),
+    /// Attached devices.
+    #[command(subcommand)]
+    Devices(DevicesCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum DevicesCommand {
+    /// Enumerate serial ports, HID devices and USB3 Vision cameras.
+    List {
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -158,6 +172,7 @@ fn main() -> ExitCode {
             out,
         }) => plan_cmd::dome_sim(lights, cameras, &out),
         Command::Plan(args) => plan_cmd::plan(&args),
+        Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

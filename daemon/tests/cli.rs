@@ -406,3 +406,30 @@ fn refusing_to_acknowledge_flashes_fails_planning() {
         "{msg}"
     );
 }
+
+#[test]
+fn devices_list_answers_for_every_bus_and_says_when_usb_is_unavailable() {
+    let out = lightstage(&["devices", "list", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for bus in ["serial", "hid", "usb"] {
+        let entry = &v[bus];
+        assert!(
+            entry.get("devices").is_some() || entry.get("unavailable").is_some(),
+            "{bus}: {entry}"
+        );
+    }
+    // This build machine has no usbfs: it must say so rather than list nothing.
+    if let Some(reason) = v["usb"]["unavailable"].as_str() {
+        assert!(reason.contains("USB unavailable"), "{reason}");
+    }
+    let text = lightstage(&["devices", "list"]);
+    let text = String::from_utf8(text.stdout).unwrap();
+    for bus in ["serial:", "hid:", "usb:"] {
+        assert!(text.lines().any(|l| l.starts_with(bus)), "{text}");
+    }
+}
