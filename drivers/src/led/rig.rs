@@ -1,0 +1,397 @@
+//! Rig level: plan steps to per-bus sparse steps, and credit-based streaming
+//! of several buses in parallel (one thread per bus).
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use lightstage_schemas::{DomeCalibration, PlanStep};
+
+use super::driver::{BusStats, LedBus, LedError};
+use super::protocol::{
+    self, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, CRC_LEN, StepLevels,
+    level_code,
+};
+use super::transport::Transport;
+
+/// Where a light is wired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct LightAddress {
+    pub bus: u16,
+    pub address: u8,
+    pub channel: u8,
+}
+
+/// One bus's share of a plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BusPlan {
+    pub bus: u16,
+    /// Controller addresses on this bus, ascending.
+    pub addresses: Vec<u8>,
+    pub steps: Vec<StepLevels>,
+}
+
+/// Wiring of every light of the dome, checked to fit the protocol.
+pub fn light_addresses(dome: &DomeCalibration) -> Result<BTreeMap<u32, LightAddress>, LedError> {
+    let mut map = BTreeMap::new();
+    for light in &dome.lights {
+        let address = u8::try_from(light.address)
+            .ok()
+            .filter(|a| (1..=MAX_ADDRESS).contains(a))
+            .ok_or(LedError::BadAddress {
+                bus: light.bus,
+                address: light.address,
+            })?;
+        let channel = u8::try_from(light.channel).map_err(|_| LedError::BadChannel {
+            light: light.id,
+            channel: light.channel,
+        })?;
+        map.insert(
+            light.id,
+            LightAddress {
+                bus: light.bus,
+                address,
+                channel,
+            },
+        );
+    }
+    Ok(map)
+}
+
+/// Checks every level of every step (0..=1 and the light's `max_level`)
+/// before anything is encoded.
+pub fn validate_steps(dome: &DomeCalibration, steps: &[PlanStep]) -> Result<(), LedError> {
+    for (index, step) in steps.iter().enumerate() {
+        if step.lights.len() != step.levels.len() {
+            return Err(LedError::MismatchedStep {
+                index,
+                lights: step.lights.len(),
+                levels: step.levels.len(),
+            });
+        }
+        for (&light, &level) in step.lights.iter().zip(&step.levels) {
+            let l = dome.light(light).ok_or(LedError::UnknownLight { light })?;
+            if !(level.is_finite() && (0.0..=1.0).contains(&level)) {
+                return Err(LedError::LevelOutOfRange { light, level });
+            }
+            if level > l.max_level {
+                return Err(LedError::AboveMaxLevel {
+                    light,
+                    level,
+                    max_level: l.max_level,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Splits plan steps into per-bus sparse steps. A step that lights every
+/// light of a bus at one level uses the compact `All` form there.
+pub fn plan_buses(dome: &DomeCalibration, steps: &[PlanStep]) -> Result<Vec<BusPlan>, LedError> {
+    validate_steps(dome, steps)?;
+    let wiring = light_addresses(dome)?;
+    let mut lights_per_bus: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut addresses: BTreeMap<u16, Vec<u8>> = BTreeMap::new();
+    for w in wiring.values() {
+        *lights_per_bus.entry(w.bus).or_default() += 1;
+        addresses.entry(w.bus).or_default().push(w.address);
+    }
+    let mut plans: BTreeMap<u16, BusPlan> = addresses
+        .into_iter()
+        .map(|(bus, mut a)| {
+            a.sort_unstable();
+            a.dedup();
+            (
+                bus,
+                BusPlan {
+                    bus,
+                    addresses: a,
+                    steps: Vec::with_capacity(steps.len()),
+                },
+            )
+        })
+        .collect();
+    let mut lit: BTreeMap<u16, Vec<Entry>> = BTreeMap::new();
+    for step in steps {
+        lit.values_mut().for_each(Vec::clear);
+        for (light, &level) in step.lights.iter().zip(&step.levels) {
+            let code = level_code(level);
+            if code == 0 {
+                continue;
+            }
+            // validate_steps checked that every light exists.
+            let Some(w) = wiring.get(light) else {
+                return Err(LedError::UnknownLight { light: *light });
+            };
+            lit.entry(w.bus).or_default().push(Entry {
+                address: w.address,
+                channel: w.channel,
+                level: code,
+            });
+        }
+        for (bus, plan) in &mut plans {
+            let mut entries = lit.remove(bus).unwrap_or_default();
+            entries.sort_unstable_by_key(|e| (e.address, e.channel));
+            let everyone = Some(&entries.len()) == lights_per_bus.get(bus);
+            let levels = match entries.first() {
+                Some(first) if everyone && entries.iter().all(|e| e.level == first.level) => {
+                    StepLevels::All(first.level)
+                }
+                _ => StepLevels::Sparse(entries.clone()),
+            };
+            plan.steps.push(levels);
+            entries.clear();
+            lit.insert(*bus, entries);
+        }
+    }
+    Ok(plans.into_values().collect())
+}
+
+/// How the host streams steps ahead of the trigger.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamConfig {
+    /// Most steps per LOAD frame.
+    pub batch_steps: usize,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self { batch_steps: 64 }
+    }
+}
+
+/// What a bus reported when its stream ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamReport {
+    pub steps: u64,
+    pub status_polls: u64,
+    pub load_frames: u64,
+    pub stats: BusStats,
+}
+
+/// How many of `steps[first..]` fit one LOAD frame, at most `limit`.
+fn batch_len(steps: &[StepLevels], limit: usize) -> usize {
+    let mut raw = HEADER_LEN + LOAD_HEADER_LEN + CRC_LEN;
+    let mut n = 0;
+    for s in steps.iter().take(limit.min(255)) {
+        raw += s.encoded_len();
+        if raw > MAX_RAW_FRAME_LEN {
+            break;
+        }
+        n += 1;
+    }
+    n
+}
+
+/// Arms the bus and streams `steps` with credit-based flow control: a step
+/// is sent only when the ring has room (capacity minus steps sent but not
+/// yet latched, as the last STATUS said). `progress(loaded, latched)` is
+/// called after every STATUS; `loaded` counts steps a controller confirmed
+/// it holds. Returning `false` stops the stream. Controllers are polled in
+/// turn, so a fault on any of them surfaces.
+pub fn stream_steps<T: Transport>(
+    bus: &mut LedBus<T>,
+    steps: &[StepLevels],
+    poll_addresses: &[u8],
+    ring_capacity: u16,
+    config: StreamConfig,
+    mut progress: impl FnMut(u64, u64) -> bool,
+) -> Result<StreamReport, LedError> {
+    if poll_addresses.is_empty() {
+        return Err(LedError::NoControllers { bus: bus.bus() });
+    }
+    let total = steps.len() as u64;
+    let capacity = u64::from(ring_capacity);
+    bus.arm()?;
+    let (mut sent, mut polls, mut loads, mut turn) = (0u64, 0u64, 0u64, 0usize);
+    loop {
+        let address = poll_addresses[turn % poll_addresses.len()];
+        turn += 1;
+        let t = bus.checked_status(address)?;
+        polls += 1;
+        let loaded = u64::from(t.loaded_until);
+        let latched = u64::from(t.steps_latched);
+        if loaded < sent {
+            // That controller lost a LOAD: go back to what it has.
+            bus.note_resent(sent - loaded);
+            sent = loaded;
+        }
+        if !progress(loaded.min(total), latched) {
+            break;
+        }
+        if latched >= total {
+            break;
+        }
+        let credits = capacity.saturating_sub(sent.saturating_sub(latched));
+        if sent < total && credits > 0 {
+            let from = sent as usize;
+            let limit = credits.min(config.batch_steps as u64) as usize;
+            let n = batch_len(&steps[from..], limit);
+            if n > 0 {
+                bus.load(sent as u32, &steps[from..from + n])?;
+                loads += 1;
+                sent += n as u64;
+            }
+        }
+    }
+    Ok(StreamReport {
+        steps: total,
+        status_polls: polls,
+        load_frames: loads,
+        stats: bus.stats(),
+    })
+}
+
+#[derive(Debug, Default)]
+struct BusProgress {
+    loaded: u64,
+    latched: u64,
+    failed: Option<String>,
+    finished: bool,
+}
+
+#[derive(Debug, Default)]
+struct Shared {
+    buses: Mutex<Vec<BusProgress>>,
+    changed: Condvar,
+    stop: std::sync::atomic::AtomicBool,
+}
+
+/// One bus to stream: its driver, its steps and controllers, the ring size.
+#[derive(Debug)]
+pub struct BusJob<T> {
+    pub bus: LedBus<T>,
+    pub plan: BusPlan,
+    pub ring_capacity: u16,
+}
+
+type JobResult<T> = (LedBus<T>, Result<StreamReport, LedError>);
+
+/// Several buses streaming in parallel, one thread each.
+#[derive(Debug)]
+pub struct RigUpload<T> {
+    shared: Arc<Shared>,
+    threads: Vec<JoinHandle<JobResult<T>>>,
+    bus_ids: Vec<u16>,
+}
+
+impl<T: Transport + Send + 'static> RigUpload<T> {
+    pub fn start(jobs: Vec<BusJob<T>>, config: StreamConfig) -> Self {
+        let shared = Arc::new(Shared {
+            buses: Mutex::new(jobs.iter().map(|_| BusProgress::default()).collect()),
+            ..Shared::default()
+        });
+        let bus_ids = jobs.iter().map(|j| j.plan.bus).collect();
+        let threads = jobs
+            .into_iter()
+            .enumerate()
+            .map(|(i, mut job)| {
+                let shared = Arc::clone(&shared);
+                std::thread::spawn(move || {
+                    let result = stream_steps(
+                        &mut job.bus,
+                        &job.plan.steps,
+                        &job.plan.addresses,
+                        job.ring_capacity,
+                        config,
+                        |loaded, latched| {
+                            let mut b = shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+                            b[i].loaded = loaded;
+                            b[i].latched = latched;
+                            shared.changed.notify_all();
+                            !shared.stop.load(std::sync::atomic::Ordering::Relaxed)
+                        },
+                    );
+                    let mut b = shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+                    b[i].finished = true;
+                    if let Err(e) = &result {
+                        b[i].failed = Some(e.to_string());
+                    }
+                    shared.changed.notify_all();
+                    drop(b);
+                    (job.bus, result)
+                })
+            })
+            .collect();
+        Self {
+            shared,
+            threads,
+            bus_ids,
+        }
+    }
+
+    /// Blocks until every bus holds step `step` (0-based), so its trigger
+    /// edge may fire. Fails if a bus stopped with an error.
+    pub fn wait_ready(&self, step: u64, timeout: Duration) -> Result<(), LedError> {
+        let deadline = Instant::now() + timeout;
+        let mut b = self.shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            if let Some((i, p)) = b.iter().enumerate().find(|(_, p)| p.failed.is_some()) {
+                return Err(LedError::Stopped {
+                    bus: self.bus_ids[i],
+                    message: p.failed.clone().unwrap_or_default(),
+                });
+            }
+            if b.iter().all(|p| p.loaded > step) {
+                return Ok(());
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Err(LedError::NotReady {
+                    step,
+                    timeout_ms: timeout.as_millis() as u64,
+                });
+            }
+            b = self
+                .shared
+                .changed
+                .wait_timeout(b, deadline - now)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
+    /// Steps every bus has latched, as last reported.
+    pub fn latched(&self) -> u64 {
+        let b = self.shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+        b.iter().map(|p| p.latched).min().unwrap_or(0)
+    }
+
+    /// Asks every bus to stop after its current poll.
+    pub fn stop(&self) {
+        self.shared
+            .stop
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Waits for every bus thread; each bus comes back with its result.
+    pub fn join(self) -> Vec<JobResult<T>> {
+        self.threads
+            .into_iter()
+            .zip(self.bus_ids)
+            .filter_map(|(t, bus)| match t.join() {
+                Ok(r) => Some(r),
+                // A panicking bus thread loses its transport; report nothing
+                // rather than panic here too.
+                Err(_) => {
+                    let _ = bus;
+                    None
+                }
+            })
+            .collect()
+    }
+}
+
+/// Wire bytes of one step inside a LOAD frame (frame overhead excluded).
+pub fn step_bytes(step: &StepLevels) -> usize {
+    step.encoded_len()
+}
+
+/// Wire bytes per step when steps of `step_len` bytes travel `batch` to a
+/// LOAD frame, frame overhead shared out.
+pub fn amortised_step_bytes(step_len: usize, batch: usize) -> f64 {
+    let batch = batch.max(1);
+    protocol::load_frame_wire_len(step_len * batch) as f64 / batch as f64
+}
