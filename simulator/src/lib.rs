@@ -7,4 +7,6 @@
 //! a rig. Image formation (issue 5) is not built yet. The default simulated
 //! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
 
+pub mod latched;
+pub mod led_board;
 pub mod trigger;

@@ -1,0 +1,111 @@
+//! The latched log: what every LED controller actually latched at each
+//! trigger edge. It is the ground truth tests compare with the plan.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+/// One channel's output after a trigger edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct LatchedChannel {
+    /// The light wired to this channel, if the calibration names one.
+    pub light: Option<u32>,
+    pub bus: u16,
+    pub address: u8,
+    pub channel: u8,
+    /// Level code, `0..=65535` of full drive.
+    pub level: u16,
+}
+
+#[derive(Debug, Default)]
+struct Trigger {
+    channels: Vec<LatchedChannel>,
+    /// Buses whose controllers have all latched this edge.
+    buses: Vec<u16>,
+    /// Controllers whose ring was empty at this edge.
+    underruns: Vec<(u16, u8)>,
+}
+
+#[derive(Debug, Default)]
+pub struct LatchedLog {
+    triggers: Mutex<BTreeMap<u64, Trigger>>,
+    changed: Condvar,
+}
+
+impl LatchedLog {
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self::default())
+    }
+
+    /// Records what one bus's controllers latched at edge `trigger`.
+    pub fn record_bus(
+        &self,
+        trigger: u64,
+        bus: u16,
+        channels: impl IntoIterator<Item = LatchedChannel>,
+        underruns: impl IntoIterator<Item = u8>,
+    ) {
+        let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        let entry = t.entry(trigger).or_default();
+        entry.channels.extend(channels);
+        entry.channels.sort_unstable();
+        entry.buses.push(bus);
+        entry
+            .underruns
+            .extend(underruns.into_iter().map(|a| (bus, a)));
+        self.changed.notify_all();
+    }
+
+    /// Every channel at edge `trigger` (lit or not), sorted by light.
+    pub fn levels_at(&self, trigger: u64) -> Vec<LatchedChannel> {
+        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        t.get(&trigger)
+            .map(|e| e.channels.clone())
+            .unwrap_or_default()
+    }
+
+    /// The lit lights at edge `trigger` and their level codes.
+    pub fn lit_at(&self, trigger: u64) -> BTreeMap<u32, u16> {
+        self.levels_at(trigger)
+            .into_iter()
+            .filter(|c| c.level > 0)
+            .filter_map(|c| c.light.map(|l| (l, c.level)))
+            .collect()
+    }
+
+    /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
+    pub fn underruns_at(&self, trigger: u64) -> Vec<(u16, u8)> {
+        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        t.get(&trigger)
+            .map(|e| e.underruns.clone())
+            .unwrap_or_default()
+    }
+
+    /// Edges at least one bus has recorded.
+    pub fn trigger_count(&self) -> usize {
+        self.triggers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .len()
+    }
+
+    /// Waits until `buses` buses have recorded edge `trigger`; false on timeout.
+    pub fn wait_for(&self, trigger: u64, buses: usize, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            if t.get(&trigger).is_some_and(|e| e.buses.len() >= buses) {
+                return true;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            t = self
+                .changed
+                .wait_timeout(t, deadline - now)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+}
