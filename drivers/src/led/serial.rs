@@ -14,8 +14,8 @@ pub enum SerialOpenError {
     Baud(#[from] UnsupportedBaud),
     #[error("serial port {path} does not exist")]
     NotFound { path: String },
-    #[error("serial port {path} is already in use (locked by another opener)")]
-    InUse { path: String },
+    #[error("serial port {path} is already in use ({message})")]
+    InUse { path: String, message: String },
     #[error("cannot open serial port {path} at {baud} baud: {message}")]
     Other {
         path: String,
@@ -40,23 +40,21 @@ impl SerialTransport {
         let port = serialport::new(path, baud)
             .timeout(Duration::from_millis(10))
             .open_native()
-            .map_err(|e| {
-                let busy = matches!(e.kind, serialport::ErrorKind::Io(std::io::ErrorKind::WouldBlock))
-                    || e.description.contains("EWOULDBLOCK")
-                    || e.description.contains("EBUSY")
-                    || e.description.contains("busy")
-                    || e.description.contains("temporarily unavailable");
-                if busy {
-                    SerialOpenError::InUse { path: path.into() }
-                } else if matches!(e.kind, serialport::ErrorKind::NoDevice) {
-                    SerialOpenError::NotFound { path: path.into() }
-                } else {
-                    SerialOpenError::Other {
+            .map_err(|e| match e.kind {
+                // The path exists (checked above), so serialport's NoDevice
+                // here is EBUSY from TIOCEXCL or a held flock.
+                serialport::ErrorKind::NoDevice
+                | serialport::ErrorKind::Io(std::io::ErrorKind::WouldBlock) => {
+                    SerialOpenError::InUse {
                         path: path.into(),
-                        baud,
                         message: e.description,
                     }
                 }
+                _ => SerialOpenError::Other {
+                    path: path.into(),
+                    baud,
+                    message: e.description,
+                },
             })?;
         Ok(Self { port })
     }
