@@ -231,13 +231,15 @@ fn arb_message() -> impl Strategy<Value = Message> {
             command,
             code: NackCode::from_byte(code)
         }),
-        (any::<u16>(), any::<u8>(), any::<u16>()).prop_map(|(firmware, channels, ring_capacity)| {
-            Message::Identity(Identity {
-                firmware,
-                channels,
-                ring_capacity,
-            })
-        }),
+        (any::<u16>(), any::<u8>(), any::<u16>()).prop_map(
+            |(firmware, channels, ring_capacity)| {
+                Message::Identity(Identity {
+                    firmware,
+                    channels,
+                    ring_capacity,
+                })
+            }
+        ),
         (any::<[u32; 2]>(), any::<[u16; 5]>()).prop_map(|(a, b)| Message::Telemetry(Telemetry {
             steps_latched: a[0],
             loaded_until: a[1],
@@ -258,7 +260,11 @@ proptest! {
         prop_assert_eq!(bytes[0], 0);
         prop_assert_eq!(*bytes.last().unwrap(), 0);
         prop_assert!(!bytes[1..bytes.len() - 1].contains(&0));
-        prop_assert_eq!(bytes.len(), wire_len(encode_raw(&f).unwrap().len()));
+        let raw_len = encode_raw(&f).unwrap().len();
+        prop_assert!(bytes.len() <= wire_len(raw_len));
+        if raw_len < 254 {
+            prop_assert_eq!(bytes.len(), wire_len(raw_len));
+        }
         let mut out = Vec::new();
         FrameDecoder::new().push(&bytes, |d| out.push(d));
         prop_assert_eq!(out, vec![Decoded::Frame(f)]);

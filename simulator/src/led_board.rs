@@ -14,9 +14,9 @@ use std::fs::File;
 use std::io::{Read, Write};
 use std::os::fd::AsFd;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, TryRecvError};
-use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -295,7 +295,8 @@ impl Board {
     fn run(mut self) {
         let mut buf = [0u8; 4096];
         loop {
-            if self.control.stop.load(Ordering::Relaxed) || self.control.unplug.load(Ordering::Relaxed)
+            if self.control.stop.load(Ordering::Relaxed)
+                || self.control.unplug.load(Ordering::Relaxed)
             {
                 // Dropping `self` closes the master: the driver sees an unplug.
                 return;
@@ -358,7 +359,9 @@ impl Board {
         for d in decoded {
             match d {
                 Decoded::Frame(frame) => {
-                    self.counters.frames_received.fetch_add(1, Ordering::Relaxed);
+                    self.counters
+                        .frames_received
+                        .fetch_add(1, Ordering::Relaxed);
                     self.handle(frame);
                 }
                 Decoded::Error { .. } => {
@@ -392,7 +395,9 @@ impl Board {
 
     fn reply(&mut self, address: u8, seq: u8, message: Message, faults: &ControllerFaults) {
         if faults.silent {
-            self.counters.replies_withheld.fetch_add(1, Ordering::Relaxed);
+            self.counters
+                .replies_withheld
+                .fetch_add(1, Ordering::Relaxed);
             return;
         }
         let frame = Frame {
@@ -407,7 +412,9 @@ impl Board {
             if let Some(last) = raw.last_mut() {
                 *last ^= 0x5A;
             }
-            self.counters.replies_corrupted.fetch_add(1, Ordering::Relaxed);
+            self.counters
+                .replies_corrupted
+                .fetch_add(1, Ordering::Relaxed);
         }
         let mut wire = Vec::with_capacity(raw.len() + 12);
         if self.chance(self.config.garbage_rate) {
@@ -424,7 +431,9 @@ impl Board {
         protocol::cobs_encode(&raw, &mut wire);
         wire.push(0);
         if faults.reply_delay_ms > 0 {
-            self.counters.replies_delayed.fetch_add(1, Ordering::Relaxed);
+            self.counters
+                .replies_delayed
+                .fetch_add(1, Ordering::Relaxed);
             let due = Instant::now() + Duration::from_millis(faults.reply_delay_ms);
             self.delayed.push((due, wire));
         } else {
@@ -493,8 +502,11 @@ impl Board {
                 });
             }
         }
-        self.counters.triggers_latched.fetch_add(1, Ordering::Relaxed);
-        self.log.record_bus(edge.index, self.bus, channels, underruns);
+        self.counters
+            .triggers_latched
+            .fetch_add(1, Ordering::Relaxed);
+        self.log
+            .record_bus(edge.index, self.bus, channels, underruns);
     }
 }
 
@@ -529,7 +541,11 @@ impl LedBoard {
         let controllers: Vec<Controller> = controllers
             .into_iter()
             .map(|spec| Controller {
-                faults: config.faults.get(&spec.address).cloned().unwrap_or_default(),
+                faults: config
+                    .faults
+                    .get(&spec.address)
+                    .cloned()
+                    .unwrap_or_default(),
                 limits: vec![protocol::LEVEL_FULL; spec.channels.len()],
                 outputs: vec![0; spec.channels.len()],
                 ring: VecDeque::with_capacity(usize::from(config.ring_capacity)),
@@ -623,9 +639,12 @@ impl Drop for LedBoard {
     }
 }
 
+/// `(channel, light)` pairs of one controller.
+type Channels = Vec<(u8, Option<u32>)>;
+
 /// Controllers of every bus of `dome`, by bus.
 pub fn controllers_by_bus(dome: &DomeCalibration) -> BTreeMap<u16, Vec<ControllerSpec>> {
-    let mut by_bus: BTreeMap<u16, BTreeMap<u8, Vec<(u8, Option<u32>)>>> = BTreeMap::new();
+    let mut by_bus: BTreeMap<u16, BTreeMap<u8, Channels>> = BTreeMap::new();
     for light in &dome.lights {
         // Lights the protocol cannot address are left out; the driver
         // refuses such a calibration with a typed error.
@@ -673,7 +692,13 @@ impl SimLedDome {
         let boards = controllers_by_bus(dome)
             .into_iter()
             .map(|(bus, specs)| {
-                LedBoard::spawn(bus, specs, config(bus), trigger.subscribe(), Arc::clone(&log))
+                LedBoard::spawn(
+                    bus,
+                    specs,
+                    config(bus),
+                    trigger.subscribe(),
+                    Arc::clone(&log),
+                )
             })
             .collect::<std::io::Result<Vec<_>>>()?;
         Ok(Self { boards, log })

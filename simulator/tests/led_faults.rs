@@ -7,9 +7,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use lightstage_drivers::led::protocol::{
-    self, BROADCAST, Entry, NackCode, StepLevels, flags,
-};
+use lightstage_drivers::led::protocol::{self, BROADCAST, Entry, NackCode, StepLevels, flags};
 use lightstage_drivers::led::serial::{SerialOpenError, SerialTransport};
 use lightstage_drivers::led::transport::TransportError;
 use lightstage_drivers::led::{BusConfig, LedError, plan_buses};
@@ -36,8 +34,14 @@ fn controllers(n: u8) -> Vec<ControllerSpec> {
 
 fn board(config: BoardConfig, line: &TriggerLine) -> (LedBoard, Arc<LatchedLog>) {
     let log = LatchedLog::new();
-    let b = LedBoard::spawn(0, controllers(8), config, line.subscribe(), Arc::clone(&log))
-        .expect("pty");
+    let b = LedBoard::spawn(
+        0,
+        controllers(8),
+        config,
+        line.subscribe(),
+        Arc::clone(&log),
+    )
+    .expect("pty");
     (b, log)
 }
 
@@ -59,14 +63,25 @@ fn a_silent_controller_is_a_timeout_after_every_retry() {
     let mut bus = led_support::open(&b, BAUD);
     let err = bus.identify(5).unwrap_err();
     assert!(
-        matches!(err, LedError::Timeout { address: 5, attempts: 4, command: protocol::cmd::IDENTIFY, .. }),
+        matches!(
+            err,
+            LedError::Timeout {
+                address: 5,
+                attempts: 4,
+                command: protocol::cmd::IDENTIFY,
+                ..
+            }
+        ),
         "{err}"
     );
     let s = bus.stats();
     assert_eq!((s.timeouts, s.retries), (4, 3));
     // Discovery finds the other seven.
     let found = bus.discover(1..=8).unwrap();
-    assert_eq!(found.iter().map(|(a, _)| *a).collect::<Vec<_>>(), [1, 2, 3, 4, 6, 7, 8]);
+    assert_eq!(
+        found.iter().map(|(a, _)| *a).collect::<Vec<_>>(),
+        [1, 2, 3, 4, 6, 7, 8]
+    );
     assert_eq!(b.stats().replies_withheld, 8);
 }
 
@@ -83,9 +98,15 @@ fn a_late_reply_is_retried_and_the_stale_copy_discarded() {
         reply_timeout_ms: 20,
         retries: 3,
     });
-    let t = bus.status(5).expect("the late reply to the same request counts");
+    let t = bus
+        .status(5)
+        .expect("the late reply to the same request counts");
     assert_eq!(t.ring_capacity, 256);
-    assert!(bus.stats().timeouts >= 1 && bus.stats().retries >= 1, "{:?}", bus.stats());
+    assert!(
+        bus.stats().timeouts >= 1 && bus.stats().retries >= 1,
+        "{:?}",
+        bus.stats()
+    );
     // The retry's own reply turns up later and must not be taken for
     // another request's.
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -133,7 +154,17 @@ fn always_corrupt_replies_are_a_crc_error() {
         retries: 2,
     });
     let err = bus.status(3).unwrap_err();
-    assert!(matches!(err, LedError::Crc { address: 3, attempts: 3, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            LedError::Crc {
+                address: 3,
+                attempts: 3,
+                ..
+            }
+        ),
+        "{err}"
+    );
     assert_eq!(bus.stats().crc_errors, 3);
 }
 
@@ -158,7 +189,10 @@ fn garbage_on_the_bus_is_skipped_and_counted() {
     let s = bus.stats();
     assert!(b.stats().garbage_bytes > 20, "{:?}", b.stats());
     assert_eq!(s.garbage_bytes, b.stats().garbage_bytes);
-    assert_eq!(s.retries, 0, "garbage before a frame must not cost the frame");
+    assert_eq!(
+        s.retries, 0,
+        "garbage before a frame must not cost the frame"
+    );
 }
 
 #[test]
@@ -170,7 +204,13 @@ fn unplugging_the_bus_is_a_disconnected_error() {
     b.unplug();
     let err = bus.identify(1).unwrap_err();
     assert!(
-        matches!(err, LedError::Transport { source: TransportError::Disconnected(_), .. }),
+        matches!(
+            err,
+            LedError::Transport {
+                source: TransportError::Disconnected(_),
+                ..
+            }
+        ),
         "{err}"
     );
 }
@@ -221,12 +261,25 @@ fn levels_above_a_set_limit_are_refused() {
     }]);
     let err = bus.set_levels(4, too_bright).unwrap_err();
     assert!(
-        matches!(err, LedError::Nack { address: 4, code: NackCode::OverLimit, .. }),
+        matches!(
+            err,
+            LedError::Nack {
+                address: 4,
+                code: NackCode::OverLimit,
+                ..
+            }
+        ),
         "{err}"
     );
     let err = bus.set_limit(4, 9, 1000).unwrap_err();
     assert!(
-        matches!(err, LedError::Nack { code: NackCode::BadChannel, .. }),
+        matches!(
+            err,
+            LedError::Nack {
+                code: NackCode::BadChannel,
+                ..
+            }
+        ),
         "{err}"
     );
     assert_eq!(bus.stats().nacks, 2);
@@ -277,13 +330,19 @@ fn the_board_takes_at_least_the_wire_time() {
     let elapsed_ns = start.elapsed().as_nanos() as u64;
     let s = bus.stats();
     let wire_ns = (s.bytes_sent + s.bytes_received) * protocol::byte_time_ns(115_200);
-    assert!(elapsed_ns >= wire_ns, "{elapsed_ns} ns < {wire_ns} ns on the wire");
+    assert!(
+        elapsed_ns >= wire_ns,
+        "{elapsed_ns} ns < {wire_ns} ns on the wire"
+    );
 }
 
 #[test]
 fn a_whole_run_with_corrupt_replies_and_garbage_still_latches_the_plan() {
     let dome = DomeCalibration::simulated(&SimDomeSpec::default());
-    let mut config = SessionConfig::new(PatternSpec::new(PatternKind::Group, 5), TakeLength::Frames(150));
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 5),
+        TakeLength::Frames(150),
+    );
     config.photosensitivity_acknowledged = true;
     let plan = Plan::new(&dome, &config).unwrap();
     let steps: Vec<PlanStep> = plan.steps().collect();

@@ -5,14 +5,16 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use super::protocol::{
-    self, BROADCAST, Decoded, DecodeError, EncodeError, Frame, FrameDecoder, Identity, Message,
+    self, BROADCAST, DecodeError, Decoded, EncodeError, Frame, FrameDecoder, Identity, Message,
     NackCode, StepLevels, Telemetry,
 };
 use super::transport::{Transport, TransportError};
 
 #[derive(Debug, Error)]
 pub enum LedError {
-    #[error("bus {bus}: controller {address} did not answer {command:#04x} within {timeout_ms} ms ({attempts} attempts)")]
+    #[error(
+        "bus {bus}: controller {address} did not answer {command:#04x} within {timeout_ms} ms ({attempts} attempts)"
+    )]
     Timeout {
         bus: u16,
         address: u8,
@@ -21,7 +23,11 @@ pub enum LedError {
         attempts: u32,
     },
     #[error("bus {bus}: controller {address} replies failed their CRC on all {attempts} attempts")]
-    Crc { bus: u16, address: u8, attempts: u32 },
+    Crc {
+        bus: u16,
+        address: u8,
+        attempts: u32,
+    },
     #[error("bus {bus}: controller {address} refused command {command:#04x}: {code:?}")]
     Nack {
         bus: u16,
@@ -202,7 +208,9 @@ impl<T: Transport> LedBus<T> {
         loop {
             while let Some(decoded) = self.inbox.pop_front() {
                 match decoded {
-                    Decoded::Frame(f) if f.address == address && f.seq == seq && f.message.is_reply() => {
+                    Decoded::Frame(f)
+                        if f.address == address && f.seq == seq && f.message.is_reply() =>
+                    {
                         self.stats.frames_received += 1;
                         return Ok(Wait::Reply(f.message));
                     }

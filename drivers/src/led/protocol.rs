@@ -404,9 +404,11 @@ pub fn encode_frame(frame: &Frame) -> Result<Vec<u8>, EncodeError> {
     Ok(out)
 }
 
-/// Wire bytes of a frame whose raw length is `raw_len`.
+/// Wire bytes of a frame whose raw length is `raw_len`: exact below 254 raw
+/// bytes, an upper bound above (COBS adds a code byte only per run of 254
+/// non-zero bytes).
 pub fn wire_len(raw_len: usize) -> usize {
-    // Two delimiters, one COBS code byte plus one per 254 data bytes.
+    // Two delimiters, one COBS code byte, at most one more per 254 bytes.
     raw_len + 3 + raw_len / 254
 }
 
@@ -486,10 +488,7 @@ pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
         len: body.len(),
         expected: expected.to_string(),
     };
-    let mut r = Reader {
-        bytes: body,
-        at: 0,
-    };
+    let mut r = Reader { bytes: body, at: 0 };
     let message = match command {
         cmd::IDENTIFY | cmd::ARM | cmd::STATUS | cmd::ABORT => {
             if !body.is_empty() {
@@ -580,7 +579,10 @@ pub fn decode_frame(encoded: &[u8]) -> Result<Frame, DecodeError> {
 pub enum Decoded {
     Frame(Frame),
     /// Bytes that did not form a frame; `bytes` is how many were discarded.
-    Error { error: DecodeError, bytes: usize },
+    Error {
+        error: DecodeError,
+        bytes: usize,
+    },
 }
 
 /// Splits a byte stream on `0x00` delimiters and decodes each block.
@@ -650,7 +652,9 @@ pub fn check_baud(baud: u32) -> Result<u32, UnsupportedBaud> {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
-#[error("baud rate {baud} is not supported by the LED controllers; use one of {SUPPORTED_BAUD_RATES:?}")]
+#[error(
+    "baud rate {baud} is not supported by the LED controllers; use one of {SUPPORTED_BAUD_RATES:?}"
+)]
 pub struct UnsupportedBaud {
     pub baud: u32,
 }
@@ -658,4 +662,30 @@ pub struct UnsupportedBaud {
 /// Nanoseconds one byte takes on the wire at `baud`.
 pub fn byte_time_ns(baud: u32) -> u64 {
     (u64::from(BITS_PER_BYTE) * 1_000_000_000).div_ceil(u64::from(baud.max(1)))
+}
+
+/// Bytes a sparse step lighting `lit` channels takes inside a LOAD.
+pub const fn sparse_step_bytes(lit: usize) -> usize {
+    1 + ENTRY_LEN * lit
+}
+
+/// Bytes of the compact "all channels at level L" step.
+pub const ALL_STEP_BYTES: usize = 3;
+
+/// Wire bytes of one STATUS request plus its telemetry reply (the credit
+/// poll the host makes per LOAD). No zero-run is long enough for COBS to add
+/// a byte, so this is exact.
+pub const POLL_WIRE_BYTES: usize =
+    (HEADER_LEN + CRC_LEN + 3) + (HEADER_LEN + TELEMETRY_LEN + CRC_LEN + 3);
+
+/// Wire bytes per step on one bus when every step costs `step_bytes` and the
+/// host sends `batch` steps per LOAD, with one credit poll per LOAD.
+pub fn wire_bytes_per_step(step_bytes: usize, batch: usize) -> f64 {
+    let batch = batch.max(1);
+    (load_frame_wire_len(step_bytes * batch) + POLL_WIRE_BYTES) as f64 / batch as f64
+}
+
+/// Highest sustained step rate on one bus at `baud` (10 bits a byte).
+pub fn max_steps_per_second(baud: u32, step_bytes: usize, batch: usize) -> f64 {
+    f64::from(baud) / f64::from(BITS_PER_BYTE) / wire_bytes_per_step(step_bytes, batch)
 }

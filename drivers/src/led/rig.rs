@@ -10,7 +10,7 @@ use lightstage_schemas::{DomeCalibration, PlanStep};
 
 use super::driver::{BusStats, LedBus, LedError};
 use super::protocol::{
-    self, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, CRC_LEN, StepLevels,
+    self, CRC_LEN, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, StepLevels,
     level_code,
 };
 use super::transport::Transport;

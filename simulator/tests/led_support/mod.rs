@@ -27,7 +27,10 @@ pub fn run_plan(
     line: &TriggerLine,
     plans: Vec<BusPlan>,
     config: BusConfig,
-) -> Vec<(LedBus<SerialTransport>, lightstage_drivers::led::rig::StreamReport)> {
+) -> Vec<(
+    LedBus<SerialTransport>,
+    lightstage_drivers::led::rig::StreamReport,
+)> {
     let steps = plans.first().map_or(0, |p| p.steps.len()) as u64;
     let jobs: Vec<_> = plans
         .into_iter()
@@ -50,7 +53,9 @@ pub fn run_plan(
     let buses = jobs.len();
     let upload = RigUpload::start(jobs, StreamConfig::default());
     for step in 0..steps {
-        upload.wait_ready(step, WAIT).expect("driver readies the step");
+        upload
+            .wait_ready(step, WAIT)
+            .expect("driver readies the step");
         line.fire(TriggerEdge {
             index: step,
             device_time_ns: step * 11_111_111,
@@ -79,7 +84,12 @@ pub fn assert_latched_equals_plan(log: &LatchedLog, steps: &[PlanStep], lights: 
             .collect();
         let all = log.levels_at(i as u64);
         assert_eq!(all.len(), lights, "step {i}: every channel latched");
-        assert_eq!(log.lit_at(i as u64), expected, "step {i} (frame {})", step.frame);
+        assert_eq!(
+            log.lit_at(i as u64),
+            expected,
+            "step {i} (frame {})",
+            step.frame
+        );
         assert!(log.underruns_at(i as u64).is_empty(), "step {i} underran");
     }
 }
