@@ -24,7 +24,13 @@ fn hil(kind: PatternKind, k: u32, frames: u64) {
     assert_eq!(plans.len(), 8);
     let line = TriggerLine::new();
     let sim = SimLedDome::start(&dome, &line, |_| BoardConfig::default()).expect("ptys");
-    let results = led_support::run_plan(&sim, &line, plans, BusConfig::default());
+    // A generous reply timeout: this shared 2-core machine runs four of these
+    // at once (64 threads); on a quiet bus replies take well under 1 ms.
+    let bus_config = BusConfig {
+        reply_timeout_ms: 500,
+        retries: 3,
+    };
+    let results = led_support::run_plan(&sim, &line, plans, bus_config);
     led_support::assert_latched_equals_plan(&sim.log, &steps, dome.lights.len());
     for (bus, report) in &results {
         let s = bus.stats();

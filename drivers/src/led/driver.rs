@@ -229,13 +229,17 @@ impl<T: Transport> LedBus<T> {
                 }
             }
             let now = Instant::now();
-            if now >= deadline {
-                return Ok(Wait::Timeout);
-            }
+            let expired = now >= deadline;
+            // Past the deadline, still take what already arrived: this thread
+            // may have been descheduled while the reply came in.
+            let wait = deadline.saturating_duration_since(now);
             let n = self
                 .transport
-                .read(&mut buf, deadline - now)
+                .read(&mut buf, wait)
                 .map_err(|e| self.transport_err(e))?;
+            if expired && n == 0 {
+                return Ok(Wait::Timeout);
+            }
             self.stats.bytes_received += n as u64;
             let inbox = &mut self.inbox;
             self.decoder.push(&buf[..n], |d| inbox.push_back(d));

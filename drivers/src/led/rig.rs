@@ -154,11 +154,17 @@ pub fn plan_buses(dome: &DomeCalibration, steps: &[PlanStep]) -> Result<Vec<BusP
 pub struct StreamConfig {
     /// Most steps per LOAD frame.
     pub batch_steps: usize,
+    /// Pause between polls while nothing changes (ring full, waiting for
+    /// triggers), so an idle bus does not spin the host CPU.
+    pub idle_poll_interval_us: u64,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        Self { batch_steps: 64 }
+        Self {
+            batch_steps: 64,
+            idle_poll_interval_us: 200,
+        }
     }
 }
 
@@ -206,6 +212,7 @@ pub fn stream_steps<T: Transport>(
     let capacity = u64::from(ring_capacity);
     bus.arm()?;
     let (mut sent, mut polls, mut loads, mut turn) = (0u64, 0u64, 0u64, 0usize);
+    let mut last_seen = (u64::MAX, u64::MAX);
     loop {
         let address = poll_addresses[turn % poll_addresses.len()];
         turn += 1;
@@ -225,6 +232,8 @@ pub fn stream_steps<T: Transport>(
             break;
         }
         let credits = capacity.saturating_sub(sent.saturating_sub(latched));
+        let mut progressed = (loaded, latched) != last_seen;
+        last_seen = (loaded, latched);
         if sent < total && credits > 0 {
             let from = sent as usize;
             let limit = credits.min(config.batch_steps as u64) as usize;
@@ -233,7 +242,12 @@ pub fn stream_steps<T: Transport>(
                 bus.load(sent as u32, &steps[from..from + n])?;
                 loads += 1;
                 sent += n as u64;
+                progressed = true;
             }
+        }
+        if !progressed {
+            // Pacing only: the next STATUS is what observes the change.
+            std::thread::sleep(Duration::from_micros(config.idle_poll_interval_us));
         }
     }
     Ok(StreamReport {
