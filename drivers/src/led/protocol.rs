@@ -681,8 +681,15 @@ pub const POLL_WIRE_BYTES: usize =
 /// Wire bytes per step on one bus when every step costs `step_bytes` and the
 /// host sends `batch` steps per LOAD, with one credit poll per LOAD.
 pub fn wire_bytes_per_step(step_bytes: usize, batch: usize) -> f64 {
-    let batch = batch.max(1);
+    let batch = steps_per_load(step_bytes, batch);
     (load_frame_wire_len(step_bytes * batch) + POLL_WIRE_BYTES) as f64 / batch as f64
+}
+
+/// Steps of `step_bytes` one LOAD carries: `batch`, or fewer if the frame
+/// would exceed [`MAX_RAW_FRAME_LEN`] or 255 steps.
+pub fn steps_per_load(step_bytes: usize, batch: usize) -> usize {
+    let room = (MAX_RAW_FRAME_LEN - HEADER_LEN - LOAD_HEADER_LEN - CRC_LEN) / step_bytes.max(1);
+    batch.min(room).clamp(1, 255)
 }
 
 /// Highest sustained step rate on one bus at `baud` (10 bits a byte).
