@@ -75,7 +75,7 @@ fn steps_per_second(dome: &DomeCalibration, plan: &BusPlan) -> f64 {
     }
     assert!(log.wait_for(steps - 1, 1, Duration::from_secs(30)));
     let elapsed = start.elapsed().as_secs_f64();
-    for (_, r) in upload.join() {
+    for (_, r) in upload.join().expect("no panic") {
         r.expect("stream");
     }
     assert_eq!(board.stats().underruns, 0);

@@ -324,7 +324,8 @@ impl<T: Transport> LedBus<T> {
     }
 
     /// Identifies each candidate address; those that time out are absent.
-    /// Other errors (a NACK, a dead port) stop the scan.
+    /// Other errors (corrupt replies, a NACK, a dead port) stop the scan:
+    /// a controller that answers badly is present and broken.
     pub fn discover(
         &mut self,
         candidates: impl IntoIterator<Item = u8>,
@@ -333,7 +334,7 @@ impl<T: Transport> LedBus<T> {
         for address in candidates {
             match self.identify(address) {
                 Ok(id) => found.push((address, id)),
-                Err(LedError::Timeout { .. } | LedError::Crc { .. }) => {}
+                Err(LedError::Timeout { .. }) => {}
                 Err(e) => return Err(e),
             }
         }

@@ -10,7 +10,7 @@ use lightstage_schemas::{DomeCalibration, PlanStep};
 
 use super::driver::{BusStats, LedBus, LedError};
 use super::protocol::{
-    self, CRC_LEN, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, StepLevels,
+    CRC_LEN, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, StepLevels,
     level_code,
 };
 use super::transport::Transport;
@@ -381,31 +381,16 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
     }
 
     /// Waits for every bus thread; each bus comes back with its result.
-    pub fn join(self) -> Vec<JobResult<T>> {
+    pub fn join(self) -> Result<Vec<JobResult<T>>, LedError> {
         self.threads
             .into_iter()
             .zip(self.bus_ids)
-            .filter_map(|(t, bus)| match t.join() {
-                Ok(r) => Some(r),
-                // A panicking bus thread loses its transport; report nothing
-                // rather than panic here too.
-                Err(_) => {
-                    let _ = bus;
-                    None
-                }
+            .map(|(t, bus)| {
+                t.join().map_err(|_| LedError::Stopped {
+                    bus,
+                    message: "the bus thread panicked".into(),
+                })
             })
             .collect()
     }
-}
-
-/// Wire bytes of one step inside a LOAD frame (frame overhead excluded).
-pub fn step_bytes(step: &StepLevels) -> usize {
-    step.encoded_len()
-}
-
-/// Wire bytes per step when steps of `step_len` bytes travel `batch` to a
-/// LOAD frame, frame overhead shared out.
-pub fn amortised_step_bytes(step_len: usize, batch: usize) -> f64 {
-    let batch = batch.max(1);
-    protocol::load_frame_wire_len(step_len * batch) as f64 / batch as f64
 }

@@ -67,6 +67,7 @@ pub fn run_plan(
     );
     upload
         .join()
+        .expect("no bus thread panicked")
         .into_iter()
         .map(|(bus, result)| (bus, result.expect("stream ends cleanly")))
         .collect()
