@@ -359,6 +359,9 @@ impl Board {
         for d in decoded {
             match d {
                 Decoded::Frame(frame) => {
+                    // Edges fired before this frame arrived come first, as on
+                    // a wire where the edge would have been seen already.
+                    self.latch_triggers();
                     self.counters
                         .frames_received
                         .fetch_add(1, Ordering::Relaxed);

@@ -385,3 +385,62 @@ fn a_whole_run_with_corrupt_replies_and_garbage_still_latches_the_plan() {
         assert_eq!(bus.stats().crc_errors, board.replies_corrupted);
     }
 }
+
+#[test]
+fn abort_mid_run_darkens_and_disarms_every_bus() {
+    let dome = DomeCalibration::simulated(&SimDomeSpec::default());
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Olat, 1),
+        TakeLength::Frames(400),
+    );
+    config.photosensitivity_acknowledged = true;
+    let steps: Vec<PlanStep> = Plan::new(&dome, &config).unwrap().steps().collect();
+    let plans = plan_buses(&dome, &steps).unwrap();
+    let line = TriggerLine::new();
+    let sim = SimLedDome::start(&dome, &line, |_| BoardConfig::default()).unwrap();
+    let jobs = plans
+        .into_iter()
+        .map(|plan| {
+            let mut bus = led_support::open(sim.board(plan.bus).unwrap(), BAUD);
+            bus.set_config(BusConfig {
+                reply_timeout_ms: 500,
+                retries: 3,
+            });
+            lightstage_drivers::led::BusJob {
+                bus,
+                plan,
+                ring_capacity: 256,
+            }
+        })
+        .collect();
+    let upload = lightstage_drivers::led::RigUpload::start(jobs, Default::default());
+    for index in 0..10 {
+        upload.wait_ready(index, led_support::WAIT).unwrap();
+        line.fire(TriggerEdge {
+            index,
+            device_time_ns: 0,
+        });
+    }
+    assert!(sim.log.wait_for(9, 8, led_support::WAIT));
+    upload.abort();
+    let results = upload.join().unwrap();
+    assert_eq!(results.len(), 8);
+    for (mut bus, result) in results {
+        assert!(result.is_ok(), "an aborted stream is not an error");
+        // Disarmed and dark: nothing loaded, nothing lit, and later edges
+        // are not latched.
+        let t = bus.checked_status(1).unwrap();
+        assert_eq!((t.ring_fill, t.steps_latched), (0, 10));
+    }
+    line.fire(TriggerEdge {
+        index: 10,
+        device_time_ns: 0,
+    });
+    // A STATUS round trip on every bus orders the edge before the check.
+    for board in &sim.boards {
+        let mut bus = led_support::open(board, BAUD);
+        assert_eq!(bus.status(1).unwrap().steps_latched, 10);
+        assert_eq!(board.stats().triggers_latched, 10);
+    }
+    assert!(sim.log.levels_at(10).is_empty());
+}

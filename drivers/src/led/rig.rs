@@ -2,6 +2,7 @@
 //! of several buses in parallel (one thread per bus).
 
 use std::collections::BTreeMap;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -271,6 +272,7 @@ struct Shared {
     buses: Mutex<Vec<BusProgress>>,
     changed: Condvar,
     stop: std::sync::atomic::AtomicBool,
+    abort: std::sync::atomic::AtomicBool,
 }
 
 /// One bus to stream: its driver, its steps and controllers, the ring size.
@@ -315,9 +317,21 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
                             b[i].loaded = loaded;
                             b[i].latched = latched;
                             shared.changed.notify_all();
-                            !shared.stop.load(std::sync::atomic::Ordering::Relaxed)
+                            !(shared.stop.load(Ordering::Relaxed)
+                                || shared.abort.load(Ordering::Relaxed))
                         },
                     );
+                    if result.is_err() {
+                        // One bus failing spoils the take: every bus goes dark.
+                        shared.abort.store(true, Ordering::Relaxed);
+                    }
+                    let result = if shared.abort.load(Ordering::Relaxed) {
+                        // Best effort on a failed bus: its port may be gone.
+                        let aborted = job.bus.abort();
+                        result.and_then(|r| aborted.map(|()| r))
+                    } else {
+                        result
+                    };
                     let mut b = shared.buses.lock().unwrap_or_else(|p| p.into_inner());
                     b[i].finished = true;
                     if let Err(e) = &result {
@@ -373,11 +387,17 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
         b.iter().map(|p| p.latched).min().unwrap_or(0)
     }
 
-    /// Asks every bus to stop after its current poll.
+    /// Asks every bus to stop streaming after its current poll; outputs
+    /// keep whatever the controllers latch.
     pub fn stop(&self) {
-        self.shared
-            .stop
-            .store(true, std::sync::atomic::Ordering::Relaxed);
+        self.shared.stop.store(true, Ordering::Relaxed);
+    }
+
+    /// Every bus stops after its current poll and broadcasts ABORT: all
+    /// outputs off, rings cleared, controllers disarmed. A bus failing does
+    /// the same to every bus.
+    pub fn abort(&self) {
+        self.shared.abort.store(true, Ordering::Relaxed);
     }
 
     /// Waits for every bus thread; each bus comes back with its result.
