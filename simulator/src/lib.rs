@@ -7,6 +7,8 @@
 //! a rig. Image formation (issue 5) is not built yet. The default simulated
 //! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
 
+/// What every LED controller latched at each trigger edge.
 pub mod latched;
+/// LED controller boards on ptys, with wire time and fault injection.
 pub mod led_board;
 pub mod trigger;
