@@ -444,3 +444,18 @@ fn abort_mid_run_darkens_and_disarms_every_bus() {
     }
     assert!(sim.log.levels_at(10).is_empty());
 }
+
+#[test]
+fn the_board_uri_opens_the_bus_and_other_uris_are_refused() {
+    use lightstage_drivers::uri::DeviceUri;
+    let line = TriggerLine::new();
+    let (b, _) = board(BoardConfig::default(), &line);
+    let uri: DeviceUri = b.uri().parse().expect("the board's URI parses");
+    let transport = SerialTransport::open_uri(&uri).expect("opens the pty");
+    let mut bus = lightstage_drivers::led::LedBus::new(0, transport, BusConfig::default());
+    assert_eq!(bus.identify(8).unwrap().channels, 1);
+    let hid: DeviceUri = "hid://16c0:05df".parse().unwrap();
+    let err = SerialTransport::open_uri(&hid).unwrap_err();
+    assert!(matches!(err, SerialOpenError::NotSerial { .. }), "{err}");
+    assert!(err.to_string().contains("hid://16c0:05df"), "{err}");
+}

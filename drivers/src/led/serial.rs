@@ -16,6 +16,8 @@ pub enum SerialOpenError {
     NotFound { path: String },
     #[error("serial port {path} is already in use ({message})")]
     InUse { path: String, message: String },
+    #[error("device URI `{uri}` is not an LED bus (expected serial://PATH?baud=N)")]
+    NotSerial { uri: String },
     #[error("cannot open serial port {path} at {baud} baud: {message}")]
     Other {
         path: String,
@@ -31,6 +33,21 @@ pub struct SerialTransport {
 }
 
 impl SerialTransport {
+    /// Opens the bus a `serial://` URI names.
+    pub fn open_uri(uri: &crate::uri::DeviceUri) -> Result<Self, SerialOpenError> {
+        match uri {
+            crate::uri::DeviceUri::Serial { path, baud } => Self::open(
+                path.to_str().ok_or_else(|| SerialOpenError::NotFound {
+                    path: path.display().to_string(),
+                })?,
+                *baud,
+            ),
+            other => Err(SerialOpenError::NotSerial {
+                uri: other.to_string(),
+            }),
+        }
+    }
+
     pub fn open(path: &str, baud: u32) -> Result<Self, SerialOpenError> {
         check_baud(baud)?;
         if !std::path::Path::new(path).exists() {
