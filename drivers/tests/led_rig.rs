@@ -194,7 +194,7 @@ fn byte_formulas_match_the_encoder_for_every_family() {
             busiest <= sparse_step_bytes(worst_lights_per_bus),
             "{kind:?}{k}"
         );
-        let rate = max_steps_per_second(3_000_000, busiest, 64);
+        let rate = max_steps_per_second(3_000_000, busiest, StreamShape::DEFAULT_DOME);
         assert!(rate >= 1000.0, "{kind:?}{k}: {rate} steps/s");
     }
 }
@@ -203,9 +203,15 @@ fn byte_formulas_match_the_encoder_for_every_family() {
 fn group5_fits_64_bytes_per_step_on_the_busiest_bus() {
     // Worst case by construction: all five lights of a group on one bus.
     let worst = sparse_step_bytes(5);
-    assert!(wire_bytes_per_step(worst, 64) <= 64.0);
-    // Even one step per LOAD frame, with its credit poll, fits.
-    assert!(wire_bytes_per_step(worst, 1) <= 64.0 + POLL_WIRE_BYTES as f64);
+    let shape = StreamShape::DEFAULT_DOME;
+    // Credit polls included.
+    assert!(wire_bytes_per_step(worst, shape) <= 64.0);
+    // Even one step per LOAD frame fits.
+    let one = StreamShape {
+        batch_steps: 1,
+        ..shape
+    };
+    assert!(wire_bytes_per_step(worst, one) <= 64.0);
     let steps = plan_steps(PatternKind::Group, 5, 300);
     let plans = plan_buses(&dome(), &steps).unwrap();
     let measured = plans
@@ -214,7 +220,7 @@ fn group5_fits_64_bytes_per_step_on_the_busiest_bus() {
         .max()
         .unwrap();
     assert!(measured <= worst && measured <= 64, "{measured} bytes");
-    assert!(protocol::max_steps_per_second(3_000_000, worst, 64) >= 1000.0);
+    assert!(protocol::max_steps_per_second(3_000_000, worst, shape) >= 1000.0);
 }
 
 #[test]

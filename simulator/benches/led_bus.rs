@@ -158,11 +158,15 @@ fn report(name: &str, dome: &DomeCalibration, plan: &BusPlan, measure: bool) {
     let lens: Vec<usize> = plan.steps.iter().map(StepLevels::encoded_len).collect();
     let max = *lens.iter().max().unwrap_or(&0);
     let mean = lens.iter().sum::<usize>() as f64 / lens.len() as f64;
-    let wire = wire_bytes_per_step(max, 64);
-    let wire_max = max_steps_per_second(BAUD, max, 64);
+    let shape = protocol::StreamShape {
+        controllers: plan.addresses.len(),
+        ..protocol::StreamShape::DEFAULT_DOME
+    };
+    let wire = wire_bytes_per_step(max, shape);
+    let wire_max = max_steps_per_second(BAUD, max, shape);
     let wire_mean = f64::from(BAUD)
         / f64::from(protocol::BITS_PER_BYTE)
-        / wire_bytes_per_step(mean.ceil() as usize, 64);
+        / wire_bytes_per_step(mean.ceil() as usize, shape);
     let encode = median((0..RUNS).map(|_| encode_ns_per_step(&plan.steps)).collect());
     let measured = if measure {
         format!(

@@ -38,6 +38,9 @@ pub struct ControllerFaults {
     pub reply_delay_ms: u64,
     /// Fraction of replies sent with a bad CRC, drawn from the board's seed.
     pub corrupt_crc_rate: f64,
+    /// Fraction of LOAD frames this controller misses (as if noise had
+    /// broken their CRC on the way in), drawn from the board's seed.
+    pub lost_load_rate: f64,
 }
 
 /// How one bus's board behaves.
@@ -77,6 +80,7 @@ struct Counters {
     garbage_bytes: AtomicU64,
     underruns: AtomicU64,
     triggers_latched: AtomicU64,
+    loads_lost: AtomicU64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -91,6 +95,8 @@ pub struct BoardStats {
     pub garbage_bytes: u64,
     pub underruns: u64,
     pub triggers_latched: u64,
+    /// LOAD frames a controller missed (summed over controllers).
+    pub loads_lost: u64,
 }
 
 /// One controller: its address and its channels (with the light wired to
@@ -381,8 +387,14 @@ impl Board {
             return;
         }
         if frame.address == BROADCAST {
-            for c in &mut self.controllers {
-                c.apply(&frame.message, &self.config);
+            let is_load = matches!(frame.message, Message::Load { .. });
+            for i in 0..self.controllers.len() {
+                let rate = self.controllers[i].faults.lost_load_rate;
+                if is_load && self.chance(rate) {
+                    self.counters.loads_lost.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                self.controllers[i].apply(&frame.message, &self.config);
             }
             return;
         }
@@ -620,6 +632,7 @@ impl LedBoard {
             garbage_bytes: get(&c.garbage_bytes),
             underruns: get(&c.underruns),
             triggers_latched: get(&c.triggers_latched),
+            loads_lost: get(&c.loads_lost),
         }
     }
 

@@ -459,3 +459,51 @@ fn the_board_uri_opens_the_bus_and_other_uris_are_refused() {
     assert!(matches!(err, SerialOpenError::NotSerial { .. }), "{err}");
     assert!(err.to_string().contains("hid://16c0:05df"), "{err}");
 }
+
+#[test]
+fn controllers_that_miss_loads_are_resent_and_never_underrun() {
+    let dome = DomeCalibration::simulated(&SimDomeSpec::default());
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Random, 5),
+        TakeLength::Frames(400),
+    );
+    config.photosensitivity_acknowledged = true;
+    let steps: Vec<PlanStep> = Plan::new(&dome, &config).unwrap().steps().collect();
+    let plans = plan_buses(&dome, &steps).unwrap();
+    let line = TriggerLine::new();
+    // Every fifth controller misses a quarter of the LOAD frames.
+    let sim = SimLedDome::start(&dome, &line, |bus| BoardConfig {
+        seed: u64::from(bus) + 100,
+        faults: (1..=58)
+            .step_by(5)
+            .map(|a| {
+                (
+                    a,
+                    ControllerFaults {
+                        lost_load_rate: 0.25,
+                        ..ControllerFaults::default()
+                    },
+                )
+            })
+            .collect(),
+        ..BoardConfig::default()
+    })
+    .unwrap();
+    let results = led_support::run_plan(
+        &sim,
+        &line,
+        plans,
+        BusConfig {
+            reply_timeout_ms: 500,
+            retries: 3,
+        },
+    );
+    led_support::assert_latched_equals_plan(&sim.log, &steps, dome.lights.len());
+    let lost: u64 = sim.boards.iter().map(|b| b.stats().loads_lost).sum();
+    let resent: u64 = results.iter().map(|(b, _)| b.stats().steps_resent).sum();
+    assert!(
+        lost > 0 && resent > 0,
+        "lost {lost} LOADs, resent {resent} steps"
+    );
+    assert!(sim.boards.iter().all(|b| b.stats().underruns == 0));
+}

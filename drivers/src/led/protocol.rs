@@ -672,17 +672,42 @@ pub const fn sparse_step_bytes(lit: usize) -> usize {
 /// Bytes of the compact "all channels at level L" step.
 pub const ALL_STEP_BYTES: usize = 3;
 
-/// Wire bytes of one STATUS request plus its telemetry reply (the credit
-/// poll the host makes per LOAD). No zero-run is long enough for COBS to add
+/// Wire bytes of one STATUS request plus its telemetry reply (one credit
+/// poll). No zero-run is long enough for COBS to add
 /// a byte, so this is exact.
 pub const POLL_WIRE_BYTES: usize =
     (HEADER_LEN + CRC_LEN + 3) + (HEADER_LEN + TELEMETRY_LEN + CRC_LEN + 3);
 
-/// Wire bytes per step on one bus when every step costs `step_bytes` and the
-/// host sends `batch` steps per LOAD, with one credit poll per LOAD.
-pub fn wire_bytes_per_step(step_bytes: usize, batch: usize) -> f64 {
-    let batch = steps_per_load(step_bytes, batch);
-    (load_frame_wire_len(step_bytes * batch) + POLL_WIRE_BYTES) as f64 / batch as f64
+/// How a bus is streamed, for the rate formulas.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamShape {
+    /// Most steps per LOAD frame.
+    pub batch_steps: usize,
+    /// Controllers the host polls in turn.
+    pub controllers: usize,
+    /// Steps each controller's ring holds.
+    pub ring_capacity: usize,
+}
+
+impl StreamShape {
+    /// The default dome's busiest bus: 58 controllers, 256-step rings,
+    /// 64 steps per LOAD.
+    pub const DEFAULT_DOME: Self = Self {
+        batch_steps: 64,
+        controllers: 58,
+        ring_capacity: 256,
+    };
+}
+
+/// Wire bytes per step on one bus when every step costs `step_bytes`: the
+/// step, its share of its LOAD frame's overhead, and its share of the credit
+/// polls (a step is loaded only once every controller confirmed it, so at
+/// least one poll per controller per ring's worth of steps).
+pub fn wire_bytes_per_step(step_bytes: usize, shape: StreamShape) -> f64 {
+    let batch = steps_per_load(step_bytes, shape.batch_steps);
+    let load = load_frame_wire_len(step_bytes * batch) as f64 / batch as f64;
+    let polls = (shape.controllers * POLL_WIRE_BYTES) as f64 / shape.ring_capacity.max(1) as f64;
+    load + polls
 }
 
 /// Steps of `step_bytes` one LOAD carries: `batch`, or fewer if the frame
@@ -693,6 +718,6 @@ pub fn steps_per_load(step_bytes: usize, batch: usize) -> usize {
 }
 
 /// Highest sustained step rate on one bus at `baud` (10 bits a byte).
-pub fn max_steps_per_second(baud: u32, step_bytes: usize, batch: usize) -> f64 {
-    f64::from(baud) / f64::from(BITS_PER_BYTE) / wire_bytes_per_step(step_bytes, batch)
+pub fn max_steps_per_second(baud: u32, step_bytes: usize, shape: StreamShape) -> f64 {
+    f64::from(baud) / f64::from(BITS_PER_BYTE) / wire_bytes_per_step(step_bytes, shape)
 }

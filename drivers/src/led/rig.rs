@@ -11,7 +11,7 @@ use lightstage_schemas::{DomeCalibration, PlanStep};
 
 use super::driver::{BusStats, LedBus, LedError};
 use super::protocol::{
-    CRC_LEN, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, StepLevels,
+    CRC_LEN, Entry, HEADER_LEN, LOAD_HEADER_LEN, MAX_ADDRESS, MAX_RAW_FRAME_LEN, StepLevels, flags,
     level_code,
 };
 use super::transport::Transport;
@@ -192,12 +192,26 @@ fn batch_len(steps: &[StepLevels], limit: usize) -> usize {
     n
 }
 
-/// Arms the bus and streams `steps` with credit-based flow control: a step
-/// is sent only when the ring has room (capacity minus steps sent but not
-/// yet latched, as the last STATUS said). `progress(loaded, latched)` is
-/// called after every STATUS; `loaded` counts steps a controller confirmed
-/// it holds. Returning `false` stops the stream. Controllers are polled in
-/// turn, so a fault on any of them surfaces.
+/// Error flags that end a stream. `SEQUENCE_GAP` does not: the host sees
+/// the controller's `loaded_until` fall behind and resends from there.
+pub const FATAL_FLAGS: u16 =
+    flags::UNDERRUN | flags::OVERFLOW | flags::OVER_LIMIT | flags::OVER_TEMPERATURE;
+
+/// Arms the bus and streams `steps` with credit-based flow control.
+///
+/// Every controller in `poll_addresses` is polled in turn. A step counts as
+/// loaded once *every* controller has confirmed holding it (its
+/// `loaded_until` is past it), so a controller that lost a LOAD cannot
+/// underrun: it is found on its next poll and the host resends from its
+/// `loaded_until` (the others skip steps they hold). A step is sent only
+/// when every ring has room: credits are the capacity minus the steps sent
+/// but not yet latched by the controller that has latched least, as last
+/// seen; stale counts only make that more cautious.
+///
+/// `progress(loaded, latched)` is called after every STATUS with the steps
+/// every controller holds and the edges every controller has latched;
+/// returning `false` stops the stream. It ends when every controller has
+/// latched every step.
 pub fn stream_steps<T: Transport>(
     bus: &mut LedBus<T>,
     steps: &[StepLevels],
@@ -206,35 +220,44 @@ pub fn stream_steps<T: Transport>(
     config: StreamConfig,
     mut progress: impl FnMut(u64, u64) -> bool,
 ) -> Result<StreamReport, LedError> {
-    if poll_addresses.is_empty() {
+    let controllers = poll_addresses.len();
+    if controllers == 0 {
         return Err(LedError::NoControllers { bus: bus.bus() });
     }
     let total = steps.len() as u64;
     let capacity = u64::from(ring_capacity);
     bus.arm()?;
-    let (mut sent, mut polls, mut loads, mut turn) = (0u64, 0u64, 0u64, 0usize);
-    let mut last_seen = (u64::MAX, u64::MAX);
-    loop {
-        let address = poll_addresses[turn % poll_addresses.len()];
-        turn += 1;
-        let t = bus.checked_status(address)?;
+    let mut loaded_by = vec![0u64; controllers];
+    let mut latched_by = vec![0u64; controllers];
+    let (mut sent, mut polls, mut loads) = (0u64, 0u64, 0u64);
+    let mut last_seen = (0u64, 0u64);
+    let mut quiet_polls = 0usize;
+    for turn in (0..controllers).cycle() {
+        let address = poll_addresses[turn];
+        let t = bus.status(address)?;
         polls += 1;
-        let loaded = u64::from(t.loaded_until);
-        let latched = u64::from(t.steps_latched);
-        if loaded < sent {
+        if t.error_flags & FATAL_FLAGS != 0 {
+            return Err(LedError::DeviceFault {
+                bus: bus.bus(),
+                address,
+                flags: t.error_flags,
+            });
+        }
+        loaded_by[turn] = u64::from(t.loaded_until);
+        latched_by[turn] = u64::from(t.steps_latched);
+        if loaded_by[turn] < sent {
             // That controller lost a LOAD: go back to what it has.
-            bus.note_resent(sent - loaded);
-            sent = loaded;
+            bus.note_resent(sent - loaded_by[turn]);
+            sent = loaded_by[turn];
         }
-        if !progress(loaded.min(total), latched) {
+        let loaded = loaded_by.iter().copied().min().unwrap_or(0).min(total);
+        let latched = latched_by.iter().copied().min().unwrap_or(0);
+        if !progress(loaded, latched) || latched >= total {
             break;
         }
-        if latched >= total {
-            break;
-        }
-        let credits = capacity.saturating_sub(sent.saturating_sub(latched));
         let mut progressed = (loaded, latched) != last_seen;
         last_seen = (loaded, latched);
+        let credits = capacity.saturating_sub(sent.saturating_sub(latched));
         if sent < total && credits > 0 {
             let from = sent as usize;
             let limit = credits.min(config.batch_steps as u64) as usize;
@@ -246,8 +269,10 @@ pub fn stream_steps<T: Transport>(
                 progressed = true;
             }
         }
-        if !progressed {
-            // Pacing only: the next STATUS is what observes the change.
+        quiet_polls = if progressed { 0 } else { quiet_polls + 1 };
+        if quiet_polls >= controllers {
+            // A whole round with nothing new (rings full, waiting for
+            // edges): pace the polls. The next STATUS observes the change.
             std::thread::sleep(Duration::from_micros(config.idle_poll_interval_us));
         }
     }
