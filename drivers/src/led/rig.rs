@@ -205,8 +205,8 @@ pub const FATAL_FLAGS: u16 =
 /// underrun: it is found on its next poll and the host resends from its
 /// `loaded_until` (the others skip steps they hold). A step is sent only
 /// when every ring has room: credits are the capacity minus the steps sent
-/// but not yet latched by the controller that has latched least, as last
-/// seen; stale counts only make that more cautious.
+/// but not yet latched (the newest latched count seen; all controllers
+/// share the trigger wire).
 ///
 /// `progress(loaded, latched)` is called after every STATUS with the steps
 /// every controller holds and the edges every controller has latched;
@@ -257,7 +257,12 @@ pub fn stream_steps<T: Transport>(
         }
         let mut progressed = (loaded, latched) != last_seen;
         last_seen = (loaded, latched);
-        let credits = capacity.saturating_sub(sent.saturating_sub(latched));
+        // Every controller latches the same edges (one trigger wire), so the
+        // newest count seen is every ring's: a ring holds at most
+        // `sent - latched_newest` steps. A wrong guess would show as
+        // OVERFLOW, which is fatal.
+        let latched_newest = latched_by.iter().copied().max().unwrap_or(0);
+        let credits = capacity.saturating_sub(sent.saturating_sub(latched_newest));
         if sent < total && credits > 0 {
             let from = sent as usize;
             let limit = credits.min(config.batch_steps as u64) as usize;
