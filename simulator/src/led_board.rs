@@ -41,6 +41,9 @@ pub struct ControllerFaults {
     /// Fraction of LOAD frames this controller misses (as if noise had
     /// broken their CRC on the way in), drawn from the board's seed.
     pub lost_load_rate: f64,
+    /// Fraction of replies cut off half way (a brown-out mid-frame), drawn
+    /// from the board's seed.
+    pub truncate_rate: f64,
 }
 
 /// How one bus's board behaves.
@@ -81,6 +84,7 @@ struct Counters {
     underruns: AtomicU64,
     triggers_latched: AtomicU64,
     loads_lost: AtomicU64,
+    replies_truncated: AtomicU64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -97,6 +101,7 @@ pub struct BoardStats {
     pub triggers_latched: u64,
     /// LOAD frames a controller missed (summed over controllers).
     pub loads_lost: u64,
+    pub replies_truncated: u64,
 }
 
 /// One controller: its address and its channels (with the light wired to
@@ -445,6 +450,14 @@ impl Board {
         wire.push(0);
         protocol::cobs_encode(&raw, &mut wire);
         wire.push(0);
+        if self.chance(faults.truncate_rate) {
+            // No trailing delimiter: the partial frame sits in the driver's
+            // decoder until the next frame's leading delimiter ends it.
+            wire.truncate(wire.len() / 2);
+            self.counters
+                .replies_truncated
+                .fetch_add(1, Ordering::Relaxed);
+        }
         if faults.reply_delay_ms > 0 {
             self.counters
                 .replies_delayed
@@ -633,6 +646,7 @@ impl LedBoard {
             underruns: get(&c.underruns),
             triggers_latched: get(&c.triggers_latched),
             loads_lost: get(&c.loads_lost),
+            replies_truncated: get(&c.replies_truncated),
         }
     }
 

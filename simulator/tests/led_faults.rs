@@ -507,3 +507,30 @@ fn controllers_that_miss_loads_are_resent_and_never_underrun() {
     );
     assert!(sim.boards.iter().all(|b| b.stats().underruns == 0));
 }
+
+#[test]
+fn a_reply_cut_off_mid_frame_is_retried_and_the_stream_resyncs() {
+    let line = TriggerLine::new();
+    let truncating = ControllerFaults {
+        truncate_rate: 0.3,
+        ..ControllerFaults::default()
+    };
+    let (b, _) = board(with_fault(2, truncating), &line);
+    let mut bus = led_support::open(&b, BAUD);
+    bus.set_config(BusConfig {
+        reply_timeout_ms: 20,
+        retries: 8,
+    });
+    for _ in 0..40 {
+        assert_eq!(bus.identify(2).expect("recovered").channels, 1);
+    }
+    let s = bus.stats();
+    let cut = b.stats().replies_truncated;
+    assert!(cut > 3, "{cut} replies cut");
+    // Each cut reply costs a timeout (a loaded machine may add more), and
+    // its bytes are discarded as garbage when the retry's reply begins.
+    assert!(s.timeouts >= cut, "{s:?}");
+    assert_eq!(s.retries, s.timeouts, "{s:?}");
+    assert_eq!(s.crc_errors, 0, "{s:?}");
+    assert!(s.garbage_bytes > 0, "{s:?}");
+}

@@ -205,6 +205,7 @@ impl<T: Transport> LedBus<T> {
     /// Waits for the reply from `address` with `seq`, skipping anything else.
     fn wait_reply(&mut self, address: u8, seq: u8, deadline: Instant) -> Result<Wait, LedError> {
         let mut buf = [0u8; 512];
+        let mut past_deadline = false;
         loop {
             while let Some(decoded) = self.inbox.pop_front() {
                 match decoded {
@@ -228,18 +229,18 @@ impl<T: Transport> LedBus<T> {
                     Decoded::Error { bytes, .. } => self.stats.garbage_bytes += bytes as u64,
                 }
             }
+            if past_deadline {
+                return Ok(Wait::Timeout);
+            }
             let now = Instant::now();
-            let expired = now >= deadline;
-            // Past the deadline, still take what already arrived: this thread
-            // may have been descheduled while the reply came in.
+            // Past the deadline, still take (once) what already arrived:
+            // this thread may have been descheduled while the reply came in.
+            past_deadline = now >= deadline;
             let wait = deadline.saturating_duration_since(now);
             let n = self
                 .transport
                 .read(&mut buf, wait)
                 .map_err(|e| self.transport_err(e))?;
-            if expired && n == 0 {
-                return Ok(Wait::Timeout);
-            }
             self.stats.bytes_received += n as u64;
             let inbox = &mut self.inbox;
             self.decoder.push(&buf[..n], |d| inbox.push_back(d));
