@@ -1,15 +1,17 @@
 //! The simulated dome, emulated at the device level.
 //!
 //! Device models speak the same bytes as hardware: LED controller boards on
-//! pseudo-terminals, the sync generator behind the HID transport trait, and
-//! cameras behind the USB transport trait (GigE Vision on loopback later).
-//! The [`trigger::TriggerLine`] ties them together as the trigger wire does on
-//! a rig. Image formation (issue 5) is not built yet. The default simulated
+//! pseudo-terminals ([`led_board`]), the sync generator behind the HID
+//! transport trait ([`sync_gen`]), and USB3 Vision cameras behind the USB
+//! transport trait ([`u3v_camera`]). The [`trigger::TriggerLine`] ties them
+//! together as the trigger wire does on a rig, [`latched::LatchedLog`] records
+//! what every controller actually latched at each edge (the ground truth
+//! tests compare with the plan), and [`dome::SimDome`] assembles the whole
+//! dome. Image formation (issue 5) is not built yet. The default simulated
 //! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
 
-/// What every LED controller latched at each trigger edge.
+pub mod dome;
 pub mod latched;
-/// LED controller boards on ptys, with wire time and fault injection.
 pub mod led_board;
 pub mod sync_gen;
 pub mod trigger;

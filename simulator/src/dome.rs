@@ -1,0 +1,141 @@
+//! The whole emulated dome, wired as a rig is: the sync generator's LED
+//! output drives every LED board, its camera output every camera.
+//!
+//! The LED buses are served on ptys, reachable by any process that opens
+//! them through serialport. The sync generator and the USB3 Vision cameras
+//! are in-process devices behind the drivers' transport traits, reached
+//! through [`SimDome::take_sync_transport`] and the camera models.
+
+use std::sync::Arc;
+
+use lightstage_drivers::sync::{HostClock, MonotonicClock};
+use lightstage_schemas::DomeCalibration;
+
+use crate::led_board::{BoardConfig, SimLedDome};
+use crate::sync_gen::{
+    Pacing, SimSyncHandle, SimSyncOptions, SimSyncTransport, sim_sync_generator,
+};
+use crate::trigger::TriggerLine;
+
+/// URI of the simulated sync generator.
+pub const SYNC_URI: &str = "sim://dome/sync";
+
+/// How a device of the simulated dome can be reached.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reach {
+    /// From any process: a pty path (or, later, a loopback address).
+    External,
+    /// Only from the process running the simulator, through its transport.
+    InProcess,
+}
+
+/// One device of the simulated dome.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SimDevice {
+    /// `led_bus`, `sync` or `camera`.
+    pub kind: &'static str,
+    /// Bus index or camera id; 0 for the sync generator.
+    pub id: u32,
+    pub uri: String,
+    pub reach: Reach,
+}
+
+/// A running emulated dome.
+#[derive(Debug)]
+pub struct SimDome {
+    pub leds: SimLedDome,
+    pub led_line: Arc<TriggerLine>,
+    pub camera_line: Arc<TriggerLine>,
+    pub sync: SimSyncHandle,
+    sync_transport: Option<SimSyncTransport>,
+    camera_ids: Vec<u32>,
+}
+
+impl SimDome {
+    /// Starts every LED bus of `dome` on its own pty at `baud`, and a
+    /// real-time sync generator on the host's monotonic clock.
+    pub fn start(dome: &DomeCalibration, baud: u32) -> std::io::Result<Self> {
+        let led_line = TriggerLine::new();
+        let camera_line = TriggerLine::new();
+        let leds = SimLedDome::start(dome, &led_line, |_| BoardConfig {
+            baud,
+            ..BoardConfig::default()
+        })?;
+        let clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
+        let mut options = SimSyncOptions::new(Pacing::RealTime, clock);
+        options.led_line = Some(Arc::clone(&led_line));
+        let (sync, transport) = sim_sync_generator(Arc::clone(&camera_line), options);
+        Ok(Self {
+            leds,
+            led_line,
+            camera_line,
+            sync,
+            sync_transport: Some(transport),
+            camera_ids: dome.cameras.iter().map(|c| c.id).collect(),
+        })
+    }
+
+    /// The sync generator's HID transport, for the production driver. There
+    /// is one, as there is one USB cable.
+    pub fn take_sync_transport(&mut self) -> Option<SimSyncTransport> {
+        self.sync_transport.take()
+    }
+
+    /// Every device, LED buses first, with its URI.
+    pub fn devices(&self) -> Vec<SimDevice> {
+        let buses = self.leds.boards.iter().map(|b| SimDevice {
+            kind: "led_bus",
+            id: u32::from(b.bus()),
+            uri: b.uri(),
+            reach: Reach::External,
+        });
+        let sync = std::iter::once(SimDevice {
+            kind: "sync",
+            id: 0,
+            uri: SYNC_URI.to_owned(),
+            reach: Reach::InProcess,
+        });
+        let cameras = self.camera_ids.iter().map(|&id| SimDevice {
+            kind: "camera",
+            id,
+            uri: format!("sim://dome/camera/{id}"),
+            reach: Reach::InProcess,
+        });
+        buses.chain(sync).chain(cameras).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_schemas::SimDomeSpec;
+
+    #[test]
+    fn a_started_dome_lists_one_pty_per_bus_then_sync_then_cameras() {
+        let dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 40,
+            cameras: 3,
+            ..SimDomeSpec::default()
+        });
+        let sim = SimDome::start(&dome, 3_000_000).unwrap();
+        let devices = sim.devices();
+        let buses: Vec<&SimDevice> = devices.iter().filter(|d| d.kind == "led_bus").collect();
+        assert_eq!(buses.len(), 8);
+        for b in &buses {
+            assert!(
+                b.uri.starts_with("serial:///dev/pts/") && b.uri.ends_with("?baud=3000000"),
+                "{}",
+                b.uri
+            );
+            let path = b
+                .uri
+                .trim_start_matches("serial://")
+                .split('?')
+                .next()
+                .unwrap();
+            assert!(std::path::Path::new(path).exists(), "{path}");
+        }
+        assert_eq!(devices.iter().filter(|d| d.kind == "sync").count(), 1);
+        assert_eq!(devices.iter().filter(|d| d.kind == "camera").count(), 3);
+    }
+}
