@@ -10,6 +10,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 mod devices_cmd;
 mod plan_cmd;
+mod sim_cmd;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -32,6 +33,31 @@ enum Command {
     /// Attached devices.
     #[command(subcommand)]
     Devices(DevicesCommand),
+    /// The simulated dome.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum SimCommand {
+    /// Run the emulated dome standalone: LED buses on ptys, the sync
+    /// generator and the cameras. Prints `KIND ID URI REACH` per device, then
+    /// `ready`, and runs until killed.
+    Serve {
+        /// Calibration file, or `sim` for the default simulated dome.
+        #[arg(long, default_value = "sim")]
+        dome: String,
+        /// Baud rate the boards' wire-time model runs at.
+        #[arg(long, default_value_t = 3_000_000, value_parser = parse_positive::<u32>)]
+        baud: u32,
+        /// Run the sync generator free at this rate, so that steps an
+        /// external host uploads get latched.
+        #[arg(long, value_parser = parse_trigger_fps)]
+        trigger_fps: Option<f64>,
+        /// Stop after this many seconds instead of running until killed.
+        #[arg(long, value_parser = parse_seconds)]
+        seconds: Option<f64>,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -132,6 +158,13 @@ fn parse_fps(s: &str) -> Result<f64, String> {
     }
 }
 
+fn parse_trigger_fps(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (1.0..=10_000.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s} is not in the range [1, 10000]")),
+    }
+}
+
 fn parse_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
@@ -173,6 +206,17 @@ fn main() -> ExitCode {
         }) => plan_cmd::dome_sim(lights, cameras, &out),
         Command::Plan(args) => plan_cmd::plan(&args),
         Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),
+        Command::Sim(SimCommand::Serve {
+            dome,
+            baud,
+            trigger_fps,
+            seconds,
+        }) => sim_cmd::serve(&sim_cmd::ServeArgs {
+            dome: &dome,
+            baud,
+            trigger_fps,
+            seconds,
+        }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -433,3 +433,55 @@ fn devices_list_answers_for_every_bus_and_says_when_usb_is_unavailable() {
         assert!(text.lines().any(|l| l.starts_with(bus)), "{text}");
     }
 }
+
+#[test]
+fn sim_serve_lists_its_devices_and_its_buses_answer_an_external_driver() {
+    use lightstage_drivers::led::serial::SerialTransport;
+    use lightstage_drivers::led::{BusConfig, LedBus};
+    use std::io::{BufRead, BufReader};
+
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["sim", "serve", "--dome", "sim"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Killed on every exit path, pass or fail.
+    struct Kill(std::process::Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let stdout = child.stdout.take().unwrap();
+    let _guard = Kill(child);
+    let mut lines = Vec::new();
+    for line in BufReader::new(stdout).lines() {
+        let line = line.unwrap();
+        if line == "ready" {
+            break;
+        }
+        lines.push(line);
+    }
+    let fields: Vec<Vec<&str>> = lines.iter().map(|l| l.split(' ').collect()).collect();
+    assert!(fields.iter().all(|f| f.len() == 4), "{lines:?}");
+    let buses: Vec<&Vec<&str>> = fields.iter().filter(|f| f[0] == "led_bus").collect();
+    assert_eq!(buses.len(), 8);
+    assert_eq!(fields.iter().filter(|f| f[0] == "camera").count(), 140);
+    assert_eq!(fields.iter().filter(|f| f[0] == "sync").count(), 1);
+
+    // Another process's driver reaches bus 5 through its pty, byte for byte.
+    let uri: lightstage_drivers::uri::DeviceUri = buses[5][2].parse().unwrap();
+    assert_eq!(buses[5][3], "external");
+    let transport = SerialTransport::open_uri(&uri).unwrap();
+    let config = BusConfig {
+        reply_timeout_ms: 500,
+        retries: 3,
+    };
+    let mut bus = LedBus::new(5, transport, config);
+    let found = bus.discover(1..=3).unwrap();
+    assert_eq!(
+        found.iter().map(|(a, _)| *a).collect::<Vec<_>>(),
+        vec![1, 2, 3]
+    );
+}
