@@ -37,9 +37,10 @@ pub(crate) fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
     // production driver so an external host's uploads get latched.
     let _generator = match args.trigger_fps {
         Some(fps) => {
-            let transport = sim
-                .take_sync_transport()
-                .context("the sync generator is taken")?;
+            let uri = lightstage_simulator::dome::SYNC_URI
+                .parse()
+                .context("the sync URI")?;
+            let transport = sim.open_sync(&uri)?;
             let clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
             let mut sync = SyncGenerator::new(transport, clock, DriverOptions::default());
             let period_ns = (1e9 / fps).round() as u32;

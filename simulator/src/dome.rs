@@ -9,6 +9,7 @@
 use std::sync::Arc;
 
 use lightstage_drivers::sync::{HostClock, MonotonicClock};
+use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 
 use crate::led_board::{BoardConfig, SimLedDome};
@@ -19,6 +20,15 @@ use crate::trigger::TriggerLine;
 
 /// URI of the simulated sync generator.
 pub const SYNC_URI: &str = "sim://dome/sync";
+
+/// A `sim://` URI that names no device of this dome, or one already taken.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SimDomeError {
+    #[error("`{uri}` is not a device of the simulated dome (its devices: {known})")]
+    UnknownDevice { uri: String, known: String },
+    #[error("`{uri}` is already opened by another driver")]
+    Taken { uri: String },
+}
 
 /// How a device of the simulated dome can be reached.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -75,10 +85,19 @@ impl SimDome {
         })
     }
 
-    /// The sync generator's HID transport, for the production driver. There
-    /// is one, as there is one USB cable.
-    pub fn take_sync_transport(&mut self) -> Option<SimSyncTransport> {
-        self.sync_transport.take()
+    /// The sync generator's HID transport for `uri` (`sim://dome/sync`), for
+    /// the production driver. It can be opened once, as there is one cable.
+    pub fn open_sync(&mut self, uri: &DeviceUri) -> Result<SimSyncTransport, SimDomeError> {
+        let text = uri.to_string();
+        if text != SYNC_URI {
+            return Err(SimDomeError::UnknownDevice {
+                uri: text,
+                known: format!("{SYNC_URI}, sim://dome/camera/N"),
+            });
+        }
+        self.sync_transport
+            .take()
+            .ok_or(SimDomeError::Taken { uri: text })
     }
 
     /// Every device, LED buses first, with its URI.
@@ -137,5 +156,24 @@ mod tests {
         }
         assert_eq!(devices.iter().filter(|d| d.kind == "sync").count(), 1);
         assert_eq!(devices.iter().filter(|d| d.kind == "camera").count(), 3);
+    }
+
+    #[test]
+    fn the_sync_generator_opens_once_by_its_uri() {
+        let dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 16,
+            cameras: 0,
+            ..SimDomeSpec::default()
+        });
+        let mut sim = SimDome::start(&dome, 3_000_000).unwrap();
+        let uri: DeviceUri = SYNC_URI.parse().unwrap();
+        assert!(sim.open_sync(&uri).is_ok());
+        assert!(matches!(
+            sim.open_sync(&uri),
+            Err(SimDomeError::Taken { .. })
+        ));
+        let other: DeviceUri = "sim://dome/fog-machine".parse().unwrap();
+        let err = sim.open_sync(&other).unwrap_err();
+        assert!(err.to_string().contains("sim://dome/fog-machine"), "{err}");
     }
 }
