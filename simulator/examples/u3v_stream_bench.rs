@@ -10,7 +10,9 @@ use std::time::Instant;
 
 use lightstage_drivers::camera::{CameraControl, CameraStream, Feature, FeatureValue};
 use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
-use lightstage_drivers::u3v::{Channel, TransportError, U3vCamera, U3vConfig, UsbTransport};
+use lightstage_drivers::u3v::{
+    Channel, TransportError, U3vCamera, U3vConfig, UsbStreamPipe, UsbTransport,
+};
 use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
 
 const WIDTH: u32 = 2668;
@@ -19,8 +21,6 @@ const FRAMES: u64 = 60;
 const RUNS: usize = 5;
 
 struct Replay {
-    camera: SimU3vCamera,
-    streaming: bool,
     payload: Vec<u8>,
     transfer_size: usize,
     block_id: u64,
@@ -35,39 +35,11 @@ impl Replay {
     }
 }
 
-impl UsbTransport for Replay {
-    fn control_in(
-        &mut self,
-        rt: u8,
-        r: u8,
-        v: u16,
-        i: u16,
-        b: &mut [u8],
-        t: u32,
-    ) -> Result<usize, TransportError> {
-        self.camera.control_in(rt, r, v, i, b, t)
-    }
-    fn control_out(
-        &mut self,
-        rt: u8,
-        r: u8,
-        v: u16,
-        i: u16,
-        d: &[u8],
-        t: u32,
-    ) -> Result<usize, TransportError> {
-        self.camera.control_out(rt, r, v, i, d, t)
-    }
-    fn bulk_out(&mut self, c: Channel, d: &[u8], t: u32) -> Result<usize, TransportError> {
-        self.camera.bulk_out(c, d, t)
-    }
-    fn bulk_in(&mut self, c: Channel, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
-        if c != Channel::Stream || !self.streaming {
-            return self.camera.bulk_in(c, buf, t);
-        }
+impl UsbStreamPipe for Replay {
+    fn read_transfer(&mut self, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
         if self.frames_left == 0 {
             return Err(TransportError::Timeout {
-                channel: c,
+                channel: Channel::Stream,
                 timeout_ms: t,
             });
         }
@@ -116,8 +88,8 @@ impl UsbTransport for Replay {
         }
         Ok(n)
     }
-    fn clear_halt(&mut self, c: Channel) -> Result<(), TransportError> {
-        self.camera.clear_halt(c)
+    fn clear_halt(&mut self) -> Result<(), TransportError> {
+        Ok(())
     }
 }
 
@@ -132,33 +104,32 @@ fn main() {
         height: HEIGHT,
         ..SimU3vConfig::default()
     };
-    let transport = Replay {
-        camera: SimU3vCamera::new(sim, None),
-        streaming: false,
+    let (control, _) = SimU3vCamera::new(sim, None).into_pipes();
+    let replay = Replay {
         payload: (0..(WIDTH * HEIGHT) as usize).map(|i| i as u8).collect(),
         transfer_size: 0,
         block_id: 1,
         step: 0,
         frames_left: 0,
     };
-    let mut cam = U3vCamera::open(transport, U3vConfig::default()).expect("bootstrap");
-    cam.set_feature(
+    let (mut ctl, mut cam) =
+        U3vCamera::open((control, replay), U3vConfig::default()).expect("bootstrap");
+    ctl.set_feature(
         Feature::TriggerMode,
         FeatureValue::Enumeration("Off".into()),
     )
     .expect("trigger mode");
-    cam.start_acquisition().expect("start");
-    let si = cam.sirm().expect("sirm");
+    cam.start(&mut ctl).expect("start");
+    let si = ctl.sirm().expect("sirm");
     let transfer_size = si.payload_transfer_size as usize;
-    cam.transport_mut().transfer_size = transfer_size;
-    cam.transport_mut().streaming = true;
+    cam.pipe_mut().transfer_size = transfer_size;
     let frame_bytes = (WIDTH * HEIGHT) as f64;
 
     let mut driver_fps = Vec::new();
     let mut copy_fps = Vec::new();
     let mut sink = vec![0u8; (WIDTH * HEIGHT) as usize];
     for _ in 0..RUNS {
-        cam.transport_mut().frames_left = FRAMES;
+        cam.pipe_mut().frames_left = FRAMES;
         let t0 = Instant::now();
         for _ in 0..FRAMES {
             let f = cam.next_frame(10_000).expect("frame");
@@ -169,7 +140,7 @@ fn main() {
 
         // Baseline: one copy of the same bytes, transfer by transfer, into a
         // frame-sized buffer: what the replayed pipe costs with no driver.
-        let payload = cam.transport_mut().payload.clone();
+        let payload = cam.pipe_mut().payload.clone();
         let t0 = Instant::now();
         for _ in 0..FRAMES {
             for (i, chunk) in payload.chunks(transfer_size).enumerate() {

@@ -1,5 +1,12 @@
 //! A simulated USB3 Vision camera, in process, behind the drivers'
-//! [`UsbTransport`]: the production `U3vCamera` talks to it byte for byte.
+//! [`UsbTransport`]: the production `U3vControl` and `U3vStream` talk to it
+//! byte for byte.
+//!
+//! Like a real device it has two pipes that work concurrently:
+//! [`SimU3vControlPipe`] (GenCP) and [`SimU3vStreamPipe`] (leader, payload,
+//! trailer) share the device state behind one mutex, which is never held
+//! while the stream pipe waits for a trigger edge or a state change; so a
+//! reader blocked on the stream does not delay a register write.
 //!
 //! It answers GenCP READMEM/WRITEMEM on its ABRM, SBRM, SIRM and the feature
 //! registers of [`features::SIM_FEATURE_TABLE`], and in external-trigger mode
@@ -15,6 +22,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use lightstage_drivers::camera::PixelFormat;
@@ -24,7 +32,9 @@ use lightstage_drivers::u3v::features::{
 use lightstage_drivers::u3v::gencp::{self, Ack, AckKind, CommandKind, Status};
 use lightstage_drivers::u3v::registers::{abrm, sbrm, sirm};
 use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
-use lightstage_drivers::u3v::{Channel, TransportError, UsbTransport};
+use lightstage_drivers::u3v::{
+    Channel, TransportError, UsbControlPipe, UsbStreamPipe, UsbTransport,
+};
 
 use crate::trigger::TriggerEdge;
 
@@ -113,15 +123,35 @@ pub fn decode_test_image_index(image: &[u8]) -> Option<u64> {
     Some(u64::from_le_bytes(b))
 }
 
-/// The simulated camera.
+/// The simulated camera, before [`UsbTransport::into_pipes`] splits it.
 #[derive(Debug)]
 pub struct SimU3vCamera {
+    shared: Arc<Shared>,
+    trigger: Option<Receiver<TriggerEdge>>,
+}
+
+/// The device state both pipes reach, and a wake-up for a waiting stream
+/// read whenever a command changed it.
+#[derive(Debug)]
+struct Shared {
+    device: Mutex<Device>,
+    changed: Condvar,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Device> {
+        // A panic elsewhere leaves the registers consistent enough to go on.
+        self.device.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+#[derive(Debug)]
+struct Device {
     config: SimU3vConfig,
     abrm: Vec<u8>,
     sbrm: Vec<u8>,
     sirm: Vec<u8>,
     features: Vec<u8>,
-    trigger: Option<Receiver<TriggerEdge>>,
     acks: VecDeque<Vec<u8>>,
     /// Duplicated acks, queued ahead of the next command's answer.
     stale: VecDeque<Vec<u8>>,
@@ -151,6 +181,18 @@ fn get_u32(b: &[u8], at: u64) -> u32 {
 impl SimU3vCamera {
     /// A camera wired to `trigger` (from [`crate::trigger::TriggerLine::subscribe`]).
     pub fn new(config: SimU3vConfig, trigger: Option<Receiver<TriggerEdge>>) -> Self {
+        SimU3vCamera {
+            shared: Arc::new(Shared {
+                device: Mutex::new(Device::new(config)),
+                changed: Condvar::new(),
+            }),
+            trigger,
+        }
+    }
+}
+
+impl Device {
+    fn new(config: SimU3vConfig) -> Self {
         let mut abrm_map = vec![0u8; 0x1000];
         put_u32(&mut abrm_map, abrm::GENCP_VERSION, 0x0001_0000);
         put_str(&mut abrm_map, abrm::MANUFACTURER_NAME, "lightstage");
@@ -183,13 +225,12 @@ impl SimU3vCamera {
         put_u32(&mut feature_map, 0x08, config.pixel_format.0);
         put_u32(&mut feature_map, 0x0C, 5000f32.to_bits());
         put_u32(&mut feature_map, 0x10, 0f32.to_bits());
-        let mut cam = SimU3vCamera {
+        let mut cam = Device {
             config,
             abrm: abrm_map,
             sbrm: sbrm_map,
             sirm: vec![0u8; sirm::LEN],
             features: feature_map,
-            trigger,
             acks: VecDeque::new(),
             stale: VecDeque::new(),
             stream: VecDeque::new(),
@@ -461,48 +502,76 @@ impl SimU3vCamera {
         self.stream.push_back(trailer);
     }
 
-    /// Produces the next frame's transfers, waiting for a trigger edge up to
-    /// `timeout_ms` in external-trigger mode. Returns false on timeout.
-    fn produce(&mut self, timeout_ms: u32) -> bool {
+    /// What the stream pipe should do next to get a transfer.
+    fn next_step(&mut self) -> StreamStep {
+        if let Some(t) = self.stream.pop_front() {
+            return StreamStep::Transfer(t);
+        }
         if !self.acquiring || !self.si_enabled() {
-            return false;
+            return StreamStep::WaitForChange;
         }
         if self.software_trigger() {
             if self.software_triggers == 0 {
-                return false;
+                return StreamStep::WaitForChange;
             }
             self.software_triggers -= 1;
             let i = self.free_run_index;
             self.free_run_index += 1;
             self.expose(i, 0);
-            return true;
+            return StreamStep::Again;
         }
         if !self.external_trigger() {
             let i = self.free_run_index;
             self.free_run_index += 1;
             self.expose(i, 0);
-            return true;
+            return StreamStep::Again;
         }
-        let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
-        loop {
-            let Some(rx) = &self.trigger else {
-                return false;
-            };
-            let left = deadline.saturating_duration_since(Instant::now());
-            // An ignored or dropped trigger sends nothing: wait for the next.
-            let edge = match rx.recv_timeout(left) {
-                Ok(edge) => edge,
-                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return false,
-            };
-            self.expose(edge.index, edge.device_time_ns);
-            if !self.stream.is_empty() {
-                return true;
-            }
-        }
+        StreamStep::WaitForEdge
     }
 }
 
+enum StreamStep {
+    Transfer(Vec<u8>),
+    /// Frames were queued (or a trigger was ignored or dropped): look again.
+    Again,
+    /// Not acquiring, or software trigger with none pending.
+    WaitForChange,
+    /// External trigger: wait on the line.
+    WaitForEdge,
+}
+
 impl UsbTransport for SimU3vCamera {
+    type Control = SimU3vControlPipe;
+    type Stream = SimU3vStreamPipe;
+
+    fn into_pipes(self) -> (SimU3vControlPipe, SimU3vStreamPipe) {
+        let control = SimU3vControlPipe {
+            shared: Arc::clone(&self.shared),
+        };
+        let stream = SimU3vStreamPipe {
+            shared: self.shared,
+            trigger: self.trigger,
+        };
+        (control, stream)
+    }
+}
+
+/// The simulated camera's control pipe (GenCP commands and acks).
+#[derive(Debug)]
+pub struct SimU3vControlPipe {
+    shared: Arc<Shared>,
+}
+
+/// The simulated camera's stream pipe. It owns the trigger input: frames
+/// are exposed as the host reads, so an edge waits in the line's channel
+/// until the stream is read.
+#[derive(Debug)]
+pub struct SimU3vStreamPipe {
+    shared: Arc<Shared>,
+    trigger: Option<Receiver<TriggerEdge>>,
+}
+
+impl UsbControlPipe for SimU3vControlPipe {
     fn control_in(
         &mut self,
         _request_type: u8,
@@ -532,56 +601,86 @@ impl UsbTransport for SimU3vCamera {
         })
     }
 
-    fn bulk_out(
-        &mut self,
-        channel: Channel,
-        data: &[u8],
-        _timeout_ms: u32,
-    ) -> Result<usize, TransportError> {
-        match channel {
-            Channel::Control => {
-                self.handle_command(data);
-                Ok(data.len())
-            }
-            other => Err(TransportError::Stall { channel: other }),
-        }
+    fn send_command(&mut self, data: &[u8], _timeout_ms: u32) -> Result<usize, TransportError> {
+        self.shared.lock().handle_command(data);
+        self.shared.changed.notify_all();
+        Ok(data.len())
     }
 
-    fn bulk_in(
-        &mut self,
-        channel: Channel,
-        buf: &mut [u8],
-        timeout_ms: u32,
-    ) -> Result<usize, TransportError> {
-        let queue_empty_timeout = TransportError::Timeout {
-            channel,
+    fn receive_ack(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError> {
+        // Acks are queued as the command is handled: none now is none ever.
+        let mut device = self.shared.lock();
+        match device.acks.pop_front() {
+            Some(ack) => Ok(read_into(&mut device.acks, ack, buf)),
+            None => Err(TransportError::Timeout {
+                channel: Channel::Control,
+                timeout_ms,
+            }),
+        }
+    }
+}
+
+/// Copies `transfer` into `buf`; a read shorter than the transfer takes its
+/// head and the rest stays at the front of `queue`, as bytes on a bulk pipe
+/// would.
+fn read_into(queue: &mut VecDeque<Vec<u8>>, mut transfer: Vec<u8>, buf: &mut [u8]) -> usize {
+    let n = transfer.len().min(buf.len());
+    buf[..n].copy_from_slice(&transfer[..n]);
+    if n < transfer.len() {
+        transfer.drain(..n);
+        queue.push_front(transfer);
+    }
+    n
+}
+
+impl UsbStreamPipe for SimU3vStreamPipe {
+    fn read_transfer(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError> {
+        let timeout = TransportError::Timeout {
+            channel: Channel::Stream,
             timeout_ms,
         };
-        let queue = match channel {
-            Channel::Control => &mut self.acks,
-            Channel::Stream => {
-                if self.stream.is_empty() && !self.produce(timeout_ms) {
-                    return Err(queue_empty_timeout);
+        let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
+        let mut device = self.shared.lock();
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match device.next_step() {
+                StreamStep::Transfer(t) => return Ok(read_into(&mut device.stream, t, buf)),
+                StreamStep::Again => continue,
+                StreamStep::WaitForChange => {
+                    if left.is_zero() {
+                        return Err(timeout);
+                    }
+                    device = self
+                        .shared
+                        .changed
+                        .wait_timeout(device, left)
+                        .unwrap_or_else(|e| e.into_inner())
+                        .0;
                 }
-                &mut self.stream
+                StreamStep::WaitForEdge => {
+                    let Some(rx) = &self.trigger else {
+                        return Err(timeout);
+                    };
+                    // Unlocked while waiting, so control commands go on.
+                    drop(device);
+                    let edge = match rx.recv_timeout(left) {
+                        Ok(edge) => edge,
+                        Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {
+                            return Err(timeout);
+                        }
+                    };
+                    device = self.shared.lock();
+                    // Stopped (or switched mode) meanwhile: the edge finds a
+                    // camera that is not waiting for it.
+                    if device.acquiring && device.si_enabled() && device.external_trigger() {
+                        device.expose(edge.index, edge.device_time_ns);
+                    }
+                }
             }
-            Channel::Event => return Err(queue_empty_timeout),
-        };
-        let Some(mut transfer) = queue.pop_front() else {
-            return Err(queue_empty_timeout);
-        };
-        // A read shorter than the transfer takes its head; the rest stays
-        // for the next read, as bytes on a bulk pipe would.
-        let n = transfer.len().min(buf.len());
-        buf[..n].copy_from_slice(&transfer[..n]);
-        if n < transfer.len() {
-            transfer.drain(..n);
-            queue.push_front(transfer);
         }
-        Ok(n)
     }
 
-    fn clear_halt(&mut self, _channel: Channel) -> Result<(), TransportError> {
+    fn clear_halt(&mut self) -> Result<(), TransportError> {
         Ok(())
     }
 }

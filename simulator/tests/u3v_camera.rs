@@ -5,20 +5,24 @@ use std::sync::Arc;
 use lightstage_drivers::camera::{
     CameraControl, CameraStream, Feature, FeatureValue, Frame, FrameStatus, PixelFormat,
 };
-use lightstage_drivers::u3v::{U3vCamera, U3vConfig, U3vError};
+use lightstage_drivers::u3v::{U3vCamera, U3vConfig, U3vControl, U3vError, U3vStream};
 use lightstage_simulator::trigger::{TriggerEdge, TriggerLine};
 use lightstage_simulator::u3v_camera::{
-    SimU3vCamera, SimU3vConfig, U3vFaults, decode_test_image_index, test_image,
+    SimU3vCamera, SimU3vConfig, SimU3vControlPipe, SimU3vStreamPipe, U3vFaults,
+    decode_test_image_index, test_image,
 };
+
+type Control = U3vControl<SimU3vControlPipe>;
+type Stream = U3vStream<SimU3vStreamPipe>;
 
 const FRAME_TIMEOUT_MS: u32 = 2_000;
 const PERIOD_NS: u64 = 11_111_111;
 
-fn open(sim: SimU3vConfig, driver: U3vConfig) -> (Arc<TriggerLine>, U3vCamera<SimU3vCamera>) {
+fn open(sim: SimU3vConfig, driver: U3vConfig) -> (Arc<TriggerLine>, Control, Stream) {
     let line = TriggerLine::new();
     let cam = SimU3vCamera::new(sim, Some(line.subscribe()));
-    let cam = U3vCamera::open(cam, driver).expect("bootstrap");
-    (line, cam)
+    let (ctl, st) = U3vCamera::open(cam, driver).expect("bootstrap");
+    (line, ctl, st)
 }
 
 fn enum_value(s: &str) -> FeatureValue {
@@ -26,18 +30,18 @@ fn enum_value(s: &str) -> FeatureValue {
 }
 
 /// Sets up external triggering at `width` x `height` and starts acquisition.
-fn arm(cam: &mut U3vCamera<SimU3vCamera>, width: i64, height: i64) {
-    cam.set_feature(Feature::Width, FeatureValue::Integer(width))
+fn arm(ctl: &mut Control, st: &mut Stream, width: i64, height: i64) {
+    ctl.set_feature(Feature::Width, FeatureValue::Integer(width))
         .unwrap();
-    cam.set_feature(Feature::Height, FeatureValue::Integer(height))
+    ctl.set_feature(Feature::Height, FeatureValue::Integer(height))
         .unwrap();
-    cam.set_feature(Feature::PixelFormat, enum_value("BayerRG8"))
+    ctl.set_feature(Feature::PixelFormat, enum_value("BayerRG8"))
         .unwrap();
-    cam.set_feature(Feature::TriggerMode, enum_value("On"))
+    ctl.set_feature(Feature::TriggerMode, enum_value("On"))
         .unwrap();
-    cam.set_feature(Feature::TriggerSource, enum_value("Line0"))
+    ctl.set_feature(Feature::TriggerSource, enum_value("Line0"))
         .unwrap();
-    cam.start_acquisition().unwrap();
+    st.start(ctl).unwrap();
 }
 
 fn fire(line: &TriggerLine, indices: std::ops::Range<u64>) {
@@ -73,74 +77,74 @@ fn bootstrap_reads_abrm_sbrm_and_sirm() {
         serial: "CAM042".into(),
         ..SimU3vConfig::default()
     };
-    let (_line, mut cam) = open(sim, U3vConfig::default());
-    assert_eq!(cam.abrm().manufacturer_name, "lightstage");
-    assert_eq!(cam.abrm().model_name, "SimU3V");
-    assert_eq!(cam.abrm().serial_number, "CAM042");
-    assert_eq!(cam.abrm().sbrm_address, 0x2000);
-    assert_eq!(cam.sbrm().max_ack_transfer_len, 1024);
-    assert_eq!(cam.sbrm().sirm_address, 0x3000);
-    let si = cam.sirm().unwrap();
+    let (_line, mut ctl, _st) = open(sim, U3vConfig::default());
+    assert_eq!(ctl.abrm().manufacturer_name, "lightstage");
+    assert_eq!(ctl.abrm().model_name, "SimU3V");
+    assert_eq!(ctl.abrm().serial_number, "CAM042");
+    assert_eq!(ctl.abrm().sbrm_address, 0x2000);
+    assert_eq!(ctl.sbrm().max_ack_transfer_len, 1024);
+    assert_eq!(ctl.sbrm().sirm_address, 0x3000);
+    let si = ctl.sirm().unwrap();
     // 16 x 8 BayerRG8 plus 24 bytes of chunk data.
     assert_eq!(si.required_payload_size, 16 * 8 + 24);
     assert_eq!(si.required_leader_size, 52);
     assert_eq!(si.required_trailer_size, 36);
     // The sim's ABRM says it may take 100 ms to answer; the default is 200.
-    assert_eq!(cam.control_timeout_ms(), 200);
+    assert_eq!(ctl.control_timeout_ms(), 200);
     // The ABRM took several READMEMs at the 64-byte bootstrap ack length.
-    assert!(cam.control_stats().commands > 9);
+    assert!(ctl.control_stats().commands > 9);
 }
 
 #[test]
 fn features_round_trip_through_registers() {
-    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
-    cam.set_feature(Feature::Width, FeatureValue::Integer(32))
+    let (_line, mut ctl, _st) = open(SimU3vConfig::default(), U3vConfig::default());
+    ctl.set_feature(Feature::Width, FeatureValue::Integer(32))
         .unwrap();
-    cam.set_feature(Feature::Height, FeatureValue::Integer(4))
+    ctl.set_feature(Feature::Height, FeatureValue::Integer(4))
         .unwrap();
-    cam.set_feature(Feature::PixelFormat, enum_value("Mono16"))
+    ctl.set_feature(Feature::PixelFormat, enum_value("Mono16"))
         .unwrap();
-    cam.set_feature(Feature::ExposureTime, FeatureValue::Float(2500.0))
+    ctl.set_feature(Feature::ExposureTime, FeatureValue::Float(2500.0))
         .unwrap();
-    cam.set_feature(Feature::Gain, FeatureValue::Float(6.0))
+    ctl.set_feature(Feature::Gain, FeatureValue::Float(6.0))
         .unwrap();
-    cam.set_feature(Feature::TriggerMode, enum_value("On"))
+    ctl.set_feature(Feature::TriggerMode, enum_value("On"))
         .unwrap();
-    cam.set_feature(Feature::TriggerSource, enum_value("Line0"))
+    ctl.set_feature(Feature::TriggerSource, enum_value("Line0"))
         .unwrap();
     assert_eq!(
-        cam.feature(Feature::Width).unwrap(),
+        ctl.feature(Feature::Width).unwrap(),
         FeatureValue::Integer(32)
     );
     assert_eq!(
-        cam.feature(Feature::Height).unwrap(),
+        ctl.feature(Feature::Height).unwrap(),
         FeatureValue::Integer(4)
     );
     assert_eq!(
-        cam.feature(Feature::PixelFormat).unwrap(),
+        ctl.feature(Feature::PixelFormat).unwrap(),
         enum_value("Mono16")
     );
     assert_eq!(
-        cam.feature(Feature::ExposureTime).unwrap(),
+        ctl.feature(Feature::ExposureTime).unwrap(),
         FeatureValue::Float(2500.0)
     );
     assert_eq!(
-        cam.feature(Feature::Gain).unwrap(),
+        ctl.feature(Feature::Gain).unwrap(),
         FeatureValue::Float(6.0)
     );
-    assert_eq!(cam.feature(Feature::TriggerMode).unwrap(), enum_value("On"));
+    assert_eq!(ctl.feature(Feature::TriggerMode).unwrap(), enum_value("On"));
     assert_eq!(
-        cam.feature(Feature::TriggerSource).unwrap(),
+        ctl.feature(Feature::TriggerSource).unwrap(),
         enum_value("Line0")
     );
     // The device's required payload follows the geometry.
-    assert_eq!(cam.sirm().unwrap().required_payload_size, 32 * 4 * 2 + 24);
+    assert_eq!(ctl.sirm().unwrap().required_payload_size, 32 * 4 * 2 + 24);
 }
 
 #[test]
 fn bad_feature_values_are_typed_errors_naming_the_value() {
-    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
-    let err = cam
+    let (_line, mut ctl, _st) = open(SimU3vConfig::default(), U3vConfig::default());
+    let err = ctl
         .set_feature(Feature::Width, FeatureValue::Integer(0))
         .unwrap_err();
     assert!(
@@ -154,7 +158,7 @@ fn bad_feature_values_are_typed_errors_naming_the_value() {
         "{err}"
     );
     assert!(err.to_string().contains("outside 1..=4096"), "{err}");
-    let err = cam
+    let err = ctl
         .set_feature(Feature::Gain, FeatureValue::Float(f64::NAN))
         .unwrap_err();
     assert!(matches!(
@@ -164,11 +168,11 @@ fn bad_feature_values_are_typed_errors_naming_the_value() {
             ..
         }
     ));
-    let err = cam
+    let err = ctl
         .set_feature(Feature::TriggerMode, enum_value("Maybe"))
         .unwrap_err();
     assert!(err.to_string().contains("\"Maybe\""), "{err}");
-    let err = cam
+    let err = ctl
         .set_feature(Feature::Width, enum_value("On"))
         .unwrap_err();
     assert!(matches!(
@@ -179,27 +183,27 @@ fn bad_feature_values_are_typed_errors_naming_the_value() {
         }
     ));
     assert!(matches!(
-        cam.execute(Feature::Width).unwrap_err(),
+        ctl.execute(Feature::Width).unwrap_err(),
         U3vError::NotCommand { .. }
     ));
     // An unmapped address is the device's INVALID_ADDRESS status, typed.
     let mut b = [0u8; 4];
-    let err = cam.read_register(0x7777_0000, &mut b).unwrap_err();
+    let err = ctl.read_register(0x7777_0000, &mut b).unwrap_err();
     assert!(err.to_string().contains("invalid address"), "{err}");
     // The ABRM is read-only.
-    let err = cam.write_register(0x0, &[1, 2, 3, 4]).unwrap_err();
+    let err = ctl.write_register(0x0, &[1, 2, 3, 4]).unwrap_err();
     assert!(err.to_string().contains("write protect"), "{err}");
 }
 
 #[test]
 fn acquires_triggered_frames_with_consecutive_block_ids() {
-    let (line, mut cam) = open(SimU3vConfig::default(), small_transfers());
-    arm(&mut cam, 24, 6);
+    let (line, mut ctl, mut st) = open(SimU3vConfig::default(), small_transfers());
+    arm(&mut ctl, &mut st, 24, 6);
     const N: u64 = 12;
     fire(&line, 0..N);
     let mut block_ids = Vec::new();
     for i in 0..N {
-        let frame = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        let frame = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
         assert_eq!(frame.status, FrameStatus::Complete, "frame {i}");
         assert_eq!(frame.trigger_counter, Some(i));
         assert_eq!((frame.width, frame.height), (24, 6));
@@ -207,13 +211,13 @@ fn acquires_triggered_frames_with_consecutive_block_ids() {
         assert_eq!(frame.device_timestamp, i * PERIOD_NS + 1_000);
         assert_image_matches_trigger(&frame);
         block_ids.push(frame.block_id);
-        cam.requeue(frame);
+        st.requeue(frame);
     }
     assert!(
         block_ids.windows(2).all(|w| w[1] == w[0] + 1),
         "{block_ids:?}"
     );
-    let s = cam.stats();
+    let s = st.stats();
     assert_eq!(s.completed, N);
     assert_eq!(s.failed, 0);
     assert_eq!(
@@ -223,11 +227,11 @@ fn acquires_triggered_frames_with_consecutive_block_ids() {
     assert_eq!(s.bytes, N * (24 * 6 + 24));
     // Nothing more was triggered: the next wait times out and is counted.
     assert!(matches!(
-        cam.next_frame(5),
+        st.next_frame(5),
         Err(U3vError::FrameTimeout { .. })
     ));
-    assert_eq!(cam.stats().timeouts, 1);
-    cam.stop_acquisition().unwrap();
+    assert_eq!(st.stats().timeouts, 1);
+    ctl.stop_acquisition().unwrap();
 }
 
 #[test]
@@ -240,19 +244,19 @@ fn ignored_trigger_is_a_trigger_counter_gap_not_a_block_gap() {
         faults,
         ..SimU3vConfig::default()
     };
-    let (line, mut cam) = open(sim, small_transfers());
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(sim, small_transfers());
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..6);
     let mut counters = Vec::new();
     for _ in 0..5 {
-        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
         assert!(f.status.is_complete());
         assert_image_matches_trigger(&f);
         counters.push(f.trigger_counter.unwrap());
-        cam.requeue(f);
+        st.requeue(f);
     }
     assert_eq!(counters, vec![0, 1, 2, 4, 5]);
-    let s = cam.stats();
+    let s = st.stats();
     assert_eq!((s.trigger_counter_gaps, s.block_id_gaps), (1, 0));
     assert_eq!(s.completed, 5);
 }
@@ -267,18 +271,18 @@ fn dropped_frame_is_a_block_id_gap() {
         faults,
         ..SimU3vConfig::default()
     };
-    let (line, mut cam) = open(sim, small_transfers());
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(sim, small_transfers());
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..5);
     let mut seen = Vec::new();
     for _ in 0..4 {
-        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
         assert_image_matches_trigger(&f);
         seen.push((f.block_id, f.trigger_counter.unwrap()));
-        cam.requeue(f);
+        st.requeue(f);
     }
     assert_eq!(seen, vec![(1, 0), (2, 1), (4, 3), (5, 4)]);
-    let s = cam.stats();
+    let s = st.stats();
     assert_eq!((s.block_id_gaps, s.trigger_counter_gaps), (1, 1));
     assert_eq!((s.completed, s.failed), (4, 0));
 }
@@ -293,17 +297,17 @@ fn two_leaders_in_a_row_report_the_first_block_interrupted() {
         faults,
         ..SimU3vConfig::default()
     };
-    let (line, mut cam) = open(sim, small_transfers());
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(sim, small_transfers());
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..3);
     let statuses: Vec<_> = (0..4)
         .map(|_| {
-            let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+            let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
             let r = (f.block_id, f.status, f.trigger_counter);
             if f.status.is_complete() {
                 assert_image_matches_trigger(&f);
             }
-            cam.requeue(f);
+            st.requeue(f);
             r
         })
         .collect();
@@ -316,7 +320,7 @@ fn two_leaders_in_a_row_report_the_first_block_interrupted() {
             (4, FrameStatus::Complete, Some(2)),
         ]
     );
-    let s = cam.stats();
+    let s = st.stats();
     assert_eq!((s.completed, s.failed, s.block_id_gaps), (3, 1, 0));
 }
 
@@ -329,22 +333,22 @@ fn trailer_fault(code: u16, expected: FrameStatus) {
         faults,
         ..SimU3vConfig::default()
     };
-    let (line, mut cam) = open(sim, U3vConfig::default());
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(sim, U3vConfig::default());
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..3);
     let statuses: Vec<_> = (0..3)
         .map(|_| {
-            let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
-            let st = f.status;
-            cam.requeue(f);
-            st
+            let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
+            let status = f.status;
+            st.requeue(f);
+            status
         })
         .collect();
     assert_eq!(
         statuses,
         vec![FrameStatus::Complete, expected, FrameStatus::Complete]
     );
-    assert_eq!((cam.stats().completed, cam.stats().failed), (2, 1));
+    assert_eq!((st.stats().completed, st.stats().failed), (2, 1));
 }
 
 #[test]
@@ -372,10 +376,10 @@ fn short_payload_is_missing_data() {
         faults,
         ..SimU3vConfig::default()
     };
-    let (line, mut cam) = open(sim, small_transfers());
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(sim, small_transfers());
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..2);
-    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     let full = 16 * 4 + 24;
     assert_eq!(
         f.status,
@@ -386,12 +390,12 @@ fn short_payload_is_missing_data() {
     );
     // No chunk tags arrived, so no trigger counter is invented.
     assert_eq!(f.trigger_counter, None);
-    cam.requeue(f);
-    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    st.requeue(f);
+    let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     assert!(f.status.is_complete());
     assert_image_matches_trigger(&f);
-    cam.requeue(f);
-    assert_eq!((cam.stats().completed, cam.stats().failed), (1, 1));
+    st.requeue(f);
+    assert_eq!((st.stats().completed, st.stats().failed), (1, 1));
 }
 
 #[test]
@@ -400,26 +404,26 @@ fn holding_every_buffer_counts_underruns_and_recovers() {
         buffer_count: 2,
         ..U3vConfig::default()
     };
-    let (line, mut cam) = open(SimU3vConfig::default(), driver);
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(SimU3vConfig::default(), driver);
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..4);
-    let a = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
-    let b = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let a = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let b = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     // Blocks 3 and 4 find no free buffer and are dropped.
     assert!(matches!(
-        cam.next_frame(20),
+        st.next_frame(20),
         Err(U3vError::FrameTimeout { .. })
     ));
-    assert_eq!(cam.stats().underruns, 2);
-    cam.requeue(a);
-    cam.requeue(b);
+    assert_eq!(st.stats().underruns, 2);
+    st.requeue(a);
+    st.requeue(b);
     fire(&line, 4..5);
-    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     assert_eq!(f.trigger_counter, Some(4));
     assert!(f.status.is_complete());
     // Underruns show as trigger-counter gaps too, not as block-id gaps.
-    assert_eq!(cam.stats().trigger_counter_gaps, 2);
-    assert_eq!(cam.stats().block_id_gaps, 0);
+    assert_eq!(st.stats().trigger_counter_gaps, 2);
+    assert_eq!(st.stats().block_id_gaps, 0);
 }
 
 #[test]
@@ -437,14 +441,14 @@ fn pending_ack_extends_the_wait_and_lost_ack_is_resent() {
         control_timeout_ms: 5,
         ..U3vConfig::default()
     };
-    let (_line, cam) = open(sim, driver);
+    let (_line, ctl, _st) = open(sim, driver);
     // Raised from 5 ms to the device's maximum response time (100 ms).
-    assert_eq!(cam.control_timeout_ms(), 100);
-    let s = cam.control_stats();
+    assert_eq!(ctl.control_timeout_ms(), 100);
+    let s = ctl.control_stats();
     assert_eq!(s.pending_acks, 2);
     assert_eq!(s.retries, 1);
     // The resent command got a fresh answer; bootstrap still read right.
-    assert_eq!(cam.abrm().model_name, "SimU3V");
+    assert_eq!(ctl.abrm().model_name, "SimU3V");
 }
 
 #[test]
@@ -477,40 +481,40 @@ fn every_ack_lost_is_a_control_timeout() {
 
 #[test]
 fn geometry_is_locked_while_acquiring() {
-    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
-    arm(&mut cam, 16, 4);
-    let err = cam
+    let (_line, mut ctl, mut st) = open(SimU3vConfig::default(), U3vConfig::default());
+    arm(&mut ctl, &mut st, 16, 4);
+    let err = ctl
         .set_feature(Feature::Width, FeatureValue::Integer(8))
         .unwrap_err();
     assert!(err.to_string().contains("access denied"), "{err}");
-    cam.stop_acquisition().unwrap();
-    cam.set_feature(Feature::Width, FeatureValue::Integer(8))
+    ctl.stop_acquisition().unwrap();
+    ctl.set_feature(Feature::Width, FeatureValue::Integer(8))
         .unwrap();
 }
 
 #[test]
 fn free_running_and_software_trigger_modes_stream_without_the_line() {
-    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
-    cam.set_feature(Feature::TriggerMode, enum_value("Off"))
+    let (_line, mut ctl, mut st) = open(SimU3vConfig::default(), U3vConfig::default());
+    ctl.set_feature(Feature::TriggerMode, enum_value("Off"))
         .unwrap();
-    cam.start_acquisition().unwrap();
+    st.start(&mut ctl).unwrap();
     for i in 0..3 {
-        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
         assert_eq!(f.trigger_counter, Some(i));
-        cam.requeue(f);
+        st.requeue(f);
     }
-    cam.stop_acquisition().unwrap();
-    cam.set_feature(Feature::TriggerMode, enum_value("On"))
+    ctl.stop_acquisition().unwrap();
+    ctl.set_feature(Feature::TriggerMode, enum_value("On"))
         .unwrap();
-    cam.set_feature(Feature::TriggerSource, enum_value("Software"))
+    ctl.set_feature(Feature::TriggerSource, enum_value("Software"))
         .unwrap();
-    cam.start_acquisition().unwrap();
+    st.start(&mut ctl).unwrap();
     assert!(matches!(
-        cam.next_frame(5),
+        st.next_frame(5),
         Err(U3vError::FrameTimeout { .. })
     ));
-    cam.execute(Feature::TriggerSoftware).unwrap();
-    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    ctl.execute(Feature::TriggerSoftware).unwrap();
+    let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     assert!(f.status.is_complete());
 }
 
@@ -526,14 +530,14 @@ fn aligned_transfers_with_padding_still_assemble() {
         max_transfer_size: 40,
         ..U3vConfig::default()
     };
-    let (line, mut cam) = open(sim, driver);
-    arm(&mut cam, 13, 3);
+    let (line, mut ctl, mut st) = open(sim, driver);
+    arm(&mut ctl, &mut st, 13, 3);
     fire(&line, 0..2);
     for _ in 0..2 {
-        let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+        let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
         assert!(f.status.is_complete(), "{:?}", f.status);
         assert_image_matches_trigger(&f);
-        cam.requeue(f);
+        st.requeue(f);
     }
 }
 
@@ -547,9 +551,9 @@ fn duplicated_ack_is_skipped_as_stale() {
         faults,
         ..SimU3vConfig::default()
     };
-    let (_line, cam) = open(sim, U3vConfig::default());
-    assert_eq!(cam.control_stats().stale_acks, 2);
-    assert_eq!(cam.abrm().serial_number, "SIM0001");
+    let (_line, ctl, _st) = open(sim, U3vConfig::default());
+    assert_eq!(ctl.control_stats().stale_acks, 2);
+    assert_eq!(ctl.abrm().serial_number, "SIM0001");
 }
 
 #[test]
@@ -581,8 +585,8 @@ fn pending_acks_past_the_limit_are_a_typed_error() {
 
 #[test]
 fn next_frame_before_start_is_not_streaming() {
-    let (_line, mut cam) = open(SimU3vConfig::default(), U3vConfig::default());
-    assert!(matches!(cam.next_frame(5), Err(U3vError::NotStreaming)));
+    let (_line, _ctl, mut st) = open(SimU3vConfig::default(), U3vConfig::default());
+    assert!(matches!(st.next_frame(5), Err(U3vError::NotStreaming)));
 }
 
 #[test]
@@ -600,20 +604,20 @@ fn restart_recovers_buffers_of_a_half_assembled_block() {
         max_transfer_size: 32,
         ..U3vConfig::default()
     };
-    let (line, mut cam) = open(sim, driver);
-    arm(&mut cam, 16, 4);
+    let (line, mut ctl, mut st) = open(sim, driver);
+    arm(&mut ctl, &mut st, 16, 4);
     fire(&line, 0..1);
     // The stray first leader yields an interrupted frame at once, while the
     // real block is only begun (one buffer in assembly).
-    let f = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let f = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     assert_eq!(f.status, FrameStatus::Interrupted);
-    cam.requeue(f);
-    cam.stop_acquisition().unwrap();
-    cam.start_acquisition().unwrap();
+    st.requeue(f);
+    ctl.stop_acquisition().unwrap();
+    st.start(&mut ctl).unwrap();
     fire(&line, 1..3);
     // Both buffers are available again: two frames held at once, no underrun.
-    let a = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
-    let b = cam.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let a = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
+    let b = st.next_frame(FRAME_TIMEOUT_MS).unwrap();
     assert_eq!((a.trigger_counter, b.trigger_counter), (Some(1), Some(2)));
-    assert_eq!(cam.stats().underruns, 0);
+    assert_eq!(st.stats().underruns, 0);
 }

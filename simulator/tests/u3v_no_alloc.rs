@@ -11,7 +11,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use lightstage_drivers::camera::CameraStream;
 use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
-use lightstage_drivers::u3v::{Channel, TransportError, U3vCamera, U3vConfig, UsbTransport};
+use lightstage_drivers::u3v::{
+    Channel, TransportError, U3vCamera, U3vConfig, UsbStreamPipe, UsbTransport,
+};
 use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
 
 struct Counting;
@@ -35,45 +37,16 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Control goes to the simulated camera; the stream pipe replays `stream`.
+/// The stream pipe replays `stream`; control goes to the simulated camera.
 struct Scripted {
-    camera: SimU3vCamera,
     stream: VecDeque<Vec<u8>>,
 }
 
-impl UsbTransport for Scripted {
-    fn control_in(
-        &mut self,
-        rt: u8,
-        r: u8,
-        v: u16,
-        i: u16,
-        b: &mut [u8],
-        t: u32,
-    ) -> Result<usize, TransportError> {
-        self.camera.control_in(rt, r, v, i, b, t)
-    }
-    fn control_out(
-        &mut self,
-        rt: u8,
-        r: u8,
-        v: u16,
-        i: u16,
-        d: &[u8],
-        t: u32,
-    ) -> Result<usize, TransportError> {
-        self.camera.control_out(rt, r, v, i, d, t)
-    }
-    fn bulk_out(&mut self, c: Channel, d: &[u8], t: u32) -> Result<usize, TransportError> {
-        self.camera.bulk_out(c, d, t)
-    }
-    fn bulk_in(&mut self, c: Channel, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
-        if c != Channel::Stream {
-            return self.camera.bulk_in(c, buf, t);
-        }
+impl UsbStreamPipe for Scripted {
+    fn read_transfer(&mut self, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
         let Some(next) = self.stream.front() else {
             return Err(TransportError::Timeout {
-                channel: c,
+                channel: Channel::Stream,
                 timeout_ms: t,
             });
         };
@@ -86,16 +59,16 @@ impl UsbTransport for Scripted {
         }
         Ok(n)
     }
-    fn clear_halt(&mut self, c: Channel) -> Result<(), TransportError> {
-        self.camera.clear_halt(c)
+    fn clear_halt(&mut self) -> Result<(), TransportError> {
+        Ok(())
     }
 }
 
 #[test]
 fn assembling_frames_allocates_nothing() {
     const FRAMES: u64 = 50;
-    let transport = Scripted {
-        camera: SimU3vCamera::new(SimU3vConfig::default(), None),
+    let (control, _) = SimU3vCamera::new(SimU3vConfig::default(), None).into_pipes();
+    let scripted = Scripted {
         stream: VecDeque::new(),
     };
     let driver = U3vConfig {
@@ -103,8 +76,8 @@ fn assembling_frames_allocates_nothing() {
         buffer_count: 3,
         ..U3vConfig::default()
     };
-    let mut cam = U3vCamera::open(transport, driver).unwrap();
-    cam.start_acquisition().unwrap();
+    let (mut ctl, mut cam) = U3vCamera::open((control, scripted), driver).unwrap();
+    cam.start(&mut ctl).unwrap();
     // 16 x 8 BayerRG8 = 128 image bytes in four 32-byte transfers.
     for block_id in 1..=FRAMES {
         let l = Leader {
@@ -119,7 +92,7 @@ fn assembling_frames_allocates_nothing() {
             y_offset: 0,
             x_padding: 0,
         };
-        let q = &mut cam.transport_mut().stream;
+        let q = &mut cam.pipe_mut().stream;
         q.push_back(stream::encode_leader(&l).to_vec());
         for _ in 0..4 {
             q.push_back(vec![block_id as u8; 32]);

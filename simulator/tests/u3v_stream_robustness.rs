@@ -10,9 +10,22 @@ use std::collections::VecDeque;
 use lightstage_drivers::camera::{CameraStream, FrameStatus};
 use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
 use lightstage_drivers::u3v::{
-    Channel, TransportError, U3vCamera, U3vConfig, U3vError, UsbTransport,
+    Channel, TransportError, U3vCamera, U3vConfig, U3vError, U3vStream, UsbStreamPipe, UsbTransport,
 };
 use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
+
+/// Opens the simulated camera with `script` on its stream pipe and starts
+/// acquisition; the control handle is only needed for that.
+fn start_scripted(script: Vec<Vec<u8>>, driver: U3vConfig) -> U3vStream<Scripted> {
+    let (control, _) = SimU3vCamera::new(SimU3vConfig::default(), None).into_pipes();
+    let scripted = Scripted {
+        stream: VecDeque::new(),
+    };
+    let (mut ctl, mut cam) = U3vCamera::open((control, scripted), driver).unwrap();
+    cam.start(&mut ctl).unwrap();
+    cam.pipe_mut().stream.extend(script);
+    cam
+}
 use proptest::prelude::*;
 
 /// The scripted pipe times out at once when empty, so this never waits; it
@@ -20,43 +33,14 @@ use proptest::prelude::*;
 const WAIT_MS: u32 = 10_000;
 
 struct Scripted {
-    camera: SimU3vCamera,
     stream: VecDeque<Vec<u8>>,
 }
 
-impl UsbTransport for Scripted {
-    fn control_in(
-        &mut self,
-        rt: u8,
-        r: u8,
-        v: u16,
-        i: u16,
-        b: &mut [u8],
-        t: u32,
-    ) -> Result<usize, TransportError> {
-        self.camera.control_in(rt, r, v, i, b, t)
-    }
-    fn control_out(
-        &mut self,
-        rt: u8,
-        r: u8,
-        v: u16,
-        i: u16,
-        d: &[u8],
-        t: u32,
-    ) -> Result<usize, TransportError> {
-        self.camera.control_out(rt, r, v, i, d, t)
-    }
-    fn bulk_out(&mut self, c: Channel, d: &[u8], t: u32) -> Result<usize, TransportError> {
-        self.camera.bulk_out(c, d, t)
-    }
-    fn bulk_in(&mut self, c: Channel, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
-        if c != Channel::Stream {
-            return self.camera.bulk_in(c, buf, t);
-        }
+impl UsbStreamPipe for Scripted {
+    fn read_transfer(&mut self, buf: &mut [u8], t: u32) -> Result<usize, TransportError> {
         let Some(mut next) = self.stream.pop_front() else {
             return Err(TransportError::Timeout {
-                channel: c,
+                channel: Channel::Stream,
                 timeout_ms: t,
             });
         };
@@ -68,8 +52,8 @@ impl UsbTransport for Scripted {
         }
         Ok(n)
     }
-    fn clear_halt(&mut self, c: Channel) -> Result<(), TransportError> {
-        self.camera.clear_halt(c)
+    fn clear_halt(&mut self) -> Result<(), TransportError> {
+        Ok(())
     }
 }
 
@@ -126,15 +110,9 @@ proptest! {
 
     #[test]
     fn arbitrary_transfers_never_panic_and_are_accounted(script in proptest::collection::vec(transfer(), 0..40)) {
-        let transport = Scripted {
-            camera: SimU3vCamera::new(SimU3vConfig::default(), None),
-            stream: VecDeque::new(),
-        };
         let driver = U3vConfig { buffer_count: 2, max_transfer_size: 32, ..U3vConfig::default() };
-        let mut cam = U3vCamera::open(transport, driver).unwrap();
-        cam.start_acquisition().unwrap();
         // The script goes on the pipe only once the stream is set up.
-        cam.transport_mut().stream.extend(script);
+        let mut cam = start_scripted(script, driver);
         let mut delivered = 0u64;
         loop {
             match cam.next_frame(WAIT_MS) {
@@ -196,19 +174,12 @@ fn trailer(block_id: u64, valid: u64) -> Vec<u8> {
 
 /// A started camera (16 x 8 BayerRG8: a 152-byte buffer in 32-byte transfers)
 /// whose stream pipe will deliver `script`.
-fn scripted(script: Vec<Vec<u8>>) -> U3vCamera<Scripted> {
-    let transport = Scripted {
-        camera: SimU3vCamera::new(SimU3vConfig::default(), None),
-        stream: VecDeque::new(),
-    };
+fn scripted(script: Vec<Vec<u8>>) -> U3vStream<Scripted> {
     let driver = U3vConfig {
         max_transfer_size: 32,
         ..U3vConfig::default()
     };
-    let mut cam = U3vCamera::open(transport, driver).unwrap();
-    cam.start_acquisition().unwrap();
-    cam.transport_mut().stream.extend(script);
-    cam
+    start_scripted(script, driver)
 }
 
 #[test]

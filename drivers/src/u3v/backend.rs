@@ -1,14 +1,21 @@
-//! The `rusb` backend: a thin adapter from [`UsbTransport`] to libusb.
+//! The `rusb` backend: a thin adapter from the U3V pipes to libusb.
+//!
+//! [`RusbTransport`] is an opened device; [`UsbTransport::into_pipes`]
+//! splits it into a [`RusbControlPipe`] and a [`RusbStreamPipe`] that share
+//! one `Arc<DeviceHandle>` (libusb's handle is thread-safe and allows
+//! concurrent transfers on different endpoints), so the control and stream
+//! handles of one camera can run on different threads.
 //!
 //! Only an explicit [`rusb::Context`] is used: rusb's global-context
 //! functions panic where there is no usbfs, so a context that cannot be
 //! created becomes [`TransportError::UsbUnavailable`].
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use rusb::{Context, DeviceHandle, Direction, TransferType, UsbContext};
 
-use super::transport::{Channel, TransportError, UsbTransport};
+use super::transport::{Channel, TransportError, UsbControlPipe, UsbStreamPipe, UsbTransport};
 use crate::uri::DeviceUri;
 
 /// USB3 Vision interfaces: class Miscellaneous (0xEF), subclass 0x05.
@@ -72,7 +79,6 @@ struct Endpoints {
     control_in: u8,
     control_out: u8,
     event_iface: Option<u8>,
-    event_in: u8,
     stream_iface: Option<u8>,
     stream_in: u8,
 }
@@ -94,7 +100,6 @@ fn endpoints(device: &rusb::Device<Context>) -> Option<Endpoints> {
                 match (d.protocol_code(), inbound) {
                     (U3V_PROTOCOL_CONTROL, true) => eps.control_in = ep.address(),
                     (U3V_PROTOCOL_CONTROL, false) => eps.control_out = ep.address(),
-                    (U3V_PROTOCOL_EVENT, true) => eps.event_in = ep.address(),
                     (U3V_PROTOCOL_STREAM, true) => eps.stream_in = ep.address(),
                     _ => {}
                 }
@@ -140,7 +145,7 @@ pub fn enumerate() -> Result<Vec<U3vDeviceInfo>, TransportError> {
 
 /// An opened U3V device with its interfaces claimed.
 pub struct RusbTransport {
-    handle: DeviceHandle<Context>,
+    handle: Arc<DeviceHandle<Context>>,
     eps: Endpoints,
 }
 
@@ -188,7 +193,10 @@ impl RusbTransport {
                     .claim_interface(iface)
                     .map_err(|e| map(e, Channel::Control, 0, 0))?;
             }
-            return Ok(RusbTransport { handle, eps });
+            return Ok(RusbTransport {
+                handle: Arc::new(handle),
+                eps,
+            });
         }
         Err(TransportError::Io {
             message: format!(
@@ -212,15 +220,6 @@ impl RusbTransport {
             }),
         }
     }
-
-    fn endpoint(&self, channel: Channel, inbound: bool) -> u8 {
-        match (channel, inbound) {
-            (Channel::Control, true) => self.eps.control_in,
-            (Channel::Control, false) => self.eps.control_out,
-            (Channel::Event, _) => self.eps.event_in,
-            (Channel::Stream, _) => self.eps.stream_in,
-        }
-    }
 }
 
 fn ms(timeout_ms: u32) -> Duration {
@@ -228,6 +227,54 @@ fn ms(timeout_ms: u32) -> Duration {
 }
 
 impl UsbTransport for RusbTransport {
+    type Control = RusbControlPipe;
+    type Stream = RusbStreamPipe;
+
+    fn into_pipes(self) -> (RusbControlPipe, RusbStreamPipe) {
+        let control = RusbControlPipe {
+            handle: Arc::clone(&self.handle),
+            bulk_in: self.eps.control_in,
+            bulk_out: self.eps.control_out,
+        };
+        let stream = RusbStreamPipe {
+            handle: self.handle,
+            bulk_in: self.eps.stream_in,
+        };
+        (control, stream)
+    }
+}
+
+/// Endpoint 0 and the control interface's bulk endpoints.
+pub struct RusbControlPipe {
+    handle: Arc<DeviceHandle<Context>>,
+    bulk_in: u8,
+    bulk_out: u8,
+}
+
+impl std::fmt::Debug for RusbControlPipe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RusbControlPipe")
+            .field("bulk_in", &self.bulk_in)
+            .field("bulk_out", &self.bulk_out)
+            .finish()
+    }
+}
+
+/// The streaming interface's bulk IN endpoint.
+pub struct RusbStreamPipe {
+    handle: Arc<DeviceHandle<Context>>,
+    bulk_in: u8,
+}
+
+impl std::fmt::Debug for RusbStreamPipe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RusbStreamPipe")
+            .field("bulk_in", &self.bulk_in)
+            .finish()
+    }
+}
+
+impl UsbControlPipe for RusbControlPipe {
     fn control_in(
         &mut self,
         request_type: u8,
@@ -257,35 +304,31 @@ impl UsbTransport for RusbTransport {
             .map_err(|e| map(e, Channel::Control, timeout_ms, data.len()))
     }
 
-    fn bulk_out(
-        &mut self,
-        channel: Channel,
-        data: &[u8],
-        timeout_ms: u32,
-    ) -> Result<usize, TransportError> {
-        let ep = self.endpoint(channel, false);
+    fn send_command(&mut self, data: &[u8], timeout_ms: u32) -> Result<usize, TransportError> {
         self.handle
-            .write_bulk(ep, data, ms(timeout_ms))
-            .map_err(|e| map(e, channel, timeout_ms, data.len()))
+            .write_bulk(self.bulk_out, data, ms(timeout_ms))
+            .map_err(|e| map(e, Channel::Control, timeout_ms, data.len()))
     }
 
-    fn bulk_in(
-        &mut self,
-        channel: Channel,
-        buf: &mut [u8],
-        timeout_ms: u32,
-    ) -> Result<usize, TransportError> {
-        let ep = self.endpoint(channel, true);
+    fn receive_ack(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError> {
         let len = buf.len();
         self.handle
-            .read_bulk(ep, buf, ms(timeout_ms))
-            .map_err(|e| map(e, channel, timeout_ms, len))
+            .read_bulk(self.bulk_in, buf, ms(timeout_ms))
+            .map_err(|e| map(e, Channel::Control, timeout_ms, len))
+    }
+}
+
+impl UsbStreamPipe for RusbStreamPipe {
+    fn read_transfer(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError> {
+        let len = buf.len();
+        self.handle
+            .read_bulk(self.bulk_in, buf, ms(timeout_ms))
+            .map_err(|e| map(e, Channel::Stream, timeout_ms, len))
     }
 
-    fn clear_halt(&mut self, channel: Channel) -> Result<(), TransportError> {
-        let ep = self.endpoint(channel, true);
+    fn clear_halt(&mut self) -> Result<(), TransportError> {
         self.handle
-            .clear_halt(ep)
-            .map_err(|e| map(e, channel, 0, 0))
+            .clear_halt(self.bulk_in)
+            .map_err(|e| map(e, Channel::Stream, 0, 0))
     }
 }

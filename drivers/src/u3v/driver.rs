@@ -1,10 +1,30 @@
-//! `U3vCamera<T>`: the USB3 Vision driver, generic over [`UsbTransport`].
+//! The USB3 Vision driver, generic over the two pipes of
+//! [`super::transport`].
 //!
-//! Control: GenCP transactions with request ids, retries on timeout, PENDING
-//! acks that extend the wait, and stale acks skipped. Stream: SIRM setup, a
-//! preallocated pool, and a loop that assembles leader/payload/trailer
-//! transfers into pool buffers, tolerating two leaders in a row, short
-//! payloads, trailer errors and stray transfers, and counting each.
+//! [`U3vCamera::open`] bootstraps a device and yields two handles:
+//!
+//! - [`U3vControl`] (on [`UsbControlPipe`]): GenCP transactions with request
+//!   ids, retries on timeout, PENDING acks that extend the wait, stale acks
+//!   skipped; registers and named features ([`CameraControl`]).
+//! - [`U3vStream`] (on [`UsbStreamPipe`]): a preallocated pool and a loop
+//!   that assembles leader/payload/trailer transfers into pool buffers,
+//!   tolerating two leaders in a row, short payloads, trailer errors and
+//!   stray transfers, and counting each ([`CameraStream`]).
+//!
+//! Both are `Send` when their pipes are, and share no state: a consumer
+//! thread can wait in [`CameraStream::next_frame`] while another thread
+//! sets Gain.
+//!
+//! # Starting and stopping
+//!
+//! Starting needs both: the SIRM is configured and the stream enabled by
+//! GenCP writes, while the pool belongs to the stream. So
+//! [`U3vStream::start`] takes the control handle by reference (start on one
+//! thread, then hand the handles to their threads). Stopping is control
+//! only ([`U3vControl::stop_acquisition`]: AcquisitionStop, then the stream
+//! disabled); the stream handle keeps its frames, pool and counters, and a
+//! waiting `next_frame` simply times out. The next `start` gives the
+//! buffers of unread and half-assembled frames back to the pool.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -15,7 +35,7 @@ use super::features::{self, FeatureEntry, FeatureKind};
 use super::gencp::{self, AckKind, GenCpError, Status};
 use super::registers::{self, Abrm, Sbrm, Sirm, TransferPlan, abrm, sirm};
 use super::stream::{self, Leader, PacketKind, PayloadStatus, StreamDecodeError, Trailer};
-use super::transport::{Channel, TransportError, UsbTransport};
+use super::transport::{TransportError, UsbControlPipe, UsbStreamPipe, UsbTransport};
 use crate::camera::{
     BufferPool, CameraControl, CameraStream, Feature, FeatureValue, Frame, FrameStatus,
     PixelFormat, StreamStats,
@@ -171,9 +191,33 @@ struct StreamState {
     stats: StreamStats,
 }
 
-/// A USB3 Vision camera over any [`UsbTransport`].
-pub struct U3vCamera<T> {
-    transport: T,
+/// What [`U3vCamera::open`] yields: the control and the stream handle.
+pub type U3vHandles<T> = (
+    U3vControl<<T as UsbTransport>::Control>,
+    U3vStream<<T as UsbTransport>::Stream>,
+);
+
+/// Opens USB3 Vision cameras (see the module docs for the handle contract).
+#[derive(Debug)]
+pub enum U3vCamera {}
+
+impl U3vCamera {
+    /// Bootstraps the device on the transport's control pipe (ABRM, then
+    /// the SBRM it points to) and returns the control and stream handles.
+    pub fn open<T: UsbTransport>(
+        transport: T,
+        config: U3vConfig,
+    ) -> Result<U3vHandles<T>, U3vError> {
+        let (control_pipe, stream_pipe) = transport.into_pipes();
+        let control = U3vControl::open(control_pipe, config.clone())?;
+        Ok((control, U3vStream::new(stream_pipe, config)))
+    }
+}
+
+/// The control handle: GenCP on the control pipe (registers, features,
+/// acquisition stop).
+pub struct U3vControl<C> {
+    pipe: C,
     config: U3vConfig,
     control_timeout_ms: u32,
     request_id: u16,
@@ -184,15 +228,29 @@ pub struct U3vCamera<T> {
     abrm: Abrm,
     sbrm: Sbrm,
     control_stats: ControlStats,
-    stream: Option<StreamState>,
-    last_stats: StreamStats,
 }
 
-impl<T> std::fmt::Debug for U3vCamera<T> {
+impl<C> std::fmt::Debug for U3vControl<C> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("U3vCamera")
+        f.debug_struct("U3vControl")
             .field("model", &self.abrm.model_name)
             .field("serial", &self.abrm.serial_number)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The stream handle: the stream pipe, the pool and the frame assembly.
+pub struct U3vStream<S> {
+    pipe: S,
+    config: U3vConfig,
+    stream: Option<StreamState>,
+}
+
+impl<S> std::fmt::Debug for U3vStream<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("U3vStream")
+            .field("started", &self.stream.is_some())
+            .field("stats", &self.stream.as_ref().map(|s| s.stats))
             .finish_non_exhaustive()
     }
 }
@@ -202,11 +260,11 @@ enum Expect<'a> {
     Write(usize),
 }
 
-impl<T: UsbTransport> U3vCamera<T> {
+impl<C: UsbControlPipe> U3vControl<C> {
     /// Opens the camera: reads the ABRM, then the SBRM it points to.
-    pub fn open(transport: T, config: U3vConfig) -> Result<Self, U3vError> {
-        let mut cam = U3vCamera {
-            transport,
+    fn open(pipe: C, config: U3vConfig) -> Result<Self, U3vError> {
+        let mut cam = U3vControl {
+            pipe,
             control_timeout_ms: config.control_timeout_ms,
             config,
             request_id: 0,
@@ -217,8 +275,6 @@ impl<T: UsbTransport> U3vCamera<T> {
             abrm: Abrm::parse(&[]),
             sbrm: Sbrm::parse(&[]),
             control_stats: ControlStats::default(),
-            stream: None,
-            last_stats: StreamStats::default(),
         };
         let mut abrm_bytes = vec![0u8; abrm::BOOTSTRAP_LEN];
         cam.read_memory(0, &mut abrm_bytes)?;
@@ -266,9 +322,9 @@ impl<T: UsbTransport> U3vCamera<T> {
         self.control_stats
     }
 
-    /// The transport, e.g. to reach a simulated device in a test.
-    pub fn transport_mut(&mut self) -> &mut T {
-        &mut self.transport
+    /// The control pipe, e.g. to reach a simulated device in a test.
+    pub fn pipe_mut(&mut self) -> &mut C {
+        &mut self.pipe
     }
 
     /// Reads `buf.len()` bytes at `address`, split to fit the ack length.
@@ -332,8 +388,8 @@ impl<T: UsbTransport> U3vCamera<T> {
                 self.control_stats.retries += 1;
             }
             match self
-                .transport
-                .bulk_out(Channel::Control, &self.cmd_buf, self.control_timeout_ms)
+                .pipe
+                .send_command(&self.cmd_buf, self.control_timeout_ms)
             {
                 Ok(_) => {}
                 Err(TransportError::Timeout { .. }) => continue,
@@ -342,10 +398,7 @@ impl<T: UsbTransport> U3vCamera<T> {
             let mut wait_ms = self.control_timeout_ms;
             let mut pending_total_ms: u32 = 0;
             loop {
-                let n = match self
-                    .transport
-                    .bulk_in(Channel::Control, &mut self.ack_buf, wait_ms)
-                {
+                let n = match self.pipe.receive_ack(&mut self.ack_buf, wait_ms) {
                     Ok(n) => n.min(self.ack_buf.len()),
                     Err(TransportError::Timeout { .. }) => break,
                     Err(e) => return Err(e.into()),
@@ -433,11 +486,43 @@ impl<T: UsbTransport> U3vCamera<T> {
         Ok(Sirm::parse(&b))
     }
 
-    /// Configures the SIRM from the device's required sizes, allocates the
-    /// pool, enables the stream and runs AcquisitionStart.
-    pub fn start_acquisition(&mut self) -> Result<(), U3vError> {
-        let si = self.sirm()?;
+    /// AcquisitionStop, then disables the stream. The stream handle keeps
+    /// its frames (those not yet returned stay valid), pool and counters.
+    pub fn stop_acquisition(&mut self) -> Result<(), U3vError> {
+        self.execute(Feature::AcquisitionStop)?;
         let base = self.sbrm.sirm_address;
+        self.write_u32(base + sirm::SI_CONTROL, 0)
+    }
+}
+
+impl<S: UsbStreamPipe> U3vStream<S> {
+    fn new(pipe: S, config: U3vConfig) -> Self {
+        U3vStream {
+            pipe,
+            config,
+            stream: None,
+        }
+    }
+
+    /// The stream pipe, e.g. to script transfers in a test.
+    pub fn pipe_mut(&mut self) -> &mut S {
+        &mut self.pipe
+    }
+
+    /// Whether [`U3vStream::start`] has run (the pool exists).
+    pub fn is_started(&self) -> bool {
+        self.stream.is_some()
+    }
+
+    /// Starts acquisition through `control`: configures the SIRM from the
+    /// device's required sizes, (re)builds the pool, clears the stream pipe,
+    /// enables the stream and runs AcquisitionStart.
+    pub fn start<C: UsbControlPipe>(
+        &mut self,
+        control: &mut U3vControl<C>,
+    ) -> Result<(), U3vError> {
+        let si = control.sirm()?;
+        let base = control.sbrm.sirm_address;
         let align = si.alignment();
         if si.required_payload_size > self.config.max_payload_bytes {
             return Err(U3vError::PayloadTooLarge {
@@ -452,12 +537,12 @@ impl<T: UsbTransport> U3vCamera<T> {
         );
         let max_leader = registers::align_up(u64::from(si.required_leader_size), align) as u32;
         let max_trailer = registers::align_up(u64::from(si.required_trailer_size), align) as u32;
-        self.write_u32(base + sirm::MAX_LEADER_SIZE, max_leader)?;
-        self.write_u32(base + sirm::PAYLOAD_TRANSFER_SIZE, plan.transfer_size)?;
-        self.write_u32(base + sirm::PAYLOAD_TRANSFER_COUNT, plan.transfer_count)?;
-        self.write_u32(base + sirm::PAYLOAD_FINAL_TRANSFER1_SIZE, plan.final1_size)?;
-        self.write_u32(base + sirm::PAYLOAD_FINAL_TRANSFER2_SIZE, plan.final2_size)?;
-        self.write_u32(base + sirm::MAX_TRAILER_SIZE, max_trailer)?;
+        control.write_u32(base + sirm::MAX_LEADER_SIZE, max_leader)?;
+        control.write_u32(base + sirm::PAYLOAD_TRANSFER_SIZE, plan.transfer_size)?;
+        control.write_u32(base + sirm::PAYLOAD_TRANSFER_COUNT, plan.transfer_count)?;
+        control.write_u32(base + sirm::PAYLOAD_FINAL_TRANSFER1_SIZE, plan.final1_size)?;
+        control.write_u32(base + sirm::PAYLOAD_FINAL_TRANSFER2_SIZE, plan.final2_size)?;
+        control.write_u32(base + sirm::MAX_TRAILER_SIZE, max_trailer)?;
         let buffer_len = u64::from(plan.transfer_size) * u64::from(plan.transfer_count)
             + u64::from(plan.final1_size)
             + u64::from(plan.final2_size);
@@ -494,21 +579,9 @@ impl<T: UsbTransport> U3vCamera<T> {
             stats: StreamStats::default(),
         });
         // Start from a clean pipe, as Aravis does before streaming.
-        self.transport.clear_halt(Channel::Stream)?;
-        self.write_u32(base + sirm::SI_CONTROL, sirm::CONTROL_STREAM_ENABLE)?;
-        self.execute(Feature::AcquisitionStart)
-    }
-
-    /// AcquisitionStop, then disables the stream. Frames not yet returned
-    /// stay valid; the counters are kept for [`CameraStream::stats`].
-    pub fn stop_acquisition(&mut self) -> Result<(), U3vError> {
-        self.execute(Feature::AcquisitionStop)?;
-        let base = self.sbrm.sirm_address;
-        self.write_u32(base + sirm::SI_CONTROL, 0)?;
-        if let Some(s) = &self.stream {
-            self.last_stats = s.stats;
-        }
-        Ok(())
+        self.pipe.clear_halt()?;
+        control.write_u32(base + sirm::SI_CONTROL, sirm::CONTROL_STREAM_ENABLE)?;
+        control.execute(Feature::AcquisitionStart)
     }
 
     /// Reads one stream transfer and advances the assembly.
@@ -520,8 +593,8 @@ impl<T: UsbTransport> U3vCamera<T> {
                 let discarding = matches!(assembly, Assembly::Discarding);
                 s.assembly = assembly;
                 let n = self
-                    .transport
-                    .bulk_in(Channel::Stream, &mut s.scratch, timeout_ms)?
+                    .pipe
+                    .read_transfer(&mut s.scratch, timeout_ms)?
                     .min(s.scratch.len());
                 let t = &s.scratch[..n];
                 match stream::classify(t) {
@@ -547,17 +620,15 @@ impl<T: UsbTransport> U3vCamera<T> {
                 let room = frame.buffer_mut().len() - received;
                 let into_frame = room >= want;
                 let result = if into_frame {
-                    self.transport.bulk_in(
-                        Channel::Stream,
+                    self.pipe.read_transfer(
                         &mut frame.buffer_mut()[received..received + want],
                         timeout_ms,
                     )
                 } else {
                     let len = want.min(s.scratch.len());
-                    self.transport
-                        .bulk_in(Channel::Stream, &mut s.scratch[..len], timeout_ms)
+                    self.pipe.read_transfer(&mut s.scratch[..len], timeout_ms)
                 };
-                // A transport never reports more than the buffer; clamp anyway.
+                // A pipe never reports more than the buffer; clamp anyway.
                 let n = match result {
                     Ok(n) if into_frame => n.min(want),
                     Ok(n) => n.min(want.min(s.scratch.len())),
@@ -748,7 +819,7 @@ impl StreamState {
     }
 }
 
-impl<T: UsbTransport> CameraControl for U3vCamera<T> {
+impl<C: UsbControlPipe> CameraControl for U3vControl<C> {
     type Error = U3vError;
 
     fn read_register(&mut self, address: u64, buf: &mut [u8]) -> Result<(), U3vError> {
@@ -842,7 +913,7 @@ impl<T: UsbTransport> CameraControl for U3vCamera<T> {
     }
 }
 
-impl<T: UsbTransport> CameraStream for U3vCamera<T> {
+impl<S: UsbStreamPipe> CameraStream for U3vStream<S> {
     type Error = U3vError;
 
     fn next_frame(&mut self, timeout_ms: u32) -> Result<Frame, U3vError> {
@@ -878,6 +949,8 @@ impl<T: UsbTransport> CameraStream for U3vCamera<T> {
     }
 
     fn stats(&self) -> StreamStats {
-        self.stream.as_ref().map_or(self.last_stats, |s| s.stats)
+        self.stream
+            .as_ref()
+            .map_or_else(StreamStats::default, |s| s.stats)
     }
 }

@@ -1,5 +1,14 @@
-//! The USB transport a U3V camera needs: control transfers on endpoint 0
-//! and bulk transfers on the control, event and stream interfaces.
+//! The USB transport a U3V camera needs, split the way the device is: a
+//! control pipe (endpoint 0 plus the control interface's bulk OUT/IN, where
+//! GenCP runs) and a stream pipe (the streaming interface's bulk IN).
+//!
+//! The two pipes are separate objects, each `Send`, so the control handle
+//! and the stream handle of one camera can live on different threads: a
+//! consumer blocked on the stream pipe never holds up a Gain write. On real
+//! hardware they are different endpoints of one device handle (libusb
+//! allows concurrent transfers on different endpoints); the rusb backend
+//! shares one `Arc<DeviceHandle>`, the simulated camera shares its device
+//! state.
 
 use thiserror::Error;
 
@@ -30,8 +39,8 @@ pub enum TransportError {
     Io { message: String },
 }
 
-/// A tiny USB transport; the rusb backend and the simulated camera implement it.
-pub trait UsbTransport {
+/// Endpoint 0 and the control interface's bulk pipes (GenCP).
+pub trait UsbControlPipe: Send {
     /// A control transfer from the device (IN) on endpoint 0.
     fn control_in(
         &mut self,
@@ -52,20 +61,36 @@ pub trait UsbTransport {
         data: &[u8],
         timeout_ms: u32,
     ) -> Result<usize, TransportError>;
-    /// One bulk OUT transfer (only [`Channel::Control`] has an OUT pipe).
-    fn bulk_out(
-        &mut self,
-        channel: Channel,
-        data: &[u8],
-        timeout_ms: u32,
-    ) -> Result<usize, TransportError>;
+    /// One bulk OUT transfer on the control interface (a GenCP command).
+    fn send_command(&mut self, data: &[u8], timeout_ms: u32) -> Result<usize, TransportError>;
+    /// One bulk IN transfer on the control interface (a GenCP ack); returns
+    /// its length.
+    fn receive_ack(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError>;
+}
+
+/// The streaming interface's bulk IN pipe.
+pub trait UsbStreamPipe: Send {
     /// One bulk IN transfer; returns its length (a short packet ends it).
-    fn bulk_in(
-        &mut self,
-        channel: Channel,
-        buf: &mut [u8],
-        timeout_ms: u32,
-    ) -> Result<usize, TransportError>;
-    /// Clears a halted pipe (the U3V stream reset sequence uses it).
-    fn clear_halt(&mut self, channel: Channel) -> Result<(), TransportError>;
+    fn read_transfer(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError>;
+    /// Clears a halted stream pipe (done before the stream is enabled).
+    fn clear_halt(&mut self) -> Result<(), TransportError>;
+}
+
+/// An opened device that hands out its two pipes. Implemented by the rusb
+/// backend, the simulated camera, and any `(control, stream)` pair (so a
+/// test can script one pipe and keep the other real).
+pub trait UsbTransport {
+    type Control: UsbControlPipe;
+    type Stream: UsbStreamPipe;
+
+    fn into_pipes(self) -> (Self::Control, Self::Stream);
+}
+
+impl<C: UsbControlPipe, S: UsbStreamPipe> UsbTransport for (C, S) {
+    type Control = C;
+    type Stream = S;
+
+    fn into_pipes(self) -> (C, S) {
+        self
+    }
 }
