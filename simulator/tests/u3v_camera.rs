@@ -621,3 +621,27 @@ fn restart_recovers_buffers_of_a_half_assembled_block() {
     assert_eq!((a.trigger_counter, b.trigger_counter), (Some(1), Some(2)));
     assert_eq!(st.stats().underruns, 0);
 }
+
+#[test]
+fn a_stream_starts_only_through_its_own_cameras_control_handle() {
+    let a = SimU3vConfig {
+        serial: "CAM_A".into(),
+        ..SimU3vConfig::default()
+    };
+    let b = SimU3vConfig {
+        serial: "CAM_B".into(),
+        ..SimU3vConfig::default()
+    };
+    let (_line_a, _ctl_a, mut st_a) = open(a, U3vConfig::default());
+    let (_line_b, mut ctl_b, _st_b) = open(b, U3vConfig::default());
+    let err = st_a.start(&mut ctl_b).unwrap_err();
+    assert!(
+        matches!(&err, U3vError::ForeignControl { stream_serial, control_serial }
+            if stream_serial == "CAM_A" && control_serial == "CAM_B"),
+        "{err}"
+    );
+    assert!(!st_a.is_started());
+    // Camera B was not touched: its stream is still disabled.
+    let si = ctl_b.sirm().unwrap();
+    assert_eq!((si.si_control, si.payload_transfer_size), (0, 0));
+}

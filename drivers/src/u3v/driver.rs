@@ -27,6 +27,7 @@
 //! buffers of unread and half-assembled frames back to the pool.
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use thiserror::Error;
@@ -115,6 +116,13 @@ pub enum U3vError {
     NotStreaming,
     #[error("no frame within {timeout_ms} ms")]
     FrameTimeout { timeout_ms: u32 },
+    #[error(
+        "the stream handle of camera {stream_serial:?} was given the control handle of camera {control_serial:?}"
+    )]
+    ForeignControl {
+        stream_serial: String,
+        control_serial: String,
+    },
 }
 
 /// Driver settings.
@@ -208,9 +216,17 @@ impl U3vCamera {
         transport: T,
         config: U3vConfig,
     ) -> Result<U3vHandles<T>, U3vError> {
+        // Tags the pair, so a stream is only ever started through its own
+        // camera's control handle.
+        static NEXT_SESSION: AtomicU64 = AtomicU64::new(1);
+        let session = NEXT_SESSION.fetch_add(1, Ordering::Relaxed);
         let (control_pipe, stream_pipe) = transport.into_pipes();
-        let control = U3vControl::open(control_pipe, config.clone())?;
-        Ok((control, U3vStream::new(stream_pipe, config)))
+        let control = U3vControl::open(control_pipe, config.clone(), session)?;
+        let serial = control.abrm.serial_number.clone();
+        Ok((
+            control,
+            U3vStream::new(stream_pipe, config, session, serial),
+        ))
     }
 }
 
@@ -218,6 +234,7 @@ impl U3vCamera {
 /// acquisition stop).
 pub struct U3vControl<C> {
     pipe: C,
+    session: u64,
     config: U3vConfig,
     control_timeout_ms: u32,
     request_id: u16,
@@ -242,6 +259,8 @@ impl<C> std::fmt::Debug for U3vControl<C> {
 /// The stream handle: the stream pipe, the pool and the frame assembly.
 pub struct U3vStream<S> {
     pipe: S,
+    session: u64,
+    serial: String,
     config: U3vConfig,
     stream: Option<StreamState>,
 }
@@ -262,9 +281,10 @@ enum Expect<'a> {
 
 impl<C: UsbControlPipe> U3vControl<C> {
     /// Opens the camera: reads the ABRM, then the SBRM it points to.
-    fn open(pipe: C, config: U3vConfig) -> Result<Self, U3vError> {
+    fn open(pipe: C, config: U3vConfig, session: u64) -> Result<Self, U3vError> {
         let mut cam = U3vControl {
             pipe,
+            session,
             control_timeout_ms: config.control_timeout_ms,
             config,
             request_id: 0,
@@ -496,9 +516,11 @@ impl<C: UsbControlPipe> U3vControl<C> {
 }
 
 impl<S: UsbStreamPipe> U3vStream<S> {
-    fn new(pipe: S, config: U3vConfig) -> Self {
+    fn new(pipe: S, config: U3vConfig, session: u64, serial: String) -> Self {
         U3vStream {
             pipe,
+            session,
+            serial,
             config,
             stream: None,
         }
@@ -521,6 +543,12 @@ impl<S: UsbStreamPipe> U3vStream<S> {
         &mut self,
         control: &mut U3vControl<C>,
     ) -> Result<(), U3vError> {
+        if control.session != self.session {
+            return Err(U3vError::ForeignControl {
+                stream_serial: self.serial.clone(),
+                control_serial: control.abrm.serial_number.clone(),
+            });
+        }
         let si = control.sirm()?;
         let base = control.sbrm.sirm_address;
         let align = si.alignment();
