@@ -4,14 +4,21 @@
 //! replays prebuilt transfers, so what is timed is the driver's assembly
 //! (classification, copies into pool buffers, trailer checks, counters).
 //!
+//! A third measurement runs the same assembly while another thread writes
+//! and reads back Gain through the control handle once per delivered frame
+//! (a change per frame is the most a capture plan asks): the handles share
+//! no lock, so only CPU contention may slow the stream.
+//!
 //! `cargo run --release -p lightstage-simulator --example u3v_stream_bench`
 
+use std::sync::mpsc::{self, Sender};
+use std::thread;
 use std::time::Instant;
 
 use lightstage_drivers::camera::{CameraControl, CameraStream, Feature, FeatureValue};
 use lightstage_drivers::u3v::stream::{self, Leader, PayloadStatus, Trailer};
 use lightstage_drivers::u3v::{
-    Channel, TransportError, U3vCamera, U3vConfig, UsbStreamPipe, UsbTransport,
+    Channel, TransportError, U3vCamera, U3vConfig, U3vStream, UsbStreamPipe, UsbTransport,
 };
 use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
 
@@ -98,6 +105,22 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Pulls `FRAMES` frames, telling `per_frame` after each; returns frames
+/// per second.
+fn assemble(cam: &mut U3vStream<Replay>, per_frame: Option<&Sender<()>>) -> f64 {
+    cam.pipe_mut().frames_left = FRAMES;
+    let t0 = Instant::now();
+    for _ in 0..FRAMES {
+        let f = cam.next_frame(10_000).expect("frame");
+        assert!(f.status.is_complete(), "{:?}", f.status);
+        cam.requeue(f);
+        if let Some(tx) = per_frame {
+            tx.send(()).expect("control thread");
+        }
+    }
+    FRAMES as f64 / t0.elapsed().as_secs_f64()
+}
+
 fn main() {
     let sim = SimU3vConfig {
         width: WIDTH,
@@ -127,16 +150,29 @@ fn main() {
 
     let mut driver_fps = Vec::new();
     let mut copy_fps = Vec::new();
+    let mut shared_fps = Vec::new();
+    let mut gain_writes = 0u64;
     let mut sink = vec![0u8; (WIDTH * HEIGHT) as usize];
     for _ in 0..RUNS {
-        cam.pipe_mut().frames_left = FRAMES;
-        let t0 = Instant::now();
-        for _ in 0..FRAMES {
-            let f = cam.next_frame(10_000).expect("frame");
-            assert!(f.status.is_complete(), "{:?}", f.status);
-            cam.requeue(f);
-        }
-        driver_fps.push(FRAMES as f64 / t0.elapsed().as_secs_f64());
+        driver_fps.push(assemble(&mut cam, None));
+
+        // The same with Gain written and read back on another thread.
+        let (tx, rx) = mpsc::channel::<()>();
+        let writer = thread::spawn(move || {
+            let mut writes = 0u64;
+            for () in rx {
+                let gain = FeatureValue::Float((writes % 25) as f64);
+                ctl.set_feature(Feature::Gain, gain.clone()).expect("gain");
+                assert_eq!(ctl.feature(Feature::Gain).expect("gain"), gain);
+                writes += 1;
+            }
+            (ctl, writes)
+        });
+        shared_fps.push(assemble(&mut cam, Some(&tx)));
+        drop(tx);
+        let (back, writes) = writer.join().expect("control thread");
+        ctl = back;
+        gain_writes += writes;
 
         // Baseline: one copy of the same bytes, transfer by transfer, into a
         // frame-sized buffer: what the replayed pipe costs with no driver.
@@ -153,6 +189,7 @@ fn main() {
     }
     let d = median(driver_fps);
     let c = median(copy_fps);
+    let sh = median(shared_fps);
     println!(
         "frame {WIDTH}x{HEIGHT} BayerRG8 ({:.1} MB), transfers of {transfer_size} B, {FRAMES} frames x {RUNS} runs",
         frame_bytes / 1e6
@@ -166,6 +203,10 @@ fn main() {
         c * frame_bytes / 1e9
     );
     println!("ratio driver/copy: {:.2}", d / c);
+    println!(
+        "driver assembly with a Gain write+read-back per frame on another thread: median {sh:.0} frames/s, ratio to alone {:.2} ({gain_writes} writes, all read back equal)",
+        sh / d
+    );
     println!(
         "dome need per camera: 90 frames/s ({:.2} GB/s)",
         90.0 * frame_bytes / 1e9
