@@ -10,7 +10,11 @@ use std::thread;
 use lightstage_drivers::camera::{
     CameraControl, CameraStream, Feature, FeatureValue, FrameStatus, StreamStats,
 };
-use lightstage_drivers::u3v::{U3vCamera, U3vConfig, U3vControl, U3vError, U3vStream};
+use lightstage_drivers::u3v::stream::{self, PacketKind};
+use lightstage_drivers::u3v::{
+    TransportError, U3vCamera, U3vConfig, U3vControl, U3vError, U3vStream, UsbStreamPipe,
+    UsbTransport,
+};
 use lightstage_simulator::trigger::{TriggerEdge, TriggerLine};
 use lightstage_simulator::u3v_camera::{
     SimU3vCamera, SimU3vConfig, SimU3vControlPipe, SimU3vStreamPipe, decode_test_image_index,
@@ -35,12 +39,18 @@ struct Seen {
 fn open_triggered() -> (std::sync::Arc<TriggerLine>, Control, Stream) {
     let line = TriggerLine::new();
     let sim = SimU3vCamera::new(SimU3vConfig::default(), Some(line.subscribe()));
+    let (ctl, st) = start(sim);
+    (line, ctl, st)
+}
+
+/// Opens and starts a camera in external-trigger mode.
+fn start<T: UsbTransport>(transport: T) -> (U3vControl<T::Control>, U3vStream<T::Stream>) {
     // Several payload transfers per frame, so assembly spans many reads.
     let driver = U3vConfig {
         max_transfer_size: 32,
         ..U3vConfig::default()
     };
-    let (mut ctl, mut st) = U3vCamera::open(sim, driver).expect("bootstrap");
+    let (mut ctl, mut st) = U3vCamera::open(transport, driver).expect("bootstrap");
     for (feature, entry) in [
         (Feature::TriggerMode, "On"),
         (Feature::TriggerSource, "Line0"),
@@ -49,7 +59,34 @@ fn open_triggered() -> (std::sync::Arc<TriggerLine>, Control, Stream) {
             .unwrap();
     }
     st.start(&mut ctl).unwrap();
-    (line, ctl, st)
+    (ctl, st)
+}
+
+/// The simulated stream pipe, paused right after each leader: it reports
+/// on `paused` and waits for `resume`, so the driver is inside
+/// `next_frame`, mid-frame (a pool buffer taken, assembly begun), for as
+/// long as the other thread keeps it there.
+struct PauseAfterLeader {
+    inner: SimU3vStreamPipe,
+    leaders: u64,
+    paused: mpsc::Sender<u64>,
+    resume: mpsc::Receiver<()>,
+}
+
+impl UsbStreamPipe for PauseAfterLeader {
+    fn read_transfer(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError> {
+        let n = self.inner.read_transfer(buf, timeout_ms)?;
+        if stream::classify(&buf[..n]) == PacketKind::Leader {
+            let _ = self.paused.send(self.leaders);
+            self.leaders += 1;
+            // A dropped sender (test over) lets the stream run on.
+            let _ = self.resume.recv();
+        }
+        Ok(n)
+    }
+    fn clear_halt(&mut self) -> Result<(), TransportError> {
+        self.inner.clear_halt()
+    }
 }
 
 fn edge(index: u64) -> TriggerEdge {
@@ -153,6 +190,57 @@ fn control_writes_succeed_while_the_consumer_waits_for_each_frame() {
     let c = ctl.control_stats();
     assert_eq!(c.commands - commands_before, 4 * FRAMES);
     assert_eq!((c.retries, c.stale_acks, c.malformed_acks), (0, 0, 0));
+    ctl.stop_acquisition().unwrap();
+}
+
+/// Mid-frame: each frame's edge is fired, the consumer's `next_frame` reads
+/// the leader and is held there, and only then does the control thread
+/// write and read back Gain and ExposureTime. Every control transaction of
+/// this test thus completes while a stream call is in progress on the
+/// other thread with a frame half assembled, and that frame still arrives
+/// complete and in order.
+#[test]
+fn control_transactions_complete_while_a_frame_is_half_assembled() {
+    const FRAMES: u64 = 20;
+    let line = TriggerLine::new();
+    let (control, stream) =
+        SimU3vCamera::new(SimU3vConfig::default(), Some(line.subscribe())).into_pipes();
+    let (paused_tx, paused_rx) = mpsc::channel();
+    let (resume_tx, resume_rx) = mpsc::channel();
+    let gated = PauseAfterLeader {
+        inner: stream,
+        leaders: 0,
+        paused: paused_tx,
+        resume: resume_rx,
+    };
+    let (mut ctl, mut st) = start((control, gated));
+    let (seen_tx, seen_rx) = mpsc::channel();
+    let consumer = thread::spawn(move || {
+        let mut seen = Vec::new();
+        for _ in 0..FRAMES {
+            let f = st.next_frame(SAFETY_TIMEOUT_MS)?;
+            seen.push((f.block_id, f.trigger_counter, f.status));
+            st.requeue(f);
+            let _ = seen_tx.send(());
+        }
+        Ok::<_, U3vError>((st, seen))
+    });
+    for i in 0..FRAMES {
+        line.fire(edge(i));
+        assert_eq!(paused_rx.recv().unwrap(), i);
+        set_and_check(&mut ctl, (i % 25) as f64, 200.0 + i as f64);
+        // Held mid-frame, the consumer cannot have delivered frame i.
+        assert_eq!(seen_rx.try_recv(), Err(TryRecvError::Empty));
+        resume_tx.send(()).unwrap();
+        seen_rx.recv().unwrap();
+    }
+    let (st, seen) = consumer.join().unwrap().unwrap();
+    let expected: Vec<_> = (0..FRAMES)
+        .map(|i| (i + 1, Some(i), FrameStatus::Complete))
+        .collect();
+    assert_eq!(seen, expected);
+    assert_clean_run(st.stats(), FRAMES);
+    assert_eq!(ctl.control_stats().retries, 0);
     ctl.stop_acquisition().unwrap();
 }
 
