@@ -300,3 +300,40 @@ fn stop_from_the_control_thread_while_the_consumer_waits() {
     assert!(matches!(r, Err(U3vError::FrameTimeout { .. })), "{r:?}");
     assert_eq!((st.stats().timeouts, st.stats().completed), (1, 0));
 }
+
+/// Software trigger across threads: the consumer waits in `next_frame` and
+/// the control thread runs TriggerSoftware; the camera's stream pipe is
+/// woken by the command (not by its deadline), and the frame arrives.
+#[test]
+fn software_trigger_from_the_control_thread_wakes_a_waiting_consumer() {
+    let sim = SimU3vCamera::new(SimU3vConfig::default(), None);
+    let (mut ctl, mut st) = start(sim);
+    ctl.set_feature(
+        Feature::TriggerSource,
+        FeatureValue::Enumeration("Software".into()),
+    )
+    .unwrap();
+    let (waiting_tx, waiting_rx) = mpsc::channel();
+    let consumer = thread::spawn(move || {
+        let mut counters = Vec::new();
+        for _ in 0..3 {
+            waiting_tx.send(()).unwrap();
+            let f = st.next_frame(SAFETY_TIMEOUT_MS)?;
+            counters.push((f.trigger_counter, f.status));
+            st.requeue(f);
+        }
+        Ok::<_, U3vError>((st, counters))
+    });
+    for _ in 0..3 {
+        waiting_rx.recv().unwrap();
+        ctl.execute(Feature::TriggerSoftware).unwrap();
+    }
+    let (st, counters) = consumer.join().unwrap().unwrap();
+    assert_eq!(
+        counters,
+        (0..3)
+            .map(|i| (Some(i), FrameStatus::Complete))
+            .collect::<Vec<_>>()
+    );
+    assert_clean_run(st.stats(), 3);
+}
