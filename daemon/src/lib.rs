@@ -1,0 +1,8 @@
+//! The lightstage daemon's library: what the `lightstage` binary and the
+//! hardware-in-the-loop tests share.
+//!
+//! Today it holds the take on disk ([`take`]); the capture pipeline and the
+//! HTTP API (issue 6) are not built yet. Only the daemon decides when a take
+//! is finished.
+
+pub mod take;

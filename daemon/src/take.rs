@@ -1,0 +1,653 @@
+//! A take on disk, written so that it is readable at every instant.
+//!
+//! Layout (see `docs/take-format.md`):
+//! ```text
+//! <root>/<take-id>/take.json          TakeManifest, replaced atomically
+//! <root>/<take-id>/steps.jsonl        one StepRecord per line, append-only
+//! <root>/<take-id>/events.jsonl       one EventRecord per line, append-only
+//! <root>/<take-id>/cameras/<id>.raw   frame f at byte f * frame_bytes
+//! <root>/<take-id>/cameras/<id>.idx   32-byte record of frame f at byte f * 32
+//! ```
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufWriter, Write};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use lightstage_schemas::{EventRecord, StepRecord, TakeManifest, TakeState};
+
+/// Bytes of one frame index record.
+pub const INDEX_RECORD_BYTES: u64 = 32;
+
+/// Journal lines are flushed and fsynced at least this often.
+pub const DEFAULT_SYNC_INTERVAL: Duration = Duration::from_millis(500);
+
+#[derive(Debug, thiserror::Error)]
+pub enum TakeError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: io::Error,
+    },
+    #[error("{path}: {message}")]
+    Corrupt { path: PathBuf, message: String },
+    #[error("camera {camera} is not recorded in this take")]
+    UnknownCamera { camera: u32 },
+    #[error("camera {camera}: frame of {got} bytes, the take's frames are {expected} bytes")]
+    FrameSize {
+        camera: u32,
+        got: usize,
+        expected: usize,
+    },
+}
+
+fn io_at(path: &Path) -> impl FnOnce(io::Error) -> TakeError + '_ {
+    move |source| TakeError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+pub fn unix_now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file, fsync, rename,
+/// fsync of the directory. A reader sees the old file or the new one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TakeError> {
+    let tmp = path.with_extension("json.tmp");
+    let mut file = File::create(&tmp).map_err(io_at(&tmp))?;
+    file.write_all(bytes).map_err(io_at(&tmp))?;
+    file.sync_all().map_err(io_at(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_at(path))?;
+    if let Some(dir) = path.parent() {
+        File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io_at(dir))?;
+    }
+    Ok(())
+}
+
+/// Status byte of an index record. A hole in the index reads as
+/// `NotWritten`, so a frame that never arrived needs no write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FrameSlot {
+    NotWritten = 0,
+    Ok = 1,
+    Incomplete = 2,
+    Mismatch = 3,
+}
+
+impl FrameSlot {
+    fn from_byte(b: u8) -> Option<Self> {
+        [Self::NotWritten, Self::Ok, Self::Incomplete, Self::Mismatch]
+            .into_iter()
+            .find(|s| *s as u8 == b)
+    }
+}
+
+/// One index record: where a frame came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameIndex {
+    pub frame: u64,
+    pub block_id: u64,
+    pub device_timestamp_ns: u64,
+    pub trigger_counter: Option<u32>,
+    pub slot: FrameSlot,
+}
+
+impl FrameIndex {
+    fn encode(&self) -> [u8; INDEX_RECORD_BYTES as usize] {
+        let mut b = [0u8; INDEX_RECORD_BYTES as usize];
+        b[0..8].copy_from_slice(&self.frame.to_le_bytes());
+        b[8..16].copy_from_slice(&self.block_id.to_le_bytes());
+        b[16..24].copy_from_slice(&self.device_timestamp_ns.to_le_bytes());
+        b[24..28].copy_from_slice(&self.trigger_counter.unwrap_or(u32::MAX).to_le_bytes());
+        b[28] = self.slot as u8;
+        b
+    }
+
+    fn decode(b: &[u8; INDEX_RECORD_BYTES as usize]) -> Option<Self> {
+        let u64_at = |i: usize| u64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"));
+        let trigger = u32::from_le_bytes(b[24..28].try_into().expect("4 bytes"));
+        Some(Self {
+            frame: u64_at(0),
+            block_id: u64_at(8),
+            device_timestamp_ns: u64_at(16),
+            trigger_counter: (trigger != u32::MAX).then_some(trigger),
+            slot: FrameSlot::from_byte(b[28])?,
+        })
+    }
+}
+
+/// One camera's frame file and index.
+#[derive(Debug)]
+pub struct CameraFile {
+    camera: u32,
+    frame_bytes: u64,
+    raw: File,
+    index: File,
+    raw_path: PathBuf,
+}
+
+impl CameraFile {
+    fn open(dir: &Path, camera: u32, frame_bytes: u64, create: bool) -> Result<Self, TakeError> {
+        let raw_path = dir.join(format!("{camera}.raw"));
+        let idx_path = dir.join(format!("{camera}.idx"));
+        let open = |p: &Path| {
+            OpenOptions::new()
+                .read(true)
+                .write(create)
+                .create(create)
+                .truncate(false)
+                .open(p)
+        };
+        Ok(Self {
+            camera,
+            frame_bytes,
+            raw: open(&raw_path).map_err(io_at(&raw_path))?,
+            index: open(&idx_path).map_err(io_at(&idx_path))?,
+            raw_path,
+        })
+    }
+
+    /// Writes frame `entry.frame` in place: one positioned write, no copy.
+    pub fn write_frame(&self, entry: &FrameIndex, pixels: &[u8]) -> Result<(), TakeError> {
+        if pixels.len() as u64 != self.frame_bytes {
+            return Err(TakeError::FrameSize {
+                camera: self.camera,
+                got: pixels.len(),
+                expected: self.frame_bytes as usize,
+            });
+        }
+        self.raw
+            .write_all_at(pixels, entry.frame * self.frame_bytes)
+            .map_err(io_at(&self.raw_path))?;
+        // The index record goes after the pixels, so a record never points
+        // at a frame that is not there.
+        self.index
+            .write_all_at(&entry.encode(), entry.frame * INDEX_RECORD_BYTES)
+            .map_err(io_at(&self.raw_path))
+    }
+
+    /// The index record of `frame`; `NotWritten` past the end or in a hole.
+    pub fn index(&self, frame: u64) -> Result<FrameIndex, TakeError> {
+        let mut b = [0u8; INDEX_RECORD_BYTES as usize];
+        let n = read_at_most(&self.index, &mut b, frame * INDEX_RECORD_BYTES)
+            .map_err(io_at(&self.raw_path))?;
+        if n < b.len() || b[28] == FrameSlot::NotWritten as u8 {
+            return Ok(FrameIndex {
+                frame,
+                block_id: 0,
+                device_timestamp_ns: 0,
+                trigger_counter: None,
+                slot: FrameSlot::NotWritten,
+            });
+        }
+        FrameIndex::decode(&b).ok_or_else(|| TakeError::Corrupt {
+            path: self.raw_path.with_extension("idx"),
+            message: format!("frame {frame}: unknown status byte {}", b[28]),
+        })
+    }
+
+    /// Reads the pixels of `frame` into `out` (`frame_bytes` long).
+    pub fn read_frame(&self, frame: u64, out: &mut [u8]) -> Result<(), TakeError> {
+        self.raw
+            .read_exact_at(out, frame * self.frame_bytes)
+            .map_err(io_at(&self.raw_path))
+    }
+
+    pub fn sync(&self) -> Result<(), TakeError> {
+        self.raw.sync_data().map_err(io_at(&self.raw_path))?;
+        self.index.sync_data().map_err(io_at(&self.raw_path))
+    }
+}
+
+fn read_at_most(file: &File, buf: &mut [u8], offset: u64) -> io::Result<usize> {
+    let mut done = 0;
+    while done < buf.len() {
+        match file.read_at(&mut buf[done..], offset + done as u64) {
+            Ok(0) => break,
+            Ok(n) => done += n,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(done)
+}
+
+/// Bytes of one raw frame of `camera` as the manifest's calibration has it.
+pub fn frame_bytes(manifest: &TakeManifest, camera: u32) -> Option<u64> {
+    let c = manifest.calibration.camera(camera)?;
+    Some(u64::from(c.width) * u64::from(c.height) * c.pixel_format.bytes_per_pixel() as u64)
+}
+
+/// An append-only JSON-lines journal, flushed and fsynced periodically.
+#[derive(Debug)]
+struct Journal {
+    path: PathBuf,
+    out: BufWriter<File>,
+    last_sync: Instant,
+    interval: Duration,
+}
+
+impl Journal {
+    fn open(path: PathBuf, interval: Duration) -> Result<Self, TakeError> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io_at(&path))?;
+        Ok(Self {
+            out: BufWriter::new(file),
+            path,
+            last_sync: Instant::now(),
+            interval,
+        })
+    }
+
+    fn append(&mut self, record: &impl serde::Serialize) -> Result<(), TakeError> {
+        let mut line = serde_json::to_vec(record).map_err(|e| TakeError::Corrupt {
+            path: self.path.clone(),
+            message: e.to_string(),
+        })?;
+        line.push(b'\n');
+        self.out.write_all(&line).map_err(io_at(&self.path))?;
+        if self.last_sync.elapsed() >= self.interval {
+            self.sync()?;
+        }
+        Ok(())
+    }
+
+    fn sync(&mut self) -> Result<(), TakeError> {
+        self.out.flush().map_err(io_at(&self.path))?;
+        self.out.get_ref().sync_data().map_err(io_at(&self.path))?;
+        self.last_sync = Instant::now();
+        Ok(())
+    }
+}
+
+/// The one writer of a take.
+#[derive(Debug)]
+pub struct TakeWriter {
+    dir: PathBuf,
+    manifest: TakeManifest,
+    steps: Journal,
+    events: Journal,
+    cameras: Vec<CameraFile>,
+}
+
+impl TakeWriter {
+    /// Creates `<root>/<manifest.take_id>/` with its manifest, empty
+    /// journals and one frame file per recorded camera.
+    pub fn create(root: &Path, manifest: TakeManifest) -> Result<Self, TakeError> {
+        let dir = root.join(&manifest.take_id);
+        let cam_dir = dir.join("cameras");
+        std::fs::create_dir_all(&cam_dir).map_err(io_at(&cam_dir))?;
+        let cameras = manifest
+            .cameras
+            .iter()
+            .map(|&id| {
+                let bytes =
+                    frame_bytes(&manifest, id).ok_or(TakeError::UnknownCamera { camera: id })?;
+                CameraFile::open(&cam_dir, id, bytes, true)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let writer = Self {
+            steps: Journal::open(dir.join("steps.jsonl"), DEFAULT_SYNC_INTERVAL)?,
+            events: Journal::open(dir.join("events.jsonl"), DEFAULT_SYNC_INTERVAL)?,
+            dir,
+            manifest,
+            cameras,
+        };
+        writer.write_manifest()?;
+        Ok(writer)
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn manifest(&self) -> &TakeManifest {
+        &self.manifest
+    }
+
+    fn write_manifest(&self) -> Result<(), TakeError> {
+        let text = serde_json::to_vec_pretty(&self.manifest).map_err(|e| TakeError::Corrupt {
+            path: self.dir.join("take.json"),
+            message: e.to_string(),
+        })?;
+        write_atomic(&self.dir.join("take.json"), &text)
+    }
+
+    /// Moves the take to `state`. Journals and frames are made durable
+    /// first, so the manifest never claims more than the disk holds.
+    pub fn set_state(&mut self, state: TakeState, reason: Option<String>) -> Result<(), TakeError> {
+        self.sync()?;
+        self.manifest.state = state;
+        self.manifest.reason = reason;
+        self.manifest.updated_unix_ns = unix_now_ns();
+        self.write_manifest()
+    }
+
+    pub fn camera(&self, camera: u32) -> Result<&CameraFile, TakeError> {
+        self.cameras
+            .iter()
+            .find(|c| c.camera == camera)
+            .ok_or(TakeError::UnknownCamera { camera })
+    }
+
+    pub fn append_step(&mut self, record: &StepRecord) -> Result<(), TakeError> {
+        self.steps.append(record)?;
+        self.manifest.frames_journaled = self.manifest.frames_journaled.max(record.frame + 1);
+        Ok(())
+    }
+
+    pub fn append_event(&mut self, record: &EventRecord) -> Result<(), TakeError> {
+        self.events.append(record)
+    }
+
+    /// Flushes and fsyncs the journals and the frame files.
+    pub fn sync(&mut self) -> Result<(), TakeError> {
+        self.steps.sync()?;
+        self.events.sync()?;
+        self.cameras.iter().try_for_each(CameraFile::sync)
+    }
+}
+
+/// A take opened for reading.
+#[derive(Debug)]
+pub struct TakeReader {
+    pub dir: PathBuf,
+    pub manifest: TakeManifest,
+}
+
+impl TakeReader {
+    pub fn open(dir: &Path) -> Result<Self, TakeError> {
+        let path = dir.join("take.json");
+        let manifest =
+            lightstage_schemas::read_json_file(&path).map_err(|e| TakeError::Corrupt {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            dir: dir.to_owned(),
+            manifest,
+        })
+    }
+
+    pub fn camera(&self, camera: u32) -> Result<CameraFile, TakeError> {
+        if !self.manifest.cameras.contains(&camera) {
+            return Err(TakeError::UnknownCamera { camera });
+        }
+        let bytes =
+            frame_bytes(&self.manifest, camera).ok_or(TakeError::UnknownCamera { camera })?;
+        CameraFile::open(&self.dir.join("cameras"), camera, bytes, false)
+    }
+
+    /// Complete journal lines; a line cut short by a crash is left out.
+    pub fn steps(&self) -> Result<Vec<StepRecord>, TakeError> {
+        read_jsonl(&self.dir.join("steps.jsonl"))
+    }
+
+    pub fn events(&self) -> Result<Vec<EventRecord>, TakeError> {
+        read_jsonl(&self.dir.join("events.jsonl"))
+    }
+}
+
+fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>, TakeError> {
+    let text = std::fs::read_to_string(path).map_err(io_at(path))?;
+    let complete = match text.rfind('\n') {
+        Some(end) => &text[..end],
+        None => "",
+    };
+    complete
+        .lines()
+        .enumerate()
+        .map(|(i, line)| {
+            serde_json::from_str(line).map_err(|e| TakeError::Corrupt {
+                path: path.to_owned(),
+                message: format!("line {}: {e}", i + 1),
+            })
+        })
+        .collect()
+}
+
+/// At start-up: every take under `root` still `armed` or `capturing` was
+/// cut off by a dead daemon. Marks it `interrupted`, counts the complete
+/// journal lines, and touches no frame. Returns the ids it marked.
+pub fn mark_interrupted(root: &Path) -> Result<Vec<String>, TakeError> {
+    let mut marked = Vec::new();
+    let entries = match std::fs::read_dir(root) {
+        Ok(e) => e,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(marked),
+        Err(e) => {
+            return Err(TakeError::Io {
+                path: root.to_owned(),
+                source: e,
+            });
+        }
+    };
+    let mut dirs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    dirs.sort();
+    for dir in dirs {
+        let Ok(mut take) = TakeReader::open(&dir) else {
+            continue;
+        };
+        let was = take.manifest.state;
+        if !matches!(was, TakeState::Armed | TakeState::Capturing) {
+            continue;
+        }
+        let journaled = take.steps()?.iter().map(|s| s.frame + 1).max().unwrap_or(0);
+        take.manifest.state = TakeState::Interrupted;
+        take.manifest.reason = Some(format!(
+            "the daemon stopped while the take was {}; {journaled} frames were journaled",
+            serde_json::to_value(was)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_owned))
+                .unwrap_or_default()
+        ));
+        take.manifest.frames_journaled = journaled;
+        take.manifest.updated_unix_ns = unix_now_ns();
+        let text = serde_json::to_vec_pretty(&take.manifest).map_err(|e| TakeError::Corrupt {
+            path: dir.join("take.json"),
+            message: e.to_string(),
+        })?;
+        write_atomic(&dir.join("take.json"), &text)?;
+        marked.push(take.manifest.take_id.clone());
+    }
+    Ok(marked)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use lightstage_patterns::Plan;
+    use lightstage_schemas::{
+        CameraFrameStatus, DomeCalibration, EventKind, PatternKind, PatternSpec, SessionConfig,
+        SimDomeSpec, TakeLength,
+    };
+
+    fn manifest(take_id: &str) -> TakeManifest {
+        let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 40,
+            cameras: 3,
+            ..SimDomeSpec::default()
+        });
+        for c in &mut dome.cameras {
+            (c.width, c.height) = (8, 6);
+        }
+        let mut config = SessionConfig::new(
+            PatternSpec::new(PatternKind::Group, 5),
+            TakeLength::Frames(30),
+        );
+        config.photosensitivity_acknowledged = true;
+        let plan = Plan::new(&dome, &config).unwrap().summarize().unwrap();
+        TakeManifest {
+            schema_version: lightstage_schemas::SCHEMA_VERSION,
+            take_id: take_id.into(),
+            state: TakeState::Planned,
+            reason: None,
+            created_unix_ns: unix_now_ns(),
+            updated_unix_ns: unix_now_ns(),
+            software_version: "test".into(),
+            config,
+            plan,
+            calibration: dome,
+            cameras: vec![0, 2],
+            frames_planned: 30,
+            frames_journaled: 0,
+        }
+    }
+
+    fn pixels(frame: u64) -> Vec<u8> {
+        (0..48)
+            .map(|i| (frame as u8).wrapping_mul(7).wrapping_add(i))
+            .collect()
+    }
+
+    #[test]
+    fn frames_land_at_their_frame_offset_and_holes_read_as_not_written() {
+        let root = tempfile::tempdir().unwrap();
+        let writer = TakeWriter::create(root.path(), manifest("t1")).unwrap();
+        let cam = writer.camera(2).unwrap();
+        for frame in [0u64, 1, 5] {
+            let entry = FrameIndex {
+                frame,
+                block_id: frame + 100,
+                device_timestamp_ns: frame * 11_111_111,
+                trigger_counter: Some(frame as u32),
+                slot: FrameSlot::Ok,
+            };
+            cam.write_frame(&entry, &pixels(frame)).unwrap();
+        }
+        assert!(matches!(
+            cam.write_frame(&cam.index(0).unwrap(), &[0; 3]),
+            Err(TakeError::FrameSize { .. })
+        ));
+        let reader = TakeReader::open(&root.path().join("t1")).unwrap();
+        let cam = reader.camera(2).unwrap();
+        let mut out = vec![0; 48];
+        cam.read_frame(5, &mut out).unwrap();
+        assert_eq!(out, pixels(5));
+        assert_eq!(cam.index(5).unwrap().block_id, 105);
+        assert_eq!(cam.index(5).unwrap().trigger_counter, Some(5));
+        assert_eq!(cam.index(3).unwrap().slot, FrameSlot::NotWritten);
+        assert_eq!(cam.index(99).unwrap().slot, FrameSlot::NotWritten);
+        assert!(matches!(
+            reader.camera(1),
+            Err(TakeError::UnknownCamera { camera: 1 })
+        ));
+    }
+
+    #[test]
+    fn journals_survive_a_torn_last_line_and_state_changes_are_atomic() {
+        let root = tempfile::tempdir().unwrap();
+        let mut writer = TakeWriter::create(root.path(), manifest("t2")).unwrap();
+        writer.set_state(TakeState::Capturing, None).unwrap();
+        for frame in 0..4 {
+            let cameras =
+                BTreeMap::from([(0, CameraFrameStatus::Ok), (2, CameraFrameStatus::Missing)]);
+            writer
+                .append_step(&StepRecord {
+                    frame,
+                    t_ns: frame * 11_111_111,
+                    pattern: 0,
+                    cameras,
+                })
+                .unwrap();
+        }
+        writer
+            .append_event(&EventRecord {
+                t_ns: 5,
+                frame: Some(1),
+                kind: EventKind::SegmentStart {
+                    name: "sentence-12".into(),
+                },
+            })
+            .unwrap();
+        writer.sync().unwrap();
+        // A crash mid-line: the torn line is not a record.
+        let steps_path = writer.dir().join("steps.jsonl");
+        let mut f = OpenOptions::new().append(true).open(&steps_path).unwrap();
+        f.write_all(b"{\"frame\":4,\"t_").unwrap();
+        let reader = TakeReader::open(writer.dir()).unwrap();
+        assert_eq!(reader.manifest.state, TakeState::Capturing);
+        assert_eq!(reader.steps().unwrap().len(), 4);
+        assert_eq!(reader.events().unwrap().len(), 1);
+        assert!(!writer.dir().join("take.json.tmp").exists());
+    }
+
+    #[test]
+    fn start_up_marks_armed_and_capturing_takes_interrupted_and_keeps_frames() {
+        let root = tempfile::tempdir().unwrap();
+        let mut live = TakeWriter::create(root.path(), manifest("live")).unwrap();
+        live.set_state(TakeState::Capturing, None).unwrap();
+        let entry = FrameIndex {
+            frame: 2,
+            block_id: 1,
+            device_timestamp_ns: 0,
+            trigger_counter: Some(2),
+            slot: FrameSlot::Ok,
+        };
+        live.camera(0)
+            .unwrap()
+            .write_frame(&entry, &pixels(2))
+            .unwrap();
+        for frame in 0..3 {
+            live.append_step(&StepRecord {
+                frame,
+                t_ns: 0,
+                pattern: 0,
+                cameras: BTreeMap::new(),
+            })
+            .unwrap();
+        }
+        live.sync().unwrap();
+        let mut done = TakeWriter::create(root.path(), manifest("done")).unwrap();
+        done.set_state(TakeState::Complete, None).unwrap();
+        let mut armed = TakeWriter::create(root.path(), manifest("armed")).unwrap();
+        armed.set_state(TakeState::Armed, None).unwrap();
+        drop((live, done, armed));
+
+        let marked = mark_interrupted(root.path()).unwrap();
+        assert_eq!(marked, vec!["armed".to_owned(), "live".to_owned()]);
+        let live = TakeReader::open(&root.path().join("live")).unwrap();
+        assert_eq!(live.manifest.state, TakeState::Interrupted);
+        assert_eq!(live.manifest.frames_journaled, 3);
+        assert!(
+            live.manifest
+                .reason
+                .as_deref()
+                .unwrap()
+                .contains("capturing")
+        );
+        let mut out = vec![0; 48];
+        live.camera(0).unwrap().read_frame(2, &mut out).unwrap();
+        assert_eq!(out, pixels(2));
+        assert_eq!(
+            TakeReader::open(&root.path().join("done"))
+                .unwrap()
+                .manifest
+                .state,
+            TakeState::Complete
+        );
+        // A second start finds nothing left to mark.
+        assert!(mark_interrupted(root.path()).unwrap().is_empty());
+        assert!(
+            mark_interrupted(&root.path().join("absent"))
+                .unwrap()
+                .is_empty()
+        );
+    }
+}
