@@ -1,8 +1,10 @@
 //! The lightstage daemon's library: what the `lightstage` binary and the
 //! hardware-in-the-loop tests share.
 //!
-//! Today it holds the take on disk ([`take`]); the capture pipeline and the
+//! Today it holds the take on disk ([`take`]) and the software-timed frame
+//! clock ([`frame_clock`]); the capture pipeline and the
 //! HTTP API (issue 6) are not built yet. Only the daemon decides when a take
 //! is finished.
 
+pub mod frame_clock;
 pub mod take;

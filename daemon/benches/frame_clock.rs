@@ -1,0 +1,31 @@
+//! Lateness of the software-timed frame clock, p50 and p99, at 90 and
+//! 1000 fps. Report only: VMs here pause for up to ~190 ms, so the tails are
+//! noise. `cargo bench -p lightstage-daemon --bench frame_clock`.
+
+use lightstage_daemon::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime};
+
+fn percentile(sorted: &[u64], p: f64) -> u64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn main() {
+    for (fps, frames) in [(90u64, 900u64), (1000, 5000)] {
+        let clock = FrameClock::start(
+            MonotonicTime::new(),
+            frames,
+            move |f| f * 1_000_000_000 / fps,
+            1_000_000,
+            FrameClockConfig::default(),
+            1024,
+        );
+        let mut lateness: Vec<u64> = clock.ticks().iter().map(|t| t.lateness_ns).collect();
+        lateness.sort_unstable();
+        let (fired, late) = clock.counts();
+        println!(
+            "{fps} fps, {fired} frames: lateness p50 {:.1} us, p99 {:.1} us, max {:.1} us; late (> 1 ms) {late}",
+            percentile(&lateness, 0.5) as f64 / 1e3,
+            percentile(&lateness, 0.99) as f64 / 1e3,
+            *lateness.last().unwrap() as f64 / 1e3,
+        );
+    }
+}
