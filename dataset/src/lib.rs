@@ -1,5 +1,9 @@
-//! Takes to training data. **Not built yet** (issue 7).
+//! Takes to training data.
 //!
-//! This crate will turn takes into a Goliath-style export, and provide env
-//! maps, relighting, colour alignment and image metrics. It depends only on
-//! `lightstage-schemas`. Nothing in it works yet.
+//! Built so far: image metrics ([`metrics`]: MSE and SSIM as Wang 2004) and
+//! colour alignment ([`align`]). The Goliath-style export, env maps and
+//! relighting (issue 7) are not built yet. Depends only on
+//! `lightstage-schemas`.
+
+pub mod align;
+pub mod metrics;
