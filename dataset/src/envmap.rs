@@ -3,7 +3,10 @@
 //! An [`EnvMap`] is a lat-long image of linear RGB radiance. This module
 //! reads Radiance HDR (`.hdr`, RGBE, flat or run-length encoded scanlines)
 //! and refuses NaN, infinite or negative texels unless asked to sanitize
-//! them. Resampling, rotation and normalization (issue 7) are not built yet.
+//! them; pins the lat-long convention ([`latlong`]); resamples with exact
+//! texel solid angles in f64, normalizes, and projects point lights onto a
+//! map energy-preservingly. Rotation, EXR loading and the env-map-to-dome
+//! weights (issue 7) are not built yet.
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct EnvMap {
@@ -257,5 +260,346 @@ mod tests {
             read_hdr(b"#?RADIANCE\n\n-Y 2 +X 2\n\x01\x02"),
             Err(EnvMapError::Truncated { row: 0 })
         ));
+    }
+}
+
+/// The lat-long convention, pinned here and shared with the simulator's
+/// renderer (`docs/simulator.md`). World axes: `+y` up, `+z` out of the
+/// face, `+x` the subject's left. Texel `(col, row)` of a `W x H` map has
+/// `u = (col + 0.5) / W`, `v = (row + 0.5) / H`, polar angle
+/// `theta = pi v` from `+y`, azimuth `phi = 2 pi (u - 0.5)`, and direction
+/// `(sin theta sin phi, cos theta, sin theta cos phi)`: row 0 is up, the
+/// centre column looks at `+z`, `u = 0.75` is `+x`, the side edges are `-z`.
+pub mod latlong {
+    use std::f64::consts::PI;
+
+    /// Unit direction of a map position `(u, v)` in `[0, 1]^2`.
+    pub fn direction(u: f64, v: f64) -> [f64; 3] {
+        let (theta, phi) = (PI * v, 2.0 * PI * (u - 0.5));
+        [
+            theta.sin() * phi.sin(),
+            theta.cos(),
+            theta.sin() * phi.cos(),
+        ]
+    }
+
+    /// Map position `(u, v)` of a direction (need not be unit length).
+    pub fn position(d: [f64; 3]) -> (f64, f64) {
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let theta = (d[1] / n).clamp(-1.0, 1.0).acos();
+        let phi = d[0].atan2(d[2]);
+        ((phi / (2.0 * PI) + 0.5).rem_euclid(1.0), theta / PI)
+    }
+
+    /// Exact solid angle of a texel in `row` of a `width x height` map:
+    /// `(2 pi / W)(cos theta_top - cos theta_bottom)`.
+    pub fn texel_solid_angle(row: usize, width: usize, height: usize) -> f64 {
+        let top = PI * row as f64 / height as f64;
+        let bottom = PI * (row + 1) as f64 / height as f64;
+        2.0 * PI / width as f64 * (top.cos() - bottom.cos())
+    }
+}
+
+/// Why an env map operation has no defined result.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnvMapOpError {
+    #[error("`{field}`: {value} is out of range; allowed {allowed}")]
+    OutOfRange {
+        field: &'static str,
+        value: f64,
+        allowed: &'static str,
+    },
+    #[error("the map's total energy is {0}: a black (or cancelling) map cannot be normalized")]
+    NoEnergy(f64),
+    #[error("target size {width} x {height}: both must be >= 1")]
+    EmptyTarget { width: usize, height: usize },
+}
+
+impl EnvMap {
+    /// Total radiant energy `sum E omega` per channel, accumulated in f64.
+    pub fn energy(&self) -> [f64; 3] {
+        let mut sum = [0.0f64; 3];
+        for row in 0..self.height {
+            let omega = latlong::texel_solid_angle(row, self.width, self.height);
+            for t in &self.texels[row * self.width..(row + 1) * self.width] {
+                for k in 0..3 {
+                    sum[k] += f64::from(t[k]) * omega;
+                }
+            }
+        }
+        sum
+    }
+
+    /// Area-weighted resampling to `width x height`: each target texel is
+    /// the solid-angle-weighted mean of the source area it covers, so the
+    /// energy `sum E omega` is preserved exactly (up to rounding). Columns
+    /// overlap in azimuth, rows in `cos theta`; accumulated in f64.
+    pub fn resample(&self, width: usize, height: usize) -> Result<EnvMap, EnvMapOpError> {
+        if width == 0 || height == 0 {
+            return Err(EnvMapOpError::EmptyTarget { width, height });
+        }
+        // Azimuth: plain interval overlap in units of target columns.
+        let column_weights = overlaps(self.width, width, |i, n| i as f64 / n as f64);
+        // Polar: overlap measured in (1 - cos theta) / 2, which is area.
+        let row_weights = overlaps(self.height, height, |i, n| {
+            (1.0 - (std::f64::consts::PI * i as f64 / n as f64).cos()) / 2.0
+        });
+        let mut horizontal = vec![[0.0f64; 3]; self.height * width];
+        for row in 0..self.height {
+            for &(src, dst, w) in &column_weights {
+                let t = self.texels[row * self.width + src];
+                let out = &mut horizontal[row * width + dst];
+                for k in 0..3 {
+                    out[k] += w * f64::from(t[k]);
+                }
+            }
+        }
+        let mut texels = vec![[0.0f64; 3]; height * width];
+        for &(src, dst, w) in &row_weights {
+            for col in 0..width {
+                let h = horizontal[src * width + col];
+                let out = &mut texels[dst * width + col];
+                for k in 0..3 {
+                    out[k] += w * h[k];
+                }
+            }
+        }
+        Ok(EnvMap {
+            width,
+            height,
+            texels: texels.into_iter().map(|t| t.map(|v| v as f32)).collect(),
+        })
+    }
+
+    /// `alpha E / sum(E omega)`, the sum taken over the mean of the three
+    /// channels, as the paper normalizes its training maps (alpha in [6, 12]).
+    pub fn normalized(&self, alpha: f64) -> Result<EnvMap, EnvMapOpError> {
+        if !(alpha.is_finite() && alpha > 0.0) {
+            return Err(EnvMapOpError::OutOfRange {
+                field: "alpha",
+                value: alpha,
+                allowed: "a finite number > 0 (the paper uses 6..=12)",
+            });
+        }
+        let e = self.energy();
+        let total = (e[0] + e[1] + e[2]) / 3.0;
+        if !(total.is_finite() && total > 0.0) {
+            return Err(EnvMapOpError::NoEnergy(total));
+        }
+        let scale = alpha / total;
+        Ok(EnvMap {
+            width: self.width,
+            height: self.height,
+            texels: self
+                .texels
+                .iter()
+                .map(|t| t.map(|v| (f64::from(v) * scale) as f32))
+                .collect(),
+        })
+    }
+
+    /// Projects point lights (direction from the dome centre, intensity)
+    /// onto a `width x height` map, energy-preserving: each light is
+    /// splatted bilinearly onto its four nearest texel centres as `w I /
+    /// omega`, so `sum E omega = sum I` exactly. This is the projection the
+    /// early-conditioned model is trained on.
+    pub fn from_point_lights(
+        lights: &[([f64; 3], [f64; 3])],
+        width: usize,
+        height: usize,
+    ) -> Result<EnvMap, EnvMapOpError> {
+        if width == 0 || height == 0 {
+            return Err(EnvMapOpError::EmptyTarget { width, height });
+        }
+        let mut texels = vec![[0.0f64; 3]; width * height];
+        for &(dir, intensity) in lights {
+            let (u, v) = latlong::position(dir);
+            let x = u * width as f64 - 0.5;
+            let y = (v * height as f64 - 0.5).clamp(0.0, (height - 1) as f64);
+            let (x0, y0) = (x.floor(), y.floor());
+            let (fx, fy) = (x - x0, y - y0);
+            let y1 = (y0 as usize + 1).min(height - 1);
+            for (col, wx) in [(x0 as i64, 1.0 - fx), (x0 as i64 + 1, fx)] {
+                let col = col.rem_euclid(width as i64) as usize;
+                for (row, wy) in [(y0 as usize, 1.0 - fy), (y1, fy)] {
+                    let w = wx * wy;
+                    if w == 0.0 {
+                        continue;
+                    }
+                    let omega = latlong::texel_solid_angle(row, width, height);
+                    for k in 0..3 {
+                        texels[row * width + col][k] += w * intensity[k] / omega;
+                    }
+                }
+            }
+        }
+        Ok(EnvMap {
+            width,
+            height,
+            texels: texels.into_iter().map(|t| t.map(|v| v as f32)).collect(),
+        })
+    }
+}
+
+/// `(source index, target index, weight)` for resampling `n_src` cells onto
+/// `n_dst` along one axis, where `edge(i, n)` maps a cell boundary to a
+/// cumulative measure in [0, 1]. A weight is the overlap's measure over the
+/// target cell's measure.
+fn overlaps(
+    n_src: usize,
+    n_dst: usize,
+    edge: impl Fn(usize, usize) -> f64,
+) -> Vec<(usize, usize, f64)> {
+    let mut out = Vec::new();
+    let mut src = 0;
+    for dst in 0..n_dst {
+        let (d0, d1) = (edge(dst, n_dst), edge(dst + 1, n_dst));
+        while src > 0 && edge(src, n_src) > d0 {
+            src -= 1;
+        }
+        let mut s = src;
+        while s < n_src {
+            let (s0, s1) = (edge(s, n_src), edge(s + 1, n_src));
+            if s0 >= d1 {
+                break;
+            }
+            let overlap = s1.min(d1) - s0.max(d0);
+            if overlap > 0.0 {
+                out.push((s, dst, overlap / (d1 - d0)));
+            }
+            s += 1;
+        }
+        src = s.saturating_sub(1);
+    }
+    out
+}
+
+#[cfg(test)]
+mod op_tests {
+    use super::*;
+
+    fn map(width: usize, height: usize, f: impl Fn(usize, usize) -> [f32; 3]) -> EnvMap {
+        EnvMap {
+            width,
+            height,
+            texels: (0..height)
+                .flat_map(|r| (0..width).map(move |c| (c, r)))
+                .map(|(c, r)| f(c, r))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn texel_solid_angles_sum_to_the_sphere() {
+        for (w, h) in [(16, 8), (32, 16), (256, 128), (3, 1)] {
+            let total: f64 = (0..h)
+                .map(|r| latlong::texel_solid_angle(r, w, h) * w as f64)
+                .sum();
+            assert!(
+                (total - 4.0 * std::f64::consts::PI).abs() < 1e-12,
+                "{w}x{h}: {total}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_convention_round_trips_and_points_where_documented() {
+        let (u, v) = latlong::position([0.0, 0.0, 1.0]);
+        assert!((u - 0.5).abs() < 1e-12 && (v - 0.5).abs() < 1e-12);
+        let (u, _) = latlong::position([1.0, 0.0, 0.0]);
+        assert!((u - 0.75).abs() < 1e-12, "+x is u = 0.75, got {u}");
+        let (_, v) = latlong::position([0.0, 1.0, 0.0]);
+        assert!(v.abs() < 1e-12, "up is row 0");
+        for (u, v) in [(0.1, 0.2), (0.9, 0.7), (0.5, 0.99)] {
+            let (u2, v2) = latlong::position(latlong::direction(u, v));
+            assert!((u - u2).abs() < 1e-9 && (v - v2).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn resampling_preserves_energy_at_every_resolution() {
+        let src = map(256, 128, |c, r| {
+            [
+                ((c * 7 + r * 3) % 11) as f32,
+                (r as f32 / 128.0).powi(2),
+                if (c, r) == (40, 20) { 1.0e6 } else { 0.5 },
+            ]
+        });
+        let e = src.energy();
+        for (w, h) in [
+            (16, 8),
+            (32, 16),
+            (64, 32),
+            (128, 64),
+            (100, 37),
+            (512, 256),
+        ] {
+            let out = src.resample(w, h).unwrap();
+            let f = out.energy();
+            for k in 0..3 {
+                assert!(
+                    (f[k] - e[k]).abs() <= 1e-6 * e[k],
+                    "{w}x{h} channel {k}: {} vs {}",
+                    f[k],
+                    e[k]
+                );
+            }
+        }
+        // A flat map stays flat.
+        let flat = map(64, 32, |_, _| [2.0; 3]).resample(16, 8).unwrap();
+        assert!(flat.texels.iter().flatten().all(|v| (v - 2.0).abs() < 1e-5));
+    }
+
+    #[test]
+    fn a_sun_a_million_times_the_sky_does_not_overflow() {
+        let src = map(512, 256, |c, r| {
+            if (c, r) == (300, 60) {
+                [3.0e6; 3]
+            } else {
+                [3.0; 3]
+            }
+        });
+        let out = src.resample(32, 16).unwrap();
+        assert!(out.texels.iter().flatten().all(|v| v.is_finite()));
+        let n = out.normalized(8.0).unwrap();
+        let e = n.energy();
+        assert!(((e[0] + e[1] + e[2]) / 3.0 - 8.0).abs() < 1e-4, "{e:?}");
+    }
+
+    #[test]
+    fn a_black_map_cannot_be_normalized_but_never_gives_nan() {
+        let black = map(32, 16, |_, _| [0.0; 3]);
+        assert!(matches!(
+            black.normalized(8.0),
+            Err(EnvMapOpError::NoEnergy(_))
+        ));
+        let r = black.resample(8, 4).unwrap();
+        assert!(r.texels.iter().flatten().all(|v| *v == 0.0));
+        assert!(matches!(
+            black.normalized(f64::NAN),
+            Err(EnvMapOpError::OutOfRange { field: "alpha", .. })
+        ));
+        assert!(matches!(
+            black.resample(0, 4),
+            Err(EnvMapOpError::EmptyTarget { .. })
+        ));
+    }
+
+    #[test]
+    fn point_lights_project_energy_preserving() {
+        let lights = vec![
+            ([0.0, 0.0, 1.0], [1.0, 2.0, 3.0]),
+            ([1.0, 1.0, 0.0], [0.5, 0.5, 0.5]),
+            ([0.0, 1.0, 0.0], [4.0, 0.0, 0.0]), // straight up: the pole row
+            ([-0.01, -1.0, -1.0], [1.0, 1.0, 1.0]), // across the azimuth seam
+        ];
+        for (w, h) in [(32, 16), (16, 8), (7, 3)] {
+            let m = EnvMap::from_point_lights(&lights, w, h).unwrap();
+            let e = m.energy();
+            let want = [6.5, 3.5, 4.5];
+            for k in 0..3 {
+                assert!((e[k] - want[k]).abs() < 1e-5, "{w}x{h}: {e:?}");
+            }
+        }
     }
 }
