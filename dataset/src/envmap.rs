@@ -5,8 +5,10 @@
 //! and refuses NaN, infinite or negative texels unless asked to sanitize
 //! them; pins the lat-long convention ([`latlong`]); resamples with exact
 //! texel solid angles in f64, normalizes, and projects point lights onto a
-//! map energy-preservingly. Rotation, EXR loading and the env-map-to-dome
-//! weights (issue 7) are not built yet.
+//! map energy-preservingly; rotates at source resolution, supersampled;
+//! and turns a map into dome-light weights (solid-angle Voronoi cells) and
+//! a near-field light into a weight with `(r0/r)^2` fall-off. EXR loading
+//! and the CLI (issue 7) are not built yet.
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct EnvMap {
@@ -601,5 +603,332 @@ mod op_tests {
                 assert!((e[k] - want[k]).abs() < 1e-5, "{w}x{h}: {e:?}");
             }
         }
+    }
+}
+
+/// Longitudes a rotation may take, degrees.
+pub const ROTATE_LON_DEG: (f64, f64) = (0.0, 360.0);
+/// Latitudes a rotation may take, degrees (the paper's +-30).
+pub const ROTATE_LAT_DEG: (f64, f64) = (-30.0, 30.0);
+
+fn rotation(lon_deg: f64, lat_deg: f64) -> [[f64; 3]; 3] {
+    let (a, b) = (lon_deg.to_radians(), lat_deg.to_radians());
+    let ry = [
+        [a.cos(), 0.0, a.sin()],
+        [0.0, 1.0, 0.0],
+        [-a.sin(), 0.0, a.cos()],
+    ];
+    // Tilting towards +y: a positive latitude lifts the front (+z) upwards.
+    let rx = [
+        [1.0, 0.0, 0.0],
+        [0.0, b.cos(), b.sin()],
+        [0.0, -b.sin(), b.cos()],
+    ];
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| ry[i][k] * rx[k][j]).sum()))
+}
+
+impl EnvMap {
+    /// Bilinear radiance at a map position, wrapping in azimuth.
+    fn sample(&self, u: f64, v: f64) -> [f64; 3] {
+        let x = u * self.width as f64 - 0.5;
+        let y = (v * self.height as f64 - 0.5).clamp(0.0, (self.height - 1) as f64);
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let y1 = (y0 as usize + 1).min(self.height - 1);
+        let mut out = [0.0; 3];
+        for (col, wx) in [(x0 as i64, 1.0 - fx), (x0 as i64 + 1, fx)] {
+            let col = col.rem_euclid(self.width as i64) as usize;
+            for (row, wy) in [(y0 as usize, 1.0 - fy), (y1, fy)] {
+                let t = self.texels[row * self.width + col];
+                for k in 0..3 {
+                    out[k] += wx * wy * f64::from(t[k]);
+                }
+            }
+        }
+        out
+    }
+
+    /// The map rotated by `lon_deg` about `+y` (a positive turn carries the
+    /// front, `+z`, towards the subject's left, `+x`) after tilting by
+    /// `lat_deg` (positive lifts the front upwards), computed at the source
+    /// resolution with `supersample x supersample` bilinear samples per
+    /// texel. Resample it afterwards for a smaller map.
+    pub fn rotated(
+        &self,
+        lon_deg: f64,
+        lat_deg: f64,
+        supersample: usize,
+    ) -> Result<EnvMap, EnvMapOpError> {
+        let in_range = |v: f64, (lo, hi): (f64, f64)| v.is_finite() && v >= lo && v <= hi;
+        if !in_range(lon_deg, ROTATE_LON_DEG) {
+            return Err(EnvMapOpError::OutOfRange {
+                field: "lon_deg",
+                value: lon_deg,
+                allowed: "0..=360",
+            });
+        }
+        if !in_range(lat_deg, ROTATE_LAT_DEG) {
+            return Err(EnvMapOpError::OutOfRange {
+                field: "lat_deg",
+                value: lat_deg,
+                allowed: "-30..=30",
+            });
+        }
+        if supersample == 0 || supersample > 16 {
+            return Err(EnvMapOpError::OutOfRange {
+                field: "supersample",
+                value: supersample as f64,
+                allowed: "1..=16",
+            });
+        }
+        let r = rotation(lon_deg, lat_deg);
+        let n = supersample as f64;
+        let mut texels = Vec::with_capacity(self.texels.len());
+        for row in 0..self.height {
+            for col in 0..self.width {
+                let mut acc = [0.0f64; 3];
+                for sy in 0..supersample {
+                    for sx in 0..supersample {
+                        let u = (col as f64 + (sx as f64 + 0.5) / n) / self.width as f64;
+                        let v = (row as f64 + (sy as f64 + 0.5) / n) / self.height as f64;
+                        let d = latlong::direction(u, v);
+                        // Where this direction came from: R^-1 d = R^T d.
+                        let src =
+                            std::array::from_fn(|i| (0..3).map(|k| r[k][i] * d[k]).sum::<f64>());
+                        let (su, sv) = latlong::position(src);
+                        let s = self.sample(su, sv);
+                        for k in 0..3 {
+                            acc[k] += s[k];
+                        }
+                    }
+                }
+                texels.push(acc.map(|v| (v / (n * n)) as f32));
+            }
+        }
+        Ok(EnvMap {
+            width: self.width,
+            height: self.height,
+            texels,
+        })
+    }
+
+    /// Weights of the dome's lights that reproduce this map: each light
+    /// gathers `E omega` over its solid-angle Voronoi cell on the sphere
+    /// (the directions nearer to it than to any other light), the cells
+    /// found by `supersample x supersample` directions per texel. The
+    /// weights sum to the map's energy exactly. `light_dirs` need not be unit.
+    pub fn dome_light_weights(
+        &self,
+        light_dirs: &[[f64; 3]],
+        supersample: usize,
+    ) -> Result<Vec<[f64; 3]>, EnvMapOpError> {
+        if supersample == 0 || supersample > 16 {
+            return Err(EnvMapOpError::OutOfRange {
+                field: "supersample",
+                value: supersample as f64,
+                allowed: "1..=16",
+            });
+        }
+        let units: Vec<[f64; 3]> = light_dirs
+            .iter()
+            .map(|d| {
+                let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                [d[0] / n, d[1] / n, d[2] / n]
+            })
+            .collect();
+        let mut weights = vec![[0.0f64; 3]; units.len()];
+        if units.is_empty() {
+            return Ok(weights);
+        }
+        let n = supersample as f64;
+        for row in 0..self.height {
+            let omega = latlong::texel_solid_angle(row, self.width, self.height) / (n * n);
+            for col in 0..self.width {
+                let t = self.texels[row * self.width + col];
+                if t == [0.0; 3] {
+                    continue;
+                }
+                for sy in 0..supersample {
+                    for sx in 0..supersample {
+                        let u = (col as f64 + (sx as f64 + 0.5) / n) / self.width as f64;
+                        let v = (row as f64 + (sy as f64 + 0.5) / n) / self.height as f64;
+                        let d = latlong::direction(u, v);
+                        let nearest = (0..units.len())
+                            .max_by(|&a, &b| {
+                                let dot = |i: usize| {
+                                    units[i][0] * d[0] + units[i][1] * d[1] + units[i][2] * d[2]
+                                };
+                                dot(a).total_cmp(&dot(b))
+                            })
+                            .expect("at least one light");
+                        for k in 0..3 {
+                            weights[nearest][k] += f64::from(t[k]) * omega;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(weights)
+    }
+}
+
+/// Closest a near-field light is taken to be to the dome centre: 50 mm,
+/// about half a head. Nearer lights are clamped to it so the `(r0/r)^2`
+/// fall-off stays finite (at most `(1100/50)^2 = 484` on the default dome).
+pub const NEAR_FIELD_MIN_DISTANCE_MM: f64 = 50.0;
+
+/// Dome-light weights for a point light of `intensity` at `position_mm`:
+/// the dome light nearest in direction takes `intensity (r0 / r)^2`, with
+/// `r0` the dome radius and `r` the light's distance from the centre,
+/// clamped to [`NEAR_FIELD_MIN_DISTANCE_MM`]. Returns `(light index, weight)`.
+pub fn near_field_weight(
+    position_mm: [f64; 3],
+    intensity: f64,
+    light_positions_mm: &[[f64; 3]],
+    dome_radius_mm: f64,
+) -> Result<Option<(usize, f64)>, EnvMapOpError> {
+    if !(intensity.is_finite() && intensity >= 0.0) {
+        return Err(EnvMapOpError::OutOfRange {
+            field: "intensity",
+            value: intensity,
+            allowed: "a finite number >= 0",
+        });
+    }
+    if let Some(v) = position_mm.iter().find(|v| !v.is_finite()) {
+        return Err(EnvMapOpError::OutOfRange {
+            field: "position_mm",
+            value: *v,
+            allowed: "finite coordinates",
+        });
+    }
+    let r = (position_mm.iter().map(|v| v * v).sum::<f64>()).sqrt();
+    let clamped = r.max(NEAR_FIELD_MIN_DISTANCE_MM);
+    // At the very centre there is no direction: take +z, the face's front.
+    let dir = if r > 1e-9 {
+        position_mm.map(|v| v / r)
+    } else {
+        [0.0, 0.0, 1.0]
+    };
+    let nearest = light_positions_mm
+        .iter()
+        .enumerate()
+        .max_by(|(_, a), (_, b)| {
+            let cos = |p: &[f64; 3]| {
+                let n = (p.iter().map(|v| v * v).sum::<f64>()).sqrt().max(1e-12);
+                (p[0] * dir[0] + p[1] * dir[1] + p[2] * dir[2]) / n
+            };
+            cos(a).total_cmp(&cos(b))
+        });
+    Ok(nearest.map(|(i, _)| (i, intensity * (dome_radius_mm / clamped).powi(2))))
+}
+
+#[cfg(test)]
+mod rotate_tests {
+    use super::*;
+
+    fn spot(width: usize, height: usize, col: usize, row: usize) -> EnvMap {
+        let mut texels = vec![[0.0f32; 3]; width * height];
+        texels[row * width + col] = [100.0; 3];
+        EnvMap {
+            width,
+            height,
+            texels,
+        }
+    }
+
+    fn brightest(m: &EnvMap) -> (usize, usize) {
+        let i = (0..m.texels.len())
+            .max_by(|&a, &b| m.texels[a][0].total_cmp(&m.texels[b][0]))
+            .unwrap();
+        (i % m.width, i / m.width)
+    }
+
+    #[test]
+    fn a_quarter_turn_carries_the_front_to_the_subjects_left() {
+        // The texel straight ahead (+z) ends up at +x (u = 0.75).
+        let m = spot(64, 32, 32, 16);
+        let r = m.rotated(90.0, 0.0, 2).unwrap();
+        let (col, row) = brightest(&r);
+        assert_eq!((col, row), (48, 16));
+        // A full turn gives the map back; energy is kept at latitude 0.
+        let full = m.rotated(360.0, 0.0, 2).unwrap();
+        assert_eq!(brightest(&full), (32, 16));
+        let (e0, e1) = (m.energy()[0], r.energy()[0]);
+        assert!((e1 - e0).abs() < 0.05 * e0, "{e0} vs {e1}");
+    }
+
+    #[test]
+    fn a_positive_latitude_lifts_the_front() {
+        let m = spot(64, 32, 32, 16);
+        let (_, row) = brightest(&m.rotated(0.0, 30.0, 2).unwrap());
+        assert!(row < 16, "row {row}");
+    }
+
+    #[test]
+    fn rotations_outside_the_documented_range_are_refused() {
+        let m = spot(8, 4, 0, 0);
+        for (lon, lat, field) in [
+            (-1.0, 0.0, "lon_deg"),
+            (361.0, 0.0, "lon_deg"),
+            (0.0, 31.0, "lat_deg"),
+            (f64::NAN, 0.0, "lon_deg"),
+        ] {
+            match m.rotated(lon, lat, 1) {
+                Err(EnvMapOpError::OutOfRange { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{lon},{lat}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn dome_weights_sum_to_the_map_energy_and_go_to_the_nearest_light() {
+        let lights = [
+            [0.0, 0.0, 1100.0],
+            [1100.0, 0.0, 0.0],
+            [0.0, 1100.0, 0.0],
+            [-800.0, -300.0, -700.0],
+        ];
+        let m = spot(64, 32, 32, 16); // straight ahead
+        let w = m.dome_light_weights(&lights, 2).unwrap();
+        let e = m.energy()[0];
+        assert!((w.iter().map(|x| x[0]).sum::<f64>() - e).abs() < 1e-9 * e);
+        assert!((w[0][0] - e).abs() < 1e-9 * e, "{w:?}");
+        // A uniform sky spreads over every light.
+        let sky = EnvMap {
+            width: 32,
+            height: 16,
+            texels: vec![[1.0; 3]; 512],
+        };
+        let w = sky.dome_light_weights(&lights, 2).unwrap();
+        assert!(w.iter().all(|x| x[0] > 0.0));
+        assert!((w.iter().map(|x| x[0]).sum::<f64>() - 4.0 * std::f64::consts::PI).abs() < 1e-9);
+    }
+
+    #[test]
+    fn near_field_lights_fall_off_and_clamp_near_the_centre() {
+        let lights = [[0.0, 0.0, 1100.0], [1100.0, 0.0, 0.0]];
+        let (i, w) = near_field_weight([0.0, 0.0, 550.0], 1.0, &lights, 1100.0)
+            .unwrap()
+            .unwrap();
+        assert_eq!(i, 0);
+        assert!(
+            (w - 4.0).abs() < 1e-12,
+            "half the distance: four times the light"
+        );
+        // 0.1 mm from the centre: clamped to 50 mm, finite.
+        let (i, w) = near_field_weight([0.1, 0.0, 0.0], 1.0, &lights, 1100.0)
+            .unwrap()
+            .unwrap();
+        assert_eq!(i, 1);
+        assert!((w - 484.0).abs() < 1e-9 && w.is_finite());
+        let (_, w) = near_field_weight([0.0; 3], 1.0, &lights, 1100.0)
+            .unwrap()
+            .unwrap();
+        assert!(w.is_finite());
+        assert!(near_field_weight([f64::NAN, 0.0, 0.0], 1.0, &lights, 1100.0).is_err());
+        assert_eq!(
+            near_field_weight([0.0, 0.0, 500.0], 1.0, &[], 1100.0).unwrap(),
+            None
+        );
     }
 }
