@@ -459,6 +459,19 @@ impl<'a> Steps<'a> {
     fn draw_random_sets(&mut self, k: usize) {
         let n = self.plan.light_ids.len();
         let set_count = n.div_ceil(k);
+        let rem = n % k;
+        // With a remainder, set 0 is the short one: `rem` lights plus the
+        // `k - rem` least-used lights so far as padding, chosen first so that
+        // none of them is also among its regular lights.
+        let mut is_padding = vec![false; n];
+        let mut padding = Vec::new();
+        if rem != 0 {
+            let mut order: Vec<usize> = (0..n).collect();
+            self.rng.shuffle(&mut order);
+            order.sort_by_key(|&i| self.random_uses[i]);
+            padding.extend_from_slice(&order[..k - rem]);
+            padding.iter().for_each(|&i| is_padding[i] = true);
+        }
         let mut pools: Vec<Vec<usize>> = self.plan.light_strata.clone();
         for pool in &mut pools {
             self.rng.shuffle(pool);
@@ -468,6 +481,11 @@ impl<'a> Steps<'a> {
         for cell in &mut self.remaining {
             cell.clear();
         }
+        let takes = |pool: &[usize], short: bool| pool.iter().any(|&l| !(short && is_padding[l]));
+        let take = |pool: &mut Vec<usize>, short: bool| {
+            let at = pool.iter().rposition(|&l| !(short && is_padding[l]))?;
+            Some(pool.swap_remove(at))
+        };
         // Anchors first, dealt round the strata in a random order, so every
         // stratum anchors a near-equal number of sets.
         let mut deal: Vec<usize> = (0..strata).collect();
@@ -477,25 +495,23 @@ impl<'a> Steps<'a> {
         while anchors.len() < set_count {
             let s = deal[turn % strata];
             turn += 1;
-            if let Some(light) = pools[s].pop() {
+            let short = rem != 0 && anchors.is_empty();
+            if let Some(light) = take(&mut pools[s], short) {
                 anchors.push((s, light));
             }
         }
         let mut used = vec![false; strata];
         for (j, &(anchor, light)) in anchors.iter().enumerate() {
-            let size = if j + 1 == set_count && !n.is_multiple_of(k) {
-                n % k
-            } else {
-                k
-            };
+            let short = rem != 0 && j == 0;
+            let size = if short { rem } else { k };
             used.iter_mut().for_each(|u| *u = false);
             used[anchor] = true;
             let mut set = Vec::with_capacity(k);
             set.push(light);
             // The other lights from strata not yet in the set, fullest first.
             for _ in 1..size {
-                let fresh = (0..strata).any(|s| !used[s] && !pools[s].is_empty());
-                let open = |s: usize| !pools[s].is_empty() && (!fresh || !used[s]);
+                let fresh = (0..strata).any(|s| !used[s] && takes(&pools[s], short));
+                let open = |s: usize| takes(&pools[s], short) && (!fresh || !used[s]);
                 let best = (0..strata)
                     .filter(|&s| open(s))
                     .map(|s| pools[s].len())
@@ -505,14 +521,11 @@ impl<'a> Steps<'a> {
                 self.candidates
                     .extend((0..strata).filter(|&s| open(s) && pools[s].len() == best));
                 let s = self.candidates[self.rng.below(self.candidates.len())];
-                set.push(pools[s].pop().expect("non-empty pool"));
+                set.push(take(&mut pools[s], short).expect("an open pool"));
                 used[s] = true;
             }
-            if size < k {
-                let mut spare: Vec<usize> = (0..n).filter(|i| !set.contains(i)).collect();
-                self.rng.shuffle(&mut spare);
-                spare.sort_by_key(|&i| self.random_uses[i]);
-                set.extend(spare.into_iter().take(k - size));
+            if short {
+                set.extend_from_slice(&padding);
             }
             set.sort_unstable();
             for &i in &set {
