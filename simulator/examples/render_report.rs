@@ -89,13 +89,18 @@ impl Canvas {
         for y in 0..h {
             for x in 0..w {
                 let i = (y * w + x) * 3;
-                self.set((x0 + x) as i64, (y0 + y) as i64, [rgb[i], rgb[i + 1], rgb[i + 2]]);
+                self.set(
+                    (x0 + x) as i64,
+                    (y0 + y) as i64,
+                    [rgb[i], rgb[i + 1], rgb[i + 2]],
+                );
             }
         }
     }
     fn write(&self, path: &Path) {
         let file = std::fs::File::create(path).expect("create the PNG");
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.w as u32, self.h as u32);
+        let mut enc =
+            png::Encoder::new(std::io::BufWriter::new(file), self.w as u32, self.h as u32);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
         let mut w = enc.write_header().expect("PNG header");
@@ -206,7 +211,11 @@ fn gallery(dome: &DomeCalibration, out: &Path) {
         tonemap(&r.render_linear(cam, &olat, 0).expect("olat")),
         tonemap(&r.render_linear(cam, &group, 0).expect("group")),
         tonemap(&r.render_envmap(cam, &sky, 0).expect("env")),
-        tonemap(&moving.render_linear(cam, &full, 1_000_000_000).expect("moving")),
+        tonemap(
+            &moving
+                .render_linear(cam, &full, 1_000_000_000)
+                .expect("moving"),
+        ),
         {
             let g = r.gbuffer(cam, 0).expect("gbuffer");
             g.normal
@@ -217,7 +226,9 @@ fn gallery(dome: &DomeCalibration, out: &Path) {
         },
         {
             let lin = r.render_linear(cam, &full, 0).expect("full");
-            let mosaic = r.expose(cam, &lin, &SensorConfig::default()).expect("expose");
+            let mosaic = r
+                .expose(cam, &lin, &SensorConfig::default())
+                .expect("expose");
             mosaic.iter().flat_map(|v| [*v, *v, *v]).collect()
         },
     ];
@@ -406,7 +417,12 @@ fn plot(rows: &[Row], path: &Path) {
     let mut t = x0;
     while t <= x1 + 1e-9 {
         c.line((sx(t), h - bottom), (sx(t), h - bottom + 6.0), black);
-        c.text(sx(t) as i64 - 6, (h - bottom + 10.0) as i64, &format!("{t:.0}"), black);
+        c.text(
+            sx(t) as i64 - 6,
+            (h - bottom + 10.0) as i64,
+            &format!("{t:.0}"),
+            black,
+        );
         t += 1.0;
     }
     let mut t = y0;
@@ -433,9 +449,10 @@ fn plot(rows: &[Row], path: &Path) {
 }
 
 fn main() {
-    let out: PathBuf = std::env::args()
-        .nth(1)
-        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results"), PathBuf::from);
+    let out: PathBuf = std::env::args().nth(1).map_or_else(
+        || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../docs/results"),
+        PathBuf::from,
+    );
     std::fs::create_dir_all(&out).expect("create the output directory");
     let dome = DomeCalibration::simulated(&SimDomeSpec::default());
     gallery(&dome, &out);

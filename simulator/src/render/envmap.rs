@@ -76,7 +76,7 @@ impl EnvMap {
     /// [`MAX_ENV_WIDTH`] columns (and half as many rows).
     fn reduced(&self) -> EnvMap {
         let w = self.width.min(MAX_ENV_WIDTH);
-        let h = self.height.min(MAX_ENV_WIDTH / 2).max(1);
+        let h = self.height.clamp(1, MAX_ENV_WIDTH / 2);
         if (w, h) == (self.width, self.height) {
             return self.clone();
         }

@@ -257,13 +257,16 @@ struct Geometry {
     weight: f32,
 }
 
+/// A frame's lit lights: `(light index, level bits)`, sorted.
+type LightKey = Vec<(usize, u32)>;
+
 #[derive(Debug)]
 struct CameraState {
     view: CameraView,
     static_geometry: OnceLock<Arc<Geometry>>,
     /// Static subject: per light, one bit per sample: lit and unshadowed.
     visibility: Vec<OnceLock<Vec<u64>>>,
-    memo: Mutex<Option<(Vec<(usize, u32)>, Arc<LinearImage>)>>,
+    memo: Mutex<Option<(LightKey, Arc<LinearImage>)>>,
     /// Moving subject: the geometry of the last time rendered.
     last_moving: Mutex<Option<(u64, Arc<Geometry>)>>,
 }
@@ -537,7 +540,7 @@ impl Renderer {
         let cam = self.camera(camera_id)?;
         let lit = self.resolve(lights)?;
         let is_static = self.subject.is_static();
-        let key: Vec<(usize, u32)> = lit.iter().map(|&(i, l)| (i, l.to_bits())).collect();
+        let key: LightKey = lit.iter().map(|&(i, l)| (i, l.to_bits())).collect();
         let memoise = is_static && lit.len() >= MEMO_MIN_LIGHTS;
         if memoise {
             let memo = cam.memo.lock().unwrap_or_else(|p| p.into_inner());

@@ -315,9 +315,9 @@ impl PosedSubject {
                 } else if axis.z > 0.93 {
                     V3::new(0.22, 0.13, 0.06) * (0.8 + 0.4 * value_noise(p * 0.9))
                 } else {
-                    V3::new(0.80, 0.77, 0.72)
+                    V3::new(0.70, 0.67, 0.63)
                 };
-                (a, 0.5, 256)
+                (a, 0.25, 256)
             }
             Material::Brow => {
                 let a = V3::new(0.12, 0.08, 0.05) * (0.6 + 0.8 * value_noise(p * 0.7));
