@@ -263,6 +263,7 @@ type LightKey = Vec<(usize, u32)>;
 #[derive(Debug)]
 struct CameraState {
     view: CameraView,
+    rays: OnceLock<Vec<V3>>,
     static_geometry: OnceLock<Arc<Geometry>>,
     /// Static subject: per light, one bit per sample: lit and unshadowed.
     visibility: Vec<OnceLock<Vec<u64>>>,
@@ -339,6 +340,7 @@ impl Renderer {
                     c.id,
                     CameraState {
                         view: CameraView::new(c, scale),
+                        rays: OnceLock::new(),
                         static_geometry: OnceLock::new(),
                         visibility: (0..lights.len()).map(|_| OnceLock::new()).collect(),
                         memo: Mutex::new(None),
@@ -382,34 +384,48 @@ impl Renderer {
             .ok_or(RenderError::UnknownCamera { id })
     }
 
-    fn build_geometry(&self, view: &CameraView, time_ns: u64) -> Geometry {
-        let posed = PosedSubject::new(&self.subject, time_ns);
-        let n = self.options.samples_per_axis;
-        let mut samples = Vec::new();
-        for y in 0..view.height {
-            for x in 0..view.width {
-                let pixel = y * view.width + x;
-                for sy in 0..n {
-                    for sx in 0..n {
-                        let u = f64::from(x) + (f64::from(sx) + 0.5) / f64::from(n);
-                        let v = f64::from(y) + (f64::from(sy) + 0.5) / f64::from(n);
-                        let d = view.ray(u, v);
-                        let Some(h) = posed.intersect(view.centre, d) else {
-                            continue;
-                        };
-                        samples.push(Sample {
-                            p: h.position,
-                            n: h.normal,
-                            v: -d,
-                            albedo_over_pi: h.albedo * std::f32::consts::FRAC_1_PI,
-                            spec: h.specular * (h.exponent as f32 + 8.0)
-                                / (8.0 * std::f32::consts::PI),
-                            exponent: h.exponent,
-                            pixel,
-                        });
+    /// Sample rays of a camera, pixel-major: they depend on the camera only,
+    /// so a moving subject does not pay for undistortion every frame.
+    fn rays<'a>(&self, cam: &'a CameraState) -> &'a [V3] {
+        cam.rays.get_or_init(|| {
+            let view = &cam.view;
+            let n = self.options.samples_per_axis;
+            let mut rays = Vec::with_capacity(view.pixel_count() * (n * n) as usize);
+            for y in 0..view.height {
+                for x in 0..view.width {
+                    for sy in 0..n {
+                        for sx in 0..n {
+                            let u = f64::from(x) + (f64::from(sx) + 0.5) / f64::from(n);
+                            let v = f64::from(y) + (f64::from(sy) + 0.5) / f64::from(n);
+                            rays.push(view.ray(u, v));
+                        }
                     }
                 }
             }
+            rays
+        })
+    }
+
+    fn build_geometry(&self, cam: &CameraState, time_ns: u64) -> Geometry {
+        let view = &cam.view;
+        let posed = PosedSubject::new(&self.subject, time_ns);
+        let n = self.options.samples_per_axis;
+        let per_pixel = (n * n) as usize;
+        let mut samples = Vec::new();
+        for (k, &d) in self.rays(cam).iter().enumerate() {
+            let pixel = (k / per_pixel) as u32;
+            let Some(h) = posed.intersect(view.centre, d) else {
+                continue;
+            };
+            samples.push(Sample {
+                p: h.position,
+                n: h.normal,
+                v: -d,
+                albedo_over_pi: h.albedo * std::f32::consts::FRAC_1_PI,
+                spec: h.specular * (h.exponent as f32 + 8.0) / (8.0 * std::f32::consts::PI),
+                exponent: h.exponent,
+                pixel,
+            });
         }
         Geometry {
             posed,
@@ -422,7 +438,7 @@ impl Renderer {
         if self.subject.is_static() {
             return cam
                 .static_geometry
-                .get_or_init(|| Arc::new(self.build_geometry(&cam.view, 0)))
+                .get_or_init(|| Arc::new(self.build_geometry(cam, 0)))
                 .clone();
         }
         let mut last = cam.last_moving.lock().unwrap_or_else(|p| p.into_inner());
@@ -431,7 +447,7 @@ impl Renderer {
         {
             return g.clone();
         }
-        let g = Arc::new(self.build_geometry(&cam.view, time_ns));
+        let g = Arc::new(self.build_geometry(cam, time_ns));
         *last = Some((time_ns, g.clone()));
         g
     }
@@ -477,19 +493,7 @@ impl Renderer {
         let light = &self.lights[li];
         let min_r2 = MIN_LIGHT_DISTANCE_MM * MIN_LIGHT_DISTANCE_MM;
         let k = level * LIGHT_INTENSITY * geom.weight;
-        for (i, s) in geom.samples.iter().enumerate() {
-            match vis {
-                Some(bits) => {
-                    if bits[i / 64] & (1 << (i % 64)) == 0 {
-                        continue;
-                    }
-                }
-                None => {
-                    if !self.reaches(geom, s, light) {
-                        continue;
-                    }
-                }
-            }
+        let mut shade = |s: &Sample| {
             let l = light.position - s.p;
             let r2 = l.length2();
             let ld = l * (1.0 / r2.sqrt());
@@ -502,6 +506,24 @@ impl Renderer {
             out[o] += (s.albedo_over_pi.x + spec) * light.gain.x * scale;
             out[o + 1] += (s.albedo_over_pi.y + spec) * light.gain.y * scale;
             out[o + 2] += (s.albedo_over_pi.z + spec) * light.gain.z * scale;
+        };
+        match vis {
+            // Walk the set bits only: a light reaches about half the samples.
+            Some(bits) => {
+                for (w, &word) in bits.iter().enumerate() {
+                    let mut word = word;
+                    while word != 0 {
+                        let b = word.trailing_zeros() as usize;
+                        word &= word - 1;
+                        shade(&geom.samples[w * 64 + b]);
+                    }
+                }
+            }
+            None => {
+                for s in geom.samples.iter().filter(|s| self.reaches(geom, s, light)) {
+                    shade(s);
+                }
+            }
         }
     }
 
