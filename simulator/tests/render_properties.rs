@@ -150,11 +150,7 @@ fn a_group_of_five_has_about_sqrt_five_times_the_snr_of_one_light() {
     let sg = snr_per_pixel(&g5, &sensor, 200);
     let (mut measured, mut model, mut signal, mut n) = (0.0, 0.0, 0.0, 0);
     for i in 0..olat.pixel_count() {
-        let (w, x, y) = (
-            olat.width as usize,
-            i % olat.width as usize,
-            i / olat.width as usize,
-        );
+        let (x, y) = (i % olat.width as usize, i / olat.width as usize);
         let ch = [0, 1, 1, 2][(y & 1) * 2 + (x & 1)];
         let eo = f64::from(olat.rgb[i * 3 + ch]) * e_per_unit;
         let eg = f64::from(g5.rgb[i * 3 + ch]) * e_per_unit;
