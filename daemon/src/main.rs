@@ -10,6 +10,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 mod devices_cmd;
 mod plan_cmd;
+mod render_cmd;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -32,6 +33,15 @@ enum Command {
     /// Attached devices.
     #[command(subcommand)]
     Devices(DevicesCommand),
+    /// The simulated dome.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum SimCommand {
+    /// Render what a simulated camera sees under some lights.
+    Render(render_cmd::RenderArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -173,6 +183,7 @@ fn main() -> ExitCode {
         }) => plan_cmd::dome_sim(lights, cameras, &out),
         Command::Plan(args) => plan_cmd::plan(&args),
         Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),
+        Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
