@@ -152,7 +152,7 @@ fn renders_a_mosaic_png_and_a_linear_exr() {
         lit.to_str().unwrap(),
     ]);
     assert!(read(&lit).channel("R").unwrap().iter().any(|v| *v > 0.1));
-    assert!(read(&g).channel("A").unwrap().iter().any(|v| *v == 1.0));
+    assert!(read(&g).channel("A").unwrap().contains(&1.0));
 }
 
 #[test]
