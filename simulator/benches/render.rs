@@ -64,8 +64,8 @@ fn main() {
     let mut mix = Vec::new();
     for (name, scale) in [
         ("1/16", 1.0 / 16.0),
-        ("1/32", CI_SCALE),
-        ("1/64", 1.0 / 64.0),
+        ("1/32", 1.0 / 32.0),
+        ("1/64 (CI)", CI_SCALE),
     ] {
         for (subject_name, subject) in [
             ("static", SubjectConfig::static_neutral()),
@@ -111,10 +111,11 @@ fn main() {
                 expose_s * 1e3,
                 px / expose_s / 1e6
             );
-            // The take's mix: a fully-lit frame, then two Group-10 frames
-            // (the worst pattern), each exposed.
-            let frame = (per_set[3] + 2.0 * per_set[2]) / 3.0 + expose_s;
-            mix.push((name, w, h, subject_name, frame));
+            // The take's mix: a fully-lit frame, then two pattern frames
+            // (Group-5, or Group-10 the worst), each exposed.
+            let g5 = (per_set[3] + 2.0 * per_set[1]) / 3.0 + expose_s;
+            let g10 = (per_set[3] + 2.0 * per_set[2]) / 3.0 + expose_s;
+            mix.push((name, w, h, subject_name, g5, g10));
         }
     }
     println!();
@@ -122,20 +123,22 @@ fn main() {
         "Real time: {CAMERAS} cameras x {FPS} fps = {} camera-frames/s on {CORES} cores;",
         CAMERAS * FPS
     );
-    println!("frame mix = (fully lit + 2 x Group-10) / 3, plus exposure.");
+    println!("frame mix = (fully lit + 2 pattern frames) / 3, plus exposure.");
     println!();
     println!(
-        "| scale | size | subject | ms per camera-frame | camera-frames/s on {CORES} cores | real time? |"
+        "| scale | size | subject | ms/camera-frame, Group-5 mix | Group-10 mix | camera-frames/s on {CORES} cores (Group-10) | real time? |"
     );
-    println!("|---|---|---|---|---|---|");
-    for (name, w, h, subject, frame) in mix {
-        let rate = CORES / frame;
+    println!("|---|---|---|---|---|---|---|");
+    for (name, w, h, subject, g5, g10) in mix {
+        let rate = CORES / g10;
         println!(
-            "| {name} | {w}x{h} | {subject} | {:.3} | {:.0} | {} ({:.2}x) |",
-            frame * 1e3,
+            "| {name} | {w}x{h} | {subject} | {:.3} | {:.3} | {:.0} | {} ({:.2}x; Group-5 {:.2}x) |",
+            g5 * 1e3,
+            g10 * 1e3,
             rate,
             if rate >= CAMERAS * FPS { "yes" } else { "no" },
-            rate / (CAMERAS * FPS)
+            rate / (CAMERAS * FPS),
+            CORES / g5 / (CAMERAS * FPS)
         );
     }
 }

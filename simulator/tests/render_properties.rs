@@ -11,9 +11,12 @@ use lightstage_schemas::{
 use lightstage_simulator::latched::{LatchedChannel, LatchedLog};
 use lightstage_simulator::render::vec::V3;
 use lightstage_simulator::render::{
-    CI_SCALE, EnvMap, LIGHT_INTENSITY, LinearImage, MIN_LIGHT_DISTANCE_MM, RenderError, Renderer,
+    EnvMap, LIGHT_INTENSITY, LinearImage, MIN_LIGHT_DISTANCE_MM, RenderError, Renderer,
     SensorConfig, SubjectConfig, expose, exr,
 };
+
+/// Tests render at 1/32 (83x128): enough pixels for statistics, and fast.
+const TEST_SCALE: f64 = 1.0 / 32.0;
 
 fn dome() -> DomeCalibration {
     DomeCalibration::simulated(&SimDomeSpec::default())
@@ -64,7 +67,7 @@ fn the_image_of_a_union_of_light_sets_is_the_sum_of_their_images() {
     let dome = dome();
     let cam = front(&dome);
     for subject in [SubjectConfig::static_neutral(), SubjectConfig::moving()] {
-        let r = Renderer::new(&dome, subject, CI_SCALE).unwrap();
+        let r = Renderer::new(&dome, subject, TEST_SCALE).unwrap();
         let a = at(&nearest(&dome, [0.7, 0.3, 0.6], 5), 0.8);
         let b = at(&nearest(&dome, [-0.6, 0.5, 0.6], 7), 0.3);
         let t = 700_000_000;
@@ -133,7 +136,7 @@ fn snr_per_pixel(img: &LinearImage, sensor: &SensorConfig, runs: u64) -> Vec<(f6
 fn a_group_of_five_has_about_sqrt_five_times_the_snr_of_one_light() {
     let dome = dome();
     let cam = front(&dome);
-    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
     let group = nearest(&dome, [0.2, 0.3, 0.9], 5);
     let olat = r.render_linear(cam, &[(group[0], 1.0)], 0).unwrap();
     let g5 = r.render_linear(cam, &at(&group, 1.0), 0).unwrap();
@@ -214,7 +217,7 @@ fn a_frame_latched_under_the_wrong_pattern_looks_wrong() {
     // pattern where the first was due (a slipped step).
     latch(&dome, &log, 1, &right.lights, right.levels[0]);
     latch(&dome, &log, 2, &wrong.lights, wrong.levels[0]);
-    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
     let sensor = SensorConfig {
         gain_db: 12.0,
         ..SensorConfig::default()
@@ -273,7 +276,7 @@ fn a_frame_latched_under_the_wrong_pattern_looks_wrong() {
 fn noise_is_deterministic_per_seed() {
     let dome = dome();
     let cam = front(&dome);
-    let r = Renderer::new(&dome, SubjectConfig::moving(), CI_SCALE).unwrap();
+    let r = Renderer::new(&dome, SubjectConfig::moving(), TEST_SCALE).unwrap();
     let img = r
         .render_linear(cam, &at(&nearest(&dome, [0.0, 0.0, 1.0], 5), 1.0), 5)
         .unwrap();
@@ -289,7 +292,7 @@ fn noise_is_deterministic_per_seed() {
         r.expose(cam, &img, &SensorConfig { seed: 43, ..s })
             .unwrap()
     );
-    let other = Renderer::new(&dome, SubjectConfig::moving(), CI_SCALE).unwrap();
+    let other = Renderer::new(&dome, SubjectConfig::moving(), TEST_SCALE).unwrap();
     assert_eq!(
         img,
         other
@@ -332,7 +335,7 @@ fn the_mosaic_follows_the_pfnc_name() {
 fn ground_truth_positions_lie_on_their_pixel_rays() {
     let dome = dome();
     let cam = front(&dome);
-    let r = Renderer::new(&dome, SubjectConfig::moving(), CI_SCALE).unwrap();
+    let r = Renderer::new(&dome, SubjectConfig::moving(), TEST_SCALE).unwrap();
     let g = r.gbuffer(cam, 250_000_000).unwrap();
     let view = r.camera_view(cam).unwrap();
     let covered: Vec<usize> = (0..g.coverage.len())
@@ -370,7 +373,7 @@ fn ground_truth_positions_lie_on_their_pixel_rays() {
 fn olat_images_round_trip_through_exr_files() {
     let dome = dome();
     let cam = front(&dome);
-    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
     let img = r
         .render_linear(cam, &[(nearest(&dome, [0.0, 0.2, 1.0], 1)[0], 1.0)], 0)
         .unwrap();
@@ -393,7 +396,7 @@ fn tempfile_dir() -> std::path::PathBuf {
 fn the_environment_map_lights_the_side_the_convention_says() {
     let dome = dome();
     let cam = front(&dome);
-    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+    let r = Renderer::new(&dome, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
     let g = r.gbuffer(cam, 0).unwrap();
     // Light only from u in (0.5, 1): the +x hemisphere, the subject's left.
     let (w, h) = (32u32, 16u32);
@@ -464,7 +467,7 @@ fn a_light_almost_touching_the_skin_is_clamped_not_infinite() {
         ..SensorConfig::default()
     };
     // The surface point the nose pixel's centre ray hits, and its normal.
-    let probe = Renderer::new(&base, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+    let probe = Renderer::new(&base, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
     let (x, y) = nose_pixel(&probe, cam);
     let g = probe.gbuffer(cam, 0).unwrap();
     let i = (y * g.width + x) as usize;
@@ -473,7 +476,7 @@ fn a_light_almost_touching_the_skin_is_clamped_not_infinite() {
     for gap_mm in [100.0f32, 10.0, 1.0, 1e-3, 0.0] {
         let pos = std::array::from_fn(|k| f64::from(p[k] + n[k] * gap_mm));
         let d = one_light_dome(pos, n.map(|c| -f64::from(c)));
-        let r = Renderer::new(&d, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+        let r = Renderer::new(&d, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
         let img = r.render_linear(cam, &[(d.lights[0].id, 1.0)], 0).unwrap();
         assert!(
             img.rgb.iter().all(|v| v.is_finite() && *v >= 0.0),
@@ -508,7 +511,7 @@ fn light_at_grazing_angles_fades_to_zero_without_artefacts() {
         let dir = [0.0, a.sin(), a.cos()];
         let pos = [0.0, -2.0 + 500.0 * dir[1], 110.0 + 500.0 * dir[2]];
         let d = one_light_dome(pos, dir.map(|c| -c));
-        let r = Renderer::new(&d, SubjectConfig::static_neutral(), CI_SCALE).unwrap();
+        let r = Renderer::new(&d, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
         let img = r.render_linear(cam, &[(d.lights[0].id, 1.0)], 0).unwrap();
         assert!(img.rgb.iter().all(|v| v.is_finite() && *v >= 0.0));
         let (x, y) = nose_pixel(&r, cam);

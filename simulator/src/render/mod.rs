@@ -33,11 +33,11 @@ pub use sensor::{SensorConfig, expose};
 pub use subject::{Motion, PosedSubject, SubjectConfig};
 use vec::V3;
 
-/// The scale CI renders at: 1/32 of 2668x4096 is 83x128. At this scale the
-/// benchmark's 140-camera, 90 fps frame mix (two pattern frames of up to 10
-/// lights, then a fully-lit one) renders in real time on 2 cores; see
-/// `docs/simulator.md`.
-pub const CI_SCALE: f64 = 1.0 / 32.0;
+/// The scale CI renders at: 1/64 of 2668x4096 is 42x64. At this scale the
+/// take's frame mix (a fully-lit frame, then two pattern frames of up to
+/// 10 lights, each exposed) for 140 cameras at 90 fps fits in 2 cores for a
+/// static subject; 1/32 does not. Figures in `docs/simulator.md`.
+pub const CI_SCALE: f64 = 1.0 / 64.0;
 
 /// Radiant intensity of a light at level 1 and unit `rgb_gain`, in units
 /// that make the irradiance of one light at 1100 mm, at normal incidence,
@@ -222,6 +222,34 @@ impl Default for RenderOptions {
             samples_per_axis: 1,
             shadow_epsilon_mm: 0.05,
             shadows: true,
+        }
+    }
+}
+
+/// `x^e`: the materials' exponents are powers of two, which repeated
+/// squaring computes in `log2 e` multiplications.
+#[inline]
+fn lobe(x: f32, e: i32) -> f32 {
+    if e > 0 && (e & (e - 1)) == 0 {
+        let mut v = x;
+        for _ in 0..e.trailing_zeros() {
+            v *= v;
+        }
+        v
+    } else {
+        x.powi(e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_lobe_is_the_power() {
+        for e in [1, 4, 8, 32, 256, 20] {
+            for x in [0.0f32, 0.3, 0.9, 0.999, 1.0] {
+                let (a, b) = (super::lobe(x, e), x.powi(e));
+                assert!((a - b).abs() <= 1e-5 * b.max(1e-30), "{x}^{e}: {a} vs {b}");
+            }
         }
     }
 }
@@ -500,7 +528,7 @@ impl Renderer {
             let cos = s.n.dot(ld);
             let h = (ld + s.v).normalized();
             let nh = s.n.dot(h).max(0.0);
-            let spec = s.spec * nh.powi(s.exponent);
+            let spec = s.spec * lobe(nh, s.exponent);
             let scale = k * cos / r2.max(min_r2);
             let o = s.pixel as usize * 3;
             out[o] += (s.albedo_over_pi.x + spec) * light.gain.x * scale;
@@ -683,7 +711,7 @@ impl Renderer {
                     continue;
                 }
                 let h = (*d + s.v).normalized();
-                let spec = s.spec * s.n.dot(h).max(0.0).powi(s.exponent);
+                let spec = s.spec * lobe(s.n.dot(h).max(0.0), s.exponent);
                 let k = cos * geom.weight;
                 for c in 0..3 {
                     let a = [s.albedo_over_pi.x, s.albedo_over_pi.y, s.albedo_over_pi.z][c];

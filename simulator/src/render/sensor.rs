@@ -97,9 +97,17 @@ pub struct PixelRng(u64);
 
 impl PixelRng {
     pub fn new(seed: u64, index: u64) -> Self {
-        Self(splitmix(
-            seed ^ splitmix(index.wrapping_add(0x632b_e59b_d9b4_e019)),
-        ))
+        Self::at(Self::image_base(seed), index)
+    }
+
+    /// The per-image part of the state: hashing the seed once per image
+    /// leaves one splitmix round per pixel for the common normal draw.
+    pub fn image_base(seed: u64) -> u64 {
+        splitmix(seed ^ 0x632b_e59b_d9b4_e019)
+    }
+
+    pub fn at(base: u64, index: u64) -> Self {
+        Self(base.wrapping_add(index.wrapping_mul(0xD1B5_4A32_D192_ED03)))
     }
 
     pub fn next_u64(&mut self) -> u64 {
@@ -246,11 +254,12 @@ pub fn expose(
     // keeps the Poisson draw cheap and infinities out.
     let cap = 4.0 * cfg.full_well_e;
     let w = image.width as usize;
+    let base = PixelRng::image_base(cfg.seed);
     let sample = |i: usize, radiance: f32| -> u8 {
         let r = f64::from(radiance);
         let mean = if r > 0.0 { (r * scale).min(cap) } else { 0.0 };
         let e = if cfg.noise {
-            PixelRng::new(cfg.seed, i as u64).electrons(mean, cfg.read_noise_e)
+            PixelRng::at(base, i as u64).electrons(mean, cfg.read_noise_e)
         } else {
             mean
         };
