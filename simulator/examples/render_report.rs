@@ -360,7 +360,7 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
          core. Error: relative RMS over the RGB pixels against a reference, the\n\
          reference area-averaged into each test pixel.\n\n\
          - resolution: reference scale 1/4 with 4 samples per pixel;\n\
-         - samples: CI scale (1/32) with n x n stratified samples per pixel,\n  \
+         - samples: CI scale (1/64) with n x n stratified samples per pixel,\n  \
            reference 144 spp;\n\
          - shadow offset: CI scale, 16 spp, shadow-ray origin offset along the normal,\n  \
            reference the default 0.05 mm. Too small an offset lets f32 rounding\n  \
