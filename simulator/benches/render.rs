@@ -71,6 +71,16 @@ fn main() {
             ("static", SubjectConfig::static_neutral()),
             ("moving", SubjectConfig::moving()),
         ] {
+            if subject.is_static() {
+                // Cold start: geometry and all 460 lights' visibility, once.
+                let t = Instant::now();
+                let fresh = Renderer::new(&dome, subject, scale).expect("renderer");
+                black_box(fresh.render_linear(cam, &sets[3].1, 0).expect("render"));
+                println!(
+                    "| {name} | | static | first fully-lit frame (cold caches) | {:.1} | |",
+                    t.elapsed().as_secs_f64() * 1e3
+                );
+            }
             let r = Renderer::new(&dome, subject, scale).expect("renderer");
             let (w, h) = r.size(cam).expect("camera");
             let px = f64::from(w * h);
