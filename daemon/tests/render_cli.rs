@@ -156,6 +156,58 @@ fn renders_a_mosaic_png_and_a_linear_exr() {
 }
 
 #[test]
+fn renders_from_a_calibration_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let dome = dir.path().join("dome.json");
+    ok(&[
+        "dome",
+        "sim",
+        "--lights",
+        "40",
+        "--cameras",
+        "3",
+        "--out",
+        dome.to_str().unwrap(),
+    ]);
+    let out = dir.path().join("f.png");
+    ok(&[
+        "sim",
+        "render",
+        "--dome",
+        dome.to_str().unwrap(),
+        "--camera",
+        "1",
+        "--lights",
+        "0,5,9",
+        "--scale",
+        "1/64",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (w, h, px) = read_png(&out);
+    assert_eq!((w, h), (42, 64));
+    assert!(px.iter().any(|v| *v > 4));
+    // Light 40 does not exist in this 40-light dome.
+    assert!(
+        refused(&[
+            "sim",
+            "render",
+            "--dome",
+            dome.to_str().unwrap(),
+            "--camera",
+            "1",
+            "--lights",
+            "40",
+            "--scale",
+            "1/64",
+            "--out",
+            out.to_str().unwrap()
+        ])
+        .contains("light 40")
+    );
+}
+
+#[test]
 fn bad_arguments_name_the_argument() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("f.png");

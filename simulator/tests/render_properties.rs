@@ -678,3 +678,35 @@ fn bad_requests_are_typed_errors() {
     assert_eq!((img.width, img.height), (42, 64));
     assert!(img.rgb.iter().all(|v| *v == 0.0));
 }
+
+#[test]
+fn the_moving_subject_changes_over_time_and_the_static_one_does_not() {
+    let dome = dome();
+    let cam = front(&dome);
+    let lights = at(&nearest(&dome, [0.0, 0.2, 1.0], 5), 1.0);
+    let moving = Renderer::new(&dome, SubjectConfig::moving(), TEST_SCALE).unwrap();
+    let still = Renderer::new(&dome, SubjectConfig::static_neutral(), TEST_SCALE).unwrap();
+    let diff = |a: &LinearImage, b: &LinearImage| {
+        a.rgb
+            .iter()
+            .zip(&b.rgb)
+            .map(|(x, y)| (x - y).abs())
+            .sum::<f32>()
+            / a.rgb.iter().sum::<f32>()
+    };
+    let m0 = moving.render_linear(cam, &lights, 0).unwrap();
+    let m1 = moving.render_linear(cam, &lights, 1_000_000_000).unwrap();
+    // Same time again: the per-frame geometry cache gives the same image.
+    assert_eq!(moving.render_linear(cam, &lights, 0).unwrap(), m0);
+    assert!(
+        diff(&m0, &m1) > 0.05,
+        "a turned head and open jaw: {}",
+        diff(&m0, &m1)
+    );
+    // At t = 0 the moving subject is in the neutral pose.
+    assert_close(&m0, &still.render_linear(cam, &lights, 0).unwrap(), 1e-5);
+    assert_eq!(
+        still.render_linear(cam, &lights, 0).unwrap(),
+        still.render_linear(cam, &lights, 1_000_000_000).unwrap()
+    );
+}
