@@ -11,6 +11,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 mod devices_cmd;
 mod plan_cmd;
 mod sim_cmd;
+mod render_cmd;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -58,6 +59,8 @@ enum SimCommand {
         #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
     },
+    /// Render what a simulated camera sees under some lights.
+    Render(render_cmd::RenderArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -217,6 +220,7 @@ fn main() -> ExitCode {
             trigger_fps,
             seconds,
         }),
+        Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

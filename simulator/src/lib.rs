@@ -7,12 +7,14 @@
 //! together as the trigger wire does on a rig, [`latched::LatchedLog`] records
 //! what every controller actually latched at each edge (the ground truth
 //! tests compare with the plan), and [`dome::SimDome`] assembles the whole
-//! dome. Image formation (issue 5) is not built yet. The default simulated
-//! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
+//! dome. [`render`] forms the images the cameras would see under what was
+//! latched (`docs/simulator.md`). The default simulated calibration is
+//! [`lightstage_schemas::DomeCalibration::simulated`].
 
 pub mod dome;
 pub mod latched;
 pub mod led_board;
+pub mod render;
 pub mod sync_gen;
 pub mod trigger;
 pub mod u3v_camera;
