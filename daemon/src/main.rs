@@ -10,8 +10,8 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 mod devices_cmd;
 mod plan_cmd;
-mod sim_cmd;
 mod render_cmd;
+mod sim_cmd;
 
 #[derive(Debug, Parser)]
 #[command(
