@@ -15,6 +15,7 @@
 //! runtime.
 
 pub mod camera;
+pub mod gige;
 pub mod led;
 pub mod sync;
 pub mod u3v;

@@ -1,0 +1,23 @@
+//! GigE Vision: GVCP control and GVSP streaming over UDP, GenICam XML
+//! and a minimal GenApi interpreter. See `docs/protocols/gige.md`.
+//!
+//! - protocol: [`gvcp`], [`gvsp`], [`registers`], [`xml_url`], [`genapi`], [`formula`];
+//! - transport: [`transport::DatagramTransport`];
+//! - driver: [`driver`] (client, camera, stream) and [`stream`] (assembly);
+//! - backend: [`backend::UdpTransport`] over `std::net::UdpSocket` (no
+//!   system library, so no cargo feature).
+
+pub mod backend;
+pub mod driver;
+pub mod formula;
+pub mod genapi;
+pub mod gvcp;
+pub mod gvsp;
+pub mod registers;
+pub mod stream;
+pub mod transport;
+pub mod xml_url;
+
+pub use backend::UdpTransport;
+pub use driver::{GigeCamera, GigeError, GigeStream, GvcpClient, GvcpConfig, StreamOptions};
+pub use transport::{DatagramTransport, TransportError};
