@@ -7,6 +7,7 @@
 //! a rig. Image formation (issue 5) is not built yet. The default simulated
 //! calibration is [`lightstage_schemas::DomeCalibration::simulated`].
 
+pub mod gige_camera;
 pub mod sync_gen;
 pub mod trigger;
 pub mod u3v_camera;

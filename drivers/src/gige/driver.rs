@@ -517,8 +517,10 @@ impl<T: DatagramTransport> GigeCamera<T> {
 }
 
 impl<T: DatagramTransport + Send + 'static> GigeCamera<T> {
-    /// Starts the heartbeat thread.
-    pub fn start_heartbeat(&self) -> Heartbeat {
+    /// Starts the heartbeat thread, beating at a third of the device's
+    /// current heartbeat timeout (read now: the host may have changed it).
+    pub fn start_heartbeat(&mut self) -> Result<Heartbeat, GigeError> {
+        self.heartbeat_timeout_ms = lock(&self.client).read_reg(reg::HEARTBEAT_TIMEOUT)?;
         let (stop, stopped) = mpsc::channel::<()>();
         let client = Arc::clone(&self.client);
         let period = Duration::from_millis(u64::from((self.heartbeat_timeout_ms / 3).max(10)));
@@ -535,10 +537,10 @@ impl<T: DatagramTransport + Send + 'static> GigeCamera<T> {
             }
             beats
         });
-        Heartbeat {
+        Ok(Heartbeat {
             stop: Some(stop),
             thread: Some(thread),
-        }
+        })
     }
 }
 

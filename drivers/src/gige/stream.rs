@@ -338,6 +338,12 @@ impl Assembler {
             FrameStatus::DeviceStatus {
                 code: b.header.status,
             }
+        } else if b.trailer_seen {
+            // The device finished the block; the holes are ours (or the wire's).
+            FrameStatus::MissingData {
+                expected_bytes: b.image_len as u64,
+                received_bytes: b.received_bytes as u64,
+            }
         } else {
             status.unwrap_or(FrameStatus::MissingData {
                 expected_bytes: b.image_len as u64,

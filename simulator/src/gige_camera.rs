@@ -1,0 +1,797 @@
+//! A simulated camera exposed as a GigE Vision device on its own loopback
+//! address (127.0.1.N), GVCP on UDP 3956, GVSP from its own port: any
+//! conforming client (our driver, Aravis) can read its features and stream.
+//!
+//! It serves the GenICam XML `gige_camera.xml` (optionally zipped) through
+//! the first URL register, honours the control channel privilege with its
+//! heartbeat timeout, answers READREG/WRITEREG/READMEM/WRITEMEM/DISCOVERY
+//! and PACKETRESEND. With TriggerMode=On and TriggerSource=Line0 it exposes
+//! one frame per [`TriggerEdge`]; with TriggerMode=Off it runs free at
+//! AcquisitionFrameRate. Images are [`crate::u3v_camera::test_image`] of
+//! the trigger index (free running: the frame count).
+
+use std::collections::{BTreeSet, VecDeque};
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use lightstage_drivers::camera::PixelFormat;
+use lightstage_drivers::gige::gvcp::{
+    self, AckPacket, AckPayload, Command, GVCP_PORT, MAX_MEMORY_CHUNK, status,
+};
+use lightstage_drivers::gige::gvsp::{self, GvspHeader, ImageLeader, Trailer};
+use lightstage_drivers::gige::registers as reg;
+
+use crate::trigger::TriggerEdge;
+use crate::u3v_camera::test_image;
+
+/// The GenICam XML this camera serves.
+pub const XML: &str = include_str!("gige_camera.xml");
+/// Feature registers (see the XML).
+pub mod features {
+    pub const SENSOR_WIDTH: u32 = 0x1_0000;
+    pub const SENSOR_HEIGHT: u32 = 0x1_0004;
+    pub const WIDTH: u32 = 0x1_0008;
+    pub const HEIGHT: u32 = 0x1_000C;
+    pub const PIXEL_FORMAT: u32 = 0x1_0010;
+    pub const ACQUISITION_COMMAND: u32 = 0x1_0014;
+    pub const FRAME_RATE_MILLIHZ: u32 = 0x1_0018;
+    /// Bit 0: TriggerMode; bits 8..16: TriggerSource (0 Line0, 1 Software).
+    pub const TRIGGER_CONTROL: u32 = 0x1_001C;
+    pub const TRIGGER_SOFTWARE: u32 = 0x1_0020;
+    pub const EXPOSURE_TIME_F64: u32 = 0x1_0028;
+    pub const GAIN_F32: u32 = 0x1_0030;
+    pub const END: u32 = 0x1_0040;
+}
+/// Where the XML file lives in device memory.
+pub const XML_ADDRESS: u32 = 0x2_0000;
+/// How many sent frames are kept for PACKETRESEND.
+const RESEND_HISTORY: usize = 4;
+const DEFAULT_HEARTBEAT_MS: u32 = 3000;
+
+/// Faults to inject into the stream.
+#[derive(Debug, Clone, Default)]
+pub struct GigeFaults {
+    /// (block id, packet id) pairs not sent the first time (a resend sends them).
+    pub drop_packets: BTreeSet<(u64, u32)>,
+    /// Ignore PACKETRESEND (as Aravis's fake camera does).
+    pub ignore_resend: bool,
+}
+
+/// Settings of one simulated GigE Vision camera.
+#[derive(Debug, Clone)]
+pub struct SimGigeConfig {
+    /// Its loopback address, 127.0.1.N.
+    pub address: Ipv4Addr,
+    pub sensor_width: u32,
+    pub sensor_height: u32,
+    pub width: u32,
+    pub height: u32,
+    pub pixel_format: PixelFormat,
+    pub frame_rate_hz: f64,
+    pub serial: String,
+    /// Serve the XML as a zip file (deflated), as many cameras do.
+    pub zip_xml: bool,
+    pub faults: GigeFaults,
+}
+
+impl SimGigeConfig {
+    /// Camera `index` (0-based) of the dome at 127.0.1.(index + 1).
+    pub fn for_camera(index: u8) -> SimGigeConfig {
+        SimGigeConfig {
+            address: Ipv4Addr::new(127, 0, 1, index.saturating_add(1)),
+            serial: format!("SIMGIGE{index:03}"),
+            ..SimGigeConfig::default()
+        }
+    }
+}
+
+impl Default for SimGigeConfig {
+    fn default() -> Self {
+        SimGigeConfig {
+            address: Ipv4Addr::new(127, 0, 1, 1),
+            sensor_width: 2668,
+            sensor_height: 4096,
+            width: 256,
+            height: 128,
+            pixel_format: PixelFormat::BAYER_RG8,
+            frame_rate_hz: 90.0,
+            serial: "SIMGIGE000".into(),
+            zip_xml: false,
+            faults: GigeFaults::default(),
+        }
+    }
+}
+
+struct SentFrame {
+    block_id: u64,
+    leader: ImageLeader,
+    image: Vec<u8>,
+    data_len: usize,
+}
+
+struct State {
+    memory: Vec<u8>,
+    controller: Option<(SocketAddr, Instant)>,
+    acquiring: bool,
+    software_triggers: u64,
+    next_block_id: u64,
+    frames_sent: u64,
+    recent: VecDeque<Arc<SentFrame>>,
+    faults: GigeFaults,
+    stopping: bool,
+}
+
+impl State {
+    fn r32(&self, a: u32) -> u32 {
+        let a = a as usize;
+        u32::from_be_bytes([
+            self.memory[a],
+            self.memory[a + 1],
+            self.memory[a + 2],
+            self.memory[a + 3],
+        ])
+    }
+    fn w32(&mut self, a: u32, v: u32) {
+        let a = a as usize;
+        self.memory[a..a + 4].copy_from_slice(&v.to_be_bytes());
+    }
+    fn trigger_mode_on(&self) -> bool {
+        self.r32(features::TRIGGER_CONTROL) & 1 == 1
+    }
+    fn trigger_source(&self) -> u32 {
+        (self.r32(features::TRIGGER_CONTROL) >> 8) & 0xFF
+    }
+    fn destination(&self) -> Option<SocketAddrV4> {
+        let ip = self.r32(reg::SC0_DESTINATION);
+        let port = (self.r32(reg::SC0_PORT) & 0xFFFF) as u16;
+        (ip != 0 && port != 0).then(|| SocketAddrV4::new(Ipv4Addr::from(ip), port))
+    }
+    fn packet_data_len(&self) -> usize {
+        let scps = (self.r32(reg::SC0_PACKET_SIZE) & reg::SCPS_PACKET_SIZE_MASK) as usize;
+        scps.saturating_sub(gvsp::PACKET_OVERHEAD).max(64)
+    }
+    fn take_block_id(&mut self) -> u64 {
+        let id = self.next_block_id;
+        // Standard ids are 16-bit and skip 0.
+        self.next_block_id = if id >= 0xFFFF { 1 } else { id + 1 };
+        id
+    }
+}
+
+struct Shared {
+    state: Mutex<State>,
+    wake: Condvar,
+    stop: AtomicBool,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// A running simulated GigE Vision camera; stops when dropped.
+#[derive(Debug)]
+pub struct SimGigeCamera {
+    address: Ipv4Addr,
+    shared: Arc<SharedHandle>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+/// Debug-printable handle to the shared state.
+struct SharedHandle(Arc<Shared>);
+impl std::fmt::Debug for SharedHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("SimGigeCamera state")
+    }
+}
+
+fn put_str(mem: &mut [u8], at: u32, len: usize, s: &str) {
+    let b = s.as_bytes();
+    let n = b.len().min(len - 1);
+    mem[at as usize..at as usize + n].copy_from_slice(&b[..n]);
+}
+
+/// A zip archive holding `name` deflated.
+pub fn zip_file(name: &str, data: &[u8]) -> Vec<u8> {
+    let deflated = miniz_oxide::deflate::compress_to_vec(data, 6);
+    let crc = crc32(data);
+    let mut z = Vec::new();
+    let local = |z: &mut Vec<u8>| {
+        z.extend_from_slice(&0x0403_4B50u32.to_le_bytes());
+        z.extend_from_slice(&20u16.to_le_bytes()); // version needed
+        z.extend_from_slice(&0u16.to_le_bytes()); // flags
+        z.extend_from_slice(&8u16.to_le_bytes()); // deflate
+        z.extend_from_slice(&[0, 0, 0x21, 0]); // time, date
+        z.extend_from_slice(&crc.to_le_bytes());
+        z.extend_from_slice(&(deflated.len() as u32).to_le_bytes());
+        z.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        z.extend_from_slice(&(name.len() as u16).to_le_bytes());
+        z.extend_from_slice(&0u16.to_le_bytes());
+    };
+    local(&mut z);
+    z.extend_from_slice(name.as_bytes());
+    z.extend_from_slice(&deflated);
+    let cd_at = z.len();
+    z.extend_from_slice(&0x0201_4B50u32.to_le_bytes());
+    z.extend_from_slice(&20u16.to_le_bytes()); // version made by
+    z.extend_from_slice(&20u16.to_le_bytes());
+    z.extend_from_slice(&0u16.to_le_bytes());
+    z.extend_from_slice(&8u16.to_le_bytes());
+    z.extend_from_slice(&[0, 0, 0x21, 0]);
+    z.extend_from_slice(&crc.to_le_bytes());
+    z.extend_from_slice(&(deflated.len() as u32).to_le_bytes());
+    z.extend_from_slice(&(data.len() as u32).to_le_bytes());
+    z.extend_from_slice(&(name.len() as u16).to_le_bytes());
+    z.extend_from_slice(&[0; 12]); // extra, comment, disk, attributes
+    z.extend_from_slice(&0u32.to_le_bytes()); // external attributes
+    z.extend_from_slice(&0u32.to_le_bytes()); // local header offset
+    z.extend_from_slice(name.as_bytes());
+    let cd_len = z.len() - cd_at;
+    z.extend_from_slice(&0x0605_4B50u32.to_le_bytes());
+    z.extend_from_slice(&[0; 4]);
+    z.extend_from_slice(&1u16.to_le_bytes());
+    z.extend_from_slice(&1u16.to_le_bytes());
+    z.extend_from_slice(&(cd_len as u32).to_le_bytes());
+    z.extend_from_slice(&(cd_at as u32).to_le_bytes());
+    z.extend_from_slice(&0u16.to_le_bytes());
+    z
+}
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+fn initial_memory(config: &SimGigeConfig) -> Vec<u8> {
+    let (file_name, file) = if config.zip_xml {
+        (
+            "lightstage-sim.zip",
+            zip_file("lightstage-sim.xml", XML.as_bytes()),
+        )
+    } else {
+        ("lightstage-sim.xml", XML.as_bytes().to_vec())
+    };
+    let mut mem = vec![0u8; XML_ADDRESS as usize + file.len().div_ceil(4) * 4];
+    mem[XML_ADDRESS as usize..XML_ADDRESS as usize + file.len()].copy_from_slice(&file);
+    let mut s = State {
+        memory: mem,
+        controller: None,
+        acquiring: false,
+        software_triggers: 0,
+        next_block_id: 1,
+        frames_sent: 0,
+        recent: VecDeque::new(),
+        faults: GigeFaults::default(),
+        stopping: false,
+    };
+    let last = config.address.octets()[3];
+    s.w32(reg::VERSION, 0x0002_0000); // GigE Vision 2.0
+    // Big-endian device, UTF-8 strings.
+    s.w32(reg::DEVICE_MODE, 0x8000_0001);
+    s.w32(reg::MAC_HIGH, 0x0000_026C);
+    s.w32(reg::MAC_LOW, 0x7300_0000 | u32::from(last));
+    s.w32(0x0010, 0x8000_0007); // IP config options: LLA, DHCP, persistent
+    s.w32(0x0014, 0x0000_0004); // current: LLA
+    s.w32(reg::CURRENT_IP, u32::from(config.address));
+    s.w32(0x0034, 0xFF00_0000); // subnet mask
+    put_str(&mut s.memory, reg::MANUFACTURER_NAME, 32, "lightstage");
+    put_str(&mut s.memory, reg::MODEL_NAME, 32, "SimGigE");
+    put_str(
+        &mut s.memory,
+        reg::DEVICE_VERSION,
+        32,
+        env!("CARGO_PKG_VERSION"),
+    );
+    put_str(&mut s.memory, 0x00A8, 48, "simulated dome camera");
+    put_str(&mut s.memory, reg::SERIAL_NUMBER, 16, &config.serial);
+    put_str(
+        &mut s.memory,
+        reg::FIRST_URL,
+        reg::URL_LEN,
+        &format!("Local:{file_name};{XML_ADDRESS:x};{:x}", file.len()),
+    );
+    s.w32(0x0600, 1); // network interfaces
+    s.w32(0x0900, 0); // message channels
+    s.w32(0x0904, 1); // stream channels
+    // Capabilities: user name, serial, heartbeat disable, pending ack,
+    // packet resend, write memory (Aravis numbering: bit 0 = LSB).
+    s.w32(
+        reg::GVCP_CAPABILITY,
+        (1 << 1) | (1 << 2) | (1 << 5) | (1 << 30),
+    );
+    s.w32(reg::HEARTBEAT_TIMEOUT, DEFAULT_HEARTBEAT_MS);
+    s.w32(reg::TIMESTAMP_TICK_FREQUENCY_HIGH, 0);
+    s.w32(reg::TIMESTAMP_TICK_FREQUENCY_LOW, 1_000_000_000);
+    s.w32(reg::SC0_PACKET_SIZE, 1500);
+    s.w32(features::SENSOR_WIDTH, config.sensor_width);
+    s.w32(features::SENSOR_HEIGHT, config.sensor_height);
+    s.w32(features::WIDTH, config.width);
+    s.w32(features::HEIGHT, config.height);
+    s.w32(features::PIXEL_FORMAT, config.pixel_format.0);
+    s.w32(
+        features::FRAME_RATE_MILLIHZ,
+        (config.frame_rate_hz * 1000.0).round() as u32,
+    );
+    let e = features::EXPOSURE_TIME_F64 as usize;
+    s.memory[e..e + 8].copy_from_slice(&5000.0f64.to_be_bytes());
+    s.memory
+}
+
+/// Registers a host may write (everything else is read-only).
+fn writable(address: u32, len: usize) -> bool {
+    let end = address as u64 + len as u64;
+    let within = |lo: u32, hi: u32| address >= lo && end <= u64::from(hi);
+    within(reg::HEARTBEAT_TIMEOUT, reg::HEARTBEAT_TIMEOUT + 4)
+        || within(
+            reg::CONTROL_CHANNEL_PRIVILEGE,
+            reg::CONTROL_CHANNEL_PRIVILEGE + 4,
+        )
+        || within(reg::SC0_PORT, 0x0D20)
+        || within(features::WIDTH, features::END)
+        || within(0x00E8, 0x00F8) // user-defined name
+}
+
+impl SimGigeCamera {
+    /// Binds `config.address`:3956 and starts serving. `trigger`: the
+    /// camera's subscription to the trigger line.
+    pub fn spawn(
+        config: SimGigeConfig,
+        trigger: Option<Receiver<TriggerEdge>>,
+    ) -> std::io::Result<SimGigeCamera> {
+        let gvcp = UdpSocket::bind(SocketAddrV4::new(config.address, GVCP_PORT))?;
+        gvcp.set_read_timeout(Some(Duration::from_millis(20)))?;
+        let gvsp_socket = UdpSocket::bind(SocketAddrV4::new(config.address, 0))?;
+        let mut memory = initial_memory(&config);
+        memory.shrink_to_fit();
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State {
+                memory,
+                controller: None,
+                acquiring: false,
+                software_triggers: 0,
+                next_block_id: 1,
+                frames_sent: 0,
+                recent: VecDeque::new(),
+                faults: config.faults.clone(),
+                stopping: false,
+            }),
+            wake: Condvar::new(),
+            stop: AtomicBool::new(false),
+        });
+        let resend_socket = gvsp_socket.try_clone()?;
+        let control = {
+            let shared = Arc::clone(&shared);
+            std::thread::spawn(move || control_loop(&shared, &gvcp, &resend_socket))
+        };
+        let streamer = {
+            let shared = Arc::clone(&shared);
+            std::thread::spawn(move || stream_loop(&shared, &gvsp_socket, trigger))
+        };
+        Ok(SimGigeCamera {
+            address: config.address,
+            shared: Arc::new(SharedHandle(shared)),
+            threads: vec![control, streamer],
+        })
+    }
+
+    pub fn address(&self) -> Ipv4Addr {
+        self.address
+    }
+
+    /// `gige://127.0.1.N`.
+    pub fn uri(&self) -> String {
+        format!("gige://{}", self.address)
+    }
+
+    /// Frames sent so far.
+    pub fn frames_sent(&self) -> u64 {
+        self.shared.0.lock().frames_sent
+    }
+
+    /// Whether a host holds the control channel.
+    pub fn has_controller(&self) -> bool {
+        self.shared.0.lock().controller.is_some()
+    }
+}
+
+impl Drop for SimGigeCamera {
+    fn drop(&mut self) {
+        self.shared.0.stop.store(true, Ordering::SeqCst);
+        self.shared.0.lock().stopping = true;
+        self.shared.0.wake.notify_all();
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn control_loop(shared: &Shared, socket: &UdpSocket, gvsp_socket: &UdpSocket) {
+    let mut rx = [0u8; 1500];
+    let mut tx = Vec::with_capacity(600);
+    let mut packet = Vec::with_capacity(9000);
+    while !shared.stop.load(Ordering::SeqCst) {
+        let (n, from) = match socket.recv_from(&mut rx) {
+            Ok(r) => r,
+            Err(_) => {
+                expire_controller(shared);
+                continue;
+            }
+        };
+        let Ok(cmd) = gvcp::decode_command(&rx[..n]) else {
+            continue;
+        };
+        expire_controller(shared);
+        if let Command::PacketResend(r) = &cmd.command {
+            resend(shared, gvsp_socket, r, &mut packet);
+            continue;
+        }
+        let ack = handle(shared, from, &cmd.command);
+        if cmd.ack_required() {
+            let ack = AckPacket {
+                status: ack.0,
+                ack_id: cmd.request_id,
+                payload: ack.1,
+            };
+            gvcp::encode_ack(&ack, &mut tx);
+            let _ = socket.send_to(&tx, from);
+        }
+    }
+}
+
+/// Drops a controller whose heartbeat timeout passed.
+fn expire_controller(shared: &Shared) {
+    let mut s = shared.lock();
+    let timeout = Duration::from_millis(u64::from(s.r32(reg::HEARTBEAT_TIMEOUT)));
+    if s.controller.is_some_and(|(_, last)| last.elapsed() > timeout) {
+        s.controller = None;
+        s.w32(reg::CONTROL_CHANNEL_PRIVILEGE, 0);
+        s.acquiring = false;
+        shared.wake.notify_all();
+    }
+}
+
+fn handle(shared: &Shared, from: SocketAddr, command: &Command) -> (u16, AckPayload) {
+    let mut s = shared.lock();
+    let is_controller = s.controller.is_some_and(|(c, _)| c == from);
+    if is_controller {
+        // Any command from the primary application counts as a heartbeat.
+        s.controller = Some((from, Instant::now()));
+    }
+    let may_write = s.controller.is_none() || is_controller;
+    let len = s.memory.len();
+    match command {
+        Command::Discovery => (
+            status::SUCCESS,
+            AckPayload::Discovery(s.memory[..gvcp::DISCOVERY_DATA_LEN].to_vec()),
+        ),
+        Command::ReadReg { addresses } => {
+            let mut values = Vec::with_capacity(addresses.len());
+            for &a in addresses {
+                if a % 4 != 0 || a as usize + 4 > len {
+                    return (status::INVALID_ADDRESS, AckPayload::ReadReg { values });
+                }
+                values.push(s.r32(a));
+            }
+            (status::SUCCESS, AckPayload::ReadReg { values })
+        }
+        Command::WriteReg { writes } => {
+            for (i, &(a, v)) in writes.iter().enumerate() {
+                let index = i as u16;
+                if !may_write {
+                    return (status::ACCESS_DENIED, AckPayload::WriteReg { index });
+                }
+                if a % 4 != 0 || a as usize + 4 > len {
+                    return (status::INVALID_ADDRESS, AckPayload::WriteReg { index });
+                }
+                if !writable(a, 4) {
+                    return (status::WRITE_PROTECT, AckPayload::WriteReg { index });
+                }
+                if let Err(code) = write(shared, &mut s, from, a, &v.to_be_bytes()) {
+                    return (code, AckPayload::WriteReg { index });
+                }
+            }
+            (
+                status::SUCCESS,
+                AckPayload::WriteReg {
+                    index: writes.len() as u16,
+                },
+            )
+        }
+        Command::ReadMem { address, count } => {
+            let (a, n) = (*address as usize, usize::from(*count));
+            if n > MAX_MEMORY_CHUNK + 24 || a + n > len {
+                return (
+                    status::INVALID_ADDRESS,
+                    AckPayload::ReadMem {
+                        address: *address,
+                        data: Vec::new(),
+                    },
+                );
+            }
+            (
+                status::SUCCESS,
+                AckPayload::ReadMem {
+                    address: *address,
+                    data: s.memory[a..a + n].to_vec(),
+                },
+            )
+        }
+        Command::WriteMem { address, data } => {
+            let fail = |code| (code, AckPayload::WriteMem { index: 0 });
+            if !may_write {
+                return fail(status::ACCESS_DENIED);
+            }
+            if *address as usize + data.len() > len {
+                return fail(status::INVALID_ADDRESS);
+            }
+            if !writable(*address, data.len()) {
+                return fail(status::WRITE_PROTECT);
+            }
+            if let Err(code) = write(shared, &mut s, from, *address, data) {
+                return fail(code);
+            }
+            (
+                status::SUCCESS,
+                AckPayload::WriteMem {
+                    index: data.len() as u16,
+                },
+            )
+        }
+        Command::PacketResend(_) => (status::SUCCESS, AckPayload::WriteReg { index: 0 }),
+    }
+}
+
+/// Applies a write with its side effects; registers are written whole.
+fn write(
+    shared: &Shared,
+    s: &mut State,
+    from: SocketAddr,
+    address: u32,
+    data: &[u8],
+) -> Result<(), u16> {
+    let v = data
+        .get(..4)
+        .map(|b| u32::from_be_bytes([b[0], b[1], b[2], b[3]]));
+    match (address, v) {
+        (reg::CONTROL_CHANNEL_PRIVILEGE, Some(v)) => {
+            if v & (reg::CCP_CONTROL | reg::CCP_EXCLUSIVE) != 0 {
+                s.controller = Some((from, Instant::now()));
+            } else {
+                s.controller = None;
+                s.acquiring = false;
+            }
+        }
+        (features::WIDTH, Some(v)) if v == 0 || v > s.r32(features::SENSOR_WIDTH) => {
+            return Err(status::INVALID_PARAMETER);
+        }
+        (features::HEIGHT, Some(v)) if v == 0 || v > s.r32(features::SENSOR_HEIGHT) => {
+            return Err(status::INVALID_PARAMETER);
+        }
+        (features::PIXEL_FORMAT, Some(v))
+            if v != PixelFormat::MONO8.0 && v != PixelFormat::BAYER_RG8.0 =>
+        {
+            return Err(status::INVALID_PARAMETER);
+        }
+        (features::WIDTH | features::HEIGHT | features::PIXEL_FORMAT, Some(_)) if s.acquiring => {
+            // Geometry is locked while streaming, as on real cameras.
+            return Err(status::ACCESS_DENIED);
+        }
+        (features::ACQUISITION_COMMAND, Some(v)) => {
+            s.acquiring = v == 1;
+            shared.wake.notify_all();
+            return Ok(());
+        }
+        (features::TRIGGER_SOFTWARE, Some(_)) => {
+            s.software_triggers += 1;
+            shared.wake.notify_all();
+            return Ok(());
+        }
+        _ => {}
+    }
+    let a = address as usize;
+    s.memory[a..a + data.len()].copy_from_slice(data);
+    shared.wake.notify_all();
+    Ok(())
+}
+
+fn resend(shared: &Shared, socket: &UdpSocket, r: &gvcp::PacketResend, packet: &mut Vec<u8>) {
+    let s = shared.lock();
+    if s.faults.ignore_resend {
+        return;
+    }
+    let Some(dest) = s.destination() else {
+        return;
+    };
+    let wanted = if r.extended_ids {
+        r.block_id
+    } else {
+        r.block_id & 0xFFFF
+    };
+    let Some(frame) = s.recent.iter().find(|f| f.block_id == wanted) else {
+        return;
+    };
+    let last_data = frame.image.len().div_ceil(frame.data_len) as u32;
+    for id in r.first_packet..=r.last_packet.min(last_data + 1) {
+        encode_packet(frame, id, last_data, packet);
+        let _ = socket.send_to(packet, dest);
+    }
+}
+
+fn encode_packet(frame: &SentFrame, packet_id: u32, last_data: u32, out: &mut Vec<u8>) {
+    let h = GvspHeader {
+        status: 0,
+        block_id: frame.block_id,
+        packet_id,
+        extended_ids: false,
+    };
+    if packet_id == 0 {
+        gvsp::encode_leader(&h, &frame.leader, out);
+    } else if packet_id <= last_data {
+        let start = (packet_id as usize - 1) * frame.data_len;
+        let end = (start + frame.data_len).min(frame.image.len());
+        gvsp::encode_payload(&h, &frame.image[start..end], out);
+    } else {
+        gvsp::encode_trailer(
+            &h,
+            &Trailer {
+                payload_type: gvsp::PAYLOAD_TYPE_IMAGE,
+                size_y: frame.leader.height,
+            },
+            out,
+        );
+    }
+}
+
+/// What the stream thread should do next.
+enum Next {
+    External,
+    Software,
+    FreeRun(Duration),
+}
+
+fn stream_loop(shared: &Shared, socket: &UdpSocket, trigger: Option<Receiver<TriggerEdge>>) {
+    let start = Instant::now();
+    let mut packet = Vec::with_capacity(9000);
+    let mut next_free_run: Option<Instant> = None;
+    let mut free_index = 0u64;
+    let mut software_seen = 0u64;
+    loop {
+        let next = {
+            let s = shared.lock();
+            if s.stopping {
+                return;
+            }
+            if !s.acquiring || s.destination().is_none() {
+                next_free_run = None;
+                software_seen = s.software_triggers;
+                if let Some(rx) = &trigger {
+                    // An unarmed camera ignores edges. Drained under the
+                    // lock: edges fired after AcquisitionStart was acked
+                    // are kept.
+                    while rx.try_recv().is_ok() {}
+                }
+                let _ = shared.wake.wait_timeout(s, Duration::from_millis(50));
+                continue;
+            }
+            if s.trigger_mode_on() && s.trigger_source() == 0 {
+                Next::External
+            } else if s.trigger_mode_on() {
+                Next::Software
+            } else {
+                let mhz = f64::from(s.r32(features::FRAME_RATE_MILLIHZ).max(1));
+                Next::FreeRun(Duration::from_secs_f64(1000.0 / mhz))
+            }
+        };
+        match next {
+            Next::External => {
+                next_free_run = None;
+                let Some(rx) = &trigger else {
+                    let s = shared.lock();
+                    let _ = shared.wake.wait_timeout(s, Duration::from_millis(50));
+                    continue;
+                };
+                match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(edge) => {
+                        send_frame(shared, socket, edge.index, edge.device_time_ns, &mut packet)
+                    }
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => {
+                        let s = shared.lock();
+                        let _ = shared.wake.wait_timeout(s, Duration::from_millis(50));
+                    }
+                }
+            }
+            Next::Software => {
+                let s = shared.lock();
+                if s.software_triggers > software_seen {
+                    software_seen += 1;
+                    drop(s);
+                    let t = start.elapsed().as_nanos() as u64;
+                    send_frame(shared, socket, software_seen - 1, t, &mut packet);
+                } else {
+                    let _ = shared.wake.wait_timeout(s, Duration::from_millis(50));
+                }
+            }
+            Next::FreeRun(period) => {
+                let now = Instant::now();
+                let due = *next_free_run.get_or_insert(now);
+                if now >= due {
+                    let t = start.elapsed().as_nanos() as u64;
+                    send_frame(shared, socket, free_index, t, &mut packet);
+                    free_index += 1;
+                    // Keep the cadence; after a stall, restart from now.
+                    let next = due + period;
+                    next_free_run = Some(if next < now { now + period } else { next });
+                } else {
+                    let s = shared.lock();
+                    let _ = shared.wake.wait_timeout(s, due - now);
+                }
+            }
+        }
+    }
+}
+
+fn send_frame(shared: &Shared, socket: &UdpSocket, index: u64, time_ns: u64, packet: &mut Vec<u8>) {
+    let (frame, dest, drops) = {
+        let mut s = shared.lock();
+        let Some(dest) = s.destination() else {
+            return;
+        };
+        let width = s.r32(features::WIDTH);
+        let height = s.r32(features::HEIGHT);
+        let pixel_format = s.r32(features::PIXEL_FORMAT);
+        let block_id = s.take_block_id();
+        let frame = SentFrame {
+            block_id,
+            leader: ImageLeader {
+                timestamp: time_ns,
+                pixel_format,
+                width,
+                height,
+                x_offset: 0,
+                y_offset: 0,
+                x_padding: 0,
+                y_padding: 0,
+            },
+            image: test_image(index, width, height, PixelFormat(pixel_format)),
+            data_len: s.packet_data_len(),
+        };
+        let drops: Vec<u32> = s
+            .faults
+            .drop_packets
+            .range((block_id, 0)..=(block_id, u32::MAX))
+            .map(|&(_, p)| p)
+            .collect();
+        s.frames_sent += 1;
+        // Kept before sending, so a resend request racing the tail finds it.
+        let frame = Arc::new(frame);
+        s.recent.push_back(Arc::clone(&frame));
+        while s.recent.len() > RESEND_HISTORY {
+            s.recent.pop_front();
+        }
+        (frame, dest, drops)
+    };
+    let last_data = frame.image.len().div_ceil(frame.data_len) as u32;
+    for id in 0..=last_data + 1 {
+        if drops.contains(&id) {
+            continue;
+        }
+        encode_packet(&frame, id, last_data, packet);
+        let _ = socket.send_to(packet, dest);
+    }
+}
