@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+mod camera_cmd;
 mod plan_cmd;
 
 #[derive(Debug, Parser)]
@@ -28,6 +29,9 @@ enum Command {
     Dome(DomeCommand),
     /// Plan a take: its steps, statistics and a preview.
     Plan(PlanArgs),
+    /// Cameras: grab frames.
+    #[command(subcommand)]
+    Camera(camera_cmd::CameraCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -158,6 +162,7 @@ fn main() -> ExitCode {
             out,
         }) => plan_cmd::dome_sim(lights, cameras, &out),
         Command::Plan(args) => plan_cmd::plan(&args),
+        Command::Camera(command) => camera_cmd::run(&command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -457,7 +457,9 @@ fn control_loop(shared: &Shared, socket: &UdpSocket, gvsp_socket: &UdpSocket) {
 fn expire_controller(shared: &Shared) {
     let mut s = shared.lock();
     let timeout = Duration::from_millis(u64::from(s.r32(reg::HEARTBEAT_TIMEOUT)));
-    if s.controller.is_some_and(|(_, last)| last.elapsed() > timeout) {
+    if s.controller
+        .is_some_and(|(_, last)| last.elapsed() > timeout)
+    {
         s.controller = None;
         s.w32(reg::CONTROL_CHANNEL_PRIVILEGE, 0);
         s.acquiring = false;
