@@ -5,8 +5,8 @@
 //! socket buffer while the receiver waits; the receiver then drains the
 //! burst, timed (wall clock and its own thread CPU via getrusage). Bursts
 //! fit the socket buffer, so nothing is lost and the figure is the
-//! receiver's cost, not the sender's. GVSP: `UdpTransport::recv` then
-//! `Assembler::push` (what `GigeStream::next_frame` runs) assembling
+//! receiver's cost, not the sender's. GVSP: `UdpTransport::recv` straight into
+//! the frame buffer (`Assembler::direct_slot`, what `GigeStream::next_frame` runs) assembling
 //! 2668x4096 BayerRG8 frames from 9000-byte packets into the pool; plain:
 //! the same `recv` loop discarding the bytes. Rounds alternate; medians.
 //!
@@ -115,13 +115,23 @@ fn round(
             assert_eq!(sent.recv().unwrap(), n);
             let t0 = Instant::now();
             for _ in 0..n {
-                let len = rx
-                    .recv(&mut buf, 1000)
-                    .unwrap()
-                    .expect("a burst fits the socket buffer: no datagram may be lost");
-                bytes += len as u64;
-                if let Mode::Gvsp = mode {
-                    assembler.push(&buf[..len], t0);
+                const LOST: &str = "a burst fits the socket buffer: no datagram may be lost";
+                match mode {
+                    // What GigeStream::next_frame does.
+                    Mode::Gvsp => {
+                        if let Some(slot) = assembler.direct_slot() {
+                            let len = rx.recv(slot, 1000).unwrap().expect(LOST);
+                            assembler.commit_direct(len, t0);
+                            bytes += len as u64;
+                        } else {
+                            let len = rx.recv(&mut buf, 1000).unwrap().expect(LOST);
+                            assembler.push(&buf[..len], t0);
+                            bytes += len as u64;
+                        }
+                    }
+                    Mode::Plain => {
+                        bytes += rx.recv(&mut buf, 1000).unwrap().expect(LOST) as u64;
+                    }
                 }
             }
             wall += t0.elapsed();

@@ -242,13 +242,17 @@ proptest! {
     #[test]
     fn complete_frames_are_always_correct(order in Just((0..7usize).collect::<Vec<_>>()).prop_shuffle(),
                                           keep in prop::collection::vec(any::<bool>(), 7),
-                                          resend in any::<bool>()) {
+                                          resend in any::<bool>(), direct in any::<bool>()) {
         let mut a = assembler(resend, 2);
         let now = Instant::now();
         let ps = packets(9);
         for &i in &order {
             if keep[i] {
-                a.push(&ps[i], now);
+                if direct {
+                    deliver(&mut a, &ps[i], now);
+                } else {
+                    a.push(&ps[i], now);
+                }
             }
         }
         a.poll(now + Duration::from_secs(1));
@@ -258,4 +262,85 @@ proptest! {
             }
         }
     }
+}
+
+/// Receives `datagram` the way GigeStream does: into the direct slot when
+/// there is one.
+fn deliver(a: &mut Assembler, datagram: &[u8], now: Instant) {
+    if let Some(slot) = a.direct_slot() {
+        let n = datagram.len().min(slot.len());
+        slot[..n].copy_from_slice(&datagram[..n]);
+        a.commit_direct(n, now);
+    } else {
+        a.push(datagram, now);
+    }
+}
+
+#[test]
+fn direct_receive_assembles_the_same_frame_and_restores_overlapped_bytes() {
+    let now = Instant::now();
+    // In order.
+    let mut a = assembler(true, 2);
+    for p in packets(4) {
+        deliver(&mut a, &p, now);
+    }
+    let f = a.pop_frame().unwrap();
+    assert_eq!(f.status, FrameStatus::Complete);
+    assert_eq!(f.image(), image(4));
+    a.requeue(f);
+    // Reordered, a stray timeout (nothing received) and a foreign packet
+    // landing in the slot: the bytes around the slot survive.
+    let mut ps = packets(5);
+    ps.swap(2, 4);
+    deliver(&mut a, &ps[0], now);
+    deliver(&mut a, &ps[1], now);
+    assert!(a.direct_slot().is_some());
+    a.commit_direct(0, now);
+    let mut foreign = Vec::new();
+    gvsp::encode_payload(
+        &GvspHeader {
+            status: 0,
+            block_id: 99,
+            packet_id: 2,
+            extended_ids: false,
+        },
+        &[0xAA; DATA],
+        &mut foreign,
+    );
+    deliver(&mut a, &foreign, now);
+    for p in &ps[2..] {
+        deliver(&mut a, p, now);
+    }
+    let f = a.pop_frame().unwrap();
+    assert_eq!(f.status, FrameStatus::Complete);
+    assert_eq!(f.image(), image(5));
+    assert_eq!(a.stats().stray_transfers, 1);
+}
+
+#[test]
+fn direct_receive_counts_an_oversized_datagram_as_wrong_size() {
+    let now = Instant::now();
+    let mut a = assembler(false, 2);
+    let ps = packets(6);
+    deliver(&mut a, &ps[0], now);
+    deliver(&mut a, &ps[1], now);
+    let mut big = Vec::new();
+    gvsp::encode_payload(
+        &GvspHeader {
+            status: 0,
+            block_id: 6,
+            packet_id: 2,
+            extended_ids: false,
+        },
+        &[0x55; DATA + 20],
+        &mut big,
+    );
+    deliver(&mut a, &big, now);
+    assert_eq!(a.counters().wrong_size, 1);
+    for p in &ps[2..] {
+        deliver(&mut a, p, now);
+    }
+    let f = a.pop_frame().unwrap();
+    assert_eq!(f.status, FrameStatus::Complete);
+    assert_eq!(f.image(), image(6));
 }

@@ -699,10 +699,20 @@ impl<S: DatagramTransport, T: DatagramTransport> CameraStream for GigeStream<S, 
                 .next_deadline()
                 .map_or(deadline, |d| d.min(deadline));
             let wait_ms = until.saturating_duration_since(now).as_millis().max(1) as u32;
-            if let Some(n) = self.transport.recv(&mut self.rx, wait_ms)? {
+            // In-order payload lands straight in the frame buffer.
+            if let Some(slot) = self.assembler.direct_slot() {
+                let got = self.transport.recv(slot, wait_ms);
+                let n = match got {
+                    Ok(Some(n)) => n,
+                    // Nothing arrived: restore the overlapped bytes.
+                    Ok(None) | Err(_) => 0,
+                };
+                self.assembler.commit_direct(n, Instant::now());
+                got?;
+            } else if let Some(n) = self.transport.recv(&mut self.rx, wait_ms)? {
                 self.assembler.push(&self.rx[..n], Instant::now());
-                self.send_resends()?;
             }
+            self.send_resends()?;
         }
     }
 

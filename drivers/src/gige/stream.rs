@@ -73,6 +73,16 @@ pub struct Assembler {
     stats: StreamStats,
     counters: GvspCounters,
     resends: Vec<ResendRequest>,
+    direct: Option<Direct>,
+    scratch: Vec<u8>,
+}
+
+/// The bytes a direct slot overlaps, to restore.
+struct Direct {
+    start: usize,
+    packet_id: u32,
+    before: [u8; gvsp::HEADER_LEN],
+    after: u8,
 }
 
 impl std::fmt::Debug for Assembler {
@@ -111,6 +121,8 @@ impl Assembler {
             stats: StreamStats::default(),
             counters: GvspCounters::default(),
             resends: Vec::new(),
+            direct: None,
+            scratch: Vec::with_capacity(65536),
         }
     }
 
@@ -136,6 +148,96 @@ impl Assembler {
 
     pub fn requeue(&mut self, frame: Frame) {
         self.pool.give_back(frame.into_buffer());
+    }
+
+    /// A slot to receive the next datagram straight into the frame buffer,
+    /// saving the copy from a scratch buffer: the region where the next
+    /// in-order payload packet's header (8 bytes, standard ids) and data
+    /// land, plus one byte to detect an oversized datagram. The bytes it
+    /// overlaps are saved and restored by [`Self::commit_direct`], which
+    /// must follow with the received length. `None`: receive into a
+    /// scratch buffer and call [`Self::push`].
+    pub fn direct_slot(&mut self) -> Option<&mut [u8]> {
+        let chunk = self.config.packet_data_len;
+        let b = self.current.as_mut()?;
+        if b.header.extended_ids || chunk < gvsp::HEADER_LEN {
+            return None;
+        }
+        let packet_id = b.highest_packet.checked_add(1)?;
+        // Packet 1 has no room for the header before it.
+        if packet_id < 2 {
+            return None;
+        }
+        let index = (packet_id - 1) as usize;
+        let offset = index.checked_mul(chunk)?;
+        let start = offset - gvsp::HEADER_LEN;
+        let end = offset + chunk + 1;
+        if end > b.buffer.len() || index >= b.received.len() || b.received[index] {
+            return None;
+        }
+        let mut before = [0u8; gvsp::HEADER_LEN];
+        before.copy_from_slice(&b.buffer[start..offset]);
+        self.direct = Some(Direct {
+            start,
+            packet_id,
+            before,
+            after: b.buffer[end - 1],
+        });
+        Some(&mut b.buffer[start..end])
+    }
+
+    /// Completes a [`Self::direct_slot`] receive of `len` bytes.
+    pub fn commit_direct(&mut self, len: usize, now: Instant) {
+        let Some(d) = self.direct.take() else {
+            return;
+        };
+        let chunk = self.config.packet_data_len;
+        let Some(b) = self.current.as_mut() else {
+            return;
+        };
+        let offset = d.start + gvsp::HEADER_LEN;
+        if len == 0 {
+            // Nothing arrived.
+            b.buffer[d.start..offset].copy_from_slice(&d.before);
+            b.buffer[offset + chunk] = d.after;
+            return;
+        }
+        let slot = &b.buffer[d.start..(d.start + len).min(b.buffer.len())];
+        let in_place = len >= gvsp::HEADER_LEN
+            && len <= chunk + gvsp::HEADER_LEN
+            && slot[4] == gvsp::format::PAYLOAD
+            && u16::from_be_bytes([slot[2], slot[3]]) == b.header.block_id as u16
+            && u32::from_be_bytes([0, slot[5], slot[6], slot[7]]) == d.packet_id;
+        if in_place {
+            let status = u16::from_be_bytes([slot[0], slot[1]]);
+            b.buffer[d.start..offset].copy_from_slice(&d.before);
+            b.buffer[offset + chunk] = d.after;
+            let h = GvspHeader {
+                status,
+                block_id: b.header.block_id,
+                packet_id: d.packet_id,
+                extended_ids: false,
+            };
+            self.counters.packets += 1;
+            self.place(h, len - gvsp::HEADER_LEN, None, now);
+            return;
+        }
+        // Something else arrived: move it out, put the frame back, process.
+        let n = len.min(b.buffer.len() - d.start);
+        self.scratch.clear();
+        self.scratch
+            .extend_from_slice(&b.buffer[d.start..d.start + n]);
+        b.buffer[d.start..offset].copy_from_slice(&d.before);
+        b.buffer[offset + chunk] = d.after;
+        let scratch = std::mem::take(&mut self.scratch);
+        if len > chunk + gvsp::HEADER_LEN {
+            // Filled the slot and its guard byte: larger than negotiated.
+            self.counters.packets += 1;
+            self.counters.wrong_size += 1;
+        } else {
+            self.push(&scratch, now);
+        }
+        self.scratch = scratch;
     }
 
     /// When the pending block should be looked at again, if any.
@@ -232,13 +334,19 @@ impl Assembler {
     }
 
     fn payload(&mut self, h: GvspHeader, data: &[u8], now: Instant) {
+        self.place(h, data.len(), Some(data), now);
+    }
+
+    /// Accounts payload packet `h` of `len` bytes; `data` is copied into
+    /// place, or `None` when it was received in place (see [`Self::direct_slot`]).
+    fn place(&mut self, h: GvspHeader, len: usize, data: Option<&[u8]>, now: Instant) {
         let chunk = self.config.packet_data_len.max(1);
         let resend = self.config.resend;
         let Some(b) = self.current.as_mut() else {
             return;
         };
         b.last_activity = now;
-        if data.len() > chunk {
+        if len > chunk {
             self.counters.wrong_size += 1;
             return;
         }
@@ -248,7 +356,7 @@ impl Assembler {
         }
         let index = (h.packet_id - 1) as usize;
         let offset = index.saturating_mul(chunk);
-        if index >= b.received.len() || offset + data.len() > b.buffer.len() {
+        if index >= b.received.len() || offset + len > b.buffer.len() {
             b.overflow = true;
             return;
         }
@@ -275,9 +383,11 @@ impl Assembler {
                 Some(now + Duration::from_millis(u64::from(self.config.resend_timeout_ms)));
         }
         b.highest_packet = b.highest_packet.max(h.packet_id);
-        b.buffer[offset..offset + data.len()].copy_from_slice(data);
+        if let Some(data) = data {
+            b.buffer[offset..offset + len].copy_from_slice(data);
+        }
         b.received[index] = true;
-        b.received_bytes += data.len();
+        b.received_bytes += len;
         if b.received_bytes >= b.image_len {
             self.finish(None);
         }
