@@ -86,6 +86,9 @@ fn frame_packets(block_id: u64, image: &[u8]) -> Vec<Vec<u8>> {
 enum Mode {
     Gvsp,
     Plain,
+    /// The plain loop, but receiving into consecutive places of a
+    /// frame-sized buffer: the memory traffic any frame receiver has.
+    PlainIntoFrame,
 }
 
 struct Sample {
@@ -103,6 +106,13 @@ fn round(
     sent: &mpsc::Receiver<usize>,
 ) -> Sample {
     let mut buf = vec![0u8; 65536];
+    let mut frame_memory = if let Mode::PlainIntoFrame = mode {
+        vec![0u8; (WIDTH * HEIGHT) as usize + PACKET_SIZE]
+    } else {
+        Vec::new()
+    };
+    frame_memory.fill(1);
+    let mut at = 0usize;
     let (mut bytes, mut wall) = (0u64, Duration::ZERO);
     // CPU over the whole round: per-burst spans are below the accounting
     // granularity. Waiting for the sender blocks and costs no CPU.
@@ -132,6 +142,15 @@ fn round(
                     Mode::Plain => {
                         bytes += rx.recv(&mut buf, 1000).unwrap().expect(LOST) as u64;
                     }
+                    Mode::PlainIntoFrame => {
+                        if at + PACKET_SIZE > frame_memory.len() {
+                            at = 0;
+                        }
+                        let slot = &mut frame_memory[at..at + PACKET_SIZE];
+                        let len = rx.recv(slot, 1000).unwrap().expect(LOST);
+                        at += len;
+                        bytes += len as u64;
+                    }
                 }
             }
             wall += t0.elapsed();
@@ -145,6 +164,9 @@ fn round(
     let cpu = thread_cpu() - c0;
     if let Mode::Gvsp = mode {
         assert_eq!(completed, frames.len());
+    }
+    if let Mode::PlainIntoFrame = mode {
+        std::hint::black_box(&frame_memory);
     }
     Sample { bytes, wall, cpu }
 }
@@ -187,6 +209,7 @@ fn main() {
     let mut gvsp_cpu = Vec::new();
     let mut plain_cpu = Vec::new();
     let mut ratios = Vec::new();
+    let mut into_frame_mbps: Vec<f64> = Vec::new();
     // One pool for the run, warmed by a first round: steady state reuses
     // buffers whose pages are already mapped.
     let mut assembler = Assembler::new(
@@ -223,6 +246,15 @@ fn main() {
             &go_tx,
             &sent_rx,
         );
+        let pf = round(
+            Mode::PlainIntoFrame,
+            &mut assembler,
+            &mut rx,
+            &frames,
+            &go_tx,
+            &sent_rx,
+        );
+        into_frame_mbps.push(pf.bytes as f64 / pf.wall.as_secs_f64() / 1e6);
         let mbps = |s: &Sample| s.bytes as f64 / s.wall.as_secs_f64() / 1e6;
         let cpu_per_gb = |s: &Sample| s.cpu.as_secs_f64() / (s.bytes as f64 / 1e9);
         gvsp_mbps.push(mbps(&g));
@@ -231,6 +263,7 @@ fn main() {
         plain_cpu.push(cpu_per_gb(&p));
         ratios.push(mbps(&g) / mbps(&p));
     }
+    let in_place = assembler.counters().in_place;
     drop(go_tx);
     sender_thread.join().unwrap();
     println!(
@@ -246,5 +279,12 @@ fn main() {
         median(plain_mbps),
         median(plain_cpu)
     );
-    println!("  ratio GVSP/plain: {:.3} (target >= 0.8)", median(ratios));
+    println!(
+        "  plain UDP recv into frame-sized memory: {:8.0} MB/s",
+        median(into_frame_mbps)
+    );
+    println!(
+        "  ratio GVSP/plain: {:.3} (target >= 0.8); payload packets received in place: {in_place}",
+        median(ratios)
+    );
 }

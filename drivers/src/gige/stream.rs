@@ -25,6 +25,8 @@ pub struct GvspCounters {
     pub resend_requests: u64,
     /// Holes filled after a resend request.
     pub recovered_packets: u64,
+    /// Payload packets received in place (no copy).
+    pub in_place: u64,
 }
 
 /// A request the driver turns into a GVCP PACKETRESEND.
@@ -219,6 +221,7 @@ impl Assembler {
                 extended_ids: false,
             };
             self.counters.packets += 1;
+            self.counters.in_place += 1;
             self.place(h, len - gvsp::HEADER_LEN, None, now);
             return;
         }
