@@ -243,6 +243,7 @@ fn lossy_stream_delivers_correct_frames_or_counts_them_incomplete() {
     // acquire); the others were counted as failed, and leaders lost
     // entirely show up as block id gaps.
     let complete = seen.iter().filter(|(_, s)| s.is_complete()).count() as u64;
+    eprintln!("lossy={lossy}: {stats:?}");
     assert_eq!(stats.completed, complete);
     assert_eq!(stats.failed, seen.len() as u64 - complete);
     if lossy {
