@@ -409,6 +409,28 @@ impl SimGigeCamera {
     }
 }
 
+/// Cameras `0..count` of the dome as GigE Vision devices at 127.0.1.1..,
+/// each subscribed to `line` (up to 254 on one /24).
+pub fn spawn_cameras(
+    count: u8,
+    line: &crate::trigger::TriggerLine,
+    template: &SimGigeConfig,
+) -> std::io::Result<Vec<SimGigeCamera>> {
+    (0..count.min(254))
+        .map(|i| {
+            let base = SimGigeConfig::for_camera(i);
+            SimGigeCamera::spawn(
+                SimGigeConfig {
+                    address: base.address,
+                    serial: base.serial,
+                    ..template.clone()
+                },
+                Some(line.subscribe()),
+            )
+        })
+        .collect()
+}
+
 impl Drop for SimGigeCamera {
     fn drop(&mut self) {
         self.shared.0.stop.store(true, Ordering::SeqCst);

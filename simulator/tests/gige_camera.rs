@@ -15,7 +15,7 @@ use lightstage_drivers::gige::registers as reg;
 use lightstage_drivers::gige::{
     GigeCamera, GigeError, GigeStream, GvcpClient, GvcpConfig, StreamOptions, UdpTransport,
 };
-use lightstage_simulator::gige_camera::{GigeFaults, SimGigeCamera, SimGigeConfig};
+use lightstage_simulator::gige_camera::{GigeFaults, SimGigeCamera, SimGigeConfig, spawn_cameras};
 use lightstage_simulator::trigger::{TriggerEdge, TriggerLine};
 use lightstage_simulator::u3v_camera::{decode_test_image_index, test_image};
 
@@ -409,4 +409,19 @@ fn aravis_camera_test_reads_features_and_streams_from_the_simulated_camera() {
         .unwrap_or(0);
     assert!(completed >= 20, "{text}");
     assert_eq!(field("n_failures").as_deref(), Some("0"), "{text}");
+}
+
+#[test]
+fn every_dome_camera_answers_discovery_on_its_own_address() {
+    // 127.0.1.1..=3: clear of the addresses the other tests bind.
+    let line = TriggerLine::new();
+    let cameras = spawn_cameras(3, &line, &SimGigeConfig::default()).unwrap();
+    assert_eq!(line.listener_count(), 3);
+    for (cam, i) in cameras.iter().zip(0u8..) {
+        assert_eq!(cam.uri(), format!("gige://127.0.1.{}", i + 1));
+        let mut c = GvcpClient::new(transport(cam.address()), GvcpConfig::default());
+        let info = c.discover().unwrap();
+        assert_eq!(info.serial, format!("SIMGIGE{i:03}"));
+        assert_eq!(info.current_ip, cam.address().octets());
+    }
 }
