@@ -17,18 +17,18 @@ for _ in $(seq 1 50); do
     if ! kill -0 "$PID" 2>/dev/null; then
         echo "fake camera exited:" >&2; cat "$LOG" >&2; exit 1
     fi
-    if python3 - <<'PY' 2>/dev/null
-import socket, sys
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.settimeout(0.2)
-s.sendto(bytes([0x42, 0x01, 0x00, 0x02, 0x00, 0x00, 0x00, 0x01]), ("127.0.0.1", 3956))
-data, _ = s.recvfrom(1024)
-sys.exit(0 if data[2:4] == b"\x00\x03" else 1)
-PY
+    # bash's /dev/udp gives a connected UDP socket; the answer's bytes
+    # 2..4 must be DISCOVERY_ACK (0x0003).
+    if answer=$(exec 3<>/dev/udp/127.0.0.1/3956 &&
+        printf '\x42\x01\x00\x02\x00\x00\x00\x01' >&3 &&
+        timeout 0.3 head -c 8 <&3 | od -An -tx1 | tr -d ' \n') &&
+        [ "${answer:4:4}" = "0003" ]
     then
         echo "$PID"
         exit 0
     fi
+    # Not up yet (port unreachable answers at once): retry shortly.
+    sleep 0.1
 done
 echo "fake camera (pid $PID) did not answer GVCP discovery" >&2
 kill "$PID" || true

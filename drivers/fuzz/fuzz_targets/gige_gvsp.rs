@@ -26,7 +26,16 @@ fuzz_target!(|data: &[u8]| {
         let n = usize::from(len).min(tail.len());
         let (datagram, next) = tail.split_at(n);
         let _ = gvsp::decode(datagram);
-        a.push(datagram, now);
+        // Bit 1 of the first byte: receive in place, as GigeStream does.
+        let direct = data.first().is_some_and(|b| b & 2 == 2);
+        match a.direct_slot().filter(|_| direct) {
+            Some(slot) => {
+                let n = datagram.len().min(slot.len());
+                slot[..n].copy_from_slice(&datagram[..n]);
+                a.commit_direct(n, now);
+            }
+            None => a.push(datagram, now),
+        }
         let _ = a.take_resends().count();
         while let Some(f) = a.pop_frame() {
             if f.status.is_complete() {
