@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+mod camera_cmd;
 mod devices_cmd;
 mod plan_cmd;
 mod render_cmd;
@@ -71,6 +72,9 @@ enum DevicesCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Cameras: grab frames.
+    #[command(subcommand)]
+    Camera(camera_cmd::CameraCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -221,6 +225,7 @@ fn main() -> ExitCode {
             seconds,
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
+        Command::Camera(command) => camera_cmd::run(&command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -16,6 +16,7 @@
 
 pub mod camera;
 pub mod devices;
+pub mod gige;
 pub mod led;
 pub mod sync;
 pub mod u3v;
