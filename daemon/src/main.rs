@@ -38,6 +38,9 @@ enum Command {
     /// The simulated dome.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Cameras: grab frames.
+    #[command(subcommand)]
+    Camera(camera_cmd::CameraCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -72,9 +75,6 @@ enum DevicesCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Cameras: grab frames.
-    #[command(subcommand)]
-    Camera(camera_cmd::CameraCommand),
 }
 
 #[derive(Debug, Subcommand)]
