@@ -62,6 +62,10 @@ enum SimCommand {
         /// Stop after this many seconds instead of running until killed.
         #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
+        /// Also expose every camera as a GigE Vision device on 127.0.1.N:3956
+        /// and list its `gige://` URI.
+        #[arg(long)]
+        gige: bool,
     },
     /// Render what a simulated camera sees under some lights.
     Render(render_cmd::RenderArgs),
@@ -218,11 +222,13 @@ fn main() -> ExitCode {
             baud,
             trigger_fps,
             seconds,
+            gige,
         }) => sim_cmd::serve(&sim_cmd::ServeArgs {
             dome: &dome,
             baud,
             trigger_fps,
             seconds,
+            gige,
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),

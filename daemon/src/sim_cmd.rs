@@ -9,6 +9,7 @@ use lightstage_drivers::sync::{
     DriverOptions, HostClock, MonotonicClock, SyncConfig, SyncGenerator,
 };
 use lightstage_simulator::dome::{Reach, SimDome};
+use lightstage_simulator::gige_camera::SimGigeConfig;
 
 use crate::plan_cmd::load_dome;
 
@@ -17,6 +18,7 @@ pub(crate) struct ServeArgs<'a> {
     pub baud: u32,
     pub trigger_fps: Option<f64>,
     pub seconds: Option<f64>,
+    pub gige: bool,
 }
 
 /// Starts the dome, prints `KIND ID URI REACH` per device and `ready`, then
@@ -24,6 +26,10 @@ pub(crate) struct ServeArgs<'a> {
 pub(crate) fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
     let dome = load_dome(args.dome)?;
     let mut sim = SimDome::start(&dome, args.baud).context("starting the LED bus ptys")?;
+    if args.gige {
+        sim.expose_gige(&SimGigeConfig::default())
+            .context("--gige: binding 127.0.1.N:3956 for each camera")?;
+    }
     let mut out = std::io::stdout().lock();
     for d in sim.devices() {
         let reach = match d.reach {

@@ -485,3 +485,78 @@ fn sim_serve_lists_its_devices_and_its_buses_answer_an_external_driver() {
         vec![1, 2, 3]
     );
 }
+
+#[test]
+fn sim_serve_gige_cameras_stream_to_camera_grab() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let dome = dir.path().join("dome.json");
+    let made = lightstage(&[
+        "dome",
+        "sim",
+        "--lights",
+        "16",
+        "--cameras",
+        "3",
+        "--out",
+        dome.to_str().unwrap(),
+    ]);
+    assert!(made.status.success());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args([
+            "sim",
+            "serve",
+            "--gige",
+            "--trigger-fps",
+            "100",
+            "--dome",
+            dome.to_str().unwrap(),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    struct Kill(std::process::Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let stdout = child.stdout.take().unwrap();
+    let _guard = Kill(child);
+    let mut cameras = Vec::new();
+    for line in BufReader::new(stdout).lines() {
+        let line = line.unwrap();
+        if line == "ready" {
+            break;
+        }
+        if line.starts_with("camera ") {
+            cameras.push(line);
+        }
+    }
+    assert_eq!(
+        cameras,
+        [
+            "camera 0 gige://127.0.1.1 external",
+            "camera 1 gige://127.0.1.2 external",
+            "camera 2 gige://127.0.1.3 external"
+        ]
+    );
+    let frames = dir.path().join("frames");
+    let out = lightstage(&[
+        "camera",
+        "grab",
+        "gige://127.0.1.2",
+        "--frames",
+        "2",
+        "--out",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(stats["completed"], 2, "{stats}");
+}

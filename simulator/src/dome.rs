@@ -12,6 +12,7 @@ use lightstage_drivers::sync::{HostClock, MonotonicClock};
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 
+use crate::gige_camera::{SimGigeCamera, SimGigeConfig, spawn_cameras};
 use crate::led_board::{BoardConfig, SimLedDome};
 use crate::sync_gen::{
     Pacing, SimSyncHandle, SimSyncOptions, SimSyncTransport, sim_sync_generator,
@@ -59,6 +60,8 @@ pub struct SimDome {
     pub sync: SimSyncHandle,
     sync_transport: Option<SimSyncTransport>,
     camera_ids: Vec<u32>,
+    /// The cameras as GigE Vision devices, once exposed, in `camera_ids` order.
+    gige: Vec<SimGigeCamera>,
 }
 
 impl SimDome {
@@ -82,7 +85,23 @@ impl SimDome {
             sync,
             sync_transport: Some(transport),
             camera_ids: dome.cameras.iter().map(|c| c.id).collect(),
+            gige: Vec::new(),
         })
+    }
+
+    /// Exposes every camera as a GigE Vision device on its own loopback
+    /// address (127.0.1.1 onwards, port 3956), triggered by the camera line.
+    /// At most 254 cameras fit one /24.
+    pub fn expose_gige(&mut self, template: &SimGigeConfig) -> std::io::Result<()> {
+        let count = u8::try_from(self.camera_ids.len())
+            .unwrap_or(u8::MAX)
+            .min(254);
+        self.gige = spawn_cameras(count, &self.camera_line, template)?;
+        Ok(())
+    }
+
+    pub fn gige_cameras(&self) -> &[SimGigeCamera] {
+        &self.gige
     }
 
     /// The sync generator's HID transport for `uri` (`sim://dome/sync`), for
@@ -114,12 +133,24 @@ impl SimDome {
             uri: SYNC_URI.to_owned(),
             reach: Reach::InProcess,
         });
-        let cameras = self.camera_ids.iter().map(|&id| SimDevice {
-            kind: "camera",
-            id,
-            uri: format!("sim://dome/camera/{id}"),
-            reach: Reach::InProcess,
-        });
+        let cameras = self
+            .camera_ids
+            .iter()
+            .enumerate()
+            .map(|(i, &id)| match self.gige.get(i) {
+                Some(g) => SimDevice {
+                    kind: "camera",
+                    id,
+                    uri: g.uri(),
+                    reach: Reach::External,
+                },
+                None => SimDevice {
+                    kind: "camera",
+                    id,
+                    uri: format!("sim://dome/camera/{id}"),
+                    reach: Reach::InProcess,
+                },
+            });
         buses.chain(sync).chain(cameras).collect()
     }
 }
@@ -156,6 +187,25 @@ mod tests {
         }
         assert_eq!(devices.iter().filter(|d| d.kind == "sync").count(), 1);
         assert_eq!(devices.iter().filter(|d| d.kind == "camera").count(), 3);
+    }
+
+    #[test]
+    fn exposed_cameras_are_listed_by_their_gige_uri() {
+        let dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 16,
+            cameras: 2,
+            ..SimDomeSpec::default()
+        });
+        let mut sim = SimDome::start(&dome, 3_000_000).unwrap();
+        sim.expose_gige(&SimGigeConfig::default()).unwrap();
+        let cams: Vec<SimDevice> = sim
+            .devices()
+            .into_iter()
+            .filter(|d| d.kind == "camera")
+            .collect();
+        assert_eq!(cams[0].uri, "gige://127.0.1.1");
+        assert_eq!(cams[1].uri, "gige://127.0.1.2");
+        assert!(cams.iter().all(|c| c.reach == Reach::External));
     }
 
     #[test]
