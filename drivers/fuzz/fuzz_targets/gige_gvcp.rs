@@ -17,8 +17,12 @@ fuzz_target!(|data: &[u8]| {
     }
     if let Ok(cmd) = gvcp::decode_command(data) {
         let mut out = Vec::new();
-        if gvcp::encode_command(&cmd.command, cmd.request_id, cmd.ack_required(), &mut out).is_ok() {
-            assert_eq!(gvcp::decode_command(&out).map(|c| c.command), Ok(cmd.command));
+        if gvcp::encode_command(&cmd.command, cmd.request_id, cmd.ack_required(), &mut out).is_ok()
+        {
+            assert_eq!(
+                gvcp::decode_command(&out).map(|c| c.command),
+                Ok(cmd.command)
+            );
         }
     }
 });
