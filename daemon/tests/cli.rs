@@ -434,35 +434,42 @@ fn devices_list_answers_for_every_bus_and_says_when_usb_is_unavailable() {
     }
 }
 
+/// A running `lightstage sim serve`, killed when dropped.
+struct Served(std::process::Child);
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `lightstage sim serve ARGS` and returns it with the lines it
+/// printed before `ready`.
+fn serve(args: &[&str]) -> (Served, Vec<String>) {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["sim", "serve"])
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let served = Served(child);
+    let lines = BufReader::new(stdout)
+        .lines()
+        .map(Result::unwrap)
+        .take_while(|l| l != "ready")
+        .collect();
+    (served, lines)
+}
+
 #[test]
 fn sim_serve_lists_its_devices_and_its_buses_answer_an_external_driver() {
     use lightstage_drivers::led::serial::SerialTransport;
     use lightstage_drivers::led::{BusConfig, LedBus};
-    use std::io::{BufRead, BufReader};
 
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args(["sim", "serve", "--dome", "sim"])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Killed on every exit path, pass or fail.
-    struct Kill(std::process::Child);
-    impl Drop for Kill {
-        fn drop(&mut self) {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-    let stdout = child.stdout.take().unwrap();
-    let _guard = Kill(child);
-    let mut lines = Vec::new();
-    for line in BufReader::new(stdout).lines() {
-        let line = line.unwrap();
-        if line == "ready" {
-            break;
-        }
-        lines.push(line);
-    }
+    let (_served, lines) = serve(&["--dome", "sim"]);
     let fields: Vec<Vec<&str>> = lines.iter().map(|l| l.split(' ').collect()).collect();
     assert!(fields.iter().all(|f| f.len() == 4), "{lines:?}");
     let buses: Vec<&Vec<&str>> = fields.iter().filter(|f| f[0] == "led_bus").collect();
@@ -488,7 +495,6 @@ fn sim_serve_lists_its_devices_and_its_buses_answer_an_external_driver() {
 
 #[test]
 fn sim_serve_gige_cameras_stream_to_camera_grab() {
-    use std::io::{BufRead, BufReader};
     let dir = tempfile::tempdir().unwrap();
     let dome = dir.path().join("dome.json");
     let made = lightstage(&[
@@ -502,38 +508,14 @@ fn sim_serve_gige_cameras_stream_to_camera_grab() {
         dome.to_str().unwrap(),
     ]);
     assert!(made.status.success());
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args([
-            "sim",
-            "serve",
-            "--gige",
-            "--trigger-fps",
-            "100",
-            "--dome",
-            dome.to_str().unwrap(),
-        ])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    struct Kill(std::process::Child);
-    impl Drop for Kill {
-        fn drop(&mut self) {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-    let stdout = child.stdout.take().unwrap();
-    let _guard = Kill(child);
-    let mut cameras = Vec::new();
-    for line in BufReader::new(stdout).lines() {
-        let line = line.unwrap();
-        if line == "ready" {
-            break;
-        }
-        if line.starts_with("camera ") {
-            cameras.push(line);
-        }
-    }
+    let (_served, lines) = serve(&[
+        "--gige",
+        "--trigger-fps",
+        "100",
+        "--dome",
+        dome.to_str().unwrap(),
+    ]);
+    let cameras: Vec<&String> = lines.iter().filter(|l| l.starts_with("camera ")).collect();
     assert_eq!(
         cameras,
         [
