@@ -18,6 +18,7 @@ use crate::sync_gen::{
     Pacing, SimSyncHandle, SimSyncOptions, SimSyncTransport, sim_sync_generator,
 };
 use crate::trigger::TriggerLine;
+use crate::u3v_camera::{SimU3vCamera, SimU3vConfig};
 
 /// URI of the simulated sync generator.
 pub const SYNC_URI: &str = "sim://dome/sync";
@@ -98,6 +99,33 @@ impl SimDome {
             .min(254);
         self.gige = spawn_cameras(count, &self.camera_line, template)?;
         Ok(())
+    }
+
+    /// A USB3 Vision camera for `uri` (`sim://dome/camera/N`), listening to
+    /// the camera trigger line, its serial taken from the calibration. Its
+    /// USB transport is the production driver's way in.
+    pub fn open_camera(
+        &self,
+        uri: &DeviceUri,
+        config: SimU3vConfig,
+    ) -> Result<SimU3vCamera, SimDomeError> {
+        let text = uri.to_string();
+        let id = text
+            .strip_prefix("sim://dome/camera/")
+            .and_then(|n| n.parse::<u32>().ok())
+            .filter(|id| self.camera_ids.contains(id))
+            .ok_or_else(|| SimDomeError::UnknownDevice {
+                uri: text.clone(),
+                known: format!(
+                    "{SYNC_URI}, sim://dome/camera/N for N in {:?}",
+                    self.camera_ids
+                ),
+            })?;
+        let serial = format!("SIM{id:05}");
+        Ok(SimU3vCamera::new(
+            SimU3vConfig { serial, ..config },
+            Some(self.camera_line.subscribe()),
+        ))
     }
 
     pub fn gige_cameras(&self) -> &[SimGigeCamera] {
@@ -206,6 +234,33 @@ mod tests {
         assert_eq!(cams[0].uri, "gige://127.0.1.1");
         assert_eq!(cams[1].uri, "gige://127.0.1.2");
         assert!(cams.iter().all(|c| c.reach == Reach::External));
+    }
+
+    #[test]
+    fn cameras_open_by_their_sim_uri_and_unknown_ones_are_named() {
+        use lightstage_drivers::u3v::{U3vCamera, U3vConfig};
+        let dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 16,
+            cameras: 2,
+            ..SimDomeSpec::default()
+        });
+        let sim = SimDome::start(&dome, 3_000_000).unwrap();
+        let camera = sim
+            .open_camera(
+                &"sim://dome/camera/1".parse().unwrap(),
+                SimU3vConfig::default(),
+            )
+            .unwrap();
+        // The production driver bootstraps it through its USB transport.
+        let (control, _stream) = U3vCamera::open(camera, U3vConfig::default()).unwrap();
+        assert_eq!(control.abrm().serial_number, "SIM00001");
+        let err = sim
+            .open_camera(
+                &"sim://dome/camera/7".parse().unwrap(),
+                SimU3vConfig::default(),
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("sim://dome/camera/7"), "{err}");
     }
 
     #[test]
