@@ -7,4 +7,5 @@
 //! is finished.
 
 pub mod frame_clock;
-pub mod take;
+/// The take on disk lives in its own crate so the dataset tools read it too.
+pub use lightstage_take as take;
