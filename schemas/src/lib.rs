@@ -20,6 +20,7 @@
 //! microseconds where a device speaks them (`exposure_us`), power is watts
 //! (`_w`), and LED levels are fractions of full drive in `[0, 1]`.
 
+pub mod api;
 pub mod dome;
 pub mod error;
 pub mod plan;
@@ -28,6 +29,10 @@ pub mod session;
 pub mod sim_dome;
 pub mod take;
 
+pub use api::{
+    ApiError, DeviceHealth, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentEdge, SegmentMark,
+    SessionCreated, TakeStatus,
+};
 pub use dome::{
     AxisConvention, Camera, DistortionModel, DomeCalibration, DomeLimits, Light, PixelFormat,
 };

@@ -6,8 +6,9 @@
 use schemars::{JsonSchema, schema_for};
 
 use crate::{
-    DomeCalibration, EventRecord, PatternTableEntry, PlanStep, PlanSummary, SessionConfig,
-    StepRecord, TakeManifest,
+    ApiError, DomeCalibration, DomeHealth, EventRecord, PatternTableEntry, PlanStep, PlanSummary,
+    ProgressEvent, SegmentMark, SessionConfig, SessionCreated, StepRecord, TakeManifest,
+    TakeStatus,
 };
 
 fn pretty<T: JsonSchema>() -> String {
@@ -30,5 +31,11 @@ pub fn all() -> Vec<(&'static str, String)> {
         ("take_manifest.schema.json", pretty::<TakeManifest>()),
         ("step_record.schema.json", pretty::<StepRecord>()),
         ("event_record.schema.json", pretty::<EventRecord>()),
+        ("session_created.schema.json", pretty::<SessionCreated>()),
+        ("take_status.schema.json", pretty::<TakeStatus>()),
+        ("progress_event.schema.json", pretty::<ProgressEvent>()),
+        ("segment_mark.schema.json", pretty::<SegmentMark>()),
+        ("dome_health.schema.json", pretty::<DomeHealth>()),
+        ("api_error.schema.json", pretty::<ApiError>()),
     ]
 }
