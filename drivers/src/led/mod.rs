@@ -13,5 +13,8 @@ pub mod serial;
 pub mod transport;
 
 pub use driver::{BusConfig, BusStats, LedBus, LedError};
-pub use rig::{BusJob, BusPlan, RigUpload, StreamConfig, plan_buses, stream_steps};
+pub use rig::{
+    BusJob, BusPlan, BusSplitter, RigUpload, SourceJob, StepSource, StreamConfig, VecSteps,
+    plan_buses, stream_source, stream_steps,
+};
 pub use transport::{Transport, TransportError};

@@ -92,62 +92,22 @@ pub fn validate_steps(dome: &DomeCalibration, steps: &[PlanStep]) -> Result<(), 
 /// light of a bus at one level uses the compact `All` form there.
 pub fn plan_buses(dome: &DomeCalibration, steps: &[PlanStep]) -> Result<Vec<BusPlan>, LedError> {
     validate_steps(dome, steps)?;
-    let wiring = light_addresses(dome)?;
-    let mut lights_per_bus: BTreeMap<u16, usize> = BTreeMap::new();
-    let mut addresses: BTreeMap<u16, Vec<u8>> = BTreeMap::new();
-    for w in wiring.values() {
-        *lights_per_bus.entry(w.bus).or_default() += 1;
-        addresses.entry(w.bus).or_default().push(w.address);
-    }
-    let mut plans: BTreeMap<u16, BusPlan> = addresses
+    let splitter = BusSplitter::new(dome)?;
+    let mut plans: Vec<BusPlan> = splitter
+        .buses()
         .into_iter()
-        .map(|(bus, mut a)| {
-            a.sort_unstable();
-            a.dedup();
-            (
-                bus,
-                BusPlan {
-                    bus,
-                    addresses: a,
-                    steps: Vec::with_capacity(steps.len()),
-                },
-            )
+        .map(|bus| BusPlan {
+            bus,
+            addresses: splitter.addresses(bus).to_vec(),
+            steps: Vec::with_capacity(steps.len()),
         })
         .collect();
-    let mut lit: BTreeMap<u16, Vec<Entry>> = BTreeMap::new();
-    for step in steps {
-        lit.values_mut().for_each(Vec::clear);
-        for (light, &level) in step.lights.iter().zip(&step.levels) {
-            let code = level_code(level);
-            if code == 0 {
-                continue;
-            }
-            // validate_steps checked that every light exists.
-            let Some(w) = wiring.get(light) else {
-                return Err(LedError::UnknownLight { light: *light });
-            };
-            lit.entry(w.bus).or_default().push(Entry {
-                address: w.address,
-                channel: w.channel,
-                level: code,
-            });
-        }
-        for (bus, plan) in &mut plans {
-            let mut entries = lit.remove(bus).unwrap_or_default();
-            entries.sort_unstable_by_key(|e| (e.address, e.channel));
-            let everyone = Some(&entries.len()) == lights_per_bus.get(bus);
-            let levels = match entries.first() {
-                Some(first) if everyone && entries.iter().all(|e| e.level == first.level) => {
-                    StepLevels::All(first.level)
-                }
-                _ => StepLevels::Sparse(entries.clone()),
-            };
+    for (index, step) in steps.iter().enumerate() {
+        for (plan, (_, levels)) in plans.iter_mut().zip(splitter.split(index, step)?) {
             plan.steps.push(levels);
-            entries.clear();
-            lit.insert(*bus, entries);
         }
     }
-    Ok(plans.into_values().collect())
+    Ok(plans)
 }
 
 /// How the host streams steps ahead of the trigger.
@@ -176,6 +136,151 @@ pub struct StreamReport {
     pub status_polls: u64,
     pub load_frames: u64,
     pub stats: BusStats,
+}
+
+/// One bus's steps, produced in order as the stream needs them, so a
+/// take of any length streams in bounded memory.
+pub trait StepSource {
+    /// Steps in the whole stream.
+    fn total(&self) -> u64;
+    /// The next step. Called at most [`StepSource::total`] times.
+    fn next_step(&mut self) -> Result<StepLevels, LedError>;
+}
+
+/// A source over steps already in memory.
+#[derive(Debug)]
+pub struct VecSteps {
+    steps: std::vec::IntoIter<StepLevels>,
+    total: u64,
+}
+
+impl VecSteps {
+    pub fn new(steps: Vec<StepLevels>) -> Self {
+        let total = steps.len() as u64;
+        Self {
+            steps: steps.into_iter(),
+            total,
+        }
+    }
+}
+
+impl StepSource for VecSteps {
+    fn total(&self) -> u64 {
+        self.total
+    }
+    fn next_step(&mut self) -> Result<StepLevels, LedError> {
+        // `stream_source` never asks for more than `total`.
+        Ok(self.steps.next().unwrap_or(StepLevels::All(0)))
+    }
+}
+
+impl<S: StepSource + ?Sized> StepSource for Box<S> {
+    fn total(&self) -> u64 {
+        (**self).total()
+    }
+    fn next_step(&mut self) -> Result<StepLevels, LedError> {
+        (**self).next_step()
+    }
+}
+
+/// Splits plan steps into one bus's sparse steps, step by step: the lazy
+/// form of [`plan_buses`]. Levels are validated here, before encoding.
+#[derive(Debug, Clone)]
+pub struct BusSplitter {
+    wiring: BTreeMap<u32, LightAddress>,
+    max_level: BTreeMap<u32, f32>,
+    lights_per_bus: BTreeMap<u16, usize>,
+    addresses: BTreeMap<u16, Vec<u8>>,
+}
+
+impl BusSplitter {
+    pub fn new(dome: &DomeCalibration) -> Result<Self, LedError> {
+        let wiring = light_addresses(dome)?;
+        let mut lights_per_bus: BTreeMap<u16, usize> = BTreeMap::new();
+        let mut addresses: BTreeMap<u16, Vec<u8>> = BTreeMap::new();
+        for w in wiring.values() {
+            *lights_per_bus.entry(w.bus).or_default() += 1;
+            addresses.entry(w.bus).or_default().push(w.address);
+        }
+        for a in addresses.values_mut() {
+            a.sort_unstable();
+            a.dedup();
+        }
+        Ok(Self {
+            wiring,
+            max_level: dome.lights.iter().map(|l| (l.id, l.max_level)).collect(),
+            lights_per_bus,
+            addresses,
+        })
+    }
+
+    /// Every bus with at least one light, ascending.
+    pub fn buses(&self) -> Vec<u16> {
+        self.addresses.keys().copied().collect()
+    }
+
+    /// Controller addresses on `bus`, ascending.
+    pub fn addresses(&self, bus: u16) -> &[u8] {
+        self.addresses.get(&bus).map(Vec::as_slice).unwrap_or(&[])
+    }
+
+    /// `step` as every bus sees it, buses ascending. A step that lights
+    /// every light of a bus at one level uses the compact `All` form there.
+    pub fn split(&self, index: usize, step: &PlanStep) -> Result<Vec<(u16, StepLevels)>, LedError> {
+        if step.lights.len() != step.levels.len() {
+            return Err(LedError::MismatchedStep {
+                index,
+                lights: step.lights.len(),
+                levels: step.levels.len(),
+            });
+        }
+        let mut lit: BTreeMap<u16, Vec<Entry>> = BTreeMap::new();
+        for (&light, &level) in step.lights.iter().zip(&step.levels) {
+            let max_level = *self
+                .max_level
+                .get(&light)
+                .ok_or(LedError::UnknownLight { light })?;
+            if !(level.is_finite() && (0.0..=1.0).contains(&level)) {
+                return Err(LedError::LevelOutOfRange { light, level });
+            }
+            if level > max_level {
+                return Err(LedError::AboveMaxLevel {
+                    light,
+                    level,
+                    max_level,
+                });
+            }
+            let code = level_code(level);
+            if code == 0 {
+                continue;
+            }
+            let w = self
+                .wiring
+                .get(&light)
+                .ok_or(LedError::UnknownLight { light })?;
+            lit.entry(w.bus).or_default().push(Entry {
+                address: w.address,
+                channel: w.channel,
+                level: code,
+            });
+        }
+        Ok(self
+            .addresses
+            .keys()
+            .map(|&bus| {
+                let mut entries = lit.remove(&bus).unwrap_or_default();
+                entries.sort_unstable_by_key(|e| (e.address, e.channel));
+                let everyone = Some(&entries.len()) == self.lights_per_bus.get(&bus);
+                let levels = match entries.first() {
+                    Some(first) if everyone && entries.iter().all(|e| e.level == first.level) => {
+                        StepLevels::All(first.level)
+                    }
+                    _ => StepLevels::Sparse(entries),
+                };
+                (bus, levels)
+            })
+            .collect())
+    }
 }
 
 /// How many of `steps[first..]` fit one LOAD frame, at most `limit`.
@@ -218,13 +323,38 @@ pub fn stream_steps<T: Transport>(
     poll_addresses: &[u8],
     ring_capacity: u16,
     config: StreamConfig,
+    progress: impl FnMut(u64, u64) -> bool,
+) -> Result<StreamReport, LedError> {
+    let mut source = VecSteps::new(steps.to_vec());
+    stream_source(
+        bus,
+        &mut source,
+        poll_addresses,
+        ring_capacity,
+        config,
+        progress,
+    )
+}
+
+/// [`stream_steps`] over a [`StepSource`]: the host holds only the steps
+/// sent but not yet latched by every controller (at most a ring's worth
+/// plus one batch), whatever the length of the take.
+pub fn stream_source<T: Transport, S: StepSource + ?Sized>(
+    bus: &mut LedBus<T>,
+    source: &mut S,
+    poll_addresses: &[u8],
+    ring_capacity: u16,
+    config: StreamConfig,
     mut progress: impl FnMut(u64, u64) -> bool,
 ) -> Result<StreamReport, LedError> {
     let controllers = poll_addresses.len();
     if controllers == 0 {
         return Err(LedError::NoControllers { bus: bus.bus() });
     }
-    let total = steps.len() as u64;
+    let total = source.total();
+    // Steps `window_base..window_base + window.len()` of the stream.
+    let mut window: std::collections::VecDeque<StepLevels> = std::collections::VecDeque::new();
+    let mut window_base = 0u64;
     let capacity = u64::from(ring_capacity);
     bus.arm()?;
     let mut loaded_by = vec![0u64; controllers];
@@ -264,11 +394,20 @@ pub fn stream_steps<T: Transport>(
         let latched_newest = latched_by.iter().copied().max().unwrap_or(0);
         let credits = capacity.saturating_sub(sent.saturating_sub(latched_newest));
         if sent < total && credits > 0 {
-            let from = sent as usize;
+            // Steps every controller latched are never resent: drop them.
+            while window_base < latched && !window.is_empty() {
+                window.pop_front();
+                window_base += 1;
+            }
             let limit = credits.min(config.batch_steps as u64) as usize;
-            let n = batch_len(&steps[from..], limit);
+            let want_end = (sent + limit as u64).min(total);
+            while window_base + (window.len() as u64) < want_end {
+                window.push_back(source.next_step()?);
+            }
+            let from = (sent - window_base) as usize;
+            let n = batch_len(&window.make_contiguous()[from..], limit);
             if n > 0 {
-                bus.load(sent as u32, &steps[from..from + n])?;
+                bus.load(sent as u32, &window.make_contiguous()[from..from + n])?;
                 loads += 1;
                 sent += n as u64;
                 progressed = true;
@@ -323,23 +462,56 @@ pub struct RigUpload<T> {
     bus_ids: Vec<u16>,
 }
 
+/// One bus to stream from a [`StepSource`].
+pub struct SourceJob<T> {
+    pub bus: LedBus<T>,
+    /// Controller addresses to poll, ascending.
+    pub addresses: Vec<u8>,
+    pub steps: Box<dyn StepSource + Send>,
+    pub ring_capacity: u16,
+}
+
+impl<T: Transport> std::fmt::Debug for SourceJob<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SourceJob")
+            .field("bus", &self.bus.bus())
+            .field("addresses", &self.addresses)
+            .field("steps", &self.steps.total())
+            .finish_non_exhaustive()
+    }
+}
+
 impl<T: Transport + Send + 'static> RigUpload<T> {
     pub fn start(jobs: Vec<BusJob<T>>, config: StreamConfig) -> Self {
+        let jobs = jobs
+            .into_iter()
+            .map(|j| SourceJob {
+                bus: j.bus,
+                addresses: j.plan.addresses,
+                steps: Box::new(VecSteps::new(j.plan.steps)),
+                ring_capacity: j.ring_capacity,
+            })
+            .collect();
+        Self::start_sources(jobs, config)
+    }
+
+    /// Streams every bus from its own source, one thread each.
+    pub fn start_sources(jobs: Vec<SourceJob<T>>, config: StreamConfig) -> Self {
         let shared = Arc::new(Shared {
             buses: Mutex::new(jobs.iter().map(|_| BusProgress::default()).collect()),
             ..Shared::default()
         });
-        let bus_ids = jobs.iter().map(|j| j.plan.bus).collect();
+        let bus_ids = jobs.iter().map(|j| j.bus.bus()).collect();
         let threads = jobs
             .into_iter()
             .enumerate()
             .map(|(i, mut job)| {
                 let shared = Arc::clone(&shared);
                 std::thread::spawn(move || {
-                    let result = stream_steps(
+                    let result = stream_source(
                         &mut job.bus,
-                        &job.plan.steps,
-                        &job.plan.addresses,
+                        &mut job.steps,
+                        &job.addresses,
                         job.ring_capacity,
                         config,
                         |loaded, latched| {
