@@ -230,6 +230,21 @@ pub struct DomeCalibration {
     pub limits: DomeLimits,
     pub lights: Vec<Light>,
     pub cameras: Vec<Camera>,
+    /// Where the rig's controllers are plugged in; needed to capture on
+    /// real hardware (`lightstage serve --dome FILE`), absent for the
+    /// simulated dome, which wires its own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub devices: Option<DomeDevices>,
+}
+
+/// The device URIs of a real rig (cameras carry their own `uri`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DomeDevices {
+    /// The sync generator, e.g. `hid://16c0:05df`.
+    pub sync: String,
+    /// LED bus number to its port, e.g. `serial:///dev/ttyUSB0?baud=3000000`.
+    pub led_buses: std::collections::BTreeMap<u16, String>,
 }
 
 fn default_version() -> u32 {

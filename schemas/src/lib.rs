@@ -34,7 +34,8 @@ pub use api::{
     SessionCreated, TakeStatus,
 };
 pub use dome::{
-    AxisConvention, Camera, DistortionModel, DomeCalibration, DomeLimits, Light, PixelFormat,
+    AxisConvention, Camera, DistortionModel, DomeCalibration, DomeDevices, DomeLimits, Light,
+    PixelFormat,
 };
 pub use error::{DocumentError, ValidationError};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};

@@ -156,6 +156,7 @@ impl DomeCalibration {
             limits: DomeLimits::default(),
             lights,
             cameras,
+            devices: None,
         }
     }
 }

@@ -45,6 +45,20 @@ impl PixelFormat {
             _ => return None,
         })
     }
+
+    /// The format a PFNC name stands for, among those [`PixelFormat::name`] knows.
+    pub fn from_name(name: &str) -> Option<PixelFormat> {
+        [
+            Self::MONO8,
+            Self::MONO16,
+            Self::BAYER_GR8,
+            Self::BAYER_RG8,
+            Self::BAYER_GB8,
+            Self::BAYER_BG8,
+        ]
+        .into_iter()
+        .find(|f| f.name() == Some(name))
+    }
 }
 
 /// What happened to a frame's data.
