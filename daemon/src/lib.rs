@@ -10,3 +10,4 @@ pub mod frame_clock;
 pub mod service;
 /// The take on disk lives in its own crate so the dataset tools read it too.
 pub use lightstage_take as take;
+pub mod capture;

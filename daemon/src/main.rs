@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 mod camera_cmd;
+mod capture_cmd;
 mod devices_cmd;
 mod plan_cmd;
 mod render_cmd;
@@ -27,6 +28,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run one take on the dome through the capture pipeline, without HTTP.
+    Capture(capture_cmd::CaptureArgs),
     /// Dome calibrations.
     #[command(subcommand)]
     Dome(DomeCommand),
@@ -216,6 +219,7 @@ fn main() -> ExitCode {
             out,
         }) => plan_cmd::dome_sim(lights, cameras, &out),
         Command::Plan(args) => plan_cmd::plan(&args),
+        Command::Capture(args) => capture_cmd::run(&args),
         Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),
         Command::Sim(SimCommand::Serve {
             dome,

@@ -156,6 +156,15 @@ impl CameraFile {
         })
     }
 
+    pub fn camera(&self) -> u32 {
+        self.camera
+    }
+
+    /// Bytes of one raw frame.
+    pub fn frame_bytes(&self) -> u64 {
+        self.frame_bytes
+    }
+
     /// Writes frame `entry.frame` in place: one positioned write, no copy.
     pub fn write_frame(&self, entry: &FrameIndex, pixels: &[u8]) -> Result<(), TakeError> {
         if pixels.len() as u64 != self.frame_bytes {
@@ -279,8 +288,13 @@ pub struct TakeWriter {
     manifest: TakeManifest,
     steps: Journal,
     events: Journal,
-    cameras: Vec<CameraFile>,
+    cameras: Vec<std::sync::Arc<CameraFile>>,
 }
+
+/// Bytes set aside at creation (`.reserve`) so that a take that fills the
+/// disk can still record why it stopped: [`TakeWriter::release_reserve`]
+/// frees them for the final manifest.
+pub const RESERVE_BYTES: usize = 1 << 20;
 
 impl TakeWriter {
     /// Creates `<root>/<manifest.take_id>/` with its manifest, empty
@@ -295,7 +309,7 @@ impl TakeWriter {
             .map(|&id| {
                 let bytes =
                     frame_bytes(&manifest, id).ok_or(TakeError::UnknownCamera { camera: id })?;
-                CameraFile::open(&cam_dir, id, bytes, true)
+                CameraFile::open(&cam_dir, id, bytes, true).map(std::sync::Arc::new)
             })
             .collect::<Result<Vec<_>, _>>()?;
         let writer = Self {
@@ -306,7 +320,24 @@ impl TakeWriter {
             cameras,
         };
         writer.write_manifest()?;
+        let reserve = writer.dir.join(".reserve");
+        // Written out, not sparse, so the blocks are really held.
+        std::fs::write(&reserve, vec![0u8; RESERVE_BYTES]).map_err(io_at(&reserve))?;
         Ok(writer)
+    }
+
+    /// Frees the bytes set aside at creation. Idempotent.
+    pub fn release_reserve(&mut self) {
+        let _ = std::fs::remove_file(self.dir.join(".reserve"));
+    }
+
+    /// A handle on a camera's frame file that writer threads can share.
+    pub fn camera_handle(&self, camera: u32) -> Result<std::sync::Arc<CameraFile>, TakeError> {
+        self.cameras
+            .iter()
+            .find(|c| c.camera == camera)
+            .cloned()
+            .ok_or(TakeError::UnknownCamera { camera })
     }
 
     pub fn dir(&self) -> &Path {
@@ -332,13 +363,18 @@ impl TakeWriter {
         self.manifest.state = state;
         self.manifest.reason = reason;
         self.manifest.updated_unix_ns = unix_now_ns();
-        self.write_manifest()
+        self.write_manifest()?;
+        if state.is_final() {
+            self.release_reserve();
+        }
+        Ok(())
     }
 
     pub fn camera(&self, camera: u32) -> Result<&CameraFile, TakeError> {
         self.cameras
             .iter()
             .find(|c| c.camera == camera)
+            .map(|c| &**c)
             .ok_or(TakeError::UnknownCamera { camera })
     }
 
@@ -356,7 +392,7 @@ impl TakeWriter {
     pub fn sync(&mut self) -> Result<(), TakeError> {
         self.steps.sync()?;
         self.events.sync()?;
-        self.cameras.iter().try_for_each(CameraFile::sync)
+        self.cameras.iter().try_for_each(|c| c.sync())
     }
 }
 

@@ -1,0 +1,1212 @@
+//! The capture pipeline: plan, validate, arm, run, stop, finalize.
+//!
+//! ```text
+//! control thread  ── sync: configure, start, trigger reports, watchdog
+//!   │                LED: RigUpload (one thread per bus) fed lazily by the
+//!   │                     plan walker through bounded channels
+//!   ├─ camera threads (one per enabled camera): next_frame, check the
+//!   │                 trigger counter, hand the frame to a writer
+//!   ├─ writer threads: one pwrite per frame into cameras/<id>.raw (the
+//!   │                 frame's pool buffer goes back to its camera)
+//!   └─ journal: a step is journaled once every camera reported it, or
+//!               once later triggers show it will not come
+//! ```
+//!
+//! Only the control thread decides when the take ends, and every ending
+//! (count reached, stop, abort, fault) goes through [`finish`], which turns
+//! the lights off first and then writes the final state.
+
+pub mod cameras;
+pub mod rig;
+pub mod service;
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use lightstage_drivers::camera::{Frame, FrameStatus};
+use lightstage_drivers::led::{
+    BusSplitter, LedError, RigUpload, SourceJob, StepSource, StreamConfig,
+};
+use lightstage_drivers::led::protocol::StepLevels;
+use lightstage_drivers::sync::SyncConfig;
+use lightstage_patterns::Plan;
+use lightstage_schemas::{
+    CameraFrameStatus, EventKind, EventRecord, PlanSummary, ProgressEvent, SessionConfig,
+    StepRecord, TakeManifest, TakeState, TakeStatus,
+};
+
+use crate::take::{self, FrameIndex, FrameSlot, TakeError, TakeWriter};
+use cameras::{CameraRunner, CameraSettings, Geometry};
+use rig::Rig;
+
+pub use cameras::CameraSettings as Settings;
+
+/// Why a take could not be planned, armed or run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CaptureError {
+    #[error("{field}: {message} (limit: {limit})")]
+    Invalid {
+        field: String,
+        limit: String,
+        message: String,
+    },
+    #[error("plan: {0}")]
+    Plan(String),
+    #[error("{device}: {message}")]
+    Device { device: String, message: String },
+    #[error("disk: {0}")]
+    Disk(String),
+    #[error("{0}")]
+    Conflict(String),
+}
+
+impl From<TakeError> for CaptureError {
+    fn from(e: TakeError) -> Self {
+        CaptureError::Disk(e.to_string())
+    }
+}
+
+/// Bytes kept free on the data disk beyond the take itself, for the
+/// journals and manifests.
+pub const DISK_MARGIN_BYTES: u64 = 64 << 20;
+
+/// Frames a camera may be late by before its frame counts as missing.
+const MISSING_AFTER_FRAMES: u64 = 30;
+/// ... and never less than this.
+const MISSING_AFTER: Duration = Duration::from_millis(500);
+
+/// A take planned, validated and on disk in state `planned`.
+#[derive(Debug)]
+pub struct PlannedTake {
+    pub plan: Plan,
+    pub summary: PlanSummary,
+    pub writer: TakeWriter,
+    pub bytes_planned: u64,
+    pub warnings: Vec<String>,
+}
+
+/// Free bytes on the file system holding `path`.
+pub fn free_bytes(path: &Path) -> Result<u64, CaptureError> {
+    let stat = nix_statvfs(path)?;
+    Ok(stat)
+}
+
+fn nix_statvfs(path: &Path) -> Result<u64, CaptureError> {
+    // `df`'s "available": blocks free to unprivileged users.
+    let out = std::process::Command::new("df")
+        .arg("--output=avail")
+        .arg("-B1")
+        .arg(path)
+        .output()
+        .map_err(|e| CaptureError::Disk(format!("df {}: {e}", path.display())))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.lines()
+        .nth(1)
+        .and_then(|l| l.trim().parse::<u64>().ok())
+        .ok_or_else(|| CaptureError::Disk(format!("df {}: unreadable answer", path.display())))
+}
+
+/// A take id from the wall clock: sortable, unique per second and rig.
+pub fn new_take_id() -> String {
+    let ns = take::unix_now_ns();
+    static SEQ: AtomicU64 = AtomicU64::new(0);
+    let n = SEQ.fetch_add(1, Ordering::Relaxed);
+    let secs = ns / 1_000_000_000;
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    let (y, m, d) = civil_from_days(days as i64);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}-{n:03}",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
+/// Days since 1970-01-01 to a proleptic Gregorian date (Hinnant's algorithm).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let y = yoe + era * 400;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (if m <= 2 { y + 1 } else { y }, m, d)
+}
+
+/// Plan and validate a take, then write it in state `planned`. Nothing
+/// reaches a device: limits are checked on the plan, disk space on the
+/// data directory, and the cameras against the rig's calibration.
+pub fn plan_take(
+    rig: &Rig,
+    config: SessionConfig,
+    takes_root: &Path,
+) -> Result<PlannedTake, CaptureError> {
+    let dome = &rig.calibration;
+    let plan = Plan::new(dome, &config).map_err(|e| CaptureError::Plan(e.to_string()))?;
+    let summary = plan
+        .summarize()
+        .map_err(|e| CaptureError::Plan(e.to_string()))?;
+    if config.exposure_us as f64 * 1000.0 >= 1e9 / config.fps {
+        return Err(CaptureError::Invalid {
+            field: "exposure_us".into(),
+            limit: format!("below the frame period, {:.0} us", 1e6 / config.fps),
+            message: format!("{} us does not fit a frame", config.exposure_us),
+        });
+    }
+    let cameras: Vec<u32> = match &config.cameras {
+        Some(ids) => ids.clone(),
+        None => dome.cameras.iter().map(|c| c.id).collect(),
+    };
+    let frames = plan.frame_count();
+    let mut bytes_per_frame = 0u64;
+    for id in &cameras {
+        let cam = dome.camera(*id).ok_or_else(|| CaptureError::Invalid {
+            field: "cameras".into(),
+            limit: "ids of the dome's cameras".into(),
+            message: format!("camera {id} is not in the dome"),
+        })?;
+        bytes_per_frame += u64::from(cam.width)
+            * u64::from(cam.height)
+            * cam.pixel_format.bytes_per_pixel() as u64
+            + take::INDEX_RECORD_BYTES;
+    }
+    let bytes_planned = bytes_per_frame.saturating_mul(frames);
+    std::fs::create_dir_all(takes_root)
+        .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
+    let free = free_bytes(takes_root)?;
+    let needed = bytes_planned.saturating_add(DISK_MARGIN_BYTES);
+    if free < needed {
+        return Err(CaptureError::Disk(format!(
+            "the take needs {needed} bytes ({bytes_planned} of frames plus a {DISK_MARGIN_BYTES}-byte margin) but {} has {free} free",
+            takes_root.display()
+        )));
+    }
+    let mut warnings = Vec::new();
+    if summary.flash_hz >= 3.0 && summary.flash_hz <= 60.0 {
+        warnings.push(format!(
+            "fully-lit frames flash at {:.1} Hz, inside the photosensitive band",
+            summary.flash_hz
+        ));
+    }
+    let now = take::unix_now_ns();
+    let manifest = TakeManifest {
+        schema_version: lightstage_schemas::SCHEMA_VERSION,
+        take_id: new_take_id(),
+        state: TakeState::Planned,
+        reason: Some("planned; nothing sent to a device".into()),
+        created_unix_ns: now,
+        updated_unix_ns: now,
+        software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
+        config,
+        plan: summary.clone(),
+        calibration: dome.clone(),
+        cameras,
+        frames_planned: frames,
+        frames_journaled: 0,
+    };
+    let writer = TakeWriter::create(takes_root, manifest)?;
+    Ok(PlannedTake {
+        plan,
+        summary,
+        writer,
+        bytes_planned,
+        warnings,
+    })
+}
+
+/// Requests from outside the control thread.
+#[derive(Debug, Default)]
+pub struct RunControl {
+    stop: AtomicBool,
+    abort: AtomicBool,
+    marks: Mutex<Vec<(String, lightstage_schemas::SegmentEdge)>>,
+    status: Mutex<Option<TakeStatus>>,
+    latest: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
+}
+
+/// The newest frame of a camera, for previews.
+#[derive(Debug, Clone)]
+pub struct LatestFrame {
+    pub frame: u64,
+    pub geometry: Geometry,
+    pub pixels: Vec<u8>,
+}
+
+impl RunControl {
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+    pub fn request_abort(&self) {
+        self.abort.store(true, Ordering::SeqCst);
+    }
+    pub fn mark(&self, name: String, edge: lightstage_schemas::SegmentEdge) {
+        self.marks
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((name, edge));
+    }
+    /// The latest status the control thread published.
+    pub fn status(&self) -> Option<TakeStatus> {
+        self.status
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+    pub fn latest_frame(&self, camera: u32) -> Option<Arc<LatestFrame>> {
+        self.latest
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&camera)
+            .cloned()
+    }
+    fn publish(&self, status: &TakeStatus) {
+        *self.status.lock().unwrap_or_else(|p| p.into_inner()) = Some(status.clone());
+    }
+}
+
+/// Knobs of a run that are not part of the session config.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Progress events at most this often.
+    pub progress_interval: Duration,
+    /// Keep a copy of each camera's newest frame for previews, at most this
+    /// often per camera (`None`: no previews, no copies).
+    pub preview_interval: Option<Duration>,
+    pub writer_threads: usize,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            progress_interval: Duration::from_millis(250),
+            preview_interval: Some(Duration::from_millis(200)),
+            writer_threads: 2,
+        }
+    }
+}
+
+/// One bus's steps from the plan walker, through a bounded channel.
+struct ChannelSteps {
+    total: u64,
+    rx: Receiver<Result<StepLevels, LedError>>,
+    bus: u16,
+}
+
+impl StepSource for ChannelSteps {
+    fn total(&self) -> u64 {
+        self.total
+    }
+    fn next_step(&mut self) -> Result<StepLevels, LedError> {
+        self.rx.recv().unwrap_or_else(|_| {
+            Err(LedError::Stopped {
+                bus: self.bus,
+                message: "the plan walker stopped".into(),
+            })
+        })
+    }
+}
+
+/// What a camera thread tells the control thread about one frame.
+#[derive(Debug)]
+struct FrameReport {
+    camera: u32,
+    frame: u64,
+    status: CameraFrameStatus,
+}
+
+/// A frame on its way to a writer.
+struct WriteJob {
+    camera_index: usize,
+    slot: u64,
+    index: FrameIndex,
+    frame: Frame,
+}
+
+#[derive(Debug)]
+enum Fault {
+    Led(String),
+    Sync(String),
+    Camera { camera: u32, message: String },
+    Disk(String),
+}
+
+impl Fault {
+    fn device(&self) -> String {
+        match self {
+            Fault::Led(_) => "led".into(),
+            Fault::Sync(_) => "sync".into(),
+            Fault::Camera { camera, .. } => format!("camera {camera}"),
+            Fault::Disk(_) => "disk".into(),
+        }
+    }
+    fn code(&self) -> &'static str {
+        match self {
+            Fault::Led(_) => "led_bus",
+            Fault::Sync(_) => "sync_generator",
+            Fault::Camera { .. } => "camera",
+            Fault::Disk(_) => "disk",
+        }
+    }
+    fn message(&self) -> &str {
+        match self {
+            Fault::Led(m) | Fault::Sync(m) | Fault::Disk(m) => m,
+            Fault::Camera { message, .. } => message,
+        }
+    }
+}
+
+/// Counters shared by the threads of one run.
+#[derive(Debug, Default)]
+struct RunCounters {
+    frames_captured: AtomicU64,
+    bytes_written: AtomicU64,
+    frames_mismatched: AtomicU64,
+}
+
+/// Step statuses collected until a step can be journaled.
+struct PendingStep {
+    cameras: BTreeMap<u32, CameraFrameStatus>,
+}
+
+struct Journal {
+    cameras: Vec<u32>,
+    pending: BTreeMap<u64, PendingStep>,
+    next: u64,
+    missing: u64,
+    mismatched: u64,
+}
+
+impl Journal {
+    fn new(cameras: Vec<u32>) -> Self {
+        Self {
+            cameras,
+            pending: BTreeMap::new(),
+            next: 0,
+            missing: 0,
+            mismatched: 0,
+        }
+    }
+
+    fn report(&mut self, r: FrameReport) {
+        if r.frame < self.next {
+            return; // already journaled as missing: the frame came too late
+        }
+        self.pending
+            .entry(r.frame)
+            .or_insert_with(|| PendingStep {
+                cameras: BTreeMap::new(),
+            })
+            .cameras
+            .insert(r.camera, r.status);
+    }
+
+    /// Journals every step in order that is complete, or older than
+    /// `settled_below` (later triggers show its frames will not come).
+    fn flush(
+        &mut self,
+        writer: &mut TakeWriter,
+        plan_t_ns: impl Fn(u64) -> u64,
+        patterns: &mut VecDeque<(u64, u32)>,
+        trigger_t_ns: &BTreeMap<u64, u64>,
+        settled_below: u64,
+        limit: u64,
+    ) -> Result<(), TakeError> {
+        while self.next < limit {
+            let f = self.next;
+            let complete = self
+                .pending
+                .get(&f)
+                .is_some_and(|p| p.cameras.len() == self.cameras.len());
+            if !complete && f >= settled_below {
+                break;
+            }
+            let got = self.pending.remove(&f).map(|p| p.cameras).unwrap_or_default();
+            let cameras: BTreeMap<u32, CameraFrameStatus> = self
+                .cameras
+                .iter()
+                .map(|c| (*c, got.get(c).copied().unwrap_or(CameraFrameStatus::Missing)))
+                .collect();
+            for s in cameras.values() {
+                match s {
+                    CameraFrameStatus::Missing => self.missing += 1,
+                    CameraFrameStatus::Mismatch => self.mismatched += 1,
+                    CameraFrameStatus::Ok => {}
+                }
+            }
+            while patterns.front().is_some_and(|(pf, _)| *pf < f) {
+                patterns.pop_front();
+            }
+            let pattern = patterns
+                .front()
+                .filter(|(pf, _)| *pf == f)
+                .map_or(0, |(_, p)| *p);
+            writer.append_step(&StepRecord {
+                frame: f,
+                t_ns: trigger_t_ns.get(&f).copied().unwrap_or_else(|| plan_t_ns(f)),
+                pattern,
+                cameras,
+            })?;
+            self.next += 1;
+        }
+        Ok(())
+    }
+}
+
+/// The outcome of [`run_take`]: the final status, and the buses handed
+/// back to the rig.
+pub fn run_take(
+    rig: &mut Rig,
+    planned: PlannedTake,
+    control: &RunControl,
+    options: &RunOptions,
+    events: &dyn Fn(ProgressEvent),
+) -> TakeStatus {
+    let PlannedTake {
+        plan,
+        summary: _,
+        mut writer,
+        ..
+    } = planned;
+    let take_id = writer.manifest().take_id.clone();
+    let take_dir = writer.dir().display().to_string();
+    let cameras = writer.manifest().cameras.clone();
+    let frames = plan.frame_count();
+    let config = writer.manifest().config.clone();
+    let started = Instant::now();
+    let mut status = TakeStatus {
+        take_id: take_id.clone(),
+        take: take_dir,
+        state: TakeState::Planned,
+        reason: None,
+        frames_planned: frames,
+        frames_triggered: 0,
+        frames_captured: 0,
+        frames_missing: 0,
+        frames_mismatched: 0,
+        cameras: cameras.clone(),
+        fps_achieved: 0.0,
+        bus_bytes_per_step: 0.0,
+        late_frames: 0,
+        bytes_written: 0,
+    };
+    let set_state = |writer: &mut TakeWriter,
+                     status: &mut TakeStatus,
+                     state: TakeState,
+                     reason: Option<String>|
+     -> Result<(), TakeError> {
+        writer.append_event(&EventRecord {
+            t_ns: started.elapsed().as_nanos() as u64,
+            frame: None,
+            kind: EventKind::State {
+                state,
+                reason: reason.clone(),
+            },
+        })?;
+        writer.set_state(state, reason.clone())?;
+        status.state = state;
+        status.reason = reason.clone();
+        control.publish(status);
+        events(ProgressEvent::State {
+            take_id: status.take_id.clone(),
+            state,
+            reason,
+        });
+        Ok(())
+    };
+
+    // ---- Arm: cameras ----
+    let settings = CameraSettings {
+        exposure_us: f64::from(config.exposure_us),
+        gain_db: f64::from(config.gain_db),
+        hardware_trigger: true,
+    };
+    let mut runners: Vec<(u32, Box<dyn CameraRunner>)> = Vec::new();
+    let arm_result = (|| -> Result<(), CaptureError> {
+        for &id in &cameras {
+            let mut runner = rig.open_camera(id)?;
+            let geometry = runner.arm(&settings).map_err(|m| CaptureError::Device {
+                device: format!("camera {id}"),
+                message: m,
+            })?;
+            let cam = rig.calibration.camera(id).ok_or_else(|| CaptureError::Plan(format!("camera {id}")))?;
+            if (geometry.width, geometry.height) != (cam.width, cam.height)
+                || geometry.pixel_format.0 != cam.pixel_format.pfnc_code()
+            {
+                return Err(CaptureError::Device {
+                    device: format!("camera {id}"),
+                    message: format!(
+                        "sends {}x{} {:?}, the calibration says {}x{} {:?}",
+                        geometry.width,
+                        geometry.height,
+                        geometry.pixel_format.name(),
+                        cam.width,
+                        cam.height,
+                        cam.pixel_format
+                    ),
+                });
+            }
+            runners.push((id, runner));
+        }
+        Ok(())
+    })();
+    if let Err(e) = arm_result {
+        return fail_before_run(&mut writer, status, &e.to_string(), set_state, runners);
+    }
+    let frame_bytes: Vec<u64> = cameras
+        .iter()
+        .map(|id| take::frame_bytes(writer.manifest(), *id).unwrap_or(0))
+        .collect();
+
+    // ---- Arm: LED buses, fed lazily by the plan walker ----
+    let splitter = match BusSplitter::new(&rig.calibration) {
+        Ok(s) => s,
+        Err(e) => {
+            return fail_before_run(&mut writer, status, &e.to_string(), set_state, runners);
+        }
+    };
+    let buses = std::mem::take(&mut rig.buses);
+    let bus_ids: Vec<u16> = buses.iter().map(|b| b.bus()).collect();
+    let window = usize::from(rig.ring_capacity).max(64) * 2;
+    let mut senders: Vec<SyncSender<Result<StepLevels, LedError>>> = Vec::new();
+    let mut jobs = Vec::new();
+    for bus in buses {
+        let (tx, rx) = mpsc::sync_channel(window);
+        senders.push(tx);
+        let id = bus.bus();
+        jobs.push(SourceJob {
+            addresses: rig.addresses.get(&id).cloned().unwrap_or_default(),
+            bus,
+            steps: Box::new(ChannelSteps {
+                total: frames,
+                rx,
+                bus: id,
+            }),
+            ring_capacity: rig.ring_capacity,
+        });
+    }
+    // Pattern ids per frame, for the journal, also from the walker.
+    let (pattern_tx, pattern_rx) = mpsc::sync_channel::<(u64, u32)>(window * 4);
+    let bus_bytes = Arc::new(AtomicU64::new(0));
+    let walker_stop = Arc::new(AtomicBool::new(false));
+    let plan = Arc::new(plan);
+    let walker = {
+        let plan = Arc::clone(&plan);
+        let bus_bytes = Arc::clone(&bus_bytes);
+        let walker_stop = Arc::clone(&walker_stop);
+        let bus_ids = bus_ids.clone();
+        std::thread::Builder::new()
+            .name("plan-walker".into())
+            .spawn(move || {
+                for (i, step) in plan.steps().enumerate() {
+                    if walker_stop.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    if pattern_tx.send((step.frame, step.pattern)).is_err() {
+                        return;
+                    }
+                    match splitter.split(i, &step) {
+                        Ok(per_bus) => {
+                            for (bus, levels) in per_bus {
+                                let Some(k) = bus_ids.iter().position(|b| *b == bus) else {
+                                    continue;
+                                };
+                                bus_bytes.fetch_add(levels.encoded_len() as u64, Ordering::Relaxed);
+                                if senders[k].send(Ok(levels)).is_err() {
+                                    return;
+                                }
+                            }
+                        }
+                        Err(e) => {
+                            let message = e.to_string();
+                            for (s, bus) in senders.iter().zip(&bus_ids) {
+                                let _ = s.send(Err(LedError::Stopped {
+                                    bus: *bus,
+                                    message: message.clone(),
+                                }));
+                            }
+                            return;
+                        }
+                    }
+                }
+            })
+            .expect("spawning a thread")
+    };
+    let upload = RigUpload::start_sources(jobs, StreamConfig::default());
+    let first_window = (u64::from(rig.ring_capacity) - 1).min(frames.saturating_sub(1));
+    let mut sync = rig.sync.take();
+    let armed = (|| -> Result<(), CaptureError> {
+        upload
+            .wait_ready(first_window, Duration::from_secs(10))
+            .map_err(|e| CaptureError::Device {
+                device: "led".into(),
+                message: e.to_string(),
+            })?;
+        let sync = sync.as_mut().ok_or_else(|| CaptureError::Device {
+            device: rig.sync_uri.clone(),
+            message: "the sync generator is not open".into(),
+        })?;
+        let period_ns = (1e9 / config.fps).round() as u32;
+        let sync_config = SyncConfig {
+            period_ns,
+            pulse_width_ns: (period_ns / 10).clamp(1_000, 100_000),
+            pulse_count: u32::try_from(frames).map_err(|_| CaptureError::Invalid {
+                field: "duration".into(),
+                limit: format!("{} frames", u32::MAX),
+                message: format!("{frames} frames is more than the sync generator counts"),
+            })?,
+            led_lead_ns: (period_ns / 20).clamp(1_000, 200_000),
+        };
+        let device = |e: lightstage_drivers::sync::SyncError| CaptureError::Device {
+            device: rig.sync_uri.clone(),
+            message: e.to_string(),
+        };
+        sync.configure(sync_config).map_err(device)?;
+        for _ in 0..4 {
+            sync.sample_clock().map_err(device)?;
+        }
+        Ok(())
+    })();
+
+    // ---- Cameras start streaming and the ingest threads run ----
+    let counters = Arc::new(RunCounters::default());
+    let (report_tx, report_rx) = mpsc::channel::<FrameReport>();
+    let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
+    let camera_stop = Arc::new(AtomicBool::new(false));
+    let writers_n = options.writer_threads.max(1);
+    let files: Vec<Arc<take::CameraFile>> = cameras
+        .iter()
+        .filter_map(|id| writer.camera_handle(*id).ok())
+        .collect();
+    let mut write_txs = Vec::new();
+    let mut writer_threads = Vec::new();
+    let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
+        (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
+    let return_txs = Arc::new(return_txs);
+    for w in 0..writers_n {
+        let (tx, rx) = mpsc::sync_channel::<WriteJob>(rig::CAMERA_BUFFERS * cameras.len());
+        write_txs.push(tx);
+        let files = files.clone();
+        let return_txs = Arc::clone(&return_txs);
+        let fault_tx = fault_tx.clone();
+        let counters = Arc::clone(&counters);
+        writer_threads.push(
+            std::thread::Builder::new()
+                .name(format!("writer-{w}"))
+                .spawn(move || {
+                    let mut failed = false;
+                    while let Ok(job) = rx.recv() {
+                        if !failed {
+                            let file = &files[job.camera_index];
+                            let len = file.frame_bytes() as usize;
+                            let image = job.frame.image();
+                            let mut index = job.index;
+                            index.frame = job.slot;
+                            let result = if image.len() >= len {
+                                file.write_frame(&index, &image[..len])
+                            } else {
+                                // A short frame is kept as far as it goes.
+                                let mut padded = image.to_vec();
+                                padded.resize(len, 0);
+                                file.write_frame(&index, &padded)
+                            };
+                            match result {
+                                Ok(()) => {
+                                    counters
+                                        .bytes_written
+                                        .fetch_add(len as u64, Ordering::Relaxed);
+                                }
+                                Err(e) => {
+                                    failed = true;
+                                    let _ = fault_tx.send(Fault::Disk(e.to_string()));
+                                }
+                            }
+                        }
+                        let _ = return_txs[job.camera_index].send(job.frame);
+                    }
+                })
+                .expect("spawning a thread"),
+        );
+    }
+    let mut camera_threads = Vec::new();
+    let period_ns = plan.t_ns(1).max(1);
+    let mut start_errors = Vec::new();
+    for (k, ((id, mut runner), returns)) in runners.into_iter().zip(return_rxs).enumerate() {
+        if let Err(e) = runner.start() {
+            start_errors.push(format!("camera {id}: {e}"));
+        }
+        let write_tx = write_txs[k % writers_n].clone();
+        let report_tx = report_tx.clone();
+        let fault_tx = fault_tx.clone();
+        let stop = Arc::clone(&camera_stop);
+        let counters = Arc::clone(&counters);
+        let preview = options.preview_interval;
+        let latest_map = LatestSink::new(control);
+        camera_threads.push(
+            std::thread::Builder::new()
+                .name(format!("camera-{id}"))
+                .spawn(move || {
+                    camera_loop(CameraLoop {
+                        id,
+                        camera_index: k,
+                        runner,
+                        returns,
+                        write_tx,
+                        report_tx,
+                        fault_tx,
+                        stop,
+                        counters,
+                        frames,
+                        period_ns,
+                        preview,
+                        latest: latest_map,
+                    })
+                })
+                .expect("spawning a thread"),
+        );
+    }
+    drop(report_tx);
+    drop(write_txs);
+
+    let mut fault: Option<Fault> = None;
+    if let Err(e) = &armed {
+        fault = Some(Fault::Led(e.to_string()));
+    } else if let Some(e) = start_errors.first() {
+        fault = Some(Fault::Camera {
+            camera: 0,
+            message: e.clone(),
+        });
+    }
+    let _ = set_state(&mut writer, &mut status, TakeState::Armed, Some("devices loaded".into()));
+
+    // ---- Run ----
+    let mut trigger_t_ns: BTreeMap<u64, u64> = BTreeMap::new();
+    let mut first_trigger_device_ns: Option<u64> = None;
+    let mut patterns: VecDeque<(u64, u32)> = VecDeque::new();
+    let mut journal = Journal::new(cameras.clone());
+    let mut triggered = 0u64;
+    let mut last_trigger_seen = Instant::now();
+    let mut last_progress = Instant::now();
+    let mut last_watchdog = Instant::now();
+    let mut end: Option<(TakeState, String)> = None;
+    let run_started = Instant::now();
+    if fault.is_none() {
+        if let Some(sync) = sync.as_mut() {
+            let _ = set_state(&mut writer, &mut status, TakeState::Capturing, Some("triggers running".into()));
+            if let Err(e) = sync.start() {
+                fault = Some(Fault::Sync(e.to_string()));
+            }
+        }
+    }
+    let missing_after = MISSING_AFTER.max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES));
+    let mut settled_below = 0u64;
+    let mut ended_at: Option<Instant> = None;
+    loop {
+        if fault.is_none() {
+            if let Ok(f) = fault_rx.try_recv() {
+                fault = Some(f);
+            }
+        }
+        if fault.is_none() {
+            if let Err(LedError::Stopped { bus, message }) = upload.wait_ready(0, Duration::ZERO) {
+                fault = Some(Fault::Led(format!("bus {bus}: {message}")));
+            }
+        }
+        if end.is_none() {
+            if let Some(f) = &fault {
+                end = Some((TakeState::Failed, format!("{}: {}", f.device(), f.message())));
+            } else if control.abort.load(Ordering::SeqCst) {
+                end = Some((TakeState::Aborted, "aborted on request".into()));
+            } else if control.stop.load(Ordering::SeqCst) {
+                end = Some((TakeState::Aborted, "stopped on request".into()));
+            }
+            if let Some((state, _)) = &end {
+                // Lights off first: every bus broadcasts ABORT after its
+                // current poll, and no further trigger fires.
+                if *state == TakeState::Failed || control.abort.load(Ordering::SeqCst) {
+                    upload.abort();
+                    if let Some(sync) = sync.as_mut() {
+                        let _ = sync.stop();
+                    }
+                } else {
+                    if let Some(sync) = sync.as_mut() {
+                        let _ = sync.stop();
+                    }
+                    upload.abort();
+                }
+                ended_at = Some(Instant::now());
+                if let Some(f) = &fault {
+                    let _ = writer.append_event(&EventRecord {
+                        t_ns: started.elapsed().as_nanos() as u64,
+                        frame: Some(triggered),
+                        kind: EventKind::Fault {
+                            device: f.device(),
+                            code: f.code().into(),
+                            message: f.message().into(),
+                        },
+                    });
+                    events(ProgressEvent::Fault {
+                        take_id: take_id.clone(),
+                        device: f.device(),
+                        code: f.code().into(),
+                        message: f.message().into(),
+                    });
+                }
+            }
+        }
+        // Triggers.
+        if let Some(sync) = sync.as_mut() {
+            let wait_ms = if end.is_some() { 0 } else { 10 };
+            match sync.next_trigger(wait_ms) {
+                Ok(Some(t)) => {
+                    let first = *first_trigger_device_ns.get_or_insert(t.device_time_ns);
+                    trigger_t_ns.insert(t.index, t.device_time_ns.saturating_sub(first));
+                    triggered = triggered.max(t.index + 1);
+                    last_trigger_seen = Instant::now();
+                    // Trigger times are needed only until the step is journaled.
+                    while trigger_t_ns.first_key_value().is_some_and(|(k, _)| *k < journal.next) {
+                        trigger_t_ns.pop_first();
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    if fault.is_none() && end.is_none() {
+                        fault = Some(Fault::Sync(e.to_string()));
+                    }
+                }
+            }
+            if end.is_none() && last_watchdog.elapsed() >= Duration::from_millis(250) {
+                last_watchdog = Instant::now();
+                match sync.watchdog() {
+                    Ok(_) => {}
+                    Err(e) => fault = Some(Fault::Sync(e.to_string())),
+                }
+            }
+        } else if end.is_none() {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // Frames.
+        while let Ok(r) = report_rx.try_recv() {
+            journal.report(r);
+        }
+        while patterns.len() < window * 2 {
+            match pattern_rx.try_recv() {
+                Ok(p) => patterns.push_back(p),
+                Err(_) => break,
+            }
+        }
+        // Segment marks.
+        let marks: Vec<_> = std::mem::take(&mut *control.marks.lock().unwrap_or_else(|p| p.into_inner()));
+        for (name, edge) in marks {
+            let kind = match edge {
+                lightstage_schemas::SegmentEdge::Start => EventKind::SegmentStart { name: name.clone() },
+                lightstage_schemas::SegmentEdge::End => EventKind::SegmentEnd { name: name.clone() },
+            };
+            let _ = writer.append_event(&EventRecord {
+                t_ns: trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t),
+                frame: Some(triggered),
+                kind,
+            });
+            events(ProgressEvent::Segment {
+                take_id: take_id.clone(),
+                name,
+                edge,
+                frame: Some(triggered),
+            });
+        }
+        // A step is settled once a trigger well after it was seen, or the run ended.
+        if last_trigger_seen.elapsed() >= missing_after || end.is_some() {
+            settled_below = triggered;
+        } else {
+            let behind = (missing_after.as_nanos() as u64 / period_ns).max(1);
+            settled_below = settled_below.max(triggered.saturating_sub(behind));
+        }
+        let all_triggered = triggered >= frames;
+        let drained = ended_at.is_some_and(|t| t.elapsed() >= missing_after);
+        let limit = if end.is_some() || all_triggered { triggered } else { triggered };
+        if let Err(e) = journal.flush(
+            &mut writer,
+            |f| plan.t_ns(f),
+            &mut patterns,
+            &trigger_t_ns,
+            if drained { u64::MAX } else { settled_below },
+            limit,
+        ) {
+            if fault.is_none() {
+                fault = Some(Fault::Disk(e.to_string()));
+            }
+        }
+        if end.is_none() && all_triggered && journal.next >= frames {
+            end = Some((TakeState::Complete, "every planned frame was triggered".into()));
+            ended_at = Some(Instant::now());
+        }
+        // Progress.
+        status.frames_triggered = triggered;
+        status.frames_captured = counters.frames_captured.load(Ordering::Relaxed);
+        status.frames_missing = journal.missing;
+        status.frames_mismatched = journal.mismatched;
+        status.bytes_written = counters.bytes_written.load(Ordering::Relaxed);
+        let secs = run_started.elapsed().as_secs_f64();
+        if triggered > 1 {
+            status.fps_achieved = (triggered - 1) as f64
+                / (trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t) as f64 / 1e9).max(1e-9);
+        }
+        let _ = secs;
+        if last_progress.elapsed() >= options.progress_interval {
+            last_progress = Instant::now();
+            control.publish(&status);
+            events(ProgressEvent::Progress(status.clone()));
+        }
+        if let Some(t) = ended_at {
+            let journal_done = journal.next >= triggered;
+            if journal_done || t.elapsed() >= missing_after * 2 {
+                break;
+            }
+        }
+    }
+
+    // ---- Finalize ----
+    walker_stop.store(true, Ordering::Relaxed);
+    drop(pattern_rx);
+    upload.stop();
+    camera_stop.store(true, Ordering::SeqCst);
+    for t in camera_threads {
+        let _ = t.join();
+    }
+    for t in writer_threads {
+        let _ = t.join();
+    }
+    let _ = walker.join();
+    let mut bus_stats = Vec::new();
+    match upload.join() {
+        Ok(results) => {
+            for (bus, result) in results {
+                if let Ok(r) = &result {
+                    bus_stats.push(r.stats);
+                }
+                rig.buses.push(bus);
+            }
+        }
+        Err(e) => {
+            if fault.is_none() {
+                fault = Some(Fault::Led(e.to_string()));
+            }
+        }
+    }
+    rig.buses.sort_by_key(|b| b.bus());
+    if let Some(sync) = sync.as_mut() {
+        let _ = sync.stop();
+    }
+    rig.sync = sync;
+    status.frames_captured = counters.frames_captured.load(Ordering::Relaxed);
+    status.frames_missing = journal.missing;
+    status.frames_mismatched = journal.mismatched;
+    status.bytes_written = counters.bytes_written.load(Ordering::Relaxed);
+    status.bus_bytes_per_step = if frames > 0 {
+        bus_bytes.load(Ordering::Relaxed) as f64 / frames.max(1) as f64
+    } else {
+        0.0
+    };
+    let (state, reason) = end.unwrap_or((TakeState::Failed, "the run ended without a reason".into()));
+    let (state, reason) = match (&fault, state) {
+        (Some(f), TakeState::Complete) => (
+            TakeState::Failed,
+            format!("{}: {}", f.device(), f.message()),
+        ),
+        _ => (state, reason),
+    };
+    if let Err(e) = set_state(&mut writer, &mut status, state, Some(reason.clone())) {
+        // The disk is full: give back the reserve and try once more.
+        writer.release_reserve();
+        let reason = format!("{reason}; then: {e}");
+        let _ = set_state(&mut writer, &mut status, state, Some(reason));
+    }
+    status.fps_achieved = if triggered > 1 {
+        (triggered - 1) as f64 / (plan.t_ns(triggered - 1) as f64 / 1e9).max(1e-9)
+    } else {
+        0.0
+    };
+    let _ = frame_bytes;
+    control.publish(&status);
+    events(ProgressEvent::Progress(status.clone()));
+    status
+}
+
+/// Ends a take that failed while arming: no trigger has fired.
+fn fail_before_run(
+    writer: &mut TakeWriter,
+    mut status: TakeStatus,
+    reason: &str,
+    set_state: impl Fn(&mut TakeWriter, &mut TakeStatus, TakeState, Option<String>) -> Result<(), TakeError>,
+    runners: Vec<(u32, Box<dyn CameraRunner>)>,
+) -> TakeStatus {
+    for (_, mut r) in runners {
+        let _ = r.stop();
+    }
+    let _ = set_state(writer, &mut status, TakeState::Failed, Some(format!("arming: {reason}")));
+    status
+}
+
+/// Where camera threads leave their newest frame for previews.
+#[derive(Clone)]
+struct LatestSink {
+    map: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
+}
+
+impl LatestSink {
+    fn new(control: &RunControl) -> Self {
+        Self {
+            map: Arc::clone(&control.latest),
+        }
+    }
+}
+
+struct CameraLoop {
+    id: u32,
+    camera_index: usize,
+    runner: Box<dyn CameraRunner>,
+    returns: Receiver<Frame>,
+    write_tx: SyncSender<WriteJob>,
+    report_tx: mpsc::Sender<FrameReport>,
+    fault_tx: mpsc::Sender<Fault>,
+    stop: Arc<AtomicBool>,
+    counters: Arc<RunCounters>,
+    frames: u64,
+    period_ns: u64,
+    preview: Option<Duration>,
+    latest: LatestSink,
+}
+
+fn camera_loop(mut c: CameraLoop) {
+    let mut last_counter: Option<u64> = None;
+    // Device time of trigger 0 on this camera's clock, from its first frame.
+    let mut epoch: Option<(u64, u64)> = None;
+    let mut last_preview: Option<Instant> = None;
+    let mut in_flight = 0usize;
+    loop {
+        while let Ok(f) = c.returns.try_recv() {
+            c.runner.requeue(f);
+            in_flight -= 1;
+        }
+        if c.stop.load(Ordering::SeqCst) {
+            break;
+        }
+        let frame = match c.runner.next_frame(50) {
+            Ok(Some(f)) => f,
+            Ok(None) => continue,
+            Err(e) => {
+                let _ = c.fault_tx.send(Fault::Camera {
+                    camera: c.id,
+                    message: e,
+                });
+                break;
+            }
+        };
+        let Some(counter) = frame.trigger_counter else {
+            // A frame that does not say which trigger it belongs to cannot
+            // be placed: count it as a mismatch of the next expected step.
+            let expected = last_counter.map_or(0, |l| l + 1);
+            let _ = c.report_tx.send(FrameReport {
+                camera: c.id,
+                frame: expected,
+                status: CameraFrameStatus::Mismatch,
+            });
+            c.counters.frames_mismatched.fetch_add(1, Ordering::Relaxed);
+            c.runner.requeue(frame);
+            continue;
+        };
+        if counter >= c.frames || last_counter.is_some_and(|l| counter <= l) {
+            // Beyond the plan or going backwards: not a step of this take.
+            c.runner.requeue(frame);
+            continue;
+        }
+        last_counter = Some(counter);
+        // The timestamp must agree with the counter: a camera that missed an
+        // edge without counting it would otherwise shift every frame after.
+        let (c0, t0) = *epoch.get_or_insert((counter, frame.device_timestamp));
+        let expected_ns = t0 as i128 + (counter as i128 - c0 as i128) * c.period_ns as i128;
+        let off = (frame.device_timestamp as i128 - expected_ns).abs();
+        let status = if off > (c.period_ns / 2) as i128 {
+            CameraFrameStatus::Mismatch
+        } else if frame.status.is_complete() {
+            CameraFrameStatus::Ok
+        } else {
+            CameraFrameStatus::Missing
+        };
+        let slot = match status {
+            CameraFrameStatus::Ok => FrameSlot::Ok,
+            CameraFrameStatus::Mismatch => FrameSlot::Mismatch,
+            CameraFrameStatus::Missing => FrameSlot::Incomplete,
+        };
+        if let (Some(every), true) = (c.preview, status == CameraFrameStatus::Ok) {
+            if last_preview.is_none_or(|t| t.elapsed() >= every) {
+                last_preview = Some(Instant::now());
+                let latest = LatestFrame {
+                    frame: counter,
+                    geometry: Geometry {
+                        width: frame.width,
+                        height: frame.height,
+                        pixel_format: frame.pixel_format,
+                    },
+                    pixels: frame.image().to_vec(),
+                };
+                c.latest
+                    .map
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(c.id, Arc::new(latest));
+            }
+        }
+        let index = FrameIndex {
+            frame: counter,
+            block_id: frame.block_id,
+            device_timestamp_ns: frame.device_timestamp,
+            trigger_counter: u32::try_from(counter).ok(),
+            slot,
+        };
+        if status == CameraFrameStatus::Ok {
+            c.counters.frames_captured.fetch_add(1, Ordering::Relaxed);
+        }
+        in_flight += 1;
+        if c
+            .write_tx
+            .send(WriteJob {
+                camera_index: c.camera_index,
+                slot: counter,
+                index,
+                frame,
+            })
+            .is_err()
+        {
+            break;
+        }
+        let _ = c.report_tx.send(FrameReport {
+            camera: c.id,
+            frame: counter,
+            status,
+        });
+    }
+    let _ = c.runner.stop();
+    // Frames still with the writers come back before the runner goes.
+    while in_flight > 0 {
+        match c.returns.recv_timeout(Duration::from_secs(5)) {
+            Ok(f) => {
+                c.runner.requeue(f);
+                in_flight -= 1;
+            }
+            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    let _ = FrameStatus::Complete;
+}
+
+/// Where takes live under a data directory.
+pub fn takes_root(data_dir: &Path) -> PathBuf {
+    data_dir.join("takes")
+}

@@ -1,0 +1,362 @@
+//! The dome's devices, opened once through the production drivers and
+//! kept across takes: LED buses over serial ports (ptys for the simulated
+//! dome), the sync generator over HID (the simulator's transport for
+//! `--sim`), and a way to open each camera for a take.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use lightstage_drivers::led::serial::SerialTransport;
+use lightstage_drivers::led::{BusConfig, LedBus};
+use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, MonotonicClock};
+use lightstage_drivers::sync::SyncGenerator;
+#[cfg(feature = "hid")]
+use lightstage_drivers::sync::backend::HidBackend;
+use lightstage_drivers::uri::DeviceUri;
+use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration};
+use lightstage_simulator::dome::{SYNC_URI, SimDome};
+use lightstage_simulator::u3v_camera::SimU3vConfig;
+
+use super::CaptureError;
+use super::cameras::{CameraRunner, U3vRunner};
+
+/// Buffers per camera stream: frames in flight between a camera and the
+/// writers before the camera's pool underruns.
+pub const CAMERA_BUFFERS: usize = 8;
+
+/// How the cameras are reached.
+enum CameraReach {
+    /// The simulated dome's USB3 Vision cameras, through the production
+    /// U3V driver over the simulator's USB transport.
+    Sim(Box<SimDome>),
+    /// Real cameras, by each calibration entry's `uri`.
+    Hardware,
+}
+
+/// A dome opened for capture.
+pub struct Rig {
+    /// `sim` or the calibration file.
+    pub label: String,
+    /// The calibration as the cameras deliver (scaled for the simulator).
+    pub calibration: DomeCalibration,
+    /// Simulator resolution scale (1 for hardware).
+    pub scale: f64,
+    pub(crate) buses: Vec<LedBus<SerialTransport>>,
+    pub(crate) bus_uris: BTreeMap<u16, String>,
+    pub(crate) addresses: BTreeMap<u16, Vec<u8>>,
+    /// The smallest ring any controller reported.
+    pub(crate) ring_capacity: u16,
+    pub(crate) sync: Option<SyncGenerator<Box<dyn HidTransport + Send>>>,
+    pub(crate) sync_uri: String,
+    pub(crate) host_clock: Arc<dyn HostClock>,
+    cameras: CameraReach,
+}
+
+impl std::fmt::Debug for Rig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Rig")
+            .field("label", &self.label)
+            .field("buses", &self.bus_uris)
+            .field("sync", &self.sync_uri)
+            .finish_non_exhaustive()
+    }
+}
+
+/// `cam` at `scale` of its native resolution, K scaled by the ratio of the
+/// rounded sizes (the simulator's renderer uses the same rule).
+pub fn scaled_camera(cam: &Camera, scale: f64) -> Camera {
+    let width = ((f64::from(cam.width) * scale).round() as u32).max(1);
+    let height = ((f64::from(cam.height) * scale).round() as u32).max(1);
+    let sx = f64::from(width) / f64::from(cam.width);
+    let sy = f64::from(height) / f64::from(cam.height);
+    let mut k = cam.k;
+    for v in &mut k[0] {
+        *v *= sx;
+    }
+    for v in &mut k[1] {
+        *v *= sy;
+    }
+    Camera {
+        width,
+        height,
+        k,
+        ..cam.clone()
+    }
+}
+
+impl Rig {
+    /// Starts the simulated dome in real time and opens every device
+    /// through the production drivers.
+    pub fn open_sim(dome: &DomeCalibration, scale: f64, baud: u32) -> Result<Self, CaptureError> {
+        if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
+            return Err(CaptureError::Invalid {
+                field: "scale".into(),
+                limit: "0 < scale <= 1".into(),
+                message: format!("scale {scale} is out of range"),
+            });
+        }
+        let mut sim = SimDome::start(dome, baud).map_err(|e| CaptureError::Device {
+            device: "simulator".into(),
+            message: format!("starting the simulated dome: {e}"),
+        })?;
+        let bus_uris: BTreeMap<u16, String> = sim
+            .devices()
+            .into_iter()
+            .filter(|d| d.kind == "led_bus")
+            .map(|d| (d.id as u16, d.uri))
+            .collect();
+        let sync_uri: DeviceUri = SYNC_URI.parse().map_err(|e| CaptureError::Device {
+            device: SYNC_URI.into(),
+            message: format!("{e}"),
+        })?;
+        let transport = sim
+            .open_sync(&sync_uri)
+            .map_err(|e| CaptureError::Device {
+                device: SYNC_URI.into(),
+                message: e.to_string(),
+            })?;
+        let mut calibration = dome.clone();
+        calibration.cameras = dome
+            .cameras
+            .iter()
+            .map(|c| scaled_camera(c, scale))
+            .collect();
+        Self::open_common(
+            "sim".into(),
+            calibration,
+            scale,
+            bus_uris,
+            Box::new(transport),
+            SYNC_URI.into(),
+            CameraReach::Sim(Box::new(sim)),
+        )
+    }
+
+    /// Opens a real rig from the calibration's `devices`.
+    pub fn open_hardware(dome: &DomeCalibration, label: String) -> Result<Self, CaptureError> {
+        let devices = dome.devices.clone().ok_or_else(|| CaptureError::Invalid {
+            field: "devices".into(),
+            limit: "required for a real dome".into(),
+            message: "the calibration names no sync generator or LED bus ports".into(),
+        })?;
+        let uri: DeviceUri = devices.sync.parse().map_err(|e| CaptureError::Invalid {
+            field: "devices.sync".into(),
+            limit: "a hid:// URI".into(),
+            message: format!("{e}"),
+        })?;
+        let transport = open_hid(&uri).map_err(|message| CaptureError::Device {
+            device: devices.sync.clone(),
+            message,
+        })?;
+        Self::open_common(
+            label,
+            dome.clone(),
+            1.0,
+            devices.led_buses,
+            transport,
+            devices.sync,
+            CameraReach::Hardware,
+        )
+    }
+
+    fn open_common(
+        label: String,
+        calibration: DomeCalibration,
+        scale: f64,
+        bus_uris: BTreeMap<u16, String>,
+        sync_transport: Box<dyn HidTransport + Send>,
+        sync_uri: String,
+        cameras: CameraReach,
+    ) -> Result<Self, CaptureError> {
+        let splitter = lightstage_drivers::led::BusSplitter::new(&calibration)
+            .map_err(|e| CaptureError::Plan(e.to_string()))?;
+        let mut buses = Vec::new();
+        let mut addresses = BTreeMap::new();
+        let mut ring_capacity = u16::MAX;
+        for bus in splitter.buses() {
+            let uri_text = bus_uris.get(&bus).ok_or_else(|| CaptureError::Device {
+                device: format!("led bus {bus}"),
+                message: "no port is configured for it".into(),
+            })?;
+            let device = |message: String| CaptureError::Device {
+                device: format!("led bus {bus} ({uri_text})"),
+                message,
+            };
+            let uri: DeviceUri = uri_text.parse().map_err(|e| device(format!("{e}")))?;
+            let transport = SerialTransport::open_uri(&uri).map_err(|e| device(e.to_string()))?;
+            let mut led = LedBus::new(bus, transport, BusConfig::default());
+            let wanted = splitter.addresses(bus).to_vec();
+            let found = led
+                .discover(wanted.iter().copied())
+                .map_err(|e| device(e.to_string()))?;
+            if let Some(missing) = wanted
+                .iter()
+                .find(|a| !found.iter().any(|(f, _)| f == *a))
+            {
+                return Err(device(format!("controller {missing} does not answer")));
+            }
+            for (_, id) in &found {
+                ring_capacity = ring_capacity.min(id.ring_capacity);
+            }
+            addresses.insert(bus, wanted);
+            buses.push(led);
+        }
+        if ring_capacity < 4 {
+            return Err(CaptureError::Device {
+                device: "led controllers".into(),
+                message: format!("a ring of {ring_capacity} steps is too small to stream"),
+            });
+        }
+        let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
+        let mut sync =
+            SyncGenerator::new(sync_transport, Arc::clone(&host_clock), DriverOptions::default());
+        sync.status().map_err(|e| CaptureError::Device {
+            device: sync_uri.clone(),
+            message: e.to_string(),
+        })?;
+        Ok(Self {
+            label,
+            calibration,
+            scale,
+            buses,
+            bus_uris,
+            addresses,
+            ring_capacity,
+            sync: Some(sync),
+            sync_uri,
+            host_clock,
+            cameras,
+        })
+    }
+
+    /// The simulated dome, when this rig is one.
+    pub fn sim(&self) -> Option<&SimDome> {
+        match &self.cameras {
+            CameraReach::Sim(sim) => Some(sim),
+            CameraReach::Hardware => None,
+        }
+    }
+
+    /// Opens camera `id` for a take.
+    pub fn open_camera(&self, id: u32) -> Result<Box<dyn CameraRunner>, CaptureError> {
+        let cam = self
+            .calibration
+            .camera(id)
+            .ok_or_else(|| CaptureError::Invalid {
+                field: "cameras".into(),
+                limit: "ids of the dome's cameras".into(),
+                message: format!("camera {id} is not in the calibration"),
+            })?;
+        let device = |message: String| CaptureError::Device {
+            device: format!("camera {id} ({})", cam.uri),
+            message,
+        };
+        let uri: DeviceUri = cam.uri.parse().map_err(|e| device(format!("{e}")))?;
+        match &self.cameras {
+            CameraReach::Sim(sim) => {
+                let pixel_format =
+                    lightstage_drivers::camera::PixelFormat(cam.pixel_format.pfnc_code());
+                let device_model = sim
+                    .open_camera(
+                        &uri,
+                        SimU3vConfig {
+                            width: cam.width,
+                            height: cam.height,
+                            pixel_format,
+                            max_cmd_len: 1024,
+                            max_ack_len: 1024,
+                            ..SimU3vConfig::default()
+                        },
+                    )
+                    .map_err(|e| device(e.to_string()))?;
+                let runner = U3vRunner::open(device_model, CAMERA_BUFFERS)
+                    .map_err(|e| device(e.to_string()))?;
+                Ok(Box::new(runner))
+            }
+            CameraReach::Hardware => open_hardware_camera(&uri).map_err(device),
+        }
+    }
+
+    /// Every device and whether it answers now. Buses lent to a running
+    /// take are reported as busy.
+    pub fn health(&mut self) -> Vec<DeviceHealth> {
+        let mut out = Vec::new();
+        for (bus, uri) in &self.bus_uris {
+            let led = self.buses.iter_mut().find(|b| b.bus() == *bus);
+            let (ok, detail) = match led {
+                None => (true, "streaming a take".to_string()),
+                Some(led) => {
+                    let first = self.addresses.get(bus).and_then(|a| a.first()).copied();
+                    match first.map(|a| led.status(a)) {
+                        Some(Ok(t)) => (true, format!("controller telemetry {t:?}")),
+                        Some(Err(e)) => (false, e.to_string()),
+                        None => (false, "no controllers".into()),
+                    }
+                }
+            };
+            out.push(DeviceHealth {
+                kind: "led_bus".into(),
+                id: u32::from(*bus),
+                uri: uri.clone(),
+                ok,
+                detail,
+            });
+        }
+        let (ok, detail) = match self.sync.as_mut() {
+            None => (true, "running a take".to_string()),
+            Some(sync) => match sync.status() {
+                Ok(s) => (true, format!("{:?}, pulse counter {}", s.state, s.pulse_counter)),
+                Err(e) => (false, e.to_string()),
+            },
+        };
+        out.push(DeviceHealth {
+            kind: "sync".into(),
+            id: 0,
+            uri: self.sync_uri.clone(),
+            ok,
+            detail,
+        });
+        for cam in &self.calibration.cameras {
+            out.push(DeviceHealth {
+                kind: "camera".into(),
+                id: cam.id,
+                uri: cam.uri.clone(),
+                ok: true,
+                detail: format!("{}x{} {:?}", cam.width, cam.height, cam.pixel_format),
+            });
+        }
+        out
+    }
+}
+
+#[cfg(feature = "usb")]
+fn open_hardware_camera(uri: &DeviceUri) -> Result<Box<dyn CameraRunner>, String> {
+    use lightstage_drivers::u3v::backend::RusbTransport;
+    match uri {
+        DeviceUri::U3v { .. } => {
+            let transport = RusbTransport::open_uri(uri).map_err(|e| e.to_string())?;
+            let runner = U3vRunner::open(transport, CAMERA_BUFFERS).map_err(|e| e.to_string())?;
+            Ok(Box::new(runner))
+        }
+        other => Err(format!(
+            "`{other}`: the capture pipeline opens u3v:// cameras; gige:// cameras are reached by `lightstage camera grab` only for now"
+        )),
+    }
+}
+
+#[cfg(not(feature = "usb"))]
+fn open_hardware_camera(uri: &DeviceUri) -> Result<Box<dyn CameraRunner>, String> {
+    Err(format!("`{uri}`: this build has no USB support"))
+}
+
+#[cfg(feature = "hid")]
+fn open_hid(uri: &DeviceUri) -> Result<Box<dyn HidTransport + Send>, String> {
+    HidBackend::open(uri)
+        .map(|b| Box::new(b) as Box<dyn HidTransport + Send>)
+        .map_err(|e| e.to_string())
+}
+
+#[cfg(not(feature = "hid"))]
+fn open_hid(uri: &DeviceUri) -> Result<Box<dyn HidTransport + Send>, String> {
+    Err(format!("`{uri}`: this build has no HID support"))
+}

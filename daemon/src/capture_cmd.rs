@@ -1,0 +1,163 @@
+//! `lightstage capture`: one take through the pipeline, without HTTP.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use lightstage_daemon::capture::{self, RunControl, RunOptions, rig::Rig};
+use lightstage_schemas::{PatternKind, PatternSpec, ProgressEvent, SessionConfig, TakeLength};
+
+use crate::PatternArg;
+
+/// Default LED bus baud rate of the simulated dome.
+pub(crate) const SIM_BAUD: u32 = 3_000_000;
+
+#[derive(Debug, Args)]
+pub(crate) struct CaptureArgs {
+    /// Capture on the simulated dome (real time, through the real drivers).
+    #[arg(long, conflicts_with = "dome", required_unless_present = "dome")]
+    sim: bool,
+    /// Capture on the real rig this calibration describes.
+    #[arg(long)]
+    dome: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    pattern: PatternArg,
+    /// Length of the take in seconds.
+    #[arg(long, value_parser = crate::parse_seconds)]
+    seconds: f64,
+    #[arg(long, default_value_t = 90.0, value_parser = crate::parse_fps)]
+    fps: f64,
+    /// Comma-separated camera ids, or `all`.
+    #[arg(long, default_value = "all")]
+    cameras: String,
+    /// Simulator resolution scale (default: the CI scale, 1/64).
+    #[arg(long, value_parser = parse_scale)]
+    scale: Option<f64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Directory the take is written under (`<out>/<take-id>/`).
+    #[arg(long)]
+    out: PathBuf,
+    /// No progress bar (it is also hidden when stderr is not a terminal).
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn parse_scale(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1.0 => Ok(v),
+        _ => Err(format!("{s} is not a scale in (0, 1]")),
+    }
+}
+
+pub(crate) fn parse_cameras(text: &str) -> anyhow::Result<Option<Vec<u32>>> {
+    if text == "all" {
+        return Ok(None);
+    }
+    let ids = text
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<u32>()
+                .map_err(|_| anyhow::anyhow!("--cameras: `{t}` is not a camera id (a list like 0,1,2 or `all`)"))
+        })
+        .collect::<anyhow::Result<Vec<u32>>>()?;
+    if ids.is_empty() {
+        bail!("--cameras: the list is empty (a list like 0,1,2 or `all`)");
+    }
+    Ok(Some(ids))
+}
+
+pub(crate) fn session_config(
+    pattern: &PatternArg,
+    seconds: f64,
+    fps: f64,
+    cameras: Option<Vec<u32>>,
+    seed: u64,
+) -> SessionConfig {
+    let (kind, k) = match pattern {
+        PatternArg::Olat => (PatternKind::Olat, 1),
+        PatternArg::Random5 => (PatternKind::Random, 5),
+        PatternArg::Group5 => (PatternKind::Group, 5),
+        PatternArg::Group10 => (PatternKind::Group, 10),
+    };
+    let mut cfg = SessionConfig::new(PatternSpec::new(kind, k), TakeLength::Seconds(seconds));
+    cfg.fps = fps;
+    cfg.seed = seed;
+    cfg.cameras = cameras;
+    cfg.exposure_us = cfg.exposure_us.min((1e6 / fps * 0.8).floor().max(1.0) as u32);
+    cfg.photosensitivity_acknowledged = true;
+    cfg
+}
+
+pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
+    let cameras = parse_cameras(&args.cameras)?;
+    let config = session_config(&args.pattern, args.seconds, args.fps, cameras, args.seed);
+    let mut rig = if args.sim {
+        let dome = crate::plan_cmd::load_dome("sim")?;
+        let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
+        Rig::open_sim(&dome, scale, SIM_BAUD).context("--sim")?
+    } else {
+        let path = args.dome.as_ref().context("--dome or --sim is required")?;
+        let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
+        Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
+    };
+    let planned = capture::plan_take(&rig, config, &args.out)?;
+    for w in &planned.warnings {
+        eprintln!("warning: {w}");
+    }
+    let frames = planned.plan.frame_count();
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::with_draw_target(Some(frames), indicatif::ProgressDrawTarget::stderr())
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} frames {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let control = RunControl::default();
+    let on_event = |e: ProgressEvent| match e {
+        ProgressEvent::Progress(s) => {
+            bar.set_position(s.frames_triggered);
+            bar.set_message(format!(
+                "missing {} mismatched {}",
+                s.frames_missing, s.frames_mismatched
+            ));
+        }
+        ProgressEvent::Fault { device, message, .. } => {
+            bar.println(format!("fault: {device}: {message}"));
+        }
+        _ => {}
+    };
+    let status = capture::run_take(&mut rig, planned, &control, &RunOptions::default(), &on_event);
+    bar.finish_and_clear();
+    let summary = serde_json::json!({
+        "take": status.take,
+        "take_id": status.take_id,
+        "state": status.state,
+        "reason": status.reason,
+        "frames_planned": status.frames_planned,
+        "frames_triggered": status.frames_triggered,
+        "frames_captured": status.frames_captured,
+        "frames_missing": status.frames_missing,
+        "frames_mismatched": status.frames_mismatched,
+        "cameras": status.cameras.len(),
+        "fps_achieved": status.fps_achieved,
+        "bus_bytes_per_step": status.bus_bytes_per_step,
+        "late_frames": status.late_frames,
+        "bytes_written": status.bytes_written,
+    });
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    if status.state != lightstage_schemas::TakeState::Complete {
+        bail!(
+            "the take ended {:?}: {}",
+            status.state,
+            status.reason.unwrap_or_default()
+        );
+    }
+    Ok(())
+}
