@@ -57,9 +57,9 @@ pub(crate) fn parse_cameras(text: &str) -> anyhow::Result<Option<Vec<u32>>> {
     let ids = text
         .split(',')
         .map(|t| {
-            t.trim()
-                .parse::<u32>()
-                .map_err(|_| anyhow::anyhow!("--cameras: `{t}` is not a camera id (a list like 0,1,2 or `all`)"))
+            t.trim().parse::<u32>().map_err(|_| {
+                anyhow::anyhow!("--cameras: `{t}` is not a camera id (a list like 0,1,2 or `all`)")
+            })
         })
         .collect::<anyhow::Result<Vec<u32>>>()?;
     if ids.is_empty() {
@@ -85,7 +85,9 @@ pub(crate) fn session_config(
     cfg.fps = fps;
     cfg.seed = seed;
     cfg.cameras = cameras;
-    cfg.exposure_us = cfg.exposure_us.min((1e6 / fps * 0.8).floor().max(1.0) as u32);
+    cfg.exposure_us = cfg
+        .exposure_us
+        .min((1e6 / fps * 0.8).floor().max(1.0) as u32);
     cfg.photosensitivity_acknowledged = true;
     cfg
 }
@@ -102,7 +104,7 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
-    let planned = capture::plan_take(&rig, config, &args.out)?;
+    let planned = capture::plan_take(&rig.calibration, config, &args.out)?;
     for w in &planned.warnings {
         eprintln!("warning: {w}");
     }
@@ -110,7 +112,10 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
-        indicatif::ProgressBar::with_draw_target(Some(frames), indicatif::ProgressDrawTarget::stderr())
+        indicatif::ProgressBar::with_draw_target(
+            Some(frames),
+            indicatif::ProgressDrawTarget::stderr(),
+        )
     };
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -128,12 +133,20 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
                 s.frames_missing, s.frames_mismatched
             ));
         }
-        ProgressEvent::Fault { device, message, .. } => {
+        ProgressEvent::Fault {
+            device, message, ..
+        } => {
             bar.println(format!("fault: {device}: {message}"));
         }
         _ => {}
     };
-    let status = capture::run_take(&mut rig, planned, &control, &RunOptions::default(), &on_event);
+    let status = capture::run_take(
+        &mut rig,
+        planned,
+        &control,
+        &RunOptions::default(),
+        &on_event,
+    );
     bar.finish_and_clear();
     let summary = serde_json::json!({
         "take": status.take,

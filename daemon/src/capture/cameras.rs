@@ -91,12 +91,13 @@ pub fn arm_control<C: CameraControl>(
         Feature::ExposureTime,
         FeatureValue::Float(settings.exposure_us),
     )?;
-    set(control, Feature::Gain, FeatureValue::Float(settings.gain_db))?;
-    let get = |control: &mut C, f: Feature| {
-        control
-            .feature(f)
-            .map_err(|e| format!("reading {f}: {e}"))
-    };
+    set(
+        control,
+        Feature::Gain,
+        FeatureValue::Float(settings.gain_db),
+    )?;
+    let get =
+        |control: &mut C, f: Feature| control.feature(f).map_err(|e| format!("reading {f}: {e}"));
     let width = integer(get(control, Feature::Width)?).ok_or("Width is not an integer")?;
     let height = integer(get(control, Feature::Height)?).ok_or("Height is not an integer")?;
     let pf_name =

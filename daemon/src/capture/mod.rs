@@ -28,10 +28,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use lightstage_drivers::camera::{Frame, FrameStatus};
+use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{
     BusSplitter, LedError, RigUpload, SourceJob, StepSource, StreamConfig,
 };
-use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::sync::SyncConfig;
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
@@ -144,11 +144,10 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 /// reaches a device: limits are checked on the plan, disk space on the
 /// data directory, and the cameras against the rig's calibration.
 pub fn plan_take(
-    rig: &Rig,
+    dome: &lightstage_schemas::DomeCalibration,
     config: SessionConfig,
     takes_root: &Path,
 ) -> Result<PlannedTake, CaptureError> {
-    let dome = &rig.calibration;
     let plan = Plan::new(dome, &config).map_err(|e| CaptureError::Plan(e.to_string()))?;
     let summary = plan
         .summarize()
@@ -427,11 +426,20 @@ impl Journal {
             if !complete && f >= settled_below {
                 break;
             }
-            let got = self.pending.remove(&f).map(|p| p.cameras).unwrap_or_default();
+            let got = self
+                .pending
+                .remove(&f)
+                .map(|p| p.cameras)
+                .unwrap_or_default();
             let cameras: BTreeMap<u32, CameraFrameStatus> = self
                 .cameras
                 .iter()
-                .map(|c| (*c, got.get(c).copied().unwrap_or(CameraFrameStatus::Missing)))
+                .map(|c| {
+                    (
+                        *c,
+                        got.get(c).copied().unwrap_or(CameraFrameStatus::Missing),
+                    )
+                })
                 .collect();
             for s in cameras.values() {
                 match s {
@@ -449,7 +457,10 @@ impl Journal {
                 .map_or(0, |(_, p)| *p);
             writer.append_step(&StepRecord {
                 frame: f,
-                t_ns: trigger_t_ns.get(&f).copied().unwrap_or_else(|| plan_t_ns(f)),
+                t_ns: trigger_t_ns
+                    .get(&f)
+                    .copied()
+                    .unwrap_or_else(|| plan_t_ns(f)),
                 pattern,
                 cameras,
             })?;
@@ -535,7 +546,10 @@ pub fn run_take(
                 device: format!("camera {id}"),
                 message: m,
             })?;
-            let cam = rig.calibration.camera(id).ok_or_else(|| CaptureError::Plan(format!("camera {id}")))?;
+            let cam = rig
+                .calibration
+                .camera(id)
+                .ok_or_else(|| CaptureError::Plan(format!("camera {id}")))?;
             if (geometry.width, geometry.height) != (cam.width, cam.height)
                 || geometry.pixel_format.0 != cam.pixel_format.pfnc_code()
             {
@@ -783,7 +797,12 @@ pub fn run_take(
             message: e.clone(),
         });
     }
-    let _ = set_state(&mut writer, &mut status, TakeState::Armed, Some("devices loaded".into()));
+    let _ = set_state(
+        &mut writer,
+        &mut status,
+        TakeState::Armed,
+        Some("devices loaded".into()),
+    );
 
     // ---- Run ----
     let mut trigger_t_ns: BTreeMap<u64, u64> = BTreeMap::new();
@@ -798,7 +817,12 @@ pub fn run_take(
     let run_started = Instant::now();
     if fault.is_none() {
         if let Some(sync) = sync.as_mut() {
-            let _ = set_state(&mut writer, &mut status, TakeState::Capturing, Some("triggers running".into()));
+            let _ = set_state(
+                &mut writer,
+                &mut status,
+                TakeState::Capturing,
+                Some("triggers running".into()),
+            );
             if let Err(e) = sync.start() {
                 fault = Some(Fault::Sync(e.to_string()));
             }
@@ -820,7 +844,10 @@ pub fn run_take(
         }
         if end.is_none() {
             if let Some(f) = &fault {
-                end = Some((TakeState::Failed, format!("{}: {}", f.device(), f.message())));
+                end = Some((
+                    TakeState::Failed,
+                    format!("{}: {}", f.device(), f.message()),
+                ));
             } else if control.abort.load(Ordering::SeqCst) {
                 end = Some((TakeState::Aborted, "aborted on request".into()));
             } else if control.stop.load(Ordering::SeqCst) {
@@ -870,7 +897,10 @@ pub fn run_take(
                     triggered = triggered.max(t.index + 1);
                     last_trigger_seen = Instant::now();
                     // Trigger times are needed only until the step is journaled.
-                    while trigger_t_ns.first_key_value().is_some_and(|(k, _)| *k < journal.next) {
+                    while trigger_t_ns
+                        .first_key_value()
+                        .is_some_and(|(k, _)| *k < journal.next)
+                    {
                         trigger_t_ns.pop_first();
                     }
                 }
@@ -902,11 +932,16 @@ pub fn run_take(
             }
         }
         // Segment marks.
-        let marks: Vec<_> = std::mem::take(&mut *control.marks.lock().unwrap_or_else(|p| p.into_inner()));
+        let marks: Vec<_> =
+            std::mem::take(&mut *control.marks.lock().unwrap_or_else(|p| p.into_inner()));
         for (name, edge) in marks {
             let kind = match edge {
-                lightstage_schemas::SegmentEdge::Start => EventKind::SegmentStart { name: name.clone() },
-                lightstage_schemas::SegmentEdge::End => EventKind::SegmentEnd { name: name.clone() },
+                lightstage_schemas::SegmentEdge::Start => {
+                    EventKind::SegmentStart { name: name.clone() }
+                }
+                lightstage_schemas::SegmentEdge::End => {
+                    EventKind::SegmentEnd { name: name.clone() }
+                }
             };
             let _ = writer.append_event(&EventRecord {
                 t_ns: trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t),
@@ -929,7 +964,11 @@ pub fn run_take(
         }
         let all_triggered = triggered >= frames;
         let drained = ended_at.is_some_and(|t| t.elapsed() >= missing_after);
-        let limit = if end.is_some() || all_triggered { triggered } else { triggered };
+        let limit = if end.is_some() || all_triggered {
+            triggered
+        } else {
+            triggered
+        };
         if let Err(e) = journal.flush(
             &mut writer,
             |f| plan.t_ns(f),
@@ -943,7 +982,10 @@ pub fn run_take(
             }
         }
         if end.is_none() && all_triggered && journal.next >= frames {
-            end = Some((TakeState::Complete, "every planned frame was triggered".into()));
+            end = Some((
+                TakeState::Complete,
+                "every planned frame was triggered".into(),
+            ));
             ended_at = Some(Instant::now());
         }
         // Progress.
@@ -1013,7 +1055,8 @@ pub fn run_take(
     } else {
         0.0
     };
-    let (state, reason) = end.unwrap_or((TakeState::Failed, "the run ended without a reason".into()));
+    let (state, reason) =
+        end.unwrap_or((TakeState::Failed, "the run ended without a reason".into()));
     let (state, reason) = match (&fault, state) {
         (Some(f), TakeState::Complete) => (
             TakeState::Failed,
@@ -1043,13 +1086,23 @@ fn fail_before_run(
     writer: &mut TakeWriter,
     mut status: TakeStatus,
     reason: &str,
-    set_state: impl Fn(&mut TakeWriter, &mut TakeStatus, TakeState, Option<String>) -> Result<(), TakeError>,
+    set_state: impl Fn(
+        &mut TakeWriter,
+        &mut TakeStatus,
+        TakeState,
+        Option<String>,
+    ) -> Result<(), TakeError>,
     runners: Vec<(u32, Box<dyn CameraRunner>)>,
 ) -> TakeStatus {
     for (_, mut r) in runners {
         let _ = r.stop();
     }
-    let _ = set_state(writer, &mut status, TakeState::Failed, Some(format!("arming: {reason}")));
+    let _ = set_state(
+        writer,
+        &mut status,
+        TakeState::Failed,
+        Some(format!("arming: {reason}")),
+    );
     status
 }
 
@@ -1174,8 +1227,7 @@ fn camera_loop(mut c: CameraLoop) {
             c.counters.frames_captured.fetch_add(1, Ordering::Relaxed);
         }
         in_flight += 1;
-        if c
-            .write_tx
+        if c.write_tx
             .send(WriteJob {
                 camera_index: c.camera_index,
                 slot: counter,

@@ -8,10 +8,10 @@ use std::sync::Arc;
 
 use lightstage_drivers::led::serial::SerialTransport;
 use lightstage_drivers::led::{BusConfig, LedBus};
-use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, MonotonicClock};
 use lightstage_drivers::sync::SyncGenerator;
 #[cfg(feature = "hid")]
 use lightstage_drivers::sync::backend::HidBackend;
+use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, MonotonicClock};
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration};
 use lightstage_simulator::dome::{SYNC_URI, SimDome};
@@ -48,7 +48,6 @@ pub struct Rig {
     pub(crate) ring_capacity: u16,
     pub(crate) sync: Option<SyncGenerator<Box<dyn HidTransport + Send>>>,
     pub(crate) sync_uri: String,
-    pub(crate) host_clock: Arc<dyn HostClock>,
     cameras: CameraReach,
 }
 
@@ -109,12 +108,10 @@ impl Rig {
             device: SYNC_URI.into(),
             message: format!("{e}"),
         })?;
-        let transport = sim
-            .open_sync(&sync_uri)
-            .map_err(|e| CaptureError::Device {
-                device: SYNC_URI.into(),
-                message: e.to_string(),
-            })?;
+        let transport = sim.open_sync(&sync_uri).map_err(|e| CaptureError::Device {
+            device: SYNC_URI.into(),
+            message: e.to_string(),
+        })?;
         let mut calibration = dome.clone();
         calibration.cameras = dome
             .cameras
@@ -189,10 +186,7 @@ impl Rig {
             let found = led
                 .discover(wanted.iter().copied())
                 .map_err(|e| device(e.to_string()))?;
-            if let Some(missing) = wanted
-                .iter()
-                .find(|a| !found.iter().any(|(f, _)| f == *a))
-            {
+            if let Some(missing) = wanted.iter().find(|a| !found.iter().any(|(f, _)| f == *a)) {
                 return Err(device(format!("controller {missing} does not answer")));
             }
             for (_, id) in &found {
@@ -208,8 +202,7 @@ impl Rig {
             });
         }
         let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
-        let mut sync =
-            SyncGenerator::new(sync_transport, Arc::clone(&host_clock), DriverOptions::default());
+        let mut sync = SyncGenerator::new(sync_transport, host_clock, DriverOptions::default());
         sync.status().map_err(|e| CaptureError::Device {
             device: sync_uri.clone(),
             message: e.to_string(),
@@ -224,7 +217,6 @@ impl Rig {
             ring_capacity,
             sync: Some(sync),
             sync_uri,
-            host_clock,
             cameras,
         })
     }
@@ -305,7 +297,10 @@ impl Rig {
         let (ok, detail) = match self.sync.as_mut() {
             None => (true, "running a take".to_string()),
             Some(sync) => match sync.status() {
-                Ok(s) => (true, format!("{:?}, pulse counter {}", s.state, s.pulse_counter)),
+                Ok(s) => (
+                    true,
+                    format!("{:?}, pulse counter {}", s.state, s.pulse_counter),
+                ),
                 Err(e) => (false, e.to_string()),
             },
         };

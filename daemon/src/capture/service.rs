@@ -1,0 +1,510 @@
+//! [`CaptureService`] over a [`Rig`]: the daemon's sessions.
+//!
+//! Planned takes wait in memory (and on disk, state `planned`) until they
+//! are started. One take runs at a time, on its own control thread, which
+//! borrows the rig and gives it back when the take is final.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use lightstage_schemas::{
+    DomeCalibration, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
+    SessionCreated, TakeState, TakeStatus,
+};
+use tokio::sync::broadcast;
+
+use super::rig::Rig;
+use super::{CaptureError, PlannedTake, RunControl, RunOptions, plan_take, run_take};
+use crate::service::{CaptureService, PreviewFrame, ServiceError};
+use crate::take::{self, TakeReader};
+
+/// Events kept for a slow SSE subscriber before it lags.
+pub const EVENT_BUFFER: usize = 1024;
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl From<CaptureError> for ServiceError {
+    fn from(e: CaptureError) -> Self {
+        match e {
+            CaptureError::Invalid {
+                field,
+                limit,
+                message,
+            } => ServiceError::Invalid {
+                field,
+                limit: Some(limit),
+                message,
+            },
+            CaptureError::Plan(m) => {
+                // Plan errors name their field in backticks: `pattern.k`: ...
+                let field = m
+                    .split('`')
+                    .nth(1)
+                    .filter(|f| !f.contains(' '))
+                    .unwrap_or("config")
+                    .to_owned();
+                ServiceError::Invalid {
+                    field,
+                    limit: None,
+                    message: m,
+                }
+            }
+            CaptureError::Device { device, message } => ServiceError::Device { device, message },
+            CaptureError::Disk(m) => ServiceError::InsufficientStorage(m),
+            CaptureError::Conflict(m) => ServiceError::Conflict(m),
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Totals {
+    takes_started: u64,
+    takes_complete: u64,
+    takes_failed: u64,
+    takes_aborted: u64,
+    frames_captured: u64,
+    frames_missing: u64,
+    frames_mismatched: u64,
+    bytes_written: u64,
+}
+
+struct Active {
+    take_id: String,
+    control: Arc<RunControl>,
+}
+
+struct Inner {
+    label: String,
+    calibration: DomeCalibration,
+    takes_root: PathBuf,
+    rig: Mutex<Option<Rig>>,
+    planned: Mutex<BTreeMap<String, PlannedTake>>,
+    active: Mutex<Option<Active>>,
+    /// The control of the last take run, for previews after it ended.
+    last_control: Mutex<Option<Arc<RunControl>>>,
+    finished: Mutex<BTreeMap<String, TakeStatus>>,
+    totals: Mutex<Totals>,
+    events: broadcast::Sender<ProgressEvent>,
+    run_options: RunOptions,
+}
+
+/// The daemon's sessions over one rig.
+#[derive(Clone)]
+pub struct DomeService {
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for DomeService {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DomeService")
+            .field("dome", &self.inner.label)
+            .finish_non_exhaustive()
+    }
+}
+
+impl DomeService {
+    /// Wraps an opened rig. Takes live under `<data_dir>/takes`; any found
+    /// still armed or capturing are marked interrupted first (their ids
+    /// are returned).
+    pub fn new(rig: Rig, data_dir: &Path) -> Result<(Self, Vec<String>), CaptureError> {
+        let takes_root = super::takes_root(data_dir);
+        std::fs::create_dir_all(&takes_root)
+            .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
+        let interrupted = take::mark_interrupted(&takes_root)?;
+        let (events, _) = broadcast::channel(EVENT_BUFFER);
+        Ok((
+            Self {
+                inner: Arc::new(Inner {
+                    label: rig.label.clone(),
+                    calibration: rig.calibration.clone(),
+                    takes_root,
+                    rig: Mutex::new(Some(rig)),
+                    planned: Mutex::new(BTreeMap::new()),
+                    active: Mutex::new(None),
+                    last_control: Mutex::new(None),
+                    finished: Mutex::new(BTreeMap::new()),
+                    totals: Mutex::new(Totals::default()),
+                    events,
+                    run_options: RunOptions::default(),
+                }),
+            },
+            interrupted,
+        ))
+    }
+
+    pub fn takes_root(&self) -> &Path {
+        &self.inner.takes_root
+    }
+
+    /// Blocks until no take is running (for an orderly shutdown).
+    pub fn wait_idle(&self, timeout: Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        let mut rx = self.inner.events.subscribe();
+        loop {
+            if lock(&self.inner.active).is_none() {
+                return true;
+            }
+            let now = std::time::Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            // Any event may be the final one; re-check after each.
+            match rx.blocking_recv() {
+                Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => {}
+                Err(broadcast::error::RecvError::Closed) => return true,
+            }
+        }
+    }
+
+    fn status_from_disk(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
+        if take_id.is_empty()
+            || !take_id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(ServiceError::NotFound {
+                what: "take",
+                id: take_id.into(),
+            });
+        }
+        let dir = self.inner.takes_root.join(take_id);
+        let reader = TakeReader::open(&dir).map_err(|_| ServiceError::NotFound {
+            what: "take",
+            id: take_id.into(),
+        })?;
+        Ok(status_of_manifest(&reader.manifest, &dir))
+    }
+}
+
+fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeStatus {
+    TakeStatus {
+        take_id: m.take_id.clone(),
+        take: dir.display().to_string(),
+        state: m.state,
+        reason: m.reason.clone(),
+        frames_planned: m.frames_planned,
+        frames_triggered: m.frames_journaled,
+        frames_captured: 0,
+        frames_missing: 0,
+        frames_mismatched: 0,
+        cameras: m.cameras.clone(),
+        fps_achieved: 0.0,
+        bus_bytes_per_step: 0.0,
+        late_frames: 0,
+        bytes_written: 0,
+    }
+}
+
+impl CaptureService for DomeService {
+    fn health(&self) -> DomeHealth {
+        let inner = &self.inner;
+        let active = lock(&inner.active).as_ref().map(|a| a.take_id.clone());
+        let devices = match lock(&inner.rig).as_mut() {
+            Some(rig) => rig.health(),
+            None => Vec::new(),
+        };
+        DomeHealth {
+            dome: inner.label.clone(),
+            lights: inner.calibration.lights.len() as u32,
+            cameras: inner.calibration.cameras.len() as u32,
+            devices,
+            active_take: active,
+            software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
+        }
+    }
+
+    fn create_session(&self, config: SessionConfig) -> Result<SessionCreated, ServiceError> {
+        config.validate().map_err(|e| ServiceError::Invalid {
+            field: e.field.clone(),
+            limit: Some(e.expected.clone()),
+            message: e.to_string(),
+        })?;
+        let planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)?;
+        let m = planned.writer.manifest();
+        let created = SessionCreated {
+            take_id: m.take_id.clone(),
+            frames_planned: m.frames_planned,
+            bytes_planned: planned.bytes_planned,
+            cameras: m.cameras.clone(),
+            peak_power_w: planned.summary.peak_power_w,
+            mean_power_w: planned.summary.mean_power_w,
+            plan: planned.summary.clone(),
+            warnings: planned.warnings.clone(),
+        };
+        lock(&self.inner.planned).insert(created.take_id.clone(), planned);
+        Ok(created)
+    }
+
+    fn start(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
+        let inner = Arc::clone(&self.inner);
+        let mut active = lock(&inner.active);
+        if let Some(a) = active.as_ref() {
+            return Err(ServiceError::Conflict(format!(
+                "take {} is running; one capture at a time",
+                a.take_id
+            )));
+        }
+        let planned = lock(&inner.planned).remove(take_id).ok_or_else(|| {
+            match self.status_from_disk(take_id) {
+                Ok(s) => ServiceError::Conflict(format!(
+                    "take {take_id} is {:?}, only a planned take can start",
+                    s.state
+                )),
+                Err(e) => e,
+            }
+        })?;
+        let Some(mut rig) = lock(&inner.rig).take() else {
+            lock(&inner.planned).insert(take_id.into(), planned);
+            return Err(ServiceError::Conflict("the rig is busy".into()));
+        };
+        let control = Arc::new(RunControl::default());
+        *active = Some(Active {
+            take_id: take_id.into(),
+            control: Arc::clone(&control),
+        });
+        *lock(&inner.last_control) = Some(Arc::clone(&control));
+        lock(&inner.totals).takes_started += 1;
+        drop(active);
+        let mut rx = inner.events.subscribe();
+        let thread_inner = Arc::clone(&inner);
+        let thread_control = Arc::clone(&control);
+        std::thread::Builder::new()
+            .name(format!("take-{take_id}"))
+            .spawn(move || {
+                let inner = thread_inner;
+                let events = inner.events.clone();
+                let status = run_take(
+                    &mut rig,
+                    planned,
+                    &thread_control,
+                    &inner.run_options,
+                    &|e| {
+                        let _ = events.send(e);
+                    },
+                );
+                *lock(&inner.rig) = Some(rig);
+                {
+                    let mut t = lock(&inner.totals);
+                    match status.state {
+                        TakeState::Complete => t.takes_complete += 1,
+                        TakeState::Aborted => t.takes_aborted += 1,
+                        _ => t.takes_failed += 1,
+                    }
+                    t.frames_captured += status.frames_captured;
+                    t.frames_missing += status.frames_missing;
+                    t.frames_mismatched += status.frames_mismatched;
+                    t.bytes_written += status.bytes_written;
+                }
+                lock(&inner.finished).insert(status.take_id.clone(), status.clone());
+                *lock(&inner.active) = None;
+                // Wakes anyone waiting for the take to end.
+                let _ = events.send(ProgressEvent::State {
+                    take_id: status.take_id.clone(),
+                    state: status.state,
+                    reason: status.reason.clone(),
+                });
+            })
+            .map_err(|e| ServiceError::Internal(format!("spawning the take thread: {e}")))?;
+        // Answer once the take is armed (or failed arming).
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(s) = control.status()
+                && s.state != TakeState::Planned
+            {
+                return Ok(s);
+            }
+            if std::time::Instant::now() >= deadline {
+                return Err(ServiceError::Device {
+                    device: "rig".into(),
+                    message: "arming took longer than 30 s".into(),
+                });
+            }
+            match rx.blocking_recv() {
+                Ok(_) | Err(broadcast::error::RecvError::Lagged(_)) => {}
+                Err(broadcast::error::RecvError::Closed) => {
+                    return Err(ServiceError::Internal("the event channel closed".into()));
+                }
+            }
+        }
+    }
+
+    fn stop(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
+        self.end(take_id, false)
+    }
+
+    fn abort(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
+        self.end(take_id, true)
+    }
+
+    fn mark_segment(&self, take_id: &str, mark: SegmentMark) -> Result<(), ServiceError> {
+        let name_ok = !mark.name.is_empty()
+            && mark.name.len() <= 64
+            && mark
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+        if !name_ok {
+            return Err(ServiceError::Invalid {
+                field: "name".into(),
+                limit: Some("1 to 64 characters of [A-Za-z0-9._-]".into()),
+                message: format!("segment name `{}` is not allowed", mark.name),
+            });
+        }
+        let active = lock(&self.inner.active);
+        match active.as_ref() {
+            Some(a) if a.take_id == take_id => {
+                a.control.mark(mark.name, mark.edge);
+                Ok(())
+            }
+            _ => {
+                drop(active);
+                let s = self.status(take_id)?;
+                Err(ServiceError::Conflict(format!(
+                    "take {take_id} is {:?}; segments are marked while it captures",
+                    s.state
+                )))
+            }
+        }
+    }
+
+    fn status(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
+        if let Some(a) = lock(&self.inner.active).as_ref()
+            && a.take_id == take_id
+            && let Some(s) = a.control.status()
+        {
+            return Ok(s);
+        }
+        if let Some(s) = lock(&self.inner.finished).get(take_id) {
+            return Ok(s.clone());
+        }
+        if let Some(p) = lock(&self.inner.planned).get(take_id) {
+            return Ok(status_of_manifest(p.writer.manifest(), p.writer.dir()));
+        }
+        self.status_from_disk(take_id)
+    }
+
+    fn takes(&self) -> Vec<TakeStatus> {
+        let mut ids: Vec<String> = std::fs::read_dir(&self.inner.takes_root)
+            .map(|rd| {
+                rd.filter_map(Result::ok)
+                    .filter(|e| e.path().join("take.json").exists())
+                    .filter_map(|e| e.file_name().into_string().ok())
+                    .collect()
+            })
+            .unwrap_or_default();
+        ids.sort_unstable_by(|a, b| b.cmp(a));
+        ids.iter().filter_map(|id| self.status(id).ok()).collect()
+    }
+
+    fn subscribe(&self) -> broadcast::Receiver<ProgressEvent> {
+        self.inner.events.subscribe()
+    }
+
+    fn preview(&self, camera: u32) -> Result<PreviewFrame, ServiceError> {
+        if self.inner.calibration.camera(camera).is_none() {
+            return Err(ServiceError::NotFound {
+                what: "camera",
+                id: camera.to_string(),
+            });
+        }
+        let control = lock(&self.inner.last_control).clone();
+        let latest = control
+            .and_then(|c| c.latest_frame(camera))
+            .ok_or_else(|| ServiceError::NotFound {
+                what: "preview frame (no take has captured yet) of camera",
+                id: camera.to_string(),
+            })?;
+        Ok(PreviewFrame {
+            camera,
+            frame: latest.frame,
+            width: latest.geometry.width,
+            height: latest.geometry.height,
+            pixel_format: latest
+                .geometry
+                .pixel_format
+                .name()
+                .unwrap_or("Mono8")
+                .to_owned(),
+            pixels: latest.pixels.clone(),
+        })
+    }
+
+    fn metrics(&self) -> MetricsSnapshot {
+        let t = lock(&self.inner.totals);
+        let mut m = MetricsSnapshot::default();
+        for (k, v) in [
+            ("takes_started_total", t.takes_started),
+            ("takes_complete_total", t.takes_complete),
+            ("takes_failed_total", t.takes_failed),
+            ("takes_aborted_total", t.takes_aborted),
+            ("frames_captured_total", t.frames_captured),
+            ("frames_missing_total", t.frames_missing),
+            ("frames_mismatched_total", t.frames_mismatched),
+            ("bytes_written_total", t.bytes_written),
+        ] {
+            m.counters.insert(k.into(), v);
+        }
+        drop(t);
+        let active = lock(&self.inner.active)
+            .as_ref()
+            .and_then(|a| a.control.status());
+        m.gauges.insert(
+            "capture_active".into(),
+            f64::from(u8::from(active.is_some())),
+        );
+        if let Some(s) = active {
+            m.gauges
+                .insert("capture_frames_triggered".into(), s.frames_triggered as f64);
+            m.gauges
+                .insert("capture_frames_captured".into(), s.frames_captured as f64);
+            m.gauges
+                .insert("capture_frames_missing".into(), s.frames_missing as f64);
+            m.gauges.insert("capture_fps".into(), s.fps_achieved);
+        }
+        m
+    }
+}
+
+impl DomeService {
+    fn end(&self, take_id: &str, abort: bool) -> Result<TakeStatus, ServiceError> {
+        let active = lock(&self.inner.active);
+        if let Some(a) = active.as_ref()
+            && a.take_id == take_id
+        {
+            if abort {
+                a.control.request_abort();
+            } else {
+                a.control.request_stop();
+            }
+            let control = Arc::clone(&a.control);
+            drop(active);
+            return control.status().ok_or_else(|| {
+                ServiceError::Internal("the take has not published a status".into())
+            });
+        }
+        drop(active);
+        // A planned take that never started simply ends.
+        if let Some(mut p) = lock(&self.inner.planned).remove(take_id) {
+            let reason = if abort {
+                "aborted before it started"
+            } else {
+                "stopped before it started"
+            };
+            p.writer
+                .set_state(TakeState::Aborted, Some(reason.into()))
+                .map_err(|e| ServiceError::Internal(e.to_string()))?;
+            let s = status_of_manifest(p.writer.manifest(), p.writer.dir());
+            lock(&self.inner.finished).insert(take_id.into(), s.clone());
+            return Ok(s);
+        }
+        let s = self.status(take_id)?;
+        Err(ServiceError::Conflict(format!(
+            "take {take_id} is already {:?}",
+            s.state
+        )))
+    }
+}
