@@ -74,10 +74,11 @@ impl From<TakeError> for CaptureError {
 /// journals and manifests.
 pub const DISK_MARGIN_BYTES: u64 = 64 << 20;
 
-/// Frames a camera may be late by before its frame counts as missing.
-const MISSING_AFTER_FRAMES: u64 = 30;
+/// Frames a silent camera may be late by before its frame counts as
+/// missing (a camera that delivers later frames settles sooner).
+const MISSING_AFTER_FRAMES: u64 = 90;
 /// ... and never less than this.
-const MISSING_AFTER: Duration = Duration::from_millis(500);
+const MISSING_AFTER: Duration = Duration::from_secs(2);
 
 /// A take planned, validated and on disk in state `planned`.
 #[derive(Debug)]
@@ -376,6 +377,9 @@ struct PendingStep {
 
 struct Journal {
     cameras: Vec<u32>,
+    /// The newest frame each camera reported: a camera's frames arrive in
+    /// trigger order, so any older frame it has not reported never will.
+    newest: BTreeMap<u32, u64>,
     pending: BTreeMap<u64, PendingStep>,
     next: u64,
     missing: u64,
@@ -386,6 +390,7 @@ impl Journal {
     fn new(cameras: Vec<u32>) -> Self {
         Self {
             cameras,
+            newest: BTreeMap::new(),
             pending: BTreeMap::new(),
             next: 0,
             missing: 0,
@@ -394,6 +399,8 @@ impl Journal {
     }
 
     fn report(&mut self, r: FrameReport) {
+        let newest = self.newest.entry(r.camera).or_insert(r.frame);
+        *newest = (*newest).max(r.frame);
         if r.frame < self.next {
             return; // already journaled as missing: the frame came too late
         }
@@ -406,8 +413,9 @@ impl Journal {
             .insert(r.camera, r.status);
     }
 
-    /// Journals every step in order that is complete, or older than
-    /// `settled_below` (later triggers show its frames will not come).
+    /// Journals every step in order whose cameras have all reported it or
+    /// moved past it, or that is older than `settled_below` (a camera that
+    /// is silent that long is not coming back for it).
     fn flush(
         &mut self,
         writer: &mut TakeWriter,
@@ -419,10 +427,11 @@ impl Journal {
     ) -> Result<(), TakeError> {
         while self.next < limit {
             let f = self.next;
-            let complete = self
-                .pending
-                .get(&f)
-                .is_some_and(|p| p.cameras.len() == self.cameras.len());
+            let reported = self.pending.get(&f).map(|p| &p.cameras);
+            let complete = self.cameras.iter().all(|c| {
+                reported.is_some_and(|r| r.contains_key(c))
+                    || self.newest.get(c).is_some_and(|n| *n > f)
+            });
             if !complete && f >= settled_below {
                 break;
             }
@@ -539,9 +548,15 @@ pub fn run_take(
         hardware_trigger: true,
     };
     let mut runners: Vec<(u32, Box<dyn CameraRunner>)> = Vec::new();
+    let largest_frame = cameras
+        .iter()
+        .filter_map(|id| take::frame_bytes(writer.manifest(), *id))
+        .max()
+        .unwrap_or(1);
+    let buffers = rig::camera_buffers(cameras.len(), largest_frame);
     let arm_result = (|| -> Result<(), CaptureError> {
         for &id in &cameras {
-            let mut runner = rig.open_camera(id)?;
+            let mut runner = rig.open_camera(id, buffers)?;
             let geometry = runner.arm(&settings).map_err(|m| CaptureError::Device {
                 device: format!("camera {id}"),
                 message: m,
@@ -704,7 +719,7 @@ pub fn run_take(
         (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
     let return_txs = Arc::new(return_txs);
     for w in 0..writers_n {
-        let (tx, rx) = mpsc::sync_channel::<WriteJob>(rig::CAMERA_BUFFERS * cameras.len());
+        let (tx, rx) = mpsc::sync_channel::<WriteJob>(buffers * cameras.len());
         write_txs.push(tx);
         let files = files.clone();
         let return_txs = Arc::clone(&return_txs);
@@ -815,32 +830,32 @@ pub fn run_take(
     let mut last_watchdog = Instant::now();
     let mut end: Option<(TakeState, String)> = None;
     let run_started = Instant::now();
-    if fault.is_none() {
-        if let Some(sync) = sync.as_mut() {
-            let _ = set_state(
-                &mut writer,
-                &mut status,
-                TakeState::Capturing,
-                Some("triggers running".into()),
-            );
-            if let Err(e) = sync.start() {
-                fault = Some(Fault::Sync(e.to_string()));
-            }
+    if fault.is_none()
+        && let Some(sync) = sync.as_mut()
+    {
+        let _ = set_state(
+            &mut writer,
+            &mut status,
+            TakeState::Capturing,
+            Some("triggers running".into()),
+        );
+        if let Err(e) = sync.start() {
+            fault = Some(Fault::Sync(e.to_string()));
         }
     }
     let missing_after = MISSING_AFTER.max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES));
     let mut settled_below = 0u64;
     let mut ended_at: Option<Instant> = None;
     loop {
-        if fault.is_none() {
-            if let Ok(f) = fault_rx.try_recv() {
-                fault = Some(f);
-            }
+        if fault.is_none()
+            && let Ok(f) = fault_rx.try_recv()
+        {
+            fault = Some(f);
         }
-        if fault.is_none() {
-            if let Err(LedError::Stopped { bus, message }) = upload.wait_ready(0, Duration::ZERO) {
-                fault = Some(Fault::Led(format!("bus {bus}: {message}")));
-            }
+        if fault.is_none()
+            && let Err(LedError::Stopped { bus, message }) = upload.wait_ready(0, Duration::ZERO)
+        {
+            fault = Some(Fault::Led(format!("bus {bus}: {message}")));
         }
         if end.is_none() {
             if let Some(f) = &fault {
@@ -892,6 +907,15 @@ pub fn run_take(
             let wait_ms = if end.is_some() { 0 } else { 10 };
             match sync.next_trigger(wait_ms) {
                 Ok(Some(t)) => {
+                    if t.index > triggered && fault.is_none() && end.is_none() {
+                        // Controllers latch one step per pulse they see: a
+                        // pulse that never fired shifts every step after it.
+                        fault = Some(Fault::Sync(format!(
+                            "trigger pulses {}..{} never fired; the LED steps and the frames after them would no longer correspond",
+                            triggered,
+                            t.index - 1
+                        )));
+                    }
                     let first = *first_trigger_device_ns.get_or_insert(t.device_time_ns);
                     trigger_t_ns.insert(t.index, t.device_time_ns.saturating_sub(first));
                     triggered = triggered.max(t.index + 1);
@@ -964,22 +988,18 @@ pub fn run_take(
         }
         let all_triggered = triggered >= frames;
         let drained = ended_at.is_some_and(|t| t.elapsed() >= missing_after);
-        let limit = if end.is_some() || all_triggered {
-            triggered
-        } else {
-            triggered
-        };
+        // Only triggered steps are journaled: a take that ends early has
+        // records for the frames that fired and no others.
         if let Err(e) = journal.flush(
             &mut writer,
             |f| plan.t_ns(f),
             &mut patterns,
             &trigger_t_ns,
             if drained { u64::MAX } else { settled_below },
-            limit,
-        ) {
-            if fault.is_none() {
-                fault = Some(Fault::Disk(e.to_string()));
-            }
+            triggered,
+        ) && fault.is_none()
+        {
+            fault = Some(Fault::Disk(e.to_string()));
         }
         if end.is_none() && all_triggered && journal.next >= frames {
             end = Some((
@@ -1197,8 +1217,10 @@ fn camera_loop(mut c: CameraLoop) {
             CameraFrameStatus::Mismatch => FrameSlot::Mismatch,
             CameraFrameStatus::Missing => FrameSlot::Incomplete,
         };
-        if let (Some(every), true) = (c.preview, status == CameraFrameStatus::Ok) {
-            if last_preview.is_none_or(|t| t.elapsed() >= every) {
+        if let (Some(every), true) = (c.preview, status == CameraFrameStatus::Ok)
+            && last_preview.is_none_or(|t| t.elapsed() >= every)
+        {
+            {
                 last_preview = Some(Instant::now());
                 let latest = LatestFrame {
                     frame: counter,
@@ -1245,6 +1267,10 @@ fn camera_loop(mut c: CameraLoop) {
         });
     }
     let _ = c.runner.stop();
+    let st = c.runner.stats();
+    if std::env::var_os("LIGHTSTAGE_DEBUG").is_some() {
+        eprintln!("camera {}: {st:?}", c.id);
+    }
     // Frames still with the writers come back before the runner goes.
     while in_flight > 0 {
         match c.returns.recv_timeout(Duration::from_secs(5)) {

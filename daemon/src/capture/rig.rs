@@ -15,22 +15,46 @@ use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, Monotonic
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration};
 use lightstage_simulator::dome::{SYNC_URI, SimDome};
-use lightstage_simulator::u3v_camera::SimU3vConfig;
+use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
 
 use super::CaptureError;
 use super::cameras::{CameraRunner, U3vRunner};
 
-/// Buffers per camera stream: frames in flight between a camera and the
-/// writers before the camera's pool underruns.
+/// Memory all camera pools of a take may hold together.
+pub const POOL_BUDGET_BYTES: u64 = 1 << 30;
+/// Fewest and most buffers per camera stream: the frames that may be in
+/// flight between a camera and the writers before its pool underruns.
+pub const MIN_CAMERA_BUFFERS: usize = 4;
+pub const MAX_CAMERA_BUFFERS: usize = 90;
+/// Buffers a camera opened outside a take gets.
 pub const CAMERA_BUFFERS: usize = 8;
+
+/// Buffers per camera: as many as the budget allows, within the bounds
+/// (90 is a second at 90 fps, so a writer may stall that long).
+pub fn camera_buffers(cameras: usize, frame_bytes: u64) -> usize {
+    let per_camera = POOL_BUDGET_BYTES / (cameras.max(1) as u64 * frame_bytes.max(1));
+    (per_camera as usize).clamp(MIN_CAMERA_BUFFERS, MAX_CAMERA_BUFFERS)
+}
 
 /// How the cameras are reached.
 enum CameraReach {
     /// The simulated dome's USB3 Vision cameras, through the production
     /// U3V driver over the simulator's USB transport.
-    Sim(Box<SimDome>),
+    Sim(Arc<std::sync::Mutex<SimDome>>),
     /// Real cameras, by each calibration entry's `uri`.
     Hardware,
+}
+
+/// What [`Rig::open_common`] opens.
+struct RigParts {
+    label: String,
+    calibration: DomeCalibration,
+    scale: f64,
+    bus_uris: BTreeMap<u16, String>,
+    sync_transport: Box<dyn HidTransport + Send>,
+    sync_uri: String,
+    cameras: CameraReach,
+    bus_config: BusConfig,
 }
 
 /// A dome opened for capture.
@@ -49,6 +73,7 @@ pub struct Rig {
     pub(crate) sync: Option<SyncGenerator<Box<dyn HidTransport + Send>>>,
     pub(crate) sync_uri: String,
     cameras: CameraReach,
+    sim_camera_faults: BTreeMap<u32, U3vFaults>,
 }
 
 impl std::fmt::Debug for Rig {
@@ -118,15 +143,22 @@ impl Rig {
             .iter()
             .map(|c| scaled_camera(c, scale))
             .collect();
-        Self::open_common(
-            "sim".into(),
+        Self::open_common(RigParts {
+            label: "sim".into(),
             calibration,
             scale,
             bus_uris,
-            Box::new(transport),
-            SYNC_URI.into(),
-            CameraReach::Sim(Box::new(sim)),
-        )
+            sync_transport: Box::new(transport),
+            sync_uri: SYNC_URI.into(),
+            cameras: CameraReach::Sim(Arc::new(std::sync::Mutex::new(sim))),
+            // The simulated controllers are threads sharing the host's CPU
+            // with the pipeline: give them the scheduler's slack, not the
+            // microseconds an RS-485 controller needs.
+            bus_config: BusConfig {
+                reply_timeout_ms: 250,
+                retries: 3,
+            },
+        })
     }
 
     /// Opens a real rig from the calibration's `devices`.
@@ -145,26 +177,29 @@ impl Rig {
             device: devices.sync.clone(),
             message,
         })?;
-        Self::open_common(
+        Self::open_common(RigParts {
             label,
-            dome.clone(),
-            1.0,
-            devices.led_buses,
-            transport,
-            devices.sync,
-            CameraReach::Hardware,
-        )
+            calibration: dome.clone(),
+            scale: 1.0,
+            bus_uris: devices.led_buses,
+            sync_transport: transport,
+            sync_uri: devices.sync,
+            cameras: CameraReach::Hardware,
+            bus_config: BusConfig::default(),
+        })
     }
 
-    fn open_common(
-        label: String,
-        calibration: DomeCalibration,
-        scale: f64,
-        bus_uris: BTreeMap<u16, String>,
-        sync_transport: Box<dyn HidTransport + Send>,
-        sync_uri: String,
-        cameras: CameraReach,
-    ) -> Result<Self, CaptureError> {
+    fn open_common(parts: RigParts) -> Result<Self, CaptureError> {
+        let RigParts {
+            label,
+            calibration,
+            scale,
+            bus_uris,
+            sync_transport,
+            sync_uri,
+            cameras,
+            bus_config,
+        } = parts;
         let splitter = lightstage_drivers::led::BusSplitter::new(&calibration)
             .map_err(|e| CaptureError::Plan(e.to_string()))?;
         let mut buses = Vec::new();
@@ -181,7 +216,7 @@ impl Rig {
             };
             let uri: DeviceUri = uri_text.parse().map_err(|e| device(format!("{e}")))?;
             let transport = SerialTransport::open_uri(&uri).map_err(|e| device(e.to_string()))?;
-            let mut led = LedBus::new(bus, transport, BusConfig::default());
+            let mut led = LedBus::new(bus, transport, bus_config);
             let wanted = splitter.addresses(bus).to_vec();
             let found = led
                 .discover(wanted.iter().copied())
@@ -218,19 +253,30 @@ impl Rig {
             sync: Some(sync),
             sync_uri,
             cameras,
+            sim_camera_faults: BTreeMap::new(),
         })
     }
 
-    /// The simulated dome, when this rig is one.
-    pub fn sim(&self) -> Option<&SimDome> {
+    /// The simulated dome, when this rig is one: tests reach its ground
+    /// truth (the latched log) and inject faults through it.
+    pub fn sim(&self) -> Option<Arc<std::sync::Mutex<SimDome>>> {
         match &self.cameras {
-            CameraReach::Sim(sim) => Some(sim),
+            CameraReach::Sim(sim) => Some(Arc::clone(sim)),
             CameraReach::Hardware => None,
         }
     }
 
+    /// Faults the simulated cameras get when next opened (by camera id).
+    pub fn set_sim_camera_faults(&mut self, faults: BTreeMap<u32, U3vFaults>) {
+        self.sim_camera_faults = faults;
+    }
+
     /// Opens camera `id` for a take.
-    pub fn open_camera(&self, id: u32) -> Result<Box<dyn CameraRunner>, CaptureError> {
+    pub fn open_camera(
+        &self,
+        id: u32,
+        buffers: usize,
+    ) -> Result<Box<dyn CameraRunner>, CaptureError> {
         let cam = self
             .calibration
             .camera(id)
@@ -246,6 +292,7 @@ impl Rig {
         let uri: DeviceUri = cam.uri.parse().map_err(|e| device(format!("{e}")))?;
         match &self.cameras {
             CameraReach::Sim(sim) => {
+                let sim = sim.lock().unwrap_or_else(|p| p.into_inner());
                 let pixel_format =
                     lightstage_drivers::camera::PixelFormat(cam.pixel_format.pfnc_code());
                 let device_model = sim
@@ -257,15 +304,16 @@ impl Rig {
                             pixel_format,
                             max_cmd_len: 1024,
                             max_ack_len: 1024,
+                            faults: self.sim_camera_faults.get(&id).cloned().unwrap_or_default(),
                             ..SimU3vConfig::default()
                         },
                     )
                     .map_err(|e| device(e.to_string()))?;
-                let runner = U3vRunner::open(device_model, CAMERA_BUFFERS)
-                    .map_err(|e| device(e.to_string()))?;
+                let runner =
+                    U3vRunner::open(device_model, buffers).map_err(|e| device(e.to_string()))?;
                 Ok(Box::new(runner))
             }
-            CameraReach::Hardware => open_hardware_camera(&uri).map_err(device),
+            CameraReach::Hardware => open_hardware_camera(&uri, buffers).map_err(device),
         }
     }
 
@@ -325,12 +373,12 @@ impl Rig {
 }
 
 #[cfg(feature = "usb")]
-fn open_hardware_camera(uri: &DeviceUri) -> Result<Box<dyn CameraRunner>, String> {
+fn open_hardware_camera(uri: &DeviceUri, buffers: usize) -> Result<Box<dyn CameraRunner>, String> {
     use lightstage_drivers::u3v::backend::RusbTransport;
     match uri {
         DeviceUri::U3v { .. } => {
             let transport = RusbTransport::open_uri(uri).map_err(|e| e.to_string())?;
-            let runner = U3vRunner::open(transport, CAMERA_BUFFERS).map_err(|e| e.to_string())?;
+            let runner = U3vRunner::open(transport, buffers).map_err(|e| e.to_string())?;
             Ok(Box::new(runner))
         }
         other => Err(format!(
@@ -340,7 +388,7 @@ fn open_hardware_camera(uri: &DeviceUri) -> Result<Box<dyn CameraRunner>, String
 }
 
 #[cfg(not(feature = "usb"))]
-fn open_hardware_camera(uri: &DeviceUri) -> Result<Box<dyn CameraRunner>, String> {
+fn open_hardware_camera(uri: &DeviceUri, _buffers: usize) -> Result<Box<dyn CameraRunner>, String> {
     Err(format!("`{uri}`: this build has no USB support"))
 }
 
