@@ -104,6 +104,13 @@ pub enum EventKind {
         code: String,
         message: String,
     },
+    /// Every LED bus confirmed ABORT (all outputs off) this long after the
+    /// pipeline decided to end the take early; `confirmed` is false when a
+    /// bus did not confirm within its timeout (a dead bus).
+    LightsOff {
+        latency_us: u64,
+        confirmed: bool,
+    },
     /// The take changed state.
     State {
         state: TakeState,

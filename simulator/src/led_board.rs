@@ -85,6 +85,7 @@ struct Counters {
     triggers_latched: AtomicU64,
     loads_lost: AtomicU64,
     replies_truncated: AtomicU64,
+    lit_outputs: AtomicU64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -102,6 +103,9 @@ pub struct BoardStats {
     /// LOAD frames a controller missed (summed over controllers).
     pub loads_lost: u64,
     pub replies_truncated: u64,
+    /// Channels driven above zero right now (after the last frame or edge
+    /// the board handled): what a light meter on the bus would see.
+    pub lit_outputs: u64,
 }
 
 /// One controller: its address and its channels (with the light wired to
@@ -377,6 +381,7 @@ impl Board {
                         .frames_received
                         .fetch_add(1, Ordering::Relaxed);
                     self.handle(frame);
+                    self.update_lit();
                 }
                 Decoded::Error { .. } => {
                     self.counters
@@ -498,6 +503,18 @@ impl Board {
         }
     }
 
+    fn update_lit(&self) {
+        let lit = self
+            .controllers
+            .iter()
+            .flat_map(|c| &c.outputs)
+            .filter(|l| **l > 0)
+            .count();
+        self.counters
+            .lit_outputs
+            .store(lit as u64, Ordering::Relaxed);
+    }
+
     fn latch(&mut self, edge: TriggerEdge) {
         if !self.controllers.iter().any(|c| c.armed) {
             return;
@@ -533,6 +550,7 @@ impl Board {
         self.counters
             .triggers_latched
             .fetch_add(1, Ordering::Relaxed);
+        self.update_lit();
         self.log
             .record_bus(edge.index, self.bus, channels, underruns);
     }
@@ -647,6 +665,7 @@ impl LedBoard {
             triggers_latched: get(&c.triggers_latched),
             loads_lost: get(&c.loads_lost),
             replies_truncated: get(&c.replies_truncated),
+            lit_outputs: get(&c.lit_outputs),
         }
     }
 

@@ -32,3 +32,45 @@ pub fn expected_lit(lights: &[u32], levels: &[f32]) -> BTreeMap<u32, u16> {
         .filter(|(_, code)| *code != 0)
         .collect()
 }
+
+/// Runs a take on `rig` on its own thread and calls `inject` once the take
+/// has triggered at least `after_frames` frames (never, when `None`).
+/// Returns the rig, the final status and every event.
+pub fn run_with_fault(
+    mut rig: lightstage_daemon::capture::rig::Rig,
+    planned: lightstage_daemon::capture::PlannedTake,
+    after_frames: Option<u64>,
+    inject: impl FnOnce(&std::sync::Arc<lightstage_daemon::capture::RunControl>),
+) -> (
+    lightstage_daemon::capture::rig::Rig,
+    lightstage_schemas::TakeStatus,
+    Vec<lightstage_schemas::ProgressEvent>,
+) {
+    use lightstage_daemon::capture::{RunControl, RunOptions, run_take};
+    use lightstage_schemas::ProgressEvent;
+    let control = std::sync::Arc::new(RunControl::default());
+    let (tx, rx) = std::sync::mpsc::channel::<ProgressEvent>();
+    let thread_control = std::sync::Arc::clone(&control);
+    let options = RunOptions {
+        progress_interval: std::time::Duration::from_millis(20),
+        ..RunOptions::default()
+    };
+    let run = std::thread::spawn(move || {
+        let status = run_take(&mut rig, planned, &thread_control, &options, &|e| {
+            let _ = tx.send(e);
+        });
+        (rig, status)
+    });
+    let mut events = Vec::new();
+    let mut inject = Some(inject);
+    for e in &rx {
+        let reached = matches!(&e, ProgressEvent::Progress(s)
+            if after_frames.is_some_and(|n| s.frames_triggered >= n));
+        events.push(e);
+        if reached && let Some(f) = inject.take() {
+            f(&control);
+        }
+    }
+    let (rig, status) = run.join().expect("the take thread does not panic");
+    (rig, status, events)
+}

@@ -324,6 +324,9 @@ struct FrameReport {
 /// A frame on its way to a writer.
 struct WriteJob {
     camera_index: usize,
+    camera: u32,
+    /// What the journal hears once the frame is on disk.
+    status: CameraFrameStatus,
     slot: u64,
     index: FrameIndex,
     frame: Frame,
@@ -725,12 +728,15 @@ pub fn run_take(
         let return_txs = Arc::clone(&return_txs);
         let fault_tx = fault_tx.clone();
         let counters = Arc::clone(&counters);
+        let report_tx = report_tx.clone();
         writer_threads.push(
             std::thread::Builder::new()
                 .name(format!("writer-{w}"))
                 .spawn(move || {
                     let mut failed = false;
                     while let Ok(job) = rx.recv() {
+                        // The journal says ok only for a frame on disk.
+                        let mut reported = CameraFrameStatus::Missing;
                         if !failed {
                             let file = &files[job.camera_index];
                             let len = file.frame_bytes() as usize;
@@ -750,6 +756,10 @@ pub fn run_take(
                                     counters
                                         .bytes_written
                                         .fetch_add(len as u64, Ordering::Relaxed);
+                                    if job.status == CameraFrameStatus::Ok {
+                                        counters.frames_captured.fetch_add(1, Ordering::Relaxed);
+                                    }
+                                    reported = job.status;
                                 }
                                 Err(e) => {
                                     failed = true;
@@ -757,6 +767,11 @@ pub fn run_take(
                                 }
                             }
                         }
+                        let _ = report_tx.send(FrameReport {
+                            camera: job.camera,
+                            frame: job.slot,
+                            status: reported,
+                        });
                         let _ = return_txs[job.camera_index].send(job.frame);
                     }
                 })
@@ -883,6 +898,20 @@ pub fn run_take(
                     upload.abort();
                 }
                 ended_at = Some(Instant::now());
+                if *state != TakeState::Complete {
+                    // How long the lights stayed on after the decision: the
+                    // bus threads end once they have broadcast ABORT.
+                    let decided = Instant::now();
+                    let dark = upload.wait_finished(Duration::from_secs(2));
+                    let _ = writer.append_event(&EventRecord {
+                        t_ns: started.elapsed().as_nanos() as u64,
+                        frame: Some(triggered),
+                        kind: EventKind::LightsOff {
+                            latency_us: decided.elapsed().as_micros() as u64,
+                            confirmed: dark,
+                        },
+                    });
+                }
                 if let Some(f) = &fault {
                     let _ = writer.append_event(&EventRecord {
                         t_ns: started.elapsed().as_nanos() as u64,
@@ -1182,15 +1211,29 @@ fn camera_loop(mut c: CameraLoop) {
             }
         };
         let Some(counter) = frame.trigger_counter else {
-            // A frame that does not say which trigger it belongs to cannot
-            // be placed: count it as a mismatch of the next expected step.
-            let expected = last_counter.map_or(0, |l| l + 1);
-            let _ = c.report_tx.send(FrameReport {
-                camera: c.id,
-                frame: expected,
-                status: CameraFrameStatus::Mismatch,
+            // No counter (its chunk was lost): place it by its timestamp. A
+            // spoiled frame is a missing one; a whole frame that cannot say
+            // which trigger it answers is a mismatch.
+            let by_time = epoch.map(|(c0, t0): (u64, u64)| {
+                let dt = frame.device_timestamp as i128 - t0 as i128;
+                let steps = (dt + (c.period_ns / 2) as i128).div_euclid(c.period_ns as i128);
+                (c0 as i128 + steps).max(0) as u64
             });
-            c.counters.frames_mismatched.fetch_add(1, Ordering::Relaxed);
+            let expected = by_time.unwrap_or_else(|| last_counter.map_or(0, |l| l + 1));
+            let status = if frame.status.is_complete() {
+                c.counters.frames_mismatched.fetch_add(1, Ordering::Relaxed);
+                CameraFrameStatus::Mismatch
+            } else {
+                CameraFrameStatus::Missing
+            };
+            if expected < c.frames && last_counter.is_none_or(|l| expected > l) {
+                last_counter = Some(expected);
+                let _ = c.report_tx.send(FrameReport {
+                    camera: c.id,
+                    frame: expected,
+                    status,
+                });
+            }
             c.runner.requeue(frame);
             continue;
         };
@@ -1245,13 +1288,12 @@ fn camera_loop(mut c: CameraLoop) {
             trigger_counter: u32::try_from(counter).ok(),
             slot,
         };
-        if status == CameraFrameStatus::Ok {
-            c.counters.frames_captured.fetch_add(1, Ordering::Relaxed);
-        }
         in_flight += 1;
         if c.write_tx
             .send(WriteJob {
                 camera_index: c.camera_index,
+                camera: c.id,
+                status,
                 slot: counter,
                 index,
                 frame,
@@ -1260,11 +1302,6 @@ fn camera_loop(mut c: CameraLoop) {
         {
             break;
         }
-        let _ = c.report_tx.send(FrameReport {
-            camera: c.id,
-            frame: counter,
-            status,
-        });
     }
     let _ = c.runner.stop();
     let st = c.runner.stats();

@@ -583,6 +583,28 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
         }
     }
 
+    /// Blocks until every bus thread has ended (after [`RigUpload::abort`]:
+    /// once every bus has broadcast ABORT). False if `timeout` passed first.
+    pub fn wait_finished(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        let mut b = self.shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            if b.iter().all(|p| p.finished) {
+                return true;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            b = self
+                .shared
+                .changed
+                .wait_timeout(b, deadline - now)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
     /// Steps every bus has latched, as last reported.
     pub fn latched(&self) -> u64 {
         let b = self.shared.buses.lock().unwrap_or_else(|p| p.into_inner());

@@ -1,0 +1,270 @@
+//! The fault matrix: each fault injected at the device level leaves a
+//! consistent take whose state and reason say what happened, and loses no
+//! frame that was written.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use lightstage_daemon::capture::{plan_take, rig::Rig};
+use lightstage_schemas::{
+    CameraFrameStatus, DomeCalibration, EventKind, PatternKind, SimDomeSpec, TakeState, TakeStatus,
+};
+use lightstage_simulator::render::CI_SCALE;
+use lightstage_simulator::u3v_camera::{U3vFaults, decode_test_image_index};
+use lightstage_take::{FrameSlot, TakeReader};
+use lightstage_tests::{run_with_fault, session};
+
+const CAMERAS: u32 = 6;
+
+fn rig() -> Rig {
+    let dome = DomeCalibration::simulated(&SimDomeSpec {
+        cameras: CAMERAS,
+        ..SimDomeSpec::default()
+    });
+    Rig::open_sim(&dome, CI_SCALE, 3_000_000).expect("the simulated dome opens")
+}
+
+/// Every frame the index says was written reads back as the frame of its
+/// trigger, and every ok step's frames are there.
+fn check_frames_readable(status: &TakeStatus) -> TakeReader {
+    let take = TakeReader::open(Path::new(&status.take)).unwrap();
+    let steps = take.steps().unwrap();
+    let mut buf = vec![0u8; 42 * 64];
+    for cam in &take.manifest.cameras {
+        let file = take.camera(*cam).unwrap();
+        for r in &steps {
+            let index = file.index(r.frame).unwrap();
+            if r.cameras[cam] == CameraFrameStatus::Ok {
+                assert_eq!(index.slot, FrameSlot::Ok, "camera {cam} frame {}", r.frame);
+            }
+            if index.slot == FrameSlot::Ok {
+                file.read_frame(r.frame, &mut buf).unwrap();
+                assert_eq!(decode_test_image_index(&buf), Some(r.frame));
+            }
+        }
+    }
+    take
+}
+
+fn lights_are_off(rig: &Rig) {
+    let sim = rig.sim().unwrap();
+    let sim = sim.lock().unwrap();
+    for board in &sim.leds.boards {
+        assert_eq!(
+            board.stats().lit_outputs,
+            0,
+            "bus {} is still lit",
+            board.bus()
+        );
+    }
+}
+
+fn lights_off_event(take: &TakeReader) -> (u64, bool) {
+    take.events()
+        .unwrap()
+        .iter()
+        .find_map(|e| match e.kind {
+            EventKind::LightsOff {
+                latency_us,
+                confirmed,
+            } => Some((latency_us, confirmed)),
+            _ => None,
+        })
+        .expect("a lights-off event")
+}
+
+#[test]
+fn frames_a_camera_drops_or_spoils_are_missing_and_the_rest_are_ok() {
+    let mut rig = rig();
+    let faults = U3vFaults {
+        drop_frames: BTreeSet::from([10, 11, 50]),
+        ignore_triggers: BTreeSet::from([100]),
+        trailer_status: BTreeMap::from([(120, 0xA100)]),
+        short_payload: BTreeSet::from([130]),
+        ..U3vFaults::default()
+    };
+    rig.set_sim_camera_faults(BTreeMap::from([(2, faults)]));
+    let data = tempfile::tempdir().unwrap();
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 2.0, None),
+        data.path(),
+    )
+    .unwrap();
+    let (_rig, status, _) = run_with_fault(rig, planned, None, |_| {});
+    assert_eq!(status.state, TakeState::Complete, "{:?}", status.reason);
+    assert_eq!(status.frames_missing, 6);
+    assert_eq!(status.frames_mismatched, 0);
+    let take = check_frames_readable(&status);
+    let steps = take.steps().unwrap();
+    assert_eq!(steps.len(), 180);
+    for r in &steps {
+        for (cam, s) in &r.cameras {
+            let spoiled = *cam == 2 && [10, 11, 50, 100, 120, 130].contains(&r.frame);
+            let want = if spoiled {
+                CameraFrameStatus::Missing
+            } else {
+                CameraFrameStatus::Ok
+            };
+            assert_eq!(*s, want, "camera {cam} frame {}", r.frame);
+        }
+    }
+    let file = take.camera(2).unwrap();
+    assert_eq!(file.index(10).unwrap().slot, FrameSlot::NotWritten);
+    assert_eq!(file.index(120).unwrap().slot, FrameSlot::Incomplete);
+}
+
+#[test]
+fn trigger_pulses_that_never_fire_fail_the_take_and_keep_what_was_written() {
+    let rig = rig();
+    rig.sim()
+        .unwrap()
+        .lock()
+        .unwrap()
+        .sync
+        .drop_pulses([90, 91]);
+    let data = tempfile::tempdir().unwrap();
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 3.0, None),
+        data.path(),
+    )
+    .unwrap();
+    let (rig, status, _) = run_with_fault(rig, planned, None, |_| {});
+    assert_eq!(status.state, TakeState::Failed);
+    let reason = status.reason.clone().unwrap();
+    assert!(reason.contains("90..91 never fired"), "{reason}");
+    let take = check_frames_readable(&status);
+    assert_eq!(take.manifest.state, TakeState::Failed);
+    let steps = take.steps().unwrap();
+    assert!(steps.len() >= 90);
+    assert!(
+        steps[..90]
+            .iter()
+            .all(|r| r.cameras.values().all(|s| *s == CameraFrameStatus::Ok))
+    );
+    lights_are_off(&rig);
+    assert!(lights_off_event(&take).1);
+}
+
+#[test]
+fn a_stalled_sync_generator_fails_the_take_with_the_lights_off() {
+    let rig = rig();
+    let sync = rig.sim().unwrap().lock().unwrap().sync.clone();
+    let data = tempfile::tempdir().unwrap();
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 4.0, None),
+        data.path(),
+    )
+    .unwrap();
+    let (rig, status, _) = run_with_fault(rig, planned, Some(60), move |_| sync.set_stalled(true));
+    assert_eq!(status.state, TakeState::Failed);
+    assert!(
+        status.reason.clone().unwrap().starts_with("sync"),
+        "{:?}",
+        status.reason
+    );
+    assert!(status.frames_triggered >= 60 && status.frames_triggered < 360);
+    let take = check_frames_readable(&status);
+    assert!(take.steps().unwrap().len() as u64 >= 60);
+    lights_are_off(&rig);
+    assert!(lights_off_event(&take).1);
+}
+
+#[test]
+fn an_unplugged_led_bus_fails_the_take_and_every_other_bus_goes_dark() {
+    let rig = rig();
+    let sim = rig.sim().unwrap();
+    let data = tempfile::tempdir().unwrap();
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 4.0, None),
+        data.path(),
+    )
+    .unwrap();
+    let (rig, status, _) = run_with_fault(rig, planned, Some(60), move |_| {
+        sim.lock().unwrap().leds.boards[3].unplug();
+    });
+    assert_eq!(status.state, TakeState::Failed);
+    let reason = status.reason.clone().unwrap();
+    assert!(
+        reason.starts_with("led") && reason.contains("bus 3"),
+        "{reason}"
+    );
+    let take = check_frames_readable(&status);
+    let sim = rig.sim().unwrap();
+    let sim = sim.lock().unwrap();
+    for board in sim.leds.boards.iter().filter(|b| b.bus() != 3) {
+        assert_eq!(board.stats().lit_outputs, 0, "bus {}", board.bus());
+    }
+    assert!(lights_off_event(&take).1);
+}
+
+#[test]
+fn stop_and_abort_end_the_take_aborted_with_their_reason() {
+    for (abort, reason) in [(false, "stopped on request"), (true, "aborted on request")] {
+        let rig = rig();
+        let data = tempfile::tempdir().unwrap();
+        let planned = plan_take(
+            &rig.calibration,
+            session(PatternKind::Group, 5, 10.0, None),
+            data.path(),
+        )
+        .unwrap();
+        let (rig, status, _) = run_with_fault(rig, planned, Some(45), move |c| {
+            if abort {
+                c.request_abort();
+            } else {
+                c.request_stop();
+            }
+        });
+        assert_eq!(status.state, TakeState::Aborted);
+        assert_eq!(status.reason.as_deref(), Some(reason));
+        assert!(status.frames_triggered < 900);
+        let take = check_frames_readable(&status);
+        assert_eq!(take.manifest.state, TakeState::Aborted);
+        lights_are_off(&rig);
+    }
+}
+
+#[test]
+fn a_full_disk_fails_the_take_and_keeps_the_frames_written_before() {
+    // A 96 MiB tmpfs: the take fits when planned, then a ballast file
+    // leaves it almost no room while it runs.
+    let mount = tempfile::tempdir().unwrap();
+    let ok = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=96m", "tmpfs"])
+        .arg(mount.path())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(ok, "mounting a tmpfs needs root (CI runs as root)");
+    struct Unmount<'a>(&'a Path);
+    impl Drop for Unmount<'_> {
+        fn drop(&mut self) {
+            let _ = std::process::Command::new("umount").arg(self.0).status();
+        }
+    }
+    let _unmount = Unmount(mount.path());
+    let rig = rig();
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 10.0, None),
+        mount.path(),
+    )
+    .unwrap();
+    let ballast = mount.path().join("ballast");
+    let (rig, status, _) = run_with_fault(rig, planned, Some(90), move |_| {
+        // Fill the disk to the last byte (the write itself ends in ENOSPC);
+        // only the take's reserve is left to record how it ended.
+        let free = lightstage_daemon::capture::free_bytes(ballast.parent().unwrap()).unwrap();
+        let _ = std::fs::write(&ballast, vec![0u8; free as usize + 4096]);
+    });
+    assert_eq!(status.state, TakeState::Failed, "{:?}", status.reason);
+    let reason = status.reason.clone().unwrap();
+    assert!(reason.starts_with("disk"), "{reason}");
+    let take = check_frames_readable(&status);
+    assert_eq!(take.manifest.state, TakeState::Failed);
+    assert!(take.steps().unwrap().len() >= 90);
+    lights_are_off(&rig);
+}
