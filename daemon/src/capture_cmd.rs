@@ -23,7 +23,7 @@ pub(crate) struct CaptureArgs {
     #[arg(long, value_enum)]
     pattern: PatternArg,
     /// Length of the take in seconds.
-    #[arg(long, value_parser = crate::parse_seconds)]
+    #[arg(long, value_parser = crate::parse_seconds, allow_negative_numbers = true)]
     seconds: f64,
     #[arg(long, default_value_t = 90.0, value_parser = crate::parse_fps)]
     fps: f64,
@@ -104,12 +104,21 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
+    // This process is the daemon for this directory: takes a killed run
+    // left armed or capturing are interrupted.
+    for id in lightstage_daemon::take::mark_interrupted(&args.out).unwrap_or_default() {
+        eprintln!("marked take {id} interrupted (a previous run died while capturing it)");
+    }
     let planned = capture::plan_take(&rig.calibration, config, &args.out)?;
+    let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    if !args.quiet {
+        eprintln!("take {}", planned.writer.dir().display());
+    }
     for w in &planned.warnings {
         eprintln!("warning: {w}");
     }
     let frames = planned.plan.frame_count();
-    let bar = if args.quiet {
+    let bar = if args.quiet || !interactive {
         indicatif::ProgressBar::hidden()
     } else {
         indicatif::ProgressBar::with_draw_target(
@@ -125,8 +134,27 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     let control = RunControl::default();
+    let last_line = std::cell::Cell::new(None::<std::time::Instant>);
     let on_event = |e: ProgressEvent| match e {
         ProgressEvent::Progress(s) => {
+            // Without a terminal (logs, scripts): a JSON line per second.
+            if !args.quiet
+                && !interactive
+                && last_line
+                    .get()
+                    .is_none_or(|t| t.elapsed().as_millis() >= 1000)
+            {
+                last_line.set(Some(std::time::Instant::now()));
+                eprintln!(
+                    "progress {}",
+                    serde_json::json!({
+                        "frames_triggered": s.frames_triggered,
+                        "frames_planned": s.frames_planned,
+                        "frames_missing": s.frames_missing,
+                        "frames_mismatched": s.frames_mismatched,
+                    })
+                );
+            }
             bar.set_position(s.frames_triggered);
             bar.set_message(format!(
                 "missing {} mismatched {}",
