@@ -184,6 +184,39 @@ impl CameraFile {
             .map_err(io_at(&self.raw_path))
     }
 
+    /// Writes consecutive frames `entries[0].frame ..` in place with one
+    /// vectored write for the pixels and one for the index records (the
+    /// ingest path batches a camera's frames this way when it falls
+    /// behind, to spend fewer system calls per frame). No copy is made.
+    pub fn write_frames(&self, entries: &[FrameIndex], pixels: &[&[u8]]) -> Result<(), TakeError> {
+        let Some(first) = entries.first() else {
+            return Ok(());
+        };
+        for (k, (e, p)) in entries.iter().zip(pixels).enumerate() {
+            if p.len() as u64 != self.frame_bytes {
+                return Err(TakeError::FrameSize {
+                    camera: self.camera,
+                    got: p.len(),
+                    expected: self.frame_bytes as usize,
+                });
+            }
+            if e.frame != first.frame + k as u64 {
+                return Err(TakeError::Corrupt {
+                    path: self.raw_path.clone(),
+                    message: format!("frames to write are not consecutive at {}", e.frame),
+                });
+            }
+        }
+        let mut slices: Vec<std::io::IoSlice<'_>> =
+            pixels.iter().map(|p| std::io::IoSlice::new(p)).collect();
+        write_all_vectored_at(&self.raw, &mut slices, first.frame * self.frame_bytes)
+            .map_err(io_at(&self.raw_path))?;
+        let records: Vec<u8> = entries.iter().flat_map(|e| e.encode()).collect();
+        self.index
+            .write_all_at(&records, first.frame * INDEX_RECORD_BYTES)
+            .map_err(io_at(&self.raw_path))
+    }
+
     /// The index record of `frame`; `NotWritten` past the end or in a hole.
     pub fn index(&self, frame: u64) -> Result<FrameIndex, TakeError> {
         let mut b = [0u8; INDEX_RECORD_BYTES as usize];
@@ -228,6 +261,26 @@ fn read_at_most(file: &File, buf: &mut [u8], offset: u64) -> io::Result<usize> {
         }
     }
     Ok(done)
+}
+
+/// `pwritev` until every slice is written.
+fn write_all_vectored_at(
+    file: &File,
+    mut slices: &mut [std::io::IoSlice<'_>],
+    mut offset: u64,
+) -> io::Result<()> {
+    while !slices.is_empty() {
+        let n = nix::sys::uio::pwritev(file, slices, offset as i64).map_err(io::Error::from)?;
+        if n == 0 {
+            return Err(io::Error::new(
+                io::ErrorKind::WriteZero,
+                "pwritev wrote nothing",
+            ));
+        }
+        offset += n as u64;
+        std::io::IoSlice::advance_slices(&mut slices, n);
+    }
+    Ok(())
 }
 
 /// Bytes of one raw frame of `camera` as the manifest's calibration has it.
@@ -584,6 +637,41 @@ mod tests {
             reader.camera(1),
             Err(TakeError::UnknownCamera { camera: 1 })
         ));
+    }
+
+    #[test]
+    fn a_batch_of_consecutive_frames_lands_like_single_writes() {
+        let root = tempfile::tempdir().unwrap();
+        let writer = TakeWriter::create(root.path(), manifest("t4")).unwrap();
+        let cam = writer.camera(2).unwrap();
+        let entries: Vec<FrameIndex> = (3..7u64)
+            .map(|frame| FrameIndex {
+                frame,
+                block_id: frame,
+                device_timestamp_ns: frame,
+                trigger_counter: Some(frame as u32),
+                slot: FrameSlot::Ok,
+            })
+            .collect();
+        let data: Vec<Vec<u8>> = (3..7u64).map(pixels).collect();
+        let slices: Vec<&[u8]> = data.iter().map(Vec::as_slice).collect();
+        cam.write_frames(&entries, &slices).unwrap();
+        let mut out = vec![0; 48];
+        for f in 3..7u64 {
+            cam.read_frame(f, &mut out).unwrap();
+            assert_eq!(out, pixels(f));
+            assert_eq!(cam.index(f).unwrap().trigger_counter, Some(f as u32));
+        }
+        assert_eq!(cam.index(2).unwrap().slot, FrameSlot::NotWritten);
+        // Not consecutive, or the wrong size: refused, nothing written.
+        let gap = [entries[0], entries[2]];
+        assert!(cam.write_frames(&gap, &slices[..2]).is_err());
+        assert!(matches!(
+            cam.write_frames(&entries[..1], &[&[0u8; 3][..]]),
+            Err(TakeError::FrameSize { .. })
+        ));
+        // A take's reserve is held until it is final.
+        assert!(root.path().join("t4/.reserve").exists());
     }
 
     #[test]

@@ -17,6 +17,7 @@
 //! the lights off first and then writes the final state.
 
 pub mod cameras;
+pub mod ingest;
 pub mod rig;
 pub mod service;
 
@@ -313,24 +314,7 @@ impl StepSource for ChannelSteps {
     }
 }
 
-/// What a camera thread tells the control thread about one frame.
-#[derive(Debug)]
-struct FrameReport {
-    camera: u32,
-    frame: u64,
-    status: CameraFrameStatus,
-}
-
-/// A frame on its way to a writer.
-struct WriteJob {
-    camera_index: usize,
-    camera: u32,
-    /// What the journal hears once the frame is on disk.
-    status: CameraFrameStatus,
-    slot: u64,
-    index: FrameIndex,
-    frame: Frame,
-}
+use ingest::{FrameReport, WriteJob};
 
 #[derive(Debug)]
 enum Fault {
@@ -368,8 +352,8 @@ impl Fault {
 /// Counters shared by the threads of one run.
 #[derive(Debug, Default)]
 struct RunCounters {
-    frames_captured: AtomicU64,
-    bytes_written: AtomicU64,
+    frames_captured: Arc<AtomicU64>,
+    bytes_written: Arc<AtomicU64>,
     frames_mismatched: AtomicU64,
 }
 
@@ -716,68 +700,19 @@ pub fn run_take(
         .iter()
         .filter_map(|id| writer.camera_handle(*id).ok())
         .collect();
-    let mut write_txs = Vec::new();
-    let mut writer_threads = Vec::new();
     let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
         (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
-    let return_txs = Arc::new(return_txs);
-    for w in 0..writers_n {
-        let (tx, rx) = mpsc::sync_channel::<WriteJob>(buffers * cameras.len());
-        write_txs.push(tx);
-        let files = files.clone();
-        let return_txs = Arc::clone(&return_txs);
-        let fault_tx = fault_tx.clone();
-        let counters = Arc::clone(&counters);
-        let report_tx = report_tx.clone();
-        writer_threads.push(
-            std::thread::Builder::new()
-                .name(format!("writer-{w}"))
-                .spawn(move || {
-                    let mut failed = false;
-                    while let Ok(job) = rx.recv() {
-                        // The journal says ok only for a frame on disk.
-                        let mut reported = CameraFrameStatus::Missing;
-                        if !failed {
-                            let file = &files[job.camera_index];
-                            let len = file.frame_bytes() as usize;
-                            let image = job.frame.image();
-                            let mut index = job.index;
-                            index.frame = job.slot;
-                            let result = if image.len() >= len {
-                                file.write_frame(&index, &image[..len])
-                            } else {
-                                // A short frame is kept as far as it goes.
-                                let mut padded = image.to_vec();
-                                padded.resize(len, 0);
-                                file.write_frame(&index, &padded)
-                            };
-                            match result {
-                                Ok(()) => {
-                                    counters
-                                        .bytes_written
-                                        .fetch_add(len as u64, Ordering::Relaxed);
-                                    if job.status == CameraFrameStatus::Ok {
-                                        counters.frames_captured.fetch_add(1, Ordering::Relaxed);
-                                    }
-                                    reported = job.status;
-                                }
-                                Err(e) => {
-                                    failed = true;
-                                    let _ = fault_tx.send(Fault::Disk(e.to_string()));
-                                }
-                            }
-                        }
-                        let _ = report_tx.send(FrameReport {
-                            camera: job.camera,
-                            frame: job.slot,
-                            status: reported,
-                        });
-                        let _ = return_txs[job.camera_index].send(job.frame);
-                    }
-                })
-                .expect("spawning a thread"),
-        );
-    }
+    let (disk_tx, disk_rx) = mpsc::channel::<String>();
+    let writers = ingest::Writers::start(ingest::WriterSetup {
+        files,
+        threads: writers_n,
+        queue_len: buffers * cameras.len(),
+        reports: report_tx.clone(),
+        returns: return_txs,
+        disk_errors: disk_tx,
+        bytes_written: Arc::clone(&counters.bytes_written),
+        frames_ok: Arc::clone(&counters.frames_captured),
+    });
     let mut camera_threads = Vec::new();
     let period_ns = plan.t_ns(1).max(1);
     let mut start_errors = Vec::new();
@@ -785,7 +720,7 @@ pub fn run_take(
         if let Err(e) = runner.start() {
             start_errors.push(format!("camera {id}: {e}"));
         }
-        let write_tx = write_txs[k % writers_n].clone();
+        let write_tx = writers.sender(k);
         let report_tx = report_tx.clone();
         let fault_tx = fault_tx.clone();
         let stop = Arc::clone(&camera_stop);
@@ -816,7 +751,6 @@ pub fn run_take(
         );
     }
     drop(report_tx);
-    drop(write_txs);
 
     let mut fault: Option<Fault> = None;
     if let Err(e) = &armed {
@@ -866,6 +800,11 @@ pub fn run_take(
             && let Ok(f) = fault_rx.try_recv()
         {
             fault = Some(f);
+        }
+        if fault.is_none()
+            && let Ok(e) = disk_rx.try_recv()
+        {
+            fault = Some(Fault::Disk(e));
         }
         if fault.is_none()
             && let Err(LedError::Stopped { bus, message }) = upload.wait_ready(0, Duration::ZERO)
@@ -1070,9 +1009,7 @@ pub fn run_take(
     for t in camera_threads {
         let _ = t.join();
     }
-    for t in writer_threads {
-        let _ = t.join();
-    }
+    writers.join();
     let _ = walker.join();
     let mut bus_stats = Vec::new();
     match upload.join() {
