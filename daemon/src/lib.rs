@@ -6,6 +6,7 @@
 //! HTTP API (issue 6) are not built yet. Only the daemon decides when a take
 //! is finished.
 
+pub mod api;
 pub mod frame_clock;
 pub mod service;
 /// The take on disk lives in its own crate so the dataset tools read it too.

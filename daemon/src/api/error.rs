@@ -1,0 +1,258 @@
+//! Every failure the API answers with: a status and an [`ApiError`] body.
+
+use axum::Json;
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use lightstage_schemas::{ApiError, DocumentError, ValidationError};
+
+use crate::service::ServiceError;
+
+/// A refused request, ready to become a response.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Failure {
+    pub status: StatusCode,
+    pub body: ApiError,
+}
+
+impl Failure {
+    pub fn new(status: StatusCode, error: &str, message: impl Into<String>) -> Self {
+        Self {
+            status,
+            body: ApiError {
+                error: error.into(),
+                field: None,
+                limit: None,
+                message: message.into(),
+            },
+        }
+    }
+
+    pub fn with_field(mut self, field: impl Into<String>, limit: Option<String>) -> Self {
+        self.body.field = Some(field.into());
+        self.body.limit = limit;
+        self
+    }
+
+    /// 400: the request is malformed (not JSON, a bad path or query value).
+    pub fn bad_request(field: &str, limit: &str, message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, "invalid", message).with_field(field, Some(limit.into()))
+    }
+
+    /// 422: well-formed, but a value does not fit its field.
+    pub fn unprocessable(field: &str, limit: Option<String>, message: impl Into<String>) -> Self {
+        Self::new(StatusCode::UNPROCESSABLE_ENTITY, "invalid", message).with_field(field, limit)
+    }
+
+    pub fn internal(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
+    }
+
+    pub fn too_large(limit_bytes: usize) -> Self {
+        Self::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "too_large",
+            format!("the request body is larger than {limit_bytes} bytes"),
+        )
+        .with_field("(body)", Some(format!("at most {limit_bytes} bytes")))
+    }
+
+    pub fn unauthorized(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::UNAUTHORIZED, "unauthorized", message)
+    }
+}
+
+impl From<ValidationError> for Failure {
+    fn from(e: ValidationError) -> Self {
+        let message = e.to_string();
+        Self::unprocessable(&e.field, Some(e.expected), message)
+    }
+}
+
+impl From<ServiceError> for Failure {
+    fn from(e: ServiceError) -> Self {
+        let message = e.to_string();
+        match e {
+            ServiceError::Invalid { field, limit, .. } => {
+                Self::unprocessable(&field, limit, message)
+            }
+            ServiceError::NotFound { .. } => Self::new(StatusCode::NOT_FOUND, "not_found", message),
+            ServiceError::Conflict(_) => Self::new(StatusCode::CONFLICT, "conflict", message),
+            ServiceError::InsufficientStorage(_) => Self::new(
+                StatusCode::INSUFFICIENT_STORAGE,
+                "insufficient_storage",
+                message,
+            ),
+            ServiceError::Device { device, .. } => {
+                Self::new(StatusCode::SERVICE_UNAVAILABLE, "device", message)
+                    .with_field(device, None)
+            }
+            ServiceError::Internal(_) => Self::internal(message),
+        }
+    }
+}
+
+impl IntoResponse for Failure {
+    fn into_response(self) -> Response {
+        let unauthorized = self.status == StatusCode::UNAUTHORIZED;
+        let mut response = (self.status, Json(self.body)).into_response();
+        if unauthorized {
+            response
+                .headers_mut()
+                .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        }
+        response
+    }
+}
+
+/// Parses a request body into `T`: 400 when it is not JSON at all, 422
+/// naming the JSON path when it is JSON that does not fit `T`.
+pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8], what: &str) -> Result<T, Failure> {
+    let text = std::str::from_utf8(body).map_err(|e| {
+        Failure::bad_request(
+            "(body)",
+            "a UTF-8 JSON document",
+            format!("the body is not UTF-8: {e}"),
+        )
+    })?;
+    if let Err(e) = serde_json::from_str::<serde::de::IgnoredAny>(text) {
+        return Err(Failure::bad_request(
+            "(body)",
+            "a JSON document",
+            format!("the body is not JSON: {e}"),
+        ));
+    }
+    match lightstage_schemas::from_json_str::<T>(what, text) {
+        Ok(value) => Ok(value),
+        Err(DocumentError::Parse { field, message, .. }) => {
+            let (field, limit) = blame(&field, &message);
+            Err(Failure::unprocessable(
+                &field,
+                limit,
+                format!("`{field}`: {message}"),
+            ))
+        }
+        Err(other) => Err(Failure::internal(other.to_string())),
+    }
+}
+
+/// The field and limit a serde message names. serde reports a missing field
+/// at its parent's path, so the field's own name is appended.
+fn blame(path: &str, message: &str) -> (String, Option<String>) {
+    if let Some(rest) = message.strip_prefix("missing field `") {
+        let name = rest.split('`').next().unwrap_or(rest);
+        let field = if path == "(document)" {
+            name.to_owned()
+        } else {
+            format!("{path}.{name}")
+        };
+        return (field, Some("required".into()));
+    }
+    let limit = message
+        .split_once(", expected ")
+        .map(|(_, expected)| expected.to_owned());
+    (path.to_owned(), limit)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_schemas::SessionConfig;
+
+    fn parse(text: &str) -> Failure {
+        parse_json::<SessionConfig>(text.as_bytes(), "session").unwrap_err()
+    }
+
+    #[test]
+    fn not_json_is_400() {
+        let f = parse("{\"pattern\": ");
+        assert_eq!(f.status, StatusCode::BAD_REQUEST);
+        assert_eq!(f.body.field.as_deref(), Some("(body)"));
+    }
+
+    #[test]
+    fn a_wrong_type_names_its_path_and_what_was_expected() {
+        let f = parse(r#"{"pattern": {"kind": "group", "k": "five"}, "duration": {"seconds": 1}}"#);
+        assert_eq!(f.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(f.body.field.as_deref(), Some("pattern.k"));
+        assert_eq!(f.body.limit.as_deref(), Some("u32"));
+    }
+
+    #[test]
+    fn a_missing_field_is_named() {
+        let f = parse(r#"{"pattern": {"kind": "olat"}}"#);
+        assert_eq!(f.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(f.body.field.as_deref(), Some("duration"));
+        assert_eq!(f.body.limit.as_deref(), Some("required"));
+    }
+
+    #[test]
+    fn an_unknown_field_is_named_with_the_known_ones() {
+        let f = parse(r#"{"pattern": {"kind": "olat"}, "duration": {"frames": 3}, "fsp": 90}"#);
+        assert_eq!(f.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(f.body.field.as_deref(), Some("fsp"), "{f:?}");
+        let limit = f.body.limit.unwrap();
+        assert!(limit.contains("`fps`"), "{limit}");
+    }
+
+    #[test]
+    fn service_errors_map_to_their_status() {
+        let cases = [
+            (
+                ServiceError::Invalid {
+                    field: "cameras[2]".into(),
+                    limit: Some("a camera id of the dome".into()),
+                    message: "no camera 999".into(),
+                },
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid",
+            ),
+            (
+                ServiceError::NotFound {
+                    what: "take",
+                    id: "x".into(),
+                },
+                StatusCode::NOT_FOUND,
+                "not_found",
+            ),
+            (
+                ServiceError::Conflict("busy".into()),
+                StatusCode::CONFLICT,
+                "conflict",
+            ),
+            (
+                ServiceError::InsufficientStorage("full".into()),
+                StatusCode::INSUFFICIENT_STORAGE,
+                "insufficient_storage",
+            ),
+            (
+                ServiceError::Device {
+                    device: "led_bus 3".into(),
+                    message: "silent".into(),
+                },
+                StatusCode::SERVICE_UNAVAILABLE,
+                "device",
+            ),
+            (
+                ServiceError::Internal("bug".into()),
+                StatusCode::INTERNAL_SERVER_ERROR,
+                "internal",
+            ),
+        ];
+        for (error, status, code) in cases {
+            let f = Failure::from(error.clone());
+            assert_eq!(
+                (f.status, f.body.error.as_str()),
+                (status, code),
+                "{error:?}"
+            );
+            assert_eq!(f.body.message, error.to_string());
+        }
+        let f = Failure::from(ServiceError::Invalid {
+            field: "cameras[2]".into(),
+            limit: Some("a camera id of the dome".into()),
+            message: "no camera 999".into(),
+        });
+        assert_eq!(f.body.field.as_deref(), Some("cameras[2]"));
+        assert_eq!(f.body.limit.as_deref(), Some("a camera id of the dome"));
+    }
+}

@@ -1,0 +1,508 @@
+//! The HTTP API under `/api/v1` (see `docs/api.md`).
+//!
+//! It speaks HTTP and knows nothing of devices: every call goes to a
+//! [`CaptureService`] on a blocking thread (arming can take a while), and
+//! every failure answers with an [`ApiError`](lightstage_schemas::ApiError)
+//! body. POSTs need the bearer token; GETs are open, as the daemon binds to
+//! loopback by default.
+
+pub mod error;
+pub mod metrics;
+pub mod openapi;
+pub mod preview;
+pub mod token;
+
+use std::convert::Infallible;
+use std::future::Future;
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4};
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{DefaultBodyLimit, Path, RawQuery, Request, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use futures_util::Stream;
+use lightstage_schemas::{DomeHealth, SegmentMark, SessionConfig, SessionCreated, TakeStatus};
+use tokio::sync::broadcast::error::RecvError;
+
+use crate::service::{CaptureService, ServiceError};
+pub use error::Failure;
+pub use token::{Token, TokenSource};
+
+/// Where `lightstage serve` listens unless told otherwise: loopback only.
+pub const DEFAULT_BIND: SocketAddr = SocketAddr::V4(SocketAddrV4::new(Ipv4Addr::LOCALHOST, 8460));
+/// Largest request body: a session config is a few hundred bytes; 64 KiB
+/// leaves room for long camera and light lists.
+pub const DEFAULT_BODY_LIMIT_BYTES: usize = 64 * 1024;
+pub const DEFAULT_SSE_KEEP_ALIVE_MS: u64 = 15_000;
+pub const DEFAULT_PREVIEW_WIDTH: u32 = 256;
+pub const PREVIEW_MAX_WIDTH_LIMIT: u32 = 1024;
+/// How long in-flight requests get to finish after the shutdown signal
+/// before the server stops waiting. SSE streams never finish on their own.
+pub const SHUTDOWN_GRACE_MS: u64 = 2_000;
+pub const SEGMENT_NAME_LIMIT: &str = "1 to 64 characters of [A-Za-z0-9._-]";
+pub const TAKE_ID_LIMIT: &str = "1 to 128 characters of [A-Za-z0-9._-], not starting with a dot";
+
+/// The token and limits of one API instance.
+#[derive(Debug, Clone)]
+pub struct ApiConfig {
+    pub token: Token,
+    pub body_limit_bytes: usize,
+    pub sse_keep_alive_ms: u64,
+    pub default_preview_width: u32,
+}
+
+impl ApiConfig {
+    /// The defaults above, with `token`.
+    pub fn new(token: Token) -> Self {
+        Self {
+            token,
+            body_limit_bytes: DEFAULT_BODY_LIMIT_BYTES,
+            sse_keep_alive_ms: DEFAULT_SSE_KEEP_ALIVE_MS,
+            default_preview_width: DEFAULT_PREVIEW_WIDTH,
+        }
+    }
+}
+
+#[derive(Clone)]
+struct AppState {
+    service: Arc<dyn CaptureService>,
+    config: Arc<ApiConfig>,
+    /// Rendered once: the document depends on nothing at run time.
+    openapi: Bytes,
+}
+
+/// The API's routes over `service`.
+pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
+    let openapi = Bytes::from(openapi::document().to_string());
+    let body_limit = config.body_limit_bytes;
+    let state = AppState {
+        service,
+        config: Arc::new(config),
+        openapi,
+    };
+    let open = Router::new()
+        .route("/api/v1/health", get(health))
+        .route("/api/v1/takes", get(list_takes))
+        .route("/api/v1/takes/{take_id}", get(take_status))
+        .route("/api/v1/events", get(events))
+        .route(
+            "/api/v1/cameras/{camera_id}/preview.png",
+            get(camera_preview),
+        )
+        .route("/api/v1/metrics", get(metrics_text))
+        .route("/metrics", get(metrics_text))
+        .route("/api/v1/openapi.json", get(openapi_json));
+    // The token check is a layer over every mutating route, so a new POST
+    // cannot forget it; it runs before the body is read.
+    let mutating = Router::new()
+        .route("/api/v1/sessions", post(create_session))
+        .route("/api/v1/takes/{take_id}/start", post(start_take))
+        .route("/api/v1/takes/{take_id}/stop", post(stop_take))
+        .route("/api/v1/takes/{take_id}/abort", post(abort_take))
+        .route("/api/v1/takes/{take_id}/segments", post(mark_segment))
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    open.merge(mutating)
+        .fallback(no_route)
+        .method_not_allowed_fallback(wrong_method)
+        .layer(DefaultBodyLimit::max(body_limit))
+        .with_state(state)
+}
+
+/// Serves `router` on `listener` until `shutdown` completes, then gives
+/// in-flight requests [`SHUTDOWN_GRACE_MS`] to finish.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    router: Router,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let (fired_tx, mut fired_rx) = tokio::sync::watch::channel(false);
+    let signal = async move {
+        shutdown.await;
+        let _ = fired_tx.send(true);
+    };
+    let server = axum::serve(listener, router).with_graceful_shutdown(signal);
+    let grace = async move {
+        // An error means the sender is gone, i.e. the server finished.
+        if fired_rx.wait_for(|fired| *fired).await.is_ok() {
+            tokio::time::sleep(Duration::from_millis(SHUTDOWN_GRACE_MS)).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    tokio::select! {
+        result = server => result,
+        () = grace => Ok(()),
+    }
+}
+
+async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let presented = request
+        .headers()
+        .get(header::AUTHORIZATION)
+        .map(|value| value.as_bytes());
+    let failure = match presented {
+        None => Some(Failure::unauthorized(
+            "this call needs `Authorization: Bearer <token>`; the token is LIGHTSTAGE_TOKEN \
+             or the contents of <data>/token",
+        )),
+        Some(value) => match bearer(value) {
+            Some(token) if state.config.token.matches(token) => None,
+            Some(_) => Some(Failure::unauthorized("the bearer token is wrong")),
+            None => Some(Failure::unauthorized(
+                "the Authorization header must be `Bearer <token>`",
+            )),
+        },
+    };
+    match failure {
+        Some(failure) => failure.into_response(),
+        None => next.run(request).await,
+    }
+}
+
+/// The token of `Bearer <token>` (the scheme is case-insensitive).
+fn bearer(value: &[u8]) -> Option<&[u8]> {
+    let (scheme, rest) = value.split_at_checked(7)?;
+    scheme
+        .eq_ignore_ascii_case(b"bearer ")
+        .then(|| rest.trim_ascii())
+}
+
+/// Runs a service call on a blocking thread.
+async fn call<T: Send + 'static>(
+    state: &AppState,
+    f: impl FnOnce(&dyn CaptureService) -> Result<T, ServiceError> + Send + 'static,
+) -> Result<T, Failure> {
+    let service = state.service.clone();
+    tokio::task::spawn_blocking(move || f(service.as_ref()))
+        .await
+        .map_err(|e| Failure::internal(format!("the capture service call failed: {e}")))?
+        .map_err(Failure::from)
+}
+
+fn json<T: serde::Serialize>(status: StatusCode, value: &T) -> Response {
+    (status, axum::Json(value)).into_response()
+}
+
+fn body_bytes(body: Result<Bytes, BytesRejection>, state: &AppState) -> Result<Bytes, Failure> {
+    body.map_err(|rejection| {
+        if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            Failure::too_large(state.config.body_limit_bytes)
+        } else {
+            Failure::bad_request("(body)", "a readable request body", rejection.body_text())
+        }
+    })
+}
+
+fn check_take_id(id: &str) -> Result<(), Failure> {
+    let ok = (1..=128).contains(&id.len())
+        && !id.starts_with('.')
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(Failure::bad_request(
+            "take_id",
+            TAKE_ID_LIMIT,
+            format!("{id:?} is not a take id"),
+        ))
+    }
+}
+
+/// Checks a segment mark's name: what a session script sends becomes part
+/// of the take's journal, so it is kept to a plain token.
+pub fn check_segment_name(name: &str) -> Result<(), Failure> {
+    let ok = (1..=64).contains(&name.len())
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(Failure::unprocessable(
+            "name",
+            Some(SEGMENT_NAME_LIMIT.into()),
+            format!("`name`: {name:?} is not {SEGMENT_NAME_LIMIT}"),
+        ))
+    }
+}
+
+async fn health(State(state): State<AppState>) -> Result<axum::Json<DomeHealth>, Failure> {
+    call(&state, |s| Ok(s.health())).await.map(axum::Json)
+}
+
+async fn list_takes(State(state): State<AppState>) -> Result<axum::Json<Vec<TakeStatus>>, Failure> {
+    call(&state, |s| Ok(s.takes())).await.map(axum::Json)
+}
+
+async fn take_status(
+    State(state): State<AppState>,
+    Path(take_id): Path<String>,
+) -> Result<axum::Json<TakeStatus>, Failure> {
+    check_take_id(&take_id)?;
+    call(&state, move |s| s.status(&take_id))
+        .await
+        .map(axum::Json)
+}
+
+async fn create_session(
+    State(state): State<AppState>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Response, Failure> {
+    let body = body_bytes(body, &state)?;
+    let config: SessionConfig = error::parse_json(&body, "session")?;
+    config.validate()?;
+    let created: SessionCreated = call(&state, move |s| s.create_session(config)).await?;
+    let mut response = json(StatusCode::CREATED, &created);
+    if let Ok(location) = HeaderValue::from_str(&format!("/api/v1/takes/{}", created.take_id)) {
+        response.headers_mut().insert(header::LOCATION, location);
+    }
+    Ok(response)
+}
+
+async fn start_take(
+    State(state): State<AppState>,
+    Path(take_id): Path<String>,
+) -> Result<axum::Json<TakeStatus>, Failure> {
+    check_take_id(&take_id)?;
+    call(&state, move |s| s.start(&take_id))
+        .await
+        .map(axum::Json)
+}
+
+async fn stop_take(
+    State(state): State<AppState>,
+    Path(take_id): Path<String>,
+) -> Result<axum::Json<TakeStatus>, Failure> {
+    check_take_id(&take_id)?;
+    call(&state, move |s| s.stop(&take_id))
+        .await
+        .map(axum::Json)
+}
+
+async fn abort_take(
+    State(state): State<AppState>,
+    Path(take_id): Path<String>,
+) -> Result<axum::Json<TakeStatus>, Failure> {
+    check_take_id(&take_id)?;
+    call(&state, move |s| s.abort(&take_id))
+        .await
+        .map(axum::Json)
+}
+
+async fn mark_segment(
+    State(state): State<AppState>,
+    Path(take_id): Path<String>,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<StatusCode, Failure> {
+    check_take_id(&take_id)?;
+    let body = body_bytes(body, &state)?;
+    let mark: SegmentMark = error::parse_json(&body, "segment mark")?;
+    check_segment_name(&mark.name)?;
+    call(&state, move |s| s.mark_segment(&take_id, mark)).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// The SSE event for one pipeline message: its serde tag is the SSE
+/// `event:` name, and the whole message (tag included) the `data:`.
+pub fn sse_event(event: &lightstage_schemas::ProgressEvent) -> Event {
+    let data = serde_json::to_value(event).unwrap_or_default();
+    let name = data
+        .get("event")
+        .and_then(|v| v.as_str())
+        .unwrap_or("message")
+        .to_owned();
+    Event::default().event(name).data(data.to_string())
+}
+
+/// What a subscriber that fell behind the broadcast buffer gets instead of
+/// the `missed` messages it lost; its stream goes on.
+pub fn lagged_event(missed: u64) -> Event {
+    Event::default()
+        .event("lagged")
+        .data(serde_json::json!({ "event": "lagged", "missed": missed }).to_string())
+}
+
+async fn events(
+    State(state): State<AppState>,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let receiver = state.service.subscribe();
+    let stream = futures_util::stream::unfold(receiver, |mut receiver| async move {
+        let event = match receiver.recv().await {
+            Ok(event) => sse_event(&event),
+            Err(RecvError::Lagged(missed)) => lagged_event(missed),
+            // The pipeline is gone (the daemon is stopping): end the stream.
+            Err(RecvError::Closed) => return None,
+        };
+        Some((Ok(event), receiver))
+    });
+    Sse::new(stream).keep_alive(
+        KeepAlive::new().interval(Duration::from_millis(state.config.sse_keep_alive_ms)),
+    )
+}
+
+/// `max_width` from the query string; nothing else is accepted there.
+fn preview_width(query: Option<&str>, default: u32) -> Result<u32, Failure> {
+    let limit = format!("an integer in [1, {PREVIEW_MAX_WIDTH_LIMIT}]");
+    let mut width = default;
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        if key != "max_width" {
+            return Err(Failure::bad_request(
+                key,
+                "only max_width",
+                format!("unknown query parameter {key:?}"),
+            ));
+        }
+        width = value
+            .parse::<u32>()
+            .ok()
+            .filter(|w| (1..=PREVIEW_MAX_WIDTH_LIMIT).contains(w))
+            .ok_or_else(|| {
+                Failure::bad_request(
+                    "max_width",
+                    &limit,
+                    format!("max_width {value:?} is not {limit}"),
+                )
+            })?;
+    }
+    Ok(width)
+}
+
+async fn camera_preview(
+    State(state): State<AppState>,
+    Path(camera_id): Path<String>,
+    RawQuery(query): RawQuery,
+) -> Result<Response, Failure> {
+    let camera: u32 = camera_id.parse().map_err(|_| {
+        Failure::bad_request(
+            "camera_id",
+            "a camera id (an integer)",
+            format!("{camera_id:?} is not a camera id"),
+        )
+    })?;
+    let width = preview_width(query.as_deref(), state.config.default_preview_width)?;
+    let thumbnail = call(&state, move |s| {
+        let frame = s.preview(camera)?;
+        preview::thumbnail(&frame, width).map_err(|e| ServiceError::Internal(e.to_string()))
+    })
+    .await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        thumbnail.png,
+    )
+        .into_response())
+}
+
+async fn metrics_text(State(state): State<AppState>) -> Result<Response, Failure> {
+    let snapshot = call(&state, |s| Ok(s.metrics())).await?;
+    Ok((
+        [(header::CONTENT_TYPE, metrics::CONTENT_TYPE)],
+        metrics::render(&snapshot),
+    )
+        .into_response())
+}
+
+async fn openapi_json(State(state): State<AppState>) -> Response {
+    (
+        [(header::CONTENT_TYPE, "application/json")],
+        state.openapi.clone(),
+    )
+        .into_response()
+}
+
+async fn no_route(request: Request) -> Failure {
+    Failure::new(
+        StatusCode::NOT_FOUND,
+        "not_found",
+        format!(
+            "no route for {} {}; see /api/v1/openapi.json",
+            request.method(),
+            request.uri().path()
+        ),
+    )
+}
+
+async fn wrong_method(request: Request) -> Failure {
+    Failure::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!(
+            "{} is not allowed on {}",
+            request.method(),
+            request.uri().path()
+        ),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bearer_scheme_is_case_insensitive_and_needs_a_space() {
+        assert_eq!(bearer(b"Bearer abc"), Some(&b"abc"[..]));
+        assert_eq!(bearer(b"bearer abc "), Some(&b"abc"[..]));
+        assert_eq!(bearer(b"Basic abcdef"), None);
+        assert_eq!(bearer(b"Bearer"), None);
+    }
+
+    #[test]
+    fn take_ids_cannot_leave_the_takes_directory() {
+        for bad in ["", "..", "../x", "a/b", ".hidden", "a b", &"x".repeat(129)] {
+            let f = check_take_id(bad).unwrap_err();
+            assert_eq!(f.body.field.as_deref(), Some("take_id"), "{bad:?}");
+        }
+        check_take_id("take-20261212-123456.001_a").unwrap();
+    }
+
+    #[test]
+    fn segment_names() {
+        for good in [
+            "sentence-12",
+            "range-of-motion",
+            "a",
+            "x.y_z",
+            &"n".repeat(64),
+        ] {
+            check_segment_name(good).unwrap();
+        }
+        for bad in ["", "two words", "ümlaut", "a/b", &"n".repeat(65)] {
+            let f = check_segment_name(bad).unwrap_err();
+            assert_eq!(f.status, StatusCode::UNPROCESSABLE_ENTITY);
+            assert_eq!(f.body.field.as_deref(), Some("name"));
+            assert_eq!(f.body.limit.as_deref(), Some(SEGMENT_NAME_LIMIT));
+        }
+    }
+
+    #[test]
+    fn preview_width_query() {
+        assert_eq!(preview_width(None, 256).unwrap(), 256);
+        assert_eq!(preview_width(Some("max_width=64"), 256).unwrap(), 64);
+        for (bad, field) in [
+            ("max_width=0", "max_width"),
+            ("max_width=1025", "max_width"),
+            ("max_width=abc", "max_width"),
+            ("max_width", "max_width"),
+            ("width=3", "width"),
+        ] {
+            let f = preview_width(Some(bad), 256).unwrap_err();
+            assert_eq!(
+                (f.status, f.body.field.as_deref()),
+                (StatusCode::BAD_REQUEST, Some(field)),
+                "{bad}"
+            );
+        }
+    }
+}

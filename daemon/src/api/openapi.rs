@@ -1,0 +1,425 @@
+//! The OpenAPI 3.1 document served at `/api/v1/openapi.json`.
+//!
+//! Paths and operations are built with utoipa's builders from [`ROUTES`],
+//! the one table of what the router serves. The component schemas are not
+//! utoipa derives: they are the schemars schemas of the wire types (JSON
+//! Schema 2020-12, which OpenAPI 3.1 schemas are), the same source as the
+//! committed `schemas/json/` files. That keeps one schema per type, needs
+//! no second derive and feature in `lightstage-schemas`, and cannot drift
+//! from what serde actually accepts.
+
+use lightstage_schemas::{
+    ApiError, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
+    SessionCreated, TakeStatus,
+};
+use schemars::generate::SchemaSettings;
+use serde_json::Value;
+use utoipa::openapi::path::{OperationBuilder, ParameterBuilder, ParameterIn, PathItem};
+use utoipa::openapi::request_body::RequestBodyBuilder;
+use utoipa::openapi::schema::{ObjectBuilder, Type};
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityRequirement, SecurityScheme};
+use utoipa::openapi::{
+    ComponentsBuilder, ContentBuilder, HttpMethod, InfoBuilder, OpenApiBuilder, PathsBuilder, Ref,
+    Required, ResponseBuilder,
+};
+
+use super::{PREVIEW_MAX_WIDTH_LIMIT, SEGMENT_NAME_LIMIT, TAKE_ID_LIMIT};
+
+/// What a route answers with on success.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Body {
+    /// `application/json` of the named component schema.
+    Json(&'static str),
+    /// `application/json`, an array of the named schema.
+    JsonArray(&'static str),
+    /// No body.
+    Empty,
+    /// `text/event-stream` whose `data:` lines are the named schema.
+    EventStream(&'static str),
+    Png,
+    /// Prometheus text format.
+    Metrics,
+    /// This document.
+    OpenApi,
+}
+
+/// One operation of the API.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Route {
+    pub method: &'static str,
+    pub path: &'static str,
+    pub operation_id: &'static str,
+    pub summary: &'static str,
+    /// The JSON request body's component schema.
+    pub request: Option<&'static str>,
+    pub status: u16,
+    pub response: Body,
+    /// Error statuses it can answer with, each with an [`ApiError`] body.
+    pub errors: &'static [u16],
+}
+
+impl Route {
+    pub fn needs_token(&self) -> bool {
+        self.method == "POST"
+    }
+}
+
+const TAKE_ERRORS: &[u16] = &[400, 404, 500];
+const CONTROL_ERRORS: &[u16] = &[400, 401, 404, 409, 500, 503];
+
+/// Every route the router serves (a test checks the two agree).
+pub const ROUTES: &[Route] = &[
+    Route {
+        method: "GET",
+        path: "/api/v1/health",
+        operation_id: "health",
+        summary: "Dome and device health",
+        request: None,
+        status: 200,
+        response: Body::Json("DomeHealth"),
+        errors: &[500],
+    },
+    Route {
+        method: "POST",
+        path: "/api/v1/sessions",
+        operation_id: "create_session",
+        summary: "Plan and validate a take; nothing reaches a device",
+        request: Some("SessionConfig"),
+        status: 201,
+        response: Body::Json("SessionCreated"),
+        errors: &[400, 401, 409, 413, 422, 500, 503, 507],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/takes",
+        operation_id: "list_takes",
+        summary: "Every take the daemon knows, newest first",
+        request: None,
+        status: 200,
+        response: Body::JsonArray("TakeStatus"),
+        errors: &[500],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/takes/{take_id}",
+        operation_id: "take_status",
+        summary: "A take's state and counters",
+        request: None,
+        status: 200,
+        response: Body::Json("TakeStatus"),
+        errors: TAKE_ERRORS,
+    },
+    Route {
+        method: "POST",
+        path: "/api/v1/takes/{take_id}/start",
+        operation_id: "start_take",
+        summary: "Arm and start a planned take; answers once it is armed",
+        request: None,
+        status: 200,
+        response: Body::Json("TakeStatus"),
+        errors: &[400, 401, 404, 409, 500, 503, 507],
+    },
+    Route {
+        method: "POST",
+        path: "/api/v1/takes/{take_id}/stop",
+        operation_id: "stop_take",
+        summary: "End the take after the current frame (state aborted, stopped on request)",
+        request: None,
+        status: 200,
+        response: Body::Json("TakeStatus"),
+        errors: CONTROL_ERRORS,
+    },
+    Route {
+        method: "POST",
+        path: "/api/v1/takes/{take_id}/abort",
+        operation_id: "abort_take",
+        summary: "Lights off now, then end the take aborted",
+        request: None,
+        status: 200,
+        response: Body::Json("TakeStatus"),
+        errors: CONTROL_ERRORS,
+    },
+    Route {
+        method: "POST",
+        path: "/api/v1/takes/{take_id}/segments",
+        operation_id: "mark_segment",
+        summary: "Mark the start or end of a named segment at the current frame",
+        request: Some("SegmentMark"),
+        status: 204,
+        response: Body::Empty,
+        errors: &[400, 401, 404, 409, 413, 422, 500],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/events",
+        operation_id: "events",
+        summary: "Server-Sent Events: progress, state changes, segment marks and faults",
+        request: None,
+        status: 200,
+        response: Body::EventStream("ProgressEvent"),
+        errors: &[],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/cameras/{camera_id}/preview.png",
+        operation_id: "camera_preview",
+        summary: "A demosaiced PNG thumbnail of the camera's latest frame",
+        request: None,
+        status: 200,
+        response: Body::Png,
+        errors: &[400, 404, 500, 503],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/metrics",
+        operation_id: "metrics",
+        summary: "Counters and gauges in Prometheus text format 0.0.4",
+        request: None,
+        status: 200,
+        response: Body::Metrics,
+        errors: &[],
+    },
+    Route {
+        method: "GET",
+        path: "/metrics",
+        operation_id: "metrics_root",
+        summary: "The same as /api/v1/metrics, where Prometheus looks by default",
+        request: None,
+        status: 200,
+        response: Body::Metrics,
+        errors: &[],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/openapi.json",
+        operation_id: "openapi",
+        summary: "This document",
+        request: None,
+        status: 200,
+        response: Body::OpenApi,
+        errors: &[],
+    },
+];
+
+fn error_description(status: u16) -> &'static str {
+    match status {
+        400 => "Malformed request: not JSON, or a bad path or query value; `field` names it",
+        401 => "Missing or wrong `Authorization: Bearer <token>`",
+        404 => "No such take, camera or route",
+        409 => "Another capture is armed or running, or the take's state does not allow this",
+        413 => "The request body is over the size limit",
+        422 => "A value does not fit its field; `field` is its JSON path and `limit` the rule",
+        500 => "A bug or an unexpected failure in the daemon",
+        503 => "A device is missing or not answering",
+        507 => "Not enough disk for the whole take",
+        _ => "Error",
+    }
+}
+
+fn schema_ref(name: &str) -> Ref {
+    Ref::from_schema_name(name)
+}
+
+fn json_content(name: &str) -> utoipa::openapi::Content {
+    ContentBuilder::new().schema(Some(schema_ref(name))).build()
+}
+
+fn path_parameter(name: &str) -> utoipa::openapi::path::Parameter {
+    let (schema, description) = match name {
+        "take_id" => (
+            ObjectBuilder::new()
+                .schema_type(Type::String)
+                .pattern(Some("^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$"))
+                .build(),
+            TAKE_ID_LIMIT,
+        ),
+        _ => (
+            ObjectBuilder::new()
+                .schema_type(Type::Integer)
+                .minimum(Some(0))
+                .maximum(Some(u32::MAX))
+                .build(),
+            "a camera id of the dome",
+        ),
+    };
+    ParameterBuilder::new()
+        .name(name)
+        .parameter_in(ParameterIn::Path)
+        .required(Required::True)
+        .description(Some(description))
+        .schema(Some(schema))
+        .build()
+}
+
+fn operation(route: &Route) -> utoipa::openapi::path::Operation {
+    let mut op = OperationBuilder::new()
+        .operation_id(Some(route.operation_id))
+        .summary(Some(route.summary));
+    for name in route
+        .path
+        .split('/')
+        .filter_map(|s| s.strip_prefix('{')?.strip_suffix('}'))
+    {
+        op = op.parameter(path_parameter(name));
+    }
+    if route.response == Body::Png {
+        op = op.parameter(
+            ParameterBuilder::new()
+                .name("max_width")
+                .parameter_in(ParameterIn::Query)
+                .required(Required::False)
+                .description(Some(format!(
+                    "thumbnail width in pixels, 1 to {PREVIEW_MAX_WIDTH_LIMIT}; never wider than the frame"
+                )))
+                .schema(Some(
+                    ObjectBuilder::new()
+                        .schema_type(Type::Integer)
+                        .minimum(Some(1))
+                        .maximum(Some(PREVIEW_MAX_WIDTH_LIMIT))
+                        .build(),
+                ))
+                .build(),
+        );
+    }
+    if let Some(name) = route.request {
+        let description = if name == "SegmentMark" {
+            format!("`name`: {SEGMENT_NAME_LIMIT}")
+        } else {
+            "The session; unknown fields are refused".to_owned()
+        };
+        op = op.request_body(Some(
+            RequestBodyBuilder::new()
+                .required(Some(Required::True))
+                .description(Some(description))
+                .content("application/json", json_content(name))
+                .build(),
+        ));
+    }
+    if route.needs_token() {
+        op = op.security(SecurityRequirement::new("bearer", Vec::<String>::new()));
+    }
+    let ok = ResponseBuilder::new().description(route.summary);
+    let ok = match route.response {
+        Body::Json(name) => ok.content("application/json", json_content(name)),
+        Body::JsonArray(name) => ok.content(
+            "application/json",
+            ContentBuilder::new()
+                .schema(Some(
+                    utoipa::openapi::schema::ArrayBuilder::new().items(schema_ref(name)),
+                ))
+                .build(),
+        ),
+        Body::Empty => ok,
+        Body::EventStream(name) => ok
+            .description(format!(
+                "{}. Each message is `event: <kind>` and `data: <one {name} as JSON>`; \
+                 kinds are progress, state, segment, fault, and lagged (`data: {{\"event\":\"lagged\",\"missed\":N}}` \
+                 when this client fell behind and missed N messages). Comment lines keep the connection alive.",
+                route.summary
+            ))
+            .content(
+                "text/event-stream",
+                ContentBuilder::new().schema(Some(schema_ref(name))).build(),
+            ),
+        Body::Png => ok.content(
+            "image/png",
+            ContentBuilder::new()
+                .schema(Some(
+                    ObjectBuilder::new()
+                        .schema_type(Type::String)
+                        .content_media_type("image/png")
+                        .build(),
+                ))
+                .build(),
+        ),
+        Body::Metrics => ok.content(
+            super::metrics::CONTENT_TYPE,
+            ContentBuilder::new()
+                .schema(Some(ObjectBuilder::new().schema_type(Type::String).build()))
+                .build(),
+        ),
+        Body::OpenApi => ok.content(
+            "application/json",
+            ContentBuilder::new()
+                .schema(Some(ObjectBuilder::new().schema_type(Type::Object).build()))
+                .build(),
+        ),
+    };
+    op = op.response(route.status.to_string(), ok.build());
+    for &status in route.errors {
+        op = op.response(
+            status.to_string(),
+            ResponseBuilder::new()
+                .description(error_description(status))
+                .content("application/json", json_content("ApiError"))
+                .build(),
+        );
+    }
+    op.build()
+}
+
+/// Component schemas of every wire type, from schemars, with references
+/// pointing into `#/components/schemas`.
+fn component_schemas() -> serde_json::Map<String, Value> {
+    let mut generator = SchemaSettings::draft2020_12()
+        .with(|s| {
+            s.definitions_path = "#/components/schemas".into();
+            s.meta_schema = None;
+        })
+        .into_generator();
+    generator.subschema_for::<SessionConfig>();
+    generator.subschema_for::<SessionCreated>();
+    generator.subschema_for::<SegmentMark>();
+    generator.subschema_for::<TakeStatus>();
+    generator.subschema_for::<ProgressEvent>();
+    generator.subschema_for::<DomeHealth>();
+    generator.subschema_for::<ApiError>();
+    generator.subschema_for::<MetricsSnapshot>();
+    generator.take_definitions(true)
+}
+
+/// The whole document as JSON.
+pub fn document() -> Value {
+    let mut paths = PathsBuilder::new();
+    for route in ROUTES {
+        let method = match route.method {
+            "POST" => HttpMethod::Post,
+            _ => HttpMethod::Get,
+        };
+        paths = paths.path(route.path, PathItem::new(method, operation(route)));
+    }
+    let components = ComponentsBuilder::new()
+        .security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some(
+                        "LIGHTSTAGE_TOKEN, or the token in <data>/token written on first start",
+                    ))
+                    .build(),
+            ),
+        )
+        .build();
+    let api = OpenApiBuilder::new()
+        .info(
+            InfoBuilder::new()
+                .title("lightstage")
+                .version(env!("CARGO_PKG_VERSION"))
+                .description(Some(
+                    "Capture control for a light-stage dome. GETs are open; POSTs need \
+                     `Authorization: Bearer <token>`. Every error body is an ApiError.",
+                ))
+                .build(),
+        )
+        .paths(paths.build())
+        .components(Some(components))
+        .build();
+    // utoipa's types are plain data with string keys: serializing them
+    // cannot fail, and a test serves the document.
+    let mut doc = serde_json::to_value(&api).expect("an OpenApi value serializes");
+    if let Some(components) = doc.get_mut("components").and_then(Value::as_object_mut) {
+        components.insert("schemas".into(), Value::Object(component_schemas()));
+    }
+    doc
+}
