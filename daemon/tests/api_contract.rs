@@ -413,11 +413,11 @@ fn sse_frames_each_message_as_its_kind_and_json() {
         );
         let parsed: ProgressEvent = serde_json::from_value(data).unwrap();
         kinds.push(kind);
-        if let ProgressEvent::State { state, .. } = parsed {
-            if state.is_final() {
-                assert_eq!(state, lightstage_schemas::TakeState::Complete);
-                break;
-            }
+        if let ProgressEvent::State { state, .. } = parsed
+            && state.is_final()
+        {
+            assert_eq!(state, lightstage_schemas::TakeState::Complete);
+            break;
         }
     }
     assert_eq!(kinds, ["state", "state", "segment", "progress", "state"]);
@@ -692,4 +692,80 @@ fn shutdown_ends_open_event_streams() {
     done_rx
         .recv_timeout(Duration::from_secs(60))
         .expect("serve() did not return while an event stream was open");
+}
+
+fn run_session_script(server: &Server, token: &str) -> (Option<i32>, String, String) {
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/session_script.py");
+    let output = std::process::Command::new("python3")
+        .arg(script)
+        .env("LIGHTSTAGE_URL", server.url())
+        .env("LIGHTSTAGE_TOKEN", token)
+        .env("LIGHTSTAGE_SECONDS", "2")
+        .env("LIGHTSTAGE_CAMERAS", "0,1,2")
+        .output()
+        .expect("python3 runs");
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stdout).into_owned(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+/// Frames at 90 fps are paced 5 ms apart: fast, but slow enough that each
+/// mark lands while the take runs.
+const SCRIPT_PACE: Pace = Pace::RealTime {
+    frame_interval: Duration::from_millis(5),
+};
+
+#[test]
+fn session_script_completes_a_take_and_marks_its_segments() {
+    let service = FakeService::new(SCRIPT_PACE);
+    let server = Server::start(service.clone());
+    let (code, stdout, stderr) = run_session_script(&server, TOKEN);
+    assert_eq!(code, Some(0), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    let summary: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(summary["state"], "complete");
+    assert_eq!(summary["frames_planned"], 180);
+    assert_eq!(summary["frames_triggered"], 180);
+    assert_eq!(summary["cameras"], json!([0, 1, 2]));
+    let marks: Vec<String> = service
+        .marks()
+        .iter()
+        .map(|(take, m)| {
+            assert_eq!(*take, summary["take_id"]);
+            format!("{}:{:?}", m.name, m.edge)
+        })
+        .collect();
+    let expected: Vec<String> = [
+        "expressions",
+        "sentence-12",
+        "range-of-motion",
+        "conversation",
+    ]
+    .iter()
+    .flat_map(|n| [format!("{n}:Start"), format!("{n}:End")])
+    .collect();
+    assert_eq!(marks, expected, "stderr:\n{stderr}");
+}
+
+#[test]
+fn session_script_fails_unless_the_take_completes() {
+    let service = FakeService::new(SCRIPT_PACE);
+    service.fail_takes();
+    let server = Server::start(service.clone());
+    let (code, stdout, stderr) = run_session_script(&server, TOKEN);
+    assert_eq!(code, Some(1), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    let summary: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(summary["state"], "failed");
+    assert!(stderr.contains("led_bus 2: silent"), "{stderr}");
+
+    // A wrong token fails at the first POST, before any take exists.
+    let (code, _, stderr) = run_session_script(&server, "wrong-token-0123456789");
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("401"), "{stderr}");
+    assert_eq!(service.take_count(), 1);
+    // No token at all: refused before any request.
+    let (code, _, stderr) = run_session_script(&server, "");
+    assert_eq!(code, Some(2), "{stderr}");
 }

@@ -27,7 +27,7 @@ use axum::middleware::{self, Next};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use futures_util::Stream;
+use futures_util::{Stream, StreamExt};
 use lightstage_schemas::{DomeHealth, SegmentMark, SessionConfig, SessionCreated, TakeStatus};
 use tokio::sync::broadcast::error::RecvError;
 
@@ -311,39 +311,60 @@ async fn mark_segment(
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// The SSE event for one pipeline message: its serde tag is the SSE
-/// `event:` name, and the whole message (tag included) the `data:`.
-pub fn sse_event(event: &lightstage_schemas::ProgressEvent) -> Event {
-    let data = serde_json::to_value(event).unwrap_or_default();
-    let name = data
-        .get("event")
-        .and_then(|v| v.as_str())
-        .unwrap_or("message")
-        .to_owned();
-    Event::default().event(name).data(data.to_string())
+/// One SSE message before framing: `event: <event>` and `data: <data>`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SseMessage {
+    pub event: String,
+    pub data: String,
 }
 
-/// What a subscriber that fell behind the broadcast buffer gets instead of
-/// the `missed` messages it lost; its stream goes on.
-pub fn lagged_event(missed: u64) -> Event {
-    Event::default()
-        .event("lagged")
-        .data(serde_json::json!({ "event": "lagged", "missed": missed }).to_string())
+impl SseMessage {
+    /// A pipeline message: its serde tag is the SSE `event:` name, and the
+    /// whole message (tag included) the `data:`, so a client that reads
+    /// only `data:` lines still knows the kind.
+    pub fn progress(event: &lightstage_schemas::ProgressEvent) -> Self {
+        let data = serde_json::to_value(event).unwrap_or_default();
+        let name = data
+            .get("event")
+            .and_then(|v| v.as_str())
+            .unwrap_or("message")
+            .to_owned();
+        Self {
+            event: name,
+            data: data.to_string(),
+        }
+    }
+
+    /// What a subscriber that fell behind the broadcast buffer gets
+    /// instead of the `missed` messages it lost; its stream goes on.
+    pub fn lagged(missed: u64) -> Self {
+        Self {
+            event: "lagged".into(),
+            data: serde_json::json!({ "event": "lagged", "missed": missed }).to_string(),
+        }
+    }
+}
+
+/// The messages of one `/events` subscriber, until the pipeline's sender
+/// is dropped.
+pub fn sse_messages(
+    receiver: tokio::sync::broadcast::Receiver<lightstage_schemas::ProgressEvent>,
+) -> impl Stream<Item = SseMessage> {
+    futures_util::stream::unfold(receiver, |mut receiver| async move {
+        let message = match receiver.recv().await {
+            Ok(event) => SseMessage::progress(&event),
+            Err(RecvError::Lagged(missed)) => SseMessage::lagged(missed),
+            Err(RecvError::Closed) => return None,
+        };
+        Some((message, receiver))
+    })
 }
 
 async fn events(
     State(state): State<AppState>,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
-    let receiver = state.service.subscribe();
-    let stream = futures_util::stream::unfold(receiver, |mut receiver| async move {
-        let event = match receiver.recv().await {
-            Ok(event) => sse_event(&event),
-            Err(RecvError::Lagged(missed)) => lagged_event(missed),
-            // The pipeline is gone (the daemon is stopping): end the stream.
-            Err(RecvError::Closed) => return None,
-        };
-        Some((Ok(event), receiver))
-    });
+    let stream = sse_messages(state.service.subscribe())
+        .map(|m| Ok(Event::default().event(m.event).data(m.data)));
     Sse::new(stream).keep_alive(
         KeepAlive::new().interval(Duration::from_millis(state.config.sse_keep_alive_ms)),
     )
@@ -484,6 +505,37 @@ mod tests {
             assert_eq!(f.body.field.as_deref(), Some("name"));
             assert_eq!(f.body.limit.as_deref(), Some(SEGMENT_NAME_LIMIT));
         }
+    }
+
+    #[test]
+    fn a_lagging_subscriber_is_told_how_many_it_missed_and_goes_on() {
+        use futures_util::FutureExt;
+        use lightstage_schemas::{ProgressEvent, TakeState};
+        let (tx, rx) = tokio::sync::broadcast::channel(2);
+        let mut messages = Box::pin(sse_messages(rx));
+        let event = |i: u32| ProgressEvent::State {
+            take_id: format!("take-{i}"),
+            state: TakeState::Capturing,
+            reason: None,
+        };
+        for i in 0..5 {
+            tx.send(event(i)).unwrap();
+        }
+        // The messages are already queued, so each poll is ready at once.
+        let mut next = || messages.next().now_or_never().expect("ready");
+        assert_eq!(next(), Some(SseMessage::lagged(3)));
+        assert_eq!(
+            SseMessage::lagged(3).data,
+            r#"{"event":"lagged","missed":3}"#
+        );
+        for i in 3..5 {
+            let message = next().unwrap();
+            assert_eq!(message.event, "state");
+            let back: ProgressEvent = serde_json::from_str(&message.data).unwrap();
+            assert_eq!(back, event(i));
+        }
+        drop(tx);
+        assert_eq!(next(), None, "the stream ends with the pipeline");
     }
 
     #[test]

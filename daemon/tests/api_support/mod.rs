@@ -176,14 +176,18 @@ impl CaptureService for FakeService {
     }
 
     fn create_session(&self, config: SessionConfig) -> Result<SessionCreated, ServiceError> {
-        if let Some(cameras) = &config.cameras {
-            if let Some((i, id)) = cameras.iter().enumerate().find(|(_, id)| **id >= CAMERAS) {
-                return Err(ServiceError::Invalid {
-                    field: format!("cameras[{i}]"),
-                    limit: Some(format!("a camera id of the dome, 0..{CAMERAS}")),
-                    message: format!("no camera {id}"),
-                });
-            }
+        if let Some((i, id)) = config
+            .cameras
+            .iter()
+            .flatten()
+            .enumerate()
+            .find(|(_, id)| **id >= CAMERAS)
+        {
+            return Err(ServiceError::Invalid {
+                field: format!("cameras[{i}]"),
+                limit: Some(format!("a camera id of the dome, 0..{CAMERAS}")),
+                message: format!("no camera {id}"),
+            });
         }
         let plan = lightstage_patterns::Plan::new(&self.dome, &config).map_err(|e| {
             ServiceError::Invalid {
