@@ -61,6 +61,7 @@ pub struct SessionCreated {
 pub struct SegmentMark {
     /// `sentence-12`, `expressions`, ...: 1 to 64 characters of
     /// `[A-Za-z0-9._-]`.
+    #[schemars(regex(pattern = r"^[A-Za-z0-9._-]{1,64}$"))]
     pub name: String,
     pub edge: SegmentEdge,
 }
@@ -127,7 +128,7 @@ pub enum ProgressEvent {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ApiError {
     /// `unauthorized`, `conflict`, `invalid`, `not_found`, `too_large`,
-    /// `device`, `internal`.
+    /// `insufficient_storage`, `device`, `method_not_allowed`, `internal`.
     pub error: String,
     /// The offending field's JSON path, when one is to blame.
     pub field: Option<String>,

@@ -423,3 +423,49 @@ pub fn document() -> Value {
     }
     doc
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `docs/openapi.json` is what clients read without a daemon running;
+    /// `LIGHTSTAGE_BLESS=1` rewrites it.
+    #[test]
+    fn committed_document_is_current() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/openapi.json");
+        let mut text = serde_json::to_string_pretty(&document()).unwrap();
+        text.push('\n');
+        if std::env::var_os("LIGHTSTAGE_BLESS").is_some() {
+            std::fs::write(&path, &text).unwrap();
+        }
+        assert!(
+            std::fs::read_to_string(&path).ok().as_deref() == Some(text.as_str()),
+            "docs/openapi.json is stale: rerun with LIGHTSTAGE_BLESS=1 and commit it"
+        );
+    }
+
+    #[test]
+    fn operation_ids_are_unique_and_paths_are_versioned() {
+        let mut ids: Vec<_> = ROUTES.iter().map(|r| r.operation_id).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids.len(), ROUTES.len());
+        for route in ROUTES {
+            assert!(
+                route.path.starts_with("/api/v1/") || route.path == "/metrics",
+                "{}",
+                route.path
+            );
+            // A request body can be too large or not fit.
+            if route.request.is_some() {
+                assert!(route.errors.contains(&413) && route.errors.contains(&422));
+            }
+            assert_eq!(
+                route.needs_token(),
+                route.errors.contains(&401),
+                "{}",
+                route.path
+            );
+        }
+    }
+}
