@@ -43,7 +43,7 @@ pub(crate) struct CaptureArgs {
     quiet: bool,
 }
 
-fn parse_scale(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 && v <= 1.0 => Ok(v),
         _ => Err(format!("{s} is not a scale in (0, 1]")),

@@ -13,6 +13,7 @@ mod capture_cmd;
 mod devices_cmd;
 mod plan_cmd;
 mod render_cmd;
+mod serve_main;
 mod sim_cmd;
 
 #[derive(Debug, Parser)]
@@ -28,6 +29,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The daemon: the HTTP API for session scripts over the dome.
+    Serve(serve_main::ServeArgs),
     /// Run one take on the dome through the capture pipeline, without HTTP.
     Capture(capture_cmd::CaptureArgs),
     /// Dome calibrations.
@@ -220,6 +223,7 @@ fn main() -> ExitCode {
         }) => plan_cmd::dome_sim(lights, cameras, &out),
         Command::Plan(args) => plan_cmd::plan(&args),
         Command::Capture(args) => capture_cmd::run(&args),
+        Command::Serve(args) => serve_main::run(&args),
         Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),
         Command::Sim(SimCommand::Serve {
             dome,

@@ -1,0 +1,52 @@
+//! `lightstage serve`: the daemon. Opens the dome once, marks takes a dead
+//! daemon left behind as interrupted, and serves the HTTP API.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::Args;
+use lightstage_daemon::capture::rig::Rig;
+use lightstage_daemon::capture::service::DomeService;
+use lightstage_daemon::serve_cmd;
+
+#[derive(Debug, Args)]
+pub(crate) struct ServeArgs {
+    /// Serve the simulated dome (real time, through the real drivers).
+    #[arg(long, conflicts_with = "dome", required_unless_present = "dome")]
+    sim: bool,
+    /// Serve the real rig this calibration describes.
+    #[arg(long)]
+    dome: Option<PathBuf>,
+    /// Address to listen on; loopback by default.
+    #[arg(long, default_value_t = serve_cmd::DEFAULT_BIND)]
+    bind: SocketAddr,
+    /// Where takes (`<data>/takes/`) and the generated token live.
+    #[arg(long, default_value = "lightstage-data")]
+    data: PathBuf,
+    /// Simulator resolution scale (default: the CI scale, 1/64).
+    #[arg(long, value_parser = crate::capture_cmd::parse_scale)]
+    scale: Option<f64>,
+}
+
+pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.data)
+        .with_context(|| format!("--data {}", args.data.display()))?;
+    let rig = if args.sim {
+        let dome = crate::plan_cmd::load_dome("sim")?;
+        let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
+        Rig::open_sim(&dome, scale, crate::capture_cmd::SIM_BAUD).context("--sim")?
+    } else {
+        let path = args.dome.as_ref().context("--dome or --sim is required")?;
+        let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
+        Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
+    };
+    let (service, interrupted) = DomeService::new(rig, &args.data).context("--data")?;
+    for id in interrupted {
+        eprintln!("lightstage: marked take {id} interrupted (the daemon died while capturing it)");
+    }
+    eprintln!("lightstage: takes under {}", service.takes_root().display());
+    serve_cmd::serve(Arc::new(service), args.bind, &args.data)?;
+    Ok(())
+}
