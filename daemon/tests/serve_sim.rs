@@ -1,0 +1,296 @@
+//! `lightstage serve --sim` as a process: the API contract against the
+//! real pipeline and the simulated dome, the session script, and a daemon
+//! killed mid-take.
+
+mod api_support;
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+use api_support::{Response, request};
+use lightstage_schemas::TakeState;
+use serde_json::{Value, json};
+
+const TOKEN: &str = "serve-sim-test-token-0123456789";
+
+/// A running `lightstage serve --sim`, killed when dropped.
+struct Daemon {
+    child: Child,
+    addr: SocketAddr,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn serve(data: &Path) -> Daemon {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["serve", "--sim", "--bind", "127.0.0.1:0", "--data"])
+        .arg(data)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the daemon starts");
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("the daemon logs where it listens")
+            .unwrap();
+        if let Some(rest) = line.strip_prefix("lightstage: listening on ") {
+            break rest.split_whitespace().next().unwrap().parse().unwrap();
+        }
+    };
+    // Keep draining its log so it never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    Daemon { child, addr }
+}
+
+impl Daemon {
+    fn get(&self, path: &str) -> Response {
+        request(self.addr, "GET", path, &[], None)
+    }
+    fn post(&self, path: &str, body: &Value, token: Option<&str>) -> Response {
+        let auth = token.map(|t| format!("Bearer {t}"));
+        let mut headers = vec![("content-type", "application/json")];
+        if let Some(a) = &auth {
+            headers.push(("authorization", a.as_str()));
+        }
+        let body = body.to_string();
+        request(self.addr, "POST", path, &headers, Some(body.as_bytes()))
+    }
+    fn create(&self, seconds: f64) -> String {
+        let r = self.post(
+            "/api/v1/sessions",
+            &json!({
+                "pattern": {"kind": "group", "k": 5},
+                "duration": {"seconds": seconds},
+                "cameras": [0, 1, 2],
+                "photosensitivity_acknowledged": true,
+            }),
+            Some(TOKEN),
+        );
+        assert_eq!(r.status, 201, "{}", r.text());
+        r.json()["take_id"].as_str().unwrap().to_owned()
+    }
+    /// Follows `/api/v1/events` until `done` says so.
+    fn follow(&self, mut done: impl FnMut(&str, &Value) -> bool) {
+        let mut events = api_support::EventStream::open(self.addr);
+        loop {
+            let m = events.next_event();
+            let (Some(kind), Some(data)) = (m.field("event"), m.field("data")) else {
+                continue;
+            };
+            let data: Value = serde_json::from_str(data).unwrap();
+            if done(kind, &data) {
+                return;
+            }
+        }
+    }
+}
+
+#[test]
+fn the_api_contract_holds_against_the_simulated_dome() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let health = daemon.get("/api/v1/health").json();
+    assert_eq!(health["dome"], "sim");
+    assert_eq!(health["cameras"], 140);
+    assert!(
+        health["devices"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|d| d["ok"] == true),
+        "{health}"
+    );
+
+    // 401 without the token, or with a wrong one; nothing is created.
+    let body = json!({"pattern": {"kind": "olat", "k": 1}, "duration": {"frames": 9}});
+    assert_eq!(daemon.post("/api/v1/sessions", &body, None).status, 401);
+    assert_eq!(
+        daemon
+            .post("/api/v1/sessions", &body, Some("wrong-token-0123456789"))
+            .status,
+        401
+    );
+    assert!(
+        daemon
+            .get("/api/v1/takes")
+            .json()
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+
+    // Validation answers name the field and the limit.
+    let r = daemon.post(
+        "/api/v1/sessions",
+        &json!({"pattern": {"kind": "group", "k": 5}, "duration": {"frames": 9}, "fps": 0}),
+        Some(TOKEN),
+    );
+    assert!(r.status == 400 || r.status == 422, "{}", r.text());
+    assert_eq!(r.json()["field"], "fps", "{}", r.text());
+    let r = daemon.post(
+        "/api/v1/sessions",
+        &json!({"pattern": {"kind": "group", "k": 5}, "duration": {"frames": 9}, "cameras": [999], "photosensitivity_acknowledged": true}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 422, "{}", r.text());
+    assert_eq!(r.json()["field"], "cameras", "{}", r.text());
+    let r = daemon.post(
+        "/api/v1/sessions",
+        &json!({"pattern": {"kind": "group", "k": 5}, "duration": {"frames": 9}, "colour": "red"}),
+        Some(TOKEN),
+    );
+    assert!(r.status == 400 || r.status == 422, "{}", r.text());
+
+    // One capture at a time: the second start is 409, the first goes on.
+    let first = daemon.create(20.0);
+    let second = daemon.create(1.0);
+    let r = daemon.post(
+        &format!("/api/v1/takes/{first}/start"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let r = daemon.post(
+        &format!("/api/v1/takes/{second}/start"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 409, "{}", r.text());
+    let r = daemon.post(
+        &format!("/api/v1/takes/{first}/segments"),
+        &json!({"name": "sentence-12", "edge": "start"}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 204, "{}", r.text());
+    let r = daemon.post(
+        &format!("/api/v1/takes/{first}/segments"),
+        &json!({"name": "no spaces", "edge": "start"}),
+        Some(TOKEN),
+    );
+    assert!(r.status == 400 || r.status == 422, "{}", r.text());
+    let r = daemon.post(
+        &format!("/api/v1/takes/{first}/abort"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    daemon.follow(|kind, data| {
+        kind == "state" && data["take_id"] == first.as_str() && data["state"] == "aborted"
+    });
+    let status = daemon.get(&format!("/api/v1/takes/{first}")).json();
+    assert_eq!(status["state"], "aborted");
+    assert_eq!(status["reason"], "aborted on request");
+    assert!(status["frames_triggered"].as_u64().unwrap() < 1800);
+    // Now the second may run.
+    let r = daemon.post(
+        &format!("/api/v1/takes/{second}/start"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    daemon.follow(|kind, data| {
+        kind == "state" && data["take_id"] == second.as_str() && data["state"] == "complete"
+    });
+    let preview = daemon.get("/api/v1/cameras/1/preview.png");
+    assert_eq!(preview.status, 200);
+    assert_eq!(&preview.body[1..4], b"PNG");
+    let metrics = daemon.get("/metrics").text();
+    assert!(
+        metrics.contains("lightstage_takes_complete_total 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("lightstage_takes_aborted_total 1"),
+        "{metrics}"
+    );
+}
+
+#[test]
+fn the_session_script_completes_a_take_on_the_simulated_dome() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/session_script.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .env("LIGHTSTAGE_URL", format!("http://{}", daemon.addr))
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .env("LIGHTSTAGE_SECONDS", "4")
+        .env("LIGHTSTAGE_CAMERAS", "0,1,2,3")
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["state"], "complete");
+    assert_eq!(summary["frames_missing"], 0);
+    let take =
+        lightstage_take::TakeReader::open(Path::new(summary["take"].as_str().unwrap())).unwrap();
+    assert_eq!(take.manifest.state, TakeState::Complete);
+    let marks = take
+        .events()
+        .unwrap()
+        .into_iter()
+        .filter(|e| {
+            matches!(
+                e.kind,
+                lightstage_schemas::EventKind::SegmentStart { .. }
+                    | lightstage_schemas::EventKind::SegmentEnd { .. }
+            )
+        })
+        .count();
+    assert_eq!(marks, 8, "four segments, each with a start and an end");
+}
+
+#[test]
+fn a_killed_daemon_leaves_an_interrupted_take_with_its_frames() {
+    let data = tempfile::tempdir().unwrap();
+    let take_id;
+    {
+        let daemon = serve(data.path());
+        take_id = daemon.create(30.0);
+        let r = daemon.post(
+            &format!("/api/v1/takes/{take_id}/start"),
+            &json!({}),
+            Some(TOKEN),
+        );
+        assert_eq!(r.status, 200, "{}", r.text());
+        daemon.follow(|kind, data| {
+            kind == "progress" && data["frames_triggered"].as_u64().unwrap() >= 180
+        });
+        // Dropping kills it with SIGKILL: no orderly shutdown.
+    }
+    let dir = data.path().join("takes").join(&take_id);
+    let killed = lightstage_take::TakeReader::open(&dir).unwrap();
+    assert_eq!(killed.manifest.state, TakeState::Capturing);
+    let daemon = serve(data.path());
+    let status = daemon.get(&format!("/api/v1/takes/{take_id}")).json();
+    assert_eq!(status["state"], "interrupted", "{status}");
+    let take = lightstage_take::TakeReader::open(&dir).unwrap();
+    let steps = take.steps().unwrap();
+    assert!(steps.len() >= 90, "{} steps", steps.len());
+    let mut buf = vec![0u8; 42 * 64];
+    for cam in [0u32, 1, 2] {
+        let file = take.camera(cam).unwrap();
+        for r in &steps {
+            assert_eq!(r.cameras[&cam], lightstage_schemas::CameraFrameStatus::Ok);
+            file.read_frame(r.frame, &mut buf).unwrap();
+            assert_eq!(
+                lightstage_simulator::u3v_camera::decode_test_image_index(&buf),
+                Some(r.frame)
+            );
+        }
+    }
+}
