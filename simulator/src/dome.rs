@@ -5,15 +5,22 @@
 //! them through serialport. The sync generator and the USB3 Vision cameras
 //! are in-process devices behind the drivers' transport traits, reached
 //! through [`SimDome::take_sync_transport`] and the camera models.
+//!
+//! [`SimDome::start_rendered`] also starts one [`RenderService`] for the
+//! dome: every camera opened or exposed afterwards streams the rendered
+//! image of what the LED controllers latched at each trigger, at the
+//! service's scale (its Width and Height registers report that size).
 
 use std::sync::Arc;
 
+use lightstage_drivers::camera::PixelFormat;
 use lightstage_drivers::sync::{HostClock, MonotonicClock};
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 
 use crate::gige_camera::{SimGigeCamera, SimGigeConfig, spawn_cameras};
 use crate::led_board::{BoardConfig, SimLedDome};
+use crate::render::{ImageSource, RenderConfig, RenderError, RenderService, RenderedCamera};
 use crate::sync_gen::{
     Pacing, SimSyncHandle, SimSyncOptions, SimSyncTransport, sim_sync_generator,
 };
@@ -30,6 +37,15 @@ pub enum SimDomeError {
     UnknownDevice { uri: String, known: String },
     #[error("`{uri}` is already opened by another driver")]
     Taken { uri: String },
+}
+
+/// Why a simulated dome did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SimDomeStartError {
+    #[error("starting the LED buses: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("starting the render service: {0}")]
+    Render(#[from] RenderError),
 }
 
 /// How a device of the simulated dome can be reached.
@@ -63,6 +79,8 @@ pub struct SimDome {
     camera_ids: Vec<u32>,
     /// The cameras as GigE Vision devices, once exposed, in `camera_ids` order.
     gige: Vec<SimGigeCamera>,
+    /// The dome's one render service, when cameras render.
+    render: Option<Arc<RenderService>>,
 }
 
 impl SimDome {
@@ -87,7 +105,39 @@ impl SimDome {
             sync_transport: Some(transport),
             camera_ids: dome.cameras.iter().map(|c| c.id).collect(),
             gige: Vec::new(),
+            render: None,
         })
+    }
+
+    /// [`Self::start`], with cameras that render what the LED controllers
+    /// latched (from this dome's latched log) as `render` configures.
+    pub fn start_rendered(
+        dome: &DomeCalibration,
+        baud: u32,
+        render: RenderConfig,
+    ) -> Result<Self, SimDomeStartError> {
+        let mut sim = Self::start(dome, baud)?;
+        let service = RenderService::new(dome, Arc::clone(&sim.leds.log), render)?;
+        sim.render = Some(Arc::new(service));
+        Ok(sim)
+    }
+
+    /// The render service, if the dome was started rendered.
+    pub fn render_service(&self) -> Option<&Arc<RenderService>> {
+        self.render.as_ref()
+    }
+
+    /// Camera `id` as a rendered image source, with its rendered size and
+    /// calibrated pixel format.
+    fn rendered(&self, id: u32) -> Option<(ImageSource, (u32, u32), PixelFormat)> {
+        let service = self.render.as_ref()?;
+        let size = service.size(id).ok()?;
+        let format = service.pixel_format(id).ok()?;
+        let source = ImageSource::Rendered(RenderedCamera {
+            service: Arc::clone(service),
+            camera_id: id,
+        });
+        Some((source, size, format))
     }
 
     /// Exposes every camera as a GigE Vision device on its own loopback
@@ -97,13 +147,43 @@ impl SimDome {
         let count = u8::try_from(self.camera_ids.len())
             .unwrap_or(u8::MAX)
             .min(254);
-        self.gige = spawn_cameras(count, &self.camera_line, template)?;
+        if self.render.is_none() {
+            self.gige = spawn_cameras(count, &self.camera_line, template)?;
+            return Ok(());
+        }
+        let mut cameras = Vec::with_capacity(usize::from(count));
+        for (i, &id) in self.camera_ids.iter().take(usize::from(count)).enumerate() {
+            let base = SimGigeConfig::for_camera(i as u8);
+            let mut config = SimGigeConfig {
+                address: base.address,
+                serial: base.serial,
+                ..template.clone()
+            };
+            if let Some((source, (w, h), format)) = self.rendered(id) {
+                config = SimGigeConfig {
+                    sensor_width: w,
+                    sensor_height: h,
+                    width: w,
+                    height: h,
+                    pixel_format: format,
+                    image_source: source,
+                    ..config
+                };
+            }
+            cameras.push(SimGigeCamera::spawn(
+                config,
+                Some(self.camera_line.subscribe()),
+            )?);
+        }
+        self.gige = cameras;
         Ok(())
     }
 
     /// A USB3 Vision camera for `uri` (`sim://dome/camera/N`), listening to
     /// the camera trigger line, its serial taken from the calibration. Its
-    /// USB transport is the production driver's way in.
+    /// USB transport is the production driver's way in. On a rendered dome
+    /// it renders: `config`'s size, pixel format and image source are
+    /// replaced by the rendered size, the calibrated format and the service.
     pub fn open_camera(
         &self,
         uri: &DeviceUri,
@@ -122,8 +202,19 @@ impl SimDome {
                 ),
             })?;
         let serial = format!("SIM{id:05}");
+        let config = match self.rendered(id) {
+            Some((image_source, (width, height), pixel_format)) => SimU3vConfig {
+                width,
+                height,
+                pixel_format,
+                image_source,
+                serial,
+                ..config
+            },
+            None => SimU3vConfig { serial, ..config },
+        };
         Ok(SimU3vCamera::new(
-            SimU3vConfig { serial, ..config },
+            config,
             Some(self.camera_line.subscribe()),
         ))
     }

@@ -7,8 +7,13 @@
 //! heartbeat timeout, answers READREG/WRITEREG/READMEM/WRITEMEM/DISCOVERY
 //! and PACKETRESEND. With TriggerMode=On and TriggerSource=Line0 it exposes
 //! one frame per [`TriggerEdge`]; with TriggerMode=Off it runs free at
-//! AcquisitionFrameRate. Images are [`crate::u3v_camera::test_image`] of
-//! the trigger index (free running: the frame count).
+//! AcquisitionFrameRate. Images come from [`SimGigeConfig::image_source`]:
+//! [`crate::u3v_camera::test_image`] of the trigger index (free running:
+//! the frame count) by default, or the dome's render of what the LED
+//! controllers latched at that edge ([`ImageSource::Rendered`]), exposed
+//! with the ExposureTime and Gain registers as they are when the frame is
+//! formed. Frames are formed on the stream thread with the registers
+//! unlocked, so the control channel answers meanwhile.
 
 use std::collections::{BTreeSet, VecDeque};
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
@@ -25,8 +30,8 @@ use lightstage_drivers::gige::gvcp::{
 use lightstage_drivers::gige::gvsp::{self, GvspHeader, ImageLeader, Trailer};
 use lightstage_drivers::gige::registers as reg;
 
+use crate::render::{CameraFrame, ImageSource};
 use crate::trigger::TriggerEdge;
-use crate::u3v_camera::test_image;
 
 /// The GenICam XML this camera serves.
 pub const XML: &str = include_str!("gige_camera.xml");
@@ -76,6 +81,9 @@ pub struct SimGigeConfig {
     /// Serve the XML as a zip file (deflated), as many cameras do.
     pub zip_xml: bool,
     pub faults: GigeFaults,
+    /// Where frames come from (in rendered mode set the sensor size to
+    /// the rendered size: Width and Height may crop it).
+    pub image_source: ImageSource,
 }
 
 impl SimGigeConfig {
@@ -102,6 +110,7 @@ impl Default for SimGigeConfig {
             serial: "SIMGIGE000".into(),
             zip_xml: false,
             faults: GigeFaults::default(),
+            image_source: ImageSource::TestImage,
         }
     }
 }
@@ -164,6 +173,7 @@ impl State {
 
 struct Shared {
     state: Mutex<State>,
+    source: ImageSource,
     wake: Condvar,
     stop: AtomicBool,
 }
@@ -327,8 +337,16 @@ fn initial_memory(config: &SimGigeConfig) -> Vec<u8> {
         features::FRAME_RATE_MILLIHZ,
         (config.frame_rate_hz * 1000.0).round() as u32,
     );
+    let (exposure_us, gain_db) = match &config.image_source {
+        ImageSource::Rendered(r) => {
+            let sensor = &r.service.config().sensor;
+            (sensor.exposure_us, sensor.gain_db as f32)
+        }
+        ImageSource::TestImage => (5000.0, 0.0),
+    };
     let e = features::EXPOSURE_TIME_F64 as usize;
-    s.memory[e..e + 8].copy_from_slice(&5000.0f64.to_be_bytes());
+    s.memory[e..e + 8].copy_from_slice(&exposure_us.to_be_bytes());
+    s.w32(features::GAIN_F32, gain_db.to_bits());
     s.memory
 }
 
@@ -370,6 +388,7 @@ impl SimGigeCamera {
                 faults: config.faults.clone(),
                 stopping: false,
             }),
+            source: config.image_source.clone(),
             wake: Condvar::new(),
             stop: AtomicBool::new(false),
         });
@@ -771,45 +790,57 @@ fn stream_loop(shared: &Shared, socket: &UdpSocket, trigger: Option<Receiver<Tri
 }
 
 fn send_frame(shared: &Shared, socket: &UdpSocket, index: u64, time_ns: u64, packet: &mut Vec<u8>) {
-    let (frame, dest, drops) = {
+    let (request, block_id, data_len, dest, drops) = {
         let mut s = shared.lock();
         let Some(dest) = s.destination() else {
             return;
         };
-        let width = s.r32(features::WIDTH);
-        let height = s.r32(features::HEIGHT);
-        let pixel_format = s.r32(features::PIXEL_FORMAT);
-        let block_id = s.take_block_id();
-        let frame = SentFrame {
-            block_id,
-            leader: ImageLeader {
-                timestamp: time_ns,
-                pixel_format,
-                width,
-                height,
-                x_offset: 0,
-                y_offset: 0,
-                x_padding: 0,
-                y_padding: 0,
-            },
-            image: test_image(index, width, height, PixelFormat(pixel_format)),
-            data_len: s.packet_data_len(),
+        let e = features::EXPOSURE_TIME_F64 as usize;
+        let exposure: [u8; 8] = s.memory[e..e + 8].try_into().unwrap_or([0; 8]);
+        let request = CameraFrame {
+            trigger: index,
+            device_time_ns: time_ns,
+            width: s.r32(features::WIDTH),
+            height: s.r32(features::HEIGHT),
+            pixel_format: PixelFormat(s.r32(features::PIXEL_FORMAT)),
+            exposure_us: f64::from_be_bytes(exposure),
+            gain_db: f64::from(f32::from_bits(s.r32(features::GAIN_F32))),
         };
+        let block_id = s.take_block_id();
         let drops: Vec<u32> = s
             .faults
             .drop_packets
             .range((block_id, 0)..=(block_id, u32::MAX))
             .map(|&(_, p)| p)
             .collect();
+        (request, block_id, s.packet_data_len(), dest, drops)
+    };
+    // Unlocked: rendering may wait for the LED latch.
+    let image = shared.source.image(&request);
+    let frame = Arc::new(SentFrame {
+        block_id,
+        leader: ImageLeader {
+            timestamp: time_ns,
+            pixel_format: request.pixel_format.0,
+            width: request.width,
+            height: request.height,
+            x_offset: 0,
+            y_offset: 0,
+            x_padding: 0,
+            y_padding: 0,
+        },
+        image,
+        data_len,
+    });
+    {
+        let mut s = shared.lock();
         s.frames_sent += 1;
         // Kept before sending, so a resend request racing the tail finds it.
-        let frame = Arc::new(frame);
         s.recent.push_back(Arc::clone(&frame));
         while s.recent.len() > RESEND_HISTORY {
             s.recent.pop_front();
         }
-        (frame, dest, drops)
-    };
+    }
     let last_data = frame.image.len().div_ceil(frame.data_len) as u32;
     for id in 0..=last_data + 1 {
         if drops.contains(&id) {

@@ -73,6 +73,25 @@ impl LatchedLog {
             .collect()
     }
 
+    /// The lit lights at edge `trigger` and their level codes, sorted by
+    /// light (what [`Self::lit_at`] holds, without building a map).
+    pub fn lit_codes_at(&self, trigger: u64) -> Vec<(u32, u16)> {
+        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        let mut out: Vec<(u32, u16)> = Vec::new();
+        let lit = t.get(&trigger).into_iter().flat_map(|e| &e.channels);
+        for (light, level) in lit
+            .filter(|c| c.level > 0)
+            .filter_map(|c| c.light.map(|l| (l, c.level)))
+        {
+            // A light on two channels counts once, the later one, as in `lit_at`.
+            match out.last_mut() {
+                Some(last) if last.0 == light => last.1 = level,
+                _ => out.push((light, level)),
+            }
+        }
+        out
+    }
+
     /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
     pub fn underruns_at(&self, trigger: u64) -> Vec<(u16, u8)> {
         let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());

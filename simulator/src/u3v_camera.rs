@@ -14,9 +14,15 @@
 //! [`TriggerEdge`], sending leader, payload transfers (split as the host
 //! wrote into the SIRM) and trailer on the stream pipe.
 //!
-//! The payload is image-extended-chunk (type 0x4001): the test image of
-//! [`test_image`], tagged as a chunk, then a trigger-counter chunk holding
-//! the edge index as the camera's input saw it. Image formation comes later.
+//! The payload is image-extended-chunk (type 0x4001): the image, tagged as
+//! a chunk, then a trigger-counter chunk holding the edge index as the
+//! camera's input saw it. The image comes from [`SimU3vConfig::image_source`]:
+//! the [`test_image`] of the index by default, or, with
+//! [`ImageSource::Rendered`], the dome's render of what the LED controllers
+//! latched at that edge, exposed with the ExposureTime and Gain registers as
+//! they are when the frame is formed. Rendering (and waiting for the latch)
+//! happens on the stream pipe's thread with the device unlocked, so control
+//! commands go on meanwhile.
 //!
 //! Faults ([`U3vFaults`]) are keyed by trigger index (or command index).
 
@@ -36,6 +42,7 @@ use lightstage_drivers::u3v::{
     Channel, TransportError, UsbControlPipe, UsbStreamPipe, UsbTransport,
 };
 
+use crate::render::{CameraFrame, ImageSource};
 use crate::trigger::TriggerEdge;
 
 /// Where the simulated camera puts its register maps.
@@ -84,6 +91,9 @@ pub struct SimU3vConfig {
     /// log2 of the payload alignment reported in SI info.
     pub alignment_log2: u8,
     pub faults: U3vFaults,
+    /// Where frames come from. In rendered mode the rendered size is the
+    /// sensor: Width and Height may crop it, not exceed it.
+    pub image_source: ImageSource,
 }
 
 impl Default for SimU3vConfig {
@@ -97,6 +107,7 @@ impl Default for SimU3vConfig {
             max_ack_len: 1024,
             alignment_log2: 0,
             faults: U3vFaults::default(),
+            image_source: ImageSource::TestImage,
         }
     }
 }
@@ -223,8 +234,15 @@ impl Device {
         put_u32(&mut feature_map, 0x00, config.width);
         put_u32(&mut feature_map, 0x04, config.height);
         put_u32(&mut feature_map, 0x08, config.pixel_format.0);
-        put_u32(&mut feature_map, 0x0C, 5000f32.to_bits());
-        put_u32(&mut feature_map, 0x10, 0f32.to_bits());
+        let (exposure_us, gain_db) = match &config.image_source {
+            ImageSource::Rendered(r) => {
+                let s = &r.service.config().sensor;
+                (s.exposure_us as f32, s.gain_db as f32)
+            }
+            ImageSource::TestImage => (5000.0, 0.0),
+        };
+        put_u32(&mut feature_map, 0x0C, exposure_us.to_bits());
+        put_u32(&mut feature_map, 0x10, gain_db.to_bits());
         let mut cam = Device {
             config,
             abrm: abrm_map,
@@ -320,7 +338,7 @@ impl Device {
 
     fn write_mem(&mut self, address: u64, data: &[u8]) -> Result<(), Status> {
         let acquiring = self.acquiring;
-        let (map, base, offset) = self
+        let (_, base, offset) = self
             .region(address, data.len())
             .ok_or(Status::INVALID_ADDRESS)?;
         match base {
@@ -332,6 +350,25 @@ impl Device {
             SIM_FEATURE_BASE if acquiring && offset < 0x0C => return Err(Status::ACCESS_DENIED),
             _ => {}
         }
+        if base == SIM_FEATURE_BASE
+            && let Some((w, h)) = self.config.image_source.sensor_size()
+        {
+            // A rendered camera's sensor is the rendered size.
+            let limit = [(0x00, w), (0x04, h)];
+            for (field, max) in limit {
+                let at = field as usize;
+                if offset as usize <= at && at + 4 <= offset as usize + data.len() {
+                    let o = at - offset as usize;
+                    let v = u32::from_le_bytes([data[o], data[o + 1], data[o + 2], data[o + 3]]);
+                    if v == 0 || v > max {
+                        return Err(Status::INVALID_PARAMETER);
+                    }
+                }
+            }
+        }
+        let Some((map, _, offset)) = self.region(address, data.len()) else {
+            return Err(Status::INVALID_ADDRESS);
+        };
         let o = offset as usize;
         map[o..o + data.len()].copy_from_slice(data);
         if base == SIM_FEATURE_BASE {
@@ -427,11 +464,13 @@ impl Device {
         get_u32(&self.sirm, sirm::SI_CONTROL) & sirm::CONTROL_STREAM_ENABLE != 0
     }
 
-    /// Queues the transfers of the frame exposed for trigger `index`.
-    fn expose(&mut self, index: u64, device_time_ns: u64) {
+    /// Starts the frame of trigger `index`: its block id, leader and the
+    /// registers it is exposed with. `None`: the fault plan ignores or
+    /// drops it.
+    fn begin_frame(&mut self, index: u64, device_time_ns: u64) -> Option<PendingFrame> {
         let faults = &self.config.faults;
         if faults.ignore_triggers.contains(&index) {
-            return;
+            return None;
         }
         let (w, h, pf) = (self.width(), self.height(), self.pixel_format());
         let mut leader = Leader {
@@ -448,7 +487,7 @@ impl Device {
         };
         self.next_block_id += 1;
         if faults.drop_frames.contains(&index) {
-            return;
+            return None;
         }
         if faults.double_leader.contains(&index) {
             self.stream
@@ -456,7 +495,22 @@ impl Device {
             leader.block_id = self.next_block_id;
             self.next_block_id += 1;
         }
-        let image = test_image(index, w, h, pf);
+        let request = CameraFrame {
+            trigger: index,
+            device_time_ns,
+            width: w,
+            height: h,
+            pixel_format: pf,
+            exposure_us: f64::from(f32::from_bits(self.feature_u32(0x0C))),
+            gain_db: f64::from(f32::from_bits(self.feature_u32(0x10))),
+        };
+        Some(PendingFrame { leader, request })
+    }
+
+    /// Queues the transfers of a begun frame with its image.
+    fn finish_frame(&mut self, frame: PendingFrame, image: Vec<u8>) {
+        let PendingFrame { leader, request } = frame;
+        let index = request.trigger;
         let mut payload = Vec::with_capacity(image.len() + CHUNK_OVERHEAD);
         payload.extend_from_slice(&image);
         payload.extend_from_slice(&SIM_CHUNK_IMAGE.to_le_bytes());
@@ -494,7 +548,7 @@ impl Device {
                 block_id: leader.block_id,
                 status,
                 valid_payload_size: valid,
-                size_y: Some(h),
+                size_y: Some(request.height),
                 chunk_layout_id: Some(1),
             },
             &mut trailer,
@@ -517,21 +571,55 @@ impl Device {
             self.software_triggers -= 1;
             let i = self.free_run_index;
             self.free_run_index += 1;
-            self.expose(i, 0);
-            return StreamStep::Again;
+            return self
+                .begin_frame(i, 0)
+                .map_or(StreamStep::Again, StreamStep::Form);
         }
         if !self.external_trigger() {
             let i = self.free_run_index;
             self.free_run_index += 1;
-            self.expose(i, 0);
-            return StreamStep::Again;
+            return self
+                .begin_frame(i, 0)
+                .map_or(StreamStep::Again, StreamStep::Form);
         }
         StreamStep::WaitForEdge
     }
 }
 
+/// A frame whose block id and registers are fixed, its image still to form.
+#[derive(Debug)]
+struct PendingFrame {
+    leader: Leader,
+    request: CameraFrame,
+}
+
+/// Forms a begun frame's image and queues it. A rendered image is formed
+/// with the device unlocked (it may wait for the LED latch); a frame whose
+/// acquisition stopped meanwhile is dropped, as a stop flushes the stream.
+fn form_frame<'a>(
+    shared: &'a Shared,
+    mut device: MutexGuard<'a, Device>,
+    frame: PendingFrame,
+) -> MutexGuard<'a, Device> {
+    if device.config.image_source.is_rendered() {
+        let source = device.config.image_source.clone();
+        drop(device);
+        let image = source.image(&frame.request);
+        device = shared.lock();
+        if device.acquiring {
+            device.finish_frame(frame, image);
+        }
+    } else {
+        let image = device.config.image_source.image(&frame.request);
+        device.finish_frame(frame, image);
+    }
+    device
+}
+
 enum StreamStep {
     Transfer(Vec<u8>),
+    /// A frame to form and queue.
+    Form(PendingFrame),
     /// Frames were queued (or a trigger was ignored or dropped): look again.
     Again,
     /// Not acquiring, or software trigger with none pending.
@@ -646,6 +734,7 @@ impl UsbStreamPipe for SimU3vStreamPipe {
             match device.next_step() {
                 StreamStep::Transfer(t) => return Ok(read_into(&mut device.stream, t, buf)),
                 StreamStep::Again => continue,
+                StreamStep::Form(frame) => device = form_frame(&self.shared, device, frame),
                 StreamStep::WaitForChange => {
                     if left.is_zero() {
                         return Err(timeout);
@@ -672,8 +761,12 @@ impl UsbStreamPipe for SimU3vStreamPipe {
                     device = self.shared.lock();
                     // Stopped (or switched mode) meanwhile: the edge finds a
                     // camera that is not waiting for it.
-                    if device.acquiring && device.si_enabled() && device.external_trigger() {
-                        device.expose(edge.index, edge.device_time_ns);
+                    if device.acquiring
+                        && device.si_enabled()
+                        && device.external_trigger()
+                        && let Some(frame) = device.begin_frame(edge.index, edge.device_time_ns)
+                    {
+                        device = form_frame(&self.shared, device, frame);
                     }
                 }
             }

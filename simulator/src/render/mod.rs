@@ -15,6 +15,7 @@ pub mod camera;
 pub mod envmap;
 pub mod exr;
 pub mod sensor;
+pub mod service;
 pub mod subject;
 pub mod vec;
 
@@ -29,7 +30,10 @@ use crate::latched::LatchedLog;
 use camera::CameraView;
 pub use envmap::EnvMap;
 pub use exr::{ExrError, ExrImage};
-pub use sensor::{SensorConfig, expose};
+pub use sensor::{SensorConfig, expose, expose_plane, expose_plane_into, sensor_plane};
+pub use service::{
+    CameraFrame, ImageSource, RenderConfig, RenderService, RenderStats, RenderedCamera,
+};
 pub use subject::{Motion, PosedSubject, SubjectConfig};
 use vec::V3;
 
@@ -89,6 +93,18 @@ pub enum RenderError {
         path: String,
         source: std::io::Error,
     },
+}
+
+/// The drive level of a latched level code.
+pub fn level_of_code(code: u16) -> f32 {
+    f32::from(code) / 65535.0
+}
+
+/// The noise seed of camera `camera_id`'s frame at `trigger`: every frame's
+/// noise differs, and a rerun with the same `seed` repeats it.
+pub fn frame_seed(seed: u64, camera_id: u32, trigger: u64) -> u64 {
+    seed ^ u64::from(camera_id).wrapping_mul(0xA24B_AED4_963E_E407)
+        ^ trigger.wrapping_mul(0x9FB2_1C65_1E98_DF25)
 }
 
 /// A linear float RGB image, row-major, radiance in [`LIGHT_INTENSITY`] units.
@@ -626,9 +642,9 @@ impl Renderer {
         time_ns: u64,
     ) -> Result<LinearImage, RenderError> {
         let lights: Vec<(u32, f32)> = log
-            .lit_at(trigger)
+            .lit_codes_at(trigger)
             .into_iter()
-            .map(|(id, code)| (id, f32::from(code) / 65535.0))
+            .map(|(id, code)| (id, level_of_code(code)))
             .collect();
         self.render_linear(camera_id, &lights, time_ns)
     }
@@ -655,9 +671,7 @@ impl Renderer {
         sensor: &SensorConfig,
     ) -> Result<Vec<u8>, RenderError> {
         let img = self.render_latched(camera_id, log, trigger, time_ns)?;
-        let seed = sensor.seed
-            ^ u64::from(camera_id).wrapping_mul(0xA24B_AED4_963E_E407)
-            ^ trigger.wrapping_mul(0x9FB2_1C65_1E98_DF25);
+        let seed = frame_seed(sensor.seed, camera_id, trigger);
         self.expose(camera_id, &img, &SensorConfig { seed, ..*sensor })
     }
 

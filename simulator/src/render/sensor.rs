@@ -106,10 +106,12 @@ impl PixelRng {
         splitmix(seed ^ 0x632b_e59b_d9b4_e019)
     }
 
+    #[inline]
     pub fn at(base: u64, index: u64) -> Self {
         Self(base.wrapping_add(index.wrapping_mul(0xD1B5_4A32_D192_ED03)))
     }
 
+    #[inline]
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         splitmix(self.0)
@@ -125,7 +127,11 @@ impl PixelRng {
     /// at 3.5 sigma). Four times faster than Box-Muller, and the exposure's
     /// noise is its hot loop.
     pub fn normal(&mut self) -> f64 {
-        let t = normal_table();
+        self.normal_from(normal_table())
+    }
+
+    #[inline]
+    fn normal_from(&mut self, t: &[f32; TABLE_CELLS + 1]) -> f64 {
         let r = self.next_u64();
         let x = (r >> 52) as usize; // 12 bits: the quantile cell
         let frac = ((r >> 20) & 0xFFFF_FFFF) as f32 / 4_294_967_296.0;
@@ -209,6 +215,7 @@ fn normal_table() -> &'static [f32; TABLE_CELLS + 1] {
     })
 }
 
+#[inline]
 fn splitmix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -226,17 +233,107 @@ fn cell(format: PixelFormat) -> Option<[usize; 4]> {
     })
 }
 
-/// Electrons to a clipped 8-bit code.
-fn quantise(electrons: f64, cfg: &SensorConfig, dn_per_e: f64) -> u8 {
-    let e = electrons.min(cfg.full_well_e);
-    // `0 * inf` is NaN: a dark pixel stays at the black level at any gain.
-    let signal = if e == 0.0 { 0.0 } else { e * dn_per_e };
-    let v = (cfg.black_level_dn + signal).round();
-    if v.is_nan() {
-        0
+/// A DN value to its clipped 8-bit code, rounding half up. NaN gives 0.
+/// (No `f64::round`: without SSE4.1 it is a libm call, and this is the
+/// exposure's inner loop.)
+#[inline]
+fn to_code(v: f64) -> u8 {
+    if v >= 254.5 {
+        255
+    } else if v > 0.0 {
+        (v + 0.5) as u8
     } else {
-        v.clamp(0.0, 255.0) as u8
+        0
     }
+}
+
+/// What the sensor samples of a linear image in `format`, one value per
+/// output byte: the mosaic's colour at each pixel for Bayer formats, the
+/// mean of R, G, B for Mono8, all three channels for RGB8. Exposing the
+/// plane ([`expose_plane`]) gives exactly [`expose`] of the image.
+pub fn sensor_plane(image: &LinearImage, format: PixelFormat) -> Vec<f32> {
+    let px = &image.rgb;
+    let n = image.pixel_count();
+    let w = image.width as usize;
+    match (cell(format), format) {
+        (Some(cell), _) => {
+            let mut out = Vec::with_capacity(n);
+            for y in 0..image.height as usize {
+                let row = &cell[(y & 1) * 2..(y & 1) * 2 + 2];
+                for x in 0..w {
+                    let i = y * w + x;
+                    out.push(px[i * 3 + row[x & 1]]);
+                }
+            }
+            out
+        }
+        (None, PixelFormat::RGB8) => px.clone(),
+        (None, _) => (0..n)
+            .map(|i| (px[i * 3] + px[i * 3 + 1] + px[i * 3 + 2]) / 3.0)
+            .collect(),
+    }
+}
+
+/// Exposes a sensor plane into `out` (one code per value). The noise of
+/// value `j` depends only on `(cfg.seed, j)`.
+pub fn expose_plane_into(
+    plane: &[f32],
+    cfg: &SensorConfig,
+    out: &mut [u8],
+) -> Result<(), RenderError> {
+    cfg.validate()?;
+    if out.len() != plane.len() {
+        return Err(RenderError::Option {
+            field: "output length",
+            value: out.len() as f64,
+            allowed: "the plane's length",
+        });
+    }
+    let gain = 10f64.powf(cfg.gain_db / 20.0);
+    let dn_per_e = gain * 255.0 / cfg.full_well_e;
+    let scale = cfg.exposure_us * cfg.electrons_per_unit_us;
+    // Beyond a few full wells the pixel saturates anyway; capping the mean
+    // keeps the Poisson draw cheap and infinities out.
+    let cap = 4.0 * cfg.full_well_e;
+    let (black, well) = (cfg.black_level_dn, cfg.full_well_e);
+    // `0 * inf` is NaN: a dark pixel stays at the black level at any gain.
+    let code = |e: f64| {
+        let e = e.min(well);
+        to_code(black + if e == 0.0 { 0.0 } else { e * dn_per_e })
+    };
+    let mean = |r: f32| {
+        let r = f64::from(r);
+        if r > 0.0 { (r * scale).min(cap) } else { 0.0 }
+    };
+    if !cfg.noise {
+        for (o, &r) in out.iter_mut().zip(plane) {
+            *o = code(mean(r));
+        }
+        return Ok(());
+    }
+    let base = PixelRng::image_base(cfg.seed);
+    let table = normal_table();
+    let read_var = cfg.read_noise_e * cfg.read_noise_e;
+    for (j, (o, &r)) in out.iter_mut().zip(plane).enumerate() {
+        let m = mean(r);
+        let mut rng = PixelRng::at(base, j as u64);
+        // The common case inline: shot plus read noise as one normal draw
+        // (what `PixelRng::electrons` does above the exact-Poisson range).
+        let e = if m >= POISSON_EXACT_BELOW {
+            m + (m + read_var).sqrt() * rng.normal_from(table)
+        } else {
+            rng.electrons(m, cfg.read_noise_e)
+        };
+        *o = code(e);
+    }
+    Ok(())
+}
+
+/// Exposes a sensor plane: one byte per value.
+pub fn expose_plane(plane: &[f32], cfg: &SensorConfig) -> Result<Vec<u8>, RenderError> {
+    let mut out = vec![0u8; plane.len()];
+    expose_plane_into(plane, cfg, &mut out)?;
+    Ok(out)
 }
 
 /// Exposes a linear image: the mosaic for Bayer formats, one byte per pixel
@@ -247,43 +344,7 @@ pub fn expose(
     cfg: &SensorConfig,
 ) -> Result<Vec<u8>, RenderError> {
     cfg.validate()?;
-    let gain = 10f64.powf(cfg.gain_db / 20.0);
-    let dn_per_e = gain * 255.0 / cfg.full_well_e;
-    let scale = cfg.exposure_us * cfg.electrons_per_unit_us;
-    // Beyond a few full wells the pixel saturates anyway; capping the mean
-    // keeps the Poisson draw cheap and infinities out.
-    let cap = 4.0 * cfg.full_well_e;
-    let w = image.width as usize;
-    let base = PixelRng::image_base(cfg.seed);
-    let sample = |i: usize, radiance: f32| -> u8 {
-        let r = f64::from(radiance);
-        let mean = if r > 0.0 { (r * scale).min(cap) } else { 0.0 };
-        let e = if cfg.noise {
-            PixelRng::at(base, i as u64).electrons(mean, cfg.read_noise_e)
-        } else {
-            mean
-        };
-        quantise(e, cfg, dn_per_e)
-    };
-    let px = &image.rgb;
-    let n = image.pixel_count();
-    Ok(match (cell(format), format) {
-        (Some(cell), _) => {
-            let mut out = Vec::with_capacity(n);
-            for y in 0..image.height as usize {
-                let row = &cell[(y & 1) * 2..(y & 1) * 2 + 2];
-                for x in 0..w {
-                    let i = y * w + x;
-                    out.push(sample(i, px[i * 3 + row[x & 1]]));
-                }
-            }
-            out
-        }
-        (None, PixelFormat::RGB8) => (0..n * 3).map(|j| sample(j, px[j])).collect(),
-        (None, _) => (0..n)
-            .map(|i| sample(i, (px[i * 3] + px[i * 3 + 1] + px[i * 3 + 2]) / 3.0))
-            .collect(),
-    })
+    expose_plane(&sensor_plane(image, format), cfg)
 }
 
 #[cfg(test)]
