@@ -13,6 +13,8 @@ use lightstage_simulator::led_board::{LedBoard, SimLedDome};
 use lightstage_simulator::trigger::{TriggerEdge, TriggerLine};
 
 pub const WAIT: Duration = Duration::from_secs(20);
+/// 90 fps.
+pub const PERIOD_NS: u64 = 11_111_111;
 
 pub fn open(board: &LedBoard, baud: u32) -> LedBus<SerialTransport> {
     let path = board.path().to_str().expect("pty path is UTF-8");
@@ -27,6 +29,20 @@ pub fn run_plan(
     line: &TriggerLine,
     plans: Vec<BusPlan>,
     config: BusConfig,
+) -> Vec<(
+    LedBus<SerialTransport>,
+    lightstage_drivers::led::rig::StreamReport,
+)> {
+    run_plan_firing(sim, plans, config, |edge| line.fire(edge))
+}
+
+/// [`run_plan`], firing each step's edge through `fire` (e.g. on the LED
+/// line, then the camera line, as the sync generator does).
+pub fn run_plan_firing(
+    sim: &SimLedDome,
+    plans: Vec<BusPlan>,
+    config: BusConfig,
+    mut fire: impl FnMut(TriggerEdge),
 ) -> Vec<(
     LedBus<SerialTransport>,
     lightstage_drivers::led::rig::StreamReport,
@@ -56,9 +72,9 @@ pub fn run_plan(
         upload
             .wait_ready(step, WAIT)
             .expect("driver readies the step");
-        line.fire(TriggerEdge {
+        fire(TriggerEdge {
             index: step,
-            device_time_ns: step * 11_111_111,
+            device_time_ns: step * PERIOD_NS,
         });
     }
     assert!(
