@@ -2,14 +2,29 @@
 //! for a static subject (cached geometry and shadows) and a moving one
 //! (everything per frame), the sensor's exposure, and whether 140 cameras
 //! at 90 fps fit in 2 cores at each scale. Single-threaded, medians.
+//! Then the dome's render service as the cameras use it: 140 cameras at
+//! CI scale under a Group-5 take, on 2 threads, after one warm-up cycle,
+//! noise on and off, as a ratio to the real-time need.
 //!
 //! `cargo bench -p lightstage-simulator --bench render`
+//! (`-- --service` runs only the service part).
 
 use std::hint::black_box;
 use std::time::Instant;
 
-use lightstage_schemas::{DomeCalibration, SimDomeSpec};
-use lightstage_simulator::render::{CI_SCALE, Renderer, SensorConfig, SubjectConfig};
+use std::collections::BTreeSet;
+use std::sync::Arc;
+
+use lightstage_drivers::led::protocol::level_code;
+use lightstage_patterns::Plan;
+use lightstage_schemas::{
+    DomeCalibration, PatternKind, PatternSpec, PlanStep, SessionConfig, SimDomeSpec, TakeLength,
+};
+use lightstage_simulator::latched::{LatchedChannel, LatchedLog};
+use lightstage_simulator::render::{
+    CI_SCALE, CameraFrame, RenderConfig, RenderService, Renderer, SensorConfig, SubjectConfig,
+    expose_plane_into, sensor_plane,
+};
 
 const RUNS: usize = 7;
 const CAMERAS: f64 = 140.0;
@@ -55,6 +70,181 @@ fn sets(dome: &DomeCalibration) -> Vec<(&'static str, Vec<(u32, f32)>)> {
 
 fn main() {
     let dome = DomeCalibration::simulated(&SimDomeSpec::default());
+    if !std::env::args().any(|a| a == "--service") {
+        per_frame(&dome);
+    }
+    service(&dome);
+}
+
+/// Records every step of `steps` in `log` as the dome's boards would.
+fn latch_plan(dome: &DomeCalibration, log: &LatchedLog, steps: &[PlanStep]) {
+    let buses: BTreeSet<u16> = dome.lights.iter().map(|l| l.bus).collect();
+    for (t, step) in steps.iter().enumerate() {
+        let mut level = vec![0u16; dome.lights.len()];
+        for (&id, &v) in step.lights.iter().zip(&step.levels) {
+            if let Some(i) = dome.lights.iter().position(|l| l.id == id) {
+                level[i] = level_code(v);
+            }
+        }
+        for &bus in &buses {
+            let channels = dome
+                .lights
+                .iter()
+                .enumerate()
+                .filter(|(_, l)| l.bus == bus)
+                .map(|(i, l)| LatchedChannel {
+                    light: Some(l.id),
+                    bus,
+                    address: l.address as u8,
+                    channel: l.channel as u8,
+                    level: level[i],
+                });
+            log.record_bus(t as u64, bus, channels, []);
+        }
+    }
+}
+
+/// Seconds to form every camera's frame for `triggers`, the cameras split
+/// over `threads` threads (camera k on thread k mod threads).
+fn run_service(
+    service: &RenderService,
+    dome: &DomeCalibration,
+    triggers: std::ops::Range<u64>,
+    threads: usize,
+) -> f64 {
+    let t = Instant::now();
+    std::thread::scope(|scope| {
+        for k in 0..threads {
+            let triggers = triggers.clone();
+            scope.spawn(move || {
+                let cams: Vec<u32> = dome
+                    .cameras
+                    .iter()
+                    .skip(k)
+                    .step_by(threads)
+                    .map(|c| c.id)
+                    .collect();
+                let frames: Vec<CameraFrame> = cams
+                    .iter()
+                    .map(|&id| {
+                        let (width, height) = service.size(id).expect("camera");
+                        CameraFrame {
+                            trigger: 0,
+                            device_time_ns: 0,
+                            width,
+                            height,
+                            pixel_format: service.pixel_format(id).expect("camera"),
+                            exposure_us: 2500.0,
+                            gain_db: 0.0,
+                        }
+                    })
+                    .collect();
+                for trigger in triggers {
+                    for (&id, f) in cams.iter().zip(&frames) {
+                        let f = CameraFrame {
+                            trigger,
+                            device_time_ns: trigger * 11_111_111,
+                            ..*f
+                        };
+                        black_box(service.capture(id, &f).expect("frame"));
+                    }
+                }
+            });
+        }
+    });
+    t.elapsed().as_secs_f64()
+}
+
+/// The render service as a rendered dome uses it.
+fn service(dome: &DomeCalibration) {
+    let threads = CORES as usize;
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 5),
+        TakeLength::Frames(1000),
+    );
+    config.photosensitivity_acknowledged = true;
+    let plan = Plan::new(dome, &config).expect("plan");
+    let cycle = plan.cycle_frames();
+    let steps: Vec<PlanStep> = plan.steps().take(2 * cycle as usize).collect();
+    let log = LatchedLog::new();
+    latch_plan(dome, &log, &steps);
+    let cameras = dome.cameras.len() as f64;
+    let need = cameras * FPS;
+    // The sensor model alone, one thread, on a Group-5 frame's plane.
+    let r = Renderer::new(dome, SubjectConfig::static_neutral(), CI_SCALE).expect("renderer");
+    let cam = dome.cameras[70 % dome.cameras.len()].id;
+    let lit: Vec<(u32, f32)> = steps[1]
+        .lights
+        .iter()
+        .copied()
+        .zip(steps[1].levels.iter().copied())
+        .collect();
+    let img = r.render_linear(cam, &lit, 0).expect("render");
+    let plane = sensor_plane(&img, lightstage_schemas::PixelFormat::BayerRG8);
+    let mut out = vec![0u8; plane.len()];
+    for noise in [true, false] {
+        let sensor = SensorConfig {
+            noise,
+            ..SensorConfig::default()
+        };
+        let s = time(2000, |i| {
+            let cfg = SensorConfig {
+                seed: i as u64,
+                ..sensor
+            };
+            expose_plane_into(&plane, &cfg, &mut out).expect("expose");
+            black_box(&out);
+        });
+        println!(
+            "sensor model, noise {}: {:.1} us per {}-pixel frame, {:.0} Mpx/s on one thread",
+            if noise { "on" } else { "off" },
+            s * 1e6,
+            plane.len(),
+            plane.len() as f64 / s / 1e6
+        );
+    }
+    println!();
+    println!(
+        "Render service: {} cameras at CI scale, Group-5 ({cycle} frames a cycle), \
+         {threads} threads, medians of {RUNS} cycles after one warm-up cycle.",
+        dome.cameras.len()
+    );
+    println!();
+    println!(
+        "| noise | warm-up cycle (s) | camera-frames/s | us/camera-frame/thread | real time ({need:.0}/s)? | cache hits | cache MB |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for noise in [true, false] {
+        let config = RenderConfig {
+            sensor: SensorConfig {
+                noise,
+                ..SensorConfig::default()
+            },
+            latch_timeout_ms: 0,
+            ..RenderConfig::default()
+        };
+        let service = RenderService::new(dome, Arc::clone(&log), config).expect("service");
+        let warm = run_service(&service, dome, 0..cycle, threads);
+        let per_cycle: Vec<f64> = (0..RUNS)
+            .map(|_| run_service(&service, dome, cycle..2 * cycle, threads))
+            .collect();
+        let s = median(per_cycle);
+        let rate = cameras * cycle as f64 / s;
+        let stats = service.stats();
+        println!(
+            "| {} | {warm:.2} | {rate:.0} | {:.1} | {} ({:.2}x) | {:.3} | {:.0} |",
+            if noise { "on" } else { "off" },
+            s / (cameras * cycle as f64) * threads as f64 * 1e6,
+            if rate >= need { "yes" } else { "no" },
+            rate / need,
+            stats.cache_hits as f64 / (stats.cache_hits + stats.cache_misses).max(1) as f64,
+            stats.cache_bytes as f64 / 1e6
+        );
+    }
+}
+
+fn per_frame(dome: &DomeCalibration) {
+    let dome = dome.clone();
     let cam = 70;
     let sets = sets(&dome);
     println!("render benchmark, one core, medians of {RUNS} runs");
