@@ -66,6 +66,10 @@ enum SimCommand {
         /// and list its `gige://` URI.
         #[arg(long)]
         gige: bool,
+        /// Cameras stream the rendered image of what the LEDs latched, at
+        /// the CI scale (42x64), instead of test images.
+        #[arg(long)]
+        render: bool,
     },
     /// Render what a simulated camera sees under some lights.
     Render(render_cmd::RenderArgs),
@@ -223,12 +227,14 @@ fn main() -> ExitCode {
             trigger_fps,
             seconds,
             gige,
+            render,
         }) => sim_cmd::serve(&sim_cmd::ServeArgs {
             dome: &dome,
             baud,
             trigger_fps,
             seconds,
             gige,
+            render,
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),

@@ -10,6 +10,7 @@ use lightstage_drivers::sync::{
 };
 use lightstage_simulator::dome::{Reach, SimDome};
 use lightstage_simulator::gige_camera::SimGigeConfig;
+use lightstage_simulator::render::RenderConfig;
 
 use crate::plan_cmd::load_dome;
 
@@ -19,13 +20,19 @@ pub(crate) struct ServeArgs<'a> {
     pub trigger_fps: Option<f64>,
     pub seconds: Option<f64>,
     pub gige: bool,
+    pub render: bool,
 }
 
 /// Starts the dome, prints `KIND ID URI REACH` per device and `ready`, then
 /// runs until killed (or for `--seconds`).
 pub(crate) fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
     let dome = load_dome(args.dome)?;
-    let mut sim = SimDome::start(&dome, args.baud).context("starting the LED bus ptys")?;
+    let mut sim = if args.render {
+        SimDome::start_rendered(&dome, args.baud, RenderConfig::default())
+            .context("--render: starting the rendered dome")?
+    } else {
+        SimDome::start(&dome, args.baud).context("starting the LED bus ptys")?
+    };
     if args.gige {
         sim.expose_gige(&SimGigeConfig::default())
             .context("--gige: binding 127.0.1.N:3956 for each camera")?;

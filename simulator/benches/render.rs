@@ -104,55 +104,73 @@ fn latch_plan(dome: &DomeCalibration, log: &LatchedLog, steps: &[PlanStep]) {
     }
 }
 
-/// Seconds to form every camera's frame for `triggers`, the cameras split
-/// over `threads` threads (camera k on thread k mod threads).
+/// CPU time this thread has run, from the scheduler (ns): on a machine
+/// shared with other jobs wall time measures the load, this the work.
+fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
+}
+
+/// Wall seconds and summed CPU seconds to form every camera's frame for
+/// `triggers`, the cameras split over `threads` threads (camera k on
+/// thread k mod threads).
 fn run_service(
     service: &RenderService,
     dome: &DomeCalibration,
     triggers: std::ops::Range<u64>,
     threads: usize,
-) -> f64 {
+) -> (f64, f64) {
     let t = Instant::now();
-    std::thread::scope(|scope| {
-        for k in 0..threads {
-            let triggers = triggers.clone();
-            scope.spawn(move || {
-                let cams: Vec<u32> = dome
-                    .cameras
-                    .iter()
-                    .skip(k)
-                    .step_by(threads)
-                    .map(|c| c.id)
-                    .collect();
-                let frames: Vec<CameraFrame> = cams
-                    .iter()
-                    .map(|&id| {
-                        let (width, height) = service.size(id).expect("camera");
-                        CameraFrame {
-                            trigger: 0,
-                            device_time_ns: 0,
-                            width,
-                            height,
-                            pixel_format: service.pixel_format(id).expect("camera"),
-                            exposure_us: 2500.0,
-                            gain_db: 0.0,
+    let cpu_ns: u64 = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|k| {
+                let triggers = triggers.clone();
+                scope.spawn(move || {
+                    let cpu0 = thread_cpu_ns();
+                    let cams: Vec<u32> = dome
+                        .cameras
+                        .iter()
+                        .skip(k)
+                        .step_by(threads)
+                        .map(|c| c.id)
+                        .collect();
+                    let frames: Vec<CameraFrame> = cams
+                        .iter()
+                        .map(|&id| {
+                            let (width, height) = service.size(id).expect("camera");
+                            CameraFrame {
+                                trigger: 0,
+                                device_time_ns: 0,
+                                width,
+                                height,
+                                pixel_format: service.pixel_format(id).expect("camera"),
+                                exposure_us: 2500.0,
+                                gain_db: 0.0,
+                            }
+                        })
+                        .collect();
+                    for trigger in triggers {
+                        for (&id, f) in cams.iter().zip(&frames) {
+                            let f = CameraFrame {
+                                trigger,
+                                device_time_ns: trigger * 11_111_111,
+                                ..*f
+                            };
+                            black_box(service.capture(id, &f).expect("frame"));
                         }
-                    })
-                    .collect();
-                for trigger in triggers {
-                    for (&id, f) in cams.iter().zip(&frames) {
-                        let f = CameraFrame {
-                            trigger,
-                            device_time_ns: trigger * 11_111_111,
-                            ..*f
-                        };
-                        black_box(service.capture(id, &f).expect("frame"));
                     }
-                }
-            });
-        }
+                    thread_cpu_ns() - cpu0
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("bench thread"))
+            .sum()
     });
-    t.elapsed().as_secs_f64()
+    (t.elapsed().as_secs_f64(), cpu_ns as f64 * 1e-9)
 }
 
 /// The render service as a rendered dome uses it.
@@ -187,16 +205,24 @@ fn service(dome: &DomeCalibration) {
             noise,
             ..SensorConfig::default()
         };
-        let s = time(2000, |i| {
-            let cfg = SensorConfig {
-                seed: i as u64,
-                ..sensor
-            };
-            expose_plane_into(&plane, &cfg, &mut out).expect("expose");
-            black_box(&out);
-        });
+        let reps = 2000;
+        let runs: Vec<f64> = (0..RUNS)
+            .map(|_| {
+                let c0 = thread_cpu_ns();
+                for i in 0..reps {
+                    let cfg = SensorConfig {
+                        seed: i as u64,
+                        ..sensor
+                    };
+                    expose_plane_into(&plane, &cfg, &mut out).expect("expose");
+                    black_box(&out);
+                }
+                (thread_cpu_ns() - c0) as f64 * 1e-9 / reps as f64
+            })
+            .collect();
+        let s = median(runs);
         println!(
-            "sensor model, noise {}: {:.1} us per {}-pixel frame, {:.0} Mpx/s on one thread",
+            "sensor model, noise {}: {:.1} us CPU per {}-pixel frame, {:.0} Mpx/s per CPU-second",
             if noise { "on" } else { "off" },
             s * 1e6,
             plane.len(),
@@ -211,9 +237,14 @@ fn service(dome: &DomeCalibration) {
     );
     println!();
     println!(
-        "| noise | warm-up cycle (s) | camera-frames/s | us/camera-frame/thread | real time ({need:.0}/s)? | cache hits | cache MB |"
+        "Wall time counts the machine's load; CPU time (the threads' scheduler time) the work, \
+         so 'on {threads} cores' = {threads} / CPU seconds per camera-frame."
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!();
+    println!(
+        "| noise | warm-up cycle, wall (s) | camera-frames/s, wall | us CPU/camera-frame | camera-frames/s on {threads} cores | real time ({need:.0}/s) on {threads} cores? | cache hits | cache MB |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
     for noise in [true, false] {
         let config = RenderConfig {
             sensor: SensorConfig {
@@ -224,17 +255,20 @@ fn service(dome: &DomeCalibration) {
             ..RenderConfig::default()
         };
         let service = RenderService::new(dome, Arc::clone(&log), config).expect("service");
-        let warm = run_service(&service, dome, 0..cycle, threads);
-        let per_cycle: Vec<f64> = (0..RUNS)
+        let (warm, _) = run_service(&service, dome, 0..cycle, threads);
+        let runs: Vec<(f64, f64)> = (0..RUNS)
             .map(|_| run_service(&service, dome, cycle..2 * cycle, threads))
             .collect();
-        let s = median(per_cycle);
-        let rate = cameras * cycle as f64 / s;
+        let frames = cameras * cycle as f64;
+        let wall = median(runs.iter().map(|r| r.0).collect());
+        let cpu = median(runs.iter().map(|r| r.1).collect());
+        let rate = threads as f64 * frames / cpu;
         let stats = service.stats();
         println!(
-            "| {} | {warm:.2} | {rate:.0} | {:.1} | {} ({:.2}x) | {:.3} | {:.0} |",
+            "| {} | {warm:.2} | {:.0} | {:.1} | {rate:.0} | {} ({:.2}x) | {:.3} | {:.0} |",
             if noise { "on" } else { "off" },
-            s / (cameras * cycle as f64) * threads as f64 * 1e6,
+            frames / wall,
+            cpu / frames * 1e6,
             if rate >= need { "yes" } else { "no" },
             rate / need,
             stats.cache_hits as f64 / (stats.cache_hits + stats.cache_misses).max(1) as f64,

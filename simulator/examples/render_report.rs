@@ -52,10 +52,10 @@ impl Canvas {
             }
         }
     }
-    /// Digits, '.', '-', 'e' and a few letters in a 3x5 font, scaled 2x.
+    /// Text in a 3x5 capitals font, scaled 2x (8 px a character).
     fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3]) {
         for (k, ch) in s.chars().enumerate() {
-            let rows: [u8; 5] = match ch {
+            let rows: [u8; 5] = match ch.to_ascii_uppercase() {
                 '0' => [7, 5, 5, 5, 7],
                 '1' => [2, 6, 2, 2, 7],
                 '2' => [7, 1, 7, 4, 7],
@@ -68,10 +68,38 @@ impl Canvas {
                 '9' => [7, 5, 7, 1, 7],
                 '.' => [0, 0, 0, 0, 2],
                 '-' => [0, 0, 7, 0, 0],
-                'e' => [0, 7, 7, 4, 7],
-                's' => [0, 7, 4, 1, 7],
-                'm' => [0, 7, 7, 5, 5],
                 '/' => [1, 1, 2, 4, 4],
+                '(' => [1, 2, 2, 2, 1],
+                ')' => [4, 2, 2, 2, 4],
+                ',' => [0, 0, 0, 2, 4],
+                ':' => [0, 2, 0, 2, 0],
+                '=' => [0, 7, 0, 7, 0],
+                'A' => [2, 5, 7, 5, 5],
+                'B' => [6, 5, 6, 5, 6],
+                'C' => [3, 4, 4, 4, 3],
+                'D' => [6, 5, 5, 5, 6],
+                'E' => [7, 4, 6, 4, 7],
+                'F' => [7, 4, 6, 4, 4],
+                'G' => [3, 4, 5, 5, 3],
+                'H' => [5, 5, 7, 5, 5],
+                'I' => [7, 2, 2, 2, 7],
+                'J' => [1, 1, 1, 5, 2],
+                'K' => [5, 5, 6, 5, 5],
+                'L' => [4, 4, 4, 4, 7],
+                'M' => [5, 7, 7, 5, 5],
+                'N' => [6, 5, 5, 5, 5],
+                'O' => [2, 5, 5, 5, 2],
+                'P' => [6, 5, 6, 4, 4],
+                'Q' => [2, 5, 5, 6, 3],
+                'R' => [6, 5, 6, 5, 5],
+                'S' => [3, 4, 2, 1, 6],
+                'T' => [7, 2, 2, 2, 2],
+                'U' => [5, 5, 5, 5, 7],
+                'V' => [5, 5, 5, 5, 2],
+                'W' => [5, 5, 7, 7, 5],
+                'X' => [5, 5, 2, 5, 5],
+                'Y' => [5, 5, 2, 2, 2],
+                'Z' => [7, 1, 2, 4, 7],
                 _ => [0; 5],
             };
             for (r, bits) in rows.iter().enumerate() {
@@ -377,9 +405,9 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
     }
     md.push_str(
         "\n![error against time](render-error.png)\n\n\
-         The plot: error (log10, vertical) against time (log10 ms, horizontal);\n\
-         blue: resolution series, orange: samples per pixel. Tick labels are\n\
-         log10 values.\n",
+         The plot: relative RMS error against time per frame, both on log\n\
+         scales; blue: the resolution series, orange: samples per pixel at\n\
+         CI scale (the legend and axis labels are in the image).\n",
     );
     std::fs::write(out.join("render-error.md"), md).expect("write the table");
     plot(&rows, &out.join("render-error.png"));
@@ -392,8 +420,8 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
 }
 
 fn plot(rows: &[Row], path: &Path) {
-    let (w, h) = (640.0, 420.0);
-    let (left, right, top, bottom) = (70.0, 20.0, 20.0, 50.0);
+    let (w, h) = (640.0, 440.0);
+    let (left, right, top, bottom) = (70.0, 20.0, 44.0, 56.0);
     let mut c = Canvas::new(w as usize, h as usize, [255, 255, 255]);
     let pts: Vec<&Row> = rows
         .iter()
@@ -414,13 +442,22 @@ fn plot(rows: &[Row], path: &Path) {
     let black = [0, 0, 0];
     c.line((left, h - bottom), (w - right, h - bottom), black);
     c.line((left, h - bottom), (left, top), black);
+    // Decades, labelled with their values.
+    let decade = |t: f64| {
+        if t >= 0.0 {
+            format!("{}", 10f64.powi(t as i32))
+        } else {
+            format!("{:.*}", (-t) as usize, 10f64.powi(t as i32))
+        }
+    };
     let mut t = x0;
     while t <= x1 + 1e-9 {
         c.line((sx(t), h - bottom), (sx(t), h - bottom + 6.0), black);
+        let label = decade(t);
         c.text(
-            sx(t) as i64 - 6,
+            sx(t) as i64 - 4 * label.len() as i64,
             (h - bottom + 10.0) as i64,
-            &format!("{t:.0}"),
+            &label,
             black,
         );
         t += 1.0;
@@ -428,11 +465,28 @@ fn plot(rows: &[Row], path: &Path) {
     let mut t = y0;
     while t <= y1 + 1e-9 {
         c.line((left - 6.0, sy(t)), (left, sy(t)), black);
-        c.text(10, sy(t) as i64 - 5, &format!("{t:.0}"), black);
+        c.text(4, sy(t) as i64 - 5, &decade(t), black);
         t += 1.0;
     }
-    c.text((w / 2.0) as i64 - 20, (h - 18.0) as i64, "ms", black);
-    for (series, colour) in [("resolution", [31, 119, 180]), ("samples", [255, 127, 14])] {
+    let x_label = "time per frame, ms (log scale)";
+    c.text(
+        ((left + w - right) / 2.0) as i64 - 4 * x_label.len() as i64,
+        (h - 22.0) as i64,
+        x_label,
+        black,
+    );
+    c.text(4, 12, "relative RMS error (log scale)", black);
+    let series_list = [
+        ("resolution", "resolution, 1/64 to 1/8", [31, 119, 180]),
+        ("samples", "samples per pixel at 1/64", [255, 127, 14]),
+    ];
+    for (k, (_, label, colour)) in series_list.iter().enumerate() {
+        let (lx0, ly0) = (w - right - 250.0, top + 10.0 + 18.0 * k as f64);
+        c.line((lx0, ly0), (lx0 + 24.0, ly0), *colour);
+        c.dot((lx0 + 12.0, ly0), *colour);
+        c.text((lx0 + 32.0) as i64, ly0 as i64 - 5, label, black);
+    }
+    for (series, _, colour) in series_list {
         let s: Vec<(f64, f64)> = pts
             .iter()
             .filter(|r| r.series == series)

@@ -321,6 +321,9 @@ pub fn expose_plane_into(
         // (what `PixelRng::electrons` does above the exact-Poisson range).
         let e = if m >= POISSON_EXACT_BELOW {
             m + (m + read_var).sqrt() * rng.normal_from(table)
+        } else if m == 0.0 {
+            // The background: read noise only (no shot noise on nothing).
+            cfg.read_noise_e * rng.normal_from(table)
         } else {
             rng.electrons(m, cfg.read_noise_e)
         };

@@ -97,6 +97,8 @@ pub struct RenderStats {
 }
 
 type PlaneKey = (PixelFormat, Vec<(u32, u16)>);
+/// One camera's planes.
+type PlaneCache = Mutex<HashMap<PlaneKey, Arc<[f32]>>>;
 
 #[derive(Debug)]
 pub struct RenderService {
@@ -104,7 +106,7 @@ pub struct RenderService {
     log: Arc<LatchedLog>,
     buses: usize,
     config: RenderConfig,
-    planes: HashMap<u32, Mutex<HashMap<PlaneKey, Arc<[f32]>>>>,
+    planes: HashMap<u32, PlaneCache>,
     cache_bytes: AtomicUsize,
     frames: AtomicU64,
     cache_hits: AtomicU64,
