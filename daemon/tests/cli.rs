@@ -542,3 +542,51 @@ fn sim_serve_gige_cameras_stream_to_camera_grab() {
     let stats: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(stats["completed"], 2, "{stats}");
 }
+
+#[test]
+fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let dome = dir.path().join("dome.json");
+    let made = lightstage(&[
+        "dome",
+        "sim",
+        "--lights",
+        "16",
+        "--cameras",
+        "2",
+        "--out",
+        dome.to_str().unwrap(),
+    ]);
+    assert!(made.status.success());
+    let (_served, _lines) = serve(&[
+        "--gige",
+        "--render",
+        "--trigger-fps",
+        "100",
+        "--dome",
+        dome.to_str().unwrap(),
+    ]);
+    let frames = dir.path().join("frames");
+    let out = lightstage(&[
+        "camera",
+        "grab",
+        "gige://127.0.1.2",
+        "--frames",
+        "1",
+        "--out",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(frames.join("frame-00000.json")).unwrap()).unwrap();
+    // The rendered size (1/64 of 2668x4096), not the test-image default.
+    assert_eq!(
+        (meta["width"].as_u64(), meta["height"].as_u64()),
+        (Some(42), Some(64)),
+        "{meta}"
+    );
+}
