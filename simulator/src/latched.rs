@@ -2,6 +2,7 @@
 //! trigger edge. It is the ground truth tests compare with the plan.
 
 use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
@@ -30,6 +31,14 @@ struct Trigger {
 pub struct LatchedLog {
     triggers: Mutex<BTreeMap<u64, Trigger>>,
     changed: Condvar,
+    /// Buses that record every edge (0: unknown). When known, waiters are
+    /// woken once per complete edge instead of once per bus record: with
+    /// 140 cameras waiting and 8 buses, that is 140 wake-ups an edge, not
+    /// 1120.
+    expected_buses: AtomicUsize,
+    /// Waiters for fewer than `expected_buses` buses: while there are any,
+    /// every record wakes everyone.
+    partial_waiters: AtomicUsize,
 }
 
 impl LatchedLog {
@@ -53,6 +62,25 @@ impl LatchedLog {
         entry
             .underruns
             .extend(underruns.into_iter().map(|a| (bus, a)));
+        let expected = self.expected_buses.load(Ordering::Relaxed);
+        if expected == 0
+            || entry.buses.len() >= expected
+            || self.partial_waiters.load(Ordering::Relaxed) > 0
+        {
+            self.changed.notify_all();
+        }
+    }
+
+    /// Buses that record every edge, 0 if not declared.
+    pub fn expected_buses(&self) -> usize {
+        self.expected_buses.load(Ordering::Relaxed)
+    }
+
+    /// Declares how many buses record every edge (the dome's boards).
+    pub fn set_expected_buses(&self, buses: usize) {
+        // Under the lock, so no waiter checks between the store and its wait.
+        let _t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        self.expected_buses.store(buses, Ordering::Relaxed);
         self.changed.notify_all();
     }
 
@@ -112,19 +140,65 @@ impl LatchedLog {
     pub fn wait_for(&self, trigger: u64, buses: usize, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        loop {
+        if t.get(&trigger).is_some_and(|e| e.buses.len() >= buses) {
+            return true;
+        }
+        // Counted under the lock, so a record sees it before it decides
+        // whom to wake.
+        let partial = buses < self.expected_buses.load(Ordering::Relaxed);
+        if partial {
+            self.partial_waiters.fetch_add(1, Ordering::Relaxed);
+        }
+        let done = loop {
             if t.get(&trigger).is_some_and(|e| e.buses.len() >= buses) {
-                return true;
+                break true;
             }
             let now = Instant::now();
             if now >= deadline {
-                return false;
+                break false;
             }
             t = self
                 .changed
                 .wait_timeout(t, deadline - now)
                 .unwrap_or_else(|p| p.into_inner())
                 .0;
+        };
+        if partial {
+            self.partial_waiters.fetch_sub(1, Ordering::Relaxed);
         }
+        done
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(log: &LatchedLog, trigger: u64, bus: u16) {
+        log.record_bus(trigger, bus, [], []);
+    }
+
+    #[test]
+    fn a_waiter_for_some_buses_is_woken_by_a_partial_edge() {
+        let log = LatchedLog::new();
+        log.set_expected_buses(2);
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                let _ = tx.send(log.wait_for(5, 1, Duration::from_secs(120)));
+            });
+            // Until the waiter is registered (it counts itself under the lock).
+            while log.partial_waiters.load(Ordering::Relaxed) == 0 {
+                std::thread::yield_now();
+            }
+            // One bus of two: not a complete edge, yet it is what it waits for.
+            record(&log, 5, 0);
+            // Without the wake-up it would sleep its whole 120 s.
+            assert_eq!(rx.recv_timeout(Duration::from_secs(60)), Ok(true));
+        });
+        assert_eq!(log.partial_waiters.load(Ordering::Relaxed), 0);
+        record(&log, 5, 1);
+        assert!(log.wait_for(5, 2, Duration::ZERO));
+        assert!(!log.wait_for(6, 1, Duration::ZERO));
     }
 }

@@ -719,7 +719,9 @@ impl SimLedDome {
         config: impl Fn(u16) -> BoardConfig,
     ) -> std::io::Result<Self> {
         let log = LatchedLog::new();
-        let boards = controllers_by_bus(dome)
+        let by_bus = controllers_by_bus(dome);
+        log.set_expected_buses(by_bus.len());
+        let boards = by_bus
             .into_iter()
             .map(|(bus, specs)| {
                 LedBoard::spawn(

@@ -5,7 +5,10 @@
 
 mod led_support;
 
+use std::collections::BTreeSet;
 use std::net::{Ipv4Addr, SocketAddr};
+use std::sync::Arc;
+use std::time::Duration;
 
 use lightstage_drivers::camera::{CameraControl, CameraStream, Feature, FeatureValue, Frame};
 use lightstage_drivers::gige::gvcp::GVCP_PORT;
@@ -18,8 +21,12 @@ use lightstage_schemas::{
 };
 use lightstage_simulator::dome::SimDome;
 use lightstage_simulator::gige_camera::SimGigeConfig;
-use lightstage_simulator::render::{RenderConfig, Renderer, SensorConfig};
-use lightstage_simulator::u3v_camera::SimU3vConfig;
+use lightstage_simulator::latched::{LatchedChannel, LatchedLog};
+use lightstage_simulator::render::{
+    ImageSource, RenderConfig, RenderService, RenderedCamera, Renderer, SensorConfig,
+};
+use lightstage_simulator::trigger::{TriggerEdge, TriggerLine};
+use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
 
 use led_support::PERIOD_NS;
 
@@ -309,4 +316,87 @@ fn a_rendered_gige_camera_streams_the_rerender_of_what_was_latched() {
     camera.execute(Feature::AcquisitionStop).unwrap();
     let stats = sim.render_service().unwrap().stats();
     assert_eq!((stats.latch_timeouts, stats.errors), (0, 0), "{stats:?}");
+}
+
+#[test]
+fn a_rendering_u3v_camera_answers_its_control_pipe_while_it_waits_for_the_latch() {
+    let dome = dome();
+    let log = LatchedLog::new();
+    let config = RenderConfig {
+        latch_timeout_ms: 120_000,
+        ..render_config()
+    };
+    let service = Arc::new(RenderService::new(&dome, Arc::clone(&log), config).unwrap());
+    let cam = dome.cameras[0].id;
+    let (width, height) = service.size(cam).unwrap();
+    let line = TriggerLine::new();
+    let device = SimU3vCamera::new(
+        SimU3vConfig {
+            width,
+            height,
+            image_source: ImageSource::Rendered(RenderedCamera {
+                service: Arc::clone(&service),
+                camera_id: cam,
+            }),
+            ..SimU3vConfig::default()
+        },
+        Some(line.subscribe()),
+    );
+    let (mut ctl, mut st) = U3vCamera::open(device, U3vConfig::default()).expect("bootstrap");
+    set(&mut ctl, Feature::TriggerMode, enumeration("On"));
+    set(&mut ctl, Feature::TriggerSource, enumeration("Line0"));
+    st.start(&mut ctl).expect("start");
+    line.fire(TriggerEdge {
+        index: 0,
+        device_time_ns: 0,
+    });
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::scope(|s| {
+        s.spawn(move || {
+            let frame = st.next_frame(120_000).map(|f| f.image().to_vec());
+            let _ = tx.send(frame);
+        });
+        // The service counts a frame as the camera starts forming it.
+        while service.stats().frames == 0 {
+            std::thread::yield_now();
+        }
+        // The stream is blocked on the latch; the control pipe answers
+        // (a held register lock would time the driver out at 200 ms).
+        assert_eq!(
+            ctl.feature(Feature::Width).unwrap(),
+            FeatureValue::Integer(i64::from(width))
+        );
+        set(&mut ctl, Feature::Gain, FeatureValue::Float(6.0));
+        assert!(rx.try_recv().is_err(), "the frame waits for its latch");
+        // The boards latch edge 0: every light at level code 30000.
+        let buses: BTreeSet<u16> = dome.lights.iter().map(|l| l.bus).collect();
+        for bus in buses {
+            let channels = dome
+                .lights
+                .iter()
+                .filter(|l| l.bus == bus)
+                .map(|l| LatchedChannel {
+                    light: Some(l.id),
+                    bus,
+                    address: l.address as u8,
+                    channel: l.channel as u8,
+                    level: 30_000,
+                });
+            log.record_bus(0, bus, channels, []);
+        }
+        let image = rx
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the frame comes once latched")
+            .expect("frame");
+        // Exposed with the registers as they were when the frame began
+        // (the service's initial 2500 us and 0 dB), under what was latched.
+        let fresh = Renderer::new(&dome, config.subject, config.scale).unwrap();
+        let sensor = SensorConfig {
+            seed: SEED,
+            ..SensorConfig::default()
+        };
+        assert!(image == fresh.capture_latched(cam, &log, 0, 0, &sensor).unwrap());
+        assert!(image.iter().filter(|&&v| v > 20).count() > image.len() / 20);
+    });
+    assert_eq!(service.stats().latch_timeouts, 0);
 }

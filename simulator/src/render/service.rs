@@ -117,7 +117,8 @@ pub struct RenderService {
 
 impl RenderService {
     /// A service rendering `dome`'s cameras from `log`, which every LED bus
-    /// of `dome` records into.
+    /// of `dome` records into (as many buses as the log expects, or, if it
+    /// does not say, as the calibration names).
     pub fn new(
         dome: &DomeCalibration,
         log: Arc<LatchedLog>,
