@@ -30,6 +30,13 @@ pub(crate) struct CaptureArgs {
     /// Comma-separated camera ids, or `all`.
     #[arg(long, default_value = "all")]
     cameras: String,
+    /// Simulated cameras render what the LEDs latched (the simulator's image
+    /// formation) instead of sending test images that carry the trigger index.
+    #[arg(long, requires = "sim")]
+    render: bool,
+    /// With --render: expose without shot and read noise (about 4x cheaper).
+    #[arg(long, requires = "render")]
+    no_noise: bool,
     /// Simulator resolution scale (default: the CI scale, 1/64).
     #[arg(long, value_parser = parse_scale)]
     scale: Option<f64>,
@@ -98,7 +105,12 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let mut rig = if args.sim {
         let dome = crate::plan_cmd::load_dome("sim")?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
-        Rig::open_sim(&dome, scale, SIM_BAUD).context("--sim")?
+        if args.render {
+            Rig::open_sim_rendered(&dome, scale, SIM_BAUD, !args.no_noise, args.seed)
+                .context("--sim --render")?
+        } else {
+            Rig::open_sim(&dome, scale, SIM_BAUD).context("--sim")?
+        }
     } else {
         let path = args.dome.as_ref().context("--dome or --sim is required")?;
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;

@@ -25,6 +25,13 @@ pub(crate) struct ServeArgs {
     /// Where takes (`<data>/takes/`) and the generated token live.
     #[arg(long, default_value = "lightstage-data")]
     data: PathBuf,
+    /// Simulated cameras render what the LEDs latched (the simulator's image
+    /// formation) instead of sending test images that carry the trigger index.
+    #[arg(long, requires = "sim")]
+    render: bool,
+    /// With --render: expose without shot and read noise (about 4x cheaper).
+    #[arg(long, requires = "render")]
+    no_noise: bool,
     /// Simulator resolution scale (default: the CI scale, 1/64).
     #[arg(long, value_parser = crate::capture_cmd::parse_scale)]
     scale: Option<f64>,
@@ -36,7 +43,18 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let rig = if args.sim {
         let dome = crate::plan_cmd::load_dome("sim")?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
-        Rig::open_sim(&dome, scale, crate::capture_cmd::SIM_BAUD).context("--sim")?
+        if args.render {
+            Rig::open_sim_rendered(
+                &dome,
+                scale,
+                crate::capture_cmd::SIM_BAUD,
+                !args.no_noise,
+                0,
+            )
+            .context("--sim --render")?
+        } else {
+            Rig::open_sim(&dome, scale, crate::capture_cmd::SIM_BAUD).context("--sim")?
+        }
     } else {
         let path = args.dome.as_ref().context("--dome or --sim is required")?;
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;

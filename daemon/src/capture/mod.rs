@@ -528,6 +528,9 @@ pub fn run_take(
         Ok(())
     };
 
+    // ---- Arm: a rendered simulated dome warms its cache first ----
+    rig.warm_render_cache(&plan, &cameras);
+
     // ---- Arm: cameras ----
     let settings = CameraSettings {
         exposure_us: f64::from(config.exposure_us),

@@ -15,6 +15,7 @@ use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, Monotonic
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration};
 use lightstage_simulator::dome::{SYNC_URI, SimDome};
+use lightstage_simulator::render::service::RenderConfig;
 use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
 
 use super::CaptureError;
@@ -110,8 +111,40 @@ pub fn scaled_camera(cam: &Camera, scale: f64) -> Camera {
 
 impl Rig {
     /// Starts the simulated dome in real time and opens every device
-    /// through the production drivers.
+    /// through the production drivers. Its cameras send test images that
+    /// carry their trigger index.
     pub fn open_sim(dome: &DomeCalibration, scale: f64, baud: u32) -> Result<Self, CaptureError> {
+        Self::open_sim_with(dome, scale, baud, None)
+    }
+
+    /// [`Rig::open_sim`] with cameras that render what the LED controllers
+    /// latched (the simulator's image formation), with or without sensor
+    /// noise (seeded by `seed`, per camera and trigger).
+    pub fn open_sim_rendered(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+        noise: bool,
+        seed: u64,
+    ) -> Result<Self, CaptureError> {
+        let mut render = RenderConfig {
+            scale,
+            // The board threads record a latch when the scheduler runs them;
+            // on a loaded host that can take far longer than the edge.
+            latch_timeout_ms: 3_000,
+            ..RenderConfig::default()
+        };
+        render.sensor.noise = noise;
+        render.sensor.seed = seed;
+        Self::open_sim_with(dome, scale, baud, Some(render))
+    }
+
+    fn open_sim_with(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+        render: Option<RenderConfig>,
+    ) -> Result<Self, CaptureError> {
         if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
             return Err(CaptureError::Invalid {
                 field: "scale".into(),
@@ -119,7 +152,11 @@ impl Rig {
                 message: format!("scale {scale} is out of range"),
             });
         }
-        let mut sim = SimDome::start(dome, baud).map_err(|e| CaptureError::Device {
+        let started = match render {
+            None => SimDome::start(dome, baud).map_err(|e| e.to_string()),
+            Some(render) => SimDome::start_rendered(dome, baud, render).map_err(|e| e.to_string()),
+        };
+        let mut sim = started.map_err(|e| CaptureError::Device {
             device: "simulator".into(),
             message: format!("starting the simulated dome: {e}"),
         })?;
@@ -264,6 +301,62 @@ impl Rig {
             CameraReach::Sim(sim) => Some(Arc::clone(sim)),
             CameraReach::Hardware => None,
         }
+    }
+
+    /// Before a take on a rendered simulated dome: renders each camera's
+    /// image of every light set of the plan's first cycle into the render
+    /// service's cache (exact: the cache holds what a frame would render),
+    /// so the cameras keep up from the first trigger. Returns the sets.
+    pub fn warm_render_cache(&self, plan: &lightstage_patterns::Plan, cameras: &[u32]) -> usize {
+        let Some(sim) = self.sim() else {
+            return 0;
+        };
+        let Some(service) = sim
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .render_service()
+            .cloned()
+        else {
+            return 0;
+        };
+        let mut sets: Vec<Vec<(u32, u16)>> = plan
+            .steps()
+            .take(plan.cycle_frames() as usize)
+            .map(|step| {
+                let mut lit: Vec<(u32, u16)> = step
+                    .lights
+                    .iter()
+                    .zip(&step.levels)
+                    .map(|(l, v)| (*l, lightstage_drivers::led::protocol::level_code(*v)))
+                    .filter(|(_, code)| *code > 0)
+                    .collect();
+                lit.sort_unstable();
+                lit
+            })
+            .collect();
+        sets.sort();
+        sets.dedup();
+        let formats: Vec<(u32, lightstage_schemas::PixelFormat)> = cameras
+            .iter()
+            .filter_map(|id| self.calibration.camera(*id).map(|c| (*id, c.pixel_format)))
+            .collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+        std::thread::scope(|scope| {
+            for _ in 0..threads {
+                scope.spawn(|| {
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some((cam, format)) = formats.get(k / sets.len().max(1)) else {
+                            return;
+                        };
+                        let set = &sets[k % sets.len().max(1)];
+                        let _ = service.plane(*cam, *format, set, 0);
+                    }
+                });
+            }
+        });
+        sets.len()
     }
 
     /// Faults the simulated cameras get when next opened (by camera id).
