@@ -194,6 +194,14 @@ pub struct Camera {
     pub width: u32,
     pub height: u32,
     pub pixel_format: PixelFormat,
+    /// Sensor offset in raw digital numbers, subtracted on export. Absent in
+    /// older calibrations, where it reads as 0.
+    #[serde(default)]
+    pub black_level_dn: f64,
+    /// Per-channel RGB gains that white-balance the sensor's linear output.
+    /// Recorded on export, never applied there. Absent reads as `[1, 1, 1]`.
+    #[serde(default = "unit_white_balance")]
+    pub white_balance: [f64; 3],
     /// Where the camera is reached: `sim://dome/camera/N`, `u3v://VID:PID/serial`,
     /// `gige://ADDR`.
     pub uri: String,
@@ -230,6 +238,10 @@ pub struct DomeCalibration {
     pub limits: DomeLimits,
     pub lights: Vec<Light>,
     pub cameras: Vec<Camera>,
+}
+
+fn unit_white_balance() -> [f64; 3] {
+    [1.0; 3]
 }
 
 fn default_version() -> u32 {
@@ -364,6 +376,20 @@ impl DomeCalibration {
                 ));
             }
             check_finite(&f("distortion"), &c.distortion)?;
+            if !(c.black_level_dn.is_finite() && (0.0..=65535.0).contains(&c.black_level_dn)) {
+                return Err(ValidationError::new(
+                    f("black_level_dn"),
+                    "a number in 0..=65535",
+                    c.black_level_dn,
+                ));
+            }
+            if let Some(g) = c.white_balance.iter().find(|g| !(g.is_finite() && **g > 0.0)) {
+                return Err(ValidationError::new(
+                    f("white_balance"),
+                    "finite gains > 0",
+                    g,
+                ));
+            }
             check_finite(&f("camera_from_world"), c.camera_from_world.as_flattened())?;
             let m = &c.camera_from_world;
             if m[3] != [0.0, 0.0, 0.0, 1.0] {

@@ -37,6 +37,9 @@ pub const SIM_CAMERA_HEIGHT: u32 = 4096;
 /// Focal length giving a ~31 degree vertical field, about 600 mm at 1.1 m:
 /// a whole head with margin.
 const SIM_FOCAL_PX: f64 = 7400.0;
+/// Black level of the simulated cameras, DN: the simulator's default sensor
+/// offset (`SensorConfig::default().black_level_dn`).
+pub const SIM_BLACK_LEVEL_DN: f64 = 4.0;
 
 /// A stable hash in [-1, 1) from a tag and an index, for small deterministic
 /// perturbations that do not depend on any random-number crate's algorithm.
@@ -205,6 +208,9 @@ fn look_at_centre(id: u32, centre_mm: [f64; 3]) -> Camera {
         width: SIM_CAMERA_WIDTH,
         height: SIM_CAMERA_HEIGHT,
         pixel_format: PixelFormat::BayerRG8,
+        // The simulator's default sensor (`SensorConfig::default`).
+        black_level_dn: SIM_BLACK_LEVEL_DN,
+        white_balance: [1.0; 3],
         uri: format!("sim://dome/camera/{id}"),
     }
 }

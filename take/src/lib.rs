@@ -3,6 +3,7 @@
 //! Layout (see `docs/take-format.md`):
 //! ```text
 //! <root>/<take-id>/take.json          TakeManifest, replaced atomically
+//! <root>/<take-id>/patterns.json      the plan's pattern table (PatternTableEntry list)
 //! <root>/<take-id>/steps.jsonl        one StepRecord per line, append-only
 //! <root>/<take-id>/events.jsonl       one EventRecord per line, append-only
 //! <root>/<take-id>/cameras/<id>.raw   frame f at byte f * frame_bytes
@@ -15,7 +16,10 @@ use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use lightstage_schemas::{EventRecord, StepRecord, TakeManifest, TakeState};
+use lightstage_schemas::{EventRecord, PatternTableEntry, StepRecord, TakeManifest, TakeState};
+
+/// File of the pattern table, beside `take.json`.
+pub const PATTERN_TABLE_FILE: &str = "patterns.json";
 
 /// Bytes of one frame index record.
 pub const INDEX_RECORD_BYTES: u64 = 32;
@@ -35,6 +39,10 @@ pub enum TakeError {
     Corrupt { path: PathBuf, message: String },
     #[error("camera {camera} is not recorded in this take")]
     UnknownCamera { camera: u32 },
+    #[error(
+        "{path}: this take has no pattern table (written by TakeWriter::write_pattern_table), so its light sets cannot be recovered"
+    )]
+    NoPatternTable { path: PathBuf },
     #[error("camera {camera}: frame of {got} bytes, the take's frames are {expected} bytes")]
     FrameSize {
         camera: u32,
@@ -335,6 +343,18 @@ impl TakeWriter {
         self.write_manifest()
     }
 
+    /// Writes `patterns.json`: the plan's pattern table, whose `index` is the
+    /// `pattern` of every step record. Written once, before the first
+    /// trigger, so a reader can recover each frame's light set and levels.
+    pub fn write_pattern_table(&self, table: &[PatternTableEntry]) -> Result<(), TakeError> {
+        let path = self.dir.join(PATTERN_TABLE_FILE);
+        let text = serde_json::to_vec_pretty(table).map_err(|e| TakeError::Corrupt {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        write_atomic(&path, &text)
+    }
+
     pub fn camera(&self, camera: u32) -> Result<&CameraFile, TakeError> {
         self.cameras
             .iter()
@@ -397,6 +417,19 @@ impl TakeReader {
 
     pub fn events(&self) -> Result<Vec<EventRecord>, TakeError> {
         read_jsonl(&self.dir.join("events.jsonl"))
+    }
+
+    /// The pattern table of `patterns.json`; `NoPatternTable` when the
+    /// take has none.
+    pub fn pattern_table(&self) -> Result<Vec<PatternTableEntry>, TakeError> {
+        let path = self.dir.join(PATTERN_TABLE_FILE);
+        if !path.exists() {
+            return Err(TakeError::NoPatternTable { path });
+        }
+        lightstage_schemas::read_json_file(&path).map_err(|e| TakeError::Corrupt {
+            path: path.clone(),
+            message: e.to_string(),
+        })
     }
 }
 
@@ -548,6 +581,27 @@ mod tests {
             reader.camera(1),
             Err(TakeError::UnknownCamera { camera: 1 })
         ));
+    }
+
+    #[test]
+    fn the_pattern_table_round_trips_and_its_absence_is_a_typed_error() {
+        let root = tempfile::tempdir().unwrap();
+        let m = manifest("t3");
+        let dome = m.calibration.clone();
+        let config = m.config.clone();
+        let writer = TakeWriter::create(root.path(), m).unwrap();
+        let reader = TakeReader::open(writer.dir()).unwrap();
+        assert!(matches!(
+            reader.pattern_table(),
+            Err(TakeError::NoPatternTable { .. })
+        ));
+        let table = Plan::new(&dome, &config).unwrap().pattern_table();
+        writer.write_pattern_table(&table).unwrap();
+        let read = reader.pattern_table().unwrap();
+        assert_eq!(read, table);
+        // Group-5 over 40 lights: fully lit plus 8 groups.
+        assert_eq!(read.len(), 9);
+        assert_eq!(read[0].lights.len(), 40);
     }
 
     #[test]
