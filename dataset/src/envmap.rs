@@ -7,8 +7,9 @@
 //! texel solid angles in f64, normalizes, and projects point lights onto a
 //! map energy-preservingly; rotates at source resolution, supersampled;
 //! and turns a map into dome-light weights (solid-angle Voronoi cells) and
-//! a near-field light into a weight with `(r0/r)^2` fall-off. EXR loading
-//! and the CLI (issue 7) are not built yet.
+//! a near-field light into a weight with `(r0/r)^2` fall-off. OpenEXR
+//! maps of any compression and sample type load through [`read_exr`];
+//! [`read_envmap`] picks the reader by file extension.
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct EnvMap {
@@ -30,6 +31,12 @@ pub enum EnvMapError {
     Truncated { row: usize },
     #[error("HDR scanline {row}: {message}")]
     BadScanline { row: usize, message: String },
+    #[error("{0}")]
+    Exr(String),
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("{path}: unknown env map extension; expected .exr or .hdr")]
+    Extension { path: String },
     #[error(
         "{count} texels are NaN, infinite or negative (first at row {row}, column {column}: {value}); pass --sanitize to clamp or zero them"
     )]
@@ -261,6 +268,119 @@ mod tests {
         assert!(matches!(
             read_hdr(b"#?RADIANCE\n\n-Y 2 +X 2\n\x01\x02"),
             Err(EnvMapError::Truncated { row: 0 })
+        ));
+    }
+}
+
+/// Reads an OpenEXR env map: the first layer with R, G and B channels,
+/// any compression (ZIP and PIZ as Poly Haven ships them), half or float
+/// samples. Bad texels are kept: [`EnvMap::check`] decides.
+pub fn read_exr(bytes: &[u8]) -> Result<EnvMap, EnvMapError> {
+    let img = crate::openexr::decode_rgb(bytes).map_err(|e| EnvMapError::Exr(e.to_string()))?;
+    Ok(EnvMap {
+        width: img.width,
+        height: img.height,
+        texels: img.pixels,
+    })
+}
+
+/// Reads `.exr` or `.hdr` (case-insensitive) by its extension.
+pub fn read_envmap(path: &std::path::Path) -> Result<EnvMap, EnvMapError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let read = |p: &std::path::Path| {
+        std::fs::read(p).map_err(|e| EnvMapError::Io {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        })
+    };
+    match ext.as_deref() {
+        Some("exr") => read_exr(&read(path)?),
+        Some("hdr") => read_hdr(&read(path)?),
+        _ => Err(EnvMapError::Extension {
+            path: path.display().to_string(),
+        }),
+    }
+}
+
+impl EnvMap {
+    /// The map as an RGB FLOAT OpenEXR file (ZIP-compressed scanlines).
+    pub fn to_exr(&self) -> Result<Vec<u8>, EnvMapError> {
+        crate::openexr::encode_rgb(&crate::openexr::RgbImage {
+            width: self.width,
+            height: self.height,
+            pixels: self.texels.clone(),
+        })
+        .map_err(|e| EnvMapError::Exr(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod exr_tests {
+    use std::io::Cursor;
+
+    use exr::prelude::*;
+
+    use super::*;
+
+    fn half_map(compression: Compression) -> Vec<u8> {
+        let channels = SpecificChannels::rgb(|pos: Vec2<usize>| {
+            let v = (pos.x() + 4 * pos.y()) as f32;
+            (f16::from_f32(v), f16::from_f32(v * 0.5), f16::from_f32(1e4))
+        });
+        let encoding = Encoding {
+            compression,
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        };
+        let mut out = Cursor::new(Vec::new());
+        Image::from_encoded_channels((4, 2), encoding, channels)
+            .write()
+            .non_parallel()
+            .to_buffered(&mut out)
+            .unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn zip_and_piz_half_float_maps_load() {
+        for compression in [Compression::ZIP16, Compression::ZIP1, Compression::PIZ] {
+            let map = read_exr(&half_map(compression)).unwrap();
+            assert_eq!((map.width, map.height), (4, 2), "{compression:?}");
+            assert_eq!(map.texels[0], [0.0, 0.0, 1e4]);
+            // Row 1, column 3: 3 + 4 = 7, exactly representable in half.
+            assert_eq!(map.texels[7], [7.0, 3.5, 1e4], "{compression:?}");
+        }
+    }
+
+    #[test]
+    fn written_maps_read_back_and_the_extension_picks_the_reader() {
+        let map = EnvMap {
+            width: 2,
+            height: 1,
+            texels: vec![[1.0, f32::NAN, 3.0], [0.25, 0.5, 1e30]],
+        };
+        let back = read_exr(&map.to_exr().unwrap()).unwrap();
+        assert_eq!(back.texels[1], map.texels[1]);
+        assert!(back.texels[0][1].is_nan());
+        // A NaN survives loading and is refused by the check.
+        assert!(matches!(
+            back.check(),
+            Err(EnvMapError::BadTexels { count: 1, .. })
+        ));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("MAP.EXR");
+        std::fs::write(&path, map.to_exr().unwrap()).unwrap();
+        assert_eq!(read_envmap(&path).unwrap().width, 2);
+        assert!(matches!(
+            read_envmap(&dir.path().join("map.png")),
+            Err(EnvMapError::Extension { .. })
+        ));
+        assert!(matches!(
+            read_envmap(&dir.path().join("absent.hdr")),
+            Err(EnvMapError::Io { .. })
         ));
     }
 }

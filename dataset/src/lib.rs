@@ -1,14 +1,18 @@
 //! Takes to training data.
 //!
-//! Built so far: image metrics ([`metrics`]: MSE and SSIM as Wang 2004),
-//! colour alignment ([`align`]) and Bayer demosaicing ([`demosaic`]:
-//! bilinear and Malvar-He-Cutler, by PFNC name) and env map loading
-//! ([`envmap`]: Radiance HDR, checked against OpenCV; bad texels refused or
-//! sanitized). The Goliath-style export, env maps and
-//! relighting (issue 7) are not built yet. Depends only on
-//! `lightstage-schemas`.
+//! Image metrics ([`metrics`]: MSE and SSIM as Wang 2004), colour
+//! alignment ([`align`]), Bayer demosaicing ([`demosaic`]: bilinear and
+//! Malvar-He-Cutler, by PFNC name), env maps ([`envmap`]: Radiance HDR and
+//! OpenEXR loading, bad texels refused or sanitized, resampling, rotation,
+//! normalization, point lights and dome-light weights), and the
+//! Goliath-style export of a take ([`export`], with its stored-ZIP writer
+//! [`zip`] and OpenEXR in memory [`openexr`]). Depends only on
+//! `lightstage-schemas` and `lightstage-take`.
 
 pub mod align;
 pub mod demosaic;
 pub mod envmap;
+pub mod export;
 pub mod metrics;
+pub mod openexr;
+pub mod zip;

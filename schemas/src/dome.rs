@@ -383,7 +383,11 @@ impl DomeCalibration {
                     c.black_level_dn,
                 ));
             }
-            if let Some(g) = c.white_balance.iter().find(|g| !(g.is_finite() && **g > 0.0)) {
+            if let Some(g) = c
+                .white_balance
+                .iter()
+                .find(|g| !(g.is_finite() && **g > 0.0))
+            {
                 return Err(ValidationError::new(
                     f("white_balance"),
                     "finite gains > 0",
