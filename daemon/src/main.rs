@@ -10,6 +10,8 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 mod camera_cmd;
 mod devices_cmd;
+mod envmap_cmd;
+mod export_cmd;
 mod plan_cmd;
 mod render_cmd;
 mod sim_cmd;
@@ -41,6 +43,11 @@ enum Command {
     /// Cameras: grab frames.
     #[command(subcommand)]
     Camera(camera_cmd::CameraCommand),
+    /// Export a take as a dataset (Goliath's layout).
+    Export(export_cmd::ExportArgs),
+    /// Environment maps: resample, rotate, normalize.
+    #[command(subcommand)]
+    Envmap(envmap_cmd::EnvmapCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -232,6 +239,8 @@ fn main() -> ExitCode {
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),
+        Command::Export(args) => export_cmd::export(&args),
+        Command::Envmap(command) => envmap_cmd::run(&command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

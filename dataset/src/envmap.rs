@@ -306,9 +306,10 @@ pub fn read_envmap(path: &std::path::Path) -> Result<EnvMap, EnvMapError> {
 }
 
 impl EnvMap {
-    /// The map as an RGB FLOAT OpenEXR file (ZIP-compressed scanlines).
+    /// The map as an RGB FLOAT OpenEXR file, uncompressed (env maps are
+    /// small, and every reader, the simulator's too, reads this).
     pub fn to_exr(&self) -> Result<Vec<u8>, EnvMapError> {
-        crate::openexr::encode_rgb(&crate::openexr::RgbImage {
+        crate::openexr::encode_rgb_uncompressed(&crate::openexr::RgbImage {
             width: self.width,
             height: self.height,
             pixels: self.texels.clone(),

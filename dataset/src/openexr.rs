@@ -75,17 +75,23 @@ fn check_size(got: usize, width: usize, height: usize) -> Result<(), OpenExrErro
 
 /// `R`, `G`, `B` FLOAT channels, ZIP-compressed scanlines (lossless).
 pub fn encode_rgb(image: &RgbImage) -> Result<Vec<u8>, OpenExrError> {
+    encode_rgb_as(image, Encoding::SMALL_LOSSLESS)
+}
+
+/// `R`, `G`, `B` FLOAT channels, uncompressed scanlines: what the
+/// simplest readers (the simulator's among them) understand.
+pub fn encode_rgb_uncompressed(image: &RgbImage) -> Result<Vec<u8>, OpenExrError> {
+    encode_rgb_as(image, Encoding::UNCOMPRESSED)
+}
+
+fn encode_rgb_as(image: &RgbImage, encoding: Encoding) -> Result<Vec<u8>, OpenExrError> {
     check_size(image.pixels.len(), image.width, image.height)?;
     let w = image.width;
     let channels = SpecificChannels::rgb(|pos: exr::math::Vec2<usize>| {
         let p = image.pixels[pos.y() * w + pos.x()];
         (p[0], p[1], p[2])
     });
-    let exr = Image::from_encoded_channels(
-        (image.width, image.height),
-        Encoding::SMALL_LOSSLESS,
-        channels,
-    );
+    let exr = Image::from_encoded_channels((image.width, image.height), encoding, channels);
     let mut out = Cursor::new(Vec::new());
     exr.write()
         .non_parallel()

@@ -1,0 +1,412 @@
+//! `lightstage export` and `lightstage envmap resample`: a real plan's take
+//! exported through the binary, env maps through the simulator's EXR, and
+//! one-line errors.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Command, Output};
+
+use lightstage_patterns::Plan;
+use lightstage_schemas::{
+    CameraFrameStatus, DomeCalibration, EventKind, EventRecord, PatternKind, PatternSpec, Segment,
+    SessionConfig, SimDomeSpec, StepRecord, TakeLength, TakeManifest, TakeState,
+};
+use lightstage_simulator::render::exr::{self as sim_exr, ExrImage};
+use lightstage_take::{FrameIndex, FrameSlot, TakeWriter};
+
+fn lightstage(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = lightstage(args);
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn refused(args: &[&str]) -> String {
+    let out = lightstage(args);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert_eq!(err.lines().count(), 1, "one line: {err:?}");
+    err
+}
+
+/// A Group-5 take of 30 frames over 40 lights and cameras 0 and 2, with
+/// frame 11 of camera 2 missing and a planned segment for frames 20..30.
+fn write_take(root: &Path) -> std::path::PathBuf {
+    let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+        lights: 40,
+        cameras: 3,
+        ..SimDomeSpec::default()
+    });
+    for c in &mut dome.cameras {
+        (c.width, c.height) = (8, 6);
+    }
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 5),
+        TakeLength::Frames(30),
+    );
+    config.photosensitivity_acknowledged = true;
+    config.segments = vec![Segment {
+        name: "held-out".into(),
+        start_frame: 20,
+        end_frame: 30,
+    }];
+    let plan = Plan::new(&dome, &config).unwrap();
+    let manifest = TakeManifest {
+        schema_version: lightstage_schemas::SCHEMA_VERSION,
+        take_id: "cli-take".into(),
+        state: TakeState::Planned,
+        reason: None,
+        created_unix_ns: 0,
+        updated_unix_ns: 0,
+        software_version: "lightstage test".into(),
+        config: config.clone(),
+        plan: plan.summarize().unwrap(),
+        calibration: dome.clone(),
+        cameras: vec![0, 2],
+        frames_planned: 30,
+        frames_journaled: 0,
+    };
+    let mut take = TakeWriter::create(root, manifest).unwrap();
+    take.write_pattern_table(&plan.pattern_table()).unwrap();
+    for step in plan.steps() {
+        let mut cameras = BTreeMap::new();
+        for cam in [0u32, 2] {
+            let lost = (cam, step.frame) == (2, 11);
+            cameras.insert(
+                cam,
+                if lost {
+                    CameraFrameStatus::Missing
+                } else {
+                    CameraFrameStatus::Ok
+                },
+            );
+            if !lost {
+                let entry = FrameIndex {
+                    frame: step.frame,
+                    block_id: step.frame + 1,
+                    device_timestamp_ns: step.t_ns,
+                    trigger_counter: Some(step.frame as u32),
+                    slot: FrameSlot::Ok,
+                };
+                let level = 4 + step.lights.len() as u8;
+                take.camera(cam)
+                    .unwrap()
+                    .write_frame(&entry, &[level; 48])
+                    .unwrap();
+            }
+        }
+        take.append_step(&StepRecord {
+            frame: step.frame,
+            t_ns: step.t_ns,
+            pattern: step.pattern,
+            cameras,
+        })
+        .unwrap();
+    }
+    take.append_event(&EventRecord {
+        t_ns: 0,
+        frame: None,
+        kind: EventKind::Fault {
+            device: "cam2".into(),
+            code: "timeout".into(),
+            message: "frame 11".into(),
+        },
+    })
+    .unwrap();
+    take.set_state(TakeState::Complete, None).unwrap();
+    take.dir().to_owned()
+}
+
+#[test]
+fn export_writes_the_goliath_layout_and_lists_the_missing_frame() {
+    let root = tempfile::tempdir().unwrap();
+    let take = write_take(root.path());
+    let out = root.path().join("export");
+    let take_s = take.to_str().unwrap();
+    let out_s = out.to_str().unwrap();
+    let said = ok(&[
+        "export",
+        take_s,
+        "--out",
+        out_s,
+        "--demosaic",
+        "bilinear",
+        "--test-segments",
+        "held-out",
+    ]);
+    assert!(
+        said.contains("30 frames, 10 test") && said.contains("59 images, 1 missing"),
+        "{said}"
+    );
+    for file in [
+        "camera_calibration.json",
+        "capture_meta.json",
+        "lights/light_pattern_metadata.json",
+        "lights/light_pattern_per_frame.json",
+        "lights/fully_lit_neighbors.csv",
+        "image/cam0.zip",
+        "image/cam2.zip",
+        "frame_splits_list.csv",
+        "frame_segments_list.csv",
+        "missing_frames.csv",
+    ] {
+        assert!(out.join(file).is_file(), "{file}");
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("missing_frames.csv")).unwrap(),
+        "frame,camera,reason\n11,2,missing\n"
+    );
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("lights/light_pattern_metadata.json")).unwrap(),
+    )
+    .unwrap();
+    // Group-5 over 40 lights: fully lit plus 8 groups of 5.
+    let patterns = meta["light_patterns"].as_array().unwrap();
+    assert_eq!(patterns.len(), 9);
+    assert_eq!(patterns[0]["kind"], "fully_lit");
+    assert_eq!(
+        patterns[0]["light_index_durations"]
+            .as_array()
+            .unwrap()
+            .len(),
+        40
+    );
+    assert_eq!(
+        patterns[3]["light_index_durations"]
+            .as_array()
+            .unwrap()
+            .len(),
+        5
+    );
+    let splits = std::fs::read_to_string(out.join("frame_splits_list.csv")).unwrap();
+    assert!(splits.contains("\n19,train\n20,test\n"), "{splits}");
+
+    // Only some cameras and frames, and a directory that now holds files.
+    let sub = root.path().join("sub");
+    let said = ok(&[
+        "export",
+        take_s,
+        "--out",
+        sub.to_str().unwrap(),
+        "--cameras",
+        "2",
+        "--frames",
+        "9..12",
+        "--image",
+        "exr",
+        "--demosaic",
+        "none",
+    ]);
+    assert!(said.contains("2 images, 1 missing"), "{said}");
+    let err = refused(&["export", take_s, "--out", out_s]);
+    assert!(err.contains("not empty"), "{err}");
+}
+
+#[test]
+fn export_errors_name_the_argument_and_the_limit() {
+    let root = tempfile::tempdir().unwrap();
+    let take = write_take(root.path());
+    let take_s = take.to_str().unwrap();
+    let out = root.path().join("e");
+    let out_s = out.to_str().unwrap();
+    let err = refused(&["export", take_s, "--out", out_s, "--frames", "25..40"]);
+    assert!(
+        err.contains("--frames 25..40: the take journaled frames 0..30"),
+        "{err}"
+    );
+    let err = refused(&["export", take_s, "--out", out_s, "--cameras", "1"]);
+    assert!(
+        err.contains("camera 1 is not recorded") && err.contains("[0, 2]"),
+        "{err}"
+    );
+    let err = refused(&["export", take_s, "--out", out_s, "--frames", "7..3"]);
+    assert!(err.contains("--frames") && err.contains("A < B"), "{err}");
+    let err = refused(&["export", take_s, "--out", out_s, "--image", "jpeg"]);
+    assert!(err.contains("--image") && err.contains("png"), "{err}");
+    let err = refused(&["export", take_s, "--out", out_s, "--full-duration", "0"]);
+    assert!(err.contains("--full-duration"), "{err}");
+    let err = refused(&["export", take_s, "--out", out_s, "--test-segments", "nope"]);
+    assert!(err.contains("held-out"), "{err}");
+    assert!(!out.exists(), "a refused export writes nothing");
+}
+
+/// A 16 x 8 map from the simulator's (uncompressed) EXR writer: a sky of
+/// 1 and one bright texel.
+fn sim_envmap(path: &Path, bad: bool) {
+    let (w, h) = (16u32, 8u32);
+    let mut r = vec![1.0f32; (w * h) as usize];
+    r[2 * 16 + 5] = 1000.0;
+    if bad {
+        r[3] = f32::NAN;
+        r[4] = -1.0;
+    }
+    let img = ExrImage {
+        width: w,
+        height: h,
+        channels: vec![
+            ("B".into(), vec![0.5; (w * h) as usize]),
+            ("G".into(), vec![1.0; (w * h) as usize]),
+            ("R".into(), r),
+        ],
+    };
+    std::fs::write(path, sim_exr::encode(&img).unwrap()).unwrap();
+}
+
+fn energy(img: &ExrImage, channel: &str) -> f64 {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let v = img.channel(channel).unwrap();
+    (0..h)
+        .map(|row| {
+            let top = std::f64::consts::PI * row as f64 / h as f64;
+            let bottom = std::f64::consts::PI * (row + 1) as f64 / h as f64;
+            let omega = 2.0 * std::f64::consts::PI / w as f64 * (top.cos() - bottom.cos());
+            v[row * w..(row + 1) * w]
+                .iter()
+                .map(|&x| f64::from(x) * omega)
+                .sum::<f64>()
+        })
+        .sum()
+}
+
+#[test]
+fn envmap_resample_reads_the_simulators_exr_and_preserves_energy() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("sky.exr");
+    sim_envmap(&input, false);
+    let source = sim_exr::decode(&std::fs::read(&input).unwrap()).unwrap();
+    let out = dir.path().join("small.exr");
+    let (i, o) = (input.to_str().unwrap(), out.to_str().unwrap());
+    let said = ok(&[
+        "envmap", "resample", i, "--height", "4", "--width", "8", "--out", o,
+    ]);
+    assert!(said.contains("16x8") && said.contains("8x4"), "{said}");
+    // The output reads with the simulator's own reader, so `sim render
+    // --envmap` takes it.
+    let small = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!((small.width, small.height), (8, 4));
+    for c in ["R", "G", "B"] {
+        let (a, b) = (energy(&source, c), energy(&small, c));
+        assert!((a - b).abs() < 1e-4 * a, "{c}: {a} vs {b}");
+    }
+
+    // Normalized: mean-channel energy becomes alpha.
+    ok(&[
+        "envmap",
+        "resample",
+        i,
+        "--height",
+        "4",
+        "--width",
+        "8",
+        "--rotate",
+        "90,-20",
+        "--normalize",
+        "8",
+        "--out",
+        o,
+    ]);
+    let n = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    let mean = (energy(&n, "R") + energy(&n, "G") + energy(&n, "B")) / 3.0;
+    assert!((mean - 8.0).abs() < 1e-3, "{mean}");
+}
+
+#[test]
+fn envmap_resample_refuses_bad_texels_unless_sanitized_and_bad_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("bad.exr");
+    sim_envmap(&input, true);
+    let out = dir.path().join("o.exr");
+    let (i, o) = (input.to_str().unwrap(), out.to_str().unwrap());
+    let err = refused(&[
+        "envmap", "resample", i, "--height", "4", "--width", "8", "--out", o,
+    ]);
+    assert!(
+        err.contains("2 texels are NaN, infinite or negative"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    let res = lightstage(&[
+        "envmap",
+        "resample",
+        i,
+        "--height",
+        "4",
+        "--width",
+        "8",
+        "--sanitize",
+        "--out",
+        o,
+    ]);
+    assert!(res.status.success());
+    assert!(String::from_utf8_lossy(&res.stderr).contains("sanitized 2 texel channels"));
+    let img = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    assert!(
+        img.channel("R")
+            .unwrap()
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+    );
+
+    let err = refused(&[
+        "envmap", "resample", i, "--height", "0", "--width", "8", "--out", o,
+    ]);
+    assert!(
+        err.contains("--height") && err.contains("1..=16384"),
+        "{err}"
+    );
+    let err = refused(&[
+        "envmap", "resample", i, "--height", "4", "--width", "8", "--rotate", "400,0", "--out", o,
+    ]);
+    assert!(err.contains("--rotate") && err.contains("0..=360"), "{err}");
+    let err = refused(&[
+        "envmap",
+        "resample",
+        i,
+        "--height",
+        "4",
+        "--width",
+        "8",
+        "--normalize",
+        "3",
+        "--out",
+        o,
+    ]);
+    assert!(
+        err.contains("--normalize") && err.contains("6..=12"),
+        "{err}"
+    );
+    let err = refused(&[
+        "envmap",
+        "resample",
+        i,
+        "--height",
+        "4",
+        "--width",
+        "8",
+        "--out",
+        dir.path().join("o.png").to_str().unwrap(),
+    ]);
+    assert!(err.contains("must end in .exr"), "{err}");
+    let err = refused(&[
+        "envmap",
+        "resample",
+        dir.path().join("x.tif").to_str().unwrap(),
+        "--height",
+        "4",
+        "--width",
+        "8",
+        "--out",
+        o,
+    ]);
+    assert!(err.contains("expected .exr or .hdr"), "{err}");
+}
