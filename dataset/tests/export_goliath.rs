@@ -47,7 +47,11 @@ fn mosaic(f: u64) -> Vec<u8> {
 }
 
 fn pattern_of(f: u64) -> u32 {
-    if f % 3 == 0 { 0 } else { 1 + (f % 4) as u32 }
+    if f.is_multiple_of(3) {
+        0
+    } else {
+        1 + (f % 4) as u32
+    }
 }
 
 fn table() -> Vec<PatternTableEntry> {
