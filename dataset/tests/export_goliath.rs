@@ -542,3 +542,42 @@ with zipfile.ZipFile(sys.argv[1]) as zf:
         }
     }
 }
+
+#[test]
+fn entries_past_4_gib_get_zip64_records_without_forcing() {
+    use std::io::{Seek, SeekFrom};
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("big.zip");
+    let mut file = std::fs::File::create(&path).unwrap();
+    // A sparse 4.5 GiB prefix: the entries' offsets overflow 32 bits.
+    let prefix = 4_500_000_000u64;
+    file.seek(SeekFrom::Start(prefix)).unwrap();
+    let mut zip = ZipWriter::new(file).unwrap();
+    zip.add("cam1/000000.png", b"first").unwrap();
+    zip.add("cam1/000001.png", b"second").unwrap();
+    zip.finish().unwrap();
+    let script = r#"
+import sys, zipfile
+with zipfile.ZipFile(sys.argv[1]) as zf:
+    for info in zf.infolist():
+        print(info.filename, info.header_offset, zf.read(info).decode())
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(
+        text,
+        format!(
+            "cam1/000000.png {prefix} first\ncam1/000001.png {} second\n",
+            prefix + 30 + 15 + 5
+        )
+    );
+}
