@@ -410,3 +410,139 @@ fn envmap_resample_refuses_bad_texels_unless_sanitized_and_bad_arguments() {
     ]);
     assert!(err.contains("expected .exr or .hdr"), "{err}");
 }
+
+/// The simulator's frames through the export: black level off, PFNC pattern
+/// right, scale right. With noise off a sensor value is `round(black +
+/// radiance x k)`, so at each Bayer site the exported channel of that site's
+/// colour is `radiance x k / 255` to within half a DN.
+#[test]
+fn simulated_frames_export_to_their_linear_radiance() {
+    use lightstage_dataset::openexr;
+    use lightstage_simulator::render::{Renderer, SensorConfig, SubjectConfig};
+
+    let mut dome = DomeCalibration::simulated(&SimDomeSpec::default());
+    // The take's cameras at 1/64 of the sensor, as the renderer's CI scale.
+    for c in &mut dome.cameras {
+        let (w, h) = (
+            (f64::from(c.width) / 64.0).round(),
+            (f64::from(c.height) / 64.0).round(),
+        );
+        let (sx, sy) = (w / f64::from(c.width), h / f64::from(c.height));
+        c.k[0][0] *= sx;
+        c.k[0][1] *= sx;
+        c.k[0][2] *= sx;
+        c.k[1][1] *= sy;
+        c.k[1][2] *= sy;
+        (c.width, c.height) = (w as u32, h as u32);
+    }
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 10),
+        TakeLength::Frames(4),
+    );
+    config.photosensitivity_acknowledged = true;
+    let plan = Plan::new(&dome, &config).unwrap();
+    let cams = [70u32, 100];
+    let root = tempfile::tempdir().unwrap();
+    let manifest = TakeManifest {
+        schema_version: lightstage_schemas::SCHEMA_VERSION,
+        take_id: "sim-take".into(),
+        state: TakeState::Planned,
+        reason: None,
+        created_unix_ns: 0,
+        updated_unix_ns: 0,
+        software_version: "lightstage test".into(),
+        config: config.clone(),
+        plan: plan.summarize().unwrap(),
+        calibration: dome.clone(),
+        cameras: cams.to_vec(),
+        frames_planned: 4,
+        frames_journaled: 0,
+    };
+    let mut take = TakeWriter::create(root.path(), manifest).unwrap();
+    take.write_pattern_table(&plan.pattern_table()).unwrap();
+    let renderer = Renderer::new(&dome, SubjectConfig::static_neutral(), 1.0).unwrap();
+    let sensor = SensorConfig {
+        noise: false,
+        ..SensorConfig::default()
+    };
+    assert_eq!(sensor.black_level_dn, dome.cameras[0].black_level_dn);
+    let mut linear = BTreeMap::new();
+    for step in plan.steps() {
+        let lights: Vec<(u32, f32)> = step
+            .lights
+            .iter()
+            .copied()
+            .zip(step.levels.clone())
+            .collect();
+        for cam in cams {
+            let img = renderer.render_linear(cam, &lights, step.t_ns).unwrap();
+            let raw = renderer.expose(cam, &img, &sensor).unwrap();
+            let entry = FrameIndex {
+                frame: step.frame,
+                block_id: step.frame,
+                device_timestamp_ns: step.t_ns,
+                trigger_counter: Some(step.frame as u32),
+                slot: FrameSlot::Ok,
+            };
+            take.camera(cam).unwrap().write_frame(&entry, &raw).unwrap();
+            linear.insert((cam, step.frame), img);
+        }
+        take.append_step(&StepRecord {
+            frame: step.frame,
+            t_ns: step.t_ns,
+            pattern: step.pattern,
+            cameras: cams.iter().map(|&c| (c, CameraFrameStatus::Ok)).collect(),
+        })
+        .unwrap();
+    }
+    take.set_state(TakeState::Complete, None).unwrap();
+    let out = root.path().join("export");
+    ok(&[
+        "export",
+        take.dir().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--image",
+        "exr",
+        "--demosaic",
+        "mhc",
+    ]);
+    let k = sensor.exposure_us * sensor.electrons_per_unit_us * 255.0 / sensor.full_well_e;
+    let zip = std::fs::read(out.join("image/cam70.zip")).unwrap();
+    let mut checked = 0;
+    let mut lit = 0;
+    for frame in 0..4u64 {
+        let name = format!("cam70/{frame:06}.exr");
+        let at = zip
+            .windows(name.len())
+            .position(|w| w == name.as_bytes())
+            .expect("entry present");
+        // Stored entry: the data follows the name (no extra field here).
+        let size = u32::from_le_bytes(zip[at - 12..at - 8].try_into().unwrap()) as usize;
+        let img = openexr::decode_rgb(&zip[at + name.len()..at + name.len() + size]).unwrap();
+        let truth = &linear[&(70, frame)];
+        assert_eq!(
+            (img.width as u32, img.height as u32),
+            (truth.width, truth.height)
+        );
+        for y in 0..img.height {
+            for x in 0..img.width {
+                // BayerRG8: R G / G B.
+                let c = [[0usize, 1], [1, 2]][y % 2][x % 2];
+                let want = f64::from(truth.get(x as u32, y as u32)[c]) * k;
+                if want + 4.0 >= 254.5 {
+                    continue; // clipped
+                }
+                let got = f64::from(img.pixels[y * img.width + x][c]) * 255.0;
+                assert!(
+                    (got - want).abs() <= 0.5 + 1e-3,
+                    "frame {frame} ({x}, {y}) channel {c}: {got} vs {want}"
+                );
+                checked += 1;
+                lit += usize::from(want > 2.0);
+            }
+        }
+    }
+    assert!(checked > 4 * 42 * 64 * 9 / 10, "{checked}");
+    assert!(lit > 1000, "the subject is lit: {lit}");
+}
