@@ -97,8 +97,22 @@ pub fn demosaic(
     if width < 2 || height < 2 {
         return Err(DemosaicError::TooSmall { width, height });
     }
-    let at = |x: isize, y: isize| raw[mirror(y, height) * width + mirror(x, width)];
-    let colour = |x: isize, y: isize| pattern[(mirror(y, height) % 2) * 2 + mirror(x, width) % 2];
+    // The filters reach 2 pixels out: mirror a 2-pixel border once, so the
+    // inner loop indexes directly. Reflect-101 maps i to c - i with c even,
+    // so a mirrored pixel keeps its parity and hence its colour.
+    const PAD: usize = 2;
+    let padded_width = width + 2 * PAD;
+    let padded: Vec<f32> = (0..height + 2 * PAD)
+        .flat_map(|py| {
+            let y = mirror(py as isize - PAD as isize, height);
+            (0..padded_width)
+                .map(move |px| raw[y * width + mirror(px as isize - PAD as isize, width)])
+        })
+        .collect();
+    let at = |x: isize, y: isize| {
+        padded[(y + PAD as isize) as usize * padded_width + (x + PAD as isize) as usize]
+    };
+    let colour = |x: isize, y: isize| pattern[((y & 1) * 2 + (x & 1)) as usize];
     let mut out = Vec::with_capacity(width * height);
     for y in 0..height as isize {
         for x in 0..width as isize {
@@ -217,6 +231,38 @@ fn mhc(
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_padded_border_equals_mirroring_every_lookup() {
+        // The reference: every sample and colour looked up through `mirror`.
+        for (w, h) in [(7usize, 5usize), (2, 2), (3, 2), (2, 5)] {
+            let raw: Vec<f32> = (0..w * h).map(|i| ((i * 37 + 11) % 97) as f32).collect();
+            for format in [PixelFormat::BayerRG8, PixelFormat::BayerGB8] {
+                let pattern = cell(format).unwrap();
+                let at = |x: isize, y: isize| raw[mirror(y, h) * w + mirror(x, w)];
+                let colour =
+                    |x: isize, y: isize| pattern[(mirror(y, h) % 2) * 2 + mirror(x, w) % 2];
+                for method in [Method::Bilinear, Method::MalvarHeCutler] {
+                    let got = demosaic(&raw, w, h, format, method).unwrap();
+                    for y in 0..h as isize {
+                        for x in 0..w as isize {
+                            let own = colour(x, y);
+                            for c in (0..3).filter(|&c| c != own) {
+                                let want = match method {
+                                    Method::Bilinear => bilinear(&at, &colour, x, y, c),
+                                    Method::MalvarHeCutler => mhc(&at, &colour, x, y, own, c),
+                                };
+                                let px = got[y as usize * w + x as usize];
+                                assert_eq!(px[c], want, "{w}x{h} {format:?} {method:?} ({x}, {y})");
+                                assert_eq!(px[own], at(x, y));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     use super::*;
 
     const BAYERS: [PixelFormat; 4] = [

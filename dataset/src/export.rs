@@ -204,6 +204,8 @@ pub enum ExportError {
     OutNotEmpty { path: PathBuf },
     #[error("--cameras: camera {camera} is not recorded in this take; recorded: {recorded}")]
     UnknownCamera { camera: u32, recorded: String },
+    #[error("take.json: camera {camera} is recorded but not in the take's calibration")]
+    UncalibratedCamera { camera: u32 },
     #[error("--cameras: the list is empty")]
     NoCameras,
     #[error("--frames {start}..{end}: the take journaled frames 0..{journaled}")]
@@ -530,6 +532,8 @@ fn encode_png(
     };
     let mut out = Vec::new();
     let mut enc = png::Encoder::new(&mut out, camera.width, camera.height);
+    // fdeflate: several times faster than the default for a little size.
+    enc.set_compression(png::Compression::Fast);
     enc.set_color(if image.channels == 3 {
         png::ColorType::Rgb
     } else {
@@ -611,6 +615,9 @@ pub fn export_goliath(
             list.clone()
         }
     };
+    if let Some(&camera) = cameras.iter().find(|&&c| dome.camera(c).is_none()) {
+        return Err(ExportError::UncalibratedCamera { camera });
+    }
 
     let mut steps_by_frame: BTreeMap<u64, StepRecord> = BTreeMap::new();
     for s in take.steps()? {
