@@ -39,7 +39,7 @@ pub enum ImageFormat {
     Png8,
     /// 16-bit PNG: DN above the black level times 257 (255 DN to 65535).
     Png16,
-    /// FLOAT OpenEXR: DN above the black level / 255, linear.
+    /// FLOAT OpenEXR, uncompressed: DN above the black level / 255, linear.
     Exr,
 }
 
@@ -565,13 +565,15 @@ fn encode_exr(camera: &Camera, frame: u64, image: &Decoded) -> Result<Vec<u8>, E
     let scaled = image.samples.iter().map(|v| v / FULL_SCALE_DN);
     let result = if image.channels == 3 {
         let flat: Vec<f32> = scaled.collect();
-        openexr::encode_rgb(&RgbImage {
+        // Uncompressed: ZIP saves about a quarter on noisy float samples
+        // and costs some 20 s a full frame.
+        openexr::encode_rgb_uncompressed(&RgbImage {
             width: w,
             height: h,
             pixels: flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         })
     } else {
-        openexr::encode_y(&scaled.collect::<Vec<_>>(), w, h)
+        openexr::encode_y_uncompressed(&scaled.collect::<Vec<_>>(), w, h)
     };
     result.map_err(|source| ExportError::Exr {
         camera: camera.id,
@@ -867,7 +869,10 @@ pub fn export_goliath(
     let (bit_depth, value) = match options.image {
         ImageFormat::Png8 => (json!(8), "DN above the black level"),
         ImageFormat::Png16 => (json!(16), "(DN above the black level) x 257"),
-        ImageFormat::Exr => (json!("float32"), "(DN above the black level) / 255"),
+        ImageFormat::Exr => (
+            json!("float32, uncompressed"),
+            "(DN above the black level) / 255",
+        ),
     };
     let frames_with_missing: BTreeSet<u64> = missing.iter().map(|m| m.frame).collect();
     write_json(

@@ -100,13 +100,17 @@ fn encode_rgb_as(image: &RgbImage, encoding: Encoding) -> Result<Vec<u8>, OpenEx
     Ok(out.into_inner())
 }
 
-/// One `Y` FLOAT channel, ZIP-compressed: an undemosaiced mosaic.
-pub fn encode_y(samples: &[f32], width: usize, height: usize) -> Result<Vec<u8>, OpenExrError> {
+/// One `Y` FLOAT channel, uncompressed: an undemosaiced mosaic.
+pub fn encode_y_uncompressed(
+    samples: &[f32],
+    width: usize,
+    height: usize,
+) -> Result<Vec<u8>, OpenExrError> {
     check_size(samples.len(), width, height)?;
     let channels = SpecificChannels::build()
         .with_channel("Y")
         .with_pixel_fn(|pos: exr::math::Vec2<usize>| (samples[pos.y() * width + pos.x()],));
-    let exr = Image::from_encoded_channels((width, height), Encoding::SMALL_LOSSLESS, channels);
+    let exr = Image::from_encoded_channels((width, height), Encoding::UNCOMPRESSED, channels);
     let mut out = Cursor::new(Vec::new());
     exr.write()
         .non_parallel()
@@ -135,7 +139,7 @@ mod tests {
             Err(OpenExrError::Decode(_))
         ));
         assert!(matches!(
-            encode_y(&[0.0; 5], 3, 2),
+            encode_y_uncompressed(&[0.0; 5], 3, 2),
             Err(OpenExrError::Size { got: 5, .. })
         ));
     }
