@@ -546,3 +546,33 @@ fn simulated_frames_export_to_their_linear_radiance() {
     assert!(checked > 4 * 42 * 64 * 9 / 10, "{checked}");
     assert!(lit > 1000, "the subject is lit: {lit}");
 }
+
+#[test]
+fn envmap_resample_reads_radiance_hdr() {
+    let hdr = Path::new(env!("CARGO_MANIFEST_DIR")).join("../dataset/tests/data/hdr/sky_rle.hdr");
+    let source = lightstage_dataset::envmap::read_hdr(&std::fs::read(&hdr).unwrap()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sky.exr");
+    ok(&[
+        "envmap",
+        "resample",
+        hdr.to_str().unwrap(),
+        "--height",
+        "4",
+        "--width",
+        "8",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let small = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!((small.width, small.height), (8, 4));
+    let e = source.energy();
+    for (k, c) in ["R", "G", "B"].into_iter().enumerate() {
+        let got = energy(&small, c);
+        assert!(
+            (got - e[k]).abs() <= 1e-4 * e[k].abs().max(1e-9),
+            "{c}: {got} vs {}",
+            e[k]
+        );
+    }
+}
