@@ -11,7 +11,10 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 mod camera_cmd;
 mod devices_cmd;
 mod plan_cmd;
+mod plot;
+mod relight_cmd;
 mod render_cmd;
+mod report_cmd;
 mod sim_cmd;
 
 #[derive(Debug, Parser)]
@@ -41,6 +44,10 @@ enum Command {
     /// Cameras: grab frames.
     #[command(subcommand)]
     Camera(camera_cmd::CameraCommand),
+    /// Relight an OLAT directory under an environment map.
+    Relight(relight_cmd::RelightArgs),
+    /// Write a report of error against run time under docs/results.
+    Report(report_cmd::ReportArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -69,6 +76,9 @@ enum SimCommand {
     },
     /// Render what a simulated camera sees under some lights.
     Render(render_cmd::RenderArgs),
+    /// Write the simulator's ground-truth OLAT images of a camera as an
+    /// OLAT directory (`olat.json` and one EXR per light).
+    Olat(relight_cmd::SimOlatArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -232,6 +242,9 @@ fn main() -> ExitCode {
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),
+        Command::Sim(SimCommand::Olat(args)) => relight_cmd::sim_olat(&args),
+        Command::Relight(args) => relight_cmd::relight(&args),
+        Command::Report(args) => report_cmd::report(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

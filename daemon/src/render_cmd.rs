@@ -62,7 +62,7 @@ pub(crate) struct RenderArgs {
     out: PathBuf,
 }
 
-fn parse_scale(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {
     let v = match s.split_once('/') {
         Some((a, b)) => match (a.trim().parse::<f64>(), b.trim().parse::<f64>()) {
             (Ok(a), Ok(b)) if b != 0.0 => a / b,

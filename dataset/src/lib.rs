@@ -4,11 +4,12 @@
 //! colour alignment ([`align`]) and Bayer demosaicing ([`demosaic`]:
 //! bilinear and Malvar-He-Cutler, by PFNC name) and env map loading
 //! ([`envmap`]: Radiance HDR, checked against OpenCV; bad texels refused or
-//! sanitized). The Goliath-style export, env maps and
-//! relighting (issue 7) are not built yet. Depends only on
-//! `lightstage-schemas`.
+//! sanitized) and relighting from an OLAT basis ([`relight`]). The
+//! Goliath-style export (issue 7) is not built yet. Depends only on
+//! `lightstage-schemas` (and serde for the OLAT directory's index).
 
 pub mod align;
 pub mod demosaic;
 pub mod envmap;
 pub mod metrics;
+pub mod relight;

@@ -22,8 +22,9 @@ pub struct EnvMap {
 
 /// Directional lights are taken from at most this many texels per axis;
 /// larger maps are area-averaged down first (rendering cost is linear in
-/// the texel count).
-pub const MAX_ENV_WIDTH: u32 = 64;
+/// the texel count). 256 admits the 256 x 128 ground truth of the dataset's
+/// env-map resolution report.
+pub const MAX_ENV_WIDTH: u32 = 256;
 
 impl EnvMap {
     pub fn new(width: u32, height: u32, rgb: Vec<f32>) -> Result<Self, RenderError> {

@@ -1,0 +1,899 @@
+//! `lightstage report envmap-resolution|pattern-family|relight-cost --out DIR`:
+//! error against run time, each a markdown table and a PNG plot (issue 7).
+//! The methods are written into each table's preamble; `docs/relighting.md`
+//! discusses the results.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
+use lightstage_dataset::envmap::{EnvMap, latlong};
+use lightstage_dataset::metrics::{ImageRef, ssim};
+use lightstage_dataset::relight::{OlatBasis, OlatLight, plain_sum};
+use lightstage_patterns::Plan;
+use lightstage_schemas::{
+    DomeCalibration, PatternKind, PatternSpec, SessionConfig, StepKind, TakeLength,
+};
+use lightstage_simulator::render::{
+    self, CI_SCALE, LinearImage, Renderer, SensorConfig, SubjectConfig,
+};
+
+use crate::plan_cmd::load_dome;
+use crate::plot::{Plot, Series};
+use crate::relight_cmd::sim_basis;
+use crate::render_cmd::parse_scale;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum ReportKind {
+    /// Env-map resolution against a 256x128 ground truth (paper Fig. 16).
+    EnvmapResolution,
+    /// OLAT reconstructed from OLAT/Random5/Group5/Group10 captures.
+    PatternFamily,
+    /// Relight time against the number of non-zero lights.
+    RelightCost,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct ReportArgs {
+    #[arg(value_enum)]
+    kind: ReportKind,
+    /// Directory for the table (`.md`) and the plot (`.png`).
+    #[arg(long)]
+    out: PathBuf,
+    /// Calibration file, or `sim` for the default simulated dome.
+    #[arg(long, default_value = "sim")]
+    dome: String,
+    /// Render scale of the simulated camera.
+    #[arg(long, default_value_t = CI_SCALE, value_parser = parse_scale)]
+    scale: f64,
+    /// Camera (default: the one most in front of the face).
+    #[arg(long)]
+    camera: Option<u32>,
+}
+
+pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
+    let dome = load_dome(&args.dome)?;
+    let camera = args.camera.unwrap_or_else(|| front_camera(&dome));
+    let renderer =
+        Renderer::new(&dome, SubjectConfig::static_neutral(), args.scale).context("--scale")?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
+    let t = Instant::now();
+    let basis = sim_basis(&renderer, &dome, camera, None)?;
+    let basis_s = t.elapsed().as_secs_f64();
+    let setup = format!(
+        "Simulated dome `{}` ({} lights), camera {camera}, static neutral subject, \
+         scale {:.5} ({}x{} pixels); the OLAT basis (every light at level 1, noise-free) \
+         rendered in {basis_s:.1} s. Single thread unless stated. Machine: the shared \
+         2-core build box, so times carry noise from other jobs.",
+        dome.name,
+        dome.lights.len(),
+        args.scale,
+        basis.width(),
+        basis.height()
+    );
+    match args.kind {
+        ReportKind::EnvmapResolution => {
+            let rows = envmap_resolution(
+                &renderer,
+                camera,
+                &basis,
+                (256, 128),
+                &[(16, 8), (32, 16), (64, 32), (128, 64)],
+                5,
+            )?;
+            write_envmap_resolution(&args.out, &setup, &rows)
+        }
+        ReportKind::PatternFamily => {
+            let rows = pattern_family(
+                &dome,
+                &renderer,
+                camera,
+                &basis,
+                &[2.0, 4.0, 8.0, 16.0],
+                &SensorConfig::default(),
+            )?;
+            write_pattern_family(&args.out, &setup, &rows)
+        }
+        ReportKind::RelightCost => {
+            let counts = [1, 2, 5, 10, 20, 50, 100, 200, 460];
+            let mut rows = relight_cost(&basis, "sim basis", &counts, 31)?;
+            rows.extend(relight_cost(
+                &synthetic_basis(48, 512, 384)?,
+                "synthetic",
+                &[1, 2, 4, 8, 16, 32, 48],
+                9,
+            )?);
+            write_relight_cost(&args.out, &setup, &rows)
+        }
+    }
+}
+
+fn front_camera(dome: &DomeCalibration) -> u32 {
+    dome.cameras
+        .iter()
+        .max_by(|a, b| a.position_mm()[2].total_cmp(&b.position_mm()[2]))
+        .map_or(0, |c| c.id)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// `sqrt(sum (a - b)^2 / sum b^2)` over all samples.
+fn rel_rms(a: &[f32], truth: &[f32]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, t) in a.iter().zip(truth) {
+        let d = f64::from(*x) - f64::from(*t);
+        num += d * d;
+        den += f64::from(*t) * f64::from(*t);
+    }
+    (num / den.max(1e-300)).sqrt()
+}
+
+/// SSIM of two RGB images with the data range taken as the truth's maximum.
+fn ssim_rgb(a: &[f32], truth: &[f32], width: usize, height: usize) -> anyhow::Result<f64> {
+    let range = truth.iter().copied().fold(0.0f32, f32::max);
+    let img = |data| ImageRef {
+        width,
+        height,
+        channels: 3,
+        data,
+    };
+    Ok(ssim(&img(a), &img(truth), f64::from(range.max(1e-12)))?)
+}
+
+/// A sun-and-sky lat-long map: a blue sky brighter towards the zenith, a
+/// dark warm ground, and a sun of radius 2.5 degrees at 40 degrees azimuth
+/// (towards the subject's left) and 35 degrees elevation whose irradiance
+/// is about three times the sky's.
+pub(crate) fn sun_and_sky(width: usize, height: usize) -> EnvMap {
+    let (az, el) = (40f64.to_radians(), 35f64.to_radians());
+    let sun = [el.cos() * az.sin(), el.sin(), el.cos() * az.cos()];
+    let cos_radius = 2.5f64.to_radians().cos();
+    let sun_omega = 2.0 * std::f64::consts::PI * (1.0 - cos_radius);
+    let sun_radiance = 4.0 / sun_omega;
+    let texels = (0..width * height)
+        .map(|i| {
+            let (col, row) = (i % width, i / width);
+            let d = latlong::direction(
+                (col as f64 + 0.5) / width as f64,
+                (row as f64 + 0.5) / height as f64,
+            );
+            let cos_sun = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2];
+            if cos_sun >= cos_radius {
+                return [sun_radiance as f32, (0.95 * sun_radiance) as f32, (0.85 * sun_radiance) as f32];
+            }
+            if d[1] > 0.0 {
+                let t = d[1] as f32;
+                [0.25 + 0.15 * t, 0.35 + 0.2 * t, 0.6 + 0.3 * t]
+            } else {
+                [0.12, 0.09, 0.06]
+            }
+        })
+        .collect();
+    EnvMap {
+        width,
+        height,
+        texels,
+    }
+}
+
+fn to_sim(map: &EnvMap) -> anyhow::Result<render::EnvMap> {
+    Ok(render::EnvMap::new(
+        map.width as u32,
+        map.height as u32,
+        map.texels.iter().flatten().copied().collect(),
+    )?)
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct EnvResRow {
+    pub method: &'static str,
+    /// `(width, height)` of the map.
+    pub size: (usize, usize),
+    pub ms: f64,
+    pub lights_used: usize,
+    pub rel_rms: f64,
+    pub ssim: f64,
+}
+
+/// Relights at each of `sizes` and compares with the simulator's render at
+/// `truth_size`, two ways: the simulator's distant-light render of the
+/// resampled map, and the OLAT basis weighted by the resampled map.
+pub(crate) fn envmap_resolution(
+    renderer: &Renderer,
+    camera: u32,
+    basis: &OlatBasis,
+    truth_size: (usize, usize),
+    sizes: &[(usize, usize)],
+    runs: usize,
+) -> anyhow::Result<Vec<EnvResRow>> {
+    let source = sun_and_sky(truth_size.0, truth_size.1);
+    let truth = renderer.render_envmap(camera, &to_sim(&source)?, 0)?;
+    let (w, h) = (basis.width(), basis.height());
+    let mut rows = Vec::new();
+    let mut all: Vec<(usize, usize)> = sizes.to_vec();
+    all.push(truth_size);
+    for &(mw, mh) in &all {
+        let map = source.resample(mw, mh)?;
+        if (mw, mh) != truth_size {
+            let sim_map = to_sim(&map)?;
+            let mut times = Vec::new();
+            let mut img = None;
+            for _ in 0..runs {
+                let t = Instant::now();
+                img = Some(renderer.render_envmap(camera, &sim_map, 0)?);
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            let img = img.context("runs >= 1")?;
+            rows.push(EnvResRow {
+                method: "env-map render",
+                size: (mw, mh),
+                ms: median(times),
+                lights_used: map.texels.iter().filter(|t| **t != [0.0; 3]).count(),
+                rel_rms: rel_rms(&img.rgb, &truth.rgb),
+                ssim: ssim_rgb(&img.rgb, &truth.rgb, w, h)?,
+            });
+        }
+        let mut times = Vec::new();
+        let mut relit = None;
+        for _ in 0..runs {
+            let t = Instant::now();
+            let weights = basis.envmap_weights(&map, 2)?;
+            relit = Some(basis.relight(&weights)?);
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let relit = relit.context("runs >= 1")?;
+        rows.push(EnvResRow {
+            method: "OLAT relight",
+            size: (mw, mh),
+            ms: median(times),
+            lights_used: relit.lights_used,
+            rel_rms: rel_rms(&relit.rgb, &truth.rgb),
+            ssim: ssim_rgb(&relit.rgb, &truth.rgb, w, h)?,
+        });
+    }
+    Ok(rows)
+}
+
+fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyhow::Result<()> {
+    let mut md = format!(
+        "# Env-map resolution: error against time per relight\n\n\
+         Written by `lightstage report envmap-resolution --out docs/results`. {setup}\n\n\
+         The map is a procedural sun and sky (`sun_and_sky` in `daemon/src/report_cmd.rs`: \
+         blue sky, dark ground, a 2.5-degree sun carrying about three times the sky's \
+         irradiance), made at 256x128 and area-resampled (exact solid angles, f64) to each \
+         size. Ground truth: the simulator's render of the 256x128 map, every texel a \
+         distant light with a shadow ray (`Renderer::render_envmap`). Two ways to light the \
+         subject at each size:\n\n\
+         - **env-map render**: the simulator's same distant-light render of the smaller \
+           map (the paper's Fig. 16 question: how coarse may the map be);\n\
+         - **OLAT relight**: the dome's OLAT images weighted by the smaller map's \
+           solid-angle Voronoi cells (2x2 directions per texel), the time including the \
+           weights. Its error has a floor the map size cannot lower: 460 lights sample \
+           the sphere, the sun falls into one light's cell, and dome lights sit at 1.1 m, \
+           not at infinity (the near-field fall-off across the head).\n\n\
+         Error: relative RMS over all RGB samples, and SSIM (Wang 2004, data range the \
+         truth's maximum). Time: median of 5 runs, ms.\n\n\
+         | method | map (W x H) | lights or texels used | ms per relight | relative RMS | SSIM |\n\
+         |---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        writeln!(
+            md,
+            "| {} | {}x{} | {} | {:.3} | {:.3e} | {:.4} |",
+            r.method, r.size.0, r.size.1, r.lights_used, r.ms, r.rel_rms, r.ssim
+        )?;
+    }
+    md.push_str("\n![error against time per relight](envmap-resolution.png)\n");
+    std::fs::write(out.join("envmap-resolution.md"), md)?;
+    let series = ["env-map render", "OLAT relight"]
+        .iter()
+        .map(|m| Series {
+            name: (*m).into(),
+            points: rows
+                .iter()
+                .filter(|r| r.method == *m)
+                .map(|r| (r.ms, r.rel_rms))
+                .collect(),
+        })
+        .collect();
+    Plot {
+        title: "map 16x8 .. 256x128".into(),
+        x_label: "ms per relight (log)".into(),
+        y_label: "relative RMS error vs 256x128 truth (log)".into(),
+        series,
+    }
+    .write(&out.join("envmap-resolution.png"))?;
+    for r in rows {
+        println!(
+            "{:16} {:>4}x{:<4} {:9.3} ms  rel RMS {:.3e}  SSIM {:.4}",
+            r.method, r.size.0, r.size.1, r.ms, r.rel_rms, r.ssim
+        );
+    }
+    Ok(())
+}
+
+/// Ridge added to the normal equations, as a fraction of their mean
+/// diagonal. Group patterns light fixed groups, so `A^T A` is singular
+/// (a group's members are never seen apart) and so is OLAT shorter than a
+/// cycle (unseen lights); the ridge picks the least-norm solution there
+/// (a group's image split evenly over its members, an unseen light black)
+/// and costs well-posed fits about this fraction of bias.
+pub(crate) const RIDGE: f64 = 1e-4;
+
+#[derive(Debug, Clone)]
+pub(crate) struct FamilyRow {
+    pub family: &'static str,
+    pub seconds: f64,
+    pub pattern_frames: usize,
+    /// Lights lit in at least one pattern frame.
+    pub lights_seen: usize,
+    /// Mean pattern-frame signal over the subject, DN above black.
+    pub frame_signal_dn: f64,
+    /// Relative RMS of one decoded noisy frame against its exact value.
+    pub frame_noise: f64,
+    /// Reconstruction error from exact frames: rank and ridge only.
+    pub err_exact: f64,
+    /// Reconstruction error from the sensor's frames.
+    pub err_noisy: f64,
+    pub solve_ms: f64,
+}
+
+/// Per-pixel least squares for the OLAT images behind pattern frames.
+struct Fit {
+    n: usize,
+    /// `A^T A + ridge`, then its Cholesky factor, row-major `n x n`.
+    normal: Vec<f64>,
+    /// `A^T Y`, row-major `n x pixels`.
+    rhs: Vec<f64>,
+    pixels: usize,
+}
+
+impl Fit {
+    fn new(n: usize, pixels: usize) -> Self {
+        Self {
+            n,
+            normal: vec![0.0; n * n],
+            rhs: vec![0.0; n * pixels],
+            pixels,
+        }
+    }
+
+    fn add_frame(&mut self, lit: &[(usize, f64)], y: &[f64]) {
+        for &(i, li) in lit {
+            for &(j, lj) in lit {
+                self.normal[i * self.n + j] += li * lj;
+            }
+            let row = &mut self.rhs[i * self.pixels..(i + 1) * self.pixels];
+            for (r, v) in row.iter_mut().zip(y) {
+                *r += li * v;
+            }
+        }
+    }
+
+    /// Solves `(A^T A + lambda I) X = A^T Y` in place; returns `X` (`n x pixels`).
+    fn solve(mut self) -> anyhow::Result<Vec<f64>> {
+        let n = self.n;
+        let trace: f64 = (0..n).map(|i| self.normal[i * n + i]).sum();
+        let lambda = if trace > 0.0 {
+            RIDGE * trace / n as f64
+        } else {
+            1.0
+        };
+        for i in 0..n {
+            self.normal[i * n + i] += lambda;
+        }
+        // Cholesky, lower triangle in place.
+        let a = &mut self.normal;
+        for j in 0..n {
+            let mut d = a[j * n + j];
+            for k in 0..j {
+                d -= a[j * n + k] * a[j * n + k];
+            }
+            if d <= 0.0 || !d.is_finite() {
+                bail!("normal equations not positive definite at row {j} ({d})");
+            }
+            let d = d.sqrt();
+            a[j * n + j] = d;
+            for i in j + 1..n {
+                let mut s = a[i * n + j];
+                for k in 0..j {
+                    s -= a[i * n + k] * a[j * n + k];
+                }
+                a[i * n + j] = s / d;
+            }
+        }
+        let p = self.pixels;
+        let x = &mut self.rhs;
+        // L z = b, row by row over all pixels at once.
+        for i in 0..n {
+            for k in 0..i {
+                let l = a[i * n + k];
+                if l != 0.0 {
+                    let (done, rest) = x.split_at_mut(i * p);
+                    for (xi, xk) in rest[..p].iter_mut().zip(&done[k * p..(k + 1) * p]) {
+                        *xi -= l * xk;
+                    }
+                }
+            }
+            let d = a[i * n + i];
+            x[i * p..(i + 1) * p].iter_mut().for_each(|v| *v /= d);
+        }
+        // L^T x = z.
+        for i in (0..n).rev() {
+            for k in i + 1..n {
+                let l = a[k * n + i];
+                if l != 0.0 {
+                    let (head, tail) = x.split_at_mut(k * p);
+                    for (xi, xk) in head[i * p..(i + 1) * p].iter_mut().zip(&tail[..p]) {
+                        *xi -= l * xk;
+                    }
+                }
+            }
+            let d = a[i * n + i];
+            x[i * p..(i + 1) * p].iter_mut().for_each(|v| *v /= d);
+        }
+        Ok(self.rhs)
+    }
+}
+
+pub(crate) const FAMILIES: [(&str, PatternKind, u32); 4] = [
+    ("OLAT", PatternKind::Olat, 1),
+    ("Random-5", PatternKind::Random, 5),
+    ("Group-5", PatternKind::Group, 5),
+    ("Group-10", PatternKind::Group, 10),
+];
+
+/// For each family and capture length: plan the take, capture its pattern
+/// frames (exact, and through the sensor with noise), reconstruct every
+/// OLAT image by least squares and compare with the basis. Fully-lit
+/// frames are left out of the fit. Works on the Bayer mosaic: each pixel
+/// recovers its own colour channel.
+pub(crate) fn pattern_family(
+    dome: &DomeCalibration,
+    renderer: &Renderer,
+    camera: u32,
+    basis: &OlatBasis,
+    seconds: &[f64],
+    sensor: &SensorConfig,
+) -> anyhow::Result<Vec<FamilyRow>> {
+    let view = renderer.camera_view(camera)?;
+    let format = view.pixel_format;
+    let Some(cell) = format.bayer_cell() else {
+        bail!("camera {camera}: the report needs a Bayer camera, it is {format:?}");
+    };
+    let (w, h) = (basis.width(), basis.height());
+    let channel_of = |x: usize, y: usize| match cell[(y & 1) * 2 + (x & 1)] {
+        'R' => 0,
+        'G' => 1,
+        _ => 2,
+    };
+    // Subject pixels: lit under every light together.
+    let mut full = vec![0.0f32; basis.samples()];
+    basis.relight_into(&vec![[1.0; 3]; basis.len()], &mut full, 1)?;
+    let mask: Vec<(usize, usize)> = (0..w * h)
+        .filter(|&i| full[i * 3..i * 3 + 3].iter().any(|v| *v > 0.0))
+        .map(|i| (i, i * 3 + channel_of(i % w, i / w)))
+        .collect();
+    let p = mask.len();
+    if p == 0 {
+        bail!("camera {camera} does not see the subject");
+    }
+    let truth: Vec<f64> = (0..basis.len())
+        .flat_map(|j| {
+            let img = basis.image(j).unwrap_or_default();
+            mask.iter().map(move |&(_, s)| f64::from(img[s]))
+        })
+        .collect();
+    let index: HashMap<u32, usize> = basis
+        .lights()
+        .iter()
+        .enumerate()
+        .map(|(j, l)| (l.id, j))
+        .collect();
+    let dn_per_unit = 10f64.powf(sensor.gain_db / 20.0) * 255.0 / sensor.full_well_e
+        * sensor.exposure_us
+        * sensor.electrons_per_unit_us;
+    let mut rows = Vec::new();
+    for (fi, &(family, kind, k)) in FAMILIES.iter().enumerate() {
+        for &s in seconds {
+            let mut cfg = SessionConfig::new(PatternSpec::new(kind, k), TakeLength::Seconds(s));
+            cfg.photosensitivity_acknowledged = true;
+            cfg.exposure_us = sensor.exposure_us as u32;
+            let plan = Plan::new(dome, &cfg).with_context(|| format!("{family} plan"))?;
+            let mut exact = Fit::new(basis.len(), p);
+            let mut noisy = Fit::new(basis.len(), p);
+            let (mut frames, mut seen) = (0usize, vec![false; basis.len()]);
+            let (mut signal, mut noise_num, mut noise_den) = (0.0f64, 0.0f64, 0.0f64);
+            let mut image = LinearImage::zeros(w as u32, h as u32);
+            for step in plan.steps() {
+                if step.kind != StepKind::Pattern {
+                    continue;
+                }
+                let lit: Vec<(usize, f64)> = step
+                    .lights
+                    .iter()
+                    .zip(&step.levels)
+                    .filter_map(|(id, l)| index.get(id).map(|&j| (j, f64::from(*l))))
+                    .collect();
+                let weights: Vec<[f32; 3]> = {
+                    let mut wv = vec![[0.0f32; 3]; basis.len()];
+                    for &(j, l) in &lit {
+                        wv[j] = [l as f32; 3];
+                        seen[j] = true;
+                    }
+                    wv
+                };
+                if lit.is_empty() {
+                    continue;
+                }
+                basis.relight_into(&weights, &mut image.rgb, 1)?;
+                let y: Vec<f64> = mask.iter().map(|&(_, s)| f64::from(image.rgb[s])).collect();
+                let seed = sensor.seed ^ ((fi as u64) << 40) ^ step.frame;
+                let mosaic = render::expose(&image, format, &SensorConfig { seed, ..*sensor })?;
+                let decoded: Vec<f64> = mask
+                    .iter()
+                    .map(|&(i, _)| (f64::from(mosaic[i]) - sensor.black_level_dn) / dn_per_unit)
+                    .collect();
+                for (d, t) in decoded.iter().zip(&y) {
+                    noise_num += (d - t) * (d - t);
+                    noise_den += t * t;
+                    signal += t * dn_per_unit;
+                }
+                exact.add_frame(&lit, &y);
+                noisy.add_frame(&lit, &decoded);
+                frames += 1;
+            }
+            let t = Instant::now();
+            let x_exact = exact.solve()?;
+            let x_noisy = noisy.solve()?;
+            let solve_ms = t.elapsed().as_secs_f64() * 1e3 / 2.0;
+            let err = |x: &[f64]| {
+                let (mut num, mut den) = (0.0, 0.0);
+                for (a, b) in x.iter().zip(&truth) {
+                    num += (a - b) * (a - b);
+                    den += b * b;
+                }
+                (num / den.max(1e-300)).sqrt()
+            };
+            rows.push(FamilyRow {
+                family,
+                seconds: s,
+                pattern_frames: frames,
+                lights_seen: seen.iter().filter(|s| **s).count(),
+                frame_signal_dn: signal / (frames.max(1) * p) as f64,
+                frame_noise: (noise_num / noise_den.max(1e-300)).sqrt(),
+                err_exact: err(&x_exact),
+                err_noisy: err(&x_noisy),
+                solve_ms,
+            });
+        }
+    }
+    Ok(rows)
+}
+
+fn write_pattern_family(out: &Path, setup: &str, rows: &[FamilyRow]) -> anyhow::Result<()> {
+    let mut md = format!(
+        "# Pattern family by capture seconds: OLAT reconstruction error\n\n\
+         Written by `lightstage report pattern-family --out docs/results`. {setup}\n\n\
+         The analogue of the paper's Table 3. For each family the take is planned with \
+         `lightstage_patterns::Plan` (90 fps, a fully-lit frame every third frame, pattern \
+         level 1, 2.5 ms exposure, default sensor: 0 dB, 10 ke- full well, 3 e- read noise, \
+         8 bits), and every pattern frame is captured: the exact linear image (the OLAT \
+         images summed with the frame's levels, which is what the renderer computes) and \
+         the same frame through the sensor (shot and read noise, 8-bit quantisation, its \
+         own seed per frame), decoded as `(DN - black) / DN per unit`. The OLAT images are \
+         then recovered per pixel (on the Bayer mosaic, each pixel its own channel) by \
+         least squares in f64 over the pattern frames: `(A^T A + lambda I) x = A^T y` by \
+         Cholesky, with a ridge `lambda = {RIDGE:e} x mean diag(A^T A)`. Group patterns \
+         light fixed groups, so `A^T A` is singular and the members of a group are never \
+         told apart: the ridge gives the least-norm answer (the group's image shared \
+         evenly), which is why Group error stays high however long the capture. OLAT \
+         shorter than one cycle (460 frames, 7.7 s) leaves lights unseen (black). \
+         Fully-lit frames are not used.\n\n\
+         Columns: *signal* is a pattern frame's mean over the subject in DN above black \
+         (Group-5 gets five times the light of OLAT); *frame noise* is one decoded frame's \
+         relative RMS against its exact value, the noise floor each frame carries; *exact* \
+         is the reconstruction error from exact frames (rank and ridge only); *noisy* the \
+         error from the sensor's frames. Errors are relative RMS over the subject's pixels \
+         and all lights.\n\n\
+         | family | seconds | pattern frames | lights seen | signal (DN) | frame noise | error, exact frames | error, sensor frames | solve (ms) |\n\
+         |---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        writeln!(
+            md,
+            "| {} | {} | {} | {} | {:.2} | {:.3} | {:.3e} | {:.3e} | {:.0} |",
+            r.family,
+            r.seconds,
+            r.pattern_frames,
+            r.lights_seen,
+            r.frame_signal_dn,
+            r.frame_noise,
+            r.err_exact,
+            r.err_noisy,
+            r.solve_ms
+        )?;
+    }
+    md.push_str("\n![reconstruction error against capture seconds](pattern-family.png)\n");
+    std::fs::write(out.join("pattern-family.md"), md)?;
+    let series = FAMILIES
+        .iter()
+        .map(|(name, _, _)| Series {
+            name: format!("{name} sensor"),
+            points: rows
+                .iter()
+                .filter(|r| r.family == *name)
+                .map(|r| (r.seconds, r.err_noisy))
+                .collect(),
+        })
+        .chain(std::iter::once(Series {
+            name: "OLAT frame noise floor".into(),
+            points: rows
+                .iter()
+                .filter(|r| r.family == "OLAT")
+                .map(|r| (r.seconds, r.frame_noise))
+                .collect(),
+        }))
+        .collect();
+    Plot {
+        title: "OLAT from pattern frames".into(),
+        x_label: "capture seconds (log)".into(),
+        y_label: "relative RMS error of the OLAT images (log)".into(),
+        series,
+    }
+    .write(&out.join("pattern-family.png"))?;
+    for r in rows {
+        println!(
+            "{:9} {:5} s {:5} frames {:4} seen signal {:7.2} DN noise {:.3} exact {:.3e} noisy {:.3e}",
+            r.family,
+            r.seconds,
+            r.pattern_frames,
+            r.lights_seen,
+            r.frame_signal_dn,
+            r.frame_noise,
+            r.err_exact,
+            r.err_noisy
+        );
+    }
+    Ok(())
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct CostRow {
+    pub series: String,
+    pub size: (usize, usize),
+    pub lights: usize,
+    pub relight_ms: f64,
+    pub baseline_ms: f64,
+}
+
+/// `lights` images of deterministic content, for sizes the simulator's
+/// basis does not reach.
+pub(crate) fn synthetic_basis(
+    lights: usize,
+    width: usize,
+    height: usize,
+) -> anyhow::Result<OlatBasis> {
+    let mut b = OlatBasis::new(width, height)?;
+    for j in 0..lights {
+        let img = (0..width * height * 3)
+            .map(|i| ((i + j * 31) % 97) as f32 / 97.0)
+            .collect();
+        b.push(
+            OlatLight {
+                id: j as u32,
+                position_mm: [0.0, 0.0, 1100.0],
+                rgb_gain: [1.0; 3],
+            },
+            img,
+        )?;
+    }
+    Ok(b)
+}
+
+/// Median relight time with `k` non-zero lights (spread evenly over the
+/// basis) for each `k` in `counts`, and the plain sum over the same `k`
+/// images measured alternately in the same run.
+pub(crate) fn relight_cost(
+    basis: &OlatBasis,
+    series: &str,
+    counts: &[usize],
+    runs: usize,
+) -> anyhow::Result<Vec<CostRow>> {
+    let mut out = vec![0.0f32; basis.samples()];
+    let mut rows = Vec::new();
+    for &k in counts.iter().filter(|&&k| k >= 1 && k <= basis.len()) {
+        let chosen: Vec<usize> = (0..k).map(|i| i * basis.len() / k).collect();
+        let mut weights = vec![[0.0f32; 3]; basis.len()];
+        for &j in &chosen {
+            weights[j] = [0.8, 0.7, 0.6];
+        }
+        let images: Vec<&[f32]> = chosen
+            .iter()
+            .map(|&j| basis.image(j).unwrap_or_default())
+            .collect();
+        basis.relight_into(&weights, &mut out, 1)?;
+        plain_sum(&images, &mut out);
+        let (mut relit, mut base) = (Vec::new(), Vec::new());
+        for _ in 0..runs {
+            let t = Instant::now();
+            basis.relight_into(std::hint::black_box(&weights), &mut out, 1)?;
+            relit.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = Instant::now();
+            plain_sum(std::hint::black_box(&images), &mut out);
+            base.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        rows.push(CostRow {
+            series: series.into(),
+            size: (basis.width(), basis.height()),
+            lights: k,
+            relight_ms: median(relit),
+            baseline_ms: median(base),
+        });
+    }
+    Ok(rows)
+}
+
+fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Result<()> {
+    let mut md = format!(
+        "# Relight cost against the number of non-zero lights\n\n\
+         Written by `lightstage report relight-cost --out docs/results`. {setup}\n\n\
+         `OlatBasis::relight_into` (one thread) with `k` lights of non-zero weight, spread \
+         evenly over the basis; the others are never read. Baseline: `plain_sum`, the same \
+         tiling and reads with no weights (`out += img`), measured alternately in the same \
+         run, so the ratio *baseline / relight* is the fraction of the plain sum's \
+         throughput (memory bandwidth, once the images leave the caches) the relight \
+         reaches; the target is >= 0.5. *sim basis*: the simulator's OLAT images at the \
+         report's scale (they fit in the caches); *synthetic*: 512x384 images, 2.4 MB \
+         each, far past the caches. Medians of 31 (sim) and 9 (synthetic) runs. \
+         The bench `cargo bench -p lightstage-dataset --bench relight` measures the same \
+         ratio on its own (64 lights of 512x384).\n\n\
+         | series | image | non-zero lights | relight (ms) | plain sum (ms) | ratio | relight GB/s |\n\
+         |---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        let bytes = (r.lights * r.size.0 * r.size.1 * 12) as f64;
+        writeln!(
+            md,
+            "| {} | {}x{} | {} | {:.4} | {:.4} | {:.2} | {:.2} |",
+            r.series,
+            r.size.0,
+            r.size.1,
+            r.lights,
+            r.relight_ms,
+            r.baseline_ms,
+            r.baseline_ms / r.relight_ms,
+            bytes / (r.relight_ms * 1e-3) / 1e9
+        )?;
+    }
+    md.push_str("\n![relight time against non-zero lights](relight-cost.png)\n");
+    std::fs::write(out.join("relight-cost.md"), md)?;
+    let mut names: Vec<String> = rows.iter().map(|r| r.series.clone()).collect();
+    names.dedup();
+    let mut series = Vec::new();
+    for name in &names {
+        let size = rows
+            .iter()
+            .find(|r| &r.series == name)
+            .map_or((0, 0), |r| r.size);
+        for (what, pick) in [
+            ("relight", (|r: &CostRow| r.relight_ms) as fn(&CostRow) -> f64),
+            ("plain sum", |r: &CostRow| r.baseline_ms),
+        ] {
+            series.push(Series {
+                name: format!("{what} {}x{}", size.0, size.1),
+                points: rows
+                    .iter()
+                    .filter(|r| &r.series == name)
+                    .map(|r| (r.lights as f64, pick(r)))
+                    .collect(),
+            });
+        }
+    }
+    Plot {
+        title: "one thread".into(),
+        x_label: "non-zero lights (log)".into(),
+        y_label: "ms per relight (log)".into(),
+        series,
+    }
+    .write(&out.join("relight-cost.png"))?;
+    for r in rows {
+        println!(
+            "{:10} {:>4}x{:<4} {:4} lights relight {:9.4} ms plain {:9.4} ms ratio {:.2}",
+            r.series,
+            r.size.0,
+            r.size.1,
+            r.lights,
+            r.relight_ms,
+            r.baseline_ms,
+            r.baseline_ms / r.relight_ms
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_schemas::SimDomeSpec;
+
+    /// A small dome at a small scale: each report's core in well under a second.
+    fn tiny() -> (DomeCalibration, Renderer, u32, OlatBasis) {
+        let dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 40,
+            cameras: 6,
+            ..SimDomeSpec::default()
+        });
+        let cam = front_camera(&dome);
+        let r = Renderer::new(&dome, SubjectConfig::static_neutral(), 1.0 / 128.0).unwrap();
+        let basis = sim_basis(&r, &dome, cam, None).unwrap();
+        (dome, r, cam, basis)
+    }
+
+    #[test]
+    fn envmap_resolution_core_runs_and_finer_maps_do_not_get_worse() {
+        let (_, r, cam, basis) = tiny();
+        let rows = envmap_resolution(&r, cam, &basis, (64, 32), &[(8, 4), (32, 16)], 1).unwrap();
+        // Two sizes x two methods, plus the OLAT relight at the truth's size.
+        assert_eq!(rows.len(), 5);
+        assert!(rows.iter().all(|r| r.rel_rms.is_finite() && r.ssim.is_finite()));
+        let render: Vec<&EnvResRow> = rows.iter().filter(|r| r.method == "env-map render").collect();
+        assert!(render[1].rel_rms < render[0].rel_rms, "{render:?}");
+        // OLAT relighting reads at most every light of the basis.
+        assert!(rows
+            .iter()
+            .filter(|r| r.method == "OLAT relight")
+            .all(|r| r.lights_used <= basis.len() && r.lights_used > 0));
+    }
+
+    #[test]
+    fn pattern_family_core_recovers_olat_exactly_from_a_full_olat_cycle() {
+        let (dome, r, cam, basis) = tiny();
+        // 40 lights: one OLAT cycle is 40 pattern frames, 60 frames = 0.67 s.
+        let rows =
+            pattern_family(&dome, &r, cam, &basis, &[1.0], &SensorConfig::default()).unwrap();
+        assert_eq!(rows.len(), FAMILIES.len());
+        let olat = &rows[0];
+        assert_eq!(olat.lights_seen, 40);
+        // Exact frames of a full cycle: only the ridge's bias remains.
+        assert!(olat.err_exact < 1e-3, "{olat:?}");
+        assert!(olat.err_noisy > olat.err_exact);
+        // Groups are never told apart: a floor the exact frames cannot beat.
+        let group5 = rows.iter().find(|r| r.family == "Group-5").unwrap();
+        assert!(group5.err_exact > 10.0 * olat.err_exact, "{group5:?}");
+        // Group-5 frames carry about five times the light of OLAT frames.
+        let ratio = group5.frame_signal_dn / olat.frame_signal_dn;
+        assert!((3.0..7.0).contains(&ratio), "signal ratio {ratio}");
+    }
+
+    #[test]
+    fn relight_cost_core_times_each_count_against_the_plain_sum() {
+        let b = synthetic_basis(6, 16, 8).unwrap();
+        let rows = relight_cost(&b, "synthetic", &[1, 3, 6, 7], 3).unwrap();
+        // 7 is more lights than the basis holds: skipped.
+        assert_eq!(rows.iter().map(|r| r.lights).collect::<Vec<_>>(), [1, 3, 6]);
+        assert!(rows.iter().all(|r| r.relight_ms > 0.0 && r.baseline_ms > 0.0));
+    }
+
+    #[test]
+    fn the_sun_carries_about_three_times_the_sky() {
+        let m = sun_and_sky(256, 128);
+        let sky = EnvMap {
+            texels: m
+                .texels
+                .iter()
+                .map(|t| if t[0] > 100.0 { [0.0; 3] } else { *t })
+                .collect(),
+            ..m.clone()
+        };
+        let (all, rest) = (m.energy()[0], sky.energy()[0]);
+        let sun = all - rest;
+        assert!(sun > 3.0 && sun < 5.0, "sun {sun}");
+    }
+}

@@ -1,0 +1,542 @@
+//! Relighting from an OLAT basis: the image under an environment map is the
+//! weighted sum of one-light-at-a-time images, `I = sum_j w_j * OLAT_j`,
+//! with per-channel weights `w_j` from the map's solid-angle Voronoi cells
+//! ([`EnvMap::dome_light_weights`]), optionally plus near-field point
+//! lights ([`near_field_weight`]). Only lights with a non-zero weight are
+//! read.
+//!
+//! **Units.** An OLAT image is the subject under one light at level 1.
+//! The basis is taken to be in the simulator's units: a light at level 1
+//! puts irradiance 1 on the dome centre at normal incidence (for light `j`
+//! of the simulated dome, `LIGHT_INTENSITY / r_j^2 = 1`). A light's Voronoi
+//! weight `sum E omega` is the irradiance its cell of the map delivers, so
+//! it is used directly as the light's level, divided per channel by the
+//! light's measured `rgb_gain` so that the dome's colour differences are
+//! not baked into the relit image.
+//!
+//! **The OLAT directory** (`--olat DIR`) is [`OlatManifest`] in
+//! `DIR/olat.json` plus one linear float RGB EXR per light (channels `R`,
+//! `G`, `B`), all of one size; see `docs/relighting.md`.
+//!
+//! **The inner loop** accumulates in f32 over contiguous interleaved RGB
+//! buffers, 12 floats (4 pixels, a multiple of the SIMD width and of 3) at
+//! a time, tile by tile so the output tile stays in cache while each
+//! light's tile streams through once. `benches/relight.rs` measures it
+//! against a plain sum over the same buffers.
+
+use serde::{Deserialize, Serialize};
+
+use crate::envmap::{EnvMap, EnvMapError, EnvMapOpError, near_field_weight};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RelightError {
+    #[error("the OLAT basis holds no images")]
+    EmptyBasis,
+    #[error("image size {width} x {height}: both must be >= 1")]
+    EmptyImage { width: usize, height: usize },
+    #[error("light {id}: {got} samples, the basis is {width} x {height} RGB ({expected})")]
+    ImageSize {
+        id: u32,
+        got: usize,
+        width: usize,
+        height: usize,
+        expected: usize,
+    },
+    #[error("light {id} is in the basis twice")]
+    DuplicateLight { id: u32 },
+    #[error("light {id}: sample {index} is {value}; OLAT images must be finite")]
+    NotFinite { id: u32, index: usize, value: f32 },
+    #[error("light {id}: rgb_gain {gain:?} must be finite and > 0")]
+    Gain { id: u32, gain: [f32; 3] },
+    #[error("{got} weights for a basis of {expected} lights")]
+    WeightCount { got: usize, expected: usize },
+    #[error("weight {index} is {value}: weights must be finite (f32)")]
+    BadWeight { index: usize, value: f64 },
+    #[error("output holds {got} samples, the basis needs {expected}")]
+    OutputSize { got: usize, expected: usize },
+    #[error("threads = {0}: allowed 1..=256")]
+    Threads(usize),
+    #[error("relit sample {index} overflowed f32 ({value}); scale the map down")]
+    Overflow { index: usize, value: f32 },
+    #[error("dome radius {0} mm: must be finite and > 0")]
+    DomeRadius(f64),
+    #[error(transparent)]
+    EnvMap(#[from] EnvMapError),
+    #[error(transparent)]
+    EnvMapOp(#[from] EnvMapOpError),
+}
+
+/// One light of a basis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OlatLight {
+    pub id: u32,
+    /// In the calibration's world frame (the dome centre at the origin).
+    pub position_mm: [f64; 3],
+    /// The light's measured relative RGB output (the calibration's `rgb_gain`).
+    #[serde(default = "unit_gain")]
+    pub rgb_gain: [f32; 3],
+}
+
+fn unit_gain() -> [f32; 3] {
+    [1.0; 3]
+}
+
+/// A set of OLAT images of one camera: interleaved linear RGB, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OlatBasis {
+    width: usize,
+    height: usize,
+    lights: Vec<OlatLight>,
+    images: Vec<Vec<f32>>,
+}
+
+impl OlatBasis {
+    pub fn new(width: usize, height: usize) -> Result<Self, RelightError> {
+        if width == 0 || height == 0 {
+            return Err(RelightError::EmptyImage { width, height });
+        }
+        Ok(Self {
+            width,
+            height,
+            lights: Vec::new(),
+            images: Vec::new(),
+        })
+    }
+
+    /// Adds a light's image (`width * height * 3` finite samples).
+    pub fn push(&mut self, light: OlatLight, rgb: Vec<f32>) -> Result<(), RelightError> {
+        let expected = self.width * self.height * 3;
+        if rgb.len() != expected {
+            return Err(RelightError::ImageSize {
+                id: light.id,
+                got: rgb.len(),
+                width: self.width,
+                height: self.height,
+                expected,
+            });
+        }
+        if self.lights.iter().any(|l| l.id == light.id) {
+            return Err(RelightError::DuplicateLight { id: light.id });
+        }
+        if let Some((index, &value)) = rgb.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(RelightError::NotFinite {
+                id: light.id,
+                index,
+                value,
+            });
+        }
+        if light.rgb_gain.iter().any(|g| !(g.is_finite() && *g > 0.0)) {
+            return Err(RelightError::Gain {
+                id: light.id,
+                gain: light.rgb_gain,
+            });
+        }
+        self.lights.push(light);
+        self.images.push(rgb);
+        Ok(())
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    pub fn len(&self) -> usize {
+        self.lights.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.lights.is_empty()
+    }
+
+    pub fn lights(&self) -> &[OlatLight] {
+        &self.lights
+    }
+
+    pub fn image(&self, index: usize) -> Option<&[f32]> {
+        self.images.get(index).map(Vec::as_slice)
+    }
+
+    /// Samples per image: `width * height * 3`.
+    pub fn samples(&self) -> usize {
+        self.width * self.height * 3
+    }
+
+    fn positions(&self) -> Vec<[f64; 3]> {
+        self.lights.iter().map(|l| l.position_mm).collect()
+    }
+
+    /// Per-light RGB weights reproducing `env`: the map is checked (NaN,
+    /// infinite or negative texels are [`EnvMapError::BadTexels`]; sanitize
+    /// it first), each light takes its Voronoi cell's `sum E omega` with
+    /// `supersample^2` directions per texel, divided by its `rgb_gain`.
+    /// An all-black map gives all-zero weights (and a black image).
+    pub fn envmap_weights(
+        &self,
+        env: &EnvMap,
+        supersample: usize,
+    ) -> Result<Vec<[f32; 3]>, RelightError> {
+        if self.is_empty() {
+            return Err(RelightError::EmptyBasis);
+        }
+        env.check()?;
+        let cells = env.dome_light_weights(&self.positions(), supersample)?;
+        let mut out = Vec::with_capacity(cells.len());
+        for (j, (w, light)) in cells.iter().zip(&self.lights).enumerate() {
+            let mut rgb = [0.0f32; 3];
+            for k in 0..3 {
+                rgb[k] = to_f32(j, w[k] / f64::from(light.rgb_gain[k]))?;
+            }
+            out.push(rgb);
+        }
+        Ok(out)
+    }
+
+    /// Adds near-field point lights (position, RGB intensity in units of a
+    /// dome light at level 1) to `weights`: each goes to the basis light
+    /// nearest in direction with `(r0 / r)^2` fall-off, `r` clamped to
+    /// [`crate::envmap::NEAR_FIELD_MIN_DISTANCE_MM`].
+    pub fn add_near_field(
+        &self,
+        weights: &mut [[f32; 3]],
+        lights: &[([f64; 3], [f64; 3])],
+        dome_radius_mm: f64,
+    ) -> Result<(), RelightError> {
+        if weights.len() != self.len() {
+            return Err(RelightError::WeightCount {
+                got: weights.len(),
+                expected: self.len(),
+            });
+        }
+        if !(dome_radius_mm.is_finite() && dome_radius_mm > 0.0) {
+            return Err(RelightError::DomeRadius(dome_radius_mm));
+        }
+        let positions = self.positions();
+        for &(position, rgb) in lights {
+            for (k, &intensity) in rgb.iter().enumerate() {
+                if let Some((j, w)) =
+                    near_field_weight(position, intensity, &positions, dome_radius_mm)?
+                {
+                    let total = f64::from(weights[j][k])
+                        + w / f64::from(self.lights[j].rgb_gain[k]);
+                    weights[j][k] = to_f32(j, total)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The relit image: `sum_j weights[j] * image_j`, per channel.
+    pub fn relight(&self, weights: &[[f32; 3]]) -> Result<Relit, RelightError> {
+        let mut rgb = vec![0.0f32; self.samples()];
+        let lights_used = self.relight_into(weights, &mut rgb, 1)?;
+        Ok(Relit { rgb, lights_used })
+    }
+
+    /// [`Self::relight`] into a caller's buffer (overwritten), split over
+    /// `threads` scoped threads by pixel range. Returns how many lights had
+    /// a non-zero weight (the only ones read).
+    pub fn relight_into(
+        &self,
+        weights: &[[f32; 3]],
+        out: &mut [f32],
+        threads: usize,
+    ) -> Result<usize, RelightError> {
+        if self.is_empty() {
+            return Err(RelightError::EmptyBasis);
+        }
+        if weights.len() != self.len() {
+            return Err(RelightError::WeightCount {
+                got: weights.len(),
+                expected: self.len(),
+            });
+        }
+        if out.len() != self.samples() {
+            return Err(RelightError::OutputSize {
+                got: out.len(),
+                expected: self.samples(),
+            });
+        }
+        if !(1..=256).contains(&threads) {
+            return Err(RelightError::Threads(threads));
+        }
+        if let Some((i, v)) = weights
+            .iter()
+            .flatten()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(RelightError::BadWeight {
+                index: i / 3,
+                value: f64::from(*v),
+            });
+        }
+        let active: Vec<(&[f32], [f32; 12])> = self
+            .images
+            .iter()
+            .zip(weights)
+            .filter(|(_, w)| w.iter().any(|v| *v != 0.0))
+            .map(|(img, w)| (img.as_slice(), std::array::from_fn(|k| w[k % 3])))
+            .collect();
+        if threads == 1 {
+            weighted_sum(&active, out, 0);
+        } else {
+            // Chunks start on a multiple of 12 so the weight pattern lines up.
+            let chunk = out.len().div_ceil(threads).div_ceil(12) * 12;
+            std::thread::scope(|s| {
+                for (i, part) in out.chunks_mut(chunk.max(12)).enumerate() {
+                    let active = &active;
+                    s.spawn(move || weighted_sum(active, part, i * chunk.max(12)));
+                }
+            });
+        }
+        // Finite weights times finite images can still overflow: never hand
+        // back an infinity or a NaN.
+        if let Some((index, &value)) = out.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(RelightError::Overflow { index, value });
+        }
+        Ok(active.len())
+    }
+}
+
+fn to_f32(index: usize, v: f64) -> Result<f32, RelightError> {
+    let f = v as f32;
+    if f.is_finite() {
+        Ok(f)
+    } else {
+        Err(RelightError::BadWeight { index, value: v })
+    }
+}
+
+/// The result of [`OlatBasis::relight`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Relit {
+    /// Interleaved linear RGB, the basis's size.
+    pub rgb: Vec<f32>,
+    /// Lights with a non-zero weight: the only images read.
+    pub lights_used: usize,
+}
+
+/// Floats per tile: 48 KiB of output, which stays in L1/L2 while each
+/// light's tile streams past. A multiple of 12.
+pub const TILE: usize = 12 * 1024;
+
+/// `out = sum (w * img)[offset..offset + out.len()]`, tile by tile.
+/// `offset` is a multiple of 12.
+fn weighted_sum(active: &[(&[f32], [f32; 12])], out: &mut [f32], offset: usize) {
+    out.fill(0.0);
+    for (t, tile) in out.chunks_mut(TILE).enumerate() {
+        let start = offset + t * TILE;
+        for (img, w) in active {
+            axpy12(tile, &img[start..start + tile.len()], w);
+        }
+    }
+}
+
+/// The memory-bandwidth baseline the relight is measured against: the same
+/// tiling and the same reads, `out = sum img`, no weights (the least work
+/// that touches every byte). For benchmarks and the relight-cost report.
+pub fn plain_sum(images: &[&[f32]], out: &mut [f32]) {
+    out.fill(0.0);
+    for (t, tile) in out.chunks_mut(TILE).enumerate() {
+        let start = t * TILE;
+        let len = tile.len();
+        for img in images {
+            for (o, i) in tile.iter_mut().zip(&img[start..start + len]) {
+                *o += *i;
+            }
+        }
+    }
+}
+
+/// `out += w * x` with a 12-periodic weight (RGB repeated four times).
+#[inline]
+pub fn axpy12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
+    let mut o = out.chunks_exact_mut(12);
+    let mut i = x.chunks_exact(12);
+    for (o, i) in (&mut o).zip(&mut i) {
+        for k in 0..12 {
+            o[k] += w[k] * i[k];
+        }
+    }
+    for (k, (o, i)) in o.into_remainder().iter_mut().zip(i.remainder()).enumerate() {
+        *o += w[k] * i;
+    }
+}
+
+/// `DIR/olat.json`: the OLAT directory's index.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OlatManifest {
+    /// Always [`OLAT_FORMAT`].
+    pub format: String,
+    pub version: u32,
+    pub width: usize,
+    pub height: usize,
+    /// The camera the images are from, if known.
+    #[serde(default)]
+    pub camera_id: Option<u32>,
+    /// Where the images came from (`simulator ground truth`, a take's id).
+    #[serde(default)]
+    pub source: String,
+    pub dome_radius_mm: f64,
+    pub lights: Vec<OlatManifestLight>,
+}
+
+/// One entry of [`OlatManifest::lights`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OlatManifestLight {
+    #[serde(flatten)]
+    pub light: OlatLight,
+    /// The light's EXR, relative to the directory.
+    pub file: String,
+}
+
+pub const OLAT_FORMAT: &str = "lightstage-olat";
+pub const OLAT_VERSION: u32 = 1;
+pub const OLAT_MANIFEST: &str = "olat.json";
+
+/// The file name an OLAT directory uses for light `id`.
+pub fn olat_file_name(id: u32) -> String {
+    format!("light_{id:04}.exr")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn basis(n: usize, w: usize, h: usize) -> OlatBasis {
+        let mut b = OlatBasis::new(w, h).unwrap();
+        for j in 0..n {
+            let phi = j as f64 * 2.4;
+            let y = 1.0 - 2.0 * (j as f64 + 0.5) / n as f64;
+            let r = (1.0 - y * y).sqrt();
+            let light = OlatLight {
+                id: j as u32 + 1,
+                position_mm: [1100.0 * r * phi.sin(), 1100.0 * y, 1100.0 * r * phi.cos()],
+                rgb_gain: [1.0; 3],
+            };
+            let img = (0..w * h * 3)
+                .map(|i| ((i * 7 + j * 13) % 17) as f32 * 0.1)
+                .collect();
+            b.push(light, img).unwrap();
+        }
+        b
+    }
+
+    #[test]
+    fn the_sum_is_the_weighted_sum_per_channel_and_skips_zero_weights() {
+        // 5 x 3 pixels: 45 samples, not a multiple of 12, so the tail runs.
+        let b = basis(4, 5, 3);
+        let w = [[1.0, 0.0, 2.0], [0.0; 3], [0.5, 0.5, 0.5], [0.0; 3]];
+        let r = b.relight(&w).unwrap();
+        assert_eq!(r.lights_used, 2);
+        for i in 0..b.samples() {
+            let want: f32 = (0..4).map(|j| w[j][i % 3] * b.image(j).unwrap()[i]).sum();
+            assert!((r.rgb[i] - want).abs() < 1e-5, "sample {i}");
+        }
+        // Threads give the same image, bit for bit.
+        let mut out = vec![1.0; b.samples()];
+        b.relight_into(&w, &mut out, 3).unwrap();
+        assert_eq!(out, r.rgb);
+    }
+
+    #[test]
+    fn threads_split_on_tile_boundaries_agree_with_one_thread() {
+        let b = basis(3, 200, 37); // 22200 samples: more than one tile
+        let w = [[0.3, 0.2, 0.1], [1.0, 1.0, 1.0], [0.0, 4.0, 0.0]];
+        let one = b.relight(&w).unwrap().rgb;
+        for threads in [2, 5, 7] {
+            let mut out = vec![0.0; b.samples()];
+            b.relight_into(&w, &mut out, threads).unwrap();
+            assert_eq!(out, one, "{threads} threads");
+        }
+    }
+
+    #[test]
+    fn bad_bases_and_weights_are_typed_errors() {
+        assert!(matches!(
+            OlatBasis::new(0, 4),
+            Err(RelightError::EmptyImage { .. })
+        ));
+        let empty = OlatBasis::new(2, 2).unwrap();
+        assert_eq!(empty.relight(&[]), Err(RelightError::EmptyBasis));
+        let mut b = basis(2, 2, 2);
+        let light = |id| OlatLight {
+            id,
+            position_mm: [0.0, 0.0, 1100.0],
+            rgb_gain: [1.0; 3],
+        };
+        assert!(matches!(
+            b.push(light(9), vec![0.0; 11]),
+            Err(RelightError::ImageSize {
+                got: 11,
+                expected: 12,
+                ..
+            })
+        ));
+        assert_eq!(
+            b.push(light(1), vec![0.0; 12]),
+            Err(RelightError::DuplicateLight { id: 1 })
+        );
+        let mut nan = vec![0.0; 12];
+        nan[5] = f32::NAN;
+        assert!(matches!(
+            b.push(light(9), nan),
+            Err(RelightError::NotFinite { id: 9, index: 5, .. })
+        ));
+        assert_eq!(
+            b.relight(&[[1.0; 3]]),
+            Err(RelightError::WeightCount {
+                got: 1,
+                expected: 2
+            })
+        );
+        assert!(matches!(
+            b.relight(&[[1.0; 3], [f32::INFINITY, 0.0, 0.0]]),
+            Err(RelightError::BadWeight { index: 1, .. })
+        ));
+        let mut short = vec![0.0; 3];
+        assert!(matches!(
+            b.relight_into(&[[1.0; 3]; 2], &mut short, 1),
+            Err(RelightError::OutputSize { .. })
+        ));
+        let mut out = vec![0.0; 12];
+        assert_eq!(
+            b.relight_into(&[[1.0; 3]; 2], &mut out, 0),
+            Err(RelightError::Threads(0))
+        );
+    }
+
+    #[test]
+    fn the_manifest_round_trips_with_flattened_lights() {
+        let m = OlatManifest {
+            format: OLAT_FORMAT.into(),
+            version: OLAT_VERSION,
+            width: 4,
+            height: 2,
+            camera_id: Some(7),
+            source: "test".into(),
+            dome_radius_mm: 1100.0,
+            lights: vec![OlatManifestLight {
+                light: OlatLight {
+                    id: 3,
+                    position_mm: [1.0, 2.0, 3.0],
+                    rgb_gain: [1.0, 0.9, 1.1],
+                },
+                file: olat_file_name(3),
+            }],
+        };
+        let text = serde_json::to_string(&m).unwrap();
+        assert!(text.contains("\"file\":\"light_0003.exr\""), "{text}");
+        assert!(text.contains("\"position_mm\":[1.0,2.0,3.0]"), "{text}");
+        let back: OlatManifest = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, m);
+        // rgb_gain is optional.
+        let light: OlatLight =
+            serde_json::from_str(r#"{"id":1,"position_mm":[0,0,1]}"#).unwrap();
+        assert_eq!(light.rgb_gain, [1.0; 3]);
+    }
+}
