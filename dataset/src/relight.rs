@@ -281,22 +281,35 @@ impl OlatBasis {
             .filter(|(_, w)| w.iter().any(|v| *v != 0.0))
             .map(|(img, w)| (img.as_slice(), std::array::from_fn(|k| w[k % 3])))
             .collect();
-        if threads == 1 {
-            weighted_sum(&active, out, 0);
+        let bad = if threads == 1 {
+            weighted_sum(&active, out, 0)
         } else {
             // Chunks start on a multiple of 12 so the weight pattern lines up.
-            let chunk = out.len().div_ceil(threads).div_ceil(12) * 12;
+            let chunk = (out.len().div_ceil(threads).div_ceil(12) * 12).max(12);
             std::thread::scope(|s| {
-                for (i, part) in out.chunks_mut(chunk.max(12)).enumerate() {
-                    let active = &active;
-                    s.spawn(move || weighted_sum(active, part, i * chunk.max(12)));
-                }
-            });
-        }
+                let handles: Vec<_> = out
+                    .chunks_mut(chunk)
+                    .enumerate()
+                    .map(|(i, part)| {
+                        let active = &active;
+                        s.spawn(move || weighted_sum(active, part, i * chunk))
+                    })
+                    .collect();
+                // A panicking worker would be a bug in the loop above; report
+                // it as an overflow at its chunk rather than unwinding.
+                handles
+                    .into_iter()
+                    .enumerate()
+                    .find_map(|(i, h)| h.join().unwrap_or(Some(i * chunk)))
+            })
+        };
         // Finite weights times finite images can still overflow: never hand
         // back an infinity or a NaN.
-        if let Some((index, &value)) = out.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(RelightError::Overflow { index, value });
+        if let Some(index) = bad {
+            return Err(RelightError::Overflow {
+                index,
+                value: out.get(index).copied().unwrap_or(f32::NAN),
+            });
         }
         Ok(active.len())
     }
@@ -324,31 +337,74 @@ pub struct Relit {
 /// light's tile streams past. A multiple of 12.
 pub const TILE: usize = 12 * 1024;
 
-/// `out = sum (w * img)[offset..offset + out.len()]`, tile by tile.
-/// `offset` is a multiple of 12.
-fn weighted_sum(active: &[(&[f32], [f32; 12])], out: &mut [f32], offset: usize) {
-    out.fill(0.0);
+const EXPONENT: u32 = 0x7f80_0000;
+
+/// `out = sum (w * img)[offset..offset + out.len()]`, tile by tile: the
+/// first light assigns (no separate clearing pass) and each tile is
+/// checked for overflow while it is still in cache. Returns the first
+/// non-finite output sample, if any. `offset` is a multiple of 12.
+fn weighted_sum(active: &[(&[f32], [f32; 12])], out: &mut [f32], offset: usize) -> Option<usize> {
+    let mut bad = None;
     for (t, tile) in out.chunks_mut(TILE).enumerate() {
         let start = offset + t * TILE;
-        for (img, w) in active {
-            axpy12(tile, &img[start..start + tile.len()], w);
+        let len = tile.len();
+        match active.split_first() {
+            None => tile.fill(0.0),
+            Some(((img, w), rest)) => {
+                scale12(tile, &img[start..start + len], w);
+                for (img, w) in rest {
+                    axpy12(tile, &img[start..start + len], w);
+                }
+            }
+        }
+        // Exponent all ones is NaN or infinity; a branch-free OR vectorizes,
+        // the position is looked up only when something is wrong.
+        let any_bad = tile
+            .iter()
+            .fold(0u32, |acc, v| acc | u32::from(v.to_bits() & EXPONENT == EXPONENT));
+        if bad.is_none() && any_bad != 0 {
+            bad = tile
+                .iter()
+                .position(|v| !v.is_finite())
+                .map(|i| start + i);
         }
     }
+    bad
 }
 
 /// The memory-bandwidth baseline the relight is measured against: the same
 /// tiling and the same reads, `out = sum img`, no weights (the least work
 /// that touches every byte). For benchmarks and the relight-cost report.
 pub fn plain_sum(images: &[&[f32]], out: &mut [f32]) {
-    out.fill(0.0);
     for (t, tile) in out.chunks_mut(TILE).enumerate() {
         let start = t * TILE;
         let len = tile.len();
-        for img in images {
-            for (o, i) in tile.iter_mut().zip(&img[start..start + len]) {
-                *o += *i;
+        match images.split_first() {
+            None => tile.fill(0.0),
+            Some((first, rest)) => {
+                tile.copy_from_slice(&first[start..start + len]);
+                for img in rest {
+                    for (o, i) in tile.iter_mut().zip(&img[start..start + len]) {
+                        *o += *i;
+                    }
+                }
             }
         }
+    }
+}
+
+/// `out = w * x` with a 12-periodic weight.
+#[inline]
+fn scale12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
+    let mut o = out.chunks_exact_mut(12);
+    let mut i = x.chunks_exact(12);
+    for (o, i) in (&mut o).zip(&mut i) {
+        for k in 0..12 {
+            o[k] = w[k] * i[k];
+        }
+    }
+    for (k, (o, i)) in o.into_remainder().iter_mut().zip(i.remainder()).enumerate() {
+        *o = w[k] * i;
     }
 }
 
