@@ -263,7 +263,11 @@ impl Plot {
         for (i, s) in self.series.iter().enumerate() {
             let colour = PALETTE[i % PALETTE.len()];
             let y = ly + i as i64 * 16;
-            c.line((lx as f64, y as f64 + 4.0), (lx as f64 + 20.0, y as f64 + 4.0), colour);
+            c.line(
+                (lx as f64, y as f64 + 4.0),
+                (lx as f64 + 20.0, y as f64 + 4.0),
+                colour,
+            );
             c.marker((lx as f64 + 10.0, y as f64 + 4.0), colour);
             c.text(lx + 28, y, &s.name, black);
         }
@@ -306,7 +310,8 @@ mod tests {
         }
         .write(&path)
         .unwrap();
-        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
+        let decoder =
+            png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&path).unwrap()));
         let mut reader = decoder.read_info().unwrap();
         let mut buf = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut buf).unwrap();

@@ -77,20 +77,27 @@ pub(crate) fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
             Ok(EnvMap {
                 width: lin.width as usize,
                 height: lin.height as usize,
-                texels: lin.rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+                texels: lin
+                    .rgb
+                    .chunks_exact(3)
+                    .map(|p| [p[0], p[1], p[2]])
+                    .collect(),
             })
         }
-        _ => bail!("--envmap {}: the name must end in .exr or .hdr", path.display()),
+        _ => bail!(
+            "--envmap {}: the name must end in .exr or .hdr",
+            path.display()
+        ),
     }
 }
 
 /// Reads an OLAT directory into a basis.
 pub(crate) fn read_olat_dir(dir: &Path) -> anyhow::Result<(OlatManifest, OlatBasis)> {
     let index = dir.join(OLAT_MANIFEST);
-    let text = std::fs::read_to_string(&index)
-        .with_context(|| format!("--olat {}", index.display()))?;
-    let manifest: OlatManifest = serde_json::from_str(&text)
-        .with_context(|| format!("--olat {}", index.display()))?;
+    let text =
+        std::fs::read_to_string(&index).with_context(|| format!("--olat {}", index.display()))?;
+    let manifest: OlatManifest =
+        serde_json::from_str(&text).with_context(|| format!("--olat {}", index.display()))?;
     if manifest.format != OLAT_FORMAT || manifest.version != OLAT_VERSION {
         bail!(
             "--olat {}: format {:?} version {}, expected {OLAT_FORMAT:?} version {OLAT_VERSION}",
@@ -191,7 +198,9 @@ pub(crate) fn sim_basis(
         )?;
     }
     if let Some(ids) = light_ids
-        && let Some(id) = ids.iter().find(|id| !dome.lights.iter().any(|l| l.id == **id))
+        && let Some(id) = ids
+            .iter()
+            .find(|id| !dome.lights.iter().any(|l| l.id == **id))
     {
         bail!("--lights: light {id} is not in the calibration");
     }

@@ -92,7 +92,7 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
                 &renderer,
                 camera,
                 &basis,
-                &[2.0, 4.0, 8.0, 16.0],
+                &[2.0, 4.0, 8.0, 16.0, 32.0],
                 &SensorConfig::default(),
             )?;
             write_pattern_family(&args.out, &setup, &rows)
@@ -148,8 +148,8 @@ fn ssim_rgb(a: &[f32], truth: &[f32], width: usize, height: usize) -> anyhow::Re
 
 /// A sun-and-sky lat-long map: a blue sky brighter towards the zenith, a
 /// dark warm ground, and a sun of radius 2.5 degrees at 40 degrees azimuth
-/// (towards the subject's left) and 35 degrees elevation whose irradiance
-/// is about three times the sky's.
+/// (towards the subject's left) and 35 degrees elevation carrying energy
+/// `sum E omega = 4`, against about 3 for the rest of the map.
 pub(crate) fn sun_and_sky(width: usize, height: usize) -> EnvMap {
     let (az, el) = (40f64.to_radians(), 35f64.to_radians());
     let sun = [el.cos() * az.sin(), el.sin(), el.cos() * az.cos()];
@@ -165,7 +165,11 @@ pub(crate) fn sun_and_sky(width: usize, height: usize) -> EnvMap {
             );
             let cos_sun = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2];
             if cos_sun >= cos_radius {
-                return [sun_radiance as f32, (0.95 * sun_radiance) as f32, (0.85 * sun_radiance) as f32];
+                return [
+                    sun_radiance as f32,
+                    (0.95 * sun_radiance) as f32,
+                    (0.85 * sun_radiance) as f32,
+                ];
             }
             if d[1] > 0.0 {
                 let t = d[1] as f32;
@@ -196,6 +200,8 @@ pub(crate) struct EnvResRow {
     /// `(width, height)` of the map.
     pub size: (usize, usize),
     pub ms: f64,
+    /// OLAT relight only: the Voronoi weights' share of `ms`.
+    pub weights_ms: f64,
     pub lights_used: usize,
     pub rel_rms: f64,
     pub ssim: f64,
@@ -234,16 +240,18 @@ pub(crate) fn envmap_resolution(
                 method: "env-map render",
                 size: (mw, mh),
                 ms: median(times),
+                weights_ms: 0.0,
                 lights_used: map.texels.iter().filter(|t| **t != [0.0; 3]).count(),
                 rel_rms: rel_rms(&img.rgb, &truth.rgb),
                 ssim: ssim_rgb(&img.rgb, &truth.rgb, w, h)?,
             });
         }
-        let mut times = Vec::new();
+        let (mut times, mut weight_times) = (Vec::new(), Vec::new());
         let mut relit = None;
         for _ in 0..runs {
             let t = Instant::now();
             let weights = basis.envmap_weights(&map, 2)?;
+            weight_times.push(t.elapsed().as_secs_f64() * 1e3);
             relit = Some(basis.relight(&weights)?);
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
@@ -252,6 +260,7 @@ pub(crate) fn envmap_resolution(
             method: "OLAT relight",
             size: (mw, mh),
             ms: median(times),
+            weights_ms: median(weight_times),
             lights_used: relit.lights_used,
             rel_rms: rel_rms(&relit.rgb, &truth.rgb),
             ssim: ssim_rgb(&relit.rgb, &truth.rgb, w, h)?,
@@ -265,8 +274,8 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
         "# Env-map resolution: error against time per relight\n\n\
          Written by `lightstage report envmap-resolution --out docs/results`. {setup}\n\n\
          The map is a procedural sun and sky (`sun_and_sky` in `daemon/src/report_cmd.rs`: \
-         blue sky, dark ground, a 2.5-degree sun carrying about three times the sky's \
-         irradiance), made at 256x128 and area-resampled (exact solid angles, f64) to each \
+         blue sky, dark ground, a 2.5-degree sun whose energy `sum E omega` is 4 against \
+         about 3 for the rest of the map), made at 256x128 and area-resampled (exact solid angles, f64) to each \
          size. Ground truth: the simulator's render of the 256x128 map, every texel a \
          distant light with a shadow ray (`Renderer::render_envmap`). Two ways to light the \
          subject at each size:\n\n\
@@ -279,14 +288,34 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
            not at infinity (the near-field fall-off across the head).\n\n\
          Error: relative RMS over all RGB samples, and SSIM (Wang 2004, data range the \
          truth's maximum). Time: median of 5 runs, ms.\n\n\
-         | method | map (W x H) | lights or texels used | ms per relight | relative RMS | SSIM |\n\
-         |---|---|---|---|---|---|\n"
+         The OLAT relight's time is almost all the Voronoi assignment (every direction \
+         against every light, brute force, recomputed per call); the weighted sum itself \
+         is the *sum* column. Caching the texel-to-light assignment per map size would \
+         leave only the sum; not done yet.\n\n\
+         | method | map (W x H) | lights or texels used | ms per relight | of which weights (ms) | sum (ms) | relative RMS | SSIM |\n\
+         |---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         writeln!(
             md,
-            "| {} | {}x{} | {} | {:.3} | {:.3e} | {:.4} |",
-            r.method, r.size.0, r.size.1, r.lights_used, r.ms, r.rel_rms, r.ssim
+            "| {} | {}x{} | {} | {:.3} | {} | {} | {:.3e} | {:.4} |",
+            r.method,
+            r.size.0,
+            r.size.1,
+            r.lights_used,
+            r.ms,
+            if r.method == "OLAT relight" {
+                format!("{:.3}", r.weights_ms)
+            } else {
+                "-".into()
+            },
+            if r.method == "OLAT relight" {
+                format!("{:.3}", r.ms - r.weights_ms)
+            } else {
+                "-".into()
+            },
+            r.rel_rms,
+            r.ssim
         )?;
     }
     md.push_str("\n![error against time per relight](envmap-resolution.png)\n");
@@ -783,7 +812,10 @@ fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Resu
             .find(|r| &r.series == name)
             .map_or((0, 0), |r| r.size);
         for (what, pick) in [
-            ("relight", (|r: &CostRow| r.relight_ms) as fn(&CostRow) -> f64),
+            (
+                "relight",
+                (|r: &CostRow| r.relight_ms) as fn(&CostRow) -> f64,
+            ),
             ("plain sum", |r: &CostRow| r.baseline_ms),
         ] {
             series.push(Series {
@@ -842,14 +874,21 @@ mod tests {
         let rows = envmap_resolution(&r, cam, &basis, (64, 32), &[(8, 4), (32, 16)], 1).unwrap();
         // Two sizes x two methods, plus the OLAT relight at the truth's size.
         assert_eq!(rows.len(), 5);
-        assert!(rows.iter().all(|r| r.rel_rms.is_finite() && r.ssim.is_finite()));
-        let render: Vec<&EnvResRow> = rows.iter().filter(|r| r.method == "env-map render").collect();
+        assert!(
+            rows.iter()
+                .all(|r| r.rel_rms.is_finite() && r.ssim.is_finite())
+        );
+        let render: Vec<&EnvResRow> = rows
+            .iter()
+            .filter(|r| r.method == "env-map render")
+            .collect();
         assert!(render[1].rel_rms < render[0].rel_rms, "{render:?}");
         // OLAT relighting reads at most every light of the basis.
-        assert!(rows
-            .iter()
-            .filter(|r| r.method == "OLAT relight")
-            .all(|r| r.lights_used <= basis.len() && r.lights_used > 0));
+        assert!(
+            rows.iter()
+                .filter(|r| r.method == "OLAT relight")
+                .all(|r| r.lights_used <= basis.len() && r.lights_used > 0)
+        );
     }
 
     #[test]
@@ -878,7 +917,10 @@ mod tests {
         let rows = relight_cost(&b, "synthetic", &[1, 3, 6, 7], 3).unwrap();
         // 7 is more lights than the basis holds: skipped.
         assert_eq!(rows.iter().map(|r| r.lights).collect::<Vec<_>>(), [1, 3, 6]);
-        assert!(rows.iter().all(|r| r.relight_ms > 0.0 && r.baseline_ms > 0.0));
+        assert!(
+            rows.iter()
+                .all(|r| r.relight_ms > 0.0 && r.baseline_ms > 0.0)
+        );
     }
 
     #[test]

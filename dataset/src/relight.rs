@@ -187,8 +187,8 @@ impl OlatBasis {
         let mut out = Vec::with_capacity(cells.len());
         for (j, (w, light)) in cells.iter().zip(&self.lights).enumerate() {
             let mut rgb = [0.0f32; 3];
-            for k in 0..3 {
-                rgb[k] = to_f32(j, w[k] / f64::from(light.rgb_gain[k]))?;
+            for (k, v) in rgb.iter_mut().enumerate() {
+                *v = to_f32(j, w[k] / f64::from(light.rgb_gain[k]))?;
             }
             out.push(rgb);
         }
@@ -220,8 +220,8 @@ impl OlatBasis {
                 if let Some((j, w)) =
                     near_field_weight(position, intensity, &positions, dome_radius_mm)?
                 {
-                    let total = f64::from(weights[j][k])
-                        + w / f64::from(self.lights[j].rgb_gain[k]);
+                    let total =
+                        f64::from(weights[j][k]) + w / f64::from(self.lights[j].rgb_gain[k]);
                     weights[j][k] = to_f32(j, total)?;
                 }
             }
@@ -359,14 +359,11 @@ fn weighted_sum(active: &[(&[f32], [f32; 12])], out: &mut [f32], offset: usize) 
         }
         // Exponent all ones is NaN or infinity; a branch-free OR vectorizes,
         // the position is looked up only when something is wrong.
-        let any_bad = tile
-            .iter()
-            .fold(0u32, |acc, v| acc | u32::from(v.to_bits() & EXPONENT == EXPONENT));
+        let any_bad = tile.iter().fold(0u32, |acc, v| {
+            acc | u32::from(v.to_bits() & EXPONENT == EXPONENT)
+        });
         if bad.is_none() && any_bad != 0 {
-            bad = tile
-                .iter()
-                .position(|v| !v.is_finite())
-                .map(|i| start + i);
+            bad = tile.iter().position(|v| !v.is_finite()).map(|i| start + i);
         }
     }
     bad
@@ -399,8 +396,8 @@ fn scale12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
     let mut o = out.chunks_exact_mut(12);
     let mut i = x.chunks_exact(12);
     for (o, i) in (&mut o).zip(&mut i) {
-        for k in 0..12 {
-            o[k] = w[k] * i[k];
+        for ((o, i), w) in o.iter_mut().zip(i).zip(w) {
+            *o = w * i;
         }
     }
     for (k, (o, i)) in o.into_remainder().iter_mut().zip(i.remainder()).enumerate() {
@@ -414,8 +411,8 @@ pub fn axpy12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
     let mut o = out.chunks_exact_mut(12);
     let mut i = x.chunks_exact(12);
     for (o, i) in (&mut o).zip(&mut i) {
-        for k in 0..12 {
-            o[k] += w[k] * i[k];
+        for ((o, i), w) in o.iter_mut().zip(i).zip(w) {
+            *o += w * i;
         }
     }
     for (k, (o, i)) in o.into_remainder().iter_mut().zip(i.remainder()).enumerate() {
@@ -489,9 +486,9 @@ mod tests {
         let w = [[1.0, 0.0, 2.0], [0.0; 3], [0.5, 0.5, 0.5], [0.0; 3]];
         let r = b.relight(&w).unwrap();
         assert_eq!(r.lights_used, 2);
-        for i in 0..b.samples() {
+        for (i, got) in r.rgb.iter().enumerate() {
             let want: f32 = (0..4).map(|j| w[j][i % 3] * b.image(j).unwrap()[i]).sum();
-            assert!((r.rgb[i] - want).abs() < 1e-5, "sample {i}");
+            assert!((got - want).abs() < 1e-5, "sample {i}");
         }
         // Threads give the same image, bit for bit.
         let mut out = vec![1.0; b.samples()];
@@ -541,7 +538,11 @@ mod tests {
         nan[5] = f32::NAN;
         assert!(matches!(
             b.push(light(9), nan),
-            Err(RelightError::NotFinite { id: 9, index: 5, .. })
+            Err(RelightError::NotFinite {
+                id: 9,
+                index: 5,
+                ..
+            })
         ));
         assert_eq!(
             b.relight(&[[1.0; 3]]),
@@ -591,8 +592,7 @@ mod tests {
         let back: OlatManifest = serde_json::from_str(&text).unwrap();
         assert_eq!(back, m);
         // rgb_gain is optional.
-        let light: OlatLight =
-            serde_json::from_str(r#"{"id":1,"position_mm":[0,0,1]}"#).unwrap();
+        let light: OlatLight = serde_json::from_str(r#"{"id":1,"position_mm":[0,0,1]}"#).unwrap();
         assert_eq!(light.rgb_gain, [1.0; 3]);
     }
 }

@@ -42,7 +42,9 @@ fn map(width: usize, height: usize, f: impl Fn(usize, usize) -> [f32; 3]) -> Env
     EnvMap {
         width,
         height,
-        texels: (0..width * height).map(|i| f(i % width, i / width)).collect(),
+        texels: (0..width * height)
+            .map(|i| f(i % width, i / width))
+            .collect(),
     }
 }
 
@@ -103,23 +105,25 @@ fn a_sun_a_million_times_the_sky_keeps_its_energy_and_stays_finite() {
     });
     let w = b.envmap_weights(&sun, 2).unwrap();
     let e = sun.energy();
-    for k in 0..3 {
+    for (k, ek) in e.iter().enumerate() {
         let total: f64 = w.iter().map(|x| f64::from(x[k])).sum();
         assert!(
-            (total - e[k]).abs() <= 1e-5 * e[k],
-            "channel {k}: weights {total} vs energy {}",
-            e[k]
+            (total - ek).abs() <= 1e-5 * ek,
+            "channel {k}: weights {total} vs energy {ek}"
         );
     }
     let r = b.relight(&w).unwrap();
     // The relit image is the weighted sum (checked in f64) and finite.
-    for i in 0..b.samples() {
+    for (i, got) in r.rgb.iter().enumerate() {
         let want: f64 = (0..b.len())
             .map(|j| f64::from(w[j][i % 3]) * f64::from(b.image(j).unwrap()[i]))
             .sum();
-        let got = f64::from(r.rgb[i]);
+        let got = f64::from(*got);
         assert!(got.is_finite());
-        assert!((got - want).abs() <= 1e-5 * want, "sample {i}: {got} vs {want}");
+        assert!(
+            (got - want).abs() <= 1e-5 * want,
+            "sample {i}: {got} vs {want}"
+        );
     }
 }
 
@@ -137,7 +141,11 @@ fn a_light_at_a_tenth_of_a_millimetre_is_clamped_to_the_near_field_minimum() {
     assert_eq!(w[j][2], 0.0);
     // It went to the light nearest +x.
     let p = b.lights()[j].position_mm;
-    assert!(b.lights().iter().all(|l| l.position_mm[0] / RADIUS_MM <= p[0] / RADIUS_MM + 1e-12));
+    assert!(
+        b.lights()
+            .iter()
+            .all(|l| l.position_mm[0] / RADIUS_MM <= p[0] / RADIUS_MM + 1e-12)
+    );
     let r = b.relight(&w).unwrap();
     assert!(r.rgb.iter().all(|v| v.is_finite()));
     assert!(matches!(
@@ -150,7 +158,9 @@ fn a_light_at_a_tenth_of_a_millimetre_is_clamped_to_the_near_field_minimum() {
 fn grey_and_constant_relit_images_align_without_nan() {
     let grey = basis(30, 8, 8, true);
     let coloured = basis(30, 8, 8, false);
-    let sky = map(32, 16, |c, r| [1.0 + c as f32 * 0.1, 0.5, 1.0 + r as f32 * 0.2]);
+    let sky = map(32, 16, |c, r| {
+        [1.0 + c as f32 * 0.1, 0.5, 1.0 + r as f32 * 0.2]
+    });
     let pixels = |b: &OlatBasis| -> Vec<[f32; 3]> {
         let r = b.relight(&b.envmap_weights(&sky, 1).unwrap()).unwrap();
         r.rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()
@@ -160,7 +170,9 @@ fn grey_and_constant_relit_images_align_without_nan() {
     // use the plain grey basis lit by a white map, rank 1.
     let white = map(32, 16, |_, _| [1.0; 3]);
     let predicted: Vec<[f32; 3]> = {
-        let r = grey.relight(&grey.envmap_weights(&white, 1).unwrap()).unwrap();
+        let r = grey
+            .relight(&grey.envmap_weights(&white, 1).unwrap())
+            .unwrap();
         r.rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()
     };
     assert!(predicted.iter().all(|p| p[0] == p[1] && p[1] == p[2]));
