@@ -200,8 +200,10 @@ pub(crate) struct EnvResRow {
     /// `(width, height)` of the map.
     pub size: (usize, usize),
     pub ms: f64,
-    /// OLAT relight only: the Voronoi weights' share of `ms`.
+    /// OLAT relight only: the weights' share of `ms` (from cached cells).
     pub weights_ms: f64,
+    /// OLAT relight only: computing the Voronoi cells, once per map size.
+    pub cells_ms: f64,
     pub lights_used: usize,
     pub rel_rms: f64,
     pub ssim: f64,
@@ -241,16 +243,20 @@ pub(crate) fn envmap_resolution(
                 size: (mw, mh),
                 ms: median(times),
                 weights_ms: 0.0,
+                cells_ms: 0.0,
                 lights_used: map.texels.iter().filter(|t| **t != [0.0; 3]).count(),
                 rel_rms: rel_rms(&img.rgb, &truth.rgb),
                 ssim: ssim_rgb(&img.rgb, &truth.rgb, w, h)?,
             });
         }
+        let t = Instant::now();
+        let cells = basis.voronoi_cells(mw, mh, 2)?;
+        let cells_ms = t.elapsed().as_secs_f64() * 1e3;
         let (mut times, mut weight_times) = (Vec::new(), Vec::new());
         let mut relit = None;
         for _ in 0..runs {
             let t = Instant::now();
-            let weights = basis.envmap_weights(&map, 2)?;
+            let weights = basis.cell_weights(&cells, &map)?;
             weight_times.push(t.elapsed().as_secs_f64() * 1e3);
             relit = Some(basis.relight(&weights)?);
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -261,6 +267,7 @@ pub(crate) fn envmap_resolution(
             size: (mw, mh),
             ms: median(times),
             weights_ms: median(weight_times),
+            cells_ms,
             lights_used: relit.lights_used,
             rel_rms: rel_rms(&relit.rgb, &truth.rgb),
             ssim: ssim_rgb(&relit.rgb, &truth.rgb, w, h)?,
@@ -282,23 +289,21 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
          - **env-map render**: the simulator's same distant-light render of the smaller \
            map (the paper's Fig. 16 question: how coarse may the map be);\n\
          - **OLAT relight**: the dome's OLAT images weighted by the smaller map's \
-           solid-angle Voronoi cells (2x2 directions per texel), the time including the \
-           weights. Its error has a floor the map size cannot lower: 460 lights sample \
+           solid-angle Voronoi cells (2x2 directions per texel). Which light each \
+           direction falls to depends only on the map size, so it is computed once per \
+           size (*cells*, brute force over all lights) and each relight pays one pass \
+           over the map for the weights plus the weighted sum. Its error has a floor the map size cannot lower: 460 lights sample \
            the sphere, the sun falls into one light's cell, and dome lights sit at 1.1 m, \
            not at infinity (the near-field fall-off across the head).\n\n\
          Error: relative RMS over all RGB samples, and SSIM (Wang 2004, data range the \
          truth's maximum). Time: median of 5 runs, ms.\n\n\
-         The OLAT relight's time is almost all the Voronoi assignment (every direction \
-         against every light, brute force, recomputed per call); the weighted sum itself \
-         is the *sum* column. Caching the texel-to-light assignment per map size would \
-         leave only the sum; not done yet.\n\n\
-         | method | map (W x H) | lights or texels used | ms per relight | of which weights (ms) | sum (ms) | relative RMS | SSIM |\n\
-         |---|---|---|---|---|---|---|---|\n"
+         | method | map (W x H) | lights or texels used | ms per relight | of which weights (ms) | sum (ms) | cells, once per size (ms) | relative RMS | SSIM |\n\
+         |---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         writeln!(
             md,
-            "| {} | {}x{} | {} | {:.3} | {} | {} | {:.3e} | {:.4} |",
+            "| {} | {}x{} | {} | {:.3} | {} | {} | {} | {:.3e} | {:.4} |",
             r.method,
             r.size.0,
             r.size.1,
@@ -311,6 +316,11 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
             },
             if r.method == "OLAT relight" {
                 format!("{:.3}", r.ms - r.weights_ms)
+            } else {
+                "-".into()
+            },
+            if r.method == "OLAT relight" {
+                format!("{:.1}", r.cells_ms)
             } else {
                 "-".into()
             },

@@ -26,7 +26,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::envmap::{EnvMap, EnvMapError, EnvMapOpError, near_field_weight};
+use crate::envmap::{EnvMap, EnvMapError, EnvMapOpError, latlong, near_field_weight};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RelightError {
@@ -54,6 +54,11 @@ pub enum RelightError {
     BadWeight { index: usize, value: f64 },
     #[error("output holds {got} samples, the basis needs {expected}")]
     OutputSize { got: usize, expected: usize },
+    #[error("Voronoi cells are for {cells:?} maps, the map is {map:?} (width, height)")]
+    CellsSize {
+        cells: (usize, usize),
+        map: (usize, usize),
+    },
     #[error("threads = {0}: allowed 1..=256")]
     Threads(usize),
     #[error("relit sample {index} overflowed f32 ({value}); scale the map down")]
@@ -195,6 +200,128 @@ impl OlatBasis {
         Ok(out)
     }
 
+    /// The texel-to-light assignment [`Self::envmap_weights`] computes on
+    /// every call, computed once for maps of `width x height`: the basis
+    /// light each of a texel's `supersample^2` directions falls to (the
+    /// nearest in direction, ties to the later light, exactly as
+    /// [`EnvMap::dome_light_weights`]). [`Self::cell_weights`] then costs one
+    /// pass over the map.
+    pub fn voronoi_cells(
+        &self,
+        width: usize,
+        height: usize,
+        supersample: usize,
+    ) -> Result<VoronoiCells, RelightError> {
+        if self.is_empty() {
+            return Err(RelightError::EmptyBasis);
+        }
+        if width == 0 || height == 0 {
+            return Err(EnvMapOpError::EmptyTarget { width, height }.into());
+        }
+        if supersample == 0 || supersample > 16 {
+            return Err(EnvMapOpError::OutOfRange {
+                field: "supersample",
+                value: supersample as f64,
+                allowed: "1..=16",
+            }
+            .into());
+        }
+        let units: Vec<[f64; 3]> = self
+            .positions()
+            .iter()
+            .map(|d| {
+                let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                [d[0] / n, d[1] / n, d[2] / n]
+            })
+            .collect();
+        let n = supersample as f64;
+        let mut offsets = Vec::with_capacity(width * height + 1);
+        let mut entries: Vec<(u32, u32)> = Vec::new();
+        offsets.push(0);
+        let mut hits: Vec<u32> = Vec::with_capacity(supersample * supersample);
+        for row in 0..height {
+            for col in 0..width {
+                hits.clear();
+                for sy in 0..supersample {
+                    for sx in 0..supersample {
+                        let u = (col as f64 + (sx as f64 + 0.5) / n) / width as f64;
+                        let v = (row as f64 + (sy as f64 + 0.5) / n) / height as f64;
+                        let d = latlong::direction(u, v);
+                        let dot =
+                            |i: usize| units[i][0] * d[0] + units[i][1] * d[1] + units[i][2] * d[2];
+                        let nearest = (0..units.len())
+                            .max_by(|&a, &b| dot(a).total_cmp(&dot(b)))
+                            .unwrap_or(0);
+                        hits.push(nearest as u32);
+                    }
+                }
+                hits.sort_unstable();
+                for chunk in hits.chunk_by(|a, b| a == b) {
+                    entries.push((chunk[0], chunk.len() as u32));
+                }
+                offsets.push(entries.len() as u32);
+            }
+        }
+        Ok(VoronoiCells {
+            width,
+            height,
+            lights: self.len(),
+            per_texel: (supersample * supersample) as f64,
+            offsets,
+            entries,
+        })
+    }
+
+    /// [`Self::envmap_weights`] from a precomputed assignment: the same
+    /// weights (up to summation order) in one pass over the map.
+    pub fn cell_weights(
+        &self,
+        cells: &VoronoiCells,
+        env: &EnvMap,
+    ) -> Result<Vec<[f32; 3]>, RelightError> {
+        if (env.width, env.height) != (cells.width, cells.height) {
+            return Err(RelightError::CellsSize {
+                cells: (cells.width, cells.height),
+                map: (env.width, env.height),
+            });
+        }
+        if cells.lights != self.len() {
+            return Err(RelightError::WeightCount {
+                got: cells.lights,
+                expected: self.len(),
+            });
+        }
+        env.check()?;
+        let mut acc = vec![[0.0f64; 3]; self.len()];
+        for row in 0..env.height {
+            let omega = latlong::texel_solid_angle(row, env.width, env.height) / cells.per_texel;
+            for col in 0..env.width {
+                let t = row * env.width + col;
+                let e = env.texels[t];
+                if e == [0.0; 3] {
+                    continue;
+                }
+                let range = cells.offsets[t] as usize..cells.offsets[t + 1] as usize;
+                for &(light, count) in &cells.entries[range] {
+                    let w = omega * f64::from(count);
+                    let a = &mut acc[light as usize];
+                    for (a, e) in a.iter_mut().zip(e) {
+                        *a += f64::from(e) * w;
+                    }
+                }
+            }
+        }
+        let mut out = Vec::with_capacity(acc.len());
+        for (j, (w, light)) in acc.iter().zip(&self.lights).enumerate() {
+            let mut rgb = [0.0f32; 3];
+            for (k, v) in rgb.iter_mut().enumerate() {
+                *v = to_f32(j, w[k] / f64::from(light.rgb_gain[k]))?;
+            }
+            out.push(rgb);
+        }
+        Ok(out)
+    }
+
     /// Adds near-field point lights (position, RGB intensity in units of a
     /// dome light at level 1) to `weights`: each goes to the basis light
     /// nearest in direction with `(r0 / r)^2` fall-off, `r` clamped to
@@ -321,6 +448,27 @@ fn to_f32(index: usize, v: f64) -> Result<f32, RelightError> {
         Ok(f)
     } else {
         Err(RelightError::BadWeight { index, value: v })
+    }
+}
+
+/// Which basis lights each texel of a lat-long map stands for: see
+/// [`OlatBasis::voronoi_cells`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoronoiCells {
+    width: usize,
+    height: usize,
+    lights: usize,
+    per_texel: f64,
+    /// Texel `t`'s entries are `entries[offsets[t]..offsets[t + 1]]`.
+    offsets: Vec<u32>,
+    /// `(light index, directions of the texel that fall to it)`.
+    entries: Vec<(u32, u32)>,
+}
+
+impl VoronoiCells {
+    /// `(width, height)` of the maps these cells are for.
+    pub fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
     }
 }
 
@@ -565,6 +713,34 @@ mod tests {
             b.relight_into(&[[1.0; 3]; 2], &mut out, 0),
             Err(RelightError::Threads(0))
         );
+    }
+
+    #[test]
+    fn cached_cells_give_the_per_call_weights() {
+        let b = basis(30, 2, 2);
+        let env = EnvMap {
+            width: 24,
+            height: 12,
+            texels: (0..288)
+                .map(|i| [1.0 + (i % 7) as f32, 0.5, (i / 24) as f32])
+                .collect(),
+        };
+        let cells = b.voronoi_cells(24, 12, 3).unwrap();
+        assert_eq!(cells.size(), (24, 12));
+        let cached = b.cell_weights(&cells, &env).unwrap();
+        let direct = b.envmap_weights(&env, 3).unwrap();
+        for (c, d) in cached.iter().flatten().zip(direct.iter().flatten()) {
+            assert!((c - d).abs() <= 1e-5 * d.abs().max(1e-6), "{c} vs {d}");
+        }
+        let small = EnvMap {
+            width: 8,
+            height: 4,
+            texels: vec![[1.0; 3]; 32],
+        };
+        assert!(matches!(
+            b.cell_weights(&cells, &small),
+            Err(RelightError::CellsSize { .. })
+        ));
     }
 
     #[test]
