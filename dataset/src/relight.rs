@@ -539,13 +539,16 @@ pub fn plain_sum(images: &[&[f32]], out: &mut [f32]) {
 }
 
 /// `out = w * x` with a 12-periodic weight.
+// The indexed loop over exact 12-chunks is what the compiler unrolls and
+// vectorizes best here (the zipped-iterator form ran at half the speed).
+#[allow(clippy::needless_range_loop)]
 #[inline]
 fn scale12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
     let mut o = out.chunks_exact_mut(12);
     let mut i = x.chunks_exact(12);
     for (o, i) in (&mut o).zip(&mut i) {
-        for ((o, i), w) in o.iter_mut().zip(i).zip(w) {
-            *o = w * i;
+        for k in 0..12 {
+            o[k] = w[k] * i[k];
         }
     }
     for (k, (o, i)) in o.into_remainder().iter_mut().zip(i.remainder()).enumerate() {
@@ -554,13 +557,14 @@ fn scale12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
 }
 
 /// `out += w * x` with a 12-periodic weight (RGB repeated four times).
+#[allow(clippy::needless_range_loop)]
 #[inline]
 pub fn axpy12(out: &mut [f32], x: &[f32], w: &[f32; 12]) {
     let mut o = out.chunks_exact_mut(12);
     let mut i = x.chunks_exact(12);
     for (o, i) in (&mut o).zip(&mut i) {
-        for ((o, i), w) in o.iter_mut().zip(i).zip(w) {
-            *o += w * i;
+        for k in 0..12 {
+            o[k] += w[k] * i[k];
         }
     }
     for (k, (o, i)) in o.into_remainder().iter_mut().zip(i.remainder()).enumerate() {
