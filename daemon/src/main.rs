@@ -46,6 +46,8 @@ enum Command {
     Camera(camera_cmd::CameraCommand),
     /// Relight an OLAT directory under an environment map.
     Relight(relight_cmd::RelightArgs),
+    /// Write a take's single-light frames of one camera as an OLAT directory.
+    Olat(relight_cmd::TakeOlatArgs),
     /// Write a report of error against run time under docs/results.
     Report(report_cmd::ReportArgs),
 }
@@ -244,6 +246,7 @@ fn main() -> ExitCode {
         Command::Camera(command) => camera_cmd::run(&command),
         Command::Sim(SimCommand::Olat(args)) => relight_cmd::sim_olat(&args),
         Command::Relight(args) => relight_cmd::relight(&args),
+        Command::Olat(args) => relight_cmd::take_olat(&args),
         Command::Report(args) => report_cmd::report(&args),
     };
     match result {

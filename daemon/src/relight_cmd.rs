@@ -3,18 +3,22 @@
 //! truth). The directory format is `lightstage_dataset::relight::OlatManifest`
 //! and `docs/relighting.md`.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use clap::Args;
+use clap::{Args, ValueEnum};
+use lightstage_dataset::demosaic::{Method, demosaic};
 use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
 use lightstage_dataset::relight::{
     OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
     OlatManifestLight, olat_file_name,
 };
-use lightstage_schemas::DomeCalibration;
+use lightstage_patterns::Plan;
+use lightstage_schemas::{CameraFrameStatus, DomeCalibration, StepKind};
 use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfig, exr};
+use lightstage_take::{FrameSlot, TakeReader};
 
 use crate::plan_cmd::load_dome;
 use crate::render_cmd::parse_scale;
@@ -56,6 +60,29 @@ pub(crate) struct SimOlatArgs {
     #[arg(long, value_delimiter = ',')]
     lights: Option<Vec<u32>>,
     /// The directory to write (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum DemosaicArg {
+    Bilinear,
+    Mhc,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct TakeOlatArgs {
+    /// The take directory (holding `take.json`).
+    take: PathBuf,
+    #[arg(long)]
+    camera: u32,
+    /// Sensor black level subtracted from every pixel, DN (the simulated
+    /// cameras' is 4).
+    #[arg(long, default_value_t = 4.0)]
+    black_level_dn: f64,
+    #[arg(long, value_enum, default_value_t = DemosaicArg::Bilinear)]
+    demosaic: DemosaicArg,
+    /// The OLAT directory to write (created if missing).
     #[arg(long)]
     out: PathBuf,
 }
@@ -240,6 +267,7 @@ pub(crate) fn sim_olat(args: &SimOlatArgs) -> anyhow::Result<()> {
         ),
         dome_radius_mm: dome.radius_mm,
         lights,
+        missing_frames: Vec::new(),
     };
     let text = serde_json::to_string_pretty(&manifest)?;
     std::fs::write(args.out.join(OLAT_MANIFEST), text + "\n")
@@ -252,4 +280,333 @@ pub(crate) fn sim_olat(args: &SimOlatArgs) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// The OLAT images in a take: the plan is regenerated from the take's
+/// config and calibration, and every pattern frame lighting exactly one
+/// light is read for `camera`, black level subtracted, divided by the
+/// step's level, demosaiced; a light seen in several frames gets their
+/// mean. Frames the journal or the index does not mark as good are listed
+/// in `missing_frames`. Units: DN above black per unit level (the take has
+/// no radiometric calibration), so relit images are in DN too.
+pub(crate) fn olat_from_take(
+    dir: &Path,
+    camera: u32,
+    black_level_dn: f64,
+    method: Method,
+) -> anyhow::Result<(OlatManifest, OlatBasis)> {
+    let reader = TakeReader::open(dir).with_context(|| format!("take {}", dir.display()))?;
+    let m = &reader.manifest;
+    let cal = m
+        .calibration
+        .camera(camera)
+        .with_context(|| format!("--camera {camera}: not in the take's calibration"))?;
+    let (w, h) = (cal.width as usize, cal.height as usize);
+    let format = cal.pixel_format;
+    let frames = reader
+        .camera(camera)
+        .with_context(|| format!("--camera {camera}"))?;
+    let plan = Plan::new(&m.calibration, &m.config).context("the take's plan")?;
+    let journal: HashMap<u64, CameraFrameStatus> = reader
+        .steps()?
+        .into_iter()
+        .filter_map(|s| s.cameras.get(&camera).map(|st| (s.frame, *st)))
+        .collect();
+    let mut sums: HashMap<u32, (Vec<f64>, u32)> = HashMap::new();
+    let mut missing = Vec::new();
+    let mut raw = vec![0u8; w * h * format.bytes_per_pixel()];
+    for step in plan.steps() {
+        if step.kind != StepKind::Pattern || step.lights.len() != 1 {
+            continue;
+        }
+        let level = f64::from(step.levels.first().copied().unwrap_or(0.0));
+        if level <= 0.0 {
+            continue;
+        }
+        let good = journal.get(&step.frame) == Some(&CameraFrameStatus::Ok)
+            && frames.index(step.frame)?.slot == FrameSlot::Ok;
+        if !good {
+            missing.push(step.frame);
+            continue;
+        }
+        frames.read_frame(step.frame, &mut raw)?;
+        let linear: Vec<f32> = raw
+            .iter()
+            .map(|&dn| ((f64::from(dn) - black_level_dn) / level) as f32)
+            .collect();
+        let rgb = demosaic(&linear, w, h, format, method)
+            .with_context(|| format!("frame {}", step.frame))?;
+        let (sum, count) = sums
+            .entry(step.lights[0])
+            .or_insert_with(|| (vec![0.0; w * h * 3], 0));
+        for (s, v) in sum.iter_mut().zip(rgb.iter().flatten()) {
+            *s += f64::from(*v);
+        }
+        *count += 1;
+    }
+    let mut basis = OlatBasis::new(w, h)?;
+    let mut lights = Vec::new();
+    let mut per_light = 0;
+    for l in &m.calibration.lights {
+        let Some((sum, count)) = sums.remove(&l.id) else {
+            continue;
+        };
+        per_light = per_light.max(count);
+        let light = OlatLight {
+            id: l.id,
+            position_mm: l.position_mm,
+            rgb_gain: l.rgb_gain,
+        };
+        basis.push(
+            light.clone(),
+            sum.iter().map(|v| (v / f64::from(count)) as f32).collect(),
+        )?;
+        lights.push(OlatManifestLight {
+            light,
+            file: olat_file_name(l.id),
+        });
+    }
+    if basis.is_empty() {
+        bail!(
+            "take {}: no good single-light pattern frame for camera {camera} ({} missing)",
+            m.take_id,
+            missing.len()
+        );
+    }
+    let manifest = OlatManifest {
+        format: OLAT_FORMAT.into(),
+        version: OLAT_VERSION,
+        width: w,
+        height: h,
+        camera_id: Some(camera),
+        source: format!(
+            "take {}: up to {per_light} frames per light averaged; DN above black {black_level_dn} per unit level",
+            m.take_id
+        ),
+        dome_radius_mm: m.calibration.radius_mm,
+        lights,
+        missing_frames: missing,
+    };
+    Ok((manifest, basis))
+}
+
+/// Writes an OLAT directory: the images, then the index.
+pub(crate) fn write_olat_dir(
+    dir: &Path,
+    manifest: &OlatManifest,
+    basis: &OlatBasis,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("--out {}", dir.display()))?;
+    for (j, entry) in manifest.lights.iter().enumerate() {
+        let img = LinearImage {
+            width: basis.width() as u32,
+            height: basis.height() as u32,
+            rgb: basis.image(j).context("basis image")?.to_vec(),
+        };
+        img.write_exr(&dir.join(&entry.file))
+            .with_context(|| format!("--out {}", dir.display()))?;
+    }
+    let text = serde_json::to_string_pretty(manifest)?;
+    std::fs::write(dir.join(OLAT_MANIFEST), text + "\n")
+        .with_context(|| format!("--out {}", dir.display()))?;
+    Ok(())
+}
+
+pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
+    let method = match args.demosaic {
+        DemosaicArg::Bilinear => Method::Bilinear,
+        DemosaicArg::Mhc => Method::MalvarHeCutler,
+    };
+    let (manifest, basis) = olat_from_take(&args.take, args.camera, args.black_level_dn, method)?;
+    write_olat_dir(&args.out, &manifest, &basis)?;
+    if !manifest.missing_frames.is_empty() {
+        eprintln!(
+            "{} single-light frames missing or mismatched (listed in olat.json): {:?}",
+            manifest.missing_frames.len(),
+            &manifest.missing_frames[..manifest.missing_frames.len().min(10)]
+        );
+    }
+    println!(
+        "wrote {} OLAT images of {}x{} to {}",
+        basis.len(),
+        basis.width(),
+        basis.height(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use lightstage_schemas::{
+        PatternKind, PatternSpec, SessionConfig, SimDomeSpec, StepRecord, TakeLength, TakeManifest,
+        TakeState,
+    };
+    use lightstage_take::{FrameIndex, TakeWriter};
+
+    /// An OLAT take (54 frames) of a 12-light dome with 8x6 cameras: each single-light
+    /// frame is flat at `black + 10 + light id`, and frame `drop` is missing.
+    fn olat_take(root: &Path, drop: u64) -> (PathBuf, Vec<(u64, u32)>) {
+        let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 12,
+            cameras: 2,
+            ..SimDomeSpec::default()
+        });
+        for c in &mut dome.cameras {
+            (c.width, c.height) = (8, 6);
+        }
+        let mut config = SessionConfig::new(
+            PatternSpec::new(PatternKind::Olat, 1),
+            TakeLength::Frames(54),
+        );
+        config.photosensitivity_acknowledged = true;
+        let plan = Plan::new(&dome, &config).unwrap();
+        let manifest = TakeManifest {
+            schema_version: lightstage_schemas::SCHEMA_VERSION,
+            take_id: "olat-test".into(),
+            state: TakeState::Planned,
+            reason: None,
+            created_unix_ns: 0,
+            updated_unix_ns: 0,
+            software_version: "test".into(),
+            config,
+            plan: plan.summarize().unwrap(),
+            calibration: dome,
+            cameras: vec![0],
+            frames_planned: 54,
+            frames_journaled: 0,
+        };
+        let mut writer = TakeWriter::create(root, manifest).unwrap();
+        let mut singles = Vec::new();
+        for step in plan.steps() {
+            let ok = step.frame != drop;
+            if ok {
+                let value = if step.lights.len() == 1 {
+                    singles.push((step.frame, step.lights[0]));
+                    14 + step.lights[0] as u8
+                } else {
+                    200
+                };
+                let entry = FrameIndex {
+                    frame: step.frame,
+                    block_id: step.frame,
+                    device_timestamp_ns: step.t_ns,
+                    trigger_counter: Some(step.frame as u32),
+                    slot: FrameSlot::Ok,
+                };
+                writer
+                    .camera(0)
+                    .unwrap()
+                    .write_frame(&entry, &[value; 48])
+                    .unwrap();
+            } else if step.lights.len() == 1 {
+                singles.push((step.frame, step.lights[0]));
+            }
+            let status = if ok {
+                CameraFrameStatus::Ok
+            } else {
+                CameraFrameStatus::Missing
+            };
+            writer
+                .append_step(&StepRecord {
+                    frame: step.frame,
+                    t_ns: step.t_ns,
+                    pattern: step.pattern,
+                    cameras: BTreeMap::from([(0, status)]),
+                })
+                .unwrap();
+        }
+        writer.sync().unwrap();
+        (root.join("olat-test"), singles)
+    }
+
+    #[test]
+    fn an_olat_take_becomes_a_basis_and_missing_frames_are_listed() {
+        let root = tempfile::tempdir().unwrap();
+        // 54 frames: 36 pattern frames cycle the 12 lights three times.
+        let (dir, singles) = olat_take(root.path(), 4);
+        assert_eq!(singles.len(), 36);
+        let dropped_light = singles.iter().find(|s| s.0 == 4).map(|s| s.1);
+        let (manifest, basis) = olat_from_take(&dir, 0, 4.0, Method::Bilinear).unwrap();
+        assert_eq!(manifest.missing_frames, vec![4]);
+        assert_eq!(
+            basis.len(),
+            12,
+            "the dropped light is seen in the second cycle"
+        );
+        for (j, light) in basis.lights().iter().enumerate() {
+            let want = 10.0 + light.id as f32;
+            let img = basis.image(j).unwrap();
+            assert!(
+                img.iter().all(|v| (v - want).abs() < 1e-4),
+                "light {} (dropped {dropped_light:?}): {} vs {want}",
+                light.id,
+                img[0]
+            );
+        }
+        // The directory round-trips through relight's reader.
+        let out = root.path().join("olat");
+        write_olat_dir(&out, &manifest, &basis).unwrap();
+        let (back, read) = read_olat_dir(&out).unwrap();
+        assert_eq!(back, manifest);
+        assert_eq!(read, basis);
+        assert!(olat_from_take(&dir, 1, 4.0, Method::Bilinear).is_err());
+    }
+
+    #[test]
+    fn sim_olat_then_relight_writes_the_weighted_sum_and_refuses_bad_maps() {
+        let root = tempfile::tempdir().unwrap();
+        let olat = root.path().join("olat");
+        sim_olat(&SimOlatArgs {
+            dome: "sim".into(),
+            camera: 0,
+            scale: 1.0 / 128.0,
+            lights: Some(vec![3, 50, 200, 400]),
+            out: olat.clone(),
+        })
+        .unwrap();
+        let (manifest, basis) = read_olat_dir(&olat).unwrap();
+        assert_eq!(manifest.lights.len(), 4);
+        assert_eq!(manifest.camera_id, Some(0));
+        // A small map with one bad texel, written as EXR.
+        let (mw, mh) = (16u32, 8u32);
+        let mut rgb: Vec<f32> = (0..mw * mh * 3).map(|i| 0.5 + (i % 5) as f32).collect();
+        let env_path = root.path().join("env.exr");
+        let write_env = |rgb: &[f32]| {
+            LinearImage {
+                width: mw,
+                height: mh,
+                rgb: rgb.to_vec(),
+            }
+            .write_exr(&env_path)
+            .unwrap();
+        };
+        write_env(&rgb);
+        let out = root.path().join("relit.exr");
+        let args = |sanitize| RelightArgs {
+            olat: olat.clone(),
+            envmap: env_path.clone(),
+            sanitize,
+            supersample: 2,
+            threads: 2,
+            out: out.clone(),
+        };
+        relight(&args(false)).unwrap();
+        let relit =
+            LinearImage::from_exr(&exr::decode(&std::fs::read(&out).unwrap()).unwrap()).unwrap();
+        let env = read_envmap(&env_path).unwrap();
+        let want = basis
+            .relight(&basis.envmap_weights(&env, 2).unwrap())
+            .unwrap();
+        assert_eq!(relit.rgb, want.rgb);
+        assert!(relit.rgb.iter().any(|v| *v > 0.0));
+        rgb[7] = f32::NAN;
+        write_env(&rgb);
+        let err = relight(&args(false)).unwrap_err();
+        assert!(format!("{err:#}").contains("--sanitize"), "{err:#}");
+        relight(&args(true)).unwrap();
+    }
 }

@@ -588,6 +588,11 @@ pub struct OlatManifest {
     pub source: String,
     pub dome_radius_mm: f64,
     pub lights: Vec<OlatManifestLight>,
+    /// Frames of the source take that should have been OLAT images of
+    /// these lights but were missing or mismatched; listed, never skipped
+    /// silently.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub missing_frames: Vec<u64>,
 }
 
 /// One entry of [`OlatManifest::lights`].
@@ -765,6 +770,7 @@ mod tests {
                 },
                 file: olat_file_name(3),
             }],
+            missing_frames: vec![12],
         };
         let text = serde_json::to_string(&m).unwrap();
         assert!(text.contains("\"file\":\"light_0003.exr\""), "{text}");
