@@ -3,7 +3,9 @@
 //! with per-channel weights `w_j` from the map's solid-angle Voronoi cells
 //! ([`EnvMap::dome_light_weights`]), optionally plus near-field point
 //! lights ([`near_field_weight`]). Only lights with a non-zero weight are
-//! read.
+//! read. The texel-to-light assignment depends only on the map's size, so
+//! [`OlatBasis::voronoi_cells`] computes it once and
+//! [`OlatBasis::cell_weights`] reuses it for every map of that size.
 //!
 //! **Units.** An OLAT image is the subject under one light at level 1.
 //! The basis is taken to be in the simulator's units: a light at level 1
