@@ -150,7 +150,7 @@ fn ssim_rgb(a: &[f32], truth: &[f32], width: usize, height: usize) -> anyhow::Re
 /// dark warm ground, and a sun of radius 2.5 degrees at 40 degrees azimuth
 /// (towards the subject's left) and 35 degrees elevation carrying energy
 /// `sum E omega = 4`, against about 3 for the rest of the map.
-pub(crate) fn sun_and_sky(width: usize, height: usize) -> EnvMap {
+pub(crate) fn sun_and_sky(width: usize, height: usize, sun_on: bool) -> EnvMap {
     let (az, el) = (40f64.to_radians(), 35f64.to_radians());
     let sun = [el.cos() * az.sin(), el.sin(), el.cos() * az.cos()];
     let cos_radius = 2.5f64.to_radians().cos();
@@ -164,7 +164,7 @@ pub(crate) fn sun_and_sky(width: usize, height: usize) -> EnvMap {
                 (row as f64 + 0.5) / height as f64,
             );
             let cos_sun = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2];
-            if cos_sun >= cos_radius {
+            if sun_on && cos_sun >= cos_radius {
                 return [
                     sun_radiance as f32,
                     (0.95 * sun_radiance) as f32,
@@ -220,9 +220,10 @@ pub(crate) fn envmap_resolution(
     sizes: &[(usize, usize)],
     runs: usize,
 ) -> anyhow::Result<Vec<EnvResRow>> {
-    let source = sun_and_sky(truth_size.0, truth_size.1);
+    let source = sun_and_sky(truth_size.0, truth_size.1, true);
     let truth = renderer.render_envmap(camera, &to_sim(&source)?, 0)?;
     let (w, h) = (basis.width(), basis.height());
+    let corrected = near_field_corrected(basis, &renderer.gbuffer(camera, 0)?)?;
     let mut rows = Vec::new();
     let mut all: Vec<(usize, usize)> = sizes.to_vec();
     all.push(truth_size);
@@ -252,28 +253,87 @@ pub(crate) fn envmap_resolution(
         let t = Instant::now();
         let cells = basis.voronoi_cells(mw, mh, 2)?;
         let cells_ms = t.elapsed().as_secs_f64() * 1e3;
-        let (mut times, mut weight_times) = (Vec::new(), Vec::new());
-        let mut relit = None;
-        for _ in 0..runs {
-            let t = Instant::now();
-            let weights = basis.cell_weights(&cells, &map)?;
-            weight_times.push(t.elapsed().as_secs_f64() * 1e3);
-            relit = Some(basis.relight(&weights)?);
-            times.push(t.elapsed().as_secs_f64() * 1e3);
+        for (method, b) in [
+            ("OLAT relight", basis),
+            ("OLAT relight, near-field corrected", &corrected),
+        ] {
+            let (mut times, mut weight_times) = (Vec::new(), Vec::new());
+            let mut relit = None;
+            for _ in 0..runs {
+                let t = Instant::now();
+                let weights = b.cell_weights(&cells, &map)?;
+                weight_times.push(t.elapsed().as_secs_f64() * 1e3);
+                relit = Some(b.relight(&weights)?);
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            let relit = relit.context("runs >= 1")?;
+            rows.push(EnvResRow {
+                method,
+                size: (mw, mh),
+                ms: median(times),
+                weights_ms: median(weight_times),
+                cells_ms,
+                lights_used: relit.lights_used,
+                rel_rms: rel_rms(&relit.rgb, &truth.rgb),
+                ssim: ssim_rgb(&relit.rgb, &truth.rgb, w, h)?,
+            });
         }
-        let relit = relit.context("runs >= 1")?;
-        rows.push(EnvResRow {
-            method: "OLAT relight",
-            size: (mw, mh),
-            ms: median(times),
-            weights_ms: median(weight_times),
-            cells_ms,
-            lights_used: relit.lights_used,
-            rel_rms: rel_rms(&relit.rgb, &truth.rgb),
-            ssim: ssim_rgb(&relit.rgb, &truth.rgb, w, h)?,
-        });
     }
+    // The same at the truth's size without the sun, against its own truth:
+    // how much of the floor the sun's one-light quantisation causes.
+    let sky = sun_and_sky(truth_size.0, truth_size.1, false);
+    let sky_truth = renderer.render_envmap(camera, &to_sim(&sky)?, 0)?;
+    let cells = basis.voronoi_cells(truth_size.0, truth_size.1, 2)?;
+    let t = Instant::now();
+    let relit = basis.relight(&basis.cell_weights(&cells, &sky)?)?;
+    rows.push(EnvResRow {
+        method: "OLAT relight, sky only (no sun)",
+        size: truth_size,
+        ms: t.elapsed().as_secs_f64() * 1e3,
+        weights_ms: 0.0,
+        cells_ms: 0.0,
+        lights_used: relit.lights_used,
+        rel_rms: rel_rms(&relit.rgb, &sky_truth.rgb),
+        ssim: ssim_rgb(&relit.rgb, &sky_truth.rgb, w, h)?,
+    });
     Ok(rows)
+}
+
+/// The basis as if every light were at infinity: each pixel of light `j`'s
+/// image scaled by `|L_j - P|^2 / |L_j|^2`, with `P` the surface point the
+/// pixel sees (from the G-buffer, exact at one sample per pixel), which
+/// undoes the dome's inverse-square fall-off across the head relative to
+/// the centre. Background pixels are left as they are (black).
+fn near_field_corrected(
+    basis: &OlatBasis,
+    g: &lightstage_simulator::render::GBuffer,
+) -> anyhow::Result<OlatBasis> {
+    if (g.width as usize, g.height as usize) != (basis.width(), basis.height()) {
+        bail!(
+            "G-buffer {}x{} for a {}x{} basis",
+            g.width,
+            g.height,
+            basis.width(),
+            basis.height()
+        );
+    }
+    let mut out = OlatBasis::new(basis.width(), basis.height())?;
+    for (j, light) in basis.lights().iter().enumerate() {
+        let l = light.position_mm;
+        let r0 = l.iter().map(|v| v * v).sum::<f64>();
+        let mut img = basis.image(j).context("basis image")?.to_vec();
+        for (i, px) in img.chunks_exact_mut(3).enumerate() {
+            if g.coverage[i] <= 0.0 {
+                continue;
+            }
+            let p = g.position_mm[i];
+            let d2: f64 = (0..3).map(|k| (l[k] - f64::from(p[k])).powi(2)).sum();
+            let f = (d2 / r0) as f32;
+            px.iter_mut().for_each(|v| *v *= f);
+        }
+        out.push(light.clone(), img)?;
+    }
+    Ok(out)
 }
 
 fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyhow::Result<()> {
@@ -292,9 +352,20 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
            solid-angle Voronoi cells (2x2 directions per texel). Which light each \
            direction falls to depends only on the map size, so it is computed once per \
            size (*cells*, brute force over all lights) and each relight pays one pass \
-           over the map for the weights plus the weighted sum. Its error has a floor the map size cannot lower: 460 lights sample \
-           the sphere, the sun falls into one light's cell, and dome lights sit at 1.1 m, \
-           not at infinity (the near-field fall-off across the head).\n\n\
+           over the map for the weights plus the weighted sum;\n\
+         - **OLAT relight, near-field corrected**: the same with each OLAT pixel scaled \
+           by `|L - P|^2 / |L|^2` (`P` the surface point from the G-buffer), as if the \
+           lights were at infinity.\n\n\
+         The OLAT relight has an error floor of about 15 % that a finer map does not \
+         lower. It is not mainly the near field: correcting the dome's inverse-square \
+         fall-off across the head changes it by -2.5 to +1 points. It is only partly \
+         the sun \
+         (moved to the one light whose cell it falls in; 460 lights are about 9.5 \
+         degrees apart): the sky-only map still relights at about 12 %. The rest is the \
+         460-direction sampling itself, which this report does not separate further: \
+         glossy highlights that a few point lights cannot reproduce, and the cap below \
+         the subject that has no lights (its ground light is moved up to the lowest \
+         ring).\n\n\
          Error: relative RMS over all RGB samples, and SSIM (Wang 2004, data range the \
          truth's maximum). Time: median of 5 runs, ms.\n\n\
          | method | map (W x H) | lights or texels used | ms per relight | of which weights (ms) | sum (ms) | cells, once per size (ms) | relative RMS | SSIM |\n\
@@ -309,17 +380,17 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
             r.size.1,
             r.lights_used,
             r.ms,
-            if r.method == "OLAT relight" {
+            if r.method.starts_with("OLAT") && r.cells_ms > 0.0 {
                 format!("{:.3}", r.weights_ms)
             } else {
                 "-".into()
             },
-            if r.method == "OLAT relight" {
+            if r.method.starts_with("OLAT") && r.cells_ms > 0.0 {
                 format!("{:.3}", r.ms - r.weights_ms)
             } else {
                 "-".into()
             },
-            if r.method == "OLAT relight" {
+            if r.method.starts_with("OLAT") && r.cells_ms > 0.0 {
                 format!("{:.1}", r.cells_ms)
             } else {
                 "-".into()
@@ -330,17 +401,21 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
     }
     md.push_str("\n![error against time per relight](envmap-resolution.png)\n");
     std::fs::write(out.join("envmap-resolution.md"), md)?;
-    let series = ["env-map render", "OLAT relight"]
-        .iter()
-        .map(|m| Series {
-            name: (*m).into(),
-            points: rows
-                .iter()
-                .filter(|r| r.method == *m)
-                .map(|r| (r.ms, r.rel_rms))
-                .collect(),
-        })
-        .collect();
+    let series = [
+        "env-map render",
+        "OLAT relight",
+        "OLAT relight, near-field corrected",
+    ]
+    .iter()
+    .map(|m| Series {
+        name: (*m).into(),
+        points: rows
+            .iter()
+            .filter(|r| r.method == *m)
+            .map(|r| (r.ms, r.rel_rms))
+            .collect(),
+    })
+    .collect();
     Plot {
         title: "map 16x8 .. 256x128".into(),
         x_label: "ms per relight (log)".into(),
@@ -350,7 +425,7 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
     .write(&out.join("envmap-resolution.png"))?;
     for r in rows {
         println!(
-            "{:16} {:>4}x{:<4} {:9.3} ms  rel RMS {:.3e}  SSIM {:.4}",
+            "{:34} {:>4}x{:<4} {:9.3} ms  rel RMS {:.3e}  SSIM {:.4}",
             r.method, r.size.0, r.size.1, r.ms, r.rel_rms, r.ssim
         );
     }
@@ -882,8 +957,9 @@ mod tests {
     fn envmap_resolution_core_runs_and_finer_maps_do_not_get_worse() {
         let (_, r, cam, basis) = tiny();
         let rows = envmap_resolution(&r, cam, &basis, (64, 32), &[(8, 4), (32, 16)], 1).unwrap();
-        // Two sizes x two methods, plus the OLAT relight at the truth's size.
-        assert_eq!(rows.len(), 5);
+        // Two sizes x three methods, both OLAT relights at the truth's size,
+        // and the sky-only relight.
+        assert_eq!(rows.len(), 9);
         assert!(
             rows.iter()
                 .all(|r| r.rel_rms.is_finite() && r.ssim.is_finite())
@@ -896,7 +972,7 @@ mod tests {
         // OLAT relighting reads at most every light of the basis.
         assert!(
             rows.iter()
-                .filter(|r| r.method == "OLAT relight")
+                .filter(|r| r.method.starts_with("OLAT relight"))
                 .all(|r| r.lights_used <= basis.len() && r.lights_used > 0)
         );
     }
@@ -935,7 +1011,7 @@ mod tests {
 
     #[test]
     fn the_sun_carries_about_three_times_the_sky() {
-        let m = sun_and_sky(256, 128);
+        let m = sun_and_sky(256, 128, true);
         let sky = EnvMap {
             texels: m
                 .texels
