@@ -1010,7 +1010,7 @@ mod tests {
     }
 
     #[test]
-    fn the_sun_carries_about_three_times_the_sky() {
+    fn the_sun_carries_an_energy_of_about_four() {
         let m = sun_and_sky(256, 128, true);
         let sky = EnvMap {
             texels: m
