@@ -14,8 +14,11 @@ mod devices_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod plan_cmd;
+mod plot;
+mod relight_cmd;
 mod render_cmd;
 mod serve_main;
+mod report_cmd;
 mod sim_cmd;
 
 #[derive(Debug, Parser)]
@@ -54,6 +57,12 @@ enum Command {
     /// Environment maps: resample, rotate, normalize.
     #[command(subcommand)]
     Envmap(envmap_cmd::EnvmapCommand),
+    /// Relight an OLAT directory under an environment map.
+    Relight(relight_cmd::RelightArgs),
+    /// Write a take's single-light frames of one camera as an OLAT directory.
+    Olat(relight_cmd::TakeOlatArgs),
+    /// Write a report of error against run time under docs/results.
+    Report(report_cmd::ReportArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -86,6 +95,9 @@ enum SimCommand {
     },
     /// Render what a simulated camera sees under some lights.
     Render(render_cmd::RenderArgs),
+    /// Write the simulator's ground-truth OLAT images of a camera as an
+    /// OLAT directory (`olat.json` and one EXR per light).
+    Olat(relight_cmd::SimOlatArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -255,6 +267,10 @@ fn main() -> ExitCode {
         Command::Camera(command) => camera_cmd::run(&command),
         Command::Export(args) => export_cmd::export(&args),
         Command::Envmap(command) => envmap_cmd::run(&command),
+        Command::Sim(SimCommand::Olat(args)) => relight_cmd::sim_olat(&args),
+        Command::Relight(args) => relight_cmd::relight(&args),
+        Command::Olat(args) => relight_cmd::take_olat(&args),
+        Command::Report(args) => report_cmd::report(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,7 +6,8 @@
 //! OpenEXR loading, bad texels refused or sanitized, resampling, rotation,
 //! normalization, point lights and dome-light weights), and the
 //! Goliath-style export of a take ([`export`], with its stored-ZIP writer
-//! [`zip`] and OpenEXR in memory [`openexr`]). Depends only on
+//! [`zip`] and OpenEXR in memory [`openexr`]), and relighting from an OLAT
+//! basis ([`relight`]). Depends only on
 //! `lightstage-schemas` and `lightstage-take`.
 
 pub mod align;
@@ -16,3 +17,4 @@ pub mod export;
 pub mod metrics;
 pub mod openexr;
 pub mod zip;
+pub mod relight;
