@@ -306,8 +306,17 @@ pub fn expose_plane_into(
         if r > 0.0 { (r * scale).min(cap) } else { 0.0 }
     };
     if !cfg.noise {
-        for (o, &r) in out.iter_mut().zip(plane) {
-            *o = code(mean(r));
+        if dn_per_e.is_finite() {
+            // Branch-free, so it vectorises: the same codes as `code(mean(r))`
+            // (clip at the well, round half up, NaN and negatives to 0).
+            for (o, &r) in out.iter_mut().zip(plane) {
+                let e = (f64::from(r) * scale).max(0.0).min(well);
+                *o = (black + e * dn_per_e + 0.5).clamp(0.0, 255.0) as u8;
+            }
+        } else {
+            for (o, &r) in out.iter_mut().zip(plane) {
+                *o = code(mean(r));
+            }
         }
         return Ok(());
     }
@@ -381,6 +390,40 @@ mod tests {
         // Phi(1) = 0.8413, Phi(2) = 0.9772.
         let frac = |x: f64| d.partition_point(|v| *v < x) as f64 / n as f64;
         assert!((frac(1.0) - 0.8413).abs() < 0.005 && (frac(2.0) - 0.9772).abs() < 0.003);
+    }
+
+    #[test]
+    fn the_noise_free_fast_path_gives_the_reference_codes() {
+        let plane: Vec<f32> = (0..4000)
+            .map(|i| match i % 5 {
+                0 => 0.0,
+                1 => i as f32 * 1e-4,
+                2 => i as f32 * 0.37,
+                3 => 1e30,
+                _ => (i as f32 * 0.618).fract() * 20.0,
+            })
+            .collect();
+        for gain_db in [-20.0, 0.0, 6.0, 24.0, 60.0, 1e4] {
+            let cfg = SensorConfig {
+                noise: false,
+                gain_db,
+                ..SensorConfig::default()
+            };
+            let got = expose_plane(&plane, &cfg).unwrap();
+            let dn_per_e = 10f64.powf(gain_db / 20.0) * 255.0 / cfg.full_well_e;
+            let scale = cfg.exposure_us * cfg.electrons_per_unit_us;
+            for (j, &r) in plane.iter().enumerate() {
+                let e = if r > 0.0 { f64::from(r) * scale } else { 0.0 };
+                let e = e.min(cfg.full_well_e);
+                let v = cfg.black_level_dn + if e == 0.0 { 0.0 } else { e * dn_per_e };
+                let want = if v.is_nan() {
+                    0
+                } else {
+                    v.round().clamp(0.0, 255.0) as u8
+                };
+                assert_eq!(got[j], want, "gain {gain_db} dB, radiance {r}");
+            }
+        }
     }
 
     #[test]

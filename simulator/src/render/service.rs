@@ -96,9 +96,49 @@ pub struct RenderStats {
     pub errors: u64,
 }
 
-type PlaneKey = (PixelFormat, Vec<(u32, u16)>);
-/// One camera's planes.
-type PlaneCache = Mutex<HashMap<PlaneKey, Arc<[f32]>>>;
+/// One camera's planes, by format then exact latched set.
+type PlaneCache = Mutex<HashMap<PixelFormat, HashMap<Vec<(u32, u16)>, Arc<[f32]>, FastHash>>>;
+
+/// A multiply-rotate hasher (the Fx scheme): the keys are our own light
+/// sets, not adversarial input, and SipHash over a fully-lit set's 460
+/// pairs cost more than the rest of the lookup.
+#[derive(Debug, Default, Clone, Copy)]
+struct FastHash;
+
+#[derive(Debug, Default)]
+struct FastHasher(u64);
+
+impl std::hash::BuildHasher for FastHash {
+    type Hasher = FastHasher;
+    fn build_hasher(&self) -> FastHasher {
+        FastHasher(0)
+    }
+}
+
+impl std::hash::Hasher for FastHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.write_u64(u64::from_le_bytes(word));
+        }
+    }
+    fn write_u16(&mut self, v: u16) {
+        self.write_u64(u64::from(v));
+    }
+    fn write_u32(&mut self, v: u32) {
+        self.write_u64(u64::from(v));
+    }
+    fn write_usize(&mut self, v: usize) {
+        self.write_u64(v as u64);
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
 
 #[derive(Debug)]
 pub struct RenderService {
@@ -222,10 +262,15 @@ impl RenderService {
         if !self.renderer.subject().is_static() {
             return render();
         }
-        let key: PlaneKey = (format, lights.to_vec());
-        if let Some(p) = cache.lock().unwrap_or_else(|p| p.into_inner()).get(&key) {
+        let hit = cache
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&format)
+            .and_then(|m| m.get(lights))
+            .cloned();
+        if let Some(p) = hit {
             self.cache_hits.fetch_add(1, Ordering::Relaxed);
-            return Ok(Arc::clone(p));
+            return Ok(p);
         }
         self.cache_misses.fetch_add(1, Ordering::Relaxed);
         // Rendered unlocked: another camera thread may render the same key
@@ -240,7 +285,8 @@ impl RenderService {
             .is_ok();
         if reserved {
             let mut map = cache.lock().unwrap_or_else(|p| p.into_inner());
-            if map.insert(key, Arc::clone(&plane)).is_some() {
+            let sets = map.entry(format).or_default();
+            if sets.insert(lights.to_vec(), Arc::clone(&plane)).is_some() {
                 self.cache_bytes.fetch_sub(bytes, Ordering::Relaxed);
             }
         }
