@@ -429,7 +429,9 @@ impl SimGigeCamera {
 }
 
 /// Cameras `0..count` of the dome as GigE Vision devices at 127.0.1.1..,
-/// each subscribed to `line` (up to 254 on one /24).
+/// each subscribed to `line` (up to 254 on one /24). Every camera gets
+/// `template`'s image source; for a rendered dome use
+/// [`crate::dome::SimDome::expose_gige`], which gives each its own camera.
 pub fn spawn_cameras(
     count: u8,
     line: &crate::trigger::TriggerLine,
