@@ -5,10 +5,12 @@
 //! socket buffer while the receiver waits; the receiver then drains the
 //! burst, timed (wall clock and its own thread CPU via getrusage). Bursts
 //! fit the socket buffer, so nothing is lost and the figure is the
-//! receiver's cost, not the sender's. GVSP: `UdpTransport::recv` straight into
-//! the frame buffer (`Assembler::direct_slot`, what `GigeStream::next_frame` runs) assembling
-//! 2668x4096 BayerRG8 frames from 9000-byte packets into the pool; plain:
-//! the same `recv` loop discarding the bytes. Rounds alternate; medians.
+//! receiver's cost; the sender's own rate is measured and printed too.
+//! GVSP: what `GigeStream::next_frame` runs (`Assembler::receive` over
+//! `UdpTransport::recv_scatter`) assembling 2668x4096 BayerRG8 frames
+//! from 9000-byte packets into the pool. Baselines: one `recv` per
+//! datagram into a hot 64 KiB buffer, and into consecutive places of
+//! frame-sized memory. Modes alternate within each round; medians.
 //!
 //! Run: `cargo bench -p lightstage-drivers --bench gige_receive`.
 
@@ -82,93 +84,130 @@ fn frame_packets(block_id: u64, image: &[u8]) -> Vec<Vec<u8>> {
     out
 }
 
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, PartialEq, Eq)]
 enum Mode {
+    /// What `GigeStream::next_frame` runs: `Assembler::receive` over
+    /// `UdpTransport::recv_scatter` (recvmmsg batches, payloads straight
+    /// into the pool's frame buffers).
     Gvsp,
+    /// One `recv` per datagram into one hot 64 KiB buffer.
     Plain,
     /// The plain loop, but receiving into consecutive places of a
     /// frame-sized buffer: the memory traffic any frame receiver has.
     PlainIntoFrame,
 }
 
+#[derive(Clone, Copy)]
 struct Sample {
     bytes: u64,
     wall: Duration,
     cpu: Duration,
 }
 
-fn round(
-    mode: Mode,
-    assembler: &mut Assembler,
-    rx: &mut UdpTransport,
-    frames: &[Vec<Vec<u8>>],
-    go: &mpsc::Sender<usize>,
-    sent: &mpsc::Receiver<usize>,
-) -> Sample {
-    let mut buf = vec![0u8; 65536];
-    let mut frame_memory = if let Mode::PlainIntoFrame = mode {
-        vec![0u8; (WIDTH * HEIGHT) as usize + PACKET_SIZE]
-    } else {
-        Vec::new()
-    };
-    frame_memory.fill(1);
-    let mut at = 0usize;
-    let (mut bytes, mut wall) = (0u64, Duration::ZERO);
-    // CPU over the whole round: per-burst spans are below the accounting
-    // granularity. Waiting for the sender blocks and costs no CPU.
-    let c0 = thread_cpu();
-    let mut completed = 0;
-    for (f, packets) in frames.iter().enumerate() {
-        for start in (0..packets.len()).step_by(BURST) {
-            let n = BURST.min(packets.len() - start);
-            go.send(f * 100_000 + start).unwrap();
-            assert_eq!(sent.recv().unwrap(), n);
-            let t0 = Instant::now();
-            for _ in 0..n {
-                const LOST: &str = "a burst fits the socket buffer: no datagram may be lost";
+impl Sample {
+    fn mbps(&self) -> f64 {
+        self.bytes as f64 / self.wall.as_secs_f64() / 1e6
+    }
+    fn cpu_s_per_gb(&self) -> f64 {
+        self.cpu.as_secs_f64() / (self.bytes as f64 / 1e9)
+    }
+}
+
+/// The sender thread's answer to one burst: datagrams sent, and its
+/// own cost of sending them.
+struct Sent {
+    datagrams: usize,
+    bytes: u64,
+    wall: Duration,
+    cpu: Duration,
+}
+
+struct Bench<'a> {
+    assembler: Assembler,
+    rx: UdpTransport,
+    frames: &'a [Vec<Vec<u8>>],
+    go: mpsc::Sender<(usize, usize)>,
+    sent: mpsc::Receiver<Sent>,
+    /// What the producer alone did, over every burst of the timed rounds.
+    producer: Sample,
+}
+
+const LOST: &str = "a burst fits the socket buffer: no datagram may be lost";
+
+impl Bench<'_> {
+    fn round(&mut self, mode: Mode) -> Sample {
+        let mut buf = vec![0u8; 65536];
+        let mut frame_memory = if mode == Mode::PlainIntoFrame {
+            vec![1u8; (WIDTH * HEIGHT) as usize + PACKET_SIZE]
+        } else {
+            Vec::new()
+        };
+        let mut at = 0usize;
+        let (mut bytes, mut wall) = (0u64, Duration::ZERO);
+        // CPU over the whole round: per-burst spans are below the accounting
+        // granularity. Waiting for the sender blocks and costs no CPU.
+        let c0 = thread_cpu();
+        let mut completed = 0;
+        for (f, packets) in self.frames.iter().enumerate() {
+            for start in (0..packets.len()).step_by(BURST) {
+                self.go.send((f, start)).unwrap();
+                let sent = self.sent.recv().unwrap();
+                self.producer.bytes += sent.bytes;
+                self.producer.wall += sent.wall;
+                self.producer.cpu += sent.cpu;
+                let n = sent.datagrams;
+                let t0 = Instant::now();
                 match mode {
-                    // What GigeStream::next_frame does.
                     Mode::Gvsp => {
-                        if let Some(slot) = assembler.direct_slot() {
-                            let len = rx.recv(slot, 1000).unwrap().expect(LOST);
-                            assembler.commit_direct(len, t0);
-                            bytes += len as u64;
-                        } else {
-                            let len = rx.recv(&mut buf, 1000).unwrap().expect(LOST);
-                            assembler.push(&buf[..len], t0);
-                            bytes += len as u64;
+                        let before = self.assembler.counters().packets;
+                        let mut got = 0;
+                        while got < n {
+                            let rx = &mut self.rx;
+                            let k = self
+                                .assembler
+                                .receive(|slots| rx.recv_scatter(slots, 1000), Instant::now)
+                                .unwrap();
+                            assert!(k > 0, "{LOST}");
+                            got += k;
                         }
+                        assert_eq!(self.assembler.counters().packets - before, n as u64);
+                        bytes += packets[start..start + n]
+                            .iter()
+                            .map(|p| p.len() as u64)
+                            .sum::<u64>();
                     }
                     Mode::Plain => {
-                        bytes += rx.recv(&mut buf, 1000).unwrap().expect(LOST) as u64;
+                        for _ in 0..n {
+                            bytes += self.rx.recv(&mut buf, 1000).unwrap().expect(LOST) as u64;
+                        }
                     }
                     Mode::PlainIntoFrame => {
-                        if at + PACKET_SIZE > frame_memory.len() {
-                            at = 0;
+                        for _ in 0..n {
+                            if at + PACKET_SIZE > frame_memory.len() {
+                                at = 0;
+                            }
+                            let slot = &mut frame_memory[at..at + PACKET_SIZE];
+                            let len = self.rx.recv(slot, 1000).unwrap().expect(LOST);
+                            at += len;
+                            bytes += len as u64;
                         }
-                        let slot = &mut frame_memory[at..at + PACKET_SIZE];
-                        let len = rx.recv(slot, 1000).unwrap().expect(LOST);
-                        at += len;
-                        bytes += len as u64;
                     }
                 }
-            }
-            wall += t0.elapsed();
-            while let Some(frame) = assembler.pop_frame() {
-                assert!(frame.status.is_complete(), "{:?}", frame.status);
-                completed += 1;
-                assembler.requeue(frame);
+                wall += t0.elapsed();
+                while let Some(frame) = self.assembler.pop_frame() {
+                    assert!(frame.status.is_complete(), "{:?}", frame.status);
+                    completed += 1;
+                    self.assembler.requeue(frame);
+                }
             }
         }
-    }
-    let cpu = thread_cpu() - c0;
-    if let Mode::Gvsp = mode {
-        assert_eq!(completed, frames.len());
-    }
-    if let Mode::PlainIntoFrame = mode {
+        let cpu = thread_cpu() - c0;
+        if mode == Mode::Gvsp {
+            assert_eq!(completed, self.frames.len());
+        }
         std::hint::black_box(&frame_memory);
+        Sample { bytes, wall, cpu }
     }
-    Sample { bytes, wall, cpu }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -187,104 +226,121 @@ fn main() {
         .map(|b| frame_packets(b, &image))
         .collect();
     let sender = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).unwrap();
-    let mut rx = UdpTransport::bind(Ipv4Addr::LOCALHOST, sender.local_addr().unwrap()).unwrap();
+    let rx = UdpTransport::bind(Ipv4Addr::LOCALHOST, sender.local_addr().unwrap()).unwrap();
     rx.set_recv_buffer(8 << 20).unwrap();
     let dest: SocketAddr = rx.local_addr().unwrap().into();
-    let (go_tx, go_rx) = mpsc::channel::<usize>();
-    let (sent_tx, sent_rx) = mpsc::channel::<usize>();
+    let (go_tx, go_rx) = mpsc::channel::<(usize, usize)>();
+    let (sent_tx, sent_rx) = mpsc::channel::<Sent>();
     let all = frames.clone();
     let sender_thread = std::thread::spawn(move || {
-        while let Ok(tag) = go_rx.recv() {
-            let (f, start) = (tag / 100_000, tag % 100_000);
+        while let Ok((f, start)) = go_rx.recv() {
             let packets = &all[f];
             let n = BURST.min(packets.len() - start);
+            let (t0, c0) = (Instant::now(), thread_cpu());
+            let mut bytes = 0;
             for p in &packets[start..start + n] {
-                sender.send_to(p, dest).unwrap();
+                bytes += sender.send_to(p, dest).unwrap() as u64;
             }
-            sent_tx.send(n).unwrap();
+            let (wall, cpu) = (t0.elapsed(), thread_cpu() - c0);
+            sent_tx
+                .send(Sent {
+                    datagrams: n,
+                    bytes,
+                    wall,
+                    cpu,
+                })
+                .unwrap();
         }
     });
-    let mut gvsp_mbps = Vec::new();
-    let mut plain_mbps = Vec::new();
-    let mut gvsp_cpu = Vec::new();
-    let mut plain_cpu = Vec::new();
-    let mut ratios = Vec::new();
-    let mut into_frame_mbps: Vec<f64> = Vec::new();
     // One pool for the run, warmed by a first round: steady state reuses
     // buffers whose pages are already mapped.
-    let mut assembler = Assembler::new(
-        AssemblerConfig {
-            packet_data_len: DATA_LEN,
-            resend: false,
-            resend_timeout_ms: 50,
-            block_timeout_ms: 1000,
+    let mut bench = Bench {
+        assembler: Assembler::new(
+            AssemblerConfig {
+                packet_data_len: DATA_LEN,
+                resend: false,
+                resend_timeout_ms: 50,
+                block_timeout_ms: 1000,
+            },
+            BufferPool::new(4, (WIDTH * HEIGHT) as usize),
+        ),
+        rx,
+        frames: &frames,
+        go: go_tx,
+        sent: sent_rx,
+        producer: Sample {
+            bytes: 0,
+            wall: Duration::ZERO,
+            cpu: Duration::ZERO,
         },
-        BufferPool::new(4, (WIDTH * HEIGHT) as usize),
-    );
-    round(
-        Mode::Gvsp,
-        &mut assembler,
-        &mut rx,
-        &frames,
-        &go_tx,
-        &sent_rx,
-    );
-    for _ in 0..rounds {
-        let p = round(
-            Mode::Plain,
-            &mut assembler,
-            &mut rx,
-            &frames,
-            &go_tx,
-            &sent_rx,
+    };
+    bench.round(Mode::Gvsp);
+    bench.round(Mode::PlainIntoFrame);
+    bench.producer = Sample {
+        bytes: 0,
+        wall: Duration::ZERO,
+        cpu: Duration::ZERO,
+    };
+    let (mut gvsp, mut plain, mut into_frame) = (Vec::new(), Vec::new(), Vec::new());
+    // Modes alternate within each round, so drift on the shared machine
+    // hits all three alike; ratios are taken per round, then the median.
+    // GIGE_BENCH_ONLY=gvsp|plain|frame runs one mode alone, for profiling
+    // (`perf record -e cpu-clock`).
+    if let Ok(only) = std::env::var("GIGE_BENCH_ONLY") {
+        let mode = match only.as_str() {
+            "gvsp" => Mode::Gvsp,
+            "plain" => Mode::Plain,
+            _ => Mode::PlainIntoFrame,
+        };
+        let v: Vec<Sample> = (0..rounds * 3).map(|_| bench.round(mode)).collect();
+        println!(
+            "{only} alone: {:.0} MB/s, {:.3} CPU s/GB",
+            median(v.iter().map(Sample::mbps).collect()),
+            median(v.iter().map(Sample::cpu_s_per_gb).collect())
         );
-        let g = round(
-            Mode::Gvsp,
-            &mut assembler,
-            &mut rx,
-            &frames,
-            &go_tx,
-            &sent_rx,
-        );
-        let pf = round(
-            Mode::PlainIntoFrame,
-            &mut assembler,
-            &mut rx,
-            &frames,
-            &go_tx,
-            &sent_rx,
-        );
-        into_frame_mbps.push(pf.bytes as f64 / pf.wall.as_secs_f64() / 1e6);
-        let mbps = |s: &Sample| s.bytes as f64 / s.wall.as_secs_f64() / 1e6;
-        let cpu_per_gb = |s: &Sample| s.cpu.as_secs_f64() / (s.bytes as f64 / 1e9);
-        gvsp_mbps.push(mbps(&g));
-        plain_mbps.push(mbps(&p));
-        gvsp_cpu.push(cpu_per_gb(&g));
-        plain_cpu.push(cpu_per_gb(&p));
-        ratios.push(mbps(&g) / mbps(&p));
+        return;
     }
-    let in_place = assembler.counters().in_place;
-    drop(go_tx);
+    for _ in 0..rounds {
+        plain.push(bench.round(Mode::Plain));
+        gvsp.push(bench.round(Mode::Gvsp));
+        into_frame.push(bench.round(Mode::PlainIntoFrame));
+    }
+    let in_place = bench.assembler.counters().in_place;
+    let packets = bench.assembler.counters().packets;
+    let producer = bench.producer;
+    drop(bench);
     sender_thread.join().unwrap();
+    let med = |v: &[Sample], f: fn(&Sample) -> f64| median(v.iter().map(f).collect());
+    let ratio = |a: &[Sample], b: &[Sample]| {
+        median(a.iter().zip(b).map(|(a, b)| a.mbps() / b.mbps()).collect())
+    };
     println!(
         "gige_receive: {WIDTH}x{HEIGHT} BayerRG8, {PACKET_SIZE}-byte packets, {frames_per_round} frames x {rounds} rounds (medians)"
     );
+    for (name, v) in [
+        ("GVSP receive + assembly (driver)", &gvsp),
+        ("plain recv, hot 64 KiB buffer", &plain),
+        ("plain recv, frame-sized memory", &into_frame),
+    ] {
+        println!(
+            "  {name:34}: {:6.0} MB/s, {:.3} CPU s/GB",
+            med(v, Sample::mbps),
+            med(v, Sample::cpu_s_per_gb)
+        );
+    }
     println!(
-        "  GVSP assembly : {:8.0} MB/s, {:.3} CPU s/GB",
-        median(gvsp_mbps),
-        median(gvsp_cpu)
+        "  {:34}: {:6.0} MB/s, {:.3} CPU s/GB (sender thread alone, bursts not overlapped with receiving)",
+        "producer (send_to)",
+        producer.mbps(),
+        producer.cpu_s_per_gb()
     );
     println!(
-        "  plain UDP recv: {:8.0} MB/s, {:.3} CPU s/GB",
-        median(plain_mbps),
-        median(plain_cpu)
+        "  ratio GVSP / plain hot buffer     : {:.3} (target >= 0.8)",
+        ratio(&gvsp, &plain)
     );
     println!(
-        "  plain UDP recv into frame-sized memory: {:8.0} MB/s",
-        median(into_frame_mbps)
+        "  ratio GVSP / plain frame memory   : {:.3}",
+        ratio(&gvsp, &into_frame)
     );
-    println!(
-        "  ratio GVSP/plain: {:.3} (target >= 0.8); payload packets received in place: {in_place}",
-        median(ratios)
-    );
+    println!("  payload packets received in place: {in_place} of {packets} datagrams");
 }

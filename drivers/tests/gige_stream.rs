@@ -3,9 +3,9 @@
 
 use std::time::{Duration, Instant};
 
-use lightstage_drivers::camera::{BufferPool, FrameStatus};
+use lightstage_drivers::camera::{BufferPool, FrameStatus, StreamStats};
 use lightstage_drivers::gige::gvsp::{self, GvspHeader, ImageLeader, Trailer};
-use lightstage_drivers::gige::stream::{Assembler, AssemblerConfig, ResendRequest};
+use lightstage_drivers::gige::stream::{Assembler, AssemblerConfig, GvspCounters, ResendRequest};
 use proptest::prelude::*;
 
 const DATA: usize = 100;
@@ -236,24 +236,70 @@ fn underrun_when_the_consumer_holds_every_buffer() {
     assert_eq!(a.pop_frame().unwrap().block_id, 3);
 }
 
+/// Receives `datagrams` the way GigeStream does: through
+/// `Assembler::receive`, at most `batch` per call, each datagram stored
+/// into its slot as a scatter receive would.
+fn deliver(a: &mut Assembler, datagrams: &[Vec<u8>], batch: usize, now: Instant) {
+    let mut rest = datagrams;
+    while !rest.is_empty() {
+        let n = a
+            .receive(
+                |slots| {
+                    let n = slots.len().min(rest.len()).min(batch);
+                    for (slot, d) in slots.iter_mut().zip(&rest[..n]) {
+                        slot.fill(d);
+                    }
+                    Ok::<_, ()>(n)
+                },
+                || now,
+            )
+            .unwrap();
+        assert!(n > 0);
+        rest = &rest[n..];
+    }
+}
+
+type Outcome = (
+    Vec<(FrameStatus, u64, Vec<u8>)>,
+    StreamStats,
+    GvspCounters,
+    Vec<ResendRequest>,
+);
+
+/// What a run left: every frame (status, block, and the bytes of a
+/// complete one: holes of an incomplete one hold whatever was there), the stream
+/// statistics, the counters and the resend requests.
+fn outcome(a: &mut Assembler) -> Outcome {
+    let mut frames = Vec::new();
+    while let Some(f) = a.pop_frame() {
+        let bytes = if f.status.is_complete() {
+            f.image().to_vec()
+        } else {
+            Vec::new()
+        };
+        frames.push((f.status, f.block_id, bytes));
+        a.requeue(f);
+    }
+    let mut c = a.counters();
+    c.in_place = 0;
+    (frames, a.stats(), c, a.take_resends().collect())
+}
+
 proptest! {
     /// Whatever subset and order of packets arrives, a frame called
     /// complete carries exactly the sent bytes.
     #[test]
     fn complete_frames_are_always_correct(order in Just((0..7usize).collect::<Vec<_>>()).prop_shuffle(),
                                           keep in prop::collection::vec(any::<bool>(), 7),
-                                          resend in any::<bool>(), direct in any::<bool>()) {
+                                          resend in any::<bool>(), batch in 0..5usize) {
         let mut a = assembler(resend, 2);
         let now = Instant::now();
         let ps = packets(9);
-        for &i in &order {
-            if keep[i] {
-                if direct {
-                    deliver(&mut a, &ps[i], now);
-                } else {
-                    a.push(&ps[i], now);
-                }
-            }
+        let arrived: Vec<Vec<u8>> = order.iter().filter(|&&i| keep[i]).map(|&i| ps[i].clone()).collect();
+        if batch == 0 {
+            feed(&mut a, &arrived, now);
+        } else {
+            deliver(&mut a, &arrived, batch, now);
         }
         a.poll(now + Duration::from_secs(1));
         while let Some(f) = a.pop_frame() {
@@ -262,40 +308,62 @@ proptest! {
             }
         }
     }
-}
 
-/// Receives `datagram` the way GigeStream does: into the direct slot when
-/// there is one.
-fn deliver(a: &mut Assembler, datagram: &[u8], now: Instant) {
-    if let Some(slot) = a.direct_slot() {
-        let n = datagram.len().min(slot.len());
-        slot[..n].copy_from_slice(&datagram[..n]);
-        a.commit_direct(n, now);
-    } else {
-        a.push(datagram, now);
+    /// Receiving in place, in batches, is only faster: the same frames,
+    /// bytes, statistics, counters and resend requests as feeding every
+    /// datagram to `push`, for two blocks with losses, reordering,
+    /// duplicates and a foreign block's packet mixed in.
+    #[test]
+    fn batched_receive_equals_push(order in Just((0..15usize).collect::<Vec<_>>()).prop_shuffle(),
+                                   keep in prop::collection::vec(0..4u8, 15),
+                                   resend in any::<bool>(), batch in 1..9usize) {
+        let mut ps = packets(4);
+        ps.extend(packets(5));
+        let mut foreign = Vec::new();
+        gvsp::encode_payload(
+            &GvspHeader { status: 0, block_id: 77, packet_id: 2, extended_ids: false },
+            &[0xAA; DATA],
+            &mut foreign,
+        );
+        ps.push(foreign);
+        // Mostly in order (the shuffle moves only some), some lost, some twice.
+        let mut arrived = Vec::new();
+        for i in 0..15 {
+            let j = if keep[i] == 3 { order[i] } else { i };
+            match keep[j] {
+                0 => {}
+                2 => { arrived.push(ps[j].clone()); arrived.push(ps[j].clone()); }
+                _ => arrived.push(ps[j].clone()),
+            }
+        }
+        let now = Instant::now();
+        let mut pushed = assembler(resend, 3);
+        feed(&mut pushed, &arrived, now);
+        let mut batched = assembler(resend, 3);
+        deliver(&mut batched, &arrived, batch, now);
+        for a in [&mut pushed, &mut batched] {
+            a.poll(now + Duration::from_secs(1));
+        }
+        prop_assert_eq!(outcome(&mut pushed), outcome(&mut batched));
     }
 }
 
 #[test]
-fn direct_receive_assembles_the_same_frame_and_restores_overlapped_bytes() {
+fn batched_receive_lands_in_place_and_moves_out_what_missed_its_slot() {
     let now = Instant::now();
-    // In order.
+    // In order: every payload packet is received in place.
     let mut a = assembler(true, 2);
-    for p in packets(4) {
-        deliver(&mut a, &p, now);
-    }
+    deliver(&mut a, &packets(4), 8, now);
     let f = a.pop_frame().unwrap();
     assert_eq!(f.status, FrameStatus::Complete);
     assert_eq!(f.image(), image(4));
+    assert_eq!(a.counters().in_place, 5);
     a.requeue(f);
-    // Reordered, a stray timeout (nothing received) and a foreign packet
-    // landing in the slot: the bytes around the slot survive.
+    // Packets 3 and 2 swapped and a foreign block's packet 2 in the same
+    // batch: they land in the slots of other packets and are moved out
+    // before any of them is placed.
     let mut ps = packets(5);
-    ps.swap(2, 4);
-    deliver(&mut a, &ps[0], now);
-    deliver(&mut a, &ps[1], now);
-    assert!(a.direct_slot().is_some());
-    a.commit_direct(0, now);
+    ps.swap(2, 3);
     let mut foreign = Vec::new();
     gvsp::encode_payload(
         &GvspHeader {
@@ -307,40 +375,97 @@ fn direct_receive_assembles_the_same_frame_and_restores_overlapped_bytes() {
         &[0xAA; DATA],
         &mut foreign,
     );
-    deliver(&mut a, &foreign, now);
-    for p in &ps[2..] {
-        deliver(&mut a, p, now);
-    }
+    ps.insert(2, foreign);
+    deliver(&mut a, &ps[..1], 8, now);
+    // Nothing arrived (a timeout) changes nothing.
+    assert_eq!(a.receive(|_| Ok::<_, ()>(0), || now), Ok(0));
+    deliver(&mut a, &ps[1..], 8, now);
     let f = a.pop_frame().unwrap();
     assert_eq!(f.status, FrameStatus::Complete);
     assert_eq!(f.image(), image(5));
     assert_eq!(a.stats().stray_transfers, 1);
+    assert_eq!(a.counters().out_of_order, 1);
+    // Of the second block, packet 1 was in its slot, then 2 and 3 missed
+    // theirs, and packet 5 came in the next batch, in place again.
+    assert_eq!(a.counters().in_place, 5 + 2);
 }
 
 #[test]
-fn direct_receive_counts_an_oversized_datagram_as_wrong_size() {
+fn batched_receive_counts_oversized_and_truncated_payloads_as_wrong_size() {
     let now = Instant::now();
     let mut a = assembler(false, 2);
     let ps = packets(6);
-    deliver(&mut a, &ps[0], now);
-    deliver(&mut a, &ps[1], now);
-    let mut big = Vec::new();
-    gvsp::encode_payload(
-        &GvspHeader {
-            status: 0,
-            block_id: 6,
-            packet_id: 2,
-            extended_ids: false,
-        },
-        &[0x55; DATA + 20],
-        &mut big,
-    );
-    deliver(&mut a, &big, now);
-    assert_eq!(a.counters().wrong_size, 1);
-    for p in &ps[2..] {
-        deliver(&mut a, p, now);
-    }
+    let big = |extra: usize| {
+        let mut p = Vec::new();
+        gvsp::encode_payload(
+            &GvspHeader {
+                status: 0,
+                block_id: 6,
+                packet_id: 2,
+                extended_ids: false,
+            },
+            &vec![0x55; DATA + extra],
+            &mut p,
+        );
+        p
+    };
+    // 20 bytes over spill into the slot's tail; 1000 over do not fit at all.
+    let arrived = [ps[0].clone(), ps[1].clone(), big(20), big(1000)];
+    deliver(&mut a, &arrived, 8, now);
+    assert_eq!(a.counters().wrong_size, 2);
+    deliver(&mut a, &ps[2..], 8, now);
     let f = a.pop_frame().unwrap();
     assert_eq!(f.status, FrameStatus::Complete);
     assert_eq!(f.image(), image(6));
+}
+
+#[test]
+fn udp_recv_scatter_takes_a_batch_in_one_call_and_flags_truncation() {
+    use lightstage_drivers::gige::{DatagramTransport, ScatterSlot, UdpTransport};
+    use std::net::{Ipv4Addr, UdpSocket};
+
+    let sender = UdpSocket::bind((Ipv4Addr::LOCALHOST, 0)).unwrap();
+    let mut rx = UdpTransport::bind(Ipv4Addr::LOCALHOST, sender.local_addr().unwrap()).unwrap();
+    let dest = rx.local_addr().unwrap();
+    let datagrams: [&[u8]; 3] = [b"0123456789", b"abc", b"ABCDEFGHIJKLMNOPQRSTUVWXYZ"];
+    for d in datagrams {
+        sender.send_to(d, dest).unwrap();
+    }
+    let mut heads = [[0u8; 4]; 4];
+    let mut bodies = [[0u8; 4]; 4];
+    let mut tails = [[0u8; 4]; 4];
+    let mut got = Vec::new();
+    // Loopback queues all three before the first call; read until all came.
+    while got.len() < 3 {
+        let mut slots: Vec<ScatterSlot<'_>> = heads
+            .iter_mut()
+            .zip(bodies.iter_mut())
+            .zip(tails.iter_mut())
+            .map(|((h, b), t)| ScatterSlot::new(h, b, t))
+            .collect();
+        let n = rx.recv_scatter(&mut slots, 1000).unwrap();
+        assert!(n > 0);
+        for s in &slots[..n] {
+            let mut bytes = s.head.to_vec();
+            bytes.extend_from_slice(s.body);
+            bytes.extend_from_slice(s.tail);
+            bytes.truncate(s.len);
+            got.push((bytes, s.truncated));
+        }
+    }
+    assert_eq!(
+        got,
+        vec![
+            (b"0123456789".to_vec(), false),
+            (b"abc".to_vec(), false),
+            (b"ABCDEFGHIJKL".to_vec(), true),
+        ]
+    );
+    let mut h = [0u8; 4];
+    let mut slots = [ScatterSlot::new(&mut h, &mut [], &mut [])];
+    assert_eq!(
+        rx.recv_scatter(&mut slots, 1).unwrap(),
+        0,
+        "nothing sent: timeout"
+    );
 }

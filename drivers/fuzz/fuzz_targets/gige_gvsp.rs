@@ -21,21 +21,37 @@ fuzz_target!(|data: &[u8]| {
         BufferPool::new(2, 4096),
     );
     let now = Instant::now();
+    // Bits 1..=3 of the first byte: receive in batches of that many
+    // through `Assembler::receive` (in place, as GigeStream does); 0: push.
+    let batch = usize::from(data.first().map_or(0, |b| (b >> 1) & 7));
+    let mut datagrams = Vec::new();
     let mut rest = data.get(1..).unwrap_or(&[]);
     while let Some((&len, tail)) = rest.split_first() {
         let n = usize::from(len).min(tail.len());
         let (datagram, next) = tail.split_at(n);
         let _ = gvsp::decode(datagram);
-        // Bit 1 of the first byte: receive in place, as GigeStream does.
-        let direct = data.first().is_some_and(|b| b & 2 == 2);
-        match a.direct_slot().filter(|_| direct) {
-            Some(slot) => {
-                let n = datagram.len().min(slot.len());
-                slot[..n].copy_from_slice(&datagram[..n]);
-                a.commit_direct(n, now);
-            }
-            None => a.push(datagram, now),
-        }
+        datagrams.push(datagram);
+        rest = next;
+    }
+    let mut queue = &datagrams[..];
+    while !queue.is_empty() {
+        let taken = if batch == 0 {
+            a.push(queue[0], now);
+            1
+        } else {
+            let got = a.receive(
+                |slots| {
+                    let n = slots.len().min(queue.len()).min(batch);
+                    for (slot, d) in slots.iter_mut().zip(&queue[..n]) {
+                        slot.fill(d);
+                    }
+                    Ok::<_, ()>(n)
+                },
+                || now,
+            );
+            got.unwrap_or(0).max(1)
+        };
+        queue = &queue[taken.min(queue.len())..];
         let _ = a.take_resends().count();
         while let Some(f) = a.pop_frame() {
             if f.status.is_complete() {
@@ -43,7 +59,6 @@ fuzz_target!(|data: &[u8]| {
             }
             a.requeue(f);
         }
-        rest = next;
     }
     a.poll(now + Duration::from_secs(1));
     while let Some(f) = a.pop_frame() {

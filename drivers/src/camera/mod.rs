@@ -172,8 +172,10 @@ impl BufferPool {
     }
 
     /// A free buffer, or `None` (an underrun) when the consumer holds all.
+    /// The most recently given back first: its lines are the likeliest
+    /// still in cache, which a receive into it then writes faster.
     pub fn take(&mut self) -> Option<Vec<u8>> {
-        self.free.pop_front()
+        self.free.pop_back()
     }
 
     /// Returns a buffer; one of the wrong size (not from this pool) is

@@ -1,10 +1,14 @@
 //! `std::net::UdpSocket` as a [`DatagramTransport`]: no logic here.
 
-use std::io::ErrorKind;
+use std::io::{ErrorKind, IoSliceMut};
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
+use std::os::fd::AsRawFd;
 use std::time::Duration;
 
-use super::transport::{DatagramTransport, TransportError};
+use nix::errno::Errno;
+use nix::sys::socket::{MsgFlags, MultiHeaders, recvmmsg};
+
+use super::transport::{DatagramTransport, ScatterSlot, TransportError};
 
 fn io(e: std::io::Error) -> TransportError {
     TransportError::Io {
@@ -47,6 +51,15 @@ impl UdpTransport {
         }
     }
 
+    fn set_timeout(&mut self, timeout_ms: u32) -> Result<(), TransportError> {
+        if timeout_ms != self.timeout_ms {
+            let t = Duration::from_millis(u64::from(timeout_ms.max(1)));
+            self.socket.set_read_timeout(Some(t)).map_err(io)?;
+            self.timeout_ms = timeout_ms;
+        }
+        Ok(())
+    }
+
     pub fn try_clone(&self) -> Result<UdpTransport, TransportError> {
         Ok(UdpTransport {
             socket: self.socket.try_clone().map_err(io)?,
@@ -62,11 +75,7 @@ impl DatagramTransport for UdpTransport {
     }
 
     fn recv(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<Option<usize>, TransportError> {
-        if timeout_ms != self.timeout_ms {
-            let t = Duration::from_millis(u64::from(timeout_ms.max(1)));
-            self.socket.set_read_timeout(Some(t)).map_err(io)?;
-            self.timeout_ms = timeout_ms;
-        }
+        self.set_timeout(timeout_ms)?;
         match self.socket.recv_from(buf) {
             Ok((n, _)) => Ok(Some(n)),
             Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => Ok(None),
@@ -74,5 +83,54 @@ impl DatagramTransport for UdpTransport {
             Err(e) if e.kind() == ErrorKind::ConnectionRefused => Ok(None),
             Err(e) => Err(io(e)),
         }
+    }
+
+    /// `recvmmsg` with MSG_WAITFORONE: blocks (SO_RCVTIMEO) for the first
+    /// datagram only, then takes what is queued, in one system call.
+    fn recv_scatter(
+        &mut self,
+        slots: &mut [ScatterSlot<'_>],
+        timeout_ms: u32,
+    ) -> Result<usize, TransportError> {
+        if slots.is_empty() {
+            return Ok(0);
+        }
+        self.set_timeout(timeout_ms)?;
+        // Allocated per batch (two small arrays) so the transport stays Send.
+        let mut headers = MultiHeaders::<()>::preallocate(slots.len(), None);
+        let mut iovs: Vec<[IoSliceMut<'_>; 3]> = slots
+            .iter_mut()
+            .map(|s| {
+                [
+                    IoSliceMut::new(s.head),
+                    IoSliceMut::new(s.body),
+                    IoSliceMut::new(s.tail),
+                ]
+            })
+            .collect();
+        let received: Vec<(usize, bool)> = match recvmmsg(
+            self.socket.as_raw_fd(),
+            &mut headers,
+            iovs.iter_mut(),
+            MsgFlags::MSG_WAITFORONE,
+            None,
+        ) {
+            Ok(results) => results
+                .map(|m| (m.bytes, m.flags.contains(MsgFlags::MSG_TRUNC)))
+                .collect(),
+            Err(Errno::EAGAIN | Errno::ETIMEDOUT | Errno::ECONNREFUSED | Errno::EINTR) => {
+                return Ok(0);
+            }
+            Err(e) => {
+                return Err(TransportError::Io {
+                    message: e.desc().into(),
+                });
+            }
+        };
+        for (slot, (len, truncated)) in slots.iter_mut().zip(&received) {
+            slot.len = *len;
+            slot.truncated = *truncated;
+        }
+        Ok(received.len())
     }
 }

@@ -510,7 +510,6 @@ impl<T: DatagramTransport> GigeCamera<T> {
             transport,
             control: Arc::clone(&self.client),
             assembler,
-            rx: vec![0; 65536],
             timeouts: 0,
         })
     }
@@ -648,7 +647,6 @@ pub struct GigeStream<S, T> {
     transport: S,
     control: Arc<Mutex<GvcpClient<T>>>,
     assembler: Assembler,
-    rx: Vec<u8>,
     timeouts: u64,
 }
 
@@ -699,19 +697,11 @@ impl<S: DatagramTransport, T: DatagramTransport> CameraStream for GigeStream<S, 
                 .next_deadline()
                 .map_or(deadline, |d| d.min(deadline));
             let wait_ms = until.saturating_duration_since(now).as_millis().max(1) as u32;
-            // In-order payload lands straight in the frame buffer.
-            if let Some(slot) = self.assembler.direct_slot() {
-                let got = self.transport.recv(slot, wait_ms);
-                let n = match got {
-                    Ok(Some(n)) => n,
-                    // Nothing arrived: restore the overlapped bytes.
-                    Ok(None) | Err(_) => 0,
-                };
-                self.assembler.commit_direct(n, Instant::now());
-                got?;
-            } else if let Some(n) = self.transport.recv(&mut self.rx, wait_ms)? {
-                self.assembler.push(&self.rx[..n], Instant::now());
-            }
+            // In-order payload lands straight in the frame buffer, a batch
+            // per system call.
+            let transport = &mut self.transport;
+            self.assembler
+                .receive(|slots| transport.recv_scatter(slots, wait_ms), Instant::now)?;
             self.send_resends()?;
         }
     }

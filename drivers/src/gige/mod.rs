@@ -20,4 +20,4 @@ pub mod xml_url;
 
 pub use backend::UdpTransport;
 pub use driver::{GigeCamera, GigeError, GigeStream, GvcpClient, GvcpConfig, StreamOptions};
-pub use transport::{DatagramTransport, TransportError};
+pub use transport::{DatagramTransport, ScatterSlot, TransportError};

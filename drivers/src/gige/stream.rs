@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use crate::camera::{BufferPool, Frame, FrameStatus, PixelFormat, StreamStats};
 
 use super::gvsp::{self, GvspHeader, GvspPacket, ImageLeader};
+use super::transport::ScatterSlot;
 
 /// GVSP-specific counters, beside the shared [`StreamStats`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -75,17 +76,22 @@ pub struct Assembler {
     stats: StreamStats,
     counters: GvspCounters,
     resends: Vec<ResendRequest>,
-    direct: Option<Direct>,
+    /// Headers and overflow bytes of a batch received in place.
+    heads: Vec<[u8; gvsp::EXTENDED_HEADER_LEN]>,
+    tails: Vec<[u8; TAIL_LEN]>,
+    /// A datagram received outside the frame (no block open).
     scratch: Vec<u8>,
+    /// Datagrams of a batch that missed their slot, moved out of the frame.
+    spill: Vec<u8>,
 }
 
-/// The bytes a direct slot overlaps, to restore.
-struct Direct {
-    start: usize,
-    packet_id: u32,
-    before: [u8; gvsp::HEADER_LEN],
-    after: u8,
-}
+/// Datagrams per [`Assembler::receive`] batch.
+pub const MAX_BATCH: usize = 64;
+/// Room after each in-place slot: a leader or trailer that arrives in a
+/// payload slot of a small packet size still fits whole.
+const TAIL_LEN: usize = 64;
+/// Larger than any UDP datagram.
+const SCRATCH_LEN: usize = 65536;
 
 impl std::fmt::Debug for Assembler {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -123,8 +129,10 @@ impl Assembler {
             stats: StreamStats::default(),
             counters: GvspCounters::default(),
             resends: Vec::new(),
-            direct: None,
-            scratch: Vec::with_capacity(65536),
+            heads: vec![[0; gvsp::EXTENDED_HEADER_LEN]; MAX_BATCH],
+            tails: vec![[0; TAIL_LEN]; MAX_BATCH],
+            scratch: Vec::new(),
+            spill: Vec::new(),
         }
     }
 
@@ -152,95 +160,161 @@ impl Assembler {
         self.pool.give_back(frame.into_buffer());
     }
 
-    /// A slot to receive the next datagram straight into the frame buffer,
-    /// saving the copy from a scratch buffer: the region where the next
-    /// in-order payload packet's header (8 bytes, standard ids) and data
-    /// land, plus one byte to detect an oversized datagram. The bytes it
-    /// overlaps are saved and restored by [`Self::commit_direct`], which
-    /// must follow with the received length. `None`: receive into a
-    /// scratch buffer and call [`Self::push`].
-    pub fn direct_slot(&mut self) -> Option<&mut [u8]> {
+    /// Receives the next datagrams through `recv` (a transport's
+    /// [`DatagramTransport::recv_scatter`](super::transport::DatagramTransport::recv_scatter))
+    /// and assembles them; `now` is read once they arrived. While a block
+    /// is open, the slots predict the next in-order payload packets: each
+    /// header lands in a small buffer and its payload straight in its place
+    /// in the frame, so in-order data is copied once, by the kernel. A
+    /// datagram that is not the predicted packet is moved out and fed to
+    /// [`Self::push`]. Returns how many datagrams arrived.
+    pub fn receive<E>(
+        &mut self,
+        recv: impl FnOnce(&mut [ScatterSlot<'_>]) -> Result<usize, E>,
+        now: impl FnOnce() -> Instant,
+    ) -> Result<usize, E> {
+        let Some((first, count, head_len)) = self.predict() else {
+            if self.scratch.len() < SCRATCH_LEN {
+                self.scratch.resize(SCRATCH_LEN, 0);
+            }
+            let mut slots = [ScatterSlot::new(&mut [], &mut self.scratch, &mut [])];
+            let n = recv(&mut slots)?;
+            let (len, truncated) = (slots[0].len, slots[0].truncated);
+            if n > 0 {
+                let scratch = std::mem::take(&mut self.scratch);
+                self.push_received(&scratch[..len], truncated, now());
+                self.scratch = scratch;
+            }
+            return Ok(n.min(1));
+        };
         let chunk = self.config.packet_data_len;
-        let b = self.current.as_mut()?;
-        if b.header.extended_ids || chunk < gvsp::HEADER_LEN {
-            return None;
+        let mut results = [(0usize, false); MAX_BATCH];
+        let n = {
+            let Some(b) = self.current.as_mut() else {
+                return Ok(0);
+            };
+            let start = (first as usize - 1) * chunk;
+            let mut slots: Vec<ScatterSlot<'_>> = b.buffer[start..]
+                .chunks_mut(chunk)
+                .zip(self.heads.iter_mut())
+                .zip(self.tails.iter_mut())
+                .take(count)
+                .map(|((body, head), tail)| ScatterSlot::new(&mut head[..head_len], body, tail))
+                .collect();
+            let n = recv(&mut slots)?.min(slots.len());
+            for (r, s) in results.iter_mut().zip(&slots[..n]) {
+                *r = (s.len, s.truncated);
+            }
+            n
+        };
+        if n > 0 {
+            self.assemble_batch(first, head_len, &results[..n], now());
         }
-        let packet_id = b.highest_packet.checked_add(1)?;
-        // Packet 1 has no room for the header before it.
-        if packet_id < 2 {
-            return None;
-        }
-        let index = (packet_id - 1) as usize;
-        let offset = index.checked_mul(chunk)?;
-        let start = offset - gvsp::HEADER_LEN;
-        let end = offset + chunk + 1;
-        if end > b.buffer.len() || index >= b.received.len() || b.received[index] {
-            return None;
-        }
-        let mut before = [0u8; gvsp::HEADER_LEN];
-        before.copy_from_slice(&b.buffer[start..offset]);
-        self.direct = Some(Direct {
-            start,
-            packet_id,
-            before,
-            after: b.buffer[end - 1],
-        });
-        Some(&mut b.buffer[start..end])
+        Ok(n)
     }
 
-    /// Completes a [`Self::direct_slot`] receive of `len` bytes.
-    pub fn commit_direct(&mut self, len: usize, now: Instant) {
-        let Some(d) = self.direct.take() else {
-            return;
-        };
+    /// The next payload packets of the open block, to receive in place:
+    /// (first packet id, how many, header length).
+    fn predict(&self) -> Option<(u32, usize, usize)> {
         let chunk = self.config.packet_data_len;
-        let Some(b) = self.current.as_mut() else {
+        let b = self.current.as_ref()?;
+        if chunk == 0 {
+            return None;
+        }
+        let (head_len, max_id) = if b.header.extended_ids {
+            (gvsp::EXTENDED_HEADER_LEN, u64::from(u32::MAX))
+        } else {
+            (gvsp::HEADER_LEN, 0xFF_FFFF)
+        };
+        let first = u64::from(b.highest_packet) + 1;
+        let mut count = 0;
+        while count < MAX_BATCH {
+            let id = first + count as u64;
+            let index = (id - 1) as usize;
+            if id > max_id
+                || index >= b.received.len()
+                || b.received[index]
+                || index.checked_mul(chunk)? >= b.buffer.len()
+            {
+                break;
+            }
+            count += 1;
+        }
+        (count > 0).then_some((first as u32, count, head_len))
+    }
+
+    /// Accounts a batch received into predicted slots (see [`Self::receive`]).
+    fn assemble_batch(
+        &mut self,
+        first: u32,
+        head_len: usize,
+        results: &[(usize, bool)],
+        now: Instant,
+    ) {
+        let chunk = self.config.packet_data_len;
+        let Some(b) = self.current.as_ref() else {
             return;
         };
-        let offset = d.start + gvsp::HEADER_LEN;
-        if len == 0 {
-            // Nothing arrived.
-            b.buffer[d.start..offset].copy_from_slice(&d.before);
-            b.buffer[offset + chunk] = d.after;
-            return;
+        let block = b.header;
+        let body = |i: usize| {
+            let start = (first as usize - 1 + i) * chunk;
+            start..(start + chunk).min(b.buffer.len())
+        };
+        // Datagrams up to the first one that is not its slot's packet are in
+        // place. From that one on, all are moved out before any is fed: a
+        // packet placed by copy may land on a later slot.
+        let mut headers = Vec::with_capacity(results.len());
+        for (i, &(len, truncated)) in results.iter().enumerate() {
+            let fits = !truncated && len > head_len && len - head_len <= body(i).len();
+            match gvsp::decode(&self.heads[i][..head_len.min(len)]) {
+                Ok(GvspPacket::Payload(h, _))
+                    if fits
+                        && h.extended_ids == block.extended_ids
+                        && h.block_id == block.block_id
+                        && h.packet_id == first + i as u32 =>
+                {
+                    headers.push(h);
+                }
+                _ => break,
+            }
         }
-        let slot = &b.buffer[d.start..(d.start + len).min(b.buffer.len())];
-        let in_place = len >= gvsp::HEADER_LEN
-            && len <= chunk + gvsp::HEADER_LEN
-            && slot[4] == gvsp::format::PAYLOAD
-            && u16::from_be_bytes([slot[2], slot[3]]) == b.header.block_id as u16
-            && u32::from_be_bytes([0, slot[5], slot[6], slot[7]]) == d.packet_id;
-        if in_place {
-            let status = u16::from_be_bytes([slot[0], slot[1]]);
-            b.buffer[d.start..offset].copy_from_slice(&d.before);
-            b.buffer[offset + chunk] = d.after;
-            let h = GvspHeader {
-                status,
-                block_id: b.header.block_id,
-                packet_id: d.packet_id,
-                extended_ids: false,
-            };
+        let in_place = headers.len();
+        self.spill.clear();
+        let mut spilled = Vec::new();
+        for (i, &(len, truncated)) in results.iter().enumerate().skip(in_place) {
+            let start = self.spill.len();
+            let head = head_len.min(len);
+            self.spill.extend_from_slice(&self.heads[i][..head]);
+            let range = body(i);
+            let in_body = (len - head).min(range.len());
+            self.spill
+                .extend_from_slice(&b.buffer[range.start..range.start + in_body]);
+            self.spill
+                .extend_from_slice(&self.tails[i][..(len - head - in_body).min(TAIL_LEN)]);
+            spilled.push((start..self.spill.len(), truncated));
+        }
+        for (i, h) in headers.into_iter().enumerate() {
             self.counters.packets += 1;
             self.counters.in_place += 1;
-            self.place(h, len - gvsp::HEADER_LEN, None, now);
-            return;
+            self.place(h, results[i].0 - head_len, None, now);
         }
-        // Something else arrived: move it out, put the frame back, process.
-        let n = len.min(b.buffer.len() - d.start);
-        self.scratch.clear();
-        self.scratch
-            .extend_from_slice(&b.buffer[d.start..d.start + n]);
-        b.buffer[d.start..offset].copy_from_slice(&d.before);
-        b.buffer[offset + chunk] = d.after;
-        let scratch = std::mem::take(&mut self.scratch);
-        if len > chunk + gvsp::HEADER_LEN {
-            // Filled the slot and its guard byte: larger than negotiated.
+        let spill = std::mem::take(&mut self.spill);
+        for (range, truncated) in spilled {
+            self.push_received(&spill[range], truncated, now);
+        }
+        self.spill = spill;
+    }
+
+    /// Feeds a received datagram; `truncated`: it was longer than the
+    /// space offered, so a payload is larger than negotiated (a leader or
+    /// trailer still has its fields in the stored bytes).
+    fn push_received(&mut self, datagram: &[u8], truncated: bool, now: Instant) {
+        if truncated && matches!(gvsp::decode(datagram), Ok(GvspPacket::Payload(..))) {
             self.counters.packets += 1;
             self.counters.wrong_size += 1;
-        } else {
-            self.push(&scratch, now);
+            return;
         }
-        self.scratch = scratch;
+        self.push(datagram, now);
     }
 
     /// When the pending block should be looked at again, if any.
@@ -341,7 +415,7 @@ impl Assembler {
     }
 
     /// Accounts payload packet `h` of `len` bytes; `data` is copied into
-    /// place, or `None` when it was received in place (see [`Self::direct_slot`]).
+    /// place, or `None` when it was received in place (see [`Self::receive`]).
     fn place(&mut self, h: GvspHeader, len: usize, data: Option<&[u8]>, now: Instant) {
         let chunk = self.config.packet_data_len.max(1);
         let resend = self.config.resend;
