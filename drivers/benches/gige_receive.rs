@@ -10,6 +10,7 @@
 //! `UdpTransport::recv_scatter`) assembling 2668x4096 BayerRG8 frames
 //! from 9000-byte packets into the pool. Baselines: one `recv` per
 //! datagram into a hot 64 KiB buffer, and into consecutive places of
+//! frame-sized memory, and (no network) a plain copy of the datagrams into
 //! frame-sized memory. Modes alternate within each round; medians.
 //!
 //! Run: `cargo bench -p lightstage-drivers --bench gige_receive`.
@@ -95,6 +96,9 @@ enum Mode {
     /// The plain loop, but receiving into consecutive places of a
     /// frame-sized buffer: the memory traffic any frame receiver has.
     PlainIntoFrame,
+    /// No network: `copy_from_slice` of the same datagrams into frame-sized
+    /// memory, the ceiling the memory system sets for any frame receiver.
+    MemcpyIntoFrame,
 }
 
 #[derive(Clone, Copy)]
@@ -137,7 +141,7 @@ const LOST: &str = "a burst fits the socket buffer: no datagram may be lost";
 impl Bench<'_> {
     fn round(&mut self, mode: Mode) -> Sample {
         let mut buf = vec![0u8; 65536];
-        let mut frame_memory = if mode == Mode::PlainIntoFrame {
+        let mut frame_memory = if matches!(mode, Mode::PlainIntoFrame | Mode::MemcpyIntoFrame) {
             vec![1u8; (WIDTH * HEIGHT) as usize + PACKET_SIZE]
         } else {
             Vec::new()
@@ -192,8 +196,24 @@ impl Bench<'_> {
                             bytes += len as u64;
                         }
                     }
+                    Mode::MemcpyIntoFrame => {
+                        // The burst is queued in the socket; drain it untimed below.
+                        for p in &packets[start..start + n] {
+                            if at + PACKET_SIZE > frame_memory.len() {
+                                at = 0;
+                            }
+                            frame_memory[at..at + p.len()].copy_from_slice(p);
+                            at += p.len();
+                            bytes += p.len() as u64;
+                        }
+                    }
                 }
                 wall += t0.elapsed();
+                if mode == Mode::MemcpyIntoFrame {
+                    for _ in 0..n {
+                        self.rx.recv(&mut buf, 1000).unwrap().expect(LOST);
+                    }
+                }
                 while let Some(frame) = self.assembler.pop_frame() {
                     assert!(frame.status.is_complete(), "{:?}", frame.status);
                     completed += 1;
@@ -281,7 +301,8 @@ fn main() {
         wall: Duration::ZERO,
         cpu: Duration::ZERO,
     };
-    let (mut gvsp, mut plain, mut into_frame) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut gvsp, mut plain, mut into_frame, mut memcpy) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     // Modes alternate within each round, so drift on the shared machine
     // hits all three alike; ratios are taken per round, then the median.
     // GIGE_BENCH_ONLY=gvsp|plain|frame runs one mode alone, for profiling
@@ -290,6 +311,7 @@ fn main() {
         let mode = match only.as_str() {
             "gvsp" => Mode::Gvsp,
             "plain" => Mode::Plain,
+            "memcpy" => Mode::MemcpyIntoFrame,
             _ => Mode::PlainIntoFrame,
         };
         let v: Vec<Sample> = (0..rounds * 3).map(|_| bench.round(mode)).collect();
@@ -304,6 +326,7 @@ fn main() {
         plain.push(bench.round(Mode::Plain));
         gvsp.push(bench.round(Mode::Gvsp));
         into_frame.push(bench.round(Mode::PlainIntoFrame));
+        memcpy.push(bench.round(Mode::MemcpyIntoFrame));
     }
     let in_place = bench.assembler.counters().in_place;
     let packets = bench.assembler.counters().packets;
@@ -328,6 +351,12 @@ fn main() {
             med(v, Sample::cpu_s_per_gb)
         );
     }
+    // Its round's CPU time includes draining the socket untimed: no CPU figure.
+    println!(
+        "  {:34}: {:6.0} MB/s (no network: the memory ceiling)",
+        "memcpy into frame-sized memory",
+        med(&memcpy, Sample::mbps)
+    );
     println!(
         "  {:34}: {:6.0} MB/s, {:.3} CPU s/GB (sender thread alone, bursts not overlapped with receiving)",
         "producer (send_to)",
@@ -341,6 +370,19 @@ fn main() {
     println!(
         "  ratio GVSP / plain frame memory   : {:.3}",
         ratio(&gvsp, &into_frame)
+    );
+    let cpu_ratio = |a: &[Sample], b: &[Sample]| {
+        median(
+            a.iter()
+                .zip(b)
+                .map(|(a, b)| b.cpu_s_per_gb() / a.cpu_s_per_gb())
+                .collect(),
+        )
+    };
+    println!(
+        "  CPU-time ratios (plain CPU/GB over GVSP CPU/GB): hot {:.3}, frame memory {:.3}",
+        cpu_ratio(&gvsp, &plain),
+        cpu_ratio(&gvsp, &into_frame)
     );
     println!("  payload packets received in place: {in_place} of {packets} datagrams");
 }
