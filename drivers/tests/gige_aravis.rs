@@ -257,3 +257,73 @@ fn lossy_stream_delivers_correct_frames_or_counts_them_incomplete() {
         assert_eq!(stats.failed, 0, "{seen:?}");
     }
 }
+
+fn register(camera: &mut GigeCamera<UdpTransport>, address: u64) -> u32 {
+    let mut b = [0u8; 4];
+    camera.read_register(address, &mut b).unwrap();
+    u32::from_be_bytes(b)
+}
+
+#[test]
+fn strings_and_the_trigger_selector_through_genapi_on_the_aravis_fake_camera() {
+    let Some(_lock) = fake_camera("strings_and_the_trigger_selector") else {
+        return;
+    };
+    let mut camera = open();
+    // StringReg nodes, read by READMEM through the XML's addresses.
+    assert_eq!(camera.read_string("DeviceVendorName").unwrap(), "Aravis");
+    let model = camera.info().model.clone();
+    assert!(!model.is_empty());
+    assert_eq!(camera.read_string("DeviceModelName").unwrap(), model);
+    // TestStringReg is a 32-byte window on the first URL register (0x200):
+    // it reads the URL's start, and writing back what was read (32 bytes,
+    // no NUL) round-trips without changing the camera.
+    let url_start = camera.read_string("TestStringReg").unwrap();
+    assert!(url_start.starts_with("Local:"), "{url_start:?}");
+    camera.write_string("TestStringReg", &url_start).unwrap();
+    assert_eq!(camera.read_string("TestStringReg").unwrap(), url_start);
+    let mut raw = vec![0u8; 512];
+    camera.read_register(0x200, &mut raw).unwrap();
+    assert!(lightstage_drivers::gige::xml_url::parse_local_url(&raw).is_ok());
+
+    // Aravis 0.8's XML indexes the trigger registers (0x300 + 0x20 x
+    // selector) by TriggerSelector's value, without <pSelected>.
+    assert!(
+        camera
+            .genapi()
+            .selectors_of("TriggerMode")
+            .contains(&"TriggerSelector".to_string())
+    );
+    const FRAME_START_MODE: u64 = 0x300;
+    const ACQUISITION_START_MODE: u64 = 0x320;
+    camera
+        .write_enum("TriggerSelector", "AcquisitionStart")
+        .unwrap();
+    camera.write_enum("TriggerMode", "On").unwrap();
+    assert_eq!(register(&mut camera, ACQUISITION_START_MODE), 1);
+    camera.write_enum("TriggerMode", "Off").unwrap();
+    assert_eq!(register(&mut camera, ACQUISITION_START_MODE), 0);
+    // The camera abstraction's TriggerMode is the frame trigger: it selects
+    // FrameStart first, whatever the selector was left at.
+    camera
+        .write_enum("TriggerSelector", "AcquisitionStart")
+        .unwrap();
+    camera
+        .set_feature(Feature::TriggerMode, FeatureValue::Enumeration("On".into()))
+        .unwrap();
+    assert_eq!(camera.read_enum("TriggerSelector").unwrap(), "FrameStart");
+    assert_eq!(register(&mut camera, FRAME_START_MODE), 1);
+    assert_eq!(register(&mut camera, ACQUISITION_START_MODE), 0);
+    assert_eq!(
+        camera.feature(Feature::TriggerMode).unwrap(),
+        FeatureValue::Enumeration("On".into())
+    );
+    camera
+        .set_feature(
+            Feature::TriggerMode,
+            FeatureValue::Enumeration("Off".into()),
+        )
+        .unwrap();
+    assert_eq!(register(&mut camera, FRAME_START_MODE), 0);
+    camera.close().unwrap();
+}

@@ -57,28 +57,28 @@
     <pValue>SensorWidthReg</pValue>
   </Integer>
   <IntReg Name="SensorWidthReg">
-    <Address>0x10000</Address><Length>4</Length><AccessMode>RO</AccessMode><pPort>Device</pPort>
+    <Address>0x10000</Address><Length>4</Length><AccessMode>RO</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </IntReg>
   <Integer Name="SensorHeight" NameSpace="Standard">
     <pValue>SensorHeightReg</pValue>
   </Integer>
   <IntReg Name="SensorHeightReg">
-    <Address>0x10004</Address><Length>4</Length><AccessMode>RO</AccessMode><pPort>Device</pPort>
+    <Address>0x10004</Address><Length>4</Length><AccessMode>RO</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </IntReg>
   <Integer Name="Width" NameSpace="Standard">
     <pValue>WidthReg</pValue><Min>8</Min><pMax>SensorWidth</pMax><Inc>1</Inc>
   </Integer>
   <IntReg Name="WidthReg">
-    <Address>0x10008</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+    <Address>0x10008</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </IntReg>
   <Integer Name="Height" NameSpace="Standard">
     <pValue>HeightReg</pValue><Min>1</Min><pMax>SensorHeight</pMax><Inc>1</Inc>
   </Integer>
   <IntReg Name="HeightReg">
-    <Address>0x1000C</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+    <Address>0x1000C</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </IntReg>
   <Enumeration Name="PixelFormat" NameSpace="Standard">
@@ -87,7 +87,7 @@
     <pValue>PixelFormatReg</pValue>
   </Enumeration>
   <IntReg Name="PixelFormatReg">
-    <Address>0x10010</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+    <Address>0x10010</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </IntReg>
 
@@ -120,6 +120,8 @@
   <Enumeration Name="TriggerSelector" NameSpace="Standard">
     <EnumEntry Name="FrameStart" NameSpace="Standard"><Value>0</Value></EnumEntry>
     <Value>0</Value>
+    <pSelected>TriggerMode</pSelected><pSelected>TriggerSource</pSelected>
+    <pSelected>TriggerSoftware</pSelected>
   </Enumeration>
   <Enumeration Name="TriggerMode" NameSpace="Standard">
     <EnumEntry Name="Off" NameSpace="Standard"><Value>0</Value></EnumEntry>
@@ -127,7 +129,7 @@
     <pValue>TriggerModeBit</pValue>
   </Enumeration>
   <MaskedIntReg Name="TriggerModeBit">
-    <Address>0x1001C</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+    <Address>0x1001C</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <Bit>31</Bit><Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </MaskedIntReg>
   <Enumeration Name="TriggerSource" NameSpace="Standard">
@@ -136,7 +138,7 @@
     <pValue>TriggerSourceField</pValue>
   </Enumeration>
   <MaskedIntReg Name="TriggerSourceField">
-    <Address>0x1001C</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+    <Address>0x1001C</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort><Cachable>WriteThrough</Cachable>
     <LSB>23</LSB><MSB>16</MSB><Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
   </MaskedIntReg>
   <Command Name="TriggerSoftware" NameSpace="Standard">

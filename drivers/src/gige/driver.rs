@@ -326,6 +326,20 @@ pub fn feature_names(feature: Feature) -> &'static [&'static str] {
     }
 }
 
+/// The selector entry a feature means, when the XML puts the feature behind
+/// that selector: the frame trigger for the trigger features (SFNC; Aravis's
+/// fake camera indexes its trigger registers by TriggerSelector), all
+/// channels for Gain.
+pub fn feature_selector(feature: Feature) -> Option<(&'static str, &'static str)> {
+    match feature {
+        Feature::TriggerMode | Feature::TriggerSource | Feature::TriggerSoftware => {
+            Some(("TriggerSelector", "FrameStart"))
+        }
+        Feature::Gain => Some(("GainSelector", "All")),
+        _ => None,
+    }
+}
+
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A poisoned lock only means another thread panicked mid-command; the
     // client state (an id counter and buffers) is still usable.
@@ -438,13 +452,33 @@ impl<T: DatagramTransport> GigeCamera<T> {
         Ok(self.genapi.write_enum(&mut Port(&mut c), name, entry)?)
     }
 
+    /// Reads a StringReg feature (DeviceModelName, DeviceVendorName, ...).
+    pub fn read_string(&self, name: &str) -> Result<String, GigeError> {
+        let mut c = lock(&self.client);
+        Ok(self.genapi.read_string(&mut Port(&mut c), name)?)
+    }
+
+    pub fn write_string(&self, name: &str, value: &str) -> Result<(), GigeError> {
+        let mut c = lock(&self.client);
+        Ok(self.genapi.write_string(&mut Port(&mut c), name, value)?)
+    }
+
+    /// The XML name for `feature`, with the selector it sits behind (see
+    /// [`feature_selector`]) set first.
     fn resolve(&self, feature: Feature) -> Result<&'static str, GigeError> {
         let tried = feature_names(feature);
-        tried
+        let name = tried
             .iter()
             .copied()
             .find(|n| self.genapi.has(n))
-            .ok_or(GigeError::FeatureMissing { feature, tried })
+            .ok_or(GigeError::FeatureMissing { feature, tried })?;
+        if let Some((selector, entry)) = feature_selector(feature)
+            && self.genapi.selectors_of(name).iter().any(|s| s == selector)
+            && self.genapi.enum_value(selector, entry).is_ok()
+        {
+            self.write_enum(selector, entry)?;
+        }
+        Ok(name)
     }
 
     /// Bytes of one frame's payload: PayloadSize when the XML has it.
@@ -574,6 +608,8 @@ impl<T: DatagramTransport> CameraControl for GigeCamera<T> {
             address: u32::MAX,
             status: status::INVALID_ADDRESS,
         })?;
+        // GenApi's cached registers there are stale now.
+        self.genapi.invalidate_range(address, data.len() as u64);
         lock(&self.client).write_mem(a, data)
     }
 

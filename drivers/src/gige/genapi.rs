@@ -3,11 +3,23 @@
 //! pAddress, pIndex, pMax, Converter and SwissKnife formulas) down to
 //! register accesses on a [`RegisterPort`].
 //!
-//! Supported: Integer, IntReg, MaskedIntReg, Float, FloatReg, Converter,
-//! IntConverter, SwissKnife, IntSwissKnife, Enumeration/EnumEntry, Command,
-//! Boolean, Port. Anything else is a typed [`GenApiError::UnsupportedNode`].
+//! Supported: Integer, IntReg, MaskedIntReg, StructReg/StructEntry, Float,
+//! FloatReg, StringReg, Converter, IntConverter, SwissKnife, IntSwissKnife,
+//! Enumeration/EnumEntry, Command, Boolean, Port. Anything else is a typed
+//! [`GenApiError::UnsupportedNode`].
+//!
+//! Register reads of nodes marked `<Cachable>WriteThrough</Cachable>` or
+//! `WriteAround` are cached (per node and address, so a selector that moves
+//! the address misses); a write drops every cached register it overlaps and
+//! the nodes that name a written node in `<pInvalidator>`, and WriteThrough
+//! keeps the written bytes. Nodes without `<Cachable>` are not cached: the
+//! standard's default is WriteThrough, but a volatile register an XML forgot
+//! to mark would then read stale. Selectors: `<pSelected>` and the implicit
+//! form (a register's `pIndex` is a selector's value), see
+//! [`GenApi::selectors_of`].
 
 use std::collections::HashMap;
+use std::sync::{Mutex, MutexGuard};
 
 use thiserror::Error;
 
@@ -46,6 +58,8 @@ pub enum GenApiError {
     TooDeep { name: String, max: usize },
     #[error(transparent)]
     Formula(#[from] FormulaError),
+    #[error("GenICam string `{name}` of {len} bytes does not fit its {max}-byte register")]
+    StringTooLong { name: String, len: usize, max: u64 },
     #[error("register port: {0}")]
     Port(String),
 }
@@ -69,6 +83,16 @@ enum Endian {
     Big,
 }
 
+/// `<Cachable>`: whether register reads may be served from the host.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Cachable {
+    NoCache,
+    /// A write keeps the written bytes as the cached value.
+    WriteThrough,
+    /// A write drops the cached value; the next read asks the device.
+    WriteAround,
+}
+
 #[derive(Debug, Clone, PartialEq)]
 struct Reg {
     addresses: Vec<Val>,
@@ -77,7 +101,11 @@ struct Reg {
     endian: Endian,
     signed: bool,
     writable: bool,
+    cachable: Cachable,
 }
+
+/// Longest StringReg accepted (bytes).
+const MAX_STRING_LEN: u64 = 64 * 1024;
 
 #[derive(Debug, Clone, PartialEq)]
 enum Node {
@@ -98,6 +126,7 @@ enum Node {
         msb: u32,
     },
     FloatReg(Reg),
+    StringReg(Reg),
     Converter {
         vars: Vec<(String, String)>,
         to: String,
@@ -128,10 +157,36 @@ enum Node {
 
 const MAX_DEPTH: usize = 32;
 
-/// A parsed GenICam description.
-#[derive(Debug, Clone)]
+/// What the interpreter remembers between accesses.
+#[derive(Debug, Clone, Default)]
+struct State {
+    /// Cached register bytes by node: (address, bytes).
+    cache: HashMap<String, (u64, Vec<u8>)>,
+    /// Values written to nodes whose value the XML holds (`<Value>`), such
+    /// as a selector kept in the node rather than a register.
+    values: HashMap<String, f64>,
+}
+
+/// A parsed GenICam description, and its register cache.
+#[derive(Debug)]
 pub struct GenApi {
     nodes: HashMap<String, Node>,
+    /// Node -> the nodes whose `<pInvalidator>` names it.
+    invalidates: HashMap<String, Vec<String>>,
+    /// Feature -> the selectors whose `<pSelected>` names it.
+    selected_by: HashMap<String, Vec<String>>,
+    state: Mutex<State>,
+}
+
+impl Clone for GenApi {
+    fn clone(&self) -> Self {
+        GenApi {
+            nodes: self.nodes.clone(),
+            invalidates: self.invalidates.clone(),
+            selected_by: self.selected_by.clone(),
+            state: Mutex::new(self.state().clone()),
+        }
+    }
 }
 
 fn child_text<'a>(n: roxmltree::Node<'a, 'a>, tag: &str) -> Option<&'a str> {
@@ -196,7 +251,16 @@ fn required<'a>(
     })
 }
 
-fn parse_reg(n: roxmltree::Node<'_, '_>, name: &str) -> Result<Reg, GenApiError> {
+/// `pValue`-style children named `tag`, in document order.
+fn refs(n: roxmltree::Node<'_, '_>, tag: &str) -> Vec<String> {
+    n.children()
+        .filter(|c| c.is_element() && c.tag_name().name() == tag)
+        .filter_map(|c| c.text())
+        .map(|t| t.trim().to_string())
+        .collect()
+}
+
+fn parse_reg(n: roxmltree::Node<'_, '_>, name: &str, max_len: u64) -> Result<Reg, GenApiError> {
     let mut addresses = Vec::new();
     let mut index = None;
     for c in n.children().filter(|c| c.is_element()) {
@@ -219,7 +283,7 @@ fn parse_reg(n: roxmltree::Node<'_, '_>, name: &str) -> Result<Reg, GenApiError>
         }
     }
     let length = parse_num(name, "Length", child_text(n, "Length").unwrap_or("4"))? as u64;
-    if !(1..=8).contains(&length) {
+    if !(1..=max_len).contains(&length) {
         return Err(GenApiError::BadLength {
             name: name.into(),
             length,
@@ -231,6 +295,11 @@ fn parse_reg(n: roxmltree::Node<'_, '_>, name: &str) -> Result<Reg, GenApiError>
     };
     let signed = child_text(n, "Sign") == Some("Signed");
     let writable = !matches!(child_text(n, "AccessMode"), Some("RO"));
+    let cachable = match child_text(n, "Cachable") {
+        Some("WriteThrough") => Cachable::WriteThrough,
+        Some("WriteAround") => Cachable::WriteAround,
+        _ => Cachable::NoCache,
+    };
     Ok(Reg {
         addresses,
         index,
@@ -238,7 +307,20 @@ fn parse_reg(n: roxmltree::Node<'_, '_>, name: &str) -> Result<Reg, GenApiError>
         endian,
         signed,
         writable,
+        cachable,
     })
+}
+
+/// `<Bit>`, or `<LSB>` and `<MSB>`, of a MaskedIntReg or StructEntry.
+fn bit_range(n: roxmltree::Node<'_, '_>, name: &str) -> Result<(u32, u32), GenApiError> {
+    if let Some(b) = child_text(n, "Bit") {
+        let b = parse_num(name, "Bit", b)? as u32;
+        return Ok((b, b));
+    }
+    Ok((
+        parse_num(name, "LSB", required(n, name, "LSB")?)? as u32,
+        parse_num(name, "MSB", required(n, name, "MSB")?)? as u32,
+    ))
 }
 
 impl GenApi {
@@ -253,14 +335,49 @@ impl GenApi {
             )));
         }
         let mut nodes = HashMap::new();
+        let mut invalidates: HashMap<String, Vec<String>> = HashMap::new();
+        let mut selected_by: HashMap<String, Vec<String>> = HashMap::new();
         // Nodes may sit inside <Group> elements.
         for n in root.descendants().filter(|n| n.is_element()) {
+            let kind = n.tag_name().name();
+            // A StructReg has no Name of its own (a Comment), its entries do.
+            if kind == "StructReg" {
+                // Each entry is a bit field of the one register, as a
+                // MaskedIntReg whose own elements override the struct's.
+                let base = parse_reg(n, n.attribute("Comment").unwrap_or("StructReg"), 8)?;
+                for e in n
+                    .children()
+                    .filter(|c| c.is_element() && c.tag_name().name() == "StructEntry")
+                {
+                    let Some(ename) = e.attribute("Name") else {
+                        continue;
+                    };
+                    let mut reg = base.clone();
+                    if let Some(sign) = child_text(e, "Sign") {
+                        reg.signed = sign == "Signed";
+                    }
+                    if let Some(mode) = child_text(e, "AccessMode") {
+                        reg.writable = mode != "RO";
+                    }
+                    let (lsb, msb) = bit_range(e, ename)?;
+                    nodes.insert(ename.to_string(), Node::MaskedIntReg { reg, lsb, msb });
+                }
+                continue;
+            }
             let Some(name) = n.attribute("Name") else {
                 continue;
             };
-            let kind = n.tag_name().name();
             if matches!(kind, "EnumEntry" | "pVariable" | "StructEntry") {
                 continue;
+            }
+            for invalidator in refs(n, "pInvalidator") {
+                invalidates
+                    .entry(invalidator)
+                    .or_default()
+                    .push(name.into());
+            }
+            for feature in refs(n, "pSelected") {
+                selected_by.entry(feature).or_default().push(name.into());
             }
             let node = match kind {
                 "Integer" => Node::Integer {
@@ -273,22 +390,15 @@ impl GenApi {
                     min: val(n, name, "Min", "pMin")?,
                     max: val(n, name, "Max", "pMax")?,
                 },
-                "IntReg" => Node::IntReg(parse_reg(n, name)?),
+                "IntReg" => Node::IntReg(parse_reg(n, name, 8)?),
                 "MaskedIntReg" => {
-                    let reg = parse_reg(n, name)?;
-                    let (lsb, msb) = if let Some(b) = child_text(n, "Bit") {
-                        let b = parse_num(name, "Bit", b)? as u32;
-                        (b, b)
-                    } else {
-                        (
-                            parse_num(name, "LSB", required(n, name, "LSB")?)? as u32,
-                            parse_num(name, "MSB", required(n, name, "MSB")?)? as u32,
-                        )
-                    };
+                    let reg = parse_reg(n, name, 8)?;
+                    let (lsb, msb) = bit_range(n, name)?;
                     Node::MaskedIntReg { reg, lsb, msb }
                 }
+                "StringReg" => Node::StringReg(parse_reg(n, name, MAX_STRING_LEN)?),
                 "FloatReg" => {
-                    let reg = parse_reg(n, name)?;
+                    let reg = parse_reg(n, name, 8)?;
                     if reg.length != 4 && reg.length != 8 {
                         return Err(GenApiError::BadLength {
                             name: name.into(),
@@ -344,7 +454,92 @@ impl GenApi {
             };
             nodes.insert(name.to_string(), node);
         }
-        Ok(GenApi { nodes })
+        Ok(GenApi {
+            nodes,
+            invalidates,
+            selected_by,
+            state: Mutex::new(State::default()),
+        })
+    }
+
+    fn state(&self) -> MutexGuard<'_, State> {
+        // Poisoned only if a thread panicked holding it; the maps stay valid.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Forgets every cached register (e.g. after the device was reset or
+    /// written behind the interpreter's back).
+    pub fn invalidate_cache(&self) {
+        self.state().cache.clear();
+    }
+
+    /// Drops cached registers overlapping `address .. address + len`.
+    pub fn invalidate_range(&self, address: u64, len: u64) {
+        let end = address.saturating_add(len);
+        self.state()
+            .cache
+            .retain(|_, (a, bytes)| *a >= end || a.saturating_add(bytes.len() as u64) <= address);
+    }
+
+    /// The selectors `feature` sits behind: those whose `<pSelected>` names
+    /// it, and those whose value is the `pIndex` of a register the feature
+    /// reaches through its `pValue`s (how Aravis's fake camera indexes its
+    /// trigger registers by TriggerSelector). Set them before the feature.
+    pub fn selectors_of(&self, feature: &str) -> Vec<String> {
+        let mut out: Vec<String> = self.selected_by.get(feature).cloned().unwrap_or_default();
+        let mut indexes = Vec::new();
+        let mut name = feature.to_string();
+        for _ in 0..MAX_DEPTH {
+            let next = match self.nodes.get(&name) {
+                Some(
+                    Node::Integer {
+                        value: Val::Ref(r), ..
+                    }
+                    | Node::Float {
+                        value: Val::Ref(r), ..
+                    }
+                    | Node::Enumeration {
+                        value: Val::Ref(r), ..
+                    },
+                ) => r.clone(),
+                Some(Node::Boolean { value, .. } | Node::Command { value, .. }) => value.clone(),
+                Some(Node::Converter { value, .. }) => value.clone(),
+                Some(
+                    Node::IntReg(reg)
+                    | Node::MaskedIntReg { reg, .. }
+                    | Node::FloatReg(reg)
+                    | Node::StringReg(reg),
+                ) => {
+                    if let Some((index, _)) = &reg.index {
+                        indexes.push(index.clone());
+                    }
+                    break;
+                }
+                _ => break,
+            };
+            name = next;
+        }
+        for index in indexes {
+            let mut found = false;
+            let mut names: Vec<&String> = self.nodes.keys().collect();
+            names.sort();
+            for n in names {
+                if let Some(Node::Enumeration {
+                    value: Val::Ref(r), ..
+                }) = self.nodes.get(n)
+                    && *r == index
+                {
+                    found = true;
+                    if !out.contains(n) {
+                        out.push(n.clone());
+                    }
+                }
+            }
+            if !found && !out.contains(&index) {
+                out.push(index);
+            }
+        }
+        out
     }
 
     pub fn has(&self, name: &str) -> bool {
@@ -405,17 +600,62 @@ impl GenApi {
         Ok(a as u64)
     }
 
+    /// The register's bytes, from the cache when the node is cachable and
+    /// was read or written at this address since the last invalidation.
+    fn read_bytes(
+        &self,
+        port: &mut dyn RegisterPort,
+        name: &str,
+        reg: &Reg,
+        d: usize,
+    ) -> Result<(u64, Vec<u8>), GenApiError> {
+        let addr = self.address(port, reg, d)?;
+        if reg.cachable != Cachable::NoCache
+            && let Some((a, bytes)) = self.state().cache.get(name)
+            && *a == addr
+            && bytes.len() as u64 == reg.length
+        {
+            return Ok((addr, bytes.clone()));
+        }
+        let mut buf = vec![0u8; reg.length as usize];
+        port.read(addr, &mut buf).map_err(GenApiError::Port)?;
+        if reg.cachable != Cachable::NoCache {
+            self.state().cache.insert(name.into(), (addr, buf.clone()));
+        }
+        Ok((addr, buf))
+    }
+
+    /// Writes the register, dropping every cached register it overlaps
+    /// (fields of one register, aliases) first; WriteThrough then caches
+    /// what was written.
+    fn write_bytes(
+        &self,
+        port: &mut dyn RegisterPort,
+        name: &str,
+        reg: &Reg,
+        bytes: &[u8],
+        d: usize,
+    ) -> Result<(), GenApiError> {
+        let addr = self.address(port, reg, d)?;
+        self.invalidate_range(addr, bytes.len() as u64);
+        port.write(addr, bytes).map_err(GenApiError::Port)?;
+        if reg.cachable == Cachable::WriteThrough {
+            self.state()
+                .cache
+                .insert(name.into(), (addr, bytes.to_vec()));
+        }
+        Ok(())
+    }
+
     fn read_raw(
         &self,
         port: &mut dyn RegisterPort,
+        name: &str,
         reg: &Reg,
         d: usize,
     ) -> Result<u64, GenApiError> {
-        let addr = self.address(port, reg, d)?;
-        let len = reg.length as usize;
-        let mut buf = [0u8; 8];
-        port.read(addr, &mut buf[..len])
-            .map_err(GenApiError::Port)?;
+        let (_, buf) = self.read_bytes(port, name, reg, d)?;
+        let len = buf.len();
         let mut v = 0u64;
         for i in 0..len {
             let b = match reg.endian {
@@ -430,11 +670,11 @@ impl GenApi {
     fn write_raw(
         &self,
         port: &mut dyn RegisterPort,
+        name: &str,
         reg: &Reg,
         v: u64,
         d: usize,
     ) -> Result<(), GenApiError> {
-        let addr = self.address(port, reg, d)?;
         let len = reg.length as usize;
         let mut buf = [0u8; 8];
         for i in 0..len {
@@ -444,7 +684,17 @@ impl GenApi {
                 Endian::Little => buf[len - 1 - i] = b,
             }
         }
-        port.write(addr, &buf[..len]).map_err(GenApiError::Port)
+        self.write_bytes(port, name, reg, &buf[..len], d)
+    }
+
+    /// Drops the cache of every node whose `<pInvalidator>` names `name`.
+    fn invalidate_dependents(&self, name: &str) {
+        if let Some(dependents) = self.invalidates.get(name) {
+            let mut state = self.state();
+            for n in dependents {
+                state.cache.remove(n);
+            }
+        }
     }
 
     fn sign_extend(v: u64, bits: u32, signed: bool) -> f64 {
@@ -459,11 +709,29 @@ impl GenApi {
 
     /// Bit positions in value order (bit 0 = least significant). GenICam
     /// numbers big-endian register bits from the most significant end.
-    fn mask_bits(reg: &Reg, lsb: u32, msb: u32) -> (u32, u32) {
+    /// The field's lowest value bit and mask; bit numbers outside the
+    /// register are a [`GenApiError::BadValue`].
+    fn field(name: &str, reg: &Reg, lsb: u32, msb: u32) -> Result<(u32, u64), GenApiError> {
         let top = (reg.length * 8) as u32 - 1;
-        match reg.endian {
-            Endian::Big => (top.saturating_sub(lsb), top.saturating_sub(msb)),
-            Endian::Little => (lsb, msb),
+        let (lo, hi) = match reg.endian {
+            Endian::Big => (top.checked_sub(lsb), top.checked_sub(msb)),
+            Endian::Little => (Some(lsb), Some(msb)),
+        };
+        match (lo, hi) {
+            (Some(lo), Some(hi)) if lo <= hi && hi <= top => {
+                let bits = hi - lo + 1;
+                let mask = if bits >= 64 {
+                    u64::MAX
+                } else {
+                    (1u64 << bits) - 1
+                };
+                Ok((lo, mask))
+            }
+            _ => Err(GenApiError::BadValue {
+                name: name.into(),
+                element: "LSB/MSB",
+                value: format!("{lsb}..{msb} in a {}-byte register", reg.length),
+            }),
         }
     }
 
@@ -499,24 +767,29 @@ impl GenApi {
         match node {
             Node::Integer { value, .. }
             | Node::Float { value, .. }
-            | Node::Enumeration { value, .. } => self.resolve(port, value, d),
+            | Node::Enumeration { value, .. } => {
+                if let Val::Lit(_) = value
+                    && let Some(v) = self.state().values.get(name)
+                {
+                    return Ok(*v);
+                }
+                self.resolve(port, value, d)
+            }
             Node::IntReg(reg) => {
-                let raw = self.read_raw(port, reg, d)?;
+                let raw = self.read_raw(port, name, reg, d)?;
                 Ok(Self::sign_extend(raw, (reg.length * 8) as u32, reg.signed))
             }
             Node::MaskedIntReg { reg, lsb, msb } => {
-                let raw = self.read_raw(port, reg, d)?;
-                let (lo, hi) = Self::mask_bits(reg, *lsb, *msb);
-                let bits = hi - lo + 1;
-                let mask = if bits >= 64 {
-                    u64::MAX
-                } else {
-                    (1u64 << bits) - 1
-                };
-                Ok(Self::sign_extend((raw >> lo) & mask, bits, reg.signed))
+                let (lo, mask) = Self::field(name, reg, *lsb, *msb)?;
+                let raw = self.read_raw(port, name, reg, d)?;
+                Ok(Self::sign_extend(
+                    (raw >> lo) & mask,
+                    mask.count_ones(),
+                    reg.signed,
+                ))
             }
             Node::FloatReg(reg) => {
-                let raw = self.read_raw(port, reg, d)?;
+                let raw = self.read_raw(port, name, reg, d)?;
                 Ok(if reg.length == 4 {
                     f64::from(f32::from_bits(raw as u32))
                 } else {
@@ -549,7 +822,21 @@ impl GenApi {
         }
     }
 
+    /// Writes `name` (and down its chain), then drops the caches its
+    /// `<pInvalidator>` dependents hold.
     fn write_at(
+        &self,
+        port: &mut dyn RegisterPort,
+        name: &str,
+        v: f64,
+        d: usize,
+    ) -> Result<(), GenApiError> {
+        let written = self.write_node(port, name, v, d);
+        self.invalidate_dependents(name);
+        written
+    }
+
+    fn write_node(
         &self,
         port: &mut dyn RegisterPort,
         name: &str,
@@ -573,33 +860,27 @@ impl GenApi {
                 }
                 match value {
                     Val::Ref(r) => self.write_at(port, r, v, d + 1),
-                    Val::Lit(_) => Err(GenApiError::NotWritable { name: name.into() }),
+                    Val::Lit(_) => self.store_value(name, v),
                 }
             }
             Node::Enumeration { value, .. } => match value {
                 Val::Ref(r) => self.write_at(port, r, v, d + 1),
-                Val::Lit(_) => Err(GenApiError::NotWritable { name: name.into() }),
+                Val::Lit(_) => self.store_value(name, v),
             },
             Node::IntReg(reg) => {
                 if !reg.writable {
                     return Err(GenApiError::NotWritable { name: name.into() });
                 }
-                self.write_raw(port, reg, v as i64 as u64, d)
+                self.write_raw(port, name, reg, v as i64 as u64, d)
             }
             Node::MaskedIntReg { reg, lsb, msb } => {
                 if !reg.writable {
                     return Err(GenApiError::NotWritable { name: name.into() });
                 }
-                let raw = self.read_raw(port, reg, d)?;
-                let (lo, hi) = Self::mask_bits(reg, *lsb, *msb);
-                let bits = hi - lo + 1;
-                let mask = if bits >= 64 {
-                    u64::MAX
-                } else {
-                    (1u64 << bits) - 1
-                };
+                let (lo, mask) = Self::field(name, reg, *lsb, *msb)?;
+                let raw = self.read_raw(port, name, reg, d)?;
                 let new = (raw & !(mask << lo)) | (((v as i64 as u64) & mask) << lo);
-                self.write_raw(port, reg, new, d)
+                self.write_raw(port, name, reg, new, d)
             }
             Node::FloatReg(reg) => {
                 if !reg.writable {
@@ -610,7 +891,7 @@ impl GenApi {
                 } else {
                     v.to_bits()
                 };
-                self.write_raw(port, reg, raw, d)
+                self.write_raw(port, name, reg, raw, d)
             }
             Node::Converter {
                 vars,
@@ -628,6 +909,13 @@ impl GenApi {
             }
             other => Err(Self::unsupported(name, other)),
         }
+    }
+
+    /// A node whose value is in the XML (`<Value>`) holds what is written
+    /// to it, host side: such a selector only steers other nodes' pIndex.
+    fn store_value(&self, name: &str, v: f64) -> Result<(), GenApiError> {
+        self.state().values.insert(name.into(), v);
+        Ok(())
     }
 
     /// Reads a numeric feature (Integer, Float, registers, formulas).
@@ -673,10 +961,10 @@ impl GenApi {
         port: &mut dyn RegisterPort,
         name: &str,
     ) -> Result<String, GenApiError> {
-        let Node::Enumeration { entries, value } = self.node(name)? else {
+        let Node::Enumeration { entries, .. } = self.node(name)? else {
             return Err(Self::unsupported(name, self.node(name)?));
         };
-        let v = self.resolve(port, value, 0)? as i64;
+        let v = self.read_at(port, name, 0)? as i64;
         entries
             .iter()
             .find(|(_, e)| *e == v)
@@ -711,6 +999,55 @@ impl GenApi {
     ) -> Result<(), GenApiError> {
         let v = self.enum_value(name, entry)?;
         self.write_at(port, name, v as f64, 0)
+    }
+
+    pub fn is_string(&self, name: &str) -> bool {
+        matches!(self.nodes.get(name), Some(Node::StringReg(_)))
+    }
+
+    /// Reads a StringReg: its bytes up to the first NUL (invalid UTF-8 is
+    /// replaced, not an error: device strings are display text).
+    pub fn read_string(
+        &self,
+        port: &mut dyn RegisterPort,
+        name: &str,
+    ) -> Result<String, GenApiError> {
+        let node = self.node(name)?;
+        let Node::StringReg(reg) = node else {
+            return Err(Self::unsupported(name, node));
+        };
+        let (_, bytes) = self.read_bytes(port, name, reg, 0)?;
+        let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+        Ok(String::from_utf8_lossy(&bytes[..end]).into_owned())
+    }
+
+    /// Writes a StringReg, NUL-padded to the register's length (a string of
+    /// exactly that length has no NUL, as GenICam allows).
+    pub fn write_string(
+        &self,
+        port: &mut dyn RegisterPort,
+        name: &str,
+        value: &str,
+    ) -> Result<(), GenApiError> {
+        let node = self.node(name)?;
+        let Node::StringReg(reg) = node else {
+            return Err(Self::unsupported(name, node));
+        };
+        if !reg.writable {
+            return Err(GenApiError::NotWritable { name: name.into() });
+        }
+        if value.len() as u64 > reg.length {
+            return Err(GenApiError::StringTooLong {
+                name: name.into(),
+                len: value.len(),
+                max: reg.length,
+            });
+        }
+        let mut bytes = value.as_bytes().to_vec();
+        bytes.resize(reg.length as usize, 0);
+        let written = self.write_bytes(port, name, reg, &bytes, 0);
+        self.invalidate_dependents(name);
+        written
     }
 
     /// Executes a Command node.
