@@ -4,8 +4,8 @@
 //! - protocol: [`gvcp`], [`gvsp`], [`registers`], [`xml_url`], [`genapi`], [`formula`];
 //! - transport: [`transport::DatagramTransport`];
 //! - driver: [`driver`] (client, camera, stream) and [`stream`] (assembly);
-//! - backend: [`backend::UdpTransport`] over `std::net::UdpSocket` (no
-//!   system library, so no cargo feature).
+//! - backend: [`backend::UdpTransport`] over `std::net::UdpSocket` and
+//!   `nix`'s `recvmmsg` (no system library, so no cargo feature).
 
 pub mod backend;
 pub mod driver;
