@@ -30,11 +30,16 @@ fn image(block: u64) -> Vec<u8> {
 
 /// Every packet of `block`, leader first, trailer last.
 fn packets(block: u64) -> Vec<Vec<u8>> {
+    packets_with_ids(block, false)
+}
+
+/// The same with standard (16/24-bit) or extended (64/32-bit) ids.
+fn packets_with_ids(block: u64, extended_ids: bool) -> Vec<Vec<u8>> {
     let h = |packet_id| GvspHeader {
         status: 0,
         block_id: block,
         packet_id,
-        extended_ids: false,
+        extended_ids,
     };
     let mut out = Vec::new();
     let mut p = Vec::new();
@@ -312,16 +317,18 @@ proptest! {
     /// Receiving in place, in batches, is only faster: the same frames,
     /// bytes, statistics, counters and resend requests as feeding every
     /// datagram to `push`, for two blocks with losses, reordering,
-    /// duplicates and a foreign block's packet mixed in.
+    /// duplicates and a foreign block's packet mixed in, with standard or
+    /// extended ids.
     #[test]
     fn batched_receive_equals_push(order in Just((0..15usize).collect::<Vec<_>>()).prop_shuffle(),
                                    keep in prop::collection::vec(0..4u8, 15),
-                                   resend in any::<bool>(), batch in 1..9usize) {
-        let mut ps = packets(4);
-        ps.extend(packets(5));
+                                   resend in any::<bool>(), batch in 1..9usize,
+                                   extended_ids in any::<bool>()) {
+        let mut ps = packets_with_ids(4, extended_ids);
+        ps.extend(packets_with_ids(5, extended_ids));
         let mut foreign = Vec::new();
         gvsp::encode_payload(
-            &GvspHeader { status: 0, block_id: 77, packet_id: 2, extended_ids: false },
+            &GvspHeader { status: 0, block_id: 77, packet_id: 2, extended_ids },
             &[0xAA; DATA],
             &mut foreign,
         );
@@ -468,4 +475,16 @@ fn udp_recv_scatter_takes_a_batch_in_one_call_and_flags_truncation() {
         0,
         "nothing sent: timeout"
     );
+}
+
+#[test]
+fn extended_id_payloads_are_received_in_place_too() {
+    let now = Instant::now();
+    let mut a = assembler(false, 2);
+    deliver(&mut a, &packets_with_ids(0x1_0000_0001, true), 8, now);
+    let f = a.pop_frame().unwrap();
+    assert_eq!(f.status, FrameStatus::Complete);
+    assert_eq!(f.block_id, 0x1_0000_0001);
+    assert_eq!(f.image(), image(0x1_0000_0001));
+    assert_eq!(a.counters().in_place, 5);
 }
