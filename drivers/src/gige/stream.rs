@@ -179,7 +179,7 @@ impl Assembler {
             }
             let mut slots = [ScatterSlot::new(&mut [], &mut self.scratch, &mut [])];
             let n = recv(&mut slots)?;
-            let (len, truncated) = (slots[0].len, slots[0].truncated);
+            let (len, truncated) = (slots[0].len.min(SCRATCH_LEN), slots[0].truncated);
             if n > 0 {
                 let scratch = std::mem::take(&mut self.scratch);
                 self.push_received(&scratch[..len], truncated, now());
@@ -264,6 +264,13 @@ impl Assembler {
         // place. From that one on, all are moved out before any is fed: a
         // packet placed by copy may land on a later slot.
         let mut headers = Vec::with_capacity(results.len());
+        // A transport cannot have stored more than the slot holds.
+        let capacity = |i: usize| head_len + body(i).len() + TAIL_LEN;
+        let results: Vec<(usize, bool)> = results
+            .iter()
+            .enumerate()
+            .map(|(i, &(len, truncated))| (len.min(capacity(i)), truncated))
+            .collect();
         for (i, &(len, truncated)) in results.iter().enumerate() {
             let fits = !truncated && len > head_len && len - head_len <= body(i).len();
             match gvsp::decode(&self.heads[i][..head_len.min(len)]) {
