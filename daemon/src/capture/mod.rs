@@ -213,6 +213,8 @@ pub fn plan_take(
         frames_journaled: 0,
     };
     let writer = TakeWriter::create(takes_root, manifest)?;
+    // Steps carry only a pattern index: the table says which lights it is.
+    writer.write_pattern_table(&plan.pattern_table())?;
     Ok(PlannedTake {
         plan,
         summary,
