@@ -17,8 +17,8 @@ mod plan_cmd;
 mod plot;
 mod relight_cmd;
 mod render_cmd;
-mod serve_main;
 mod report_cmd;
+mod serve_main;
 mod sim_cmd;
 
 #[derive(Debug, Parser)]

@@ -16,5 +16,5 @@ pub mod envmap;
 pub mod export;
 pub mod metrics;
 pub mod openexr;
-pub mod zip;
 pub mod relight;
+pub mod zip;
