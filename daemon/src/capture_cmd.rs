@@ -37,6 +37,11 @@ pub(crate) struct CaptureArgs {
     /// With --render: expose without shot and read noise (about 4x cheaper).
     #[arg(long, requires = "render")]
     no_noise: bool,
+    /// The software-timed fallback: the host's frame clock fires each frame,
+    /// sets its LED levels and software-triggers the cameras (no sync
+    /// generator). Late frames are counted.
+    #[arg(long)]
+    software_trigger: bool,
     /// Simulator resolution scale (default: the CI scale, 1/64).
     #[arg(long, value_parser = parse_scale)]
     scale: Option<f64>,

@@ -18,6 +18,7 @@
 
 pub mod cameras;
 pub mod ingest;
+mod leds;
 pub mod rig;
 pub mod service;
 
@@ -30,9 +31,7 @@ use std::time::{Duration, Instant};
 
 use lightstage_drivers::camera::{Frame, FrameStatus};
 use lightstage_drivers::led::protocol::StepLevels;
-use lightstage_drivers::led::{
-    BusSplitter, LedError, RigUpload, SourceJob, StepSource, StreamConfig,
-};
+use lightstage_drivers::led::{BusSplitter, LedError, SourceJob, StepSource};
 use lightstage_drivers::sync::SyncConfig;
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
@@ -111,6 +110,9 @@ fn nix_statvfs(path: &Path) -> Result<u64, CaptureError> {
         .and_then(|l| l.trim().parse::<u64>().ok())
         .ok_or_else(|| CaptureError::Disk(format!("df {}: unreadable answer", path.display())))
 }
+
+/// The longest the journal waits for late frames once a take has ended.
+const GIVE_UP_AFTER_END: Duration = Duration::from_secs(30);
 
 /// A take id from the wall clock: sortable, unique per second and rig.
 pub fn new_take_id() -> String {
@@ -283,6 +285,10 @@ pub struct RunOptions {
     /// often per camera (`None`: no previews, no copies).
     pub preview_interval: Option<Duration>,
     pub writer_threads: usize,
+    /// The software-timed fallback: no sync generator; the host's frame
+    /// clock (sleep, then spin) fires each frame, sets its LED levels and
+    /// software-triggers the cameras. Late frames are counted.
+    pub software_trigger: bool,
 }
 
 impl Default for RunOptions {
@@ -291,6 +297,7 @@ impl Default for RunOptions {
             progress_interval: Duration::from_millis(250),
             preview_interval: Some(Duration::from_millis(200)),
             writer_threads: 2,
+            software_trigger: false,
         }
     }
 }
@@ -369,6 +376,11 @@ struct Journal {
     /// The newest frame each camera reported: a camera's frames arrive in
     /// trigger order, so any older frame it has not reported never will.
     newest: BTreeMap<u32, u64>,
+    /// When each camera last reported a frame, and any camera did: a
+    /// camera that lags but still delivers is never given up on.
+    heard: BTreeMap<u32, Instant>,
+    started: Instant,
+    last_any: Instant,
     pending: BTreeMap<u64, PendingStep>,
     next: u64,
     missing: u64,
@@ -380,6 +392,9 @@ impl Journal {
         Self {
             cameras,
             newest: BTreeMap::new(),
+            heard: BTreeMap::new(),
+            started: Instant::now(),
+            last_any: Instant::now(),
             pending: BTreeMap::new(),
             next: 0,
             missing: 0,
@@ -390,6 +405,9 @@ impl Journal {
     fn report(&mut self, r: FrameReport) {
         let newest = self.newest.entry(r.camera).or_insert(r.frame);
         *newest = (*newest).max(r.frame);
+        let now = Instant::now();
+        self.heard.insert(r.camera, now);
+        self.last_any = now;
         if r.frame < self.next {
             return; // already journaled as missing: the frame came too late
         }
@@ -403,8 +421,8 @@ impl Journal {
     }
 
     /// Journals every step in order whose cameras have all reported it or
-    /// moved past it, or that is older than `settled_below` (a camera that
-    /// is silent that long is not coming back for it).
+    /// moved past it, or that is older than `settled_below` for the cameras
+    /// silent for `silent_after` (they are not coming back for it).
     fn flush(
         &mut self,
         writer: &mut TakeWriter,
@@ -412,16 +430,19 @@ impl Journal {
         patterns: &mut VecDeque<(u64, u32)>,
         trigger_t_ns: &BTreeMap<u64, u64>,
         settled_below: u64,
+        silent_after: Duration,
         limit: u64,
     ) -> Result<(), TakeError> {
         while self.next < limit {
             let f = self.next;
             let reported = self.pending.get(&f).map(|p| &p.cameras);
-            let complete = self.cameras.iter().all(|c| {
+            let settled = self.cameras.iter().all(|c| {
                 reported.is_some_and(|r| r.contains_key(c))
                     || self.newest.get(c).is_some_and(|n| *n > f)
+                    || (f < settled_below
+                        && self.heard.get(c).unwrap_or(&self.started).elapsed() >= silent_after)
             });
-            if !complete && f >= settled_below {
+            if !settled {
                 break;
             }
             let got = self
@@ -537,7 +558,7 @@ pub fn run_take(
     let settings = CameraSettings {
         exposure_us: f64::from(config.exposure_us),
         gain_db: f64::from(config.gain_db),
-        hardware_trigger: true,
+        hardware_trigger: !options.software_trigger,
     };
     let mut runners: Vec<(u32, Box<dyn CameraRunner>)> = Vec::new();
     let largest_frame = cameras
@@ -659,16 +680,21 @@ pub fn run_take(
             })
             .expect("spawning a thread")
     };
-    let upload = RigUpload::start_sources(jobs, StreamConfig::default());
+    let software = options.software_trigger;
+    let leds = leds::LedDriver::start(jobs, software);
     let first_window = (u64::from(rig.ring_capacity) - 1).min(frames.saturating_sub(1));
-    let mut sync = rig.sync.take();
+    // The software-timed fallback leaves the sync generator alone.
+    let mut idle_sync = rig.sync.take();
+    let mut sync = if software { None } else { idle_sync.take() };
     let armed = (|| -> Result<(), CaptureError> {
-        upload
-            .wait_ready(first_window, Duration::from_secs(10))
-            .map_err(|e| CaptureError::Device {
+        leds.wait_ready(first_window, Duration::from_secs(10))
+            .map_err(|message| CaptureError::Device {
                 device: "led".into(),
-                message: e.to_string(),
+                message,
             })?;
+        if software {
+            return Ok(());
+        }
         let sync = sync.as_mut().ok_or_else(|| CaptureError::Device {
             device: rig.sync_uri.clone(),
             message: "the sync generator is not open".into(),
@@ -720,6 +746,8 @@ pub fn run_take(
     });
     let mut camera_threads = Vec::new();
     let period_ns = plan.t_ns(1).max(1);
+    // Software-timed: each camera thread gets the frame clock's ticks.
+    let mut camera_ticks: Vec<mpsc::Sender<u64>> = Vec::new();
     let mut start_errors = Vec::new();
     for (k, ((id, mut runner), returns)) in runners.into_iter().zip(return_rxs).enumerate() {
         if let Err(e) = runner.start() {
@@ -732,6 +760,11 @@ pub fn run_take(
         let counters = Arc::clone(&counters);
         let preview = options.preview_interval;
         let latest_map = LatestSink::new(control);
+        let ticks = software.then(|| {
+            let (tx, rx) = mpsc::channel::<u64>();
+            camera_ticks.push(tx);
+            rx
+        });
         camera_threads.push(
             std::thread::Builder::new()
                 .name(format!("camera-{id}"))
@@ -750,6 +783,7 @@ pub fn run_take(
                         period_ns,
                         preview,
                         latest: latest_map,
+                        ticks,
                     })
                 })
                 .expect("spawning a thread"),
@@ -797,6 +831,23 @@ pub fn run_take(
             fault = Some(Fault::Sync(e.to_string()));
         }
     }
+    let clock = (software && fault.is_none()).then(|| {
+        let _ = set_state(
+            &mut writer,
+            &mut status,
+            TakeState::Capturing,
+            Some("software-timed frames running".into()),
+        );
+        let fps_mhz = (config.fps * 1000.0).round() as u64;
+        crate::frame_clock::FrameClock::start(
+            crate::frame_clock::MonotonicTime::new(),
+            frames,
+            move |f| (u128::from(f) * 1_000_000_000_000 / u128::from(fps_mhz.max(1))) as u64,
+            2_000_000,
+            crate::frame_clock::FrameClockConfig::default(),
+            4,
+        )
+    });
     let missing_after = MISSING_AFTER.max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES));
     let mut settled_below = 0u64;
     let mut ended_at: Option<Instant> = None;
@@ -812,9 +863,9 @@ pub fn run_take(
             fault = Some(Fault::Disk(e));
         }
         if fault.is_none()
-            && let Err(LedError::Stopped { bus, message }) = upload.wait_ready(0, Duration::ZERO)
+            && let Some(message) = leds.failure()
         {
-            fault = Some(Fault::Led(format!("bus {bus}: {message}")));
+            fault = Some(Fault::Led(message));
         }
         if end.is_none() {
             if let Some(f) = &fault {
@@ -831,7 +882,7 @@ pub fn run_take(
                 // Lights off first: every bus broadcasts ABORT after its
                 // current poll, and no further trigger fires.
                 if *state == TakeState::Failed || control.abort.load(Ordering::SeqCst) {
-                    upload.abort();
+                    leds.abort();
                     if let Some(sync) = sync.as_mut() {
                         let _ = sync.stop();
                     }
@@ -839,14 +890,16 @@ pub fn run_take(
                     if let Some(sync) = sync.as_mut() {
                         let _ = sync.stop();
                     }
-                    upload.abort();
+                    leds.abort();
                 }
+                // No further software-timed frame fires.
+                camera_ticks.clear();
                 ended_at = Some(Instant::now());
                 if *state != TakeState::Complete {
                     // How long the lights stayed on after the decision: the
                     // bus threads end once they have broadcast ABORT.
                     let decided = Instant::now();
-                    let dark = upload.wait_finished(Duration::from_secs(2));
+                    let dark = leds.wait_dark(Duration::from_secs(2));
                     let _ = writer.append_event(&EventRecord {
                         t_ns: started.elapsed().as_nanos() as u64,
                         frame: Some(triggered),
@@ -915,6 +968,29 @@ pub fn run_take(
                     Err(e) => fault = Some(Fault::Sync(e.to_string())),
                 }
             }
+        } else if let Some(clock) = clock.as_ref().filter(|_| end.is_none()) {
+            match clock.ticks().recv_timeout(Duration::from_millis(10)) {
+                Ok(tick) => {
+                    // Levels first, then the exposure: the step must be lit
+                    // when the cameras open their shutters.
+                    let budget = Duration::from_nanos(period_ns / 2).max(Duration::from_millis(2));
+                    match leds.apply(tick.frame, budget * 50) {
+                        Ok(()) => {
+                            for t in &camera_ticks {
+                                let _ = t.send(tick.frame);
+                            }
+                            trigger_t_ns
+                                .insert(tick.frame, plan.t_ns(tick.frame) + tick.lateness_ns);
+                            triggered = triggered.max(tick.frame + 1);
+                            last_trigger_seen = Instant::now();
+                        }
+                        Err(e) => fault = Some(Fault::Led(e)),
+                    }
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => {}
+            }
+            status.late_frames = clock.counts().1;
         } else if end.is_none() {
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -960,7 +1036,10 @@ pub fn run_take(
             settled_below = settled_below.max(triggered.saturating_sub(behind));
         }
         let all_triggered = triggered >= frames;
-        let drained = ended_at.is_some_and(|t| t.elapsed() >= missing_after);
+        // After the end, what has not come once every camera fell quiet
+        // never will.
+        let drained = ended_at.is_some_and(|t| t.elapsed() >= missing_after)
+            && journal.last_any.elapsed() >= missing_after;
         // Only triggered steps are journaled: a take that ends early has
         // records for the frames that fired and no others.
         if let Err(e) = journal.flush(
@@ -969,6 +1048,11 @@ pub fn run_take(
             &mut patterns,
             &trigger_t_ns,
             if drained { u64::MAX } else { settled_below },
+            if drained {
+                Duration::ZERO
+            } else {
+                missing_after
+            },
             triggered,
         ) && fault.is_none()
         {
@@ -1000,7 +1084,9 @@ pub fn run_take(
         }
         if let Some(t) = ended_at {
             let journal_done = journal.next >= triggered;
-            if journal_done || t.elapsed() >= missing_after * 2 {
+            // A camera still delivering its backlog is waited for, within
+            // reason.
+            if journal_done || t.elapsed() >= GIVE_UP_AFTER_END {
                 break;
             }
         }
@@ -1009,34 +1095,26 @@ pub fn run_take(
     // ---- Finalize ----
     walker_stop.store(true, Ordering::Relaxed);
     drop(pattern_rx);
-    upload.stop();
     camera_stop.store(true, Ordering::SeqCst);
+    drop(camera_ticks);
     for t in camera_threads {
         let _ = t.join();
     }
     writers.join();
     let _ = walker.join();
-    let mut bus_stats = Vec::new();
-    match upload.join() {
-        Ok(results) => {
-            for (bus, result) in results {
-                if let Ok(r) = &result {
-                    bus_stats.push(r.stats);
-                }
-                rig.buses.push(bus);
-            }
-        }
-        Err(e) => {
-            if fault.is_none() {
-                fault = Some(Fault::Led(e.to_string()));
-            }
-        }
+    let (buses, led_failure) = leds.join();
+    rig.buses.extend(buses);
+    if let (Some(e), None) = (led_failure, &fault) {
+        fault = Some(Fault::Led(e));
     }
     rig.buses.sort_by_key(|b| b.bus());
     if let Some(sync) = sync.as_mut() {
         let _ = sync.stop();
     }
-    rig.sync = sync;
+    rig.sync = sync.or(idle_sync);
+    if let Some(clock) = &clock {
+        status.late_frames = clock.counts().1;
+    }
     status.frames_captured = counters.frames_captured.load(Ordering::Relaxed);
     status.frames_missing = journal.missing;
     status.frames_mismatched = journal.mismatched;
@@ -1125,6 +1203,8 @@ struct CameraLoop {
     period_ns: u64,
     preview: Option<Duration>,
     latest: LatestSink,
+    /// Software-timed: the frames to trigger, in order.
+    ticks: Option<Receiver<u64>>,
 }
 
 fn camera_loop(mut c: CameraLoop) {
@@ -1141,7 +1221,25 @@ fn camera_loop(mut c: CameraLoop) {
         if c.stop.load(Ordering::SeqCst) {
             break;
         }
-        let frame = match c.runner.next_frame(50) {
+        let mut wait_ms = 50;
+        if let Some(ticks) = &c.ticks {
+            match ticks.recv_timeout(Duration::from_millis(50)) {
+                Ok(_) => {
+                    if let Err(e) = c.runner.trigger_software() {
+                        let _ = c.fault_tx.send(Fault::Camera {
+                            camera: c.id,
+                            message: format!("software trigger: {e}"),
+                        });
+                        break;
+                    }
+                    // The frame of this trigger, or it is missing.
+                    wait_ms = ((c.period_ns * 20) / 1_000_000).clamp(100, 2_000) as u32;
+                }
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        let frame = match c.runner.next_frame(wait_ms) {
             Ok(Some(f)) => f,
             Ok(None) => continue,
             Err(e) => {
@@ -1190,7 +1288,8 @@ fn camera_loop(mut c: CameraLoop) {
         let (c0, t0) = *epoch.get_or_insert((counter, frame.device_timestamp));
         let expected_ns = t0 as i128 + (counter as i128 - c0 as i128) * c.period_ns as i128;
         let off = (frame.device_timestamp as i128 - expected_ns).abs();
-        let status = if off > (c.period_ns / 2) as i128 {
+        // Software-timed frames carry no hardware time base to check.
+        let status = if c.ticks.is_none() && off > (c.period_ns / 2) as i128 {
             CameraFrameStatus::Mismatch
         } else if frame.status.is_complete() {
             CameraFrameStatus::Ok
