@@ -371,6 +371,14 @@ struct PendingStep {
     cameras: BTreeMap<u32, CameraFrameStatus>,
 }
 
+/// Which unreported frames the journal may give up on: those of steps
+/// below `below` whose camera has been silent for `silent_after`.
+#[derive(Debug, Clone, Copy)]
+struct Settle {
+    below: u64,
+    silent_after: Duration,
+}
+
 struct Journal {
     cameras: Vec<u32>,
     /// The newest frame each camera reported: a camera's frames arrive in
@@ -429,10 +437,13 @@ impl Journal {
         plan_t_ns: impl Fn(u64) -> u64,
         patterns: &mut VecDeque<(u64, u32)>,
         trigger_t_ns: &BTreeMap<u64, u64>,
-        settled_below: u64,
-        silent_after: Duration,
+        settle: Settle,
         limit: u64,
     ) -> Result<(), TakeError> {
+        let Settle {
+            below: settled_below,
+            silent_after,
+        } = settle;
         while self.next < limit {
             let f = self.next;
             let reported = self.pending.get(&f).map(|p| &p.cameras);
@@ -1047,11 +1058,16 @@ pub fn run_take(
             |f| plan.t_ns(f),
             &mut patterns,
             &trigger_t_ns,
-            if drained { u64::MAX } else { settled_below },
             if drained {
-                Duration::ZERO
+                Settle {
+                    below: u64::MAX,
+                    silent_after: Duration::ZERO,
+                }
             } else {
-                missing_after
+                Settle {
+                    below: settled_below,
+                    silent_after: missing_after,
+                }
             },
             triggered,
         ) && fault.is_none()
