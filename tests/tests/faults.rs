@@ -60,7 +60,8 @@ fn lights_are_off(rig: &Rig) {
 }
 
 fn lights_off_event(take: &TakeReader) -> (u64, bool) {
-    take.events()
+    let event = take
+        .events()
         .unwrap()
         .iter()
         .find_map(|e| match e.kind {
@@ -70,7 +71,10 @@ fn lights_off_event(take: &TakeReader) -> (u64, bool) {
             } => Some((latency_us, confirmed)),
             _ => None,
         })
-        .expect("a lights-off event")
+        .expect("a lights-off event");
+    // The figure the closing notes quote; timing is not asserted.
+    eprintln!("lights off {} us after the decision", event.0);
+    event
 }
 
 #[test]

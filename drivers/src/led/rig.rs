@@ -523,9 +523,14 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
                                 || shared.abort.load(Ordering::Relaxed))
                         },
                     );
-                    if result.is_err() {
-                        // One bus failing spoils the take: every bus goes dark.
+                    if let Err(e) = &result {
+                        // One bus failing spoils the take: every bus goes
+                        // dark. The failure is public before the (slow, maybe
+                        // hopeless) ABORT attempt on this bus.
                         shared.abort.store(true, Ordering::Relaxed);
+                        let mut b = shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+                        b[i].failed = Some(e.to_string());
+                        shared.changed.notify_all();
                     }
                     let result = if shared.abort.load(Ordering::Relaxed) {
                         // Best effort on a failed bus: its port may be gone.
@@ -583,13 +588,15 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
         }
     }
 
-    /// Blocks until every bus thread has ended (after [`RigUpload::abort`]:
-    /// once every bus has broadcast ABORT). False if `timeout` passed first.
+    /// Blocks until every bus thread that can still reach its bus has ended
+    /// (after [`RigUpload::abort`]: once each has broadcast ABORT). A bus
+    /// that failed is not waited for: its port is what failed. False if
+    /// `timeout` passed first.
     pub fn wait_finished(&self, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         let mut b = self.shared.buses.lock().unwrap_or_else(|p| p.into_inner());
         loop {
-            if b.iter().all(|p| p.finished) {
+            if b.iter().all(|p| p.finished || p.failed.is_some()) {
                 return true;
             }
             let now = Instant::now();
