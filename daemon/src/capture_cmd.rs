@@ -126,6 +126,15 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     for id in lightstage_daemon::take::mark_interrupted(&args.out).unwrap_or_default() {
         eprintln!("marked take {id} interrupted (a previous run died while capturing it)");
     }
+    if let Some(d) = rig.health().into_iter().find(|d| !d.ok) {
+        bail!(
+            "{} {} ({}) is not answering: {}",
+            d.kind,
+            d.id,
+            d.uri,
+            d.detail
+        );
+    }
     let planned = capture::plan_take(&rig.calibration, config, &args.out)?;
     let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
     if !args.quiet {

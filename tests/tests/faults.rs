@@ -272,3 +272,21 @@ fn a_full_disk_fails_the_take_and_keeps_the_frames_written_before() {
     assert!(take.steps().unwrap().len() >= 90);
     lights_are_off(&rig);
 }
+
+#[test]
+fn a_session_is_refused_while_a_device_is_gone_and_nothing_is_written() {
+    use lightstage_daemon::capture::service::DomeService;
+    use lightstage_daemon::service::{CaptureService, ServiceError};
+    let rig = rig();
+    rig.sim().unwrap().lock().unwrap().leds.boards[5].unplug();
+    let data = tempfile::tempdir().unwrap();
+    let (service, _) = DomeService::new(rig, data.path()).unwrap();
+    let err = service
+        .create_session(session(PatternKind::Group, 5, 1.0, None))
+        .unwrap_err();
+    match err {
+        ServiceError::Device { device, .. } => assert!(device.contains("led_bus 5"), "{device}"),
+        other => panic!("{other:?}"),
+    }
+    assert!(service.takes().is_empty());
+}

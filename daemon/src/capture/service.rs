@@ -223,6 +223,16 @@ impl CaptureService for DomeService {
             limit: Some(e.expected.clone()),
             message: e.to_string(),
         })?;
+        // The devices must be there before a take is written (when a take
+        // is running, they were when it started and it watches them).
+        if let Some(rig) = lock(&self.inner.rig).as_mut()
+            && let Some(d) = rig.health().into_iter().find(|d| !d.ok)
+        {
+            return Err(ServiceError::Device {
+                device: format!("{} {} ({})", d.kind, d.id, d.uri),
+                message: d.detail,
+            });
+        }
         let planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)?;
         let m = planned.writer.manifest();
         let created = SessionCreated {
