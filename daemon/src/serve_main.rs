@@ -32,6 +32,9 @@ pub(crate) struct ServeArgs {
     /// With --render: expose without shot and read noise (about 4x cheaper).
     #[arg(long, requires = "render")]
     no_noise: bool,
+    /// The software-timed fallback for every take (no sync generator).
+    #[arg(long)]
+    software_trigger: bool,
     /// Simulator resolution scale (default: the CI scale, 1/64).
     #[arg(long, value_parser = crate::capture_cmd::parse_scale)]
     scale: Option<f64>,
@@ -60,7 +63,12 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
-    let (service, interrupted) = DomeService::new(rig, &args.data).context("--data")?;
+    let options = lightstage_daemon::capture::RunOptions {
+        software_trigger: args.software_trigger,
+        ..lightstage_daemon::capture::RunOptions::default()
+    };
+    let (service, interrupted) =
+        DomeService::with_options(rig, &args.data, options).context("--data")?;
     for id in interrupted {
         eprintln!("lightstage: marked take {id} interrupted (the daemon died while capturing it)");
     }

@@ -45,6 +45,45 @@ fn a_capture_prints_the_summary_scripts_read() {
     let take = TakeReader::open(std::path::Path::new(summary["take"].as_str().unwrap())).unwrap();
     assert_eq!(take.manifest.state, TakeState::Complete);
     assert_eq!(take.manifest.cameras, vec![0, 5, 7]);
+
+    // The captured take exports as a dataset, every frame present.
+    let export = out_dir.path().join("export");
+    let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .arg("export")
+        .arg(summary["take"].as_str().unwrap())
+        .arg("--out")
+        .arg(&export)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for file in [
+        "camera_calibration.json",
+        "capture_meta.json",
+        "lights/light_pattern_metadata.json",
+        "lights/light_pattern_per_frame.json",
+        "lights/fully_lit_neighbors.csv",
+        "image/cam0.zip",
+        "image/cam5.zip",
+        "image/cam7.zip",
+        "frame_splits_list.csv",
+    ] {
+        assert!(export.join(file).exists(), "{file}");
+    }
+    let per_frame: Vec<[u64; 2]> = serde_json::from_str(
+        &std::fs::read_to_string(export.join("lights/light_pattern_per_frame.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(per_frame.len(), 90);
+    let steps = take.steps().unwrap();
+    for (pf, step) in per_frame.iter().zip(&steps) {
+        assert_eq!(*pf, [step.frame, u64::from(step.pattern)]);
+    }
+    let missing = std::fs::read_to_string(export.join("missing_frames.csv")).unwrap();
+    assert_eq!(missing.lines().count(), 1, "only the header: {missing}");
 }
 
 #[test]

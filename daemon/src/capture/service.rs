@@ -111,6 +111,16 @@ impl DomeService {
     /// still armed or capturing are marked interrupted first (their ids
     /// are returned).
     pub fn new(rig: Rig, data_dir: &Path) -> Result<(Self, Vec<String>), CaptureError> {
+        Self::with_options(rig, data_dir, RunOptions::default())
+    }
+
+    /// [`DomeService::new`] with the run options every take gets (e.g. the
+    /// software-timed fallback).
+    pub fn with_options(
+        rig: Rig,
+        data_dir: &Path,
+        run_options: RunOptions,
+    ) -> Result<(Self, Vec<String>), CaptureError> {
         let takes_root = super::takes_root(data_dir);
         std::fs::create_dir_all(&takes_root)
             .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
@@ -129,7 +139,7 @@ impl DomeService {
                     finished: Mutex::new(BTreeMap::new()),
                     totals: Mutex::new(Totals::default()),
                     events,
-                    run_options: RunOptions::default(),
+                    run_options,
                 }),
             },
             interrupted,
