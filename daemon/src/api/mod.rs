@@ -76,6 +76,9 @@ struct AppState {
     config: Arc<ApiConfig>,
     /// Rendered once: the document depends on nothing at run time.
     openapi: Bytes,
+    /// Thumbnails are made one at a time, so that clients polling previews
+    /// cannot take more than one core from ingest.
+    preview_slot: Arc<tokio::sync::Semaphore>,
 }
 
 /// The API's routes over `service`.
@@ -86,6 +89,7 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         service,
         config: Arc::new(config),
         openapi,
+        preview_slot: Arc::new(tokio::sync::Semaphore::new(1)),
     };
     let open = Router::new()
         .route("/api/v1/health", get(health))
@@ -411,6 +415,11 @@ async fn camera_preview(
         )
     })?;
     let width = preview_width(query.as_deref(), state.config.default_preview_width)?;
+    let _slot = state
+        .preview_slot
+        .acquire()
+        .await
+        .map_err(|_| Failure::internal("the preview semaphore is closed"))?;
     let thumbnail = call(&state, move |s| {
         let frame = s.preview(camera)?;
         preview::thumbnail(&frame, width).map_err(|e| ServiceError::Internal(e.to_string()))

@@ -1,0 +1,52 @@
+//! Preview thumbnail of one full 2668 x 4096 BayerRG8 frame at 256 px wide:
+//! the API's bin-then-demosaic against demosaicing the whole frame first,
+//! medians of the same run. `cargo bench -p lightstage-daemon --bench preview`.
+
+use std::time::Instant;
+
+use lightstage_daemon::api::preview::thumbnail;
+use lightstage_daemon::service::PreviewFrame;
+use lightstage_dataset::demosaic::{Method, demosaic};
+use lightstage_schemas::PixelFormat;
+
+const RUNS: usize = 7;
+
+fn median_ms(mut f: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..RUNS)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[RUNS / 2]
+}
+
+fn main() {
+    let (w, h) = (2668usize, 4096usize);
+    // A deterministic texture, so nothing is constant-folded.
+    let pixels: Vec<u8> = (0..w * h).map(|i| ((i * 7919) % 251) as u8).collect();
+    let frame = PreviewFrame {
+        camera: 0,
+        frame: 0,
+        width: w as u32,
+        height: h as u32,
+        pixel_format: "BayerRG8".into(),
+        pixels,
+    };
+    let binned = median_ms(|| {
+        let t = thumbnail(&frame, 256).expect("a thumbnail");
+        std::hint::black_box(t);
+    });
+    let full = median_ms(|| {
+        let raw: Vec<f32> = frame.pixels.iter().map(|&v| f32::from(v)).collect();
+        let rgb = demosaic(&raw, w, h, PixelFormat::BayerRG8, Method::Bilinear).expect("demosaic");
+        std::hint::black_box(rgb);
+    });
+    println!(
+        "preview 2668x4096 -> 256 px: bin+demosaic+PNG median {binned:.1} ms; \
+         full-frame bilinear demosaic alone median {full:.1} ms; ratio {:.1}x ({RUNS} runs each)",
+        full / binned
+    );
+}
