@@ -111,7 +111,8 @@ def follow_events(out, ready):
 
 
 class Marker:
-    """Marks each segment's start and end once progress reaches them."""
+    """Marks each segment's start and end once progress reaches them, while
+    the take is capturing."""
 
     def __init__(self, take_id, frames):
         self.take_id = take_id
@@ -121,13 +122,18 @@ class Marker:
 
     def at(self, frames_triggered):
         while self.pending and frames_triggered / self.frames >= self.pending[0][2]:
-            name, edge, _ = self.pending.pop(0)
+            name, edge, _ = self.pending[0]
             try:
                 call("POST", f"/api/v1/takes/{self.take_id}/segments", {"name": name, "edge": edge})
                 log(f"{edge} {name} at frame {frames_triggered}")
             except ApiFailure as err:
-                # The take may have ended between the event and the mark.
+                if err.status == 409:
+                    # Not capturing (yet, or any more): try again at the
+                    # next event; the loop ends when the take does.
+                    log(f"not marking {edge} {name} yet: {err.body.get('message')}")
+                    return
                 log(f"could not mark {edge} {name}: {err}")
+            self.pending.pop(0)
 
 
 def main():
@@ -161,26 +167,25 @@ def main():
     try:
         status = call("POST", f"/api/v1/takes/{take_id}/start")
         log(f"started: {status['state']}")
-        state = status["state"]
-        marker.at(status["frames_triggered"])
+        state, frames = status["state"], status["frames_triggered"]
+        quiet_s = QUIET_S
         while state not in FINAL_STATES:
+            if state == "capturing":
+                marker.at(frames)
             try:
-                kind, data = events.get(timeout=QUIET_S)
+                kind, data = events.get(timeout=quiet_s)
             except queue.Empty:
                 kind, data = "poll", None
             if kind == "closed":
-                log(f"event stream closed ({data}); polling")
-                kind = "poll"
+                log(f"event stream closed ({data}); polling every second")
+                kind, quiet_s = "poll", 1.0
             if kind in ("poll", "lagged"):
                 status = call("GET", f"/api/v1/takes/{take_id}")
-                state = status["state"]
-                marker.at(status["frames_triggered"])
-                if kind == "poll" and state not in FINAL_STATES:
-                    continue
+                state, frames = status["state"], status["frames_triggered"]
             elif data.get("take_id") != take_id:
                 continue
             elif kind == "progress":
-                marker.at(data["frames_triggered"])
+                frames = data["frames_triggered"]
             elif kind == "state":
                 state = data["state"]
                 log(f"state {state}" + (f" ({data['reason']})" if data.get("reason") else ""))

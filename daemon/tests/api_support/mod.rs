@@ -251,13 +251,27 @@ impl CaptureService for FakeService {
             }
             inner.active = Some(take_id.to_owned());
             self.set_state(inner, index, TakeState::Armed, None);
-            self.set_state(inner, index, TakeState::Capturing, None);
+            // A real-time take answers `armed`, as the pipeline does, and
+            // starts capturing at its first frame.
+            if self.pace == Pace::Manual {
+                self.set_state(inner, index, TakeState::Capturing, None);
+            }
             Ok(inner.takes[index].clone())
         })?;
         if let Pace::RealTime { frame_interval } = self.pace {
             // The fake's frame clock (pacing, not synchronisation).
             let me = self.me.clone();
+            let take_id = take_id.to_owned();
             std::thread::spawn(move || {
+                std::thread::sleep(frame_interval);
+                if let Some(service) = me.upgrade() {
+                    let _ = service.with_take(&take_id, |inner, index| {
+                        if inner.takes[index].state == TakeState::Armed {
+                            service.set_state(inner, index, TakeState::Capturing, None);
+                        }
+                        Ok(())
+                    });
+                }
                 loop {
                     std::thread::sleep(frame_interval);
                     match me.upgrade() {
