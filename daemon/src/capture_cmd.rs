@@ -37,6 +37,10 @@ pub(crate) struct CaptureArgs {
     /// With --render: expose without shot and read noise (about 4x cheaper).
     #[arg(long, requires = "render")]
     no_noise: bool,
+    /// With --sim: reach the cameras as GigE Vision devices on loopback
+    /// (127.0.1.N) through the GigE driver instead of USB3 Vision.
+    #[arg(long, requires = "sim")]
+    gige: bool,
     /// The software-timed fallback: the host's frame clock fires each frame,
     /// sets its LED levels and software-triggers the cameras (no sync
     /// generator). Late frames are counted.
@@ -121,6 +125,9 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
+    if args.gige {
+        rig.use_sim_gige().context("--gige")?;
+    }
     // This process is the daemon for this directory: takes a killed run
     // left armed or capturing are interrupted.
     for id in lightstage_daemon::take::mark_interrupted(&args.out).unwrap_or_default() {

@@ -7,6 +7,13 @@ use lightstage_drivers::camera::{
 };
 use lightstage_drivers::u3v::{U3vCamera, U3vConfig, U3vControl, U3vError, U3vStream};
 use lightstage_drivers::u3v::{UsbControlPipe, UsbStreamPipe};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr, ToSocketAddrs, UdpSocket};
+
+use lightstage_drivers::gige::driver::Heartbeat;
+use lightstage_drivers::gige::gvcp::GVCP_PORT;
+use lightstage_drivers::gige::{
+    GigeCamera, GigeError, GigeStream, GvcpConfig, StreamOptions, UdpTransport,
+};
 
 /// What a camera is armed with.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -177,5 +184,129 @@ impl<C: UsbControlPipe + Send, S: UsbStreamPipe + Send> CameraRunner for U3vRunn
 
     fn stats(&self) -> StreamStats {
         self.stream.stats()
+    }
+}
+
+/// A GigE Vision camera: GVCP control (with its heartbeat) and a GVSP
+/// stream on the host's address towards it.
+///
+/// GVSP carries no trigger counter; block ids count exposures from
+/// AcquisitionStart (1, 2, ...), so the runner reports `block_id - 1` as the
+/// frame's trigger counter. A camera that misses an edge keeps counting
+/// correctly by block id only if it also skips the exposure; the pipeline's
+/// timestamp check catches the rest.
+pub struct GigeRunner {
+    camera: GigeCamera<UdpTransport>,
+    stream: Option<GigeStream<UdpTransport, UdpTransport>>,
+    heartbeat: Option<Heartbeat>,
+    local: Ipv4Addr,
+    peer: SocketAddr,
+    buffers: usize,
+}
+
+impl std::fmt::Debug for GigeRunner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GigeRunner")
+            .field("peer", &self.peer)
+            .finish_non_exhaustive()
+    }
+}
+
+impl GigeRunner {
+    /// Opens the camera at `host` (GVCP port 3956) and takes control.
+    pub fn open(host: &str, buffers: usize) -> Result<Self, String> {
+        let peer = (host, GVCP_PORT)
+            .to_socket_addrs()
+            .map_err(|e| format!("resolving `{host}`: {e}"))?
+            .find(SocketAddr::is_ipv4)
+            .ok_or_else(|| format!("`{host}` has no IPv4 address"))?;
+        let probe = UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0)).map_err(|e| e.to_string())?;
+        probe.connect(peer).map_err(|e| e.to_string())?;
+        let local = match probe.local_addr().map_err(|e| e.to_string())?.ip() {
+            IpAddr::V4(ip) => ip,
+            IpAddr::V6(ip) => return Err(format!("no IPv4 route to {peer} (local {ip})")),
+        };
+        let control = UdpTransport::bind(local, peer).map_err(|e| e.to_string())?;
+        let camera = GigeCamera::open(control, GvcpConfig::default()).map_err(|e| e.to_string())?;
+        Ok(Self {
+            camera,
+            stream: None,
+            heartbeat: None,
+            local,
+            peer,
+            buffers,
+        })
+    }
+}
+
+impl CameraRunner for GigeRunner {
+    fn arm(&mut self, settings: &CameraSettings) -> Result<Geometry, String> {
+        arm_control(&mut self.camera, settings)
+    }
+
+    fn start(&mut self) -> Result<(), String> {
+        let socket = UdpTransport::bind(self.local, self.peer).map_err(|e| e.to_string())?;
+        // A deep socket buffer rides out scheduling gaps of the ingest thread.
+        let _ = socket.set_recv_buffer(8 << 20);
+        let port = socket.local_addr().map_err(|e| e.to_string())?.port();
+        let stream = self
+            .camera
+            .open_stream(
+                socket,
+                self.local,
+                port,
+                StreamOptions {
+                    packet_size: 9000,
+                    buffers: self.buffers,
+                    ..StreamOptions::default()
+                },
+            )
+            .map_err(|e| e.to_string())?;
+        self.stream = Some(stream);
+        self.heartbeat = Some(self.camera.start_heartbeat().map_err(|e| e.to_string())?);
+        self.camera
+            .execute(Feature::AcquisitionStart)
+            .map_err(|e| e.to_string())
+    }
+
+    fn next_frame(&mut self, timeout_ms: u32) -> Result<Option<Frame>, String> {
+        let stream = self.stream.as_mut().ok_or("the stream is not started")?;
+        match stream.next_frame(timeout_ms) {
+            Ok(mut frame) => {
+                if frame.trigger_counter.is_none() && frame.block_id > 0 {
+                    frame.trigger_counter = Some(frame.block_id - 1);
+                }
+                Ok(Some(frame))
+            }
+            Err(GigeError::FrameTimeout { .. }) => Ok(None),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+
+    fn requeue(&mut self, frame: Frame) {
+        if let Some(s) = self.stream.as_mut() {
+            s.requeue(frame);
+        }
+    }
+
+    fn trigger_software(&mut self) -> Result<(), String> {
+        self.camera
+            .execute(Feature::TriggerSoftware)
+            .map_err(|e| e.to_string())
+    }
+
+    fn stop(&mut self) -> Result<(), String> {
+        let result = self
+            .camera
+            .execute(Feature::AcquisitionStop)
+            .map_err(|e| e.to_string());
+        if let Some(h) = self.heartbeat.take() {
+            h.stop();
+        }
+        result
+    }
+
+    fn stats(&self) -> StreamStats {
+        self.stream.as_ref().map(|s| s.stats()).unwrap_or_default()
     }
 }

@@ -19,7 +19,8 @@ use lightstage_simulator::render::service::RenderConfig;
 use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
 
 use super::CaptureError;
-use super::cameras::{CameraRunner, U3vRunner};
+use super::cameras::{CameraRunner, GigeRunner, U3vRunner};
+use lightstage_simulator::gige_camera::SimGigeConfig;
 
 /// Memory all camera pools of a take may hold together.
 pub const POOL_BUDGET_BYTES: u64 = 1 << 30;
@@ -75,6 +76,8 @@ pub struct Rig {
     pub(crate) sync_uri: String,
     cameras: CameraReach,
     sim_camera_faults: BTreeMap<u32, U3vFaults>,
+    /// Camera id to its `gige://` URI when the cameras are reached over GigE.
+    gige_uris: BTreeMap<u32, String>,
 }
 
 impl std::fmt::Debug for Rig {
@@ -291,6 +294,7 @@ impl Rig {
             sync_uri,
             cameras,
             sim_camera_faults: BTreeMap::new(),
+            gige_uris: BTreeMap::new(),
         })
     }
 
@@ -359,6 +363,42 @@ impl Rig {
         sets.len()
     }
 
+    /// Exposes the simulated dome's cameras as GigE Vision devices on
+    /// loopback (127.0.1.N:3956, at the calibration's size) and captures
+    /// from them through the GigE driver instead of USB3 Vision.
+    pub fn use_sim_gige(&mut self) -> Result<(), CaptureError> {
+        let Some(sim) = self.sim() else {
+            return Err(CaptureError::Invalid {
+                field: "gige".into(),
+                limit: "the simulated dome".into(),
+                message: "only a simulated dome exposes its cameras on loopback".into(),
+            });
+        };
+        let first = self.calibration.cameras.first().cloned();
+        let mut sim = sim.lock().unwrap_or_else(|p| p.into_inner());
+        let mut template = SimGigeConfig::default();
+        if let Some(c) = first {
+            template.sensor_width = c.width;
+            template.sensor_height = c.height;
+            template.width = c.width;
+            template.height = c.height;
+            template.pixel_format =
+                lightstage_drivers::camera::PixelFormat(c.pixel_format.pfnc_code());
+        }
+        sim.expose_gige(&template)
+            .map_err(|e| CaptureError::Device {
+                device: "simulator".into(),
+                message: format!("exposing the cameras on loopback: {e}"),
+            })?;
+        self.gige_uris = sim
+            .devices()
+            .into_iter()
+            .filter(|d| d.kind == "camera" && d.uri.starts_with("gige://"))
+            .map(|d| (d.id, d.uri))
+            .collect();
+        Ok(())
+    }
+
     /// Faults the simulated cameras get when next opened (by camera id).
     pub fn set_sim_camera_faults(&mut self, faults: BTreeMap<u32, U3vFaults>) {
         self.sim_camera_faults = faults;
@@ -382,6 +422,11 @@ impl Rig {
             device: format!("camera {id} ({})", cam.uri),
             message,
         };
+        if let Some(gige) = self.gige_uris.get(&id) {
+            let host = gige.trim_start_matches("gige://");
+            let runner = GigeRunner::open(host, buffers).map_err(device)?;
+            return Ok(Box::new(runner));
+        }
         let uri: DeviceUri = cam.uri.parse().map_err(|e| device(format!("{e}")))?;
         match &self.cameras {
             CameraReach::Sim(sim) => {
@@ -474,15 +519,20 @@ fn open_hardware_camera(uri: &DeviceUri, buffers: usize) -> Result<Box<dyn Camer
             let runner = U3vRunner::open(transport, buffers).map_err(|e| e.to_string())?;
             Ok(Box::new(runner))
         }
-        other => Err(format!(
-            "`{other}`: the capture pipeline opens u3v:// cameras; gige:// cameras are reached by `lightstage camera grab` only for now"
-        )),
+        DeviceUri::Gige { host } => {
+            let runner = GigeRunner::open(host, buffers)?;
+            Ok(Box::new(runner))
+        }
+        other => Err(format!("`{other}`: not a camera URI (u3v:// or gige://)")),
     }
 }
 
 #[cfg(not(feature = "usb"))]
-fn open_hardware_camera(uri: &DeviceUri, _buffers: usize) -> Result<Box<dyn CameraRunner>, String> {
-    Err(format!("`{uri}`: this build has no USB support"))
+fn open_hardware_camera(uri: &DeviceUri, buffers: usize) -> Result<Box<dyn CameraRunner>, String> {
+    match uri {
+        DeviceUri::Gige { host } => Ok(Box::new(GigeRunner::open(host, buffers)?)),
+        other => Err(format!("`{other}`: this build has no USB support")),
+    }
 }
 
 #[cfg(feature = "hid")]
