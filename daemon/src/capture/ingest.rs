@@ -210,6 +210,19 @@ impl WriterLoop {
 
 fn write_batch(file: &CameraFile, batch: &[WriteJob]) -> Result<u64, String> {
     let len = file.frame_bytes() as usize;
+    // A writer that keeps up writes one whole frame at a time: no vectors.
+    if let [j] = batch
+        && j.frame.image().len() >= len
+    {
+        let index = FrameIndex {
+            frame: j.slot,
+            ..j.index
+        };
+        return file
+            .write_frame(&index, &j.frame.image()[..len])
+            .map(|()| len as u64)
+            .map_err(|e| e.to_string());
+    }
     let mut padded: Vec<Vec<u8>> = Vec::new();
     let entries: Vec<FrameIndex> = batch
         .iter()

@@ -29,7 +29,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lightstage_drivers::camera::{Frame, FrameStatus};
+use lightstage_drivers::camera::Frame;
 use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob, StepSource};
 use lightstage_drivers::sync::SyncConfig;
@@ -42,8 +42,6 @@ use lightstage_schemas::{
 use crate::take::{self, FrameIndex, FrameSlot, TakeError, TakeWriter};
 use cameras::{CameraRunner, CameraSettings, Geometry};
 use rig::Rig;
-
-pub use cameras::CameraSettings as Settings;
 
 /// Why a take could not be planned, armed or run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -92,23 +90,10 @@ pub struct PlannedTake {
 
 /// Free bytes on the file system holding `path`.
 pub fn free_bytes(path: &Path) -> Result<u64, CaptureError> {
-    let stat = nix_statvfs(path)?;
-    Ok(stat)
-}
-
-fn nix_statvfs(path: &Path) -> Result<u64, CaptureError> {
-    // `df`'s "available": blocks free to unprivileged users.
-    let out = std::process::Command::new("df")
-        .arg("--output=avail")
-        .arg("-B1")
-        .arg(path)
-        .output()
-        .map_err(|e| CaptureError::Disk(format!("df {}: {e}", path.display())))?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    text.lines()
-        .nth(1)
-        .and_then(|l| l.trim().parse::<u64>().ok())
-        .ok_or_else(|| CaptureError::Disk(format!("df {}: unreadable answer", path.display())))
+    let stat = nix::sys::statvfs::statvfs(path)
+        .map_err(|e| CaptureError::Disk(format!("statvfs {}: {e}", path.display())))?;
+    // Blocks free to unprivileged users, as `df` reports "available".
+    Ok(stat.blocks_available() * stat.fragment_size())
 }
 
 /// The longest the journal waits for late frames once a take has ended.
@@ -363,7 +348,6 @@ impl Fault {
 struct RunCounters {
     frames_captured: Arc<AtomicU64>,
     bytes_written: Arc<AtomicU64>,
-    frames_mismatched: AtomicU64,
 }
 
 /// Step statuses collected until a step can be journaled.
@@ -612,10 +596,6 @@ pub fn run_take(
     if let Err(e) = arm_result {
         return fail_before_run(&mut writer, status, &e.to_string(), set_state, runners);
     }
-    let frame_bytes: Vec<u64> = cameras
-        .iter()
-        .map(|id| take::frame_bytes(writer.manifest(), *id).unwrap_or(0))
-        .collect();
 
     // ---- Arm: LED buses, fed lazily by the plan walker ----
     let splitter = match BusSplitter::new(&rig.calibration) {
@@ -768,7 +748,6 @@ pub fn run_take(
         let report_tx = report_tx.clone();
         let fault_tx = fault_tx.clone();
         let stop = Arc::clone(&camera_stop);
-        let counters = Arc::clone(&counters);
         let preview = options.preview_interval;
         let latest_map = LatestSink::new(control);
         let ticks = software.then(|| {
@@ -789,7 +768,6 @@ pub fn run_take(
                         report_tx,
                         fault_tx,
                         stop,
-                        counters,
                         frames,
                         period_ns,
                         preview,
@@ -828,7 +806,6 @@ pub fn run_take(
     let mut last_progress = Instant::now();
     let mut last_watchdog = Instant::now();
     let mut end: Option<(TakeState, String)> = None;
-    let run_started = Instant::now();
     if fault.is_none()
         && let Some(sync) = sync.as_mut()
     {
@@ -1087,12 +1064,10 @@ pub fn run_take(
         status.frames_missing = journal.missing;
         status.frames_mismatched = journal.mismatched;
         status.bytes_written = counters.bytes_written.load(Ordering::Relaxed);
-        let secs = run_started.elapsed().as_secs_f64();
         if triggered > 1 {
             status.fps_achieved = (triggered - 1) as f64
                 / (trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t) as f64 / 1e9).max(1e-9);
         }
-        let _ = secs;
         if last_progress.elapsed() >= options.progress_interval {
             last_progress = Instant::now();
             control.publish(&status);
@@ -1135,11 +1110,7 @@ pub fn run_take(
     status.frames_missing = journal.missing;
     status.frames_mismatched = journal.mismatched;
     status.bytes_written = counters.bytes_written.load(Ordering::Relaxed);
-    status.bus_bytes_per_step = if frames > 0 {
-        bus_bytes.load(Ordering::Relaxed) as f64 / frames.max(1) as f64
-    } else {
-        0.0
-    };
+    status.bus_bytes_per_step = bus_bytes.load(Ordering::Relaxed) as f64 / frames.max(1) as f64;
     let (state, reason) =
         end.unwrap_or((TakeState::Failed, "the run ended without a reason".into()));
     let (state, reason) = match (&fault, state) {
@@ -1160,7 +1131,6 @@ pub fn run_take(
     } else {
         0.0
     };
-    let _ = frame_bytes;
     control.publish(&status);
     events(ProgressEvent::Progress(status.clone()));
     status
@@ -1214,7 +1184,6 @@ struct CameraLoop {
     report_tx: mpsc::Sender<FrameReport>,
     fault_tx: mpsc::Sender<Fault>,
     stop: Arc<AtomicBool>,
-    counters: Arc<RunCounters>,
     frames: u64,
     period_ns: u64,
     preview: Option<Duration>,
@@ -1277,7 +1246,6 @@ fn camera_loop(mut c: CameraLoop) {
             });
             let expected = by_time.unwrap_or_else(|| last_counter.map_or(0, |l| l + 1));
             let status = if frame.status.is_complete() {
-                c.counters.frames_mismatched.fetch_add(1, Ordering::Relaxed);
                 CameraFrameStatus::Mismatch
             } else {
                 CameraFrameStatus::Missing
@@ -1375,7 +1343,6 @@ fn camera_loop(mut c: CameraLoop) {
             Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => break,
         }
     }
-    let _ = FrameStatus::Complete;
 }
 
 /// Where takes live under a data directory.
