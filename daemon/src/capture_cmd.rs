@@ -47,7 +47,7 @@ pub(crate) struct CaptureArgs {
     #[arg(long)]
     software_trigger: bool,
     /// Simulator resolution scale (default: the CI scale, 1/64).
-    #[arg(long, value_parser = parse_scale)]
+    #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -57,13 +57,6 @@ pub(crate) struct CaptureArgs {
     /// No progress bar (it is also hidden when stderr is not a terminal).
     #[arg(long)]
     quiet: bool,
-}
-
-pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v <= 1.0 => Ok(v),
-        _ => Err(format!("{s} is not a scale in (0, 1]")),
-    }
 }
 
 pub(crate) fn parse_cameras(text: &str) -> anyhow::Result<Option<Vec<u32>>> {

@@ -36,7 +36,7 @@ pub(crate) struct ServeArgs {
     #[arg(long)]
     software_trigger: bool,
     /// Simulator resolution scale (default: the CI scale, 1/64).
-    #[arg(long, value_parser = crate::capture_cmd::parse_scale)]
+    #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
 }
 
