@@ -11,7 +11,7 @@
 //! ```
 
 use std::fs::{File, OpenOptions};
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -298,13 +298,26 @@ pub fn frame_bytes(manifest: &TakeManifest, camera: u32) -> Option<u64> {
 }
 
 /// An append-only JSON-lines journal, flushed and fsynced periodically.
+///
+/// `append` either takes the whole record or none of it: a record that
+/// comes back `Err` was not appended, and the bytes buffered before it stay
+/// queued, so a later `append` or `sync` (once space is free again) carries
+/// on the byte stream exactly where the failed write left it. A full disk
+/// therefore leaves at most one torn last line, never a duplicated one.
 #[derive(Debug)]
 struct Journal {
     path: PathBuf,
-    out: BufWriter<File>,
+    file: File,
+    /// Bytes appended but not yet written to `file`.
+    pending: Vec<u8>,
+    /// Whole lines written to `file`.
+    lines_written: u64,
     last_sync: Instant,
     interval: Duration,
 }
+
+/// A journal writes its buffer out once it holds this much.
+const JOURNAL_FLUSH_BYTES: usize = 64 << 10;
 
 impl Journal {
     fn open(path: PathBuf, interval: Duration) -> Result<Self, TakeError> {
@@ -314,7 +327,9 @@ impl Journal {
             .open(&path)
             .map_err(io_at(&path))?;
         Ok(Self {
-            out: BufWriter::new(file),
+            file,
+            pending: Vec::new(),
+            lines_written: 0,
             path,
             last_sync: Instant::now(),
             interval,
@@ -327,16 +342,41 @@ impl Journal {
             message: e.to_string(),
         })?;
         line.push(b'\n');
-        self.out.write_all(&line).map_err(io_at(&self.path))?;
+        // Everything that can fail happens before the record is queued.
         if self.last_sync.elapsed() >= self.interval {
             self.sync()?;
+        } else if self.pending.len() >= JOURNAL_FLUSH_BYTES {
+            self.write_pending()?;
         }
+        self.pending.extend_from_slice(&line);
         Ok(())
     }
 
+    /// Writes the queued bytes; on an error the unwritten rest stays queued.
+    fn write_pending(&mut self) -> Result<(), TakeError> {
+        let mut written = 0;
+        let result = loop {
+            if written == self.pending.len() {
+                break Ok(());
+            }
+            match self.file.write(&self.pending[written..]) {
+                Ok(0) => break Err(io::Error::from(io::ErrorKind::WriteZero)),
+                Ok(n) => written += n,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => break Err(e),
+            }
+        };
+        self.lines_written += self.pending[..written]
+            .iter()
+            .filter(|b| **b == b'\n')
+            .count() as u64;
+        self.pending.drain(..written);
+        result.map_err(io_at(&self.path))
+    }
+
     fn sync(&mut self) -> Result<(), TakeError> {
-        self.out.flush().map_err(io_at(&self.path))?;
-        self.out.get_ref().sync_data().map_err(io_at(&self.path))?;
+        self.write_pending()?;
+        self.file.sync_data().map_err(io_at(&self.path))?;
         self.last_sync = Instant::now();
         Ok(())
     }
@@ -353,9 +393,19 @@ pub struct TakeWriter {
 }
 
 /// Bytes set aside at creation (`.reserve`) so that a take that fills the
-/// disk can still record why it stopped: [`TakeWriter::release_reserve`]
-/// frees them for the final manifest.
+/// disk can still record how it ended: [`TakeWriter::release_reserve`]
+/// frees them for the final manifest. At least this much, and at least
+/// twice the manifest (it is replaced through a temporary file).
 pub const RESERVE_BYTES: usize = 1 << 20;
+
+/// Bytes set aside (`.reserve-journal`) for the journal lines of frames
+/// already written when the disk fills:
+/// [`TakeWriter::release_journal_reserve`] frees them first, so the final
+/// manifest's own reserve is still held while those lines go out.
+pub const JOURNAL_RESERVE_BYTES: usize = 1 << 20;
+
+const RESERVE_FILE: &str = ".reserve";
+const JOURNAL_RESERVE_FILE: &str = ".reserve-journal";
 
 impl TakeWriter {
     /// Creates `<root>/<manifest.take_id>/` with its manifest, empty
@@ -380,16 +430,28 @@ impl TakeWriter {
             manifest,
             cameras,
         };
-        writer.write_manifest()?;
-        let reserve = writer.dir.join(".reserve");
-        // Written out, not sparse, so the blocks are really held.
-        std::fs::write(&reserve, vec![0u8; RESERVE_BYTES]).map_err(io_at(&reserve))?;
+        let manifest_bytes = writer.write_manifest()?;
+        let final_reserve = RESERVE_BYTES.max(2 * manifest_bytes + (64 << 10));
+        for (name, bytes) in [
+            (RESERVE_FILE, final_reserve),
+            (JOURNAL_RESERVE_FILE, JOURNAL_RESERVE_BYTES),
+        ] {
+            let path = writer.dir.join(name);
+            // Written out, not sparse, so the blocks are really held.
+            std::fs::write(&path, vec![0u8; bytes]).map_err(io_at(&path))?;
+        }
         Ok(writer)
     }
 
-    /// Frees the bytes set aside at creation. Idempotent.
+    /// Frees the bytes set aside for the journals' last lines. Idempotent.
+    pub fn release_journal_reserve(&mut self) {
+        let _ = std::fs::remove_file(self.dir.join(JOURNAL_RESERVE_FILE));
+    }
+
+    /// Frees every byte set aside at creation. Idempotent.
     pub fn release_reserve(&mut self) {
-        let _ = std::fs::remove_file(self.dir.join(".reserve"));
+        self.release_journal_reserve();
+        let _ = std::fs::remove_file(self.dir.join(RESERVE_FILE));
     }
 
     /// A handle on a camera's frame file that writer threads can share.
@@ -409,18 +471,33 @@ impl TakeWriter {
         &self.manifest
     }
 
-    fn write_manifest(&self) -> Result<(), TakeError> {
+    /// Replaces `take.json`; returns its length.
+    fn write_manifest(&self) -> Result<usize, TakeError> {
         let text = serde_json::to_vec_pretty(&self.manifest).map_err(|e| TakeError::Corrupt {
             path: self.dir.join("take.json"),
             message: e.to_string(),
         })?;
-        write_atomic(&self.dir.join("take.json"), &text)
+        write_atomic(&self.dir.join("take.json"), &text)?;
+        Ok(text.len())
     }
 
     /// Moves the take to `state`. Journals and frames are made durable
     /// first, so the manifest never claims more than the disk holds.
+    ///
+    /// A final state is recorded even when the journals cannot all be
+    /// written (a full disk): the take's reserve makes room for them and the
+    /// manifest, and if the journals still fail, `frames_journaled` counts
+    /// only the step lines that reached the file.
     pub fn set_state(&mut self, state: TakeState, reason: Option<String>) -> Result<(), TakeError> {
-        self.sync()?;
+        if let Err(e) = self.sync() {
+            if !state.is_final() {
+                return Err(e);
+            }
+            self.release_reserve();
+            if self.sync().is_err() {
+                self.manifest.frames_journaled = self.steps.lines_written;
+            }
+        }
         self.manifest.state = state;
         self.manifest.reason = reason;
         self.manifest.updated_unix_ns = unix_now_ns();

@@ -440,28 +440,20 @@ impl Journal {
             if !settled {
                 break;
             }
-            let got = self
-                .pending
-                .remove(&f)
-                .map(|p| p.cameras)
-                .unwrap_or_default();
+            let got = self.pending.get(&f).map(|p| &p.cameras);
             let cameras: BTreeMap<u32, CameraFrameStatus> = self
                 .cameras
                 .iter()
                 .map(|c| {
-                    (
-                        *c,
-                        got.get(c).copied().unwrap_or(CameraFrameStatus::Missing),
-                    )
+                    let status = got.and_then(|g| g.get(c)).copied();
+                    (*c, status.unwrap_or(CameraFrameStatus::Missing))
                 })
                 .collect();
-            for s in cameras.values() {
-                match s {
-                    CameraFrameStatus::Missing => self.missing += 1,
-                    CameraFrameStatus::Mismatch => self.mismatched += 1,
-                    CameraFrameStatus::Ok => {}
-                }
-            }
+            let count = |want| cameras.values().filter(|s| **s == want).count() as u64;
+            let (missing, mismatched) = (
+                count(CameraFrameStatus::Missing),
+                count(CameraFrameStatus::Mismatch),
+            );
             while patterns.front().is_some_and(|(pf, _)| *pf < f) {
                 patterns.pop_front();
             }
@@ -478,6 +470,11 @@ impl Journal {
                 pattern,
                 cameras,
             })?;
+            // Counted once the record is in the journal: a step whose line
+            // could not be written is tried again, not counted again.
+            self.missing += missing;
+            self.mismatched += mismatched;
+            self.pending.remove(&f);
             self.next += 1;
         }
         Ok(())
@@ -839,6 +836,8 @@ pub fn run_take(
     let missing_after = MISSING_AFTER.max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES));
     let mut settled_below = 0u64;
     let mut ended_at: Option<Instant> = None;
+    let mut journal_reserve_released = false;
+    let mut journal_dead = false;
     loop {
         if fault.is_none()
             && let Ok(f) = fault_rx.try_recv()
@@ -854,6 +853,12 @@ pub fn run_take(
             && let Some(message) = leds.failure()
         {
             fault = Some(Fault::Led(message));
+        }
+        if matches!(fault, Some(Fault::Disk(_))) && !journal_reserve_released {
+            // The disk is full: the journal lines of the frames already
+            // written, and how the take ended, go into the space set aside.
+            writer.release_journal_reserve();
+            journal_reserve_released = true;
         }
         if end.is_none() {
             if let Some(f) = &fault {
@@ -1030,26 +1035,35 @@ pub fn run_take(
             && journal.last_any.elapsed() >= missing_after;
         // Only triggered steps are journaled: a take that ends early has
         // records for the frames that fired and no others.
-        if let Err(e) = journal.flush(
-            &mut writer,
-            |f| plan.t_ns(f),
-            &mut patterns,
-            &trigger_t_ns,
-            if drained {
-                Settle {
-                    below: u64::MAX,
-                    silent_after: Duration::ZERO,
-                }
-            } else {
-                Settle {
-                    below: settled_below,
-                    silent_after: missing_after,
-                }
-            },
-            triggered,
-        ) && fault.is_none()
-        {
-            fault = Some(Fault::Disk(e.to_string()));
+        let flushed = if journal_dead {
+            Ok(())
+        } else {
+            journal.flush(
+                &mut writer,
+                |f| plan.t_ns(f),
+                &mut patterns,
+                &trigger_t_ns,
+                if drained {
+                    Settle {
+                        below: u64::MAX,
+                        silent_after: Duration::ZERO,
+                    }
+                } else {
+                    Settle {
+                        below: settled_below,
+                        silent_after: missing_after,
+                    }
+                },
+                triggered,
+            )
+        };
+        if let Err(e) = flushed {
+            // Once even the reserve is gone the journal takes no more: the
+            // take ends with what reached the disk rather than waiting.
+            journal_dead = journal_reserve_released;
+            if fault.is_none() {
+                fault = Some(Fault::Disk(e.to_string()));
+            }
         }
         if end.is_none() && all_triggered && journal.next >= frames {
             end = Some((
@@ -1077,7 +1091,7 @@ pub fn run_take(
             let journal_done = journal.next >= triggered;
             // A camera still delivering its backlog is waited for, within
             // reason.
-            if journal_done || t.elapsed() >= GIVE_UP_AFTER_END {
+            if journal_done || journal_dead || t.elapsed() >= GIVE_UP_AFTER_END {
                 break;
             }
         }
