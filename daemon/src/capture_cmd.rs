@@ -194,13 +194,11 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         }
         _ => {}
     };
-    let status = capture::run_take(
-        &mut rig,
-        planned,
-        &control,
-        &RunOptions::default(),
-        &on_event,
-    );
+    let options = RunOptions {
+        software_trigger: args.software_trigger,
+        ..RunOptions::default()
+    };
+    let status = capture::run_take(&mut rig, planned, &control, &options, &on_event);
     bar.finish_and_clear();
     let summary = serde_json::json!({
         "take": status.take,
@@ -214,6 +212,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         "frames_mismatched": status.frames_mismatched,
         "cameras": status.cameras.len(),
         "fps_achieved": status.fps_achieved,
+        "fps_source": status.fps_source,
+        "trigger": status.trigger,
         "bus_bytes_per_step": status.bus_bytes_per_step,
         "late_frames": status.late_frames,
         "bytes_written": status.bytes_written,

@@ -478,6 +478,8 @@ mod tests {
             cameras: vec![0],
             frames_planned: 54,
             frames_journaled: 0,
+            trigger: None,
+            outcome: None,
         };
         let mut writer = TakeWriter::create(root, manifest).unwrap();
         let mut singles = Vec::new();

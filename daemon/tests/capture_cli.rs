@@ -87,6 +87,64 @@ fn a_capture_prints_the_summary_scripts_read() {
 }
 
 #[test]
+fn software_trigger_runs_the_host_timed_fallback_and_says_so() {
+    let out_dir = tempfile::tempdir().unwrap();
+    let capture = |extra: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(["capture", "--sim", "--pattern", "group5", "--seconds", "1"])
+            .args(["--cameras", "0,1", "--quiet", "--out"])
+            .arg(out_dir.path())
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    for (extra, trigger, source) in [
+        (&[][..], "hardware", "sync_clock_model"),
+        (&["--software-trigger"][..], "software", "host_clock"),
+    ] {
+        let summary = capture(extra);
+        assert_eq!(summary["trigger"], trigger, "{summary}");
+        assert_eq!(summary["fps_source"], source, "{summary}");
+        assert_eq!(summary["frames_captured"], 180, "{summary}");
+        let fps = summary["fps_achieved"].as_f64().unwrap();
+        assert!((fps - 90.0).abs() < 0.5, "{fps}");
+        let take =
+            TakeReader::open(std::path::Path::new(summary["take"].as_str().unwrap())).unwrap();
+        let manifest: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(take.dir.join("take.json")).unwrap())
+                .unwrap();
+        assert_eq!(manifest["trigger"], trigger);
+        assert_eq!(manifest["outcome"]["fps_source"], source);
+        assert_eq!(take.manifest.state, TakeState::Complete);
+        // The capturing state names the path that ran.
+        let running = take
+            .events()
+            .unwrap()
+            .into_iter()
+            .find_map(|e| match e.kind {
+                lightstage_schemas::EventKind::State {
+                    state: TakeState::Capturing,
+                    reason,
+                } => reason,
+                _ => None,
+            })
+            .unwrap();
+        let expected = if trigger == "software" {
+            "software-timed frames running"
+        } else {
+            "triggers running"
+        };
+        assert_eq!(running, expected);
+    }
+}
+
+#[test]
 fn bad_arguments_are_one_line_errors_naming_the_argument() {
     let out_dir = tempfile::tempdir().unwrap();
     for (args, needle) in [

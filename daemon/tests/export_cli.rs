@@ -75,6 +75,8 @@ fn write_take(root: &Path) -> std::path::PathBuf {
         cameras: vec![0, 2],
         frames_planned: 30,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();
@@ -457,6 +459,8 @@ fn simulated_frames_export_to_their_linear_radiance() {
         cameras: cams.to_vec(),
         frames_planned: 4,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root.path(), manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();

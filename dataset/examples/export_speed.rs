@@ -73,6 +73,8 @@ fn main() {
         cameras: vec![0],
         frames_planned: frames,
         frames_journaled: frames,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root.path(), manifest).expect("take");
     take.write_pattern_table(&[PatternTableEntry {

@@ -143,6 +143,8 @@ fn write_take(root: &Path, patterns: bool) -> PathBuf {
         cameras: vec![0, 2],
         frames_planned: FRAMES,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     if patterns {

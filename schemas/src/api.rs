@@ -8,6 +8,8 @@ use std::collections::BTreeMap;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use crate::take::{FpsSource, TriggerKind};
+
 use crate::plan::PlanSummary;
 use crate::take::TakeState;
 
@@ -89,8 +91,12 @@ pub struct TakeStatus {
     pub frames_missing: u64,
     pub frames_mismatched: u64,
     pub cameras: Vec<u32>,
-    /// Triggers per second over the capture so far.
+    /// Triggers per second over the capture so far, from the measured
+    /// trigger times (`fps_source` says which).
     pub fps_achieved: f64,
+    pub fps_source: FpsSource,
+    /// How the frames are triggered (`null` before the take is armed).
+    pub trigger: Option<TriggerKind>,
     /// Mean LED bus bytes per step, summed over the buses.
     pub bus_bytes_per_step: f64,
     /// Software-timed frames that fired late (0 with a hardware trigger).

@@ -41,7 +41,10 @@ pub use error::{DocumentError, ValidationError};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};
 pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;
-pub use take::{CameraFrameStatus, EventKind, EventRecord, StepRecord, TakeManifest, TakeState};
+pub use take::{
+    CameraFrameStatus, EventKind, EventRecord, FpsSource, StepRecord, TakeManifest, TakeOutcome,
+    TakeState, TriggerKind,
+};
 
 /// Version of the stored record formats written by this build.
 pub const SCHEMA_VERSION: u32 = 1;

@@ -42,6 +42,49 @@ impl TakeState {
     }
 }
 
+/// How a take's frames are triggered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TriggerKind {
+    /// The sync generator's pulses expose the cameras and latch the LEDs.
+    Hardware,
+    /// The host's frame clock sets the levels and software-triggers the
+    /// cameras (no sync generator).
+    Software,
+}
+
+/// Which measured times `fps_achieved` comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FpsSource {
+    /// Fewer than two triggers: nothing measured, `fps_achieved` is 0.
+    #[default]
+    None,
+    /// The sync generator's trigger timestamps, mapped to host time by the
+    /// clock model fitted to its time queries (its rate error corrected).
+    SyncClockModel,
+    /// The sync generator's trigger timestamps on its own clock: the clock
+    /// model had too short a span to fit a rate.
+    SyncDeviceClock,
+    /// The host's monotonic clock at each software-timed trigger.
+    HostClock,
+}
+
+/// What a take's run measured, written with its final state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TakeOutcome {
+    pub frames_triggered: u64,
+    /// Camera frames written with status ok.
+    pub frames_captured: u64,
+    pub frames_missing: u64,
+    pub frames_mismatched: u64,
+    pub late_frames: u64,
+    pub bytes_written: u64,
+    /// Triggers per second, from the measured trigger times.
+    pub fps_achieved: f64,
+    pub fps_source: FpsSource,
+}
+
 /// `takes/<take-id>/take.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TakeManifest {
@@ -64,6 +107,12 @@ pub struct TakeManifest {
     pub frames_planned: u64,
     /// Frames whose step record has been journaled.
     pub frames_journaled: u64,
+    /// How the frames are triggered; set when the take is armed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trigger: Option<TriggerKind>,
+    /// What the run measured; set with the final state.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<TakeOutcome>,
 }
 
 /// Status of one camera's frame for one step.

@@ -508,6 +508,16 @@ impl TakeWriter {
         Ok(())
     }
 
+    /// Records how the take's frames are triggered (written with the next state).
+    pub fn set_trigger(&mut self, trigger: Option<lightstage_schemas::TriggerKind>) {
+        self.manifest.trigger = trigger;
+    }
+
+    /// Records what the run measured (written with the next state).
+    pub fn set_outcome(&mut self, outcome: lightstage_schemas::TakeOutcome) {
+        self.manifest.outcome = Some(outcome);
+    }
+
     /// Writes `patterns.json`: the plan's pattern table, whose `index` is the
     /// `pattern` of every step record. Written once, before the first
     /// trigger, so a reader can recover each frame's light set and levels.
@@ -706,6 +716,8 @@ mod tests {
             cameras: vec![0, 2],
             frames_planned: 30,
             frames_journaled: 0,
+            trigger: None,
+            outcome: None,
         }
     }
 

@@ -17,6 +17,7 @@
 //! the lights off first and then writes the final state.
 
 pub mod cameras;
+pub mod fps;
 pub mod ingest;
 mod leds;
 pub mod rig;
@@ -36,7 +37,7 @@ use lightstage_drivers::sync::SyncConfig;
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
     CameraFrameStatus, EventKind, EventRecord, PlanSummary, ProgressEvent, SessionConfig,
-    StepRecord, TakeManifest, TakeState, TakeStatus,
+    StepRecord, TakeManifest, TakeOutcome, TakeState, TakeStatus, TriggerKind,
 };
 
 use crate::take::{self, FrameIndex, FrameSlot, TakeError, TakeWriter};
@@ -198,6 +199,8 @@ pub fn plan_take(
         cameras,
         frames_planned: frames,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let writer = TakeWriter::create(takes_root, manifest)?;
     // Steps carry only a pattern index: the table says which lights it is.
@@ -514,10 +517,17 @@ pub fn run_take(
         frames_mismatched: 0,
         cameras: cameras.clone(),
         fps_achieved: 0.0,
+        fps_source: lightstage_schemas::FpsSource::None,
+        trigger: Some(if options.software_trigger {
+            TriggerKind::Software
+        } else {
+            TriggerKind::Hardware
+        }),
         bus_bytes_per_step: 0.0,
         late_frames: 0,
         bytes_written: 0,
     };
+    writer.set_trigger(status.trigger);
     let set_state = |writer: &mut TakeWriter,
                      status: &mut TakeStatus,
                      state: TakeState,
@@ -798,6 +808,7 @@ pub fn run_take(
     let mut first_trigger_device_ns: Option<u64> = None;
     let mut patterns: VecDeque<(u64, u32)> = VecDeque::new();
     let mut journal = Journal::new(cameras.clone());
+    let mut fps_meter = fps::FpsMeter::default();
     let mut triggered = 0u64;
     let mut last_trigger_seen = Instant::now();
     let mut last_progress = Instant::now();
@@ -935,6 +946,7 @@ pub fn run_take(
                             t.index - 1
                         )));
                     }
+                    fps_meter.record(t.index, t.device_time_ns);
                     let first = *first_trigger_device_ns.get_or_insert(t.device_time_ns);
                     trigger_t_ns.insert(t.index, t.device_time_ns.saturating_sub(first));
                     triggered = triggered.max(t.index + 1);
@@ -960,6 +972,9 @@ pub fn run_take(
                     Ok(_) => {}
                     Err(e) => fault = Some(Fault::Sync(e.to_string())),
                 }
+                // Time queries all through the run, so the clock model
+                // spans the take and can tell the generator's rate error.
+                let _ = sync.sample_clock();
             }
         } else if let Some(clock) = clock.as_ref().filter(|_| end.is_none()) {
             match clock.ticks().recv_timeout(Duration::from_millis(10)) {
@@ -972,8 +987,9 @@ pub fn run_take(
                             for t in &camera_ticks {
                                 let _ = t.send(tick.frame);
                             }
-                            trigger_t_ns
-                                .insert(tick.frame, plan.t_ns(tick.frame) + tick.lateness_ns);
+                            let host_ns = plan.t_ns(tick.frame) + tick.lateness_ns;
+                            fps_meter.record(tick.frame, host_ns);
+                            trigger_t_ns.insert(tick.frame, host_ns);
                             triggered = triggered.max(tick.frame + 1);
                             last_trigger_seen = Instant::now();
                         }
@@ -1078,10 +1094,10 @@ pub fn run_take(
         status.frames_missing = journal.missing;
         status.frames_mismatched = journal.mismatched;
         status.bytes_written = counters.bytes_written.load(Ordering::Relaxed);
-        if triggered > 1 {
-            status.fps_achieved = (triggered - 1) as f64
-                / (trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t) as f64 / 1e9).max(1e-9);
-        }
+        (status.fps_achieved, status.fps_source) = match sync.as_ref() {
+            Some(sync) => fps_meter.sync_fps(sync.clock_model().fit().ok()),
+            None => fps_meter.host_fps(),
+        };
         if last_progress.elapsed() >= options.progress_interval {
             last_progress = Instant::now();
             control.publish(&status);
@@ -1116,6 +1132,10 @@ pub fn run_take(
     if let Some(sync) = sync.as_mut() {
         let _ = sync.stop();
     }
+    (status.fps_achieved, status.fps_source) = match sync.as_ref() {
+        Some(sync) => fps_meter.sync_fps(sync.clock_model().fit().ok()),
+        None => fps_meter.host_fps(),
+    };
     rig.sync = sync.or(idle_sync);
     if let Some(clock) = &clock {
         status.late_frames = clock.counts().1;
@@ -1134,17 +1154,22 @@ pub fn run_take(
         ),
         _ => (state, reason),
     };
+    writer.set_outcome(TakeOutcome {
+        frames_triggered: triggered,
+        frames_captured: status.frames_captured,
+        frames_missing: status.frames_missing,
+        frames_mismatched: status.frames_mismatched,
+        late_frames: status.late_frames,
+        bytes_written: status.bytes_written,
+        fps_achieved: status.fps_achieved,
+        fps_source: status.fps_source,
+    });
     if let Err(e) = set_state(&mut writer, &mut status, state, Some(reason.clone())) {
         // The disk is full: give back the reserve and try once more.
         writer.release_reserve();
         let reason = format!("{reason}; then: {e}");
         let _ = set_state(&mut writer, &mut status, state, Some(reason));
     }
-    status.fps_achieved = if triggered > 1 {
-        (triggered - 1) as f64 / (plan.t_ns(triggered - 1) as f64 / 1e9).max(1e-9)
-    } else {
-        0.0
-    };
     control.publish(&status);
     events(ProgressEvent::Progress(status.clone()));
     status

@@ -190,22 +190,39 @@ impl DomeService {
     }
 }
 
+/// A take's status from its manifest: the run's measured outcome once it
+/// has one, else only what the manifest knows (counters zero).
 fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeStatus {
+    let o = m
+        .outcome
+        .clone()
+        .unwrap_or(lightstage_schemas::TakeOutcome {
+            frames_triggered: m.frames_journaled,
+            frames_captured: 0,
+            frames_missing: 0,
+            frames_mismatched: 0,
+            late_frames: 0,
+            bytes_written: 0,
+            fps_achieved: 0.0,
+            fps_source: lightstage_schemas::FpsSource::None,
+        });
     TakeStatus {
         take_id: m.take_id.clone(),
         take: dir.display().to_string(),
         state: m.state,
         reason: m.reason.clone(),
         frames_planned: m.frames_planned,
-        frames_triggered: m.frames_journaled,
-        frames_captured: 0,
-        frames_missing: 0,
-        frames_mismatched: 0,
+        frames_triggered: o.frames_triggered,
+        frames_captured: o.frames_captured,
+        frames_missing: o.frames_missing,
+        frames_mismatched: o.frames_mismatched,
         cameras: m.cameras.clone(),
-        fps_achieved: 0.0,
+        fps_achieved: o.fps_achieved,
+        fps_source: o.fps_source,
+        trigger: m.trigger,
         bus_bytes_per_step: 0.0,
-        late_frames: 0,
-        bytes_written: 0,
+        late_frames: o.late_frames,
+        bytes_written: o.bytes_written,
     }
 }
 

@@ -220,6 +220,8 @@ impl CaptureService for FakeService {
             frames_mismatched: 0,
             cameras: cameras.clone(),
             fps_achieved: 0.0,
+            fps_source: lightstage_schemas::FpsSource::None,
+            trigger: None,
             bus_bytes_per_step: 0.0,
             late_frames: 0,
             bytes_written: 0,
