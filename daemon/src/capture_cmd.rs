@@ -49,6 +49,10 @@ pub(crate) struct CaptureArgs {
     /// Simulator resolution scale (default: the CI scale, 1/64).
     #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
+    /// With --sim: a device fault, repeatable (grammar: docs/simulator.md),
+    /// e.g. `camera-drop=3:0.1`, `led-bus-unplug=2@1.5`, `sync-rate-ppm=-500`.
+    #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::parse_sim_fault)]
+    sim_fault: Vec<lightstage_simulator::faults::SimFault>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Directory the take is written under (`<out>/<take-id>/`).
@@ -107,12 +111,9 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let mut rig = if args.sim {
         let dome = crate::plan_cmd::load_dome("sim")?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
-        if args.render {
-            Rig::open_sim_rendered(&dome, scale, SIM_BAUD, !args.no_noise, args.seed)
-                .context("--sim --render")?
-        } else {
-            Rig::open_sim(&dome, scale, SIM_BAUD).context("--sim")?
-        }
+        let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
+        let render = args.render.then_some((!args.no_noise, args.seed));
+        Rig::open_sim_with_faults(&dome, scale, SIM_BAUD, render, &faults).context("--sim")?
     } else {
         let path = args.dome.as_ref().context("--dome or --sim is required")?;
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;

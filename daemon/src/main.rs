@@ -92,6 +92,9 @@ enum SimCommand {
         /// the CI scale (42x64), instead of test images.
         #[arg(long)]
         render: bool,
+        /// A device fault, repeatable (grammar: docs/simulator.md).
+        #[arg(long = "sim-fault", value_name = "SPEC", value_parser = parse_sim_fault)]
+        sim_fault: Vec<lightstage_simulator::faults::SimFault>,
     },
     /// Render what a simulated camera sees under some lights.
     Render(render_cmd::RenderArgs),
@@ -205,6 +208,14 @@ fn parse_trigger_fps(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `--sim-fault SPEC`: one fault of the simulated dome.
+pub(crate) fn parse_sim_fault(
+    text: &str,
+) -> Result<lightstage_simulator::faults::SimFault, String> {
+    text.parse()
+        .map_err(|e: lightstage_simulator::faults::SimFaultError| e.message)
+}
+
 fn parse_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
@@ -255,6 +266,7 @@ fn main() -> ExitCode {
             seconds,
             gige,
             render,
+            sim_fault,
         }) => sim_cmd::serve(&sim_cmd::ServeArgs {
             dome: &dome,
             baud,
@@ -262,6 +274,7 @@ fn main() -> ExitCode {
             seconds,
             gige,
             render,
+            faults: lightstage_simulator::faults::SimFaults::new(sim_fault),
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),

@@ -21,6 +21,7 @@ pub(crate) struct ServeArgs<'a> {
     pub seconds: Option<f64>,
     pub gige: bool,
     pub render: bool,
+    pub faults: lightstage_simulator::faults::SimFaults,
 }
 
 /// Starts the dome, prints `KIND ID URI REACH` per device and `ready`, then
@@ -28,10 +29,11 @@ pub(crate) struct ServeArgs<'a> {
 pub(crate) fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
     let dome = load_dome(args.dome)?;
     let mut sim = if args.render {
-        SimDome::start_rendered(&dome, args.baud, RenderConfig::default())
+        SimDome::start_rendered_with_faults(&dome, args.baud, RenderConfig::default(), &args.faults)
             .context("--render: starting the rendered dome")?
     } else {
-        SimDome::start(&dome, args.baud).context("starting the LED bus ptys")?
+        SimDome::start_with_faults(&dome, args.baud, &args.faults)
+            .context("starting the simulated dome")?
     };
     if args.gige {
         sim.expose_gige(&SimGigeConfig::default())

@@ -11,21 +11,46 @@
 //! image of what the LED controllers latched at each trigger, at the
 //! service's scale (its Width and Height registers report that size).
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
 
 use lightstage_drivers::camera::PixelFormat;
 use lightstage_drivers::sync::{HostClock, MonotonicClock};
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 
+use crate::faults::{FaultScheduler, SimFault, SimFaults, TimedAction, camera_fault_seed};
 use crate::gige_camera::{SimGigeCamera, SimGigeConfig, spawn_cameras};
-use crate::led_board::{BoardConfig, SimLedDome};
+use crate::led_board::{BoardConfig, ControllerFaults, SimLedDome};
 use crate::render::{ImageSource, RenderConfig, RenderError, RenderService, RenderedCamera};
 use crate::sync_gen::{
     Pacing, SimSyncHandle, SimSyncOptions, SimSyncTransport, sim_sync_generator,
 };
 use crate::trigger::TriggerLine;
-use crate::u3v_camera::{SimU3vCamera, SimU3vConfig};
+use crate::u3v_camera::{SimU3vCamera, SimU3vConfig, U3vFaults};
+
+/// Every camera and bus a fault names must be one of the dome's.
+fn check_fault_devices(
+    dome: &DomeCalibration,
+    faults: &SimFaults,
+) -> Result<(), SimDomeStartError> {
+    let (cameras, buses) = faults.named_devices();
+    if let Some(c) = cameras.iter().find(|c| dome.camera(**c).is_none()) {
+        return Err(SimDomeStartError::Fault(format!(
+            "--sim-fault: camera {c} is not in the dome"
+        )));
+    }
+    let known = crate::led_board::controllers_by_bus(dome);
+    if let Some(b) = buses.iter().find(|b| !known.contains_key(b)) {
+        return Err(SimDomeStartError::Fault(format!(
+            "--sim-fault: LED bus {b} is not in the dome (its buses: {:?})",
+            known.keys().collect::<Vec<_>>()
+        )));
+    }
+    Ok(())
+}
 
 /// URI of the simulated sync generator.
 pub const SYNC_URI: &str = "sim://dome/sync";
@@ -46,6 +71,8 @@ pub enum SimDomeStartError {
     Io(#[from] std::io::Error),
     #[error("starting the render service: {0}")]
     Render(#[from] RenderError),
+    #[error("{0}")]
+    Fault(String),
 }
 
 /// How a device of the simulated dome can be reached.
@@ -81,23 +108,56 @@ pub struct SimDome {
     gige: Vec<SimGigeCamera>,
     /// The dome's one render service, when cameras render.
     render: Option<Arc<RenderService>>,
+    /// Camera faults from `--sim-fault`, applied to each camera opened.
+    camera_faults: BTreeMap<u32, U3vFaults>,
+    _fault_scheduler: Option<FaultScheduler>,
 }
 
 impl SimDome {
     /// Starts every LED bus of `dome` on its own pty at `baud`, and a
     /// real-time sync generator on the host's monotonic clock.
     pub fn start(dome: &DomeCalibration, baud: u32) -> std::io::Result<Self> {
+        Self::start_with_faults(dome, baud, &SimFaults::default()).map_err(|e| match e {
+            SimDomeStartError::Io(e) => e,
+            other => std::io::Error::other(other.to_string()),
+        })
+    }
+
+    /// [`Self::start`] with the devices set up for `faults`; timed faults
+    /// fire after the first trigger edge.
+    pub fn start_with_faults(
+        dome: &DomeCalibration,
+        baud: u32,
+        faults: &SimFaults,
+    ) -> Result<Self, SimDomeStartError> {
+        check_fault_devices(dome, faults)?;
         let led_line = TriggerLine::new();
         let camera_line = TriggerLine::new();
-        let leds = SimLedDome::start(dome, &led_line, |_| BoardConfig {
+        let crc = faults.crc_rates();
+        let controllers = crate::led_board::controllers_by_bus(dome);
+        let leds = SimLedDome::start(dome, &led_line, |bus| BoardConfig {
             baud,
+            faults: crc.get(&bus).map_or_else(BTreeMap::new, |rate| {
+                let every = controllers.get(&bus).into_iter().flatten();
+                every
+                    .map(|c| {
+                        let f = ControllerFaults {
+                            corrupt_crc_rate: *rate,
+                            ..ControllerFaults::default()
+                        };
+                        (c.address, f)
+                    })
+                    .collect()
+            }),
             ..BoardConfig::default()
         })?;
         let clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
         let mut options = SimSyncOptions::new(Pacing::RealTime, clock);
         options.led_line = Some(Arc::clone(&led_line));
+        options.drift_ppb = faults.drift_ppb();
         let (sync, transport) = sim_sync_generator(Arc::clone(&camera_line), options);
-        Ok(Self {
+        sync.drop_pulses(faults.skipped_pulses());
+        let mut sim = Self {
             leds,
             led_line,
             camera_line,
@@ -106,7 +166,59 @@ impl SimDome {
             camera_ids: dome.cameras.iter().map(|c| c.id).collect(),
             gige: Vec::new(),
             render: None,
-        })
+            camera_faults: BTreeMap::new(),
+            _fault_scheduler: None,
+        };
+        let timed = sim.set_up_faults(faults);
+        if !timed.is_empty() {
+            sim._fault_scheduler = Some(FaultScheduler::start(sim.camera_line.subscribe(), timed)?);
+        }
+        Ok(sim)
+    }
+
+    /// Camera faults into `camera_faults`; the actions that wait for a time.
+    fn set_up_faults(&mut self, faults: &SimFaults) -> Vec<(Duration, TimedAction)> {
+        for (camera, (drop_rate, ignore_trigger_rate)) in faults.camera_rates() {
+            let f = self.camera_faults.entry(camera).or_default();
+            f.drop_rate = drop_rate;
+            f.ignore_trigger_rate = ignore_trigger_rate;
+            f.rate_seed = camera_fault_seed(camera);
+        }
+        let mut timed = Vec::new();
+        for fault in &faults.specs {
+            match fault {
+                SimFault::CameraSilent { camera, after } => {
+                    let flag = Arc::new(AtomicBool::new(after.is_none()));
+                    self.camera_faults.entry(*camera).or_default().silent = Some(Arc::clone(&flag));
+                    if let Some(after) = after {
+                        timed.push((
+                            *after,
+                            TimedAction::Silence {
+                                camera: *camera,
+                                flag,
+                            },
+                        ));
+                    }
+                }
+                SimFault::LedBusUnplug { bus, after } => {
+                    if let Some(board) = self.leds.board(*bus) {
+                        let cable = board.cable();
+                        timed.push((*after, TimedAction::Unplug { bus: *bus, cable }));
+                    }
+                }
+                SimFault::SyncStall { after } => {
+                    timed.push((*after, TimedAction::Stall(self.sync.clone())));
+                }
+                _ => {}
+            }
+        }
+        timed
+    }
+
+    /// Whether a `--sim-fault` names a camera (they act on USB3 Vision
+    /// cameras only).
+    pub fn has_camera_faults(&self) -> bool {
+        !self.camera_faults.is_empty()
     }
 
     /// [`Self::start`], with cameras that render what the LED controllers
@@ -116,7 +228,17 @@ impl SimDome {
         baud: u32,
         render: RenderConfig,
     ) -> Result<Self, SimDomeStartError> {
-        let mut sim = Self::start(dome, baud)?;
+        Self::start_rendered_with_faults(dome, baud, render, &SimFaults::default())
+    }
+
+    /// [`Self::start_rendered`] with `faults` as [`Self::start_with_faults`].
+    pub fn start_rendered_with_faults(
+        dome: &DomeCalibration,
+        baud: u32,
+        render: RenderConfig,
+        faults: &SimFaults,
+    ) -> Result<Self, SimDomeStartError> {
+        let mut sim = Self::start_with_faults(dome, baud, faults)?;
         let service = RenderService::new(dome, Arc::clone(&sim.leds.log), render)?;
         sim.render = Some(Arc::new(service));
         Ok(sim)
@@ -202,6 +324,13 @@ impl SimDome {
                 ),
             })?;
         let serial = format!("SIM{id:05}");
+        let mut config = config;
+        if let Some(f) = self.camera_faults.get(&id) {
+            config.faults.drop_rate = f.drop_rate;
+            config.faults.ignore_trigger_rate = f.ignore_trigger_rate;
+            config.faults.rate_seed = f.rate_seed;
+            config.faults.silent = f.silent.clone();
+        }
         let config = match self.rendered(id) {
             Some((image_source, (width, height), pixel_format)) => SimU3vConfig {
                 width,

@@ -251,7 +251,7 @@ impl Controller {
 #[derive(Debug)]
 struct Control {
     stop: AtomicBool,
-    unplug: AtomicBool,
+    unplug: Arc<AtomicBool>,
 }
 
 /// One bus's worth of emulated controllers, served on a pty.
@@ -580,7 +580,7 @@ impl LedBoard {
         let (master, slave, path) = open_pty()?;
         let control = Arc::new(Control {
             stop: AtomicBool::new(false),
-            unplug: AtomicBool::new(false),
+            unplug: Arc::new(AtomicBool::new(false)),
         });
         let counters = Arc::new(Counters::default());
         let baud = config.baud;
@@ -667,6 +667,12 @@ impl LedBoard {
             replies_truncated: get(&c.replies_truncated),
             lit_outputs: get(&c.lit_outputs),
         }
+    }
+
+    /// The board's cable: storing `true` pulls it (the board closes its pty
+    /// and stops), from any thread.
+    pub fn cable(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.control.unplug)
     }
 
     /// Pulls the cable: closes the pty and stops the board. Returns once the

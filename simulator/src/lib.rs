@@ -12,6 +12,7 @@
 //! [`lightstage_schemas::DomeCalibration::simulated`].
 
 pub mod dome;
+pub mod faults;
 pub mod gige_camera;
 pub mod latched;
 pub mod led_board;

@@ -27,6 +27,7 @@
 //! Faults ([`U3vFaults`]) are keyed by trigger index (or command index).
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -77,6 +78,31 @@ pub struct U3vFaults {
     /// Command indices whose ack is sent twice (the copy arrives while the
     /// host waits for its next command: a stale ack).
     pub duplicate_acks: BTreeSet<u64>,
+    /// Fraction of triggers exposed but never sent, drawn per trigger index
+    /// by [`crate::faults::fault_hits`] from `rate_seed`.
+    pub drop_rate: f64,
+    /// Fraction of triggers not acted on, drawn the same way.
+    pub ignore_trigger_rate: f64,
+    pub rate_seed: u64,
+    /// While set, the camera answers no command and starts no frame (a
+    /// camera that lost power or its link).
+    pub silent: Option<Arc<AtomicBool>>,
+}
+
+impl U3vFaults {
+    fn is_silent(&self) -> bool {
+        self.silent
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::Relaxed))
+    }
+    fn ignores(&self, index: u64) -> bool {
+        self.ignore_triggers.contains(&index)
+            || crate::faults::fault_hits(self.rate_seed ^ 1, index, self.ignore_trigger_rate)
+    }
+    fn drops(&self, index: u64) -> bool {
+        self.drop_frames.contains(&index)
+            || crate::faults::fault_hits(self.rate_seed, index, self.drop_rate)
+    }
 }
 
 /// Settings of one simulated camera.
@@ -399,6 +425,9 @@ impl Device {
     }
 
     fn handle_command(&mut self, packet: &[u8]) {
+        if self.config.faults.is_silent() {
+            return;
+        }
         let index = self.commands_seen;
         self.commands_seen += 1;
         self.acks.extend(self.stale.drain(..));
@@ -469,7 +498,7 @@ impl Device {
     /// drops it.
     fn begin_frame(&mut self, index: u64, device_time_ns: u64) -> Option<PendingFrame> {
         let faults = &self.config.faults;
-        if faults.ignore_triggers.contains(&index) {
+        if faults.is_silent() || faults.ignores(index) {
             return None;
         }
         let (w, h, pf) = (self.width(), self.height(), self.pixel_format());
@@ -486,7 +515,7 @@ impl Device {
             x_padding: 0,
         };
         self.next_block_id += 1;
-        if faults.drop_frames.contains(&index) {
+        if faults.drops(index) {
             return None;
         }
         if faults.double_leader.contains(&index) {

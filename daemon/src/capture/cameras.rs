@@ -52,6 +52,19 @@ pub trait CameraRunner: Send {
     fn trigger_software(&mut self) -> Result<(), String>;
     fn stop(&mut self) -> Result<(), String>;
     fn stats(&self) -> StreamStats;
+    /// Reads the camera's geometry from the device: whether it answers.
+    fn probe(&mut self) -> Result<String, String>;
+}
+
+/// Width, height and pixel format as the camera reports them.
+pub fn probe_control<C: CameraControl>(control: &mut C) -> Result<String, String> {
+    let mut read = |f: Feature| control.feature(f).map_err(|e| format!("reading {f}: {e}"));
+    let (w, h, pf) = (
+        read(Feature::Width)?,
+        read(Feature::Height)?,
+        read(Feature::PixelFormat)?,
+    );
+    Ok(format!("answers: {w:?} x {h:?}, {pf:?}"))
 }
 
 fn integer(v: FeatureValue) -> Option<u32> {
@@ -185,6 +198,10 @@ impl<C: UsbControlPipe + Send, S: UsbStreamPipe + Send> CameraRunner for U3vRunn
     fn stats(&self) -> StreamStats {
         self.stream.stats()
     }
+
+    fn probe(&mut self) -> Result<String, String> {
+        probe_control(&mut self.control)
+    }
 }
 
 /// A GigE Vision camera: GVCP control (with its heartbeat) and a GVSP
@@ -308,5 +325,9 @@ impl CameraRunner for GigeRunner {
 
     fn stats(&self) -> StreamStats {
         self.stream.as_ref().map(|s| s.stats()).unwrap_or_default()
+    }
+
+    fn probe(&mut self) -> Result<String, String> {
+        probe_control(&mut self.camera)
     }
 }

@@ -15,6 +15,7 @@ use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, Monotonic
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration};
 use lightstage_simulator::dome::{SYNC_URI, SimDome};
+use lightstage_simulator::faults::SimFaults;
 use lightstage_simulator::render::service::RenderConfig;
 use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
 
@@ -36,6 +37,20 @@ pub const CAMERA_BUFFERS: usize = 8;
 pub fn camera_buffers(cameras: usize, frame_bytes: u64) -> usize {
     let per_camera = POOL_BUDGET_BYTES / (cameras.max(1) as u64 * frame_bytes.max(1));
     (per_camera as usize).clamp(MIN_CAMERA_BUFFERS, MAX_CAMERA_BUFFERS)
+}
+
+/// The simulator's image formation for a rendered simulated dome.
+fn sim_render_config(scale: f64, noise: bool, seed: u64) -> RenderConfig {
+    let mut render = RenderConfig {
+        scale,
+        // The board threads record a latch when the scheduler runs them;
+        // on a loaded host that can take far longer than the edge.
+        latch_timeout_ms: 3_000,
+        ..RenderConfig::default()
+    };
+    render.sensor.noise = noise;
+    render.sensor.seed = seed;
+    render
 }
 
 /// How the cameras are reached.
@@ -117,7 +132,20 @@ impl Rig {
     /// through the production drivers. Its cameras send test images that
     /// carry their trigger index.
     pub fn open_sim(dome: &DomeCalibration, scale: f64, baud: u32) -> Result<Self, CaptureError> {
-        Self::open_sim_with(dome, scale, baud, None)
+        Self::open_sim_with(dome, scale, baud, None, &SimFaults::default())
+    }
+
+    /// [`Rig::open_sim`] (or, with `render`, [`Rig::open_sim_rendered`])
+    /// with the simulated devices faulted as `faults` says (`--sim-fault`).
+    pub fn open_sim_with_faults(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+        render: Option<(bool, u64)>,
+        faults: &SimFaults,
+    ) -> Result<Self, CaptureError> {
+        let render = render.map(|(noise, seed)| sim_render_config(scale, noise, seed));
+        Self::open_sim_with(dome, scale, baud, render, faults)
     }
 
     /// [`Rig::open_sim`] with cameras that render what the LED controllers
@@ -130,16 +158,8 @@ impl Rig {
         noise: bool,
         seed: u64,
     ) -> Result<Self, CaptureError> {
-        let mut render = RenderConfig {
-            scale,
-            // The board threads record a latch when the scheduler runs them;
-            // on a loaded host that can take far longer than the edge.
-            latch_timeout_ms: 3_000,
-            ..RenderConfig::default()
-        };
-        render.sensor.noise = noise;
-        render.sensor.seed = seed;
-        Self::open_sim_with(dome, scale, baud, Some(render))
+        let render = sim_render_config(scale, noise, seed);
+        Self::open_sim_with(dome, scale, baud, Some(render), &SimFaults::default())
     }
 
     fn open_sim_with(
@@ -147,6 +167,7 @@ impl Rig {
         scale: f64,
         baud: u32,
         render: Option<RenderConfig>,
+        faults: &SimFaults,
     ) -> Result<Self, CaptureError> {
         if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
             return Err(CaptureError::Invalid {
@@ -156,8 +177,8 @@ impl Rig {
             });
         }
         let started = match render {
-            None => SimDome::start(dome, baud).map_err(|e| e.to_string()),
-            Some(render) => SimDome::start_rendered(dome, baud, render).map_err(|e| e.to_string()),
+            None => SimDome::start_with_faults(dome, baud, faults),
+            Some(render) => SimDome::start_rendered_with_faults(dome, baud, render, faults),
         };
         let mut sim = started.map_err(|e| CaptureError::Device {
             device: "simulator".into(),
@@ -376,6 +397,13 @@ impl Rig {
         };
         let first = self.calibration.cameras.first().cloned();
         let mut sim = sim.lock().unwrap_or_else(|p| p.into_inner());
+        if sim.has_camera_faults() {
+            return Err(CaptureError::Invalid {
+                field: "sim-fault".into(),
+                limit: "camera faults act on the USB3 Vision cameras".into(),
+                message: "--gige cameras take no camera-* fault".into(),
+            });
+        }
         let mut template = SimGigeConfig::default();
         if let Some(c) = first {
             template.sensor_width = c.width;
@@ -497,16 +525,33 @@ impl Rig {
             ok,
             detail,
         });
-        for cam in &self.calibration.cameras {
+        let cameras: Vec<(u32, String)> = self
+            .calibration
+            .cameras
+            .iter()
+            .map(|c| (c.id, c.uri.clone()))
+            .collect();
+        for (id, uri) in cameras {
+            let (ok, detail) = match self.probe_camera(id) {
+                Ok(detail) => (true, detail),
+                Err(e) => (false, e),
+            };
             out.push(DeviceHealth {
                 kind: "camera".into(),
-                id: cam.id,
-                uri: cam.uri.clone(),
-                ok: true,
-                detail: format!("{}x{} {:?}", cam.width, cam.height, cam.pixel_format),
+                id,
+                uri,
+                ok,
+                detail,
             });
         }
         out
+    }
+
+    /// Asks camera `id` for its geometry through its driver (the open's
+    /// bootstrap reads and a feature read, each with the driver's timeout).
+    fn probe_camera(&self, id: u32) -> Result<String, String> {
+        let mut runner = self.open_camera(id, 1).map_err(|e| e.to_string())?;
+        runner.probe()
     }
 }
 

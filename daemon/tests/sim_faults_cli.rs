@@ -1,0 +1,224 @@
+//! `lightstage capture --sim --sim-fault SPEC`: each fault of the grammar
+//! in `docs/simulator.md`, rehearsed from the command line, and the take it
+//! leaves: its state, its counts, which frames are missing, lights off.
+
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::process::{Command, Output};
+
+use lightstage_schemas::{CameraFrameStatus, EventKind, StepRecord, TakeState};
+use lightstage_simulator::faults::{camera_drops, camera_ignores};
+use lightstage_take::TakeReader;
+
+/// A 2 s Group-5 take of cameras 0, 1, 2 at 90 fps (180 frames).
+const FRAMES: u64 = 180;
+
+struct Run {
+    out: Output,
+    summary: serde_json::Value,
+    _dir: tempfile::TempDir,
+}
+
+impl Run {
+    fn take(&self) -> TakeReader {
+        TakeReader::open(Path::new(self.summary["take"].as_str().unwrap())).unwrap()
+    }
+    fn stderr(&self) -> String {
+        String::from_utf8_lossy(&self.out.stderr).into_owned()
+    }
+}
+
+fn capture(seconds: &str, faults: &[&str]) -> Run {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightstage"));
+    cmd.args([
+        "capture",
+        "--sim",
+        "--pattern",
+        "group5",
+        "--seconds",
+        seconds,
+    ])
+    .args(["--cameras", "0,1,2", "--quiet", "--out"])
+    .arg(dir.path());
+    for f in faults {
+        cmd.args(["--sim-fault", f]);
+    }
+    let out = cmd.output().unwrap();
+    let summary = serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+    Run {
+        out,
+        summary,
+        _dir: dir,
+    }
+}
+
+/// Frames journaled with `status` for `camera`.
+fn frames_with(steps: &[StepRecord], camera: u32, status: CameraFrameStatus) -> BTreeSet<u64> {
+    steps
+        .iter()
+        .filter(|s| s.cameras[&camera] == status)
+        .map(|s| s.frame)
+        .collect()
+}
+
+fn lights_off_confirmed(take: &TakeReader) -> bool {
+    take.events().unwrap().iter().any(|e| {
+        matches!(
+            e.kind,
+            EventKind::LightsOff {
+                confirmed: true,
+                ..
+            }
+        )
+    })
+}
+
+fn assert_complete(run: &Run) {
+    assert!(run.out.status.success(), "{}", run.stderr());
+    assert_eq!(run.summary["state"], "complete", "{}", run.summary);
+    assert_eq!(run.take().manifest.state, TakeState::Complete);
+}
+
+/// A failed take: its reason, and its lights went dark.
+fn assert_failed(run: &Run, reason_starts: &str) -> TakeReader {
+    assert!(!run.out.status.success());
+    assert_eq!(run.summary["state"], "failed", "{}", run.summary);
+    let reason = run.summary["reason"].as_str().unwrap();
+    assert!(reason.starts_with(reason_starts), "{reason}");
+    let take = run.take();
+    assert_eq!(take.manifest.state, TakeState::Failed);
+    assert!(lights_off_confirmed(&take), "no confirmed lights_off event");
+    take
+}
+
+#[test]
+fn a_slow_sync_clock_reads_as_the_rate_it_really_fires_at() {
+    // 500 ppm slow: 90 x (1 - 500e-6) = 89.955 frames per host second,
+    // while the generator's own timestamps say 90.
+    let run = capture("4", &["sync-rate-ppm=-500"]);
+    assert_complete(&run);
+    assert_eq!(run.summary["fps_source"], "sync_clock_model");
+    let fps = run.summary["fps_achieved"].as_f64().unwrap();
+    assert!((fps - 89.955).abs() <= 0.01, "{fps}");
+    let outcome = run.take().manifest.outcome.unwrap();
+    assert_eq!(outcome.fps_achieved, fps);
+}
+
+#[test]
+fn a_dropping_camera_misses_exactly_the_frames_it_dropped() {
+    let run = capture("2", &["camera-drop=1:0.25"]);
+    assert_complete(&run);
+    let steps = run.take().steps().unwrap();
+    assert_eq!(steps.len() as u64, FRAMES);
+    let dropped: BTreeSet<u64> = (0..FRAMES).filter(|f| camera_drops(1, *f, 0.25)).collect();
+    assert!((25..70).contains(&dropped.len()), "{}", dropped.len());
+    assert_eq!(frames_with(&steps, 1, CameraFrameStatus::Missing), dropped);
+    for cam in [0, 2] {
+        assert!(frames_with(&steps, cam, CameraFrameStatus::Missing).is_empty());
+    }
+    assert_eq!(run.summary["frames_missing"], dropped.len() as u64);
+    assert_eq!(run.summary["frames_mismatched"], 0);
+}
+
+#[test]
+fn a_camera_that_ignores_triggers_misses_them_and_shifts_nothing() {
+    let run = capture("2", &["camera-ignore-trigger=2:0.1"]);
+    assert_complete(&run);
+    let steps = run.take().steps().unwrap();
+    let ignored: BTreeSet<u64> = (0..FRAMES).filter(|f| camera_ignores(2, *f, 0.1)).collect();
+    assert!(!ignored.is_empty());
+    assert_eq!(frames_with(&steps, 2, CameraFrameStatus::Missing), ignored);
+    assert_eq!(run.summary["frames_mismatched"], 0);
+    assert_eq!(run.summary["frames_missing"], ignored.len() as u64);
+}
+
+#[test]
+fn a_camera_silent_from_the_start_refuses_the_take_before_anything_is_written() {
+    let run = capture("2", &["camera-silent=1"]);
+    assert!(!run.out.status.success());
+    let err = run.stderr();
+    assert!(
+        err.contains("camera 1") && err.contains("not answering"),
+        "{err}"
+    );
+    assert!(run.summary.is_null(), "no take was run");
+    let takes = std::fs::read_dir(run._dir.path()).unwrap().count();
+    assert_eq!(takes, 0, "nothing is written");
+}
+
+#[test]
+fn a_camera_that_goes_silent_mid_take_misses_every_frame_after() {
+    let run = capture("2", &["camera-silent=1@1"]);
+    assert_complete(&run);
+    let steps = run.take().steps().unwrap();
+    let missing = frames_with(&steps, 1, CameraFrameStatus::Missing);
+    let first = *missing.first().expect("camera 1 misses frames");
+    // From about 1 s (90 frames) on, every frame; none before.
+    assert!((50..=130).contains(&first), "silent from frame {first}");
+    assert_eq!(missing, (first..FRAMES).collect::<BTreeSet<u64>>());
+    for cam in [0, 2] {
+        assert!(frames_with(&steps, cam, CameraFrameStatus::Missing).is_empty());
+    }
+}
+
+#[test]
+fn an_unplugged_led_bus_fails_the_take_with_the_lights_off() {
+    let run = capture("2", &["led-bus-unplug=3@1"]);
+    let take = assert_failed(&run, "led");
+    assert!(run.summary["reason"].as_str().unwrap().contains("bus 3"));
+    let triggered = run.summary["frames_triggered"].as_u64().unwrap();
+    assert!((50..=130).contains(&triggered), "{triggered}");
+    // Every triggered frame is journaled, and none after.
+    assert_eq!(take.steps().unwrap().len() as u64, triggered);
+}
+
+#[test]
+fn led_reply_crc_errors_are_retried_or_refuse_the_bus() {
+    let run = capture("2", &["led-crc-rate=2:0.02"]);
+    assert_complete(&run);
+    assert_eq!(run.summary["frames_missing"], 0);
+    let run = capture("2", &["led-crc-rate=2:1"]);
+    assert!(!run.out.status.success());
+    let err = run.stderr();
+    assert!(err.contains("led bus 2") && err.contains("CRC"), "{err}");
+}
+
+#[test]
+fn a_stalled_sync_generator_fails_the_take() {
+    let run = capture("2", &["sync-stall@1"]);
+    let take = assert_failed(&run, "sync");
+    assert!(run.summary["reason"].as_str().unwrap().contains("stalled"));
+    let triggered = run.summary["frames_triggered"].as_u64().unwrap();
+    assert!((50..=130).contains(&triggered), "{triggered}");
+    assert_eq!(take.steps().unwrap().len() as u64, triggered);
+}
+
+#[test]
+fn a_skipped_pulse_fails_the_take_at_that_frame() {
+    let run = capture("2", &["pulse-skip=45"]);
+    let take = assert_failed(&run, "sync");
+    assert!(run.summary["reason"].as_str().unwrap().contains("45..45"));
+    let steps = take.steps().unwrap();
+    for cam in [0, 1, 2] {
+        let missing = frames_with(&steps, cam, CameraFrameStatus::Missing);
+        assert_eq!(missing, BTreeSet::from([45]), "camera {cam}");
+        let ok = frames_with(&steps, cam, CameraFrameStatus::Ok);
+        assert!((0..45).all(|f| ok.contains(&f)), "camera {cam}");
+    }
+}
+
+#[test]
+fn bad_fault_specs_are_one_line_errors() {
+    for (spec, needle) in [
+        ("camera-drop=1:2", "0..=1"),
+        ("sync-stall@1e20", "0..=86400"),
+        ("camera-silent=999", "camera 999 is not in the dome"),
+        ("led-bus-unplug=77@1", "LED bus 77"),
+    ] {
+        let run = capture("1", &[spec]);
+        assert!(!run.out.status.success(), "{spec}");
+        let err = run.stderr();
+        assert!(err.contains(needle), "{spec}: {err}");
+    }
+}
