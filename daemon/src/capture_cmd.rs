@@ -160,7 +160,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let control = RunControl::default();
+    let control = std::sync::Arc::new(RunControl::default());
+    abort_on_signals(&control)?;
     let last_line = std::cell::Cell::new(None::<std::time::Instant>);
     let on_event = |e: ProgressEvent| match e {
         ProgressEvent::Progress(s) => {
@@ -227,5 +228,37 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
             status.reason.unwrap_or_default()
         );
     }
+    Ok(())
+}
+
+/// SIGINT and SIGTERM abort the take, which then ends as any abort does:
+/// lights off, journals drained, final state, the summary printed. The
+/// handlers are in place before this returns.
+fn abort_on_signals(control: &std::sync::Arc<RunControl>) -> anyhow::Result<()> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal handler")?;
+    let (mut term, mut int) = {
+        let _guard = runtime.enter();
+        (
+            signal(SignalKind::terminate()).context("SIGTERM handler")?,
+            signal(SignalKind::interrupt()).context("SIGINT handler")?,
+        )
+    };
+    let control = std::sync::Arc::clone(control);
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            let name = runtime.block_on(async {
+                tokio::select! {
+                    _ = term.recv() => "SIGTERM",
+                    _ = int.recv() => "SIGINT",
+                }
+            });
+            control.request_abort_because(&format!("aborted by {name}"));
+        })
+        .context("starting the signal thread")?;
     Ok(())
 }

@@ -193,3 +193,48 @@ fn a_disk_filled_by_another_process_fails_the_take_at_once() {
         .sum();
     assert_eq!(missing, summary["frames_missing"].as_u64().unwrap());
 }
+
+#[test]
+fn sigterm_aborts_the_take_with_its_lights_off_and_prints_the_summary() {
+    let out = tempfile::tempdir().unwrap();
+    let mut capture = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["capture", "--sim", "--pattern", "group5", "--seconds", "20"])
+        .args(["--cameras", "0,1,2", "--quiet", "--out"])
+        .arg(out.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let take_dir = take_with_steps(out.path(), 45, &mut capture);
+    let killed = Command::new("kill")
+        .args(["-TERM", &capture.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = wait_or_kill(&mut capture, Duration::from_secs(20));
+    assert!(!status.success());
+    let mut stdout = String::new();
+    capture
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    let summary: serde_json::Value = serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("the summary is printed ({e}): {stdout}"));
+    assert_eq!(summary["state"], "aborted", "{summary}");
+    assert_eq!(summary["reason"], "aborted by SIGTERM");
+    let triggered = summary["frames_triggered"].as_u64().unwrap();
+    assert!((45..1800).contains(&triggered), "{triggered}");
+    let take = TakeReader::open(&take_dir).unwrap();
+    assert_eq!(take.manifest.state, TakeState::Aborted);
+    assert!(take.events().unwrap().iter().any(|e| matches!(
+        e.kind,
+        EventKind::LightsOff {
+            confirmed: true,
+            ..
+        }
+    )));
+    assert_eq!(take.steps().unwrap().len() as u64, triggered);
+    assert_eq!(check_frames_readable(&take) as u64, triggered * 3);
+}

@@ -219,6 +219,7 @@ pub fn plan_take(
 pub struct RunControl {
     stop: AtomicBool,
     abort: AtomicBool,
+    abort_reason: Mutex<Option<String>>,
     marks: Mutex<Vec<(String, lightstage_schemas::SegmentEdge)>>,
     status: Mutex<Option<TakeStatus>>,
     latest: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
@@ -238,6 +239,11 @@ impl RunControl {
     }
     pub fn request_abort(&self) {
         self.abort.store(true, Ordering::SeqCst);
+    }
+    /// Aborts, saying why (a signal, an operator): the take's reason.
+    pub fn request_abort_because(&self, why: &str) {
+        *self.abort_reason.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.to_owned());
+        self.request_abort();
     }
     pub fn mark(&self, name: String, edge: lightstage_schemas::SegmentEdge) {
         self.marks
@@ -849,6 +855,7 @@ pub fn run_take(
     let mut ended_at: Option<Instant> = None;
     let mut journal_reserve_released = false;
     let mut journal_dead = false;
+    let mut clock_done = false;
     loop {
         if fault.is_none()
             && let Ok(f) = fault_rx.try_recv()
@@ -878,7 +885,15 @@ pub fn run_take(
                     format!("{}: {}", f.device(), f.message()),
                 ));
             } else if control.abort.load(Ordering::SeqCst) {
-                end = Some((TakeState::Aborted, "aborted on request".into()));
+                let why = control
+                    .abort_reason
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .clone();
+                end = Some((
+                    TakeState::Aborted,
+                    why.unwrap_or_else(|| "aborted on request".into()),
+                ));
             } else if control.stop.load(Ordering::SeqCst) {
                 end = Some((TakeState::Aborted, "stopped on request".into()));
             }
@@ -976,7 +991,7 @@ pub fn run_take(
                 // spans the take and can tell the generator's rate error.
                 let _ = sync.sample_clock();
             }
-        } else if let Some(clock) = clock.as_ref().filter(|_| end.is_none()) {
+        } else if let Some(clock) = clock.as_ref().filter(|_| end.is_none() && !clock_done) {
             match clock.ticks().recv_timeout(Duration::from_millis(10)) {
                 Ok(tick) => {
                     // Levels first, then the exposure: the step must be lit
@@ -997,13 +1012,22 @@ pub fn run_take(
                     }
                 }
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => {}
+                // Every frame has fired: stop asking a clock that is gone.
+                Err(mpsc::RecvTimeoutError::Disconnected) => clock_done = true,
             }
             status.late_frames = clock.counts().1;
         } else if end.is_none() {
             std::thread::sleep(Duration::from_millis(5));
         }
-        // Frames.
+        // Frames. Once the run has ended nothing else paces this loop: it
+        // waits on the reports, so waiting for a backlog costs no CPU.
+        if end.is_some() {
+            match report_rx.recv_timeout(Duration::from_millis(5)) {
+                Ok(r) => journal.report(r),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
         while let Ok(r) = report_rx.try_recv() {
             journal.report(r);
         }
