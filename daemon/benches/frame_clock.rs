@@ -17,7 +17,8 @@ fn main() {
             1_000_000,
             FrameClockConfig::default(),
             1024,
-        );
+        )
+        .unwrap();
         let mut lateness: Vec<u64> = clock.ticks().iter().map(|t| t.lateness_ns).collect();
         lateness.sort_unstable();
         let (fired, late) = clock.counts();

@@ -107,7 +107,7 @@ impl FrameClock {
         offset_ns: u64,
         config: FrameClockConfig,
         queue: usize,
-    ) -> Self {
+    ) -> Result<Self, String> {
         let (tx, ticks) = sync_channel(queue);
         let stop = Arc::new(AtomicBool::new(false));
         let counters = Arc::new(Counters::default());
@@ -116,14 +116,14 @@ impl FrameClock {
             std::thread::Builder::new()
                 .name("frame-clock".into())
                 .spawn(move || run(time, frames, t_ns, offset_ns, config, &tx, &stop, &counters))
-                .expect("spawning the frame clock thread")
+                .map_err(|e| format!("cannot start the frame clock thread: {e}"))?
         };
-        Self {
+        Ok(Self {
             ticks,
             stop,
             counters,
             thread: Some(thread),
-        }
+        })
     }
 
     pub fn ticks(&self) -> &Receiver<Tick> {
@@ -239,7 +239,8 @@ mod tests {
             0,
             FrameClockConfig::default(),
             128,
-        );
+        )
+        .unwrap();
         let ticks: Vec<Tick> = clock.ticks().iter().collect();
         assert_eq!(ticks.len(), 90);
         for (i, t) in ticks.iter().enumerate() {
@@ -262,7 +263,8 @@ mod tests {
             0,
             FrameClockConfig::default(),
             16,
-        );
+        )
+        .unwrap();
         let ticks: Vec<Tick> = clock.ticks().iter().collect();
         assert_eq!(clock.counts(), (10, 1));
         let late: Vec<u64> = ticks
@@ -284,7 +286,8 @@ mod tests {
             0,
             FrameClockConfig::default(),
             1,
-        );
+        )
+        .unwrap();
         let first = clock.ticks().recv().unwrap();
         assert_eq!(first.frame, 0);
         drop(clock); // joins; a hang here fails the test by timeout

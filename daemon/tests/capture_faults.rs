@@ -238,3 +238,78 @@ fn sigterm_aborts_the_take_with_its_lights_off_and_prints_the_summary() {
     assert_eq!(take.steps().unwrap().len() as u64, triggered);
     assert_eq!(check_frames_readable(&take) as u64, triggered * 3);
 }
+
+/// A pids cgroup of its own (v1 or v2), removed on drop.
+struct PidsCgroup {
+    dir: PathBuf,
+}
+
+impl PidsCgroup {
+    fn new(max: u32) -> Option<Self> {
+        let name = format!("lightstage-test-{}", std::process::id());
+        for root in [
+            "/sys/fs/cgroup/pids",
+            "/sys/fs/cgroup/unified",
+            "/sys/fs/cgroup",
+        ] {
+            let dir = Path::new(root).join(&name);
+            if std::fs::create_dir(&dir).is_ok() {
+                if std::fs::write(dir.join("pids.max"), max.to_string()).is_ok() {
+                    return Some(Self { dir });
+                }
+                let _ = std::fs::remove_dir(&dir);
+            }
+        }
+        None
+    }
+}
+
+impl Drop for PidsCgroup {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir(&self.dir);
+    }
+}
+
+#[test]
+fn a_thread_the_host_cannot_start_fails_the_take_cleanly() {
+    // 100 tasks: the simulated dome and the pipeline start, then the
+    // camera threads of 140 cameras hit the limit, as under a cgroup or
+    // ulimit on a busy capture host.
+    let Some(cgroup) = PidsCgroup::new(100) else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI needs a pids cgroup (root, /sys/fs/cgroup)"
+        );
+        eprintln!("skipped: no pids cgroup can be made here");
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let procs = cgroup.dir.join("cgroup.procs");
+    let script = format!(
+        "echo $$ > {} && exec \"$0\" capture --sim --pattern group5 --seconds 2 --quiet --out \"$1\"",
+        procs.display()
+    );
+    let run = Command::new("sh")
+        .args(["-c", &script, env!("CARGO_BIN_EXE_lightstage")])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(
+        run.status.code(),
+        Some(1),
+        "a clean failure, not a panic: {stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&run.stdout)
+        .unwrap_or_else(|e| panic!("the summary is printed ({e}): {stderr}"));
+    assert_eq!(summary["state"], "failed", "{summary}");
+    let reason = summary["reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("host: cannot start a thread"),
+        "{reason}"
+    );
+    assert_eq!(summary["frames_triggered"], 0);
+    let take = TakeReader::open(Path::new(summary["take"].as_str().unwrap())).unwrap();
+    assert_eq!(take.manifest.state, TakeState::Failed);
+}

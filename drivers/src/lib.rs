@@ -19,5 +19,6 @@ pub mod devices;
 pub mod gige;
 pub mod led;
 pub mod sync;
+pub mod thread;
 pub mod u3v;
 pub mod uri;

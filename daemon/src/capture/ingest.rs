@@ -62,7 +62,9 @@ pub struct Writers {
 }
 
 impl Writers {
-    pub fn start(setup: WriterSetup) -> Self {
+    /// Starts the writer threads; if one cannot start, those started are
+    /// stopped and joined again and the reason comes back.
+    pub fn start(setup: WriterSetup) -> Result<Self, String> {
         let returns = Arc::new(setup.returns);
         let mut senders = Vec::new();
         let mut threads = Vec::new();
@@ -75,40 +77,44 @@ impl Writers {
             let disk_errors = setup.disk_errors.clone();
             let bytes_written = Arc::clone(&setup.bytes_written);
             let frames_ok = Arc::clone(&setup.frames_ok);
-            threads.push(
-                std::thread::Builder::new()
-                    .name(format!("writer-{w}"))
-                    .spawn(move || {
-                        let mut w = WriterLoop {
-                            files,
-                            returns,
-                            reports,
-                            disk_errors,
-                            bytes_written,
-                            frames_ok,
-                            failed: false,
-                            pending: std::collections::BTreeMap::new(),
-                        };
-                        loop {
-                            match rx.try_recv() {
-                                Ok(job) => w.add(job),
-                                Err(mpsc::TryRecvError::Empty) => {
-                                    // Caught up: nothing waits in a batch.
-                                    w.flush_all();
-                                    match rx.recv() {
-                                        Ok(job) => w.add(job),
-                                        Err(_) => break,
-                                    }
+            let started = std::thread::Builder::new()
+                .name(format!("writer-{w}"))
+                .spawn(move || {
+                    let mut w = WriterLoop {
+                        files,
+                        returns,
+                        reports,
+                        disk_errors,
+                        bytes_written,
+                        frames_ok,
+                        failed: false,
+                        pending: std::collections::BTreeMap::new(),
+                    };
+                    loop {
+                        match rx.try_recv() {
+                            Ok(job) => w.add(job),
+                            Err(mpsc::TryRecvError::Empty) => {
+                                // Caught up: nothing waits in a batch.
+                                w.flush_all();
+                                match rx.recv() {
+                                    Ok(job) => w.add(job),
+                                    Err(_) => break,
                                 }
-                                Err(mpsc::TryRecvError::Disconnected) => break,
                             }
+                            Err(mpsc::TryRecvError::Disconnected) => break,
                         }
-                        w.flush_all();
-                    })
-                    .expect("spawning a writer thread"),
-            );
+                    }
+                    w.flush_all();
+                });
+            match started {
+                Ok(t) => threads.push(t),
+                Err(e) => {
+                    Self { senders, threads }.join();
+                    return Err(format!("cannot start writer thread {w}: {e}"));
+                }
+            }
         }
-        Self { senders, threads }
+        Ok(Self { senders, threads })
     }
 
     /// The queue camera `camera_index` feeds (cameras are spread evenly).

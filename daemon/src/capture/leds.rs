@@ -10,6 +10,8 @@
 use std::sync::mpsc::{self, Sender};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
+
+use lightstage_drivers::thread::{SpawnError, spawn_with};
 use std::time::{Duration, Instant};
 
 use lightstage_drivers::led::protocol::{Message, StepLevels};
@@ -43,51 +45,55 @@ fn lock(m: &Mutex<SteppedState>) -> std::sync::MutexGuard<'_, SteppedState> {
 }
 
 impl SteppedLeds {
-    fn start(jobs: Vec<SourceJob<SerialTransport>>) -> Self {
+    /// Fails, handing the buses back, if its thread cannot start.
+    fn start(jobs: Vec<SourceJob<SerialTransport>>) -> Result<Self, (Vec<Bus>, String)> {
         let (commands, rx) = mpsc::channel::<Command>();
         let state = Arc::new((Mutex::new(SteppedState::default()), Condvar::new()));
         let shared = Arc::clone(&state);
-        let thread = std::thread::Builder::new()
-            .name("led-stepped".into())
-            .spawn(move || {
-                let mut jobs = jobs;
-                let dark = |jobs: &mut Vec<SourceJob<SerialTransport>>| -> Result<(), LedError> {
-                    for j in jobs.iter_mut() {
-                        j.bus.broadcast(&Message::SetLevels(StepLevels::All(0)))?;
-                    }
-                    Ok(())
-                };
-                let mut failed = false;
-                for command in &rx {
-                    let result = match command {
-                        Command::Apply if !failed => jobs.iter_mut().try_for_each(|j| {
-                            let levels = j.steps.next_step()?;
-                            j.bus.broadcast(&Message::SetLevels(levels))
-                        }),
-                        Command::Apply => Ok(()),
-                        Command::Dark => dark(&mut jobs),
-                    };
-                    let (m, cv) = &*shared;
-                    let mut s = lock(m);
-                    match (&command, result) {
-                        (_, Err(e)) => {
-                            failed = true;
-                            s.failed.get_or_insert(e.to_string());
-                        }
-                        (Command::Apply, Ok(())) => s.applied += 1,
-                        (Command::Dark, Ok(())) => s.dark = true,
-                    }
-                    cv.notify_all();
+        let started = spawn_with("led-stepped".into(), jobs, move |jobs| {
+            let mut jobs = jobs;
+            let dark = |jobs: &mut Vec<SourceJob<SerialTransport>>| -> Result<(), LedError> {
+                for j in jobs.iter_mut() {
+                    j.bus.broadcast(&Message::SetLevels(StepLevels::All(0)))?;
                 }
-                // The run is over: nothing stays lit.
-                let _ = dark(&mut jobs);
-                jobs.into_iter().map(|j| j.bus).collect()
-            })
-            .expect("spawning the LED thread");
-        Self {
-            commands,
-            state,
-            thread,
+                Ok(())
+            };
+            let mut failed = false;
+            for command in &rx {
+                let result = match command {
+                    Command::Apply if !failed => jobs.iter_mut().try_for_each(|j| {
+                        let levels = j.steps.next_step()?;
+                        j.bus.broadcast(&Message::SetLevels(levels))
+                    }),
+                    Command::Apply => Ok(()),
+                    Command::Dark => dark(&mut jobs),
+                };
+                let (m, cv) = &*shared;
+                let mut s = lock(m);
+                match (&command, result) {
+                    (_, Err(e)) => {
+                        failed = true;
+                        s.failed.get_or_insert(e.to_string());
+                    }
+                    (Command::Apply, Ok(())) => s.applied += 1,
+                    (Command::Dark, Ok(())) => s.dark = true,
+                }
+                cv.notify_all();
+            }
+            // The run is over: nothing stays lit.
+            let _ = dark(&mut jobs);
+            jobs.into_iter().map(|j| j.bus).collect()
+        });
+        match started {
+            Ok(thread) => Ok(Self {
+                commands,
+                state,
+                thread,
+            }),
+            Err(SpawnError { value, error }) => Err((
+                value.into_iter().map(|j| j.bus).collect(),
+                format!("cannot start the LED thread: {error}"),
+            )),
         }
     }
 
@@ -118,11 +124,20 @@ pub(crate) enum LedDriver {
 }
 
 impl LedDriver {
-    pub(crate) fn start(jobs: Vec<SourceJob<SerialTransport>>, stepped: bool) -> Self {
+    /// The LED threads; if the stepped one cannot start, the buses come
+    /// back with the reason (a streamed bus whose thread cannot start fails
+    /// as a failing bus does).
+    pub(crate) fn start(
+        jobs: Vec<SourceJob<SerialTransport>>,
+        stepped: bool,
+    ) -> Result<Self, (Vec<Bus>, String)> {
         if stepped {
-            Self::Stepped(SteppedLeds::start(jobs))
+            SteppedLeds::start(jobs).map(Self::Stepped)
         } else {
-            Self::Streamed(RigUpload::start_sources(jobs, StreamConfig::default()))
+            Ok(Self::Streamed(RigUpload::start_sources(
+                jobs,
+                StreamConfig::default(),
+            )))
         }
     }
 

@@ -34,6 +34,7 @@ use lightstage_drivers::camera::Frame;
 use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob, StepSource};
 use lightstage_drivers::sync::SyncConfig;
+use lightstage_drivers::thread::{SpawnError, spawn_with};
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
     CameraFrameStatus, EventKind, EventRecord, PlanSummary, ProgressEvent, SessionConfig,
@@ -323,8 +324,13 @@ use ingest::{FrameReport, WriteJob};
 enum Fault {
     Led(String),
     Sync(String),
-    Camera { camera: u32, message: String },
+    Camera {
+        camera: u32,
+        message: String,
+    },
     Disk(String),
+    /// The host could not give the take what it needs (a thread).
+    Host(String),
 }
 
 impl Fault {
@@ -334,6 +340,7 @@ impl Fault {
             Fault::Sync(_) => "sync".into(),
             Fault::Camera { camera, .. } => format!("camera {camera}"),
             Fault::Disk(_) => "disk".into(),
+            Fault::Host(_) => "host".into(),
         }
     }
     fn code(&self) -> &'static str {
@@ -342,11 +349,12 @@ impl Fault {
             Fault::Sync(_) => "sync_generator",
             Fault::Camera { .. } => "camera",
             Fault::Disk(_) => "disk",
+            Fault::Host(_) => "host",
         }
     }
     fn message(&self) -> &str {
         match self {
-            Fault::Led(m) | Fault::Sync(m) | Fault::Disk(m) => m,
+            Fault::Led(m) | Fault::Sync(m) | Fault::Disk(m) | Fault::Host(m) => m,
             Fault::Camera { message, .. } => message,
         }
     }
@@ -610,6 +618,41 @@ pub fn run_take(
         return fail_before_run(&mut writer, status, &e.to_string(), set_state, runners);
     }
 
+    // ---- Arm: the ingest threads ----
+    let counters = Arc::new(RunCounters::default());
+    let (report_tx, report_rx) = mpsc::channel::<FrameReport>();
+    let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
+    let camera_stop = Arc::new(AtomicBool::new(false));
+    let writers_n = options.writer_threads.max(1);
+    let files: Vec<Arc<take::CameraFile>> = cameras
+        .iter()
+        .filter_map(|id| writer.camera_handle(*id).ok())
+        .collect();
+    let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
+        (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
+    let (disk_tx, disk_rx) = mpsc::channel::<String>();
+    let writers = ingest::Writers::start(ingest::WriterSetup {
+        files,
+        threads: writers_n,
+        queue_len: buffers * cameras.len(),
+        reports: report_tx.clone(),
+        returns: return_txs,
+        disk_errors: disk_tx,
+        bytes_written: Arc::clone(&counters.bytes_written),
+        frames_ok: Arc::clone(&counters.frames_captured),
+    });
+    let writers = match writers {
+        Ok(w) => w,
+        Err(e) => {
+            return fail_before_run(
+                &mut writer,
+                status,
+                &format!("host: {e}"),
+                set_state,
+                runners,
+            );
+        }
+    };
     // ---- Arm: LED buses, fed lazily by the plan walker ----
     let splitter = match BusSplitter::new(&rig.calibration) {
         Ok(s) => s,
@@ -682,10 +725,29 @@ pub fn run_take(
                     }
                 }
             })
-            .expect("spawning a thread")
+    };
+    let walker = match walker {
+        Ok(w) => w,
+        Err(e) => {
+            rig.buses.extend(jobs.into_iter().map(|j| j.bus));
+            writers.join();
+            let reason = format!("host: cannot start the plan walker thread: {e}");
+            return fail_before_run(&mut writer, status, &reason, set_state, runners);
+        }
     };
     let software = options.software_trigger;
-    let leds = leds::LedDriver::start(jobs, software);
+    let leds = match leds::LedDriver::start(jobs, software) {
+        Ok(leds) => leds,
+        Err((buses, message)) => {
+            rig.buses.extend(buses);
+            walker_stop.store(true, Ordering::Relaxed);
+            drop(pattern_rx);
+            let _ = walker.join();
+            writers.join();
+            let reason = format!("host: {message}");
+            return fail_before_run(&mut writer, status, &reason, set_state, runners);
+        }
+    };
     let first_window = (u64::from(rig.ring_capacity) - 1).min(frames.saturating_sub(1));
     // The software-timed fallback leaves the sync generator alone.
     let mut idle_sync = rig.sync.take();
@@ -725,35 +787,14 @@ pub fn run_take(
         Ok(())
     })();
 
-    // ---- Cameras start streaming and the ingest threads run ----
-    let counters = Arc::new(RunCounters::default());
-    let (report_tx, report_rx) = mpsc::channel::<FrameReport>();
-    let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
-    let camera_stop = Arc::new(AtomicBool::new(false));
-    let writers_n = options.writer_threads.max(1);
-    let files: Vec<Arc<take::CameraFile>> = cameras
-        .iter()
-        .filter_map(|id| writer.camera_handle(*id).ok())
-        .collect();
-    let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
-        (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
-    let (disk_tx, disk_rx) = mpsc::channel::<String>();
-    let writers = ingest::Writers::start(ingest::WriterSetup {
-        files,
-        threads: writers_n,
-        queue_len: buffers * cameras.len(),
-        reports: report_tx.clone(),
-        returns: return_txs,
-        disk_errors: disk_tx,
-        bytes_written: Arc::clone(&counters.bytes_written),
-        frames_ok: Arc::clone(&counters.frames_captured),
-    });
     let mut camera_threads = Vec::new();
     let period_ns = plan.t_ns(1).max(1);
     // Software-timed: each camera thread gets the frame clock's ticks.
     let mut camera_ticks: Vec<mpsc::Sender<u64>> = Vec::new();
     let mut start_errors = Vec::new();
-    for (k, ((id, mut runner), returns)) in runners.into_iter().zip(return_rxs).enumerate() {
+    let mut host_error: Option<String> = None;
+    let mut runners = runners.into_iter();
+    for (k, ((id, mut runner), returns)) in runners.by_ref().zip(return_rxs).enumerate() {
         if let Err(e) = runner.start() {
             start_errors.push(format!("camera {id}: {e}"));
         }
@@ -768,33 +809,42 @@ pub fn run_take(
             camera_ticks.push(tx);
             rx
         });
-        camera_threads.push(
-            std::thread::Builder::new()
-                .name(format!("camera-{id}"))
-                .spawn(move || {
-                    camera_loop(CameraLoop {
-                        id,
-                        camera_index: k,
-                        runner,
-                        returns,
-                        write_tx,
-                        report_tx,
-                        fault_tx,
-                        stop,
-                        frames,
-                        period_ns,
-                        preview,
-                        latest: latest_map,
-                        ticks,
-                    })
-                })
-                .expect("spawning a thread"),
-        );
+        let job = CameraLoop {
+            id,
+            camera_index: k,
+            runner,
+            returns,
+            write_tx,
+            report_tx,
+            fault_tx,
+            stop,
+            frames,
+            period_ns,
+            preview,
+            latest: latest_map,
+            ticks,
+        };
+        match spawn_with(format!("camera-{id}"), job, camera_loop) {
+            Ok(t) => camera_threads.push(t),
+            Err(SpawnError { mut value, error }) => {
+                // The take cannot record this camera: it fails before the
+                // first trigger, and no further camera is started.
+                let _ = value.runner.stop();
+                host_error = Some(format!("cannot start a thread for camera {id}: {error}"));
+                break;
+            }
+        }
+    }
+    // Cameras left unstarted by a failed thread stop streaming.
+    for (_, mut runner) in runners {
+        let _ = runner.stop();
     }
     drop(report_tx);
 
     let mut fault: Option<Fault> = None;
-    if let Err(e) = &armed {
+    if let Some(e) = host_error {
+        fault = Some(Fault::Host(e));
+    } else if let Err(e) = &armed {
         fault = Some(Fault::Led(e.to_string()));
     } else if let Some(e) = start_errors.first() {
         fault = Some(Fault::Camera {
@@ -850,6 +900,14 @@ pub fn run_take(
             4,
         )
     });
+    let clock = match clock {
+        Some(Err(e)) => {
+            fault = Some(Fault::Host(e));
+            None
+        }
+        Some(Ok(clock)) => Some(clock),
+        None => None,
+    };
     let missing_after = MISSING_AFTER.max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES));
     let mut settled_below = 0u64;
     let mut ended_at: Option<Instant> = None;

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+use lightstage_drivers::thread::{SpawnError, spawn_with};
 use lightstage_schemas::{
     DomeCalibration, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
     SessionCreated, TakeState, TakeStatus,
@@ -294,7 +295,7 @@ impl CaptureService for DomeService {
                 Err(e) => e,
             }
         })?;
-        let Some(mut rig) = lock(&inner.rig).take() else {
+        let Some(rig) = lock(&inner.rig).take() else {
             lock(&inner.planned).insert(take_id.into(), planned);
             return Err(ServiceError::Conflict("the rig is busy".into()));
         };
@@ -309,9 +310,10 @@ impl CaptureService for DomeService {
         let mut rx = inner.events.subscribe();
         let thread_inner = Arc::clone(&inner);
         let thread_control = Arc::clone(&control);
-        std::thread::Builder::new()
-            .name(format!("take-{take_id}"))
-            .spawn(move || {
+        let started = spawn_with(
+            format!("take-{take_id}"),
+            (rig, planned),
+            move |(mut rig, planned)| {
                 let inner = thread_inner;
                 let events = inner.events.clone();
                 let status = run_take(
@@ -344,8 +346,19 @@ impl CaptureService for DomeService {
                     state: status.state,
                     reason: status.reason.clone(),
                 });
-            })
-            .map_err(|e| ServiceError::Internal(format!("spawning the take thread: {e}")))?;
+            },
+        );
+        if let Err(SpawnError { value, error }) = started {
+            // Nothing was lost: the rig and the planned take stay as they
+            // were, and the next start may try again.
+            let (rig, planned) = value;
+            *lock(&inner.rig) = Some(rig);
+            lock(&inner.planned).insert(take_id.into(), planned);
+            *lock(&inner.active) = None;
+            return Err(ServiceError::Internal(format!(
+                "host: cannot start the take thread: {error}"
+            )));
+        }
         // Answer once the take is armed (or failed arming).
         let deadline = std::time::Instant::now() + Duration::from_secs(30);
         loop {

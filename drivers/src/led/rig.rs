@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
+
+use crate::thread::{SpawnError, spawn_with};
 use std::time::{Duration, Instant};
 
 use lightstage_schemas::{DomeCalibration, PlanStep};
@@ -458,8 +460,15 @@ type JobResult<T> = (LedBus<T>, Result<StreamReport, LedError>);
 #[derive(Debug)]
 pub struct RigUpload<T> {
     shared: Arc<Shared>,
-    threads: Vec<JoinHandle<JobResult<T>>>,
+    threads: Vec<BusThread<T>>,
     bus_ids: Vec<u16>,
+}
+
+/// A bus's thread, or the bus whose thread could not start.
+#[derive(Debug)]
+enum BusThread<T> {
+    Running(JoinHandle<JobResult<T>>),
+    NotStarted(LedBus<T>, String),
 }
 
 /// One bus to stream from a [`StepSource`].
@@ -505,9 +514,11 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
         let threads = jobs
             .into_iter()
             .enumerate()
-            .map(|(i, mut job)| {
-                let shared = Arc::clone(&shared);
-                std::thread::spawn(move || {
+            .map(|(i, job)| {
+                let name = format!("led-bus-{}", job.bus.bus());
+                let thread_shared = Arc::clone(&shared);
+                let started = spawn_with(name, job, move |mut job| {
+                    let shared = thread_shared;
                     let result = stream_source(
                         &mut job.bus,
                         &mut job.steps,
@@ -547,7 +558,21 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
                     shared.changed.notify_all();
                     drop(b);
                     (job.bus, result)
-                })
+                });
+                match started {
+                    Ok(handle) => BusThread::Running(handle),
+                    Err(SpawnError { value, error }) => {
+                        // Fails the take as a failing bus does: every other
+                        // bus aborts, and nothing waits for this one.
+                        let message = format!("its thread could not start: {error}");
+                        shared.abort.store(true, Ordering::Relaxed);
+                        let mut b = shared.buses.lock().unwrap_or_else(|p| p.into_inner());
+                        b[i].failed = Some(message.clone());
+                        b[i].finished = true;
+                        shared.changed.notify_all();
+                        BusThread::NotStarted(value.bus, message)
+                    }
+                }
             })
             .collect();
         Self {
@@ -636,11 +661,14 @@ impl<T: Transport + Send + 'static> RigUpload<T> {
         self.threads
             .into_iter()
             .zip(self.bus_ids)
-            .map(|(t, bus)| {
-                t.join().map_err(|_| LedError::Stopped {
+            .map(|(t, bus)| match t {
+                BusThread::Running(t) => t.join().map_err(|_| LedError::Stopped {
                     bus,
                     message: "the bus thread panicked".into(),
-                })
+                }),
+                BusThread::NotStarted(led, message) => {
+                    Ok((led, Err(LedError::Stopped { bus, message })))
+                }
             })
             .collect()
     }
