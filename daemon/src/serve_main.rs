@@ -38,6 +38,9 @@ pub(crate) struct ServeArgs {
     /// Simulator resolution scale (default: the CI scale, 1/64).
     #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
+    /// With --sim: a device fault, repeatable (grammar: docs/simulator.md).
+    #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::parse_sim_fault)]
+    sim_fault: Vec<lightstage_simulator::faults::SimFault>,
 }
 
 pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
@@ -46,18 +49,10 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let rig = if args.sim {
         let dome = crate::plan_cmd::load_dome("sim")?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
-        if args.render {
-            Rig::open_sim_rendered(
-                &dome,
-                scale,
-                crate::capture_cmd::SIM_BAUD,
-                !args.no_noise,
-                0,
-            )
-            .context("--sim --render")?
-        } else {
-            Rig::open_sim(&dome, scale, crate::capture_cmd::SIM_BAUD).context("--sim")?
-        }
+        let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
+        let render = args.render.then_some((!args.no_noise, 0));
+        Rig::open_sim_with_faults(&dome, scale, crate::capture_cmd::SIM_BAUD, render, &faults)
+            .context("--sim")?
     } else {
         let path = args.dome.as_ref().context("--dome or --sim is required")?;
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;

@@ -29,9 +29,14 @@ impl Drop for Daemon {
 }
 
 fn serve(data: &Path) -> Daemon {
+    serve_with(data, &[])
+}
+
+fn serve_with(data: &Path, extra: &[&str]) -> Daemon {
     let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
         .args(["serve", "--sim", "--bind", "127.0.0.1:0", "--data"])
         .arg(data)
+        .args(extra)
         .env("LIGHTSTAGE_TOKEN", TOKEN)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -293,4 +298,38 @@ fn a_killed_daemon_leaves_an_interrupted_take_with_its_frames() {
             );
         }
     }
+}
+
+#[test]
+fn a_session_on_a_dome_with_a_silent_camera_is_refused_naming_it() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve_with(data.path(), &["--sim-fault", "camera-silent=5"]);
+    let health = daemon.get("/api/v1/health").json();
+    let camera5 = health["devices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["kind"] == "camera" && d["id"] == 5)
+        .unwrap()
+        .clone();
+    assert_eq!(camera5["ok"], false, "{camera5}");
+    let r = daemon.post(
+        "/api/v1/sessions",
+        &json!({
+            "pattern": {"kind": "group", "k": 5},
+            "duration": {"seconds": 1},
+            "cameras": [0, 5],
+            "photosensitivity_acknowledged": true,
+        }),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 503, "{}", r.text());
+    assert!(r.text().contains("camera 5"), "{}", r.text());
+    assert_eq!(
+        daemon.get("/api/v1/takes").json().as_array().unwrap().len(),
+        0
+    );
+    let takes = data.path().join("takes");
+    let written = std::fs::read_dir(&takes).map_or(0, |d| d.count());
+    assert_eq!(written, 0, "nothing is written");
 }
