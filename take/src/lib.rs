@@ -174,13 +174,11 @@ impl CameraFile {
     }
 
     /// Writes frame `entry.frame` in place: one positioned write, no copy.
+    /// A frame shorter than the take's frames (a short payload) is padded
+    /// with zeros in the same write.
     pub fn write_frame(&self, entry: &FrameIndex, pixels: &[u8]) -> Result<(), TakeError> {
         if pixels.len() as u64 != self.frame_bytes {
-            return Err(TakeError::FrameSize {
-                camera: self.camera,
-                got: pixels.len(),
-                expected: self.frame_bytes as usize,
-            });
+            return self.write_frames(std::slice::from_ref(entry), &[pixels]);
         }
         self.raw
             .write_all_at(pixels, entry.frame * self.frame_bytes)
@@ -195,13 +193,16 @@ impl CameraFile {
     /// Writes consecutive frames `entries[0].frame ..` in place with one
     /// vectored write for the pixels and one for the index records (the
     /// ingest path batches a camera's frames this way when it falls
-    /// behind, to spend fewer system calls per frame). No copy is made.
+    /// behind, to spend fewer system calls per frame). No copy is made: a
+    /// short frame is followed in the same write by slices of a static
+    /// zero block up to the frame size.
     pub fn write_frames(&self, entries: &[FrameIndex], pixels: &[&[u8]]) -> Result<(), TakeError> {
         let Some(first) = entries.first() else {
             return Ok(());
         };
+        let mut slices: Vec<std::io::IoSlice<'_>> = Vec::with_capacity(pixels.len());
         for (k, (e, p)) in entries.iter().zip(pixels).enumerate() {
-            if p.len() as u64 != self.frame_bytes {
+            if p.len() as u64 > self.frame_bytes {
                 return Err(TakeError::FrameSize {
                     camera: self.camera,
                     got: p.len(),
@@ -214,9 +215,14 @@ impl CameraFile {
                     message: format!("frames to write are not consecutive at {}", e.frame),
                 });
             }
+            slices.push(std::io::IoSlice::new(p));
+            let mut pad = self.frame_bytes as usize - p.len();
+            while pad > 0 {
+                let n = pad.min(ZEROS.len());
+                slices.push(std::io::IoSlice::new(&ZEROS[..n]));
+                pad -= n;
+            }
         }
-        let mut slices: Vec<std::io::IoSlice<'_>> =
-            pixels.iter().map(|p| std::io::IoSlice::new(p)).collect();
         write_all_vectored_at(&self.raw, &mut slices, first.frame * self.frame_bytes)
             .map_err(io_at(&self.raw_path))?;
         let records: Vec<u8> = entries.iter().flat_map(|e| e.encode()).collect();
@@ -271,6 +277,12 @@ fn read_at_most(file: &File, buf: &mut [u8], offset: u64) -> io::Result<usize> {
     Ok(done)
 }
 
+/// Slices one `pwritev` takes (Linux's `IOV_MAX`).
+const IOV_MAX: usize = 1024;
+
+/// What short frames are padded with, by reference.
+static ZEROS: [u8; 1 << 16] = [0; 1 << 16];
+
 /// `pwritev` until every slice is written.
 fn write_all_vectored_at(
     file: &File,
@@ -278,7 +290,9 @@ fn write_all_vectored_at(
     mut offset: u64,
 ) -> io::Result<()> {
     while !slices.is_empty() {
-        let n = nix::sys::uio::pwritev(file, slices, offset as i64).map_err(io::Error::from)?;
+        let batch = slices.len().min(IOV_MAX);
+        let n = nix::sys::uio::pwritev(file, &slices[..batch], offset as i64)
+            .map_err(io::Error::from)?;
         if n == 0 {
             return Err(io::Error::new(
                 io::ErrorKind::WriteZero,
@@ -743,7 +757,7 @@ mod tests {
             cam.write_frame(&entry, &pixels(frame)).unwrap();
         }
         assert!(matches!(
-            cam.write_frame(&cam.index(0).unwrap(), &[0; 3]),
+            cam.write_frame(&cam.index(0).unwrap(), &[0; 49]),
             Err(TakeError::FrameSize { .. })
         ));
         let reader = TakeReader::open(&root.path().join("t1")).unwrap();
@@ -789,11 +803,45 @@ mod tests {
         let gap = [entries[0], entries[2]];
         assert!(cam.write_frames(&gap, &slices[..2]).is_err());
         assert!(matches!(
-            cam.write_frames(&entries[..1], &[&[0u8; 3][..]]),
+            cam.write_frames(&entries[..1], &[&[0u8; 49][..]]),
             Err(TakeError::FrameSize { .. })
         ));
         // A take's reserve is held until it is final.
         assert!(root.path().join("t4/.reserve").exists());
+    }
+
+    #[test]
+    fn short_frames_are_padded_with_zeros_in_the_write_itself() {
+        // 2 MiB frames: an empty one needs 32 zero slices, so 40 of them
+        // take more slices than one pwritev accepts.
+        let dir = tempfile::tempdir().unwrap();
+        let frame_bytes = 2u64 << 20;
+        let cam = CameraFile::open(dir.path(), 9, frame_bytes, true).unwrap();
+        let entry = |frame| FrameIndex {
+            frame,
+            block_id: frame,
+            device_timestamp_ns: 0,
+            trigger_counter: None,
+            slot: FrameSlot::Incomplete,
+        };
+        let junk = vec![0xAB; frame_bytes as usize];
+        cam.write_frame(&entry(0), &junk).unwrap();
+        // Frame 0 again, shorter: what it had beyond the new bytes is zeroed.
+        cam.write_frame(&entry(0), &[7; 1000]).unwrap();
+        let entries: Vec<FrameIndex> = (1..41).map(entry).collect();
+        let short: Vec<Vec<u8>> = (1..41u8).map(|f| vec![f; usize::from(f) * 3]).collect();
+        let slices: Vec<&[u8]> = short.iter().map(Vec::as_slice).collect();
+        cam.write_frames(&entries, &slices).unwrap();
+        let mut out = vec![0xFF; frame_bytes as usize];
+        cam.read_frame(0, &mut out).unwrap();
+        assert!(out[..1000].iter().all(|b| *b == 7));
+        assert!(out[1000..].iter().all(|b| *b == 0));
+        for f in 1..41u8 {
+            cam.read_frame(u64::from(f), &mut out).unwrap();
+            let n = usize::from(f) * 3;
+            assert!(out[..n].iter().all(|b| *b == f), "frame {f}");
+            assert!(out[n..].iter().all(|b| *b == 0), "frame {f}");
+        }
     }
 
     #[test]

@@ -216,20 +216,6 @@ impl WriterLoop {
 
 fn write_batch(file: &CameraFile, batch: &[WriteJob]) -> Result<u64, String> {
     let len = file.frame_bytes() as usize;
-    // A writer that keeps up writes one whole frame at a time: no vectors.
-    if let [j] = batch
-        && j.frame.image().len() >= len
-    {
-        let index = FrameIndex {
-            frame: j.slot,
-            ..j.index
-        };
-        return file
-            .write_frame(&index, &j.frame.image()[..len])
-            .map(|()| len as u64)
-            .map_err(|e| e.to_string());
-    }
-    let mut padded: Vec<Vec<u8>> = Vec::new();
     let entries: Vec<FrameIndex> = batch
         .iter()
         .map(|j| FrameIndex {
@@ -237,28 +223,22 @@ fn write_batch(file: &CameraFile, batch: &[WriteJob]) -> Result<u64, String> {
             ..j.index
         })
         .collect();
-    // A short frame is kept as far as it goes (its status says so); that
-    // is the only case that copies.
-    for j in batch {
-        if j.frame.image().len() < len {
-            let mut p = j.frame.image().to_vec();
-            p.resize(len, 0);
-            padded.push(p);
-        }
-    }
-    let mut short = padded.iter();
+    // A short frame is kept as far as it goes (its status says so); the
+    // take pads it with zeros in the same write, so nothing is copied.
     let pixels: Vec<&[u8]> = batch
         .iter()
         .map(|j| {
             let image = j.frame.image();
-            if image.len() >= len {
-                &image[..len]
-            } else {
-                short.next().map_or(&[][..], Vec::as_slice)
-            }
+            &image[..image.len().min(len)]
         })
         .collect();
-    file.write_frames(&entries, &pixels)
+    let written = if let ([entry], [pixels]) = (&entries[..], &pixels[..]) {
+        // A writer that keeps up writes one whole frame at a time.
+        file.write_frame(entry, pixels)
+    } else {
+        file.write_frames(&entries, &pixels)
+    };
+    written
         .map(|()| (len * batch.len()) as u64)
         .map_err(|e| e.to_string())
 }
