@@ -1,5 +1,7 @@
 //! Ingest throughput against a `dd`-style sequential write of the same
-//! bytes, measured in the same run; copies per frame; RSS over a soak.
+//! bytes, measured in the same run; RSS over a soak. (Ingest copies no
+//! frame bytes: see `docs/ARCHITECTURE.md`; the one copy site, previews on
+//! request, is counted by `RunControl::preview_copies`.)
 //!
 //! `cargo bench -p lightstage-daemon --bench ingest` (add `-- --soak-seconds N`
 //! for a longer soak; default 30). Writes into a temporary directory under
@@ -66,8 +68,8 @@ fn config(frames: u64) -> SessionConfig {
 }
 
 /// The pipeline's writer path: pool buffers through the writer threads into
-/// the take's frame files, then fsync. Returns (seconds, bytes, copies).
-fn ingest_once(root: &Path, case: &Case) -> (f64, u64, u64) {
+/// the take's frame files, then fsync. Returns (seconds, bytes).
+fn ingest_once(root: &Path, case: &Case) -> (f64, u64) {
     let dome = dome(case);
     let planned = plan_take(&dome, config(case.frames), root).expect("plans");
     let mut writer: TakeWriter = planned.writer;
@@ -106,22 +108,13 @@ fn ingest_once(root: &Path, case: &Case) -> (f64, u64, u64) {
                 .collect()
         })
         .collect();
-    let addresses: Vec<Vec<usize>> = pools
-        .iter()
-        .map(|p| p.iter().map(|f| f.image().as_ptr() as usize).collect())
-        .collect();
     let started = Instant::now();
-    let mut copies = 0u64;
     for frame in 0..case.frames {
         for (k, cam) in cams.iter().enumerate() {
             let f = match pools[k].pop() {
                 Some(f) => f,
                 None => return_rxs[k].recv().expect("a buffer comes back"),
             };
-            // A buffer that comes back at another address was copied.
-            if !addresses[k].contains(&(f.image().as_ptr() as usize)) {
-                copies += 1;
-            }
             writers
                 .sender(k)
                 .send(WriteJob {
@@ -149,7 +142,6 @@ fn ingest_once(root: &Path, case: &Case) -> (f64, u64, u64) {
     (
         secs,
         case.frames * (frame_bytes as u64 + 32) * cams.len() as u64,
-        copies,
     )
 }
 
@@ -237,25 +229,22 @@ fn main() {
     ];
     for case in &cases {
         let (mut ingest, mut dd) = (Vec::new(), Vec::new());
-        let mut copies_total = 0;
         let mut bytes = 0;
         for _ in 0..5 {
             let dir = tempfile::tempdir_in(&base).unwrap();
-            let (secs, b, copies) = ingest_once(dir.path(), case);
+            let (secs, b) = ingest_once(dir.path(), case);
             bytes = b;
-            copies_total += copies;
             ingest.push(b as f64 / secs / 1e6);
             dd.push(b as f64 / dd_once(dir.path(), b) / 1e6);
         }
         let (i, d) = (median(&mut ingest), median(&mut dd));
         println!(
-            "{}: ingest {:.0} MB/s, dd-style sequential write {:.0} MB/s (medians of 5, {:.0} MB each): ratio {:.2}; user-space copies per frame in ingest {}",
+            "{}: ingest {:.0} MB/s, dd-style sequential write {:.0} MB/s (medians of 5, {:.0} MB each): ratio {:.2}",
             case.name,
             i,
             d,
             bytes as f64 / 1e6,
             i / d,
-            copies_total as f64 / (5.0 * case.frames as f64 * case.cameras as f64)
         );
     }
     soak(soak_seconds);

@@ -290,3 +290,32 @@ fn a_session_is_refused_while_a_device_is_gone_and_nothing_is_written() {
     }
     assert!(service.takes().is_empty());
 }
+
+#[test]
+fn frames_are_copied_for_previews_only_when_one_is_asked_for() {
+    let rig = rig();
+    let root = tempfile::tempdir().unwrap();
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 2.0, None),
+        root.path(),
+    )
+    .unwrap();
+    let asked = std::sync::Mutex::new(None);
+    let (_rig, status, _) = run_with_fault(rig, planned, Some(60), |control| {
+        // 60 frames of six cameras went by, and not one was copied.
+        let before = control.preview_copies();
+        let preview = control.request_preview(3, std::time::Duration::from_secs(5));
+        *asked.lock().unwrap() = Some((before, preview, control.preview_copies()));
+    });
+    assert_eq!(status.state, TakeState::Complete, "{:?}", status.reason);
+    let (before, preview, after) = asked.into_inner().unwrap().unwrap();
+    assert_eq!(before, 0);
+    assert_eq!(after, 1, "one request, one copy");
+    let preview = preview.expect("the camera's next frame");
+    assert!(preview.frame >= 60, "frame {}", preview.frame);
+    assert_eq!(
+        decode_test_image_index(&preview.pixels),
+        Some(preview.frame)
+    );
+}

@@ -23,7 +23,7 @@ mod leds;
 pub mod rig;
 pub mod service;
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
@@ -223,7 +223,38 @@ pub struct RunControl {
     abort_reason: Mutex<Option<String>>,
     marks: Mutex<Vec<(String, lightstage_schemas::SegmentEdge)>>,
     status: Mutex<Option<TakeStatus>>,
-    latest: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
+    previews: Arc<Previews>,
+}
+
+/// Camera frames copied for previews, only when one is asked for.
+#[derive(Debug, Default)]
+struct Previews {
+    latest: Mutex<BTreeMap<u32, Arc<LatestFrame>>>,
+    /// Cameras whose next frame a preview asked for.
+    wanted: Mutex<BTreeSet<u32>>,
+    /// Signalled when a camera left a requested frame in `latest`.
+    ready: std::sync::Condvar,
+    /// Frames copied: the only user-space copy of frame bytes in a take.
+    copies: AtomicU64,
+}
+
+impl Previews {
+    /// Whether a preview waits for `camera`'s next frame (taking the request).
+    fn take_request(&self, camera: u32) -> bool {
+        self.wanted
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(&camera)
+    }
+
+    fn leave(&self, camera: u32, frame: LatestFrame) {
+        self.copies.fetch_add(1, Ordering::Relaxed);
+        self.latest
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(camera, Arc::new(frame));
+        self.ready.notify_all();
+    }
 }
 
 /// The newest frame of a camera, for previews.
@@ -260,12 +291,48 @@ impl RunControl {
             .clone()
     }
     pub fn latest_frame(&self, camera: u32) -> Option<Arc<LatestFrame>> {
-        self.latest
+        self.previews
+            .latest
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .get(&camera)
             .cloned()
     }
+
+    /// Asks camera `camera` for a copy of its next good frame and waits up
+    /// to `timeout` for it; then (or when no take runs) the newest copy
+    /// there is. Frames are copied only for such requests.
+    pub fn request_preview(&self, camera: u32, timeout: Duration) -> Option<Arc<LatestFrame>> {
+        let p = &self.previews;
+        let before = self.latest_frame(camera).map(|f| f.frame);
+        if self.status().is_some_and(|s| s.state.is_final()) {
+            return self.latest_frame(camera);
+        }
+        p.wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(camera);
+        let deadline = Instant::now() + timeout;
+        let mut latest = p.latest.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            let fresh = latest.get(&camera).is_some_and(|f| Some(f.frame) != before);
+            let now = Instant::now();
+            if fresh || now >= deadline {
+                return latest.get(&camera).cloned();
+            }
+            latest = p
+                .ready
+                .wait_timeout(latest, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    /// Frames copied for previews so far.
+    pub fn preview_copies(&self) -> u64 {
+        self.previews.copies.load(Ordering::Relaxed)
+    }
+
     fn publish(&self, status: &TakeStatus) {
         *self.status.lock().unwrap_or_else(|p| p.into_inner()) = Some(status.clone());
     }
@@ -803,7 +870,7 @@ pub fn run_take(
         let fault_tx = fault_tx.clone();
         let stop = Arc::clone(&camera_stop);
         let preview = options.preview_interval;
-        let latest_map = LatestSink::new(control);
+        let previews = Arc::clone(&control.previews);
         let ticks = software.then(|| {
             let (tx, rx) = mpsc::channel::<u64>();
             camera_ticks.push(tx);
@@ -821,7 +888,7 @@ pub fn run_take(
             frames,
             period_ns,
             preview,
-            latest: latest_map,
+            previews,
             ticks,
         };
         match spawn_with(format!("camera-{id}"), job, camera_loop) {
@@ -1282,20 +1349,6 @@ fn fail_before_run(
     status
 }
 
-/// Where camera threads leave their newest frame for previews.
-#[derive(Clone)]
-struct LatestSink {
-    map: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
-}
-
-impl LatestSink {
-    fn new(control: &RunControl) -> Self {
-        Self {
-            map: Arc::clone(&control.latest),
-        }
-    }
-}
-
 struct CameraLoop {
     id: u32,
     camera_index: usize,
@@ -1308,7 +1361,7 @@ struct CameraLoop {
     frames: u64,
     period_ns: u64,
     preview: Option<Duration>,
-    latest: LatestSink,
+    previews: Arc<Previews>,
     /// Software-timed: the frames to trigger, in order.
     ticks: Option<Receiver<u64>>,
 }
@@ -1406,26 +1459,23 @@ fn camera_loop(mut c: CameraLoop) {
             CameraFrameStatus::Mismatch => FrameSlot::Mismatch,
             CameraFrameStatus::Missing => FrameSlot::Incomplete,
         };
+        // A preview copy only when one was asked for, at most once per
+        // interval: the only copy of frame bytes a take makes.
         if let (Some(every), true) = (c.preview, status == CameraFrameStatus::Ok)
             && last_preview.is_none_or(|t| t.elapsed() >= every)
+            && c.previews.take_request(c.id)
         {
-            {
-                last_preview = Some(Instant::now());
-                let latest = LatestFrame {
-                    frame: counter,
-                    geometry: Geometry {
-                        width: frame.width,
-                        height: frame.height,
-                        pixel_format: frame.pixel_format,
-                    },
-                    pixels: frame.image().to_vec(),
-                };
-                c.latest
-                    .map
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .insert(c.id, Arc::new(latest));
-            }
+            last_preview = Some(Instant::now());
+            let latest = LatestFrame {
+                frame: counter,
+                geometry: Geometry {
+                    width: frame.width,
+                    height: frame.height,
+                    pixel_format: frame.pixel_format,
+                },
+                pixels: frame.image().to_vec(),
+            };
+            c.previews.leave(c.id, latest);
         }
         let index = FrameIndex {
             frame: counter,

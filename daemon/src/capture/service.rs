@@ -193,6 +193,38 @@ impl DomeService {
 
 /// A take's status from its manifest: the run's measured outcome once it
 /// has one, else only what the manifest knows (counters zero).
+/// Index records a preview looks back through for a camera's newest good
+/// frame in a finished take.
+const PREVIEW_LOOKBACK_FRAMES: u64 = 1_000;
+
+/// The newest good frame of `camera` in the take at `dir`, read from disk.
+fn preview_from_take(dir: &Path, camera: u32) -> Option<PreviewFrame> {
+    let take = TakeReader::open(dir).ok()?;
+    let cam = take.manifest.calibration.camera(camera)?.clone();
+    let file = take.camera(camera).ok()?;
+    let end = take.manifest.frames_journaled;
+    let frame = (end.saturating_sub(PREVIEW_LOOKBACK_FRAMES)..end)
+        .rev()
+        .find(|f| file.index(*f).is_ok_and(|i| i.slot == take::FrameSlot::Ok))?;
+    let mut pixels = vec![0u8; usize::try_from(file.frame_bytes()).ok()?];
+    file.read_frame(frame, &mut pixels).ok()?;
+    Some(PreviewFrame {
+        camera,
+        frame,
+        width: cam.width,
+        height: cam.height,
+        pixel_format: lightstage_drivers::camera::PixelFormat(cam.pixel_format.pfnc_code())
+            .name()
+            .unwrap_or("Mono8")
+            .to_owned(),
+        pixels,
+    })
+}
+
+/// How long a preview waits for the camera's next frame (a running take
+/// copies one only when asked); then the newest copy there is.
+const PREVIEW_WAIT: Duration = Duration::from_millis(500);
+
 fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeStatus {
     let o = m
         .outcome
@@ -462,25 +494,36 @@ impl CaptureService for DomeService {
             });
         }
         let control = lock(&self.inner.last_control).clone();
-        let latest = control
-            .and_then(|c| c.latest_frame(camera))
+        let running = lock(&self.inner.active).is_some();
+        // While a take runs its camera copies the next frame for us; after
+        // it, the take's own files hold the newest frame.
+        if running
+            && let Some(latest) = control
+                .as_ref()
+                .and_then(|c| c.request_preview(camera, PREVIEW_WAIT))
+        {
+            return Ok(PreviewFrame {
+                camera,
+                frame: latest.frame,
+                width: latest.geometry.width,
+                height: latest.geometry.height,
+                pixel_format: latest
+                    .geometry
+                    .pixel_format
+                    .name()
+                    .unwrap_or("Mono8")
+                    .to_owned(),
+                pixels: latest.pixels.clone(),
+            });
+        }
+        let dir = control
+            .and_then(|c| c.status())
+            .map(|s| std::path::PathBuf::from(s.take));
+        dir.and_then(|d| preview_from_take(&d, camera))
             .ok_or_else(|| ServiceError::NotFound {
-                what: "preview frame (no take has captured yet) of camera",
+                what: "preview frame (no take has captured one yet) of camera",
                 id: camera.to_string(),
-            })?;
-        Ok(PreviewFrame {
-            camera,
-            frame: latest.frame,
-            width: latest.geometry.width,
-            height: latest.geometry.height,
-            pixel_format: latest
-                .geometry
-                .pixel_format
-                .name()
-                .unwrap_or("Mono8")
-                .to_owned(),
-            pixels: latest.pixels.clone(),
-        })
+            })
     }
 
     fn metrics(&self) -> MetricsSnapshot {
@@ -514,6 +557,10 @@ impl CaptureService for DomeService {
             m.gauges
                 .insert("capture_frames_missing".into(), s.frames_missing as f64);
             m.gauges.insert("capture_fps".into(), s.fps_achieved);
+        }
+        if let Some(c) = lock(&self.inner.last_control).as_ref() {
+            m.gauges
+                .insert("capture_preview_copies".into(), c.preview_copies() as f64);
         }
         m
     }
