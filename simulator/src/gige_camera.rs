@@ -395,11 +395,24 @@ impl SimGigeCamera {
         let resend_socket = gvsp_socket.try_clone()?;
         let control = {
             let shared = Arc::clone(&shared);
-            std::thread::spawn(move || control_loop(&shared, &gvcp, &resend_socket))
+            std::thread::Builder::new()
+                .name("sim-gvcp".into())
+                .spawn(move || control_loop(&shared, &gvcp, &resend_socket))?
         };
         let streamer = {
-            let shared = Arc::clone(&shared);
-            std::thread::spawn(move || stream_loop(&shared, &gvsp_socket, trigger))
+            let streaming = Arc::clone(&shared);
+            let spawned = std::thread::Builder::new()
+                .name("sim-gvsp".into())
+                .spawn(move || stream_loop(&streaming, &gvsp_socket, trigger));
+            match spawned {
+                Ok(t) => t,
+                Err(e) => {
+                    shared.stop.store(true, Ordering::Relaxed);
+                    shared.wake.notify_all();
+                    let _ = control.join();
+                    return Err(e);
+                }
+            }
         };
         Ok(SimGigeCamera {
             address: config.address,

@@ -557,19 +557,24 @@ impl<T: DatagramTransport + Send + 'static> GigeCamera<T> {
         let (stop, stopped) = mpsc::channel::<()>();
         let client = Arc::clone(&self.client);
         let period = Duration::from_millis(u64::from((self.heartbeat_timeout_ms / 3).max(10)));
-        let thread = std::thread::spawn(move || {
-            let mut beats = 0u64;
-            // The channel's timeout is the period; a message or hang-up stops it.
-            while let Err(RecvTimeoutError::Timeout) = stopped.recv_timeout(period) {
-                if lock(&client)
-                    .read_reg(reg::CONTROL_CHANNEL_PRIVILEGE)
-                    .is_ok()
-                {
-                    beats += 1;
+        let spawned = std::thread::Builder::new()
+            .name("gvcp-heartbeat".into())
+            .spawn(move || {
+                let mut beats = 0u64;
+                // The channel's timeout is the period; a message or hang-up stops it.
+                while let Err(RecvTimeoutError::Timeout) = stopped.recv_timeout(period) {
+                    if lock(&client)
+                        .read_reg(reg::CONTROL_CHANNEL_PRIVILEGE)
+                        .is_ok()
+                    {
+                        beats += 1;
+                    }
                 }
-            }
-            beats
-        });
+                beats
+            });
+        let thread = spawned.map_err(|e| TransportError::Io {
+            message: format!("cannot start the heartbeat thread: {e}"),
+        })?;
         Ok(Heartbeat {
             stop: Some(stop),
             thread: Some(thread),
