@@ -50,6 +50,8 @@ fn main() {
         light_use_max: 1,
         light_uses: BTreeMap::new(),
         mean_consecutive_angle_deg: 0.0,
+        mean_random_pair_angle_deg: 0.0,
+        consecutive_spread_ratio: 0.0,
         same_stratum_repeats: 0,
         flash_hz: 0.0,
         peak_power_w: 0.0,

@@ -94,6 +94,8 @@ fn summary(config: &SessionConfig) -> PlanSummary {
         light_use_max: 2,
         light_uses: BTreeMap::new(),
         mean_consecutive_angle_deg: 0.0,
+        mean_random_pair_angle_deg: 0.0,
+        consecutive_spread_ratio: 0.0,
         same_stratum_repeats: 0,
         flash_hz: 30.0,
         peak_power_w: 1.0,

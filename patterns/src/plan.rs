@@ -41,8 +41,8 @@ pub struct Plan {
     light_strata: Vec<Vec<usize>>,
     /// Members of each stratum, for OLAT and Group (Random draws per cycle).
     member_strata: Vec<Vec<usize>>,
-    /// Angle between the centroids of strata `a` and `b`, at `a * strata + b`.
-    stratum_angles: Vec<f64>,
+    /// Unit mean direction of each stratum's lights.
+    stratum_centroids: Vec<Vec3>,
     pub(crate) frames: u64,
     pub(crate) fps_mhz: u64,
     pub(crate) warnings: Vec<String>,
@@ -148,10 +148,6 @@ impl Plan {
             .iter()
             .map(|cell| mean_direction(cell.iter().map(|&i| dirs[i])).unwrap_or(dirs[cell[0]]))
             .collect();
-        let stratum_angles = centroids
-            .iter()
-            .flat_map(|&a| centroids.iter().map(move |&b| angle(a, b)))
-            .collect();
 
         let plan = Self {
             limits: config.effective_limits(&dome.limits),
@@ -162,7 +158,7 @@ impl Plan {
             members,
             light_strata,
             member_strata,
-            stratum_angles,
+            stratum_centroids: centroids,
             frames: config.frame_count(),
             fps_mhz,
             warnings,
@@ -223,6 +219,15 @@ impl Plan {
             Members::Olat => self.light_ids.len(),
             Members::Groups(g) => g.len(),
             Members::Random { k } => self.light_ids.len().div_ceil(*k),
+        }
+    }
+
+    /// Distinct pattern indexes for a fixed table (OLAT, Group); `None` for
+    /// Random, whose table grows with the take.
+    pub(crate) fn fixed_pattern_count(&self) -> Option<usize> {
+        match &self.members {
+            Members::Random { .. } => None,
+            _ => Some(self.patterns_per_cycle()),
         }
     }
 
@@ -344,8 +349,10 @@ pub struct Steps<'a> {
     plan: &'a Plan,
     frame: u64,
     rng: Rng,
-    /// Strata of the most recent pattern frames, newest last.
-    history: VecDeque<usize>,
+    /// Stratum of the previous pattern frame.
+    last_stratum: Option<usize>,
+    /// Light centroids of the most recent pattern frames, newest last.
+    recent_centroids: VecDeque<Vec3>,
     /// Members of each stratum not yet used in this cycle.
     remaining: Vec<Vec<usize>>,
     cycle: u64,
@@ -365,7 +372,8 @@ impl<'a> Steps<'a> {
             plan,
             frame: 0,
             rng: Rng::new(plan.config.seed),
-            history: VecDeque::with_capacity(plan.config.pattern.history as usize + 1),
+            last_stratum: None,
+            recent_centroids: VecDeque::with_capacity(plan.config.pattern.history as usize + 1),
             remaining: vec![Vec::new(); strata],
             cycle: 0,
             pattern_frames: 0,
@@ -405,10 +413,7 @@ impl<'a> Steps<'a> {
         let stratum = self.choose_stratum();
         let cell = &mut self.remaining[stratum];
         let member = cell.swap_remove(self.rng.below(cell.len()));
-        self.history.push_back(stratum);
-        if self.history.len() > self.plan.config.pattern.history as usize {
-            self.history.pop_front();
-        }
+        self.last_stratum = Some(stratum);
         self.lit.clear();
         let pattern = match &self.plan.members {
             Members::Olat => {
@@ -427,6 +432,13 @@ impl<'a> Steps<'a> {
             }
         };
         self.pattern_frames += 1;
+        let dirs = &self.plan.dirs;
+        if let Some(c) = mean_direction(self.lit.iter().map(|&i| dirs[i])) {
+            self.recent_centroids.push_back(c);
+            if self.recent_centroids.len() > self.plan.config.pattern.history as usize {
+                self.recent_centroids.pop_front();
+            }
+        }
         Some(RawStep {
             frame,
             kind: StepKind::Pattern,
@@ -540,10 +552,11 @@ impl<'a> Steps<'a> {
     /// previous one while another has any; only those within one member of
     /// the fullest, so strata drain together; and only those that leave the
     /// cycle able to end without two frames from one stratum in a row), the
-    /// one whose centroid is furthest in angle from every stratum of the
-    /// recent pattern frames. Exact ties are broken at random.
+    /// one whose centroid is furthest in angle from the light centroid of the
+    /// previous pattern frame; exact ties go to the one furthest from the
+    /// older recent frames (`history` in all), then at random.
     fn choose_stratum(&mut self) -> usize {
-        let last = self.history.back().copied();
+        let last = self.last_stratum;
         let remaining = &self.remaining;
         let others = (0..remaining.len()).any(|s| Some(s) != last && !remaining[s].is_empty());
         let eligible = |s: usize| !(remaining[s].is_empty() || others && Some(s) == last);
@@ -571,28 +584,39 @@ impl<'a> Steps<'a> {
         if self.candidates.iter().any(|&c| can_finish(c)) {
             self.candidates.retain(|&c| can_finish(c));
         }
-        if self.history.is_empty() || self.candidates.len() == 1 {
+        let Some(&newest) = self.recent_centroids.back() else {
             return self.candidates[self.rng.below(self.candidates.len())];
-        }
-        let angles = &self.plan.stratum_angles;
-        let strata = remaining.len();
-        let score = |s: usize| {
-            self.history
+        };
+        // Furthest from the previous frame's own light centroid first (that
+        // is what spreads consecutive frames; docs/patterns.md has the
+        // figures), then, among exact ties, furthest from the older ones.
+        let centroids = &self.plan.stratum_centroids;
+        let older = self.recent_centroids.len() - 1;
+        let from_older = |s: usize| {
+            self.recent_centroids
                 .iter()
-                .map(|&h| angles[s * strata + h])
+                .take(older)
+                .map(|&c| angle(c, centroids[s]))
                 .fold(f64::INFINITY, f64::min)
         };
-        let best = self
-            .candidates
-            .iter()
-            .map(|&s| score(s))
-            .fold(f64::NEG_INFINITY, f64::max);
         let mut ties = std::mem::take(&mut self.candidates);
-        ties.retain(|&s| score(s) >= best - 1e-12);
+        keep_best(&mut ties, |s| angle(newest, centroids[s]));
+        if ties.len() > 1 && older > 0 {
+            keep_best(&mut ties, from_older);
+        }
         let pick = ties[self.rng.below(ties.len())];
         self.candidates = ties;
         pick
     }
+}
+
+/// Keeps the candidates whose score is the highest, up to rounding.
+fn keep_best(candidates: &mut Vec<usize>, score: impl Fn(usize) -> f64) {
+    let best = candidates
+        .iter()
+        .map(|&s| score(s))
+        .fold(f64::NEG_INFINITY, f64::max);
+    candidates.retain(|&s| score(s) >= best - 1e-12);
 }
 
 impl Iterator for Steps<'_> {

@@ -7,6 +7,7 @@ use lightstage_schemas::{PlanSummary, StepKind};
 use crate::error::{LimitViolation, PlanError};
 use crate::geom::{Vec3, angle, mean_direction};
 use crate::plan::Plan;
+use crate::rng::Rng;
 
 /// Numerical rank of a growing set of rows, by modified Gram-Schmidt with
 /// one re-orthogonalisation pass ("twice is enough"), in f64.
@@ -154,6 +155,72 @@ impl Window {
     }
 }
 
+/// Pattern-frame centroids kept for Random's baseline: a uniform sample of
+/// this many frames bounds both memory and the final pair sum.
+const BASELINE_SAMPLE: usize = 1024;
+
+/// The mean angle between the light centroids of two distinct pattern frames
+/// drawn at random from the plan. Exact for fixed tables (OLAT, Group), from
+/// each pattern's centroid and use count; Random's table grows with the take,
+/// so it keeps a uniform sample of pattern frames (reservoir sampling with its
+/// own seeded generator, so the plan's draws are untouched).
+#[derive(Debug)]
+struct PairBaseline {
+    /// Centroid and uses of each pattern index (fixed tables only).
+    by_pattern: Vec<(Option<Vec3>, u64)>,
+    sample: Vec<Vec3>,
+    sampled_frames: u64,
+    rng: Rng,
+}
+
+impl PairBaseline {
+    fn new(fixed_patterns: Option<usize>, seed: u64) -> Self {
+        Self {
+            by_pattern: vec![(None, 0); fixed_patterns.map_or(0, |p| p + 1)],
+            sample: Vec::new(),
+            sampled_frames: 0,
+            rng: Rng::new(seed ^ 0x5eed_ba5e_11e5_0001),
+        }
+    }
+
+    fn add(&mut self, pattern: usize, centroid: Vec3) {
+        if let Some(entry) = self.by_pattern.get_mut(pattern) {
+            *entry = (Some(centroid), entry.1 + 1);
+            return;
+        }
+        self.sampled_frames += 1;
+        if self.sample.len() < BASELINE_SAMPLE {
+            self.sample.push(centroid);
+        } else {
+            let j = self.rng.below(self.sampled_frames as usize);
+            if j < BASELINE_SAMPLE {
+                self.sample[j] = centroid;
+            }
+        }
+    }
+
+    /// Mean angle in radians over pairs of distinct frames; 0 with fewer than two.
+    fn mean_rad(&self) -> f64 {
+        let weighted: Vec<(Vec3, f64)> = self
+            .by_pattern
+            .iter()
+            .filter_map(|&(c, n)| Some((c?, n as f64)))
+            .chain(self.sample.iter().map(|&c| (c, 1.0)))
+            .collect();
+        let frames: f64 = weighted.iter().map(|w| w.1).sum();
+        if frames < 2.0 {
+            return 0.0;
+        }
+        let mut sum = 0.0;
+        for (i, &(a, na)) in weighted.iter().enumerate() {
+            for &(b, nb) in &weighted[i + 1..] {
+                sum += 2.0 * na * nb * angle(a, b);
+            }
+        }
+        sum / (frames * (frames - 1.0))
+    }
+}
+
 impl Plan {
     /// Walks the whole plan once, checking every limit, and returns its
     /// statistics. The first frame that breaks a limit is an error naming it.
@@ -180,6 +247,7 @@ impl Plan {
         let mut rank = RankTracker::new(n);
         let mut seen_pattern: Vec<bool> = Vec::new();
         let mut prev_centroid: Option<Vec3> = None;
+        let mut baseline = PairBaseline::new(self.fixed_pattern_count(), cfg.seed);
         let (mut angle_sum, mut angle_count) = (0.0f64, 0u64);
         let mut prev_stratum = None;
         let mut same_stratum_repeats = 0u64;
@@ -239,6 +307,7 @@ impl Plan {
                             angle_count += 1;
                         }
                         prev_centroid = Some(c);
+                        baseline.add(p, c);
                     }
                     if step.stratum == prev_stratum {
                         same_stratum_repeats += 1;
@@ -295,6 +364,12 @@ impl Plan {
         let fps = self.fps_mhz as f64 / 1000.0;
         let per_cycle = self.patterns_per_cycle() as u64;
         let cycle_frames = self.cycle_frames();
+        let consecutive_rad = if angle_count == 0 {
+            0.0
+        } else {
+            angle_sum / angle_count as f64
+        };
+        let random_pair_rad = baseline.mean_rad();
         Ok(PlanSummary {
             pattern: cfg.pattern.name(),
             seed: cfg.seed,
@@ -318,10 +393,12 @@ impl Plan {
                 .copied()
                 .zip(uses.iter().copied())
                 .collect(),
-            mean_consecutive_angle_deg: if angle_count == 0 {
-                0.0
+            mean_consecutive_angle_deg: consecutive_rad.to_degrees(),
+            mean_random_pair_angle_deg: random_pair_rad.to_degrees(),
+            consecutive_spread_ratio: if random_pair_rad > 0.0 {
+                consecutive_rad / random_pair_rad
             } else {
-                (angle_sum / angle_count as f64).to_degrees()
+                0.0
             },
             same_stratum_repeats,
             flash_hz: self.flash_hz(),

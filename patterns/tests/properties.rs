@@ -411,6 +411,73 @@ fn furthest_group_sampling_spreads_consecutive_frames() {
     );
 }
 
+/// Unit mean direction of a frame's lights.
+fn frame_centroid(plan: &Plan, lights: &[u32]) -> [f64; 3] {
+    let dirs = plan.light_directions();
+    let mut c = [0.0; 3];
+    for id in lights {
+        let d = dirs[plan.light_ids().binary_search(id).unwrap()];
+        (0..3).for_each(|i| c[i] += d[i]);
+    }
+    let n = c.iter().map(|x| x * x).sum::<f64>().sqrt();
+    c.map(|x| x / n)
+}
+
+fn angle_between(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let dot: f64 = (0..3).map(|i| a[i] * b[i]).sum();
+    dot.clamp(-1.0, 1.0).acos()
+}
+
+#[test]
+fn consecutive_frames_are_at_least_1_35_times_further_apart_than_random_pairs() {
+    // Issue 11, section 6: mean angle between the light centroids of
+    // consecutive pattern frames over the mean angle between two distinct
+    // pattern frames drawn at random, on the default dome, over ten cycles.
+    let d = DomeCalibration::simulated(&SimDomeSpec::default());
+    for (kind, k) in [
+        (PatternKind::Olat, 1),
+        (PatternKind::Group, 5),
+        (PatternKind::Group, 10),
+    ] {
+        let probe = Plan::new(&d, &config(kind, k, 1)).unwrap();
+        let plan = Plan::new(&d, &config(kind, k, probe.cycle_frames() * 10)).unwrap();
+        let steps = pattern_steps(&plan);
+        let centroids: Vec<[f64; 3]> = steps
+            .iter()
+            .map(|s| frame_centroid(&plan, &s.lights))
+            .collect();
+        let consecutive = centroids
+            .windows(2)
+            .map(|w| angle_between(w[0], w[1]))
+            .sum::<f64>()
+            / (centroids.len() - 1) as f64;
+        // Fixed tables: pairs of frames by pattern, weighted by use counts.
+        let mut uses: HashMap<u32, (f64, [f64; 3])> = HashMap::new();
+        for (s, &c) in steps.iter().zip(&centroids) {
+            uses.entry(s.pattern).or_insert((0.0, c)).0 += 1.0;
+        }
+        let uses: Vec<(f64, [f64; 3])> = uses.into_values().collect();
+        let n = centroids.len() as f64;
+        let pair_sum: f64 = uses
+            .iter()
+            .flat_map(|&(na, a)| {
+                uses.iter()
+                    .map(move |&(nb, b)| na * nb * angle_between(a, b))
+            })
+            .sum();
+        let random_pair = pair_sum / (n * (n - 1.0));
+        let ratio = consecutive / random_pair;
+        assert!(ratio >= 1.35, "{kind:?} {k}: ratio {ratio}");
+        let s = plan.summarize().unwrap();
+        assert!(
+            (s.consecutive_spread_ratio - ratio).abs() < 1e-6,
+            "{kind:?} {k}: summary {} vs {ratio}",
+            s.consecutive_spread_ratio
+        );
+        assert_eq!(s.same_stratum_repeats, 0, "{kind:?} {k}");
+    }
+}
+
 #[test]
 fn planning_refuses_bad_sessions_with_named_fields() {
     let d = dome(460);

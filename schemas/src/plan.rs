@@ -73,6 +73,14 @@ pub struct PlanSummary {
     /// Mean angle, seen from the dome centre, between the light centroids
     /// of consecutive pattern frames.
     pub mean_consecutive_angle_deg: f64,
+    /// Mean angle between the light centroids of two distinct pattern frames
+    /// drawn at random from the plan: the baseline a random order gives.
+    #[serde(default)]
+    pub mean_random_pair_angle_deg: f64,
+    /// `mean_consecutive_angle_deg / mean_random_pair_angle_deg`: how much
+    /// further apart consecutive pattern frames are than random ones.
+    #[serde(default)]
+    pub consecutive_spread_ratio: f64,
     /// Pattern frames that came from the same stratum as the one before.
     pub same_stratum_repeats: u64,
     /// Rate of the fully-lit flashes; 0 when there are none.

@@ -32,8 +32,8 @@ pub struct PatternSpec {
     /// Spatial cells the lights are stratified into.
     #[serde(default = "default_strata")]
     pub strata: u32,
-    /// How many of the most recent pattern frames' cells the next cell is
-    /// chosen to be furthest from.
+    /// How many of the most recent pattern frames the next cell is chosen to
+    /// be furthest from: the previous frame first, older ones breaking ties.
     #[serde(default = "default_history")]
     pub history: u32,
 }
