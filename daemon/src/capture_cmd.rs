@@ -46,7 +46,8 @@ pub(crate) struct CaptureArgs {
     /// generator). Late frames are counted.
     #[arg(long)]
     software_trigger: bool,
-    /// Simulator resolution scale (default: the CI scale, 1/64).
+    /// With --sim: the simulator's resolution scale (default: the CI scale,
+    /// 1/64). Without --sim it is an error, not ignored.
     #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
     #[arg(long, default_value_t = 0)]
@@ -102,6 +103,11 @@ pub(crate) fn session_config(
 }
 
 pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
+    if args.scale.is_some() && !args.sim {
+        anyhow::bail!(
+            "--scale: sets the simulator's resolution, so it needs --sim (a real rig would ignore it)"
+        );
+    }
     let cameras = parse_cameras(&args.cameras)?;
     let config = session_config(&args.pattern, args.seconds, args.fps, cameras, args.seed);
     let mut rig = if args.sim {

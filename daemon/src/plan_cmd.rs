@@ -37,6 +37,13 @@ fn session_config(args: &PlanArgs, dome: &DomeCalibration) -> anyhow::Result<Ses
         PatternArg::Group5 => (PatternKind::Group, 5),
         PatternArg::Group10 => (PatternKind::Group, 10),
     };
+    if kind == PatternKind::Olat
+        && let Some(k) = args.group_size
+    {
+        bail!(
+            "--group-size: olat lights one light per frame, so a size ({k}) would be ignored; it applies to random5, group5 and group10"
+        );
+    }
     let light_count = args.lights.as_ref().map_or(dome.lights.len(), Vec::len);
     let k = args.group_size.unwrap_or(default_k);
     if kind != PatternKind::Olat && k as usize > light_count {
@@ -68,8 +75,9 @@ fn session_config(args: &PlanArgs, dome: &DomeCalibration) -> anyhow::Result<Ses
     Ok(cfg)
 }
 
-/// Names the CLI argument behind a planning error.
-fn cli_error(err: PlanError) -> anyhow::Error {
+/// Names the CLI argument behind a planning error; `length` is the flag
+/// that set the take's length.
+fn cli_error(err: PlanError, length: &str) -> anyhow::Error {
     use lightstage_schemas::ValidationError;
     let arg = |field: &str| match field {
         "fps" => "--fps",
@@ -90,6 +98,7 @@ fn cli_error(err: PlanError) -> anyhow::Error {
         PlanError::PatternSize { .. } => anyhow::anyhow!("--group-size: {err}"),
         PlanError::FewerLightsThanStrata { .. } => anyhow::anyhow!("--strata: {err}"),
         PlanError::Photosensitivity { .. } => anyhow::anyhow!("--no-flash-ack: {err}"),
+        PlanError::TakeTooLong { .. } => anyhow::anyhow!("{length}: {err}"),
         _ => err.into(),
     }
 }
@@ -97,8 +106,13 @@ fn cli_error(err: PlanError) -> anyhow::Error {
 pub(crate) fn plan(args: &PlanArgs) -> anyhow::Result<()> {
     let dome = load_dome(&args.dome)?;
     let cfg = session_config(args, &dome)?;
-    let plan = Plan::new(&dome, &cfg).map_err(cli_error)?;
-    let summary = plan.summarize().map_err(cli_error)?;
+    let length = if args.frames.is_some() {
+        "--frames"
+    } else {
+        "--seconds"
+    };
+    let plan = Plan::new(&dome, &cfg).map_err(|e| cli_error(e, length))?;
+    let summary = plan.summarize().map_err(|e| cli_error(e, length))?;
     for w in &summary.warnings {
         eprintln!("warning: {w}");
     }

@@ -35,12 +35,18 @@ pub(crate) struct ServeArgs {
     /// The software-timed fallback for every take (no sync generator).
     #[arg(long)]
     software_trigger: bool,
-    /// Simulator resolution scale (default: the CI scale, 1/64).
+    /// With --sim: the simulator's resolution scale (default: the CI scale,
+    /// 1/64). Without --sim it is an error, not ignored.
     #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
 }
 
 pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
+    if args.scale.is_some() && !args.sim {
+        anyhow::bail!(
+            "--scale: sets the simulator's resolution, so it needs --sim (a real rig would ignore it)"
+        );
+    }
     std::fs::create_dir_all(&args.data)
         .with_context(|| format!("--data {}", args.data.display()))?;
     let rig = if args.sim {

@@ -815,3 +815,51 @@ fn serve_cmd_generates_the_token_file_and_serves_with_it() {
     stop_tx.send(()).unwrap();
     runtime.block_on(served).unwrap().unwrap();
 }
+
+#[test]
+fn a_take_longer_than_the_maximum_is_refused_at_once_naming_duration_and_the_limit() {
+    // The service plans with the real planner; before the length check it
+    // walked every frame of these takes (days of work) before answering.
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    for duration in [
+        json!({"seconds": 1e10}),
+        json!({"frames": 1_000_000_000_000u64}),
+    ] {
+        let body = json!({
+            "pattern": {"kind": "group", "k": 5},
+            "duration": duration,
+            "photosensitivity_acknowledged": true,
+        })
+        .to_string();
+        // A hang guard, not a performance bound.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let addr = server.addr;
+        std::thread::spawn(move || {
+            let auth = format!("Bearer {TOKEN}");
+            let headers = [
+                ("Authorization", auth.as_str()),
+                ("Content-Type", "application/json"),
+            ];
+            let _ = tx.send(request(
+                addr,
+                "POST",
+                "/api/v1/sessions",
+                &headers,
+                Some(body.as_bytes()),
+            ));
+        });
+        let r = rx
+            .recv_timeout(Duration::from_secs(5))
+            .expect("an answer within the hang guard");
+        let error = api_error(&r, 422, "invalid");
+        assert_eq!(error["field"], "duration", "{error}");
+        let limit = error["limit"].as_str().unwrap();
+        assert!(
+            limit.contains("max_take_ns = 86400000000000 ns (24 h)"),
+            "{error}"
+        );
+    }
+    let takes = server.get("/api/v1/takes").json();
+    assert!(takes.as_array().unwrap().is_empty(), "{takes}");
+}

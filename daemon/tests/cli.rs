@@ -590,3 +590,90 @@ fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
         "{meta}"
     );
 }
+
+/// Runs a command that must fail within `guard` (a hang guard, not a
+/// performance bound), and returns its one-line message.
+fn refused_within(args: &[&str], guard: std::time::Duration) -> String {
+    let child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the binary runs");
+    let pid = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(child.wait_with_output()));
+    let Ok(out) = rx.recv_timeout(guard) else {
+        let _ = Command::new("kill").arg(pid.to_string()).status();
+        panic!("{args:?} still running after {guard:?}");
+    };
+    let out = out.unwrap();
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8(out.stderr).unwrap();
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "one line, got {err:?}");
+    lines[0].to_owned()
+}
+
+#[test]
+fn takes_longer_than_the_maximum_are_refused_at_once_naming_duration_and_the_limit() {
+    for (flag, value) in [("--frames", "1000000000000"), ("--seconds", "1e10")] {
+        let msg = refused_within(
+            &["plan", "--dome", "sim", "--pattern", "group5", flag, value],
+            std::time::Duration::from_secs(5),
+        );
+        assert!(msg.contains(flag) && msg.contains("`duration`"), "{msg}");
+        assert!(
+            msg.contains("max_take_ns") && msg.contains("86400000000000 ns (24 h"),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn a_group_size_with_olat_is_refused_not_ignored() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--group-size",
+        "5",
+    ]);
+    assert!(
+        msg.contains("--group-size") && msg.contains("olat"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn scale_without_sim_is_refused_not_ignored() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    let capture = refused(&[
+        "capture",
+        "--dome",
+        "dome.json",
+        "--pattern",
+        "group5",
+        "--seconds",
+        "1",
+        "--out",
+        dir,
+        "--scale",
+        "1/8",
+    ]);
+    let serve = refused(&[
+        "serve",
+        "--dome",
+        "dome.json",
+        "--data",
+        dir,
+        "--scale",
+        "1/8",
+    ]);
+    for msg in [capture, serve] {
+        assert!(msg.contains("--sim") && msg.contains("--scale"), "{msg}");
+    }
+}

@@ -151,6 +151,22 @@ fn the_api_contract_holds_against_the_simulated_dome() {
     );
     assert!(r.status == 400 || r.status == 422, "{}", r.text());
 
+    // Longer than the 24 h maximum: refused before any per-frame work.
+    let r = daemon.post(
+        "/api/v1/sessions",
+        &json!({"pattern": {"kind": "group", "k": 5}, "duration": {"seconds": 1e10}, "photosensitivity_acknowledged": true}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 422, "{}", r.text());
+    assert_eq!(r.json()["field"], "duration", "{}", r.text());
+    assert!(
+        r.json()["limit"]
+            .as_str()
+            .is_some_and(|l| l.contains("max_take_ns")),
+        "{}",
+        r.text()
+    );
+
     // One capture at a time: the second start is 409, the first goes on.
     let first = daemon.create(20.0);
     let second = daemon.create(1.0);

@@ -59,6 +59,16 @@ pub enum PlanError {
         violation: LimitViolation,
     },
     #[error(
+        "`duration`: {frames} frames at {fps} fps last {duration_s} s, longer than the limit `limits.max_take_ns` = {max_ns} ns ({max_h} h, inclusive)"
+    )]
+    TakeTooLong {
+        frames: u64,
+        fps: f64,
+        duration_s: f64,
+        max_ns: u64,
+        max_h: f64,
+    },
+    #[error(
         "`duration`: {frames} frames is too long: step times or pattern indexes would overflow"
     )]
     TooLong { frames: u64 },

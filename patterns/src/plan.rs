@@ -54,6 +54,9 @@ impl Plan {
     pub fn new(dome: &DomeCalibration, config: &SessionConfig) -> Result<Self, PlanError> {
         config.validate()?;
         dome.validate().map_err(PlanError::Dome)?;
+        // Before any per-frame (or per-light) work, so that an absurd length
+        // costs nothing.
+        check_take_length(config, &config.effective_limits(&dome.limits))?;
         let mut light_ids: Vec<u32> = match &config.lights {
             Some(ids) => ids.clone(),
             None => dome.lights.iter().map(|l| l.id).collect(),
@@ -320,6 +323,26 @@ impl Plan {
         }
         table
     }
+}
+
+/// Refuses a take whose `frames / fps` exceeds `max_take_ns` (inclusive),
+/// in exact integer arithmetic.
+fn check_take_length(config: &SessionConfig, limits: &DomeLimits) -> Result<(), PlanError> {
+    let frames = config.frame_count();
+    let fps_mhz = config.fps_millihertz();
+    if u128::from(frames) * 1_000_000_000_000
+        <= u128::from(limits.max_take_ns) * u128::from(fps_mhz)
+    {
+        return Ok(());
+    }
+    let fps = fps_mhz as f64 / 1000.0;
+    Err(PlanError::TakeTooLong {
+        frames,
+        fps,
+        duration_s: frames as f64 / fps,
+        max_ns: limits.max_take_ns,
+        max_h: limits.max_take_ns as f64 / 3.6e12,
+    })
 }
 
 pub(crate) fn flash_hz(fps_mhz: u64, fully_lit_every: u32) -> f64 {

@@ -245,7 +245,9 @@ impl Plan {
 
         let mut uses = vec![0u64; n];
         let mut rank = RankTracker::new(n);
-        let mut seen_pattern: Vec<bool> = Vec::new();
+        // Random numbers its patterns by first use, so only fixed tables can
+        // repeat one; sized once, so the pass holds no per-frame state.
+        let mut seen_pattern = vec![false; self.fixed_pattern_count().map_or(0, |p| p + 1)];
         let mut prev_centroid: Option<Vec3> = None;
         let mut baseline = PairBaseline::new(self.fixed_pattern_count(), cfg.seed);
         let (mut angle_sum, mut angle_count) = (0.0f64, 0u64);
@@ -293,11 +295,10 @@ impl Plan {
                     }
                     let p = step.pattern as usize;
                     if !rank.is_full() {
-                        if seen_pattern.len() <= p {
-                            seen_pattern.resize(p + 1, false);
-                        }
-                        if !seen_pattern[p] {
-                            seen_pattern[p] = true;
+                        let new = seen_pattern
+                            .get_mut(p)
+                            .is_none_or(|seen| !std::mem::replace(seen, true));
+                        if new {
                             rank.add_sparse(lit, pattern_level);
                         }
                     }

@@ -249,9 +249,13 @@ fn time_is_exact_integer_nanoseconds_after_a_day_at_1000_fps() {
     assert_eq!(plan.t_ns(frames - 1), (frames - 1) * 1_000_000);
     assert_eq!(plan.t_ns(frames), 86_400_000_000_000);
     // 90 fps: 1e9/90 is not an integer; frame times are floors of the exact value.
+    // 24 h at 1000 fps is exactly the default longest take (inclusive); the
+    // same frame count at 90 fps needs a dome that allows longer ones.
     cfg.fps = 90.0;
     cfg.exposure_us = 2500;
-    let plan = Plan::new(&d, &cfg).unwrap();
+    let mut long = d.clone();
+    long.limits.max_take_ns = u64::MAX;
+    let plan = Plan::new(&long, &cfg).unwrap();
     assert_eq!(plan.t_ns(90), 1_000_000_000);
     assert_eq!(plan.t_ns(1), 11_111_111);
     assert_eq!(plan.t_ns(90 * 86_400), 86_400_000_000_000);
@@ -515,14 +519,17 @@ fn planning_refuses_bad_sessions_with_named_fields() {
 
 #[test]
 fn absurdly_long_takes_are_refused_not_wrapped() {
-    let d = dome(20);
+    // With the longest limit a dome can set (u64::MAX ns, 584 years), step
+    // times that would not fit u64 nanoseconds are over the limit.
+    let mut d = dome(20);
+    d.limits.max_take_ns = u64::MAX;
     let mut cfg = config(PatternKind::Olat, 1, u64::MAX / 2);
     cfg.pattern.strata = 4;
     cfg.fps = 1.0;
     cfg.exposure_us = 1000;
     assert!(matches!(
         Plan::new(&d, &cfg),
-        Err(PlanError::TooLong { .. })
+        Err(PlanError::TakeTooLong { .. })
     ));
     // Random numbers its patterns by first use, so they must fit a u32.
     let mut cfg = config(PatternKind::Random, 5, 1 << 33);
@@ -533,6 +540,62 @@ fn absurdly_long_takes_are_refused_not_wrapped() {
         Plan::new(&d, &cfg),
         Err(PlanError::TooLong { .. })
     ));
+}
+
+#[test]
+fn takes_longer_than_the_maximum_are_refused_before_any_per_frame_work() {
+    let d = dome(460);
+    // The default maximum is 24 h, inclusive: 7,776,000 frames at 90 fps
+    // plan (without walking them), one more frame does not.
+    let day = config(PatternKind::Group, 5, 90 * 86_400);
+    assert_eq!(Plan::new(&d, &day).unwrap().frame_count(), 7_776_000);
+    let over = config(PatternKind::Group, 5, 90 * 86_400 + 1);
+    match Plan::new(&d, &over).unwrap_err() {
+        e @ PlanError::TakeTooLong { max_ns, .. } => {
+            assert_eq!(max_ns, 86_400_000_000_000);
+            let text = e.to_string();
+            assert!(text.starts_with("`duration`"), "{text}");
+            assert!(
+                text.contains("max_take_ns") && text.contains("24 h"),
+                "{text}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    // Absurd lengths, in frames or in seconds, are refused the same way.
+    for length in [
+        TakeLength::Frames(1_000_000_000_000),
+        TakeLength::Seconds(1e10),
+    ] {
+        let mut cfg = config(PatternKind::Olat, 1, 1);
+        cfg.duration = length;
+        assert!(matches!(
+            Plan::new(&d, &cfg),
+            Err(PlanError::TakeTooLong { .. })
+        ));
+    }
+    // A session can tighten the maximum: 1 s allows exactly 90 frames.
+    let mut cfg = config(PatternKind::Olat, 1, 90);
+    cfg.limits = Some(DomeLimits {
+        max_take_ns: 1_000_000_000,
+        ..DomeLimits::default()
+    });
+    assert!(Plan::new(&d, &cfg).is_ok());
+    cfg.duration = TakeLength::Frames(91);
+    assert!(matches!(
+        Plan::new(&d, &cfg),
+        Err(PlanError::TakeTooLong {
+            max_ns: 1_000_000_000,
+            frames: 91,
+            ..
+        })
+    ));
+    // A maximum of zero is refused as a value.
+    let mut bad = d.clone();
+    bad.limits.max_take_ns = 0;
+    assert!(
+        matches!(Plan::new(&bad, &cfg), Err(PlanError::Dome(e)) if e.field == "limits.max_take_ns")
+    );
 }
 
 #[test]

@@ -32,7 +32,13 @@ pub struct DomeLimits {
     pub rolling_window_ns: u64,
     /// Highest fraction of any window an LED may be on.
     pub max_led_duty: f64,
+    /// Longest take, `frames / fps` in integer nanoseconds, inclusive;
+    /// 24 h by default. Checked before any per-frame work.
+    pub max_take_ns: u64,
 }
+
+/// 24 hours, the default longest take.
+pub const DEFAULT_MAX_TAKE_NS: u64 = 86_400_000_000_000;
 
 impl Default for DomeLimits {
     fn default() -> Self {
@@ -41,6 +47,7 @@ impl Default for DomeLimits {
             max_rolling_power_w: 400.0,
             rolling_window_ns: 1_000_000_000,
             max_led_duty: 0.5,
+            max_take_ns: DEFAULT_MAX_TAKE_NS,
         }
     }
 }
@@ -63,6 +70,13 @@ impl DomeLimits {
         if self.rolling_window_ns == 0 {
             return Err(ValidationError::new(
                 format!("{field}.rolling_window_ns"),
+                "an integer > 0",
+                0,
+            ));
+        }
+        if self.max_take_ns == 0 {
+            return Err(ValidationError::new(
+                format!("{field}.max_take_ns"),
                 "an integer > 0",
                 0,
             ));

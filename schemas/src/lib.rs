@@ -34,8 +34,8 @@ pub use api::{
     SessionCreated, TakeStatus,
 };
 pub use dome::{
-    AxisConvention, Camera, DistortionModel, DomeCalibration, DomeDevices, DomeLimits, Light,
-    PixelFormat,
+    AxisConvention, Camera, DEFAULT_MAX_TAKE_NS, DistortionModel, DomeCalibration, DomeDevices,
+    DomeLimits, Light, PixelFormat,
 };
 pub use error::{DocumentError, ValidationError};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};

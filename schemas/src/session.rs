@@ -323,6 +323,7 @@ impl SessionConfig {
                 // shorter window is the stricter test.
                 rolling_window_ns: s.rolling_window_ns.min(dome.rolling_window_ns),
                 max_led_duty: s.max_led_duty.min(dome.max_led_duty),
+                max_take_ns: s.max_take_ns.min(dome.max_take_ns),
             },
         }
     }

@@ -33,7 +33,7 @@ use lightstage_drivers::camera::Frame;
 use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob, StepSource};
 use lightstage_drivers::sync::SyncConfig;
-use lightstage_patterns::Plan;
+use lightstage_patterns::{Plan, PlanError};
 use lightstage_schemas::{
     CameraFrameStatus, EventKind, EventRecord, PlanSummary, ProgressEvent, SessionConfig,
     StepRecord, TakeManifest, TakeState, TakeStatus,
@@ -60,6 +60,19 @@ pub enum CaptureError {
     Disk(String),
     #[error("{0}")]
     Conflict(String),
+}
+
+impl From<PlanError> for CaptureError {
+    fn from(e: PlanError) -> Self {
+        match e {
+            PlanError::TakeTooLong { max_ns, max_h, .. } => CaptureError::Invalid {
+                field: "duration".into(),
+                limit: format!("at most limits.max_take_ns = {max_ns} ns ({max_h} h), inclusive"),
+                message: e.to_string(),
+            },
+            other => CaptureError::Plan(other.to_string()),
+        }
+    }
 }
 
 impl From<TakeError> for CaptureError {
@@ -137,10 +150,8 @@ pub fn plan_take(
     config: SessionConfig,
     takes_root: &Path,
 ) -> Result<PlannedTake, CaptureError> {
-    let plan = Plan::new(dome, &config).map_err(|e| CaptureError::Plan(e.to_string()))?;
-    let summary = plan
-        .summarize()
-        .map_err(|e| CaptureError::Plan(e.to_string()))?;
+    let plan = Plan::new(dome, &config)?;
+    let summary = plan.summarize()?;
     if config.exposure_us as f64 * 1000.0 >= 1e9 / config.fps {
         return Err(CaptureError::Invalid {
             field: "exposure_us".into(),

@@ -15,6 +15,7 @@ use std::sync::{Arc, Mutex, Weak};
 use std::time::Duration;
 
 use lightstage_daemon::api::{self, ApiConfig, Token};
+use lightstage_daemon::capture::CaptureError;
 use lightstage_daemon::service::{CaptureService, PreviewFrame, ServiceError};
 use lightstage_schemas::{
     DeviceHealth, DomeCalibration, DomeHealth, MetricsSnapshot, PixelFormat, ProgressEvent,
@@ -189,13 +190,9 @@ impl CaptureService for FakeService {
                 message: format!("no camera {id}"),
             });
         }
-        let plan = lightstage_patterns::Plan::new(&self.dome, &config).map_err(|e| {
-            ServiceError::Invalid {
-                field: "(session)".into(),
-                limit: None,
-                message: e.to_string(),
-            }
-        })?;
+        // Plan errors reach the API as the pipeline maps them.
+        let plan = lightstage_patterns::Plan::new(&self.dome, &config)
+            .map_err(|e| ServiceError::from(CaptureError::from(e)))?;
         let summary = plan.summarize().map_err(|e| ServiceError::Invalid {
             field: "(session)".into(),
             limit: None,
