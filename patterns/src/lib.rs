@@ -31,4 +31,4 @@ mod stats;
 
 pub use error::{LimitViolation, PlanError};
 pub use geom::lon_lat;
-pub use plan::{PHOTOSENSITIVE_BAND_HZ, Plan, Steps};
+pub use plan::{PHOTOSENSITIVE_BAND_HZ, PatternTable, Plan, Steps};

@@ -271,57 +271,92 @@ impl Plan {
 
     /// The pattern table: index 0 is fully lit, then one entry per distinct
     /// pattern. OLAT and Group tables are fixed; a Random table grows with
-    /// the take, since each cycle draws new sets, and is built by a pass
-    /// over the plan.
+    /// the take, since each cycle draws new sets. Collects
+    /// [`Self::pattern_table_iter`]; prefer that for long Random takes.
     pub fn pattern_table(&self) -> Vec<PatternTableEntry> {
-        let ids = |ls: &[usize]| ls.iter().map(|&i| self.light_ids[i]).collect::<Vec<u32>>();
-        let mut table = vec![PatternTableEntry {
-            index: 0,
-            kind: StepKind::FullyLit,
-            stratum: None,
-            lights: self.light_ids.clone(),
-            levels: vec![self.config.fully_lit_level; self.light_ids.len()],
-        }];
-        let level = self.config.pattern_level;
-        let stratum_of = |member: usize| {
-            self.member_strata
-                .iter()
-                .position(|s| s.contains(&member))
-                .map(|s| s as u32)
-        };
-        match &self.members {
-            Members::Olat => table.extend((0..self.light_ids.len()).map(|i| PatternTableEntry {
-                index: i as u32 + 1,
-                kind: StepKind::Pattern,
-                stratum: stratum_of(i),
-                lights: vec![self.light_ids[i]],
-                levels: vec![level],
-            })),
-            Members::Groups(groups) => {
-                table.extend(groups.iter().enumerate().map(|(g, ls)| PatternTableEntry {
-                    index: g as u32 + 1,
-                    kind: StepKind::Pattern,
-                    stratum: stratum_of(g),
-                    lights: ids(ls),
-                    levels: vec![level; ls.len()],
-                }))
-            }
-            Members::Random { .. } => {
-                let mut steps = self.steps();
-                while let Some(step) = steps.advance() {
-                    if step.kind == StepKind::Pattern {
-                        table.push(PatternTableEntry {
-                            index: step.pattern,
-                            kind: StepKind::Pattern,
-                            stratum: step.stratum.map(|s| s as u32),
-                            lights: ids(steps.lit()),
-                            levels: vec![level; steps.lit().len()],
-                        });
-                    }
-                }
+        self.pattern_table_iter().collect()
+    }
+
+    /// The pattern table lazily, one entry at a time, so that writing a long
+    /// Random take's table holds O(1) entries (Random's entries come from a
+    /// pass over the plan's steps).
+    pub fn pattern_table_iter(&self) -> PatternTable<'_> {
+        let mut stratum_of = vec![None; self.fixed_pattern_count().unwrap_or(0)];
+        for (s, members) in self.member_strata.iter().enumerate() {
+            for &m in members {
+                stratum_of[m] = Some(s as u32);
             }
         }
-        table
+        PatternTable {
+            plan: self,
+            next: 0,
+            stratum_of,
+            steps: matches!(self.members, Members::Random { .. }).then(|| self.steps()),
+        }
+    }
+}
+
+/// The lazy pattern table of a [`Plan`]; see [`Plan::pattern_table_iter`].
+#[derive(Debug)]
+pub struct PatternTable<'a> {
+    plan: &'a Plan,
+    /// Index of the next fixed entry (0 is fully lit).
+    next: usize,
+    /// Stratum of each fixed member.
+    stratum_of: Vec<Option<u32>>,
+    /// Random only: the pass its entries come from.
+    steps: Option<Steps<'a>>,
+}
+
+impl PatternTable<'_> {
+    fn entry(&self, index: u32, stratum: Option<u32>, lights: &[usize]) -> PatternTableEntry {
+        let level = self.plan.config.pattern_level;
+        PatternTableEntry {
+            index,
+            kind: StepKind::Pattern,
+            stratum,
+            lights: lights.iter().map(|&i| self.plan.light_ids[i]).collect(),
+            levels: vec![level; lights.len()],
+        }
+    }
+}
+
+impl Iterator for PatternTable<'_> {
+    type Item = PatternTableEntry;
+
+    fn next(&mut self) -> Option<PatternTableEntry> {
+        let plan = self.plan;
+        let i = self.next;
+        self.next += 1;
+        if i == 0 {
+            return Some(PatternTableEntry {
+                index: 0,
+                kind: StepKind::FullyLit,
+                stratum: None,
+                lights: plan.light_ids.clone(),
+                levels: vec![plan.config.fully_lit_level; plan.light_ids.len()],
+            });
+        }
+        let member = i - 1;
+        match &plan.members {
+            Members::Olat => (member < plan.light_ids.len())
+                .then(|| self.entry(i as u32, self.stratum_of[member], &[member])),
+            Members::Groups(groups) => groups
+                .get(member)
+                .map(|ls| self.entry(i as u32, self.stratum_of[member], ls)),
+            Members::Random { .. } => {
+                let steps = self.steps.as_mut()?;
+                let step = loop {
+                    let step = steps.advance()?;
+                    if step.kind == StepKind::Pattern {
+                        break step;
+                    }
+                };
+                let stratum = step.stratum.map(|s| s as u32);
+                let steps = self.steps.as_ref().expect("Random has a pass");
+                Some(self.entry(step.pattern, stratum, steps.lit()))
+            }
+        }
     }
 }
 

@@ -435,12 +435,41 @@ impl TakeWriter {
     /// `pattern` of every step record. Written once, before the first
     /// trigger, so a reader can recover each frame's light set and levels.
     pub fn write_pattern_table(&self, table: &[PatternTableEntry]) -> Result<(), TakeError> {
+        self.write_pattern_table_entries(table)
+    }
+
+    /// Writes `patterns.json` from entries produced one at a time (e.g.
+    /// `Plan::pattern_table_iter`), holding one entry at a time whatever the
+    /// table's length: each is serialized and dropped before the next is
+    /// drawn. The file is the same JSON array, one entry per line, written
+    /// to a temporary file and renamed into place.
+    pub fn write_pattern_table_entries<I>(&self, entries: I) -> Result<(), TakeError>
+    where
+        I: IntoIterator,
+        I::Item: std::borrow::Borrow<PatternTableEntry>,
+    {
+        use std::borrow::Borrow;
         let path = self.dir.join(PATTERN_TABLE_FILE);
-        let text = serde_json::to_vec_pretty(table).map_err(|e| TakeError::Corrupt {
+        let tmp = path.with_extension("json.tmp");
+        let file = File::create(&tmp).map_err(io_at(&tmp))?;
+        let mut out = BufWriter::new(file);
+        let corrupt = |e: serde_json::Error| TakeError::Corrupt {
             path: path.clone(),
             message: e.to_string(),
-        })?;
-        write_atomic(&path, &text)
+        };
+        out.write_all(b"[").map_err(io_at(&tmp))?;
+        for (i, entry) in entries.into_iter().enumerate() {
+            out.write_all(if i == 0 { b"\n" } else { b",\n" })
+                .map_err(io_at(&tmp))?;
+            serde_json::to_writer(&mut out, entry.borrow()).map_err(corrupt)?;
+        }
+        out.write_all(b"\n]\n").map_err(io_at(&tmp))?;
+        let file = out.into_inner().map_err(|e| io_at(&tmp)(e.into_error()))?;
+        file.sync_all().map_err(io_at(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io_at(&path))?;
+        File::open(&self.dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io_at(&self.dir))
     }
 
     pub fn camera(&self, camera: u32) -> Result<&CameraFile, TakeError> {
@@ -705,6 +734,64 @@ mod tests {
         ));
         // A take's reserve is held until it is final.
         assert!(root.path().join("t4/.reserve").exists());
+    }
+
+    /// An entry that counts how many of its kind are alive.
+    struct Tracked {
+        entry: PatternTableEntry,
+        alive: std::rc::Rc<std::cell::Cell<(usize, usize)>>,
+    }
+
+    impl Tracked {
+        fn new(
+            entry: PatternTableEntry,
+            alive: &std::rc::Rc<std::cell::Cell<(usize, usize)>>,
+        ) -> Self {
+            let (now, most) = alive.get();
+            alive.set((now + 1, most.max(now + 1)));
+            Self {
+                entry,
+                alive: alive.clone(),
+            }
+        }
+    }
+
+    impl Drop for Tracked {
+        fn drop(&mut self) {
+            let (now, most) = self.alive.get();
+            self.alive.set((now - 1, most));
+        }
+    }
+
+    impl std::borrow::Borrow<PatternTableEntry> for Tracked {
+        fn borrow(&self) -> &PatternTableEntry {
+            &self.entry
+        }
+    }
+
+    #[test]
+    fn a_long_random_pattern_table_is_written_holding_one_entry_at_a_time() {
+        // Random's table has one entry per pattern frame: 40,000 here.
+        let root = tempfile::tempdir().unwrap();
+        let mut m = manifest("t5");
+        m.config = SessionConfig::new(
+            PatternSpec::new(PatternKind::Random, 5),
+            TakeLength::Frames(60_000),
+        );
+        m.config.photosensitivity_acknowledged = true;
+        let plan = Plan::new(&m.calibration, &m.config).unwrap();
+        let writer = TakeWriter::create(root.path(), m.clone()).unwrap();
+        let alive = std::rc::Rc::new(std::cell::Cell::new((0, 0)));
+        writer
+            .write_pattern_table_entries(plan.pattern_table_iter().map(|e| Tracked::new(e, &alive)))
+            .unwrap();
+        assert_eq!(alive.get(), (0, 1), "entries alive now, most alive at once");
+        let read = TakeReader::open(writer.dir())
+            .unwrap()
+            .pattern_table()
+            .unwrap();
+        assert_eq!(read.len(), 1 + 40_000);
+        assert_eq!(read, plan.pattern_table());
     }
 
     #[test]

@@ -212,7 +212,7 @@ pub fn plan_take(
     };
     let writer = TakeWriter::create(takes_root, manifest)?;
     // Steps carry only a pattern index: the table says which lights it is.
-    writer.write_pattern_table(&plan.pattern_table())?;
+    writer.write_pattern_table_entries(plan.pattern_table_iter())?;
     Ok(PlannedTake {
         plan,
         summary,
