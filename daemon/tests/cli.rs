@@ -144,6 +144,8 @@ fn summary_holds_the_contract_fields() {
         "light_use_min",
         "light_use_max",
         "mean_consecutive_angle_deg",
+        "mean_random_pair_angle_deg",
+        "consecutive_spread_ratio",
         "flash_hz",
         "peak_power_w",
         "mean_power_w",
@@ -154,6 +156,9 @@ fn summary_holds_the_contract_fields() {
     assert_eq!(s["cycle_frames"], 138);
     assert_eq!(s["rank"], 92);
     assert_eq!(s["flash_hz"], 30.0);
+    // Furthest-group sampling spreads consecutive frames (docs/patterns.md).
+    let ratio = s["consecutive_spread_ratio"].as_f64().unwrap();
+    assert!(ratio >= 1.35, "spread ratio {ratio}");
     // The CLI acknowledges the 30 Hz flashes by default, with a warning.
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("warning: fully-lit frames flash at 30 Hz")
