@@ -631,13 +631,15 @@ impl<'a> Steps<'a> {
         // Look ahead so the cycle can still end without a repeat: after
         // taking from `c`, no stratum may hold more than the others can
         // separate, and `c` itself (barred next) no more than the others hold.
+        // For `d != c` that is `2 |d| <= total`, whatever `c` is, so the
+        // strata breaking it are counted once: O(strata) per step, not
+        // O(strata^2).
         let total: usize = remaining.iter().map(Vec::len).sum();
+        let too_full = |d: usize| 2 * remaining[d].len() > total;
+        let too_full_count = (0..remaining.len()).filter(|&d| too_full(d)).count();
         let can_finish = |c: usize| {
-            let after = total - 1;
             let own = remaining[c].len() - 1;
-            own <= after - own
-                && (0..remaining.len())
-                    .all(|d| d == c || remaining[d].len() <= after - remaining[d].len() + 1)
+            own <= total - 1 - own && too_full_count == usize::from(too_full(c))
         };
         if self.candidates.iter().any(|&c| can_finish(c)) {
             self.candidates.retain(|&c| can_finish(c));
