@@ -215,12 +215,21 @@ fn u3v_frames_equal_the_rerender_of_what_the_leds_latched() {
             "trigger {trigger}: frame differs from its re-render"
         );
     }
-    // The frames show the lights: well above the black level (4 DN).
+    // The frames show the lights: well above the black level (4 DN). The
+    // schedule alternates sides of the dome, so a group behind the subject
+    // (as seen from this camera) lights only a rim; fully-lit frames light
+    // a large part of the image.
     for (trigger, _, image) in &take.frames {
         let bright = image.iter().filter(|&&v| v > 20).count();
+        let fully_lit = take.steps[*trigger as usize].lights.len() == take.dome.lights.len();
+        let least = if fully_lit {
+            image.len() / 5
+        } else {
+            image.len() / 100
+        };
         assert!(
-            bright > image.len() / 50,
-            "trigger {trigger}: {bright} bright pixels"
+            bright > least,
+            "trigger {trigger}: {bright} bright pixels, want more than {least}"
         );
     }
 }
