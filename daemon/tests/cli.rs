@@ -144,6 +144,8 @@ fn summary_holds_the_contract_fields() {
         "light_use_min",
         "light_use_max",
         "mean_consecutive_angle_deg",
+        "mean_random_pair_angle_deg",
+        "consecutive_spread_ratio",
         "flash_hz",
         "peak_power_w",
         "mean_power_w",
@@ -154,6 +156,9 @@ fn summary_holds_the_contract_fields() {
     assert_eq!(s["cycle_frames"], 138);
     assert_eq!(s["rank"], 92);
     assert_eq!(s["flash_hz"], 30.0);
+    // Furthest-group sampling spreads consecutive frames (docs/patterns.md).
+    let ratio = s["consecutive_spread_ratio"].as_f64().unwrap();
+    assert!(ratio >= 1.35, "spread ratio {ratio}");
     // The CLI acknowledges the 30 Hz flashes by default, with a warning.
     assert!(
         String::from_utf8_lossy(&out.stderr).contains("warning: fully-lit frames flash at 30 Hz")
@@ -589,4 +594,91 @@ fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
         (Some(42), Some(64)),
         "{meta}"
     );
+}
+
+/// Runs a command that must fail within `guard` (a hang guard, not a
+/// performance bound), and returns its one-line message.
+fn refused_within(args: &[&str], guard: std::time::Duration) -> String {
+    let child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the binary runs");
+    let pid = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(child.wait_with_output()));
+    let Ok(out) = rx.recv_timeout(guard) else {
+        let _ = Command::new("kill").arg(pid.to_string()).status();
+        panic!("{args:?} still running after {guard:?}");
+    };
+    let out = out.unwrap();
+    assert!(!out.status.success(), "{args:?} succeeded");
+    let err = String::from_utf8(out.stderr).unwrap();
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "one line, got {err:?}");
+    lines[0].to_owned()
+}
+
+#[test]
+fn takes_longer_than_the_maximum_are_refused_at_once_naming_duration_and_the_limit() {
+    for (flag, value) in [("--frames", "1000000000000"), ("--seconds", "1e10")] {
+        let msg = refused_within(
+            &["plan", "--dome", "sim", "--pattern", "group5", flag, value],
+            std::time::Duration::from_secs(5),
+        );
+        assert!(msg.contains(flag) && msg.contains("`duration`"), "{msg}");
+        assert!(
+            msg.contains("max_take_ns") && msg.contains("86400000000000 ns (24 h"),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn a_group_size_with_olat_is_refused_not_ignored() {
+    let msg = refused(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--pattern",
+        "olat",
+        "--group-size",
+        "5",
+    ]);
+    assert!(
+        msg.contains("--group-size") && msg.contains("olat"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn scale_without_sim_is_refused_not_ignored() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    let capture = refused(&[
+        "capture",
+        "--dome",
+        "dome.json",
+        "--pattern",
+        "group5",
+        "--seconds",
+        "1",
+        "--out",
+        dir,
+        "--scale",
+        "1/8",
+    ]);
+    let serve = refused(&[
+        "serve",
+        "--dome",
+        "dome.json",
+        "--data",
+        dir,
+        "--scale",
+        "1/8",
+    ]);
+    for msg in [capture, serve] {
+        assert!(msg.contains("--sim") && msg.contains("--scale"), "{msg}");
+    }
 }

@@ -41,8 +41,8 @@ pub struct Plan {
     light_strata: Vec<Vec<usize>>,
     /// Members of each stratum, for OLAT and Group (Random draws per cycle).
     member_strata: Vec<Vec<usize>>,
-    /// Angle between the centroids of strata `a` and `b`, at `a * strata + b`.
-    stratum_angles: Vec<f64>,
+    /// Unit mean direction of each stratum's lights.
+    stratum_centroids: Vec<Vec3>,
     pub(crate) frames: u64,
     pub(crate) fps_mhz: u64,
     pub(crate) warnings: Vec<String>,
@@ -54,6 +54,9 @@ impl Plan {
     pub fn new(dome: &DomeCalibration, config: &SessionConfig) -> Result<Self, PlanError> {
         config.validate()?;
         dome.validate().map_err(PlanError::Dome)?;
+        // Before any per-frame (or per-light) work, so that an absurd length
+        // costs nothing.
+        check_take_length(config, &config.effective_limits(&dome.limits))?;
         let mut light_ids: Vec<u32> = match &config.lights {
             Some(ids) => ids.clone(),
             None => dome.lights.iter().map(|l| l.id).collect(),
@@ -148,10 +151,6 @@ impl Plan {
             .iter()
             .map(|cell| mean_direction(cell.iter().map(|&i| dirs[i])).unwrap_or(dirs[cell[0]]))
             .collect();
-        let stratum_angles = centroids
-            .iter()
-            .flat_map(|&a| centroids.iter().map(move |&b| angle(a, b)))
-            .collect();
 
         let plan = Self {
             limits: config.effective_limits(&dome.limits),
@@ -162,7 +161,7 @@ impl Plan {
             members,
             light_strata,
             member_strata,
-            stratum_angles,
+            stratum_centroids: centroids,
             frames: config.frame_count(),
             fps_mhz,
             warnings,
@@ -226,6 +225,15 @@ impl Plan {
         }
     }
 
+    /// Distinct pattern indexes for a fixed table (OLAT, Group); `None` for
+    /// Random, whose table grows with the take.
+    pub(crate) fn fixed_pattern_count(&self) -> Option<usize> {
+        match &self.members {
+            Members::Random { .. } => None,
+            _ => Some(self.patterns_per_cycle()),
+        }
+    }
+
     /// Frames of one cycle, fully-lit frames included.
     pub fn cycle_frames(&self) -> u64 {
         let p = self.patterns_per_cycle() as u64;
@@ -263,58 +271,113 @@ impl Plan {
 
     /// The pattern table: index 0 is fully lit, then one entry per distinct
     /// pattern. OLAT and Group tables are fixed; a Random table grows with
-    /// the take, since each cycle draws new sets, and is built by a pass
-    /// over the plan.
+    /// the take, since each cycle draws new sets. Collects
+    /// [`Self::pattern_table_iter`]; prefer that for long Random takes.
     pub fn pattern_table(&self) -> Vec<PatternTableEntry> {
-        let ids = |ls: &[usize]| ls.iter().map(|&i| self.light_ids[i]).collect::<Vec<u32>>();
-        let mut table = vec![PatternTableEntry {
-            index: 0,
-            kind: StepKind::FullyLit,
-            stratum: None,
-            lights: self.light_ids.clone(),
-            levels: vec![self.config.fully_lit_level; self.light_ids.len()],
-        }];
-        let level = self.config.pattern_level;
-        let stratum_of = |member: usize| {
-            self.member_strata
-                .iter()
-                .position(|s| s.contains(&member))
-                .map(|s| s as u32)
-        };
-        match &self.members {
-            Members::Olat => table.extend((0..self.light_ids.len()).map(|i| PatternTableEntry {
-                index: i as u32 + 1,
-                kind: StepKind::Pattern,
-                stratum: stratum_of(i),
-                lights: vec![self.light_ids[i]],
-                levels: vec![level],
-            })),
-            Members::Groups(groups) => {
-                table.extend(groups.iter().enumerate().map(|(g, ls)| PatternTableEntry {
-                    index: g as u32 + 1,
-                    kind: StepKind::Pattern,
-                    stratum: stratum_of(g),
-                    lights: ids(ls),
-                    levels: vec![level; ls.len()],
-                }))
-            }
-            Members::Random { .. } => {
-                let mut steps = self.steps();
-                while let Some(step) = steps.advance() {
-                    if step.kind == StepKind::Pattern {
-                        table.push(PatternTableEntry {
-                            index: step.pattern,
-                            kind: StepKind::Pattern,
-                            stratum: step.stratum.map(|s| s as u32),
-                            lights: ids(steps.lit()),
-                            levels: vec![level; steps.lit().len()],
-                        });
-                    }
-                }
+        self.pattern_table_iter().collect()
+    }
+
+    /// The pattern table lazily, one entry at a time, so that writing a long
+    /// Random take's table holds O(1) entries (Random's entries come from a
+    /// pass over the plan's steps).
+    pub fn pattern_table_iter(&self) -> PatternTable<'_> {
+        let mut stratum_of = vec![None; self.fixed_pattern_count().unwrap_or(0)];
+        for (s, members) in self.member_strata.iter().enumerate() {
+            for &m in members {
+                stratum_of[m] = Some(s as u32);
             }
         }
-        table
+        PatternTable {
+            plan: self,
+            next: 0,
+            stratum_of,
+            steps: matches!(self.members, Members::Random { .. }).then(|| self.steps()),
+        }
     }
+}
+
+/// The lazy pattern table of a [`Plan`]; see [`Plan::pattern_table_iter`].
+#[derive(Debug)]
+pub struct PatternTable<'a> {
+    plan: &'a Plan,
+    /// Index of the next fixed entry (0 is fully lit).
+    next: usize,
+    /// Stratum of each fixed member.
+    stratum_of: Vec<Option<u32>>,
+    /// Random only: the pass its entries come from.
+    steps: Option<Steps<'a>>,
+}
+
+impl PatternTable<'_> {
+    fn entry(&self, index: u32, stratum: Option<u32>, lights: &[usize]) -> PatternTableEntry {
+        let level = self.plan.config.pattern_level;
+        PatternTableEntry {
+            index,
+            kind: StepKind::Pattern,
+            stratum,
+            lights: lights.iter().map(|&i| self.plan.light_ids[i]).collect(),
+            levels: vec![level; lights.len()],
+        }
+    }
+}
+
+impl Iterator for PatternTable<'_> {
+    type Item = PatternTableEntry;
+
+    fn next(&mut self) -> Option<PatternTableEntry> {
+        let plan = self.plan;
+        let i = self.next;
+        self.next += 1;
+        if i == 0 {
+            return Some(PatternTableEntry {
+                index: 0,
+                kind: StepKind::FullyLit,
+                stratum: None,
+                lights: plan.light_ids.clone(),
+                levels: vec![plan.config.fully_lit_level; plan.light_ids.len()],
+            });
+        }
+        let member = i - 1;
+        match &plan.members {
+            Members::Olat => (member < plan.light_ids.len())
+                .then(|| self.entry(i as u32, self.stratum_of[member], &[member])),
+            Members::Groups(groups) => groups
+                .get(member)
+                .map(|ls| self.entry(i as u32, self.stratum_of[member], ls)),
+            Members::Random { .. } => {
+                let steps = self.steps.as_mut()?;
+                let step = loop {
+                    let step = steps.advance()?;
+                    if step.kind == StepKind::Pattern {
+                        break step;
+                    }
+                };
+                let stratum = step.stratum.map(|s| s as u32);
+                let steps = self.steps.as_ref().expect("Random has a pass");
+                Some(self.entry(step.pattern, stratum, steps.lit()))
+            }
+        }
+    }
+}
+
+/// Refuses a take whose `frames / fps` exceeds `max_take_ns` (inclusive),
+/// in exact integer arithmetic.
+fn check_take_length(config: &SessionConfig, limits: &DomeLimits) -> Result<(), PlanError> {
+    let frames = config.frame_count();
+    let fps_mhz = config.fps_millihertz();
+    if u128::from(frames) * 1_000_000_000_000
+        <= u128::from(limits.max_take_ns) * u128::from(fps_mhz)
+    {
+        return Ok(());
+    }
+    let fps = fps_mhz as f64 / 1000.0;
+    Err(PlanError::TakeTooLong {
+        frames,
+        fps,
+        duration_s: frames as f64 / fps,
+        max_ns: limits.max_take_ns,
+        max_h: limits.max_take_ns as f64 / 3.6e12,
+    })
 }
 
 pub(crate) fn flash_hz(fps_mhz: u64, fully_lit_every: u32) -> f64 {
@@ -344,8 +407,10 @@ pub struct Steps<'a> {
     plan: &'a Plan,
     frame: u64,
     rng: Rng,
-    /// Strata of the most recent pattern frames, newest last.
-    history: VecDeque<usize>,
+    /// Stratum of the previous pattern frame.
+    last_stratum: Option<usize>,
+    /// Light centroids of the most recent pattern frames, newest last.
+    recent_centroids: VecDeque<Vec3>,
     /// Members of each stratum not yet used in this cycle.
     remaining: Vec<Vec<usize>>,
     cycle: u64,
@@ -365,7 +430,8 @@ impl<'a> Steps<'a> {
             plan,
             frame: 0,
             rng: Rng::new(plan.config.seed),
-            history: VecDeque::with_capacity(plan.config.pattern.history as usize + 1),
+            last_stratum: None,
+            recent_centroids: VecDeque::with_capacity(plan.config.pattern.history as usize + 1),
             remaining: vec![Vec::new(); strata],
             cycle: 0,
             pattern_frames: 0,
@@ -405,10 +471,7 @@ impl<'a> Steps<'a> {
         let stratum = self.choose_stratum();
         let cell = &mut self.remaining[stratum];
         let member = cell.swap_remove(self.rng.below(cell.len()));
-        self.history.push_back(stratum);
-        if self.history.len() > self.plan.config.pattern.history as usize {
-            self.history.pop_front();
-        }
+        self.last_stratum = Some(stratum);
         self.lit.clear();
         let pattern = match &self.plan.members {
             Members::Olat => {
@@ -427,6 +490,13 @@ impl<'a> Steps<'a> {
             }
         };
         self.pattern_frames += 1;
+        let dirs = &self.plan.dirs;
+        if let Some(c) = mean_direction(self.lit.iter().map(|&i| dirs[i])) {
+            self.recent_centroids.push_back(c);
+            if self.recent_centroids.len() > self.plan.config.pattern.history as usize {
+                self.recent_centroids.pop_front();
+            }
+        }
         Some(RawStep {
             frame,
             kind: StepKind::Pattern,
@@ -540,10 +610,11 @@ impl<'a> Steps<'a> {
     /// previous one while another has any; only those within one member of
     /// the fullest, so strata drain together; and only those that leave the
     /// cycle able to end without two frames from one stratum in a row), the
-    /// one whose centroid is furthest in angle from every stratum of the
-    /// recent pattern frames. Exact ties are broken at random.
+    /// one whose centroid is furthest in angle from the light centroid of the
+    /// previous pattern frame; exact ties go to the one furthest from the
+    /// older recent frames (`history` in all), then at random.
     fn choose_stratum(&mut self) -> usize {
-        let last = self.history.back().copied();
+        let last = self.last_stratum;
         let remaining = &self.remaining;
         let others = (0..remaining.len()).any(|s| Some(s) != last && !remaining[s].is_empty());
         let eligible = |s: usize| !(remaining[s].is_empty() || others && Some(s) == last);
@@ -560,39 +631,52 @@ impl<'a> Steps<'a> {
         // Look ahead so the cycle can still end without a repeat: after
         // taking from `c`, no stratum may hold more than the others can
         // separate, and `c` itself (barred next) no more than the others hold.
+        // For `d != c` that is `2 |d| <= total`, whatever `c` is, so the
+        // strata breaking it are counted once: O(strata) per step, not
+        // O(strata^2).
         let total: usize = remaining.iter().map(Vec::len).sum();
+        let too_full = |d: usize| 2 * remaining[d].len() > total;
+        let too_full_count = (0..remaining.len()).filter(|&d| too_full(d)).count();
         let can_finish = |c: usize| {
-            let after = total - 1;
             let own = remaining[c].len() - 1;
-            own <= after - own
-                && (0..remaining.len())
-                    .all(|d| d == c || remaining[d].len() <= after - remaining[d].len() + 1)
+            own <= total - 1 - own && too_full_count == usize::from(too_full(c))
         };
         if self.candidates.iter().any(|&c| can_finish(c)) {
             self.candidates.retain(|&c| can_finish(c));
         }
-        if self.history.is_empty() || self.candidates.len() == 1 {
+        let Some(&newest) = self.recent_centroids.back() else {
             return self.candidates[self.rng.below(self.candidates.len())];
-        }
-        let angles = &self.plan.stratum_angles;
-        let strata = remaining.len();
-        let score = |s: usize| {
-            self.history
+        };
+        // Furthest from the previous frame's own light centroid first (that
+        // is what spreads consecutive frames; docs/patterns.md has the
+        // figures), then, among exact ties, furthest from the older ones.
+        let centroids = &self.plan.stratum_centroids;
+        let older = self.recent_centroids.len() - 1;
+        let from_older = |s: usize| {
+            self.recent_centroids
                 .iter()
-                .map(|&h| angles[s * strata + h])
+                .take(older)
+                .map(|&c| angle(c, centroids[s]))
                 .fold(f64::INFINITY, f64::min)
         };
-        let best = self
-            .candidates
-            .iter()
-            .map(|&s| score(s))
-            .fold(f64::NEG_INFINITY, f64::max);
         let mut ties = std::mem::take(&mut self.candidates);
-        ties.retain(|&s| score(s) >= best - 1e-12);
+        keep_best(&mut ties, |s| angle(newest, centroids[s]));
+        if ties.len() > 1 && older > 0 {
+            keep_best(&mut ties, from_older);
+        }
         let pick = ties[self.rng.below(ties.len())];
         self.candidates = ties;
         pick
     }
+}
+
+/// Keeps the candidates whose score is the highest, up to rounding.
+fn keep_best(candidates: &mut Vec<usize>, score: impl Fn(usize) -> f64) {
+    let best = candidates
+        .iter()
+        .map(|&s| score(s))
+        .fold(f64::NEG_INFINITY, f64::max);
+    candidates.retain(|&s| score(s) >= best - 1e-12);
 }
 
 impl Iterator for Steps<'_> {

@@ -249,9 +249,13 @@ fn time_is_exact_integer_nanoseconds_after_a_day_at_1000_fps() {
     assert_eq!(plan.t_ns(frames - 1), (frames - 1) * 1_000_000);
     assert_eq!(plan.t_ns(frames), 86_400_000_000_000);
     // 90 fps: 1e9/90 is not an integer; frame times are floors of the exact value.
+    // 24 h at 1000 fps is exactly the default longest take (inclusive); the
+    // same frame count at 90 fps needs a dome that allows longer ones.
     cfg.fps = 90.0;
     cfg.exposure_us = 2500;
-    let plan = Plan::new(&d, &cfg).unwrap();
+    let mut long = d.clone();
+    long.limits.max_take_ns = u64::MAX;
+    let plan = Plan::new(&long, &cfg).unwrap();
     assert_eq!(plan.t_ns(90), 1_000_000_000);
     assert_eq!(plan.t_ns(1), 11_111_111);
     assert_eq!(plan.t_ns(90 * 86_400), 86_400_000_000_000);
@@ -411,6 +415,73 @@ fn furthest_group_sampling_spreads_consecutive_frames() {
     );
 }
 
+/// Unit mean direction of a frame's lights.
+fn frame_centroid(plan: &Plan, lights: &[u32]) -> [f64; 3] {
+    let dirs = plan.light_directions();
+    let mut c = [0.0; 3];
+    for id in lights {
+        let d = dirs[plan.light_ids().binary_search(id).unwrap()];
+        (0..3).for_each(|i| c[i] += d[i]);
+    }
+    let n = c.iter().map(|x| x * x).sum::<f64>().sqrt();
+    c.map(|x| x / n)
+}
+
+fn angle_between(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let dot: f64 = (0..3).map(|i| a[i] * b[i]).sum();
+    dot.clamp(-1.0, 1.0).acos()
+}
+
+#[test]
+fn consecutive_frames_are_at_least_1_35_times_further_apart_than_random_pairs() {
+    // Issue 11, section 6: mean angle between the light centroids of
+    // consecutive pattern frames over the mean angle between two distinct
+    // pattern frames drawn at random, on the default dome, over ten cycles.
+    let d = DomeCalibration::simulated(&SimDomeSpec::default());
+    for (kind, k) in [
+        (PatternKind::Olat, 1),
+        (PatternKind::Group, 5),
+        (PatternKind::Group, 10),
+    ] {
+        let probe = Plan::new(&d, &config(kind, k, 1)).unwrap();
+        let plan = Plan::new(&d, &config(kind, k, probe.cycle_frames() * 10)).unwrap();
+        let steps = pattern_steps(&plan);
+        let centroids: Vec<[f64; 3]> = steps
+            .iter()
+            .map(|s| frame_centroid(&plan, &s.lights))
+            .collect();
+        let consecutive = centroids
+            .windows(2)
+            .map(|w| angle_between(w[0], w[1]))
+            .sum::<f64>()
+            / (centroids.len() - 1) as f64;
+        // Fixed tables: pairs of frames by pattern, weighted by use counts.
+        let mut uses: HashMap<u32, (f64, [f64; 3])> = HashMap::new();
+        for (s, &c) in steps.iter().zip(&centroids) {
+            uses.entry(s.pattern).or_insert((0.0, c)).0 += 1.0;
+        }
+        let uses: Vec<(f64, [f64; 3])> = uses.into_values().collect();
+        let n = centroids.len() as f64;
+        let pair_sum: f64 = uses
+            .iter()
+            .flat_map(|&(na, a)| {
+                uses.iter()
+                    .map(move |&(nb, b)| na * nb * angle_between(a, b))
+            })
+            .sum();
+        let random_pair = pair_sum / (n * (n - 1.0));
+        let ratio = consecutive / random_pair;
+        assert!(ratio >= 1.35, "{kind:?} {k}: ratio {ratio}");
+        let s = plan.summarize().unwrap();
+        assert!(
+            (s.consecutive_spread_ratio - ratio).abs() < 1e-6,
+            "{kind:?} {k}: summary {} vs {ratio}",
+            s.consecutive_spread_ratio
+        );
+        assert_eq!(s.same_stratum_repeats, 0, "{kind:?} {k}");
+    }
+}
+
 #[test]
 fn planning_refuses_bad_sessions_with_named_fields() {
     let d = dome(460);
@@ -448,14 +519,17 @@ fn planning_refuses_bad_sessions_with_named_fields() {
 
 #[test]
 fn absurdly_long_takes_are_refused_not_wrapped() {
-    let d = dome(20);
+    // With the longest limit a dome can set (u64::MAX ns, 584 years), step
+    // times that would not fit u64 nanoseconds are over the limit.
+    let mut d = dome(20);
+    d.limits.max_take_ns = u64::MAX;
     let mut cfg = config(PatternKind::Olat, 1, u64::MAX / 2);
     cfg.pattern.strata = 4;
     cfg.fps = 1.0;
     cfg.exposure_us = 1000;
     assert!(matches!(
         Plan::new(&d, &cfg),
-        Err(PlanError::TooLong { .. })
+        Err(PlanError::TakeTooLong { .. })
     ));
     // Random numbers its patterns by first use, so they must fit a u32.
     let mut cfg = config(PatternKind::Random, 5, 1 << 33);
@@ -466,6 +540,62 @@ fn absurdly_long_takes_are_refused_not_wrapped() {
         Plan::new(&d, &cfg),
         Err(PlanError::TooLong { .. })
     ));
+}
+
+#[test]
+fn takes_longer_than_the_maximum_are_refused_before_any_per_frame_work() {
+    let d = dome(460);
+    // The default maximum is 24 h, inclusive: 7,776,000 frames at 90 fps
+    // plan (without walking them), one more frame does not.
+    let day = config(PatternKind::Group, 5, 90 * 86_400);
+    assert_eq!(Plan::new(&d, &day).unwrap().frame_count(), 7_776_000);
+    let over = config(PatternKind::Group, 5, 90 * 86_400 + 1);
+    match Plan::new(&d, &over).unwrap_err() {
+        e @ PlanError::TakeTooLong { max_ns, .. } => {
+            assert_eq!(max_ns, 86_400_000_000_000);
+            let text = e.to_string();
+            assert!(text.starts_with("`duration`"), "{text}");
+            assert!(
+                text.contains("max_take_ns") && text.contains("24 h"),
+                "{text}"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    // Absurd lengths, in frames or in seconds, are refused the same way.
+    for length in [
+        TakeLength::Frames(1_000_000_000_000),
+        TakeLength::Seconds(1e10),
+    ] {
+        let mut cfg = config(PatternKind::Olat, 1, 1);
+        cfg.duration = length;
+        assert!(matches!(
+            Plan::new(&d, &cfg),
+            Err(PlanError::TakeTooLong { .. })
+        ));
+    }
+    // A session can tighten the maximum: 1 s allows exactly 90 frames.
+    let mut cfg = config(PatternKind::Olat, 1, 90);
+    cfg.limits = Some(DomeLimits {
+        max_take_ns: 1_000_000_000,
+        ..DomeLimits::default()
+    });
+    assert!(Plan::new(&d, &cfg).is_ok());
+    cfg.duration = TakeLength::Frames(91);
+    assert!(matches!(
+        Plan::new(&d, &cfg),
+        Err(PlanError::TakeTooLong {
+            max_ns: 1_000_000_000,
+            frames: 91,
+            ..
+        })
+    ));
+    // A maximum of zero is refused as a value.
+    let mut bad = d.clone();
+    bad.limits.max_take_ns = 0;
+    assert!(
+        matches!(Plan::new(&bad, &cfg), Err(PlanError::Dome(e)) if e.field == "limits.max_take_ns")
+    );
 }
 
 #[test]

@@ -35,7 +35,7 @@ use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob, StepSource};
 use lightstage_drivers::sync::SyncConfig;
 use lightstage_drivers::thread::{SpawnError, spawn_with};
-use lightstage_patterns::Plan;
+use lightstage_patterns::{Plan, PlanError};
 use lightstage_schemas::{
     CameraFrameStatus, EventKind, EventRecord, PlanSummary, ProgressEvent, SessionConfig,
     StepRecord, TakeManifest, TakeOutcome, TakeState, TakeStatus, TriggerKind,
@@ -62,6 +62,19 @@ pub enum CaptureError {
     Disk(String),
     #[error("{0}")]
     Conflict(String),
+}
+
+impl From<PlanError> for CaptureError {
+    fn from(e: PlanError) -> Self {
+        match e {
+            PlanError::TakeTooLong { max_ns, max_h, .. } => CaptureError::Invalid {
+                field: "duration".into(),
+                limit: format!("at most limits.max_take_ns = {max_ns} ns ({max_h} h), inclusive"),
+                message: e.to_string(),
+            },
+            other => CaptureError::Plan(other.to_string()),
+        }
+    }
 }
 
 impl From<TakeError> for CaptureError {
@@ -139,10 +152,8 @@ pub fn plan_take(
     config: SessionConfig,
     takes_root: &Path,
 ) -> Result<PlannedTake, CaptureError> {
-    let plan = Plan::new(dome, &config).map_err(|e| CaptureError::Plan(e.to_string()))?;
-    let summary = plan
-        .summarize()
-        .map_err(|e| CaptureError::Plan(e.to_string()))?;
+    let plan = Plan::new(dome, &config)?;
+    let summary = plan.summarize()?;
     if config.exposure_us as f64 * 1000.0 >= 1e9 / config.fps {
         return Err(CaptureError::Invalid {
             field: "exposure_us".into(),
@@ -205,7 +216,7 @@ pub fn plan_take(
     };
     let writer = TakeWriter::create(takes_root, manifest)?;
     // Steps carry only a pattern index: the table says which lights it is.
-    writer.write_pattern_table(&plan.pattern_table())?;
+    writer.write_pattern_table_entries(plan.pattern_table_iter())?;
     Ok(PlannedTake {
         plan,
         summary,
