@@ -25,12 +25,16 @@ pub enum AxisConvention {
 #[serde(default)]
 pub struct DomeLimits {
     /// Highest instantaneous electrical power of one frame, all lit LEDs.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub max_frame_power_w: f64,
     /// Highest average power over any window of `rolling_window_ns`.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub max_rolling_power_w: f64,
     /// Window of the rolling average and of the per-LED duty.
+    #[schemars(range(min = 1))]
     pub rolling_window_ns: u64,
-    /// Highest fraction of any window an LED may be on.
+    /// Highest fraction of any window an LED may be on, in (0, 1].
+    #[schemars(extend("exclusiveMinimum" = 0), range(max = 1.0))]
     pub max_led_duty: f64,
 }
 

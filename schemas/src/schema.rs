@@ -3,7 +3,9 @@
 //! `LIGHTSTAGE_BLESS=1 cargo test -p lightstage-schemas` rewrites the
 //! committed files; without it the test fails when one is stale.
 
-use schemars::{JsonSchema, schema_for};
+use schemars::generate::{SchemaGenerator, SchemaSettings};
+use schemars::transform::RecursiveTransform;
+use schemars::{JsonSchema, Schema};
 
 use crate::{
     ApiError, DomeCalibration, DomeHealth, EventRecord, PatternTableEntry, PlanStep, PlanSummary,
@@ -11,8 +13,42 @@ use crate::{
     TakeStatus,
 };
 
+/// Gives every integer the bounds of its Rust type. schemars names the
+/// type only in `format` (`uint32`), which generators such as schemathesis
+/// ignore, so without them a schema-valid `2^40` would be refused.
+pub fn integer_bounds(schema: &mut Schema) {
+    let (min, max): (i64, u64) = match schema.get("format").and_then(|f| f.as_str()) {
+        Some("uint8") => (0, u8::MAX.into()),
+        Some("uint16") => (0, u16::MAX.into()),
+        Some("uint32") => (0, u32::MAX.into()),
+        Some("uint64" | "uint") => (0, u64::MAX),
+        Some("int8") => (i8::MIN.into(), i8::MAX as u64),
+        Some("int16") => (i16::MIN.into(), i16::MAX as u64),
+        Some("int32") => (i32::MIN.into(), i32::MAX as u64),
+        Some("int64" | "int") => (i64::MIN, i64::MAX as u64),
+        _ => return,
+    };
+    if schema.get("minimum").is_none() {
+        schema.insert("minimum".into(), min.into());
+    }
+    if schema.get("maximum").is_none() {
+        schema.insert("maximum".into(), max.into());
+    }
+}
+
+/// The settings every committed schema is generated with: draft 2020-12,
+/// integers bounded by their type.
+pub fn settings() -> SchemaSettings {
+    SchemaSettings::draft2020_12().with_transform(RecursiveTransform(integer_bounds))
+}
+
+/// The schema of `T` with [`settings`].
+pub fn schema_of<T: JsonSchema>() -> Schema {
+    SchemaGenerator::new(settings()).into_root_schema_for::<T>()
+}
+
 fn pretty<T: JsonSchema>() -> String {
-    let mut text = serde_json::to_string_pretty(&schema_for!(T)).expect("a schema serializes");
+    let mut text = serde_json::to_string_pretty(&schema_of::<T>()).expect("a schema serializes");
     text.push('\n');
     text
 }

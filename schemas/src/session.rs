@@ -8,6 +8,13 @@ use crate::error::ValidationError;
 
 /// Highest frame rate a session may ask for.
 pub const MAX_FPS: f64 = 10_000.0;
+/// Lowest frame rate: plans keep the rate in whole millihertz.
+pub const MIN_FPS: f64 = 0.001;
+/// Highest camera gain a session may ask for.
+pub const MAX_GAIN_DB: f32 = 48.0;
+/// Most recent pattern frames the furthest-group rule may look back over.
+/// More than the strata adds nothing, and the look-back is kept in memory.
+pub const MAX_PATTERN_HISTORY: u32 = 256;
 
 /// Which family of light patterns a take cycles through.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
@@ -26,15 +33,20 @@ pub enum PatternKind {
 #[serde(deny_unknown_fields)]
 pub struct PatternSpec {
     pub kind: PatternKind,
-    /// Lights per pattern frame for `random` and `group`; ignored by `olat`.
+    /// Lights per pattern frame for `random` and `group`; ignored by `olat`
+    /// (but still at least 1). At most the session's light count.
     #[serde(default = "default_k")]
+    #[schemars(range(min = 1))]
     pub k: u32,
-    /// Spatial cells the lights are stratified into.
+    /// Spatial cells the lights are stratified into; at most the session's
+    /// light count.
     #[serde(default = "default_strata")]
+    #[schemars(range(min = 1))]
     pub strata: u32,
     /// How many of the most recent pattern frames' cells the next cell is
     /// chosen to be furthest from.
     #[serde(default = "default_history")]
+    #[schemars(range(min = 1, max = MAX_PATTERN_HISTORY))]
     pub history: u32,
 }
 
@@ -80,8 +92,9 @@ impl PatternSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum TakeLength {
-    Frames(u64),
-    Seconds(f64),
+    Frames(#[schemars(range(min = 1))] u64),
+    /// At least one frame period at the session's `fps`.
+    Seconds(#[schemars(extend("exclusiveMinimum" = 0))] f64),
 }
 
 /// A named span of a take planned ahead, e.g. `{"name": "sentence-12", ...}`.
@@ -89,6 +102,7 @@ pub enum TakeLength {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Segment {
+    #[schemars(length(min = 1))]
     pub name: String,
     pub start_frame: u64,
     pub end_frame: u64,
@@ -101,32 +115,44 @@ pub struct SessionConfig {
     pub pattern: PatternSpec,
     #[serde(default)]
     pub seed: u64,
-    /// Camera trigger rate, frames per second, in (0, 10000]. It is kept to
-    /// the nearest millihertz.
+    /// Camera trigger rate, frames per second, in [0.001, 10000]. It is kept
+    /// to the nearest millihertz.
     #[serde(default = "default_fps")]
+    #[schemars(range(min = MIN_FPS, max = MAX_FPS))]
     pub fps: f64,
     /// Every this many frames, starting at frame 0, all of the session's
     /// lights are lit for face tracking. 0 means never; 1 is refused because
     /// it leaves no pattern frames.
     #[serde(default = "default_fully_lit_every")]
+    #[schemars(extend("not" = {"const": 1}))]
     pub fully_lit_every: u32,
     /// Level of each light in a fully-lit frame, a fraction of full drive.
     #[serde(default = "default_fully_lit_level")]
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub fully_lit_level: f32,
     /// Level of each lit light in a pattern frame.
     #[serde(default = "default_pattern_level")]
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub pattern_level: f32,
-    /// Camera exposure, which is also how long the LEDs are on per frame.
+    /// Camera exposure, which is also how long the LEDs are on per frame:
+    /// at least 1 us and shorter than the frame period at `fps`.
     #[serde(default = "default_exposure_us")]
+    #[schemars(range(min = 1))]
     pub exposure_us: u32,
+    /// Camera gain, dB, in [0, 48].
     #[serde(default)]
+    #[schemars(range(min = 0.0, max = MAX_GAIN_DB))]
     pub gain_db: f32,
     pub duration: TakeLength,
-    /// Camera ids to record; absent means every camera of the dome.
+    /// Camera ids to record, each once and each a camera of the dome;
+    /// absent means every camera of the dome.
     #[serde(default)]
+    #[schemars(length(min = 1), extend("uniqueItems" = true))]
     pub cameras: Option<Vec<u32>>,
-    /// Light ids to use; absent means every light of the dome.
+    /// Light ids to use, each once and each a light of the dome; absent
+    /// means every light of the dome.
     #[serde(default)]
+    #[schemars(length(min = 1), extend("uniqueItems" = true))]
     pub lights: Option<Vec<u32>>,
     #[serde(default)]
     pub segments: Vec<Segment>,
@@ -184,12 +210,10 @@ impl SessionConfig {
 
     /// Checks each value against its range, independent of any dome.
     pub fn validate(&self) -> Result<(), ValidationError> {
-        if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= MAX_FPS)
-            || self.fps_millihertz() == 0
-        {
+        if !(MIN_FPS..=MAX_FPS).contains(&self.fps) {
             return Err(ValidationError::new(
                 "fps",
-                format!("a number in (0, {MAX_FPS}]"),
+                format!("a number in [{MIN_FPS}, {MAX_FPS}]"),
                 self.fps,
             ));
         }
@@ -201,17 +225,19 @@ impl SessionConfig {
             ));
         }
         let p = &self.pattern;
-        if p.kind != PatternKind::Olat && p.k == 0 {
+        // `olat` ignores `k`, but the schema cannot make it depend on the
+        // kind, so 0 is refused for every kind.
+        if p.k == 0 {
             return Err(ValidationError::new("pattern.k", "an integer >= 1", 0));
         }
         if p.strata == 0 {
             return Err(ValidationError::new("pattern.strata", "an integer >= 1", 0));
         }
-        if p.history == 0 {
+        if !(1..=MAX_PATTERN_HISTORY).contains(&p.history) {
             return Err(ValidationError::new(
                 "pattern.history",
-                "an integer >= 1",
-                0,
+                format!("an integer in [1, {MAX_PATTERN_HISTORY}]"),
+                p.history,
             ));
         }
         for (name, level) in [
@@ -234,10 +260,10 @@ impl SessionConfig {
                 self.exposure_us,
             ));
         }
-        if !(self.gain_db.is_finite() && (0.0..=48.0).contains(&self.gain_db)) {
+        if !(0.0..=MAX_GAIN_DB).contains(&self.gain_db) {
             return Err(ValidationError::new(
                 "gain_db",
-                "a number in [0, 48]",
+                format!("a number in [0, {MAX_GAIN_DB}]"),
                 self.gain_db,
             ));
         }
