@@ -184,6 +184,42 @@ fn a_second_capture_is_409_and_the_first_goes_on() {
     assert_eq!(r.json()["reason"], "aborted on request");
 }
 
+/// `docs/api.md` and the OpenAPI document say what the daemon does (see
+/// `serve_sim.rs` for the real pipeline): a planned take that is stopped or
+/// aborted ends `aborted` at once, so a session script can always end the
+/// take it created; only an ended take is a conflict.
+#[test]
+fn stopping_or_aborting_a_planned_take_ends_it_before_it_starts() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    for (verb, past) in [("stop", "stopped"), ("abort", "aborted")] {
+        let id = create(&server, 30);
+        let r = server.post(&format!("/api/v1/takes/{id}/{verb}"), "");
+        assert_eq!(r.status, 200, "{verb}: {}", r.text());
+        let status = r.json();
+        assert_eq!(status["state"], "aborted", "{verb}");
+        assert_eq!(status["reason"], format!("{past} before it started"));
+        // It is over: it cannot start, and ending it again is a conflict.
+        api_error(
+            &server.post(&format!("/api/v1/takes/{id}/start"), ""),
+            409,
+            "conflict",
+        );
+        api_error(
+            &server.post(&format!("/api/v1/takes/{id}/{verb}"), ""),
+            409,
+            "conflict",
+        );
+    }
+    let doc = server.get("/api/v1/openapi.json").json();
+    for op in ["stop", "abort"] {
+        let summary = doc["paths"][format!("/api/v1/takes/{{take_id}}/{op}")]["post"]["summary"]
+            .as_str()
+            .unwrap();
+        assert!(summary.contains("a planned take"), "{op}: {summary}");
+    }
+}
+
 #[test]
 fn an_oversized_body_is_413() {
     let service = FakeService::new(Pace::Manual);
@@ -266,7 +302,7 @@ fn invalid_input_is_4xx_naming_the_field_and_the_limit() {
             r#"{"pattern": {"kind": "olat"}, "duration": {"frames": 3}, "fps": 0}"#.into(),
             422,
             "fps",
-            Some("a number in (0, 10000]"),
+            Some("a number in [0.001, 10000]"),
         ),
         (
             sessions,

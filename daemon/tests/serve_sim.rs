@@ -215,6 +215,33 @@ fn the_api_contract_holds_against_the_simulated_dome() {
     );
 }
 
+/// What `docs/api.md` promises an operator: a planned take that is stopped
+/// ends `aborted` ("stopped before it started") without reaching a device,
+/// cannot start afterwards, and a second stop is 409.
+#[test]
+fn stopping_a_planned_take_ends_it_aborted_and_it_cannot_start() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let id = daemon.create(1.0);
+    let r = daemon.post(&format!("/api/v1/takes/{id}/stop"), &json!({}), Some(TOKEN));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(r.json()["state"], "aborted");
+    assert_eq!(r.json()["reason"], "stopped before it started");
+    assert_eq!(r.json()["frames_triggered"], 0);
+    let r = daemon.post(
+        &format!("/api/v1/takes/{id}/start"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 409, "{}", r.text());
+    let r = daemon.post(&format!("/api/v1/takes/{id}/stop"), &json!({}), Some(TOKEN));
+    assert_eq!(r.status, 409, "{}", r.text());
+    assert_eq!(
+        daemon.get(&format!("/api/v1/takes/{id}")).json()["state"],
+        "aborted"
+    );
+}
+
 #[test]
 fn the_session_script_completes_a_take_on_the_simulated_dome() {
     let data = tempfile::tempdir().unwrap();

@@ -12,7 +12,6 @@ use lightstage_schemas::{
     ApiError, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
     SessionCreated, TakeStatus,
 };
-use schemars::generate::SchemaSettings;
 use serde_json::Value;
 use utoipa::openapi::path::{OperationBuilder, ParameterBuilder, ParameterIn, PathItem};
 use utoipa::openapi::request_body::RequestBodyBuilder;
@@ -123,7 +122,8 @@ pub const ROUTES: &[Route] = &[
         method: "POST",
         path: "/api/v1/takes/{take_id}/stop",
         operation_id: "stop_take",
-        summary: "End the take after the current frame (state aborted, stopped on request)",
+        summary: "End the take after the current frame (state aborted, stopped on request); \
+                  a planned take that never started ends aborted at once",
         request: None,
         status: 200,
         response: Body::Json("TakeStatus"),
@@ -133,7 +133,7 @@ pub const ROUTES: &[Route] = &[
         method: "POST",
         path: "/api/v1/takes/{take_id}/abort",
         operation_id: "abort_take",
-        summary: "Lights off now, then end the take aborted",
+        summary: "Lights off now, then end the take aborted; a planned take ends aborted at once",
         request: None,
         status: 200,
         response: Body::Json("TakeStatus"),
@@ -251,6 +251,33 @@ fn path_parameter(name: &str) -> utoipa::openapi::path::Parameter {
         .build()
 }
 
+/// The take a success body names: bodies with a top-level `take_id`.
+fn names_a_take(body: Body) -> bool {
+    matches!(body, Body::Json("SessionCreated" | "TakeStatus"))
+}
+
+/// OpenAPI links from a success body that names a take to every operation
+/// on that take, so that clients and stateful testers can follow a session
+/// from its creation to start, segments, stop and abort. Written as JSON:
+/// utoipa 5.5 serializes a link's `operationId` as `operation_id`.
+fn take_links(route: &Route) -> Option<Value> {
+    if !names_a_take(route.response) {
+        return None;
+    }
+    let links = ROUTES
+        .iter()
+        .filter(|t| t.path.contains("{take_id}") && t.operation_id != route.operation_id)
+        .map(|target| {
+            let link = serde_json::json!({
+                "operationId": target.operation_id,
+                "parameters": { "take_id": "$response.body#/take_id" },
+                "description": format!("{} on the take this body names", target.operation_id),
+            });
+            (target.operation_id.to_owned(), link)
+        });
+    Some(Value::Object(links.collect()))
+}
+
 fn operation(route: &Route) -> utoipa::openapi::path::Operation {
     let mut op = OperationBuilder::new()
         .operation_id(Some(route.operation_id))
@@ -361,7 +388,7 @@ fn operation(route: &Route) -> utoipa::openapi::path::Operation {
 /// Component schemas of every wire type, from schemars, with references
 /// pointing into `#/components/schemas`.
 fn component_schemas() -> serde_json::Map<String, Value> {
-    let mut generator = SchemaSettings::draft2020_12()
+    let mut generator = lightstage_schemas::schema::settings()
         .with(|s| {
             s.definitions_path = "#/components/schemas".into();
             s.meta_schema = None;
@@ -421,6 +448,19 @@ pub fn document() -> Value {
     if let Some(components) = doc.get_mut("components").and_then(Value::as_object_mut) {
         components.insert("schemas".into(), Value::Object(component_schemas()));
     }
+    for route in ROUTES {
+        let method = route.method.to_ascii_lowercase();
+        let status = route.status.to_string();
+        let response = doc
+            .pointer_mut(&format!(
+                "/paths/{}/{method}/responses/{status}",
+                route.path.replace('~', "~0").replace('/', "~1")
+            ))
+            .and_then(Value::as_object_mut);
+        if let (Some(response), Some(links)) = (response, take_links(route)) {
+            response.insert("links".into(), links);
+        }
+    }
     doc
 }
 
@@ -441,6 +481,46 @@ mod tests {
         assert!(
             std::fs::read_to_string(&path).ok().as_deref() == Some(text.as_str()),
             "docs/openapi.json is stale: rerun with LIGHTSTAGE_BLESS=1 and commit it"
+        );
+    }
+
+    /// Stateful testing follows these from a new session to every call on
+    /// its take; a link to a missing operation or parameter would be
+    /// silently useless.
+    #[test]
+    fn links_lead_from_a_new_session_to_every_take_operation() {
+        let doc = document();
+        let links = doc
+            .pointer("/paths/~1api~1v1~1sessions/post/responses/201/links")
+            .and_then(Value::as_object)
+            .expect("the 201 of create_session has links");
+        let mut targets: Vec<&str> = links
+            .values()
+            .map(|l| l["operationId"].as_str().unwrap())
+            .collect();
+        targets.sort_unstable();
+        assert_eq!(
+            targets,
+            [
+                "abort_take",
+                "mark_segment",
+                "start_take",
+                "stop_take",
+                "take_status"
+            ]
+        );
+        for link in links.values() {
+            let id = link["operationId"].as_str().unwrap();
+            let route = ROUTES.iter().find(|r| r.operation_id == id).unwrap();
+            assert!(route.path.contains("{take_id}"), "{id}");
+            assert_eq!(link["parameters"]["take_id"], "$response.body#/take_id");
+        }
+        assert!(
+            doc.pointer(
+                "/paths/~1api~1v1~1takes~1{take_id}~1start/post/responses/200/links/stop_take"
+            )
+            .is_some(),
+            "a started take links on to stop"
         );
     }
 

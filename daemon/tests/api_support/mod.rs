@@ -287,11 +287,11 @@ impl CaptureService for FakeService {
     }
 
     fn stop(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
-        self.end(take_id, "stopped on request")
+        self.end(take_id, "stopped")
     }
 
     fn abort(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
-        self.end(take_id, "aborted on request")
+        self.end(take_id, "aborted")
     }
 
     fn mark_segment(&self, take_id: &str, mark: SegmentMark) -> Result<(), ServiceError> {
@@ -378,15 +378,21 @@ impl CaptureService for FakeService {
 }
 
 impl FakeService {
-    fn end(&self, take_id: &str, reason: &str) -> Result<TakeStatus, ServiceError> {
+    /// Stop or abort, as the daemon does: a running take ends "<verb> on
+    /// request", a planned one "<verb> before it started", an ended one is
+    /// a conflict.
+    fn end(&self, take_id: &str, verb: &str) -> Result<TakeStatus, ServiceError> {
         self.with_take(take_id, |inner, index| {
-            let state = inner.takes[index].state;
-            if !matches!(state, TakeState::Armed | TakeState::Capturing) {
-                return Err(ServiceError::Conflict(format!(
-                    "take {take_id} is {state:?}, not running"
-                )));
-            }
-            self.set_state(inner, index, TakeState::Aborted, Some(reason));
+            let reason = match inner.takes[index].state {
+                TakeState::Armed | TakeState::Capturing => format!("{verb} on request"),
+                TakeState::Planned => format!("{verb} before it started"),
+                state => {
+                    return Err(ServiceError::Conflict(format!(
+                        "take {take_id} is already {state:?}"
+                    )));
+                }
+            };
+            self.set_state(inner, index, TakeState::Aborted, Some(&reason));
             Ok(inner.takes[index].clone())
         })
     }
