@@ -220,6 +220,35 @@ fn stopping_or_aborting_a_planned_take_ends_it_before_it_starts() {
     }
 }
 
+/// Found by schemathesis: JSON Schema counts `1804.0` as an integer, so a
+/// schema-valid session with `"seed": 1804.0` was refused with 422.
+#[test]
+fn integers_written_with_a_zero_fraction_are_integers() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    let body = json!({
+        "pattern": {"kind": "group", "k": 5.0, "history": 3.0},
+        "duration": {"frames": 30.0},
+        "seed": 1804.0,
+        "cameras": [0.0, 1],
+        "limits": {"rolling_window_ns": 500000000.0},
+        "photosensitivity_acknowledged": true,
+    });
+    let r = server.post("/api/v1/sessions", &body.to_string());
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(r.json()["frames_planned"], 30);
+    assert_eq!(r.json()["cameras"], json!([0, 1]));
+    // A real fraction is still refused, naming the field.
+    let mut bad = body.clone();
+    bad["seed"] = json!(1804.5);
+    let error = api_error(
+        &server.post("/api/v1/sessions", &bad.to_string()),
+        422,
+        "invalid",
+    );
+    assert_eq!(error["field"], "seed");
+}
+
 #[test]
 fn an_oversized_body_is_413() {
     let service = FakeService::new(Pace::Manual);

@@ -121,7 +121,16 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8], what: &str) -> Re
             format!("the body is not JSON: {e}"),
         ));
     }
-    match lightstage_schemas::from_json_str::<T>(what, text) {
+    let mut parsed = lightstage_schemas::from_json_str::<T>(what, text);
+    // JSON Schema counts `3.0` as an integer, serde does not: read the body
+    // again with integral numbers written as integers.
+    if let Err(DocumentError::Parse { message, .. }) = &parsed
+        && message.starts_with("invalid type: floating point")
+        && let Some(text) = integral_floats_as_integers(text)
+    {
+        parsed = lightstage_schemas::from_json_str::<T>(what, &text);
+    }
+    match parsed {
         Ok(value) => Ok(value),
         Err(DocumentError::Parse { field, message, .. }) => {
             let (field, limit) = blame(&field, &message);
@@ -133,6 +142,36 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8], what: &str) -> Re
         }
         Err(other) => Err(Failure::internal(other.to_string())),
     }
+}
+
+/// `text` with every number that has no fractional part and fits an `i64`
+/// or `u64` written as an integer (`1804.0` as `1804`), or `None` when
+/// there is none. Float fields read integers as well, so only fields that
+/// want an integer see a difference.
+fn integral_floats_as_integers(text: &str) -> Option<String> {
+    fn visit(v: &mut serde_json::Value, changed: &mut bool) {
+        match v {
+            serde_json::Value::Number(n) if n.is_f64() => {
+                let Some(f) = n.as_f64() else { return };
+                // 2^64 is exactly representable; anything at or past it is not a u64.
+                if f.fract() == 0.0 && f >= i64::MIN as f64 && f < 18_446_744_073_709_551_616.0 {
+                    *v = if f < 0.0 {
+                        serde_json::Value::from(f as i64)
+                    } else {
+                        serde_json::Value::from(f as u64)
+                    };
+                    *changed = true;
+                }
+            }
+            serde_json::Value::Array(items) => items.iter_mut().for_each(|i| visit(i, changed)),
+            serde_json::Value::Object(map) => map.values_mut().for_each(|i| visit(i, changed)),
+            _ => {}
+        }
+    }
+    let mut value: serde_json::Value = serde_json::from_str(text).ok()?;
+    let mut changed = false;
+    visit(&mut value, &mut changed);
+    changed.then(|| value.to_string())
 }
 
 /// The field and limit a serde message names. serde reports a missing field
@@ -175,6 +214,24 @@ mod tests {
         assert_eq!(f.status, StatusCode::UNPROCESSABLE_ENTITY);
         assert_eq!(f.body.field.as_deref(), Some("pattern.k"));
         assert_eq!(f.body.limit.as_deref(), Some("u32"));
+    }
+
+    #[test]
+    fn integral_floats_are_integers_as_json_schema_says() {
+        let c: SessionConfig = parse_json(
+            br#"{"pattern": {"kind": "group", "k": 5.0}, "duration": {"frames": 3.0}, "seed": 1804.0, "fps": 90.0}"#,
+            "session",
+        )
+        .unwrap();
+        assert_eq!((c.pattern.k, c.seed, c.fps), (5, 1804, 90.0));
+        assert_eq!(c.duration, lightstage_schemas::TakeLength::Frames(3));
+        // A fraction is still not an integer, and the path is still named.
+        let f = parse(r#"{"pattern": {"kind": "group", "k": 5.5}, "duration": {"frames": 3}}"#);
+        assert_eq!(f.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(f.body.field.as_deref(), Some("pattern.k"));
+        // Nor is one past the type's range.
+        let f = parse(r#"{"pattern": {"kind": "olat"}, "duration": {"frames": 3}, "seed": 1e20}"#);
+        assert_eq!(f.body.field.as_deref(), Some("seed"));
     }
 
     #[test]
