@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# Property-based tests of the HTTP API generated from its own OpenAPI
+# document (docs/api.md, "Property-based tests"). Starts `lightstage serve
+# --sim` on a loopback port with a fresh token and data directory, runs
+# schemathesis with every check, and fails on any finding. There is no
+# switch to skip it.
+#
+#   tests/api/schemathesis.sh            # as .ci/run does
+#   ST_MAX_EXAMPLES=200 tests/api/schemathesis.sh   # a longer local run
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+SCHEMATHESIS_VERSION=4.32.5
+# Cases per operation and phase; 11 operations over the four phases make
+# well over 1,000 cases at this setting (the run prints the total).
+MAX_EXAMPLES=${ST_MAX_EXAMPLES:-40}
+SEED=${ST_SEED:-}
+
+if [ "$(st --version 2>/dev/null || true)" != "st, version $SCHEMATHESIS_VERSION" ]; then
+    python3 -m pip install --quiet "schemathesis==$SCHEMATHESIS_VERSION"
+fi
+
+cargo build --quiet -p lightstage-daemon --bin lightstage
+bin="${CARGO_TARGET_DIR:-target}/debug/lightstage"
+
+work=$(mktemp -d)
+token=$(od -An -N24 -tx1 /dev/urandom | tr -d ' \n')
+server_pid=
+cleanup() {
+    if [ -n "$server_pid" ]; then
+        kill "$server_pid" 2>/dev/null || true
+        wait "$server_pid" 2>/dev/null || true
+    fi
+    rm -rf "$work"
+}
+trap cleanup EXIT
+
+# The CI scale (1/64) keeps every simulated camera's frames small.
+LIGHTSTAGE_TOKEN=$token "$bin" serve --sim --bind 127.0.0.1:0 --data "$work/data" \
+    2>"$work/serve.log" &
+server_pid=$!
+addr=
+for _ in $(seq 1 600); do
+    addr=$(sed -n 's/^lightstage: listening on \([0-9.:]*\).*/\1/p' "$work/serve.log")
+    [ -n "$addr" ] && break
+    kill -0 "$server_pid" 2>/dev/null || { cat "$work/serve.log" >&2; exit 1; }
+    sleep 0.1
+done
+[ -n "$addr" ] || { echo "the daemon did not start" >&2; cat "$work/serve.log" >&2; exit 1; }
+
+# `events` is a Server-Sent Events stream that never ends, which a
+# request/response tester cannot read; daemon/tests/api_contract.rs tests it.
+status=0
+PYTHONPATH="$PWD/tests/api${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=hooks \
+    st run "http://$addr/api/v1/openapi.json" \
+    --header "Authorization: Bearer $token" \
+    --checks all \
+    --exclude-operation-id events \
+    --max-examples "$MAX_EXAMPLES" \
+    ${SEED:+--seed "$SEED"} \
+    --request-timeout 30 \
+    --workers 1 \
+    --generation-database none \
+    --no-color \
+    --warnings off \
+    --report junit --report-dir "$work/report" || status=$?
+if [ "$status" -ne 0 ]; then
+    echo "schemathesis found problems (exit $status); the daemon's log:" >&2
+    tail -n 50 "$work/serve.log" >&2
+fi
+exit "$status"
