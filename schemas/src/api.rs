@@ -60,12 +60,23 @@ pub struct SessionCreated {
 /// `POST /api/v1/takes/{take_id}/segments`: a mark from a session script.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(example = SegmentMark::example())]
 pub struct SegmentMark {
     /// `sentence-12`, `expressions`, ...: 1 to 64 characters of
     /// `[A-Za-z0-9._-]`.
     #[schemars(regex(pattern = r"^[A-Za-z0-9._-]{1,64}$"))]
     pub name: String,
     pub edge: SegmentEdge,
+}
+
+impl SegmentMark {
+    /// The schema's example.
+    pub fn example() -> Self {
+        Self {
+            name: "sentence-12".into(),
+            edge: SegmentEdge::Start,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]

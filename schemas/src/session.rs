@@ -111,6 +111,7 @@ pub struct Segment {
 /// A session script's request for one take.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
+#[schemars(example = SessionConfig::example())]
 pub struct SessionConfig {
     pub pattern: PatternSpec,
     #[serde(default)]
@@ -183,6 +184,18 @@ fn default_exposure_us() -> u32 {
 }
 
 impl SessionConfig {
+    /// The schema's example: half a second of Group-5 on four cameras of
+    /// the simulated dome, its 30 Hz fully-lit flash acknowledged.
+    pub fn example() -> Self {
+        let mut c = Self::new(
+            PatternSpec::new(PatternKind::Group, 5),
+            TakeLength::Seconds(0.5),
+        );
+        c.cameras = Some(vec![0, 1, 2, 3]);
+        c.photosensitivity_acknowledged = true;
+        c
+    }
+
     /// A config with every default and the given pattern and length.
     pub fn new(pattern: PatternSpec, duration: TakeLength) -> Self {
         Self {

@@ -238,3 +238,14 @@ fn every_integer_carries_its_type_bounds() {
         walk(&serde_json::from_str(&text).unwrap(), name);
     }
 }
+
+/// The schema's example is a session `validate` accepts (clients and
+/// schemathesis send it as is).
+#[test]
+fn the_example_session_is_valid() {
+    let doc = Doc::new();
+    let example = &doc.0["examples"][0];
+    let config: SessionConfig = serde_json::from_value(example.clone()).unwrap();
+    config.validate().unwrap();
+    assert_eq!(config, SessionConfig::example());
+}

@@ -35,7 +35,8 @@ DYNAMIC_FIELDS = {
 # `segments[i].end_frame`: inside the take's frames.
 SEGMENT_FIELD = re.compile(r"^segments\[\d+\]\.end_frame$")
 # Power, duty and level limits of a planned frame (dome and session limits).
-PLAN_LIMIT = re.compile(r"^frame \d+: ")
+# The daemon answers them with field `config` and "config: frame N: ...".
+PLAN_LIMIT = re.compile(r"^(config: )?frame \d+: ")
 
 
 def dynamic_refusal(response):
@@ -65,8 +66,10 @@ def shorten(config):
     duration = config.get("duration")
     if not isinstance(duration, dict):
         return
-    if isinstance(duration.get("frames"), int) and duration["frames"] > MAX_FRAMES:
-        duration["frames"] = 1 + duration["frames"] % MAX_FRAMES
+    frames = duration.get("frames")
+    # `30.0` is an integer to JSON Schema too.
+    if isinstance(frames, (int, float)) and frames > MAX_FRAMES:
+        duration["frames"] = 1 + int(frames) % MAX_FRAMES
     seconds = duration.get("seconds")
     if isinstance(seconds, (int, float)) and seconds > MAX_SECONDS:
         duration["seconds"] = MAX_SECONDS

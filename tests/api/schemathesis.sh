@@ -7,13 +7,15 @@
 #
 #   tests/api/schemathesis.sh            # as .ci/run does
 #   ST_MAX_EXAMPLES=200 tests/api/schemathesis.sh   # a longer local run
+#   ST_SEED=N                  # replay a run's generation (it prints its seed)
+#   ST_KEEP=1                  # keep the daemon's data, log and reports
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
 SCHEMATHESIS_VERSION=4.32.5
 # Cases per operation and phase; 11 operations over the four phases make
 # well over 1,000 cases at this setting (the run prints the total).
-MAX_EXAMPLES=${ST_MAX_EXAMPLES:-40}
+MAX_EXAMPLES=${ST_MAX_EXAMPLES:-60}
 SEED=${ST_SEED:-}
 
 if [ "$(st --version 2>/dev/null || true)" != "st, version $SCHEMATHESIS_VERSION" ]; then
@@ -31,7 +33,11 @@ cleanup() {
         kill "$server_pid" 2>/dev/null || true
         wait "$server_pid" 2>/dev/null || true
     fi
-    rm -rf "$work"
+    if [ -n "${ST_KEEP:-}" ]; then
+        echo "kept the daemon's data, log and reports in $work" >&2
+    else
+        rm -rf "$work"
+    fi
 }
 trap cleanup EXIT
 
