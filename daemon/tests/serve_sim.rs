@@ -242,6 +242,48 @@ fn stopping_a_planned_take_ends_it_aborted_and_it_cannot_start() {
     );
 }
 
+/// Found by schemathesis: every planned take keeps two files open per
+/// camera until it starts or ends, so planning without starting ran the
+/// daemon out of file descriptors ("Too many open files", answered 507).
+/// Now at most `MAX_PLANNED_TAKES` wait; one more is 409, and ending one
+/// makes room.
+#[test]
+fn planned_takes_are_bounded_and_ending_one_makes_room() {
+    use lightstage_daemon::capture::service::MAX_PLANNED_TAKES;
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let all_cameras = json!({
+        "pattern": {"kind": "olat"},
+        "duration": {"frames": 3},
+        "fully_lit_every": 0,
+    });
+    let mut ids = Vec::new();
+    for _ in 0..MAX_PLANNED_TAKES {
+        let r = daemon.post("/api/v1/sessions", &all_cameras, Some(TOKEN));
+        assert_eq!(r.status, 201, "{}", r.text());
+        ids.push(r.json()["take_id"].as_str().unwrap().to_owned());
+    }
+    let r = daemon.post("/api/v1/sessions", &all_cameras, Some(TOKEN));
+    assert_eq!(r.status, 409, "{}", r.text());
+    assert_eq!(r.json()["error"], "conflict");
+    assert!(
+        r.json()["message"]
+            .as_str()
+            .unwrap()
+            .contains(&format!("({MAX_PLANNED_TAKES})")),
+        "{}",
+        r.text()
+    );
+    let r = daemon.post(
+        &format!("/api/v1/takes/{}/abort", ids[0]),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    let r = daemon.post("/api/v1/sessions", &all_cameras, Some(TOKEN));
+    assert_eq!(r.status, 201, "{}", r.text());
+}
+
 #[test]
 fn the_session_script_completes_a_take_on_the_simulated_dome() {
     let data = tempfile::tempdir().unwrap();

@@ -41,8 +41,8 @@ PLAN_LIMIT = re.compile(r"^(config: )?frame \d+: ")
 
 def dynamic_refusal(response):
     """Whether `response` refuses a request for a dynamic limit."""
-    if response.status_code == 507:
-        return True  # the take's disk space
+    if disk_space_refusal(response):
+        return True
     if response.status_code != 422:
         return False
     try:
@@ -55,9 +55,23 @@ def dynamic_refusal(response):
     return field == "config" and bool(PLAN_LIMIT.match(body.get("message") or ""))
 
 
+def disk_space_refusal(response):
+    """507 from the planner's disk check, which is a refusal, not a fault."""
+    if response.status_code != 507:
+        return False
+    try:
+        return (response.json().get("message") or "").startswith("the take needs ")
+    except ValueError:
+        return False
+
+
 @schemathesis.hook
 def filter_failure(context, failure, case, response):
     if failure.code == "ST202" and dynamic_refusal(response):
+        return False
+    # Any 5xx is a "server error" to schemathesis; 507 for a take that does
+    # not fit the disk is the documented answer to a dynamic limit.
+    if failure.code == "ST101" and disk_space_refusal(response):
         return False
     return True
 

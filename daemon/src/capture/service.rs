@@ -27,6 +27,12 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Planned takes the daemon holds at once. Each keeps its frame files
+/// open (two per camera) and a disk reserve until it starts or ends, so
+/// without a bound a client could exhaust the daemon's file descriptors by
+/// planning and never starting.
+pub const MAX_PLANNED_TAKES: usize = 8;
+
 impl From<CaptureError> for ServiceError {
     fn from(e: CaptureError) -> Self {
         match e {
@@ -107,6 +113,18 @@ impl std::fmt::Debug for DomeService {
 }
 
 impl DomeService {
+    /// 409 when [`MAX_PLANNED_TAKES`] takes are planned and not started.
+    fn room_to_plan(&self) -> Result<(), ServiceError> {
+        let planned = lock(&self.inner.planned).len();
+        if planned >= MAX_PLANNED_TAKES {
+            return Err(ServiceError::Conflict(format!(
+                "{planned} takes are planned and not started, the most the daemon holds \
+                 ({MAX_PLANNED_TAKES}); start, stop or abort one first"
+            )));
+        }
+        Ok(())
+    }
+
     /// Wraps an opened rig. Takes live under `<data_dir>/takes`; any found
     /// still armed or capturing are marked interrupted first (their ids
     /// are returned).
@@ -260,7 +278,15 @@ impl CaptureService for DomeService {
                 message: d.detail,
             });
         }
-        let planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)?;
+        self.room_to_plan()?;
+        let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)?;
+        // Checked again: another request may have planned meanwhile.
+        if let Err(e) = self.room_to_plan() {
+            let _ = planned
+                .writer
+                .set_state(TakeState::Aborted, Some(e.to_string()));
+            return Err(e);
+        }
         let m = planned.writer.manifest();
         let created = SessionCreated {
             take_id: m.take_id.clone(),
