@@ -13,6 +13,7 @@ SCHEMATHESIS_HOOKS). Two things only, both documented in docs/api.md under
    negative case reaches the daemon as generated.
 """
 
+import os
 import re
 
 import schemathesis
@@ -65,15 +66,29 @@ def disk_space_refusal(response):
         return False
 
 
+def log_dropped(failure, response):
+    """With ST_FILTER_LOG set, one line per dropped failure: what and why."""
+    path = os.environ.get("ST_FILTER_LOG")
+    if not path:
+        return
+    try:
+        body = response.json()
+    except ValueError:
+        body = {}
+    with open(path, "a", encoding="utf-8") as out:
+        out.write(f"{failure.code} {response.status_code} {body.get('field')}\n")
+
+
 @schemathesis.hook
 def filter_failure(context, failure, case, response):
-    if failure.code == "ST202" and dynamic_refusal(response):
-        return False
-    # Any 5xx is a "server error" to schemathesis; 507 for a take that does
-    # not fit the disk is the documented answer to a dynamic limit.
-    if failure.code == "ST101" and disk_space_refusal(response):
-        return False
-    return True
+    dropped = (failure.code == "ST202" and dynamic_refusal(response)) or (
+        # Any 5xx is a "server error" to schemathesis; 507 for a take that
+        # does not fit the disk is the documented answer to a dynamic limit.
+        failure.code == "ST101" and disk_space_refusal(response)
+    )
+    if dropped:
+        log_dropped(failure, response)
+    return not dropped
 
 
 def shorten(config):

@@ -9,6 +9,7 @@
 #   ST_MAX_EXAMPLES=200 tests/api/schemathesis.sh   # a longer local run
 #   ST_SEED=N                  # replay a run's generation (it prints its seed)
 #   ST_KEEP=1                  # keep the daemon's data, log and reports
+#   ST_FILTER_LOG=FILE         # list the dynamic-limit refusals the hooks skipped
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
