@@ -58,7 +58,7 @@ done
 # `events` is a Server-Sent Events stream that never ends, which a
 # request/response tester cannot read; daemon/tests/api_contract.rs tests it.
 status=0
-PYTHONPATH="$PWD/tests/api${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=hooks \
+PYTHONPATH="$PWD/tests/api${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=st_hooks \
     st run "http://$addr/api/v1/openapi.json" \
     --header "Authorization: Bearer $token" \
     --checks all \

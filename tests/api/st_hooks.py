@@ -6,7 +6,8 @@ SCHEMATHESIS_HOOKS). Two things only, both documented in docs/api.md under
    refusals of limits that depend on other fields or on the dome, which no
    static schema can state. Each is matched by the status, the `field` the
    daemon names and, where the field is shared, the message; everything
-   else still fails the run.
+   else still fails the run. The server-error check likewise skips the
+   two documented 5xx answers, 507 (disk space) and 503 `device`.
 2. Schema-valid sessions are kept short: a take costs its length in real
    time on the simulated dome, and the maximum length at a given fps is one
    of those dynamic limits. Only positive cases are shortened, so every
@@ -15,6 +16,7 @@ SCHEMATHESIS_HOOKS). Two things only, both documented in docs/api.md under
 
 import os
 import re
+import sys
 
 import schemathesis
 
@@ -79,12 +81,26 @@ def log_dropped(failure, response):
         out.write(f"{failure.code} {response.status_code} {body.get('field')}\n")
 
 
+def device_unavailable(response):
+    """503 `device`: the documented answer when a device does not reply."""
+    if response.status_code != 503:
+        return False
+    try:
+        return response.json().get("error") == "device"
+    except ValueError:
+        return False
+
+
 @schemathesis.hook
 def filter_failure(context, failure, case, response):
+    # Any 5xx is a "server error" to schemathesis. Two are documented
+    # answers, not faults: 507 for a take that does not fit the disk, and
+    # 503 when a device does not answer (the simulated dome's controllers
+    # can miss their deadline on a loaded machine). The latter is printed.
+    if failure.code == "ST101" and device_unavailable(response):
+        print(f"st_hooks: 503 from a device, not counted: {response.text}", file=sys.stderr)
     dropped = (failure.code == "ST202" and dynamic_refusal(response)) or (
-        # Any 5xx is a "server error" to schemathesis; 507 for a take that
-        # does not fit the disk is the documented answer to a dynamic limit.
-        failure.code == "ST101" and disk_space_refusal(response)
+        failure.code == "ST101" and (disk_space_refusal(response) or device_unavailable(response))
     )
     if dropped:
         log_dropped(failure, response)
