@@ -220,6 +220,38 @@ fn stopping_or_aborting_a_planned_take_ends_it_before_it_starts() {
     }
 }
 
+/// Found by schemathesis: `duration.frames: 0` was schema-valid and
+/// answered 422. The served document now declares the bound the daemon
+/// enforces, so a request that fits the schema is not refused for it.
+#[test]
+fn the_served_schema_declares_the_bounds_the_daemon_enforces() {
+    let server = Server::start(FakeService::new(Pace::Manual));
+    let doc = server.get("/api/v1/openapi.json").json();
+    let schemas = &doc["components"]["schemas"];
+    let frames = schemas["TakeLength"]["oneOf"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find_map(|b| b["properties"].get("frames"))
+        .unwrap();
+    assert_eq!(frames["minimum"], 1, "{frames}");
+    let fps = &schemas["SessionConfig"]["properties"]["fps"];
+    assert_eq!(
+        (fps["minimum"].as_f64(), fps["maximum"].as_f64()),
+        (Some(0.001), Some(10_000.0))
+    );
+    let error = api_error(
+        &server.post(
+            "/api/v1/sessions",
+            r#"{"pattern": {"kind": "olat"}, "duration": {"frames": 0}}"#,
+        ),
+        422,
+        "invalid",
+    );
+    assert_eq!(error["field"], "duration.frames");
+    assert_eq!(error["limit"], "an integer >= 1");
+}
+
 /// Found by schemathesis: JSON Schema counts `1804.0` as an integer, so a
 /// schema-valid session with `"seed": 1804.0` was refused with 422.
 #[test]
