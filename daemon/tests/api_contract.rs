@@ -184,6 +184,103 @@ fn a_second_capture_is_409_and_the_first_goes_on() {
     assert_eq!(r.json()["reason"], "aborted on request");
 }
 
+/// `docs/api.md` and the OpenAPI document say what the daemon does (see
+/// `serve_sim.rs` for the real pipeline): a planned take that is stopped or
+/// aborted ends `aborted` at once, so a session script can always end the
+/// take it created; only an ended take is a conflict.
+#[test]
+fn stopping_or_aborting_a_planned_take_ends_it_before_it_starts() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    for (verb, past) in [("stop", "stopped"), ("abort", "aborted")] {
+        let id = create(&server, 30);
+        let r = server.post(&format!("/api/v1/takes/{id}/{verb}"), "");
+        assert_eq!(r.status, 200, "{verb}: {}", r.text());
+        let status = r.json();
+        assert_eq!(status["state"], "aborted", "{verb}");
+        assert_eq!(status["reason"], format!("{past} before it started"));
+        // It is over: it cannot start, and ending it again is a conflict.
+        api_error(
+            &server.post(&format!("/api/v1/takes/{id}/start"), ""),
+            409,
+            "conflict",
+        );
+        api_error(
+            &server.post(&format!("/api/v1/takes/{id}/{verb}"), ""),
+            409,
+            "conflict",
+        );
+    }
+    let doc = server.get("/api/v1/openapi.json").json();
+    for op in ["stop", "abort"] {
+        let summary = doc["paths"][format!("/api/v1/takes/{{take_id}}/{op}")]["post"]["summary"]
+            .as_str()
+            .unwrap();
+        assert!(summary.contains("a planned take"), "{op}: {summary}");
+    }
+}
+
+/// Found by schemathesis: `duration.frames: 0` was schema-valid and
+/// answered 422. The served document now declares the bound the daemon
+/// enforces, so a request that fits the schema is not refused for it.
+#[test]
+fn the_served_schema_declares_the_bounds_the_daemon_enforces() {
+    let server = Server::start(FakeService::new(Pace::Manual));
+    let doc = server.get("/api/v1/openapi.json").json();
+    let schemas = &doc["components"]["schemas"];
+    let frames = schemas["TakeLength"]["oneOf"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find_map(|b| b["properties"].get("frames"))
+        .unwrap();
+    assert_eq!(frames["minimum"], 1, "{frames}");
+    let fps = &schemas["SessionConfig"]["properties"]["fps"];
+    assert_eq!(
+        (fps["minimum"].as_f64(), fps["maximum"].as_f64()),
+        (Some(0.001), Some(10_000.0))
+    );
+    let error = api_error(
+        &server.post(
+            "/api/v1/sessions",
+            r#"{"pattern": {"kind": "olat"}, "duration": {"frames": 0}}"#,
+        ),
+        422,
+        "invalid",
+    );
+    assert_eq!(error["field"], "duration.frames");
+    assert_eq!(error["limit"], "an integer >= 1");
+}
+
+/// Found by schemathesis: JSON Schema counts `1804.0` as an integer, so a
+/// schema-valid session with `"seed": 1804.0` was refused with 422.
+#[test]
+fn integers_written_with_a_zero_fraction_are_integers() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    let body = json!({
+        "pattern": {"kind": "group", "k": 5.0, "history": 3.0},
+        "duration": {"frames": 30.0},
+        "seed": 1804.0,
+        "cameras": [0.0, 1],
+        "limits": {"rolling_window_ns": 500000000.0},
+        "photosensitivity_acknowledged": true,
+    });
+    let r = server.post("/api/v1/sessions", &body.to_string());
+    assert_eq!(r.status, 201, "{}", r.text());
+    assert_eq!(r.json()["frames_planned"], 30);
+    assert_eq!(r.json()["cameras"], json!([0, 1]));
+    // A real fraction is still refused, naming the field.
+    let mut bad = body.clone();
+    bad["seed"] = json!(1804.5);
+    let error = api_error(
+        &server.post("/api/v1/sessions", &bad.to_string()),
+        422,
+        "invalid",
+    );
+    assert_eq!(error["field"], "seed");
+}
+
 #[test]
 fn an_oversized_body_is_413() {
     let service = FakeService::new(Pace::Manual);
@@ -266,7 +363,7 @@ fn invalid_input_is_4xx_naming_the_field_and_the_limit() {
             r#"{"pattern": {"kind": "olat"}, "duration": {"frames": 3}, "fps": 0}"#.into(),
             422,
             "fps",
-            Some("a number in (0, 10000]"),
+            Some("a number in [0.001, 10000]"),
         ),
         (
             sessions,
