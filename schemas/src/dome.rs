@@ -38,6 +38,7 @@ pub struct DomeLimits {
     pub max_led_duty: f64,
     /// Longest take, `frames / fps` in integer nanoseconds, inclusive;
     /// 24 h by default. Checked before any per-frame work.
+    #[schemars(range(min = 1))]
     pub max_take_ns: u64,
 }
 
