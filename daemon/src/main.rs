@@ -14,7 +14,6 @@ mod devices_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod plan_cmd;
-mod plot;
 mod relight_cmd;
 mod render_cmd;
 mod report_cmd;

@@ -14,6 +14,7 @@ use lightstage_dataset::envmap::{EnvMap, latlong};
 use lightstage_dataset::metrics::{ImageRef, ssim};
 use lightstage_dataset::relight::{OlatBasis, OlatLight, plain_sum};
 use lightstage_patterns::Plan;
+use lightstage_plot::{LegendAt, Plot, Series};
 use lightstage_schemas::{
     DomeCalibration, PatternKind, PatternSpec, SessionConfig, StepKind, TakeLength,
 };
@@ -22,7 +23,6 @@ use lightstage_simulator::render::{
 };
 
 use crate::plan_cmd::load_dome;
-use crate::plot::{Plot, Series};
 use crate::relight_cmd::sim_basis;
 use crate::render_cmd::parse_scale;
 
@@ -421,8 +421,9 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
         x_label: "ms per relight (log)".into(),
         y_label: "relative RMS error vs 256x128 truth (log)".into(),
         series,
+        legend_at: LegendAt::UpperRight,
     }
-    .write(&out.join("envmap-resolution.png"))?;
+    .write_png(&out.join("envmap-resolution.png"))?;
     for r in rows {
         println!(
             "{:34} {:>4}x{:<4} {:9.3} ms  rel RMS {:.3e}  SSIM {:.4}",
@@ -760,8 +761,9 @@ fn write_pattern_family(out: &Path, setup: &str, rows: &[FamilyRow]) -> anyhow::
         x_label: "capture seconds (log)".into(),
         y_label: "relative RMS error of the OLAT images (log)".into(),
         series,
+        legend_at: LegendAt::LowerLeft,
     }
-    .write(&out.join("pattern-family.png"))?;
+    .write_png(&out.join("pattern-family.png"))?;
     for r in rows {
         println!(
             "{:9} {:5} s {:5} frames {:4} seen signal {:7.2} DN noise {:.3} exact {:.3e} noisy {:.3e}",
@@ -918,8 +920,9 @@ fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Resu
         x_label: "non-zero lights (log)".into(),
         y_label: "ms per relight (log)".into(),
         series,
+        legend_at: LegendAt::UpperLeft,
     }
-    .write(&out.join("relight-cost.png"))?;
+    .write_png(&out.join("relight-cost.png"))?;
     for r in rows {
         println!(
             "{:10} {:>4}x{:<4} {:4} lights relight {:9.4} ms plain {:9.4} ms ratio {:.2}",

@@ -8,133 +8,11 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use lightstage_plot::{Gallery, LegendAt, Plot, Series, Tile};
 use lightstage_schemas::{DomeCalibration, SimDomeSpec};
 use lightstage_simulator::render::{
     CI_SCALE, EnvMap, LinearImage, RenderOptions, Renderer, SensorConfig, SubjectConfig,
 };
-
-/// An RGB8 canvas.
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
-}
-
-impl Canvas {
-    fn new(w: usize, h: usize, bg: [u8; 3]) -> Self {
-        Self {
-            w,
-            h,
-            px: (0..w * h).flat_map(|_| bg).collect(),
-        }
-    }
-    fn set(&mut self, x: i64, y: i64, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = (y as usize * self.w + x as usize) * 3;
-            self.px[i..i + 3].copy_from_slice(&c);
-        }
-    }
-    fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3]) {
-        let n = (x1 - x0).abs().max((y1 - y0).abs()).ceil().max(1.0) as usize;
-        for i in 0..=n {
-            let t = i as f64 / n as f64;
-            self.set(
-                (x0 + (x1 - x0) * t).round() as i64,
-                (y0 + (y1 - y0) * t).round() as i64,
-                c,
-            );
-        }
-    }
-    fn dot(&mut self, (x, y): (f64, f64), c: [u8; 3]) {
-        for dy in -3..=3 {
-            for dx in -3..=3 {
-                self.set(x.round() as i64 + dx, y.round() as i64 + dy, c);
-            }
-        }
-    }
-    /// Text in a 3x5 capitals font, scaled 2x (8 px a character).
-    fn text(&mut self, x: i64, y: i64, s: &str, c: [u8; 3]) {
-        for (k, ch) in s.chars().enumerate() {
-            let rows: [u8; 5] = match ch.to_ascii_uppercase() {
-                '0' => [7, 5, 5, 5, 7],
-                '1' => [2, 6, 2, 2, 7],
-                '2' => [7, 1, 7, 4, 7],
-                '3' => [7, 1, 7, 1, 7],
-                '4' => [5, 5, 7, 1, 1],
-                '5' => [7, 4, 7, 1, 7],
-                '6' => [7, 4, 7, 5, 7],
-                '7' => [7, 1, 1, 1, 1],
-                '8' => [7, 5, 7, 5, 7],
-                '9' => [7, 5, 7, 1, 7],
-                '.' => [0, 0, 0, 0, 2],
-                '-' => [0, 0, 7, 0, 0],
-                '/' => [1, 1, 2, 4, 4],
-                '(' => [1, 2, 2, 2, 1],
-                ')' => [4, 2, 2, 2, 4],
-                ',' => [0, 0, 0, 2, 4],
-                ':' => [0, 2, 0, 2, 0],
-                '=' => [0, 7, 0, 7, 0],
-                'A' => [2, 5, 7, 5, 5],
-                'B' => [6, 5, 6, 5, 6],
-                'C' => [3, 4, 4, 4, 3],
-                'D' => [6, 5, 5, 5, 6],
-                'E' => [7, 4, 6, 4, 7],
-                'F' => [7, 4, 6, 4, 4],
-                'G' => [3, 4, 5, 5, 3],
-                'H' => [5, 5, 7, 5, 5],
-                'I' => [7, 2, 2, 2, 7],
-                'J' => [1, 1, 1, 5, 2],
-                'K' => [5, 5, 6, 5, 5],
-                'L' => [4, 4, 4, 4, 7],
-                'M' => [5, 7, 7, 5, 5],
-                'N' => [6, 5, 5, 5, 5],
-                'O' => [2, 5, 5, 5, 2],
-                'P' => [6, 5, 6, 4, 4],
-                'Q' => [2, 5, 5, 6, 3],
-                'R' => [6, 5, 6, 5, 5],
-                'S' => [3, 4, 2, 1, 6],
-                'T' => [7, 2, 2, 2, 2],
-                'U' => [5, 5, 5, 5, 7],
-                'V' => [5, 5, 5, 5, 2],
-                'W' => [5, 5, 7, 7, 5],
-                'X' => [5, 5, 2, 5, 5],
-                'Y' => [5, 5, 2, 2, 2],
-                'Z' => [7, 1, 2, 4, 7],
-                _ => [0; 5],
-            };
-            for (r, bits) in rows.iter().enumerate() {
-                for b in 0..3 {
-                    if bits & (4 >> b) != 0 {
-                        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                            self.set(x + (k as i64 * 4 + b) * 2 + dx, y + r as i64 * 2 + dy, c);
-                        }
-                    }
-                }
-            }
-        }
-    }
-    fn blit(&mut self, x0: usize, y0: usize, w: usize, h: usize, rgb: &[u8]) {
-        for y in 0..h {
-            for x in 0..w {
-                let i = (y * w + x) * 3;
-                self.set(
-                    (x0 + x) as i64,
-                    (y0 + y) as i64,
-                    [rgb[i], rgb[i + 1], rgb[i + 2]],
-                );
-            }
-        }
-    }
-    fn write(&self, path: &Path) {
-        let file = std::fs::File::create(path).expect("create the PNG");
-        let mut enc =
-            png::Encoder::new(std::io::BufWriter::new(file), self.w as u32, self.h as u32);
-        enc.set_color(png::ColorType::Rgb);
-        enc.set_depth(png::BitDepth::Eight);
-        let mut w = enc.write_header().expect("PNG header");
-        w.write_image_data(&self.px).expect("PNG data");
-    }
-}
 
 /// Linear to sRGB-ish 8 bit, scaled so the 99th percentile is white.
 fn tonemap(img: &LinearImage) -> Vec<u8> {
@@ -234,37 +112,59 @@ fn gallery(dome: &DomeCalibration, out: &Path) {
     )
     .expect("env map");
     let moving = Renderer::new(dome, SubjectConfig::moving(), scale).expect("renderer");
-    let tiles: Vec<Vec<u8>> = vec![
-        tonemap(&r.render_linear(cam, &full, 0).expect("full")),
-        tonemap(&r.render_linear(cam, &olat, 0).expect("olat")),
-        tonemap(&r.render_linear(cam, &group, 0).expect("group")),
-        tonemap(&r.render_envmap(cam, &sky, 0).expect("env")),
-        tonemap(
-            &moving
-                .render_linear(cam, &full, 1_000_000_000)
-                .expect("moving"),
+    let full_lin = r.render_linear(cam, &full, 0).expect("full");
+    let g = r.gbuffer(cam, 0).expect("gbuffer");
+    let mosaic = r
+        .expose(cam, &full_lin, &SensorConfig::default())
+        .expect("expose");
+    let tiles: Vec<(&str, Vec<u8>)> = vec![
+        ("all lights 0.25", tonemap(&full_lin)),
+        (
+            "one light",
+            tonemap(&r.render_linear(cam, &olat, 0).expect("olat")),
         ),
-        {
-            let g = r.gbuffer(cam, 0).expect("gbuffer");
+        (
+            "group of 5",
+            tonemap(&r.render_linear(cam, &group, 0).expect("group")),
+        ),
+        (
+            "env map",
+            tonemap(&r.render_envmap(cam, &sky, 0).expect("env")),
+        ),
+        (
+            "moving, t = 1 s",
+            tonemap(
+                &moving
+                    .render_linear(cam, &full, 1_000_000_000)
+                    .expect("moving"),
+            ),
+        ),
+        (
+            "normals",
             g.normal
                 .iter()
                 .zip(&g.coverage)
                 .flat_map(|(n, c)| n.map(|v| ((v * 0.5 + 0.5) * c * 255.0) as u8))
-                .collect()
-        },
-        {
-            let lin = r.render_linear(cam, &full, 0).expect("full");
-            let mosaic = r
-                .expose(cam, &lin, &SensorConfig::default())
-                .expect("expose");
-            mosaic.iter().flat_map(|v| [*v, *v, *v]).collect()
-        },
+                .collect(),
+        ),
+        (
+            "sensor mosaic",
+            mosaic.iter().flat_map(|v| [*v, *v, *v]).collect(),
+        ),
     ];
-    let mut canvas = Canvas::new((w + 4) * tiles.len(), h + 4, [40, 40, 40]);
-    for (i, t) in tiles.iter().enumerate() {
-        canvas.blit(2 + i * (w + 4), 2, w, h, t);
+    Gallery {
+        tiles: tiles
+            .into_iter()
+            .map(|(label, rgb)| Tile {
+                label: label.into(),
+                width: w as u32,
+                height: h as u32,
+                rgb,
+            })
+            .collect(),
     }
-    canvas.write(&out.join("render-gallery.png"));
+    .write_png(&out.join("render-gallery.png"))
+    .expect("write the gallery");
 }
 
 struct Row {
@@ -420,86 +320,29 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
 }
 
 fn plot(rows: &[Row], path: &Path) {
-    let (w, h) = (640.0, 440.0);
-    let (left, right, top, bottom) = (70.0, 20.0, 44.0, 56.0);
-    let mut c = Canvas::new(w as usize, h as usize, [255, 255, 255]);
-    let pts: Vec<&Row> = rows
-        .iter()
-        .filter(|r| r.series != "shadow offset" && r.error > 0.0)
-        .collect();
-    let lx = |r: &Row| r.ms.max(1e-3).log10();
-    let ly = |r: &Row| r.error.log10();
-    let (x0, x1) = (
-        pts.iter().map(|r| lx(r)).fold(f64::MAX, f64::min).floor(),
-        pts.iter().map(|r| lx(r)).fold(f64::MIN, f64::max).ceil(),
-    );
-    let (y0, y1) = (
-        pts.iter().map(|r| ly(r)).fold(f64::MAX, f64::min).floor(),
-        pts.iter().map(|r| ly(r)).fold(f64::MIN, f64::max).ceil(),
-    );
-    let sx = |v: f64| left + (v - x0) / (x1 - x0).max(1e-9) * (w - left - right);
-    let sy = |v: f64| h - bottom - (v - y0) / (y1 - y0).max(1e-9) * (h - top - bottom);
-    let black = [0, 0, 0];
-    c.line((left, h - bottom), (w - right, h - bottom), black);
-    c.line((left, h - bottom), (left, top), black);
-    // Decades, labelled with their values.
-    let decade = |t: f64| {
-        if t >= 0.0 {
-            format!("{}", 10f64.powi(t as i32))
-        } else {
-            format!("{:.*}", (-t) as usize, 10f64.powi(t as i32))
-        }
-    };
-    let mut t = x0;
-    while t <= x1 + 1e-9 {
-        c.line((sx(t), h - bottom), (sx(t), h - bottom + 6.0), black);
-        let label = decade(t);
-        c.text(
-            sx(t) as i64 - 4 * label.len() as i64,
-            (h - bottom + 10.0) as i64,
-            &label,
-            black,
-        );
-        t += 1.0;
-    }
-    let mut t = y0;
-    while t <= y1 + 1e-9 {
-        c.line((left - 6.0, sy(t)), (left, sy(t)), black);
-        c.text(4, sy(t) as i64 - 5, &decade(t), black);
-        t += 1.0;
-    }
-    let x_label = "time per frame, ms (log scale)";
-    c.text(
-        ((left + w - right) / 2.0) as i64 - 4 * x_label.len() as i64,
-        (h - 22.0) as i64,
-        x_label,
-        black,
-    );
-    c.text(4, 12, "relative RMS error (log scale)", black);
-    let series_list = [
-        ("resolution", "resolution, 1/64 to 1/8", [31, 119, 180]),
-        ("samples", "samples per pixel at 1/64", [255, 127, 14]),
-    ];
-    for (k, (_, label, colour)) in series_list.iter().enumerate() {
-        let (lx0, ly0) = (w - right - 250.0, top + 10.0 + 18.0 * k as f64);
-        c.line((lx0, ly0), (lx0 + 24.0, ly0), *colour);
-        c.dot((lx0 + 12.0, ly0), *colour);
-        c.text((lx0 + 32.0) as i64, ly0 as i64 - 5, label, black);
-    }
-    for (series, _, colour) in series_list {
-        let s: Vec<(f64, f64)> = pts
+    let series = [
+        ("resolution", "resolution, 1/64 to 1/8"),
+        ("samples", "samples per pixel at 1/64"),
+    ]
+    .iter()
+    .map(|(key, name)| Series {
+        name: (*name).into(),
+        points: rows
             .iter()
-            .filter(|r| r.series == series)
-            .map(|r| (sx(lx(r)), sy(ly(r))))
-            .collect();
-        for pair in s.windows(2) {
-            c.line(pair[0], pair[1], colour);
-        }
-        for p in &s {
-            c.dot(*p, colour);
-        }
+            .filter(|r| r.series == *key)
+            .map(|r| (r.ms, r.error))
+            .collect(),
+    })
+    .collect();
+    Plot {
+        title: "one Group-5 frame, front camera".into(),
+        x_label: "time per frame, ms (log)".into(),
+        y_label: "relative RMS error (log)".into(),
+        series,
+        legend_at: LegendAt::UpperRight,
     }
-    c.write(path);
+    .write_png(path)
+    .expect("write the plot");
 }
 
 fn main() {
