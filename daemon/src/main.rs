@@ -13,6 +13,7 @@ mod capture_cmd;
 mod devices_cmd;
 mod envmap_cmd;
 mod export_cmd;
+mod figures;
 mod plan_cmd;
 mod relight_cmd;
 mod render_cmd;

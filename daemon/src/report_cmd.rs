@@ -22,9 +22,11 @@ use lightstage_simulator::render::{
     self, CI_SCALE, LinearImage, Renderer, SensorConfig, SubjectConfig,
 };
 
+use crate::figures::{self, sig3};
 use crate::plan_cmd::load_dome;
 use crate::relight_cmd::sim_basis;
 use crate::render_cmd::parse_scale;
+use lightstage_plot::machine::Machine;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum ReportKind {
@@ -34,6 +36,9 @@ pub(crate) enum ReportKind {
     PatternFamily,
     /// Relight time against the number of non-zero lights.
     RelightCost,
+    /// The benches' figure tables in the docs, from their `BENCH_JSON`
+    /// lines (`--summaries`); `--out` is the docs directory.
+    Benches,
 }
 
 #[derive(Debug, Args)]
@@ -52,9 +57,25 @@ pub(crate) struct ReportArgs {
     /// Camera (default: the one most in front of the face).
     #[arg(long)]
     camera: Option<u32>,
+    /// `benches` only: the benches' collected output.
+    #[arg(long)]
+    summaries: Option<PathBuf>,
+    /// Also write the report's findings into the `figures:KIND` blocks of
+    /// the markdown under this directory (e.g. `docs`).
+    #[arg(long)]
+    docs: Option<PathBuf>,
 }
 
 pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
+    if args.kind == ReportKind::Benches {
+        let Some(summaries) = &args.summaries else {
+            bail!("report benches needs --summaries FILE (the benches' BENCH_JSON lines)");
+        };
+        return figures::report_benches(summaries, &args.out);
+    }
+    if args.summaries.is_some() {
+        bail!("--summaries is for `report benches` only");
+    }
     let dome = load_dome(&args.dome)?;
     let camera = args.camera.unwrap_or_else(|| front_camera(&dome));
     let renderer =
@@ -66,15 +87,15 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
     let setup = format!(
         "Simulated dome `{}` ({} lights), camera {camera}, static neutral subject, \
          scale {:.5} ({}x{} pixels); the OLAT basis (every light at level 1, noise-free) \
-         rendered in {basis_s:.1} s. Single thread unless stated. Machine: the shared \
-         2-core build box, so times carry noise from other jobs.",
+         rendered in {basis_s:.1} s. Single thread unless stated. {}",
         dome.name,
         dome.lights.len(),
         args.scale,
         basis.width(),
-        basis.height()
+        basis.height(),
+        Machine::probe().sentence()
     );
-    match args.kind {
+    let findings = match args.kind {
         ReportKind::EnvmapResolution => {
             let rows = envmap_resolution(
                 &renderer,
@@ -84,7 +105,7 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
                 &[(16, 8), (32, 16), (64, 32), (128, 64)],
                 5,
             )?;
-            write_envmap_resolution(&args.out, &setup, &rows)
+            write_envmap_resolution(&args.out, &setup, &rows)?
         }
         ReportKind::PatternFamily => {
             let rows = pattern_family(
@@ -95,7 +116,7 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
                 &[2.0, 4.0, 8.0, 16.0, 32.0],
                 &SensorConfig::default(),
             )?;
-            write_pattern_family(&args.out, &setup, &rows)
+            write_pattern_family(&args.out, &setup, &rows, basis.len())?
         }
         ReportKind::RelightCost => {
             let counts = [1, 2, 5, 10, 20, 50, 100, 200, 460];
@@ -106,9 +127,203 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
                 &[1, 2, 4, 8, 16, 32, 48],
                 9,
             )?);
-            write_relight_cost(&args.out, &setup, &rows)
+            write_relight_cost(&args.out, &setup, &rows)?
+        }
+        ReportKind::Benches => bail!("report benches takes no render"),
+    };
+    if let Some(docs) = &args.docs {
+        let name = args
+            .kind
+            .to_possible_value()
+            .map(|v| v.get_name().to_string())
+            .context("report kind")?;
+        let note = format!(
+            "From `lightstage report {name} --out {} --docs {}`, {}:\n\n{findings}",
+            args.out.display(),
+            docs.display(),
+            Machine::probe().utc
+        );
+        for path in figures::splice_docs(docs, &name, &note)? {
+            println!("findings -> {}", path.display());
         }
     }
+    Ok(())
+}
+
+/// A value as a percentage with three significant figures.
+fn pct(v: f64) -> String {
+    format!("{} %", sig3(v * 100.0))
+}
+
+/// How a series moves from its first to its last point: `falls from A at
+/// P to B at Q`, `rises ...`, or `stays within 10 % of A (P to Q)`.
+pub(crate) fn trend(points: &[(String, f64)], fmt: fn(f64) -> String) -> Option<String> {
+    let ((p0, a), (p1, b)) = (points.first()?, points.last()?);
+    let (lo, hi) = points
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), (_, v)| {
+            (lo.min(*v), hi.max(*v))
+        });
+    Some(if hi - lo <= 0.1 * a.abs() {
+        format!(
+            "stays within 10 % of {} ({}, from {p0} to {p1})",
+            fmt(*a),
+            fmt(*b)
+        )
+    } else if b < a {
+        format!("falls from {} at {p0} to {} at {p1}", fmt(*a), fmt(*b))
+    } else {
+        format!("rises from {} at {p0} to {} at {p1}", fmt(*a), fmt(*b))
+    })
+}
+
+/// The envmap-resolution report's findings, each sentence from the rows.
+pub(crate) fn envmap_findings(rows: &[EnvResRow]) -> String {
+    let series = |method: &str| -> Vec<(String, f64)> {
+        rows.iter()
+            .filter(|r| r.method == method)
+            .map(|r| (format!("{}x{}", r.size.0, r.size.1), r.rel_rms))
+            .collect()
+    };
+    let mut out = Vec::new();
+    for (method, what) in [
+        (
+            "env-map render",
+            "The env-map render's error against the truth",
+        ),
+        ("OLAT relight", "The OLAT relight's error"),
+    ] {
+        if let Some(t) = trend(&series(method), pct) {
+            out.push(format!("- {what} {t} as the map grows."));
+        }
+    }
+    let plain = series("OLAT relight");
+    let corrected = series("OLAT relight, near-field corrected");
+    let diffs: Vec<f64> = plain
+        .iter()
+        .filter_map(|(size, e)| {
+            corrected
+                .iter()
+                .find(|(s, _)| s == size)
+                .map(|(_, c)| (c - e) * 100.0)
+        })
+        .collect();
+    if !diffs.is_empty() {
+        let (lo, hi) = diffs
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(lo, hi), d| (lo.min(*d), hi.max(*d)));
+        out.push(format!(
+            "- Correcting the near field changes the OLAT relight's error by {lo:+.1} to {hi:+.1} percentage points over the {} map sizes.",
+            diffs.len()
+        ));
+    }
+    if let Some(sky) = rows
+        .iter()
+        .find(|r| r.method == "OLAT relight, sky only (no sun)")
+    {
+        let size = format!("{}x{}", sky.size.0, sky.size.1);
+        let with_sun = plain.iter().find(|(s, _)| *s == size).map(|(_, e)| *e);
+        out.push(format!(
+            "- Without the sun, at {size}, the OLAT relight's error is {}{}.",
+            pct(sky.rel_rms),
+            with_sun.map_or(String::new(), |e| format!(" (with the sun: {})", pct(e)))
+        ));
+    }
+    out.join("\n")
+}
+
+/// The pattern-family report's findings, each sentence from the rows.
+pub(crate) fn family_findings(rows: &[FamilyRow], lights: usize) -> String {
+    let mut out = Vec::new();
+    let mut families: Vec<&str> = rows.iter().map(|r| r.family).collect();
+    families.dedup();
+    let secs = |s: f64| format!("{s} s");
+    for family in &families {
+        let mine: Vec<&FamilyRow> = rows.iter().filter(|r| r.family == *family).collect();
+        let pts = |f: fn(&FamilyRow) -> f64| -> Vec<(String, f64)> {
+            mine.iter().map(|r| (secs(r.seconds), f(r))).collect()
+        };
+        if let (Some(noisy), Some(exact)) = (
+            trend(&pts(|r| r.err_noisy), sig3),
+            trend(&pts(|r| r.err_exact), sig3),
+        ) {
+            out.push(format!(
+                "- {family}: the error from sensor frames {noisy}; from exact frames it {exact}."
+            ));
+        }
+        let unseen: Vec<String> = mine
+            .iter()
+            .filter(|r| r.lights_seen < lights)
+            .map(|r| format!("{} of {lights} at {}", r.lights_seen, secs(r.seconds)))
+            .collect();
+        if !unseen.is_empty() {
+            out.push(format!(
+                "- {family} leaves lights unseen (black in the fit): {} lights seen.",
+                unseen.join(", ")
+            ));
+        }
+    }
+    for family in families.iter().filter(|f| **f != "OLAT") {
+        let ratios: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.family == *family)
+            .filter_map(|r| {
+                rows.iter()
+                    .find(|o| o.family == "OLAT" && o.seconds == r.seconds)
+                    .filter(|o| o.frame_signal_dn > 0.0)
+                    .map(|o| r.frame_signal_dn / o.frame_signal_dn)
+            })
+            .collect();
+        if !ratios.is_empty() {
+            let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
+            out.push(format!(
+                "- A {family} pattern frame carries {} times the signal of an OLAT frame (mean over {} lengths).",
+                sig3(mean),
+                ratios.len()
+            ));
+        }
+    }
+    out.join("\n")
+}
+
+/// The relight-cost report's findings, each sentence from the rows.
+pub(crate) fn cost_findings(rows: &[CostRow], target: f64) -> String {
+    let mut names: Vec<&str> = rows.iter().map(|r| r.series.as_str()).collect();
+    names.dedup();
+    let mut out = Vec::new();
+    for name in names {
+        let mine: Vec<&CostRow> = rows.iter().filter(|r| r.series == name).collect();
+        let ratios: Vec<f64> = mine.iter().map(|r| r.baseline_ms / r.relight_ms).collect();
+        let (lo, hi) = ratios
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+        let (Some(first), Some(last)) = (mine.first(), mine.last()) else {
+            continue;
+        };
+        let met: Vec<String> = mine
+            .iter()
+            .zip(&ratios)
+            .filter(|(_, r)| **r < target)
+            .map(|(row, r)| format!("{} lights ({})", row.lights, sig3(*r)))
+            .collect();
+        let kb = (first.size.0 * first.size.1 * 12) as f64 / 1e3;
+        out.push(format!(
+            "- {name} ({}x{}, {} kB an image): plain sum / relight from {} to {} over {} to {} non-zero lights; {}.",
+            first.size.0,
+            first.size.1,
+            sig3(kb),
+            sig3(lo),
+            sig3(hi),
+            first.lights,
+            last.lights,
+            if met.is_empty() {
+                format!("every count reaches the {target} target")
+            } else {
+                format!("below the {target} target at {}", met.join(", "))
+            }
+        ));
+    }
+    out.join("\n")
 }
 
 fn front_camera(dome: &DomeCalibration) -> u32 {
@@ -336,13 +551,15 @@ fn near_field_corrected(
     Ok(out)
 }
 
-fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyhow::Result<()> {
+fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyhow::Result<String> {
+    let findings = envmap_findings(rows);
+    let rest = sun_and_sky(256, 128, false).energy()[0];
     let mut md = format!(
         "# Env-map resolution: error against time per relight\n\n\
          Written by `lightstage report envmap-resolution --out docs/results`. {setup}\n\n\
          The map is a procedural sun and sky (`sun_and_sky` in `daemon/src/report_cmd.rs`: \
          blue sky, dark ground, a 2.5-degree sun whose energy `sum E omega` is 4 against \
-         about 3 for the rest of the map), made at 256x128 and area-resampled (exact solid angles, f64) to each \
+         {rest:.2} (red channel) for the rest of the map), made at 256x128 and area-resampled (exact solid angles, f64) to each \
          size. Ground truth: the simulator's render of the 256x128 map, every texel a \
          distant light with a shadow ray (`Renderer::render_envmap`). Two ways to light the \
          subject at each size:\n\n\
@@ -356,16 +573,8 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
          - **OLAT relight, near-field corrected**: the same with each OLAT pixel scaled \
            by `|L - P|^2 / |L|^2` (`P` the surface point from the G-buffer), as if the \
            lights were at infinity.\n\n\
-         The OLAT relight has an error floor of about 15 % that a finer map does not \
-         lower. It is not mainly the near field: correcting the dome's inverse-square \
-         fall-off across the head changes it by -2.5 to +1 points. It is only partly \
-         the sun \
-         (moved to the one light whose cell it falls in; 460 lights are about 9.5 \
-         degrees apart): the sky-only map still relights at about 12 %. The rest is the \
-         460-direction sampling itself, which this report does not separate further: \
-         glossy highlights that a few point lights cannot reproduce, and the cap below \
-         the subject that has no lights (its ground light is moved up to the lowest \
-         ring).\n\n\
+         What these rows show (each sentence computed from the table below):\n\n\
+         {findings}\n\n\
          Error: relative RMS over all RGB samples, and SSIM (Wang 2004, data range the \
          truth's maximum). Time: median of 5 runs, ms.\n\n\
          | method | map (W x H) | lights or texels used | ms per relight | of which weights (ms) | sum (ms) | cells, once per size (ms) | relative RMS | SSIM |\n\
@@ -430,7 +639,7 @@ fn write_envmap_resolution(out: &Path, setup: &str, rows: &[EnvResRow]) -> anyho
             r.method, r.size.0, r.size.1, r.ms, r.rel_rms, r.ssim
         );
     }
-    Ok(())
+    Ok(findings)
 }
 
 /// Ridge added to the normal equations, as a fraction of their mean
@@ -692,7 +901,13 @@ pub(crate) fn pattern_family(
     Ok(rows)
 }
 
-fn write_pattern_family(out: &Path, setup: &str, rows: &[FamilyRow]) -> anyhow::Result<()> {
+fn write_pattern_family(
+    out: &Path,
+    setup: &str,
+    rows: &[FamilyRow],
+    lights: usize,
+) -> anyhow::Result<String> {
+    let findings = family_findings(rows, lights);
     let mut md = format!(
         "# Pattern family by capture seconds: OLAT reconstruction error\n\n\
          Written by `lightstage report pattern-family --out docs/results`. {setup}\n\n\
@@ -708,15 +923,16 @@ fn write_pattern_family(out: &Path, setup: &str, rows: &[FamilyRow]) -> anyhow::
          Cholesky, with a ridge `lambda = {RIDGE:e} x mean diag(A^T A)`. Group patterns \
          light fixed groups, so `A^T A` is singular and the members of a group are never \
          told apart: the ridge gives the least-norm answer (the group's image shared \
-         evenly), which is why Group error stays high however long the capture. OLAT \
-         shorter than one cycle (460 frames, 7.7 s) leaves lights unseen (black). \
-         Fully-lit frames are not used.\n\n\
-         Columns: *signal* is a pattern frame's mean over the subject in DN above black \
-         (Group-5 gets five times the light of OLAT); *frame noise* is one decoded frame's \
+         evenly). A light no pattern frame lit is left black. Fully-lit frames are not \
+         used.\n\n\
+         Columns: *signal* is a pattern frame's mean over the subject in DN above black; \
+         *frame noise* is one decoded frame's \
          relative RMS against its exact value, the noise floor each frame carries; *exact* \
          is the reconstruction error from exact frames (rank and ridge only); *noisy* the \
          error from the sensor's frames. Errors are relative RMS over the subject's pixels \
          and all lights.\n\n\
+         What these rows show (each sentence computed from the table below):\n\n\
+         {findings}\n\n\
          | family | seconds | pattern frames | lights seen | signal (DN) | frame noise | error, exact frames | error, sensor frames | solve (ms) |\n\
          |---|---|---|---|---|---|---|---|---|\n"
     );
@@ -777,7 +993,7 @@ fn write_pattern_family(out: &Path, setup: &str, rows: &[FamilyRow]) -> anyhow::
             r.err_noisy
         );
     }
-    Ok(())
+    Ok(findings)
 }
 
 #[derive(Debug, Clone)]
@@ -856,7 +1072,11 @@ pub(crate) fn relight_cost(
     Ok(rows)
 }
 
-fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Result<()> {
+/// The relight's target: at least this fraction of the plain sum's throughput.
+const COST_TARGET: f64 = 0.5;
+
+fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Result<String> {
+    let findings = cost_findings(rows, COST_TARGET);
     let mut md = format!(
         "# Relight cost against the number of non-zero lights\n\n\
          Written by `lightstage report relight-cost --out docs/results`. {setup}\n\n\
@@ -865,11 +1085,12 @@ fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Resu
          tiling and reads with no weights (`out += img`), measured alternately in the same \
          run, so the ratio *baseline / relight* is the fraction of the plain sum's \
          throughput (memory bandwidth, once the images leave the caches) the relight \
-         reaches; the target is >= 0.5. *sim basis*: the simulator's OLAT images at the \
-         report's scale (they fit in the caches); *synthetic*: 512x384 images, 2.4 MB \
-         each, far past the caches. Medians of 31 (sim) and 9 (synthetic) runs. \
-         The bench `cargo bench -p lightstage-dataset --bench relight` measures the same \
-         ratio on its own (64 lights of 512x384).\n\n\
+         reaches; the target is >= {COST_TARGET}. *sim basis*: the simulator's OLAT images \
+         at the report's scale; *synthetic*: larger images of deterministic content. \
+         Medians of 31 (sim) and 9 (synthetic) runs. The bench `cargo bench -p \
+         lightstage-dataset --bench relight` measures the same ratio on its own.\n\n\
+         What these rows show (each sentence computed from the table below):\n\n\
+         {findings}\n\n\
          | series | image | non-zero lights | relight (ms) | plain sum (ms) | ratio | relight GB/s |\n\
          |---|---|---|---|---|---|---|\n"
     );
@@ -935,7 +1156,7 @@ fn write_relight_cost(out: &Path, setup: &str, rows: &[CostRow]) -> anyhow::Resu
             r.baseline_ms / r.relight_ms
         );
     }
-    Ok(())
+    Ok(findings)
 }
 
 #[cfg(test)]
@@ -1010,6 +1231,134 @@ mod tests {
             rows.iter()
                 .all(|r| r.relight_ms > 0.0 && r.baseline_ms > 0.0)
         );
+    }
+
+    fn env_row(method: &'static str, w: usize, rel_rms: f64) -> EnvResRow {
+        EnvResRow {
+            method,
+            size: (w, w / 2),
+            ms: 1.0,
+            weights_ms: 0.0,
+            cells_ms: 0.0,
+            lights_used: 1,
+            rel_rms,
+            ssim: 0.9,
+        }
+    }
+
+    #[test]
+    fn envmap_findings_follow_the_rows() {
+        let rows = |olat: [f64; 3], nf: [f64; 3], sky: f64| {
+            let mut v = Vec::new();
+            for (i, w) in [16, 64, 256].into_iter().enumerate() {
+                v.push(env_row("env-map render", w, 0.4 / (i + 1) as f64));
+                v.push(env_row("OLAT relight", w, olat[i]));
+                v.push(env_row("OLAT relight, near-field corrected", w, nf[i]));
+            }
+            v.push(env_row("OLAT relight, sky only (no sun)", 256, sky));
+            v
+        };
+        let flat = envmap_findings(&rows([0.15, 0.151, 0.149], [0.13, 0.16, 0.15], 0.12));
+        assert!(
+            flat.contains("The OLAT relight's error stays within 10 % of 15.0 %"),
+            "{flat}"
+        );
+        assert!(flat.contains("by -2.0 to +0.9 percentage points"), "{flat}");
+        assert!(
+            flat.contains("at 256x128, the OLAT relight's error is 12.0 % (with the sun: 14.9 %)"),
+            "{flat}"
+        );
+        let falling = envmap_findings(&rows([0.30, 0.10, 0.02], [0.30, 0.10, 0.02], 0.01));
+        assert!(
+            falling.contains(
+                "The OLAT relight's error falls from 30.0 % at 16x8 to 2.00 % at 256x128"
+            ),
+            "{falling}"
+        );
+        assert!(falling.contains("by +0.0 to +0.0"), "{falling}");
+        // The old text's fixed floor is gone whatever the rows say.
+        assert!(
+            !falling.contains("15 %") && !flat.contains("about"),
+            "{flat}"
+        );
+        assert_eq!(envmap_findings(&[]), "");
+    }
+
+    fn family_row(family: &'static str, seconds: f64, seen: usize, err: f64, dn: f64) -> FamilyRow {
+        FamilyRow {
+            family,
+            seconds,
+            pattern_frames: 10,
+            lights_seen: seen,
+            frame_signal_dn: dn,
+            frame_noise: 0.1,
+            err_exact: err / 10.0,
+            err_noisy: err,
+            solve_ms: 1.0,
+        }
+    }
+
+    #[test]
+    fn family_findings_follow_the_rows() {
+        let rows = vec![
+            family_row("OLAT", 2.0, 100, 0.9, 1.0),
+            family_row("OLAT", 32.0, 460, 0.07, 1.0),
+            family_row("Group-5", 2.0, 460, 0.25, 4.0),
+            family_row("Group-5", 32.0, 460, 0.26, 6.0),
+        ];
+        let f = family_findings(&rows, 460);
+        assert!(
+            f.contains(
+                "- OLAT: the error from sensor frames falls from 0.900 at 2 s to 0.0700 at 32 s"
+            ),
+            "{f}"
+        );
+        assert!(
+            f.contains("- Group-5: the error from sensor frames stays within 10 % of 0.250"),
+            "{f}"
+        );
+        assert!(
+            f.contains("OLAT leaves lights unseen (black in the fit): 100 of 460 at 2 s"),
+            "{f}"
+        );
+        assert!(!f.contains("Group-5 leaves"), "{f}");
+        assert!(
+            f.contains("A Group-5 pattern frame carries 5.00 times the signal"),
+            "{f}"
+        );
+        // Groups that are told apart with time: the sentence says so.
+        let mut better = rows.clone();
+        better[3].err_noisy = 0.05;
+        let f = family_findings(&better, 460);
+        assert!(
+            f.contains("Group-5: the error from sensor frames falls from 0.250"),
+            "{f}"
+        );
+    }
+
+    #[test]
+    fn cost_findings_follow_the_rows() {
+        let row = |lights, relight_ms, baseline_ms| CostRow {
+            series: "sim basis".into(),
+            size: (42, 64),
+            lights,
+            relight_ms,
+            baseline_ms,
+        };
+        let f = cost_findings(
+            &[row(1, 1.0, 0.2), row(10, 1.0, 0.8), row(100, 1.0, 0.9)],
+            0.5,
+        );
+        assert!(
+            f.contains("- sim basis (42x64, 32.3 kB an image): plain sum / relight from 0.200 to 0.900 over 1 to 100"),
+            "{f}"
+        );
+        assert!(
+            f.contains("below the 0.5 target at 1 lights (0.200)"),
+            "{f}"
+        );
+        let f = cost_findings(&[row(1, 1.0, 0.6), row(10, 1.0, 0.8)], 0.5);
+        assert!(f.contains("every count reaches the 0.5 target"), "{f}");
     }
 
     #[test]

@@ -2,7 +2,10 @@
 //! (DejaVu Sans, `fonts/LICENSE-DejaVu.txt`), so no system font or
 //! fontconfig is needed: log-log line plots with a legend ([`Plot`]) and a
 //! labelled row of image tiles ([`Gallery`]). Used by the daemon's reports
-//! and the simulator's render report.
+//! and the simulator's render report, with [`machine`], the machine the
+//! figures were measured on.
+
+pub mod machine;
 
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};

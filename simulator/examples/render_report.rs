@@ -8,6 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use lightstage_plot::machine::Machine;
 use lightstage_plot::{Gallery, LegendAt, Plot, Series, Tile};
 use lightstage_schemas::{DomeCalibration, SimDomeSpec};
 use lightstage_simulator::render::{
@@ -291,9 +292,7 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
          - samples: CI scale (1/64) with n x n stratified samples per pixel,\n  \
            reference 144 spp;\n\
          - shadow offset: CI scale, 16 spp, shadow-ray origin offset along the normal,\n  \
-           reference the default 0.05 mm. Too small an offset lets f32 rounding\n  \
-           shadow a surface by itself (acne); too large leaks light through thin parts\n  \
-           and misses contact shadows.\n\n\
+           reference the default 0.05 mm.\n\n\
          | series | parameter | size | time (ms) | relative RMS error |\n\
          |---|---|---|---|---|\n",
     );
@@ -303,6 +302,11 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
             r.series, r.param, r.size.0, r.size.1, r.ms, r.error
         ));
     }
+    md.push_str(&format!(
+        "\n{}\n\nWhat these rows show (each sentence computed from the table):\n\n{}\n",
+        Machine::probe().sentence(),
+        findings(&rows)
+    ));
     md.push_str(
         "\n![error against time](render-error.png)\n\n\
          The plot: relative RMS error against time per frame, both on log\n\
@@ -317,6 +321,56 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
             r.series, r.param, r.size.0, r.size.1, r.ms, r.error
         );
     }
+}
+
+/// Three significant figures, or an exponent for the very small.
+fn sig3(v: f64) -> String {
+    let a = v.abs();
+    if a == 0.0 || !a.is_finite() {
+        format!("{v}")
+    } else if a >= 1000.0 {
+        format!("{v:.0}")
+    } else if a >= 0.001 {
+        let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        format!("{v:.2e}")
+    }
+}
+
+/// One sentence per series, from its rows: how error and time move from
+/// its first row to its last, and where the error is least.
+fn findings(rows: &[Row]) -> String {
+    let mut names: Vec<&str> = rows.iter().map(|r| r.series).collect();
+    names.dedup();
+    let mut out = Vec::new();
+    for name in names {
+        let mine: Vec<&Row> = rows.iter().filter(|r| r.series == name).collect();
+        let (Some(first), Some(last)) = (mine.first(), mine.last()) else {
+            continue;
+        };
+        let Some(best) = mine.iter().min_by(|a, b| a.error.total_cmp(&b.error)) else {
+            continue;
+        };
+        let verb = if last.error < first.error {
+            "falls"
+        } else {
+            "rises"
+        };
+        out.push(format!(
+            "- {name}: from {} to {} the error {verb} from {} to {} and the time goes from {} to {} ms; \
+             the least error, {}, is at {}.",
+            first.param,
+            last.param,
+            sig3(first.error),
+            sig3(last.error),
+            sig3(first.ms),
+            sig3(last.ms),
+            sig3(best.error),
+            best.param
+        ));
+    }
+    out.join("\n")
 }
 
 fn plot(rows: &[Row], path: &Path) {
@@ -357,4 +411,42 @@ fn main() {
         error_study(&dome, &out);
     }
     println!("wrote {}", out.display());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(series: &'static str, param: &str, ms: f64, error: f64) -> Row {
+        Row {
+            series,
+            param: param.into(),
+            size: (1, 1),
+            ms,
+            error,
+        }
+    }
+
+    #[test]
+    fn findings_follow_the_rows() {
+        let rows = [
+            row("shadow offset", "0 mm", 1.0, 0.3),
+            row("shadow offset", "0.05 mm", 1.0, 0.001),
+            row("shadow offset", "8 mm", 1.0, 0.2),
+        ];
+        let f = findings(&rows);
+        assert!(
+            f.contains("from 0 mm to 8 mm the error falls from 0.300 to 0.200"),
+            "{f}"
+        );
+        assert!(f.contains("the least error, 0.00100, is at 0.05 mm"), "{f}");
+        let rows = [
+            row("samples", "1 spp", 1.0, 0.01),
+            row("samples", "36 spp", 30.0, 0.02),
+        ];
+        let f = findings(&rows);
+        assert!(f.contains("the error rises from 0.0100 to 0.0200"), "{f}");
+        assert!(f.contains("the least error, 0.0100, is at 1 spp"), "{f}");
+        assert_eq!(findings(&[]), "");
+    }
 }
