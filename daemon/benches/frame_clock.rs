@@ -8,8 +8,30 @@ fn percentile(sorted: &[u64], p: f64) -> u64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(String, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"frame_clock","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
+
 fn main() {
-    for (fps, frames) in [(90u64, 900u64), (1000, 5000)] {
+    // `--quick`: a tenth of the frames, for checking the regeneration script.
+    let div = if std::env::args().any(|a| a == "--quick") {
+        10
+    } else {
+        1
+    };
+    let mut figures = Vec::new();
+    let mut setup = Vec::new();
+    for (fps, frames) in [(90u64, 900u64 / div), (1000, 5000 / div)] {
         let clock = FrameClock::start(
             MonotonicTime::new(),
             frames,
@@ -27,5 +49,19 @@ fn main() {
             percentile(&lateness, 0.99) as f64 / 1e3,
             *lateness.last().unwrap() as f64 / 1e3,
         );
+        setup.push(format!("{fired} frames at {fps} fps"));
+        for (what, v) in [
+            ("p50", percentile(&lateness, 0.5)),
+            ("p99", percentile(&lateness, 0.99)),
+            ("max", *lateness.last().unwrap()),
+        ] {
+            figures.push((format!("{fps} fps lateness {what}"), v as f64 / 1e3, "us"));
+        }
+        figures.push((
+            format!("{fps} fps late frames (> 1 ms)"),
+            late as f64,
+            "frames",
+        ));
     }
+    println!("{}", summary_line(&setup.join(", "), &figures));
 }

@@ -11,8 +11,22 @@ use lightstage_schemas::PixelFormat;
 
 const RUNS: usize = 7;
 
-fn median_ms(mut f: impl FnMut()) -> f64 {
-    let mut times: Vec<f64> = (0..RUNS)
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"preview","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
+
+fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..runs)
         .map(|_| {
             let t = Instant::now();
             f();
@@ -20,10 +34,16 @@ fn median_ms(mut f: impl FnMut()) -> f64 {
         })
         .collect();
     times.sort_by(f64::total_cmp);
-    times[RUNS / 2]
+    times[runs / 2]
 }
 
 fn main() {
+    // `--quick`: one run each, for checking the regeneration script.
+    let runs = if std::env::args().any(|a| a == "--quick") {
+        1
+    } else {
+        RUNS
+    };
     let (w, h) = (2668usize, 4096usize);
     // A deterministic texture, so nothing is constant-folded.
     let pixels: Vec<u8> = (0..w * h).map(|i| ((i * 7919) % 251) as u8).collect();
@@ -35,18 +55,29 @@ fn main() {
         pixel_format: "BayerRG8".into(),
         pixels,
     };
-    let binned = median_ms(|| {
+    let binned = median_ms(runs, || {
         let t = thumbnail(&frame, 256).expect("a thumbnail");
         std::hint::black_box(t);
     });
-    let full = median_ms(|| {
+    let full = median_ms(runs, || {
         let raw: Vec<f32> = frame.pixels.iter().map(|&v| f32::from(v)).collect();
         let rgb = demosaic(&raw, w, h, PixelFormat::BayerRG8, Method::Bilinear).expect("demosaic");
         std::hint::black_box(rgb);
     });
     println!(
         "preview 2668x4096 -> 256 px: bin+demosaic+PNG median {binned:.1} ms; \
-         full-frame bilinear demosaic alone median {full:.1} ms; ratio {:.1}x ({RUNS} runs each)",
+         full-frame bilinear demosaic alone median {full:.1} ms; ratio {:.1}x ({runs} runs each)",
         full / binned
+    );
+    println!(
+        "{}",
+        summary_line(
+            &format!("one 2668x4096 BayerRG8 frame to 256 px, medians of {runs} runs"),
+            &[
+                ("bin + demosaic + PNG (the API's thumbnail)", binned, "ms"),
+                ("full-frame bilinear demosaic alone", full, "ms"),
+                ("ratio full / binned", full / binned, "x"),
+            ],
+        )
     );
 }

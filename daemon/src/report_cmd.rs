@@ -258,7 +258,7 @@ pub(crate) fn family_findings(rows: &[FamilyRow], lights: usize) -> String {
             .collect();
         if !unseen.is_empty() {
             out.push(format!(
-                "- {family} leaves lights unseen (black in the fit): {} lights seen.",
+                "- {family} leaves lights unseen (black in the fit); lights seen: {}.",
                 unseen.join(", ")
             ));
         }
@@ -1318,7 +1318,9 @@ mod tests {
             "{f}"
         );
         assert!(
-            f.contains("OLAT leaves lights unseen (black in the fit): 100 of 460 at 2 s"),
+            f.contains(
+                "OLAT leaves lights unseen (black in the fit); lights seen: 100 of 460 at 2 s."
+            ),
             "{f}"
         );
         assert!(!f.contains("Group-5 leaves"), "{f}");

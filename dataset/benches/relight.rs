@@ -20,13 +20,33 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"relight","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
+
 fn main() {
     let args: Vec<usize> = std::env::args()
         .skip(1)
         .filter_map(|a| a.parse().ok())
         .collect();
+    // `--quick`: a short run for checking the regeneration script.
+    let quick = std::env::args().any(|a| a == "--quick");
     let get = |i: usize, d: usize| args.get(i).copied().unwrap_or(d);
-    let (lights, width, height, runs) = (get(0, 64), get(1, 512), get(2, 384), get(3, 15));
+    let (lights, width, height, runs) = if quick {
+        (get(0, 8), get(1, 128), get(2, 96), get(3, 3))
+    } else {
+        (get(0, 64), get(1, 512), get(2, 384), get(3, 15))
+    };
     let mut basis = OlatBasis::new(width, height).expect("size");
     for j in 0..lights {
         let img = (0..width * height * 3)
@@ -77,5 +97,25 @@ fn main() {
     println!(
         "ratio relight/baseline throughput: {:.2} (target >= 0.5)",
         b / r
+    );
+    println!(
+        "{}",
+        summary_line(
+            &format!(
+                "{lights} lights of {width}x{height} RGB f32 ({:.0} MB), {runs} runs, 1 thread",
+                bytes / 1e6
+            ),
+            &[
+                ("plain sum (bandwidth baseline)", b * 1e3, "ms"),
+                ("plain sum throughput", bytes / b / 1e9, "GB/s"),
+                ("relight (weighted sum)", r * 1e3, "ms"),
+                ("relight throughput", bytes / r / 1e9, "GB/s"),
+                (
+                    "ratio relight / baseline throughput",
+                    b / r,
+                    "(target >= 0.5)"
+                ),
+            ],
+        )
     );
 }

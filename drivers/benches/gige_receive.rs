@@ -13,7 +13,9 @@
 //! frame-sized memory, and (no network) a plain copy of the datagrams into
 //! frame-sized memory. Modes alternate within each round; medians.
 //!
-//! Run: `cargo bench -p lightstage-drivers --bench gige_receive`.
+//! Run: `cargo bench -p lightstage-drivers --bench gige_receive [-- --quick]`.
+//! The last line, `BENCH_JSON {...}`, is the machine-readable summary
+//! `docs/regen-figures.sh` collects.
 
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::mpsc;
@@ -230,15 +232,30 @@ impl Bench<'_> {
     }
 }
 
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"gige_receive","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }
 
 fn main() {
-    // `cargo bench` passes --bench; `cargo test --benches` passes nothing
-    // useful either: one quick round keeps the test run short.
-    let quick = !std::env::args().any(|a| a == "--bench");
+    // `cargo bench` passes --bench; `cargo test --benches` does not: one
+    // quick round keeps the test run short, as `--quick` asks.
+    let quick =
+        !std::env::args().any(|a| a == "--bench") || std::env::args().any(|a| a == "--quick");
     let rounds = if quick { 1 } else { ROUNDS };
     let frames_per_round = if quick { 1 } else { FRAMES_PER_ROUND };
     let image: Vec<u8> = (0..WIDTH * HEIGHT).map(|i| (i * 7) as u8).collect();
@@ -385,4 +402,66 @@ fn main() {
         cpu_ratio(&gvsp, &into_frame)
     );
     println!("  payload packets received in place: {in_place} of {packets} datagrams");
+    println!(
+        "{}",
+        summary_line(
+            &format!(
+                "{WIDTH}x{HEIGHT} BayerRG8, {PACKET_SIZE}-byte packets, {frames_per_round} frames x {rounds} rounds, medians"
+            ),
+            &[
+                (
+                    "GVSP receive + assembly (driver)",
+                    med(&gvsp, Sample::mbps),
+                    "MB/s"
+                ),
+                (
+                    "plain recv, hot 64 KiB buffer",
+                    med(&plain, Sample::mbps),
+                    "MB/s"
+                ),
+                (
+                    "plain recv, frame-sized memory",
+                    med(&into_frame, Sample::mbps),
+                    "MB/s"
+                ),
+                (
+                    "memcpy into frame-sized memory (no network)",
+                    med(&memcpy, Sample::mbps),
+                    "MB/s"
+                ),
+                ("producer (send_to, sender thread)", producer.mbps(), "MB/s"),
+                (
+                    "GVSP CPU time per GB",
+                    med(&gvsp, Sample::cpu_s_per_gb),
+                    "s/GB"
+                ),
+                (
+                    "plain hot CPU time per GB",
+                    med(&plain, Sample::cpu_s_per_gb),
+                    "s/GB"
+                ),
+                (
+                    "plain frame-memory CPU time per GB",
+                    med(&into_frame, Sample::cpu_s_per_gb),
+                    "s/GB"
+                ),
+                (
+                    "ratio GVSP / plain hot buffer",
+                    ratio(&gvsp, &plain),
+                    "(target >= 0.8)"
+                ),
+                (
+                    "ratio GVSP / plain frame memory",
+                    ratio(&gvsp, &into_frame),
+                    ""
+                ),
+                ("CPU ratio plain hot / GVSP", cpu_ratio(&gvsp, &plain), ""),
+                (
+                    "CPU ratio plain frame memory / GVSP",
+                    cpu_ratio(&gvsp, &into_frame),
+                    ""
+                ),
+            ],
+        )
+    );
 }

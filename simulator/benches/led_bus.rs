@@ -24,6 +24,20 @@ const BAUD: u32 = 3_000_000;
 const RUNS: usize = 5;
 const STEPS: u64 = 3000;
 
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(String, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"led_bus","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -116,6 +130,7 @@ fn main() {
         "measured/s",
         "enc ns/st"
     );
+    let mut figures = Vec::new();
     let families = [
         ("olat", PatternKind::Olat, 1),
         ("random5", PatternKind::Random, 5),
@@ -130,7 +145,12 @@ fn main() {
             .iter()
             .max_by_key(|p| p.steps.iter().map(StepLevels::encoded_len).sum::<usize>())
             .expect("a bus");
-        report(name, &dome, busiest, matches!(name, "olat" | "group5"));
+        figures.extend(report(
+            name,
+            &dome,
+            busiest,
+            matches!(name, "olat" | "group5"),
+        ));
     }
     // Worst case for Group-5: all five lights on the benchmarked bus, every step.
     let bus0: Vec<u8> = (1..=58).collect();
@@ -151,10 +171,23 @@ fn main() {
             })
             .collect(),
     };
-    report("group5-worst", &dome, &worst, true);
+    figures.extend(report("group5-worst", &dome, &worst, true));
+    println!(
+        "{}",
+        summary_line(
+            &format!("{BAUD} baud, {STEPS} steps, medians of {RUNS} runs, the busiest bus"),
+            &figures
+        )
+    );
 }
 
-fn report(name: &str, dome: &DomeCalibration, plan: &BusPlan, measure: bool) {
+/// Prints one family's row; returns its figures for the summary line.
+fn report(
+    name: &str,
+    dome: &DomeCalibration,
+    plan: &BusPlan,
+    measure: bool,
+) -> Vec<(String, f64, &'static str)> {
     let lens: Vec<usize> = plan.steps.iter().map(StepLevels::encoded_len).collect();
     let max = *lens.iter().max().unwrap_or(&0);
     let mean = lens.iter().sum::<usize>() as f64 / lens.len() as f64;
@@ -168,15 +201,21 @@ fn report(name: &str, dome: &DomeCalibration, plan: &BusPlan, measure: bool) {
         / f64::from(protocol::BITS_PER_BYTE)
         / wire_bytes_per_step(mean.ceil() as usize, shape);
     let encode = median((0..RUNS).map(|_| encode_ns_per_step(&plan.steps)).collect());
-    let measured = if measure {
-        format!(
-            "{:.0}",
-            median((0..RUNS).map(|_| steps_per_second(dome, plan)).collect())
-        )
-    } else {
-        "-".into()
-    };
+    let measured_per_s =
+        measure.then(|| median((0..RUNS).map(|_| steps_per_second(dome, plan)).collect()));
+    let measured = measured_per_s.map_or_else(|| "-".into(), |v| format!("{v:.0}"));
     println!(
         "{name:<14} {max:>8} {mean:>9.2} {wire:>12.2} {wire_max:>12.0} {wire_mean:>13.0} {measured:>11} {encode:>10.1}"
     );
+    let mut figures = vec![
+        (format!("{name} max bytes per step"), max as f64, "B"),
+        (format!("{name} mean bytes per step"), mean, "B"),
+        (format!("{name} wire steps/s at max"), wire_max, "steps/s"),
+        (format!("{name} wire steps/s at mean"), wire_mean, "steps/s"),
+        (format!("{name} encode time per step"), encode, "ns"),
+    ];
+    if let Some(v) = measured_per_s {
+        figures.push((format!("{name} measured steps/s"), v, "steps/s"));
+    }
+    figures
 }
