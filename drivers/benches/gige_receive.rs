@@ -257,7 +257,9 @@ fn main() {
     let quick =
         !std::env::args().any(|a| a == "--bench") || std::env::args().any(|a| a == "--quick");
     let rounds = if quick { 1 } else { ROUNDS };
-    let frames_per_round = if quick { 1 } else { FRAMES_PER_ROUND };
+    // Two frames at least: a round that repeats the previous round's only
+    // block id would be taken for a duplicate of a finished block.
+    let frames_per_round = if quick { 2 } else { FRAMES_PER_ROUND };
     let image: Vec<u8> = (0..WIDTH * HEIGHT).map(|i| (i * 7) as u8).collect();
     let frames: Vec<Vec<Vec<u8>>> = (1..=frames_per_round)
         .map(|b| frame_packets(b, &image))
