@@ -266,7 +266,12 @@ pub(crate) fn report_benches(summaries: &Path, docs: &Path) -> anyhow::Result<()
     }
     blocks.sort();
     blocks.dedup();
-    for block in blocks.iter().filter(|b| !benches.contains(&b.as_str())) {
+    // The reports fill their own blocks (`lightstage report KIND --docs`).
+    let by_reports = ["envmap-resolution", "pattern-family", "relight-cost"];
+    for block in blocks
+        .iter()
+        .filter(|b| !benches.contains(&b.as_str()) && !by_reports.contains(&b.as_str()))
+    {
         println!("figures:{block}: no bench summary for it here (left as it is)");
     }
     for bench in benches {

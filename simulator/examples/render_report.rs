@@ -200,6 +200,8 @@ fn timed(
 }
 
 fn error_study(dome: &DomeCalibration, out: &Path) {
+    // Before the timings, so the load average is the one they ran under.
+    let machine = Machine::probe();
     let cam = front_camera(dome);
     let lights = nearest_lights(dome, [-0.7, 0.2, 0.7], 5);
     let base = RenderOptions::default();
@@ -304,7 +306,7 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
     }
     md.push_str(&format!(
         "\n{}\n\nWhat these rows show (each sentence computed from the table):\n\n{}\n",
-        Machine::probe().sentence(),
+        machine.sentence(),
         findings(&rows)
     ));
     md.push_str(
