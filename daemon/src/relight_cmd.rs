@@ -11,13 +11,14 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use lightstage_dataset::demosaic::{Method, demosaic};
 use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
+use lightstage_dataset::openexr;
 use lightstage_dataset::relight::{
     OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
     OlatManifestLight, olat_file_name,
 };
 use lightstage_patterns::Plan;
 use lightstage_schemas::{CameraFrameStatus, DomeCalibration, StepKind};
-use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfig, exr};
+use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfig};
 use lightstage_take::{FrameSlot, TakeReader};
 
 use crate::plan_cmd::load_dome;
@@ -28,7 +29,7 @@ pub(crate) struct RelightArgs {
     /// An OLAT directory: `olat.json` and one EXR per light.
     #[arg(long)]
     olat: PathBuf,
-    /// A lat-long env map, `.exr` (RGB FLOAT) or `.hdr` (Radiance).
+    /// A lat-long env map, `.exr` (RGB, any compression) or `.hdr` (Radiance).
     #[arg(long)]
     envmap: PathBuf,
     /// Zero NaN, infinite and negative texels (and report how many)
@@ -76,10 +77,11 @@ pub(crate) struct TakeOlatArgs {
     take: PathBuf,
     #[arg(long)]
     camera: u32,
-    /// Sensor black level subtracted from every pixel, DN (the simulated
-    /// cameras' is 4).
-    #[arg(long, default_value_t = 4.0)]
-    black_level_dn: f64,
+    /// Sensor black level subtracted from every pixel, DN. Default: the
+    /// camera's `black_level_dn` in the take's calibration, as `export`
+    /// subtracts.
+    #[arg(long, value_parser = crate::parse_black_level)]
+    black_level_dn: Option<f64>,
     #[arg(long, value_enum, default_value_t = DemosaicArg::Bilinear)]
     demosaic: DemosaicArg,
     /// The OLAT directory to write (created if missing).
@@ -87,8 +89,19 @@ pub(crate) struct TakeOlatArgs {
     out: PathBuf,
 }
 
-/// Reads a lat-long map by extension: EXR through the simulator's reader
-/// (until the dataset crate has its own), HDR through the dataset's.
+/// Reads a linear RGB image from an EXR through the one reader
+/// (`lightstage_dataset::openexr`, bounded by the file's size).
+pub(crate) fn read_exr_linear(bytes: &[u8]) -> anyhow::Result<LinearImage> {
+    let img = openexr::decode_rgb(bytes)?;
+    Ok(LinearImage {
+        width: u32::try_from(img.width)?,
+        height: u32::try_from(img.height)?,
+        rgb: img.pixels.into_iter().flatten().collect(),
+    })
+}
+
+/// Reads a lat-long map by extension, EXR or HDR, through the dataset's
+/// readers.
 pub(crate) fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
     let what = || format!("--envmap {}", path.display());
     let bytes = std::fs::read(path).with_context(what)?;
@@ -98,19 +111,7 @@ pub(crate) fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
         .map(str::to_ascii_lowercase);
     match ext.as_deref() {
         Some("hdr") => Ok(envmap::read_hdr(&bytes).with_context(what)?),
-        Some("exr") => {
-            let img = exr::decode(&bytes).with_context(what)?;
-            let lin = LinearImage::from_exr(&img).with_context(what)?;
-            Ok(EnvMap {
-                width: lin.width as usize,
-                height: lin.height as usize,
-                texels: lin
-                    .rgb
-                    .chunks_exact(3)
-                    .map(|p| [p[0], p[1], p[2]])
-                    .collect(),
-            })
-        }
+        Some("exr") => Ok(envmap::read_exr(&bytes).with_context(what)?),
         _ => bail!(
             "--envmap {}: the name must end in .exr or .hdr",
             path.display()
@@ -135,11 +136,12 @@ pub(crate) fn read_olat_dir(dir: &Path) -> anyhow::Result<(OlatManifest, OlatBas
     }
     let mut basis = OlatBasis::new(manifest.width, manifest.height)
         .with_context(|| format!("--olat {}", index.display()))?;
-    for entry in &manifest.lights {
-        let path = dir.join(&entry.file);
+    for (i, entry) in manifest.lights.iter().enumerate() {
+        let path = manifest
+            .entry_path(dir, i)
+            .with_context(|| format!("--olat {}", index.display()))?;
         let what = || format!("--olat {}", path.display());
-        let img = exr::decode(&std::fs::read(&path).with_context(what)?).with_context(what)?;
-        let lin = LinearImage::from_exr(&img).with_context(what)?;
+        let lin = read_exr_linear(&std::fs::read(&path).with_context(what)?).with_context(what)?;
         if (lin.width as usize, lin.height as usize) != (manifest.width, manifest.height) {
             bail!(
                 "--olat {}: {}x{}, olat.json says {}x{}",
@@ -288,11 +290,12 @@ pub(crate) fn sim_olat(args: &SimOlatArgs) -> anyhow::Result<()> {
 /// step's level, demosaiced; a light seen in several frames gets their
 /// mean. Frames the journal or the index does not mark as good are listed
 /// in `missing_frames`. Units: DN above black per unit level (the take has
-/// no radiometric calibration), so relit images are in DN too.
+/// no radiometric calibration), so relit images are in DN too. The black
+/// level is `black_level_dn`, or the calibration's for the camera.
 pub(crate) fn olat_from_take(
     dir: &Path,
     camera: u32,
-    black_level_dn: f64,
+    black_level_dn: Option<f64>,
     method: Method,
 ) -> anyhow::Result<(OlatManifest, OlatBasis)> {
     let reader = TakeReader::open(dir).with_context(|| format!("take {}", dir.display()))?;
@@ -303,6 +306,7 @@ pub(crate) fn olat_from_take(
         .with_context(|| format!("--camera {camera}: not in the take's calibration"))?;
     let (w, h) = (cal.width as usize, cal.height as usize);
     let format = cal.pixel_format;
+    let black_level_dn = black_level_dn.unwrap_or(cal.black_level_dn);
     let frames = reader
         .camera(camera)
         .with_context(|| format!("--camera {camera}"))?;
@@ -530,7 +534,7 @@ mod tests {
         let (dir, singles) = olat_take(root.path(), 4);
         assert_eq!(singles.len(), 36);
         let dropped_light = singles.iter().find(|s| s.0 == 4).map(|s| s.1);
-        let (manifest, basis) = olat_from_take(&dir, 0, 4.0, Method::Bilinear).unwrap();
+        let (manifest, basis) = olat_from_take(&dir, 0, Some(4.0), Method::Bilinear).unwrap();
         assert_eq!(manifest.missing_frames, vec![4]);
         assert_eq!(
             basis.len(),
@@ -553,7 +557,7 @@ mod tests {
         let (back, read) = read_olat_dir(&out).unwrap();
         assert_eq!(back, manifest);
         assert_eq!(read, basis);
-        assert!(olat_from_take(&dir, 1, 4.0, Method::Bilinear).is_err());
+        assert!(olat_from_take(&dir, 1, None, Method::Bilinear).is_err());
     }
 
     #[test]
@@ -595,8 +599,7 @@ mod tests {
             out: out.clone(),
         };
         relight(&args(false)).unwrap();
-        let relit =
-            LinearImage::from_exr(&exr::decode(&std::fs::read(&out).unwrap()).unwrap()).unwrap();
+        let relit = read_exr_linear(&std::fs::read(&out).unwrap()).unwrap();
         let env = read_envmap(&env_path).unwrap();
         let want = basis
             .relight(&basis.envmap_weights(&env, 2).unwrap())

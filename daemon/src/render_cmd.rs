@@ -79,8 +79,10 @@ pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {
 
 fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
     let bytes = std::fs::read(path).with_context(|| format!("--envmap {}", path.display()))?;
-    let img = exr::decode(&bytes).with_context(|| format!("--envmap {}", path.display()))?;
-    EnvMap::from_exr(&img).with_context(|| format!("--envmap {}", path.display()))
+    let img = crate::relight_cmd::read_exr_linear(&bytes)
+        .with_context(|| format!("--envmap {}", path.display()))?;
+    EnvMap::new(img.width, img.height, img.rgb)
+        .with_context(|| format!("--envmap {}", path.display()))
 }
 
 pub(crate) fn render(args: &RenderArgs) -> anyhow::Result<()> {

@@ -262,6 +262,16 @@ fn sim_envmap(path: &Path, bad: bool) {
     std::fs::write(path, sim_exr::encode(&img).unwrap()).unwrap();
 }
 
+/// Reads an EXR through the one reader (the dataset's, over the `exr` crate).
+fn read_exr(bytes: &[u8]) -> ExrImage {
+    let c = lightstage_dataset::openexr::decode_channels(bytes).unwrap();
+    ExrImage {
+        width: c.width as u32,
+        height: c.height as u32,
+        channels: c.channels,
+    }
+}
+
 fn energy(img: &ExrImage, channel: &str) -> f64 {
     let (w, h) = (img.width as usize, img.height as usize);
     let v = img.channel(channel).unwrap();
@@ -283,7 +293,7 @@ fn envmap_resample_reads_the_simulators_exr_and_preserves_energy() {
     let dir = tempfile::tempdir().unwrap();
     let input = dir.path().join("sky.exr");
     sim_envmap(&input, false);
-    let source = sim_exr::decode(&std::fs::read(&input).unwrap()).unwrap();
+    let source = read_exr(&std::fs::read(&input).unwrap());
     let out = dir.path().join("small.exr");
     let (i, o) = (input.to_str().unwrap(), out.to_str().unwrap());
     let said = ok(&[
@@ -292,7 +302,7 @@ fn envmap_resample_reads_the_simulators_exr_and_preserves_energy() {
     assert!(said.contains("16x8") && said.contains("8x4"), "{said}");
     // The output reads with the simulator's own reader, so `sim render
     // --envmap` takes it.
-    let small = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    let small = read_exr(&std::fs::read(&out).unwrap());
     assert_eq!((small.width, small.height), (8, 4));
     for c in ["R", "G", "B"] {
         let (a, b) = (energy(&source, c), energy(&small, c));
@@ -315,7 +325,7 @@ fn envmap_resample_reads_the_simulators_exr_and_preserves_energy() {
         "--out",
         o,
     ]);
-    let n = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    let n = read_exr(&std::fs::read(&out).unwrap());
     let mean = (energy(&n, "R") + energy(&n, "G") + energy(&n, "B")) / 3.0;
     assert!((mean - 8.0).abs() < 1e-3, "{mean}");
 }
@@ -349,7 +359,7 @@ fn envmap_resample_refuses_bad_texels_unless_sanitized_and_bad_arguments() {
     ]);
     assert!(res.status.success());
     assert!(String::from_utf8_lossy(&res.stderr).contains("sanitized 2 texel channels"));
-    let img = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    let img = read_exr(&std::fs::read(&out).unwrap());
     assert!(
         img.channel("R")
             .unwrap()
@@ -564,7 +574,7 @@ fn envmap_resample_reads_radiance_hdr() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    let small = sim_exr::decode(&std::fs::read(&out).unwrap()).unwrap();
+    let small = read_exr(&std::fs::read(&out).unwrap());
     assert_eq!((small.width, small.height), (8, 4));
     let e = source.energy();
     for (k, c) in ["R", "G", "B"].into_iter().enumerate() {
@@ -575,4 +585,101 @@ fn envmap_resample_reads_radiance_hdr() {
             e[k]
         );
     }
+}
+
+/// An OLAT take of a 12-light dome whose camera 0 has a black level of
+/// 10 DN in the calibration; every frame is flat at 30 DN.
+fn write_olat_take(root: &Path) -> std::path::PathBuf {
+    let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+        lights: 12,
+        cameras: 1,
+        ..SimDomeSpec::default()
+    });
+    for c in &mut dome.cameras {
+        (c.width, c.height) = (8, 6);
+        c.black_level_dn = 10.0;
+    }
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Olat, 1),
+        TakeLength::Frames(20),
+    );
+    config.photosensitivity_acknowledged = true;
+    let plan = Plan::new(&dome, &config).unwrap();
+    let manifest = TakeManifest {
+        schema_version: lightstage_schemas::SCHEMA_VERSION,
+        take_id: "olat-take".into(),
+        state: TakeState::Planned,
+        reason: None,
+        created_unix_ns: 0,
+        updated_unix_ns: 0,
+        software_version: "lightstage test".into(),
+        config,
+        plan: plan.summarize().unwrap(),
+        calibration: dome,
+        cameras: vec![0],
+        frames_planned: 20,
+        frames_journaled: 0,
+    };
+    let mut take = TakeWriter::create(root, manifest).unwrap();
+    take.write_pattern_table(&plan.pattern_table()).unwrap();
+    for step in plan.steps() {
+        let entry = FrameIndex {
+            frame: step.frame,
+            block_id: step.frame + 1,
+            device_timestamp_ns: step.t_ns,
+            trigger_counter: Some(step.frame as u32),
+            slot: FrameSlot::Ok,
+        };
+        take.camera(0)
+            .unwrap()
+            .write_frame(&entry, &[30; 48])
+            .unwrap();
+        take.append_step(&StepRecord {
+            frame: step.frame,
+            t_ns: step.t_ns,
+            pattern: step.pattern,
+            cameras: BTreeMap::from([(0, CameraFrameStatus::Ok)]),
+        })
+        .unwrap();
+    }
+    take.set_state(TakeState::Complete, None).unwrap();
+    take.dir().to_owned()
+}
+
+#[test]
+fn olat_subtracts_the_calibrations_black_level_unless_told_otherwise() {
+    let root = tempfile::tempdir().unwrap();
+    let take = write_olat_take(root.path());
+    let take = take.to_str().unwrap();
+    let first_sample = |out: &Path| {
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("olat.json")).unwrap()).unwrap();
+        let file = manifest["lights"][0]["file"].as_str().unwrap().to_owned();
+        read_exr(&std::fs::read(out.join(file)).unwrap())
+            .channel("G")
+            .unwrap()[0]
+    };
+    let by_default = root.path().join("default");
+    ok(&[
+        "olat",
+        take,
+        "--camera",
+        "0",
+        "--out",
+        by_default.to_str().unwrap(),
+    ]);
+    let told = root.path().join("told");
+    ok(&[
+        "olat",
+        take,
+        "--camera",
+        "0",
+        "--black-level-dn",
+        "4",
+        "--out",
+        told.to_str().unwrap(),
+    ]);
+    // (30 - 10) / level against (30 - 4) / level: the level cancels.
+    let ratio = first_sample(&by_default) / first_sample(&told);
+    assert!((ratio - 20.0 / 26.0).abs() < 1e-5, "ratio {ratio}");
 }

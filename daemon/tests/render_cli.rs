@@ -115,7 +115,12 @@ fn renders_a_mosaic_png_and_a_linear_exr() {
         e2.to_str().unwrap(),
     ]);
     let read = |p: &std::path::Path| {
-        lightstage_simulator::render::exr::decode(&std::fs::read(p).unwrap()).unwrap()
+        let c = lightstage_dataset::openexr::decode_channels(&std::fs::read(p).unwrap()).unwrap();
+        lightstage_simulator::render::ExrImage {
+            width: c.width as u32,
+            height: c.height as u32,
+            channels: c.channels,
+        }
     };
     let (a, b) = (read(&e1), read(&e2));
     assert_eq!((a.width, a.height), (42, 64));

@@ -33,6 +33,14 @@ pub enum EnvMapError {
     BadScanline { row: usize, message: String },
     #[error("{0}")]
     Exr(String),
+    /// A header value beyond the reader's limit or the file's size,
+    /// refused before anything is allocated from it.
+    #[error("HDR `{field}` {found}: {limit}")]
+    Limit {
+        field: &'static str,
+        found: String,
+        limit: String,
+    },
     #[error("{path}: {message}")]
     Io { path: String, message: String },
     #[error("{path}: unknown env map extension; expected .exr or .hdr")]
@@ -110,6 +118,47 @@ fn rgbe_to_rgb(p: [u8; 4]) -> [f32; 3] {
     ]
 }
 
+/// Widest and tallest HDR image read (a 32k env map is 32768 x 16384).
+pub const HDR_MAX_SIDE: usize = 32_768;
+/// Most texels read: 2^28, 3 GiB of f32 RGB.
+pub const HDR_MAX_TEXELS: usize = 1 << 28;
+
+/// The fewest bytes a scanline of `width` texels can take in this reader's
+/// formats: an RLE line is a 4-byte header and, per channel, runs of at
+/// most 127 texels in 2 bytes; a flat line is 4 bytes a texel.
+pub fn hdr_min_scanline_bytes(width: usize) -> usize {
+    if (8..=0x7fff).contains(&width) {
+        4 + 4 * 2 * width.div_ceil(127)
+    } else {
+        4 * width
+    }
+}
+
+/// Checks a resolution line against the limits and against the bytes left
+/// for the scanlines, before any texel is allocated.
+fn check_hdr_size(width: usize, height: usize, data_len: usize) -> Result<(), EnvMapError> {
+    let found = format!("{width}x{height}");
+    let side = width.max(height);
+    if side > HDR_MAX_SIDE || width.saturating_mul(height) > HDR_MAX_TEXELS {
+        return Err(EnvMapError::Limit {
+            field: "resolution",
+            found,
+            limit: format!("at most {HDR_MAX_SIDE} texels a side and {HDR_MAX_TEXELS} in all"),
+        });
+    }
+    let need = hdr_min_scanline_bytes(width).saturating_mul(height);
+    if need > data_len {
+        return Err(EnvMapError::Limit {
+            field: "resolution",
+            found,
+            limit: format!(
+                "its scanlines take at least {need} bytes, the file has {data_len} after the header"
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Reads a Radiance HDR image (top-to-bottom `-Y H +X W` orientation).
 pub fn read_hdr(bytes: &[u8]) -> Result<EnvMap, EnvMapError> {
     let mut pos = 0;
@@ -141,12 +190,13 @@ pub fn read_hdr(bytes: &[u8]) -> Result<EnvMap, EnvMapError> {
     let parts: Vec<&str> = text.split_whitespace().collect();
     let (height, width) = match parts.as_slice() {
         ["-Y", h, "+X", w] => match (h.parse::<usize>(), w.parse::<usize>()) {
-            (Ok(h), Ok(w)) if h > 0 && w > 0 && h.saturating_mul(w) <= 1 << 28 => (h, w),
+            (Ok(h), Ok(w)) if h > 0 && w > 0 => (h, w),
             _ => return Err(EnvMapError::Resolution(text)),
         },
         _ => return Err(EnvMapError::Resolution(text)),
     };
     let data = &bytes[pos..];
+    check_hdr_size(width, height, data.len())?;
     let mut at = 0;
     let mut texels = Vec::with_capacity(width * height);
     let mut scan = vec![[0u8; 4]; width];
@@ -267,6 +317,17 @@ mod tests {
         ));
         assert!(matches!(
             read_hdr(b"#?RADIANCE\n\n-Y 2 +X 2\n\x01\x02"),
+            Err(EnvMapError::Limit {
+                field: "resolution",
+                ..
+            })
+        ));
+        // As many bytes as the densest line needs, but a literal of 8
+        // texels leaves none for the other channels.
+        let mut short = b"#?RADIANCE\n\n-Y 1 +X 8\n\x02\x02\x00\x08\x08".to_vec();
+        short.extend_from_slice(&[1, 2, 3, 4, 5, 6, 7, 8]);
+        assert!(matches!(
+            read_hdr(&short),
             Err(EnvMapError::Truncated { row: 0 })
         ));
     }

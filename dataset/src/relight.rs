@@ -67,6 +67,12 @@ pub enum RelightError {
     Overflow { index: usize, value: f32 },
     #[error("dome radius {0} mm: must be finite and > 0")]
     DomeRadius(f64),
+    #[error("`{field}` is {found}: {limit}")]
+    Limit {
+        field: String,
+        found: String,
+        limit: String,
+    },
     #[error(transparent)]
     EnvMap(#[from] EnvMapError),
     #[error(transparent)]
@@ -101,6 +107,19 @@ impl OlatBasis {
     pub fn new(width: usize, height: usize) -> Result<Self, RelightError> {
         if width == 0 || height == 0 {
             return Err(RelightError::EmptyImage { width, height });
+        }
+        let side = width.max(height) as u64;
+        let pixels = (width as u64).saturating_mul(height as u64);
+        if side > crate::openexr::MAX_SIDE || pixels > crate::openexr::MAX_PIXELS {
+            return Err(RelightError::Limit {
+                field: "width x height".into(),
+                found: format!("{width} x {height}"),
+                limit: format!(
+                    "at most {} a side and {} pixels, as the EXR reader reads",
+                    crate::openexr::MAX_SIDE,
+                    crate::openexr::MAX_PIXELS
+                ),
+            });
         }
         Ok(Self {
             width,
@@ -606,6 +625,41 @@ pub struct OlatManifestLight {
     pub file: String,
 }
 
+impl OlatManifest {
+    /// Where `lights[index].file` is, confined to `dir`: the name must be
+    /// a relative path of plain components (no `..`, no root), and once
+    /// symbolic links are resolved it must still lie inside `dir`.
+    pub fn entry_path(
+        &self,
+        dir: &std::path::Path,
+        index: usize,
+    ) -> Result<std::path::PathBuf, RelightError> {
+        use std::path::{Component, Path};
+        let field = format!("lights[{index}].file");
+        let file = self.lights.get(index).map_or("", |l| l.file.as_str());
+        let outside = |why: &str| RelightError::Limit {
+            field: field.clone(),
+            found: format!("{file:?}"),
+            limit: format!("a file inside the OLAT directory; {why}"),
+        };
+        let relative = Path::new(file);
+        if file.is_empty()
+            || !relative
+                .components()
+                .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+        {
+            return Err(outside("a relative path without `..`"));
+        }
+        let path = dir.join(relative);
+        if let (Ok(root), Ok(real)) = (dir.canonicalize(), path.canonicalize())
+            && !real.starts_with(&root)
+        {
+            return Err(outside("a symbolic link leads out of it"));
+        }
+        Ok(path)
+    }
+}
+
 pub const OLAT_FORMAT: &str = "lightstage-olat";
 pub const OLAT_VERSION: u32 = 1;
 pub const OLAT_MANIFEST: &str = "olat.json";
@@ -782,5 +836,68 @@ mod tests {
         // rgb_gain is optional.
         let light: OlatLight = serde_json::from_str(r#"{"id":1,"position_mm":[0,0,1]}"#).unwrap();
         assert_eq!(light.rgb_gain, [1.0; 3]);
+    }
+
+    #[test]
+    fn olat_entries_outside_their_directory_are_refused_by_name() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = root.path().join("olat");
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::write(root.path().join("secret.exr"), b"x").unwrap();
+        std::os::unix::fs::symlink(root.path().join("secret.exr"), dir.join("link.exr")).unwrap();
+        std::fs::write(dir.join("light_0001.exr"), b"x").unwrap();
+        let files = [
+            "light_0001.exr",
+            "../secret.exr",
+            "/etc/passwd",
+            "a/../../secret.exr",
+            "",
+            "link.exr",
+        ];
+        let m = OlatManifest {
+            format: OLAT_FORMAT.into(),
+            version: OLAT_VERSION,
+            width: 1,
+            height: 1,
+            camera_id: None,
+            source: String::new(),
+            dome_radius_mm: 1100.0,
+            lights: files
+                .iter()
+                .enumerate()
+                .map(|(i, f)| OlatManifestLight {
+                    light: OlatLight {
+                        id: i as u32,
+                        position_mm: [0.0, 0.0, 1.0],
+                        rgb_gain: [1.0; 3],
+                    },
+                    file: (*f).into(),
+                })
+                .collect(),
+            missing_frames: Vec::new(),
+        };
+        assert_eq!(m.entry_path(&dir, 0).unwrap(), dir.join("light_0001.exr"));
+        for (i, file) in files.iter().enumerate().skip(1) {
+            match m.entry_path(&dir, i) {
+                Err(e @ RelightError::Limit { .. }) => {
+                    let text = e.to_string();
+                    assert!(text.contains(&format!("lights[{i}].file")), "{text}");
+                    assert!(text.contains("inside the OLAT directory"), "{text}");
+                }
+                other => panic!("{file:?}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_basis_larger_than_the_reader_reads_is_refused_not_overflowed() {
+        for (w, h) in [(usize::MAX, 2), (40_000, 1), (20_000, 20_000)] {
+            match OlatBasis::new(w, h) {
+                Err(e @ RelightError::Limit { .. }) => {
+                    assert!(e.to_string().contains("width x height"), "{e}");
+                }
+                other => panic!("{w}x{h}: {other:?}"),
+            }
+        }
     }
 }

@@ -425,3 +425,31 @@ fn every_dome_camera_answers_discovery_on_its_own_address() {
         assert_eq!(info.current_ip, cam.address().octets());
     }
 }
+
+#[test]
+fn a_payload_above_the_stream_limit_is_refused_before_any_buffer_exists() {
+    let address = Ipv4Addr::new(127, 0, 1, 23);
+    let _sim = sim(23, SimGigeConfig::default());
+    let camera = open(address);
+    let payload = camera.payload_size().unwrap();
+    let socket = transport(address);
+    let port = socket.local_addr().unwrap().port();
+    let err = camera
+        .open_stream(
+            socket,
+            Ipv4Addr::LOCALHOST,
+            port,
+            StreamOptions {
+                max_payload_bytes: payload - 1,
+                ..StreamOptions::default()
+            },
+        )
+        .unwrap_err();
+    match &err {
+        GigeError::PayloadTooLarge { bytes, max } => {
+            assert_eq!((*bytes, *max), (payload, payload - 1));
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(err.to_string().contains("PayloadSize"), "{err}");
+}

@@ -361,7 +361,7 @@ fn ground_truth_positions_lie_on_their_pixel_rays() {
         assert!(n[0] * to_cam[0] + n[1] * to_cam[1] + n[2] * to_cam[2] > 0.0);
     }
     // The EXR keeps them exactly.
-    let back = exr::decode(&exr::encode(&g.to_exr()).unwrap()).unwrap();
+    let back = read_exr(&exr::encode(&g.to_exr()).unwrap());
     assert_eq!(
         back.channel("P.Z").unwrap()[covered[0]],
         g.position_mm[covered[0]][2]
@@ -380,10 +380,19 @@ fn olat_images_round_trip_through_exr_files() {
     let dir = tempfile_dir();
     let path = dir.join("olat.exr");
     img.write_exr(&path).unwrap();
-    let back =
-        LinearImage::from_exr(&exr::decode(&std::fs::read(&path).unwrap()).unwrap()).unwrap();
+    let back = LinearImage::from_exr(&read_exr(&std::fs::read(&path).unwrap())).unwrap();
     assert_eq!(back, img);
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Reads an EXR through the one reader (the dataset's, over the `exr` crate).
+fn read_exr(bytes: &[u8]) -> exr::ExrImage {
+    let c = lightstage_dataset::openexr::decode_channels(bytes).unwrap();
+    exr::ExrImage {
+        width: c.width as u32,
+        height: c.height as u32,
+        channels: c.channels,
+    }
 }
 
 fn tempfile_dir() -> std::path::PathBuf {

@@ -1,8 +1,12 @@
-//! A minimal OpenEXR writer and reader: single-part scanline files, no
-//! compression, FLOAT channels. It follows the layout of the OpenEXR file
-//! format document: magic and version, header attributes ended by a null
-//! byte, a line offset table, then one chunk per scanline (`y`, byte count,
-//! each channel's samples in alphabetical channel order).
+//! A minimal OpenEXR writer: single-part scanline files, no compression,
+//! FLOAT channels. It follows the layout of the OpenEXR file format
+//! document: magic and version, header attributes ended by a null byte, a
+//! line offset table, then one chunk per scanline (`y`, byte count, each
+//! channel's samples in alphabetical channel order).
+//!
+//! There is no reader here: every EXR is read through the `exr` crate by
+//! `lightstage_dataset::openexr`, which checks the header against limits
+//! and the file's size before anything is allocated.
 
 use thiserror::Error;
 
@@ -11,12 +15,8 @@ const PIXEL_FLOAT: i32 = 2;
 
 #[derive(Debug, Error)]
 pub enum ExrError {
-    #[error("not an OpenEXR file (magic {found:#x}, expected {MAGIC:#x})")]
-    Magic { found: u32 },
     #[error("unsupported OpenEXR feature: {0}")]
     Unsupported(String),
-    #[error("truncated OpenEXR file at byte {at} of {len}")]
-    Truncated { at: usize, len: usize },
     #[error("malformed OpenEXR file: {0}")]
     Malformed(String),
     #[error("{channel}: {got} samples, expected {expected} (width x height)")]
@@ -121,150 +121,13 @@ pub fn encode(image: &ExrImage) -> Result<Vec<u8>, ExrError> {
     Ok(out)
 }
 
-struct Cursor<'a> {
-    b: &'a [u8],
-    at: usize,
-}
-
-impl<'a> Cursor<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], ExrError> {
-        let end = self.at.checked_add(n).filter(|e| *e <= self.b.len());
-        let end = end.ok_or(ExrError::Truncated {
-            at: self.at,
-            len: self.b.len(),
-        })?;
-        let s = &self.b[self.at..end];
-        self.at = end;
-        Ok(s)
-    }
-    fn u32(&mut self) -> Result<u32, ExrError> {
-        let s = self.take(4)?;
-        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
-    }
-    fn i32(&mut self) -> Result<i32, ExrError> {
-        Ok(self.u32()? as i32)
-    }
-    fn cstr(&mut self) -> Result<String, ExrError> {
-        let rest = &self.b[self.at.min(self.b.len())..];
-        let n = rest
-            .iter()
-            .position(|c| *c == 0)
-            .ok_or(ExrError::Truncated {
-                at: self.at,
-                len: self.b.len(),
-            })?;
-        let s = String::from_utf8_lossy(&rest[..n]).into_owned();
-        self.at += n + 1;
-        Ok(s)
-    }
-}
-
-/// Decodes what [`encode`] writes (and any other uncompressed single-part
-/// scanline file with FLOAT channels); refuses everything else by name.
-pub fn decode(bytes: &[u8]) -> Result<ExrImage, ExrError> {
-    let mut c = Cursor { b: bytes, at: 0 };
-    let magic = c.u32()?;
-    if magic != MAGIC {
-        return Err(ExrError::Magic { found: magic });
-    }
-    let version = c.u32()?;
-    if version & 0xff != 2 || version & !0xff & !0x400 != 0 {
-        return Err(ExrError::Unsupported(format!(
-            "version field {version:#x} (tiled, deep or multi-part)"
-        )));
-    }
-    let mut names = Vec::new();
-    let mut window = None;
-    let mut compression = None;
-    loop {
-        let name = c.cstr()?;
-        if name.is_empty() {
-            break;
-        }
-        let ty = c.cstr()?;
-        let size = c.i32()?;
-        let size = usize::try_from(size)
-            .map_err(|_| ExrError::Malformed(format!("attribute {name} size {size}")))?;
-        let value = c.take(size)?;
-        match (name.as_str(), ty.as_str()) {
-            ("channels", "chlist") => {
-                let mut v = Cursor { b: value, at: 0 };
-                loop {
-                    let ch = v.cstr()?;
-                    if ch.is_empty() {
-                        break;
-                    }
-                    let pt = v.i32()?;
-                    v.take(4)?;
-                    let (xs, ys) = (v.i32()?, v.i32()?);
-                    if pt != PIXEL_FLOAT || xs != 1 || ys != 1 {
-                        return Err(ExrError::Unsupported(format!(
-                            "channel {ch}: pixel type {pt}, sampling {xs}x{ys} (only FLOAT 1x1)"
-                        )));
-                    }
-                    names.push(ch);
-                }
-            }
-            ("compression", _) => compression = value.first().copied(),
-            ("dataWindow", "box2i") => {
-                let mut v = Cursor { b: value, at: 0 };
-                window = Some([v.i32()?, v.i32()?, v.i32()?, v.i32()?]);
-            }
-            _ => {}
-        }
-    }
-    if compression != Some(0) {
-        return Err(ExrError::Unsupported(format!(
-            "compression {compression:?} (only NO_COMPRESSION)"
-        )));
-    }
-    let [x0, y0, x1, y1] = window.ok_or(ExrError::Malformed("no dataWindow".into()))?;
-    let w = i64::from(x1) - i64::from(x0) + 1;
-    let h = i64::from(y1) - i64::from(y0) + 1;
-    if w <= 0 || h <= 0 || w * h * 4 * names.len() as i64 > bytes.len() as i64 {
-        return Err(ExrError::Malformed(format!(
-            "data window {w}x{h} does not fit the file"
-        )));
-    }
-    let (w, h) = (w as usize, h as usize);
-    let mut offsets = Vec::with_capacity(h);
-    for _ in 0..h {
-        let lo = u64::from(c.u32()?);
-        let hi = u64::from(c.u32()?);
-        offsets.push(lo | hi << 32);
-    }
-    let mut data: Vec<Vec<f32>> = names.iter().map(|_| vec![0.0; w * h]).collect();
-    for off in offsets {
-        let mut l = Cursor {
-            b: bytes,
-            at: usize::try_from(off).unwrap_or(usize::MAX),
-        };
-        let y = i64::from(l.i32()?) - i64::from(y0);
-        let size = l.i32()?;
-        if !(0..h as i64).contains(&y) || size as i64 != (w * 4 * names.len()) as i64 {
-            return Err(ExrError::Malformed(format!("chunk y {y} size {size}")));
-        }
-        let y = y as usize;
-        for ch in data.iter_mut() {
-            let raw = l.take(w * 4)?;
-            for (dst, s) in ch[y * w..(y + 1) * w].iter_mut().zip(raw.chunks_exact(4)) {
-                *dst = f32::from_le_bytes([s[0], s[1], s[2], s[3]]);
-            }
-        }
-    }
-    Ok(ExrImage {
-        width: w as u32,
-        height: h as u32,
-        channels: names.into_iter().zip(data).collect(),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use lightstage_dataset::openexr::decode_channels;
 
     #[test]
-    fn round_trips_channels_in_any_order() {
+    fn the_exr_crate_reads_what_we_write_channels_in_any_order() {
         let img = ExrImage {
             width: 3,
             height: 2,
@@ -276,28 +139,23 @@ mod tests {
         };
         let bytes = encode(&img).unwrap();
         assert_eq!(&bytes[..4], &[0x76, 0x2f, 0x31, 0x01]);
-        let back = decode(&bytes).unwrap();
-        assert_eq!(back.width, 3);
-        assert_eq!(back.channels[0].0, "B");
+        let back = decode_channels(&bytes).unwrap();
+        assert_eq!((back.width, back.height), (3, 2));
         for (name, data) in &img.channels {
             assert_eq!(back.channel(name).unwrap(), data.as_slice());
         }
     }
 
     #[test]
-    fn truncated_and_foreign_files_are_errors_not_panics() {
+    fn sizes_that_do_not_match_are_refused() {
         let img = ExrImage {
             width: 2,
             height: 2,
-            channels: vec![("Y".into(), vec![1.0; 4])],
+            channels: vec![("Y".into(), vec![1.0; 3])],
         };
-        let bytes = encode(&img).unwrap();
-        for n in 0..bytes.len() {
-            assert!(decode(&bytes[..n]).is_err(), "prefix {n}");
-        }
         assert!(matches!(
-            decode(b"PNG\0\0\0\0\0"),
-            Err(ExrError::Magic { .. })
+            encode(&img),
+            Err(ExrError::ChannelSize { got: 3, .. })
         ));
     }
 }
