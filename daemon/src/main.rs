@@ -205,10 +205,25 @@ fn parse_trigger_fps(s: &str) -> Result<f64, String> {
     }
 }
 
+/// Longest `--seconds` any command takes: a week. It keeps every
+/// conversion to nanoseconds, frame counts and `Duration` exact and free of
+/// overflow; a take that long is still refused by the plan's own limits.
+pub(crate) const MAX_SECONDS: f64 = 7.0 * 24.0 * 3600.0;
+
 fn parse_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("{s} is not a number of seconds > 0")),
+        Ok(v) if v.is_finite() && v > 0.0 && v <= MAX_SECONDS => Ok(v),
+        _ => Err(format!(
+            "{s} is not a number of seconds in (0, {MAX_SECONDS}] (a week)"
+        )),
+    }
+}
+
+/// A black level in DN, in the range a calibration allows.
+fn parse_black_level(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=65_535.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s} is not a number of DN in [0, 65535]")),
     }
 }
 

@@ -590,3 +590,60 @@ fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
         "{meta}"
     );
 }
+
+#[test]
+fn durations_beyond_a_week_are_refused_naming_the_argument_and_the_limit() {
+    // `sim serve --seconds 1e20` used to start the dome, then panic turning
+    // the seconds into a Duration.
+    let cases: [&[&str]; 4] = [
+        &["sim", "serve", "--seconds", "1e20"],
+        &["sim", "serve", "--seconds", "604801"],
+        &[
+            "plan",
+            "--dome",
+            "sim",
+            "--pattern",
+            "olat",
+            "--seconds",
+            "1e20",
+        ],
+        &[
+            "capture",
+            "--sim",
+            "--pattern",
+            "olat",
+            "--seconds",
+            "inf",
+            "--out",
+            "/nonexistent",
+        ],
+    ];
+    for args in cases {
+        let msg = refused(args);
+        assert!(
+            msg.contains("--seconds") && msg.contains("(0, 604800]"),
+            "{args:?}: {msg}"
+        );
+        assert!(!msg.contains("panicked"), "{msg}");
+    }
+}
+
+#[test]
+fn a_black_level_outside_a_calibrations_range_is_refused() {
+    for v in ["65536", "nan", "1e300", "inf"] {
+        let msg = refused(&[
+            "olat",
+            "/nonexistent",
+            "--camera",
+            "0",
+            "--black-level-dn",
+            v,
+            "--out",
+            "/nonexistent",
+        ]);
+        assert!(
+            msg.contains("--black-level-dn") && msg.contains("[0, 65535]"),
+            "{v}: {msg}"
+        );
+    }
+}

@@ -15,6 +15,23 @@ use lightstage_drivers::gige::{
     GigeCamera, GigeError, GigeStream, GvcpConfig, StreamOptions, UdpTransport,
 };
 
+/// Bytes a camera's payload may hold beyond its image: chunk data (the
+/// U3V chunk trailer, GigE chunk mode) and alignment padding.
+pub const PAYLOAD_ALLOWANCE_BYTES: u64 = 64 * 1024;
+
+/// The largest PayloadSize a camera of the calibrated geometry may report:
+/// width x height x bytes per pixel plus [`PAYLOAD_ALLOWANCE_BYTES`]. Every
+/// pool buffer is sized by the camera's figure, so the drivers refuse
+/// anything larger (a typed `PayloadTooLarge` naming the limit) instead of
+/// reserving up to 4 GiB per buffer.
+pub fn max_payload_bytes(cam: &lightstage_schemas::Camera) -> u64 {
+    let pixel = cam.pixel_format.bytes_per_pixel() as u64;
+    u64::from(cam.width)
+        .saturating_mul(u64::from(cam.height))
+        .saturating_mul(pixel)
+        .saturating_add(PAYLOAD_ALLOWANCE_BYTES)
+}
+
 /// What a camera is armed with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraSettings {
@@ -131,8 +148,13 @@ impl<C, S> std::fmt::Debug for U3vRunner<C, S> {
 }
 
 impl<C: UsbControlPipe, S: UsbStreamPipe> U3vRunner<C, S> {
-    /// Bootstraps the camera on `transport`.
-    pub fn open<T>(transport: T, buffer_count: usize) -> Result<Self, U3vError>
+    /// Bootstraps the camera on `transport`; its stream refuses a
+    /// RequiredPayloadSize above `max_payload_bytes`.
+    pub fn open<T>(
+        transport: T,
+        buffer_count: usize,
+        max_payload_bytes: u64,
+    ) -> Result<Self, U3vError>
     where
         T: lightstage_drivers::u3v::UsbTransport<Control = C, Stream = S>,
     {
@@ -140,6 +162,7 @@ impl<C: UsbControlPipe, S: UsbStreamPipe> U3vRunner<C, S> {
             transport,
             U3vConfig {
                 buffer_count,
+                max_payload_bytes,
                 ..U3vConfig::default()
             },
         )?;
@@ -202,6 +225,7 @@ pub struct GigeRunner {
     local: Ipv4Addr,
     peer: SocketAddr,
     buffers: usize,
+    max_payload_bytes: u64,
 }
 
 impl std::fmt::Debug for GigeRunner {
@@ -213,8 +237,9 @@ impl std::fmt::Debug for GigeRunner {
 }
 
 impl GigeRunner {
-    /// Opens the camera at `host` (GVCP port 3956) and takes control.
-    pub fn open(host: &str, buffers: usize) -> Result<Self, String> {
+    /// Opens the camera at `host` (GVCP port 3956) and takes control; its
+    /// stream refuses a PayloadSize above `max_payload_bytes`.
+    pub fn open(host: &str, buffers: usize, max_payload_bytes: u64) -> Result<Self, String> {
         let peer = (host, GVCP_PORT)
             .to_socket_addrs()
             .map_err(|e| format!("resolving `{host}`: {e}"))?
@@ -235,6 +260,7 @@ impl GigeRunner {
             local,
             peer,
             buffers,
+            max_payload_bytes,
         })
     }
 }
@@ -258,6 +284,7 @@ impl CameraRunner for GigeRunner {
                 StreamOptions {
                     packet_size: 9000,
                     buffers: self.buffers,
+                    max_payload_bytes: self.max_payload_bytes,
                     ..StreamOptions::default()
                 },
             )
@@ -308,5 +335,63 @@ impl CameraRunner for GigeRunner {
 
     fn stats(&self) -> StreamStats {
         self.stream.as_ref().map(|s| s.stats()).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_drivers::camera::PixelFormat;
+    use lightstage_schemas::{DomeCalibration, SimDomeSpec};
+    use lightstage_simulator::u3v_camera::{SimU3vCamera, SimU3vConfig};
+
+    #[test]
+    fn a_payload_larger_than_the_calibrated_geometry_is_refused_naming_the_limit() {
+        let mut cam = DomeCalibration::simulated(&SimDomeSpec::default()).cameras[0].clone();
+        (cam.width, cam.height) = (16, 8);
+        let limit = max_payload_bytes(&cam);
+        // BayerRG8: one byte a pixel.
+        assert_eq!(limit, 16 * 8 + PAYLOAD_ALLOWANCE_BYTES);
+        // The camera reports 1024 x 1024: 1 MiB per buffer for a 128-pixel
+        // calibration.
+        let device = SimU3vCamera::new(
+            SimU3vConfig {
+                width: 1024,
+                height: 1024,
+                pixel_format: PixelFormat::BAYER_RG8,
+                ..SimU3vConfig::default()
+            },
+            None,
+        );
+        let mut runner = U3vRunner::open(device, 4, limit).unwrap();
+        let settings = CameraSettings {
+            exposure_us: 100.0,
+            gain_db: 0.0,
+            hardware_trigger: false,
+        };
+        runner.arm(&settings).unwrap();
+        let err = runner.start().unwrap_err();
+        assert!(err.contains("RequiredPayloadSize"), "{err}");
+        assert!(err.contains(&format!("limit {limit}")), "{err}");
+        // The same camera within its geometry streams.
+        let device = SimU3vCamera::new(
+            SimU3vConfig {
+                width: 16,
+                height: 8,
+                ..SimU3vConfig::default()
+            },
+            None,
+        );
+        let mut runner = U3vRunner::open(device, 4, limit).unwrap();
+        runner.arm(&settings).unwrap();
+        runner.start().unwrap();
+    }
+
+    #[test]
+    fn the_bound_cannot_overflow() {
+        let mut cam = DomeCalibration::simulated(&SimDomeSpec::default()).cameras[0].clone();
+        (cam.width, cam.height) = (u32::MAX, u32::MAX);
+        cam.pixel_format = lightstage_schemas::PixelFormat::RGB8;
+        assert_eq!(max_payload_bytes(&cam), u64::MAX);
     }
 }

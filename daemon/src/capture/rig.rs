@@ -19,7 +19,7 @@ use lightstage_simulator::render::service::RenderConfig;
 use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
 
 use super::CaptureError;
-use super::cameras::{CameraRunner, GigeRunner, U3vRunner};
+use super::cameras::{CameraRunner, GigeRunner, U3vRunner, max_payload_bytes};
 use lightstage_simulator::gige_camera::SimGigeConfig;
 
 /// Memory all camera pools of a take may hold together.
@@ -422,9 +422,12 @@ impl Rig {
             device: format!("camera {id} ({})", cam.uri),
             message,
         };
+        // The calibrated geometry bounds what a camera may ask its pool
+        // buffers to be.
+        let max_payload = max_payload_bytes(cam);
         if let Some(gige) = self.gige_uris.get(&id) {
             let host = gige.trim_start_matches("gige://");
-            let runner = GigeRunner::open(host, buffers).map_err(device)?;
+            let runner = GigeRunner::open(host, buffers, max_payload).map_err(device)?;
             return Ok(Box::new(runner));
         }
         let uri: DeviceUri = cam.uri.parse().map_err(|e| device(format!("{e}")))?;
@@ -447,11 +450,13 @@ impl Rig {
                         },
                     )
                     .map_err(|e| device(e.to_string()))?;
-                let runner =
-                    U3vRunner::open(device_model, buffers).map_err(|e| device(e.to_string()))?;
+                let runner = U3vRunner::open(device_model, buffers, max_payload)
+                    .map_err(|e| device(e.to_string()))?;
                 Ok(Box::new(runner))
             }
-            CameraReach::Hardware => open_hardware_camera(&uri, buffers).map_err(device),
+            CameraReach::Hardware => {
+                open_hardware_camera(&uri, buffers, max_payload).map_err(device)
+            }
         }
     }
 
@@ -511,16 +516,21 @@ impl Rig {
 }
 
 #[cfg(feature = "usb")]
-fn open_hardware_camera(uri: &DeviceUri, buffers: usize) -> Result<Box<dyn CameraRunner>, String> {
+fn open_hardware_camera(
+    uri: &DeviceUri,
+    buffers: usize,
+    max_payload: u64,
+) -> Result<Box<dyn CameraRunner>, String> {
     use lightstage_drivers::u3v::backend::RusbTransport;
     match uri {
         DeviceUri::U3v { .. } => {
             let transport = RusbTransport::open_uri(uri).map_err(|e| e.to_string())?;
-            let runner = U3vRunner::open(transport, buffers).map_err(|e| e.to_string())?;
+            let runner =
+                U3vRunner::open(transport, buffers, max_payload).map_err(|e| e.to_string())?;
             Ok(Box::new(runner))
         }
         DeviceUri::Gige { host } => {
-            let runner = GigeRunner::open(host, buffers)?;
+            let runner = GigeRunner::open(host, buffers, max_payload)?;
             Ok(Box::new(runner))
         }
         other => Err(format!("`{other}`: not a camera URI (u3v:// or gige://)")),
@@ -528,9 +538,13 @@ fn open_hardware_camera(uri: &DeviceUri, buffers: usize) -> Result<Box<dyn Camer
 }
 
 #[cfg(not(feature = "usb"))]
-fn open_hardware_camera(uri: &DeviceUri, buffers: usize) -> Result<Box<dyn CameraRunner>, String> {
+fn open_hardware_camera(
+    uri: &DeviceUri,
+    buffers: usize,
+    max_payload: u64,
+) -> Result<Box<dyn CameraRunner>, String> {
     match uri {
-        DeviceUri::Gige { host } => Ok(Box::new(GigeRunner::open(host, buffers)?)),
+        DeviceUri::Gige { host } => Ok(Box::new(GigeRunner::open(host, buffers, max_payload)?)),
         other => Err(format!("`{other}`: this build has no USB support")),
     }
 }

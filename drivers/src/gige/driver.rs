@@ -66,7 +66,7 @@ pub enum GigeError {
     FrameTimeout { timeout_ms: u32 },
     #[error("packet size {requested} is outside [{min}, {max}] bytes")]
     BadPacketSize { requested: u32, min: u32, max: u32 },
-    #[error("payload of {bytes} bytes does not fit a buffer (limit {max})")]
+    #[error("PayloadSize {bytes} bytes exceeds the limit {max} (StreamOptions::max_payload_bytes)")]
     PayloadTooLarge { bytes: u64, max: u64 },
 }
 
@@ -512,7 +512,9 @@ impl<T: DatagramTransport> GigeCamera<T> {
             });
         }
         let payload = self.payload_size()?;
-        let max = 1u64 << 32;
+        // Every pool buffer is sized by the camera's figure: bound it
+        // before allocating.
+        let max = options.max_payload_bytes.min(u64::from(u32::MAX));
         if payload > max {
             return Err(GigeError::PayloadTooLarge {
                 bytes: payload,
@@ -663,6 +665,9 @@ pub struct StreamOptions {
     pub resend: bool,
     pub resend_timeout_ms: u32,
     pub block_timeout_ms: u32,
+    /// Refuse a PayloadSize larger than this (every pool buffer is that
+    /// big); the capture pipeline sets it from the calibrated geometry.
+    pub max_payload_bytes: u64,
 }
 
 impl Default for StreamOptions {
@@ -673,6 +678,7 @@ impl Default for StreamOptions {
             resend: true,
             resend_timeout_ms: 50,
             block_timeout_ms: 200,
+            max_payload_bytes: 64 << 20,
         }
     }
 }

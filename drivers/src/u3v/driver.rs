@@ -110,7 +110,9 @@ pub enum U3vError {
     NotCommand { feature: Feature },
     #[error("the device has no stream channel")]
     NoStreamChannel,
-    #[error("required payload size {required} bytes exceeds the limit {limit}")]
+    #[error(
+        "RequiredPayloadSize {required} bytes exceeds the limit {limit} (U3vConfig::max_payload_bytes)"
+    )]
     PayloadTooLarge { required: u64, limit: u64 },
     #[error("the stream is not started")]
     NotStreaming,
