@@ -206,6 +206,8 @@ pub enum ExportError {
     UnknownCamera { camera: u32, recorded: String },
     #[error("take.json: camera {camera} is recorded but not in the take's calibration")]
     UncalibratedCamera { camera: u32 },
+    #[error("steps.jsonl: frame {frame} is beyond the take's planned frames (0..{planned})")]
+    JournalFrame { frame: u64, planned: u64 },
     #[error("--cameras: the list is empty")]
     NoCameras,
     #[error("--frames {start}..{end}: the take journaled frames 0..{journaled}")]
@@ -295,7 +297,11 @@ pub fn segments(
     events: &[EventRecord],
     warnings: &mut Vec<String>,
 ) -> Vec<SegmentSpan> {
-    let journal_end = steps.iter().map(|s| s.frame + 1).max().unwrap_or(0);
+    let journal_end = steps
+        .iter()
+        .map(|s| s.frame.saturating_add(1))
+        .max()
+        .unwrap_or(0);
     let frame_of = |e: &EventRecord| {
         e.frame.unwrap_or_else(|| {
             steps
@@ -625,6 +631,16 @@ pub fn export_goliath(
     for s in take.steps()? {
         steps_by_frame.insert(s.frame, s);
     }
+    // A journal line past the plan would make every frame up to it a
+    // missing row: refuse it instead of walking there.
+    if let Some(&frame) = steps_by_frame.keys().next_back()
+        && frame >= manifest.frames_planned
+    {
+        return Err(ExportError::JournalFrame {
+            frame,
+            planned: manifest.frames_planned,
+        });
+    }
     let journaled = steps_by_frame.keys().next_back().map_or(0, |f| f + 1);
     let start = options.frames.start;
     let end = options.frames.end.unwrap_or(journaled);
@@ -806,8 +822,8 @@ pub fn export_goliath(
             return Err(TakeError::UnknownCamera { camera: id }.into());
         };
         let file = take.camera(id)?;
-        let bytes = lightstage_take::frame_bytes(manifest, id)
-            .ok_or(TakeError::UnknownCamera { camera: id })? as usize;
+        let bytes = usize::try_from(lightstage_take::camera_frame_bytes(manifest, id)?)
+            .map_err(|_| TakeError::UnknownCamera { camera: id })?;
         let mut raw = vec![0u8; bytes];
         let path = image_dir.join(format!("cam{id}.zip"));
         let zip_err = |source| ExportError::Zip {

@@ -581,3 +581,34 @@ with zipfile.ZipFile(sys.argv[1]) as zf:
         )
     );
 }
+
+#[test]
+fn a_journal_line_past_the_plan_is_refused_not_walked_to() {
+    let root = tempfile::tempdir().unwrap();
+    let take = write_take(root.path(), true);
+    // One more line, at the last frame number there is: before, the export
+    // listed every frame up to it as missing (and `frame + 1` overflowed).
+    let mut journal = std::fs::OpenOptions::new()
+        .append(true)
+        .open(take.join("steps.jsonl"))
+        .unwrap();
+    use std::io::Write;
+    writeln!(
+        journal,
+        r#"{{"frame": {}, "t_ns": 0, "pattern": 0, "cameras": {{}}}}"#,
+        u64::MAX
+    )
+    .unwrap();
+    let e = export_goliath(&take, &root.path().join("out"), &ExportOptions::default()).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ExportError::JournalFrame {
+                frame: u64::MAX,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("planned frames (0.."), "{e}");
+}

@@ -176,6 +176,11 @@ impl PixelFormat {
     }
 }
 
+/// Widest and tallest camera image a calibration may declare (the largest
+/// machine-vision sensors are about 14k pixels wide). It keeps width x
+/// height x bytes per pixel, and the buffers sized by it, sane.
+pub const MAX_CAMERA_SIDE_PX: u32 = 16_384;
+
 /// One camera: intrinsics, extrinsics, sensor and how to reach it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Camera {
@@ -191,7 +196,11 @@ pub struct Camera {
     /// Rigid transform from world to camera coordinates, row-major, mm. The
     /// camera frame is OpenCV's: `+x` right, `+y` down, `+z` forward.
     pub camera_from_world: [[f64; 4]; 4],
+    /// Pixels, 1..=16384 (`MAX_CAMERA_SIDE_PX`).
+    #[schemars(range(min = 1, max = 16384))]
     pub width: u32,
+    /// Pixels, 1..=16384 (`MAX_CAMERA_SIDE_PX`).
+    #[schemars(range(min = 1, max = 16384))]
     pub height: u32,
     pub pixel_format: PixelFormat,
     /// Sensor offset in raw digital numbers, subtracted on export. Absent in
@@ -361,12 +370,14 @@ impl DomeCalibration {
                     c.id,
                 ));
             }
-            if c.width == 0 || c.height == 0 {
-                return Err(ValidationError::new(
-                    f(if c.width == 0 { "width" } else { "height" }),
-                    "an integer > 0",
-                    0,
-                ));
+            for (name, v) in [("width", c.width), ("height", c.height)] {
+                if !(1..=MAX_CAMERA_SIDE_PX).contains(&v) {
+                    return Err(ValidationError::new(
+                        f(name),
+                        format!("an integer in 1..={MAX_CAMERA_SIDE_PX}"),
+                        v,
+                    ));
+                }
             }
             check_finite(&f("K"), c.k.as_flattened())?;
             if !(c.k[0][0] > 0.0 && c.k[1][1] > 0.0)

@@ -192,3 +192,32 @@ fn stored_records_ignore_unknown_fields() {
     let back: DomeCalibration = from_json_str("d", &value.to_string()).unwrap();
     assert_eq!(back, dome);
 }
+
+#[test]
+fn camera_sides_are_bounded_in_validate_and_in_the_schema() {
+    for (side, value) in [("width", 16_385u32), ("height", u32::MAX), ("width", 0)] {
+        let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 4,
+            cameras: 2,
+            ..Default::default()
+        });
+        let cam = &mut dome.cameras[1];
+        *(if side == "width" {
+            &mut cam.width
+        } else {
+            &mut cam.height
+        }) = value;
+        let err = dome.validate().unwrap_err();
+        assert_eq!(err.field, format!("cameras[1].{side}"));
+        assert!(err.to_string().contains("1..=16384"), "{err}");
+    }
+    let schema: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(json_dir().join("dome_calibration.schema.json")).unwrap(),
+    )
+    .unwrap();
+    let camera = &schema["$defs"]["Camera"]["properties"];
+    for side in ["width", "height"] {
+        assert_eq!(camera[side]["maximum"], 16384, "{side}: {}", camera[side]);
+        assert_eq!(camera[side]["minimum"], 1, "{side}: {}", camera[side]);
+    }
+}

@@ -49,6 +49,13 @@ pub enum TakeError {
         got: usize,
         expected: usize,
     },
+    /// Arithmetic on a value read from a file would overflow.
+    #[error("{what}: {found} is beyond the limit {limit}")]
+    OutOfRange {
+        what: String,
+        found: String,
+        limit: String,
+    },
 }
 
 fn io_at(path: &Path) -> impl FnOnce(io::Error) -> TakeError + '_ {
@@ -173,6 +180,24 @@ impl CameraFile {
         self.frame_bytes
     }
 
+    /// Byte offset of `frame` in a file of `record_bytes`-long records, with
+    /// room for the whole record below `i64::MAX` (what `pwrite` takes).
+    fn offset(&self, frame: u64, record_bytes: u64) -> Result<u64, TakeError> {
+        frame
+            .checked_add(1)
+            .and_then(|n| n.checked_mul(record_bytes))
+            .filter(|end| *end <= i64::MAX as u64)
+            .map(|end| end - record_bytes)
+            .ok_or_else(|| TakeError::OutOfRange {
+                what: format!("camera {} frame", self.camera),
+                found: frame.to_string(),
+                limit: format!(
+                    "{} (frames of {record_bytes} bytes within a file of i64::MAX bytes)",
+                    (i64::MAX as u64 / record_bytes.max(1)).saturating_sub(1)
+                ),
+            })
+    }
+
     /// Writes frame `entry.frame` in place: one positioned write, no copy.
     pub fn write_frame(&self, entry: &FrameIndex, pixels: &[u8]) -> Result<(), TakeError> {
         if pixels.len() as u64 != self.frame_bytes {
@@ -182,13 +207,15 @@ impl CameraFile {
                 expected: self.frame_bytes as usize,
             });
         }
+        let at = self.offset(entry.frame, self.frame_bytes)?;
+        let record_at = self.offset(entry.frame, INDEX_RECORD_BYTES)?;
         self.raw
-            .write_all_at(pixels, entry.frame * self.frame_bytes)
+            .write_all_at(pixels, at)
             .map_err(io_at(&self.raw_path))?;
         // The index record goes after the pixels, so a record never points
         // at a frame that is not there.
         self.index
-            .write_all_at(&entry.encode(), entry.frame * INDEX_RECORD_BYTES)
+            .write_all_at(&entry.encode(), record_at)
             .map_err(io_at(&self.raw_path))
     }
 
@@ -208,28 +235,32 @@ impl CameraFile {
                     expected: self.frame_bytes as usize,
                 });
             }
-            if e.frame != first.frame + k as u64 {
+            if Some(e.frame) != first.frame.checked_add(k as u64) {
                 return Err(TakeError::Corrupt {
                     path: self.raw_path.clone(),
                     message: format!("frames to write are not consecutive at {}", e.frame),
                 });
             }
         }
+        let last = entries[entries.len() - 1].frame;
+        self.offset(last, self.frame_bytes)?;
+        self.offset(last, INDEX_RECORD_BYTES)?;
         let mut slices: Vec<std::io::IoSlice<'_>> =
             pixels.iter().map(|p| std::io::IoSlice::new(p)).collect();
-        write_all_vectored_at(&self.raw, &mut slices, first.frame * self.frame_bytes)
-            .map_err(io_at(&self.raw_path))?;
+        let at = self.offset(first.frame, self.frame_bytes)?;
+        write_all_vectored_at(&self.raw, &mut slices, at).map_err(io_at(&self.raw_path))?;
         let records: Vec<u8> = entries.iter().flat_map(|e| e.encode()).collect();
+        let record_at = self.offset(first.frame, INDEX_RECORD_BYTES)?;
         self.index
-            .write_all_at(&records, first.frame * INDEX_RECORD_BYTES)
+            .write_all_at(&records, record_at)
             .map_err(io_at(&self.raw_path))
     }
 
     /// The index record of `frame`; `NotWritten` past the end or in a hole.
     pub fn index(&self, frame: u64) -> Result<FrameIndex, TakeError> {
         let mut b = [0u8; INDEX_RECORD_BYTES as usize];
-        let n = read_at_most(&self.index, &mut b, frame * INDEX_RECORD_BYTES)
-            .map_err(io_at(&self.raw_path))?;
+        let at = self.offset(frame, INDEX_RECORD_BYTES)?;
+        let n = read_at_most(&self.index, &mut b, at).map_err(io_at(&self.raw_path))?;
         if n < b.len() || b[28] == FrameSlot::NotWritten as u8 {
             return Ok(FrameIndex {
                 frame,
@@ -247,8 +278,9 @@ impl CameraFile {
 
     /// Reads the pixels of `frame` into `out` (`frame_bytes` long).
     pub fn read_frame(&self, frame: u64, out: &mut [u8]) -> Result<(), TakeError> {
+        let at = self.offset(frame, self.frame_bytes)?;
         self.raw
-            .read_exact_at(out, frame * self.frame_bytes)
+            .read_exact_at(out, at)
             .map_err(io_at(&self.raw_path))
     }
 
@@ -291,10 +323,26 @@ fn write_all_vectored_at(
     Ok(())
 }
 
-/// Bytes of one raw frame of `camera` as the manifest's calibration has it.
+/// Bytes of one raw frame of `camera` as the manifest's calibration has it;
+/// `None` when the camera is not calibrated or the product overflows.
 pub fn frame_bytes(manifest: &TakeManifest, camera: u32) -> Option<u64> {
-    let c = manifest.calibration.camera(camera)?;
-    Some(u64::from(c.width) * u64::from(c.height) * c.pixel_format.bytes_per_pixel() as u64)
+    camera_frame_bytes(manifest, camera).ok()
+}
+
+/// [`frame_bytes`] with the reason when there is none.
+pub fn camera_frame_bytes(manifest: &TakeManifest, camera: u32) -> Result<u64, TakeError> {
+    let c = manifest
+        .calibration
+        .camera(camera)
+        .ok_or(TakeError::UnknownCamera { camera })?;
+    u64::from(c.width)
+        .checked_mul(u64::from(c.height))
+        .and_then(|px| px.checked_mul(c.pixel_format.bytes_per_pixel() as u64))
+        .ok_or_else(|| TakeError::OutOfRange {
+            what: format!("camera {camera} width x height x bytes per pixel"),
+            found: format!("{} x {}", c.width, c.height),
+            limit: "u64".into(),
+        })
 }
 
 /// An append-only JSON-lines journal, flushed and fsynced periodically.
@@ -368,8 +416,7 @@ impl TakeWriter {
             .cameras
             .iter()
             .map(|&id| {
-                let bytes =
-                    frame_bytes(&manifest, id).ok_or(TakeError::UnknownCamera { camera: id })?;
+                let bytes = camera_frame_bytes(&manifest, id)?;
                 CameraFile::open(&cam_dir, id, bytes, true).map(std::sync::Arc::new)
             })
             .collect::<Result<Vec<_>, _>>()?;
@@ -453,7 +500,8 @@ impl TakeWriter {
 
     pub fn append_step(&mut self, record: &StepRecord) -> Result<(), TakeError> {
         self.steps.append(record)?;
-        self.manifest.frames_journaled = self.manifest.frames_journaled.max(record.frame + 1);
+        let end = record.frame.saturating_add(1);
+        self.manifest.frames_journaled = self.manifest.frames_journaled.max(end);
         Ok(())
     }
 
@@ -479,10 +527,18 @@ pub struct TakeReader {
 impl TakeReader {
     pub fn open(dir: &Path) -> Result<Self, TakeError> {
         let path = dir.join("take.json");
-        let manifest =
+        let manifest: TakeManifest =
             lightstage_schemas::read_json_file(&path).map_err(|e| TakeError::Corrupt {
                 path: path.clone(),
                 message: e.to_string(),
+            })?;
+        // The calibration sizes every frame buffer a reader allocates.
+        manifest
+            .calibration
+            .validate()
+            .map_err(|e| TakeError::Corrupt {
+                path: path.clone(),
+                message: format!("calibration.{e}"),
             })?;
         Ok(Self {
             dir: dir.to_owned(),
@@ -494,8 +550,7 @@ impl TakeReader {
         if !self.manifest.cameras.contains(&camera) {
             return Err(TakeError::UnknownCamera { camera });
         }
-        let bytes =
-            frame_bytes(&self.manifest, camera).ok_or(TakeError::UnknownCamera { camera })?;
+        let bytes = camera_frame_bytes(&self.manifest, camera)?;
         CameraFile::open(&self.dir.join("cameras"), camera, bytes, false)
     }
 
@@ -568,7 +623,12 @@ pub fn mark_interrupted(root: &Path) -> Result<Vec<String>, TakeError> {
         if !matches!(was, TakeState::Armed | TakeState::Capturing) {
             continue;
         }
-        let journaled = take.steps()?.iter().map(|s| s.frame + 1).max().unwrap_or(0);
+        let journaled = take
+            .steps()?
+            .iter()
+            .map(|s| s.frame.saturating_add(1))
+            .max()
+            .unwrap_or(0);
         take.manifest.state = TakeState::Interrupted;
         take.manifest.reason = Some(format!(
             "the daemon stopped while the take was {}; {journaled} frames were journaled",
@@ -636,6 +696,78 @@ mod tests {
         (0..48)
             .map(|i| (frame as u8).wrapping_mul(7).wrapping_add(i))
             .collect()
+    }
+
+    #[test]
+    fn frame_numbers_whose_offsets_overflow_are_errors_not_panics() {
+        let root = tempfile::tempdir().unwrap();
+        let writer = TakeWriter::create(root.path(), manifest("t0")).unwrap();
+        let cam = writer.camera(2).unwrap();
+        for frame in [u64::MAX, u64::MAX / 48, i64::MAX as u64 / 32] {
+            let entry = FrameIndex {
+                frame,
+                block_id: 0,
+                device_timestamp_ns: 0,
+                trigger_counter: None,
+                slot: FrameSlot::Ok,
+            };
+            let out_of_range = |r: Result<(), TakeError>| match r {
+                Err(e @ TakeError::OutOfRange { .. }) => {
+                    assert!(e.to_string().contains("camera 2 frame"), "{e}");
+                }
+                other => panic!("frame {frame}: {other:?}"),
+            };
+            out_of_range(cam.write_frame(&entry, &pixels(0)));
+            out_of_range(cam.write_frames(&[entry], &[&pixels(0)]));
+            out_of_range(cam.read_frame(frame, &mut [0; 48]));
+            out_of_range(cam.index(frame).map(|_| ()));
+        }
+        let mut writer = writer;
+        writer
+            .append_step(&StepRecord {
+                frame: u64::MAX,
+                t_ns: 0,
+                pattern: 0,
+                cameras: BTreeMap::new(),
+            })
+            .unwrap();
+        assert_eq!(writer.manifest().frames_journaled, u64::MAX);
+        writer.set_state(TakeState::Capturing, None).unwrap();
+        // Start-up recovery counts that journal without overflowing.
+        assert_eq!(mark_interrupted(root.path()).unwrap(), vec!["t0"]);
+    }
+
+    #[test]
+    fn a_calibration_whose_frames_overflow_or_exceed_the_limits_is_refused() {
+        let mut m = manifest("t9");
+        m.calibration.cameras[2].width = u32::MAX;
+        m.calibration.cameras[2].height = u32::MAX;
+        m.calibration.cameras[2].pixel_format = lightstage_schemas::PixelFormat::RGB8;
+        assert_eq!(frame_bytes(&m, 2), None);
+        match camera_frame_bytes(&m, 2) {
+            Err(e @ TakeError::OutOfRange { .. }) => {
+                assert!(e.to_string().contains("width x height"), "{e}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let root = tempfile::tempdir().unwrap();
+        assert!(matches!(
+            TakeWriter::create(root.path(), m.clone()),
+            Err(TakeError::OutOfRange { .. })
+        ));
+        // A take.json edited to such a calibration is refused on reading,
+        // naming the field and the limit.
+        TakeWriter::create(root.path(), manifest("t9")).unwrap();
+        let path = root.path().join("t9/take.json");
+        write_atomic(&path, &serde_json::to_vec(&m).unwrap()).unwrap();
+        match TakeReader::open(&root.path().join("t9")) {
+            Err(e @ TakeError::Corrupt { .. }) => {
+                let text = e.to_string();
+                assert!(text.contains("calibration.`cameras[2].width`"), "{text}");
+                assert!(text.contains("1..=16384"), "{text}");
+            }
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
