@@ -117,7 +117,7 @@ pub struct FrameIndex {
 }
 
 impl FrameIndex {
-    fn encode(&self) -> [u8; INDEX_RECORD_BYTES as usize] {
+    pub fn encode(&self) -> [u8; INDEX_RECORD_BYTES as usize] {
         let mut b = [0u8; INDEX_RECORD_BYTES as usize];
         b[0..8].copy_from_slice(&self.frame.to_le_bytes());
         b[8..16].copy_from_slice(&self.block_id.to_le_bytes());
@@ -127,7 +127,8 @@ impl FrameIndex {
         b
     }
 
-    fn decode(b: &[u8; INDEX_RECORD_BYTES as usize]) -> Option<Self> {
+    /// Decodes one record; `None` for an unknown status byte.
+    pub fn decode(b: &[u8; INDEX_RECORD_BYTES as usize]) -> Option<Self> {
         let u64_at = |i: usize| u64::from_le_bytes(b[i..i + 8].try_into().expect("8 bytes"));
         let trigger = u32::from_le_bytes(b[24..28].try_into().expect("4 bytes"));
         Some(Self {
@@ -261,18 +262,9 @@ impl CameraFile {
         let mut b = [0u8; INDEX_RECORD_BYTES as usize];
         let at = self.offset(frame, INDEX_RECORD_BYTES)?;
         let n = read_at_most(&self.index, &mut b, at).map_err(io_at(&self.raw_path))?;
-        if n < b.len() || b[28] == FrameSlot::NotWritten as u8 {
-            return Ok(FrameIndex {
-                frame,
-                block_id: 0,
-                device_timestamp_ns: 0,
-                trigger_counter: None,
-                slot: FrameSlot::NotWritten,
-            });
-        }
-        FrameIndex::decode(&b).ok_or_else(|| TakeError::Corrupt {
+        parse_index_record(frame, &b[..n]).map_err(|message| TakeError::Corrupt {
             path: self.raw_path.with_extension("idx"),
-            message: format!("frame {frame}: unknown status byte {}", b[28]),
+            message,
         })
     }
 
@@ -287,6 +279,31 @@ impl CameraFile {
     pub fn sync(&self) -> Result<(), TakeError> {
         self.raw.sync_data().map_err(io_at(&self.raw_path))?;
         self.index.sync_data().map_err(io_at(&self.raw_path))
+    }
+}
+
+/// The index record of `frame` from the bytes read at its offset (fewer
+/// than 32 past the end of the file): `NotWritten` for a short read or a
+/// hole, else the decoded record; an unknown status byte is an error.
+pub fn parse_index_record(frame: u64, bytes: &[u8]) -> Result<FrameIndex, String> {
+    let Ok(b) = <&[u8; INDEX_RECORD_BYTES as usize]>::try_from(bytes) else {
+        return Ok(FrameIndex::not_written(frame));
+    };
+    if b[28] == FrameSlot::NotWritten as u8 {
+        return Ok(FrameIndex::not_written(frame));
+    }
+    FrameIndex::decode(b).ok_or_else(|| format!("frame {frame}: unknown status byte {}", b[28]))
+}
+
+impl FrameIndex {
+    fn not_written(frame: u64) -> Self {
+        Self {
+            frame,
+            block_id: 0,
+            device_timestamp_ns: 0,
+            trigger_counter: None,
+            slot: FrameSlot::NotWritten,
+        }
     }
 }
 
@@ -578,20 +595,26 @@ impl TakeReader {
 }
 
 fn read_jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>, TakeError> {
-    let text = std::fs::read_to_string(path).map_err(io_at(path))?;
-    let complete = match text.rfind('\n') {
-        Some(end) => &text[..end],
-        None => "",
+    let bytes = std::fs::read(path).map_err(io_at(path))?;
+    parse_journal(&bytes).map_err(|message| TakeError::Corrupt {
+        path: path.to_owned(),
+        message,
+    })
+}
+
+/// The complete lines of a journal (`steps.jsonl`, `events.jsonl`), each
+/// one record; a last line without its newline (cut by a crash) is left
+/// out and blank lines are skipped. Errors name the line.
+pub fn parse_journal<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<Vec<T>, String> {
+    let complete = match bytes.iter().rposition(|b| *b == b'\n') {
+        Some(end) => &bytes[..end],
+        None => &[],
     };
     complete
-        .lines()
+        .split(|b| *b == b'\n')
         .enumerate()
-        .map(|(i, line)| {
-            serde_json::from_str(line).map_err(|e| TakeError::Corrupt {
-                path: path.to_owned(),
-                message: format!("line {}: {e}", i + 1),
-            })
-        })
+        .filter(|(_, line)| !line.is_empty())
+        .map(|(i, line)| serde_json::from_slice(line).map_err(|e| format!("line {}: {e}", i + 1)))
         .collect()
 }
 
