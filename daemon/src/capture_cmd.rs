@@ -46,9 +46,14 @@ pub(crate) struct CaptureArgs {
     /// generator). Late frames are counted.
     #[arg(long)]
     software_trigger: bool,
-    /// Simulator resolution scale (default: the CI scale, 1/64).
+    /// With --sim: the simulator's resolution scale (default: the CI scale,
+    /// 1/64). Without --sim it is an error, not ignored.
     #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
+    /// With --sim: a device fault, repeatable (grammar: docs/simulator.md),
+    /// e.g. `camera-drop=3:0.1`, `led-bus-unplug=2@1.5`, `sync-rate-ppm=-500`.
+    #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::parse_sim_fault)]
+    sim_fault: Vec<lightstage_simulator::faults::SimFault>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Directory the take is written under (`<out>/<take-id>/`).
@@ -102,17 +107,19 @@ pub(crate) fn session_config(
 }
 
 pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
+    if args.scale.is_some() && !args.sim {
+        anyhow::bail!(
+            "--scale: sets the simulator's resolution, so it needs --sim (a real rig would ignore it)"
+        );
+    }
     let cameras = parse_cameras(&args.cameras)?;
     let config = session_config(&args.pattern, args.seconds, args.fps, cameras, args.seed);
     let mut rig = if args.sim {
         let dome = crate::plan_cmd::load_dome("sim")?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
-        if args.render {
-            Rig::open_sim_rendered(&dome, scale, SIM_BAUD, !args.no_noise, args.seed)
-                .context("--sim --render")?
-        } else {
-            Rig::open_sim(&dome, scale, SIM_BAUD).context("--sim")?
-        }
+        let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
+        let render = args.render.then_some((!args.no_noise, args.seed));
+        Rig::open_sim_with_faults(&dome, scale, SIM_BAUD, render, &faults).context("--sim")?
     } else {
         let path = args.dome.as_ref().context("--dome or --sim is required")?;
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
@@ -159,7 +166,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
         .progress_chars("=> "),
     );
-    let control = RunControl::default();
+    let control = std::sync::Arc::new(RunControl::default());
+    abort_on_signals(&control)?;
     let last_line = std::cell::Cell::new(None::<std::time::Instant>);
     let on_event = |e: ProgressEvent| match e {
         ProgressEvent::Progress(s) => {
@@ -194,13 +202,11 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         }
         _ => {}
     };
-    let status = capture::run_take(
-        &mut rig,
-        planned,
-        &control,
-        &RunOptions::default(),
-        &on_event,
-    );
+    let options = RunOptions {
+        software_trigger: args.software_trigger,
+        ..RunOptions::default()
+    };
+    let status = capture::run_take(&mut rig, planned, &control, &options, &on_event);
     bar.finish_and_clear();
     let summary = serde_json::json!({
         "take": status.take,
@@ -214,6 +220,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         "frames_mismatched": status.frames_mismatched,
         "cameras": status.cameras.len(),
         "fps_achieved": status.fps_achieved,
+        "fps_source": status.fps_source,
+        "trigger": status.trigger,
         "bus_bytes_per_step": status.bus_bytes_per_step,
         "late_frames": status.late_frames,
         "bytes_written": status.bytes_written,
@@ -226,5 +234,37 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
             status.reason.unwrap_or_default()
         );
     }
+    Ok(())
+}
+
+/// SIGINT and SIGTERM abort the take, which then ends as any abort does:
+/// lights off, journals drained, final state, the summary printed. The
+/// handlers are in place before this returns.
+fn abort_on_signals(control: &std::sync::Arc<RunControl>) -> anyhow::Result<()> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal handler")?;
+    let (mut term, mut int) = {
+        let _guard = runtime.enter();
+        (
+            signal(SignalKind::terminate()).context("SIGTERM handler")?,
+            signal(SignalKind::interrupt()).context("SIGINT handler")?,
+        )
+    };
+    let control = std::sync::Arc::clone(control);
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            let name = runtime.block_on(async {
+                tokio::select! {
+                    _ = term.recv() => "SIGTERM",
+                    _ = int.recv() => "SIGINT",
+                }
+            });
+            control.request_abort_because(&format!("aborted by {name}"));
+        })
+        .context("starting the signal thread")?;
     Ok(())
 }

@@ -92,6 +92,9 @@ enum SimCommand {
         /// the CI scale (42x64), instead of test images.
         #[arg(long)]
         render: bool,
+        /// A device fault, repeatable (grammar: docs/simulator.md).
+        #[arg(long = "sim-fault", value_name = "SPEC", value_parser = parse_sim_fault)]
+        sim_fault: Vec<lightstage_simulator::faults::SimFault>,
     },
     /// Render what a simulated camera sees under some lights.
     Render(render_cmd::RenderArgs),
@@ -205,16 +208,25 @@ fn parse_trigger_fps(s: &str) -> Result<f64, String> {
     }
 }
 
-/// Longest `--seconds` any command takes: a week. It keeps every
-/// conversion to nanoseconds, frame counts and `Duration` exact and free of
-/// overflow; a take that long is still refused by the plan's own limits.
-pub(crate) const MAX_SECONDS: f64 = 7.0 * 24.0 * 3600.0;
+/// `--sim-fault SPEC`: one fault of the simulated dome.
+pub(crate) fn parse_sim_fault(
+    text: &str,
+) -> Result<lightstage_simulator::faults::SimFault, String> {
+    text.parse()
+        .map_err(|e: lightstage_simulator::faults::SimFaultError| e.message)
+}
+
+/// Longest `--seconds` any command parses: 1e10 s, whose nanoseconds
+/// (1e19) still fit in a u64, so every conversion to nanoseconds, frame
+/// counts and `Duration` is free of overflow. Policy is the plan's: a take
+/// longer than its `max_take_ns` is refused there, naming that limit.
+pub(crate) const MAX_SECONDS: f64 = 1e10;
 
 fn parse_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 && v <= MAX_SECONDS => Ok(v),
         _ => Err(format!(
-            "{s} is not a number of seconds in (0, {MAX_SECONDS}] (a week)"
+            "{s} is not a number of seconds in (0, 1e10] (nanoseconds must fit in 64 bits)"
         )),
     }
 }
@@ -270,6 +282,7 @@ fn main() -> ExitCode {
             seconds,
             gige,
             render,
+            sim_fault,
         }) => sim_cmd::serve(&sim_cmd::ServeArgs {
             dome: &dome,
             baud,
@@ -277,6 +290,7 @@ fn main() -> ExitCode {
             seconds,
             gige,
             render,
+            faults: lightstage_simulator::faults::SimFaults::new(sim_fault),
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),

@@ -75,6 +75,8 @@ fn write_take(root: &Path) -> std::path::PathBuf {
         cameras: vec![0, 2],
         frames_planned: 30,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();
@@ -467,6 +469,8 @@ fn simulated_frames_export_to_their_linear_radiance() {
         cameras: cams.to_vec(),
         frames_planned: 4,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root.path(), manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();
@@ -619,6 +623,8 @@ fn write_olat_take(root: &Path) -> std::path::PathBuf {
         cameras: vec![0],
         frames_planned: 20,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();

@@ -34,14 +34,17 @@ pub use api::{
     SessionCreated, TakeStatus,
 };
 pub use dome::{
-    AxisConvention, Camera, DistortionModel, DomeCalibration, DomeDevices, DomeLimits, Light,
-    PixelFormat,
+    AxisConvention, Camera, DEFAULT_MAX_TAKE_NS, DistortionModel, DomeCalibration, DomeDevices,
+    DomeLimits, Light, PixelFormat,
 };
 pub use error::{DocumentError, ValidationError};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};
 pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;
-pub use take::{CameraFrameStatus, EventKind, EventRecord, StepRecord, TakeManifest, TakeState};
+pub use take::{
+    CameraFrameStatus, EventKind, EventRecord, FpsSource, StepRecord, TakeManifest, TakeOutcome,
+    TakeState, TriggerKind,
+};
 
 /// Version of the stored record formats written by this build.
 pub const SCHEMA_VERSION: u32 = 1;

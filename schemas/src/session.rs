@@ -32,8 +32,8 @@ pub struct PatternSpec {
     /// Spatial cells the lights are stratified into.
     #[serde(default = "default_strata")]
     pub strata: u32,
-    /// How many of the most recent pattern frames' cells the next cell is
-    /// chosen to be furthest from.
+    /// How many of the most recent pattern frames the next cell is chosen to
+    /// be furthest from: the previous frame first, older ones breaking ties.
     #[serde(default = "default_history")]
     pub history: u32,
 }
@@ -323,6 +323,7 @@ impl SessionConfig {
                 // shorter window is the stricter test.
                 rolling_window_ns: s.rolling_window_ns.min(dome.rolling_window_ns),
                 max_led_duty: s.max_led_duty.min(dome.max_led_duty),
+                max_take_ns: s.max_take_ns.min(dome.max_take_ns),
             },
         }
     }

@@ -11,7 +11,7 @@
 //! ```
 
 use std::fs::{File, OpenOptions};
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -200,13 +200,11 @@ impl CameraFile {
     }
 
     /// Writes frame `entry.frame` in place: one positioned write, no copy.
+    /// A frame shorter than the take's frames (a short payload) is padded
+    /// with zeros in the same write.
     pub fn write_frame(&self, entry: &FrameIndex, pixels: &[u8]) -> Result<(), TakeError> {
         if pixels.len() as u64 != self.frame_bytes {
-            return Err(TakeError::FrameSize {
-                camera: self.camera,
-                got: pixels.len(),
-                expected: self.frame_bytes as usize,
-            });
+            return self.write_frames(std::slice::from_ref(entry), &[pixels]);
         }
         let at = self.offset(entry.frame, self.frame_bytes)?;
         let record_at = self.offset(entry.frame, INDEX_RECORD_BYTES)?;
@@ -223,13 +221,16 @@ impl CameraFile {
     /// Writes consecutive frames `entries[0].frame ..` in place with one
     /// vectored write for the pixels and one for the index records (the
     /// ingest path batches a camera's frames this way when it falls
-    /// behind, to spend fewer system calls per frame). No copy is made.
+    /// behind, to spend fewer system calls per frame). No copy is made: a
+    /// short frame is followed in the same write by slices of a static
+    /// zero block up to the frame size.
     pub fn write_frames(&self, entries: &[FrameIndex], pixels: &[&[u8]]) -> Result<(), TakeError> {
         let Some(first) = entries.first() else {
             return Ok(());
         };
+        let mut slices: Vec<std::io::IoSlice<'_>> = Vec::with_capacity(pixels.len());
         for (k, (e, p)) in entries.iter().zip(pixels).enumerate() {
-            if p.len() as u64 != self.frame_bytes {
+            if p.len() as u64 > self.frame_bytes {
                 return Err(TakeError::FrameSize {
                     camera: self.camera,
                     got: p.len(),
@@ -242,12 +243,17 @@ impl CameraFile {
                     message: format!("frames to write are not consecutive at {}", e.frame),
                 });
             }
+            slices.push(std::io::IoSlice::new(p));
+            let mut pad = self.frame_bytes as usize - p.len();
+            while pad > 0 {
+                let n = pad.min(ZEROS.len());
+                slices.push(std::io::IoSlice::new(&ZEROS[..n]));
+                pad -= n;
+            }
         }
         let last = entries[entries.len() - 1].frame;
         self.offset(last, self.frame_bytes)?;
         self.offset(last, INDEX_RECORD_BYTES)?;
-        let mut slices: Vec<std::io::IoSlice<'_>> =
-            pixels.iter().map(|p| std::io::IoSlice::new(p)).collect();
         let at = self.offset(first.frame, self.frame_bytes)?;
         write_all_vectored_at(&self.raw, &mut slices, at).map_err(io_at(&self.raw_path))?;
         let records: Vec<u8> = entries.iter().flat_map(|e| e.encode()).collect();
@@ -320,6 +326,12 @@ fn read_at_most(file: &File, buf: &mut [u8], offset: u64) -> io::Result<usize> {
     Ok(done)
 }
 
+/// Slices one `pwritev` takes (Linux's `IOV_MAX`).
+const IOV_MAX: usize = 1024;
+
+/// What short frames are padded with, by reference.
+static ZEROS: [u8; 1 << 16] = [0; 1 << 16];
+
 /// `pwritev` until every slice is written.
 fn write_all_vectored_at(
     file: &File,
@@ -327,7 +339,9 @@ fn write_all_vectored_at(
     mut offset: u64,
 ) -> io::Result<()> {
     while !slices.is_empty() {
-        let n = nix::sys::uio::pwritev(file, slices, offset as i64).map_err(io::Error::from)?;
+        let batch = slices.len().min(IOV_MAX);
+        let n = nix::sys::uio::pwritev(file, &slices[..batch], offset as i64)
+            .map_err(io::Error::from)?;
         if n == 0 {
             return Err(io::Error::new(
                 io::ErrorKind::WriteZero,
@@ -363,13 +377,26 @@ pub fn camera_frame_bytes(manifest: &TakeManifest, camera: u32) -> Result<u64, T
 }
 
 /// An append-only JSON-lines journal, flushed and fsynced periodically.
+///
+/// `append` either takes the whole record or none of it: a record that
+/// comes back `Err` was not appended, and the bytes buffered before it stay
+/// queued, so a later `append` or `sync` (once space is free again) carries
+/// on the byte stream exactly where the failed write left it. A full disk
+/// therefore leaves at most one torn last line, never a duplicated one.
 #[derive(Debug)]
 struct Journal {
     path: PathBuf,
-    out: BufWriter<File>,
+    file: File,
+    /// Bytes appended but not yet written to `file`.
+    pending: Vec<u8>,
+    /// Whole lines written to `file`.
+    lines_written: u64,
     last_sync: Instant,
     interval: Duration,
 }
+
+/// A journal writes its buffer out once it holds this much.
+const JOURNAL_FLUSH_BYTES: usize = 64 << 10;
 
 impl Journal {
     fn open(path: PathBuf, interval: Duration) -> Result<Self, TakeError> {
@@ -379,7 +406,9 @@ impl Journal {
             .open(&path)
             .map_err(io_at(&path))?;
         Ok(Self {
-            out: BufWriter::new(file),
+            file,
+            pending: Vec::new(),
+            lines_written: 0,
             path,
             last_sync: Instant::now(),
             interval,
@@ -392,16 +421,41 @@ impl Journal {
             message: e.to_string(),
         })?;
         line.push(b'\n');
-        self.out.write_all(&line).map_err(io_at(&self.path))?;
+        // Everything that can fail happens before the record is queued.
         if self.last_sync.elapsed() >= self.interval {
             self.sync()?;
+        } else if self.pending.len() >= JOURNAL_FLUSH_BYTES {
+            self.write_pending()?;
         }
+        self.pending.extend_from_slice(&line);
         Ok(())
     }
 
+    /// Writes the queued bytes; on an error the unwritten rest stays queued.
+    fn write_pending(&mut self) -> Result<(), TakeError> {
+        let mut written = 0;
+        let result = loop {
+            if written == self.pending.len() {
+                break Ok(());
+            }
+            match self.file.write(&self.pending[written..]) {
+                Ok(0) => break Err(io::Error::from(io::ErrorKind::WriteZero)),
+                Ok(n) => written += n,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => break Err(e),
+            }
+        };
+        self.lines_written += self.pending[..written]
+            .iter()
+            .filter(|b| **b == b'\n')
+            .count() as u64;
+        self.pending.drain(..written);
+        result.map_err(io_at(&self.path))
+    }
+
     fn sync(&mut self) -> Result<(), TakeError> {
-        self.out.flush().map_err(io_at(&self.path))?;
-        self.out.get_ref().sync_data().map_err(io_at(&self.path))?;
+        self.write_pending()?;
+        self.file.sync_data().map_err(io_at(&self.path))?;
         self.last_sync = Instant::now();
         Ok(())
     }
@@ -418,9 +472,19 @@ pub struct TakeWriter {
 }
 
 /// Bytes set aside at creation (`.reserve`) so that a take that fills the
-/// disk can still record why it stopped: [`TakeWriter::release_reserve`]
-/// frees them for the final manifest.
+/// disk can still record how it ended: [`TakeWriter::release_reserve`]
+/// frees them for the final manifest. At least this much, and at least
+/// twice the manifest (it is replaced through a temporary file).
 pub const RESERVE_BYTES: usize = 1 << 20;
+
+/// Bytes set aside (`.reserve-journal`) for the journal lines of frames
+/// already written when the disk fills:
+/// [`TakeWriter::release_journal_reserve`] frees them first, so the final
+/// manifest's own reserve is still held while those lines go out.
+pub const JOURNAL_RESERVE_BYTES: usize = 1 << 20;
+
+const RESERVE_FILE: &str = ".reserve";
+const JOURNAL_RESERVE_FILE: &str = ".reserve-journal";
 
 impl TakeWriter {
     /// Creates `<root>/<manifest.take_id>/` with its manifest, empty
@@ -444,16 +508,28 @@ impl TakeWriter {
             manifest,
             cameras,
         };
-        writer.write_manifest()?;
-        let reserve = writer.dir.join(".reserve");
-        // Written out, not sparse, so the blocks are really held.
-        std::fs::write(&reserve, vec![0u8; RESERVE_BYTES]).map_err(io_at(&reserve))?;
+        let manifest_bytes = writer.write_manifest()?;
+        let final_reserve = RESERVE_BYTES.max(2 * manifest_bytes + (64 << 10));
+        for (name, bytes) in [
+            (RESERVE_FILE, final_reserve),
+            (JOURNAL_RESERVE_FILE, JOURNAL_RESERVE_BYTES),
+        ] {
+            let path = writer.dir.join(name);
+            // Written out, not sparse, so the blocks are really held.
+            std::fs::write(&path, vec![0u8; bytes]).map_err(io_at(&path))?;
+        }
         Ok(writer)
     }
 
-    /// Frees the bytes set aside at creation. Idempotent.
+    /// Frees the bytes set aside for the journals' last lines. Idempotent.
+    pub fn release_journal_reserve(&mut self) {
+        let _ = std::fs::remove_file(self.dir.join(JOURNAL_RESERVE_FILE));
+    }
+
+    /// Frees every byte set aside at creation. Idempotent.
     pub fn release_reserve(&mut self) {
-        let _ = std::fs::remove_file(self.dir.join(".reserve"));
+        self.release_journal_reserve();
+        let _ = std::fs::remove_file(self.dir.join(RESERVE_FILE));
     }
 
     /// A handle on a camera's frame file that writer threads can share.
@@ -473,18 +549,33 @@ impl TakeWriter {
         &self.manifest
     }
 
-    fn write_manifest(&self) -> Result<(), TakeError> {
+    /// Replaces `take.json`; returns its length.
+    fn write_manifest(&self) -> Result<usize, TakeError> {
         let text = serde_json::to_vec_pretty(&self.manifest).map_err(|e| TakeError::Corrupt {
             path: self.dir.join("take.json"),
             message: e.to_string(),
         })?;
-        write_atomic(&self.dir.join("take.json"), &text)
+        write_atomic(&self.dir.join("take.json"), &text)?;
+        Ok(text.len())
     }
 
     /// Moves the take to `state`. Journals and frames are made durable
     /// first, so the manifest never claims more than the disk holds.
+    ///
+    /// A final state is recorded even when the journals cannot all be
+    /// written (a full disk): the take's reserve makes room for them and the
+    /// manifest, and if the journals still fail, `frames_journaled` counts
+    /// only the step lines that reached the file.
     pub fn set_state(&mut self, state: TakeState, reason: Option<String>) -> Result<(), TakeError> {
-        self.sync()?;
+        if let Err(e) = self.sync() {
+            if !state.is_final() {
+                return Err(e);
+            }
+            self.release_reserve();
+            if self.sync().is_err() {
+                self.manifest.frames_journaled = self.steps.lines_written;
+            }
+        }
         self.manifest.state = state;
         self.manifest.reason = reason;
         self.manifest.updated_unix_ns = unix_now_ns();
@@ -495,16 +586,55 @@ impl TakeWriter {
         Ok(())
     }
 
+    /// Records how the take's frames are triggered (written with the next state).
+    pub fn set_trigger(&mut self, trigger: Option<lightstage_schemas::TriggerKind>) {
+        self.manifest.trigger = trigger;
+    }
+
+    /// Records what the run measured (written with the next state).
+    pub fn set_outcome(&mut self, outcome: lightstage_schemas::TakeOutcome) {
+        self.manifest.outcome = Some(outcome);
+    }
+
     /// Writes `patterns.json`: the plan's pattern table, whose `index` is the
     /// `pattern` of every step record. Written once, before the first
     /// trigger, so a reader can recover each frame's light set and levels.
     pub fn write_pattern_table(&self, table: &[PatternTableEntry]) -> Result<(), TakeError> {
+        self.write_pattern_table_entries(table)
+    }
+
+    /// Writes `patterns.json` from entries produced one at a time (e.g.
+    /// `Plan::pattern_table_iter`), holding one entry at a time whatever the
+    /// table's length: each is serialized and dropped before the next is
+    /// drawn. The file is the same JSON array, one entry per line, written
+    /// to a temporary file and renamed into place.
+    pub fn write_pattern_table_entries<I>(&self, entries: I) -> Result<(), TakeError>
+    where
+        I: IntoIterator,
+        I::Item: std::borrow::Borrow<PatternTableEntry>,
+    {
+        use std::borrow::Borrow;
         let path = self.dir.join(PATTERN_TABLE_FILE);
-        let text = serde_json::to_vec_pretty(table).map_err(|e| TakeError::Corrupt {
+        let tmp = path.with_extension("json.tmp");
+        let file = File::create(&tmp).map_err(io_at(&tmp))?;
+        let mut out = io::BufWriter::new(file);
+        let corrupt = |e: serde_json::Error| TakeError::Corrupt {
             path: path.clone(),
             message: e.to_string(),
-        })?;
-        write_atomic(&path, &text)
+        };
+        out.write_all(b"[").map_err(io_at(&tmp))?;
+        for (i, entry) in entries.into_iter().enumerate() {
+            out.write_all(if i == 0 { b"\n" } else { b",\n" })
+                .map_err(io_at(&tmp))?;
+            serde_json::to_writer(&mut out, entry.borrow()).map_err(corrupt)?;
+        }
+        out.write_all(b"\n]\n").map_err(io_at(&tmp))?;
+        let file = out.into_inner().map_err(|e| io_at(&tmp)(e.into_error()))?;
+        file.sync_all().map_err(io_at(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io_at(&path))?;
+        File::open(&self.dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io_at(&self.dir))
     }
 
     pub fn camera(&self, camera: u32) -> Result<&CameraFile, TakeError> {
@@ -712,6 +842,8 @@ mod tests {
             cameras: vec![0, 2],
             frames_planned: 30,
             frames_journaled: 0,
+            trigger: None,
+            outcome: None,
         }
     }
 
@@ -809,7 +941,7 @@ mod tests {
             cam.write_frame(&entry, &pixels(frame)).unwrap();
         }
         assert!(matches!(
-            cam.write_frame(&cam.index(0).unwrap(), &[0; 3]),
+            cam.write_frame(&cam.index(0).unwrap(), &[0; 49]),
             Err(TakeError::FrameSize { .. })
         ));
         let reader = TakeReader::open(&root.path().join("t1")).unwrap();
@@ -855,11 +987,103 @@ mod tests {
         let gap = [entries[0], entries[2]];
         assert!(cam.write_frames(&gap, &slices[..2]).is_err());
         assert!(matches!(
-            cam.write_frames(&entries[..1], &[&[0u8; 3][..]]),
+            cam.write_frames(&entries[..1], &[&[0u8; 49][..]]),
             Err(TakeError::FrameSize { .. })
         ));
         // A take's reserve is held until it is final.
         assert!(root.path().join("t4/.reserve").exists());
+    }
+
+    /// An entry that counts how many of its kind are alive.
+    struct Tracked {
+        entry: PatternTableEntry,
+        alive: std::rc::Rc<std::cell::Cell<(usize, usize)>>,
+    }
+
+    impl Tracked {
+        fn new(
+            entry: PatternTableEntry,
+            alive: &std::rc::Rc<std::cell::Cell<(usize, usize)>>,
+        ) -> Self {
+            let (now, most) = alive.get();
+            alive.set((now + 1, most.max(now + 1)));
+            Self {
+                entry,
+                alive: alive.clone(),
+            }
+        }
+    }
+
+    impl Drop for Tracked {
+        fn drop(&mut self) {
+            let (now, most) = self.alive.get();
+            self.alive.set((now - 1, most));
+        }
+    }
+
+    impl std::borrow::Borrow<PatternTableEntry> for Tracked {
+        fn borrow(&self) -> &PatternTableEntry {
+            &self.entry
+        }
+    }
+
+    #[test]
+    fn a_long_random_pattern_table_is_written_holding_one_entry_at_a_time() {
+        // Random's table has one entry per pattern frame: 40,000 here.
+        let root = tempfile::tempdir().unwrap();
+        let mut m = manifest("t5");
+        m.config = SessionConfig::new(
+            PatternSpec::new(PatternKind::Random, 5),
+            TakeLength::Frames(60_000),
+        );
+        m.config.photosensitivity_acknowledged = true;
+        let plan = Plan::new(&m.calibration, &m.config).unwrap();
+        let writer = TakeWriter::create(root.path(), m.clone()).unwrap();
+        let alive = std::rc::Rc::new(std::cell::Cell::new((0, 0)));
+        writer
+            .write_pattern_table_entries(plan.pattern_table_iter().map(|e| Tracked::new(e, &alive)))
+            .unwrap();
+        assert_eq!(alive.get(), (0, 1), "entries alive now, most alive at once");
+        let read = TakeReader::open(writer.dir())
+            .unwrap()
+            .pattern_table()
+            .unwrap();
+        assert_eq!(read.len(), 1 + 40_000);
+        assert_eq!(read, plan.pattern_table());
+    }
+
+    #[test]
+    fn short_frames_are_padded_with_zeros_in_the_write_itself() {
+        // 2 MiB frames: an empty one needs 32 zero slices, so 40 of them
+        // take more slices than one pwritev accepts.
+        let dir = tempfile::tempdir().unwrap();
+        let frame_bytes = 2u64 << 20;
+        let cam = CameraFile::open(dir.path(), 9, frame_bytes, true).unwrap();
+        let entry = |frame| FrameIndex {
+            frame,
+            block_id: frame,
+            device_timestamp_ns: 0,
+            trigger_counter: None,
+            slot: FrameSlot::Incomplete,
+        };
+        let junk = vec![0xAB; frame_bytes as usize];
+        cam.write_frame(&entry(0), &junk).unwrap();
+        // Frame 0 again, shorter: what it had beyond the new bytes is zeroed.
+        cam.write_frame(&entry(0), &[7; 1000]).unwrap();
+        let entries: Vec<FrameIndex> = (1..41).map(entry).collect();
+        let short: Vec<Vec<u8>> = (1..41u8).map(|f| vec![f; usize::from(f) * 3]).collect();
+        let slices: Vec<&[u8]> = short.iter().map(Vec::as_slice).collect();
+        cam.write_frames(&entries, &slices).unwrap();
+        let mut out = vec![0xFF; frame_bytes as usize];
+        cam.read_frame(0, &mut out).unwrap();
+        assert!(out[..1000].iter().all(|b| *b == 7));
+        assert!(out[1000..].iter().all(|b| *b == 0));
+        for f in 1..41u8 {
+            cam.read_frame(u64::from(f), &mut out).unwrap();
+            let n = usize::from(f) * 3;
+            assert!(out[..n].iter().all(|b| *b == f), "frame {f}");
+            assert!(out[n..].iter().all(|b| *b == 0), "frame {f}");
+        }
     }
 
     #[test]

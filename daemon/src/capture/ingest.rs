@@ -62,7 +62,9 @@ pub struct Writers {
 }
 
 impl Writers {
-    pub fn start(setup: WriterSetup) -> Self {
+    /// Starts the writer threads; if one cannot start, those started are
+    /// stopped and joined again and the reason comes back.
+    pub fn start(setup: WriterSetup) -> Result<Self, String> {
         let returns = Arc::new(setup.returns);
         let mut senders = Vec::new();
         let mut threads = Vec::new();
@@ -75,40 +77,44 @@ impl Writers {
             let disk_errors = setup.disk_errors.clone();
             let bytes_written = Arc::clone(&setup.bytes_written);
             let frames_ok = Arc::clone(&setup.frames_ok);
-            threads.push(
-                std::thread::Builder::new()
-                    .name(format!("writer-{w}"))
-                    .spawn(move || {
-                        let mut w = WriterLoop {
-                            files,
-                            returns,
-                            reports,
-                            disk_errors,
-                            bytes_written,
-                            frames_ok,
-                            failed: false,
-                            pending: std::collections::BTreeMap::new(),
-                        };
-                        loop {
-                            match rx.try_recv() {
-                                Ok(job) => w.add(job),
-                                Err(mpsc::TryRecvError::Empty) => {
-                                    // Caught up: nothing waits in a batch.
-                                    w.flush_all();
-                                    match rx.recv() {
-                                        Ok(job) => w.add(job),
-                                        Err(_) => break,
-                                    }
+            let started = std::thread::Builder::new()
+                .name(format!("writer-{w}"))
+                .spawn(move || {
+                    let mut w = WriterLoop {
+                        files,
+                        returns,
+                        reports,
+                        disk_errors,
+                        bytes_written,
+                        frames_ok,
+                        failed: false,
+                        pending: std::collections::BTreeMap::new(),
+                    };
+                    loop {
+                        match rx.try_recv() {
+                            Ok(job) => w.add(job),
+                            Err(mpsc::TryRecvError::Empty) => {
+                                // Caught up: nothing waits in a batch.
+                                w.flush_all();
+                                match rx.recv() {
+                                    Ok(job) => w.add(job),
+                                    Err(_) => break,
                                 }
-                                Err(mpsc::TryRecvError::Disconnected) => break,
                             }
+                            Err(mpsc::TryRecvError::Disconnected) => break,
                         }
-                        w.flush_all();
-                    })
-                    .expect("spawning a writer thread"),
-            );
+                    }
+                    w.flush_all();
+                });
+            match started {
+                Ok(t) => threads.push(t),
+                Err(e) => {
+                    Self { senders, threads }.join();
+                    return Err(format!("cannot start writer thread {w}: {e}"));
+                }
+            }
         }
-        Self { senders, threads }
+        Ok(Self { senders, threads })
     }
 
     /// The queue camera `camera_index` feeds (cameras are spread evenly).
@@ -210,20 +216,6 @@ impl WriterLoop {
 
 fn write_batch(file: &CameraFile, batch: &[WriteJob]) -> Result<u64, String> {
     let len = file.frame_bytes() as usize;
-    // A writer that keeps up writes one whole frame at a time: no vectors.
-    if let [j] = batch
-        && j.frame.image().len() >= len
-    {
-        let index = FrameIndex {
-            frame: j.slot,
-            ..j.index
-        };
-        return file
-            .write_frame(&index, &j.frame.image()[..len])
-            .map(|()| len as u64)
-            .map_err(|e| e.to_string());
-    }
-    let mut padded: Vec<Vec<u8>> = Vec::new();
     let entries: Vec<FrameIndex> = batch
         .iter()
         .map(|j| FrameIndex {
@@ -231,28 +223,22 @@ fn write_batch(file: &CameraFile, batch: &[WriteJob]) -> Result<u64, String> {
             ..j.index
         })
         .collect();
-    // A short frame is kept as far as it goes (its status says so); that
-    // is the only case that copies.
-    for j in batch {
-        if j.frame.image().len() < len {
-            let mut p = j.frame.image().to_vec();
-            p.resize(len, 0);
-            padded.push(p);
-        }
-    }
-    let mut short = padded.iter();
+    // A short frame is kept as far as it goes (its status says so); the
+    // take pads it with zeros in the same write, so nothing is copied.
     let pixels: Vec<&[u8]> = batch
         .iter()
         .map(|j| {
             let image = j.frame.image();
-            if image.len() >= len {
-                &image[..len]
-            } else {
-                short.next().map_or(&[][..], Vec::as_slice)
-            }
+            &image[..image.len().min(len)]
         })
         .collect();
-    file.write_frames(&entries, &pixels)
+    let written = if let ([entry], [pixels]) = (&entries[..], &pixels[..]) {
+        // A writer that keeps up writes one whole frame at a time.
+        file.write_frame(entry, pixels)
+    } else {
+        file.write_frames(&entries, &pixels)
+    };
+    written
         .map(|()| (len * batch.len()) as u64)
         .map_err(|e| e.to_string())
 }

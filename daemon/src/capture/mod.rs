@@ -17,12 +17,13 @@
 //! the lights off first and then writes the final state.
 
 pub mod cameras;
+pub mod fps;
 pub mod ingest;
 mod leds;
 pub mod rig;
 pub mod service;
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
@@ -33,10 +34,11 @@ use lightstage_drivers::camera::Frame;
 use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob, StepSource};
 use lightstage_drivers::sync::SyncConfig;
-use lightstage_patterns::Plan;
+use lightstage_drivers::thread::{SpawnError, spawn_with};
+use lightstage_patterns::{Plan, PlanError};
 use lightstage_schemas::{
     CameraFrameStatus, EventKind, EventRecord, PlanSummary, ProgressEvent, SessionConfig,
-    StepRecord, TakeManifest, TakeState, TakeStatus,
+    StepRecord, TakeManifest, TakeOutcome, TakeState, TakeStatus, TriggerKind,
 };
 
 use crate::take::{self, FrameIndex, FrameSlot, TakeError, TakeWriter};
@@ -60,6 +62,19 @@ pub enum CaptureError {
     Disk(String),
     #[error("{0}")]
     Conflict(String),
+}
+
+impl From<PlanError> for CaptureError {
+    fn from(e: PlanError) -> Self {
+        match e {
+            PlanError::TakeTooLong { max_ns, max_h, .. } => CaptureError::Invalid {
+                field: "duration".into(),
+                limit: format!("at most limits.max_take_ns = {max_ns} ns ({max_h} h), inclusive"),
+                message: e.to_string(),
+            },
+            other => CaptureError::Plan(other.to_string()),
+        }
+    }
 }
 
 impl From<TakeError> for CaptureError {
@@ -137,10 +152,8 @@ pub fn plan_take(
     config: SessionConfig,
     takes_root: &Path,
 ) -> Result<PlannedTake, CaptureError> {
-    let plan = Plan::new(dome, &config).map_err(|e| CaptureError::Plan(e.to_string()))?;
-    let summary = plan
-        .summarize()
-        .map_err(|e| CaptureError::Plan(e.to_string()))?;
+    let plan = Plan::new(dome, &config)?;
+    let summary = plan.summarize()?;
     if config.exposure_us as f64 * 1000.0 >= 1e9 / config.fps {
         return Err(CaptureError::Invalid {
             field: "exposure_us".into(),
@@ -198,10 +211,12 @@ pub fn plan_take(
         cameras,
         frames_planned: frames,
         frames_journaled: 0,
+        trigger: None,
+        outcome: None,
     };
     let writer = TakeWriter::create(takes_root, manifest)?;
     // Steps carry only a pattern index: the table says which lights it is.
-    writer.write_pattern_table(&plan.pattern_table())?;
+    writer.write_pattern_table_entries(plan.pattern_table_iter())?;
     Ok(PlannedTake {
         plan,
         summary,
@@ -216,9 +231,41 @@ pub fn plan_take(
 pub struct RunControl {
     stop: AtomicBool,
     abort: AtomicBool,
+    abort_reason: Mutex<Option<String>>,
     marks: Mutex<Vec<(String, lightstage_schemas::SegmentEdge)>>,
     status: Mutex<Option<TakeStatus>>,
-    latest: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
+    previews: Arc<Previews>,
+}
+
+/// Camera frames copied for previews, only when one is asked for.
+#[derive(Debug, Default)]
+struct Previews {
+    latest: Mutex<BTreeMap<u32, Arc<LatestFrame>>>,
+    /// Cameras whose next frame a preview asked for.
+    wanted: Mutex<BTreeSet<u32>>,
+    /// Signalled when a camera left a requested frame in `latest`.
+    ready: std::sync::Condvar,
+    /// Frames copied: the only user-space copy of frame bytes in a take.
+    copies: AtomicU64,
+}
+
+impl Previews {
+    /// Whether a preview waits for `camera`'s next frame (taking the request).
+    fn take_request(&self, camera: u32) -> bool {
+        self.wanted
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(&camera)
+    }
+
+    fn leave(&self, camera: u32, frame: LatestFrame) {
+        self.copies.fetch_add(1, Ordering::Relaxed);
+        self.latest
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(camera, Arc::new(frame));
+        self.ready.notify_all();
+    }
 }
 
 /// The newest frame of a camera, for previews.
@@ -236,6 +283,11 @@ impl RunControl {
     pub fn request_abort(&self) {
         self.abort.store(true, Ordering::SeqCst);
     }
+    /// Aborts, saying why (a signal, an operator): the take's reason.
+    pub fn request_abort_because(&self, why: &str) {
+        *self.abort_reason.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.to_owned());
+        self.request_abort();
+    }
     pub fn mark(&self, name: String, edge: lightstage_schemas::SegmentEdge) {
         self.marks
             .lock()
@@ -250,12 +302,48 @@ impl RunControl {
             .clone()
     }
     pub fn latest_frame(&self, camera: u32) -> Option<Arc<LatestFrame>> {
-        self.latest
+        self.previews
+            .latest
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .get(&camera)
             .cloned()
     }
+
+    /// Asks camera `camera` for a copy of its next good frame and waits up
+    /// to `timeout` for it; then (or when no take runs) the newest copy
+    /// there is. Frames are copied only for such requests.
+    pub fn request_preview(&self, camera: u32, timeout: Duration) -> Option<Arc<LatestFrame>> {
+        let p = &self.previews;
+        let before = self.latest_frame(camera).map(|f| f.frame);
+        if self.status().is_some_and(|s| s.state.is_final()) {
+            return self.latest_frame(camera);
+        }
+        p.wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(camera);
+        let deadline = Instant::now() + timeout;
+        let mut latest = p.latest.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            let fresh = latest.get(&camera).is_some_and(|f| Some(f.frame) != before);
+            let now = Instant::now();
+            if fresh || now >= deadline {
+                return latest.get(&camera).cloned();
+            }
+            latest = p
+                .ready
+                .wait_timeout(latest, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    /// Frames copied for previews so far.
+    pub fn preview_copies(&self) -> u64 {
+        self.previews.copies.load(Ordering::Relaxed)
+    }
+
     fn publish(&self, status: &TakeStatus) {
         *self.status.lock().unwrap_or_else(|p| p.into_inner()) = Some(status.clone());
     }
@@ -314,8 +402,13 @@ use ingest::{FrameReport, WriteJob};
 enum Fault {
     Led(String),
     Sync(String),
-    Camera { camera: u32, message: String },
+    Camera {
+        camera: u32,
+        message: String,
+    },
     Disk(String),
+    /// The host could not give the take what it needs (a thread).
+    Host(String),
 }
 
 impl Fault {
@@ -325,6 +418,7 @@ impl Fault {
             Fault::Sync(_) => "sync".into(),
             Fault::Camera { camera, .. } => format!("camera {camera}"),
             Fault::Disk(_) => "disk".into(),
+            Fault::Host(_) => "host".into(),
         }
     }
     fn code(&self) -> &'static str {
@@ -333,11 +427,12 @@ impl Fault {
             Fault::Sync(_) => "sync_generator",
             Fault::Camera { .. } => "camera",
             Fault::Disk(_) => "disk",
+            Fault::Host(_) => "host",
         }
     }
     fn message(&self) -> &str {
         match self {
-            Fault::Led(m) | Fault::Sync(m) | Fault::Disk(m) => m,
+            Fault::Led(m) | Fault::Sync(m) | Fault::Disk(m) | Fault::Host(m) => m,
             Fault::Camera { message, .. } => message,
         }
     }
@@ -440,28 +535,20 @@ impl Journal {
             if !settled {
                 break;
             }
-            let got = self
-                .pending
-                .remove(&f)
-                .map(|p| p.cameras)
-                .unwrap_or_default();
+            let got = self.pending.get(&f).map(|p| &p.cameras);
             let cameras: BTreeMap<u32, CameraFrameStatus> = self
                 .cameras
                 .iter()
                 .map(|c| {
-                    (
-                        *c,
-                        got.get(c).copied().unwrap_or(CameraFrameStatus::Missing),
-                    )
+                    let status = got.and_then(|g| g.get(c)).copied();
+                    (*c, status.unwrap_or(CameraFrameStatus::Missing))
                 })
                 .collect();
-            for s in cameras.values() {
-                match s {
-                    CameraFrameStatus::Missing => self.missing += 1,
-                    CameraFrameStatus::Mismatch => self.mismatched += 1,
-                    CameraFrameStatus::Ok => {}
-                }
-            }
+            let count = |want| cameras.values().filter(|s| **s == want).count() as u64;
+            let (missing, mismatched) = (
+                count(CameraFrameStatus::Missing),
+                count(CameraFrameStatus::Mismatch),
+            );
             while patterns.front().is_some_and(|(pf, _)| *pf < f) {
                 patterns.pop_front();
             }
@@ -478,6 +565,11 @@ impl Journal {
                 pattern,
                 cameras,
             })?;
+            // Counted once the record is in the journal: a step whose line
+            // could not be written is tried again, not counted again.
+            self.missing += missing;
+            self.mismatched += mismatched;
+            self.pending.remove(&f);
             self.next += 1;
         }
         Ok(())
@@ -517,10 +609,17 @@ pub fn run_take(
         frames_mismatched: 0,
         cameras: cameras.clone(),
         fps_achieved: 0.0,
+        fps_source: lightstage_schemas::FpsSource::None,
+        trigger: Some(if options.software_trigger {
+            TriggerKind::Software
+        } else {
+            TriggerKind::Hardware
+        }),
         bus_bytes_per_step: 0.0,
         late_frames: 0,
         bytes_written: 0,
     };
+    writer.set_trigger(status.trigger);
     let set_state = |writer: &mut TakeWriter,
                      status: &mut TakeStatus,
                      state: TakeState,
@@ -597,6 +696,41 @@ pub fn run_take(
         return fail_before_run(&mut writer, status, &e.to_string(), set_state, runners);
     }
 
+    // ---- Arm: the ingest threads ----
+    let counters = Arc::new(RunCounters::default());
+    let (report_tx, report_rx) = mpsc::channel::<FrameReport>();
+    let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
+    let camera_stop = Arc::new(AtomicBool::new(false));
+    let writers_n = options.writer_threads.max(1);
+    let files: Vec<Arc<take::CameraFile>> = cameras
+        .iter()
+        .filter_map(|id| writer.camera_handle(*id).ok())
+        .collect();
+    let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
+        (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
+    let (disk_tx, disk_rx) = mpsc::channel::<String>();
+    let writers = ingest::Writers::start(ingest::WriterSetup {
+        files,
+        threads: writers_n,
+        queue_len: buffers * cameras.len(),
+        reports: report_tx.clone(),
+        returns: return_txs,
+        disk_errors: disk_tx,
+        bytes_written: Arc::clone(&counters.bytes_written),
+        frames_ok: Arc::clone(&counters.frames_captured),
+    });
+    let writers = match writers {
+        Ok(w) => w,
+        Err(e) => {
+            return fail_before_run(
+                &mut writer,
+                status,
+                &format!("host: {e}"),
+                set_state,
+                runners,
+            );
+        }
+    };
     // ---- Arm: LED buses, fed lazily by the plan walker ----
     let splitter = match BusSplitter::new(&rig.calibration) {
         Ok(s) => s,
@@ -669,10 +803,29 @@ pub fn run_take(
                     }
                 }
             })
-            .expect("spawning a thread")
+    };
+    let walker = match walker {
+        Ok(w) => w,
+        Err(e) => {
+            rig.buses.extend(jobs.into_iter().map(|j| j.bus));
+            writers.join();
+            let reason = format!("host: cannot start the plan walker thread: {e}");
+            return fail_before_run(&mut writer, status, &reason, set_state, runners);
+        }
     };
     let software = options.software_trigger;
-    let leds = leds::LedDriver::start(jobs, software);
+    let leds = match leds::LedDriver::start(jobs, software) {
+        Ok(leds) => leds,
+        Err((buses, message)) => {
+            rig.buses.extend(buses);
+            walker_stop.store(true, Ordering::Relaxed);
+            drop(pattern_rx);
+            let _ = walker.join();
+            writers.join();
+            let reason = format!("host: {message}");
+            return fail_before_run(&mut writer, status, &reason, set_state, runners);
+        }
+    };
     let first_window = (u64::from(rig.ring_capacity) - 1).min(frames.saturating_sub(1));
     // The software-timed fallback leaves the sync generator alone.
     let mut idle_sync = rig.sync.take();
@@ -712,35 +865,14 @@ pub fn run_take(
         Ok(())
     })();
 
-    // ---- Cameras start streaming and the ingest threads run ----
-    let counters = Arc::new(RunCounters::default());
-    let (report_tx, report_rx) = mpsc::channel::<FrameReport>();
-    let (fault_tx, fault_rx) = mpsc::channel::<Fault>();
-    let camera_stop = Arc::new(AtomicBool::new(false));
-    let writers_n = options.writer_threads.max(1);
-    let files: Vec<Arc<take::CameraFile>> = cameras
-        .iter()
-        .filter_map(|id| writer.camera_handle(*id).ok())
-        .collect();
-    let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
-        (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
-    let (disk_tx, disk_rx) = mpsc::channel::<String>();
-    let writers = ingest::Writers::start(ingest::WriterSetup {
-        files,
-        threads: writers_n,
-        queue_len: buffers * cameras.len(),
-        reports: report_tx.clone(),
-        returns: return_txs,
-        disk_errors: disk_tx,
-        bytes_written: Arc::clone(&counters.bytes_written),
-        frames_ok: Arc::clone(&counters.frames_captured),
-    });
     let mut camera_threads = Vec::new();
     let period_ns = plan.t_ns(1).max(1);
     // Software-timed: each camera thread gets the frame clock's ticks.
     let mut camera_ticks: Vec<mpsc::Sender<u64>> = Vec::new();
     let mut start_errors = Vec::new();
-    for (k, ((id, mut runner), returns)) in runners.into_iter().zip(return_rxs).enumerate() {
+    let mut host_error: Option<String> = None;
+    let mut runners = runners.into_iter();
+    for (k, ((id, mut runner), returns)) in runners.by_ref().zip(return_rxs).enumerate() {
         if let Err(e) = runner.start() {
             start_errors.push(format!("camera {id}: {e}"));
         }
@@ -749,39 +881,48 @@ pub fn run_take(
         let fault_tx = fault_tx.clone();
         let stop = Arc::clone(&camera_stop);
         let preview = options.preview_interval;
-        let latest_map = LatestSink::new(control);
+        let previews = Arc::clone(&control.previews);
         let ticks = software.then(|| {
             let (tx, rx) = mpsc::channel::<u64>();
             camera_ticks.push(tx);
             rx
         });
-        camera_threads.push(
-            std::thread::Builder::new()
-                .name(format!("camera-{id}"))
-                .spawn(move || {
-                    camera_loop(CameraLoop {
-                        id,
-                        camera_index: k,
-                        runner,
-                        returns,
-                        write_tx,
-                        report_tx,
-                        fault_tx,
-                        stop,
-                        frames,
-                        period_ns,
-                        preview,
-                        latest: latest_map,
-                        ticks,
-                    })
-                })
-                .expect("spawning a thread"),
-        );
+        let job = CameraLoop {
+            id,
+            camera_index: k,
+            runner,
+            returns,
+            write_tx,
+            report_tx,
+            fault_tx,
+            stop,
+            frames,
+            period_ns,
+            preview,
+            previews,
+            ticks,
+        };
+        match spawn_with(format!("camera-{id}"), job, camera_loop) {
+            Ok(t) => camera_threads.push(t),
+            Err(SpawnError { mut value, error }) => {
+                // The take cannot record this camera: it fails before the
+                // first trigger, and no further camera is started.
+                let _ = value.runner.stop();
+                host_error = Some(format!("cannot start a thread for camera {id}: {error}"));
+                break;
+            }
+        }
+    }
+    // Cameras left unstarted by a failed thread stop streaming.
+    for (_, mut runner) in runners {
+        let _ = runner.stop();
     }
     drop(report_tx);
 
     let mut fault: Option<Fault> = None;
-    if let Err(e) = &armed {
+    if let Some(e) = host_error {
+        fault = Some(Fault::Host(e));
+    } else if let Err(e) = &armed {
         fault = Some(Fault::Led(e.to_string()));
     } else if let Some(e) = start_errors.first() {
         fault = Some(Fault::Camera {
@@ -801,6 +942,7 @@ pub fn run_take(
     let mut first_trigger_device_ns: Option<u64> = None;
     let mut patterns: VecDeque<(u64, u32)> = VecDeque::new();
     let mut journal = Journal::new(cameras.clone());
+    let mut fps_meter = fps::FpsMeter::default();
     let mut triggered = 0u64;
     let mut last_trigger_seen = Instant::now();
     let mut last_progress = Instant::now();
@@ -836,9 +978,20 @@ pub fn run_take(
             4,
         )
     });
+    let clock = match clock {
+        Some(Err(e)) => {
+            fault = Some(Fault::Host(e));
+            None
+        }
+        Some(Ok(clock)) => Some(clock),
+        None => None,
+    };
     let missing_after = MISSING_AFTER.max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES));
     let mut settled_below = 0u64;
     let mut ended_at: Option<Instant> = None;
+    let mut journal_reserve_released = false;
+    let mut journal_dead = false;
+    let mut clock_done = false;
     loop {
         if fault.is_none()
             && let Ok(f) = fault_rx.try_recv()
@@ -855,6 +1008,12 @@ pub fn run_take(
         {
             fault = Some(Fault::Led(message));
         }
+        if matches!(fault, Some(Fault::Disk(_))) && !journal_reserve_released {
+            // The disk is full: the journal lines of the frames already
+            // written, and how the take ended, go into the space set aside.
+            writer.release_journal_reserve();
+            journal_reserve_released = true;
+        }
         if end.is_none() {
             if let Some(f) = &fault {
                 end = Some((
@@ -862,7 +1021,15 @@ pub fn run_take(
                     format!("{}: {}", f.device(), f.message()),
                 ));
             } else if control.abort.load(Ordering::SeqCst) {
-                end = Some((TakeState::Aborted, "aborted on request".into()));
+                let why = control
+                    .abort_reason
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .clone();
+                end = Some((
+                    TakeState::Aborted,
+                    why.unwrap_or_else(|| "aborted on request".into()),
+                ));
             } else if control.stop.load(Ordering::SeqCst) {
                 end = Some((TakeState::Aborted, "stopped on request".into()));
             }
@@ -930,6 +1097,7 @@ pub fn run_take(
                             t.index - 1
                         )));
                     }
+                    fps_meter.record(t.index, t.device_time_ns);
                     let first = *first_trigger_device_ns.get_or_insert(t.device_time_ns);
                     trigger_t_ns.insert(t.index, t.device_time_ns.saturating_sub(first));
                     triggered = triggered.max(t.index + 1);
@@ -955,8 +1123,11 @@ pub fn run_take(
                     Ok(_) => {}
                     Err(e) => fault = Some(Fault::Sync(e.to_string())),
                 }
+                // Time queries all through the run, so the clock model
+                // spans the take and can tell the generator's rate error.
+                let _ = sync.sample_clock();
             }
-        } else if let Some(clock) = clock.as_ref().filter(|_| end.is_none()) {
+        } else if let Some(clock) = clock.as_ref().filter(|_| end.is_none() && !clock_done) {
             match clock.ticks().recv_timeout(Duration::from_millis(10)) {
                 Ok(tick) => {
                     // Levels first, then the exposure: the step must be lit
@@ -967,8 +1138,9 @@ pub fn run_take(
                             for t in &camera_ticks {
                                 let _ = t.send(tick.frame);
                             }
-                            trigger_t_ns
-                                .insert(tick.frame, plan.t_ns(tick.frame) + tick.lateness_ns);
+                            let host_ns = plan.t_ns(tick.frame) + tick.lateness_ns;
+                            fps_meter.record(tick.frame, host_ns);
+                            trigger_t_ns.insert(tick.frame, host_ns);
                             triggered = triggered.max(tick.frame + 1);
                             last_trigger_seen = Instant::now();
                         }
@@ -976,13 +1148,22 @@ pub fn run_take(
                     }
                 }
                 Err(mpsc::RecvTimeoutError::Timeout) => {}
-                Err(mpsc::RecvTimeoutError::Disconnected) => {}
+                // Every frame has fired: stop asking a clock that is gone.
+                Err(mpsc::RecvTimeoutError::Disconnected) => clock_done = true,
             }
             status.late_frames = clock.counts().1;
         } else if end.is_none() {
             std::thread::sleep(Duration::from_millis(5));
         }
-        // Frames.
+        // Frames. Once the run has ended nothing else paces this loop: it
+        // waits on the reports, so waiting for a backlog costs no CPU.
+        if end.is_some() {
+            match report_rx.recv_timeout(Duration::from_millis(5)) {
+                Ok(r) => journal.report(r),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
         while let Ok(r) = report_rx.try_recv() {
             journal.report(r);
         }
@@ -1030,26 +1211,35 @@ pub fn run_take(
             && journal.last_any.elapsed() >= missing_after;
         // Only triggered steps are journaled: a take that ends early has
         // records for the frames that fired and no others.
-        if let Err(e) = journal.flush(
-            &mut writer,
-            |f| plan.t_ns(f),
-            &mut patterns,
-            &trigger_t_ns,
-            if drained {
-                Settle {
-                    below: u64::MAX,
-                    silent_after: Duration::ZERO,
-                }
-            } else {
-                Settle {
-                    below: settled_below,
-                    silent_after: missing_after,
-                }
-            },
-            triggered,
-        ) && fault.is_none()
-        {
-            fault = Some(Fault::Disk(e.to_string()));
+        let flushed = if journal_dead {
+            Ok(())
+        } else {
+            journal.flush(
+                &mut writer,
+                |f| plan.t_ns(f),
+                &mut patterns,
+                &trigger_t_ns,
+                if drained {
+                    Settle {
+                        below: u64::MAX,
+                        silent_after: Duration::ZERO,
+                    }
+                } else {
+                    Settle {
+                        below: settled_below,
+                        silent_after: missing_after,
+                    }
+                },
+                triggered,
+            )
+        };
+        if let Err(e) = flushed {
+            // Once even the reserve is gone the journal takes no more: the
+            // take ends with what reached the disk rather than waiting.
+            journal_dead = journal_reserve_released;
+            if fault.is_none() {
+                fault = Some(Fault::Disk(e.to_string()));
+            }
         }
         if end.is_none() && all_triggered && journal.next >= frames {
             end = Some((
@@ -1064,10 +1254,10 @@ pub fn run_take(
         status.frames_missing = journal.missing;
         status.frames_mismatched = journal.mismatched;
         status.bytes_written = counters.bytes_written.load(Ordering::Relaxed);
-        if triggered > 1 {
-            status.fps_achieved = (triggered - 1) as f64
-                / (trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t) as f64 / 1e9).max(1e-9);
-        }
+        (status.fps_achieved, status.fps_source) = match sync.as_ref() {
+            Some(sync) => fps_meter.sync_fps(sync.clock_model().fit().ok()),
+            None => fps_meter.host_fps(),
+        };
         if last_progress.elapsed() >= options.progress_interval {
             last_progress = Instant::now();
             control.publish(&status);
@@ -1077,7 +1267,7 @@ pub fn run_take(
             let journal_done = journal.next >= triggered;
             // A camera still delivering its backlog is waited for, within
             // reason.
-            if journal_done || t.elapsed() >= GIVE_UP_AFTER_END {
+            if journal_done || journal_dead || t.elapsed() >= GIVE_UP_AFTER_END {
                 break;
             }
         }
@@ -1102,6 +1292,10 @@ pub fn run_take(
     if let Some(sync) = sync.as_mut() {
         let _ = sync.stop();
     }
+    (status.fps_achieved, status.fps_source) = match sync.as_ref() {
+        Some(sync) => fps_meter.sync_fps(sync.clock_model().fit().ok()),
+        None => fps_meter.host_fps(),
+    };
     rig.sync = sync.or(idle_sync);
     if let Some(clock) = &clock {
         status.late_frames = clock.counts().1;
@@ -1120,17 +1314,22 @@ pub fn run_take(
         ),
         _ => (state, reason),
     };
+    writer.set_outcome(TakeOutcome {
+        frames_triggered: triggered,
+        frames_captured: status.frames_captured,
+        frames_missing: status.frames_missing,
+        frames_mismatched: status.frames_mismatched,
+        late_frames: status.late_frames,
+        bytes_written: status.bytes_written,
+        fps_achieved: status.fps_achieved,
+        fps_source: status.fps_source,
+    });
     if let Err(e) = set_state(&mut writer, &mut status, state, Some(reason.clone())) {
         // The disk is full: give back the reserve and try once more.
         writer.release_reserve();
         let reason = format!("{reason}; then: {e}");
         let _ = set_state(&mut writer, &mut status, state, Some(reason));
     }
-    status.fps_achieved = if triggered > 1 {
-        (triggered - 1) as f64 / (plan.t_ns(triggered - 1) as f64 / 1e9).max(1e-9)
-    } else {
-        0.0
-    };
     control.publish(&status);
     events(ProgressEvent::Progress(status.clone()));
     status
@@ -1161,20 +1360,6 @@ fn fail_before_run(
     status
 }
 
-/// Where camera threads leave their newest frame for previews.
-#[derive(Clone)]
-struct LatestSink {
-    map: Arc<Mutex<BTreeMap<u32, Arc<LatestFrame>>>>,
-}
-
-impl LatestSink {
-    fn new(control: &RunControl) -> Self {
-        Self {
-            map: Arc::clone(&control.latest),
-        }
-    }
-}
-
 struct CameraLoop {
     id: u32,
     camera_index: usize,
@@ -1187,7 +1372,7 @@ struct CameraLoop {
     frames: u64,
     period_ns: u64,
     preview: Option<Duration>,
-    latest: LatestSink,
+    previews: Arc<Previews>,
     /// Software-timed: the frames to trigger, in order.
     ticks: Option<Receiver<u64>>,
 }
@@ -1285,26 +1470,23 @@ fn camera_loop(mut c: CameraLoop) {
             CameraFrameStatus::Mismatch => FrameSlot::Mismatch,
             CameraFrameStatus::Missing => FrameSlot::Incomplete,
         };
+        // A preview copy only when one was asked for, at most once per
+        // interval: the only copy of frame bytes a take makes.
         if let (Some(every), true) = (c.preview, status == CameraFrameStatus::Ok)
             && last_preview.is_none_or(|t| t.elapsed() >= every)
+            && c.previews.take_request(c.id)
         {
-            {
-                last_preview = Some(Instant::now());
-                let latest = LatestFrame {
-                    frame: counter,
-                    geometry: Geometry {
-                        width: frame.width,
-                        height: frame.height,
-                        pixel_format: frame.pixel_format,
-                    },
-                    pixels: frame.image().to_vec(),
-                };
-                c.latest
-                    .map
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .insert(c.id, Arc::new(latest));
-            }
+            last_preview = Some(Instant::now());
+            let latest = LatestFrame {
+                frame: counter,
+                geometry: Geometry {
+                    width: frame.width,
+                    height: frame.height,
+                    pixel_format: frame.pixel_format,
+                },
+                pixels: frame.image().to_vec(),
+            };
+            c.previews.leave(c.id, latest);
         }
         let index = FrameIndex {
             frame: counter,
