@@ -50,9 +50,11 @@ pub(crate) struct RenderArgs {
     /// Let the head turn and the jaw move over time.
     #[arg(long)]
     moving: bool,
-    #[arg(long, default_value_t = 2500.0)]
+    /// Exposure, microseconds, in [0, 10000000] (10 s).
+    #[arg(long, default_value_t = 2500.0, value_parser = parse_exposure_us)]
     exposure_us: f64,
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    /// Gain, dB, any finite number (a huge gain saturates every lit pixel).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true, value_parser = parse_gain_db)]
     gain_db: f64,
     /// Also write per-pixel position and normal (EXR: P.X.. N.X.. A).
     #[arg(long)]
@@ -60,6 +62,22 @@ pub(crate) struct RenderArgs {
     /// `.png`: the 8-bit sensor frame; `.exr`: linear float RGB.
     #[arg(long)]
     out: PathBuf,
+}
+
+fn parse_exposure_us(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=1e7).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "{s} is not a number of microseconds in [0, 10000000]"
+        )),
+    }
+}
+
+fn parse_gain_db(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        _ => Err(format!("{s} is not a finite number of dB")),
+    }
 }
 
 pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {

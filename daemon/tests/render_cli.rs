@@ -214,6 +214,21 @@ fn renders_from_a_calibration_file() {
 
 #[test]
 fn bad_arguments_name_the_argument() {
+    // Exposure (a duration) and gain are bounded by their parsers.
+    for (flag, value, limit) in [
+        ("--exposure-us", "inf", "[0, 10000000]"),
+        ("--exposure-us", "1e300", "[0, 10000000]"),
+        ("--gain-db", "nan", "a finite number"),
+        ("--gain-db", "inf", "a finite number"),
+    ] {
+        let msg = refused(&[
+            "sim", "render", "--dome", "sim", "--camera", "1", "--out", "x.png", flag, value,
+        ]);
+        assert!(
+            msg.contains(flag) && msg.contains(limit),
+            "{flag} {value}: {msg}"
+        );
+    }
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("f.png");
     let p = p.to_str().unwrap();
