@@ -216,10 +216,26 @@ pub(crate) fn parse_sim_fault(
         .map_err(|e: lightstage_simulator::faults::SimFaultError| e.message)
 }
 
+/// Longest `--seconds` any command parses: 1e10 s, whose nanoseconds
+/// (1e19) still fit in a u64, so every conversion to nanoseconds, frame
+/// counts and `Duration` is free of overflow. Policy is the plan's: a take
+/// longer than its `max_take_ns` is refused there, naming that limit.
+pub(crate) const MAX_SECONDS: f64 = 1e10;
+
 fn parse_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("{s} is not a number of seconds > 0")),
+        Ok(v) if v.is_finite() && v > 0.0 && v <= MAX_SECONDS => Ok(v),
+        _ => Err(format!(
+            "{s} is not a number of seconds in (0, 1e10] (nanoseconds must fit in 64 bits)"
+        )),
+    }
+}
+
+/// A black level in DN, in the range a calibration allows.
+fn parse_black_level(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=65_535.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s} is not a number of DN in [0, 65535]")),
     }
 }
 

@@ -596,6 +596,43 @@ fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
     );
 }
 
+#[test]
+fn durations_whose_nanoseconds_overflow_are_refused_naming_the_argument_and_the_limit() {
+    // `sim serve --seconds 1e20` used to start the dome, then panic turning
+    // the seconds into a Duration.
+    let cases: [&[&str]; 4] = [
+        &["sim", "serve", "--seconds", "1e20"],
+        &["sim", "serve", "--seconds", "1.1e10"],
+        &[
+            "plan",
+            "--dome",
+            "sim",
+            "--pattern",
+            "olat",
+            "--seconds",
+            "1e11",
+        ],
+        &[
+            "capture",
+            "--sim",
+            "--pattern",
+            "olat",
+            "--seconds",
+            "inf",
+            "--out",
+            "/nonexistent",
+        ],
+    ];
+    for args in cases {
+        let msg = refused(args);
+        assert!(
+            msg.contains("--seconds") && msg.contains("(0, 1e10]"),
+            "{args:?}: {msg}"
+        );
+        assert!(!msg.contains("panicked"), "{msg}");
+    }
+}
+
 /// Runs a command that must fail within `guard` (a hang guard, not a
 /// performance bound), and returns its one-line message.
 fn refused_within(args: &[&str], guard: std::time::Duration) -> String {
@@ -631,6 +668,26 @@ fn takes_longer_than_the_maximum_are_refused_at_once_naming_duration_and_the_lim
         assert!(
             msg.contains("max_take_ns") && msg.contains("86400000000000 ns (24 h"),
             "{msg}"
+        );
+    }
+}
+
+#[test]
+fn a_black_level_outside_a_calibrations_range_is_refused() {
+    for v in ["65536", "nan", "1e300", "inf"] {
+        let msg = refused(&[
+            "olat",
+            "/nonexistent",
+            "--camera",
+            "0",
+            "--black-level-dn",
+            v,
+            "--out",
+            "/nonexistent",
+        ]);
+        assert!(
+            msg.contains("--black-level-dn") && msg.contains("[0, 65535]"),
+            "{v}: {msg}"
         );
     }
 }
