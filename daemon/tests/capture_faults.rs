@@ -98,6 +98,19 @@ fn check_frames_readable(take: &TakeReader) -> usize {
     ok
 }
 
+/// The JSON summary an ended capture printed on stdout.
+fn printed_summary(capture: &mut Child) -> serde_json::Value {
+    let mut stdout = String::new();
+    capture
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut stdout)
+        .unwrap();
+    serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("the summary is printed ({e}): {stdout}"))
+}
+
 fn event_t_ns(take: &TakeReader, pick: impl Fn(&EventKind) -> bool) -> Option<u64> {
     take.events()
         .unwrap()
@@ -132,15 +145,7 @@ fn a_disk_filled_by_another_process_fails_the_take_at_once() {
     assert!(!dd.success(), "dd fills the disk and fails on ENOSPC");
     let status = wait_or_kill(&mut capture, Duration::from_secs(20));
     assert!(!status.success(), "a failed take exits non-zero");
-    let mut stdout = String::new();
-    capture
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut stdout)
-        .unwrap();
-    let summary: serde_json::Value = serde_json::from_str(&stdout)
-        .unwrap_or_else(|e| panic!("the summary is printed ({e}): {stdout}"));
+    let summary = printed_summary(&mut capture);
     assert_eq!(summary["state"], "failed", "{summary}");
     let reason = summary["reason"].as_str().unwrap();
     assert!(reason.starts_with("disk"), "{reason}");
@@ -213,15 +218,7 @@ fn sigterm_aborts_the_take_with_its_lights_off_and_prints_the_summary() {
     assert!(killed.success());
     let status = wait_or_kill(&mut capture, Duration::from_secs(20));
     assert!(!status.success());
-    let mut stdout = String::new();
-    capture
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut stdout)
-        .unwrap();
-    let summary: serde_json::Value = serde_json::from_str(&stdout)
-        .unwrap_or_else(|e| panic!("the summary is printed ({e}): {stdout}"));
+    let summary = printed_summary(&mut capture);
     assert_eq!(summary["state"], "aborted", "{summary}");
     assert_eq!(summary["reason"], "aborted by SIGTERM");
     let triggered = summary["frames_triggered"].as_u64().unwrap();
