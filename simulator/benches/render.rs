@@ -7,13 +7,20 @@
 //! noise on and off, as a ratio to the real-time need.
 //!
 //! `cargo bench -p lightstage-simulator --bench render`
-//! (`-- --service` runs only the service part).
+//! (`-- --service` runs only the service part; `-- --quick` runs CI scale
+//! only, one run per figure, and the service on a 10-camera dome: a check
+//! of `docs/regen-figures.sh`, not a measurement).
+//!
+//! Besides the tables, three machine-readable lines (`BENCH_JSON {...}`,
+//! benches `render_frame`, `render_mix` and `render_service`) carry the
+//! same figures for `docs/regen-figures.sh`.
 
 use std::hint::black_box;
 use std::time::Instant;
 
 use std::collections::BTreeSet;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use lightstage_drivers::led::protocol::level_code;
 use lightstage_patterns::Plan;
@@ -27,6 +34,32 @@ use lightstage_simulator::render::{
 };
 
 const RUNS: usize = 7;
+/// `--quick`: one run per figure, CI scale only, a 10-camera dome for the
+/// service.
+static QUICK: AtomicBool = AtomicBool::new(false);
+
+fn quick() -> bool {
+    QUICK.load(Ordering::Relaxed)
+}
+
+/// Runs per figure.
+fn runs() -> usize {
+    if quick() { 1 } else { RUNS }
+}
+
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(bench: &str, setup: &str, figures: &[(String, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"{bench}","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
 const CAMERAS: f64 = 140.0;
 const FPS: f64 = 90.0;
 const CORES: f64 = 2.0;
@@ -36,9 +69,9 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median seconds of `f` over `RUNS` runs, each of `reps` calls.
+/// Median seconds of `f` over `runs()` runs, each of `reps` calls.
 fn time(reps: usize, mut f: impl FnMut(usize)) -> f64 {
-    let v = (0..RUNS)
+    let v = (0..runs())
         .map(|_| {
             let t = Instant::now();
             for i in 0..reps {
@@ -69,11 +102,29 @@ fn sets(dome: &DomeCalibration) -> Vec<(&'static str, Vec<(u32, f32)>)> {
 }
 
 fn main() {
+    QUICK.store(std::env::args().any(|a| a == "--quick"), Ordering::Relaxed);
     let dome = DomeCalibration::simulated(&SimDomeSpec::default());
-    if !std::env::args().any(|a| a == "--service") {
-        per_frame(&dome);
+    let (frame_lines, mix_line) = if std::env::args().any(|a| a == "--service") {
+        (None, None)
+    } else {
+        let (f, m) = per_frame(&dome);
+        (Some(f), Some(m))
+    };
+    let service_line = if quick() {
+        service(&DomeCalibration::simulated(&SimDomeSpec {
+            cameras: 10,
+            ..SimDomeSpec::default()
+        }))
+    } else {
+        service(&dome)
+    };
+    println!();
+    for line in [frame_lines, mix_line, Some(service_line)]
+        .into_iter()
+        .flatten()
+    {
+        println!("{line}");
     }
-    service(&dome);
 }
 
 /// Records every step of `steps` in `log` as the dome's boards would.
@@ -173,8 +224,9 @@ fn run_service(
     (t.elapsed().as_secs_f64(), cpu_ns as f64 * 1e-9)
 }
 
-/// The render service as a rendered dome uses it.
-fn service(dome: &DomeCalibration) {
+/// The render service as a rendered dome uses it; returns its summary line.
+fn service(dome: &DomeCalibration) -> String {
+    let mut figures: Vec<(String, f64, &str)> = Vec::new();
     let threads = CORES as usize;
     let mut config = SessionConfig::new(
         PatternSpec::new(PatternKind::Group, 5),
@@ -205,8 +257,8 @@ fn service(dome: &DomeCalibration) {
             noise,
             ..SensorConfig::default()
         };
-        let reps = 2000;
-        let runs: Vec<f64> = (0..RUNS)
+        let reps = if quick() { 200 } else { 2000 };
+        let runs: Vec<f64> = (0..runs())
             .map(|_| {
                 let c0 = thread_cpu_ns();
                 for i in 0..reps {
@@ -221,6 +273,17 @@ fn service(dome: &DomeCalibration) {
             })
             .collect();
         let s = median(runs);
+        let on = if noise { "on" } else { "off" };
+        figures.push((
+            format!("sensor model alone, noise {on}"),
+            s * 1e6,
+            "us CPU/frame",
+        ));
+        figures.push((
+            format!("sensor model alone, noise {on}, per CPU-second"),
+            plane.len() as f64 / s / 1e6,
+            "Mpx/s",
+        ));
         println!(
             "sensor model, noise {}: {:.1} us CPU per {}-pixel frame, {:.0} Mpx/s per CPU-second",
             if noise { "on" } else { "off" },
@@ -232,8 +295,9 @@ fn service(dome: &DomeCalibration) {
     println!();
     println!(
         "Render service: {} cameras at CI scale, Group-5 ({cycle} frames a cycle), \
-         {threads} threads, medians of {RUNS} cycles after one warm-up cycle.",
-        dome.cameras.len()
+         {threads} threads, medians of {} cycles after one warm-up cycle.",
+        dome.cameras.len(),
+        runs()
     );
     println!();
     println!(
@@ -256,7 +320,7 @@ fn service(dome: &DomeCalibration) {
         };
         let service = RenderService::new(dome, Arc::clone(&log), config).expect("service");
         let (warm, _) = run_service(&service, dome, 0..cycle, threads);
-        let runs: Vec<(f64, f64)> = (0..RUNS)
+        let runs: Vec<(f64, f64)> = (0..runs())
             .map(|_| run_service(&service, dome, cycle..2 * cycle, threads))
             .collect();
         let frames = cameras * cycle as f64;
@@ -264,6 +328,37 @@ fn service(dome: &DomeCalibration) {
         let cpu = median(runs.iter().map(|r| r.1).collect());
         let rate = threads as f64 * frames / cpu;
         let stats = service.stats();
+        let hits = stats.cache_hits as f64 / (stats.cache_hits + stats.cache_misses).max(1) as f64;
+        let on = if noise { "on" } else { "off" };
+        figures.extend([
+            (format!("noise {on}: warm-up cycle, wall"), warm, "s"),
+            (
+                format!("noise {on}: camera-frames/s, wall"),
+                frames / wall,
+                "1/s",
+            ),
+            (
+                format!("noise {on}: CPU per camera-frame"),
+                cpu / frames * 1e6,
+                "us",
+            ),
+            (
+                format!("noise {on}: camera-frames/s on {threads} cores (CPU time)"),
+                rate,
+                "1/s",
+            ),
+            (
+                format!("noise {on}: real time on {threads} cores (> 1: yes)"),
+                rate / need,
+                "x",
+            ),
+            (format!("noise {on}: cache hits"), hits * 100.0, "%"),
+            (
+                format!("noise {on}: cache"),
+                stats.cache_bytes as f64 / 1e6,
+                "MB",
+            ),
+        ]);
         println!(
             "| {} | {warm:.2} | {:.0} | {:.1} | {rate:.0} | {} ({:.2}x) | {:.3} | {:.0} |",
             if noise { "on" } else { "off" },
@@ -271,26 +366,45 @@ fn service(dome: &DomeCalibration) {
             cpu / frames * 1e6,
             if rate >= need { "yes" } else { "no" },
             rate / need,
-            stats.cache_hits as f64 / (stats.cache_hits + stats.cache_misses).max(1) as f64,
+            hits,
             stats.cache_bytes as f64 / 1e6
         );
     }
+    summary_line(
+        "render_service",
+        &format!(
+            "{} cameras at CI scale, Group-5 ({cycle} frames a cycle), {threads} threads, \
+             medians of {} cycles after one warm-up cycle; real-time need {need:.0} camera-frames/s",
+            dome.cameras.len(),
+            runs()
+        ),
+        &figures,
+    )
 }
 
-fn per_frame(dome: &DomeCalibration) {
+/// Per-frame render costs; returns the `render_frame` and `render_mix`
+/// summary lines.
+fn per_frame(dome: &DomeCalibration) -> (String, String) {
     let dome = dome.clone();
     let cam = 70;
     let sets = sets(&dome);
-    println!("render benchmark, one core, medians of {RUNS} runs");
+    let mut frame_figures: Vec<(String, f64, &str)> = Vec::new();
+    let mut mix_figures: Vec<(String, f64, &str)> = Vec::new();
+    println!("render benchmark, one core, medians of {} runs", runs());
     println!();
     println!("| scale | size | subject | lights | ms/frame | Mpx/s/core |");
     println!("|---|---|---|---|---|---|");
     let mut mix = Vec::new();
-    for (name, scale) in [
-        ("1/16", 1.0 / 16.0),
-        ("1/32", 1.0 / 32.0),
-        ("1/64 (CI)", CI_SCALE),
-    ] {
+    let scales: &[(&str, f64)] = if quick() {
+        &[("1/64 (CI)", CI_SCALE)]
+    } else {
+        &[
+            ("1/16", 1.0 / 16.0),
+            ("1/32", 1.0 / 32.0),
+            ("1/64 (CI)", CI_SCALE),
+        ]
+    };
+    for &(name, scale) in scales {
         for (subject_name, subject) in [
             ("static", SubjectConfig::static_neutral()),
             ("moving", SubjectConfig::moving()),
@@ -300,9 +414,14 @@ fn per_frame(dome: &DomeCalibration) {
                 let t = Instant::now();
                 let fresh = Renderer::new(&dome, subject, scale).expect("renderer");
                 black_box(fresh.render_linear(cam, &sets[3].1, 0).expect("render"));
+                let cold_ms = t.elapsed().as_secs_f64() * 1e3;
+                frame_figures.push((
+                    format!("{name} static, first fully-lit frame (cold caches)"),
+                    cold_ms,
+                    "ms",
+                ));
                 println!(
-                    "| {name} | | static | first fully-lit frame (cold caches) | {:.1} | |",
-                    t.elapsed().as_secs_f64() * 1e3
+                    "| {name} | | static | first fully-lit frame (cold caches) | {cold_ms:.1} | |"
                 );
             }
             let r = Renderer::new(&dome, subject, scale).expect("renderer");
@@ -312,7 +431,9 @@ fn per_frame(dome: &DomeCalibration) {
             for (set_name, lights) in &sets {
                 // Warm the static caches (geometry, visibility, memo).
                 black_box(r.render_linear(cam, lights, 0).expect("render"));
-                let reps = if subject.is_static() || lights.len() < 50 {
+                let reps = if quick() {
+                    2
+                } else if subject.is_static() || lights.len() < 50 {
                     20
                 } else {
                     2
@@ -323,6 +444,16 @@ fn per_frame(dome: &DomeCalibration) {
                     black_box(r.render_linear(cam, lights, t).expect("render"));
                 });
                 per_set.push(s);
+                frame_figures.push((
+                    format!("{name} {w}x{h} {subject_name}, {set_name}"),
+                    s * 1e3,
+                    "ms",
+                ));
+                frame_figures.push((
+                    format!("{name} {w}x{h} {subject_name}, {set_name}, per core"),
+                    px / s / 1e6,
+                    "Mpx/s",
+                ));
                 println!(
                     "| {name} | {w}x{h} | {subject_name} | {set_name} | {:.3} | {:.1} |",
                     s * 1e3,
@@ -332,7 +463,7 @@ fn per_frame(dome: &DomeCalibration) {
             let expose_s = {
                 let img = r.render_linear(cam, &sets[1].1, 0).expect("render");
                 let sensor = SensorConfig::default();
-                time(20, |i| {
+                time(if quick() { 2 } else { 20 }, |i| {
                     let s = SensorConfig {
                         seed: i as u64,
                         ..sensor
@@ -340,6 +471,16 @@ fn per_frame(dome: &DomeCalibration) {
                     black_box(r.expose(cam, &img, &s).expect("expose"));
                 })
             };
+            frame_figures.push((
+                format!("{name} {w}x{h} {subject_name}, expose (noise, mosaic)"),
+                expose_s * 1e3,
+                "ms",
+            ));
+            frame_figures.push((
+                format!("{name} {w}x{h} {subject_name}, expose (noise, mosaic), per core"),
+                px / expose_s / 1e6,
+                "Mpx/s",
+            ));
             println!(
                 "| {name} | {w}x{h} | {subject_name} | expose (noise, mosaic) | {:.3} | {:.1} |",
                 expose_s * 1e3,
@@ -365,6 +506,31 @@ fn per_frame(dome: &DomeCalibration) {
     println!("|---|---|---|---|---|---|---|");
     for (name, w, h, subject, g5, g10) in mix {
         let rate = CORES / g10;
+        let need = CAMERAS * FPS;
+        mix_figures.extend([
+            (
+                format!("{name} {w}x{h} {subject}, Group-5 mix"),
+                g5 * 1e3,
+                "ms/camera-frame",
+            ),
+            (
+                format!("{name} {w}x{h} {subject}, Group-10 mix"),
+                g10 * 1e3,
+                "ms/camera-frame",
+            ),
+            (
+                format!(
+                    "{name} {w}x{h} {subject}, real time on {CORES} cores, Group-10 (> 1: yes)"
+                ),
+                rate / need,
+                "x",
+            ),
+            (
+                format!("{name} {w}x{h} {subject}, real time on {CORES} cores, Group-5 (> 1: yes)"),
+                CORES / g5 / need,
+                "x",
+            ),
+        ]);
         println!(
             "| {name} | {w}x{h} | {subject} | {:.3} | {:.3} | {:.0} | {} ({:.2}x; Group-5 {:.2}x) |",
             g5 * 1e3,
@@ -375,4 +541,13 @@ fn per_frame(dome: &DomeCalibration) {
             CORES / g5 / (CAMERAS * FPS)
         );
     }
+    let setup = format!(
+        "one thread, camera {cam}, medians of {} runs, caches warm unless stated; real time = \
+         {CAMERAS} cameras x {FPS} fps on {CORES} cores, frame mix (fully lit + 2 pattern frames) / 3 plus exposure",
+        runs()
+    );
+    (
+        summary_line("render_frame", &setup, &frame_figures),
+        summary_line("render_mix", &setup, &mix_figures),
+    )
 }
