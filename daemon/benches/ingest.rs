@@ -5,7 +5,10 @@
 //!
 //! `cargo bench -p lightstage-daemon --bench ingest` (add `-- --soak-seconds N`
 //! for a longer soak; default 30). Writes into a temporary directory under
-//! `$LIGHTSTAGE_BENCH_DIR` (default: the system temp directory).
+//! `$LIGHTSTAGE_BENCH_DIR` (default: the system temp directory). `-- --quick`
+//! shrinks every case (fewer frames, one run, a 3 s soak) to check
+//! `docs/regen-figures.sh`; it measures little. The last line,
+//! `BENCH_JSON {...}`, carries the figures for that script.
 
 use std::io::Write;
 use std::path::Path;
@@ -28,6 +31,20 @@ struct Case {
     cameras: u32,
     scale: f64,
     frames: u64,
+}
+
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(String, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"ingest","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -163,7 +180,8 @@ fn dd_once(root: &Path, bytes: u64) -> f64 {
     secs
 }
 
-fn soak(seconds: f64) {
+/// A soak take; returns its figures.
+fn soak(seconds: f64) -> Vec<(String, f64, &'static str)> {
     let dome = DomeCalibration::simulated(&SimDomeSpec::default());
     let mut rig = Rig::open_sim(&dome, lightstage_simulator::render::CI_SCALE, 3_000_000)
         .expect("the simulated dome opens");
@@ -201,36 +219,59 @@ fn soak(seconds: f64) {
         end / 1024,
         samples.len()
     );
+    vec![
+        (
+            "soak: frames captured".into(),
+            status.frames_captured as f64,
+            "frames",
+        ),
+        (
+            "soak: frames missing".into(),
+            status.frames_missing as f64,
+            "frames",
+        ),
+        (
+            "soak: RSS, first sample".into(),
+            first as f64 / 1024.0,
+            "MiB",
+        ),
+        ("soak: RSS, max".into(), max as f64 / 1024.0, "MiB"),
+        ("soak: RSS, last sample".into(), end as f64 / 1024.0, "MiB"),
+    ]
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
     let soak_seconds = args
         .iter()
         .position(|a| a == "--soak-seconds")
         .and_then(|i| args.get(i + 1)?.parse().ok())
-        .unwrap_or(30.0);
+        .unwrap_or(if quick { 3.0 } else { 30.0 });
+    let (runs, small_frames, full_frames) = if quick { (1, 90, 4) } else { (5, 900, 24) };
     let base = std::env::var_os("LIGHTSTAGE_BENCH_DIR")
         .map(std::path::PathBuf::from)
         .unwrap_or_else(std::env::temp_dir);
     let cases = [
         Case {
-            name: "140 cameras at 1/64 (42x64), 900 frames",
+            name: "140 cameras at 1/64 (42x64)",
             cameras: 140,
             scale: 1.0 / 64.0,
-            frames: 900,
+            frames: small_frames,
         },
         Case {
-            name: "4 cameras at full resolution (2668x4096), 24 frames",
+            name: "4 cameras at full resolution (2668x4096)",
             cameras: 4,
             scale: 1.0,
-            frames: 24,
+            frames: full_frames,
         },
     ];
+    let mut figures: Vec<(String, f64, &str)> = Vec::new();
+    let mut setup = Vec::new();
     for case in &cases {
         let (mut ingest, mut dd) = (Vec::new(), Vec::new());
         let mut bytes = 0;
-        for _ in 0..5 {
+        for _ in 0..runs {
             let dir = tempfile::tempdir_in(&base).unwrap();
             let (secs, b) = ingest_once(dir.path(), case);
             bytes = b;
@@ -239,13 +280,41 @@ fn main() {
         }
         let (i, d) = (median(&mut ingest), median(&mut dd));
         println!(
-            "{}: ingest {:.0} MB/s, dd-style sequential write {:.0} MB/s (medians of 5, {:.0} MB each): ratio {:.2}",
+            "{}, {} frames: ingest {:.0} MB/s, dd-style sequential write {:.0} MB/s (medians of {runs}, {:.0} MB each): ratio {:.2}",
             case.name,
+            case.frames,
             i,
             d,
             bytes as f64 / 1e6,
             i / d,
         );
+        setup.push(format!(
+            "{}: {} frames, {:.0} MB",
+            case.name,
+            case.frames,
+            bytes as f64 / 1e6
+        ));
+        figures.extend([
+            (format!("{}: ingest", case.name), i, "MB/s"),
+            (
+                format!("{}: dd-style sequential write", case.name),
+                d,
+                "MB/s",
+            ),
+            (format!("{}: ratio ingest / dd", case.name), i / d, "x"),
+        ]);
     }
-    soak(soak_seconds);
+    figures.extend(soak(soak_seconds));
+    println!(
+        "{}",
+        summary_line(
+            &format!(
+                "{}; medians of {runs} runs each, ingest then a dd-style write of the same bytes \
+                 in the same directory, with fsync; then a {soak_seconds} s Group-5 soak take of 140 \
+                 simulated cameras at 1/64",
+                setup.join("; ")
+            ),
+            &figures
+        )
+    );
 }
