@@ -10,6 +10,9 @@
 //! no lock, so only CPU contention may slow the stream.
 //!
 //! `cargo run --release -p lightstage-simulator --example u3v_stream_bench`
+//! (`-- --quick`: 10 frames x 1 run, a check of `docs/regen-figures.sh`).
+//! The last line, `BENCH_JSON {...}` (bench `u3v_stream`), carries the
+//! figures for that script.
 
 use std::sync::mpsc::{self, Sender};
 use std::thread;
@@ -26,6 +29,20 @@ const WIDTH: u32 = 2668;
 const HEIGHT: u32 = 4096;
 const FRAMES: u64 = 60;
 const RUNS: usize = 5;
+
+/// The machine-readable summary line `docs/regen-figures.sh` collects.
+fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
+    let figures: Vec<String> = figures
+        .iter()
+        .map(|(name, value, unit)| {
+            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
+        })
+        .collect();
+    format!(
+        r#"BENCH_JSON {{"bench":"u3v_stream","setup":"{setup}","figures":[{}]}}"#,
+        figures.join(",")
+    )
+}
 
 struct Replay {
     payload: Vec<u8>,
@@ -105,12 +122,12 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Pulls `FRAMES` frames, telling `per_frame` after each; returns frames
+/// Pulls `frames` frames, telling `per_frame` after each; returns frames
 /// per second.
-fn assemble(cam: &mut U3vStream<Replay>, per_frame: Option<&Sender<()>>) -> f64 {
-    cam.pipe_mut().frames_left = FRAMES;
+fn assemble(cam: &mut U3vStream<Replay>, frames: u64, per_frame: Option<&Sender<()>>) -> f64 {
+    cam.pipe_mut().frames_left = frames;
     let t0 = Instant::now();
-    for _ in 0..FRAMES {
+    for _ in 0..frames {
         let f = cam.next_frame(10_000).expect("frame");
         assert!(f.status.is_complete(), "{:?}", f.status);
         cam.requeue(f);
@@ -118,10 +135,12 @@ fn assemble(cam: &mut U3vStream<Replay>, per_frame: Option<&Sender<()>>) -> f64 
             tx.send(()).expect("control thread");
         }
     }
-    FRAMES as f64 / t0.elapsed().as_secs_f64()
+    frames as f64 / t0.elapsed().as_secs_f64()
 }
 
 fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let (frames, runs) = if quick { (10, 1) } else { (FRAMES, RUNS) };
     let sim = SimU3vConfig {
         width: WIDTH,
         height: HEIGHT,
@@ -153,8 +172,8 @@ fn main() {
     let mut shared_fps = Vec::new();
     let mut gain_writes = 0u64;
     let mut sink = vec![0u8; (WIDTH * HEIGHT) as usize];
-    for _ in 0..RUNS {
-        driver_fps.push(assemble(&mut cam, None));
+    for _ in 0..runs {
+        driver_fps.push(assemble(&mut cam, frames, None));
 
         // The same with Gain written and read back on another thread.
         let (tx, rx) = mpsc::channel::<()>();
@@ -168,7 +187,7 @@ fn main() {
             }
             (ctl, writes)
         });
-        shared_fps.push(assemble(&mut cam, Some(&tx)));
+        shared_fps.push(assemble(&mut cam, frames, Some(&tx)));
         drop(tx);
         let (back, writes) = writer.join().expect("control thread");
         ctl = back;
@@ -178,20 +197,20 @@ fn main() {
         // frame-sized buffer: what the replayed pipe costs with no driver.
         let payload = cam.pipe_mut().payload.clone();
         let t0 = Instant::now();
-        for _ in 0..FRAMES {
+        for _ in 0..frames {
             for (i, chunk) in payload.chunks(transfer_size).enumerate() {
                 let at = i * transfer_size;
                 sink[at..at + chunk.len()].copy_from_slice(chunk);
             }
             std::hint::black_box(&sink);
         }
-        copy_fps.push(FRAMES as f64 / t0.elapsed().as_secs_f64());
+        copy_fps.push(frames as f64 / t0.elapsed().as_secs_f64());
     }
     let d = median(driver_fps);
     let c = median(copy_fps);
     let sh = median(shared_fps);
     println!(
-        "frame {WIDTH}x{HEIGHT} BayerRG8 ({:.1} MB), transfers of {transfer_size} B, {FRAMES} frames x {RUNS} runs",
+        "frame {WIDTH}x{HEIGHT} BayerRG8 ({:.1} MB), transfers of {transfer_size} B, {frames} frames x {runs} runs",
         frame_bytes / 1e6
     );
     println!(
@@ -215,5 +234,31 @@ fn main() {
     println!(
         "stats: completed {} failed {} underruns {}",
         s.completed, s.failed, s.underruns
+    );
+    let gb = |fps: f64| fps * frame_bytes / 1e9;
+    println!(
+        "{}",
+        summary_line(
+            &format!(
+                "{WIDTH}x{HEIGHT} BayerRG8 frames ({:.1} MB), transfers of {transfer_size} B, \
+                 replayed on the stream pipe; medians of {runs} runs of {frames} frames; \
+                 {gain_writes} Gain writes, all read back equal; host-side assembly only, not USB",
+                frame_bytes / 1e6
+            ),
+            &[
+                ("driver assembly", d, "frames/s"),
+                ("driver assembly, bytes", gb(d), "GB/s"),
+                ("plain copy of the same bytes", c, "frames/s"),
+                ("plain copy, bytes", gb(c), "GB/s"),
+                ("ratio driver / copy", d / c, "x"),
+                (
+                    "driver assembly with a Gain write + read-back per frame on another thread",
+                    sh,
+                    "frames/s"
+                ),
+                ("ratio with Gain thread / alone", sh / d, "x"),
+                ("frames failed", s.failed as f64, "frames"),
+            ]
+        )
     );
 }
