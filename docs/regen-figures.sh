@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerates every figure table in docs/ from the benches' and reports' own
-# output: docs/regen-figures.sh [--quick]
+# output: docs/regen-figures.sh [--quick] [BENCH...]
 #
 # Each bench prints a machine-readable summary line (`BENCH_JSON {...}`);
 # this script runs the benches (the GigE receive and relight benches five
@@ -15,17 +15,32 @@
 # --quick: every bench in its short mode, once, against a copy of docs/ in
 # a temporary directory (the real docs are not touched): a check of the
 # script itself, in a few minutes once built.
+#
+# BENCH...: only these benches (names as in the `bench`/`example` lines
+# below, e.g. `render ingest`), and no reports; `lightstage report
+# benches` then rewrites only their blocks and leaves the others as they
+# are.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
+all=(gige_receive relight led_bus frame_clock preview render plan ingest u3v_stream_bench)
 quick=0
 if [[ "${1:-}" == "--quick" ]]; then
     quick=1
-elif [[ $# -gt 0 ]]; then
-    echo "usage: docs/regen-figures.sh [--quick]" >&2
-    exit 2
+    shift
 fi
+only=("$@")
+for name in "${only[@]}"; do
+    if [[ " ${all[*]} " != *" $name "* ]]; then
+        echo "usage: docs/regen-figures.sh [--quick] [BENCH...], BENCH one of: ${all[*]}" >&2
+        exit 2
+    fi
+done
+# want NAME: whether this run includes the bench NAME.
+want() {
+    ((${#only[@]} == 0)) || [[ " ${only[*]} " == *" $1 "* ]]
+}
 
 work=$(mktemp -d)
 if ((quick)); then
@@ -46,17 +61,36 @@ echo "regen-figures: $(date -u '+%Y-%m-%d %H:%M UTC'), nproc $(nproc)," \
     "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')," \
     "load average $(cut -d' ' -f1-3 /proc/loadavg); output in $work"
 
-# bench CRATE NAME RUNS: runs a bench, keeps its BENCH_JSON line(s).
-bench() {
-    local crate=$1 name=$2 n=$3 i load
-    cargo bench -q -p "$crate" --bench "$name" --no-run
+# collect NAME N COMMAND...: runs COMMAND (given the bench arguments) N
+# times, keeps its BENCH_JSON line(s) with the load average at the start.
+collect() {
+    local name=$1 n=$2 i load
+    shift 2
     for ((i = 1; i <= n; i++)); do
         load=$(cut -d' ' -f1-3 /proc/loadavg)
         echo "== $name run $i/$n, load average $load"
-        cargo bench -q -p "$crate" --bench "$name" -- "${bench_args[@]}" | tee -a "$log" |
+        "$@" | tee -a "$log" |
             { grep '^BENCH_JSON ' || { echo "$name printed no BENCH_JSON line" >&2; exit 1; }; } |
             sed "s/^BENCH_JSON {/BENCH_JSON {\"load_average\":\"$load\",/" >>"$summaries"
     done
+}
+
+# bench CRATE NAME RUNS [ARGS...]: runs a cargo bench (harness = false)
+# with the bench arguments, then ARGS.
+bench() {
+    local crate=$1 name=$2 n=$3
+    shift 3
+    want "$name" || return 0
+    cargo bench -q -p "$crate" --bench "$name" --no-run
+    collect "$name" "$n" cargo bench -q -p "$crate" --bench "$name" -- "${bench_args[@]}" "$@"
+}
+
+# example CRATE NAME RUNS: the same for a release example.
+example() {
+    local crate=$1 name=$2 n=$3
+    want "$name" || return 0
+    cargo build -q --release -p "$crate" --example "$name"
+    collect "$name" "$n" cargo run -q --release -p "$crate" --example "$name" -- "${bench_args[@]}"
 }
 
 bench lightstage-drivers gige_receive "$runs"
@@ -64,10 +98,24 @@ bench lightstage-dataset relight "$runs"
 bench lightstage-simulator led_bus 1
 bench lightstage-daemon frame_clock 1
 bench lightstage-daemon preview 1
+# One run each: render and ingest take minutes and report medians of their
+# own repetitions; plan's `--summary` skips criterion (medians of 5).
+bench lightstage-simulator render 1
+bench lightstage-patterns plan 1 --summary
+bench lightstage-daemon ingest 1
+example lightstage-simulator u3v_stream_bench 3
 
 cargo build -q --release -p lightstage-daemon
 lightstage() { cargo run -q --release -p lightstage-daemon -- "$@"; }
 lightstage report benches --summaries "$summaries" --out "$docs"
+if ((${#only[@]} > 0)); then
+    if ((quick)); then
+        echo "quick run: the regenerated copy is $docs; it differs from docs/ in:"
+        diff -rq docs "$docs" || true
+    fi
+    echo "regen-figures: done (only ${only[*]}, no reports); bench output in $log"
+    exit 0
+fi
 for kind in envmap-resolution pattern-family relight-cost; do
     echo "== report $kind"
     lightstage report "$kind" --out "$docs/results" --docs "$docs"
