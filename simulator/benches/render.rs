@@ -34,6 +34,10 @@ use lightstage_simulator::render::{
 };
 
 const RUNS: usize = 7;
+const CAMERAS: f64 = 140.0;
+const FPS: f64 = 90.0;
+const CORES: f64 = 2.0;
+
 /// `--quick`: one run per figure, CI scale only, a 10-camera dome for the
 /// service.
 static QUICK: AtomicBool = AtomicBool::new(false);
@@ -60,9 +64,6 @@ fn summary_line(bench: &str, setup: &str, figures: &[(String, f64, &str)]) -> St
         figures.join(",")
     )
 }
-const CAMERAS: f64 = 140.0;
-const FPS: f64 = 90.0;
-const CORES: f64 = 2.0;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
