@@ -47,10 +47,12 @@ if ((quick)); then
     docs="$work/docs"
     cp -r docs "$docs"
     runs=1
+    u3v_runs=1
     bench_args=(--quick)
 else
     docs=docs
     runs=5
+    u3v_runs=3
     bench_args=()
 fi
 summaries="$work/summaries.txt"
@@ -103,7 +105,7 @@ bench lightstage-daemon preview 1
 bench lightstage-simulator render 1
 bench lightstage-patterns plan 1 --summary
 bench lightstage-daemon ingest 1
-example lightstage-simulator u3v_stream_bench 3
+example lightstage-simulator u3v_stream_bench "$u3v_runs"
 
 cargo build -q --release -p lightstage-daemon
 lightstage() { cargo run -q --release -p lightstage-daemon -- "$@"; }

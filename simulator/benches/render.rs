@@ -258,7 +258,9 @@ fn service(dome: &DomeCalibration) -> String {
             noise,
             ..SensorConfig::default()
         };
-        let reps = if quick() { 200 } else { 2000 };
+        // Enough reps for the scheduler's CPU clock to advance (it may not
+        // tick per microsecond).
+        let reps = 2000;
         let runs: Vec<f64> = (0..runs())
             .map(|_| {
                 let c0 = thread_cpu_ns();
