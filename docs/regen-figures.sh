@@ -100,12 +100,14 @@ bench lightstage-dataset relight "$runs"
 bench lightstage-simulator led_bus 1
 bench lightstage-daemon frame_clock 1
 bench lightstage-daemon preview 1
-# One run each: render and ingest take minutes and report medians of their
-# own repetitions; plan's `--summary` skips criterion (medians of 5).
+# render and ingest run once (they report medians of their own
+# repetitions); plan's `--summary` skips criterion (medians of 5). ingest
+# goes last: its writes and its 140-camera soak leave the load average
+# high for whatever follows.
 bench lightstage-simulator render 1
 bench lightstage-patterns plan 1 --summary
-bench lightstage-daemon ingest 1
 example lightstage-simulator u3v_stream_bench "$u3v_runs"
+bench lightstage-daemon ingest 1
 
 cargo build -q --release -p lightstage-daemon
 lightstage() { cargo run -q --release -p lightstage-daemon -- "$@"; }
