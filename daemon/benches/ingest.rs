@@ -35,16 +35,7 @@ struct Case {
 
 /// The machine-readable summary line `docs/regen-figures.sh` collects.
 fn summary_line(setup: &str, figures: &[(String, f64, &str)]) -> String {
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
-    format!(
-        r#"BENCH_JSON {{"bench":"ingest","setup":"{setup}","figures":[{}]}}"#,
-        figures.join(",")
-    )
+    lightstage_plot::bench::summary_line("ingest", setup, figures)
 }
 
 fn median(v: &mut [f64]) -> f64 {

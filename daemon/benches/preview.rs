@@ -13,16 +13,7 @@ const RUNS: usize = 7;
 
 /// The machine-readable summary line `docs/regen-figures.sh` collects.
 fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
-    format!(
-        r#"BENCH_JSON {{"bench":"preview","setup":"{setup}","figures":[{}]}}"#,
-        figures.join(",")
-    )
+    lightstage_plot::bench::summary_line("preview", setup, figures)
 }
 
 fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {

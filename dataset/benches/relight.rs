@@ -22,16 +22,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// The machine-readable summary line `docs/regen-figures.sh` collects.
 fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
-    format!(
-        r#"BENCH_JSON {{"bench":"relight","setup":"{setup}","figures":[{}]}}"#,
-        figures.join(",")
-    )
+    lightstage_plot::bench::summary_line("relight", setup, figures)
 }
 
 fn main() {

@@ -106,15 +106,12 @@ fn summary(runs: usize) {
             ),
         ]);
     }
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
+    let setup = format!(
+        "one 1-hour plan at 90 fps ({steps} steps) per pattern, std::time::Instant, medians of {runs} runs, one thread"
+    );
     println!(
-        r#"BENCH_JSON {{"bench":"plan","setup":"one 1-hour plan at 90 fps ({steps} steps) per pattern, std::time::Instant, medians of {runs} runs, one thread","figures":[{}]}}"#,
-        figures.join(",")
+        "{}",
+        lightstage_plot::bench::summary_line("plan", &setup, &figures)
     );
 }
 

@@ -5,6 +5,7 @@
 //! and the simulator's render report, with [`machine`], the machine the
 //! figures were measured on.
 
+pub mod bench;
 pub mod machine;
 
 use std::io::BufWriter;

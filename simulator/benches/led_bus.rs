@@ -26,16 +26,7 @@ const STEPS: u64 = 3000;
 
 /// The machine-readable summary line `docs/regen-figures.sh` collects.
 fn summary_line(setup: &str, figures: &[(String, f64, &str)]) -> String {
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
-    format!(
-        r#"BENCH_JSON {{"bench":"led_bus","setup":"{setup}","figures":[{}]}}"#,
-        figures.join(",")
-    )
+    lightstage_plot::bench::summary_line("led_bus", setup, figures)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -53,16 +53,7 @@ fn runs() -> usize {
 
 /// The machine-readable summary line `docs/regen-figures.sh` collects.
 fn summary_line(bench: &str, setup: &str, figures: &[(String, f64, &str)]) -> String {
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
-    format!(
-        r#"BENCH_JSON {{"bench":"{bench}","setup":"{setup}","figures":[{}]}}"#,
-        figures.join(",")
-    )
+    lightstage_plot::bench::summary_line(bench, setup, figures)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -32,16 +32,7 @@ const RUNS: usize = 5;
 
 /// The machine-readable summary line `docs/regen-figures.sh` collects.
 fn summary_line(setup: &str, figures: &[(&str, f64, &str)]) -> String {
-    let figures: Vec<String> = figures
-        .iter()
-        .map(|(name, value, unit)| {
-            format!(r#"{{"name":"{name}","value":{value},"unit":"{unit}"}}"#)
-        })
-        .collect();
-    format!(
-        r#"BENCH_JSON {{"bench":"u3v_stream","setup":"{setup}","figures":[{}]}}"#,
-        figures.join(",")
-    )
+    lightstage_plot::bench::summary_line("u3v_stream", setup, figures)
 }
 
 struct Replay {
