@@ -243,6 +243,9 @@ struct Previews {
     latest: Mutex<BTreeMap<u32, Arc<LatestFrame>>>,
     /// Cameras whose next frame a preview asked for.
     wanted: Mutex<BTreeSet<u32>>,
+    /// Whether `wanted` may hold any camera: the camera threads' per-frame
+    /// check, so that without a request no frame takes the lock.
+    any_wanted: AtomicBool,
     /// Signalled when a camera left a requested frame in `latest`.
     ready: std::sync::Condvar,
     /// Frames copied: the only user-space copy of frame bytes in a take.
@@ -252,10 +255,13 @@ struct Previews {
 impl Previews {
     /// Whether a preview waits for `camera`'s next frame (taking the request).
     fn take_request(&self, camera: u32) -> bool {
-        self.wanted
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(&camera)
+        if !self.any_wanted.load(Ordering::Acquire) {
+            return false;
+        }
+        let mut wanted = self.wanted.lock().unwrap_or_else(|p| p.into_inner());
+        let taken = wanted.remove(&camera);
+        self.any_wanted.store(!wanted.is_empty(), Ordering::Release);
+        taken
     }
 
     fn leave(&self, camera: u32, frame: LatestFrame) {
@@ -323,6 +329,7 @@ impl RunControl {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .insert(camera);
+        p.any_wanted.store(true, Ordering::Release);
         let deadline = Instant::now() + timeout;
         let mut latest = p.latest.lock().unwrap_or_else(|e| e.into_inner());
         loop {
