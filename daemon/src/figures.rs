@@ -160,23 +160,7 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-/// Three significant figures, without exponents for everyday magnitudes.
-pub(crate) fn sig3(v: f64) -> String {
-    if !v.is_finite() {
-        return format!("{v}");
-    }
-    let a = v.abs();
-    if a == 0.0 {
-        "0".into()
-    } else if a >= 1000.0 {
-        format!("{v:.0}")
-    } else if a >= 0.001 {
-        let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
-        format!("{v:.decimals$}")
-    } else {
-        format!("{v:.2e}")
-    }
-}
+pub(crate) use lightstage_plot::sig3;
 
 /// The markdown table of one bench's runs: each figure's median and range
 /// over the runs, in the order the bench printed them.

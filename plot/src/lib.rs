@@ -299,6 +299,24 @@ impl Ranged for DecadeAxis {
     }
 }
 
+/// Three significant figures, without exponents for everyday magnitudes.
+pub fn sig3(v: f64) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    let a = v.abs();
+    if a == 0.0 {
+        "0".into()
+    } else if a >= 1000.0 {
+        format!("{v:.0}")
+    } else if a >= 0.001 {
+        let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        format!("{v:.2e}")
+    }
+}
+
 /// The label of the tick at log10 value `t`: the decade's value written out
 /// (`0.001`, `1`, `10000`), or `10⁻⁵` / `10⁵` beyond four places.
 pub fn decade_label(t: f64) -> String {

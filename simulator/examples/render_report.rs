@@ -325,20 +325,7 @@ fn error_study(dome: &DomeCalibration, out: &Path) {
     }
 }
 
-/// Three significant figures, or an exponent for the very small.
-fn sig3(v: f64) -> String {
-    let a = v.abs();
-    if a == 0.0 || !a.is_finite() {
-        format!("{v}")
-    } else if a >= 1000.0 {
-        format!("{v:.0}")
-    } else if a >= 0.001 {
-        let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
-        format!("{v:.decimals$}")
-    } else {
-        format!("{v:.2e}")
-    }
-}
+use lightstage_plot::sig3;
 
 /// One sentence per series, from its rows: how error and time move from
 /// its first row to its last, and where the error is least.
