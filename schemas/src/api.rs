@@ -114,6 +114,9 @@ pub struct TakeStatus {
     pub late_frames: u64,
     /// Bytes of frames written.
     pub bytes_written: u64,
+    /// The capture nodes of a multi-part take (empty on one host).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub nodes: Vec<crate::nodes::NodeSummary>,
 }
 
 /// One message of `GET /api/v1/events` (Server-Sent Events, one JSON per

@@ -281,6 +281,10 @@ pub struct DomeDevices {
     pub sync: String,
     /// LED bus number to its port, e.g. `serial:///dev/ttyUSB0?baud=3000000`.
     pub led_buses: std::collections::BTreeMap<u16, String>,
+    /// Capture nodes by name (schema version 2): each ingests the cameras
+    /// it lists; a camera listed under none is the controller's own.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub nodes: std::collections::BTreeMap<String, crate::nodes::NodeAssignment>,
 }
 
 fn unit_white_balance() -> [f64; 3] {
@@ -467,6 +471,80 @@ impl DomeCalibration {
                     "a URI such as sim://dome/camera/0",
                     &c.uri,
                 ));
+            }
+        }
+        self.validate_nodes()
+    }
+
+    /// `devices.nodes`: version 2, plain names, HTTP URLs, and every listed
+    /// camera in the dome and under one node only.
+    fn validate_nodes(&self) -> Result<(), ValidationError> {
+        let Some(nodes) = self.devices.as_ref().map(|d| &d.nodes) else {
+            return Ok(());
+        };
+        if nodes.is_empty() {
+            return Ok(());
+        }
+        if self.schema_version < 2 {
+            return Err(ValidationError::new(
+                "schema_version",
+                "at least 2 for devices.nodes",
+                self.schema_version,
+            ));
+        }
+        if nodes.len() > crate::nodes::MAX_NODES {
+            return Err(ValidationError::new(
+                "devices.nodes",
+                format!("at most {} nodes", crate::nodes::MAX_NODES),
+                nodes.len(),
+            ));
+        }
+        let mut owner: std::collections::BTreeMap<u32, &str> = Default::default();
+        for (name, node) in nodes {
+            let f = |field: &str| format!("devices.nodes.{name}.{field}");
+            if !crate::nodes::valid_node_name(name) {
+                return Err(ValidationError::new(
+                    "devices.nodes",
+                    format!(
+                        "names of 1..={} letters, digits, '-' or '_', not `{}`",
+                        crate::nodes::MAX_NODE_NAME_LEN,
+                        crate::nodes::CONTROLLER_PART
+                    ),
+                    name,
+                ));
+            }
+            let url_ok = (node.url.starts_with("http://") || node.url.starts_with("https://"))
+                && node.url.len() <= 2048
+                && node.url.split("://").nth(1).is_some_and(|h| !h.is_empty());
+            if !url_ok {
+                return Err(ValidationError::new(
+                    f("url"),
+                    "an http:// or https:// URL of at most 2048 bytes",
+                    &node.url,
+                ));
+            }
+            if node.cameras.is_empty() {
+                return Err(ValidationError::new(
+                    f("cameras"),
+                    "at least one camera",
+                    "[]",
+                ));
+            }
+            for id in &node.cameras {
+                if self.camera(*id).is_none() {
+                    return Err(ValidationError::new(
+                        f("cameras"),
+                        "ids of the dome's cameras",
+                        id,
+                    ));
+                }
+                if let Some(other) = owner.insert(*id, name) {
+                    return Err(ValidationError::new(
+                        f("cameras"),
+                        "each camera under one node",
+                        format!("camera {id} is also under {other}"),
+                    ));
+                }
             }
         }
         Ok(())

@@ -23,6 +23,7 @@
 pub mod api;
 pub mod dome;
 pub mod error;
+pub mod nodes;
 pub mod plan;
 pub mod schema;
 pub mod session;
@@ -38,6 +39,10 @@ pub use dome::{
     DomeLimits, Light, PixelFormat,
 };
 pub use error::{DocumentError, ValidationError};
+pub use nodes::{
+    NodeArmRequest, NodeArmed, NodeAssignment, NodeCameraProgress, NodeHeartbeat, NodeInfo,
+    NodeProgress, NodeStop, NodeSummary, PartState, TakePart, TakeParts,
+};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};
 pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;
@@ -47,7 +52,10 @@ pub use take::{
 };
 
 /// Version of the stored record formats written by this build.
-pub const SCHEMA_VERSION: u32 = 1;
+///
+/// 2: `devices.nodes` in the calibration, `parts.json` beside a multi-part
+/// take's manifest, and `nodes` in a take's status.
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Reads a JSON document, naming the offending field on failure.
 ///

@@ -73,5 +73,11 @@ pub fn all() -> Vec<(&'static str, String)> {
         ("segment_mark.schema.json", pretty::<SegmentMark>()),
         ("dome_health.schema.json", pretty::<DomeHealth>()),
         ("api_error.schema.json", pretty::<ApiError>()),
+        ("take_parts.schema.json", pretty::<crate::TakeParts>()),
+        (
+            "node_arm_request.schema.json",
+            pretty::<crate::NodeArmRequest>(),
+        ),
+        ("node_progress.schema.json", pretty::<crate::NodeProgress>()),
     ]
 }

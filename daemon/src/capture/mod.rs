@@ -625,6 +625,7 @@ pub fn run_take(
         bus_bytes_per_step: 0.0,
         late_frames: 0,
         bytes_written: 0,
+        nodes: Vec::new(),
     };
     writer.set_trigger(status.trigger);
     let set_state = |writer: &mut TakeWriter,

@@ -274,6 +274,7 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
         bus_bytes_per_step: 0.0,
         late_frames: o.late_frames,
         bytes_written: o.bytes_written,
+        nodes: Vec::new(),
     }
 }
 

@@ -1,0 +1,100 @@
+//! `devices.nodes` (schema version 2): old calibrations keep reading, new
+//! ones are checked, and a typo is still an error.
+
+use lightstage_schemas::{DomeCalibration, DomeDevices, NodeAssignment, SimDomeSpec};
+
+fn dome_with(nodes: &[(&str, &str, Vec<u32>)]) -> DomeCalibration {
+    let mut dome = DomeCalibration::simulated(&SimDomeSpec::default());
+    dome.devices = Some(DomeDevices {
+        sync: "hid://16c0:05df".into(),
+        led_buses: [(0, "serial:///dev/ttyUSB0".to_string())].into(),
+        nodes: nodes
+            .iter()
+            .map(|(n, u, c)| {
+                (
+                    n.to_string(),
+                    NodeAssignment {
+                        url: u.to_string(),
+                        cameras: c.clone(),
+                    },
+                )
+            })
+            .collect(),
+    });
+    dome
+}
+
+fn field_of(dome: &DomeCalibration) -> String {
+    dome.validate().expect_err("should be refused").field
+}
+
+#[test]
+fn a_version_1_calibration_without_nodes_still_reads() {
+    let mut dome = dome_with(&[]);
+    dome.schema_version = 1;
+    let text = serde_json::to_string(&dome).unwrap();
+    assert!(
+        !text.contains("\"nodes\""),
+        "no nodes key is written when there are none"
+    );
+    let back: DomeCalibration = lightstage_schemas::from_json_str("dome", &text).unwrap();
+    back.validate().unwrap();
+    assert!(back.devices.unwrap().nodes.is_empty());
+}
+
+#[test]
+fn nodes_round_trip_and_validate() {
+    let dome = dome_with(&[
+        ("node-a", "http://10.0.0.11:8470", vec![0, 2]),
+        ("node_b", "http://10.0.0.12:8470", vec![1]),
+    ]);
+    dome.validate().unwrap();
+    let text = serde_json::to_string(&dome).unwrap();
+    let back: DomeCalibration = lightstage_schemas::from_json_str("dome", &text).unwrap();
+    assert_eq!(back, dome);
+}
+
+#[test]
+fn nodes_need_schema_version_2() {
+    let mut dome = dome_with(&[("a", "http://h:1", vec![0])]);
+    dome.schema_version = 1;
+    assert_eq!(field_of(&dome), "schema_version");
+}
+
+#[test]
+fn a_camera_under_two_nodes_or_none_of_the_domes_is_refused() {
+    let dome = dome_with(&[
+        ("a", "http://h:1", vec![0, 1]),
+        ("b", "http://h:2", vec![1]),
+    ]);
+    let e = dome.validate().unwrap_err();
+    assert_eq!(e.field, "devices.nodes.b.cameras");
+    assert!(e.to_string().contains("camera 1 is also under a"), "{e}");
+    let dome = dome_with(&[("a", "http://h:1", vec![9999])]);
+    assert_eq!(field_of(&dome), "devices.nodes.a.cameras");
+    let dome = dome_with(&[("a", "http://h:1", vec![])]);
+    assert_eq!(field_of(&dome), "devices.nodes.a.cameras");
+}
+
+#[test]
+fn names_and_urls_are_checked() {
+    for bad in ["", "controller", "-x", "a b", "../x", &"n".repeat(65)] {
+        let dome = dome_with(&[(bad, "http://h:1", vec![0])]);
+        assert_eq!(field_of(&dome), "devices.nodes", "{bad:?}");
+    }
+    for bad in ["ftp://h", "h:8470", "http://", ""] {
+        let dome = dome_with(&[("a", bad, vec![0])]);
+        assert_eq!(field_of(&dome), "devices.nodes.a.url", "{bad:?}");
+    }
+}
+
+#[test]
+fn an_unknown_key_under_a_node_is_an_error_naming_it() {
+    let dome = dome_with(&[("a", "http://h:1", vec![0])]);
+    let mut v = serde_json::to_value(&dome).unwrap();
+    v["devices"]["nodes"]["a"]["camera"] = serde_json::json!([1]);
+    let e = lightstage_schemas::from_json_str::<DomeCalibration>("dome", &v.to_string())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("devices.nodes.a"), "{e}");
+}
