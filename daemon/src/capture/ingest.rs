@@ -7,14 +7,19 @@
 //! reads. The journal hears about a frame only after its write returned.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Sender, SyncSender};
 use std::thread::JoinHandle;
+use std::time::Duration;
 
 use lightstage_drivers::camera::Frame;
+use lightstage_drivers::thread::{SpawnError, spawn_with};
 use lightstage_schemas::CameraFrameStatus;
 
-use crate::take::{CameraFile, FrameIndex};
+use super::camera_loop::{CameraLoop, camera_loop};
+use super::journal::{Journal, Settle};
+use super::{Fault, Previews, RunOptions};
+use crate::take::{CameraFile, FrameIndex, TakeError, TakeWriter};
 
 /// What the journal hears about one camera's frame of one step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -241,4 +246,247 @@ fn write_batch(file: &CameraFile, batch: &[WriteJob]) -> Result<u64, String> {
     written
         .map(|()| (len * batch.len()) as u64)
         .map_err(|e| e.to_string())
+}
+
+/// A part's cameras from stream to journal: one thread per camera, the
+/// writer threads, and the step journal they report to. The single-host
+/// capture and a capture node run the same ingest.
+pub(crate) struct Ingest {
+    threads: Vec<JoinHandle<()>>,
+    writers: Option<Writers>,
+    reports: mpsc::Receiver<FrameReport>,
+    faults: mpsc::Receiver<Fault>,
+    disk: mpsc::Receiver<String>,
+    frames_ok: Arc<AtomicU64>,
+    bytes_written: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    /// Software-timed: each camera thread's trigger queue.
+    ticks: Vec<Sender<u64>>,
+    pub(crate) journal: Journal,
+    reserve_released: bool,
+    /// The journal takes no more (the disk and its reserve are full).
+    dead: bool,
+    /// Why a camera or its thread could not start: the take fails before
+    /// the first trigger.
+    pub(crate) start_fault: Option<Fault>,
+}
+
+/// What [`Ingest::start`] needs.
+pub(crate) struct IngestSetup<'a> {
+    pub(crate) runners: super::run::Runners,
+    pub(crate) writer: &'a TakeWriter,
+    pub(crate) buffers: usize,
+    pub(crate) frames: u64,
+    pub(crate) period_ns: u64,
+    pub(crate) options: &'a RunOptions,
+    pub(crate) previews: Arc<Previews>,
+}
+
+/// The cameras come back when the writers cannot start.
+pub(crate) type StartFailure = (String, super::run::Runners);
+
+impl Ingest {
+    /// Starts the writers, then each camera's acquisition and thread.
+    pub(crate) fn start(setup: IngestSetup<'_>) -> Result<Self, StartFailure> {
+        let IngestSetup {
+            runners,
+            writer,
+            buffers,
+            frames,
+            period_ns,
+            options,
+            previews,
+        } = setup;
+        let cameras: Vec<u32> = runners.iter().map(|(id, _)| *id).collect();
+        let (report_tx, reports) = mpsc::channel::<FrameReport>();
+        let (fault_tx, faults) = mpsc::channel::<Fault>();
+        let (disk_tx, disk) = mpsc::channel::<String>();
+        let frames_ok = Arc::new(AtomicU64::new(0));
+        let bytes_written = Arc::new(AtomicU64::new(0));
+        let files: Vec<Arc<CameraFile>> = cameras
+            .iter()
+            .filter_map(|id| writer.camera_handle(*id).ok())
+            .collect();
+        let (return_txs, return_rxs): (Vec<_>, Vec<_>) =
+            (0..cameras.len()).map(|_| mpsc::channel::<Frame>()).unzip();
+        let writers = match Writers::start(WriterSetup {
+            files,
+            threads: options.writer_threads.max(1),
+            queue_len: buffers * cameras.len(),
+            reports: report_tx.clone(),
+            returns: return_txs,
+            disk_errors: disk_tx,
+            bytes_written: Arc::clone(&bytes_written),
+            frames_ok: Arc::clone(&frames_ok),
+        }) {
+            Ok(w) => w,
+            Err(e) => return Err((e, runners)),
+        };
+        let mut ingest = Self {
+            threads: Vec::new(),
+            writers: Some(writers),
+            reports,
+            faults,
+            disk,
+            frames_ok,
+            bytes_written,
+            stop: Arc::new(AtomicBool::new(false)),
+            ticks: Vec::new(),
+            journal: Journal::new(cameras),
+            reserve_released: false,
+            dead: false,
+            start_fault: None,
+        };
+        let mut start_errors = Vec::new();
+        let mut runners = runners.into_iter();
+        for (k, ((id, mut runner), returns)) in runners.by_ref().zip(return_rxs).enumerate() {
+            if let Err(e) = runner.start() {
+                start_errors.push(format!("camera {id}: {e}"));
+            }
+            let ticks = options.software_trigger.then(|| {
+                let (tx, rx) = mpsc::channel::<u64>();
+                ingest.ticks.push(tx);
+                rx
+            });
+            let job = CameraLoop {
+                id,
+                camera_index: k,
+                runner,
+                returns,
+                write_tx: writers_ref(&ingest.writers).sender(k),
+                report_tx: report_tx.clone(),
+                fault_tx: fault_tx.clone(),
+                stop: Arc::clone(&ingest.stop),
+                frames,
+                period_ns,
+                preview: options.preview_interval,
+                previews: Arc::clone(&previews),
+                ticks,
+            };
+            match spawn_with(format!("camera-{id}"), job, camera_loop) {
+                Ok(t) => ingest.threads.push(t),
+                Err(SpawnError { mut value, error }) => {
+                    // The take cannot record this camera: it fails before
+                    // the first trigger, and no further camera is started.
+                    let _ = value.runner.stop();
+                    ingest.start_fault = Some(Fault::Host(format!(
+                        "cannot start a thread for camera {id}: {error}"
+                    )));
+                    break;
+                }
+            }
+        }
+        // Cameras left unstarted by a failed thread stop streaming.
+        for (_, mut runner) in runners {
+            let _ = runner.stop();
+        }
+        if ingest.start_fault.is_none()
+            && let Some(e) = start_errors.first()
+        {
+            ingest.start_fault = Some(Fault::Camera {
+                camera: 0,
+                message: e.clone(),
+            });
+        }
+        Ok(ingest)
+    }
+
+    /// A camera or disk fault the threads reported, if any.
+    pub(crate) fn fault(&self) -> Option<Fault> {
+        if let Ok(f) = self.faults.try_recv() {
+            return Some(f);
+        }
+        self.disk.try_recv().ok().map(Fault::Disk)
+    }
+
+    /// Software-timed: every camera thread triggers `frame`.
+    pub(crate) fn expose(&self, frame: u64) {
+        for t in &self.ticks {
+            let _ = t.send(frame);
+        }
+    }
+
+    /// No further software-timed frame fires.
+    pub(crate) fn stop_exposing(&mut self) {
+        self.ticks.clear();
+    }
+
+    /// Takes the frame reports in; `wait` blocks up to 5 ms for the first
+    /// (once nothing else paces the loop, so a backlog costs no CPU).
+    pub(crate) fn receive(&mut self, wait: bool) {
+        if wait {
+            match self.reports.recv_timeout(Duration::from_millis(5)) {
+                Ok(r) => self.journal.report(r),
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    std::thread::sleep(Duration::from_millis(5))
+                }
+            }
+        }
+        while let Ok(r) = self.reports.try_recv() {
+            self.journal.report(r);
+        }
+    }
+
+    /// The disk is full: the journal lines of the frames already written,
+    /// and how the take ended, go into the space set aside.
+    pub(crate) fn disk_full(&mut self, writer: &mut TakeWriter) {
+        if !self.reserve_released {
+            writer.release_journal_reserve();
+            self.reserve_released = true;
+        }
+    }
+
+    /// Journals the settled steps below `limit` (see [`Journal::flush`]).
+    /// Once even the reserve is gone the journal takes no more: the take
+    /// ends with what reached the disk rather than waiting.
+    pub(crate) fn journal_steps(
+        &mut self,
+        writer: &mut TakeWriter,
+        plan_t_ns: impl Fn(u64) -> u64,
+        patterns: &mut std::collections::VecDeque<(u64, u32)>,
+        trigger_t_ns: &std::collections::BTreeMap<u64, u64>,
+        settle: Settle,
+        limit: u64,
+    ) -> Result<(), TakeError> {
+        if self.dead {
+            return Ok(());
+        }
+        let flushed = self
+            .journal
+            .flush(writer, plan_t_ns, patterns, trigger_t_ns, settle, limit);
+        if flushed.is_err() {
+            self.dead = self.reserve_released;
+        }
+        flushed
+    }
+
+    pub(crate) fn is_dead(&self) -> bool {
+        self.dead
+    }
+
+    pub(crate) fn frames_captured(&self) -> u64 {
+        self.frames_ok.load(Ordering::Relaxed)
+    }
+
+    pub(crate) fn bytes_written(&self) -> u64 {
+        self.bytes_written.load(Ordering::Relaxed)
+    }
+
+    /// Stops every camera and waits for the frames in flight to be
+    /// written; the counters and the journal stay readable.
+    pub(crate) fn finish(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        self.ticks.clear();
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        if let Some(w) = self.writers.take() {
+            w.join();
+        }
+    }
+}
+
+fn writers_ref(w: &Option<Writers>) -> &Writers {
+    w.as_ref().expect("the writers run until finish")
 }

@@ -1,0 +1,301 @@
+//! The controller's side of a run: the LED buses (fed by the plan walker)
+//! and the trigger, from the sync generator or the host's frame clock.
+
+use std::sync::Arc;
+use std::sync::mpsc::{self, SyncSender};
+use std::time::{Duration, Instant};
+
+use lightstage_drivers::led::protocol::StepLevels;
+use lightstage_drivers::led::{BusSplitter, LedError, SourceJob};
+use lightstage_drivers::sync::{HidTransport, SyncConfig, SyncGenerator};
+use lightstage_patterns::Plan;
+use lightstage_schemas::{FpsSource, SessionConfig};
+
+use super::leds::LedDriver;
+use super::rig::Rig;
+use super::walker::{BusFeed, ChannelSteps, Walker};
+use super::{CaptureError, Fault, fps::FpsMeter};
+use crate::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime};
+
+type Sync = SyncGenerator<Box<dyn HidTransport + Send>>;
+
+/// A trigger that fired: its index and its time (device time for the sync
+/// generator, host time since the run began for the frame clock).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Fired {
+    pub(crate) index: u64,
+    pub(crate) t_ns: u64,
+    pub(crate) hardware: bool,
+}
+
+pub(crate) struct Lights {
+    leds: LedDriver,
+    /// Hardware-triggered: the sync generator, lent by the rig.
+    sync: Option<Sync>,
+    /// Software-timed: the generator the run leaves alone.
+    idle_sync: Option<Sync>,
+    sync_uri: String,
+    clock: Option<FrameClock>,
+    clock_done: bool,
+    software: bool,
+    plan: Arc<Plan>,
+    frames: u64,
+    first_window: u64,
+    last_watchdog: Instant,
+}
+
+impl Lights {
+    /// Starts the LED threads fed by a new plan walker. On failure every
+    /// bus is back in the rig and the reason says what the host refused.
+    pub(crate) fn start(
+        rig: &mut Rig,
+        plan: Arc<Plan>,
+        software: bool,
+    ) -> Result<(Self, Walker), CaptureError> {
+        let splitter = BusSplitter::new(&rig.calibration).map_err(|e| CaptureError::Device {
+            device: "led".into(),
+            message: e.to_string(),
+        })?;
+        let frames = plan.frame_count();
+        let buses = std::mem::take(&mut rig.buses);
+        let bus_ids: Vec<u16> = buses.iter().map(|b| b.bus()).collect();
+        let window = usize::from(rig.ring_capacity).max(64) * 2;
+        let mut senders: Vec<SyncSender<Result<StepLevels, LedError>>> = Vec::new();
+        let mut jobs = Vec::new();
+        for bus in buses {
+            let (tx, rx) = mpsc::sync_channel(window);
+            senders.push(tx);
+            let id = bus.bus();
+            jobs.push(SourceJob {
+                addresses: rig.addresses.get(&id).cloned().unwrap_or_default(),
+                bus,
+                steps: Box::new(ChannelSteps {
+                    total: frames,
+                    rx,
+                    bus: id,
+                }),
+                ring_capacity: rig.ring_capacity,
+            });
+        }
+        let feed = BusFeed {
+            splitter,
+            bus_ids,
+            senders,
+        };
+        let host = |message: String| CaptureError::Device {
+            device: "host".into(),
+            message,
+        };
+        let walker = match Walker::start(Arc::clone(&plan), Some(feed), window) {
+            Ok(w) => w,
+            Err(e) => {
+                rig.buses.extend(jobs.into_iter().map(|j| j.bus));
+                return Err(host(e));
+            }
+        };
+        let leds = match LedDriver::start(jobs, software) {
+            Ok(leds) => leds,
+            Err((buses, message)) => {
+                rig.buses.extend(buses);
+                walker.join();
+                return Err(host(message));
+            }
+        };
+        let mut idle_sync = rig.sync.take();
+        let sync = if software { None } else { idle_sync.take() };
+        let lights = Self {
+            leds,
+            sync,
+            idle_sync,
+            sync_uri: rig.sync_uri.clone(),
+            clock: None,
+            clock_done: false,
+            software,
+            plan,
+            frames,
+            first_window: (u64::from(rig.ring_capacity) - 1).min(frames.saturating_sub(1)),
+            last_watchdog: Instant::now(),
+        };
+        Ok((lights, walker))
+    }
+
+    /// Waits until every controller holds the first ring of steps, then
+    /// configures the sync generator for the take (hardware-triggered).
+    pub(crate) fn load(&mut self, config: &SessionConfig) -> Result<(), CaptureError> {
+        self.leds
+            .wait_ready(self.first_window, Duration::from_secs(10))
+            .map_err(|message| CaptureError::Device {
+                device: "led".into(),
+                message,
+            })?;
+        if self.software {
+            return Ok(());
+        }
+        let frames = self.frames;
+        let sync_uri = self.sync_uri.clone();
+        let sync = self.sync.as_mut().ok_or_else(|| CaptureError::Device {
+            device: sync_uri.clone(),
+            message: "the sync generator is not open".into(),
+        })?;
+        let period_ns = (1e9 / config.fps).round() as u32;
+        let sync_config = SyncConfig {
+            period_ns,
+            pulse_width_ns: (period_ns / 10).clamp(1_000, 100_000),
+            pulse_count: u32::try_from(frames).map_err(|_| CaptureError::Invalid {
+                field: "duration".into(),
+                limit: format!("{} frames", u32::MAX),
+                message: format!("{frames} frames is more than the sync generator counts"),
+            })?,
+            led_lead_ns: (period_ns / 20).clamp(1_000, 200_000),
+        };
+        let device = |e: lightstage_drivers::sync::SyncError| CaptureError::Device {
+            device: sync_uri.clone(),
+            message: e.to_string(),
+        };
+        sync.configure(sync_config).map_err(device)?;
+        for _ in 0..4 {
+            sync.sample_clock().map_err(device)?;
+        }
+        Ok(())
+    }
+
+    /// Fires the first trigger: the sync generator starts its pulse train,
+    /// or the frame clock starts ticking.
+    pub(crate) fn start_trigger(&mut self, config: &SessionConfig) -> Result<(), Fault> {
+        if let Some(sync) = self.sync.as_mut() {
+            return sync.start().map_err(|e| Fault::Sync(e.to_string()));
+        }
+        let fps_mhz = (config.fps * 1000.0).round() as u64;
+        let clock = FrameClock::start(
+            MonotonicTime::new(),
+            self.frames,
+            move |f| (u128::from(f) * 1_000_000_000_000 / u128::from(fps_mhz.max(1))) as u64,
+            2_000_000,
+            FrameClockConfig::default(),
+            4,
+        )
+        .map_err(Fault::Host)?;
+        self.clock = Some(clock);
+        Ok(())
+    }
+
+    /// The next trigger, waiting up to 10 ms while the run goes on. A
+    /// software-timed frame gets its levels first, then `expose` tells the
+    /// cameras. Runs the sync generator's watchdog every 250 ms.
+    pub(crate) fn poll(
+        &mut self,
+        ended: bool,
+        expose: &dyn Fn(u64),
+    ) -> Result<Option<Fired>, Fault> {
+        if let Some(sync) = self.sync.as_mut() {
+            if !ended && self.last_watchdog.elapsed() >= Duration::from_millis(250) {
+                self.last_watchdog = Instant::now();
+                sync.watchdog().map_err(|e| Fault::Sync(e.to_string()))?;
+                // Time queries all through the run, so the clock model
+                // spans the take and can tell the generator's rate error.
+                let _ = sync.sample_clock();
+            }
+            let wait_ms = if ended { 0 } else { 10 };
+            let fired = sync
+                .next_trigger(wait_ms)
+                .map_err(|e| Fault::Sync(e.to_string()))?
+                .map(|t| Fired {
+                    index: t.index,
+                    t_ns: t.device_time_ns,
+                    hardware: true,
+                });
+            return Ok(fired);
+        }
+        let Some(clock) = self.clock.as_ref().filter(|_| !ended && !self.clock_done) else {
+            if !ended {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            return Ok(None);
+        };
+        match clock.ticks().recv_timeout(Duration::from_millis(10)) {
+            Ok(tick) => {
+                // Levels first, then the exposure: the step must be lit
+                // when the cameras open their shutters.
+                let period_ns = self.plan.t_ns(1).max(1);
+                let budget = Duration::from_nanos(period_ns / 2).max(Duration::from_millis(2));
+                self.leds
+                    .apply(tick.frame, budget * 50)
+                    .map_err(Fault::Led)?;
+                expose(tick.frame);
+                Ok(Some(Fired {
+                    index: tick.frame,
+                    t_ns: self.plan.t_ns(tick.frame) + tick.lateness_ns,
+                    hardware: false,
+                }))
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => Ok(None),
+            // Every frame has fired: stop asking a clock that is gone.
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                self.clock_done = true;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Lights off and no further trigger. A fault or an abort darkens the
+    /// buses first; a stop or the end of the plan stops the trigger first.
+    pub(crate) fn off(&mut self, dark_first: bool) {
+        if dark_first {
+            self.leds.abort();
+            self.stop_sync();
+        } else {
+            self.stop_sync();
+            self.leds.abort();
+        }
+    }
+
+    fn stop_sync(&mut self) {
+        if let Some(sync) = self.sync.as_mut() {
+            let _ = sync.stop();
+        }
+    }
+
+    /// Whether every bus confirmed ABORT within `timeout`.
+    pub(crate) fn wait_dark(&self, timeout: Duration) -> bool {
+        self.leds.wait_dark(timeout)
+    }
+
+    /// A bus failure, if one happened.
+    pub(crate) fn failure(&self) -> Option<String> {
+        self.leds.failure()
+    }
+
+    /// The achieved rate from the measured trigger times.
+    pub(crate) fn fps(&self, meter: &FpsMeter) -> (f64, FpsSource) {
+        match self.sync.as_ref() {
+            Some(sync) => meter.sync_fps(sync.clock_model().fit().ok()),
+            None => meter.host_fps(),
+        }
+    }
+
+    /// Software-timed frames that fired late.
+    pub(crate) fn late_frames(&self) -> Option<u64> {
+        self.clock.as_ref().map(|c| c.counts().1)
+    }
+
+    /// Hands the buses and the sync generator back to the rig; a bus
+    /// failure found on the way is the answer.
+    pub(crate) fn finish(
+        mut self,
+        rig: &mut Rig,
+        meter: &FpsMeter,
+    ) -> (Option<String>, (f64, FpsSource)) {
+        let (buses, failure) = self.leds.join();
+        rig.buses.extend(buses);
+        rig.buses.sort_by_key(|b| b.bus());
+        if let Some(sync) = self.sync.as_mut() {
+            let _ = sync.stop();
+        }
+        let fps = match self.sync.as_ref() {
+            Some(sync) => meter.sync_fps(sync.clock_model().fit().ok()),
+            None => meter.host_fps(),
+        };
+        rig.sync = self.sync.or(self.idle_sync);
+        (failure, fps)
+    }
+}

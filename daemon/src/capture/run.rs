@@ -1,0 +1,608 @@
+//! A take's run as named stages: arm, run, finalize. [`run_take`] is the
+//! single-host composition (the controller with no remote nodes): its own
+//! cameras ingested locally, its own LEDs and trigger. A capture node
+//! composes the same arm and ingest stages with the controller's
+//! heartbeats in place of a trigger (`crate::node`).
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use lightstage_patterns::Plan;
+use lightstage_schemas::{
+    EventKind, EventRecord, FpsSource, ProgressEvent, SessionConfig, TakeOutcome, TakeState,
+    TakeStatus, TriggerKind,
+};
+
+use super::cameras::{CameraRunner, CameraSettings};
+use super::fps::FpsMeter;
+use super::ingest::{Ingest, IngestSetup};
+use super::journal::Settle;
+use super::lights::{Fired, Lights};
+use super::rig::{self, Rig};
+use super::walker::Walker;
+use super::{
+    CaptureError, Fault, GIVE_UP_AFTER_END, MISSING_AFTER, MISSING_AFTER_FRAMES, PlannedTake,
+    RunControl, RunOptions,
+};
+use crate::take::{self, TakeError, TakeWriter};
+
+/// Cameras armed for a take, by id.
+pub(crate) type Runners = Vec<(u32, Box<dyn CameraRunner>)>;
+
+/// Arms each camera (`open` opens it): exposure, gain and trigger set, and
+/// the geometry it reports checked against the calibration. On failure
+/// the cameras already armed come back with the reason.
+pub(crate) fn arm_cameras(
+    calibration: &lightstage_schemas::DomeCalibration,
+    cameras: &[u32],
+    settings: &CameraSettings,
+    open: impl Fn(u32) -> Result<Box<dyn CameraRunner>, CaptureError>,
+) -> Result<Runners, (CaptureError, Runners)> {
+    let mut runners: Runners = Vec::new();
+    for &id in cameras {
+        let armed = open(id).and_then(|mut runner| {
+            let geometry = runner.arm(settings).map_err(|m| CaptureError::Device {
+                device: format!("camera {id}"),
+                message: m,
+            })?;
+            let cam = calibration
+                .camera(id)
+                .ok_or_else(|| CaptureError::Plan(format!("camera {id}")))?;
+            if (geometry.width, geometry.height) != (cam.width, cam.height)
+                || geometry.pixel_format.0 != cam.pixel_format.pfnc_code()
+            {
+                let _ = runner.stop();
+                return Err(CaptureError::Device {
+                    device: format!("camera {id}"),
+                    message: format!(
+                        "sends {}x{} {:?}, the calibration says {}x{} {:?}",
+                        geometry.width,
+                        geometry.height,
+                        geometry.pixel_format.name(),
+                        cam.width,
+                        cam.height,
+                        cam.pixel_format
+                    ),
+                });
+            }
+            Ok(runner)
+        });
+        match armed {
+            Ok(runner) => runners.push((id, runner)),
+            Err(e) => return Err((e, runners)),
+        }
+    }
+    Ok(runners)
+}
+
+/// Pool buffers per camera for a take of `writer`'s cameras.
+pub(crate) fn take_buffers(writer: &TakeWriter, cameras: &[u32]) -> usize {
+    let largest_frame = cameras
+        .iter()
+        .filter_map(|id| take::frame_bytes(writer.manifest(), *id))
+        .max()
+        .unwrap_or(1);
+    rig::camera_buffers(cameras.len(), largest_frame)
+}
+
+/// The state of one run, shared by its stages: the take on disk, the
+/// status the API sees, how and why it ends, and the trigger record.
+pub(crate) struct Run<'a> {
+    pub(crate) writer: TakeWriter,
+    pub(crate) status: TakeStatus,
+    control: &'a RunControl,
+    events: &'a dyn Fn(ProgressEvent),
+    options: &'a RunOptions,
+    started: Instant,
+    pub(crate) frames: u64,
+    pub(crate) period_ns: u64,
+    pub(crate) fault: Option<Fault>,
+    pub(crate) end: Option<(TakeState, String)>,
+    pub(crate) ended_at: Option<Instant>,
+    pub(crate) triggered: u64,
+    /// Trigger times by index until their step is journaled.
+    pub(crate) trigger_t_ns: BTreeMap<u64, u64>,
+    first_trigger_device_ns: Option<u64>,
+    pub(crate) last_trigger_seen: Instant,
+    pub(crate) fps: FpsMeter,
+    settled_below: u64,
+    pub(crate) missing_after: Duration,
+    last_progress: Instant,
+}
+
+impl<'a> Run<'a> {
+    pub(crate) fn new(
+        writer: TakeWriter,
+        plan: &Plan,
+        control: &'a RunControl,
+        options: &'a RunOptions,
+        events: &'a dyn Fn(ProgressEvent),
+    ) -> Self {
+        let frames = plan.frame_count();
+        let period_ns = plan.t_ns(1).max(1);
+        let status = TakeStatus {
+            take_id: writer.manifest().take_id.clone(),
+            take: writer.dir().display().to_string(),
+            state: TakeState::Planned,
+            reason: None,
+            frames_planned: frames,
+            frames_triggered: 0,
+            frames_captured: 0,
+            frames_missing: 0,
+            frames_mismatched: 0,
+            cameras: writer.manifest().cameras.clone(),
+            fps_achieved: 0.0,
+            fps_source: FpsSource::None,
+            trigger: Some(if options.software_trigger {
+                TriggerKind::Software
+            } else {
+                TriggerKind::Hardware
+            }),
+            bus_bytes_per_step: 0.0,
+            late_frames: 0,
+            bytes_written: 0,
+            nodes: Vec::new(),
+        };
+        let mut run = Self {
+            writer,
+            status,
+            control,
+            events,
+            options,
+            started: Instant::now(),
+            frames,
+            period_ns,
+            fault: None,
+            end: None,
+            ended_at: None,
+            triggered: 0,
+            trigger_t_ns: BTreeMap::new(),
+            first_trigger_device_ns: None,
+            last_trigger_seen: Instant::now(),
+            fps: FpsMeter::default(),
+            settled_below: 0,
+            missing_after: MISSING_AFTER
+                .max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES)),
+            last_progress: Instant::now(),
+        };
+        run.writer.set_trigger(run.status.trigger);
+        run
+    }
+
+    pub(crate) fn config(&self) -> SessionConfig {
+        self.writer.manifest().config.clone()
+    }
+
+    pub(crate) fn t_ns(&self) -> u64 {
+        self.started.elapsed().as_nanos() as u64
+    }
+
+    /// A state change: journaled, written to the manifest, published.
+    pub(crate) fn set_state(
+        &mut self,
+        state: TakeState,
+        reason: Option<String>,
+    ) -> Result<(), TakeError> {
+        self.writer.append_event(&EventRecord {
+            t_ns: self.t_ns(),
+            frame: None,
+            kind: EventKind::State {
+                state,
+                reason: reason.clone(),
+            },
+        })?;
+        self.writer.set_state(state, reason.clone())?;
+        self.status.state = state;
+        self.status.reason = reason.clone();
+        self.control.publish(&self.status);
+        (self.events)(ProgressEvent::State {
+            take_id: self.status.take_id.clone(),
+            state,
+            reason,
+        });
+        Ok(())
+    }
+
+    /// Ends a take that failed while arming: no trigger has fired.
+    pub(crate) fn fail_before_run(mut self, reason: &str, runners: Runners) -> TakeStatus {
+        for (_, mut r) in runners {
+            let _ = r.stop();
+        }
+        let _ = self.set_state(TakeState::Failed, Some(format!("arming: {reason}")));
+        self.status
+    }
+
+    /// The first fault wins; later ones are consequences.
+    pub(crate) fn note_fault(&mut self, fault: Option<Fault>) {
+        if self.fault.is_none() {
+            self.fault = fault;
+        }
+    }
+
+    /// Whether the run must end now, and how: a fault fails it, an abort
+    /// or a stop request ends it `aborted`. Returns the new ending once.
+    pub(crate) fn decide_end(&mut self) -> Option<(TakeState, bool)> {
+        if self.end.is_some() {
+            return None;
+        }
+        let abort = self.control.abort.load(Ordering::SeqCst);
+        if let Some(f) = &self.fault {
+            self.end = Some((
+                TakeState::Failed,
+                format!("{}: {}", f.device(), f.message()),
+            ));
+        } else if abort {
+            let why = self
+                .control
+                .abort_reason
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone();
+            self.end = Some((
+                TakeState::Aborted,
+                why.unwrap_or_else(|| "aborted on request".into()),
+            ));
+        } else if self.control.stop.load(Ordering::SeqCst) {
+            self.end = Some((TakeState::Aborted, "stopped on request".into()));
+        }
+        let (state, _) = self.end.as_ref()?;
+        self.ended_at = Some(Instant::now());
+        // Dark first on a fault or an abort; a stop stops the trigger first.
+        Some((*state, *state == TakeState::Failed || abort))
+    }
+
+    /// Journals how long the lights stayed on after an early end, and the
+    /// fault that ended it.
+    pub(crate) fn record_early_end(&mut self, decided: Instant, dark: bool) {
+        let _ = self.writer.append_event(&EventRecord {
+            t_ns: self.t_ns(),
+            frame: Some(self.triggered),
+            kind: EventKind::LightsOff {
+                latency_us: decided.elapsed().as_micros() as u64,
+                confirmed: dark,
+            },
+        });
+        self.record_fault();
+    }
+
+    pub(crate) fn record_fault(&mut self) {
+        let Some(f) = &self.fault else { return };
+        let (device, code, message) = (f.device(), f.code().to_string(), f.message().to_string());
+        let _ = self.writer.append_event(&EventRecord {
+            t_ns: self.t_ns(),
+            frame: Some(self.triggered),
+            kind: EventKind::Fault {
+                device: device.clone(),
+                code: code.clone(),
+                message: message.clone(),
+            },
+        });
+        (self.events)(ProgressEvent::Fault {
+            take_id: self.status.take_id.clone(),
+            device,
+            code,
+            message,
+        });
+    }
+
+    /// A trigger fired. Controllers latch one step per pulse they see: a
+    /// pulse that never fired shifts every step after it, so a gap is a
+    /// fault.
+    pub(crate) fn fired(&mut self, t: Fired, journal_next: u64) {
+        if t.hardware {
+            if t.index > self.triggered && self.fault.is_none() && self.end.is_none() {
+                self.fault = Some(Fault::Sync(format!(
+                    "trigger pulses {}..{} never fired; the LED steps and the frames after them would no longer correspond",
+                    self.triggered,
+                    t.index - 1
+                )));
+            }
+            self.fps.record(t.index, t.t_ns);
+            let first = *self.first_trigger_device_ns.get_or_insert(t.t_ns);
+            self.trigger_t_ns
+                .insert(t.index, t.t_ns.saturating_sub(first));
+        } else {
+            self.fps.record(t.index, t.t_ns);
+            self.trigger_t_ns.insert(t.index, t.t_ns);
+        }
+        self.triggered = self.triggered.max(t.index + 1);
+        self.last_trigger_seen = Instant::now();
+        // Trigger times are needed only until the step is journaled.
+        while self
+            .trigger_t_ns
+            .first_key_value()
+            .is_some_and(|(k, _)| *k < journal_next)
+        {
+            self.trigger_t_ns.pop_first();
+        }
+    }
+
+    /// Segment marks asked for since the last pass, journaled at the
+    /// newest trigger.
+    pub(crate) fn apply_marks(&mut self) {
+        let marks: Vec<_> =
+            std::mem::take(&mut *self.control.marks.lock().unwrap_or_else(|p| p.into_inner()));
+        for (name, edge) in marks {
+            let kind = match edge {
+                lightstage_schemas::SegmentEdge::Start => {
+                    EventKind::SegmentStart { name: name.clone() }
+                }
+                lightstage_schemas::SegmentEdge::End => {
+                    EventKind::SegmentEnd { name: name.clone() }
+                }
+            };
+            let _ = self.writer.append_event(&EventRecord {
+                t_ns: self.trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t),
+                frame: Some(self.triggered),
+                kind,
+            });
+            (self.events)(ProgressEvent::Segment {
+                take_id: self.status.take_id.clone(),
+                name,
+                edge,
+                frame: Some(self.triggered),
+            });
+        }
+    }
+
+    /// Journals every settled triggered step. A step is settled once a
+    /// trigger well after it was seen, or the run ended; after the end,
+    /// what has not come once every camera fell quiet never will.
+    pub(crate) fn journal(&mut self, ingest: &mut Ingest, walker: &mut Walker, plan: &Plan) {
+        walker.refill();
+        if self.last_trigger_seen.elapsed() >= self.missing_after || self.end.is_some() {
+            self.settled_below = self.triggered;
+        } else {
+            let behind = (self.missing_after.as_nanos() as u64 / self.period_ns).max(1);
+            self.settled_below = self
+                .settled_below
+                .max(self.triggered.saturating_sub(behind));
+        }
+        let drained = self
+            .ended_at
+            .is_some_and(|t| t.elapsed() >= self.missing_after)
+            && ingest.journal.last_any.elapsed() >= self.missing_after;
+        let settle = if drained {
+            Settle {
+                below: u64::MAX,
+                silent_after: Duration::ZERO,
+            }
+        } else {
+            Settle {
+                below: self.settled_below,
+                silent_after: self.missing_after,
+            }
+        };
+        // Only triggered steps are journaled: a take that ends early has
+        // records for the frames that fired and no others.
+        let flushed = ingest.journal_steps(
+            &mut self.writer,
+            |f| plan.t_ns(f),
+            &mut walker.patterns,
+            &self.trigger_t_ns,
+            settle,
+            self.triggered,
+        );
+        if let Err(e) = flushed {
+            self.note_fault(Some(Fault::Disk(e.to_string())));
+        }
+        if self.end.is_none() && self.triggered >= self.frames && ingest.journal.next >= self.frames
+        {
+            self.end = Some((
+                TakeState::Complete,
+                "every planned frame was triggered".into(),
+            ));
+            self.ended_at = Some(Instant::now());
+        }
+    }
+
+    /// The counters as they stand, published at most every
+    /// `progress_interval`.
+    pub(crate) fn progress(&mut self, ingest: &Ingest, fps: (f64, FpsSource)) {
+        self.count(ingest);
+        (self.status.fps_achieved, self.status.fps_source) = fps;
+        if self.last_progress.elapsed() >= self.options.progress_interval {
+            self.last_progress = Instant::now();
+            self.control.publish(&self.status);
+            (self.events)(ProgressEvent::Progress(self.status.clone()));
+        }
+    }
+
+    fn count(&mut self, ingest: &Ingest) {
+        self.status.frames_triggered = self.triggered;
+        self.status.frames_captured = ingest.frames_captured();
+        self.status.frames_missing = ingest.journal.missing;
+        self.status.frames_mismatched = ingest.journal.mismatched;
+        self.status.bytes_written = ingest.bytes_written();
+    }
+
+    /// Whether the loop is done: ended, and every triggered step journaled
+    /// (a camera still delivering its backlog is waited for, within reason).
+    pub(crate) fn finished(&self, ingest: &Ingest) -> bool {
+        self.ended_at.is_some_and(|t| {
+            ingest.journal.next >= self.triggered
+                || ingest.is_dead()
+                || t.elapsed() >= GIVE_UP_AFTER_END
+        })
+    }
+
+    /// The final state from the ending and any fault, the outcome in the
+    /// manifest, and the last progress event.
+    pub(crate) fn finalize(mut self, ingest: &Ingest, fps: (f64, FpsSource)) -> TakeStatus {
+        self.count(ingest);
+        (self.status.fps_achieved, self.status.fps_source) = fps;
+        let (state, reason) = self
+            .end
+            .take()
+            .unwrap_or((TakeState::Failed, "the run ended without a reason".into()));
+        let (state, reason) = match (&self.fault, state) {
+            (Some(f), TakeState::Complete) => (
+                TakeState::Failed,
+                format!("{}: {}", f.device(), f.message()),
+            ),
+            _ => (state, reason),
+        };
+        let s = &self.status;
+        self.writer.set_outcome(TakeOutcome {
+            frames_triggered: self.triggered,
+            frames_captured: s.frames_captured,
+            frames_missing: s.frames_missing,
+            frames_mismatched: s.frames_mismatched,
+            late_frames: s.late_frames,
+            bytes_written: s.bytes_written,
+            fps_achieved: s.fps_achieved,
+            fps_source: s.fps_source,
+        });
+        if let Err(e) = self.set_state(state, Some(reason.clone())) {
+            // The disk is full: give back the reserve and try once more.
+            self.writer.release_reserve();
+            let reason = format!("{reason}; then: {e}");
+            let _ = self.set_state(state, Some(reason));
+        }
+        self.control.publish(&self.status);
+        (self.events)(ProgressEvent::Progress(self.status.clone()));
+        self.status
+    }
+}
+
+/// Runs a planned take on `rig` to its end and returns the final status;
+/// the buses and the sync generator are back in the rig afterwards.
+pub fn run_take(
+    rig: &mut Rig,
+    planned: PlannedTake,
+    control: &RunControl,
+    options: &RunOptions,
+    events: &dyn Fn(ProgressEvent),
+) -> TakeStatus {
+    let PlannedTake { plan, writer, .. } = planned;
+    let mut run = Run::new(writer, &plan, control, options, events);
+    let cameras = run.status.cameras.clone();
+    let config = run.config();
+
+    // ---- Arm: a rendered simulated dome warms its cache first ----
+    rig.warm_render_cache(&plan, &cameras);
+    // ---- Arm: cameras, then their ingest ----
+    let settings = CameraSettings {
+        exposure_us: f64::from(config.exposure_us),
+        gain_db: f64::from(config.gain_db),
+        hardware_trigger: !options.software_trigger,
+    };
+    let buffers = take_buffers(&run.writer, &cameras);
+    let runners = match arm_cameras(&rig.calibration, &cameras, &settings, |id| {
+        rig.open_camera(id, buffers)
+    }) {
+        Ok(r) => r,
+        Err((e, runners)) => return run.fail_before_run(&e.to_string(), runners),
+    };
+    let ingest = Ingest::start(IngestSetup {
+        runners,
+        writer: &run.writer,
+        buffers,
+        frames: run.frames,
+        period_ns: run.period_ns,
+        options,
+        previews: Arc::clone(&control.previews),
+    });
+    let mut ingest = match ingest {
+        Ok(i) => i,
+        Err((e, runners)) => return run.fail_before_run(&format!("host: {e}"), runners),
+    };
+    // ---- Arm: LED buses, fed lazily by the plan walker, and the trigger ----
+    let plan = Arc::new(plan);
+    let (mut lights, mut walker) =
+        match Lights::start(rig, Arc::clone(&plan), options.software_trigger) {
+            Ok(l) => l,
+            Err(e) => {
+                ingest.finish();
+                let reason = match e {
+                    CaptureError::Device { device, message } if device == "host" => {
+                        format!("host: {message}")
+                    }
+                    e => e.to_string(),
+                };
+                return run.fail_before_run(&reason, Vec::new());
+            }
+        };
+    let loaded = lights.load(&config);
+    run.note_fault(ingest.start_fault.take());
+    if let Err(e) = loaded {
+        run.note_fault(Some(Fault::Led(e.to_string())));
+    }
+    let _ = run.set_state(TakeState::Armed, Some("devices loaded".into()));
+
+    // ---- Run ----
+    if run.fault.is_none() {
+        let why = if options.software_trigger {
+            "software-timed frames running"
+        } else {
+            "triggers running"
+        };
+        let _ = run.set_state(TakeState::Capturing, Some(why.into()));
+        let started = lights.start_trigger(&config);
+        run.note_fault(started.err());
+    }
+    loop {
+        control_pass(&mut run, &mut ingest, &mut lights, &mut walker, &plan);
+        if run.finished(&ingest) {
+            break;
+        }
+    }
+
+    // ---- Finalize ----
+    let bus_bytes = walker.bus_bytes.load(Ordering::Relaxed);
+    walker.join();
+    ingest.finish();
+    if let Some(late) = lights.late_frames() {
+        run.status.late_frames = late;
+    }
+    run.status.bus_bytes_per_step = bus_bytes as f64 / run.frames.max(1) as f64;
+    let meter = run.fps;
+    let (led_failure, fps) = lights.finish(rig, &meter);
+    if let Some(e) = led_failure {
+        run.note_fault(Some(Fault::Led(e)));
+    }
+    run.finalize(&ingest, fps)
+}
+
+/// One pass of the control loop: faults, the ending (lights off first),
+/// triggers, frame reports, marks, the journal, progress.
+fn control_pass(
+    run: &mut Run<'_>,
+    ingest: &mut Ingest,
+    lights: &mut Lights,
+    walker: &mut Walker,
+    plan: &Plan,
+) {
+    run.note_fault(ingest.fault());
+    run.note_fault(lights.failure().map(Fault::Led));
+    if matches!(run.fault, Some(Fault::Disk(_))) {
+        ingest.disk_full(&mut run.writer);
+    }
+    if let Some((_, dark_first)) = run.decide_end() {
+        // Lights off first: every bus broadcasts ABORT after its current
+        // poll, and no further trigger fires.
+        let decided = Instant::now();
+        lights.off(dark_first);
+        ingest.stop_exposing();
+        // How long the lights stayed on after the decision: the bus
+        // threads end once they have broadcast ABORT.
+        let dark = lights.wait_dark(Duration::from_secs(2));
+        run.record_early_end(decided, dark);
+    }
+    let ended = run.end.is_some();
+    match lights.poll(ended, &|frame| ingest.expose(frame)) {
+        Ok(Some(t)) => run.fired(t, ingest.journal.next),
+        Ok(None) => {}
+        Err(f) if !ended => run.note_fault(Some(f)),
+        Err(_) => {}
+    }
+    if let Some(late) = lights.late_frames() {
+        run.status.late_frames = late;
+    }
+    ingest.receive(run.end.is_some());
+    run.apply_marks();
+    run.journal(ingest, walker, plan);
+    run.progress(ingest, lights.fps(&run.fps));
+}
