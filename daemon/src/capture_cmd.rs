@@ -62,6 +62,35 @@ pub(crate) struct CaptureArgs {
     /// No progress bar (it is also hidden when stderr is not a terminal).
     #[arg(long)]
     quiet: bool,
+    /// With --sim --gige: start N capture nodes (`lightstage node serve`
+    /// processes on loopback ports), each owning an interleaved share of
+    /// the cameras; this process is their controller.
+    #[arg(long, requires = "gige", value_parser = clap::value_parser!(u32).range(1..=64))]
+    nodes: Option<u32>,
+    /// Where the --nodes processes keep their parts (default: `<out>-nodes`).
+    #[arg(long, requires = "nodes")]
+    node_data: Option<PathBuf>,
+    /// What the take does when a capture node stops answering.
+    #[arg(long, value_enum, default_value_t = NodeLossArg::Continue)]
+    on_node_loss: NodeLossArg,
+}
+
+/// `--on-node-loss`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum NodeLossArg {
+    /// The take goes on; the lost node's cameras miss their frames.
+    Continue,
+    /// Lights off within a frame; the take ends aborted.
+    Abort,
+}
+
+impl NodeLossArg {
+    pub(crate) fn policy(self) -> capture::remote::NodeLossPolicy {
+        match self {
+            Self::Continue => capture::remote::NodeLossPolicy::Continue,
+            Self::Abort => capture::remote::NodeLossPolicy::Abort,
+        }
+    }
 }
 
 pub(crate) fn parse_cameras(text: &str) -> anyhow::Result<Option<Vec<u32>>> {
@@ -127,6 +156,16 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     };
     if args.gige {
         rig.use_sim_gige().context("--gige")?;
+    }
+    let _nodes = match args.nodes {
+        Some(n) => Some(start_sim_nodes(&mut rig, n, args)?),
+        None => {
+            link_calibrated_nodes(&mut rig, args.on_node_loss)?;
+            None
+        }
+    };
+    if let Some(link) = &rig.nodes {
+        capture::remote::check_nodes(&rig.calibration, link)?;
     }
     // This process is the daemon for this directory: takes a killed run
     // left armed or capturing are interrupted.
@@ -226,6 +265,13 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         "late_frames": status.late_frames,
         "bytes_written": status.bytes_written,
     });
+    let mut summary = summary;
+    if !status.nodes.is_empty() {
+        summary["nodes"] = serde_json::to_value(&status.nodes)?;
+    }
+    if let Some(latency_us) = lights_off_latency_us(&status.take) {
+        summary["lights_off_latency_us"] = latency_us.into();
+    }
     println!("{}", serde_json::to_string_pretty(&summary)?);
     if status.state != lightstage_schemas::TakeState::Complete {
         bail!(
@@ -235,6 +281,79 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// `--nodes N` on the simulated dome: N node processes, the cameras dealt
+/// to them interleaved over the dome, and this rig their controller.
+fn start_sim_nodes(
+    rig: &mut Rig,
+    n: u32,
+    args: &CaptureArgs,
+) -> anyhow::Result<crate::sim_nodes::SimNodes> {
+    let ids: Vec<u32> = match parse_cameras(&args.cameras)? {
+        Some(ids) => ids,
+        None => rig.calibration.cameras.iter().map(|c| c.id).collect(),
+    };
+    let assignment =
+        lightstage_daemon::nodes_plan::assign::assign_cameras(&rig.calibration, &ids, n as usize)
+            .context("--nodes")?;
+    let token = match std::env::var("LIGHTSTAGE_TOKEN") {
+        Ok(t) => t,
+        Err(_) => lightstage_daemon::api::token::generate()
+            .context("a token for the nodes")?
+            .expose()
+            .to_string(),
+    };
+    let data_root = match &args.node_data {
+        Some(d) => d.clone(),
+        None => {
+            let mut name = args.out.file_name().unwrap_or_default().to_os_string();
+            name.push("-nodes");
+            args.out.with_file_name(name)
+        }
+    };
+    let (nodes, map) = crate::sim_nodes::SimNodes::spawn(&assignment, &data_root, &token)?;
+    let link = capture::remote::NodeLink {
+        token,
+        on_loss: args.on_node_loss.policy(),
+    };
+    rig.set_nodes(map, link).context("--nodes")?;
+    Ok(nodes)
+}
+
+/// A calibration with `devices.nodes`: this rig is their controller, with
+/// the token of `LIGHTSTAGE_TOKEN` (the nodes must share it).
+fn link_calibrated_nodes(rig: &mut Rig, on_loss: NodeLossArg) -> anyhow::Result<()> {
+    let has_nodes = rig
+        .calibration
+        .devices
+        .as_ref()
+        .is_some_and(|d| !d.nodes.is_empty());
+    if !has_nodes {
+        return Ok(());
+    }
+    let token = std::env::var("LIGHTSTAGE_TOKEN")
+        .context("the calibration lists capture nodes: set LIGHTSTAGE_TOKEN to their token")?;
+    rig.nodes = Some(capture::remote::NodeLink {
+        token,
+        on_loss: on_loss.policy(),
+    });
+    Ok(())
+}
+
+/// How long the lights stayed on after an early end, from the take's
+/// `lights_off` event.
+fn lights_off_latency_us(take_dir: &str) -> Option<u64> {
+    let reader = lightstage_daemon::take::TakeReader::open(std::path::Path::new(take_dir)).ok()?;
+    reader
+        .events()
+        .ok()?
+        .iter()
+        .rev()
+        .find_map(|e| match e.kind {
+            lightstage_schemas::EventKind::LightsOff { latency_us, .. } => Some(latency_us),
+            _ => None,
+        })
 }
 
 /// SIGINT and SIGTERM abort the take, which then ends as any abort does:

@@ -14,12 +14,14 @@ mod devices_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod figures;
+mod node_cmd;
 mod plan_cmd;
 mod relight_cmd;
 mod render_cmd;
 mod report_cmd;
 mod serve_main;
 mod sim_cmd;
+mod sim_nodes;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -63,6 +65,9 @@ enum Command {
     Olat(relight_cmd::TakeOlatArgs),
     /// Write a report of error against run time under docs/results.
     Report(report_cmd::ReportArgs),
+    /// A capture node: owns some of a dome's cameras for a controller.
+    #[command(subcommand)]
+    Node(node_cmd::NodeCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -300,6 +305,7 @@ fn main() -> ExitCode {
         Command::Relight(args) => relight_cmd::relight(&args),
         Command::Olat(args) => relight_cmd::take_olat(&args),
         Command::Report(args) => report_cmd::report(&args),
+        Command::Node(command) => node_cmd::run(&command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

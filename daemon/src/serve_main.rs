@@ -42,6 +42,9 @@ pub(crate) struct ServeArgs {
     /// With --sim: a device fault, repeatable (grammar: docs/simulator.md).
     #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::parse_sim_fault)]
     sim_fault: Vec<lightstage_simulator::faults::SimFault>,
+    /// What a take does when a capture node (`devices.nodes`) stops answering.
+    #[arg(long, value_enum, default_value_t = crate::capture_cmd::NodeLossArg::Continue)]
+    on_node_loss: crate::capture_cmd::NodeLossArg,
 }
 
 pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
@@ -52,7 +55,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&args.data)
         .with_context(|| format!("--data {}", args.data.display()))?;
-    let rig = if args.sim {
+    let mut rig = if args.sim {
         let dome = crate::plan_cmd::load_dome("sim")?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
         let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
@@ -64,6 +67,23 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
+    // With `devices.nodes` the daemon is the nodes' controller: they share
+    // its token.
+    if rig
+        .calibration
+        .devices
+        .as_ref()
+        .is_some_and(|d| !d.nodes.is_empty())
+    {
+        let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
+        let (token, _) =
+            lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
+                .context("the API token")?;
+        rig.nodes = Some(lightstage_daemon::capture::remote::NodeLink {
+            token: token.expose().to_string(),
+            on_loss: args.on_node_loss.policy(),
+        });
+    }
     let options = lightstage_daemon::capture::RunOptions {
         software_trigger: args.software_trigger,
         ..lightstage_daemon::capture::RunOptions::default()

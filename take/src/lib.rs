@@ -490,11 +490,22 @@ impl TakeWriter {
     /// Creates `<root>/<manifest.take_id>/` with its manifest, empty
     /// journals and one frame file per recorded camera.
     pub fn create(root: &Path, manifest: TakeManifest) -> Result<Self, TakeError> {
+        let local = manifest.cameras.clone();
+        Self::create_for(root, manifest, &local)
+    }
+
+    /// As [`TakeWriter::create`], with frame files for the `local` cameras
+    /// only: a multi-part take's controller records every camera in its
+    /// manifest while the capture nodes hold the others' files.
+    pub fn create_for(
+        root: &Path,
+        manifest: TakeManifest,
+        local: &[u32],
+    ) -> Result<Self, TakeError> {
         let dir = root.join(&manifest.take_id);
         let cam_dir = dir.join("cameras");
         std::fs::create_dir_all(&cam_dir).map_err(io_at(&cam_dir))?;
-        let cameras = manifest
-            .cameras
+        let cameras = local
             .iter()
             .map(|&id| {
                 let bytes = camera_frame_bytes(&manifest, id)?;

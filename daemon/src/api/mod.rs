@@ -147,26 +147,30 @@ pub async fn serve(
 }
 
 async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    let presented = request
-        .headers()
+    match token_failure(&state.config.token, request.headers()) {
+        Some(failure) => failure.into_response(),
+        None => next.run(request).await,
+    }
+}
+
+/// Why a request's `Authorization` header does not carry `token`, if it
+/// does not. Every token check of the daemon and of a capture node.
+pub fn token_failure(token: &Token, headers: &axum::http::HeaderMap) -> Option<Failure> {
+    let presented = headers
         .get(header::AUTHORIZATION)
         .map(|value| value.as_bytes());
-    let failure = match presented {
+    match presented {
         None => Some(Failure::unauthorized(
             "this call needs `Authorization: Bearer <token>`; the token is LIGHTSTAGE_TOKEN \
              or the contents of <data>/token",
         )),
         Some(value) => match bearer(value) {
-            Some(token) if state.config.token.matches(token) => None,
+            Some(presented) if token.matches(presented) => None,
             Some(_) => Some(Failure::unauthorized("the bearer token is wrong")),
             None => Some(Failure::unauthorized(
                 "the Authorization header must be `Bearer <token>`",
             )),
         },
-    };
-    match failure {
-        Some(failure) => failure.into_response(),
-        None => next.run(request).await,
     }
 }
 
@@ -204,7 +208,7 @@ fn body_bytes(body: Result<Bytes, BytesRejection>, state: &AppState) -> Result<B
     })
 }
 
-fn check_take_id(id: &str) -> Result<(), Failure> {
+pub(crate) fn check_take_id(id: &str) -> Result<(), Failure> {
     let ok = (1..=128).contains(&id.len())
         && !id.starts_with('.')
         && id

@@ -166,6 +166,12 @@ pub fn load_or_create(
     }
 }
 
+/// A fresh token, as `load_or_create` makes one (for processes a command
+/// starts itself, such as the simulated capture nodes).
+pub fn generate() -> io::Result<Token> {
+    Token::new(random_hex(32)?).map_err(|e| io::Error::other(e.to_string()))
+}
+
 fn random_hex(bytes: usize) -> io::Result<String> {
     let mut raw = vec![0u8; bytes];
     fs::File::open("/dev/urandom")?.read_exact(&mut raw)?;

@@ -282,6 +282,18 @@ impl GigeRunner {
     }
 }
 
+/// A runner that goes away gives control of its camera back at once, so
+/// the next opener (a take after a health probe, another host) is not
+/// refused until the device's heartbeat timeout expires.
+impl Drop for GigeRunner {
+    fn drop(&mut self) {
+        if let Some(h) = self.heartbeat.take() {
+            h.stop();
+        }
+        let _ = self.camera.release();
+    }
+}
+
 impl CameraRunner for GigeRunner {
     fn arm(&mut self, settings: &CameraSettings) -> Result<Geometry, String> {
         arm_control(&mut self.camera, settings)

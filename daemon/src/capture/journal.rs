@@ -26,7 +26,7 @@ pub(crate) struct Journal {
     cameras: Vec<u32>,
     /// The newest frame each camera reported: a camera's frames arrive in
     /// trigger order, so any older frame it has not reported never will.
-    newest: BTreeMap<u32, u64>,
+    pub(crate) newest: BTreeMap<u32, u64>,
     /// When each camera last reported a frame, and any camera did: a
     /// camera that lags but still delivers is never given up on.
     heard: BTreeMap<u32, Instant>,

@@ -20,13 +20,14 @@ mod camera_loop;
 pub mod cameras;
 pub mod fps;
 pub mod ingest;
-mod journal;
+pub(crate) mod journal;
 mod leds;
 mod lights;
+pub mod remote;
 pub mod rig;
-mod run;
+pub(crate) mod run;
 pub mod service;
-mod walker;
+pub(crate) mod walker;
 
 pub use run::run_take;
 
@@ -141,6 +142,18 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
     (if m <= 2 { y + 1 } else { y }, m, d)
 }
 
+/// Where a planned take's cameras are recorded, when not all on this host.
+#[derive(Debug, Clone, Default)]
+pub struct TakeLayout {
+    /// The take id to use (a capture node's part takes the controller's).
+    pub take_id: Option<String>,
+    /// The cameras the manifest records, instead of the session's.
+    pub cameras: Option<Vec<u32>>,
+    /// The cameras whose frames this host writes (default: those under no
+    /// node of `devices.nodes`).
+    pub local: Option<Vec<u32>>,
+}
+
 /// Plan and validate a take, then write it in state `planned`. Nothing
 /// reaches a device: limits are checked on the plan, disk space on the
 /// data directory, and the cameras against the rig's calibration.
@@ -148,6 +161,16 @@ pub fn plan_take(
     dome: &lightstage_schemas::DomeCalibration,
     config: SessionConfig,
     takes_root: &Path,
+) -> Result<PlannedTake, CaptureError> {
+    plan_take_as(dome, config, takes_root, &TakeLayout::default())
+}
+
+/// [`plan_take`] with the take's id and camera placement given.
+pub fn plan_take_as(
+    dome: &lightstage_schemas::DomeCalibration,
+    config: SessionConfig,
+    takes_root: &Path,
+    layout: &TakeLayout,
 ) -> Result<PlannedTake, CaptureError> {
     let plan = Plan::new(dome, &config)?;
     let summary = plan.summarize()?;
@@ -158,9 +181,23 @@ pub fn plan_take(
             message: format!("{} us does not fit a frame", config.exposure_us),
         });
     }
-    let cameras: Vec<u32> = match &config.cameras {
+    let cameras: Vec<u32> = match (&layout.cameras, &config.cameras) {
+        (Some(ids), _) | (None, Some(ids)) => ids.clone(),
+        (None, None) => dome.cameras.iter().map(|c| c.id).collect(),
+    };
+    let remote: BTreeSet<u32> = dome
+        .devices
+        .iter()
+        .flat_map(|d| d.nodes.values())
+        .flat_map(|n| n.cameras.iter().copied())
+        .collect();
+    let local: Vec<u32> = match &layout.local {
         Some(ids) => ids.clone(),
-        None => dome.cameras.iter().map(|c| c.id).collect(),
+        None => cameras
+            .iter()
+            .copied()
+            .filter(|c| !remote.contains(c))
+            .collect(),
     };
     let frames = plan.frame_count();
     let mut bytes_per_frame = 0u64;
@@ -170,22 +207,15 @@ pub fn plan_take(
             limit: "ids of the dome's cameras".into(),
             message: format!("camera {id} is not in the dome"),
         })?;
-        bytes_per_frame += u64::from(cam.width)
-            * u64::from(cam.height)
-            * cam.pixel_format.bytes_per_pixel() as u64
-            + take::INDEX_RECORD_BYTES;
+        if local.contains(id) {
+            bytes_per_frame += u64::from(cam.width)
+                * u64::from(cam.height)
+                * cam.pixel_format.bytes_per_pixel() as u64
+                + take::INDEX_RECORD_BYTES;
+        }
     }
     let bytes_planned = bytes_per_frame.saturating_mul(frames);
-    std::fs::create_dir_all(takes_root)
-        .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
-    let free = free_bytes(takes_root)?;
-    let needed = bytes_planned.saturating_add(DISK_MARGIN_BYTES);
-    if free < needed {
-        return Err(CaptureError::Disk(format!(
-            "the take needs {needed} bytes ({bytes_planned} of frames plus a {DISK_MARGIN_BYTES}-byte margin) but {} has {free} free",
-            takes_root.display()
-        )));
-    }
+    check_disk(takes_root, bytes_planned)?;
     let mut warnings = Vec::new();
     if summary.flash_hz >= 3.0 && summary.flash_hz <= 60.0 {
         warnings.push(format!(
@@ -196,7 +226,7 @@ pub fn plan_take(
     let now = take::unix_now_ns();
     let manifest = TakeManifest {
         schema_version: lightstage_schemas::SCHEMA_VERSION,
-        take_id: new_take_id(),
+        take_id: layout.take_id.clone().unwrap_or_else(new_take_id),
         state: TakeState::Planned,
         reason: Some("planned; nothing sent to a device".into()),
         created_unix_ns: now,
@@ -211,7 +241,7 @@ pub fn plan_take(
         trigger: None,
         outcome: None,
     };
-    let writer = TakeWriter::create(takes_root, manifest)?;
+    let writer = TakeWriter::create_for(takes_root, manifest, &local)?;
     // Steps carry only a pattern index: the table says which lights it is.
     writer.write_pattern_table_entries(plan.pattern_table_iter())?;
     Ok(PlannedTake {
@@ -223,6 +253,21 @@ pub fn plan_take(
     })
 }
 
+/// Room on the data disk for `bytes_planned` plus the margin.
+fn check_disk(takes_root: &Path, bytes_planned: u64) -> Result<(), CaptureError> {
+    std::fs::create_dir_all(takes_root)
+        .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
+    let free = free_bytes(takes_root)?;
+    let needed = bytes_planned.saturating_add(DISK_MARGIN_BYTES);
+    if free < needed {
+        return Err(CaptureError::Disk(format!(
+            "the take needs {needed} bytes ({bytes_planned} of frames plus a {DISK_MARGIN_BYTES}-byte margin) but {} has {free} free",
+            takes_root.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Requests from outside the control thread.
 #[derive(Debug, Default)]
 pub struct RunControl {
@@ -231,7 +276,7 @@ pub struct RunControl {
     abort_reason: Mutex<Option<String>>,
     marks: Mutex<Vec<(String, lightstage_schemas::SegmentEdge)>>,
     status: Mutex<Option<TakeStatus>>,
-    previews: Arc<Previews>,
+    pub(crate) previews: Arc<Previews>,
 }
 
 /// Camera frames copied for previews, only when one is asked for.

@@ -93,6 +93,9 @@ pub struct Rig {
     sim_camera_faults: BTreeMap<u32, U3vFaults>,
     /// Camera id to its `gige://` URI when the cameras are reached over GigE.
     gige_uris: BTreeMap<u32, String>,
+    /// The capture nodes of `calibration.devices.nodes`, when it has any:
+    /// this rig is then their controller.
+    pub nodes: Option<super::remote::NodeLink>,
 }
 
 impl std::fmt::Debug for Rig {
@@ -316,6 +319,7 @@ impl Rig {
             cameras,
             sim_camera_faults: BTreeMap::new(),
             gige_uris: BTreeMap::new(),
+            nodes: None,
         })
     }
 
@@ -427,6 +431,48 @@ impl Rig {
         Ok(())
     }
 
+    /// The calibration as a capture node needs it: each camera's `uri` is
+    /// how the node reaches it (the simulated cameras' `gige://` loopback
+    /// addresses when they are exposed over GigE).
+    pub fn node_calibration(&self) -> DomeCalibration {
+        let mut dome = self.calibration.clone();
+        for cam in &mut dome.cameras {
+            if let Some(uri) = self.gige_uris.get(&cam.id) {
+                cam.uri = uri.clone();
+            }
+        }
+        dome
+    }
+
+    /// Makes this rig the controller of `nodes` (name to its URL and camera
+    /// ids): the calibration gets `devices.nodes` (schema version 2; a
+    /// simulated dome's devices are its own ptys and sync URI).
+    pub fn set_nodes(
+        &mut self,
+        nodes: BTreeMap<String, lightstage_schemas::NodeAssignment>,
+        link: super::remote::NodeLink,
+    ) -> Result<(), CaptureError> {
+        let devices =
+            self.calibration
+                .devices
+                .get_or_insert_with(|| lightstage_schemas::DomeDevices {
+                    sync: self.sync_uri.clone(),
+                    led_buses: self.bus_uris.clone(),
+                    nodes: BTreeMap::new(),
+                });
+        devices.nodes = nodes;
+        self.calibration.schema_version = self.calibration.schema_version.max(2);
+        self.calibration
+            .validate()
+            .map_err(|e| CaptureError::Invalid {
+                field: e.field.clone(),
+                limit: e.expected.clone(),
+                message: e.to_string(),
+            })?;
+        self.nodes = Some(link);
+        Ok(())
+    }
+
     /// Faults the simulated cameras get when next opened (by camera id).
     pub fn set_sim_camera_faults(&mut self, faults: BTreeMap<u32, U3vFaults>) {
         self.sim_camera_faults = faults;
@@ -530,10 +576,13 @@ impl Rig {
             ok,
             detail,
         });
+        // A capture node's cameras are the node's to reach and report.
+        let remote = super::remote::remote_cameras(&self.calibration);
         let cameras: Vec<(u32, String)> = self
             .calibration
             .cameras
             .iter()
+            .filter(|c| !remote.contains_key(&c.id))
             .map(|c| (c.id, c.uri.clone()))
             .collect();
         for (id, uri) in cameras {
@@ -558,6 +607,20 @@ impl Rig {
         let mut runner = self.open_camera(id, 1).map_err(|e| e.to_string())?;
         runner.probe()
     }
+}
+
+/// Opens a camera by its calibration `uri` (`gige://` or `u3v://`), as a
+/// capture node reaches its cameras.
+pub fn open_camera_by_uri(
+    cam: &Camera,
+    buffers: usize,
+) -> Result<Box<dyn CameraRunner>, CaptureError> {
+    let device = |message: String| CaptureError::Device {
+        device: format!("camera {} ({})", cam.id, cam.uri),
+        message,
+    };
+    let uri: DeviceUri = cam.uri.parse().map_err(|e| device(format!("{e}")))?;
+    open_hardware_camera(&uri, buffers, max_payload_bytes(cam)).map_err(device)
 }
 
 #[cfg(feature = "usb")]

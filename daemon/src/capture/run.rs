@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
-    EventKind, EventRecord, FpsSource, ProgressEvent, SessionConfig, TakeOutcome, TakeState,
-    TakeStatus, TriggerKind,
+    EventKind, EventRecord, FpsSource, PartState, ProgressEvent, SessionConfig, TakeOutcome,
+    TakePart, TakeState, TakeStatus, TriggerKind,
 };
 
 use super::cameras::{CameraRunner, CameraSettings};
@@ -20,6 +20,7 @@ use super::fps::FpsMeter;
 use super::ingest::{Ingest, IngestSetup};
 use super::journal::Settle;
 use super::lights::{Fired, Lights};
+use super::remote::{ArmRequest, NodeLossPolicy, RemoteCounts, RemoteParts, remote_cameras};
 use super::rig::{self, Rig};
 use super::walker::Walker;
 use super::{
@@ -92,7 +93,7 @@ pub(crate) fn take_buffers(writer: &TakeWriter, cameras: &[u32]) -> usize {
 pub(crate) struct Run<'a> {
     pub(crate) writer: TakeWriter,
     pub(crate) status: TakeStatus,
-    control: &'a RunControl,
+    pub(crate) control: &'a RunControl,
     events: &'a dyn Fn(ProgressEvent),
     options: &'a RunOptions,
     started: Instant,
@@ -110,6 +111,8 @@ pub(crate) struct Run<'a> {
     settled_below: u64,
     pub(crate) missing_after: Duration,
     last_progress: Instant,
+    /// The capture nodes' counters, added to the local ones.
+    pub(crate) remote: RemoteCounts,
 }
 
 impl<'a> Run<'a> {
@@ -166,6 +169,7 @@ impl<'a> Run<'a> {
             missing_after: MISSING_AFTER
                 .max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES)),
             last_progress: Instant::now(),
+            remote: RemoteCounts::default(),
         };
         run.writer.set_trigger(run.status.trigger);
         run
@@ -265,6 +269,27 @@ impl<'a> Run<'a> {
             },
         });
         self.record_fault();
+    }
+
+    /// A node the controller lost, as a fault event that does not end the
+    /// take by itself.
+    pub(crate) fn record_node_lost(&mut self, node: &str, message: &str) {
+        let device = format!("node {node}");
+        let _ = self.writer.append_event(&EventRecord {
+            t_ns: self.t_ns(),
+            frame: Some(self.triggered),
+            kind: EventKind::Fault {
+                device: device.clone(),
+                code: "node_lost".into(),
+                message: message.into(),
+            },
+        });
+        (self.events)(ProgressEvent::Fault {
+            take_id: self.status.take_id.clone(),
+            device,
+            code: "node_lost".into(),
+            message: message.into(),
+        });
     }
 
     pub(crate) fn record_fault(&mut self) {
@@ -411,11 +436,12 @@ impl<'a> Run<'a> {
     }
 
     fn count(&mut self, ingest: &Ingest) {
+        let r = self.remote;
         self.status.frames_triggered = self.triggered;
-        self.status.frames_captured = ingest.frames_captured();
-        self.status.frames_missing = ingest.journal.missing;
-        self.status.frames_mismatched = ingest.journal.mismatched;
-        self.status.bytes_written = ingest.bytes_written();
+        self.status.frames_captured = ingest.frames_captured() + r.captured;
+        self.status.frames_missing = ingest.journal.missing + r.missing;
+        self.status.frames_mismatched = ingest.journal.mismatched + r.mismatched;
+        self.status.bytes_written = ingest.bytes_written() + r.bytes;
     }
 
     /// Whether the loop is done: ended, and every triggered step journaled
@@ -468,7 +494,9 @@ impl<'a> Run<'a> {
 }
 
 /// Runs a planned take on `rig` to its end and returns the final status;
-/// the buses and the sync generator are back in the rig afterwards.
+/// the buses and the sync generator are back in the rig afterwards. On a
+/// rig with capture nodes this is the controller: its own cameras (those
+/// under no node) are ingested here, the nodes ingest theirs.
 pub fn run_take(
     rig: &mut Rig,
     planned: PlannedTake,
@@ -479,18 +507,24 @@ pub fn run_take(
     let PlannedTake { plan, writer, .. } = planned;
     let mut run = Run::new(writer, &plan, control, options, events);
     let cameras = run.status.cameras.clone();
+    let remote_ids = remote_cameras(&rig.calibration);
+    let local: Vec<u32> = cameras
+        .iter()
+        .copied()
+        .filter(|c| !remote_ids.contains_key(c))
+        .collect();
     let config = run.config();
 
     // ---- Arm: a rendered simulated dome warms its cache first ----
-    rig.warm_render_cache(&plan, &cameras);
+    rig.warm_render_cache(&plan, &local);
     // ---- Arm: cameras, then their ingest ----
     let settings = CameraSettings {
         exposure_us: f64::from(config.exposure_us),
         gain_db: f64::from(config.gain_db),
         hardware_trigger: !options.software_trigger,
     };
-    let buffers = take_buffers(&run.writer, &cameras);
-    let runners = match arm_cameras(&rig.calibration, &cameras, &settings, |id| {
+    let buffers = take_buffers(&run.writer, &local);
+    let runners = match arm_cameras(&rig.calibration, &local, &settings, |id| {
         rig.open_camera(id, buffers)
     }) {
         Ok(r) => r,
@@ -509,6 +543,18 @@ pub fn run_take(
         Ok(i) => i,
         Err((e, runners)) => return run.fail_before_run(&format!("host: {e}"), runners),
     };
+    // ---- Arm: every capture node answers ready before a light is loaded ----
+    let remote = match arm_nodes(rig, &run, &config, options) {
+        Ok(r) => r,
+        Err(e) => {
+            ingest.finish();
+            return run.fail_before_run(&e.to_string(), Vec::new());
+        }
+    };
+    if let Some(r) = &remote {
+        r.start();
+        write_parts(&run, r, &local, &ingest);
+    }
     // ---- Arm: LED buses, fed lazily by the plan walker, and the trigger ----
     let plan = Arc::new(plan);
     let (mut lights, mut walker) =
@@ -516,6 +562,9 @@ pub fn run_take(
             Ok(l) => l,
             Err(e) => {
                 ingest.finish();
+                if let Some(r) = &remote {
+                    r.finish(0, true);
+                }
                 let reason = match e {
                     CaptureError::Device { device, message } if device == "host" => {
                         format!("host: {message}")
@@ -544,6 +593,9 @@ pub fn run_take(
         run.note_fault(started.err());
     }
     loop {
+        if let Some(r) = &remote {
+            nodes_pass(&mut run, r, rig.nodes.as_ref().map(|l| l.on_loss));
+        }
         control_pass(&mut run, &mut ingest, &mut lights, &mut walker, &plan);
         if run.finished(&ingest) {
             break;
@@ -563,7 +615,106 @@ pub fn run_take(
     if let Some(e) = led_failure {
         run.note_fault(Some(Fault::Led(e)));
     }
-    run.finalize(&ingest, fps)
+    if let Some(r) = &remote {
+        let complete = matches!(run.end, Some((TakeState::Complete, _))) && run.fault.is_none();
+        r.finish(run.triggered, !complete);
+        (run.remote, run.status.nodes) = r.counts(run.triggered);
+    }
+    let status = run.finalize(&ingest, fps);
+    if let Some(r) = &remote {
+        write_final_parts(&status, r, &local, &ingest);
+    }
+    status
+}
+
+/// Arms the rig's capture nodes for the take, if it has any.
+fn arm_nodes(
+    rig: &Rig,
+    run: &Run<'_>,
+    config: &SessionConfig,
+    options: &RunOptions,
+) -> Result<Option<RemoteParts>, CaptureError> {
+    let Some(link) = &rig.nodes else {
+        return Ok(None);
+    };
+    RemoteParts::arm(
+        link,
+        &ArmRequest {
+            take_id: &run.status.take_id,
+            calibration: &rig.node_calibration(),
+            config,
+            cameras: &run.status.cameras,
+            hardware_trigger: !options.software_trigger,
+        },
+    )
+}
+
+/// The controller's own part of `parts.json`.
+fn controller_part(dir: &str, state: PartState, local: &[u32], ingest: &Ingest) -> TakePart {
+    TakePart {
+        name: lightstage_schemas::nodes::CONTROLLER_PART.into(),
+        url: None,
+        dir: dir.into(),
+        cameras: local.to_vec(),
+        state,
+        reason: None,
+        frames_captured: ingest.frames_captured(),
+        frames_missing: ingest.journal.missing,
+        frames_mismatched: ingest.journal.mismatched,
+        lost_at_frame: None,
+        lost_at_ns: None,
+        clock_offset_ns: Some(0),
+        clock_rtt_ns: Some(0),
+    }
+}
+
+/// `parts.json` as the take starts: every part `interrupted` until the
+/// take ends, so a controller that dies leaves a true record.
+fn write_parts(run: &Run<'_>, remote: &RemoteParts, local: &[u32], ingest: &Ingest) {
+    let controller = controller_part(&run.status.take, PartState::Interrupted, local, ingest);
+    let mut parts = remote.parts(controller, 0);
+    for p in &mut parts.parts {
+        p.state = PartState::Interrupted;
+    }
+    let _ = store_parts(&run.status.take, &parts);
+}
+
+fn write_final_parts(status: &TakeStatus, remote: &RemoteParts, local: &[u32], ingest: &Ingest) {
+    let state = match status.state {
+        TakeState::Complete => PartState::Complete,
+        TakeState::Failed => PartState::Failed,
+        _ => PartState::Aborted,
+    };
+    let controller = controller_part(&status.take, state, local, ingest);
+    let parts = remote.parts(controller, status.frames_triggered);
+    let _ = store_parts(&status.take, &parts);
+}
+
+fn store_parts(dir: &str, parts: &lightstage_schemas::TakeParts) -> Result<(), TakeError> {
+    let path = std::path::Path::new(dir).join("parts.json");
+    let text = serde_json::to_vec_pretty(parts).map_err(|e| TakeError::Corrupt {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    take::write_atomic(&path, &text)
+}
+
+/// The nodes' side of a pass: the trigger count out, losses and counters
+/// in. A lost node is journaled; under `abort` it ends the take.
+fn nodes_pass(run: &mut Run<'_>, remote: &RemoteParts, policy: Option<NodeLossPolicy>) {
+    remote.set_triggered(run.triggered);
+    for (name, frame) in remote.newly_lost() {
+        let message = format!(
+            "no answer for {} ms; its cameras miss their frames from frame {frame}",
+            super::remote::LOST_AFTER.as_millis()
+        );
+        run.record_node_lost(&name, &message);
+        if policy == Some(NodeLossPolicy::Abort) && run.end.is_none() {
+            run.control
+                .request_abort_because(&format!("node {name} lost at frame {frame}"));
+        }
+    }
+    (run.remote, run.status.nodes) = remote.counts(run.triggered);
 }
 
 /// One pass of the control loop: faults, the ending (lights off first),

@@ -304,13 +304,17 @@ impl CaptureService for DomeService {
         })?;
         // The devices must be there before a take is written (when a take
         // is running, they were when it started and it watches them).
-        if let Some(rig) = lock(&self.inner.rig).as_mut()
-            && let Some(d) = rig.health().into_iter().find(|d| !d.ok)
-        {
-            return Err(ServiceError::Device {
-                device: format!("{} {} ({})", d.kind, d.id, d.uri),
-                message: d.detail,
-            });
+        if let Some(rig) = lock(&self.inner.rig).as_mut() {
+            if let Some(d) = rig.health().into_iter().find(|d| !d.ok) {
+                return Err(ServiceError::Device {
+                    device: format!("{} {} ({})", d.kind, d.id, d.uri),
+                    message: d.detail,
+                });
+            }
+            // Every capture node answers with the token, or no take is written.
+            if let Some(link) = &rig.nodes {
+                super::remote::check_nodes(&rig.calibration, link)?;
+            }
         }
         self.room_to_plan()?;
         let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)?;

@@ -421,6 +421,11 @@ impl<T: DatagramTransport> GigeCamera<T> {
 
     /// Gives control back (CCP = 0), so another host may take it.
     pub fn close(self) -> Result<(), GigeError> {
+        self.release()
+    }
+
+    /// As [`GigeCamera::close`], for an owner that is being dropped.
+    pub fn release(&self) -> Result<(), GigeError> {
         lock(&self.client).write_reg(reg::CONTROL_CHANNEL_PRIVILEGE, 0)
     }
 

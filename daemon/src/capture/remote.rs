@@ -1,0 +1,439 @@
+//! The controller's capture nodes during a take: armed together before
+//! any light is loaded, kept alive by heartbeats (at most 10 Hz, which
+//! also carry the trigger count and bring the node's progress back),
+//! declared lost when they fall silent, finalized at the end, and written
+//! down in `parts.json`.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use lightstage_schemas::{
+    DomeCalibration, NodeArmRequest, NodeProgress, NodeStop, NodeSummary, PartState, SessionConfig,
+    TakePart, TakeParts, TakeState,
+};
+
+use super::CaptureError;
+use crate::node::client::{NodeClient, NodeError};
+use crate::take;
+
+/// Heartbeats to each node this often.
+pub const HEARTBEAT_INTERVAL: Duration = Duration::from_millis(100);
+/// A heartbeat unanswered this long has failed.
+pub const HEARTBEAT_TIMEOUT: Duration = Duration::from_millis(300);
+/// A node silent this long is lost (declared within 2 s of its last answer).
+pub const LOST_AFTER: Duration = Duration::from_millis(1500);
+/// The longest a node may take to arm its cameras.
+pub const ARM_TIMEOUT: Duration = Duration::from_secs(60);
+/// The longest a node may take to finalize its part.
+pub const FINALIZE_TIMEOUT: Duration = Duration::from_secs(45);
+/// The longest the controller waits for a node before a session is created.
+pub const PROBE_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// What a take does when a node is lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NodeLossPolicy {
+    /// The take goes on; the node's cameras miss their frames from then.
+    #[default]
+    Continue,
+    /// Lights off within a frame; the take ends `aborted`.
+    Abort,
+}
+
+/// How the controller reaches its nodes.
+#[derive(Debug, Clone)]
+pub struct NodeLink {
+    pub token: String,
+    pub on_loss: NodeLossPolicy,
+}
+
+/// One node as the controller sees it during a take.
+#[derive(Debug, Clone)]
+struct NodeView {
+    cameras: Vec<u32>,
+    dir: String,
+    last: Option<NodeProgress>,
+    last_ok: Instant,
+    lost: Option<(u64, u64)>,
+    reported_lost: bool,
+    best_clock: Option<(i64, u64)>,
+}
+
+/// The nodes of one take.
+pub(crate) struct RemoteParts {
+    runtime: tokio::runtime::Runtime,
+    clients: Vec<NodeClient>,
+    views: Arc<Mutex<Vec<NodeView>>>,
+    triggered: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    take_id: String,
+    started: Instant,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, CaptureError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("nodes")
+        .enable_all()
+        .build()
+        .map_err(|e| CaptureError::Device {
+            device: "host".into(),
+            message: format!("cannot start the node client: {e}"),
+        })
+}
+
+fn node_device(e: &NodeError) -> CaptureError {
+    CaptureError::Device {
+        device: format!("node {}", e.node()),
+        message: e.to_string(),
+    }
+}
+
+/// The nodes of `dome` with the cameras of `cameras` each ingests.
+fn assignment(dome: &DomeCalibration, cameras: &[u32]) -> Vec<(String, String, Vec<u32>)> {
+    let Some(devices) = &dome.devices else {
+        return Vec::new();
+    };
+    devices
+        .nodes
+        .iter()
+        .map(|(name, n)| {
+            let mine: Vec<u32> = n
+                .cameras
+                .iter()
+                .copied()
+                .filter(|c| cameras.contains(c))
+                .collect();
+            (name.clone(), n.url.clone(), mine)
+        })
+        .filter(|(_, _, c)| !c.is_empty())
+        .collect()
+}
+
+fn clients(
+    dome: &DomeCalibration,
+    cameras: &[u32],
+    link: &NodeLink,
+) -> Result<Vec<(NodeClient, Vec<u32>)>, CaptureError> {
+    assignment(dome, cameras)
+        .into_iter()
+        .map(|(name, url, mine)| {
+            NodeClient::new(&name, &url, &link.token)
+                .map(|c| (c, mine))
+                .map_err(|e| node_device(&e))
+        })
+        .collect()
+}
+
+/// Every node of `dome` answers with the token: checked before a session
+/// is created, so an unreachable node is refused before a take is written.
+pub fn check_nodes(dome: &DomeCalibration, link: &NodeLink) -> Result<(), CaptureError> {
+    let all: Vec<u32> = dome.cameras.iter().map(|c| c.id).collect();
+    let clients = clients(dome, &all, link)?;
+    if clients.is_empty() {
+        return Ok(());
+    }
+    let rt = runtime()?;
+    let answers = rt.block_on(futures_util::future::join_all(
+        clients.iter().map(|(c, _)| c.info(PROBE_TIMEOUT)),
+    ));
+    for answer in answers {
+        if let Err(e) = answer {
+            return Err(node_device(&e));
+        }
+    }
+    Ok(())
+}
+
+/// What the controller tells each node at arming.
+pub(crate) struct ArmRequest<'a> {
+    pub(crate) take_id: &'a str,
+    pub(crate) calibration: &'a DomeCalibration,
+    pub(crate) config: &'a SessionConfig,
+    pub(crate) cameras: &'a [u32],
+    pub(crate) hardware_trigger: bool,
+}
+
+/// Counters of the nodes' parts, summed.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct RemoteCounts {
+    pub(crate) captured: u64,
+    pub(crate) missing: u64,
+    pub(crate) mismatched: u64,
+    pub(crate) bytes: u64,
+}
+
+impl RemoteParts {
+    /// Arms every node of the take; all must answer ready. On a failure
+    /// the nodes already armed are told the take is aborted.
+    pub(crate) fn arm(
+        link: &NodeLink,
+        request: &ArmRequest<'_>,
+    ) -> Result<Option<Self>, CaptureError> {
+        let pairs = clients(request.calibration, request.cameras, link)?;
+        if pairs.is_empty() {
+            return Ok(None);
+        }
+        let runtime = runtime()?;
+        let answers = runtime.block_on(futures_util::future::join_all(pairs.iter().map(
+            |(client, mine)| {
+                let arm = NodeArmRequest {
+                    take_id: request.take_id.into(),
+                    calibration: request.calibration.clone(),
+                    config: request.config.clone(),
+                    cameras: mine.clone(),
+                    hardware_trigger: request.hardware_trigger,
+                };
+                async move { client.arm(&arm, ARM_TIMEOUT).await }
+            },
+        )));
+        let failure = answers.iter().find_map(|a| a.as_ref().err().cloned());
+        if let Some(e) = failure {
+            let abort = NodeStop {
+                frames_triggered: 0,
+                aborted: true,
+            };
+            runtime.block_on(futures_util::future::join_all(
+                pairs
+                    .iter()
+                    .zip(&answers)
+                    .filter(|(_, a)| a.is_ok())
+                    .map(|((c, _), _)| c.finalize(request.take_id, abort, FINALIZE_TIMEOUT)),
+            ));
+            return Err(node_device(&e));
+        }
+        let now = Instant::now();
+        let views = pairs
+            .iter()
+            .zip(answers)
+            .map(|((_, mine), a)| NodeView {
+                cameras: mine.clone(),
+                dir: a.map(|a| a.dir).unwrap_or_default(),
+                last: None,
+                last_ok: now,
+                lost: None,
+                reported_lost: false,
+                best_clock: None,
+            })
+            .collect();
+        Ok(Some(Self {
+            runtime,
+            clients: pairs.into_iter().map(|(c, _)| c).collect(),
+            views: Arc::new(Mutex::new(views)),
+            triggered: Arc::new(AtomicU64::new(0)),
+            stop: Arc::new(AtomicBool::new(false)),
+            take_id: request.take_id.into(),
+            started: now,
+        }))
+    }
+
+    /// Starts the heartbeats.
+    pub(crate) fn start(&self) {
+        let clients = self.clients.clone();
+        let views = Arc::clone(&self.views);
+        let triggered = Arc::clone(&self.triggered);
+        let stop = Arc::clone(&self.stop);
+        let take_id = self.take_id.clone();
+        let started = self.started;
+        self.runtime.spawn(async move {
+            let mut every = tokio::time::interval(HEARTBEAT_INTERVAL);
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            while !stop.load(Ordering::SeqCst) {
+                every.tick().await;
+                beat_all(
+                    &clients,
+                    &views,
+                    &take_id,
+                    triggered.load(Ordering::SeqCst),
+                    started,
+                )
+                .await;
+            }
+        });
+    }
+
+    /// The controller's trigger count, for the next heartbeats.
+    pub(crate) fn set_triggered(&self, n: u64) {
+        self.triggered.store(n, Ordering::SeqCst);
+    }
+
+    /// Nodes declared lost since the last call: (name, first frame after
+    /// the node's last answer).
+    pub(crate) fn newly_lost(&self) -> Vec<(String, u64)> {
+        let mut views = lock(&self.views);
+        let mut out = Vec::new();
+        for (view, client) in views.iter_mut().zip(&self.clients) {
+            if let (Some((frame, _)), false) = (view.lost, view.reported_lost) {
+                view.reported_lost = true;
+                out.push((client.name.clone(), frame));
+            }
+        }
+        out
+    }
+
+    /// The nodes' counters as last reported. A lost node's cameras miss
+    /// every triggered frame they did not deliver before it was lost.
+    pub(crate) fn counts(&self, triggered: u64) -> (RemoteCounts, Vec<NodeSummary>) {
+        let views = lock(&self.views);
+        let mut total = RemoteCounts::default();
+        let mut nodes = Vec::new();
+        for (view, client) in views.iter().zip(&self.clients) {
+            let (captured, mut missing, mismatched, bytes) =
+                view.last.as_ref().map_or((0, 0, 0, 0), |p| {
+                    (
+                        p.frames_captured,
+                        p.frames_missing,
+                        p.frames_mismatched,
+                        p.bytes_written,
+                    )
+                });
+            let state = part_state(view);
+            if state == PartState::Lost {
+                let due = triggered * view.cameras.len() as u64;
+                missing = due.saturating_sub(captured + mismatched);
+            }
+            total.captured += captured;
+            total.missing += missing;
+            total.mismatched += mismatched;
+            total.bytes += bytes;
+            nodes.push(NodeSummary {
+                name: client.name.clone(),
+                cameras: view.cameras.clone(),
+                state,
+                frames_captured: captured,
+                frames_missing: missing,
+            });
+        }
+        (total, nodes)
+    }
+
+    /// Ends every node's part after `triggered` triggers and waits for
+    /// each to finalize (a lost node is told too, in case it is back).
+    pub(crate) fn finish(&self, triggered: u64, aborted: bool) {
+        self.stop.store(true, Ordering::SeqCst);
+        let stop = NodeStop {
+            frames_triggered: triggered,
+            aborted,
+        };
+        let lost: Vec<bool> = lock(&self.views).iter().map(|v| v.lost.is_some()).collect();
+        let answers = self.runtime.block_on(futures_util::future::join_all(
+            self.clients.iter().zip(&lost).map(|(c, lost)| {
+                let timeout = if *lost {
+                    PROBE_TIMEOUT
+                } else {
+                    FINALIZE_TIMEOUT
+                };
+                c.finalize(&self.take_id, stop, timeout)
+            }),
+        ));
+        let mut views = lock(&self.views);
+        for (view, answer) in views.iter_mut().zip(answers) {
+            if view.lost.is_some() {
+                continue;
+            }
+            match answer {
+                Ok(p) => view.last = Some(p),
+                Err(_) => view.lost = Some((triggered, self.started.elapsed().as_nanos() as u64)),
+            }
+        }
+    }
+
+    /// `parts.json`: the controller's own part, then every node's.
+    pub(crate) fn parts(&self, controller: TakePart, triggered: u64) -> TakeParts {
+        let (_, summaries) = self.counts(triggered);
+        let views = lock(&self.views);
+        let mut parts = vec![controller];
+        for ((view, client), summary) in views.iter().zip(&self.clients).zip(summaries) {
+            parts.push(TakePart {
+                name: client.name.clone(),
+                url: Some(client.url().into()),
+                dir: view.dir.clone(),
+                cameras: view.cameras.clone(),
+                state: summary.state,
+                reason: view.last.as_ref().and_then(|p| p.reason.clone()),
+                frames_captured: summary.frames_captured,
+                frames_missing: summary.frames_missing,
+                frames_mismatched: view.last.as_ref().map_or(0, |p| p.frames_mismatched),
+                lost_at_frame: view.lost.map(|(f, _)| f),
+                lost_at_ns: view.lost.map(|(_, t)| t),
+                clock_offset_ns: view.best_clock.map(|(o, _)| o),
+                clock_rtt_ns: view.best_clock.map(|(_, r)| r),
+            });
+        }
+        TakeParts {
+            schema_version: lightstage_schemas::SCHEMA_VERSION,
+            take_id: self.take_id.clone(),
+            parts,
+        }
+    }
+}
+
+/// A node part's state from what the controller knows of it.
+fn part_state(view: &NodeView) -> PartState {
+    if view.lost.is_some() {
+        return PartState::Lost;
+    }
+    match view.last.as_ref().map(|p| p.state) {
+        Some(TakeState::Complete) => PartState::Complete,
+        Some(TakeState::Aborted) => PartState::Aborted,
+        Some(TakeState::Failed) => PartState::Failed,
+        Some(TakeState::Interrupted) => PartState::Interrupted,
+        // Still running: it is complete once it finalizes.
+        _ => PartState::Complete,
+    }
+}
+
+/// One round of heartbeats, all nodes at once.
+async fn beat_all(
+    clients: &[NodeClient],
+    views: &Mutex<Vec<NodeView>>,
+    take_id: &str,
+    triggered: u64,
+    started: Instant,
+) {
+    let alive: Vec<bool> = lock(views).iter().map(|v| v.lost.is_none()).collect();
+    let calls = clients.iter().zip(&alive).map(|(c, alive)| async move {
+        if !*alive {
+            return None;
+        }
+        let sent = take::unix_now_ns();
+        let answer = c.heartbeat(take_id, triggered, HEARTBEAT_TIMEOUT).await;
+        Some((sent, take::unix_now_ns(), answer))
+    });
+    let answers = futures_util::future::join_all(calls).await;
+    let now = Instant::now();
+    let mut views = lock(views);
+    for (view, answer) in views.iter_mut().zip(answers) {
+        match answer {
+            None => {}
+            Some((sent, received, Ok(p))) => {
+                view.last_ok = now;
+                let rtt = received.saturating_sub(sent);
+                let offset = p.node_unix_ns as i128 - (sent as i128 + received as i128) / 2;
+                if view.best_clock.is_none_or(|(_, best)| rtt < best) {
+                    view.best_clock = Some((offset as i64, rtt));
+                }
+                view.last = Some(p);
+            }
+            Some((_, _, Err(_))) => {
+                if now.duration_since(view.last_ok) >= LOST_AFTER {
+                    view.lost = Some((triggered, started.elapsed().as_nanos() as u64));
+                }
+            }
+        }
+    }
+}
+
+/// The ids the nodes of `dome` hold, for the controller's local set.
+pub fn remote_cameras(dome: &DomeCalibration) -> BTreeMap<u32, String> {
+    dome.devices
+        .iter()
+        .flat_map(|d| d.nodes.iter())
+        .flat_map(|(name, n)| n.cameras.iter().map(move |c| (*c, name.clone())))
+        .collect()
+}

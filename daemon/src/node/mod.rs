@@ -1,0 +1,7 @@
+//! `lightstage node serve`: a capture node, a daemon that owns a subset of
+//! a dome's cameras for a controller (`docs/protocols/node-api.md`).
+
+pub mod client;
+pub mod files;
+pub mod part;
+pub mod server;

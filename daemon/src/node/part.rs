@@ -1,0 +1,253 @@
+//! A capture node's part of a take: its cameras armed for the external
+//! trigger, ingested into its own disk in the take format, under the
+//! controller's take id. The node derives the plan from the session and
+//! seed it is given; the controller's heartbeats say how many triggers
+//! fired, never which frame is which (the trigger counters say that).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use lightstage_schemas::{FpsSource, NodeArmRequest, NodeArmed, TakeState, TakeStatus};
+
+use crate::capture::cameras::CameraSettings;
+use crate::capture::ingest::{Ingest, IngestSetup};
+use crate::capture::rig::open_camera_by_uri;
+use crate::capture::run::{Run, arm_cameras, take_buffers};
+use crate::capture::walker::Walker;
+use crate::capture::{CaptureError, Fault, RunControl, RunOptions, TakeLayout, plan_take_as};
+
+/// How long a node waits for the controller's heartbeat before it fails
+/// its part: the controller is gone, and nothing else would end the take.
+pub const CONTROLLER_SILENT_AFTER: Duration = Duration::from_secs(10);
+
+/// What the HTTP side shares with a running part.
+#[derive(Debug, Default)]
+pub struct PartControl {
+    pub run: RunControl,
+    /// Triggers fired so far, from the controller's heartbeats.
+    triggered: AtomicU64,
+    last_heartbeat: Mutex<Option<Instant>>,
+    /// The whole take's trigger count once the controller ended it.
+    final_triggered: Mutex<Option<u64>>,
+    /// The newest frame each camera delivered.
+    last_frames: Mutex<BTreeMap<u32, u64>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl PartControl {
+    /// A heartbeat: the controller is alive and `triggered` pulses fired.
+    pub fn heartbeat(&self, triggered: u64) {
+        self.triggered.fetch_max(triggered, Ordering::SeqCst);
+        *lock(&self.last_heartbeat) = Some(Instant::now());
+    }
+
+    /// The controller ended the take after `triggered` pulses.
+    pub fn end(&self, triggered: u64, aborted: bool) {
+        self.heartbeat(triggered);
+        *lock(&self.final_triggered) = Some(triggered);
+        if aborted {
+            self.run.request_abort_because(&format!(
+                "the controller aborted the take after {triggered} triggers"
+            ));
+        }
+    }
+
+    pub fn last_frames(&self) -> BTreeMap<u32, u64> {
+        lock(&self.last_frames).clone()
+    }
+}
+
+/// Arms the part on a thread of its own and runs it to its end. The arm
+/// result comes back on `armed` before the first trigger is due.
+pub fn spawn_part(
+    request: NodeArmRequest,
+    takes_root: PathBuf,
+    control: Arc<PartControl>,
+    options: RunOptions,
+    armed: mpsc::Sender<Result<NodeArmed, CaptureError>>,
+    done: mpsc::Sender<Option<TakeStatus>>,
+) -> std::io::Result<std::thread::JoinHandle<Option<TakeStatus>>> {
+    std::thread::Builder::new()
+        .name(format!("part-{}", request.take_id))
+        .spawn(move || {
+            let status = run_part(request, &takes_root, &control, &options, &armed);
+            let _ = done.send(status.clone());
+            status
+        })
+}
+
+fn run_part(
+    request: NodeArmRequest,
+    takes_root: &Path,
+    control: &PartControl,
+    options: &RunOptions,
+    armed: &mpsc::Sender<Result<NodeArmed, CaptureError>>,
+) -> Option<TakeStatus> {
+    let layout = TakeLayout {
+        take_id: Some(request.take_id.clone()),
+        cameras: Some(request.cameras.clone()),
+        local: Some(request.cameras.clone()),
+    };
+    let planned = match plan_take_as(
+        &request.calibration,
+        request.config.clone(),
+        takes_root,
+        &layout,
+    ) {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = armed.send(Err(e));
+            return None;
+        }
+    };
+    let plan = planned.plan;
+    let noop = |_| {};
+    let mut run = Run::new(planned.writer, &plan, &control.run, options, &noop);
+    let settings = CameraSettings {
+        exposure_us: f64::from(request.config.exposure_us),
+        gain_db: f64::from(request.config.gain_db),
+        hardware_trigger: request.hardware_trigger,
+    };
+    let cameras = request.cameras.clone();
+    let buffers = take_buffers(&run.writer, &cameras);
+    let calibration = &request.calibration;
+    let open = |id: u32| {
+        let cam = calibration
+            .camera(id)
+            .ok_or_else(|| CaptureError::Invalid {
+                field: "cameras".into(),
+                limit: "ids of the calibration's cameras".into(),
+                message: format!("camera {id} is not in the calibration"),
+            })?;
+        open_camera_by_uri(cam, buffers)
+    };
+    let refuse = |run: Run<'_>, e: CaptureError, runners| {
+        let reason = e.to_string();
+        let _ = armed.send(Err(e));
+        Some(run.fail_before_run(&reason, runners))
+    };
+    let runners = match arm_cameras(calibration, &cameras, &settings, open) {
+        Ok(r) => r,
+        Err((e, runners)) => return refuse(run, e, runners),
+    };
+    let ingest = Ingest::start(IngestSetup {
+        runners,
+        writer: &run.writer,
+        buffers,
+        frames: run.frames,
+        period_ns: run.period_ns,
+        options,
+        previews: Arc::clone(&control.run.previews),
+    });
+    let mut ingest = match ingest {
+        Ok(i) => i,
+        Err((message, runners)) => {
+            let e = CaptureError::Device {
+                device: "host".into(),
+                message,
+            };
+            return refuse(run, e, runners);
+        }
+    };
+    let plan = Arc::new(plan);
+    let mut walker = match Walker::start(Arc::clone(&plan), None, 256) {
+        Ok(w) => w,
+        Err(message) => {
+            ingest.finish();
+            let e = CaptureError::Device {
+                device: "host".into(),
+                message,
+            };
+            return refuse(run, e, Vec::new());
+        }
+    };
+    if let Some(f) = ingest.start_fault.take() {
+        walker.join();
+        ingest.finish();
+        let e = CaptureError::Device {
+            device: f.device(),
+            message: f.message().to_string(),
+        };
+        return refuse(run, e, Vec::new());
+    }
+    let _ = run.set_state(
+        TakeState::Armed,
+        Some("cameras streaming; waiting for the controller's triggers".into()),
+    );
+    *lock(&control.last_heartbeat) = Some(Instant::now());
+    let _ = armed.send(Ok(NodeArmed {
+        take_id: request.take_id.clone(),
+        dir: run.writer.dir().display().to_string(),
+        cameras: cameras.clone(),
+        frames_planned: run.frames,
+    }));
+    loop {
+        part_pass(&mut run, &mut ingest, &mut walker, &plan, control);
+        if run.finished(&ingest) {
+            break;
+        }
+    }
+    walker.join();
+    ingest.finish();
+    Some(run.finalize(&ingest, (0.0, FpsSource::None)))
+}
+
+/// One pass of a node's loop: faults, the controller's word, frame
+/// reports, the journal, progress.
+fn part_pass(
+    run: &mut Run<'_>,
+    ingest: &mut Ingest,
+    walker: &mut Walker,
+    plan: &lightstage_patterns::Plan,
+    control: &PartControl,
+) {
+    run.note_fault(ingest.fault());
+    if matches!(run.fault, Some(Fault::Disk(_))) {
+        ingest.disk_full(&mut run.writer);
+    }
+    let heard = control.triggered.load(Ordering::SeqCst);
+    if heard > run.triggered {
+        if run.status.state == TakeState::Armed {
+            let _ = run.set_state(TakeState::Capturing, Some("triggers running".into()));
+        }
+        run.triggered = heard.min(run.frames);
+        run.last_trigger_seen = Instant::now();
+    }
+    let last = *lock(&control.last_heartbeat);
+    let ended_by_controller = lock(&control.final_triggered).is_some();
+    if run.end.is_none()
+        && !ended_by_controller
+        && last.is_some_and(|t| t.elapsed() >= CONTROLLER_SILENT_AFTER)
+    {
+        run.note_fault(Some(Fault::Host(format!(
+            "controller: no heartbeat for {} s",
+            CONTROLLER_SILENT_AFTER.as_secs()
+        ))));
+    }
+    if run.decide_end().is_some() {
+        ingest.stop_exposing();
+        run.record_fault();
+    }
+    ingest.receive(true);
+    run.journal(ingest, walker, plan);
+    if ended_by_controller && run.end.is_none() && run.triggered < run.frames {
+        // Stopped early without an abort: the steps that fired are the take.
+        run.end = Some((
+            TakeState::Aborted,
+            format!(
+                "the controller stopped the take after {} triggers",
+                run.triggered
+            ),
+        ));
+        run.ended_at = Some(Instant::now());
+    }
+    *lock(&control.last_frames) = ingest.journal.newest.clone();
+    run.progress(ingest, (0.0, FpsSource::None));
+}

@@ -1,0 +1,386 @@
+//! The node's HTTP API: arm, heartbeat (health and progress), stop,
+//! finalize, and its camera files. Same conventions as the daemon's API
+//! (`ApiError` bodies, 64 KiB JSON bodies parsed naming the field), except
+//! that every route, reads included, needs the token: camera files are
+//! never readable without it.
+
+use std::path::{Path as FsPath, PathBuf};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use axum::Router;
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::http::StatusCode;
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use lightstage_schemas::{
+    NodeArmRequest, NodeArmed, NodeCameraProgress, NodeHeartbeat, NodeInfo, NodeProgress, NodeStop,
+    TakeManifest, TakeStatus,
+};
+
+use super::part::{PartControl, spawn_part};
+use crate::api::error::{Failure, parse_json};
+use crate::api::token::Token;
+use crate::api::{check_take_id, token_failure};
+use crate::capture::{RunOptions, takes_root};
+use crate::service::ServiceError;
+use crate::take;
+
+/// Bodies larger than this are refused (an arm request carries the
+/// calibration: 140 cameras and 460 lights are about 150 KB of JSON).
+pub const NODE_BODY_LIMIT_BYTES: usize = 4 << 20;
+/// The longest `finalize` waits for a part to journal its last frames
+/// (the journal's own give-up after the end is 30 s).
+pub const FINALIZE_TIMEOUT: Duration = Duration::from_secs(40);
+/// The longest `POST /api/v1/takes` waits for the cameras to arm.
+pub const ARM_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The node's one part at a time.
+struct Active {
+    take_id: String,
+    control: Arc<PartControl>,
+    thread: Option<JoinHandle<Option<TakeStatus>>>,
+    /// The part's final status, sent when its thread ends.
+    done: Option<mpsc::Receiver<Option<TakeStatus>>>,
+    last: Option<TakeStatus>,
+    cameras: Vec<u32>,
+}
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct NodeState {
+    token: Arc<Token>,
+    takes_root: PathBuf,
+    active: Arc<Mutex<Option<Active>>>,
+    options: RunOptions,
+}
+
+impl std::fmt::Debug for NodeState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NodeState")
+            .field("takes_root", &self.takes_root)
+            .finish_non_exhaustive()
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl NodeState {
+    /// A node storing its parts under `<data_dir>/takes`. Parts left
+    /// unfinished by a previous run are marked `interrupted` first.
+    pub fn open(data_dir: &FsPath, token: Token) -> Result<(Self, Vec<String>), take::TakeError> {
+        let root = takes_root(data_dir);
+        std::fs::create_dir_all(&root).map_err(|e| take::TakeError::Io {
+            path: root.clone(),
+            source: e,
+        })?;
+        let interrupted = take::mark_interrupted(&root)?;
+        let options = RunOptions {
+            preview_interval: None,
+            ..RunOptions::default()
+        };
+        let state = Self {
+            token: Arc::new(token),
+            takes_root: root,
+            active: Arc::new(Mutex::new(None)),
+            options,
+        };
+        Ok((state, interrupted))
+    }
+}
+
+/// Every route of the node, all behind the token.
+pub fn router(state: NodeState) -> Router {
+    let files = super::files::files_router(state.takes_root.clone());
+    Router::new()
+        .route("/api/v1/node", get(node_info))
+        .route("/api/v1/takes", post(arm))
+        .route("/api/v1/takes/{take_id}", get(progress))
+        .route("/api/v1/takes/{take_id}/heartbeat", post(heartbeat))
+        .route("/api/v1/takes/{take_id}/stop", post(stop))
+        .route("/api/v1/takes/{take_id}/finalize", post(finalize))
+        .with_state(state.clone())
+        .merge(files)
+        .fallback(no_route)
+        .layer(DefaultBodyLimit::max(NODE_BODY_LIMIT_BYTES))
+        .layer(middleware::from_fn_with_state(state, require_token))
+}
+
+async fn require_token(State(state): State<NodeState>, request: Request, next: Next) -> Response {
+    match token_failure(&state.token, request.headers()) {
+        Some(failure) => failure.into_response(),
+        None => next.run(request).await,
+    }
+}
+
+async fn no_route() -> Failure {
+    Failure::new(
+        StatusCode::NOT_FOUND,
+        "not_found",
+        "no such route on a capture node",
+    )
+}
+
+fn json<T: serde::Serialize>(status: StatusCode, value: &T) -> Response {
+    (status, axum::Json(value)).into_response()
+}
+
+/// Runs blocking work off the async threads.
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, Failure> + Send + 'static,
+) -> Result<T, Failure> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| Failure::internal(format!("the node's call failed: {e}")))?
+}
+
+async fn node_info(State(state): State<NodeState>) -> Response {
+    let active = lock(&state.active)
+        .as_ref()
+        .filter(|a| a.thread.is_some())
+        .map(|a| a.take_id.clone());
+    json(
+        StatusCode::OK,
+        &NodeInfo {
+            software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
+            active_take: active,
+            takes: state.takes_root.display().to_string(),
+            node_unix_ns: take::unix_now_ns(),
+        },
+    )
+}
+
+async fn arm(State(state): State<NodeState>, body: Bytes) -> Result<Response, Failure> {
+    let request: NodeArmRequest = parse_json(&body, "node arm request")?;
+    check_take_id(&request.take_id)?;
+    if request.cameras.is_empty() {
+        return Err(Failure::unprocessable(
+            "cameras",
+            Some("at least one camera".into()),
+            "a part without cameras has nothing to ingest",
+        ));
+    }
+    request.calibration.validate().map_err(|e| {
+        Failure::unprocessable(
+            &format!("calibration.{}", e.field),
+            Some(e.expected.clone()),
+            e.to_string(),
+        )
+    })?;
+    request.config.validate().map_err(|e| {
+        Failure::unprocessable(
+            &format!("config.{}", e.field),
+            Some(e.expected.clone()),
+            e.to_string(),
+        )
+    })?;
+    let armed = blocking(move || start_part(&state, request)).await?;
+    Ok(json(StatusCode::CREATED, &armed))
+}
+
+fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, Failure> {
+    let mut active = lock(&state.active);
+    if let Some(a) = active.as_mut() {
+        if a.thread.as_ref().is_some_and(|t| !t.is_finished()) {
+            return Err(Failure::from(ServiceError::Conflict(format!(
+                "take {} is still running on this node",
+                a.take_id
+            ))));
+        }
+    }
+    let control = Arc::new(PartControl::default());
+    let (tx, rx) = mpsc::channel();
+    let (done_tx, done) = mpsc::channel();
+    let take_id = request.take_id.clone();
+    let cameras = request.cameras.clone();
+    let thread = spawn_part(
+        request,
+        state.takes_root.clone(),
+        Arc::clone(&control),
+        state.options.clone(),
+        tx,
+        done_tx,
+    )
+    .map_err(|e| {
+        Failure::from(ServiceError::Device {
+            device: "host".into(),
+            message: format!("cannot start the part's thread: {e}"),
+        })
+    })?;
+    let answer = rx.recv_timeout(ARM_TIMEOUT);
+    *active = Some(Active {
+        take_id,
+        control,
+        thread: Some(thread),
+        done: Some(done),
+        last: None,
+        cameras,
+    });
+    match answer {
+        Ok(Ok(armed)) => Ok(armed),
+        Ok(Err(e)) => Err(Failure::from(ServiceError::from(e))),
+        Err(_) => Err(Failure::from(ServiceError::Device {
+            device: "cameras".into(),
+            message: format!("not armed within {} s", ARM_TIMEOUT.as_secs()),
+        })),
+    }
+}
+
+/// The part's progress as the node sees it now.
+fn node_progress(a: &Active) -> Option<NodeProgress> {
+    let status = a.last.clone().or_else(|| a.control.run.status())?;
+    let last = a.control.last_frames();
+    Some(progress_of(&status, &a.cameras, &last))
+}
+
+fn progress_of(
+    status: &TakeStatus,
+    cameras: &[u32],
+    last: &std::collections::BTreeMap<u32, u64>,
+) -> NodeProgress {
+    NodeProgress {
+        take_id: status.take_id.clone(),
+        state: status.state,
+        reason: status.reason.clone(),
+        frames_planned: status.frames_planned,
+        frames_journaled: 0,
+        frames_captured: status.frames_captured,
+        frames_missing: status.frames_missing,
+        frames_mismatched: status.frames_mismatched,
+        bytes_written: status.bytes_written,
+        cameras: cameras
+            .iter()
+            .map(|c| NodeCameraProgress {
+                camera: *c,
+                last_frame: last.get(c).copied(),
+            })
+            .collect(),
+        node_unix_ns: take::unix_now_ns(),
+        outcome: None,
+    }
+}
+
+/// A part the node is not running now, from its manifest on disk.
+fn progress_from_disk(state: &NodeState, take_id: &str) -> Result<NodeProgress, Failure> {
+    let path = state.takes_root.join(take_id).join("take.json");
+    let m: TakeManifest = lightstage_schemas::read_json_file(&path).map_err(|_| {
+        Failure::from(ServiceError::NotFound {
+            what: "take",
+            id: take_id.into(),
+        })
+    })?;
+    let o = m.outcome.clone();
+    Ok(NodeProgress {
+        take_id: m.take_id.clone(),
+        state: m.state,
+        reason: m.reason.clone(),
+        frames_planned: m.frames_planned,
+        frames_journaled: m.frames_journaled,
+        frames_captured: o.as_ref().map_or(0, |o| o.frames_captured),
+        frames_missing: o.as_ref().map_or(0, |o| o.frames_missing),
+        frames_mismatched: o.as_ref().map_or(0, |o| o.frames_mismatched),
+        bytes_written: o.as_ref().map_or(0, |o| o.bytes_written),
+        cameras: m
+            .cameras
+            .iter()
+            .map(|c| NodeCameraProgress {
+                camera: *c,
+                last_frame: None,
+            })
+            .collect(),
+        node_unix_ns: take::unix_now_ns(),
+        outcome: o,
+    })
+}
+
+/// Runs `f` on the active part `take_id`, or answers from disk.
+fn with_part(
+    state: &NodeState,
+    take_id: &str,
+    f: impl FnOnce(&mut Active),
+) -> Result<NodeProgress, Failure> {
+    check_take_id(take_id)?;
+    let mut active = lock(&state.active);
+    match active
+        .as_mut()
+        .filter(|a| a.take_id == take_id && a.last.is_none())
+    {
+        Some(a) => {
+            f(a);
+            node_progress(a).ok_or_else(|| Failure::internal("the part has not reported yet"))
+        }
+        None => {
+            drop(active);
+            progress_from_disk(state, take_id)
+        }
+    }
+}
+
+async fn progress(
+    State(state): State<NodeState>,
+    Path(take_id): Path<String>,
+) -> Result<Response, Failure> {
+    let p = with_part(&state, &take_id, |_| {})?;
+    Ok(json(StatusCode::OK, &p))
+}
+
+async fn heartbeat(
+    State(state): State<NodeState>,
+    Path(take_id): Path<String>,
+    body: Bytes,
+) -> Result<Response, Failure> {
+    let beat: NodeHeartbeat = parse_json(&body, "heartbeat")?;
+    let p = with_part(&state, &take_id, |a| {
+        a.control.heartbeat(beat.frames_triggered)
+    })?;
+    Ok(json(StatusCode::OK, &p))
+}
+
+async fn stop(
+    State(state): State<NodeState>,
+    Path(take_id): Path<String>,
+    body: Bytes,
+) -> Result<Response, Failure> {
+    let s: NodeStop = parse_json(&body, "stop")?;
+    let p = with_part(&state, &take_id, |a| {
+        a.control.end(s.frames_triggered, s.aborted)
+    })?;
+    Ok(json(StatusCode::OK, &p))
+}
+
+/// Ends the part (as `stop`) and waits until it is finalized on disk.
+async fn finalize(
+    State(state): State<NodeState>,
+    Path(take_id): Path<String>,
+    body: Bytes,
+) -> Result<Response, Failure> {
+    let s: NodeStop = parse_json(&body, "finalize")?;
+    check_take_id(&take_id)?;
+    let p = blocking(move || {
+        let done = {
+            let mut active = lock(&state.active);
+            match active.as_mut().filter(|a| a.take_id == take_id) {
+                Some(a) => {
+                    a.control.end(s.frames_triggered, s.aborted);
+                    a.done.take()
+                }
+                None => None,
+            }
+        };
+        if let Some(done) = done {
+            let last = done.recv_timeout(FINALIZE_TIMEOUT).ok().flatten();
+            if let Some(a) = lock(&state.active).as_mut() {
+                a.last = last;
+            }
+        }
+        progress_from_disk(&state, &take_id)
+    })
+    .await?;
+    Ok(json(StatusCode::OK, &p))
+}

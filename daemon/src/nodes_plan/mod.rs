@@ -1,0 +1,2 @@
+//! Temporary: replaced by feat/capacity at merge.
+pub mod assign;
