@@ -32,11 +32,14 @@ CAMERAS = os.environ.get("LIGHTSTAGE_CAMERAS", "")
 
 # (name, start, end) as fractions of the take's frames. Each segment is
 # marked when the take's progress first reaches its start and its end.
+# Progress comes every 250 ms, so the last mark must leave at least that
+# much of the take after it (0.9 of a 4 s take leaves 0.4 s); a mark due
+# later than the last progress event of a capturing take is never sent.
 SEGMENTS = [
     ("expressions", 0.0, 0.22),
     ("sentence-12", 0.25, 0.47),
     ("range-of-motion", 0.5, 0.72),
-    ("conversation", 0.75, 0.95),
+    ("conversation", 0.75, 0.9),
 ]
 FINAL_STATES = {"complete", "aborted", "interrupted", "failed"}
 # With no event for this long, ask for the take's status instead (the

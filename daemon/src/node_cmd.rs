@@ -62,7 +62,19 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
         api::serve(listener, router(state), stop_signal())
             .await
             .context("the node's HTTP server")?;
-        eprintln!("lightstage node: stopped");
+        // What ingest cost this process, for the controller-and-node bench.
+        let usage = nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF);
+        match usage {
+            Ok(u) => {
+                let s = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+                eprintln!(
+                    "lightstage node: stopped; cpu_user_s {:.3} cpu_system_s {:.3}",
+                    s(u.user_time()),
+                    s(u.system_time())
+                );
+            }
+            Err(_) => eprintln!("lightstage node: stopped"),
+        }
         anyhow::Ok(())
     })
 }

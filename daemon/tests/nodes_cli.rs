@@ -368,7 +368,9 @@ fn losing_a_node_under_abort_turns_the_lights_off_and_aborts() {
     assert_eq!(other.state, PartState::Aborted);
 }
 
-/// A node process with `token`, and the address it listens on.
+/// A node process with `token`, and the address it listens on. The caller
+/// kills and waits for it.
+#[allow(clippy::zombie_processes)]
 fn node_process(data: &Path, token: &str) -> (Child, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
         .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
@@ -381,7 +383,10 @@ fn node_process(data: &Path, token: &str) -> (Child, String) {
     let mut line = String::new();
     loop {
         line.clear();
-        assert!(err.read_line(&mut line).unwrap() > 0, "the node exited");
+        if err.read_line(&mut line).unwrap_or(0) == 0 {
+            let status = child.wait();
+            panic!("the node exited: {status:?}");
+        }
         if let Some(rest) = line.split("listening on ").nth(1) {
             let addr = rest.split_whitespace().next().unwrap().to_string();
             return (child, addr);

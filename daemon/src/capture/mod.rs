@@ -268,13 +268,21 @@ fn check_disk(takes_root: &Path, bytes_planned: u64) -> Result<(), CaptureError>
     Ok(())
 }
 
+/// Segment marks waiting for the control thread, and whether it still
+/// takes them.
+#[derive(Debug, Default)]
+struct Marks {
+    queued: Vec<(String, lightstage_schemas::SegmentEdge)>,
+    closed: bool,
+}
+
 /// Requests from outside the control thread.
 #[derive(Debug, Default)]
 pub struct RunControl {
     stop: AtomicBool,
     abort: AtomicBool,
     abort_reason: Mutex<Option<String>>,
-    marks: Mutex<Vec<(String, lightstage_schemas::SegmentEdge)>>,
+    marks: Mutex<Marks>,
     status: Mutex<Option<TakeStatus>>,
     pub(crate) previews: Arc<Previews>,
 }
@@ -336,11 +344,15 @@ impl RunControl {
         *self.abort_reason.lock().unwrap_or_else(|p| p.into_inner()) = Some(why.to_owned());
         self.request_abort();
     }
-    pub fn mark(&self, name: String, edge: lightstage_schemas::SegmentEdge) {
-        self.marks
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push((name, edge));
+    /// Queues a segment mark for the control thread; false once the take
+    /// has journaled its last mark (a mark accepted is never dropped).
+    pub fn mark(&self, name: String, edge: lightstage_schemas::SegmentEdge) -> bool {
+        let mut marks = self.marks.lock().unwrap_or_else(|p| p.into_inner());
+        if marks.closed {
+            return false;
+        }
+        marks.queued.push((name, edge));
+        true
     }
     /// The latest status the control thread published.
     pub fn status(&self) -> Option<TakeStatus> {

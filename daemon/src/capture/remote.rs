@@ -420,11 +420,10 @@ async fn beat_all(
                 }
                 view.last = Some(p);
             }
-            Some((_, _, Err(_))) => {
-                if now.duration_since(view.last_ok) >= LOST_AFTER {
-                    view.lost = Some((triggered, started.elapsed().as_nanos() as u64));
-                }
+            Some((_, _, Err(_))) if now.duration_since(view.last_ok) >= LOST_AFTER => {
+                view.lost = Some((triggered, started.elapsed().as_nanos() as u64));
             }
+            Some((_, _, Err(_))) => {}
         }
     }
 }

@@ -347,8 +347,17 @@ impl<'a> Run<'a> {
     /// Segment marks asked for since the last pass, journaled at the
     /// newest trigger.
     pub(crate) fn apply_marks(&mut self) {
-        let marks: Vec<_> =
-            std::mem::take(&mut *self.control.marks.lock().unwrap_or_else(|p| p.into_inner()));
+        self.take_marks(false);
+    }
+
+    /// Journals the queued marks; `last` closes the queue, so a mark comes
+    /// either before it (and is journaled) or is refused.
+    fn take_marks(&mut self, last: bool) {
+        let marks: Vec<_> = {
+            let mut q = self.control.marks.lock().unwrap_or_else(|p| p.into_inner());
+            q.closed |= last;
+            std::mem::take(&mut q.queued)
+        };
         for (name, edge) in marks {
             let kind = match edge {
                 lightstage_schemas::SegmentEdge::Start => {
@@ -457,6 +466,7 @@ impl<'a> Run<'a> {
     /// The final state from the ending and any fault, the outcome in the
     /// manifest, and the last progress event.
     pub(crate) fn finalize(mut self, ingest: &Ingest, fps: (f64, FpsSource)) -> TakeStatus {
+        self.take_marks(true);
         self.count(ingest);
         (self.status.fps_achieved, self.status.fps_source) = fps;
         let (state, reason) = self
@@ -543,6 +553,14 @@ pub fn run_take(
         Ok(i) => i,
         Err((e, runners)) => return run.fail_before_run(&format!("host: {e}"), runners),
     };
+    if let Some(f) = ingest.start_fault.take() {
+        // A camera that cannot stream fails the take before any light.
+        run.note_fault(Some(f));
+        ingest.finish();
+        run.decide_end();
+        run.record_fault();
+        return run.finalize(&ingest, (0.0, FpsSource::None));
+    }
     // ---- Arm: every capture node answers ready before a light is loaded ----
     let remote = match arm_nodes(rig, &run, &config, options) {
         Ok(r) => r,
@@ -575,7 +593,6 @@ pub fn run_take(
             }
         };
     let loaded = lights.load(&config);
-    run.note_fault(ingest.start_fault.take());
     if let Err(e) = loaded {
         run.note_fault(Some(Fault::Led(e.to_string())));
     }

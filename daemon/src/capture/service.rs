@@ -470,8 +470,13 @@ impl CaptureService for DomeService {
         let active = lock(&self.inner.active);
         match active.as_ref() {
             Some(a) if a.take_id == take_id => {
-                a.control.mark(mark.name, mark.edge);
-                Ok(())
+                if a.control.mark(mark.name, mark.edge) {
+                    Ok(())
+                } else {
+                    Err(ServiceError::Conflict(format!(
+                        "take {take_id} has ended; segments are marked while it captures"
+                    )))
+                }
             }
             _ => {
                 drop(active);

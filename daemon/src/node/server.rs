@@ -186,13 +186,13 @@ async fn arm(State(state): State<NodeState>, body: Bytes) -> Result<Response, Fa
 
 fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, Failure> {
     let mut active = lock(&state.active);
-    if let Some(a) = active.as_mut() {
-        if a.thread.as_ref().is_some_and(|t| !t.is_finished()) {
-            return Err(Failure::from(ServiceError::Conflict(format!(
-                "take {} is still running on this node",
-                a.take_id
-            ))));
-        }
+    if let Some(a) = active.as_mut()
+        && a.thread.as_ref().is_some_and(|t| !t.is_finished())
+    {
+        return Err(Failure::from(ServiceError::Conflict(format!(
+            "take {} is still running on this node",
+            a.take_id
+        ))));
     }
     let control = Arc::new(PartControl::default());
     let (tx, rx) = mpsc::channel();
