@@ -62,11 +62,11 @@ struct NodeView {
 
 /// The nodes of one take.
 pub(crate) struct RemoteParts {
-    runtime: tokio::runtime::Runtime,
     clients: Vec<NodeClient>,
     views: Arc<Mutex<Vec<NodeView>>>,
     triggered: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
+    beats: Mutex<Vec<std::thread::JoinHandle<()>>>,
     take_id: String,
     started: Instant,
 }
@@ -75,16 +75,22 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime, CaptureError> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .thread_name("nodes")
-        .enable_all()
-        .build()
-        .map_err(|e| CaptureError::Device {
-            device: "host".into(),
-            message: format!("cannot start the node client: {e}"),
-        })
+/// Calls `f` on every client at once, one thread each, in order.
+fn on_each<T: Send>(clients: &[NodeClient], f: impl Fn(usize, &NodeClient) -> T + Sync) -> Vec<T> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = clients
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let f = &f;
+                scope.spawn(move || f(k, c))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a node call panicked"))
+            .collect()
+    })
 }
 
 fn node_device(e: &NodeError) -> CaptureError {
@@ -122,11 +128,7 @@ fn clients(
 ) -> Result<Vec<(NodeClient, Vec<u32>)>, CaptureError> {
     assignment(dome, cameras)
         .into_iter()
-        .map(|(name, url, mine)| {
-            NodeClient::new(&name, &url, &link.token)
-                .map(|c| (c, mine))
-                .map_err(|e| node_device(&e))
-        })
+        .map(|(name, url, mine)| Ok((NodeClient::new(&name, &url, &link.token), mine)))
         .collect()
 }
 
@@ -138,11 +140,8 @@ pub fn check_nodes(dome: &DomeCalibration, link: &NodeLink) -> Result<(), Captur
     if clients.is_empty() {
         return Ok(());
     }
-    let rt = runtime()?;
-    let answers = rt.block_on(futures_util::future::join_all(
-        clients.iter().map(|(c, _)| c.info(PROBE_TIMEOUT)),
-    ));
-    for answer in answers {
+    let only: Vec<NodeClient> = clients.into_iter().map(|(c, _)| c).collect();
+    for answer in on_each(&only, |_, c| c.info(PROBE_TIMEOUT)) {
         if let Err(e) = answer {
             return Err(node_device(&e));
         }
@@ -179,32 +178,28 @@ impl RemoteParts {
         if pairs.is_empty() {
             return Ok(None);
         }
-        let runtime = runtime()?;
-        let answers = runtime.block_on(futures_util::future::join_all(pairs.iter().map(
-            |(client, mine)| {
-                let arm = NodeArmRequest {
-                    take_id: request.take_id.into(),
-                    calibration: request.calibration.clone(),
-                    config: request.config.clone(),
-                    cameras: mine.clone(),
-                    hardware_trigger: request.hardware_trigger,
-                };
-                async move { client.arm(&arm, ARM_TIMEOUT).await }
-            },
-        )));
+        let clients: Vec<NodeClient> = pairs.iter().map(|(c, _)| c.clone()).collect();
+        let answers = on_each(&clients, |k, client| {
+            let arm = NodeArmRequest {
+                take_id: request.take_id.into(),
+                calibration: request.calibration.clone(),
+                config: request.config.clone(),
+                cameras: pairs[k].1.clone(),
+                hardware_trigger: request.hardware_trigger,
+            };
+            client.arm(&arm, ARM_TIMEOUT)
+        });
         let failure = answers.iter().find_map(|a| a.as_ref().err().cloned());
         if let Some(e) = failure {
             let abort = NodeStop {
                 frames_triggered: 0,
                 aborted: true,
             };
-            runtime.block_on(futures_util::future::join_all(
-                pairs
-                    .iter()
-                    .zip(&answers)
-                    .filter(|(_, a)| a.is_ok())
-                    .map(|((c, _), _)| c.finalize(request.take_id, abort, FINALIZE_TIMEOUT)),
-            ));
+            on_each(&clients, |k, c| {
+                if answers[k].is_ok() {
+                    let _ = c.finalize(request.take_id, abort, FINALIZE_TIMEOUT);
+                }
+            });
             return Err(node_device(&e));
         }
         let now = Instant::now();
@@ -222,39 +217,43 @@ impl RemoteParts {
             })
             .collect();
         Ok(Some(Self {
-            runtime,
-            clients: pairs.into_iter().map(|(c, _)| c).collect(),
+            clients,
             views: Arc::new(Mutex::new(views)),
             triggered: Arc::new(AtomicU64::new(0)),
             stop: Arc::new(AtomicBool::new(false)),
+            beats: Mutex::new(Vec::new()),
             take_id: request.take_id.into(),
             started: now,
         }))
     }
 
-    /// Starts the heartbeats.
-    pub(crate) fn start(&self) {
-        let clients = self.clients.clone();
-        let views = Arc::clone(&self.views);
-        let triggered = Arc::clone(&self.triggered);
-        let stop = Arc::clone(&self.stop);
-        let take_id = self.take_id.clone();
-        let started = self.started;
-        self.runtime.spawn(async move {
-            let mut every = tokio::time::interval(HEARTBEAT_INTERVAL);
-            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-            while !stop.load(Ordering::SeqCst) {
-                every.tick().await;
-                beat_all(
-                    &clients,
-                    &views,
-                    &take_id,
-                    triggered.load(Ordering::SeqCst),
-                    started,
-                )
-                .await;
-            }
-        });
+    /// Starts the heartbeats: a thread per node, so that a stalled node
+    /// delays no other's.
+    pub(crate) fn start(&self) -> Result<(), CaptureError> {
+        let mut beats = lock(&self.beats);
+        for (k, client) in self.clients.iter().enumerate() {
+            let beat = Beat {
+                client: client.clone(),
+                k,
+                views: Arc::clone(&self.views),
+                triggered: Arc::clone(&self.triggered),
+                stop: Arc::clone(&self.stop),
+                take_id: self.take_id.clone(),
+                started: self.started,
+            };
+            let thread = std::thread::Builder::new()
+                .name(format!("beat-{}", client.name))
+                .spawn(move || beat.run())
+                .map_err(|e| CaptureError::Device {
+                    device: "host".into(),
+                    message: format!(
+                        "cannot start the heartbeat thread of node {}: {e}",
+                        client.name
+                    ),
+                })?;
+            beats.push(thread);
+        }
+        Ok(())
     }
 
     /// The controller's trigger count, for the next heartbeats.
@@ -316,21 +315,22 @@ impl RemoteParts {
     /// each to finalize (a lost node is told too, in case it is back).
     pub(crate) fn finish(&self, triggered: u64, aborted: bool) {
         self.stop.store(true, Ordering::SeqCst);
+        for t in lock(&self.beats).drain(..) {
+            let _ = t.join();
+        }
         let stop = NodeStop {
             frames_triggered: triggered,
             aborted,
         };
         let lost: Vec<bool> = lock(&self.views).iter().map(|v| v.lost.is_some()).collect();
-        let answers = self.runtime.block_on(futures_util::future::join_all(
-            self.clients.iter().zip(&lost).map(|(c, lost)| {
-                let timeout = if *lost {
-                    PROBE_TIMEOUT
-                } else {
-                    FINALIZE_TIMEOUT
-                };
-                c.finalize(&self.take_id, stop, timeout)
-            }),
-        ));
+        let answers = on_each(&self.clients, |k, c| {
+            let timeout = if lost[k] {
+                PROBE_TIMEOUT
+            } else {
+                FINALIZE_TIMEOUT
+            };
+            c.finalize(&self.take_id, stop, timeout)
+        });
         let mut views = lock(&self.views);
         for (view, answer) in views.iter_mut().zip(answers) {
             if view.lost.is_some() {
@@ -388,30 +388,54 @@ fn part_state(view: &NodeView) -> PartState {
     }
 }
 
-/// One round of heartbeats, all nodes at once.
-async fn beat_all(
-    clients: &[NodeClient],
-    views: &Mutex<Vec<NodeView>>,
-    take_id: &str,
-    triggered: u64,
+/// One node's heartbeats, every [`HEARTBEAT_INTERVAL`] until the take ends
+/// or the node is lost.
+struct Beat {
+    client: NodeClient,
+    k: usize,
+    views: Arc<Mutex<Vec<NodeView>>>,
+    triggered: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    take_id: String,
     started: Instant,
-) {
-    let alive: Vec<bool> = lock(views).iter().map(|v| v.lost.is_none()).collect();
-    let calls = clients.iter().zip(&alive).map(|(c, alive)| async move {
-        if !*alive {
-            return None;
+}
+
+impl Beat {
+    fn run(self) {
+        let mut next = Instant::now();
+        while !self.stop.load(Ordering::SeqCst) {
+            let triggered = self.triggered.load(Ordering::SeqCst);
+            let sent = take::unix_now_ns();
+            let answer = self
+                .client
+                .heartbeat(&self.take_id, triggered, HEARTBEAT_TIMEOUT);
+            let received = take::unix_now_ns();
+            if self.record(triggered, sent, received, answer) {
+                return;
+            }
+            next += HEARTBEAT_INTERVAL;
+            let now = Instant::now();
+            if next > now {
+                std::thread::sleep(next - now);
+            } else {
+                next = now;
+            }
         }
-        let sent = take::unix_now_ns();
-        let answer = c.heartbeat(take_id, triggered, HEARTBEAT_TIMEOUT).await;
-        Some((sent, take::unix_now_ns(), answer))
-    });
-    let answers = futures_util::future::join_all(calls).await;
-    let now = Instant::now();
-    let mut views = lock(views);
-    for (view, answer) in views.iter_mut().zip(answers) {
+    }
+
+    /// Records one answer; true once the node is lost.
+    fn record(
+        &self,
+        triggered: u64,
+        sent: u64,
+        received: u64,
+        answer: Result<NodeProgress, NodeError>,
+    ) -> bool {
+        let now = Instant::now();
+        let mut views = lock(&self.views);
+        let view = &mut views[self.k];
         match answer {
-            None => {}
-            Some((sent, received, Ok(p))) => {
+            Ok(p) => {
                 view.last_ok = now;
                 let rtt = received.saturating_sub(sent);
                 let offset = p.node_unix_ns as i128 - (sent as i128 + received as i128) / 2;
@@ -420,11 +444,12 @@ async fn beat_all(
                 }
                 view.last = Some(p);
             }
-            Some((_, _, Err(_))) if now.duration_since(view.last_ok) >= LOST_AFTER => {
-                view.lost = Some((triggered, started.elapsed().as_nanos() as u64));
+            Err(_) if now.duration_since(view.last_ok) >= LOST_AFTER => {
+                view.lost = Some((triggered, self.started.elapsed().as_nanos() as u64));
             }
-            Some((_, _, Err(_))) => {}
+            Err(_) => {}
         }
+        view.lost.is_some()
     }
 }
 

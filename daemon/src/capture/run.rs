@@ -570,7 +570,9 @@ pub fn run_take(
         }
     };
     if let Some(r) = &remote {
-        r.start();
+        if let Err(e) = r.start() {
+            run.note_fault(Some(Fault::Host(e.to_string())));
+        }
         write_parts(&run, r, &local, &ingest);
     }
     // ---- Arm: LED buses, fed lazily by the plan walker, and the trigger ----

@@ -1,5 +1,7 @@
-//! The controller's client of a capture node's API.
+//! The controller's client of a capture node's API: ureq, synchronous,
+//! without TLS (the same client the take reader uses for node parts).
 
+use std::io::Read;
 use std::time::Duration;
 
 use lightstage_schemas::{
@@ -40,76 +42,92 @@ impl NodeError {
 pub struct NodeClient {
     pub name: String,
     base: String,
-    token: String,
-    http: reqwest::Client,
+    auth: String,
+    agent: ureq::Agent,
 }
 
 /// The most bytes of a node's JSON answer read.
-const MAX_ANSWER_BYTES: usize = 1 << 20;
+const MAX_ANSWER_BYTES: u64 = 1 << 20;
+/// Connecting to a node on the rig's network takes no longer than this.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(1);
 
 impl NodeClient {
-    pub fn new(name: &str, url: &str, token: &str) -> Result<Self, NodeError> {
-        let http = reqwest::Client::builder()
-            .connect_timeout(Duration::from_secs(1))
+    pub fn new(name: &str, url: &str, token: &str) -> Self {
+        let agent = ureq::Agent::config_builder()
+            // Statuses are answers to read, not transport errors.
+            .http_status_as_error(false)
+            .timeout_connect(Some(CONNECT_TIMEOUT))
             .build()
-            .map_err(|e| NodeError::Protocol {
-                node: name.into(),
-                message: format!("HTTP client: {e}"),
-            })?;
-        Ok(Self {
+            .new_agent();
+        Self {
             name: name.into(),
             base: url.trim_end_matches('/').into(),
-            token: token.into(),
-            http,
-        })
+            auth: format!("Bearer {token}"),
+            agent,
+        }
     }
 
     pub fn url(&self) -> &str {
         &self.base
     }
 
-    async fn call<T: serde::de::DeserializeOwned>(
+    fn call<T: serde::de::DeserializeOwned>(
         &self,
-        method: reqwest::Method,
         path: &str,
         body: Option<Vec<u8>>,
         timeout: Duration,
     ) -> Result<T, NodeError> {
         let url = format!("{}{path}", self.base);
-        let mut request = self
-            .http
-            .request(method, &url)
-            .bearer_auth(&self.token)
-            .timeout(timeout);
-        if let Some(body) = body {
-            request = request
-                .header(reqwest::header::CONTENT_TYPE, "application/json")
-                .body(body);
-        }
-        let unreachable = |e: reqwest::Error| NodeError::Unreachable {
+        let unreachable = |e: ureq::Error| NodeError::Unreachable {
             node: self.name.clone(),
             url: url.clone(),
             message: e.to_string(),
         };
-        let response = request.send().await.map_err(unreachable)?;
-        let status = response.status();
-        let bytes = response.bytes().await.map_err(unreachable)?;
-        if bytes.len() > MAX_ANSWER_BYTES {
+        let answer = match body {
+            None => self
+                .agent
+                .get(&url)
+                .config()
+                .timeout_global(Some(timeout))
+                .build()
+                .header("Authorization", &self.auth)
+                .call(),
+            Some(body) => self
+                .agent
+                .post(&url)
+                .config()
+                .timeout_global(Some(timeout))
+                .build()
+                .header("Authorization", &self.auth)
+                .header("Content-Type", "application/json")
+                .send(&body[..]),
+        };
+        let mut response = answer.map_err(unreachable)?;
+        let status = response.status().as_u16();
+        let mut bytes = Vec::new();
+        response
+            .body_mut()
+            .as_reader()
+            .take(MAX_ANSWER_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(|e| NodeError::Unreachable {
+                node: self.name.clone(),
+                url: url.clone(),
+                message: format!("reading the answer: {e}"),
+            })?;
+        if bytes.len() as u64 > MAX_ANSWER_BYTES {
             return Err(NodeError::Protocol {
                 node: self.name.clone(),
-                message: format!(
-                    "an answer of {} bytes (at most {MAX_ANSWER_BYTES})",
-                    bytes.len()
-                ),
+                message: format!("{path}: an answer longer than {MAX_ANSWER_BYTES} bytes"),
             });
         }
-        if !status.is_success() {
+        if !(200..300).contains(&status) {
             let message = serde_json::from_slice::<ApiError>(&bytes)
                 .map(|e| e.message)
                 .unwrap_or_else(|_| String::from_utf8_lossy(&bytes).into_owned());
             return Err(NodeError::Refused {
                 node: self.name.clone(),
-                status: status.as_u16(),
+                status,
                 message,
             });
         }
@@ -119,60 +137,49 @@ impl NodeClient {
         })
     }
 
-    fn body<T: serde::Serialize>(value: &T) -> Option<Vec<u8>> {
+    fn json<T: serde::Serialize>(value: &T) -> Option<Vec<u8>> {
         serde_json::to_vec(value).ok()
     }
 
-    pub async fn info(&self, timeout: Duration) -> Result<NodeInfo, NodeError> {
-        self.call(reqwest::Method::GET, "/api/v1/node", None, timeout)
-            .await
+    pub fn info(&self, timeout: Duration) -> Result<NodeInfo, NodeError> {
+        self.call("/api/v1/node", None, timeout)
     }
 
-    pub async fn arm(
-        &self,
-        request: &NodeArmRequest,
-        timeout: Duration,
-    ) -> Result<NodeArmed, NodeError> {
-        self.call(
-            reqwest::Method::POST,
-            "/api/v1/takes",
-            Self::body(request),
-            timeout,
-        )
-        .await
+    pub fn arm(&self, request: &NodeArmRequest, timeout: Duration) -> Result<NodeArmed, NodeError> {
+        self.call("/api/v1/takes", Self::json(request), timeout)
     }
 
-    pub async fn heartbeat(
+    pub fn heartbeat(
         &self,
         take_id: &str,
         frames_triggered: u64,
         timeout: Duration,
     ) -> Result<NodeProgress, NodeError> {
         let path = format!("/api/v1/takes/{take_id}/heartbeat");
-        let beat = NodeHeartbeat { frames_triggered };
-        self.call(reqwest::Method::POST, &path, Self::body(&beat), timeout)
-            .await
+        self.call(
+            &path,
+            Self::json(&NodeHeartbeat { frames_triggered }),
+            timeout,
+        )
     }
 
-    pub async fn stop(
+    pub fn stop(
         &self,
         take_id: &str,
         stop: NodeStop,
         timeout: Duration,
     ) -> Result<NodeProgress, NodeError> {
         let path = format!("/api/v1/takes/{take_id}/stop");
-        self.call(reqwest::Method::POST, &path, Self::body(&stop), timeout)
-            .await
+        self.call(&path, Self::json(&stop), timeout)
     }
 
-    pub async fn finalize(
+    pub fn finalize(
         &self,
         take_id: &str,
         stop: NodeStop,
         timeout: Duration,
     ) -> Result<NodeProgress, NodeError> {
         let path = format!("/api/v1/takes/{take_id}/finalize");
-        self.call(reqwest::Method::POST, &path, Self::body(&stop), timeout)
-            .await
+        self.call(&path, Self::json(&stop), timeout)
     }
 }
