@@ -1,7 +1,8 @@
 //! The reports' pictures as PNG, drawn by `plotters` with an embedded font
 //! (DejaVu Sans, `fonts/LICENSE-DejaVu.txt`), so no system font or
-//! fontconfig is needed: log-log line plots with a legend ([`Plot`]) and a
-//! labelled row of image tiles ([`Gallery`]). Used by the daemon's reports
+//! fontconfig is needed: log-log line plots with a legend ([`Plot`]), a
+//! labelled row of image tiles ([`Gallery`]) and scatter plots side by side
+//! on shared linear axes ([`Scatter`]). Used by the daemon's reports
 //! and the simulator's render report, with [`machine`], the machine the
 //! figures were measured on.
 
@@ -439,6 +440,110 @@ impl Gallery {
     }
 }
 
+/// One panel of a [`Scatter`]: a title and its point sets, each drawn as
+/// filled dots in its palette colour and named in the panel's legend.
+#[derive(Debug, Clone)]
+pub struct ScatterPanel {
+    pub title: String,
+    pub series: Vec<Series>,
+}
+
+/// Scatter plots side by side on the same linear axes, e.g. one layout
+/// two ways. Series take the [`PALETTE`] colours in order (repeating past
+/// six); points that are not finite are left out.
+#[derive(Debug, Clone)]
+pub struct Scatter {
+    pub x_label: String,
+    pub y_label: String,
+    pub x_range: (f64, f64),
+    pub y_range: (f64, f64),
+    pub panels: Vec<ScatterPanel>,
+}
+
+/// One scatter panel's size in pixels.
+pub const SCATTER_PANEL_PX: (u32, u32) = (640, 420);
+
+impl Scatter {
+    pub fn render(&self) -> Result<RgbImage, PlotError> {
+        register_font()?;
+        let n = u32::try_from(self.panels.len().max(1)).unwrap_or(u32::MAX);
+        let width = u64::from(SCATTER_PANEL_PX.0) * u64::from(n);
+        let w = u32::try_from(width)
+            .ok()
+            .filter(|w| *w <= MAX_SIDE_PX)
+            .ok_or(PlotError::TooLarge {
+                what: "scatter width",
+                value: width,
+                limit: MAX_SIDE_PX,
+            })?;
+        let h = SCATTER_PANEL_PX.1;
+        let mut img = RgbImage::filled(w, h, [255; 3])?;
+        {
+            let root = BitMapBackend::with_buffer(&mut img.rgb, (w, h)).into_drawing_area();
+            let areas = root.split_evenly((1, n as usize));
+            for (panel, area) in self.panels.iter().zip(&areas) {
+                self.draw_panel(panel, area)?;
+            }
+            root.present().map_err(draw_err)?;
+        }
+        Ok(img)
+    }
+
+    pub fn write_png(&self, path: &Path) -> Result<(), PlotError> {
+        self.render()?.write_png(path)
+    }
+
+    fn draw_panel(
+        &self,
+        panel: &ScatterPanel,
+        area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    ) -> Result<(), PlotError> {
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, (FAMILY, 18))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(56)
+            .build_cartesian_2d(
+                self.x_range.0..self.x_range.1,
+                self.y_range.0..self.y_range.1,
+            )
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc(&self.x_label)
+            .y_desc(&self.y_label)
+            .label_style((FAMILY, 14))
+            .axis_desc_style((FAMILY, 15))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .light_line_style(RGBColor(242, 242, 242))
+            .draw()
+            .map_err(draw_err)?;
+        for (i, s) in panel.series.iter().enumerate() {
+            let [r, g, b] = PALETTE[i % PALETTE.len()];
+            let colour = RGBColor(r, g, b);
+            let pts = s
+                .points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite());
+            chart
+                .draw_series(pts.map(|p| Circle::new(p, 6, colour.filled())))
+                .map_err(draw_err)?
+                .label(&s.name)
+                .legend(move |(x, y)| Circle::new((x, y), 6, colour.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FAMILY, 14))
+            .background_style(WHITE.mix(0.9))
+            .border_style(RGBColor(160, 160, 160))
+            .draw()
+            .map_err(draw_err)?;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -565,5 +670,50 @@ mod tests {
         };
         let err = huge.render().unwrap_err().to_string();
         assert!(err.contains("limit is 8192"), "{err}");
+    }
+
+    #[test]
+    fn a_scatter_draws_each_panels_series_in_palette_colours() {
+        let panel = |title: &str, k: usize| ScatterPanel {
+            title: title.into(),
+            series: (0..k)
+                .map(|i| Series {
+                    name: format!("s{i}"),
+                    points: vec![(i as f64, 1.0), (i as f64, 2.0), (f64::NAN, 0.0)],
+                })
+                .collect(),
+        };
+        let sc = Scatter {
+            x_label: "x".into(),
+            y_label: "y".into(),
+            x_range: (-1.0, 4.0),
+            y_range: (0.0, 3.0),
+            panels: vec![panel("one", 3), panel("two", 2)],
+        };
+        let img = sc.render().unwrap();
+        assert_eq!(
+            (img.width, img.height),
+            (2 * SCATTER_PANEL_PX.0, SCATTER_PANEL_PX.1)
+        );
+        // Count a colour in the left and the right panel separately.
+        let count = |c: [u8; 3], right: bool| {
+            img.rgb
+                .chunks_exact(3)
+                .enumerate()
+                .filter(|(i, p)| {
+                    let x = (*i as u32) % img.width;
+                    (x >= SCATTER_PANEL_PX.0) == right && *p == c
+                })
+                .count()
+        };
+        assert!(count(PALETTE[2], false) > 100, "third series, left");
+        assert_eq!(count(PALETTE[2], true), 0, "no third series on the right");
+        assert!(count(PALETTE[1], true) > 100, "second series, right");
+        let wide = Scatter {
+            panels: vec![panel("p", 1); 20],
+            ..sc.clone()
+        };
+        let err = wide.render().unwrap_err().to_string();
+        assert!(err.contains("scatter width"), "{err}");
     }
 }
