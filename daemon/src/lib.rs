@@ -3,12 +3,14 @@
 //!
 //! Today it holds the take on disk ([`take`]), the software-timed frame
 //! clock ([`frame_clock`]), the boundary between the HTTP API and the
-//! capture pipeline ([`service`]), the HTTP API ([`api`]) and the serve
-//! command's runner ([`serve_cmd`]). Only the daemon decides when a take is
-//! finished.
+//! capture pipeline ([`service`]), the HTTP API ([`api`]), the serve
+//! command's runner ([`serve_cmd`]) and the node plan ([`nodes_plan`]:
+//! which node ingests which camera, and how many a node can take). Only
+//! the daemon decides when a take is finished.
 
 pub mod api;
 pub mod frame_clock;
+pub mod nodes_plan;
 pub mod serve_cmd;
 pub mod service;
 /// The take on disk lives in its own crate so the dataset tools read it too.
