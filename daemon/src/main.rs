@@ -14,6 +14,7 @@ mod devices_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod figures;
+mod nodes_cmd;
 mod plan_cmd;
 mod relight_cmd;
 mod render_cmd;
@@ -63,6 +64,9 @@ enum Command {
     Olat(relight_cmd::TakeOlatArgs),
     /// Write a report of error against run time under docs/results.
     Report(report_cmd::ReportArgs),
+    /// Capture nodes on paper: capacity, node count, camera assignment.
+    #[command(subcommand)]
+    Nodes(nodes_cmd::NodesCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -300,6 +304,7 @@ fn main() -> ExitCode {
         Command::Relight(args) => relight_cmd::relight(&args),
         Command::Olat(args) => relight_cmd::take_olat(&args),
         Command::Report(args) => report_cmd::report(&args),
+        Command::Nodes(command) => nodes_cmd::run(&command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -440,6 +440,14 @@ impl Gallery {
     }
 }
 
+/// A linear tick's label: up to three decimals, trailing zeros dropped
+/// (`20`, `-12.5`).
+fn linear_label(v: f64) -> String {
+    let t = format!("{v:.3}");
+    let t = t.trim_end_matches('0').trim_end_matches('.');
+    if t == "-0" { "0".into() } else { t.into() }
+}
+
 /// One panel of a [`Scatter`]: a title and its point sets, each drawn as
 /// filled dots in its palette colour and named in the panel's legend.
 #[derive(Debug, Clone)]
@@ -514,6 +522,8 @@ impl Scatter {
             .y_desc(&self.y_label)
             .label_style((FAMILY, 14))
             .axis_desc_style((FAMILY, 15))
+            .x_label_formatter(&|v| linear_label(*v))
+            .y_label_formatter(&|v| linear_label(*v))
             .bold_line_style(RGBColor(215, 215, 215))
             .light_line_style(RGBColor(242, 242, 242))
             .draw()
@@ -670,6 +680,15 @@ mod tests {
         };
         let err = huge.render().unwrap_err().to_string();
         assert!(err.contains("limit is 8192"), "{err}");
+    }
+
+    #[test]
+    fn linear_ticks_drop_trailing_zeros() {
+        let v: Vec<String> = [20.0, -12.5, 0.0, -0.0001, 0.125, 100.0]
+            .iter()
+            .map(|v| linear_label(*v))
+            .collect();
+        assert_eq!(v, ["20", "-12.5", "0", "0", "0.125", "100"]);
     }
 
     #[test]
