@@ -9,8 +9,9 @@
 # writes each bench's table (median, min, max per figure, the date and the
 # machine) between `<!-- figures:BENCH begin -->` and `... end -->` in the
 # markdown. Then the reports (`lightstage report ... --docs docs`, the
-# simulator's render_report) rewrite docs/results/ and their findings
-# blocks. Re-running replaces the blocks.
+# simulator's render_report, `lightstage nodes table` and `nodes plan
+# --picture`) rewrite docs/results/ and their findings blocks. Re-running
+# replaces the blocks.
 #
 # --quick: every bench in its short mode, once, against a copy of docs/ in
 # a temporary directory (the real docs are not touched): a check of the
@@ -124,6 +125,19 @@ for kind in envmap-resolution pattern-family relight-cost; do
     echo "== report $kind"
     lightstage report "$kind" --out "$docs/results" --docs "$docs"
 done
+# Capture nodes on paper (docs/scale.md): the node-shape table and the
+# assignment picture. Arithmetic over the model and the dome, not timings:
+# the same inputs give the same output on any machine.
+echo "== nodes table"
+lightstage nodes table --dome sim \
+    --shape '2x10 GbE, 1 SATA SSD (0.5 GB/s), 8 cores=20,4,8' \
+    --shape '25 GbE, 1 NVMe (3 GB/s), 16 cores=25,24,16' \
+    --shape '25 GbE, 2 NVMe RAID 0 (6 GB/s), 16 cores=25,48,16' \
+    --shape '100 GbE, 4 NVMe RAID 0 (12 GB/s), 32 cores=100,96,32' \
+    --docs "$docs"
+echo "== nodes plan --picture"
+lightstage nodes plan --dome sim --nic-gbps 100 --disk-gbps 96 --cores 32 --nodes 3 \
+    --picture "$docs/results/node-assignment.png"
 echo "== render_report"
 if ((quick)); then
     cargo run -q --release -p lightstage-simulator --example render_report -- "$docs/results" --gallery-only

@@ -465,13 +465,16 @@ fn picture(dome: &DomeCalibration, ids: &[u32], nodes: usize, out: &Path) -> any
         panels: vec![
             panel(
                 format!(
-                    "ids in order: losing a node, holes up to {} deg",
+                    "ids in order: losing a node leaves holes up to {} deg",
                     hole(&naive)
                 ),
                 &naive,
             ),
             panel(
-                format!("interleaved (nodes plan): holes up to {} deg", hole(&dealt)),
+                format!(
+                    "interleaved (assign_cameras): holes up to {} deg",
+                    hole(&dealt)
+                ),
                 &dealt,
             ),
         ],
@@ -522,6 +525,7 @@ fn table(args: &NodesTableArgs) -> anyhow::Result<()> {
         "| node shape | NIC Gb/s | disk Gb/s (GB/s) | cores | cameras per node: NIC / disk / CPU | binds first | nodes needed | largest node's load: NIC / disk / CPU |\n\
          |---|---|---|---|---|---|---|---|\n",
     );
+    let mut binds: Vec<(Resource, bool)> = Vec::new();
     for s in &args.shapes {
         let shape = NodeShape {
             nic_gbps: s.nic_gbps,
@@ -531,6 +535,7 @@ fn table(args: &NodesTableArgs) -> anyhow::Result<()> {
         };
         let p =
             capacity::plan(&load, &shape, None).with_context(|| format!("--shape {}", s.label))?;
+        binds.push((p.binding, p.nodes_needed.is_some()));
         let per: Vec<String> = p
             .resources
             .iter()
@@ -560,6 +565,9 @@ fn table(args: &NodesTableArgs) -> anyhow::Result<()> {
             resource_label(p.binding),
         );
     }
+    md.push('\n');
+    md.push_str(&binding_findings(&binds));
+    md.push('\n');
     print!("{md}");
     if let Some(docs) = &args.docs {
         let changed = crate::figures::splice_docs(docs, TABLE_BLOCK, &md)?;
@@ -576,6 +584,33 @@ fn table(args: &NodesTableArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// What the table's rows say binds first: how many shapes each resource
+/// limits, and how many take no camera at all.
+fn binding_findings(rows: &[(Resource, bool)]) -> String {
+    let count = |r: Resource| rows.iter().filter(|(b, _)| *b == r).count();
+    let parts: Vec<String> = [Resource::Nic, Resource::Disk, Resource::Cpu]
+        .into_iter()
+        .map(|r| {
+            format!(
+                "the {} in {} of {}",
+                resource_label(r),
+                count(r),
+                rows.len()
+            )
+        })
+        .collect();
+    let none = rows.iter().filter(|(_, fits)| !fits).count();
+    let mut t = format!("Binds first: {}.", parts.join(", "));
+    if none > 0 {
+        let _ = write!(
+            t,
+            " {none} of {} cannot take one camera at this rate.",
+            rows.len()
+        );
+    }
+    t
+}
+
 fn resource_label(r: Resource) -> &'static str {
     match r {
         Resource::Nic => "NIC",
@@ -587,6 +622,24 @@ fn resource_label(r: Resource) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_findings_count_the_rows() {
+        let rows = [
+            (Resource::Disk, false),
+            (Resource::Disk, true),
+            (Resource::Nic, true),
+        ];
+        assert_eq!(
+            binding_findings(&rows),
+            "Binds first: the NIC in 1 of 3, the disk in 2 of 3, the CPU in 0 of 3. \
+             1 of 3 cannot take one camera at this rate."
+        );
+        assert_eq!(
+            binding_findings(&rows[2..]),
+            "Binds first: the NIC in 1 of 1, the disk in 0 of 1, the CPU in 0 of 1."
+        );
+    }
 
     #[test]
     fn a_shape_is_a_label_and_three_numbers() {

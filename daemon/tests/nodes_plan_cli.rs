@@ -486,6 +486,10 @@ fn the_table_fills_its_docs_block_and_a_rerun_changes_nothing() {
         "the command is in the block: {text}"
     );
     assert!(text.contains("137.7 GB/s in all"), "{text}");
+    assert!(
+        text.contains("Binds first: the NIC in 0 of 2, the disk in 2 of 2, the CPU in 0 of 2. 1 of 2 cannot take one camera at this rate."),
+        "{text}"
+    );
     let out = ok_stdout(&args);
     assert!(
         out.contains("no `figures:node-shapes` block changed"),
