@@ -372,15 +372,18 @@ fn write_dome(
         );
     };
     if !p.fits {
+        let remedy = match p.nodes_needed {
+            Some(n) => format!("pass --nodes {n} or more, or a lower --fps"),
+            None => {
+                "no node of this shape takes one camera at this rate: pass a lower --fps".into()
+            }
+        };
         bail!(
-            "--write-dome: {} nodes of this shape cannot carry the dome ({} cameras on the largest, the {} allows {}); \
-             pass --nodes {} or more, or a lower --fps",
+            "--write-dome: {} nodes of this shape cannot carry the dome ({} cameras on the largest, the {} allows {}); {remedy}",
             p.nodes,
             p.largest_node_cameras,
             p.binding.name(),
             p.cameras_per_node,
-            p.nodes_needed
-                .map_or("(none fits)".to_string(), |n| n.to_string())
         );
     }
     if !url_template.contains("{n}") {

@@ -360,6 +360,14 @@ fn write_dome_refuses_what_it_cannot_write_honestly() {
             && msg.contains("--nodes 16"),
         "{msg}"
     );
+    // A SATA SSD takes no camera at 90 fps, whatever the node count.
+    let mut sata = args(rig.to_str().unwrap(), &["--nodes", "140"]);
+    sata[7] = "4".into();
+    let msg = run(sata);
+    assert!(
+        msg.contains("no node of this shape takes one camera at this rate"),
+        "{msg}"
+    );
     let msg = run(args(
         rig.to_str().unwrap(),
         &["--url-template", "http://node.local"],

@@ -31,8 +31,8 @@ use lightstage_schemas::DomeCalibration;
 /// 2026-12-17 04:58 UTC, 2-CPU AMD EPYC VM). It is the receiving thread's
 /// user and system time on loopback: it leaves out a real NIC's interrupt
 /// and softirq work and the write path's CPU, so it is a floor, not a
-/// budget. Issue 12 quotes "about 0.25": the `plain frame-memory` row of
-/// the same table.
+/// budget. Issue 12's "about 0.25" matches the `plain frame-memory` row
+/// of the same table.
 pub const DEFAULT_CPU_S_PER_GB: f64 = 0.185;
 /// Highest fraction of any resource a plan fills: 20 % stays free for
 /// bursts (a frame arrives in a few milliseconds, not spread over the
