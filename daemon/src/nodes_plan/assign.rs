@@ -477,6 +477,60 @@ mod tests {
         }
     }
 
+    /// A dome without rows: cameras on the 460 lights' Fibonacci lattice,
+    /// whose elevations are all closer than the row gap, so the sweep is
+    /// one row by azimuth and the nearest-camera rule does the spreading.
+    /// Widest holes for 2, 3, 5 and 8 nodes: 11.5, 9.1, 9.7 and 9.1
+    /// degrees, against a widest spacing of 9.0 (two nodes cannot colour a
+    /// lattice so that no neighbours match), and 37 to 82 degrees split by
+    /// elevation.
+    #[test]
+    fn a_dome_without_rows_is_still_dealt_evenly_and_spread() {
+        let sim = sim();
+        let mut dome = sim.clone();
+        dome.cameras = sim
+            .lights
+            .iter()
+            .map(|l| {
+                let mut c = sim.cameras[0].clone();
+                c.id = 1000 + l.id;
+                let p = l.position_mm;
+                c.camera_from_world = [
+                    [1.0, 0.0, 0.0, -p[0]],
+                    [0.0, 1.0, 0.0, -p[1]],
+                    [0.0, 0.0, 1.0, -p[2]],
+                    [0.0, 0.0, 0.0, 1.0],
+                ];
+                c
+            })
+            .collect();
+        let all = ids(&dome);
+        let spacing = neighbour_spacing_deg(&dome).into_iter().fold(0.0, f64::max);
+        let mut by_elevation = all.clone();
+        by_elevation.sort_by(|a, b| {
+            let el = |id: &u32| azimuth_elevation_deg(direction(dome.camera(*id).unwrap())).1;
+            el(a).total_cmp(&el(b))
+        });
+        for nodes in [2, 3, 5, 8] {
+            let a = assign_cameras(&dome, &all, nodes).unwrap();
+            let sizes: Vec<usize> = a.iter().map(|(_, v)| v.len()).collect();
+            assert!(sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1);
+            let (dealt, _) = worst_loss(&dome, &a);
+            let (naive, _) = worst_loss(&dome, &contiguous_split(&by_elevation, nodes).unwrap());
+            eprintln!(
+                "{nodes} nodes: largest hole {dealt:.1} deg interleaved, {naive:.1} by elevation, spacing {spacing:.1}"
+            );
+            assert!(
+                dealt <= 1.5 * spacing,
+                "{nodes} nodes: {dealt:.1} against spacing {spacing:.1}"
+            );
+            assert!(
+                dealt < naive / 2.0,
+                "{nodes} nodes: {dealt:.1} against {naive:.1}"
+            );
+        }
+    }
+
     #[test]
     fn bad_requests_are_typed_errors() {
         let dome = sim();
