@@ -35,8 +35,8 @@ use lightstage_schemas::DomeCalibration;
 /// of the same table.
 pub const DEFAULT_CPU_S_PER_GB: f64 = 0.185;
 /// Highest fraction of any resource a plan fills: 20 % stays free for
-/// bursts (a frame arrives in a few milliseconds, not spread over the
-/// period), the OS, the journal, and the node's API.
+/// rates above the average (a camera sends each frame at its own link's
+/// rate), the OS, the journal, and the node's API.
 pub const FILL_FRACTION: f64 = 0.8;
 /// GVSP packet size, bytes, IP and UDP headers included (`SCPS`): jumbo
 /// frames, as the `gige_receive` bench sends.
