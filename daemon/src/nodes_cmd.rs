@@ -192,13 +192,15 @@ fn plan(args: &NodesPlanArgs) -> anyhow::Result<()> {
     }
     let ids: Vec<u32> = dome.cameras.iter().map(|c| c.id).collect();
     let assignment = assign_cameras(&dome, &ids, p.nodes)?;
+    // The picture first: it refuses more nodes than it has colours, and
+    // then no calibration should have been written.
+    if let Some(out) = &args.picture {
+        picture(&dome, &ids, &assignment, out)?;
+    }
     let written = match &args.write_dome {
         Some(out) => Some(write_dome(&dome, &p, &assignment, &args.url_template, out)?),
         None => None,
     };
-    if let Some(out) = &args.picture {
-        picture(&dome, &ids, p.nodes, out)?;
-    }
     if args.json {
         println!("{}", plan_json(&dome, &p, &assignment, written.as_deref()));
     } else {
@@ -426,7 +428,13 @@ fn write_dome(
 
 /// The cameras on the azimuth-elevation plane, coloured by node: the ids
 /// split in order beside [`assign_cameras`]'s deal.
-fn picture(dome: &DomeCalibration, ids: &[u32], nodes: usize, out: &Path) -> anyhow::Result<()> {
+fn picture(
+    dome: &DomeCalibration,
+    ids: &[u32],
+    dealt: &[(String, Vec<u32>)],
+    out: &Path,
+) -> anyhow::Result<()> {
+    let nodes = dealt.len();
     if nodes > PALETTE.len() {
         bail!(
             "--picture: {nodes} nodes, but the picture tells at most {} apart by colour; pass --nodes N",
@@ -449,7 +457,6 @@ fn picture(dome: &DomeCalibration, ids: &[u32], nodes: usize, out: &Path) -> any
             .collect(),
     };
     let naive = contiguous_split(ids, nodes)?;
-    let dealt = assign_cameras(dome, ids, nodes)?;
     let hole = |split: &[(String, Vec<u32>)]| sig3(worst_loss(dome, split).0);
     let points: Vec<(f64, f64)> = ids.iter().map(ae).collect();
     let (x0, x1) = points
@@ -476,9 +483,9 @@ fn picture(dome: &DomeCalibration, ids: &[u32], nodes: usize, out: &Path) -> any
             panel(
                 format!(
                     "interleaved (assign_cameras): holes up to {} deg",
-                    hole(&dealt)
+                    hole(dealt)
                 ),
-                &dealt,
+                dealt,
             ),
         ],
     };

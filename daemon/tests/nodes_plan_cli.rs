@@ -443,10 +443,23 @@ fn the_picture_colours_the_cameras_by_node_both_ways() {
         }
         assert_eq!(count(palette[3]), 0, "half {half}: no fourth node");
     }
+    // Twenty nodes are more than the colours: refused, and the calibration
+    // asked for beside it is not written.
+    let rig = rig_calibration(dir.path());
+    let out = dir.path().join("out.json");
     let mut args = base.to_vec();
-    args.extend(["--nodes", "7", "--picture", png_path.to_str().unwrap()]);
+    args[3] = rig.to_str().unwrap();
+    args.extend([
+        "--nodes",
+        "20",
+        "--picture",
+        png_path.to_str().unwrap(),
+        "--write-dome",
+        out.to_str().unwrap(),
+    ]);
     let msg = refused(&args);
-    assert!(msg.contains("--picture: 7 nodes"), "{msg}");
+    assert!(msg.contains("--picture: 20 nodes"), "{msg}");
+    assert!(!out.exists());
 }
 
 #[test]
