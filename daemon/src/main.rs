@@ -15,6 +15,7 @@ mod envmap_cmd;
 mod export_cmd;
 mod figures;
 mod node_cmd;
+mod nodes_cmd;
 mod plan_cmd;
 mod relight_cmd;
 mod render_cmd;
@@ -68,6 +69,9 @@ enum Command {
     /// A capture node: owns some of a dome's cameras for a controller.
     #[command(subcommand)]
     Node(node_cmd::NodeCommand),
+    /// Capture nodes on paper: capacity, node count, camera assignment.
+    #[command(subcommand)]
+    Nodes(nodes_cmd::NodesCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -306,6 +310,7 @@ fn main() -> ExitCode {
         Command::Olat(args) => relight_cmd::take_olat(&args),
         Command::Report(args) => report_cmd::report(&args),
         Command::Node(command) => node_cmd::run(&command),
+        Command::Nodes(command) => nodes_cmd::run(&command),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
