@@ -18,6 +18,15 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use lightstage_schemas::{EventRecord, PatternTableEntry, StepRecord, TakeManifest, TakeState};
 
+pub mod gather;
+pub mod parts;
+#[cfg(feature = "remote")]
+pub mod remote;
+pub mod store;
+
+pub use parts::{MultiPartTake, PartConnector, PartSources, StoredCamera};
+pub use store::{LocalStore, TakeStore};
+
 /// File of the pattern table, beside `take.json`.
 pub const PATTERN_TABLE_FILE: &str = "patterns.json";
 
@@ -49,13 +58,31 @@ pub enum TakeError {
         got: usize,
         expected: usize,
     },
-    /// Arithmetic on a value read from a file would overflow.
+    /// Arithmetic on a value read from a file would overflow, or a file
+    /// is larger than a reader takes.
     #[error("{what}: {found} is beyond the limit {limit}")]
     OutOfRange {
         what: String,
         found: String,
         limit: String,
     },
+    #[error("{location}: no such file")]
+    NotFound { location: String },
+    /// A path inside a take that is not plain names joined by `/`.
+    #[error(
+        "path {path:?} is not inside the take: plain names of [A-Za-z0-9._-] joined by `/`, none starting with a dot, at most 256 bytes"
+    )]
+    BadPath { path: String },
+    /// A store that answered with an error (a node's API).
+    #[error("{location}: {message}")]
+    Remote { location: String, message: String },
+    /// A part of a multi-part take that cannot be read as `parts.json` says.
+    #[error("part `{part}`: {message}")]
+    Part { part: String, message: String },
+    #[error("the take is {state:?}, not finished; gather copies a finished take")]
+    NotFinished { state: TakeState },
+    #[error("--out {path}: the directory is not empty; gather into a new or empty directory")]
+    OutNotEmpty { path: PathBuf },
 }
 
 fn io_at(path: &Path) -> impl FnOnce(io::Error) -> TakeError + '_ {
@@ -181,22 +208,8 @@ impl CameraFile {
         self.frame_bytes
     }
 
-    /// Byte offset of `frame` in a file of `record_bytes`-long records, with
-    /// room for the whole record below `i64::MAX` (what `pwrite` takes).
     fn offset(&self, frame: u64, record_bytes: u64) -> Result<u64, TakeError> {
-        frame
-            .checked_add(1)
-            .and_then(|n| n.checked_mul(record_bytes))
-            .filter(|end| *end <= i64::MAX as u64)
-            .map(|end| end - record_bytes)
-            .ok_or_else(|| TakeError::OutOfRange {
-                what: format!("camera {} frame", self.camera),
-                found: frame.to_string(),
-                limit: format!(
-                    "{} (frames of {record_bytes} bytes within a file of i64::MAX bytes)",
-                    (i64::MAX as u64 / record_bytes.max(1)).saturating_sub(1)
-                ),
-            })
+        record_offset(self.camera, frame, record_bytes)
     }
 
     /// Writes frame `entry.frame` in place: one positioned write, no copy.
@@ -288,6 +301,24 @@ impl CameraFile {
     }
 }
 
+/// Byte offset of `frame` in a file of `record_bytes`-long records, with
+/// room for the whole record below `i64::MAX` (what `pwrite` takes).
+pub(crate) fn record_offset(camera: u32, frame: u64, record_bytes: u64) -> Result<u64, TakeError> {
+    frame
+        .checked_add(1)
+        .and_then(|n| n.checked_mul(record_bytes))
+        .filter(|end| *end <= i64::MAX as u64)
+        .map(|end| end - record_bytes)
+        .ok_or_else(|| TakeError::OutOfRange {
+            what: format!("camera {camera} frame"),
+            found: frame.to_string(),
+            limit: format!(
+                "{} (frames of {record_bytes} bytes within a file of i64::MAX bytes)",
+                (i64::MAX as u64 / record_bytes.max(1)).saturating_sub(1)
+            ),
+        })
+}
+
 /// The index record of `frame` from the bytes read at its offset (fewer
 /// than 32 past the end of the file): `NotWritten` for a short read or a
 /// hole, else the decoded record; an unknown status byte is an error.
@@ -313,7 +344,7 @@ impl FrameIndex {
     }
 }
 
-fn read_at_most(file: &File, buf: &mut [u8], offset: u64) -> io::Result<usize> {
+pub(crate) fn read_at_most(file: &File, buf: &mut [u8], offset: u64) -> io::Result<usize> {
     let mut done = 0;
     while done < buf.len() {
         match file.read_at(&mut buf[done..], offset + done as u64) {
@@ -490,7 +521,13 @@ impl TakeWriter {
     /// Creates `<root>/<manifest.take_id>/` with its manifest, empty
     /// journals and one frame file per recorded camera.
     pub fn create(root: &Path, manifest: TakeManifest) -> Result<Self, TakeError> {
-        let dir = root.join(&manifest.take_id);
+        Self::create_in(&root.join(&manifest.take_id), manifest)
+    }
+
+    /// [`TakeWriter::create`] into `dir` itself rather than `<root>/<take_id>`
+    /// (`take gather --out DIR`).
+    pub fn create_in(dir: &Path, manifest: TakeManifest) -> Result<Self, TakeError> {
+        let dir = dir.to_owned();
         let cam_dir = dir.join("cameras");
         std::fs::create_dir_all(&cam_dir).map_err(io_at(&cam_dir))?;
         let cameras = manifest
