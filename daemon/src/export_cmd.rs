@@ -5,8 +5,12 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use lightstage_dataset::export::{
-    DemosaicChoice, ExportOptions, FrameRange, GOLIATH_FULL_DURATION, ImageFormat, export_goliath,
+    DemosaicChoice, ExportOptions, FrameRange, GOLIATH_FULL_DURATION, ImageFormat,
+    export_goliath_take,
 };
+use lightstage_take::MultiPartTake;
+
+use crate::take_cmd::PartArgs;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum ExportFormat {
@@ -35,8 +39,11 @@ pub(crate) enum DemosaicArg {
 
 #[derive(Debug, Args)]
 pub(crate) struct ExportArgs {
-    /// The take directory, `takes/<take-id>`.
+    /// The take directory, `takes/<take-id>` (a multi-part take's
+    /// controller directory: its parts are read through it).
     take: PathBuf,
+    #[command(flatten)]
+    parts: PartArgs,
     /// A new or empty directory for the export.
     #[arg(long)]
     out: PathBuf,
@@ -86,7 +93,9 @@ pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
         test_segments: args.test_segments.clone(),
         software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
     };
-    let summary = export_goliath(&args.take, &args.out, &options)
+    let take = MultiPartTake::open(&args.take, &args.parts.sources()?)
+        .with_context(|| format!("take {}", args.take.display()))?;
+    let summary = export_goliath_take(&take, &args.out, &options)
         .with_context(|| format!("export {}", args.take.display()))?;
     for w in &summary.warnings {
         eprintln!("warning: {w}");

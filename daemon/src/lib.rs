@@ -9,6 +9,7 @@
 
 pub mod api;
 pub mod frame_clock;
+pub mod node;
 pub mod serve_cmd;
 pub mod service;
 /// The take on disk lives in its own crate so the dataset tools read it too.

@@ -20,6 +20,7 @@ mod render_cmd;
 mod report_cmd;
 mod serve_main;
 mod sim_cmd;
+mod take_cmd;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -54,6 +55,9 @@ enum Command {
     Camera(camera_cmd::CameraCommand),
     /// Export a take as a dataset (Goliath's layout).
     Export(export_cmd::ExportArgs),
+    /// Takes on disk: gather a multi-part take into one.
+    #[command(subcommand)]
+    Take(take_cmd::TakeCommand),
     /// Environment maps: resample, rotate, normalize.
     #[command(subcommand)]
     Envmap(envmap_cmd::EnvmapCommand),
@@ -295,6 +299,7 @@ fn main() -> ExitCode {
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
         Command::Camera(command) => camera_cmd::run(&command),
         Command::Export(args) => export_cmd::export(&args),
+        Command::Take(command) => take_cmd::run(&command),
         Command::Envmap(command) => envmap_cmd::run(&command),
         Command::Sim(SimCommand::Olat(args)) => relight_cmd::sim_olat(&args),
         Command::Relight(args) => relight_cmd::relight(&args),

@@ -19,7 +19,7 @@ use lightstage_schemas::{
     Camera, CameraFrameStatus, DistortionModel, EventKind, EventRecord, PatternTableEntry,
     PixelFormat, StepKind, StepRecord, TakeManifest,
 };
-use lightstage_take::{FrameSlot, TakeError, TakeReader};
+use lightstage_take::{FrameSlot, MultiPartTake, PartSources, TakeError};
 use serde_json::{Value, json};
 
 use crate::demosaic::{self, DemosaicError, Method};
@@ -588,17 +588,31 @@ fn encode_exr(camera: &Camera, frame: u64, image: &Decoded) -> Result<Vec<u8>, E
     })
 }
 
-/// Exports the take in `take_dir` into `out_dir` (absent or empty).
-/// `capture_meta.json` is written last: an export without it is unfinished.
+/// Exports the take in `take_dir` into `out_dir` (absent or empty),
+/// reading a multi-part take's parts from local disk only (see
+/// [`export_goliath_take`] for parts on nodes).
 pub fn export_goliath(
     take_dir: &Path,
+    out_dir: &Path,
+    options: &ExportOptions,
+) -> Result<ExportSummary, ExportError> {
+    let take = MultiPartTake::open(take_dir, &PartSources::default())?;
+    export_goliath_take(&take, out_dir, options)
+}
+
+/// Exports `take` (one directory, or a multi-part take read through its
+/// parts) into `out_dir` (absent or empty). A camera of a part whose
+/// journal ends early is `missing` in the merged steps, so each of its
+/// frames is a row of `missing_frames.csv`. `capture_meta.json` is
+/// written last: an export without it is unfinished.
+pub fn export_goliath_take(
+    take: &MultiPartTake,
     out_dir: &Path,
     options: &ExportOptions,
 ) -> Result<ExportSummary, ExportError> {
     if options.full_duration == 0 || options.full_duration > i32::MAX as u32 {
         return Err(ExportError::FullDuration(options.full_duration));
     }
-    let take = TakeReader::open(take_dir)?;
     let manifest = &take.manifest;
     let dome = &manifest.calibration;
     let table = take.pattern_table()?;

@@ -147,26 +147,39 @@ pub async fn serve(
 }
 
 async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    let presented = request
-        .headers()
+    match check_bearer(&state.config.token, request.headers()) {
+        Err(failure) => failure.into_response(),
+        Ok(()) => next.run(request).await,
+    }
+}
+
+/// The token layer for a router whose state is the token alone (the
+/// node's routes, which all need it):
+/// `router.layer(middleware::from_fn_with_state(token, require_bearer))`.
+pub async fn require_bearer(State(token): State<Token>, request: Request, next: Next) -> Response {
+    match check_bearer(&token, request.headers()) {
+        Err(failure) => failure.into_response(),
+        Ok(()) => next.run(request).await,
+    }
+}
+
+/// 401 unless `headers` carry `Authorization: Bearer <token>`.
+pub fn check_bearer(token: &Token, headers: &axum::http::HeaderMap) -> Result<(), Failure> {
+    let presented = headers
         .get(header::AUTHORIZATION)
         .map(|value| value.as_bytes());
-    let failure = match presented {
-        None => Some(Failure::unauthorized(
+    match presented {
+        None => Err(Failure::unauthorized(
             "this call needs `Authorization: Bearer <token>`; the token is LIGHTSTAGE_TOKEN \
              or the contents of <data>/token",
         )),
         Some(value) => match bearer(value) {
-            Some(token) if state.config.token.matches(token) => None,
-            Some(_) => Some(Failure::unauthorized("the bearer token is wrong")),
-            None => Some(Failure::unauthorized(
+            Some(presented) if token.matches(presented) => Ok(()),
+            Some(_) => Err(Failure::unauthorized("the bearer token is wrong")),
+            None => Err(Failure::unauthorized(
                 "the Authorization header must be `Bearer <token>`",
             )),
         },
-    };
-    match failure {
-        Some(failure) => failure.into_response(),
-        None => next.run(request).await,
     }
 }
 
