@@ -261,7 +261,8 @@ impl MultiPartTake {
         for (part, journal) in self.parts.iter().zip(&mut journals) {
             let cameras = &part.info.cameras;
             if part.is_controller() {
-                journal.frames_journaled = steps.keys().next_back().map_or(0, |f| f + 1);
+                journal.frames_journaled =
+                    steps.keys().next_back().map_or(0, |f| f.saturating_add(1));
             } else {
                 for step in steps.values_mut() {
                     for &camera in cameras {
@@ -526,4 +527,142 @@ pub fn parse_part_arg(text: &str) -> Result<(String, PathBuf), String> {
         return Err(format!("--part {text:?}: the directory is empty"));
     }
     Ok((name.to_owned(), PathBuf::from(dir)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_patterns::Plan;
+    use lightstage_schemas::{
+        DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, TakeLength,
+        TakeState,
+    };
+
+    fn manifest() -> TakeManifest {
+        let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 40,
+            cameras: 4,
+            ..SimDomeSpec::default()
+        });
+        for c in &mut dome.cameras {
+            (c.width, c.height) = (8, 6);
+        }
+        let mut config = SessionConfig::new(
+            PatternSpec::new(PatternKind::Group, 5),
+            TakeLength::Frames(6),
+        );
+        config.photosensitivity_acknowledged = true;
+        TakeManifest {
+            schema_version: lightstage_schemas::SCHEMA_VERSION,
+            take_id: "t".into(),
+            state: TakeState::Complete,
+            reason: None,
+            created_unix_ns: 0,
+            updated_unix_ns: 0,
+            software_version: "test".into(),
+            plan: Plan::new(&dome, &config).unwrap().summarize().unwrap(),
+            config,
+            calibration: dome,
+            cameras: vec![0, 1, 2, 3],
+            frames_planned: 6,
+            frames_journaled: 0,
+            trigger: None,
+            outcome: None,
+        }
+    }
+
+    fn part(name: &str, url: Option<&str>, cameras: &[u32]) -> TakePart {
+        TakePart {
+            name: name.into(),
+            url: url.map(str::to_owned),
+            dir: "/d".into(),
+            cameras: cameras.to_vec(),
+            state: PartState::Complete,
+            reason: None,
+            frames_captured: 0,
+            frames_missing: 0,
+            frames_mismatched: 0,
+            lost_at_frame: None,
+            lost_at_ns: None,
+            clock_offset_ns: None,
+            clock_rtt_ns: None,
+        }
+    }
+
+    #[test]
+    fn parts_json_must_put_every_camera_in_exactly_one_part() {
+        let m = manifest();
+        let file = |parts| TakeParts {
+            schema_version: 2,
+            take_id: "t".into(),
+            parts,
+        };
+        let url = Some("http://127.0.0.1:1");
+        check_parts(
+            &m,
+            &file(vec![
+                part(CONTROLLER_PART, None, &[0]),
+                part("n1", url, &[1, 2, 3]),
+            ]),
+            "p",
+        )
+        .unwrap();
+        for (parts, says) in [
+            (
+                vec![
+                    part(CONTROLLER_PART, None, &[0, 1]),
+                    part("n1", url, &[1, 2, 3]),
+                ],
+                "camera 1 is also in part `controller`",
+            ),
+            (vec![part("n1", url, &[0, 1, 2])], "camera 3 is in no part"),
+            (
+                vec![part("n1", url, &[0, 1, 2, 3, 9])],
+                "camera 9 is not in take.json",
+            ),
+            (
+                vec![part("n1", url, &[0, 1]), part("n1", url, &[2, 3])],
+                "parts[1].name: \"n1\" is listed twice",
+            ),
+            (
+                vec![part(CONTROLLER_PART, url, &[0, 1, 2, 3])],
+                "parts[0].url",
+            ),
+            (vec![part("../n1", url, &[0, 1, 2, 3])], "parts[0].name"),
+        ] {
+            let err = check_parts(&m, &file(parts), "p").unwrap_err().to_string();
+            assert!(err.contains(says), "{err} lacks {says}");
+        }
+        let mut other = file(vec![part("n1", url, &[0, 1, 2, 3])]);
+        other.take_id = "u".into();
+        let err = check_parts(&m, &other, "p").unwrap_err().to_string();
+        assert!(err.contains("take_id"), "{err}");
+    }
+
+    #[test]
+    fn part_arguments_are_a_node_name_and_a_directory() {
+        assert_eq!(
+            parse_part_arg("n-1=/mnt/n1/takes/t").unwrap(),
+            ("n-1".to_owned(), PathBuf::from("/mnt/n1/takes/t"))
+        );
+        for bad in ["n1", "=/x", "n1=", "controller=/x", "../x=/y", "a b=/x"] {
+            assert!(parse_part_arg(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_take_that_is_not_finished_is_not_gathered() {
+        let root = tempfile::tempdir().unwrap();
+        let mut m = manifest();
+        m.state = TakeState::Planned;
+        let writer = crate::TakeWriter::create(root.path(), m).unwrap();
+        let take = MultiPartTake::open(writer.dir(), &PartSources::default()).unwrap();
+        assert!(matches!(
+            crate::gather::gather(&take, &root.path().join("out")),
+            Err(TakeError::NotFinished {
+                state: TakeState::Planned
+            })
+        ));
+        assert!(!root.path().join("out").exists());
+    }
 }

@@ -327,3 +327,28 @@ impl TakeStore for HttpStore {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_plain_http_urls_and_plain_take_ids_make_a_store() {
+        let t = Duration::from_secs(1);
+        let err = HttpStore::new("https://10.0.0.1:8470", "t", None, t).unwrap_err();
+        assert!(err.contains("only http://"), "{err}");
+        assert!(HttpStore::new("http://127.0.0.1:1", "../t", None, t).is_err());
+        assert!(HttpStore::new("http://127.0.0.1:1", "t", Some("a\nb"), t).is_err());
+        let store = HttpStore::new("http://127.0.0.1:1/", "t", Some("secret-token"), t).unwrap();
+        assert_eq!(
+            store.location("cameras/3.raw"),
+            "http://127.0.0.1:1/api/v1/takes/t/files/cameras/3.raw"
+        );
+        assert!(!format!("{store:?}").contains("secret-token"));
+        // Paths outside the take never become a request.
+        assert!(matches!(
+            store.file_len("../take.json"),
+            Err(TakeError::BadPath { .. })
+        ));
+    }
+}
