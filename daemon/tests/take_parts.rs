@@ -449,13 +449,7 @@ fn node_files_serve_exact_ranges_and_nothing_without_the_token_or_outside_the_ta
     }
 
     // The reader's HTTP store: exact ranges, the length, the end.
-    let store = HttpStore::new(
-        &node.url(),
-        TAKE_ID,
-        Some(TOKEN),
-        std::time::Duration::from_secs(10),
-    )
-    .unwrap();
+    let store = HttpStore::new(&node.url(), TAKE_ID, Some(TOKEN)).unwrap();
     let mut out = vec![0u8; 48];
     assert_eq!(store.read_at("cameras/3.raw", 96, &mut out).unwrap(), 48);
     assert_eq!(out, raw[96..144]);
@@ -474,13 +468,7 @@ fn node_files_serve_exact_ranges_and_nothing_without_the_token_or_outside_the_ta
         Err(e @ TakeError::OutOfRange { .. }) => assert!(e.to_string().contains("100 bytes")),
         other => panic!("{other:?}"),
     }
-    let wrong = HttpStore::new(
-        &node.url(),
-        TAKE_ID,
-        Some("wrong-token-0123456789abc"),
-        std::time::Duration::from_secs(10),
-    )
-    .unwrap();
+    let wrong = HttpStore::new(&node.url(), TAKE_ID, Some("wrong-token-0123456789abc")).unwrap();
     match wrong.read_at("cameras/3.raw", 0, &mut out) {
         Err(e @ TakeError::Remote { .. }) => {
             assert!(e.to_string().contains("401"), "{e}");
