@@ -787,3 +787,42 @@ fn take_gather_and_export_run_from_the_binary_on_a_multi_part_take() {
     );
     assert!(csv.contains(&format!("{N2_JOURNALED},2,missing")));
 }
+
+#[test]
+fn a_file_of_many_chunks_streams_whole_and_in_ranges_across_chunk_boundaries() {
+    use lightstage_daemon::node::files::FILE_CHUNK_BYTES;
+    let f = fixture();
+    let (root, dir) = &f.nodes["n1"];
+    // A frame file of 12 chunks and 17 bytes, every byte telling its offset.
+    let len = 12 * FILE_CHUNK_BYTES as usize + 17;
+    let big: Vec<u8> = (0..len)
+        .map(|i| (i % 251) as u8 ^ (i >> 16) as u8)
+        .collect();
+    std::fs::write(dir.join("cameras/9.raw"), &big).unwrap();
+    let node = Node::serve(root);
+    let path = files_path("cameras/9.raw");
+    let r = http(node.addr, "GET", &path, &[AUTH]);
+    assert_eq!(r.status, 200);
+    assert!(
+        r.body == big,
+        "the whole file, {} of {len} bytes",
+        r.body.len()
+    );
+    let chunk = FILE_CHUNK_BYTES as usize;
+    let (a, b) = (chunk - 3, 5 * chunk + 2);
+    let r = http(
+        node.addr,
+        "GET",
+        &path,
+        &[AUTH, ("Range", &format!("bytes={a}-{b}"))],
+    );
+    assert_eq!(r.status, 206);
+    assert!(r.body == big[a..=b]);
+    let store = HttpStore::new(&node.url(), TAKE_ID, Some(TOKEN)).unwrap();
+    let mut out = vec![0u8; 3 * chunk + 5];
+    assert_eq!(
+        store.read_at("cameras/9.raw", a as u64, &mut out).unwrap(),
+        out.len()
+    );
+    assert!(out == big[a..a + out.len()]);
+}
