@@ -8,7 +8,12 @@
 //! <root>/<take-id>/events.jsonl       one EventRecord per line, append-only
 //! <root>/<take-id>/cameras/<id>.raw   frame f at byte f * frame_bytes
 //! <root>/<take-id>/cameras/<id>.idx   32-byte record of frame f at byte f * 32
+//! <root>/<take-id>/parts.json         a multi-part take's parts (parts.rs)
 //! ```
+//!
+//! Readers of a take in parts, local or on capture nodes, go through
+//! [`store::TakeStore`] and [`parts::MultiPartTake`]; [`gather`] copies
+//! such a take into one directory.
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, Write};
@@ -79,7 +84,10 @@ pub enum TakeError {
     /// A part of a multi-part take that cannot be read as `parts.json` says.
     #[error("part `{part}`: {message}")]
     Part { part: String, message: String },
-    #[error("the take is {state:?}, not finished; gather copies a finished take")]
+    #[error(
+        "the take is `{}`, not finished; gather copies a finished take",
+        format!("{:?}", .state).to_lowercase()
+    )]
     NotFinished { state: TakeState },
     #[error("--out {path}: the directory is not empty; gather into a new or empty directory")]
     OutNotEmpty { path: PathBuf },
