@@ -642,6 +642,33 @@ fn gather_copies_every_part_into_an_ordinary_take_byte_for_byte() {
         gathered.pattern_table().unwrap(),
         take.pattern_table().unwrap()
     );
+    for (name, cameras) in PARTS {
+        let dir = f
+            .nodes
+            .get(name)
+            .map_or(f.controller.clone(), |(_, d)| d.clone());
+        let part = TakeReader::open(&dir).unwrap();
+        for &camera in cameras {
+            let (ours, theirs) = (
+                gathered.camera(camera).unwrap(),
+                part.camera(camera).unwrap(),
+            );
+            let (mut a, mut b) = (vec![0u8; FRAME_BYTES], vec![0u8; FRAME_BYTES]);
+            for frame in 0..FRAMES {
+                let index = theirs.index(frame).unwrap();
+                assert_eq!(
+                    ours.index(frame).unwrap(),
+                    index,
+                    "camera {camera} frame {frame}"
+                );
+                if index.slot != FrameSlot::NotWritten {
+                    ours.read_frame(frame, &mut a).unwrap();
+                    theirs.read_frame(frame, &mut b).unwrap();
+                    assert_eq!(a, b, "camera {camera} frame {frame}");
+                }
+            }
+        }
+    }
     let as_multi = MultiPartTake::open(&out, &PartSources::default()).unwrap();
     assert_frames_equal_parts(&as_multi, &f);
     for name in ["n1", "n2"] {
