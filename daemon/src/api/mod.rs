@@ -147,27 +147,36 @@ pub async fn serve(
 }
 
 async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    match token_failure(&state.config.token, request.headers()) {
-        Some(failure) => failure.into_response(),
-        None => next.run(request).await,
+    match check_bearer(&state.config.token, request.headers()) {
+        Err(failure) => failure.into_response(),
+        Ok(()) => next.run(request).await,
     }
 }
 
-/// Why a request's `Authorization` header does not carry `token`, if it
-/// does not. Every token check of the daemon and of a capture node.
-pub fn token_failure(token: &Token, headers: &axum::http::HeaderMap) -> Option<Failure> {
+/// The token layer for a router whose state is the token alone (the
+/// node's routes, which all need it):
+/// `router.layer(middleware::from_fn_with_state(token, require_bearer))`.
+pub async fn require_bearer(State(token): State<Token>, request: Request, next: Next) -> Response {
+    match check_bearer(&token, request.headers()) {
+        Err(failure) => failure.into_response(),
+        Ok(()) => next.run(request).await,
+    }
+}
+
+/// 401 unless `headers` carry `Authorization: Bearer <token>`.
+pub fn check_bearer(token: &Token, headers: &axum::http::HeaderMap) -> Result<(), Failure> {
     let presented = headers
         .get(header::AUTHORIZATION)
         .map(|value| value.as_bytes());
     match presented {
-        None => Some(Failure::unauthorized(
+        None => Err(Failure::unauthorized(
             "this call needs `Authorization: Bearer <token>`; the token is LIGHTSTAGE_TOKEN \
              or the contents of <data>/token",
         )),
         Some(value) => match bearer(value) {
-            Some(presented) if token.matches(presented) => None,
-            Some(_) => Some(Failure::unauthorized("the bearer token is wrong")),
-            None => Some(Failure::unauthorized(
+            Some(presented) if token.matches(presented) => Ok(()),
+            Some(_) => Err(Failure::unauthorized("the bearer token is wrong")),
+            None => Err(Failure::unauthorized(
                 "the Authorization header must be `Bearer <token>`",
             )),
         },

@@ -25,7 +25,7 @@ use lightstage_schemas::{
 use super::part::{PartControl, spawn_part};
 use crate::api::error::{Failure, parse_json};
 use crate::api::token::Token;
-use crate::api::{check_take_id, token_failure};
+use crate::api::{check_bearer, check_take_id};
 use crate::capture::{RunOptions, takes_root};
 use crate::service::ServiceError;
 use crate::take;
@@ -113,9 +113,9 @@ pub fn router(state: NodeState) -> Router {
 }
 
 async fn require_token(State(state): State<NodeState>, request: Request, next: Next) -> Response {
-    match token_failure(&state.token, request.headers()) {
-        Some(failure) => failure.into_response(),
-        None => next.run(request).await,
+    match check_bearer(&state.token, request.headers()) {
+        Err(failure) => failure.into_response(),
+        Ok(()) => next.run(request).await,
     }
 }
 
