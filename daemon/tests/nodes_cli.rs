@@ -29,6 +29,9 @@ struct Capture {
     log: mpsc::Receiver<String>,
 }
 
+/// The controller's and the nodes' token in these tests.
+const TOKEN: &str = "nodes-test-token-0123456789abcdef";
+
 /// One whole-dome capture at a time: each is a real-time take of 140
 /// cameras over several processes, and two at once on a 2-core machine
 /// would measure the machine, not the pipeline.
@@ -49,6 +52,7 @@ fn start(nodes: u32, seconds: &str, extra: &[&str]) -> Capture {
         .arg("--node-data")
         .arg(&node_data)
         .args(extra)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -300,6 +304,109 @@ fn a_killed_node_loses_only_its_cameras_and_only_after_the_kill() {
         ok,
         "every journaled frame kept"
     );
+    gather_and_export(&take, &parts, lost);
+}
+
+/// The multi-part take `gather`s into an ordinary take that reads back
+/// byte for byte, and exports to Goliath's layout with every camera and exactly
+/// the lost node's unjournaled frames listed missing.
+fn gather_and_export(take: &Path, parts: &TakeParts, lost: &lightstage_schemas::TakePart) {
+    let work = tempfile::tempdir().unwrap();
+    let gathered = work.path().join("gathered");
+    // The capture stopped its node processes when it ended, so every part
+    // is read from its disk (reading over a node's API is tested against
+    // the node's file routes in take_parts.rs).
+    let part_args: Vec<String> = parts
+        .parts
+        .iter()
+        .filter(|p| p.url.is_some())
+        .flat_map(|p| ["--part".to_string(), format!("{}={}", p.name, p.dir)])
+        .collect();
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(args)
+            .args(&part_args)
+            .env("LIGHTSTAGE_TOKEN", TOKEN)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let summary = run(&[
+        "take".as_ref(),
+        "gather".as_ref(),
+        take.as_os_str(),
+        "--out".as_ref(),
+        gathered.as_os_str(),
+    ]);
+    assert!(
+        summary.contains("\"lost\""),
+        "gather reports the lost node: {summary}"
+    );
+    assert!(
+        summary.contains("\"interrupted\""),
+        "and its own part's state: {summary}"
+    );
+    let whole = TakeReader::open(&gathered).unwrap();
+    assert_eq!(whole.manifest.cameras.len(), 140);
+    for part in parts.parts.iter().filter(|p| p.url.is_some()) {
+        let from = TakeReader::open(Path::new(&part.dir)).unwrap();
+        let frames = from.steps().unwrap().len() as u64;
+        for cam in &part.cameras {
+            let (a, b) = (from.camera(*cam).unwrap(), whole.camera(*cam).unwrap());
+            let mut x = vec![0u8; a.frame_bytes() as usize];
+            let mut y = vec![0u8; b.frame_bytes() as usize];
+            for f in 0..frames {
+                assert_eq!(
+                    a.index(f).unwrap(),
+                    b.index(f).unwrap(),
+                    "camera {cam} frame {f}"
+                );
+                a.read_frame(f, &mut x).unwrap();
+                b.read_frame(f, &mut y).unwrap();
+                assert!(x == y, "camera {cam} frame {f} reads back byte for byte");
+            }
+        }
+    }
+    let export = work.path().join("export");
+    run(&[
+        "export".as_ref(),
+        take.as_os_str(),
+        "--out".as_ref(),
+        export.as_os_str(),
+    ]);
+    let missing = std::fs::read_to_string(export.join("missing_frames.csv")).unwrap();
+    let mut rows: BTreeMap<u32, u64> = BTreeMap::new();
+    for line in missing.lines().skip(1) {
+        let camera: u32 = line.split(',').nth(1).unwrap().parse().unwrap();
+        *rows.entry(camera).or_default() += 1;
+    }
+    let lost_part = TakeReader::open(Path::new(&lost.dir)).unwrap();
+    let journaled = lost_part.steps().unwrap();
+    for cam in 0..140u32 {
+        let want = if lost.cameras.contains(&cam) {
+            let ok = journaled
+                .iter()
+                .filter(|r| r.cameras.get(&cam) == Some(&CameraFrameStatus::Ok))
+                .count() as u64;
+            900 - ok
+        } else {
+            0
+        };
+        assert_eq!(
+            rows.get(&cam).copied().unwrap_or(0),
+            want,
+            "missing rows of camera {cam}"
+        );
+        assert!(
+            export.join("image").join(format!("cam{cam}.zip")).exists(),
+            "camera {cam} exported"
+        );
+    }
 }
 
 #[test]
