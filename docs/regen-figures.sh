@@ -25,7 +25,7 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
-all=(gige_receive relight led_bus frame_clock preview render plan ingest u3v_stream_bench)
+all=(gige_receive relight led_bus frame_clock preview render plan nodes ingest u3v_stream_bench)
 quick=0
 if [[ "${1:-}" == "--quick" ]]; then
     quick=1
@@ -108,6 +108,8 @@ bench lightstage-daemon preview 1
 bench lightstage-simulator render 1
 bench lightstage-patterns plan 1 --summary
 example lightstage-simulator u3v_stream_bench "$u3v_runs"
+# nodes repeats its own pairs of captures (single process, then split).
+bench lightstage-daemon nodes 1
 bench lightstage-daemon ingest 1
 
 cargo build -q --release -p lightstage-daemon

@@ -9,6 +9,10 @@
 //! processes together, the node's own CPU per GB (from its exit line), and
 //! the controller's CPU per frame with nodes (all CPU minus the node's,
 //! over frames triggered; it includes the simulated cameras' sending).
+//! Each CPU figure is marginal: a take at `--fps` less an equally long one
+//! at a fifth of the rate, so that start-up and what costs per second
+//! whatever the frames (the simulated dome's emulated LED buses and idle
+//! cameras, the heartbeats) cancel, and what is left is the cost per frame.
 //!
 //! `cargo bench -p lightstage-daemon --bench nodes [-- --cameras K --fps F
 //! --seconds S --runs R | --quick]`. Takes go under `$LIGHTSTAGE_BENCH_DIR`
@@ -18,6 +22,7 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 
+#[derive(Debug, Clone, Copy)]
 struct Setup {
     cameras: u32,
     fps: f64,
@@ -26,10 +31,14 @@ struct Setup {
 }
 
 fn args() -> Setup {
+    // One camera at 10 fps: the simulated camera that makes and sends the
+    // frames runs on the same two cores at about 4.5 CPU s/GB, so one
+    // camera at 30 fps (0.33 GB/s) already saturates them and both ways
+    // drop frames: the ratio would measure contention, not the split.
     let mut setup = Setup {
-        cameras: 2,
-        fps: 30.0,
-        seconds: 6.0,
+        cameras: 1,
+        fps: 10.0,
+        seconds: 10.0,
         runs: 3,
     };
     let argv: Vec<String> = std::env::args().collect();
@@ -61,6 +70,10 @@ fn children_cpu_s() -> f64 {
 }
 
 struct Measured {
+    gb: f64,
+    cpu_s: f64,
+    node_cpu_s: Option<f64>,
+    frames: f64,
     gb_per_s: f64,
     cpu_s_per_gb: f64,
     node_cpu_s_per_gb: Option<f64>,
@@ -68,7 +81,7 @@ struct Measured {
     missing: u64,
 }
 
-fn capture(setup: &Setup, dir: &Path, nodes: bool) -> Measured {
+fn capture(setup: &Setup, seconds: f64, dir: &Path, nodes: bool) -> Measured {
     let ids: Vec<String> = (0..setup.cameras).map(|c| c.to_string()).collect();
     let out = dir.join(if nodes { "split" } else { "single" });
     let before = children_cpu_s();
@@ -87,7 +100,7 @@ fn capture(setup: &Setup, dir: &Path, nodes: bool) -> Measured {
         "--fps",
         &setup.fps.to_string(),
         "--seconds",
-        &setup.seconds.to_string(),
+        &seconds.to_string(),
     ])
     .arg("--out")
     .arg(&out)
@@ -119,6 +132,10 @@ fn capture(setup: &Setup, dir: &Path, nodes: bool) -> Measured {
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(dir.join("node-data"));
     Measured {
+        gb,
+        cpu_s,
+        node_cpu_s,
+        frames,
         gb_per_s: gb / (frames / setup.fps),
         cpu_s_per_gb: cpu_s / gb,
         node_cpu_s_per_gb: node_cpu_s.map(|n| n / gb),
@@ -126,6 +143,37 @@ fn capture(setup: &Setup, dir: &Path, nodes: bool) -> Measured {
         missing: summary["frames_missing"].as_u64().unwrap(),
     }
 }
+
+/// The same take at `setup.fps` less one at a fifth of it, equally long,
+/// so that what costs per second whatever the frames (the simulated dome's
+/// emulated buses and idle cameras, heartbeats) and start-up both cancel:
+/// the CPU figures are per GB and per frame of the difference.
+fn marginal(setup: &Setup, dir: &Path, nodes: bool) -> Measured {
+    let slow = Setup {
+        fps: setup.fps / LOW_RATE_DIVISOR,
+        ..*setup
+    };
+    let short = capture(&slow, setup.seconds, dir, nodes);
+    let long = capture(setup, setup.seconds, dir, nodes);
+    let gb = long.gb - short.gb;
+    let frames = long.frames - short.frames;
+    let cpu_s = long.cpu_s - short.cpu_s;
+    let node_cpu_s = long.node_cpu_s.zip(short.node_cpu_s).map(|(l, s)| l - s);
+    Measured {
+        gb,
+        cpu_s,
+        node_cpu_s,
+        frames,
+        gb_per_s: long.gb_per_s,
+        cpu_s_per_gb: cpu_s / gb,
+        node_cpu_s_per_gb: node_cpu_s.map(|n| n / gb),
+        controller_cpu_us_per_frame: node_cpu_s.map(|n| (cpu_s - n) / frames * 1e6),
+        missing: long.missing + short.missing,
+    }
+}
+
+/// The slower take [`marginal`] subtracts runs at this fraction of the rate.
+const LOW_RATE_DIVISOR: f64 = 5.0;
 
 fn median_spread(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
@@ -145,8 +193,8 @@ fn main() {
     );
     let (mut single, mut split) = (Vec::new(), Vec::new());
     for run in 0..setup.runs {
-        let s = capture(&setup, dir.path(), false);
-        let n = capture(&setup, dir.path(), true);
+        let s = marginal(&setup, dir.path(), false);
+        let n = marginal(&setup, dir.path(), true);
         println!(
             "{run} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {} / {}",
             s.gb_per_s,
@@ -170,6 +218,8 @@ fn main() {
     let (ctl_us, ctl_spread) = med(&split, |m| {
         m.controller_cpu_us_per_frame.unwrap_or(f64::NAN)
     });
+    let (s_missing, _) = med(&single, |m| m.missing as f64);
+    let (n_missing, _) = med(&split, |m| m.missing as f64);
     let gbs_ratio = n_gbs / s_gbs;
     let cpu_ratio = s_cpu / n_cpu;
     println!(
@@ -195,10 +245,14 @@ fn main() {
                 ("split_gb_per_s", n_gbs, "GB/s"),
                 ("gb_per_s_ratio", gbs_ratio, "ratio"),
                 ("single_cpu_s_per_gb", s_cpu, "CPU s/GB"),
+                ("single_cpu_s_per_gb_spread", s_cpu_spread, "CPU s/GB"),
                 ("split_cpu_s_per_gb", n_cpu, "CPU s/GB"),
+                ("split_cpu_s_per_gb_spread", n_cpu_spread, "CPU s/GB"),
                 ("cpu_efficiency_ratio", cpu_ratio, "ratio"),
                 ("node_cpu_s_per_gb", node_cpu, "CPU s/GB"),
                 ("controller_cpu_us_per_frame", ctl_us, "us/frame"),
+                ("single_frames_missing", s_missing, "frames"),
+                ("split_frames_missing", n_missing, "frames"),
             ],
         )
     );

@@ -251,7 +251,12 @@ pub(crate) fn report_benches(summaries: &Path, docs: &Path) -> anyhow::Result<()
     blocks.sort();
     blocks.dedup();
     // The reports fill their own blocks (`lightstage report KIND --docs`).
-    let by_reports = ["envmap-resolution", "pattern-family", "relight-cost"];
+    let by_reports = [
+        "envmap-resolution",
+        "pattern-family",
+        "relight-cost",
+        "node-shapes",
+    ];
     for block in blocks
         .iter()
         .filter(|b| !benches.contains(&b.as_str()) && !by_reports.contains(&b.as_str()))
