@@ -219,7 +219,12 @@ fn lost_packets_are_recovered_by_packet_resend() {
     camera.execute(Feature::AcquisitionStop).unwrap();
     let c = stream.counters();
     assert!(c.resend_requests >= 3, "{c:?}");
-    assert_eq!(c.recovered_packets, 4, "{c:?}");
+    // Every dropped packet came back by resend. A packet the scheduler
+    // delayed past the resend timeout is asked for again and counted too
+    // (its late original is then a duplicate), so on a loaded host this
+    // can exceed the four dropped.
+    assert!(c.recovered_packets >= 4, "{c:?}");
+    assert!(c.recovered_packets <= 4 + c.duplicates, "{c:?}");
 }
 
 #[test]
