@@ -101,6 +101,7 @@ fn ingest_once(root: &Path, case: &Case) -> (f64, u64) {
         disk_errors: disk_tx,
         bytes_written: Arc::new(AtomicU64::new(0)),
         frames_ok: Arc::new(AtomicU64::new(0)),
+        cpu_ns: Arc::new(AtomicU64::new(0)),
     })
     .expect("the writer threads start");
     // Each camera's pool, filled as a driver would have.

@@ -5,8 +5,10 @@
 //! LEDs, the trigger and, here, the simulated cameras themselves).
 //!
 //! Printed per run and as medians with spreads: captured GB/s (bytes
-//! written over the take's trigger time), CPU seconds per GB for all the
-//! processes together, the node's own CPU per GB (from its exit line), and
+//! written over the take's trigger time), CPU seconds per GB of the
+//! ingest threads (camera and writer threads, `ingest_cpu_s` of the
+//! summary: the cost the split must not raise), CPU seconds per GB for all
+//! the processes together, the node's own CPU per GB (from its exit line), and
 //! the controller's CPU per frame with nodes (all CPU minus the node's,
 //! over frames triggered; it includes the simulated cameras' sending).
 //! Each CPU figure is marginal: a take at `--fps` less an equally long one
@@ -72,6 +74,9 @@ fn children_cpu_s() -> f64 {
 struct Measured {
     gb: f64,
     cpu_s: f64,
+    /// The camera and writer threads' CPU, on whichever host ran them.
+    ingest_cpu_s: f64,
+    ingest_cpu_s_per_gb: f64,
     node_cpu_s: Option<f64>,
     frames: f64,
     gb_per_s: f64,
@@ -131,9 +136,14 @@ fn capture(setup: &Setup, seconds: f64, dir: &Path, nodes: bool) -> Measured {
         });
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(dir.join("node-data"));
+    let ingest_cpu_s = summary["ingest_cpu_s"]
+        .as_f64()
+        .expect("the summary has ingest_cpu_s");
     Measured {
         gb,
         cpu_s,
+        ingest_cpu_s,
+        ingest_cpu_s_per_gb: ingest_cpu_s / gb,
         node_cpu_s,
         frames,
         gb_per_s: gb / (frames / setup.fps),
@@ -159,9 +169,12 @@ fn marginal(setup: &Setup, dir: &Path, nodes: bool) -> Measured {
     let frames = long.frames - short.frames;
     let cpu_s = long.cpu_s - short.cpu_s;
     let node_cpu_s = long.node_cpu_s.zip(short.node_cpu_s).map(|(l, s)| l - s);
+    let ingest_cpu_s = long.ingest_cpu_s - short.ingest_cpu_s;
     Measured {
         gb,
         cpu_s,
+        ingest_cpu_s,
+        ingest_cpu_s_per_gb: ingest_cpu_s / gb,
         node_cpu_s,
         frames,
         gb_per_s: long.gb_per_s,
@@ -196,9 +209,11 @@ fn main() {
         let s = marginal(&setup, dir.path(), false);
         let n = marginal(&setup, dir.path(), true);
         println!(
-            "{run} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {} / {}",
+            "{run} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {} / {}",
             s.gb_per_s,
             n.gb_per_s,
+            s.ingest_cpu_s_per_gb,
+            n.ingest_cpu_s_per_gb,
             s.cpu_s_per_gb,
             n.cpu_s_per_gb,
             n.node_cpu_s_per_gb.unwrap_or(f64::NAN),
@@ -215,6 +230,9 @@ fn main() {
     let (s_cpu, s_cpu_spread) = med(&single, |m| m.cpu_s_per_gb);
     let (n_cpu, n_cpu_spread) = med(&split, |m| m.cpu_s_per_gb);
     let (node_cpu, _) = med(&split, |m| m.node_cpu_s_per_gb.unwrap_or(f64::NAN));
+    let (s_ing, s_ing_spread) = med(&single, |m| m.ingest_cpu_s_per_gb);
+    let (n_ing, n_ing_spread) = med(&split, |m| m.ingest_cpu_s_per_gb);
+    let ingest_ratio = s_ing / n_ing;
     let (ctl_us, ctl_spread) = med(&split, |m| {
         m.controller_cpu_us_per_frame.unwrap_or(f64::NAN)
     });
@@ -244,6 +262,15 @@ fn main() {
                 ("single_gb_per_s", s_gbs, "GB/s"),
                 ("split_gb_per_s", n_gbs, "GB/s"),
                 ("gb_per_s_ratio", gbs_ratio, "ratio"),
+                ("single_ingest_cpu_s_per_gb", s_ing, "CPU s/GB"),
+                (
+                    "single_ingest_cpu_s_per_gb_spread",
+                    s_ing_spread,
+                    "CPU s/GB"
+                ),
+                ("split_ingest_cpu_s_per_gb", n_ing, "CPU s/GB"),
+                ("split_ingest_cpu_s_per_gb_spread", n_ing_spread, "CPU s/GB"),
+                ("ingest_cpu_efficiency_ratio", ingest_ratio, "ratio"),
                 ("single_cpu_s_per_gb", s_cpu, "CPU s/GB"),
                 ("single_cpu_s_per_gb_spread", s_cpu_spread, "CPU s/GB"),
                 ("split_cpu_s_per_gb", n_cpu, "CPU s/GB"),

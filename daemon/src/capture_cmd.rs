@@ -266,6 +266,9 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         "bytes_written": status.bytes_written,
     });
     let mut summary = summary;
+    if let Some(ns) = status.ingest_cpu_ns {
+        summary["ingest_cpu_s"] = (ns as f64 / 1e9).into();
+    }
     if !status.nodes.is_empty() {
         summary["nodes"] = serde_json::to_value(&status.nodes)?;
     }

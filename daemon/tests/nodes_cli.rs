@@ -205,6 +205,11 @@ fn a_three_node_take_captures_every_frame_in_its_step() {
     assert_eq!(summary["frames_mismatched"], 0);
     assert_eq!(summary["frames_captured"], 900 * 140);
     assert_eq!(summary["cameras"], 140);
+    // The nodes' ingest threads' CPU reaches the controller's summary.
+    assert!(
+        summary["ingest_cpu_s"].as_f64().is_some_and(|s| s > 0.0),
+        "{summary}"
+    );
     let parts = parts(&take);
     let nodes = summary_nodes(&summary);
     let mut all: Vec<u32> = Vec::new();

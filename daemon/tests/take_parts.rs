@@ -187,6 +187,7 @@ fn fixture() -> Fixture {
         bytes_written: 0,
         fps_achieved: 90.0,
         fps_source: lightstage_schemas::FpsSource::SyncClockModel,
+        ingest_cpu_ns: None,
     });
     ctrl.set_state(TakeState::Complete, None).unwrap();
     let secret = tmp.path().join("n1").join("takes").join("secret");

@@ -114,6 +114,10 @@ pub struct TakeStatus {
     pub late_frames: u64,
     /// Bytes of frames written.
     pub bytes_written: u64,
+    /// CPU time of the camera and writer threads over the take's hosts,
+    /// once the take has ended.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ingest_cpu_ns: Option<u64>,
     /// The capture nodes of a multi-part take (empty on one host).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub nodes: Vec<crate::nodes::NodeSummary>,

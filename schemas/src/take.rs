@@ -83,6 +83,11 @@ pub struct TakeOutcome {
     /// Triggers per second, from the measured trigger times.
     pub fps_achieved: f64,
     pub fps_source: FpsSource,
+    /// CPU time of the camera and writer threads (receive, check, write),
+    /// summed over this take's hosts: what ingest cost, apart from the
+    /// rest of the process.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ingest_cpu_ns: Option<u64>,
 }
 
 /// `takes/<take-id>/take.json`.

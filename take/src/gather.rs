@@ -175,6 +175,7 @@ pub fn gather(take: &MultiPartTake, out: &Path) -> Result<GatherSummary, TakeErr
         bytes_written: bytes_copied,
         fps_achieved: base.as_ref().map_or(0.0, |o| o.fps_achieved),
         fps_source: base.as_ref().map_or(FpsSource::None, |o| o.fps_source),
+        ingest_cpu_ns: base.as_ref().and_then(|o| o.ingest_cpu_ns),
     };
     let summary = GatherSummary {
         take: out.display().to_string(),

@@ -23,6 +23,7 @@ pub(crate) struct CameraLoop {
     pub(crate) report_tx: mpsc::Sender<FrameReport>,
     pub(crate) fault_tx: mpsc::Sender<Fault>,
     pub(crate) stop: Arc<AtomicBool>,
+    pub(crate) cpu_ns: Arc<std::sync::atomic::AtomicU64>,
     pub(crate) frames: u64,
     pub(crate) period_ns: u64,
     pub(crate) preview: Option<Duration>,
@@ -165,6 +166,8 @@ pub(crate) fn camera_loop(mut c: CameraLoop) {
         }
     }
     let _ = c.runner.stop();
+    c.cpu_ns
+        .fetch_add(super::ingest::thread_cpu_ns(), Ordering::Relaxed);
     let st = c.runner.stats();
     if std::env::var_os("LIGHTSTAGE_DEBUG").is_some() {
         eprintln!("camera {}: {st:?}", c.id);

@@ -57,6 +57,8 @@ pub struct WriterSetup {
     pub disk_errors: Sender<String>,
     pub bytes_written: Arc<AtomicU64>,
     pub frames_ok: Arc<AtomicU64>,
+    /// Each writer thread adds its CPU time when it ends.
+    pub cpu_ns: Arc<AtomicU64>,
 }
 
 /// The running writer threads.
@@ -82,6 +84,7 @@ impl Writers {
             let disk_errors = setup.disk_errors.clone();
             let bytes_written = Arc::clone(&setup.bytes_written);
             let frames_ok = Arc::clone(&setup.frames_ok);
+            let cpu_ns = Arc::clone(&setup.cpu_ns);
             let started = std::thread::Builder::new()
                 .name(format!("writer-{w}"))
                 .spawn(move || {
@@ -110,6 +113,7 @@ impl Writers {
                         }
                     }
                     w.flush_all();
+                    cpu_ns.fetch_add(thread_cpu_ns(), Ordering::Relaxed);
                 });
             match started {
                 Ok(t) => threads.push(t),
@@ -134,6 +138,13 @@ impl Writers {
             let _ = t.join();
         }
     }
+}
+
+/// CPU time the calling thread has used, ns (0 if the clock is missing).
+pub(crate) fn thread_cpu_ns() -> u64 {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
+        .unwrap_or(0)
 }
 
 /// Most frames of one camera written in one system call.
@@ -259,6 +270,8 @@ pub(crate) struct Ingest {
     disk: mpsc::Receiver<String>,
     frames_ok: Arc<AtomicU64>,
     bytes_written: Arc<AtomicU64>,
+    /// CPU time of the camera and writer threads, added as each ends.
+    cpu_ns: Arc<AtomicU64>,
     stop: Arc<AtomicBool>,
     /// Software-timed: each camera thread's trigger queue.
     ticks: Vec<Sender<u64>>,
@@ -303,6 +316,7 @@ impl Ingest {
         let (disk_tx, disk) = mpsc::channel::<String>();
         let frames_ok = Arc::new(AtomicU64::new(0));
         let bytes_written = Arc::new(AtomicU64::new(0));
+        let cpu_ns = Arc::new(AtomicU64::new(0));
         let files: Vec<Arc<CameraFile>> = cameras
             .iter()
             .filter_map(|id| writer.camera_handle(*id).ok())
@@ -318,6 +332,7 @@ impl Ingest {
             disk_errors: disk_tx,
             bytes_written: Arc::clone(&bytes_written),
             frames_ok: Arc::clone(&frames_ok),
+            cpu_ns: Arc::clone(&cpu_ns),
         }) {
             Ok(w) => w,
             Err(e) => return Err((e, runners)),
@@ -330,6 +345,7 @@ impl Ingest {
             disk,
             frames_ok,
             bytes_written,
+            cpu_ns,
             stop: Arc::new(AtomicBool::new(false)),
             ticks: Vec::new(),
             journal: Journal::new(cameras),
@@ -357,6 +373,7 @@ impl Ingest {
                 report_tx: report_tx.clone(),
                 fault_tx: fault_tx.clone(),
                 stop: Arc::clone(&ingest.stop),
+                cpu_ns: Arc::clone(&ingest.cpu_ns),
                 frames,
                 period_ns,
                 preview: options.preview_interval,
@@ -467,6 +484,12 @@ impl Ingest {
 
     pub(crate) fn frames_captured(&self) -> u64 {
         self.frames_ok.load(Ordering::Relaxed)
+    }
+
+    /// CPU time of the camera and writer threads that have ended (all of
+    /// them after [`Ingest::finish`]).
+    pub(crate) fn cpu_ns(&self) -> u64 {
+        self.cpu_ns.load(Ordering::Relaxed)
     }
 
     pub(crate) fn bytes_written(&self) -> u64 {

@@ -165,6 +165,8 @@ pub(crate) struct RemoteCounts {
     pub(crate) missing: u64,
     pub(crate) mismatched: u64,
     pub(crate) bytes: u64,
+    /// The nodes' ingest CPU, from their final outcomes.
+    pub(crate) ingest_cpu_ns: u64,
 }
 
 impl RemoteParts {
@@ -296,6 +298,12 @@ impl RemoteParts {
                 let due = triggered * view.cameras.len() as u64;
                 missing = due.saturating_sub(captured + mismatched);
             }
+            total.ingest_cpu_ns += view
+                .last
+                .as_ref()
+                .and_then(|p| p.outcome.as_ref())
+                .and_then(|o| o.ingest_cpu_ns)
+                .unwrap_or(0);
             total.captured += captured;
             total.missing += missing;
             total.mismatched += mismatched;

@@ -146,6 +146,7 @@ impl<'a> Run<'a> {
             bus_bytes_per_step: 0.0,
             late_frames: 0,
             bytes_written: 0,
+            ingest_cpu_ns: None,
             nodes: Vec::new(),
         };
         let mut run = Self {
@@ -468,6 +469,7 @@ impl<'a> Run<'a> {
     pub(crate) fn finalize(mut self, ingest: &Ingest, fps: (f64, FpsSource)) -> TakeStatus {
         self.take_marks(true);
         self.count(ingest);
+        self.status.ingest_cpu_ns = Some(ingest.cpu_ns() + self.remote.ingest_cpu_ns);
         (self.status.fps_achieved, self.status.fps_source) = fps;
         let (state, reason) = self
             .end
@@ -490,6 +492,7 @@ impl<'a> Run<'a> {
             bytes_written: s.bytes_written,
             fps_achieved: s.fps_achieved,
             fps_source: s.fps_source,
+            ingest_cpu_ns: s.ingest_cpu_ns,
         });
         if let Err(e) = self.set_state(state, Some(reason.clone())) {
             // The disk is full: give back the reserve and try once more.

@@ -256,6 +256,7 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
             bytes_written: 0,
             fps_achieved: 0.0,
             fps_source: lightstage_schemas::FpsSource::None,
+            ingest_cpu_ns: None,
         });
     TakeStatus {
         take_id: m.take_id.clone(),
@@ -274,6 +275,7 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
         bus_bytes_per_step: 0.0,
         late_frames: o.late_frames,
         bytes_written: o.bytes_written,
+        ingest_cpu_ns: o.ingest_cpu_ns,
         nodes: Vec::new(),
     }
 }

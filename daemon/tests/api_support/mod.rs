@@ -222,6 +222,7 @@ impl CaptureService for FakeService {
             bus_bytes_per_step: 0.0,
             late_frames: 0,
             bytes_written: 0,
+            ingest_cpu_ns: None,
             nodes: Vec::new(),
         });
         Ok(SessionCreated {
