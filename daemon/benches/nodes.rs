@@ -202,7 +202,7 @@ fn main() {
         setup.cameras, setup.fps, setup.seconds, setup.runs
     );
     println!(
-        "run | single GB/s | split GB/s | single CPU s/GB | split CPU s/GB | node CPU s/GB | controller CPU us/frame | missing"
+        "run | single GB/s | split GB/s | single ingest CPU s/GB | split ingest CPU s/GB | single CPU s/GB | split CPU s/GB | node CPU s/GB | controller CPU us/frame | missing"
     );
     let (mut single, mut split) = (Vec::new(), Vec::new());
     for run in 0..setup.runs {
@@ -247,7 +247,10 @@ fn main() {
         "median (spread): single {s_cpu:.3} ({s_cpu_spread:.3}) CPU s/GB, split {n_cpu:.3} ({n_cpu_spread:.3}) CPU s/GB: efficiency ratio {cpu_ratio:.3} (single / split)"
     );
     println!(
-        "node ingest {node_cpu:.3} CPU s/GB; controller {ctl_us:.0} ({ctl_spread:.0}) CPU us per frame with one node"
+        "median (spread): ingest threads single {s_ing:.3} ({s_ing_spread:.3}) CPU s/GB, split {n_ing:.3} ({n_ing_spread:.3}) CPU s/GB: ingest ratio {ingest_ratio:.3} (single / split)"
+    );
+    println!(
+        "node process {node_cpu:.3} CPU s/GB; controller {ctl_us:.0} ({ctl_spread:.0}) CPU us per frame with one node"
     );
     let setup_text = format!(
         "{} cameras 2668x4096 at {} fps, {} s, {} runs",
