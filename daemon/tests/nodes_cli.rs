@@ -657,3 +657,62 @@ fn a_node_that_refuses_the_token_is_refused_naming_it() {
         other => panic!("a 503 naming the node, not {other:?}"),
     }
 }
+
+#[test]
+fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
+    use lightstage_daemon::capture::remote::{NodeLink, NodeLossPolicy};
+    use lightstage_daemon::capture::rig::Rig;
+    use lightstage_daemon::service::CaptureService;
+    let _guard = ONE_DOME.lock().unwrap_or_else(|p| p.into_inner());
+    let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
+    let mut procs: Vec<(Child, String)> =
+        dirs.iter().map(|d| node_process(d.path(), TOKEN)).collect();
+    let dome = lightstage_schemas::DomeCalibration::simulated(&Default::default());
+    let mut rig = Rig::open_sim(&dome, lightstage_simulator::render::CI_SCALE, 3_000_000).unwrap();
+    rig.use_sim_gige().unwrap();
+    let cameras: Vec<u32> = (0..8).collect();
+    let dealt =
+        lightstage_daemon::nodes_plan::assign_cameras(&rig.calibration, &cameras, 2).unwrap();
+    let nodes = dealt
+        .iter()
+        .zip(&procs)
+        .map(|((name, ids), (_, addr))| {
+            let url = format!("http://{addr}");
+            (
+                name.clone(),
+                lightstage_schemas::NodeAssignment {
+                    url,
+                    cameras: ids.clone(),
+                },
+            )
+        })
+        .collect();
+    let link = NodeLink {
+        token: TOKEN.into(),
+        on_loss: NodeLossPolicy::Continue,
+    };
+    rig.set_nodes(nodes, link).unwrap();
+    let data = tempfile::tempdir().unwrap();
+    let (service, _) =
+        lightstage_daemon::capture::service::DomeService::new(rig, data.path()).unwrap();
+    let mut config = one_second_session();
+    config.cameras = Some(cameras.clone());
+    let created = service.create_session(config).unwrap();
+    service.start(&created.take_id).unwrap();
+    assert!(service.wait_idle(Duration::from_secs(120)), "the take ends");
+    let status = service.status(&created.take_id).unwrap();
+    for (child, _) in &mut procs {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+    assert_eq!(status.state, TakeState::Complete, "{status:?}");
+    assert_eq!(status.frames_missing, 0, "{status:?}");
+    assert_eq!(status.frames_captured, status.frames_triggered * 8);
+    let parts = parts(Path::new(&status.take));
+    assert_eq!(parts.parts.len(), 3, "the controller's part and two nodes'");
+    for part in parts.parts.iter().filter(|p| p.url.is_some()) {
+        assert_eq!(part.state, PartState::Complete, "{part:?}");
+        let (ok, _) = check_part(Path::new(&part.dir));
+        assert_eq!(ok, status.frames_triggered * part.cameras.len() as u64);
+    }
+}

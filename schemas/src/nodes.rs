@@ -60,6 +60,9 @@ pub enum PartState {
     Aborted,
     /// The node reported a fault.
     Failed,
+    /// Still ingesting: only in a running take's status, never in a
+    /// finished take's `parts.json`.
+    Capturing,
 }
 
 /// One part of `parts.json`.

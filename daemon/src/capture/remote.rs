@@ -391,8 +391,8 @@ fn part_state(view: &NodeView) -> PartState {
         Some(TakeState::Aborted) => PartState::Aborted,
         Some(TakeState::Failed) => PartState::Failed,
         Some(TakeState::Interrupted) => PartState::Interrupted,
-        // Still running: it is complete once it finalizes.
-        _ => PartState::Complete,
+        // Planned, armed or capturing: the finalize answer says how it ended.
+        _ => PartState::Capturing,
     }
 }
 
