@@ -16,7 +16,13 @@ SECRET=$(od -An -tx1 -N32 /dev/urandom | tr -d ' \n')
 sed -e "s|@DIR@|$DIR|g" -e "s|@SECRET@|$SECRET|g" "$HERE/garage.toml.in" >"$DIR/garage.toml"
 chmod 600 "$DIR/garage.toml"
 g() { "$GARAGE" -c "$DIR/garage.toml" "$@"; }
-g server >"$DIR/server.log" 2>&1 &
+if [ -f "$DIR/pid" ] && kill -0 "$(cat "$DIR/pid")" 2>/dev/null; then
+    echo "garage is already running (pid $(cat "$DIR/pid")); stop it with tests/garage/stop-garage.sh" >&2
+    exit 1
+fi
+# The binary itself in the background (not through a shell function, whose
+# subshell would be the pid recorded and killed).
+"$GARAGE" -c "$DIR/garage.toml" server >"$DIR/server.log" 2>&1 &
 PID=$!
 echo "$PID" >"$DIR/pid"
 for _ in $(seq 1 100); do
