@@ -187,6 +187,12 @@ fn a_disk_filled_by_another_process_fails_the_take_at_once() {
     assert!(steps.len() as u64 >= 180, "{} steps", steps.len());
     let ok = check_frames_readable(&take);
     assert_eq!(ok as u64, summary["frames_captured"].as_u64().unwrap());
+    // The counters are the journal's: they add up to its steps' frames.
+    let counted: u64 = ["frames_captured", "frames_missing", "frames_mismatched"]
+        .iter()
+        .map(|c| summary[c].as_u64().unwrap())
+        .sum();
+    assert_eq!(counted, steps.len() as u64 * cameras, "{summary}");
     let missing: u64 = steps
         .iter()
         .map(|s| {

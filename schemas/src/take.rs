@@ -74,7 +74,9 @@ pub enum FpsSource {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TakeOutcome {
     pub frames_triggered: u64,
-    /// Camera frames written with status ok.
+    /// Camera frames journaled `ok`: on disk and in the take's steps, so
+    /// that captured + missing + mismatched is the journaled steps times
+    /// the cameras.
     pub frames_captured: u64,
     pub frames_missing: u64,
     pub frames_mismatched: u64,

@@ -268,7 +268,7 @@ pub(crate) struct Ingest {
     reports: mpsc::Receiver<FrameReport>,
     faults: mpsc::Receiver<Fault>,
     disk: mpsc::Receiver<String>,
-    frames_ok: Arc<AtomicU64>,
+
     bytes_written: Arc<AtomicU64>,
     /// CPU time of the camera and writer threads, added as each ends.
     cpu_ns: Arc<AtomicU64>,
@@ -343,7 +343,6 @@ impl Ingest {
             reports,
             faults,
             disk,
-            frames_ok,
             bytes_written,
             cpu_ns,
             stop: Arc::new(AtomicBool::new(false)),
@@ -480,10 +479,6 @@ impl Ingest {
 
     pub(crate) fn is_dead(&self) -> bool {
         self.dead
-    }
-
-    pub(crate) fn frames_captured(&self) -> u64 {
-        self.frames_ok.load(Ordering::Relaxed)
     }
 
     /// CPU time of the camera and writer threads that have ended (all of

@@ -34,6 +34,9 @@ pub(crate) struct Journal {
     pub(crate) last_any: Instant,
     pending: BTreeMap<u64, PendingStep>,
     pub(crate) next: u64,
+    /// Camera-frames of journaled steps, by status: what the take holds,
+    /// so that they always sum to the journaled steps times the cameras.
+    pub(crate) ok: u64,
     pub(crate) missing: u64,
     pub(crate) mismatched: u64,
 }
@@ -48,6 +51,7 @@ impl Journal {
             last_any: Instant::now(),
             pending: BTreeMap::new(),
             next: 0,
+            ok: 0,
             missing: 0,
             mismatched: 0,
         }
@@ -109,7 +113,8 @@ impl Journal {
                 })
                 .collect();
             let count = |want| cameras.values().filter(|s| **s == want).count() as u64;
-            let (missing, mismatched) = (
+            let (ok, missing, mismatched) = (
+                count(CameraFrameStatus::Ok),
                 count(CameraFrameStatus::Missing),
                 count(CameraFrameStatus::Mismatch),
             );
@@ -131,6 +136,7 @@ impl Journal {
             })?;
             // Counted once the record is in the journal: a step whose line
             // could not be written is tried again, not counted again.
+            self.ok += ok;
             self.missing += missing;
             self.mismatched += mismatched;
             self.pending.remove(&f);

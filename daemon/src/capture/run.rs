@@ -448,7 +448,10 @@ impl<'a> Run<'a> {
     fn count(&mut self, ingest: &Ingest) {
         let r = self.remote;
         self.status.frames_triggered = self.triggered;
-        self.status.frames_captured = ingest.frames_captured() + r.captured;
+        // What the journal holds: a frame written after its step was given
+        // up on, or for a trigger the control thread never heard of, is on
+        // disk but not in the take.
+        self.status.frames_captured = ingest.journal.ok + r.captured;
         self.status.frames_missing = ingest.journal.missing + r.missing;
         self.status.frames_mismatched = ingest.journal.mismatched + r.mismatched;
         self.status.bytes_written = ingest.bytes_written() + r.bytes;
@@ -680,7 +683,7 @@ fn controller_part(dir: &str, state: PartState, local: &[u32], ingest: &Ingest) 
         cameras: local.to_vec(),
         state,
         reason: None,
-        frames_captured: ingest.frames_captured(),
+        frames_captured: ingest.journal.ok,
         frames_missing: ingest.journal.missing,
         frames_mismatched: ingest.journal.mismatched,
         lost_at_frame: None,
