@@ -267,10 +267,7 @@ impl Lights {
 
     /// The achieved rate from the measured trigger times.
     pub(crate) fn fps(&self, meter: &FpsMeter) -> (f64, FpsSource) {
-        match self.sync.as_ref() {
-            Some(sync) => meter.sync_fps(sync.clock_model().fit().ok()),
-            None => meter.host_fps(),
-        }
+        fps_of(self.sync.as_ref(), meter)
     }
 
     /// Software-timed frames that fired late.
@@ -291,11 +288,17 @@ impl Lights {
         if let Some(sync) = self.sync.as_mut() {
             let _ = sync.stop();
         }
-        let fps = match self.sync.as_ref() {
-            Some(sync) => meter.sync_fps(sync.clock_model().fit().ok()),
-            None => meter.host_fps(),
-        };
+        let fps = fps_of(self.sync.as_ref(), meter);
         rig.sync = self.sync.or(self.idle_sync);
         (failure, fps)
+    }
+}
+
+/// Hardware-triggered: the sync generator's times through its clock
+/// model; software-timed: the host's.
+fn fps_of(sync: Option<&Sync>, meter: &FpsMeter) -> (f64, FpsSource) {
+    match sync {
+        Some(sync) => meter.sync_fps(sync.clock_model().fit().ok()),
+        None => meter.host_fps(),
     }
 }

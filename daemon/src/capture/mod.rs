@@ -185,19 +185,16 @@ pub fn plan_take_as(
         (Some(ids), _) | (None, Some(ids)) => ids.clone(),
         (None, None) => dome.cameras.iter().map(|c| c.id).collect(),
     };
-    let remote: BTreeSet<u32> = dome
-        .devices
-        .iter()
-        .flat_map(|d| d.nodes.values())
-        .flat_map(|n| n.cameras.iter().copied())
-        .collect();
     let local: Vec<u32> = match &layout.local {
         Some(ids) => ids.clone(),
-        None => cameras
-            .iter()
-            .copied()
-            .filter(|c| !remote.contains(c))
-            .collect(),
+        None => {
+            let remote = remote::remote_cameras(dome);
+            cameras
+                .iter()
+                .copied()
+                .filter(|c| !remote.contains_key(c))
+                .collect()
+        }
     };
     let frames = plan.frame_count();
     let mut bytes_per_frame = 0u64;

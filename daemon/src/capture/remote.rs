@@ -100,35 +100,28 @@ fn node_device(e: &NodeError) -> CaptureError {
     }
 }
 
-/// The nodes of `dome` with the cameras of `cameras` each ingests.
-fn assignment(dome: &DomeCalibration, cameras: &[u32]) -> Vec<(String, String, Vec<u32>)> {
+/// A client for each node of `dome` that ingests any of `cameras`, with
+/// the ones it ingests.
+fn clients(
+    dome: &DomeCalibration,
+    cameras: &[u32],
+    link: &NodeLink,
+) -> Vec<(NodeClient, Vec<u32>)> {
     let Some(devices) = &dome.devices else {
         return Vec::new();
     };
     devices
         .nodes
         .iter()
-        .map(|(name, n)| {
+        .filter_map(|(name, n)| {
             let mine: Vec<u32> = n
                 .cameras
                 .iter()
                 .copied()
                 .filter(|c| cameras.contains(c))
                 .collect();
-            (name.clone(), n.url.clone(), mine)
+            (!mine.is_empty()).then(|| (NodeClient::new(name, &n.url, &link.token), mine))
         })
-        .filter(|(_, _, c)| !c.is_empty())
-        .collect()
-}
-
-fn clients(
-    dome: &DomeCalibration,
-    cameras: &[u32],
-    link: &NodeLink,
-) -> Result<Vec<(NodeClient, Vec<u32>)>, CaptureError> {
-    assignment(dome, cameras)
-        .into_iter()
-        .map(|(name, url, mine)| Ok((NodeClient::new(&name, &url, &link.token), mine)))
         .collect()
 }
 
@@ -136,11 +129,10 @@ fn clients(
 /// is created, so an unreachable node is refused before a take is written.
 pub fn check_nodes(dome: &DomeCalibration, link: &NodeLink) -> Result<(), CaptureError> {
     let all: Vec<u32> = dome.cameras.iter().map(|c| c.id).collect();
-    let clients = clients(dome, &all, link)?;
-    if clients.is_empty() {
-        return Ok(());
-    }
-    let only: Vec<NodeClient> = clients.into_iter().map(|(c, _)| c).collect();
+    let only: Vec<NodeClient> = clients(dome, &all, link)
+        .into_iter()
+        .map(|(c, _)| c)
+        .collect();
     for answer in on_each(&only, |_, c| c.info(PROBE_TIMEOUT)) {
         if let Err(e) = answer {
             return Err(node_device(&e));
@@ -176,7 +168,7 @@ impl RemoteParts {
         link: &NodeLink,
         request: &ArmRequest<'_>,
     ) -> Result<Option<Self>, CaptureError> {
-        let pairs = clients(request.calibration, request.cameras, link)?;
+        let pairs = clients(request.calibration, request.cameras, link);
         if pairs.is_empty() {
             return Ok(None);
         }

@@ -163,16 +163,6 @@ impl NodeClient {
         )
     }
 
-    pub fn stop(
-        &self,
-        take_id: &str,
-        stop: NodeStop,
-        timeout: Duration,
-    ) -> Result<NodeProgress, NodeError> {
-        let path = format!("/api/v1/takes/{take_id}/stop");
-        self.call(&path, Self::json(&stop), timeout)
-    }
-
     pub fn finalize(
         &self,
         take_id: &str,

@@ -33,9 +33,15 @@ pub struct PartControl {
     last_heartbeat: Mutex<Option<Instant>>,
     /// The whole take's trigger count once the controller ended it.
     final_triggered: Mutex<Option<u64>>,
-    /// The newest frame each camera delivered.
+    /// The newest frame each camera delivered, and the steps journaled,
+    /// as of the last share (every [`SHARE_EVERY`]).
     last_frames: Mutex<BTreeMap<u32, u64>>,
+    frames_journaled: AtomicU64,
 }
+
+/// How often the part thread copies its cameras' newest frames for the
+/// API: as often as the controller's heartbeats ask, not every pass.
+const SHARE_EVERY: Duration = Duration::from_millis(100);
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
@@ -61,6 +67,16 @@ impl PartControl {
 
     pub fn last_frames(&self) -> BTreeMap<u32, u64> {
         lock(&self.last_frames).clone()
+    }
+
+    /// Steps the part has journaled.
+    pub fn frames_journaled(&self) -> u64 {
+        self.frames_journaled.load(Ordering::SeqCst)
+    }
+
+    fn share(&self, journal: &crate::capture::journal::Journal) {
+        lock(&self.last_frames).clone_from(&journal.newest);
+        self.frames_journaled.store(journal.next, Ordering::SeqCst);
     }
 }
 
@@ -188,9 +204,15 @@ fn run_part(
         cameras: cameras.clone(),
         frames_planned: run.frames,
     }));
+    let mut shared_at = Instant::now();
     loop {
         part_pass(&mut run, &mut ingest, &mut walker, &plan, control);
-        if run.finished(&ingest) {
+        let finished = run.finished(&ingest);
+        if finished || shared_at.elapsed() >= SHARE_EVERY {
+            control.share(&ingest.journal);
+            shared_at = Instant::now();
+        }
+        if finished {
             break;
         }
     }
@@ -248,6 +270,5 @@ fn part_pass(
         ));
         run.ended_at = Some(Instant::now());
     }
-    *lock(&control.last_frames) = ingest.journal.newest.clone();
     run.progress(ingest, (0.0, FpsSource::None));
 }

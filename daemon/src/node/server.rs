@@ -236,20 +236,26 @@ fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, F
 fn node_progress(a: &Active) -> Option<NodeProgress> {
     let status = a.last.clone().or_else(|| a.control.run.status())?;
     let last = a.control.last_frames();
-    Some(progress_of(&status, &a.cameras, &last))
+    Some(progress_of(
+        &status,
+        &a.cameras,
+        &last,
+        a.control.frames_journaled(),
+    ))
 }
 
 fn progress_of(
     status: &TakeStatus,
     cameras: &[u32],
     last: &std::collections::BTreeMap<u32, u64>,
+    frames_journaled: u64,
 ) -> NodeProgress {
     NodeProgress {
         take_id: status.take_id.clone(),
         state: status.state,
         reason: status.reason.clone(),
         frames_planned: status.frames_planned,
-        frames_journaled: 0,
+        frames_journaled,
         frames_captured: status.frames_captured,
         frames_missing: status.frames_missing,
         frames_mismatched: status.frames_mismatched,
