@@ -24,6 +24,7 @@ pub mod api;
 pub mod dome;
 pub mod error;
 pub mod nodes;
+pub mod objects;
 pub mod plan;
 pub mod schema;
 pub mod session;
@@ -43,6 +44,7 @@ pub use nodes::{
     NodeArmRequest, NodeArmed, NodeAssignment, NodeCameraProgress, NodeHeartbeat, NodeInfo,
     NodeProgress, NodeStop, NodeSummary, PartState, TakePart, TakeParts,
 };
+pub use objects::{StoredObject, TakeObjects};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};
 pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;

@@ -79,5 +79,6 @@ pub fn all() -> Vec<(&'static str, String)> {
             pretty::<crate::NodeArmRequest>(),
         ),
         ("node_progress.schema.json", pretty::<crate::NodeProgress>()),
+        ("take_objects.schema.json", pretty::<crate::TakeObjects>()),
     ]
 }
