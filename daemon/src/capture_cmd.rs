@@ -73,6 +73,10 @@ pub(crate) struct CaptureArgs {
     /// What the take does when a capture node stops answering.
     #[arg(long, value_enum, default_value_t = NodeLossArg::Continue)]
     on_node_loss: NodeLossArg,
+    /// With --offload the take is pushed once it ends (with --nodes, each
+    /// node pushes its part, and this process its own files once they have).
+    #[command(flatten)]
+    offload: crate::offload_cmd::OffloadArgs,
 }
 
 /// `--on-node-loss`.
@@ -157,6 +161,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     if args.gige {
         rig.use_sim_gige().context("--gige")?;
     }
+    // The bucket is checked before anything is captured.
+    let uploader = args.offload.uploader()?;
     let _nodes = match args.nodes {
         Some(n) => Some(start_sim_nodes(&mut rig, n, args)?),
         None => {
@@ -275,7 +281,23 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     if let Some(latency_us) = lights_off_latency_us(&status.take) {
         summary["lights_off_latency_us"] = latency_us.into();
     }
+    // A failed push leaves the take as it is on disk; the summary says
+    // what happened and `lightstage take push` resumes.
+    let mut offload_error = None;
+    if let Some(uploader) = &uploader {
+        let dir = std::path::Path::new(&status.take);
+        match crate::offload_cmd::finish_capture_offload(uploader, &rig, dir, &status.take_id) {
+            Ok(v) => summary["offload"] = v,
+            Err(e) => {
+                summary["offload"] = serde_json::json!({ "error": format!("{e:#}") });
+                offload_error = Some(e);
+            }
+        }
+    }
     println!("{}", serde_json::to_string_pretty(&summary)?);
+    if let Some(e) = offload_error {
+        return Err(e);
+    }
     if status.state != lightstage_schemas::TakeState::Complete {
         bail!(
             "the take ended {:?}: {}",
@@ -286,27 +308,13 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `--nodes N` on the simulated dome: N node processes, the cameras dealt
-/// to them interleaved over the dome, and this rig their controller.
+/// `--nodes N` on the simulated dome: N node processes under
+/// `--node-data` (default `<out>-nodes`), this rig their controller.
 fn start_sim_nodes(
     rig: &mut Rig,
     n: u32,
     args: &CaptureArgs,
 ) -> anyhow::Result<crate::sim_nodes::SimNodes> {
-    let ids: Vec<u32> = match parse_cameras(&args.cameras)? {
-        Some(ids) => ids,
-        None => rig.calibration.cameras.iter().map(|c| c.id).collect(),
-    };
-    let assignment =
-        lightstage_daemon::nodes_plan::assign::assign_cameras(&rig.calibration, &ids, n as usize)
-            .context("--nodes")?;
-    let token = match std::env::var("LIGHTSTAGE_TOKEN") {
-        Ok(t) => t,
-        Err(_) => lightstage_daemon::api::token::generate()
-            .context("a token for the nodes")?
-            .expose()
-            .to_string(),
-    };
     let data_root = match &args.node_data {
         Some(d) => d.clone(),
         None => {
@@ -315,13 +323,15 @@ fn start_sim_nodes(
             args.out.with_file_name(name)
         }
     };
-    let (nodes, map) = crate::sim_nodes::SimNodes::spawn(&assignment, &data_root, &token)?;
-    let link = capture::remote::NodeLink {
-        token,
-        on_loss: args.on_node_loss.policy(),
-    };
-    rig.set_nodes(map, link).context("--nodes")?;
-    Ok(nodes)
+    crate::sim_nodes::start_for_rig(
+        rig,
+        n,
+        parse_cameras(&args.cameras)?,
+        &data_root,
+        None,
+        args.on_node_loss.policy(),
+        &args.offload.node_args(),
+    )
 }
 
 /// A calibration with `devices.nodes`: this rig is their controller, with

@@ -6,12 +6,14 @@
 //! capture pipeline ([`service`]), the HTTP API ([`api`]), the serve
 //! command's runner ([`serve_cmd`]) and the node plan ([`nodes_plan`]:
 //! which node ingests which camera, and how many a node can take). Only
-//! the daemon decides when a take is finished.
+//! the daemon decides when a take is finished. [`offload`] pushes finished
+//! takes to object storage in the background.
 
 pub mod api;
 pub mod frame_clock;
 pub mod node;
 pub mod nodes_plan;
+pub mod offload;
 pub mod serve_cmd;
 pub mod service;
 /// The take on disk lives in its own crate so the dataset tools read it too.

@@ -16,6 +16,7 @@ mod export_cmd;
 mod figures;
 mod node_cmd;
 mod nodes_cmd;
+mod offload_cmd;
 mod plan_cmd;
 mod relight_cmd;
 mod render_cmd;

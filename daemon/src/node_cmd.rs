@@ -28,6 +28,8 @@ pub(crate) struct NodeServeArgs {
     /// Where the node's parts (`<data>/takes/`) and its token live.
     #[arg(long)]
     data: PathBuf,
+    #[command(flatten)]
+    offload: crate::offload_cmd::OffloadArgs,
 }
 
 pub(crate) fn run(command: &NodeCommand) -> anyhow::Result<()> {
@@ -43,7 +45,16 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
     let (token, source) =
         api::token::load_or_create(&args.data, env_token.as_deref()).context("the node's token")?;
     eprintln!("lightstage node: {}", source.describe());
-    let (state, interrupted) = NodeState::open(&args.data, token).context("--data")?;
+    let (mut state, interrupted) = NodeState::open(&args.data, token).context("--data")?;
+    // Checked against the bucket before the node listens: a wrong target
+    // is refused now, not after the first part.
+    if let Some(offload) = args.offload.start()? {
+        eprintln!(
+            "lightstage node: offloading finished parts to {}",
+            offload.status().target
+        );
+        state = state.with_offload(offload);
+    }
     for id in interrupted {
         eprintln!(
             "lightstage node: marked part {id} interrupted (the node died while capturing it)"

@@ -45,6 +45,21 @@ pub(crate) struct ServeArgs {
     /// What a take does when a capture node (`devices.nodes`) stops answering.
     #[arg(long, value_enum, default_value_t = crate::capture_cmd::NodeLossArg::Continue)]
     on_node_loss: crate::capture_cmd::NodeLossArg,
+    /// With --sim: reach the cameras as GigE Vision devices on loopback.
+    #[arg(long, requires = "sim")]
+    gige: bool,
+    /// With --sim --gige: start N capture nodes (`lightstage node serve`
+    /// processes on loopback ports) sharing the cameras; the daemon is
+    /// their controller for every take. They stop when it does.
+    #[arg(long, requires = "gige", value_parser = clap::value_parser!(u32).range(1..=64))]
+    nodes: Option<u32>,
+    /// Where the --nodes processes keep their parts (default: `<data>/nodes`).
+    #[arg(long, requires = "nodes")]
+    node_data: Option<PathBuf>,
+    /// Each take's own files are pushed when it ends; with --nodes, every
+    /// node pushes its parts too.
+    #[command(flatten)]
+    offload: crate::offload_cmd::OffloadArgs,
 }
 
 pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
@@ -67,9 +82,35 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
+    if args.gige {
+        rig.use_sim_gige().context("--gige")?;
+    }
+    let offloader = args.offload.start()?;
+    let _nodes = match args.nodes {
+        Some(n) => {
+            // The nodes share the daemon's token.
+            let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
+            let (token, _) =
+                lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
+                    .context("the API token")?;
+            let data_root = args.node_data.clone().unwrap_or_else(|| args.data.join("nodes"));
+            let nodes = crate::sim_nodes::start_for_rig(
+                &mut rig,
+                n,
+                None,
+                &data_root,
+                Some(token.expose()),
+                args.on_node_loss.policy(),
+                &args.offload.node_args(),
+            )?;
+            Some(nodes)
+        }
+        None => None,
+    };
     // With `devices.nodes` the daemon is the nodes' controller: they share
     // its token.
-    if rig
+    if args.nodes.is_none()
+        && rig
         .calibration
         .devices
         .as_ref()
@@ -92,6 +133,23 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         DomeService::with_options(rig, &args.data, options).context("--data")?;
     for id in interrupted {
         eprintln!("lightstage: marked take {id} interrupted (the daemon died while capturing it)");
+    }
+    if let Some(offloader) = &offloader {
+        eprintln!(
+            "lightstage: offloading finished takes to {}",
+            offloader.status().target
+        );
+        let offloader = std::sync::Arc::clone(offloader);
+        service.set_after_take(std::sync::Arc::new(move |dir, status| {
+            let job = lightstage_daemon::offload::OffloadJob {
+                take_id: status.take_id.clone(),
+                dir: dir.to_path_buf(),
+                part: None,
+            };
+            if let Err(e) = offloader.enqueue(job) {
+                eprintln!("lightstage: {e}");
+            }
+        }));
     }
     eprintln!("lightstage: takes under {}", service.takes_root().display());
     serve_cmd::serve(Arc::new(service), args.bind, &args.data)?;

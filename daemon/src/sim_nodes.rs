@@ -4,6 +4,7 @@
 //! real node loss.
 
 use std::collections::BTreeMap;
+use std::ffi::OsString;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -11,6 +12,7 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
+use lightstage_daemon::capture::{self, rig::Rig};
 use lightstage_schemas::NodeAssignment;
 
 /// How long a node process may take to listen.
@@ -31,6 +33,7 @@ impl SimNodes {
         assignment: &[(String, Vec<u32>)],
         data_root: &Path,
         token: &str,
+        node_args: &[OsString],
     ) -> anyhow::Result<(Self, BTreeMap<String, NodeAssignment>)> {
         let exe = std::env::current_exe().context("the lightstage binary")?;
         let mut nodes = Self {
@@ -42,6 +45,7 @@ impl SimNodes {
             let mut child = Command::new(&exe)
                 .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
                 .arg(&data)
+                .args(node_args)
                 .env("LIGHTSTAGE_TOKEN", token)
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
@@ -120,4 +124,37 @@ impl Drop for SimNodes {
             }
         }
     }
+}
+
+/// `--nodes N` on the simulated dome: N node processes (each given
+/// `node_args`), `cameras` (default: all) dealt to them interleaved over
+/// the dome, and `rig` their controller. They share `token` (default:
+/// `LIGHTSTAGE_TOKEN`, else a new one).
+pub(crate) fn start_for_rig(
+    rig: &mut Rig,
+    n: u32,
+    cameras: Option<Vec<u32>>,
+    data_root: &Path,
+    token: Option<&str>,
+    on_loss: capture::remote::NodeLossPolicy,
+    node_args: &[OsString],
+) -> anyhow::Result<SimNodes> {
+    let ids: Vec<u32> = match cameras {
+        Some(ids) => ids,
+        None => rig.calibration.cameras.iter().map(|c| c.id).collect(),
+    };
+    let assignment =
+        lightstage_daemon::nodes_plan::assign::assign_cameras(&rig.calibration, &ids, n as usize)
+            .context("--nodes")?;
+    let token = match token.map(str::to_owned).or_else(|| std::env::var("LIGHTSTAGE_TOKEN").ok()) {
+        Some(t) => t,
+        None => lightstage_daemon::api::token::generate()
+            .context("a token for the nodes")?
+            .expose()
+            .to_string(),
+    };
+    let (nodes, map) = SimNodes::spawn(&assignment, data_root, &token, node_args)?;
+    let link = capture::remote::NodeLink { token, on_loss };
+    rig.set_nodes(map, link).context("--nodes")?;
+    Ok(nodes)
 }

@@ -42,7 +42,8 @@ pub use dome::{
 pub use error::{DocumentError, ValidationError};
 pub use nodes::{
     NodeArmRequest, NodeArmed, NodeAssignment, NodeCameraProgress, NodeHeartbeat, NodeInfo,
-    NodeProgress, NodeStop, NodeSummary, PartState, TakePart, TakeParts,
+    NodeProgress, NodeStop, NodeSummary, OffloadOutcome, OffloadProgress, OffloadStatus, PartState,
+    TakePart, TakeParts,
 };
 pub use objects::{StoredObject, TakeObjects};
 pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};

@@ -143,6 +143,11 @@ pub struct NodeArmRequest {
     pub cameras: Vec<u32>,
     /// Externally triggered (false: the controller software-triggers).
     pub hardware_trigger: bool,
+    /// The part's name in `parts.json` (`node-1`): where a node's offload
+    /// puts the part's own files in object storage
+    /// (`<take-id>/parts/<part>/`). Absent from older controllers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<String>,
 }
 
 /// The node's answer once its cameras are armed and streaming.
@@ -216,4 +221,56 @@ pub struct NodeInfo {
     /// The node's takes directory.
     pub takes: String,
     pub node_unix_ns: u64,
+    /// Where finished parts are pushed (`--offload`), and how far it got.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offload: Option<OffloadStatus>,
+}
+
+/// A host's offload of finished takes (or parts) to object storage: one
+/// upload at a time, in the order the takes ended.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct OffloadStatus {
+    /// `s3://BUCKET/PREFIX`: each take lands at `<target>/<take-id>/`.
+    pub target: String,
+    /// The bandwidth cap, bytes per second; absent when uncapped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_limit_bytes_per_s: Option<u64>,
+    /// Takes waiting, oldest first.
+    pub queued: Vec<String>,
+    /// The upload under way.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub active: Option<OffloadProgress>,
+    /// The most recent finished uploads (at most `OFFLOAD_HISTORY`), oldest
+    /// first.
+    pub finished: Vec<OffloadOutcome>,
+}
+
+/// How many finished uploads an [`OffloadStatus`] keeps.
+pub const OFFLOAD_HISTORY: usize = 64;
+
+/// An upload under way.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct OffloadProgress {
+    pub take_id: String,
+    pub bytes_sent: u64,
+    pub bytes_total: u64,
+}
+
+/// A finished upload.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct OffloadOutcome {
+    pub take_id: String,
+    /// True when every object is in the bucket with its checksum.
+    pub ok: bool,
+    /// Bytes sent in this upload (objects already complete are not re-sent).
+    pub bytes_sent: u64,
+    pub objects: u64,
+    pub duration_ns: u64,
+    /// Why it failed; a later push of the same take resumes it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Whether this upload wrote the take's `objects.json` (every part and
+    /// the controller had pushed).
+    #[serde(default)]
+    pub finalized: bool,
 }

@@ -180,6 +180,7 @@ impl RemoteParts {
                 config: request.config.clone(),
                 cameras: pairs[k].1.clone(),
                 hardware_trigger: request.hardware_trigger,
+                part: Some(client.name.clone()),
             };
             client.arm(&arm, ARM_TIMEOUT)
         });

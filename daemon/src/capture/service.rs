@@ -97,7 +97,12 @@ struct Inner {
     totals: Mutex<Totals>,
     events: broadcast::Sender<ProgressEvent>,
     run_options: RunOptions,
+    after_take: Mutex<Option<AfterTake>>,
 }
+
+/// Called on a take's control thread once its final state is on disk, with
+/// the take's directory (e.g. to queue its offload).
+pub type AfterTake = Arc<dyn Fn(&Path, &TakeStatus) + Send + Sync>;
 
 /// The daemon's sessions over one rig.
 #[derive(Clone)]
@@ -159,10 +164,16 @@ impl DomeService {
                     totals: Mutex::new(Totals::default()),
                     events,
                     run_options,
+                    after_take: Mutex::new(None),
                 }),
             },
             interrupted,
         ))
+    }
+
+    /// Calls `hook` after every take this service runs from now on.
+    pub fn set_after_take(&self, hook: AfterTake) {
+        *lock(&self.inner.after_take) = Some(hook);
     }
 
     pub fn takes_root(&self) -> &Path {
@@ -404,6 +415,10 @@ impl CaptureService for DomeService {
                     t.bytes_written += status.bytes_written;
                 }
                 lock(&inner.finished).insert(status.take_id.clone(), status.clone());
+                let hook = lock(&inner.after_take).clone();
+                if let Some(hook) = hook {
+                    hook(&inner.takes_root.join(&status.take_id), &status);
+                }
                 *lock(&inner.active) = None;
                 // Wakes anyone waiting for the take to end.
                 let _ = events.send(ProgressEvent::State {

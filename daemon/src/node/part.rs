@@ -89,15 +89,26 @@ pub fn spawn_part(
     options: RunOptions,
     armed: mpsc::Sender<Result<NodeArmed, CaptureError>>,
     done: mpsc::Sender<Option<TakeStatus>>,
+    after: AfterPart,
 ) -> std::io::Result<std::thread::JoinHandle<Option<TakeStatus>>> {
     std::thread::Builder::new()
         .name(format!("part-{}", request.take_id))
         .spawn(move || {
+            let part = request.part.clone();
             let status = run_part(request, &takes_root, &control, &options, &armed);
+            // Before `done`: once finalize answers, the part is queued.
+            if let Some(s) = &status {
+                after(s, part);
+            }
             let _ = done.send(status.clone());
             status
         })
 }
+
+/// Called on the part's thread once its final state is on disk and before
+/// `finalize` answers, with the part's name from the arm request (e.g. to
+/// queue the part's offload).
+pub type AfterPart = Box<dyn FnOnce(&TakeStatus, Option<String>) + Send>;
 
 fn run_part(
     request: NodeArmRequest,

@@ -22,7 +22,8 @@ use lightstage_schemas::{
     TakeManifest, TakeStatus,
 };
 
-use super::part::{PartControl, spawn_part};
+use super::part::{AfterPart, PartControl, spawn_part};
+use crate::offload::{OffloadJob, Offloader};
 use crate::api::error::{Failure, parse_json};
 use crate::api::token::Token;
 use crate::api::{check_bearer, check_take_id};
@@ -57,6 +58,8 @@ pub struct NodeState {
     takes_root: PathBuf,
     active: Arc<Mutex<Option<Active>>>,
     options: RunOptions,
+    /// Pushes each finished part to object storage (`--offload`).
+    offload: Option<Arc<Offloader>>,
 }
 
 impl std::fmt::Debug for NodeState {
@@ -90,8 +93,32 @@ impl NodeState {
             takes_root: root,
             active: Arc::new(Mutex::new(None)),
             options,
+            offload: None,
         };
         Ok((state, interrupted))
+    }
+
+    /// Every part that ends is queued on `offload` (its own thread), so a
+    /// part's upload runs while the next part captures.
+    pub fn with_offload(mut self, offload: Arc<Offloader>) -> Self {
+        self.offload = Some(offload);
+        self
+    }
+
+    fn after_part(&self) -> AfterPart {
+        let offload = self.offload.clone();
+        let root = self.takes_root.clone();
+        Box::new(move |status: &TakeStatus, part: Option<String>| {
+            let Some(offload) = offload else { return };
+            let job = OffloadJob {
+                take_id: status.take_id.clone(),
+                dir: root.join(&status.take_id),
+                part,
+            };
+            if let Err(e) = offload.enqueue(job) {
+                eprintln!("lightstage node: {e}");
+            }
+        })
     }
 }
 
@@ -152,6 +179,7 @@ async fn node_info(State(state): State<NodeState>) -> Response {
             active_take: active,
             takes: state.takes_root.display().to_string(),
             node_unix_ns: take::unix_now_ns(),
+            offload: state.offload.as_ref().map(|o| o.status()),
         },
     )
 }
@@ -206,6 +234,7 @@ fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, F
         state.options.clone(),
         tx,
         done_tx,
+        state.after_part(),
     )
     .map_err(|e| {
         Failure::from(ServiceError::Device {

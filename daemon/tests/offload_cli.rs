@@ -1,0 +1,310 @@
+//! Offload against a real object store (Garage, `tests/garage/`): capture
+//! nodes push each finished part while the next take captures, the
+//! controller pushes its own files, and the last push writes the take's
+//! `objects.json`. Needs the AWS_* settings of `tests/garage/start-garage.sh`
+//! and LIGHTSTAGE_S3_BUCKET; skips without them, fails without them in CI.
+
+mod api_support;
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use api_support::request;
+use serde_json::{Value, json};
+
+const TOKEN: &str = "offload-test-token-0123456789abcdef";
+
+/// The bucket the tests push to, or `None` (skip) outside CI.
+fn bucket() -> Option<String> {
+    match std::env::var("LIGHTSTAGE_S3_BUCKET") {
+        Ok(b) if std::env::var("AWS_ENDPOINT_URL").is_ok() => Some(b),
+        _ if std::env::var_os("CI").is_some() => {
+            panic!("CI is set but the Garage settings are not: source $GARAGE_DIR/env (tests/garage/start-garage.sh)")
+        }
+        _ => {
+            eprintln!(
+                "skipping: no object store (run tests/garage/start-garage.sh and source /tmp/lightstage-garage/env)"
+            );
+            None
+        }
+    }
+}
+
+/// A prefix no other run uses.
+fn unique_prefix(name: &str) -> String {
+    let ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    format!("offload-tests/{name}-{}-{ns}", std::process::id())
+}
+
+fn lightstage(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(args)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .output()
+        .expect("lightstage runs")
+}
+
+fn verify(address: &str) -> Value {
+    let out = lightstage(&["take", "verify", address]);
+    assert!(
+        out.status.success(),
+        "verify {address}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("verify prints JSON")
+}
+
+#[test]
+fn capture_with_offload_pushes_every_part_and_the_take_verifies() {
+    let Some(bucket) = bucket() else { return };
+    let target = format!("s3://{bucket}/{}", unique_prefix("capture"));
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("takes");
+    let out = lightstage(&[
+        "capture",
+        "--sim",
+        "--gige",
+        "--nodes",
+        "2",
+        "--pattern",
+        "group5",
+        "--seconds",
+        "0.5",
+        "--cameras",
+        "0,1,2,3,4,5",
+        "--quiet",
+        "--offload",
+        &target,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let offload = &summary["offload"];
+    assert_eq!(offload["finalized"], true, "{summary}");
+    let nodes = offload["nodes"].as_object().unwrap();
+    assert_eq!(nodes.len(), 2, "{offload}");
+    for (name, outcome) in nodes {
+        assert_eq!(outcome["ok"], true, "{name}: {outcome}");
+        assert!(outcome["objects"].as_u64().unwrap() >= 2, "{name}: {outcome}");
+    }
+    let take_id = summary["take_id"].as_str().unwrap();
+    let address = offload["address"].as_str().unwrap();
+    assert_eq!(address, format!("{target}/{take_id}"));
+    let verified = verify(address);
+    // Every camera's frames and index are in the bucket, with the nodes'
+    // own files under parts/.
+    let keys: Vec<&str> = verified["objects"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|o| o["key"].as_str()).collect())
+        .unwrap_or_default();
+    for camera in 0..6 {
+        let raw = format!("cameras/{camera}.raw");
+        assert!(keys.contains(&raw.as_str()), "{raw} not in {keys:?}");
+    }
+    for node in ["node-1", "node-2"] {
+        let part_manifest = format!("parts/{node}/take.json");
+        assert!(
+            keys.contains(&part_manifest.as_str()),
+            "{part_manifest} not in {keys:?}"
+        );
+    }
+    // The export reads the take straight from the bucket.
+    let export = dir.path().join("export");
+    let out = lightstage(&["export", address, "--out", export.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(export.join("capture_meta.json").is_file());
+}
+
+/// `lightstage serve --sim --gige --nodes 2 --offload ...`, its stderr
+/// (and its nodes', which it forwards) read line by line.
+struct Daemon {
+    child: Child,
+    addr: SocketAddr,
+    lines: mpsc::Receiver<String>,
+    nodes: Vec<(String, String)>,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn serve(data: &Path, target: &str, rate_mb_s: &str) -> Daemon {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["serve", "--sim", "--gige", "--nodes", "2"])
+        .args(["--bind", "127.0.0.1:0", "--offload", target])
+        .args(["--offload-rate-mb-s", rate_mb_s, "--data"])
+        .arg(data)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the daemon starts");
+    let (tx, lines) = mpsc::channel();
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{line}");
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut nodes = Vec::new();
+    let addr = loop {
+        let line = lines
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the daemon logs where it listens");
+        // `node NAME pid PID url URL cameras N`
+        let words: Vec<&str> = line.split_whitespace().collect();
+        if words.first() == Some(&"node") && words.get(4) == Some(&"url") {
+            nodes.push((words[1].to_string(), words[5].to_string()));
+        }
+        if let Some(rest) = line.strip_prefix("lightstage: listening on ") {
+            break rest.split_whitespace().next().unwrap().parse().unwrap();
+        }
+    };
+    assert_eq!(nodes.len(), 2, "{nodes:?}");
+    Daemon {
+        child,
+        addr,
+        lines,
+        nodes,
+    }
+}
+
+impl Daemon {
+    fn post(&self, path: &str, body: &Value) -> Value {
+        let auth = format!("Bearer {TOKEN}");
+        let headers = [
+            ("content-type", "application/json"),
+            ("authorization", auth.as_str()),
+        ];
+        let body = body.to_string();
+        let r = request(self.addr, "POST", path, &headers, Some(body.as_bytes()));
+        assert!(r.status < 300, "{path}: {} {}", r.status, r.text());
+        r.json()
+    }
+
+    fn create(&self, seconds: f64, cameras: &[u32]) -> String {
+        let created = self.post(
+            "/api/v1/sessions",
+            &json!({
+                "pattern": {"kind": "group", "k": 5},
+                "duration": {"seconds": seconds},
+                "cameras": cameras,
+                "photosensitivity_acknowledged": true,
+            }),
+        );
+        created["take_id"].as_str().unwrap().to_owned()
+    }
+
+    /// Starts `take_id` and waits on the event stream for its end.
+    fn run(&self, take_id: &str) -> Value {
+        let mut events = api_support::EventStream::open(self.addr);
+        self.post(&format!("/api/v1/takes/{take_id}/start"), &json!({}));
+        loop {
+            let m = events.next_event();
+            let (Some("state"), Some(data)) = (m.field("event"), m.field("data")) else {
+                continue;
+            };
+            let data: Value = serde_json::from_str(data).unwrap();
+            let state = data["state"].as_str().unwrap_or_default();
+            if data["take_id"] == take_id && !matches!(state, "armed" | "capturing" | "planned") {
+                break;
+            }
+        }
+        request(self.addr, "GET", &format!("/api/v1/takes/{take_id}"), &[], None).json()
+    }
+
+    /// A node's `GET /api/v1/node`.
+    fn node_info(&self, url: &str) -> Value {
+        let addr: SocketAddr = url.trim_start_matches("http://").parse().unwrap();
+        let auth = format!("Bearer {TOKEN}");
+        request(addr, "GET", "/api/v1/node", &[("authorization", &auth)], None).json()
+    }
+
+    /// Waits until the daemon and both nodes have logged the push of
+    /// `take_id` (`offload: take ID pushed ...`).
+    fn wait_pushed(&self, take_ids: &[&str], deadline: Duration) -> Vec<String> {
+        let until = Instant::now() + deadline;
+        let mut seen = Vec::new();
+        let want = take_ids.len() * 3;
+        while seen.len() < want {
+            let left = until.saturating_duration_since(Instant::now());
+            let line = self
+                .lines
+                .recv_timeout(left)
+                .unwrap_or_else(|_| panic!("pushes logged so far: {seen:?}"));
+            assert!(!line.contains("offload: take") || !line.contains("failed"), "{line}");
+            if take_ids
+                .iter()
+                .any(|id| line.contains(&format!("offload: take {id} pushed")))
+            {
+                seen.push(line);
+            }
+        }
+        seen
+    }
+}
+
+#[test]
+fn nodes_offload_a_take_while_the_next_captures_without_losing_a_frame() {
+    let Some(bucket) = bucket() else { return };
+    let target = format!("s3://{bucket}/{}", unique_prefix("serve"));
+    let data = tempfile::tempdir().unwrap();
+    // Capped at 0.3 MB/s per host: the first take's parts (about 2.4 MB a
+    // node) take several seconds to push, longer than the second take.
+    let daemon = serve(data.path(), &target, "0.3");
+    let cameras: Vec<u32> = (0..20).collect();
+    let first = daemon.create(2.0, &cameras);
+    let status = daemon.run(&first);
+    assert_eq!(status["state"], "complete", "{status}");
+    let second = daemon.create(0.5, &cameras);
+    let status = daemon.run(&second);
+    assert_eq!(status["state"], "complete", "{status}");
+    assert_eq!(status["frames_missing"], 0, "{status}");
+    assert_eq!(status["frames_mismatched"], 0, "{status}");
+    // The second take was captured while the first was still being pushed.
+    let mut still_pushing = 0;
+    for (name, url) in &daemon.nodes {
+        let info = daemon.node_info(url);
+        let off = &info["offload"];
+        assert_eq!(off["target"], target.as_str(), "{name}: {info}");
+        assert_eq!(off["rate_limit_bytes_per_s"], 300_000, "{name}: {info}");
+        if off["active"]["take_id"] == first.as_str() {
+            still_pushing += 1;
+        }
+    }
+    assert!(
+        still_pushing > 0,
+        "no node was still pushing {first} when {second} had ended: the cap did not hold"
+    );
+    let pushed = daemon.wait_pushed(&[&first, &second], Duration::from_secs(240));
+    assert!(
+        pushed.iter().any(|l| l.contains("objects.json written")),
+        "{pushed:?}"
+    );
+    for id in [&first, &second] {
+        let verified = verify(&format!("{target}/{id}"));
+        assert!(verified["objects"].as_array().is_some_and(|o| o.len() >= 40), "{verified}");
+    }
+}
