@@ -10,8 +10,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
-use std::fs::File;
-use std::io::{self, BufWriter};
+use std::io;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -23,6 +22,7 @@ use lightstage_take::{FrameSlot, MultiPartTake, PartSources, TakeError};
 use serde_json::{Value, json};
 
 use crate::demosaic::{self, DemosaicError, Method};
+use crate::dest::{ExportDest, LocalDest};
 use crate::openexr::{self, OpenExrError, RgbImage};
 use crate::zip::{ZipError, ZipWriter};
 
@@ -154,6 +154,8 @@ pub enum MissingReason {
     NotWritten,
     /// The frame arrived incomplete.
     Incomplete,
+    /// The camera's task failed on every attempt: it has no archive.
+    TaskFailed,
 }
 
 impl MissingReason {
@@ -164,7 +166,22 @@ impl MissingReason {
             Self::Mismatch => "mismatch",
             Self::NotWritten => "not_written",
             Self::Incomplete => "incomplete",
+            Self::TaskFailed => "task_failed",
         }
+    }
+
+    /// The reason named `name` by [`MissingReason::as_str`].
+    pub fn parse(name: &str) -> Option<Self> {
+        [
+            Self::NotJournaled,
+            Self::Missing,
+            Self::Mismatch,
+            Self::NotWritten,
+            Self::Incomplete,
+            Self::TaskFailed,
+        ]
+        .into_iter()
+        .find(|r| r.as_str() == name)
     }
 }
 
@@ -200,8 +217,18 @@ pub enum ExportError {
         #[source]
         source: io::Error,
     },
-    #[error("--out {path}: the directory is not empty; export into a new or empty directory")]
-    OutNotEmpty { path: PathBuf },
+    #[error("--out {location}: the directory is not empty; export into a new or empty directory")]
+    OutNotEmpty { location: String },
+    #[error("{location}: {message}")]
+    Dest { location: String, message: String },
+    #[error("{location}: task marker: {message}")]
+    Marker { location: String, message: String },
+    #[error("camera {camera} is not one of the export's cameras {cameras}")]
+    NotExported { camera: u32, cameras: String },
+    #[error("finish: the tasks of cameras {cameras} have not completed (no marker under .tasks/); run them, or name them failed")]
+    Unfinished { cameras: String },
+    #[error("{location}: the export is finished already")]
+    AlreadyFinished { location: String },
     #[error("--cameras: camera {camera} is not recorded in this take; recorded: {recorded}")]
     UnknownCamera { camera: u32, recorded: String },
     #[error("take.json: camera {camera} is recorded but not in the take's calibration")]
@@ -263,19 +290,12 @@ pub enum ExportError {
         #[source]
         source: OpenExrError,
     },
-    #[error("{path}: {source}")]
+    #[error("{location}: {source}")]
     Zip {
-        path: PathBuf,
+        location: String,
         #[source]
         source: ZipError,
     },
-}
-
-fn io_at(path: &Path) -> impl FnOnce(io::Error) -> ExportError + '_ {
-    move |source| ExportError::Io {
-        path: path.to_owned(),
-        source,
-    }
 }
 
 /// A named span of frames, `start..end`.
@@ -456,14 +476,10 @@ fn kind_name(kind: StepKind) -> &'static str {
     }
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    std::fs::write(path, bytes).map_err(io_at(path))
-}
-
-fn write_json(path: &Path, value: &Value) -> Result<(), ExportError> {
+fn write_json(dest: &dyn ExportDest, rel: &str, value: &Value) -> Result<(), ExportError> {
     let mut text = serde_json::to_string_pretty(value).expect("a JSON value serializes");
     text.push('\n');
-    write_file(path, text.as_bytes())
+    dest.write(rel, text.as_bytes())
 }
 
 /// Why an image is absent, from the step record first, then the index.
@@ -610,6 +626,121 @@ pub fn export_goliath_take(
     out_dir: &Path,
     options: &ExportOptions,
 ) -> Result<ExportSummary, ExportError> {
+    export_goliath_to(take, &LocalDest::new(out_dir), options)
+}
+
+/// [`export_goliath_take`] into any destination, one camera after the
+/// other, through the same stages an executor runs as separate tasks
+/// ([`prepare_export`], [`PreparedExport::run_camera_task`],
+/// [`PreparedExport::finish`]), so the bytes are the same either way.
+pub fn export_goliath_to(
+    take: &MultiPartTake,
+    dest: &dyn ExportDest,
+    options: &ExportOptions,
+) -> Result<ExportSummary, ExportError> {
+    let prepared = prepare_export(take, options)?;
+    check_dest_empty(dest)?;
+    for &camera in prepared.cameras() {
+        prepared.run_camera_task(dest, camera)?;
+    }
+    prepared
+        .finish(dest, &[])?
+        .ok_or_else(|| ExportError::AlreadyFinished {
+            location: dest.location(CAPTURE_META),
+        })
+}
+
+/// The file whose presence marks an export finished; written last.
+pub const CAPTURE_META: &str = "capture_meta.json";
+/// Where the tasks leave their markers (removed by the finish step).
+pub const TASKS_DIR: &str = ".tasks/";
+
+/// A camera task's done marker: its archive is complete.
+pub fn done_marker(camera: u32) -> String {
+    format!("{TASKS_DIR}cam{camera}.json")
+}
+
+/// A camera task's progress marker, rewritten as it runs.
+pub fn progress_marker(camera: u32) -> String {
+    format!("{TASKS_DIR}cam{camera}.progress.json")
+}
+
+/// What a finished camera task leaves for the finish step.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CameraTaskMarker {
+    pub camera: u32,
+    /// Images in its `image/cam{ID}.zip`.
+    pub images: u64,
+    /// `(frame, reason)` of every absent image, in frame order.
+    pub missing: Vec<(u64, String)>,
+}
+
+/// A running camera task: who runs it and how far it got, for the
+/// executor's progress report and for finding a task's process.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TaskProgress {
+    pub camera: u32,
+    pub pid: u32,
+    pub frames_done: u64,
+    pub frames: u64,
+}
+
+/// The longest a progress marker may be.
+const PROGRESS_MARKER_LIMIT_BYTES: u64 = 4096;
+/// A progress marker is rewritten at most this often (and after the first frame).
+const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Refuses a destination that holds anything: an export never merges.
+pub fn check_dest_empty(dest: &dyn ExportDest) -> Result<(), ExportError> {
+    if dest.is_empty()? {
+        Ok(())
+    } else {
+        Err(ExportError::OutNotEmpty {
+            location: dest.location(""),
+        })
+    }
+}
+
+/// Reads a task's progress marker, `None` when there is none.
+pub fn read_progress(dest: &dyn ExportDest, camera: u32) -> Result<Option<TaskProgress>, ExportError> {
+    let rel = progress_marker(camera);
+    match dest.read(&rel, PROGRESS_MARKER_LIMIT_BYTES)? {
+        None => Ok(None),
+        Some(bytes) => serde_json::from_slice(&bytes)
+            .map(Some)
+            .map_err(|e| ExportError::Marker {
+                location: dest.location(&rel),
+                message: e.to_string(),
+            }),
+    }
+}
+
+/// Everything the camera tasks and the finish step share, computed from
+/// the take and the options alone: no output is read or written, so every
+/// task of an executor computes the same.
+#[derive(Debug)]
+pub struct PreparedExport<'a> {
+    take: &'a MultiPartTake,
+    options: &'a ExportOptions,
+    table: Vec<PatternTableEntry>,
+    light_index: BTreeMap<u32, usize>,
+    cameras: Vec<u32>,
+    steps_by_frame: BTreeMap<u64, StepRecord>,
+    start: u64,
+    end: u64,
+    journaled: u64,
+    frames: Vec<u64>,
+    spans: Vec<SegmentSpan>,
+    test_names: BTreeSet<String>,
+    warnings: Vec<String>,
+}
+
+/// The checks and the shared tables of an export: cameras, frames, steps,
+/// segments and the pattern table, each refused with a typed error.
+pub fn prepare_export<'a>(
+    take: &'a MultiPartTake,
+    options: &'a ExportOptions,
+) -> Result<PreparedExport<'a>, ExportError> {
     if options.full_duration == 0 || options.full_duration > i32::MAX as u32 {
         return Err(ExportError::FullDuration(options.full_duration));
     }
@@ -623,23 +754,7 @@ pub fn export_goliath_take(
         .map(|(i, l)| (l.id, i))
         .collect();
     check_table(&table, &light_index)?;
-
-    let cameras: Vec<u32> = match &options.cameras {
-        None => manifest.cameras.clone(),
-        Some(list) if list.is_empty() => return Err(ExportError::NoCameras),
-        Some(list) => {
-            if let Some(&camera) = list.iter().find(|c| !manifest.cameras.contains(c)) {
-                return Err(ExportError::UnknownCamera {
-                    camera,
-                    recorded: format!("{:?}", manifest.cameras),
-                });
-            }
-            list.clone()
-        }
-    };
-    if let Some(&camera) = cameras.iter().find(|&&c| dome.camera(c).is_none()) {
-        return Err(ExportError::UncalibratedCamera { camera });
-    }
+    let cameras = export_cameras(manifest, options)?;
 
     let mut steps_by_frame: BTreeMap<u64, StepRecord> = BTreeMap::new();
     for s in take.steps()? {
@@ -679,7 +794,52 @@ pub fn export_goliath_take(
     let mut warnings = Vec::new();
     let steps: Vec<StepRecord> = steps_by_frame.values().cloned().collect();
     let spans = segments(manifest, &steps, &take.events()?, &mut warnings);
-    let test_names: BTreeSet<String> = match &options.test_segments {
+    let test_names = test_segment_names(&spans, options)?;
+    Ok(PreparedExport {
+        take,
+        options,
+        table,
+        light_index,
+        cameras,
+        steps_by_frame,
+        start,
+        end,
+        journaled,
+        frames,
+        spans,
+        test_names,
+        warnings,
+    })
+}
+
+fn export_cameras(manifest: &TakeManifest, options: &ExportOptions) -> Result<Vec<u32>, ExportError> {
+    let cameras: Vec<u32> = match &options.cameras {
+        None => manifest.cameras.clone(),
+        Some(list) if list.is_empty() => return Err(ExportError::NoCameras),
+        Some(list) => {
+            if let Some(&camera) = list.iter().find(|c| !manifest.cameras.contains(c)) {
+                return Err(ExportError::UnknownCamera {
+                    camera,
+                    recorded: format!("{:?}", manifest.cameras),
+                });
+            }
+            list.clone()
+        }
+    };
+    if let Some(&camera) = cameras
+        .iter()
+        .find(|&&c| manifest.calibration.camera(c).is_none())
+    {
+        return Err(ExportError::UncalibratedCamera { camera });
+    }
+    Ok(cameras)
+}
+
+fn test_segment_names(
+    spans: &[SegmentSpan],
+    options: &ExportOptions,
+) -> Result<BTreeSet<String>, ExportError> {
+    Ok(match &options.test_segments {
         Some(names) => {
             for name in names {
                 if !spans.iter().any(|s| &s.name == name) {
@@ -697,279 +857,459 @@ pub fn export_goliath_take(
         }
         None if spans.len() >= 2 => spans.last().map(|s| s.name.clone()).into_iter().collect(),
         None => BTreeSet::new(),
-    };
+    })
+}
 
-    // The output directory: new or empty, never merged into.
-    if out_dir.exists() {
-        let mut entries = std::fs::read_dir(out_dir).map_err(io_at(out_dir))?;
-        if entries.next().is_some() {
-            return Err(ExportError::OutNotEmpty {
-                path: out_dir.to_owned(),
+/// What a camera task did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CameraTaskOutcome {
+    pub marker: CameraTaskMarker,
+    /// The task had run to completion before (its marker was there).
+    pub already_done: bool,
+}
+
+impl PreparedExport<'_> {
+    /// The exported cameras, in task order: task `i` is camera `cameras()[i]`.
+    pub fn cameras(&self) -> &[u32] {
+        &self.cameras
+    }
+
+    /// Frames with a step record that the export covers.
+    pub fn frames(&self) -> &[u64] {
+        &self.frames
+    }
+
+    /// A camera task's marker, `None` while the task has not completed.
+    pub fn task_marker(
+        &self,
+        dest: &dyn ExportDest,
+        camera: u32,
+    ) -> Result<Option<CameraTaskMarker>, ExportError> {
+        let rel = done_marker(camera);
+        // A marker holds at most one row per exported frame.
+        let limit_bytes = 256 + 64 * self.frames.len() as u64;
+        let Some(bytes) = dest.read(&rel, limit_bytes)? else {
+            return Ok(None);
+        };
+        let marker: CameraTaskMarker =
+            serde_json::from_slice(&bytes).map_err(|e| ExportError::Marker {
+                location: dest.location(&rel),
+                message: e.to_string(),
+            })?;
+        if marker.camera != camera {
+            return Err(ExportError::Marker {
+                location: dest.location(&rel),
+                message: format!("holds camera {}, expected {camera}", marker.camera),
             });
         }
-    }
-    let lights_dir = out_dir.join("lights");
-    let image_dir = out_dir.join("image");
-    for dir in [&lights_dir, &image_dir] {
-        std::fs::create_dir_all(dir).map_err(io_at(dir))?;
+        Ok(Some(marker))
     }
 
-    // camera_calibration.json
-    let krt: Vec<Value> = cameras
-        .iter()
-        .filter_map(|&id| dome.camera(id))
-        .map(|c| {
-            let distortion = match c.distortion_model {
-                DistortionModel::None => vec![0.0; 5],
-                DistortionModel::RadialTangential => c.distortion.clone(),
-            };
-            json!({
-                "cameraId": c.id.to_string(),
-                "serial": c.serial,
-                "projectionModel": "Pinhole",
-                "distortionModel": "RadialAndTangential",
-                "K": goliath_k(c),
-                "distortion": distortion,
-                "T": goliath_t(c),
-                "width": c.width,
-                "height": c.height,
-            })
-        })
-        .collect();
-    write_json(
-        &out_dir.join("camera_calibration.json"),
-        &json!({ "KRT": krt }),
-    )?;
-
-    // lights/light_pattern_metadata.json
-    let full = options.full_duration;
-    let patterns: Vec<Value> = table
-        .iter()
-        .map(|e| {
-            let durations: Vec<[i64; 2]> = e
-                .lights
-                .iter()
-                .zip(&e.levels)
-                .map(|(l, &level)| [light_index[l] as i64, duration_of(level, full)])
-                .collect();
-            json!({
-                "index": e.index,
-                "kind": kind_name(e.kind),
-                "stratum": e.stratum,
-                "light_index_durations": durations,
-                "light_ids": e.lights,
-                "levels": e.levels,
-            })
-        })
-        .collect();
-    write_json(
-        &lights_dir.join("light_pattern_metadata.json"),
-        &json!({
-            "light_positions": dome.lights.iter().map(|l| l.position_mm).collect::<Vec<_>>(),
-            "light_ids": dome.lights.iter().map(|l| l.id).collect::<Vec<_>>(),
-            "light_positions_unit": "mm",
-            "full_duration": full,
-            "intensity": "duration / full_duration",
-            "light_patterns": patterns,
-        }),
-    )?;
-
-    // lights/light_pattern_per_frame.json and fully_lit_neighbors.csv
-    let per_frame: Vec<[u64; 2]> = frames
-        .iter()
-        .map(|f| [*f, u64::from(steps_by_frame[f].pattern)])
-        .collect();
-    write_json(
-        &lights_dir.join("light_pattern_per_frame.json"),
-        &json!(per_frame),
-    )?;
-    let fully_lit: BTreeSet<u64> = frames
-        .iter()
-        .copied()
-        .filter(|f| table[steps_by_frame[f].pattern as usize].kind == StepKind::FullyLit)
-        .collect();
-    let mut csv = String::from("frame,prev_fully_lit,next_fully_lit,t\n");
-    for (f, p, n, t) in fully_lit_neighbors(&frames, &fully_lit) {
-        let _ = writeln!(csv, "{f},{p},{n},{t}");
-    }
-    write_file(&lights_dir.join("fully_lit_neighbors.csv"), csv.as_bytes())?;
-
-    // frame_splits_list.csv and frame_segments_list.csv
-    let in_test = |f: u64| {
-        spans
-            .iter()
-            .any(|s| test_names.contains(&s.name) && (s.start..s.end).contains(&f))
-    };
-    let mut splits = String::from("frame,split\n");
-    let mut test_frames = 0;
-    for &f in &frames {
-        let split = if in_test(f) {
-            test_frames += 1;
-            "test"
-        } else {
-            "train"
-        };
-        let _ = writeln!(splits, "{f},{split}");
-    }
-    write_file(&out_dir.join("frame_splits_list.csv"), splits.as_bytes())?;
-    let mut seg_csv = String::from("frame,segment_name\n");
-    for &f in &frames {
-        for s in spans.iter().filter(|s| (s.start..s.end).contains(&f)) {
-            let _ = writeln!(seg_csv, "{f},{}", s.name);
+    /// Camera `camera`'s task: writes `image/cam{ID}.zip` (streamed, one
+    /// frame in memory), then its done marker. Idempotent: a task whose
+    /// marker is there returns it without writing; a task killed before
+    /// its marker is run again from the start, its unfinished archive
+    /// overwritten.
+    pub fn run_camera_task(
+        &self,
+        dest: &dyn ExportDest,
+        camera: u32,
+    ) -> Result<CameraTaskOutcome, ExportError> {
+        if !self.cameras.contains(&camera) {
+            return Err(ExportError::NotExported {
+                camera,
+                cameras: format!("{:?}", self.cameras),
+            });
         }
+        if let Some(marker) = self.task_marker(dest, camera)? {
+            return Ok(CameraTaskOutcome {
+                marker,
+                already_done: true,
+            });
+        }
+        let marker = self.write_camera_archive(dest, camera)?;
+        let text = serde_json::to_string(&marker).expect("a marker serializes");
+        dest.write(&done_marker(camera), text.as_bytes())?;
+        dest.remove(&progress_marker(camera))?;
+        Ok(CameraTaskOutcome {
+            marker,
+            already_done: false,
+        })
     }
-    write_file(&out_dir.join("frame_segments_list.csv"), seg_csv.as_bytes())?;
 
-    // image/cam{ID}.zip, one camera at a time, one frame in memory.
-    let mut missing = Vec::new();
-    for f in (start..end).filter(|f| !steps_by_frame.contains_key(f)) {
-        missing.extend(cameras.iter().map(|&camera| MissingImage {
-            frame: f,
+    fn write_progress(&self, dest: &dyn ExportDest, camera: u32, frames_done: u64) -> Result<(), ExportError> {
+        let progress = TaskProgress {
             camera,
-            reason: MissingReason::NotJournaled,
-        }));
+            pid: std::process::id(),
+            frames_done,
+            frames: self.frames.len() as u64,
+        };
+        let text = serde_json::to_string(&progress).expect("progress serializes");
+        dest.write(&progress_marker(camera), text.as_bytes())
     }
-    let mut images = 0u64;
-    let ext = options.image.extension();
-    for &id in &cameras {
-        let Some(camera) = dome.camera(id) else {
+
+    fn write_camera_archive(
+        &self,
+        dest: &dyn ExportDest,
+        id: u32,
+    ) -> Result<CameraTaskMarker, ExportError> {
+        let manifest = &self.take.manifest;
+        let Some(camera) = manifest.calibration.camera(id) else {
             return Err(TakeError::UnknownCamera { camera: id }.into());
         };
-        let file = take.camera(id)?;
+        let file = self.take.camera(id)?;
         let bytes = usize::try_from(lightstage_take::camera_frame_bytes(manifest, id)?)
             .map_err(|_| TakeError::UnknownCamera { camera: id })?;
         let mut raw = vec![0u8; bytes];
-        let path = image_dir.join(format!("cam{id}.zip"));
+        let rel = format!("image/cam{id}.zip");
         let zip_err = |source| ExportError::Zip {
-            path: path.clone(),
+            location: dest.location(&rel),
             source,
         };
-        let out = File::create(&path).map_err(io_at(&path))?;
-        let mut zip = ZipWriter::new(BufWriter::new(out)).map_err(zip_err)?;
-        for &f in &frames {
+        self.write_progress(dest, id, 0)?;
+        let mut last_progress = std::time::Instant::now();
+        let mut zip = ZipWriter::streamed(dest.create(&rel)?);
+        let ext = self.options.image.extension();
+        let mut marker = CameraTaskMarker {
+            camera: id,
+            images: 0,
+            missing: Vec::new(),
+        };
+        for (done, &f) in self.frames.iter().enumerate() {
+            if done == 1 || last_progress.elapsed() >= PROGRESS_EVERY {
+                self.write_progress(dest, id, done as u64)?;
+                last_progress = std::time::Instant::now();
+            }
             let slot = file.index(f)?.slot;
-            if let Some(reason) = missing_reason(&steps_by_frame[&f], id, slot) {
-                missing.push(MissingImage {
-                    frame: f,
-                    camera: id,
-                    reason,
-                });
+            if let Some(reason) = missing_reason(&self.steps_by_frame[&f], id, slot) {
+                marker.missing.push((f, reason.as_str().to_owned()));
                 continue;
             }
             file.read_frame(f, &mut raw)?;
-            let decoded = decode_raw(camera, &raw, options.demosaic)?;
-            let encoded = match options.image {
+            let decoded = decode_raw(camera, &raw, self.options.demosaic)?;
+            let encoded = match self.options.image {
                 ImageFormat::Png8 => encode_png(camera, f, &decoded, false)?,
                 ImageFormat::Png16 => encode_png(camera, f, &decoded, true)?,
                 ImageFormat::Exr => encode_exr(camera, f, &decoded)?,
             };
             zip.add(&format!("cam{id}/{f:06}.{ext}"), &encoded)
                 .map_err(zip_err)?;
-            images += 1;
+            marker.images += 1;
         }
-        zip.finish().map_err(zip_err)?;
+        zip.finish().map_err(zip_err)?.finish()?;
+        Ok(marker)
     }
-    missing.sort_by_key(|m| (m.frame, m.camera));
-    let mut miss_csv = String::from("frame,camera,reason\n");
-    for m in &missing {
-        let _ = writeln!(miss_csv, "{},{},{}", m.frame, m.camera, m.reason.as_str());
-    }
-    write_file(&out_dir.join("missing_frames.csv"), miss_csv.as_bytes())?;
 
-    // capture_meta.json, last.
-    let per_camera: BTreeMap<String, Value> = cameras
-        .iter()
-        .filter_map(|&id| dome.camera(id))
-        .map(|c| {
-            (
-                c.id.to_string(),
+    /// The finish step: once every camera task is done (or, for the
+    /// cameras in `failed`, given up on), writes the shared files,
+    /// `missing_frames.csv` and `capture_meta.json` last, then removes the
+    /// task markers. A failed camera has no archive and a `task_failed`
+    /// row for each exported frame, and `capture_meta.json` lists it in
+    /// `failed_cameras`; a camera in `failed` whose task did finish is
+    /// exported as usual. `None`: the export was finished already (only
+    /// leftover markers are removed).
+    pub fn finish(
+        &self,
+        dest: &dyn ExportDest,
+        failed: &[u32],
+    ) -> Result<Option<ExportSummary>, ExportError> {
+        if let Some(&camera) = failed.iter().find(|c| !self.cameras.contains(c)) {
+            return Err(ExportError::NotExported {
+                camera,
+                cameras: format!("{:?}", self.cameras),
+            });
+        }
+        if dest.read(CAPTURE_META, META_LIMIT_BYTES)?.is_some() {
+            self.remove_markers(dest)?;
+            return Ok(None);
+        }
+        let mut missing = Vec::new();
+        for f in (self.start..self.end).filter(|f| !self.steps_by_frame.contains_key(f)) {
+            missing.extend(self.cameras.iter().map(|&camera| MissingImage {
+                frame: f,
+                camera,
+                reason: MissingReason::NotJournaled,
+            }));
+        }
+        let mut images = 0u64;
+        let mut unfinished = Vec::new();
+        let mut failed_cameras = Vec::new();
+        for &camera in &self.cameras {
+            match self.task_marker(dest, camera)? {
+                Some(marker) => {
+                    images += marker.images;
+                    for (frame, reason) in &marker.missing {
+                        missing.push(MissingImage {
+                            frame: *frame,
+                            camera,
+                            reason: MissingReason::parse(reason).ok_or_else(|| {
+                                ExportError::Marker {
+                                    location: dest.location(&done_marker(camera)),
+                                    message: format!("unknown reason `{reason}`"),
+                                }
+                            })?,
+                        });
+                    }
+                }
+                None if failed.contains(&camera) => {
+                    // Whatever a dead attempt left of its archive goes.
+                    dest.remove(&format!("image/cam{camera}.zip"))?;
+                    failed_cameras.push(camera);
+                    missing.extend(self.frames.iter().map(|&frame| MissingImage {
+                        frame,
+                        camera,
+                        reason: MissingReason::TaskFailed,
+                    }));
+                }
+                None => unfinished.push(camera),
+            }
+        }
+        if !unfinished.is_empty() {
+            return Err(ExportError::Unfinished {
+                cameras: format!("{unfinished:?}"),
+            });
+        }
+        missing.sort_by_key(|m| (m.frame, m.camera));
+        self.write_shared_files(dest)?;
+        let mut miss_csv = String::from("frame,camera,reason\n");
+        for m in &missing {
+            let _ = writeln!(miss_csv, "{},{},{}", m.frame, m.camera, m.reason.as_str());
+        }
+        dest.write("missing_frames.csv", miss_csv.as_bytes())?;
+        let test_frames = self.frames.iter().filter(|&&f| self.in_test(f)).count() as u64;
+        self.write_capture_meta(dest, &missing, test_frames, &failed_cameras)?;
+        self.remove_markers(dest)?;
+        Ok(Some(ExportSummary {
+            frames: self.frames.len() as u64,
+            first_frame: self.frames.first().copied(),
+            last_frame: self.frames.last().copied(),
+            cameras: self.cameras.clone(),
+            images,
+            missing,
+            test_frames,
+            warnings: self.warnings.clone(),
+        }))
+    }
+
+    fn remove_markers(&self, dest: &dyn ExportDest) -> Result<(), ExportError> {
+        for rel in dest.list(TASKS_DIR)? {
+            dest.remove(&rel)?;
+        }
+        Ok(())
+    }
+
+    fn in_test(&self, f: u64) -> bool {
+        self.spans
+            .iter()
+            .any(|s| self.test_names.contains(&s.name) && (s.start..s.end).contains(&f))
+    }
+
+    /// `camera_calibration.json`, `lights/*` and the two frame lists.
+    fn write_shared_files(&self, dest: &dyn ExportDest) -> Result<(), ExportError> {
+        let manifest = &self.take.manifest;
+        let dome = &manifest.calibration;
+        let (table, light_index) = (&self.table, &self.light_index);
+        let (frames, steps_by_frame, spans) = (&self.frames, &self.steps_by_frame, &self.spans);
+        // camera_calibration.json
+        let krt: Vec<Value> = self
+            .cameras
+            .iter()
+            .filter_map(|&id| dome.camera(id))
+            .map(|c| {
+                let distortion = match c.distortion_model {
+                    DistortionModel::None => vec![0.0; 5],
+                    DistortionModel::RadialTangential => c.distortion.clone(),
+                };
                 json!({
-                    "pixel_format": c.pixel_format,
-                    "black_level_dn": c.black_level_dn,
-                    "white_balance": c.white_balance,
-                }),
-            )
-        })
-        .collect();
-    let (channels, demosaic_name) = match options.demosaic {
-        DemosaicChoice::Bilinear => ("RGB", "bilinear"),
-        DemosaicChoice::MalvarHeCutler => ("RGB", "malvar_he_cutler"),
-        DemosaicChoice::None => ("Y: the raw mosaic for Bayer formats, RGB for RGB8", "none"),
-    };
-    let (bit_depth, value) = match options.image {
-        ImageFormat::Png8 => (json!(8), "DN above the black level"),
-        ImageFormat::Png16 => (json!(16), "(DN above the black level) x 257"),
-        ImageFormat::Exr => (
-            json!("float32, uncompressed"),
-            "(DN above the black level) / 255",
-        ),
-    };
-    let frames_with_missing: BTreeSet<u64> = missing.iter().map(|m| m.frame).collect();
-    write_json(
-        &out_dir.join("capture_meta.json"),
-        &json!({
-            "format": "goliath",
-            "format_version": EXPORT_FORMAT_VERSION,
-            "software_version": options.software_version,
-            "take": {
-                "take_id": manifest.take_id,
-                "state": manifest.state,
-                "software_version": manifest.software_version,
-                "pattern": manifest.plan.pattern,
-                "seed": manifest.plan.seed,
-                "frames_planned": manifest.frames_planned,
-                "frames_journaled": journaled,
-            },
-            "fps": manifest.plan.fps,
-            "frames": {
-                "first": frames.first(),
-                "last": frames.last(),
-                "count": frames.len(),
-                "test": test_frames,
-            },
-            "cameras": cameras.iter().map(u32::to_string).collect::<Vec<_>>(),
-            "conventions": {
-                "axes": "right-handed; origin at the dome centre; +y up, +z out of the subject's face, +x the subject's left",
-                "units": "mm",
-                "extrinsics": "T is world-to-camera (x_cam = R x_world + t, mm); camera axes are OpenCV's: +x right, +y down, +z forward; stored transposed: np.array(T).T[:3, :4] is [R | t]",
-                "intrinsics": "K is stored transposed: np.array(K).T is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]",
-                "pixel_centre": "integer: pixel (i, j) is centred at (i, j); the calibration's principal point (pixel (0, 0) centred at (0.5, 0.5)) is moved by -0.5",
-                "distortion": "OpenCV [k1, k2, p1, p2, k3]",
-                "latlong": "row 0 is +y; the centre column looks at +z; u = 0.75 is +x (docs/export.md)",
-            },
-            "image": {
-                "format": ext,
-                "bit_depth": bit_depth,
-                "channels": channels,
-                "demosaic": demosaic_name,
-                "value": value,
-                "transfer": "linear",
-                "black_level_subtracted": true,
-                "white_balance_applied": false,
-                "entry": format!("cam{{ID}}/{{frame:06d}}.{ext}"),
-            },
-            "camera_sensors": per_camera,
-            "full_duration": full,
-            "missing_frames": missing.len(),
-            "frames_with_missing_images": frames_with_missing.len(),
-            "missing_frames_file": "missing_frames.csv",
-            "segments": spans.iter().map(|s| json!({"name": s.name, "start": s.start, "end": s.end})).collect::<Vec<_>>(),
-            "test_segments": test_names,
-            "warnings": warnings,
-        }),
-    )?;
+                    "cameraId": c.id.to_string(),
+                    "serial": c.serial,
+                    "projectionModel": "Pinhole",
+                    "distortionModel": "RadialAndTangential",
+                    "K": goliath_k(c),
+                    "distortion": distortion,
+                    "T": goliath_t(c),
+                    "width": c.width,
+                    "height": c.height,
+                })
+            })
+            .collect();
+        write_json(dest, "camera_calibration.json", &json!({ "KRT": krt }))?;
 
-    Ok(ExportSummary {
-        frames: frames.len() as u64,
-        first_frame: frames.first().copied(),
-        last_frame: frames.last().copied(),
-        cameras,
-        images,
-        missing,
-        test_frames,
-        warnings,
-    })
+        // lights/light_pattern_metadata.json
+        let full = self.options.full_duration;
+        let patterns: Vec<Value> = table
+            .iter()
+            .map(|e| {
+                let durations: Vec<[i64; 2]> = e
+                    .lights
+                    .iter()
+                    .zip(&e.levels)
+                    .map(|(l, &level)| [light_index[l] as i64, duration_of(level, full)])
+                    .collect();
+                json!({
+                    "index": e.index,
+                    "kind": kind_name(e.kind),
+                    "stratum": e.stratum,
+                    "light_index_durations": durations,
+                    "light_ids": e.lights,
+                    "levels": e.levels,
+                })
+            })
+            .collect();
+        write_json(
+            dest,
+            "lights/light_pattern_metadata.json",
+            &json!({
+                "light_positions": dome.lights.iter().map(|l| l.position_mm).collect::<Vec<_>>(),
+                "light_ids": dome.lights.iter().map(|l| l.id).collect::<Vec<_>>(),
+                "light_positions_unit": "mm",
+                "full_duration": full,
+                "intensity": "duration / full_duration",
+                "light_patterns": patterns,
+            }),
+        )?;
+
+        // lights/light_pattern_per_frame.json and fully_lit_neighbors.csv
+        let per_frame: Vec<[u64; 2]> = frames
+            .iter()
+            .map(|f| [*f, u64::from(steps_by_frame[f].pattern)])
+            .collect();
+        write_json(
+            dest,
+            "lights/light_pattern_per_frame.json",
+            &json!(per_frame),
+        )?;
+        let fully_lit: BTreeSet<u64> = frames
+            .iter()
+            .copied()
+            .filter(|f| table[steps_by_frame[f].pattern as usize].kind == StepKind::FullyLit)
+            .collect();
+        let mut csv = String::from("frame,prev_fully_lit,next_fully_lit,t\n");
+        for (f, p, n, t) in fully_lit_neighbors(&frames, &fully_lit) {
+            let _ = writeln!(csv, "{f},{p},{n},{t}");
+        }
+        dest.write("lights/fully_lit_neighbors.csv", csv.as_bytes())?;
+
+        // frame_splits_list.csv and frame_segments_list.csv
+        let mut splits = String::from("frame,split\n");
+        for &f in frames {
+            let split = if self.in_test(f) { "test" } else { "train" };
+            let _ = writeln!(splits, "{f},{split}");
+        }
+        dest.write("frame_splits_list.csv", splits.as_bytes())?;
+        let mut seg_csv = String::from("frame,segment_name\n");
+        for &f in frames {
+            for s in spans.iter().filter(|s| (s.start..s.end).contains(&f)) {
+                let _ = writeln!(seg_csv, "{f},{}", s.name);
+            }
+        }
+        dest.write("frame_segments_list.csv", seg_csv.as_bytes())?;
+        Ok(())
+    }
+
+    /// `capture_meta.json`, the last file of an export.
+    fn write_capture_meta(
+        &self,
+        dest: &dyn ExportDest,
+        missing: &[MissingImage],
+        test_frames: u64,
+        failed_cameras: &[u32],
+    ) -> Result<(), ExportError> {
+        let manifest = &self.take.manifest;
+        let dome = &manifest.calibration;
+        let (frames, spans, test_names) = (&self.frames, &self.spans, &self.test_names);
+        let (journaled, warnings) = (self.journaled, &self.warnings);
+        let full = self.options.full_duration;
+        let ext = self.options.image.extension();
+        let per_camera: BTreeMap<String, Value> = self
+            .cameras
+            .iter()
+            .filter_map(|&id| dome.camera(id))
+            .map(|c| {
+                (
+                    c.id.to_string(),
+                    json!({
+                        "pixel_format": c.pixel_format,
+                        "black_level_dn": c.black_level_dn,
+                        "white_balance": c.white_balance,
+                    }),
+                )
+            })
+            .collect();
+        let (channels, demosaic_name) = match self.options.demosaic {
+            DemosaicChoice::Bilinear => ("RGB", "bilinear"),
+            DemosaicChoice::MalvarHeCutler => ("RGB", "malvar_he_cutler"),
+            DemosaicChoice::None => ("Y: the raw mosaic for Bayer formats, RGB for RGB8", "none"),
+        };
+        let (bit_depth, value) = match self.options.image {
+            ImageFormat::Png8 => (json!(8), "DN above the black level"),
+            ImageFormat::Png16 => (json!(16), "(DN above the black level) x 257"),
+            ImageFormat::Exr => (
+                json!("float32, uncompressed"),
+                "(DN above the black level) / 255",
+            ),
+        };
+        let frames_with_missing: BTreeSet<u64> = missing.iter().map(|m| m.frame).collect();
+        let mut meta = json!({
+                "format": "goliath",
+                "format_version": EXPORT_FORMAT_VERSION,
+                "software_version": self.options.software_version,
+                "take": {
+                    "take_id": manifest.take_id,
+                    "state": manifest.state,
+                    "software_version": manifest.software_version,
+                    "pattern": manifest.plan.pattern,
+                    "seed": manifest.plan.seed,
+                    "frames_planned": manifest.frames_planned,
+                    "frames_journaled": journaled,
+                },
+                "fps": manifest.plan.fps,
+                "frames": {
+                    "first": frames.first(),
+                    "last": frames.last(),
+                    "count": frames.len(),
+                    "test": test_frames,
+                },
+                "cameras": self.cameras.iter().map(u32::to_string).collect::<Vec<_>>(),
+                "conventions": {
+                    "axes": "right-handed; origin at the dome centre; +y up, +z out of the subject's face, +x the subject's left",
+                    "units": "mm",
+                    "extrinsics": "T is world-to-camera (x_cam = R x_world + t, mm); camera axes are OpenCV's: +x right, +y down, +z forward; stored transposed: np.array(T).T[:3, :4] is [R | t]",
+                    "intrinsics": "K is stored transposed: np.array(K).T is [[fx, s, cx], [0, fy, cy], [0, 0, 1]]",
+                    "pixel_centre": "integer: pixel (i, j) is centred at (i, j); the calibration's principal point (pixel (0, 0) centred at (0.5, 0.5)) is moved by -0.5",
+                    "distortion": "OpenCV [k1, k2, p1, p2, k3]",
+                    "latlong": "row 0 is +y; the centre column looks at +z; u = 0.75 is +x (docs/export.md)",
+                },
+                "image": {
+                    "format": ext,
+                    "bit_depth": bit_depth,
+                    "channels": channels,
+                    "demosaic": demosaic_name,
+                    "value": value,
+                    "transfer": "linear",
+                    "black_level_subtracted": true,
+                    "white_balance_applied": false,
+                    "entry": format!("cam{{ID}}/{{frame:06d}}.{ext}"),
+                },
+                "camera_sensors": per_camera,
+                "full_duration": full,
+                "missing_frames": missing.len(),
+                "frames_with_missing_images": frames_with_missing.len(),
+                "missing_frames_file": "missing_frames.csv",
+                "segments": spans.iter().map(|s| json!({"name": s.name, "start": s.start, "end": s.end})).collect::<Vec<_>>(),
+                "test_segments": test_names,
+                "warnings": warnings,
+        });
+        // Only when some task failed: a complete export's bytes stay as before.
+        if !failed_cameras.is_empty() {
+            meta["failed_cameras"] = json!(failed_cameras.iter().map(u32::to_string).collect::<Vec<_>>());
+        }
+        write_json(dest, CAPTURE_META, &meta)
+    }
 }
+
+/// The most `capture_meta.json` may be when it is checked for.
+const META_LIMIT_BYTES: u64 = 64 << 20;
 
 #[cfg(test)]
 mod tests {

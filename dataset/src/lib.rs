@@ -6,12 +6,13 @@
 //! OpenEXR loading, bad texels refused or sanitized, resampling, rotation,
 //! normalization, point lights and dome-light weights), and the
 //! Goliath-style export of a take ([`export`], with its stored-ZIP writer
-//! [`zip`] and OpenEXR in memory [`openexr`]), and relighting from an OLAT
+//! [`zip`], OpenEXR in memory [`openexr`], and its destinations [`dest`]), and relighting from an OLAT
 //! basis ([`relight`]). Depends only on
 //! `lightstage-schemas` and `lightstage-take`.
 
 pub mod align;
 pub mod demosaic;
+pub mod dest;
 pub mod envmap;
 pub mod export;
 pub mod metrics;

@@ -75,9 +75,11 @@ struct Entry {
 }
 
 /// Writes a stored ZIP archive entry by entry; [`ZipWriter::finish`] writes
-/// the central directory.
+/// the central directory. It never seeks: every entry is whole before its
+/// header is written, so the running offset is all it needs, and the sink
+/// can be a plain stream (an object store's multipart upload).
 #[derive(Debug)]
-pub struct ZipWriter<W: Write + Seek> {
+pub struct ZipWriter<W: Write> {
     out: W,
     entries: Vec<Entry>,
     offset: u64,
@@ -85,14 +87,28 @@ pub struct ZipWriter<W: Write + Seek> {
 }
 
 impl<W: Write + Seek> ZipWriter<W> {
+    /// An archive starting at `out`'s current position.
     pub fn new(mut out: W) -> Result<Self, ZipError> {
         let offset = out.stream_position()?;
-        Ok(Self {
+        Ok(ZipWriter::at_offset(out, offset))
+    }
+}
+
+impl<W: Write> ZipWriter<W> {
+    /// An archive over a plain stream whose first byte is byte 0 of the
+    /// file (an upload, a new file).
+    pub fn streamed(out: W) -> Self {
+        Self::at_offset(out, 0)
+    }
+
+    /// An archive whose first byte lands at `offset` of the file.
+    pub fn at_offset(out: W, offset: u64) -> Self {
+        Self {
             out,
             entries: Vec::new(),
             offset,
             force_zip64: false,
-        })
+        }
     }
 
     /// Writes ZIP64 fields and records even where the classic ones would
@@ -316,6 +332,35 @@ mod tests {
             &CENTRAL_HEADER.to_le_bytes()
         );
         assert_eq!(u32_at(cd_start + 16), crc32(b"abc"));
+    }
+
+    /// A sink that only writes: no `Seek`, as an upload stream.
+    struct StreamOnly(Vec<u8>);
+
+    impl Write for StreamOnly {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            self.0.write(buf)
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_plain_stream_gets_the_same_bytes_as_a_seekable_sink() {
+        fn write<W: Write>(zip: &mut ZipWriter<W>) {
+            zip.add("cam3/000000.png", b"first").unwrap();
+            zip.add("cam3/000001.png", b"second entry").unwrap();
+        }
+        let mut seekable = ZipWriter::new(Cursor::new(Vec::new())).unwrap();
+        write(&mut seekable);
+        let mut stream = ZipWriter::streamed(StreamOnly(Vec::new()));
+        write(&mut stream);
+        let a = seekable.finish().unwrap().into_inner();
+        let b = stream.finish().unwrap().0;
+        assert_eq!(a, b);
+        // The second entry's local header sits right after the first's data.
+        assert_eq!(&b[30 + 15 + 5..30 + 15 + 5 + 4], &LOCAL_HEADER.to_le_bytes());
     }
 
     #[test]
