@@ -1,15 +1,21 @@
-//! `lightstage export`: a take to a Goliath-style dataset (`docs/export.md`).
+//! `lightstage export`: a take to a Goliath-style dataset (`docs/export.md`),
+//! one task per camera and a finish step, on an executor (`docs/jobs.md`).
 
+use std::collections::BTreeSet;
 use std::path::PathBuf;
+use std::sync::Mutex;
 
 use anyhow::Context;
 use clap::{Args, ValueEnum};
+use lightstage_dataset::dest::{ExportDest, LocalDest};
 use lightstage_dataset::export::{
-    DemosaicChoice, ExportOptions, FrameRange, GOLIATH_FULL_DURATION, ImageFormat,
-    export_goliath_take,
+    CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange,
+    GOLIATH_FULL_DURATION, ImageFormat, PreparedExport, TASKS_DIR, check_dest_empty,
+    done_marker, prepare_export,
 };
 use lightstage_take::MultiPartTake;
 
+use crate::jobs::{self, ExecutorArgs, TaskArg, TaskWork};
 use crate::take_cmd::PartArgs;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -68,15 +74,25 @@ pub(crate) struct ExportArgs {
     #[arg(long, default_value_t = GOLIATH_FULL_DURATION,
           value_parser = clap::value_parser!(u32).range(1..=i64::from(i32::MAX)))]
     full_duration: u32,
+    #[command(flatten)]
+    exec: ExecutorArgs,
+    /// Run one task of the export and exit: `N` exports the N-th camera of
+    /// `--cameras` (idempotent: done when its marker is there), `finish`
+    /// writes the shared files and `capture_meta.json` once every camera is
+    /// done (docs/export.md, "Tasks"). What the Slurm executor runs.
+    #[arg(long, value_parser = jobs::parse_task)]
+    task: Option<TaskArg>,
+    /// With `--task finish`: tasks given up on, recorded as `task_failed`.
+    #[arg(long, value_delimiter = ',', requires = "task")]
+    failed_tasks: Vec<usize>,
 }
 
 fn parse_frames(s: &str) -> Result<FrameRange, String> {
     s.parse::<FrameRange>().map_err(|e| e.to_string())
 }
 
-pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
-    let ExportFormat::Goliath = args.format;
-    let options = ExportOptions {
+fn options_of(args: &ExportArgs) -> ExportOptions {
+    ExportOptions {
         cameras: args.cameras.clone(),
         frames: args.frames.unwrap_or_default(),
         image: match args.image {
@@ -92,23 +108,149 @@ pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
         full_duration: args.full_duration,
         test_segments: args.test_segments.clone(),
         software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
-    };
+    }
+}
+
+/// The export as a job: task `i` is camera `cameras()[i]`.
+struct ExportWork<'a> {
+    prepared: PreparedExport<'a>,
+    dest: &'a dyn ExportDest,
+    args: &'a ExportArgs,
+    summary: Mutex<Option<ExportSummary>>,
+}
+
+impl TaskWork for ExportWork<'_> {
+    fn tasks(&self) -> usize {
+        self.prepared.cameras().len()
+    }
+
+    fn label(&self, task: usize) -> String {
+        format!("camera {}", self.prepared.cameras()[task])
+    }
+
+    fn run(&self, task: usize) -> anyhow::Result<()> {
+        let camera = self.prepared.cameras()[task];
+        self.prepared
+            .run_camera_task(self.dest, camera)
+            .with_context(|| format!("export camera {camera}"))?;
+        Ok(())
+    }
+
+    fn done(&self) -> anyhow::Result<Vec<bool>> {
+        let listed: BTreeSet<String> = self.dest.list(TASKS_DIR)?.into_iter().collect();
+        Ok(self
+            .prepared
+            .cameras()
+            .iter()
+            .map(|&c| listed.contains(&done_marker(c)))
+            .collect())
+    }
+
+    fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
+        let cameras: Vec<u32> = failed.iter().map(|&t| self.prepared.cameras()[t]).collect();
+        let summary = self.prepared.finish(self.dest, &cameras).context("export finish")?;
+        if let Ok(mut s) = self.summary.lock() {
+            *s = summary;
+        }
+        Ok(())
+    }
+
+    fn finished(&self) -> anyhow::Result<bool> {
+        Ok(self.dest.read(CAPTURE_META, 64 << 20)?.is_some())
+    }
+
+    fn command(&self) -> anyhow::Result<Vec<String>> {
+        let a = self.args;
+        let abs = |p: &PathBuf| {
+            std::path::absolute(p)
+                .map(|p| p.display().to_string())
+                .with_context(|| p.display().to_string())
+        };
+        let exe = std::env::current_exe().context("the lightstage binary's path")?;
+        let mut argv = vec![exe.display().to_string(), "export".into(), abs(&a.take)?];
+        argv.extend(a.parts.to_args()?);
+        argv.push(format!("--out={}", abs(&a.out)?));
+        let cameras: Vec<String> = self.prepared.cameras().iter().map(u32::to_string).collect();
+        argv.push(format!("--cameras={}", cameras.join(",")));
+        let f = a.frames.unwrap_or_default();
+        argv.push(match f.end {
+            Some(end) => format!("--frames={}..{end}", f.start),
+            None => format!("--frames={}..", f.start),
+        });
+        for (flag, value) in [
+            ("--image", a.image.to_possible_value()),
+            ("--demosaic", a.demosaic.to_possible_value()),
+        ] {
+            if let Some(v) = value {
+                argv.push(format!("{flag}={}", v.get_name()));
+            }
+        }
+        if let Some(t) = &a.test_segments {
+            argv.push(format!("--test-segments={}", t.join(",")));
+        }
+        argv.push(format!("--full-duration={}", a.full_duration));
+        Ok(argv)
+    }
+}
+
+pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
+    let ExportFormat::Goliath = args.format;
+    let options = options_of(args);
     let take = MultiPartTake::open(&args.take, &args.parts.sources()?)
         .with_context(|| format!("take {}", args.take.display()))?;
-    let summary = export_goliath_take(&take, &args.out, &options)
-        .with_context(|| format!("export {}", args.take.display()))?;
-    for w in &summary.warnings {
-        eprintln!("warning: {w}");
+    let what = || format!("export {}", args.take.display());
+    let prepared = prepare_export(&take, &options).with_context(what)?;
+    let dest = LocalDest::new(&args.out);
+    let work = ExportWork {
+        prepared,
+        dest: &dest,
+        args,
+        summary: Mutex::new(None),
+    };
+    if let Some(task) = args.task {
+        return jobs::run_task_arg(&work, task, &args.failed_tasks).with_context(what);
     }
+    check_dest_empty(&dest).with_context(what)?;
+    let report = jobs::run_job(&work, &args.exec, "export").with_context(what)?;
+    let summary = work.summary.lock().ok().and_then(|mut s| s.take());
+    print_summary(&work, summary.as_ref())?;
+    jobs::check_report(
+        &work,
+        &report,
+        "the dataset records them (missing_frames.csv reason task_failed, capture_meta.json failed_cameras)",
+    )
+    .with_context(what)
+}
+
+fn print_summary(work: &ExportWork<'_>, summary: Option<&ExportSummary>) -> anyhow::Result<()> {
+    let args = work.args;
+    if let Some(summary) = summary {
+        for w in &summary.warnings {
+            eprintln!("warning: {w}");
+        }
+    }
+    let frames = work.prepared.frames();
+    // The finish step ran elsewhere: the figures from what it wrote.
+    let (images, missing) = match summary {
+        Some(s) => (s.images, s.missing.len()),
+        None => {
+            let csv = work.dest.read("missing_frames.csv", 1 << 30)?.unwrap_or_default();
+            let text = String::from_utf8_lossy(&csv);
+            let rows: Vec<&str> = text.lines().skip(1).collect();
+            let absent = rows.iter().filter(|r| !r.ends_with(",not_journaled")).count();
+            let all = frames.len() * work.prepared.cameras().len();
+            ((all - absent.min(all)) as u64, rows.len())
+        }
+    };
     println!(
         "exported frames {}..={} ({} frames, {} test) x cameras {:?}: {} images, {} missing (missing_frames.csv) -> {}",
-        summary.first_frame.unwrap_or(0),
-        summary.last_frame.unwrap_or(0),
-        summary.frames,
-        summary.test_frames,
-        summary.cameras,
-        summary.images,
-        summary.missing.len(),
+        frames.first().copied().unwrap_or(0),
+        frames.last().copied().unwrap_or(0),
+        frames.len(),
+        summary.map_or_else(|| "?".to_owned(), |s| s.test_frames.to_string()),
+        work.prepared.cameras(),
+        images,
+        missing,
         args.out.display()
     );
     Ok(())

@@ -14,6 +14,7 @@ mod devices_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod figures;
+mod jobs;
 mod node_cmd;
 mod nodes_cmd;
 mod plan_cmd;

@@ -10,6 +10,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use lightstage_dataset::demosaic::{Method, demosaic};
+use lightstage_dataset::dest::{ExportDest, LocalDest};
+use lightstage_dataset::export::TASKS_DIR;
 use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
 use lightstage_dataset::openexr;
 use lightstage_dataset::relight::{
@@ -75,8 +77,22 @@ pub(crate) enum DemosaicArg {
 pub(crate) struct TakeOlatArgs {
     /// The take directory (holding `take.json`).
     take: PathBuf,
+    #[arg(long, required_unless_present = "all_cameras", conflicts_with = "all_cameras")]
+    camera: Option<u32>,
+    /// Every camera of the take, one task each on `--executor`: camera ID's
+    /// OLAT directory is `OUT/cam{ID}`, and `OUT/olat_cameras.json` lists
+    /// them (docs/jobs.md). OUT must be new or empty.
     #[arg(long)]
-    camera: u32,
+    all_cameras: bool,
+    #[command(flatten)]
+    exec: crate::jobs::ExecutorArgs,
+    /// With `--all-cameras`: run one task (`N`: the N-th camera of the
+    /// take) or the finish step (`finish`) and exit; what Slurm runs.
+    #[arg(long, value_parser = crate::jobs::parse_task, requires = "all_cameras")]
+    task: Option<crate::jobs::TaskArg>,
+    /// With `--task finish`: tasks given up on.
+    #[arg(long, value_delimiter = ',', requires = "task")]
+    failed_tasks: Vec<usize>,
     /// Sensor black level subtracted from every pixel, DN. Default: the
     /// camera's `black_level_dn` in the take's calibration, as `export`
     /// subtracts.
@@ -421,7 +437,10 @@ pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
         DemosaicArg::Bilinear => Method::Bilinear,
         DemosaicArg::Mhc => Method::MalvarHeCutler,
     };
-    let (manifest, basis) = olat_from_take(&args.take, args.camera, args.black_level_dn, method)?;
+    let Some(camera) = args.camera else {
+        return all_cameras(args, method);
+    };
+    let (manifest, basis) = olat_from_take(&args.take, camera, args.black_level_dn, method)?;
     write_olat_dir(&args.out, &manifest, &basis)?;
     if !manifest.missing_frames.is_empty() {
         eprintln!(
@@ -438,6 +457,146 @@ pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// `olat --all-cameras` as a job: task `i` writes camera `cameras[i]`'s
+/// OLAT directory and its done marker; the finish step writes
+/// `olat_cameras.json` and removes the markers.
+struct OlatWork<'a> {
+    args: &'a TakeOlatArgs,
+    method: Method,
+    cameras: Vec<u32>,
+    dest: LocalDest,
+}
+
+/// The list the finish step writes.
+const OLAT_CAMERAS: &str = "olat_cameras.json";
+
+impl crate::jobs::TaskWork for OlatWork<'_> {
+    fn tasks(&self) -> usize {
+        self.cameras.len()
+    }
+
+    fn label(&self, task: usize) -> String {
+        format!("camera {}", self.cameras[task])
+    }
+
+    fn run(&self, task: usize) -> anyhow::Result<()> {
+        let camera = self.cameras[task];
+        let marker = done_marker(camera);
+        if self.dest.read(&marker, 4096)?.is_some() {
+            return Ok(());
+        }
+        let (manifest, basis) =
+            olat_from_take(&self.args.take, camera, self.args.black_level_dn, self.method)
+                .with_context(|| format!("camera {camera}"))?;
+        // A dead attempt's images are overwritten; olat.json comes last.
+        write_olat_dir(&self.args.out.join(format!("cam{camera}")), &manifest, &basis)?;
+        let text = serde_json::json!({"camera": camera, "lights": basis.len()}).to_string();
+        self.dest.write(&marker, text.as_bytes())?;
+        Ok(())
+    }
+
+    fn done(&self) -> anyhow::Result<Vec<bool>> {
+        let listed: std::collections::BTreeSet<String> =
+            self.dest.list(TASKS_DIR)?.into_iter().collect();
+        Ok(self.cameras.iter().map(|&c| listed.contains(&done_marker(c))).collect())
+    }
+
+    fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
+        let done = self.done()?;
+        let mut ok = Vec::new();
+        let mut given_up = Vec::new();
+        for (t, &camera) in self.cameras.iter().enumerate() {
+            if done[t] {
+                ok.push(camera);
+            } else if failed.contains(&t) {
+                // Whatever a dead attempt wrote goes: no half directory.
+                let dir = self.args.out.join(format!("cam{camera}"));
+                if dir.exists() {
+                    std::fs::remove_dir_all(&dir).with_context(|| format!("--out {}", dir.display()))?;
+                }
+                given_up.push(camera);
+            } else {
+                bail!("finish: the task of camera {camera} has not completed (no marker under .tasks/)");
+            }
+        }
+        let index = serde_json::json!({
+            "take_id": self.take_id()?,
+            "cameras": ok,
+            "directories": ok.iter().map(|c| format!("cam{c}")).collect::<Vec<_>>(),
+            "failed_cameras": given_up,
+        });
+        let text = serde_json::to_string_pretty(&index)? + "\n";
+        self.dest.write(OLAT_CAMERAS, text.as_bytes())?;
+        for rel in self.dest.list(TASKS_DIR)? {
+            self.dest.remove(&rel)?;
+        }
+        Ok(())
+    }
+
+    fn finished(&self) -> anyhow::Result<bool> {
+        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some() && self.dest.list(TASKS_DIR)?.is_empty())
+    }
+
+    fn command(&self) -> anyhow::Result<Vec<String>> {
+        let abs = |p: &Path| {
+            std::path::absolute(p)
+                .map(|p| p.display().to_string())
+                .with_context(|| p.display().to_string())
+        };
+        let exe = std::env::current_exe().context("the lightstage binary's path")?;
+        let mut argv = vec![
+            exe.display().to_string(),
+            "olat".into(),
+            abs(&self.args.take)?,
+            "--all-cameras".into(),
+            format!("--out={}", abs(&self.args.out)?),
+        ];
+        if let Some(b) = self.args.black_level_dn {
+            argv.push(format!("--black-level-dn={b}"));
+        }
+        if let Some(v) = self.args.demosaic.to_possible_value() {
+            argv.push(format!("--demosaic={}", v.get_name()));
+        }
+        Ok(argv)
+    }
+}
+
+impl OlatWork<'_> {
+    fn take_id(&self) -> anyhow::Result<String> {
+        let reader = TakeReader::open(&self.args.take)
+            .with_context(|| format!("take {}", self.args.take.display()))?;
+        Ok(reader.manifest.take_id.clone())
+    }
+}
+
+fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
+    let reader = TakeReader::open(&args.take).with_context(|| format!("take {}", args.take.display()))?;
+    let work = OlatWork {
+        args,
+        method,
+        cameras: reader.manifest.cameras.clone(),
+        dest: LocalDest::new(&args.out),
+    };
+    if let Some(task) = args.task {
+        return crate::jobs::run_task_arg(&work, task, &args.failed_tasks);
+    }
+    if !work.dest.is_empty()? {
+        bail!("--out {}: the directory is not empty; write into a new or empty directory", args.out.display());
+    }
+    let report = crate::jobs::run_job(&work, &args.exec, "olat")?;
+    println!(
+        "wrote the OLAT directories of {} of {} cameras to {}",
+        work.cameras.len() - report.failed.len(),
+        work.cameras.len(),
+        args.out.display()
+    );
+    crate::jobs::check_report(&work, &report, "olat_cameras.json lists them in failed_cameras")
+}
+
+fn done_marker(camera: u32) -> String {
+    format!("{TASKS_DIR}cam{camera}.json")
 }
 
 #[cfg(test)]

@@ -29,6 +29,17 @@ pub(crate) struct PartArgs {
 }
 
 impl PartArgs {
+    /// The same flags again, directories made absolute: for a task run
+    /// elsewhere (docs/jobs.md).
+    pub(crate) fn to_args(&self) -> anyhow::Result<Vec<String>> {
+        let mut out = Vec::new();
+        for (name, dir) in &self.parts {
+            let dir = std::path::absolute(dir).with_context(|| format!("--part {name}={}", dir.display()))?;
+            out.push(format!("--part={name}={}", dir.display()));
+        }
+        Ok(out)
+    }
+
     pub(crate) fn sources(&self) -> anyhow::Result<PartSources> {
         let mut local = BTreeMap::new();
         for (name, dir) in &self.parts {
