@@ -2,21 +2,18 @@
 //! one task per camera and a finish step, on an executor (`docs/jobs.md`).
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
 use std::sync::Mutex;
 
-use anyhow::Context;
-use clap::{Args, ValueEnum};
-use lightstage_dataset::dest::{ExportDest, LocalDest};
-use lightstage_dataset::export::{
-    CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange,
-    GOLIATH_FULL_DURATION, ImageFormat, PreparedExport, TASKS_DIR, check_dest_empty,
-    done_marker, prepare_export,
-};
-use lightstage_take::MultiPartTake;
-
+use crate::address::{Address, export_dest, open_take};
 use crate::jobs::{self, ExecutorArgs, TaskArg, TaskWork};
 use crate::take_cmd::PartArgs;
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use lightstage_dataset::dest::ExportDest;
+use lightstage_dataset::export::{
+    CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange, GOLIATH_FULL_DURATION,
+    ImageFormat, PreparedExport, TASKS_DIR, check_dest_empty, done_marker, prepare_export,
+};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum ExportFormat {
@@ -45,14 +42,17 @@ pub(crate) enum DemosaicArg {
 
 #[derive(Debug, Args)]
 pub(crate) struct ExportArgs {
-    /// The take directory, `takes/<take-id>` (a multi-part take's
-    /// controller directory: its parts are read through it).
-    take: PathBuf,
+    /// The take: its directory, `takes/<take-id>` (a multi-part take's
+    /// controller directory: its parts are read through it), or its
+    /// address in object storage, `s3://BUCKET/PREFIX/<take-id>`.
+    #[arg(value_parser = parse_address)]
+    take: Address,
     #[command(flatten)]
     parts: PartArgs,
-    /// A new or empty directory for the export.
-    #[arg(long)]
-    out: PathBuf,
+    /// A new or empty directory for the export, or an empty prefix in
+    /// object storage, `s3://BUCKET/PREFIX`.
+    #[arg(long, value_parser = parse_address)]
+    out: Address,
     #[arg(long, value_enum, default_value_t = ExportFormat::Goliath)]
     format: ExportFormat,
     /// Comma-separated camera ids (default: every camera the take recorded).
@@ -85,6 +85,10 @@ pub(crate) struct ExportArgs {
     /// With `--task finish`: tasks given up on, recorded as `task_failed`.
     #[arg(long, value_delimiter = ',', requires = "task")]
     failed_tasks: Vec<usize>,
+}
+
+pub(crate) fn parse_address(s: &str) -> Result<Address, String> {
+    Address::parse(s).map_err(|e| format!("{e:#}"))
 }
 
 fn parse_frames(s: &str) -> Result<FrameRange, String> {
@@ -148,7 +152,10 @@ impl TaskWork for ExportWork<'_> {
 
     fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
         let cameras: Vec<u32> = failed.iter().map(|&t| self.prepared.cameras()[t]).collect();
-        let summary = self.prepared.finish(self.dest, &cameras).context("export finish")?;
+        let summary = self
+            .prepared
+            .finish(self.dest, &cameras)
+            .context("export finish")?;
         if let Ok(mut s) = self.summary.lock() {
             *s = summary;
         }
@@ -161,15 +168,14 @@ impl TaskWork for ExportWork<'_> {
 
     fn command(&self) -> anyhow::Result<Vec<String>> {
         let a = self.args;
-        let abs = |p: &PathBuf| {
-            std::path::absolute(p)
-                .map(|p| p.display().to_string())
-                .with_context(|| p.display().to_string())
-        };
         let exe = std::env::current_exe().context("the lightstage binary's path")?;
-        let mut argv = vec![exe.display().to_string(), "export".into(), abs(&a.take)?];
+        let mut argv = vec![
+            exe.display().to_string(),
+            "export".into(),
+            a.take.absolute()?,
+        ];
         argv.extend(a.parts.to_args()?);
-        argv.push(format!("--out={}", abs(&a.out)?));
+        argv.push(format!("--out={}", a.out.absolute()?));
         let cameras: Vec<String> = self.prepared.cameras().iter().map(u32::to_string).collect();
         argv.push(format!("--cameras={}", cameras.join(",")));
         let f = a.frames.unwrap_or_default();
@@ -196,21 +202,20 @@ impl TaskWork for ExportWork<'_> {
 pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
     let ExportFormat::Goliath = args.format;
     let options = options_of(args);
-    let take = MultiPartTake::open(&args.take, &args.parts.sources()?)
-        .with_context(|| format!("take {}", args.take.display()))?;
-    let what = || format!("export {}", args.take.display());
+    let take = open_take(&args.take, &args.parts)?;
+    let what = || format!("export {}", args.take);
     let prepared = prepare_export(&take, &options).with_context(what)?;
-    let dest = LocalDest::new(&args.out);
+    let dest = export_dest(&args.out)?;
     let work = ExportWork {
         prepared,
-        dest: &dest,
+        dest: dest.as_ref(),
         args,
         summary: Mutex::new(None),
     };
     if let Some(task) = args.task {
         return jobs::run_task_arg(&work, task, &args.failed_tasks).with_context(what);
     }
-    check_dest_empty(&dest).with_context(what)?;
+    check_dest_empty(dest.as_ref()).with_context(what)?;
     let report = jobs::run_job(&work, &args.exec, "export").with_context(what)?;
     let summary = work.summary.lock().ok().and_then(|mut s| s.take());
     print_summary(&work, summary.as_ref())?;
@@ -234,10 +239,16 @@ fn print_summary(work: &ExportWork<'_>, summary: Option<&ExportSummary>) -> anyh
     let (images, missing) = match summary {
         Some(s) => (s.images, s.missing.len()),
         None => {
-            let csv = work.dest.read("missing_frames.csv", 1 << 30)?.unwrap_or_default();
+            let csv = work
+                .dest
+                .read("missing_frames.csv", 1 << 30)?
+                .unwrap_or_default();
             let text = String::from_utf8_lossy(&csv);
             let rows: Vec<&str> = text.lines().skip(1).collect();
-            let absent = rows.iter().filter(|r| !r.ends_with(",not_journaled")).count();
+            let absent = rows
+                .iter()
+                .filter(|r| !r.ends_with(",not_journaled"))
+                .count();
             let all = frames.len() * work.prepared.cameras().len();
             ((all - absent.min(all)) as u64, rows.len())
         }
@@ -251,7 +262,7 @@ fn print_summary(work: &ExportWork<'_>, summary: Option<&ExportSummary>) -> anyh
         work.prepared.cameras(),
         images,
         missing,
-        args.out.display()
+        args.out
     );
     Ok(())
 }

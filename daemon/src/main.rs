@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+mod address;
 mod camera_cmd;
 mod capture_cmd;
 mod devices_cmd;

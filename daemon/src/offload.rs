@@ -86,7 +86,9 @@ pub struct Offloader {
 /// Why a job was not queued.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EnqueueError {
-    #[error("offload: {MAX_QUEUED} takes are already waiting; take {0} is not queued (push it later with `lightstage take push`)")]
+    #[error(
+        "offload: {MAX_QUEUED} takes are already waiting; take {0} is not queued (push it later with `lightstage take push`)"
+    )]
     Full(String),
     #[error("offload: stopping; take {0} is not queued")]
     Stopping(String),
@@ -411,7 +413,10 @@ mod tests {
         assert_eq!(s.rate_limit_bytes_per_s, Some(1000));
         assert!(s.queued.is_empty() && s.active.is_none());
         assert_eq!(
-            s.finished.iter().map(|o| o.take_id.as_str()).collect::<Vec<_>>(),
+            s.finished
+                .iter()
+                .map(|o| o.take_id.as_str())
+                .collect::<Vec<_>>(),
             ["a", "b"]
         );
         // Unknown takes are not waited for forever.

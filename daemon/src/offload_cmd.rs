@@ -93,7 +93,8 @@ pub(crate) fn finish_capture_offload(
     let mut nodes = serde_json::Map::new();
     if let (Some(link), Some(devices)) = (&rig.nodes, &rig.calibration.devices) {
         for (name, node) in &devices.nodes {
-            let client = lightstage_daemon::node::client::NodeClient::new(name, &node.url, &link.token);
+            let client =
+                lightstage_daemon::node::client::NodeClient::new(name, &node.url, &link.token);
             let outcome = wait_node_offload(&client, take_id)?;
             nodes.insert(name.clone(), serde_json::to_value(&outcome)?);
             if !outcome.ok {

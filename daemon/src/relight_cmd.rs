@@ -5,14 +5,15 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use lightstage_dataset::demosaic::{Method, demosaic};
-use lightstage_dataset::dest::{ExportDest, LocalDest};
-use lightstage_dataset::export::TASKS_DIR;
+use lightstage_dataset::dest::ExportDest;
 use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
+use lightstage_dataset::export::TASKS_DIR;
 use lightstage_dataset::openexr;
 use lightstage_dataset::relight::{
     OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
@@ -21,16 +22,19 @@ use lightstage_dataset::relight::{
 use lightstage_patterns::Plan;
 use lightstage_schemas::{CameraFrameStatus, DomeCalibration, StepKind};
 use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfig};
-use lightstage_take::{FrameSlot, TakeReader};
+use lightstage_take::{FrameSlot, MultiPartTake};
+
+use crate::address::Address;
 
 use crate::plan_cmd::load_dome;
 use crate::render_cmd::parse_scale;
 
 #[derive(Debug, Args)]
 pub(crate) struct RelightArgs {
-    /// An OLAT directory: `olat.json` and one EXR per light.
-    #[arg(long)]
-    olat: PathBuf,
+    /// An OLAT directory: `olat.json` and one EXR per light; or its
+    /// prefix in object storage, `s3://BUCKET/PREFIX` (`olat --out s3://`).
+    #[arg(long, value_parser = crate::export_cmd::parse_address)]
+    olat: Address,
     /// A lat-long env map, `.exr` (RGB, any compression) or `.hdr` (Radiance).
     #[arg(long)]
     envmap: PathBuf,
@@ -75,9 +79,17 @@ pub(crate) enum DemosaicArg {
 
 #[derive(Debug, Args)]
 pub(crate) struct TakeOlatArgs {
-    /// The take directory (holding `take.json`).
-    take: PathBuf,
-    #[arg(long, required_unless_present = "all_cameras", conflicts_with = "all_cameras")]
+    /// The take: its directory (holding `take.json`; a multi-part take's
+    /// controller directory) or its address, `s3://BUCKET/PREFIX/<take-id>`.
+    #[arg(value_parser = crate::export_cmd::parse_address)]
+    take: Address,
+    #[command(flatten)]
+    parts: crate::take_cmd::PartArgs,
+    #[arg(
+        long,
+        required_unless_present = "all_cameras",
+        conflicts_with = "all_cameras"
+    )]
     camera: Option<u32>,
     /// Every camera of the take, one task each on `--executor`: camera ID's
     /// OLAT directory is `OUT/cam{ID}`, and `OUT/olat_cameras.json` lists
@@ -100,9 +112,10 @@ pub(crate) struct TakeOlatArgs {
     black_level_dn: Option<f64>,
     #[arg(long, value_enum, default_value_t = DemosaicArg::Bilinear)]
     demosaic: DemosaicArg,
-    /// The OLAT directory to write (created if missing).
-    #[arg(long)]
-    out: PathBuf,
+    /// The OLAT directory to write (created if missing), or a prefix in
+    /// object storage, `s3://BUCKET/PREFIX`.
+    #[arg(long, value_parser = crate::export_cmd::parse_address)]
+    out: Address,
 }
 
 /// Reads a linear RGB image from an EXR through the one reader
@@ -135,6 +148,72 @@ pub(crate) fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
     }
 }
 
+/// Reads an OLAT directory, local or in a bucket, into a basis.
+pub(crate) fn read_olat(address: &Address) -> anyhow::Result<(OlatManifest, OlatBasis)> {
+    match address {
+        Address::Local(dir) => read_olat_dir(dir),
+        Address::S3(_) => read_olat_dest(crate::address::export_dest(address)?.as_ref()),
+    }
+}
+
+/// The largest `olat.json` and OLAT image read from a bucket.
+const MAX_OLAT_FILE_BYTES: u64 = 1 << 30;
+
+/// An OLAT directory through a destination (an `s3://` prefix): the
+/// index, then each image it names, confined to the prefix.
+fn read_olat_dest(dest: &dyn ExportDest) -> anyhow::Result<(OlatManifest, OlatBasis)> {
+    let index = dest.location(OLAT_MANIFEST);
+    let text = dest
+        .read(OLAT_MANIFEST, MAX_OLAT_FILE_BYTES)?
+        .with_context(|| format!("--olat {index}: not there"))?;
+    let manifest: OlatManifest =
+        serde_json::from_slice(&text).with_context(|| format!("--olat {index}"))?;
+    check_olat_format(&manifest, &index)?;
+    let mut basis = OlatBasis::new(manifest.width, manifest.height)
+        .with_context(|| format!("--olat {index}"))?;
+    for (i, entry) in manifest.lights.iter().enumerate() {
+        // Relative to the prefix, without `..` (checked as for a directory).
+        let rel = manifest
+            .entry_path(Path::new(""), i)
+            .with_context(|| format!("--olat {index}"))?;
+        let rel = rel.to_string_lossy().replace('\\', "/");
+        let what = || format!("--olat {}", dest.location(&rel));
+        let bytes = dest
+            .read(&rel, MAX_OLAT_FILE_BYTES)?
+            .with_context(|| format!("{}: not there", what()))?;
+        let lin = read_exr_linear(&bytes).with_context(what)?;
+        check_olat_size(&manifest, &lin, &what())?;
+        basis
+            .push(entry.light.clone(), lin.rgb)
+            .with_context(what)?;
+    }
+    Ok((manifest, basis))
+}
+
+fn check_olat_format(manifest: &OlatManifest, index: &str) -> anyhow::Result<()> {
+    if manifest.format != OLAT_FORMAT || manifest.version != OLAT_VERSION {
+        bail!(
+            "--olat {index}: format {:?} version {}, expected {OLAT_FORMAT:?} version {OLAT_VERSION}",
+            manifest.format,
+            manifest.version
+        );
+    }
+    Ok(())
+}
+
+fn check_olat_size(manifest: &OlatManifest, lin: &LinearImage, what: &str) -> anyhow::Result<()> {
+    if (lin.width as usize, lin.height as usize) != (manifest.width, manifest.height) {
+        bail!(
+            "{what}: {}x{}, olat.json says {}x{}",
+            lin.width,
+            lin.height,
+            manifest.width,
+            manifest.height
+        );
+    }
+    Ok(())
+}
+
 /// Reads an OLAT directory into a basis.
 pub(crate) fn read_olat_dir(dir: &Path) -> anyhow::Result<(OlatManifest, OlatBasis)> {
     let index = dir.join(OLAT_MANIFEST);
@@ -142,14 +221,7 @@ pub(crate) fn read_olat_dir(dir: &Path) -> anyhow::Result<(OlatManifest, OlatBas
         std::fs::read_to_string(&index).with_context(|| format!("--olat {}", index.display()))?;
     let manifest: OlatManifest =
         serde_json::from_str(&text).with_context(|| format!("--olat {}", index.display()))?;
-    if manifest.format != OLAT_FORMAT || manifest.version != OLAT_VERSION {
-        bail!(
-            "--olat {}: format {:?} version {}, expected {OLAT_FORMAT:?} version {OLAT_VERSION}",
-            index.display(),
-            manifest.format,
-            manifest.version
-        );
-    }
+    check_olat_format(&manifest, &index.display().to_string())?;
     let mut basis = OlatBasis::new(manifest.width, manifest.height)
         .with_context(|| format!("--olat {}", index.display()))?;
     for (i, entry) in manifest.lights.iter().enumerate() {
@@ -158,16 +230,7 @@ pub(crate) fn read_olat_dir(dir: &Path) -> anyhow::Result<(OlatManifest, OlatBas
             .with_context(|| format!("--olat {}", index.display()))?;
         let what = || format!("--olat {}", path.display());
         let lin = read_exr_linear(&std::fs::read(&path).with_context(what)?).with_context(what)?;
-        if (lin.width as usize, lin.height as usize) != (manifest.width, manifest.height) {
-            bail!(
-                "--olat {}: {}x{}, olat.json says {}x{}",
-                path.display(),
-                lin.width,
-                lin.height,
-                manifest.width,
-                manifest.height
-            );
-        }
+        check_olat_size(&manifest, &lin, &what())?;
         basis
             .push(entry.light.clone(), lin.rgb)
             .with_context(what)?;
@@ -184,7 +247,7 @@ pub(crate) fn relight(args: &RelightArgs) -> anyhow::Result<()> {
     {
         bail!("--out {}: the name must end in .exr", args.out.display());
     }
-    let (_, basis) = read_olat_dir(&args.olat)?;
+    let (_, basis) = read_olat(&args.olat)?;
     let mut env = read_envmap(&args.envmap)?;
     if args.sanitize {
         let n = env.sanitize(Sanitize::Zero);
@@ -309,13 +372,12 @@ pub(crate) fn sim_olat(args: &SimOlatArgs) -> anyhow::Result<()> {
 /// no radiometric calibration), so relit images are in DN too. The black
 /// level is `black_level_dn`, or the calibration's for the camera.
 pub(crate) fn olat_from_take(
-    dir: &Path,
+    take: &MultiPartTake,
     camera: u32,
     black_level_dn: Option<f64>,
     method: Method,
 ) -> anyhow::Result<(OlatManifest, OlatBasis)> {
-    let reader = TakeReader::open(dir).with_context(|| format!("take {}", dir.display()))?;
-    let m = &reader.manifest;
+    let m = &take.manifest;
     let cal = m
         .calibration
         .camera(camera)
@@ -323,11 +385,11 @@ pub(crate) fn olat_from_take(
     let (w, h) = (cal.width as usize, cal.height as usize);
     let format = cal.pixel_format;
     let black_level_dn = black_level_dn.unwrap_or(cal.black_level_dn);
-    let frames = reader
+    let frames = take
         .camera(camera)
         .with_context(|| format!("--camera {camera}"))?;
     let plan = Plan::new(&m.calibration, &m.config).context("the take's plan")?;
-    let journal: HashMap<u64, CameraFrameStatus> = reader
+    let journal: HashMap<u64, CameraFrameStatus> = take
         .steps()?
         .into_iter()
         .filter_map(|s| s.cameras.get(&camera).map(|st| (s.frame, *st)))
@@ -412,23 +474,22 @@ pub(crate) fn olat_from_take(
 
 /// Writes an OLAT directory: the images, then the index.
 pub(crate) fn write_olat_dir(
-    dir: &Path,
+    dest: &dyn ExportDest,
+    sub: &str,
     manifest: &OlatManifest,
     basis: &OlatBasis,
 ) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("--out {}", dir.display()))?;
     for (j, entry) in manifest.lights.iter().enumerate() {
         let img = LinearImage {
             width: basis.width() as u32,
             height: basis.height() as u32,
             rgb: basis.image(j).context("basis image")?.to_vec(),
         };
-        img.write_exr(&dir.join(&entry.file))
-            .with_context(|| format!("--out {}", dir.display()))?;
+        let bytes = lightstage_simulator::render::exr::encode(&img.to_exr())?;
+        dest.write(&format!("{sub}{}", entry.file), &bytes)?;
     }
     let text = serde_json::to_string_pretty(manifest)?;
-    std::fs::write(dir.join(OLAT_MANIFEST), text + "\n")
-        .with_context(|| format!("--out {}", dir.display()))?;
+    dest.write(&format!("{sub}{OLAT_MANIFEST}"), (text + "\n").as_bytes())?;
     Ok(())
 }
 
@@ -440,8 +501,10 @@ pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
     let Some(camera) = args.camera else {
         return all_cameras(args, method);
     };
-    let (manifest, basis) = olat_from_take(&args.take, camera, args.black_level_dn, method)?;
-    write_olat_dir(&args.out, &manifest, &basis)?;
+    let take = crate::address::open_take(&args.take, &args.parts)?;
+    let (manifest, basis) = olat_from_take(&take, camera, args.black_level_dn, method)?;
+    let dest = crate::address::export_dest(&args.out)?;
+    write_olat_dir(dest.as_ref(), "", &manifest, &basis)?;
     if !manifest.missing_frames.is_empty() {
         eprintln!(
             "{} single-light frames missing or mismatched (listed in olat.json): {:?}",
@@ -454,7 +517,7 @@ pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
         basis.len(),
         basis.width(),
         basis.height(),
-        args.out.display()
+        args.out
     );
     Ok(())
 }
@@ -464,9 +527,10 @@ pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
 /// `olat_cameras.json` and removes the markers.
 struct OlatWork<'a> {
     args: &'a TakeOlatArgs,
+    take: MultiPartTake,
     method: Method,
     cameras: Vec<u32>,
-    dest: LocalDest,
+    dest: Arc<dyn ExportDest>,
 }
 
 /// The list the finish step writes.
@@ -488,10 +552,15 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
             return Ok(());
         }
         let (manifest, basis) =
-            olat_from_take(&self.args.take, camera, self.args.black_level_dn, self.method)
+            olat_from_take(&self.take, camera, self.args.black_level_dn, self.method)
                 .with_context(|| format!("camera {camera}"))?;
         // A dead attempt's images are overwritten; olat.json comes last.
-        write_olat_dir(&self.args.out.join(format!("cam{camera}")), &manifest, &basis)?;
+        write_olat_dir(
+            self.dest.as_ref(),
+            &format!("cam{camera}/"),
+            &manifest,
+            &basis,
+        )?;
         let text = serde_json::json!({"camera": camera, "lights": basis.len()}).to_string();
         self.dest.write(&marker, text.as_bytes())?;
         Ok(())
@@ -500,7 +569,11 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
     fn done(&self) -> anyhow::Result<Vec<bool>> {
         let listed: std::collections::BTreeSet<String> =
             self.dest.list(TASKS_DIR)?.into_iter().collect();
-        Ok(self.cameras.iter().map(|&c| listed.contains(&done_marker(c))).collect())
+        Ok(self
+            .cameras
+            .iter()
+            .map(|&c| listed.contains(&done_marker(c)))
+            .collect())
     }
 
     fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
@@ -512,13 +585,23 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
                 ok.push(camera);
             } else if failed.contains(&t) {
                 // Whatever a dead attempt wrote goes: no half directory.
-                let dir = self.args.out.join(format!("cam{camera}"));
-                if dir.exists() {
-                    std::fs::remove_dir_all(&dir).with_context(|| format!("--out {}", dir.display()))?;
+                for rel in self.dest.list(&format!("cam{camera}/"))? {
+                    self.dest.remove(&rel)?;
+                }
+                if let Some(dir) = self
+                    .args
+                    .out
+                    .local()
+                    .map(|d| d.join(format!("cam{camera}")))
+                {
+                    // The emptied directory itself (a bucket has none).
+                    let _ = std::fs::remove_dir(dir);
                 }
                 given_up.push(camera);
             } else {
-                bail!("finish: the task of camera {camera} has not completed (no marker under .tasks/)");
+                bail!(
+                    "finish: the task of camera {camera} has not completed (no marker under .tasks/)"
+                );
             }
         }
         let index = serde_json::json!({
@@ -536,23 +619,20 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
     }
 
     fn finished(&self) -> anyhow::Result<bool> {
-        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some() && self.dest.list(TASKS_DIR)?.is_empty())
+        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some()
+            && self.dest.list(TASKS_DIR)?.is_empty())
     }
 
     fn command(&self) -> anyhow::Result<Vec<String>> {
-        let abs = |p: &Path| {
-            std::path::absolute(p)
-                .map(|p| p.display().to_string())
-                .with_context(|| p.display().to_string())
-        };
         let exe = std::env::current_exe().context("the lightstage binary's path")?;
         let mut argv = vec![
             exe.display().to_string(),
             "olat".into(),
-            abs(&self.args.take)?,
-            "--all-cameras".into(),
-            format!("--out={}", abs(&self.args.out)?),
+            self.args.take.absolute()?,
         ];
+        argv.extend(self.args.parts.to_args()?);
+        argv.push("--all-cameras".into());
+        argv.push(format!("--out={}", self.args.out.absolute()?));
         if let Some(b) = self.args.black_level_dn {
             argv.push(format!("--black-level-dn={b}"));
         }
@@ -565,34 +645,40 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
 
 impl OlatWork<'_> {
     fn take_id(&self) -> anyhow::Result<String> {
-        let reader = TakeReader::open(&self.args.take)
-            .with_context(|| format!("take {}", self.args.take.display()))?;
-        Ok(reader.manifest.take_id.clone())
+        Ok(self.take.manifest.take_id.clone())
     }
 }
 
 fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
-    let reader = TakeReader::open(&args.take).with_context(|| format!("take {}", args.take.display()))?;
+    let take = crate::address::open_take(&args.take, &args.parts)?;
     let work = OlatWork {
         args,
         method,
-        cameras: reader.manifest.cameras.clone(),
-        dest: LocalDest::new(&args.out),
+        cameras: take.manifest.cameras.clone(),
+        take,
+        dest: crate::address::export_dest(&args.out)?,
     };
     if let Some(task) = args.task {
         return crate::jobs::run_task_arg(&work, task, &args.failed_tasks);
     }
     if !work.dest.is_empty()? {
-        bail!("--out {}: the directory is not empty; write into a new or empty directory", args.out.display());
+        bail!(
+            "--out {}: not empty; write into a new or empty directory (or prefix)",
+            args.out
+        );
     }
     let report = crate::jobs::run_job(&work, &args.exec, "olat")?;
     println!(
         "wrote the OLAT directories of {} of {} cameras to {}",
         work.cameras.len() - report.failed.len(),
         work.cameras.len(),
-        args.out.display()
+        args.out
     );
-    crate::jobs::check_report(&work, &report, "olat_cameras.json lists them in failed_cameras")
+    crate::jobs::check_report(
+        &work,
+        &report,
+        "olat_cameras.json lists them in failed_cameras",
+    )
 }
 
 fn done_marker(camera: u32) -> String {
@@ -695,7 +781,8 @@ mod tests {
         let (dir, singles) = olat_take(root.path(), 4);
         assert_eq!(singles.len(), 36);
         let dropped_light = singles.iter().find(|s| s.0 == 4).map(|s| s.1);
-        let (manifest, basis) = olat_from_take(&dir, 0, Some(4.0), Method::Bilinear).unwrap();
+        let take = MultiPartTake::open(&dir, &Default::default()).unwrap();
+        let (manifest, basis) = olat_from_take(&take, 0, Some(4.0), Method::Bilinear).unwrap();
         assert_eq!(manifest.missing_frames, vec![4]);
         assert_eq!(
             basis.len(),
@@ -714,11 +801,16 @@ mod tests {
         }
         // The directory round-trips through relight's reader.
         let out = root.path().join("olat");
-        write_olat_dir(&out, &manifest, &basis).unwrap();
+        let dest = lightstage_dataset::dest::LocalDest::new(&out);
+        write_olat_dir(&dest, "", &manifest, &basis).unwrap();
         let (back, read) = read_olat_dir(&out).unwrap();
         assert_eq!(back, manifest);
         assert_eq!(read, basis);
-        assert!(olat_from_take(&dir, 1, None, Method::Bilinear).is_err());
+        // And through the destination reader a bucket's OLAT prefix uses.
+        let (back, read) = read_olat_dest(&dest).unwrap();
+        assert_eq!(back, manifest);
+        assert_eq!(read, basis);
+        assert!(olat_from_take(&take, 1, None, Method::Bilinear).is_err());
     }
 
     #[test]
@@ -752,7 +844,7 @@ mod tests {
         write_env(&rgb);
         let out = root.path().join("relit.exr");
         let args = |sanitize| RelightArgs {
-            olat: olat.clone(),
+            olat: Address::Local(olat.clone()),
             envmap: env_path.clone(),
             sanitize,
             supersample: 2,

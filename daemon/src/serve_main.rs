@@ -93,7 +93,10 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
             let (token, _) =
                 lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
                     .context("the API token")?;
-            let data_root = args.node_data.clone().unwrap_or_else(|| args.data.join("nodes"));
+            let data_root = args
+                .node_data
+                .clone()
+                .unwrap_or_else(|| args.data.join("nodes"));
             let nodes = crate::sim_nodes::start_for_rig(
                 &mut rig,
                 n,
@@ -111,10 +114,10 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     // its token.
     if args.nodes.is_none()
         && rig
-        .calibration
-        .devices
-        .as_ref()
-        .is_some_and(|d| !d.nodes.is_empty())
+            .calibration
+            .devices
+            .as_ref()
+            .is_some_and(|d| !d.nodes.is_empty())
     {
         let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
         let (token, _) =

@@ -146,7 +146,10 @@ pub(crate) fn start_for_rig(
     let assignment =
         lightstage_daemon::nodes_plan::assign::assign_cameras(&rig.calibration, &ids, n as usize)
             .context("--nodes")?;
-    let token = match token.map(str::to_owned).or_else(|| std::env::var("LIGHTSTAGE_TOKEN").ok()) {
+    let token = match token
+        .map(str::to_owned)
+        .or_else(|| std::env::var("LIGHTSTAGE_TOKEN").ok())
+    {
         Some(t) => t,
         None => lightstage_daemon::api::token::generate()
             .context("a token for the nodes")?

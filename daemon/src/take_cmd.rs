@@ -31,10 +31,16 @@ pub(crate) struct PartArgs {
 impl PartArgs {
     /// The same flags again, directories made absolute: for a task run
     /// elsewhere (docs/jobs.md).
+    /// Whether any `--part` was given.
+    pub(crate) fn given(&self) -> bool {
+        !self.parts.is_empty()
+    }
+
     pub(crate) fn to_args(&self) -> anyhow::Result<Vec<String>> {
         let mut out = Vec::new();
         for (name, dir) in &self.parts {
-            let dir = std::path::absolute(dir).with_context(|| format!("--part {name}={}", dir.display()))?;
+            let dir = std::path::absolute(dir)
+                .with_context(|| format!("--part {name}={}", dir.display()))?;
             out.push(format!("--part={name}={}", dir.display()));
         }
         Ok(out)

@@ -23,7 +23,9 @@ fn bucket() -> Option<String> {
     match std::env::var("LIGHTSTAGE_S3_BUCKET") {
         Ok(b) if std::env::var("AWS_ENDPOINT_URL").is_ok() => Some(b),
         _ if std::env::var_os("CI").is_some() => {
-            panic!("CI is set but the Garage settings are not: source $GARAGE_DIR/env (tests/garage/start-garage.sh)")
+            panic!(
+                "CI is set but the Garage settings are not: source $GARAGE_DIR/env (tests/garage/start-garage.sh)"
+            )
         }
         _ => {
             eprintln!(
@@ -97,7 +99,10 @@ fn capture_with_offload_pushes_every_part_and_the_take_verifies() {
     assert_eq!(nodes.len(), 2, "{offload}");
     for (name, outcome) in nodes {
         assert_eq!(outcome["ok"], true, "{name}: {outcome}");
-        assert!(outcome["objects"].as_u64().unwrap() >= 2, "{name}: {outcome}");
+        assert!(
+            outcome["objects"].as_u64().unwrap() >= 2,
+            "{name}: {outcome}"
+        );
     }
     let take_id = summary["take_id"].as_str().unwrap();
     let address = offload["address"].as_str().unwrap();
@@ -232,14 +237,28 @@ impl Daemon {
                 break;
             }
         }
-        request(self.addr, "GET", &format!("/api/v1/takes/{take_id}"), &[], None).json()
+        request(
+            self.addr,
+            "GET",
+            &format!("/api/v1/takes/{take_id}"),
+            &[],
+            None,
+        )
+        .json()
     }
 
     /// A node's `GET /api/v1/node`.
     fn node_info(&self, url: &str) -> Value {
         let addr: SocketAddr = url.trim_start_matches("http://").parse().unwrap();
         let auth = format!("Bearer {TOKEN}");
-        request(addr, "GET", "/api/v1/node", &[("authorization", &auth)], None).json()
+        request(
+            addr,
+            "GET",
+            "/api/v1/node",
+            &[("authorization", &auth)],
+            None,
+        )
+        .json()
     }
 
     /// Waits until the daemon and both nodes have logged the push of
@@ -254,7 +273,10 @@ impl Daemon {
                 .lines
                 .recv_timeout(left)
                 .unwrap_or_else(|_| panic!("pushes logged so far: {seen:?}"));
-            assert!(!line.contains("offload: take") || !line.contains("failed"), "{line}");
+            assert!(
+                !line.contains("offload: take") || !line.contains("failed"),
+                "{line}"
+            );
             if take_ids
                 .iter()
                 .any(|id| line.contains(&format!("offload: take {id} pushed")))
@@ -305,6 +327,11 @@ fn nodes_offload_a_take_while_the_next_captures_without_losing_a_frame() {
     );
     for id in [&first, &second] {
         let verified = verify(&format!("{target}/{id}"));
-        assert!(verified["objects"].as_array().is_some_and(|o| o.len() >= 40), "{verified}");
+        assert!(
+            verified["objects"]
+                .as_array()
+                .is_some_and(|o| o.len() >= 40),
+            "{verified}"
+        );
     }
 }

@@ -17,6 +17,7 @@
 
 pub mod bucket;
 pub mod budget;
+pub mod dest;
 mod digest;
 pub mod layout;
 pub mod limit;

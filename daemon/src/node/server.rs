@@ -23,11 +23,11 @@ use lightstage_schemas::{
 };
 
 use super::part::{AfterPart, PartControl, spawn_part};
-use crate::offload::{OffloadJob, Offloader};
 use crate::api::error::{Failure, parse_json};
 use crate::api::token::Token;
 use crate::api::{check_bearer, check_take_id};
 use crate::capture::{RunOptions, takes_root};
+use crate::offload::{OffloadJob, Offloader};
 use crate::service::ServiceError;
 use crate::take;
 
