@@ -58,7 +58,7 @@ enum Command {
     Camera(camera_cmd::CameraCommand),
     /// Export a take as a dataset (Goliath's layout).
     Export(export_cmd::ExportArgs),
-    /// Takes on disk: gather a multi-part take into one.
+    /// Takes on disk and in object storage: gather, push, pull, verify.
     #[command(subcommand)]
     Take(take_cmd::TakeCommand),
     /// Environment maps: resample, rotate, normalize.

@@ -1,4 +1,5 @@
-//! `lightstage take`: whole takes on disk (`docs/take-format.md`).
+//! `lightstage take`: whole takes on disk (`docs/take-format.md`) and in
+//! object storage (`docs/storage.md`).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -7,6 +8,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use lightstage_take::remote::HttpParts;
+use lightstage_store::{PushOptions, PushProgress, S3Url};
 use lightstage_take::{MultiPartTake, PartSources};
 
 #[derive(Debug, Subcommand)]
@@ -14,6 +16,76 @@ pub(crate) enum TakeCommand {
     /// Copy every part of a multi-part take into one ordinary local take,
     /// and print a JSON summary of each part.
     Gather(GatherArgs),
+    /// Upload a finished take (whole, or one node's part) to
+    /// s3://BUCKET/PREFIX; it lands at s3://BUCKET/PREFIX/<take-id>.
+    /// Resumable: run again, it sends only what is not complete. Client
+    /// settings: AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION,
+    /// AWS_ENDPOINT_URL, AWS_ALLOW_HTTP=true for plain http.
+    Push(PushArgs),
+    /// Download a complete take, s3://BUCKET/PREFIX/<take-id>, into DIR
+    /// (resumable; every object checked against objects.json).
+    Pull(PullArgs),
+    /// Check every object of a take against its objects.json: in the
+    /// bucket (s3://BUCKET/PREFIX/<take-id>) or in a pulled directory.
+    /// Exits non-zero naming each object that does not match.
+    Verify(VerifyArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PushArgs {
+    /// The take directory (`takes/<take-id>`, or a node's part of it).
+    take: PathBuf,
+    /// s3://BUCKET/PREFIX
+    dest: String,
+    /// The node part's name: its camera files go beside everyone's, its
+    /// other files under parts/<NAME>/. Without it the directory is pushed
+    /// as it is (the controller's, or a one-directory take).
+    #[arg(long)]
+    part: Option<String>,
+    /// File bytes held in memory at once, at most.
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u64).range(5..=1 << 20))]
+    max_memory_mib: u64,
+    /// Requests in flight at most.
+    #[arg(long, default_value_t = lightstage_store::push::DEFAULT_CONCURRENCY, value_parser = parse_concurrency)]
+    concurrency: usize,
+    /// Bandwidth cap in megabytes (10^6 bytes) per second.
+    #[arg(long, value_parser = parse_rate)]
+    rate_limit_mb_s: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PullArgs {
+    /// s3://BUCKET/PREFIX/<take-id>
+    url: String,
+    /// The directory to fill (created if absent).
+    dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct VerifyArgs {
+    /// s3://BUCKET/PREFIX/<take-id>, or a directory with objects.json.
+    take: String,
+}
+
+fn parse_concurrency(text: &str) -> Result<usize, String> {
+    let n: usize = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
+    if (1..=lightstage_store::budget::MAX_CONCURRENCY).contains(&n) {
+        Ok(n)
+    } else {
+        Err(format!(
+            "{n}: 1 to {} requests",
+            lightstage_store::budget::MAX_CONCURRENCY
+        ))
+    }
+}
+
+fn parse_rate(text: &str) -> Result<f64, String> {
+    let x: f64 = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
+    if x.is_finite() && (1e-6..=1e6).contains(&x) {
+        Ok(x)
+    } else {
+        Err(format!("{text}: 0.000001 to 1000000 MB/s"))
+    }
 }
 
 /// How a multi-part take's node parts are found: `--part NAME=DIR`
@@ -58,7 +130,81 @@ pub(crate) struct GatherArgs {
 pub(crate) fn run(command: &TakeCommand) -> anyhow::Result<()> {
     match command {
         TakeCommand::Gather(args) => gather(args),
+        TakeCommand::Push(args) => push(args),
+        TakeCommand::Pull(args) => pull(args),
+        TakeCommand::Verify(args) => verify(args),
     }
+}
+
+/// Progress as a JSON line on stderr at most twice a second, and at each
+/// object done (scripts and tests wait for these; no terminal bar).
+fn progress_printer() -> lightstage_store::push::ProgressFn {
+    let last = std::sync::Mutex::new((None::<std::time::Instant>, 0u64));
+    Arc::new(move |p: &PushProgress| {
+        let mut last = last.lock().unwrap_or_else(|e| e.into_inner());
+        let due = last.0.is_none_or(|t| t.elapsed().as_millis() >= 500);
+        if due || p.objects_done != last.1 {
+            *last = (Some(std::time::Instant::now()), p.objects_done);
+            if let Ok(line) = serde_json::to_string(p) {
+                eprintln!("progress {line}");
+            }
+        }
+    })
+}
+
+fn push(args: &PushArgs) -> anyhow::Result<()> {
+    let dest = S3Url::parse(&args.dest)?;
+    let opts = PushOptions {
+        part: args.part.clone(),
+        max_memory_bytes: args.max_memory_mib << 20,
+        concurrency: args.concurrency,
+        rate_limit_bytes_per_s: args.rate_limit_mb_s.map(|x| (x * 1e6).max(1.0) as u64),
+        progress: Some(progress_printer()),
+    };
+    let summary = lightstage_store::push_take(&args.take, &dest, &opts)
+        .with_context(|| format!("push {} to {dest}", args.take.display()))?;
+    if !summary.finalized {
+        eprintln!(
+            "pushed; the take completes in the bucket once these parts are pushed too: {}",
+            summary.waiting_for.join(", ")
+        );
+    }
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
+}
+
+fn pull(args: &PullArgs) -> anyhow::Result<()> {
+    let url = S3Url::parse(&args.url)?;
+    let summary = lightstage_store::pull::pull_take(&url, &args.dir)
+        .with_context(|| format!("pull {url} into {}", args.dir.display()))?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(())
+}
+
+fn verify(args: &VerifyArgs) -> anyhow::Result<()> {
+    let summary = if args.take.starts_with("s3://") {
+        let url = S3Url::parse(&args.take)?;
+        lightstage_store::verify::verify_url(&url)
+    } else {
+        lightstage_store::verify::verify_dir(std::path::Path::new(&args.take))
+    }
+    .with_context(|| format!("verify {}", args.take))?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    if !summary.ok() {
+        let names: Vec<String> = summary
+            .bad
+            .iter()
+            .map(|b| format!("{}: {}", b.key, b.problem))
+            .collect();
+        anyhow::bail!(
+            "{}: {} of {} objects do not match objects.json: {}",
+            summary.take,
+            summary.bad.len(),
+            summary.objects,
+            names.join("; ")
+        );
+    }
+    Ok(())
 }
 
 fn gather(args: &GatherArgs) -> anyhow::Result<()> {
