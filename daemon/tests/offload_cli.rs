@@ -53,14 +53,21 @@ fn lightstage(args: &[&str]) -> Output {
         .expect("lightstage runs")
 }
 
-fn verify(address: &str) -> Value {
+/// `lightstage take verify` passes, and the keys `objects.json` lists.
+fn verify(address: &str) -> Vec<String> {
     let out = lightstage(&["take", "verify", address]);
     assert!(
         out.status.success(),
         "verify {address}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("verify prints JSON")
+    let summary: Value = serde_json::from_slice(&out.stdout).expect("verify prints JSON");
+    assert_eq!(summary["bad"], json!([]), "{summary}");
+    let url = lightstage_store::S3Url::parse(address).unwrap();
+    let bucket = lightstage_store::Bucket::from_env(&url.bucket).unwrap();
+    let objects = lightstage_store::pull::read_objects(&bucket, &url).unwrap();
+    assert_eq!(summary["objects"], objects.objects.len() as u64);
+    objects.objects.into_iter().map(|o| o.key).collect()
 }
 
 #[test]
@@ -107,13 +114,10 @@ fn capture_with_offload_pushes_every_part_and_the_take_verifies() {
     let take_id = summary["take_id"].as_str().unwrap();
     let address = offload["address"].as_str().unwrap();
     assert_eq!(address, format!("{target}/{take_id}"));
-    let verified = verify(address);
+    let keys = verify(address);
+    let keys: Vec<&str> = keys.iter().map(String::as_str).collect();
     // Every camera's frames and index are in the bucket, with the nodes'
     // own files under parts/.
-    let keys: Vec<&str> = verified["objects"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|o| o["key"].as_str()).collect())
-        .unwrap_or_default();
     for camera in 0..6 {
         let raw = format!("cameras/{camera}.raw");
         assert!(keys.contains(&raw.as_str()), "{raw} not in {keys:?}");
@@ -326,12 +330,8 @@ fn nodes_offload_a_take_while_the_next_captures_without_losing_a_frame() {
         "{pushed:?}"
     );
     for id in [&first, &second] {
-        let verified = verify(&format!("{target}/{id}"));
-        assert!(
-            verified["objects"]
-                .as_array()
-                .is_some_and(|o| o.len() >= 40),
-            "{verified}"
-        );
+        let keys = verify(&format!("{target}/{id}"));
+        // 20 cameras' frames and indexes, the take's and both parts' files.
+        assert!(keys.len() >= 40, "{keys:?}");
     }
 }
