@@ -30,6 +30,37 @@ pub(crate) struct NodeServeArgs {
     data: PathBuf,
     #[command(flatten)]
     offload: crate::offload_cmd::OffloadArgs,
+    /// Exit when process PID is no longer this node's parent: a node that
+    /// `capture --nodes` or `serve --nodes` started dies with it, even
+    /// when it is SIGKILLed.
+    #[arg(long, hide = true, value_name = "PID")]
+    parent_pid: Option<i32>,
+}
+
+/// How often a `--parent-pid` node checks its parent.
+const PARENT_POLL: std::time::Duration = std::time::Duration::from_millis(250);
+
+/// Ends the process once `parent` is gone (the node is re-parented).
+fn exit_with_parent(parent: i32) -> anyhow::Result<()> {
+    std::thread::Builder::new()
+        .name("parent-watch".into())
+        .spawn(move || {
+            loop {
+                if nix::unistd::getppid().as_raw() != parent {
+                    // Not eprintln!: the parent held our stderr, and a
+                    // write to its closed pipe would panic this thread.
+                    use std::io::Write;
+                    let _ = writeln!(
+                        std::io::stderr(),
+                        "lightstage node: parent {parent} is gone; exiting"
+                    );
+                    std::process::exit(1);
+                }
+                std::thread::sleep(PARENT_POLL);
+            }
+        })
+        .context("the parent-watch thread")?;
+    Ok(())
 }
 
 pub(crate) fn run(command: &NodeCommand) -> anyhow::Result<()> {
@@ -39,6 +70,9 @@ pub(crate) fn run(command: &NodeCommand) -> anyhow::Result<()> {
 }
 
 fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
+    if let Some(parent) = args.parent_pid {
+        exit_with_parent(parent)?;
+    }
     std::fs::create_dir_all(&args.data)
         .with_context(|| format!("--data {}", args.data.display()))?;
     let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();

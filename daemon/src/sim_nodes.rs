@@ -45,6 +45,7 @@ impl SimNodes {
             let mut child = Command::new(&exe)
                 .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
                 .arg(&data)
+                .arg(format!("--parent-pid={}", std::process::id()))
                 .args(node_args)
                 .env("LIGHTSTAGE_TOKEN", token)
                 .stdin(Stdio::null())

@@ -18,6 +18,14 @@ use serde_json::{Value, json};
 
 const TOKEN: &str = "offload-test-token-0123456789abcdef";
 
+/// The simulated GigE cameras listen on fixed loopback addresses: one
+/// dome at a time in this binary.
+static ONE_DOME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_dome() -> std::sync::MutexGuard<'static, ()> {
+    ONE_DOME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The bucket the tests push to, or `None` (skip) outside CI.
 fn bucket() -> Option<String> {
     match std::env::var("LIGHTSTAGE_S3_BUCKET") {
@@ -74,6 +82,7 @@ fn verify(address: &str) -> Vec<String> {
 fn capture_with_offload_pushes_every_part_and_the_take_verifies() {
     let Some(bucket) = bucket() else { return };
     let target = format!("s3://{bucket}/{}", unique_prefix("capture"));
+    let _dome = one_dome();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("takes");
     let out = lightstage(&[
@@ -156,11 +165,12 @@ impl Drop for Daemon {
     }
 }
 
-fn serve(data: &Path, target: &str, rate_mb_s: &str) -> Daemon {
+fn serve(data: &Path, offload: &[&str]) -> Daemon {
     let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
         .args(["serve", "--sim", "--gige", "--nodes", "2"])
-        .args(["--bind", "127.0.0.1:0", "--offload", target])
-        .args(["--offload-rate-mb-s", rate_mb_s, "--data"])
+        .args(["--bind", "127.0.0.1:0"])
+        .args(offload)
+        .arg("--data")
         .arg(data)
         .env("LIGHTSTAGE_TOKEN", TOKEN)
         .stdout(Stdio::null())
@@ -299,7 +309,11 @@ fn nodes_offload_a_take_while_the_next_captures_without_losing_a_frame() {
     let data = tempfile::tempdir().unwrap();
     // Capped at 0.3 MB/s per host: the first take's parts (about 2.4 MB a
     // node) take several seconds to push, longer than the second take.
-    let daemon = serve(data.path(), &target, "0.3");
+    let _dome = one_dome();
+    let daemon = serve(
+        data.path(),
+        &["--offload", &target, "--offload-rate-mb-s", "0.3"],
+    );
     let cameras: Vec<u32> = (0..20).collect();
     let first = daemon.create(2.0, &cameras);
     let status = daemon.run(&first);
@@ -333,5 +347,44 @@ fn nodes_offload_a_take_while_the_next_captures_without_losing_a_frame() {
         let keys = verify(&format!("{target}/{id}"));
         // 20 cameras' frames and indexes, the take's and both parts' files.
         assert!(keys.len() >= 40, "{keys:?}");
+    }
+}
+
+/// A node that `serve --nodes` started exits when the daemon is SIGKILLed
+/// (it watches its parent), rather than living on holding its port.
+#[test]
+fn a_killed_daemon_takes_its_nodes_with_it() {
+    let _dome = one_dome();
+    let data = tempfile::tempdir().unwrap();
+    let mut daemon = serve(data.path(), &[]);
+    let pids: Vec<u32> = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .filter(|pid: &u32| {
+            std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                .ok()
+                .and_then(|s| s.rsplit(") ").next().map(str::to_owned))
+                .and_then(|rest| rest.split_whitespace().nth(1).map(str::to_owned))
+                == Some(daemon.child.id().to_string())
+        })
+        .collect();
+    assert_eq!(pids.len(), 2, "the daemon's two node processes: {pids:?}");
+    daemon.child.kill().unwrap();
+    daemon.child.wait().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    for pid in pids {
+        // A zombie or a vanished process is gone; each node's parent watch
+        // polls every 250 ms.
+        loop {
+            let state = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+                .ok()
+                .and_then(|s| s.rsplit(") ").next().map(str::to_owned))
+                .and_then(|rest| rest.split_whitespace().next().map(str::to_owned));
+            if state.as_deref().is_none_or(|s| s == "Z") {
+                break;
+            }
+            assert!(Instant::now() < deadline, "node {pid} outlived its daemon");
+            let _ = daemon.lines.recv_timeout(Duration::from_millis(100));
+        }
     }
 }

@@ -418,3 +418,37 @@ fn a_session_on_a_dome_with_a_silent_camera_is_refused_naming_it() {
     let written = std::fs::read_dir(&takes).map_or(0, |d| d.count());
     assert_eq!(written, 0, "nothing is written");
 }
+
+/// Two GigE takes in a row on one daemon: the second captures every frame
+/// too (the cameras' block ids, from which a GigE frame's trigger is
+/// counted, restart when the stream channel is opened; before, the second
+/// take's blocks continued from the first's and every frame was missing).
+#[test]
+fn consecutive_gige_takes_each_capture_every_frame() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve_with(data.path(), &["--gige"]);
+    for _ in 0..2 {
+        let id = daemon.create(0.5);
+        let mut events = api_support::EventStream::open(daemon.addr);
+        let r = daemon.post(
+            &format!("/api/v1/takes/{id}/start"),
+            &json!({}),
+            Some(TOKEN),
+        );
+        assert_eq!(r.status, 200, "{}", r.text());
+        loop {
+            let m = events.next_event();
+            let (Some("state"), Some(data)) = (m.field("event"), m.field("data")) else {
+                continue;
+            };
+            let data: Value = serde_json::from_str(data).unwrap();
+            if data["take_id"] == id.as_str() && data["state"] == "complete" {
+                break;
+            }
+        }
+        let status = daemon.get(&format!("/api/v1/takes/{id}")).json();
+        assert_eq!(status["frames_missing"], 0, "{status}");
+        assert_eq!(status["frames_mismatched"], 0, "{status}");
+        assert_eq!(status["frames_captured"], 45 * 3, "{status}");
+    }
+}

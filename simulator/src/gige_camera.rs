@@ -649,6 +649,11 @@ fn write(
             // Geometry is locked while streaming, as on real cameras.
             return Err(status::ACCESS_DENIED);
         }
+        (reg::SC0_PORT, Some(v)) if v & 0xFFFF != 0 => {
+            // Opening the stream channel restarts its block ids at 1, so a
+            // receiver counts this acquisition's blocks from the first.
+            s.next_block_id = 1;
+        }
         (features::ACQUISITION_COMMAND, Some(v)) => {
             s.acquiring = v == 1;
             shared.wake.notify_all();
