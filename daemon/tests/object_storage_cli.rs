@@ -1,4 +1,5 @@
-//! Offload against a real object store (Garage, `tests/garage/`): capture
+//! Offload and s3:// readers against a real object store (Garage,
+//! `tests/garage/`): capture
 //! nodes push each finished part while the next take captures, the
 //! controller pushes its own files, and the last push writes the take's
 //! `objects.json`. Needs the AWS_* settings of `tests/garage/start-garage.sh`
@@ -387,4 +388,121 @@ fn a_killed_daemon_takes_its_nodes_with_it() {
             let _ = daemon.lines.recv_timeout(Duration::from_millis(100));
         }
     }
+}
+
+/// Every file under `dir`, by relative path.
+fn local_files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// Every object under `s3://BUCKET/PREFIX/`, by key relative to it.
+fn bucket_files(url: &str) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let url = lightstage_store::S3Url::parse(url).unwrap();
+    let bucket = lightstage_store::Bucket::from_env(&url.bucket).unwrap();
+    let base = format!("{}/", url.prefix.trim_end_matches('/'));
+    bucket
+        .list(&url.prefix)
+        .unwrap()
+        .into_iter()
+        .map(|(key, size)| {
+            let bytes = bucket.get_range(&key, 0..size).unwrap().to_vec();
+            (key.strip_prefix(&base).unwrap().to_owned(), bytes)
+        })
+        .collect()
+}
+
+/// A take pushed by `capture --offload`, exported from `s3://` to `s3://`:
+/// the dataset in the bucket is byte for byte the local export of the same
+/// take, and Goliath's reader reads it.
+#[test]
+fn an_export_from_the_bucket_to_the_bucket_equals_the_local_export() {
+    let Some(bucket) = bucket() else { return };
+    let target = format!("s3://{bucket}/{}", unique_prefix("export"));
+    let dir = tempfile::tempdir().unwrap();
+    let takes = dir.path().join("takes");
+    let out = lightstage(&[
+        "capture",
+        "--sim",
+        "--pattern",
+        "group5",
+        "--seconds",
+        "0.5",
+        "--cameras",
+        "0,1,2",
+        "--quiet",
+        "--offload",
+        &format!("{target}/takes"),
+        "--out",
+        takes.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let take_dir = summary["take"].as_str().unwrap();
+    let address = summary["offload"]["address"].as_str().unwrap();
+    let local = dir.path().join("local");
+    let out = lightstage(&["export", take_dir, "--out", local.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let dataset = format!("{target}/datasets/{}", summary["take_id"].as_str().unwrap());
+    let out = lightstage(&["export", address, "--out", &dataset]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let in_bucket = bucket_files(&dataset);
+    let on_disk = local_files(&local);
+    assert_eq!(
+        in_bucket.keys().collect::<Vec<_>>(),
+        on_disk.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &on_disk {
+        assert!(&in_bucket[name] == bytes, "{name} differs");
+    }
+    // Goliath's reader on the bucket's copy.
+    let copy = dir.path().join("copy");
+    for (name, bytes) in &in_bucket {
+        let p = copy.join(name);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, bytes).unwrap();
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../dataset/tests/goliath_read.py");
+    let read = Command::new("python3")
+        .arg(&script)
+        .arg(&copy)
+        .output()
+        .unwrap();
+    assert!(
+        read.status.success(),
+        "{}",
+        String::from_utf8_lossy(&read.stderr)
+    );
+    // A second export into the same prefix is refused: it never merges.
+    let out = lightstage(&["export", address, "--out", &dataset]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("not empty"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
