@@ -424,9 +424,10 @@ fn bucket_files(url: &str) -> std::collections::BTreeMap<String, Vec<u8>> {
         .collect()
 }
 
-/// A take pushed by `capture --offload`, exported from `s3://` to `s3://`:
-/// the dataset in the bucket is byte for byte the local export of the same
-/// take, and Goliath's reader reads it.
+/// An OLAT take pushed by `capture --offload`, exported from `s3://` to
+/// `s3://`: the dataset in the bucket is byte for byte the local export of
+/// the same take, and Goliath's reader reads it; OLAT extraction and
+/// relighting through the bucket give the local results.
 #[test]
 fn an_export_from_the_bucket_to_the_bucket_equals_the_local_export() {
     let Some(bucket) = bucket() else { return };
@@ -437,7 +438,7 @@ fn an_export_from_the_bucket_to_the_bucket_equals_the_local_export() {
         "capture",
         "--sim",
         "--pattern",
-        "group5",
+        "olat",
         "--seconds",
         "0.5",
         "--cameras",
@@ -505,4 +506,57 @@ fn an_export_from_the_bucket_to_the_bucket_equals_the_local_export() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+
+    // OLAT extraction from the bucket into the bucket equals the local one,
+    // and relight reads it from there.
+    let olat_local = dir.path().join("olat");
+    let run = |args: &[&str]| {
+        let out = lightstage(args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    run(&[
+        "olat",
+        take_dir,
+        "--camera",
+        "1",
+        "--out",
+        olat_local.to_str().unwrap(),
+    ]);
+    let olat_url = format!("{target}/olat/cam1");
+    run(&["olat", address, "--camera", "1", "--out", &olat_url]);
+    let (in_bucket, on_disk) = (bucket_files(&olat_url), local_files(&olat_local));
+    assert!(on_disk.contains_key("olat.json"), "{:?}", on_disk.keys());
+    assert_eq!(in_bucket, on_disk);
+    let env = dir.path().join("env.hdr");
+    let relit = |olat: &str, out: &Path| {
+        run(&[
+            "relight",
+            "--olat",
+            olat,
+            "--envmap",
+            env.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        std::fs::read(out).unwrap()
+    };
+    write_uniform_hdr(&env);
+    let from_disk = relit(olat_local.to_str().unwrap(), &dir.path().join("a.exr"));
+    let from_bucket = relit(&olat_url, &dir.path().join("b.exr"));
+    assert!(from_disk == from_bucket, "relit images differ");
+}
+
+/// A 16x8 Radiance HDR env map of uniform radiance (RGBE, flat scanlines).
+fn write_uniform_hdr(path: &Path) {
+    let (w, h) = (16, 8);
+    let mut bytes = format!("#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y {h} +X {w}\n").into_bytes();
+    for _ in 0..w * h {
+        // 0.5 in each channel: mantissa 128, exponent 128.
+        bytes.extend_from_slice(&[128, 128, 128, 128]);
+    }
+    std::fs::write(path, bytes).unwrap();
 }
