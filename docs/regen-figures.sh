@@ -25,7 +25,7 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
-all=(gige_receive relight led_bus frame_clock preview render plan nodes ingest u3v_stream_bench)
+all=(gige_receive relight led_bus frame_clock preview render plan nodes ingest u3v_stream_bench jobs)
 quick=0
 if [[ "${1:-}" == "--quick" ]]; then
     quick=1
@@ -111,6 +111,9 @@ example lightstage-simulator u3v_stream_bench "$u3v_runs"
 # nodes repeats its own pairs of captures (single process, then split).
 bench lightstage-daemon nodes 1
 bench lightstage-daemon ingest 1
+# jobs: Slurm against the local executor; needs tests/slurm/start-slurm.sh
+# (without a cluster it measures the local executor only).
+bench lightstage-daemon jobs 1
 
 cargo build -q --release -p lightstage-daemon
 lightstage() { cargo run -q --release -p lightstage-daemon -- "$@"; }

@@ -9,9 +9,8 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use lightstage_dataset::dest::{ExportDest, LocalDest};
 use lightstage_dataset::export::{
-    CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange,
-    GOLIATH_FULL_DURATION, ImageFormat, PreparedExport, TASKS_DIR, check_dest_empty,
-    done_marker, prepare_export,
+    CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange, GOLIATH_FULL_DURATION,
+    ImageFormat, PreparedExport, TASKS_DIR, check_dest_empty, done_marker, prepare_export,
 };
 use lightstage_take::MultiPartTake;
 
@@ -148,7 +147,10 @@ impl TaskWork for ExportWork<'_> {
 
     fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
         let cameras: Vec<u32> = failed.iter().map(|&t| self.prepared.cameras()[t]).collect();
-        let summary = self.prepared.finish(self.dest, &cameras).context("export finish")?;
+        let summary = self
+            .prepared
+            .finish(self.dest, &cameras)
+            .context("export finish")?;
         if let Ok(mut s) = self.summary.lock() {
             *s = summary;
         }
@@ -234,10 +236,16 @@ fn print_summary(work: &ExportWork<'_>, summary: Option<&ExportSummary>) -> anyh
     let (images, missing) = match summary {
         Some(s) => (s.images, s.missing.len()),
         None => {
-            let csv = work.dest.read("missing_frames.csv", 1 << 30)?.unwrap_or_default();
+            let csv = work
+                .dest
+                .read("missing_frames.csv", 1 << 30)?
+                .unwrap_or_default();
             let text = String::from_utf8_lossy(&csv);
             let rows: Vec<&str> = text.lines().skip(1).collect();
-            let absent = rows.iter().filter(|r| !r.ends_with(",not_journaled")).count();
+            let absent = rows
+                .iter()
+                .filter(|r| !r.ends_with(",not_journaled"))
+                .count();
             let all = frames.len() * work.prepared.cameras().len();
             ((all - absent.min(all)) as u64, rows.len())
         }

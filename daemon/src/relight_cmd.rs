@@ -11,8 +11,8 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use lightstage_dataset::demosaic::{Method, demosaic};
 use lightstage_dataset::dest::{ExportDest, LocalDest};
-use lightstage_dataset::export::TASKS_DIR;
 use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
+use lightstage_dataset::export::TASKS_DIR;
 use lightstage_dataset::openexr;
 use lightstage_dataset::relight::{
     OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
@@ -77,7 +77,11 @@ pub(crate) enum DemosaicArg {
 pub(crate) struct TakeOlatArgs {
     /// The take directory (holding `take.json`).
     take: PathBuf,
-    #[arg(long, required_unless_present = "all_cameras", conflicts_with = "all_cameras")]
+    #[arg(
+        long,
+        required_unless_present = "all_cameras",
+        conflicts_with = "all_cameras"
+    )]
     camera: Option<u32>,
     /// Every camera of the take, one task each on `--executor`: camera ID's
     /// OLAT directory is `OUT/cam{ID}`, and `OUT/olat_cameras.json` lists
@@ -487,11 +491,19 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
         if self.dest.read(&marker, 4096)?.is_some() {
             return Ok(());
         }
-        let (manifest, basis) =
-            olat_from_take(&self.args.take, camera, self.args.black_level_dn, self.method)
-                .with_context(|| format!("camera {camera}"))?;
+        let (manifest, basis) = olat_from_take(
+            &self.args.take,
+            camera,
+            self.args.black_level_dn,
+            self.method,
+        )
+        .with_context(|| format!("camera {camera}"))?;
         // A dead attempt's images are overwritten; olat.json comes last.
-        write_olat_dir(&self.args.out.join(format!("cam{camera}")), &manifest, &basis)?;
+        write_olat_dir(
+            &self.args.out.join(format!("cam{camera}")),
+            &manifest,
+            &basis,
+        )?;
         let text = serde_json::json!({"camera": camera, "lights": basis.len()}).to_string();
         self.dest.write(&marker, text.as_bytes())?;
         Ok(())
@@ -500,7 +512,11 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
     fn done(&self) -> anyhow::Result<Vec<bool>> {
         let listed: std::collections::BTreeSet<String> =
             self.dest.list(TASKS_DIR)?.into_iter().collect();
-        Ok(self.cameras.iter().map(|&c| listed.contains(&done_marker(c))).collect())
+        Ok(self
+            .cameras
+            .iter()
+            .map(|&c| listed.contains(&done_marker(c)))
+            .collect())
     }
 
     fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
@@ -514,11 +530,14 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
                 // Whatever a dead attempt wrote goes: no half directory.
                 let dir = self.args.out.join(format!("cam{camera}"));
                 if dir.exists() {
-                    std::fs::remove_dir_all(&dir).with_context(|| format!("--out {}", dir.display()))?;
+                    std::fs::remove_dir_all(&dir)
+                        .with_context(|| format!("--out {}", dir.display()))?;
                 }
                 given_up.push(camera);
             } else {
-                bail!("finish: the task of camera {camera} has not completed (no marker under .tasks/)");
+                bail!(
+                    "finish: the task of camera {camera} has not completed (no marker under .tasks/)"
+                );
             }
         }
         let index = serde_json::json!({
@@ -536,7 +555,8 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
     }
 
     fn finished(&self) -> anyhow::Result<bool> {
-        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some() && self.dest.list(TASKS_DIR)?.is_empty())
+        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some()
+            && self.dest.list(TASKS_DIR)?.is_empty())
     }
 
     fn command(&self) -> anyhow::Result<Vec<String>> {
@@ -572,7 +592,8 @@ impl OlatWork<'_> {
 }
 
 fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
-    let reader = TakeReader::open(&args.take).with_context(|| format!("take {}", args.take.display()))?;
+    let reader =
+        TakeReader::open(&args.take).with_context(|| format!("take {}", args.take.display()))?;
     let work = OlatWork {
         args,
         method,
@@ -583,7 +604,10 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
         return crate::jobs::run_task_arg(&work, task, &args.failed_tasks);
     }
     if !work.dest.is_empty()? {
-        bail!("--out {}: the directory is not empty; write into a new or empty directory", args.out.display());
+        bail!(
+            "--out {}: the directory is not empty; write into a new or empty directory",
+            args.out.display()
+        );
     }
     let report = crate::jobs::run_job(&work, &args.exec, "olat")?;
     println!(
@@ -592,7 +616,11 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
         work.cameras.len(),
         args.out.display()
     );
-    crate::jobs::check_report(&work, &report, "olat_cameras.json lists them in failed_cameras")
+    crate::jobs::check_report(
+        &work,
+        &report,
+        "olat_cameras.json lists them in failed_cameras",
+    )
 }
 
 fn done_marker(camera: u32) -> String {

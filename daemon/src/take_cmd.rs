@@ -34,7 +34,8 @@ impl PartArgs {
     pub(crate) fn to_args(&self) -> anyhow::Result<Vec<String>> {
         let mut out = Vec::new();
         for (name, dir) in &self.parts {
-            let dir = std::path::absolute(dir).with_context(|| format!("--part {name}={}", dir.display()))?;
+            let dir = std::path::absolute(dir)
+                .with_context(|| format!("--part {name}={}", dir.display()))?;
             out.push(format!("--part={name}={}", dir.display()));
         }
         Ok(out)

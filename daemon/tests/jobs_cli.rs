@@ -59,7 +59,13 @@ fn slurm_running() -> bool {
 /// A take of `frames` frames over 40 lights and `cameras`, each camera
 /// `w` x `h` BayerRG8 with pixels that differ by camera, frame and pixel;
 /// frame 11 of the second camera is missing.
-fn write_take(root: &Path, kind: PatternKind, cameras: &[u32], (w, h): (u32, u32), frames: u64) -> PathBuf {
+fn write_take(
+    root: &Path,
+    kind: PatternKind,
+    cameras: &[u32],
+    (w, h): (u32, u32),
+    frames: u64,
+) -> PathBuf {
     let mut dome = DomeCalibration::simulated(&SimDomeSpec {
         lights: 40,
         cameras: cameras.iter().max().map_or(1, |m| m + 1),
@@ -117,7 +123,10 @@ fn write_take(root: &Path, kind: PatternKind, cameras: &[u32], (w, h): (u32, u32
             let data: Vec<u8> = (0..pixels)
                 .map(|i| (20 + (i * 3 + step.frame as usize * 7 + cam as usize * 13) % 200) as u8)
                 .collect();
-            take.camera(cam).unwrap().write_frame(&entry, &data).unwrap();
+            take.camera(cam)
+                .unwrap()
+                .write_frame(&entry, &data)
+                .unwrap();
         }
         take.append_step(&StepRecord {
             frame: step.frame,
@@ -157,7 +166,12 @@ fn assert_same_files(a: &Path, b: &Path) {
         "the same files"
     );
     for (name, bytes) in &fa {
-        assert!(bytes == &fb[name], "{name} differs between {} and {}", a.display(), b.display());
+        assert!(
+            bytes == &fb[name],
+            "{name} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
     }
 }
 
@@ -185,14 +199,31 @@ fn export_on_slurm_is_byte_identical_to_the_local_executor() {
     let root = tempfile::tempdir().unwrap();
     let take = write_take(root.path(), PatternKind::Group, &[0, 2, 5], (16, 12), 30);
     let local = root.path().join("local");
-    let out = ok(&["export", s(&take), "--out", s(&local), "--max-parallel", "2"]);
+    let out = ok(&[
+        "export",
+        s(&take),
+        "--out",
+        s(&local),
+        "--max-parallel",
+        "2",
+    ]);
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("89 images, 1 missing"), "{said}");
-    assert!(!local.join(".tasks").exists(), "the finish step removes the markers");
+    assert!(
+        !local.join(".tasks").exists(),
+        "the finish step removes the markers"
+    );
     // The stages through the executor are the export as it always was:
     // the same bytes as one camera after the other in one call.
     let serial = root.path().join("serial");
-    ok(&["export", s(&take), "--out", s(&serial), "--max-parallel", "1"]);
+    ok(&[
+        "export",
+        s(&take),
+        "--out",
+        s(&serial),
+        "--max-parallel",
+        "1",
+    ]);
     assert_same_files(&local, &serial);
     if !slurm_running() {
         return;
@@ -200,8 +231,16 @@ fn export_on_slurm_is_byte_identical_to_the_local_executor() {
     let slurm = root.path().join("slurm");
     let logs = root.path().join("logs");
     let out = ok(&[
-        "export", s(&take), "--out", s(&slurm), "--executor", "slurm", "--max-parallel", "2",
-        "--log-dir", s(&logs),
+        "export",
+        s(&take),
+        "--out",
+        s(&slurm),
+        "--executor",
+        "slurm",
+        "--max-parallel",
+        "2",
+        "--log-dir",
+        s(&logs),
     ]);
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("89 images, 1 missing"), "{said}");
@@ -224,8 +263,16 @@ fn a_slurm_task_killed_mid_run_is_resubmitted_and_the_dataset_is_complete() {
     let logs = root.path().join("logs");
     let child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
         .args([
-            "export", s(&take), "--out", s(&slurm), "--executor", "slurm", "--max-parallel", "1",
-            "--log-dir", s(&logs),
+            "export",
+            s(&take),
+            "--out",
+            s(&slurm),
+            "--executor",
+            "slurm",
+            "--max-parallel",
+            "1",
+            "--log-dir",
+            s(&logs),
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -236,7 +283,10 @@ fn a_slurm_task_killed_mid_run_is_resubmitted_and_the_dataset_is_complete() {
     let done = slurm.join(".tasks/cam1.json");
     let deadline = Instant::now() + Duration::from_secs(120);
     let pid = loop {
-        assert!(Instant::now() < deadline, "camera 1's task never reported progress");
+        assert!(
+            Instant::now() < deadline,
+            "camera 1's task never reported progress"
+        );
         if let Ok(text) = std::fs::read_to_string(&progress) {
             let p: serde_json::Value = serde_json::from_str(&text).unwrap();
             // Evidence it is mid-run: a frame encoded, the archive unfinished.
@@ -244,14 +294,17 @@ fn a_slurm_task_killed_mid_run_is_resubmitted_and_the_dataset_is_complete() {
                 break p["pid"].as_u64().unwrap().to_string();
             }
         }
-        std::thread::yield_now();
+        std::thread::sleep(Duration::from_millis(10));
     };
     let killed = Command::new("kill").args(["-KILL", &pid]).status().unwrap();
     assert!(killed.success(), "kill -KILL {pid}");
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("camera 1 (task 0) attempt 1 left no done marker"), "{err}");
+    assert!(
+        err.contains("camera 1 (task 0) attempt 1 left no done marker"),
+        "{err}"
+    );
     assert!(err.contains("1 run again, 0 given up"), "{err}");
     let local = root.path().join("local");
     ok(&["export", s(&take), "--out", s(&local)]);
@@ -272,20 +325,43 @@ fn a_task_that_always_fails_is_named_and_the_dataset_says_what_is_missing() {
     for (name, extra) in runs {
         let out_dir = root.path().join(name);
         let logs = root.path().join(format!("logs-{name}"));
-        let mut args = vec!["export", s(&take), "--out", s(&out_dir), "--max-attempts", "2", "--log-dir", s(&logs)];
+        let mut args = vec![
+            "export",
+            s(&take),
+            "--out",
+            s(&out_dir),
+            "--max-attempts",
+            "2",
+            "--log-dir",
+            s(&logs),
+        ];
         args.extend(extra);
         let out = lightstage(&args);
-        assert!(!out.status.success(), "{name}: a failed camera fails the command");
+        assert!(
+            !out.status.success(),
+            "{name}: a failed camera fails the command"
+        );
         let err = String::from_utf8_lossy(&out.stderr);
         let last = err.lines().last().unwrap();
-        assert!(last.contains("camera 4 (task 1) failed 2 attempts"), "{name}: {err}");
+        assert!(
+            last.contains("camera 4 (task 1) failed 2 attempts"),
+            "{name}: {err}"
+        );
         assert!(last.contains("task_failed"), "{name}: {last}");
         let meta: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(out_dir.join("capture_meta.json")).unwrap()).unwrap();
+            serde_json::from_slice(&std::fs::read(out_dir.join("capture_meta.json")).unwrap())
+                .unwrap();
         assert_eq!(meta["failed_cameras"], serde_json::json!(["4"]), "{name}");
         let csv = std::fs::read_to_string(out_dir.join("missing_frames.csv")).unwrap();
-        let failed_rows: Vec<&str> = csv.lines().filter(|l| l.ends_with(",4,task_failed")).collect();
-        assert_eq!(failed_rows.len(), 20, "{name}: every frame of camera 4\n{csv}");
+        let failed_rows: Vec<&str> = csv
+            .lines()
+            .filter(|l| l.ends_with(",4,task_failed"))
+            .collect();
+        assert_eq!(
+            failed_rows.len(),
+            20,
+            "{name}: every frame of camera 4\n{csv}"
+        );
         assert_eq!(meta["missing_frames"], 20, "{name}");
         assert!(!out_dir.join("image/cam4.zip").exists(), "{name}");
         assert!(out_dir.join("image/cam6.zip").exists(), "{name}");
@@ -315,7 +391,17 @@ fn olat_all_cameras_on_slurm_is_identical_to_the_local_executor() {
     }
     let slurm = root.path().join("slurm");
     let logs = root.path().join("logs");
-    ok(&["olat", s(&take), "--all-cameras", "--out", s(&slurm), "--executor", "slurm", "--log-dir", s(&logs)]);
+    ok(&[
+        "olat",
+        s(&take),
+        "--all-cameras",
+        "--out",
+        s(&slurm),
+        "--executor",
+        "slurm",
+        "--log-dir",
+        s(&logs),
+    ]);
     assert_same_files(&local, &slurm);
 }
 
@@ -325,14 +411,29 @@ fn a_missing_sbatch_is_a_clear_error_and_nothing_is_written() {
     let take = write_take(root.path(), PatternKind::Group, &[0, 2], (8, 6), 10);
     let out_dir = root.path().join("out");
     let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args(["export", s(&take), "--out", s(&out_dir), "--executor", "slurm", "--log-dir", s(&root.path().join("logs"))])
+        .args([
+            "export",
+            s(&take),
+            "--out",
+            s(&out_dir),
+            "--executor",
+            "slurm",
+            "--log-dir",
+            s(&root.path().join("logs")),
+        ])
         .env("LIGHTSTAGE_SLURM_BIN", root.path().join("no-slurm-here"))
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("sbatch") && err.contains("not found") && err.contains("LIGHTSTAGE_SLURM_BIN"), "{err}");
-    assert!(!out_dir.exists() || files(&out_dir).is_empty(), "nothing written");
+    assert!(
+        err.contains("sbatch") && err.contains("not found") && err.contains("LIGHTSTAGE_SLURM_BIN"),
+        "{err}"
+    );
+    assert!(
+        !out_dir.exists() || files(&out_dir).is_empty(),
+        "nothing written"
+    );
 }
 
 #[test]
@@ -343,10 +444,103 @@ fn a_rejected_submission_quotes_sbatch() {
     let root = tempfile::tempdir().unwrap();
     let take = write_take(root.path(), PatternKind::Group, &[0], (8, 6), 10);
     let out = lightstage(&[
-        "export", s(&take), "--out", s(&root.path().join("out")), "--executor", "slurm",
-        "--partition", "no-such-partition", "--log-dir", s(&root.path().join("logs")),
+        "export",
+        s(&take),
+        "--out",
+        s(&root.path().join("out")),
+        "--executor",
+        "slurm",
+        "--partition",
+        "no-such-partition",
+        "--log-dir",
+        s(&root.path().join("logs")),
     ]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("sbatch") && err.contains("refused") && err.to_lowercase().contains("partition"), "{err}");
+    assert!(
+        err.contains("sbatch")
+            && err.contains("refused")
+            && err.to_lowercase().contains("partition"),
+        "{err}"
+    );
+}
+
+#[test]
+fn sigint_cancels_the_array_and_the_finish_job() {
+    if !slurm_running() {
+        return;
+    }
+    let root = tempfile::tempdir().unwrap();
+    let take = write_take(root.path(), PatternKind::Group, &[1, 3], (640, 480), 40);
+    let out_dir = root.path().join("out");
+    let logs = root.path().join("logs");
+    let child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args([
+            "export",
+            s(&take),
+            "--out",
+            s(&out_dir),
+            "--executor",
+            "slurm",
+            "--max-parallel",
+            "1",
+            "--log-dir",
+            s(&logs),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // A task is running: the array and the finish job are both submitted.
+    let progress = out_dir.join(".tasks/cam1.progress.json");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !progress.exists() {
+        assert!(Instant::now() < deadline, "no task started");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    let last = err.lines().last().unwrap();
+    assert!(
+        last.contains("cancelled by a signal") && last.contains("scancel"),
+        "{last}"
+    );
+    let ids: Vec<&str> = last
+        .split("scancel ")
+        .nth(1)
+        .unwrap()
+        .split(':')
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    assert_eq!(ids.len(), 2, "the array and the finish job: {last}");
+    // scancel has been answered: nothing of them is queued or running
+    // once the controller has processed it.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let q = Command::new("squeue")
+            .args(["-h", "-j", &ids.join(","), "-o", "%i|%T"])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&q.stdout);
+        let active = text
+            .lines()
+            .any(|l| l.ends_with("|PENDING") || l.ends_with("|RUNNING"));
+        if !active {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "still queued after scancel: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(!out_dir.join("capture_meta.json").exists());
 }

@@ -60,7 +60,9 @@ impl LocalDest {
         let bad = rel.is_empty()
             || rel.starts_with('/')
             || rel.contains('\\')
-            || rel.split('/').any(|p| p.is_empty() || p == "." || p == "..");
+            || rel
+                .split('/')
+                .any(|p| p.is_empty() || p == "." || p == "..");
         if bad {
             return Err(ExportError::Dest {
                 location: format!("{}/{rel}", self.root.display()),
@@ -252,7 +254,10 @@ mod tests {
         w.write_all(b"killed").unwrap();
         drop(w); // as if the process died
         dest.remove("image/cam2.zip").unwrap();
-        assert!(!dir.path().join("image").exists(), "empty directory removed");
+        assert!(
+            !dir.path().join("image").exists(),
+            "empty directory removed"
+        );
         assert!(dest.is_empty().unwrap());
     }
 
@@ -261,7 +266,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let dest = LocalDest::new(dir.path());
         dest.write(".tasks/cam1.json", b"0123456789").unwrap();
-        assert_eq!(dest.read(".tasks/cam1.json", 10).unwrap().unwrap().len(), 10);
+        assert_eq!(
+            dest.read(".tasks/cam1.json", 10).unwrap().unwrap().len(),
+            10
+        );
         let e = dest.read(".tasks/cam1.json", 9).unwrap_err().to_string();
         assert!(e.contains("cam1.json") && e.contains("9 bytes"), "{e}");
         for bad in ["", "/abs", "a/../b", "a//b"] {

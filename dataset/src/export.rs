@@ -225,7 +225,9 @@ pub enum ExportError {
     Marker { location: String, message: String },
     #[error("camera {camera} is not one of the export's cameras {cameras}")]
     NotExported { camera: u32, cameras: String },
-    #[error("finish: the tasks of cameras {cameras} have not completed (no marker under .tasks/); run them, or name them failed")]
+    #[error(
+        "finish: the tasks of cameras {cameras} have not completed (no marker under .tasks/); run them, or name them failed"
+    )]
     Unfinished { cameras: String },
     #[error("{location}: the export is finished already")]
     AlreadyFinished { location: String },
@@ -702,7 +704,10 @@ pub fn check_dest_empty(dest: &dyn ExportDest) -> Result<(), ExportError> {
 }
 
 /// Reads a task's progress marker, `None` when there is none.
-pub fn read_progress(dest: &dyn ExportDest, camera: u32) -> Result<Option<TaskProgress>, ExportError> {
+pub fn read_progress(
+    dest: &dyn ExportDest,
+    camera: u32,
+) -> Result<Option<TaskProgress>, ExportError> {
     let rel = progress_marker(camera);
     match dest.read(&rel, PROGRESS_MARKER_LIMIT_BYTES)? {
         None => Ok(None),
@@ -812,7 +817,10 @@ pub fn prepare_export<'a>(
     })
 }
 
-fn export_cameras(manifest: &TakeManifest, options: &ExportOptions) -> Result<Vec<u32>, ExportError> {
+fn export_cameras(
+    manifest: &TakeManifest,
+    options: &ExportOptions,
+) -> Result<Vec<u32>, ExportError> {
     let cameras: Vec<u32> = match &options.cameras {
         None => manifest.cameras.clone(),
         Some(list) if list.is_empty() => return Err(ExportError::NoCameras),
@@ -937,7 +945,12 @@ impl PreparedExport<'_> {
         })
     }
 
-    fn write_progress(&self, dest: &dyn ExportDest, camera: u32, frames_done: u64) -> Result<(), ExportError> {
+    fn write_progress(
+        &self,
+        dest: &dyn ExportDest,
+        camera: u32,
+        frames_done: u64,
+    ) -> Result<(), ExportError> {
         let progress = TaskProgress {
             camera,
             pid: std::process::id(),
@@ -1185,7 +1198,7 @@ impl PreparedExport<'_> {
             .filter(|f| table[steps_by_frame[f].pattern as usize].kind == StepKind::FullyLit)
             .collect();
         let mut csv = String::from("frame,prev_fully_lit,next_fully_lit,t\n");
-        for (f, p, n, t) in fully_lit_neighbors(&frames, &fully_lit) {
+        for (f, p, n, t) in fully_lit_neighbors(frames, &fully_lit) {
             let _ = writeln!(csv, "{f},{p},{n},{t}");
         }
         dest.write("lights/fully_lit_neighbors.csv", csv.as_bytes())?;
@@ -1302,7 +1315,12 @@ impl PreparedExport<'_> {
         });
         // Only when some task failed: a complete export's bytes stay as before.
         if !failed_cameras.is_empty() {
-            meta["failed_cameras"] = json!(failed_cameras.iter().map(u32::to_string).collect::<Vec<_>>());
+            meta["failed_cameras"] = json!(
+                failed_cameras
+                    .iter()
+                    .map(u32::to_string)
+                    .collect::<Vec<_>>()
+            );
         }
         write_json(dest, CAPTURE_META, &meta)
     }

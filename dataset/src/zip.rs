@@ -360,7 +360,10 @@ mod tests {
         let b = stream.finish().unwrap().0;
         assert_eq!(a, b);
         // The second entry's local header sits right after the first's data.
-        assert_eq!(&b[30 + 15 + 5..30 + 15 + 5 + 4], &LOCAL_HEADER.to_le_bytes());
+        assert_eq!(
+            &b[30 + 15 + 5..30 + 15 + 5 + 4],
+            &LOCAL_HEADER.to_le_bytes()
+        );
     }
 
     #[test]

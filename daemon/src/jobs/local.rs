@@ -8,7 +8,11 @@ use std::time::Instant;
 
 use super::{ExecutorArgs, FailedTask, JobReport, Progress, TaskWork};
 
-pub(crate) fn run(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyhow::Result<JobReport> {
+pub(crate) fn run(
+    work: &dyn TaskWork,
+    args: &ExecutorArgs,
+    what: &str,
+) -> anyhow::Result<JobReport> {
     let started = Instant::now();
     let cancel = super::cancel_flag()?;
     let tasks = work.tasks();
@@ -25,7 +29,11 @@ pub(crate) fn run(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyho
     let report = |running: usize| {
         if let Ok(mut p) = progress.lock() {
             let f = failed.lock().map_or(0, |f| f.len());
-            p.update(done.load(Ordering::SeqCst), running, f + retried.load(Ordering::SeqCst));
+            p.update(
+                done.load(Ordering::SeqCst),
+                running,
+                f + retried.load(Ordering::SeqCst),
+            );
         }
     };
     std::thread::scope(|scope| {
@@ -50,7 +58,10 @@ pub(crate) fn run(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyho
                             }
                             Err(e) if attempt < args.max_attempts => {
                                 retried.fetch_add(1, Ordering::SeqCst);
-                                eprintln!("{} (task {task}) attempt {attempt} failed: {e:#}; retrying", work.label(task));
+                                eprintln!(
+                                    "{} (task {task}) attempt {attempt} failed: {e:#}; retrying",
+                                    work.label(task)
+                                );
                             }
                             Err(e) => {
                                 if let Ok(mut f) = failed.lock() {
@@ -73,7 +84,10 @@ pub(crate) fn run(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyho
         p.finish();
     }
     if cancel.load(Ordering::SeqCst) {
-        anyhow::bail!("{what}: cancelled by a signal; {} of {tasks} tasks done, the finish step not run", done.load(Ordering::SeqCst));
+        anyhow::bail!(
+            "{what}: cancelled by a signal; {} of {tasks} tasks done, the finish step not run",
+            done.load(Ordering::SeqCst)
+        );
     }
     let mut failed = failed.into_inner().unwrap_or_default();
     failed.sort_by_key(|f| f.task);

@@ -86,7 +86,11 @@ pub(crate) struct JobReport {
 }
 
 /// Runs `work` through the executor `args` chooses.
-pub(crate) fn run_job(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyhow::Result<JobReport> {
+pub(crate) fn run_job(
+    work: &dyn TaskWork,
+    args: &ExecutorArgs,
+    what: &str,
+) -> anyhow::Result<JobReport> {
     let report = match args.executor {
         ExecutorKind::Local => local::run(work, args, what),
         ExecutorKind::Slurm => slurm::run(work, args, what),
@@ -105,14 +109,26 @@ pub(crate) fn run_job(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> a
 
 /// The error naming every task given up on, once the finish step has
 /// recorded them; `Ok` when none was.
-pub(crate) fn check_report(work: &dyn TaskWork, report: &JobReport, recorded: &str) -> anyhow::Result<()> {
+pub(crate) fn check_report(
+    work: &dyn TaskWork,
+    report: &JobReport,
+    recorded: &str,
+) -> anyhow::Result<()> {
     if report.failed.is_empty() {
         return Ok(());
     }
     let named: Vec<String> = report
         .failed
         .iter()
-        .map(|f| format!("{} (task {}) failed {} attempts: {}", work.label(f.task), f.task, f.attempts, f.reason))
+        .map(|f| {
+            format!(
+                "{} (task {}) failed {} attempts: {}",
+                work.label(f.task),
+                f.task,
+                f.attempts,
+                f.reason
+            )
+        })
         .collect();
     anyhow::bail!("{}; {recorded}", named.join("; "))
 }
@@ -135,7 +151,11 @@ pub(crate) fn parse_task(s: &str) -> Result<TaskArg, String> {
 }
 
 /// Runs one `--task` invocation of `work`.
-pub(crate) fn run_task_arg(work: &dyn TaskWork, task: TaskArg, failed: &[usize]) -> anyhow::Result<()> {
+pub(crate) fn run_task_arg(
+    work: &dyn TaskWork,
+    task: TaskArg,
+    failed: &[usize],
+) -> anyhow::Result<()> {
     match task {
         TaskArg::Index(i) if i >= work.tasks() => {
             anyhow::bail!("--task {i}: the job has tasks 0..{}", work.tasks())
@@ -197,14 +217,19 @@ impl Progress {
     pub(crate) fn new(tasks: usize, what: &str) -> Self {
         let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
         let bar = if interactive {
-            indicatif::ProgressBar::with_draw_target(Some(tasks as u64), indicatif::ProgressDrawTarget::stderr())
+            indicatif::ProgressBar::with_draw_target(
+                Some(tasks as u64),
+                indicatif::ProgressDrawTarget::stderr(),
+            )
         } else {
             indicatif::ProgressBar::hidden()
         };
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} tasks {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                .progress_chars("=> "),
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} tasks {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
         bar.set_length(tasks as u64);
         Self {
@@ -217,8 +242,14 @@ impl Progress {
 
     pub(crate) fn update(&mut self, done: usize, running: usize, failed_attempts: usize) {
         self.bar.set_position(done as u64);
-        self.bar.set_message(format!("{running} running, {failed_attempts} failed attempts"));
-        if !self.interactive && self.last_line.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+        self.bar.set_message(format!(
+            "{running} running, {failed_attempts} failed attempts"
+        ));
+        if !self.interactive
+            && self
+                .last_line
+                .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+        {
             self.last_line = Some(std::time::Instant::now());
             eprintln!(
                 "progress {}",

@@ -69,7 +69,9 @@ impl SlurmBins {
                 "{name} {} refused ({}): {}",
                 args.join(" "),
                 out.status,
-                String::from_utf8_lossy(&out.stderr).trim().replace('\n', " ")
+                String::from_utf8_lossy(&out.stderr)
+                    .trim()
+                    .replace('\n', " ")
             );
         }
         Ok(String::from_utf8_lossy(&out.stdout).into_owned())
@@ -108,7 +110,10 @@ pub(crate) fn array_spec(indices: &[usize], max_parallel: Option<u32>) -> String
 pub(crate) fn parse_job_id(stdout: &str) -> anyhow::Result<String> {
     let id = stdout.trim().split(';').next().unwrap_or("").trim();
     if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
-        bail!("sbatch --parsable printed {:?}, expected a job id", stdout.trim());
+        bail!(
+            "sbatch --parsable printed {:?}, expected a job id",
+            stdout.trim()
+        );
     }
     Ok(id.to_owned())
 }
@@ -137,8 +142,9 @@ pub(crate) fn parse_squeue(text: &str) -> QueueView {
         match state {
             "PENDING" | "REQUEUED" | "REQUEUE_HOLD" | "REQUEUE_FED" | "RESV_DEL_HOLD"
             | "SUSPENDED" | "STOPPED" => view.pending += 1,
-            "RUNNING" | "CONFIGURING" | "COMPLETING" | "RESIZING" | "SIGNALING"
-            | "STAGE_OUT" => view.running += 1,
+            "RUNNING" | "CONFIGURING" | "COMPLETING" | "RESIZING" | "SIGNALING" | "STAGE_OUT" => {
+                view.running += 1
+            }
             _ => {}
         }
     }
@@ -176,7 +182,10 @@ struct Submitter<'a> {
 
 impl Submitter<'_> {
     fn common(&self) -> Vec<String> {
-        let mut a = vec!["--parsable".to_owned(), format!("--job-name=lightstage-{}", self.what)];
+        let mut a = vec![
+            "--parsable".to_owned(),
+            format!("--job-name=lightstage-{}", self.what),
+        ];
         if let Some(p) = &self.args.partition {
             a.push(format!("--partition={p}"));
         }
@@ -188,8 +197,14 @@ impl Submitter<'_> {
 
     fn submit_array(&mut self, tasks: &[usize]) -> anyhow::Result<String> {
         let mut a = self.common();
-        a.push(format!("--array={}", array_spec(tasks, self.args.max_parallel)));
-        a.push(format!("--output={}", self.log_dir.join("%A_%a.out").display()));
+        a.push(format!(
+            "--array={}",
+            array_spec(tasks, self.args.max_parallel)
+        ));
+        a.push(format!(
+            "--output={}",
+            self.log_dir.join("%A_%a.out").display()
+        ));
         a.push(self.script.display().to_string());
         let id = parse_job_id(&self.bins.run("sbatch", &a)?)?;
         self.jobs.push(id.clone());
@@ -201,12 +216,21 @@ impl Submitter<'_> {
         if let Some(array) = after {
             a.push(format!("--dependency=afterok:{array}"));
         }
-        a.push(format!("--output={}", self.log_dir.join("finish_%j.out").display()));
+        a.push(format!(
+            "--output={}",
+            self.log_dir.join("finish_%j.out").display()
+        ));
         a.push(self.script.display().to_string());
         a.push("finish".into());
         if !failed.is_empty() {
             a.push("--failed-tasks".into());
-            a.push(failed.iter().map(usize::to_string).collect::<Vec<_>>().join(","));
+            a.push(
+                failed
+                    .iter()
+                    .map(usize::to_string)
+                    .collect::<Vec<_>>()
+                    .join(","),
+            );
         }
         let id = parse_job_id(&self.bins.run("sbatch", &a)?)?;
         self.jobs.push(id.clone());
@@ -214,7 +238,14 @@ impl Submitter<'_> {
     }
 
     fn queue(&self, job: &str) -> anyhow::Result<QueueView> {
-        let a = vec!["-h".into(), "--states=all".into(), "-j".into(), job.into(), "-o".into(), "%i|%T".into()];
+        let a = vec![
+            "-h".into(),
+            "--states=all".into(),
+            "-j".into(),
+            job.into(),
+            "-o".into(),
+            "%i|%T".into(),
+        ];
         match self.bins.run("squeue", &a) {
             Ok(text) => Ok(parse_squeue(&text)),
             // Purged from the controller's memory: long finished.
@@ -248,11 +279,19 @@ fn last_log_line(path: &Path) -> Option<String> {
     Some(line.chars().take(300).collect())
 }
 
-pub(crate) fn run(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyhow::Result<JobReport> {
+pub(crate) fn run(
+    work: &dyn TaskWork,
+    args: &ExecutorArgs,
+    what: &str,
+) -> anyhow::Result<JobReport> {
     let started = Instant::now();
     let cancel = super::cancel_flag()?;
-    let log_dir = args.log_dir.clone().unwrap_or_else(|| default_log_dir(what));
-    std::fs::create_dir_all(&log_dir).with_context(|| format!("--log-dir {}", log_dir.display()))?;
+    let log_dir = args
+        .log_dir
+        .clone()
+        .unwrap_or_else(|| default_log_dir(what));
+    std::fs::create_dir_all(&log_dir)
+        .with_context(|| format!("--log-dir {}", log_dir.display()))?;
     let script = log_dir.join(format!("{what}.sbatch"));
     std::fs::write(&script, batch_script(&work.command()?))
         .with_context(|| format!("--log-dir {}", script.display()))?;
@@ -291,7 +330,11 @@ pub(crate) fn run(work: &dyn TaskWork, args: &ExecutorArgs, what: &str) -> anyho
                 }
                 let view = sub.queue(&array)?;
                 let done = work.done()?;
-                progress.update(done.iter().filter(|d| **d).count(), view.running, failed_attempts);
+                progress.update(
+                    done.iter().filter(|d| **d).count(),
+                    view.running,
+                    failed_attempts,
+                );
                 if !view.active() {
                     break;
                 }
@@ -390,7 +433,13 @@ mod tests {
     #[test]
     fn squeue_lines_count_only_queued_and_running_entries() {
         let text = "41_0|COMPLETED\n41_1|RUNNING\n41_[3-9%2]|PENDING\n41_2|FAILED\n42|PENDING\n";
-        assert_eq!(parse_squeue(text), QueueView { pending: 2, running: 1 });
+        assert_eq!(
+            parse_squeue(text),
+            QueueView {
+                pending: 2,
+                running: 1
+            }
+        );
         let over = "41_0|COMPLETED\n41_1|FAILED\n41_2|CANCELLED\n41_3|TIMEOUT\n41_4|NODE_FAIL\n";
         assert!(!parse_squeue(over).active());
         assert!(!parse_squeue("").active());
@@ -408,6 +457,9 @@ mod tests {
     #[test]
     fn the_batch_script_quotes_every_argument() {
         let s = batch_script(&["/bin/light stage".into(), "it's".into()]);
-        assert!(s.contains("exec '/bin/light stage' 'it'\\''s' --task \"$task\" \"$@\""), "{s}");
+        assert!(
+            s.contains("exec '/bin/light stage' 'it'\\''s' --task \"$task\" \"$@\""),
+            "{s}"
+        );
     }
 }
