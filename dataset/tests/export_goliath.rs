@@ -616,3 +616,89 @@ fn a_journal_line_past_the_plan_is_refused_not_walked_to() {
     );
     assert!(e.to_string().contains("planned frames (0.."), "{e}");
 }
+
+/// Every file under `dir` by relative path, with its bytes.
+fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn stages_in_any_order_and_repeated_give_the_bytes_of_one_call() {
+    use lightstage_dataset::dest::LocalDest;
+    use lightstage_dataset::export::{PreparedExport, prepare_export};
+    use lightstage_take::{MultiPartTake, PartSources};
+    let root = tempfile::tempdir().unwrap();
+    let take_dir = write_take(root.path(), true);
+    let whole = root.path().join("whole");
+    export_goliath(&take_dir, &whole, &ExportOptions::default()).unwrap();
+    let take = MultiPartTake::open(&take_dir, &PartSources::default()).unwrap();
+    let options = ExportOptions::default();
+    let prepared: PreparedExport<'_> = prepare_export(&take, &options).unwrap();
+    let staged = root.path().join("staged");
+    let dest = LocalDest::new(&staged);
+    let cameras = prepared.cameras().to_vec();
+    assert_eq!(cameras, vec![0, 2]);
+    // The last camera first; the first twice (the second run finds its marker).
+    let second = prepared.run_camera_task(&dest, 2).unwrap();
+    assert!(!second.already_done);
+    assert!(!prepared.run_camera_task(&dest, 0).unwrap().already_done);
+    let again = prepared.run_camera_task(&dest, 0).unwrap();
+    assert!(again.already_done, "a done task does nothing");
+    assert!(staged.join(".tasks/cam0.json").exists());
+    let summary = prepared.finish(&dest, &[]).unwrap().expect("finished now");
+    assert_eq!(summary.cameras, cameras);
+    assert_eq!(tree(&whole), tree(&staged), "the same files, byte for byte");
+    // A finish run again changes nothing.
+    assert!(prepared.finish(&dest, &[]).unwrap().is_none());
+    assert_eq!(tree(&whole), tree(&staged));
+}
+
+#[test]
+fn finish_refuses_unfinished_cameras_and_records_failed_ones() {
+    use lightstage_dataset::dest::LocalDest;
+    use lightstage_dataset::export::prepare_export;
+    use lightstage_take::{MultiPartTake, PartSources};
+    let root = tempfile::tempdir().unwrap();
+    let take_dir = write_take(root.path(), true);
+    let take = MultiPartTake::open(&take_dir, &PartSources::default()).unwrap();
+    let options = ExportOptions::default();
+    let prepared = prepare_export(&take, &options).unwrap();
+    let out = root.path().join("out");
+    let dest = LocalDest::new(&out);
+    prepared.run_camera_task(&dest, 0).unwrap();
+    let e = prepared.finish(&dest, &[]).unwrap_err();
+    assert!(matches!(e, ExportError::Unfinished { .. }), "{e}");
+    assert!(e.to_string().contains("[2]"), "{e}");
+    assert!(!out.join("capture_meta.json").exists());
+    let e = prepared.finish(&dest, &[7]).unwrap_err();
+    assert!(
+        matches!(e, ExportError::NotExported { camera: 7, .. }),
+        "{e}"
+    );
+    let summary = prepared.finish(&dest, &[2]).unwrap().unwrap();
+    let failed: Vec<_> = summary
+        .missing
+        .iter()
+        .filter(|m| m.reason == MissingReason::TaskFailed)
+        .collect();
+    // Every exported frame of camera 2 (the journal's gap is not_journaled).
+    assert_eq!(failed.len() as u64, FRAMES - 1);
+    assert!(failed.iter().all(|m| m.camera == 2));
+    let meta = read_json(&out.join("capture_meta.json"));
+    assert_eq!(meta["failed_cameras"], serde_json::json!(["2"]));
+    assert!(!out.join("image/cam2.zip").exists());
+    assert!(!out.join(".tasks").exists());
+}
