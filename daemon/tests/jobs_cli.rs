@@ -160,6 +160,13 @@ fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 
 fn assert_same_files(a: &Path, b: &Path) {
     let (fa, fb) = (files(a), files(b));
+    // No marker and no unfinished `.NAME.partial` outlives a finished job.
+    for name in fa.keys().chain(fb.keys()) {
+        assert!(
+            !name.starts_with('.') && !name.contains("/."),
+            "{name} left behind"
+        );
+    }
     assert_eq!(
         fa.keys().collect::<Vec<_>>(),
         fb.keys().collect::<Vec<_>>(),
