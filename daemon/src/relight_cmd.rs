@@ -555,8 +555,7 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
     }
 
     fn finished(&self) -> anyhow::Result<bool> {
-        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some()
-            && self.dest.list(TASKS_DIR)?.is_empty())
+        Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some())
     }
 
     fn command(&self) -> anyhow::Result<Vec<String>> {

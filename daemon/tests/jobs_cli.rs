@@ -251,6 +251,10 @@ fn export_on_slurm_is_byte_identical_to_the_local_executor() {
     ]);
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("89 images, 1 missing"), "{said}");
+    // The finish job removes the markers as soon as it has run: not read
+    // as tasks that failed.
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(", 0 run again, 0 given up"), "{err}");
     assert_same_files(&local, &slurm);
     let report = goliath_read(&slurm);
     assert_eq!(report["images"].as_object().unwrap().len(), 3);

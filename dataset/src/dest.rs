@@ -83,7 +83,21 @@ impl LocalDest {
             std::fs::create_dir_all(parent).map_err(io_at(parent))?;
         }
         let partial = Self::partial_of(&path);
-        let file = File::create(&partial).map_err(io_at(&partial))?;
+        // Another writer's `remove` may take the directory away between
+        // its creation and ours (it removes a directory it left empty):
+        // create it again.
+        let mut tries = 0;
+        let file = loop {
+            match File::create(&partial) {
+                Err(e) if e.kind() == io::ErrorKind::NotFound && tries < 3 => {
+                    tries += 1;
+                    if let Some(parent) = path.parent() {
+                        std::fs::create_dir_all(parent).map_err(io_at(parent))?;
+                    }
+                }
+                other => break other.map_err(io_at(&partial))?,
+            }
+        };
         Ok((path, partial, file))
     }
 }

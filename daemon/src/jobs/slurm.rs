@@ -307,7 +307,7 @@ pub(crate) fn run(
     let tasks = work.tasks();
     let mut attempts = Attempts::new(tasks, args.max_attempts);
     let mut progress = Progress::new(tasks, what);
-    let (mut to_run, mut given_up) = attempts.next_round(&work.done()?);
+    let (mut to_run, mut given_up) = attempts.next_round(&done_now(work)?);
     let mut finish_job: Option<String> = None;
     let mut last_array: BTreeMap<usize, String> = BTreeMap::new();
     let mut retried = 0;
@@ -324,23 +324,27 @@ pub(crate) fn run(
                 sub.cancel(&[old])?;
             }
             finish_job = Some(sub.submit_finish(Some(&array), &[])?);
+            // Two polls in a row must find nothing of the array queued or
+            // running: a task given up on too early would run twice at once.
+            let mut idle_polls = 0;
             loop {
                 if cancel.load(Ordering::SeqCst) {
                     bail!("cancelled by a signal");
                 }
                 let view = sub.queue(&array)?;
-                let done = work.done()?;
+                let done = done_now(work)?;
                 progress.update(
                     done.iter().filter(|d| **d).count(),
                     view.running,
                     failed_attempts,
                 );
-                if !view.active() {
+                idle_polls = if view.active() { 0 } else { idle_polls + 1 };
+                if idle_polls >= 2 || (done.iter().all(|d| *d) && !view.active()) {
                     break;
                 }
                 std::thread::sleep(POLL);
             }
-            let done = work.done()?;
+            let done = done_now(work)?;
             (to_run, given_up) = attempts.next_round(&done);
             failed_attempts = (0..tasks)
                 .map(|t| attempts.count(t) as usize - usize::from(done[t] && attempts.count(t) > 0))
@@ -405,6 +409,18 @@ pub(crate) fn run(
         retried,
         wall: started.elapsed(),
     })
+}
+
+/// Which tasks are done. The finish job starts as soon as the array has
+/// succeeded and removes the markers once it has written the job's last
+/// file, so the markers are read first and the finish step's file second:
+/// either the markers were still there, or that file is.
+fn done_now(work: &dyn TaskWork) -> anyhow::Result<Vec<bool>> {
+    let done = work.done()?;
+    if work.finished()? {
+        return Ok(vec![true; work.tasks()]);
+    }
+    Ok(done)
 }
 
 fn reason_of(log_dir: &Path, last_array: &BTreeMap<usize, String>, task: usize) -> String {
