@@ -160,6 +160,13 @@ fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 
 fn assert_same_files(a: &Path, b: &Path) {
     let (fa, fb) = (files(a), files(b));
+    // No marker and no unfinished `.NAME.partial` outlives a finished job.
+    for name in fa.keys().chain(fb.keys()) {
+        assert!(
+            !name.starts_with('.') && !name.contains("/."),
+            "{name} left behind"
+        );
+    }
     assert_eq!(
         fa.keys().collect::<Vec<_>>(),
         fb.keys().collect::<Vec<_>>(),
@@ -244,6 +251,10 @@ fn export_on_slurm_is_byte_identical_to_the_local_executor() {
     ]);
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("89 images, 1 missing"), "{said}");
+    // The finish job removes the markers as soon as it has run: not read
+    // as tasks that failed.
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(", 0 run again, 0 given up"), "{err}");
     assert_same_files(&local, &slurm);
     let report = goliath_read(&slurm);
     assert_eq!(report["images"].as_object().unwrap().len(), 3);
@@ -294,7 +305,7 @@ fn a_slurm_task_killed_mid_run_is_resubmitted_and_the_dataset_is_complete() {
                 break p["pid"].as_u64().unwrap().to_string();
             }
         }
-        std::thread::yield_now();
+        std::thread::sleep(Duration::from_millis(10));
     };
     let killed = Command::new("kill").args(["-KILL", &pid]).status().unwrap();
     assert!(killed.success(), "kill -KILL {pid}");
@@ -463,4 +474,84 @@ fn a_rejected_submission_quotes_sbatch() {
             && err.to_lowercase().contains("partition"),
         "{err}"
     );
+}
+
+#[test]
+fn sigint_cancels_the_array_and_the_finish_job() {
+    if !slurm_running() {
+        return;
+    }
+    let root = tempfile::tempdir().unwrap();
+    let take = write_take(root.path(), PatternKind::Group, &[1, 3], (640, 480), 40);
+    let out_dir = root.path().join("out");
+    let logs = root.path().join("logs");
+    let child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args([
+            "export",
+            s(&take),
+            "--out",
+            s(&out_dir),
+            "--executor",
+            "slurm",
+            "--max-parallel",
+            "1",
+            "--log-dir",
+            s(&logs),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // A task is running: the array and the finish job are both submitted.
+    let progress = out_dir.join(".tasks/cam1.progress.json");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !progress.exists() {
+        assert!(Instant::now() < deadline, "no task started");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    let last = err.lines().last().unwrap();
+    assert!(
+        last.contains("cancelled by a signal") && last.contains("scancel"),
+        "{last}"
+    );
+    let ids: Vec<&str> = last
+        .split("scancel ")
+        .nth(1)
+        .unwrap()
+        .split(':')
+        .next()
+        .unwrap()
+        .split_whitespace()
+        .collect();
+    assert_eq!(ids.len(), 2, "the array and the finish job: {last}");
+    // scancel has been answered: nothing of them is queued or running
+    // once the controller has processed it.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let q = Command::new("squeue")
+            .args(["-h", "-j", &ids.join(","), "-o", "%i|%T"])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&q.stdout);
+        let active = text
+            .lines()
+            .any(|l| l.ends_with("|PENDING") || l.ends_with("|RUNNING"));
+        if !active {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "still queued after scancel: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(!out_dir.join("capture_meta.json").exists());
 }

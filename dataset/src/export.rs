@@ -1198,7 +1198,7 @@ impl PreparedExport<'_> {
             .filter(|f| table[steps_by_frame[f].pattern as usize].kind == StepKind::FullyLit)
             .collect();
         let mut csv = String::from("frame,prev_fully_lit,next_fully_lit,t\n");
-        for (f, p, n, t) in fully_lit_neighbors(&frames, &fully_lit) {
+        for (f, p, n, t) in fully_lit_neighbors(frames, &fully_lit) {
             let _ = writeln!(csv, "{f},{p},{n},{t}");
         }
         dest.write("lights/fully_lit_neighbors.csv", csv.as_bytes())?;
