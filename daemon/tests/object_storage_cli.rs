@@ -498,6 +498,32 @@ fn an_export_from_the_bucket_to_the_bucket_equals_the_local_export() {
         "{}",
         String::from_utf8_lossy(&read.stderr)
     );
+    // The same export as Slurm tasks, reading and writing the bucket.
+    if slurm_running() {
+        let on_slurm = format!(
+            "{target}/datasets-slurm/{}",
+            summary["take_id"].as_str().unwrap()
+        );
+        let out = lightstage(&[
+            "export",
+            address,
+            "--out",
+            &on_slurm,
+            "--executor",
+            "slurm",
+            "--max-parallel",
+            "2",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            bucket_files(&on_slurm) == in_bucket,
+            "the Slurm export differs"
+        );
+    }
     // A second export into the same prefix is refused: it never merges.
     let out = lightstage(&["export", address, "--out", &dataset]);
     assert!(!out.status.success());
@@ -559,4 +585,21 @@ fn write_uniform_hdr(path: &Path) {
         bytes.extend_from_slice(&[128, 128, 128, 128]);
     }
     std::fs::write(path, bytes).unwrap();
+}
+
+/// Whether a Slurm cluster answers (`tests/slurm/start-slurm.sh`); with
+/// `CI` set it must.
+fn slurm_running() -> bool {
+    let ok = Command::new("squeue")
+        .arg("--noheader")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI is set but Slurm is not running (tests/slurm/start-slurm.sh)"
+        );
+        eprintln!("skipping the Slurm export: no Slurm (tests/slurm/start-slurm.sh starts one)");
+    }
+    ok
 }
