@@ -373,30 +373,8 @@ fn lights_off_latency_us(take_dir: &str) -> Option<u64> {
 /// lights off, journals drained, final state, the summary printed. The
 /// handlers are in place before this returns.
 fn abort_on_signals(control: &std::sync::Arc<RunControl>) -> anyhow::Result<()> {
-    use tokio::signal::unix::{SignalKind, signal};
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the signal handler")?;
-    let (mut term, mut int) = {
-        let _guard = runtime.enter();
-        (
-            signal(SignalKind::terminate()).context("SIGTERM handler")?,
-            signal(SignalKind::interrupt()).context("SIGINT handler")?,
-        )
-    };
     let control = std::sync::Arc::clone(control);
-    std::thread::Builder::new()
-        .name("signals".into())
-        .spawn(move || {
-            let name = runtime.block_on(async {
-                tokio::select! {
-                    _ = term.recv() => "SIGTERM",
-                    _ = int.recv() => "SIGINT",
-                }
-            });
-            control.request_abort_because(&format!("aborted by {name}"));
-        })
-        .context("starting the signal thread")?;
-    Ok(())
+    crate::signals::on_stop_signal(move |name| {
+        control.request_abort_because(&format!("aborted by {name}"));
+    })
 }

@@ -24,6 +24,7 @@ mod relight_cmd;
 mod render_cmd;
 mod report_cmd;
 mod serve_main;
+mod signals;
 mod sim_cmd;
 mod sim_nodes;
 mod take_cmd;

@@ -57,13 +57,7 @@ impl LocalDest {
     }
 
     fn path(&self, rel: &str) -> Result<PathBuf, ExportError> {
-        let bad = rel.is_empty()
-            || rel.starts_with('/')
-            || rel.contains('\\')
-            || rel
-                .split('/')
-                .any(|p| p.is_empty() || p == "." || p == "..");
-        if bad {
+        if !is_relative_path(rel) {
             return Err(ExportError::Dest {
                 location: format!("{}/{rel}", self.root.display()),
                 message: "not a relative path with `/` separators".into(),
@@ -100,6 +94,18 @@ impl LocalDest {
         };
         Ok((path, partial, file))
     }
+}
+
+/// Whether `rel` is a relative path of plain components joined by `/`
+/// (no empty, `.` or `..` component, no `\\`): what every destination
+/// accepts, so none writes outside its root.
+pub fn is_relative_path(rel: &str) -> bool {
+    !rel.is_empty()
+        && !rel.starts_with('/')
+        && !rel.contains('\\')
+        && rel
+            .split('/')
+            .all(|p| !p.is_empty() && p != "." && p != "..")
 }
 
 fn io_at(path: &Path) -> impl FnOnce(io::Error) -> ExportError + '_ {

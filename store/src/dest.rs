@@ -47,13 +47,7 @@ impl S3Dest {
     }
 
     fn key(&self, rel: &str) -> Result<String, ExportError> {
-        let bad = rel.is_empty()
-            || rel.starts_with('/')
-            || rel.contains('\\')
-            || rel
-                .split('/')
-                .any(|p| p.is_empty() || p == "." || p == "..");
-        if bad {
+        if !lightstage_dataset::dest::is_relative_path(rel) {
             return Err(ExportError::Dest {
                 location: self.location(rel),
                 message: "not a relative path with `/` separators".into(),

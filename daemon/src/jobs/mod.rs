@@ -272,33 +272,9 @@ impl Progress {
 /// Set by SIGINT or SIGTERM: the executors stop and cancel what they
 /// started.
 pub(crate) fn cancel_flag() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
-    use anyhow::Context;
-    use tokio::signal::unix::{SignalKind, signal};
     let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the signal handler")?;
-    let (mut term, mut int) = {
-        let _guard = runtime.enter();
-        (
-            signal(SignalKind::terminate()).context("SIGTERM handler")?,
-            signal(SignalKind::interrupt()).context("SIGINT handler")?,
-        )
-    };
     let set = std::sync::Arc::clone(&flag);
-    std::thread::Builder::new()
-        .name("signals".into())
-        .spawn(move || {
-            runtime.block_on(async {
-                tokio::select! {
-                    _ = term.recv() => {}
-                    _ = int.recv() => {}
-                }
-            });
-            set.store(true, std::sync::atomic::Ordering::SeqCst);
-        })
-        .context("starting the signal thread")?;
+    crate::signals::on_stop_signal(move |_| set.store(true, std::sync::atomic::Ordering::SeqCst))?;
     Ok(flag)
 }
 
