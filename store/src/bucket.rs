@@ -227,13 +227,24 @@ impl Bucket {
         format!("s3://{}/{key}", self.name)
     }
 
-    /// Runs `f` on the private runtime; refused inside another runtime,
-    /// where blocking would panic.
-    pub fn block_on<F: Future>(&self, f: F) -> Result<F::Output, StoreError> {
-        if tokio::runtime::Handle::try_current().is_ok() {
-            return Err(StoreError::InRuntime);
+    /// Runs `f` on the private runtime and waits for it. Called where a
+    /// tokio runtime is entered (an async task, `spawn_blocking`), where
+    /// blocking on another runtime would panic, it waits from a scoped
+    /// thread of its own instead.
+    pub fn block_on<F>(&self, f: F) -> Result<F::Output, StoreError>
+    where
+        F: Future + Send,
+        F::Output: Send,
+    {
+        if tokio::runtime::Handle::try_current().is_err() {
+            return Ok(self.runtime.block_on(f));
         }
-        Ok(self.runtime.block_on(f))
+        std::thread::scope(|scope| {
+            scope
+                .spawn(|| self.runtime.block_on(f))
+                .join()
+                .map_err(|_| StoreError::Runtime(std::io::Error::other("a store request panicked")))
+        })
     }
 
     pub(crate) fn object_err(&self, key: &str, e: &object_store::Error) -> StoreError {

@@ -10,7 +10,9 @@
 //! ranges through `lightstage_take::MultiPartTake`.
 //!
 //! The API is synchronous: a [`Bucket`] owns a private tokio runtime, so
-//! callers are plain threads (a node's offload thread, the CLI).
+//! callers are plain threads (a node's offload thread, the CLI); called
+//! where a runtime is entered it waits from a scoped thread rather than
+//! panic.
 //!
 //! **Invariant:** nothing here decides when a take is finished; a take
 //! whose `take.json` is not in a final state is refused.
@@ -89,12 +91,6 @@ pub enum StoreError {
     /// A downloaded object whose bytes do not match `objects.json`.
     #[error("{url}: {message}")]
     Checksum { url: String, message: String },
-    /// The synchronous API was called from inside a tokio runtime, where
-    /// blocking on the private runtime would panic.
-    #[error(
-        "lightstage-store's blocking API was called from an async task; call it from a plain thread (std::thread::spawn or tokio's spawn_blocking)"
-    )]
-    InRuntime,
     #[error("starting the S3 client's runtime: {0}")]
     Runtime(std::io::Error),
 }

@@ -79,7 +79,7 @@ pub fn pull_take_from(
     let store = bucket.store().clone();
     let endpoint = bucket.endpoint().to_owned();
     let results = bucket.block_on(async {
-        futures_util::stream::iter(objects.objects.iter().cloned())
+        let pulling = futures_util::stream::iter(objects.objects.iter().cloned())
             .map(|object| {
                 let (handle, store, endpoint) = (handle.clone(), store.clone(), endpoint.clone());
                 let path = dir.join(&object.key);
@@ -108,18 +108,18 @@ pub fn pull_take_from(
                         })
                 }
             })
-            .buffer_unordered(concurrency.max(1))
-            .collect::<Vec<_>>()
-            .await
-    })?;
-    let mut fetched = 0u64;
-    let mut bytes_fetched = 0u64;
-    for result in results {
-        if let Some(n) = result? {
-            fetched += 1;
-            bytes_fetched += n;
+            .buffer_unordered(concurrency.max(1));
+        let (mut fetched, mut bytes) = (0u64, 0u64);
+        let mut pulling = std::pin::pin!(pulling);
+        while let Some(result) = pulling.next().await {
+            if let Some(n) = result? {
+                fetched += 1;
+                bytes += n;
+            }
         }
-    }
+        Ok::<_, StoreError>((fetched, bytes))
+    })?;
+    let (fetched, bytes_fetched) = results?;
     crate::verify::write_file_atomic(&dir.join(OBJECTS_FILE), &crate::push::to_json(&objects))?;
     Ok(PullSummary {
         take_id: objects.take_id.clone(),

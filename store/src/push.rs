@@ -316,21 +316,23 @@ fn push_files(
         },
     });
     let handle = bucket.handle();
-    let results = bucket.block_on(async {
-        futures_util::stream::iter(files)
+    // The first failure ends the push: the other files' requests are
+    // dropped rather than each waiting out its retries against a server
+    // that is gone.
+    let mut objects = bucket.block_on(async {
+        let mut pushing = futures_util::stream::iter(files)
             .map(|file| {
                 let shared = shared.clone();
                 let handle = handle.clone();
                 async move { push_file(&shared, &handle, file).await }
             })
-            .buffer_unordered(plan.concurrency)
-            .collect::<Vec<_>>()
-            .await
-    })?;
-    let mut objects = Vec::with_capacity(results.len());
-    for result in results {
-        objects.push(result?);
-    }
+            .buffer_unordered(plan.concurrency);
+        let mut objects = Vec::new();
+        while let Some(object) = pushing.next().await {
+            objects.push(object?);
+        }
+        Ok::<_, StoreError>(objects)
+    })??;
     objects.sort_by(|a, b| a.key.cmp(&b.key));
     let part_name = opts.part.clone().unwrap_or_else(|| CONTROLLER_PART.into());
     let own = TakeObjects {

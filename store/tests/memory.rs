@@ -599,11 +599,27 @@ fn readers_refuse_a_prefix_without_objects_json() {
 }
 
 #[test]
-fn the_blocking_api_refuses_to_run_inside_a_runtime() {
+fn the_blocking_api_works_where_another_runtime_is_entered() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = write_take(tmp.path(), "rt", &[0], &[0], TakeState::Complete);
     let b = bucket();
-    let rt = tokio::runtime::Builder::new_current_thread()
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
         .build()
         .unwrap();
-    let err = rt.block_on(async { b.head("x") }).unwrap_err();
-    assert!(matches!(err, StoreError::InRuntime), "{err}");
+    // Inside an async task and on the blocking pool, as an offload might call it.
+    assert_eq!(rt.block_on(async { b.head("x") }).unwrap(), None);
+    let b = Arc::new(b);
+    let pushed = {
+        let b = b.clone();
+        rt.block_on(async move {
+            tokio::task::spawn_blocking(move || {
+                push_take_to(&b, &dir, &S3Url::parse("s3://mem").unwrap(), &PushOptions::default())
+            })
+            .await
+            .unwrap()
+        })
+    };
+    assert!(pushed.unwrap().finalized);
+    assert!(b.head("rt/objects.json").unwrap().is_some());
 }
