@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use lightstage_take::remote::HttpParts;
 use lightstage_store::{PushOptions, PushProgress, S3Url};
+use lightstage_take::remote::HttpParts;
 use lightstage_take::{MultiPartTake, PartSources};
 
 #[derive(Debug, Subcommand)]

@@ -28,8 +28,12 @@ struct Garage {
 /// environment; with `CI` set that is a failure.
 fn garage(test: &str) -> Option<Garage> {
     let serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let bucket = std::env::var("LIGHTSTAGE_S3_BUCKET").ok().filter(|b| !b.is_empty());
-    let endpoint = std::env::var("AWS_ENDPOINT_URL").ok().filter(|b| !b.is_empty());
+    let bucket = std::env::var("LIGHTSTAGE_S3_BUCKET")
+        .ok()
+        .filter(|b| !b.is_empty());
+    let endpoint = std::env::var("AWS_ENDPOINT_URL")
+        .ok()
+        .filter(|b| !b.is_empty());
     let (Some(bucket), Some(_)) = (bucket, endpoint) else {
         assert!(
             std::env::var_os("CI").is_none(),
@@ -64,9 +68,22 @@ impl Garage {
     }
 
     fn running(&self) -> bool {
-        // Signal 0: whether the process exists.
-        self.pid()
-            .is_some_and(|pid| kill_pid(pid, 0))
+        self.pid().is_some_and(alive)
+    }
+
+    /// SIGKILLs the server and waits until it is gone (or a zombie: its
+    /// new parent reaps it in its own time).
+    fn kill(&self) {
+        let pid = self.pid().expect("garage's pid file");
+        assert!(kill_pid(pid, 9), "kill -9 {pid}");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while alive(pid) {
+            assert!(
+                Instant::now() < deadline,
+                "garage (pid {pid}) survived SIGKILL"
+            );
+            std::thread::yield_now();
+        }
     }
 
     fn start(&self) {
@@ -88,7 +105,10 @@ impl Garage {
 
     /// A prefix no other test or run uses.
     fn prefix(&self, test: &str) -> S3Url {
-        let nanos = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos();
+        let nanos = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .unwrap()
+            .as_nanos();
         S3Url::parse(&format!(
             "s3://{}/tests/{test}-{}-{nanos}",
             self.bucket,
@@ -96,6 +116,18 @@ impl Garage {
         ))
         .unwrap()
     }
+}
+
+/// Whether `pid` is a live process: it exists and is not a zombie.
+fn alive(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            // `pid (comm) S ...`: the state follows the last `)`.
+            let state = stat.rsplit_once(')')?.1.trim_start().chars().next()?;
+            Some(state != 'Z' && state != 'X')
+        })
+        .unwrap_or(false)
 }
 
 /// kill(2) through the `kill` command (the crate forbids unsafe code).
@@ -116,12 +148,23 @@ fn lightstage() -> Command {
 /// about 11 MB each, so they go up as multipart uploads.
 fn capture(out: &Path, seconds: &str, scale: &str) -> PathBuf {
     let run = lightstage()
-        .args(["capture", "--sim", "--pattern", "group5", "--seconds", seconds])
+        .args([
+            "capture",
+            "--sim",
+            "--pattern",
+            "group5",
+            "--seconds",
+            seconds,
+        ])
         .args(["--cameras", "0,1,2,3", "--scale", scale, "--quiet", "--out"])
         .arg(out)
         .output()
         .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(summary["state"], "complete", "{summary}");
     PathBuf::from(summary["take"].as_str().unwrap())
@@ -137,7 +180,11 @@ fn pushed_files(dir: &Path) -> Vec<String> {
         for e in std::fs::read_dir(root.join(rel)).unwrap() {
             let e = e.unwrap();
             let name = e.file_name().into_string().unwrap();
-            let r = if rel.is_empty() { name } else { format!("{rel}/{name}") };
+            let r = if rel.is_empty() {
+                name
+            } else {
+                format!("{rel}/{name}")
+            };
             if !lightstage_store::layout::is_pushed(&r) {
                 continue;
             }
@@ -156,13 +203,21 @@ fn pushed_files(dir: &Path) -> Vec<String> {
 
 fn run_ok(cmd: &mut Command) -> serde_json::Value {
     let out = cmd.output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
 fn run_err(cmd: &mut Command) -> String {
     let out = cmd.output().unwrap();
-    assert!(!out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(
+        !out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     String::from_utf8(out.stderr).unwrap()
 }
 
@@ -176,12 +231,20 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
     let bucket = g.bucket();
 
     // Capped at 4 MB/s, the push takes seconds: SIGKILL it once it has
-    // completed an object and while others are still going.
+    // completed an object and sent a whole 8 MiB part (so a multipart
+    // upload is under way or done) while other objects are still going.
     let mut child = lightstage()
         .args(["take", "push"])
         .arg(&take)
         .arg(dest.to_string())
-        .args(["--rate-limit-mb-s", "4", "--max-memory-mib", "16", "--concurrency", "2"])
+        .args([
+            "--rate-limit-mb-s",
+            "4",
+            "--max-memory-mib",
+            "16",
+            "--concurrency",
+            "2",
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -193,7 +256,10 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
         if let Some(json) = line.strip_prefix("progress ") {
             let p: serde_json::Value = serde_json::from_str(json).unwrap();
             let done = p["objects_done"].as_u64().unwrap();
-            if done >= 1 && p["bytes_sent"].as_u64().unwrap() > 0 && done < p["objects_total"].as_u64().unwrap() {
+            if done >= 1
+                && p["bytes_sent"].as_u64().unwrap() >= 8 << 20
+                && done < p["objects_total"].as_u64().unwrap()
+            {
                 seen = Some(p);
                 break;
             }
@@ -205,7 +271,12 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
     eprintln!("killed at {seen}");
 
     // Killed: not complete, and what is listed is whole.
-    assert!(bucket.head(&take_url.key("objects.json")).unwrap().is_none());
+    assert!(
+        bucket
+            .head(&take_url.key("objects.json"))
+            .unwrap()
+            .is_none()
+    );
     let listed = bucket.list(&take_url.prefix).unwrap();
     assert!(!listed.is_empty(), "nothing landed before the kill");
     for (key, size) in &listed {
@@ -217,7 +288,12 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
         );
     }
 
-    let again = run_ok(lightstage().args(["take", "push"]).arg(&take).arg(dest.to_string()));
+    let again = run_ok(
+        lightstage()
+            .args(["take", "push"])
+            .arg(&take)
+            .arg(dest.to_string()),
+    );
     assert_eq!(again["finalized"], true, "{again}");
     assert_eq!(again["url"], take_url.to_string());
     assert!(again["objects_verified"].as_u64().unwrap() >= 1, "{again}");
@@ -226,12 +302,24 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
         "{again}"
     );
 
-    let verified = run_ok(lightstage().args(["take", "verify"]).arg(take_url.to_string()));
+    let verified = run_ok(
+        lightstage()
+            .args(["take", "verify"])
+            .arg(take_url.to_string()),
+    );
     assert_eq!(verified["bad"], serde_json::json!([]), "{verified}");
-    assert_eq!(verified["objects"].as_u64().unwrap() as usize, pushed_files(&take).len());
+    assert_eq!(
+        verified["objects"].as_u64().unwrap() as usize,
+        pushed_files(&take).len()
+    );
 
     let pulled = tmp.path().join("pulled");
-    run_ok(lightstage().args(["take", "pull"]).arg(take_url.to_string()).arg(&pulled));
+    run_ok(
+        lightstage()
+            .args(["take", "pull"])
+            .arg(take_url.to_string())
+            .arg(&pulled),
+    );
     let mut expected = pushed_files(&take);
     for rel in &expected {
         assert!(
@@ -246,12 +334,26 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
 
     // The SHA-256 metadata round-trips through Garage, multipart too.
     let objects: lightstage_schemas::TakeObjects = serde_json::from_slice(
-        &bucket.get_small(&take_url.key("objects.json"), 1 << 20).unwrap().unwrap(),
+        &bucket
+            .get_small(&take_url.key("objects.json"), 1 << 20)
+            .unwrap()
+            .unwrap(),
     )
     .unwrap();
-    let raw = objects.objects.iter().find(|o| o.key == "cameras/0.raw").unwrap();
-    assert!(raw.size_bytes > 5 << 20, "{} bytes: not a multipart object", raw.size_bytes);
-    let head = bucket.head(&take_url.key("cameras/0.raw")).unwrap().unwrap();
+    let raw = objects
+        .objects
+        .iter()
+        .find(|o| o.key == "cameras/0.raw")
+        .unwrap();
+    assert!(
+        raw.size_bytes > 5 << 20,
+        "{} bytes: not a multipart object",
+        raw.size_bytes
+    );
+    let head = bucket
+        .head(&take_url.key("cameras/0.raw"))
+        .unwrap()
+        .unwrap();
     assert_eq!(head.sha256.as_deref(), Some(raw.sha256.as_str()));
 
     // Read straight from the bucket: the same frames and journal.
@@ -280,7 +382,9 @@ fn pushed_files_with_manifest(dir: &Path) -> Vec<String> {
 
 #[test]
 fn garage_killed_during_a_push_fails_it_clearly_and_the_next_push_completes() {
-    let Some(g) = garage("garage_killed") else { return };
+    let Some(g) = garage("garage_killed") else {
+        return;
+    };
     let tmp = tempfile::tempdir().unwrap();
     let take = capture(tmp.path(), "3", "1/16");
     let dest = g.prefix("garage-killed");
@@ -303,8 +407,7 @@ fn garage_killed_during_a_push_fails_it_clearly_and_the_next_push_completes() {
     };
     let first = rx.recv_timeout(Duration::from_secs(120)).expect("progress");
     assert!(first.objects_done < first.objects_total, "{first:?}");
-    let pid = g.pid().unwrap();
-    assert!(kill_pid(pid, 9), "kill -9 {pid}");
+    g.kill();
     let killed_at = Instant::now();
     let (result, failed_at) = pushing.join().unwrap();
     let err = result.expect_err("a push whose server died must fail");
@@ -312,9 +415,18 @@ fn garage_killed_during_a_push_fails_it_clearly_and_the_next_push_completes() {
         "the push failed {:.1} s after the server was killed: {err}",
         failed_at.duration_since(killed_at).as_secs_f64()
     );
-    assert!(matches!(err, StoreError::Object { .. } | StoreError::Preflight { .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            StoreError::Object { .. } | StoreError::Preflight { .. }
+        ),
+        "{err}"
+    );
     let text = err.to_string();
-    assert!(text.contains("127.0.0.1:3900"), "the endpoint is not named: {text}");
+    assert!(
+        text.contains("127.0.0.1:3900"),
+        "the endpoint is not named: {text}"
+    );
     assert!(text.contains(&g.bucket), "the bucket is not named: {text}");
 
     g.start();
@@ -326,7 +438,9 @@ fn garage_killed_during_a_push_fails_it_clearly_and_the_next_push_completes() {
 
 #[test]
 fn wrong_credentials_a_missing_bucket_and_an_unreachable_endpoint_are_named_and_write_nothing() {
-    let Some(g) = garage("bad_config") else { return };
+    let Some(g) = garage("bad_config") else {
+        return;
+    };
     let tmp = tempfile::tempdir().unwrap();
     let take = capture(tmp.path(), "1", "1/64");
     let dest = g.prefix("bad-config");
@@ -338,23 +452,44 @@ fn wrong_credentials_a_missing_bucket_and_an_unreachable_endpoint_are_named_and_
         }
         run_err(&mut cmd)
     };
-    let secret = push(&[("AWS_SECRET_ACCESS_KEY", "0000000000000000000000000000000000000000000000000000000000000000")], &dest.to_string());
-    assert!(secret.contains("access denied") && secret.contains(&g.bucket), "{secret}");
-    let key = push(&[("AWS_ACCESS_KEY_ID", "GK000000000000000000000000")], &dest.to_string());
-    assert!(key.contains("access denied") && key.contains(&g.bucket), "{key}");
+    let secret = push(
+        &[(
+            "AWS_SECRET_ACCESS_KEY",
+            "0000000000000000000000000000000000000000000000000000000000000000",
+        )],
+        &dest.to_string(),
+    );
+    assert!(
+        secret.contains("access denied") && secret.contains(&g.bucket),
+        "{secret}"
+    );
+    let key = push(
+        &[("AWS_ACCESS_KEY_ID", "GK000000000000000000000000")],
+        &dest.to_string(),
+    );
+    assert!(
+        key.contains("access denied") && key.contains(&g.bucket),
+        "{key}"
+    );
     let missing = push(&[], "s3://lightstage-no-such-bucket/p");
     assert!(
         missing.contains("lightstage-no-such-bucket") && missing.contains("no such bucket"),
         "{missing}"
     );
-    let unreachable = push(&[("AWS_ENDPOINT_URL", "http://127.0.0.1:9")], &dest.to_string());
+    let unreachable = push(
+        &[("AWS_ENDPOINT_URL", "http://127.0.0.1:9")],
+        &dest.to_string(),
+    );
     assert!(
         unreachable.contains("http://127.0.0.1:9") && unreachable.contains("unreachable"),
         "{unreachable}"
     );
     let http = push(&[("AWS_ALLOW_HTTP", "false")], &dest.to_string());
     assert!(http.contains("AWS_ALLOW_HTTP"), "{http}");
-    assert!(g.bucket().list(&dest.prefix).unwrap().is_empty(), "something was written");
+    assert!(
+        g.bucket().list(&dest.prefix).unwrap().is_empty(),
+        "something was written"
+    );
 }
 
 #[test]
@@ -375,23 +510,44 @@ fn a_take_still_capturing_is_refused_and_readers_refuse_a_take_without_objects_j
         serde_json::from_slice(&std::fs::read(take.join("take.json")).unwrap()).unwrap();
     m["state"] = "capturing".into();
     std::fs::write(capturing.join("take.json"), serde_json::to_vec(&m).unwrap()).unwrap();
-    let err = run_err(lightstage().args(["take", "push"]).arg(&capturing).arg(dest.to_string()));
+    let err = run_err(
+        lightstage()
+            .args(["take", "push"])
+            .arg(&capturing)
+            .arg(dest.to_string()),
+    );
     assert!(err.contains("`capturing`, not finished"), "{err}");
-    assert!(bucket.list(&dest.prefix).unwrap().is_empty(), "something was written");
+    assert!(
+        bucket.list(&dest.prefix).unwrap().is_empty(),
+        "something was written"
+    );
 
     // A pushed take whose objects.json is gone reads as incomplete.
     let summary = lightstage_store::push_take(&take, &dest, &PushOptions::default()).unwrap();
     let take_url = dest.join(&summary.take_id);
     bucket
-        .block_on(bucket.store().delete(&ObjectPath::from(take_url.key("objects.json"))))
+        .block_on(
+            bucket
+                .store()
+                .delete(&ObjectPath::from(take_url.key("objects.json"))),
+        )
         .unwrap()
         .unwrap();
     let err = lightstage_store::open_take(&take_url.to_string()).unwrap_err();
     assert!(matches!(err, StoreError::Incomplete { .. }), "{err}");
-    let err = run_err(lightstage().args(["take", "verify"]).arg(take_url.to_string()));
+    let err = run_err(
+        lightstage()
+            .args(["take", "verify"])
+            .arg(take_url.to_string()),
+    );
     assert!(err.contains("no objects.json"), "{err}");
     let out = tmp.path().join("pulled");
-    let err = run_err(lightstage().args(["take", "pull"]).arg(take_url.to_string()).arg(&out));
+    let err = run_err(
+        lightstage()
+            .args(["take", "pull"])
+            .arg(take_url.to_string())
+            .arg(&out),
+    );
     assert!(err.contains("no objects.json"), "{err}");
     assert!(!out.exists());
 }
@@ -405,7 +561,11 @@ fn verify_names_an_object_overwritten_in_the_bucket() {
     let bucket = g.bucket();
     let summary = lightstage_store::push_take(&take, &dest, &PushOptions::default()).unwrap();
     let take_url = dest.join(&summary.take_id);
-    run_ok(lightstage().args(["take", "verify"]).arg(take_url.to_string()));
+    run_ok(
+        lightstage()
+            .args(["take", "verify"])
+            .arg(take_url.to_string()),
+    );
     let mut other = std::fs::read(take.join("cameras/1.idx")).unwrap();
     other[40] ^= 0x55;
     bucket
@@ -415,7 +575,11 @@ fn verify_names_an_object_overwritten_in_the_bucket() {
         ))
         .unwrap()
         .unwrap();
-    let err = run_err(lightstage().args(["take", "verify"]).arg(take_url.to_string()));
+    let err = run_err(
+        lightstage()
+            .args(["take", "verify"])
+            .arg(take_url.to_string()),
+    );
     assert!(err.contains("cameras/1.idx: SHA-256"), "{err}");
     assert!(err.contains("1 of"), "{err}");
 }

@@ -61,7 +61,10 @@ fn make_take(root: &Path, take_id: &str, files: u32, file_bytes: u64) -> PathBuf
         cameras: 4,
         ..SimDomeSpec::default()
     });
-    let mut config = SessionConfig::new(PatternSpec::new(PatternKind::Group, 5), TakeLength::Frames(6));
+    let mut config = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 5),
+        TakeLength::Frames(6),
+    );
     config.photosensitivity_acknowledged = true;
     let manifest = TakeManifest {
         schema_version: lightstage_schemas::SCHEMA_VERSION,
@@ -82,7 +85,11 @@ fn make_take(root: &Path, take_id: &str, files: u32, file_bytes: u64) -> PathBuf
     };
     let dir = root.join(take_id);
     std::fs::create_dir_all(dir.join("cameras")).unwrap();
-    std::fs::write(dir.join("take.json"), serde_json::to_vec(&manifest).unwrap()).unwrap();
+    std::fs::write(
+        dir.join("take.json"),
+        serde_json::to_vec(&manifest).unwrap(),
+    )
+    .unwrap();
     let mut state = 0x9e37_79b9_7f4a_7c15u64 ^ u64::from(files);
     let mut chunk = vec![0u8; MIB as usize];
     for f in 0..files {
@@ -101,7 +108,10 @@ fn make_take(root: &Path, take_id: &str, files: u32, file_bytes: u64) -> PathBuf
 }
 
 fn unique(prefix: &str) -> String {
-    let nanos = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos();
+    let nanos = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
     format!("bench/{prefix}-{}-{nanos}", std::process::id())
 }
 
@@ -148,18 +158,25 @@ fn sequential_upload(bucket: &Bucket, dir: &Path, prefix: &str, part_bytes: u64)
 
 fn main() {
     let Ok(bucket_name) = std::env::var("LIGHTSTAGE_S3_BUCKET") else {
-        println!("push bench: skipped: no Garage (tests/garage/start-garage.sh, then . /tmp/lightstage-garage/env)");
+        println!(
+            "push bench: skipped: no Garage (tests/garage/start-garage.sh, then . /tmp/lightstage-garage/env)"
+        );
         return;
     };
     let bucket = Bucket::from_env(&bucket_name).unwrap();
-    let root = tempfile::tempdir_in(std::env::var("LIGHTSTAGE_BENCH_DIR").unwrap_or_else(|_| std::env::temp_dir().display().to_string())).unwrap();
+    let root = tempfile::tempdir_in(
+        std::env::var("LIGHTSTAGE_BENCH_DIR")
+            .unwrap_or_else(|_| std::env::temp_dir().display().to_string()),
+    )
+    .unwrap();
 
     // 1. Throughput.
     let small = make_take(root.path(), "tput", 4, 32 * MIB);
     let opts = PushOptions::default();
-    let part_bytes = lightstage_store::budget::MemoryPlan::new(opts.max_memory_bytes, opts.concurrency)
-        .unwrap()
-        .part_bytes;
+    let part_bytes =
+        lightstage_store::budget::MemoryPlan::new(opts.max_memory_bytes, opts.concurrency)
+            .unwrap()
+            .part_bytes;
     let (mut push_mb_s, mut seq_mb_s, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
     println!("round  push MB/s  sequential MB/s  ratio");
     for round in 0..ROUNDS {
@@ -179,7 +196,11 @@ fn main() {
     let (rmin, rmax) = spread(&ratios);
     let (pmin, pmax) = spread(&push_mb_s);
     let (smin, smax) = spread(&seq_mb_s);
-    let (push_med, seq_med, ratio_med) = (median(&mut push_mb_s), median(&mut seq_mb_s), median(&mut ratios));
+    let (push_med, seq_med, ratio_med) = (
+        median(&mut push_mb_s),
+        median(&mut seq_mb_s),
+        median(&mut ratios),
+    );
     println!(
         "push {push_med:.1} MB/s [{pmin:.1}, {pmax:.1}], sequential {seq_med:.1} MB/s [{smin:.1}, {smax:.1}], ratio median {ratio_med:.2} [{rmin:.2}, {rmax:.2}] over {ROUNDS} rounds of 128 MiB"
     );
@@ -220,7 +241,11 @@ fn main() {
     let peak_kib = samples.iter().copied().max().unwrap_or(0);
     let q = samples.len() / 4;
     let first_q = samples[..q.max(1)].iter().copied().max().unwrap_or(0);
-    let last_q = samples[samples.len() - q.max(1)..].iter().copied().max().unwrap_or(0);
+    let last_q = samples[samples.len() - q.max(1)..]
+        .iter()
+        .copied()
+        .max()
+        .unwrap_or(0);
     println!(
         "memory: {} MiB take, bound {} MiB ({} MiB parts): RSS {} MiB before, peak {} MiB, max of first quarter {} MiB, of last quarter {} MiB ({} samples); buffers peak {} MiB; {:.1} MB/s",
         take_bytes / MIB,

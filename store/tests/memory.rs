@@ -614,7 +614,12 @@ fn the_blocking_api_works_where_another_runtime_is_entered() {
         let b = b.clone();
         rt.block_on(async move {
             tokio::task::spawn_blocking(move || {
-                push_take_to(&b, &dir, &S3Url::parse("s3://mem").unwrap(), &PushOptions::default())
+                push_take_to(
+                    &b,
+                    &dir,
+                    &S3Url::parse("s3://mem").unwrap(),
+                    &PushOptions::default(),
+                )
             })
             .await
             .unwrap()

@@ -16,7 +16,10 @@ SECRET=$(od -An -tx1 -N32 /dev/urandom | tr -d ' \n')
 sed -e "s|@DIR@|$DIR|g" -e "s|@SECRET@|$SECRET|g" "$HERE/garage.toml.in" >"$DIR/garage.toml"
 chmod 600 "$DIR/garage.toml"
 g() { "$GARAGE" -c "$DIR/garage.toml" "$@"; }
-if [ -f "$DIR/pid" ] && kill -0 "$(cat "$DIR/pid")" 2>/dev/null; then
+# Running: the recorded pid exists and is not a zombie (a server killed
+# with SIGKILL stays one until its new parent reaps it).
+if [ -f "$DIR/pid" ] && kill -0 "$(cat "$DIR/pid")" 2>/dev/null \
+    && [ "$(ps -o stat= -p "$(cat "$DIR/pid")" | cut -c1)" != Z ]; then
     echo "garage is already running (pid $(cat "$DIR/pid")); stop it with tests/garage/stop-garage.sh" >&2
     exit 1
 fi
