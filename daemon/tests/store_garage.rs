@@ -68,8 +68,22 @@ impl Garage {
     }
 
     fn running(&self) -> bool {
-        // Signal 0: whether the process exists.
-        self.pid().is_some_and(|pid| kill_pid(pid, 0))
+        self.pid().is_some_and(alive)
+    }
+
+    /// SIGKILLs the server and waits until it is gone (or a zombie: its
+    /// new parent reaps it in its own time).
+    fn kill(&self) {
+        let pid = self.pid().expect("garage's pid file");
+        assert!(kill_pid(pid, 9), "kill -9 {pid}");
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while alive(pid) {
+            assert!(
+                Instant::now() < deadline,
+                "garage (pid {pid}) survived SIGKILL"
+            );
+            std::thread::yield_now();
+        }
     }
 
     fn start(&self) {
@@ -102,6 +116,18 @@ impl Garage {
         ))
         .unwrap()
     }
+}
+
+/// Whether `pid` is a live process: it exists and is not a zombie.
+fn alive(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            // `pid (comm) S ...`: the state follows the last `)`.
+            let state = stat.rsplit_once(')')?.1.trim_start().chars().next()?;
+            Some(state != 'Z' && state != 'X')
+        })
+        .unwrap_or(false)
 }
 
 /// kill(2) through the `kill` command (the crate forbids unsafe code).
@@ -205,7 +231,8 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
     let bucket = g.bucket();
 
     // Capped at 4 MB/s, the push takes seconds: SIGKILL it once it has
-    // completed an object and while others are still going.
+    // completed an object and sent a whole 8 MiB part (so a multipart
+    // upload is under way or done) while other objects are still going.
     let mut child = lightstage()
         .args(["take", "push"])
         .arg(&take)
@@ -230,7 +257,7 @@ fn a_push_killed_midway_completes_when_run_again_and_pulls_back_byte_identical()
             let p: serde_json::Value = serde_json::from_str(json).unwrap();
             let done = p["objects_done"].as_u64().unwrap();
             if done >= 1
-                && p["bytes_sent"].as_u64().unwrap() > 0
+                && p["bytes_sent"].as_u64().unwrap() >= 8 << 20
                 && done < p["objects_total"].as_u64().unwrap()
             {
                 seen = Some(p);
@@ -380,8 +407,7 @@ fn garage_killed_during_a_push_fails_it_clearly_and_the_next_push_completes() {
     };
     let first = rx.recv_timeout(Duration::from_secs(120)).expect("progress");
     assert!(first.objects_done < first.objects_total, "{first:?}");
-    let pid = g.pid().unwrap();
-    assert!(kill_pid(pid, 9), "kill -9 {pid}");
+    g.kill();
     let killed_at = Instant::now();
     let (result, failed_at) = pushing.join().unwrap();
     let err = result.expect_err("a push whose server died must fail");
