@@ -603,3 +603,33 @@ fn slurm_running() -> bool {
     }
     ok
 }
+
+/// A wrong offload target is refused before anything is captured: no take
+/// directory, and the error names the bucket.
+#[test]
+fn capture_refuses_a_missing_offload_bucket_before_capturing() {
+    let Some(_) = bucket() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let takes = dir.path().join("takes");
+    let out = lightstage(&[
+        "capture",
+        "--sim",
+        "--pattern",
+        "olat",
+        "--seconds",
+        "0.2",
+        "--cameras",
+        "0",
+        "--quiet",
+        "--offload",
+        "s3://no-such-bucket-lightstage/takes",
+        "--out",
+        takes.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no-such-bucket-lightstage"), "{err}");
+    assert!(err.contains("--offload"), "{err}");
+    let written = std::fs::read_dir(&takes).map_or(0, |d| d.count());
+    assert_eq!(written, 0, "a take was written before the refusal");
+}
