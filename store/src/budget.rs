@@ -14,8 +14,6 @@ pub const MIN_PART_BYTES: u64 = 5 << 20;
 /// Largest part the push uses (larger ones gain nothing on a LAN and hold
 /// more memory per request).
 pub const MAX_PART_BYTES: u64 = 32 << 20;
-/// Buffer of the hashing pass over a file.
-pub const HASH_BUFFER_BYTES: u64 = 1 << 20;
 /// Unit of the budget's permits.
 const UNIT_BYTES: u64 = 1 << 10;
 /// Largest memory bound accepted (1 TiB: far beyond any sane setting, and
@@ -128,6 +126,111 @@ impl Budget {
     }
 }
 
+/// Buffers below this size are allocated for the occasion; larger ones
+/// come from the [`BufferPool`].
+pub const POOLED_MIN_BYTES: u64 = 1 << 20;
+
+/// Buffers of one size (a part's), reused rather than freed: the
+/// allocator keeps freed multi-megabyte blocks in per-thread arenas, so
+/// fresh buffers for every part made the RSS creep up over a long push.
+/// A buffer is granted its full size from the [`Budget`] for as long as it
+/// is read into or sent (the request's payload is dropped when the request
+/// ends), so the pool never holds more buffers than the bound granted at
+/// once.
+#[derive(Debug)]
+pub struct BufferPool {
+    buffer_bytes: usize,
+    free: std::sync::Mutex<Vec<Vec<u8>>>,
+}
+
+impl BufferPool {
+    pub fn new(buffer_bytes: u64) -> Arc<Self> {
+        Arc::new(Self {
+            buffer_bytes: buffer_bytes as usize,
+            free: std::sync::Mutex::new(Vec::new()),
+        })
+    }
+
+    pub fn buffer_bytes(&self) -> u64 {
+        self.buffer_bytes as u64
+    }
+
+    /// A buffer of `len` bytes (at most the pool's size).
+    pub fn take(self: &Arc<Self>, len: usize) -> Buffer {
+        let len = len.min(self.buffer_bytes);
+        let mut vec = self
+            .free
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop()
+            .unwrap_or_else(|| Vec::with_capacity(self.buffer_bytes));
+        vec.resize(len, 0);
+        Buffer {
+            vec,
+            pool: Some(self.clone()),
+        }
+    }
+
+    /// Buffers waiting for reuse.
+    pub fn idle(&self) -> usize {
+        self.free.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+}
+
+/// File bytes in memory: from a pool, or allocated for a small object.
+/// `Bytes::from_owner` sends it without a copy.
+#[derive(Debug)]
+pub struct Buffer {
+    vec: Vec<u8>,
+    pool: Option<Arc<BufferPool>>,
+}
+
+impl Buffer {
+    /// A buffer of its own for `len` bytes (small objects).
+    pub fn unpooled(len: usize) -> Self {
+        Self {
+            vec: vec![0u8; len],
+            pool: None,
+        }
+    }
+
+    pub fn as_mut_slice(&mut self) -> &mut [u8] {
+        &mut self.vec
+    }
+}
+
+impl AsRef<[u8]> for Buffer {
+    fn as_ref(&self) -> &[u8] {
+        &self.vec
+    }
+}
+
+impl Drop for Buffer {
+    fn drop(&mut self) {
+        if let Some(pool) = &self.pool {
+            let mut vec = std::mem::take(&mut self.vec);
+            vec.clear();
+            pool.free
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(vec);
+        }
+    }
+}
+
+/// A buffer for `len` bytes and its grant: pooled (granted the pool's
+/// whole buffer size) when large, its own (granted `len`) when small. The
+/// caller holds the grant until the buffer's request has ended.
+pub async fn buffer(budget: &Budget, pool: &Arc<BufferPool>, len: u64) -> (Buffer, Grant) {
+    if len < POOLED_MIN_BYTES || len > pool.buffer_bytes() {
+        let grant = budget.grant(len).await;
+        (Buffer::unpooled(len as usize), grant)
+    } else {
+        let grant = budget.grant(pool.buffer_bytes()).await;
+        (pool.take(len as usize), grant)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,6 +281,40 @@ mod tests {
             let e = budget.grant(1 << 30).await;
             assert_eq!(budget.peak_bytes(), 10 << 10);
             drop(e);
+        });
+    }
+
+    #[test]
+    fn pooled_buffers_are_reused_and_never_outnumber_the_grants() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let part = 2u64 << 20;
+            let budget = Budget::new(3 * part);
+            let pool = BufferPool::new(part);
+            let mut held = Vec::new();
+            for _ in 0..3 {
+                held.push(buffer(&budget, &pool, part).await);
+            }
+            // The last part of a file is shorter but holds a whole buffer.
+            let short = buffer(&budget, &pool, part / 2);
+            tokio::pin!(short);
+            assert!(futures_util::poll!(&mut short).is_pending());
+            held.pop();
+            assert_eq!(pool.idle(), 1);
+            let short = short.await;
+            assert_eq!(short.0.as_ref().len(), (part / 2) as usize);
+            assert_eq!(pool.idle(), 0, "the freed buffer was reused");
+            drop((held, short));
+            assert_eq!(pool.idle(), 3);
+            assert_eq!(budget.peak_bytes(), 3 * part);
+            // Small objects get buffers of their own, granted their size.
+            let small = buffer(&budget, &pool, 4096).await;
+            assert_eq!(small.0.as_ref().len(), 4096);
+            drop(small);
+            assert_eq!(pool.idle(), 3);
         });
     }
 }

@@ -22,7 +22,7 @@ use tokio::sync::Semaphore;
 use tokio::task::JoinSet;
 
 use crate::bucket::{self, Bucket, sha256_attributes};
-use crate::budget::{Budget, HASH_BUFFER_BYTES, MemoryPlan};
+use crate::budget::{Budget, Buffer, BufferPool, MemoryPlan, buffer};
 use crate::digest::Sha256;
 use crate::layout::{self, MAX_MANIFEST_BYTES, OBJECTS_FILE};
 use crate::limit::RateLimiter;
@@ -254,6 +254,7 @@ struct Shared {
     endpoint: String,
     take_prefix: String,
     budget: Budget,
+    pool: Arc<BufferPool>,
     requests: Arc<Semaphore>,
     limiter: Option<RateLimiter>,
     part_bytes: u64,
@@ -302,6 +303,7 @@ fn push_files(
         endpoint: bucket.endpoint().to_owned(),
         take_prefix: take_prefix.clone(),
         budget: Budget::new(plan.max_memory_bytes),
+        pool: BufferPool::new(plan.part_bytes),
         requests: Arc::new(Semaphore::new(plan.concurrency)),
         limiter: opts.rate_limit_bytes_per_s.map(RateLimiter::new),
         part_bytes: plan.part_bytes,
@@ -368,7 +370,7 @@ pub(crate) fn to_json<T: Serialize>(value: &T) -> Vec<u8> {
     text
 }
 
-/// Hashes `file` (one pass, a 1 MiB buffer from the budget), then sends it
+/// Hashes `file` (one pass, a buffer from the budget), then sends it
 /// unless the bucket already holds the same bytes.
 async fn push_file(
     shared: &Arc<Shared>,
@@ -377,18 +379,19 @@ async fn push_file(
 ) -> Result<StoredObject, StoreError> {
     let full_key = crate::url::join_key(&shared.take_prefix, &file.key);
     let sha256 = {
-        let grant = shared
-            .budget
-            .grant(HASH_BUFFER_BYTES.min(file.size_bytes))
-            .await;
+        let (buf, grant) = buffer(
+            &shared.budget,
+            &shared.pool,
+            file.size_bytes.min(shared.part_bytes),
+        )
+        .await;
         let path = file.path.clone();
         let size = file.size_bytes;
         let hashed = handle
-            .spawn_blocking(move || hash_file(&path, size))
-            .await
-            .map_err(|e| join_err(&file.path, e))?;
+            .spawn_blocking(move || hash_file(&path, size, buf))
+            .await;
         drop(grant);
-        hashed?
+        hashed.map_err(|e| join_err(&file.path, e))??
     };
     let object = StoredObject {
         key: file.key.clone(),
@@ -425,9 +428,9 @@ fn join_err(path: &Path, e: tokio::task::JoinError) -> StoreError {
     }
 }
 
-fn hash_file(path: &Path, size_bytes: u64) -> Result<String, StoreError> {
+fn hash_file(path: &Path, size_bytes: u64, mut buf: Buffer) -> Result<String, StoreError> {
     let file = File::open(path).map_err(io_at(path))?;
-    let mut buf = vec![0u8; HASH_BUFFER_BYTES.min(size_bytes) as usize];
+    let buf = buf.as_mut_slice();
     let mut hasher = Sha256::new();
     let mut offset = 0u64;
     while offset < size_bytes {
@@ -454,19 +457,18 @@ fn changed_or_io(path: &Path, e: std::io::Error) -> StoreError {
     }
 }
 
-/// Reads `len` bytes of `path` at `offset` on the blocking pool.
+/// Fills `buf` from `path` at `offset` on the blocking pool.
 async fn read_chunk(
     handle: &tokio::runtime::Handle,
     path: &Path,
     offset: u64,
-    len: u64,
-) -> Result<Vec<u8>, StoreError> {
+    mut buf: Buffer,
+) -> Result<Buffer, StoreError> {
     let owned = path.to_owned();
     handle
         .spawn_blocking(move || {
             let file = File::open(&owned).map_err(io_at(&owned))?;
-            let mut buf = vec![0u8; len as usize];
-            file.read_exact_at(&mut buf, offset)
+            file.read_exact_at(buf.as_mut_slice(), offset)
                 .map_err(|e| changed_or_io(&owned, e))?;
             Ok(buf)
         })
@@ -492,9 +494,9 @@ async fn put_whole(
     full_key: &str,
     object: &StoredObject,
 ) -> Result<(), StoreError> {
-    let grant = shared.budget.grant(object.size_bytes).await;
-    let bytes = read_chunk(handle, &file.path, 0, object.size_bytes).await?;
-    check_same(file, object, crate::digest::sha256_hex(&bytes))?;
+    let (buf, grant) = buffer(&shared.budget, &shared.pool, object.size_bytes).await;
+    let buf = read_chunk(handle, &file.path, 0, buf).await?;
+    check_same(file, object, crate::digest::sha256_hex(buf.as_ref()))?;
     let _request = shared.requests.acquire().await.expect("never closed");
     if let Some(limiter) = &shared.limiter {
         limiter.acquire(object.size_bytes).await;
@@ -507,7 +509,7 @@ async fn put_whole(
         .store
         .put_opts(
             &ObjectPath::from(full_key),
-            PutPayload::from(bytes),
+            PutPayload::from(Bytes::from_owner(buf)),
             options,
         )
         .await
@@ -579,9 +581,9 @@ async fn send_parts(
     let mut offset = 0u64;
     while offset < object.size_bytes {
         let len = (object.size_bytes - offset).min(shared.part_bytes);
-        let grant = shared.budget.grant(len).await;
-        let bytes = read_chunk(handle, &file.path, offset, len).await?;
-        hasher.update(&bytes);
+        let (buf, grant) = buffer(&shared.budget, &shared.pool, len).await;
+        let buf = read_chunk(handle, &file.path, offset, buf).await?;
+        hasher.update(buf.as_ref());
         offset += len;
         let request = shared
             .requests
@@ -592,11 +594,13 @@ async fn send_parts(
         if let Some(limiter) = &shared.limiter {
             limiter.acquire(len).await;
         }
-        let part = upload.put_part(PutPayload::from(bytes));
+        let part = upload.put_part(PutPayload::from(Bytes::from_owner(buf)));
         let task_shared = shared.clone();
         let key = full_key.to_owned();
         in_flight.spawn(async move {
             let result = part.await.map_err(|e| task_shared.object_err(&key, &e));
+            // The request has ended (S3 drops its payload then): the
+            // buffer's bytes go back to the bound.
             drop((grant, request));
             if result.is_ok() {
                 task_shared
