@@ -243,6 +243,29 @@ pub struct GigeRunner {
     peer: SocketAddr,
     buffers: usize,
     max_payload_bytes: u64,
+    /// The last block's id and its place in this acquisition.
+    last_block: Option<(u64, u64)>,
+}
+
+/// The largest standard (16-bit) GVSP block id; 0 is never used, so ids
+/// run 1..=65535 and wrap to 1.
+const MAX_STANDARD_BLOCK_ID: u64 = 0xFFFF;
+
+/// A GigE frame's place in its acquisition (0 for the first block after
+/// the stream channel opened), from its block id and the last block's id
+/// and place. Standard ids wrap at 65,535 (12 min at 90 fps), so the place
+/// counts the wraps; extended (64-bit) ids are their own place. A block
+/// more than half the id space behind the last is stale: `None`.
+fn block_place(last: Option<(u64, u64)>, id: u64) -> Option<u64> {
+    let Some((last_id, last_place)) = last else {
+        return Some(id.saturating_sub(1));
+    };
+    if id > MAX_STANDARD_BLOCK_ID || last_id > MAX_STANDARD_BLOCK_ID {
+        return id.checked_sub(1);
+    }
+    // Forward distance on the ring 1..=65535.
+    let ahead = (id + MAX_STANDARD_BLOCK_ID - last_id) % MAX_STANDARD_BLOCK_ID;
+    (ahead < MAX_STANDARD_BLOCK_ID / 2).then_some(last_place + ahead)
 }
 
 impl std::fmt::Debug for GigeRunner {
@@ -278,6 +301,7 @@ impl GigeRunner {
             peer,
             buffers,
             max_payload_bytes,
+            last_block: None,
         })
     }
 }
@@ -300,6 +324,8 @@ impl CameraRunner for GigeRunner {
     }
 
     fn start(&mut self) -> Result<(), String> {
+        // Opening the stream channel restarts the block ids at 1.
+        self.last_block = None;
         let socket = UdpTransport::bind(self.local, self.peer).map_err(|e| e.to_string())?;
         // A deep socket buffer rides out scheduling gaps of the ingest thread.
         let _ = socket.set_recv_buffer(8 << 20);
@@ -329,8 +355,14 @@ impl CameraRunner for GigeRunner {
         let stream = self.stream.as_mut().ok_or("the stream is not started")?;
         match stream.next_frame(timeout_ms) {
             Ok(mut frame) => {
+                // Without a trigger-counter chunk, the block's place in the
+                // acquisition is its trigger (one frame per trigger).
                 if frame.trigger_counter.is_none() && frame.block_id > 0 {
-                    frame.trigger_counter = Some(frame.block_id - 1);
+                    let place = block_place(self.last_block, frame.block_id);
+                    if let Some(place) = place {
+                        self.last_block = Some((frame.block_id, place));
+                    }
+                    frame.trigger_counter = place;
                 }
                 Ok(Some(frame))
             }
@@ -373,6 +405,31 @@ impl CameraRunner for GigeRunner {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn gige_block_ids_count_on_across_the_16_bit_wrap() {
+        use super::block_place;
+        // The first block after the channel opened is place 0.
+        assert_eq!(block_place(None, 1), Some(0));
+        let mut last = None;
+        let mut places = Vec::new();
+        // 70,000 blocks: ids 1..=65535, then 1.. again (0 is skipped).
+        for n in 0..70_000u64 {
+            let id = n % 65_535 + 1;
+            let place = block_place(last, id).unwrap();
+            last = Some((id, place));
+            places.push(place);
+        }
+        assert!(places.iter().enumerate().all(|(n, &p)| p == n as u64));
+        // A lost block (id 5 after 3) skips its place.
+        assert_eq!(block_place(Some((3, 2)), 5), Some(4));
+        // Across the wrap with a loss: 65534 then 2 (65535 and 1 lost).
+        assert_eq!(block_place(Some((65_534, 65_533)), 2), Some(65_536));
+        // A duplicate keeps its place; a stale block is no place.
+        assert_eq!(block_place(Some((10, 9)), 10), Some(9));
+        assert_eq!(block_place(Some((40_000, 39_999)), 39_990), None);
+        // Extended 64-bit ids are their own place.
+        assert_eq!(block_place(Some((70_000, 69_999)), 70_001), Some(70_000));
+    }
     use super::*;
     use lightstage_drivers::camera::PixelFormat;
     use lightstage_schemas::{DomeCalibration, SimDomeSpec};
