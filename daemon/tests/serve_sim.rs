@@ -420,9 +420,10 @@ fn a_session_on_a_dome_with_a_silent_camera_is_refused_naming_it() {
 }
 
 /// Two GigE takes in a row on one daemon: the second captures every frame
-/// too (the cameras' block ids, from which a GigE frame's trigger is
-/// counted, restart when the stream channel is opened; before, the second
-/// take's blocks continued from the first's and every frame was missing).
+/// too. A GigE frame's trigger is counted from its block id; the second
+/// take's ids ran on from the first's and every frame was missing. Now a
+/// take counts from its first block (and the simulated camera restarts its
+/// ids when the stream channel opens).
 #[test]
 fn consecutive_gige_takes_each_capture_every_frame() {
     let data = tempfile::tempdir().unwrap();

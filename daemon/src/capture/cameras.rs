@@ -251,17 +251,21 @@ pub struct GigeRunner {
 /// run 1..=65535 and wrap to 1.
 const MAX_STANDARD_BLOCK_ID: u64 = 0xFFFF;
 
-/// A GigE frame's place in its acquisition (0 for the first block after
-/// the stream channel opened), from its block id and the last block's id
-/// and place. Standard ids wrap at 65,535 (12 min at 90 fps), so the place
-/// counts the wraps; extended (64-bit) ids are their own place. A block
-/// more than half the id space behind the last is stale: `None`.
+/// A GigE frame's place in its acquisition, from its block id and the
+/// last block's id and place: the first block received is place 0 (the
+/// first trigger's), whatever its id (cameras need not restart their ids:
+/// Aravis's fake camera starts at 65401), and each later block is as many
+/// places on as its id is ids on. Standard ids wrap at 65,535 (12 min at
+/// 90 fps), so the distance is taken on the ring 1..=65535; extended
+/// (64-bit) ids are subtracted. A block more than half the ring behind the
+/// last is stale: `None`. (A first trigger whose block is lost whole
+/// shifts the take by one; the block-id gap counters cannot see it.)
 fn block_place(last: Option<(u64, u64)>, id: u64) -> Option<u64> {
     let Some((last_id, last_place)) = last else {
-        return Some(id.saturating_sub(1));
+        return Some(0);
     };
     if id > MAX_STANDARD_BLOCK_ID || last_id > MAX_STANDARD_BLOCK_ID {
-        return id.checked_sub(1);
+        return (last_place + id).checked_sub(last_id);
     }
     // Forward distance on the ring 1..=65535.
     let ahead = (id + MAX_STANDARD_BLOCK_ID - last_id) % MAX_STANDARD_BLOCK_ID;
@@ -324,7 +328,7 @@ impl CameraRunner for GigeRunner {
     }
 
     fn start(&mut self) -> Result<(), String> {
-        // Opening the stream channel restarts the block ids at 1.
+        // A new acquisition: its first block is the first trigger's.
         self.last_block = None;
         let socket = UdpTransport::bind(self.local, self.peer).map_err(|e| e.to_string())?;
         // A deep socket buffer rides out scheduling gaps of the ingest thread.
@@ -408,8 +412,11 @@ mod tests {
     #[test]
     fn gige_block_ids_count_on_across_the_16_bit_wrap() {
         use super::block_place;
-        // The first block after the channel opened is place 0.
+        // The first block is place 0, whatever its id.
         assert_eq!(block_place(None, 1), Some(0));
+        assert_eq!(block_place(None, 65_401), Some(0));
+        assert_eq!(block_place(Some((65_401, 0)), 65_535), Some(134));
+        assert_eq!(block_place(Some((65_535, 134)), 1), Some(135));
         let mut last = None;
         let mut places = Vec::new();
         // 70,000 blocks: ids 1..=65535, then 1.. again (0 is skipped).
