@@ -63,7 +63,7 @@ fn every_post_needs_the_token_and_a_refused_one_changes_nothing() {
     let server = Server::start(service.clone());
     let take = create(&server, 30);
     let posts: Vec<_> = ROUTES.iter().filter(|r| r.method == "POST").collect();
-    assert_eq!(posts.len(), 5);
+    assert_eq!(posts.len(), 6);
     let wrong = format!("Bearer {}x", &TOKEN[..TOKEN.len() - 1]);
     let short = format!("Bearer {}", &TOKEN[..TOKEN.len() - 1]);
     for route in posts {
@@ -959,4 +959,26 @@ fn a_take_longer_than_the_maximum_is_refused_at_once_naming_duration_and_the_lim
     }
     let takes = server.get("/api/v1/takes").json();
     assert!(takes.as_array().unwrap().is_empty(), "{takes}");
+}
+
+/// `POST /api/v1/auth` answers whether the token is right and does
+/// nothing else: the console's login.
+#[test]
+fn the_auth_check_says_whether_the_token_is_right_and_nothing_else() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    let missing = request(server.addr, "POST", "/api/v1/auth", &[], None);
+    api_error(&missing, 401, "unauthorized");
+    let wrong = request(
+        server.addr,
+        "POST",
+        "/api/v1/auth",
+        &[("Authorization", "Bearer wrong-token-0123456789abc")],
+        None,
+    );
+    api_error(&wrong, 401, "unauthorized");
+    let right = server.post("/api/v1/auth", "");
+    assert_eq!(right.status, 204, "{}", right.text());
+    assert!(right.body.is_empty());
+    assert_eq!(service.take_count(), 0, "the check created nothing");
 }

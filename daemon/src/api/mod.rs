@@ -106,6 +106,7 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
     // The token check is a layer over every mutating route, so a new POST
     // cannot forget it; it runs before the body is read.
     let mutating = Router::new()
+        .route("/api/v1/auth", post(check_token))
         .route("/api/v1/sessions", post(create_session))
         .route("/api/v1/takes/{take_id}/start", post(start_take))
         .route("/api/v1/takes/{take_id}/stop", post(stop_take))
@@ -463,6 +464,12 @@ async fn openapi_json(State(state): State<AppState>) -> Response {
         state.openapi.clone(),
     )
         .into_response()
+}
+
+/// `POST /api/v1/auth`: reached only past the token layer, so a 204 says
+/// the token is right; nothing else happens.
+async fn check_token() -> StatusCode {
+    StatusCode::NO_CONTENT
 }
 
 async fn no_route(request: Request) -> Failure {

@@ -141,6 +141,16 @@ pub const ROUTES: &[Route] = &[
     },
     Route {
         method: "POST",
+        path: "/api/v1/auth",
+        operation_id: "check_token",
+        summary: "Check the bearer token and nothing else (the console's login)",
+        request: None,
+        status: 204,
+        response: Body::Empty,
+        errors: &[401, 500],
+    },
+    Route {
+        method: "POST",
         path: "/api/v1/takes/{take_id}/segments",
         operation_id: "mark_segment",
         summary: "Mark the start or end of a named segment at the current frame",
