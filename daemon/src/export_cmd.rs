@@ -1,7 +1,6 @@
 //! `lightstage export`: a take to a Goliath-style dataset (`docs/export.md`),
 //! one task per camera and a finish step, on an executor (`docs/jobs.md`).
 
-use std::collections::BTreeSet;
 use std::sync::Mutex;
 
 use crate::address::{Address, export_dest, open_take};
@@ -12,7 +11,7 @@ use clap::{Args, ValueEnum};
 use lightstage_dataset::dest::ExportDest;
 use lightstage_dataset::export::{
     CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange, GOLIATH_FULL_DURATION,
-    ImageFormat, PreparedExport, TASKS_DIR, check_dest_empty, done_marker, prepare_export,
+    ImageFormat, PreparedExport, cameras_done, check_dest_empty, prepare_export,
 };
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -141,13 +140,7 @@ impl TaskWork for ExportWork<'_> {
     }
 
     fn done(&self) -> anyhow::Result<Vec<bool>> {
-        let listed: BTreeSet<String> = self.dest.list(TASKS_DIR)?.into_iter().collect();
-        Ok(self
-            .prepared
-            .cameras()
-            .iter()
-            .map(|&c| listed.contains(&done_marker(c)))
-            .collect())
+        Ok(cameras_done(self.dest, self.prepared.cameras())?)
     }
 
     fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {

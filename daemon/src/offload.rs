@@ -41,17 +41,16 @@ pub struct UploadReport {
     pub finalized: bool,
 }
 
-/// Pushes one take; `progress(sent, total)` as bytes go out.
+/// `progress(sent, total)` in bytes, called as an upload goes.
+pub type UploadProgress = Arc<dyn Fn(u64, u64) + Send + Sync>;
+
+/// Pushes one take, reporting through `progress` as bytes go out.
 pub trait Uploader: Send + Sync + fmt::Debug {
     /// `s3://BUCKET/PREFIX`.
     fn target(&self) -> String;
     /// Bytes per second, when capped.
     fn rate_limit_bytes_per_s(&self) -> Option<u64>;
-    fn upload(
-        &self,
-        job: &OffloadJob,
-        progress: &(dyn Fn(u64, u64) + Sync),
-    ) -> Result<UploadReport, String>;
+    fn upload(&self, job: &OffloadJob, progress: UploadProgress) -> Result<UploadReport, String>;
 }
 
 #[derive(Debug, Default)]
@@ -105,7 +104,7 @@ impl Offloader {
             let uploader = Arc::clone(&uploader);
             std::thread::Builder::new()
                 .name("offload".into())
-                .spawn(move || work(&shared, uploader.as_ref()))?
+                .spawn(move || work(shared, uploader.as_ref()))?
         };
         Ok(Self {
             shared,
@@ -184,7 +183,7 @@ impl Drop for Offloader {
 }
 
 /// The worker: the oldest job, uploaded, recorded; until told to stop.
-fn work(shared: &Shared, uploader: &dyn Uploader) {
+fn work(shared: Arc<Shared>, uploader: &dyn Uploader) {
     loop {
         let job = {
             let mut q = lock(&shared.queue);
@@ -205,13 +204,14 @@ fn work(shared: &Shared, uploader: &dyn Uploader) {
             }
         };
         let started = Instant::now();
-        let progress = |sent: u64, total: u64| {
-            if let Some(a) = lock(&shared.queue).active.as_mut() {
+        let to_status = Arc::clone(&shared);
+        let progress: UploadProgress = Arc::new(move |sent, total| {
+            if let Some(a) = lock(&to_status.queue).active.as_mut() {
                 a.bytes_sent = sent;
                 a.bytes_total = total;
             }
-        };
-        let result = uploader.upload(&job, &progress);
+        });
+        let result = uploader.upload(&job, Arc::clone(&progress));
         let outcome = outcome_of(&job, result, started.elapsed());
         match &outcome.error {
             None => eprintln!(
@@ -300,38 +300,18 @@ impl Uploader for S3Uploader {
         self.rate_limit_bytes_per_s
     }
 
-    fn upload(
-        &self,
-        job: &OffloadJob,
-        progress: &(dyn Fn(u64, u64) + Sync),
-    ) -> Result<UploadReport, String> {
-        // The push's callback must be 'static; progress goes through a
-        // shared cell the closure here reads after each report.
-        let latest = Arc::new(Mutex::new(None::<PushProgress>));
-        let sink = Arc::clone(&latest);
+    fn upload(&self, job: &OffloadJob, progress: UploadProgress) -> Result<UploadReport, String> {
+        let report = Arc::clone(&progress);
         let opts = PushOptions {
             part: job.part.clone(),
             rate_limit_bytes_per_s: self.rate_limit_bytes_per_s,
             progress: Some(Arc::new(move |p: &PushProgress| {
-                *sink.lock().unwrap_or_else(|e| e.into_inner()) = Some(*p);
+                report(p.bytes_sent + p.bytes_verified, p.bytes_total);
             })),
             ..PushOptions::default()
         };
-        let (done_tx, done_rx) = std::sync::mpsc::channel();
-        let summary = std::thread::scope(|scope| {
-            scope.spawn(move || {
-                use std::sync::mpsc::RecvTimeoutError::Timeout;
-                while let Err(Timeout) = done_rx.recv_timeout(Duration::from_millis(200)) {
-                    if let Some(p) = *latest.lock().unwrap_or_else(|e| e.into_inner()) {
-                        progress(p.bytes_sent + p.bytes_verified, p.bytes_total);
-                    }
-                }
-            });
-            let summary = push_take_to(&self.bucket, &job.dir, &self.target, &opts);
-            let _ = done_tx.send(());
-            summary
-        })
-        .map_err(|e| e.to_string())?;
+        let summary =
+            push_take_to(&self.bucket, &job.dir, &self.target, &opts).map_err(|e| e.to_string())?;
         progress(summary.bytes_total, summary.bytes_total);
         Ok(UploadReport {
             bytes_sent: summary.bytes_sent,
@@ -363,7 +343,7 @@ mod tests {
         fn upload(
             &self,
             _job: &OffloadJob,
-            progress: &(dyn Fn(u64, u64) + Sync),
+            progress: UploadProgress,
         ) -> Result<UploadReport, String> {
             progress(5, 10);
             self.go.lock().unwrap().recv().unwrap()

@@ -19,23 +19,13 @@ pub(crate) struct OffloadArgs {
     #[arg(long, value_name = "s3://BUCKET/PREFIX")]
     pub(crate) offload: Option<String>,
     /// The offload's bandwidth cap per host, in MB/s (10^6 bytes a second).
-    #[arg(long, requires = "offload", value_parser = parse_rate_mb_s)]
+    #[arg(long, requires = "offload", value_parser = crate::take_cmd::parse_rate_mb_s)]
     pub(crate) offload_rate_mb_s: Option<f64>,
-}
-
-fn parse_rate_mb_s(text: &str) -> Result<f64, String> {
-    let rate: f64 = text
-        .parse()
-        .map_err(|_| format!("`{text}` is not a number of MB/s"))?;
-    if !(0.01..=100_000.0).contains(&rate) {
-        return Err(format!("{rate} MB/s is outside 0.01..=100000"));
-    }
-    Ok(rate)
 }
 
 impl OffloadArgs {
     pub(crate) fn rate_bytes_per_s(&self) -> Option<u64> {
-        self.offload_rate_mb_s.map(|r| (r * 1e6).round() as u64)
+        self.offload_rate_mb_s.map(crate::take_cmd::bytes_per_s)
     }
 
     /// The same flags for a node process this one starts.
@@ -112,7 +102,7 @@ pub(crate) fn finish_capture_offload(
     };
     eprintln!("offload: pushing take {take_id} to {}", uploader.target());
     let report = uploader
-        .upload(&job, &|_, _| {})
+        .upload(&job, std::sync::Arc::new(|_, _| {}))
         .map_err(|e| anyhow::anyhow!("offload: take {take_id}: {e}"))?;
     Ok(serde_json::json!({
         "target": uploader.target(),

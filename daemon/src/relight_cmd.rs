@@ -13,7 +13,7 @@ use clap::{Args, ValueEnum};
 use lightstage_dataset::demosaic::{Method, demosaic};
 use lightstage_dataset::dest::ExportDest;
 use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
-use lightstage_dataset::export::TASKS_DIR;
+use lightstage_dataset::export::{TASKS_DIR, cameras_done, done_marker};
 use lightstage_dataset::openexr;
 use lightstage_dataset::relight::{
     OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
@@ -567,13 +567,7 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
     }
 
     fn done(&self) -> anyhow::Result<Vec<bool>> {
-        let listed: std::collections::BTreeSet<String> =
-            self.dest.list(TASKS_DIR)?.into_iter().collect();
-        Ok(self
-            .cameras
-            .iter()
-            .map(|&c| listed.contains(&done_marker(c)))
-            .collect())
+        Ok(cameras_done(self.dest.as_ref(), &self.cameras)?)
     }
 
     fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
@@ -678,10 +672,6 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
         &report,
         "olat_cameras.json lists them in failed_cameras",
     )
-}
-
-fn done_marker(camera: u32) -> String {
-    format!("{TASKS_DIR}cam{camera}.json")
 }
 
 #[cfg(test)]

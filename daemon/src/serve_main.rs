@@ -86,13 +86,17 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         rig.use_sim_gige().context("--gige")?;
     }
     let offloader = args.offload.start()?;
+    // The daemon's token, which its capture nodes share.
+    let daemon_token = || -> anyhow::Result<String> {
+        let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
+        let (token, _) =
+            lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
+                .context("the API token")?;
+        Ok(token.expose().to_string())
+    };
     let _nodes = match args.nodes {
         Some(n) => {
-            // The nodes share the daemon's token.
-            let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
-            let (token, _) =
-                lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
-                    .context("the API token")?;
+            let token = daemon_token()?;
             let data_root = args
                 .node_data
                 .clone()
@@ -102,7 +106,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
                 n,
                 None,
                 &data_root,
-                Some(token.expose()),
+                Some(&token),
                 args.on_node_loss.policy(),
                 &args.offload.node_args(),
             )?;
@@ -110,8 +114,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    // With `devices.nodes` the daemon is the nodes' controller: they share
-    // its token.
+    // With `devices.nodes` the daemon is the nodes' controller.
     if args.nodes.is_none()
         && rig
             .calibration
@@ -119,12 +122,8 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
             .as_ref()
             .is_some_and(|d| !d.nodes.is_empty())
     {
-        let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
-        let (token, _) =
-            lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
-                .context("the API token")?;
         rig.nodes = Some(lightstage_daemon::capture::remote::NodeLink {
-            token: token.expose().to_string(),
+            token: daemon_token()?,
             on_loss: args.on_node_loss.policy(),
         });
     }

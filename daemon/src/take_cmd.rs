@@ -49,7 +49,7 @@ pub(crate) struct PushArgs {
     #[arg(long, default_value_t = lightstage_store::push::DEFAULT_CONCURRENCY, value_parser = parse_concurrency)]
     concurrency: usize,
     /// Bandwidth cap in megabytes (10^6 bytes) per second.
-    #[arg(long, value_parser = parse_rate)]
+    #[arg(long, value_parser = parse_rate_mb_s)]
     rate_limit_mb_s: Option<f64>,
 }
 
@@ -79,13 +79,20 @@ fn parse_concurrency(text: &str) -> Result<usize, String> {
     }
 }
 
-fn parse_rate(text: &str) -> Result<f64, String> {
+/// A bandwidth cap in MB/s (10^6 bytes a second), as `take push
+/// --rate-limit-mb-s` and `--offload-rate-mb-s` take it.
+pub(crate) fn parse_rate_mb_s(text: &str) -> Result<f64, String> {
     let x: f64 = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
     if x.is_finite() && (1e-6..=1e6).contains(&x) {
         Ok(x)
     } else {
         Err(format!("{text}: 0.000001 to 1000000 MB/s"))
     }
+}
+
+/// A cap in MB/s as the push's bytes per second (at least 1).
+pub(crate) fn bytes_per_s(mb_s: f64) -> u64 {
+    (mb_s * 1e6).round().max(1.0) as u64
 }
 
 /// How a multi-part take's node parts are found: `--part NAME=DIR`
@@ -175,7 +182,7 @@ fn push(args: &PushArgs) -> anyhow::Result<()> {
         part: args.part.clone(),
         max_memory_bytes: args.max_memory_mib << 20,
         concurrency: args.concurrency,
-        rate_limit_bytes_per_s: args.rate_limit_mb_s.map(|x| (x * 1e6).max(1.0) as u64),
+        rate_limit_bytes_per_s: args.rate_limit_mb_s.map(bytes_per_s),
         progress: Some(progress_printer()),
     };
     let summary = lightstage_store::push_take(&args.take, &dest, &opts)

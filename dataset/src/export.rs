@@ -662,6 +662,16 @@ pub fn done_marker(camera: u32) -> String {
     format!("{TASKS_DIR}cam{camera}.json")
 }
 
+/// Which of `cameras` have left their done marker, in their order (one
+/// listing of [`TASKS_DIR`]).
+pub fn cameras_done(dest: &dyn ExportDest, cameras: &[u32]) -> Result<Vec<bool>, ExportError> {
+    let listed: BTreeSet<String> = dest.list(TASKS_DIR)?.into_iter().collect();
+    Ok(cameras
+        .iter()
+        .map(|&c| listed.contains(&done_marker(c)))
+        .collect())
+}
+
 /// A camera task's progress marker, rewritten as it runs.
 pub fn progress_marker(camera: u32) -> String {
     format!("{TASKS_DIR}cam{camera}.progress.json")
