@@ -7,8 +7,8 @@
 //! [`CaptureService::subscribe`].
 
 use lightstage_schemas::{
-    DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig, SessionCreated,
-    TakeStatus,
+    DomeHealth, DomeLayout, DomeStep, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
+    SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 
 /// Why a call was refused. The API maps each to its status code.
@@ -71,4 +71,13 @@ pub trait CaptureService: Send + Sync + 'static {
     fn subscribe(&self) -> tokio::sync::broadcast::Receiver<ProgressEvent>;
     fn preview(&self, camera: u32) -> Result<PreviewFrame, ServiceError>;
     fn metrics(&self) -> MetricsSnapshot;
+    /// Where the lights and cameras are on the dome map.
+    fn layout(&self) -> DomeLayout;
+    /// The step the dome shows now: planned, and latched where the dome
+    /// reports it.
+    fn dome_step(&self) -> DomeStep;
+    /// Every camera's counters in the running take, or the last one run.
+    fn take_cameras(&self, take_id: &str) -> Result<TakeCameras, ServiceError>;
+    /// The takes' disk and the current write rate.
+    fn storage(&self) -> Result<StorageStatus, ServiceError>;
 }

@@ -453,3 +453,182 @@ fn consecutive_gige_takes_each_capture_every_frame() {
         assert_eq!(status["frames_captured"], 45 * 3, "{status}");
     }
 }
+
+/// The lit lights of a `DomeStep` list as (light, level code).
+fn lit_codes(list: &Value) -> Vec<(u64, u64)> {
+    let mut out: Vec<(u64, u64)> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| {
+            let level = l["level"].as_f64().unwrap();
+            (
+                l["light"].as_u64().unwrap(),
+                (level * 65535.0).round() as u64,
+            )
+        })
+        .collect();
+    out.sort_unstable();
+    out
+}
+
+/// Runs `take` to its end, checking the console's views at every progress
+/// event: a latched step is the planned one, and the write rate is
+/// measured. Returns how many steps were seen latched and the top rate.
+fn follow_views(daemon: &Daemon, take: &str) -> (usize, f64) {
+    let (mut latched_seen, mut top_rate) = (0, 0.0f64);
+    daemon.follow(|kind, data| {
+        if kind == "progress" && data["take_id"] == take {
+            let step = daemon.get("/api/v1/dome/step").json();
+            if step["take_id"] == take
+                && let Some(latched) = step["latched"].as_array()
+            {
+                latched_seen += 1;
+                assert!(!latched.is_empty(), "{step}");
+                assert_eq!(
+                    lit_codes(&step["latched"]),
+                    lit_codes(&step["planned"]),
+                    "frame {}",
+                    step["frame"]
+                );
+            }
+            let storage = daemon.get("/api/v1/storage").json();
+            top_rate = top_rate.max(storage["write_bytes_per_s"].as_f64().unwrap());
+        }
+        kind == "state" && data["take_id"] == take && data["state"] != "capturing"
+    });
+    (latched_seen, top_rate)
+}
+
+#[test]
+fn the_console_views_follow_a_take_on_the_simulated_dome() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+
+    // The map: every light and camera, on the preview's projection.
+    let dome = daemon.get("/api/v1/dome").json();
+    let lights = dome["lights"].as_array().unwrap();
+    assert_eq!(lights.len(), 460);
+    assert_eq!(dome["cameras"].as_array().unwrap().len(), 140);
+    for l in lights {
+        let (lon, lat) = (
+            l["lon_deg"].as_f64().unwrap(),
+            l["lat_deg"].as_f64().unwrap(),
+        );
+        assert!(
+            (l["x"].as_f64().unwrap() - (lon + 180.0) / 360.0).abs() < 1e-9,
+            "{l}"
+        );
+        assert!(
+            (l["y"].as_f64().unwrap() - (90.0 - lat) / 180.0).abs() < 1e-9,
+            "{l}"
+        );
+    }
+    let idle = daemon.get("/api/v1/dome/step").json();
+    assert_eq!(idle["take_id"], Value::Null);
+    assert_eq!(idle["planned"], json!([]));
+    let storage = daemon.get("/api/v1/storage").json();
+    assert!(storage["free_bytes"].as_u64().unwrap() > 0);
+    assert!(storage["total_bytes"].as_u64() >= storage["free_bytes"].as_u64());
+    assert_eq!(storage["write_bytes_per_s"], 0.0);
+
+    // Two takes in a row: the second's latched steps are its own.
+    for _ in 0..2 {
+        let take = daemon.create(3.0);
+        let planned = daemon.get(&format!("/api/v1/takes/{take}/cameras")).json();
+        assert_eq!(planned["state"], "planned");
+        assert!(
+            planned["cameras"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|c| c["condition"] == "waiting" && c["frames_captured"] == 0),
+            "{planned}"
+        );
+        let started = daemon.post(
+            &format!("/api/v1/takes/{take}/start"),
+            &json!({}),
+            Some(TOKEN),
+        );
+        assert_eq!(started.status, 200, "{}", started.text());
+        let (latched_seen, top_rate) = follow_views(&daemon, &take);
+        assert!(latched_seen > 0, "no latched step was seen");
+        assert!(top_rate > 0.0, "no write rate was measured");
+
+        // Once ended, every camera's counters add up to the take's.
+        let status = daemon.get(&format!("/api/v1/takes/{take}")).json();
+        assert_eq!(status["state"], "complete", "{status}");
+        let cams = daemon.get(&format!("/api/v1/takes/{take}/cameras")).json();
+        let cameras = cams["cameras"].as_array().unwrap();
+        assert_eq!(cameras.len(), 3);
+        let sum = |k: &str| cameras.iter().map(|c| c[k].as_u64().unwrap()).sum::<u64>();
+        assert_eq!(
+            sum("frames_captured"),
+            status["frames_captured"].as_u64().unwrap()
+        );
+        assert_eq!(sum("frames_missing"), 0);
+        let last = status["frames_triggered"].as_u64().unwrap() - 1;
+        for c in cameras {
+            assert_eq!(c["condition"], "ok", "{c}");
+            assert_eq!(c["last_frame"].as_u64(), Some(last), "{c}");
+            assert_eq!(c["node"], Value::Null);
+        }
+        assert_eq!(
+            daemon.get("/api/v1/storage").json()["write_bytes_per_s"],
+            0.0
+        );
+    }
+    assert_eq!(daemon.get("/api/v1/takes/no-such-take/cameras").status, 404);
+}
+
+#[test]
+fn previews_over_the_rate_limit_are_429_with_retry_after() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let take = daemon.create(0.5);
+    let started = daemon.post(
+        &format!("/api/v1/takes/{take}/start"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(started.status, 200, "{}", started.text());
+    daemon.follow(|kind, data| {
+        kind == "state" && data["take_id"] == take && data["state"] != "capturing"
+    });
+
+    // 8 clients at once, 10 requests each: far over 20 a second.
+    let began = std::time::Instant::now();
+    let statuses: Vec<(u16, Option<String>)> = std::thread::scope(|s| {
+        let clients: Vec<_> = (0..8)
+            .map(|_| {
+                s.spawn(|| {
+                    (0..10)
+                        .map(|_| {
+                            let r = daemon.get("/api/v1/cameras/0/preview.png?max_width=8");
+                            (r.status, r.header("retry-after").map(str::to_owned))
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        clients
+            .into_iter()
+            .flat_map(|c| c.join().unwrap())
+            .collect()
+    });
+    let elapsed_s = began.elapsed().as_secs_f64();
+    let ok = statuses.iter().filter(|(s, _)| *s == 200).count();
+    let limited: Vec<_> = statuses.iter().filter(|(s, _)| *s == 429).collect();
+    assert_eq!(ok + limited.len(), 80, "{statuses:?}");
+    assert!(ok >= 1);
+    // A burst of 20, then 20 a second.
+    assert!(
+        ok as f64 <= 21.0 + 20.0 * elapsed_s,
+        "{ok} previews in {elapsed_s:.2} s"
+    );
+    assert!(
+        limited
+            .iter()
+            .all(|(_, retry)| retry.as_deref() == Some("1"))
+    );
+}

@@ -39,6 +39,20 @@ pub(crate) fn mean_direction(points: impl IntoIterator<Item = Vec3>) -> Option<V
     unit(points.into_iter().fold([0.0; 3], add))
 }
 
+/// The direction of a light (or camera) at `position_mm` from the dome's
+/// centre; one at the centre points against its `normal`.
+pub fn direction_of(position_mm: Vec3, normal: Vec3) -> Vec3 {
+    unit(position_mm).unwrap_or(normal.map(|c| -c))
+}
+
+/// Where direction `d` falls on the equirectangular map every preview
+/// draws: `x = (lon + 180°) / 360°`, `y = (90° - lat) / 180°`, in `[0, 1]`.
+pub fn map_point(d: Vec3) -> (f64, f64) {
+    let (lon, lat) = lon_lat(d);
+    let pi = std::f64::consts::PI;
+    ((lon + pi) / (2.0 * pi), (pi / 2.0 - lat) / pi)
+}
+
 /// Longitude (0 at `+z`, positive towards `+x`) and latitude of a direction,
 /// both in radians.
 pub fn lon_lat(d: [f64; 3]) -> (f64, f64) {

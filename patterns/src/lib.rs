@@ -30,5 +30,5 @@ mod rng;
 mod stats;
 
 pub use error::{LimitViolation, PlanError};
-pub use geom::lon_lat;
+pub use geom::{direction_of, lon_lat, map_point};
 pub use plan::{PHOTOSENSITIVE_BAND_HZ, PatternTable, Plan, Steps};

@@ -7,7 +7,7 @@ use lightstage_schemas::{
 };
 
 use crate::error::PlanError;
-use crate::geom::{Vec3, angle, mean_direction, unit};
+use crate::geom::{Vec3, angle, direction_of, mean_direction};
 use crate::layout::{group_layout, light_strata};
 use crate::rng::Rng;
 
@@ -102,7 +102,7 @@ impl Plan {
         }
         let dirs: Vec<Vec3> = lights
             .iter()
-            .map(|l| unit(l.position_mm).unwrap_or(l.normal.map(|c| -c)))
+            .map(|l| direction_of(l.position_mm, l.normal))
             .collect();
 
         let mut warnings = Vec::new();

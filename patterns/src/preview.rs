@@ -11,7 +11,6 @@
 
 use lightstage_schemas::StepKind;
 
-use crate::geom::lon_lat;
 use crate::plan::Plan;
 
 /// An 8-bit RGB image, row-major, 3 bytes per pixel.
@@ -165,12 +164,8 @@ impl Canvas {
 }
 
 fn map_xy(d: [f64; 3], x: i64, y: i64, w: i64, h: i64) -> (f64, f64) {
-    let (lon, lat) = lon_lat(d);
-    let pi = std::f64::consts::PI;
-    (
-        x as f64 + (lon + pi) / (2.0 * pi) * w as f64,
-        y as f64 + (pi / 2.0 - lat) / pi * h as f64,
-    )
+    let (u, v) = crate::geom::map_point(d);
+    (x as f64 + u * w as f64, y as f64 + v * h as f64)
 }
 
 /// Renders the preview with the first `frames` frames in the strip.

@@ -116,6 +116,9 @@ pub struct TakeStatus {
     pub late_frames: u64,
     /// Bytes of frames written.
     pub bytes_written: u64,
+    /// Frame bytes written per second over the last second (0 once ended).
+    #[serde(default)]
+    pub write_bytes_per_s: f64,
     /// CPU time of the camera and writer threads over the take's hosts,
     /// once the take has ended.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -168,4 +171,121 @@ pub struct ApiError {
 pub struct MetricsSnapshot {
     pub counters: BTreeMap<String, u64>,
     pub gauges: BTreeMap<String, f64>,
+}
+
+/// `GET /api/v1/dome`: where the lights and cameras are, for the console's
+/// dome view. `x`, `y` are the equirectangular map of `lightstage plan
+/// --preview`: `x = (lon + 180°) / 360°`, `y = (90° - lat) / 180°`, both in
+/// `[0, 1]`, from the direction out of the dome's centre.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DomeLayout {
+    pub dome: String,
+    pub lights: Vec<LayoutPoint>,
+    pub cameras: Vec<LayoutCamera>,
+}
+
+/// A light on the dome map.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LayoutPoint {
+    pub id: u32,
+    pub lon_deg: f64,
+    pub lat_deg: f64,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// A camera on the dome map, and the capture node that ingests it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LayoutCamera {
+    pub id: u32,
+    /// The node ingesting it (`devices.nodes`); `null` for this host.
+    pub node: Option<String>,
+    pub lon_deg: f64,
+    pub lat_deg: f64,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// A lit light and its level, a fraction of full drive.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LitLight {
+    pub light: u32,
+    pub level: f64,
+}
+
+/// `GET /api/v1/dome/step`: the step the dome shows now. Only lit lights
+/// are listed; while no take runs, `take_id` is `null` and the dome is dark.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DomeStep {
+    pub take_id: Option<String>,
+    /// The newest frame triggered.
+    pub frame: Option<u64>,
+    pub kind: Option<crate::StepKind>,
+    /// Index into the take's pattern table (0 is fully lit).
+    pub pattern: Option<u32>,
+    /// Every how many frames a fully-lit frame comes (0: never).
+    pub fully_lit_every: Option<u32>,
+    /// What the plan sets at `frame`.
+    pub planned: Vec<LitLight>,
+    /// What the LED controllers latched at `frame` (level codes / 65535),
+    /// once every bus has latched it, where the dome reports it (the
+    /// simulator does); `null` otherwise.
+    pub latched: Option<Vec<LitLight>>,
+}
+
+/// How a camera is keeping up, in `GET /api/v1/takes/{take_id}/cameras`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraCondition {
+    /// Capturing, and no frame from it yet.
+    Waiting,
+    /// Keeping up (or, once ended, every frame captured).
+    Ok,
+    /// Delivering, but more than a second of frames behind the trigger.
+    Behind,
+    /// Capturing, and silent for longer than the journal waits for a frame.
+    Stalled,
+    /// Ended with frames missing or mismatched.
+    Incomplete,
+    /// On a capture node that has not reported it.
+    Unknown,
+}
+
+/// One camera's counters in a take.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraCounters {
+    pub camera: u32,
+    /// The capture node ingesting it; `null` for this host.
+    pub node: Option<String>,
+    /// Journaled frames by status, as `TakeStatus` counts them.
+    pub frames_captured: u64,
+    pub frames_missing: u64,
+    pub frames_mismatched: u64,
+    /// The newest frame it delivered.
+    pub last_frame: Option<u64>,
+    /// Milliseconds since it delivered that frame (this host's cameras).
+    pub last_frame_age_ms: Option<u64>,
+    pub condition: CameraCondition,
+}
+
+/// `GET /api/v1/takes/{take_id}/cameras`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TakeCameras {
+    pub take_id: String,
+    pub state: TakeState,
+    pub frames_triggered: u64,
+    pub cameras: Vec<CameraCounters>,
+}
+
+/// `GET /api/v1/storage`: the disk the takes are written to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StorageStatus {
+    /// The takes directory.
+    pub data_dir: String,
+    pub free_bytes: u64,
+    pub total_bytes: u64,
+    /// Frame bytes written per second over the last second of the running
+    /// take, summed over its hosts; 0 while none runs.
+    pub write_bytes_per_s: f64,
+    pub take_id: Option<String>,
 }

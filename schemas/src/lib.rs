@@ -32,8 +32,9 @@ pub mod sim_dome;
 pub mod take;
 
 pub use api::{
-    ApiError, DeviceHealth, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentEdge, SegmentMark,
-    SessionCreated, TakeStatus,
+    ApiError, CameraCondition, CameraCounters, DeviceHealth, DomeHealth, DomeLayout, DomeStep,
+    LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, ProgressEvent, SegmentEdge, SegmentMark,
+    SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 pub use dome::{
     AxisConvention, Camera, DEFAULT_MAX_TAKE_NS, DistortionModel, DomeCalibration, DomeDevices,

@@ -175,6 +175,13 @@ pub struct NodeCameraProgress {
     pub camera: u32,
     /// The newest frame it delivered.
     pub last_frame: Option<u64>,
+    /// Its journaled frames by status (0 from nodes older than these fields).
+    #[serde(default)]
+    pub frames_captured: u64,
+    #[serde(default)]
+    pub frames_missing: u64,
+    #[serde(default)]
+    pub frames_mismatched: u64,
 }
 
 /// A node's part as it stands (`heartbeat`, `GET .../takes/{id}`, `stop`,

@@ -80,5 +80,12 @@ pub fn all() -> Vec<(&'static str, String)> {
         ),
         ("node_progress.schema.json", pretty::<crate::NodeProgress>()),
         ("take_objects.schema.json", pretty::<crate::TakeObjects>()),
+        ("dome_layout.schema.json", pretty::<crate::DomeLayout>()),
+        ("dome_step.schema.json", pretty::<crate::DomeStep>()),
+        ("take_cameras.schema.json", pretty::<crate::TakeCameras>()),
+        (
+            "storage_status.schema.json",
+            pretty::<crate::StorageStatus>(),
+        ),
     ]
 }

@@ -55,6 +55,12 @@ impl LatchedLog {
         underruns: impl IntoIterator<Item = u8>,
     ) {
         let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        // The generator counts edges from each start, so a bus recording an
+        // edge it has recorded before has begun a new pulse train: every
+        // bus's record from that edge on belongs to the last one.
+        if t.get(&trigger).is_some_and(|e| e.buses.contains(&bus)) {
+            drop(t.split_off(&trigger));
+        }
         let entry = t.entry(trigger).or_default();
         entry.channels.extend(channels);
         entry.channels.sort_unstable();
@@ -118,6 +124,19 @@ impl LatchedLog {
             }
         }
         out
+    }
+
+    /// [`Self::lit_codes_at`] once every bus has recorded edge `trigger`
+    /// (any bus, when their number is not declared); `None` before.
+    pub fn lit_codes_if_latched(&self, trigger: u64) -> Option<Vec<(u32, u16)>> {
+        let expected = self.expected_buses().max(1);
+        let complete = self
+            .triggers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&trigger)
+            .is_some_and(|e| e.buses.len() >= expected);
+        complete.then(|| self.lit_codes_at(trigger))
     }
 
     /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
@@ -200,5 +219,42 @@ mod tests {
         record(&log, 5, 1);
         assert!(log.wait_for(5, 2, Duration::ZERO));
         assert!(!log.wait_for(6, 1, Duration::ZERO));
+    }
+
+    fn lit(light: u32, bus: u16, level: u16) -> LatchedChannel {
+        LatchedChannel {
+            light: Some(light),
+            bus,
+            address: 0,
+            channel: 0,
+            level,
+        }
+    }
+
+    #[test]
+    fn a_new_pulse_train_replaces_the_last_takes_edges() {
+        let log = LatchedLog::new();
+        log.set_expected_buses(2);
+        // The first take: edges 0-2 on buses 0 and 1.
+        for t in 0..3u64 {
+            log.record_bus(t, 0, [lit(1, 0, 100 + t as u16)], []);
+            log.record_bus(t, 1, [lit(2, 1, 200)], []);
+        }
+        assert_eq!(log.lit_codes_if_latched(2), Some(vec![(1, 102), (2, 200)]));
+        // The second take starts counting at 0 again: bus 0 first.
+        log.record_bus(0, 0, [lit(1, 0, 7)], []);
+        assert_eq!(
+            log.lit_codes_if_latched(0),
+            None,
+            "bus 1 has not latched edge 0 yet"
+        );
+        assert_eq!(
+            log.lit_codes_if_latched(2),
+            None,
+            "edge 2 of the last take is no longer whole"
+        );
+        log.record_bus(0, 1, [lit(2, 1, 9)], []);
+        assert_eq!(log.lit_codes_if_latched(0), Some(vec![(1, 7), (2, 9)]));
+        assert!(!log.wait_for(1, 2, Duration::ZERO));
     }
 }

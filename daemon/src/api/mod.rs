@@ -10,6 +10,7 @@ pub mod error;
 pub mod metrics;
 pub mod openapi;
 pub mod preview;
+pub mod rate;
 pub mod token;
 
 use std::convert::Infallible;
@@ -28,7 +29,10 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use futures_util::{Stream, StreamExt};
-use lightstage_schemas::{DomeHealth, SegmentMark, SessionConfig, SessionCreated, TakeStatus};
+use lightstage_schemas::{
+    DomeHealth, DomeLayout, DomeStep, SegmentMark, SessionConfig, SessionCreated, StorageStatus,
+    TakeCameras, TakeStatus,
+};
 use tokio::sync::broadcast::error::RecvError;
 
 use crate::service::{CaptureService, ServiceError};
@@ -43,6 +47,8 @@ pub const DEFAULT_BODY_LIMIT_BYTES: usize = 64 * 1024;
 pub const DEFAULT_SSE_KEEP_ALIVE_MS: u64 = 15_000;
 pub const DEFAULT_PREVIEW_WIDTH: u32 = 256;
 pub const PREVIEW_MAX_WIDTH_LIMIT: u32 = 1024;
+/// Previews answered a second, over all clients; more are 429.
+pub const DEFAULT_PREVIEWS_PER_S: u32 = 20;
 /// How long in-flight requests get to finish after the shutdown signal
 /// before the server stops waiting. SSE streams never finish on their own.
 pub const SHUTDOWN_GRACE_MS: u64 = 2_000;
@@ -56,6 +62,7 @@ pub struct ApiConfig {
     pub body_limit_bytes: usize,
     pub sse_keep_alive_ms: u64,
     pub default_preview_width: u32,
+    pub previews_per_s: u32,
 }
 
 impl ApiConfig {
@@ -66,6 +73,7 @@ impl ApiConfig {
             body_limit_bytes: DEFAULT_BODY_LIMIT_BYTES,
             sse_keep_alive_ms: DEFAULT_SSE_KEEP_ALIVE_MS,
             default_preview_width: DEFAULT_PREVIEW_WIDTH,
+            previews_per_s: DEFAULT_PREVIEWS_PER_S,
         }
     }
 }
@@ -79,13 +87,16 @@ struct AppState {
     /// Thumbnails are made one at a time, so that clients polling previews
     /// cannot take more than one core from ingest.
     preview_slot: Arc<tokio::sync::Semaphore>,
+    preview_rate: Arc<rate::RateLimit>,
 }
 
 /// The API's routes over `service`.
 pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
     let openapi = Bytes::from(openapi::document().to_string());
     let body_limit = config.body_limit_bytes;
+    let preview_rate = Arc::new(rate::RateLimit::new(config.previews_per_s));
     let state = AppState {
+        preview_rate,
         service,
         config: Arc::new(config),
         openapi,
@@ -95,6 +106,10 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         .route("/api/v1/health", get(health))
         .route("/api/v1/takes", get(list_takes))
         .route("/api/v1/takes/{take_id}", get(take_status))
+        .route("/api/v1/takes/{take_id}/cameras", get(take_cameras))
+        .route("/api/v1/dome", get(dome_layout))
+        .route("/api/v1/dome/step", get(dome_step))
+        .route("/api/v1/storage", get(storage))
         .route("/api/v1/events", get(events))
         .route(
             "/api/v1/cameras/{camera_id}/preview.png",
@@ -271,6 +286,28 @@ async fn take_status(
         .map(axum::Json)
 }
 
+async fn take_cameras(
+    State(state): State<AppState>,
+    Path(take_id): Path<String>,
+) -> Result<axum::Json<TakeCameras>, Failure> {
+    check_take_id(&take_id)?;
+    call(&state, move |s| s.take_cameras(&take_id))
+        .await
+        .map(axum::Json)
+}
+
+async fn dome_layout(State(state): State<AppState>) -> Result<axum::Json<DomeLayout>, Failure> {
+    call(&state, |s| Ok(s.layout())).await.map(axum::Json)
+}
+
+async fn dome_step(State(state): State<AppState>) -> Result<axum::Json<DomeStep>, Failure> {
+    call(&state, |s| Ok(s.dome_step())).await.map(axum::Json)
+}
+
+async fn storage(State(state): State<AppState>) -> Result<axum::Json<StorageStatus>, Failure> {
+    call(&state, |s| s.storage()).await.map(axum::Json)
+}
+
 async fn create_session(
     State(state): State<AppState>,
     body: Result<Bytes, BytesRejection>,
@@ -429,6 +466,12 @@ async fn camera_preview(
         )
     })?;
     let width = preview_width(query.as_deref(), state.config.default_preview_width)?;
+    if !state.preview_rate.try_take(std::time::Instant::now()) {
+        return Err(Failure::too_many_requests(
+            "previews",
+            state.config.previews_per_s,
+        ));
+    }
     let _slot = state
         .preview_slot
         .acquire()

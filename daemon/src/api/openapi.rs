@@ -9,8 +9,8 @@
 //! from what serde actually accepts.
 
 use lightstage_schemas::{
-    ApiError, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
-    SessionCreated, TakeStatus,
+    ApiError, DomeHealth, DomeLayout, DomeStep, MetricsSnapshot, ProgressEvent, SegmentMark,
+    SessionConfig, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 use serde_json::Value;
 use utoipa::openapi::path::{OperationBuilder, ParameterBuilder, ParameterIn, PathItem};
@@ -109,6 +109,48 @@ pub const ROUTES: &[Route] = &[
         errors: TAKE_ERRORS,
     },
     Route {
+        method: "GET",
+        path: "/api/v1/takes/{take_id}/cameras",
+        operation_id: "take_cameras",
+        summary: "Every camera's frames, missing and mismatched counts, newest frame and \
+                  condition, for the running take or the last one run",
+        request: None,
+        status: 200,
+        response: Body::Json("TakeCameras"),
+        errors: TAKE_ERRORS,
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/dome",
+        operation_id: "dome_layout",
+        summary: "The lights and cameras on the preview's equirectangular map",
+        request: None,
+        status: 200,
+        response: Body::Json("DomeLayout"),
+        errors: &[500],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/dome/step",
+        operation_id: "dome_step",
+        summary: "The frame just triggered: its planned lit lights, and the latched ones \
+                  where the dome reports them",
+        request: None,
+        status: 200,
+        response: Body::Json("DomeStep"),
+        errors: &[500],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/storage",
+        operation_id: "storage",
+        summary: "Free and total bytes of the takes' disk, and the current write rate",
+        request: None,
+        status: 200,
+        response: Body::Json("StorageStatus"),
+        errors: &[500],
+    },
+    Route {
         method: "POST",
         path: "/api/v1/takes/{take_id}/start",
         operation_id: "start_take",
@@ -177,7 +219,7 @@ pub const ROUTES: &[Route] = &[
         request: None,
         status: 200,
         response: Body::Png,
-        errors: &[400, 404, 500, 503],
+        errors: &[400, 404, 429, 500, 503],
     },
     Route {
         method: "GET",
@@ -219,6 +261,7 @@ fn error_description(status: u16) -> &'static str {
         409 => "Another capture is armed or running, or the take's state does not allow this",
         413 => "The request body is over the size limit",
         422 => "A value does not fit its field; `field` is its JSON path and `limit` the rule",
+        429 => "Over the rate limit (`limit` says it); `Retry-After` says when to retry",
         500 => "A bug or an unexpected failure in the daemon",
         503 => "A device is missing or not answering",
         507 => "Not enough disk for the whole take",
@@ -412,6 +455,10 @@ fn component_schemas() -> serde_json::Map<String, Value> {
     generator.subschema_for::<DomeHealth>();
     generator.subschema_for::<ApiError>();
     generator.subschema_for::<MetricsSnapshot>();
+    generator.subschema_for::<DomeLayout>();
+    generator.subschema_for::<DomeStep>();
+    generator.subschema_for::<TakeCameras>();
+    generator.subschema_for::<StorageStatus>();
     generator.take_definitions(true)
 }
 
@@ -516,6 +563,7 @@ mod tests {
                 "mark_segment",
                 "start_take",
                 "stop_take",
+                "take_cameras",
                 "take_status"
             ]
         );

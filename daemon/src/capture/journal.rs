@@ -22,14 +22,34 @@ pub(crate) struct Settle {
     pub(crate) silent_after: Duration,
 }
 
+/// One camera's journaled frames, by status.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Tally {
+    pub(crate) ok: u64,
+    pub(crate) missing: u64,
+    pub(crate) mismatched: u64,
+}
+
+impl Tally {
+    fn add(&mut self, status: CameraFrameStatus) {
+        match status {
+            CameraFrameStatus::Ok => self.ok += 1,
+            CameraFrameStatus::Missing => self.missing += 1,
+            CameraFrameStatus::Mismatch => self.mismatched += 1,
+        }
+    }
+}
+
 pub(crate) struct Journal {
-    cameras: Vec<u32>,
+    pub(crate) cameras: Vec<u32>,
+    /// Per camera, in the order of `cameras`: the sums below, split up.
+    pub(crate) tally: Vec<Tally>,
     /// The newest frame each camera reported: a camera's frames arrive in
     /// trigger order, so any older frame it has not reported never will.
     pub(crate) newest: BTreeMap<u32, u64>,
     /// When each camera last reported a frame, and any camera did: a
     /// camera that lags but still delivers is never given up on.
-    heard: BTreeMap<u32, Instant>,
+    pub(crate) heard: BTreeMap<u32, Instant>,
     started: Instant,
     pub(crate) last_any: Instant,
     pending: BTreeMap<u64, PendingStep>,
@@ -44,6 +64,7 @@ pub(crate) struct Journal {
 impl Journal {
     pub(crate) fn new(cameras: Vec<u32>) -> Self {
         Self {
+            tally: vec![Tally::default(); cameras.len()],
             cameras,
             newest: BTreeMap::new(),
             heard: BTreeMap::new(),
@@ -125,7 +146,7 @@ impl Journal {
                 .front()
                 .filter(|(pf, _)| *pf == f)
                 .map_or(0, |(_, p)| *p);
-            writer.append_step(&StepRecord {
+            let record = StepRecord {
                 frame: f,
                 t_ns: trigger_t_ns
                     .get(&f)
@@ -133,12 +154,19 @@ impl Journal {
                     .unwrap_or_else(|| plan_t_ns(f)),
                 pattern,
                 cameras,
-            })?;
+            };
+            writer.append_step(&record)?;
+            let cameras = record.cameras;
             // Counted once the record is in the journal: a step whose line
             // could not be written is tried again, not counted again.
             self.ok += ok;
             self.missing += missing;
             self.mismatched += mismatched;
+            for (tally, c) in self.tally.iter_mut().zip(&self.cameras) {
+                if let Some(status) = cameras.get(c) {
+                    tally.add(*status);
+                }
+            }
             self.pending.remove(&f);
             self.next += 1;
         }

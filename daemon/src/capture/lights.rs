@@ -51,6 +51,7 @@ impl Lights {
         rig: &mut Rig,
         plan: Arc<Plan>,
         software: bool,
+        ring: Arc<super::live::StepRing>,
     ) -> Result<(Self, Walker), CaptureError> {
         let splitter = BusSplitter::new(&rig.calibration).map_err(|e| CaptureError::Device {
             device: "led".into(),
@@ -86,7 +87,7 @@ impl Lights {
             device: "host".into(),
             message,
         };
-        let walker = match Walker::start(Arc::clone(&plan), Some(feed), window) {
+        let walker = match Walker::start(Arc::clone(&plan), Some(feed), window, ring) {
             Ok(w) => w,
             Err(e) => {
                 rig.buses.extend(jobs.into_iter().map(|j| j.bus));

@@ -23,10 +23,12 @@ pub mod ingest;
 pub(crate) mod journal;
 mod leds;
 mod lights;
+pub mod live;
 pub mod remote;
 pub mod rig;
 pub(crate) mod run;
 pub mod service;
+pub mod view;
 pub(crate) mod walker;
 
 pub use run::run_take;
@@ -103,10 +105,16 @@ pub struct PlannedTake {
 
 /// Free bytes on the file system holding `path`.
 pub fn free_bytes(path: &Path) -> Result<u64, CaptureError> {
+    Ok(disk_space(path)?.0)
+}
+
+/// Free and total bytes of the file system holding `path`.
+pub fn disk_space(path: &Path) -> Result<(u64, u64), CaptureError> {
     let stat = nix::sys::statvfs::statvfs(path)
         .map_err(|e| CaptureError::Disk(format!("statvfs {}: {e}", path.display())))?;
     // Blocks free to unprivileged users, as `df` reports "available".
-    Ok(stat.blocks_available() * stat.fragment_size())
+    let free = stat.blocks_available() * stat.fragment_size();
+    Ok((free, stat.blocks() * stat.fragment_size()))
 }
 
 /// The longest the journal waits for late frames once a take has ended.
@@ -282,6 +290,8 @@ pub struct RunControl {
     marks: Mutex<Marks>,
     status: Mutex<Option<TakeStatus>>,
     pub(crate) previews: Arc<Previews>,
+    /// What the console sees: per-camera counters and the current step.
+    pub(crate) live: Arc<live::Live>,
 }
 
 /// Camera frames copied for previews, only when one is asked for.
@@ -395,6 +405,11 @@ impl RunControl {
                 .unwrap_or_else(|e| e.into_inner())
                 .0;
         }
+    }
+
+    /// The run's live view (per-camera counters, the step just triggered).
+    pub fn live(&self) -> &live::Live {
+        &self.live
     }
 
     /// Frames copied for previews so far.

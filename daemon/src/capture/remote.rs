@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use lightstage_schemas::{
-    DomeCalibration, NodeArmRequest, NodeProgress, NodeStop, NodeSummary, PartState, SessionConfig,
-    TakePart, TakeParts, TakeState,
+    CameraCondition, CameraCounters, DomeCalibration, NodeArmRequest, NodeProgress, NodeStop,
+    NodeSummary, PartState, SessionConfig, TakePart, TakeParts, TakeState,
 };
 
 use super::CaptureError;
@@ -310,6 +310,24 @@ impl RemoteParts {
             });
         }
         (total, nodes)
+    }
+
+    /// Every node camera's counters as its node last reported them; a lost
+    /// node's cameras are `stalled`.
+    pub(crate) fn cameras(&self, t: super::live::Thresholds) -> Vec<CameraCounters> {
+        let views = lock(&self.views);
+        let mut out = Vec::new();
+        for (view, client) in views.iter().zip(&self.clients) {
+            let progress = view.last.as_ref().map(|p| p.cameras.as_slice());
+            let mut cameras = super::live::node_counters(&client.name, &view.cameras, progress, t);
+            if view.lost.is_some() && !t.ended {
+                for c in &mut cameras {
+                    c.condition = CameraCondition::Stalled;
+                }
+            }
+            out.extend(cameras);
+        }
+        out
     }
 
     /// Ends every node's part after `triggered` triggers and waits for

@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
-    EventKind, EventRecord, FpsSource, PartState, ProgressEvent, SessionConfig, TakeOutcome,
-    TakePart, TakeState, TakeStatus, TriggerKind,
+    CameraCondition, CameraCounters, EventKind, EventRecord, FpsSource, PartState, ProgressEvent,
+    SessionConfig, TakeOutcome, TakePart, TakeState, TakeStatus, TriggerKind,
 };
 
 use super::cameras::{CameraRunner, CameraSettings};
@@ -20,6 +20,7 @@ use super::fps::FpsMeter;
 use super::ingest::{Ingest, IngestSetup};
 use super::journal::Settle;
 use super::lights::{Fired, Lights};
+use super::live::{self, RateWindow};
 use super::remote::{ArmRequest, NodeLossPolicy, RemoteCounts, RemoteParts, remote_cameras};
 use super::rig::{self, Rig};
 use super::walker::Walker;
@@ -113,6 +114,9 @@ pub(crate) struct Run<'a> {
     last_progress: Instant,
     /// The capture nodes' counters, added to the local ones.
     pub(crate) remote: RemoteCounts,
+    /// The nodes' cameras as they last reported them.
+    pub(crate) remote_cameras: Vec<CameraCounters>,
+    write_rate: RateWindow,
 }
 
 impl<'a> Run<'a> {
@@ -148,6 +152,7 @@ impl<'a> Run<'a> {
             bytes_written: 0,
             ingest_cpu_ns: None,
             nodes: Vec::new(),
+            write_bytes_per_s: 0.0,
         };
         let mut run = Self {
             writer,
@@ -171,7 +176,13 @@ impl<'a> Run<'a> {
                 .max(Duration::from_nanos(period_ns * MISSING_AFTER_FRAMES)),
             last_progress: Instant::now(),
             remote: RemoteCounts::default(),
+            remote_cameras: Vec::new(),
+            write_rate: RateWindow::default(),
         };
+        control
+            .live
+            .fully_lit_every
+            .store(u64::from(run.config().fully_lit_every), Ordering::Relaxed);
         run.writer.set_trigger(run.status.trigger);
         run
     }
@@ -334,6 +345,10 @@ impl<'a> Run<'a> {
             self.trigger_t_ns.insert(t.index, t.t_ns);
         }
         self.triggered = self.triggered.max(t.index + 1);
+        self.control
+            .live
+            .triggered
+            .store(self.triggered, Ordering::Relaxed);
         self.last_trigger_seen = Instant::now();
         // Trigger times are needed only until the step is journaled.
         while self
@@ -440,8 +455,39 @@ impl<'a> Run<'a> {
         (self.status.fps_achieved, self.status.fps_source) = fps;
         if self.last_progress.elapsed() >= self.options.progress_interval {
             self.last_progress = Instant::now();
+            self.status.write_bytes_per_s = self
+                .write_rate
+                .sample(self.last_progress, self.status.bytes_written);
+            self.publish_cameras(ingest);
             self.control.publish(&self.status);
             (self.events)(ProgressEvent::Progress(self.status.clone()));
+        }
+    }
+
+    /// Every camera's counters for the console, this host's and the nodes'.
+    fn publish_cameras(&self, ingest: &Ingest) {
+        let thresholds = self.thresholds();
+        let mut cameras = live::local_counters(&ingest.journal, thresholds);
+        cameras.extend(self.remote_cameras.iter().cloned().map(|mut c| {
+            if thresholds.ended {
+                c.condition = if c.frames_missing + c.frames_mismatched > 0 {
+                    CameraCondition::Incomplete
+                } else {
+                    CameraCondition::Ok
+                };
+            }
+            c
+        }));
+        cameras.sort_unstable_by_key(|c| c.camera);
+        self.control.live.publish_cameras(cameras);
+    }
+
+    pub(crate) fn thresholds(&self) -> live::Thresholds {
+        live::Thresholds {
+            triggered: self.triggered,
+            behind_frames: (1_000_000_000 / self.period_ns).max(1),
+            stalled_after: self.missing_after,
+            ended: self.status.state.is_final(),
         }
     }
 
@@ -503,6 +549,8 @@ impl<'a> Run<'a> {
             let reason = format!("{reason}; then: {e}");
             let _ = self.set_state(state, Some(reason));
         }
+        self.status.write_bytes_per_s = 0.0;
+        self.publish_cameras(ingest);
         self.control.publish(&self.status);
         (self.events)(ProgressEvent::Progress(self.status.clone()));
         self.status
@@ -583,23 +631,27 @@ pub fn run_take(
     }
     // ---- Arm: LED buses, fed lazily by the plan walker, and the trigger ----
     let plan = Arc::new(plan);
-    let (mut lights, mut walker) =
-        match Lights::start(rig, Arc::clone(&plan), options.software_trigger) {
-            Ok(l) => l,
-            Err(e) => {
-                ingest.finish();
-                if let Some(r) = &remote {
-                    r.finish(0, true);
-                }
-                let reason = match e {
-                    CaptureError::Device { device, message } if device == "host" => {
-                        format!("host: {message}")
-                    }
-                    e => e.to_string(),
-                };
-                return run.fail_before_run(&reason, Vec::new());
+    let (mut lights, mut walker) = match Lights::start(
+        rig,
+        Arc::clone(&plan),
+        options.software_trigger,
+        Arc::clone(&control.live.steps),
+    ) {
+        Ok(l) => l,
+        Err(e) => {
+            ingest.finish();
+            if let Some(r) = &remote {
+                r.finish(0, true);
             }
-        };
+            let reason = match e {
+                CaptureError::Device { device, message } if device == "host" => {
+                    format!("host: {message}")
+                }
+                e => e.to_string(),
+            };
+            return run.fail_before_run(&reason, Vec::new());
+        }
+    };
     let loaded = lights.load(&config);
     if let Err(e) = loaded {
         run.note_fault(Some(Fault::Led(e.to_string())));
@@ -644,6 +696,7 @@ pub fn run_take(
         let complete = matches!(run.end, Some((TakeState::Complete, _))) && run.fault.is_none();
         r.finish(run.triggered, !complete);
         (run.remote, run.status.nodes) = r.counts(run.triggered);
+        run.remote_cameras = r.cameras(run.thresholds());
     }
     let status = run.finalize(&ingest, fps);
     if let Some(r) = &remote {
@@ -740,6 +793,7 @@ fn nodes_pass(run: &mut Run<'_>, remote: &RemoteParts, policy: Option<NodeLossPo
         }
     }
     (run.remote, run.status.nodes) = remote.counts(run.triggered);
+    run.remote_cameras = remote.cameras(run.thresholds());
 }
 
 /// One pass of the control loop: faults, the ending (lights off first),

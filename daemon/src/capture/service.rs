@@ -11,9 +11,11 @@ use std::time::Duration;
 
 use lightstage_drivers::thread::{SpawnError, spawn_with};
 use lightstage_schemas::{
-    DomeCalibration, DomeHealth, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
-    SessionCreated, TakeState, TakeStatus,
+    CameraCondition, CameraCounters, DomeCalibration, DomeHealth, DomeLayout, DomeStep,
+    MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig, SessionCreated, StorageStatus,
+    TakeCameras, TakeState, TakeStatus,
 };
+use lightstage_simulator::latched::LatchedLog;
 use tokio::sync::broadcast;
 
 use super::rig::Rig;
@@ -98,6 +100,9 @@ struct Inner {
     events: broadcast::Sender<ProgressEvent>,
     run_options: RunOptions,
     after_take: Mutex<Option<AfterTake>>,
+    /// The simulated dome's latched log: what the controllers latched, for
+    /// the dome view (`None` on hardware, which does not report it).
+    latched: Option<Arc<LatchedLog>>,
 }
 
 /// Called on a take's control thread once its final state is on disk, with
@@ -150,6 +155,7 @@ impl DomeService {
             .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
         let interrupted = take::mark_interrupted(&takes_root)?;
         let (events, _) = broadcast::channel(EVENT_BUFFER);
+        let latched = rig.sim().map(|sim| Arc::clone(&lock(&sim).leds.log));
         Ok((
             Self {
                 inner: Arc::new(Inner {
@@ -165,6 +171,7 @@ impl DomeService {
                     events,
                     run_options,
                     after_take: Mutex::new(None),
+                    latched,
                 }),
             },
             interrupted,
@@ -288,6 +295,7 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
         bytes_written: o.bytes_written,
         ingest_cpu_ns: o.ingest_cpu_ns,
         nodes: Vec::new(),
+        write_bytes_per_s: 0.0,
     }
 }
 
@@ -579,6 +587,75 @@ impl CaptureService for DomeService {
             })
     }
 
+    fn layout(&self) -> DomeLayout {
+        super::view::layout(&self.inner.label, &self.inner.calibration)
+    }
+
+    fn dome_step(&self) -> DomeStep {
+        let active = lock(&self.inner.active)
+            .as_ref()
+            .map(|a| (a.take_id.clone(), Arc::clone(&a.control)));
+        match active {
+            Some((take_id, control)) => {
+                super::view::current_step(&take_id, control.live(), self.inner.latched.as_deref())
+            }
+            None => super::view::idle_step(),
+        }
+    }
+
+    fn take_cameras(&self, take_id: &str) -> Result<TakeCameras, ServiceError> {
+        if let Some(control) = self.run_control_of(take_id)
+            && let Some(s) = control.status()
+        {
+            return Ok(TakeCameras {
+                take_id: s.take_id,
+                state: s.state,
+                frames_triggered: s.frames_triggered,
+                cameras: control.live().cameras(),
+            });
+        }
+        if let Some(p) = lock(&self.inner.planned).get(take_id) {
+            let nodes = super::remote::remote_cameras(&self.inner.calibration);
+            let m = p.writer.manifest();
+            return Ok(TakeCameras {
+                take_id: m.take_id.clone(),
+                state: m.state,
+                frames_triggered: 0,
+                cameras: m
+                    .cameras
+                    .iter()
+                    .map(|c| waiting_camera(*c, nodes.get(c).cloned()))
+                    .collect(),
+            });
+        }
+        // 404 for an unknown take; a known one has no counters kept.
+        self.status(take_id)?;
+        Err(ServiceError::NotFound {
+            what: "per-camera counters (kept for the running take and the last one run) of take",
+            id: take_id.into(),
+        })
+    }
+
+    fn storage(&self) -> Result<StorageStatus, ServiceError> {
+        let root = &self.inner.takes_root;
+        let (free_bytes, total_bytes) =
+            super::disk_space(root).map_err(|e| ServiceError::Internal(e.to_string()))?;
+        let active = lock(&self.inner.active)
+            .as_ref()
+            .map(|a| (a.take_id.clone(), a.control.status()));
+        let (take_id, write_bytes_per_s) = match active {
+            Some((id, status)) => (Some(id), status.map_or(0.0, |s| s.write_bytes_per_s)),
+            None => (None, 0.0),
+        };
+        Ok(StorageStatus {
+            data_dir: root.display().to_string(),
+            free_bytes,
+            total_bytes,
+            write_bytes_per_s,
+            take_id,
+        })
+    }
+
     fn metrics(&self) -> MetricsSnapshot {
         let t = lock(&self.inner.totals);
         let mut m = MetricsSnapshot::default();
@@ -619,7 +696,34 @@ impl CaptureService for DomeService {
     }
 }
 
+/// A camera of a take that has not started.
+fn waiting_camera(camera: u32, node: Option<String>) -> CameraCounters {
+    CameraCounters {
+        camera,
+        node,
+        frames_captured: 0,
+        frames_missing: 0,
+        frames_mismatched: 0,
+        last_frame: None,
+        last_frame_age_ms: None,
+        condition: CameraCondition::Waiting,
+    }
+}
+
 impl DomeService {
+    /// The run control of `take_id` when it is the running take or the
+    /// last one run.
+    fn run_control_of(&self, take_id: &str) -> Option<Arc<RunControl>> {
+        if let Some(a) = lock(&self.inner.active).as_ref()
+            && a.take_id == take_id
+        {
+            return Some(Arc::clone(&a.control));
+        }
+        lock(&self.inner.last_control)
+            .clone()
+            .filter(|c| c.status().is_some_and(|s| s.take_id == take_id))
+    }
+
     fn end(&self, take_id: &str, abort: bool) -> Result<TakeStatus, ServiceError> {
         let active = lock(&self.inner.active);
         if let Some(a) = active.as_ref()

@@ -12,6 +12,8 @@ use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, StepSource};
 use lightstage_patterns::Plan;
 
+use super::live::{RecentStep, StepRing};
+
 type LevelsTx = SyncSender<Result<StepLevels, LedError>>;
 
 /// The buses the walker feeds, in the order of `senders`.
@@ -62,7 +64,11 @@ impl Walker {
         plan: Arc<Plan>,
         buses: Option<BusFeed>,
         window: usize,
+        ring: Arc<StepRing>,
     ) -> Result<Self, String> {
+        // Ahead of the trigger by at most the pattern channel and queue
+        // and one bus channel: the ring holds the frame just triggered.
+        ring.reset(window * 8 + 16);
         let (pattern_tx, patterns_rx) = mpsc::sync_channel::<(u64, u32)>(window * 4);
         let bus_bytes = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
@@ -71,7 +77,7 @@ impl Walker {
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
                 .name("plan-walker".into())
-                .spawn(move || walk(&plan, buses, &pattern_tx, &bus_bytes, &stop))
+                .spawn(move || walk(&plan, buses, &pattern_tx, &bus_bytes, &stop, &ring))
                 .map_err(|e| format!("cannot start the plan walker thread: {e}"))?
         };
         Ok(Self {
@@ -109,11 +115,14 @@ fn walk(
     patterns: &SyncSender<(u64, u32)>,
     bus_bytes: &AtomicU64,
     stop: &AtomicBool,
+    ring: &StepRing,
 ) {
+    let mut fully_lit: Option<Arc<[u32]>> = None;
     for (i, step) in plan.steps().enumerate() {
         if stop.load(Ordering::Relaxed) || patterns.send((step.frame, step.pattern)).is_err() {
             return;
         }
+        ring.push(recent(&step, &mut fully_lit));
         let Some(feed) = &buses else { continue };
         match feed.splitter.split(i, &step) {
             Ok(per_bus) => {
@@ -138,5 +147,25 @@ fn walk(
                 return;
             }
         }
+    }
+}
+
+/// The step for the ring; every fully-lit step shares one light list.
+fn recent(step: &lightstage_schemas::PlanStep, fully_lit: &mut Option<Arc<[u32]>>) -> RecentStep {
+    let lights = match (step.kind, fully_lit.as_ref()) {
+        (lightstage_schemas::StepKind::FullyLit, Some(l)) if **l == *step.lights => Arc::clone(l),
+        (lightstage_schemas::StepKind::FullyLit, _) => {
+            let l: Arc<[u32]> = Arc::from(step.lights.as_slice());
+            *fully_lit = Some(Arc::clone(&l));
+            l
+        }
+        _ => Arc::from(step.lights.as_slice()),
+    };
+    RecentStep {
+        frame: step.frame,
+        kind: step.kind,
+        pattern: step.pattern,
+        lights,
+        level: step.levels.first().copied().unwrap_or(0.0),
     }
 }

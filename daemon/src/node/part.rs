@@ -36,6 +36,8 @@ pub struct PartControl {
     /// The newest frame each camera delivered, and the steps journaled,
     /// as of the last share (every [`SHARE_EVERY`]).
     last_frames: Mutex<BTreeMap<u32, u64>>,
+    /// Each camera's journaled frames by status, as of the last share.
+    tallies: Mutex<BTreeMap<u32, crate::capture::journal::Tally>>,
     frames_journaled: AtomicU64,
 }
 
@@ -69,6 +71,10 @@ impl PartControl {
         lock(&self.last_frames).clone()
     }
 
+    pub(crate) fn tallies(&self) -> BTreeMap<u32, crate::capture::journal::Tally> {
+        lock(&self.tallies).clone()
+    }
+
     /// Steps the part has journaled.
     pub fn frames_journaled(&self) -> u64 {
         self.frames_journaled.load(Ordering::SeqCst)
@@ -76,6 +82,12 @@ impl PartControl {
 
     fn share(&self, journal: &crate::capture::journal::Journal) {
         lock(&self.last_frames).clone_from(&journal.newest);
+        *lock(&self.tallies) = journal
+            .cameras
+            .iter()
+            .copied()
+            .zip(journal.tally.iter().copied())
+            .collect();
         self.frames_journaled.store(journal.next, Ordering::SeqCst);
     }
 }
@@ -184,7 +196,7 @@ fn run_part(
         }
     };
     let plan = Arc::new(plan);
-    let mut walker = match Walker::start(Arc::clone(&plan), None, 256) {
+    let mut walker = match Walker::start(Arc::clone(&plan), None, 256, Arc::default()) {
         Ok(w) => w,
         Err(message) => {
             ingest.finish();

@@ -265,10 +265,11 @@ fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, F
 fn node_progress(a: &Active) -> Option<NodeProgress> {
     let status = a.last.clone().or_else(|| a.control.run.status())?;
     let last = a.control.last_frames();
+    let tallies = a.control.tallies();
     Some(progress_of(
         &status,
         &a.cameras,
-        &last,
+        (&last, &tallies),
         a.control.frames_journaled(),
     ))
 }
@@ -276,7 +277,10 @@ fn node_progress(a: &Active) -> Option<NodeProgress> {
 fn progress_of(
     status: &TakeStatus,
     cameras: &[u32],
-    last: &std::collections::BTreeMap<u32, u64>,
+    (last, tallies): (
+        &std::collections::BTreeMap<u32, u64>,
+        &std::collections::BTreeMap<u32, crate::capture::journal::Tally>,
+    ),
     frames_journaled: u64,
 ) -> NodeProgress {
     NodeProgress {
@@ -291,9 +295,15 @@ fn progress_of(
         bytes_written: status.bytes_written,
         cameras: cameras
             .iter()
-            .map(|c| NodeCameraProgress {
-                camera: *c,
-                last_frame: last.get(c).copied(),
+            .map(|c| {
+                let tally = tallies.get(c).copied().unwrap_or_default();
+                NodeCameraProgress {
+                    camera: *c,
+                    last_frame: last.get(c).copied(),
+                    frames_captured: tally.ok,
+                    frames_missing: tally.missing,
+                    frames_mismatched: tally.mismatched,
+                }
             })
             .collect(),
         node_unix_ns: take::unix_now_ns(),
@@ -327,6 +337,9 @@ fn progress_from_disk(state: &NodeState, take_id: &str) -> Result<NodeProgress, 
             .map(|c| NodeCameraProgress {
                 camera: *c,
                 last_frame: None,
+                frames_captured: 0,
+                frames_missing: 0,
+                frames_mismatched: 0,
             })
             .collect(),
         node_unix_ns: take::unix_now_ns(),

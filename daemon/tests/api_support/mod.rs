@@ -18,8 +18,9 @@ use lightstage_daemon::api::{self, ApiConfig, Token};
 use lightstage_daemon::capture::CaptureError;
 use lightstage_daemon::service::{CaptureService, PreviewFrame, ServiceError};
 use lightstage_schemas::{
-    DeviceHealth, DomeCalibration, DomeHealth, MetricsSnapshot, PixelFormat, ProgressEvent,
-    SegmentMark, SessionConfig, SessionCreated, SimDomeSpec, TakeState, TakeStatus,
+    CameraCondition, CameraCounters, DeviceHealth, DomeCalibration, DomeHealth, DomeLayout,
+    DomeStep, MetricsSnapshot, PixelFormat, ProgressEvent, SegmentMark, SessionConfig,
+    SessionCreated, SimDomeSpec, StorageStatus, TakeCameras, TakeState, TakeStatus,
 };
 use tokio::sync::broadcast;
 
@@ -224,6 +225,7 @@ impl CaptureService for FakeService {
             bytes_written: 0,
             ingest_cpu_ns: None,
             nodes: Vec::new(),
+            write_bytes_per_s: 0.0,
         });
         Ok(SessionCreated {
             take_id,
@@ -373,6 +375,50 @@ impl CaptureService for FakeService {
                 ("fps_achieved".into(), 89.75),
             ]),
         }
+    }
+
+    fn layout(&self) -> DomeLayout {
+        lightstage_daemon::capture::view::layout("fake", &self.dome)
+    }
+
+    fn dome_step(&self) -> DomeStep {
+        lightstage_daemon::capture::view::idle_step()
+    }
+
+    fn take_cameras(&self, take_id: &str) -> Result<TakeCameras, ServiceError> {
+        self.with_take(take_id, |inner, index| {
+            let t = &inner.takes[index];
+            let cameras = t
+                .cameras
+                .iter()
+                .map(|c| CameraCounters {
+                    camera: *c,
+                    node: None,
+                    frames_captured: t.frames_triggered,
+                    frames_missing: 0,
+                    frames_mismatched: 0,
+                    last_frame: t.frames_triggered.checked_sub(1),
+                    last_frame_age_ms: None,
+                    condition: CameraCondition::Ok,
+                })
+                .collect();
+            Ok(TakeCameras {
+                take_id: t.take_id.clone(),
+                state: t.state,
+                frames_triggered: t.frames_triggered,
+                cameras,
+            })
+        })
+    }
+
+    fn storage(&self) -> Result<StorageStatus, ServiceError> {
+        Ok(StorageStatus {
+            data_dir: "/tmp/fake/takes".into(),
+            free_bytes: 1 << 40,
+            total_bytes: 2 << 40,
+            write_bytes_per_s: 0.0,
+            take_id: self.inner.lock().unwrap().active.clone(),
+        })
     }
 }
 
