@@ -15,6 +15,10 @@ use serde_json::{Value, json};
 
 const TOKEN: &str = "serve-sim-test-token-0123456789";
 
+/// The simulated GigE cameras bind fixed loopback addresses: one such
+/// daemon at a time.
+static GIGE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A running `lightstage serve --sim`, killed when dropped.
 struct Daemon {
     child: Child,
@@ -426,6 +430,7 @@ fn a_session_on_a_dome_with_a_silent_camera_is_refused_naming_it() {
 /// ids when the stream channel opens).
 #[test]
 fn consecutive_gige_takes_each_capture_every_frame() {
+    let _gige = GIGE.lock().unwrap_or_else(|p| p.into_inner());
     let data = tempfile::tempdir().unwrap();
     let daemon = serve_with(data.path(), &["--gige"]);
     for _ in 0..2 {
@@ -631,4 +636,64 @@ fn previews_over_the_rate_limit_are_429_with_retry_after() {
             .iter()
             .all(|(_, retry)| retry.as_deref() == Some("1"))
     );
+}
+
+#[test]
+fn node_cameras_report_their_counters_through_the_controller() {
+    let _gige = GIGE.lock().unwrap_or_else(|p| p.into_inner());
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve_with(data.path(), &["--gige", "--nodes", "2"]);
+    let layout = daemon.get("/api/v1/dome").json();
+    let on_nodes = layout["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["node"].is_string())
+        .count();
+    assert!(
+        on_nodes > 0,
+        "no camera is on a node: {}",
+        layout["cameras"][0]
+    );
+    // Each node's disk, as it answers.
+    let storage = daemon.get("/api/v1/storage").json();
+    let nodes = storage["nodes"].as_array().unwrap();
+    assert_eq!(nodes.len(), 2, "{storage}");
+    for n in nodes {
+        assert_eq!(n["error"], Value::Null, "{n}");
+        assert!(n["free_bytes"].as_u64().unwrap() > 0, "{n}");
+        assert!(n["total_bytes"].as_u64() >= n["free_bytes"].as_u64(), "{n}");
+    }
+    let id = daemon.create(1.0);
+    let r = daemon.post(
+        &format!("/api/v1/takes/{id}/start"),
+        &json!({}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 200, "{}", r.text());
+    daemon.follow(|kind, data| {
+        kind == "state" && data["take_id"] == id && data["state"] != "capturing"
+    });
+    let status = daemon.get(&format!("/api/v1/takes/{id}")).json();
+    assert_eq!(status["state"], "complete", "{status}");
+    let cams = daemon.get(&format!("/api/v1/takes/{id}/cameras")).json();
+    let cameras = cams["cameras"].as_array().unwrap();
+    assert_eq!(cameras.len(), 3, "{cams}");
+    let nodes: std::collections::BTreeSet<&str> =
+        cameras.iter().filter_map(|c| c["node"].as_str()).collect();
+    assert!(!nodes.is_empty(), "{cams}");
+    let captured: u64 = cameras
+        .iter()
+        .map(|c| c["frames_captured"].as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        captured,
+        status["frames_captured"].as_u64().unwrap(),
+        "{cams}"
+    );
+    let last = status["frames_triggered"].as_u64().unwrap() - 1;
+    for c in cameras {
+        assert_eq!(c["frames_captured"].as_u64(), Some(last + 1), "{c}");
+        assert_eq!(c["condition"], "ok", "{c}");
+    }
 }

@@ -288,4 +288,20 @@ pub struct StorageStatus {
     /// take, summed over its hosts; 0 while none runs.
     pub write_bytes_per_s: f64,
     pub take_id: Option<String>,
+    /// Each capture node's disk, as it answered just now.
+    #[serde(default)]
+    pub nodes: Vec<NodeStorage>,
+}
+
+/// A capture node's disk in [`StorageStatus`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct NodeStorage {
+    pub name: String,
+    pub url: String,
+    /// `null` when the node did not answer (`error` says why).
+    pub free_bytes: Option<u64>,
+    pub total_bytes: Option<u64>,
+    pub write_bytes_per_s: Option<f64>,
+    pub active_take: Option<String>,
+    pub error: Option<String>,
 }

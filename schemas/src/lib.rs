@@ -33,8 +33,8 @@ pub mod take;
 
 pub use api::{
     ApiError, CameraCondition, CameraCounters, DeviceHealth, DomeHealth, DomeLayout, DomeStep,
-    LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, ProgressEvent, SegmentEdge, SegmentMark,
-    SessionCreated, StorageStatus, TakeCameras, TakeStatus,
+    LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, NodeStorage, ProgressEvent, SegmentEdge,
+    SegmentMark, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 pub use dome::{
     AxisConvention, Camera, DEFAULT_MAX_TAKE_NS, DistortionModel, DomeCalibration, DomeDevices,

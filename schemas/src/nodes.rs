@@ -231,6 +231,15 @@ pub struct NodeInfo {
     /// Where finished parts are pushed (`--offload`), and how far it got.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub offload: Option<OffloadStatus>,
+    /// Free and total bytes of the takes directory's file system.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub free_bytes: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub total_bytes: Option<u64>,
+    /// Frame bytes written per second over the last second of the part
+    /// it is ingesting (absent while none runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub write_bytes_per_s: Option<f64>,
 }
 
 /// A host's offload of finished takes (or parts) to object storage: one

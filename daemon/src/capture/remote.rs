@@ -480,3 +480,36 @@ pub fn remote_cameras(dome: &DomeCalibration) -> BTreeMap<u32, String> {
         .flat_map(|(name, n)| n.cameras.iter().map(move |c| (*c, name.clone())))
         .collect()
 }
+
+/// A client for every node of the rig's calibration, with its URL.
+pub(crate) fn node_clients(rig: &super::rig::Rig) -> Vec<(NodeClient, String)> {
+    let (Some(link), Some(devices)) = (&rig.nodes, &rig.calibration.devices) else {
+        return Vec::new();
+    };
+    devices
+        .nodes
+        .iter()
+        .map(|(name, n)| (NodeClient::new(name, &n.url, &link.token), n.url.clone()))
+        .collect()
+}
+
+/// How long the console's storage view waits for a node.
+const STORAGE_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Every node's disk, asked of all at once.
+pub(crate) fn node_storage(nodes: &[(NodeClient, String)]) -> Vec<lightstage_schemas::NodeStorage> {
+    let clients: Vec<NodeClient> = nodes.iter().map(|(c, _)| c.clone()).collect();
+    on_each(&clients, |k, c| {
+        let answer = c.info(STORAGE_TIMEOUT);
+        let info = answer.as_ref().ok();
+        lightstage_schemas::NodeStorage {
+            name: c.name.clone(),
+            url: nodes[k].1.clone(),
+            free_bytes: info.and_then(|i| i.free_bytes),
+            total_bytes: info.and_then(|i| i.total_bytes),
+            write_bytes_per_s: info.and_then(|i| i.write_bytes_per_s),
+            active_take: info.and_then(|i| i.active_take.clone()),
+            error: answer.err().map(|e| e.to_string()),
+        }
+    })
+}

@@ -103,6 +103,9 @@ struct Inner {
     /// The simulated dome's latched log: what the controllers latched, for
     /// the dome view (`None` on hardware, which does not report it).
     latched: Option<Arc<LatchedLog>>,
+    /// A client for each capture node, for their disks (the rig is lent
+    /// to the take while it runs).
+    nodes: Vec<(crate::node::client::NodeClient, String)>,
 }
 
 /// Called on a take's control thread once its final state is on disk, with
@@ -156,9 +159,11 @@ impl DomeService {
         let interrupted = take::mark_interrupted(&takes_root)?;
         let (events, _) = broadcast::channel(EVENT_BUFFER);
         let latched = rig.sim().map(|sim| Arc::clone(&lock(&sim).leds.log));
+        let nodes = super::remote::node_clients(&rig);
         Ok((
             Self {
                 inner: Arc::new(Inner {
+                    nodes,
                     label: rig.label.clone(),
                     calibration: rig.calibration.clone(),
                     takes_root,
@@ -653,6 +658,7 @@ impl CaptureService for DomeService {
             total_bytes,
             write_bytes_per_s,
             take_id,
+            nodes: super::remote::node_storage(&self.inner.nodes),
         })
     }
 

@@ -172,6 +172,12 @@ async fn node_info(State(state): State<NodeState>) -> Response {
         .as_ref()
         .filter(|a| a.thread.is_some())
         .map(|a| a.take_id.clone());
+    let write_bytes_per_s = lock(&state.active)
+        .as_ref()
+        .filter(|a| a.thread.is_some())
+        .and_then(|a| a.control.run.status())
+        .map(|s| s.write_bytes_per_s);
+    let disk = crate::capture::disk_space(&state.takes_root).ok();
     json(
         StatusCode::OK,
         &NodeInfo {
@@ -180,6 +186,9 @@ async fn node_info(State(state): State<NodeState>) -> Response {
             takes: state.takes_root.display().to_string(),
             node_unix_ns: take::unix_now_ns(),
             offload: state.offload.as_ref().map(|o| o.status()),
+            free_bytes: disk.map(|d| d.0),
+            total_bytes: disk.map(|d| d.1),
+            write_bytes_per_s,
         },
     )
 }
@@ -427,7 +436,17 @@ async fn finalize(
                 a.last = last;
             }
         }
-        progress_from_disk(&state, &take_id)
+        let mut p = progress_from_disk(&state, &take_id)?;
+        // The manifest holds no per-camera counters: the part's last share
+        // (taken once its journal was complete) does.
+        let live = lock(&state.active)
+            .as_ref()
+            .filter(|a| a.take_id == take_id)
+            .and_then(node_progress);
+        if let Some(live) = live {
+            p.cameras = live.cameras;
+        }
+        Ok(p)
     })
     .await?;
     Ok(json(StatusCode::OK, &p))

@@ -418,6 +418,7 @@ impl CaptureService for FakeService {
             total_bytes: 2 << 40,
             write_bytes_per_s: 0.0,
             take_id: self.inner.lock().unwrap().active.clone(),
+            nodes: Vec::new(),
         })
     }
 }
