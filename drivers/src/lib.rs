@@ -16,6 +16,7 @@
 
 pub mod camera;
 pub mod devices;
+pub mod dmx;
 pub mod gige;
 pub mod led;
 pub mod sync;

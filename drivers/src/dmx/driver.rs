@@ -1,0 +1,228 @@
+//! One DMX output: which universes to send each frame, sequence numbers,
+//! keep-alive, and the sync packet that switches every universe at once.
+
+use std::collections::BTreeMap;
+
+use super::transport::DatagramTransport;
+use super::{DmxError, Protocol, artnet, e131};
+
+/// A universe whose data has not changed is sent again after this long
+/// (E1.31 receivers time a source out after 2.5 s, Art-Net nodes after 4 s).
+pub const KEEP_ALIVE_NS: u64 = 1_000_000_000;
+/// sACN: unchanged data is sent this many more times before it is
+/// suppressed, so a receiver that lost the change still gets it.
+pub const SACN_REPEATS: u8 = 3;
+/// sACN: the stream-terminated packet is sent this many times.
+pub const TERMINATE_REPEATS: usize = 3;
+
+#[derive(Debug, Clone, Default)]
+struct UniverseState {
+    last: Vec<u8>,
+    sequence: u8,
+    repeats_left: u8,
+    last_sent_ns: Option<u64>,
+}
+
+/// What one frame sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameSent {
+    pub data_packets: u32,
+    pub sync_packets: u32,
+    pub bytes: u64,
+}
+
+/// Counters over the output's life.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct OutputStats {
+    pub frames: u64,
+    pub data_packets: u64,
+    pub keep_alive_packets: u64,
+    pub sync_packets: u64,
+    pub bytes: u64,
+}
+
+/// A DMX output over transport `T`.
+pub struct DmxSender<T: DatagramTransport> {
+    transport: T,
+    protocol: Protocol,
+    universes: BTreeMap<u16, UniverseState>,
+    sync_sequence: u8,
+    buffer: Vec<u8>,
+    stats: OutputStats,
+}
+
+impl<T: DatagramTransport> std::fmt::Debug for DmxSender<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DmxSender")
+            .field("peer", &self.transport.peer())
+            .field("protocol", &self.protocol)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<T: DatagramTransport> DmxSender<T> {
+    pub fn new(transport: T, protocol: Protocol) -> Self {
+        Self {
+            transport,
+            protocol,
+            universes: BTreeMap::new(),
+            sync_sequence: 0,
+            buffer: Vec::with_capacity(e131::DATA_HEADER_LEN + e131::MAX_SLOTS),
+            stats: OutputStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> OutputStats {
+        self.stats
+    }
+
+    pub fn protocol(&self) -> &Protocol {
+        &self.protocol
+    }
+
+    pub fn transport(&self) -> &T {
+        &self.transport
+    }
+
+    /// Sends the universes of one frame at `now_ns` (any monotonic clock):
+    /// those that changed, those still repeating a change, and those due a
+    /// keep-alive; then, if any was sent, one sync packet.
+    pub fn send_frame<'a>(
+        &mut self,
+        universes: impl IntoIterator<Item = (u16, &'a [u8])>,
+        now_ns: u64,
+    ) -> Result<FrameSent, DmxError> {
+        let mut sent = FrameSent::default();
+        let bytes_before = self.stats.bytes;
+        for (universe, data) in universes {
+            let state = self.universes.entry(universe).or_default();
+            let changed = state.last_sent_ns.is_none() || state.last != data;
+            let due = state
+                .last_sent_ns
+                .is_some_and(|t| now_ns.saturating_sub(t) >= KEEP_ALIVE_NS);
+            if changed {
+                state.last.clear();
+                state.last.extend_from_slice(data);
+                state.repeats_left = match self.protocol {
+                    Protocol::Sacn { .. } => SACN_REPEATS,
+                    Protocol::ArtNet => 0,
+                };
+            } else if state.repeats_left > 0 {
+                state.repeats_left -= 1;
+            } else if !due {
+                continue;
+            } else {
+                self.stats.keep_alive_packets += 1;
+            }
+            state.last_sent_ns = Some(now_ns);
+            self.send_data(universe, 0)?;
+            sent.data_packets += 1;
+        }
+        if sent.data_packets > 0 {
+            self.send_sync()?;
+            sent.sync_packets = 1;
+        }
+        sent.bytes = self.stats.bytes - bytes_before;
+        self.stats.frames += 1;
+        self.stats.data_packets += u64::from(sent.data_packets);
+        Ok(sent)
+    }
+
+    /// Every universe this output has sent goes dark; sACN then says the
+    /// stream ends (three stream-terminated packets per universe).
+    pub fn terminate(&mut self) -> Result<(), DmxError> {
+        let ids: Vec<u16> = self.universes.keys().copied().collect();
+        for u in &ids {
+            if let Some(state) = self.universes.get_mut(u) {
+                state.last.iter_mut().for_each(|v| *v = 0);
+            }
+            self.send_data(*u, 0)?;
+        }
+        self.send_sync()?;
+        if matches!(self.protocol, Protocol::Sacn { .. }) {
+            for u in &ids {
+                for _ in 0..TERMINATE_REPEATS {
+                    self.send_data(*u, e131::options::STREAM_TERMINATED)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn send_data(&mut self, universe: u16, options: u8) -> Result<(), DmxError> {
+        let state = self
+            .universes
+            .get_mut(&universe)
+            .expect("a sent universe has state");
+        let encoded = match &self.protocol {
+            Protocol::Sacn {
+                cid,
+                source_name,
+                priority,
+                sync_universe,
+            } => {
+                let packet = e131::DataPacket {
+                    cid: *cid,
+                    source_name: source_name.clone(),
+                    priority: *priority,
+                    sync_address: *sync_universe,
+                    sequence: state.sequence,
+                    options,
+                    universe,
+                    start_code: 0,
+                    slots: state.last.clone(),
+                };
+                state.sequence = state.sequence.wrapping_add(1);
+                packet.encode_into(&mut self.buffer).map_err(DmxError::from)
+            }
+            Protocol::ArtNet => {
+                let packet = artnet::ArtDmx {
+                    sequence: state.sequence.max(1),
+                    physical: 0,
+                    port_address: universe,
+                    slots: state.last.clone(),
+                };
+                // 1..=255: 0 would switch the receiver's re-ordering off.
+                state.sequence = if state.sequence == 255 {
+                    1
+                } else {
+                    state.sequence.max(1) + 1
+                };
+                packet.encode_into(&mut self.buffer).map_err(DmxError::from)
+            }
+        };
+        encoded?;
+        self.transmit()
+    }
+
+    fn send_sync(&mut self) -> Result<(), DmxError> {
+        self.buffer = match &self.protocol {
+            Protocol::Sacn {
+                cid, sync_universe, ..
+            } => {
+                let p = e131::SyncPacket {
+                    cid: *cid,
+                    sequence: self.sync_sequence,
+                    sync_address: *sync_universe,
+                };
+                self.sync_sequence = self.sync_sequence.wrapping_add(1);
+                p.encode()
+            }
+            Protocol::ArtNet => artnet::encode_sync(),
+        };
+        self.stats.sync_packets += 1;
+        self.transmit()
+    }
+
+    fn transmit(&mut self) -> Result<(), DmxError> {
+        self.transport
+            .send(&self.buffer)
+            .map_err(|e| DmxError::Io {
+                peer: self.transport.peer(),
+                message: e.to_string(),
+            })?;
+        self.stats.bytes += self.buffer.len() as u64;
+        Ok(())
+    }
+}
