@@ -276,7 +276,7 @@ fn write_dome_writes_the_assignment_into_a_calibration_that_reads_back() {
     assert_eq!(written.cameras, before.cameras);
     assert_eq!(written.lights, before.lights);
     let devices = written.devices.unwrap();
-    assert_eq!(devices.sync, "hid://16c0:05df");
+    assert_eq!(devices.sync.as_deref(), Some("hid://16c0:05df"));
     assert_eq!(devices.led_buses, before.devices.unwrap().led_buses);
     assert_eq!(devices.nodes.len(), 16);
     let mut seen = BTreeSet::new();

@@ -117,6 +117,49 @@ pub struct Light {
     pub watts_at_full: f32,
     /// Relative RGB output measured at calibration.
     pub rgb_gain: [f32; 3],
+    /// Where a DMX output drives this light (schema version 3); a light
+    /// with `dmx` is not on an RS-485 bus, and its bus fields are ignored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dmx: Option<LightDmx>,
+}
+
+/// A light's DMX slots (schema version 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LightDmx {
+    /// Index into `devices.led_outputs`.
+    pub output: u32,
+    /// sACN: 1 to 63999; Art-Net: the 15-bit Port-Address, 0 to 32767.
+    pub universe: u16,
+    /// The first slot, 1 to 512 (two slots for 16 bits: coarse, then fine).
+    #[schemars(range(min = 1, max = 512))]
+    pub slot: u16,
+    /// 8 or 16.
+    pub bits: u8,
+    /// Optional response curve: the slot value for a level is
+    /// `round(level^gamma × full scale)`; 1 (linear) when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma: Option<f64>,
+}
+
+/// A DMX-over-Ethernet output (schema version 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LedOutput {
+    /// `sacn://HOST[:PORT]` or `artnet://HOST[:PORT]`.
+    #[schemars(length(max = 2048))]
+    pub url: String,
+    /// Frames a second the receiver can take (an sACN-to-DMX512 gateway
+    /// manages about 44 for a full universe); a faster plan is refused.
+    #[serde(default = "default_max_refresh_hz")]
+    pub max_refresh_hz: f64,
+}
+
+/// The refresh rate a DMX512 line sustains with a full universe.
+pub const DEFAULT_MAX_REFRESH_HZ: f64 = 44.0;
+
+fn default_max_refresh_hz() -> f64 {
+    DEFAULT_MAX_REFRESH_HZ
 }
 
 /// Lens distortion models, with their coefficient order.
@@ -274,13 +317,20 @@ pub struct DomeCalibration {
 }
 
 /// The device URIs of a real rig (cameras carry their own `uri`).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DomeDevices {
-    /// The sync generator, e.g. `hid://16c0:05df`.
-    pub sync: String,
+    /// The sync generator, e.g. `hid://16c0:05df`; absent on a rig whose
+    /// lights are all on DMX outputs, which is software-timed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sync: Option<String>,
     /// LED bus number to its port, e.g. `serial:///dev/ttyUSB0?baud=3000000`.
+    #[serde(default)]
     pub led_buses: std::collections::BTreeMap<u16, String>,
+    /// DMX-over-Ethernet outputs (schema version 3), which lights name by
+    /// index in their `dmx`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub led_outputs: Vec<LedOutput>,
     /// Capture nodes by name (schema version 2): each ingests the cameras
     /// it lists; a camera listed under none is the controller's own.
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
@@ -344,7 +394,7 @@ impl DomeCalibration {
                     l.id,
                 ));
             }
-            if !channels.insert((l.bus, l.address, l.channel)) {
+            if l.dmx.is_none() && !channels.insert((l.bus, l.address, l.channel)) {
                 return Err(ValidationError::new(
                     f("channel"),
                     "a (bus, address, channel) triple unique among the lights",
@@ -473,7 +523,97 @@ impl DomeCalibration {
                 ));
             }
         }
-        self.validate_nodes()
+        self.validate_nodes()?;
+        self.validate_dmx()
+    }
+
+    /// `devices.led_outputs` and each light's `dmx`: version 3, URLs,
+    /// refresh rates, output indexes, bits, slot ranges and overlaps.
+    fn validate_dmx(&self) -> Result<(), ValidationError> {
+        let outputs = self
+            .devices
+            .as_ref()
+            .map_or(&[][..], |d| d.led_outputs.as_slice());
+        let uses_dmx = !outputs.is_empty() || self.lights.iter().any(|l| l.dmx.is_some());
+        if uses_dmx && self.schema_version < 3 {
+            return Err(ValidationError::new(
+                "schema_version",
+                "at least 3 for DMX outputs",
+                self.schema_version,
+            ));
+        }
+        for (i, o) in outputs.iter().enumerate() {
+            let f = |name: &str| format!("devices.led_outputs[{i}].{name}");
+            let scheme_ok = ["sacn://", "artnet://"].iter().any(|s| {
+                o.url
+                    .strip_prefix(s)
+                    .is_some_and(|h| !h.is_empty() && !h.contains('/'))
+            });
+            if !scheme_ok || o.url.len() > 2048 {
+                return Err(ValidationError::new(
+                    f("url"),
+                    "sacn://HOST[:PORT] or artnet://HOST[:PORT]",
+                    &o.url,
+                ));
+            }
+            if !(o.max_refresh_hz.is_finite() && o.max_refresh_hz > 0.0) {
+                return Err(ValidationError::new(
+                    f("max_refresh_hz"),
+                    "a finite number > 0",
+                    o.max_refresh_hz,
+                ));
+            }
+        }
+        let mut slots: std::collections::BTreeMap<(u32, u16, u16), u32> = Default::default();
+        for (i, l) in self.lights.iter().enumerate() {
+            let Some(d) = &l.dmx else { continue };
+            let f = |name: &str| format!("lights[{i}].dmx.{name}");
+            let Some(output) = outputs.get(d.output as usize) else {
+                return Err(ValidationError::new(
+                    f("output"),
+                    format!("an index into devices.led_outputs (0..{})", outputs.len()),
+                    d.output,
+                ));
+            };
+            let width: u32 = match d.bits {
+                8 => 1,
+                16 => 2,
+                other => return Err(ValidationError::new(f("bits"), "8 or 16", other)),
+            };
+            let universes = if output.url.starts_with("artnet://") {
+                (0, 0x7fff, "0..=32767 on an Art-Net output")
+            } else {
+                (1, 63999, "1..=63999 on an sACN output")
+            };
+            if !(universes.0..=universes.1).contains(&d.universe) {
+                return Err(ValidationError::new(f("universe"), universes.2, d.universe));
+            }
+            if d.slot == 0 || u32::from(d.slot) + width - 1 > 512 {
+                return Err(ValidationError::new(
+                    f("slot"),
+                    format!("1..={} for {} bits", 513 - width, d.bits),
+                    d.slot,
+                ));
+            }
+            if let Some(g) = d.gamma
+                && !(g.is_finite() && g > 0.0)
+            {
+                return Err(ValidationError::new(f("gamma"), "a finite number > 0", g));
+            }
+            for s in d.slot..d.slot + width as u16 {
+                if let Some(other) = slots.insert((d.output, d.universe, s), l.id) {
+                    return Err(ValidationError::new(
+                        f("slot"),
+                        "slots no other light uses",
+                        format!(
+                            "slot {s} of universe {} on output {} is also light {other}'s",
+                            d.universe, d.output
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// `devices.nodes`: version 2, plain names, HTTP URLs, and every listed

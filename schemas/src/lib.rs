@@ -37,8 +37,8 @@ pub use api::{
     SegmentMark, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 pub use dome::{
-    AxisConvention, Camera, DEFAULT_MAX_TAKE_NS, DistortionModel, DomeCalibration, DomeDevices,
-    DomeLimits, Light, PixelFormat,
+    AxisConvention, Camera, DEFAULT_MAX_REFRESH_HZ, DEFAULT_MAX_TAKE_NS, DistortionModel,
+    DomeCalibration, DomeDevices, DomeLimits, LedOutput, Light, LightDmx, PixelFormat,
 };
 pub use error::{DocumentError, ValidationError};
 pub use nodes::{
@@ -59,7 +59,9 @@ pub use take::{
 ///
 /// 2: `devices.nodes` in the calibration, `parts.json` beside a multi-part
 /// take's manifest, and `nodes` in a take's status.
-pub const SCHEMA_VERSION: u32 = 2;
+/// 3: DMX lighting: `devices.led_outputs`, each light's `dmx`, and
+/// `devices.sync` optional (a DMX-only rig has no sync generator).
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// Reads a JSON document, naming the offending field on failure.
 ///

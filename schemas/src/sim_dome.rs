@@ -99,6 +99,7 @@ impl DomeCalibration {
                         1.0,
                         (1.0 + 0.02 * jitter(2, id)) as f32,
                     ],
+                    dmx: None,
                 }
             })
             .collect();

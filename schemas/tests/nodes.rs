@@ -6,8 +6,9 @@ use lightstage_schemas::{DomeCalibration, DomeDevices, NodeAssignment, SimDomeSp
 fn dome_with(nodes: &[(&str, &str, Vec<u32>)]) -> DomeCalibration {
     let mut dome = DomeCalibration::simulated(&SimDomeSpec::default());
     dome.devices = Some(DomeDevices {
-        sync: "hid://16c0:05df".into(),
+        sync: Some("hid://16c0:05df".into()),
         led_buses: [(0, "serial:///dev/ttyUSB0".to_string())].into(),
+        led_outputs: Vec::new(),
         nodes: nodes
             .iter()
             .map(|(n, u, c)| {

@@ -232,13 +232,20 @@ impl Rig {
             limit: "required for a real dome".into(),
             message: "the calibration names no sync generator or LED bus ports".into(),
         })?;
-        let uri: DeviceUri = devices.sync.parse().map_err(|e| CaptureError::Invalid {
+        let sync_uri = devices.sync.clone().ok_or_else(|| CaptureError::Invalid {
+            field: "devices.sync".into(),
+            limit: "a hid:// URI for capture".into(),
+            message: "the calibration names no sync generator; a DMX-only rig plays its \
+                      lights with `lightstage leds play`"
+                .into(),
+        })?;
+        let uri: DeviceUri = sync_uri.parse().map_err(|e| CaptureError::Invalid {
             field: "devices.sync".into(),
             limit: "a hid:// URI".into(),
             message: format!("{e}"),
         })?;
         let transport = open_hid(&uri).map_err(|message| CaptureError::Device {
-            device: devices.sync.clone(),
+            device: sync_uri.clone(),
             message,
         })?;
         Self::open_common(RigParts {
@@ -247,7 +254,7 @@ impl Rig {
             scale: 1.0,
             bus_uris: devices.led_buses,
             sync_transport: transport,
-            sync_uri: devices.sync,
+            sync_uri,
             cameras: CameraReach::Hardware,
             bus_config: BusConfig::default(),
         })
@@ -456,7 +463,8 @@ impl Rig {
             self.calibration
                 .devices
                 .get_or_insert_with(|| lightstage_schemas::DomeDevices {
-                    sync: self.sync_uri.clone(),
+                    sync: Some(self.sync_uri.clone()),
+                    led_outputs: Vec::new(),
                     led_buses: self.bus_uris.clone(),
                     nodes: BTreeMap::new(),
                 });

@@ -120,6 +120,21 @@ impl Patch {
         Self::new(entries).expect("the default patch neither overlaps nor overruns")
     }
 
+    /// The patch of every light of `dome` that has `dmx` (the calibration
+    /// has validated slots and overlaps; this checks them again).
+    pub fn from_calibration(dome: &lightstage_schemas::DomeCalibration) -> Result<Self, PatchError> {
+        Self::new(dome.lights.iter().filter_map(|l| {
+            let d = l.dmx.as_ref()?;
+            Some(PatchEntry {
+                light: l.id,
+                output: d.output as usize,
+                universe: d.universe,
+                slot: d.slot,
+                bits: if d.bits == 8 { Bits::Eight } else { Bits::Sixteen },
+            })
+        }))
+    }
+
     pub fn entry(&self, light: u32) -> Option<&PatchEntry> {
         self.entries.get(&light)
     }
