@@ -243,6 +243,7 @@ fn a_patch_refuses_overlaps_overruns_and_unpatched_lights() {
         universe: 1,
         slot,
         bits,
+        gamma: 1.0,
     };
     assert!(matches!(
         Patch::new([at(0, 1, Bits::Sixteen), at(1, 2, Bits::Eight)]),
@@ -273,6 +274,13 @@ fn a_patch_refuses_overlaps_overruns_and_unpatched_lights() {
     // 8 bits: round(level × 255).
     let f = patch.frame(&[(0, 0.5)]).unwrap();
     assert_eq!(f.universes[&(0, 1)][511], 128);
+    // A gamma of 2.2: round(0.5^2.2 × 255) = round(55.49) = 55.
+    let curved = Patch::new([PatchEntry {
+        gamma: 2.2,
+        ..at(0, 1, Bits::Eight)
+    }])
+    .unwrap();
+    assert_eq!(curved.frame(&[(0, 0.5)]).unwrap().universes[&(0, 1)][0], 55);
 }
 
 fn sacn() -> Protocol {

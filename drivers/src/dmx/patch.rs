@@ -23,13 +23,15 @@ impl Bits {
 
 /// One light's place: an output (index into the dome's outputs), a
 /// universe and its first slot (1-based, as fixtures are addressed).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PatchEntry {
     pub light: u32,
     pub output: usize,
     pub universe: u16,
     pub slot: u16,
     pub bits: Bits,
+    /// The slot value is `round(level^gamma × full scale)` (1: linear).
+    pub gamma: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -52,7 +54,7 @@ pub enum PatchError {
 }
 
 /// The patch of every light on DMX outputs.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Patch {
     /// By light id.
     entries: BTreeMap<u32, PatchEntry>,
@@ -115,6 +117,7 @@ impl Patch {
                 universe: first_universe + (k / DEFAULT_LIGHTS_PER_UNIVERSE) as u16,
                 slot: (k % DEFAULT_LIGHTS_PER_UNIVERSE * 2 + 1) as u16,
                 bits: Bits::Sixteen,
+                gamma: 1.0,
             }
         });
         Self::new(entries).expect("the default patch neither overlaps nor overruns")
@@ -131,6 +134,7 @@ impl Patch {
                 universe: d.universe,
                 slot: d.slot,
                 bits: if d.bits == 8 { Bits::Eight } else { Bits::Sixteen },
+                gamma: d.gamma.unwrap_or(1.0),
             })
         }))
     }
@@ -171,10 +175,15 @@ impl Patch {
                 .get_mut(&(e.output, e.universe))
                 .expect("every entry's universe has a buffer");
             let at = usize::from(e.slot - 1);
+            let drive = if e.gamma == 1.0 {
+                f64::from(*level)
+            } else {
+                f64::from(*level).powf(e.gamma)
+            };
             match e.bits {
-                Bits::Eight => data[at] = (f64::from(*level) * 255.0).round() as u8,
+                Bits::Eight => data[at] = (drive * 255.0).round() as u8,
                 Bits::Sixteen => {
-                    let code = (f64::from(*level) * 65535.0).round() as u16;
+                    let code = (drive * 65535.0).round() as u16;
                     data[at..at + 2].copy_from_slice(&code.to_be_bytes());
                 }
             }
@@ -187,13 +196,18 @@ impl Patch {
     pub fn level_of(&self, light: u32, slots: &[u8]) -> Option<f64> {
         let e = self.entries.get(&light)?;
         let at = usize::from(e.slot - 1);
-        match e.bits {
-            Bits::Eight => slots.get(at).map(|v| f64::from(*v) / 255.0),
+        let drive = match e.bits {
+            Bits::Eight => f64::from(*slots.get(at)?) / 255.0,
             Bits::Sixteen => {
                 let pair = slots.get(at..at + 2)?;
-                Some(f64::from(u16::from_be_bytes([pair[0], pair[1]])) / 65535.0)
+                f64::from(u16::from_be_bytes([pair[0], pair[1]])) / 65535.0
             }
-        }
+        };
+        Some(if e.gamma == 1.0 {
+            drive
+        } else {
+            drive.powf(1.0 / e.gamma)
+        })
     }
 }
 
