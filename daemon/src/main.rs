@@ -16,6 +16,7 @@ mod envmap_cmd;
 mod export_cmd;
 mod figures;
 mod jobs;
+mod leds_cmd;
 mod node_cmd;
 mod nodes_cmd;
 mod offload_cmd;
@@ -51,6 +52,9 @@ enum Command {
     Dome(DomeCommand),
     /// Plan a take: its steps, statistics and a preview.
     Plan(PlanArgs),
+    /// The dome's lights alone, without cameras (bring-up, tests).
+    #[command(subcommand)]
+    Leds(LedsCommand),
     /// Attached devices.
     #[command(subcommand)]
     Devices(DevicesCommand),
@@ -140,6 +144,12 @@ enum DomeCommand {
         /// Number of cameras.
         #[arg(long, default_value_t = 140, value_parser = clap::value_parser!(u32).range(0..=10_000))]
         cameras: u32,
+        /// Patch every light onto this DMX output, `sacn://HOST[:PORT]` or
+        /// `artnet://HOST[:PORT]`: in id order, 16 bits (two slots, coarse
+        /// then fine), 256 lights per universe from universe 1, slot 1. The
+        /// dome then has no LED buses and no sync generator.
+        #[arg(long, value_name = "URL")]
+        led_output: Option<String>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -157,6 +167,64 @@ enum PatternArg {
 enum FormatArg {
     Jsonl,
     Summary,
+}
+
+#[derive(Debug, Subcommand)]
+enum LedsCommand {
+    /// Play a plan on the dome's DMX outputs in real time (software-timed),
+    /// with no cameras: the same plan `lightstage plan` prints for the same
+    /// arguments. Ends dark; SIGINT or SIGTERM ends it dark at once. Prints
+    /// a JSON report (frames, late frames, each output's datagrams and bytes).
+    Play(LedsPlayArgs),
+}
+
+#[derive(Debug, Args)]
+struct LedsPlayArgs {
+    /// Calibration file with `devices.led_outputs` and each light's `dmx`.
+    #[arg(long)]
+    dome: String,
+    #[arg(long, value_enum)]
+    pattern: PatternArg,
+    #[arg(long, value_parser = parse_positive::<u32>)]
+    group_size: Option<u32>,
+    #[arg(long, conflicts_with = "seconds", value_parser = parse_positive::<u64>)]
+    frames: Option<u64>,
+    #[arg(long, value_parser = parse_seconds)]
+    seconds: Option<f64>,
+    #[arg(long, default_value_t = 90.0, value_parser = parse_fps, allow_negative_numbers = true)]
+    fps: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 3)]
+    fully_lit_every: u32,
+    #[arg(long, default_value_t = 8, value_parser = parse_positive::<u32>)]
+    strata: u32,
+    #[arg(long, value_delimiter = ',')]
+    lights: Option<Vec<u32>>,
+    #[arg(long)]
+    no_flash_ack: bool,
+}
+
+impl LedsPlayArgs {
+    /// The `plan` arguments that make the same plan.
+    fn plan_args(&self) -> PlanArgs {
+        PlanArgs {
+            dome: self.dome.clone(),
+            pattern: self.pattern,
+            group_size: self.group_size,
+            frames: self.frames,
+            seconds: self.seconds,
+            fps: self.fps,
+            seed: self.seed,
+            fully_lit_every: self.fully_lit_every,
+            strata: self.strata,
+            lights: self.lights.clone(),
+            exposure_us: None,
+            format: FormatArg::Summary,
+            preview: None,
+            no_flash_ack: self.no_flash_ack,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -286,9 +354,11 @@ fn main() -> ExitCode {
         Command::Dome(DomeCommand::Sim {
             lights,
             cameras,
+            led_output,
             out,
-        }) => plan_cmd::dome_sim(lights, cameras, &out),
+        }) => plan_cmd::dome_sim(lights, cameras, led_output.as_deref(), &out),
         Command::Plan(args) => plan_cmd::plan(&args),
+        Command::Leds(LedsCommand::Play(args)) => leds_cmd::play(&args.plan_args()),
         Command::Capture(args) => capture_cmd::run(&args),
         Command::Serve(args) => serve_main::run(&args),
         Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),

@@ -11,14 +11,52 @@ use lightstage_schemas::{
 
 use crate::{FormatArg, PatternArg, PlanArgs};
 
-pub(crate) fn dome_sim(lights: u32, cameras: u32, out: &Path) -> anyhow::Result<()> {
-    let dome = DomeCalibration::simulated(&SimDomeSpec {
+pub(crate) fn dome_sim(
+    lights: u32,
+    cameras: u32,
+    led_output: Option<&str>,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let mut dome = DomeCalibration::simulated(&SimDomeSpec {
         lights,
         cameras,
         ..SimDomeSpec::default()
     });
+    if let Some(url) = led_output {
+        patch_onto_output(&mut dome, url)?;
+    }
     let text = serde_json::to_string_pretty(&dome)?;
     std::fs::write(out, text + "\n").with_context(|| format!("--out {}", out.display()))?;
+    Ok(())
+}
+
+/// Patches every light of `dome` onto one DMX output by the default patch.
+fn patch_onto_output(dome: &mut DomeCalibration, url: &str) -> anyhow::Result<()> {
+    use lightstage_drivers::dmx::{Bits, OutputUrl, Patch};
+    OutputUrl::parse(url).context("--led-output")?;
+    let ids: Vec<u32> = dome.lights.iter().map(|l| l.id).collect();
+    let patch = Patch::default_for(&ids, 0, 1);
+    for light in &mut dome.lights {
+        let e = patch.entry(light.id).expect("every light is patched");
+        light.dmx = Some(lightstage_schemas::LightDmx {
+            output: 0,
+            universe: e.universe,
+            slot: e.slot,
+            bits: if e.bits == Bits::Eight { 8 } else { 16 },
+            gamma: None,
+        });
+    }
+    dome.devices = Some(lightstage_schemas::DomeDevices {
+        sync: None,
+        led_buses: Default::default(),
+        led_outputs: vec![lightstage_schemas::LedOutput {
+            url: url.to_owned(),
+            max_refresh_hz: lightstage_schemas::DEFAULT_MAX_REFRESH_HZ,
+        }],
+        nodes: Default::default(),
+    });
+    dome.schema_version = dome.schema_version.max(3);
+    dome.validate().context("the patched dome")?;
     Ok(())
 }
 
@@ -103,7 +141,11 @@ fn cli_error(err: PlanError, length: &str) -> anyhow::Error {
     }
 }
 
-pub(crate) fn plan(args: &PlanArgs) -> anyhow::Result<()> {
+/// The dome and the plan `args` make, its limits checked (warnings
+/// printed to stderr).
+pub(crate) fn checked_plan(
+    args: &PlanArgs,
+) -> anyhow::Result<(DomeCalibration, Plan, lightstage_schemas::PlanSummary)> {
     let dome = load_dome(&args.dome)?;
     let cfg = session_config(args, &dome)?;
     let length = if args.frames.is_some() {
@@ -116,6 +158,11 @@ pub(crate) fn plan(args: &PlanArgs) -> anyhow::Result<()> {
     for w in &summary.warnings {
         eprintln!("warning: {w}");
     }
+    Ok((dome, plan, summary))
+}
+
+pub(crate) fn plan(args: &PlanArgs) -> anyhow::Result<()> {
+    let (_, plan, summary) = checked_plan(args)?;
     if let Some(path) = &args.preview {
         let image = preview::render(&plan, 24);
         write_png(path, &image).with_context(|| format!("--preview {}", path.display()))?;

@@ -53,6 +53,15 @@ pub enum PlanError {
         "`photosensitivity_acknowledged`: fully-lit frames would flash at {flash_hz} Hz, inside the 3-60 Hz photosensitive band; set it to true to accept"
     )]
     Photosensitivity { flash_hz: f64 },
+    #[error(
+        "`fps`: {fps_hz} frames a second is faster than devices.led_outputs[{output}] ({url}) takes: its max_refresh_hz is {max_hz}"
+    )]
+    OutputRefresh {
+        output: usize,
+        url: String,
+        fps_hz: f64,
+        max_hz: f64,
+    },
     #[error("frame {frame}: {violation}")]
     Limit {
         frame: u64,

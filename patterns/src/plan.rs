@@ -77,6 +77,7 @@ impl Plan {
                 })
             })
             .collect::<Result<_, _>>()?;
+        check_outputs(dome, &lights, config.fps_millihertz())?;
         if let Some(cams) = &config.cameras
             && let Some(&id) = cams.iter().find(|&&id| dome.camera(id).is_none())
         {
@@ -388,7 +389,7 @@ pub(crate) fn flash_hz(fps_mhz: u64, fully_lit_every: u32) -> f64 {
 }
 
 /// `frame * 1e9 / fps` in integer arithmetic, with fps in millihertz.
-pub(crate) fn t_ns(frame: u64, fps_mhz: u64) -> u64 {
+pub fn t_ns(frame: u64, fps_mhz: u64) -> u64 {
     (u128::from(frame) * 1_000_000_000_000 / u128::from(fps_mhz)) as u64
 }
 
@@ -677,6 +678,33 @@ fn keep_best(candidates: &mut Vec<usize>, score: impl Fn(usize) -> f64) {
         .map(|&s| score(s))
         .fold(f64::NEG_INFINITY, f64::max);
     candidates.retain(|&s| score(s) >= best - 1e-12);
+}
+
+/// Refuses a frame rate above what a DMX output the session's lights use
+/// takes (each frame may change every universe).
+fn check_outputs(
+    dome: &DomeCalibration,
+    lights: &[&lightstage_schemas::Light],
+    fps_mhz: u64,
+) -> Result<(), PlanError> {
+    let Some(outputs) = dome.devices.as_ref().map(|d| &d.led_outputs) else {
+        return Ok(());
+    };
+    let fps_hz = fps_mhz as f64 / 1000.0;
+    for (k, o) in outputs.iter().enumerate() {
+        let used = lights
+            .iter()
+            .any(|l| l.dmx.as_ref().is_some_and(|d| d.output as usize == k));
+        if used && fps_hz > o.max_refresh_hz {
+            return Err(PlanError::OutputRefresh {
+                output: k,
+                url: o.url.clone(),
+                fps_hz,
+                max_hz: o.max_refresh_hz,
+            });
+        }
+    }
+    Ok(())
 }
 
 impl Iterator for Steps<'_> {

@@ -11,6 +11,7 @@
 //! latched (`docs/simulator.md`). The default simulated calibration is
 //! [`lightstage_schemas::DomeCalibration::simulated`].
 
+pub mod dmx_fixture;
 pub mod dome;
 pub mod faults;
 pub mod gige_camera;

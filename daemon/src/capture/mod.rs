@@ -18,6 +18,7 @@
 
 mod camera_loop;
 pub mod cameras;
+pub mod dmx;
 pub mod fps;
 pub mod ingest;
 pub(crate) mod journal;

@@ -125,7 +125,9 @@ impl Patch {
 
     /// The patch of every light of `dome` that has `dmx` (the calibration
     /// has validated slots and overlaps; this checks them again).
-    pub fn from_calibration(dome: &lightstage_schemas::DomeCalibration) -> Result<Self, PatchError> {
+    pub fn from_calibration(
+        dome: &lightstage_schemas::DomeCalibration,
+    ) -> Result<Self, PatchError> {
         Self::new(dome.lights.iter().filter_map(|l| {
             let d = l.dmx.as_ref()?;
             Some(PatchEntry {
@@ -133,7 +135,11 @@ impl Patch {
                 output: d.output as usize,
                 universe: d.universe,
                 slot: d.slot,
-                bits: if d.bits == 8 { Bits::Eight } else { Bits::Sixteen },
+                bits: if d.bits == 8 {
+                    Bits::Eight
+                } else {
+                    Bits::Sixteen
+                },
                 gamma: d.gamma.unwrap_or(1.0),
             })
         }))

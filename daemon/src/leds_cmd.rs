@@ -1,0 +1,122 @@
+//! `lightstage leds play`: a plan on the dome's DMX outputs in real time,
+//! with no cameras. Stages: plan (limits checked before anything is sent),
+//! open the outputs, play on the software frame clock, go dark, report.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use lightstage_daemon::capture::dmx::DmxOutputs;
+use lightstage_daemon::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime, Tick};
+use lightstage_patterns::Plan;
+use serde_json::json;
+
+use crate::PlanArgs;
+
+/// Ticks the frame clock may run ahead of the sender.
+const TICK_QUEUE: usize = 4;
+/// How often a wait for the next tick checks for a stop signal.
+const STOP_POLL: Duration = Duration::from_millis(100);
+
+pub(crate) fn play(args: &PlanArgs) -> anyhow::Result<()> {
+    let (dome, plan, _) = crate::plan_cmd::checked_plan(args)?;
+    let mut outputs = DmxOutputs::open(&dome, plan.light_ids()).map_err(anyhow::Error::new)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let stopped_by = Arc::new(std::sync::Mutex::new(None));
+    {
+        let (stop, stopped_by) = (Arc::clone(&stop), Arc::clone(&stopped_by));
+        crate::signals::on_stop_signal(move |name| {
+            *stopped_by.lock().unwrap_or_else(|p| p.into_inner()) = Some(name);
+            stop.store(true, Ordering::SeqCst);
+        })?;
+    }
+    let started = Instant::now();
+    let played = play_steps(&plan, &mut outputs, &stop);
+    // Dark whatever happened, before any error is reported.
+    let dark = outputs.dark();
+    let (frames, late) = played?;
+    dark.map_err(anyhow::Error::new)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let stopped_by = *stopped_by.lock().unwrap_or_else(|p| p.into_inner());
+    report(&plan, &outputs, frames, late, seconds, stopped_by)
+}
+
+/// Sends each step at its tick; (frames played, late frames).
+fn play_steps(
+    plan: &Plan,
+    outputs: &mut DmxOutputs,
+    stop: &AtomicBool,
+) -> anyhow::Result<(u64, u64)> {
+    let fps_mhz = plan.config().fps_millihertz();
+    let clock = FrameClock::start(
+        MonotonicTime::new(),
+        plan.frame_count(),
+        move |f| lightstage_patterns::t_ns(f, fps_mhz),
+        0,
+        FrameClockConfig::default(),
+        TICK_QUEUE,
+    )
+    .map_err(|e| anyhow::anyhow!("host: {e}"))?;
+    let mut frames = 0;
+    for step in plan.steps() {
+        let Some(tick) = next_tick(&clock, stop) else {
+            break;
+        };
+        debug_assert_eq!(tick.frame, step.frame);
+        outputs
+            .show(&step, tick.deadline_ns)
+            .map_err(anyhow::Error::new)
+            .with_context(|| format!("frame {}", step.frame))?;
+        frames += 1;
+    }
+    Ok((frames, clock.counts().1))
+}
+
+fn next_tick(clock: &FrameClock, stop: &AtomicBool) -> Option<Tick> {
+    loop {
+        if stop.load(Ordering::SeqCst) {
+            return None;
+        }
+        match clock.ticks().recv_timeout(STOP_POLL) {
+            Ok(t) => return Some(t),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return None,
+        }
+    }
+}
+
+fn report(
+    plan: &Plan,
+    outputs: &DmxOutputs,
+    frames: u64,
+    late: u64,
+    seconds: f64,
+    stopped_by: Option<&str>,
+) -> anyhow::Result<()> {
+    let per_output: Vec<_> = outputs
+        .stats()
+        .into_iter()
+        .map(|(url, s)| {
+            json!({
+                "url": url,
+                "data_packets": s.data_packets,
+                "keep_alive_packets": s.keep_alive_packets,
+                "sync_packets": s.sync_packets,
+                "bytes": s.bytes,
+                "bytes_per_frame": s.bytes as f64 / frames.max(1) as f64,
+            })
+        })
+        .collect();
+    let summary = json!({
+        "frames_planned": plan.frame_count(),
+        "frames_played": frames,
+        "late_frames": late,
+        "seconds": seconds,
+        "fps_achieved": if seconds > 0.0 { frames as f64 / seconds } else { 0.0 },
+        "stopped_by": stopped_by,
+        "outputs": per_output,
+    });
+    println!("{summary}");
+    Ok(())
+}
