@@ -1,0 +1,89 @@
+#!/usr/bin/env bash
+# OLA's olad as the independent sACN receiver of `lightstage leds play`.
+# Run it ONLY through tests/netns/run.sh: olad binds to 192.0.2.2 (veth1),
+# and with its default plugins it would broadcast on every interface.
+#
+#   tests/netns/run.sh tests/ola/leds-play-through-olad.sh LIGHTSTAGE WORKDIR -- LEDS-PLAY-ARGS...
+#
+# Writes into WORKDIR (which must exist): dome.json (the default dome
+# patched onto sacn://192.0.2.2), olad.log, show.txt (what ola_recorder
+# recorded of OLA universes 1 and 2) and play.json (leds play's report).
+# Only the E1.31 plugin is enabled; olad runs as `nobody`.
+set -euo pipefail
+if [ "${LIGHTSTAGE_IN_NETNS:-}" != 1 ]; then
+    echo "$0: run me through tests/netns/run.sh" >&2
+    exit 2
+fi
+lightstage=$1 work=$2
+shift 2
+[ "${1:-}" = "--" ] && shift
+
+conf=$(mktemp -d "$work/olad-conf.XXXXXX")
+# Every plugin off but E1.31; olad writes defaults (mostly enabled) for a
+# plugin whose file is missing, so each gets one.
+for p in artnet dummy espnet ftdidmx gpio karate kinet milinst opendmx openpixelcontrol \
+    osc pathport renard sandnet shownet spi stageprofi uartdmx usbdmx usbserial dmx4linux; do
+    echo "enabled = false" > "$conf/ola-$p.conf"
+done
+cat > "$conf/ola-e131.conf" <<CONF
+enabled = true
+ip = 192.0.2.2
+input_ports = 2
+output_ports = 0
+ignore_preview = true
+prepend_hostname = false
+revision = 0.46
+draft_discovery = false
+dscp = 0
+CONF
+chown -R nobody "$conf"
+# setpriv execs the program, so `$!` is the program's own pid.
+nobody=(setpriv --reuid=nobody --regid=nogroup --clear-groups --pdeathsig KILL)
+
+"${nobody[@]}" olad -c "$conf" --no-register-with-dns-sd --no-http -l 3 > "$work/olad.log" 2>&1 &
+olad=$!
+recorder=
+cleanup() {
+    [ -n "$recorder" ] && kill "$recorder" 2>/dev/null || true
+    # olad can hang in its shutdown: a grace of 2 s, then SIGKILL.
+    kill "$olad" 2>/dev/null || true
+    for _ in $(seq 1 20); do
+        kill -0 "$olad" 2>/dev/null || break
+        sleep 0.1
+    done
+    kill -KILL "$olad" 2>/dev/null || true
+}
+trap cleanup EXIT
+
+# Until olad answers RPCs and its E1.31 device exists.
+device=
+for _ in $(seq 1 100); do
+    device=$(ola_dev_info 2>/dev/null | awk '/^Device [0-9]+: E1.31/ {sub(":", "", $2); print $2; exit}') || true
+    [ -n "$device" ] && break
+    sleep 0.1
+done
+if [ -z "$device" ]; then
+    echo "olad did not start its E1.31 device; its log:" >&2
+    cat "$work/olad.log" >&2
+    exit 1
+fi
+# E1.31 input port p listens to the sACN universe its OLA universe names.
+ola_patch -d "$device" -p 0 -u 1 -i
+ola_patch -d "$device" -p 1 -u 2 -i
+
+"$lightstage" dome sim --led-output sacn://192.0.2.2 --out "$work/dome.json"
+"${nobody[@]}" ola_recorder -r "$work/show.txt" -u 1,2 > "$work/recorder.log" 2>&1 &
+recorder=$!
+# Until the recorder has registered for both universes.
+for _ in $(seq 1 100); do
+    grep -q "Registered" "$work/recorder.log" 2>/dev/null && break
+    [ -s "$work/show.txt" ] && break
+    sleep 0.1
+done
+"$lightstage" leds play --dome "$work/dome.json" "$@" > "$work/play.json"
+# The recorder writes a frame as it arrives; the last ones are the play's
+# dark frame. Give the socket a moment to drain, then stop it cleanly.
+sleep 1
+kill -INT "$recorder"
+wait "$recorder" || true
+recorder=
