@@ -25,7 +25,7 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
-all=(gige_receive relight led_bus frame_clock preview render plan nodes ingest u3v_stream_bench jobs)
+all=(gige_receive dmx_send relight led_bus frame_clock preview render plan nodes ingest u3v_stream_bench jobs)
 quick=0
 if [[ "${1:-}" == "--quick" ]]; then
     quick=1
@@ -97,6 +97,7 @@ example() {
 }
 
 bench lightstage-drivers gige_receive "$runs"
+bench lightstage-drivers dmx_send "$runs"
 bench lightstage-dataset relight "$runs"
 bench lightstage-simulator led_bus 1
 bench lightstage-daemon frame_clock 1
