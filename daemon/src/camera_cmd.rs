@@ -18,6 +18,26 @@ pub(crate) enum CameraCommand {
     /// Grab frames: a PNG of the raw mosaic and a JSON sidecar per frame;
     /// prints the stream statistics as JSON.
     Grab(GrabArgs),
+    /// Give the GigE Vision camera with MAC a static address (GVCP
+    /// FORCEIP, broadcast on --interface), for a camera on the wrong
+    /// subnet; then check by discovery that it answers there.
+    ForceIp(ForceIpArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct ForceIpArgs {
+    /// The camera's MAC, aa:bb:cc:dd:ee:ff (from `devices list --discover`).
+    mac: String,
+    /// The address and prefix length to give it, e.g. 192.0.2.21/24.
+    address: String,
+    /// The interface the camera is on.
+    #[arg(long)]
+    interface: String,
+    /// Default gateway (0.0.0.0: none).
+    #[arg(long, default_value = "0.0.0.0")]
+    gateway: Ipv4Addr,
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    timeout_ms: u64,
 }
 
 #[derive(Debug, Args)]
@@ -46,6 +66,67 @@ pub(crate) struct GrabArgs {
 pub(crate) fn run(command: &CameraCommand) -> anyhow::Result<()> {
     match command {
         CameraCommand::Grab(args) => grab(args),
+        CameraCommand::ForceIp(args) => force_ip(args),
+    }
+}
+
+/// `192.0.2.21/24` as an address and its netmask.
+fn address_and_mask(text: &str) -> anyhow::Result<(Ipv4Addr, Ipv4Addr)> {
+    let (ip, prefix) = text
+        .split_once('/')
+        .with_context(|| format!("{text:?}: expected IP/PREFIX, e.g. 192.0.2.21/24"))?;
+    let ip: Ipv4Addr = ip
+        .parse()
+        .with_context(|| format!("{ip:?} is not an IPv4 address"))?;
+    let prefix: u32 = prefix
+        .parse()
+        .ok()
+        .filter(|p| (1..=32).contains(p))
+        .with_context(|| format!("prefix {prefix:?}: expected 1 to 32"))?;
+    let mask = u32::MAX << (32 - prefix);
+    Ok((ip, Ipv4Addr::from(mask)))
+}
+
+fn force_ip(args: &ForceIpArgs) -> anyhow::Result<()> {
+    use lightstage_drivers::gige::discovery;
+    use lightstage_drivers::gige::gvcp::ForceIp;
+    let mac = discovery::parse_mac(&args.mac)
+        .with_context(|| format!("MAC {:?}: expected aa:bb:cc:dd:ee:ff", args.mac))?;
+    let (ip, mask) = address_and_mask(&args.address).context("ADDRESS")?;
+    let on = discovery::interfaces(Some(&args.interface)).context("--interface")?;
+    let timeout = std::time::Duration::from_millis(args.timeout_ms);
+    discovery::force_ip(
+        &on[0],
+        ForceIp {
+            mac,
+            ip: ip.octets(),
+            subnet_mask: mask.octets(),
+            gateway: args.gateway.octets(),
+        },
+        timeout,
+    )?;
+    // The camera says where it is now.
+    let found = discovery::discover(&on, timeout)?;
+    let now = found.iter().find(|d| d.info.mac == mac);
+    match now {
+        Some(d) if d.info.current_ip == ip.octets() => {
+            println!(
+                "{}",
+                json!({
+                    "mac": discovery::format_mac(&mac),
+                    "ip": ip.to_string(),
+                    "subnet_mask": mask.to_string(),
+                    "uri": format!("gige://{ip}"),
+                    "reachable": d.reachable,
+                })
+            );
+            Ok(())
+        }
+        Some(d) => bail!(
+            "the camera acknowledged FORCEIP but reports {}",
+            Ipv4Addr::from(d.info.current_ip)
+        ),
+        None => bail!("the camera acknowledged FORCEIP but no longer answers discovery"),
     }
 }
 

@@ -1,10 +1,48 @@
-//! `lightstage devices list`.
+//! `lightstage devices list [--discover]`.
 
 use std::io::Write;
+use std::time::Duration;
 
+use anyhow::Context;
 use lightstage_drivers::devices::{self, BusListing};
+use lightstage_drivers::gige::discovery::{self, Discovered};
 
-pub(crate) fn list(json: bool) -> anyhow::Result<()> {
+fn gige_json(found: &[Discovered]) -> serde_json::Value {
+    let ip = |o: [u8; 4]| std::net::Ipv4Addr::from(o).to_string();
+    found
+        .iter()
+        .map(|d| {
+            serde_json::json!({
+                "uri": format!("gige://{}", ip(d.info.current_ip)),
+                "model": d.info.model,
+                "manufacturer": d.info.manufacturer,
+                "serial": d.info.serial,
+                "user_name": d.info.user_name,
+                "mac": discovery::format_mac(&d.info.mac),
+                "ip": ip(d.info.current_ip),
+                "subnet_mask": ip(d.info.subnet_mask),
+                "gateway": ip(d.info.gateway),
+                "interface": d.interface,
+                "reachable": d.reachable,
+            })
+        })
+        .collect()
+}
+
+/// Lists the buses, and with `discover` the GigE Vision cameras that
+/// answer a DISCOVERY broadcast within the given milliseconds.
+pub(crate) fn list(json: bool, discover: Option<(Option<&str>, u64)>) -> anyhow::Result<()> {
+    let gige = match discover {
+        Some((interface, ms)) => {
+            let on = discovery::interfaces(interface).context("--discover")?;
+            Some(discovery::discover(&on, Duration::from_millis(ms)).context("--discover")?)
+        }
+        None => None,
+    };
+    list_buses(json, gige.as_deref())
+}
+
+fn list_buses(json: bool, gige: Option<&[Discovered]>) -> anyhow::Result<()> {
     let buses = [
         ("serial", devices::serial()),
         ("hid", devices::hid()),
@@ -25,6 +63,13 @@ pub(crate) fn list(json: bool) -> anyhow::Result<()> {
                 ((*name).to_owned(), v)
             })
             .collect();
+        let mut value = value;
+        if let Some(found) = gige {
+            value.insert(
+                "gige".into(),
+                serde_json::json!({ "devices": gige_json(found) }),
+            );
+        }
         writeln!(out, "{}", serde_json::Value::Object(value))?;
         return Ok(());
     }
@@ -34,6 +79,28 @@ pub(crate) fn list(json: bool) -> anyhow::Result<()> {
             for d in found {
                 writeln!(out, "  {}  {}", d.uri, d.description)?;
             }
+        }
+    }
+    if let Some(found) = gige {
+        writeln!(out, "gige: {} found by discovery", found.len())?;
+        for d in found {
+            let i = &d.info;
+            writeln!(
+                out,
+                "  gige://{}  {} {} serial {} MAC {} mask {} on {}{}",
+                std::net::Ipv4Addr::from(i.current_ip),
+                i.manufacturer,
+                i.model,
+                i.serial,
+                discovery::format_mac(&i.mac),
+                std::net::Ipv4Addr::from(i.subnet_mask),
+                d.interface,
+                if d.reachable {
+                    ""
+                } else {
+                    " (not on this subnet: camera force-ip)"
+                }
+            )?;
         }
     }
     Ok(())

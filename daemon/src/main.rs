@@ -88,6 +88,17 @@ enum Command {
 
 #[derive(Debug, Subcommand)]
 enum SimCommand {
+    /// One simulated GigE Vision camera on ADDRESS:3956, free-running,
+    /// answering DISCOVERY and FORCEIP broadcasts (bring-up, and the
+    /// discovery tests, which run it inside a network namespace). Prints
+    /// `ready gige://ADDRESS MAC` and runs until killed.
+    #[command(hide = true)]
+    GigeCamera {
+        #[arg(long)]
+        address: std::net::Ipv4Addr,
+        #[arg(long, default_value = "SIMGIGE900")]
+        serial: String,
+    },
     /// Run the emulated dome standalone: LED buses on ptys, the sync
     /// generator and the cameras. Prints `KIND ID URI REACH` per device, then
     /// `ready`, and runs until killed.
@@ -131,6 +142,17 @@ enum DevicesCommand {
         /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
+        /// Also find GigE Vision cameras: a GVCP DISCOVERY broadcast on
+        /// every IPv4 interface but loopback (or on --interface). Off by
+        /// default: a plain listing never broadcasts.
+        #[arg(long)]
+        discover: bool,
+        /// The one interface to broadcast on (e.g. eth1).
+        #[arg(long, requires = "discover")]
+        interface: Option<String>,
+        /// How long to collect acknowledges.
+        #[arg(long, default_value_t = 1000, requires = "discover", value_parser = clap::value_parser!(u64).range(1..=60_000))]
+        discover_ms: u64,
     },
 }
 
@@ -361,7 +383,15 @@ fn main() -> ExitCode {
         Command::Leds(LedsCommand::Play(args)) => leds_cmd::play(&args.plan_args()),
         Command::Capture(args) => capture_cmd::run(&args),
         Command::Serve(args) => serve_main::run(&args),
-        Command::Devices(DevicesCommand::List { json }) => devices_cmd::list(json),
+        Command::Devices(DevicesCommand::List {
+            json,
+            discover,
+            interface,
+            discover_ms,
+        }) => devices_cmd::list(
+            json,
+            discover.then_some((interface.as_deref(), discover_ms)),
+        ),
         Command::Sim(SimCommand::Serve {
             dome,
             baud,
@@ -380,6 +410,9 @@ fn main() -> ExitCode {
             faults: lightstage_simulator::faults::SimFaults::new(sim_fault),
         }),
         Command::Sim(SimCommand::Render(args)) => render_cmd::render(&args),
+        Command::Sim(SimCommand::GigeCamera { address, serial }) => {
+            sim_cmd::gige_camera(address, serial)
+        }
         Command::Camera(command) => camera_cmd::run(&command),
         Command::Export(args) => export_cmd::export(&args),
         Command::Take(command) => take_cmd::run(&command),

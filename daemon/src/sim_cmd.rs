@@ -83,3 +83,26 @@ pub(crate) fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `lightstage sim gige-camera`: one discoverable camera until a stop signal.
+pub(crate) fn gige_camera(address: std::net::Ipv4Addr, serial: String) -> anyhow::Result<()> {
+    let camera = lightstage_simulator::gige_camera::SimGigeCamera::spawn(
+        SimGigeConfig {
+            address,
+            serial,
+            discoverable: true,
+            ..SimGigeConfig::default()
+        },
+        None,
+    )
+    .with_context(|| format!("--address {address}: binding {address}:3956"))?;
+    let (tx, rx) = std::sync::mpsc::channel();
+    crate::signals::on_stop_signal(move |_| {
+        let _ = tx.send(());
+    })?;
+    println!("ready {} {}", camera.uri(), camera.mac());
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    let _ = rx.recv();
+    Ok(())
+}

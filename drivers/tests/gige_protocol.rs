@@ -23,7 +23,8 @@ fn gvcp_command_golden_bytes() {
             Command::Discovery,
             5,
             true,
-            vec![0x42, 0x01, 0x00, 0x02, 0x00, 0x00, 0x00, 0x05],
+            // Ack required | allow broadcast ack (0x11), as Aravis sends it.
+            vec![0x42, 0x11, 0x00, 0x02, 0x00, 0x00, 0x00, 0x05],
         ),
         (
             Command::ReadReg {
@@ -406,4 +407,40 @@ proptest! {
         let _ = gvcp::decode_command(&bytes);
         let _ = gvsp::decode(&bytes);
     }
+}
+
+#[test]
+fn forceip_has_the_specs_bytes_and_round_trips() {
+    use lightstage_drivers::gige::gvcp::{self, Command, ForceIp};
+    let f = ForceIp {
+        mac: [0x00, 0x02, 0x6c, 0x73, 0x00, 0x05],
+        ip: [192, 0, 2, 21],
+        subnet_mask: [255, 255, 255, 0],
+        gateway: [192, 0, 2, 1],
+    };
+    let mut out = Vec::new();
+    gvcp::encode_command(&Command::ForceIp(f), 0x0102, true, &mut out).unwrap();
+    // Key 0x42, flags: ack required | allow broadcast ack, FORCEIP_CMD,
+    // 56 payload bytes, request id.
+    let mut want = vec![0x42, 0x11, 0x00, 0x04, 0x00, 56, 0x01, 0x02];
+    let mut body = [0u8; 56];
+    body[2..8].copy_from_slice(&f.mac);
+    body[20..24].copy_from_slice(&f.ip);
+    body[36..40].copy_from_slice(&f.subnet_mask);
+    body[52..56].copy_from_slice(&f.gateway);
+    want.extend(body);
+    assert_eq!(out, want);
+    let decoded = gvcp::decode_command(&out).unwrap();
+    assert_eq!(decoded.command, Command::ForceIp(f));
+    // Its acknowledge has no payload.
+    let ack = gvcp::AckPacket {
+        status: 0,
+        ack_id: 0x0102,
+        payload: gvcp::AckPayload::ForceIp,
+    };
+    gvcp::encode_ack(&ack, &mut out);
+    assert_eq!(out, [0, 0, 0x00, 0x05, 0, 0, 0x01, 0x02]);
+    assert_eq!(gvcp::decode_ack(&out), Ok(ack));
+    // A short FORCEIP is a typed error.
+    assert!(gvcp::decode_command(&want[..40]).is_err());
 }

@@ -84,6 +84,10 @@ pub struct SimGigeConfig {
     /// Where frames come from (in rendered mode set the sensor size to
     /// the rendered size: Width and Height may crop it).
     pub image_source: ImageSource,
+    /// Also answer DISCOVERY and FORCEIP broadcast to 255.255.255.255
+    /// (only on a real interface: loopback carries no broadcast, so tests
+    /// do this inside a network namespace of their own).
+    pub discoverable: bool,
 }
 
 impl SimGigeConfig {
@@ -111,6 +115,7 @@ impl Default for SimGigeConfig {
             zip_xml: false,
             faults: GigeFaults::default(),
             image_source: ImageSource::TestImage,
+            discoverable: false,
         }
     }
 }
@@ -132,6 +137,8 @@ struct State {
     recent: VecDeque<Arc<SentFrame>>,
     faults: GigeFaults,
     stopping: bool,
+    /// FORCEIP asked for this address: the control channel moves there.
+    rebind: Option<Ipv4Addr>,
 }
 
 impl State {
@@ -288,6 +295,7 @@ fn initial_memory(config: &SimGigeConfig) -> Vec<u8> {
         recent: VecDeque::new(),
         faults: GigeFaults::default(),
         stopping: false,
+        rebind: None,
     };
     let last = config.address.octets()[3];
     s.w32(reg::VERSION, 0x0002_0000); // GigE Vision 2.0
@@ -298,7 +306,13 @@ fn initial_memory(config: &SimGigeConfig) -> Vec<u8> {
     s.w32(0x0010, 0x8000_0007); // IP config options: LLA, DHCP, persistent
     s.w32(0x0014, 0x0000_0004); // current: LLA
     s.w32(reg::CURRENT_IP, u32::from(config.address));
-    s.w32(0x0034, 0xFF00_0000); // subnet mask
+    let mask: u32 = if config.address.is_loopback() {
+        0xFF00_0000
+    } else {
+        0xFFFF_FF00
+    };
+    s.w32(reg::CURRENT_SUBNET_MASK, mask);
+    s.w32(reg::CURRENT_GATEWAY, 0);
     put_str(&mut s.memory, reg::MANUFACTURER_NAME, 32, "lightstage");
     put_str(&mut s.memory, reg::MODEL_NAME, 32, "SimGigE");
     put_str(
@@ -387,17 +401,27 @@ impl SimGigeCamera {
                 recent: VecDeque::new(),
                 faults: config.faults.clone(),
                 stopping: false,
+                rebind: None,
             }),
             source: config.image_source.clone(),
             wake: Condvar::new(),
             stop: AtomicBool::new(false),
         });
         let resend_socket = gvsp_socket.try_clone()?;
+        let relayed = if config.discoverable {
+            Some(spawn_discovery_relay(&shared)?)
+        } else {
+            None
+        };
+        let (relayed_rx, relay_thread) = match relayed {
+            Some((rx, t)) => (Some(rx), Some(t)),
+            None => (None, None),
+        };
         let control = {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
                 .name("sim-gvcp".into())
-                .spawn(move || control_loop(&shared, &gvcp, &resend_socket))?
+                .spawn(move || control_loop(&shared, gvcp, &resend_socket, relayed_rx.as_ref()))?
         };
         let streamer = {
             let streaming = Arc::clone(&shared);
@@ -414,10 +438,12 @@ impl SimGigeCamera {
                 }
             }
         };
+        let mut threads = vec![control, streamer];
+        threads.extend(relay_thread);
         Ok(SimGigeCamera {
             address: config.address,
             shared: Arc::new(SharedHandle(shared)),
-            threads: vec![control, streamer],
+            threads,
         })
     }
 
@@ -428,6 +454,15 @@ impl SimGigeCamera {
     /// `gige://127.0.1.N`.
     pub fn uri(&self) -> String {
         format!("gige://{}", self.address)
+    }
+
+    /// Its MAC, `aa:bb:cc:dd:ee:ff`.
+    pub fn mac(&self) -> String {
+        let mac = mac_of(&self.shared.0.lock());
+        mac.iter()
+            .map(|b| format!("{b:02x}"))
+            .collect::<Vec<_>>()
+            .join(":")
     }
 
     /// Frames sent so far.
@@ -476,12 +511,61 @@ impl Drop for SimGigeCamera {
     }
 }
 
-fn control_loop(shared: &Shared, socket: &UdpSocket, gvsp_socket: &UdpSocket) {
+/// Datagrams the discovery socket received, for the control loop.
+type Relayed = std::sync::mpsc::Receiver<(Vec<u8>, SocketAddr)>;
+
+/// A socket on 255.255.255.255:3956 (shared with the other cameras) whose
+/// DISCOVERY and FORCEIP datagrams go to the control loop, which answers
+/// from the camera's own address.
+fn spawn_discovery_relay(
+    shared: &Arc<Shared>,
+) -> std::io::Result<(Relayed, std::thread::JoinHandle<()>)> {
+    let socket = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, None)?;
+    socket.set_reuse_address(true)?;
+    socket.set_broadcast(true)?;
+    socket.bind(&SocketAddrV4::new(Ipv4Addr::BROADCAST, GVCP_PORT).into())?;
+    let socket: UdpSocket = socket.into();
+    socket.set_read_timeout(Some(Duration::from_millis(20)))?;
+    let (tx, rx) = std::sync::mpsc::channel();
+    let shared = Arc::clone(shared);
+    let thread = std::thread::Builder::new()
+        .name("sim-gvcp-discovery".into())
+        .spawn(move || {
+            let mut buf = [0u8; 1500];
+            while !shared.stop.load(Ordering::SeqCst) {
+                if let Ok((n, from)) = socket.recv_from(&mut buf)
+                    && tx.send((buf[..n].to_vec(), from)).is_err()
+                {
+                    return;
+                }
+            }
+        })?;
+    Ok((rx, thread))
+}
+
+/// The camera's MAC, from its bootstrap registers.
+fn mac_of(s: &State) -> [u8; 6] {
+    let high = s.r32(reg::MAC_HIGH).to_be_bytes();
+    let low = s.r32(reg::MAC_LOW).to_be_bytes();
+    [high[2], high[3], low[0], low[1], low[2], low[3]]
+}
+
+fn control_loop(
+    shared: &Shared,
+    mut socket: UdpSocket,
+    gvsp_socket: &UdpSocket,
+    relayed: Option<&Relayed>,
+) {
     let mut rx = [0u8; 1500];
     let mut tx = Vec::with_capacity(600);
     let mut packet = Vec::with_capacity(9000);
     while !shared.stop.load(Ordering::SeqCst) {
-        let (n, from) = match socket.recv_from(&mut rx) {
+        let next = relayed.and_then(|r| r.try_recv().ok()).map(|(d, from)| {
+            let n = d.len().min(rx.len());
+            rx[..n].copy_from_slice(&d[..n]);
+            (n, from)
+        });
+        let (n, from) = match next.map_or_else(|| socket.recv_from(&mut rx), Ok) {
             Ok(r) => r,
             Err(_) => {
                 expire_controller(shared);
@@ -491,6 +575,11 @@ fn control_loop(shared: &Shared, socket: &UdpSocket, gvsp_socket: &UdpSocket) {
         let Ok(cmd) = gvcp::decode_command(&rx[..n]) else {
             continue;
         };
+        if let Command::ForceIp(f) = &cmd.command
+            && f.mac != mac_of(&shared.lock())
+        {
+            continue; // FORCEIP for another device: no answer
+        }
         expire_controller(shared);
         if let Command::PacketResend(r) = &cmd.command {
             resend(shared, gvsp_socket, r, &mut packet);
@@ -505,6 +594,27 @@ fn control_loop(shared: &Shared, socket: &UdpSocket, gvsp_socket: &UdpSocket) {
             };
             gvcp::encode_ack(&ack, &mut tx);
             let _ = socket.send_to(&tx, from);
+        }
+        let rebind = shared.lock().rebind.take();
+        if let Some(ip) = rebind {
+            rebind_control(shared, &mut socket, ip);
+        }
+    }
+}
+
+/// Moves the control channel to `ip` (FORCEIP); on failure the camera
+/// keeps its old address and says so in its registers.
+fn rebind_control(shared: &Shared, socket: &mut UdpSocket, ip: Ipv4Addr) {
+    let bound = UdpSocket::bind(SocketAddrV4::new(ip, GVCP_PORT)).and_then(|s| {
+        s.set_read_timeout(Some(Duration::from_millis(20)))?;
+        Ok(s)
+    });
+    match bound {
+        Ok(s) => *socket = s,
+        Err(_) => {
+            if let Ok(std::net::SocketAddr::V4(old)) = socket.local_addr() {
+                shared.lock().w32(reg::CURRENT_IP, u32::from(*old.ip()));
+            }
         }
     }
 }
@@ -537,6 +647,18 @@ fn handle(shared: &Shared, from: SocketAddr, command: &Command) -> (u16, AckPayl
             status::SUCCESS,
             AckPayload::Discovery(s.memory[..gvcp::DISCOVERY_DATA_LEN].to_vec()),
         ),
+        Command::ForceIp(f) => {
+            // Only while no host controls the camera, as the spec asks.
+            if s.controller.is_some() && !is_controller {
+                return (status::ACCESS_DENIED, AckPayload::ForceIp);
+            }
+            s.w32(reg::CURRENT_IP, u32::from_be_bytes(f.ip));
+            s.w32(reg::CURRENT_SUBNET_MASK, u32::from_be_bytes(f.subnet_mask));
+            s.w32(reg::CURRENT_GATEWAY, u32::from_be_bytes(f.gateway));
+            s.w32(0x0014, 0x0000_0001); // current IP configuration: persistent (static)
+            s.rebind = Some(Ipv4Addr::from(f.ip));
+            (status::SUCCESS, AckPayload::ForceIp)
+        }
         Command::ReadReg { addresses } => {
             let mut values = Vec::with_capacity(addresses.len());
             for &a in addresses {

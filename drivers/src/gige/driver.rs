@@ -109,6 +109,7 @@ pub struct GvcpClient<T> {
 fn name(c: &Command) -> &'static str {
     match c {
         Command::Discovery => "DISCOVERY",
+        Command::ForceIp(_) => "FORCEIP",
         Command::ReadReg { .. } => "READREG",
         Command::WriteReg { .. } => "WRITEREG",
         Command::ReadMem { .. } => "READMEM",

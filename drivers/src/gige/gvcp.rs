@@ -13,6 +13,11 @@ pub const COMMAND_KEY: u8 = 0x42;
 pub const HEADER_LEN: usize = 8;
 /// The flag asking the device for an acknowledge.
 pub const FLAG_ACK_REQUIRED: u8 = 0x01;
+/// DISCOVERY and FORCEIP: the device may broadcast its acknowledge (it may
+/// sit on another subnet than the host).
+pub const FLAG_ALLOW_BROADCAST_ACK: u8 = 0x10;
+/// Bytes of a FORCEIP command's payload.
+pub const FORCEIP_LEN: usize = 56;
 /// PACKETRESEND flag: the command carries 64-bit block and 32-bit packet ids.
 pub const FLAG_EXTENDED_IDS: u8 = 0x10;
 /// The largest READMEM/WRITEMEM data a client sends in one command (Aravis's
@@ -24,6 +29,8 @@ pub const DISCOVERY_DATA_LEN: usize = 0xF8;
 pub mod code {
     pub const DISCOVERY_CMD: u16 = 0x0002;
     pub const DISCOVERY_ACK: u16 = 0x0003;
+    pub const FORCEIP_CMD: u16 = 0x0004;
+    pub const FORCEIP_ACK: u16 = 0x0005;
     pub const PACKETRESEND_CMD: u16 = 0x0040;
     pub const READREG_CMD: u16 = 0x0080;
     pub const READREG_ACK: u16 = 0x0081;
@@ -69,11 +76,33 @@ pub enum GvcpError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Command {
     Discovery,
-    ReadReg { addresses: Vec<u32> },
-    WriteReg { writes: Vec<(u32, u32)> },
-    ReadMem { address: u32, count: u16 },
-    WriteMem { address: u32, data: Vec<u8> },
+    /// Give the device with `mac` a static address (0.0.0.0: restart its
+    /// IP configuration).
+    ForceIp(ForceIp),
+    ReadReg {
+        addresses: Vec<u32>,
+    },
+    WriteReg {
+        writes: Vec<(u32, u32)>,
+    },
+    ReadMem {
+        address: u32,
+        count: u16,
+    },
+    WriteMem {
+        address: u32,
+        data: Vec<u8>,
+    },
     PacketResend(PacketResend),
+}
+
+/// FORCEIP: the device with this MAC takes this address.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ForceIp {
+    pub mac: [u8; 6],
+    pub ip: [u8; 4],
+    pub subnet_mask: [u8; 4],
+    pub gateway: [u8; 4],
 }
 
 /// A request to resend packets `first_packet..=last_packet` of a block.
@@ -121,6 +150,8 @@ pub enum AckPayload {
     WriteMem {
         index: u16,
     },
+    /// FORCEIP done (no payload).
+    ForceIp,
     /// The device needs `timeout_ms` more to answer.
     Pending {
         timeout_ms: u16,
@@ -152,7 +183,23 @@ pub fn encode_command(
     out.clear();
     let ack = if ack_required { FLAG_ACK_REQUIRED } else { 0 };
     match command {
-        Command::Discovery => put_header(out, ack, code::DISCOVERY_CMD, 0, request_id),
+        Command::Discovery => put_header(
+            out,
+            ack | FLAG_ALLOW_BROADCAST_ACK,
+            code::DISCOVERY_CMD,
+            0,
+            request_id,
+        ),
+        Command::ForceIp(f) => {
+            let flags = ack | FLAG_ALLOW_BROADCAST_ACK;
+            put_header(out, flags, code::FORCEIP_CMD, FORCEIP_LEN, request_id);
+            let mut body = [0u8; FORCEIP_LEN];
+            body[2..8].copy_from_slice(&f.mac);
+            body[20..24].copy_from_slice(&f.ip);
+            body[36..40].copy_from_slice(&f.subnet_mask);
+            body[52..56].copy_from_slice(&f.gateway);
+            out.extend_from_slice(&body);
+        }
         Command::ReadReg { addresses } => {
             let len = addresses.len() * 4;
             check_len(len)?;
@@ -253,6 +300,20 @@ pub fn decode_command(bytes: &[u8]) -> Result<CommandPacket, GvcpError> {
     let bad = |what| GvcpError::BadPayload { what, len: p.len() };
     let command = match cmd {
         code::DISCOVERY_CMD => Command::Discovery,
+        code::FORCEIP_CMD => {
+            if p.len() < FORCEIP_LEN {
+                return Err(bad("FORCEIP"));
+            }
+            let four = |at: usize| [p[at], p[at + 1], p[at + 2], p[at + 3]];
+            let mut mac = [0u8; 6];
+            mac.copy_from_slice(&p[2..8]);
+            Command::ForceIp(ForceIp {
+                mac,
+                ip: four(20),
+                subnet_mask: four(36),
+                gateway: four(52),
+            })
+        }
         code::READREG_CMD => {
             if p.is_empty() || p.len() % 4 != 0 {
                 return Err(bad("READREG"));
@@ -330,6 +391,7 @@ pub fn encode_ack(ack: &AckPacket, out: &mut Vec<u8>) {
     out.clear();
     let (answer, len) = match &ack.payload {
         AckPayload::Discovery(d) => (code::DISCOVERY_ACK, d.len()),
+        AckPayload::ForceIp => (code::FORCEIP_ACK, 0),
         AckPayload::ReadReg { values } => (code::READREG_ACK, values.len() * 4),
         AckPayload::WriteReg { .. } => (code::WRITEREG_ACK, 4),
         AckPayload::ReadMem { data, .. } => (code::READMEM_ACK, 4 + data.len()),
@@ -342,6 +404,7 @@ pub fn encode_ack(ack: &AckPacket, out: &mut Vec<u8>) {
     out.extend_from_slice(&ack.ack_id.to_be_bytes());
     match &ack.payload {
         AckPayload::Discovery(d) => out.extend_from_slice(d),
+        AckPayload::ForceIp => {}
         AckPayload::ReadReg { values } => {
             for v in values {
                 out.extend_from_slice(&v.to_be_bytes());
@@ -372,6 +435,7 @@ pub fn decode_ack(bytes: &[u8]) -> Result<AckPacket, GvcpError> {
     let bad = |what| GvcpError::BadPayload { what, len: p.len() };
     let payload = match answer {
         code::DISCOVERY_ACK => AckPayload::Discovery(p.to_vec()),
+        code::FORCEIP_ACK => AckPayload::ForceIp,
         code::READREG_ACK => {
             if p.len() % 4 != 0 {
                 return Err(bad("READREG ack"));
@@ -433,6 +497,8 @@ pub struct DiscoveryInfo {
     pub spec_version_minor: u16,
     pub mac: [u8; 6],
     pub current_ip: [u8; 4],
+    pub subnet_mask: [u8; 4],
+    pub gateway: [u8; 4],
     pub manufacturer: String,
     pub model: String,
     pub device_version: String,
@@ -456,13 +522,14 @@ impl DiscoveryInfo {
         }
         let mut mac = [0u8; 6];
         mac.copy_from_slice(&data[0x0A..0x10]);
-        let mut current_ip = [0u8; 4];
-        current_ip.copy_from_slice(&data[0x24..0x28]);
+        let four = |at: usize| [data[at], data[at + 1], data[at + 2], data[at + 3]];
         Ok(DiscoveryInfo {
             spec_version_major: be16(data, 0),
             spec_version_minor: be16(data, 2),
             mac,
-            current_ip,
+            current_ip: four(0x24),
+            subnet_mask: four(0x34),
+            gateway: four(0x44),
             manufacturer: c_string(&data[0x48..0x68]),
             model: c_string(&data[0x68..0x88]),
             device_version: c_string(&data[0x88..0xA8]),

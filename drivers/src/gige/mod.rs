@@ -8,6 +8,7 @@
 //!   `nix`'s `recvmmsg` (no system library, so no cargo feature).
 
 pub mod backend;
+pub mod discovery;
 pub mod driver;
 pub mod formula;
 pub mod genapi;
