@@ -6,6 +6,7 @@
 //! body. POSTs need the bearer token; GETs are open, as the daemon binds to
 //! loopback by default.
 
+pub mod console;
 pub mod error;
 pub mod metrics;
 pub mod openapi;
@@ -102,7 +103,8 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         )
         .route("/api/v1/metrics", get(metrics_text))
         .route("/metrics", get(metrics_text))
-        .route("/api/v1/openapi.json", get(openapi_json));
+        .route("/api/v1/openapi.json", get(openapi_json))
+        .merge(console::routes());
     // The token check is a layer over every mutating route, so a new POST
     // cannot forget it; it runs before the body is read.
     let mutating = Router::new()

@@ -1,0 +1,105 @@
+// Status: disk free and write rate, nodes, recent events, the takes list.
+
+import { get } from "./api.js";
+import { bytes } from "./format.js";
+import { on, FINAL } from "./state.js";
+
+const $ = (id) => document.getElementById(id);
+
+/** The events list keeps this many, newest first. */
+export const EVENTS_KEPT = 50;
+const STORAGE_POLL_MS = 2000;
+
+function describe(m) {
+  switch (m.event) {
+    case "state":
+      return `${m.take_id}: ${m.state}${m.reason ? ` (${m.reason})` : ""}`;
+    case "segment":
+      return `${m.take_id}: segment ${m.name} ${m.edge}${m.frame == null ? "" : ` at frame ${m.frame}`}`;
+    case "fault":
+      return `FAULT ${m.take_id}: ${m.device} ${m.code}: ${m.message}`;
+    case "lagged":
+      return `the console fell behind and missed ${m.missed} messages; refetched`;
+    default:
+      return JSON.stringify(m);
+  }
+}
+
+function addEvent(m) {
+  const li = document.createElement("li");
+  li.className = m.event === "fault" ? "event fault" : "event";
+  li.dataset.kind = m.event;
+  const time = document.createElement("time");
+  time.textContent = new Date().toLocaleTimeString("en-GB");
+  li.append(time, ` ${describe(m)}`);
+  const list = $("events");
+  list.prepend(li);
+  while (list.children.length > EVENTS_KEPT) list.lastElementChild.remove();
+}
+
+function cell(text) {
+  const td = document.createElement("td");
+  td.textContent = text;
+  return td;
+}
+
+async function refreshTakes() {
+  const answer = await get("/api/v1/takes");
+  if (!answer.ok) return;
+  const body = $("takes-body");
+  body.replaceChildren();
+  for (const t of answer.json) {
+    const tr = document.createElement("tr");
+    tr.dataset.take = t.take_id;
+    const state = cell(t.state);
+    state.className = `state state-${t.state}`;
+    tr.append(
+      cell(t.take_id),
+      state,
+      cell(t.reason || ""),
+      cell(`${t.frames_triggered} / ${t.frames_planned}`),
+      cell(bytes(t.bytes_written)),
+    );
+    body.append(tr);
+  }
+}
+
+async function refreshStorage() {
+  const answer = await get("/api/v1/storage");
+  if (answer.ok) {
+    const s = answer.json;
+    $("disk-free").textContent = `${bytes(s.free_bytes)} of ${bytes(s.total_bytes)} (${s.data_dir})`;
+    $("write-rate").textContent = `${bytes(s.write_bytes_per_s)}/s`;
+  }
+  setTimeout(refreshStorage, STORAGE_POLL_MS);
+}
+
+function showNodes(status) {
+  if (!status.nodes || status.nodes.length === 0) return;
+  const list = $("nodes");
+  list.replaceChildren();
+  for (const n of status.nodes) {
+    const li = document.createElement("li");
+    li.textContent = `${n.name}: ${n.state}, ${n.cameras.length} cameras, ` +
+      `${n.frames_captured} frames, ${n.frames_missing} missing`;
+    list.append(li);
+  }
+}
+
+export function setupStatus() {
+  on("event", addEvent);
+  on("event", (m) => {
+    if (m.event === "state") refreshTakes();
+  });
+  on("take", (take) => {
+    if (take.state === "planned" || FINAL.has(take.state)) refreshTakes();
+  });
+  on("status", (status) => {
+    showNodes(status);
+    if (status.write_bytes_per_s !== undefined) {
+      $("write-rate").textContent = `${bytes(status.write_bytes_per_s)}/s`;
+    }
+  });
+  refreshTakes();
+  refreshStorage();
+}

@@ -1,0 +1,171 @@
+//! The operator console in a real browser: `tests/console/console_test.py`
+//! (Selenium, Debian's chromium and chromedriver) against `lightstage serve
+//! --sim`, then the take the browser made, checked over the API.
+//!
+//! Without chromium, chromedriver or python3-selenium it skips with a
+//! message, except under `CI`, where it fails (`.ci/run` installs them).
+
+mod api_support;
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use api_support::{Response, request};
+use serde_json::Value;
+
+const TOKEN: &str = "console-browser-test-token-0123456789";
+const PYTHON: &str = "/usr/bin/python3";
+const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
+
+/// A running `lightstage serve --sim`, killed when dropped.
+struct Daemon {
+    child: Child,
+    addr: SocketAddr,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn serve(data: &Path) -> Daemon {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["serve", "--sim", "--bind", "127.0.0.1:0", "--data"])
+        .arg(data)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the daemon starts");
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("the daemon logs where it listens")
+            .unwrap();
+        if let Some(rest) = line.strip_prefix("lightstage: listening on ") {
+            break rest.split_whitespace().next().unwrap().parse().unwrap();
+        }
+    };
+    // Keep draining its log so it never blocks on a full pipe; echo it, as
+    // a failed take's reason is there.
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            eprintln!("daemon: {line}");
+        }
+    });
+    Daemon { child, addr }
+}
+
+impl Daemon {
+    fn get(&self, path: &str) -> Response {
+        request(self.addr, "GET", path, &[], None)
+    }
+}
+
+/// What is missing for the browser test, if anything.
+fn missing_browser() -> Option<String> {
+    for path in [PYTHON, CHROMIUM, CHROMEDRIVER] {
+        if !Path::new(path).exists() {
+            return Some(format!("{path} is not installed"));
+        }
+    }
+    let selenium = Command::new(PYTHON)
+        .args(["-c", "import selenium"])
+        .output()
+        .ok()?;
+    (!selenium.status.success()).then(|| format!("selenium is not importable by {PYTHON}"))
+}
+
+fn script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/console/console_test.py")
+}
+
+/// Where the screenshots go: `LIGHTSTAGE_CONSOLE_SCREENSHOTS` (the
+/// regeneration script sets it to `docs/console`), else a temporary one.
+fn screenshots_dir(tmp: &Path) -> PathBuf {
+    std::env::var_os("LIGHTSTAGE_CONSOLE_SCREENSHOTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| tmp.join("screenshots"))
+}
+
+#[test]
+fn the_console_serves_its_files_with_their_headers() {
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let index = daemon.get("/");
+    assert_eq!(index.status, 200);
+    assert_eq!(
+        index.header("content-type"),
+        Some("text/html; charset=utf-8")
+    );
+    assert_eq!(index.header("x-content-type-options"), Some("nosniff"));
+    let csp = index.header("content-security-policy").unwrap();
+    assert!(csp.contains("script-src 'self'"), "{csp}");
+    assert!(csp.contains("frame-ancestors 'none'"), "{csp}");
+    for asset in lightstage_daemon::api::console::ASSETS {
+        let r = daemon.get(&format!("/console/{}", asset.name));
+        assert_eq!(r.status, 200, "{}", asset.name);
+        assert_eq!(r.header("content-type"), Some(asset.content_type));
+        assert_eq!(r.header("cache-control"), Some("no-cache"));
+        assert_eq!(r.body, asset.bytes, "{}", asset.name);
+    }
+    for unknown in ["/console/nope.js", "/console/", "/favicon.ico"] {
+        let r = daemon.get(unknown);
+        assert_eq!(r.status, 404, "{unknown}");
+        assert_eq!(r.json()["error"], "not_found", "{unknown}");
+    }
+}
+
+#[test]
+fn a_take_run_from_the_console_in_chromium() {
+    if let Some(why) = missing_browser() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI needs the browser test: {why}"
+        );
+        eprintln!("skipped: {why} (apt-get install chromium chromium-driver python3-selenium)");
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let daemon = serve(data.path());
+    let shots = screenshots_dir(data.path());
+    let run = Command::new(PYTHON)
+        .arg(script())
+        .args(["--url", &format!("http://{}", daemon.addr)])
+        .args(["--token", TOKEN])
+        .arg("--screenshots")
+        .arg(&shots)
+        .stderr(Stdio::inherit())
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "the browser test failed: {stdout}");
+    let last = stdout.lines().last().expect("the script prints the take");
+    let printed: Value = serde_json::from_str(last).unwrap();
+    let take_id = printed["take_id"].as_str().unwrap();
+
+    // The console drove a real take, and watching it cost the capture
+    // nothing: every triggered frame of every camera is on disk.
+    let take = daemon.get(&format!("/api/v1/takes/{take_id}")).json();
+    assert_eq!(take["state"], "aborted", "{take}");
+    assert_eq!(take["cameras"].as_array().unwrap().len(), 140, "{take}");
+    let triggered = take["frames_triggered"].as_u64().unwrap();
+    assert!(triggered > 90, "{take}");
+    assert_eq!(take["frames_missing"], 0, "{take}");
+    assert_eq!(take["frames_mismatched"], 0, "{take}");
+    for name in [
+        "login.png",
+        "session-error.png",
+        "capturing.png",
+        "camera-dialog.png",
+        "takes.png",
+    ] {
+        assert!(shots.join(name).is_file(), "{name} was not saved");
+    }
+}

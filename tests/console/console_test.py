@@ -1,0 +1,338 @@
+#!/usr/bin/python3
+"""The operator console in a real browser (issue 14).
+
+Drives Debian's chromium through chromedriver with Selenium against a
+running `lightstage serve --sim`: a wrong token then the right one, a session
+with one bad field and its error beside that field, a take on every camera
+with progress and thumbnails, segment marks by button and by shortcut, a
+camera's larger preview, one-click abort, and a browser console free of
+errors. Screenshots at 1280x800 go to --screenshots.
+
+Run by daemon/tests/console_browser.rs; by hand:
+    /usr/bin/python3 tests/console/console_test.py --url http://127.0.0.1:8460 \
+        --token "$(cat lightstage-data/token)" --screenshots /tmp/shots
+
+Prints the take's id as the last line of stdout, as JSON.
+Exit status 0 when every check held.
+"""
+
+import argparse
+import json
+import os
+import struct
+import sys
+
+from selenium import webdriver
+from selenium.common.exceptions import TimeoutException
+from selenium.webdriver.chrome.service import Service
+from selenium.webdriver.common.action_chains import ActionChains
+from selenium.webdriver.common.by import By
+from selenium.webdriver.common.keys import Keys
+from selenium.webdriver.support.ui import Select, WebDriverWait
+
+WIDTH, HEIGHT = 1280, 800
+# Long enough for the checks below to run while it captures (the take is
+# aborted, not completed); the thumbnails take about 14 s a round.
+TAKE_SECONDS = 45
+MIN_THUMBNAILS = 100
+
+# Counts thumbnails that decoded and are not all black (the canvas is
+# same-origin: the images are object URLs of our own fetches).
+NON_BLANK_THUMBNAILS_JS = """
+const canvas = document.createElement("canvas");
+const ctx = canvas.getContext("2d", {willReadFrequently: true});
+let n = 0;
+for (const img of document.querySelectorAll("#camera-grid .tile img")) {
+  if (!img.complete || img.naturalWidth === 0) continue;
+  canvas.width = img.naturalWidth;
+  canvas.height = img.naturalHeight;
+  ctx.drawImage(img, 0, 0);
+  const px = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
+  for (let i = 0; i < px.length; i += 4) {
+    if (px[i] > 16 || px[i + 1] > 16 || px[i + 2] > 16) { n += 1; break; }
+  }
+}
+return n;
+"""
+
+
+class Check(Exception):
+    pass
+
+
+def png_size(path):
+    with open(path, "rb") as f:
+        head = f.read(24)
+    return struct.unpack(">II", head[16:24])
+
+
+class Console:
+    def __init__(self, url, screenshots):
+        options = webdriver.ChromeOptions()
+        options.binary_location = "/usr/bin/chromium"
+        for arg in (
+            "--headless=new",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-dev-shm-usage",
+            "--disable-background-networking",
+            f"--window-size={WIDTH},{HEIGHT}",
+        ):
+            options.add_argument(arg)
+        options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+        self.driver = webdriver.Chrome(
+            service=Service("/usr/bin/chromedriver"), options=options
+        )
+        # The viewport itself is 1280x800, whatever the window decorations.
+        self.driver.execute_cdp_cmd(
+            "Emulation.setDeviceMetricsOverride",
+            {"width": WIDTH, "height": HEIGHT, "deviceScaleFactor": 1, "mobile": False},
+        )
+        self.url = url.rstrip("/")
+        self.screenshots = screenshots
+
+    def quit(self):
+        self.driver.quit()
+
+    def by_id(self, id_):
+        return self.driver.find_element(By.ID, id_)
+
+    def wait(self, what, condition, timeout=20):
+        """Waits for `condition(driver)` to be truthy; fails naming `what`."""
+        try:
+            return WebDriverWait(self.driver, timeout, poll_frequency=0.1).until(condition)
+        except TimeoutException:
+            raise Check(f"timed out after {timeout} s waiting for {what}") from None
+
+    def text_of(self, id_):
+        return self.by_id(id_).text
+
+    def shot(self, name):
+        path = os.path.join(self.screenshots, name)
+        self.driver.save_screenshot(path)
+        size = png_size(path)
+        if size != (WIDTH, HEIGHT):
+            raise Check(f"{name} is {size[0]}x{size[1]}, not {WIDTH}x{HEIGHT}")
+        print(f"console: saved {path}", file=sys.stderr)
+
+    def type_into(self, id_, text):
+        field = self.by_id(id_)
+        field.clear()
+        field.send_keys(text)
+
+    def scroll_to(self, id_):
+        self.driver.execute_script(
+            "document.getElementById(arguments[0]).scrollIntoView({block: 'start'});"
+            "window.scrollBy(0, -64);",
+            id_,
+        )
+
+
+def log_in(c, token):
+    c.driver.get(c.url + "/")
+    c.wait("the login form", lambda d: c.by_id("token").is_displayed())
+    if c.by_id("app").is_displayed():
+        raise Check("the console is open before logging in")
+    c.type_into("token", "not-the-token-0123456789")
+    c.by_id("token").send_keys(Keys.ENTER)
+    c.wait("the wrong-token error", lambda d: "Wrong token" in c.text_of("login-error"))
+    if c.by_id("app").is_displayed():
+        raise Check("a wrong token opened the console")
+    c.shot("login.png")
+    c.type_into("token", token)
+    c.by_id("token").send_keys(Keys.ENTER)
+    c.wait("the console after login", lambda d: c.by_id("app").is_displayed())
+    c.wait("the panels to load", lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready") == "true")
+    kept = c.driver.execute_script("return sessionStorage.getItem('lightstage.token');")
+    if kept != token:
+        raise Check("the token is not kept in sessionStorage")
+    if token in c.driver.current_url:
+        raise Check("the token is in the URL")
+
+
+def field_errors(c):
+    return {
+        e.get_attribute("id"): e.text
+        for e in c.driver.find_elements(By.CSS_SELECTOR, "#session-form .field-error")
+        if e.text
+    }
+
+
+def plan_session(c):
+    Select(c.by_id("kind")).select_by_value("group")
+    Select(c.by_id("duration-unit")).select_by_value("seconds")
+    c.type_into("k", "5")
+    c.type_into("duration", str(TAKE_SECONDS))
+    c.type_into("cameras", "all")
+    c.type_into("fps", "90")
+    # One frame period at 90 fps is 11,111 us: 20,000 is refused.
+    c.type_into("exposure", "20000")
+    c.type_into("gain", "0")
+    if not c.by_id("ack").is_selected():
+        c.by_id("ack").click()
+    c.by_id("plan").click()
+    c.wait("the exposure error", lambda d: c.text_of("exposure-error") != "")
+    errors = field_errors(c)
+    if list(errors) != ["exposure-error"] or c.text_of("form-error"):
+        raise Check(f"expected one error, beside exposure; got {errors} / {c.text_of('form-error')!r}")
+    # Beside the field: in the same row as the input, which is marked invalid.
+    row = c.by_id("exposure-error").find_element(By.XPATH, "..")
+    if not row.find_elements(By.ID, "exposure"):
+        raise Check("the exposure error is not in the exposure input's row")
+    if c.by_id("exposure").get_attribute("aria-invalid") != "true":
+        raise Check("the exposure input is not marked aria-invalid")
+    if "exposure" not in errors["exposure-error"]:
+        raise Check(f"the error does not name the exposure: {errors['exposure-error']!r}")
+    if c.by_id("summary").is_displayed() or c.by_id("start").is_enabled():
+        raise Check("a refused session shows a summary or enables Start")
+    c.scroll_to("session")
+    c.shot("session-error.png")
+
+    c.type_into("exposure", "2500")
+    c.by_id("plan").click()
+    c.wait("the plan summary", lambda d: c.by_id("summary").is_displayed())
+    if field_errors(c):
+        raise Check(f"errors remain after fixing: {field_errors(c)}")
+    summary = c.text_of("summary-list")
+    frames = f"{TAKE_SECONDS * 90:,}"
+    for expected in ("Frames", frames, "On disk", "Peak power", "Mean power", "140"):
+        if expected not in summary:
+            raise Check(f"the summary lacks {expected!r}: {summary!r}")
+    c.wait("Start enabled", lambda d: c.by_id("start").is_enabled())
+    return c.driver.execute_script("return document.querySelector('#summary-list dd').textContent;")
+
+
+def progress_value(c):
+    return float(c.by_id("progress-bar").get_attribute("value"))
+
+
+def capture(c):
+    c.by_id("start").click()
+    c.wait("capturing", lambda d: "capturing" in c.text_of("bar-state"), timeout=60)
+    if not c.by_id("abort").is_enabled():
+        raise Check("Abort is not offered while capturing")
+    c.wait("progress above 0", lambda d: progress_value(c) > 0)
+    first = progress_value(c)
+    c.wait("progress to rise", lambda d: progress_value(c) > first)
+    text = c.text_of("progress-text")
+    if "frames triggered" not in text or c.text_of("eta") in ("", "–"):
+        raise Check(f"progress text {text!r}, ETA {c.text_of('eta')!r}")
+    c.wait(
+        f"{MIN_THUMBNAILS} non-blank thumbnails",
+        lambda d: d.execute_script(NON_BLANK_THUMBNAILS_JS) >= MIN_THUMBNAILS,
+        timeout=TAKE_SECONDS - 10,
+    )
+    c.wait("the dome to show a lit step", lambda d: c.text_of("dome-badge").startswith("Frame "))
+    c.driver.execute_script("window.scrollTo(0, 0);")
+    c.shot("capturing.png")
+
+
+def events_text(c):
+    return c.text_of("events")
+
+
+def mark_segments(c):
+    c.type_into("segment-name", "sentence-1")
+    c.by_id("mark-start").click()
+    c.wait("the segment start event", lambda d: "segment sentence-1 start" in events_text(c))
+    # The shortcut works outside text fields only: typed into the name
+    # field, "]" is part of the name.
+    c.driver.execute_script("document.activeElement.blur();")
+    ActionChains(c.driver).send_keys("]").perform()
+    c.wait("the segment end event (shortcut)", lambda d: "segment sentence-1 end" in events_text(c))
+
+
+def camera_dialog(c):
+    tile = c.driver.find_element(By.CSS_SELECTOR, '#camera-grid .tile[data-camera="7"]')
+    c.driver.execute_script("arguments[0].scrollIntoView({block: 'center'});", tile)
+    tile.send_keys(Keys.ENTER)
+    c.wait("the camera dialog", lambda d: c.by_id("camera-dialog").is_displayed())
+    c.wait(
+        "the larger preview",
+        lambda d: d.execute_script(
+            "const i = document.getElementById('dialog-image');"
+            "return i.complete && i.naturalWidth > 96;"
+        ),
+    )
+    c.shot("camera-dialog.png")
+    ActionChains(c.driver).send_keys(Keys.ESCAPE).perform()
+    c.wait("the dialog to close", lambda d: not c.by_id("camera-dialog").is_displayed())
+
+
+def abort(c, take_id):
+    c.driver.execute_script("window.scrollTo(0, 0);")
+    c.by_id("abort").click()
+    row = f'#takes-body tr[data-take="{take_id}"] td:nth-child(2)'
+    c.wait(
+        "the take aborted in the takes list",
+        lambda d: [e.text for e in d.find_elements(By.CSS_SELECTOR, row)] == ["aborted"],
+    )
+    c.wait("Abort to be withdrawn", lambda d: not c.by_id("abort").is_enabled())
+    c.scroll_to("takes")
+    c.shot("takes.png")
+
+
+# The two refusals the script provokes on purpose: Chrome logs every 4xx
+# answer as a SEVERE network entry. Anything else fails the run.
+EXPECTED_REFUSALS = (
+    ("/api/v1/auth", "401"),
+    ("/api/v1/sessions", "422"),
+)
+
+
+def check_console_log(c):
+    unexpected = []
+    seen = set()
+    for entry in c.driver.get_log("browser"):
+        print(f"console: browser log {entry['level']} {entry['message']}", file=sys.stderr)
+        if entry["level"] != "SEVERE":
+            continue
+        match = next(
+            (
+                r
+                for r in EXPECTED_REFUSALS
+                if entry["source"] == "network" and r[0] in entry["message"] and r[1] in entry["message"] and r not in seen
+            ),
+            None,
+        )
+        if match is None:
+            unexpected.append(entry["message"])
+        else:
+            seen.add(match)
+    if unexpected:
+        raise Check(f"the browser console logged errors: {unexpected}")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--url", required=True)
+    parser.add_argument("--token", required=True)
+    parser.add_argument("--screenshots", required=True)
+    args = parser.parse_args()
+    os.makedirs(args.screenshots, exist_ok=True)
+    c = Console(args.url, args.screenshots)
+    try:
+        log_in(c, args.token)
+        take_id = plan_session(c)
+        capture(c)
+        mark_segments(c)
+        camera_dialog(c)
+        abort(c, take_id)
+        check_console_log(c)
+    except Check as e:
+        print(f"console: FAILED: {e}", file=sys.stderr)
+        try:
+            c.driver.save_screenshot(os.path.join(args.screenshots, "failure.png"))
+            for entry in c.driver.get_log("browser"):
+                print(f"console: browser log {entry['level']} {entry['message']}", file=sys.stderr)
+        finally:
+            c.quit()
+        return 1
+    c.quit()
+    print("console: every check held", file=sys.stderr)
+    print(json.dumps({"take_id": take_id}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
