@@ -131,6 +131,10 @@ async function openDialog(id) {
   const dialog = $("camera-dialog");
   $("dialog-title").textContent = `Camera ${id}`;
   $("dialog-text").textContent = tiles.get(id).counts.textContent;
+  // Never show the previous camera's picture under this one's title.
+  $("dialog-image").removeAttribute("src");
+  if (dialogHolder.url) URL.revokeObjectURL(dialogHolder.url);
+  dialogHolder.url = null;
   if (!dialog.open) dialog.showModal();
   // When nothing is running the pump is idle: fetch the larger one once.
   if (!wanted()) {

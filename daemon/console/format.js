@@ -10,7 +10,8 @@ export function bytes(n) {
     n /= 1000;
     unit += 1;
   }
-  return `${unit === 0 ? n : n.toPrecision(3)} ${UNITS[unit]}`;
+  const digits = unit === 0 ? 0 : n >= 100 ? 0 : n >= 10 ? 1 : 2;
+  return `${n.toFixed(digits)} ${UNITS[unit]}`;
 }
 
 /** 75 -> "1:15"; 3725 -> "1:02:05". */

@@ -105,7 +105,8 @@ function showSummary(created) {
   }
   const warnings = $("summary-warnings");
   warnings.replaceChildren();
-  const all = [...created.warnings, ...(plan.warnings || [])];
+  // The plan's warnings are usually repeated in the answer's own.
+  const all = [...new Set([...created.warnings, ...(plan.warnings || [])])];
   for (const w of all.length ? all : ["no warnings"]) {
     const li = document.createElement("li");
     li.textContent = w;

@@ -251,7 +251,7 @@ def camera_dialog(c):
         "the larger preview",
         lambda d: d.execute_script(
             "const i = document.getElementById('dialog-image');"
-            "return i.complete && i.naturalWidth > 96;"
+            "return i.src.startsWith('blob:') && i.complete && i.naturalWidth > 0;"
         ),
     )
     c.shot("camera-dialog.png")
