@@ -188,8 +188,12 @@ export function setupCameras(cameras) {
     }
     if (take.state === "capturing") roundsAfterEnd = 1;
     if (wanted()) startPump();
-    if (FINAL.has(take.state) || take.state === "capturing") {
-      if (countersHandle === null) pollCounters();
+    if (FINAL.has(take.state)) {
+      // The final counts, whatever poll was pending.
+      clearTimeout(countersHandle);
+      pollCounters();
+    } else if (take.state === "capturing" && countersHandle === null) {
+      pollCounters();
     }
   });
 }
