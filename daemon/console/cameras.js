@@ -29,8 +29,10 @@ const CONDITIONS = {
 const tiles = new Map();
 let order = [];
 let next = 0;
-let pump = null;
-let roundsAfterEnd = 0;
+/** True while the pump's loop runs (fetching, or waiting for its slot). */
+let pumping = false;
+/** One more round once the take has ended and the daemon let it go. */
+let finalRound = false;
 let pausedUntil = 0;
 let dialogCamera = null;
 let countersHandle = null;
@@ -88,16 +90,25 @@ async function preview(id, width) {
 
 /** Thumbnails are wanted while lights may be on, and for a round after. */
 function wanted() {
-  return current.state === "capturing" || (roundsAfterEnd > 0 && FINAL.has(current.state));
+  return (current.state === "capturing" && !ending) || (finalRound && FINAL.has(current.state));
 }
 
+/**
+ * True once the take is being stopped (Stop or Abort was pressed, or every
+ * planned frame is triggered): its cameras are closing and have no frame
+ * to give until the daemon has let the take go.
+ */
+let ending = false;
+
 async function pumpOnce() {
-  pump = null;
-  if (!wanted() || order.length === 0) return;
+  if (!wanted() || order.length === 0) {
+    pumping = false;
+    return;
+  }
   const started = Date.now();
   const wait = pausedUntil - started;
   if (wait > 0) {
-    pump = setTimeout(pumpOnce, wait);
+    setTimeout(pumpOnce, wait);
     return;
   }
   let id;
@@ -115,13 +126,17 @@ async function pumpOnce() {
     if (width === DIALOG_WIDTH_PX) setImage($("dialog-image"), blob, dialogHolder);
     else setImage(tiles.get(id).img, blob, tiles.get(id));
   }
-  if (next % order.length === 0 && FINAL.has(current.state)) roundsAfterEnd = 0;
+  if (next % order.length === 0 && FINAL.has(current.state)) finalRound = false;
   const spacing = 1000 / MAX_PREVIEWS_PER_S - (Date.now() - started);
-  pump = setTimeout(pumpOnce, Math.max(0, spacing));
+  setTimeout(pumpOnce, Math.max(0, spacing));
 }
 
+/** One loop at most, so one request in flight at most. */
 function startPump() {
-  if (pump === null) pump = setTimeout(pumpOnce, 0);
+  if (!pumping) {
+    pumping = true;
+    pumpOnce();
+  }
 }
 
 const dialogHolder = { url: null };
@@ -137,7 +152,7 @@ async function openDialog(id) {
   dialogHolder.url = null;
   if (!dialog.open) dialog.showModal();
   // When nothing is running the pump is idle: fetch the larger one once.
-  if (!wanted()) {
+  if (!pumping) {
     const blob = await preview(id, DIALOG_WIDTH_PX).catch(() => null);
     if (blob) setImage($("dialog-image"), blob, dialogHolder);
   }
@@ -155,6 +170,9 @@ function showCounters(report) {
     t.el.classList.toggle("warn", condition === "behind");
     t.el.classList.toggle("alarm", condition === "stalled" || condition === "incomplete");
     t.el.setAttribute("aria-label", `camera ${c.camera}: ${condition}, ${t.counts.textContent}`);
+    if (c.camera === dialogCamera) {
+      $("dialog-text").textContent = `${condition}: ${t.counts.textContent}`;
+    }
   }
 }
 
@@ -165,6 +183,22 @@ async function pollCounters() {
   const answer = await get(`/api/v1/takes/${encodeURIComponent(id)}/cameras`);
   if (answer.ok) showCounters(answer.json);
   if (lightsMayBeOn()) countersHandle = setTimeout(pollCounters, COUNTERS_POLL_MS);
+}
+
+/**
+ * The final state is announced while the take's cameras are still being
+ * closed, and previews of it answer 404 until the daemon has let the take
+ * go (`active_take` null in its health); it says so again then.
+ */
+async function afterEnd(m) {
+  if (m.event !== "state" || m.take_id !== current.takeId || !FINAL.has(m.state)) return;
+  const health = await get("/api/v1/health");
+  if (!health.ok || health.json.active_take != null) return;
+  if (!finalRound) {
+    finalRound = true;
+    next = 0;
+    startPump();
+  }
 }
 
 export function setupCameras(cameras) {
@@ -179,14 +213,22 @@ export function setupCameras(cameras) {
   $("camera-dialog").addEventListener("close", () => {
     dialogCamera = null;
   });
+  on("event", afterEnd);
+  on("ending", () => {
+    ending = true;
+  });
+  on("status", (status) => {
+    if (status.frames_triggered >= status.frames_planned) ending = true;
+  });
   on("take", (take) => {
     if (take.state === "planned") {
       // Only the take's cameras have frames to show.
       const inTake = new Set(take.cameras);
       order = cameras.map((c) => c.id).filter((id) => inTake.has(id));
       next = 0;
+      finalRound = false;
+      ending = false;
     }
-    if (take.state === "capturing") roundsAfterEnd = 1;
     if (wanted()) startPump();
     if (FINAL.has(take.state)) {
       // The final counts, whatever poll was pending.

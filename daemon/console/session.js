@@ -156,6 +156,8 @@ async function control(action) {
   if (action === "start") {
     current.starting = true;
     emit("take", { ...current });
+  } else {
+    emit("ending", id);
   }
   const answer = await post(`/api/v1/takes/${encodeURIComponent(id)}/${action}`);
   if (action === "start") current.starting = false;

@@ -74,6 +74,14 @@ async function refreshStorage() {
   setTimeout(refreshStorage, STORAGE_POLL_MS);
 }
 
+/** A progress event's counts in the takes list, between refetches. */
+function updateTakeRow(status) {
+  const row = document.querySelector(`#takes-body tr[data-take="${CSS.escape(status.take_id)}"]`);
+  if (!row) return;
+  row.cells[3].textContent = `${status.frames_triggered} / ${status.frames_planned}`;
+  row.cells[4].textContent = bytes(status.bytes_written);
+}
+
 function showNodes(status) {
   if (!status.nodes || status.nodes.length === 0) return;
   const list = $("nodes");
@@ -96,6 +104,7 @@ export function setupStatus() {
   });
   on("status", (status) => {
     showNodes(status);
+    updateTakeRow(status);
     if (status.write_bytes_per_s !== undefined) {
       $("write-rate").textContent = `${bytes(status.write_bytes_per_s)}/s`;
     }

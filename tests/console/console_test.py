@@ -23,7 +23,7 @@ import struct
 import sys
 
 from selenium import webdriver
-from selenium.common.exceptions import TimeoutException
+from selenium.common.exceptions import StaleElementReferenceException, TimeoutException
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
@@ -32,8 +32,9 @@ from selenium.webdriver.support.ui import Select, WebDriverWait
 
 WIDTH, HEIGHT = 1280, 800
 # Long enough for the checks below to run while it captures (the take is
-# aborted, not completed); the thumbnails take about 14 s a round.
-TAKE_SECONDS = 45
+# aborted, not completed); on a loaded 2-core machine the first 100
+# thumbnails took 12 to 24 s.
+TAKE_SECONDS = 60
 MIN_THUMBNAILS = 100
 
 # Counts thumbnails that decoded and are not all black (the canvas is
@@ -88,6 +89,11 @@ class Console:
             "Emulation.setDeviceMetricsOverride",
             {"width": WIDTH, "height": HEIGHT, "deviceScaleFactor": 1, "mobile": False},
         )
+        # Keep every request's timing, to check the thumbnails' rate.
+        self.driver.execute_cdp_cmd(
+            "Page.addScriptToEvaluateOnNewDocument",
+            {"source": "performance.setResourceTimingBufferSize(1000000);"},
+        )
         self.url = url.rstrip("/")
         self.screenshots = screenshots
 
@@ -100,7 +106,12 @@ class Console:
     def wait(self, what, condition, timeout=20):
         """Waits for `condition(driver)` to be truthy; fails naming `what`."""
         try:
-            return WebDriverWait(self.driver, timeout, poll_frequency=0.1).until(condition)
+            return WebDriverWait(
+                self.driver,
+                timeout,
+                poll_frequency=0.1,
+                ignored_exceptions=(StaleElementReferenceException,),
+            ).until(condition)
         except TimeoutException:
             raise Check(f"timed out after {timeout} s waiting for {what}") from None
 
@@ -202,6 +213,33 @@ def plan_session(c):
     return c.driver.execute_script("return document.querySelector('#summary-list dd').textContent;")
 
 
+PREVIEW_TIMINGS_JS = """
+return performance.getEntriesByType("resource")
+  .filter((e) => e.name.includes("/preview.png"))
+  .map((e) => [e.startTime, e.responseEnd]);
+"""
+
+
+def check_preview_rate(c):
+    """At most 10 preview requests in any second, never two at once."""
+    timings = sorted(c.driver.execute_script(PREVIEW_TIMINGS_JS))
+    if len(timings) < MIN_THUMBNAILS:
+        raise Check(f"only {len(timings)} preview requests were timed")
+    for (_, end), (start, _) in zip(timings, timings[1:]):
+        if start < end - 1:
+            raise Check(f"two previews in flight at once: one ended at {end:.0f} ms, one started at {start:.0f} ms")
+    starts = [s for s, _ in timings]
+    busiest = max(sum(1 for t in starts[i:] if t < s + 999) for i, s in enumerate(starts))
+    if busiest > 10:
+        raise Check(f"{busiest} previews started within one second (at most 10)")
+    span_s = (starts[-1] - starts[0]) / 1000
+    print(
+        f"console: {len(starts)} previews over {span_s:.1f} s ({len(starts) / span_s:.1f}/s), "
+        f"at most {busiest} in any second",
+        file=sys.stderr,
+    )
+
+
 def progress_value(c):
     return float(c.by_id("progress-bar").get_attribute("value"))
 
@@ -220,8 +258,9 @@ def capture(c):
     c.wait(
         f"{MIN_THUMBNAILS} non-blank thumbnails",
         lambda d: d.execute_script(NON_BLANK_THUMBNAILS_JS) >= MIN_THUMBNAILS,
-        timeout=TAKE_SECONDS - 10,
+        timeout=TAKE_SECONDS - 15,
     )
+    check_preview_rate(c)
     c.wait("the dome to show a lit step", lambda d: c.text_of("dome-badge").startswith("Frame "))
     c.driver.execute_script("window.scrollTo(0, 0);")
     c.shot("capturing.png")
@@ -262,10 +301,15 @@ def camera_dialog(c):
 def abort(c, take_id):
     c.driver.execute_script("window.scrollTo(0, 0);")
     c.by_id("abort").click()
-    row = f'#takes-body tr[data-take="{take_id}"] td:nth-child(2)'
+    # Read in one script: the list is rebuilt on every state change, so an
+    # element found a moment ago may be gone.
+    row_state = (
+        "return [...document.querySelectorAll('#takes-body tr')]"
+        ".filter((r) => r.dataset.take === arguments[0]).map((r) => r.cells[1].textContent);"
+    )
     c.wait(
         "the take aborted in the takes list",
-        lambda d: [e.text for e in d.find_elements(By.CSS_SELECTOR, row)] == ["aborted"],
+        lambda d: d.execute_script(row_state, take_id) == ["aborted"],
     )
     c.wait("Abort to be withdrawn", lambda d: not c.by_id("abort").is_enabled())
     c.scroll_to("takes")
@@ -319,8 +363,8 @@ def main():
         camera_dialog(c)
         abort(c, take_id)
         check_console_log(c)
-    except Check as e:
-        print(f"console: FAILED: {e}", file=sys.stderr)
+    except Exception as e:  # a Check, or WebDriver's own
+        print(f"console: FAILED: {type(e).__name__}: {e}", file=sys.stderr)
         try:
             c.driver.save_screenshot(os.path.join(args.screenshots, "failure.png"))
             for entry in c.driver.get_log("browser"):
