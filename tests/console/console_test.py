@@ -119,6 +119,11 @@ class Console:
         return self.by_id(id_).text
 
     def shot(self, name):
+        wide = self.driver.execute_script(
+            "return document.documentElement.scrollWidth - window.innerWidth;"
+        )
+        if wide > 0:
+            raise Check(f"{name}: the page scrolls {wide} px sideways at {WIDTH}x{HEIGHT}")
         path = os.path.join(self.screenshots, name)
         self.driver.save_screenshot(path)
         size = png_size(path)
@@ -154,11 +159,26 @@ def log_in(c, token):
     c.by_id("token").send_keys(Keys.ENTER)
     c.wait("the console after login", lambda d: c.by_id("app").is_displayed())
     c.wait("the panels to load", lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-ready") == "true")
+    check_labels(c)
     kept = c.driver.execute_script("return sessionStorage.getItem('lightstage.token');")
     if kept != token:
         raise Check("the token is not kept in sessionStorage")
     if token in c.driver.current_url:
         raise Check("the token is in the URL")
+
+
+UNLABELLED_JS = """
+const named = (el) => (el.labels && el.labels.length > 0) || el.getAttribute("aria-label")
+  || (el.tagName === "BUTTON" && el.textContent.trim() !== "");
+return [...document.querySelectorAll("input, select, button, [role=button], canvas")]
+  .filter((el) => !named(el)).map((el) => el.outerHTML.slice(0, 80));
+"""
+
+
+def check_labels(c):
+    unlabelled = c.driver.execute_script(UNLABELLED_JS)
+    if unlabelled:
+        raise Check(f"controls without a label: {unlabelled}")
 
 
 def field_errors(c):
