@@ -100,9 +100,15 @@ function wanted() {
  */
 let ending = false;
 
+/** The pump's state on the page (`data-thumbnails`), for tests and styles. */
+function setPumping(on) {
+  pumping = on;
+  document.body.dataset.thumbnails = on ? "running" : "idle";
+}
+
 async function pumpOnce() {
   if (!wanted() || order.length === 0) {
-    pumping = false;
+    setPumping(false);
     return;
   }
   const started = Date.now();
@@ -126,7 +132,11 @@ async function pumpOnce() {
     if (width === DIALOG_WIDTH_PX) setImage($("dialog-image"), blob, dialogHolder);
     else setImage(tiles.get(id).img, blob, tiles.get(id));
   }
-  if (next % order.length === 0 && FINAL.has(current.state)) finalRound = false;
+  if (next % order.length === 0 && FINAL.has(current.state) && finalRound) {
+    finalRound = false;
+    // Says on the page which take's thumbnails are final (for tests).
+    document.body.dataset.finalThumbnails = current.takeId;
+  }
   const spacing = 1000 / MAX_PREVIEWS_PER_S - (Date.now() - started);
   setTimeout(pumpOnce, Math.max(0, spacing));
 }
@@ -134,7 +144,7 @@ async function pumpOnce() {
 /** One loop at most, so one request in flight at most. */
 function startPump() {
   if (!pumping) {
-    pumping = true;
+    setPumping(true);
     pumpOnce();
   }
 }
@@ -220,8 +230,10 @@ export function setupCameras(cameras) {
   on("status", (status) => {
     if (status.frames_triggered >= status.frames_planned) ending = true;
   });
+  let shown = null;
   on("take", (take) => {
-    if (take.state === "planned") {
+    if (take.takeId !== shown) {
+      shown = take.takeId;
       // Only the take's cameras have frames to show.
       const inTake = new Set(take.cameras);
       order = cameras.map((c) => c.id).filter((id) => inTake.has(id));

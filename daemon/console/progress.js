@@ -3,7 +3,7 @@
 
 import { get } from "./api.js";
 import { clock } from "./format.js";
-import { current, emit, on, advance, lightsMayBeOn, FINAL } from "./state.js";
+import { current, emit, on, advance, lightsMayBeOn, ACTIVE, FINAL } from "./state.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -65,8 +65,27 @@ async function refetch() {
   if (answer.ok) onStatus(answer.json);
 }
 
+/**
+ * Follows a running take the console did not start (a session script's, or
+ * one from before a reload), so that its Abort is still one click away;
+ * never while the console's own take has its lights on.
+ */
+function adopt(status) {
+  if (lightsMayBeOn() || !ACTIVE.has(status.state)) return false;
+  Object.assign(current, {
+    takeId: status.take_id,
+    state: status.state,
+    framesPlanned: status.frames_planned,
+    cameras: status.cameras,
+    fps: status.fps_achieved,
+    starting: false,
+  });
+  emit("take", { ...current });
+  return true;
+}
+
 function onStatus(status) {
-  if (status.take_id !== current.takeId) return;
+  if (status.take_id !== current.takeId && !adopt(status)) return;
   showStatus(status);
   if (advance(status.take_id, status.state)) emit("take", { ...current });
   emit("status", status);
@@ -74,6 +93,15 @@ function onStatus(status) {
 
 function listen(source, kind, handler) {
   source.addEventListener(kind, (e) => handler(JSON.parse(e.data)));
+}
+
+/** A take already running when the console opens. */
+async function adoptRunning() {
+  const health = await get("/api/v1/health");
+  const id = health.ok ? health.json.active_take : null;
+  if (id == null) return;
+  const answer = await get(`/api/v1/takes/${encodeURIComponent(id)}`);
+  if (answer.ok) onStatus(answer.json);
 }
 
 export function setupProgress() {
@@ -99,4 +127,5 @@ export function setupProgress() {
     render();
   });
   render();
+  adoptRunning();
 }

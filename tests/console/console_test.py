@@ -21,6 +21,7 @@ import json
 import os
 import struct
 import sys
+import urllib.request
 
 from selenium import webdriver
 from selenium.common.exceptions import StaleElementReferenceException, TimeoutException
@@ -334,6 +335,47 @@ def abort(c, take_id):
     c.wait("Abort to be withdrawn", lambda d: not c.by_id("abort").is_enabled())
     c.scroll_to("takes")
     c.shot("takes.png")
+    # The last round of thumbnails after the take: until it ends, another
+    # take starting would leave the round's cameras with no frame (404).
+    c.wait(
+        "the thumbnails' final round",
+        lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-final-thumbnails") == take_id,
+        timeout=40,
+    )
+
+
+def api_post(c, token, path, body=None):
+    data = None if body is None else json.dumps(body).encode()
+    request = urllib.request.Request(c.url + path, data=data, method="POST")
+    request.add_header("Authorization", f"Bearer {token}")
+    if data is not None:
+        request.add_header("Content-Type", "application/json")
+    with urllib.request.urlopen(request, timeout=60) as answer:
+        return json.load(answer)
+
+
+def abort_a_take_started_elsewhere(c, token):
+    """A session script's take: the console follows it and can abort it."""
+    created = api_post(
+        c,
+        token,
+        "/api/v1/sessions",
+        {
+            "pattern": {"kind": "olat"},
+            "duration": {"seconds": 30},
+            "cameras": [0, 1, 2, 3],
+            "photosensitivity_acknowledged": True,
+        },
+    )
+    take_id = created["take_id"]
+    api_post(c, token, f"/api/v1/takes/{take_id}/start")
+    c.wait(
+        "the console to follow the other take",
+        lambda d: take_id in c.text_of("bar-state") and "capturing" in c.text_of("bar-state"),
+    )
+    c.driver.execute_script("window.scrollTo(0, 0);")
+    c.by_id("abort").click()
+    c.wait("the other take to end", lambda d: c.text_of("bar-state") == f"{take_id}: aborted")
 
 
 # The two refusals the script provokes on purpose: Chrome logs every 4xx
@@ -382,6 +424,7 @@ def main():
         mark_segments(c)
         camera_dialog(c)
         abort(c, take_id)
+        abort_a_take_started_elsewhere(c, args.token)
         check_console_log(c)
     except Exception as e:  # a Check, or WebDriver's own
         print(f"console: FAILED: {type(e).__name__}: {e}", file=sys.stderr)
