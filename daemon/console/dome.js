@@ -108,6 +108,7 @@ export async function setupDome() {
   lights = answer.json.lights;
   $("dome-title").textContent = `Dome ${answer.json.dome}: ${lights.length} lights`;
   draw(new Map(), null);
+  poll();
   on("take", () => {
     if (handle === null && current.takeId !== null) poll();
   });
