@@ -28,11 +28,20 @@ const CONDITIONS = {
 /** camera id -> {tile, img, counts, badge, url} */
 const tiles = new Map();
 let order = [];
+/** Index into `order` of the next tile to refresh. */
 let next = 0;
+/** Requests made; every fourth goes to the open dialog. */
+let slots = 0;
 /** True while the pump's loop runs (fetching, or waiting for its slot). */
 let pumping = false;
 /** One more round once the take has ended and the daemon let it go. */
 let finalRound = false;
+/**
+ * True once the take is being stopped (Stop or Abort was pressed, or every
+ * planned frame is triggered): its cameras are closing and have no frame
+ * to give until the daemon has let the take go.
+ */
+let ending = false;
 let pausedUntil = 0;
 let dialogCamera = null;
 let countersHandle = null;
@@ -93,13 +102,6 @@ function wanted() {
   return (current.state === "capturing" && !ending) || (finalRound && FINAL.has(current.state));
 }
 
-/**
- * True once the take is being stopped (Stop or Abort was pressed, or every
- * planned frame is triggered): its cameras are closing and have no frame
- * to give until the daemon has let the take go.
- */
-let ending = false;
-
 /** The pump's state on the page (`data-thumbnails`), for tests and styles. */
 function setPumping(on) {
   pumping = on;
@@ -119,14 +121,15 @@ async function pumpOnce() {
   }
   let id;
   let width = THUMB_WIDTH_PX;
-  if (dialogCamera !== null && next % 4 === 0) {
+  slots += 1;
+  if (dialogCamera !== null && slots % 4 === 0) {
     // The open dialog gets every fourth slot of the same budget.
     id = dialogCamera;
     width = DIALOG_WIDTH_PX;
   } else {
     id = order[next % order.length];
+    next += 1;
   }
-  next += 1;
   const blob = await preview(id, width).catch(() => null);
   if (blob) {
     if (width === DIALOG_WIDTH_PX) setImage($("dialog-image"), blob, dialogHolder);
