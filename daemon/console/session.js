@@ -105,7 +105,7 @@ function showSummary(created) {
   }
   const warnings = $("summary-warnings");
   warnings.replaceChildren();
-  // The plan's warnings are usually repeated in the answer's own.
+  // The answer's warnings include the plan's; a set in case of overlap.
   const all = [...new Set([...created.warnings, ...(plan.warnings || [])])];
   for (const w of all.length ? all : ["no warnings"]) {
     const li = document.createElement("li");

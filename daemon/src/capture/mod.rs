@@ -222,13 +222,8 @@ pub fn plan_take_as(
     }
     let bytes_planned = bytes_per_frame.saturating_mul(frames);
     check_disk(takes_root, bytes_planned)?;
-    let mut warnings = Vec::new();
-    if summary.flash_hz >= 3.0 && summary.flash_hz <= 60.0 {
-        warnings.push(format!(
-            "fully-lit frames flash at {:.1} Hz, inside the photosensitive band",
-            summary.flash_hz
-        ));
-    }
+    // The plan's own warnings (the acknowledged flash among them), once.
+    let warnings = summary.warnings.clone();
     let now = take::unix_now_ns();
     let manifest = TakeManifest {
         schema_version: lightstage_schemas::SCHEMA_VERSION,

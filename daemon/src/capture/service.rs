@@ -239,11 +239,17 @@ impl DomeService {
 const PREVIEW_LOOKBACK_FRAMES: u64 = 1_000;
 
 /// The newest good frame of `camera` in the take at `dir`, read from disk.
-fn preview_from_take(dir: &Path, camera: u32) -> Option<PreviewFrame> {
+/// The newest good frame of `camera` in the take at `dir`, looking back
+/// from `triggered` (a take still ending has journaled fewer frames on
+/// disk than it has written) or the manifest's journaled count.
+fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<PreviewFrame> {
     let take = TakeReader::open(dir).ok()?;
     let cam = take.manifest.calibration.camera(camera)?.clone();
     let file = take.camera(camera).ok()?;
-    let end = take.manifest.frames_journaled;
+    let end = take
+        .manifest
+        .frames_journaled
+        .max(triggered.unwrap_or(0));
     let frame = (end.saturating_sub(PREVIEW_LOOKBACK_FRAMES)..end)
         .rev()
         .find(|f| file.index(*f).is_ok_and(|i| i.slot == take::FrameSlot::Ok))?;
@@ -582,10 +588,11 @@ impl CaptureService for DomeService {
                 pixels: latest.pixels.clone(),
             });
         }
-        let dir = control
-            .and_then(|c| c.status())
-            .map(|s| std::path::PathBuf::from(s.take));
-        dir.and_then(|d| preview_from_take(&d, camera))
+        let status = control.and_then(|c| c.status());
+        status
+            .and_then(|s| {
+                preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered))
+            })
             .ok_or_else(|| ServiceError::NotFound {
                 what: "preview frame (no take has captured one yet) of camera",
                 id: camera.to_string(),
