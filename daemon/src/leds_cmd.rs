@@ -12,14 +12,14 @@ use lightstage_daemon::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime
 use lightstage_patterns::Plan;
 use serde_json::json;
 
-use crate::PlanArgs;
+use crate::ScheduleArgs;
 
 /// Ticks the frame clock may run ahead of the sender.
 const TICK_QUEUE: usize = 4;
 /// How often a wait for the next tick checks for a stop signal.
 const STOP_POLL: Duration = Duration::from_millis(100);
 
-pub(crate) fn play(args: &PlanArgs) -> anyhow::Result<()> {
+pub(crate) fn play(args: &ScheduleArgs) -> anyhow::Result<()> {
     let (dome, plan, _) = crate::plan_cmd::checked_plan(args)?;
     let mut outputs = DmxOutputs::open(&dome, plan.light_ids()).map_err(anyhow::Error::new)?;
     let stop = Arc::new(AtomicBool::new(false));

@@ -197,60 +197,13 @@ enum LedsCommand {
     /// with no cameras: the same plan `lightstage plan` prints for the same
     /// arguments. Ends dark; SIGINT or SIGTERM ends it dark at once. Prints
     /// a JSON report (frames, late frames, each output's datagrams and bytes).
-    Play(LedsPlayArgs),
+    Play(ScheduleArgs),
 }
 
+/// What makes a plan: the dome and the session's schedule. `plan` and
+/// `leds play` share it, so the same arguments make the same plan.
 #[derive(Debug, Args)]
-struct LedsPlayArgs {
-    /// Calibration file with `devices.led_outputs` and each light's `dmx`.
-    #[arg(long)]
-    dome: String,
-    #[arg(long, value_enum)]
-    pattern: PatternArg,
-    #[arg(long, value_parser = parse_positive::<u32>)]
-    group_size: Option<u32>,
-    #[arg(long, conflicts_with = "seconds", value_parser = parse_positive::<u64>)]
-    frames: Option<u64>,
-    #[arg(long, value_parser = parse_seconds)]
-    seconds: Option<f64>,
-    #[arg(long, default_value_t = 90.0, value_parser = parse_fps, allow_negative_numbers = true)]
-    fps: f64,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    #[arg(long, default_value_t = 3)]
-    fully_lit_every: u32,
-    #[arg(long, default_value_t = 8, value_parser = parse_positive::<u32>)]
-    strata: u32,
-    #[arg(long, value_delimiter = ',')]
-    lights: Option<Vec<u32>>,
-    #[arg(long)]
-    no_flash_ack: bool,
-}
-
-impl LedsPlayArgs {
-    /// The `plan` arguments that make the same plan.
-    fn plan_args(&self) -> PlanArgs {
-        PlanArgs {
-            dome: self.dome.clone(),
-            pattern: self.pattern,
-            group_size: self.group_size,
-            frames: self.frames,
-            seconds: self.seconds,
-            fps: self.fps,
-            seed: self.seed,
-            fully_lit_every: self.fully_lit_every,
-            strata: self.strata,
-            lights: self.lights.clone(),
-            exposure_us: None,
-            format: FormatArg::Summary,
-            preview: None,
-            no_flash_ack: self.no_flash_ack,
-        }
-    }
-}
-
-#[derive(Debug, Args)]
-struct PlanArgs {
+struct ScheduleArgs {
     /// Calibration file, or `sim` for the default simulated dome.
     #[arg(long)]
     dome: String,
@@ -283,15 +236,21 @@ struct PlanArgs {
     /// Camera exposure and LED on-time per frame, microseconds.
     #[arg(long)]
     exposure_us: Option<u32>,
+    /// Refuse a plan whose fully-lit frames flash at 3-60 Hz instead of
+    /// acknowledging it with a warning.
+    #[arg(long)]
+    no_flash_ack: bool,
+}
+
+#[derive(Debug, Args)]
+struct PlanArgs {
+    #[command(flatten)]
+    schedule: ScheduleArgs,
     #[arg(long, value_enum, default_value_t = FormatArg::Summary)]
     format: FormatArg,
     /// Write a PNG preview of the strata, groups and first frames.
     #[arg(long)]
     preview: Option<PathBuf>,
-    /// Refuse a plan whose fully-lit frames flash at 3-60 Hz instead of
-    /// acknowledging it with a warning.
-    #[arg(long)]
-    no_flash_ack: bool,
 }
 
 fn parse_positive<T: std::str::FromStr + PartialOrd + From<u8>>(s: &str) -> Result<T, String> {
@@ -380,7 +339,7 @@ fn main() -> ExitCode {
             out,
         }) => plan_cmd::dome_sim(lights, cameras, led_output.as_deref(), &out),
         Command::Plan(args) => plan_cmd::plan(&args),
-        Command::Leds(LedsCommand::Play(args)) => leds_cmd::play(&args.plan_args()),
+        Command::Leds(LedsCommand::Play(args)) => leds_cmd::play(&args),
         Command::Capture(args) => capture_cmd::run(&args),
         Command::Serve(args) => serve_main::run(&args),
         Command::Devices(DevicesCommand::List {

@@ -9,7 +9,7 @@ use lightstage_schemas::{
     DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, TakeLength,
 };
 
-use crate::{FormatArg, PatternArg, PlanArgs};
+use crate::{FormatArg, PatternArg, PlanArgs, ScheduleArgs};
 
 pub(crate) fn dome_sim(
     lights: u32,
@@ -68,7 +68,7 @@ pub(crate) fn load_dome(arg: &str) -> anyhow::Result<DomeCalibration> {
     DomeCalibration::read(Path::new(arg)).context("--dome")
 }
 
-fn session_config(args: &PlanArgs, dome: &DomeCalibration) -> anyhow::Result<SessionConfig> {
+fn session_config(args: &ScheduleArgs, dome: &DomeCalibration) -> anyhow::Result<SessionConfig> {
     let (kind, default_k) = match args.pattern {
         PatternArg::Olat => (PatternKind::Olat, 1),
         PatternArg::Random5 => (PatternKind::Random, 5),
@@ -144,7 +144,7 @@ fn cli_error(err: PlanError, length: &str) -> anyhow::Error {
 /// The dome and the plan `args` make, its limits checked (warnings
 /// printed to stderr).
 pub(crate) fn checked_plan(
-    args: &PlanArgs,
+    args: &ScheduleArgs,
 ) -> anyhow::Result<(DomeCalibration, Plan, lightstage_schemas::PlanSummary)> {
     let dome = load_dome(&args.dome)?;
     let cfg = session_config(args, &dome)?;
@@ -162,7 +162,7 @@ pub(crate) fn checked_plan(
 }
 
 pub(crate) fn plan(args: &PlanArgs) -> anyhow::Result<()> {
-    let (_, plan, summary) = checked_plan(args)?;
+    let (_, plan, summary) = checked_plan(&args.schedule)?;
     if let Some(path) = &args.preview {
         let image = preview::render(&plan, 24);
         write_png(path, &image).with_context(|| format!("--preview {}", path.display()))?;

@@ -8,39 +8,22 @@
 //! (gir1.2-aravis-0.8, python3-gi): without them it skips with a message,
 //! and fails when `CI` is set.
 
+mod peer_support;
+
 use std::path::Path;
 use std::process::Command;
 
 use serde_json::Value;
 
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
-}
-
 fn missing_peer() -> Option<String> {
-    let uid = std::fs::metadata("/proc/self").map(|m| std::os::unix::fs::MetadataExt::uid(&m));
-    if uid.ok() != Some(0) {
-        return Some("needs root for unshare -n".into());
-    }
-    for tool in ["unshare", "arv-fake-gv-camera-0.8"] {
-        let found = Command::new("sh")
-            .args(["-c", &format!("command -v {tool}")])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if !found {
-            return Some(format!("{tool} is not installed"));
-        }
+    if let Some(why) = peer_support::missing(&["unshare", "arv-fake-gv-camera-0.8"]) {
+        return Some(why);
     }
     let gi = Command::new("/usr/bin/python3")
         .args(["-c", "import gi; gi.require_version('Aravis', '0.8')"])
         .output()
         .is_ok_and(|o| o.status.success());
-    if !gi {
-        return Some(
-            "Aravis's GObject bindings (gir1.2-aravis-0.8, python3-gi) are missing".into(),
-        );
-    }
-    None
+    (!gi).then(|| "Aravis's GObject bindings (gir1.2-aravis-0.8, python3-gi) are missing".into())
 }
 
 fn read(dir: &Path, name: &str) -> Value {
@@ -59,8 +42,8 @@ fn discovery_and_force_ip_agree_with_aravis() {
         return;
     }
     let work = tempfile::tempdir().unwrap();
-    let out = Command::new(repo().join("tests/netns/run.sh"))
-        .arg(repo().join("tests/gige/discovery-in-netns.sh"))
+    let out = Command::new(peer_support::repo().join("tests/netns/run.sh"))
+        .arg(peer_support::repo().join("tests/gige/discovery-in-netns.sh"))
         .arg(env!("CARGO_BIN_EXE_lightstage"))
         .arg(work.path())
         .output()

@@ -8,6 +8,8 @@
 //! ola_recorder): without them it skips with a message, and fails when
 //! `CI` is set.
 
+mod peer_support;
+
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
@@ -15,41 +17,15 @@ use std::process::Command;
 use lightstage_patterns::Plan;
 use lightstage_schemas::{DomeCalibration, PatternKind, PatternSpec, SessionConfig, TakeLength};
 
-fn repo() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
-}
-
-/// Why the peer cannot run here, if it cannot.
 fn missing_peer() -> Option<String> {
-    let uid = std::fs::metadata("/proc/self").map(|m| std::os::unix::fs::MetadataExt::uid(&m));
-    if uid.ok() != Some(0) {
-        return Some("needs root for unshare -n".into());
-    }
-    for tool in [
+    peer_support::missing(&[
         "unshare",
         "olad",
         "ola_patch",
         "ola_recorder",
         "ola_dev_info",
         "setpriv",
-    ] {
-        let found = Command::new("sh")
-            .args(["-c", &format!("command -v {tool}")])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if !found {
-            return Some(format!("{tool} is not installed (Debian package `ola`)"));
-        }
-    }
-    None
-}
-
-fn skip_or_fail(why: &str) {
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI is set, so the OLA test must run: {why}"
-    );
-    eprintln!("skipping the OLA test: {why}");
+    ])
 }
 
 /// The OLA show file: each record is `UNIVERSE v,v,...` then a delay line.
@@ -81,8 +57,8 @@ fn dedup(mut v: Vec<Vec<u8>>) -> Vec<Vec<u8>> {
 
 #[test]
 fn olad_receives_every_frame_of_the_plan_over_sacn() {
-    if let Some(why) = missing_peer() {
-        return skip_or_fail(&why);
+    if !peer_support::peer_present("OLA", missing_peer()) {
+        return;
     }
     let work = tempfile::tempdir().unwrap();
     // olad and its recorder run as nobody and write here.
@@ -92,8 +68,8 @@ fn olad_receives_every_frame_of_the_plan_over_sacn() {
     )
     .unwrap();
     let frames = 60u64;
-    let out = Command::new(repo().join("tests/netns/run.sh"))
-        .arg(repo().join("tests/ola/leds-play-through-olad.sh"))
+    let out = Command::new(peer_support::repo().join("tests/netns/run.sh"))
+        .arg(peer_support::repo().join("tests/ola/leds-play-through-olad.sh"))
         .arg(env!("CARGO_BIN_EXE_lightstage"))
         .arg(work.path())
         .args([

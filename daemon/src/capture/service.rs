@@ -246,10 +246,7 @@ fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<
     let take = TakeReader::open(dir).ok()?;
     let cam = take.manifest.calibration.camera(camera)?.clone();
     let file = take.camera(camera).ok()?;
-    let end = take
-        .manifest
-        .frames_journaled
-        .max(triggered.unwrap_or(0));
+    let end = take.manifest.frames_journaled.max(triggered.unwrap_or(0));
     let frame = (end.saturating_sub(PREVIEW_LOOKBACK_FRAMES)..end)
         .rev()
         .find(|f| file.index(*f).is_ok_and(|i| i.slot == take::FrameSlot::Ok))?;
@@ -590,9 +587,7 @@ impl CaptureService for DomeService {
         }
         let status = control.and_then(|c| c.status());
         status
-            .and_then(|s| {
-                preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered))
-            })
+            .and_then(|s| preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered)))
             .ok_or_else(|| ServiceError::NotFound {
                 what: "preview frame (no take has captured one yet) of camera",
                 id: camera.to_string(),
