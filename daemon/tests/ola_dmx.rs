@@ -1,5 +1,5 @@
-//! `lightstage leds play` received by OLA's olad over sACN (E1.31), the
-//! independent implementation: every frame OLA recorded is the plan's,
+//! `lightstage leds play` received by OLA's olad over sACN (E1.31) and over
+//! Art-Net, the independent implementation: every frame OLA recorded is the plan's,
 //! with the default patch's 16-bit split and ordering, and the play ends
 //! dark. olad runs only inside a network namespace of the test's own
 //! (`tests/netns/run.sh`), bound to 192.0.2.2 on a veth pair.
@@ -57,6 +57,17 @@ fn dedup(mut v: Vec<Vec<u8>>) -> Vec<Vec<u8>> {
 
 #[test]
 fn olad_receives_every_frame_of_the_plan_over_sacn() {
+    olad_receives_every_frame_of_the_plan("sacn");
+}
+
+#[test]
+fn olad_receives_every_frame_of_the_plan_over_art_net() {
+    olad_receives_every_frame_of_the_plan("artnet");
+}
+
+/// Plays 60 frames of Group-5 over `protocol` into olad (only that
+/// protocol's plugin enabled) and compares what it recorded with the plan.
+fn olad_receives_every_frame_of_the_plan(protocol: &str) {
     if !peer_support::peer_present("OLA", missing_peer()) {
         return;
     }
@@ -72,6 +83,7 @@ fn olad_receives_every_frame_of_the_plan_over_sacn() {
         .arg(peer_support::repo().join("tests/ola/leds-play-through-olad.sh"))
         .arg(env!("CARGO_BIN_EXE_lightstage"))
         .arg(work.path())
+        .arg(protocol)
         .args([
             "--",
             "--pattern",
@@ -153,5 +165,7 @@ fn olad_receives_every_frame_of_the_plan_over_sacn() {
             "universe {u}: what OLA received is not the plan"
         );
     }
-    assert!(log.contains("sent a termination for universe 1"), "{log}");
+    if protocol == "sacn" {
+        assert!(log.contains("sent a termination for universe 1"), "{log}");
+    }
 }

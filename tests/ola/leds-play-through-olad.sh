@@ -3,28 +3,53 @@
 # Run it ONLY through tests/netns/run.sh: olad binds to 192.0.2.2 (veth1),
 # and with its default plugins it would broadcast on every interface.
 #
-#   tests/netns/run.sh tests/ola/leds-play-through-olad.sh LIGHTSTAGE WORKDIR -- LEDS-PLAY-ARGS...
+#   tests/netns/run.sh tests/ola/leds-play-through-olad.sh LIGHTSTAGE WORKDIR PROTOCOL -- LEDS-PLAY-ARGS...
 #
-# Writes into WORKDIR (which must exist): dome.json (the default dome
-# patched onto sacn://192.0.2.2), olad.log, show.txt (what ola_recorder
-# recorded of OLA universes 1 and 2) and play.json (leds play's report).
-# Only the E1.31 plugin is enabled; olad runs as `nobody`.
+# PROTOCOL is sacn or artnet. Writes into WORKDIR (which must exist):
+# dome.json (the default dome patched onto PROTOCOL://192.0.2.2), olad.log,
+# show.txt (what ola_recorder recorded of OLA universes 1 and 2) and
+# play.json (leds play's report). Only that protocol's plugin is enabled
+# (E1.31 or Art-Net); olad runs as `nobody`.
 set -euo pipefail
 if [ "${LIGHTSTAGE_IN_NETNS:-}" != 1 ]; then
     echo "$0: run me through tests/netns/run.sh" >&2
     exit 2
 fi
-lightstage=$1 work=$2
-shift 2
+lightstage=$1 work=$2 protocol=$3
+shift 3
+case "$protocol" in
+sacn) plugin=e131 ;;
+artnet) plugin=artnet ;;
+*)
+    echo "$0: PROTOCOL is sacn or artnet, not $protocol" >&2
+    exit 2
+    ;;
+esac
 [ "${1:-}" = "--" ] && shift
 
 conf=$(mktemp -d "$work/olad-conf.XXXXXX")
-# Every plugin off but E1.31; olad writes defaults (mostly enabled) for a
-# plugin whose file is missing, so each gets one.
-for p in artnet dummy espnet ftdidmx gpio karate kinet milinst opendmx openpixelcontrol \
+# Every plugin off but the one under test; olad writes defaults (mostly
+# enabled) for a plugin whose file is missing, so each gets one.
+for p in artnet dummy e131 espnet ftdidmx gpio karate kinet milinst opendmx openpixelcontrol \
     osc pathport renard sandnet shownet spi stageprofi uartdmx usbdmx usbserial dmx4linux; do
     echo "enabled = false" > "$conf/ola-$p.conf"
 done
+if [ "$plugin" = artnet ]; then
+    # Port-Address = net:sub-net:universe, and an input port's universe
+    # nibble is the OLA universe it is patched to: 0:0:1 and 0:0:2.
+    cat > "$conf/ola-artnet.conf" <<CONF
+enabled = true
+ip = 192.0.2.2
+net = 0
+subnet = 0
+output_ports = 0
+always_broadcast = false
+use_limited_broadcast = false
+use_loopback = false
+short_name = lightstage-test
+long_name = lightstage test receiver
+CONF
+else
 cat > "$conf/ola-e131.conf" <<CONF
 enabled = true
 ip = 192.0.2.2
@@ -36,6 +61,7 @@ revision = 0.46
 draft_discovery = false
 dscp = 0
 CONF
+fi
 chown -R nobody "$conf"
 # setpriv execs the program, so `$!` is the program's own pid.
 nobody=(setpriv --reuid=nobody --regid=nogroup --clear-groups --pdeathsig KILL)
@@ -55,23 +81,24 @@ cleanup() {
 }
 trap cleanup EXIT
 
-# Until olad answers RPCs and its E1.31 device exists.
+# Until olad answers RPCs and the plugin's device exists.
+if [ "$plugin" = artnet ]; then name=ArtNet; else name=E1.31; fi
 device=
 for _ in $(seq 1 100); do
-    device=$(ola_dev_info 2>/dev/null | awk '/^Device [0-9]+: E1.31/ {sub(":", "", $2); print $2; exit}') || true
+    device=$(ola_dev_info 2>/dev/null | awk -v name="$name" '$1 == "Device" && index($3, name) == 1 {sub(":", "", $2); print $2; exit}') || true
     [ -n "$device" ] && break
     sleep 0.1
 done
 if [ -z "$device" ]; then
-    echo "olad did not start its E1.31 device; its log:" >&2
+    echo "olad did not start its $name device; its log:" >&2
     cat "$work/olad.log" >&2
     exit 1
 fi
-# E1.31 input port p listens to the sACN universe its OLA universe names.
+# Input port p listens to the universe its OLA universe names.
 ola_patch -d "$device" -p 0 -u 1 -i
 ola_patch -d "$device" -p 1 -u 2 -i
 
-"$lightstage" dome sim --led-output sacn://192.0.2.2 --out "$work/dome.json"
+"$lightstage" dome sim --led-output "$protocol://192.0.2.2" --out "$work/dome.json"
 "${nobody[@]}" ola_recorder -r "$work/show.txt" -u 1,2 > "$work/recorder.log" 2>&1 &
 recorder=$!
 # Until the recorder has registered for both universes.
