@@ -7,7 +7,6 @@
 
 mod api_support;
 
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -34,31 +33,7 @@ impl Drop for Daemon {
 }
 
 fn serve(data: &Path) -> Daemon {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args(["serve", "--sim", "--bind", "127.0.0.1:0", "--data"])
-        .arg(data)
-        .env("LIGHTSTAGE_TOKEN", TOKEN)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the daemon starts");
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines
-            .next()
-            .expect("the daemon logs where it listens")
-            .unwrap();
-        if let Some(rest) = line.strip_prefix("lightstage: listening on ") {
-            break rest.split_whitespace().next().unwrap().parse().unwrap();
-        }
-    };
-    // Keep draining its log so it never blocks on a full pipe; echo it, as
-    // a failed take's reason is there.
-    std::thread::spawn(move || {
-        for line in lines.map_while(Result::ok) {
-            eprintln!("daemon: {line}");
-        }
-    });
+    let (child, addr) = api_support::spawn_serve_sim(data, TOKEN, &[], true);
     Daemon { child, addr }
 }
 

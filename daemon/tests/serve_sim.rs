@@ -4,10 +4,9 @@
 
 mod api_support;
 
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 
 use api_support::{Response, request};
 use lightstage_schemas::TakeState;
@@ -37,27 +36,7 @@ fn serve(data: &Path) -> Daemon {
 }
 
 fn serve_with(data: &Path, extra: &[&str]) -> Daemon {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args(["serve", "--sim", "--bind", "127.0.0.1:0", "--data"])
-        .arg(data)
-        .args(extra)
-        .env("LIGHTSTAGE_TOKEN", TOKEN)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the daemon starts");
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines
-            .next()
-            .expect("the daemon logs where it listens")
-            .unwrap();
-        if let Some(rest) = line.strip_prefix("lightstage: listening on ") {
-            break rest.split_whitespace().next().unwrap().parse().unwrap();
-        }
-    };
-    // Keep draining its log so it never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
+    let (child, addr) = api_support::spawn_serve_sim(data, TOKEN, extra, false);
     Daemon { child, addr }
 }
 
