@@ -111,32 +111,17 @@ impl LatchedLog {
     /// light (what [`Self::lit_at`] holds, without building a map).
     pub fn lit_codes_at(&self, trigger: u64) -> Vec<(u32, u16)> {
         let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        let mut out: Vec<(u32, u16)> = Vec::new();
-        let lit = t.get(&trigger).into_iter().flat_map(|e| &e.channels);
-        for (light, level) in lit
-            .filter(|c| c.level > 0)
-            .filter_map(|c| c.light.map(|l| (l, c.level)))
-        {
-            // A light on two channels counts once, the later one, as in `lit_at`.
-            match out.last_mut() {
-                Some(last) if last.0 == light => last.1 = level,
-                _ => out.push((light, level)),
-            }
-        }
-        out
+        t.get(&trigger).map(lit_codes).unwrap_or_default()
     }
 
     /// [`Self::lit_codes_at`] once every bus has recorded edge `trigger`
     /// (any bus, when their number is not declared); `None` before.
     pub fn lit_codes_if_latched(&self, trigger: u64) -> Option<Vec<(u32, u16)>> {
         let expected = self.expected_buses().max(1);
-        let complete = self
-            .triggers
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .get(&trigger)
-            .is_some_and(|e| e.buses.len() >= expected);
-        complete.then(|| self.lit_codes_at(trigger))
+        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        t.get(&trigger)
+            .filter(|e| e.buses.len() >= expected)
+            .map(lit_codes)
     }
 
     /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
@@ -187,6 +172,24 @@ impl LatchedLog {
         }
         done
     }
+}
+
+/// The lit lights of one edge and their level codes, sorted by light.
+fn lit_codes(edge: &Trigger) -> Vec<(u32, u16)> {
+    let mut out: Vec<(u32, u16)> = Vec::new();
+    for (light, level) in edge
+        .channels
+        .iter()
+        .filter(|c| c.level > 0)
+        .filter_map(|c| c.light.map(|l| (l, c.level)))
+    {
+        // A light on two channels counts once, the later one, as in `lit_at`.
+        match out.last_mut() {
+            Some(last) if last.0 == light => last.1 = level,
+            _ => out.push((light, level)),
+        }
+    }
+    out
 }
 
 #[cfg(test)]

@@ -42,7 +42,7 @@ impl Tally {
 
 pub(crate) struct Journal {
     pub(crate) cameras: Vec<u32>,
-    /// Per camera, in the order of `cameras`: the sums below, split up.
+    /// Per camera, in the order of `cameras`: `total`, split up.
     pub(crate) tally: Vec<Tally>,
     /// The newest frame each camera reported: a camera's frames arrive in
     /// trigger order, so any older frame it has not reported never will.
@@ -56,9 +56,7 @@ pub(crate) struct Journal {
     pub(crate) next: u64,
     /// Camera-frames of journaled steps, by status: what the take holds,
     /// so that they always sum to the journaled steps times the cameras.
-    pub(crate) ok: u64,
-    pub(crate) missing: u64,
-    pub(crate) mismatched: u64,
+    pub(crate) total: Tally,
 }
 
 impl Journal {
@@ -72,9 +70,7 @@ impl Journal {
             last_any: Instant::now(),
             pending: BTreeMap::new(),
             next: 0,
-            ok: 0,
-            missing: 0,
-            mismatched: 0,
+            total: Tally::default(),
         }
     }
 
@@ -133,12 +129,6 @@ impl Journal {
                     (*c, status.unwrap_or(CameraFrameStatus::Missing))
                 })
                 .collect();
-            let count = |want| cameras.values().filter(|s| **s == want).count() as u64;
-            let (ok, missing, mismatched) = (
-                count(CameraFrameStatus::Ok),
-                count(CameraFrameStatus::Missing),
-                count(CameraFrameStatus::Mismatch),
-            );
             while patterns.front().is_some_and(|(pf, _)| *pf < f) {
                 patterns.pop_front();
             }
@@ -156,15 +146,12 @@ impl Journal {
                 cameras,
             };
             writer.append_step(&record)?;
-            let cameras = record.cameras;
             // Counted once the record is in the journal: a step whose line
             // could not be written is tried again, not counted again.
-            self.ok += ok;
-            self.missing += missing;
-            self.mismatched += mismatched;
             for (tally, c) in self.tally.iter_mut().zip(&self.cameras) {
-                if let Some(status) = cameras.get(c) {
+                if let Some(status) = record.cameras.get(c) {
                     tally.add(*status);
+                    self.total.add(*status);
                 }
             }
             self.pending.remove(&f);

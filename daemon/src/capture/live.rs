@@ -188,21 +188,32 @@ pub(crate) fn local_counters(journal: &Journal, t: Thresholds) -> Vec<CameraCoun
         .collect()
 }
 
-/// A capture node's cameras, from its last progress (`None`: it has not
-/// answered yet). Their age is the node's, which the controller does not
-/// know, so a silent node camera is `behind`, not `stalled`.
-pub(crate) fn node_counters(
-    node: &str,
-    cameras: &[u32],
-    progress: Option<&[NodeCameraProgress]>,
-    t: Thresholds,
-) -> Vec<CameraCounters> {
-    cameras
+/// A capture node's cameras as it last reported them.
+#[derive(Debug, Clone)]
+pub(crate) struct NodeCameras {
+    pub(crate) node: String,
+    pub(crate) cameras: Vec<u32>,
+    /// `None`: the node has not answered yet.
+    pub(crate) progress: Option<Vec<NodeCameraProgress>>,
+    pub(crate) lost: bool,
+}
+
+/// A capture node's cameras. Their age is the node's, which the controller
+/// does not know, so a silent node camera is `behind`, not `stalled`;
+/// a lost node's cameras are `stalled` until the take ends.
+pub(crate) fn node_counters(n: &NodeCameras, t: Thresholds) -> Vec<CameraCounters> {
+    n.cameras
         .iter()
         .map(|camera| {
-            let p = progress.and_then(|p| p.iter().find(|c| c.camera == *camera));
+            let p = n
+                .progress
+                .as_ref()
+                .and_then(|p| p.iter().find(|c| c.camera == *camera));
             let condition = match p {
-                None => CameraCondition::Unknown,
+                _ if n.lost && !t.ended => CameraCondition::Stalled,
+                None if !t.ended => CameraCondition::Unknown,
+                // Ended without a report: no frame counted missing.
+                None => condition(t, None, None, false),
                 Some(p) => condition(
                     t,
                     p.last_frame,
@@ -212,7 +223,7 @@ pub(crate) fn node_counters(
             };
             CameraCounters {
                 camera: *camera,
-                node: Some(node.to_owned()),
+                node: Some(n.node.clone()),
                 frames_captured: p.map_or(0, |p| p.frames_captured),
                 frames_missing: p.map_or(0, |p| p.frames_missing),
                 frames_mismatched: p.map_or(0, |p| p.frames_mismatched),

@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use lightstage_schemas::{
-    CameraCondition, CameraCounters, DomeCalibration, NodeArmRequest, NodeProgress, NodeStop,
-    NodeSummary, PartState, SessionConfig, TakePart, TakeParts, TakeState,
+    DomeCalibration, NodeArmRequest, NodeProgress, NodeStop, NodeSummary, PartState, SessionConfig,
+    TakePart, TakeParts, TakeState,
 };
 
 use super::CaptureError;
@@ -76,7 +76,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 /// Calls `f` on every client at once, one thread each, in order.
-fn on_each<T: Send>(clients: &[NodeClient], f: impl Fn(usize, &NodeClient) -> T + Sync) -> Vec<T> {
+fn on_each<C: Sync, T: Send>(clients: &[C], f: impl Fn(usize, &C) -> T + Sync) -> Vec<T> {
     std::thread::scope(|scope| {
         let handles: Vec<_> = clients
             .iter()
@@ -312,22 +312,19 @@ impl RemoteParts {
         (total, nodes)
     }
 
-    /// Every node camera's counters as its node last reported them; a lost
-    /// node's cameras are `stalled`.
-    pub(crate) fn cameras(&self, t: super::live::Thresholds) -> Vec<CameraCounters> {
+    /// Every node's cameras as it last reported them.
+    pub(crate) fn cameras(&self) -> Vec<super::live::NodeCameras> {
         let views = lock(&self.views);
-        let mut out = Vec::new();
-        for (view, client) in views.iter().zip(&self.clients) {
-            let progress = view.last.as_ref().map(|p| p.cameras.as_slice());
-            let mut cameras = super::live::node_counters(&client.name, &view.cameras, progress, t);
-            if view.lost.is_some() && !t.ended {
-                for c in &mut cameras {
-                    c.condition = CameraCondition::Stalled;
-                }
-            }
-            out.extend(cameras);
-        }
-        out
+        views
+            .iter()
+            .zip(&self.clients)
+            .map(|(view, client)| super::live::NodeCameras {
+                node: client.name.clone(),
+                cameras: view.cameras.clone(),
+                progress: view.last.as_ref().map(|p| p.cameras.clone()),
+                lost: view.lost.is_some(),
+            })
+            .collect()
     }
 
     /// Ends every node's part after `triggered` triggers and waits for
@@ -498,13 +495,12 @@ const STORAGE_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// Every node's disk, asked of all at once.
 pub(crate) fn node_storage(nodes: &[(NodeClient, String)]) -> Vec<lightstage_schemas::NodeStorage> {
-    let clients: Vec<NodeClient> = nodes.iter().map(|(c, _)| c.clone()).collect();
-    on_each(&clients, |k, c| {
+    on_each(nodes, |_, (c, url)| {
         let answer = c.info(STORAGE_TIMEOUT);
         let info = answer.as_ref().ok();
         lightstage_schemas::NodeStorage {
             name: c.name.clone(),
-            url: nodes[k].1.clone(),
+            url: url.clone(),
             free_bytes: info.and_then(|i| i.free_bytes),
             total_bytes: info.and_then(|i| i.total_bytes),
             write_bytes_per_s: info.and_then(|i| i.write_bytes_per_s),

@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
-    CameraCondition, CameraCounters, EventKind, EventRecord, FpsSource, PartState, ProgressEvent,
-    SessionConfig, TakeOutcome, TakePart, TakeState, TakeStatus, TriggerKind,
+    EventKind, EventRecord, FpsSource, PartState, ProgressEvent, SessionConfig, TakeOutcome,
+    TakePart, TakeState, TakeStatus, TriggerKind,
 };
 
 use super::cameras::{CameraRunner, CameraSettings};
@@ -115,7 +115,7 @@ pub(crate) struct Run<'a> {
     /// The capture nodes' counters, added to the local ones.
     pub(crate) remote: RemoteCounts,
     /// The nodes' cameras as they last reported them.
-    pub(crate) remote_cameras: Vec<CameraCounters>,
+    pub(crate) remote_cameras: Vec<live::NodeCameras>,
     write_rate: RateWindow,
 }
 
@@ -468,21 +468,14 @@ impl<'a> Run<'a> {
     fn publish_cameras(&self, ingest: &Ingest) {
         let thresholds = self.thresholds();
         let mut cameras = live::local_counters(&ingest.journal, thresholds);
-        cameras.extend(self.remote_cameras.iter().cloned().map(|mut c| {
-            if thresholds.ended {
-                c.condition = if c.frames_missing + c.frames_mismatched > 0 {
-                    CameraCondition::Incomplete
-                } else {
-                    CameraCondition::Ok
-                };
-            }
-            c
-        }));
+        for node in &self.remote_cameras {
+            cameras.extend(live::node_counters(node, thresholds));
+        }
         cameras.sort_unstable_by_key(|c| c.camera);
         self.control.live.publish_cameras(cameras);
     }
 
-    pub(crate) fn thresholds(&self) -> live::Thresholds {
+    fn thresholds(&self) -> live::Thresholds {
         live::Thresholds {
             triggered: self.triggered,
             behind_frames: (1_000_000_000 / self.period_ns).max(1),
@@ -497,9 +490,9 @@ impl<'a> Run<'a> {
         // What the journal holds: a frame written after its step was given
         // up on, or for a trigger the control thread never heard of, is on
         // disk but not in the take.
-        self.status.frames_captured = ingest.journal.ok + r.captured;
-        self.status.frames_missing = ingest.journal.missing + r.missing;
-        self.status.frames_mismatched = ingest.journal.mismatched + r.mismatched;
+        self.status.frames_captured = ingest.journal.total.ok + r.captured;
+        self.status.frames_missing = ingest.journal.total.missing + r.missing;
+        self.status.frames_mismatched = ingest.journal.total.mismatched + r.mismatched;
         self.status.bytes_written = ingest.bytes_written() + r.bytes;
     }
 
@@ -696,7 +689,7 @@ pub fn run_take(
         let complete = matches!(run.end, Some((TakeState::Complete, _))) && run.fault.is_none();
         r.finish(run.triggered, !complete);
         (run.remote, run.status.nodes) = r.counts(run.triggered);
-        run.remote_cameras = r.cameras(run.thresholds());
+        run.remote_cameras = r.cameras();
     }
     let status = run.finalize(&ingest, fps);
     if let Some(r) = &remote {
@@ -736,9 +729,9 @@ fn controller_part(dir: &str, state: PartState, local: &[u32], ingest: &Ingest) 
         cameras: local.to_vec(),
         state,
         reason: None,
-        frames_captured: ingest.journal.ok,
-        frames_missing: ingest.journal.missing,
-        frames_mismatched: ingest.journal.mismatched,
+        frames_captured: ingest.journal.total.ok,
+        frames_missing: ingest.journal.total.missing,
+        frames_mismatched: ingest.journal.total.mismatched,
         lost_at_frame: None,
         lost_at_ns: None,
         clock_offset_ns: Some(0),
@@ -793,7 +786,7 @@ fn nodes_pass(run: &mut Run<'_>, remote: &RemoteParts, policy: Option<NodeLossPo
         }
     }
     (run.remote, run.status.nodes) = remote.counts(run.triggered);
-    run.remote_cameras = remote.cameras(run.thresholds());
+    run.remote_cameras = remote.cameras();
 }
 
 /// One pass of the control loop: faults, the ending (lights off first),

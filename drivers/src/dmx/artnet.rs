@@ -88,9 +88,15 @@ impl ArtDmx {
 /// ArtSync: every node outputs the ArtDmx it holds now.
 pub fn encode_sync() -> Vec<u8> {
     let mut out = Vec::with_capacity(SYNC_LEN);
-    header(&mut out, OP_SYNC);
-    out.extend_from_slice(&[0, 0]); // Aux1, Aux2
+    encode_sync_into(&mut out);
     out
+}
+
+/// ArtSync into `out` (cleared first).
+pub fn encode_sync_into(out: &mut Vec<u8>) {
+    out.clear();
+    header(out, OP_SYNC);
+    out.extend_from_slice(&[0, 0]); // Aux1, Aux2
 }
 
 /// Decodes one UDP payload. Never panics, whatever the bytes.

@@ -23,6 +23,13 @@ struct UniverseState {
     last_sent_ns: Option<u64>,
 }
 
+/// A data packet of the output's protocol, reused for every send.
+#[derive(Debug, Clone)]
+enum Template {
+    Sacn(e131::DataPacket),
+    ArtNet(artnet::ArtDmx),
+}
+
 /// What one frame sent.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FrameSent {
@@ -45,6 +52,9 @@ pub struct OutputStats {
 pub struct DmxSender<T: DatagramTransport> {
     transport: T,
     protocol: Protocol,
+    /// The data packet every send fills in: a universe's slots are
+    /// swapped in for the encode and back, so no send allocates.
+    template: Template,
     universes: BTreeMap<u16, UniverseState>,
     sync_sequence: u8,
     buffer: Vec<u8>,
@@ -63,9 +73,34 @@ impl<T: DatagramTransport> std::fmt::Debug for DmxSender<T> {
 
 impl<T: DatagramTransport> DmxSender<T> {
     pub fn new(transport: T, protocol: Protocol) -> Self {
+        let template = match &protocol {
+            Protocol::Sacn {
+                cid,
+                source_name,
+                priority,
+                sync_universe,
+            } => Template::Sacn(e131::DataPacket {
+                cid: *cid,
+                source_name: source_name.clone(),
+                priority: *priority,
+                sync_address: *sync_universe,
+                sequence: 0,
+                options: 0,
+                universe: 1,
+                start_code: 0,
+                slots: Vec::new(),
+            }),
+            Protocol::ArtNet => Template::ArtNet(artnet::ArtDmx {
+                sequence: 1,
+                physical: 0,
+                port_address: 0,
+                slots: Vec::new(),
+            }),
+        };
         Self {
             transport,
             protocol,
+            template,
             universes: BTreeMap::new(),
             sync_sequence: 0,
             buffer: Vec::with_capacity(e131::DATA_HEADER_LEN + e131::MAX_SLOTS),
@@ -155,41 +190,30 @@ impl<T: DatagramTransport> DmxSender<T> {
             .universes
             .get_mut(&universe)
             .expect("a sent universe has state");
-        let encoded = match &self.protocol {
-            Protocol::Sacn {
-                cid,
-                source_name,
-                priority,
-                sync_universe,
-            } => {
-                let packet = e131::DataPacket {
-                    cid: *cid,
-                    source_name: source_name.clone(),
-                    priority: *priority,
-                    sync_address: *sync_universe,
-                    sequence: state.sequence,
-                    options,
-                    universe,
-                    start_code: 0,
-                    slots: state.last.clone(),
-                };
+        let encoded = match &mut self.template {
+            Template::Sacn(packet) => {
+                packet.sequence = state.sequence;
+                packet.options = options;
+                packet.universe = universe;
+                std::mem::swap(&mut packet.slots, &mut state.last);
+                let encoded = packet.encode_into(&mut self.buffer);
+                std::mem::swap(&mut packet.slots, &mut state.last);
                 state.sequence = state.sequence.wrapping_add(1);
-                packet.encode_into(&mut self.buffer).map_err(DmxError::from)
+                encoded.map_err(DmxError::from)
             }
-            Protocol::ArtNet => {
-                let packet = artnet::ArtDmx {
-                    sequence: state.sequence.max(1),
-                    physical: 0,
-                    port_address: universe,
-                    slots: state.last.clone(),
-                };
+            Template::ArtNet(packet) => {
+                packet.sequence = state.sequence.max(1);
+                packet.port_address = universe;
+                std::mem::swap(&mut packet.slots, &mut state.last);
+                let encoded = packet.encode_into(&mut self.buffer);
+                std::mem::swap(&mut packet.slots, &mut state.last);
                 // 1..=255: 0 would switch the receiver's re-ordering off.
                 state.sequence = if state.sequence == 255 {
                     1
                 } else {
                     state.sequence.max(1) + 1
                 };
-                packet.encode_into(&mut self.buffer).map_err(DmxError::from)
+                encoded.map_err(DmxError::from)
             }
         };
         encoded?;
@@ -197,7 +221,7 @@ impl<T: DatagramTransport> DmxSender<T> {
     }
 
     fn send_sync(&mut self) -> Result<(), DmxError> {
-        self.buffer = match &self.protocol {
+        match &self.protocol {
             Protocol::Sacn {
                 cid, sync_universe, ..
             } => {
@@ -207,10 +231,10 @@ impl<T: DatagramTransport> DmxSender<T> {
                     sync_address: *sync_universe,
                 };
                 self.sync_sequence = self.sync_sequence.wrapping_add(1);
-                p.encode()
+                p.encode_into(&mut self.buffer);
             }
-            Protocol::ArtNet => artnet::encode_sync(),
-        };
+            Protocol::ArtNet => artnet::encode_sync_into(&mut self.buffer),
+        }
         self.stats.sync_packets += 1;
         self.transmit()
     }

@@ -159,13 +159,19 @@ impl DataPacket {
 impl SyncPacket {
     pub fn encode(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(SYNC_LEN);
-        root_layer(&mut out, SYNC_LEN, VECTOR_ROOT_E131_EXTENDED, &self.cid);
+        self.encode_into(&mut out);
+        out
+    }
+
+    /// Writes the packet's bytes into `out` (cleared first).
+    pub fn encode_into(&self, out: &mut Vec<u8>) {
+        out.clear();
+        root_layer(out, SYNC_LEN, VECTOR_ROOT_E131_EXTENDED, &self.cid);
         out.extend_from_slice(&flags_and_length(SYNC_LEN - 38));
         out.extend_from_slice(&VECTOR_E131_EXTENDED_SYNCHRONIZATION.to_be_bytes());
         out.push(self.sequence);
         out.extend_from_slice(&self.sync_address.to_be_bytes());
         out.extend_from_slice(&[0, 0]);
-        out
     }
 }
 
