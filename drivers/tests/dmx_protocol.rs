@@ -324,7 +324,9 @@ fn an_output_sends_what_changed_then_a_sync_and_keeps_alive() {
     let s = out
         .send_frame([(1, a.as_slice()), (2, b.as_slice())], t)
         .unwrap();
-    assert_eq!((s.data_packets, s.sync_packets, s.bytes), (0, 0, 0));
+    // Nothing changed, yet the frame is still a sync edge.
+    assert_eq!((s.data_packets, s.sync_packets, s.bytes), (0, 1, 49));
+    assert!(out.last_frame().is_empty());
     // One universe changes: only it is sent.
     let c = vec![3u8; 4];
     t += period;
@@ -343,6 +345,11 @@ fn an_output_sends_what_changed_then_a_sync_and_keeps_alive() {
         .unwrap();
     assert_eq!(s.data_packets, 2, "a keep-alive and a repeat of the change");
     assert_eq!(out.stats().keep_alive_packets, 1);
+    let log = out.last_frame();
+    assert_eq!((log[0].universe, log[0].keep_alive), (1, true), "{log:?}");
+    assert_eq!((log[1].universe, log[1].keep_alive), (2, false), "{log:?}");
+    // Universe 1 sent frames 0-3 (seq 0-3), then this keep-alive: seq 4.
+    assert_eq!(log[0].sequence, 4, "{log:?}");
     // Per-universe sequence numbers count every packet of the universe.
     let seq: Vec<u8> = decoded(&out.transport().sent)
         .iter()

@@ -23,6 +23,16 @@ struct UniverseState {
     last_sent_ns: Option<u64>,
 }
 
+impl UniverseState {
+    /// The sequence number the next data packet carries (Art-Net skips 0).
+    fn sequence_on_wire(&self, protocol: &Protocol) -> u8 {
+        match protocol {
+            Protocol::Sacn { .. } => self.sequence,
+            Protocol::ArtNet => self.sequence.max(1),
+        }
+    }
+}
+
 /// A data packet of the output's protocol, reused for every send.
 #[derive(Debug, Clone)]
 enum Template {
@@ -59,6 +69,17 @@ pub struct DmxSender<T: DatagramTransport> {
     sync_sequence: u8,
     buffer: Vec<u8>,
     stats: OutputStats,
+    /// The data packets of the last frame, in the order sent.
+    last_frame: Vec<SentData>,
+}
+
+/// One data packet a frame sent: its universe and sequence number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SentData {
+    pub universe: u16,
+    pub sequence: u8,
+    /// Sent because the universe was due its keep-alive, not a change.
+    pub keep_alive: bool,
 }
 
 impl<T: DatagramTransport> std::fmt::Debug for DmxSender<T> {
@@ -105,11 +126,18 @@ impl<T: DatagramTransport> DmxSender<T> {
             sync_sequence: 0,
             buffer: Vec::with_capacity(e131::DATA_HEADER_LEN + e131::MAX_SLOTS),
             stats: OutputStats::default(),
+            last_frame: Vec::new(),
         }
     }
 
     pub fn stats(&self) -> OutputStats {
         self.stats
+    }
+
+    /// The data packets [`Self::send_frame`] sent last (a packet log, for
+    /// checking a receiver's sequence handling against what was sent).
+    pub fn last_frame(&self) -> &[SentData] {
+        &self.last_frame
     }
 
     pub fn protocol(&self) -> &Protocol {
@@ -130,12 +158,14 @@ impl<T: DatagramTransport> DmxSender<T> {
     ) -> Result<FrameSent, DmxError> {
         let mut sent = FrameSent::default();
         let bytes_before = self.stats.bytes;
+        self.last_frame.clear();
         for (universe, data) in universes {
             let state = self.universes.entry(universe).or_default();
             let changed = state.last_sent_ns.is_none() || state.last != data;
             let due = state
                 .last_sent_ns
                 .is_some_and(|t| now_ns.saturating_sub(t) >= KEEP_ALIVE_NS);
+            let mut keep_alive = false;
             if changed {
                 state.last.clear();
                 state.last.extend_from_slice(data);
@@ -149,15 +179,22 @@ impl<T: DatagramTransport> DmxSender<T> {
                 continue;
             } else {
                 self.stats.keep_alive_packets += 1;
+                keep_alive = true;
             }
             state.last_sent_ns = Some(now_ns);
+            self.last_frame.push(SentData {
+                universe,
+                sequence: state.sequence_on_wire(&self.protocol),
+                keep_alive,
+            });
             self.send_data(universe, 0)?;
             sent.data_packets += 1;
         }
-        if sent.data_packets > 0 {
-            self.send_sync()?;
-            sent.sync_packets = 1;
-        }
+        // Every frame is a sync edge, even one that sent no data: a
+        // receiver's latches then count the frames (the camera trigger that
+        // follows is paired with it), and its sync timestamps are the frames'.
+        self.send_sync()?;
+        sent.sync_packets = 1;
         sent.bytes = self.stats.bytes - bytes_before;
         self.stats.frames += 1;
         self.stats.data_packets += u64::from(sent.data_packets);

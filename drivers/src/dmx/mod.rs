@@ -12,7 +12,7 @@ pub mod e131;
 pub mod patch;
 pub mod transport;
 
-pub use driver::{DmxSender, FrameSent, OutputStats};
+pub use driver::{DmxSender, FrameSent, OutputStats, SentData};
 pub use patch::{Bits, Frame, Patch, PatchEntry, PatchError};
 
 /// Why received bytes are not a packet of the protocol.
