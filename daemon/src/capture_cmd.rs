@@ -15,9 +15,11 @@ pub(crate) const SIM_BAUD: u32 = 3_000_000;
 #[derive(Debug, Args)]
 pub(crate) struct CaptureArgs {
     /// Capture on the simulated dome (real time, through the real drivers).
-    #[arg(long, conflicts_with = "dome", required_unless_present = "dome")]
+    #[arg(long, required_unless_present = "dome")]
     sim: bool,
-    /// Capture on the real rig this calibration describes.
+    /// Capture on the real rig this calibration describes; with --sim, the
+    /// dome the simulator emulates (its lights, DMX outputs and cameras;
+    /// default: the built-in dome).
     #[arg(long)]
     dome: Option<PathBuf>,
     #[arg(long, value_enum)]
@@ -148,7 +150,12 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let cameras = parse_cameras(&args.cameras)?;
     let config = session_config(&args.pattern, args.seconds, args.fps, cameras, args.seed);
     let mut rig = if args.sim {
-        let dome = crate::plan_cmd::load_dome("sim")?;
+        let dome = crate::plan_cmd::load_dome(
+            &args
+                .dome
+                .as_ref()
+                .map_or_else(|| "sim".into(), |d| d.display().to_string()),
+        )?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
         let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
         let render = args.render.then_some((!args.no_noise, args.seed));

@@ -23,40 +23,10 @@ pub(crate) fn dome_sim(
         ..SimDomeSpec::default()
     });
     if let Some(url) = led_output {
-        patch_onto_output(&mut dome, url)?;
+        lightstage_daemon::capture::dmx::patch_default(&mut dome, url).context("--led-output")?;
     }
     let text = serde_json::to_string_pretty(&dome)?;
     std::fs::write(out, text + "\n").with_context(|| format!("--out {}", out.display()))?;
-    Ok(())
-}
-
-/// Patches every light of `dome` onto one DMX output by the default patch.
-fn patch_onto_output(dome: &mut DomeCalibration, url: &str) -> anyhow::Result<()> {
-    use lightstage_drivers::dmx::{Bits, OutputUrl, Patch};
-    OutputUrl::parse(url).context("--led-output")?;
-    let ids: Vec<u32> = dome.lights.iter().map(|l| l.id).collect();
-    let patch = Patch::default_for(&ids, 0, 1);
-    for light in &mut dome.lights {
-        let e = patch.entry(light.id).expect("every light is patched");
-        light.dmx = Some(lightstage_schemas::LightDmx {
-            output: 0,
-            universe: e.universe,
-            slot: e.slot,
-            bits: if e.bits == Bits::Eight { 8 } else { 16 },
-            gamma: None,
-        });
-    }
-    dome.devices = Some(lightstage_schemas::DomeDevices {
-        sync: None,
-        led_buses: Default::default(),
-        led_outputs: vec![lightstage_schemas::LedOutput {
-            url: url.to_owned(),
-            max_refresh_hz: lightstage_schemas::DEFAULT_MAX_REFRESH_HZ,
-        }],
-        nodes: Default::default(),
-    });
-    dome.schema_version = dome.schema_version.max(3);
-    dome.validate().context("the patched dome")?;
     Ok(())
 }
 

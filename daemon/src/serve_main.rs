@@ -14,9 +14,11 @@ use lightstage_daemon::serve_cmd;
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
     /// Serve the simulated dome (real time, through the real drivers).
-    #[arg(long, conflicts_with = "dome", required_unless_present = "dome")]
+    #[arg(long, required_unless_present = "dome")]
     sim: bool,
-    /// Serve the real rig this calibration describes.
+    /// Serve on the real rig this calibration describes; with --sim, the
+    /// dome the simulator emulates (its lights, DMX outputs and cameras;
+    /// default: the built-in dome).
     #[arg(long)]
     dome: Option<PathBuf>,
     /// Address to listen on; loopback by default.
@@ -71,7 +73,12 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.data)
         .with_context(|| format!("--data {}", args.data.display()))?;
     let mut rig = if args.sim {
-        let dome = crate::plan_cmd::load_dome("sim")?;
+        let dome = crate::plan_cmd::load_dome(
+            &args
+                .dome
+                .as_ref()
+                .map_or_else(|| "sim".into(), |d| d.display().to_string()),
+        )?;
         let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
         let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
         let render = args.render.then_some((!args.no_noise, 0));

@@ -145,6 +145,83 @@ fn software_trigger_runs_the_host_timed_fallback_and_says_so() {
 }
 
 #[test]
+fn a_dome_on_sacn_captures_software_timed_on_the_simulator() {
+    let dir = tempfile::tempdir().unwrap();
+    let dome = dir.path().join("dmx.json");
+    let lightstage = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out.stdout
+    };
+    let dome_arg = dome.to_str().unwrap();
+    lightstage(&[
+        "dome",
+        "sim",
+        "--cameras",
+        "4",
+        "--led-output",
+        "sacn://127.0.0.1",
+        "--out",
+        dome_arg,
+    ]);
+    let out_dir = dir.path().join("takes");
+    let stdout = lightstage(&[
+        "capture",
+        "--sim",
+        "--dome",
+        dome_arg,
+        "--render",
+        "--pattern",
+        "group5",
+        "--seconds",
+        "1",
+        "--fps",
+        "30",
+        "--quiet",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    let summary: serde_json::Value = serde_json::from_slice(&stdout).unwrap();
+    assert_eq!(summary["state"], "complete", "{summary}");
+    assert_eq!(summary["trigger"], "software", "{summary}");
+    assert_eq!(summary["frames_captured"], 4 * 30, "{summary}");
+    assert_eq!(summary["frames_missing"], 0, "{summary}");
+    let take = TakeReader::open(std::path::Path::new(summary["take"].as_str().unwrap())).unwrap();
+    let running = take
+        .events()
+        .unwrap()
+        .into_iter()
+        .find_map(|e| match e.kind {
+            lightstage_schemas::EventKind::State {
+                state: TakeState::Capturing,
+                reason,
+            } => reason,
+            _ => None,
+        });
+    assert_eq!(
+        running.as_deref(),
+        Some("software-timed frames running: the calibration names no sync generator")
+    );
+    // Faster than the output's 44 Hz: refused before anything is armed.
+    let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["capture", "--sim", "--dome", dome_arg, "--pattern", "olat"])
+        .args(["--seconds", "1", "--fps", "90", "--out"])
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("max_refresh_hz is 44"), "{err}");
+}
+
+#[test]
 fn bad_arguments_are_one_line_errors_naming_the_argument() {
     let out_dir = tempfile::tempdir().unwrap();
     for (args, needle) in [

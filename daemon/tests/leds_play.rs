@@ -89,8 +89,14 @@ fn plays_the_plan(scheme: &str, pattern: &str, kind: PatternKind, k: u32) {
     config.seed = 7;
     config.photosensitivity_acknowledged = true;
     let plan = Plan::new(&dome, &config).unwrap();
-    // Each edge is whole once every universe latched it; the fixture has
-    // received everything once the process has ended and the edges count.
+    // Each edge is whole once every universe latched it. The datagrams may
+    // still be in the fixture's socket when the process has ended: wait
+    // (bounded) for the dark frame's edge, the last one sent.
+    assert!(
+        log.wait_for(frames, 2, std::time::Duration::from_secs(10)),
+        "{:?}",
+        fixture.stats()
+    );
     let edges = fixture.stats().edges;
     assert_eq!(edges, frames + 1, "{:?}", fixture.stats());
     for step in plan.steps() {
@@ -136,6 +142,17 @@ fn a_plan_faster_than_an_output_takes_is_refused_before_anything_is_sent() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("devices.led_outputs[0]") && err.contains("max_refresh_hz is 44"),
+        "{err}"
+    );
+    // Slower than the output's keep-alive allows: refused too.
+    let out = play(
+        &path,
+        &["--pattern", "group5", "--frames", "3", "--fps", "0.5"],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("devices.led_outputs[0]") && err.contains("at least 1,"),
         "{err}"
     );
     // Over the dome's frame power limit (a fully-lit frame is 345 W): refused too.

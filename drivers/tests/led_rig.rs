@@ -248,3 +248,45 @@ fn the_poll_size_matches_the_encoder() {
         POLL_WIRE_BYTES
     );
 }
+
+#[test]
+fn lights_on_a_dmx_output_are_on_no_bus_but_still_checked() {
+    let mut d = dome();
+    // Lights 0-9 move to a DMX output; the rest stay on their buses.
+    for l in d.lights.iter_mut().filter(|l| l.id < 10) {
+        l.dmx = Some(lightstage_schemas::LightDmx {
+            output: 0,
+            universe: 1,
+            slot: 1 + 2 * l.id as u16,
+            bits: 16,
+            gamma: None,
+        });
+    }
+    let splitter = lightstage_drivers::led::BusSplitter::new(&d).unwrap();
+    let wired: usize = splitter
+        .buses()
+        .iter()
+        .map(|b| splitter.addresses(*b).len())
+        .sum();
+    assert!(wired > 0);
+    let lit = |levels: &[(u16, StepLevels)]| -> Vec<u32> {
+        let mut n = Vec::new();
+        for (_, l) in levels {
+            if let StepLevels::Sparse(e) = l {
+                n.push(e.len() as u32);
+            }
+        }
+        n
+    };
+    // Light 3 (DMX) and light 200 (a bus): only light 200 is on a bus.
+    let per_bus = splitter
+        .split(0, &step(vec![3, 200], vec![0.5, 0.5]))
+        .unwrap();
+    assert_eq!(lit(&per_bus).iter().sum::<u32>(), 1, "{per_bus:?}");
+    // A DMX light's level is still checked against its limits.
+    let err = splitter.split(0, &step(vec![3], vec![1.5])).unwrap_err();
+    assert!(
+        matches!(err, LedError::LevelOutOfRange { light: 3, .. }),
+        "{err}"
+    );
+}

@@ -62,6 +62,15 @@ pub enum PlanError {
         fps_hz: f64,
         max_hz: f64,
     },
+    #[error(
+        "`fps`: {fps_hz} frames a second is slower than devices.led_outputs[{output}] ({url}) allows: at least {min_hz}, as its keep-alives ride on frames and receivers drop a silent source after 2.5 s"
+    )]
+    OutputKeepAlive {
+        output: usize,
+        url: String,
+        fps_hz: f64,
+        min_hz: f64,
+    },
     #[error("frame {frame}: {violation}")]
     Limit {
         frame: u64,

@@ -680,8 +680,14 @@ fn keep_best(candidates: &mut Vec<usize>, score: impl Fn(usize) -> f64) {
     candidates.retain(|&s| score(s) >= best - 1e-12);
 }
 
+/// The slowest frame rate a DMX output is played at. Its keep-alives ride
+/// on frames, and E1.31 receivers drop a source after 2.5 s without a
+/// packet (Art-Net nodes after 4 s): a frame a second leaves room for a
+/// lost one.
+pub const MIN_DMX_FPS: f64 = 1.0;
+
 /// Refuses a frame rate above what a DMX output the session's lights use
-/// takes (each frame may change every universe).
+/// takes (each frame may change every universe), or below its keep-alive.
 fn check_outputs(
     dome: &DomeCalibration,
     lights: &[&lightstage_schemas::Light],
@@ -695,6 +701,14 @@ fn check_outputs(
         let used = lights
             .iter()
             .any(|l| l.dmx.as_ref().is_some_and(|d| d.output as usize == k));
+        if used && fps_hz < MIN_DMX_FPS {
+            return Err(PlanError::OutputKeepAlive {
+                output: k,
+                url: o.url.clone(),
+                fps_hz,
+                min_hz: MIN_DMX_FPS,
+            });
+        }
         if used && fps_hz > o.max_refresh_hz {
             return Err(PlanError::OutputRefresh {
                 output: k,

@@ -6,6 +6,12 @@
 //! bus record per universe (bus = universe, address and channel = the
 //! slot's high and low byte), so rendered cameras and HIL checks see DMX
 //! lights exactly as they see the RS-485 boards'.
+//!
+//! Edges are counted from 0 for each stream, as the sync generator counts
+//! from each start: a stream begins with the first data after a source
+//! ended its stream (E1.31 stream-terminated) or fell silent for
+//! [`SOURCE_LOSS`] (E1.31's network data loss timeout; Art-Net has no end
+//! of stream, so that pause is how one take is told from the next).
 
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
@@ -17,6 +23,9 @@ use std::time::Duration;
 use lightstage_drivers::dmx::{Patch, artnet, e131};
 
 use crate::latched::{LatchedChannel, LatchedLog};
+
+/// A source silent this long is lost; its next data begins a new stream.
+pub const SOURCE_LOSS: Duration = Duration::from_millis(2_500);
 
 /// What the fixture has seen.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -31,6 +40,8 @@ pub struct FixtureStats {
     /// Streams a source ended (stream-terminated packets).
     pub terminated: u64,
     pub edges: u64,
+    /// Streams begun (the first data, and each after an end or a loss).
+    pub streams: u64,
 }
 
 #[derive(Debug, Default)]
@@ -42,12 +53,14 @@ struct Counters {
     out_of_order: AtomicU64,
     terminated: AtomicU64,
     edges: AtomicU64,
+    streams: AtomicU64,
 }
 
 /// A running fixture; dropping it stops it.
 #[derive(Debug)]
 pub struct DmxFixture {
     addr: SocketAddr,
+    universes: usize,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
     /// Universes to drop on arrival (a cable pulled on one universe).
@@ -63,6 +76,9 @@ struct Receiver {
     held: BTreeMap<u16, Vec<u8>>,
     last_sequence: BTreeMap<u16, u8>,
     next_edge: u64,
+    /// No stream yet, or the last one ended or was lost.
+    between_streams: bool,
+    last_datagram: Option<std::time::Instant>,
 }
 
 impl DmxFixture {
@@ -93,6 +109,8 @@ impl DmxFixture {
             held: BTreeMap::new(),
             last_sequence: BTreeMap::new(),
             next_edge: 0,
+            between_streams: true,
+            last_datagram: None,
         };
         let thread = {
             let (stop, counters, drops) = (
@@ -115,6 +133,7 @@ impl DmxFixture {
         };
         Ok(Self {
             addr,
+            universes,
             stop,
             counters,
             drop_universes,
@@ -124,6 +143,11 @@ impl DmxFixture {
 
     pub fn local_addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// Universes of its output the patch uses: each records every edge.
+    pub fn universes(&self) -> usize {
+        self.universes
     }
 
     /// From now on, datagrams for `universe` are lost on the way in.
@@ -142,6 +166,7 @@ impl DmxFixture {
             out_of_order: get(&c.out_of_order),
             terminated: get(&c.terminated),
             edges: get(&c.edges),
+            streams: get(&c.streams),
         }
     }
 }
@@ -162,19 +187,34 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 impl Receiver {
     fn take(&mut self, datagram: &[u8], c: &Counters, dropped: &[u16]) {
         c.datagrams.fetch_add(1, Ordering::AcqRel);
+        let now = std::time::Instant::now();
+        if self
+            .last_datagram
+            .replace(now)
+            .is_some_and(|t| now.duration_since(t) >= SOURCE_LOSS)
+        {
+            self.between_streams = true;
+        }
         match (e131::decode(datagram), artnet::decode(datagram)) {
             (Ok(e131::Packet::Data(p)), _) => {
                 if dropped.contains(&p.universe) {
                     return;
                 }
                 c.data_packets.fetch_add(1, Ordering::AcqRel);
-                let last = self.last_sequence.insert(p.universe, p.sequence);
+                if p.options & e131::options::STREAM_TERMINATED == 0 {
+                    self.begin_stream_if_between(c);
+                }
+                // A discarded packet leaves the last accepted number in
+                // place (as OLA's receiver does).
+                let last = self.last_sequence.get(&p.universe).copied();
                 if last.is_some_and(|l| !e131::sequence_is_new(l, p.sequence)) {
                     c.out_of_order.fetch_add(1, Ordering::AcqRel);
                     return;
                 }
+                self.last_sequence.insert(p.universe, p.sequence);
                 if p.options & e131::options::STREAM_TERMINATED != 0 {
                     c.terminated.fetch_add(1, Ordering::AcqRel);
+                    self.between_streams = true;
                     return;
                 }
                 if p.start_code != 0 || p.options & e131::options::PREVIEW_DATA != 0 {
@@ -194,12 +234,26 @@ impl Receiver {
                     return;
                 }
                 c.data_packets.fetch_add(1, Ordering::AcqRel);
+                self.begin_stream_if_between(c);
                 self.held.insert(p.port_address, p.slots);
             }
             _ => {
                 c.rejected.fetch_add(1, Ordering::AcqRel);
             }
         }
+    }
+
+    /// The first data of a stream: edges count from 0 again, and nothing
+    /// of the last stream is held or remembered.
+    fn begin_stream_if_between(&mut self, c: &Counters) {
+        if !self.between_streams {
+            return;
+        }
+        self.between_streams = false;
+        self.next_edge = 0;
+        self.held.clear();
+        self.last_sequence.clear();
+        c.streams.fetch_add(1, Ordering::AcqRel);
     }
 
     /// One edge: every universe as held now.
@@ -230,8 +284,69 @@ impl Receiver {
                     }
                 })
                 .collect();
-            self.log.record_bus(edge, universe, channels, []);
+            self.log
+                .record_universe(edge, self.output, universe, channels);
         }
         c.edges.fetch_add(1, Ordering::AcqRel);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_drivers::dmx::PatchEntry;
+
+    fn receiver(log: &Arc<LatchedLog>) -> Receiver {
+        let patch = Patch::new([PatchEntry {
+            light: 7,
+            output: 0,
+            universe: 1,
+            slot: 1,
+            bits: lightstage_drivers::dmx::Bits::Sixteen,
+            gamma: 1.0,
+        }])
+        .unwrap();
+        Receiver {
+            patch,
+            output: 0,
+            log: Arc::clone(log),
+            held: BTreeMap::new(),
+            last_sequence: BTreeMap::new(),
+            next_edge: 0,
+            between_streams: true,
+            last_datagram: None,
+        }
+    }
+
+    fn art_frame(r: &mut Receiver, c: &Counters, sequence: u8, level: u8) {
+        let dmx = artnet::ArtDmx {
+            sequence,
+            physical: 0,
+            port_address: 1,
+            slots: vec![level, 0],
+        };
+        r.take(&dmx.encode().unwrap(), c, &[]);
+        r.take(&artnet::encode_sync(), c, &[]);
+    }
+
+    #[test]
+    fn an_art_net_source_silent_for_the_loss_timeout_begins_a_new_stream() {
+        let log = LatchedLog::new();
+        let c = Counters::default();
+        let mut r = receiver(&log);
+        for (k, level) in [10u8, 20, 30].into_iter().enumerate() {
+            art_frame(&mut r, &c, k as u8 + 1, level);
+        }
+        assert_eq!(log.lit_codes_at(2), vec![(7, 30 * 256)]);
+        // A pause shorter than the loss timeout: the stream goes on.
+        r.last_datagram = Some(std::time::Instant::now() - SOURCE_LOSS / 2);
+        art_frame(&mut r, &c, 4, 40);
+        assert_eq!(log.lit_codes_at(3), vec![(7, 40 * 256)]);
+        // Silent for the loss timeout: the next take's first frame is edge 0.
+        r.last_datagram = Some(std::time::Instant::now() - SOURCE_LOSS);
+        art_frame(&mut r, &c, 5, 50);
+        assert_eq!(log.lit_codes_at(0), vec![(7, 50 * 256)]);
+        assert_eq!(log.trigger_count(), 1, "the last stream's edges are gone");
+        assert_eq!(c.streams.load(Ordering::Acquire), 2);
     }
 }

@@ -21,8 +21,12 @@ use lightstage_drivers::sync::{HostClock, MonotonicClock};
 use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 
+use lightstage_drivers::dmx::{OutputUrl, Patch};
+
+use crate::dmx_fixture::DmxFixture;
 use crate::faults::{FaultScheduler, SimFault, SimFaults, TimedAction, camera_fault_seed};
 use crate::gige_camera::{SimGigeCamera, SimGigeConfig, spawn_cameras};
+use crate::latched::LatchedLog;
 use crate::led_board::{BoardConfig, ControllerFaults, SimLedDome};
 use crate::render::{ImageSource, RenderConfig, RenderError, RenderService, RenderedCamera};
 use crate::sync_gen::{
@@ -73,6 +77,8 @@ pub enum SimDomeStartError {
     Render(#[from] RenderError),
     #[error("{0}")]
     Fault(String),
+    #[error("the DMX outputs: {0}")]
+    Dmx(String),
 }
 
 /// How a device of the simulated dome can be reached.
@@ -87,9 +93,9 @@ pub enum Reach {
 /// One device of the simulated dome.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SimDevice {
-    /// `led_bus`, `sync` or `camera`.
+    /// `led_bus`, `led_output`, `sync` or `camera`.
     pub kind: &'static str,
-    /// Bus index or camera id; 0 for the sync generator.
+    /// Bus index, output index or camera id; 0 for the sync generator.
     pub id: u32,
     pub uri: String,
     pub reach: Reach,
@@ -103,6 +109,9 @@ pub struct SimDome {
     pub camera_line: Arc<TriggerLine>,
     pub sync: SimSyncHandle,
     sync_transport: Option<SimSyncTransport>,
+    /// One fixture per `devices.led_outputs` entry, on a loopback port,
+    /// with its URL's scheme.
+    dmx: Vec<(&'static str, DmxFixture)>,
     camera_ids: Vec<u32>,
     /// The cameras as GigE Vision devices, once exposed, in `camera_ids` order.
     gige: Vec<SimGigeCamera>,
@@ -151,6 +160,9 @@ impl SimDome {
             }),
             ..BoardConfig::default()
         })?;
+        let dmx = start_dmx_fixtures(dome, &leds.log)?;
+        let universes: usize = dmx.iter().map(|(_, f)| f.universes()).sum();
+        leds.log.set_expected_buses(leds.boards.len() + universes);
         let clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
         let mut options = SimSyncOptions::new(Pacing::RealTime, clock);
         options.led_line = Some(Arc::clone(&led_line));
@@ -163,6 +175,7 @@ impl SimDome {
             camera_line,
             sync,
             sync_transport: Some(transport),
+            dmx,
             camera_ids: dome.cameras.iter().map(|c| c.id).collect(),
             gige: Vec::new(),
             render: None,
@@ -375,6 +388,16 @@ impl SimDome {
             uri: b.uri(),
             reach: Reach::External,
         });
+        let outputs = self
+            .dmx
+            .iter()
+            .enumerate()
+            .map(|(k, (scheme, f))| SimDevice {
+                kind: "led_output",
+                id: k as u32,
+                uri: format!("{scheme}://{}", f.local_addr()),
+                reach: Reach::External,
+            });
         let sync = std::iter::once(SimDevice {
             kind: "sync",
             id: 0,
@@ -399,8 +422,40 @@ impl SimDome {
                     reach: Reach::InProcess,
                 },
             });
-        buses.chain(sync).chain(cameras).collect()
+        buses.chain(outputs).chain(sync).chain(cameras).collect()
     }
+
+    /// The DMX fixture standing in for output `k` of `devices.led_outputs`.
+    pub fn dmx_fixture(&self, k: usize) -> Option<&DmxFixture> {
+        self.dmx.get(k).map(|(_, f)| f)
+    }
+}
+
+/// A fixture for every output of `dome`'s `devices.led_outputs`, each on
+/// its own loopback port whatever host the URL names (the simulator never
+/// binds a real interface), latching the calibration's patch into `log`.
+fn start_dmx_fixtures(
+    dome: &DomeCalibration,
+    log: &Arc<LatchedLog>,
+) -> Result<Vec<(&'static str, DmxFixture)>, SimDomeStartError> {
+    let outputs = dome
+        .devices
+        .as_ref()
+        .map(|d| d.led_outputs.as_slice())
+        .unwrap_or_default();
+    if outputs.is_empty() {
+        return Ok(Vec::new());
+    }
+    let patch = Patch::from_calibration(dome).map_err(|e| SimDomeStartError::Dmx(e.to_string()))?;
+    let mut fixtures = Vec::new();
+    for (k, output) in outputs.iter().enumerate() {
+        let url = OutputUrl::parse(&output.url)
+            .map_err(|e| SimDomeStartError::Dmx(format!("devices.led_outputs[{k}].url: {e}")))?;
+        let scheme = if url.artnet { "artnet" } else { "sacn" };
+        let fixture = DmxFixture::bind("127.0.0.1:0", patch.clone(), k, Arc::clone(log))?;
+        fixtures.push((scheme, fixture));
+    }
+    Ok(fixtures)
 }
 
 #[cfg(test)]

@@ -18,11 +18,19 @@ pub struct LatchedChannel {
     pub level: u16,
 }
 
+/// What records an edge: an RS-485 bus's controllers, or one universe of
+/// a DMX output (the two number spaces overlap, so they are kept apart).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Latcher {
+    Bus(u16),
+    Universe { output: usize, universe: u16 },
+}
+
 #[derive(Debug, Default)]
 struct Trigger {
     channels: Vec<LatchedChannel>,
-    /// Buses whose controllers have all latched this edge.
-    buses: Vec<u16>,
+    /// Buses (and DMX universes) that have all latched this edge.
+    buses: Vec<Latcher>,
     /// Controllers whose ring was empty at this edge.
     underruns: Vec<(u16, u8)>,
 }
@@ -54,6 +62,30 @@ impl LatchedLog {
         channels: impl IntoIterator<Item = LatchedChannel>,
         underruns: impl IntoIterator<Item = u8>,
     ) {
+        let underruns = underruns.into_iter().map(|a| (bus, a));
+        self.record(trigger, Latcher::Bus(bus), channels, underruns);
+    }
+
+    /// Records what one universe of DMX output `output` latched at edge
+    /// `trigger` (its channels name the universe as their bus).
+    pub fn record_universe(
+        &self,
+        trigger: u64,
+        output: usize,
+        universe: u16,
+        channels: impl IntoIterator<Item = LatchedChannel>,
+    ) {
+        let latcher = Latcher::Universe { output, universe };
+        self.record(trigger, latcher, channels, std::iter::empty());
+    }
+
+    fn record(
+        &self,
+        trigger: u64,
+        bus: Latcher,
+        channels: impl IntoIterator<Item = LatchedChannel>,
+        underruns: impl IntoIterator<Item = (u16, u8)>,
+    ) {
         let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
         // The generator counts edges from each start, so a bus recording an
         // edge it has recorded before has begun a new pulse train: every
@@ -65,9 +97,7 @@ impl LatchedLog {
         entry.channels.extend(channels);
         entry.channels.sort_unstable();
         entry.buses.push(bus);
-        entry
-            .underruns
-            .extend(underruns.into_iter().map(|a| (bus, a)));
+        entry.underruns.extend(underruns);
         let expected = self.expected_buses.load(Ordering::Relaxed);
         if expected == 0
             || entry.buses.len() >= expected
@@ -82,7 +112,7 @@ impl LatchedLog {
         self.expected_buses.load(Ordering::Relaxed)
     }
 
-    /// Declares how many buses record every edge (the dome's boards).
+    /// Declares how many buses (and DMX universes) record every edge.
     pub fn set_expected_buses(&self, buses: usize) {
         // Under the lock, so no waiter checks between the store and its wait.
         let _t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
@@ -232,6 +262,21 @@ mod tests {
             channel: 0,
             level,
         }
+    }
+
+    #[test]
+    fn a_bus_and_a_dmx_universe_of_the_same_number_are_two_latchers() {
+        let log = LatchedLog::new();
+        log.set_expected_buses(2);
+        log.record_bus(0, 1, [lit(1, 1, 10)], []);
+        assert_eq!(log.lit_codes_if_latched(0), None, "one of two");
+        // Universe 1 is not bus 1 recording edge 0 again (a new train).
+        log.record_universe(0, 0, 1, [lit(2, 1, 20)]);
+        assert_eq!(log.lit_codes_if_latched(0), Some(vec![(1, 10), (2, 20)]));
+        // Universe 1 of another output is a third latcher.
+        log.record_universe(1, 1, 1, [lit(3, 1, 30)]);
+        log.record_universe(1, 0, 1, [lit(2, 1, 21)]);
+        assert_eq!(log.lit_codes_if_latched(1), Some(vec![(2, 21), (3, 30)]));
     }
 
     #[test]

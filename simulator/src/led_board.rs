@@ -700,7 +700,8 @@ type Channels = Vec<(u8, Option<u32>)>;
 /// Controllers of every bus of `dome`, by bus.
 pub fn controllers_by_bus(dome: &DomeCalibration) -> BTreeMap<u16, Vec<ControllerSpec>> {
     let mut by_bus: BTreeMap<u16, BTreeMap<u8, Channels>> = BTreeMap::new();
-    for light in &dome.lights {
+    // A light with `dmx` hangs on a DMX output, not on a bus.
+    for light in dome.lights.iter().filter(|l| l.dmx.is_none()) {
         // Lights the protocol cannot address are left out; the driver
         // refuses such a calibration with a typed error.
         let (Ok(address), Ok(channel)) = (u8::try_from(light.address), u8::try_from(light.channel))

@@ -155,3 +155,44 @@ impl<T: DatagramTransport> DmxOutputs<T> {
             .collect()
     }
 }
+
+/// Patches every light of `dome` onto one DMX output at `url` by the
+/// default patch (lights in id order, 16 bits, 256 a universe from
+/// universe 1 slot 1); the dome then has no sync generator and no buses.
+pub fn patch_default(dome: &mut DomeCalibration, url: &str) -> Result<(), CaptureError> {
+    use lightstage_drivers::dmx::Bits;
+    OutputUrl::parse(url).map_err(|e| CaptureError::Invalid {
+        field: "led_output".into(),
+        limit: "sacn://HOST[:PORT] or artnet://HOST[:PORT]".into(),
+        message: e.to_string(),
+    })?;
+    let ids: Vec<u32> = dome.lights.iter().map(|l| l.id).collect();
+    let patch = Patch::default_for(&ids, 0, 1);
+    for light in &mut dome.lights {
+        let Some(e) = patch.entry(light.id) else {
+            continue;
+        };
+        light.dmx = Some(lightstage_schemas::LightDmx {
+            output: 0,
+            universe: e.universe,
+            slot: e.slot,
+            bits: if e.bits == Bits::Eight { 8 } else { 16 },
+            gamma: None,
+        });
+    }
+    dome.devices = Some(lightstage_schemas::DomeDevices {
+        sync: None,
+        led_buses: Default::default(),
+        led_outputs: vec![lightstage_schemas::LedOutput {
+            url: url.to_owned(),
+            max_refresh_hz: lightstage_schemas::DEFAULT_MAX_REFRESH_HZ,
+        }],
+        nodes: Default::default(),
+    });
+    dome.schema_version = dome.schema_version.max(3);
+    dome.validate().map_err(|e| CaptureError::Invalid {
+        field: e.field.clone(),
+        limit: e.expected.clone(),
+        message: e.to_string(),
+    })
+}

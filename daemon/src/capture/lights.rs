@@ -2,15 +2,16 @@
 //! and the trigger, from the sync generator or the host's frame clock.
 
 use std::sync::Arc;
-use std::sync::mpsc::{self, SyncSender};
+use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::time::{Duration, Instant};
 
 use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob};
 use lightstage_drivers::sync::{HidTransport, SyncConfig, SyncGenerator};
 use lightstage_patterns::Plan;
-use lightstage_schemas::{FpsSource, SessionConfig};
+use lightstage_schemas::{FpsSource, PlanStep, SessionConfig};
 
+use super::dmx::DmxOutputs;
 use super::leds::LedDriver;
 use super::rig::Rig;
 use super::walker::{BusFeed, ChannelSteps, Walker};
@@ -30,6 +31,12 @@ pub(crate) struct Fired {
 
 pub(crate) struct Lights {
     leds: LedDriver,
+    /// The DMX outputs (software-timed), lent by the rig, and the plan's
+    /// steps for them from the walker.
+    dmx: Option<DmxOutputs>,
+    dmx_steps: Option<Receiver<PlanStep>>,
+    dmx_dark: bool,
+    dmx_failure: Option<String>,
     /// Hardware-triggered: the sync generator, lent by the rig.
     sync: Option<Sync>,
     /// Software-timed: the generator the run leaves alone.
@@ -78,10 +85,19 @@ impl Lights {
                 ring_capacity: rig.ring_capacity,
             });
         }
+        let mut dmx = rig.dmx.take();
+        let (dmx_tx, dmx_steps) = match dmx {
+            Some(_) => {
+                let (tx, rx) = mpsc::sync_channel(window);
+                (Some(tx), Some(rx))
+            }
+            None => (None, None),
+        };
         let feed = BusFeed {
             splitter,
             bus_ids,
             senders,
+            dmx: dmx_tx,
         };
         let host = |message: String| CaptureError::Device {
             device: "host".into(),
@@ -91,6 +107,7 @@ impl Lights {
             Ok(w) => w,
             Err(e) => {
                 rig.buses.extend(jobs.into_iter().map(|j| j.bus));
+                rig.dmx = dmx.take();
                 return Err(host(e));
             }
         };
@@ -98,6 +115,8 @@ impl Lights {
             Ok(leds) => leds,
             Err((buses, message)) => {
                 rig.buses.extend(buses);
+                rig.dmx = dmx.take();
+                drop(dmx_steps);
                 walker.join();
                 return Err(host(message));
             }
@@ -106,9 +125,13 @@ impl Lights {
         let sync = if software { None } else { idle_sync.take() };
         let lights = Self {
             leds,
+            dmx,
+            dmx_steps,
+            dmx_dark: false,
+            dmx_failure: None,
             sync,
             idle_sync,
-            sync_uri: rig.sync_uri.clone(),
+            sync_uri: rig.sync_uri.clone().unwrap_or_else(|| "sync".into()),
             clock: None,
             clock_done: false,
             software,
@@ -222,6 +245,7 @@ impl Lights {
                 self.leds
                     .apply(tick.frame, budget * 50)
                     .map_err(Fault::Led)?;
+                self.show_dmx(tick.frame, budget * 50)?;
                 expose(tick.frame);
                 Ok(Some(Fired {
                     index: tick.frame,
@@ -238,16 +262,61 @@ impl Lights {
         }
     }
 
+    /// Frame `frame`'s step on every DMX output: its changed universes,
+    /// keep-alives, then the sync packet that switches them together.
+    fn show_dmx(&mut self, frame: u64, timeout: Duration) -> Result<(), Fault> {
+        let (Some(dmx), Some(steps)) = (self.dmx.as_mut(), self.dmx_steps.as_ref()) else {
+            return Ok(());
+        };
+        let step = steps.recv_timeout(timeout).map_err(|_| {
+            Fault::Led(format!(
+                "frame {frame}: the plan walker gave no step within {} ms",
+                timeout.as_millis()
+            ))
+        })?;
+        if step.frame != frame {
+            return Err(Fault::Led(format!(
+                "frame {frame}: the DMX outputs were handed frame {}",
+                step.frame
+            )));
+        }
+        dmx.show(&step, self.plan.t_ns(frame))
+            .map(|_| ())
+            .map_err(|e| Fault::Led(e.to_string()))
+    }
+
     /// Lights off and no further trigger. A fault or an abort darkens the
     /// buses first; a stop or the end of the plan stops the trigger first.
     pub(crate) fn off(&mut self, dark_first: bool) {
         if dark_first {
             self.leds.abort();
+            self.dark_dmx();
             self.stop_sync();
         } else {
             self.stop_sync();
             self.leds.abort();
+            self.dark_dmx();
         }
+    }
+
+    /// The DMX outputs dark and their streams ended (once: a second call
+    /// finds them already handed back or dark).
+    fn dark_dmx(&mut self) {
+        // No more steps: the walker must not wait on them.
+        self.dmx_steps = None;
+        if let Some(dmx) = self.dmx.as_mut()
+            && !self.dmx_dark
+        {
+            self.dmx_dark = true;
+            if let Err(e) = dmx.dark() {
+                self.dmx_failure.get_or_insert(e.to_string());
+            }
+        }
+    }
+
+    /// The walker is about to be joined: nothing takes its steps any more.
+    pub(crate) fn release_walker(&mut self) {
+        self.dmx_steps = None;
     }
 
     fn stop_sync(&mut self) {
@@ -261,9 +330,9 @@ impl Lights {
         self.leds.wait_dark(timeout)
     }
 
-    /// A bus failure, if one happened.
+    /// A bus (or DMX output) failure, if one happened.
     pub(crate) fn failure(&self) -> Option<String> {
-        self.leds.failure()
+        self.leds.failure().or_else(|| self.dmx_failure.clone())
     }
 
     /// The achieved rate from the measured trigger times.
@@ -283,9 +352,13 @@ impl Lights {
         rig: &mut Rig,
         meter: &FpsMeter,
     ) -> (Option<String>, (f64, FpsSource)) {
+        // A take that ran to its end darkens the DMX outputs here.
+        self.dark_dmx();
         let (buses, failure) = self.leds.join();
+        let failure = failure.or_else(|| self.dmx_failure.take());
         rig.buses.extend(buses);
         rig.buses.sort_by_key(|b| b.bus());
+        rig.dmx = self.dmx.take();
         if let Some(sync) = self.sync.as_mut() {
             let _ = sync.stop();
         }

@@ -21,6 +21,7 @@ use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
 
 use super::CaptureError;
 use super::cameras::{CameraRunner, GigeRunner, U3vRunner, max_payload_bytes};
+use super::dmx::DmxOutputs;
 use lightstage_simulator::gige_camera::SimGigeConfig;
 
 /// Memory all camera pools of a take may hold together.
@@ -68,8 +69,8 @@ struct RigParts {
     calibration: DomeCalibration,
     scale: f64,
     bus_uris: BTreeMap<u16, String>,
-    sync_transport: Box<dyn HidTransport + Send>,
-    sync_uri: String,
+    /// The sync generator and its URI; none for a software-timed rig.
+    sync: Option<(Box<dyn HidTransport + Send>, String)>,
     cameras: CameraReach,
     bus_config: BusConfig,
 }
@@ -88,7 +89,12 @@ pub struct Rig {
     /// The smallest ring any controller reported.
     pub(crate) ring_capacity: u16,
     pub(crate) sync: Option<SyncGenerator<Box<dyn HidTransport + Send>>>,
-    pub(crate) sync_uri: String,
+    /// None when the calibration names no sync generator.
+    pub(crate) sync_uri: Option<String>,
+    /// The DMX outputs of the lights with `dmx`, kept across takes (lent
+    /// to a take's lights while it runs).
+    pub(crate) dmx: Option<DmxOutputs>,
+    dmx_urls: Vec<String>,
     cameras: CameraReach,
     sim_camera_faults: BTreeMap<u32, U3vFaults>,
     /// Camera id to its `gige://` URI when the cameras are reached over GigE.
@@ -193,27 +199,27 @@ impl Rig {
             .filter(|d| d.kind == "led_bus")
             .map(|d| (d.id as u16, d.uri))
             .collect();
-        let sync_uri: DeviceUri = SYNC_URI.parse().map_err(|e| CaptureError::Device {
-            device: SYNC_URI.into(),
-            message: format!("{e}"),
-        })?;
-        let transport = sim.open_sync(&sync_uri).map_err(|e| CaptureError::Device {
-            device: SYNC_URI.into(),
-            message: e.to_string(),
-        })?;
+        // A calibration that names its devices but no sync generator is
+        // simulated as it is: software-timed.
+        let has_sync = dome.devices.as_ref().is_none_or(|d| d.sync.is_some());
+        let sync = if has_sync {
+            Some((open_sim_sync(&mut sim)?, SYNC_URI.to_owned()))
+        } else {
+            None
+        };
         let mut calibration = dome.clone();
         calibration.cameras = dome
             .cameras
             .iter()
             .map(|c| scaled_camera(c, scale))
             .collect();
+        sim_output_urls(&sim, &mut calibration);
         Self::open_common(RigParts {
             label: "sim".into(),
             calibration,
             scale,
             bus_uris,
-            sync_transport: Box::new(transport),
-            sync_uri: SYNC_URI.into(),
+            sync,
             cameras: CameraReach::Sim(Arc::new(std::sync::Mutex::new(sim))),
             // The simulated controllers are threads sharing the host's CPU
             // with the pipeline: give them the scheduler's slack, not the
@@ -232,29 +238,28 @@ impl Rig {
             limit: "required for a real dome".into(),
             message: "the calibration names no sync generator or LED bus ports".into(),
         })?;
-        let sync_uri = devices.sync.clone().ok_or_else(|| CaptureError::Invalid {
-            field: "devices.sync".into(),
-            limit: "a hid:// URI for capture".into(),
-            message: "the calibration names no sync generator; a DMX-only rig plays its \
-                      lights with `lightstage leds play`"
-                .into(),
-        })?;
-        let uri: DeviceUri = sync_uri.parse().map_err(|e| CaptureError::Invalid {
-            field: "devices.sync".into(),
-            limit: "a hid:// URI".into(),
-            message: format!("{e}"),
-        })?;
-        let transport = open_hid(&uri).map_err(|message| CaptureError::Device {
-            device: sync_uri.clone(),
-            message,
-        })?;
+        // Without a sync generator the rig is software-timed.
+        let sync = match devices.sync.clone() {
+            Some(sync_uri) => {
+                let uri: DeviceUri = sync_uri.parse().map_err(|e| CaptureError::Invalid {
+                    field: "devices.sync".into(),
+                    limit: "a hid:// URI".into(),
+                    message: format!("{e}"),
+                })?;
+                let transport = open_hid(&uri).map_err(|message| CaptureError::Device {
+                    device: sync_uri.clone(),
+                    message,
+                })?;
+                Some((transport, sync_uri))
+            }
+            None => None,
+        };
         Self::open_common(RigParts {
             label,
             calibration: dome.clone(),
             scale: 1.0,
             bus_uris: devices.led_buses,
-            sync_transport: transport,
-            sync_uri,
+            sync,
             cameras: CameraReach::Hardware,
             bus_config: BusConfig::default(),
         })
@@ -266,8 +271,7 @@ impl Rig {
             calibration,
             scale,
             bus_uris,
-            sync_transport,
-            sync_uri,
+            sync,
             cameras,
             bus_config,
         } = parts;
@@ -307,12 +311,22 @@ impl Rig {
                 message: format!("a ring of {ring_capacity} steps is too small to stream"),
             });
         }
-        let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
-        let mut sync = SyncGenerator::new(sync_transport, host_clock, DriverOptions::default());
-        sync.status().map_err(|e| CaptureError::Device {
-            device: sync_uri.clone(),
-            message: e.to_string(),
-        })?;
+        let (sync, sync_uri) = match sync {
+            Some((transport, uri)) => {
+                let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
+                let mut sync = SyncGenerator::new(transport, host_clock, DriverOptions::default());
+                sync.status().map_err(|e| CaptureError::Device {
+                    device: uri.clone(),
+                    message: e.to_string(),
+                })?;
+                (Some(sync), Some(uri))
+            }
+            None => (None, None),
+        };
+        let dmx = open_dmx(&calibration)?;
+        let dmx_urls = dmx.as_ref().map_or_else(Vec::new, |d| {
+            d.stats().into_iter().map(|(url, _)| url).collect()
+        });
         Ok(Self {
             label,
             calibration,
@@ -321,13 +335,28 @@ impl Rig {
             bus_uris,
             addresses,
             ring_capacity,
-            sync: Some(sync),
+            sync,
             sync_uri,
+            dmx,
+            dmx_urls,
             cameras,
             sim_camera_faults: BTreeMap::new(),
             gige_uris: BTreeMap::new(),
             nodes: None,
         })
+    }
+
+    /// Why every take on this rig is software-timed, if it must be: no
+    /// sync generator, or lights on DMX outputs (they latch on their sync
+    /// packet, not on a trigger line).
+    pub fn software_timed_because(&self) -> Option<&'static str> {
+        if self.sync_uri.is_none() {
+            Some("the calibration names no sync generator")
+        } else if !self.dmx_urls.is_empty() {
+            Some("DMX outputs latch on their sync packet, not on a trigger line")
+        } else {
+            None
+        }
     }
 
     /// The simulated dome, when this rig is one: tests reach its ground
@@ -463,7 +492,7 @@ impl Rig {
             self.calibration
                 .devices
                 .get_or_insert_with(|| lightstage_schemas::DomeDevices {
-                    sync: Some(self.sync_uri.clone()),
+                    sync: self.sync_uri.clone(),
                     led_outputs: Vec::new(),
                     led_buses: self.bus_uris.clone(),
                     nodes: BTreeMap::new(),
@@ -567,23 +596,39 @@ impl Rig {
                 detail,
             });
         }
-        let (ok, detail) = match self.sync.as_mut() {
-            None => (true, "running a take".to_string()),
-            Some(sync) => match sync.status() {
-                Ok(s) => (
-                    true,
-                    format!("{:?}, pulse counter {}", s.state, s.pulse_counter),
-                ),
-                Err(e) => (false, e.to_string()),
-            },
-        };
-        out.push(DeviceHealth {
-            kind: "sync".into(),
-            id: 0,
-            uri: self.sync_uri.clone(),
-            ok,
-            detail,
-        });
+        for (k, url) in self.dmx_urls.iter().enumerate() {
+            // UDP to a DMX node has no answer to wait for.
+            let detail = match &self.dmx {
+                None => "playing a take".to_string(),
+                Some(d) => format!("{} datagrams sent so far", d.stats()[k].1.data_packets),
+            };
+            out.push(DeviceHealth {
+                kind: "led_output".into(),
+                id: k as u32,
+                uri: url.clone(),
+                ok: true,
+                detail,
+            });
+        }
+        if let Some(uri) = self.sync_uri.clone() {
+            let (ok, detail) = match self.sync.as_mut() {
+                None => (true, "running a take".to_string()),
+                Some(sync) => match sync.status() {
+                    Ok(s) => (
+                        true,
+                        format!("{:?}, pulse counter {}", s.state, s.pulse_counter),
+                    ),
+                    Err(e) => (false, e.to_string()),
+                },
+            };
+            out.push(DeviceHealth {
+                kind: "sync".into(),
+                id: 0,
+                uri,
+                ok,
+                detail,
+            });
+        }
         // A capture node's cameras are the node's to reach and report.
         let remote = super::remote::remote_cameras(&self.calibration);
         let cameras: Vec<(u32, String)> = self
@@ -615,6 +660,46 @@ impl Rig {
         let mut runner = self.open_camera(id, 1).map_err(|e| e.to_string())?;
         runner.probe()
     }
+}
+
+/// The simulated dome's sync generator through its HID transport.
+fn open_sim_sync(sim: &mut SimDome) -> Result<Box<dyn HidTransport + Send>, CaptureError> {
+    let uri: DeviceUri = SYNC_URI.parse().map_err(|e| CaptureError::Device {
+        device: SYNC_URI.into(),
+        message: format!("{e}"),
+    })?;
+    let transport = sim.open_sync(&uri).map_err(|e| CaptureError::Device {
+        device: SYNC_URI.into(),
+        message: e.to_string(),
+    })?;
+    Ok(Box::new(transport))
+}
+
+/// The simulated DMX outputs are fixtures on loopback ports: the rig's
+/// calibration names them there, as it names the simulated buses' ptys.
+fn sim_output_urls(sim: &SimDome, calibration: &mut DomeCalibration) {
+    let Some(devices) = calibration.devices.as_mut() else {
+        return;
+    };
+    for d in sim.devices().into_iter().filter(|d| d.kind == "led_output") {
+        if let Some(o) = devices.led_outputs.get_mut(d.id as usize) {
+            o.url = d.uri;
+        }
+    }
+}
+
+/// The DMX outputs of `calibration`'s lights with `dmx`, if it has any.
+fn open_dmx(calibration: &DomeCalibration) -> Result<Option<DmxOutputs>, CaptureError> {
+    let patched: Vec<u32> = calibration
+        .lights
+        .iter()
+        .filter(|l| l.dmx.is_some())
+        .map(|l| l.id)
+        .collect();
+    if patched.is_empty() {
+        return Ok(None);
+    }
+    DmxOutputs::open(calibration, &patched).map(Some)
 }
 
 /// Opens a camera by its calibration `uri` (`gige://` or `u3v://`), as a

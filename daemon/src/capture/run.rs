@@ -562,6 +562,16 @@ pub fn run_take(
     events: &dyn Fn(ProgressEvent),
 ) -> TakeStatus {
     let PlannedTake { plan, writer, .. } = planned;
+    // A rig without a sync generator, or with DMX lights, is software-timed
+    // whatever the options ask.
+    let because = rig
+        .software_timed_because()
+        .filter(|_| !options.software_trigger);
+    let forced = because.map(|_| RunOptions {
+        software_trigger: true,
+        ..options.clone()
+    });
+    let options = forced.as_ref().unwrap_or(options);
     let mut run = Run::new(writer, &plan, control, options, events);
     let cameras = run.status.cameras.clone();
     let remote_ids = remote_cameras(&rig.calibration);
@@ -653,12 +663,12 @@ pub fn run_take(
 
     // ---- Run ----
     if run.fault.is_none() {
-        let why = if options.software_trigger {
-            "software-timed frames running"
-        } else {
-            "triggers running"
+        let why = match (options.software_trigger, because) {
+            (true, Some(because)) => format!("software-timed frames running: {because}"),
+            (true, None) => "software-timed frames running".to_string(),
+            (false, _) => "triggers running".to_string(),
         };
-        let _ = run.set_state(TakeState::Capturing, Some(why.into()));
+        let _ = run.set_state(TakeState::Capturing, Some(why));
         let started = lights.start_trigger(&config);
         run.note_fault(started.err());
     }
@@ -674,6 +684,7 @@ pub fn run_take(
 
     // ---- Finalize ----
     let bus_bytes = walker.bus_bytes.load(Ordering::Relaxed);
+    lights.release_walker();
     walker.join();
     ingest.finish();
     if let Some(late) = lights.late_frames() {

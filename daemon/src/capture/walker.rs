@@ -11,16 +11,19 @@ use std::thread::JoinHandle;
 use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, StepSource};
 use lightstage_patterns::Plan;
+use lightstage_schemas::PlanStep;
 
 use super::live::{RecentStep, StepRing};
 
 type LevelsTx = SyncSender<Result<StepLevels, LedError>>;
 
-/// The buses the walker feeds, in the order of `senders`.
+/// The buses the walker feeds, in the order of `senders`, and the DMX
+/// outputs' steps (whole: the outputs patch them into universes).
 pub(crate) struct BusFeed {
     pub(crate) splitter: BusSplitter,
     pub(crate) bus_ids: Vec<u16>,
     pub(crate) senders: Vec<LevelsTx>,
+    pub(crate) dmx: Option<SyncSender<PlanStep>>,
 }
 
 /// One bus's steps from the plan walker, through a bounded channel.
@@ -124,6 +127,11 @@ fn walk(
         }
         ring.push(recent(&step, &mut fully_lit));
         let Some(feed) = &buses else { continue };
+        if let Some(dmx) = &feed.dmx
+            && dmx.send(step.clone()).is_err()
+        {
+            return;
+        }
         match feed.splitter.split(i, &step) {
             Ok(per_bus) => {
                 for (bus, levels) in per_bus {

@@ -35,10 +35,11 @@ pub struct BusPlan {
     pub steps: Vec<StepLevels>,
 }
 
-/// Wiring of every light of the dome, checked to fit the protocol.
+/// Wiring of every light of the dome on an RS-485 bus (a light with `dmx`
+/// is on a DMX output instead), checked to fit the protocol.
 pub fn light_addresses(dome: &DomeCalibration) -> Result<BTreeMap<u32, LightAddress>, LedError> {
     let mut map = BTreeMap::new();
-    for light in &dome.lights {
+    for light in dome.lights.iter().filter(|l| l.dmx.is_none()) {
         let address = u8::try_from(light.address)
             .ok()
             .filter(|a| (1..=MAX_ADDRESS).contains(a))
@@ -256,10 +257,10 @@ impl BusSplitter {
             if code == 0 {
                 continue;
             }
-            let w = self
-                .wiring
-                .get(&light)
-                .ok_or(LedError::UnknownLight { light })?;
+            // A known light with no bus wiring is on a DMX output.
+            let Some(w) = self.wiring.get(&light) else {
+                continue;
+            };
             lit.entry(w.bus).or_default().push(Entry {
                 address: w.address,
                 channel: w.channel,

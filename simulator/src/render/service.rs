@@ -166,12 +166,15 @@ impl RenderService {
     ) -> Result<Self, RenderError> {
         config.sensor.validate()?;
         let renderer = Renderer::with_options(dome, config.subject, config.scale, config.options)?;
-        let buses = dome
-            .lights
-            .iter()
-            .map(|l| l.bus)
-            .collect::<BTreeSet<_>>()
-            .len();
+        let buses = match log.expected_buses() {
+            0 => dome
+                .lights
+                .iter()
+                .map(|l| l.bus)
+                .collect::<BTreeSet<_>>()
+                .len(),
+            declared => declared,
+        };
         Ok(Self {
             renderer,
             log,
