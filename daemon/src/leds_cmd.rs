@@ -1,7 +1,11 @@
 //! `lightstage leds play`: a plan on the dome's DMX outputs in real time,
 //! with no cameras. Stages: plan (limits checked before anything is sent),
 //! open the outputs, play on the software frame clock, go dark, report.
+//! `--packet-log` lists every data packet as it is sent.
 
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -12,15 +16,21 @@ use lightstage_daemon::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime
 use lightstage_patterns::Plan;
 use serde_json::json;
 
-use crate::ScheduleArgs;
+use crate::PlayArgs;
 
 /// Ticks the frame clock may run ahead of the sender.
 const TICK_QUEUE: usize = 4;
 /// How often a wait for the next tick checks for a stop signal.
 const STOP_POLL: Duration = Duration::from_millis(100);
 
-pub(crate) fn play(args: &ScheduleArgs) -> anyhow::Result<()> {
-    let (dome, plan, _) = crate::plan_cmd::checked_plan(args)?;
+pub(crate) fn play(args: &PlayArgs) -> anyhow::Result<()> {
+    let (dome, plan, _) = crate::plan_cmd::checked_plan(&args.schedule)?;
+    // Before any datagram: a log that cannot be written sends nothing.
+    let mut log = args
+        .packet_log
+        .as_deref()
+        .map(PacketLog::create)
+        .transpose()?;
     let mut outputs = DmxOutputs::open(&dome, plan.light_ids()).map_err(anyhow::Error::new)?;
     let stop = Arc::new(AtomicBool::new(false));
     let stopped_by = Arc::new(std::sync::Mutex::new(None));
@@ -32,10 +42,15 @@ pub(crate) fn play(args: &ScheduleArgs) -> anyhow::Result<()> {
         })?;
     }
     let started = Instant::now();
-    let played = play_steps(&plan, &mut outputs, &stop);
+    let played = play_steps(&plan, &mut outputs, log.as_mut(), &stop);
     // Dark whatever happened, before any error is reported.
     let dark = outputs.dark();
     let (frames, late) = played?;
+    if let Some(mut log) = log {
+        // What the dark sent, even if it failed part-way.
+        log.frame(frames, &outputs)?;
+        log.finish()?;
+    }
     dark.map_err(anyhow::Error::new)?;
     let seconds = started.elapsed().as_secs_f64();
     let stopped_by = *stopped_by.lock().unwrap_or_else(|p| p.into_inner());
@@ -46,6 +61,7 @@ pub(crate) fn play(args: &ScheduleArgs) -> anyhow::Result<()> {
 fn play_steps(
     plan: &Plan,
     outputs: &mut DmxOutputs,
+    mut log: Option<&mut PacketLog>,
     stop: &AtomicBool,
 ) -> anyhow::Result<(u64, u64)> {
     let fps_mhz = plan.config().fps_millihertz();
@@ -68,9 +84,55 @@ fn play_steps(
             .show(&step, tick.deadline_ns)
             .map_err(anyhow::Error::new)
             .with_context(|| format!("frame {}", step.frame))?;
+        if let Some(log) = log.as_deref_mut() {
+            log.frame(step.frame, outputs)?;
+        }
         frames += 1;
     }
     Ok((frames, clock.counts().1))
+}
+
+/// `--packet-log FILE`: one JSON line per data packet, written as each
+/// frame is sent (memory stays one buffer, however long the play).
+struct PacketLog {
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl PacketLog {
+    fn create(path: &Path) -> anyhow::Result<Self> {
+        let file =
+            File::create(path).with_context(|| format!("--packet-log {}", path.display()))?;
+        Ok(Self {
+            path: path.to_owned(),
+            out: BufWriter::new(file),
+        })
+    }
+
+    /// The data packets every output sent for `frame`.
+    fn frame(&mut self, frame: u64, outputs: &DmxOutputs) -> anyhow::Result<()> {
+        for (output, packets) in outputs.last_frame() {
+            for p in packets {
+                let line = json!({
+                    "frame": frame,
+                    "output": output,
+                    "universe": p.universe,
+                    "sequence": p.sequence,
+                    "keep_alive": p.keep_alive,
+                    "terminated": p.terminated,
+                });
+                writeln!(self.out, "{line}")
+                    .with_context(|| format!("--packet-log {}", self.path.display()))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> anyhow::Result<()> {
+        self.out
+            .flush()
+            .with_context(|| format!("--packet-log {}", self.path.display()))
+    }
 }
 
 fn next_tick(clock: &FrameClock, stop: &AtomicBool) -> Option<Tick> {

@@ -197,7 +197,21 @@ enum LedsCommand {
     /// with no cameras: the same plan `lightstage plan` prints for the same
     /// arguments. Ends dark; SIGINT or SIGTERM ends it dark at once. Prints
     /// a JSON report (frames, late frames, each output's datagrams and bytes).
-    Play(ScheduleArgs),
+    Play(PlayArgs),
+}
+
+#[derive(Debug, Args)]
+struct PlayArgs {
+    #[command(flatten)]
+    schedule: ScheduleArgs,
+    /// Write one JSON line per DMX data packet sent, in the order sent:
+    /// {"frame": F, "output": K, "universe": U, "sequence": S,
+    /// "keep_alive": bool, "terminated": bool}. F is the plan's frame; the
+    /// dark that ends the play is frame N, one past the last played frame
+    /// (sACN's stream-terminated packets have "terminated": true). K is the
+    /// index in the dome's devices.led_outputs. Sync packets are not listed.
+    #[arg(long)]
+    packet_log: Option<PathBuf>,
 }
 
 /// What makes a plan: the dome and the session's schedule. `plan` and

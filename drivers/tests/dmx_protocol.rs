@@ -375,6 +375,22 @@ fn termination_darkens_then_ends_each_stream() {
         .filter(|p| matches!(p, e131::Packet::Data(d) if d.options & e131::options::STREAM_TERMINATED != 0))
         .count();
     assert_eq!(ended, 3);
+    // The packet log lists them: the dark data (sequence 1, after the
+    // frame's 0), then the three terminations.
+    let log: Vec<(u16, u8, bool, bool)> = out
+        .last_frame()
+        .iter()
+        .map(|d| (d.universe, d.sequence, d.keep_alive, d.terminated))
+        .collect();
+    assert_eq!(
+        log,
+        [
+            (5, 1, false, false),
+            (5, 2, false, true),
+            (5, 3, false, true),
+            (5, 4, false, true)
+        ]
+    );
 }
 
 #[test]

@@ -7,9 +7,16 @@
 #
 # PROTOCOL is sacn or artnet. Writes into WORKDIR (which must exist):
 # dome.json (the default dome patched onto PROTOCOL://192.0.2.2), olad.log,
-# show.txt (what ola_recorder recorded of OLA universes 1 and 2) and
-# play.json (leds play's report). Only that protocol's plugin is enabled
-# (E1.31 or Art-Net); olad runs as `nobody`.
+# show.txt (what ola_recorder recorded of OLA universes 1 and 2),
+# play.json (leds play's report) and packets.jsonl (its --packet-log). Only
+# that protocol's plugin is enabled (E1.31 or Art-Net); olad runs as
+# `nobody`.
+#
+# With LIGHTSTAGE_DROP_UNIVERSE=U and LIGHTSTAGE_DROP_SEQUENCES=A-B (or A),
+# an nftables rule in this namespace's input hook drops every data packet
+# of universe U whose sequence number is in A..=B (the protocol's own
+# port, universe and sequence fields; sync packets pass), and after the
+# play its counter, the packets dropped, goes to WORKDIR/dropped.txt.
 set -euo pipefail
 if [ "${LIGHTSTAGE_IN_NETNS:-}" != 1 ]; then
     echo "$0: run me through tests/netns/run.sh" >&2
@@ -26,6 +33,43 @@ artnet) plugin=artnet ;;
     ;;
 esac
 [ "${1:-}" = "--" ] && shift
+
+drop_universe=${LIGHTSTAGE_DROP_UNIVERSE:-}
+drop_sequences=${LIGHTSTAGE_DROP_SEQUENCES:-}
+if [ -n "$drop_universe$drop_sequences" ]; then
+    if ! [[ "$drop_universe" =~ ^[0-9]{1,5}$ ]] || [ "$drop_universe" -lt 1 ] || [ "$drop_universe" -gt 63999 ]; then
+        echo "$0: LIGHTSTAGE_DROP_UNIVERSE is a universe in 1..=63999, not '$drop_universe'" >&2
+        exit 2
+    fi
+    if ! [[ "$drop_sequences" =~ ^([0-9]{1,3})(-([0-9]{1,3}))?$ ]] || [ "${BASH_REMATCH[1]}" -gt 255 ] ||
+        [ "${BASH_REMATCH[3]:-0}" -gt 255 ]; then
+        echo "$0: LIGHTSTAGE_DROP_SEQUENCES is A or A-B in 0..=255, not '$drop_sequences'" >&2
+        exit 2
+    fi
+fi
+
+# Offsets for nft's @th (bits from the UDP header; the payload starts at
+# bit 64). E1.31 data packet: root vector 4 (VECTOR_ROOT_E131_DATA) at
+# byte 18, sequence at 111, universe at 113 (big-endian). ArtDmx: OpCode
+# 0x5000 little-endian at byte 8, sequence at 12, SubUni (Port-Address low
+# byte) at 14 and Net (high) at 15, read here as one big-endian 16-bit
+# field. The input hook, as the packets arrive over lo: dropped in the
+# output hook, the sender's send() would fail (EPERM) instead of the
+# packet being lost on the way. Rules in this namespace vanish with it.
+install_drop_rule() {
+    local match
+    if [ "$protocol" = sacn ]; then
+        match="udp dport 5568 @th,208,32 4 @th,968,16 $drop_universe @th,952,8 $drop_sequences"
+    else
+        local port_address=$((((drop_universe & 255) << 8) | (drop_universe >> 8)))
+        match="udp dport 6454 @th,128,16 0x0050 @th,176,16 $port_address @th,160,8 $drop_sequences"
+    fi
+    nft add table inet lsdrop
+    nft add counter inet lsdrop dropped
+    nft add chain inet lsdrop in '{ type filter hook input priority 0; }'
+    # shellcheck disable=SC2086 # $match is the rule's words
+    nft add rule inet lsdrop in $match counter name dropped drop
+}
 
 conf=$(mktemp -d "$work/olad-conf.XXXXXX")
 # Every plugin off but the one under test; olad writes defaults (mostly
@@ -97,6 +141,7 @@ fi
 # Input port p listens to the universe its OLA universe names.
 ola_patch -d "$device" -p 0 -u 1 -i
 ola_patch -d "$device" -p 1 -u 2 -i
+if [ -n "$drop_universe" ]; then install_drop_rule; fi
 
 "$lightstage" dome sim --led-output "$protocol://192.0.2.2" --out "$work/dome.json"
 "${nobody[@]}" ola_recorder -r "$work/show.txt" -u 1,2 > "$work/recorder.log" 2>&1 &
@@ -107,7 +152,12 @@ for _ in $(seq 1 100); do
     [ -s "$work/show.txt" ] && break
     sleep 0.1
 done
-"$lightstage" leds play --dome "$work/dome.json" "$@" > "$work/play.json"
+"$lightstage" leds play --dome "$work/dome.json" --packet-log "$work/packets.jsonl" "$@" > "$work/play.json"
+if [ -n "$drop_universe" ]; then
+    # `counter dropped { packets N bytes M }`: N.
+    nft list counter inet lsdrop dropped | awk '$1 == "packets" {print $2; found = 1} END {exit !found}' \
+        > "$work/dropped.txt"
+fi
 # The recorder writes a frame as it arrives; the last ones are the play's
 # dark frame. Give the socket a moment to drain, then stop it cleanly.
 sleep 1

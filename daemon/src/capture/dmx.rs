@@ -6,7 +6,7 @@
 
 use lightstage_drivers::dmx::backend::UdpTransport;
 use lightstage_drivers::dmx::transport::DatagramTransport;
-use lightstage_drivers::dmx::{DmxSender, OutputStats, OutputUrl, Patch, Protocol};
+use lightstage_drivers::dmx::{DmxSender, OutputStats, OutputUrl, Patch, Protocol, SentData};
 use lightstage_schemas::{DomeCalibration, PlanStep};
 
 use super::CaptureError;
@@ -145,6 +145,15 @@ impl<T: DatagramTransport> DmxOutputs<T> {
             }
         }
         first.map_or(Ok(()), Err)
+    }
+
+    /// Per output index, the data packets its last frame (or [`Self::dark`])
+    /// sent, for a packet log.
+    pub fn last_frame(&self) -> impl Iterator<Item = (usize, &[SentData])> + '_ {
+        self.outputs
+            .iter()
+            .enumerate()
+            .map(|(k, (_, sender))| (k, sender.last_frame()))
     }
 
     /// Each output's URL and counters.

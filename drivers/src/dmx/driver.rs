@@ -69,7 +69,7 @@ pub struct DmxSender<T: DatagramTransport> {
     sync_sequence: u8,
     buffer: Vec<u8>,
     stats: OutputStats,
-    /// The data packets of the last frame, in the order sent.
+    /// The data packets of the last frame (or termination), in the order sent.
     last_frame: Vec<SentData>,
 }
 
@@ -80,6 +80,9 @@ pub struct SentData {
     pub sequence: u8,
     /// Sent because the universe was due its keep-alive, not a change.
     pub keep_alive: bool,
+    /// An sACN stream-terminated packet ([`DmxSender::terminate`]): a
+    /// receiver ends the source and does not apply its slots.
+    pub terminated: bool,
 }
 
 impl<T: DatagramTransport> std::fmt::Debug for DmxSender<T> {
@@ -134,8 +137,9 @@ impl<T: DatagramTransport> DmxSender<T> {
         self.stats
     }
 
-    /// The data packets [`Self::send_frame`] sent last (a packet log, for
-    /// checking a receiver's sequence handling against what was sent).
+    /// The data packets the last [`Self::send_frame`] or [`Self::terminate`]
+    /// sent (a packet log, for checking a receiver's sequence handling
+    /// against what was sent).
     pub fn last_frame(&self) -> &[SentData] {
         &self.last_frame
     }
@@ -186,6 +190,7 @@ impl<T: DatagramTransport> DmxSender<T> {
                 universe,
                 sequence: state.sequence_on_wire(&self.protocol),
                 keep_alive,
+                terminated: false,
             });
             self.send_data(universe, 0)?;
             sent.data_packets += 1;
@@ -203,22 +208,40 @@ impl<T: DatagramTransport> DmxSender<T> {
 
     /// Every universe this output has sent goes dark; sACN then says the
     /// stream ends (three stream-terminated packets per universe).
+    /// Its packets are then [`Self::last_frame`].
     pub fn terminate(&mut self) -> Result<(), DmxError> {
+        self.last_frame.clear();
         let ids: Vec<u16> = self.universes.keys().copied().collect();
         for u in &ids {
             if let Some(state) = self.universes.get_mut(u) {
                 state.last.iter_mut().for_each(|v| *v = 0);
             }
-            self.send_data(*u, 0)?;
+            self.send_logged(*u, 0)?;
         }
         self.send_sync()?;
         if matches!(self.protocol, Protocol::Sacn { .. }) {
             for u in &ids {
                 for _ in 0..TERMINATE_REPEATS {
-                    self.send_data(*u, e131::options::STREAM_TERMINATED)?;
+                    self.send_logged(*u, e131::options::STREAM_TERMINATED)?;
                 }
             }
         }
+        Ok(())
+    }
+
+    /// [`Self::send_data`], then the packet in [`Self::last_frame`].
+    fn send_logged(&mut self, universe: u16, options: u8) -> Result<(), DmxError> {
+        let sequence = self
+            .universes
+            .get(&universe)
+            .map_or(0, |s| s.sequence_on_wire(&self.protocol));
+        self.send_data(universe, options)?;
+        self.last_frame.push(SentData {
+            universe,
+            sequence,
+            keep_alive: false,
+            terminated: options & e131::options::STREAM_TERMINATED != 0,
+        });
         Ok(())
     }
 
