@@ -48,6 +48,41 @@ fn play(dome: &Path, extra: &[&str]) -> std::process::Output {
 
 /// Plays `pattern` for `frames` at 30 fps through a fixture speaking
 /// `scheme`, and checks every latched edge against the plan.
+/// The packet log lists the play's data packets as the report counts them,
+/// then the dark (frame `frames`): each universe dark, and sACN's three
+/// terminations.
+fn check_packet_log(path: &Path, report: &Value, frames: u64, scheme: &str) {
+    let lines: Vec<Value> = std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let (play, dark): (Vec<&Value>, Vec<&Value>) = lines
+        .iter()
+        .partition(|l| l["frame"].as_u64().unwrap() < frames);
+    assert_eq!(
+        play.len() as u64,
+        report["outputs"][0]["data_packets"],
+        "{report}"
+    );
+    let keep_alive = play.iter().filter(|l| l["keep_alive"] == true).count() as u64;
+    assert_eq!(keep_alive, report["outputs"][0]["keep_alive_packets"]);
+    assert!(
+        play.windows(2)
+            .all(|w| w[0]["frame"].as_u64() <= w[1]["frame"].as_u64())
+    );
+    assert!(
+        lines
+            .iter()
+            .all(|l| l["output"] == 0 && l["sequence"].is_u64())
+    );
+    let ended = dark.iter().filter(|l| l["terminated"] == true).count();
+    assert!(dark.iter().all(|l| l["frame"] == frames), "{dark:?}");
+    let per_universe = if scheme == "sacn" { 1 + 3 } else { 1 };
+    assert_eq!(dark.len(), 2 * per_universe, "{dark:?}");
+    assert_eq!(ended, dark.len() - 2, "{dark:?}");
+}
+
 fn plays_the_plan(scheme: &str, pattern: &str, kind: PatternKind, k: u32) {
     let dir = tempfile::tempdir().unwrap();
     // The patch does not depend on the address: patch, bind, then name
@@ -61,6 +96,7 @@ fn plays_the_plan(scheme: &str, pattern: &str, kind: PatternKind, k: u32) {
     std::fs::write(&path, serde_json::to_string(&dome).unwrap()).unwrap();
 
     let frames = 45u64;
+    let packet_log = dir.path().join("packets.jsonl");
     let out = play(
         &path,
         &[
@@ -72,6 +108,8 @@ fn plays_the_plan(scheme: &str, pattern: &str, kind: PatternKind, k: u32) {
             "30",
             "--seed",
             "7",
+            "--packet-log",
+            packet_log.to_str().unwrap(),
         ],
     );
     assert!(
@@ -82,6 +120,7 @@ fn plays_the_plan(scheme: &str, pattern: &str, kind: PatternKind, k: u32) {
     let report: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["frames_played"], frames);
     assert_eq!(report["outputs"][0]["sync_packets"], frames + 1, "{report}");
+    check_packet_log(&packet_log, &report, frames, scheme);
 
     // The same plan `lightstage plan` makes for these arguments.
     let mut config = SessionConfig::new(PatternSpec::new(kind, k), TakeLength::Frames(frames));
@@ -138,6 +177,24 @@ fn a_plan_faster_than_an_output_takes_is_refused_before_anything_is_sent() {
         err.contains("devices.led_outputs[0]") && err.contains("max_refresh_hz is 44"),
         "{err}"
     );
+    // A packet log that cannot be created: refused, naming the argument.
+    let unwritable = dir.path().join("no-such-dir/packets.jsonl");
+    let out = play(
+        &path,
+        &[
+            "--pattern",
+            "group5",
+            "--frames",
+            "10",
+            "--fps",
+            "30",
+            "--packet-log",
+            unwritable.to_str().unwrap(),
+        ],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--packet-log"), "{err}");
     // Over the dome's frame power limit (a fully-lit frame is 345 W): refused too.
     let mut dome = DomeCalibration::read(&path).unwrap();
     dome.limits.max_frame_power_w = 100.0;
