@@ -11,11 +11,13 @@
 
 pub mod api;
 pub mod frame_clock;
+pub mod log;
 pub mod node;
 pub mod nodes_plan;
 pub mod offload;
 pub mod serve_cmd;
 pub mod service;
+pub mod settings;
 /// The take on disk lives in its own crate so the dataset tools read it too.
 pub use lightstage_take as take;
 pub mod capture;

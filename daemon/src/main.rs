@@ -55,6 +55,9 @@ enum Command {
     /// The dome's lights alone, without cameras (bring-up, tests).
     #[command(subcommand)]
     Leds(LedsCommand),
+    /// The daemons' configuration (docs/config.md).
+    #[command(subcommand)]
+    Config(ConfigCommand),
     /// Attached devices.
     #[command(subcommand)]
     Devices(DevicesCommand),
@@ -189,6 +192,23 @@ enum PatternArg {
 enum FormatArg {
     Jsonl,
     Summary,
+}
+
+#[derive(Debug, Subcommand)]
+enum ConfigCommand {
+    /// The effective settings of `serve` (or `node serve` with --node):
+    /// each value and where it came from (default, the config file's
+    /// line, an environment variable), secrets redacted.
+    Show {
+        /// The config file (default: /etc/lightstage/config.toml if it exists).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// For `lightstage node serve`.
+        #[arg(long)]
+        node: bool,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -354,6 +374,9 @@ fn main() -> ExitCode {
         }) => plan_cmd::dome_sim(lights, cameras, led_output.as_deref(), &out),
         Command::Plan(args) => plan_cmd::plan(&args),
         Command::Leds(LedsCommand::Play(args)) => leds_cmd::play(&args),
+        Command::Config(ConfigCommand::Show { config, node, json }) => {
+            config_show(config.as_deref(), node, json)
+        }
         Command::Capture(args) => capture_cmd::run(&args),
         Command::Serve(args) => serve_main::run(&args),
         Command::Devices(DevicesCommand::List {
@@ -405,4 +428,21 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `lightstage config show`.
+fn config_show(config: Option<&std::path::Path>, node: bool, json: bool) -> anyhow::Result<()> {
+    use lightstage_daemon::settings::{Flags, Role};
+    let role = if node { Role::Node } else { Role::Serve };
+    let settings = serve_main::resolve(role, config, &Flags::default())?;
+    let env = serve_main::environment();
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&settings.show_json(&env))?
+        );
+    } else {
+        print!("{}", settings.show(&env));
+    }
+    Ok(())
 }

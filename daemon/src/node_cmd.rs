@@ -1,16 +1,11 @@
 //! `lightstage node serve`: a capture node (`docs/protocols/node-api.md`).
-
-use std::net::SocketAddr;
-use std::path::PathBuf;
-
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use lightstage_daemon::api;
+use lightstage_daemon::log;
 use lightstage_daemon::node::server::{NodeState, router};
 use lightstage_daemon::serve_cmd::stop_signal;
-
-/// Where a node listens unless told: loopback, port 8470.
-pub(crate) const DEFAULT_NODE_BIND: &str = "127.0.0.1:8470";
+use lightstage_daemon::settings::Role;
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum NodeCommand {
@@ -21,15 +16,8 @@ pub(crate) enum NodeCommand {
 
 #[derive(Debug, Args)]
 pub(crate) struct NodeServeArgs {
-    /// Address to listen on; loopback by default. Every endpoint needs the
-    /// token, reads included.
-    #[arg(long, default_value = DEFAULT_NODE_BIND)]
-    bind: SocketAddr,
-    /// Where the node's parts (`<data>/takes/`) and its token live.
-    #[arg(long)]
-    data: PathBuf,
     #[command(flatten)]
-    offload: crate::offload_cmd::OffloadArgs,
+    daemon: crate::serve_main::DaemonArgs,
     /// Exit when process PID is no longer this node's parent: a node that
     /// `capture --nodes` or `serve --nodes` started dies with it, even
     /// when it is SIGKILLed.
@@ -73,37 +61,52 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
     if let Some(parent) = args.parent_pid {
         exit_with_parent(parent)?;
     }
-    std::fs::create_dir_all(&args.data)
-        .with_context(|| format!("--data {}", args.data.display()))?;
-    let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
-    let (token, source) =
-        api::token::load_or_create(&args.data, env_token.as_deref()).context("the node's token")?;
-    eprintln!("lightstage node: {}", source.describe());
-    let (mut state, interrupted) = NodeState::open(&args.data, token).context("--data")?;
+    let settings = crate::serve_main::resolve(
+        Role::Node,
+        args.daemon.config.as_deref(),
+        &args.daemon.flags(),
+    )?;
+    lightstage_daemon::log::set_format(settings.log_format.value);
+    let data = settings.data.value.clone();
+    std::fs::create_dir_all(&data).with_context(|| format!("--data {}", data.display()))?;
+    let (token, source) = crate::serve_main::token_choice(&settings)
+        .load()
+        .context("the node's token")?;
+    log::info(SOURCE, source.describe());
+    let (mut state, interrupted) = NodeState::open(&data, token).context("--data")?;
     // Checked against the bucket before the node listens: a wrong target
     // is refused now, not after the first part.
-    if let Some(offload) = args.offload.start()? {
-        eprintln!(
-            "lightstage node: offloading finished parts to {}",
-            offload.status().target
+    let offload = crate::offload_cmd::OffloadArgs {
+        offload: settings.offload.as_ref().map(|o| o.value.clone()),
+        offload_rate_mb_s: settings.offload_rate_mb_s.as_ref().map(|r| r.value),
+    };
+    if let Some(offload) = offload.start()? {
+        log::info(
+            SOURCE,
+            format!("offloading finished parts to {}", offload.status().target),
         );
         state = state.with_offload(offload);
     }
     for id in interrupted {
-        eprintln!(
-            "lightstage node: marked part {id} interrupted (the node died while capturing it)"
+        log::info(
+            SOURCE,
+            format!("marked part {id} interrupted (the node died while capturing it)"),
         );
     }
+    let bind = settings.bind.value;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("the tokio runtime")?;
     runtime.block_on(async {
-        let listener = tokio::net::TcpListener::bind(args.bind)
+        let listener = tokio::net::TcpListener::bind(bind)
             .await
-            .with_context(|| format!("--bind {}", args.bind))?;
+            .with_context(|| format!("--bind {bind}"))?;
         let addr = listener.local_addr()?;
-        eprintln!("lightstage node: listening on {addr} (http://{addr}/api/v1/node)");
+        log::info(
+            SOURCE,
+            format!("listening on {addr} (http://{addr}/api/v1/node)"),
+        );
         api::serve(listener, router(state), stop_signal())
             .await
             .context("the node's HTTP server")?;
@@ -112,14 +115,20 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
         match usage {
             Ok(u) => {
                 let s = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
-                eprintln!(
-                    "lightstage node: stopped; cpu_user_s {:.3} cpu_system_s {:.3}",
-                    s(u.user_time()),
-                    s(u.system_time())
+                log::info(
+                    SOURCE,
+                    format!(
+                        "stopped; cpu_user_s {:.3} cpu_system_s {:.3}",
+                        s(u.user_time()),
+                        s(u.system_time())
+                    ),
                 );
             }
-            Err(_) => eprintln!("lightstage node: stopped"),
+            Err(_) => log::info(SOURCE, "stopped"),
         }
         anyhow::Ok(())
     })
 }
+
+/// A node's name on its log lines.
+const SOURCE: &str = "lightstage node";

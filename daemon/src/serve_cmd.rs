@@ -7,9 +7,11 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::api::token::TokenError;
+use crate::api::token::{Token, TokenError, TokenSource};
 use crate::api::{self, ApiConfig};
+use crate::log;
 use crate::service::CaptureService;
+use std::path::PathBuf;
 
 pub use crate::api::DEFAULT_BIND;
 
@@ -29,12 +31,52 @@ pub enum ServeError {
     Serve(#[source] std::io::Error),
 }
 
+/// Where the API token comes from.
+#[derive(Debug, Clone)]
+pub enum TokenChoice {
+    /// A configured token file, which must exist.
+    File(PathBuf),
+    /// `LIGHTSTAGE_TOKEN`'s value.
+    Env(String),
+    /// `<data>/token`, generated on first start.
+    DataDir(PathBuf),
+}
+
+impl TokenChoice {
+    pub fn load(&self) -> Result<(Token, TokenSource), TokenError> {
+        match self {
+            Self::File(path) => api::token::load_file(path),
+            Self::Env(text) => api::token::load_or_create(Path::new("."), Some(text)),
+            Self::DataDir(dir) => api::token::load_or_create(dir, None),
+        }
+    }
+}
+
+/// The API's limits (`[limits]` of the config file).
+#[derive(Debug, Clone, Copy)]
+pub struct ApiLimits {
+    pub body_limit_bytes: usize,
+    pub previews_per_s: u32,
+    pub sse_keep_alive_ms: u64,
+}
+
+impl Default for ApiLimits {
+    fn default() -> Self {
+        Self {
+            body_limit_bytes: api::DEFAULT_BODY_LIMIT_BYTES,
+            previews_per_s: api::DEFAULT_PREVIEWS_PER_S,
+            sse_keep_alive_ms: api::DEFAULT_SSE_KEEP_ALIVE_MS,
+        }
+    }
+}
+
 /// Loads the token, binds `bind`, logs where both are, and serves until
 /// SIGINT or SIGTERM.
 pub fn serve(
     service: Arc<dyn CaptureService>,
     bind: SocketAddr,
-    data_dir: &Path,
+    token: &TokenChoice,
+    limits: ApiLimits,
 ) -> Result<(), ServeError> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -44,22 +86,13 @@ pub fn serve(
         let listener = tokio::net::TcpListener::bind(bind)
             .await
             .map_err(|source| ServeError::Bind { addr: bind, source })?;
-        let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
-        run(
-            service,
-            listener,
-            data_dir,
-            env_token.as_deref(),
-            stop_signal(),
-        )
-        .await
+        run_with(service, listener, token, limits, stop_signal()).await
     })
 }
 
 /// Serves on an already bound `listener` until `shutdown`. `env_token` is
-/// the value of `LIGHTSTAGE_TOKEN`, if set. Logs to stderr the token's
-/// source (never the token) and a `listening on ADDR` line that scripts
-/// and tests can wait for.
+/// the value of `LIGHTSTAGE_TOKEN`, if set (else the token is
+/// `<data_dir>/token`).
 pub async fn run(
     service: Arc<dyn CaptureService>,
     listener: tokio::net::TcpListener,
@@ -67,24 +100,52 @@ pub async fn run(
     env_token: Option<&str>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
-    let (token, source) = api::token::load_or_create(data_dir, env_token)?;
-    eprintln!("lightstage: {}", source.describe());
+    let token = match env_token {
+        Some(t) => TokenChoice::Env(t.to_owned()),
+        None => TokenChoice::DataDir(data_dir.to_owned()),
+    };
+    run_with(service, listener, &token, ApiLimits::default(), shutdown).await
+}
+
+/// [`run`] with the token from `token` and the API's `limits`. Logs the
+/// token's source (never the token) and a `listening on ADDR` line that
+/// scripts and tests can wait for.
+pub async fn run_with(
+    service: Arc<dyn CaptureService>,
+    listener: tokio::net::TcpListener,
+    token: &TokenChoice,
+    limits: ApiLimits,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let (token, source) = token.load()?;
+    log::info(SOURCE, source.describe());
     let addr = listener.local_addr().map_err(ServeError::Serve)?;
     if !addr.ip().is_loopback() {
-        eprintln!(
-            "lightstage: warning: {addr} is reachable from other hosts; GET endpoints need no token"
+        log::warn(
+            SOURCE,
+            format!("{addr} is reachable from other hosts; GET endpoints need no token"),
         );
     }
-    eprintln!(
-        "lightstage: listening on {addr} (API at http://{addr}/api/v1, OpenAPI at /api/v1/openapi.json)"
+    log::info(
+        SOURCE,
+        format!(
+            "listening on {addr} (API at http://{addr}/api/v1, OpenAPI at /api/v1/openapi.json)"
+        ),
     );
-    let router = api::router(service, ApiConfig::new(token));
+    let mut config = ApiConfig::new(token);
+    config.body_limit_bytes = limits.body_limit_bytes;
+    config.previews_per_s = limits.previews_per_s;
+    config.sse_keep_alive_ms = limits.sse_keep_alive_ms;
+    let router = api::router(service, config);
     api::serve(listener, router, shutdown)
         .await
         .map_err(ServeError::Serve)?;
-    eprintln!("lightstage: API stopped");
+    log::info(SOURCE, "API stopped");
     Ok(())
 }
+
+/// The daemon's name on its log lines.
+const SOURCE: &str = "lightstage";
 
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM (systemd, docker stop).
 pub async fn stop_signal() {

@@ -9,30 +9,28 @@ use anyhow::Context;
 use clap::Args;
 use lightstage_daemon::capture::rig::Rig;
 use lightstage_daemon::capture::service::DomeService;
-use lightstage_daemon::serve_cmd;
+use lightstage_daemon::log;
+use lightstage_daemon::serve_cmd::{self, TokenChoice};
+use lightstage_daemon::settings::{self, Flags, NodeLoss, Role, Settings};
+use std::collections::BTreeMap;
 
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
+    #[command(flatten)]
+    daemon: DaemonArgs,
     /// Serve the simulated dome (real time, through the real drivers).
-    #[arg(long, required_unless_present = "dome")]
+    #[arg(long)]
     sim: bool,
-    /// Serve on the real rig this calibration describes; with --sim, the
-    /// dome the simulator emulates (its lights, DMX outputs and cameras;
-    /// default: the built-in dome).
+    /// Serve the real rig this calibration describes; with --sim, the dome
+    /// the simulator emulates (default: the built-in dome).
     #[arg(long)]
     dome: Option<PathBuf>,
-    /// Address to listen on; loopback by default.
-    #[arg(long, default_value_t = serve_cmd::DEFAULT_BIND)]
-    bind: SocketAddr,
-    /// Where takes (`<data>/takes/`) and the generated token live.
-    #[arg(long, default_value = "lightstage-data")]
-    data: PathBuf,
     /// Simulated cameras render what the LEDs latched (the simulator's image
     /// formation) instead of sending test images that carry the trigger index.
-    #[arg(long, requires = "sim")]
+    #[arg(long)]
     render: bool,
     /// With --render: expose without shot and read noise (about 4x cheaper).
-    #[arg(long, requires = "render")]
+    #[arg(long)]
     no_noise: bool,
     /// The software-timed fallback for every take (no sync generator).
     #[arg(long)]
@@ -42,87 +40,219 @@ pub(crate) struct ServeArgs {
     #[arg(long, value_parser = crate::render_cmd::parse_scale)]
     scale: Option<f64>,
     /// With --sim: a device fault, repeatable (grammar: docs/simulator.md).
-    #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::parse_sim_fault)]
-    sim_fault: Vec<lightstage_simulator::faults::SimFault>,
-    /// What a take does when a capture node (`devices.nodes`) stops answering.
-    #[arg(long, value_enum, default_value_t = crate::capture_cmd::NodeLossArg::Continue)]
-    on_node_loss: crate::capture_cmd::NodeLossArg,
+    #[arg(long = "sim-fault", value_name = "SPEC", value_parser = check_sim_fault)]
+    sim_fault: Vec<String>,
+    /// What a take does when a capture node (`devices.nodes`) stops
+    /// answering (default: continue).
+    #[arg(long, value_enum)]
+    on_node_loss: Option<crate::capture_cmd::NodeLossArg>,
     /// With --sim: reach the cameras as GigE Vision devices on loopback.
-    #[arg(long, requires = "sim")]
+    #[arg(long)]
     gige: bool,
     /// With --sim --gige: start N capture nodes (`lightstage node serve`
     /// processes on loopback ports) sharing the cameras; the daemon is
     /// their controller for every take. They stop when it does.
-    #[arg(long, requires = "gige", value_parser = clap::value_parser!(u32).range(1..=64))]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
     nodes: Option<u32>,
     /// Where the --nodes processes keep their parts (default: `<data>/nodes`).
-    #[arg(long, requires = "nodes")]
+    #[arg(long)]
     node_data: Option<PathBuf>,
-    /// Each take's own files are pushed when it ends; with --nodes, every
-    /// node pushes its parts too.
+}
+
+/// The settings `serve` and `node serve` share (docs/config.md).
+#[derive(Debug, Args)]
+pub(crate) struct DaemonArgs {
+    /// The config file (TOML, docs/config.md); without it,
+    /// /etc/lightstage/config.toml if it exists. Flags override
+    /// environment variables (LIGHTSTAGE_*), which override the file.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) config: Option<PathBuf>,
+    /// Address to listen on (default: loopback, serve 127.0.0.1:8460,
+    /// node serve 127.0.0.1:8470). A node's endpoints all need the token.
+    #[arg(long)]
+    bind: Option<SocketAddr>,
+    /// Where takes (a node's parts) and the generated token live (serve's
+    /// default: `lightstage-data`; a node needs one).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The API token's file, which must exist (default: LIGHTSTAGE_TOKEN,
+    /// else `<data>/token`, generated on first start).
+    #[arg(long, value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// Log lines as text (default) or one JSON object a line.
+    #[arg(long, value_enum)]
+    log_format: Option<lightstage_daemon::settings::LogFormat>,
+    /// Each finished take (a node's part) is pushed to object storage; with
+    /// serve --nodes, every node pushes its parts too.
     #[command(flatten)]
     offload: crate::offload_cmd::OffloadArgs,
 }
 
-pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
-    if args.scale.is_some() && !args.sim {
-        anyhow::bail!(
-            "--scale: sets the simulator's resolution, so it needs --sim (a real rig would ignore it)"
-        );
+impl DaemonArgs {
+    /// The shared flags; the caller adds its own.
+    pub(crate) fn flags(&self) -> Flags {
+        Flags {
+            bind: self.bind,
+            data: self.data.clone(),
+            token_file: self.token_file.clone(),
+            log_format: self.log_format,
+            offload: self.offload.offload.clone(),
+            offload_rate_mb_s: self.offload.offload_rate_mb_s,
+            ..Flags::default()
+        }
     }
-    std::fs::create_dir_all(&args.data)
-        .with_context(|| format!("--data {}", args.data.display()))?;
-    let mut rig = if args.sim {
-        let dome = crate::plan_cmd::load_dome(
-            &args
-                .dome
-                .as_ref()
-                .map_or_else(|| "sim".into(), |d| d.display().to_string()),
-        )?;
-        let scale = args.scale.unwrap_or(lightstage_simulator::render::CI_SCALE);
-        let faults = lightstage_simulator::faults::SimFaults::new(args.sim_fault.clone());
-        let render = args.render.then_some((!args.no_noise, 0));
-        Rig::open_sim_with_faults(&dome, scale, crate::capture_cmd::SIM_BAUD, render, &faults)
-            .context("--sim")?
-    } else {
-        let path = args.dome.as_ref().context("--dome or --sim is required")?;
-        let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
-        Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
+}
+
+/// A `--sim-fault` checked at parse time, kept as written.
+fn check_sim_fault(text: &str) -> Result<String, String> {
+    crate::parse_sim_fault(text).map(|_| text.to_owned())
+}
+
+impl ServeArgs {
+    fn flags(&self) -> Flags {
+        Flags {
+            dome: self.dome.clone(),
+            sim: self.sim,
+            software_trigger: self.software_trigger,
+            on_node_loss: self.on_node_loss.map(|l| match l {
+                crate::capture_cmd::NodeLossArg::Continue => NodeLoss::Continue,
+                crate::capture_cmd::NodeLossArg::Abort => NodeLoss::Abort,
+            }),
+            render: self.render,
+            no_noise: self.no_noise,
+            scale: self.scale,
+            gige: self.gige,
+            nodes: self.nodes,
+            node_data: self.node_data.clone(),
+            sim_faults: self.sim_fault.clone(),
+            ..self.daemon.flags()
+        }
+    }
+}
+
+/// The process's `LIGHTSTAGE_*` and `AWS_*` variables.
+pub(crate) fn environment() -> BTreeMap<String, String> {
+    std::env::vars()
+        .filter(|(k, _)| k.starts_with("LIGHTSTAGE_") || k.starts_with("AWS_"))
+        .collect()
+}
+
+/// The settings of `role` from `flags`, the environment and the config
+/// file (`--config`, else the default path if it exists).
+pub(crate) fn resolve(
+    role: Role,
+    config: Option<&std::path::Path>,
+    flags: &Flags,
+) -> anyhow::Result<Settings> {
+    let env = environment();
+    let file = settings::config_path(config);
+    let text = match &file {
+        Some(path) => Some(settings::read_config(path)?),
+        None => None,
     };
-    if args.gige {
+    let file = file.as_deref().zip(text.as_deref());
+    Ok(Settings::resolve(role, flags, &env, file)?)
+}
+
+/// The token as the settings choose it: a `--token-file` flag, else
+/// `LIGHTSTAGE_TOKEN`, else a configured token file, else `<data>/token`.
+pub(crate) fn token_choice(s: &Settings) -> TokenChoice {
+    let env = std::env::var("LIGHTSTAGE_TOKEN").ok();
+    match (&s.token_file, env) {
+        (Some(f), _) if f.source == settings::Source::Flag => TokenChoice::File(f.value.clone()),
+        (_, Some(token)) => TokenChoice::Env(token),
+        (Some(f), None) => TokenChoice::File(f.value.clone()),
+        (None, None) => TokenChoice::DataDir(s.data.value.clone()),
+    }
+}
+
+/// The simulated or real rig the settings name.
+fn open_rig(s: &Settings) -> anyhow::Result<Rig> {
+    let dome_arg = s
+        .dome
+        .as_ref()
+        .map(|d| (d.value.display().to_string(), d.source.clone()));
+    let Some(sim) = &s.sim else {
+        let (path, source) = dome_arg.context("a dome")?;
+        let dome = crate::plan_cmd::load_dome(&path).with_context(|| format!("dome ({source})"))?;
+        return Rig::open_hardware(&dome, path).context("--dome");
+    };
+    let dome = crate::plan_cmd::load_dome(dome_arg.as_ref().map_or("sim", |(p, _)| p.as_str()))?;
+    let scale = sim
+        .scale
+        .as_ref()
+        .map_or(lightstage_simulator::render::CI_SCALE, |s| s.value);
+    let faults = sim
+        .faults
+        .value
+        .iter()
+        .map(|f| crate::parse_sim_fault(f))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("sim faults ({}): {e}", sim.faults.source))?;
+    let faults = lightstage_simulator::faults::SimFaults::new(faults);
+    let render = sim.render.value.then_some((!sim.no_noise.value, 0));
+    let mut rig =
+        Rig::open_sim_with_faults(&dome, scale, crate::capture_cmd::SIM_BAUD, render, &faults)
+            .context("--sim")?;
+    if sim.gige.value {
         rig.use_sim_gige().context("--gige")?;
     }
-    let offloader = args.offload.start()?;
+    Ok(rig)
+}
+
+pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
+    let settings = resolve(Role::Serve, args.daemon.config.as_deref(), &args.flags())?;
+    lightstage_daemon::log::set_format(settings.log_format.value);
+    settings.require_dome()?;
+    if let Some(n) = &settings.sim.as_ref().and_then(|s| s.nodes.clone())
+        && !settings.sim.as_ref().is_some_and(|s| s.gige.value)
+    {
+        anyhow::bail!(
+            "nodes ({}): capture nodes need the GigE cameras: --gige",
+            n.source
+        );
+    }
+    let data = settings.data.value.clone();
+    std::fs::create_dir_all(&data).with_context(|| format!("--data {}", data.display()))?;
+    let mut rig = open_rig(&settings)?;
+    let offload_args = crate::offload_cmd::OffloadArgs {
+        offload: settings.offload.as_ref().map(|o| o.value.clone()),
+        offload_rate_mb_s: settings.offload_rate_mb_s.as_ref().map(|r| r.value),
+    };
+    let on_node_loss = match settings.on_node_loss.value {
+        NodeLoss::Continue => crate::capture_cmd::NodeLossArg::Continue,
+        NodeLoss::Abort => crate::capture_cmd::NodeLossArg::Abort,
+    };
+    let offloader = offload_args.start()?;
     // The daemon's token, which its capture nodes share.
+    let token = token_choice(&settings);
     let daemon_token = || -> anyhow::Result<String> {
-        let env_token = std::env::var("LIGHTSTAGE_TOKEN").ok();
-        let (token, _) =
-            lightstage_daemon::api::token::load_or_create(&args.data, env_token.as_deref())
-                .context("the API token")?;
+        let (token, _) = token.load().context("the API token")?;
         Ok(token.expose().to_string())
     };
-    let _nodes = match args.nodes {
+    let sim_nodes = settings.sim.as_ref().and_then(|s| s.nodes.as_ref());
+    let _nodes = match sim_nodes {
         Some(n) => {
-            let token = daemon_token()?;
-            let data_root = args
-                .node_data
-                .clone()
-                .unwrap_or_else(|| args.data.join("nodes"));
+            let data_root = settings
+                .sim
+                .as_ref()
+                .and_then(|s| s.node_data.as_ref())
+                .map_or_else(|| data.join("nodes"), |d| d.value.clone());
             let nodes = crate::sim_nodes::start_for_rig(
                 &mut rig,
-                n,
+                n.value,
                 None,
                 &data_root,
-                Some(&token),
-                args.on_node_loss.policy(),
-                &args.offload.node_args(),
+                Some(&daemon_token()?),
+                on_node_loss.policy(),
+                &offload_args.node_args(),
             )?;
             Some(nodes)
         }
         None => None,
     };
     // With `devices.nodes` the daemon is the nodes' controller.
-    if args.nodes.is_none()
+    if sim_nodes.is_none()
         && rig
             .calibration
             .devices
@@ -131,22 +261,25 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     {
         rig.nodes = Some(lightstage_daemon::capture::remote::NodeLink {
             token: daemon_token()?,
-            on_loss: args.on_node_loss.policy(),
+            on_loss: on_node_loss.policy(),
         });
     }
     let options = lightstage_daemon::capture::RunOptions {
-        software_trigger: args.software_trigger,
+        software_trigger: settings.software_trigger.value,
         ..lightstage_daemon::capture::RunOptions::default()
     };
     let (service, interrupted) =
-        DomeService::with_options(rig, &args.data, options).context("--data")?;
+        DomeService::with_options(rig, &data, options).context("--data")?;
     for id in interrupted {
-        eprintln!("lightstage: marked take {id} interrupted (the daemon died while capturing it)");
+        log::info(
+            SOURCE,
+            format!("marked take {id} interrupted (the daemon died while capturing it)"),
+        );
     }
     if let Some(offloader) = &offloader {
-        eprintln!(
-            "lightstage: offloading finished takes to {}",
-            offloader.status().target
+        log::info(
+            SOURCE,
+            format!("offloading finished takes to {}", offloader.status().target),
         );
         let offloader = std::sync::Arc::clone(offloader);
         service.set_after_take(std::sync::Arc::new(move |dir, status| {
@@ -156,11 +289,23 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
                 part: None,
             };
             if let Err(e) = offloader.enqueue(job) {
-                eprintln!("lightstage: {e}");
+                log::warn(SOURCE, e);
             }
         }));
     }
-    eprintln!("lightstage: takes under {}", service.takes_root().display());
-    serve_cmd::serve(Arc::new(service), args.bind, &args.data)?;
+    log::info(
+        SOURCE,
+        format!("takes under {}", service.takes_root().display()),
+    );
+    let l = &settings.limits;
+    let limits = serve_cmd::ApiLimits {
+        body_limit_bytes: l.body_limit_bytes.value,
+        previews_per_s: l.previews_per_s.value,
+        sse_keep_alive_ms: l.sse_keep_alive_ms.value,
+    };
+    serve_cmd::serve(Arc::new(service), settings.bind.value, &token, limits)?;
     Ok(())
 }
+
+/// The daemon's name on its log lines.
+const SOURCE: &str = "lightstage";

@@ -166,6 +166,28 @@ pub fn load_or_create(
     }
 }
 
+/// The token in an existing file `path` (a configured `token_file`); it
+/// is never created here: a missing file is an error naming it.
+pub fn load_file(path: &Path) -> Result<(Token, TokenSource), TokenError> {
+    let io_error = |source| TokenError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let mode = fs::metadata(path).map_err(io_error)?.permissions().mode();
+    let text = fs::read_to_string(path).map_err(io_error)?;
+    let token = Token::new(text.trim_end()).map_err(|e| TokenError::File {
+        path: path.to_owned(),
+        error: Box::new(e),
+    })?;
+    Ok((
+        token,
+        TokenSource::File {
+            path: path.to_owned(),
+            mode,
+        },
+    ))
+}
+
 /// A fresh token, as `load_or_create` makes one (for processes a command
 /// starts itself, such as the simulated capture nodes).
 pub fn generate() -> io::Result<Token> {
