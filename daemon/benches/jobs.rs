@@ -121,6 +121,7 @@ fn write_take(root: &Path, setup: &Setup) -> PathBuf {
             t_ns: step.t_ns,
             pattern: step.pattern,
             cameras: status,
+            ok: None,
         })
         .expect("step");
     }

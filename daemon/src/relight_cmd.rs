@@ -756,6 +756,7 @@ mod tests {
                     t_ns: step.t_ns,
                     pattern: step.pattern,
                     cameras: BTreeMap::from([(0, status)]),
+                    ok: None,
                 })
                 .unwrap();
         }

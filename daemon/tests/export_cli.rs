@@ -112,6 +112,7 @@ fn write_take(root: &Path) -> std::path::PathBuf {
             t_ns: step.t_ns,
             pattern: step.pattern,
             cameras,
+            ok: None,
         })
         .unwrap();
     }
@@ -506,6 +507,7 @@ fn simulated_frames_export_to_their_linear_radiance() {
             t_ns: step.t_ns,
             pattern: step.pattern,
             cameras: cams.iter().map(|&c| (c, CameraFrameStatus::Ok)).collect(),
+            ok: None,
         })
         .unwrap();
     }
@@ -645,6 +647,7 @@ fn write_olat_take(root: &Path) -> std::path::PathBuf {
             t_ns: step.t_ns,
             pattern: step.pattern,
             cameras: BTreeMap::from([(0, CameraFrameStatus::Ok)]),
+            ok: None,
         })
         .unwrap();
     }

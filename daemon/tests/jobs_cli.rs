@@ -133,6 +133,7 @@ fn write_take(
             t_ns: step.t_ns,
             pattern: step.pattern,
             cameras: status,
+            ok: None,
         })
         .unwrap();
     }

@@ -131,6 +131,7 @@ fn write_frames(
                     t_ns: step.t_ns,
                     pattern: step.pattern,
                     cameras: statuses,
+                    ok: None,
                 })
                 .unwrap();
         }

@@ -116,6 +116,7 @@ fn main() {
             t_ns: f * 11_111_111,
             pattern: 0,
             cameras: BTreeMap::from([(0, CameraFrameStatus::Ok)]),
+            ok: None,
         })
         .expect("step");
     }

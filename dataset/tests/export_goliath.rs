@@ -186,6 +186,7 @@ fn write_take(root: &Path, patterns: bool) -> PathBuf {
             t_ns: t_ns(f),
             pattern: pattern_of(f),
             cameras,
+            ok: None,
         })
         .unwrap();
     }

@@ -61,7 +61,9 @@ pub use take::{
 /// take's manifest, and `nodes` in a take's status.
 /// 3: DMX lighting: `devices.led_outputs`, each light's `dmx`, and
 /// `devices.sync` optional (a DMX-only rig has no sync generator).
-pub const SCHEMA_VERSION: u32 = 3;
+/// 4: compact `steps.jsonl` lines: only the cameras not `ok` are listed,
+/// with `ok` counting the rest ([`StepRecord`]).
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// Reads a JSON document, naming the offending field on failure.
 ///

@@ -135,13 +135,82 @@ pub enum CameraFrameStatus {
 }
 
 /// One line of `steps.jsonl`.
+///
+/// Schema version 4 on: `cameras` lists only the cameras whose status is
+/// not `ok`, and `ok` counts the rest of the take's cameras, so a line
+/// costs what happened, not the camera count. Before: every camera is
+/// listed and `ok` is absent. [`StepRecord::expand`] turns either form into
+/// the full map.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StepRecord {
     pub frame: u64,
     pub t_ns: u64,
     pub pattern: u32,
-    /// Status per camera id.
+    /// Status per camera id (version 4 on: only those not `ok`).
     pub cameras: BTreeMap<u32, CameraFrameStatus>,
+    /// Version 4 on: how many of the take's cameras were `ok` (not listed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ok: Option<u32>,
+}
+
+impl StepRecord {
+    /// The compact record of `statuses` (every camera of the take).
+    pub fn compact(
+        frame: u64,
+        t_ns: u64,
+        pattern: u32,
+        statuses: impl IntoIterator<Item = (u32, CameraFrameStatus)>,
+    ) -> Self {
+        let mut ok = 0u32;
+        let cameras = statuses
+            .into_iter()
+            .filter(|(_, s)| {
+                let is_ok = *s == CameraFrameStatus::Ok;
+                ok += u32::from(is_ok);
+                !is_ok
+            })
+            .collect();
+        Self {
+            frame,
+            t_ns,
+            pattern,
+            cameras,
+            ok: Some(ok),
+        }
+    }
+
+    /// Camera `camera`'s status: listed, else `ok` in a compact record
+    /// (the caller asks only about the take's cameras), else unknown.
+    pub fn status(&self, camera: u32) -> Option<CameraFrameStatus> {
+        self.cameras
+            .get(&camera)
+            .copied()
+            .or(self.ok.map(|_| CameraFrameStatus::Ok))
+    }
+
+    /// Every camera of `cameras` (those the journal covers) listed, as the
+    /// full form lists them: a compact record's unlisted cameras are `ok`,
+    /// and their number must be its `ok` count. A full record is left as
+    /// it is.
+    pub fn expand(&mut self, cameras: &[u32]) -> Result<(), String> {
+        let Some(ok) = self.ok.take() else {
+            return Ok(());
+        };
+        let mut filled = 0u32;
+        for c in cameras {
+            if let std::collections::btree_map::Entry::Vacant(e) = self.cameras.entry(*c) {
+                e.insert(CameraFrameStatus::Ok);
+                filled += 1;
+            }
+        }
+        if filled != ok {
+            return Err(format!(
+                "frame {}: `ok` counts {ok} cameras, but {filled} of the journal's cameras are unlisted",
+                self.frame
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// What an event line says.

@@ -94,6 +94,7 @@ fn write_take(root: &Path, take_id: &str, all: &[u32], local: &[u32], state: Tak
             t_ns: step.t_ns,
             pattern: step.pattern,
             cameras: statuses,
+            ok: None,
         })
         .unwrap();
     }

@@ -763,8 +763,31 @@ impl TakeReader {
     }
 
     /// Complete journal lines; a line cut short by a crash is left out.
+    /// Each lists every camera the journal covers, whichever form the take
+    /// wrote (schema version 4 on, a line lists only the cameras not `ok`).
     pub fn steps(&self) -> Result<Vec<StepRecord>, TakeError> {
-        read_jsonl(&self.dir.join("steps.jsonl"))
+        let path = self.dir.join("steps.jsonl");
+        let mut steps: Vec<StepRecord> = read_jsonl(&path)?;
+        let cameras = self.journal_cameras();
+        for s in &mut steps {
+            s.expand(&cameras).map_err(|message| TakeError::Corrupt {
+                path: path.clone(),
+                message,
+            })?;
+        }
+        Ok(steps)
+    }
+
+    /// The cameras the journal covers: those of the manifest whose frames
+    /// are in this directory (a controller's own, when nodes hold others).
+    pub fn journal_cameras(&self) -> Vec<u32> {
+        let dir = self.dir.join("cameras");
+        self.manifest
+            .cameras
+            .iter()
+            .copied()
+            .filter(|c| dir.join(format!("{c}.idx")).exists())
+            .collect()
     }
 
     pub fn events(&self) -> Result<Vec<EventRecord>, TakeError> {
@@ -945,6 +968,7 @@ mod tests {
                 t_ns: 0,
                 pattern: 0,
                 cameras: BTreeMap::new(),
+                ok: None,
             })
             .unwrap();
         assert_eq!(writer.manifest().frames_journaled, u64::MAX);
@@ -1169,6 +1193,69 @@ mod tests {
     }
 
     #[test]
+    fn compact_and_full_step_lines_read_the_same_and_a_wrong_ok_count_is_corrupt() {
+        let root = tempfile::tempdir().unwrap();
+        let statuses = |frame: u64| {
+            // The test manifest's cameras.
+            [0u32, 2].map(|c| {
+                let s = match (frame + u64::from(c)) % 5 {
+                    0 => CameraFrameStatus::Missing,
+                    1 => CameraFrameStatus::Mismatch,
+                    _ => CameraFrameStatus::Ok,
+                };
+                (c, s)
+            })
+        };
+        let mut read = Vec::new();
+        let mut bytes = Vec::new();
+        for (id, version, compact) in [
+            ("old", 3, false),
+            ("new", lightstage_schemas::SCHEMA_VERSION, true),
+        ] {
+            let mut m = manifest(id);
+            m.schema_version = version;
+            let mut writer = TakeWriter::create(root.path(), m).unwrap();
+            for frame in 0..20 {
+                let record = if compact {
+                    StepRecord::compact(frame, frame * 7, 0, statuses(frame))
+                } else {
+                    StepRecord {
+                        frame,
+                        t_ns: frame * 7,
+                        pattern: 0,
+                        cameras: statuses(frame).into_iter().collect(),
+                        ok: None,
+                    }
+                };
+                writer.append_step(&record).unwrap();
+            }
+            writer.sync().unwrap();
+            let path = writer.dir().join("steps.jsonl");
+            bytes.push(std::fs::metadata(&path).unwrap().len());
+            read.push(TakeReader::open(writer.dir()).unwrap().steps().unwrap());
+        }
+        assert_eq!(read[0], read[1], "the two forms read as one");
+        assert_eq!(read[1][3].cameras.len(), 2);
+        assert!(
+            bytes[1] < bytes[0],
+            "compact {} < full {}",
+            bytes[1],
+            bytes[0]
+        );
+        // A compact line whose count does not fit the take's cameras.
+        let dir = root.path().join("new");
+        let mut line = serde_json::to_string(&StepRecord::compact(20, 0, 0, statuses(3))).unwrap();
+        line = line.replace("\"ok\":1", "\"ok\":2");
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(dir.join("steps.jsonl"))
+            .and_then(|mut f| std::io::Write::write_all(&mut f, format!("{line}\n").as_bytes()))
+            .unwrap();
+        let err = TakeReader::open(&dir).unwrap().steps().unwrap_err();
+        assert!(err.to_string().contains("frame 20: `ok` counts 2"), "{err}");
+    }
+
+    #[test]
     fn journals_survive_a_torn_last_line_and_state_changes_are_atomic() {
         let root = tempfile::tempdir().unwrap();
         let mut writer = TakeWriter::create(root.path(), manifest("t2")).unwrap();
@@ -1182,6 +1269,7 @@ mod tests {
                     t_ns: frame * 11_111_111,
                     pattern: 0,
                     cameras,
+                    ok: None,
                 })
                 .unwrap();
         }
@@ -1228,6 +1316,7 @@ mod tests {
                 t_ns: 0,
                 pattern: 0,
                 cameras: BTreeMap::new(),
+                ok: None,
             })
             .unwrap();
         }

@@ -253,10 +253,22 @@ impl MultiPartTake {
     /// (counted in `records_ignored`): the controller says what fired.
     pub fn merge_steps(&self) -> Result<MergedSteps, TakeError> {
         let mut steps: BTreeMap<u64, StepRecord> = BTreeMap::new();
-        for_each_journal_record(self.controller.as_ref(), "steps.jsonl", |s: StepRecord| {
-            steps.insert(s.frame, s);
-            Ok(())
-        })?;
+        let own: Vec<u32> = self
+            .parts
+            .iter()
+            .find(|p| p.is_controller())
+            .map(|p| p.info.cameras.clone())
+            .unwrap_or_default();
+        for_each_journal_record(
+            self.controller.as_ref(),
+            "steps.jsonl",
+            |mut s: StepRecord| {
+                s.expand(&own)
+                    .map_err(|m| corrupt_steps(self.controller.as_ref(), m))?;
+                steps.insert(s.frame, s);
+                Ok(())
+            },
+        )?;
         let mut journals = vec![PartJournal::default(); self.parts.len()];
         for (part, journal) in self.parts.iter().zip(&mut journals) {
             let cameras = &part.info.cameras;
@@ -269,23 +281,29 @@ impl MultiPartTake {
                         step.cameras.insert(camera, CameraFrameStatus::Missing);
                     }
                 }
-                for_each_journal_record(part.store.as_ref(), "steps.jsonl", |r: StepRecord| {
-                    journal.frames_journaled =
-                        journal.frames_journaled.max(r.frame.saturating_add(1));
-                    let Some(step) = steps.get_mut(&r.frame) else {
-                        journal.records_ignored += 1;
-                        return Ok(());
-                    };
-                    for &camera in cameras {
-                        let status = r
-                            .cameras
-                            .get(&camera)
-                            .copied()
-                            .unwrap_or(CameraFrameStatus::Missing);
-                        step.cameras.insert(camera, status);
-                    }
-                    Ok(())
-                })?;
+                for_each_journal_record(
+                    part.store.as_ref(),
+                    "steps.jsonl",
+                    |mut r: StepRecord| {
+                        r.expand(cameras)
+                            .map_err(|m| corrupt_steps(part.store.as_ref(), m))?;
+                        journal.frames_journaled =
+                            journal.frames_journaled.max(r.frame.saturating_add(1));
+                        let Some(step) = steps.get_mut(&r.frame) else {
+                            journal.records_ignored += 1;
+                            return Ok(());
+                        };
+                        for &camera in cameras {
+                            let status = r
+                                .cameras
+                                .get(&camera)
+                                .copied()
+                                .unwrap_or(CameraFrameStatus::Missing);
+                            step.cameras.insert(camera, status);
+                        }
+                        Ok(())
+                    },
+                )?;
             }
             for step in steps.values() {
                 for camera in cameras {
@@ -527,6 +545,14 @@ pub fn parse_part_arg(text: &str) -> Result<(String, PathBuf), String> {
         return Err(format!("--part {text:?}: the directory is empty"));
     }
     Ok((name.to_owned(), PathBuf::from(dir)))
+}
+
+/// A `steps.jsonl` line whose compact form does not fit its part's cameras.
+fn corrupt_steps(store: &dyn TakeStore, message: String) -> TakeError {
+    TakeError::Corrupt {
+        path: store.location("steps.jsonl").into(),
+        message,
+    }
 }
 
 #[cfg(test)]

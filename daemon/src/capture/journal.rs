@@ -121,14 +121,10 @@ impl Journal {
                 break;
             }
             let got = self.pending.get(&f).map(|p| &p.cameras);
-            let cameras: BTreeMap<u32, CameraFrameStatus> = self
-                .cameras
-                .iter()
-                .map(|c| {
-                    let status = got.and_then(|g| g.get(c)).copied();
-                    (*c, status.unwrap_or(CameraFrameStatus::Missing))
-                })
-                .collect();
+            let status_of = |c: &u32| {
+                let status = got.and_then(|g| g.get(c)).copied();
+                status.unwrap_or(CameraFrameStatus::Missing)
+            };
             while patterns.front().is_some_and(|(pf, _)| *pf < f) {
                 patterns.pop_front();
             }
@@ -136,23 +132,20 @@ impl Journal {
                 .front()
                 .filter(|(pf, _)| *pf == f)
                 .map_or(0, |(_, p)| *p);
-            let record = StepRecord {
-                frame: f,
-                t_ns: trigger_t_ns
-                    .get(&f)
-                    .copied()
-                    .unwrap_or_else(|| plan_t_ns(f)),
-                pattern,
-                cameras,
-            };
+            let t_ns = trigger_t_ns
+                .get(&f)
+                .copied()
+                .unwrap_or_else(|| plan_t_ns(f));
+            // The compact form: only the cameras not ok, and their count.
+            let statuses = self.cameras.iter().map(|c| (*c, status_of(c)));
+            let record = StepRecord::compact(f, t_ns, pattern, statuses);
             writer.append_step(&record)?;
             // Counted once the record is in the journal: a step whose line
             // could not be written is tried again, not counted again.
             for (tally, c) in self.tally.iter_mut().zip(&self.cameras) {
-                if let Some(status) = record.cameras.get(c) {
-                    tally.add(*status);
-                    self.total.add(*status);
-                }
+                let status = status_of(c);
+                tally.add(status);
+                self.total.add(status);
             }
             self.pending.remove(&f);
             self.next += 1;
