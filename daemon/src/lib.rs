@@ -7,9 +7,11 @@
 //! command's runner ([`serve_cmd`]) and the node plan ([`nodes_plan`]:
 //! which node ingests which camera, and how many a node can take). Only
 //! the daemon decides when a take is finished. [`offload`] pushes finished
-//! takes to object storage in the background.
+//! takes to object storage in the background. [`doctor`] checks a host
+//! against what a dome and a planned take need.
 
 pub mod api;
+pub mod doctor;
 pub mod frame_clock;
 pub mod node;
 pub mod nodes_plan;

@@ -12,6 +12,7 @@ mod address;
 mod camera_cmd;
 mod capture_cmd;
 mod devices_cmd;
+mod doctor_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod figures;
@@ -84,6 +85,10 @@ enum Command {
     /// Capture nodes on paper: capacity, node count, camera assignment.
     #[command(subcommand)]
     Nodes(nodes_cmd::NodesCommand),
+    /// Check this host against what the dome and a planned take need:
+    /// devices, USB and network limits, disk, CPU, clock and nodes; each
+    /// check prints ok, warn or fail with the command that fixes it.
+    Doctor(doctor_cmd::DoctorArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -396,6 +401,7 @@ fn main() -> ExitCode {
         Command::Report(args) => report_cmd::report(&args),
         Command::Node(command) => node_cmd::run(&command),
         Command::Nodes(command) => nodes_cmd::run(&command),
+        Command::Doctor(args) => doctor_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

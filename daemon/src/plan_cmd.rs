@@ -116,6 +116,18 @@ fn cli_error(err: PlanError, length: &str) -> anyhow::Error {
 pub(crate) fn checked_plan(
     args: &ScheduleArgs,
 ) -> anyhow::Result<(DomeCalibration, Plan, lightstage_schemas::PlanSummary)> {
+    let (dome, plan, summary) = quiet_plan(args)?;
+    for w in &summary.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok((dome, plan, summary))
+}
+
+/// [`checked_plan`] without printing the plan's warnings (`doctor` has
+/// no use for a flash warning).
+pub(crate) fn quiet_plan(
+    args: &ScheduleArgs,
+) -> anyhow::Result<(DomeCalibration, Plan, lightstage_schemas::PlanSummary)> {
     let dome = load_dome(&args.dome)?;
     let cfg = session_config(args, &dome)?;
     let length = if args.frames.is_some() {
@@ -125,9 +137,6 @@ pub(crate) fn checked_plan(
     };
     let plan = Plan::new(&dome, &cfg).map_err(|e| cli_error(e, length))?;
     let summary = plan.summarize().map_err(|e| cli_error(e, length))?;
-    for w in &summary.warnings {
-        eprintln!("warning: {w}");
-    }
     Ok((dome, plan, summary))
 }
 

@@ -227,6 +227,14 @@ impl<C: UsbControlPipe + Send, S: UsbStreamPipe + Send> CameraRunner for U3vRunn
     }
 }
 
+/// GVSP packet size (SCPS, IP and UDP headers included) a take asks each
+/// GigE camera for: jumbo frames, so the camera's interface needs an MTU
+/// of at least this (`lightstage doctor` checks it).
+pub const GIGE_PACKET_BYTES: u32 = 9000;
+/// Kernel receive buffer a take asks for on each GigE stream socket; the
+/// kernel caps it at `net.core.rmem_max` (`lightstage doctor` checks it).
+pub const GIGE_RECV_BUFFER_BYTES: usize = 8 << 20;
+
 /// A GigE Vision camera: GVCP control (with its heartbeat) and a GVSP
 /// stream on the host's address towards it.
 ///
@@ -332,7 +340,7 @@ impl CameraRunner for GigeRunner {
         self.last_block = None;
         let socket = UdpTransport::bind(self.local, self.peer).map_err(|e| e.to_string())?;
         // A deep socket buffer rides out scheduling gaps of the ingest thread.
-        let _ = socket.set_recv_buffer(8 << 20);
+        let _ = socket.set_recv_buffer(GIGE_RECV_BUFFER_BYTES);
         let port = socket.local_addr().map_err(|e| e.to_string())?.port();
         let stream = self
             .camera
@@ -341,7 +349,7 @@ impl CameraRunner for GigeRunner {
                 self.local,
                 port,
                 StreamOptions {
-                    packet_size: 9000,
+                    packet_size: GIGE_PACKET_BYTES,
                     buffers: self.buffers,
                     max_payload_bytes: self.max_payload_bytes,
                     ..StreamOptions::default()

@@ -206,21 +206,7 @@ pub fn plan_take_as(
         }
     };
     let frames = plan.frame_count();
-    let mut bytes_per_frame = 0u64;
-    for id in &cameras {
-        let cam = dome.camera(*id).ok_or_else(|| CaptureError::Invalid {
-            field: "cameras".into(),
-            limit: "ids of the dome's cameras".into(),
-            message: format!("camera {id} is not in the dome"),
-        })?;
-        if local.contains(id) {
-            bytes_per_frame += u64::from(cam.width)
-                * u64::from(cam.height)
-                * cam.pixel_format.bytes_per_pixel() as u64
-                + take::INDEX_RECORD_BYTES;
-        }
-    }
-    let bytes_planned = bytes_per_frame.saturating_mul(frames);
+    let bytes_planned = planned_bytes(dome, &cameras, &local, frames)?;
     check_disk(takes_root, bytes_planned)?;
     // The plan's own warnings (the acknowledged flash among them), once.
     let warnings = summary.warnings.clone();
@@ -252,6 +238,34 @@ pub fn plan_take_as(
         bytes_planned,
         warnings,
     })
+}
+
+/// Bytes one frame of `cam` occupies in a take's frame file.
+pub fn camera_frame_bytes(cam: &lightstage_schemas::Camera) -> u64 {
+    u64::from(cam.width) * u64::from(cam.height) * cam.pixel_format.bytes_per_pixel() as u64
+}
+
+/// Bytes a take of `frames` frames of `cameras` writes on this host: the
+/// frames and index records of the `local` ones (the others are the
+/// nodes'). `lightstage doctor` checks the same figure.
+pub fn planned_bytes(
+    dome: &lightstage_schemas::DomeCalibration,
+    cameras: &[u32],
+    local: &[u32],
+    frames: u64,
+) -> Result<u64, CaptureError> {
+    let mut bytes_per_frame = 0u64;
+    for id in cameras {
+        let cam = dome.camera(*id).ok_or_else(|| CaptureError::Invalid {
+            field: "cameras".into(),
+            limit: "ids of the dome's cameras".into(),
+            message: format!("camera {id} is not in the dome"),
+        })?;
+        if local.contains(id) {
+            bytes_per_frame += camera_frame_bytes(cam) + take::INDEX_RECORD_BYTES;
+        }
+    }
+    Ok(bytes_per_frame.saturating_mul(frames))
 }
 
 /// Room on the data disk for `bytes_planned` plus the margin.

@@ -1,0 +1,133 @@
+//! `lightstage doctor`: checks this host against what the dome and a
+//! planned take need (docs/doctor.md).
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use lightstage_daemon::doctor::{self, Inputs, Report, RootHost, Status};
+
+use crate::{PatternArg, ScheduleArgs, parse_fps, parse_seconds};
+
+#[derive(Debug, Args)]
+pub(crate) struct DoctorArgs {
+    /// Calibration file, or `sim` for the default simulated dome (every
+    /// device check passes).
+    #[arg(long, default_value = "sim")]
+    dome: String,
+    /// Print one JSON object: {"checks": [{"name", "status", "measured",
+    /// "needed", "fix", "detail"}], "summary": {"ok", "warn", "fail"}}.
+    #[arg(long)]
+    json: bool,
+    /// Where /proc, /sys, /dev, /run and /etc are read (a fixture in tests).
+    #[arg(long, default_value = "/")]
+    root: PathBuf,
+    /// The planned take's pattern.
+    #[arg(long, value_enum, default_value_t = PatternArg::Group5)]
+    pattern: PatternArg,
+    /// The planned take's length in seconds.
+    #[arg(long, default_value_t = 60.0, value_parser = parse_seconds)]
+    seconds: f64,
+    /// The planned take's trigger rate, frames per second.
+    #[arg(long, default_value_t = 90.0, value_parser = parse_fps, allow_negative_numbers = true)]
+    fps: f64,
+    /// Comma-separated camera ids of the take (default: every camera).
+    #[arg(long, value_delimiter = ',')]
+    cameras: Option<Vec<u32>>,
+    /// Where takes would be written (`serve --data`); its token file is
+    /// the one the nodes are called with, unless LIGHTSTAGE_TOKEN is set.
+    #[arg(long, default_value = "lightstage-data")]
+    data: PathBuf,
+    /// MiB the disk write probe writes (then deletes); 0 skips it.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(0..=1024))]
+    write_test_mib: u64,
+}
+
+/// The token the nodes share with the controller, as `serve` finds it
+/// (the environment, else `<data>/token`), without creating one.
+fn node_token(args: &DoctorArgs) -> String {
+    if let Ok(t) = std::env::var("LIGHTSTAGE_TOKEN") {
+        return t;
+    }
+    std::fs::read_to_string(args.data.join(lightstage_daemon::api::token::TOKEN_FILE))
+        .map(|t| t.trim().to_string())
+        .unwrap_or_default()
+}
+
+pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
+    let schedule = ScheduleArgs {
+        dome: args.dome.clone(),
+        pattern: args.pattern,
+        group_size: None,
+        frames: None,
+        seconds: Some(args.seconds),
+        fps: args.fps,
+        seed: 0,
+        fully_lit_every: 3,
+        strata: 8,
+        lights: None,
+        exposure_us: None,
+        no_flash_ack: false,
+    };
+    let (mut dome, plan, _) = crate::plan_cmd::quiet_plan(&schedule)?;
+    let simulated = args.dome == "sim";
+    if simulated {
+        // The frames `serve --sim` writes: the simulator's default scale.
+        let scale = lightstage_simulator::render::CI_SCALE;
+        for cam in &mut dome.cameras {
+            *cam = lightstage_daemon::capture::rig::scaled_camera(cam, scale);
+        }
+    }
+    let inputs = Inputs {
+        dome: &dome,
+        simulated,
+        cameras: args
+            .cameras
+            .clone()
+            .unwrap_or_else(|| dome.cameras.iter().map(|c| c.id).collect()),
+        fps: args.fps,
+        frames: plan.frame_count(),
+        data: args.data.clone(),
+        token: node_token(args),
+        write_test_bytes: args.write_test_mib << 20,
+    };
+    let report = doctor::run(&RootHost::new(&args.root), &inputs)?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        serde_json::to_writer(&mut out, &report)?;
+        writeln!(out)?;
+    } else {
+        write_text(&mut out, &report)?;
+    }
+    out.flush().context("stdout")?;
+    let s = report.summary;
+    if s.fail > 0 {
+        anyhow::bail!("{} of {} checks failed", s.fail, report.checks.len());
+    }
+    Ok(())
+}
+
+/// One line per check: status, name, measured, needed, and the fix.
+fn write_text(out: &mut impl Write, report: &Report) -> std::io::Result<()> {
+    for c in &report.checks {
+        write!(
+            out,
+            "{:<4}  {}  measured {}  needs {}",
+            c.status.name(),
+            c.name,
+            c.measured,
+            c.needed
+        )?;
+        if let Some(fix) = c.fix.as_ref().filter(|_| c.status != Status::Ok) {
+            write!(out, "  fix: {fix}")?;
+        }
+        if !c.detail.is_empty() {
+            write!(out, "  ({})", c.detail)?;
+        }
+        writeln!(out)?;
+    }
+    let s = report.summary;
+    writeln!(out, "{} ok, {} warn, {} fail", s.ok, s.warn, s.fail)
+}
