@@ -41,6 +41,19 @@ impl Fixture {
             "DRIVER=hid-generic\nHID_ID=0003:000016C0:000005DF\nHID_NAME=sync\n",
         );
         f.write("sys/module/usbcore/parameters/usbfs_memory_mb", "0\n");
+        for (attr, value) in [
+            ("idVendor", "2676"),
+            ("idProduct", "ba02"),
+            ("serial", "CAM0"),
+            ("busnum", "2"),
+            ("devnum", "5"),
+        ] {
+            f.write(
+                &format!("sys/bus/usb/devices/2-1/{attr}"),
+                &format!("{value}\n"),
+            );
+        }
+        f.device("dev/bus/usb/002/005", 0o660);
         f.write(
             "proc/net/route",
             "Iface\tDestination\tGateway\tFlags\tRefCnt\tUse\tMetric\tMask\tMTU\tWindow\tIRTT\n\
@@ -253,6 +266,8 @@ fn a_healthy_host_passes_every_check_and_exits_zero() {
     assert!(node.join().unwrap().starts_with("GET /api/v1/node "));
     assert_eq!(check(&report, "node.n1")["measured"], ours());
     assert_eq!(check(&report, "serial.bus.0")["status"], "ok");
+    assert_eq!(check(&report, "usb.camera.0")["status"], "ok");
+    assert_eq!(check(&report, "hid.sync")["status"], "ok");
     assert_eq!(check(&report, "gige.eth1.mtu")["measured"], "9000 bytes");
     assert_eq!(
         check(&report, "usb.usbfs_memory_mb")["measured"],
@@ -329,6 +344,36 @@ fn root_only_hidraw_node_fails_with_a_udev_rule_and_a_missing_one_fails() {
     let c = check(&report, "hid.sync");
     assert_eq!(c["status"], "fail");
     assert_eq!(c["measured"], "no hidraw device 16c0:05df");
+}
+
+#[test]
+fn usb3_vision_camera_node_unreadable_or_missing_fails() {
+    let f = Fixture::healthy();
+    let dome = rig(f.path(), &dead_url());
+    // udev's default for usbfs nodes: the group may only read.
+    f.device("dev/bus/usb/002/005", 0o644);
+    let (report, _) = doctor(&f, &dome, &[]);
+    let c = check(&report, "usb.camera.0");
+    assert_eq!(c["status"], "fail", "{c}");
+    assert!(
+        c["measured"]
+            .as_str()
+            .unwrap()
+            .starts_with("/dev/bus/usb/002/005 mode 0644"),
+        "{c}"
+    );
+    let fx = c["fix"].as_str().unwrap();
+    assert!(
+        fx.contains("SUBSYSTEM==\"usb\", ATTRS{idVendor}==\"2676\", ATTRS{idProduct}==\"ba02\", GROUP=\"lightstage\""),
+        "{fx}"
+    );
+
+    f.device("dev/bus/usb/002/005", 0o660);
+    f.write("sys/bus/usb/devices/2-1/serial", "OTHER\n");
+    let (report, _) = doctor(&f, &dome, &[]);
+    let c = check(&report, "usb.camera.0");
+    assert_eq!(c["status"], "fail");
+    assert_eq!(c["measured"], "no USB device 2676:ba02 serial CAM0");
 }
 
 #[test]

@@ -227,6 +227,60 @@ pub fn hid_sync(
     )
 }
 
+/// A USB3 Vision camera's usbfs node (`found`: `/dev/bus/usb/BBB/DDD`
+/// and its access, or none when no USB device has the URI's VID:PID and
+/// serial). rusb opens the node read-write.
+pub fn usb_camera(
+    name: &str,
+    vid_pid: (u16, u16),
+    serial: &str,
+    found: Option<(&str, &FileAccess)>,
+    id: &Identity,
+) -> Check {
+    let (vid, pid) = vid_pid;
+    let needed =
+        format!("a USB device {vid:04x}:{pid:04x} serial {serial}, read-write for this user");
+    let Some((node, access)) = found else {
+        return Check::new(
+            name,
+            Status::Fail,
+            format!("no USB device {vid:04x}:{pid:04x} serial {serial}"),
+            needed,
+            Some(format!(
+                "plug in the camera and check `lsusb -v -d {vid:04x}:{pid:04x} | grep iSerial`"
+            )),
+            "looked in /sys/bus/usb/devices/*/{idVendor,idProduct,serial}".into(),
+        );
+    };
+    if !may_read_write(access, id) {
+        return Check::new(
+            name,
+            Status::Fail,
+            format!(
+                "{node} {} not read-write for {}",
+                mode_text(access),
+                id.name
+            ),
+            needed,
+            Some(access_fix(
+                access,
+                id,
+                &format!(
+                    "SUBSYSTEM==\"usb\", ATTRS{{idVendor}}==\"{vid:04x}\", ATTRS{{idProduct}}==\"{pid:04x}\""
+                ),
+                "lightstage",
+            )),
+            String::new(),
+        );
+    }
+    ok(
+        name,
+        format!("{node} {}", mode_text(access)),
+        needed,
+        String::new(),
+    )
+}
+
 const MIB: u64 = 1 << 20;
 
 /// usbfs's memory cap (`usbfs_memory_mb`; 0 is unlimited, none when the

@@ -218,6 +218,7 @@ pub fn run(host: &dyn Host, inputs: &Inputs<'_>) -> Result<Report, DoctorError> 
     out.extend(serial_checks(host, inputs, &id));
     out.push(hid_check(host, inputs, &id));
     out.push(usb_check(host, inputs, &needs));
+    out.extend(usb_camera_checks(host, inputs, &needs, &id));
     out.extend(gige_checks(host, inputs, &needs));
     out.extend(disk_checks(host, inputs, &needs));
     out.extend(cpu_checks(host, inputs, &needs));
@@ -442,6 +443,62 @@ fn usb_check(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Check {
         .read("/sys/module/usbcore/parameters/usbfs_memory_mb")
         .and_then(|t| t.trim().parse().ok());
     checks::usbfs_memory(limit, needs.usbfs_bytes, needs.u3v_cameras)
+}
+
+/// Each local USB3 Vision camera's usbfs node: the USB device in
+/// `/sys/bus/usb/devices` with its VID:PID and serial, at
+/// `/dev/bus/usb/BUSNUM/DEVNUM`.
+fn usb_camera_checks(
+    host: &dyn Host,
+    inputs: &Inputs<'_>,
+    needs: &Needs,
+    id: &Identity,
+) -> Vec<Check> {
+    if inputs.simulated {
+        return Vec::new();
+    }
+    let groups = group_names(host);
+    let attr = |dev: &str, name: &str| {
+        host.read(&format!("/sys/bus/usb/devices/{dev}/{name}"))
+            .map(|t| t.trim().to_string())
+    };
+    // Devices, not their interfaces (`2-1:1.0`).
+    let devices: Vec<String> = host
+        .list("/sys/bus/usb/devices")
+        .into_iter()
+        .filter(|d| !d.contains(':'))
+        .collect();
+    let mut out = Vec::new();
+    for cam in needs.local.iter().filter_map(|c| inputs.dome.camera(*c)) {
+        if !cam.uri.starts_with("u3v://") {
+            continue;
+        }
+        let name = format!("usb.camera.{}", cam.id);
+        let (vid, pid, serial) = match cam.uri.parse::<DeviceUri>() {
+            Ok(DeviceUri::U3v { vid, pid, serial }) => (vid, pid, serial),
+            Ok(_) => continue,
+            Err(e) => {
+                out.push(checks::bad_uri(&name, &e.to_string()));
+                continue;
+            }
+        };
+        let hex = |v: Option<String>| v.and_then(|t| u16::from_str_radix(&t, 16).ok());
+        let node = devices.iter().find_map(|d| {
+            let matches = hex(attr(d, "idVendor")) == Some(vid)
+                && hex(attr(d, "idProduct")) == Some(pid)
+                && attr(d, "serial").as_deref() == Some(serial.as_str());
+            if !matches {
+                return None;
+            }
+            let bus: u32 = attr(d, "busnum")?.parse().ok()?;
+            let dev: u32 = attr(d, "devnum")?.parse().ok()?;
+            Some(format!("/dev/bus/usb/{bus:03}/{dev:03}"))
+        });
+        let access = node.as_ref().and_then(|n| access_of(host, n, &groups));
+        let found = node.as_deref().zip(access.as_ref());
+        out.push(checks::usb_camera(&name, (vid, pid), &serial, found, id));
+    }
+    out
 }
 
 /// One `/proc/net/route` row: interface, destination, mask, metric.
