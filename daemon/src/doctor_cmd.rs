@@ -111,20 +111,22 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
 
 /// One line per check: status, name, measured, needed, and the fix.
 fn write_text(out: &mut impl Write, report: &Report) -> std::io::Result<()> {
+    // A device's or a node's message may span lines; a check may not.
+    let one = |s: &str| s.replace(['\n', '\r'], " ");
     for c in &report.checks {
         write!(
             out,
             "{:<4}  {}  measured {}  needs {}",
             c.status.name(),
             c.name,
-            c.measured,
-            c.needed
+            one(&c.measured),
+            one(&c.needed)
         )?;
         if let Some(fix) = c.fix.as_ref().filter(|_| c.status != Status::Ok) {
-            write!(out, "  fix: {fix}")?;
+            write!(out, "  fix: {}", one(fix))?;
         }
         if !c.detail.is_empty() {
-            write!(out, "  ({})", c.detail)?;
+            write!(out, "  ({})", one(&c.detail))?;
         }
         writeln!(out)?;
     }

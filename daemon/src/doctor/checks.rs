@@ -287,7 +287,7 @@ const MIB: u64 = 1 << 20;
 /// parameter is absent) against the USB3 Vision cameras' pools.
 pub fn usbfs_memory(limit_mb: Option<u64>, needed_bytes: u64, cameras: usize) -> Check {
     let needed_mb = needed_bytes.div_ceil(MIB);
-    let needed = format!("{needed_mb} MB ({cameras} USB3 Vision cameras x pool buffers x frame)");
+    let needed = format!("{needed_mb} MB (USB3 Vision cameras: {cameras}, x pool buffers x frame)");
     let fix = Some(format!(
         "echo {needed_mb} | sudo tee /sys/module/usbcore/parameters/usbfs_memory_mb (and usbcore.usbfs_memory_mb={needed_mb} on the kernel command line)"
     ));
@@ -665,7 +665,7 @@ pub fn clock(nodes: usize, state: &ClockState) -> Check {
     if nodes == 0 {
         return not_needed("clock.sync", "no capture nodes (devices.nodes)");
     }
-    let needed = format!("synchronized (NTP or PTP; {nodes} capture nodes)");
+    let needed = format!("synchronized (NTP or PTP; capture nodes: {nodes})");
     let fix = Some("sudo timedatectl set-ntp true (or run chronyd, or ptp4l and phc2sys)".into());
     match state {
         ClockState::Synchronized(how) => {

@@ -605,6 +605,11 @@ fn gige_checks(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Vec<Check
         ));
         let wire_bits = *frame_bytes as f64 * inputs.fps * 8.0
             / crate::nodes_plan::capacity::gvsp_payload_fraction();
+        // Loopback (the simulator's GigE cameras) has no link to fill
+        // and no reverse path to filter.
+        if iface == "lo" {
+            continue;
+        }
         out.push(checks::gige_speed(
             iface,
             read_num(host, &format!("{net}/speed")),
@@ -712,7 +717,7 @@ fn clock_check(host: &dyn Host, dome: &DomeCalibration) -> Check {
     } else {
         host.clock_state().unwrap_or_else(|| {
             ClockState::Unknown(format!(
-                "no {TIMESYNC_FILE}, and no timedatectl answer (read only for --root /)"
+                "no {TIMESYNC_FILE}, and timedatectl gave no answer (asked only with --root /)"
             ))
         })
     };
