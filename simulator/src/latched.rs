@@ -1,5 +1,11 @@
 //! The latched log: what every LED controller actually latched at each
 //! trigger edge. It is the ground truth tests compare with the plan.
+//!
+//! Bounded: it keeps the newest [`DEFAULT_CAPACITY_EDGES`] edges (three
+//! minutes at 90 fps; [`LatchedLog::set_capacity`]) and drops older ones,
+//! counted. A bus's wiring (light, address, channel of each output) is
+//! stored once; an edge holds only each output's level, about 2 bytes a
+//! light, so the default window costs some 16 MB on the 460-light dome.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -26,18 +32,116 @@ enum Latcher {
     Universe { output: usize, universe: u16 },
 }
 
+/// Edges the log keeps unless told otherwise.
+pub const DEFAULT_CAPACITY_EDGES: usize = 16_384;
+
+/// Where each of a latcher's outputs goes: (light, bus, address, channel).
+type Layout = Arc<[(Option<u32>, u16, u8, u8)]>;
+
+/// What one bus (or universe) latched at an edge: its outputs' levels in
+/// the order of its layout.
+#[derive(Debug)]
+struct Record {
+    latcher: Latcher,
+    layout: Layout,
+    levels: Box<[u16]>,
+}
+
 #[derive(Debug, Default)]
 struct Trigger {
-    channels: Vec<LatchedChannel>,
-    /// Buses (and DMX universes) that have all latched this edge.
-    buses: Vec<Latcher>,
+    /// One per bus (and DMX universe) that has latched this edge.
+    records: Vec<Record>,
     /// Controllers whose ring was empty at this edge.
     underruns: Vec<(u16, u8)>,
 }
 
+impl Trigger {
+    fn has(&self, latcher: Latcher) -> bool {
+        self.records.iter().any(|r| r.latcher == latcher)
+    }
+
+    fn buses(&self) -> usize {
+        self.records.len()
+    }
+
+    /// Every output, sorted as [`LatchedChannel`] sorts (by light first).
+    fn channels(&self, lit_only: bool) -> Vec<LatchedChannel> {
+        let mut out: Vec<LatchedChannel> = self
+            .records
+            .iter()
+            .flat_map(|r| r.layout.iter().zip(r.levels.iter()))
+            .filter(|(_, level)| !lit_only || **level > 0)
+            .map(|(&(light, bus, address, channel), &level)| LatchedChannel {
+                light,
+                bus,
+                address,
+                channel,
+                level,
+            })
+            .collect();
+        out.sort_unstable();
+        out
+    }
+}
+
+#[derive(Debug)]
+struct Edges {
+    by_index: BTreeMap<u64, Trigger>,
+    /// Each latcher's last layout, shared by its records.
+    layouts: Vec<(Latcher, Layout)>,
+    capacity: usize,
+    dropped: u64,
+}
+
+impl Default for Edges {
+    fn default() -> Self {
+        Self {
+            by_index: BTreeMap::new(),
+            layouts: Vec::new(),
+            capacity: DEFAULT_CAPACITY_EDGES,
+            dropped: 0,
+        }
+    }
+}
+
+impl Edges {
+    /// `channels` split into the latcher's layout (interned) and levels.
+    fn split(&mut self, latcher: Latcher, channels: Vec<LatchedChannel>) -> (Layout, Box<[u16]>) {
+        let levels: Box<[u16]> = channels.iter().map(|c| c.level).collect();
+        let same = |l: &Layout| {
+            l.len() == channels.len()
+                && l.iter()
+                    .zip(&channels)
+                    .all(|(&(light, bus, address, channel), c)| {
+                        (light, bus, address, channel) == (c.light, c.bus, c.address, c.channel)
+                    })
+        };
+        if let Some((_, layout)) = self.layouts.iter().find(|(l, _)| *l == latcher)
+            && same(layout)
+        {
+            return (Arc::clone(layout), levels);
+        }
+        let layout: Layout = channels
+            .iter()
+            .map(|c| (c.light, c.bus, c.address, c.channel))
+            .collect();
+        self.layouts.retain(|(l, _)| *l != latcher);
+        self.layouts.push((latcher, Arc::clone(&layout)));
+        (layout, levels)
+    }
+
+    /// Oldest edges out while there are more than the capacity.
+    fn trim(&mut self) {
+        while self.by_index.len() > self.capacity {
+            self.by_index.pop_first();
+            self.dropped += 1;
+        }
+    }
+}
+
 #[derive(Debug, Default)]
 pub struct LatchedLog {
-    triggers: Mutex<BTreeMap<u64, Trigger>>,
+    triggers: Mutex<Edges>,
     changed: Condvar,
     /// Buses that record every edge (0: unknown). When known, waiters are
     /// woken once per complete edge instead of once per bus record: with
@@ -86,23 +190,25 @@ impl LatchedLog {
         channels: impl IntoIterator<Item = LatchedChannel>,
         underruns: impl IntoIterator<Item = (u16, u8)>,
     ) {
-        let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        let mut t = self.lock();
         // The generator counts edges from each start, so a bus recording an
         // edge it has recorded before has begun a new pulse train: every
         // bus's record from that edge on belongs to the last one.
-        if t.get(&trigger).is_some_and(|e| e.buses.contains(&bus)) {
-            drop(t.split_off(&trigger));
+        if t.by_index.get(&trigger).is_some_and(|e| e.has(bus)) {
+            drop(t.by_index.split_off(&trigger));
         }
-        let entry = t.entry(trigger).or_default();
-        entry.channels.extend(channels);
-        entry.channels.sort_unstable();
-        entry.buses.push(bus);
+        let (layout, levels) = t.split(bus, channels.into_iter().collect());
+        let entry = t.by_index.entry(trigger).or_default();
+        entry.records.push(Record {
+            latcher: bus,
+            layout,
+            levels,
+        });
         entry.underruns.extend(underruns);
+        let buses = entry.buses();
+        t.trim();
         let expected = self.expected_buses.load(Ordering::Relaxed);
-        if expected == 0
-            || entry.buses.len() >= expected
-            || self.partial_waiters.load(Ordering::Relaxed) > 0
-        {
+        if expected == 0 || buses >= expected || self.partial_waiters.load(Ordering::Relaxed) > 0 {
             self.changed.notify_all();
         }
     }
@@ -112,19 +218,36 @@ impl LatchedLog {
         self.expected_buses.load(Ordering::Relaxed)
     }
 
+    fn lock(&self) -> std::sync::MutexGuard<'_, Edges> {
+        self.triggers.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
     /// Declares how many buses (and DMX universes) record every edge.
     pub fn set_expected_buses(&self, buses: usize) {
         // Under the lock, so no waiter checks between the store and its wait.
-        let _t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
+        let _t = self.lock();
         self.expected_buses.store(buses, Ordering::Relaxed);
         self.changed.notify_all();
     }
 
+    /// Keeps at most `edges` edges (at least 1), the oldest dropped first.
+    pub fn set_capacity(&self, edges: usize) {
+        let mut t = self.lock();
+        t.capacity = edges.max(1);
+        t.trim();
+    }
+
+    /// Edges dropped to keep within the capacity.
+    pub fn dropped_edges(&self) -> u64 {
+        self.lock().dropped
+    }
+
     /// Every channel at edge `trigger` (lit or not), sorted by light.
     pub fn levels_at(&self, trigger: u64) -> Vec<LatchedChannel> {
-        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        t.get(&trigger)
-            .map(|e| e.channels.clone())
+        let t = self.lock();
+        t.by_index
+            .get(&trigger)
+            .map(|e| e.channels(false))
             .unwrap_or_default()
     }
 
@@ -140,41 +263,40 @@ impl LatchedLog {
     /// The lit lights at edge `trigger` and their level codes, sorted by
     /// light (what [`Self::lit_at`] holds, without building a map).
     pub fn lit_codes_at(&self, trigger: u64) -> Vec<(u32, u16)> {
-        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        t.get(&trigger).map(lit_codes).unwrap_or_default()
+        let t = self.lock();
+        t.by_index.get(&trigger).map(lit_codes).unwrap_or_default()
     }
 
     /// [`Self::lit_codes_at`] once every bus has recorded edge `trigger`
     /// (any bus, when their number is not declared); `None` before.
     pub fn lit_codes_if_latched(&self, trigger: u64) -> Option<Vec<(u32, u16)>> {
         let expected = self.expected_buses().max(1);
-        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        t.get(&trigger)
-            .filter(|e| e.buses.len() >= expected)
+        let t = self.lock();
+        t.by_index
+            .get(&trigger)
+            .filter(|e| e.buses() >= expected)
             .map(lit_codes)
     }
 
     /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
     pub fn underruns_at(&self, trigger: u64) -> Vec<(u16, u8)> {
-        let t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        t.get(&trigger)
+        let t = self.lock();
+        t.by_index
+            .get(&trigger)
             .map(|e| e.underruns.clone())
             .unwrap_or_default()
     }
 
-    /// Edges at least one bus has recorded.
+    /// Edges at least one bus has recorded (of those kept).
     pub fn trigger_count(&self) -> usize {
-        self.triggers
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .len()
+        self.lock().by_index.len()
     }
 
     /// Waits until `buses` buses have recorded edge `trigger`; false on timeout.
     pub fn wait_for(&self, trigger: u64, buses: usize, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
-        let mut t = self.triggers.lock().unwrap_or_else(|p| p.into_inner());
-        if t.get(&trigger).is_some_and(|e| e.buses.len() >= buses) {
+        let mut t = self.lock();
+        if t.by_index.get(&trigger).is_some_and(|e| e.buses() >= buses) {
             return true;
         }
         // Counted under the lock, so a record sees it before it decides
@@ -184,7 +306,7 @@ impl LatchedLog {
             self.partial_waiters.fetch_add(1, Ordering::Relaxed);
         }
         let done = loop {
-            if t.get(&trigger).is_some_and(|e| e.buses.len() >= buses) {
+            if t.by_index.get(&trigger).is_some_and(|e| e.buses() >= buses) {
                 break true;
             }
             let now = Instant::now();
@@ -208,9 +330,8 @@ impl LatchedLog {
 fn lit_codes(edge: &Trigger) -> Vec<(u32, u16)> {
     let mut out: Vec<(u32, u16)> = Vec::new();
     for (light, level) in edge
-        .channels
+        .channels(true)
         .iter()
-        .filter(|c| c.level > 0)
         .filter_map(|c| c.light.map(|l| (l, c.level)))
     {
         // A light on two channels counts once, the later one, as in `lit_at`.
@@ -262,6 +383,40 @@ mod tests {
             channel: 0,
             level,
         }
+    }
+
+    #[test]
+    fn the_log_keeps_its_newest_edges_and_every_channel_of_each() {
+        let log = LatchedLog::new();
+        log.set_expected_buses(1);
+        log.set_capacity(100);
+        let channels = |t: u64| {
+            (0..4u8).map(move |ch| LatchedChannel {
+                light: Some(u32::from(ch)),
+                bus: 0,
+                address: 1,
+                channel: ch,
+                level: if u64::from(ch) == t % 4 { 500 } else { 0 },
+            })
+        };
+        for t in 0..250u64 {
+            log.record_bus(t, 0, channels(t), []);
+        }
+        assert_eq!(log.trigger_count(), 100);
+        assert_eq!(log.dropped_edges(), 150);
+        assert!(log.levels_at(149).is_empty(), "dropped");
+        // A kept edge still has every channel, dark ones included.
+        let all = log.levels_at(249);
+        assert_eq!(all, channels(249).collect::<Vec<_>>());
+        assert_eq!(log.lit_codes_at(249), vec![(1, 500)]);
+        // The layout is stored once: every kept edge shares it.
+        let t = log.lock();
+        let first = &t.by_index[&150].records[0].layout;
+        assert!(
+            t.by_index
+                .values()
+                .all(|e| Arc::ptr_eq(&e.records[0].layout, first))
+        );
     }
 
     #[test]
