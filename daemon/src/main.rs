@@ -6,9 +6,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, Parser, Subcommand, ValueEnum};
 
 mod address;
+mod assets_cmd;
 mod camera_cmd;
 mod capture_cmd;
 mod devices_cmd;
@@ -84,6 +85,10 @@ enum Command {
     /// Capture nodes on paper: capacity, node count, camera assignment.
     #[command(subcommand)]
     Nodes(nodes_cmd::NodesCommand),
+    /// Write the man pages and shell completions the package ships
+    /// (packaging/build-deb.sh).
+    #[command(hide = true)]
+    GenerateAssets(assets_cmd::GenerateAssetsArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -396,6 +401,7 @@ fn main() -> ExitCode {
         Command::Report(args) => report_cmd::report(&args),
         Command::Node(command) => node_cmd::run(&command),
         Command::Nodes(command) => nodes_cmd::run(&command),
+        Command::GenerateAssets(args) => assets_cmd::run(&args, Cli::command()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
