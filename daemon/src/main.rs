@@ -6,9 +6,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, Parser, Subcommand, ValueEnum};
 
 mod address;
+mod assets_cmd;
 mod camera_cmd;
 mod capture_cmd;
 mod devices_cmd;
@@ -92,6 +93,10 @@ enum Command {
     /// devices, USB and network limits, disk, CPU, clock and nodes; each
     /// check prints ok, warn or fail with the command that fixes it.
     Doctor(doctor_cmd::DoctorArgs),
+    /// Write the man pages and shell completions the package ships
+    /// (packaging/build-deb.sh).
+    #[command(hide = true)]
+    GenerateAssets(assets_cmd::GenerateAssetsArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -425,6 +430,7 @@ fn main() -> ExitCode {
         Command::Node(command) => node_cmd::run(&command),
         Command::Nodes(command) => nodes_cmd::run(&command),
         Command::Doctor(args) => doctor_cmd::run(&args),
+        Command::GenerateAssets(args) => assets_cmd::run(&args, Cli::command()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
