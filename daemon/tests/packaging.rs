@@ -536,29 +536,30 @@ fn shipped_udev_rules_give_the_rig_devices_to_the_lightstage_group() {
     check_udev_rules(&read(&repo().join("packaging/udev/60-lightstage.rules")));
 }
 
-/// The largest socket receive buffer the daemon's GigE paths ask for,
-/// read from the source (`set_recv_buffer(N << 20)`), so that raising one
-/// without raising the sysctl fails here.
+/// The largest socket receive buffer the daemon's GigE paths ask for. Every
+/// `set_recv_buffer` call in the daemon must pass one of the named
+/// constants, so that a new size cannot slip past the sysctl unchecked.
 fn largest_recv_buffer_bytes() -> u64 {
-    let mut largest = 0;
+    use lightstage_daemon::capture::cameras::{GIGE_RECV_BUFFER_BYTES, GRAB_RECV_BUFFER_BYTES};
     for file in ["daemon/src/camera_cmd.rs", "daemon/src/capture/cameras.rs"] {
         let text = read(&repo().join(file));
-        let mut found = false;
-        for call in text.split("set_recv_buffer(").skip(1) {
-            let arg = &call[..call.find(')').unwrap()];
-            let (n, shift) = arg.split_once("<<").unwrap_or_else(|| {
-                panic!("{file}: set_recv_buffer({arg}) is not N << SHIFT; update this test")
-            });
-            let bytes = n.trim().parse::<u64>().unwrap() << shift.trim().parse::<u32>().unwrap();
-            largest = largest.max(bytes);
-            found = true;
-        }
+        let calls: Vec<&str> = text
+            .split("set_recv_buffer(")
+            .skip(1)
+            .map(|call| call[..call.find(')').unwrap()].trim())
+            .collect();
         assert!(
-            found,
+            !calls.is_empty(),
             "{file} no longer calls set_recv_buffer; update this test"
         );
+        for arg in calls {
+            assert!(
+                arg.ends_with("GIGE_RECV_BUFFER_BYTES") || arg.ends_with("GRAB_RECV_BUFFER_BYTES"),
+                "{file}: set_recv_buffer({arg}) is not one of the named sizes; name it in capture::cameras"
+            );
+        }
     }
-    largest
+    GIGE_RECV_BUFFER_BYTES.max(GRAB_RECV_BUFFER_BYTES) as u64
 }
 
 /// The sysctl, modprobe and tmpfiles files: they parse, name real keys,

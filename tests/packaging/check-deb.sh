@@ -94,7 +94,9 @@ echo "ok: $bin --version ($version), --help lists the subcommands"
 shown=$("$bin" config show --config "$root/etc/lightstage/config.toml" --json) ||
     fail "config show of the shipped config: $shown"
 grep -q '"/var/lib/lightstage"' <<<"$shown" || fail "the shipped config's data is not /var/lib/lightstage: $shown"
-echo "ok: the shipped /etc/lightstage/config.toml parses"
+[ "$(stat -c '%u:%g %a' "$root/etc/lightstage/config.toml")" = "0:$gid 640" ] ||
+    fail "/etc/lightstage/config.toml is $(stat -c '%u:%g %a' "$root/etc/lightstage/config.toml"), not 0:$gid 640"
+echo "ok: the shipped /etc/lightstage/config.toml parses, readable by the service's group"
 # The doctor runs from the installed path (on the simulated dome every
 # device check passes; no write probe, so it is quick).
 report=$("$bin" doctor --dome sim --json --write-test-mib 0 --data "$root/var/lib/lightstage") ||

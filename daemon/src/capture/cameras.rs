@@ -234,6 +234,9 @@ pub const GIGE_PACKET_BYTES: u32 = 9000;
 /// Kernel receive buffer a take asks for on each GigE stream socket; the
 /// kernel caps it at `net.core.rmem_max` (`lightstage doctor` checks it).
 pub const GIGE_RECV_BUFFER_BYTES: usize = 8 << 20;
+/// The receive buffer `lightstage camera grab` asks for (one camera, any
+/// packet size, with room for a slow reader).
+pub const GRAB_RECV_BUFFER_BYTES: usize = 16 << 20;
 
 /// A GigE Vision camera: GVCP control (with its heartbeat) and a GVSP
 /// stream on the host's address towards it.
