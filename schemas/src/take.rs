@@ -146,7 +146,9 @@ pub struct StepRecord {
     pub frame: u64,
     pub t_ns: u64,
     pub pattern: u32,
-    /// Status per camera id (version 4 on: only those not `ok`).
+    /// Status per camera id (version 4 on: only those not `ok`, and the
+    /// key left out when there are none).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub cameras: BTreeMap<u32, CameraFrameStatus>,
     /// Version 4 on: how many of the take's cameras were `ok` (not listed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
