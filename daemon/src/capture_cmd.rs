@@ -64,6 +64,11 @@ pub(crate) struct CaptureArgs {
     /// No progress bar (it is also hidden when stderr is not a terminal).
     #[arg(long)]
     quiet: bool,
+    /// Soak runs (daemon/benches/soak.rs): each frame's pixels are dropped
+    /// once written, so a take longer than the disk holds can run; the
+    /// journal and the frame index are kept.
+    #[arg(long, hide = true)]
+    soak_discard_frames: bool,
     /// With --sim --gige: start N capture nodes (`lightstage node serve`
     /// processes on loopback ports), each owning an interleaved share of
     /// the cameras; this process is their controller.
@@ -194,7 +199,11 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
             d.detail
         );
     }
-    let planned = capture::plan_take(&rig.calibration, config, &args.out)?;
+    let layout = capture::TakeLayout {
+        soak_discard_frames: args.soak_discard_frames,
+        ..capture::TakeLayout::default()
+    };
+    let planned = capture::plan_take_as(&rig.calibration, config, &args.out, &layout)?;
     let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
     if !args.quiet {
         eprintln!("take {}", planned.writer.dir().display());

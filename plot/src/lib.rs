@@ -736,3 +736,88 @@ mod tests {
         assert!(err.contains("scatter width"), "{err}");
     }
 }
+
+/// A line plot on linear axes from zero (time series such as a soak's
+/// memory against time), with the same look as [`Plot`].
+#[derive(Debug, Clone)]
+pub struct LinearPlot {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+    pub legend_at: LegendAt,
+}
+
+impl LinearPlot {
+    /// Draws the plot into a [`PLOT_SIZE_PX`] picture.
+    pub fn render(&self) -> Result<RgbImage, PlotError> {
+        register_font()?;
+        let mut img = RgbImage::filled(PLOT_SIZE_PX.0, PLOT_SIZE_PX.1, [255; 3])?;
+        {
+            let root = BitMapBackend::with_buffer(&mut img.rgb, PLOT_SIZE_PX).into_drawing_area();
+            self.draw(&root)?;
+            root.present().map_err(draw_err)?;
+        }
+        Ok(img)
+    }
+
+    /// Draws the plot and writes it as PNG.
+    pub fn write_png(&self, path: &Path) -> Result<(), PlotError> {
+        self.render()?.write_png(path)
+    }
+
+    fn draw(&self, root: &DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError> {
+        let finite = |s: &Series| -> Vec<(f64, f64)> {
+            s.points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .collect()
+        };
+        let all: Vec<(f64, f64)> = self.series.iter().flat_map(finite).collect();
+        let top = |v: f64| if v > 0.0 { v * 1.1 } else { 1.0 };
+        let x1 = top(all.iter().map(|p| p.0).fold(0.0, f64::max));
+        let y1 = top(all.iter().map(|p| p.1).fold(0.0, f64::max));
+        let mut chart = ChartBuilder::on(root)
+            .caption(&self.title, (FAMILY, 20))
+            .margin(14)
+            .x_label_area_size(48)
+            .y_label_area_size(72)
+            .build_cartesian_2d(0.0..x1, 0.0..y1)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .x_desc(&self.x_label)
+            .y_desc(&self.y_label)
+            .label_style((FAMILY, 15))
+            .axis_desc_style((FAMILY, 16))
+            .bold_line_style(RGBColor(200, 200, 200))
+            .light_line_style(RGBColor(236, 236, 236))
+            .draw()
+            .map_err(draw_err)?;
+        for (i, s) in self.series.iter().enumerate() {
+            let [r, g, b] = PALETTE[i % PALETTE.len()];
+            let colour = RGBColor(r, g, b);
+            let line = colour.stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(finite(s), line))
+                .map_err(draw_err)?
+                .label(&s.name)
+                .legend(move |(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], line));
+        }
+        chart
+            .configure_series_labels()
+            .position(match self.legend_at {
+                LegendAt::UpperRight => SeriesLabelPosition::UpperRight,
+                LegendAt::UpperLeft => SeriesLabelPosition::UpperLeft,
+                LegendAt::LowerRight => SeriesLabelPosition::LowerRight,
+                LegendAt::LowerLeft => SeriesLabelPosition::LowerLeft,
+            })
+            .label_font((FAMILY, 15))
+            .background_style(WHITE.mix(0.9))
+            .border_style(RGBColor(160, 160, 160))
+            .draw()
+            .map_err(draw_err)?;
+        Ok(())
+    }
+}

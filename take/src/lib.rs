@@ -184,6 +184,8 @@ pub struct CameraFile {
     raw: File,
     index: File,
     raw_path: PathBuf,
+    /// Soak runs: each frame's pixels are dropped once written.
+    discard: std::sync::atomic::AtomicBool,
 }
 
 impl CameraFile {
@@ -204,7 +206,27 @@ impl CameraFile {
             raw: open(&raw_path).map_err(io_at(&raw_path))?,
             index: open(&idx_path).map_err(io_at(&idx_path))?,
             raw_path,
+            discard: std::sync::atomic::AtomicBool::new(false),
         })
+    }
+
+    /// From now on each frame's pixels are dropped once their write has
+    /// returned (the file system's blocks freed by punching a hole; the
+    /// index records stay): for soak runs longer than the disk holds.
+    pub fn discard_frames(&self) {
+        self.discard
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Frees `len` bytes at `at` when discarding (a hole reads as zeros).
+    fn drop_written(&self, at: u64, len: u64) -> Result<(), TakeError> {
+        if !self.discard.load(std::sync::atomic::Ordering::Relaxed) || len == 0 {
+            return Ok(());
+        }
+        use nix::fcntl::{FallocateFlags, fallocate};
+        let flags = FallocateFlags::FALLOC_FL_PUNCH_HOLE | FallocateFlags::FALLOC_FL_KEEP_SIZE;
+        fallocate(&self.raw, flags, at as i64, len as i64)
+            .map_err(|e| io_at(&self.raw_path)(std::io::Error::from(e)))
     }
 
     pub fn camera(&self) -> u32 {
@@ -232,6 +254,7 @@ impl CameraFile {
         self.raw
             .write_all_at(pixels, at)
             .map_err(io_at(&self.raw_path))?;
+        self.drop_written(at, self.frame_bytes)?;
         // The index record goes after the pixels, so a record never points
         // at a frame that is not there.
         self.index
@@ -277,6 +300,7 @@ impl CameraFile {
         self.offset(last, INDEX_RECORD_BYTES)?;
         let at = self.offset(first.frame, self.frame_bytes)?;
         write_all_vectored_at(&self.raw, &mut slices, at).map_err(io_at(&self.raw_path))?;
+        self.drop_written(at, self.frame_bytes * entries.len() as u64)?;
         let records: Vec<u8> = entries.iter().flat_map(|e| e.encode()).collect();
         let record_at = self.offset(first.frame, INDEX_RECORD_BYTES)?;
         self.index
@@ -600,6 +624,14 @@ impl TakeWriter {
             .find(|c| c.camera == camera)
             .cloned()
             .ok_or(TakeError::UnknownCamera { camera })
+    }
+
+    /// Soak runs only: every camera's pixels are dropped once written
+    /// ([`CameraFile::discard_frames`]); the journal and index are kept.
+    pub fn discard_frames(&self) {
+        for c in &self.cameras {
+            c.discard_frames();
+        }
     }
 
     pub fn dir(&self) -> &Path {

@@ -161,6 +161,9 @@ pub struct TakeLayout {
     /// The cameras whose frames this host writes (default: those under no
     /// node of `devices.nodes`).
     pub local: Option<Vec<u32>>,
+    /// Soak runs: pixels are dropped once written, so the disk check is
+    /// for the journals only.
+    pub soak_discard_frames: bool,
 }
 
 /// Plan and validate a take, then write it in state `planned`. Nothing
@@ -207,7 +210,9 @@ pub fn plan_take_as(
     };
     let frames = plan.frame_count();
     let bytes_planned = planned_bytes(dome, &cameras, &local, frames)?;
-    check_disk(takes_root, bytes_planned)?;
+    if !layout.soak_discard_frames {
+        check_disk(takes_root, bytes_planned)?;
+    }
     // The plan's own warnings (the acknowledged flash among them), once.
     let warnings = summary.warnings.clone();
     let now = take::unix_now_ns();
@@ -229,6 +234,9 @@ pub fn plan_take_as(
         outcome: None,
     };
     let writer = TakeWriter::create_for(takes_root, manifest, &local)?;
+    if layout.soak_discard_frames {
+        writer.discard_frames();
+    }
     // Steps carry only a pattern index: the table says which lights it is.
     writer.write_pattern_table_entries(plan.pattern_table_iter())?;
     Ok(PlannedTake {

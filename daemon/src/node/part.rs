@@ -133,6 +133,7 @@ fn run_part(
         take_id: Some(request.take_id.clone()),
         cameras: Some(request.cameras.clone()),
         local: Some(request.cameras.clone()),
+        soak_discard_frames: false,
     };
     let planned = match plan_take_as(
         &request.calibration,
