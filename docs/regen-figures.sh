@@ -127,7 +127,7 @@ if ((${#only[@]} > 0)); then
     echo "regen-figures: done (only ${only[*]}, no reports); bench output in $log"
     exit 0
 fi
-for kind in envmap-resolution pattern-family relight-cost; do
+for kind in envmap-resolution pattern-family pattern-study relight-cost; do
     echo "== report $kind"
     lightstage report "$kind" --out "$docs/results" --docs "$docs"
 done

@@ -20,6 +20,7 @@ mod leds_cmd;
 mod node_cmd;
 mod nodes_cmd;
 mod offload_cmd;
+mod pattern_study;
 mod plan_cmd;
 mod relight_cmd;
 mod render_cmd;

@@ -1,4 +1,4 @@
-//! `lightstage report envmap-resolution|pattern-family|relight-cost --out DIR`:
+//! `lightstage report envmap-resolution|pattern-family|pattern-study|relight-cost --out DIR`:
 //! error against run time, each a markdown table and a PNG plot (issue 7).
 //! The methods are written into each table's preamble; `docs/relighting.md`
 //! discusses the results.
@@ -12,17 +12,17 @@ use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use lightstage_dataset::envmap::{EnvMap, latlong};
 use lightstage_dataset::metrics::{ImageRef, ssim};
+use lightstage_dataset::recon::NormalEquations;
 use lightstage_dataset::relight::{OlatBasis, OlatLight, plain_sum};
 use lightstage_patterns::Plan;
 use lightstage_plot::{LegendAt, Plot, Series};
-use lightstage_schemas::{
-    DomeCalibration, PatternKind, PatternSpec, SessionConfig, StepKind, TakeLength,
-};
+use lightstage_schemas::{DomeCalibration, PatternKind, StepKind};
 use lightstage_simulator::render::{
     self, CI_SCALE, LinearImage, Renderer, SensorConfig, SubjectConfig,
 };
 
 use crate::figures::{self, sig3};
+use crate::pattern_study;
 use crate::plan_cmd::load_dome;
 use crate::relight_cmd::sim_basis;
 use crate::render_cmd::parse_scale;
@@ -34,6 +34,11 @@ pub(crate) enum ReportKind {
     EnvmapResolution,
     /// OLAT reconstructed from OLAT/Random5/Group5/Group10 captures.
     PatternFamily,
+    /// Which family to capture a moving face with: OLAT at held-out
+    /// instants and env-map relights, from least squares, a light-graph
+    /// prior and a temporally local solve, over capture seconds, exposure
+    /// and motion speed (issue 16).
+    PatternStudy,
     /// Relight time against the number of non-zero lights.
     RelightCost,
     /// The benches' figure tables in the docs, from their `BENCH_JSON`
@@ -117,6 +122,21 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
                 &SensorConfig::default(),
             )?;
             write_pattern_family(&args.out, &setup, &rows, basis.len())?
+        }
+        ReportKind::PatternStudy => {
+            let sweep = pattern_study::Sweep::report();
+            let scene = pattern_study::Scene {
+                dome: &dome,
+                camera,
+                basis: &basis,
+                scale: args.scale,
+                maps: pattern_study::study_maps(),
+            };
+            let t = Instant::now();
+            let (rows, signals) = pattern_study::pattern_study(&scene, &sweep, &|_| {})?;
+            let setup = format!("{setup} The sweep took {:.0} s.", t.elapsed().as_secs_f64());
+            let cycles = pattern_study::cycle_seconds(&dome)?;
+            pattern_study::write_pattern_study(&args.out, &setup, &rows, &signals, &cycles, &sweep)?
         }
         ReportKind::RelightCost => {
             let counts = [1, 2, 5, 10, 20, 50, 100, 200, 460];
@@ -350,7 +370,12 @@ fn rel_rms(a: &[f32], truth: &[f32]) -> f64 {
 }
 
 /// SSIM of two RGB images with the data range taken as the truth's maximum.
-fn ssim_rgb(a: &[f32], truth: &[f32], width: usize, height: usize) -> anyhow::Result<f64> {
+pub(crate) fn ssim_rgb(
+    a: &[f32],
+    truth: &[f32],
+    width: usize,
+    height: usize,
+) -> anyhow::Result<f64> {
     let range = truth.iter().copied().fold(0.0f32, f32::max);
     let img = |data| ImageRef {
         width,
@@ -668,104 +693,6 @@ pub(crate) struct FamilyRow {
     pub solve_ms: f64,
 }
 
-/// Per-pixel least squares for the OLAT images behind pattern frames.
-struct Fit {
-    n: usize,
-    /// `A^T A + ridge`, then its Cholesky factor, row-major `n x n`.
-    normal: Vec<f64>,
-    /// `A^T Y`, row-major `n x pixels`.
-    rhs: Vec<f64>,
-    pixels: usize,
-}
-
-impl Fit {
-    fn new(n: usize, pixels: usize) -> Self {
-        Self {
-            n,
-            normal: vec![0.0; n * n],
-            rhs: vec![0.0; n * pixels],
-            pixels,
-        }
-    }
-
-    fn add_frame(&mut self, lit: &[(usize, f64)], y: &[f64]) {
-        for &(i, li) in lit {
-            for &(j, lj) in lit {
-                self.normal[i * self.n + j] += li * lj;
-            }
-            let row = &mut self.rhs[i * self.pixels..(i + 1) * self.pixels];
-            for (r, v) in row.iter_mut().zip(y) {
-                *r += li * v;
-            }
-        }
-    }
-
-    /// Solves `(A^T A + lambda I) X = A^T Y` in place; returns `X` (`n x pixels`).
-    fn solve(mut self) -> anyhow::Result<Vec<f64>> {
-        let n = self.n;
-        let trace: f64 = (0..n).map(|i| self.normal[i * n + i]).sum();
-        let lambda = if trace > 0.0 {
-            RIDGE * trace / n as f64
-        } else {
-            1.0
-        };
-        for i in 0..n {
-            self.normal[i * n + i] += lambda;
-        }
-        // Cholesky, lower triangle in place.
-        let a = &mut self.normal;
-        for j in 0..n {
-            let mut d = a[j * n + j];
-            for k in 0..j {
-                d -= a[j * n + k] * a[j * n + k];
-            }
-            if d <= 0.0 || !d.is_finite() {
-                bail!("normal equations not positive definite at row {j} ({d})");
-            }
-            let d = d.sqrt();
-            a[j * n + j] = d;
-            for i in j + 1..n {
-                let mut s = a[i * n + j];
-                for k in 0..j {
-                    s -= a[i * n + k] * a[j * n + k];
-                }
-                a[i * n + j] = s / d;
-            }
-        }
-        let p = self.pixels;
-        let x = &mut self.rhs;
-        // L z = b, row by row over all pixels at once.
-        for i in 0..n {
-            for k in 0..i {
-                let l = a[i * n + k];
-                if l != 0.0 {
-                    let (done, rest) = x.split_at_mut(i * p);
-                    for (xi, xk) in rest[..p].iter_mut().zip(&done[k * p..(k + 1) * p]) {
-                        *xi -= l * xk;
-                    }
-                }
-            }
-            let d = a[i * n + i];
-            x[i * p..(i + 1) * p].iter_mut().for_each(|v| *v /= d);
-        }
-        // L^T x = z.
-        for i in (0..n).rev() {
-            for k in i + 1..n {
-                let l = a[k * n + i];
-                if l != 0.0 {
-                    let (head, tail) = x.split_at_mut(k * p);
-                    for (xi, xk) in head[i * p..(i + 1) * p].iter_mut().zip(&tail[..p]) {
-                        *xi -= l * xk;
-                    }
-                }
-            }
-            let d = a[i * n + i];
-            x[i * p..(i + 1) * p].iter_mut().for_each(|v| *v /= d);
-        }
-        Ok(self.rhs)
-    }
-}
-
 pub(crate) const FAMILIES: [(&str, PatternKind, u32); 4] = [
     ("OLAT", PatternKind::Olat, 1),
     ("Random-5", PatternKind::Random, 5),
@@ -786,24 +713,10 @@ pub(crate) fn pattern_family(
     seconds: &[f64],
     sensor: &SensorConfig,
 ) -> anyhow::Result<Vec<FamilyRow>> {
-    let view = renderer.camera_view(camera)?;
-    let format = view.pixel_format;
-    let Some(cell) = format.bayer_cell() else {
-        bail!("camera {camera}: the report needs a Bayer camera, it is {format:?}");
-    };
+    let format = renderer.camera_view(camera)?.pixel_format;
     let (w, h) = (basis.width(), basis.height());
-    let channel_of = |x: usize, y: usize| match cell[(y & 1) * 2 + (x & 1)] {
-        'R' => 0,
-        'G' => 1,
-        _ => 2,
-    };
-    // Subject pixels: lit under every light together.
-    let mut full = vec![0.0f32; basis.samples()];
-    basis.relight_into(&vec![[1.0; 3]; basis.len()], &mut full, 1)?;
-    let mask: Vec<(usize, usize)> = (0..w * h)
-        .filter(|&i| full[i * 3..i * 3 + 3].iter().any(|v| *v > 0.0))
-        .map(|i| (i, i * 3 + channel_of(i % w, i / w)))
-        .collect();
+    let mask =
+        pattern_study::static_mask(basis, format).with_context(|| format!("camera {camera}"))?;
     let p = mask.len();
     if p == 0 {
         bail!("camera {camera} does not see the subject");
@@ -820,18 +733,14 @@ pub(crate) fn pattern_family(
         .enumerate()
         .map(|(j, l)| (l.id, j))
         .collect();
-    let dn_per_unit = 10f64.powf(sensor.gain_db / 20.0) * 255.0 / sensor.full_well_e
-        * sensor.exposure_us
-        * sensor.electrons_per_unit_us;
+    let dn_per_unit = pattern_study::dn_per_unit(sensor);
     let mut rows = Vec::new();
     for (fi, &(family, kind, k)) in FAMILIES.iter().enumerate() {
         for &s in seconds {
-            let mut cfg = SessionConfig::new(PatternSpec::new(kind, k), TakeLength::Seconds(s));
-            cfg.photosensitivity_acknowledged = true;
-            cfg.exposure_us = sensor.exposure_us as u32;
+            let cfg = pattern_study::family_config(kind, k, s, sensor.exposure_us);
             let plan = Plan::new(dome, &cfg).with_context(|| format!("{family} plan"))?;
-            let mut exact = Fit::new(basis.len(), p);
-            let mut noisy = Fit::new(basis.len(), p);
+            let mut exact = NormalEquations::new(basis.len(), p);
+            let mut noisy = NormalEquations::new(basis.len(), p);
             let (mut frames, mut seen) = (0usize, vec![false; basis.len()]);
             let (mut signal, mut noise_num, mut noise_den) = (0.0f64, 0.0f64, 0.0f64);
             let mut image = LinearImage::zeros(w as u32, h as u32);
@@ -858,24 +767,20 @@ pub(crate) fn pattern_family(
                 }
                 basis.relight_into(&weights, &mut image.rgb, 1)?;
                 let y: Vec<f64> = mask.iter().map(|&(_, s)| f64::from(image.rgb[s])).collect();
-                let seed = sensor.seed ^ ((fi as u64) << 40) ^ step.frame;
-                let mosaic = render::expose(&image, format, &SensorConfig { seed, ..*sensor })?;
-                let decoded: Vec<f64> = mask
-                    .iter()
-                    .map(|&(i, _)| (f64::from(mosaic[i]) - sensor.black_level_dn) / dn_per_unit)
-                    .collect();
+                let seed = pattern_study::family_seed(sensor, fi, step.frame);
+                let decoded = pattern_study::sensor_values(&image, format, sensor, seed, &mask)?;
                 for (d, t) in decoded.iter().zip(&y) {
                     noise_num += (d - t) * (d - t);
                     noise_den += t * t;
                     signal += t * dn_per_unit;
                 }
-                exact.add_frame(&lit, &y);
-                noisy.add_frame(&lit, &decoded);
+                exact.add_frame(&lit, &y)?;
+                noisy.add_frame(&lit, &decoded)?;
                 frames += 1;
             }
             let t = Instant::now();
-            let x_exact = exact.solve()?;
-            let x_noisy = noisy.solve()?;
+            let x_exact = exact.solve(RIDGE, None)?;
+            let x_noisy = noisy.solve(RIDGE, None)?;
             let solve_ms = t.elapsed().as_secs_f64() * 1e3 / 2.0;
             let err = |x: &[f64]| {
                 let (mut num, mut den) = (0.0, 0.0);

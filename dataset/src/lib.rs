@@ -6,8 +6,9 @@
 //! OpenEXR loading, bad texels refused or sanitized, resampling, rotation,
 //! normalization, point lights and dome-light weights), and the
 //! Goliath-style export of a take ([`export`], with its stored-ZIP writer
-//! [`zip`], OpenEXR in memory [`openexr`], and its destinations [`dest`]), and relighting from an OLAT
-//! basis ([`relight`]). Depends only on
+//! [`zip`], OpenEXR in memory [`openexr`], and its destinations [`dest`]), relighting from an OLAT
+//! basis ([`relight`]), and recovering OLAT images from pattern frames by
+//! least squares with a light-graph prior ([`recon`]). Depends only on
 //! `lightstage-schemas` and `lightstage-take`.
 
 pub mod align;
@@ -17,5 +18,6 @@ pub mod envmap;
 pub mod export;
 pub mod metrics;
 pub mod openexr;
+pub mod recon;
 pub mod relight;
 pub mod zip;

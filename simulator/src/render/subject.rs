@@ -133,6 +133,32 @@ impl SubjectConfig {
         }
     }
 
+    /// [`Self::moving`] at `speed` times its pace: every period divided by
+    /// `speed`, the amplitudes kept. Speed 1 is the performance speed
+    /// ([`Self::moving`] itself), 0 the static neutral subject (the pose
+    /// `moving` has at time 0). `None` unless `speed` is finite and >= 0.
+    pub fn moving_at(speed: f64) -> Option<Self> {
+        if !(speed.is_finite() && speed >= 0.0) {
+            return None;
+        }
+        if speed == 0.0 {
+            return Some(Self::static_neutral());
+        }
+        let mut cfg = Self::moving();
+        if let Motion::Moving {
+            pose_period_ns,
+            expression_period_ns,
+            ..
+        } = &mut cfg.motion
+        {
+            // `as` saturates: a crawl is a very long period, never a wrap.
+            let slow = |p: u64| ((p as f64 / speed).round() as u64).max(1);
+            *pose_period_ns = slow(*pose_period_ns);
+            *expression_period_ns = slow(*expression_period_ns);
+        }
+        Some(cfg)
+    }
+
     pub fn is_static(&self) -> bool {
         matches!(self.motion, Motion::Static { .. })
     }
@@ -406,5 +432,36 @@ mod tests {
         assert_eq!(r0, M3::IDENTITY);
         assert!(e0 < 1e-6 && (e1 - 1.0).abs() < 1e-6);
         assert!(r1.0[0][2].abs() > 0.1, "yaw at a quarter period");
+    }
+
+    #[test]
+    fn moving_at_divides_the_periods_by_the_speed() {
+        assert_eq!(SubjectConfig::moving_at(1.0), Some(SubjectConfig::moving()));
+        assert_eq!(
+            SubjectConfig::moving_at(0.0),
+            Some(SubjectConfig::static_neutral())
+        );
+        let fast = SubjectConfig::moving_at(4.0).unwrap();
+        let Motion::Moving {
+            pose_period_ns,
+            expression_period_ns,
+            yaw_amplitude_deg,
+            ..
+        } = fast.motion
+        else {
+            panic!("speed 4 moves");
+        };
+        assert_eq!(
+            (pose_period_ns, expression_period_ns),
+            (1_000_000_000, 500_000_000)
+        );
+        assert_eq!(yaw_amplitude_deg, 8.0);
+        // At speed 4 the jaw is fully open at 0.25 s, as speed 1 at 1 s.
+        assert!((fast.pose_at(250_000_000).1 - 1.0).abs() < 1e-6);
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(SubjectConfig::moving_at(bad), None);
+        }
+        // A crawl saturates the period instead of wrapping.
+        assert!(SubjectConfig::moving_at(1e-30).is_some());
     }
 }
