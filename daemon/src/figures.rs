@@ -254,6 +254,7 @@ pub(crate) fn report_benches(summaries: &Path, docs: &Path) -> anyhow::Result<()
     let by_reports = [
         "envmap-resolution",
         "pattern-family",
+        "pattern-study",
         "relight-cost",
         "node-shapes",
     ];

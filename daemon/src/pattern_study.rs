@@ -798,7 +798,7 @@ pub(crate) fn pattern_study(
     edit_tests: &dyn Fn(&mut Truth),
 ) -> anyhow::Result<(Vec<StudyRow>, Vec<Signal>)> {
     let longest = sweep.seconds.iter().copied().fold(0.0, f64::max);
-    if !(longest > 0.0) {
+    if longest <= 0.0 {
         bail!("capture seconds: need at least one length > 0");
     }
     let mut frame_counts = Vec::new();
@@ -820,6 +820,7 @@ pub(crate) fn pattern_study(
             })
             .collect();
         let mask = study_mask(scene, &layout, &renderer, &all_times)?;
+        eprintln!("pattern-study: speed {speed}, {} pixels", mask.len());
         let mut instants = Vec::new();
         for &s in &sweep.seconds {
             let (v, tests) = instant_times(s);
@@ -1125,6 +1126,17 @@ pub(crate) fn study_findings(
             shown.iter().map(|s| s.as_str()).collect::<Vec<_>>().join("; ")
         ));
     }
+    let prior_rows: Vec<&StudyRow> = rows
+        .iter()
+        .filter(|r| r.recon != Recon::LeastSquares && r.target == Target::Olat)
+        .collect();
+    if let Some(top) = prior_rows.iter().map(|r| r.weight).reduce(f64::max) {
+        let at_top = prior_rows.iter().filter(|r| r.weight == top).count();
+        out.push(format!(
+            "- The validation instant chose the grid's largest prior weight ({top}) for {at_top} of {} solves with the prior: where it did, a stronger prior might do better still.",
+            prior_rows.len()
+        ));
+    }
     let perf = speeds
         .iter()
         .copied()
@@ -1307,8 +1319,7 @@ pub(crate) fn write_pattern_study(
             let name = format!("pattern-study-{t}-{kind}.png");
             let series = FAMILIES
                 .iter()
-                .flat_map(|(f, _, _)| [(*f, 0.0), (*f, perf)])
-                .filter(|(_, sp)| sweep.speeds.contains(sp))
+                .map(|(f, _, _)| (*f, perf))
                 .map(|(f, sp)| Series {
                     name: format!("{f}, speed {sp}"),
                     points: rows
@@ -1325,7 +1336,7 @@ pub(crate) fn write_pattern_study(
                 })
                 .collect();
             Plot {
-                title: format!("{target} target, {kind}, {e0} exposure"),
+                title: format!("{target} target, {kind}, speed {perf}, {e0} exposure"),
                 x_label: "capture seconds (log)".into(),
                 y_label: "relative RMS error at the test instants (log)".into(),
                 series,
@@ -1637,6 +1648,10 @@ mod tests {
             f.contains(
                 "Winner, OLAT target, default exposure, 16 s: speed 1: OLAT (least squares, 10.0 %)"
             ),
+            "{f}"
+        );
+        assert!(
+            f.contains("largest prior weight (0) for 1 of 1 solves"),
             "{f}"
         );
         let mut near = far.clone();

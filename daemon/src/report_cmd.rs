@@ -90,11 +90,16 @@ pub(crate) fn report(args: &ReportArgs) -> anyhow::Result<()> {
     let basis = sim_basis(&renderer, &dome, camera, None)?;
     let basis_s = t.elapsed().as_secs_f64();
     let setup = format!(
-        "Simulated dome `{}` ({} lights), camera {camera}, static neutral subject, \
+        "Simulated dome `{}` ({} lights), camera {camera}, {}, \
          scale {:.5} ({}x{} pixels); the OLAT basis (every light at level 1, noise-free) \
          rendered in {basis_s:.1} s. Single thread unless stated. {}",
         dome.name,
         dome.lights.len(),
+        if args.kind == ReportKind::PatternStudy {
+            "the subject each speed sets (the static neutral subject's basis below is the speed-0 truth)"
+        } else {
+            "static neutral subject"
+        },
         args.scale,
         basis.width(),
         basis.height(),
