@@ -125,9 +125,9 @@ fn report(minutes: f64, samples: &[Sample], summary: &serde_json::Value, out: &P
         .and_then(|t| std::fs::metadata(Path::new(t).join("steps.jsonl")).ok())
         .map_or(0, |m| m.len());
     let hours = minutes / 60.0;
-    let (fd_min, fd_max) = samples
-        .iter()
-        .fold((usize::MAX, 0), |(lo, hi), s| (lo.min(s.fds), hi.max(s.fds)));
+    let (fd_min, fd_max) = samples.iter().fold((usize::MAX, 0), |(lo, hi), s| {
+        (lo.min(s.fds), hi.max(s.fds))
+    });
     let rss_max = samples.iter().map(|s| s.rss_mb).fold(0.0, f64::max);
     let per_10_min = slope.map(|s| s * 600.0);
     println!(
