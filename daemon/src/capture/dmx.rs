@@ -19,6 +19,8 @@ pub const SOURCE_NAME: &str = "lightstage";
 pub struct DmxOutputs<T: DatagramTransport = UdpTransport> {
     patch: Patch,
     outputs: Vec<(String, DmxSender<T>)>,
+    /// The slots of the frame being shown, reused frame after frame.
+    frame: lightstage_drivers::dmx::Frame,
 }
 
 fn device(url: &str, message: impl std::fmt::Display) -> CaptureError {
@@ -106,7 +108,13 @@ impl<T: DatagramTransport> DmxOutputs<T> {
             };
             outputs.push((o.url.clone(), DmxSender::new(transport, protocol)));
         }
-        Ok(Self { patch, outputs })
+        Ok(Self {
+            patch,
+            outputs,
+            frame: lightstage_drivers::dmx::Frame {
+                universes: Default::default(),
+            },
+        })
     }
 
     pub fn patch(&self) -> &Patch {
@@ -115,21 +123,18 @@ impl<T: DatagramTransport> DmxOutputs<T> {
 
     /// Sends `step` on every output at `now_ns`; the datagrams sent.
     pub fn show(&mut self, step: &PlanStep, now_ns: u64) -> Result<u64, CaptureError> {
-        let lit: Vec<(u32, f32)> = step
-            .lights
-            .iter()
-            .copied()
-            .zip(step.levels.iter().copied())
-            .collect();
-        let frame = self.patch.frame(&lit).map_err(|e| CaptureError::Invalid {
-            field: "lights".into(),
-            limit: "patched lights at levels in [0, 1]".into(),
-            message: format!("frame {}: {e}", step.frame),
-        })?;
+        let lit = step.lights.iter().copied().zip(step.levels.iter().copied());
+        self.patch
+            .frame_into(lit, &mut self.frame)
+            .map_err(|e| CaptureError::Invalid {
+                field: "lights".into(),
+                limit: "patched lights at levels in [0, 1]".into(),
+                message: format!("frame {}: {e}", step.frame),
+            })?;
         let mut datagrams = 0;
         for (k, (url, sender)) in self.outputs.iter_mut().enumerate() {
             let sent = sender
-                .send_frame(frame.of_output(k), now_ns)
+                .send_frame(self.frame.of_output(k), now_ns)
                 .map_err(|e| device(url, e))?;
             datagrams += u64::from(sent.data_packets + sent.sync_packets);
         }

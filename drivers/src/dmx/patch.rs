@@ -161,12 +161,38 @@ impl Patch {
     /// The slots of every patched universe with `lit` lights at their
     /// levels and every other light at 0.
     pub fn frame(&self, lit: &[(u32, f32)]) -> Result<Frame, PatchError> {
-        let mut universes: BTreeMap<(usize, u16), Vec<u8>> = self
-            .lengths
-            .iter()
-            .map(|(k, len)| (*k, vec![0u8; usize::from(*len)]))
-            .collect();
+        let mut frame = Frame {
+            universes: BTreeMap::new(),
+        };
+        self.frame_into(lit.iter().copied(), &mut frame)?;
+        Ok(frame)
+    }
+
+    /// [`Self::frame`] into `frame`, reusing its buffers (the capture path
+    /// fills one frame per trigger without allocating).
+    pub fn frame_into(
+        &self,
+        lit: impl IntoIterator<Item = (u32, f32)>,
+        frame: &mut Frame,
+    ) -> Result<(), PatchError> {
+        let same_shape = frame.universes.len() == self.lengths.len()
+            && frame
+                .universes
+                .iter()
+                .zip(&self.lengths)
+                .all(|((k, d), (l, len))| k == l && d.len() == usize::from(*len));
+        if !same_shape {
+            frame.universes = self
+                .lengths
+                .iter()
+                .map(|(k, len)| (*k, vec![0u8; usize::from(*len)]))
+                .collect();
+        } else {
+            frame.universes.values_mut().for_each(|d| d.fill(0));
+        }
+        let universes = &mut frame.universes;
         for (light, level) in lit {
+            let (light, level) = (&light, &level);
             let e = self
                 .entries
                 .get(light)
@@ -194,7 +220,7 @@ impl Patch {
                 }
             }
         }
-        Ok(Frame { universes })
+        Ok(())
     }
 
     /// The level of `light` in `frame` (the inverse of [`Self::frame`], to
