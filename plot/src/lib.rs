@@ -145,6 +145,31 @@ pub enum LegendAt {
     LowerLeft,
 }
 
+impl LegendAt {
+    fn position(self) -> SeriesLabelPosition {
+        match self {
+            Self::UpperRight => SeriesLabelPosition::UpperRight,
+            Self::UpperLeft => SeriesLabelPosition::UpperLeft,
+            Self::LowerRight => SeriesLabelPosition::LowerRight,
+            Self::LowerLeft => SeriesLabelPosition::LowerLeft,
+        }
+    }
+}
+
+/// A white [`PLOT_SIZE_PX`] picture with `draw` drawn on it.
+fn render_with(
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError>,
+) -> Result<RgbImage, PlotError> {
+    register_font()?;
+    let mut img = RgbImage::filled(PLOT_SIZE_PX.0, PLOT_SIZE_PX.1, [255; 3])?;
+    {
+        let root = BitMapBackend::with_buffer(&mut img.rgb, PLOT_SIZE_PX).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(draw_err)?;
+    }
+    Ok(img)
+}
+
 /// A line plot on log10 axes. Ticks sit on whole decades, labelled with
 /// their value (`0.01`, `1`, `1000`; `10⁻⁵` beyond four places), with
 /// light grid lines at 2..9 times each decade. Points that are not finite
@@ -164,14 +189,7 @@ pub const PLOT_SIZE_PX: (u32, u32) = (800, 520);
 impl Plot {
     /// Draws the plot into a [`PLOT_SIZE_PX`] picture.
     pub fn render(&self) -> Result<RgbImage, PlotError> {
-        register_font()?;
-        let mut img = RgbImage::filled(PLOT_SIZE_PX.0, PLOT_SIZE_PX.1, [255; 3])?;
-        {
-            let root = BitMapBackend::with_buffer(&mut img.rgb, PLOT_SIZE_PX).into_drawing_area();
-            self.draw(&root)?;
-            root.present().map_err(draw_err)?;
-        }
-        Ok(img)
+        render_with(|root| self.draw(root))
     }
 
     /// Draws the plot and writes it as PNG.
@@ -233,12 +251,7 @@ impl Plot {
         }
         chart
             .configure_series_labels()
-            .position(match self.legend_at {
-                LegendAt::UpperRight => SeriesLabelPosition::UpperRight,
-                LegendAt::UpperLeft => SeriesLabelPosition::UpperLeft,
-                LegendAt::LowerRight => SeriesLabelPosition::LowerRight,
-                LegendAt::LowerLeft => SeriesLabelPosition::LowerLeft,
-            })
+            .position(self.legend_at.position())
             .label_font((FAMILY, 15))
             .background_style(WHITE.mix(0.9))
             .border_style(RGBColor(160, 160, 160))
@@ -751,14 +764,7 @@ pub struct LinearPlot {
 impl LinearPlot {
     /// Draws the plot into a [`PLOT_SIZE_PX`] picture.
     pub fn render(&self) -> Result<RgbImage, PlotError> {
-        register_font()?;
-        let mut img = RgbImage::filled(PLOT_SIZE_PX.0, PLOT_SIZE_PX.1, [255; 3])?;
-        {
-            let root = BitMapBackend::with_buffer(&mut img.rgb, PLOT_SIZE_PX).into_drawing_area();
-            self.draw(&root)?;
-            root.present().map_err(draw_err)?;
-        }
-        Ok(img)
+        render_with(|root| self.draw(root))
     }
 
     /// Draws the plot and writes it as PNG.
@@ -807,12 +813,7 @@ impl LinearPlot {
         }
         chart
             .configure_series_labels()
-            .position(match self.legend_at {
-                LegendAt::UpperRight => SeriesLabelPosition::UpperRight,
-                LegendAt::UpperLeft => SeriesLabelPosition::UpperLeft,
-                LegendAt::LowerRight => SeriesLabelPosition::LowerRight,
-                LegendAt::LowerLeft => SeriesLabelPosition::LowerLeft,
-            })
+            .position(self.legend_at.position())
             .label_font((FAMILY, 15))
             .background_style(WHITE.mix(0.9))
             .border_style(RGBColor(160, 160, 160))
