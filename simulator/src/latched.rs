@@ -6,8 +6,12 @@
 //! counted. A bus's wiring (light, address, channel of each output) is
 //! stored once; an edge holds only each output's level, about 2 bytes a
 //! light, so the default window costs some 16 MB on the 460-light dome.
+//! Once the window is full, an edge reuses the buffers of the one it
+//! pushes out: a long take allocates nothing here per edge, which would
+//! otherwise interleave three-minute-lived blocks with the pipeline's
+//! short-lived ones and fragment the allocator's arenas (issue 18).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -44,7 +48,7 @@ type Layout = Arc<[(Option<u32>, u16, u8, u8)]>;
 struct Record {
     latcher: Latcher,
     layout: Layout,
-    levels: Box<[u16]>,
+    levels: Vec<u16>,
 }
 
 #[derive(Debug, Default)]
@@ -84,34 +88,94 @@ impl Trigger {
     }
 }
 
+/// Spare buffers kept for reuse: enough for the edges one record can
+/// push out, never a second window.
+const SPARE_TRIGGERS: usize = 4;
+const SPARE_LEVELS: usize = 64;
+
 #[derive(Debug)]
 struct Edges {
-    by_index: BTreeMap<u64, Trigger>,
+    /// Edges by trigger index, ascending (they arrive nearly in order, so
+    /// a new one goes at or near the back).
+    by_index: VecDeque<(u64, Trigger)>,
     /// Each latcher's last layout, shared by its records.
     layouts: Vec<(Latcher, Layout)>,
     capacity: usize,
     dropped: u64,
+    /// Emptied edges and level buffers, their capacity kept.
+    spare_triggers: Vec<Trigger>,
+    spare_levels: Vec<Vec<u16>>,
+    /// The channels of the record being split.
+    scratch: Vec<LatchedChannel>,
 }
 
 impl Default for Edges {
     fn default() -> Self {
         Self {
-            by_index: BTreeMap::new(),
+            by_index: VecDeque::new(),
             layouts: Vec::new(),
             capacity: DEFAULT_CAPACITY_EDGES,
             dropped: 0,
+            spare_triggers: Vec::new(),
+            spare_levels: Vec::new(),
+            scratch: Vec::new(),
         }
     }
 }
 
 impl Edges {
+    fn position(&self, trigger: u64) -> Result<usize, usize> {
+        self.by_index.binary_search_by_key(&trigger, |(t, _)| *t)
+    }
+
+    fn get(&self, trigger: u64) -> Option<&Trigger> {
+        self.position(trigger).ok().map(|i| &self.by_index[i].1)
+    }
+
+    /// The edge `trigger`, added (from a spare) if absent.
+    fn entry(&mut self, trigger: u64) -> &mut Trigger {
+        let i = match self.position(trigger) {
+            Ok(i) => i,
+            Err(i) => {
+                let fresh = self.spare_triggers.pop().unwrap_or_default();
+                self.by_index.insert(i, (trigger, fresh));
+                i
+            }
+        };
+        &mut self.by_index[i].1
+    }
+
+    /// Keeps an emptied edge's buffers for the next ones.
+    fn recycle(&mut self, mut edge: Trigger) {
+        for r in edge.records.drain(..) {
+            if self.spare_levels.len() < SPARE_LEVELS {
+                self.spare_levels.push(r.levels);
+            }
+        }
+        edge.underruns.clear();
+        if self.spare_triggers.len() < SPARE_TRIGGERS {
+            self.spare_triggers.push(edge);
+        }
+    }
+
+    /// Drops edge `trigger` and every later one.
+    fn truncate_from(&mut self, trigger: u64) {
+        let at = self.position(trigger).unwrap_or_else(|i| i);
+        while self.by_index.len() > at {
+            let (_, edge) = self.by_index.pop_back().expect("len > at");
+            self.recycle(edge);
+        }
+    }
+
     /// `channels` split into the latcher's layout (interned) and levels.
-    fn split(&mut self, latcher: Latcher, channels: Vec<LatchedChannel>) -> (Layout, Box<[u16]>) {
-        let levels: Box<[u16]> = channels.iter().map(|c| c.level).collect();
+    fn split(&mut self, latcher: Latcher, channels: &[LatchedChannel]) -> (Layout, Vec<u16>) {
+        let mut levels = self.spare_levels.pop().unwrap_or_default();
+        levels.clear();
+        levels.extend(channels.iter().map(|c| c.level));
         let same = |l: &Layout| {
             l.len() == channels.len()
                 && l.iter()
-                    .zip(&channels)
+                    .zip(channels)
                     .all(|(&(light, bus, address, channel), c)| {
                         (light, bus, address, channel) == (c.light, c.bus, c.address, c.channel)
                     })
@@ -133,7 +197,8 @@ impl Edges {
     /// Oldest edges out while there are more than the capacity.
     fn trim(&mut self) {
         while self.by_index.len() > self.capacity {
-            self.by_index.pop_first();
+            let (_, edge) = self.by_index.pop_front().expect("over capacity");
+            self.recycle(edge);
             self.dropped += 1;
         }
     }
@@ -194,11 +259,15 @@ impl LatchedLog {
         // The generator counts edges from each start, so a bus recording an
         // edge it has recorded before has begun a new pulse train: every
         // bus's record from that edge on belongs to the last one.
-        if t.by_index.get(&trigger).is_some_and(|e| e.has(bus)) {
-            drop(t.by_index.split_off(&trigger));
+        if t.get(trigger).is_some_and(|e| e.has(bus)) {
+            t.truncate_from(trigger);
         }
-        let (layout, levels) = t.split(bus, channels.into_iter().collect());
-        let entry = t.by_index.entry(trigger).or_default();
+        let mut scratch = std::mem::take(&mut t.scratch);
+        scratch.clear();
+        scratch.extend(channels);
+        let (layout, levels) = t.split(bus, &scratch);
+        t.scratch = scratch;
+        let entry = t.entry(trigger);
         entry.records.push(Record {
             latcher: bus,
             layout,
@@ -245,8 +314,7 @@ impl LatchedLog {
     /// Every channel at edge `trigger` (lit or not), sorted by light.
     pub fn levels_at(&self, trigger: u64) -> Vec<LatchedChannel> {
         let t = self.lock();
-        t.by_index
-            .get(&trigger)
+        t.get(trigger)
             .map(|e| e.channels(false))
             .unwrap_or_default()
     }
@@ -264,7 +332,7 @@ impl LatchedLog {
     /// light (what [`Self::lit_at`] holds, without building a map).
     pub fn lit_codes_at(&self, trigger: u64) -> Vec<(u32, u16)> {
         let t = self.lock();
-        t.by_index.get(&trigger).map(lit_codes).unwrap_or_default()
+        t.get(trigger).map(lit_codes).unwrap_or_default()
     }
 
     /// [`Self::lit_codes_at`] once every bus has recorded edge `trigger`
@@ -272,8 +340,7 @@ impl LatchedLog {
     pub fn lit_codes_if_latched(&self, trigger: u64) -> Option<Vec<(u32, u16)>> {
         let expected = self.expected_buses().max(1);
         let t = self.lock();
-        t.by_index
-            .get(&trigger)
+        t.get(trigger)
             .filter(|e| e.buses() >= expected)
             .map(lit_codes)
     }
@@ -281,8 +348,7 @@ impl LatchedLog {
     /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
     pub fn underruns_at(&self, trigger: u64) -> Vec<(u16, u8)> {
         let t = self.lock();
-        t.by_index
-            .get(&trigger)
+        t.get(trigger)
             .map(|e| e.underruns.clone())
             .unwrap_or_default()
     }
@@ -296,7 +362,7 @@ impl LatchedLog {
     pub fn wait_for(&self, trigger: u64, buses: usize, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         let mut t = self.lock();
-        if t.by_index.get(&trigger).is_some_and(|e| e.buses() >= buses) {
+        if t.get(trigger).is_some_and(|e| e.buses() >= buses) {
             return true;
         }
         // Counted under the lock, so a record sees it before it decides
@@ -306,7 +372,7 @@ impl LatchedLog {
             self.partial_waiters.fetch_add(1, Ordering::Relaxed);
         }
         let done = loop {
-            if t.by_index.get(&trigger).is_some_and(|e| e.buses() >= buses) {
+            if t.get(trigger).is_some_and(|e| e.buses() >= buses) {
                 break true;
             }
             let now = Instant::now();
@@ -411,11 +477,11 @@ mod tests {
         assert_eq!(log.lit_codes_at(249), vec![(1, 500)]);
         // The layout is stored once: every kept edge shares it.
         let t = log.lock();
-        let first = &t.by_index[&150].records[0].layout;
+        let first = &t.get(150).expect("kept").records[0].layout;
         assert!(
             t.by_index
-                .values()
-                .all(|e| Arc::ptr_eq(&e.records[0].layout, first))
+                .iter()
+                .all(|(_, e)| Arc::ptr_eq(&e.records[0].layout, first))
         );
     }
 
