@@ -185,45 +185,19 @@ pub fn hid_sync(
     id: &Identity,
 ) -> Check {
     let (vid, pid) = vid_pid;
-    let needed = format!("a hidraw node for {vid:04x}:{pid:04x}, read-write for this user");
-    let Some((node, access)) = found else {
-        return Check::new(
-            name,
-            Status::Fail,
-            format!("no hidraw device {vid:04x}:{pid:04x}"),
-            needed,
-            Some(format!(
-                "plug in the sync generator and check `lsusb -d {vid:04x}:{pid:04x}`"
-            )),
-            "looked in /sys/class/hidraw/*/device/uevent (HID_ID)".into(),
-        );
+    let absent = Absent {
+        measured: format!("no hidraw device {vid:04x}:{pid:04x}"),
+        fix: format!("plug in the sync generator and check `lsusb -d {vid:04x}:{pid:04x}`"),
+        looked: "looked in /sys/class/hidraw/*/device/uevent (HID_ID)",
     };
-    if !may_read_write(access, id) {
-        return Check::new(
-            name,
-            Status::Fail,
-            format!(
-                "{node} {} not read-write for {}",
-                mode_text(access),
-                id.name
-            ),
-            needed,
-            Some(access_fix(
-                access,
-                id,
-                &format!(
-                    "KERNEL==\"hidraw*\", ATTRS{{idVendor}}==\"{vid:04x}\", ATTRS{{idProduct}}==\"{pid:04x}\""
-                ),
-                "lightstage",
-            )),
-            String::new(),
-        );
-    }
-    ok(
+    device_node(
         name,
-        format!("{node} {}", mode_text(access)),
-        needed,
-        String::new(),
+        format!("a hidraw node for {vid:04x}:{pid:04x}, read-write for this user"),
+        found.ok_or(absent),
+        id,
+        &format!(
+            "KERNEL==\"hidraw*\", ATTRS{{idVendor}}==\"{vid:04x}\", ATTRS{{idProduct}}==\"{pid:04x}\""
+        ),
     )
 }
 
@@ -238,38 +212,66 @@ pub fn usb_camera(
     id: &Identity,
 ) -> Check {
     let (vid, pid) = vid_pid;
-    let needed =
-        format!("a USB device {vid:04x}:{pid:04x} serial {serial}, read-write for this user");
-    let Some((node, access)) = found else {
-        return Check::new(
-            name,
-            Status::Fail,
-            format!("no USB device {vid:04x}:{pid:04x} serial {serial}"),
-            needed,
-            Some(format!(
-                "plug in the camera and check `lsusb -v -d {vid:04x}:{pid:04x} | grep iSerial`"
-            )),
-            "looked in /sys/bus/usb/devices/*/{idVendor,idProduct,serial}".into(),
-        );
+    let absent = Absent {
+        measured: format!("no USB device {vid:04x}:{pid:04x} serial {serial}"),
+        fix: format!(
+            "plug in the camera and check `lsusb -v -d {vid:04x}:{pid:04x} | grep iSerial`"
+        ),
+        looked: "looked in /sys/bus/usb/devices/*/{idVendor,idProduct,serial}",
+    };
+    device_node(
+        name,
+        format!("a USB device {vid:04x}:{pid:04x} serial {serial}, read-write for this user"),
+        found.ok_or(absent),
+        id,
+        &format!(
+            "SUBSYSTEM==\"usb\", ATTRS{{idVendor}}==\"{vid:04x}\", ATTRS{{idProduct}}==\"{pid:04x}\""
+        ),
+    )
+}
+
+/// What a device check reports when no node matches.
+struct Absent {
+    measured: String,
+    fix: String,
+    looked: &'static str,
+}
+
+/// A device node the daemon opens read-write: failing when absent or not
+/// read-write for `id` (the fix is a udev rule matching `udev_match`).
+fn device_node(
+    name: &str,
+    needed: String,
+    found: Result<(&str, &FileAccess), Absent>,
+    id: &Identity,
+    udev_match: &str,
+) -> Check {
+    let (node, access) = match found {
+        Ok(found) => found,
+        Err(a) => {
+            return Check::new(
+                name,
+                Status::Fail,
+                a.measured,
+                needed,
+                Some(a.fix),
+                a.looked.into(),
+            );
+        }
     };
     if !may_read_write(access, id) {
+        let measured = format!(
+            "{node} {} not read-write for {}",
+            mode_text(access),
+            id.name
+        );
+        let fix = access_fix(access, id, udev_match, "lightstage");
         return Check::new(
             name,
             Status::Fail,
-            format!(
-                "{node} {} not read-write for {}",
-                mode_text(access),
-                id.name
-            ),
+            measured,
             needed,
-            Some(access_fix(
-                access,
-                id,
-                &format!(
-                    "SUBSYSTEM==\"usb\", ATTRS{{idVendor}}==\"{vid:04x}\", ATTRS{{idProduct}}==\"{pid:04x}\""
-                ),
-                "lightstage",
-            )),
+            Some(fix),
             String::new(),
         );
     }
