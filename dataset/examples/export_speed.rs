@@ -59,6 +59,11 @@ fn main() {
         max_rolling_power_w: 0.0,
         max_led_duty: 0.0,
         warnings: Vec::new(),
+        statistics_frames: frames,
+        limits_checked: lightstage_schemas::LimitsChecked::Walk,
+        bound_peak_power_w: 0.0,
+        bound_rolling_power_w: 0.0,
+        bound_led_duty: 0.0,
     };
     let root = tempfile::tempdir().expect("a temporary directory");
     let manifest = TakeManifest {

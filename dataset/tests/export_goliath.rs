@@ -103,6 +103,11 @@ fn summary(config: &SessionConfig) -> PlanSummary {
         max_rolling_power_w: 1.0,
         max_led_duty: 0.1,
         warnings: Vec::new(),
+        statistics_frames: FRAMES,
+        limits_checked: lightstage_schemas::LimitsChecked::Walk,
+        bound_peak_power_w: 0.0,
+        bound_rolling_power_w: 0.0,
+        bound_led_duty: 0.0,
     }
 }
 

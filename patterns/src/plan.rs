@@ -253,6 +253,42 @@ impl Plan {
         every != 0 && frame.is_multiple_of(every)
     }
 
+    /// Electrical watts at full level of the heaviest pattern frame the
+    /// family can draw: OLAT's largest light, Group's largest group (summed
+    /// in the order a step sums it, so the figure is the step's own), and
+    /// for Random the `k` largest lights (every Random set has exactly `k`
+    /// lights, the short one padded: `Steps::draw_random_sets`).
+    pub(crate) fn worst_pattern_watts(&self) -> f64 {
+        let max = |it: &mut dyn Iterator<Item = f64>| it.fold(0.0, f64::max);
+        match &self.members {
+            Members::Olat => max(&mut self.watts.iter().copied()),
+            Members::Groups(groups) => max(&mut groups
+                .iter()
+                .map(|g| g.iter().map(|&i| self.watts[i]).sum::<f64>())),
+            Members::Random { k } => {
+                let mut w = self.watts.clone();
+                w.sort_unstable_by(|a, b| b.total_cmp(a));
+                w[..*k].iter().sum()
+            }
+        }
+    }
+
+    /// Most pattern frames of one cycle any light is lit in: once for OLAT;
+    /// for Group the number of groups holding it (a remainder group borrows
+    /// lights); for Random twice when `k` does not divide the lights (the
+    /// short set's padding lights also have a regular set), else once.
+    pub(crate) fn max_lit_per_cycle(&self) -> u64 {
+        match &self.members {
+            Members::Olat => 1,
+            Members::Groups(groups) => {
+                let mut count = vec![0u64; self.light_ids.len()];
+                groups.iter().flatten().for_each(|&i| count[i] += 1);
+                count.into_iter().max().unwrap_or(0)
+            }
+            Members::Random { k } => 1 + u64::from(self.light_ids.len() % k != 0),
+        }
+    }
+
     pub(crate) fn pattern_frame_count(&self) -> u64 {
         match u64::from(self.config.fully_lit_every) {
             0 => self.frames,

@@ -2,7 +2,7 @@
 
 use std::collections::VecDeque;
 
-use lightstage_schemas::{PlanSummary, StepKind};
+use lightstage_schemas::{LimitsChecked, PlanSummary, StepKind};
 
 use crate::error::{LimitViolation, PlanError};
 use crate::geom::{Vec3, angle, mean_direction};
@@ -66,6 +66,30 @@ impl RankTracker {
                 .push(self.scratch.iter().map(|x| x / norm).collect());
         }
     }
+}
+
+/// Frames the statistics walk covers once the limits are proved by bounds:
+/// under half a second of walking in a release build, so a 24-hour take at
+/// 1000 fps (86.4 M frames) summarizes in bounded time. Shorter takes are
+/// walked whole.
+pub const STATISTICS_FRAMES: u64 = 1 << 19;
+
+/// Relative slack on a bound computed from summed watts: a Random set sums
+/// its lights in ascending order, the bound its `k` largest in descending
+/// order, and two f64 sums of the same terms may differ in the last bits.
+const BOUND_SLACK: f64 = 1e-12;
+
+/// Worst cases over every frame of a take, in the walk's own units, so that
+/// a bound within a limit means no walked frame can exceed it.
+#[derive(Debug, Clone, Copy)]
+struct Bounds {
+    /// No light's level exceeds its `max_level` in any frame.
+    levels_ok: bool,
+    frame_power_w: f64,
+    /// Microwatt-frames summed over the heaviest rolling window.
+    rolling_sum_uw: u128,
+    /// Frames of a rolling window the busiest light can be on.
+    on_frames: u64,
 }
 
 /// Integer microwatts, so that window sums never drift over long takes.
@@ -222,8 +246,57 @@ impl PairBaseline {
 }
 
 impl Plan {
-    /// Walks the whole plan once, checking every limit, and returns its
-    /// statistics. The first frame that breaks a limit is an error naming it.
+    /// Worst-case bounds of the take, in O(lights + groups) without a walk.
+    ///
+    /// In any `w`-frame window (`w` the rolling window, at most the take)
+    /// at most `ceil(w / fully_lit_every)` frames are fully lit; every other
+    /// frame is a pattern frame no heavier than the family's heaviest. A
+    /// cycle has `P` pattern frames and lights each light at most `m` times
+    /// (`Plan::max_lit_per_cycle`); `w` consecutive pattern frames touch at
+    /// most `ceil(w / P) + 1` cycles, so a light is on in at most the
+    /// fully-lit frames plus `m (ceil(w / P) + 1)` of them, and never more
+    /// than `w`.
+    fn bounds(&self, window_frames: u64) -> Bounds {
+        let cfg = self.config();
+        let every = u64::from(cfg.fully_lit_every);
+        let w = window_frames.min(self.frames);
+        let has_fully = every != 0 && self.frames > 0;
+        let has_pattern = self.pattern_frame_count() > 0;
+        let fully_in_window = if every == 0 { 0 } else { w.div_ceil(every) };
+        let fully_w = f64::from(cfg.fully_lit_level) * self.watts.iter().sum::<f64>();
+        let pattern_w = if has_pattern {
+            f64::from(cfg.pattern_level) * self.worst_pattern_watts() * (1.0 + BOUND_SLACK)
+        } else {
+            0.0
+        };
+        let levels_ok = !(has_fully && self.max_level.iter().any(|&m| cfg.fully_lit_level > m))
+            && !(has_pattern && self.max_level.iter().any(|&m| cfg.pattern_level > m));
+        let pattern_slots = w.saturating_sub(fully_in_window);
+        let rolling_sum_uw = u128::from(fully_in_window)
+            * u128::from(micro_watts(fully_w.max(pattern_w)))
+            + u128::from(pattern_slots) * u128::from(micro_watts(pattern_w));
+        let per_cycle = self.patterns_per_cycle() as u64;
+        let pattern_on = if has_pattern {
+            w.min(self.max_lit_per_cycle() * (w.div_ceil(per_cycle) + 1))
+        } else {
+            0
+        };
+        Bounds {
+            levels_ok,
+            frame_power_w: if has_fully { fully_w } else { 0.0 }.max(pattern_w),
+            rolling_sum_uw,
+            on_frames: w.min(fully_in_window + pattern_on),
+        }
+    }
+
+    /// Checks every limit and returns the plan's statistics.
+    ///
+    /// The limits are first bounded from the family's worst frames
+    /// (`Plan::bounds`); when every bound is within its limit no frame can
+    /// break one, and the statistics are walked over the first
+    /// [`STATISTICS_FRAMES`] frames only (`limits_checked: bound`).
+    /// Otherwise every frame is walked and checked, and the first frame that
+    /// breaks a limit is an error naming it (`limits_checked: walk`).
     pub fn summarize(&self) -> Result<PlanSummary, PlanError> {
         let cfg = self.config();
         let n = self.light_ids().len();
@@ -243,6 +316,20 @@ impl Plan {
         let fully_lit_power = fully_lit_level * self.watts.iter().sum::<f64>();
         let fully_lit_over_max = (0..n).find(|&i| cfg.fully_lit_level > self.max_level[i]);
 
+        let bounds = self.bounds(window_frames as u64);
+        let bound_rolling = bounds.rolling_sum_uw as f64 * 1e-6 * exposure_ns as f64 / window_ns;
+        let bound_duty = duty_of(bounds.on_frames as usize);
+        let proved = bounds.levels_ok
+            && bounds.frame_power_w <= self.limits.max_frame_power_w
+            && bound_rolling <= self.limits.max_rolling_power_w
+            && bound_duty <= self.limits.max_led_duty;
+        let walk_frames = if proved {
+            self.frames.min(STATISTICS_FRAMES)
+        } else {
+            self.frames
+        };
+        let mut walked = 0u64;
+
         let mut uses = vec![0u64; n];
         let mut rank = RankTracker::new(n);
         // Random numbers its patterns by first use, so only fixed tables can
@@ -258,11 +345,12 @@ impl Plan {
         let mut max_rolling: f64 = 0.0;
         let mut max_duty: f64 = 0.0;
         let mut window = Window::new(window_frames, n);
-        let mut pattern_frames = 0u64;
 
         let limit = |frame, violation| PlanError::Limit { frame, violation };
         let mut steps = self.steps();
-        while let Some(step) = steps.advance() {
+        while walked < walk_frames {
+            let Some(step) = steps.advance() else { break };
+            walked += 1;
             let lit = steps.lit();
             let power = match step.kind {
                 StepKind::FullyLit => {
@@ -279,7 +367,6 @@ impl Plan {
                     fully_lit_power
                 }
                 StepKind::Pattern => {
-                    pattern_frames += 1;
                     if let Some(&i) = lit.iter().find(|&&i| cfg.pattern_level > self.max_level[i]) {
                         return Err(limit(
                             step.frame,
@@ -381,7 +468,7 @@ impl Plan {
             cycle_frames,
             cycle_s: cycle_frames as f64 / fps,
             patterns_per_cycle: per_cycle as u32,
-            cycles_complete: pattern_frames / per_cycle,
+            cycles_complete: self.pattern_frame_count() / per_cycle,
             lights: n as u32,
             strata: self.strata().len() as u32,
             stratum_sizes: self.strata().iter().map(|s| s.len() as u32).collect(),
@@ -406,10 +493,19 @@ impl Plan {
             peak_power_w: peak_power,
             mean_power_w: energy_uw_frames as f64 * 1e-6 * exposure_ns as f64 * mhz as f64
                 / 1e12
-                / frames as f64,
+                / walked as f64,
             max_rolling_power_w: max_rolling,
             max_led_duty: max_duty,
             warnings: self.warnings.clone(),
+            statistics_frames: walked,
+            limits_checked: if proved {
+                LimitsChecked::Bound
+            } else {
+                LimitsChecked::Walk
+            },
+            bound_peak_power_w: bounds.frame_power_w,
+            bound_rolling_power_w: bound_rolling,
+            bound_led_duty: bound_duty,
         })
     }
 }

@@ -47,7 +47,7 @@ pub use nodes::{
     TakePart, TakeParts,
 };
 pub use objects::{StoredObject, TakeObjects};
-pub use plan::{PatternTableEntry, PlanStep, PlanSummary, StepKind};
+pub use plan::{LimitsChecked, PatternTableEntry, PlanStep, PlanSummary, StepKind};
 pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;
 pub use take::{

@@ -94,4 +94,45 @@ pub struct PlanSummary {
     /// Highest fraction of a rolling window any LED was on.
     pub max_led_duty: f64,
     pub warnings: Vec<String>,
+    /// Frames the statistics were walked over: the first
+    /// `statistics_frames` of the take. Equal to `frames` unless the limits
+    /// were proved by bounds (`limits_checked` is `bound`) and the take is
+    /// longer than the walk's cap, so a short take's statistics are the
+    /// whole take's. Walked fields: `rank`, `light_use_min`,
+    /// `light_use_max`, `light_uses`, the angle fields,
+    /// `same_stratum_repeats`, `peak_power_w`, `mean_power_w`,
+    /// `max_rolling_power_w` and `max_led_duty`. The others (`frames`,
+    /// `duration_s`, `cycle_frames`, `patterns_per_cycle`,
+    /// `cycles_complete`, `flash_hz`, strata) are the whole take's. 0 in
+    /// summaries written before this field, which walked every frame.
+    #[serde(default)]
+    pub statistics_frames: u64,
+    /// How the limits were checked for the whole take.
+    #[serde(default)]
+    pub limits_checked: LimitsChecked,
+    /// Worst-case instantaneous power of any frame of the take, from the
+    /// family's heaviest frame; at least `peak_power_w`.
+    #[serde(default)]
+    pub bound_peak_power_w: f64,
+    /// Worst-case average power over any rolling window of the take; at
+    /// least `max_rolling_power_w`.
+    #[serde(default)]
+    pub bound_rolling_power_w: f64,
+    /// Worst-case fraction of any rolling window an LED is on; at least
+    /// `max_led_duty`.
+    #[serde(default)]
+    pub bound_led_duty: f64,
+}
+
+/// How a plan's limits were shown to hold for every frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum LimitsChecked {
+    /// Worst-case bounds (`bound_*`) are within every limit, so no frame
+    /// can break one: proved without walking the take.
+    Bound,
+    /// A bound exceeded a limit (or the summary predates bounds), so every
+    /// frame was walked and checked.
+    #[default]
+    Walk,
 }
