@@ -166,6 +166,40 @@ fn summary_holds_the_contract_fields() {
 }
 
 #[test]
+fn a_day_at_1000_fps_is_planned_in_bounded_work_through_the_cli() {
+    let out = lightstage(&[
+        "plan",
+        "--dome",
+        "sim",
+        "--seconds",
+        "86400",
+        "--fps",
+        "1000",
+        "--pattern",
+        "group5",
+        "--format",
+        "summary",
+    ]);
+    let s = &json_lines(&out)[0];
+    assert_eq!(s["frames"], 86_400_000);
+    assert_eq!(s["limits_checked"], "bound");
+    // The statistics walked a bounded prefix, not the day.
+    assert_eq!(
+        s["statistics_frames"],
+        lightstage_patterns::STATISTICS_FRAMES
+    );
+    let limits = lightstage_schemas::DomeLimits::default();
+    for (bound, limit) in [
+        ("bound_peak_power_w", limits.max_frame_power_w),
+        ("bound_rolling_power_w", limits.max_rolling_power_w),
+        ("bound_led_duty", limits.max_led_duty),
+    ] {
+        let b = s[bound].as_f64().unwrap();
+        assert!(b > 0.0 && b <= limit, "{bound} {b} vs {limit}");
+    }
+}
+
+#[test]
 fn olat_and_group_ranks_through_the_cli() {
     for (pattern, extra, rank) in [
         ("olat", None, 460),
