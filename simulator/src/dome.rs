@@ -139,6 +139,22 @@ impl SimDome {
         baud: u32,
         faults: &SimFaults,
     ) -> Result<Self, SimDomeStartError> {
+        Self::start_paced(dome, baud, faults, Pacing::RealTime)
+    }
+
+    /// [`Self::start`] with a stepped sync generator: no pulse fires until
+    /// a test calls [`SimSyncHandle::step`] on [`Self::sync`], so a long
+    /// take runs without waiting on the wall clock.
+    pub fn start_stepped(dome: &DomeCalibration, baud: u32) -> Result<Self, SimDomeStartError> {
+        Self::start_paced(dome, baud, &SimFaults::default(), Pacing::Stepped)
+    }
+
+    fn start_paced(
+        dome: &DomeCalibration,
+        baud: u32,
+        faults: &SimFaults,
+        pacing: Pacing,
+    ) -> Result<Self, SimDomeStartError> {
         check_fault_devices(dome, faults)?;
         let led_line = TriggerLine::new();
         let camera_line = TriggerLine::new();
@@ -164,7 +180,7 @@ impl SimDome {
         let universes: usize = dmx.iter().map(|(_, f)| f.universes()).sum();
         leds.log.set_expected_buses(leds.boards.len() + universes);
         let clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
-        let mut options = SimSyncOptions::new(Pacing::RealTime, clock);
+        let mut options = SimSyncOptions::new(pacing, clock);
         options.led_line = Some(Arc::clone(&led_line));
         options.drift_ppb = faults.drift_ppb();
         let (sync, transport) = sim_sync_generator(Arc::clone(&camera_line), options);

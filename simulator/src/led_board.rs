@@ -86,6 +86,7 @@ struct Counters {
     loads_lost: AtomicU64,
     replies_truncated: AtomicU64,
     lit_outputs: AtomicU64,
+    loaded_until: AtomicU64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -106,6 +107,10 @@ pub struct BoardStats {
     /// Channels driven above zero right now (after the last frame or edge
     /// the board handled): what a light meter on the bus would see.
     pub lit_outputs: u64,
+    /// Steps every armed controller of the board holds or has latched (the
+    /// lowest `loaded_until`; 0 with none armed): a test stepping the sync
+    /// generator fires no further than this, so no ring runs dry.
+    pub loaded_until: u64,
 }
 
 /// One controller: its address and its channels (with the light wired to
@@ -382,6 +387,7 @@ impl Board {
                         .fetch_add(1, Ordering::Relaxed);
                     self.handle(frame);
                     self.update_lit();
+                    self.update_loaded();
                 }
                 Decoded::Error { .. } => {
                     self.counters
@@ -501,6 +507,19 @@ impl Board {
                 Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
             }
         }
+    }
+
+    fn update_loaded(&self) {
+        let loaded = self
+            .controllers
+            .iter()
+            .filter(|c| c.armed)
+            .map(|c| u64::from(c.loaded_until))
+            .min()
+            .unwrap_or(0);
+        self.counters
+            .loaded_until
+            .store(loaded, Ordering::Relaxed);
     }
 
     fn update_lit(&self) {
@@ -666,6 +685,7 @@ impl LedBoard {
             loads_lost: get(&c.loads_lost),
             replies_truncated: get(&c.replies_truncated),
             lit_outputs: get(&c.lit_outputs),
+            loaded_until: get(&c.loaded_until),
         }
     }
 

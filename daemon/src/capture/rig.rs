@@ -144,6 +144,18 @@ impl Rig {
         Self::open_sim_with(dome, scale, baud, None, &SimFaults::default())
     }
 
+    /// [`Rig::open_sim`] with a stepped sync generator: once a take has
+    /// started, its pulses fire only when the caller steps the simulator's
+    /// sync handle (`rig.sim()`, then `sync.step(n)`), so a long take runs
+    /// without waiting on the wall clock.
+    pub fn open_sim_stepped(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+    ) -> Result<Self, CaptureError> {
+        Self::open_sim_paced(dome, scale, baud, None, &SimFaults::default(), true)
+    }
+
     /// [`Rig::open_sim`] (or, with `render`, [`Rig::open_sim_rendered`])
     /// with the simulated devices faulted as `faults` says (`--sim-fault`).
     pub fn open_sim_with_faults(
@@ -154,7 +166,7 @@ impl Rig {
         faults: &SimFaults,
     ) -> Result<Self, CaptureError> {
         let render = render.map(|(noise, seed)| sim_render_config(scale, noise, seed));
-        Self::open_sim_with(dome, scale, baud, render, faults)
+        Self::open_sim_paced(dome, scale, baud, render, faults, false)
     }
 
     /// [`Rig::open_sim`] with cameras that render what the LED controllers
@@ -178,6 +190,19 @@ impl Rig {
         render: Option<RenderConfig>,
         faults: &SimFaults,
     ) -> Result<Self, CaptureError> {
+        Self::open_sim_paced(dome, scale, baud, render, faults, false)
+    }
+
+    /// `stepped` only without `render` or `faults` (the tests that step a
+    /// take need neither).
+    fn open_sim_paced(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+        render: Option<RenderConfig>,
+        faults: &SimFaults,
+        stepped: bool,
+    ) -> Result<Self, CaptureError> {
         if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
             return Err(CaptureError::Invalid {
                 field: "scale".into(),
@@ -186,6 +211,7 @@ impl Rig {
             });
         }
         let started = match render {
+            None if stepped => SimDome::start_stepped(dome, baud),
             None => SimDome::start_with_faults(dome, baud, faults),
             Some(render) => SimDome::start_rendered_with_faults(dome, baud, render, faults),
         };
