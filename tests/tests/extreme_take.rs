@@ -59,7 +59,7 @@ fn wait_status(
 
 /// Waits (polling the boards, up to `timeout`) until every controller
 /// holds steps past `frame`; returns how many steps all of them hold.
-fn wait_loaded(sim: &Mutex<SimDome>, frame: u64, timeout: Duration) -> u64 {
+fn wait_loaded(sim: &Mutex<SimDome>, control: &RunControl, frame: u64, timeout: Duration) -> u64 {
     let deadline = Instant::now() + timeout;
     loop {
         let loaded = {
@@ -74,7 +74,18 @@ fn wait_loaded(sim: &Mutex<SimDome>, frame: u64, timeout: Duration) -> u64 {
         if loaded > frame {
             return loaded;
         }
-        assert!(Instant::now() < deadline, "the rings hold {loaded} steps");
+        assert!(
+            Instant::now() < deadline,
+            "the rings hold {loaded} steps, waiting for frame {frame}: {:?} {:?}",
+            control.status(),
+            sim.lock()
+                .unwrap()
+                .leds
+                .boards
+                .iter()
+                .map(|b| b.stats())
+                .collect::<Vec<_>>()
+        );
         std::thread::sleep(Duration::from_micros(200));
     }
 }
@@ -140,7 +151,10 @@ fn a_day_at_1000_fps_steps_through_the_pipeline_and_its_journal_round_trips() {
         while fired < stretch {
             // Never past what the LED upload has put in every ring: the
             // bus's pace, not the wall clock's.
-            let loaded = wait_loaded(&sim, fired, Duration::from_secs(30));
+            if let Some(st) = control.status() {
+                assert_eq!(st.state, TakeState::Capturing, "at {fired}: {:?}", st.reason);
+            }
+            let loaded = wait_loaded(&sim, &control, fired, Duration::from_secs(30));
             let n = sync.step((loaded - fired).min(CHUNK).min(stretch - fired));
             assert!(n > 0, "the generator stopped at {fired}");
             fired += n;

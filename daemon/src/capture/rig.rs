@@ -73,6 +73,7 @@ struct RigParts {
     sync: Option<(Box<dyn HidTransport + Send>, String)>,
     cameras: CameraReach,
     bus_config: BusConfig,
+    sync_options: DriverOptions,
 }
 
 /// A dome opened for capture.
@@ -254,6 +255,17 @@ impl Rig {
                 reply_timeout_ms: 250,
                 retries: 3,
             },
+            sync_options: if stepped {
+                // A stepped generator is silent between the caller's steps
+                // for as long as the caller likes: host time says nothing
+                // about a stall, so the watchdog never calls one.
+                DriverOptions {
+                    stall_after_periods: u64::MAX,
+                    ..DriverOptions::default()
+                }
+            } else {
+                DriverOptions::default()
+            },
         })
     }
 
@@ -288,6 +300,7 @@ impl Rig {
             sync,
             cameras: CameraReach::Hardware,
             bus_config: BusConfig::default(),
+            sync_options: DriverOptions::default(),
         })
     }
 
@@ -300,6 +313,7 @@ impl Rig {
             sync,
             cameras,
             bus_config,
+            sync_options,
         } = parts;
         let splitter = lightstage_drivers::led::BusSplitter::new(&calibration)
             .map_err(|e| CaptureError::Plan(e.to_string()))?;
@@ -340,7 +354,7 @@ impl Rig {
         let (sync, sync_uri) = match sync {
             Some((transport, uri)) => {
                 let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
-                let mut sync = SyncGenerator::new(transport, host_clock, DriverOptions::default());
+                let mut sync = SyncGenerator::new(transport, host_clock, sync_options);
                 sync.status().map_err(|e| CaptureError::Device {
                     device: uri.clone(),
                     message: e.to_string(),
