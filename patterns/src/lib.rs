@@ -31,5 +31,5 @@ mod stats;
 
 pub use error::{LimitViolation, PlanError};
 pub use geom::{direction_of, lon_lat, map_point};
-pub use stats::STATISTICS_FRAMES;
 pub use plan::{MIN_DMX_FPS, PHOTOSENSITIVE_BAND_HZ, PatternTable, Plan, Steps, t_ns};
+pub use stats::STATISTICS_FRAMES;

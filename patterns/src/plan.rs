@@ -285,7 +285,7 @@ impl Plan {
                 groups.iter().flatten().for_each(|&i| count[i] += 1);
                 count.into_iter().max().unwrap_or(0)
             }
-            Members::Random { k } => 1 + u64::from(self.light_ids.len() % k != 0),
+            Members::Random { k } => 1 + u64::from(!self.light_ids.len().is_multiple_of(*k)),
         }
     }
 

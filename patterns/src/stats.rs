@@ -269,8 +269,9 @@ impl Plan {
         } else {
             0.0
         };
-        let levels_ok = !(has_fully && self.max_level.iter().any(|&m| cfg.fully_lit_level > m))
-            && !(has_pattern && self.max_level.iter().any(|&m| cfg.pattern_level > m));
+        let over = |level: f32| self.max_level.iter().any(|&m| level > m);
+        let levels_ok =
+            !(has_fully && over(cfg.fully_lit_level) || has_pattern && over(cfg.pattern_level));
         let pattern_slots = w.saturating_sub(fully_in_window);
         let rolling_sum_uw = u128::from(fully_in_window)
             * u128::from(micro_watts(fully_w.max(pattern_w)))

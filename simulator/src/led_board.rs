@@ -517,9 +517,7 @@ impl Board {
             .map(|c| u64::from(c.loaded_until))
             .min()
             .unwrap_or(0);
-        self.counters
-            .loaded_until
-            .store(loaded, Ordering::Relaxed);
+        self.counters.loaded_until.store(loaded, Ordering::Relaxed);
     }
 
     fn update_lit(&self) {

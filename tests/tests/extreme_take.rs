@@ -9,7 +9,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use lightstage_daemon::capture::{
-    RunControl, RunOptions, TakeLayout, camera_frame_bytes, plan_take_as, rig::Rig, run_take,
+    RunControl, RunOptions, TakeLayout, camera_frame_bytes, plan_take_as,
+    rig::{MAX_CAMERA_BUFFERS, Rig},
+    run_take,
 };
 use lightstage_schemas::{
     CameraFrameStatus, DomeCalibration, LimitsChecked, PatternKind, SimDomeSpec, TakeState,
@@ -22,11 +24,11 @@ use lightstage_tests::{expected_lit, session};
 /// Frames stepped through the pipeline; `LIGHTSTAGE_EXTREME_FRAMES` sets
 /// another stretch.
 const STRETCH_FRAMES: u64 = 100_000;
-/// Most pulses per step call: under the 90 buffers a camera's stream
-/// holds, so a burst of triggers never runs its pool dry. The test also
+/// Most pulses per step call: under the buffers a camera's stream holds
+/// (2 cameras at the CI scale get the most), so a burst of triggers never runs its pool dry. The test also
 /// never fires past the steps every controller's ring holds, and waits for
 /// every frame fired to be written before the next burst.
-const CHUNK: u64 = 64;
+const CHUNK: u64 = MAX_CAMERA_BUFFERS as u64 - 5;
 const CAMERAS: u32 = 2;
 
 fn stretch() -> u64 {
@@ -48,11 +50,7 @@ fn wait_status(
         if control.status().is_some_and(|s| done(&s)) {
             return;
         }
-        assert!(
-            Instant::now() < deadline,
-            "{what}: {:?}",
-            control.status()
-        );
+        assert!(Instant::now() < deadline, "{what}: {:?}", control.status());
         std::thread::sleep(Duration::from_millis(1));
     }
 }
@@ -127,7 +125,7 @@ fn a_day_at_1000_fps_steps_through_the_pipeline_and_its_journal_round_trips() {
     let sync = rig.sim().unwrap().lock().unwrap().sync.clone();
     let control = Arc::new(RunControl::default());
     let options = RunOptions {
-        progress_interval: Duration::from_millis(2),
+        progress_interval: Duration::from_millis(1),
         preview_interval: None,
         ..RunOptions::default()
     };
@@ -143,7 +141,10 @@ fn a_day_at_1000_fps_steps_through_the_pipeline_and_its_journal_round_trips() {
         let mut fired = 0;
         while fired == 0 {
             fired = sync.step(1);
-            assert!(started.elapsed() < Duration::from_secs(30), "no pulse fires");
+            assert!(
+                started.elapsed() < Duration::from_secs(30),
+                "no pulse fires"
+            );
             std::thread::yield_now();
         }
         // Frames whose latched levels are checked.
@@ -152,7 +153,12 @@ fn a_day_at_1000_fps_steps_through_the_pipeline_and_its_journal_round_trips() {
             // Never past what the LED upload has put in every ring: the
             // bus's pace, not the wall clock's.
             if let Some(st) = control.status() {
-                assert_eq!(st.state, TakeState::Capturing, "at {fired}: {:?}", st.reason);
+                assert_eq!(
+                    st.state,
+                    TakeState::Capturing,
+                    "at {fired}: {:?}",
+                    st.reason
+                );
             }
             let loaded = wait_loaded(&sim, &control, fired, Duration::from_secs(30));
             let n = sync.step((loaded - fired).min(CHUNK).min(stretch - fired));
