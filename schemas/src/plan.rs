@@ -136,3 +136,29 @@ pub enum LimitsChecked {
     #[default]
     Walk,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A summary as `lightstage plan` printed it before the bound fields
+    /// (light uses cut to two lights): it still reads, as a walked one.
+    #[test]
+    fn a_summary_from_before_the_bounds_reads_as_walked() {
+        let old = r#"{"pattern": "group5", "seed": 0, "frames": 360000, "fps": 1000.0, "duration_s": 360.0, "fully_lit_every": 3, "cycle_frames": 138, "cycle_s": 0.138, "patterns_per_cycle": 92, "cycles_complete": 2608, "lights": 460, "strata": 8, "stratum_sizes": [60, 60, 60, 60, 55, 55, 55, 55], "rank": 92, "light_use_min": 2608, "light_use_max": 2609, "light_uses": {"0": 2608, "1": 2609}, "mean_consecutive_angle_deg": 135.95433728654723, "mean_random_pair_angle_deg": 89.34193715016448, "consecutive_spread_ratio": 1.5217303499703323, "same_stratum_repeats": 0, "flash_hz": 333.3333333333333, "peak_power_w": 345.0, "mean_power_w": 125.0, "max_rolling_power_w": 125.22, "max_led_duty": 0.343, "warnings": []}"#;
+        let s: PlanSummary = serde_json::from_str(old).unwrap();
+        assert_eq!(s.frames, 360_000);
+        assert_eq!(s.max_led_duty, 0.343);
+        assert_eq!(s.statistics_frames, 0);
+        assert_eq!(s.limits_checked, LimitsChecked::Walk);
+        assert_eq!(s.bound_led_duty, 0.0);
+        // And the new fields round-trip under their names.
+        let mut v = serde_json::to_value(&s).unwrap();
+        assert_eq!(v["limits_checked"], "walk");
+        v["limits_checked"] = "bound".into();
+        v["statistics_frames"] = 524_288.into();
+        let back: PlanSummary = serde_json::from_value(v).unwrap();
+        assert_eq!(back.limits_checked, LimitsChecked::Bound);
+        assert_eq!(back.statistics_frames, 524_288);
+    }
+}
