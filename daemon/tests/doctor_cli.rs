@@ -560,6 +560,53 @@ fn disk_free_fails_for_a_take_larger_than_the_disk() {
 }
 
 #[test]
+fn a_day_at_1000_fps_reports_its_disk_needs_in_closed_form() {
+    let f = Fixture::healthy();
+    let (report, ok) = doctor(
+        &f,
+        Path::new("sim"),
+        &[
+            "--seconds",
+            "86400",
+            "--fps",
+            "1000",
+            "--pattern",
+            "group5",
+            "--write-test-mib",
+            "0",
+        ],
+    );
+    assert!(!ok, "no disk here holds a day of 140 cameras");
+    // Every camera's frame (at the scale `serve --sim` writes) and index
+    // record, 86.4 M times, and the margin.
+    let dome = lightstage_schemas::DomeCalibration::simulated(&Default::default());
+    let per_frame: u64 = dome
+        .cameras
+        .iter()
+        .map(|c| {
+            lightstage_daemon::capture::rig::scaled_camera(
+                c,
+                lightstage_simulator::render::CI_SCALE,
+            )
+        })
+        .map(|c| {
+            u64::from(c.width) * u64::from(c.height) * c.pixel_format.bytes_per_pixel() as u64
+                + lightstage_take::INDEX_RECORD_BYTES
+        })
+        .sum();
+    let needed = per_frame * 86_400_000 + lightstage_daemon::capture::DISK_MARGIN_BYTES;
+    let c = check(&report, "disk.free");
+    assert_eq!(c["status"], "fail", "{c}");
+    assert!(
+        c["needed"]
+            .as_str()
+            .unwrap()
+            .starts_with(&format!("{:.2} GB", needed as f64 / 1e9)),
+        "{c} vs {needed}"
+    );
+}
+
+#[test]
 fn clock_unsynchronized_warns_and_exits_zero() {
     let f = Fixture::healthy();
     let (url, _node) = fake_node(&ours());
