@@ -73,6 +73,7 @@ struct RigParts {
     sync: Option<(Box<dyn HidTransport + Send>, String)>,
     cameras: CameraReach,
     bus_config: BusConfig,
+    sync_options: DriverOptions,
 }
 
 /// A dome opened for capture.
@@ -144,6 +145,18 @@ impl Rig {
         Self::open_sim_with(dome, scale, baud, None, &SimFaults::default())
     }
 
+    /// [`Rig::open_sim`] with a stepped sync generator: once a take has
+    /// started, its pulses fire only when the caller steps the simulator's
+    /// sync handle (`rig.sim()`, then `sync.step(n)`), so a long take runs
+    /// without waiting on the wall clock.
+    pub fn open_sim_stepped(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+    ) -> Result<Self, CaptureError> {
+        Self::open_sim_paced(dome, scale, baud, None, &SimFaults::default(), true)
+    }
+
     /// [`Rig::open_sim`] (or, with `render`, [`Rig::open_sim_rendered`])
     /// with the simulated devices faulted as `faults` says (`--sim-fault`).
     pub fn open_sim_with_faults(
@@ -154,7 +167,7 @@ impl Rig {
         faults: &SimFaults,
     ) -> Result<Self, CaptureError> {
         let render = render.map(|(noise, seed)| sim_render_config(scale, noise, seed));
-        Self::open_sim_with(dome, scale, baud, render, faults)
+        Self::open_sim_paced(dome, scale, baud, render, faults, false)
     }
 
     /// [`Rig::open_sim`] with cameras that render what the LED controllers
@@ -178,6 +191,19 @@ impl Rig {
         render: Option<RenderConfig>,
         faults: &SimFaults,
     ) -> Result<Self, CaptureError> {
+        Self::open_sim_paced(dome, scale, baud, render, faults, false)
+    }
+
+    /// `stepped` only without `render` or `faults` (the tests that step a
+    /// take need neither).
+    fn open_sim_paced(
+        dome: &DomeCalibration,
+        scale: f64,
+        baud: u32,
+        render: Option<RenderConfig>,
+        faults: &SimFaults,
+        stepped: bool,
+    ) -> Result<Self, CaptureError> {
         if !(scale.is_finite() && scale > 0.0 && scale <= 1.0) {
             return Err(CaptureError::Invalid {
                 field: "scale".into(),
@@ -186,6 +212,7 @@ impl Rig {
             });
         }
         let started = match render {
+            None if stepped => SimDome::start_stepped(dome, baud),
             None => SimDome::start_with_faults(dome, baud, faults),
             Some(render) => SimDome::start_rendered_with_faults(dome, baud, render, faults),
         };
@@ -228,6 +255,17 @@ impl Rig {
                 reply_timeout_ms: 250,
                 retries: 3,
             },
+            sync_options: if stepped {
+                // A stepped generator is silent between the caller's steps
+                // for as long as the caller likes: host time says nothing
+                // about a stall, so the watchdog never calls one.
+                DriverOptions {
+                    stall_after_periods: u64::MAX,
+                    ..DriverOptions::default()
+                }
+            } else {
+                DriverOptions::default()
+            },
         })
     }
 
@@ -262,6 +300,7 @@ impl Rig {
             sync,
             cameras: CameraReach::Hardware,
             bus_config: BusConfig::default(),
+            sync_options: DriverOptions::default(),
         })
     }
 
@@ -274,6 +313,7 @@ impl Rig {
             sync,
             cameras,
             bus_config,
+            sync_options,
         } = parts;
         let splitter = lightstage_drivers::led::BusSplitter::new(&calibration)
             .map_err(|e| CaptureError::Plan(e.to_string()))?;
@@ -314,7 +354,7 @@ impl Rig {
         let (sync, sync_uri) = match sync {
             Some((transport, uri)) => {
                 let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
-                let mut sync = SyncGenerator::new(transport, host_clock, DriverOptions::default());
+                let mut sync = SyncGenerator::new(transport, host_clock, sync_options);
                 sync.status().map_err(|e| CaptureError::Device {
                     device: uri.clone(),
                     message: e.to_string(),
