@@ -167,10 +167,27 @@ impl Edges {
         }
     }
 
+    /// An empty spare buffer for `len` levels: the smallest that holds
+    /// them, else one grown to exactly `len`. Buses differ in size, and
+    /// growing a buffer by doubling each time a small one meets a larger
+    /// bus would let the window's buffers creep towards twice their need.
+    fn spare_level_buffer(&mut self, len: usize) -> Vec<u16> {
+        let best = (self.spare_levels.iter().enumerate())
+            .filter(|(_, b)| b.capacity() >= len)
+            .min_by_key(|(_, b)| b.capacity())
+            .map(|(i, _)| i);
+        let mut buffer = match best {
+            Some(i) => self.spare_levels.swap_remove(i),
+            None => self.spare_levels.pop().unwrap_or_default(),
+        };
+        buffer.clear();
+        buffer.reserve_exact(len);
+        buffer
+    }
+
     /// `channels` split into the latcher's layout (interned) and levels.
     fn split(&mut self, latcher: Latcher, channels: &[LatchedChannel]) -> (Layout, Vec<u16>) {
-        let mut levels = self.spare_levels.pop().unwrap_or_default();
-        levels.clear();
+        let mut levels = self.spare_level_buffer(channels.len());
         levels.extend(channels.iter().map(|c| c.level));
         let same = |l: &Layout| {
             l.len() == channels.len()

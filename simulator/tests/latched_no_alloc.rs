@@ -41,16 +41,24 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 const BUSES: u16 = 8;
-const CHANNELS_PER_BUS: u8 = 58;
+/// Lights numbered from `bus * LIGHT_STRIDE`.
+const LIGHT_STRIDE: u32 = 64;
+
+/// Buses differ in size, as on the dome (60 and 55 lights): a buffer
+/// reused for a larger bus than its last must not grow past its need.
+fn channels_on(bus: u16) -> u8 {
+    if bus < BUSES / 2 { 60 } else { 55 }
+}
 
 /// Bus `bus`'s channels at edge `t`: one lit light a bus, moving each edge.
 fn channels(t: u64, bus: u16) -> impl Iterator<Item = LatchedChannel> {
-    (0..CHANNELS_PER_BUS).map(move |ch| LatchedChannel {
-        light: Some(u32::from(bus) * u32::from(CHANNELS_PER_BUS) + u32::from(ch)),
+    let n = channels_on(bus);
+    (0..n).map(move |ch| LatchedChannel {
+        light: Some(u32::from(bus) * LIGHT_STRIDE + u32::from(ch)),
         bus,
         address: ch / 4,
         channel: ch % 4,
-        level: if u64::from(ch) == t % u64::from(CHANNELS_PER_BUS) {
+        level: if u64::from(ch) == t % u64::from(n) {
             40_000
         } else {
             0
@@ -77,23 +85,23 @@ fn a_full_log_records_edges_without_allocating() {
     log.set_expected_buses(usize::from(BUSES));
     let window = 256u64;
     log.set_capacity(window as usize);
-    // Fill the window, and once more so every buffer has reached its size.
-    for t in 0..2 * window {
+    // Fill the window, and a few edges more so the spares have their sizes.
+    for t in 0..window + 4 {
         record_edge(&log, t);
     }
     let steady = allocations_in(|| {
-        for t in 2 * window..12 * window {
+        for t in window + 4..12 * window {
             record_edge(&log, t);
         }
     });
-    assert_eq!(steady, 0, "allocations over 2,560 edges of 8 buses");
+    assert_eq!(steady, 0, "allocations over 2,812 edges of 8 buses");
     // It still records what was latched: the newest edge, every bus.
     let last = 12 * window - 1;
     let lit = log.lit_codes_if_latched(last).expect("every bus latched");
     let want: Vec<(u32, u16)> = (0..BUSES)
         .map(|bus| {
-            let ch = (last % u64::from(CHANNELS_PER_BUS)) as u32;
-            (u32::from(bus) * u32::from(CHANNELS_PER_BUS) + ch, 40_000)
+            let ch = (last % u64::from(channels_on(bus))) as u32;
+            (u32::from(bus) * LIGHT_STRIDE + ch, 40_000)
         })
         .collect();
     assert_eq!(lit, want);
