@@ -6,7 +6,12 @@
 //!
 //! The frames are dropped once written (`--soak-discard-frames`: each
 //! write returns, then its blocks are freed), so a take longer than the
-//! disk holds can run; the journal and the frame index are kept.
+//! disk holds can run; the journal and the frame index are kept. The take
+//! goes to `SOAK_DIR`, by default a scratch directory in `/dev/shm`: on
+//! tmpfs freeing the blocks costs nothing, where on ext4 the kernel's
+//! work punching 12,600 holes a second competed with the simulated dome
+//! for the two cores (its LED boards then answered late). The figure is
+//! the process's memory, not the disk's speed.
 //!
 //! `SOAK_MINUTES` (default 10; the long run is 60), `SOAK_PLOT`
 //! (default `docs/results/soak-rss.png` under the repository).
@@ -39,6 +44,16 @@ fn minutes() -> f64 {
         .and_then(|m| m.parse::<f64>().ok())
         .filter(|m| m.is_finite() && *m > 0.0)
         .unwrap_or(10.0)
+}
+
+/// Where the take goes: `SOAK_DIR`, else tmpfs when there is one.
+fn scratch() -> tempfile::TempDir {
+    let parent = std::env::var_os("SOAK_DIR")
+        .map(PathBuf::from)
+        .or_else(|| Some(PathBuf::from("/dev/shm")).filter(|p| p.is_dir()))
+        .unwrap_or_else(std::env::temp_dir);
+    tempfile::tempdir_in(&parent)
+        .unwrap_or_else(|e| panic!("a scratch directory in {}: {e}", parent.display()))
 }
 
 fn repo() -> PathBuf {
@@ -76,10 +91,33 @@ fn slope_mb_per_s(samples: &[Sample]) -> Option<f64> {
     (den > 0.0).then(|| num / den)
 }
 
+/// The samples after the warm-up in consecutive 10-minute stretches (the
+/// last may be shorter), each with its start in seconds.
+fn ten_minute_stretches(warm: &[Sample]) -> Vec<(f64, &[Sample])> {
+    let Some(first) = warm.first() else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut rest = warm;
+    let mut from_s = first.t_s;
+    while !rest.is_empty() {
+        let n = rest
+            .iter()
+            .take_while(|s| s.t_s < from_s + 600.0)
+            .count()
+            .max(1);
+        out.push((from_s, &rest[..n]));
+        rest = &rest[n..];
+        from_s += 600.0;
+    }
+    out
+}
+
 fn main() {
     let minutes = minutes();
     let seconds = minutes * 60.0;
-    let out = tempfile::tempdir().expect("a scratch directory");
+    let out = scratch();
+    eprintln!("soak: the take goes to {}", out.path().display());
     let started = Instant::now();
     let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
         .args(["capture", "--sim", "--pattern", "group5", "--quiet"])
@@ -142,6 +180,15 @@ fn report(minutes: f64, samples: &[Sample], summary: &serde_json::Value, out: &P
         per_10_min.map_or("n/a".into(), |v| format!("{v:+.3}")),
         warm.len()
     );
+    for (from_s, stretch) in ten_minute_stretches(&warm) {
+        if let Some(v) = slope_mb_per_s(stretch) {
+            println!(
+                "soak: RSS slope from {from_s:.0} s, over 10 min: {:+.3} MB per 10 min ({} samples)",
+                v * 600.0,
+                stretch.len()
+            );
+        }
+    }
     println!(
         "soak: journal {journal_bytes} bytes, {:.1} MB an hour",
         journal_bytes as f64 / hours / 1e6
