@@ -176,6 +176,11 @@ impl FrameIndex {
     }
 }
 
+/// What soak discards round to: a multiple of every block and page size
+/// the takes' file systems use (4 KiB on ext4, XFS and tmpfs; 64 KiB pages
+/// on some arm64 kernels).
+const DISCARD_BLOCK_BYTES: u64 = 64 << 10;
+
 /// One camera's frame file and index.
 #[derive(Debug)]
 pub struct CameraFile {
@@ -218,14 +223,23 @@ impl CameraFile {
             .store(true, std::sync::atomic::Ordering::Relaxed);
     }
 
-    /// Frees `len` bytes at `at` when discarding (a hole reads as zeros).
+    /// Frees the bytes at `at..at + len` when discarding (a hole reads as
+    /// zeros), widened to whole blocks: a file system frees only blocks a
+    /// hole covers entirely, and a frame at CI scale (2,688 bytes) covers
+    /// none of its 4 KiB blocks alone, so punching exactly the frame freed
+    /// nothing and a soak filled its disk (tmpfs: memory, OOM-killed at
+    /// 700 s). The neighbours' bytes in the edge blocks go too; in a soak
+    /// every frame's do.
     fn drop_written(&self, at: u64, len: u64) -> Result<(), TakeError> {
         if !self.discard.load(std::sync::atomic::Ordering::Relaxed) || len == 0 {
             return Ok(());
         }
         use nix::fcntl::{FallocateFlags, fallocate};
+        let block = DISCARD_BLOCK_BYTES;
+        let start = at / block * block;
+        let end = (at + len).div_ceil(block) * block;
         let flags = FallocateFlags::FALLOC_FL_PUNCH_HOLE | FallocateFlags::FALLOC_FL_KEEP_SIZE;
-        fallocate(&self.raw, flags, at as i64, len as i64)
+        fallocate(&self.raw, flags, start as i64, (end - start) as i64)
             .map_err(|e| io_at(&self.raw_path)(std::io::Error::from(e)))
     }
 
@@ -967,6 +981,49 @@ mod tests {
         (0..48)
             .map(|i| (frame as u8).wrapping_mul(7).wrapping_add(i))
             .collect()
+    }
+
+    /// Bytes the file system holds for `path` (not its length).
+    fn allocated_bytes(path: &Path) -> u64 {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata(path).unwrap().blocks() * 512
+    }
+
+    #[test]
+    fn a_soak_frees_the_blocks_of_frames_smaller_than_a_block() {
+        let frames = 3000u64;
+        let written = |discard: bool| {
+            let root = tempfile::tempdir().unwrap();
+            let writer = TakeWriter::create(root.path(), manifest("t0")).unwrap();
+            if discard {
+                writer.discard_frames();
+            }
+            let cam = writer.camera(2).unwrap();
+            for frame in 0..frames {
+                let entry = FrameIndex {
+                    frame,
+                    block_id: frame,
+                    device_timestamp_ns: 0,
+                    trigger_counter: None,
+                    slot: FrameSlot::Ok,
+                };
+                cam.write_frame(&entry, &pixels(frame)).unwrap();
+            }
+            let index_records = std::fs::metadata(cam.raw_path.with_extension("idx"))
+                .unwrap()
+                .len()
+                / INDEX_RECORD_BYTES;
+            (allocated_bytes(&cam.raw_path), index_records)
+        };
+        let (kept, _) = written(false);
+        assert!(kept >= frames * 48, "{kept} bytes held without discarding");
+        // 48-byte frames: no hole of one frame's size covers a block.
+        let (held, records) = written(true);
+        assert!(
+            held < DISCARD_BLOCK_BYTES,
+            "{held} bytes still held after discarding {frames} frames"
+        );
+        assert_eq!(records, frames, "the index is kept");
     }
 
     #[test]
