@@ -15,7 +15,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use lightstage_dataset::align::{apply, colour_alignment};
 use lightstage_dataset::demosaic::{Method, demosaic};
-use lightstage_dataset::envmap::{EnvMap, latlong};
+use lightstage_dataset::envmap::EnvMap;
 use lightstage_dataset::recon::{
     LightGraph, NormalEquations, Prior, frames_in_window, select_weight,
 };
@@ -908,31 +908,19 @@ pub(crate) fn pattern_study(
 /// panel overhead (elevation above 60 degrees) and a cool window on the
 /// subject's right (azimuth -70 to -30 degrees, elevation 0 to 35).
 pub(crate) fn indoor(width: usize, height: usize) -> EnvMap {
-    let texels = (0..width * height)
-        .map(|i| {
-            let (col, row) = (i % width, i / width);
-            let d = latlong::direction(
-                (col as f64 + 0.5) / width as f64,
-                (row as f64 + 0.5) / height as f64,
-            );
-            let el = d[1].clamp(-1.0, 1.0).asin().to_degrees();
-            let az = d[0].atan2(d[2]).to_degrees();
-            if el > 60.0 {
-                [2.0, 1.9, 1.6]
-            } else if (-70.0..=-30.0).contains(&az) && (0.0..=35.0).contains(&el) {
-                [1.2, 1.4, 1.7]
-            } else if el < 0.0 {
-                [0.10, 0.08, 0.06]
-            } else {
-                [0.16, 0.14, 0.12]
-            }
-        })
-        .collect();
-    EnvMap {
-        width,
-        height,
-        texels,
-    }
+    EnvMap::from_directions(width, height, |d| {
+        let el = d[1].clamp(-1.0, 1.0).asin().to_degrees();
+        let az = d[0].atan2(d[2]).to_degrees();
+        if el > 60.0 {
+            [2.0, 1.9, 1.6]
+        } else if (-70.0..=-30.0).contains(&az) && (0.0..=35.0).contains(&el) {
+            [1.2, 1.4, 1.7]
+        } else if el < 0.0 {
+            [0.10, 0.08, 0.06]
+        } else {
+            [0.16, 0.14, 0.12]
+        }
+    })
 }
 
 /// The study's maps, 64x32: sun and sky, the sky alone, and indoor.

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
-use lightstage_dataset::envmap::{EnvMap, latlong};
+use lightstage_dataset::envmap::EnvMap;
 use lightstage_dataset::metrics::{ImageRef, ssim};
 use lightstage_dataset::recon::NormalEquations;
 use lightstage_dataset::relight::{OlatBasis, OlatLight, plain_sum};
@@ -401,34 +401,22 @@ pub(crate) fn sun_and_sky(width: usize, height: usize, sun_on: bool) -> EnvMap {
     let cos_radius = 2.5f64.to_radians().cos();
     let sun_omega = 2.0 * std::f64::consts::PI * (1.0 - cos_radius);
     let sun_radiance = 4.0 / sun_omega;
-    let texels = (0..width * height)
-        .map(|i| {
-            let (col, row) = (i % width, i / width);
-            let d = latlong::direction(
-                (col as f64 + 0.5) / width as f64,
-                (row as f64 + 0.5) / height as f64,
-            );
-            let cos_sun = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2];
-            if sun_on && cos_sun >= cos_radius {
-                return [
-                    sun_radiance as f32,
-                    (0.95 * sun_radiance) as f32,
-                    (0.85 * sun_radiance) as f32,
-                ];
-            }
-            if d[1] > 0.0 {
-                let t = d[1] as f32;
-                [0.25 + 0.15 * t, 0.35 + 0.2 * t, 0.6 + 0.3 * t]
-            } else {
-                [0.12, 0.09, 0.06]
-            }
-        })
-        .collect();
-    EnvMap {
-        width,
-        height,
-        texels,
-    }
+    EnvMap::from_directions(width, height, |d| {
+        let cos_sun = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2];
+        if sun_on && cos_sun >= cos_radius {
+            return [
+                sun_radiance as f32,
+                (0.95 * sun_radiance) as f32,
+                (0.85 * sun_radiance) as f32,
+            ];
+        }
+        if d[1] > 0.0 {
+            let t = d[1] as f32;
+            [0.25 + 0.15 * t, 0.35 + 0.2 * t, 0.6 + 0.3 * t]
+        } else {
+            [0.12, 0.09, 0.06]
+        }
+    })
 }
 
 fn to_sim(map: &EnvMap) -> anyhow::Result<render::EnvMap> {

@@ -271,6 +271,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_map_from_directions_samples_each_texel_centre() {
+        let (w, h) = (8, 4);
+        let map = EnvMap::from_directions(w, h, |d| d.map(|c| c as f32));
+        assert_eq!((map.width, map.height, map.texels.len()), (w, h, w * h));
+        for (i, t) in map.texels.iter().enumerate() {
+            let (col, row) = (i % w, i / w);
+            let d =
+                latlong::direction((col as f64 + 0.5) / w as f64, (row as f64 + 0.5) / h as f64);
+            assert_eq!(*t, d.map(|c| c as f32), "texel ({col}, {row})");
+        }
+        // Top row looks up, bottom row down.
+        assert!(map.texels[0][1] > 0.0 && map.texels[w * h - 1][1] < 0.0);
+    }
+
+    #[test]
     fn bad_texels_are_refused_then_sanitized_with_a_count() {
         let mut map = EnvMap {
             width: 2,
@@ -580,6 +595,29 @@ impl EnvMap {
                 .map(|t| t.map(|v| (f64::from(v) * scale) as f32))
                 .collect(),
         })
+    }
+
+    /// A `width x height` map whose texels are `radiance` of the direction
+    /// through each texel's centre (the lat-long convention of [`latlong`]).
+    pub fn from_directions(
+        width: usize,
+        height: usize,
+        radiance: impl Fn([f64; 3]) -> [f32; 3],
+    ) -> Self {
+        let texels = (0..width * height)
+            .map(|i| {
+                let (col, row) = (i % width, i / width);
+                radiance(latlong::direction(
+                    (col as f64 + 0.5) / width as f64,
+                    (row as f64 + 0.5) / height as f64,
+                ))
+            })
+            .collect();
+        Self {
+            width,
+            height,
+            texels,
+        }
     }
 
     /// Projects point lights (direction from the dome centre, intensity)
