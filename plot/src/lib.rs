@@ -157,6 +157,21 @@ impl LegendAt {
 }
 
 /// A white [`PLOT_SIZE_PX`] picture with `draw` drawn on it.
+/// The series legend, boxed, at `at`.
+fn draw_legend<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    at: LegendAt,
+) -> Result<(), PlotError> {
+    chart
+        .configure_series_labels()
+        .position(at.position())
+        .label_font((FAMILY, 15))
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()
+        .map_err(draw_err)
+}
+
 fn render_with(
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError>,
 ) -> Result<RgbImage, PlotError> {
@@ -249,15 +264,7 @@ impl Plot {
                 .draw_series(pts.iter().map(|p| Circle::new(*p, 4, colour.filled())))
                 .map_err(draw_err)?;
         }
-        chart
-            .configure_series_labels()
-            .position(self.legend_at.position())
-            .label_font((FAMILY, 15))
-            .background_style(WHITE.mix(0.9))
-            .border_style(RGBColor(160, 160, 160))
-            .draw()
-            .map_err(draw_err)?;
-        Ok(())
+        draw_legend(&mut chart, self.legend_at)
     }
 }
 
@@ -811,14 +818,6 @@ impl LinearPlot {
                 .label(&s.name)
                 .legend(move |(x, y)| PathElement::new(vec![(x - 10, y), (x + 10, y)], line));
         }
-        chart
-            .configure_series_labels()
-            .position(self.legend_at.position())
-            .label_font((FAMILY, 15))
-            .background_style(WHITE.mix(0.9))
-            .border_style(RGBColor(160, 160, 160))
-            .draw()
-            .map_err(draw_err)?;
-        Ok(())
+        draw_legend(&mut chart, self.legend_at)
     }
 }
