@@ -495,12 +495,22 @@ fn serve(args: &[&str]) -> (Served, Vec<String>) {
         .unwrap();
     let stdout = child.stdout.take().unwrap();
     let served = Served(child);
-    let lines = BufReader::new(stdout)
-        .lines()
-        .map(Result::unwrap)
-        .take_while(|l| l != "ready")
-        .collect();
-    (served, lines)
+    let mut lines = Vec::new();
+    for line in BufReader::new(stdout).lines().map(Result::unwrap) {
+        if line == "ready" {
+            return (served, lines);
+        }
+        lines.push(line);
+    }
+    panic!("sim serve {args:?} exited before `ready` (its stderr is above): {lines:?}");
+}
+
+/// The simulated GigE cameras bind fixed loopback addresses
+/// (127.0.1.N:3956): one `sim serve --gige` at a time in this binary.
+static GIGE: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_gige_dome() -> std::sync::MutexGuard<'static, ()> {
+    GIGE.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 #[test]
@@ -534,6 +544,7 @@ fn sim_serve_lists_its_devices_and_its_buses_answer_an_external_driver() {
 
 #[test]
 fn sim_serve_gige_cameras_stream_to_camera_grab() {
+    let _gige = one_gige_dome();
     let dir = tempfile::tempdir().unwrap();
     let dome = dir.path().join("dome.json");
     let made = lightstage(&[
@@ -584,6 +595,7 @@ fn sim_serve_gige_cameras_stream_to_camera_grab() {
 
 #[test]
 fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
+    let _gige = one_gige_dome();
     let dir = tempfile::tempdir().unwrap();
     let dome = dir.path().join("dome.json");
     let made = lightstage(&[
