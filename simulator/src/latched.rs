@@ -112,7 +112,7 @@ struct Edges {
 impl Default for Edges {
     fn default() -> Self {
         Self {
-            by_index: VecDeque::new(),
+            by_index: VecDeque::with_capacity(DEFAULT_CAPACITY_EDGES + 1),
             layouts: Vec::new(),
             capacity: DEFAULT_CAPACITY_EDGES,
             dropped: 0,
@@ -209,6 +209,17 @@ impl Edges {
         self.layouts.retain(|(l, _)| *l != latcher);
         self.layouts.push((latcher, Arc::clone(&layout)));
         (layout, levels)
+    }
+
+    /// Room for the window plus the edge that arrives before the oldest
+    /// goes, and no more: left to itself the ring doubles when the window
+    /// first fills, then touches the unused half page by page as it turns
+    /// (about 1 MB of resident memory over the next three minutes).
+    fn reserve_exactly_the_window(&mut self) {
+        let slots = self.capacity.saturating_add(1);
+        self.by_index.shrink_to(slots);
+        self.by_index
+            .reserve_exact(slots.saturating_sub(self.by_index.len()));
     }
 
     /// Oldest edges out while there are more than the capacity.
@@ -321,6 +332,7 @@ impl LatchedLog {
         let mut t = self.lock();
         t.capacity = edges.max(1);
         t.trim();
+        t.reserve_exactly_the_window();
     }
 
     /// Edges dropped to keep within the capacity.
@@ -487,6 +499,11 @@ mod tests {
         }
         assert_eq!(log.trigger_count(), 100);
         assert_eq!(log.dropped_edges(), 150);
+        assert_eq!(
+            log.lock().by_index.capacity(),
+            101,
+            "the window and one more"
+        );
         assert!(log.levels_at(149).is_empty(), "dropped");
         // A kept edge still has every channel, dark ones included.
         let all = log.levels_at(249);
