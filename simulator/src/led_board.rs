@@ -532,10 +532,12 @@ impl Board {
             .store(lit as u64, Ordering::Relaxed);
     }
 
+    /// Every edge the bus sees is recorded, armed or not: a disarmed bus is
+    /// dark at that edge, and a rendered camera triggered then (the last
+    /// frames of an aborted take) must see it dark at once rather than
+    /// wait out its latch timeout and arrive too late for the host.
     fn latch(&mut self, edge: TriggerEdge) {
-        if !self.controllers.iter().any(|c| c.armed) {
-            return;
-        }
+        let armed = self.controllers.iter().any(|c| c.armed);
         let mut channels = Vec::new();
         let mut underruns = Vec::new();
         for c in &mut self.controllers {
@@ -564,9 +566,11 @@ impl Board {
                 });
             }
         }
-        self.counters
-            .triggers_latched
-            .fetch_add(1, Ordering::Relaxed);
+        if armed {
+            self.counters
+                .triggers_latched
+                .fetch_add(1, Ordering::Relaxed);
+        }
         self.update_lit();
         self.log
             .record_bus(edge.index, self.bus, channels, underruns);

@@ -428,7 +428,7 @@ fn abort_mid_run_darkens_and_disarms_every_bus() {
     for (mut bus, result) in results {
         assert!(result.is_ok(), "an aborted stream is not an error");
         // Disarmed and dark: nothing loaded, nothing lit, and later edges
-        // are not latched.
+        // latch no step.
         let t = bus.checked_status(1).unwrap();
         assert_eq!((t.ring_fill, t.steps_latched), (0, 10));
     }
@@ -442,7 +442,13 @@ fn abort_mid_run_darkens_and_disarms_every_bus() {
         assert_eq!(bus.status(1).unwrap().steps_latched, 10);
         assert_eq!(board.stats().triggers_latched, 10);
     }
-    assert!(sim.log.levels_at(10).is_empty());
+    // The later edge is on record, every channel dark, so a camera
+    // triggered by it needs no wait to see it dark.
+    assert!(sim.log.wait_for(10, 8, Duration::ZERO));
+    let after = sim.log.levels_at(10);
+    assert_eq!(after.len(), sim.log.levels_at(9).len());
+    assert!(after.iter().all(|c| c.level == 0), "{after:?}");
+    assert!(sim.log.lit_codes_at(10).is_empty());
 }
 
 #[test]
