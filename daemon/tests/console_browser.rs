@@ -120,7 +120,11 @@ fn a_take_run_from_the_console_in_chromium() {
         .output()
         .expect("python3 runs");
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "the browser test failed: {stdout}");
+    assert!(
+        run.status.success(),
+        "the browser test failed: {stdout}\nthe daemon's takes then: {}",
+        daemon.get("/api/v1/takes").text()
+    );
     let last = stdout.lines().last().expect("the script prints the take");
     let printed: Value = serde_json::from_str(last).unwrap();
     let take_id = printed["take_id"].as_str().unwrap();

@@ -21,6 +21,7 @@ import json
 import os
 import struct
 import sys
+import time
 import urllib.request
 
 from selenium import webdriver
@@ -33,10 +34,12 @@ from selenium.webdriver.support.ui import Select, WebDriverWait
 
 WIDTH, HEIGHT = 1280, 800
 # Long enough for the checks below to run while it captures (the take is
-# aborted, not completed); on a loaded 2-core machine the first 100
-# thumbnails took 12 to 24 s.
-TAKE_SECONDS = 60
+# aborted, not completed). On a loaded 2-core machine the first 100
+# thumbnails took 12 to 42 s, and 2 runs in 12 reached Abort after a 60 s
+# take had already completed.
+TAKE_SECONDS = 120
 MIN_THUMBNAILS = 100
+THUMBNAILS_TIMEOUT_S = 45
 
 # Counts thumbnails that decoded and are not all black (the canvas is
 # same-origin: the images are object URLs of our own fetches).
@@ -82,6 +85,8 @@ class Console:
         ):
             options.add_argument(arg)
         options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+        # When the take began capturing, by this script's clock.
+        self.capturing_since = None
         self.driver = webdriver.Chrome(
             service=Service("/usr/bin/chromedriver"), options=options
         )
@@ -268,6 +273,7 @@ def progress_value(c):
 def capture(c):
     c.by_id("start").click()
     c.wait("capturing", lambda d: "capturing" in c.text_of("bar-state"), timeout=60)
+    c.capturing_since = time.monotonic()
     if not c.by_id("abort").is_enabled():
         raise Check("Abort is not offered while capturing")
     c.wait("progress above 0", lambda d: progress_value(c) > 0)
@@ -279,7 +285,7 @@ def capture(c):
     c.wait(
         f"{MIN_THUMBNAILS} non-blank thumbnails",
         lambda d: d.execute_script(NON_BLANK_THUMBNAILS_JS) >= MIN_THUMBNAILS,
-        timeout=TAKE_SECONDS - 15,
+        timeout=THUMBNAILS_TIMEOUT_S,
     )
     check_preview_rate(c)
     c.wait("the dome to show a lit step", lambda d: c.text_of("dome-badge").startswith("Frame "))
@@ -321,6 +327,15 @@ def camera_dialog(c):
 
 def abort(c, take_id):
     c.driver.execute_script("window.scrollTo(0, 0);")
+    elapsed_s = time.monotonic() - c.capturing_since
+    # An abort that comes after the take ended tests nothing: say so,
+    # rather than time out waiting for a state it cannot reach.
+    if "capturing" not in c.text_of("bar-state"):
+        raise Check(
+            f"the take was no longer capturing {elapsed_s:.0f} s in, when the console got to "
+            f"Abort ({c.text_of('bar-state')!r}); it is planned for {TAKE_SECONDS} s"
+        )
+    print(f"console: Abort {elapsed_s:.1f} s into the {TAKE_SECONDS} s take", file=sys.stderr)
     c.by_id("abort").click()
     # Read in one script: the list is rebuilt on every state change, so an
     # element found a moment ago may be gone.
