@@ -453,7 +453,8 @@ pub fn camera_frame_bytes(manifest: &TakeManifest, camera: u32) -> Result<u64, T
         })
 }
 
-/// An append-only JSON-lines journal, flushed and fsynced periodically.
+/// An append-only JSON-lines journal: each line goes to the file as it is
+/// appended, and the file is fsynced periodically.
 ///
 /// `append` either takes the whole record or none of it: a record that
 /// comes back `Err` was not appended, and the bytes buffered before it stay
@@ -505,6 +506,11 @@ impl Journal {
             self.write_pending()?;
         }
         self.pending.extend_from_slice(&line);
+        // Into the kernel at once, so a process that is killed (SIGKILL, the
+        // OOM killer) keeps every line it appended; only the fsync waits for
+        // the interval. A failed write leaves the bytes queued for the next
+        // sync, which reports it.
+        let _ = self.write_pending();
         Ok(())
     }
 
@@ -1342,6 +1348,23 @@ mod tests {
             .unwrap();
         let err = TakeReader::open(&dir).unwrap().steps().unwrap_err();
         assert!(err.to_string().contains("frame 20: `ok` counts 2"), "{err}");
+    }
+
+    #[test]
+    fn an_appended_line_is_in_the_file_before_the_sync_interval() {
+        // What a SIGKILLed process leaves: the bytes the kernel has. The
+        // fsync may wait; the write may not.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("steps.jsonl");
+        let mut journal = Journal::open(path.clone(), Duration::from_secs(3600)).unwrap();
+        for frame in 0..3u64 {
+            journal
+                .append(&serde_json::json!({ "frame": frame }))
+                .unwrap();
+            let text = std::fs::read_to_string(&path).unwrap();
+            assert_eq!(text.lines().count() as u64, frame + 1, "{text:?}");
+        }
+        assert!(journal.pending.is_empty());
     }
 
     #[test]
