@@ -156,7 +156,6 @@ impl LegendAt {
     }
 }
 
-/// A white [`PLOT_SIZE_PX`] picture with `draw` drawn on it.
 /// The series legend, boxed, at `at`.
 fn draw_legend<'a, CT: plotters::coord::CoordTranslate>(
     chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
@@ -172,6 +171,7 @@ fn draw_legend<'a, CT: plotters::coord::CoordTranslate>(
         .map_err(draw_err)
 }
 
+/// A white [`PLOT_SIZE_PX`] picture with `draw` drawn on it.
 fn render_with(
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), PlotError>,
 ) -> Result<RgbImage, PlotError> {

@@ -111,15 +111,17 @@ struct Edges {
 
 impl Default for Edges {
     fn default() -> Self {
-        Self {
-            by_index: VecDeque::with_capacity(DEFAULT_CAPACITY_EDGES + 1),
+        let mut edges = Self {
+            by_index: VecDeque::new(),
             layouts: Vec::new(),
             capacity: DEFAULT_CAPACITY_EDGES,
             dropped: 0,
             spare_triggers: Vec::new(),
             spare_levels: Vec::new(),
             scratch: Vec::new(),
-        }
+        };
+        edges.reserve_exactly_the_window();
+        edges
     }
 }
 

@@ -473,7 +473,8 @@ struct Journal {
     interval: Duration,
 }
 
-/// A journal writes its buffer out once it holds this much.
+/// Lines queued behind failing writes (a full disk) beyond which `append`
+/// must write them out before it takes another record, or refuse it.
 const JOURNAL_FLUSH_BYTES: usize = 64 << 10;
 
 impl Journal {
