@@ -13,15 +13,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 
-SCHEMATHESIS_VERSION=4.32.5
 # Cases per operation and phase; 11 operations over the four phases make
 # well over 1,000 cases at this setting (the run prints the total).
 MAX_EXAMPLES=${ST_MAX_EXAMPLES:-60}
 SEED=${ST_SEED:-}
 
-if [ "$(st --version 2>/dev/null || true)" != "st, version $SCHEMATHESIS_VERSION" ]; then
-    python3 -m pip install --quiet "schemathesis==$SCHEMATHESIS_VERSION"
-fi
+tests/api/install-schemathesis.sh
 
 cargo build --quiet -p lightstage-daemon --bin lightstage
 bin="${CARGO_TARGET_DIR:-target}/debug/lightstage"
@@ -59,7 +56,7 @@ done
 # request/response tester cannot read; daemon/tests/api_contract.rs tests it.
 status=0
 PYTHONPATH="$PWD/tests/api${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=st_hooks \
-    st run "http://$addr/api/v1/openapi.json" \
+    python3 -m schemathesis.cli run "http://$addr/api/v1/openapi.json" \
     --header "Authorization: Bearer $token" \
     --checks all \
     --exclude-operation-id events \
