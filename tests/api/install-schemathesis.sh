@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Installs the pinned schemathesis into the `python3` on PATH unless that
-# version is there already. Run as `python3 -m schemathesis.cli`, never as
-# `st`: pip run as `python3 -m pip` under pyenv writes no shim for a new
-# console script, so `st` is missing on the first run of a new machine.
+# version is there already. tests/api/schemathesis.sh runs it as `python3
+# -m schemathesis.cli`, so the interpreter pip installed into is the one
+# that runs it, whatever `st` PATH finds first.
 set -euo pipefail
 VERSION=${SCHEMATHESIS_VERSION:-4.32.5}
 installed() {

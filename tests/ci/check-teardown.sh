@@ -3,10 +3,10 @@
 # each step named (default: every start step), runs `CI_FAIL_AFTER=STEP
 # bash .ci/run`, expects it to stop there with status 3, and compares the
 # machine's process list and listening ports before and after. A process
-# that is new afterwards, or a port of a service still bound, fails the
-# check; a process that is gone afterwards is reported (on a busy machine
-# something else may have ended meanwhile). Run it on an otherwise idle
-# machine, with none of the services running (docs/ci.md).
+# the run left behind (new afterwards, hanging off init), or a service's
+# port still bound, fails the check; a process that is gone afterwards is
+# reported (something else may have ended meanwhile). Run it with none of
+# the services running (docs/ci.md).
 #
 #   tests/ci/check-teardown.sh [STEP...]
 set -euo pipefail
@@ -16,27 +16,42 @@ steps=("$@")
 # The services' ports: Aravis's fake camera, Garage (S3, RPC, admin), Slurm.
 PORTS='3956|3900|3901|3903|6817|6818'
 
-# "PID ARGS" of every process but kernel threads and this script's own
-# descendants (the ps of the snapshot itself). A process left behind by the
-# run has been reparented away from this script, so it is never excluded.
-snapshot() {
-    ps -e -o pid=,ppid=,args= | awk -v self=$$ '
-        { pid[NR] = $1; parent[$1] = $2; line[NR] = $0 }
-        END {
-            for (i = 1; i <= NR; i++) {
-                p = pid[i]; mine = 0
-                if (p == 2 || parent[p] == 2) continue
-                for (q = p; q > 1; q = parent[q]) if (q == self) { mine = 1; break }
-                if (mine) continue
-                l = line[i]; sub(/^ *[0-9]+ +[0-9]+ +/, "", l)
-                print p, l
-            }
-        }' | sort
+# "PID PPID STAT ARGS" of every process but kernel threads.
+snapshot() { ps -e -o pid=,ppid=,stat=,args= | awk -v self=$$ '$1 != 2 && $2 != 2 && $2 != self'; }
+# The processes of AFTER that BEFORE lacks and that the run left behind:
+# not zombies (they hold nothing, and this machine's init reaps them late),
+# and not descendants of a process that was there before (another shell's
+# `sleep`, this script's own `ps`). What a run leaves behind has lost its
+# parents and hangs off init.
+left_behind() {
+    python3 - "$1" "$2" <<'PY'
+import sys
+def table(path):
+    rows = {}
+    for line in open(path):
+        pid, ppid, stat, args = (line.split(None, 3) + [""])[:4]
+        rows[pid] = (ppid, stat, args.rstrip("\n"))
+    return rows
+before, after = table(sys.argv[1]), table(sys.argv[2])
+for pid, (ppid, stat, args) in sorted(after.items(), key=lambda r: int(r[0])):
+    if pid in before and before[pid][2] == args or stat.startswith("Z"):
+        continue
+    ancestor, seen = ppid, set()
+    while ancestor in after and ancestor != "1" and ancestor not in seen:
+        seen.add(ancestor)
+        if ancestor in before:
+            break
+        ancestor = after[ancestor][0]
+    if ancestor == "1" or ancestor not in after and ancestor not in before:
+        print(pid, args)
+PY
 }
 listeners() {
     ss -Htlnup 2>/dev/null | awk '{print $5, $7}' | grep -E ":($PORTS)( |$)" || true
 }
 
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
 failed=0
 for name in "${steps[@]}"; do
     busy=$(listeners)
@@ -45,17 +60,17 @@ for name in "${steps[@]}"; do
         echo "$busy" >&2
         exit 1
     fi
-    before=$(snapshot)
-    log=$(mktemp)
+    snapshot >"$work/before"
     status=0
-    env -u CI_TIMES CI_FAIL_AFTER="$name" bash .ci/run >"$log" 2>&1 || status=$?
-    after=$(snapshot)
-    new=$(comm -13 <(echo "$before") <(echo "$after"))
-    gone=$(comm -23 <(echo "$before") <(echo "$after"))
+    env -u CI_TIMES CI_FAIL_AFTER="$name" bash .ci/run >"$work/log" 2>&1 || status=$?
+    snapshot >"$work/after"
+    new=$(left_behind "$work/before" "$work/after")
+    gone=$(comm -23 <(awk '$3 !~ /^Z/ { $2 = $3 = ""; print }' "$work/before" | sort) \
+        <(awk '$3 !~ /^Z/ { $2 = $3 = ""; print }' "$work/after" | sort))
     bound=$(listeners)
-    if [ "$status" -ne 3 ] || ! grep -q "stopping after \[$name\]" "$log"; then
+    if [ "$status" -ne 3 ] || ! grep -q "stopping after \[$name\]" "$work/log"; then
         echo "check-teardown: [$name] the run did not stop there (status $status); its log:" >&2
-        tail -n 40 "$log" >&2
+        tail -n 40 "$work/log" >&2
         failed=1
     elif [ -n "$new" ] || [ -n "$bound" ]; then
         echo "check-teardown: [$name] the stopped run left processes or ports behind:" >&2
@@ -64,9 +79,8 @@ for name in "${steps[@]}"; do
         failed=1
     else
         echo "check-teardown: [$name] stopped with status 3; no process or port left behind" \
-            "($(echo "$before" | grep -c .) processes before and after)"
+            "($(grep -vc ' Z' "$work/after") processes after)"
     fi
     [ -z "$gone" ] || echo "$gone" | sed "s/^/check-teardown: [$name] gone meanwhile: /" >&2
-    rm -f "$log"
 done
 exit "$failed"
