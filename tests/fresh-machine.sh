@@ -7,8 +7,9 @@
 #
 #   --dry-run          say what would be removed; change nothing
 #   --caches           also remove the declared build caches (Garage and
-#                      cargo-deb under $LIGHTSTAGE_CACHE), so the next run
-#                      builds them again
+#                      cargo-deb under $LIGHTSTAGE_CACHE) and cargo's
+#                      download cache (~/.cargo/registry), so the next run
+#                      fetches and builds them again
 #   --image-list FILE  the packages a new machine of this kind comes with
 #                      (default: the env skill's installed-rust.txt; lines
 #                      "apt<TAB>NAME<TAB>VERSION" and "pip 3.X<TAB>NAME<TAB>VERSION")
@@ -188,7 +189,9 @@ rmdir /etc/slurm 2>/dev/null || true
 
 # --- build caches ------------------------------------------------------
 cache=${LIGHTSTAGE_CACHE:-$HOME/.cache/lightstage}
-for dir in "$cache"/garage-* "$cache"/cargo-deb-*; do
+# cargo's download cache too: a new machine's first build fetches every
+# crate (the workspace's and Garage's).
+for dir in "$cache"/garage-* "$cache"/cargo-deb-* "${CARGO_HOME:-$HOME/.cargo}"/registry; do
     [ -e "$dir" ] || continue
     if [ -n "$caches" ]; then
         say "cache: $dir ($(du -sh "$dir" | cut -f1))"
