@@ -4,7 +4,6 @@
 use std::sync::Mutex;
 
 use crate::address::{Address, export_dest, open_take};
-use crate::jobs::{self, ExecutorArgs, TaskArg, TaskWork};
 use crate::take_cmd::PartArgs;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
@@ -13,6 +12,7 @@ use lightstage_dataset::export::{
     CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange, GOLIATH_FULL_DURATION,
     ImageFormat, PreparedExport, cameras_done, check_dest_empty, prepare_export,
 };
+use lightstage_jobs::{ExecutorArgs, TaskArg, TaskWork, WorkError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum ExportFormat {
@@ -79,7 +79,7 @@ pub(crate) struct ExportArgs {
     /// `--cameras` (idempotent: done when its marker is there), `finish`
     /// writes the shared files and `capture_meta.json` once every camera is
     /// done (docs/export.md, "Tasks"). What the Slurm executor runs.
-    #[arg(long, value_parser = jobs::parse_task)]
+    #[arg(long, value_parser = lightstage_jobs::parse_task)]
     task: Option<TaskArg>,
     /// With `--task finish`: tasks given up on, recorded as `task_failed`.
     #[arg(long, value_delimiter = ',', requires = "task")]
@@ -131,7 +131,7 @@ impl TaskWork for ExportWork<'_> {
         format!("camera {}", self.prepared.cameras()[task])
     }
 
-    fn run(&self, task: usize) -> anyhow::Result<()> {
+    fn run(&self, task: usize) -> Result<(), WorkError> {
         let camera = self.prepared.cameras()[task];
         self.prepared
             .run_camera_task(self.dest, camera)
@@ -139,11 +139,11 @@ impl TaskWork for ExportWork<'_> {
         Ok(())
     }
 
-    fn done(&self) -> anyhow::Result<Vec<bool>> {
+    fn done(&self) -> Result<Vec<bool>, WorkError> {
         Ok(cameras_done(self.dest, self.prepared.cameras())?)
     }
 
-    fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
+    fn finish(&self, failed: &[usize]) -> Result<(), WorkError> {
         let cameras: Vec<u32> = failed.iter().map(|&t| self.prepared.cameras()[t]).collect();
         let summary = self
             .prepared
@@ -155,11 +155,11 @@ impl TaskWork for ExportWork<'_> {
         Ok(())
     }
 
-    fn finished(&self) -> anyhow::Result<bool> {
+    fn finished(&self) -> Result<bool, WorkError> {
         Ok(self.dest.read(CAPTURE_META, 64 << 20)?.is_some())
     }
 
-    fn command(&self) -> anyhow::Result<Vec<String>> {
+    fn command(&self) -> Result<Vec<String>, WorkError> {
         let a = self.args;
         let exe = std::env::current_exe().context("the lightstage binary's path")?;
         let mut argv = vec![
@@ -206,13 +206,15 @@ pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
         summary: Mutex::new(None),
     };
     if let Some(task) = args.task {
-        return jobs::run_task_arg(&work, task, &args.failed_tasks).with_context(what);
+        return lightstage_jobs::run_task_arg(&work, task, &args.failed_tasks).with_context(what);
     }
     check_dest_empty(dest.as_ref()).with_context(what)?;
-    let report = jobs::run_job(&work, &args.exec, "export").with_context(what)?;
+    let cancel = crate::signals::cancel_flag().with_context(what)?;
+    let report =
+        lightstage_jobs::run_job(&work, &args.exec, "export", &cancel).with_context(what)?;
     let summary = work.summary.lock().ok().and_then(|mut s| s.take());
     print_summary(&work, summary.as_ref())?;
-    jobs::check_report(
+    lightstage_jobs::check_report(
         &work,
         &report,
         "the dataset records them (missing_frames.csv reason task_failed, capture_meta.json failed_cameras)",

@@ -17,7 +17,6 @@ mod doctor_cmd;
 mod envmap_cmd;
 mod export_cmd;
 mod figures;
-mod jobs;
 mod leds_cmd;
 mod node_cmd;
 mod nodes_cmd;

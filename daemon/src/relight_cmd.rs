@@ -25,6 +25,7 @@ use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfi
 use lightstage_take::{FrameSlot, MultiPartTake};
 
 use crate::address::Address;
+use lightstage_jobs::{TaskWork, WorkError};
 
 use crate::plan_cmd::load_dome;
 use crate::render_cmd::parse_scale;
@@ -97,11 +98,11 @@ pub(crate) struct TakeOlatArgs {
     #[arg(long)]
     all_cameras: bool,
     #[command(flatten)]
-    exec: crate::jobs::ExecutorArgs,
+    exec: lightstage_jobs::ExecutorArgs,
     /// With `--all-cameras`: run one task (`N`: the N-th camera of the
     /// take) or the finish step (`finish`) and exit; what Slurm runs.
-    #[arg(long, value_parser = crate::jobs::parse_task, requires = "all_cameras")]
-    task: Option<crate::jobs::TaskArg>,
+    #[arg(long, value_parser = lightstage_jobs::parse_task, requires = "all_cameras")]
+    task: Option<lightstage_jobs::TaskArg>,
     /// With `--task finish`: tasks given up on.
     #[arg(long, value_delimiter = ',', requires = "task")]
     failed_tasks: Vec<usize>,
@@ -536,7 +537,7 @@ struct OlatWork<'a> {
 /// The list the finish step writes.
 const OLAT_CAMERAS: &str = "olat_cameras.json";
 
-impl crate::jobs::TaskWork for OlatWork<'_> {
+impl TaskWork for OlatWork<'_> {
     fn tasks(&self) -> usize {
         self.cameras.len()
     }
@@ -545,7 +546,7 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
         format!("camera {}", self.cameras[task])
     }
 
-    fn run(&self, task: usize) -> anyhow::Result<()> {
+    fn run(&self, task: usize) -> Result<(), WorkError> {
         let camera = self.cameras[task];
         let marker = done_marker(camera);
         if self.dest.read(&marker, 4096)?.is_some() {
@@ -566,11 +567,11 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
         Ok(())
     }
 
-    fn done(&self) -> anyhow::Result<Vec<bool>> {
+    fn done(&self) -> Result<Vec<bool>, WorkError> {
         Ok(cameras_done(self.dest.as_ref(), &self.cameras)?)
     }
 
-    fn finish(&self, failed: &[usize]) -> anyhow::Result<()> {
+    fn finish(&self, failed: &[usize]) -> Result<(), WorkError> {
         let done = self.done()?;
         let mut ok = Vec::new();
         let mut given_up = Vec::new();
@@ -593,9 +594,10 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
                 }
                 given_up.push(camera);
             } else {
-                bail!(
+                return Err(anyhow::anyhow!(
                     "finish: the task of camera {camera} has not completed (no marker under .tasks/)"
-                );
+                )
+                .into());
             }
         }
         let index = serde_json::json!({
@@ -612,11 +614,11 @@ impl crate::jobs::TaskWork for OlatWork<'_> {
         Ok(())
     }
 
-    fn finished(&self) -> anyhow::Result<bool> {
+    fn finished(&self) -> Result<bool, WorkError> {
         Ok(self.dest.read(OLAT_CAMERAS, 1 << 20)?.is_some())
     }
 
-    fn command(&self) -> anyhow::Result<Vec<String>> {
+    fn command(&self) -> Result<Vec<String>, WorkError> {
         let exe = std::env::current_exe().context("the lightstage binary's path")?;
         let mut argv = vec![
             exe.display().to_string(),
@@ -652,7 +654,11 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
         dest: crate::address::export_dest(&args.out)?,
     };
     if let Some(task) = args.task {
-        return crate::jobs::run_task_arg(&work, task, &args.failed_tasks);
+        return Ok(lightstage_jobs::run_task_arg(
+            &work,
+            task,
+            &args.failed_tasks,
+        )?);
     }
     if !work.dest.is_empty()? {
         bail!(
@@ -660,18 +666,19 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
             args.out
         );
     }
-    let report = crate::jobs::run_job(&work, &args.exec, "olat")?;
+    let cancel = crate::signals::cancel_flag()?;
+    let report = lightstage_jobs::run_job(&work, &args.exec, "olat", &cancel)?;
     println!(
         "wrote the OLAT directories of {} of {} cameras to {}",
         work.cameras.len() - report.failed.len(),
         work.cameras.len(),
         args.out
     );
-    crate::jobs::check_report(
+    Ok(lightstage_jobs::check_report(
         &work,
         &report,
         "olat_cameras.json lists them in failed_cameras",
-    )
+    )?)
 }
 
 #[cfg(test)]

@@ -35,3 +35,12 @@ pub(crate) fn on_stop_signal(
         .context("starting the signal thread")?;
     Ok(())
 }
+
+/// Set by SIGINT or SIGTERM: the executors stop and cancel what they
+/// started (handed to `lightstage_jobs::run_job`).
+pub(crate) fn cancel_flag() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let set = std::sync::Arc::clone(&flag);
+    on_stop_signal(move |_| set.store(true, std::sync::atomic::Ordering::SeqCst))?;
+    Ok(flag)
+}

@@ -3,18 +3,18 @@
 //! step.
 
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
-use super::{ExecutorArgs, FailedTask, JobReport, Progress, TaskWork};
+use super::{ExecutorArgs, FailedTask, JobError, JobReport, Progress, TaskWork, causes};
 
 pub(crate) fn run(
     work: &dyn TaskWork,
     args: &ExecutorArgs,
     what: &str,
-) -> anyhow::Result<JobReport> {
+    cancel: &AtomicBool,
+) -> Result<JobReport, JobError> {
     let started = Instant::now();
-    let cancel = super::cancel_flag()?;
     let tasks = work.tasks();
     let threads = args
         .max_parallel
@@ -59,8 +59,9 @@ pub(crate) fn run(
                             Err(e) if attempt < args.max_attempts => {
                                 retried.fetch_add(1, Ordering::SeqCst);
                                 eprintln!(
-                                    "{} (task {task}) attempt {attempt} failed: {e:#}; retrying",
-                                    work.label(task)
+                                    "{} (task {task}) attempt {attempt} failed: {}; retrying",
+                                    work.label(task),
+                                    causes(&*e)
                                 );
                             }
                             Err(e) => {
@@ -68,7 +69,7 @@ pub(crate) fn run(
                                     f.push(FailedTask {
                                         task,
                                         attempts: attempt,
-                                        reason: format!("{e:#}"),
+                                        reason: causes(&*e),
                                     });
                                 }
                                 break;
@@ -84,10 +85,11 @@ pub(crate) fn run(
         p.finish();
     }
     if cancel.load(Ordering::SeqCst) {
-        anyhow::bail!(
-            "{what}: cancelled by a signal; {} of {tasks} tasks done, the finish step not run",
-            done.load(Ordering::SeqCst)
-        );
+        return Err(JobError::Cancelled {
+            what: what.to_owned(),
+            done: done.load(Ordering::SeqCst),
+            tasks,
+        });
     }
     let mut failed = failed.into_inner().unwrap_or_default();
     failed.sort_by_key(|f| f.task);

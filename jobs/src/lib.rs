@@ -8,16 +8,21 @@
 //! and is told which were given up on. Both executors run the same task
 //! and finish code, so the result is the same bytes whichever ran it
 //! (docs/jobs.md).
+//!
+//! The executors know nothing of datasets: they see task indices, the
+//! done markers through [`TaskWork::done`] and a command line. The caller
+//! hands in the cancel signal (set by SIGINT or SIGTERM in the binary).
 
-pub(crate) mod local;
-pub(crate) mod slurm;
+mod local;
+mod slurm;
 
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum ExecutorKind {
+pub enum ExecutorKind {
     /// A bounded thread pool in this process.
     Local,
     /// A Slurm job array (sbatch on PATH, or in LIGHTSTAGE_SLURM_BIN).
@@ -26,7 +31,7 @@ pub(crate) enum ExecutorKind {
 
 /// The executor flags `export` and `olat --all-cameras` share.
 #[derive(Debug, Clone, Args)]
-pub(crate) struct ExecutorArgs {
+pub struct ExecutorArgs {
     #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
     pub executor: ExecutorKind,
     /// Slurm partition (default: the cluster's default partition).
@@ -49,28 +54,122 @@ pub(crate) struct ExecutorArgs {
     pub log_dir: Option<std::path::PathBuf>,
 }
 
+/// An error of a job's own code (a task, the finish step, the done
+/// markers, the task command line), its causes in its `source` chain.
+pub type WorkError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Why a job, or one invocation of its task subcommand, failed.
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    /// The job's own code failed.
+    #[error(transparent)]
+    Work(#[from] WorkError),
+    /// The local executor was cancelled before the finish step.
+    #[error("{what}: cancelled by a signal; {done} of {tasks} tasks done, the finish step not run")]
+    Cancelled {
+        what: String,
+        done: usize,
+        tasks: usize,
+    },
+    /// The Slurm executor was cancelled.
+    #[error("cancelled by a signal")]
+    SlurmCancelled,
+    /// A Slurm command is not installed.
+    #[error(
+        "--executor slurm: `{program}` not found ({why}); install Slurm's client commands or set LIGHTSTAGE_SLURM_BIN to their directory"
+    )]
+    SlurmNotFound { program: String, why: &'static str },
+    /// A Slurm command could not be started.
+    #[error("{program}: {error}")]
+    SlurmSpawn {
+        program: String,
+        error: std::io::Error,
+    },
+    /// A Slurm command exited with an error.
+    #[error("{command} refused ({status}): {stderr}")]
+    SlurmRefused {
+        command: String,
+        status: std::process::ExitStatus,
+        stderr: String,
+    },
+    /// sbatch printed no job id.
+    #[error("sbatch --parsable printed {0:?}, expected a job id")]
+    JobId(String),
+    /// The batch script or the log directory could not be written.
+    #[error("--log-dir {path}")]
+    LogDir {
+        path: String,
+        source: std::io::Error,
+    },
+    /// The Slurm finish job ended without the job's last file.
+    #[error("the finish step (job {job}) did not finish the {what}: {line} (log {log})")]
+    FinishMissing {
+        job: String,
+        what: String,
+        line: String,
+        log: String,
+    },
+    /// The jobs submitted were cancelled after `source`.
+    #[error("{what}: scancel {ids}")]
+    Scancelled {
+        what: String,
+        ids: String,
+        source: Box<JobError>,
+    },
+    /// After `source`, the jobs submitted could not be cancelled either.
+    #[error("{what}: scancel {ids} failed too: {cancel}")]
+    ScancelFailed {
+        what: String,
+        ids: String,
+        cancel: String,
+        source: Box<JobError>,
+    },
+    /// Tasks were given up on (the finish step has recorded them).
+    #[error("{named}; {recorded}")]
+    GivenUp { named: String, recorded: String },
+    /// `--task N` beyond the job's tasks.
+    #[error("--task {task}: the job has tasks 0..{tasks}")]
+    NoSuchTask { task: usize, tasks: usize },
+    /// `--failed-tasks` naming a task beyond the job's tasks.
+    #[error("--failed-tasks {task}: the job has tasks 0..{tasks}")]
+    NoSuchFailedTask { task: usize, tasks: usize },
+}
+
+/// `e` and its causes joined with ": ", on one line as `{:#}` of an
+/// `anyhow::Error` prints them.
+pub(crate) fn causes(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = e.to_string();
+    let mut next = e.source();
+    while let Some(cause) = next {
+        text.push_str(": ");
+        text.push_str(&cause.to_string());
+        next = cause.source();
+    }
+    text
+}
+
 /// What a job's tasks do and how to tell which are done.
-pub(crate) trait TaskWork: Sync {
+pub trait TaskWork: Sync {
     /// How many tasks.
     fn tasks(&self) -> usize;
     /// A task's name in messages (`camera 7`).
     fn label(&self, task: usize) -> String;
     /// Runs task `task` in this process (the local executor, `--task N`).
-    fn run(&self, task: usize) -> anyhow::Result<()>;
+    fn run(&self, task: usize) -> Result<(), WorkError>;
     /// Which tasks have left their done marker, in task order.
-    fn done(&self) -> anyhow::Result<Vec<bool>>;
+    fn done(&self) -> Result<Vec<bool>, WorkError>;
     /// The finish step in this process, with the tasks given up on.
-    fn finish(&self, failed: &[usize]) -> anyhow::Result<()>;
+    fn finish(&self, failed: &[usize]) -> Result<(), WorkError>;
     /// The finish step has completed (the job's last file is there).
-    fn finished(&self) -> anyhow::Result<bool>;
+    fn finished(&self) -> Result<bool, WorkError>;
     /// The command line of a task without `--task`: the remote executor
     /// appends `--task N` or `--task finish [--failed-tasks LIST]`.
-    fn command(&self) -> anyhow::Result<Vec<String>>;
+    fn command(&self) -> Result<Vec<String>, WorkError>;
 }
 
 /// A task given up on after its attempts, and why (its last error).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub(crate) struct FailedTask {
+pub struct FailedTask {
     pub task: usize,
     pub attempts: u32,
     pub reason: String,
@@ -78,22 +177,24 @@ pub(crate) struct FailedTask {
 
 /// How a job went: the tasks given up on (the finish step ran with them).
 #[derive(Debug, Clone, Default)]
-pub(crate) struct JobReport {
+pub struct JobReport {
     pub failed: Vec<FailedTask>,
     /// Tasks run again after a failed attempt.
     pub retried: usize,
     pub wall: Duration,
 }
 
-/// Runs `work` through the executor `args` chooses.
-pub(crate) fn run_job(
+/// Runs `work` through the executor `args` chooses, until done or until
+/// `cancel` is set (the executors then stop and cancel what they started).
+pub fn run_job(
     work: &dyn TaskWork,
     args: &ExecutorArgs,
     what: &str,
-) -> anyhow::Result<JobReport> {
+    cancel: &AtomicBool,
+) -> Result<JobReport, JobError> {
     let report = match args.executor {
-        ExecutorKind::Local => local::run(work, args, what),
-        ExecutorKind::Slurm => slurm::run(work, args, what),
+        ExecutorKind::Local => local::run(work, args, what, cancel),
+        ExecutorKind::Slurm => slurm::run(work, args, what, cancel),
     }?;
     // One line a script (and the jobs bench) can read.
     eprintln!(
@@ -109,11 +210,11 @@ pub(crate) fn run_job(
 
 /// The error naming every task given up on, once the finish step has
 /// recorded them; `Ok` when none was.
-pub(crate) fn check_report(
+pub fn check_report(
     work: &dyn TaskWork,
     report: &JobReport,
     recorded: &str,
-) -> anyhow::Result<()> {
+) -> Result<(), JobError> {
     if report.failed.is_empty() {
         return Ok(());
     }
@@ -130,18 +231,21 @@ pub(crate) fn check_report(
             )
         })
         .collect();
-    anyhow::bail!("{}; {recorded}", named.join("; "))
+    Err(JobError::GivenUp {
+        named: named.join("; "),
+        recorded: recorded.to_owned(),
+    })
 }
 
 /// `--task N` or `--task finish`: what one invocation of the task
 /// subcommand does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum TaskArg {
+pub enum TaskArg {
     Index(usize),
     Finish,
 }
 
-pub(crate) fn parse_task(s: &str) -> Result<TaskArg, String> {
+pub fn parse_task(s: &str) -> Result<TaskArg, String> {
     if s == "finish" {
         return Ok(TaskArg::Finish);
     }
@@ -151,21 +255,21 @@ pub(crate) fn parse_task(s: &str) -> Result<TaskArg, String> {
 }
 
 /// Runs one `--task` invocation of `work`.
-pub(crate) fn run_task_arg(
-    work: &dyn TaskWork,
-    task: TaskArg,
-    failed: &[usize],
-) -> anyhow::Result<()> {
+pub fn run_task_arg(work: &dyn TaskWork, task: TaskArg, failed: &[usize]) -> Result<(), JobError> {
     match task {
-        TaskArg::Index(i) if i >= work.tasks() => {
-            anyhow::bail!("--task {i}: the job has tasks 0..{}", work.tasks())
-        }
-        TaskArg::Index(i) => work.run(i),
+        TaskArg::Index(i) if i >= work.tasks() => Err(JobError::NoSuchTask {
+            task: i,
+            tasks: work.tasks(),
+        }),
+        TaskArg::Index(i) => Ok(work.run(i)?),
         TaskArg::Finish => {
             if let Some(&t) = failed.iter().find(|&&t| t >= work.tasks()) {
-                anyhow::bail!("--failed-tasks {t}: the job has tasks 0..{}", work.tasks());
+                return Err(JobError::NoSuchFailedTask {
+                    task: t,
+                    tasks: work.tasks(),
+                });
             }
-            work.finish(failed)
+            Ok(work.finish(failed)?)
         }
     }
 }
@@ -267,15 +371,6 @@ impl Progress {
     pub(crate) fn finish(&self) {
         self.bar.finish_and_clear();
     }
-}
-
-/// Set by SIGINT or SIGTERM: the executors stop and cancel what they
-/// started.
-pub(crate) fn cancel_flag() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
-    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let set = std::sync::Arc::clone(&flag);
-    crate::signals::on_stop_signal(move |_| set.store(true, std::sync::atomic::Ordering::SeqCst))?;
-    Ok(flag)
 }
 
 #[cfg(test)]

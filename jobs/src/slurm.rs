@@ -16,12 +16,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
-
-use super::{Attempts, ExecutorArgs, FailedTask, JobReport, Progress, TaskWork};
+use super::{Attempts, ExecutorArgs, FailedTask, JobError, JobReport, Progress, TaskWork, causes};
 
 /// How often squeue and the markers are read.
 const POLL: Duration = Duration::from_millis(200);
@@ -48,31 +46,32 @@ impl SlurmBins {
 
     /// Runs `name args`, its stdout on success; a missing binary or a
     /// refusal is an error naming the command and quoting its stderr.
-    fn run(&self, name: &str, args: &[String]) -> anyhow::Result<String> {
+    fn run(&self, name: &str, args: &[String]) -> Result<String, JobError> {
         let program = self.program(name);
         let out = Command::new(&program).args(args).output().map_err(|e| {
             if e.kind() == std::io::ErrorKind::NotFound {
-                anyhow::anyhow!(
-                    "--executor slurm: `{}` not found ({}); install Slurm's client commands or set LIGHTSTAGE_SLURM_BIN to their directory",
-                    program.display(),
-                    match &self.dir {
+                JobError::SlurmNotFound {
+                    program: program.display().to_string(),
+                    why: match &self.dir {
                         Some(_) => "LIGHTSTAGE_SLURM_BIN",
                         None => "not on PATH",
-                    }
-                )
+                    },
+                }
             } else {
-                anyhow::anyhow!("{}: {e}", program.display())
+                JobError::SlurmSpawn {
+                    program: program.display().to_string(),
+                    error: e,
+                }
             }
         })?;
         if !out.status.success() {
-            bail!(
-                "{name} {} refused ({}): {}",
-                args.join(" "),
-                out.status,
-                String::from_utf8_lossy(&out.stderr)
+            return Err(JobError::SlurmRefused {
+                command: format!("{name} {}", args.join(" ")),
+                status: out.status,
+                stderr: String::from_utf8_lossy(&out.stderr)
                     .trim()
-                    .replace('\n', " ")
-            );
+                    .replace('\n', " "),
+            });
         }
         Ok(String::from_utf8_lossy(&out.stdout).into_owned())
     }
@@ -107,13 +106,10 @@ pub(crate) fn array_spec(indices: &[usize], max_parallel: Option<u32>) -> String
 }
 
 /// The job id in `sbatch --parsable`'s output (`ID` or `ID;CLUSTER`).
-pub(crate) fn parse_job_id(stdout: &str) -> anyhow::Result<String> {
+pub(crate) fn parse_job_id(stdout: &str) -> Result<String, JobError> {
     let id = stdout.trim().split(';').next().unwrap_or("").trim();
     if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
-        bail!(
-            "sbatch --parsable printed {:?}, expected a job id",
-            stdout.trim()
-        );
+        return Err(JobError::JobId(stdout.trim().to_owned()));
     }
     Ok(id.to_owned())
 }
@@ -195,7 +191,7 @@ impl Submitter<'_> {
         a
     }
 
-    fn submit_array(&mut self, tasks: &[usize]) -> anyhow::Result<String> {
+    fn submit_array(&mut self, tasks: &[usize]) -> Result<String, JobError> {
         let mut a = self.common();
         a.push(format!(
             "--array={}",
@@ -211,7 +207,7 @@ impl Submitter<'_> {
         Ok(id)
     }
 
-    fn submit_finish(&mut self, after: Option<&str>, failed: &[usize]) -> anyhow::Result<String> {
+    fn submit_finish(&mut self, after: Option<&str>, failed: &[usize]) -> Result<String, JobError> {
         let mut a = self.common();
         if let Some(array) = after {
             a.push(format!("--dependency=afterok:{array}"));
@@ -237,7 +233,7 @@ impl Submitter<'_> {
         Ok(id)
     }
 
-    fn queue(&self, job: &str) -> anyhow::Result<QueueView> {
+    fn queue(&self, job: &str) -> Result<QueueView, JobError> {
         let a = vec![
             "-h".into(),
             "--states=all".into(),
@@ -254,7 +250,7 @@ impl Submitter<'_> {
         }
     }
 
-    fn cancel(&self, jobs: &[String]) -> anyhow::Result<()> {
+    fn cancel(&self, jobs: &[String]) -> Result<(), JobError> {
         if jobs.is_empty() {
             return Ok(());
         }
@@ -283,18 +279,22 @@ pub(crate) fn run(
     work: &dyn TaskWork,
     args: &ExecutorArgs,
     what: &str,
-) -> anyhow::Result<JobReport> {
+    cancel: &AtomicBool,
+) -> Result<JobReport, JobError> {
     let started = Instant::now();
-    let cancel = super::cancel_flag()?;
     let log_dir = args
         .log_dir
         .clone()
         .unwrap_or_else(|| default_log_dir(what));
-    std::fs::create_dir_all(&log_dir)
-        .with_context(|| format!("--log-dir {}", log_dir.display()))?;
+    std::fs::create_dir_all(&log_dir).map_err(|source| JobError::LogDir {
+        path: log_dir.display().to_string(),
+        source,
+    })?;
     let script = log_dir.join(format!("{what}.sbatch"));
-    std::fs::write(&script, batch_script(&work.command()?))
-        .with_context(|| format!("--log-dir {}", script.display()))?;
+    std::fs::write(&script, batch_script(&work.command()?)).map_err(|source| JobError::LogDir {
+        path: script.display().to_string(),
+        source,
+    })?;
     eprintln!("slurm: batch script and logs in {}", log_dir.display());
     let mut sub = Submitter {
         bins: SlurmBins::from_env(),
@@ -312,7 +312,7 @@ pub(crate) fn run(
     let mut last_array: BTreeMap<usize, String> = BTreeMap::new();
     let mut retried = 0;
     let mut failed_attempts = 0;
-    let outcome = (|| -> anyhow::Result<()> {
+    let outcome = (|| -> Result<(), JobError> {
         while !to_run.is_empty() {
             attempts.started(&to_run);
             let array = sub.submit_array(&to_run)?;
@@ -329,7 +329,7 @@ pub(crate) fn run(
             let mut idle_polls = 0;
             loop {
                 if cancel.load(Ordering::SeqCst) {
-                    bail!("cancelled by a signal");
+                    return Err(JobError::SlurmCancelled);
                 }
                 let view = sub.queue(&array)?;
                 let done = done_now(work)?;
@@ -368,7 +368,7 @@ pub(crate) fn run(
         let finish = finish_job.clone().unwrap_or_default();
         loop {
             if cancel.load(Ordering::SeqCst) {
-                bail!("cancelled by a signal");
+                return Err(JobError::SlurmCancelled);
             }
             if !sub.queue(&finish)?.active() {
                 break;
@@ -377,11 +377,12 @@ pub(crate) fn run(
         }
         if !work.finished()? {
             let log = log_dir.join(format!("finish_{finish}.out"));
-            bail!(
-                "the finish step (job {finish}) did not finish the {what}: {} (log {})",
-                last_log_line(&log).unwrap_or_else(|| "no output".into()),
-                log.display()
-            );
+            return Err(JobError::FinishMissing {
+                job: finish,
+                what: what.to_owned(),
+                line: last_log_line(&log).unwrap_or_else(|| "no output".into()),
+                log: log.display().to_string(),
+            });
         }
         Ok(())
     })();
@@ -392,8 +393,17 @@ pub(crate) fn run(
         let ids = sub.jobs.join(" ");
         return Err(match cancelled {
             Ok(()) if ids.is_empty() => e,
-            Ok(()) => e.context(format!("{what}: scancel {ids}")),
-            Err(c) => e.context(format!("{what}: scancel {ids} failed too: {c:#}")),
+            Ok(()) => JobError::Scancelled {
+                what: what.to_owned(),
+                ids,
+                source: Box::new(e),
+            },
+            Err(c) => JobError::ScancelFailed {
+                what: what.to_owned(),
+                ids,
+                cancel: causes(&c),
+                source: Box::new(e),
+            },
         });
     }
     let failed = given_up
@@ -415,7 +425,7 @@ pub(crate) fn run(
 /// succeeded and removes the markers once it has written the job's last
 /// file, so the markers are read first and the finish step's file second:
 /// either the markers were still there, or that file is.
-fn done_now(work: &dyn TaskWork) -> anyhow::Result<Vec<bool>> {
+fn done_now(work: &dyn TaskWork) -> Result<Vec<bool>, JobError> {
     let done = work.done()?;
     if work.finished()? {
         return Ok(vec![true; work.tasks()]);
