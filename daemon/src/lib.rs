@@ -6,8 +6,7 @@
 //! capture pipeline ([`service`]), the HTTP API ([`api`]), the serve
 //! command's runner ([`serve_cmd`]) and the node plan ([`nodes_plan`]:
 //! which node ingests which camera, and how many a node can take). Only
-//! the daemon decides when a take is finished. [`offload`] pushes finished
-//! takes to object storage in the background. [`doctor`] checks a host
+//! the daemon decides when a take is finished. [`doctor`] checks a host
 //! against what a dome and a planned take need.
 
 pub mod api;
@@ -16,7 +15,6 @@ pub mod frame_clock;
 pub mod log;
 pub mod node;
 pub mod nodes_plan;
-pub mod offload;
 pub mod serve_cmd;
 pub mod service;
 pub mod settings;

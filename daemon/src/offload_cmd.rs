@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
-use lightstage_daemon::offload::{Offloader, S3Uploader};
+use lightstage_store::offload::{Offloader, S3Uploader};
 
 #[derive(Debug, Clone, Default, Args)]
 pub(crate) struct OffloadArgs {
@@ -79,7 +79,7 @@ pub(crate) fn finish_capture_offload(
     take_dir: &std::path::Path,
     take_id: &str,
 ) -> anyhow::Result<serde_json::Value> {
-    use lightstage_daemon::offload::{OffloadJob, Uploader};
+    use lightstage_store::offload::{OffloadJob, Uploader};
     let mut nodes = serde_json::Map::new();
     if let (Some(link), Some(devices)) = (&rig.nodes, &rig.calibration.devices) {
         for (name, node) in &devices.nodes {

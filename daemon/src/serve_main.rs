@@ -283,7 +283,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         );
         let offloader = std::sync::Arc::clone(offloader);
         service.set_after_take(std::sync::Arc::new(move |dir, status| {
-            let job = lightstage_daemon::offload::OffloadJob {
+            let job = lightstage_store::offload::OffloadJob {
                 take_id: status.take_id.clone(),
                 dir: dir.to_path_buf(),
                 part: None,

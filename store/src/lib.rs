@@ -7,7 +7,8 @@
 //! every part's there writes the merged `objects.json`, whose presence
 //! marks the take complete. [`push::push_take`], [`pull::pull_take`] and
 //! [`verify`] move and check takes; [`reader::open_take`] reads one by byte
-//! ranges through `lightstage_take::MultiPartTake`.
+//! ranges through `lightstage_take::MultiPartTake`. [`offload`] pushes
+//! finished takes (or a node's parts) one at a time in the background.
 //!
 //! The API is synchronous: a [`Bucket`] owns a private tokio runtime, so
 //! callers are plain threads (a node's offload thread, the CLI); called
@@ -23,6 +24,7 @@ pub mod dest;
 mod digest;
 pub mod layout;
 pub mod limit;
+pub mod offload;
 pub mod pull;
 pub mod push;
 pub mod reader;

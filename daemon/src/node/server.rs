@@ -27,9 +27,9 @@ use crate::api::error::{Failure, parse_json};
 use crate::api::token::Token;
 use crate::api::{check_bearer, check_take_id};
 use crate::capture::{RunOptions, takes_root};
-use crate::offload::{OffloadJob, Offloader};
 use crate::service::ServiceError;
 use crate::take;
+use lightstage_store::offload::{OffloadJob, Offloader};
 
 /// Bodies larger than this are refused (an arm request carries the
 /// calibration: 140 cameras and 460 lights are about 150 KB of JSON).

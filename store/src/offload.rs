@@ -13,10 +13,10 @@ use std::path::PathBuf;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use crate::push::{PushOptions, PushProgress, push_take_to};
+use crate::{Bucket, S3Url, StoreError};
 use lightstage_schemas::nodes::OFFLOAD_HISTORY;
 use lightstage_schemas::{OffloadOutcome, OffloadProgress, OffloadStatus};
-use lightstage_store::push::{PushOptions, PushProgress, push_take_to};
-use lightstage_store::{Bucket, S3Url, StoreError};
 
 /// The most takes waiting at once. A host that ends takes faster than it
 /// can push them refuses more (and says so) rather than growing without
@@ -266,7 +266,7 @@ fn outcome_of(
     }
 }
 
-/// The object-store push ([`lightstage_store::push`]) as an [`Uploader`]:
+/// The object-store push ([`crate::push`]) as an [`Uploader`]:
 /// one bucket client for every take, the bandwidth cap on every push.
 #[derive(Debug)]
 pub struct S3Uploader {
