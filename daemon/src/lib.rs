@@ -4,8 +4,7 @@
 //! Today it holds the take on disk ([`take`]), the software-timed frame
 //! clock ([`frame_clock`]), the boundary between the HTTP API and the
 //! capture pipeline ([`service`]), the HTTP API ([`api`]), the serve
-//! command's runner ([`serve_cmd`]) and the node plan ([`nodes_plan`]:
-//! which node ingests which camera, and how many a node can take). Only
+//! command's runner ([`serve_cmd`]). Only
 //! the daemon decides when a take is finished. [`doctor`] checks a host
 //! against what a dome and a planned take need.
 
@@ -14,7 +13,6 @@ pub mod doctor;
 pub mod frame_clock;
 pub mod log;
 pub mod node;
-pub mod nodes_plan;
 pub mod serve_cmd;
 pub mod service;
 pub mod settings;

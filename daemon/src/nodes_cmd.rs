@@ -1,5 +1,5 @@
 //! `lightstage nodes plan` and `lightstage nodes table`: capture nodes on
-//! paper. The model and the deal are `lightstage_daemon::nodes_plan`; this
+//! paper. The model and the deal are `lightstage_doctor::nodes_plan`; this
 //! module reads the flags, prints, and writes the calibration, the picture
 //! and the docs' table.
 
@@ -9,10 +9,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use lightstage_daemon::nodes_plan::assign::{
+use lightstage_doctor::nodes_plan::assign::{
     assign_cameras, azimuth_elevation_deg, contiguous_split, direction, worst_loss,
 };
-use lightstage_daemon::nodes_plan::capacity::{
+use lightstage_doctor::nodes_plan::capacity::{
     self, CapacityPlan, DEFAULT_CPU_S_PER_GB, DomeLoad, NodeShape, Resource,
 };
 use lightstage_plot::{PALETTE, Scatter, ScatterPanel, Series, sig3};

@@ -145,7 +145,7 @@ pub(crate) fn start_for_rig(
         None => rig.calibration.cameras.iter().map(|c| c.id).collect(),
     };
     let assignment =
-        lightstage_daemon::nodes_plan::assign::assign_cameras(&rig.calibration, &ids, n as usize)
+        lightstage_doctor::nodes_plan::assign::assign_cameras(&rig.calibration, &ids, n as usize)
             .context("--nodes")?;
     let token = match token
         .map(str::to_owned)

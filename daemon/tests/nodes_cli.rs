@@ -672,7 +672,7 @@ fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
     rig.use_sim_gige().unwrap();
     let cameras: Vec<u32> = (0..8).collect();
     let dealt =
-        lightstage_daemon::nodes_plan::assign_cameras(&rig.calibration, &cameras, 2).unwrap();
+        lightstage_doctor::nodes_plan::assign_cameras(&rig.calibration, &cameras, 2).unwrap();
     let nodes = dealt
         .iter()
         .zip(&procs)

@@ -153,7 +153,7 @@ pub struct Needs {
 /// The figures the take needs: disk from the capture's own
 /// [`crate::capture::planned_bytes`], pools from
 /// [`crate::capture::rig::camera_buffers`], CPU from the measured GVSP
-/// receive cost [`crate::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB`].
+/// receive cost [`lightstage_doctor::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB`].
 pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
     let dome = inputs.dome;
     if inputs.cameras.is_empty() {
@@ -205,7 +205,8 @@ pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
         write_bytes_per_s: local_frame_bytes as f64 * inputs.fps,
         usbfs_bytes: u3v.iter().map(|id| buffers * frame_bytes(id)).sum(),
         u3v_cameras: u3v.len(),
-        cores: receive_bytes_per_s / 1e9 * crate::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB,
+        cores: receive_bytes_per_s / 1e9
+            * lightstage_doctor::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB,
         local,
     })
 }
@@ -604,7 +605,7 @@ fn gige_checks(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Vec<Check
             packet,
         ));
         let wire_bits = *frame_bytes as f64 * inputs.fps * 8.0
-            / crate::nodes_plan::capacity::gvsp_payload_fraction();
+            / lightstage_doctor::nodes_plan::capacity::gvsp_payload_fraction();
         // Loopback (the simulator's GigE cameras) has no link to fill
         // and no reverse path to filter.
         if iface == "lo" {
@@ -687,7 +688,7 @@ fn cpu_checks(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Vec<Check>
             host.read("/sys/devices/system/cpu/online")
                 .and_then(|t| count_cpus(&t)),
             needs.cores,
-            crate::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB,
+            lightstage_doctor::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB,
         )
     };
     let governors: Vec<(String, String)> = host
