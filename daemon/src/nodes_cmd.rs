@@ -580,7 +580,7 @@ fn table(args: &NodesTableArgs) -> anyhow::Result<()> {
     md.push('\n');
     print!("{md}");
     if let Some(docs) = &args.docs {
-        let changed = crate::figures::splice_docs(docs, TABLE_BLOCK, &md)?;
+        let changed = lightstage_studies::figures::splice_docs(docs, TABLE_BLOCK, &md)?;
         if changed.is_empty() {
             println!(
                 "{TABLE_BLOCK}: no `figures:{TABLE_BLOCK}` block changed under {}",

@@ -19,13 +19,13 @@ use lightstage_dataset::relight::{
     OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
     OlatManifestLight, olat_file_name,
 };
+use lightstage_jobs::{TaskWork, WorkError};
 use lightstage_patterns::Plan;
-use lightstage_schemas::{CameraFrameStatus, DomeCalibration, StepKind};
+use lightstage_schemas::{CameraFrameStatus, StepKind};
 use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfig};
 use lightstage_take::{FrameSlot, MultiPartTake};
 
 use crate::address::Address;
-use lightstage_jobs::{TaskWork, WorkError};
 
 use crate::plan_cmd::load_dome;
 use crate::render_cmd::parse_scale;
@@ -281,46 +281,16 @@ pub(crate) fn relight(args: &RelightArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The noise-free OLAT images (level 1) of one camera, in memory.
-pub(crate) fn sim_basis(
-    renderer: &Renderer,
-    dome: &DomeCalibration,
-    camera: u32,
-    light_ids: Option<&[u32]>,
-) -> anyhow::Result<OlatBasis> {
-    let (w, h) = renderer.size(camera).context("--camera")?;
-    let mut basis = OlatBasis::new(w as usize, h as usize)?;
-    for l in &dome.lights {
-        if light_ids.is_some_and(|ids| !ids.contains(&l.id)) {
-            continue;
-        }
-        let img = renderer
-            .render_linear(camera, &[(l.id, 1.0)], 0)
-            .with_context(|| format!("light {}", l.id))?;
-        basis.push(
-            OlatLight {
-                id: l.id,
-                position_mm: l.position_mm,
-                rgb_gain: l.rgb_gain,
-            },
-            img.rgb,
-        )?;
-    }
-    if let Some(ids) = light_ids
-        && let Some(id) = ids
-            .iter()
-            .find(|id| !dome.lights.iter().any(|l| l.id == **id))
-    {
-        bail!("--lights: light {id} is not in the calibration");
-    }
-    Ok(basis)
-}
-
 pub(crate) fn sim_olat(args: &SimOlatArgs) -> anyhow::Result<()> {
     let dome = load_dome(&args.dome)?;
     let renderer =
         Renderer::new(&dome, SubjectConfig::static_neutral(), args.scale).context("--scale")?;
-    let basis = sim_basis(&renderer, &dome, args.camera, args.lights.as_deref())?;
+    let basis = lightstage_studies::report::sim_basis(
+        &renderer,
+        &dome,
+        args.camera,
+        args.lights.as_deref(),
+    )?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     let mut lights = Vec::with_capacity(basis.len());
     for (j, light) in basis.lights().iter().enumerate() {
@@ -687,8 +657,8 @@ mod tests {
 
     use super::*;
     use lightstage_schemas::{
-        PatternKind, PatternSpec, SessionConfig, SimDomeSpec, StepRecord, TakeLength, TakeManifest,
-        TakeState,
+        DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, StepRecord,
+        TakeLength, TakeManifest, TakeState,
     };
     use lightstage_take::{FrameIndex, TakeWriter};
 

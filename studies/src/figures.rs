@@ -8,12 +8,12 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use crate::error::{Context, StudyResult, bail};
 use lightstage_plot::machine::Machine;
 use serde::Deserialize;
 
 /// Prefix of a bench's machine-readable summary line.
-pub(crate) const BENCH_PREFIX: &str = "BENCH_JSON ";
+pub const BENCH_PREFIX: &str = "BENCH_JSON ";
 
 /// Largest summaries file read, bytes: a few hundred lines are expected.
 const MAX_SUMMARIES_BYTES: u64 = 16 << 20;
@@ -31,7 +31,7 @@ fn end_marker(name: &str) -> String {
 /// Replaces what stands between every `name` marker pair in `text` with
 /// `content`; returns the new text and how many blocks were replaced. An
 /// unclosed block is an error naming the line.
-pub(crate) fn splice(text: &str, name: &str, content: &str) -> anyhow::Result<(String, usize)> {
+pub fn splice(text: &str, name: &str, content: &str) -> StudyResult<(String, usize)> {
     let (begin, end) = (begin_marker(name), end_marker(name));
     let mut out = String::with_capacity(text.len() + content.len());
     let mut rest = text;
@@ -55,7 +55,7 @@ pub(crate) fn splice(text: &str, name: &str, content: &str) -> anyhow::Result<(S
 }
 
 /// Every markdown file under `dir`, sorted.
-fn markdown_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+fn markdown_files(dir: &Path) -> StudyResult<Vec<PathBuf>> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
@@ -75,7 +75,7 @@ fn markdown_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
 /// Splices `content` into every `name` block of the markdown under `docs`
 /// (and the README beside it, if `docs` has a parent holding one); returns
 /// the files changed.
-pub(crate) fn splice_docs(docs: &Path, name: &str, content: &str) -> anyhow::Result<Vec<PathBuf>> {
+pub fn splice_docs(docs: &Path, name: &str, content: &str) -> StudyResult<Vec<PathBuf>> {
     let mut files = markdown_files(docs)?;
     if let Some(readme) = docs.parent().map(|p| p.join("README.md"))
         && readme.is_file()
@@ -102,7 +102,7 @@ pub(crate) fn splice_docs(docs: &Path, name: &str, content: &str) -> anyhow::Res
 }
 
 /// The names of every figure block in `text`.
-pub(crate) fn block_names(text: &str) -> Vec<String> {
+pub fn block_names(text: &str) -> Vec<String> {
     text.match_indices("<!-- figures:")
         .filter_map(|(i, m)| {
             let rest = &text[i + m.len()..];
@@ -117,7 +117,7 @@ pub(crate) fn block_names(text: &str) -> Vec<String> {
 
 /// One bench run's summary line.
 #[derive(Debug, Clone, Deserialize)]
-pub(crate) struct BenchSummary {
+pub struct BenchSummary {
     pub bench: String,
     /// What one run did (sizes, rounds), as the bench words it.
     #[serde(default)]
@@ -129,14 +129,14 @@ pub(crate) struct BenchSummary {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-pub(crate) struct Figure {
+pub struct Figure {
     pub name: String,
     pub value: f64,
     pub unit: String,
 }
 
 /// Reads `BENCH_JSON` lines; other lines are ignored.
-pub(crate) fn parse_summaries(text: &str) -> anyhow::Result<Vec<BenchSummary>> {
+pub fn parse_summaries(text: &str) -> StudyResult<Vec<BenchSummary>> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if let Some(json) = line.trim().strip_prefix(BENCH_PREFIX) {
@@ -160,11 +160,11 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-pub(crate) use lightstage_plot::sig3;
+use lightstage_plot::sig3;
 
 /// The markdown table of one bench's runs: each figure's median and range
 /// over the runs, in the order the bench printed them.
-pub(crate) fn bench_table(runs: &[&BenchSummary], machine: &Machine) -> String {
+pub fn bench_table(runs: &[&BenchSummary], machine: &Machine) -> String {
     let mut order: Vec<(String, String)> = Vec::new();
     let mut values: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for run in runs {
@@ -213,17 +213,10 @@ pub(crate) fn bench_table(runs: &[&BenchSummary], machine: &Machine) -> String {
     md
 }
 
-#[derive(Debug, clap::Args)]
-pub(crate) struct BenchesArgs {
-    /// The collected output of the benches (their `BENCH_JSON` lines).
-    #[arg(long)]
-    pub summaries: PathBuf,
-}
-
 /// `lightstage report benches --summaries FILE --out DOCS`: every bench in
 /// the file becomes the `figures:BENCH` block(s) under `DOCS`. A bench with
 /// no block, or a block with no bench, is reported.
-pub(crate) fn report_benches(summaries: &Path, docs: &Path) -> anyhow::Result<()> {
+pub fn report_benches(summaries: &Path, docs: &Path) -> StudyResult<()> {
     let what = || format!("--summaries {}", summaries.display());
     let len = std::fs::metadata(summaries).with_context(what)?.len();
     if len > MAX_SUMMARIES_BYTES {

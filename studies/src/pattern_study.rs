@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::fmt;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use crate::error::{Context, StudyError, StudyResult, bail};
 use lightstage_dataset::align::{apply, colour_alignment};
 use lightstage_dataset::demosaic::{Method, demosaic};
 use lightstage_dataset::envmap::EnvMap;
@@ -27,12 +27,12 @@ use lightstage_schemas::{
 };
 use lightstage_simulator::render::{self, LinearImage, Renderer, SensorConfig, SubjectConfig};
 
-use crate::report_cmd::{FAMILIES, RIDGE, ssim_rgb, sun_and_sky};
+use crate::report::{FAMILIES, RIDGE, ssim_rgb, sun_and_sky};
 
 /// Neighbours per light in the prior's graph: on the simulated dome's
 /// geodesic layout a light has about six nearest, so `k = 6` joins each
 /// light to its ring and no further.
-pub(crate) const NEIGHBOURS: usize = 6;
+pub const NEIGHBOURS: usize = 6;
 
 /// Lights whose OLAT images the SSIM is averaged over (evenly spread):
 /// SSIM of all 460 at every instant would dominate the report's time.
@@ -40,14 +40,14 @@ const SSIM_LIGHTS: usize = 12;
 
 /// One sensor setting of the sweep.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Exposure {
+pub struct Exposure {
     pub name: &'static str,
     pub sensor: SensorConfig,
 }
 
 /// What the study sweeps.
 #[derive(Debug, Clone)]
-pub(crate) struct Sweep {
+pub struct Sweep {
     pub seconds: Vec<f64>,
     pub speeds: Vec<f64>,
     pub exposures: Vec<Exposure>,
@@ -58,7 +58,7 @@ pub(crate) struct Sweep {
 
 impl Sweep {
     /// The report's sweep at CI scale.
-    pub(crate) fn report() -> Self {
+    pub fn report() -> Self {
         Self {
             seconds: vec![2.0, 4.0, 8.0, 16.0],
             speeds: vec![0.0, 0.25, 1.0, 4.0],
@@ -73,7 +73,7 @@ impl Sweep {
 /// which for the sensor is the same as a tenth of the LED power): there a
 /// Group-10 frame carries about what an OLAT frame carries at the default,
 /// and an OLAT frame about a tenth of a DN.
-pub(crate) fn exposures() -> Vec<Exposure> {
+pub fn exposures() -> Vec<Exposure> {
     let default = SensorConfig::default();
     vec![
         Exposure {
@@ -91,7 +91,7 @@ pub(crate) fn exposures() -> Vec<Exposure> {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) enum Recon {
+pub enum Recon {
     LeastSquares,
     Prior,
     Local { window_s: f64 },
@@ -108,7 +108,7 @@ impl fmt::Display for Recon {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Target {
+pub enum Target {
     Olat,
     EnvMaps,
 }
@@ -123,7 +123,7 @@ impl fmt::Display for Target {
 }
 
 #[derive(Debug, Clone)]
-pub(crate) struct StudyRow {
+pub struct StudyRow {
     pub family: &'static str,
     pub target: Target,
     pub recon: Recon,
@@ -149,14 +149,15 @@ pub(crate) struct StudyRow {
 
 /// Mean pattern-frame signal over the subject of each family and exposure.
 #[derive(Debug, Clone)]
-pub(crate) struct Signal {
+pub struct Signal {
     pub family: &'static str,
     pub exposure: &'static str,
     pub dn: f64,
 }
 
 /// What the camera sees and what the reconstruction is measured on.
-pub(crate) struct Scene<'a> {
+#[derive(Debug)]
+pub struct Scene<'a> {
     pub dome: &'a DomeCalibration,
     pub camera: u32,
     /// The static subject's OLAT basis: the truth at speed 0, and the
@@ -193,7 +194,7 @@ fn channel_of(cell: [char; 4], x: usize, y: usize) -> usize {
 
 /// Subject pixels of the static basis (lit under all lights together),
 /// each with the sample its Bayer colour reads: `pattern-family`'s mask.
-pub(crate) fn static_mask(basis: &OlatBasis, format: PixelFormat) -> anyhow::Result<Mask> {
+pub fn static_mask(basis: &OlatBasis, format: PixelFormat) -> StudyResult<Mask> {
     let Some(cell) = format.bayer_cell() else {
         bail!("the report needs a Bayer camera, it is {format:?}");
     };
@@ -207,25 +208,25 @@ pub(crate) fn static_mask(basis: &OlatBasis, format: PixelFormat) -> anyhow::Res
 }
 
 /// DN per linear radiance unit of a sensor setting.
-pub(crate) fn dn_per_unit(sensor: &SensorConfig) -> f64 {
+pub fn dn_per_unit(sensor: &SensorConfig) -> f64 {
     10f64.powf(sensor.gain_db / 20.0) * 255.0 / sensor.full_well_e
         * sensor.exposure_us
         * sensor.electrons_per_unit_us
 }
 
 /// The noise seed of family `fi`'s frame `frame`: `pattern-family`'s.
-pub(crate) fn family_seed(sensor: &SensorConfig, fi: usize, frame: u64) -> u64 {
+pub fn family_seed(sensor: &SensorConfig, fi: usize, frame: u64) -> u64 {
     sensor.seed ^ ((fi as u64) << 40) ^ frame
 }
 
 /// A frame through the sensor, decoded to radiance at the mask's pixels.
-pub(crate) fn sensor_values(
+pub fn sensor_values(
     image: &LinearImage,
     format: PixelFormat,
     sensor: &SensorConfig,
     seed: u64,
     mask: &Mask,
-) -> anyhow::Result<Vec<f64>> {
+) -> StudyResult<Vec<f64>> {
     let mosaic = render::expose(image, format, &SensorConfig { seed, ..*sensor })?;
     let k = dn_per_unit(sensor);
     Ok(mask
@@ -235,12 +236,7 @@ pub(crate) fn sensor_values(
 }
 
 /// A take's session config, as `pattern-family` plans it.
-pub(crate) fn family_config(
-    kind: PatternKind,
-    k: u32,
-    seconds: f64,
-    exposure_us: f64,
-) -> SessionConfig {
+pub fn family_config(kind: PatternKind, k: u32, seconds: f64, exposure_us: f64) -> SessionConfig {
     let mut cfg = SessionConfig::new(PatternSpec::new(kind, k), TakeLength::Seconds(seconds));
     cfg.photosensitivity_acknowledged = true;
     cfg.exposure_us = exposure_us as u32;
@@ -281,7 +277,7 @@ fn capture(
     seconds: f64,
     mask: &Mask,
     exposures: &[Exposure],
-) -> anyhow::Result<Capture> {
+) -> StudyResult<Capture> {
     let (family, kind, k) = FAMILIES[fi];
     let default = SensorConfig::default();
     let plan = Plan::new(
@@ -346,11 +342,7 @@ fn capture(
 /// Checks that every shorter take's pattern frames are the longest take's
 /// first ones, so one capture serves every length; returns each length's
 /// frame count.
-pub(crate) fn check_prefixes(
-    dome: &DomeCalibration,
-    fi: usize,
-    seconds: &[f64],
-) -> anyhow::Result<Vec<u64>> {
+pub fn check_prefixes(dome: &DomeCalibration, fi: usize, seconds: &[f64]) -> StudyResult<Vec<u64>> {
     let (family, kind, k) = FAMILIES[fi];
     let longest = seconds.iter().copied().fold(0.0, f64::max);
     let exposure = SensorConfig::default().exposure_us;
@@ -373,7 +365,7 @@ pub(crate) fn check_prefixes(
 /// the face under each map, at the mask's pixels; and the RGB images the
 /// SSIM compares with.
 #[derive(Debug, Clone)]
-pub(crate) struct Truth {
+pub struct Truth {
     pub t_ns: u64,
     /// `lights x pixels`.
     pub olat: Vec<f64>,
@@ -387,7 +379,7 @@ pub(crate) struct Truth {
 /// weight; the test instants are scored. Kept apart so that no choice can
 /// see a test instant.
 #[derive(Debug, Clone)]
-pub(crate) struct Instants {
+pub struct Instants {
     pub validation: Truth,
     pub tests: Vec<Truth>,
 }
@@ -407,7 +399,7 @@ fn truth_at(
     renderer: &Renderer,
     t_ns: u64,
     mask: &Mask,
-) -> anyhow::Result<Truth> {
+) -> StudyResult<Truth> {
     let n = scene.basis.len();
     let p = mask.len();
     let mut olat = Vec::with_capacity(n * p);
@@ -456,7 +448,7 @@ fn relight_maps(layout: &Layout, x: &[f64], mask: &Mask) -> Vec<Vec<f64>> {
 }
 
 /// Mosaic values at the mask's pixels (0 elsewhere), demosaiced bilinearly.
-fn to_rgb(layout: &Layout, mask: &Mask, values: &[f64]) -> anyhow::Result<Vec<[f32; 3]>> {
+fn to_rgb(layout: &Layout, mask: &Mask, values: &[f64]) -> StudyResult<Vec<[f32; 3]>> {
     let mut raw = vec![0.0f32; layout.width * layout.height];
     for (&(i, _), v) in mask.iter().zip(values) {
         raw[i] = *v as f32;
@@ -520,7 +512,7 @@ fn aligned_ssim(
     mask: &Mask,
     values: &[f64],
     truth: &[[f32; 3]],
-) -> anyhow::Result<f64> {
+) -> StudyResult<f64> {
     let mut rgb = to_rgb(layout, mask, values)?;
     let q = colour_alignment(&rgb, truth, None)?;
     apply(&q, &mut rgb);
@@ -534,7 +526,7 @@ fn score(
     x: &[f64],
     truth: &Truth,
     with_ssim: bool,
-) -> anyhow::Result<Score> {
+) -> StudyResult<Score> {
     let p = mask.len();
     let mut s = Score {
         olat: sq_sums(x, &truth.olat),
@@ -572,7 +564,7 @@ fn normal_equations(
     frames: &[usize],
     lights: usize,
     pixels: usize,
-) -> anyhow::Result<NormalEquations> {
+) -> StudyResult<NormalEquations> {
     let mut ne = NormalEquations::new(lights, pixels);
     for &f in frames {
         let y = match values {
@@ -611,12 +603,12 @@ struct Eval {
 fn choose_weight(
     grid: &[f64],
     validation: &Truth,
-    mut solve: impl FnMut(f64) -> anyhow::Result<Vec<f64>>,
-) -> anyhow::Result<f64> {
+    mut solve: impl FnMut(f64) -> StudyResult<Vec<f64>>,
+) -> StudyResult<f64> {
     let best = select_weight(grid, |w| {
         let x = solve(w)?;
         let (n, d) = sq_sums(&x, &validation.olat);
-        anyhow::Ok((n / d.max(1e-300)).sqrt())
+        Ok::<_, StudyError>((n / d.max(1e-300)).sqrt())
     })?;
     Ok(best.map_or(0.0, |(w, _)| w))
 }
@@ -635,8 +627,8 @@ impl Weights<'_> {
         &self,
         recon: Recon,
         validation: &Truth,
-        solve: impl FnMut(f64) -> anyhow::Result<Vec<f64>>,
-    ) -> anyhow::Result<f64> {
+        solve: impl FnMut(f64) -> StudyResult<Vec<f64>>,
+    ) -> StudyResult<f64> {
         match self {
             Weights::Choose(grid) => choose_weight(grid, validation, solve),
             Weights::Given(evals) => Ok(evals
@@ -659,7 +651,7 @@ fn reconstruct(
     instants: &Instants,
     windows_s: &[f64],
     weights: Weights<'_>,
-) -> anyhow::Result<Vec<Eval>> {
+) -> StudyResult<Vec<Eval>> {
     let (n, p) = (layout.prior.lights(), mask.len());
     let with_ssim = matches!(values, Values::Sensor(_));
     let all: Vec<usize> = (0..cut).collect();
@@ -730,7 +722,7 @@ fn reconstruct(
     Ok(out)
 }
 
-fn build_layout(scene: &Scene<'_>, renderer: &Renderer) -> anyhow::Result<Layout> {
+fn build_layout(scene: &Scene<'_>, renderer: &Renderer) -> StudyResult<Layout> {
     let view = renderer.camera_view(scene.camera)?;
     let basis = scene.basis;
     let dirs: Vec<[f64; 3]> = basis.lights().iter().map(|l| l.position_mm).collect();
@@ -765,7 +757,7 @@ fn study_mask(
     layout: &Layout,
     renderer: &Renderer,
     times: &[u64],
-) -> anyhow::Result<Mask> {
+) -> StudyResult<Mask> {
     let mut mask = static_mask(scene.basis, layout.format)?;
     if renderer.subject().is_static() {
         return Ok(mask);
@@ -792,11 +784,11 @@ fn study_mask(
 /// The whole sweep: rows, and each family's frame signal per exposure.
 /// `edit_tests` may change the test instants' truths before they are
 /// scored (tests use it to show the weights never depend on them).
-pub(crate) fn pattern_study(
+pub fn pattern_study(
     scene: &Scene<'_>,
     sweep: &Sweep,
     edit_tests: &dyn Fn(&mut Truth),
-) -> anyhow::Result<(Vec<StudyRow>, Vec<Signal>)> {
+) -> StudyResult<(Vec<StudyRow>, Vec<Signal>)> {
     let longest = sweep.seconds.iter().copied().fold(0.0, f64::max);
     if longest <= 0.0 {
         bail!("capture seconds: need at least one length > 0");
@@ -827,7 +819,7 @@ pub(crate) fn pattern_study(
             let mut tests = tests
                 .into_iter()
                 .map(|t| truth_at(scene, &layout, &renderer, t, &mask))
-                .collect::<anyhow::Result<Vec<_>>>()?;
+                .collect::<StudyResult<Vec<_>>>()?;
             tests.iter_mut().for_each(edit_tests);
             let validation = truth_at(scene, &layout, &renderer, v, &mask)?;
             instants.push(Instants { validation, tests });
@@ -907,7 +899,7 @@ pub(crate) fn pattern_study(
 /// An indoor-like lat-long map: dim warm walls and floor, a bright ceiling
 /// panel overhead (elevation above 60 degrees) and a cool window on the
 /// subject's right (azimuth -70 to -30 degrees, elevation 0 to 35).
-pub(crate) fn indoor(width: usize, height: usize) -> EnvMap {
+pub fn indoor(width: usize, height: usize) -> EnvMap {
     EnvMap::from_directions(width, height, |d| {
         let el = d[1].clamp(-1.0, 1.0).asin().to_degrees();
         let az = d[0].atan2(d[2]).to_degrees();
@@ -924,7 +916,7 @@ pub(crate) fn indoor(width: usize, height: usize) -> EnvMap {
 }
 
 /// The study's maps, 64x32: sun and sky, the sky alone, and indoor.
-pub(crate) fn study_maps() -> Vec<(&'static str, EnvMap)> {
+pub fn study_maps() -> Vec<(&'static str, EnvMap)> {
     vec![
         ("sun and sky", sun_and_sky(64, 32, true)),
         ("sky without sun", sun_and_sky(64, 32, false)),
@@ -934,7 +926,7 @@ pub(crate) fn study_maps() -> Vec<(&'static str, EnvMap)> {
 
 /// A family's cycle (every light, group or set once, fully-lit frames
 /// included) in seconds at the plan's frame rate.
-pub(crate) fn cycle_seconds(dome: &DomeCalibration) -> anyhow::Result<Vec<(&'static str, f64)>> {
+pub fn cycle_seconds(dome: &DomeCalibration) -> StudyResult<Vec<(&'static str, f64)>> {
     FAMILIES
         .iter()
         .map(|&(family, kind, k)| {
@@ -1004,11 +996,7 @@ fn dominance(r: &StudyRow) -> String {
 }
 
 /// The study's findings, each sentence computed from the rows.
-pub(crate) fn study_findings(
-    rows: &[StudyRow],
-    signals: &[Signal],
-    cycles: &[(&str, f64)],
-) -> String {
+pub fn study_findings(rows: &[StudyRow], signals: &[Signal], cycles: &[(&str, f64)]) -> String {
     let mut out = Vec::new();
     let Some(longest) = rows.iter().map(|r| r.seconds).reduce(f64::max) else {
         return String::new();
@@ -1205,14 +1193,14 @@ fn plotted(recon: Recon, windows_s: &[f64]) -> Option<&'static str> {
 }
 
 /// Writes `pattern-study.md` and its plots under `out`; returns the findings.
-pub(crate) fn write_pattern_study(
+pub fn write_pattern_study(
     out: &std::path::Path,
     setup: &str,
     rows: &[StudyRow],
     signals: &[Signal],
     cycles: &[(&str, f64)],
     sweep: &Sweep,
-) -> anyhow::Result<String> {
+) -> StudyResult<String> {
     use std::fmt::Write as _;
     let findings = study_findings(rows, signals, cycles);
     let cyc: Vec<String> = cycles
@@ -1377,8 +1365,8 @@ pub(crate) fn write_pattern_study(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::relight_cmd::sim_basis;
-    use crate::report_cmd::{FamilyRow, pattern_family};
+    use crate::report::sim_basis;
+    use crate::report::{FamilyRow, pattern_family};
     use lightstage_schemas::SimDomeSpec;
 
     /// A 40-light dome at 1/128 scale, the reports' test size.
