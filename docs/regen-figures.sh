@@ -101,7 +101,7 @@ bench lightstage-drivers dmx_send "$runs"
 bench lightstage-dataset relight "$runs"
 bench lightstage-simulator led_bus 1
 bench lightstage-daemon frame_clock 1
-bench lightstage-daemon preview 1
+bench lightstage-api preview 1
 # render and ingest run once (they report medians of their own
 # repetitions); plan's `--summary` skips criterion (medians of 5). ingest
 # goes last: its writes and its 140-camera soak leave the load average

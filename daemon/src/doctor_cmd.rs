@@ -50,7 +50,7 @@ fn node_token(args: &DoctorArgs) -> String {
     if let Ok(t) = std::env::var("LIGHTSTAGE_TOKEN") {
         return t;
     }
-    std::fs::read_to_string(args.data.join(lightstage_daemon::api::token::TOKEN_FILE))
+    std::fs::read_to_string(args.data.join(lightstage_api::token::TOKEN_FILE))
         .map(|t| t.trim().to_string())
         .unwrap_or_default()
 }

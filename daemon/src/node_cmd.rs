@@ -1,7 +1,6 @@
 //! `lightstage node serve`: a capture node (`docs/protocols/node-api.md`).
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use lightstage_daemon::api;
 use lightstage_daemon::log;
 use lightstage_daemon::node::server::{NodeState, router};
 use lightstage_daemon::serve_cmd::stop_signal;
@@ -107,7 +106,7 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
             SOURCE,
             format!("listening on {addr} (http://{addr}/api/v1/node)"),
         );
-        api::serve(listener, router(state), stop_signal())
+        lightstage_api::serve(listener, router(state), stop_signal())
             .await
             .context("the node's HTTP server")?;
         // What ingest cost this process, for the controller-and-node bench.

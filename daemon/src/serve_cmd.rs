@@ -7,13 +7,11 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::api::token::{Token, TokenError, TokenSource};
-use crate::api::{self, ApiConfig};
 use crate::log;
-use crate::service::CaptureService;
+use lightstage_api::ApiConfig;
+use lightstage_api::service::CaptureService;
+use lightstage_api::token::{Token, TokenError, TokenSource};
 use std::path::PathBuf;
-
-pub use crate::api::DEFAULT_BIND;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
@@ -45,9 +43,9 @@ pub enum TokenChoice {
 impl TokenChoice {
     pub fn load(&self) -> Result<(Token, TokenSource), TokenError> {
         match self {
-            Self::File(path) => api::token::load_file(path),
-            Self::Env(text) => api::token::load_or_create(Path::new("."), Some(text)),
-            Self::DataDir(dir) => api::token::load_or_create(dir, None),
+            Self::File(path) => lightstage_api::token::load_file(path),
+            Self::Env(text) => lightstage_api::token::load_or_create(Path::new("."), Some(text)),
+            Self::DataDir(dir) => lightstage_api::token::load_or_create(dir, None),
         }
     }
 }
@@ -63,9 +61,9 @@ pub struct ApiLimits {
 impl Default for ApiLimits {
     fn default() -> Self {
         Self {
-            body_limit_bytes: api::DEFAULT_BODY_LIMIT_BYTES,
-            previews_per_s: api::DEFAULT_PREVIEWS_PER_S,
-            sse_keep_alive_ms: api::DEFAULT_SSE_KEEP_ALIVE_MS,
+            body_limit_bytes: lightstage_api::DEFAULT_BODY_LIMIT_BYTES,
+            previews_per_s: lightstage_api::DEFAULT_PREVIEWS_PER_S,
+            sse_keep_alive_ms: lightstage_api::DEFAULT_SSE_KEEP_ALIVE_MS,
         }
     }
 }
@@ -136,8 +134,8 @@ pub async fn run_with(
     config.body_limit_bytes = limits.body_limit_bytes;
     config.previews_per_s = limits.previews_per_s;
     config.sse_keep_alive_ms = limits.sse_keep_alive_ms;
-    let router = api::router(service, config);
-    api::serve(listener, router, shutdown)
+    let router = lightstage_api::router(service, config);
+    lightstage_api::serve(listener, router, shutdown)
         .await
         .map_err(ServeError::Serve)?;
     log::info(SOURCE, "API stopped");

@@ -473,7 +473,7 @@ impl Common {
             file_bind,
         );
         let default_bind = match role {
-            Role::Serve => crate::api::DEFAULT_BIND,
+            Role::Serve => lightstage_api::DEFAULT_BIND,
             Role::Node => DEFAULT_NODE_BIND,
         };
         let bind = or_default(bind, default_bind);
@@ -683,15 +683,15 @@ impl Limits {
         Ok(Self {
             body_limit_bytes: or_default(
                 pick(None, None, spanned(&file.body_limit_bytes, layer)),
-                crate::api::DEFAULT_BODY_LIMIT_BYTES,
+                lightstage_api::DEFAULT_BODY_LIMIT_BYTES,
             ),
             previews_per_s: or_default(
                 pick(None, None, spanned(&file.previews_per_s, layer)),
-                crate::api::DEFAULT_PREVIEWS_PER_S,
+                lightstage_api::DEFAULT_PREVIEWS_PER_S,
             ),
             sse_keep_alive_ms: or_default(
                 pick(None, None, spanned(&file.sse_keep_alive_ms, layer)),
-                crate::api::DEFAULT_SSE_KEEP_ALIVE_MS,
+                lightstage_api::DEFAULT_SSE_KEEP_ALIVE_MS,
             ),
         })
     }
@@ -743,7 +743,7 @@ impl Settings {
             None if self.token_from_env => {}
             None => add(
                 "token_file",
-                quote(&self.data.value.join(crate::api::token::TOKEN_FILE)),
+                quote(&self.data.value.join(lightstage_api::token::TOKEN_FILE)),
                 &Source::Default,
             ),
         }
@@ -950,7 +950,7 @@ faults = [\"camera-drop=3:0.1\"]
         assert_eq!((s.bind.value.port(), s.bind.source), (9002, Source::Flag));
 
         let s = resolve(Role::Serve, &Flags::default(), &[], "").unwrap();
-        assert_eq!(s.bind.value, crate::api::DEFAULT_BIND);
+        assert_eq!(s.bind.value, lightstage_api::DEFAULT_BIND);
         assert_eq!(s.data.value, Path::new(DEFAULT_SERVE_DATA));
         assert!(s.sim.is_none());
         assert!(

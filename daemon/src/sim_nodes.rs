@@ -152,7 +152,7 @@ pub(crate) fn start_for_rig(
         .or_else(|| std::env::var("LIGHTSTAGE_TOKEN").ok())
     {
         Some(t) => t,
-        None => lightstage_daemon::api::token::generate()
+        None => lightstage_api::token::generate()
             .context("a token for the nodes")?
             .expose()
             .to_string(),

@@ -9,7 +9,7 @@ use std::time::Duration;
 use api_support::{
     CAMERAS, EventStream, FakeService, PREVIEW_RGB, Pace, SILENT_CAMERA, Server, TOKEN, request,
 };
-use lightstage_daemon::api::openapi::ROUTES;
+use lightstage_api::openapi::ROUTES;
 use lightstage_schemas::ProgressEvent;
 use serde_json::{Value, json};
 
@@ -385,14 +385,14 @@ fn invalid_input_is_4xx_naming_the_field_and_the_limit() {
             r#"{"name": "two words", "edge": "start"}"#.into(),
             422,
             "name",
-            Some(lightstage_daemon::api::SEGMENT_NAME_LIMIT),
+            Some(lightstage_api::SEGMENT_NAME_LIMIT),
         ),
         (
             &segments,
             format!(r#"{{"name": "{}", "edge": "start"}}"#, "n".repeat(65)),
             422,
             "name",
-            Some(lightstage_daemon::api::SEGMENT_NAME_LIMIT),
+            Some(lightstage_api::SEGMENT_NAME_LIMIT),
         ),
         (
             &segments,

@@ -83,7 +83,7 @@ fn the_console_serves_its_files_with_their_headers() {
     let csp = index.header("content-security-policy").unwrap();
     assert!(csp.contains("script-src 'self'"), "{csp}");
     assert!(csp.contains("frame-ancestors 'none'"), "{csp}");
-    for asset in lightstage_daemon::api::console::ASSETS {
+    for asset in lightstage_api::console::ASSETS {
         let r = daemon.get(&format!("/console/{}", asset.name));
         assert_eq!(r.status, 200, "{}", asset.name);
         assert_eq!(r.header("content-type"), Some(asset.content_type));

@@ -609,7 +609,7 @@ fn one_second_session() -> lightstage_schemas::SessionConfig {
 
 #[test]
 fn a_node_gone_before_the_session_is_refused_naming_it_before_a_take_is_written() {
-    use lightstage_daemon::service::{CaptureService, ServiceError};
+    use lightstage_api::service::{CaptureService, ServiceError};
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -634,7 +634,7 @@ fn a_node_gone_before_the_session_is_refused_naming_it_before_a_take_is_written(
 
 #[test]
 fn a_node_that_refuses_the_token_is_refused_naming_it() {
-    use lightstage_daemon::service::{CaptureService, ServiceError};
+    use lightstage_api::service::{CaptureService, ServiceError};
     let node_dir = tempfile::tempdir().unwrap();
     let (mut node, addr) = node_process(node_dir.path(), "right-token-0123456789abcdef");
     let data = tempfile::tempdir().unwrap();
@@ -660,9 +660,9 @@ fn a_node_that_refuses_the_token_is_refused_naming_it() {
 
 #[test]
 fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
+    use lightstage_api::service::CaptureService;
     use lightstage_daemon::capture::remote::{NodeLink, NodeLossPolicy};
     use lightstage_daemon::capture::rig::Rig;
-    use lightstage_daemon::service::CaptureService;
     let _guard = ONE_DOME.lock().unwrap_or_else(|p| p.into_inner());
     let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
     let mut procs: Vec<(Child, String)> =

@@ -11,8 +11,8 @@ use std::process::Command;
 use std::sync::Arc;
 
 use axum::middleware;
-use lightstage_daemon::api::{self, Token};
-use lightstage_daemon::node::files::files_router;
+use lightstage_api::Token;
+use lightstage_api::node_files::files_router;
 use lightstage_dataset::export::{ExportOptions, export_goliath_take};
 use lightstage_patterns::Plan;
 use lightstage_schemas::nodes::CONTROLLER_PART;
@@ -260,8 +260,10 @@ struct Node {
 impl Node {
     fn serve(takes_root: &Path) -> Self {
         let token = Token::new(TOKEN).unwrap();
-        let router = files_router(takes_root.to_owned())
-            .layer(middleware::from_fn_with_state(token, api::require_bearer));
+        let router = files_router(takes_root.to_owned()).layer(middleware::from_fn_with_state(
+            token,
+            lightstage_api::require_bearer,
+        ));
         let (addr_tx, addr_rx) = std::sync::mpsc::channel();
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let thread = std::thread::spawn(move || {
@@ -273,7 +275,7 @@ impl Node {
             rt.block_on(async move {
                 let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
                 addr_tx.send(listener.local_addr().unwrap()).unwrap();
-                api::serve(listener, router, async {
+                lightstage_api::serve(listener, router, async {
                     let _ = stopped.await;
                 })
                 .await
@@ -819,7 +821,7 @@ fn take_gather_and_export_run_from_the_binary_on_a_multi_part_take() {
 
 #[test]
 fn a_file_of_many_chunks_streams_whole_and_in_ranges_across_chunk_boundaries() {
-    use lightstage_daemon::node::files::FILE_CHUNK_BYTES;
+    use lightstage_api::node_files::FILE_CHUNK_BYTES;
     let f = fixture();
     let (root, dir) = &f.nodes["n1"];
     // A frame file of 12 chunks and 17 bytes, every byte telling its offset.

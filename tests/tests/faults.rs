@@ -275,8 +275,8 @@ fn a_full_disk_fails_the_take_and_keeps_the_frames_written_before() {
 
 #[test]
 fn a_session_is_refused_while_a_device_is_gone_and_nothing_is_written() {
+    use lightstage_api::service::{CaptureService, ServiceError};
     use lightstage_daemon::capture::service::DomeService;
-    use lightstage_daemon::service::{CaptureService, ServiceError};
     let rig = rig();
     rig.sim().unwrap().lock().unwrap().leds.boards[5].unplug();
     let data = tempfile::tempdir().unwrap();

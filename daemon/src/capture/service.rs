@@ -20,8 +20,8 @@ use tokio::sync::broadcast;
 
 use super::rig::Rig;
 use super::{CaptureError, PlannedTake, RunControl, RunOptions, plan_take, run_take};
-use crate::service::{CaptureService, PreviewFrame, ServiceError};
 use crate::take::{self, TakeReader};
+use lightstage_api::service::{CaptureService, PreviewFrame, ServiceError};
 
 /// Events kept for a slow SSE subscriber before it lags.
 pub const EVENT_BUFFER: usize = 1024;

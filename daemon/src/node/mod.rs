@@ -2,6 +2,5 @@
 //! a dome's cameras for a controller (`docs/protocols/node-api.md`).
 
 pub mod client;
-pub mod files;
 pub mod part;
 pub mod server;

@@ -23,12 +23,12 @@ use lightstage_schemas::{
 };
 
 use super::part::{AfterPart, PartControl, spawn_part};
-use crate::api::error::{Failure, parse_json};
-use crate::api::token::Token;
-use crate::api::{check_bearer, check_take_id};
 use crate::capture::{RunOptions, takes_root};
-use crate::service::ServiceError;
 use crate::take;
+use lightstage_api::error::{Failure, parse_json};
+use lightstage_api::service::ServiceError;
+use lightstage_api::token::Token;
+use lightstage_api::{check_bearer, check_take_id};
 use lightstage_store::offload::{OffloadJob, Offloader};
 
 /// Bodies larger than this are refused (an arm request carries the
@@ -124,7 +124,7 @@ impl NodeState {
 
 /// Every route of the node, all behind the token.
 pub fn router(state: NodeState) -> Router {
-    let files = super::files::files_router(state.takes_root.clone());
+    let files = lightstage_api::node_files::files_router(state.takes_root.clone());
     Router::new()
         .route("/api/v1/node", get(node_info))
         .route("/api/v1/takes", post(arm))

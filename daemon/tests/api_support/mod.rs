@@ -14,9 +14,9 @@ use std::net::{SocketAddr, TcpStream};
 use std::sync::{Arc, Mutex, Weak};
 use std::time::Duration;
 
-use lightstage_daemon::api::{self, ApiConfig, Token};
+use lightstage_api::service::{CaptureService, PreviewFrame, ServiceError};
+use lightstage_api::{ApiConfig, Token};
 use lightstage_daemon::capture::CaptureError;
-use lightstage_daemon::service::{CaptureService, PreviewFrame, ServiceError};
 use lightstage_schemas::{
     CameraCondition, CameraCounters, DeviceHealth, DomeCalibration, DomeHealth, DomeLayout,
     DomeStep, MetricsSnapshot, PixelFormat, ProgressEvent, SegmentMark, SessionConfig,
@@ -459,7 +459,7 @@ impl Server {
     pub fn start_with(service: Arc<FakeService>, configure: impl FnOnce(&mut ApiConfig)) -> Self {
         let mut config = ApiConfig::new(Token::new(TOKEN).unwrap());
         configure(&mut config);
-        let router = api::router(service, config);
+        let router = lightstage_api::router(service, config);
         let (addr_tx, addr_rx) = std::sync::mpsc::channel();
         let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
         let thread = std::thread::spawn(move || {
@@ -471,7 +471,7 @@ impl Server {
             runtime.block_on(async move {
                 let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
                 addr_tx.send(listener.local_addr().unwrap()).unwrap();
-                api::serve(listener, router, async {
+                lightstage_api::serve(listener, router, async {
                     let _ = shutdown_rx.await;
                 })
                 .await

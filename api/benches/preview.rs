@@ -1,11 +1,11 @@
 //! Preview thumbnail of one full 2668 x 4096 BayerRG8 frame at 256 px wide:
 //! the API's bin-then-demosaic against demosaicing the whole frame first,
-//! medians of the same run. `cargo bench -p lightstage-daemon --bench preview`.
+//! medians of the same run. `cargo bench -p lightstage-api --bench preview`.
 
 use std::time::Instant;
 
-use lightstage_daemon::api::preview::thumbnail;
-use lightstage_daemon::service::PreviewFrame;
+use lightstage_api::preview::thumbnail;
+use lightstage_api::service::PreviewFrame;
 use lightstage_dataset::demosaic::{Method, demosaic};
 use lightstage_schemas::PixelFormat;
 

@@ -1,7 +1,7 @@
 //! The operator console (`docs/console.md`): static files embedded in the
 //! binary and served at `/` and `/console/<file>`.
 //!
-//! There is no build step and no CDN: the files under `daemon/console/` are
+//! There is no build step and no CDN: the files under `api/console/` are
 //! plain ES modules and CSS, read in by `include_bytes!` at compile time, so
 //! the daemon serves the console with no file on disk and no network fetch.
 //! Anything not in [`ASSETS`] falls through to the API's 404 `ApiError`.
@@ -37,7 +37,7 @@ macro_rules! asset {
         Asset {
             name: $name,
             content_type: $type,
-            bytes: include_bytes!(concat!("../../console/", $name)),
+            bytes: include_bytes!(concat!("../console/", $name)),
         }
     };
 }

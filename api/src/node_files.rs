@@ -3,7 +3,7 @@
 //! (`docs/protocols/node-api.md`, "Camera files").
 //!
 //! The handler checks no token: the node wraps every route in the token
-//! layer ([`crate::api::require_bearer`]), so no byte leaves without it.
+//! layer ([`crate::require_bearer`]), so no byte leaves without it.
 //! Paths are confined to the take's directory: a plain take id, plain path
 //! components (`lightstage_take::store::check_rel_path`), and the resolved
 //! file must be a regular file inside the take directory after symlinks;
@@ -26,7 +26,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use lightstage_take::store::{check_rel_path, is_plain_name};
 
-use crate::api::Failure;
+use crate::Failure;
 
 /// Bytes read and sent at a time.
 pub const FILE_CHUNK_BYTES: u64 = 256 << 10;

@@ -9,9 +9,11 @@
 pub mod console;
 pub mod error;
 pub mod metrics;
+pub mod node_files;
 pub mod openapi;
 pub mod preview;
 pub mod rate;
+pub mod service;
 pub mod token;
 
 use std::convert::Infallible;
@@ -235,7 +237,7 @@ fn body_bytes(body: Result<Bytes, BytesRejection>, state: &AppState) -> Result<B
     })
 }
 
-pub(crate) fn check_take_id(id: &str) -> Result<(), Failure> {
+pub fn check_take_id(id: &str) -> Result<(), Failure> {
     let ok = (1..=128).contains(&id.len())
         && !id.starts_with('.')
         && id
