@@ -100,7 +100,7 @@ bench lightstage-drivers gige_receive "$runs"
 bench lightstage-drivers dmx_send "$runs"
 bench lightstage-dataset relight "$runs"
 bench lightstage-simulator led_bus 1
-bench lightstage-daemon frame_clock 1
+bench lightstage-capture frame_clock 1
 bench lightstage-api preview 1
 # render and ingest run once (they report medians of their own
 # repetitions); plan's `--summary` skips criterion (medians of 5). ingest
@@ -111,7 +111,7 @@ bench lightstage-patterns plan 1 --summary
 example lightstage-simulator u3v_stream_bench "$u3v_runs"
 # nodes repeats its own pairs of captures (single process, then split).
 bench lightstage-daemon nodes 1
-bench lightstage-daemon ingest 1
+bench lightstage-capture ingest 1
 # jobs: Slurm against the local executor; needs tests/slurm/start-slurm.sh
 # (without a cluster it measures the local executor only).
 bench lightstage-daemon jobs 1

@@ -171,8 +171,7 @@ fn grab(args: &GrabArgs) -> anyhow::Result<()> {
     }
     let stream_socket = UdpTransport::bind(local, peer)?;
     // Best effort: the system may cap it (net.core.rmem_max).
-    let _ =
-        stream_socket.set_recv_buffer(lightstage_daemon::capture::cameras::GRAB_RECV_BUFFER_BYTES);
+    let _ = stream_socket.set_recv_buffer(lightstage_capture::cameras::GRAB_RECV_BUFFER_BYTES);
     let port = stream_socket.local_addr()?.port();
     let mut stream = camera.open_stream(
         stream_socket,

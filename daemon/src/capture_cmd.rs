@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use lightstage_daemon::capture::{self, RunControl, RunOptions, rig::Rig};
+use lightstage_capture::{RunControl, RunOptions, rig::Rig};
 use lightstage_schemas::{PatternKind, PatternSpec, ProgressEvent, SessionConfig, TakeLength};
 
 use crate::PatternArg;
@@ -96,10 +96,10 @@ pub(crate) enum NodeLossArg {
 }
 
 impl NodeLossArg {
-    pub(crate) fn policy(self) -> capture::remote::NodeLossPolicy {
+    pub(crate) fn policy(self) -> lightstage_capture::remote::NodeLossPolicy {
         match self {
-            Self::Continue => capture::remote::NodeLossPolicy::Continue,
-            Self::Abort => capture::remote::NodeLossPolicy::Abort,
+            Self::Continue => lightstage_capture::remote::NodeLossPolicy::Continue,
+            Self::Abort => lightstage_capture::remote::NodeLossPolicy::Abort,
         }
     }
 }
@@ -183,11 +183,11 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         }
     };
     if let Some(link) = &rig.nodes {
-        capture::remote::check_nodes(&rig.calibration, link)?;
+        lightstage_capture::remote::check_nodes(&rig.calibration, link)?;
     }
     // This process is the daemon for this directory: takes a killed run
     // left armed or capturing are interrupted.
-    for id in lightstage_daemon::take::mark_interrupted(&args.out).unwrap_or_default() {
+    for id in lightstage_take::mark_interrupted(&args.out).unwrap_or_default() {
         eprintln!("marked take {id} interrupted (a previous run died while capturing it)");
     }
     if let Some(d) = rig.health().into_iter().find(|d| !d.ok) {
@@ -199,11 +199,11 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
             d.detail
         );
     }
-    let layout = capture::TakeLayout {
+    let layout = lightstage_capture::TakeLayout {
         soak_discard_frames: args.soak_discard_frames,
-        ..capture::TakeLayout::default()
+        ..lightstage_capture::TakeLayout::default()
     };
-    let planned = capture::plan_take_as(&rig.calibration, config, &args.out, &layout)?;
+    let planned = lightstage_capture::plan_take_as(&rig.calibration, config, &args.out, &layout)?;
     let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
     if !args.quiet {
         eprintln!("take {}", planned.writer.dir().display());
@@ -267,7 +267,7 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         software_trigger: args.software_trigger,
         ..RunOptions::default()
     };
-    let status = capture::run_take(&mut rig, planned, &control, &options, &on_event);
+    let status = lightstage_capture::run_take(&mut rig, planned, &control, &options, &on_event);
     bar.finish_and_clear();
     let summary = serde_json::json!({
         "take": status.take,
@@ -363,7 +363,7 @@ fn link_calibrated_nodes(rig: &mut Rig, on_loss: NodeLossArg) -> anyhow::Result<
     }
     let token = std::env::var("LIGHTSTAGE_TOKEN")
         .context("the calibration lists capture nodes: set LIGHTSTAGE_TOKEN to their token")?;
-    rig.nodes = Some(capture::remote::NodeLink {
+    rig.nodes = Some(lightstage_capture::remote::NodeLink {
         token,
         on_loss: on_loss.policy(),
     });
@@ -373,7 +373,7 @@ fn link_calibrated_nodes(rig: &mut Rig, on_loss: NodeLossArg) -> anyhow::Result<
 /// How long the lights stayed on after an early end, from the take's
 /// `lights_off` event.
 fn lights_off_latency_us(take_dir: &str) -> Option<u64> {
-    let reader = lightstage_daemon::take::TakeReader::open(std::path::Path::new(take_dir)).ok()?;
+    let reader = lightstage_take::TakeReader::open(std::path::Path::new(take_dir)).ok()?;
     reader
         .events()
         .ok()?

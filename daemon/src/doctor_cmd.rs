@@ -76,7 +76,7 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
         // The frames `serve --sim` writes: the simulator's default scale.
         let scale = lightstage_simulator::render::CI_SCALE;
         for cam in &mut dome.cameras {
-            *cam = lightstage_daemon::capture::rig::scaled_camera(cam, scale);
+            *cam = lightstage_capture::rig::scaled_camera(cam, scale);
         }
     }
     let inputs = Inputs {

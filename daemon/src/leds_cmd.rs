@@ -11,8 +11,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use lightstage_daemon::capture::dmx::DmxOutputs;
-use lightstage_daemon::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime, Tick};
+use lightstage_capture::dmx::DmxOutputs;
+use lightstage_capture::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime, Tick};
 use lightstage_patterns::Plan;
 use serde_json::json;
 

@@ -1,19 +1,17 @@
-//! The lightstage daemon's library: what the `lightstage` binary and the
-//! hardware-in-the-loop tests share.
+//! The lightstage daemon's library: the composition root the `lightstage`
+//! binary and the hardware-in-the-loop tests share.
 //!
-//! Today it holds the take on disk ([`take`]), the software-timed frame
-//! clock ([`frame_clock`]), the capture pipeline ([`capture`], whose
-//! `DomeService` implements `lightstage_api::service::CaptureService`) and
-//! the serve command's runner ([`serve_cmd`]). Only
-//! the daemon decides when a take is finished. [`doctor`] checks a host
-//! against what a dome and a planned take need.
+//! It wires the capture engine (`lightstage_capture`) to the HTTP API
+//! (`lightstage_api`): [`service::DomeService`] implements the API's
+//! `CaptureService` over a rig. It also holds the capture node's server
+//! ([`node`]), the serve command's runner ([`serve_cmd`]), the daemons'
+//! settings ([`settings`]) and log lines ([`log`]). Only the daemon
+//! decides when a take is finished. [`doctor`] checks a host against what
+//! a dome and a planned take need.
 
 pub mod doctor;
-pub mod frame_clock;
 pub mod log;
 pub mod node;
 pub mod serve_cmd;
+pub mod service;
 pub mod settings;
-/// The take on disk lives in its own crate so the dataset tools read it too.
-pub use lightstage_take as take;
-pub mod capture;

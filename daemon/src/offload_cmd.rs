@@ -75,7 +75,7 @@ const NODE_POLL: std::time::Duration = std::time::Duration::from_millis(200);
 /// Returns the summary's `offload` object.
 pub(crate) fn finish_capture_offload(
     uploader: &S3Uploader,
-    rig: &lightstage_daemon::capture::rig::Rig,
+    rig: &lightstage_capture::rig::Rig,
     take_dir: &std::path::Path,
     take_id: &str,
 ) -> anyhow::Result<serde_json::Value> {
@@ -84,7 +84,7 @@ pub(crate) fn finish_capture_offload(
     if let (Some(link), Some(devices)) = (&rig.nodes, &rig.calibration.devices) {
         for (name, node) in &devices.nodes {
             let client =
-                lightstage_daemon::node::client::NodeClient::new(name, &node.url, &link.token);
+                lightstage_capture::node_client::NodeClient::new(name, &node.url, &link.token);
             let outcome = wait_node_offload(&client, take_id)?;
             nodes.insert(name.clone(), serde_json::to_value(&outcome)?);
             if !outcome.ok {
@@ -118,7 +118,7 @@ pub(crate) fn finish_capture_offload(
 /// is not offloading, or has never heard of the take, is an error, as is
 /// one silent for [`NODE_SILENCE`].
 fn wait_node_offload(
-    client: &lightstage_daemon::node::client::NodeClient,
+    client: &lightstage_capture::node_client::NodeClient,
     take_id: &str,
 ) -> anyhow::Result<lightstage_schemas::OffloadOutcome> {
     let mut last_answer = std::time::Instant::now();

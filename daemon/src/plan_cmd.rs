@@ -23,7 +23,7 @@ pub(crate) fn dome_sim(
         ..SimDomeSpec::default()
     });
     if let Some(url) = led_output {
-        lightstage_daemon::capture::dmx::patch_default(&mut dome, url).context("--led-output")?;
+        lightstage_capture::dmx::patch_default(&mut dome, url).context("--led-output")?;
     }
     let text = serde_json::to_string_pretty(&dome)?;
     std::fs::write(out, text + "\n").with_context(|| format!("--out {}", out.display()))?;

@@ -7,10 +7,10 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
-use lightstage_daemon::capture::rig::Rig;
-use lightstage_daemon::capture::service::DomeService;
+use lightstage_capture::rig::Rig;
 use lightstage_daemon::log;
 use lightstage_daemon::serve_cmd::{self, TokenChoice};
+use lightstage_daemon::service::DomeService;
 use lightstage_daemon::settings::{self, Flags, NodeLoss, Role, Settings};
 use std::collections::BTreeMap;
 
@@ -259,14 +259,14 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
             .as_ref()
             .is_some_and(|d| !d.nodes.is_empty())
     {
-        rig.nodes = Some(lightstage_daemon::capture::remote::NodeLink {
+        rig.nodes = Some(lightstage_capture::remote::NodeLink {
             token: daemon_token()?,
             on_loss: on_node_loss.policy(),
         });
     }
-    let options = lightstage_daemon::capture::RunOptions {
+    let options = lightstage_capture::RunOptions {
         software_trigger: settings.software_trigger.value,
-        ..lightstage_daemon::capture::RunOptions::default()
+        ..lightstage_capture::RunOptions::default()
     };
     let (service, interrupted) =
         DomeService::with_options(rig, &data, options).context("--data")?;

@@ -12,7 +12,7 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
-use lightstage_daemon::capture::{self, rig::Rig};
+use lightstage_capture::rig::Rig;
 use lightstage_schemas::NodeAssignment;
 
 /// How long a node process may take to listen.
@@ -137,7 +137,7 @@ pub(crate) fn start_for_rig(
     cameras: Option<Vec<u32>>,
     data_root: &Path,
     token: Option<&str>,
-    on_loss: capture::remote::NodeLossPolicy,
+    on_loss: lightstage_capture::remote::NodeLossPolicy,
     node_args: &[OsString],
 ) -> anyhow::Result<SimNodes> {
     let ids: Vec<u32> = match cameras {
@@ -158,7 +158,7 @@ pub(crate) fn start_for_rig(
             .to_string(),
     };
     let (nodes, map) = SimNodes::spawn(&assignment, data_root, &token, node_args)?;
-    let link = capture::remote::NodeLink { token, on_loss };
+    let link = lightstage_capture::remote::NodeLink { token, on_loss };
     rig.set_nodes(map, link).context("--nodes")?;
     Ok(nodes)
 }

@@ -583,18 +583,13 @@ fn a_day_at_1000_fps_reports_its_disk_needs_in_closed_form() {
     let per_frame: u64 = dome
         .cameras
         .iter()
-        .map(|c| {
-            lightstage_daemon::capture::rig::scaled_camera(
-                c,
-                lightstage_simulator::render::CI_SCALE,
-            )
-        })
+        .map(|c| lightstage_capture::rig::scaled_camera(c, lightstage_simulator::render::CI_SCALE))
         .map(|c| {
             u64::from(c.width) * u64::from(c.height) * c.pixel_format.bytes_per_pixel() as u64
                 + lightstage_take::INDEX_RECORD_BYTES
         })
         .sum();
-    let needed = per_frame * 86_400_000 + lightstage_daemon::capture::DISK_MARGIN_BYTES;
+    let needed = per_frame * 86_400_000 + lightstage_capture::DISK_MARGIN_BYTES;
     let c = check(&report, "disk.free");
     assert_eq!(c["status"], "fail", "{c}");
     assert!(

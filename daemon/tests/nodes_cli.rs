@@ -570,9 +570,9 @@ fn controller_service(
     url: &str,
     token: &str,
     data: &Path,
-) -> lightstage_daemon::capture::service::DomeService {
-    use lightstage_daemon::capture::remote::{NodeLink, NodeLossPolicy};
-    use lightstage_daemon::capture::rig::Rig;
+) -> lightstage_daemon::service::DomeService {
+    use lightstage_capture::remote::{NodeLink, NodeLossPolicy};
+    use lightstage_capture::rig::Rig;
     let dome = lightstage_schemas::DomeCalibration::simulated(&Default::default());
     let mut rig = Rig::open_sim(&dome, lightstage_simulator::render::CI_SCALE, 3_000_000).unwrap();
     let nodes = [(
@@ -591,7 +591,7 @@ fn controller_service(
         },
     )
     .unwrap();
-    lightstage_daemon::capture::service::DomeService::new(rig, data)
+    lightstage_daemon::service::DomeService::new(rig, data)
         .unwrap()
         .0
 }
@@ -661,8 +661,8 @@ fn a_node_that_refuses_the_token_is_refused_naming_it() {
 #[test]
 fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
     use lightstage_api::service::CaptureService;
-    use lightstage_daemon::capture::remote::{NodeLink, NodeLossPolicy};
-    use lightstage_daemon::capture::rig::Rig;
+    use lightstage_capture::remote::{NodeLink, NodeLossPolicy};
+    use lightstage_capture::rig::Rig;
     let _guard = ONE_DOME.lock().unwrap_or_else(|p| p.into_inner());
     let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
     let mut procs: Vec<(Child, String)> =
@@ -693,8 +693,7 @@ fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
     };
     rig.set_nodes(nodes, link).unwrap();
     let data = tempfile::tempdir().unwrap();
-    let (service, _) =
-        lightstage_daemon::capture::service::DomeService::new(rig, data.path()).unwrap();
+    let (service, _) = lightstage_daemon::service::DomeService::new(rig, data.path()).unwrap();
     let mut config = one_second_session();
     config.cameras = Some(cameras.clone());
     let created = service.create_session(config).unwrap();

@@ -540,8 +540,8 @@ fn shipped_udev_rules_give_the_rig_devices_to_the_lightstage_group() {
 /// `set_recv_buffer` call in the daemon must pass one of the named
 /// constants, so that a new size cannot slip past the sysctl unchecked.
 fn largest_recv_buffer_bytes() -> u64 {
-    use lightstage_daemon::capture::cameras::{GIGE_RECV_BUFFER_BYTES, GRAB_RECV_BUFFER_BYTES};
-    for file in ["daemon/src/camera_cmd.rs", "daemon/src/capture/cameras.rs"] {
+    use lightstage_capture::cameras::{GIGE_RECV_BUFFER_BYTES, GRAB_RECV_BUFFER_BYTES};
+    for file in ["daemon/src/camera_cmd.rs", "capture/src/cameras.rs"] {
         let text = read(&repo().join(file));
         let calls: Vec<&str> = text
             .split("set_recv_buffer(")
@@ -588,7 +588,7 @@ fn check_kernel_settings(sysctl: &str, modprobe: &str, tmpfiles: &str) {
     let usbfs_mb: u64 = mb.parse().unwrap();
     // cameras x buffers x frame bytes is held within POOL_BUDGET_BYTES (the
     // 4-buffer floor aside): e.g. 8 cameras of 2668x4096 Mono8.
-    use lightstage_daemon::capture::rig::{POOL_BUDGET_BYTES, camera_buffers};
+    use lightstage_capture::rig::{POOL_BUDGET_BYTES, camera_buffers};
     assert!(
         usbfs_mb << 20 >= POOL_BUDGET_BYTES,
         "usbfs_memory_mb {usbfs_mb}"

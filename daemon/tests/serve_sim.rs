@@ -253,7 +253,7 @@ fn stopping_a_planned_take_ends_it_aborted_and_it_cannot_start() {
 /// makes room.
 #[test]
 fn planned_takes_are_bounded_and_ending_one_makes_room() {
-    use lightstage_daemon::capture::service::MAX_PLANNED_TAKES;
+    use lightstage_daemon::service::MAX_PLANNED_TAKES;
     let data = tempfile::tempdir().unwrap();
     let daemon = serve(data.path());
     let all_cameras = json!({

@@ -37,16 +37,16 @@ pub fn expected_lit(lights: &[u32], levels: &[f32]) -> BTreeMap<u32, u16> {
 /// has triggered at least `after_frames` frames (never, when `None`).
 /// Returns the rig, the final status and every event.
 pub fn run_with_fault(
-    mut rig: lightstage_daemon::capture::rig::Rig,
-    planned: lightstage_daemon::capture::PlannedTake,
+    mut rig: lightstage_capture::rig::Rig,
+    planned: lightstage_capture::PlannedTake,
     after_frames: Option<u64>,
-    inject: impl FnOnce(&std::sync::Arc<lightstage_daemon::capture::RunControl>),
+    inject: impl FnOnce(&std::sync::Arc<lightstage_capture::RunControl>),
 ) -> (
-    lightstage_daemon::capture::rig::Rig,
+    lightstage_capture::rig::Rig,
     lightstage_schemas::TakeStatus,
     Vec<lightstage_schemas::ProgressEvent>,
 ) {
-    use lightstage_daemon::capture::{RunControl, RunOptions, run_take};
+    use lightstage_capture::{RunControl, RunOptions, run_take};
     use lightstage_schemas::ProgressEvent;
     let control = std::sync::Arc::new(RunControl::default());
     let (tx, rx) = std::sync::mpsc::channel::<ProgressEvent>();

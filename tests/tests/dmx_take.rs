@@ -5,8 +5,8 @@
 //! the image of its step's lights at the wire's 16-bit levels. Two takes in
 //! a row over sACN check that the fixture counts each take's edges anew.
 
-use lightstage_daemon::capture::dmx::patch_default;
-use lightstage_daemon::capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
+use lightstage_capture::dmx::patch_default;
+use lightstage_capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
 use lightstage_drivers::camera::PixelFormat as WireFormat;
 use lightstage_patterns::Plan;
 use lightstage_schemas::{

@@ -8,7 +8,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lightstage_daemon::capture::{
+use lightstage_capture::{
     RunControl, RunOptions, TakeLayout, camera_frame_bytes, plan_take_as,
     rig::{MAX_CAMERA_BUFFERS, Rig},
     run_take,

@@ -5,7 +5,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use lightstage_daemon::capture::{plan_take, rig::Rig};
+use lightstage_capture::{plan_take, rig::Rig};
 use lightstage_schemas::{
     CameraFrameStatus, DomeCalibration, EventKind, PatternKind, SimDomeSpec, TakeState, TakeStatus,
 };
@@ -261,7 +261,7 @@ fn a_full_disk_fails_the_take_and_keeps_the_frames_written_before() {
     let (rig, status, _) = run_with_fault(rig, planned, Some(90), move |_| {
         // Fill the disk to the last byte (the write itself ends in ENOSPC);
         // only the take's reserve is left to record how it ended.
-        let free = lightstage_daemon::capture::free_bytes(ballast.parent().unwrap()).unwrap();
+        let free = lightstage_capture::free_bytes(ballast.parent().unwrap()).unwrap();
         let _ = std::fs::write(&ballast, vec![0u8; free as usize + 4096]);
     });
     assert_eq!(status.state, TakeState::Failed, "{:?}", status.reason);
@@ -276,7 +276,7 @@ fn a_full_disk_fails_the_take_and_keeps_the_frames_written_before() {
 #[test]
 fn a_session_is_refused_while_a_device_is_gone_and_nothing_is_written() {
     use lightstage_api::service::{CaptureService, ServiceError};
-    use lightstage_daemon::capture::service::DomeService;
+    use lightstage_daemon::service::DomeService;
     let rig = rig();
     rig.sim().unwrap().lock().unwrap().leds.boards[5].unplug();
     let data = tempfile::tempdir().unwrap();

@@ -3,7 +3,7 @@
 //! control with heartbeat, GVSP streams, frames placed by block id and
 //! checked against their timestamps.
 
-use lightstage_daemon::capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
+use lightstage_capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
 use lightstage_patterns::Plan;
 use lightstage_schemas::{CameraFrameStatus, DomeCalibration, PatternKind, SimDomeSpec, TakeState};
 use lightstage_simulator::render::CI_SCALE;

@@ -2,7 +2,7 @@
 //! scale, in real time through the production drivers. Every frame on disk
 //! must be the one its step says, by the latched log and by the pixels.
 
-use lightstage_daemon::capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
+use lightstage_capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
 use lightstage_patterns::Plan;
 use lightstage_schemas::{CameraFrameStatus, DomeCalibration, PatternKind, SimDomeSpec, TakeState};
 use lightstage_simulator::render::CI_SCALE;

@@ -3,7 +3,7 @@
 //! image of its step's lights (sensor noise included, seeded per camera and
 //! trigger), and the image of the wrong step's lights differs measurably.
 
-use lightstage_daemon::capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
+use lightstage_capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
 use lightstage_drivers::camera::PixelFormat as WireFormat;
 use lightstage_drivers::led::protocol::level_code;
 use lightstage_patterns::Plan;

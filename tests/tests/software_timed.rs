@@ -2,7 +2,7 @@
 //! fires each frame, sets its LED levels (one broadcast per bus) and
 //! software-triggers the cameras.
 
-use lightstage_daemon::capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
+use lightstage_capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
 use lightstage_schemas::{CameraFrameStatus, DomeCalibration, PatternKind, SimDomeSpec, TakeState};
 use lightstage_simulator::render::CI_SCALE;
 use lightstage_simulator::u3v_camera::decode_test_image_index;

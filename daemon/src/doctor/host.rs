@@ -148,7 +148,7 @@ impl Host for RootHost {
     }
 
     fn free_bytes(&self, dir: &Path) -> Result<u64, String> {
-        crate::capture::free_bytes(dir).map_err(|e| e.to_string())
+        lightstage_capture::free_bytes(dir).map_err(|e| e.to_string())
     }
 
     fn write_probe(&self, dir: &Path, bytes: u64) -> Result<WriteProbe, String> {
@@ -160,7 +160,7 @@ impl Host for RootHost {
     }
 
     fn node_version(&self, name: &str, url: &str, token: &str) -> Result<String, String> {
-        crate::node::client::NodeClient::new(name, url, token)
+        lightstage_capture::node_client::NodeClient::new(name, url, token)
             .info(NODE_TIMEOUT)
             .map(|i| i.software_version)
             .map_err(|e| e.to_string())

@@ -151,8 +151,8 @@ pub struct Needs {
 }
 
 /// The figures the take needs: disk from the capture's own
-/// [`crate::capture::planned_bytes`], pools from
-/// [`crate::capture::rig::camera_buffers`], CPU from the measured GVSP
+/// [`lightstage_capture::planned_bytes`], pools from
+/// [`lightstage_capture::rig::camera_buffers`], CPU from the measured GVSP
 /// receive cost [`lightstage_doctor::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB`].
 pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
     let dome = inputs.dome;
@@ -167,22 +167,22 @@ pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
             });
         }
     }
-    let remote = crate::capture::remote::remote_cameras(dome);
+    let remote = lightstage_capture::remote::remote_cameras(dome);
     let local: Vec<u32> = inputs
         .cameras
         .iter()
         .copied()
         .filter(|c| !remote.contains_key(c))
         .collect();
-    let planned = crate::capture::planned_bytes(dome, &inputs.cameras, &local, inputs.frames)
+    let planned = lightstage_capture::planned_bytes(dome, &inputs.cameras, &local, inputs.frames)
         .map_err(|_| DoctorError::NoCameras)?;
     let frame_bytes = |id: &u32| {
         dome.camera(*id)
-            .map_or(0, crate::capture::camera_frame_bytes)
+            .map_or(0, lightstage_capture::camera_frame_bytes)
     };
     let local_frame_bytes: u64 = local.iter().map(frame_bytes).sum();
     let largest = local.iter().map(frame_bytes).max().unwrap_or(1);
-    let buffers = crate::capture::rig::camera_buffers(local.len(), largest) as u64;
+    let buffers = lightstage_capture::rig::camera_buffers(local.len(), largest) as u64;
     let u3v: Vec<u32> = local
         .iter()
         .copied()
@@ -201,7 +201,7 @@ pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
         .sum::<u64>() as f64
         * inputs.fps;
     Ok(Needs {
-        disk_bytes: planned.saturating_add(crate::capture::DISK_MARGIN_BYTES),
+        disk_bytes: planned.saturating_add(lightstage_capture::DISK_MARGIN_BYTES),
         write_bytes_per_s: local_frame_bytes as f64 * inputs.fps,
         usbfs_bytes: u3v.iter().map(|id| buffers * frame_bytes(id)).sum(),
         u3v_cameras: u3v.len(),
@@ -593,10 +593,10 @@ fn gige_checks(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Vec<Check
         if let Some(i) = iface {
             let e = per_iface.entry(i).or_default();
             e.0 += 1;
-            e.1 += crate::capture::camera_frame_bytes(cam);
+            e.1 += lightstage_capture::camera_frame_bytes(cam);
         }
     }
-    let packet = crate::capture::cameras::GIGE_PACKET_BYTES;
+    let packet = lightstage_capture::cameras::GIGE_PACKET_BYTES;
     for (iface, (_, frame_bytes)) in &per_iface {
         let net = format!("/sys/class/net/{iface}");
         out.push(checks::gige_mtu(
@@ -624,7 +624,7 @@ fn gige_checks(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Vec<Check
     }
     out.push(checks::rmem_max(
         read_num(host, "/proc/sys/net/core/rmem_max"),
-        crate::capture::cameras::GIGE_RECV_BUFFER_BYTES as u64,
+        lightstage_capture::cameras::GIGE_RECV_BUFFER_BYTES as u64,
     ));
     out
 }

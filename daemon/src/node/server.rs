@@ -22,13 +22,12 @@ use lightstage_schemas::{
     TakeManifest, TakeStatus,
 };
 
-use super::part::{AfterPart, PartControl, spawn_part};
-use crate::capture::{RunOptions, takes_root};
-use crate::take;
 use lightstage_api::error::{Failure, parse_json};
 use lightstage_api::service::ServiceError;
 use lightstage_api::token::Token;
 use lightstage_api::{check_bearer, check_take_id};
+use lightstage_capture::node_part::{AfterPart, PartControl, spawn_part};
+use lightstage_capture::{RunOptions, takes_root};
 use lightstage_store::offload::{OffloadJob, Offloader};
 
 /// Bodies larger than this are refused (an arm request carries the
@@ -77,13 +76,16 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 impl NodeState {
     /// A node storing its parts under `<data_dir>/takes`. Parts left
     /// unfinished by a previous run are marked `interrupted` first.
-    pub fn open(data_dir: &FsPath, token: Token) -> Result<(Self, Vec<String>), take::TakeError> {
+    pub fn open(
+        data_dir: &FsPath,
+        token: Token,
+    ) -> Result<(Self, Vec<String>), lightstage_take::TakeError> {
         let root = takes_root(data_dir);
-        std::fs::create_dir_all(&root).map_err(|e| take::TakeError::Io {
+        std::fs::create_dir_all(&root).map_err(|e| lightstage_take::TakeError::Io {
             path: root.clone(),
             source: e,
         })?;
-        let interrupted = take::mark_interrupted(&root)?;
+        let interrupted = lightstage_take::mark_interrupted(&root)?;
         let options = RunOptions {
             preview_interval: None,
             ..RunOptions::default()
@@ -177,14 +179,14 @@ async fn node_info(State(state): State<NodeState>) -> Response {
         .filter(|a| a.thread.is_some())
         .and_then(|a| a.control.run.status())
         .map(|s| s.write_bytes_per_s);
-    let disk = crate::capture::disk_space(&state.takes_root).ok();
+    let disk = lightstage_capture::disk_space(&state.takes_root).ok();
     json(
         StatusCode::OK,
         &NodeInfo {
             software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
             active_take: active,
             takes: state.takes_root.display().to_string(),
-            node_unix_ns: take::unix_now_ns(),
+            node_unix_ns: lightstage_take::unix_now_ns(),
             offload: state.offload.as_ref().map(|o| o.status()),
             free_bytes: disk.map(|d| d.0),
             total_bytes: disk.map(|d| d.1),
@@ -262,7 +264,7 @@ fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, F
     });
     match answer {
         Ok(Ok(armed)) => Ok(armed),
-        Ok(Err(e)) => Err(Failure::from(ServiceError::from(e))),
+        Ok(Err(e)) => Err(Failure::from(crate::service::service_error(e))),
         Err(_) => Err(Failure::from(ServiceError::Device {
             device: "cameras".into(),
             message: format!("not armed within {} s", ARM_TIMEOUT.as_secs()),
@@ -288,7 +290,7 @@ fn progress_of(
     cameras: &[u32],
     (last, tallies): (
         &std::collections::BTreeMap<u32, u64>,
-        &std::collections::BTreeMap<u32, crate::capture::journal::Tally>,
+        &std::collections::BTreeMap<u32, lightstage_capture::journal::Tally>,
     ),
     frames_journaled: u64,
 ) -> NodeProgress {
@@ -315,7 +317,7 @@ fn progress_of(
                 }
             })
             .collect(),
-        node_unix_ns: take::unix_now_ns(),
+        node_unix_ns: lightstage_take::unix_now_ns(),
         outcome: None,
     }
 }
@@ -351,7 +353,7 @@ fn progress_from_disk(state: &NodeState, take_id: &str) -> Result<NodeProgress, 
                 frames_mismatched: 0,
             })
             .collect(),
-        node_unix_ns: take::unix_now_ns(),
+        node_unix_ns: lightstage_take::unix_now_ns(),
         outcome: o,
     })
 }

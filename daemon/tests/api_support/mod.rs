@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use lightstage_api::service::{CaptureService, PreviewFrame, ServiceError};
 use lightstage_api::{ApiConfig, Token};
-use lightstage_daemon::capture::CaptureError;
+use lightstage_capture::CaptureError;
 use lightstage_schemas::{
     CameraCondition, CameraCounters, DeviceHealth, DomeCalibration, DomeHealth, DomeLayout,
     DomeStep, MetricsSnapshot, PixelFormat, ProgressEvent, SegmentMark, SessionConfig,
@@ -193,7 +193,7 @@ impl CaptureService for FakeService {
         }
         // Plan errors reach the API as the pipeline maps them.
         let plan = lightstage_patterns::Plan::new(&self.dome, &config)
-            .map_err(|e| ServiceError::from(CaptureError::from(e)))?;
+            .map_err(|e| lightstage_daemon::service::service_error(CaptureError::from(e)))?;
         let summary = plan.summarize().map_err(|e| ServiceError::Invalid {
             field: "(session)".into(),
             limit: None,
@@ -378,11 +378,11 @@ impl CaptureService for FakeService {
     }
 
     fn layout(&self) -> DomeLayout {
-        lightstage_daemon::capture::view::layout("fake", &self.dome)
+        lightstage_capture::view::layout("fake", &self.dome)
     }
 
     fn dome_step(&self) -> DomeStep {
-        lightstage_daemon::capture::view::idle_step()
+        lightstage_capture::view::idle_step()
     }
 
     fn take_cameras(&self, take_id: &str) -> Result<TakeCameras, ServiceError> {

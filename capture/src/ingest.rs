@@ -17,30 +17,10 @@ use lightstage_drivers::thread::{SpawnError, spawn_with};
 use lightstage_schemas::CameraFrameStatus;
 
 use super::camera_loop::{CameraLoop, camera_loop};
+use super::frames::{FrameReport, Runners, WriteJob, thread_cpu_ns};
 use super::journal::{Journal, Settle};
 use super::{Fault, Previews, RunOptions};
-use crate::take::{CameraFile, FrameIndex, TakeError, TakeWriter};
-
-/// What the journal hears about one camera's frame of one step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct FrameReport {
-    pub camera: u32,
-    pub frame: u64,
-    pub status: CameraFrameStatus,
-}
-
-/// A frame on its way to a writer.
-#[derive(Debug)]
-pub struct WriteJob {
-    /// Index of the camera in the take's camera list (and in `files`).
-    pub camera_index: usize,
-    pub camera: u32,
-    /// What the journal hears once the frame is on disk.
-    pub status: CameraFrameStatus,
-    pub slot: u64,
-    pub index: FrameIndex,
-    pub frame: Frame,
-}
+use lightstage_take::{CameraFile, FrameIndex, TakeError, TakeWriter};
 
 /// Everything [`Writers::start`] needs.
 #[derive(Debug)]
@@ -138,13 +118,6 @@ impl Writers {
             let _ = t.join();
         }
     }
-}
-
-/// CPU time the calling thread has used, ns (0 if the clock is missing).
-pub(crate) fn thread_cpu_ns() -> u64 {
-    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
-        .map(|t| t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64)
-        .unwrap_or(0)
 }
 
 /// Most frames of one camera written in one system call.
@@ -286,7 +259,7 @@ pub(crate) struct Ingest {
 
 /// What [`Ingest::start`] needs.
 pub(crate) struct IngestSetup<'a> {
-    pub(crate) runners: super::run::Runners,
+    pub(crate) runners: Runners,
     pub(crate) writer: &'a TakeWriter,
     pub(crate) buffers: usize,
     pub(crate) frames: u64,
@@ -296,7 +269,7 @@ pub(crate) struct IngestSetup<'a> {
 }
 
 /// The cameras come back when the writers cannot start.
-pub(crate) type StartFailure = (String, super::run::Runners);
+pub(crate) type StartFailure = (String, Runners);
 
 impl Ingest {
     /// Starts the writers, then each camera's acquisition and thread.

@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 
 use lightstage_schemas::{CameraFrameStatus, StepRecord};
 
-use super::ingest::FrameReport;
-use crate::take::{TakeError, TakeWriter};
+use super::frames::FrameReport;
+use lightstage_take::{TakeError, TakeWriter};
 
 /// Step statuses collected until a step can be journaled.
 pub(crate) struct PendingStep {
@@ -24,10 +24,10 @@ pub(crate) struct Settle {
 
 /// One camera's journaled frames, by status.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub(crate) struct Tally {
-    pub(crate) ok: u64,
-    pub(crate) missing: u64,
-    pub(crate) mismatched: u64,
+pub struct Tally {
+    pub ok: u64,
+    pub missing: u64,
+    pub mismatched: u64,
 }
 
 impl Tally {

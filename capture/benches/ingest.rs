@@ -3,7 +3,7 @@
 //! frame bytes: see `docs/ARCHITECTURE.md`; the one copy site, previews on
 //! request, is counted by `RunControl::preview_copies`.)
 //!
-//! `cargo bench -p lightstage-daemon --bench ingest` (add `-- --soak-seconds N`
+//! `cargo bench -p lightstage-capture --bench ingest` (add `-- --soak-seconds N`
 //! for a longer soak; default 30). Writes into a temporary directory under
 //! `$LIGHTSTAGE_BENCH_DIR` (default: the system temp directory). `-- --quick`
 //! shrinks every case (fewer frames, one run, a 3 s soak) to check
@@ -17,14 +17,15 @@ use std::sync::atomic::AtomicU64;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use lightstage_daemon::capture::ingest::{WriteJob, WriterSetup, Writers};
-use lightstage_daemon::capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
-use lightstage_daemon::take::{FrameIndex, FrameSlot, TakeWriter};
+use lightstage_capture::frames::WriteJob;
+use lightstage_capture::ingest::{WriterSetup, Writers};
+use lightstage_capture::{RunControl, RunOptions, plan_take, rig::Rig, run_take};
 use lightstage_drivers::camera::Frame;
 use lightstage_schemas::{
     CameraFrameStatus, DomeCalibration, PatternKind, PatternSpec, ProgressEvent, SessionConfig,
     SimDomeSpec, TakeLength,
 };
+use lightstage_take::{FrameIndex, FrameSlot, TakeWriter};
 
 struct Case {
     name: &'static str,
@@ -60,7 +61,7 @@ fn dome(case: &Case) -> DomeCalibration {
         ..SimDomeSpec::default()
     });
     for c in &mut dome.cameras {
-        *c = lightstage_daemon::capture::rig::scaled_camera(c, case.scale);
+        *c = lightstage_capture::rig::scaled_camera(c, case.scale);
     }
     dome
 }

@@ -15,8 +15,7 @@ use lightstage_schemas::{
 };
 
 use super::CaptureError;
-use crate::node::client::{NodeClient, NodeError};
-use crate::take;
+use crate::node_client::{NodeClient, NodeError};
 
 /// Heartbeats to each node this often.
 pub const HEARTBEAT_INTERVAL: Duration = Duration::from_millis(100);
@@ -421,11 +420,11 @@ impl Beat {
         let mut next = Instant::now();
         while !self.stop.load(Ordering::SeqCst) {
             let triggered = self.triggered.load(Ordering::SeqCst);
-            let sent = take::unix_now_ns();
+            let sent = lightstage_take::unix_now_ns();
             let answer = self
                 .client
                 .heartbeat(&self.take_id, triggered, HEARTBEAT_TIMEOUT);
-            let received = take::unix_now_ns();
+            let received = lightstage_take::unix_now_ns();
             if self.record(triggered, sent, received, answer) {
                 return;
             }
@@ -479,7 +478,7 @@ pub fn remote_cameras(dome: &DomeCalibration) -> BTreeMap<u32, String> {
 }
 
 /// A client for every node of the rig's calibration, with its URL.
-pub(crate) fn node_clients(rig: &super::rig::Rig) -> Vec<(NodeClient, String)> {
+pub fn node_clients(rig: &super::rig::Rig) -> Vec<(NodeClient, String)> {
     let (Some(link), Some(devices)) = (&rig.nodes, &rig.calibration.devices) else {
         return Vec::new();
     };
@@ -494,7 +493,7 @@ pub(crate) fn node_clients(rig: &super::rig::Rig) -> Vec<(NodeClient, String)> {
 const STORAGE_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// Every node's disk, asked of all at once.
-pub(crate) fn node_storage(nodes: &[(NodeClient, String)]) -> Vec<lightstage_schemas::NodeStorage> {
+pub fn node_storage(nodes: &[(NodeClient, String)]) -> Vec<lightstage_schemas::NodeStorage> {
     on_each(nodes, |_, (c, url)| {
         let answer = c.info(STORAGE_TIMEOUT);
         let info = answer.as_ref().ok();

@@ -18,10 +18,10 @@ use lightstage_schemas::{
 use lightstage_simulator::latched::LatchedLog;
 use tokio::sync::broadcast;
 
-use super::rig::Rig;
-use super::{CaptureError, PlannedTake, RunControl, RunOptions, plan_take, run_take};
-use crate::take::{self, TakeReader};
 use lightstage_api::service::{CaptureService, PreviewFrame, ServiceError};
+use lightstage_capture::rig::Rig;
+use lightstage_capture::{CaptureError, PlannedTake, RunControl, RunOptions, plan_take, run_take};
+use lightstage_take::TakeReader;
 
 /// Events kept for a slow SSE subscriber before it lags.
 pub const EVENT_BUFFER: usize = 1024;
@@ -36,36 +36,36 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// planning and never starting.
 pub const MAX_PLANNED_TAKES: usize = 8;
 
-impl From<CaptureError> for ServiceError {
-    fn from(e: CaptureError) -> Self {
-        match e {
-            CaptureError::Invalid {
+/// What the API answers for a capture error (the orphan rule keeps this
+/// a function: neither type is the daemon's).
+pub fn service_error(e: CaptureError) -> ServiceError {
+    match e {
+        CaptureError::Invalid {
+            field,
+            limit,
+            message,
+        } => ServiceError::Invalid {
+            field,
+            limit: Some(limit),
+            message,
+        },
+        CaptureError::Plan(m) => {
+            // Plan errors name their field in backticks: `pattern.k`: ...
+            let field = m
+                .split('`')
+                .nth(1)
+                .filter(|f| !f.contains(' '))
+                .unwrap_or("config")
+                .to_owned();
+            ServiceError::Invalid {
                 field,
-                limit,
-                message,
-            } => ServiceError::Invalid {
-                field,
-                limit: Some(limit),
-                message,
-            },
-            CaptureError::Plan(m) => {
-                // Plan errors name their field in backticks: `pattern.k`: ...
-                let field = m
-                    .split('`')
-                    .nth(1)
-                    .filter(|f| !f.contains(' '))
-                    .unwrap_or("config")
-                    .to_owned();
-                ServiceError::Invalid {
-                    field,
-                    limit: None,
-                    message: m,
-                }
+                limit: None,
+                message: m,
             }
-            CaptureError::Device { device, message } => ServiceError::Device { device, message },
-            CaptureError::Disk(m) => ServiceError::InsufficientStorage(m),
-            CaptureError::Conflict(m) => ServiceError::Conflict(m),
         }
+        CaptureError::Device { device, message } => ServiceError::Device { device, message },
+        CaptureError::Disk(m) => ServiceError::InsufficientStorage(m),
+        CaptureError::Conflict(m) => ServiceError::Conflict(m),
     }
 }
 
@@ -105,7 +105,7 @@ struct Inner {
     latched: Option<Arc<LatchedLog>>,
     /// A client for each capture node, for their disks (the rig is lent
     /// to the take while it runs).
-    nodes: Vec<(crate::node::client::NodeClient, String)>,
+    nodes: Vec<(lightstage_capture::node_client::NodeClient, String)>,
 }
 
 /// Called on a take's control thread once its final state is on disk, with
@@ -153,13 +153,13 @@ impl DomeService {
         data_dir: &Path,
         run_options: RunOptions,
     ) -> Result<(Self, Vec<String>), CaptureError> {
-        let takes_root = super::takes_root(data_dir);
+        let takes_root = lightstage_capture::takes_root(data_dir);
         std::fs::create_dir_all(&takes_root)
             .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
-        let interrupted = take::mark_interrupted(&takes_root)?;
+        let interrupted = lightstage_take::mark_interrupted(&takes_root)?;
         let (events, _) = broadcast::channel(EVENT_BUFFER);
         let latched = rig.sim().map(|sim| Arc::clone(&lock(&sim).leds.log));
-        let nodes = super::remote::node_clients(&rig);
+        let nodes = lightstage_capture::remote::node_clients(&rig);
         Ok((
             Self {
                 inner: Arc::new(Inner {
@@ -249,7 +249,10 @@ fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<
     let end = take.manifest.frames_journaled.max(triggered.unwrap_or(0));
     let frame = (end.saturating_sub(PREVIEW_LOOKBACK_FRAMES)..end)
         .rev()
-        .find(|f| file.index(*f).is_ok_and(|i| i.slot == take::FrameSlot::Ok))?;
+        .find(|f| {
+            file.index(*f)
+                .is_ok_and(|i| i.slot == lightstage_take::FrameSlot::Ok)
+        })?;
     let mut pixels = vec![0u8; usize::try_from(file.frame_bytes()).ok()?];
     file.read_frame(frame, &mut pixels).ok()?;
     Some(PreviewFrame {
@@ -342,11 +345,13 @@ impl CaptureService for DomeService {
             }
             // Every capture node answers with the token, or no take is written.
             if let Some(link) = &rig.nodes {
-                super::remote::check_nodes(&rig.calibration, link)?;
+                lightstage_capture::remote::check_nodes(&rig.calibration, link)
+                    .map_err(service_error)?;
             }
         }
         self.room_to_plan()?;
-        let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)?;
+        let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)
+            .map_err(service_error)?;
         // Checked again: another request may have planned meanwhile.
         if let Err(e) = self.room_to_plan() {
             let _ = planned
@@ -595,7 +600,7 @@ impl CaptureService for DomeService {
     }
 
     fn layout(&self) -> DomeLayout {
-        super::view::layout(&self.inner.label, &self.inner.calibration)
+        lightstage_capture::view::layout(&self.inner.label, &self.inner.calibration)
     }
 
     fn dome_step(&self) -> DomeStep {
@@ -603,10 +608,12 @@ impl CaptureService for DomeService {
             .as_ref()
             .map(|a| (a.take_id.clone(), Arc::clone(&a.control)));
         match active {
-            Some((take_id, control)) => {
-                super::view::current_step(&take_id, control.live(), self.inner.latched.as_deref())
-            }
-            None => super::view::idle_step(),
+            Some((take_id, control)) => lightstage_capture::view::current_step(
+                &take_id,
+                control.live(),
+                self.inner.latched.as_deref(),
+            ),
+            None => lightstage_capture::view::idle_step(),
         }
     }
 
@@ -622,7 +629,7 @@ impl CaptureService for DomeService {
             });
         }
         if let Some(p) = lock(&self.inner.planned).get(take_id) {
-            let nodes = super::remote::remote_cameras(&self.inner.calibration);
+            let nodes = lightstage_capture::remote::remote_cameras(&self.inner.calibration);
             let m = p.writer.manifest();
             return Ok(TakeCameras {
                 take_id: m.take_id.clone(),
@@ -645,8 +652,8 @@ impl CaptureService for DomeService {
 
     fn storage(&self) -> Result<StorageStatus, ServiceError> {
         let root = &self.inner.takes_root;
-        let (free_bytes, total_bytes) =
-            super::disk_space(root).map_err(|e| ServiceError::Internal(e.to_string()))?;
+        let (free_bytes, total_bytes) = lightstage_capture::disk_space(root)
+            .map_err(|e| ServiceError::Internal(e.to_string()))?;
         let active = lock(&self.inner.active)
             .as_ref()
             .map(|a| (a.take_id.clone(), a.control.status()));
@@ -660,7 +667,7 @@ impl CaptureService for DomeService {
             total_bytes,
             write_bytes_per_s,
             take_id,
-            nodes: super::remote::node_storage(&self.inner.nodes),
+            nodes: lightstage_capture::remote::node_storage(&self.inner.nodes),
         })
     }
 

@@ -20,17 +20,20 @@ mod camera_loop;
 pub mod cameras;
 pub mod dmx;
 pub mod fps;
+pub mod frame_clock;
+pub mod frames;
 pub mod ingest;
-pub(crate) mod journal;
+pub mod journal;
 mod leds;
 mod lights;
 pub mod live;
+pub mod node_client;
+pub mod node_part;
 pub mod remote;
 pub mod rig;
-pub(crate) mod run;
-pub mod service;
+mod run;
 pub mod view;
-pub(crate) mod walker;
+mod walker;
 
 pub use run::run_take;
 
@@ -43,8 +46,8 @@ use std::time::{Duration, Instant};
 use lightstage_patterns::{Plan, PlanError};
 use lightstage_schemas::{PlanSummary, SessionConfig, TakeManifest, TakeState, TakeStatus};
 
-use crate::take::{self, TakeError, TakeWriter};
 use cameras::Geometry;
+use lightstage_take::{TakeError, TakeWriter};
 
 /// Why a take could not be planned, armed or run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -123,7 +126,7 @@ const GIVE_UP_AFTER_END: Duration = Duration::from_secs(30);
 
 /// A take id from the wall clock: sortable, unique per second and rig.
 pub fn new_take_id() -> String {
-    let ns = take::unix_now_ns();
+    let ns = lightstage_take::unix_now_ns();
     static SEQ: AtomicU64 = AtomicU64::new(0);
     let n = SEQ.fetch_add(1, Ordering::Relaxed);
     let secs = ns / 1_000_000_000;
@@ -215,7 +218,7 @@ pub fn plan_take_as(
     }
     // The plan's own warnings (the acknowledged flash among them), once.
     let warnings = summary.warnings.clone();
-    let now = take::unix_now_ns();
+    let now = lightstage_take::unix_now_ns();
     let manifest = TakeManifest {
         schema_version: lightstage_schemas::SCHEMA_VERSION,
         take_id: layout.take_id.clone().unwrap_or_else(new_take_id),
@@ -270,7 +273,7 @@ pub fn planned_bytes(
             message: format!("camera {id} is not in the dome"),
         })?;
         if local.contains(id) {
-            bytes_per_frame += camera_frame_bytes(cam) + take::INDEX_RECORD_BYTES;
+            bytes_per_frame += camera_frame_bytes(cam) + lightstage_take::INDEX_RECORD_BYTES;
         }
     }
     Ok(bytes_per_frame.saturating_mul(frames))

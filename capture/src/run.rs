@@ -17,6 +17,7 @@ use lightstage_schemas::{
 
 use super::cameras::{CameraRunner, CameraSettings};
 use super::fps::FpsMeter;
+use super::frames::Runners;
 use super::ingest::{Ingest, IngestSetup};
 use super::journal::Settle;
 use super::lights::{Fired, Lights};
@@ -28,10 +29,7 @@ use super::{
     CaptureError, Fault, GIVE_UP_AFTER_END, MISSING_AFTER, MISSING_AFTER_FRAMES, PlannedTake,
     RunControl, RunOptions,
 };
-use crate::take::{self, TakeError, TakeWriter};
-
-/// Cameras armed for a take, by id.
-pub(crate) type Runners = Vec<(u32, Box<dyn CameraRunner>)>;
+use lightstage_take::{TakeError, TakeWriter};
 
 /// Arms each camera (`open` opens it): exposure, gain and trigger set, and
 /// the geometry it reports checked against the calibration. On failure
@@ -83,7 +81,7 @@ pub(crate) fn arm_cameras(
 pub(crate) fn take_buffers(writer: &TakeWriter, cameras: &[u32]) -> usize {
     let largest_frame = cameras
         .iter()
-        .filter_map(|id| take::frame_bytes(writer.manifest(), *id))
+        .filter_map(|id| lightstage_take::frame_bytes(writer.manifest(), *id))
         .max()
         .unwrap_or(1);
     rig::camera_buffers(cameras.len(), largest_frame)
@@ -778,7 +776,7 @@ fn store_parts(dir: &str, parts: &lightstage_schemas::TakeParts) -> Result<(), T
         path: path.clone(),
         message: e.to_string(),
     })?;
-    take::write_atomic(&path, &text)
+    lightstage_take::write_atomic(&path, &text)
 }
 
 /// The nodes' side of a pass: the trigger count out, losses and counters

@@ -1,8 +1,8 @@
 //! Lateness of the software-timed frame clock, p50 and p99, at 90 and
 //! 1000 fps. Report only: VMs here pause for up to ~190 ms, so the tails are
-//! noise. `cargo bench -p lightstage-daemon --bench frame_clock`.
+//! noise. `cargo bench -p lightstage-capture --bench frame_clock`.
 
-use lightstage_daemon::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime};
+use lightstage_capture::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime};
 
 fn percentile(sorted: &[u64], p: f64) -> u64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]

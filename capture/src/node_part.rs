@@ -13,12 +13,12 @@ use std::time::{Duration, Instant};
 
 use lightstage_schemas::{FpsSource, NodeArmRequest, NodeArmed, TakeState, TakeStatus};
 
-use crate::capture::cameras::CameraSettings;
-use crate::capture::ingest::{Ingest, IngestSetup};
-use crate::capture::rig::open_camera_by_uri;
-use crate::capture::run::{Run, arm_cameras, take_buffers};
-use crate::capture::walker::Walker;
-use crate::capture::{CaptureError, Fault, RunControl, RunOptions, TakeLayout, plan_take_as};
+use crate::cameras::CameraSettings;
+use crate::ingest::{Ingest, IngestSetup};
+use crate::rig::open_camera_by_uri;
+use crate::run::{Run, arm_cameras, take_buffers};
+use crate::walker::Walker;
+use crate::{CaptureError, Fault, RunControl, RunOptions, TakeLayout, plan_take_as};
 
 /// How long a node waits for the controller's heartbeat before it fails
 /// its part: the controller is gone, and nothing else would end the take.
@@ -37,7 +37,7 @@ pub struct PartControl {
     /// as of the last share (every [`SHARE_EVERY`]).
     last_frames: Mutex<BTreeMap<u32, u64>>,
     /// Each camera's journaled frames by status, as of the last share.
-    tallies: Mutex<BTreeMap<u32, crate::capture::journal::Tally>>,
+    tallies: Mutex<BTreeMap<u32, crate::journal::Tally>>,
     frames_journaled: AtomicU64,
 }
 
@@ -71,7 +71,8 @@ impl PartControl {
         lock(&self.last_frames).clone()
     }
 
-    pub(crate) fn tallies(&self) -> BTreeMap<u32, crate::capture::journal::Tally> {
+    /// Each camera's journaled frames by status, as of the last share.
+    pub fn tallies(&self) -> BTreeMap<u32, crate::journal::Tally> {
         lock(&self.tallies).clone()
     }
 
@@ -80,7 +81,7 @@ impl PartControl {
         self.frames_journaled.load(Ordering::SeqCst)
     }
 
-    fn share(&self, journal: &crate::capture::journal::Journal) {
+    fn share(&self, journal: &crate::journal::Journal) {
         lock(&self.last_frames).clone_from(&journal.newest);
         *lock(&self.tallies) = journal
             .cameras

@@ -10,9 +10,9 @@ use lightstage_drivers::camera::Frame;
 use lightstage_schemas::CameraFrameStatus;
 
 use super::cameras::{CameraRunner, Geometry};
-use super::ingest::{FrameReport, WriteJob};
+use super::frames::{FrameReport, WriteJob};
 use super::{Fault, LatestFrame, Previews};
-use crate::take::{FrameIndex, FrameSlot};
+use lightstage_take::{FrameIndex, FrameSlot};
 
 pub(crate) struct CameraLoop {
     pub(crate) id: u32,
@@ -167,7 +167,7 @@ pub(crate) fn camera_loop(mut c: CameraLoop) {
     }
     let _ = c.runner.stop();
     c.cpu_ns
-        .fetch_add(super::ingest::thread_cpu_ns(), Ordering::Relaxed);
+        .fetch_add(super::frames::thread_cpu_ns(), Ordering::Relaxed);
     let st = c.runner.stats();
     if std::env::var_os("LIGHTSTAGE_DEBUG").is_some() {
         eprintln!("camera {}: {st:?}", c.id);
