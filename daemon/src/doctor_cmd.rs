@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
-use lightstage_daemon::doctor::{self, Inputs, Report, RootHost, Status};
+use lightstage_doctor::{Inputs, Report, RootHost, Status};
 
 use crate::{PatternArg, ScheduleArgs, parse_fps, parse_seconds};
 
@@ -92,7 +92,7 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
         token: node_token(args),
         write_test_bytes: args.write_test_mib << 20,
     };
-    let report = doctor::run(&RootHost::new(&args.root), &inputs)?;
+    let report = lightstage_doctor::run(&RootHost::new(&args.root), &inputs)?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     if args.json {

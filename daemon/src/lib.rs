@@ -6,10 +6,8 @@
 //! `CaptureService` over a rig. It also holds the capture node's server
 //! ([`node`]), the serve command's runner ([`serve_cmd`]), the daemons'
 //! settings ([`settings`]) and log lines ([`log`]). Only the daemon
-//! decides when a take is finished. [`doctor`] checks a host against what
-//! a dome and a planned take need.
+//! decides when a take is finished.
 
-pub mod doctor;
 pub mod log;
 pub mod node;
 pub mod serve_cmd;

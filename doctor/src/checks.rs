@@ -7,7 +7,7 @@ use super::{Check, Status};
 /// The highest fraction of a link or of the CPUs a take may fill before
 /// the check warns: the same headroom the node planner keeps
 /// (`nodes_plan::capacity::FILL_FRACTION`).
-pub const FILL_FRACTION: f64 = lightstage_doctor::nodes_plan::capacity::FILL_FRACTION;
+pub const FILL_FRACTION: f64 = crate::nodes_plan::capacity::FILL_FRACTION;
 
 /// A device node's owner, group and mode bits.
 #[derive(Debug, Clone, PartialEq, Eq)]
