@@ -11,7 +11,7 @@ use lightstage_store::S3Url;
 use lightstage_store::dest::S3Dest;
 use lightstage_take::MultiPartTake;
 
-use crate::take_cmd::PartArgs;
+use crate::commands::take::PartArgs;
 
 /// A take's or an output's address as given on the command line.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -541,7 +541,7 @@ fn shipped_udev_rules_give_the_rig_devices_to_the_lightstage_group() {
 /// constants, so that a new size cannot slip past the sysctl unchecked.
 fn largest_recv_buffer_bytes() -> u64 {
     use lightstage_capture::cameras::{GIGE_RECV_BUFFER_BYTES, GRAB_RECV_BUFFER_BYTES};
-    for file in ["daemon/src/camera_cmd.rs", "capture/src/cameras.rs"] {
+    for file in ["daemon/src/commands/camera.rs", "capture/src/cameras.rs"] {
         let text = read(&repo().join(file));
         let calls: Vec<&str> = text
             .split("set_recv_buffer(")

@@ -1,33 +1,32 @@
-//! `lightstage dome sim` and `lightstage plan`.
+//! `lightstage plan`.
 
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use clap::{Args, ValueEnum};
 use lightstage_patterns::{Plan, PlanError, preview};
 use lightstage_schemas::{
     DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, TakeLength,
 };
 
-use crate::{FormatArg, PatternArg, PlanArgs, ScheduleArgs};
+use super::args::{PatternArg, ScheduleArgs};
 
-pub(crate) fn dome_sim(
-    lights: u32,
-    cameras: u32,
-    led_output: Option<&str>,
-    out: &Path,
-) -> anyhow::Result<()> {
-    let mut dome = DomeCalibration::simulated(&SimDomeSpec {
-        lights,
-        cameras,
-        ..SimDomeSpec::default()
-    });
-    if let Some(url) = led_output {
-        lightstage_capture::dmx::patch_default(&mut dome, url).context("--led-output")?;
-    }
-    let text = serde_json::to_string_pretty(&dome)?;
-    std::fs::write(out, text + "\n").with_context(|| format!("--out {}", out.display()))?;
-    Ok(())
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum FormatArg {
+    Jsonl,
+    Summary,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PlanArgs {
+    #[command(flatten)]
+    pub(crate) schedule: ScheduleArgs,
+    #[arg(long, value_enum, default_value_t = FormatArg::Summary)]
+    pub(crate) format: FormatArg,
+    /// Write a PNG preview of the strata, groups and first frames.
+    #[arg(long)]
+    pub(crate) preview: Option<PathBuf>,
 }
 
 /// `--dome sim` or a calibration file.

@@ -7,7 +7,7 @@ use clap::Args;
 use lightstage_capture::{RunControl, RunOptions, rig::Rig};
 use lightstage_schemas::{PatternKind, PatternSpec, ProgressEvent, SessionConfig, TakeLength};
 
-use crate::PatternArg;
+use crate::commands::args::PatternArg;
 
 /// Default LED bus baud rate of the simulated dome.
 pub(crate) const SIM_BAUD: u32 = 3_000_000;
@@ -25,9 +25,9 @@ pub(crate) struct CaptureArgs {
     #[arg(long, value_enum)]
     pattern: PatternArg,
     /// Length of the take in seconds.
-    #[arg(long, value_parser = crate::parse_seconds, allow_negative_numbers = true)]
+    #[arg(long, value_parser = crate::commands::args::parse_seconds, allow_negative_numbers = true)]
     seconds: f64,
-    #[arg(long, default_value_t = 90.0, value_parser = crate::parse_fps)]
+    #[arg(long, default_value_t = 90.0, value_parser = crate::commands::args::parse_fps)]
     fps: f64,
     /// Comma-separated camera ids, or `all`.
     #[arg(long, default_value = "all")]
@@ -50,11 +50,11 @@ pub(crate) struct CaptureArgs {
     software_trigger: bool,
     /// With --sim: the simulator's resolution scale (default: the CI scale,
     /// 1/64). Without --sim it is an error, not ignored.
-    #[arg(long, value_parser = crate::render_cmd::parse_scale)]
+    #[arg(long, value_parser = crate::commands::render::parse_scale)]
     scale: Option<f64>,
     /// With --sim: a device fault, repeatable (grammar: docs/simulator.md),
     /// e.g. `camera-drop=3:0.1`, `led-bus-unplug=2@1.5`, `sync-rate-ppm=-500`.
-    #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::parse_sim_fault)]
+    #[arg(long = "sim-fault", value_name = "SPEC", requires = "sim", value_parser = crate::commands::args::parse_sim_fault)]
     sim_fault: Vec<lightstage_simulator::faults::SimFault>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -83,7 +83,7 @@ pub(crate) struct CaptureArgs {
     /// With --offload the take is pushed once it ends (with --nodes, each
     /// node pushes its part, and this process its own files once they have).
     #[command(flatten)]
-    offload: crate::offload_cmd::OffloadArgs,
+    offload: crate::commands::offload::OffloadArgs,
 }
 
 /// `--on-node-loss`.
@@ -155,7 +155,7 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let cameras = parse_cameras(&args.cameras)?;
     let config = session_config(&args.pattern, args.seconds, args.fps, cameras, args.seed);
     let mut rig = if args.sim {
-        let dome = crate::plan_cmd::load_dome(
+        let dome = crate::commands::plan::load_dome(
             &args
                 .dome
                 .as_ref()
@@ -167,7 +167,7 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         Rig::open_sim_with_faults(&dome, scale, SIM_BAUD, render, &faults).context("--sim")?
     } else {
         let path = args.dome.as_ref().context("--dome or --sim is required")?;
-        let dome = crate::plan_cmd::load_dome(&path.display().to_string())?;
+        let dome = crate::commands::plan::load_dome(&path.display().to_string())?;
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
     if args.gige {
@@ -302,7 +302,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let mut offload_error = None;
     if let Some(uploader) = &uploader {
         let dir = std::path::Path::new(&status.take);
-        match crate::offload_cmd::finish_capture_offload(uploader, &rig, dir, &status.take_id) {
+        match crate::commands::offload::finish_capture_offload(uploader, &rig, dir, &status.take_id)
+        {
             Ok(v) => summary["offload"] = v,
             Err(e) => {
                 summary["offload"] = serde_json::json!({ "error": format!("{e:#}") });

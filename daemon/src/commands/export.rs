@@ -4,7 +4,7 @@
 use std::sync::Mutex;
 
 use crate::address::{Address, export_dest, open_take};
-use crate::take_cmd::PartArgs;
+use crate::commands::take::PartArgs;
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use lightstage_dataset::dest::ExportDest;

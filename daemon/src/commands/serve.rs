@@ -37,7 +37,7 @@ pub(crate) struct ServeArgs {
     software_trigger: bool,
     /// With --sim: the simulator's resolution scale (default: the CI scale,
     /// 1/64). Without --sim it is an error, not ignored.
-    #[arg(long, value_parser = crate::render_cmd::parse_scale)]
+    #[arg(long, value_parser = crate::commands::render::parse_scale)]
     scale: Option<f64>,
     /// With --sim: a device fault, repeatable (grammar: docs/simulator.md).
     #[arg(long = "sim-fault", value_name = "SPEC", value_parser = check_sim_fault)]
@@ -45,7 +45,7 @@ pub(crate) struct ServeArgs {
     /// What a take does when a capture node (`devices.nodes`) stops
     /// answering (default: continue).
     #[arg(long, value_enum)]
-    on_node_loss: Option<crate::capture_cmd::NodeLossArg>,
+    on_node_loss: Option<crate::commands::capture::NodeLossArg>,
     /// With --sim: reach the cameras as GigE Vision devices on loopback.
     #[arg(long)]
     gige: bool,
@@ -85,7 +85,7 @@ pub(crate) struct DaemonArgs {
     /// Each finished take (a node's part) is pushed to object storage; with
     /// serve --nodes, every node pushes its parts too.
     #[command(flatten)]
-    offload: crate::offload_cmd::OffloadArgs,
+    offload: crate::commands::offload::OffloadArgs,
 }
 
 impl DaemonArgs {
@@ -105,7 +105,7 @@ impl DaemonArgs {
 
 /// A `--sim-fault` checked at parse time, kept as written.
 fn check_sim_fault(text: &str) -> Result<String, String> {
-    crate::parse_sim_fault(text).map(|_| text.to_owned())
+    crate::commands::args::parse_sim_fault(text).map(|_| text.to_owned())
 }
 
 impl ServeArgs {
@@ -115,8 +115,8 @@ impl ServeArgs {
             sim: self.sim,
             software_trigger: self.software_trigger,
             on_node_loss: self.on_node_loss.map(|l| match l {
-                crate::capture_cmd::NodeLossArg::Continue => NodeLoss::Continue,
-                crate::capture_cmd::NodeLossArg::Abort => NodeLoss::Abort,
+                crate::commands::capture::NodeLossArg::Continue => NodeLoss::Continue,
+                crate::commands::capture::NodeLossArg::Abort => NodeLoss::Abort,
             }),
             render: self.render,
             no_noise: self.no_noise,
@@ -174,10 +174,12 @@ fn open_rig(s: &Settings) -> anyhow::Result<Rig> {
         .map(|d| (d.value.display().to_string(), d.source.clone()));
     let Some(sim) = &s.sim else {
         let (path, source) = dome_arg.context("a dome")?;
-        let dome = crate::plan_cmd::load_dome(&path).with_context(|| format!("dome ({source})"))?;
+        let dome =
+            crate::commands::plan::load_dome(&path).with_context(|| format!("dome ({source})"))?;
         return Rig::open_hardware(&dome, path).context("--dome");
     };
-    let dome = crate::plan_cmd::load_dome(dome_arg.as_ref().map_or("sim", |(p, _)| p.as_str()))?;
+    let dome =
+        crate::commands::plan::load_dome(dome_arg.as_ref().map_or("sim", |(p, _)| p.as_str()))?;
     let scale = sim
         .scale
         .as_ref()
@@ -186,14 +188,19 @@ fn open_rig(s: &Settings) -> anyhow::Result<Rig> {
         .faults
         .value
         .iter()
-        .map(|f| crate::parse_sim_fault(f))
+        .map(|f| crate::commands::args::parse_sim_fault(f))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow::anyhow!("sim faults ({}): {e}", sim.faults.source))?;
     let faults = lightstage_simulator::faults::SimFaults::new(faults);
     let render = sim.render.value.then_some((!sim.no_noise.value, 0));
-    let mut rig =
-        Rig::open_sim_with_faults(&dome, scale, crate::capture_cmd::SIM_BAUD, render, &faults)
-            .context("--sim")?;
+    let mut rig = Rig::open_sim_with_faults(
+        &dome,
+        scale,
+        crate::commands::capture::SIM_BAUD,
+        render,
+        &faults,
+    )
+    .context("--sim")?;
     if sim.gige.value {
         rig.use_sim_gige().context("--gige")?;
     }
@@ -215,13 +222,13 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let data = settings.data.value.clone();
     std::fs::create_dir_all(&data).with_context(|| format!("--data {}", data.display()))?;
     let mut rig = open_rig(&settings)?;
-    let offload_args = crate::offload_cmd::OffloadArgs {
+    let offload_args = crate::commands::offload::OffloadArgs {
         offload: settings.offload.as_ref().map(|o| o.value.clone()),
         offload_rate_mb_s: settings.offload_rate_mb_s.as_ref().map(|r| r.value),
     };
     let on_node_loss = match settings.on_node_loss.value {
-        NodeLoss::Continue => crate::capture_cmd::NodeLossArg::Continue,
-        NodeLoss::Abort => crate::capture_cmd::NodeLossArg::Abort,
+        NodeLoss::Continue => crate::commands::capture::NodeLossArg::Continue,
+        NodeLoss::Abort => crate::commands::capture::NodeLossArg::Abort,
     };
     let offloader = offload_args.start()?;
     // The daemon's token, which its capture nodes share.

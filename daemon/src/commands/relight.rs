@@ -27,14 +27,14 @@ use lightstage_take::{FrameSlot, MultiPartTake};
 
 use crate::address::Address;
 
-use crate::plan_cmd::load_dome;
-use crate::render_cmd::parse_scale;
+use crate::commands::plan::load_dome;
+use crate::commands::render::parse_scale;
 
 #[derive(Debug, Args)]
 pub(crate) struct RelightArgs {
     /// An OLAT directory: `olat.json` and one EXR per light; or its
     /// prefix in object storage, `s3://BUCKET/PREFIX` (`olat --out s3://`).
-    #[arg(long, value_parser = crate::export_cmd::parse_address)]
+    #[arg(long, value_parser = crate::commands::export::parse_address)]
     olat: Address,
     /// A lat-long env map, `.exr` (RGB, any compression) or `.hdr` (Radiance).
     #[arg(long)]
@@ -82,10 +82,10 @@ pub(crate) enum DemosaicArg {
 pub(crate) struct TakeOlatArgs {
     /// The take: its directory (holding `take.json`; a multi-part take's
     /// controller directory) or its address, `s3://BUCKET/PREFIX/<take-id>`.
-    #[arg(value_parser = crate::export_cmd::parse_address)]
+    #[arg(value_parser = crate::commands::export::parse_address)]
     take: Address,
     #[command(flatten)]
-    parts: crate::take_cmd::PartArgs,
+    parts: crate::commands::take::PartArgs,
     #[arg(
         long,
         required_unless_present = "all_cameras",
@@ -109,14 +109,22 @@ pub(crate) struct TakeOlatArgs {
     /// Sensor black level subtracted from every pixel, DN. Default: the
     /// camera's `black_level_dn` in the take's calibration, as `export`
     /// subtracts.
-    #[arg(long, value_parser = crate::parse_black_level)]
+    #[arg(long, value_parser = parse_black_level)]
     black_level_dn: Option<f64>,
     #[arg(long, value_enum, default_value_t = DemosaicArg::Bilinear)]
     demosaic: DemosaicArg,
     /// The OLAT directory to write (created if missing), or a prefix in
     /// object storage, `s3://BUCKET/PREFIX`.
-    #[arg(long, value_parser = crate::export_cmd::parse_address)]
+    #[arg(long, value_parser = crate::commands::export::parse_address)]
     out: Address,
+}
+
+/// A black level in DN, in the range a calibration allows.
+fn parse_black_level(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (0.0..=65_535.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s} is not a number of DN in [0, 65535]")),
+    }
 }
 
 /// Reads a linear RGB image from an EXR through the one reader

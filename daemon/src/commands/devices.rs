@@ -4,8 +4,44 @@ use std::io::Write;
 use std::time::Duration;
 
 use anyhow::Context;
+use clap::Subcommand;
 use lightstage_drivers::devices::{self, BusListing};
 use lightstage_drivers::gige::discovery::{self, Discovered};
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum DevicesCommand {
+    /// Enumerate serial ports, HID devices and USB3 Vision cameras.
+    List {
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+        /// Also find GigE Vision cameras: a GVCP DISCOVERY broadcast on
+        /// every IPv4 interface but loopback (or on --interface). Off by
+        /// default: a plain listing never broadcasts.
+        #[arg(long)]
+        discover: bool,
+        /// The one interface to broadcast on (e.g. eth1).
+        #[arg(long, requires = "discover")]
+        interface: Option<String>,
+        /// How long to collect acknowledges.
+        #[arg(long, default_value_t = 1000, requires = "discover", value_parser = clap::value_parser!(u64).range(1..=60_000))]
+        discover_ms: u64,
+    },
+}
+
+pub(crate) fn run(command: &DevicesCommand) -> anyhow::Result<()> {
+    match command {
+        DevicesCommand::List {
+            json,
+            discover,
+            interface,
+            discover_ms,
+        } => list(
+            *json,
+            discover.then_some((interface.as_deref(), *discover_ms)),
+        ),
+    }
+}
 
 fn gige_json(found: &[Discovered]) -> serde_json::Value {
     let ip = |o: [u8; 4]| std::net::Ipv4Addr::from(o).to_string();
@@ -31,7 +67,7 @@ fn gige_json(found: &[Discovered]) -> serde_json::Value {
 
 /// Lists the buses, and with `discover` the GigE Vision cameras that
 /// answer a DISCOVERY broadcast within the given milliseconds.
-pub(crate) fn list(json: bool, discover: Option<(Option<&str>, u64)>) -> anyhow::Result<()> {
+fn list(json: bool, discover: Option<(Option<&str>, u64)>) -> anyhow::Result<()> {
     let gige = match discover {
         Some((interface, ms)) => {
             let on = discovery::interfaces(interface).context("--discover")?;

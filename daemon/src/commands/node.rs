@@ -16,7 +16,7 @@ pub(crate) enum NodeCommand {
 #[derive(Debug, Args)]
 pub(crate) struct NodeServeArgs {
     #[command(flatten)]
-    daemon: crate::serve_main::DaemonArgs,
+    daemon: crate::commands::serve::DaemonArgs,
     /// Exit when process PID is no longer this node's parent: a node that
     /// `capture --nodes` or `serve --nodes` started dies with it, even
     /// when it is SIGKILLed.
@@ -60,7 +60,7 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
     if let Some(parent) = args.parent_pid {
         exit_with_parent(parent)?;
     }
-    let settings = crate::serve_main::resolve(
+    let settings = crate::commands::serve::resolve(
         Role::Node,
         args.daemon.config.as_deref(),
         &args.daemon.flags(),
@@ -68,14 +68,14 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
     lightstage_daemon::log::set_format(settings.log_format.value);
     let data = settings.data.value.clone();
     std::fs::create_dir_all(&data).with_context(|| format!("--data {}", data.display()))?;
-    let (token, source) = crate::serve_main::token_choice(&settings)
+    let (token, source) = crate::commands::serve::token_choice(&settings)
         .load()
         .context("the node's token")?;
     log::info(SOURCE, source.describe());
     let (mut state, interrupted) = NodeState::open(&data, token).context("--data")?;
     // Checked against the bucket before the node listens: a wrong target
     // is refused now, not after the first part.
-    let offload = crate::offload_cmd::OffloadArgs {
+    let offload = crate::commands::offload::OffloadArgs {
         offload: settings.offload.as_ref().map(|o| o.value.clone()),
         offload_rate_mb_s: settings.offload_rate_mb_s.as_ref().map(|r| r.value),
     };

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Args;
 use lightstage_doctor::{Inputs, Report, RootHost, Status};
 
-use crate::{PatternArg, ScheduleArgs, parse_fps, parse_seconds};
+use crate::commands::args::{PatternArg, ScheduleArgs, parse_fps, parse_seconds};
 
 #[derive(Debug, Args)]
 pub(crate) struct DoctorArgs {
@@ -70,7 +70,7 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
         exposure_us: None,
         no_flash_ack: false,
     };
-    let (mut dome, plan, _) = crate::plan_cmd::quiet_plan(&schedule)?;
+    let (mut dome, plan, _) = crate::commands::plan::quiet_plan(&schedule)?;
     let simulated = args.dome == "sim";
     if simulated {
         // The frames `serve --sim` writes: the simulator's default scale.

@@ -11,7 +11,7 @@ use lightstage_simulator::render::{
     CI_SCALE, EnvMap, LinearImage, Renderer, SensorConfig, SubjectConfig, exr,
 };
 
-use crate::plan_cmd::load_dome;
+use crate::commands::plan::load_dome;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum OnOff {
@@ -97,7 +97,7 @@ pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {
 
 fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
     let bytes = std::fs::read(path).with_context(|| format!("--envmap {}", path.display()))?;
-    let img = crate::relight_cmd::read_exr_linear(&bytes)
+    let img = crate::commands::relight::read_exr_linear(&bytes)
         .with_context(|| format!("--envmap {}", path.display()))?;
     EnvMap::new(img.width, img.height, img.rgb)
         .with_context(|| format!("--envmap {}", path.display()))

@@ -11,20 +11,50 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use clap::{Args, Subcommand};
 use lightstage_capture::dmx::DmxOutputs;
 use lightstage_capture::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime, Tick};
 use lightstage_patterns::Plan;
 use serde_json::json;
 
-use crate::PlayArgs;
+use super::args::ScheduleArgs;
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum LedsCommand {
+    /// Play a plan on the dome's DMX outputs in real time (software-timed),
+    /// with no cameras: the same plan `lightstage plan` prints for the same
+    /// arguments. Ends dark; SIGINT or SIGTERM ends it dark at once. Prints
+    /// a JSON report (frames, late frames, each output's datagrams and bytes).
+    Play(PlayArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct PlayArgs {
+    #[command(flatten)]
+    pub(crate) schedule: ScheduleArgs,
+    /// Write one JSON line per DMX data packet sent, in the order sent:
+    /// {"frame": F, "output": K, "universe": U, "sequence": S,
+    /// "keep_alive": bool, "terminated": bool}. F is the plan's frame; the
+    /// dark that ends the play is frame N, one past the last played frame
+    /// (sACN's stream-terminated packets have "terminated": true). K is the
+    /// index in the dome's devices.led_outputs. Sync packets are not listed.
+    #[arg(long)]
+    pub(crate) packet_log: Option<PathBuf>,
+}
+
+pub(crate) fn run(command: &LedsCommand) -> anyhow::Result<()> {
+    match command {
+        LedsCommand::Play(args) => play(args),
+    }
+}
 
 /// Ticks the frame clock may run ahead of the sender.
 const TICK_QUEUE: usize = 4;
 /// How often a wait for the next tick checks for a stop signal.
 const STOP_POLL: Duration = Duration::from_millis(100);
 
-pub(crate) fn play(args: &PlayArgs) -> anyhow::Result<()> {
-    let (dome, plan, _) = crate::plan_cmd::checked_plan(&args.schedule)?;
+fn play(args: &PlayArgs) -> anyhow::Result<()> {
+    let (dome, plan, _) = crate::commands::plan::checked_plan(&args.schedule)?;
     // Before any datagram: a log that cannot be written sends nothing.
     let mut log = args
         .packet_log

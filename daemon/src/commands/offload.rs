@@ -19,13 +19,14 @@ pub(crate) struct OffloadArgs {
     #[arg(long, value_name = "s3://BUCKET/PREFIX")]
     pub(crate) offload: Option<String>,
     /// The offload's bandwidth cap per host, in MB/s (10^6 bytes a second).
-    #[arg(long, requires = "offload", value_parser = crate::take_cmd::parse_rate_mb_s)]
+    #[arg(long, requires = "offload", value_parser = crate::commands::take::parse_rate_mb_s)]
     pub(crate) offload_rate_mb_s: Option<f64>,
 }
 
 impl OffloadArgs {
     pub(crate) fn rate_bytes_per_s(&self) -> Option<u64> {
-        self.offload_rate_mb_s.map(crate::take_cmd::bytes_per_s)
+        self.offload_rate_mb_s
+            .map(crate::commands::take::bytes_per_s)
     }
 
     /// The same flags for a node process this one starts.

@@ -16,8 +16,8 @@ use lightstage_studies::report::{
 };
 use lightstage_studies::{figures, pattern_study};
 
-use crate::plan_cmd::load_dome;
-use crate::render_cmd::parse_scale;
+use crate::commands::plan::load_dome;
+use crate::commands::render::parse_scale;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum ReportKind {

@@ -20,7 +20,7 @@ use lightstage_schemas::DomeCalibration;
 use lightstage_schemas::nodes::NodeAssignment;
 use serde_json::json;
 
-use crate::plan_cmd::load_dome;
+use crate::commands::plan::load_dome;
 
 /// The default node URL: `{n}` is the node's number.
 pub(crate) const DEFAULT_URL_TEMPLATE: &str = "http://node-{n}.local:8470";

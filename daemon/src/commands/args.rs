@@ -1,0 +1,92 @@
+//! The argument groups and value parsers several commands share.
+
+use clap::{Args, ValueEnum};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum PatternArg {
+    Olat,
+    Random5,
+    Group5,
+    Group10,
+}
+
+/// What makes a plan: the dome and the session's schedule. `plan` and
+/// `leds play` share it, so the same arguments make the same plan.
+#[derive(Debug, Args)]
+pub(crate) struct ScheduleArgs {
+    /// Calibration file, or `sim` for the default simulated dome.
+    #[arg(long)]
+    pub(crate) dome: String,
+    #[arg(long, value_enum)]
+    pub(crate) pattern: PatternArg,
+    /// Lights per frame for random and group patterns (overrides the 5 or 10
+    /// in the pattern's name).
+    #[arg(long, value_parser = parse_positive::<u32>)]
+    pub(crate) group_size: Option<u32>,
+    /// Length of the take in frames.
+    #[arg(long, conflicts_with = "seconds", value_parser = parse_positive::<u64>)]
+    pub(crate) frames: Option<u64>,
+    /// Length of the take in seconds (default 10).
+    #[arg(long, value_parser = parse_seconds)]
+    pub(crate) seconds: Option<f64>,
+    /// Trigger rate in frames per second, in (0, 10000].
+    #[arg(long, default_value_t = 90.0, value_parser = parse_fps, allow_negative_numbers = true)]
+    pub(crate) fps: f64,
+    #[arg(long, default_value_t = 0)]
+    pub(crate) seed: u64,
+    /// A fully-lit frame every N frames; 0 for none (1 is refused).
+    #[arg(long, default_value_t = 3)]
+    pub(crate) fully_lit_every: u32,
+    /// Spatial cells the lights are stratified into.
+    #[arg(long, default_value_t = 8, value_parser = parse_positive::<u32>)]
+    pub(crate) strata: u32,
+    /// Comma-separated light ids to use (default: every light of the dome).
+    #[arg(long, value_delimiter = ',')]
+    pub(crate) lights: Option<Vec<u32>>,
+    /// Camera exposure and LED on-time per frame, microseconds.
+    #[arg(long)]
+    pub(crate) exposure_us: Option<u32>,
+    /// Refuse a plan whose fully-lit frames flash at 3-60 Hz instead of
+    /// acknowledging it with a warning.
+    #[arg(long)]
+    pub(crate) no_flash_ack: bool,
+}
+
+pub(crate) fn parse_positive<T: std::str::FromStr + PartialOrd + From<u8>>(
+    s: &str,
+) -> Result<T, String> {
+    match s.parse::<T>() {
+        Ok(v) if v >= T::from(1) => Ok(v),
+        _ => Err(format!("{s} is not an integer >= 1")),
+    }
+}
+
+pub(crate) fn parse_fps(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= lightstage_schemas::session::MAX_FPS => Ok(v),
+        _ => Err(format!("{s} is not in the range (0, 10000]")),
+    }
+}
+
+/// `--sim-fault SPEC`: one fault of the simulated dome.
+pub(crate) fn parse_sim_fault(
+    text: &str,
+) -> Result<lightstage_simulator::faults::SimFault, String> {
+    text.parse()
+        .map_err(|e: lightstage_simulator::faults::SimFaultError| e.message)
+}
+
+/// Longest `--seconds` any command parses: 1e10 s, whose nanoseconds
+/// (1e19) still fit in a u64, so every conversion to nanoseconds, frame
+/// counts and `Duration` is free of overflow. Policy is the plan's: a take
+/// longer than its `max_take_ns` is refused there, naming that limit.
+pub(crate) const MAX_SECONDS: f64 = 1e10;
+
+pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= MAX_SECONDS => Ok(v),
+        _ => Err(format!(
+            "{s} is not a number of seconds in (0, 1e10] (nanoseconds must fit in 64 bits)"
+        )),
+    }
+}
