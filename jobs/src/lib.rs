@@ -19,9 +19,8 @@ mod slurm;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use clap::{Args, ValueEnum};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+/// Which executor runs a job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ExecutorKind {
     /// A bounded thread pool in this process.
     Local,
@@ -29,29 +28,42 @@ pub enum ExecutorKind {
     Slurm,
 }
 
-/// The executor flags `export` and `olat --all-cameras` share.
-#[derive(Debug, Clone, Args)]
-pub struct ExecutorArgs {
-    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
+/// How a job is run: what the binary's executor flags say (`export` and
+/// `olat --all-cameras` share them).
+#[derive(Debug, Clone)]
+pub struct ExecutorConfig {
     pub executor: ExecutorKind,
-    /// Slurm partition (default: the cluster's default partition).
-    #[arg(long)]
+    /// Slurm partition (`None`: the cluster's default partition).
     pub partition: Option<String>,
     /// Tasks running at once: threads (local), the array's `%N` (slurm).
-    /// Default: local, the CPUs here; slurm, no limit but the cluster's.
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    /// `None`: local, the CPUs here; slurm, no limit but the cluster's.
     pub max_parallel: Option<u32>,
     /// Slurm time limit per task, in sbatch's format (`10`, `1:00:00`).
-    #[arg(long)]
     pub time_limit: Option<String>,
     /// Attempts per task before it is given up on and named.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub max_attempts: u32,
-    /// Where Slurm writes the tasks' batch script and logs (default: a new
-    /// directory under the system temp directory; on a real cluster, a
-    /// directory every node sees).
-    #[arg(long)]
+    /// Where Slurm writes the tasks' batch script and logs (`None`: a new
+    /// directory under the system temp directory).
     pub log_dir: Option<std::path::PathBuf>,
+}
+
+/// Where an executor says how far a job is: the binary draws a bar or
+/// prints lines; the executors only count.
+pub trait JobProgress: Send {
+    fn update(&mut self, done: usize, running: usize, failed_attempts: usize);
+    /// Something an operator should read: a retry and why, where the logs are.
+    fn note(&mut self, line: &str);
+    fn finish(&mut self);
+}
+
+/// Progress nobody watches.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoProgress;
+
+impl JobProgress for NoProgress {
+    fn update(&mut self, _done: usize, _running: usize, _failed_attempts: usize) {}
+    fn note(&mut self, _line: &str) {}
+    fn finish(&mut self) {}
 }
 
 /// An error of a job's own code (a task, the finish step, the done
@@ -184,28 +196,20 @@ pub struct JobReport {
     pub wall: Duration,
 }
 
-/// Runs `work` through the executor `args` chooses, until done or until
-/// `cancel` is set (the executors then stop and cancel what they started).
+/// Runs `work` through the executor `config` chooses, until done or until
+/// `cancel` is set (the executors then stop and cancel what they started),
+/// telling `progress` how far it is.
 pub fn run_job(
     work: &dyn TaskWork,
-    args: &ExecutorArgs,
+    config: &ExecutorConfig,
     what: &str,
     cancel: &AtomicBool,
+    progress: &mut dyn JobProgress,
 ) -> Result<JobReport, JobError> {
-    let report = match args.executor {
-        ExecutorKind::Local => local::run(work, args, what, cancel),
-        ExecutorKind::Slurm => slurm::run(work, args, what, cancel),
-    }?;
-    // One line a script (and the jobs bench) can read.
-    eprintln!(
-        "{what}: {} tasks on {:?} in {:.3} s, {} run again, {} given up",
-        work.tasks(),
-        args.executor,
-        report.wall.as_secs_f64(),
-        report.retried,
-        report.failed.len()
-    );
-    Ok(report)
+    match config.executor {
+        ExecutorKind::Local => local::run(work, config, what, cancel, progress),
+        ExecutorKind::Slurm => slurm::run(work, config, what, cancel, progress),
+    }
 }
 
 /// The error naming every task given up on, once the finish step has
@@ -305,71 +309,6 @@ impl Attempts {
     pub(crate) fn next_round(&self, done: &[bool]) -> (Vec<usize>, Vec<usize>) {
         let open = (0..self.counts.len()).filter(|&t| !done[t]);
         open.partition(|&t| self.counts[t] < self.max)
-    }
-}
-
-/// Progress on stderr as `capture` reports it: a bar on a terminal, else a
-/// JSON line at most every second.
-pub(crate) struct Progress {
-    bar: indicatif::ProgressBar,
-    interactive: bool,
-    last_line: Option<std::time::Instant>,
-    what: String,
-}
-
-impl Progress {
-    pub(crate) fn new(tasks: usize, what: &str) -> Self {
-        let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
-        let bar = if interactive {
-            indicatif::ProgressBar::with_draw_target(
-                Some(tasks as u64),
-                indicatif::ProgressDrawTarget::stderr(),
-            )
-        } else {
-            indicatif::ProgressBar::hidden()
-        };
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} tasks {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        bar.set_length(tasks as u64);
-        Self {
-            bar,
-            interactive,
-            last_line: None,
-            what: what.to_owned(),
-        }
-    }
-
-    pub(crate) fn update(&mut self, done: usize, running: usize, failed_attempts: usize) {
-        self.bar.set_position(done as u64);
-        self.bar.set_message(format!(
-            "{running} running, {failed_attempts} failed attempts"
-        ));
-        if !self.interactive
-            && self
-                .last_line
-                .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
-        {
-            self.last_line = Some(std::time::Instant::now());
-            eprintln!(
-                "progress {}",
-                serde_json::json!({
-                    "job": self.what,
-                    "tasks_done": done,
-                    "tasks": self.bar.length(),
-                    "running": running,
-                    "failed_attempts": failed_attempts,
-                })
-            );
-        }
-    }
-
-    pub(crate) fn finish(&self) {
-        self.bar.finish_and_clear();
     }
 }
 

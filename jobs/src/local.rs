@@ -6,13 +6,14 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
-use super::{ExecutorArgs, FailedTask, JobError, JobReport, Progress, TaskWork, causes};
+use super::{ExecutorConfig, FailedTask, JobError, JobProgress, JobReport, TaskWork, causes};
 
 pub(crate) fn run(
     work: &dyn TaskWork,
-    args: &ExecutorArgs,
+    args: &ExecutorConfig,
     what: &str,
     cancel: &AtomicBool,
+    progress: &mut dyn JobProgress,
 ) -> Result<JobReport, JobError> {
     let started = Instant::now();
     let tasks = work.tasks();
@@ -25,7 +26,7 @@ pub(crate) fn run(
     let done = AtomicUsize::new(0);
     let retried = AtomicUsize::new(0);
     let failed: Mutex<Vec<FailedTask>> = Mutex::new(Vec::new());
-    let progress = Mutex::new(Progress::new(tasks, what));
+    let progress = Mutex::new(progress);
     let report = |running: usize| {
         if let Ok(mut p) = progress.lock() {
             let f = failed.lock().map_or(0, |f| f.len());
@@ -58,11 +59,13 @@ pub(crate) fn run(
                             }
                             Err(e) if attempt < args.max_attempts => {
                                 retried.fetch_add(1, Ordering::SeqCst);
-                                eprintln!(
-                                    "{} (task {task}) attempt {attempt} failed: {}; retrying",
-                                    work.label(task),
-                                    causes(&*e)
-                                );
+                                if let Ok(mut p) = progress.lock() {
+                                    p.note(&format!(
+                                        "{} (task {task}) attempt {attempt} failed: {}; retrying",
+                                        work.label(task),
+                                        causes(&*e)
+                                    ));
+                                }
                             }
                             Err(e) => {
                                 if let Ok(mut f) = failed.lock() {
@@ -81,7 +84,7 @@ pub(crate) fn run(
             });
         }
     });
-    if let Ok(p) = progress.lock() {
+    if let Ok(mut p) = progress.lock() {
         p.finish();
     }
     if cancel.load(Ordering::SeqCst) {

@@ -19,7 +19,9 @@ use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::{Attempts, ExecutorArgs, FailedTask, JobError, JobReport, Progress, TaskWork, causes};
+use super::{
+    Attempts, ExecutorConfig, FailedTask, JobError, JobProgress, JobReport, TaskWork, causes,
+};
 
 /// How often squeue and the markers are read.
 const POLL: Duration = Duration::from_millis(200);
@@ -168,7 +170,7 @@ fn batch_script(command: &[String]) -> String {
 
 struct Submitter<'a> {
     bins: SlurmBins,
-    args: &'a ExecutorArgs,
+    args: &'a ExecutorConfig,
     script: PathBuf,
     log_dir: PathBuf,
     what: String,
@@ -277,9 +279,10 @@ fn last_log_line(path: &Path) -> Option<String> {
 
 pub(crate) fn run(
     work: &dyn TaskWork,
-    args: &ExecutorArgs,
+    args: &ExecutorConfig,
     what: &str,
     cancel: &AtomicBool,
+    progress: &mut dyn JobProgress,
 ) -> Result<JobReport, JobError> {
     let started = Instant::now();
     let log_dir = args
@@ -295,7 +298,10 @@ pub(crate) fn run(
         path: script.display().to_string(),
         source,
     })?;
-    eprintln!("slurm: batch script and logs in {}", log_dir.display());
+    progress.note(&format!(
+        "slurm: batch script and logs in {}",
+        log_dir.display()
+    ));
     let mut sub = Submitter {
         bins: SlurmBins::from_env(),
         args,
@@ -306,7 +312,6 @@ pub(crate) fn run(
     };
     let tasks = work.tasks();
     let mut attempts = Attempts::new(tasks, args.max_attempts);
-    let mut progress = Progress::new(tasks, what);
     let (mut to_run, mut given_up) = attempts.next_round(&done_now(work)?);
     let mut finish_job: Option<String> = None;
     let mut last_array: BTreeMap<usize, String> = BTreeMap::new();
@@ -351,12 +356,12 @@ pub(crate) fn run(
                 .sum();
             retried += to_run.len();
             for &t in &to_run {
-                eprintln!(
+                progress.note(&format!(
                     "slurm: {} (task {t}) attempt {} left no done marker ({}); resubmitting",
                     work.label(t),
                     attempts.count(t),
                     reason_of(&log_dir, &last_array, t)
-                );
+                ));
             }
         }
         if !given_up.is_empty() || finish_job.is_none() {

@@ -90,3 +90,52 @@ pub(crate) fn parse_seconds(s: &str) -> Result<f64, String> {
         )),
     }
 }
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum ExecutorArg {
+    /// A bounded thread pool in this process.
+    Local,
+    /// A Slurm job array (sbatch on PATH, or in LIGHTSTAGE_SLURM_BIN).
+    Slurm,
+}
+
+/// The executor flags `export` and `olat --all-cameras` share.
+#[derive(Debug, Clone, Args)]
+pub(crate) struct ExecutorArgs {
+    #[arg(long, value_enum, default_value_t = ExecutorArg::Local)]
+    pub(crate) executor: ExecutorArg,
+    /// Slurm partition (default: the cluster's default partition).
+    #[arg(long)]
+    pub(crate) partition: Option<String>,
+    /// Tasks running at once: threads (local), the array's `%N` (slurm).
+    /// Default: local, the CPUs here; slurm, no limit but the cluster's.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub(crate) max_parallel: Option<u32>,
+    /// Slurm time limit per task, in sbatch's format (`10`, `1:00:00`).
+    #[arg(long)]
+    pub(crate) time_limit: Option<String>,
+    /// Attempts per task before it is given up on and named.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub(crate) max_attempts: u32,
+    /// Where Slurm writes the tasks' batch script and logs (default: a new
+    /// directory under the system temp directory; on a real cluster, a
+    /// directory every node sees).
+    #[arg(long)]
+    pub(crate) log_dir: Option<std::path::PathBuf>,
+}
+
+impl ExecutorArgs {
+    pub(crate) fn config(&self) -> lightstage_jobs::ExecutorConfig {
+        lightstage_jobs::ExecutorConfig {
+            executor: match self.executor {
+                ExecutorArg::Local => lightstage_jobs::ExecutorKind::Local,
+                ExecutorArg::Slurm => lightstage_jobs::ExecutorKind::Slurm,
+            },
+            partition: self.partition.clone(),
+            max_parallel: self.max_parallel,
+            time_limit: self.time_limit.clone(),
+            max_attempts: self.max_attempts,
+            log_dir: self.log_dir.clone(),
+        }
+    }
+}

@@ -204,7 +204,7 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         ..lightstage_capture::TakeLayout::default()
     };
     let planned = lightstage_capture::plan_take_as(&rig.calibration, config, &args.out, &layout)?;
-    let interactive = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let interactive = super::progress::stderr_is_terminal();
     if !args.quiet {
         eprintln!("take {}", planned.writer.dir().display());
     }
@@ -212,21 +212,7 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         eprintln!("warning: {w}");
     }
     let frames = planned.plan.frame_count();
-    let bar = if args.quiet || !interactive {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::with_draw_target(
-            Some(frames),
-            indicatif::ProgressDrawTarget::stderr(),
-        )
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:40}] {pos}/{len} frames {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
+    let bar = super::progress::stderr_bar(frames, "frames", args.quiet || !interactive);
     let control = std::sync::Arc::new(RunControl::default());
     abort_on_signals(&control)?;
     let last_line = std::cell::Cell::new(None::<std::time::Instant>);

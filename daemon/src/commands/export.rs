@@ -12,7 +12,9 @@ use lightstage_dataset::export::{
     CAPTURE_META, DemosaicChoice, ExportOptions, ExportSummary, FrameRange, GOLIATH_FULL_DURATION,
     ImageFormat, PreparedExport, cameras_done, check_dest_empty, prepare_export,
 };
-use lightstage_jobs::{ExecutorArgs, TaskArg, TaskWork, WorkError};
+use lightstage_jobs::{TaskArg, TaskWork, WorkError};
+
+use super::args::ExecutorArgs;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub(crate) enum ExportFormat {
@@ -211,7 +213,7 @@ pub(crate) fn export(args: &ExportArgs) -> anyhow::Result<()> {
     check_dest_empty(dest.as_ref()).with_context(what)?;
     let cancel = crate::signals::cancel_flag().with_context(what)?;
     let report =
-        lightstage_jobs::run_job(&work, &args.exec, "export", &cancel).with_context(what)?;
+        super::progress::run_job(&work, &args.exec, "export", &cancel).with_context(what)?;
     let summary = work.summary.lock().ok().and_then(|mut s| s.take());
     print_summary(&work, summary.as_ref())?;
     lightstage_jobs::check_report(

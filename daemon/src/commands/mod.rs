@@ -18,6 +18,7 @@ pub(crate) mod node;
 pub(crate) mod nodes;
 pub(crate) mod offload;
 pub(crate) mod plan;
+pub(crate) mod progress;
 pub(crate) mod relight;
 pub(crate) mod render;
 pub(crate) mod report;

@@ -98,7 +98,7 @@ pub(crate) struct TakeOlatArgs {
     #[arg(long)]
     all_cameras: bool,
     #[command(flatten)]
-    exec: lightstage_jobs::ExecutorArgs,
+    exec: super::args::ExecutorArgs,
     /// With `--all-cameras`: run one task (`N`: the N-th camera of the
     /// take) or the finish step (`finish`) and exit; what Slurm runs.
     #[arg(long, value_parser = lightstage_jobs::parse_task, requires = "all_cameras")]
@@ -645,7 +645,7 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
         );
     }
     let cancel = crate::signals::cancel_flag()?;
-    let report = lightstage_jobs::run_job(&work, &args.exec, "olat", &cancel)?;
+    let report = super::progress::run_job(&work, &args.exec, "olat", &cancel)?;
     println!(
         "wrote the OLAT directories of {} of {} cameras to {}",
         work.cameras.len() - report.failed.len(),
