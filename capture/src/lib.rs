@@ -107,20 +107,6 @@ pub struct PlannedTake {
     pub warnings: Vec<String>,
 }
 
-/// Free bytes on the file system holding `path`.
-pub fn free_bytes(path: &Path) -> Result<u64, CaptureError> {
-    Ok(disk_space(path)?.0)
-}
-
-/// Free and total bytes of the file system holding `path`.
-pub fn disk_space(path: &Path) -> Result<(u64, u64), CaptureError> {
-    let stat = nix::sys::statvfs::statvfs(path)
-        .map_err(|e| CaptureError::Disk(format!("statvfs {}: {e}", path.display())))?;
-    // Blocks free to unprivileged users, as `df` reports "available".
-    let free = stat.blocks_available() * stat.fragment_size();
-    Ok((free, stat.blocks() * stat.fragment_size()))
-}
-
 /// The longest the journal waits for late frames once a take has ended.
 const GIVE_UP_AFTER_END: Duration = Duration::from_secs(30);
 
@@ -283,7 +269,8 @@ pub fn planned_bytes(
 fn check_disk(takes_root: &Path, bytes_planned: u64) -> Result<(), CaptureError> {
     std::fs::create_dir_all(takes_root)
         .map_err(|e| CaptureError::Disk(format!("{}: {e}", takes_root.display())))?;
-    let free = free_bytes(takes_root)?;
+    let free = lightstage_take::free_bytes(takes_root)
+        .map_err(|e| CaptureError::Disk(format!("statvfs {}: {e}", takes_root.display())))?;
     let needed = bytes_planned.saturating_add(DISK_MARGIN_BYTES);
     if free < needed {
         return Err(CaptureError::Disk(format!(

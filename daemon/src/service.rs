@@ -652,8 +652,8 @@ impl CaptureService for DomeService {
 
     fn storage(&self) -> Result<StorageStatus, ServiceError> {
         let root = &self.inner.takes_root;
-        let (free_bytes, total_bytes) = lightstage_capture::disk_space(root)
-            .map_err(|e| ServiceError::Internal(e.to_string()))?;
+        let (free_bytes, total_bytes) = lightstage_take::disk_space(root)
+            .map_err(|e| ServiceError::Internal(format!("statvfs {}: {e}", root.display())))?;
         let active = lock(&self.inner.active)
             .as_ref()
             .map(|a| (a.take_id.clone(), a.control.status()));

@@ -5,7 +5,7 @@ use std::io::Write;
 use std::net::{Ipv4Addr, ToSocketAddrs};
 use std::os::unix::fs::{MetadataExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use super::checks::{ClockState, WriteProbe};
 
@@ -43,23 +43,35 @@ pub trait Host {
     fn node_version(&self, name: &str, url: &str, token: &str) -> Result<String, String>;
 }
 
+/// Asks a node (name, URL, token) for its software version. The binary
+/// hands in its node client: the doctor speaks no HTTP of its own.
+pub type NodeVersionProbe = Box<dyn Fn(&str, &str, &str) -> Result<String, String>>;
+
 /// The real host, with `/proc`, `/sys`, `/dev`, `/run` and `/etc` read
 /// under `root`.
-#[derive(Debug, Clone)]
 pub struct RootHost {
     root: PathBuf,
+    node_version: NodeVersionProbe,
 }
 
-/// How long a node has to answer.
-const NODE_TIMEOUT: Duration = Duration::from_secs(2);
+impl std::fmt::Debug for RootHost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RootHost")
+            .field("root", &self.root)
+            .finish_non_exhaustive()
+    }
+}
 /// The write probe's block: a multiple of every device's logical block,
 /// as O_DIRECT requires.
 const PROBE_BLOCK_BYTES: usize = 4 << 20;
 const PROBE_ALIGN: usize = 4096;
 
 impl RootHost {
-    pub fn new(root: &Path) -> Self {
-        Self { root: root.into() }
+    pub fn new(root: &Path, node_version: NodeVersionProbe) -> Self {
+        Self {
+            root: root.into(),
+            node_version,
+        }
     }
 
     fn is_real_root(&self) -> bool {
@@ -148,7 +160,7 @@ impl Host for RootHost {
     }
 
     fn free_bytes(&self, dir: &Path) -> Result<u64, String> {
-        lightstage_capture::free_bytes(dir).map_err(|e| e.to_string())
+        lightstage_take::free_bytes(dir).map_err(|e| e.to_string())
     }
 
     fn write_probe(&self, dir: &Path, bytes: u64) -> Result<WriteProbe, String> {
@@ -160,10 +172,7 @@ impl Host for RootHost {
     }
 
     fn node_version(&self, name: &str, url: &str, token: &str) -> Result<String, String> {
-        lightstage_capture::node_client::NodeClient::new(name, url, token)
-            .info(NODE_TIMEOUT)
-            .map(|i| i.software_version)
-            .map_err(|e| e.to_string())
+        (self.node_version)(name, url, token)
     }
 }
 

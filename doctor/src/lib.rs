@@ -27,7 +27,7 @@ use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 use serde::Serialize;
 
-pub use host::{Host, RootHost};
+pub use host::{Host, NodeVersionProbe, RootHost};
 
 use checks::{ClockState, FileAccess, Holder, Identity};
 

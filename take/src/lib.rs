@@ -32,6 +32,21 @@ pub mod store;
 pub use parts::{MultiPartTake, PartConnector, PartSources, StoredCamera};
 pub use store::{LocalStore, TakeStore};
 
+/// Free and total bytes of the file system holding `path`: free as `df`
+/// reports "available", the blocks an unprivileged writer may still use.
+pub fn disk_space(path: &Path) -> io::Result<(u64, u64)> {
+    let stat = nix::sys::statvfs::statvfs(path).map_err(io::Error::from)?;
+    Ok((
+        stat.blocks_available() * stat.fragment_size(),
+        stat.blocks() * stat.fragment_size(),
+    ))
+}
+
+/// Free bytes of the file system holding `path` (see [`disk_space`]).
+pub fn free_bytes(path: &Path) -> io::Result<u64> {
+    Ok(disk_space(path)?.0)
+}
+
 /// File of the pattern table, beside `take.json`.
 pub const PATTERN_TABLE_FILE: &str = "patterns.json";
 

@@ -261,7 +261,7 @@ fn a_full_disk_fails_the_take_and_keeps_the_frames_written_before() {
     let (rig, status, _) = run_with_fault(rig, planned, Some(90), move |_| {
         // Fill the disk to the last byte (the write itself ends in ENOSPC);
         // only the take's reserve is left to record how it ended.
-        let free = lightstage_capture::free_bytes(ballast.parent().unwrap()).unwrap();
+        let free = lightstage_take::free_bytes(ballast.parent().unwrap()).unwrap();
         let _ = std::fs::write(&ballast, vec![0u8; free as usize + 4096]);
     });
     assert_eq!(status.state, TakeState::Failed, "{:?}", status.reason);

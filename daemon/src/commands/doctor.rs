@@ -92,7 +92,8 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
         token: node_token(args),
         write_test_bytes: args.write_test_mib << 20,
     };
-    let report = lightstage_doctor::run(&RootHost::new(&args.root), &inputs)?;
+    let host = RootHost::new(&args.root, Box::new(node_version));
+    let report = lightstage_doctor::run(&host, &inputs)?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     if args.json {
@@ -132,4 +133,14 @@ fn write_text(out: &mut impl Write, report: &Report) -> std::io::Result<()> {
     }
     let s = report.summary;
     writeln!(out, "{} ok, {} warn, {} fail", s.ok, s.warn, s.fail)
+}
+
+/// How long a node has to answer the doctor.
+const NODE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
+fn node_version(name: &str, url: &str, token: &str) -> Result<String, String> {
+    lightstage_capture::node_client::NodeClient::new(name, url, token)
+        .info(NODE_TIMEOUT)
+        .map(|i| i.software_version)
+        .map_err(|e| e.to_string())
 }

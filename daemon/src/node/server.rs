@@ -179,7 +179,7 @@ async fn node_info(State(state): State<NodeState>) -> Response {
         .filter(|a| a.thread.is_some())
         .and_then(|a| a.control.run.status())
         .map(|s| s.write_bytes_per_s);
-    let disk = lightstage_capture::disk_space(&state.takes_root).ok();
+    let disk = lightstage_take::disk_space(&state.takes_root).ok();
     json(
         StatusCode::OK,
         &NodeInfo {
