@@ -5,8 +5,9 @@
 # machine's process list and listening ports before and after. A process
 # the run left behind (new afterwards, hanging off init), or a service's
 # port still bound, fails the check; a process that is gone afterwards is
-# reported (something else may have ended meanwhile). Run it with none of
-# the services running (docs/ci.md).
+# reported (something else may have ended meanwhile). Each run starts
+# without CI in its environment and must export CI=true itself. Run it
+# with none of the services running (docs/ci.md).
 #
 #   tests/ci/check-teardown.sh [STEP...]
 set -euo pipefail
@@ -62,7 +63,8 @@ for name in "${steps[@]}"; do
     fi
     snapshot >"$work/before"
     status=0
-    env -u CI_TIMES CI_FAIL_AFTER="$name" bash .ci/run >"$work/log" 2>&1 || status=$?
+    # Without CI in its environment: the run must set it itself.
+    env -u CI -u CI_TIMES CI_FAIL_AFTER="$name" bash .ci/run >"$work/log" 2>&1 || status=$?
     snapshot >"$work/after"
     new=$(left_behind "$work/before" "$work/after")
     gone=$(comm -23 <(awk '$3 !~ /^Z/ { $2 = $3 = ""; print }' "$work/before" | sort) \
@@ -71,6 +73,10 @@ for name in "${steps[@]}"; do
     if [ "$status" -ne 3 ] || ! grep -q "stopping after \[$name\]" "$work/log"; then
         echo "check-teardown: [$name] the run did not stop there (status $status); its log:" >&2
         tail -n 40 "$work/log" >&2
+        failed=1
+    elif ! grep -qx "ci: CI=true for every step" "$work/log"; then
+        echo "check-teardown: [$name] started without CI, the run did not export CI=true; its log:" >&2
+        head -n 20 "$work/log" >&2
         failed=1
     elif [ -n "$new" ] || [ -n "$bound" ]; then
         echo "check-teardown: [$name] the stopped run left processes or ports behind:" >&2
