@@ -732,6 +732,67 @@ fn build_deb(cargo_deb: &Path, out: &Path) -> PathBuf {
     deb
 }
 
+/// The device classes a unit lets through `DevicePolicy=closed`.
+fn device_allow(unit: &str) -> Vec<(String, String)> {
+    unit.lines()
+        .filter_map(|l| l.trim().strip_prefix("DeviceAllow="))
+        .filter_map(|v| v.split_once(' '))
+        .map(|(dev, access)| (dev.to_owned(), access.trim().to_owned()))
+        .collect()
+}
+
+/// Every device the rig may use is allowed read-write, and nothing else:
+/// the sync generator, USB3 Vision, USB-serial adapters and the on-board
+/// UARTs that `SupplementaryGroups=dialout` is there for.
+fn check_unit_devices(name: &str, unit: &str) {
+    assert!(
+        unit.lines().any(|l| l.trim() == "DevicePolicy=closed"),
+        "{name}: DevicePolicy=closed"
+    );
+    assert!(
+        unit.lines().any(|l| l.trim() == "SupplementaryGroups=dialout"),
+        "{name}: SupplementaryGroups=dialout"
+    );
+    let mut allowed: Vec<String> = device_allow(unit)
+        .into_iter()
+        .map(|(dev, access)| {
+            assert_eq!(access, "rw", "{name}: DeviceAllow={dev}");
+            dev
+        })
+        .collect();
+    allowed.sort();
+    let mut wanted = [
+        "char-hidraw",
+        "char-usb_device",
+        "char-ttyUSB",
+        "char-ttyACM",
+        "char-ttyS",
+        "char-ttyAMA",
+        "char-ttyTHS",
+    ];
+    wanted.sort_unstable();
+    assert_eq!(allowed, wanted, "{name}: DeviceAllow lines");
+}
+
+#[test]
+fn shipped_units_allow_the_rigs_devices_and_the_on_board_uarts() {
+    for unit in ["lightstage.service", "lightstage-node@.service"] {
+        check_unit_devices(unit, &read(&repo().join("packaging/systemd").join(unit)));
+    }
+}
+
+#[test]
+fn a_unit_without_the_on_board_uarts_is_refused() {
+    let unit = read(&repo().join("packaging/systemd/lightstage.service"));
+    let without: String = unit
+        .lines()
+        .filter(|l| !l.contains("char-ttyAMA"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let refused = std::panic::catch_unwind(|| check_unit_devices("edited", &without));
+    assert!(refused.is_err(), "a unit without ttyAMA passed the check");
+}
+
 #[test]
 fn package_installs_into_a_throwaway_root_and_its_files_check() {
     let cargo_deb = cargo_deb();
@@ -777,10 +838,12 @@ fn package_installs_into_a_throwaway_root_and_its_files_check() {
     );
     // The units are the sources, installed where systemd looks.
     for unit in ["lightstage.service", "lightstage-node@.service"] {
+        let installed = read(&root.join("usr/lib/systemd/system").join(unit));
         assert_eq!(
-            read(&root.join("usr/lib/systemd/system").join(unit)),
+            installed,
             read(&repo().join("packaging/systemd").join(unit)),
             "{unit}"
         );
+        check_unit_devices(unit, &installed);
     }
 }
