@@ -37,10 +37,17 @@ function clearErrors() {
   $("form-error").textContent = "";
 }
 
+/** `text` after its field, unless it already starts with it (as the
+ * API's messages do): each error says its field once. */
+export function nameOnce(field, text) {
+  if (text.startsWith(`${field}: `) || text.startsWith(`\`${field}\`: `)) return text;
+  return `${field}: ${text}`;
+}
+
 function showError(field, text) {
   const input = inputFor(field);
   if (input === null) {
-    $("form-error").textContent = field ? `${field}: ${text}` : text;
+    $("form-error").textContent = field ? nameOnce(field, text) : text;
     return;
   }
   $(`${input}-error`).textContent = text;

@@ -149,11 +149,11 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8], what: &str) -> Re
         Ok(value) => Ok(value),
         Err(DocumentError::Parse { field, message, .. }) => {
             let (field, limit) = blame(&field, &message);
-            Err(Failure::unprocessable(
-                &field,
-                limit,
-                format!("`{field}`: {message}"),
-            ))
+            let message = lightstage_schemas::name_once(
+                &format!("`{field}`"),
+                &without_serde_name(&field, &message),
+            );
+            Err(Failure::unprocessable(&field, limit, message))
         }
         Err(other) => Err(Failure::internal(other.to_string())),
     }
@@ -187,6 +187,18 @@ fn integral_floats_as_integers(text: &str) -> Option<String> {
     let mut changed = false;
     visit(&mut value, &mut changed);
     changed.then(|| value.to_string())
+}
+
+/// serde's "unknown field `x`" and "missing field `x`" without the name,
+/// which the answer puts first: the message says its field once.
+fn without_serde_name(field: &str, message: &str) -> String {
+    let leaf = field.rsplit('.').next().unwrap_or(field);
+    for kind in ["unknown field", "missing field"] {
+        if let Some(rest) = message.strip_prefix(&format!("{kind} `{leaf}`")) {
+            return format!("{kind}{rest}");
+        }
+    }
+    message.to_owned()
 }
 
 /// The field and limit a serde message names. serde reports a missing field

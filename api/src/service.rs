@@ -15,7 +15,7 @@ use lightstage_schemas::{
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ServiceError {
     /// 400/422: a field is out of range or inconsistent.
-    #[error("{field}: {message}")]
+    #[error("{}", lightstage_schemas::name_once(field, message))]
     Invalid {
         field: String,
         limit: Option<String>,
@@ -32,7 +32,7 @@ pub enum ServiceError {
     #[error("{0}")]
     InsufficientStorage(String),
     /// 503: a device is missing or not answering.
-    #[error("{device}: {message}")]
+    #[error("{}", lightstage_schemas::name_once(device, message))]
     Device { device: String, message: String },
     /// 500.
     #[error("{0}")]

@@ -177,7 +177,10 @@ impl LedDriver {
     pub(crate) fn failure(&self) -> Option<String> {
         match self {
             Self::Streamed(u) => match u.wait_ready(0, Duration::ZERO) {
-                Err(LedError::Stopped { bus, message }) => Some(format!("bus {bus}: {message}")),
+                Err(LedError::Stopped { bus, message }) => Some(lightstage_schemas::name_once(
+                    &format!("bus {bus}"),
+                    &message,
+                )),
                 _ => None,
             },
             Self::Stepped(s) => lock(&s.state.0).failed.clone(),

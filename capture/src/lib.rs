@@ -52,7 +52,7 @@ use lightstage_take::{TakeError, TakeWriter};
 /// Why a take could not be planned, armed or run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CaptureError {
-    #[error("{field}: {message} (limit: {limit})")]
+    #[error("{} (limit: {limit})", lightstage_schemas::name_once(field, message))]
     Invalid {
         field: String,
         limit: String,
@@ -60,7 +60,7 @@ pub enum CaptureError {
     },
     #[error("plan: {0}")]
     Plan(String),
-    #[error("{device}: {message}")]
+    #[error("{}", lightstage_schemas::name_once(device, message))]
     Device { device: String, message: String },
     #[error("disk: {0}")]
     Disk(String),

@@ -412,6 +412,11 @@ fn invalid_input_is_4xx_naming_the_field_and_the_limit() {
     for (path, body, status, field, limit) in cases {
         let error = api_error(&server.post(path, body), *status, "invalid");
         assert_eq!(error["field"], *field, "{body}: {error}");
+        // The message says its field once (issue 27).
+        let message = error["message"].as_str().unwrap_or_default();
+        if *field != "(body)" {
+            assert_eq!(message.matches(*field).count(), 1, "{body}: {error}");
+        }
         match limit {
             Some(limit) => assert_eq!(error["limit"], *limit, "{body}: {error}"),
             None => assert!(error["limit"].is_string(), "{body}: {error}"),

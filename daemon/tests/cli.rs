@@ -446,6 +446,40 @@ fn refusing_to_acknowledge_flashes_fails_planning() {
     );
 }
 
+/// Each planning error says what it is about once: the flag, not the flag
+/// and then the config field it sets (issue 27).
+#[test]
+fn planning_errors_name_their_flag_once() {
+    let cases: &[(&[&str], &str, &str)] = &[
+        (
+            &["--pattern", "olat", "--no-flash-ack"],
+            "--no-flash-ack",
+            "photosensitivity_acknowledged",
+        ),
+        (
+            &["--pattern", "group5", "--group-size", "461"],
+            "--group-size",
+            "pattern.k",
+        ),
+        (&["--pattern", "olat", "--fps", "0"], "--fps", "`fps`"),
+        (
+            &["--pattern", "olat", "--lights", "9999"],
+            "--lights",
+            "`lights`",
+        ),
+    ];
+    for (args, flag, field) in cases {
+        let mut argv = vec!["plan", "--dome", "sim"];
+        argv.extend_from_slice(args);
+        let msg = refused(&argv);
+        assert_eq!(msg.matches(flag).count(), 1, "{argv:?}: {msg}");
+        assert!(
+            !msg.contains(field),
+            "{argv:?} names {field} beside {flag}: {msg}"
+        );
+    }
+}
+
 #[test]
 fn devices_list_answers_for_every_bus_and_says_when_usb_is_unavailable() {
     let out = lightstage(&["devices", "list", "--json"]);
@@ -710,7 +744,8 @@ fn takes_longer_than_the_maximum_are_refused_at_once_naming_duration_and_the_lim
             &["plan", "--dome", "sim", "--pattern", "group5", flag, value],
             std::time::Duration::from_secs(5),
         );
-        assert!(msg.contains(flag) && msg.contains("`duration`"), "{msg}");
+        // The flag stands for the field: named once (issue 27).
+        assert!(msg.contains(flag) && !msg.contains("`duration`"), "{msg}");
         assert!(
             msg.contains("max_take_ns") && msg.contains("86400000000000 ns (24 h"),
             "{msg}"

@@ -750,7 +750,8 @@ fn check_unit_devices(name: &str, unit: &str) {
         "{name}: DevicePolicy=closed"
     );
     assert!(
-        unit.lines().any(|l| l.trim() == "SupplementaryGroups=dialout"),
+        unit.lines()
+            .any(|l| l.trim() == "SupplementaryGroups=dialout"),
         "{name}: SupplementaryGroups=dialout"
     );
     let mut allowed: Vec<String> = device_allow(unit)

@@ -139,6 +139,25 @@ fn the_api_contract_holds_against_the_simulated_dome() {
     );
     assert!(r.status == 400 || r.status == 422, "{}", r.text());
 
+    // Flashes not acknowledged: the plan's refusal, its field named once
+    // (the daemon used to answer "photosensitivity_acknowledged:
+    // `photosensitivity_acknowledged`: ...").
+    let r = daemon.post(
+        "/api/v1/sessions",
+        &json!({"pattern": {"kind": "group", "k": 5}, "duration": {"frames": 9}}),
+        Some(TOKEN),
+    );
+    assert_eq!(r.status, 422, "{}", r.text());
+    let body = r.json();
+    assert_eq!(body["field"], "photosensitivity_acknowledged", "{body}");
+    let message = body["message"].as_str().unwrap_or_default();
+    assert_eq!(
+        message.matches("photosensitivity_acknowledged").count(),
+        1,
+        "{message}"
+    );
+    assert!(message.contains("flash"), "{message}");
+
     // Longer than the 24 h maximum: refused before any per-frame work.
     let r = daemon.post(
         "/api/v1/sessions",
@@ -147,6 +166,8 @@ fn the_api_contract_holds_against_the_simulated_dome() {
     );
     assert_eq!(r.status, 422, "{}", r.text());
     assert_eq!(r.json()["field"], "duration", "{}", r.text());
+    let message = r.json()["message"].as_str().unwrap_or_default().to_owned();
+    assert_eq!(message.matches("duration").count(), 1, "{message}");
     assert!(
         r.json()["limit"]
             .as_str()

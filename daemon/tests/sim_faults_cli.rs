@@ -166,7 +166,9 @@ fn a_camera_that_goes_silent_mid_take_misses_every_frame_after() {
 fn an_unplugged_led_bus_fails_the_take_with_the_lights_off() {
     let run = capture("2", &["led-bus-unplug=3@1"]);
     let take = assert_failed(&run, "led");
-    assert!(run.summary["reason"].as_str().unwrap().contains("bus 3"));
+    // The bus named once (it read `led: bus 3: bus 3: ...`; issue 27).
+    let reason = run.summary["reason"].as_str().unwrap();
+    assert_eq!(reason.matches("bus 3").count(), 1, "{reason}");
     let triggered = run.summary["frames_triggered"].as_u64().unwrap();
     assert!((50..=130).contains(&triggered), "{triggered}");
     // Every triggered frame is journaled, and none after.

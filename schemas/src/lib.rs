@@ -40,7 +40,7 @@ pub use dome::{
     AxisConvention, Camera, DEFAULT_MAX_REFRESH_HZ, DEFAULT_MAX_TAKE_NS, DistortionModel,
     DomeCalibration, DomeDevices, DomeLimits, LedOutput, Light, LightDmx, PixelFormat,
 };
-pub use error::{DocumentError, ValidationError};
+pub use error::{DocumentError, ValidationError, name_once, without_subject};
 pub use nodes::{
     NodeArmRequest, NodeArmed, NodeAssignment, NodeCameraProgress, NodeHeartbeat, NodeInfo,
     NodeProgress, NodeStop, NodeSummary, OffloadOutcome, OffloadProgress, OffloadStatus, PartState,

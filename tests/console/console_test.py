@@ -202,11 +202,21 @@ def plan_session(c):
     c.type_into("duration", str(TAKE_SECONDS))
     c.type_into("cameras", "all")
     c.type_into("fps", "90")
+    c.type_into("gain", "0")
+    # Flashes not acknowledged: the daemon's refusal goes beside the box,
+    # naming its field once (it once read "photosensitivity_acknowledged:
+    # `photosensitivity_acknowledged`: ...").
+    c.type_into("exposure", "2500")
+    if c.by_id("ack").is_selected():
+        c.by_id("ack").click()
+    c.by_id("plan").click()
+    c.wait("the flash error", lambda d: c.text_of("ack-error") != "")
+    ack_error = c.text_of("ack-error")
+    if ack_error.count("photosensitivity_acknowledged") != 1 or "flash" not in ack_error:
+        raise Check(f"the flash error should name its field once: {ack_error!r}")
+    c.by_id("ack").click()
     # One frame period at 90 fps is 11,111 us: 20,000 is refused.
     c.type_into("exposure", "20000")
-    c.type_into("gain", "0")
-    if not c.by_id("ack").is_selected():
-        c.by_id("ack").click()
     c.by_id("plan").click()
     c.wait("the exposure error", lambda d: c.text_of("exposure-error") != "")
     errors = field_errors(c)
@@ -393,17 +403,18 @@ def abort_a_take_started_elsewhere(c, token):
     c.wait("the other take to end", lambda d: c.text_of("bar-state") == f"{take_id}: aborted")
 
 
-# The two refusals the script provokes on purpose: Chrome logs every 4xx
+# The refusals the script provokes on purpose, each as many times as it
+# does (the flash refusal, then the exposure one): Chrome logs every 4xx
 # answer as a SEVERE network entry. Anything else fails the run.
-EXPECTED_REFUSALS = (
-    ("/api/v1/auth", "401"),
-    ("/api/v1/sessions", "422"),
-)
+EXPECTED_REFUSALS = {
+    ("/api/v1/auth", "401"): 1,
+    ("/api/v1/sessions", "422"): 2,
+}
 
 
 def check_console_log(c):
     unexpected = []
-    seen = set()
+    left = dict(EXPECTED_REFUSALS)
     for entry in c.driver.get_log("browser"):
         print(f"console: browser log {entry['level']} {entry['message']}", file=sys.stderr)
         if entry["level"] != "SEVERE":
@@ -411,15 +422,15 @@ def check_console_log(c):
         match = next(
             (
                 r
-                for r in EXPECTED_REFUSALS
-                if entry["source"] == "network" and r[0] in entry["message"] and r[1] in entry["message"] and r not in seen
+                for r, n in left.items()
+                if n > 0 and entry["source"] == "network" and r[0] in entry["message"] and r[1] in entry["message"]
             ),
             None,
         )
         if match is None:
             unexpected.append(entry["message"])
         else:
-            seen.add(match)
+            left[match] -= 1
     if unexpected:
         raise Check(f"the browser console logged errors: {unexpected}")
 

@@ -97,15 +97,25 @@ fn cli_error(err: PlanError, length: &str) -> anyhow::Error {
         "pattern.strata" => "--strata",
         _ => "",
     };
+    // The flag stands for the config field: the message names it once.
+    let flagged = |flag: &str, field: &str, message: &str| {
+        anyhow::anyhow!(
+            "{flag}: {}",
+            lightstage_schemas::without_subject(field, message)
+        )
+    };
+    let text = err.to_string();
     match &err {
-        PlanError::Config(ValidationError { field, .. }) if !arg(field).is_empty() => {
-            anyhow::anyhow!("{}: {err}", arg(field))
+        PlanError::Config(e @ ValidationError { field, .. }) if !arg(field).is_empty() => {
+            flagged(arg(field), field, &e.to_string())
         }
-        PlanError::UnknownLight { .. } => anyhow::anyhow!("--lights: {err}"),
-        PlanError::PatternSize { .. } => anyhow::anyhow!("--group-size: {err}"),
-        PlanError::FewerLightsThanStrata { .. } => anyhow::anyhow!("--strata: {err}"),
-        PlanError::Photosensitivity { .. } => anyhow::anyhow!("--no-flash-ack: {err}"),
-        PlanError::TakeTooLong { .. } => anyhow::anyhow!("{length}: {err}"),
+        PlanError::UnknownLight { .. } => flagged("--lights", "lights", &text),
+        PlanError::PatternSize { .. } => flagged("--group-size", "pattern.k", &text),
+        PlanError::FewerLightsThanStrata { .. } => flagged("--strata", "pattern.strata", &text),
+        PlanError::Photosensitivity { .. } => {
+            flagged("--no-flash-ack", "photosensitivity_acknowledged", &text)
+        }
+        PlanError::TakeTooLong { .. } => flagged(length, "duration", &text),
         _ => err.into(),
     }
 }
