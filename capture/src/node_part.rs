@@ -243,6 +243,7 @@ fn run_part(
     }
     walker.join();
     ingest.finish();
+    run.journal_rest(&mut ingest, &plan);
     Some(run.finalize(&ingest, (0.0, FpsSource::None)))
 }
 

@@ -4,7 +4,7 @@
 //! composes the same arm and ingest stages with the controller's
 //! heartbeats in place of a trigger (`crate::node`).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -30,6 +30,9 @@ use super::{
     RunControl, RunOptions,
 };
 use lightstage_take::{TakeError, TakeWriter};
+
+/// Steps journaled per pass when a take's last steps go in at its end.
+const REST_CHUNK_STEPS: u64 = 4096;
 
 /// Arms each camera (`open` opens it): exposure, gain and trigger set, and
 /// the geometry it reports checked against the calibration. On failure
@@ -446,6 +449,50 @@ impl<'a> Run<'a> {
         }
     }
 
+    /// Once the cameras have stopped and their last reports are in: every
+    /// triggered step not yet journaled goes in, each camera that never
+    /// reported it missing. However the take ended, each triggered
+    /// camera-frame is then captured, missing or mismatched in the journal
+    /// (a journal the full disk stopped is counted in `finalize`).
+    pub(crate) fn journal_rest(&mut self, ingest: &mut Ingest, plan: &Plan) {
+        ingest.receive(false);
+        let first = ingest.journal.next;
+        if first >= self.triggered {
+            return;
+        }
+        // The patterns from the plan itself: the walker may have stopped
+        // (a failed bus) before it handed them over.
+        let mut steps = plan
+            .steps()
+            .skip_while(|s| s.frame < first)
+            .map(|s| (s.frame, s.pattern));
+        let everything = Settle {
+            below: u64::MAX,
+            silent_after: Duration::ZERO,
+        };
+        while ingest.journal.next < self.triggered && !ingest.is_dead() {
+            let from = ingest.journal.next;
+            let limit = (from + REST_CHUNK_STEPS).min(self.triggered);
+            let mut patterns: VecDeque<(u64, u32)> =
+                steps.by_ref().take((limit - from) as usize).collect();
+            let flushed = ingest.journal_steps(
+                &mut self.writer,
+                |f| plan.t_ns(f),
+                &mut patterns,
+                &self.trigger_t_ns,
+                everything,
+                limit,
+            );
+            if let Err(e) = flushed {
+                // The disk is full: the reserve, then no more.
+                self.note_fault(Some(Fault::Disk(e.to_string())));
+                ingest.disk_full(&mut self.writer);
+            } else if ingest.journal.next == from {
+                break;
+            }
+        }
+    }
+
     /// The counters as they stand, published at most every
     /// `progress_interval`.
     pub(crate) fn progress(&mut self, ingest: &Ingest, fps: (f64, FpsSource)) {
@@ -509,6 +556,10 @@ impl<'a> Run<'a> {
     pub(crate) fn finalize(mut self, ingest: &Ingest, fps: (f64, FpsSource)) -> TakeStatus {
         self.take_marks(true);
         self.count(ingest);
+        // Triggered steps a dead journal could not take: their frames are
+        // missing from the take, and counted so.
+        let unjournaled = self.triggered.saturating_sub(ingest.journal.next);
+        self.status.frames_missing += unjournaled * ingest.journal.cameras.len() as u64;
         self.status.ingest_cpu_ns = Some(ingest.cpu_ns() + self.remote.ingest_cpu_ns);
         (self.status.fps_achieved, self.status.fps_source) = fps;
         let (state, reason) = self
@@ -685,6 +736,7 @@ pub fn run_take(
     lights.release_walker();
     walker.join();
     ingest.finish();
+    run.journal_rest(&mut ingest, &plan);
     if let Some(late) = lights.late_frames() {
         run.status.late_frames = late;
     }

@@ -74,7 +74,24 @@ fn lights_off_confirmed(take: &TakeReader) -> bool {
     })
 }
 
+/// Each triggered camera-frame is captured, missing or mismatched in the
+/// summary, however the take ended (3 cameras).
+fn assert_counted(run: &Run) {
+    let n = |k: &str| {
+        run.summary[k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{k}: {}", run.summary))
+    };
+    assert_eq!(
+        n("frames_captured") + n("frames_missing") + n("frames_mismatched"),
+        n("frames_triggered") * 3,
+        "{}",
+        run.summary
+    );
+}
+
 fn assert_complete(run: &Run) {
+    assert_counted(run);
     assert!(run.out.status.success(), "{}", run.stderr());
     assert_eq!(run.summary["state"], "complete", "{}", run.summary);
     assert_eq!(run.take().manifest.state, TakeState::Complete);
@@ -84,6 +101,7 @@ fn assert_complete(run: &Run) {
 fn assert_failed(run: &Run, reason_starts: &str) -> TakeReader {
     assert!(!run.out.status.success());
     assert_eq!(run.summary["state"], "failed", "{}", run.summary);
+    assert_counted(run);
     let reason = run.summary["reason"].as_str().unwrap();
     assert!(reason.starts_with(reason_starts), "{reason}");
     let take = run.take();

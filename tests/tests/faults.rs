@@ -29,6 +29,7 @@ fn rig() -> Rig {
 fn check_frames_readable(status: &TakeStatus) -> TakeReader {
     let take = TakeReader::open(Path::new(&status.take)).unwrap();
     let steps = take.steps().unwrap();
+    every_triggered_frame_is_counted(status, &take, steps.len() as u64);
     let mut buf = vec![0u8; 42 * 64];
     for cam in &take.manifest.cameras {
         let file = take.camera(*cam).unwrap();
@@ -44,6 +45,36 @@ fn check_frames_readable(status: &TakeStatus) -> TakeReader {
         }
     }
     take
+}
+
+/// However the take ended, each triggered camera-frame is captured,
+/// missing or mismatched, in the status and in `take.json`; the journal
+/// holds every triggered step unless the full disk stopped it.
+fn every_triggered_frame_is_counted(status: &TakeStatus, take: &TakeReader, journaled: u64) {
+    let cameras = take.manifest.cameras.len() as u64;
+    let counted = status.frames_captured + status.frames_missing + status.frames_mismatched;
+    assert_eq!(
+        counted,
+        status.frames_triggered * cameras,
+        "{} triggered x {cameras} cameras: {} captured, {} missing, {} mismatched",
+        status.frames_triggered,
+        status.frames_captured,
+        status.frames_missing,
+        status.frames_mismatched
+    );
+    let outcome = take.manifest.outcome.as_ref().expect("the take's outcome");
+    assert_eq!(outcome.frames_triggered, status.frames_triggered);
+    assert_eq!(
+        outcome.frames_captured + outcome.frames_missing + outcome.frames_mismatched,
+        counted
+    );
+    let disk_full = status
+        .reason
+        .as_deref()
+        .is_some_and(|r| r.starts_with("disk"));
+    if !disk_full {
+        assert_eq!(journaled, status.frames_triggered, "{:?}", status.reason);
+    }
 }
 
 fn lights_are_off(rig: &Rig) {
