@@ -692,3 +692,23 @@ fn olat_subtracts_the_calibrations_black_level_unless_told_otherwise() {
     let ratio = first_sample(&by_default) / first_sample(&told);
     assert!((ratio - 20.0 / 26.0).abs() < 1e-5, "ratio {ratio}");
 }
+
+#[test]
+fn olat_names_a_camera_the_takes_calibration_does_not_have() {
+    let root = tempfile::tempdir().unwrap();
+    let take = write_olat_take(root.path());
+    let out = root.path().join("out");
+    let err = refused(&[
+        "olat",
+        take.to_str().unwrap(),
+        "--camera",
+        "7",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("--camera 7: not in the take's calibration"),
+        "{err}"
+    );
+    assert!(!out.exists(), "nothing is written");
+}

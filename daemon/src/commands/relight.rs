@@ -1,29 +1,31 @@
-//! `lightstage relight` (an OLAT directory under an env map) and
+//! `lightstage relight` (an OLAT directory under an env map),
 //! `lightstage sim olat` (an OLAT directory from the simulator's ground
-//! truth). The directory format is `lightstage_dataset::relight::OlatManifest`
-//! and `docs/relighting.md`.
+//! truth) and `lightstage olat` (one from a take, or one per camera as a
+//! job). The directory format is `lightstage_dataset::relight::OlatManifest`
+//! and `docs/relighting.md`; the extraction from a take and the directory's
+//! reading and writing are `lightstage_dataset::olat`, and this file adds
+//! the flags, the job, the flag names in the errors and the printing.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::{Context, anyhow, bail};
 use clap::{Args, ValueEnum};
-use lightstage_dataset::demosaic::{Method, demosaic};
+use lightstage_dataset::demosaic::Method;
 use lightstage_dataset::dest::ExportDest;
-use lightstage_dataset::envmap::{self, EnvMap, Sanitize};
+use lightstage_dataset::envmap::{self, EnvMap, EnvMapError, Sanitize};
 use lightstage_dataset::export::{TASKS_DIR, cameras_done, done_marker};
-use lightstage_dataset::openexr;
+use lightstage_dataset::olat::{
+    OlatError, olat_from_take, read_olat_dest, read_olat_dir, write_olat_dir,
+};
 use lightstage_dataset::relight::{
-    OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatLight, OlatManifest,
-    OlatManifestLight, olat_file_name,
+    OLAT_FORMAT, OLAT_MANIFEST, OLAT_VERSION, OlatBasis, OlatManifest, OlatManifestLight,
+    olat_file_name,
 };
 use lightstage_jobs::{TaskWork, WorkError};
-use lightstage_patterns::Plan;
-use lightstage_schemas::{CameraFrameStatus, StepKind};
 use lightstage_simulator::render::{CI_SCALE, LinearImage, Renderer, SubjectConfig};
-use lightstage_take::{FrameSlot, MultiPartTake};
+use lightstage_take::MultiPartTake;
 
 use crate::address::Address;
 
@@ -127,34 +129,17 @@ fn parse_black_level(s: &str) -> Result<f64, String> {
     }
 }
 
-/// Reads a linear RGB image from an EXR through the one reader
-/// (`lightstage_dataset::openexr`, bounded by the file's size).
-pub(crate) fn read_exr_linear(bytes: &[u8]) -> anyhow::Result<LinearImage> {
-    let img = openexr::decode_rgb(bytes)?;
-    Ok(LinearImage {
-        width: u32::try_from(img.width)?,
-        height: u32::try_from(img.height)?,
-        rgb: img.pixels.into_iter().flatten().collect(),
-    })
-}
-
 /// Reads a lat-long map by extension, EXR or HDR, through the dataset's
-/// readers.
-pub(crate) fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
-    let what = || format!("--envmap {}", path.display());
-    let bytes = std::fs::read(path).with_context(what)?;
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(str::to_ascii_lowercase);
-    match ext.as_deref() {
-        Some("hdr") => Ok(envmap::read_hdr(&bytes).with_context(what)?),
-        Some("exr") => Ok(envmap::read_exr(&bytes).with_context(what)?),
-        _ => bail!(
+/// reader; its errors as the `--envmap` argument's.
+fn read_envmap_arg(path: &Path) -> anyhow::Result<EnvMap> {
+    envmap::read_envmap(path).map_err(|e| match e {
+        EnvMapError::Extension { .. } => anyhow!(
             "--envmap {}: the name must end in .exr or .hdr",
             path.display()
         ),
-    }
+        EnvMapError::Io { message, .. } => anyhow!("--envmap {}: {message}", path.display()),
+        e => anyhow::Error::new(e).context(format!("--envmap {}", path.display())),
+    })
 }
 
 /// Reads an OLAT directory, local or in a bucket, into a basis.
@@ -163,88 +148,13 @@ pub(crate) fn read_olat(address: &Address) -> anyhow::Result<(OlatManifest, Olat
         Address::Local(dir) => read_olat_dir(dir),
         Address::S3(_) => read_olat_dest(crate::address::export_dest(address)?.as_ref()),
     }
-}
-
-/// The largest `olat.json` and OLAT image read from a bucket.
-const MAX_OLAT_FILE_BYTES: u64 = 1 << 30;
-
-/// An OLAT directory through a destination (an `s3://` prefix): the
-/// index, then each image it names, confined to the prefix.
-fn read_olat_dest(dest: &dyn ExportDest) -> anyhow::Result<(OlatManifest, OlatBasis)> {
-    let index = dest.location(OLAT_MANIFEST);
-    let text = dest
-        .read(OLAT_MANIFEST, MAX_OLAT_FILE_BYTES)?
-        .with_context(|| format!("--olat {index}: not there"))?;
-    let manifest: OlatManifest =
-        serde_json::from_slice(&text).with_context(|| format!("--olat {index}"))?;
-    check_olat_format(&manifest, &index)?;
-    let mut basis = OlatBasis::new(manifest.width, manifest.height)
-        .with_context(|| format!("--olat {index}"))?;
-    for (i, entry) in manifest.lights.iter().enumerate() {
-        // Relative to the prefix, without `..` (checked as for a directory).
-        let rel = manifest
-            .entry_path(Path::new(""), i)
-            .with_context(|| format!("--olat {index}"))?;
-        let rel = rel.to_string_lossy().replace('\\', "/");
-        let what = || format!("--olat {}", dest.location(&rel));
-        let bytes = dest
-            .read(&rel, MAX_OLAT_FILE_BYTES)?
-            .with_context(|| format!("{}: not there", what()))?;
-        let lin = read_exr_linear(&bytes).with_context(what)?;
-        check_olat_size(&manifest, &lin, &what())?;
-        basis
-            .push(entry.light.clone(), lin.rgb)
-            .with_context(what)?;
-    }
-    Ok((manifest, basis))
-}
-
-fn check_olat_format(manifest: &OlatManifest, index: &str) -> anyhow::Result<()> {
-    if manifest.format != OLAT_FORMAT || manifest.version != OLAT_VERSION {
-        bail!(
-            "--olat {index}: format {:?} version {}, expected {OLAT_FORMAT:?} version {OLAT_VERSION}",
-            manifest.format,
-            manifest.version
-        );
-    }
-    Ok(())
-}
-
-fn check_olat_size(manifest: &OlatManifest, lin: &LinearImage, what: &str) -> anyhow::Result<()> {
-    if (lin.width as usize, lin.height as usize) != (manifest.width, manifest.height) {
-        bail!(
-            "{what}: {}x{}, olat.json says {}x{}",
-            lin.width,
-            lin.height,
-            manifest.width,
-            manifest.height
-        );
-    }
-    Ok(())
-}
-
-/// Reads an OLAT directory into a basis.
-pub(crate) fn read_olat_dir(dir: &Path) -> anyhow::Result<(OlatManifest, OlatBasis)> {
-    let index = dir.join(OLAT_MANIFEST);
-    let text =
-        std::fs::read_to_string(&index).with_context(|| format!("--olat {}", index.display()))?;
-    let manifest: OlatManifest =
-        serde_json::from_str(&text).with_context(|| format!("--olat {}", index.display()))?;
-    check_olat_format(&manifest, &index.display().to_string())?;
-    let mut basis = OlatBasis::new(manifest.width, manifest.height)
-        .with_context(|| format!("--olat {}", index.display()))?;
-    for (i, entry) in manifest.lights.iter().enumerate() {
-        let path = manifest
-            .entry_path(dir, i)
-            .with_context(|| format!("--olat {}", index.display()))?;
-        let what = || format!("--olat {}", path.display());
-        let lin = read_exr_linear(&std::fs::read(&path).with_context(what)?).with_context(what)?;
-        check_olat_size(&manifest, &lin, &what())?;
-        basis
-            .push(entry.light.clone(), lin.rgb)
-            .with_context(what)?;
-    }
-    Ok((manifest, basis))
+    .map_err(|e| match e {
+        // What the reader says of a file, as the `--olat` argument's.
+        OlatError::File { file, problem } => {
+            anyhow::Error::new(problem).context(format!("--olat {file}"))
+        }
+        e => e.into(),
+    })
 }
 
 pub(crate) fn relight(args: &RelightArgs) -> anyhow::Result<()> {
@@ -257,7 +167,7 @@ pub(crate) fn relight(args: &RelightArgs) -> anyhow::Result<()> {
         bail!("--out {}: the name must end in .exr", args.out.display());
     }
     let (_, basis) = read_olat(&args.olat)?;
-    let mut env = read_envmap(&args.envmap)?;
+    let mut env = read_envmap_arg(&args.envmap)?;
     if args.sanitize {
         let n = env.sanitize(Sanitize::Zero);
         if n > 0 {
@@ -342,134 +252,20 @@ pub(crate) fn sim_olat(args: &SimOlatArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The OLAT images in a take: the plan is regenerated from the take's
-/// config and calibration, and every pattern frame lighting exactly one
-/// light is read for `camera`, black level subtracted, divided by the
-/// step's level, demosaiced; a light seen in several frames gets their
-/// mean. Frames the journal or the index does not mark as good are listed
-/// in `missing_frames`. Units: DN above black per unit level (the take has
-/// no radiometric calibration), so relit images are in DN too. The black
-/// level is `black_level_dn`, or the calibration's for the camera.
-pub(crate) fn olat_from_take(
+/// The take's OLAT images for `camera` (`olat::olat_from_take`); its
+/// camera errors as the `--camera` argument's.
+fn olat_of_camera(
     take: &MultiPartTake,
     camera: u32,
     black_level_dn: Option<f64>,
     method: Method,
 ) -> anyhow::Result<(OlatManifest, OlatBasis)> {
-    let m = &take.manifest;
-    let cal = m
-        .calibration
-        .camera(camera)
-        .with_context(|| format!("--camera {camera}: not in the take's calibration"))?;
-    let (w, h) = (cal.width as usize, cal.height as usize);
-    let format = cal.pixel_format;
-    let black_level_dn = black_level_dn.unwrap_or(cal.black_level_dn);
-    let frames = take
-        .camera(camera)
-        .with_context(|| format!("--camera {camera}"))?;
-    let plan = Plan::new(&m.calibration, &m.config).context("the take's plan")?;
-    let journal: HashMap<u64, CameraFrameStatus> = take
-        .steps()?
-        .into_iter()
-        .filter_map(|s| s.cameras.get(&camera).map(|st| (s.frame, *st)))
-        .collect();
-    let mut sums: HashMap<u32, (Vec<f64>, u32)> = HashMap::new();
-    let mut missing = Vec::new();
-    let mut raw = vec![0u8; w * h * format.bytes_per_pixel()];
-    for step in plan.steps() {
-        if step.kind != StepKind::Pattern || step.lights.len() != 1 {
-            continue;
+    olat_from_take(take, camera, black_level_dn, method).map_err(|e| match e {
+        OlatError::Camera { camera, problem } => {
+            anyhow::Error::new(problem).context(format!("--camera {camera}"))
         }
-        let level = f64::from(step.levels.first().copied().unwrap_or(0.0));
-        if level <= 0.0 {
-            continue;
-        }
-        let good = journal.get(&step.frame) == Some(&CameraFrameStatus::Ok)
-            && frames.index(step.frame)?.slot == FrameSlot::Ok;
-        if !good {
-            missing.push(step.frame);
-            continue;
-        }
-        frames.read_frame(step.frame, &mut raw)?;
-        let linear: Vec<f32> = raw
-            .iter()
-            .map(|&dn| ((f64::from(dn) - black_level_dn) / level) as f32)
-            .collect();
-        let rgb = demosaic(&linear, w, h, format, method)
-            .with_context(|| format!("frame {}", step.frame))?;
-        let (sum, count) = sums
-            .entry(step.lights[0])
-            .or_insert_with(|| (vec![0.0; w * h * 3], 0));
-        for (s, v) in sum.iter_mut().zip(rgb.iter().flatten()) {
-            *s += f64::from(*v);
-        }
-        *count += 1;
-    }
-    let mut basis = OlatBasis::new(w, h)?;
-    let mut lights = Vec::new();
-    let mut per_light = 0;
-    for l in &m.calibration.lights {
-        let Some((sum, count)) = sums.remove(&l.id) else {
-            continue;
-        };
-        per_light = per_light.max(count);
-        let light = OlatLight {
-            id: l.id,
-            position_mm: l.position_mm,
-            rgb_gain: l.rgb_gain,
-        };
-        basis.push(
-            light.clone(),
-            sum.iter().map(|v| (v / f64::from(count)) as f32).collect(),
-        )?;
-        lights.push(OlatManifestLight {
-            light,
-            file: olat_file_name(l.id),
-        });
-    }
-    if basis.is_empty() {
-        bail!(
-            "take {}: no good single-light pattern frame for camera {camera} ({} missing)",
-            m.take_id,
-            missing.len()
-        );
-    }
-    let manifest = OlatManifest {
-        format: OLAT_FORMAT.into(),
-        version: OLAT_VERSION,
-        width: w,
-        height: h,
-        camera_id: Some(camera),
-        source: format!(
-            "take {}: up to {per_light} frames per light averaged; DN above black {black_level_dn} per unit level",
-            m.take_id
-        ),
-        dome_radius_mm: m.calibration.radius_mm,
-        lights,
-        missing_frames: missing,
-    };
-    Ok((manifest, basis))
-}
-
-/// Writes an OLAT directory: the images, then the index.
-pub(crate) fn write_olat_dir(
-    dest: &dyn ExportDest,
-    sub: &str,
-    manifest: &OlatManifest,
-    basis: &OlatBasis,
-) -> anyhow::Result<()> {
-    for (j, entry) in manifest.lights.iter().enumerate() {
-        let img = LinearImage {
-            width: basis.width() as u32,
-            height: basis.height() as u32,
-            rgb: basis.image(j).context("basis image")?.to_vec(),
-        };
-        let bytes = lightstage_simulator::render::exr::encode(&img.to_exr())?;
-        dest.write(&format!("{sub}{}", entry.file), &bytes)?;
-    }
-    let text = serde_json::to_string_pretty(manifest)?;
-    dest.write(&format!("{sub}{OLAT_MANIFEST}"), (text + "\n").as_bytes())?;
-    Ok(())
+        e => e.into(),
+    })
 }
 
 pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
@@ -481,7 +277,7 @@ pub(crate) fn take_olat(args: &TakeOlatArgs) -> anyhow::Result<()> {
         return all_cameras(args, method);
     };
     let take = crate::address::open_take(&args.take, &args.parts)?;
-    let (manifest, basis) = olat_from_take(&take, camera, args.black_level_dn, method)?;
+    let (manifest, basis) = olat_of_camera(&take, camera, args.black_level_dn, method)?;
     let dest = crate::address::export_dest(&args.out)?;
     write_olat_dir(dest.as_ref(), "", &manifest, &basis)?;
     if !manifest.missing_frames.is_empty() {
@@ -531,7 +327,7 @@ impl TaskWork for OlatWork<'_> {
             return Ok(());
         }
         let (manifest, basis) =
-            olat_from_take(&self.take, camera, self.args.black_level_dn, self.method)
+            olat_of_camera(&self.take, camera, self.args.black_level_dn, self.method)
                 .with_context(|| format!("camera {camera}"))?;
         // A dead attempt's images are overwritten; olat.json comes last.
         write_olat_dir(
@@ -661,131 +457,55 @@ fn all_cameras(args: &TakeOlatArgs, method: Method) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use std::collections::BTreeMap;
-
     use super::*;
-    use lightstage_schemas::{
-        DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, StepRecord,
-        TakeLength, TakeManifest, TakeState,
-    };
-    use lightstage_take::{FrameIndex, TakeWriter};
-
-    /// An OLAT take (54 frames) of a 12-light dome with 8x6 cameras: each single-light
-    /// frame is flat at `black + 10 + light id`, and frame `drop` is missing.
-    fn olat_take(root: &Path, drop: u64) -> (PathBuf, Vec<(u64, u32)>) {
-        let mut dome = DomeCalibration::simulated(&SimDomeSpec {
-            lights: 12,
-            cameras: 2,
-            ..SimDomeSpec::default()
-        });
-        for c in &mut dome.cameras {
-            (c.width, c.height) = (8, 6);
-        }
-        let mut config = SessionConfig::new(
-            PatternSpec::new(PatternKind::Olat, 1),
-            TakeLength::Frames(54),
-        );
-        config.photosensitivity_acknowledged = true;
-        let plan = Plan::new(&dome, &config).unwrap();
-        let manifest = TakeManifest {
-            schema_version: lightstage_schemas::SCHEMA_VERSION,
-            take_id: "olat-test".into(),
-            state: TakeState::Planned,
-            reason: None,
-            created_unix_ns: 0,
-            updated_unix_ns: 0,
-            software_version: "test".into(),
-            config,
-            plan: plan.summarize().unwrap(),
-            calibration: dome,
-            cameras: vec![0],
-            frames_planned: 54,
-            frames_journaled: 0,
-            trigger: None,
-            outcome: None,
-        };
-        let mut writer = TakeWriter::create(root, manifest).unwrap();
-        let mut singles = Vec::new();
-        for step in plan.steps() {
-            let ok = step.frame != drop;
-            if ok {
-                let value = if step.lights.len() == 1 {
-                    singles.push((step.frame, step.lights[0]));
-                    14 + step.lights[0] as u8
-                } else {
-                    200
-                };
-                let entry = FrameIndex {
-                    frame: step.frame,
-                    block_id: step.frame,
-                    device_timestamp_ns: step.t_ns,
-                    trigger_counter: Some(step.frame as u32),
-                    slot: FrameSlot::Ok,
-                };
-                writer
-                    .camera(0)
-                    .unwrap()
-                    .write_frame(&entry, &[value; 48])
-                    .unwrap();
-            } else if step.lights.len() == 1 {
-                singles.push((step.frame, step.lights[0]));
-            }
-            let status = if ok {
-                CameraFrameStatus::Ok
-            } else {
-                CameraFrameStatus::Missing
-            };
-            writer
-                .append_step(&StepRecord {
-                    frame: step.frame,
-                    t_ns: step.t_ns,
-                    pattern: step.pattern,
-                    cameras: BTreeMap::from([(0, status)]),
-                    ok: None,
-                })
-                .unwrap();
-        }
-        writer.sync().unwrap();
-        (root.join("olat-test"), singles)
-    }
 
     #[test]
-    fn an_olat_take_becomes_a_basis_and_missing_frames_are_listed() {
+    fn the_readers_errors_name_the_flag_and_the_file() {
         let root = tempfile::tempdir().unwrap();
-        // 54 frames: 36 pattern frames cycle the 12 lights three times.
-        let (dir, singles) = olat_take(root.path(), 4);
-        assert_eq!(singles.len(), 36);
-        let dropped_light = singles.iter().find(|s| s.0 == 4).map(|s| s.1);
-        let take = MultiPartTake::open(&dir, &Default::default()).unwrap();
-        let (manifest, basis) = olat_from_take(&take, 0, Some(4.0), Method::Bilinear).unwrap();
-        assert_eq!(manifest.missing_frames, vec![4]);
-        assert_eq!(
-            basis.len(),
-            12,
-            "the dropped light is seen in the second cycle"
+        let olat = root.path().join("olat");
+        let err = |dir: &Path| {
+            format!(
+                "{:#}",
+                read_olat(&Address::Local(dir.to_owned())).unwrap_err()
+            )
+        };
+        let index = olat.join(OLAT_MANIFEST);
+        let said = err(&olat);
+        assert!(
+            said.starts_with(&format!("--olat {}: ", index.display())),
+            "{said}"
         );
-        for (j, light) in basis.lights().iter().enumerate() {
-            let want = 10.0 + light.id as f32;
-            let img = basis.image(j).unwrap();
-            assert!(
-                img.iter().all(|v| (v - want).abs() < 1e-4),
-                "light {} (dropped {dropped_light:?}): {} vs {want}",
-                light.id,
-                img[0]
-            );
-        }
-        // The directory round-trips through relight's reader.
-        let out = root.path().join("olat");
-        let dest = lightstage_dataset::dest::LocalDest::new(&out);
-        write_olat_dir(&dest, "", &manifest, &basis).unwrap();
-        let (back, read) = read_olat_dir(&out).unwrap();
-        assert_eq!(back, manifest);
-        assert_eq!(read, basis);
-        // And through the destination reader a bucket's OLAT prefix uses.
-        let (back, read) = read_olat_dest(&dest).unwrap();
-        assert_eq!(back, manifest);
-        assert_eq!(read, basis);
-        assert!(olat_from_take(&take, 1, None, Method::Bilinear).is_err());
+        sim_olat(&SimOlatArgs {
+            dome: "sim".into(),
+            camera: 0,
+            scale: 1.0 / 128.0,
+            lights: Some(vec![3, 50]),
+            out: olat.clone(),
+        })
+        .unwrap();
+        let image = olat.join(olat_file_name(50));
+        std::fs::remove_file(&image).unwrap();
+        let said = err(&olat);
+        assert!(
+            said.starts_with(&format!("--olat {}: ", image.display())),
+            "{said}"
+        );
+        let map = root.path().join("map.png");
+        std::fs::write(&map, b"x").unwrap();
+        assert_eq!(
+            format!("{:#}", read_envmap_arg(&map).unwrap_err()),
+            format!(
+                "--envmap {}: the name must end in .exr or .hdr",
+                map.display()
+            )
+        );
+        let map = root.path().join("absent.hdr");
+        let said = format!("{:#}", read_envmap_arg(&map).unwrap_err());
+        assert!(
+            said.starts_with(&format!("--envmap {}: ", map.display()))
+                && said.matches("absent.hdr").count() == 1,
+            "{said}"
+        );
     }
 
     #[test]
@@ -827,8 +547,9 @@ mod tests {
             out: out.clone(),
         };
         relight(&args(false)).unwrap();
-        let relit = read_exr_linear(&std::fs::read(&out).unwrap()).unwrap();
-        let env = read_envmap(&env_path).unwrap();
+        let relit =
+            lightstage_dataset::olat::read_exr_linear(&std::fs::read(&out).unwrap()).unwrap();
+        let env = envmap::read_envmap(&env_path).unwrap();
         let want = basis
             .relight(&basis.envmap_weights(&env, 2).unwrap())
             .unwrap();

@@ -96,11 +96,12 @@ pub(crate) fn parse_scale(s: &str) -> Result<f64, String> {
 }
 
 fn read_envmap(path: &Path) -> anyhow::Result<EnvMap> {
-    let bytes = std::fs::read(path).with_context(|| format!("--envmap {}", path.display()))?;
-    let img = crate::commands::relight::read_exr_linear(&bytes)
-        .with_context(|| format!("--envmap {}", path.display()))?;
-    EnvMap::new(img.width, img.height, img.rgb)
-        .with_context(|| format!("--envmap {}", path.display()))
+    let what = || format!("--envmap {}", path.display());
+    let bytes = std::fs::read(path).with_context(what)?;
+    let img = lightstage_dataset::olat::read_exr_linear(&bytes).with_context(what)?;
+    let width = u32::try_from(img.width).with_context(what)?;
+    let height = u32::try_from(img.height).with_context(what)?;
+    EnvMap::new(width, height, img.rgb).with_context(what)
 }
 
 pub(crate) fn render(args: &RenderArgs) -> anyhow::Result<()> {
