@@ -723,6 +723,66 @@ fn a_multi_part_take_exports_every_camera_and_lists_the_short_parts_missing_fram
     assert_eq!(meta["cameras"].as_array().unwrap().len(), 6);
 }
 
+/// A take whose node has stopped (issue 27): the part is read from the
+/// directory it recorded when that is on this host (no token needed), by
+/// the library and by `take gather`; otherwise the error names the node,
+/// its URL and `--part NAME=DIR`, not a bare "connection refused".
+#[test]
+fn a_stopped_nodes_part_is_read_from_its_recorded_directory_or_named_with_the_remedy() {
+    let f = fixture();
+    let stopped = Node::serve(&f.nodes["n1"].0).url();
+    let n2 = Node::serve(&f.nodes["n2"].0);
+    let mut urls = node_urls(&[("n2", &n2)]);
+    urls.insert("n1", stopped.clone());
+    f.write_parts(&urls);
+
+    let take = MultiPartTake::open(&f.controller, &http_sources()).unwrap();
+    let n1_dir = f.nodes["n1"].1.to_str().unwrap();
+    assert!(
+        take.parts()[1].source.starts_with(n1_dir),
+        "{}",
+        take.parts()[1].source
+    );
+    assert!(take.parts()[2].source.starts_with(&n2.url()));
+    assert_frames_equal_parts(&take, &f);
+
+    let out = f.controller.parent().unwrap().join("gathered-from-disk");
+    let gathered = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["take", "gather"])
+        .arg(&f.controller)
+        .arg("--out")
+        .arg(&out)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .output()
+        .unwrap();
+    assert!(
+        gathered.status.success(),
+        "{}",
+        String::from_utf8_lossy(&gathered.stderr)
+    );
+    assert_frames_equal_parts(
+        &MultiPartTake::open(&out, &PartSources::default()).unwrap(),
+        &f,
+    );
+
+    // The node's disk is not on this host: the error says what to do.
+    let away = f.nodes["n1"].1.with_extension("elsewhere");
+    std::fs::rename(&f.nodes["n1"].1, &away).unwrap();
+    let err = MultiPartTake::open(&f.controller, &http_sources()).unwrap_err();
+    std::fs::rename(&away, &f.nodes["n1"].1).unwrap();
+    let text = err.to_string();
+    assert!(matches!(err, TakeError::Part { .. }), "{err:?}");
+    for needed in [
+        "part `n1`",
+        stopped.as_str(),
+        "does not answer",
+        "--part n1=DIR",
+        n1_dir,
+    ] {
+        assert!(text.contains(needed), "{needed:?} not in: {text}");
+    }
+}
+
 #[test]
 fn take_gather_and_export_run_from_the_binary_on_a_multi_part_take() {
     let f = fixture();

@@ -96,6 +96,9 @@ pub enum TakeError {
     /// A store that answered with an error (a node's API).
     #[error("{location}: {message}")]
     Remote { location: String, message: String },
+    /// A node that does not answer at all: refused, unreachable, silent.
+    #[error("{location}: the node does not answer: {message}")]
+    Unreachable { location: String, message: String },
     /// A part of a multi-part take that cannot be read as `parts.json` says.
     #[error("part `{part}`: {message}")]
     Part { part: String, message: String },

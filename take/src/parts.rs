@@ -397,6 +397,32 @@ fn check_parts(manifest: &TakeManifest, file: &TakeParts, location: &str) -> Res
     Ok(())
 }
 
+/// A stopped node's part, read from the directory it recorded in
+/// `parts.json` when that is on this host (a local directory needs no
+/// token; the take id and cameras are checked as for any part); otherwise
+/// the error names the node, its URL and the remedy.
+fn recorded_dir(
+    info: &TakePart,
+    unanswered: &str,
+) -> Result<(Arc<dyn TakeStore>, TakeManifest), TakeError> {
+    let part_err = |message: String| TakeError::Part {
+        part: info.name.clone(),
+        message,
+    };
+    let dir = Path::new(&info.dir);
+    if !info.dir.is_empty() && dir.join("take.json").is_file() {
+        let store: Arc<dyn TakeStore> = Arc::new(LocalStore::new(dir));
+        let manifest = read_manifest(store.as_ref()).map_err(|e| part_err(e.to_string()))?;
+        return Ok((store, manifest));
+    }
+    Err(part_err(format!(
+        "the node at {} does not answer ({unanswered}), and the directory it recorded, {}, is not on this host: copy or mount it here and give it with --part {}=DIR",
+        info.url.as_deref().unwrap_or_default(),
+        info.dir,
+        info.name
+    )))
+}
+
 fn open_part(
     controller: &Arc<dyn TakeStore>,
     manifest: &TakeManifest,
@@ -425,12 +451,16 @@ fn open_part(
             info.name
         )));
     };
-    let source = store.location("");
-    let part_manifest = if info.name == CONTROLLER_PART {
-        manifest.clone()
+    let (store, part_manifest) = if info.name == CONTROLLER_PART {
+        (store, manifest.clone())
     } else {
-        read_manifest(store.as_ref()).map_err(|e| part_err(e.to_string()))?
+        match read_manifest(store.as_ref()) {
+            Ok(m) => (store, m),
+            Err(TakeError::Unreachable { message, .. }) => recorded_dir(&info, &message)?,
+            Err(e) => return Err(part_err(e.to_string())),
+        }
     };
+    let source = store.location("");
     if part_manifest.take_id != manifest.take_id {
         return Err(part_err(format!(
             "{source}: take_id {:?}, the controller's is {:?}",

@@ -156,7 +156,10 @@ impl HttpStore {
             }
             request.call()
         };
-        result.map_err(|e| self.remote(rel, format!("the request failed: {e}")))
+        result.map_err(|e| TakeError::Unreachable {
+            location: self.url(rel),
+            message: e.to_string(),
+        })
     }
 
     /// Reads the body into `out`: at most `out.len()` bytes, or an error.
