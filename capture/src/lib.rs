@@ -58,8 +58,13 @@ pub enum CaptureError {
         limit: String,
         message: String,
     },
-    #[error("plan: {0}")]
-    Plan(String),
+    /// A refused plan; `field` when the refusal names one (see
+    /// `PlanError::field`).
+    #[error("plan: {message}")]
+    Plan {
+        field: Option<String>,
+        message: String,
+    },
     #[error("{}", lightstage_schemas::name_once(device, message))]
     Device { device: String, message: String },
     #[error("disk: {0}")]
@@ -70,13 +75,16 @@ pub enum CaptureError {
 
 impl From<PlanError> for CaptureError {
     fn from(e: PlanError) -> Self {
-        match e {
-            PlanError::TakeTooLong { max_ns, max_h, .. } => CaptureError::Invalid {
-                field: "duration".into(),
-                limit: format!("at most limits.max_take_ns = {max_ns} ns ({max_h} h), inclusive"),
+        match e.limit() {
+            Some(limit) => CaptureError::Invalid {
+                field: e.field().unwrap_or("config").into(),
+                limit,
                 message: e.to_string(),
             },
-            other => CaptureError::Plan(other.to_string()),
+            None => CaptureError::Plan {
+                field: e.field().map(str::to_owned),
+                message: e.to_string(),
+            },
         }
     }
 }

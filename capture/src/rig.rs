@@ -315,8 +315,12 @@ impl Rig {
             bus_config,
             sync_options,
         } = parts;
-        let splitter = lightstage_drivers::led::BusSplitter::new(&calibration)
-            .map_err(|e| CaptureError::Plan(e.to_string()))?;
+        let splitter = lightstage_drivers::led::BusSplitter::new(&calibration).map_err(|e| {
+            CaptureError::Plan {
+                field: None,
+                message: e.to_string(),
+            }
+        })?;
         let mut buses = Vec::new();
         let mut addresses = BTreeMap::new();
         let mut ring_capacity = u16::MAX;

@@ -50,9 +50,10 @@ pub(crate) fn arm_cameras(
                 device: format!("camera {id}"),
                 message: m,
             })?;
-            let cam = calibration
-                .camera(id)
-                .ok_or_else(|| CaptureError::Plan(format!("camera {id}")))?;
+            let cam = calibration.camera(id).ok_or_else(|| CaptureError::Plan {
+                field: None,
+                message: format!("camera {id}"),
+            })?;
             if (geometry.width, geometry.height) != (cam.width, cam.height)
                 || geometry.pixel_format.0 != cam.pixel_format.pfnc_code()
             {

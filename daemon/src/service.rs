@@ -49,18 +49,21 @@ pub fn service_error(e: CaptureError) -> ServiceError {
             limit: Some(limit),
             message,
         },
-        CaptureError::Plan(m) => {
-            // Plan errors name their field in backticks: `pattern.k`: ...
-            let field = m
-                .split('`')
-                .nth(1)
-                .filter(|f| !f.contains(' '))
-                .unwrap_or("config")
-                .to_owned();
+        CaptureError::Plan { field, message } => {
+            // Refusals from elsewhere than the planner name their field, if
+            // any, in backticks: `lights[3].bus`: ...
+            let field = field.unwrap_or_else(|| {
+                message
+                    .split('`')
+                    .nth(1)
+                    .filter(|f| !f.contains(' '))
+                    .unwrap_or("config")
+                    .to_owned()
+            });
             ServiceError::Invalid {
                 field,
                 limit: None,
-                message: m,
+                message,
             }
         }
         CaptureError::Device { device, message } => ServiceError::Device { device, message },

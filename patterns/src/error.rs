@@ -91,3 +91,96 @@ pub enum PlanError {
     )]
     TooLong { frames: u64 },
 }
+
+impl PlanError {
+    /// The field of the session config (or, for `Dome`, of the
+    /// calibration) the refusal is about, as the API names it; `None` for
+    /// a frame's limit, which no one field sets.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            Self::Config(e) | Self::Dome(e) => Some(&e.field),
+            Self::UnknownLight { .. } => Some("lights"),
+            Self::UnknownCamera { .. } => Some("cameras"),
+            Self::PatternSize { .. } => Some("pattern.k"),
+            Self::FewerLightsThanStrata { .. } => Some("pattern.strata"),
+            Self::Photosensitivity { .. } => Some("photosensitivity_acknowledged"),
+            Self::OutputRefresh { .. } | Self::OutputKeepAlive { .. } => Some("fps"),
+            Self::TakeTooLong { .. } | Self::TooLong { .. } => Some("duration"),
+            Self::Limit { .. } => None,
+        }
+    }
+
+    /// The limit the refusal states on its own, beside the message.
+    pub fn limit(&self) -> Option<String> {
+        match self {
+            Self::TakeTooLong { max_ns, max_h, .. } => Some(format!(
+                "at most limits.max_take_ns = {max_ns} ns ({max_h} h), inclusive"
+            )),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every refusal's message names the field `field()` gives, in
+    /// backticks, once.
+    #[test]
+    fn each_refusal_names_its_field_in_its_message() {
+        let refusals = [
+            PlanError::Config(ValidationError::new("fps", "a number", 0)),
+            PlanError::UnknownLight {
+                id: 9,
+                count: 2,
+                first: 0,
+                last: 1,
+            },
+            PlanError::UnknownCamera { id: 9, count: 2 },
+            PlanError::PatternSize { k: 0, lights: 5 },
+            PlanError::FewerLightsThanStrata {
+                strata: 8,
+                lights: 5,
+            },
+            PlanError::Photosensitivity { flash_hz: 30.0 },
+            PlanError::OutputRefresh {
+                output: 0,
+                url: "u".into(),
+                fps_hz: 90.0,
+                max_hz: 44.0,
+            },
+            PlanError::OutputKeepAlive {
+                output: 0,
+                url: "u".into(),
+                fps_hz: 0.1,
+                min_hz: 1.0,
+            },
+            PlanError::TakeTooLong {
+                frames: 1,
+                fps: 1.0,
+                duration_s: 1.0,
+                max_ns: 1,
+                max_h: 1.0,
+            },
+            PlanError::TooLong { frames: 1 },
+        ];
+        for e in refusals {
+            let field = e.field().expect("a field");
+            let message = e.to_string();
+            assert_eq!(
+                message.matches(&format!("`{field}`")).count(),
+                1,
+                "{message}"
+            );
+        }
+        let limit = PlanError::Limit {
+            frame: 3,
+            violation: LimitViolation::FramePower {
+                watts: 9.0,
+                max: 1.0,
+            },
+        };
+        assert_eq!(limit.field(), None);
+    }
+}

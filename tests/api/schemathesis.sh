@@ -53,7 +53,7 @@ done
 [ -n "$addr" ] || { echo "the daemon did not start" >&2; cat "$work/serve.log" >&2; exit 1; }
 
 # `events` is a Server-Sent Events stream that never ends, which a
-# request/response tester cannot read; daemon/tests/api_contract.rs tests it.
+# request/response tester cannot read; api/tests/contract.rs tests it.
 status=0
 PYTHONPATH="$PWD/tests/api${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=st_hooks \
     python3 -m schemathesis.cli run "http://$addr/api/v1/openapi.json" \

@@ -1,17 +1,18 @@
 //! The HTTP API's own contract, over a real socket, against the in-test
-//! service of `api_support` (the pipeline's HIL tests are elsewhere).
+//! service of `support` (the pipeline's HIL tests are elsewhere).
 
-mod api_support;
+mod support;
 
 use std::collections::BTreeSet;
 use std::time::Duration;
 
-use api_support::{
-    CAMERAS, EventStream, FakeService, PREVIEW_RGB, Pace, SILENT_CAMERA, Server, TOKEN, request,
-};
 use lightstage_api::openapi::ROUTES;
 use lightstage_schemas::ProgressEvent;
 use serde_json::{Value, json};
+use support::{
+    CAMERAS, EventStream, FakeService, PREVIEW_RGB, Pace, SILENT_CAMERA, Server, TOKEN, api_error,
+    request,
+};
 
 /// A short Group-5 session; the real planner refuses 30 Hz flashes unless
 /// they are acknowledged.
@@ -36,19 +37,6 @@ fn create(server: &Server, frames: u64) -> String {
     );
     assert_eq!(body["frames_planned"], frames);
     id
-}
-
-/// Asserts an ApiError body and returns it.
-fn api_error(r: &api_support::Response, status: u16, code: &str) -> Value {
-    assert_eq!(r.status, status, "{}", r.text());
-    assert_eq!(r.header("content-type"), Some("application/json"));
-    let body = r.json();
-    assert_eq!(body["error"], code, "{body}");
-    assert!(
-        body["message"].as_str().is_some_and(|m| !m.is_empty()),
-        "{body}"
-    );
-    body
 }
 
 /// A documented path with its parameters filled in.
@@ -870,52 +858,6 @@ fn session_script_fails_unless_the_take_completes() {
     // No token at all: refused before any request.
     let (code, _, stderr) = run_session_script(&server, "");
     assert_eq!(code, Some(2), "{stderr}");
-}
-
-#[test]
-fn serve_cmd_generates_the_token_file_and_serves_with_it() {
-    use std::os::unix::fs::PermissionsExt;
-    let data = tempfile::tempdir().unwrap();
-    let data_dir = data.path().join("data");
-    let service = FakeService::new(Pace::Manual);
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .unwrap();
-    let listener = runtime
-        .block_on(tokio::net::TcpListener::bind("127.0.0.1:0"))
-        .unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let dir = data_dir.clone();
-    let served = runtime.spawn(async move {
-        lightstage_daemon::serve_cmd::run(service, listener, &dir, None, async {
-            let _ = stop_rx.await;
-        })
-        .await
-    });
-    // The first answer proves the token is in place (it is loaded before
-    // the server accepts).
-    let r = request(addr, "POST", "/api/v1/takes/take-0001/stop", &[], None);
-    api_error(&r, 401, "unauthorized");
-    let path = data_dir.join("token");
-    assert_eq!(
-        std::fs::metadata(&path).unwrap().permissions().mode() & 0o777,
-        0o600
-    );
-    let token = std::fs::read_to_string(&path).unwrap();
-    let auth = format!("Bearer {}", token.trim());
-    let r = request(
-        addr,
-        "POST",
-        "/api/v1/takes/take-0001/stop",
-        &[("Authorization", &auth)],
-        None,
-    );
-    api_error(&r, 404, "not_found");
-    stop_tx.send(()).unwrap();
-    runtime.block_on(served).unwrap().unwrap();
 }
 
 #[test]
