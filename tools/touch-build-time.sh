@@ -5,11 +5,15 @@
 # Each checkout builds once first, uncounted; each round then touches its
 # file and times its build. Prints every round and the medians.
 #
-#   tools/touch-build-time.sh ROUNDS TREE_A FILE_A TREE_B FILE_B
+# With EDIT=1 each round changes the file's text instead (a comment line
+# appended, a new one each round; the file is put back at the end), as an
+# edit does: rustc's incremental cache then sees a changed file.
+#
+#   [EDIT=1] tools/touch-build-time.sh ROUNDS TREE_A FILE_A TREE_B FILE_B
 #   e.g. tools/touch-build-time.sh 3 /tmp/before daemon/src/api/preview.rs \
 #            /tmp/after api/src/preview.rs
 set -euo pipefail
-[ $# -eq 5 ] || { sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
+[ $# -eq 5 ] || { sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
 rounds=$1
 trees=("$2" "$4")
 files=("$3" "$5")
@@ -17,9 +21,16 @@ for i in 0 1; do
     [ -f "${trees[$i]}/${files[$i]}" ] || { echo "no ${files[$i]} in ${trees[$i]}" >&2; exit 2; }
     (cd "${trees[$i]}" && cargo build --quiet)
 done
+for i in 0 1; do cp "${trees[$i]}/${files[$i]}" "${trees[$i]}/${files[$i]}.orig"; done
+restore() { for i in 0 1; do mv -f "${trees[$i]}/${files[$i]}.orig" "${trees[$i]}/${files[$i]}"; done; }
+trap restore EXIT
 build_s() {
     local t0
-    touch "$1/$2"
+    if [ "${EDIT:-0}" = 1 ]; then
+        echo "// touch-build-time edit $(date +%s%N)" >>"$1/$2"
+    else
+        touch "$1/$2"
+    fi
     t0=$(date +%s.%N)
     (cd "$1" && cargo build --quiet)
     awk -v s="$t0" -v e="$(date +%s.%N)" 'BEGIN { printf "%.1f", e - s }'
