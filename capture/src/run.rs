@@ -105,6 +105,9 @@ pub(crate) struct Run<'a> {
     pub(crate) fault: Option<Fault>,
     pub(crate) end: Option<(TakeState, String)>,
     pub(crate) ended_at: Option<Instant>,
+    /// When the last planned frame was triggered: the cameras' backlog is
+    /// waited for from then, within `GIVE_UP_AFTER_END`.
+    triggers_done_at: Option<Instant>,
     pub(crate) triggered: u64,
     /// Trigger times by index until their step is journaled.
     pub(crate) trigger_t_ns: BTreeMap<u64, u64>,
@@ -168,6 +171,7 @@ impl<'a> Run<'a> {
             fault: None,
             end: None,
             ended_at: None,
+            triggers_done_at: None,
             triggered: 0,
             trigger_t_ns: BTreeMap::new(),
             first_trigger_device_ns: None,
@@ -440,13 +444,27 @@ impl<'a> Run<'a> {
         if let Err(e) = flushed {
             self.note_fault(Some(Fault::Disk(e.to_string())));
         }
-        if self.end.is_none() && self.triggered >= self.frames && ingest.journal.next >= self.frames
-        {
-            self.end = Some((
-                TakeState::Complete,
-                "every planned frame was triggered".into(),
-            ));
-            self.ended_at = Some(Instant::now());
+        if self.end.is_none() && self.triggered >= self.frames {
+            let done_at = *self.triggers_done_at.get_or_insert_with(Instant::now);
+            if ingest.journal.next >= self.frames {
+                self.end = Some((
+                    TakeState::Complete,
+                    "every planned frame was triggered".into(),
+                ));
+                self.ended_at = Some(Instant::now());
+            } else if done_at.elapsed() >= GIVE_UP_AFTER_END {
+                // A camera still sending a backlog (a slow link) is not
+                // waited for forever: what has not come is missing.
+                self.end = Some((
+                    TakeState::Complete,
+                    format!(
+                        "every planned frame was triggered; {} steps had not come in from every camera {} s after the last trigger and are journaled missing",
+                        self.frames - ingest.journal.next,
+                        GIVE_UP_AFTER_END.as_secs()
+                    ),
+                ));
+                self.ended_at = Some(done_at);
+            }
         }
     }
 

@@ -180,6 +180,48 @@ fn a_camera_that_goes_silent_mid_take_misses_every_frame_after() {
     }
 }
 
+/// A camera whose link cannot keep up is still sending its backlog when
+/// the triggers end. The host waits for it (30 s), then journals what never
+/// came as missing: every triggered camera-frame is counted once, in the
+/// summary and the journal (issue 27; before, the unjournaled steps were in
+/// no counter).
+#[test]
+fn a_slow_linked_cameras_backlog_is_journaled_missing_when_the_wait_ends() {
+    let run = capture("1", &["camera-slow-link=1:2"]);
+    assert_counted(&run);
+    let take = run.take();
+    let steps = take.steps().unwrap();
+    let triggered = run.summary["frames_triggered"].as_u64().unwrap();
+    assert_eq!(triggered, 90, "{}", run.summary);
+    assert_eq!(
+        steps.len() as u64,
+        triggered,
+        "every triggered step is journaled"
+    );
+    let missing = frames_with(&steps, 1, CameraFrameStatus::Missing);
+    let ok = frames_with(&steps, 1, CameraFrameStatus::Ok);
+    // Two frames a second for the take and the wait: a few dozen came, the
+    // rest did not, and what came is the start of the take.
+    assert!(
+        !ok.is_empty() && !missing.is_empty(),
+        "ok {ok:?}, missing {missing:?}"
+    );
+    assert!(
+        ok.iter().max() < missing.iter().min(),
+        "ok {ok:?}, missing {missing:?}"
+    );
+    assert!(missing.contains(&89), "{missing:?}");
+    for cam in [0, 2] {
+        assert!(frames_with(&steps, cam, CameraFrameStatus::Missing).is_empty());
+    }
+    assert_eq!(
+        run.summary["frames_missing"].as_u64().unwrap(),
+        missing.len() as u64,
+        "{}",
+        run.summary
+    );
+}
+
 #[test]
 fn an_unplugged_led_bus_fails_the_take_with_the_lights_off() {
     let run = capture("2", &["led-bus-unplug=3@1"]);

@@ -213,6 +213,9 @@ impl SimDome {
             f.ignore_trigger_rate = ignore_trigger_rate;
             f.rate_seed = camera_fault_seed(camera);
         }
+        for (camera, fps) in faults.camera_link_fps() {
+            self.camera_faults.entry(camera).or_default().link_fps = Some(fps);
+        }
         let mut timed = Vec::new();
         for fault in &faults.specs {
             match fault {
@@ -359,6 +362,7 @@ impl SimDome {
             config.faults.ignore_trigger_rate = f.ignore_trigger_rate;
             config.faults.rate_seed = f.rate_seed;
             config.faults.silent = f.silent.clone();
+            config.faults.link_fps = f.link_fps;
         }
         let config = match self.rendered(id) {
             Some((image_source, (width, height), pixel_format)) => SimU3vConfig {

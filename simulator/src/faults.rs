@@ -25,6 +25,8 @@ use crate::trigger::TriggerEdge;
 pub const MAX_RATE_PPM: i64 = 10_000;
 /// The latest `@T` a spec may name: a day.
 pub const MAX_AFTER_S: f64 = 86_400.0;
+/// The slowest and fastest link `camera-slow-link` may set, frames a second.
+pub const SLOW_LINK_FPS: (f64, f64) = (0.1, 10_000.0);
 
 /// One fault of the simulated dome.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,6 +42,10 @@ pub enum SimFault {
     CameraDrop { camera: u32, fraction: f64 },
     /// `camera-ignore-trigger=ID:FRACTION`: that fraction of edges it does not act on.
     CameraIgnoreTrigger { camera: u32, fraction: f64 },
+    /// `camera-slow-link=ID:FPS`: its link carries at most FPS frames a
+    /// second; the frames it exposes queue in the camera and arrive late,
+    /// so a take ends with a backlog still coming.
+    CameraSlowLink { camera: u32, fps: f64 },
     /// `led-bus-unplug=BUS@T`: the bus's cable is pulled at T.
     LedBusUnplug { bus: u16, after: Duration },
     /// `led-crc-rate=BUS:FRACTION`: that fraction of the bus's replies has a bad CRC.
@@ -113,7 +119,7 @@ impl FromStr for SimFault {
             });
         }
         let (name, value) = spec.split_once('=').ok_or_else(|| {
-            err("expected NAME=VALUE or sync-stall@T (names: sync-rate-ppm, camera-silent, camera-drop, camera-ignore-trigger, led-bus-unplug, led-crc-rate, sync-stall, pulse-skip)")
+            err("expected NAME=VALUE or sync-stall@T (names: sync-rate-ppm, camera-silent, camera-drop, camera-ignore-trigger, camera-slow-link, led-bus-unplug, led-crc-rate, sync-stall, pulse-skip)")
         })?;
         match name {
             "sync-rate-ppm" => {
@@ -144,6 +150,24 @@ impl FromStr for SimFault {
             "camera-ignore-trigger" => {
                 let (camera, fraction) = id_fraction(spec, "ID", value)?;
                 Ok(SimFault::CameraIgnoreTrigger { camera, fraction })
+            }
+            "camera-slow-link" => {
+                let (id, fps) = value
+                    .split_once(':')
+                    .ok_or_else(|| err("expected camera-slow-link=ID:FPS"))?;
+                let fps: f64 = fps
+                    .parse()
+                    .ok()
+                    .filter(|v: &f64| v.is_finite())
+                    .ok_or_else(|| err("FPS: not a number of frames a second"))?;
+                let (min, max) = SLOW_LINK_FPS;
+                if !(min..=max).contains(&fps) {
+                    return Err(err(&format!("FPS: {fps} is outside {min}..={max}")));
+                }
+                Ok(SimFault::CameraSlowLink {
+                    camera: parse_int(spec, "ID", id)?,
+                    fps,
+                })
             }
             "led-bus-unplug" => {
                 let (bus, t) = value
@@ -180,6 +204,9 @@ impl fmt::Display for SimFault {
             }
             SimFault::CameraIgnoreTrigger { camera, fraction } => {
                 write!(f, "camera-ignore-trigger={camera}:{fraction}")
+            }
+            SimFault::CameraSlowLink { camera, fps } => {
+                write!(f, "camera-slow-link={camera}:{fps}")
             }
             SimFault::LedBusUnplug { bus, after } => {
                 write!(f, "led-bus-unplug={bus}@{}", at(after))
@@ -347,6 +374,17 @@ impl SimFaults {
         out
     }
 
+    /// Each slow-linked camera's frames a second.
+    pub fn camera_link_fps(&self) -> BTreeMap<u32, f64> {
+        self.specs
+            .iter()
+            .filter_map(|f| match f {
+                SimFault::CameraSlowLink { camera, fps } => Some((*camera, *fps)),
+                _ => None,
+            })
+            .collect()
+    }
+
     pub fn skipped_pulses(&self) -> Vec<u64> {
         self.specs
             .iter()
@@ -365,7 +403,8 @@ impl SimFaults {
             match f {
                 SimFault::CameraSilent { camera, .. }
                 | SimFault::CameraDrop { camera, .. }
-                | SimFault::CameraIgnoreTrigger { camera, .. } => cameras.push(*camera),
+                | SimFault::CameraIgnoreTrigger { camera, .. }
+                | SimFault::CameraSlowLink { camera, .. } => cameras.push(*camera),
                 SimFault::LedBusUnplug { bus, .. } | SimFault::LedCrcRate { bus, .. } => {
                     buses.push(*bus)
                 }
@@ -432,6 +471,13 @@ mod tests {
                 fraction: 0.5,
             },
         );
+        check(
+            "camera-slow-link=1:2.5",
+            SimFault::CameraSlowLink {
+                camera: 1,
+                fps: 2.5,
+            },
+        );
         check("sync-stall@0.5", SimFault::SyncStall { after: s(0.5) });
         check("pulse-skip=45", SimFault::PulseSkip { frame: 45 });
     }
@@ -450,6 +496,9 @@ mod tests {
             ("sync-stall@-1", "0..=86400"),
             ("sync-stall@inf", "0..=86400"),
             ("pulse-skip=x", "FRAME:"),
+            ("camera-slow-link=1", "ID:FPS"),
+            ("camera-slow-link=1:0", "0.1..=10000"),
+            ("camera-slow-link=1:inf", "FPS:"),
             ("smoke=1", "unknown fault"),
             ("nothing", "NAME=VALUE"),
         ] {

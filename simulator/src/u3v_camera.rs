@@ -28,7 +28,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -87,6 +87,9 @@ pub struct U3vFaults {
     /// While set, the camera answers no command and starts no frame (a
     /// camera that lost power or its link).
     pub silent: Option<Arc<AtomicBool>>,
+    /// Frames a second its link carries at most: edges queue in the camera
+    /// and their frames go out one link period apart (`camera-slow-link`).
+    pub link_fps: Option<f64>,
 }
 
 impl U3vFaults {
@@ -665,9 +668,21 @@ impl UsbTransport for SimU3vCamera {
         let control = SimU3vControlPipe {
             shared: Arc::clone(&self.shared),
         };
+        let link_period = self
+            .shared
+            .lock()
+            .config
+            .faults
+            .link_fps
+            .map(|fps| Duration::from_secs_f64(1.0 / fps));
         let stream = SimU3vStreamPipe {
             shared: self.shared,
             trigger: self.trigger,
+            link: link_period.map(|period| SlowLink {
+                period,
+                next_at: Instant::now(),
+                held: None,
+            }),
         };
         (control, stream)
     }
@@ -686,6 +701,43 @@ pub struct SimU3vControlPipe {
 pub struct SimU3vStreamPipe {
     shared: Arc<Shared>,
     trigger: Option<Receiver<TriggerEdge>>,
+    link: Option<SlowLink>,
+}
+
+/// A link slower than the frame rate: the next frame goes out no earlier
+/// than `next_at`; an edge taken off the line meanwhile is held.
+#[derive(Debug)]
+struct SlowLink {
+    period: Duration,
+    next_at: Instant,
+    held: Option<TriggerEdge>,
+}
+
+impl SimU3vStreamPipe {
+    /// The next edge: a held one first, else off the line within `left`.
+    fn next_edge(&mut self, rx_left: Duration) -> Option<TriggerEdge> {
+        if let Some(edge) = self.link.as_mut().and_then(|l| l.held.take()) {
+            return Some(edge);
+        }
+        self.trigger.as_ref()?.recv_timeout(rx_left).ok()
+    }
+
+    /// Waits, within `left`, until the slow link may carry `edge`'s frame;
+    /// `false` (the edge held for the next read) when it may not yet.
+    fn link_ready(&mut self, edge: &TriggerEdge, left: Duration) -> bool {
+        let Some(link) = &mut self.link else {
+            return true;
+        };
+        let wait = link.next_at.saturating_duration_since(Instant::now());
+        if wait > left {
+            std::thread::sleep(left);
+            link.held = Some(*edge);
+            return false;
+        }
+        std::thread::sleep(wait);
+        link.next_at = link.next_at.max(Instant::now()) + link.period;
+        true
+    }
 }
 
 impl UsbControlPipe for SimU3vControlPipe {
@@ -776,17 +828,18 @@ impl UsbStreamPipe for SimU3vStreamPipe {
                         .0;
                 }
                 StreamStep::WaitForEdge => {
-                    let Some(rx) = &self.trigger else {
+                    if self.trigger.is_none() {
                         return Err(timeout);
-                    };
+                    }
                     // Unlocked while waiting, so control commands go on.
                     drop(device);
-                    let edge = match rx.recv_timeout(left) {
-                        Ok(edge) => edge,
-                        Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {
-                            return Err(timeout);
-                        }
+                    let Some(edge) = self.next_edge(left) else {
+                        return Err(timeout);
                     };
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if !self.link_ready(&edge, left) {
+                        return Err(timeout);
+                    }
                     device = self.shared.lock();
                     // Stopped (or switched mode) meanwhile: the edge finds a
                     // camera that is not waiting for it.
