@@ -281,14 +281,15 @@ fn a_killed_node_loses_only_its_cameras_and_only_after_the_kill() {
         "the summary and parts.json agree"
     );
     // The node restarts: it marks its own part interrupted and keeps it.
-    let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
-        .arg(node_data.join("node-2"))
-        .env("LIGHTSTAGE_TOKEN", "restart-token-0123456789abcdef")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = out;
+    let mut out = NodeChild(
+        Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
+            .arg(node_data.join("node-2"))
+            .env("LIGHTSTAGE_TOKEN", "restart-token-0123456789abcdef")
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let mut err = BufReader::new(out.stderr.take().unwrap());
     let mut line = String::new();
     let mut said = String::new();
@@ -480,17 +481,41 @@ fn losing_a_node_under_abort_turns_the_lights_off_and_aborts() {
     assert_eq!(other.state, PartState::Aborted);
 }
 
-/// A node process with `token`, and the address it listens on. The caller
-/// kills and waits for it.
-#[allow(clippy::zombie_processes)]
-fn node_process(data: &Path, token: &str) -> (Child, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
-        .arg(data)
-        .env("LIGHTSTAGE_TOKEN", token)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+/// A node process, killed and reaped when dropped, so that a test that
+/// fails part-way leaves none behind.
+struct NodeChild(Child);
+
+impl Drop for NodeChild {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl std::ops::Deref for NodeChild {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for NodeChild {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+/// A node process with `token`, and the address it listens on.
+fn node_process(data: &Path, token: &str) -> (NodeChild, String) {
+    let mut child = NodeChild(
+        Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
+            .arg(data)
+            .env("LIGHTSTAGE_TOKEN", token)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let mut err = BufReader::new(child.stderr.take().unwrap());
     let mut line = String::new();
     loop {
@@ -665,7 +690,7 @@ fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
     use lightstage_capture::rig::Rig;
     let _guard = ONE_DOME.lock().unwrap_or_else(|p| p.into_inner());
     let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
-    let mut procs: Vec<(Child, String)> =
+    let mut procs: Vec<(NodeChild, String)> =
         dirs.iter().map(|d| node_process(d.path(), TOKEN)).collect();
     let dome = lightstage_schemas::DomeCalibration::simulated(&Default::default());
     let mut rig = Rig::open_sim(&dome, lightstage_simulator::render::CI_SCALE, 3_000_000).unwrap();
