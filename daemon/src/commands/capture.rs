@@ -215,17 +215,13 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
     let bar = super::progress::stderr_bar(frames, "frames", args.quiet || !interactive);
     let control = std::sync::Arc::new(RunControl::default());
     abort_on_signals(&control)?;
-    let last_line = std::cell::Cell::new(None::<std::time::Instant>);
+    let lines = std::cell::Cell::new(super::progress::EverySecond::default());
     let on_event = |e: ProgressEvent| match e {
         ProgressEvent::Progress(s) => {
             // Without a terminal (logs, scripts): a JSON line per second.
-            if !args.quiet
-                && !interactive
-                && last_line
-                    .get()
-                    .is_none_or(|t| t.elapsed().as_millis() >= 1000)
-            {
-                last_line.set(Some(std::time::Instant::now()));
+            let mut every = lines.get();
+            if !args.quiet && !interactive && every.due() {
+                lines.set(every);
                 eprintln!(
                     "progress {}",
                     serde_json::json!({

@@ -26,7 +26,7 @@ pub(crate) fn stderr_is_terminal() -> bool {
 }
 
 /// Lets a line through at most once a second.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone, Copy)]
 pub(crate) struct EverySecond(Option<Instant>);
 
 impl EverySecond {
