@@ -69,19 +69,58 @@ pub trait CameraRunner: Send {
     fn trigger_software(&mut self) -> Result<(), String>;
     fn stop(&mut self) -> Result<(), String>;
     fn stats(&self) -> StreamStats;
-    /// Reads the camera's geometry from the device: whether it answers.
-    fn probe(&mut self) -> Result<String, String>;
+    /// Reads the camera's geometry from the device: whether it answers,
+    /// and what it would send.
+    fn probe(&mut self) -> Result<Geometry, String>;
 }
 
 /// Width, height and pixel format as the camera reports them.
-pub fn probe_control<C: CameraControl>(control: &mut C) -> Result<String, String> {
-    let mut read = |f: Feature| control.feature(f).map_err(|e| format!("reading {f}: {e}"));
-    let (w, h, pf) = (
-        read(Feature::Width)?,
-        read(Feature::Height)?,
-        read(Feature::PixelFormat)?,
-    );
-    Ok(format!("answers: {w:?} x {h:?}, {pf:?}"))
+pub fn probe_control<C: CameraControl>(control: &mut C) -> Result<Geometry, String> {
+    read_geometry(control)
+}
+
+/// The Width, Height and PixelFormat reads, the same for a probe and an arm.
+fn read_geometry<C: CameraControl>(control: &mut C) -> Result<Geometry, String> {
+    let mut get = |f: Feature| control.feature(f).map_err(|e| format!("reading {f}: {e}"));
+    let width = integer(get(Feature::Width)?).ok_or("Width is not an integer")?;
+    let height = integer(get(Feature::Height)?).ok_or("Height is not an integer")?;
+    let pf_name = enumeration(get(Feature::PixelFormat)?).ok_or("PixelFormat is not an enum")?;
+    let pixel_format = PixelFormat::from_name(&pf_name)
+        .ok_or_else(|| format!("PixelFormat `{pf_name}` is not one lightstage records"))?;
+    Ok(Geometry {
+        width,
+        height,
+        pixel_format,
+    })
+}
+
+/// Whether `found` is what the calibration says `cam` sends: the one-line
+/// status when it is, both values when it is not.
+pub fn check_geometry(
+    cam: &lightstage_schemas::Camera,
+    found: &Geometry,
+) -> Result<String, String> {
+    let expected = Geometry {
+        width: cam.width,
+        height: cam.height,
+        pixel_format: PixelFormat(cam.pixel_format.pfnc_code()),
+    };
+    let show = |g: &Geometry| {
+        let pf = g
+            .pixel_format
+            .name()
+            .map_or_else(|| format!("{:#x}", g.pixel_format.0), str::to_owned);
+        format!("{} x {}, {pf}", g.width, g.height)
+    };
+    if *found == expected {
+        Ok(format!("answers {}", show(found)))
+    } else {
+        Err(format!(
+            "answers {} but the calibration lists {}",
+            show(found),
+            show(&expected)
+        ))
+    }
 }
 
 fn integer(v: FeatureValue) -> Option<u32> {
@@ -133,19 +172,7 @@ pub fn arm_control<C: CameraControl>(
         Feature::Gain,
         FeatureValue::Float(settings.gain_db),
     )?;
-    let get =
-        |control: &mut C, f: Feature| control.feature(f).map_err(|e| format!("reading {f}: {e}"));
-    let width = integer(get(control, Feature::Width)?).ok_or("Width is not an integer")?;
-    let height = integer(get(control, Feature::Height)?).ok_or("Height is not an integer")?;
-    let pf_name =
-        enumeration(get(control, Feature::PixelFormat)?).ok_or("PixelFormat is not an enum")?;
-    let pixel_format = PixelFormat::from_name(&pf_name)
-        .ok_or_else(|| format!("PixelFormat `{pf_name}` is not one lightstage records"))?;
-    Ok(Geometry {
-        width,
-        height,
-        pixel_format,
-    })
+    read_geometry(control)
 }
 
 /// A USB3 Vision camera (simulated or over rusb).
@@ -222,7 +249,7 @@ impl<C: UsbControlPipe + Send, S: UsbStreamPipe + Send> CameraRunner for U3vRunn
         self.stream.stats()
     }
 
-    fn probe(&mut self) -> Result<String, String> {
+    fn probe(&mut self) -> Result<Geometry, String> {
         probe_control(&mut self.control)
     }
 }
@@ -413,7 +440,7 @@ impl CameraRunner for GigeRunner {
         self.stream.as_ref().map(|s| s.stats()).unwrap_or_default()
     }
 
-    fn probe(&mut self) -> Result<String, String> {
+    fn probe(&mut self) -> Result<Geometry, String> {
         probe_control(&mut self.camera)
     }
 }

@@ -16,12 +16,14 @@
 //! (count reached, stop, abort, fault) goes through [`finish`], which turns
 //! the lights off first and then writes the final state.
 
+pub mod camera_access;
 mod camera_loop;
 pub mod cameras;
 pub mod dmx;
 pub mod fps;
 pub mod frame_clock;
 pub mod frames;
+pub mod health;
 pub mod ingest;
 pub mod journal;
 mod leds;

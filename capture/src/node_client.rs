@@ -5,7 +5,8 @@ use std::io::Read;
 use std::time::Duration;
 
 use lightstage_schemas::{
-    ApiError, NodeArmRequest, NodeArmed, NodeHeartbeat, NodeInfo, NodeProgress, NodeStop,
+    ApiError, NodeArmRequest, NodeArmed, NodeHeartbeat, NodeInfo, NodeProbeReply, NodeProbeRequest,
+    NodeProgress, NodeStop,
 };
 
 /// Why a node call failed, naming the node.
@@ -143,6 +144,16 @@ impl NodeClient {
 
     pub fn info(&self, timeout: Duration) -> Result<NodeInfo, NodeError> {
         self.call("/api/v1/node", None, timeout)
+    }
+
+    /// Asks the node to probe `cameras` (their Width, Height and
+    /// PixelFormat, compared with the entries given).
+    pub fn probe_cameras(
+        &self,
+        request: &NodeProbeRequest,
+        timeout: Duration,
+    ) -> Result<NodeProbeReply, NodeError> {
+        self.call("/api/v1/node/cameras/probe", Self::json(request), timeout)
     }
 
     pub fn arm(&self, request: &NodeArmRequest, timeout: Duration) -> Result<NodeArmed, NodeError> {

@@ -10,8 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use lightstage_schemas::{
-    DomeCalibration, NodeArmRequest, NodeProgress, NodeStop, NodeSummary, PartState, SessionConfig,
-    TakePart, TakeParts, TakeState,
+    DeviceHealth, DomeCalibration, HealthCheck, NodeArmRequest, NodeProgress, NodeStop,
+    NodeSummary, PartState, SessionConfig, TakePart, TakeParts, TakeState,
 };
 
 use super::CaptureError;
@@ -138,6 +138,100 @@ pub fn check_nodes(dome: &DomeCalibration, link: &NodeLink) -> Result<(), Captur
         }
     }
     Ok(())
+}
+
+/// How long a node may take to probe the cameras it is asked about (each
+/// within its driver's timeouts; the node probes several at once).
+pub const CAMERA_PROBE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// `cameras` (ids) that capture nodes ingest, each probed by its node
+/// through `POST /api/v1/node/cameras/probe` with its entry of `dome`
+/// (the calibration as the nodes reach the cameras): one entry per camera,
+/// named by its node. A node that is unreachable or refuses makes each of
+/// its cameras `ok: false` saying so; one too old to have the route
+/// (`404`) makes them `not_checkable`, never healthy.
+pub fn probe_node_cameras(
+    dome: &DomeCalibration,
+    cameras: &[u32],
+    link: &NodeLink,
+) -> Vec<DeviceHealth> {
+    let pairs = clients(dome, cameras, link);
+    let answers = on_each(&pairs, |_, (client, mine)| {
+        let entries: Vec<lightstage_schemas::Camera> = mine
+            .iter()
+            .filter_map(|id| dome.camera(*id).cloned())
+            .collect();
+        let request = lightstage_schemas::NodeProbeRequest {
+            cameras: entries.clone(),
+        };
+        let answer = client.probe_cameras(&request, CAMERA_PROBE_TIMEOUT);
+        node_camera_health(&client.name, &entries, answer)
+    });
+    answers.into_iter().flatten().collect()
+}
+
+/// Each of `entries` as the node's answer says, named by the node.
+fn node_camera_health(
+    node: &str,
+    entries: &[lightstage_schemas::Camera],
+    answer: Result<lightstage_schemas::NodeProbeReply, NodeError>,
+) -> Vec<DeviceHealth> {
+    let now = lightstage_take::unix_now_ns();
+    let failed = |check: HealthCheck, detail: String| -> Vec<DeviceHealth> {
+        entries
+            .iter()
+            .map(|c| DeviceHealth {
+                node: Some(node.into()),
+                ..DeviceHealth::known("camera", c.id, &c.uri, check, false, detail.clone())
+            })
+            .collect()
+    };
+    let reply = match answer {
+        Ok(reply) => reply,
+        Err(NodeError::Refused { status: 404, .. }) => {
+            return failed(
+                HealthCheck::NotCheckable,
+                "the node has no camera probe (404): it is too old to be asked; not checkable"
+                    .into(),
+            );
+        }
+        Err(e) => return failed(HealthCheck::Probed, node_error_detail(&e)),
+    };
+    entries
+        .iter()
+        .map(|c| {
+            let mut h = reply
+                .cameras
+                .iter()
+                .find(|h| h.id == c.id)
+                .cloned()
+                .unwrap_or_else(|| {
+                    DeviceHealth::probed(
+                        "camera",
+                        c.id,
+                        &c.uri,
+                        Err("the node's answer left this camera out".into()),
+                        now,
+                    )
+                });
+            h.node = Some(node.into());
+            h
+        })
+        .collect()
+}
+
+/// What went wrong with a node, without its name (the health entry is
+/// named by it already).
+fn node_error_detail(e: &NodeError) -> String {
+    match e {
+        NodeError::Unreachable { url, message, .. } => {
+            format!("the node is not reachable at {url}: {message}")
+        }
+        NodeError::Refused {
+            status, message, ..
+        } => format!("the node refused the probe ({status}): {message}"),
+        NodeError::Protocol { message, .. } => format!("the node's answer: {message}"),
+    }
 }
 
 /// What the controller tells each node at arming.

@@ -13,13 +13,14 @@ use lightstage_drivers::sync::SyncGenerator;
 use lightstage_drivers::sync::backend::HidBackend;
 use lightstage_drivers::sync::{DriverOptions, HidTransport, HostClock, MonotonicClock};
 use lightstage_drivers::uri::DeviceUri;
-use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration};
+use lightstage_schemas::{Camera, DeviceHealth, DomeCalibration, HealthCheck};
 use lightstage_simulator::dome::{SYNC_URI, SimDome};
 use lightstage_simulator::faults::SimFaults;
 use lightstage_simulator::render::service::RenderConfig;
-use lightstage_simulator::u3v_camera::{SimU3vConfig, U3vFaults};
+use lightstage_simulator::u3v_camera::U3vFaults;
 
 use super::CaptureError;
+use super::camera_access::{CameraAccess, Reach};
 use super::cameras::{CameraRunner, GigeRunner, U3vRunner, max_payload_bytes};
 use super::dmx::DmxOutputs;
 use lightstage_simulator::gige_camera::SimGigeConfig;
@@ -54,15 +55,6 @@ fn sim_render_config(scale: f64, noise: bool, seed: u64) -> RenderConfig {
     render
 }
 
-/// How the cameras are reached.
-enum CameraReach {
-    /// The simulated dome's USB3 Vision cameras, through the production
-    /// U3V driver over the simulator's USB transport.
-    Sim(Arc<std::sync::Mutex<SimDome>>),
-    /// Real cameras, by each calibration entry's `uri`.
-    Hardware,
-}
-
 /// What [`Rig::open_common`] opens.
 struct RigParts {
     label: String,
@@ -71,7 +63,7 @@ struct RigParts {
     bus_uris: BTreeMap<u16, String>,
     /// The sync generator and its URI; none for a software-timed rig.
     sync: Option<(Box<dyn HidTransport + Send>, String)>,
-    cameras: CameraReach,
+    cameras: Reach,
     bus_config: BusConfig,
     sync_options: DriverOptions,
 }
@@ -96,10 +88,8 @@ pub struct Rig {
     /// to a take's lights while it runs).
     pub(crate) dmx: Option<DmxOutputs>,
     dmx_urls: Vec<String>,
-    cameras: CameraReach,
-    sim_camera_faults: BTreeMap<u32, U3vFaults>,
-    /// Camera id to its `gige://` URI when the cameras are reached over GigE.
-    gige_uris: BTreeMap<u32, String>,
+    /// How the cameras are reached (opened for a take, probed for health).
+    access: CameraAccess,
     /// The capture nodes of `calibration.devices.nodes`, when it has any:
     /// this rig is then their controller.
     pub nodes: Option<super::remote::NodeLink>,
@@ -247,7 +237,7 @@ impl Rig {
             scale,
             bus_uris,
             sync,
-            cameras: CameraReach::Sim(Arc::new(std::sync::Mutex::new(sim))),
+            cameras: Reach::Sim(Arc::new(std::sync::Mutex::new(sim))),
             // The simulated controllers are threads sharing the host's CPU
             // with the pipeline: give them the scheduler's slack, not the
             // microseconds an RS-485 controller needs.
@@ -298,7 +288,7 @@ impl Rig {
             scale: 1.0,
             bus_uris: devices.led_buses,
             sync,
-            cameras: CameraReach::Hardware,
+            cameras: Reach::Hardware,
             bus_config: BusConfig::default(),
             sync_options: DriverOptions::default(),
         })
@@ -383,9 +373,7 @@ impl Rig {
             sync_uri,
             dmx,
             dmx_urls,
-            cameras,
-            sim_camera_faults: BTreeMap::new(),
-            gige_uris: BTreeMap::new(),
+            access: CameraAccess::new(cameras),
             nodes: None,
         })
     }
@@ -406,9 +394,9 @@ impl Rig {
     /// The simulated dome, when this rig is one: tests reach its ground
     /// truth (the latched log) and inject faults through it.
     pub fn sim(&self) -> Option<Arc<std::sync::Mutex<SimDome>>> {
-        match &self.cameras {
-            CameraReach::Sim(sim) => Some(Arc::clone(sim)),
-            CameraReach::Hardware => None,
+        match &self.access.reach {
+            Reach::Sim(sim) => Some(Arc::clone(sim)),
+            Reach::Hardware => None,
         }
     }
 
@@ -481,13 +469,6 @@ impl Rig {
         };
         let first = self.calibration.cameras.first().cloned();
         let mut sim = sim.lock().unwrap_or_else(|p| p.into_inner());
-        if sim.has_camera_faults() {
-            return Err(CaptureError::Invalid {
-                field: "sim-fault".into(),
-                limit: "camera faults act on the USB3 Vision cameras".into(),
-                message: "--gige cameras take no camera-* fault".into(),
-            });
-        }
         let mut template = SimGigeConfig::default();
         if let Some(c) = first {
             template.sensor_width = c.width;
@@ -502,12 +483,13 @@ impl Rig {
                 device: "simulator".into(),
                 message: format!("exposing the cameras on loopback: {e}"),
             })?;
-        self.gige_uris = sim
-            .devices()
-            .into_iter()
-            .filter(|d| d.kind == "camera" && d.uri.starts_with("gige://"))
-            .map(|d| (d.id, d.uri))
-            .collect();
+        self.access.gige_uris = Arc::new(
+            sim.devices()
+                .into_iter()
+                .filter(|d| d.kind == "camera" && d.uri.starts_with("gige://"))
+                .map(|d| (d.id, d.uri))
+                .collect(),
+        );
         Ok(())
     }
 
@@ -517,7 +499,7 @@ impl Rig {
     pub fn node_calibration(&self) -> DomeCalibration {
         let mut dome = self.calibration.clone();
         for cam in &mut dome.cameras {
-            if let Some(uri) = self.gige_uris.get(&cam.id) {
+            if let Some(uri) = self.access.gige_uris.get(&cam.id) {
                 cam.uri = uri.clone();
             }
         }
@@ -556,7 +538,7 @@ impl Rig {
 
     /// Faults the simulated cameras get when next opened (by camera id).
     pub fn set_sim_camera_faults(&mut self, faults: BTreeMap<u32, U3vFaults>) {
-        self.sim_camera_faults = faults;
+        self.access.sim_camera_faults = Arc::new(faults);
     }
 
     /// Opens camera `id` for a take.
@@ -573,137 +555,109 @@ impl Rig {
                 limit: "ids of the dome's cameras".into(),
                 message: format!("camera {id} is not in the calibration"),
             })?;
-        let device = |message: String| CaptureError::Device {
-            device: format!("camera {id} ({})", cam.uri),
-            message,
-        };
-        // The calibrated geometry bounds what a camera may ask its pool
-        // buffers to be.
-        let max_payload = max_payload_bytes(cam);
-        if let Some(gige) = self.gige_uris.get(&id) {
-            let host = gige.trim_start_matches("gige://");
-            let runner = GigeRunner::open(host, buffers, max_payload).map_err(device)?;
-            return Ok(Box::new(runner));
-        }
-        let uri: DeviceUri = cam.uri.parse().map_err(|e| device(format!("{e}")))?;
-        match &self.cameras {
-            CameraReach::Sim(sim) => {
-                let sim = sim.lock().unwrap_or_else(|p| p.into_inner());
-                let pixel_format =
-                    lightstage_drivers::camera::PixelFormat(cam.pixel_format.pfnc_code());
-                let device_model = sim
-                    .open_camera(
-                        &uri,
-                        SimU3vConfig {
-                            width: cam.width,
-                            height: cam.height,
-                            pixel_format,
-                            max_cmd_len: 1024,
-                            max_ack_len: 1024,
-                            faults: self.sim_camera_faults.get(&id).cloned().unwrap_or_default(),
-                            ..SimU3vConfig::default()
-                        },
-                    )
-                    .map_err(|e| device(e.to_string()))?;
-                let runner = U3vRunner::open(device_model, buffers, max_payload)
-                    .map_err(|e| device(e.to_string()))?;
-                Ok(Box::new(runner))
-            }
-            CameraReach::Hardware => {
-                open_hardware_camera(&uri, buffers, max_payload).map_err(device)
-            }
-        }
+        self.access.open(cam, buffers)
     }
 
-    /// Every device and whether it answers now. Buses lent to a running
-    /// take are reported as busy.
+    /// How this rig's cameras are reached, for probing them while a take
+    /// holds the rig.
+    pub fn camera_access(&self) -> CameraAccess {
+        self.access.clone()
+    }
+
+    /// Every device of the rig and whether it answers now: the buses,
+    /// outputs and sync generator ([`Rig::bus_health`]), then the cameras
+    /// this host reaches itself, each probed.
     pub fn health(&mut self) -> Vec<DeviceHealth> {
+        let mut out = self.bus_health();
+        out.extend(self.local_cameras().iter().map(|c| self.access.probe(c)));
+        out
+    }
+
+    /// The buses, DMX outputs and sync generator: (kind, id, URI).
+    pub fn device_uris(&self) -> Vec<(&'static str, u32, String)> {
+        let mut out: Vec<(&'static str, u32, String)> = self
+            .bus_uris
+            .iter()
+            .map(|(bus, uri)| ("led_bus", u32::from(*bus), uri.clone()))
+            .collect();
+        out.extend(
+            self.dmx_urls
+                .iter()
+                .enumerate()
+                .map(|(k, url)| ("led_output", k as u32, url.clone())),
+        );
+        out.extend(self.sync_uri.iter().map(|uri| ("sync", 0, uri.clone())));
+        out
+    }
+
+    /// The cameras this host reaches itself: all but those a capture node
+    /// ingests.
+    pub fn local_cameras(&self) -> Vec<Camera> {
+        let remote = super::remote::remote_cameras(&self.calibration);
+        self.calibration
+            .cameras
+            .iter()
+            .filter(|c| !remote.contains_key(&c.id))
+            .cloned()
+            .collect()
+    }
+
+    /// The LED buses (a telemetry read of each bus's first controller),
+    /// the DMX outputs and the sync generator (a status read). Devices lent
+    /// to a running take are reported busy.
+    pub fn bus_health(&mut self) -> Vec<DeviceHealth> {
         let mut out = Vec::new();
         for (bus, uri) in &self.bus_uris {
             let led = self.buses.iter_mut().find(|b| b.bus() == *bus);
-            let (ok, detail) = match led {
-                None => (true, "streaming a take".to_string()),
+            let id = u32::from(*bus);
+            out.push(match led {
+                None => busy("led_bus", id, uri, "streaming a take"),
                 Some(led) => {
                     let first = self.addresses.get(bus).and_then(|a| a.first()).copied();
-                    match first.map(|a| led.status(a)) {
-                        Some(Ok(t)) => (true, format!("controller telemetry {t:?}")),
-                        Some(Err(e)) => (false, e.to_string()),
-                        None => (false, "no controllers".into()),
-                    }
+                    let answer = match first.map(|a| led.status(a)) {
+                        Some(Ok(t)) => Ok(format!("controller telemetry {t:?}")),
+                        Some(Err(e)) => Err(e.to_string()),
+                        None => Err("no controllers".into()),
+                    };
+                    DeviceHealth::probed("led_bus", id, uri, answer, lightstage_take::unix_now_ns())
                 }
-            };
-            out.push(DeviceHealth {
-                kind: "led_bus".into(),
-                id: u32::from(*bus),
-                uri: uri.clone(),
-                ok,
-                detail,
             });
         }
         for (k, url) in self.dmx_urls.iter().enumerate() {
             // UDP to a DMX node has no answer to wait for.
-            let detail = match &self.dmx {
-                None => "playing a take".to_string(),
-                Some(d) => format!("{} datagrams sent so far", d.stats()[k].1.data_packets),
-            };
-            out.push(DeviceHealth {
-                kind: "led_output".into(),
-                id: k as u32,
-                uri: url.clone(),
-                ok: true,
-                detail,
+            out.push(match &self.dmx {
+                None => busy("led_output", k as u32, url, "playing a take"),
+                Some(d) => DeviceHealth::known(
+                    "led_output",
+                    k as u32,
+                    url,
+                    HealthCheck::NotCheckable,
+                    true,
+                    format!(
+                        "{} datagrams sent so far; UDP has no answer to check",
+                        d.stats()[k].1.data_packets
+                    ),
+                ),
             });
         }
         if let Some(uri) = self.sync_uri.clone() {
-            let (ok, detail) = match self.sync.as_mut() {
-                None => (true, "running a take".to_string()),
-                Some(sync) => match sync.status() {
-                    Ok(s) => (
-                        true,
-                        format!("{:?}, pulse counter {}", s.state, s.pulse_counter),
-                    ),
-                    Err(e) => (false, e.to_string()),
-                },
-            };
-            out.push(DeviceHealth {
-                kind: "sync".into(),
-                id: 0,
-                uri,
-                ok,
-                detail,
-            });
-        }
-        // A capture node's cameras are the node's to reach and report.
-        let remote = super::remote::remote_cameras(&self.calibration);
-        let cameras: Vec<(u32, String)> = self
-            .calibration
-            .cameras
-            .iter()
-            .filter(|c| !remote.contains_key(&c.id))
-            .map(|c| (c.id, c.uri.clone()))
-            .collect();
-        for (id, uri) in cameras {
-            let (ok, detail) = match self.probe_camera(id) {
-                Ok(detail) => (true, detail),
-                Err(e) => (false, e),
-            };
-            out.push(DeviceHealth {
-                kind: "camera".into(),
-                id,
-                uri,
-                ok,
-                detail,
+            out.push(match self.sync.as_mut() {
+                None => busy("sync", 0, &uri, "running a take"),
+                Some(sync) => {
+                    let answer = sync
+                        .status()
+                        .map(|s| format!("{:?}, pulse counter {}", s.state, s.pulse_counter))
+                        .map_err(|e| e.to_string());
+                    DeviceHealth::probed("sync", 0, &uri, answer, lightstage_take::unix_now_ns())
+                }
             });
         }
         out
     }
+}
 
-    /// Asks camera `id` for its geometry through its driver (the open's
-    /// bootstrap reads and a feature read, each with the driver's timeout).
-    fn probe_camera(&self, id: u32) -> Result<String, String> {
-        let mut runner = self.open_camera(id, 1).map_err(|e| e.to_string())?;
-        runner.probe()
-    }
+fn busy(kind: &str, id: u32, uri: &str, detail: &str) -> DeviceHealth {
+    DeviceHealth::known(kind, id, uri, HealthCheck::Busy, true, detail.into())
 }
 
 /// The simulated dome's sync generator through its HID transport.
@@ -761,7 +715,7 @@ pub fn open_camera_by_uri(
 }
 
 #[cfg(feature = "usb")]
-fn open_hardware_camera(
+pub(crate) fn open_hardware_camera(
     uri: &DeviceUri,
     buffers: usize,
     max_payload: u64,
@@ -783,7 +737,7 @@ fn open_hardware_camera(
 }
 
 #[cfg(not(feature = "usb"))]
-fn open_hardware_camera(
+pub(crate) fn open_hardware_camera(
     uri: &DeviceUri,
     buffers: usize,
     max_payload: u64,

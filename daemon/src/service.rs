@@ -11,14 +11,15 @@ use std::time::Duration;
 
 use lightstage_drivers::thread::{SpawnError, spawn_with};
 use lightstage_schemas::{
-    CameraCondition, CameraCounters, DomeCalibration, DomeHealth, DomeLayout, DomeStep,
-    MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig, SessionCreated, StorageStatus,
-    TakeCameras, TakeState, TakeStatus,
+    CameraCondition, CameraCounters, DeviceHealth, DomeCalibration, DomeHealth, DomeLayout,
+    DomeStep, HealthCheck, MetricsSnapshot, ProgressEvent, SegmentMark, SessionConfig,
+    SessionCreated, StorageStatus, TakeCameras, TakeState, TakeStatus,
 };
 use lightstage_simulator::latched::LatchedLog;
 use tokio::sync::broadcast;
 
 use lightstage_api::service::{CaptureService, PreviewFrame, ServiceError};
+use lightstage_capture::health::HealthKeeper;
 use lightstage_capture::rig::Rig;
 use lightstage_capture::{CaptureError, PlannedTake, RunControl, RunOptions, plan_take, run_take};
 use lightstage_take::TakeReader;
@@ -87,6 +88,8 @@ struct Totals {
 struct Active {
     take_id: String,
     control: Arc<RunControl>,
+    /// The cameras the take holds (its health is the take's counters).
+    cameras: std::collections::BTreeSet<u32>,
 }
 
 struct Inner {
@@ -109,6 +112,10 @@ struct Inner {
     /// A client for each capture node, for their disks (the rig is lent
     /// to the take while it runs).
     nodes: Vec<(lightstage_capture::node_client::NodeClient, String)>,
+    /// The devices' health as last probed; `health` answers from it.
+    health: HealthKeeper,
+    /// Ends the refresher thread when replaced or dropped.
+    refresher: Mutex<Option<std::sync::mpsc::Sender<()>>>,
 }
 
 /// Called on a take's control thread once its final state is on disk, with
@@ -163,10 +170,13 @@ impl DomeService {
         let (events, _) = broadcast::channel(EVENT_BUFFER);
         let latched = rig.sim().map(|sim| Arc::clone(&lock(&sim).leds.log));
         let nodes = lightstage_capture::remote::node_clients(&rig);
+        let health = HealthKeeper::new(&rig);
         Ok((
             Self {
                 inner: Arc::new(Inner {
                     nodes,
+                    health,
+                    refresher: Mutex::new(None),
                     label: rig.label.clone(),
                     calibration: rig.calibration.clone(),
                     takes_root,
@@ -184,6 +194,26 @@ impl DomeService {
             },
             interrupted,
         ))
+    }
+
+    /// Probes every device every `every` while no take runs (the first
+    /// round at once), so that health answers from recent probes; `None`
+    /// stops the refresher. Without a call, devices are probed only before
+    /// each session.
+    pub fn set_health_refresh(&self, every: Option<Duration>) {
+        let mut slot = lock(&self.inner.refresher);
+        // Dropping the old sender ends the old thread at its next wake.
+        *slot = None;
+        let Some(every) = every else { return };
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let weak = Arc::downgrade(&self.inner);
+        let spawned = std::thread::Builder::new()
+            .name("health".into())
+            .spawn(move || refresh_loop(&weak, &rx, every));
+        match spawned {
+            Ok(_) => *slot = Some(tx),
+            Err(e) => eprintln!("lightstage: health refresher not started: {e}"),
+        }
     }
 
     /// Calls `hook` after every take this service runs from now on.
@@ -213,6 +243,39 @@ impl DomeService {
                 Err(broadcast::error::RecvError::Closed) => return true,
             }
         }
+    }
+
+    /// Checks what a session of `cameras` (all when `None`) needs and a
+    /// running take does not hold: the buses and sync generator when idle
+    /// (a take holds them and watches them), every capture node's answer,
+    /// and the cameras, probed now. The first device that fails is the
+    /// answer; cameras that cannot be checked become warnings.
+    fn check_devices(&self, cameras: Option<&[u32]>) -> Result<Vec<String>, ServiceError> {
+        let inner = &self.inner;
+        let buses = lock(&inner.rig).as_mut().map(Rig::bus_health);
+        if let Some(buses) = buses {
+            inner.health.store(&buses);
+            if let Some(d) = buses.iter().find(|d| !d.ok) {
+                return Err(device_error(d));
+            }
+        }
+        if let Some(link) = inner.health.node_link() {
+            // Every capture node answers with the token, or no take is written.
+            lightstage_capture::remote::check_nodes(&inner.calibration, link)
+                .map_err(service_error)?;
+        }
+        let found = inner.health.probe(cameras);
+        if let Some(d) = found
+            .iter()
+            .find(|d| !d.ok && d.check != HealthCheck::NotCheckable)
+        {
+            return Err(device_error(d));
+        }
+        Ok(found
+            .iter()
+            .filter(|d| d.check == HealthCheck::NotCheckable)
+            .map(|d| format!("{} was not checked: {}", d.name(), d.detail))
+            .collect())
     }
 
     fn status_from_disk(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
@@ -316,17 +379,24 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
 impl CaptureService for DomeService {
     fn health(&self) -> DomeHealth {
         let inner = &self.inner;
-        let active = lock(&inner.active).as_ref().map(|a| a.take_id.clone());
-        let devices = match lock(&inner.rig).as_mut() {
-            Some(rig) => rig.health(),
-            None => Vec::new(),
+        let active = lock(&inner.active)
+            .as_ref()
+            .map(|a| (a.take_id.clone(), Arc::clone(&a.control), a.cameras.clone()));
+        // From what the service keeps: no device is reached here.
+        let devices = match &active {
+            Some((take_id, control, cameras)) => {
+                inner
+                    .health
+                    .with_take(take_id, cameras, &control.live().cameras())
+            }
+            None => inner.health.kept(),
         };
         DomeHealth {
             dome: inner.label.clone(),
             lights: inner.calibration.lights.len() as u32,
             cameras: inner.calibration.cameras.len() as u32,
             devices,
-            active_take: active,
+            active_take: active.map(|a| a.0),
             software_version: format!("lightstage {}", env!("CARGO_PKG_VERSION")),
         }
     }
@@ -337,21 +407,9 @@ impl CaptureService for DomeService {
             limit: Some(e.expected.clone()),
             message: e.to_string(),
         })?;
-        // The devices must be there before a take is written (when a take
-        // is running, they were when it started and it watches them).
-        if let Some(rig) = lock(&self.inner.rig).as_mut() {
-            if let Some(d) = rig.health().into_iter().find(|d| !d.ok) {
-                return Err(ServiceError::Device {
-                    device: format!("{} {} ({})", d.kind, d.id, d.uri),
-                    message: d.detail,
-                });
-            }
-            // Every capture node answers with the token, or no take is written.
-            if let Some(link) = &rig.nodes {
-                lightstage_capture::remote::check_nodes(&rig.calibration, link)
-                    .map_err(service_error)?;
-            }
-        }
+        // The devices must be there before a take is written; what a
+        // running take holds is busy, and the rest is checked.
+        let warnings = self.check_devices(config.cameras.as_deref())?;
         self.room_to_plan()?;
         let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)
             .map_err(service_error)?;
@@ -371,7 +429,7 @@ impl CaptureService for DomeService {
             peak_power_w: planned.summary.peak_power_w,
             mean_power_w: planned.summary.mean_power_w,
             plan: planned.summary.clone(),
-            warnings: planned.warnings.clone(),
+            warnings: planned.warnings.iter().cloned().chain(warnings).collect(),
         };
         lock(&self.inner.planned).insert(created.take_id.clone(), planned);
         Ok(created)
@@ -395,6 +453,12 @@ impl CaptureService for DomeService {
                 Err(e) => e,
             }
         })?;
+        let cameras: std::collections::BTreeSet<u32> =
+            planned.writer.manifest().cameras.iter().copied().collect();
+        // No probe opens them from now; one under way is waited for.
+        let hold = inner
+            .health
+            .hold(&cameras.iter().copied().collect::<Vec<_>>());
         let Some(rig) = lock(&inner.rig).take() else {
             lock(&inner.planned).insert(take_id.into(), planned);
             return Err(ServiceError::Conflict("the rig is busy".into()));
@@ -403,6 +467,7 @@ impl CaptureService for DomeService {
         *active = Some(Active {
             take_id: take_id.into(),
             control: Arc::clone(&control),
+            cameras,
         });
         *lock(&inner.last_control) = Some(Arc::clone(&control));
         lock(&inner.totals).takes_started += 1;
@@ -412,8 +477,8 @@ impl CaptureService for DomeService {
         let thread_control = Arc::clone(&control);
         let started = spawn_with(
             format!("take-{take_id}"),
-            (rig, planned),
-            move |(mut rig, planned)| {
+            (rig, planned, hold),
+            move |(mut rig, planned, hold)| {
                 let inner = thread_inner;
                 let events = inner.events.clone();
                 let status = run_take(
@@ -426,6 +491,7 @@ impl CaptureService for DomeService {
                     },
                 );
                 *lock(&inner.rig) = Some(rig);
+                drop(hold);
                 {
                     let mut t = lock(&inner.totals);
                     match status.state {
@@ -455,7 +521,7 @@ impl CaptureService for DomeService {
         if let Err(SpawnError { value, error }) = started {
             // Nothing was lost: the rig and the planned take stay as they
             // were, and the next start may try again.
-            let (rig, planned) = value;
+            let (rig, planned, _hold) = value;
             *lock(&inner.rig) = Some(rig);
             lock(&inner.planned).insert(take_id.into(), planned);
             *lock(&inner.active) = None;
@@ -778,5 +844,39 @@ impl DomeService {
             "take {take_id} is already {:?}",
             s.state
         )))
+    }
+}
+
+/// The 503 for a device that failed its check.
+fn device_error(d: &DeviceHealth) -> ServiceError {
+    ServiceError::Device {
+        device: d.name(),
+        message: d.detail.clone(),
+    }
+}
+
+/// Probes every device each `every` while idle, until `stop`'s sender is
+/// dropped or the service is.
+fn refresh_loop(
+    inner: &std::sync::Weak<Inner>,
+    stop: &std::sync::mpsc::Receiver<()>,
+    every: Duration,
+) {
+    loop {
+        {
+            let Some(inner) = inner.upgrade() else { return };
+            if lock(&inner.active).is_none() {
+                let buses = lock(&inner.rig).as_mut().map(Rig::bus_health);
+                if let Some(buses) = buses {
+                    inner.health.store(&buses);
+                }
+                // A take started meanwhile holds its cameras: they are skipped.
+                inner.health.probe(None);
+            }
+        }
+        match stop.recv_timeout(every) {
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            _ => return,
+        }
     }
 }

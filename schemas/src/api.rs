@@ -16,7 +16,7 @@ use crate::take::TakeState;
 /// Whether a device answers, and what it last said.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct DeviceHealth {
-    /// `led_bus`, `sync`, `camera`.
+    /// `led_bus`, `led_output`, `sync`, `camera`.
     pub kind: String,
     /// Bus number or camera id; 0 for the sync generator.
     pub id: u32,
@@ -25,6 +25,86 @@ pub struct DeviceHealth {
     pub ok: bool,
     /// What is wrong when `ok` is false; a one-line status otherwise.
     pub detail: String,
+    /// The capture node that reaches this device (its cameras); none for
+    /// the controller's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node: Option<String>,
+    /// Where `ok` and `detail` come from.
+    #[serde(default)]
+    pub check: HealthCheck,
+    /// When the probe behind `ok` answered (Unix ns); none when `check`
+    /// is not `probed`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checked_unix_ns: Option<u64>,
+}
+
+impl DeviceHealth {
+    /// A device as a probe found it at `checked_unix_ns`.
+    pub fn probed(
+        kind: &str,
+        id: u32,
+        uri: &str,
+        answer: Result<String, String>,
+        checked_unix_ns: u64,
+    ) -> Self {
+        let ok = answer.is_ok();
+        Self {
+            kind: kind.into(),
+            id,
+            uri: uri.into(),
+            ok,
+            detail: answer.unwrap_or_else(|e| e),
+            node: None,
+            check: HealthCheck::Probed,
+            checked_unix_ns: Some(checked_unix_ns),
+        }
+    }
+
+    /// A device whose state is known without a probe (`check` says how).
+    pub fn known(
+        kind: &str,
+        id: u32,
+        uri: &str,
+        check: HealthCheck,
+        ok: bool,
+        detail: String,
+    ) -> Self {
+        Self {
+            kind: kind.into(),
+            id,
+            uri: uri.into(),
+            ok,
+            detail,
+            node: None,
+            check,
+            checked_unix_ns: None,
+        }
+    }
+
+    /// `kind id (uri)`, or `camera id on node N (uri)`: how errors name it.
+    pub fn name(&self) -> String {
+        match &self.node {
+            Some(node) => format!("{} {} on node {node} ({})", self.kind, self.id, self.uri),
+            None => format!("{} {} ({})", self.kind, self.id, self.uri),
+        }
+    }
+}
+
+/// Where a device's health comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum HealthCheck {
+    /// A probe of the device answered at `checked_unix_ns` (or failed).
+    #[default]
+    Probed,
+    /// A running take holds it: `ok` and `detail` are the take's own
+    /// counters, and no probe reaches it until the take ends.
+    Busy,
+    /// Not probed yet since the service started.
+    Pending,
+    /// It cannot be probed: a capture node too old to answer the probe,
+    /// or an output with no answer to wait for (DMX over UDP).
+    NotCheckable,
 }
 
 /// `GET /api/v1/health`.

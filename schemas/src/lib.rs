@@ -33,8 +33,8 @@ pub mod take;
 
 pub use api::{
     ApiError, CameraCondition, CameraCounters, DeviceHealth, DomeHealth, DomeLayout, DomeStep,
-    LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, NodeStorage, ProgressEvent, SegmentEdge,
-    SegmentMark, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
+    HealthCheck, LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, NodeStorage, ProgressEvent,
+    SegmentEdge, SegmentMark, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 pub use dome::{
     AxisConvention, Camera, DEFAULT_MAX_REFRESH_HZ, DEFAULT_MAX_TAKE_NS, DistortionModel,
@@ -43,8 +43,8 @@ pub use dome::{
 pub use error::{DocumentError, ValidationError, name_once, without_subject};
 pub use nodes::{
     NodeArmRequest, NodeArmed, NodeAssignment, NodeCameraProgress, NodeHeartbeat, NodeInfo,
-    NodeProgress, NodeStop, NodeSummary, OffloadOutcome, OffloadProgress, OffloadStatus, PartState,
-    TakePart, TakeParts,
+    NodeProbeReply, NodeProbeRequest, NodeProgress, NodeStop, NodeSummary, OffloadOutcome,
+    OffloadProgress, OffloadStatus, PartState, TakePart, TakeParts,
 };
 pub use objects::{StoredObject, TakeObjects};
 pub use plan::{LimitsChecked, PatternTableEntry, PlanStep, PlanSummary, StepKind};

@@ -219,6 +219,26 @@ pub struct NodeStop {
     pub aborted: bool,
 }
 
+/// `POST /api/v1/node/cameras/probe`: the cameras the controller wants
+/// checked, as its calibration lists them (a node learns its cameras only
+/// at arm otherwise).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NodeProbeRequest {
+    pub cameras: Vec<crate::dome::Camera>,
+}
+
+/// The most cameras one probe request may name.
+pub const MAX_PROBE_CAMERAS: usize = 1024;
+
+/// The answer to a [`NodeProbeRequest`]: one entry per camera, in order.
+/// A camera the node's running part holds is `busy`, from the part's
+/// counters, and is not opened.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct NodeProbeReply {
+    pub cameras: Vec<crate::api::DeviceHealth>,
+}
+
 /// `GET /api/v1/node`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct NodeInfo {

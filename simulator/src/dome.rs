@@ -13,7 +13,7 @@
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use lightstage_drivers::camera::PixelFormat;
@@ -25,7 +25,7 @@ use lightstage_drivers::dmx::{OutputUrl, Patch};
 
 use crate::dmx_fixture::DmxFixture;
 use crate::faults::{FaultScheduler, SimFault, SimFaults, TimedAction, camera_fault_seed};
-use crate::gige_camera::{SimGigeCamera, SimGigeConfig, spawn_cameras};
+use crate::gige_camera::{CameraFaults, SimGigeCamera, SimGigeConfig};
 use crate::latched::LatchedLog;
 use crate::led_board::{BoardConfig, ControllerFaults, SimLedDome};
 use crate::render::{ImageSource, RenderConfig, RenderError, RenderService, RenderedCamera};
@@ -119,6 +119,10 @@ pub struct SimDome {
     render: Option<Arc<RenderService>>,
     /// Camera faults from `--sim-fault`, applied to each camera opened.
     camera_faults: BTreeMap<u32, U3vFaults>,
+    /// Sensor sizes from `camera-size`, whatever the calibration says.
+    camera_sizes: BTreeMap<u32, (u32, u32)>,
+    /// Register reads every camera of the dome answered.
+    camera_register_reads: Arc<AtomicU64>,
     _fault_scheduler: Option<FaultScheduler>,
 }
 
@@ -196,6 +200,8 @@ impl SimDome {
             gige: Vec::new(),
             render: None,
             camera_faults: BTreeMap::new(),
+            camera_sizes: BTreeMap::new(),
+            camera_register_reads: Arc::new(AtomicU64::new(0)),
             _fault_scheduler: None,
         };
         let timed = sim.set_up_faults(faults);
@@ -216,6 +222,10 @@ impl SimDome {
         for (camera, fps) in faults.camera_link_fps() {
             self.camera_faults.entry(camera).or_default().link_fps = Some(fps);
         }
+        for (camera, delay) in faults.camera_arm_delays() {
+            self.camera_faults.entry(camera).or_default().arm_delay = Some(delay);
+        }
+        self.camera_sizes = faults.camera_sizes();
         let mut timed = Vec::new();
         for fault in &faults.specs {
             match fault {
@@ -247,10 +257,30 @@ impl SimDome {
         timed
     }
 
-    /// Whether a `--sim-fault` names a camera (they act on USB3 Vision
-    /// cameras only).
+    /// Whether a `--sim-fault` names a camera.
     pub fn has_camera_faults(&self) -> bool {
-        !self.camera_faults.is_empty()
+        !self.camera_faults.is_empty() || !self.camera_sizes.is_empty()
+    }
+
+    /// Register reads the dome's cameras have answered so far, over either
+    /// transport.
+    pub fn camera_register_reads(&self) -> u64 {
+        self.camera_register_reads.load(Ordering::Relaxed)
+    }
+
+    /// Camera `id`'s faults as the GigE camera takes them.
+    fn gige_faults(&self, id: u32) -> CameraFaults {
+        self.camera_faults
+            .get(&id)
+            .map(|f| CameraFaults {
+                drop_rate: f.drop_rate,
+                ignore_trigger_rate: f.ignore_trigger_rate,
+                rate_seed: f.rate_seed,
+                silent: f.silent.clone(),
+                link_fps: f.link_fps,
+                arm_delay: f.arm_delay,
+            })
+            .unwrap_or_default()
     }
 
     /// [`Self::start`], with cameras that render what the LED controllers
@@ -301,10 +331,6 @@ impl SimDome {
         let count = u8::try_from(self.camera_ids.len())
             .unwrap_or(u8::MAX)
             .min(254);
-        if self.render.is_none() {
-            self.gige = spawn_cameras(count, &self.camera_line, template)?;
-            return Ok(());
-        }
         let mut cameras = Vec::with_capacity(usize::from(count));
         for (i, &id) in self.camera_ids.iter().take(usize::from(count)).enumerate() {
             let base = SimGigeConfig::for_camera(i as u8);
@@ -324,6 +350,18 @@ impl SimDome {
                     ..config
                 };
             }
+            if let Some(&(w, h)) = self.camera_sizes.get(&id) {
+                config = SimGigeConfig {
+                    sensor_width: w,
+                    sensor_height: h,
+                    width: w,
+                    height: h,
+                    image_source: ImageSource::TestImage,
+                    ..config
+                };
+            }
+            config.faults.camera = self.gige_faults(id);
+            config.register_reads = Some(Arc::clone(&self.camera_register_reads));
             cameras.push(SimGigeCamera::spawn(
                 config,
                 Some(self.camera_line.subscribe()),
@@ -363,7 +401,9 @@ impl SimDome {
             config.faults.rate_seed = f.rate_seed;
             config.faults.silent = f.silent.clone();
             config.faults.link_fps = f.link_fps;
+            config.faults.arm_delay = f.arm_delay;
         }
+        config.register_reads = Some(Arc::clone(&self.camera_register_reads));
         let config = match self.rendered(id) {
             Some((image_source, (width, height), pixel_format)) => SimU3vConfig {
                 width,
@@ -374,6 +414,15 @@ impl SimDome {
                 ..config
             },
             None => SimU3vConfig { serial, ..config },
+        };
+        let config = match self.camera_sizes.get(&id) {
+            Some(&(width, height)) => SimU3vConfig {
+                width,
+                height,
+                image_source: ImageSource::TestImage,
+                ..config
+            },
+            None => config,
         };
         Ok(SimU3vCamera::new(
             config,

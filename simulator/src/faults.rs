@@ -27,6 +27,11 @@ pub const MAX_RATE_PPM: i64 = 10_000;
 pub const MAX_AFTER_S: f64 = 86_400.0;
 /// The slowest and fastest link `camera-slow-link` may set, frames a second.
 pub const SLOW_LINK_FPS: (f64, f64) = (0.1, 10_000.0);
+/// The longest `camera-arm-delay` may set, seconds (twice the node's arm
+/// timeout, so that timeout can be rehearsed too).
+pub const MAX_ARM_DELAY_S: f64 = 120.0;
+/// The widest and tallest sensor `camera-size` may set.
+pub const MAX_CAMERA_SIDE: u32 = 65_535;
 
 /// One fault of the simulated dome.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,6 +51,17 @@ pub enum SimFault {
     /// second; the frames it exposes queue in the camera and arrive late,
     /// so a take ends with a backlog still coming.
     CameraSlowLink { camera: u32, fps: f64 },
+    /// `camera-arm-delay=ID:SECONDS`: the camera takes that long to accept
+    /// its trigger mode when armed (PENDING acks meanwhile), as a camera
+    /// busy with a firmware task does.
+    CameraArmDelay { camera: u32, delay: Duration },
+    /// `camera-size=ID:WxH`: the camera's sensor is W x H whatever the
+    /// calibration says (another model at that address, or a changed ROI).
+    CameraSize {
+        camera: u32,
+        width: u32,
+        height: u32,
+    },
     /// `led-bus-unplug=BUS@T`: the bus's cable is pulled at T.
     LedBusUnplug { bus: u16, after: Duration },
     /// `led-crc-rate=BUS:FRACTION`: that fraction of the bus's replies has a bad CRC.
@@ -119,7 +135,7 @@ impl FromStr for SimFault {
             });
         }
         let (name, value) = spec.split_once('=').ok_or_else(|| {
-            err("expected NAME=VALUE or sync-stall@T (names: sync-rate-ppm, camera-silent, camera-drop, camera-ignore-trigger, camera-slow-link, led-bus-unplug, led-crc-rate, sync-stall, pulse-skip)")
+            err("expected NAME=VALUE or sync-stall@T (names: sync-rate-ppm, camera-silent, camera-drop, camera-ignore-trigger, camera-slow-link, camera-arm-delay, camera-size, led-bus-unplug, led-crc-rate, sync-stall, pulse-skip)")
         })?;
         match name {
             "sync-rate-ppm" => {
@@ -169,6 +185,45 @@ impl FromStr for SimFault {
                     fps,
                 })
             }
+            "camera-arm-delay" => {
+                let (id, t) = value
+                    .split_once(':')
+                    .ok_or_else(|| err("expected camera-arm-delay=ID:SECONDS"))?;
+                let seconds: f64 = t.parse().unwrap_or(f64::NAN);
+                if !(seconds.is_finite() && (0.0..=MAX_ARM_DELAY_S).contains(&seconds)) {
+                    return Err(err(&format!(
+                        "SECONDS: `{t}` is outside 0..={MAX_ARM_DELAY_S}"
+                    )));
+                }
+                Ok(SimFault::CameraArmDelay {
+                    camera: parse_int(spec, "ID", id)?,
+                    delay: Duration::from_secs_f64(seconds),
+                })
+            }
+            "camera-size" => {
+                let (id, size) = value
+                    .split_once(':')
+                    .ok_or_else(|| err("expected camera-size=ID:WxH"))?;
+                let (w, h) = size
+                    .split_once('x')
+                    .ok_or_else(|| err("expected camera-size=ID:WxH"))?;
+                let side = |what: &str, text: &str| {
+                    parse_int::<u32>(spec, what, text).and_then(|v| {
+                        if (1..=MAX_CAMERA_SIDE).contains(&v) {
+                            Ok(v)
+                        } else {
+                            Err(err(&format!(
+                                "{what}: {v} is outside 1..={MAX_CAMERA_SIDE}"
+                            )))
+                        }
+                    })
+                };
+                Ok(SimFault::CameraSize {
+                    camera: parse_int(spec, "ID", id)?,
+                    width: side("W", w)?,
+                    height: side("H", h)?,
+                })
+            }
             "led-bus-unplug" => {
                 let (bus, t) = value
                     .split_once('@')
@@ -208,6 +263,14 @@ impl fmt::Display for SimFault {
             SimFault::CameraSlowLink { camera, fps } => {
                 write!(f, "camera-slow-link={camera}:{fps}")
             }
+            SimFault::CameraArmDelay { camera, delay } => {
+                write!(f, "camera-arm-delay={camera}:{}", at(delay))
+            }
+            SimFault::CameraSize {
+                camera,
+                width,
+                height,
+            } => write!(f, "camera-size={camera}:{width}x{height}"),
             SimFault::LedBusUnplug { bus, after } => {
                 write!(f, "led-bus-unplug={bus}@{}", at(after))
             }
@@ -385,6 +448,32 @@ impl SimFaults {
             .collect()
     }
 
+    /// Each arm-delayed camera's delay.
+    pub fn camera_arm_delays(&self) -> BTreeMap<u32, Duration> {
+        self.specs
+            .iter()
+            .filter_map(|f| match f {
+                SimFault::CameraArmDelay { camera, delay } => Some((*camera, *delay)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Each resized camera's sensor (width, height).
+    pub fn camera_sizes(&self) -> BTreeMap<u32, (u32, u32)> {
+        self.specs
+            .iter()
+            .filter_map(|f| match f {
+                SimFault::CameraSize {
+                    camera,
+                    width,
+                    height,
+                } => Some((*camera, (*width, *height))),
+                _ => None,
+            })
+            .collect()
+    }
+
     pub fn skipped_pulses(&self) -> Vec<u64> {
         self.specs
             .iter()
@@ -404,7 +493,9 @@ impl SimFaults {
                 SimFault::CameraSilent { camera, .. }
                 | SimFault::CameraDrop { camera, .. }
                 | SimFault::CameraIgnoreTrigger { camera, .. }
-                | SimFault::CameraSlowLink { camera, .. } => cameras.push(*camera),
+                | SimFault::CameraSlowLink { camera, .. }
+                | SimFault::CameraArmDelay { camera, .. }
+                | SimFault::CameraSize { camera, .. } => cameras.push(*camera),
                 SimFault::LedBusUnplug { bus, .. } | SimFault::LedCrcRate { bus, .. } => {
                     buses.push(*bus)
                 }
@@ -478,6 +569,21 @@ mod tests {
                 fps: 2.5,
             },
         );
+        check(
+            "camera-arm-delay=2:5",
+            SimFault::CameraArmDelay {
+                camera: 2,
+                delay: s(5.0),
+            },
+        );
+        check(
+            "camera-size=4:256x128",
+            SimFault::CameraSize {
+                camera: 4,
+                width: 256,
+                height: 128,
+            },
+        );
         check("sync-stall@0.5", SimFault::SyncStall { after: s(0.5) });
         check("pulse-skip=45", SimFault::PulseSkip { frame: 45 });
     }
@@ -499,6 +605,10 @@ mod tests {
             ("camera-slow-link=1", "ID:FPS"),
             ("camera-slow-link=1:0", "0.1..=10000"),
             ("camera-slow-link=1:inf", "FPS:"),
+            ("camera-arm-delay=1", "ID:SECONDS"),
+            ("camera-arm-delay=1:500", "0..=120"),
+            ("camera-size=1:0x4", "1..=65535"),
+            ("camera-size=1:64", "ID:WxH"),
             ("smoke=1", "unknown fault"),
             ("nothing", "NAME=VALUE"),
         ] {

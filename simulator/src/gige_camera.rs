@@ -17,7 +17,7 @@
 
 use std::collections::{BTreeSet, VecDeque};
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -64,6 +64,35 @@ pub struct GigeFaults {
     pub drop_packets: BTreeSet<(u64, u32)>,
     /// Ignore PACKETRESEND (as Aravis's fake camera does).
     pub ignore_resend: bool,
+    /// The dome's camera faults (`--sim-fault camera-*`), as the USB3
+    /// Vision cameras take them: silence, drop and ignore rates, a slow
+    /// link and an arm delay.
+    pub camera: CameraFaults,
+}
+
+/// The `--sim-fault camera-*` faults of one camera, whatever its transport.
+#[derive(Debug, Clone, Default)]
+pub struct CameraFaults {
+    /// Fraction of triggers exposed (a block id is used) but never sent.
+    pub drop_rate: f64,
+    /// Fraction of triggers not acted on.
+    pub ignore_trigger_rate: f64,
+    pub rate_seed: u64,
+    /// While set, the camera answers no command and sends no frame.
+    pub silent: Option<Arc<AtomicBool>>,
+    /// Frames a second its link carries at most.
+    pub link_fps: Option<f64>,
+    /// How long its first trigger-mode write takes to be acknowledged
+    /// (PENDING acks meanwhile).
+    pub arm_delay: Option<Duration>,
+}
+
+impl CameraFaults {
+    fn is_silent(&self) -> bool {
+        self.silent
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::Relaxed))
+    }
 }
 
 /// Settings of one simulated GigE Vision camera.
@@ -88,6 +117,8 @@ pub struct SimGigeConfig {
     /// (only on a real interface: loopback carries no broadcast, so tests
     /// do this inside a network namespace of their own).
     pub discoverable: bool,
+    /// Counts every register read it answers (READREG addresses, READMEM).
+    pub register_reads: Option<Arc<AtomicU64>>,
 }
 
 impl SimGigeConfig {
@@ -116,6 +147,7 @@ impl Default for SimGigeConfig {
             faults: GigeFaults::default(),
             image_source: ImageSource::TestImage,
             discoverable: false,
+            register_reads: None,
         }
     }
 }
@@ -139,6 +171,7 @@ struct State {
     stopping: bool,
     /// FORCEIP asked for this address: the control channel moves there.
     rebind: Option<Ipv4Addr>,
+    arm_delay_served: bool,
 }
 
 impl State {
@@ -181,6 +214,7 @@ impl State {
 struct Shared {
     state: Mutex<State>,
     source: ImageSource,
+    register_reads: Option<Arc<AtomicU64>>,
     wake: Condvar,
     stop: AtomicBool,
 }
@@ -296,6 +330,7 @@ fn initial_memory(config: &SimGigeConfig) -> Vec<u8> {
         faults: GigeFaults::default(),
         stopping: false,
         rebind: None,
+        arm_delay_served: false,
     };
     let last = config.address.octets()[3];
     s.w32(reg::VERSION, 0x0002_0000); // GigE Vision 2.0
@@ -402,8 +437,10 @@ impl SimGigeCamera {
                 faults: config.faults.clone(),
                 stopping: false,
                 rebind: None,
+                arm_delay_served: false,
             }),
             source: config.image_source.clone(),
+            register_reads: config.register_reads.clone(),
             wake: Condvar::new(),
             stop: AtomicBool::new(false),
         });
@@ -575,6 +612,9 @@ fn control_loop(
         let Ok(cmd) = gvcp::decode_command(&rx[..n]) else {
             continue;
         };
+        if shared.lock().faults.camera.is_silent() {
+            continue;
+        }
         if let Command::ForceIp(f) = &cmd.command
             && f.mac != mac_of(&shared.lock())
         {
@@ -584,6 +624,9 @@ fn control_loop(
         if let Command::PacketResend(r) = &cmd.command {
             resend(shared, gvsp_socket, r, &mut packet);
             continue;
+        }
+        if arms(&cmd.command) {
+            hold_arm(shared, &socket, from, cmd.request_id, &mut tx);
         }
         let ack = handle(shared, from, &cmd.command);
         if cmd.ack_required() {
@@ -599,6 +642,53 @@ fn control_loop(
         if let Some(ip) = rebind {
             rebind_control(shared, &mut socket, ip);
         }
+    }
+}
+
+/// Whether `command` writes the trigger mode: the first step of an arm.
+fn arms(command: &Command) -> bool {
+    let trigger = features::TRIGGER_CONTROL;
+    match command {
+        Command::WriteReg { writes } => writes.iter().any(|&(a, _)| a == trigger),
+        Command::WriteMem { address, data } => {
+            (*address..address.saturating_add(data.len() as u32)).contains(&trigger)
+        }
+        _ => false,
+    }
+}
+
+/// With `camera-arm-delay`, the first arm after the camera starts is
+/// acknowledged only once the delay has passed; PENDING acks (GigE Vision
+/// 2.0) keep the host waiting meanwhile, as a busy camera's do.
+fn hold_arm(shared: &Shared, socket: &UdpSocket, to: SocketAddr, ack_id: u16, tx: &mut Vec<u8>) {
+    let delay = {
+        let mut s = shared.lock();
+        match s.faults.camera.arm_delay {
+            Some(d) if !s.arm_delay_served => {
+                s.arm_delay_served = true;
+                d
+            }
+            _ => return,
+        }
+    };
+    const PENDING_MS: u16 = 1_000;
+    let due = Instant::now() + delay;
+    loop {
+        let left = due.saturating_duration_since(Instant::now());
+        if left.is_zero() || shared.stop.load(Ordering::SeqCst) {
+            return;
+        }
+        let pending = AckPacket {
+            status: status::SUCCESS,
+            ack_id,
+            payload: AckPayload::Pending {
+                timeout_ms: PENDING_MS,
+            },
+        };
+        gvcp::encode_ack(&pending, tx);
+        let _ = socket.send_to(tx, to);
+        // The camera is busy for this long: nothing else is answered.
+        std::thread::sleep(left.min(Duration::from_millis(u64::from(PENDING_MS) / 2)));
     }
 }
 
@@ -660,6 +750,9 @@ fn handle(shared: &Shared, from: SocketAddr, command: &Command) -> (u16, AckPayl
             (status::SUCCESS, AckPayload::ForceIp)
         }
         Command::ReadReg { addresses } => {
+            if let Some(reads) = &shared.register_reads {
+                reads.fetch_add(addresses.len() as u64, Ordering::Relaxed);
+            }
             let mut values = Vec::with_capacity(addresses.len());
             for &a in addresses {
                 if a % 4 != 0 || a as usize + 4 > len {
@@ -693,6 +786,9 @@ fn handle(shared: &Shared, from: SocketAddr, command: &Command) -> (u16, AckPayl
             )
         }
         Command::ReadMem { address, count } => {
+            if let Some(reads) = &shared.register_reads {
+                reads.fetch_add(1, Ordering::Relaxed);
+            }
             let (a, n) = (*address as usize, usize::from(*count));
             if n > MAX_MEMORY_CHUNK + 24 || a + n > len {
                 return (
@@ -855,6 +951,7 @@ fn stream_loop(shared: &Shared, socket: &UdpSocket, trigger: Option<Receiver<Tri
     let mut next_free_run: Option<Instant> = None;
     let mut free_index = 0u64;
     let mut software_seen = 0u64;
+    let mut link = LinkSlots::default();
     loop {
         let next = {
             let s = shared.lock();
@@ -892,6 +989,25 @@ fn stream_loop(shared: &Shared, socket: &UdpSocket, trigger: Option<Receiver<Tri
                 };
                 match rx.recv_timeout(Duration::from_millis(20)) {
                     Ok(edge) => {
+                        let faults = shared.lock().faults.camera.clone();
+                        if faults.is_silent()
+                            || crate::faults::fault_hits(
+                                faults.rate_seed ^ 1,
+                                edge.index,
+                                faults.ignore_trigger_rate,
+                            )
+                        {
+                            continue;
+                        }
+                        if let Some(fps) = faults.link_fps {
+                            link.wait_for_slot(fps);
+                        }
+                        if crate::faults::fault_hits(faults.rate_seed, edge.index, faults.drop_rate)
+                        {
+                            // Exposed, so its block id is used, but never sent.
+                            shared.lock().take_block_id();
+                            continue;
+                        }
                         send_frame(shared, socket, edge.index, edge.device_time_ns, &mut packet)
                     }
                     Err(RecvTimeoutError::Timeout) => {}
@@ -903,7 +1019,10 @@ fn stream_loop(shared: &Shared, socket: &UdpSocket, trigger: Option<Receiver<Tri
             }
             Next::Software => {
                 let s = shared.lock();
-                if s.software_triggers > software_seen {
+                if s.faults.camera.is_silent() {
+                    software_seen = s.software_triggers;
+                    let _ = shared.wake.wait_timeout(s, Duration::from_millis(50));
+                } else if s.software_triggers > software_seen {
                     software_seen += 1;
                     drop(s);
                     let t = start.elapsed().as_nanos() as u64;
@@ -928,6 +1047,25 @@ fn stream_loop(shared: &Shared, socket: &UdpSocket, trigger: Option<Receiver<Tri
                 }
             }
         }
+    }
+}
+
+/// A link slower than the frame rate (`camera-slow-link`): frames go out
+/// one link period apart, and the edges meanwhile wait in the camera's
+/// trigger queue, so they arrive late, as over a degraded cable.
+#[derive(Default)]
+struct LinkSlots {
+    next_at: Option<Instant>,
+}
+
+impl LinkSlots {
+    fn wait_for_slot(&mut self, fps: f64) {
+        let period = Duration::from_secs_f64(1.0 / fps);
+        let now = Instant::now();
+        let at = self.next_at.unwrap_or(now).max(now);
+        // The link is busy until then: this is the device's own time.
+        std::thread::sleep(at - now);
+        self.next_at = Some(at + period);
     }
 }
 

@@ -27,7 +27,7 @@
 //! Faults ([`U3vFaults`]) are keyed by trigger index (or command index).
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -90,6 +90,9 @@ pub struct U3vFaults {
     /// Frames a second its link carries at most: edges queue in the camera
     /// and their frames go out one link period apart (`camera-slow-link`).
     pub link_fps: Option<f64>,
+    /// How long its first TriggerMode write after opening takes to be
+    /// acknowledged, with PENDING acks meanwhile (`camera-arm-delay`).
+    pub arm_delay: Option<Duration>,
 }
 
 impl U3vFaults {
@@ -123,6 +126,9 @@ pub struct SimU3vConfig {
     /// Where frames come from. In rendered mode the rendered size is the
     /// sensor: Width and Height may crop it, not exceed it.
     pub image_source: ImageSource,
+    /// Counts every register read the camera answers (READMEM), for tests
+    /// that must show a path reads no camera register.
+    pub register_reads: Option<Arc<AtomicU64>>,
 }
 
 impl Default for SimU3vConfig {
@@ -137,6 +143,7 @@ impl Default for SimU3vConfig {
             alignment_log2: 0,
             faults: U3vFaults::default(),
             image_source: ImageSource::TestImage,
+            register_reads: None,
         }
     }
 }
@@ -197,6 +204,9 @@ struct Device {
     stale: VecDeque<Vec<u8>>,
     stream: VecDeque<Vec<u8>>,
     commands_seen: u64,
+    /// The arm's ack held back by `arm_delay`, due at the instant.
+    held_ack: Option<(Instant, Vec<u8>, u16)>,
+    arm_delay_served: bool,
     acquiring: bool,
     next_block_id: u64,
     free_run_index: u64,
@@ -282,6 +292,8 @@ impl Device {
             stale: VecDeque::new(),
             stream: VecDeque::new(),
             commands_seen: 0,
+            held_ack: None,
+            arm_delay_served: false,
             acquiring: false,
             next_block_id: 1,
             free_run_index: 0,
@@ -355,6 +367,9 @@ impl Device {
     }
 
     fn read_mem(&mut self, address: u64, len: u16) -> Result<Vec<u8>, Status> {
+        if let Some(reads) = &self.config.register_reads {
+            reads.fetch_add(1, Ordering::Relaxed);
+        }
         if usize::from(len) + gencp::PREFIX_LEN > self.config.max_ack_len as usize {
             return Err(Status::INVALID_PARAMETER);
         }
@@ -406,6 +421,48 @@ impl Device {
         Ok(())
     }
 
+    /// Whether a write at `address` sets TriggerMode: the first step of an arm.
+    fn is_trigger_mode(&self, address: u64) -> bool {
+        use lightstage_drivers::camera::Feature;
+        features::lookup(features::SIM_FEATURE_TABLE, Feature::TriggerMode)
+            .is_some_and(|e| e.address == address)
+    }
+
+    /// The held arm ack once due; before that a PENDING ack for it, sent
+    /// after waiting within `timeout_ms` as a busy camera would.
+    fn next_held_ack(
+        shared: &Shared,
+        mut device: MutexGuard<'_, Device>,
+        timeout_ms: u32,
+    ) -> Option<Vec<u8>> {
+        let (due, _, request_id) = device.held_ack.as_ref()?;
+        let (due, request_id) = (*due, *request_id);
+        let pending_every = Duration::from_millis(u64::from(PENDING_TIMEOUT_MS) / 2);
+        let wait = due
+            .saturating_duration_since(Instant::now())
+            .min(pending_every)
+            .min(Duration::from_millis(u64::from(timeout_ms)));
+        if !wait.is_zero() {
+            device = shared
+                .changed
+                .wait_timeout(device, wait)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        if Instant::now() >= due {
+            return device.held_ack.take().map(|(_, ack, _)| ack);
+        }
+        let pending = Ack {
+            status: Status::SUCCESS,
+            request_id,
+            kind: AckKind::Pending {
+                timeout_ms: PENDING_TIMEOUT_MS,
+            },
+        };
+        let mut p = Vec::new();
+        gencp::encode_ack(&mut p, &pending).ok().map(|_| p)
+    }
+
     fn apply_feature_write(&mut self, offset: u64) {
         let value = self.feature_u32(offset);
         let command = |f| {
@@ -439,6 +496,7 @@ impl Device {
             return;
         };
         let read;
+        let arming = matches!(cmd.kind, CommandKind::WriteMem { address, .. } if self.is_trigger_mode(address));
         let (status, kind) = match cmd.kind {
             CommandKind::ReadMem { address, length } => match self.read_mem(address, length) {
                 Ok(data) => {
@@ -482,6 +540,16 @@ impl Device {
             request_id: cmd.request_id,
             kind,
         };
+        if arming
+            && !self.arm_delay_served
+            && let Some(delay) = self.config.faults.arm_delay
+        {
+            self.arm_delay_served = true;
+            if gencp::encode_ack(&mut out, &ack).is_ok() {
+                self.held_ack = Some((Instant::now() + delay, out, cmd.request_id));
+            }
+            return;
+        }
         if gencp::encode_ack(&mut out, &ack).is_ok() {
             if self.config.faults.duplicate_acks.contains(&index) {
                 self.acks.push_back(out.clone());
@@ -779,6 +847,14 @@ impl UsbControlPipe for SimU3vControlPipe {
     fn receive_ack(&mut self, buf: &mut [u8], timeout_ms: u32) -> Result<usize, TransportError> {
         // Acks are queued as the command is handled: none now is none ever.
         let mut device = self.shared.lock();
+        if device.acks.is_empty() && device.held_ack.is_some() {
+            if let Some(ack) = Device::next_held_ack(&self.shared, device, timeout_ms) {
+                let n = ack.len().min(buf.len());
+                buf[..n].copy_from_slice(&ack[..n]);
+                return Ok(n);
+            }
+            device = self.shared.lock();
+        }
         match device.acks.pop_front() {
             Some(ack) => Ok(read_into(&mut device.acks, ack, buf)),
             None => Err(TransportError::Timeout {

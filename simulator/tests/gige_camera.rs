@@ -190,6 +190,7 @@ fn lost_packets_are_recovered_by_packet_resend() {
     let faults = GigeFaults {
         drop_packets: [(1, 3), (2, 1), (2, 2), (3, 7)].into_iter().collect(),
         ignore_resend: false,
+        ..GigeFaults::default()
     };
     let _sim = sim(
         13,
@@ -233,6 +234,7 @@ fn holes_without_resend_are_delivered_incomplete_never_good() {
     let faults = GigeFaults {
         drop_packets: [(2, 4), (3, 9)].into_iter().collect(),
         ignore_resend: true,
+        ..GigeFaults::default()
     };
     let _sim = sim(
         14,

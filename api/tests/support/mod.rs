@@ -166,13 +166,13 @@ impl CaptureService for FakeService {
             dome: "fake".into(),
             lights: self.dome.lights.len() as u32,
             cameras: CAMERAS,
-            devices: vec![DeviceHealth {
-                kind: "sync".into(),
-                id: 0,
-                uri: "sim://dome/sync".into(),
-                ok: true,
-                detail: "ok".into(),
-            }],
+            devices: vec![DeviceHealth::probed(
+                "sync",
+                0,
+                "sim://dome/sync",
+                Ok("ok".into()),
+                1,
+            )],
             active_take: inner.active.clone(),
             software_version: "test".into(),
         }

@@ -104,6 +104,9 @@ impl DaemonArgs {
 }
 
 /// A `--sim-fault` checked at parse time, kept as written.
+/// How often an idle daemon probes its devices for `GET /api/v1/health`.
+const HEALTH_REFRESH: std::time::Duration = std::time::Duration::from_secs(10);
+
 fn check_sim_fault(text: &str) -> Result<String, String> {
     crate::commands::args::parse_sim_fault(text).map(|_| text.to_owned())
 }
@@ -277,6 +280,9 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     };
     let (service, interrupted) =
         DomeService::with_options(rig, &data, options).context("--data")?;
+    // Health answers from these probes; a session probes its own devices
+    // again before it is created.
+    service.set_health_refresh(Some(HEALTH_REFRESH));
     for id in interrupted {
         log::info(
             SOURCE,

@@ -17,16 +17,22 @@ use axum::http::StatusCode;
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use lightstage_schemas::nodes::MAX_PROBE_CAMERAS;
 use lightstage_schemas::{
-    NodeArmRequest, NodeArmed, NodeCameraProgress, NodeHeartbeat, NodeInfo, NodeProgress, NodeStop,
-    TakeManifest, TakeStatus,
+    DeviceHealth, HealthCheck, NodeArmRequest, NodeArmed, NodeCameraProgress, NodeHeartbeat,
+    NodeInfo, NodeProbeReply, NodeProbeRequest, NodeProgress, NodeStop, TakeManifest, TakeStatus,
 };
 
 use lightstage_api::error::{Failure, parse_json};
 use lightstage_api::service::ServiceError;
 use lightstage_api::token::Token;
 use lightstage_api::{check_bearer, check_take_id};
+use lightstage_capture::camera_access::{
+    CameraGate, GateHold, probe_cameras as probe_cameras_with,
+};
+use lightstage_capture::cameras::check_geometry;
 use lightstage_capture::node_part::{AfterPart, PartControl, spawn_part};
+use lightstage_capture::rig::open_camera_by_uri;
 use lightstage_capture::{RunOptions, takes_root};
 use lightstage_store::offload::{OffloadJob, Offloader};
 
@@ -59,6 +65,8 @@ pub struct NodeState {
     options: RunOptions,
     /// Pushes each finished part to object storage (`--offload`).
     offload: Option<Arc<Offloader>>,
+    /// Keeps camera probes off the cameras a part holds.
+    gate: Arc<CameraGate>,
 }
 
 impl std::fmt::Debug for NodeState {
@@ -96,6 +104,7 @@ impl NodeState {
             active: Arc::new(Mutex::new(None)),
             options,
             offload: None,
+            gate: Arc::new(CameraGate::default()),
         };
         Ok((state, interrupted))
     }
@@ -107,10 +116,13 @@ impl NodeState {
         self
     }
 
-    fn after_part(&self) -> AfterPart {
+    /// What runs when a part ends; `hold` (the part's cameras) is released
+    /// then, or when the part ends without a status (the closure is dropped).
+    fn after_part(&self, hold: GateHold) -> AfterPart {
         let offload = self.offload.clone();
         let root = self.takes_root.clone();
         Box::new(move |status: &TakeStatus, part: Option<String>| {
+            drop(hold);
             let Some(offload) = offload else { return };
             let job = OffloadJob {
                 take_id: status.take_id.clone(),
@@ -129,6 +141,7 @@ pub fn router(state: NodeState) -> Router {
     let files = lightstage_api::node_files::files_router(state.takes_root.clone());
     Router::new()
         .route("/api/v1/node", get(node_info))
+        .route("/api/v1/node/cameras/probe", post(probe_cameras))
         .route("/api/v1/takes", post(arm))
         .route("/api/v1/takes/{take_id}", get(progress))
         .route("/api/v1/takes/{take_id}/heartbeat", post(heartbeat))
@@ -223,46 +236,126 @@ async fn arm(State(state): State<NodeState>, body: Bytes) -> Result<Response, Fa
     Ok(json(StatusCode::CREATED, &armed))
 }
 
-fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, Failure> {
-    let mut active = lock(&state.active);
-    if let Some(a) = active.as_mut()
-        && a.thread.as_ref().is_some_and(|t| !t.is_finished())
-    {
-        return Err(Failure::from(ServiceError::Conflict(format!(
-            "take {} is still running on this node",
-            a.take_id
-        ))));
+/// Probes run this many cameras at once.
+const PROBE_THREADS: usize = 8;
+/// The longest an arm waits for probes under way on its cameras.
+const PROBE_WAIT: Duration = Duration::from_secs(10);
+
+/// `POST /api/v1/node/cameras/probe`: each named camera's Width, Height
+/// and PixelFormat, compared with the entry given; a camera the running
+/// part holds is answered from the part's counters, not opened.
+async fn probe_cameras(State(state): State<NodeState>, body: Bytes) -> Result<Response, Failure> {
+    let request: NodeProbeRequest = parse_json(&body, "camera probe request")?;
+    if request.cameras.len() > MAX_PROBE_CAMERAS {
+        return Err(Failure::unprocessable(
+            "cameras",
+            Some(format!("at most {MAX_PROBE_CAMERAS}")),
+            format!("{} cameras named", request.cameras.len()),
+        ));
     }
+    let reply = blocking(move || {
+        let tallies = part_tallies(&state);
+        let probe = |cam: &lightstage_schemas::Camera| {
+            let answer = open_camera_by_uri(cam, 1)
+                .map_err(|e| match e {
+                    lightstage_capture::CaptureError::Device { message, .. } => message,
+                    other => other.to_string(),
+                })
+                .and_then(|mut runner| runner.probe())
+                .and_then(|found| check_geometry(cam, &found));
+            DeviceHealth::probed(
+                "camera",
+                cam.id,
+                &cam.uri,
+                answer,
+                lightstage_take::unix_now_ns(),
+            )
+        };
+        let held = |cam: &lightstage_schemas::Camera| busy_camera(cam, tallies.get(&cam.id));
+        let cameras =
+            probe_cameras_with(&request.cameras, PROBE_THREADS, &state.gate, &probe, &held);
+        Ok(NodeProbeReply { cameras })
+    })
+    .await?;
+    Ok(json(StatusCode::OK, &reply))
+}
+
+/// The running part's per-camera counters (empty when none runs).
+fn part_tallies(
+    state: &NodeState,
+) -> std::collections::BTreeMap<u32, lightstage_capture::journal::Tally> {
+    lock(&state.active)
+        .as_ref()
+        .filter(|a| a.thread.as_ref().is_some_and(|t| !t.is_finished()))
+        .map(|a| a.control.tallies())
+        .unwrap_or_default()
+}
+
+/// A camera the part holds, as its counters show it.
+fn busy_camera(
+    cam: &lightstage_schemas::Camera,
+    tally: Option<&lightstage_capture::journal::Tally>,
+) -> DeviceHealth {
+    let t = tally.copied().unwrap_or_default();
+    DeviceHealth::known(
+        "camera",
+        cam.id,
+        &cam.uri,
+        HealthCheck::Busy,
+        true,
+        format!(
+            "capturing a part: {} frames captured, {} missing, {} mismatched",
+            t.ok, t.missing, t.mismatched
+        ),
+    )
+}
+
+fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, Failure> {
+    if let Some(running) = running_part(state) {
+        return Err(running);
+    }
+    // Held before the part opens them; waited for without any lock held.
+    let hold = CameraGate::hold(&state.gate, &request.cameras, PROBE_WAIT);
     let control = Arc::new(PartControl::default());
     let (tx, rx) = mpsc::channel();
     let (done_tx, done) = mpsc::channel();
     let take_id = request.take_id.clone();
     let cameras = request.cameras.clone();
-    let thread = spawn_part(
-        request,
-        state.takes_root.clone(),
-        Arc::clone(&control),
-        state.options.clone(),
-        tx,
-        done_tx,
-        state.after_part(),
-    )
-    .map_err(|e| {
-        Failure::from(ServiceError::Device {
-            device: "host".into(),
-            message: format!("cannot start the part's thread: {e}"),
-        })
-    })?;
-    let answer = rx.recv_timeout(ARM_TIMEOUT);
-    *active = Some(Active {
-        take_id,
-        control,
-        thread: Some(thread),
-        done: Some(done),
-        last: None,
-        cameras,
-    });
-    match answer {
+    {
+        let mut active = lock(&state.active);
+        // Checked again under the lock: another arm may have come meanwhile.
+        if let Some(a) = active.as_ref()
+            && a.thread.as_ref().is_some_and(|t| !t.is_finished())
+        {
+            return Err(conflict(&a.take_id));
+        }
+        let thread = spawn_part(
+            request,
+            state.takes_root.clone(),
+            Arc::clone(&control),
+            state.options.clone(),
+            tx,
+            done_tx,
+            state.after_part(hold),
+        )
+        .map_err(|e| {
+            Failure::from(ServiceError::Device {
+                device: "host".into(),
+                message: format!("cannot start the part's thread: {e}"),
+            })
+        })?;
+        *active = Some(Active {
+            take_id,
+            control,
+            thread: Some(thread),
+            done: Some(done),
+            last: None,
+            cameras,
+        });
+    }
+    // The arm's wait holds no lock: the node answers everything else
+    // meanwhile, and a second arm is refused as running.
+    match rx.recv_timeout(ARM_TIMEOUT) {
         Ok(Ok(armed)) => Ok(armed),
         Ok(Err(e)) => Err(Failure::from(crate::service::service_error(e))),
         Err(_) => Err(Failure::from(ServiceError::Device {
@@ -270,6 +363,21 @@ fn start_part(state: &NodeState, request: NodeArmRequest) -> Result<NodeArmed, F
             message: format!("not armed within {} s", ARM_TIMEOUT.as_secs()),
         })),
     }
+}
+
+fn conflict(take_id: &str) -> Failure {
+    Failure::from(ServiceError::Conflict(format!(
+        "take {take_id} is still running on this node"
+    )))
+}
+
+/// A refusal when a part is running.
+fn running_part(state: &NodeState) -> Option<Failure> {
+    let active = lock(&state.active);
+    active
+        .as_ref()
+        .filter(|a| a.thread.as_ref().is_some_and(|t| !t.is_finished()))
+        .map(|a| conflict(&a.take_id))
 }
 
 /// The part's progress as the node sees it now.
