@@ -223,7 +223,11 @@ fn health_requests_read_no_camera_register_even_during_create_and_start() {
 #[test]
 fn during_a_take_what_it_holds_is_busy_and_the_rest_is_still_checked() {
     let rig = sim_rig(&["camera-silent=5"]);
-    let buses = rig.device_uris().iter().filter(|d| d.0 == "led_bus").count();
+    let buses = rig
+        .device_uris()
+        .iter()
+        .filter(|d| d.0 == "led_bus")
+        .count();
     assert!(buses > 0);
     let data = tempfile::tempdir().unwrap();
     let (service, _) = DomeService::new(rig, data.path()).unwrap();
@@ -248,10 +252,7 @@ fn during_a_take_what_it_holds_is_busy_and_the_rest_is_still_checked() {
         .iter()
         .find(|d| d.kind == "camera" && d.id == 0)
         .unwrap();
-    assert!(
-        cam0.detail.contains(&created.take_id),
-        "{cam0:?}"
-    );
+    assert!(cam0.detail.contains(&created.take_id), "{cam0:?}");
 
     // A session of a camera the take does not hold is checked now.
     let (device, message) = device_error(service.create_session(session(&[5], 1.0)).unwrap_err());

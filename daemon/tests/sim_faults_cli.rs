@@ -29,6 +29,19 @@ impl Run {
 }
 
 fn capture(seconds: &str, faults: &[&str]) -> Run {
+    capture_with(&[], seconds, faults)
+}
+
+/// The simulated GigE cameras bind 127.0.1.N:3956: one such take at a time.
+static ONE_GIGE_DOME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// [`capture`] with the cameras reached over GigE Vision on loopback.
+fn capture_gige(seconds: &str, faults: &[&str]) -> Run {
+    let _one = ONE_GIGE_DOME.lock().unwrap_or_else(|p| p.into_inner());
+    capture_with(&["--gige"], seconds, faults)
+}
+
+fn capture_with(extra: &[&str], seconds: &str, faults: &[&str]) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightstage"));
     cmd.args([
@@ -40,7 +53,8 @@ fn capture(seconds: &str, faults: &[&str]) -> Run {
         seconds,
     ])
     .args(["--cameras", "0,1,2", "--quiet", "--out"])
-    .arg(dir.path());
+    .arg(dir.path())
+    .args(extra);
     for f in faults {
         cmd.args(["--sim-fault", f]);
     }
@@ -137,6 +151,70 @@ fn a_dropping_camera_misses_exactly_the_frames_it_dropped() {
     }
     assert_eq!(run.summary["frames_missing"], dropped.len() as u64);
     assert_eq!(run.summary["frames_mismatched"], 0);
+}
+
+#[test]
+fn a_dropping_gige_camera_misses_exactly_the_frames_it_dropped() {
+    let run = capture_gige("2", &["camera-drop=1:0.25"]);
+    assert_complete(&run);
+    let steps = run.take().steps().unwrap();
+    let dropped: BTreeSet<u64> = (0..FRAMES).filter(|f| camera_drops(1, *f, 0.25)).collect();
+    assert_eq!(frames_with(&steps, 1, CameraFrameStatus::Missing), dropped);
+    for cam in [0, 2] {
+        assert!(frames_with(&steps, cam, CameraFrameStatus::Missing).is_empty());
+    }
+    assert_eq!(run.summary["frames_mismatched"], 0);
+}
+
+#[test]
+fn a_gige_camera_that_ignores_triggers_misses_them() {
+    let run = capture_gige("2", &["camera-ignore-trigger=2:0.1"]);
+    assert_complete(&run);
+    let steps = run.take().steps().unwrap();
+    let ignored: BTreeSet<u64> = (0..FRAMES).filter(|f| camera_ignores(2, *f, 0.1)).collect();
+    assert!(!ignored.is_empty());
+    let not_ok: BTreeSet<u64> = steps
+        .iter()
+        .filter(|s| s.cameras[&2] != CameraFrameStatus::Ok)
+        .map(|s| s.frame)
+        .collect();
+    assert!(
+        ignored.is_subset(&not_ok),
+        "{ignored:?} not all in {not_ok:?}"
+    );
+    for cam in [0, 1] {
+        assert!(frames_with(&steps, cam, CameraFrameStatus::Missing).is_empty());
+    }
+}
+
+#[test]
+fn a_silent_gige_camera_refuses_the_take_before_anything_is_written() {
+    let run = capture_gige("2", &["camera-silent=1"]);
+    assert!(!run.out.status.success());
+    let err = run.stderr();
+    assert!(err.contains("camera 1"), "{err}");
+    assert!(run.summary.is_null(), "no take was run");
+    let takes = std::fs::read_dir(run._dir.path()).unwrap().count();
+    assert_eq!(takes, 0, "nothing is written");
+}
+
+#[test]
+fn a_gige_camera_that_goes_silent_mid_take_misses_every_frame_after() {
+    let run = capture_gige("2", &["camera-silent=1@1"]);
+    assert_counted(&run);
+    let steps = run.take().steps().unwrap();
+    let missing = frames_with(&steps, 1, CameraFrameStatus::Missing);
+    assert!(!missing.is_empty(), "{}", run.summary);
+    let first = *missing.first().unwrap();
+    assert!(
+        (80..=110).contains(&first),
+        "silent from about 1 s: {first}"
+    );
+    assert!(
+        frames_with(&steps, 1, CameraFrameStatus::Ok)
+            .iter()
+            .all(|f| *f < first)
+    );
 }
 
 #[test]
@@ -283,4 +361,79 @@ fn bad_fault_specs_are_one_line_errors() {
         let err = run.stderr();
         assert!(err.contains(needle), "{spec}: {err}");
     }
+}
+
+/// `lightstage sim serve --gige` with `faults`, killed when dropped; the
+/// device lines it printed up to `ready`.
+struct SimServe(std::process::Child, Vec<String>);
+
+impl Drop for SimServe {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn sim_serve_gige(faults: &[&str]) -> SimServe {
+    use std::io::BufRead;
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightstage"));
+    cmd.args(["sim", "serve", "--gige", "--seconds", "120"]);
+    for f in faults {
+        cmd.args(["--sim-fault", f]);
+    }
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let mut serve = SimServe(child, Vec::new());
+    for line in std::io::BufReader::new(stdout).lines() {
+        let line = line.unwrap();
+        if line == "ready" {
+            return serve;
+        }
+        serve.1.push(line);
+    }
+    panic!("sim serve ended before ready: {:?}", serve.1);
+}
+
+fn grab(uri: &str, out: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["camera", "grab", uri, "--frames", "2", "--out"])
+        .arg(out)
+        .args(["--width", "16", "--height", "8", "--pixel-format", "Mono8"])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn sim_serve_gige_gives_its_cameras_their_faults_as_a_client_sees_them() {
+    let _one = ONE_GIGE_DOME.lock().unwrap_or_else(|p| p.into_inner());
+    let serve = sim_serve_gige(&["camera-silent=1"]);
+    let uri = |id: u32| {
+        serve
+            .1
+            .iter()
+            .find_map(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                (f.len() >= 3 && f[0] == "camera" && f[1] == id.to_string())
+                    .then(|| f[2].to_owned())
+            })
+            .unwrap_or_else(|| panic!("camera {id} in {:?}", serve.1))
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let healthy = grab(&uri(0), dir.path());
+    assert!(
+        healthy.status.success(),
+        "{}",
+        String::from_utf8_lossy(&healthy.stderr)
+    );
+    let silent = grab(&uri(1), dir.path());
+    assert!(!silent.status.success(), "a silent camera answered");
+    let err = String::from_utf8_lossy(&silent.stderr);
+    assert!(
+        err.contains("gige://127.0.1.2") && err.contains("no ack"),
+        "{err}"
+    );
 }
