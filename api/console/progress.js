@@ -26,7 +26,11 @@ function showStatus(status) {
     `${done.toLocaleString("en")} / ${planned.toLocaleString("en")} frames triggered ` +
     `(${(fraction * 100).toFixed(1)} %)`;
   $("eta").textContent = FINAL.has(status.state) ? "done" : clock(etaSeconds(status, current.fps));
-  $("fps-achieved").textContent = status.fps_achieved > 0 ? status.fps_achieved.toFixed(2) : "–";
+  // A rate nothing measured is unknown, never the planned one.
+  const fpsCell = $("fps-achieved");
+  const measured = status.fps_source && status.fps_source !== "none" && status.fps_achieved > 0;
+  fpsCell.textContent = measured ? status.fps_achieved.toFixed(2) : "unknown";
+  fpsCell.title = measured ? `measured by ${status.fps_source}` : (status.fps_reason || "not measured yet");
   $("take-missing").textContent = String(status.frames_missing + status.frames_mismatched);
 }
 

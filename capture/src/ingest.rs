@@ -434,7 +434,7 @@ impl Ingest {
         writer: &mut TakeWriter,
         plan_t_ns: impl Fn(u64) -> u64,
         patterns: &mut std::collections::VecDeque<(u64, u32)>,
-        trigger_t_ns: &std::collections::BTreeMap<u64, u64>,
+        trigger_t_ns: &std::collections::BTreeMap<u64, (u64, lightstage_schemas::TimeSource)>,
         settle: Settle,
         limit: u64,
     ) -> Result<(), TakeError> {

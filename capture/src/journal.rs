@@ -4,7 +4,7 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
-use lightstage_schemas::{CameraFrameStatus, StepRecord};
+use lightstage_schemas::{CameraFrameStatus, StepRecord, TimeSource};
 
 use super::frames::FrameReport;
 use lightstage_take::{TakeError, TakeWriter};
@@ -100,7 +100,7 @@ impl Journal {
         writer: &mut TakeWriter,
         plan_t_ns: impl Fn(u64) -> u64,
         patterns: &mut VecDeque<(u64, u32)>,
-        trigger_t_ns: &BTreeMap<u64, u64>,
+        trigger_t_ns: &BTreeMap<u64, (u64, TimeSource)>,
         settle: Settle,
         limit: u64,
     ) -> Result<(), TakeError> {
@@ -128,17 +128,20 @@ impl Journal {
             while patterns.front().is_some_and(|(pf, _)| *pf < f) {
                 patterns.pop_front();
             }
-            let pattern = patterns
-                .front()
-                .filter(|(pf, _)| *pf == f)
-                .map_or(0, |(_, p)| *p);
-            let t_ns = trigger_t_ns
+            // A step's pattern is never guessed: one the walker has not
+            // handed over yet waits (at the take's end, `journal_rest`
+            // takes the patterns from the plan itself).
+            let Some(pattern) = patterns.front().filter(|(pf, _)| *pf == f).map(|(_, p)| *p) else {
+                break;
+            };
+            let (t_ns, t_source) = trigger_t_ns
                 .get(&f)
                 .copied()
-                .unwrap_or_else(|| plan_t_ns(f));
+                .unwrap_or_else(|| (plan_t_ns(f), TimeSource::Planned));
             // The compact form: only the cameras not ok, and their count.
             let statuses = self.cameras.iter().map(|c| (*c, status_of(c)));
-            let record = StepRecord::compact(f, t_ns, pattern, statuses);
+            let mut record = StepRecord::compact(f, t_ns, pattern, statuses);
+            record.t_source = Some(t_source);
             writer.append_step(&record)?;
             // Counted once the record is in the journal: a step whose line
             // could not be written is tried again, not counted again.

@@ -9,13 +9,14 @@ use lightstage_drivers::led::protocol::StepLevels;
 use lightstage_drivers::led::{BusSplitter, LedError, SourceJob};
 use lightstage_drivers::sync::{HidTransport, SyncConfig, SyncGenerator};
 use lightstage_patterns::Plan;
-use lightstage_schemas::{FpsSource, PlanStep, SessionConfig};
+use lightstage_schemas::{PlanStep, SessionConfig};
 
 use super::dmx::DmxOutputs;
+use super::fps::{FpsMeasured, FpsMeter};
 use super::leds::LedDriver;
 use super::rig::Rig;
 use super::walker::{BusFeed, ChannelSteps, Walker};
-use super::{CaptureError, Fault, fps::FpsMeter};
+use super::{CaptureError, Fault};
 use crate::frame_clock::{FrameClock, FrameClockConfig, MonotonicTime};
 
 type Sync = SyncGenerator<Box<dyn HidTransport + Send>>;
@@ -49,6 +50,17 @@ pub(crate) struct Lights {
     frames: u64,
     first_window: u64,
     last_watchdog: Instant,
+    /// Clock queries of the sync generator that failed during the run.
+    clock_sample_errors: u64,
+}
+
+/// What a run's clock queries came to: the errors counted, and a skew the
+/// clock model refused, which is a fault of the take (the rate is still
+/// measured: [`FpsMeter::sync_fps`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct ClockReport {
+    pub(crate) sample_errors: u64,
+    pub(crate) skew_fault: Option<String>,
 }
 
 impl Lights {
@@ -139,6 +151,7 @@ impl Lights {
             frames,
             first_window: (u64::from(rig.ring_capacity) - 1).min(frames.saturating_sub(1)),
             last_watchdog: Instant::now(),
+            clock_sample_errors: 0,
         };
         Ok((lights, walker))
     }
@@ -217,7 +230,10 @@ impl Lights {
                 sync.watchdog().map_err(|e| Fault::Sync(e.to_string()))?;
                 // Time queries all through the run, so the clock model
                 // spans the take and can tell the generator's rate error.
-                let _ = sync.sample_clock();
+                // One that fails is counted; the next one tries again.
+                if sync.sample_clock().is_err() {
+                    self.clock_sample_errors += 1;
+                }
             }
             let wait_ms = if ended { 0 } else { 10 };
             let fired = sync
@@ -336,7 +352,7 @@ impl Lights {
     }
 
     /// The achieved rate from the measured trigger times.
-    pub(crate) fn fps(&self, meter: &FpsMeter) -> (f64, FpsSource) {
+    pub(crate) fn fps(&self, meter: &FpsMeter) -> FpsMeasured {
         fps_of(self.sync.as_ref(), meter)
     }
 
@@ -351,7 +367,7 @@ impl Lights {
         mut self,
         rig: &mut Rig,
         meter: &FpsMeter,
-    ) -> (Option<String>, (f64, FpsSource)) {
+    ) -> (Option<String>, FpsMeasured, ClockReport) {
         // A take that ran to its end darkens the DMX outputs here.
         self.dark_dmx();
         let (buses, failure) = self.leds.join();
@@ -363,16 +379,30 @@ impl Lights {
             let _ = sync.stop();
         }
         let fps = fps_of(self.sync.as_ref(), meter);
+        let clock = clock_report(self.sync.as_ref(), self.clock_sample_errors);
         rig.sync = self.sync.or(self.idle_sync);
-        (failure, fps)
+        (failure, fps, clock)
+    }
+}
+
+fn clock_report(sync: Option<&Sync>, sample_errors: u64) -> ClockReport {
+    let skew_fault = sync.and_then(|sync| match sync.clock_model().fit() {
+        Err(e @ lightstage_drivers::sync::clock::ClockError::ImplausibleSkew { .. }) => {
+            Some(e.to_string())
+        }
+        _ => None,
+    });
+    ClockReport {
+        sample_errors,
+        skew_fault,
     }
 }
 
 /// Hardware-triggered: the sync generator's times through its clock
 /// model; software-timed: the host's.
-fn fps_of(sync: Option<&Sync>, meter: &FpsMeter) -> (f64, FpsSource) {
+fn fps_of(sync: Option<&Sync>, meter: &FpsMeter) -> FpsMeasured {
     match sync {
-        Some(sync) => meter.sync_fps(sync.clock_model().fit().ok()),
+        Some(sync) => meter.sync_fps(sync.clock_model()),
         None => meter.host_fps(),
     }
 }

@@ -11,7 +11,7 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lightstage_schemas::{FpsSource, NodeArmRequest, NodeArmed, TakeState, TakeStatus};
+use lightstage_schemas::{NodeArmRequest, NodeArmed, TakeState, TakeStatus};
 
 use crate::cameras::CameraSettings;
 use crate::ingest::{Ingest, IngestSetup};
@@ -244,7 +244,7 @@ fn run_part(
     walker.join();
     ingest.finish();
     run.journal_rest(&mut ingest, &plan);
-    Some(run.finalize(&ingest, (0.0, FpsSource::None)))
+    Some(run.finalize(&ingest, part_fps()))
 }
 
 /// One pass of a node's loop: faults, the controller's word, frame
@@ -296,5 +296,11 @@ fn part_pass(
         ));
         run.ended_at = Some(Instant::now());
     }
-    run.progress(ingest, (0.0, FpsSource::None));
+    run.progress(ingest, part_fps());
+}
+
+/// A node hears the triggers' count, not their times: the controller
+/// measures the rate.
+fn part_fps() -> crate::fps::FpsMeasured {
+    crate::fps::FpsMeasured::none("a capture node's part: the controller's take measures the rate")
 }

@@ -12,11 +12,11 @@ use std::time::{Duration, Instant};
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
     EventKind, EventRecord, FpsSource, PartState, ProgressEvent, SessionConfig, TakeOutcome,
-    TakePart, TakeState, TakeStatus, TriggerKind,
+    TakePart, TakeState, TakeStatus, TimeSource, TriggerKind,
 };
 
 use super::cameras::{CameraRunner, CameraSettings};
-use super::fps::FpsMeter;
+use super::fps::{FpsMeasured, FpsMeter};
 use super::frames::Runners;
 use super::ingest::{Ingest, IngestSetup};
 use super::journal::Settle;
@@ -109,8 +109,9 @@ pub(crate) struct Run<'a> {
     /// waited for from then, within `GIVE_UP_AFTER_END`.
     triggers_done_at: Option<Instant>,
     pub(crate) triggered: u64,
-    /// Trigger times by index until their step is journaled.
-    pub(crate) trigger_t_ns: BTreeMap<u64, u64>,
+    /// Trigger times by index, and where each came from, until their
+    /// step is journaled.
+    pub(crate) trigger_t_ns: BTreeMap<u64, (u64, TimeSource)>,
     first_trigger_device_ns: Option<u64>,
     pub(crate) last_trigger_seen: Instant,
     pub(crate) fps: FpsMeter,
@@ -122,6 +123,8 @@ pub(crate) struct Run<'a> {
     /// The nodes' cameras as they last reported them.
     pub(crate) remote_cameras: Vec<live::NodeCameras>,
     write_rate: RateWindow,
+    /// The sync generator's clock queries that failed.
+    pub(crate) clock_sample_errors: u64,
 }
 
 impl<'a> Run<'a> {
@@ -147,6 +150,7 @@ impl<'a> Run<'a> {
             cameras: writer.manifest().cameras.clone(),
             fps_achieved: 0.0,
             fps_source: FpsSource::None,
+            fps_reason: None,
             trigger: Some(if options.software_trigger {
                 TriggerKind::Software
             } else {
@@ -184,6 +188,7 @@ impl<'a> Run<'a> {
             remote: RemoteCounts::default(),
             remote_cameras: Vec::new(),
             write_rate: RateWindow::default(),
+            clock_sample_errors: 0,
         };
         control
             .live
@@ -292,20 +297,26 @@ impl<'a> Run<'a> {
     /// A node the controller lost, as a fault event that does not end the
     /// take by itself.
     pub(crate) fn record_node_lost(&mut self, node: &str, message: &str) {
-        let device = format!("node {node}");
+        self.record_standing_fault(&format!("node {node}"), "node_lost", message);
+    }
+
+    /// A fault of `device` journaled and announced, that does not end the
+    /// take by itself.
+    pub(crate) fn record_standing_fault(&mut self, device: &str, code: &str, message: &str) {
+        let device = device.to_owned();
         let _ = self.writer.append_event(&EventRecord {
             t_ns: self.t_ns(),
             frame: Some(self.triggered),
             kind: EventKind::Fault {
                 device: device.clone(),
-                code: "node_lost".into(),
+                code: code.into(),
                 message: message.into(),
             },
         });
         (self.events)(ProgressEvent::Fault {
             take_id: self.status.take_id.clone(),
             device,
-            code: "node_lost".into(),
+            code: code.into(),
             message: message.into(),
         });
     }
@@ -344,11 +355,14 @@ impl<'a> Run<'a> {
             }
             self.fps.record(t.index, t.t_ns);
             let first = *self.first_trigger_device_ns.get_or_insert(t.t_ns);
-            self.trigger_t_ns
-                .insert(t.index, t.t_ns.saturating_sub(first));
+            self.trigger_t_ns.insert(
+                t.index,
+                (t.t_ns.saturating_sub(first), TimeSource::SyncDevice),
+            );
         } else {
             self.fps.record(t.index, t.t_ns);
-            self.trigger_t_ns.insert(t.index, t.t_ns);
+            self.trigger_t_ns
+                .insert(t.index, (t.t_ns, TimeSource::HostTrigger));
         }
         self.triggered = self.triggered.max(t.index + 1);
         self.control
@@ -390,7 +404,7 @@ impl<'a> Run<'a> {
                 }
             };
             let _ = self.writer.append_event(&EventRecord {
-                t_ns: self.trigger_t_ns.last_key_value().map_or(0, |(_, t)| *t),
+                t_ns: self.trigger_t_ns.last_key_value().map_or(0, |(_, t)| t.0),
                 frame: Some(self.triggered),
                 kind,
             });
@@ -514,9 +528,9 @@ impl<'a> Run<'a> {
 
     /// The counters as they stand, published at most every
     /// `progress_interval`.
-    pub(crate) fn progress(&mut self, ingest: &Ingest, fps: (f64, FpsSource)) {
+    pub(crate) fn progress(&mut self, ingest: &Ingest, fps: FpsMeasured) {
         self.count(ingest);
-        (self.status.fps_achieved, self.status.fps_source) = fps;
+        self.set_fps(fps);
         if self.last_progress.elapsed() >= self.options.progress_interval {
             self.last_progress = Instant::now();
             self.status.write_bytes_per_s = self
@@ -572,7 +586,13 @@ impl<'a> Run<'a> {
 
     /// The final state from the ending and any fault, the outcome in the
     /// manifest, and the last progress event.
-    pub(crate) fn finalize(mut self, ingest: &Ingest, fps: (f64, FpsSource)) -> TakeStatus {
+    fn set_fps(&mut self, fps: FpsMeasured) {
+        self.status.fps_achieved = fps.fps;
+        self.status.fps_source = fps.source;
+        self.status.fps_reason = fps.reason;
+    }
+
+    pub(crate) fn finalize(mut self, ingest: &Ingest, fps: FpsMeasured) -> TakeStatus {
         self.take_marks(true);
         self.count(ingest);
         // Triggered steps a dead journal could not take: their frames are
@@ -580,7 +600,7 @@ impl<'a> Run<'a> {
         let unjournaled = self.triggered.saturating_sub(ingest.journal.next);
         self.status.frames_missing += unjournaled * ingest.journal.cameras.len() as u64;
         self.status.ingest_cpu_ns = Some(ingest.cpu_ns() + self.remote.ingest_cpu_ns);
-        (self.status.fps_achieved, self.status.fps_source) = fps;
+        self.set_fps(fps);
         let (state, reason) = self
             .end
             .take()
@@ -603,6 +623,9 @@ impl<'a> Run<'a> {
             fps_achieved: s.fps_achieved,
             fps_source: s.fps_source,
             ingest_cpu_ns: s.ingest_cpu_ns,
+            fps_reason: s.fps_reason.clone(),
+            clock_sample_errors: self.clock_sample_errors,
+            bus_bytes_per_step: s.bus_bytes_per_step,
         });
         if let Err(e) = self.set_state(state, Some(reason.clone())) {
             // The disk is full: give back the reserve and try once more.
@@ -684,7 +707,10 @@ pub fn run_take(
         ingest.finish();
         run.decide_end();
         run.record_fault();
-        return run.finalize(&ingest, (0.0, FpsSource::None));
+        return run.finalize(
+            &ingest,
+            FpsMeasured::none("the take ended before it started"),
+        );
     }
     // ---- Arm: every capture node answers ready before a light is loaded ----
     let remote = match arm_nodes(rig, &run, &config, options) {
@@ -702,6 +728,7 @@ pub fn run_take(
     }
     // ---- Arm: LED buses, fed lazily by the plan walker, and the trigger ----
     let plan = Arc::new(plan);
+    let bus_bytes_before = bus_bytes_sent(rig);
     let (mut lights, mut walker) = match Lights::start(
         rig,
         Arc::clone(&plan),
@@ -751,7 +778,6 @@ pub fn run_take(
     }
 
     // ---- Finalize ----
-    let bus_bytes = walker.bus_bytes.load(Ordering::Relaxed);
     lights.release_walker();
     walker.join();
     ingest.finish();
@@ -759,11 +785,25 @@ pub fn run_take(
     if let Some(late) = lights.late_frames() {
         run.status.late_frames = late;
     }
-    run.status.bus_bytes_per_step = bus_bytes as f64 / run.frames.max(1) as f64;
     let meter = run.fps;
-    let (led_failure, fps) = lights.finish(rig, &meter);
+    let (led_failure, fps, clock) = lights.finish(rig, &meter);
     if let Some(e) = led_failure {
         run.note_fault(Some(Fault::Led(e)));
+    }
+    // What the buses were sent, over the steps that fired: right for a
+    // take that ended early, and 0 for one that fired none.
+    let written = bus_bytes_sent(rig).saturating_sub(bus_bytes_before);
+    run.status.bus_bytes_per_step = if run.triggered == 0 {
+        0.0
+    } else {
+        written as f64 / run.triggered as f64
+    };
+    run.clock_sample_errors = clock.sample_errors;
+    if let Some(skew) = &clock.skew_fault {
+        // A fault detector, not a reason to report the plan: the rate is
+        // measured all the same.
+        let sync = rig.sync_uri.clone().unwrap_or_else(|| "sync".into());
+        run.record_standing_fault(&sync, "clock_skew", skew);
     }
     if let Some(r) = &remote {
         let complete = matches!(run.end, Some((TakeState::Complete, _))) && run.fault.is_none();
@@ -776,6 +816,11 @@ pub fn run_take(
         write_final_parts(&status, r, &local, &ingest);
     }
     status
+}
+
+/// Bytes the rig's LED buses have sent since they were opened.
+fn bus_bytes_sent(rig: &Rig) -> u64 {
+    rig.buses.iter().map(|b| b.stats().bytes_sent).sum()
 }
 
 /// Arms the rig's capture nodes for the take, if it has any.

@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender};
 use std::thread::JoinHandle;
 
@@ -56,8 +56,6 @@ pub(crate) struct Walker {
     /// (frame, pattern) in frame order, at most `2 * window` of them.
     pub(crate) patterns: VecDeque<(u64, u32)>,
     window: usize,
-    /// LED bus bytes of every step walked, summed over the buses.
-    pub(crate) bus_bytes: Arc<AtomicU64>,
 }
 
 impl Walker {
@@ -73,14 +71,12 @@ impl Walker {
         // and one bus channel: the ring holds the frame just triggered.
         ring.reset(window * 8 + 16);
         let (pattern_tx, patterns_rx) = mpsc::sync_channel::<(u64, u32)>(window * 4);
-        let bus_bytes = Arc::new(AtomicU64::new(0));
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
-            let bus_bytes = Arc::clone(&bus_bytes);
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
                 .name("plan-walker".into())
-                .spawn(move || walk(&plan, buses, &pattern_tx, &bus_bytes, &stop, &ring))
+                .spawn(move || walk(&plan, buses, &pattern_tx, &stop, &ring))
                 .map_err(|e| format!("cannot start the plan walker thread: {e}"))?
         };
         Ok(Self {
@@ -89,7 +85,6 @@ impl Walker {
             patterns_rx,
             patterns: VecDeque::new(),
             window,
-            bus_bytes,
         })
     }
 
@@ -116,7 +111,6 @@ fn walk(
     plan: &Plan,
     buses: Option<BusFeed>,
     patterns: &SyncSender<(u64, u32)>,
-    bus_bytes: &AtomicU64,
     stop: &AtomicBool,
     ring: &StepRing,
 ) {
@@ -138,7 +132,6 @@ fn walk(
                     let Some(k) = feed.bus_ids.iter().position(|b| *b == bus) else {
                         continue;
                     };
-                    bus_bytes.fetch_add(levels.encoded_len() as u64, Ordering::Relaxed);
                     if feed.senders[k].send(Ok(levels)).is_err() {
                         return;
                     }

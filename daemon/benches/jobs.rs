@@ -122,6 +122,7 @@ fn write_take(root: &Path, setup: &Setup) -> PathBuf {
             pattern: step.pattern,
             cameras: status,
             ok: None,
+            t_source: None,
         })
         .expect("step");
     }

@@ -351,6 +351,9 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
             bytes_written: 0,
             fps_achieved: 0.0,
             fps_source: lightstage_schemas::FpsSource::None,
+            fps_reason: None,
+            clock_sample_errors: 0,
+            bus_bytes_per_step: 0.0,
             ingest_cpu_ns: None,
         });
     TakeStatus {
@@ -366,8 +369,9 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
         cameras: m.cameras.clone(),
         fps_achieved: o.fps_achieved,
         fps_source: o.fps_source,
+        fps_reason: o.fps_reason.clone(),
         trigger: m.trigger,
-        bus_bytes_per_step: 0.0,
+        bus_bytes_per_step: o.bus_bytes_per_step,
         late_frames: o.late_frames,
         bytes_written: o.bytes_written,
         ingest_cpu_ns: o.ingest_cpu_ns,

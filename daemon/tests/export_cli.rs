@@ -113,6 +113,7 @@ fn write_take(root: &Path) -> std::path::PathBuf {
             pattern: step.pattern,
             cameras,
             ok: None,
+            t_source: None,
         })
         .unwrap();
     }
@@ -508,6 +509,7 @@ fn simulated_frames_export_to_their_linear_radiance() {
             pattern: step.pattern,
             cameras: cams.iter().map(|&c| (c, CameraFrameStatus::Ok)).collect(),
             ok: None,
+            t_source: None,
         })
         .unwrap();
     }
@@ -648,6 +650,7 @@ fn write_olat_take(root: &Path) -> std::path::PathBuf {
             pattern: step.pattern,
             cameras: BTreeMap::from([(0, CameraFrameStatus::Ok)]),
             ok: None,
+            t_source: None,
         })
         .unwrap();
     }

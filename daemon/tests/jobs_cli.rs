@@ -134,6 +134,7 @@ fn write_take(
             pattern: step.pattern,
             cameras: status,
             ok: None,
+            t_source: None,
         })
         .unwrap();
     }

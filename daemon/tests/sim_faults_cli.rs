@@ -137,6 +137,89 @@ fn a_slow_sync_clock_reads_as_the_rate_it_really_fires_at() {
     assert_eq!(outcome.fps_achieved, fps);
 }
 
+/// The `clock_skew` fault events of a take.
+fn skew_faults(take: &TakeReader) -> usize {
+    take.events()
+        .unwrap()
+        .iter()
+        .filter(|e| matches!(&e.kind, EventKind::Fault { code, .. } if code == "clock_skew"))
+        .count()
+}
+
+#[test]
+fn the_rate_is_measured_across_the_whole_range_and_a_wild_clock_is_a_fault() {
+    // 90 x (1 + ppm / 1e6) frames per host second, over all the fault's
+    // range: beyond 1000 ppm the clock model refuses the skew, which the
+    // take records as a fault, and the rate is measured all the same.
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = [-10_000i64, -2_000, 2_000, 10_000]
+            .into_iter()
+            .map(|ppm| scope.spawn(move || (ppm, capture("4", &[&format!("sync-rate-ppm={ppm}")]))))
+            .collect();
+        for run in runs {
+            let (ppm, run) = run.join().unwrap();
+            assert_complete(&run);
+            assert_eq!(
+                run.summary["fps_source"], "sync_clock_model",
+                "{ppm}: {}",
+                run.summary
+            );
+            let fps = run.summary["fps_achieved"].as_f64().unwrap();
+            let want = 90.0 * (1.0 + ppm as f64 * 1e-6);
+            assert!((fps - want).abs() <= 0.01, "{ppm} ppm: {fps}, want {want}");
+            let take = run.take();
+            assert_eq!(skew_faults(&take), 1, "{ppm} ppm: one clock_skew fault");
+            let outcome = take.manifest.outcome.unwrap();
+            assert_eq!(outcome.fps_achieved, fps);
+            assert_eq!(
+                run.summary["clock_sample_errors"],
+                outcome.clock_sample_errors
+            );
+        }
+    });
+    // Within the limit there is no fault.
+    let run = capture("2", &["sync-rate-ppm=500"]);
+    assert_complete(&run);
+    assert_eq!(skew_faults(&run.take()), 0);
+}
+
+#[test]
+fn bus_bytes_per_step_is_what_the_buses_were_sent_over_the_steps_that_fired() {
+    let full = capture("2", &[]);
+    assert_complete(&full);
+    let per_step = full.summary["bus_bytes_per_step"].as_f64().unwrap();
+    assert!(per_step > 0.0, "{}", full.summary);
+    // Persisted with the take, so a status read from disk says the same.
+    let outcome = full.take().manifest.outcome.unwrap();
+    assert_eq!(outcome.bus_bytes_per_step, per_step);
+    // A take that ends early divides by the steps that fired, not the
+    // planned ones: a bus unplugged at 0.5 s.
+    let early = capture("2", &["led-bus-unplug=2@0.5"]);
+    let triggered = early.summary["frames_triggered"].as_u64().unwrap();
+    assert!(triggered < FRAMES, "{}", early.summary);
+    let early_per_step = early.summary["bus_bytes_per_step"].as_f64().unwrap();
+    assert!(
+        early_per_step > per_step * 0.5,
+        "{early_per_step} bytes a step over {triggered} steps, against {per_step} for a whole take"
+    );
+    assert_eq!(
+        early.take().manifest.outcome.unwrap().bus_bytes_per_step,
+        early_per_step
+    );
+}
+
+#[test]
+fn every_step_says_where_its_time_came_from() {
+    use lightstage_schemas::TimeSource;
+    let run = capture("1", &[]);
+    assert_complete(&run);
+    let steps = run.take().steps().unwrap();
+    assert!(!steps.is_empty());
+    for s in &steps {
+        assert_eq!(s.t_source, Some(TimeSource::SyncDevice), "{s:?}");
+    }
+}
+
 #[test]
 fn a_dropping_camera_misses_exactly_the_frames_it_dropped() {
     let run = capture("2", &["camera-drop=1:0.25"]);

@@ -132,6 +132,7 @@ fn write_frames(
                     pattern: step.pattern,
                     cameras: statuses,
                     ok: None,
+                    t_source: None,
                 })
                 .unwrap();
         }
@@ -189,6 +190,9 @@ fn fixture() -> Fixture {
         fps_achieved: 90.0,
         fps_source: lightstage_schemas::FpsSource::SyncClockModel,
         ingest_cpu_ns: None,
+        fps_reason: None,
+        clock_sample_errors: 0,
+        bus_bytes_per_step: 0.0,
     });
     ctrl.set_state(TakeState::Complete, None).unwrap();
     let secret = tmp.path().join("n1").join("takes").join("secret");

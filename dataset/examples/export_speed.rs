@@ -122,6 +122,7 @@ fn main() {
             pattern: 0,
             cameras: BTreeMap::from([(0, CameraFrameStatus::Ok)]),
             ok: None,
+            t_source: None,
         })
         .expect("step");
     }

@@ -444,6 +444,7 @@ mod tests {
                     pattern: step.pattern,
                     cameras: BTreeMap::from([(0, status)]),
                     ok: None,
+                    t_source: None,
                 })
                 .unwrap();
         }

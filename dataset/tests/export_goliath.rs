@@ -192,6 +192,7 @@ fn write_take(root: &Path, patterns: bool) -> PathBuf {
             pattern: pattern_of(f),
             cameras,
             ok: None,
+            t_source: None,
         })
         .unwrap();
     }

@@ -188,9 +188,13 @@ pub struct TakeStatus {
     /// trigger times (`fps_source` says which).
     pub fps_achieved: f64,
     pub fps_source: FpsSource,
+    /// Why nothing was measured, when `fps_source` is `none`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fps_reason: Option<String>,
     /// How the frames are triggered (`null` before the take is armed).
     pub trigger: Option<TriggerKind>,
-    /// Mean LED bus bytes per step, summed over the buses.
+    /// Bytes written to the LED buses (all of them) divided by the steps
+    /// triggered so far.
     pub bus_bytes_per_step: f64,
     /// Software-timed frames that fired late (0 with a hardware trigger).
     pub late_frames: u64,

@@ -52,7 +52,7 @@ pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;
 pub use take::{
     CameraFrameStatus, EventKind, EventRecord, FpsSource, StepRecord, TakeManifest, TakeOutcome,
-    TakeState, TriggerKind,
+    TakeState, TimeSource, TriggerKind,
 };
 
 /// Version of the stored record formats written by this build.
@@ -63,7 +63,10 @@ pub use take::{
 /// `devices.sync` optional (a DMX-only rig has no sync generator).
 /// 4: compact `steps.jsonl` lines: only the cameras not `ok` are listed,
 /// with `ok` counting the rest ([`StepRecord`]).
-pub const SCHEMA_VERSION: u32 = 4;
+/// 5: each step's `t_source`; the outcome's `fps_reason`,
+/// `clock_sample_errors` and `bus_bytes_per_step`; `fps_source`
+/// `sync_device_clock` no longer written.
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// Reads a JSON document, naming the offending field on failure.
 ///

@@ -63,8 +63,9 @@ pub enum FpsSource {
     /// The sync generator's trigger timestamps, mapped to host time by the
     /// clock model fitted to its time queries (its rate error corrected).
     SyncClockModel,
-    /// The sync generator's trigger timestamps on its own clock: the clock
-    /// model had too short a span to fit a rate.
+    /// The sync generator's trigger timestamps on its own clock. Written by
+    /// takes before schema version 5 when the clock model had not fitted a
+    /// rate (it read as the configured rate); never written now.
     SyncDeviceClock,
     /// The host's monotonic clock at each software-timed trigger.
     HostClock,
@@ -90,6 +91,17 @@ pub struct TakeOutcome {
     /// rest of the process.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ingest_cpu_ns: Option<u64>,
+    /// Why nothing was measured, when `fps_source` is `none`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fps_reason: Option<String>,
+    /// The sync generator's clock queries that failed during the take (a
+    /// timeout, a reply the clock model refused); version 5 on.
+    #[serde(default)]
+    pub clock_sample_errors: u64,
+    /// Bytes written to the LED buses divided by the steps triggered;
+    /// version 5 on (0 in older takes).
+    #[serde(default)]
+    pub bus_bytes_per_step: f64,
 }
 
 /// `takes/<take-id>/take.json`.
@@ -146,6 +158,9 @@ pub struct StepRecord {
     pub frame: u64,
     pub t_ns: u64,
     pub pattern: u32,
+    /// Where `t_ns` came from (version 5 on; older steps leave it out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t_source: Option<TimeSource>,
     /// Status per camera id (version 4 on: only those not `ok`, and the
     /// key left out when there are none).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -153,6 +168,24 @@ pub struct StepRecord {
     /// Version 4 on: how many of the take's cameras were `ok` (not listed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ok: Option<u32>,
+}
+
+/// Where a step's `t_ns` came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeSource {
+    /// The sync generator's timestamp of the trigger, on its own clock,
+    /// from the take's first trigger.
+    SyncDevice,
+    /// The host's monotonic clock when the software-timed trigger fired.
+    HostTrigger,
+    /// The first camera timestamp of the frame (a capture node's part:
+    /// the node hears the triggers' count, not their times), from the
+    /// part's first frame, on that camera's clock.
+    CameraTimestamp,
+    /// Nothing measured it: the plan's time (a step that never fired, or
+    /// whose time was not kept).
+    Planned,
 }
 
 impl StepRecord {
@@ -176,6 +209,7 @@ impl StepRecord {
             frame,
             t_ns,
             pattern,
+            t_source: None,
             cameras,
             ok: Some(ok),
         }

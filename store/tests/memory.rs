@@ -95,6 +95,7 @@ fn write_take(root: &Path, take_id: &str, all: &[u32], local: &[u32], state: Tak
             pattern: step.pattern,
             cameras: statuses,
             ok: None,
+            t_source: None,
         })
         .unwrap();
     }

@@ -176,6 +176,9 @@ pub fn gather(take: &MultiPartTake, out: &Path) -> Result<GatherSummary, TakeErr
         fps_achieved: base.as_ref().map_or(0.0, |o| o.fps_achieved),
         fps_source: base.as_ref().map_or(FpsSource::None, |o| o.fps_source),
         ingest_cpu_ns: base.as_ref().and_then(|o| o.ingest_cpu_ns),
+        fps_reason: base.as_ref().and_then(|o| o.fps_reason.clone()),
+        clock_sample_errors: base.as_ref().map_or(0, |o| o.clock_sample_errors),
+        bus_bytes_per_step: base.as_ref().map_or(0.0, |o| o.bus_bytes_per_step),
     };
     let summary = GatherSummary {
         take: out.display().to_string(),

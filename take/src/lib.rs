@@ -1083,6 +1083,7 @@ mod tests {
                 pattern: 0,
                 cameras: BTreeMap::new(),
                 ok: None,
+                t_source: None,
             })
             .unwrap();
         assert_eq!(writer.manifest().frames_journaled, u64::MAX);
@@ -1339,6 +1340,7 @@ mod tests {
                         pattern: 0,
                         cameras: statuses(frame).into_iter().collect(),
                         ok: None,
+                        t_source: None,
                     }
                 };
                 writer.append_step(&record).unwrap();
@@ -1401,6 +1403,7 @@ mod tests {
                     pattern: 0,
                     cameras,
                     ok: None,
+                    t_source: None,
                 })
                 .unwrap();
         }
@@ -1448,6 +1451,7 @@ mod tests {
                 pattern: 0,
                 cameras: BTreeMap::new(),
                 ok: None,
+                t_source: None,
             })
             .unwrap();
         }

@@ -226,6 +226,7 @@ impl CaptureService for FakeService {
             cameras: cameras.clone(),
             fps_achieved: 0.0,
             fps_source: lightstage_schemas::FpsSource::None,
+            fps_reason: None,
             trigger: None,
             bus_bytes_per_step: 0.0,
             late_frames: 0,

@@ -270,6 +270,15 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         "bytes_written": status.bytes_written,
     });
     let mut summary = summary;
+    if let Some(reason) = &status.fps_reason {
+        summary["fps_reason"] = reason.clone().into();
+    }
+    // The take's own outcome holds what the status does not carry.
+    if let Ok(take) = lightstage_take::TakeReader::open(std::path::Path::new(&status.take))
+        && let Some(o) = &take.manifest.outcome
+    {
+        summary["clock_sample_errors"] = o.clock_sample_errors.into();
+    }
     if let Some(ns) = status.ingest_cpu_ns {
         summary["ingest_cpu_s"] = (ns as f64 / 1e9).into();
     }

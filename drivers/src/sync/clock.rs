@@ -204,6 +204,9 @@ pub struct ClockModel {
     options: ClockModelOptions,
     samples: VecDeque<ClockSample>,
     fit: Result<ClockFit, ClockError>,
+    /// The least-squares fit whatever its skew: what the generator's rate
+    /// is measured by, also when `fit` refuses the skew as a fault.
+    measured: Option<ClockFit>,
     /// Samples whose RTT was over the threshold when they arrived.
     rejected_on_arrival: u64,
 }
@@ -217,6 +220,7 @@ impl ClockModel {
             },
             samples: VecDeque::new(),
             fit: Err(ClockError::NoSamples),
+            measured: None,
             rejected_on_arrival: 0,
         }
     }
@@ -229,6 +233,7 @@ impl ClockModel {
     pub fn clear(&mut self) {
         self.samples.clear();
         self.fit = Err(ClockError::NoSamples);
+        self.measured = None;
     }
 
     pub fn rejected_on_arrival(&self) -> u64 {
@@ -256,7 +261,8 @@ impl ClockModel {
         while self.samples.len() > self.options.window {
             self.samples.pop_front();
         }
-        self.fit = self.refit();
+        self.measured = self.least_squares();
+        self.fit = self.checked(self.measured);
         if let Ok(fit) = &self.fit
             && sample.rtt_ns() > fit.rtt_threshold_ns
         {
@@ -267,6 +273,13 @@ impl ClockModel {
 
     pub fn fit(&self) -> Result<&ClockFit, ClockError> {
         self.fit.as_ref().map_err(Clone::clone)
+    }
+
+    /// The fit over the window without the plausibility limit on its skew:
+    /// a generator 5000 ppm off is a fault ([`Self::fit`] refuses it), and
+    /// still fires at a rate this measures.
+    pub fn measured_fit(&self) -> Option<&ClockFit> {
+        self.measured.as_ref()
     }
 
     pub fn device_to_host_ns(&self, device_ns: u64) -> Result<i64, ClockError> {
@@ -288,7 +301,19 @@ impl ClockModel {
         threshold as u64
     }
 
-    fn refit(&self) -> Result<ClockFit, ClockError> {
+    /// `fit` unless its skew is beyond the plausible.
+    fn checked(&self, fit: Option<ClockFit>) -> Result<ClockFit, ClockError> {
+        let fit = fit.ok_or(ClockError::NoSamples)?;
+        if !fit.skew.is_finite() || fit.skew.abs() * 1e6 > self.options.max_skew_ppm {
+            return Err(ClockError::ImplausibleSkew {
+                skew_ppm: fit.skew * 1e6,
+                limit_ppm: self.options.max_skew_ppm,
+            });
+        }
+        Ok(fit)
+    }
+
+    fn least_squares(&self) -> Option<ClockFit> {
         let threshold = self.rtt_threshold_ns();
         let used: Vec<&ClockSample> = self
             .samples
@@ -297,7 +322,7 @@ impl ClockModel {
             .collect();
         // The threshold is at least the percentile itself, so the sample at
         // that percentile always passes: `used` is never empty here.
-        let first = used.first().ok_or(ClockError::NoSamples)?;
+        let first = used.first()?;
         let ref_device_ns = first.device_ns;
         let ref_host_ns = first.host_send_ns;
         // d: device time since the reference; r: host minus device, both
@@ -325,12 +350,6 @@ impl ClockModel {
         } else {
             (FitKind::Linear, sxr / sxx)
         };
-        if !skew.is_finite() || skew.abs() * 1e6 > self.options.max_skew_ppm {
-            return Err(ClockError::ImplausibleSkew {
-                skew_ppm: skew * 1e6,
-                limit_ppm: self.options.max_skew_ppm,
-            });
-        }
         let sse: f64 = points
             .iter()
             .map(|&(d, r)| {
@@ -338,7 +357,7 @@ impl ClockModel {
                 e * e
             })
             .sum();
-        Ok(ClockFit {
+        Some(ClockFit {
             kind,
             ref_device_ns,
             ref_host_ns,
