@@ -159,46 +159,15 @@ fn check_hdr_size(width: usize, height: usize, data_len: usize) -> Result<(), En
     Ok(())
 }
 
-/// Reads a Radiance HDR image (top-to-bottom `-Y H +X W` orientation).
-pub fn read_hdr(bytes: &[u8]) -> Result<EnvMap, EnvMapError> {
-    let mut pos = 0;
-    let mut line = || -> Option<&[u8]> {
-        let rest = bytes.get(pos..)?;
-        let end = rest.iter().position(|&b| b == b'\n')?;
-        pos += end + 1;
-        Some(&rest[..end])
-    };
-    let magic = line().ok_or_else(|| EnvMapError::NotHdr("empty file".into()))?;
-    if !(magic.starts_with(b"#?RADIANCE") || magic.starts_with(b"#?RGBE")) {
-        return Err(EnvMapError::NotHdr("no #?RADIANCE or #?RGBE line".into()));
-    }
-    loop {
-        let l = line().ok_or_else(|| EnvMapError::NotHdr("header never ends".into()))?;
-        if l.is_empty() {
-            break;
-        }
-        if let Some(format) = l.strip_prefix(b"FORMAT=")
-            && format != b"32-bit_rle_rgbe"
-        {
-            return Err(EnvMapError::Format(
-                String::from_utf8_lossy(format).into_owned(),
-            ));
-        }
-    }
-    let res = line().ok_or_else(|| EnvMapError::Resolution("missing".into()))?;
-    let text = String::from_utf8_lossy(res).into_owned();
-    let parts: Vec<&str> = text.split_whitespace().collect();
-    let (height, width) = match parts.as_slice() {
-        ["-Y", h, "+X", w] => match (h.parse::<usize>(), w.parse::<usize>()) {
-            (Ok(h), Ok(w)) if h > 0 && w > 0 => (h, w),
-            _ => return Err(EnvMapError::Resolution(text)),
-        },
-        _ => return Err(EnvMapError::Resolution(text)),
-    };
-    let data = &bytes[pos..];
-    check_hdr_size(width, height, data.len())?;
+/// Decodes `height` scanlines of `width` texels from `data`, handing each
+/// to `row_done` as RGBE; holds one scanline, whatever the image's size.
+fn decode_scanlines(
+    data: &[u8],
+    width: usize,
+    height: usize,
+    mut row_done: impl FnMut(&[[u8; 4]]),
+) -> Result<(), EnvMapError> {
     let mut at = 0;
-    let mut texels = Vec::with_capacity(width * height);
     let mut scan = vec![[0u8; 4]; width];
     for row in 0..height {
         let head = data.get(at..at + 4).ok_or(EnvMapError::Truncated { row })?;
@@ -257,8 +226,63 @@ pub fn read_hdr(bytes: &[u8]) -> Result<EnvMap, EnvMapError> {
             }
             at += 4 * width;
         }
-        texels.extend(scan.iter().map(|&p| rgbe_to_rgb(p)));
+        row_done(&scan);
     }
+    Ok(())
+}
+
+/// Reads a Radiance HDR image (top-to-bottom `-Y H +X W` orientation).
+/// Nothing is sized from the resolution line beyond what the bytes after
+/// it could hold ([`hdr_min_scanline_bytes`]), and a texel buffer over
+/// [`crate::openexr::MAX_UNPROVEN_BYTES`] only once every scanline has
+/// decoded.
+pub fn read_hdr(bytes: &[u8]) -> Result<EnvMap, EnvMapError> {
+    let mut pos = 0;
+    let mut line = || -> Option<&[u8]> {
+        let rest = bytes.get(pos..)?;
+        let end = rest.iter().position(|&b| b == b'\n')?;
+        pos += end + 1;
+        Some(&rest[..end])
+    };
+    let magic = line().ok_or_else(|| EnvMapError::NotHdr("empty file".into()))?;
+    if !(magic.starts_with(b"#?RADIANCE") || magic.starts_with(b"#?RGBE")) {
+        return Err(EnvMapError::NotHdr("no #?RADIANCE or #?RGBE line".into()));
+    }
+    loop {
+        let l = line().ok_or_else(|| EnvMapError::NotHdr("header never ends".into()))?;
+        if l.is_empty() {
+            break;
+        }
+        if let Some(format) = l.strip_prefix(b"FORMAT=")
+            && format != b"32-bit_rle_rgbe"
+        {
+            return Err(EnvMapError::Format(
+                String::from_utf8_lossy(format).into_owned(),
+            ));
+        }
+    }
+    let res = line().ok_or_else(|| EnvMapError::Resolution("missing".into()))?;
+    let text = String::from_utf8_lossy(res).into_owned();
+    let parts: Vec<&str> = text.split_whitespace().collect();
+    let (height, width) = match parts.as_slice() {
+        ["-Y", h, "+X", w] => match (h.parse::<usize>(), w.parse::<usize>()) {
+            (Ok(h), Ok(w)) if h > 0 && w > 0 => (h, w),
+            _ => return Err(EnvMapError::Resolution(text)),
+        },
+        _ => return Err(EnvMapError::Resolution(text)),
+    };
+    let data = &bytes[pos..];
+    check_hdr_size(width, height, data.len())?;
+    // Texels beyond MAX_UNPROVEN_BYTES wait until the scanlines have shown
+    // they decode: a first pass keeps one scanline, the second the image.
+    let image_bytes = (width * height) as u64 * std::mem::size_of::<[f32; 3]>() as u64;
+    if image_bytes > crate::openexr::MAX_UNPROVEN_BYTES {
+        decode_scanlines(data, width, height, |_| {})?;
+    }
+    let mut texels = Vec::with_capacity(width * height);
+    decode_scanlines(data, width, height, |scan| {
+        texels.extend(scan.iter().map(|&p| rgbe_to_rgb(p)));
+    })?;
     Ok(EnvMap {
         width,
         height,

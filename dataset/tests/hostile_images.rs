@@ -168,6 +168,33 @@ fn exr_pixel_data_must_fit_the_file_under_its_compression() {
 }
 
 #[test]
+fn an_exr_block_over_64_mib_or_a_codec_the_crate_lacks_is_refused_at_the_header() {
+    // DWAB compresses 256 scanlines together: 32768 wide in five HALF
+    // channels, 80 MiB a block, which the crate would size at once. The
+    // padding makes the file large enough for the size check (80 MiB over
+    // DWA's 66048 is 1271 bytes).
+    let file = exr_header(&["A", "B", "G", "R", "Z"], 9, 32_768, 256, 160);
+    assert!(
+        file.len() as u64 * openexr::max_expansion(exr::compression::Compression::DWAB(None))
+            > 80 << 20
+    );
+    let message = expect_limit(openexr::check_header(&file), "block bytes");
+    assert!(
+        message.contains("83886080") && message.contains("67108864"),
+        "{message}"
+    );
+    // HTJ2K (10 and 11): the exr crate reads the header but not the chunks.
+    for compression in [10, 11] {
+        let file = exr_header(&["B", "G", "R"], compression, 64, 64, 0);
+        let message = openexr::decode_rgb(&file).unwrap_err().to_string();
+        assert!(
+            message.contains("`compression` is HTJ2K") && message.contains("NONE, RLE"),
+            "{message}"
+        );
+    }
+}
+
+#[test]
 fn a_plausible_header_with_its_offset_table_still_reads_chunks_not_the_header_size() {
     // 64 x 64 uncompressed halves need 24 KiB: a file of the header and
     // its offset table only is refused by size, before the crate sees it.
