@@ -1,7 +1,8 @@
-//! The one EXR reader must never panic, and must refuse any header it
-//! cannot afford before the `exr` crate allocates from it: whatever it
-//! accepts holds no more pixels than the file's size allows (run with
-//! `-malloc_limit_mb`, see docs/fuzzing.md).
+//! The one EXR reader must never panic, and must allocate nothing over
+//! `MAX_UNPROVEN_BYTES` (64 MiB) before chunks that decode to as much have
+//! been read: whatever it accepts holds no more pixels than the file's size
+//! allows (run with `-malloc_limit_mb=64`; the seeds of `fuzz/seeds.py`
+//! include headers that asked for more; see docs/fuzzing.md).
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
