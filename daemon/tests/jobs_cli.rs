@@ -556,3 +556,207 @@ fn sigint_cancels_the_array_and_the_finish_job() {
     }
     assert!(!out_dir.join("capture_meta.json").exists());
 }
+
+/// A `LIGHTSTAGE_SLURM_BIN` for a test: Slurm's own `squeue` and `scancel`,
+/// and an `sbatch` that submits an array with its batch script wrapped, so
+/// that array task 0, once the task has run (its done marker written) and
+/// while `gate` (a fifo) is there, writes its `ARRAY_TASK` id to `holding`
+/// and blocks reading the gate: the field's "cancelled on its way out",
+/// at a moment the test knows.
+struct GatedSlurm {
+    bin: PathBuf,
+    gate: PathBuf,
+    holding: PathBuf,
+}
+
+impl GatedSlurm {
+    fn new(dir: &Path) -> Self {
+        let bin = dir.join("slurm-bin");
+        std::fs::create_dir_all(&bin).unwrap();
+        let (gate, holding) = (dir.join("gate"), dir.join("holding"));
+        let made = Command::new("mkfifo").arg(&gate).status().unwrap();
+        assert!(made.success());
+        let real = |name: &str| -> PathBuf {
+            let found = match std::env::var_os("LIGHTSTAGE_SLURM_BIN") {
+                Some(d) => Some(PathBuf::from(d).join(name)),
+                None => std::env::split_paths(&std::env::var_os("PATH").unwrap())
+                    .map(|p| p.join(name))
+                    .find(|p| p.is_file()),
+            };
+            found.unwrap_or_else(|| panic!("{name} not found"))
+        };
+        for name in ["squeue", "scancel"] {
+            std::os::unix::fs::symlink(real(name), bin.join(name)).unwrap();
+        }
+        let sbatch = format!(
+            r#"#!/bin/sh
+# Test fixture (daemon/tests/jobs_cli.rs, GatedSlurm): sbatch, with an
+# array's batch script (the last argument) wrapped in a gate for task 0.
+case " $* " in *" --array="*) ;; *) exec '{real}' "$@" ;; esac
+for last; do :; done
+gated="$last.gated"
+cat >"$gated" <<GATED
+#!/bin/sh
+sh '$last' "\$@"
+status=\$?
+if [ "\$SLURM_ARRAY_TASK_ID" = 0 ] && [ -p '{gate}' ]; then
+    mv '{gate}' '{gate}.used'
+    echo "\${{SLURM_ARRAY_JOB_ID}}_\${{SLURM_ARRAY_TASK_ID}}" >'{holding}.tmp'
+    mv '{holding}.tmp' '{holding}'
+    read _ <'{gate}.used'
+fi
+exit \$status
+GATED
+# Every argument but the last, then the wrapped script.
+n=$#
+i=0
+for a; do
+    i=$((i + 1))
+    [ "$i" -eq 1 ] && set --
+    [ "$i" -lt "$n" ] && set -- "$@" "$a"
+done
+exec '{real}' "$@" "$gated"
+"#,
+            real = real("sbatch").display(),
+            gate = gate.display(),
+            holding = holding.display(),
+        );
+        let path = bin.join("sbatch");
+        std::fs::write(&path, sbatch).unwrap();
+        let made = Command::new("chmod").arg("+x").arg(&path).status().unwrap();
+        assert!(made.success());
+        Self { bin, gate, holding }
+    }
+
+    /// Waits until task 0 holds at the gate: its `ARRAY_TASK` id.
+    fn holding(&self, bound: Duration, child: &mut std::process::Child) -> String {
+        let deadline = Instant::now() + bound;
+        loop {
+            if let Ok(id) = std::fs::read_to_string(&self.holding) {
+                return id.trim().to_owned();
+            }
+            if let Some(status) = child.try_wait().unwrap() {
+                panic!("the export exited ({status}) before task 0 reached its gate");
+            }
+            assert!(
+                Instant::now() < deadline,
+                "task 0 did not reach its gate within {bound:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Lets task 0 past its gate (it holds: it has the fifo open, or is
+    /// about to).
+    fn release(&self) {
+        let gate = PathBuf::from(format!("{}.used", self.gate.display()));
+        std::fs::write(&gate, b"go\n").unwrap();
+    }
+}
+
+/// Waits for `child` at most `bound`; past it the child is killed (and
+/// with SIGKILL leaves its jobs queued: the test names them) and the test
+/// fails saying it hung, with what it wrote to `stderr`.
+fn wait_bounded(
+    child: &mut std::process::Child,
+    bound: Duration,
+    stderr: &Path,
+) -> std::process::ExitStatus {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        if started.elapsed() > bound {
+            // SIGINT: the executor cancels what it submitted.
+            let _ = Command::new("kill")
+                .args(["-INT", &child.id().to_string()])
+                .status();
+            let _ = child.wait();
+            panic!(
+                "the export had not exited after {bound:?}: it hangs\n{}",
+                std::fs::read_to_string(stderr).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// `lightstage export TAKE --out OUT --executor slurm --max-parallel 1`
+/// with `extra` flags through `slurm`, its stdout and stderr in files
+/// under `root`.
+fn spawn_export(
+    root: &Path,
+    take: &Path,
+    out_dir: &Path,
+    slurm: &GatedSlurm,
+    extra: &[&str],
+) -> (std::process::Child, PathBuf) {
+    let stderr = root.join("export.stderr");
+    let mut args = vec![
+        "export",
+        s(take),
+        "--out",
+        s(out_dir),
+        "--executor",
+        "slurm",
+        "--max-parallel",
+        "1",
+    ];
+    args.extend_from_slice(extra);
+    let child = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(&args)
+        .env("LIGHTSTAGE_SLURM_BIN", &slurm.bin)
+        .stdout(std::fs::File::create(root.join("export.stdout")).unwrap())
+        .stderr(std::fs::File::create(&stderr).unwrap())
+        .spawn()
+        .unwrap();
+    (child, stderr)
+}
+
+#[test]
+fn a_held_slurm_finish_job_fails_the_export_after_the_stuck_timeout() {
+    if !slurm_running() {
+        return;
+    }
+    let root = tempfile::tempdir().unwrap();
+    let take = write_take(root.path(), PatternKind::Group, &[0, 2], (8, 6), 10);
+    let slurm = GatedSlurm::new(root.path());
+    let out_dir = root.path().join("out");
+    let logs = root.path().join("logs");
+    let (mut child, stderr) = spawn_export(
+        root.path(),
+        &take,
+        &out_dir,
+        &slurm,
+        &["--log-dir", s(&logs), "--stuck-timeout", "2"],
+    );
+    slurm.holding(Duration::from_secs(120), &mut child);
+    // The array cannot end while task 0 holds: its finish job is held
+    // before it can run. The executor named it when it submitted it.
+    let said = std::fs::read_to_string(&stderr).unwrap();
+    let finish = said
+        .split("; finish job ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no finish job named: {said}"))
+        .to_owned();
+    let held = Command::new("scontrol")
+        .args(["hold", &finish])
+        .status()
+        .unwrap();
+    assert!(held.success(), "scontrol hold {finish}");
+    slurm.release();
+    let status = wait_bounded(&mut child, Duration::from_secs(60), &stderr);
+    let err = std::fs::read_to_string(&stderr).unwrap();
+    assert!(!status.success(), "{err}");
+    let last = err.lines().last().unwrap();
+    assert!(
+        last.contains(&format!(
+            "slurm job {finish} (the finish step) has been PENDING (JobHeldAdmin) for"
+        )) && last.contains("past the bound of 2 s (--stuck-timeout)")
+            && last.contains("scancel"),
+        "{last}"
+    );
+    assert!(!out_dir.join("capture_meta.json").exists());
+}

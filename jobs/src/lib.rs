@@ -45,6 +45,45 @@ pub struct ExecutorConfig {
     /// Where Slurm writes the tasks' batch script and logs (`None`: a new
     /// directory under the system temp directory).
     pub log_dir: Option<std::path::PathBuf>,
+    /// Slurm: how long a job may stay pending for a reason Slurm never
+    /// resolves by itself (held, a partition down, a dependency that can
+    /// never be satisfied and could not be recovered from) before the job
+    /// fails naming it and the reason ([`JobError::Stuck`]).
+    pub stuck_timeout: Duration,
+    /// Slurm: how long the executor waits while nothing it follows changes
+    /// (no job changes state or reason, no done marker appears) before the
+    /// job fails naming what it last saw ([`JobError::Stalled`]). Above the
+    /// longest a task may run or wait for the cluster.
+    pub stall_timeout: Duration,
+    /// Slurm: how long one `sbatch`, `squeue` or `scancel` may take before
+    /// it is killed ([`JobError::SlurmTimeout`]).
+    pub command_timeout: Duration,
+}
+
+/// [`ExecutorConfig::stuck_timeout`] unless told otherwise: 5 minutes,
+/// time for an operator's `scontrol hold` and `release`.
+pub const DEFAULT_STUCK_TIMEOUT: Duration = Duration::from_secs(300);
+/// [`ExecutorConfig::stall_timeout`] unless told otherwise: 6 hours.
+pub const DEFAULT_STALL_TIMEOUT: Duration = Duration::from_secs(6 * 3600);
+/// [`ExecutorConfig::command_timeout`] unless told otherwise: 60 s (Slurm's
+/// own commands give up on an unanswering controller after about 10 s).
+pub const DEFAULT_COMMAND_TIMEOUT: Duration = Duration::from_secs(60);
+
+impl Default for ExecutorConfig {
+    /// The local executor, three attempts per task, the default bounds.
+    fn default() -> Self {
+        Self {
+            executor: ExecutorKind::Local,
+            partition: None,
+            max_parallel: None,
+            time_limit: None,
+            max_attempts: 3,
+            log_dir: None,
+            stuck_timeout: DEFAULT_STUCK_TIMEOUT,
+            stall_timeout: DEFAULT_STALL_TIMEOUT,
+            command_timeout: DEFAULT_COMMAND_TIMEOUT,
+        }
+    }
 }
 
 /// Where an executor says how far a job is: the binary draws a bar or
@@ -103,6 +142,33 @@ pub enum JobError {
         command: String,
         status: std::process::ExitStatus,
         stderr: String,
+    },
+    /// A Slurm command did not return within its bound and was killed.
+    #[error("{command}: no answer within {bound_s} s (its bound); killed")]
+    SlurmTimeout { command: String, bound_s: f64 },
+    /// A job stayed pending, past the bound, for a reason Slurm never
+    /// resolves by itself (`JobHeldAdmin`, `PartitionDown`, ...).
+    #[error(
+        "slurm job {job} ({role}) has been {state} ({reason}) for {waited_s:.1} s, past the bound of {bound_s} s (--stuck-timeout): Slurm does not start it by itself"
+    )]
+    Stuck {
+        job: String,
+        role: String,
+        state: String,
+        reason: String,
+        waited_s: f64,
+        bound_s: f64,
+    },
+    /// Nothing the executor follows changed within the bound.
+    #[error(
+        "slurm job {job} ({role}): nothing changed for {waited_s:.1} s, past the bound of {bound_s} s (--stall-timeout); last seen: {seen}"
+    )]
+    Stalled {
+        job: String,
+        role: String,
+        seen: String,
+        waited_s: f64,
+        bound_s: f64,
     },
     /// sbatch printed no job id.
     #[error("sbatch --parsable printed {0:?}, expected a job id")]

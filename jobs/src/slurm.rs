@@ -12,10 +12,16 @@
 //! cancelled and submitted again behind the new array, or, once tasks are
 //! given up on, without a dependency and with `--failed-tasks`. SIGINT or
 //! SIGTERM cancels every job submitted (`scancel`).
+//!
+//! Every wait has a bound that ends in a named error, never a hang: each
+//! Slurm command [`ExecutorConfig::command_timeout`], a job pending for a
+//! reason Slurm never resolves by itself [`ExecutorConfig::stuck_timeout`],
+//! and nothing changing at all [`ExecutorConfig::stall_timeout`].
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -26,16 +32,36 @@ use super::{
 /// How often squeue and the markers are read.
 const POLL: Duration = Duration::from_millis(200);
 
+/// How often a running Slurm command is checked for its exit.
+const CHILD_POLL: Duration = Duration::from_millis(5);
+
+/// Pending reasons Slurm never resolves by itself: someone must act (squeue(1),
+/// "JOB REASON CODES").
+const STUCK_REASONS: &[&str] = &[
+    "DependencyNeverSatisfied",
+    "JobHeldUser",
+    "JobHeldAdmin",
+    "PartitionDown",
+    "PartitionInactive",
+    "PartitionTimeLimit",
+    "InvalidAccount",
+    "InvalidQOS",
+    "BadConstraints",
+];
+
 /// The Slurm commands: on PATH, or in `LIGHTSTAGE_SLURM_BIN` (a directory).
 #[derive(Debug, Clone)]
 pub(crate) struct SlurmBins {
     dir: Option<PathBuf>,
+    /// How long one command may take.
+    timeout: Duration,
 }
 
 impl SlurmBins {
-    pub(crate) fn from_env() -> Self {
+    pub(crate) fn from_env(timeout: Duration) -> Self {
         Self {
             dir: std::env::var_os("LIGHTSTAGE_SLURM_BIN").map(PathBuf::from),
+            timeout,
         }
     }
 
@@ -50,25 +76,39 @@ impl SlurmBins {
     /// refusal is an error naming the command and quoting its stderr.
     fn run(&self, name: &str, args: &[String]) -> Result<String, JobError> {
         let program = self.program(name);
-        let out = Command::new(&program).args(args).output().map_err(|e| {
-            if e.kind() == std::io::ErrorKind::NotFound {
-                JobError::SlurmNotFound {
-                    program: program.display().to_string(),
-                    why: match &self.dir {
-                        Some(_) => "LIGHTSTAGE_SLURM_BIN",
-                        None => "not on PATH",
-                    },
+        let spawn_error = |e: std::io::Error| JobError::SlurmSpawn {
+            program: program.display().to_string(),
+            error: e,
+        };
+        let child = Command::new(&program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| {
+                if e.kind() == std::io::ErrorKind::NotFound {
+                    JobError::SlurmNotFound {
+                        program: program.display().to_string(),
+                        why: match &self.dir {
+                            Some(_) => "LIGHTSTAGE_SLURM_BIN",
+                            None => "not on PATH",
+                        },
+                    }
+                } else {
+                    spawn_error(e)
                 }
-            } else {
-                JobError::SlurmSpawn {
-                    program: program.display().to_string(),
-                    error: e,
-                }
-            }
-        })?;
+            })?;
+        let command = || format!("{name} {}", args.join(" "));
+        let out = output_within(child, self.timeout)
+            .map_err(spawn_error)?
+            .ok_or_else(|| JobError::SlurmTimeout {
+                command: command(),
+                bound_s: self.timeout.as_secs_f64(),
+            })?;
         if !out.status.success() {
             return Err(JobError::SlurmRefused {
-                command: format!("{name} {}", args.join(" ")),
+                command: command(),
                 status: out.status,
                 stderr: String::from_utf8_lossy(&out.stderr)
                     .trim()
@@ -77,6 +117,40 @@ impl SlurmBins {
         }
         Ok(String::from_utf8_lossy(&out.stdout).into_owned())
     }
+}
+
+/// `child`'s output once it exits, or `None` once `bound` has passed (it
+/// is then killed and reaped; its output is not waited for, in case
+/// something it started still holds the pipes).
+pub(crate) fn output_within(mut child: Child, bound: Duration) -> std::io::Result<Option<Output>> {
+    fn drain(pipe: Option<impl Read + Send + 'static>) -> std::thread::JoinHandle<Vec<u8>> {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut bytes);
+            }
+            bytes
+        })
+    }
+    let stdout = drain(child.stdout.take());
+    let stderr = drain(child.stderr.take());
+    let deadline = Instant::now() + bound;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Ok(None);
+        }
+        std::thread::sleep(CHILD_POLL);
+    };
+    Ok(Some(Output {
+        status,
+        stdout: stdout.join().unwrap_or_default(),
+        stderr: stderr.join().unwrap_or_default(),
+    }))
 }
 
 /// `0-3,5,7-9%2`: the array indices as ranges, at most `max_parallel` at once.
@@ -116,37 +190,175 @@ pub(crate) fn parse_job_id(stdout: &str) -> Result<String, JobError> {
     Ok(id.to_owned())
 }
 
-/// What `squeue -h -o %i|%T` says about a job: how many of its lines are
-/// still queued or running.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// One line of `squeue -h --states=all -o '%i|%T|%r'`: a job, an array
+/// task, or a pending array's range (`12_[3-5%2]`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct QueueLine {
+    pub id: String,
+    pub state: String,
+    /// Why it is pending (`Dependency`, `JobHeldAdmin`, ...), `None` else.
+    pub reason: String,
+}
+
+impl QueueLine {
+    fn pending(&self) -> bool {
+        matches!(
+            self.state.as_str(),
+            "PENDING"
+                | "REQUEUED"
+                | "REQUEUE_HOLD"
+                | "REQUEUE_FED"
+                | "RESV_DEL_HOLD"
+                | "SUSPENDED"
+                | "STOPPED"
+        )
+    }
+
+    fn running(&self) -> bool {
+        matches!(
+            self.state.as_str(),
+            "RUNNING" | "CONFIGURING" | "COMPLETING" | "RESIZING" | "SIGNALING" | "STAGE_OUT"
+        )
+    }
+
+    /// Pending for a reason Slurm never resolves by itself.
+    fn stuck(&self) -> bool {
+        self.pending()
+            && (matches!(self.state.as_str(), "REQUEUE_HOLD" | "RESV_DEL_HOLD")
+                || STUCK_REASONS.contains(&self.reason.as_str()))
+    }
+}
+
+impl std::fmt::Display for QueueLine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {} ({})", self.id, self.state, self.reason)
+    }
+}
+
+/// What squeue says about a job: its lines, and how many are still queued
+/// or running.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub(crate) struct QueueView {
     pub pending: usize,
     pub running: usize,
+    pub lines: Vec<QueueLine>,
 }
 
 impl QueueView {
     pub(crate) fn active(&self) -> bool {
         self.pending + self.running > 0
     }
+
+    /// At most a few lines, for a message.
+    fn summary(&self) -> String {
+        const SHOWN: usize = 4;
+        if self.lines.is_empty() {
+            return "not in the queue".into();
+        }
+        let mut text: Vec<String> = self
+            .lines
+            .iter()
+            .take(SHOWN)
+            .map(|l| l.to_string())
+            .collect();
+        if self.lines.len() > SHOWN {
+            text.push(format!("{} more", self.lines.len() - SHOWN));
+        }
+        text.join(", ")
+    }
 }
 
-/// Parses `squeue -h --states=all -o '%i|%T'`. Finished states
+/// Parses `squeue -h --states=all -o '%i|%T|%r'`. Finished states
 /// (COMPLETED, FAILED, CANCELLED, TIMEOUT, ...) count as nothing; a
 /// pending array's one line (`12_[3-5%2]`) counts as one pending entry.
 pub(crate) fn parse_squeue(text: &str) -> QueueView {
     let mut view = QueueView::default();
     for line in text.lines().map(str::trim).filter(|l| !l.is_empty()) {
-        let state = line.rsplit('|').next().unwrap_or("");
-        match state {
-            "PENDING" | "REQUEUED" | "REQUEUE_HOLD" | "REQUEUE_FED" | "RESV_DEL_HOLD"
-            | "SUSPENDED" | "STOPPED" => view.pending += 1,
-            "RUNNING" | "CONFIGURING" | "COMPLETING" | "RESIZING" | "SIGNALING" | "STAGE_OUT" => {
-                view.running += 1
-            }
-            _ => {}
-        }
+        let mut fields = line.splitn(3, '|');
+        let line = QueueLine {
+            id: fields.next().unwrap_or("").to_owned(),
+            state: fields.next().unwrap_or("").to_owned(),
+            reason: fields.next().unwrap_or("").to_owned(),
+        };
+        view.pending += usize::from(line.pending());
+        view.running += usize::from(line.running());
+        view.lines.push(line);
     }
     view
+}
+
+/// Bounds one wait on a job: how long nothing has changed, and how long
+/// each of its lines has been stuck (pending for a reason Slurm never
+/// resolves by itself).
+struct Watch<'a> {
+    job: String,
+    role: &'a str,
+    stuck_timeout: Duration,
+    stall_timeout: Duration,
+    seen: Option<(Vec<QueueLine>, usize)>,
+    changed: Instant,
+    stuck_since: BTreeMap<(String, String), Instant>,
+}
+
+impl<'a> Watch<'a> {
+    fn new(job: &str, role: &'a str, args: &ExecutorConfig) -> Self {
+        Self::new_at(job, role, args, Instant::now())
+    }
+
+    fn new_at(job: &str, role: &'a str, args: &ExecutorConfig, now: Instant) -> Self {
+        Self {
+            job: job.to_owned(),
+            role,
+            stuck_timeout: args.stuck_timeout,
+            stall_timeout: args.stall_timeout,
+            seen: None,
+            changed: now,
+            stuck_since: BTreeMap::new(),
+        }
+    }
+
+    /// One more look at the job (`done`: how many markers there are): an
+    /// error once a bound has passed.
+    fn observe(&mut self, view: &QueueView, done: usize) -> Result<(), JobError> {
+        self.observe_at(view, done, Instant::now())
+    }
+
+    fn observe_at(&mut self, view: &QueueView, done: usize, now: Instant) -> Result<(), JobError> {
+        let seen = (view.lines.clone(), done);
+        if self.seen.as_ref() != Some(&seen) {
+            self.seen = Some(seen);
+            self.changed = now;
+        }
+        let stuck: Vec<&QueueLine> = view.lines.iter().filter(|l| l.stuck()).collect();
+        self.stuck_since
+            .retain(|(id, reason), _| stuck.iter().any(|l| &l.id == id && &l.reason == reason));
+        for line in stuck {
+            let since = *self
+                .stuck_since
+                .entry((line.id.clone(), line.reason.clone()))
+                .or_insert(now);
+            if now - since > self.stuck_timeout {
+                return Err(JobError::Stuck {
+                    job: line.id.clone(),
+                    role: self.role.to_owned(),
+                    state: line.state.clone(),
+                    reason: line.reason.clone(),
+                    waited_s: (now - since).as_secs_f64(),
+                    bound_s: self.stuck_timeout.as_secs_f64(),
+                });
+            }
+        }
+        if now - self.changed > self.stall_timeout {
+            return Err(JobError::Stalled {
+                job: self.job.clone(),
+                role: self.role.to_owned(),
+                seen: format!("{}; {done} task(s) with their done marker", view.summary()),
+                waited_s: (now - self.changed).as_secs_f64(),
+                bound_s: self.stall_timeout.as_secs_f64(),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// Quotes `s` for a POSIX shell.
@@ -242,7 +454,7 @@ impl Submitter<'_> {
             "-j".into(),
             job.into(),
             "-o".into(),
-            "%i|%T".into(),
+            "%i|%T|%r".into(),
         ];
         match self.bins.run("squeue", &a) {
             Ok(text) => Ok(parse_squeue(&text)),
@@ -303,7 +515,7 @@ pub(crate) fn run(
         log_dir.display()
     ));
     let mut sub = Submitter {
-        bins: SlurmBins::from_env(),
+        bins: SlurmBins::from_env(args.command_timeout),
         args,
         script,
         log_dir: log_dir.clone(),
@@ -328,27 +540,13 @@ pub(crate) fn run(
             if let Some(old) = finish_job.take() {
                 sub.cancel(&[old])?;
             }
-            finish_job = Some(sub.submit_finish(Some(&array), &[])?);
-            // Two polls in a row must find nothing of the array queued or
-            // running: a task given up on too early would run twice at once.
-            let mut idle_polls = 0;
-            loop {
-                if cancel.load(Ordering::SeqCst) {
-                    return Err(JobError::SlurmCancelled);
-                }
-                let view = sub.queue(&array)?;
-                let done = done_now(work)?;
-                progress.update(
-                    done.iter().filter(|d| **d).count(),
-                    view.running,
-                    failed_attempts,
-                );
-                idle_polls = if view.active() { 0 } else { idle_polls + 1 };
-                if idle_polls >= 2 || (done.iter().all(|d| *d) && !view.active()) {
-                    break;
-                }
-                std::thread::sleep(POLL);
-            }
+            let finish = sub.submit_finish(Some(&array), &[])?;
+            progress.note(&format!(
+                "slurm: array {array} runs tasks {}; finish job {finish} after it (afterok)",
+                array_spec(&to_run, args.max_parallel)
+            ));
+            finish_job = Some(finish);
+            wait_array(&sub, &array, work, cancel, progress, failed_attempts)?;
             let done = done_now(work)?;
             (to_run, given_up) = attempts.next_round(&done);
             failed_attempts = (0..tasks)
@@ -371,15 +569,7 @@ pub(crate) fn run(
             finish_job = Some(sub.submit_finish(None, &given_up)?);
         }
         let finish = finish_job.clone().unwrap_or_default();
-        loop {
-            if cancel.load(Ordering::SeqCst) {
-                return Err(JobError::SlurmCancelled);
-            }
-            if !sub.queue(&finish)?.active() {
-                break;
-            }
-            std::thread::sleep(POLL);
-        }
+        wait_finish(&sub, &finish, args, cancel)?;
         if !work.finished()? {
             let log = log_dir.join(format!("finish_{finish}.out"));
             return Err(JobError::FinishMissing {
@@ -426,6 +616,58 @@ pub(crate) fn run(
     })
 }
 
+/// Follows an array until nothing of it is queued or running, or every
+/// task has its marker and it has left the queue: its last view.
+fn wait_array(
+    sub: &Submitter<'_>,
+    array: &str,
+    work: &dyn TaskWork,
+    cancel: &AtomicBool,
+    progress: &mut dyn JobProgress,
+    failed_attempts: usize,
+) -> Result<QueueView, JobError> {
+    let mut watch = Watch::new(array, "the task array", sub.args);
+    // Two polls in a row must find nothing of the array queued or
+    // running: a task given up on too early would run twice at once.
+    let mut idle_polls = 0;
+    loop {
+        if cancel.load(Ordering::SeqCst) {
+            return Err(JobError::SlurmCancelled);
+        }
+        let view = sub.queue(array)?;
+        let done = done_now(work)?;
+        let done_count = done.iter().filter(|d| **d).count();
+        progress.update(done_count, view.running, failed_attempts);
+        idle_polls = if view.active() { 0 } else { idle_polls + 1 };
+        if idle_polls >= 2 || (done_count == done.len() && !view.active()) {
+            return Ok(view);
+        }
+        watch.observe(&view, done_count)?;
+        std::thread::sleep(POLL);
+    }
+}
+
+/// Follows the finish job until it has left the queue.
+fn wait_finish(
+    sub: &Submitter<'_>,
+    finish: &str,
+    args: &ExecutorConfig,
+    cancel: &AtomicBool,
+) -> Result<(), JobError> {
+    let mut watch = Watch::new(finish, "the finish step", args);
+    loop {
+        if cancel.load(Ordering::SeqCst) {
+            return Err(JobError::SlurmCancelled);
+        }
+        let view = sub.queue(finish)?;
+        if !view.active() {
+            return Ok(());
+        }
+        watch.observe(&view, 0)?;
+        std::thread::sleep(POLL);
+    }
+}
+
 /// Which tasks are done. The finish job starts as soon as the array has
 /// succeeded and removes the markers once it has written the job's last
 /// file, so the markers are read first and the finish step's file second:
@@ -463,18 +705,130 @@ mod tests {
 
     #[test]
     fn squeue_lines_count_only_queued_and_running_entries() {
-        let text = "41_0|COMPLETED\n41_1|RUNNING\n41_[3-9%2]|PENDING\n41_2|FAILED\n42|PENDING\n";
+        let text = "41_0|COMPLETED|None\n41_1|RUNNING|None\n41_[3-9%2]|PENDING|JobArrayTaskLimit\n41_2|FAILED|NonZeroExitCode\n42|PENDING|Dependency\n";
+        let view = parse_squeue(text);
+        assert_eq!((view.pending, view.running), (2, 1));
         assert_eq!(
-            parse_squeue(text),
-            QueueView {
-                pending: 2,
-                running: 1
+            view.lines[2],
+            QueueLine {
+                id: "41_[3-9%2]".into(),
+                state: "PENDING".into(),
+                reason: "JobArrayTaskLimit".into()
             }
         );
-        let over = "41_0|COMPLETED\n41_1|FAILED\n41_2|CANCELLED\n41_3|TIMEOUT\n41_4|NODE_FAIL\n";
+        let over = "41_0|COMPLETED|None\n41_1|FAILED|None\n41_2|CANCELLED|None\n41_3|TIMEOUT|None\n41_4|NODE_FAIL|None\n";
         assert!(!parse_squeue(over).active());
         assert!(!parse_squeue("").active());
-        assert_eq!(parse_squeue("7_1|COMPLETING\n").running, 1);
+        assert_eq!(parse_squeue("7_1|COMPLETING|None\n").running, 1);
+        // A reason with spaces stays whole.
+        let held = parse_squeue("9|REQUEUE_HOLD|launch failed requeued held\n");
+        assert_eq!(held.lines[0].reason, "launch failed requeued held");
+        assert!(held.lines[0].stuck());
+    }
+
+    #[test]
+    fn only_reasons_slurm_never_resolves_by_itself_are_stuck() {
+        let stuck = |state: &str, reason: &str| {
+            parse_squeue(&format!("5|{state}|{reason}\n")).lines[0].stuck()
+        };
+        assert!(stuck("PENDING", "DependencyNeverSatisfied"));
+        assert!(stuck("PENDING", "JobHeldAdmin"));
+        assert!(stuck("PENDING", "JobHeldUser"));
+        assert!(stuck("PENDING", "PartitionDown"));
+        // The cluster gets to these by itself.
+        assert!(!stuck("PENDING", "Dependency"));
+        assert!(!stuck("PENDING", "Resources"));
+        assert!(!stuck("PENDING", "Priority"));
+        assert!(!stuck("PENDING", "JobArrayTaskLimit"));
+        // Not pending: nothing to be stuck in.
+        assert!(!stuck("CANCELLED", "DependencyNeverSatisfied"));
+    }
+
+    fn bounds(stuck_s: u64, stall_s: u64) -> ExecutorConfig {
+        ExecutorConfig {
+            stuck_timeout: Duration::from_secs(stuck_s),
+            stall_timeout: Duration::from_secs(stall_s),
+            ..ExecutorConfig::default()
+        }
+    }
+
+    #[test]
+    fn a_job_held_past_the_stuck_bound_is_named_with_its_reason() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        let mut w = Watch::new_at("77", "the finish step", &bounds(60, 3600), t0);
+        let held = parse_squeue("77|PENDING|JobHeldAdmin\n");
+        w.observe_at(&held, 0, t0).unwrap();
+        w.observe_at(&held, 0, t0 + s(60)).unwrap();
+        let e = w.observe_at(&held, 0, t0 + s(61)).unwrap_err();
+        assert!(matches!(e, JobError::Stuck { .. }), "{e:?}");
+        let text = e.to_string();
+        assert!(
+            text.contains("slurm job 77 (the finish step) has been PENDING (JobHeldAdmin) for 61.0 s, past the bound of 60 s"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn the_stuck_clock_restarts_when_the_reason_goes_away() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        let mut w = Watch::new_at("77", "the finish step", &bounds(60, 3600), t0);
+        let held = parse_squeue("77|PENDING|JobHeldUser\n");
+        let queued = parse_squeue("77|PENDING|Priority\n");
+        w.observe_at(&held, 0, t0).unwrap();
+        w.observe_at(&queued, 0, t0 + s(50)).unwrap();
+        w.observe_at(&held, 0, t0 + s(70)).unwrap();
+        w.observe_at(&held, 0, t0 + s(130)).unwrap();
+        assert!(w.observe_at(&held, 0, t0 + s(131)).is_err());
+    }
+
+    #[test]
+    fn nothing_changing_past_the_stall_bound_is_an_error_and_a_marker_is_a_change() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        let mut w = Watch::new_at("41", "the task array", &bounds(60, 600), t0);
+        let running = parse_squeue("41_0|RUNNING|None\n41_[1-3%1]|PENDING|JobArrayTaskLimit\n");
+        w.observe_at(&running, 0, t0).unwrap();
+        // A marker appeared: the clock starts again.
+        w.observe_at(&running, 1, t0 + s(500)).unwrap();
+        w.observe_at(&running, 1, t0 + s(1100)).unwrap();
+        let e = w.observe_at(&running, 1, t0 + s(1101)).unwrap_err();
+        let text = e.to_string();
+        assert!(matches!(e, JobError::Stalled { .. }), "{e:?}");
+        assert!(
+            text.contains("slurm job 41 (the task array): nothing changed for 601.0 s, past the bound of 600 s")
+                && text.contains("41_0 RUNNING (None), 41_[1-3%1] PENDING (JobArrayTaskLimit); 1 task(s)"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn a_command_past_its_bound_is_killed() {
+        let child = Command::new("sleep")
+            .arg("30")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let started = Instant::now();
+        assert!(
+            output_within(child, Duration::from_millis(100))
+                .unwrap()
+                .is_none()
+        );
+        assert!(started.elapsed() < Duration::from_secs(10));
+        let child = Command::new("echo")
+            .arg("1234")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let out = output_within(child, Duration::from_secs(30))
+            .unwrap()
+            .unwrap();
+        assert!(out.status.success());
+        assert_eq!(out.stdout, b"1234\n");
     }
 
     #[test]

@@ -122,6 +122,19 @@ pub(crate) struct ExecutorArgs {
     /// directory every node sees).
     #[arg(long)]
     pub(crate) log_dir: Option<std::path::PathBuf>,
+    /// Slurm: seconds a job may stay pending for a reason Slurm never
+    /// resolves by itself (held, partition down, a dependency that can never
+    /// be satisfied and was not recovered from) before the command fails
+    /// naming it.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_seconds,
+          default_value_t = lightstage_jobs::DEFAULT_STUCK_TIMEOUT.as_secs_f64())]
+    pub(crate) stuck_timeout: f64,
+    /// Slurm: seconds the executor waits while nothing changes (no job
+    /// changes state, no task finishes) before the command fails naming
+    /// what it last saw. Give more than the longest a task runs or waits.
+    #[arg(long, value_name = "SECONDS", value_parser = parse_seconds,
+          default_value_t = lightstage_jobs::DEFAULT_STALL_TIMEOUT.as_secs_f64())]
+    pub(crate) stall_timeout: f64,
 }
 
 impl ExecutorArgs {
@@ -136,6 +149,9 @@ impl ExecutorArgs {
             time_limit: self.time_limit.clone(),
             max_attempts: self.max_attempts,
             log_dir: self.log_dir.clone(),
+            stuck_timeout: std::time::Duration::from_secs_f64(self.stuck_timeout),
+            stall_timeout: std::time::Duration::from_secs_f64(self.stall_timeout),
+            ..lightstage_jobs::ExecutorConfig::default()
         }
     }
 }
