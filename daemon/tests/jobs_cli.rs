@@ -715,6 +715,54 @@ fn spawn_export(
 }
 
 #[test]
+fn a_slurm_task_cancelled_after_its_marker_does_not_hang_the_export() {
+    if !slurm_running() {
+        return;
+    }
+    let root = tempfile::tempdir().unwrap();
+    // The field case (issue 27, point 17): twelve cameras one at a time,
+    // and scancel of the first array task once its marker is written.
+    let cameras: Vec<u32> = (0..12).collect();
+    let take = write_take(root.path(), PatternKind::Group, &cameras, (8, 6), 10);
+    let slurm = GatedSlurm::new(root.path());
+    let out_dir = root.path().join("slurm");
+    let logs = root.path().join("logs");
+    let (mut child, stderr) = spawn_export(
+        root.path(),
+        &take,
+        &out_dir,
+        &slurm,
+        &["--log-dir", s(&logs)],
+    );
+    let task0 = slurm.holding(Duration::from_secs(120), &mut child);
+    assert!(
+        out_dir.join(".tasks/cam0.json").exists(),
+        "the marker first"
+    );
+    let cancel = Command::new("scancel").arg(&task0).status().unwrap();
+    assert!(cancel.success(), "scancel {task0}");
+    let cancelled = Instant::now();
+    let status = wait_bounded(&mut child, Duration::from_secs(120), &stderr);
+    let err = std::fs::read_to_string(&stderr).unwrap();
+    assert!(status.success(), "{err}");
+    eprintln!(
+        "the export finished {:.1} s after scancel {task0}",
+        cancelled.elapsed().as_secs_f64()
+    );
+    assert!(
+        err.contains(&format!(
+            "(PENDING DependencyNeverSatisfied: {task0} ended CANCELLED), though every task has its done marker; the finish step is submitted again without the dependency"
+        )),
+        "{err}"
+    );
+    assert!(err.contains("export: 12 tasks on Slurm"), "{err}");
+    assert!(err.contains("0 run again, 0 given up"), "{err}");
+    let local = root.path().join("local");
+    ok(&["export", s(&take), "--out", s(&local)]);
+    assert_same_files(&local, &out_dir);
+}
+
+#[test]
 fn a_held_slurm_finish_job_fails_the_export_after_the_stuck_timeout() {
     if !slurm_running() {
         return;

@@ -13,6 +13,13 @@
 //! given up on, without a dependency and with `--failed-tasks`. SIGINT or
 //! SIGTERM cancels every job submitted (`scancel`).
 //!
+//! A task can also fail after it has left its marker (cancelled between
+//! the marker and its exit): nothing is to be run again, yet the finish
+//! job's `afterok` can never be satisfied. Slurm then says so, the finish
+//! job pending with reason `DependencyNeverSatisfied`; the executor cancels
+//! it and submits the finish step again without the dependency (or, were a
+//! marker missing, runs the tasks without one first, as for any failure).
+//!
 //! Every wait has a bound that ends in a named error, never a hang: each
 //! Slurm command [`ExecutorConfig::command_timeout`], a job pending for a
 //! reason Slurm never resolves by itself [`ExecutorConfig::stuck_timeout`],
@@ -35,10 +42,14 @@ const POLL: Duration = Duration::from_millis(200);
 /// How often a running Slurm command is checked for its exit.
 const CHILD_POLL: Duration = Duration::from_millis(5);
 
+/// The squeue reason (`%r`) of a job whose dependency can never be satisfied.
+const NEVER_SATISFIED: &str = "DependencyNeverSatisfied";
+
 /// Pending reasons Slurm never resolves by itself: someone must act (squeue(1),
-/// "JOB REASON CODES").
+/// "JOB REASON CODES"). `DependencyNeverSatisfied` of the finish job is
+/// recovered from; anywhere else it counts here too.
 const STUCK_REASONS: &[&str] = &[
-    "DependencyNeverSatisfied",
+    NEVER_SATISFIED,
     "JobHeldUser",
     "JobHeldAdmin",
     "PartitionDown",
@@ -530,46 +541,98 @@ pub(crate) fn run(
     let mut retried = 0;
     let mut failed_attempts = 0;
     let outcome = (|| -> Result<(), JobError> {
-        while !to_run.is_empty() {
-            attempts.started(&to_run);
-            let array = sub.submit_array(&to_run)?;
-            for &t in &to_run {
-                last_array.insert(t, array.clone());
+        // Why the finish step is submitted again, once its job could never start.
+        let mut recovering: Option<String> = None;
+        let mut last_view = QueueView::default();
+        let finish = loop {
+            while !to_run.is_empty() {
+                attempts.started(&to_run);
+                let array = sub.submit_array(&to_run)?;
+                for &t in &to_run {
+                    last_array.insert(t, array.clone());
+                }
+                // The previous finish job waits on an array that failed: it can never run.
+                if let Some(old) = finish_job.take() {
+                    sub.cancel(&[old])?;
+                }
+                let finish = sub.submit_finish(Some(&array), &[])?;
+                progress.note(&format!(
+                    "slurm: array {array} runs tasks {}; finish job {finish} after it (afterok)",
+                    array_spec(&to_run, args.max_parallel)
+                ));
+                finish_job = Some(finish);
+                last_view = wait_array(&sub, &array, work, cancel, progress, failed_attempts)?;
+                let done = done_now(work)?;
+                (to_run, given_up) = attempts.next_round(&done);
+                failed_attempts = (0..tasks)
+                    .map(|t| {
+                        attempts.count(t) as usize - usize::from(done[t] && attempts.count(t) > 0)
+                    })
+                    .sum();
+                retried += to_run.len();
+                for &t in &to_run {
+                    progress.note(&format!(
+                        "slurm: {} (task {t}) attempt {} left no done marker ({}); resubmitting",
+                        work.label(t),
+                        attempts.count(t),
+                        reason_of(&log_dir, &last_array, t)
+                    ));
+                }
             }
-            // The previous finish job waits on an array that failed: it can never run.
-            if let Some(old) = finish_job.take() {
-                sub.cancel(&[old])?;
+            if !given_up.is_empty() || finish_job.is_none() {
+                if let Some(old) = finish_job.take() {
+                    sub.cancel(&[old])?;
+                }
+                let finish = sub.submit_finish(None, &given_up)?;
+                if let Some(why) = recovering.take() {
+                    progress.note(&format!(
+                        "slurm: {why}; the finish step is submitted again without the dependency, as job {finish}"
+                    ));
+                }
+                finish_job = Some(finish);
             }
-            let finish = sub.submit_finish(Some(&array), &[])?;
-            progress.note(&format!(
-                "slurm: array {array} runs tasks {}; finish job {finish} after it (afterok)",
-                array_spec(&to_run, args.max_parallel)
-            ));
-            finish_job = Some(finish);
-            wait_array(&sub, &array, work, cancel, progress, failed_attempts)?;
+            let finish = finish_job.clone().unwrap_or_default();
+            let Some(never) = wait_finish(&sub, &finish, args, cancel)? else {
+                break finish;
+            };
+            // A task failed after it left its marker (cancelled on its way
+            // out): its array did not succeed, so the finish job's
+            // `afterok` never will. Every marker there: the finish step
+            // without the dependency; else the tasks without one first.
+            sub.cancel(std::slice::from_ref(&finish))?;
+            finish_job = None;
+            let failed_in_array: Vec<String> = last_view
+                .lines
+                .iter()
+                .filter(|l| l.state != "COMPLETED")
+                .map(|l| format!("{} ended {}", l.id, l.state))
+                .collect();
             let done = done_now(work)?;
             (to_run, given_up) = attempts.next_round(&done);
-            failed_attempts = (0..tasks)
-                .map(|t| attempts.count(t) as usize - usize::from(done[t] && attempts.count(t) > 0))
-                .sum();
             retried += to_run.len();
-            for &t in &to_run {
-                progress.note(&format!(
-                    "slurm: {} (task {t}) attempt {} left no done marker ({}); resubmitting",
-                    work.label(t),
-                    attempts.count(t),
-                    reason_of(&log_dir, &last_array, t)
-                ));
+            let why = format!(
+                "finish job {finish} can never start ({} {}: {})",
+                never.state,
+                never.reason,
+                if failed_in_array.is_empty() {
+                    "a task of its array did not succeed".to_owned()
+                } else {
+                    failed_in_array.join(", ")
+                }
+            );
+            if to_run.is_empty() && given_up.is_empty() {
+                recovering = Some(format!("{why}, though every task has its done marker"));
+            } else {
+                progress.note(&format!("slurm: {why}; cancelled"));
+                for &t in &to_run {
+                    progress.note(&format!(
+                        "slurm: {} (task {t}) has no done marker after attempt {}; resubmitting",
+                        work.label(t),
+                        attempts.count(t),
+                    ));
+                }
             }
-        }
-        if !given_up.is_empty() || finish_job.is_none() {
-            if let Some(old) = finish_job.take() {
-                sub.cancel(&[old])?;
-            }
-            finish_job = Some(sub.submit_finish(None, &given_up)?);
-        }
-        let finish = finish_job.clone().unwrap_or_default();
-        wait_finish(&sub, &finish, args, cancel)?;
+        };
         if !work.finished()? {
             let log = log_dir.join(format!("finish_{finish}.out"));
             return Err(JobError::FinishMissing {
@@ -647,21 +710,29 @@ fn wait_array(
     }
 }
 
-/// Follows the finish job until it has left the queue.
+/// Follows the finish job until it has left the queue (`None`), or until
+/// Slurm says its dependency can never be satisfied: that line.
 fn wait_finish(
     sub: &Submitter<'_>,
     finish: &str,
     args: &ExecutorConfig,
     cancel: &AtomicBool,
-) -> Result<(), JobError> {
+) -> Result<Option<QueueLine>, JobError> {
     let mut watch = Watch::new(finish, "the finish step", args);
     loop {
         if cancel.load(Ordering::SeqCst) {
             return Err(JobError::SlurmCancelled);
         }
         let view = sub.queue(finish)?;
+        // Pending for ever, or cancelled by Slurm itself where the cluster
+        // sets `kill_invalid_depend`.
+        if let Some(line) = view.lines.iter().find(|l| l.reason == NEVER_SATISFIED)
+            && (line.pending() || !view.active())
+        {
+            return Ok(Some(line.clone()));
+        }
         if !view.active() {
-            return Ok(());
+            return Ok(None);
         }
         watch.observe(&view, 0)?;
         std::thread::sleep(POLL);

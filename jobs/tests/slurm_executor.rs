@@ -199,6 +199,23 @@ impl TaskWork for ScriptWork {
 #[derive(Clone, Default)]
 struct Notes(Arc<Mutex<Vec<(Instant, String)>>>);
 
+impl Notes {
+    fn text(&self) -> String {
+        let notes = self.0.lock().unwrap();
+        let lines: Vec<&str> = notes.iter().map(|(_, l)| l.as_str()).collect();
+        lines.join("\n")
+    }
+
+    /// When the first note containing `text` came.
+    fn when(&self, text: &str) -> Option<Instant> {
+        let notes = self.0.lock().unwrap();
+        notes
+            .iter()
+            .find(|(_, l)| l.contains(text))
+            .map(|(t, _)| *t)
+    }
+}
+
 impl JobProgress for Notes {
     fn update(&mut self, _done: usize, _running: usize, _failed_attempts: usize) {}
     fn note(&mut self, line: &str) {
@@ -322,6 +339,50 @@ impl Drop for Running {
 
 fn what(test: &str) -> String {
     format!("test-{test}-{}", std::process::id())
+}
+
+#[test]
+fn a_task_cancelled_after_its_marker_does_not_hang_the_job() {
+    if !slurm_running() {
+        return;
+    }
+    let root = tempfile::tempdir().unwrap();
+    // The field case: twelve tasks one at a time, and scancel of the first
+    // once it has written its marker.
+    let work = ScriptWork::new(root.path(), 12);
+    work.gate(0);
+    let dir = root.path().to_owned();
+    let notes = Notes::default();
+    let what = what("cancel-after-marker");
+    let mut running = Running::start(work, config(&dir, Some(1)), &what, &notes);
+    let probe = ScriptWork::new(&dir, 12);
+    let task0 = probe.holding(0, Duration::from_secs(60));
+    let cancelled_at = Instant::now();
+    slurm("scancel", &[&task0]);
+    let report = running
+        .result(Duration::from_secs(120))
+        .unwrap_or_else(|e| panic!("{e}\nnotes:\n{}", notes.text()));
+    let recovered = notes
+        .when("DependencyNeverSatisfied")
+        .unwrap_or_else(|| panic!("the recovery is noted:\n{}", notes.text()));
+    eprintln!(
+        "scancel {task0}; the finish step submitted again {:.1} s later, the job done {:.1} s later; notes:\n{}",
+        (recovered - cancelled_at).as_secs_f64(),
+        cancelled_at.elapsed().as_secs_f64(),
+        notes.text()
+    );
+    let finished = probe.finished_text().expect("the finish step ran");
+    assert!(finished.contains("failed []"), "{finished}");
+    assert!(report.failed.is_empty(), "{:?}", report.failed);
+    // Task 0's marker was there: nothing is run again.
+    assert_eq!(report.retried, 0, "{}", notes.text());
+    let text = notes.text();
+    assert!(
+        text.contains(&format!(
+            "can never start (PENDING DependencyNeverSatisfied: {task0} ended CANCELLED), though every task has its done marker; the finish step is submitted again without the dependency"
+        )),
+        "{text}"
+    );
 }
 
 #[test]
