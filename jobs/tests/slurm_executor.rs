@@ -337,6 +337,15 @@ impl Drop for Running {
     }
 }
 
+/// The cluster has two CPUs and each test holds a task at its gate: one
+/// test at a time, so that none waits for the others' (a job pending for
+/// `Resources` longer than the stall test's 3 s bound would fail it).
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn what(test: &str) -> String {
     format!("test-{test}-{}", std::process::id())
 }
@@ -346,6 +355,7 @@ fn a_task_cancelled_after_its_marker_does_not_hang_the_job() {
     if !slurm_running() {
         return;
     }
+    let _turn = one_at_a_time();
     let root = tempfile::tempdir().unwrap();
     // The field case: twelve tasks one at a time, and scancel of the first
     // once it has written its marker.
@@ -390,6 +400,7 @@ fn a_finish_job_held_past_the_stuck_bound_is_an_error_naming_it_and_its_reason()
     if !slurm_running() {
         return;
     }
+    let _turn = one_at_a_time();
     let root = tempfile::tempdir().unwrap();
     let dir = root.path().to_owned();
     let work = ScriptWork::new(&dir, 2);
@@ -446,6 +457,7 @@ fn a_task_that_never_ends_is_an_error_after_the_stall_bound() {
     if !slurm_running() {
         return;
     }
+    let _turn = one_at_a_time();
     let root = tempfile::tempdir().unwrap();
     let dir = root.path().to_owned();
     let work = ScriptWork::new(&dir, 1);
