@@ -164,12 +164,16 @@ impl NodeClient {
         &self,
         take_id: &str,
         frames_triggered: u64,
+        trigger_times: Vec<lightstage_schemas::TriggerTime>,
         timeout: Duration,
     ) -> Result<NodeProgress, NodeError> {
         let path = format!("/api/v1/takes/{take_id}/heartbeat");
         self.call(
             &path,
-            Self::json(&NodeHeartbeat { frames_triggered }),
+            Self::json(&NodeHeartbeat {
+                frames_triggered,
+                trigger_times,
+            }),
             timeout,
         )
     }

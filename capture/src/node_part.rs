@@ -11,7 +11,7 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lightstage_schemas::{NodeArmRequest, NodeArmed, TakeState, TakeStatus};
+use lightstage_schemas::{NodeArmRequest, NodeArmed, TakeState, TakeStatus, TriggerTime};
 
 use crate::cameras::CameraSettings;
 use crate::ingest::{Ingest, IngestSetup};
@@ -31,6 +31,8 @@ pub struct PartControl {
     /// Triggers fired so far, from the controller's heartbeats.
     triggered: AtomicU64,
     last_heartbeat: Mutex<Option<Instant>>,
+    /// Trigger times heard from the controller, not yet taken by the part.
+    times: Mutex<Vec<TriggerTime>>,
     /// The whole take's trigger count once the controller ended it.
     final_triggered: Mutex<Option<u64>>,
     /// The newest frame each camera delivered, and the steps journaled,
@@ -45,20 +47,33 @@ pub struct PartControl {
 /// API: as often as the controller's heartbeats ask, not every pass.
 const SHARE_EVERY: Duration = Duration::from_millis(100);
 
+/// Trigger times a part holds before it takes them (one beat carries at
+/// most 1024).
+const HEARD_TIMES: usize = 16_384;
+
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl PartControl {
-    /// A heartbeat: the controller is alive and `triggered` pulses fired.
-    pub fn heartbeat(&self, triggered: u64) {
+    /// A heartbeat: the controller is alive and `triggered` pulses fired,
+    /// with the times it measured for the newest of them.
+    pub fn heartbeat(&self, triggered: u64, times: &[TriggerTime]) {
+        {
+            let mut heard = lock(&self.times);
+            heard.extend_from_slice(times);
+            // The part takes them every pass; this bounds a part that
+            // stopped taking them.
+            let excess = heard.len().saturating_sub(HEARD_TIMES);
+            heard.drain(..excess);
+        }
         self.triggered.fetch_max(triggered, Ordering::SeqCst);
         *lock(&self.last_heartbeat) = Some(Instant::now());
     }
 
     /// The controller ended the take after `triggered` pulses.
-    pub fn end(&self, triggered: u64, aborted: bool) {
-        self.heartbeat(triggered);
+    pub fn end(&self, triggered: u64, aborted: bool, times: &[TriggerTime]) {
+        self.heartbeat(triggered, times);
         *lock(&self.final_triggered) = Some(triggered);
         if aborted {
             self.run.request_abort_because(&format!(
@@ -260,7 +275,23 @@ fn part_pass(
     if matches!(run.fault, Some(Fault::Disk(_))) {
         ingest.disk_full(&mut run.writer);
     }
+    // The count first: a beat stores its times before its count, so every
+    // step below the count read here has its time among those taken next.
     let heard = control.triggered.load(Ordering::SeqCst);
+    // The controller's measured times, for the steps not journaled yet.
+    let times = std::mem::take(&mut *lock(&control.times));
+    let next = ingest.journal.next;
+    for t in times.into_iter().filter(|t| t.frame >= next) {
+        run.trigger_t_ns.insert(t.frame, (t.t_ns, t.t_source));
+    }
+    // Kept only until their step is journaled.
+    while run
+        .trigger_t_ns
+        .first_key_value()
+        .is_some_and(|(f, _)| *f < next)
+    {
+        run.trigger_t_ns.pop_first();
+    }
     if heard > run.triggered {
         if run.status.state == TakeState::Armed {
             let _ = run.set_state(TakeState::Capturing, Some("triggers running".into()));

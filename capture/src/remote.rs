@@ -9,9 +9,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use lightstage_schemas::nodes::MAX_BEAT_TIMES;
 use lightstage_schemas::{
     DeviceHealth, DomeCalibration, HealthCheck, NodeArmRequest, NodeProgress, NodeStop,
-    NodeSummary, PartState, SessionConfig, TakePart, TakeParts, TakeState,
+    NodeSummary, PartState, SessionConfig, TakePart, TakeParts, TakeState, TriggerTime,
 };
 
 use super::CaptureError;
@@ -59,11 +60,17 @@ struct NodeView {
     best_clock: Option<(i64, u64)>,
 }
 
+/// Trigger times kept for the heartbeats to carry: a node more than this
+/// many triggers behind gets planned times for the oldest.
+const KEPT_TRIGGER_TIMES: usize = 16_384;
+
 /// The nodes of one take.
 pub(crate) struct RemoteParts {
     clients: Vec<NodeClient>,
     views: Arc<Mutex<Vec<NodeView>>>,
     triggered: Arc<AtomicU64>,
+    /// The newest trigger times measured, oldest first.
+    times: Arc<Mutex<std::collections::VecDeque<TriggerTime>>>,
     stop: Arc<AtomicBool>,
     beats: Mutex<Vec<std::thread::JoinHandle<()>>>,
     take_id: String,
@@ -255,6 +262,15 @@ pub(crate) struct RemoteCounts {
 }
 
 impl RemoteParts {
+    /// Keeps measured trigger times for the heartbeats to carry.
+    pub(crate) fn note_triggers(&self, fresh: impl IntoIterator<Item = TriggerTime>) {
+        let mut times = lock(&self.times);
+        times.extend(fresh);
+        while times.len() > KEPT_TRIGGER_TIMES {
+            times.pop_front();
+        }
+    }
+
     /// Arms every node of the take; all must answer ready. On a failure
     /// the nodes already armed are told the take is aborted.
     pub(crate) fn arm(
@@ -282,10 +298,11 @@ impl RemoteParts {
             let abort = NodeStop {
                 frames_triggered: 0,
                 aborted: true,
+                trigger_times: Vec::new(),
             };
             on_each(&clients, |k, c| {
                 if answers[k].is_ok() {
-                    let _ = c.finalize(request.take_id, abort, FINALIZE_TIMEOUT);
+                    let _ = c.finalize(request.take_id, abort.clone(), FINALIZE_TIMEOUT);
                 }
             });
             return Err(node_device(&e));
@@ -308,6 +325,7 @@ impl RemoteParts {
             clients,
             views: Arc::new(Mutex::new(views)),
             triggered: Arc::new(AtomicU64::new(0)),
+            times: Arc::default(),
             stop: Arc::new(AtomicBool::new(false)),
             beats: Mutex::new(Vec::new()),
             take_id: request.take_id.into(),
@@ -325,6 +343,7 @@ impl RemoteParts {
                 k,
                 views: Arc::clone(&self.views),
                 triggered: Arc::clone(&self.triggered),
+                times: Arc::clone(&self.times),
                 stop: Arc::clone(&self.stop),
                 take_id: self.take_id.clone(),
                 started: self.started,
@@ -427,9 +446,15 @@ impl RemoteParts {
         for t in lock(&self.beats).drain(..) {
             let _ = t.join();
         }
+        let newest: Vec<TriggerTime> = {
+            let times = lock(&self.times);
+            let skip = times.len().saturating_sub(MAX_BEAT_TIMES);
+            times.iter().skip(skip).copied().collect()
+        };
         let stop = NodeStop {
             frames_triggered: triggered,
             aborted,
+            trigger_times: newest,
         };
         let lost: Vec<bool> = lock(&self.views).iter().map(|v| v.lost.is_some()).collect();
         let answers = on_each(&self.clients, |k, c| {
@@ -438,7 +463,7 @@ impl RemoteParts {
             } else {
                 FINALIZE_TIMEOUT
             };
-            c.finalize(&self.take_id, stop, timeout)
+            c.finalize(&self.take_id, stop.clone(), timeout)
         });
         let mut views = lock(&self.views);
         for (view, answer) in views.iter_mut().zip(answers) {
@@ -504,6 +529,7 @@ struct Beat {
     k: usize,
     views: Arc<Mutex<Vec<NodeView>>>,
     triggered: Arc<AtomicU64>,
+    times: Arc<Mutex<std::collections::VecDeque<TriggerTime>>>,
     stop: Arc<AtomicBool>,
     take_id: String,
     started: Instant,
@@ -512,13 +538,27 @@ struct Beat {
 impl Beat {
     fn run(self) {
         let mut next = Instant::now();
+        // Times from this frame on are not yet known to have reached the node.
+        let mut unsent = 0u64;
         while !self.stop.load(Ordering::SeqCst) {
             let triggered = self.triggered.load(Ordering::SeqCst);
+            let times: Vec<TriggerTime> = lock(&self.times)
+                .iter()
+                .filter(|t| t.frame >= unsent)
+                .take(MAX_BEAT_TIMES)
+                .copied()
+                .collect();
+            let newest = times.last().map(|t| t.frame + 1);
             let sent = lightstage_take::unix_now_ns();
             let answer = self
                 .client
-                .heartbeat(&self.take_id, triggered, HEARTBEAT_TIMEOUT);
+                .heartbeat(&self.take_id, triggered, times, HEARTBEAT_TIMEOUT);
             let received = lightstage_take::unix_now_ns();
+            if answer.is_ok()
+                && let Some(n) = newest
+            {
+                unsent = n;
+            }
             if self.record(triggered, sent, received, answer) {
                 return;
             }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use lightstage_patterns::Plan;
 use lightstage_schemas::{
     EventKind, EventRecord, FpsSource, PartState, ProgressEvent, SessionConfig, TakeOutcome,
-    TakePart, TakeState, TakeStatus, TimeSource, TriggerKind,
+    TakePart, TakeState, TakeStatus, TimeSource, TriggerKind, TriggerTime,
 };
 
 use super::cameras::{CameraRunner, CameraSettings};
@@ -125,6 +125,9 @@ pub(crate) struct Run<'a> {
     write_rate: RateWindow,
     /// The sync generator's clock queries that failed.
     pub(crate) clock_sample_errors: u64,
+    /// Trigger times measured since the nodes were last handed them (kept
+    /// only on a controller of capture nodes).
+    pub(crate) fresh_triggers: Option<Vec<TriggerTime>>,
 }
 
 impl<'a> Run<'a> {
@@ -189,6 +192,7 @@ impl<'a> Run<'a> {
             remote_cameras: Vec::new(),
             write_rate: RateWindow::default(),
             clock_sample_errors: 0,
+            fresh_triggers: None,
         };
         control
             .live
@@ -363,6 +367,16 @@ impl<'a> Run<'a> {
             self.fps.record(t.index, t.t_ns);
             self.trigger_t_ns
                 .insert(t.index, (t.t_ns, TimeSource::HostTrigger));
+        }
+        if let (Some(fresh), Some(&(t_ns, t_source))) = (
+            self.fresh_triggers.as_mut(),
+            self.trigger_t_ns.get(&t.index),
+        ) {
+            fresh.push(TriggerTime {
+                frame: t.index,
+                t_ns,
+                t_source,
+            });
         }
         self.triggered = self.triggered.max(t.index + 1);
         self.control
@@ -721,6 +735,7 @@ pub fn run_take(
         }
     };
     if let Some(r) = &remote {
+        run.fresh_triggers = Some(Vec::new());
         if let Err(e) = r.start() {
             run.note_fault(Some(Fault::Host(e.to_string())));
         }
@@ -806,6 +821,10 @@ pub fn run_take(
         run.record_standing_fault(&sync, "clock_skew", skew);
     }
     if let Some(r) = &remote {
+        // The last triggers' times, which no heartbeat carried yet.
+        if let Some(fresh) = run.fresh_triggers.as_mut() {
+            r.note_triggers(fresh.drain(..));
+        }
         let complete = matches!(run.end, Some((TakeState::Complete, _))) && run.fault.is_none();
         r.finish(run.triggered, !complete);
         (run.remote, run.status.nodes) = r.counts(run.triggered);
@@ -898,6 +917,9 @@ fn store_parts(dir: &str, parts: &lightstage_schemas::TakeParts) -> Result<(), T
 /// The nodes' side of a pass: the trigger count out, losses and counters
 /// in. A lost node is journaled; under `abort` it ends the take.
 fn nodes_pass(run: &mut Run<'_>, remote: &RemoteParts, policy: Option<NodeLossPolicy>) {
+    if let Some(fresh) = run.fresh_triggers.as_mut() {
+        remote.note_triggers(fresh.drain(..));
+    }
     remote.set_triggered(run.triggered);
     for (name, frame) in remote.newly_lost() {
         let message = format!(

@@ -9,7 +9,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use lightstage_schemas::{CameraFrameStatus, PartState, TakeParts, TakeState};
+use lightstage_schemas::{CameraFrameStatus, PartState, TakeParts, TakeState, TimeSource};
 use lightstage_simulator::u3v_camera::decode_test_image_index;
 use lightstage_take::{FrameSlot, TakeReader};
 
@@ -212,6 +212,8 @@ fn a_three_node_take_captures_every_frame_in_its_step() {
     );
     let parts = parts(&take);
     let nodes = summary_nodes(&summary);
+    let controller_steps = TakeReader::open(&take).unwrap().steps().unwrap();
+    assert_eq!(controller_steps.len(), 900);
     let mut all: Vec<u32> = Vec::new();
     for part in parts.parts.iter().filter(|p| p.url.is_some()) {
         assert_eq!(part.state, PartState::Complete, "{part:?}");
@@ -222,6 +224,16 @@ fn a_three_node_take_captures_every_frame_in_its_step() {
         let (ok, _) = check_part(Path::new(&part.dir));
         assert_eq!(ok, part.frames_captured);
         assert_eq!(ok, 900 * part.cameras.len() as u64);
+        // Each step's time is the one the controller measured, carried
+        // by the heartbeats, and the same as the controller's own.
+        let node_steps = TakeReader::open(Path::new(&part.dir))
+            .unwrap()
+            .steps()
+            .unwrap();
+        for (n, c) in node_steps.iter().zip(&controller_steps) {
+            assert_eq!(n.t_source, Some(TimeSource::SyncDevice), "{n:?}");
+            assert_eq!((n.frame, n.t_ns), (c.frame, c.t_ns), "{n:?} vs {c:?}");
+        }
         assert!(
             part.clock_rtt_ns.is_some_and(|r| r > 0),
             "a clock offset was estimated"

@@ -44,7 +44,7 @@ pub use error::{DocumentError, ValidationError, name_once, without_subject};
 pub use nodes::{
     NodeArmRequest, NodeArmed, NodeAssignment, NodeCameraProgress, NodeHeartbeat, NodeInfo,
     NodeProbeReply, NodeProbeRequest, NodeProgress, NodeStop, NodeSummary, OffloadOutcome,
-    OffloadProgress, OffloadStatus, PartState, TakePart, TakeParts,
+    OffloadProgress, OffloadStatus, PartState, TakePart, TakeParts, TriggerTime,
 };
 pub use objects::{StoredObject, TakeObjects};
 pub use plan::{LimitsChecked, PatternTableEntry, PlanStep, PlanSummary, StepKind};

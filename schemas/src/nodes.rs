@@ -162,11 +162,29 @@ pub struct NodeArmed {
 
 /// `POST /api/v1/takes/{take_id}/heartbeat`: the controller's progress in,
 /// the node's out. It is also how the controller tells a node is alive.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NodeHeartbeat {
     /// Triggers fired so far: steps below this are due from every camera.
     pub frames_triggered: u64,
+    /// The measured times of triggers the node has not been sent yet (at
+    /// most [`MAX_BEAT_TIMES`] a beat; the rest follow in the next ones),
+    /// so a node's part journals what the controller measured, not the
+    /// plan. Schema version 5 on.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trigger_times: Vec<TriggerTime>,
+}
+
+/// The most trigger times one heartbeat carries.
+pub const MAX_BEAT_TIMES: usize = 1024;
+
+/// One trigger's time as the controller measured it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TriggerTime {
+    pub frame: u64,
+    pub t_ns: u64,
+    pub t_source: crate::take::TimeSource,
 }
 
 /// A camera's counters on a node.
@@ -208,7 +226,7 @@ pub struct NodeProgress {
 }
 
 /// `POST /api/v1/takes/{take_id}/stop` and `.../finalize`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NodeStop {
     /// Triggers that fired in the whole take: the node journals exactly
@@ -217,6 +235,10 @@ pub struct NodeStop {
     /// The take ended early on an abort (the part ends `aborted`).
     #[serde(default)]
     pub aborted: bool,
+    /// The newest triggers' measured times (at most [`MAX_BEAT_TIMES`]),
+    /// for the steps the last heartbeat did not reach. Version 5 on.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trigger_times: Vec<TriggerTime>,
 }
 
 /// `POST /api/v1/node/cameras/probe`: the cameras the controller wants

@@ -504,7 +504,8 @@ async fn heartbeat(
 ) -> Result<Response, Failure> {
     let beat: NodeHeartbeat = parse_json(&body, "heartbeat")?;
     let p = with_part(&state, &take_id, |a| {
-        a.control.heartbeat(beat.frames_triggered)
+        a.control
+            .heartbeat(beat.frames_triggered, &beat.trigger_times)
     })?;
     Ok(json(StatusCode::OK, &p))
 }
@@ -516,7 +517,8 @@ async fn stop(
 ) -> Result<Response, Failure> {
     let s: NodeStop = parse_json(&body, "stop")?;
     let p = with_part(&state, &take_id, |a| {
-        a.control.end(s.frames_triggered, s.aborted)
+        a.control
+            .end(s.frames_triggered, s.aborted, &s.trigger_times)
     })?;
     Ok(json(StatusCode::OK, &p))
 }
@@ -534,7 +536,8 @@ async fn finalize(
             let mut active = lock(&state.active);
             match active.as_mut().filter(|a| a.take_id == take_id) {
                 Some(a) => {
-                    a.control.end(s.frames_triggered, s.aborted);
+                    a.control
+                        .end(s.frames_triggered, s.aborted, &s.trigger_times);
                     a.done.take()
                 }
                 None => None,
