@@ -153,6 +153,8 @@ struct FileConfig {
     on_node_loss: Option<Spanned<NodeLoss>>,
     limits: Option<Spanned<FileLimits>>,
     simulator: Option<Spanned<FileSim>>,
+    // The controller's take readers (and `config show`).
+    nodes: Option<Spanned<BTreeMap<String, Spanned<String>>>>,
 }
 
 /// The keys `node serve` takes.
@@ -222,6 +224,9 @@ pub struct Settings {
     pub software_trigger: Setting<bool>,
     pub on_node_loss: Setting<NodeLoss>,
     pub limits: Limits,
+    /// `[nodes]`: the capture nodes the take readers send the token to
+    /// (name, URL), besides `--node` and a `--dome` file's.
+    pub nodes: Vec<(String, Setting<String>)>,
 }
 
 /// The config file to read: `--config F` (which must exist), else the
@@ -382,8 +387,68 @@ fn refuse_serve_keys(file: &FileConfig, layer: &FileLayer<'_>) -> Result<(), Set
             line: line_of(layer.text, span.start),
             message: format!("`{key}` is for `lightstage serve`; `node serve` takes {NODE_KEYS}"),
         }),
-        None => Ok(()),
+        None => match &file.nodes {
+            Some(n) => Err(layer.error(
+                n,
+                format!(
+                    "`nodes` is for the controller's take readers (take gather, export, take olat); `node serve` takes {NODE_KEYS}"
+                ),
+            )),
+            None => Ok(()),
+        },
     }
+}
+
+/// `[nodes]` checked: each a node name and a node URL, with its source.
+fn file_nodes(
+    file: &FileConfig,
+    layer: &FileLayer<'_>,
+) -> Result<Vec<(String, Setting<String>)>, SettingsError> {
+    let Some(table) = &file.nodes else {
+        return Ok(Vec::new());
+    };
+    let mut out = Vec::new();
+    for (name, url) in table.get_ref() {
+        if !lightstage_schemas::nodes::valid_node_name(name) {
+            return Err(layer.error(
+                url,
+                format!(
+                    "nodes.{name}: not a node name (1 to 64 of [A-Za-z0-9_-], starting alphanumeric)"
+                ),
+            ));
+        }
+        lightstage_take::trust::NodeOrigin::parse(url.get_ref())
+            .map_err(|m| layer.error(url, format!("nodes.{name}: {m}")))?;
+        out.push((
+            name.clone(),
+            Setting {
+                value: url.get_ref().clone(),
+                source: layer.source(url),
+            },
+        ));
+    }
+    Ok(out)
+}
+
+/// The trusted nodes of the config file `path` (its `[nodes]` table), for
+/// the take readers. The whole file is checked as `serve` checks it, so a
+/// misspelt key is refused here too.
+pub fn trusted_nodes(
+    path: &Path,
+    text: &str,
+) -> Result<lightstage_take::TrustedNodes, SettingsError> {
+    let parsed = parse_file(path, text)?;
+    let layer = FileLayer { path, text };
+    let mut nodes = lightstage_take::TrustedNodes::new();
+    for (name, url) in file_nodes(&parsed, &layer)? {
+        nodes
+            .insert(&name, &url.value, &url.source.to_string())
+            .map_err(|e| SettingsError::Read {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+    }
+    Ok(nodes)
 }
 
 impl Settings {
@@ -423,6 +488,7 @@ impl Settings {
         }
         let common = Common::resolve(role, flags, env, &parsed, &layer)?;
         let serve = ServePart::resolve(flags, env, &parsed, &layer)?;
+        let nodes = file_nodes(&parsed, &layer)?;
         Ok(Self {
             role,
             config_file: file.map(|(p, _)| p.to_owned()),
@@ -438,6 +504,7 @@ impl Settings {
             software_trigger: serve.software_trigger,
             on_node_loss: serve.on_node_loss,
             limits: serve.limits,
+            nodes,
         })
     }
 }
@@ -815,6 +882,13 @@ impl Settings {
             let faults = format!("{:?}", s.faults.value);
             add("simulator.faults", faults, &s.faults.source);
         }
+        for (name, url) in &self.nodes {
+            add(
+                &format!("nodes.{name}"),
+                format!("{:?}", url.value),
+                &url.source,
+            );
+        }
     }
 
     /// The effective configuration for `lightstage config show`: one
@@ -1086,5 +1160,49 @@ faults = [\"camera-drop=3:0.1\"]
         assert_eq!(bind["value"], "127.0.0.1:9000");
         assert_eq!(json["settings"][0]["source"], "c.toml line 2");
         assert!(!json.to_string().contains("s3cr3t"));
+    }
+
+    #[test]
+    fn the_nodes_table_lists_trusted_nodes_each_at_its_line() {
+        let text = "sim = true\n\n[nodes]\nnode-a = \"http://10.0.0.2:8081\"\nnode-b = \"http://10.0.0.3:8081/\"\n";
+        let s = resolve(Role::Serve, &Flags::default(), &[], text).unwrap();
+        let names: Vec<&str> = s.nodes.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["node-a", "node-b"]);
+        assert_eq!(s.nodes[0].1.source, at(4));
+        let shown = s.show(&BTreeMap::new());
+        assert!(
+            shown.contains("nodes.node-a = \"http://10.0.0.2:8081\"  # c.toml line 4"),
+            "{shown}"
+        );
+        let trusted = trusted_nodes(Path::new("c.toml"), text).unwrap();
+        let a = trusted.check("node-a", "http://10.0.0.2:8081/").unwrap();
+        assert_eq!(a.source, "c.toml line 4");
+        assert!(trusted.check("node-b", "http://10.0.0.2:8081").is_none());
+        for (text, want) in [
+            (
+                "[nodes]\nnode-a = \"10.0.0.2:8081\"\n",
+                "c.toml line 2: nodes.node-a",
+            ),
+            (
+                "\n[nodes]\ncontroller = \"http://x\"\n",
+                "c.toml line 3: nodes.controller",
+            ),
+            ("[nodes]\nnode-a = 3\n", "c.toml line 2"),
+            ("[node]\nnode-a = \"http://x\"\n", "unknown key `node`"),
+        ] {
+            let err = trusted_nodes(Path::new("c.toml"), text).unwrap_err();
+            assert!(err.to_string().contains(want), "{text:?}: {err}");
+        }
+        let err = resolve(
+            Role::Node,
+            &Flags::default(),
+            &[],
+            "data = \"/d\"\n[nodes]\nn = \"http://x\"\n",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string().contains("`nodes` is for the controller"),
+            "{err}"
+        );
     }
 }

@@ -24,7 +24,7 @@ use lightstage_schemas::{
 use lightstage_take::remote::{HttpParts, HttpStore};
 use lightstage_take::{
     FrameIndex, FrameSlot, MultiPartTake, PartSources, TakeError, TakeReader, TakeStore,
-    TakeWriter, mark_interrupted,
+    TakeWriter, TrustedNodes, mark_interrupted,
 };
 
 const TOKEN: &str = "node-token-0123456789abcdef";
@@ -486,10 +486,20 @@ fn node_urls(nodes: &[(&'static str, &Node)]) -> BTreeMap<&'static str, String> 
     nodes.iter().map(|(n, node)| (*n, node.url())).collect()
 }
 
-fn http_sources() -> PartSources {
+/// The operator's nodes: each part at the URL it is served on.
+fn trusted(urls: &BTreeMap<&str, String>) -> TrustedNodes {
+    let mut nodes = TrustedNodes::new();
+    for (name, url) in urls {
+        nodes.insert(name, url, "the test").unwrap();
+    }
+    nodes
+}
+
+/// Node parts over HTTP with the token, to the nodes `urls` only.
+fn http_sources(urls: &BTreeMap<&str, String>) -> PartSources {
     PartSources {
         local: BTreeMap::new(),
-        remote: Some(Arc::new(HttpParts::new(Some(TOKEN.into())))),
+        remote: Some(Arc::new(HttpParts::new(Some(TOKEN.into()), trusted(urls)))),
     }
 }
 
@@ -526,19 +536,27 @@ fn a_multi_part_take_reads_as_one_over_the_nodes_and_local_parts() {
     let (n1, n2) = (Node::serve(&f.nodes["n1"].0), Node::serve(&f.nodes["n2"].0));
 
     // Without URLs and without --part, a node part cannot be read.
-    match MultiPartTake::open(&f.controller, &http_sources()) {
+    match MultiPartTake::open(&f.controller, &http_sources(&BTreeMap::new())) {
         Err(e @ TakeError::Part { .. }) => assert!(e.to_string().contains("--part n1=DIR"), "{e}"),
         other => panic!("{other:?}"),
     }
-    f.write_parts(&node_urls(&[("n1", &n1), ("n2", &n2)]));
+    let urls = node_urls(&[("n1", &n1), ("n2", &n2)]);
+    f.write_parts(&urls);
     // A reader without the HTTP side says where the part is.
     match MultiPartTake::open(&f.controller, &PartSources::default()) {
         Err(e @ TakeError::Part { .. }) => assert!(e.to_string().contains(&n1.url()), "{e}"),
         other => panic!("{other:?}"),
     }
+    // Nodes the reader was not given are not read, whatever parts.json says.
+    match MultiPartTake::open(&f.controller, &http_sources(&BTreeMap::new())) {
+        Err(TakeError::UntrustedNode { part, url, .. }) => {
+            assert_eq!((part.as_str(), url), ("n1", n1.url()));
+        }
+        other => panic!("{other:?}"),
+    }
     // Both nodes over HTTP; then n2 from its disk instead.
-    let over_http = MultiPartTake::open(&f.controller, &http_sources()).unwrap();
-    let mut mixed_sources = http_sources();
+    let over_http = MultiPartTake::open(&f.controller, &http_sources(&urls)).unwrap();
+    let mut mixed_sources = http_sources(&urls);
     mixed_sources
         .local
         .insert("n2".into(), f.nodes["n2"].1.clone());
@@ -603,8 +621,9 @@ fn a_multi_part_take_reads_as_one_over_the_nodes_and_local_parts() {
 fn gather_copies_every_part_into_an_ordinary_take_byte_for_byte() {
     let f = fixture();
     let n1 = Node::serve(&f.nodes["n1"].0);
-    f.write_parts(&node_urls(&[("n1", &n1)]));
-    let mut sources = http_sources();
+    let urls = node_urls(&[("n1", &n1)]);
+    f.write_parts(&urls);
+    let mut sources = http_sources(&urls);
     sources.local.insert("n2".into(), f.nodes["n2"].1.clone());
     let take = MultiPartTake::open(&f.controller, &sources).unwrap();
     let out = f.controller.parent().unwrap().join("gathered");
@@ -694,8 +713,9 @@ fn gather_copies_every_part_into_an_ordinary_take_byte_for_byte() {
 fn a_multi_part_take_exports_every_camera_and_lists_the_short_parts_missing_frames() {
     let f = fixture();
     let n2 = Node::serve(&f.nodes["n2"].0);
-    f.write_parts(&node_urls(&[("n2", &n2)]));
-    let mut sources = http_sources();
+    let urls = node_urls(&[("n2", &n2)]);
+    f.write_parts(&urls);
+    let mut sources = http_sources(&urls);
     sources.local.insert("n1".into(), f.nodes["n1"].1.clone());
     let take = MultiPartTake::open(&f.controller, &sources).unwrap();
     let out = f.controller.parent().unwrap().join("export");
@@ -736,7 +756,7 @@ fn a_stopped_nodes_part_is_read_from_its_recorded_directory_or_named_with_the_re
     urls.insert("n1", stopped.clone());
     f.write_parts(&urls);
 
-    let take = MultiPartTake::open(&f.controller, &http_sources()).unwrap();
+    let take = MultiPartTake::open(&f.controller, &http_sources(&urls)).unwrap();
     let n1_dir = f.nodes["n1"].1.to_str().unwrap();
     assert!(
         take.parts()[1].source.starts_with(n1_dir),
@@ -752,6 +772,8 @@ fn a_stopped_nodes_part_is_read_from_its_recorded_directory_or_named_with_the_re
         .arg(&f.controller)
         .arg("--out")
         .arg(&out)
+        .args(["--node", &format!("n1={stopped}")])
+        .args(["--node", &format!("n2={}", n2.url())])
         .env("LIGHTSTAGE_TOKEN", TOKEN)
         .output()
         .unwrap();
@@ -768,7 +790,7 @@ fn a_stopped_nodes_part_is_read_from_its_recorded_directory_or_named_with_the_re
     // The node's disk is not on this host: the error says what to do.
     let away = f.nodes["n1"].1.with_extension("elsewhere");
     std::fs::rename(&f.nodes["n1"].1, &away).unwrap();
-    let err = MultiPartTake::open(&f.controller, &http_sources()).unwrap_err();
+    let err = MultiPartTake::open(&f.controller, &http_sources(&urls)).unwrap_err();
     std::fs::rename(&away, &f.nodes["n1"].1).unwrap();
     let text = err.to_string();
     assert!(matches!(err, TakeError::Part { .. }), "{err:?}");
@@ -790,9 +812,12 @@ fn take_gather_and_export_run_from_the_binary_on_a_multi_part_take() {
     f.write_parts(&node_urls(&[("n1", &n1)]));
     let out = f.controller.parent().unwrap().join("gathered");
     let n2_part = format!("n2={}", f.nodes["n2"].1.display());
+    let n1_node = format!("n1={}", n1.url());
     let run = |args: &[&str], token: Option<&str>| {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_lightstage"));
-        cmd.args(args).env_remove("LIGHTSTAGE_TOKEN");
+        cmd.args(args)
+            .args(["--node", &n1_node])
+            .env_remove("LIGHTSTAGE_TOKEN");
         if let Some(t) = token {
             cmd.env("LIGHTSTAGE_TOKEN", t);
         }
@@ -916,4 +941,282 @@ fn a_file_of_many_chunks_streams_whole_and_in_ranges_across_chunk_boundaries() {
         out.len()
     );
     assert!(out == big[a..a + out.len()]);
+}
+
+/// A listener standing where only a take's `parts.json` points: it keeps
+/// the first bytes of every connection made to it and closes each.
+/// [`Tripwire::finish`], called once the command under test has exited,
+/// connects once more itself with [`TRIPWIRE_STOP`]; connections are
+/// accepted in the order they were made, so every one the command made
+/// has been counted by the time the stop is read.
+struct Tripwire {
+    addr: SocketAddr,
+    thread: std::thread::JoinHandle<Vec<Vec<u8>>>,
+}
+
+const TRIPWIRE_STOP: &[u8] = b"!";
+
+impl Tripwire {
+    fn new() -> Self {
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let thread = std::thread::spawn(move || {
+            let mut seen = Vec::new();
+            for stream in listener.incoming() {
+                let Ok(mut stream) = stream else { continue };
+                // The client's exit ends the read anyway; this bounds a
+                // test that has gone wrong.
+                let _ = stream.set_read_timeout(Some(std::time::Duration::from_secs(60)));
+                let mut buf = vec![0u8; 4096];
+                let n = stream.read(&mut buf).unwrap_or(0);
+                buf.truncate(n);
+                if buf == TRIPWIRE_STOP {
+                    break;
+                }
+                seen.push(buf);
+            }
+            seen
+        });
+        Self { addr, thread }
+    }
+
+    fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// What every connection but the stop sent first, as text.
+    fn finish(self) -> Vec<String> {
+        TcpStream::connect(self.addr)
+            .unwrap()
+            .write_all(TRIPWIRE_STOP)
+            .unwrap();
+        let seen = self.thread.join().unwrap();
+        seen.iter()
+            .map(|b| String::from_utf8_lossy(b).into_owned())
+            .collect()
+    }
+}
+
+/// A `lightstage node serve` process, killed and reaped when dropped.
+struct NodeChild(std::process::Child);
+
+impl Drop for NodeChild {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `lightstage node serve` on `data` with the test's token, and its URL
+/// (once it says it listens).
+fn node_process(data: &Path) -> (NodeChild, String) {
+    use std::io::BufRead;
+    let mut child = NodeChild(
+        Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
+            .arg(data)
+            .env("LIGHTSTAGE_TOKEN", TOKEN)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut err = std::io::BufReader::new(child.0.stderr.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        if err.read_line(&mut line).unwrap_or(0) == 0 {
+            panic!("the node exited: {:?}", child.0.wait());
+        }
+        if let Some(rest) = line.split("listening on ").nth(1) {
+            let addr = rest.split_whitespace().next().unwrap().to_string();
+            // Drained, so the node never blocks on a full pipe.
+            std::thread::spawn(move || for _ in err.lines() {});
+            return (child, format!("http://{addr}"));
+        }
+    }
+}
+
+/// Issue 27, point 10: `parts.json` is as editable as any file of the
+/// take, so a URL only it names never gets the token. With
+/// LIGHTSTAGE_TOKEN set, `take gather` and `export` refuse a part whose
+/// node the operator did not give, naming the part, its URL and the
+/// remedies, and the listener at that URL sees no connection at all. Given
+/// the node (`--node`, the config file's `[nodes]`, a `--dome` file), the
+/// same take is read from a real `lightstage node serve`.
+#[test]
+fn the_token_goes_only_to_nodes_the_operator_gave_never_to_a_url_only_the_take_names() {
+    let f = fixture();
+    let wire = Tripwire::new();
+    f.write_parts(&[("n1", wire.url())].into());
+    // n1's disk is not on this host, as on a real controller.
+    let away = f.nodes["n1"].1.with_extension("elsewhere");
+    std::fs::rename(&f.nodes["n1"].1, &away).unwrap();
+    let work = f.controller.parent().unwrap().to_owned();
+    let ctrl = f.controller.to_str().unwrap().to_owned();
+    let n2_part = format!("n2={}", f.nodes["n2"].1.display());
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(args)
+            .args(["--part", &n2_part])
+            .env("LIGHTSTAGE_TOKEN", TOKEN)
+            .output()
+            .unwrap()
+    };
+    let out = |name: &str| work.join(name).display().to_string();
+
+    let wire_url = wire.url();
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec![
+                "take".into(),
+                "gather".into(),
+                ctrl.clone(),
+                "--out".into(),
+                out("g1"),
+            ],
+            vec![],
+        ),
+        (
+            vec!["export".into(), ctrl.clone(), "--out".into(), out("e1")],
+            vec![],
+        ),
+        (
+            vec![
+                "take".into(),
+                "gather".into(),
+                ctrl.clone(),
+                "--out".into(),
+                out("g2"),
+                "--node".into(),
+                "n1=http://127.0.0.1:9".into(),
+            ],
+            vec!["the node `n1` given, by --node, is at http://127.0.0.1:9"],
+        ),
+        (
+            vec![
+                "take".into(),
+                "gather".into(),
+                ctrl.clone(),
+                "--out".into(),
+                out("g3"),
+                "--node".into(),
+                format!("n9={wire_url}"),
+            ],
+            vec![],
+        ),
+    ];
+    let refused: Vec<(Vec<&str>, &Vec<&str>, std::process::Output)> = cases
+        .iter()
+        .map(|(args, extra)| {
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            let done = run(&args);
+            (args, extra, done)
+        })
+        .collect();
+    // Nothing reached the URL only parts.json names: not the token, not a
+    // connection.
+    let seen = wire.finish();
+    assert!(
+        seen.is_empty(),
+        "the URL only parts.json names got {} connections: {seen:?}",
+        seen.len()
+    );
+    for (args, extra, done) in &refused {
+        let err = String::from_utf8_lossy(&done.stderr);
+        assert!(!done.status.success(), "{args:?} read the part: {err}");
+        for needed in [
+            "part `n1`",
+            wire_url.as_str(),
+            "nothing was sent there",
+            "--node n1=URL",
+            "[nodes]",
+            "--dome",
+            "--part n1=DIR",
+        ]
+        .iter()
+        .chain(extra.iter())
+        {
+            assert!(err.contains(needed), "{args:?}: {needed:?} not in: {err}");
+        }
+        assert!(!err.contains(TOKEN), "{err}");
+    }
+
+    // The same take, n1 on a real node the operator names.
+    std::fs::rename(&away, &f.nodes["n1"].1).unwrap();
+    let (_node, url) = node_process(f.nodes["n1"].0.parent().unwrap());
+    f.write_parts(&[("n1", url.clone())].into());
+    let config = work.join("config.toml");
+    // Trailing slash and upper case: the same scheme, host and port.
+    let loud = url.replace("http://", "HTTP://") + "/";
+    std::fs::write(&config, format!("[nodes]\nn1 = \"{loud}\"\n")).unwrap();
+    let dome_file = work.join("dome.json");
+    let mut dome = TakeReader::open(&f.controller)
+        .unwrap()
+        .manifest
+        .calibration;
+    dome.devices = Some(lightstage_schemas::DomeDevices {
+        sync: None,
+        led_buses: BTreeMap::new(),
+        led_outputs: Vec::new(),
+        nodes: [
+            (
+                "n1".to_string(),
+                lightstage_schemas::NodeAssignment {
+                    url: url.clone(),
+                    cameras: vec![1, 3],
+                },
+            ),
+            (
+                "n2".to_string(),
+                lightstage_schemas::NodeAssignment {
+                    url: "http://127.0.0.1:9".into(),
+                    cameras: vec![2, 4, 5],
+                },
+            ),
+        ]
+        .into(),
+    });
+    std::fs::write(&dome_file, serde_json::to_vec_pretty(&dome).unwrap()).unwrap();
+    let node_flag = format!("n1={url}");
+    let (config_s, dome_s) = (
+        config.display().to_string(),
+        dome_file.display().to_string(),
+    );
+    for (name, how) in [
+        ("g-node", ["--node", node_flag.as_str()]),
+        ("g-config", ["--config", config_s.as_str()]),
+        ("g-dome", ["--dome", dome_s.as_str()]),
+    ] {
+        let gathered = work.join(name);
+        let mut args = vec!["take", "gather", &ctrl, "--out", gathered.to_str().unwrap()];
+        args.extend(how);
+        let done = run(&args);
+        assert!(
+            done.status.success(),
+            "{how:?}: {}",
+            String::from_utf8_lossy(&done.stderr)
+        );
+        let summary: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
+        let source = summary["parts"][1]["source"].as_str().unwrap();
+        assert!(source.starts_with(&url), "{how:?}: n1 read from {source}");
+        assert_frames_equal_parts(
+            &MultiPartTake::open(&gathered, &PartSources::default()).unwrap(),
+            &f,
+        );
+    }
+    let export = work.join("export");
+    let done = run(&[
+        "export",
+        &ctrl,
+        "--out",
+        export.to_str().unwrap(),
+        "--config",
+        &config_s,
+    ]);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    assert!(export.join("image/cam1.zip").exists());
 }

@@ -28,9 +28,11 @@ pub mod parts;
 #[cfg(feature = "remote")]
 pub mod remote;
 pub mod store;
+pub mod trust;
 
 pub use parts::{MultiPartTake, PartConnector, PartSources, StoredCamera};
 pub use store::{LocalStore, TakeStore};
+pub use trust::TrustedNodes;
 
 /// Free and total bytes of the file system holding `path`: free as `df`
 /// reports "available", the blocks an unprivileged writer may still use.
@@ -102,6 +104,23 @@ pub enum TakeError {
     /// A part of a multi-part take that cannot be read as `parts.json` says.
     #[error("part `{part}`: {message}")]
     Part { part: String, message: String },
+    /// A part whose URL only the take names: the operator gave no node of
+    /// that name at that URL ([`trust::TrustedNodes`]), so nothing is sent
+    /// there, the token least of all.
+    #[error(
+        "part `{part}`: parts.json puts it at {url}, which is not a node this reader was given, so nothing was sent there (the token goes only to the operator's nodes){}; give the node with --node {part}=URL (or in the config file's [nodes] table, or in the devices.nodes of a --dome file), or a copy of its directory with --part {part}=DIR{}",
+        untrusted_configured(.part, .configured),
+        untrusted_local(.part, .recorded_dir)
+    )]
+    UntrustedNode {
+        part: String,
+        url: String,
+        /// The node of that name the reader was given, and where, when its
+        /// URL is another.
+        configured: Option<(String, String)>,
+        /// The part's recorded directory, when it is on this host.
+        recorded_dir: Option<String>,
+    },
     #[error(
         "the take is `{}`, not finished; gather copies a finished take",
         format!("{:?}", .state).to_lowercase()
@@ -109,6 +128,20 @@ pub enum TakeError {
     NotFinished { state: TakeState },
     #[error("--out {path}: the directory is not empty; gather into a new or empty directory")]
     OutNotEmpty { path: PathBuf },
+}
+
+fn untrusted_configured(part: &str, configured: &Option<(String, String)>) -> String {
+    match configured {
+        Some((url, source)) => format!(" (the node `{part}` given, by {source}, is at {url})"),
+        None => String::new(),
+    }
+}
+
+fn untrusted_local(part: &str, dir: &Option<String>) -> String {
+    match dir {
+        Some(dir) => format!(" (its recorded directory is on this host: --part {part}={dir})"),
+        None => String::new(),
+    }
 }
 
 fn io_at(path: &Path) -> impl FnOnce(io::Error) -> TakeError + '_ {

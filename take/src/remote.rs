@@ -18,6 +18,7 @@ use ureq::http::{Response, StatusCode, header};
 use crate::TakeError;
 use crate::parts::PartConnector;
 use crate::store::{TakeStore, check_rel_path, checked_len, is_plain_name};
+use crate::trust::TrustedNodes;
 
 /// How long a connection may take to open.
 pub const CONNECT_TIMEOUT_MS: u64 = 5_000;
@@ -30,24 +31,30 @@ pub const BODY_TIMEOUT_MS: u64 = 120_000;
 /// Bytes of an error body kept for the message.
 const ERROR_BODY_BYTES: usize = 4096;
 
-/// Opens node parts over their `url` with one token.
+/// Opens node parts over their `url` with one token, only on the
+/// operator's nodes.
 #[derive(Clone)]
 pub struct HttpParts {
     token: Option<String>,
+    trusted: TrustedNodes,
 }
 
 impl fmt::Debug for HttpParts {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("HttpParts")
             .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .field("trusted", &self.trusted)
             .finish()
     }
 }
 
 impl HttpParts {
-    /// `token` is the nodes' bearer token (`LIGHTSTAGE_TOKEN` for the CLI).
-    pub fn new(token: Option<String>) -> Self {
-        Self { token }
+    /// `token` is the nodes' bearer token (`LIGHTSTAGE_TOKEN` for the CLI);
+    /// `trusted` the only nodes it goes to. A part whose name and URL match
+    /// none of them is refused ([`TakeError::UntrustedNode`]) before a
+    /// connection is opened.
+    pub fn new(token: Option<String>, trusted: TrustedNodes) -> Self {
+        Self { token, trusted }
     }
 }
 
@@ -57,7 +64,23 @@ impl PartConnector for HttpParts {
             part: part.name.clone(),
             message: "parts.json gives no url".into(),
         })?;
-        let store = HttpStore::new(url, take_id, self.token.as_deref()).map_err(|message| {
+        let Some(node) = self.trusted.check(&part.name, url) else {
+            let dir = std::path::Path::new(&part.dir);
+            return Err(TakeError::UntrustedNode {
+                part: part.name.clone(),
+                url: url.to_owned(),
+                configured: self
+                    .trusted
+                    .get(&part.name)
+                    .map(|t| (t.url.clone(), t.source.clone())),
+                recorded_dir: (!part.dir.is_empty() && dir.join("take.json").is_file())
+                    .then(|| part.dir.clone()),
+            });
+        };
+        // The operator's node, not the take's URL: the same scheme, host
+        // and port, and the only ones the token goes to.
+        let url = node.origin.to_string();
+        let store = HttpStore::new(&url, take_id, self.token.as_deref()).map_err(|message| {
             TakeError::Part {
                 part: part.name.clone(),
                 message,

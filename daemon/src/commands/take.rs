@@ -9,7 +9,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use lightstage_store::{PushOptions, PushProgress, S3Url};
 use lightstage_take::remote::HttpParts;
-use lightstage_take::{MultiPartTake, PartSources};
+use lightstage_take::{MultiPartTake, PartSources, TrustedNodes};
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum TakeCommand {
@@ -96,25 +96,44 @@ pub(crate) fn bytes_per_s(mb_s: f64) -> u64 {
 }
 
 /// How a multi-part take's node parts are found: `--part NAME=DIR`
-/// (repeatable) for a part on local disk, else the node's API.
+/// (repeatable) for a part on local disk, else the node's API, but only
+/// on a node the operator gave (`--node`, `--dome`, the config file's
+/// `[nodes]`): a URL only the take names gets nothing, the token least of
+/// all (docs/take-format.md, "Which nodes get the token").
 #[derive(Debug, Args)]
 pub(crate) struct PartArgs {
     /// A node's part on local disk: its take directory (the node's
     /// `<data>/takes/<take-id>`, mounted or copied). Repeatable. Parts not
     /// given are read over their node's API with the token in
-    /// LIGHTSTAGE_TOKEN.
+    /// LIGHTSTAGE_TOKEN, when the node is a trusted one (--node).
     #[arg(long = "part", value_name = "NAME=DIR", value_parser = lightstage_take::parts::parse_part_arg)]
     parts: Vec<(String, PathBuf)>,
+    /// A capture node the token may go to: a part that parts.json puts at
+    /// this name and URL (same scheme, host and port) is read over its API
+    /// (from this URL). Repeatable; with the config file's [nodes] table
+    /// and the --dome file's nodes, the only nodes that get the token.
+    #[arg(long = "node", value_name = "NAME=URL", value_parser = lightstage_take::trust::parse_node_arg)]
+    nodes: Vec<(String, String)>,
+    /// A dome calibration file whose devices.nodes are trusted nodes (the
+    /// dome file the take was captured with; the take's own snapshot is
+    /// never trusted).
+    #[arg(long, value_name = "F")]
+    dome: Option<PathBuf>,
+    /// The config file whose [nodes] table lists trusted nodes (default:
+    /// /etc/lightstage/config.toml if it exists).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
 }
 
 impl PartArgs {
-    /// The same flags again, directories made absolute: for a task run
-    /// elsewhere (docs/jobs.md).
     /// Whether any `--part` was given.
     pub(crate) fn given(&self) -> bool {
         !self.parts.is_empty()
     }
 
+    /// The same flags again, directories made absolute and the trusted
+    /// nodes as `--node` flags: for a task run elsewhere (docs/jobs.md),
+    /// which need not see this host's config or dome file.
     pub(crate) fn to_args(&self) -> anyhow::Result<Vec<String>> {
         let mut out = Vec::new();
         for (name, dir) in &self.parts {
@@ -122,7 +141,34 @@ impl PartArgs {
                 .with_context(|| format!("--part {name}={}", dir.display()))?;
             out.push(format!("--part={name}={}", dir.display()));
         }
+        for (name, node) in self.trusted()?.iter() {
+            out.push(format!("--node={name}={}", node.url));
+        }
         Ok(out)
+    }
+
+    /// The nodes the token may go to: the config file's `[nodes]`, then
+    /// the `--dome` file's `devices.nodes`, then `--node` (a later one
+    /// replaces an earlier one of the same name).
+    pub(crate) fn trusted(&self) -> anyhow::Result<TrustedNodes> {
+        use lightstage_daemon::settings;
+        let mut nodes = TrustedNodes::new();
+        if let Some(path) = settings::config_path(self.config.as_deref()) {
+            let text = settings::read_config(&path)?;
+            nodes = settings::trusted_nodes(&path, &text)?;
+        }
+        if let Some(path) = &self.dome {
+            let dome = lightstage_schemas::DomeCalibration::read(path)
+                .with_context(|| format!("--dome {}", path.display()))?;
+            let source = format!("--dome {}", path.display());
+            for (name, node) in dome.devices.iter().flat_map(|d| &d.nodes) {
+                nodes.insert(name, &node.url, &source)?;
+            }
+        }
+        for (name, url) in &self.nodes {
+            nodes.insert(name, url, "--node")?;
+        }
+        Ok(nodes)
     }
 
     pub(crate) fn sources(&self) -> anyhow::Result<PartSources> {
@@ -135,7 +181,7 @@ impl PartArgs {
         let token = std::env::var("LIGHTSTAGE_TOKEN").ok();
         Ok(PartSources {
             local,
-            remote: Some(Arc::new(HttpParts::new(token))),
+            remote: Some(Arc::new(HttpParts::new(token, self.trusted()?))),
         })
     }
 }
