@@ -548,9 +548,23 @@ fn a_multi_part_take_reads_as_one_over_the_nodes_and_local_parts() {
         other => panic!("{other:?}"),
     }
     // Nodes the reader was not given are not read, whatever parts.json says.
+    // The directory it recorded is on this host: the error says so.
     match MultiPartTake::open(&f.controller, &http_sources(&BTreeMap::new())) {
-        Err(TakeError::UntrustedNode { part, url, .. }) => {
+        Err(e @ TakeError::UntrustedNode { .. }) => {
+            let n1_dir = f.nodes["n1"].1.display().to_string();
+            let text = e.to_string();
+            let TakeError::UntrustedNode {
+                part,
+                url,
+                recorded_dir,
+                ..
+            } = e
+            else {
+                unreachable!()
+            };
             assert_eq!((part.as_str(), url), ("n1", n1.url()));
+            assert_eq!(recorded_dir, Some(n1_dir.clone()));
+            assert!(text.contains(&format!("--part n1={n1_dir}")), "{text}");
         }
         other => panic!("{other:?}"),
     }
@@ -1090,7 +1104,7 @@ fn the_token_goes_only_to_nodes_the_operator_gave_never_to_a_url_only_the_take_n
                 "--node".into(),
                 "n1=http://127.0.0.1:9".into(),
             ],
-            vec!["the node `n1` given, by --node, is at http://127.0.0.1:9"],
+            vec!["its node `n1` is at http://127.0.0.1:9, from --node"],
         ),
         (
             vec![

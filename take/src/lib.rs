@@ -108,7 +108,7 @@ pub enum TakeError {
     /// that name at that URL ([`trust::TrustedNodes`]), so nothing is sent
     /// there, the token least of all.
     #[error(
-        "part `{part}`: parts.json puts it at {url}, which is not a node this reader was given, so nothing was sent there (the token goes only to the operator's nodes){}; give the node with --node {part}=URL (or in the config file's [nodes] table, or in the devices.nodes of a --dome file), or a copy of its directory with --part {part}=DIR{}",
+        "part `{part}`: parts.json puts it at {url}, which is not a node this reader was given{}, so nothing was sent there (the token goes only to the operator's nodes); give the node with --node {part}=URL (or in the config file's [nodes] table, or in the devices.nodes of a --dome file), or a copy of its directory with --part {part}=DIR{}",
         untrusted_configured(.part, .configured),
         untrusted_local(.part, .recorded_dir)
     )]
@@ -132,7 +132,7 @@ pub enum TakeError {
 
 fn untrusted_configured(part: &str, configured: &Option<(String, String)>) -> String {
     match configured {
-        Some((url, source)) => format!(" (the node `{part}` given, by {source}, is at {url})"),
+        Some((url, source)) => format!(" (its node `{part}` is at {url}, from {source})"),
         None => String::new(),
     }
 }
