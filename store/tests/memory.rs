@@ -181,8 +181,12 @@ fn a_take_lands_under_its_id_every_file_listed_with_its_sha256_and_no_reserve_fi
     }
 }
 
+/// The budget's own counter of bytes granted: what the code accounts for,
+/// not the process's memory. `daemon/tests/push_memory.rs` measures the
+/// RSS of a push process against Garage, which catches a buffer held
+/// outside the budget.
 #[test]
-fn memory_stays_within_the_bound_for_a_take_many_times_larger() {
+fn the_budget_counter_stays_within_the_bound_for_a_take_many_times_larger() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = write_take(tmp.path(), "big", &[0], &[0], TakeState::Complete);
     // 3 files of 13 MiB: 39 MiB against a bound of 8 MiB (5 MiB parts).
