@@ -505,6 +505,110 @@ fn cpu_cores_against_the_receive_cost_and_the_governor() {
     assert!(fix(&report, "cpu.governor").contains("scaling_governor"));
 }
 
+/// `N cores (...)` of a cpu.cores check's needed figure.
+fn needed_cores(report: &Value) -> f64 {
+    let needed = check(report, "cpu.cores")["needed"].as_str().unwrap();
+    needed.split(' ').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn cpu_cost_is_quoted_with_its_bench_and_date_unless_measure_times_this_host() {
+    let f = Fixture::healthy();
+    let dome = rig(f.path(), &dead_url());
+    // Cameras 1 and 2 are GigE here: 2 x 10.9 MB at 90 fps received.
+    let args = ["--cameras", "0,1,2", "--fps", "90", "--seconds", "1"];
+    let (quoted, _) = doctor(&f, &dome, &args);
+    let cost = &quoted["cpu_cost"];
+    assert_eq!(cost["source"], "quoted", "{cost}");
+    assert_eq!(cost["cpu_s_per_gb"], 0.185, "{cost}");
+    assert_eq!(
+        cost["bench"], "cargo bench -p lightstage-drivers --bench gige_receive",
+        "{cost}"
+    );
+    assert_eq!(cost["row"], "GVSP CPU time per GB", "{cost}");
+    assert_eq!(cost["measured_at"], "2026-12-17 04:58 UTC", "{cost}");
+    let cores = check(&quoted, "cpu.cores");
+    assert!(
+        cores["needed"]
+            .as_str()
+            .unwrap()
+            .ends_with("(receive at 0.185 CPU s/GB, quoted)"),
+        "{cores}"
+    );
+    let detail = cores["detail"].as_str().unwrap();
+    for part in ["quoted", "gige_receive", "2026-12-17", "--measure"] {
+        assert!(detail.contains(part), "{part} not in {detail}");
+    }
+
+    let mut with_measure = args.to_vec();
+    with_measure.push("--measure");
+    let (measured, _) = doctor(&f, &dome, &with_measure);
+    let cost = &measured["cpu_cost"];
+    assert_eq!(cost["source"], "measured", "{cost}");
+    let median = cost["cpu_s_per_gb"].as_f64().unwrap();
+    let (min, max) = (cost["min"].as_f64().unwrap(), cost["max"].as_f64().unwrap());
+    assert!(median.is_finite() && median > 0.0, "{cost}");
+    assert!(min <= median && median <= max, "{cost}");
+    let runs = cost["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 5, "{cost}");
+    for run in runs {
+        assert!(run["bytes"].as_u64().unwrap() > 0, "{run}");
+        assert!(run["cpu_ns"].as_u64().unwrap() > 0, "{run}");
+    }
+    assert!(
+        cost["method"].as_str().unwrap().contains("127.0.0.1"),
+        "{cost}"
+    );
+    eprintln!(
+        "measured {median:.3} CPU s/GB (range {min:.3}-{max:.3}) over {} runs",
+        runs.len()
+    );
+    let cores = check(&measured, "cpu.cores");
+    assert!(
+        cores["needed"]
+            .as_str()
+            .unwrap()
+            .ends_with(&format!("(receive at {median:.3} CPU s/GB, measured)")),
+        "{cores}"
+    );
+    assert!(
+        cores["detail"]
+            .as_str()
+            .unwrap()
+            .contains("measured on this host"),
+        "{cores}"
+    );
+    // The check uses the measured figure: the cores scale with it.
+    let expected = needed_cores(&quoted) * median / 0.185;
+    assert!(
+        (needed_cores(&measured) - expected).abs() <= 0.02 + 0.01 * expected,
+        "{} cores needed at {median} CPU s/GB, {expected:.2} expected",
+        needed_cores(&measured)
+    );
+
+    // The text report says it too, on a line of its own before the counts.
+    let out = lightstage(&[
+        "doctor",
+        "--root",
+        f.path().to_str().unwrap(),
+        "--dome",
+        dome.to_str().unwrap(),
+        "--data",
+        f.path().join("data").to_str().unwrap(),
+        "--write-test-mib",
+        "0",
+    ]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let cost_line = lines[lines.len() - 2];
+    assert!(
+        cost_line.starts_with("cpu cost  0.185 CPU s/GB, quoted: ")
+            && cost_line.contains("gige_receive")
+            && cost_line.contains("2026-12-17 04:58 UTC"),
+        "{text}"
+    );
+}
+
 #[test]
 fn disk_free_and_write_rate_against_the_take() {
     let f = Fixture::healthy();

@@ -2,7 +2,7 @@
 //! needed, each giving one [`Check`]. No I/O here; [`super::gather`] reads
 //! the host and calls these.
 
-use super::{Check, Status};
+use super::{Check, CpuCost, Status};
 
 /// The highest fraction of a link or of the CPUs a take may fill before
 /// the check warns: the same headroom the node planner keeps
@@ -575,9 +575,17 @@ pub fn disk_write(probe: Option<Result<WriteProbe, String>>, needed_bytes_per_s:
     }
 }
 
-/// Online CPUs against the cores the local cameras' receive costs.
-pub fn cpu_cores(cores: Option<usize>, needed_cores: f64, cpu_s_per_gb: f64) -> Check {
-    let needed = format!("{needed_cores:.2} cores (receive at {cpu_s_per_gb} CPU s/GB)");
+/// Online CPUs against the cores the local cameras' receive costs at
+/// `cost` (its source in the needed figure and the detail).
+pub fn cpu_cores(cores: Option<usize>, needed_cores: f64, cost: &CpuCost) -> Check {
+    let needed = format!(
+        "{needed_cores:.2} cores (receive at {} CPU s/GB, {})",
+        match cost {
+            CpuCost::Quoted(q) => format!("{}", q.cpu_s_per_gb),
+            CpuCost::Measured(m) => format!("{:.3}", m.cpu_s_per_gb),
+        },
+        cost.source()
+    );
     let Some(cores) = cores else {
         return Check::new(
             "cpu.cores",
@@ -590,7 +598,10 @@ pub fn cpu_cores(cores: Option<usize>, needed_cores: f64, cpu_s_per_gb: f64) -> 
     };
     let have = cores as f64;
     let fix = Some("move cameras to capture nodes (`lightstage nodes plan`)".into());
-    let detail = "a floor: a real NIC's interrupts and the writers cost more".to_string();
+    let detail = format!(
+        "{}; a floor: a real NIC's interrupts and the writers cost more",
+        cost.describe()
+    );
     if needed_cores > have {
         Check::new(
             "cpu.cores",
@@ -882,9 +893,18 @@ mod tests {
         assert_eq!(disk_write(probe(1e9), 5e8).status, Status::Ok);
         assert_eq!(disk_write(probe(1e9), 9e8).status, Status::Warn);
         assert_eq!(disk_write(probe(1e9), 1.1e9).status, Status::Fail);
-        assert_eq!(cpu_cores(Some(4), 1.0, 0.185).status, Status::Ok);
-        assert_eq!(cpu_cores(Some(4), 3.5, 0.185).status, Status::Warn);
-        assert_eq!(cpu_cores(Some(4), 4.5, 0.185).status, Status::Fail);
+        assert_eq!(
+            cpu_cores(Some(4), 1.0, &CpuCost::default()).status,
+            Status::Ok
+        );
+        assert_eq!(
+            cpu_cores(Some(4), 3.5, &CpuCost::default()).status,
+            Status::Warn
+        );
+        assert_eq!(
+            cpu_cores(Some(4), 4.5, &CpuCost::default()).status,
+            Status::Fail
+        );
     }
 
     #[test]

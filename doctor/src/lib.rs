@@ -13,11 +13,17 @@
 //! real implementation reads `/proc`, `/sys`, `/dev`, `/run` and `/etc`
 //! under a root, so a fixture directory stands in for a host in tests.
 //! [`run`] joins the two: it works out the figures the take needs and
-//! asks the host for the ones it has.
+//! asks the host for the ones it has. The CPU cost of receiving GVSP is
+//! [`cpu_cost`]'s: quoted from a bench, or measured on this host through
+//! the [`cpu_cost::ReceiveProbe`] trait, whose real implementation
+//! ([`receive_probe::LoopbackGvsp`]) times the driver's receive path on
+//! loopback (`lightstage doctor --measure`).
 
 pub mod checks;
+pub mod cpu_cost;
 pub mod host;
 pub mod nodes_plan;
+pub mod receive_probe;
 
 use std::collections::BTreeMap;
 use std::net::Ipv4Addr;
@@ -27,6 +33,7 @@ use lightstage_drivers::uri::DeviceUri;
 use lightstage_schemas::DomeCalibration;
 use serde::Serialize;
 
+pub use cpu_cost::CpuCost;
 pub use host::{Host, NodeVersionProbe, RootHost};
 
 use checks::{ClockState, FileAccess, Holder, Identity};
@@ -92,15 +99,16 @@ pub struct Summary {
     pub fail: usize,
 }
 
-/// Every check and their counts.
+/// Every check and their counts, and the CPU cost `cpu.cores` used.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
     pub checks: Vec<Check>,
     pub summary: Summary,
+    pub cpu_cost: CpuCost,
 }
 
 impl Report {
-    pub fn new(checks: Vec<Check>) -> Self {
+    pub fn new(checks: Vec<Check>, cpu_cost: CpuCost) -> Self {
         let mut summary = Summary::default();
         for c in &checks {
             match c.status {
@@ -109,7 +117,11 @@ impl Report {
                 Status::Fail => summary.fail += 1,
             }
         }
-        Self { checks, summary }
+        Self {
+            checks,
+            summary,
+            cpu_cost,
+        }
     }
 }
 
@@ -140,6 +152,8 @@ pub struct Inputs<'a> {
     pub token: String,
     /// Bytes the write probe writes; 0 skips it.
     pub write_test_bytes: u64,
+    /// CPU seconds per GB the receive costs: quoted, or measured here.
+    pub cpu_cost: CpuCost,
 }
 
 /// What the take needs of this host, worked out from the inputs.
@@ -160,8 +174,9 @@ pub struct Needs {
 
 /// The figures the take needs: disk from the capture's own
 /// [`lightstage_capture::planned_bytes`], pools from
-/// [`lightstage_capture::rig::camera_buffers`], CPU from the measured GVSP
-/// receive cost [`crate::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB`].
+/// [`lightstage_capture::rig::camera_buffers`], CPU from the GVSP receive
+/// cost of `inputs.cpu_cost` (quoted, [`cpu_cost::QUOTE`], unless
+/// measured on this host).
 pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
     let dome = inputs.dome;
     if inputs.cameras.is_empty() {
@@ -213,7 +228,7 @@ pub fn needs(inputs: &Inputs<'_>) -> Result<Needs, DoctorError> {
         write_bytes_per_s: local_frame_bytes as f64 * inputs.fps,
         usbfs_bytes: u3v.iter().map(|id| buffers * frame_bytes(id)).sum(),
         u3v_cameras: u3v.len(),
-        cores: receive_bytes_per_s / 1e9 * crate::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB,
+        cores: receive_bytes_per_s / 1e9 * inputs.cpu_cost.cpu_s_per_gb(),
         local,
     })
 }
@@ -232,7 +247,7 @@ pub fn run(host: &dyn Host, inputs: &Inputs<'_>) -> Result<Report, DoctorError> 
     out.extend(cpu_checks(host, inputs, &needs));
     out.push(clock_check(host, inputs.dome));
     out.extend(node_checks(host, inputs));
-    Ok(Report::new(out))
+    Ok(Report::new(out, inputs.cpu_cost.clone()))
 }
 
 /// Whether a device URI is the simulator's (or the whole dome is).
@@ -695,7 +710,7 @@ fn cpu_checks(host: &dyn Host, inputs: &Inputs<'_>, needs: &Needs) -> Vec<Check>
             host.read("/sys/devices/system/cpu/online")
                 .and_then(|t| count_cpus(&t)),
             needs.cores,
-            crate::nodes_plan::capacity::DEFAULT_CPU_S_PER_GB,
+            &inputs.cpu_cost,
         )
     };
     let governors: Vec<(String, String)> = host

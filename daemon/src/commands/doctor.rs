@@ -6,6 +6,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
+use lightstage_doctor::cpu_cost::{self, CpuCost};
+use lightstage_doctor::receive_probe::{self, LoopbackGvsp, ProbeConfig};
 use lightstage_doctor::{Inputs, Report, RootHost, Status};
 
 use crate::commands::args::{PatternArg, ScheduleArgs, parse_fps, parse_seconds};
@@ -17,9 +19,15 @@ pub(crate) struct DoctorArgs {
     #[arg(long, default_value = "sim")]
     dome: String,
     /// Print one JSON object: {"checks": [{"name", "status", "measured",
-    /// "needed", "fix", "detail"}], "summary": {"ok", "warn", "fail"}}.
+    /// "needed", "fix", "detail"}], "summary": {"ok", "warn", "fail"},
+    /// "cpu_cost": {"source": "quoted"|"measured", "cpu_s_per_gb", ...}}.
     #[arg(long)]
     json: bool,
+    /// Time this host's GigE receive path (the driver's GVSP receive from
+    /// a sender on 127.0.0.1, 5 runs of at most 1 s) and check the CPU
+    /// against that figure instead of the quoted bench figure.
+    #[arg(long)]
+    measure: bool,
     /// Where /proc, /sys, /dev, /run and /etc are read (a fixture in tests).
     #[arg(long, default_value = "/")]
     root: PathBuf,
@@ -91,6 +99,11 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
         data: args.data.clone(),
         token: node_token(args),
         write_test_bytes: args.write_test_mib << 20,
+        cpu_cost: if args.measure {
+            CpuCost::Measured(measure_receive()?)
+        } else {
+            CpuCost::default()
+        },
     };
     let host = RootHost::new(&args.root, Box::new(node_version));
     let report = lightstage_doctor::run(&host, &inputs)?;
@@ -110,7 +123,18 @@ pub(crate) fn run(args: &DoctorArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// One line per check: status, name, measured, needed, and the fix.
+/// `--measure`: the receive path timed on loopback.
+fn measure_receive() -> anyhow::Result<cpu_cost::Measurement> {
+    let mut probe = LoopbackGvsp::start(ProbeConfig::default())
+        .map_err(anyhow::Error::msg)
+        .context("--measure")?;
+    cpu_cost::measure(&mut probe, receive_probe::RUNS)
+        .map_err(anyhow::Error::msg)
+        .context("--measure")
+}
+
+/// One line per check: status, name, measured, needed, and the fix; then
+/// the CPU cost and where it comes from, and the counts.
 fn write_text(out: &mut impl Write, report: &Report) -> std::io::Result<()> {
     // A device's or a node's message may span lines; a check may not.
     let one = |s: &str| s.replace(['\n', '\r'], " ");
@@ -131,6 +155,7 @@ fn write_text(out: &mut impl Write, report: &Report) -> std::io::Result<()> {
         }
         writeln!(out)?;
     }
+    writeln!(out, "cpu cost  {}", report.cpu_cost.describe())?;
     let s = report.summary;
     writeln!(out, "{} ok, {} warn, {} fail", s.ok, s.warn, s.fail)
 }

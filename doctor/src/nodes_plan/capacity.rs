@@ -32,7 +32,9 @@ use lightstage_schemas::DomeCalibration;
 /// user and system time on loopback: it leaves out a real NIC's interrupt
 /// and softirq work and the write path's CPU, so it is a floor, not a
 /// budget. Issue 12's "about 0.25" matches the `plain frame-memory` row
-/// of the same table.
+/// of the same table. A quotation from another machine:
+/// [`crate::cpu_cost::QUOTE`] carries its source into the doctor's report,
+/// and `lightstage doctor --measure` times the host's own instead.
 pub const DEFAULT_CPU_S_PER_GB: f64 = 0.185;
 /// Highest fraction of any resource a plan fills: 20 % stays free for
 /// rates above the average (a camera sends each frame at its own link's

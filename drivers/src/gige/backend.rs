@@ -42,6 +42,14 @@ impl UdpTransport {
             .map_err(io)
     }
 
+    /// The kernel receive buffer the socket has (Linux reports twice the
+    /// size asked for, its bookkeeping included).
+    pub fn recv_buffer(&self) -> Result<usize, TransportError> {
+        socket2::SockRef::from(&self.socket)
+            .recv_buffer_size()
+            .map_err(io)
+    }
+
     pub fn local_addr(&self) -> Result<SocketAddrV4, TransportError> {
         match self.socket.local_addr().map_err(io)? {
             SocketAddr::V4(a) => Ok(a),
