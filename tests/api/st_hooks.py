@@ -7,7 +7,9 @@ SCHEMATHESIS_HOOKS). Two things only, both documented in docs/api.md under
    static schema can state. Each is matched by the status, the `field` the
    daemon names and, where the field is shared, the message; everything
    else still fails the run. The server-error check likewise skips the
-   two documented 5xx answers, 507 (disk space) and 503 `device`.
+   507 of a take that does not fit the disk. A 503 `device` is a failure:
+   the harness injects no device fault, so a device that does not answer
+   is a fault of the simulator or of the daemon, to be found at its cause.
 2. Schema-valid sessions are kept short: a take costs its length in real
    time on the simulated dome, and the maximum length at a given fps is one
    of those dynamic limits. Only positive cases are shortened, so every
@@ -81,26 +83,14 @@ def log_dropped(failure, response):
         out.write(f"{failure.code} {response.status_code} {body.get('field')}\n")
 
 
-def device_unavailable(response):
-    """503 `device`: the documented answer when a device does not reply."""
-    if response.status_code != 503:
-        return False
-    try:
-        return response.json().get("error") == "device"
-    except ValueError:
-        return False
-
-
 @schemathesis.hook
 def filter_failure(context, failure, case, response):
-    # Any 5xx is a "server error" to schemathesis. Two are documented
-    # answers, not faults: 507 for a take that does not fit the disk, and
-    # 503 when a device does not answer (the simulated dome's controllers
-    # can miss their deadline on a loaded machine). The latter is printed.
-    if failure.code == "ST101" and device_unavailable(response):
-        print(f"st_hooks: 503 from a device, not counted: {response.text}", file=sys.stderr)
+    # Any 5xx is a "server error" to schemathesis. One is a documented
+    # answer, not a fault: 507 for a take that does not fit the disk. A
+    # 503 (a device that did not answer) is not dropped: nothing here
+    # makes a device fail, so one that does is a finding.
     dropped = (failure.code == "ST202" and dynamic_refusal(response)) or (
-        failure.code == "ST101" and (disk_space_refusal(response) or device_unavailable(response))
+        failure.code == "ST101" and disk_space_refusal(response)
     )
     if dropped:
         log_dropped(failure, response)
