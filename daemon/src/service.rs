@@ -196,15 +196,18 @@ impl DomeService {
         ))
     }
 
-    /// Probes every device every `every` while no take runs (the first
-    /// round at once), so that health answers from recent probes; `None`
-    /// stops the refresher. Without a call, devices are probed only before
-    /// each session.
+    /// Probes every device every `every` while no take runs, so that
+    /// health answers from recent probes: the first round here, before
+    /// this returns (so a daemon's first health answer is a probe's, not
+    /// `pending`), the next ones on a thread of their own. `None` stops
+    /// the refresher. Without a call, devices are probed only before each
+    /// session.
     pub fn set_health_refresh(&self, every: Option<Duration>) {
         let mut slot = lock(&self.inner.refresher);
         // Dropping the old sender ends the old thread at its next wake.
         *slot = None;
         let Some(every) = every else { return };
+        refresh_round(&self.inner);
         let (tx, rx) = std::sync::mpsc::channel::<()>();
         let weak = Arc::downgrade(&self.inner);
         let spawned = std::thread::Builder::new()
@@ -867,20 +870,24 @@ fn refresh_loop(
     every: Duration,
 ) {
     loop {
-        {
-            let Some(inner) = inner.upgrade() else { return };
-            if lock(&inner.active).is_none() {
-                let buses = lock(&inner.rig).as_mut().map(Rig::bus_health);
-                if let Some(buses) = buses {
-                    inner.health.store(&buses);
-                }
-                // A take started meanwhile holds its cameras: they are skipped.
-                inner.health.probe(None);
-            }
-        }
         match stop.recv_timeout(every) {
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             _ => return,
         }
+        let Some(inner) = inner.upgrade() else { return };
+        refresh_round(&inner);
     }
+}
+
+/// One probe of every device, unless a take runs (it holds them).
+fn refresh_round(inner: &Inner) {
+    if lock(&inner.active).is_some() {
+        return;
+    }
+    let buses = lock(&inner.rig).as_mut().map(Rig::bus_health);
+    if let Some(buses) = buses {
+        inner.health.store(&buses);
+    }
+    // A take started meanwhile holds its cameras: they are skipped.
+    inner.health.probe(None);
 }
