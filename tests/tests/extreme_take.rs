@@ -205,7 +205,10 @@ fn a_day_at_1000_fps_steps_through_the_pipeline_and_its_journal_round_trips() {
 
     // The take reads back: one compact record per triggered step.
     let take = TakeReader::open(std::path::Path::new(&status.take)).unwrap();
-    assert_eq!(take.manifest.schema_version, lightstage_schemas::SCHEMA_VERSION);
+    assert_eq!(
+        take.manifest.schema_version,
+        lightstage_schemas::SCHEMA_VERSION
+    );
     assert_eq!(take.manifest.frames_planned, 86_400_000);
     assert_eq!(take.manifest.frames_journaled, stretch);
     assert_eq!(take.manifest.state, TakeState::Aborted);
