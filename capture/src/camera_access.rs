@@ -113,23 +113,34 @@ impl CameraAccess {
     /// bootstrap reads and three feature reads, each within the driver's
     /// timeout) and compares them with the calibration.
     pub fn probe(&self, cam: &Camera) -> DeviceHealth {
-        let answer = self
-            .open(cam, 1)
-            .map_err(|e| match e {
-                // The health entry names the camera already.
-                CaptureError::Device { message, .. } => message,
-                other => other.to_string(),
-            })
-            .and_then(|mut runner| runner.probe())
-            .and_then(|found| check_geometry(cam, &found));
-        DeviceHealth::probed(
-            "camera",
-            cam.id,
-            &self.uri_of(cam),
-            answer,
-            lightstage_take::unix_now_ns(),
-        )
+        probe_opened(cam, &self.uri_of(cam), self.open(cam, 1))
     }
+}
+
+/// The health of `cam` (reached at `uri`) from an attempt to open it: its
+/// Width, Height and PixelFormat read and compared with the calibration.
+/// How the camera is opened is the caller's (this rig's reach, or a
+/// capture node's by URI).
+pub fn probe_opened(
+    cam: &Camera,
+    uri: &str,
+    opened: Result<Box<dyn CameraRunner>, CaptureError>,
+) -> DeviceHealth {
+    let answer = opened
+        .map_err(|e| match e {
+            // The health entry names the camera already.
+            CaptureError::Device { message, .. } => message,
+            other => other.to_string(),
+        })
+        .and_then(|mut runner| runner.probe())
+        .and_then(|found| check_geometry(cam, &found));
+    DeviceHealth::probed(
+        "camera",
+        cam.id,
+        uri,
+        answer,
+        lightstage_take::unix_now_ns(),
+    )
 }
 
 /// Keeps probes off the cameras a take holds, and a take from opening a

@@ -28,9 +28,9 @@ use lightstage_api::service::ServiceError;
 use lightstage_api::token::Token;
 use lightstage_api::{check_bearer, check_take_id};
 use lightstage_capture::camera_access::{
-    CameraGate, GateHold, probe_cameras as probe_cameras_with,
+    CameraGate, GateHold, probe_cameras as probe_cameras_with, probe_opened,
 };
-use lightstage_capture::cameras::check_geometry;
+use lightstage_capture::health::{PROBE_THREADS, PROBE_WAIT};
 use lightstage_capture::node_part::{AfterPart, PartControl, spawn_part};
 use lightstage_capture::rig::open_camera_by_uri;
 use lightstage_capture::{RunOptions, takes_root};
@@ -236,11 +236,6 @@ async fn arm(State(state): State<NodeState>, body: Bytes) -> Result<Response, Fa
     Ok(json(StatusCode::CREATED, &armed))
 }
 
-/// Probes run this many cameras at once.
-const PROBE_THREADS: usize = 8;
-/// The longest an arm waits for probes under way on its cameras.
-const PROBE_WAIT: Duration = Duration::from_secs(10);
-
 /// `POST /api/v1/node/cameras/probe`: each named camera's Width, Height
 /// and PixelFormat, compared with the entry given; a camera the running
 /// part holds is answered from the part's counters, not opened.
@@ -256,20 +251,7 @@ async fn probe_cameras(State(state): State<NodeState>, body: Bytes) -> Result<Re
     let reply = blocking(move || {
         let tallies = part_tallies(&state);
         let probe = |cam: &lightstage_schemas::Camera| {
-            let answer = open_camera_by_uri(cam, 1)
-                .map_err(|e| match e {
-                    lightstage_capture::CaptureError::Device { message, .. } => message,
-                    other => other.to_string(),
-                })
-                .and_then(|mut runner| runner.probe())
-                .and_then(|found| check_geometry(cam, &found));
-            DeviceHealth::probed(
-                "camera",
-                cam.id,
-                &cam.uri,
-                answer,
-                lightstage_take::unix_now_ns(),
-            )
+            probe_opened(cam, &cam.uri, open_camera_by_uri(cam, 1))
         };
         let held = |cam: &lightstage_schemas::Camera| busy_camera(cam, tallies.get(&cam.id));
         let cameras =
