@@ -10,8 +10,17 @@
 //! pushes out: a long take allocates nothing here per edge, which would
 //! otherwise interleave three-minute-lived blocks with the pipeline's
 //! short-lived ones and fragment the allocator's arenas (issue 18).
+//!
+//! A simulated controller records through a [`Recorder`], which never
+//! waits for the log's lock: 140 camera threads read the log at every
+//! edge, and on two cores one of them is often preempted while holding
+//! the lock. A controller blocked behind it missed its bus's 250 ms reply
+//! (issue 27). The recorder keeps what it could not record and records it
+//! at its next chance; readers of past edges first wait (bounded) for
+//! such records, so they see everything latched before they asked.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::sync::TryLockError;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
@@ -246,6 +255,106 @@ pub struct LatchedLog {
     /// Waiters for fewer than `expected_buses` buses: while there are any,
     /// every record wakes everyone.
     partial_waiters: AtomicUsize,
+    /// Records [`Recorder`]s hold because the lock was busy.
+    unrecorded: AtomicUsize,
+    /// Readers waiting for `unrecorded` to reach 0.
+    settle_waiters: AtomicUsize,
+}
+
+/// Longest a reader of past edges waits for records a [`Recorder`] still
+/// holds. A recorder records at its next loop (within a millisecond of
+/// the lock coming free), so this is only reached if one has stopped.
+pub const SETTLE_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// One bus's record, waiting for the log's lock.
+#[derive(Debug)]
+struct Pending {
+    trigger: u64,
+    channels: Vec<LatchedChannel>,
+    underruns: Vec<u8>,
+}
+
+/// How a latcher that must never block (a simulated controller's loop,
+/// which answers its bus in real time) records into a [`LatchedLog`]:
+/// records go in at once when the lock is free, else at the next
+/// [`Recorder::record`] or [`Recorder::flush`], in order.
+#[derive(Debug)]
+pub struct Recorder {
+    log: Arc<LatchedLog>,
+    bus: u16,
+    pending: VecDeque<Pending>,
+}
+
+impl Recorder {
+    pub fn new(log: Arc<LatchedLog>, bus: u16) -> Self {
+        Self {
+            log,
+            bus,
+            pending: VecDeque::new(),
+        }
+    }
+
+    pub fn log(&self) -> &Arc<LatchedLog> {
+        &self.log
+    }
+
+    /// Records (or keeps, if the lock is busy) what the bus latched at
+    /// edge `trigger`. Never waits for the lock.
+    pub fn record(&mut self, trigger: u64, channels: Vec<LatchedChannel>, underruns: Vec<u8>) {
+        self.log.unrecorded.fetch_add(1, Ordering::SeqCst);
+        self.pending.push_back(Pending {
+            trigger,
+            channels,
+            underruns,
+        });
+        self.flush();
+    }
+
+    /// Records what is kept, if the lock is free right now.
+    pub fn flush(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let mut t = match self.log.triggers.try_lock() {
+            Ok(t) => t,
+            Err(TryLockError::Poisoned(p)) => p.into_inner(),
+            Err(TryLockError::WouldBlock) => return,
+        };
+        let mut wake = false;
+        let recorded = self.pending.len();
+        for p in self.pending.drain(..) {
+            let underruns = p.underruns.into_iter().map(|a| (self.bus, a));
+            wake |= self.log.record_locked(
+                &mut t,
+                p.trigger,
+                Latcher::Bus(self.bus),
+                p.channels,
+                underruns,
+            );
+        }
+        self.log.unrecorded.fetch_sub(recorded, Ordering::SeqCst);
+        drop(t);
+        if wake || self.log.settle_waiters.load(Ordering::SeqCst) > 0 {
+            self.log.changed.notify_all();
+        }
+    }
+
+    /// Records not yet in the log.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        // What it still holds will never be recorded: readers must not
+        // wait for it.
+        let n = self.pending.len();
+        if n > 0 {
+            self.log.unrecorded.fetch_sub(n, Ordering::SeqCst);
+            self.log.changed.notify_all();
+        }
+    }
 }
 
 impl LatchedLog {
@@ -286,6 +395,20 @@ impl LatchedLog {
         underruns: impl IntoIterator<Item = (u16, u8)>,
     ) {
         let mut t = self.lock();
+        if self.record_locked(&mut t, trigger, bus, channels, underruns) {
+            self.changed.notify_all();
+        }
+    }
+
+    /// Records one latcher's edge; true if waiters should be woken.
+    fn record_locked(
+        &self,
+        t: &mut Edges,
+        trigger: u64,
+        bus: Latcher,
+        channels: impl IntoIterator<Item = LatchedChannel>,
+        underruns: impl IntoIterator<Item = (u16, u8)>,
+    ) -> bool {
         // The generator counts edges from each start, so a bus recording an
         // edge it has recorded before has begun a new pulse train: every
         // bus's record from that edge on belongs to the last one.
@@ -307,9 +430,7 @@ impl LatchedLog {
         let buses = entry.buses();
         t.trim();
         let expected = self.expected_buses.load(Ordering::Relaxed);
-        if expected == 0 || buses >= expected || self.partial_waiters.load(Ordering::Relaxed) > 0 {
-            self.changed.notify_all();
-        }
+        expected == 0 || buses >= expected || self.partial_waiters.load(Ordering::Relaxed) > 0
     }
 
     /// Buses that record every edge, 0 if not declared.
@@ -319,6 +440,52 @@ impl LatchedLog {
 
     fn lock(&self) -> std::sync::MutexGuard<'_, Edges> {
         self.triggers.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The lock, once every record a [`Recorder`] held when this was
+    /// called is in (at most [`SETTLE_TIMEOUT`]).
+    fn settled(&self) -> std::sync::MutexGuard<'_, Edges> {
+        let mut t = self.lock();
+        if self.unrecorded.load(Ordering::SeqCst) == 0 {
+            return t;
+        }
+        let deadline = Instant::now() + SETTLE_TIMEOUT;
+        // Counted under the lock: a recorder flushing after this sees it.
+        self.settle_waiters.fetch_add(1, Ordering::SeqCst);
+        while self.unrecorded.load(Ordering::SeqCst) > 0 {
+            let now = Instant::now();
+            if now >= deadline {
+                break;
+            }
+            t = self
+                .changed
+                .wait_timeout(t, deadline - now)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+        self.settle_waiters.fetch_sub(1, Ordering::SeqCst);
+        t
+    }
+
+    /// Holds the log's lock for `duration`, as a camera thread preempted
+    /// while reading the log does on a loaded host; `held` runs once the
+    /// lock is taken, `releasing` just before it is let go. For tests of
+    /// what must never wait for it.
+    pub fn hold_lock_for(&self, duration: Duration, held: impl FnOnce(), releasing: impl FnOnce()) {
+        let t = self.lock();
+        held();
+        let until = Instant::now() + duration;
+        // Not synchronisation: the point is to keep the lock this long.
+        while let Some(left) = until.checked_duration_since(Instant::now()) {
+            std::thread::sleep(left);
+        }
+        releasing();
+        drop(t);
+    }
+
+    /// Records [`Recorder`]s hold because the lock was busy.
+    pub fn unrecorded(&self) -> usize {
+        self.unrecorded.load(Ordering::SeqCst)
     }
 
     /// Declares how many buses (and DMX universes) record every edge.
@@ -339,12 +506,12 @@ impl LatchedLog {
 
     /// Edges dropped to keep within the capacity.
     pub fn dropped_edges(&self) -> u64 {
-        self.lock().dropped
+        self.settled().dropped
     }
 
     /// Every channel at edge `trigger` (lit or not), sorted by light.
     pub fn levels_at(&self, trigger: u64) -> Vec<LatchedChannel> {
-        let t = self.lock();
+        let t = self.settled();
         t.get(trigger)
             .map(|e| e.channels(false))
             .unwrap_or_default()
@@ -362,7 +529,7 @@ impl LatchedLog {
     /// The lit lights at edge `trigger` and their level codes, sorted by
     /// light (what [`Self::lit_at`] holds, without building a map).
     pub fn lit_codes_at(&self, trigger: u64) -> Vec<(u32, u16)> {
-        let t = self.lock();
+        let t = self.settled();
         t.get(trigger).map(lit_codes).unwrap_or_default()
     }
 
@@ -378,7 +545,7 @@ impl LatchedLog {
 
     /// Controllers `(bus, address)` that had nothing to latch at `trigger`.
     pub fn underruns_at(&self, trigger: u64) -> Vec<(u16, u8)> {
-        let t = self.lock();
+        let t = self.settled();
         t.get(trigger)
             .map(|e| e.underruns.clone())
             .unwrap_or_default()
@@ -386,15 +553,39 @@ impl LatchedLog {
 
     /// Edges at least one bus has recorded (of those kept).
     pub fn trigger_count(&self) -> usize {
-        self.lock().by_index.len()
+        self.settled().by_index.len()
     }
 
     /// Waits until `buses` buses have recorded edge `trigger`; false on timeout.
     pub fn wait_for(&self, trigger: u64, buses: usize, timeout: Duration) -> bool {
+        self.wait_edge(trigger, buses, timeout).is_some()
+    }
+
+    /// [`Self::wait_for`], then the edge's lit lights and level codes
+    /// ([`Self::lit_codes_at`]) under the same lock: one acquisition per
+    /// camera frame instead of two, on the lock every camera shares.
+    pub fn wait_lit_codes(
+        &self,
+        trigger: u64,
+        buses: usize,
+        timeout: Duration,
+    ) -> Option<Vec<(u32, u16)>> {
+        let t = self.wait_edge(trigger, buses, timeout)?;
+        t.get(trigger).map(lit_codes)
+    }
+
+    /// The lock, once `buses` buses have recorded edge `trigger`; `None`
+    /// on timeout.
+    fn wait_edge(
+        &self,
+        trigger: u64,
+        buses: usize,
+        timeout: Duration,
+    ) -> Option<std::sync::MutexGuard<'_, Edges>> {
         let deadline = Instant::now() + timeout;
         let mut t = self.lock();
         if t.get(trigger).is_some_and(|e| e.buses() >= buses) {
-            return true;
+            return Some(t);
         }
         // Counted under the lock, so a record sees it before it decides
         // whom to wake.
@@ -419,7 +610,7 @@ impl LatchedLog {
         if partial {
             self.partial_waiters.fetch_sub(1, Ordering::Relaxed);
         }
-        done
+        done.then_some(t)
     }
 }
 

@@ -26,7 +26,7 @@ use lightstage_drivers::led::protocol::{
 };
 use lightstage_schemas::DomeCalibration;
 
-use crate::latched::{LatchedChannel, LatchedLog};
+use crate::latched::{LatchedChannel, LatchedLog, Recorder};
 use crate::trigger::{TriggerEdge, TriggerLine};
 
 /// Faults of one controller.
@@ -285,7 +285,8 @@ struct Board {
     wire_clock: Instant,
     delayed: Vec<(Instant, Vec<u8>)>,
     counters: Arc<Counters>,
-    log: Arc<LatchedLog>,
+    /// Never waits for the log's lock: this loop answers the bus.
+    recorder: Recorder,
     trigger: Receiver<TriggerEdge>,
     control: Arc<Control>,
 }
@@ -322,6 +323,7 @@ impl Board {
                 return;
             }
             self.latch_triggers();
+            self.recorder.flush();
             self.send_due_replies();
             let timeout_ms = self
                 .delayed
@@ -572,8 +574,7 @@ impl Board {
                 .fetch_add(1, Ordering::Relaxed);
         }
         self.update_lit();
-        self.log
-            .record_bus(edge.index, self.bus, channels, underruns);
+        self.recorder.record(edge.index, channels, underruns);
     }
 }
 
@@ -641,7 +642,7 @@ impl LedBoard {
             wire_clock: Instant::now(),
             delayed: Vec::new(),
             counters: Arc::clone(&counters),
-            log,
+            recorder: Recorder::new(log, bus),
             trigger,
             control: Arc::clone(&control),
         };

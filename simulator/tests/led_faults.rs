@@ -215,6 +215,72 @@ fn unplugging_the_bus_is_a_disconnected_error() {
     );
 }
 
+/// On two cores with 140 camera threads reading the latched log, one of
+/// them is often preempted while it holds the log's lock. The controllers
+/// latched into the log from their bus loop, so they waited for that
+/// thread and missed their 250 ms replies (issue 27: `capture --sim
+/// --render --scale 1/16` failed with "controller 40 did not answer 0x05"
+/// while every board thread sat in the lock). They must latch and answer
+/// as hardware does; the log catches up once the lock is free.
+#[test]
+fn controllers_latch_and_answer_while_the_log_is_held() {
+    let line = TriggerLine::new();
+    let (b, log) = board(BoardConfig::default(), &line);
+    let mut bus = led_support::open(&b, BAUD);
+    // The simulated dome's budget, and no retry to hide a late reply.
+    bus.set_config(BusConfig {
+        reply_timeout_ms: 250,
+        retries: 0,
+    });
+    bus.arm().unwrap();
+    let lit = StepLevels::Sparse(vec![Entry {
+        address: 3,
+        channel: 0,
+        level: 2000,
+    }]);
+    bus.load(0, &[lit.clone(), lit.clone(), lit]).unwrap();
+    assert_eq!(bus.status(1).unwrap().loaded_until, 3);
+
+    let hold = Duration::from_secs(3);
+    let released = std::sync::atomic::AtomicBool::new(false);
+    let (held_tx, held_rx) = std::sync::mpsc::channel();
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            log.hold_lock_for(
+                hold,
+                || held_tx.send(()).unwrap(),
+                || released.store(true, std::sync::atomic::Ordering::SeqCst),
+            )
+        });
+        held_rx.recv().unwrap();
+        let start = Instant::now();
+        for index in 0..3u64 {
+            line.fire(TriggerEdge {
+                index,
+                device_time_ns: index * led_support::PERIOD_NS,
+            });
+            // Each controller latches the edge and says so at once.
+            for address in 1..=8 {
+                let deadline = Instant::now() + led_support::WAIT;
+                while bus.status(address).unwrap().steps_latched <= index as u32 {
+                    assert!(Instant::now() < deadline, "edge {index} never latched");
+                }
+            }
+        }
+        assert!(
+            !released.load(std::sync::atomic::Ordering::SeqCst),
+            "the controllers answered only after the log was let go ({:?})",
+            start.elapsed()
+        );
+        assert!(log.unrecorded() > 0, "the edges wait for the lock");
+    });
+    // Once free, the log has every edge, as latched.
+    assert_eq!(log.lit_at(2), BTreeMap::from([(3, 2000)]));
+    assert_eq!(log.unrecorded(), 0);
+    assert_eq!(log.trigger_count(), 3);
+    assert_eq!(bus.stats().timeouts, 0);
+}
+
 #[test]
 fn a_trigger_with_an_empty_ring_is_an_underrun_fault() {
     let line = TriggerLine::new();

@@ -236,9 +236,7 @@ impl RenderService {
     /// `None` if they did not all latch within the latch timeout.
     pub fn latched(&self, trigger: u64) -> Option<Vec<(u32, u16)>> {
         let timeout = Duration::from_millis(self.config.latch_timeout_ms);
-        self.log
-            .wait_for(trigger, self.buses, timeout)
-            .then(|| self.log.lit_codes_at(trigger))
+        self.log.wait_lit_codes(trigger, self.buses, timeout)
     }
 
     /// The sensor plane of camera `camera_id` under `lights` (light id,
