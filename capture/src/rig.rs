@@ -23,7 +23,7 @@ use super::CaptureError;
 use super::camera_access::{CameraAccess, Reach};
 use super::cameras::{CameraRunner, GigeRunner, U3vRunner, max_payload_bytes};
 use super::dmx::DmxOutputs;
-use lightstage_simulator::gige_camera::SimGigeConfig;
+use lightstage_simulator::gige_camera::{GigeBase, SimGigeConfig};
 
 /// Memory all camera pools of a take may hold together.
 pub const POOL_BUDGET_BYTES: u64 = 1 << 30;
@@ -457,9 +457,10 @@ impl Rig {
     }
 
     /// Exposes the simulated dome's cameras as GigE Vision devices on
-    /// loopback (127.0.1.N:3956, at the calibration's size) and captures
-    /// from them through the GigE driver instead of USB3 Vision.
-    pub fn use_sim_gige(&mut self) -> Result<(), CaptureError> {
+    /// loopback (camera `i` at `base + i + 1`, port 3956, at the
+    /// calibration's size) and captures from them through the GigE driver
+    /// instead of USB3 Vision.
+    pub fn use_sim_gige(&mut self, base: GigeBase) -> Result<(), CaptureError> {
         let Some(sim) = self.sim() else {
             return Err(CaptureError::Invalid {
                 field: "gige".into(),
@@ -478,7 +479,7 @@ impl Rig {
             template.pixel_format =
                 lightstage_drivers::camera::PixelFormat(c.pixel_format.pfnc_code());
         }
-        sim.expose_gige(&template)
+        sim.expose_gige_at(&template, base)
             .map_err(|e| CaptureError::Device {
                 device: "simulator".into(),
                 message: format!("exposing the cameras on loopback: {e}"),

@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
+use lightstage_simulator::gige_camera::GigeBase;
 use serde::Deserialize;
 use toml::Spanned;
 
@@ -131,6 +132,7 @@ struct FileSim {
     no_noise: Option<Spanned<bool>>,
     scale: Option<Spanned<f64>>,
     gige: Option<Spanned<bool>>,
+    gige_base: Option<Spanned<String>>,
     nodes: Option<Spanned<u32>>,
     node_data: Option<Spanned<PathBuf>>,
     faults: Option<Spanned<Vec<String>>>,
@@ -177,6 +179,7 @@ pub struct Flags {
     pub no_noise: bool,
     pub scale: Option<f64>,
     pub gige: bool,
+    pub gige_base: Option<GigeBase>,
     pub nodes: Option<u32>,
     pub node_data: Option<PathBuf>,
     pub sim_faults: Vec<String>,
@@ -191,6 +194,8 @@ pub struct SimSettings {
     pub no_noise: Setting<bool>,
     pub scale: Option<Setting<f64>>,
     pub gige: Setting<bool>,
+    /// Where the GigE cameras' loopback addresses start.
+    pub gige_base: Option<Setting<GigeBase>>,
     pub nodes: Option<Setting<u32>>,
     pub node_data: Option<Setting<PathBuf>>,
     pub faults: Setting<Vec<String>>,
@@ -653,6 +658,7 @@ impl ServePart {
             for (set, flag) in [
                 (flags.render, "--render"),
                 (flags.gige, "--gige"),
+                (flags.gige_base.is_some(), "--gige-base"),
                 (flags.scale.is_some(), "--scale"),
                 (!flags.sim_faults.is_empty(), "--sim-fault"),
                 (flags.nodes.is_some(), "--nodes"),
@@ -703,6 +709,15 @@ impl SimSettings {
         {
             return Err(layer.error(n, "simulator.nodes: expected 1 to 64"));
         }
+        let file_base = match &file.gige_base {
+            Some(b) => Some(Spanned::new(
+                b.span(),
+                b.get_ref()
+                    .parse::<GigeBase>()
+                    .map_err(|e| layer.error(b, format!("simulator.{e}")))?,
+            )),
+            None => None,
+        };
         let faults = if flags.sim_faults.is_empty() {
             or_default(pick(None, None, spanned(&file.faults, layer)), Vec::new())
         } else {
@@ -717,6 +732,7 @@ impl SimSettings {
             no_noise: switch(flags.no_noise, None, spanned(&file.no_noise, layer)),
             scale: pick(flags.scale, None, spanned(&file.scale, layer)),
             gige: switch(flags.gige, None, spanned(&file.gige, layer)),
+            gige_base: pick(flags.gige_base, None, spanned(&file_base, layer)),
             nodes: pick(flags.nodes, None, spanned(&file.nodes, layer)),
             node_data: pick(
                 flags.node_data.clone(),
@@ -869,6 +885,10 @@ impl Settings {
                 &s.no_noise.source,
             );
             add("simulator.gige", s.gige.value.to_string(), &s.gige.source);
+            if let Some(v) = &s.gige_base {
+                let text = format!("{:?}", v.value.base().to_string());
+                add("simulator.gige_base", text, &v.source);
+            }
             if let Some(v) = &s.scale {
                 add("simulator.scale", v.value.to_string(), &v.source);
             }
@@ -1080,6 +1100,10 @@ faults = [\"camera-drop=3:0.1\"]
             (
                 "[simulator]\nrender = true\n",
                 "c.toml line 1: [simulator] needs `sim = true`",
+            ),
+            (
+                "sim = true\n[simulator]\ngige = true\ngige_base = \"192.0.2.0\"\n",
+                "c.toml line 4: simulator.gige_base 192.0.2.0: the simulated cameras bind loopback only",
             ),
         ];
         for (text, want) in cases {

@@ -627,6 +627,92 @@ fn sim_serve_gige_cameras_stream_to_camera_grab() {
     assert_eq!(stats["completed"], 2, "{stats}");
 }
 
+/// Two simulators on one host (two test binaries, two checkouts) each
+/// take their own loopback range with `--gige-base` (issue 29).
+#[test]
+fn two_sim_serves_share_a_host_with_their_own_gige_base() {
+    let _gige = one_gige_dome();
+    let dir = tempfile::tempdir().unwrap();
+    let dome = dir.path().join("dome.json");
+    let made = lightstage(&[
+        "dome",
+        "sim",
+        "--lights",
+        "16",
+        "--cameras",
+        "2",
+        "--out",
+        dome.to_str().unwrap(),
+    ]);
+    assert!(made.status.success());
+    let dome = dome.to_str().unwrap();
+    let (_first, first) = serve(&["--gige", "--trigger-fps", "100", "--dome", dome]);
+    let (_second, second) = serve(&[
+        "--gige",
+        "--gige-base",
+        "127.0.7.100",
+        "--trigger-fps",
+        "100",
+        "--dome",
+        dome,
+    ]);
+    let cameras = |lines: &[String]| -> Vec<String> {
+        lines
+            .iter()
+            .filter(|l| l.starts_with("camera "))
+            .cloned()
+            .collect()
+    };
+    assert_eq!(
+        cameras(&first),
+        [
+            "camera 0 gige://127.0.1.1 external",
+            "camera 1 gige://127.0.1.2 external"
+        ]
+    );
+    assert_eq!(
+        cameras(&second),
+        [
+            "camera 0 gige://127.0.7.101 external",
+            "camera 1 gige://127.0.7.102 external"
+        ]
+    );
+    // Both stream at once, each from its own address.
+    for uri in ["gige://127.0.1.2", "gige://127.0.7.102"] {
+        let frames = dir.path().join(uri.replace("gige://", ""));
+        let out = lightstage(&[
+            "camera",
+            "grab",
+            uri,
+            "--frames",
+            "1",
+            "--out",
+            frames.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{uri}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // Off loopback is refused before anything binds.
+    let out = lightstage(&[
+        "sim",
+        "serve",
+        "--dome",
+        dome,
+        "--gige",
+        "--gige-base",
+        "192.0.2.0",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("gige_base 192.0.2.0") && err.contains("loopback"),
+        "{err}"
+    );
+}
+
 #[test]
 fn sim_serve_render_cameras_stream_rendered_frames_at_the_ci_scale() {
     let _gige = one_gige_dome();

@@ -304,7 +304,8 @@ fn node_process(data: &Path) -> (NodeChild, String) {
 /// ingested by a node at `url`.
 fn controller(specs: &[&str], url: &str, node_cameras: &[u32], data: &Path) -> DomeService {
     let mut rig = sim_rig(specs);
-    rig.use_sim_gige().unwrap();
+    rig.use_sim_gige(lightstage_simulator::gige_camera::GigeBase::DEFAULT)
+        .unwrap();
     let nodes = [(
         "node-a".to_string(),
         NodeAssignment {

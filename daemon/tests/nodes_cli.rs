@@ -706,7 +706,8 @@ fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
         dirs.iter().map(|d| node_process(d.path(), TOKEN)).collect();
     let dome = lightstage_schemas::DomeCalibration::simulated(&Default::default());
     let mut rig = Rig::open_sim(&dome, lightstage_simulator::render::CI_SCALE, 3_000_000).unwrap();
-    rig.use_sim_gige().unwrap();
+    rig.use_sim_gige(lightstage_simulator::gige_camera::GigeBase::DEFAULT)
+        .unwrap();
     let cameras: Vec<u32> = (0..8).collect();
     let dealt =
         lightstage_doctor::nodes_plan::assign_cameras(&rig.calibration, &cameras, 2).unwrap();

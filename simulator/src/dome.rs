@@ -25,7 +25,7 @@ use lightstage_drivers::dmx::{OutputUrl, Patch};
 
 use crate::dmx_fixture::DmxFixture;
 use crate::faults::{FaultScheduler, SimFault, SimFaults, TimedAction, camera_fault_seed};
-use crate::gige_camera::{CameraFaults, SimGigeCamera, SimGigeConfig};
+use crate::gige_camera::{CameraFaults, GigeBase, SimGigeCamera, SimGigeConfig};
 use crate::latched::LatchedLog;
 use crate::led_board::{BoardConfig, ControllerFaults, SimLedDome};
 use crate::render::{ImageSource, RenderConfig, RenderError, RenderService, RenderedCamera};
@@ -326,17 +326,24 @@ impl SimDome {
 
     /// Exposes every camera as a GigE Vision device on its own loopback
     /// address (127.0.1.1 onwards, port 3956), triggered by the camera line.
-    /// At most 254 cameras fit one /24.
     pub fn expose_gige(&mut self, template: &SimGigeConfig) -> std::io::Result<()> {
-        let count = u8::try_from(self.camera_ids.len())
-            .unwrap_or(u8::MAX)
-            .min(254);
-        let mut cameras = Vec::with_capacity(usize::from(count));
-        for (i, &id) in self.camera_ids.iter().take(usize::from(count)).enumerate() {
-            let base = SimGigeConfig::for_camera(i as u8);
+        self.expose_gige_at(template, GigeBase::DEFAULT)
+    }
+
+    /// [`SimDome::expose_gige`] with camera `i` at `base + i + 1`.
+    pub fn expose_gige_at(
+        &mut self,
+        template: &SimGigeConfig,
+        base: GigeBase,
+    ) -> std::io::Result<()> {
+        let base = GigeBase::new(base.base(), self.camera_ids.len())
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+        let mut cameras = Vec::with_capacity(self.camera_ids.len());
+        for (i, &id) in self.camera_ids.iter().enumerate() {
+            let at = SimGigeConfig::for_camera_at(base, i);
             let mut config = SimGigeConfig {
-                address: base.address,
-                serial: base.serial,
+                address: at.address,
+                serial: at.serial,
                 ..template.clone()
             };
             if let Some((source, (w, h), format)) = self.rendered(id) {
@@ -578,6 +585,26 @@ mod tests {
         assert_eq!(cams[0].uri, "gige://127.0.1.1");
         assert_eq!(cams[1].uri, "gige://127.0.1.2");
         assert!(cams.iter().all(|c| c.reach == Reach::External));
+    }
+
+    #[test]
+    fn a_gige_base_runs_across_octets_and_stays_on_loopback() {
+        use crate::gige_camera::GigeBaseError;
+        use std::net::Ipv4Addr;
+        let base = GigeBase::new(Ipv4Addr::new(127, 0, 2, 200), 140).unwrap();
+        assert_eq!(base.address(0), Ipv4Addr::new(127, 0, 2, 201));
+        assert_eq!(base.address(139), Ipv4Addr::new(127, 0, 3, 84));
+        assert_eq!(
+            GigeBase::new(Ipv4Addr::new(10, 0, 0, 0), 1),
+            Err(GigeBaseError::NotLoopback {
+                base: Ipv4Addr::new(10, 0, 0, 0)
+            })
+        );
+        let near_end = Ipv4Addr::new(127, 255, 255, 200);
+        let err = GigeBase::new(near_end, 140).unwrap_err();
+        assert!(err.to_string().contains("140 cameras"), "{err}");
+        assert!("127.0.9.0".parse::<GigeBase>().is_ok());
+        assert!("localhost".parse::<GigeBase>().is_err());
     }
 
     #[test]

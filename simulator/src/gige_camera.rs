@@ -124,11 +124,78 @@ pub struct SimGigeConfig {
 impl SimGigeConfig {
     /// Camera `index` (0-based) of the dome at 127.0.1.(index + 1).
     pub fn for_camera(index: u8) -> SimGigeConfig {
+        SimGigeConfig::for_camera_at(GigeBase::DEFAULT, usize::from(index))
+    }
+
+    /// Camera `index` (0-based) of a dome whose cameras start after `base`.
+    pub fn for_camera_at(base: GigeBase, index: usize) -> SimGigeConfig {
         SimGigeConfig {
-            address: Ipv4Addr::new(127, 0, 1, index.saturating_add(1)),
+            address: base.address(index),
             serial: format!("SIMGIGE{index:03}"),
             ..SimGigeConfig::default()
         }
+    }
+}
+
+/// Where a simulated dome's GigE cameras live: camera `i` at `base + i + 1`
+/// on loopback, so two simulators on one host (two test binaries, two
+/// checkouts) can each have their own range.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GigeBase(Ipv4Addr);
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum GigeBaseError {
+    #[error("gige_base {base}: the simulated cameras bind loopback only (127.0.0.0/8)")]
+    NotLoopback { base: Ipv4Addr },
+    #[error(
+        "gige_base {base}: {cameras} cameras from there run past 127.255.255.254, the last loopback address"
+    )]
+    Overflow { base: Ipv4Addr, cameras: usize },
+}
+
+impl GigeBase {
+    /// Cameras at 127.0.1.1 onwards.
+    pub const DEFAULT: GigeBase = GigeBase(Ipv4Addr::new(127, 0, 1, 0));
+
+    /// `base`, checked to hold `cameras` loopback addresses after it.
+    pub fn new(base: Ipv4Addr, cameras: usize) -> Result<Self, GigeBaseError> {
+        if base.octets()[0] != 127 {
+            return Err(GigeBaseError::NotLoopback { base });
+        }
+        let last = u64::from(u32::from(base)) + cameras as u64;
+        if last > u64::from(u32::from(Ipv4Addr::new(127, 255, 255, 254))) {
+            return Err(GigeBaseError::Overflow { base, cameras });
+        }
+        Ok(GigeBase(base))
+    }
+
+    pub fn base(&self) -> Ipv4Addr {
+        self.0
+    }
+
+    /// Camera `index`'s address (saturating at the last loopback address;
+    /// [`GigeBase::new`] checks the range a dome needs).
+    pub fn address(&self, index: usize) -> Ipv4Addr {
+        let last = u32::from(Ipv4Addr::new(127, 255, 255, 254));
+        let offset = u32::try_from(index).unwrap_or(u32::MAX).saturating_add(1);
+        Ipv4Addr::from(u32::from(self.0).saturating_add(offset).min(last))
+    }
+}
+
+impl Default for GigeBase {
+    fn default() -> Self {
+        GigeBase::DEFAULT
+    }
+}
+
+impl std::str::FromStr for GigeBase {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let base: Ipv4Addr = s
+            .parse()
+            .map_err(|_| format!("gige_base `{s}` is not an IPv4 address"))?;
+        // The dome's size is checked when its cameras are exposed.
+        GigeBase::new(base, 0).map_err(|e| e.to_string())
     }
 }
 

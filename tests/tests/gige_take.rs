@@ -18,7 +18,8 @@ fn a_take_over_gige_has_every_frame_where_its_step_says() {
         ..SimDomeSpec::default()
     });
     let mut rig = Rig::open_sim(&dome, CI_SCALE, 3_000_000).unwrap();
-    rig.use_sim_gige().expect("the cameras go on loopback");
+    rig.use_sim_gige(lightstage_simulator::gige_camera::GigeBase::DEFAULT)
+        .expect("the cameras go on loopback");
     let data = tempfile::tempdir().unwrap();
     let config = session(PatternKind::Group, 5, 3.0, None);
     let planned = plan_take(&rig.calibration, config.clone(), data.path()).unwrap();

@@ -43,6 +43,10 @@ pub(crate) struct CaptureArgs {
     /// (127.0.1.N) through the GigE driver instead of USB3 Vision.
     #[arg(long, requires = "sim")]
     gige: bool,
+    /// With --gige: camera `i` binds this address plus `i + 1` (default
+    /// 127.0.1.0, i.e. 127.0.1.1 onwards), so two simulators can share a host.
+    #[arg(long, value_name = "ADDR", requires = "gige")]
+    gige_base: Option<lightstage_simulator::gige_camera::GigeBase>,
     /// The software-timed fallback: the host's frame clock fires each frame,
     /// sets its LED levels and software-triggers the cameras (no sync
     /// generator). Late frames are counted.
@@ -171,7 +175,8 @@ pub(crate) fn run(args: &CaptureArgs) -> anyhow::Result<()> {
         Rig::open_hardware(&dome, path.display().to_string()).context("--dome")?
     };
     if args.gige {
-        rig.use_sim_gige().context("--gige")?;
+        rig.use_sim_gige(args.gige_base.unwrap_or_default())
+            .context("--gige")?;
     }
     // The bucket is checked before anything is captured.
     let uploader = args.offload.uploader()?;

@@ -49,6 +49,10 @@ pub(crate) struct ServeArgs {
     /// With --sim: reach the cameras as GigE Vision devices on loopback.
     #[arg(long)]
     gige: bool,
+    /// With --gige: camera `i` binds this address plus `i + 1` (default
+    /// 127.0.1.0, i.e. 127.0.1.1 onwards), so two simulators can share a host.
+    #[arg(long, value_name = "ADDR")]
+    gige_base: Option<lightstage_simulator::gige_camera::GigeBase>,
     /// With --sim --gige: start N capture nodes (`lightstage node serve`
     /// processes on loopback ports) sharing the cameras; the daemon is
     /// their controller for every take. They stop when it does.
@@ -125,6 +129,7 @@ impl ServeArgs {
             no_noise: self.no_noise,
             scale: self.scale,
             gige: self.gige,
+            gige_base: self.gige_base,
             nodes: self.nodes,
             node_data: self.node_data.clone(),
             sim_faults: self.sim_fault.clone(),
@@ -205,7 +210,10 @@ fn open_rig(s: &Settings) -> anyhow::Result<Rig> {
     )
     .context("--sim")?;
     if sim.gige.value {
-        rig.use_sim_gige().context("--gige")?;
+        let base = sim.gige_base.as_ref().map(|b| b.value).unwrap_or_default();
+        rig.use_sim_gige(base).context("--gige")?;
+    } else if let Some(b) = &sim.gige_base {
+        anyhow::bail!("gige_base ({}) needs --gige", b.source);
     }
     Ok(rig)
 }

@@ -12,7 +12,7 @@ use lightstage_drivers::sync::{
     DriverOptions, HostClock, MonotonicClock, SyncConfig, SyncGenerator,
 };
 use lightstage_simulator::dome::{Reach, SimDome};
-use lightstage_simulator::gige_camera::SimGigeConfig;
+use lightstage_simulator::gige_camera::{GigeBase, SimGigeConfig};
 use lightstage_simulator::render::RenderConfig;
 
 use super::args::{parse_positive, parse_seconds, parse_sim_fault};
@@ -52,6 +52,10 @@ pub(crate) enum SimCommand {
         /// and list its `gige://` URI.
         #[arg(long)]
         gige: bool,
+        /// With --gige: camera `i` binds this address plus `i + 1` (default
+        /// 127.0.1.0), so two simulators can share a host.
+        #[arg(long, value_name = "ADDR", requires = "gige")]
+        gige_base: Option<GigeBase>,
         /// Cameras stream the rendered image of what the LEDs latched, at
         /// the CI scale (42x64), instead of test images.
         #[arg(long)]
@@ -75,6 +79,7 @@ pub(crate) fn run(command: SimCommand) -> anyhow::Result<()> {
             trigger_fps,
             seconds,
             gige,
+            gige_base,
             render,
             sim_fault,
         } => serve(&ServeArgs {
@@ -82,7 +87,7 @@ pub(crate) fn run(command: SimCommand) -> anyhow::Result<()> {
             baud,
             trigger_fps,
             seconds,
-            gige,
+            gige: gige.then(|| gige_base.unwrap_or_default()),
             render,
             faults: lightstage_simulator::faults::SimFaults::new(sim_fault),
         }),
@@ -104,7 +109,8 @@ struct ServeArgs<'a> {
     pub baud: u32,
     pub trigger_fps: Option<f64>,
     pub seconds: Option<f64>,
-    pub gige: bool,
+    /// Where the GigE cameras start, with --gige.
+    pub gige: Option<GigeBase>,
     pub render: bool,
     pub faults: lightstage_simulator::faults::SimFaults,
 }
@@ -120,9 +126,14 @@ fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
         SimDome::start_with_faults(&dome, args.baud, &args.faults)
             .context("starting the simulated dome")?
     };
-    if args.gige {
-        sim.expose_gige(&SimGigeConfig::default())
-            .context("--gige: binding 127.0.1.N:3956 for each camera")?;
+    if let Some(base) = args.gige {
+        sim.expose_gige_at(&SimGigeConfig::default(), base)
+            .with_context(|| {
+                format!(
+                    "--gige: binding {base}+N:3956 for each camera",
+                    base = base.base()
+                )
+            })?;
     }
     let mut out = std::io::stdout().lock();
     for d in sim.devices() {
