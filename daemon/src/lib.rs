@@ -10,6 +10,7 @@
 
 pub mod log;
 pub mod node;
+pub mod notify;
 pub mod serve_cmd;
 pub mod service;
 pub mod settings;

@@ -135,9 +135,13 @@ pub async fn run_with(
     config.previews_per_s = limits.previews_per_s;
     config.sse_keep_alive_ms = limits.sse_keep_alive_ms;
     let router = lightstage_api::router(service, config);
+    // The listener is bound: connections queue until serve() takes them.
+    let notifier = crate::notify::Notifier::from_env();
+    notifier.ready(&format!("listening on {addr}"));
     lightstage_api::serve(listener, router, shutdown)
         .await
         .map_err(ServeError::Serve)?;
+    notifier.stopping();
     log::info(SOURCE, "API stopped");
     Ok(())
 }

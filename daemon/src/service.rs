@@ -203,20 +203,38 @@ impl DomeService {
     /// the refresher. Without a call, devices are probed only before each
     /// session.
     pub fn set_health_refresh(&self, every: Option<Duration>) {
+        self.set_supervision(every.map(|probe_every| Supervision {
+            probe_every,
+            tick: None,
+        }));
+    }
+
+    /// The service's supervision loop: [`Self::set_health_refresh`]'s
+    /// probes, and a `tick` hook it calls itself at least every
+    /// `tick.every`, while idle and during takes (the systemd watchdog's
+    /// ping: if this loop wedges, the pings stop). `None` stops it.
+    pub fn set_supervision(&self, supervision: Option<Supervision>) {
         let mut slot = lock(&self.inner.refresher);
         // Dropping the old sender ends the old thread at its next wake.
         *slot = None;
-        let Some(every) = every else { return };
+        let Some(supervision) = supervision else {
+            return;
+        };
         refresh_round(&self.inner);
         let (tx, rx) = std::sync::mpsc::channel::<()>();
         let weak = Arc::downgrade(&self.inner);
         let spawned = std::thread::Builder::new()
-            .name("health".into())
-            .spawn(move || refresh_loop(&weak, &rx, every));
+            .name("supervision".into())
+            .spawn(move || supervision_loop(&weak, &rx, &supervision));
         match spawned {
             Ok(_) => *slot = Some(tx),
-            Err(e) => eprintln!("lightstage: health refresher not started: {e}"),
+            Err(e) => eprintln!("lightstage: supervision loop not started: {e}"),
         }
+    }
+
+    /// One line on the devices and the take, for systemd's `STATUS=`.
+    pub fn status_line(&self) -> String {
+        status_line(&self.inner)
     }
 
     /// Calls `hook` after every take this service runs from now on.
@@ -862,21 +880,76 @@ fn device_error(d: &DeviceHealth) -> ServiceError {
     }
 }
 
-/// Probes every device each `every` while idle, until `stop`'s sender is
-/// dropped or the service is.
-fn refresh_loop(
+/// What the supervision loop calls on each tick.
+pub type Tick = Arc<dyn Fn(&DomeService) + Send + Sync>;
+
+/// What the supervision loop does besides probing.
+#[derive(Clone)]
+pub struct Supervision {
+    /// Probe every device this often while idle.
+    pub probe_every: Duration,
+    /// Called at least this often, idle or not, from the loop's thread.
+    pub tick: Option<(Duration, Tick)>,
+}
+
+impl std::fmt::Debug for Supervision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Supervision")
+            .field("probe_every", &self.probe_every)
+            .field("tick_every", &self.tick.as_ref().map(|(every, _)| *every))
+            .finish()
+    }
+}
+
+/// Probes every device each `probe_every` while idle and ticks each
+/// `tick.0`, until `stop`'s sender is dropped or the service is.
+fn supervision_loop(
     inner: &std::sync::Weak<Inner>,
     stop: &std::sync::mpsc::Receiver<()>,
-    every: Duration,
+    supervision: &Supervision,
 ) {
+    let tick_every = supervision.tick.as_ref().map(|(every, _)| *every);
+    let wake_every = tick_every.map_or(supervision.probe_every, |t| t.min(supervision.probe_every));
+    let mut next_probe = std::time::Instant::now() + supervision.probe_every;
     loop {
-        match stop.recv_timeout(every) {
+        if let Some((_, tick)) = &supervision.tick {
+            let Some(inner) = inner.upgrade() else { return };
+            tick(&DomeService { inner });
+        }
+        match stop.recv_timeout(wake_every) {
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             _ => return,
         }
-        let Some(inner) = inner.upgrade() else { return };
-        refresh_round(&inner);
+        if std::time::Instant::now() >= next_probe {
+            let Some(inner) = inner.upgrade() else { return };
+            refresh_round(&inner);
+            next_probe = std::time::Instant::now() + supervision.probe_every;
+        }
     }
+}
+
+fn status_line(inner: &Inner) -> String {
+    let devices = inner.health.kept();
+    let ok = devices.iter().filter(|d| d.ok).count();
+    let take = lock(&inner.active).as_ref().map_or_else(
+        || "idle".to_string(),
+        |a| format!("capturing {}", a.take_id),
+    );
+    let mut line = format!("{take}; {ok} of {} devices ok", devices.len());
+    let bad: Vec<String> = devices
+        .iter()
+        .filter(|d| !d.ok)
+        .map(|d| d.name())
+        .take(3)
+        .collect();
+    if !bad.is_empty() {
+        line.push_str(&format!(" (not ok: {}", bad.join(", ")));
+        if devices.len() - ok > bad.len() {
+            line.push_str(", ...");
+        }
+        line.push(')');
+    }
+    line
 }
 
 /// One probe of every device, unless a take runs (it holds them).

@@ -187,3 +187,132 @@ fn unknown_and_misplaced_keys_are_refused_naming_the_key_and_line() {
         "{err}"
     );
 }
+
+/// Under systemd (`Type=notify`, `WatchdogSec=`), `serve` says `READY=1`
+/// once its API listens, keeps `STATUS=` current, and its supervision
+/// loop itself sends `WATCHDOG=1` at least every half `WatchdogSec`; when
+/// that loop wedges (a test-only fault), the pings stop (issue 29).
+#[test]
+fn serve_notifies_systemd_ready_then_watchdog_until_its_loop_wedges() {
+    use std::os::unix::net::UnixDatagram;
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    let socket_path = dir.path().join("notify");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    let watchdog = Duration::from_secs(2);
+    let data = dir.path().join("data");
+    let mut child = lightstage()
+        .args(["serve", "--sim", "--bind", "127.0.0.1:0", "--data"])
+        .arg(&data)
+        .args(["--wedge-supervision-after", "5"])
+        .env("NOTIFY_SOCKET", &socket_path)
+        .env("WATCHDOG_USEC", watchdog.as_micros().to_string())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let log = std::thread::spawn(move || {
+        BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+            .collect::<Vec<_>>()
+    });
+    let mut buf = [0u8; 4096];
+    let mut next = |timeout: Duration| -> Option<(Instant, String)> {
+        socket.set_read_timeout(Some(timeout)).unwrap();
+        let n = socket.recv(&mut buf).ok()?;
+        Some((
+            Instant::now(),
+            String::from_utf8_lossy(&buf[..n]).into_owned(),
+        ))
+    };
+    // Everything before READY=1 (the first pings) is allowed; READY names
+    // the address, which answers at once.
+    let ready = loop {
+        let (_, m) = next(Duration::from_secs(60)).expect("READY=1 within a minute");
+        if m.starts_with("READY=1") {
+            break m;
+        }
+    };
+    let addr = ready
+        .split("listening on ")
+        .nth(1)
+        .and_then(|a| a.split_whitespace().next())
+        .expect("READY's status names the address")
+        .to_owned();
+    let token = std::fs::read_to_string(data.join("token")).unwrap();
+    let health = ureq::get(&format!("http://{addr}/api/v1/health"))
+        .header("Authorization", &format!("Bearer {}", token.trim()))
+        .call()
+        .expect("the API answers once READY=1 is sent");
+    assert_eq!(health.status().as_u16(), 200);
+    // Pings until the wedge, never further apart than half WatchdogSec
+    // plus the scheduler's slack (systemd acts only past WatchdogSec).
+    let mut pings = Vec::new();
+    let mut statuses = Vec::new();
+    let give_up = Instant::now() + Duration::from_secs(60);
+    while let Some((at, m)) = next(watchdog * 2) {
+        assert!(at < give_up, "the pings never stopped");
+        if m == "WATCHDOG=1" {
+            pings.push(at);
+        } else if let Some(s) = m.strip_prefix("STATUS=") {
+            statuses.push(s.to_owned());
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let log = log.join().unwrap();
+    assert!(pings.len() >= 3, "{} pings: {log:?}", pings.len());
+    let widest = pings.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    assert!(widest < watchdog, "pings {widest:?} apart");
+    assert!(
+        statuses.iter().any(|s| s.contains("devices ok")),
+        "{statuses:?}"
+    );
+    // The loop wedged: the last ping came, then none for twice WatchdogSec.
+    assert!(
+        log.iter().any(|l| l.contains("wedged on purpose")),
+        "{log:?}"
+    );
+}
+
+/// `node serve` under systemd: `READY=1` once it listens, then pings with
+/// its status from its own thread.
+#[test]
+fn node_serve_notifies_ready_then_pings() {
+    use std::os::unix::net::UnixDatagram;
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    let socket_path = dir.path().join("notify");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
+    let mut child = lightstage()
+        .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
+        .arg(dir.path().join("data"))
+        .env("NOTIFY_SOCKET", &socket_path)
+        .env("WATCHDOG_USEC", "1000000")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut buf = [0u8; 1024];
+    let mut messages = Vec::new();
+    while messages.len() < 4 {
+        let Ok(n) = socket.recv(&mut buf) else { break };
+        messages.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(
+        messages[0].starts_with("READY=1\nSTATUS=listening on 127.0.0.1:"),
+        "{messages:?}"
+    );
+    assert!(messages.contains(&"WATCHDOG=1".to_string()), "{messages:?}");
+    assert!(
+        messages.contains(&"STATUS=idle".to_string()),
+        "{messages:?}"
+    );
+}

@@ -78,6 +78,14 @@ verify=$(MANPATH=$root/usr/share/man systemd-analyze verify --root="$root" \
     lightstage.service lightstage-node@a.service 2>&1) || fail "systemd-analyze verify: $verify"
 [ -z "$verify" ] || fail "systemd-analyze verify warned: $verify"
 echo "ok: systemd-analyze verify lightstage.service lightstage-node@a.service"
+# Both daemons speak sd_notify: a unit left Type=simple would never see
+# READY=1, and without WatchdogSec a wedged supervision loop stays up.
+for unit in lightstage.service lightstage-node@.service; do
+    for line in Type=notify NotifyAccess=main WatchdogSec=30s Restart=on-failure; do
+        grep -qx "$line" "$units/$unit" || fail "$unit lacks $line"
+    done
+done
+echo "ok: both units are Type=notify with a 30 s watchdog"
 
 # The installed binary runs from the root.
 bin=$root/usr/bin/lightstage

@@ -1,4 +1,6 @@
 //! `lightstage node serve`: a capture node (`docs/protocols/node-api.md`).
+use std::sync::Arc;
+
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use lightstage_daemon::log;
@@ -106,9 +108,13 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
             SOURCE,
             format!("listening on {addr} (http://{addr}/api/v1/node)"),
         );
+        let notifier = Arc::new(lightstage_daemon::notify::Notifier::from_env());
+        notifier.ready(&format!("listening on {addr}"));
+        supervise(&notifier, state.clone());
         lightstage_api::serve(listener, router(state), stop_signal())
             .await
             .context("the node's HTTP server")?;
+        notifier.stopping();
         // What ingest cost this process, for the controller-and-node bench.
         let usage = nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF);
         match usage {
@@ -131,3 +137,30 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
 
 /// A node's name on its log lines.
 const SOURCE: &str = "lightstage node";
+
+/// Under systemd: `WATCHDOG=1` and `STATUS=` from a thread of the node's
+/// own, each after taking the node's state lock (`NodeState::status_line`),
+/// so a node whose state is wedged stops pinging and is restarted.
+fn supervise(notifier: &Arc<lightstage_daemon::notify::Notifier>, state: NodeState) {
+    if !notifier.enabled() {
+        return;
+    }
+    let every = notifier
+        .watchdog_interval()
+        .unwrap_or(std::time::Duration::from_secs(10));
+    let notifier = Arc::clone(notifier);
+    let spawned = std::thread::Builder::new()
+        .name("node-supervision".into())
+        .spawn(move || {
+            loop {
+                let status = state.status_line();
+                notifier.watchdog();
+                notifier.status(&status);
+                // Paces the pings; nothing waits on this.
+                std::thread::sleep(every);
+            }
+        });
+    if let Err(e) = spawned {
+        log::warn(SOURCE, format!("the watchdog thread did not start: {e}"));
+    }
+}

@@ -61,6 +61,10 @@ pub(crate) struct ServeArgs {
     /// Where the --nodes processes keep their parts (default: `<data>/nodes`).
     #[arg(long)]
     node_data: Option<PathBuf>,
+    /// Test-only fault: the supervision loop blocks for good this many
+    /// seconds after start, so systemd's watchdog pings stop.
+    #[arg(long, hide = true, value_name = "SECONDS")]
+    wedge_supervision_after: Option<f64>,
 }
 
 /// The settings `serve` and `node serve` share (docs/config.md).
@@ -290,7 +294,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         DomeService::with_options(rig, &data, options).context("--data")?;
     // Health answers from these probes; a session probes its own devices
     // again before it is created.
-    service.set_health_refresh(Some(HEALTH_REFRESH));
+    service.set_supervision(Some(supervision(args.wedge_supervision_after)));
     for id in interrupted {
         log::info(
             SOURCE,
@@ -330,3 +334,36 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
 
 /// The daemon's name on its log lines.
 const SOURCE: &str = "lightstage";
+
+/// How often `STATUS=` is refreshed when systemd set no watchdog.
+const STATUS_EVERY: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// The supervision loop: device probes, and under systemd `WATCHDOG=1`
+/// and `STATUS=` from the loop's own thread, so a wedged loop stops the
+/// pings and systemd restarts the service (`WatchdogSec=` in the unit).
+fn supervision(wedge_after: Option<f64>) -> lightstage_daemon::service::Supervision {
+    let notifier = Arc::new(lightstage_daemon::notify::Notifier::from_env());
+    let every = notifier.watchdog_interval().unwrap_or(STATUS_EVERY);
+    let started = std::time::Instant::now();
+    let tick = move |service: &lightstage_daemon::service::DomeService| {
+        if wedge_after.is_some_and(|s| started.elapsed().as_secs_f64() >= s) {
+            // The test-only fault: this thread stops for good, as a loop
+            // stuck on a lock would.
+            log::warn(
+                SOURCE,
+                "supervision loop wedged on purpose (--wedge-supervision-after)",
+            );
+            loop {
+                std::thread::park();
+            }
+        }
+        notifier.watchdog();
+        if notifier.enabled() {
+            notifier.status(&service.status_line());
+        }
+    };
+    lightstage_daemon::service::Supervision {
+        probe_every: HEALTH_REFRESH,
+        tick: Some((every, Arc::new(tick))),
+    }
+}

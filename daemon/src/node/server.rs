@@ -109,6 +109,18 @@ impl NodeState {
         Ok((state, interrupted))
     }
 
+    /// One line for systemd's `STATUS=`: the part running, if any. It
+    /// takes the lock every handler takes, so a watchdog ping sent after
+    /// it proves the node's state is not wedged.
+    pub fn status_line(&self) -> String {
+        match lock(&self.active).as_ref() {
+            Some(a) if a.thread.is_some() => {
+                format!("capturing part {} ({} cameras)", a.take_id, a.cameras.len())
+            }
+            _ => "idle".into(),
+        }
+    }
+
     /// Every part that ends is queued on `offload` (its own thread), so a
     /// part's upload runs while the next part captures.
     pub fn with_offload(mut self, offload: Arc<Offloader>) -> Self {
