@@ -56,6 +56,9 @@ fn check_fault_devices(
     Ok(())
 }
 
+/// Actions of the fault schedulers, each with its time.
+type Timed = Vec<(Duration, TimedAction)>;
+
 /// URI of the simulated sync generator.
 pub const SYNC_URI: &str = "sim://dome/sync";
 
@@ -66,6 +69,8 @@ pub enum SimDomeError {
     UnknownDevice { uri: String, known: String },
     #[error("`{uri}` is already opened by another driver")]
     Taken { uri: String },
+    #[error("`{uri}` is not connected (its cable is pulled)")]
+    Unplugged { uri: String },
 }
 
 /// Why a simulated dome did not start.
@@ -124,6 +129,8 @@ pub struct SimDome {
     /// Register reads every camera of the dome answered.
     camera_register_reads: Arc<AtomicU64>,
     _fault_scheduler: Option<FaultScheduler>,
+    /// The faults timed from the dome's start (`@start+T`).
+    _start_scheduler: Option<FaultScheduler>,
 }
 
 impl SimDome {
@@ -203,16 +210,25 @@ impl SimDome {
             camera_sizes: BTreeMap::new(),
             camera_register_reads: Arc::new(AtomicU64::new(0)),
             _fault_scheduler: None,
+            _start_scheduler: None,
         };
-        let timed = sim.set_up_faults(faults);
+        let (timed, from_start) = sim.set_up_faults(faults);
         if !timed.is_empty() {
             sim._fault_scheduler = Some(FaultScheduler::start(sim.camera_line.subscribe(), timed)?);
+        }
+        if !from_start.is_empty() {
+            // It follows the camera line only to end with the dome.
+            sim._start_scheduler = Some(FaultScheduler::start_now(
+                sim.camera_line.subscribe(),
+                from_start,
+            )?);
         }
         Ok(sim)
     }
 
-    /// Camera faults into `camera_faults`; the actions that wait for a time.
-    fn set_up_faults(&mut self, faults: &SimFaults) -> Vec<(Duration, TimedAction)> {
+    /// Camera faults into `camera_faults`; the actions that wait for a
+    /// time after the first trigger, and those timed from the start.
+    fn set_up_faults(&mut self, faults: &SimFaults) -> (Timed, Timed) {
         for (camera, (drop_rate, ignore_trigger_rate)) in faults.camera_rates() {
             let f = self.camera_faults.entry(camera).or_default();
             f.drop_rate = drop_rate;
@@ -227,6 +243,7 @@ impl SimDome {
         }
         self.camera_sizes = faults.camera_sizes();
         let mut timed = Vec::new();
+        let mut from_start = Vec::new();
         for fault in &faults.specs {
             match fault {
                 SimFault::CameraSilent { camera, after } => {
@@ -251,10 +268,16 @@ impl SimDome {
                 SimFault::SyncStall { after } => {
                     timed.push((*after, TimedAction::Stall(self.sync.clone())));
                 }
+                SimFault::SyncUnplug { at } => {
+                    from_start.push((*at, TimedAction::SyncUnplug(self.sync.clone())));
+                }
+                SimFault::SyncReplug { at } => {
+                    from_start.push((*at, TimedAction::SyncReplug(self.sync.clone())));
+                }
                 _ => {}
             }
         }
-        timed
+        (timed, from_start)
     }
 
     /// Whether a `--sim-fault` names a camera.
@@ -442,7 +465,8 @@ impl SimDome {
     }
 
     /// The sync generator's HID transport for `uri` (`sim://dome/sync`), for
-    /// the production driver. It can be opened once, as there is one cable.
+    /// the production driver. One transport is open at a time, as there is
+    /// one cable; after an unplug and replug the device opens again.
     pub fn open_sync(&mut self, uri: &DeviceUri) -> Result<SimSyncTransport, SimDomeError> {
         let text = uri.to_string();
         if text != SYNC_URI {
@@ -451,9 +475,16 @@ impl SimDome {
                 known: format!("{SYNC_URI}, sim://dome/camera/N"),
             });
         }
-        self.sync_transport
-            .take()
-            .ok_or(SimDomeError::Taken { uri: text })
+        // The handle made with the device, unless it was unplugged since.
+        if let Some(first) = self.sync_transport.take()
+            && first.is_connected()
+        {
+            return Ok(first);
+        }
+        if !self.sync.is_plugged() {
+            return Err(SimDomeError::Unplugged { uri: text });
+        }
+        self.sync.open().ok_or(SimDomeError::Taken { uri: text })
     }
 
     /// Every device, LED buses first, with its URI.
@@ -635,7 +666,7 @@ mod tests {
     }
 
     #[test]
-    fn the_sync_generator_opens_once_by_its_uri() {
+    fn the_sync_generator_opens_by_its_uri_one_handle_at_a_time() {
         let dome = DomeCalibration::simulated(&SimDomeSpec {
             lights: 16,
             cameras: 0,
@@ -643,11 +674,14 @@ mod tests {
         });
         let mut sim = SimDome::start(&dome, 3_000_000).unwrap();
         let uri: DeviceUri = SYNC_URI.parse().unwrap();
-        assert!(sim.open_sync(&uri).is_ok());
+        let first = sim.open_sync(&uri).unwrap();
         assert!(matches!(
             sim.open_sync(&uri),
             Err(SimDomeError::Taken { .. })
         ));
+        // Closed, it opens again (a host that restarted its driver).
+        drop(first);
+        assert!(sim.open_sync(&uri).is_ok());
         let other: DeviceUri = "sim://dome/fog-machine".parse().unwrap();
         let err = sim.open_sync(&other).unwrap_err();
         assert!(err.to_string().contains("sim://dome/fog-machine"), "{err}");

@@ -70,6 +70,13 @@ pub enum SimFault {
     SyncStall { after: Duration },
     /// `pulse-skip=FRAME`: the pulse of that frame never fires (its counter still advances).
     PulseSkip { frame: u64 },
+    /// `sync-unplug@start+T`: the sync generator's USB cable is pulled T
+    /// after the dome starts (not after the first trigger: a daemon may
+    /// be idle then).
+    SyncUnplug { at: Duration },
+    /// `sync-replug@start+T`: the cable goes back in T after the dome
+    /// starts; the device enumerates again, powered on and unconfigured.
+    SyncReplug { at: Duration },
 }
 
 /// A spec that does not parse, naming the part and its limit.
@@ -134,8 +141,23 @@ impl FromStr for SimFault {
                 after: parse_after(spec, t)?,
             });
         }
+        for (prefix, unplug) in [("sync-unplug@", true), ("sync-replug@", false)] {
+            if let Some(t) = spec.strip_prefix(prefix) {
+                let t = t.strip_prefix("start+").ok_or_else(|| {
+                    err(&format!(
+                        "expected {prefix}start+T (T seconds after the dome starts)"
+                    ))
+                })?;
+                let at = parse_after(spec, t)?;
+                return Ok(if unplug {
+                    SimFault::SyncUnplug { at }
+                } else {
+                    SimFault::SyncReplug { at }
+                });
+            }
+        }
         let (name, value) = spec.split_once('=').ok_or_else(|| {
-            err("expected NAME=VALUE or sync-stall@T (names: sync-rate-ppm, camera-silent, camera-drop, camera-ignore-trigger, camera-slow-link, camera-arm-delay, camera-size, led-bus-unplug, led-crc-rate, sync-stall, pulse-skip)")
+            err("expected NAME=VALUE, sync-stall@T, sync-unplug@start+T or sync-replug@start+T (names: sync-rate-ppm, camera-silent, camera-drop, camera-ignore-trigger, camera-slow-link, camera-arm-delay, camera-size, led-bus-unplug, led-crc-rate, sync-stall, pulse-skip)")
         })?;
         match name {
             "sync-rate-ppm" => {
@@ -276,6 +298,8 @@ impl fmt::Display for SimFault {
             }
             SimFault::LedCrcRate { bus, fraction } => write!(f, "led-crc-rate={bus}:{fraction}"),
             SimFault::SyncStall { after } => write!(f, "sync-stall@{}", at(after)),
+            SimFault::SyncUnplug { at: t } => write!(f, "sync-unplug@start+{}", at(t)),
+            SimFault::SyncReplug { at: t } => write!(f, "sync-replug@start+{}", at(t)),
             SimFault::PulseSkip { frame } => write!(f, "pulse-skip={frame}"),
         }
     }
@@ -322,6 +346,10 @@ pub enum TimedAction {
     Silence { camera: u32, flag: Arc<AtomicBool> },
     /// The generator stalls.
     Stall(SimSyncHandle),
+    /// The generator's USB cable is pulled.
+    SyncUnplug(SimSyncHandle),
+    /// The generator's USB cable goes back in.
+    SyncReplug(SimSyncHandle),
 }
 
 impl TimedAction {
@@ -330,6 +358,8 @@ impl TimedAction {
             TimedAction::Unplug { cable, .. } => cable.store(true, Ordering::Relaxed),
             TimedAction::Silence { flag, .. } => flag.store(true, Ordering::Relaxed),
             TimedAction::Stall(sync) => sync.set_stalled(true),
+            TimedAction::SyncUnplug(sync) => sync.unplug(),
+            TimedAction::SyncReplug(sync) => sync.replug(),
         }
     }
 }
@@ -342,18 +372,42 @@ pub struct FaultScheduler {
 }
 
 impl FaultScheduler {
+    /// Fires `actions` their time after the first edge on `edges`.
     pub fn start(
         edges: Receiver<TriggerEdge>,
+        actions: Vec<(Duration, TimedAction)>,
+    ) -> std::io::Result<Self> {
+        Self::spawn(edges, actions, From::FirstEdge)
+    }
+
+    /// Fires `actions` their time after now (the dome's start).
+    pub fn start_now(
+        edges: Receiver<TriggerEdge>,
+        actions: Vec<(Duration, TimedAction)>,
+    ) -> std::io::Result<Self> {
+        Self::spawn(edges, actions, From::Now(Instant::now()))
+    }
+
+    fn spawn(
+        edges: Receiver<TriggerEdge>,
         mut actions: Vec<(Duration, TimedAction)>,
+        from: From,
     ) -> std::io::Result<Self> {
         actions.sort_by_key(|(after, _)| *after);
         let thread = std::thread::Builder::new()
             .name("sim-faults".into())
-            .spawn(move || run_scheduler(&edges, &actions))?;
+            .spawn(move || run_scheduler(&edges, &actions, from))?;
         Ok(Self {
             thread: Some(thread),
         })
     }
+}
+
+/// What a scheduler's times count from.
+#[derive(Debug, Clone, Copy)]
+enum From {
+    FirstEdge,
+    Now(Instant),
 }
 
 impl Drop for FaultScheduler {
@@ -364,11 +418,19 @@ impl Drop for FaultScheduler {
     }
 }
 
-fn run_scheduler(edges: &Receiver<TriggerEdge>, actions: &[(Duration, TimedAction)]) {
-    if actions.is_empty() || edges.recv().is_err() {
+fn run_scheduler(edges: &Receiver<TriggerEdge>, actions: &[(Duration, TimedAction)], from: From) {
+    if actions.is_empty() {
         return;
     }
-    let first = Instant::now();
+    let first = match from {
+        From::Now(t) => t,
+        From::FirstEdge => {
+            if edges.recv().is_err() {
+                return;
+            }
+            Instant::now()
+        }
+    };
     for (after, action) in actions {
         let deadline = first + *after;
         // Waits on the line itself, so a dome that goes away ends the wait.
@@ -585,6 +647,8 @@ mod tests {
             },
         );
         check("sync-stall@0.5", SimFault::SyncStall { after: s(0.5) });
+        check("sync-unplug@start+1.5", SimFault::SyncUnplug { at: s(1.5) });
+        check("sync-replug@start+3", SimFault::SyncReplug { at: s(3.0) });
         check("pulse-skip=45", SimFault::PulseSkip { frame: 45 });
     }
 
@@ -600,6 +664,8 @@ mod tests {
             ("led-bus-unplug=4", "BUS@T"),
             ("led-bus-unplug=4@1e20", "0..=86400"),
             ("sync-stall@-1", "0..=86400"),
+            ("sync-unplug@2", "sync-unplug@start+T"),
+            ("sync-replug@start+1e9", "0..=86400"),
             ("sync-stall@inf", "0..=86400"),
             ("pulse-skip=x", "FRAME:"),
             ("camera-slow-link=1", "ID:FPS"),

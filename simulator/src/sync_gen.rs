@@ -104,6 +104,14 @@ struct Device {
     input: VecDeque<[u8; REPORT_LEN]>,
     reports_dropped: u64,
     faults: Faults,
+    /// On the bus: unplugged, every transport reads and writes
+    /// `Disconnected`, and nothing fires.
+    plugged: bool,
+    /// Bumped on every replug: a transport opened before is dead for good,
+    /// as a HID handle of the last enumeration is.
+    enumeration: u64,
+    /// A transport of the current enumeration is open (one cable, one host).
+    held: bool,
 }
 
 #[derive(Debug)]
@@ -138,6 +146,9 @@ pub fn sim_sync_generator(
             input: VecDeque::new(),
             reports_dropped: 0,
             faults: Faults::default(),
+            plugged: true,
+            enumeration: 0,
+            held: true,
         }),
         input_ready: Condvar::new(),
         wake: Condvar::new(),
@@ -149,7 +160,10 @@ pub fn sim_sync_generator(
         SimSyncHandle {
             inner: Arc::clone(&inner),
         },
-        SimSyncTransport { inner },
+        SimSyncTransport {
+            inner,
+            enumeration: 0,
+        },
     )
 }
 
@@ -519,6 +533,55 @@ impl SimSyncHandle {
         self.update_faults(|f| f.lose_replies = n);
     }
 
+    /// Pulls the USB cable: the device loses power (its run, configuration
+    /// and counters are gone), fires nothing, and every open transport
+    /// reads and writes `Disconnected` from now on.
+    pub fn unplug(&self) {
+        let mut dev = self.inner.lock();
+        dev.plugged = false;
+        dev.held = false;
+        dev.generation += 1;
+        dev.state = RunState::Unconfigured;
+        dev.config = None;
+        dev.error_flags = 0;
+        dev.pulse_counter = 0;
+        dev.led_fired = false;
+        dev.missed_pulses = 0;
+        dev.late_pulses = 0;
+        dev.last_reply = None;
+        dev.input.clear();
+        self.inner.wake.notify_all();
+        self.inner.input_ready.notify_all();
+    }
+
+    /// Plugs the cable back: the device enumerates again, powered on and
+    /// unconfigured; [`SimSyncHandle::open`] gives the new handle.
+    pub fn replug(&self) {
+        let mut dev = self.inner.lock();
+        if !dev.plugged {
+            dev.plugged = true;
+            dev.enumeration += 1;
+        }
+    }
+
+    pub fn is_plugged(&self) -> bool {
+        self.inner.lock().plugged
+    }
+
+    /// Opens the device as a host would after it enumerated: `None` while
+    /// it is unplugged or another transport of this enumeration is open.
+    pub fn open(&self) -> Option<SimSyncTransport> {
+        let mut dev = self.inner.lock();
+        if !dev.plugged || dev.held {
+            return None;
+        }
+        dev.held = true;
+        Some(SimSyncTransport {
+            inner: Arc::clone(&self.inner),
+            enumeration: dev.enumeration,
+        })
+    }
+
     /// Queues raw bytes as if the device had sent them (garbage on the link).
     pub fn inject_input(&self, bytes: [u8; REPORT_LEN]) {
         let mut dev = self.inner.lock();
@@ -566,10 +629,27 @@ impl SimSyncHandle {
 #[derive(Debug)]
 pub struct SimSyncTransport {
     inner: Arc<Inner>,
+    /// The enumeration it was opened in.
+    enumeration: u64,
+}
+
+impl SimSyncTransport {
+    /// Whether the device this handle opened is still there.
+    fn live(&self, dev: &Device) -> bool {
+        dev.plugged && dev.enumeration == self.enumeration
+    }
+
+    /// Whether this handle still reaches the device (not unplugged since).
+    pub fn is_connected(&self) -> bool {
+        self.live(&self.inner.lock())
+    }
 }
 
 impl HidTransport for SimSyncTransport {
     fn write_report(&mut self, report: &[u8]) -> Result<(), TransportError> {
+        if !self.live(&self.inner.lock()) {
+            return Err(TransportError::Disconnected);
+        }
         self.inner.handle(report);
         Ok(())
     }
@@ -584,8 +664,11 @@ impl HidTransport for SimSyncTransport {
         let (mut dev, _) = self
             .inner
             .input_ready
-            .wait_timeout_while(dev, timeout, |d| d.input.is_empty())
+            .wait_timeout_while(dev, timeout, |d| d.input.is_empty() && self.live(d))
             .unwrap_or_else(|e| e.into_inner());
+        if !self.live(&dev) {
+            return Err(TransportError::Disconnected);
+        }
         let Some(report) = dev.input.pop_front() else {
             return Ok(None);
         };
@@ -597,8 +680,13 @@ impl HidTransport for SimSyncTransport {
 
 impl Drop for SimSyncTransport {
     fn drop(&mut self) {
-        // Unplugging stops the generator thread.
         let mut dev = self.inner.lock();
+        if !self.live(&dev) {
+            // A handle of a device that is gone: nothing of it to stop.
+            return;
+        }
+        // Closing the handle stops the generator thread.
+        dev.held = false;
         dev.generation += 1;
         self.inner.wake.notify_all();
     }

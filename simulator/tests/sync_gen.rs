@@ -511,3 +511,63 @@ fn read(transport: &mut SimSyncTransport) -> InputReport {
         .expect("a reply");
     InputReport::decode(&buf[..n]).unwrap()
 }
+
+/// `sync-unplug@start+T` and `sync-replug@start+T`: the production driver
+/// sees the cable go (every call `Disconnected`, nothing fires), the dome
+/// refuses to open it while it is out, and after the replug a new handle
+/// finds the device powered on and unconfigured, and it runs again.
+#[test]
+fn the_generator_unplugs_and_replugs_at_its_times_from_the_dome_start() {
+    use lightstage_drivers::uri::DeviceUri;
+    use lightstage_schemas::{DomeCalibration, SimDomeSpec};
+    use lightstage_simulator::dome::{SYNC_URI, SimDome, SimDomeError};
+    use lightstage_simulator::faults::SimFaults;
+    use std::time::{Duration, Instant};
+
+    let dome = DomeCalibration::simulated(&SimDomeSpec {
+        lights: 16,
+        cameras: 1,
+        ..SimDomeSpec::default()
+    });
+    let faults = SimFaults::new(vec![
+        "sync-unplug@start+0.3".parse().unwrap(),
+        "sync-replug@start+1.2".parse().unwrap(),
+    ]);
+    let mut sim = SimDome::start_with_faults(&dome, 3_000_000, &faults).unwrap();
+    let uri: DeviceUri = SYNC_URI.parse().unwrap();
+    let clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
+    let mut driver = SyncGenerator::new(
+        sim.open_sync(&uri).unwrap(),
+        clock.clone(),
+        driver_options(),
+    );
+    driver.configure(config(0)).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    // No trigger ever fired: the times count from the dome's start.
+    let err = loop {
+        match driver.status() {
+            Ok(_) => assert!(Instant::now() < deadline, "never unplugged"),
+            Err(e) => break e,
+        }
+    };
+    assert!(matches!(err, SyncError::Transport(_)), "{err}");
+    assert!(err.to_string().contains("disconnected"), "{err}");
+    while !sim.sync.is_plugged() {
+        assert!(
+            matches!(sim.open_sync(&uri), Err(SimDomeError::Unplugged { .. })),
+            "opened while unplugged"
+        );
+        assert!(Instant::now() < deadline, "never replugged");
+        std::thread::yield_now();
+    }
+    // The old handle is dead for good; a new one reaches the device.
+    assert!(driver.status().is_err(), "the old handle still works");
+    let mut driver = SyncGenerator::new(sim.open_sync(&uri).unwrap(), clock, driver_options());
+    assert_eq!(driver.status().unwrap().state, RunState::Unconfigured);
+    driver.configure(config(3)).unwrap();
+    driver.start().unwrap();
+    assert!(matches!(
+        sim.open_sync(&uri),
+        Err(SimDomeError::Taken { .. })
+    ));
+}
