@@ -135,7 +135,17 @@ fn clients(
 /// is created, so an unreachable node is refused before a take is written.
 pub fn check_nodes(dome: &DomeCalibration, link: &NodeLink) -> Result<(), CaptureError> {
     let all: Vec<u32> = dome.cameras.iter().map(|c| c.id).collect();
-    let only: Vec<NodeClient> = clients(dome, &all, link)
+    check_nodes_for(dome, &all, link)
+}
+
+/// [`check_nodes`] for the nodes that ingest any of `cameras` only: a
+/// session that uses none of a node's cameras does not need it.
+pub fn check_nodes_for(
+    dome: &DomeCalibration,
+    cameras: &[u32],
+    link: &NodeLink,
+) -> Result<(), CaptureError> {
+    let only: Vec<NodeClient> = clients(dome, cameras, link)
         .into_iter()
         .map(|(c, _)| c)
         .collect();

@@ -271,26 +271,43 @@ impl DomeService {
     /// (a take holds them and watches them), every capture node's answer,
     /// and the cameras, probed now. The first device that fails is the
     /// answer; cameras that cannot be checked become warnings.
-    fn check_devices(&self, cameras: Option<&[u32]>) -> Result<Vec<String>, ServiceError> {
+    /// Checks the devices a session needs: its cameras, the buses and
+    /// outputs its lights are on, the sync generator, and the capture
+    /// nodes of its cameras. Devices it does not use never block it; every
+    /// needed one that fails is named in one 503. What a running take
+    /// holds is busy, and the rest is checked.
+    fn check_devices(
+        &self,
+        cameras: Option<&[u32]>,
+        lights: Option<&[u32]>,
+    ) -> Result<Vec<String>, ServiceError> {
         let inner = &self.inner;
+        let needs = Needs::of(&inner.calibration, lights);
+        let mut failed: Vec<DeviceHealth> = Vec::new();
         let buses = lock(&inner.rig).as_mut().map(Rig::bus_health);
         if let Some(buses) = buses {
             inner.health.store(&buses);
-            if let Some(d) = buses.iter().find(|d| !d.ok) {
-                return Err(device_error(d));
-            }
+            failed.extend(buses.into_iter().filter(|d| !d.ok && needs.device(d)));
         }
         if let Some(link) = inner.health.node_link() {
-            // Every capture node answers with the token, or no take is written.
-            lightstage_capture::remote::check_nodes(&inner.calibration, link)
+            // Every capture node of the session's cameras answers with the
+            // token, or no take is written.
+            let session_cameras: Vec<u32> = cameras.map_or_else(
+                || inner.calibration.cameras.iter().map(|c| c.id).collect(),
+                <[u32]>::to_vec,
+            );
+            lightstage_capture::remote::check_nodes_for(&inner.calibration, &session_cameras, link)
                 .map_err(service_error)?;
         }
         let found = inner.health.probe(cameras);
-        if let Some(d) = found
-            .iter()
-            .find(|d| !d.ok && d.check != HealthCheck::NotCheckable)
-        {
-            return Err(device_error(d));
+        failed.extend(
+            found
+                .iter()
+                .filter(|d| !d.ok && d.check != HealthCheck::NotCheckable)
+                .cloned(),
+        );
+        if !failed.is_empty() {
+            return Err(devices_error(&failed));
         }
         Ok(found
             .iter()
@@ -434,7 +451,7 @@ impl CaptureService for DomeService {
         })?;
         // The devices must be there before a take is written; what a
         // running take holds is busy, and the rest is checked.
-        let warnings = self.check_devices(config.cameras.as_deref())?;
+        let warnings = self.check_devices(config.cameras.as_deref(), config.lights.as_deref())?;
         self.room_to_plan()?;
         let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)
             .map_err(service_error)?;
@@ -462,6 +479,17 @@ impl CaptureService for DomeService {
 
     fn start(&self, take_id: &str) -> Result<TakeStatus, ServiceError> {
         let inner = Arc::clone(&self.inner);
+        // The devices are checked again, as at create: one may have gone
+        // since. Not under the `active` lock: probes take a while.
+        let needs = lock(&inner.planned).get(take_id).map(|p| {
+            let m = p.writer.manifest();
+            (m.cameras.clone(), m.config.lights.clone())
+        });
+        if let Some((cameras, lights)) = needs
+            && lock(&inner.active).is_none()
+        {
+            self.check_devices(Some(&cameras), lights.as_deref())?;
+        }
         let mut active = lock(&inner.active);
         if let Some(a) = active.as_ref() {
             return Err(ServiceError::Conflict(format!(
@@ -872,11 +900,50 @@ impl DomeService {
     }
 }
 
-/// The 503 for a device that failed its check.
-fn device_error(d: &DeviceHealth) -> ServiceError {
+/// The 503 for the devices that failed their check: every one named.
+fn devices_error(failed: &[DeviceHealth]) -> ServiceError {
+    let names: Vec<String> = failed.iter().map(DeviceHealth::name).collect();
+    let details: Vec<String> = failed
+        .iter()
+        .map(|d| format!("{}: {}", d.name(), d.detail))
+        .collect();
     ServiceError::Device {
-        device: d.name(),
-        message: d.detail.clone(),
+        device: names.join(", "),
+        message: details.join("; "),
+    }
+}
+
+/// The devices a session's lights need: the RS-485 buses and DMX outputs
+/// they are wired to (every light when the session names none).
+struct Needs {
+    buses: std::collections::BTreeSet<u32>,
+    outputs: std::collections::BTreeSet<u32>,
+}
+
+impl Needs {
+    fn of(dome: &lightstage_schemas::DomeCalibration, lights: Option<&[u32]>) -> Self {
+        let chosen = |id: u32| lights.is_none_or(|l| l.contains(&id));
+        let mut needs = Needs {
+            buses: Default::default(),
+            outputs: Default::default(),
+        };
+        for light in dome.lights.iter().filter(|l| chosen(l.id)) {
+            match &light.dmx {
+                Some(dmx) => needs.outputs.insert(dmx.output),
+                None => needs.buses.insert(u32::from(light.bus)),
+            };
+        }
+        needs
+    }
+
+    /// Whether a bus-level device (LED bus, DMX output, sync) is needed;
+    /// the sync generator always is.
+    fn device(&self, d: &DeviceHealth) -> bool {
+        match d.kind.as_str() {
+            "led_bus" => self.buses.contains(&d.id),
+            "led_output" => self.outputs.contains(&d.id),
+            _ => true,
+        }
     }
 }
 

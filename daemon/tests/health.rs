@@ -504,3 +504,76 @@ fn the_node_answers_while_one_of_its_cameras_takes_5_s_to_arm() {
     );
     assert!(service.wait_idle(Duration::from_secs(60)));
 }
+
+/// Lights of the simulated dome that are not on `bus`.
+fn lights_off_bus(dome: &DomeCalibration, bus: u16) -> Vec<u32> {
+    dome.lights
+        .iter()
+        .filter(|l| l.dmx.is_none() && l.bus != bus)
+        .map(|l| l.id)
+        .collect()
+}
+
+/// Pulls LED bus `bus`'s cable: its board closes the pty.
+fn unplug_bus(rig: &Rig, bus: u16) {
+    unplug_sim_bus(&rig.sim().unwrap(), bus);
+}
+
+fn unplug_sim_bus(sim: &std::sync::Mutex<lightstage_simulator::dome::SimDome>, bus: u16) {
+    let mut sim = sim.lock().unwrap();
+    let board = sim.leds.boards.iter_mut().find(|b| b.bus() == bus).unwrap();
+    board.unplug();
+}
+
+/// Issue 29, point 3: devices a session does not use never block it; the
+/// ones it needs that fail are all named in one 503, and `start` checks
+/// again.
+#[test]
+fn a_session_is_refused_only_for_the_devices_it_needs_naming_each() {
+    let rig = sim_rig(&["camera-silent=3"]);
+    unplug_bus(&rig, 5);
+    let lights = lights_off_bus(&rig.calibration, 5);
+    let data = tempfile::tempdir().unwrap();
+    let (service, _) = DomeService::new(rig, data.path()).unwrap();
+    // Neither bus 5 nor camera 3 is this session's: it is created.
+    let mut fine = session(&[1, 2], 1.0);
+    fine.lights = Some(lights.clone());
+    service
+        .create_session(fine)
+        .expect("bus 5 and camera 3 are not needed");
+    // Every light and camera 3: both devices named in one answer.
+    let (device, message) =
+        device_error(service.create_session(session(&[1, 3], 1.0)).unwrap_err());
+    assert!(
+        device.contains("led_bus 5 (") && device.contains("camera 3 ("),
+        "{device}"
+    );
+    assert!(
+        message.contains("led_bus 5") && message.contains("camera 3"),
+        "{message}"
+    );
+}
+
+#[test]
+fn start_checks_the_devices_again() {
+    let rig = sim_rig(&[]);
+    let sim = rig.sim().unwrap();
+    let lights: Vec<u32> = rig
+        .calibration
+        .lights
+        .iter()
+        .filter(|l| l.dmx.is_none() && l.bus == 4)
+        .map(|l| l.id)
+        .collect();
+    let data = tempfile::tempdir().unwrap();
+    let (service, _) = DomeService::new(rig, data.path()).unwrap();
+    let mut config = session(&[1], 1.0);
+    config.lights = Some(lights);
+    let created = service.create_session(config).unwrap();
+    // The bus the session's lights are on goes between create and start.
+    unplug_sim_bus(&sim, 4);
+    let (device, _) = device_error(service.start(&created.take_id).unwrap_err());
+    assert!(device.starts_with("led_bus 4 ("), "{device}");
+    let status = service.status(&created.take_id).unwrap();
+    assert_eq!(status.state, TakeState::Planned, "nothing started");
+}
