@@ -21,6 +21,7 @@
 //! (`_w`), and LED levels are fractions of full drive in `[0, 1]`.
 
 pub mod api;
+pub mod auth;
 pub mod dome;
 pub mod error;
 pub mod nodes;
@@ -35,6 +36,9 @@ pub use api::{
     ApiError, CameraCondition, CameraCounters, DeviceHealth, DomeHealth, DomeLayout, DomeStep,
     HealthCheck, LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, NodeStorage, ProgressEvent,
     SegmentEdge, SegmentMark, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
+};
+pub use auth::{
+    AuditPage, AuditRecord, AuthSession, LiveStatus, Liveness, Scope, TokenEntry, TokensFile,
 };
 pub use dome::{
     AxisConvention, Camera, DEFAULT_MAX_REFRESH_HZ, DEFAULT_MAX_TAKE_NS, DistortionModel,

@@ -87,5 +87,10 @@ pub fn all() -> Vec<(&'static str, String)> {
             "storage_status.schema.json",
             pretty::<crate::StorageStatus>(),
         ),
+        ("tokens_file.schema.json", pretty::<crate::TokensFile>()),
+        ("audit_record.schema.json", pretty::<crate::AuditRecord>()),
+        ("audit_page.schema.json", pretty::<crate::AuditPage>()),
+        ("auth_session.schema.json", pretty::<crate::AuthSession>()),
+        ("liveness.schema.json", pretty::<crate::Liveness>()),
     ]
 }
