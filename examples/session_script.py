@@ -9,7 +9,9 @@ is `complete`.
 
 Python 3 standard library only. Environment:
   LIGHTSTAGE_URL      the daemon (default http://127.0.0.1:8460)
-  LIGHTSTAGE_TOKEN    the bearer token (LIGHTSTAGE_TOKEN of the daemon, or
+  LIGHTSTAGE_TOKEN    the bearer token, sent with every request: an operator
+                      token of `lightstage token add NAME --scope operator`,
+                      or the daemon's single token (its LIGHTSTAGE_TOKEN, or
                       the contents of <data>/token; the daemon logs where)
   LIGHTSTAGE_SECONDS  take length in seconds (default 4)
   LIGHTSTAGE_CAMERAS  comma-separated camera ids (default: every camera)
@@ -63,8 +65,8 @@ def call(method, path, body=None):
     request = urllib.request.Request(URL + path, data=data, method=method)
     if data is not None:
         request.add_header("Content-Type", "application/json")
-    if method != "GET":
-        request.add_header("Authorization", "Bearer " + TOKEN)
+    # Every call needs the token, reads too (docs/security.md).
+    request.add_header("Authorization", "Bearer " + TOKEN)
     try:
         with urllib.request.urlopen(request, timeout=120) as response:
             text = response.read()
@@ -84,7 +86,10 @@ def follow_events(out, ready):
     try:
         parts = urllib.parse.urlsplit(URL)
         connection = http.client.HTTPConnection(parts.hostname, parts.port or 80, timeout=60)
-        connection.request("GET", "/api/v1/events", headers={"Accept": "text/event-stream"})
+        connection.request("GET", "/api/v1/events", headers={
+            "Accept": "text/event-stream",
+            "Authorization": "Bearer " + TOKEN,
+        })
         response = connection.getresponse()
         if response.status != 200:
             out.put(("closed", f"HTTP {response.status}"))

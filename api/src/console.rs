@@ -58,11 +58,16 @@ pub const ASSETS: &[Asset] = &[
     asset!("state.js", JS),
 ];
 
-/// The console's routes; merged into the API's open (GET) routes.
+/// The console's paths: open to anyone, as the page must load before its
+/// login (`openapi::access_of` reads this list). What they serve is the
+/// embedded files only, never data.
+pub const PATHS: &[&str] = &["/", "/console/{file}"];
+
+/// The console's routes; merged into the API's.
 pub fn routes<S: Clone + Send + Sync + 'static>() -> Router<S> {
     Router::new()
-        .route("/", get(index))
-        .route("/console/{file}", get(file))
+        .route(PATHS[0], get(index))
+        .route(PATHS[1], get(file))
 }
 
 /// The asset called `name`, if the console has one.

@@ -12,6 +12,8 @@ use crate::service::ServiceError;
 pub struct Failure {
     pub status: StatusCode,
     pub body: ApiError,
+    /// `Retry-After` of a 429, in seconds (1 unless set).
+    pub retry_after_s: Option<u64>,
 }
 
 impl Failure {
@@ -24,6 +26,7 @@ impl Failure {
                 limit: None,
                 message: message.into(),
             },
+            retry_after_s: None,
         }
     }
 
@@ -58,6 +61,31 @@ impl Failure {
 
     pub fn unauthorized(message: impl Into<String>) -> Self {
         Self::new(StatusCode::UNAUTHORIZED, "unauthorized", message)
+    }
+
+    /// 403: the token is known but its scope is below `needed`.
+    pub fn forbidden(needed: &str, message: impl Into<String>) -> Self {
+        Self::new(StatusCode::FORBIDDEN, "forbidden", message)
+            .with_field("scope", Some(format!("a token of scope {needed} or above")))
+    }
+
+    /// 429: this address presented too many wrong tokens; it may try again
+    /// in `retry_after_s`.
+    pub fn locked_out(limit_per_min: u32, retry_after_s: u64) -> Self {
+        let mut failure = Self::new(
+            StatusCode::TOO_MANY_REQUESTS,
+            "too_many_requests",
+            format!(
+                "{limit_per_min} wrong tokens from this address within a minute; no token is \
+                 checked from it for {retry_after_s} s"
+            ),
+        )
+        .with_field(
+            "Authorization",
+            Some(format!("fewer than {limit_per_min} wrong tokens a minute")),
+        );
+        failure.retry_after_s = Some(retry_after_s.max(1));
+        failure
     }
 
     /// 429, with `Retry-After: 1`: over a rate limit of `per_s` a second.
@@ -104,6 +132,7 @@ impl From<ServiceError> for Failure {
 impl IntoResponse for Failure {
     fn into_response(self) -> Response {
         let status = self.status;
+        let retry_after = self.retry_after_s.unwrap_or(1);
         let mut response = (status, Json(self.body)).into_response();
         if status == StatusCode::UNAUTHORIZED {
             response
@@ -113,7 +142,7 @@ impl IntoResponse for Failure {
         if status == StatusCode::TOO_MANY_REQUESTS {
             response
                 .headers_mut()
-                .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+                .insert(header::RETRY_AFTER, HeaderValue::from(retry_after));
         }
         response
     }

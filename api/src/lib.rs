@@ -3,9 +3,12 @@
 //! It speaks HTTP and knows nothing of devices: every call goes to a
 //! [`CaptureService`] on a blocking thread (arming can take a while), and
 //! every failure answers with an [`ApiError`](lightstage_schemas::ApiError)
-//! body. POSTs need the bearer token; GETs are open, as the daemon binds to
-//! loopback by default.
+//! body. Every route but `/api/v1/live`, the OpenAPI document and the
+//! console's files needs a token of the scope [`openapi::ROUTES`] names
+//! (see [`auth`]); every mutating request is recorded in the [`audit`] log.
 
+pub mod audit;
+pub mod auth;
 pub mod console;
 pub mod error;
 pub mod metrics;
@@ -15,6 +18,7 @@ pub mod preview;
 pub mod rate;
 pub mod service;
 pub mod token;
+pub mod tokens_file;
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -24,8 +28,9 @@ use std::time::Duration;
 
 use axum::Router;
 use axum::body::Bytes;
+use axum::extract::connect_info::{ConnectInfo, Connected};
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{DefaultBodyLimit, Path, RawQuery, Request, State};
+use axum::extract::{DefaultBodyLimit, Extension, MatchedPath, Path, RawQuery, Request, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::sse::{Event, KeepAlive, Sse};
@@ -33,11 +38,13 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use futures_util::{Stream, StreamExt};
 use lightstage_schemas::{
-    DomeHealth, DomeLayout, DomeStep, SegmentMark, SessionConfig, SessionCreated, StorageStatus,
-    TakeCameras, TakeStatus,
+    AuditPage, AuditRecord, AuthSession, DomeHealth, DomeLayout, DomeStep, HealthCheck, LiveStatus,
+    Liveness, SegmentMark, SessionConfig, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
 };
 use tokio::sync::broadcast::error::RecvError;
 
+use crate::auth::{Auth, AuthLimits, Caller, Refusal, TokenSet};
+use crate::openapi::Access;
 use crate::service::{CaptureService, ServiceError};
 pub use error::Failure;
 pub use token::{Token, TokenSource};
@@ -58,26 +65,77 @@ pub const SHUTDOWN_GRACE_MS: u64 = 2_000;
 pub const SEGMENT_NAME_LIMIT: &str = "1 to 64 characters of [A-Za-z0-9._-]";
 pub const TAKE_ID_LIMIT: &str = "1 to 128 characters of [A-Za-z0-9._-], not starting with a dot";
 
-/// The token and limits of one API instance.
+/// The tokens, limits and audit log of one API instance.
 #[derive(Debug, Clone)]
 pub struct ApiConfig {
-    pub token: Token,
+    /// Tokens, sessions and the failed-login back-off; the daemon keeps a
+    /// clone to swap the tokens on SIGHUP.
+    pub auth: Arc<Auth>,
     pub body_limit_bytes: usize,
     pub sse_keep_alive_ms: u64,
     pub default_preview_width: u32,
     pub previews_per_s: u32,
+    /// The session cookie is `Secure`: set when the listener speaks TLS.
+    pub secure_cookies: bool,
+    /// Where mutating requests are recorded; none records nothing.
+    pub audit: Option<Arc<audit::AuditLog>>,
 }
 
 impl ApiConfig {
-    /// The defaults above, with `token`.
+    /// The defaults above, with `token` as the only (admin) token.
     pub fn new(token: Token) -> Self {
+        Self::with_auth(Arc::new(Auth::new(
+            TokenSet::single(&token),
+            AuthLimits::default(),
+        )))
+    }
+
+    /// The defaults above, with `auth`'s tokens.
+    pub fn with_auth(auth: Arc<Auth>) -> Self {
         Self {
-            token,
+            auth,
             body_limit_bytes: DEFAULT_BODY_LIMIT_BYTES,
             sse_keep_alive_ms: DEFAULT_SSE_KEEP_ALIVE_MS,
             default_preview_width: DEFAULT_PREVIEW_WIDTH,
             previews_per_s: DEFAULT_PREVIEWS_PER_S,
+            secure_cookies: false,
+            audit: None,
         }
+    }
+}
+
+/// The client's address, as the authorization layer reads it (the
+/// failed-login back-off counts per address). [`serve`] provides it for
+/// any listener whose `Addr` is a `SocketAddr` (plain TCP or TLS); a server
+/// of its own must insert `ConnectInfo<PeerAddr>` into each request's
+/// extensions. Without it, wrong tokens are not counted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PeerAddr(pub SocketAddr);
+
+/// A listener, so that `PeerAddr` can take its connections' addresses
+/// (axum's own impls cover only `TcpListener` and `tap_io`).
+#[derive(Debug)]
+pub struct PeerListener<L>(pub L);
+
+impl<L: axum::serve::Listener<Addr = SocketAddr>> axum::serve::Listener for PeerListener<L> {
+    type Io = L::Io;
+    type Addr = SocketAddr;
+
+    fn accept(&mut self) -> impl Future<Output = (Self::Io, Self::Addr)> + Send {
+        self.0.accept()
+    }
+
+    fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.0.local_addr()
+    }
+}
+
+impl<L> Connected<axum::serve::IncomingStream<'_, PeerListener<L>>> for PeerAddr
+where
+    L: axum::serve::Listener<Addr = SocketAddr>,
+{
+    fn connect_info(stream: axum::serve::IncomingStream<'_, PeerListener<L>>) -> Self {
+        Self(*stream.remote_addr())
     }
 }
 
@@ -105,7 +163,8 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         openapi,
         preview_slot: Arc::new(tokio::sync::Semaphore::new(1)),
     };
-    let open = Router::new()
+    Router::new()
+        .route("/api/v1/live", get(live))
         .route("/api/v1/health", get(health))
         .route("/api/v1/takes", get(list_takes))
         .route("/api/v1/takes/{take_id}", get(take_status))
@@ -121,18 +180,19 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         .route("/api/v1/metrics", get(metrics_text))
         .route("/metrics", get(metrics_text))
         .route("/api/v1/openapi.json", get(openapi_json))
-        .merge(console::routes());
-    // The token check is a layer over every mutating route, so a new POST
-    // cannot forget it; it runs before the body is read.
-    let mutating = Router::new()
-        .route("/api/v1/auth", post(check_token))
+        .route("/api/v1/audit", get(audit_page))
+        .route("/api/v1/auth", post(login))
+        .route("/api/v1/logout", post(logout))
         .route("/api/v1/sessions", post(create_session))
         .route("/api/v1/takes/{take_id}/start", post(start_take))
         .route("/api/v1/takes/{take_id}/stop", post(stop_take))
         .route("/api/v1/takes/{take_id}/abort", post(abort_take))
         .route("/api/v1/takes/{take_id}/segments", post(mark_segment))
-        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
-    open.merge(mutating)
+        .merge(console::routes())
+        // Over every route above, so none can skip it: it looks the route
+        // up in openapi::ROUTES (a route missing there is refused) and
+        // runs before any body is read.
+        .route_layer(middleware::from_fn_with_state(state.clone(), authorize))
         .fallback(no_route)
         .method_not_allowed_fallback(wrong_method)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -141,17 +201,24 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
 
 /// Serves `router` on `listener` until `shutdown` completes, then gives
 /// in-flight requests [`SHUTDOWN_GRACE_MS`] to finish.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
+pub async fn serve<L>(
+    listener: L,
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
+) -> std::io::Result<()>
+where
+    L: axum::serve::Listener<Addr = SocketAddr>,
+{
     let (fired_tx, mut fired_rx) = tokio::sync::watch::channel(false);
     let signal = async move {
         shutdown.await;
         let _ = fired_tx.send(true);
     };
-    let server = axum::serve(listener, router).with_graceful_shutdown(signal);
+    let server = axum::serve(
+        PeerListener(listener),
+        router.into_make_service_with_connect_info::<PeerAddr>(),
+    )
+    .with_graceful_shutdown(signal);
     let grace = async move {
         // An error means the sender is gone, i.e. the server finished.
         if fired_rx.wait_for(|fired| *fired).await.is_ok() {
@@ -166,11 +233,176 @@ pub async fn serve(
     }
 }
 
-async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    match check_bearer(&state.config.token, request.headers()) {
-        Err(failure) => failure.into_response(),
-        Ok(()) => next.run(request).await,
+/// The authorization layer (module docs): the route's access from
+/// [`openapi::ROUTES`], the caller from the bearer header (or, for a read,
+/// the session cookie), 401 / 403 / 429 before the handler, and the audit
+/// record of every mutating request once it has been answered.
+async fn authorize(State(state): State<AppState>, mut request: Request, next: Next) -> Response {
+    let template = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|m| m.as_str().to_owned())
+        .unwrap_or_default();
+    let method = request.method().clone();
+    let needed = match openapi::access_of(method.as_str(), &template) {
+        Some(Access::Open) => return next.run(request).await,
+        Some(Access::Needs(scope)) => scope,
+        None => {
+            return Failure::internal(format!(
+                "{method} {template} is served but declares no access in openapi::ROUTES; refused"
+            ))
+            .into_response();
+        }
+    };
+    let peer = request
+        .extensions()
+        .get::<ConnectInfo<PeerAddr>>()
+        .map(|c| c.0.0);
+    let read = method == axum::http::Method::GET || method == axum::http::Method::HEAD;
+    let identified = identify(&state, request.headers(), read, peer);
+    let (response, caller) = match identified {
+        Err(failure) => (failure.into_response(), None),
+        Ok(caller) if !caller.scope.allows(needed) => {
+            let failure = Failure::forbidden(
+                needed.as_str(),
+                format!(
+                    "{method} {template} needs a token of scope {needed}; token {} has scope {}",
+                    caller.name, caller.scope
+                ),
+            );
+            (failure.into_response(), Some(caller))
+        }
+        Ok(caller) => {
+            request.extensions_mut().insert(caller.clone());
+            let path = request.uri().path().to_owned();
+            let response = next.run(request).await;
+            if !read {
+                let answered = Answered::of(&template, &path, &response);
+                record(&state, Some(&caller), &method, &template, peer, answered).await;
+            }
+            return response;
+        }
+    };
+    if !read {
+        let answered = Answered::of(&template, request.uri().path(), &response);
+        record(&state, caller.as_ref(), &method, &template, peer, answered).await;
     }
+    response
+}
+
+/// The caller of a request, or why there is none.
+fn identify(
+    state: &AppState,
+    headers: &axum::http::HeaderMap,
+    read: bool,
+    peer: Option<SocketAddr>,
+) -> Result<Caller, Failure> {
+    let auth = &state.config.auth;
+    let now = std::time::Instant::now();
+    let ip = peer.map(|p| p.ip());
+    let refused = |r: Refusal| refusal(r, state);
+    auth.check_blocked(ip, now).map_err(refused)?;
+    let session = headers
+        .get(header::COOKIE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| auth::cookie(v, auth::SESSION_COOKIE));
+    match headers.get(header::AUTHORIZATION) {
+        Some(value) => match bearer(value.as_bytes()) {
+            Some(presented) => auth.bearer(presented, ip, now).map_err(refused),
+            None => Err(refusal(Refusal::Malformed, state)),
+        },
+        None if read => match session {
+            Some(cookie) => auth.session(cookie, ip, now).map_err(refused),
+            None => Err(refusal(Refusal::Missing, state)),
+        },
+        None if session.is_some() => Err(Failure::unauthorized(
+            "a session cookie authorizes only reads (GET) and the event stream; this call \
+             needs `Authorization: Bearer <token>`",
+        )),
+        None => Err(refusal(Refusal::Missing, state)),
+    }
+}
+
+fn refusal(refusal: Refusal, state: &AppState) -> Failure {
+    match refusal {
+        Refusal::Missing => Failure::unauthorized(
+            "this call needs `Authorization: Bearer <token>` (a GET may use the console's \
+             session cookie instead); tokens are made by `lightstage token add`, and the \
+             single token is LIGHTSTAGE_TOKEN or the contents of <data>/token",
+        ),
+        Refusal::Malformed => {
+            Failure::unauthorized("the Authorization header must be `Bearer <token>`")
+        }
+        Refusal::Unknown => Failure::unauthorized("the bearer token is wrong"),
+        Refusal::NoSession => Failure::unauthorized(
+            "the session cookie is unknown, expired or ended; log in again (POST /api/v1/auth)",
+        ),
+        Refusal::Blocked(left) => Failure::locked_out(
+            state.config.auth.limits().failed_logins_per_min,
+            left.as_secs() + u64::from(left.subsec_nanos() > 0),
+        ),
+    }
+}
+
+/// What the audit record takes from an answer (a `Response` is not `Sync`,
+/// so it is not held across the append).
+struct Answered {
+    status: u16,
+    take_id: Option<String>,
+}
+
+impl Answered {
+    fn of(template: &str, path: &str, response: &Response) -> Self {
+        Self {
+            status: response.status().as_u16(),
+            take_id: take_of(template, path, response),
+        }
+    }
+}
+
+/// The take a request names in its path, or a 201 names in `Location`.
+fn take_of(template: &str, path: &str, response: &Response) -> Option<String> {
+    let from_path = template
+        .split('/')
+        .zip(path.split('/'))
+        .find(|(t, _)| *t == "{take_id}")
+        .map(|(_, p)| p.to_owned());
+    let from_location = || {
+        let location = response.headers().get(header::LOCATION)?.to_str().ok()?;
+        Some(location.strip_prefix("/api/v1/takes/")?.to_owned())
+    };
+    from_path
+        .or_else(from_location)
+        .filter(|id| check_take_id(id).is_ok())
+}
+
+/// Appends the audit record of an answered mutating request. A record the
+/// log cannot take goes to the daemon's log (the writer reports it).
+async fn record(
+    state: &AppState,
+    caller: Option<&Caller>,
+    method: &axum::http::Method,
+    template: &str,
+    peer: Option<SocketAddr>,
+    answered: Answered,
+) {
+    let Some(log) = &state.config.audit else {
+        return;
+    };
+    let entry = AuditRecord {
+        ts_unix_ns: audit::timestamp_ns(),
+        token: caller.map(|c| c.name.clone()),
+        scope: caller.map(|c| c.scope),
+        method: method.as_str().to_owned(),
+        route: template.to_owned(),
+        take_id: answered.take_id,
+        status: answered.status,
+        peer: peer.map(|p| p.ip().to_string()),
+        subject: None,
+        subject_scope: None,
+        user: None,
+    };
+    let _ = log.append(&entry).await;
 }
 
 /// The token layer for a router whose state is the token alone (the
@@ -513,10 +745,156 @@ async fn openapi_json(State(state): State<AppState>) -> Response {
         .into_response()
 }
 
-/// `POST /api/v1/auth`: reached only past the token layer, so a 204 says
-/// the token is right; nothing else happens.
-async fn check_token() -> StatusCode {
-    StatusCode::NO_CONTENT
+/// `POST /api/v1/auth`: reached only past the authorization layer with a
+/// bearer token (a cookie never authorizes a POST), so the token is right;
+/// answers with its name and scope and sets the session cookie.
+async fn login(
+    State(state): State<AppState>,
+    Extension(caller): Extension<Caller>,
+) -> Result<Response, Failure> {
+    let session = state
+        .config
+        .auth
+        .new_session(&caller, std::time::Instant::now())
+        .map_err(|e| Failure::internal(format!("a session cookie: {e}")))?;
+    let cookie = session_cookie(
+        &session.cookie,
+        session.max_age_s,
+        state.config.secure_cookies,
+    );
+    let body = AuthSession {
+        token: caller.name,
+        scope: caller.scope,
+        expires_unix_ns: session.expires_unix_ns,
+    };
+    let mut response = json(StatusCode::OK, &body);
+    let headers = response.headers_mut();
+    headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    if let Ok(value) = HeaderValue::from_str(&cookie) {
+        headers.insert(header::SET_COOKIE, value);
+    }
+    Ok(response)
+}
+
+/// The `Set-Cookie` value of session `value` (empty and `max_age_s` 0 to
+/// clear it). `SameSite=Strict` keeps other sites' pages from sending it.
+pub fn session_cookie(value: &str, max_age_s: u64, secure: bool) -> String {
+    format!(
+        "{}={value}; Max-Age={max_age_s}; Path=/; HttpOnly; SameSite=Strict{}",
+        auth::SESSION_COOKIE,
+        if secure { "; Secure" } else { "" }
+    )
+}
+
+/// `POST /api/v1/logout`: ends the cookie's session, clears the cookie.
+async fn logout(State(state): State<AppState>, headers: axum::http::HeaderMap) -> Response {
+    if let Some(cookie) = headers
+        .get(header::COOKIE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| auth::cookie(v, auth::SESSION_COOKIE))
+    {
+        state.config.auth.end_session(cookie);
+    }
+    let clear = session_cookie("", 0, state.config.secure_cookies);
+    let mut response = StatusCode::NO_CONTENT.into_response();
+    if let Ok(value) = HeaderValue::from_str(&clear) {
+        response.headers_mut().insert(header::SET_COOKIE, value);
+    }
+    response
+}
+
+/// What `/api/v1/live` says of `health`: busy while a take runs, degraded
+/// when a device probed since failed, else ok.
+pub fn liveness(health: &DomeHealth) -> Liveness {
+    let status = if health.active_take.is_some() {
+        LiveStatus::Busy
+    } else if health
+        .devices
+        .iter()
+        .any(|d| d.check == HealthCheck::Probed && !d.ok)
+    {
+        LiveStatus::Degraded
+    } else {
+        LiveStatus::Ok
+    };
+    Liveness { status }
+}
+
+async fn live(State(state): State<AppState>) -> Result<axum::Json<Liveness>, Failure> {
+    let health = call(&state, |s| Ok(s.health())).await?;
+    Ok(axum::Json(liveness(&health)))
+}
+
+/// `limit` and `cursor` of `GET /api/v1/audit`.
+fn audit_query(query: Option<&str>) -> Result<(usize, Option<String>), Failure> {
+    let limit_text = format!("an integer in [1, {}]", audit::MAX_PAGE);
+    let (mut limit, mut cursor) = (audit::DEFAULT_PAGE, None);
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        match key {
+            "limit" => {
+                limit = value
+                    .parse::<usize>()
+                    .ok()
+                    .filter(|n| (1..=audit::MAX_PAGE).contains(n))
+                    .ok_or_else(|| {
+                        Failure::bad_request(
+                            "limit",
+                            &limit_text,
+                            format!("limit {value:?} is not {limit_text}"),
+                        )
+                    })?;
+            }
+            "cursor" => {
+                let ok = (1..=64).contains(&value.len())
+                    && value.bytes().all(|b| b.is_ascii_digit() || b == b'.');
+                if !ok {
+                    return Err(Failure::bad_request(
+                        "cursor",
+                        "a next_cursor of an earlier page",
+                        "the cursor is not one this log gave",
+                    ));
+                }
+                cursor = Some(value.to_owned());
+            }
+            _ => {
+                return Err(Failure::bad_request(
+                    key,
+                    "only limit and cursor",
+                    format!("unknown query parameter {key:?}"),
+                ));
+            }
+        }
+    }
+    Ok((limit, cursor))
+}
+
+async fn audit_page(
+    State(state): State<AppState>,
+    RawQuery(query): RawQuery,
+) -> Result<axum::Json<AuditPage>, Failure> {
+    let (limit, cursor) = audit_query(query.as_deref())?;
+    let Some(log) = state.config.audit.clone() else {
+        return Ok(axum::Json(AuditPage {
+            records: Vec::new(),
+            next_cursor: None,
+            skipped_lines: 0,
+        }));
+    };
+    let dir = log.dir().to_owned();
+    let page =
+        tokio::task::spawn_blocking(move || audit::read_page(&dir, cursor.as_deref(), limit))
+            .await
+            .map_err(|e| Failure::internal(format!("reading the audit log failed: {e}")))?;
+    match page {
+        Ok(page) => Ok(axum::Json(page)),
+        Err(e @ audit::AuditError::Cursor { .. }) => Err(Failure::bad_request(
+            "cursor",
+            "a next_cursor of an earlier page",
+            e.to_string(),
+        )),
+        Err(e) => Err(Failure::internal(e.to_string())),
+    }
 }
 
 async fn no_route(request: Request) -> Failure {

@@ -9,14 +9,17 @@
 //! from what serde actually accepts.
 
 use lightstage_schemas::{
-    ApiError, DomeHealth, DomeLayout, DomeStep, MetricsSnapshot, ProgressEvent, SegmentMark,
-    SessionConfig, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
+    ApiError, AuditPage, AuthSession, DomeHealth, DomeLayout, DomeStep, Liveness, MetricsSnapshot,
+    ProgressEvent, Scope, SegmentMark, SessionConfig, SessionCreated, StorageStatus, TakeCameras,
+    TakeStatus,
 };
 use serde_json::Value;
 use utoipa::openapi::path::{OperationBuilder, ParameterBuilder, ParameterIn, PathItem};
 use utoipa::openapi::request_body::RequestBodyBuilder;
 use utoipa::openapi::schema::{ObjectBuilder, Type};
-use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityRequirement, SecurityScheme};
+use utoipa::openapi::security::{
+    ApiKey, ApiKeyValue, HttpAuthScheme, HttpBuilder, SecurityRequirement, SecurityScheme,
+};
 use utoipa::openapi::{
     ComponentsBuilder, ContentBuilder, HttpMethod, InfoBuilder, OpenApiBuilder, PathsBuilder, Ref,
     Required, ResponseBuilder,
@@ -42,12 +45,24 @@ pub enum Body {
     OpenApi,
 }
 
+/// Who may call a route. The API's authorization layer reads it from
+/// [`ROUTES`] for every request, and refuses a route that is not there, so
+/// a new route cannot be served without saying who may call it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    /// Anyone, with no token.
+    Open,
+    /// A token (or, for a GET, a session cookie) of this scope or above.
+    Needs(Scope),
+}
+
 /// One operation of the API.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Route {
     pub method: &'static str,
     pub path: &'static str,
     pub operation_id: &'static str,
+    pub access: Access,
     pub summary: &'static str,
     /// The JSON request body's component schema.
     pub request: Option<&'static str>,
@@ -59,19 +74,61 @@ pub struct Route {
 
 impl Route {
     pub fn needs_token(&self) -> bool {
-        self.method == "POST"
+        self.access != Access::Open
+    }
+
+    /// A read: a session cookie may authorize it.
+    pub fn is_read(&self) -> bool {
+        self.method == "GET"
+    }
+
+    /// What its access adds to [`Route::errors`]: 401 and 429 (too many
+    /// wrong tokens) for any token, 403 where a lesser token exists.
+    pub fn auth_errors(&self) -> &'static [u16] {
+        match self.access {
+            Access::Open => &[],
+            Access::Needs(Scope::Viewer) => &[401, 429],
+            Access::Needs(_) => &[401, 403, 429],
+        }
     }
 }
 
+/// Who may call `method template` (`template` as the router matched it);
+/// `None` for a route of neither [`ROUTES`] nor the console's files. HEAD
+/// is a GET.
+pub fn access_of(method: &str, template: &str) -> Option<Access> {
+    let method = if method == "HEAD" { "GET" } else { method };
+    if let Some(route) = ROUTES
+        .iter()
+        .find(|r| r.path == template && r.method == method)
+    {
+        return Some(route.access);
+    }
+    (method == "GET" && super::console::PATHS.contains(&template)).then_some(Access::Open)
+}
+
 const TAKE_ERRORS: &[u16] = &[400, 404, 500];
-const CONTROL_ERRORS: &[u16] = &[400, 401, 404, 409, 500, 503];
+const CONTROL_ERRORS: &[u16] = &[400, 404, 409, 500, 503];
 
 /// Every route the router serves (a test checks the two agree).
 pub const ROUTES: &[Route] = &[
     Route {
         method: "GET",
+        path: "/api/v1/live",
+        operation_id: "live",
+        access: Access::Open,
+        summary: "Whether the daemon runs: ok, degraded (a probed device failed) or busy (a \
+                  take runs); nothing about devices, takes or subjects",
+        request: None,
+        status: 200,
+        response: Body::Json("Liveness"),
+        errors: &[500],
+    },
+    Route {
+        method: "GET",
         path: "/api/v1/health",
         operation_id: "health",
+        access: Access::Needs(Scope::Viewer),
         summary: "Dome and device health",
         request: None,
         status: 200,
@@ -82,16 +139,18 @@ pub const ROUTES: &[Route] = &[
         method: "POST",
         path: "/api/v1/sessions",
         operation_id: "create_session",
+        access: Access::Needs(Scope::Operator),
         summary: "Plan and validate a take; nothing reaches a device",
         request: Some("SessionConfig"),
         status: 201,
         response: Body::Json("SessionCreated"),
-        errors: &[400, 401, 409, 413, 422, 500, 503, 507],
+        errors: &[400, 409, 413, 422, 500, 503, 507],
     },
     Route {
         method: "GET",
         path: "/api/v1/takes",
         operation_id: "list_takes",
+        access: Access::Needs(Scope::Viewer),
         summary: "Every take the daemon knows, newest first",
         request: None,
         status: 200,
@@ -102,6 +161,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/takes/{take_id}",
         operation_id: "take_status",
+        access: Access::Needs(Scope::Viewer),
         summary: "A take's state and counters",
         request: None,
         status: 200,
@@ -112,6 +172,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/takes/{take_id}/cameras",
         operation_id: "take_cameras",
+        access: Access::Needs(Scope::Viewer),
         summary: "Every camera's frames, missing and mismatched counts, newest frame and \
                   condition, for the running take or the last one run",
         request: None,
@@ -123,6 +184,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/dome",
         operation_id: "dome_layout",
+        access: Access::Needs(Scope::Viewer),
         summary: "The lights and cameras on the preview's equirectangular map",
         request: None,
         status: 200,
@@ -133,6 +195,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/dome/step",
         operation_id: "dome_step",
+        access: Access::Needs(Scope::Viewer),
         summary: "The frame just triggered: its planned lit lights, and the latched ones \
                   where the dome reports them",
         request: None,
@@ -144,6 +207,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/storage",
         operation_id: "storage",
+        access: Access::Needs(Scope::Viewer),
         summary: "Free and total bytes of the takes' disk, and the current write rate",
         request: None,
         status: 200,
@@ -154,16 +218,18 @@ pub const ROUTES: &[Route] = &[
         method: "POST",
         path: "/api/v1/takes/{take_id}/start",
         operation_id: "start_take",
+        access: Access::Needs(Scope::Operator),
         summary: "Arm and start a planned take; answers once it is armed",
         request: None,
         status: 200,
         response: Body::Json("TakeStatus"),
-        errors: &[400, 401, 404, 409, 500, 503, 507],
+        errors: &[400, 404, 409, 500, 503, 507],
     },
     Route {
         method: "POST",
         path: "/api/v1/takes/{take_id}/stop",
         operation_id: "stop_take",
+        access: Access::Needs(Scope::Operator),
         summary: "End the take after the current frame (state aborted, stopped on request); \
                   a planned take that never started ends aborted at once",
         request: None,
@@ -175,6 +241,7 @@ pub const ROUTES: &[Route] = &[
         method: "POST",
         path: "/api/v1/takes/{take_id}/abort",
         operation_id: "abort_take",
+        access: Access::Needs(Scope::Operator),
         summary: "Lights off now, then end the take aborted; a planned take ends aborted at once",
         request: None,
         status: 200,
@@ -184,27 +251,55 @@ pub const ROUTES: &[Route] = &[
     Route {
         method: "POST",
         path: "/api/v1/auth",
-        operation_id: "check_token",
-        summary: "Check the bearer token and nothing else (the console's login)",
+        operation_id: "login",
+        access: Access::Needs(Scope::Viewer),
+        summary: "Check the bearer token, name its token and scope, and set a session cookie \
+                  (HttpOnly, SameSite=Strict, 12 h) that authorizes reads and the event \
+                  stream, never a mutating call (the console's login)",
+        request: None,
+        status: 200,
+        response: Body::Json("AuthSession"),
+        errors: &[500],
+    },
+    Route {
+        method: "POST",
+        path: "/api/v1/logout",
+        operation_id: "logout",
+        access: Access::Needs(Scope::Viewer),
+        summary: "End the session the request's cookie names, and clear the cookie",
         request: None,
         status: 204,
         response: Body::Empty,
-        errors: &[401, 500],
+        errors: &[500],
+    },
+    Route {
+        method: "GET",
+        path: "/api/v1/audit",
+        operation_id: "audit",
+        access: Access::Needs(Scope::Admin),
+        summary: "The audit log, newest first: every mutating request and token-management \
+                  action; `cursor` (a page's next_cursor) pages on to older records",
+        request: None,
+        status: 200,
+        response: Body::Json("AuditPage"),
+        errors: &[400, 500],
     },
     Route {
         method: "POST",
         path: "/api/v1/takes/{take_id}/segments",
         operation_id: "mark_segment",
+        access: Access::Needs(Scope::Operator),
         summary: "Mark the start or end of a named segment at the current frame",
         request: Some("SegmentMark"),
         status: 204,
         response: Body::Empty,
-        errors: &[400, 401, 404, 409, 413, 422, 500],
+        errors: &[400, 404, 409, 413, 422, 500],
     },
     Route {
         method: "GET",
         path: "/api/v1/events",
         operation_id: "events",
+        access: Access::Needs(Scope::Viewer),
         summary: "Server-Sent Events: progress, state changes, segment marks and faults",
         request: None,
         status: 200,
@@ -215,6 +310,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/cameras/{camera_id}/preview.png",
         operation_id: "camera_preview",
+        access: Access::Needs(Scope::Viewer),
         summary: "A demosaiced PNG thumbnail of the camera's latest frame",
         request: None,
         status: 200,
@@ -225,6 +321,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/metrics",
         operation_id: "metrics",
+        access: Access::Needs(Scope::Viewer),
         summary: "Counters and gauges in Prometheus text format 0.0.4",
         request: None,
         status: 200,
@@ -235,6 +332,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/metrics",
         operation_id: "metrics_root",
+        access: Access::Needs(Scope::Viewer),
         summary: "The same as /api/v1/metrics, where Prometheus looks by default",
         request: None,
         status: 200,
@@ -245,6 +343,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/openapi.json",
         operation_id: "openapi",
+        access: Access::Open,
         summary: "This document",
         request: None,
         status: 200,
@@ -253,15 +352,26 @@ pub const ROUTES: &[Route] = &[
     },
 ];
 
+/// The security schemes' names in the document.
+pub const BEARER: &str = "bearer";
+pub const SESSION: &str = "session";
+
 fn error_description(status: u16) -> &'static str {
     match status {
         400 => "Malformed request: not JSON, or a bad path or query value; `field` names it",
-        401 => "Missing or wrong `Authorization: Bearer <token>`",
+        401 => {
+            "Missing or wrong `Authorization: Bearer <token>` (for a GET, or no valid session \
+                cookie); a mutating call needs the header whatever the cookie"
+        }
+        403 => "The token is known but its scope is below the one this call needs (`limit`)",
         404 => "No such take, camera or route",
         409 => "Another capture is armed or running, or the take's state does not allow this",
         413 => "The request body is over the size limit",
         422 => "A value does not fit its field; `field` is its JSON path and `limit` the rule",
-        429 => "Over the rate limit (`limit` says it); `Retry-After` says when to retry",
+        429 => {
+            "Over a rate limit (`limit` says it): previews a second, or 20 wrong tokens a \
+                minute from this address; `Retry-After` says when to retry"
+        }
         500 => "A bug or an unexpected failure in the daemon",
         503 => "A device is missing or not answering",
         507 => "Not enough disk for the whole take",
@@ -299,6 +409,20 @@ fn path_parameter(name: &str) -> utoipa::openapi::path::Parameter {
         .name(name)
         .parameter_in(ParameterIn::Path)
         .required(Required::True)
+        .description(Some(description))
+        .schema(Some(schema))
+        .build()
+}
+
+fn query_parameter(
+    name: &str,
+    description: String,
+    schema: utoipa::openapi::schema::Object,
+) -> utoipa::openapi::path::Parameter {
+    ParameterBuilder::new()
+        .name(name)
+        .parameter_in(ParameterIn::Query)
+        .required(Required::False)
         .description(Some(description))
         .schema(Some(schema))
         .build()
@@ -361,6 +485,31 @@ fn operation(route: &Route) -> utoipa::openapi::path::Operation {
                 .build(),
         );
     }
+    if route.response == Body::Json("AuditPage") {
+        op = op.parameter(query_parameter(
+            "limit",
+            format!(
+                "records in the page, 1 to {} (default {})",
+                super::audit::MAX_PAGE,
+                super::audit::DEFAULT_PAGE
+            ),
+            ObjectBuilder::new()
+                .schema_type(Type::Integer)
+                .minimum(Some(1))
+                .maximum(Some(super::audit::MAX_PAGE as u64))
+                .build(),
+        ));
+        op = op.parameter(query_parameter(
+            "cursor",
+            "the next_cursor of the previous page: continue with the records older than it"
+                .to_owned(),
+            ObjectBuilder::new()
+                .schema_type(Type::String)
+                .pattern(Some("^[0-9]+\\.[0-9]+$"))
+                .max_length(Some(64))
+                .build(),
+        ));
+    }
     if let Some(name) = route.request {
         let description = if name == "SegmentMark" {
             format!("`name`: {SEGMENT_NAME_LIMIT}")
@@ -375,8 +524,13 @@ fn operation(route: &Route) -> utoipa::openapi::path::Operation {
                 .build(),
         ));
     }
-    if route.needs_token() {
-        op = op.security(SecurityRequirement::new("bearer", Vec::<String>::new()));
+    // OpenAPI 3.1 lets a non-OAuth requirement list role names: the
+    // least scope. A read takes the session cookie as well.
+    if let Access::Needs(scope) = route.access {
+        op = op.security(SecurityRequirement::new(BEARER, [scope.as_str()]));
+        if route.is_read() {
+            op = op.security(SecurityRequirement::new(SESSION, [scope.as_str()]));
+        }
     }
     let ok = ResponseBuilder::new().description(route.summary);
     let ok = match route.response {
@@ -426,7 +580,15 @@ fn operation(route: &Route) -> utoipa::openapi::path::Operation {
         ),
     };
     op = op.response(route.status.to_string(), ok.build());
-    for &status in route.errors {
+    let mut errors: Vec<u16> = route
+        .errors
+        .iter()
+        .chain(route.auth_errors())
+        .copied()
+        .collect();
+    errors.sort_unstable();
+    errors.dedup();
+    for status in errors {
         op = op.response(
             status.to_string(),
             ResponseBuilder::new()
@@ -459,6 +621,9 @@ fn component_schemas() -> serde_json::Map<String, Value> {
     generator.subschema_for::<DomeStep>();
     generator.subschema_for::<TakeCameras>();
     generator.subschema_for::<StorageStatus>();
+    generator.subschema_for::<Liveness>();
+    generator.subschema_for::<AuthSession>();
+    generator.subschema_for::<AuditPage>();
     generator.take_definitions(true)
 }
 
@@ -474,15 +639,26 @@ pub fn document() -> Value {
     }
     let components = ComponentsBuilder::new()
         .security_scheme(
-            "bearer",
+            BEARER,
             SecurityScheme::Http(
                 HttpBuilder::new()
                     .scheme(HttpAuthScheme::Bearer)
                     .description(Some(
-                        "LIGHTSTAGE_TOKEN, or the token in <data>/token written on first start",
+                        "A named token of the tokens file (`lightstage token add NAME --scope \
+                         S`), or the single token (LIGHTSTAGE_TOKEN, or <data>/token written on \
+                         first start), which is an admin token. Scopes: viewer < operator < \
+                         admin; each operation names the least it needs.",
                     ))
                     .build(),
             ),
+        )
+        .security_scheme(
+            SESSION,
+            SecurityScheme::ApiKey(ApiKey::Cookie(ApiKeyValue::with_description(
+                crate::auth::SESSION_COOKIE,
+                "Set by POST /api/v1/auth: the token's name and scope for 12 h. It authorizes \
+                 GETs (the event stream among them) and never a mutating call.",
+            ))),
         )
         .build();
     let api = OpenApiBuilder::new()
@@ -491,8 +667,12 @@ pub fn document() -> Value {
                 .title("lightstage")
                 .version(env!("CARGO_PKG_VERSION"))
                 .description(Some(
-                    "Capture control for a light-stage dome. GETs are open; POSTs need \
-                     `Authorization: Bearer <token>`. Every error body is an ApiError.",
+                    "Capture control for a light-stage dome. Every operation but /api/v1/live \
+                     and this document needs a token of the scope its security names \
+                     (`Authorization: Bearer <token>`; a GET may use the console's session \
+                     cookie instead); a wrong scope is 403, an unknown or missing token 401. \
+                     Every mutating request is recorded in the audit log. Every error body is an \
+                     ApiError.",
                 ))
                 .build(),
         )
@@ -598,12 +778,10 @@ mod tests {
             if route.request.is_some() {
                 assert!(route.errors.contains(&413) && route.errors.contains(&422));
             }
-            assert_eq!(
-                route.needs_token(),
-                route.errors.contains(&401),
-                "{}",
-                route.path
-            );
+            // The auth statuses come from the access alone.
+            assert!(!route.errors.contains(&401), "{}", route.path);
+            assert!(!route.errors.contains(&403), "{}", route.path);
+            assert_eq!(route.needs_token(), route.auth_errors().contains(&401));
         }
     }
 }

@@ -7,11 +7,11 @@ use std::collections::BTreeSet;
 use std::time::Duration;
 
 use lightstage_api::openapi::ROUTES;
-use lightstage_schemas::ProgressEvent;
+use lightstage_schemas::{ProgressEvent, Scope};
 use serde_json::{Value, json};
 use support::{
-    CAMERAS, EventStream, FakeService, PREVIEW_RGB, Pace, SILENT_CAMERA, Server, TOKEN, api_error,
-    request,
+    ADMIN, CAMERAS, EventStream, FakeService, OPERATOR, PREVIEW_RGB, Pace, SILENT_CAMERA, Server,
+    TOKEN, VIEWER, api_error, request, request_from, request_head,
 };
 
 /// A short Group-5 session; the real planner refuses 30 Hz flashes unless
@@ -51,7 +51,7 @@ fn every_post_needs_the_token_and_a_refused_one_changes_nothing() {
     let server = Server::start(service.clone());
     let take = create(&server, 30);
     let posts: Vec<_> = ROUTES.iter().filter(|r| r.method == "POST").collect();
-    assert_eq!(posts.len(), 6);
+    assert_eq!(posts.len(), 7);
     let wrong = format!("Bearer {}x", &TOKEN[..TOKEN.len() - 1]);
     let short = format!("Bearer {}", &TOKEN[..TOKEN.len() - 1]);
     for route in posts {
@@ -92,20 +92,129 @@ fn every_post_needs_the_token_and_a_refused_one_changes_nothing() {
     assert_eq!(r.status, 200, "{}", r.text());
 }
 
+/// The scope an operation's declared security needs, if any: every
+/// requirement of it names the same one.
+fn declared_scope(op: &Value) -> Option<Scope> {
+    let requirements = op.get("security")?.as_array().unwrap();
+    let scopes: BTreeSet<&str> = requirements
+        .iter()
+        .flat_map(|r| r.as_object().unwrap().values())
+        .flat_map(|v| v.as_array().unwrap())
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert_eq!(scopes.len(), 1, "{op}");
+    Some(Scope::parse(scopes.first().unwrap()).expect("a scope name"))
+}
+
+/// Every operation of the served document, called without a token, with a
+/// viewer's and with an operator's, answers as its security says: open is
+/// never 401 or 403, a scope is 401 without a token, 403 naming the scope
+/// with a lesser one, and neither with enough. Generated from the
+/// document, so a new route is called too.
 #[test]
-fn gets_are_open() {
-    let server = Server::start(FakeService::new(Pace::Manual));
-    for path in [
-        "/api/v1/health",
-        "/api/v1/takes",
-        "/api/v1/openapi.json",
-        "/metrics",
-    ] {
-        assert_eq!(server.get(path).status, 200, "{path}");
+fn every_route_answers_as_its_declared_security_says() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    let take = create(&server, 30);
+    let doc = server.get_anon("/api/v1/openapi.json").json();
+    let callers = [
+        (None, None),
+        (Some(Scope::Viewer), Some(VIEWER.1)),
+        (Some(Scope::Operator), Some(OPERATOR.1)),
+    ];
+    let mut calls = 0;
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            let needed = declared_scope(op);
+            let stream = op["responses"]["200"]["content"]
+                .get("text/event-stream")
+                .is_some();
+            let body =
+                match op["requestBody"]["content"]["application/json"]["schema"]["$ref"].as_str() {
+                    Some(r) if r.ends_with("/SessionConfig") => Some(session(3)),
+                    Some(_) => Some(r#"{"name": "x", "edge": "start"}"#.to_owned()),
+                    None => None,
+                };
+            let method = method.to_ascii_uppercase();
+            let url = concrete(path, &take);
+            for (scope, token) in callers {
+                let auth = token.map(|t| format!("Bearer {t}"));
+                let mut headers = vec![("Content-Type", "application/json")];
+                if let Some(auth) = &auth {
+                    headers.push(("Authorization", auth.as_str()));
+                }
+                let (status, text) = if stream {
+                    (
+                        request_head(server.addr, &method, &url, &headers).0,
+                        String::new(),
+                    )
+                } else {
+                    let r = request(
+                        server.addr,
+                        &method,
+                        &url,
+                        &headers,
+                        body.as_deref().map(str::as_bytes),
+                    );
+                    (r.status, r.text())
+                };
+                let who = format!("{method} {path} as {scope:?}");
+                match (needed, scope) {
+                    (None, _) => assert!(!matches!(status, 401 | 403), "{who}: {status} {text}"),
+                    (Some(_), None) => assert_eq!(status, 401, "{who}: {text}"),
+                    (Some(n), Some(s)) if s.allows(n) => {
+                        assert!(!matches!(status, 401 | 403 | 429), "{who}: {status} {text}")
+                    }
+                    (Some(n), Some(_)) => {
+                        assert_eq!(status, 403, "{who}: {text}");
+                        let error: Value = serde_json::from_str(&text).unwrap();
+                        assert_eq!(error["error"], "forbidden", "{who}");
+                        assert!(
+                            error["message"].as_str().unwrap().contains(n.as_str()),
+                            "{who}: {error}"
+                        );
+                        assert!(
+                            error["limit"].as_str().unwrap().contains(n.as_str()),
+                            "{who}: {error}"
+                        );
+                    }
+                }
+                calls += 1;
+            }
+        }
     }
-    let health = server.get("/api/v1/health").json();
+    assert_eq!(
+        calls,
+        3 * ROUTES.len(),
+        "every route of the table is documented"
+    );
+    // The one open route of the API says nothing but its status, and the
+    // console's page (not API, so not in the document) loads before login.
+    let live = server.get_anon("/api/v1/live").json();
+    assert_eq!(live, json!({"status": "ok"}));
+    assert_eq!(server.get_anon("/").status, 200);
+    assert_eq!(server.get_anon("/console/app.js").status, 200);
+    // Health keeps its body, for a viewer.
+    let health = server.get_as("/api/v1/health", VIEWER.1).json();
     assert_eq!(health["cameras"], CAMERAS);
-    assert_eq!(health["active_take"], Value::Null);
+}
+
+#[test]
+fn live_says_busy_while_a_take_runs_and_nothing_else() {
+    let service = FakeService::new(Pace::Manual);
+    let server = Server::start(service.clone());
+    let take = create(&server, 30);
+    assert_eq!(
+        server
+            .post(&format!("/api/v1/takes/{take}/start"), "")
+            .status,
+        200
+    );
+    let r = server.get_anon("/api/v1/live");
+    assert_eq!(r.json(), json!({"status": "busy"}), "{}", r.text());
+    assert!(!r.text().contains(&take));
+    assert!(service.advance(30));
+    assert_eq!(server.get_anon("/api/v1/live").json()["status"], "ok");
 }
 
 #[test]
@@ -705,8 +814,11 @@ fn openapi_is_3_1_and_documents_every_served_route() {
                 route.needs_token(),
                 "{method} {path}"
             );
-            if route.needs_token() {
-                assert!(responses.contains_key("401"), "{method} {path}");
+            for status in route.auth_errors() {
+                assert!(
+                    responses.contains_key(&status.to_string()),
+                    "{method} {path} {status}"
+                );
             }
             if let Some(name) = route.request {
                 let schema = &op["requestBody"]["content"]["application/json"]["schema"];
@@ -908,24 +1020,336 @@ fn a_take_longer_than_the_maximum_is_refused_at_once_naming_duration_and_the_lim
     assert!(takes.as_array().unwrap().is_empty(), "{takes}");
 }
 
-/// `POST /api/v1/auth` answers whether the token is right and does
-/// nothing else: the console's login.
+fn set_cookie(r: &support::Response) -> String {
+    r.header("set-cookie").expect("a Set-Cookie").to_owned()
+}
+
+/// `name=value` of a `Set-Cookie`, as a browser sends it back.
+fn cookie_pair(set_cookie: &str) -> String {
+    set_cookie.split(';').next().unwrap().to_owned()
+}
+
+/// `POST /api/v1/auth` names the token and sets a session cookie that a
+/// browser's `EventSource` sends: it authorizes reads and the event
+/// stream, and never a mutating call.
 #[test]
-fn the_auth_check_says_whether_the_token_is_right_and_nothing_else() {
+fn the_login_cookie_authorizes_reads_and_events_and_never_a_post() {
     let service = FakeService::new(Pace::Manual);
     let server = Server::start(service.clone());
-    let missing = request(server.addr, "POST", "/api/v1/auth", &[], None);
-    api_error(&missing, 401, "unauthorized");
-    let wrong = request(
+    api_error(
+        &request(server.addr, "POST", "/api/v1/auth", &[], None),
+        401,
+        "unauthorized",
+    );
+    let wrong = [("Authorization", "Bearer wrong-token-0123456789abc")];
+    api_error(
+        &request(server.addr, "POST", "/api/v1/auth", &wrong, None),
+        401,
+        "unauthorized",
+    );
+
+    // An operator's login: its cookie still cannot start anything.
+    let bearer = format!("Bearer {}", OPERATOR.1);
+    let r = request(
         server.addr,
         "POST",
         "/api/v1/auth",
-        &[("Authorization", "Bearer wrong-token-0123456789abc")],
+        &[("Authorization", &bearer)],
         None,
     );
-    api_error(&wrong, 401, "unauthorized");
-    let right = server.post("/api/v1/auth", "");
-    assert_eq!(right.status, 204, "{}", right.text());
-    assert!(right.body.is_empty());
-    assert_eq!(service.take_count(), 0, "the check created nothing");
+    assert_eq!(r.status, 200, "{}", r.text());
+    let body = r.json();
+    assert_eq!(
+        (body["token"].as_str(), body["scope"].as_str()),
+        (Some(OPERATOR.0), Some("operator"))
+    );
+    assert!(body["expires_unix_ns"].as_u64().unwrap() > 0);
+    let set = set_cookie(&r);
+    for attribute in ["HttpOnly", "SameSite=Strict", "Path=/", "Max-Age=43200"] {
+        assert!(set.contains(attribute), "{set}");
+    }
+    assert!(!set.contains("Secure"), "not over TLS: {set}");
+    assert!(!set.contains(OPERATOR.1), "{set}");
+    let cookie = cookie_pair(&set);
+    let with_cookie = [("Cookie", cookie.as_str())];
+
+    let r = request(server.addr, "GET", "/api/v1/takes", &with_cookie, None);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let mut events = EventStream::open_with(server.addr, &with_cookie);
+    let take = create(&server, 3);
+    for path in [
+        "/api/v1/sessions".to_owned(),
+        format!("/api/v1/takes/{take}/start"),
+        format!("/api/v1/takes/{take}/abort"),
+        "/api/v1/auth".to_owned(),
+    ] {
+        let r = request(
+            server.addr,
+            "POST",
+            &path,
+            &with_cookie,
+            Some(session(3).as_bytes()),
+        );
+        let error = api_error(&r, 401, "unauthorized");
+        assert!(
+            error["message"].as_str().unwrap().contains("cookie"),
+            "{path}: {error}"
+        );
+    }
+    assert_eq!(service.take_count(), 1, "a cookie created a session");
+    // The stream it opened carries the take's events.
+    assert_eq!(
+        server
+            .post(&format!("/api/v1/takes/{take}/start"), "")
+            .status,
+        200
+    );
+    assert_eq!(events.next_event().field("event"), Some("state"));
+
+    // A viewer's cookie reads, and logging out ends it.
+    let bearer = format!("Bearer {}", VIEWER.1);
+    let r = request(
+        server.addr,
+        "POST",
+        "/api/v1/auth",
+        &[("Authorization", &bearer)],
+        None,
+    );
+    let viewer_cookie = cookie_pair(&set_cookie(&r));
+    let viewer = [("Cookie", viewer_cookie.as_str())];
+    assert_eq!(
+        request(server.addr, "GET", "/api/v1/health", &viewer, None).status,
+        200
+    );
+    let r = request(
+        server.addr,
+        "POST",
+        "/api/v1/logout",
+        &[("Authorization", &bearer), ("Cookie", &viewer_cookie)],
+        None,
+    );
+    assert_eq!(r.status, 204, "{}", r.text());
+    assert!(set_cookie(&r).contains("Max-Age=0"));
+    let r = request(server.addr, "GET", "/api/v1/health", &viewer, None);
+    let error = api_error(&r, 401, "unauthorized");
+    assert!(
+        error["message"].as_str().unwrap().contains("log in again"),
+        "{error}"
+    );
+    // A made-up cookie is no session either.
+    let forged = [("Cookie", "lightstage_session=00ff")];
+    api_error(
+        &request(server.addr, "GET", "/api/v1/takes", &forged, None),
+        401,
+        "unauthorized",
+    );
+}
+
+#[test]
+fn over_tls_the_cookie_is_secure() {
+    let server = Server::start_with(FakeService::new(Pace::Manual), |c| c.secure_cookies = true);
+    let r = server.post("/api/v1/auth", "");
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert!(set_cookie(&r).ends_with("; Secure"), "{}", set_cookie(&r));
+}
+
+/// 25 wrong tokens from one address: 401 for the first 20, then 429 with
+/// `Retry-After`, even for the right token; another address still gets in.
+#[test]
+fn the_21st_wrong_token_from_an_address_is_429_and_another_address_is_not_blocked() {
+    let server = Server::start(FakeService::new(Pace::Manual));
+    let (one, two) = ("127.0.0.1".parse().unwrap(), "127.0.0.2".parse().unwrap());
+    let wrong = [("Authorization", "Bearer wrong-token-0123456789abc")];
+    for attempt in 1..=25 {
+        let r = request_from(one, server.addr, "GET", "/api/v1/takes", &wrong);
+        if attempt <= 20 {
+            api_error(&r, 401, "unauthorized");
+        } else {
+            let error = api_error(&r, 429, "too_many_requests");
+            assert_eq!(error["field"], "Authorization", "{error}");
+            let retry: u64 = r.header("retry-after").unwrap().parse().unwrap();
+            assert!(
+                (1..=60).contains(&retry),
+                "attempt {attempt}: Retry-After {retry}"
+            );
+        }
+    }
+    let right = format!("Bearer {}", VIEWER.1);
+    let right = [("Authorization", right.as_str())];
+    assert_eq!(
+        request_from(one, server.addr, "GET", "/api/v1/takes", &right).status,
+        429
+    );
+    let r = request_from(two, server.addr, "GET", "/api/v1/takes", &right);
+    assert_eq!(r.status, 200, "{}", r.text());
+    // Open routes are not behind it.
+    assert_eq!(
+        request_from(one, server.addr, "GET", "/api/v1/live", &[]).status,
+        200
+    );
+}
+
+fn audit_server(service: std::sync::Arc<FakeService>, dir: &std::path::Path) -> Server {
+    let log = lightstage_api::audit::AuditLog::open(
+        dir,
+        lightstage_api::audit::ROTATE_BYTES,
+        lightstage_api::audit::KEEP_ROTATED,
+        std::sync::Arc::new(|m| panic!("the audit log failed: {m}")),
+    )
+    .unwrap();
+    Server::start_with(service, |c| c.audit = Some(log))
+}
+
+/// Every record of the log, oldest first, through `GET /api/v1/audit`.
+fn audit_records(server: &Server) -> Vec<Value> {
+    let mut records = Vec::new();
+    let mut cursor = String::new();
+    loop {
+        let page = server.get_as(&format!("/api/v1/audit?limit=3{cursor}"), ADMIN.1);
+        assert_eq!(page.status, 200, "{}", page.text());
+        let page = page.json();
+        assert_eq!(page["skipped_lines"], 0, "{page}");
+        records.extend(page["records"].as_array().unwrap().iter().cloned());
+        match page["next_cursor"].as_str() {
+            Some(next) => cursor = format!("&cursor={next}"),
+            None => break,
+        }
+    }
+    records.reverse();
+    records
+}
+
+/// A session script's run (create, start, eight marks) leaves exactly its
+/// requests in the audit log, each with the token's name; reads leave none.
+#[test]
+fn a_session_script_leaves_exactly_its_requests_in_the_audit_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let service = FakeService::new(SCRIPT_PACE);
+    let server = audit_server(service.clone(), dir.path());
+    let (code, stdout, stderr) = run_session_script(&server, OPERATOR.1);
+    assert_eq!(code, Some(0), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    let take: Value = serde_json::from_str(&stdout).unwrap();
+    let take = take["take_id"].as_str().unwrap();
+    let got: Vec<(String, String, Option<String>, u64)> = audit_records(&server)
+        .iter()
+        .map(|r| {
+            assert_eq!(r["token"], OPERATOR.0, "{r}");
+            assert_eq!(r["scope"], "operator", "{r}");
+            assert_eq!(r["peer"], "127.0.0.1", "{r}");
+            assert!(r["ts_unix_ns"].as_u64().unwrap() > 0);
+            (
+                r["method"].as_str().unwrap().to_owned(),
+                r["route"].as_str().unwrap().to_owned(),
+                r["take_id"].as_str().map(str::to_owned),
+                r["status"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let mut expected = vec![
+        (
+            "POST".to_owned(),
+            "/api/v1/sessions".to_owned(),
+            Some(take.to_owned()),
+            201,
+        ),
+        (
+            "POST".into(),
+            "/api/v1/takes/{take_id}/start".into(),
+            Some(take.into()),
+            200,
+        ),
+    ];
+    for _ in 0..8 {
+        expected.push((
+            "POST".into(),
+            "/api/v1/takes/{take_id}/segments".into(),
+            Some(take.into()),
+            204,
+        ));
+    }
+    assert_eq!(got, expected, "stderr:\n{stderr}");
+    // A viewer's script is refused at its first POST, and that refusal is
+    // recorded too.
+    let (code, _, stderr) = run_session_script(&server, VIEWER.1);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("403"), "{stderr}");
+    let last = audit_records(&server).pop().unwrap();
+    assert_eq!(
+        (
+            last["token"].as_str(),
+            last["status"].as_u64(),
+            last["route"].as_str()
+        ),
+        (Some(VIEWER.0), Some(403), Some("/api/v1/sessions"))
+    );
+}
+
+/// Refusals are recorded, and no secret is in the log, the answers or the
+/// errors, whatever was presented.
+#[test]
+fn refusals_are_recorded_and_no_secret_is_in_the_log_or_an_answer() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = audit_server(FakeService::new(Pace::Manual), dir.path());
+    let take = create(&server, 3);
+    let guess = "Bearer guessed-token-0123456789abcdef";
+    let mut answers = String::new();
+    for headers in [
+        vec![("Authorization", guess)],
+        vec![("Authorization", "Basic dXNlcjpwYXNz")],
+        vec![],
+    ] {
+        let r = request(
+            server.addr,
+            "POST",
+            &format!("/api/v1/takes/{take}/start"),
+            &headers,
+            None,
+        );
+        assert_eq!(r.status, 401);
+        answers.push_str(&format!("{:?}{}", r.headers, r.text()));
+    }
+    let viewer = format!("Bearer {}", VIEWER.1);
+    let r = request(
+        server.addr,
+        "POST",
+        &format!("/api/v1/takes/{take}/start"),
+        &[("Authorization", &viewer)],
+        None,
+    );
+    assert_eq!(r.status, 403);
+    answers.push_str(&format!("{:?}{}", r.headers, r.text()));
+    let r = server.get_as("/api/v1/audit", ADMIN.1);
+    answers.push_str(&r.text());
+    let records = audit_records(&server);
+    let statuses: Vec<(Option<&str>, u64)> = records
+        .iter()
+        .map(|r| (r["token"].as_str(), r["status"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(
+        statuses,
+        [
+            (Some("default"), 201),
+            (None, 401),
+            (None, 401),
+            (None, 401),
+            (Some(VIEWER.0), 403)
+        ]
+    );
+    assert_eq!(records[4]["take_id"], take.as_str());
+    let log = std::fs::read_to_string(dir.path().join("audit.jsonl")).unwrap();
+    for secret in [
+        TOKEN,
+        VIEWER.1,
+        OPERATOR.1,
+        ADMIN.1,
+        "guessed-token-0123456789abcdef",
+        "dXNlcjpwYXNz",
+    ] {
+        assert!(!log.contains(secret), "the log holds {secret}");
+        assert!(!answers.contains(secret), "an answer holds {secret}");
+    }
+    // Only an admin reads it.
+    assert_eq!(server.get_as("/api/v1/audit", OPERATOR.1).status, 403);
+    let error = api_error(&server.get("/api/v1/audit?cursor=9.0"), 400, "invalid");
+    assert_eq!(error["field"], "cursor");
 }

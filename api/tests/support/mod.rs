@@ -16,6 +16,7 @@ use std::net::{SocketAddr, TcpStream};
 use std::sync::{Arc, Mutex, Weak};
 use std::time::Duration;
 
+use lightstage_api::auth::{Auth, AuthLimits, TokenSet};
 use lightstage_api::service::{CaptureService, PreviewFrame, ServiceError};
 use lightstage_api::{ApiConfig, Token};
 use lightstage_schemas::{
@@ -25,7 +26,12 @@ use lightstage_schemas::{
 };
 use tokio::sync::broadcast;
 
+/// The single token: an admin token named `default`.
 pub const TOKEN: &str = "test-token-0123456789abcdef";
+/// Named tokens of the tests' tokens file.
+pub const VIEWER: (&str, &str) = ("watcher", "viewer-token-0123456789abcdef");
+pub const OPERATOR: (&str, &str) = ("alice", "operator-token-0123456789abcdef");
+pub const ADMIN: (&str, &str) = ("root", "admin-token-0123456789abcdef");
 /// Cameras at or past this id answer 404; this one answers 503.
 pub const CAMERAS: u32 = 4;
 pub const SILENT_CAMERA: u32 = 3;
@@ -465,7 +471,7 @@ impl Server {
     }
 
     pub fn start_with(service: Arc<FakeService>, configure: impl FnOnce(&mut ApiConfig)) -> Self {
-        let mut config = ApiConfig::new(Token::new(TOKEN).unwrap());
+        let mut config = ApiConfig::with_auth(Arc::new(test_auth(AuthLimits::default())));
         configure(&mut config);
         let router = lightstage_api::router(service, config);
         let (addr_tx, addr_rx) = std::sync::mpsc::channel();
@@ -498,7 +504,19 @@ impl Server {
         format!("http://{}", self.addr)
     }
 
+    /// A GET with the single (admin) token.
     pub fn get(&self, path: &str) -> Response {
+        self.get_as(path, TOKEN)
+    }
+
+    /// A GET with bearer `token`.
+    pub fn get_as(&self, path: &str, token: &str) -> Response {
+        let auth = format!("Bearer {token}");
+        request(self.addr, "GET", path, &[("Authorization", &auth)], None)
+    }
+
+    /// A GET with no credential at all.
+    pub fn get_anon(&self, path: &str) -> Response {
         request(self.addr, "GET", path, &[], None)
     }
 
@@ -516,6 +534,31 @@ impl Server {
             Some(body.as_bytes()),
         )
     }
+}
+
+/// The tests' tokens: [`TOKEN`] as the single token, and the named
+/// [`VIEWER`], [`OPERATOR`] and [`ADMIN`] of a tokens file.
+pub fn tokens_file() -> lightstage_schemas::TokensFile {
+    use lightstage_api::auth::{hex, sha256};
+    let entry = |(name, secret): (&str, &str), scope| lightstage_schemas::TokenEntry {
+        name: name.into(),
+        scope,
+        sha256: hex(&sha256(secret.as_bytes())),
+        created_unix_ns: 0,
+    };
+    lightstage_schemas::TokensFile {
+        version: 1,
+        tokens: vec![
+            entry(VIEWER, lightstage_schemas::Scope::Viewer),
+            entry(OPERATOR, lightstage_schemas::Scope::Operator),
+            entry(ADMIN, lightstage_schemas::Scope::Admin),
+        ],
+    }
+}
+
+pub fn test_auth(limits: AuthLimits) -> Auth {
+    let single = Token::new(TOKEN).unwrap();
+    Auth::new(TokenSet::new(Some(&single), &tokens_file()), limits)
 }
 
 impl Drop for Server {
@@ -565,6 +608,24 @@ const READ_DEADLINE: Duration = Duration::from_secs(30);
 
 fn connect(addr: SocketAddr) -> TcpStream {
     let stream = TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(READ_DEADLINE)).unwrap();
+    stream
+}
+
+/// A connection to `addr` from the loopback address `from` (the kernel
+/// routes all of 127.0.0.0/8 to lo), so that tests can be two clients.
+fn connect_from(from: std::net::IpAddr, addr: SocketAddr) -> TcpStream {
+    let socket = socket2::Socket::new(
+        socket2::Domain::for_address(addr),
+        socket2::Type::STREAM,
+        None,
+    )
+    .unwrap();
+    socket
+        .bind(&SocketAddr::new(from, 0).into())
+        .unwrap_or_else(|e| panic!("binding {from}: {e}"));
+    socket.connect(&addr.into()).unwrap();
+    let stream: TcpStream = socket.into();
     stream.set_read_timeout(Some(READ_DEADLINE)).unwrap();
     stream
 }
@@ -632,7 +693,40 @@ pub fn request(
     headers: &[(&str, &str)],
     body: Option<&[u8]>,
 ) -> Response {
+    exchange(connect(addr), method, path, headers, body)
+}
+
+/// [`request`] from the local address `from`.
+pub fn request_from(
+    from: std::net::IpAddr,
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+) -> Response {
+    exchange(connect_from(from, addr), method, path, headers, None)
+}
+
+/// Only the status and headers of an answer (for a stream that does not
+/// end, such as the events).
+pub fn request_head(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+) -> (u16, Vec<(String, String)>) {
     let mut stream = connect(addr);
+    write_request(&mut stream, method, path, headers, None);
+    read_head(&mut BufReader::new(stream))
+}
+
+fn exchange(
+    mut stream: TcpStream,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: Option<&[u8]>,
+) -> Response {
     write_request(&mut stream, method, path, headers, body);
     let mut reader = BufReader::new(stream);
     let (status, headers) = read_head(&mut reader);
@@ -686,11 +780,22 @@ impl SseMessage {
 }
 
 impl EventStream {
-    /// Connects and reads the response head; once this returns the
-    /// server has subscribed, so no later event is missed.
+    /// Connects with the single token and reads the response head; once
+    /// this returns the server has subscribed, so no later event is missed.
     pub fn open(addr: SocketAddr) -> Self {
+        Self::open_token(addr, TOKEN)
+    }
+
+    /// [`EventStream::open`] with bearer `token`.
+    pub fn open_token(addr: SocketAddr, token: &str) -> Self {
+        let auth = format!("Bearer {token}");
+        Self::open_with(addr, &[("Authorization", &auth)])
+    }
+
+    /// [`EventStream::open`] with these headers (a session cookie).
+    pub fn open_with(addr: SocketAddr, headers: &[(&str, &str)]) -> Self {
         let mut stream = connect(addr);
-        write_request(&mut stream, "GET", "/api/v1/events", &[], None);
+        write_request(&mut stream, "GET", "/api/v1/events", headers, None);
         let mut reader = BufReader::new(stream);
         let (status, headers) = read_head(&mut reader);
         assert_eq!(status, 200);
