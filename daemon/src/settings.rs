@@ -121,6 +121,7 @@ struct FileLimits {
     body_limit_bytes: Option<Spanned<usize>>,
     previews_per_s: Option<Spanned<u32>>,
     sse_keep_alive_ms: Option<Spanned<u64>>,
+    failed_logins_per_minute: Option<Spanned<u32>>,
 }
 
 /// The simulator's settings of `[sim]` (serve only).
@@ -147,6 +148,7 @@ struct FileConfig {
     offload: Option<Spanned<String>>,
     offload_rate_mb_s: Option<Spanned<f64>>,
     // Serve only.
+    tokens_file: Option<Spanned<PathBuf>>,
     dome: Option<Spanned<String>>,
     sim: Option<Spanned<bool>>,
     software_trigger: Option<Spanned<bool>>,
@@ -166,6 +168,7 @@ pub struct Flags {
     pub bind: Option<SocketAddr>,
     pub data: Option<PathBuf>,
     pub token_file: Option<PathBuf>,
+    pub tokens_file: Option<PathBuf>,
     pub log_format: Option<LogFormat>,
     pub offload: Option<String>,
     pub offload_rate_mb_s: Option<f64>,
@@ -202,6 +205,7 @@ pub struct Limits {
     pub body_limit_bytes: Setting<usize>,
     pub previews_per_s: Setting<u32>,
     pub sse_keep_alive_ms: Setting<u64>,
+    pub failed_logins_per_minute: Setting<u32>,
 }
 
 /// Every resolved setting of one command.
@@ -215,6 +219,9 @@ pub struct Settings {
     pub token_file: Option<Setting<PathBuf>>,
     /// Whether `LIGHTSTAGE_TOKEN` holds the token (its value is never kept).
     pub token_from_env: bool,
+    /// Serve: the named tokens (names, scopes, hashes), read if it exists;
+    /// default `<data>/tokens.json`.
+    pub tokens_file: Setting<PathBuf>,
     pub log_format: Setting<LogFormat>,
     pub offload: Option<Setting<String>>,
     pub offload_rate_mb_s: Option<Setting<f64>>,
@@ -371,6 +378,7 @@ fn parse_node_loss(text: &str) -> Result<NodeLoss, String> {
 /// A node serve config naming a serve-only key is refused at that key.
 fn refuse_serve_keys(file: &FileConfig, layer: &FileLayer<'_>) -> Result<(), SettingsError> {
     let spans = [
+        ("tokens_file", file.tokens_file.as_ref().map(|s| s.span())),
         ("dome", file.dome.as_ref().map(|s| s.span())),
         ("sim", file.sim.as_ref().map(|s| s.span())),
         (
@@ -489,6 +497,17 @@ impl Settings {
         let common = Common::resolve(role, flags, env, &parsed, &layer)?;
         let serve = ServePart::resolve(flags, env, &parsed, &layer)?;
         let nodes = file_nodes(&parsed, &layer)?;
+        let tokens_file = or_default(
+            pick(
+                flags.tokens_file.clone(),
+                env_value(env, "LIGHTSTAGE_TOKENS_FILE", |t| Ok(PathBuf::from(t)))?,
+                spanned(&parsed.tokens_file, &layer),
+            ),
+            common
+                .data
+                .value
+                .join(lightstage_api::tokens_file::DEFAULT_TOKENS_FILE),
+        );
         Ok(Self {
             role,
             config_file: file.map(|(p, _)| p.to_owned()),
@@ -496,6 +515,7 @@ impl Settings {
             data: common.data,
             token_file: common.token_file,
             token_from_env: env.contains_key("LIGHTSTAGE_TOKEN"),
+            tokens_file,
             log_format: common.log_format,
             offload: common.offload,
             offload_rate_mb_s: common.offload_rate_mb_s,
@@ -747,6 +767,13 @@ impl Limits {
             100,
             600_000,
         )?;
+        in_range(
+            layer,
+            &file.failed_logins_per_minute,
+            "failed_logins_per_minute",
+            1,
+            1_000_000,
+        )?;
         Ok(Self {
             body_limit_bytes: or_default(
                 pick(None, None, spanned(&file.body_limit_bytes, layer)),
@@ -759,6 +786,10 @@ impl Limits {
             sse_keep_alive_ms: or_default(
                 pick(None, None, spanned(&file.sse_keep_alive_ms, layer)),
                 lightstage_api::DEFAULT_SSE_KEEP_ALIVE_MS,
+            ),
+            failed_logins_per_minute: or_default(
+                pick(None, None, spanned(&file.failed_logins_per_minute, layer)),
+                lightstage_api::auth::DEFAULT_FAILED_LOGINS_PER_MIN,
             ),
         })
     }
@@ -832,6 +863,12 @@ impl Settings {
     }
 
     fn serve_entries(&self, add: &mut impl FnMut(&str, String, &Source)) {
+        let t = &self.tokens_file;
+        add(
+            "tokens_file",
+            format!("{:?}", t.value.display().to_string()),
+            &t.source,
+        );
         if let Some(d) = &self.dome {
             add(
                 "dome",
@@ -857,6 +894,12 @@ impl Settings {
         add("limits.previews_per_s", p.value.to_string(), &p.source);
         let k = &l.sse_keep_alive_ms;
         add("limits.sse_keep_alive_ms", k.value.to_string(), &k.source);
+        let f = &l.failed_logins_per_minute;
+        add(
+            "limits.failed_logins_per_minute",
+            f.value.to_string(),
+            &f.source,
+        );
         if let Some(s) = &self.sim {
             add(
                 "simulator.render",
@@ -1202,6 +1245,69 @@ faults = [\"camera-drop=3:0.1\"]
         .unwrap_err();
         assert!(
             err.to_string().contains("`nodes` is for the controller"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn the_tokens_file_defaults_into_the_data_directory_and_is_for_serve_only() {
+        let s = resolve(Role::Serve, &Flags::default(), &[], "data = \"/d\"\n").unwrap();
+        assert_eq!(s.tokens_file.value, Path::new("/d/tokens.json"));
+        assert_eq!(s.tokens_file.source, Source::Default);
+        let file = "data = \"/d\"\ntokens_file = \"/f.json\"\n";
+        let s = resolve(Role::Serve, &Flags::default(), &[], file).unwrap();
+        assert_eq!(
+            (s.tokens_file.value.as_path(), &s.tokens_file.source),
+            (Path::new("/f.json"), &at(2))
+        );
+        let shown = s.show(&BTreeMap::new());
+        assert!(
+            shown.contains("tokens_file = \"/f.json\"  # c.toml line 2"),
+            "{shown}"
+        );
+        let env = [("LIGHTSTAGE_TOKENS_FILE", "/e.json")];
+        let s = resolve(Role::Serve, &Flags::default(), &env, file).unwrap();
+        assert_eq!(s.tokens_file.value, Path::new("/e.json"));
+        let flags = Flags {
+            tokens_file: Some("/flag.json".into()),
+            ..Flags::default()
+        };
+        let s = resolve(Role::Serve, &flags, &env, file).unwrap();
+        assert_eq!(
+            (s.tokens_file.value.as_path(), &s.tokens_file.source),
+            (Path::new("/flag.json"), &Source::Flag)
+        );
+        let err = resolve(Role::Node, &Flags::default(), &[], file).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("line 2: `tokens_file` is for `lightstage serve`"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn the_failed_login_limit_is_a_limit_with_a_range() {
+        let s = resolve(Role::Serve, &Flags::default(), &[], "").unwrap();
+        assert_eq!(s.limits.failed_logins_per_minute.value, 20);
+        let s = resolve(
+            Role::Serve,
+            &Flags::default(),
+            &[],
+            "[limits]\nfailed_logins_per_minute = 500\n",
+        )
+        .unwrap();
+        assert_eq!(s.limits.failed_logins_per_minute.value, 500);
+        let err = resolve(
+            Role::Serve,
+            &Flags::default(),
+            &[],
+            "[limits]\nfailed_logins_per_minute = 0\n",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string().contains(
+                "c.toml line 2: limits.failed_logins_per_minute: 0 is outside 1..=1000000"
+            ),
             "{err}"
         );
     }
