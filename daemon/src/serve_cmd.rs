@@ -1,6 +1,8 @@
 //! `lightstage serve`: the HTTP API over a capture service until Ctrl-C
 //! or SIGTERM. The subcommand's flags and the pipeline are wired in
-//! `main.rs`; this is the part that is the same for `--sim` and `--dome`.
+//! `main.rs`; this is the part that is the same for `--sim` and `--dome`:
+//! the tokens (the single token and the tokens file, reread on SIGHUP),
+//! the audit log, and the listener.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -9,14 +11,24 @@ use std::sync::Arc;
 
 use crate::log;
 use lightstage_api::ApiConfig;
+use lightstage_api::audit::{AuditError, AuditLog};
+use lightstage_api::auth::{Auth, AuthLimits, TokenSet};
 use lightstage_api::service::CaptureService;
 use lightstage_api::token::{Token, TokenError, TokenSource};
+use lightstage_api::tokens_file::TokensFileError;
+use lightstage_schemas::Scope;
 use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
     #[error("API token: {0}")]
     Token(#[from] TokenError),
+    #[error("tokens file {0}")]
+    Tokens(#[from] TokensFileError),
+    #[error("audit log: {0}")]
+    Audit(#[from] AuditError),
+    #[error("cannot handle SIGHUP: {0}")]
+    Signal(#[source] std::io::Error),
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: SocketAddr,
@@ -56,6 +68,7 @@ pub struct ApiLimits {
     pub body_limit_bytes: usize,
     pub previews_per_s: u32,
     pub sse_keep_alive_ms: u64,
+    pub failed_logins_per_min: u32,
 }
 
 impl Default for ApiLimits {
@@ -64,17 +77,122 @@ impl Default for ApiLimits {
             body_limit_bytes: lightstage_api::DEFAULT_BODY_LIMIT_BYTES,
             previews_per_s: lightstage_api::DEFAULT_PREVIEWS_PER_S,
             sse_keep_alive_ms: lightstage_api::DEFAULT_SSE_KEEP_ALIVE_MS,
+            failed_logins_per_min: lightstage_api::auth::DEFAULT_FAILED_LOGINS_PER_MIN,
         }
     }
 }
 
-/// Loads the token, binds `bind`, logs where both are, and serves until
+/// The named tokens and the audit log (the single token is a
+/// [`TokenChoice`]).
+#[derive(Debug, Clone, Default)]
+pub struct ServeAuth {
+    /// Read if it exists, at start and on every SIGHUP.
+    pub tokens_file: Option<PathBuf>,
+    /// Where `audit.jsonl` is written (`<data>`); none writes no log.
+    pub audit_dir: Option<PathBuf>,
+    /// The listener speaks TLS: the session cookie is `Secure`.
+    pub secure_cookies: bool,
+}
+
+/// Every token `serve` accepts: the single one (admin) and the tokens
+/// file's, with a line saying where they came from (no secret in it).
+pub fn load_tokens(
+    token: &TokenChoice,
+    tokens_file: Option<&Path>,
+) -> Result<(TokenSet, String), ServeError> {
+    let (single, source) = token.load()?;
+    let (file, named) = match tokens_file {
+        Some(path) => match lightstage_api::tokens_file::load(path)? {
+            Some(file) => {
+                let counts: Vec<String> = Scope::ALL
+                    .iter()
+                    .map(|s| {
+                        let n = file.tokens.iter().filter(|t| t.scope == *s).count();
+                        format!("{n} {s}")
+                    })
+                    .collect();
+                let line = format!(
+                    "{} named in {} ({})",
+                    file.tokens.len(),
+                    path.display(),
+                    counts.join(", ")
+                );
+                (file, line)
+            }
+            None => (
+                lightstage_schemas::TokensFile::new(),
+                format!(
+                    "no tokens file at {} (`lightstage token add` makes it)",
+                    path.display()
+                ),
+            ),
+        },
+        None => (
+            lightstage_schemas::TokensFile::new(),
+            "no tokens file".into(),
+        ),
+    };
+    let set = TokenSet::new(Some(&single), &file);
+    Ok((
+        set,
+        format!("{} (the single token: admin); {named}", source.describe()),
+    ))
+}
+
+/// Rereads the tokens on every SIGHUP; a file that does not load keeps the
+/// tokens in use. The handler is in place when this returns, so a SIGHUP
+/// never kills the daemon once it has said it listens.
+fn reload_on_hangup(
+    auth: Arc<Auth>,
+    token: TokenChoice,
+    tokens_file: Option<PathBuf>,
+) -> Result<tokio::task::JoinHandle<()>, ServeError> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut hangup = signal(SignalKind::hangup()).map_err(ServeError::Signal)?;
+    Ok(tokio::spawn(async move {
+        while hangup.recv().await.is_some() {
+            let (token, file) = (token.clone(), tokens_file.clone());
+            let loaded =
+                tokio::task::spawn_blocking(move || load_tokens(&token, file.as_deref())).await;
+            match loaded {
+                Ok(Ok((set, line))) => {
+                    let ended = auth.replace_tokens(set);
+                    log::info(
+                        SOURCE,
+                        format!(
+                            "SIGHUP: reloaded the tokens: {line}; ended {ended} sessions of \
+                             tokens revoked or changed"
+                        ),
+                    );
+                }
+                Ok(Err(e)) => log::warn(SOURCE, format!("SIGHUP: kept the tokens in use: {e}")),
+                Err(e) => log::warn(SOURCE, format!("SIGHUP: kept the tokens in use: {e}")),
+            }
+        }
+    }))
+}
+
+/// For a daemon with nothing to reload (a capture node): SIGHUP, which
+/// systemd's `reload` sends, is logged instead of ending the process.
+pub fn log_hangups(source: &'static str, message: &'static str) -> std::io::Result<()> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut hangup = signal(SignalKind::hangup())?;
+    tokio::spawn(async move {
+        while hangup.recv().await.is_some() {
+            log::info(source, format!("SIGHUP: {message}"));
+        }
+    });
+    Ok(())
+}
+
+/// Loads the tokens, binds `bind`, logs where both are, and serves until
 /// SIGINT or SIGTERM.
 pub fn serve(
     service: Arc<dyn CaptureService>,
     bind: SocketAddr,
     token: &TokenChoice,
     limits: ApiLimits,
+    auth: &ServeAuth,
 ) -> Result<(), ServeError> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -84,13 +202,14 @@ pub fn serve(
         let listener = tokio::net::TcpListener::bind(bind)
             .await
             .map_err(|source| ServeError::Bind { addr: bind, source })?;
-        run_with(service, listener, token, limits, stop_signal()).await
+        run_with(service, listener, token, limits, auth, stop_signal()).await
     })
 }
 
 /// Serves on an already bound `listener` until `shutdown`. `env_token` is
 /// the value of `LIGHTSTAGE_TOKEN`, if set (else the token is
-/// `<data_dir>/token`).
+/// `<data_dir>/token`); the tokens file is `<data_dir>/tokens.json` and
+/// the audit log `<data_dir>/audit.jsonl`.
 pub async fn run(
     service: Arc<dyn CaptureService>,
     listener: tokio::net::TcpListener,
@@ -102,27 +221,70 @@ pub async fn run(
         Some(t) => TokenChoice::Env(t.to_owned()),
         None => TokenChoice::DataDir(data_dir.to_owned()),
     };
-    run_with(service, listener, &token, ApiLimits::default(), shutdown).await
+    let auth = ServeAuth {
+        tokens_file: Some(data_dir.join(lightstage_api::tokens_file::DEFAULT_TOKENS_FILE)),
+        audit_dir: Some(data_dir.to_owned()),
+        secure_cookies: false,
+    };
+    run_with(
+        service,
+        listener,
+        &token,
+        ApiLimits::default(),
+        &auth,
+        shutdown,
+    )
+    .await
 }
 
-/// [`run`] with the token from `token` and the API's `limits`. Logs the
-/// token's source (never the token) and a `listening on ADDR` line that
-/// scripts and tests can wait for.
+/// [`run`] with the single token from `token`, the API's `limits` and
+/// `auth`'s tokens file and audit log. Logs where the tokens come from
+/// (never a secret) and a `listening on ADDR` line that scripts and tests
+/// can wait for.
 pub async fn run_with(
     service: Arc<dyn CaptureService>,
     listener: tokio::net::TcpListener,
     token: &TokenChoice,
     limits: ApiLimits,
+    auth: &ServeAuth,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
-    let (token, source) = token.load()?;
-    log::info(SOURCE, source.describe());
+    let (tokens, line) = load_tokens(token, auth.tokens_file.as_deref())?;
+    log::info(SOURCE, format!("API tokens: {line}"));
+    let auth_state = Arc::new(Auth::new(
+        tokens,
+        AuthLimits {
+            failed_logins_per_min: limits.failed_logins_per_min,
+            ..AuthLimits::default()
+        },
+    ));
+    let audit = match &auth.audit_dir {
+        Some(dir) => {
+            let log = AuditLog::open(
+                dir,
+                lightstage_api::audit::ROTATE_BYTES,
+                lightstage_api::audit::KEEP_ROTATED,
+                Arc::new(|message| log::warn(SOURCE, message)),
+            )?;
+            log::info(
+                SOURCE,
+                format!(
+                    "audit log {}",
+                    dir.join(lightstage_api::audit::AUDIT_FILE).display()
+                ),
+            );
+            Some(log)
+        }
+        None => None,
+    };
+    let reload = reload_on_hangup(
+        Arc::clone(&auth_state),
+        token.clone(),
+        auth.tokens_file.clone(),
+    )?;
     let addr = listener.local_addr().map_err(ServeError::Serve)?;
     if !addr.ip().is_loopback() {
-        log::warn(
-            SOURCE,
-            format!("{addr} is reachable from other hosts; GET endpoints need no token"),
-        );
+        log::warn(SOURCE, format!("{addr} is reachable from other hosts"));
     }
     log::info(
         SOURCE,
@@ -130,14 +292,16 @@ pub async fn run_with(
             "listening on {addr} (API at http://{addr}/api/v1, OpenAPI at /api/v1/openapi.json)"
         ),
     );
-    let mut config = ApiConfig::new(token);
+    let mut config = ApiConfig::with_auth(auth_state);
     config.body_limit_bytes = limits.body_limit_bytes;
     config.previews_per_s = limits.previews_per_s;
     config.sse_keep_alive_ms = limits.sse_keep_alive_ms;
+    config.secure_cookies = auth.secure_cookies;
+    config.audit = audit;
     let router = lightstage_api::router(service, config);
-    lightstage_api::serve(listener, router, shutdown)
-        .await
-        .map_err(ServeError::Serve)?;
+    let served = lightstage_api::serve(listener, router, shutdown).await;
+    reload.abort();
+    served.map_err(ServeError::Serve)?;
     log::info(SOURCE, "API stopped");
     Ok(())
 }

@@ -102,6 +102,12 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("--bind {bind}"))?;
         let addr = listener.local_addr()?;
+        // The unit's ExecReload sends SIGHUP; a node has nothing to reread.
+        lightstage_daemon::serve_cmd::log_hangups(
+            SOURCE,
+            "nothing to reload on a capture node (its token is read at start)",
+        )
+        .context("the SIGHUP handler")?;
         log::info(
             SOURCE,
             format!("listening on {addr} (http://{addr}/api/v1/node)"),

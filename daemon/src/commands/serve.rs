@@ -18,6 +18,11 @@ use std::collections::BTreeMap;
 pub(crate) struct ServeArgs {
     #[command(flatten)]
     daemon: DaemonArgs,
+    /// The named tokens (names, scopes and SHA-256s, mode 600), read if it
+    /// exists, at start and on SIGHUP (default: `<data>/tokens.json`;
+    /// `lightstage token add` writes it).
+    #[arg(long, value_name = "FILE")]
+    tokens_file: Option<PathBuf>,
     /// Serve the simulated dome (real time, through the real drivers).
     #[arg(long)]
     sim: bool,
@@ -128,6 +133,7 @@ impl ServeArgs {
             nodes: self.nodes,
             node_data: self.node_data.clone(),
             sim_faults: self.sim_fault.clone(),
+            tokens_file: self.tokens_file.clone(),
             ..self.daemon.flags()
         }
     }
@@ -315,8 +321,20 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         body_limit_bytes: l.body_limit_bytes.value,
         previews_per_s: l.previews_per_s.value,
         sse_keep_alive_ms: l.sse_keep_alive_ms.value,
+        failed_logins_per_min: l.failed_logins_per_minute.value,
     };
-    serve_cmd::serve(Arc::new(service), settings.bind.value, &token, limits)?;
+    let auth = serve_cmd::ServeAuth {
+        tokens_file: Some(settings.tokens_file.value.clone()),
+        audit_dir: Some(data.clone()),
+        secure_cookies: false,
+    };
+    serve_cmd::serve(
+        Arc::new(service),
+        settings.bind.value,
+        &token,
+        limits,
+        &auth,
+    )?;
     Ok(())
 }
 
