@@ -25,6 +25,7 @@ pub(crate) mod report;
 pub(crate) mod serve;
 pub(crate) mod sim;
 pub(crate) mod take;
+pub(crate) mod token;
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum Command {
@@ -57,6 +58,10 @@ pub(crate) enum Command {
     /// Takes on disk and in object storage: gather, push, pull, verify.
     #[command(subcommand)]
     Take(take::TakeCommand),
+    /// API tokens: add (prints the secret once), list, revoke
+    /// (docs/security.md).
+    #[command(subcommand)]
+    Token(token::TokenCommand),
     /// Environment maps: resample, rotate, normalize.
     #[command(subcommand)]
     Envmap(envmap::EnvmapCommand),
@@ -98,6 +103,7 @@ impl Command {
             Command::Camera(command) => camera::run(&command),
             Command::Export(args) => export::export(&args),
             Command::Take(command) => take::run(&command),
+            Command::Token(command) => token::run(&command),
             Command::Envmap(command) => envmap::run(&command),
             Command::Relight(args) => relight::relight(&args),
             Command::Olat(args) => relight::take_olat(&args),
