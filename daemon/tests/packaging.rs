@@ -782,6 +782,21 @@ fn shipped_units_allow_the_rigs_devices_and_the_on_board_uarts() {
     }
 }
 
+/// `systemctl reload` sends SIGHUP, which rereads serve's tokens and which
+/// a node logs; without the line, reload would fail and an edited tokens
+/// file would need a restart (a running take's end).
+#[test]
+fn shipped_units_reload_with_sighup() {
+    for unit in ["lightstage.service", "lightstage-node@.service"] {
+        let text = read(&repo().join("packaging/systemd").join(unit));
+        assert!(
+            text.lines()
+                .any(|l| l.trim() == "ExecReload=/bin/kill -HUP $MAINPID"),
+            "{unit} has no ExecReload sending SIGHUP"
+        );
+    }
+}
+
 #[test]
 fn a_unit_without_the_on_board_uarts_is_refused() {
     let unit = read(&repo().join("packaging/systemd/lightstage.service"));
