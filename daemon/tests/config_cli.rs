@@ -76,7 +76,7 @@ fn serve_takes_its_settings_from_the_file_with_flags_on_top_and_logs_json() {
                 other => panic!("{other}"),
             })
     };
-    assert_eq!(auth(token), 204);
+    assert_eq!(auth(token), 200);
     assert_eq!(auth("the-wrong-token-0123456789"), 401);
     // The takes live where the file says.
     assert!(data.join("takes").is_dir(), "{}", data.display());
@@ -127,6 +127,8 @@ fn config_show_names_each_source_and_redacts_secrets() {
     assert_eq!(get("data")["value"], "/srv/from-env");
     assert_eq!(get("data")["source"], "environment LIGHTSTAGE_DATA");
     assert_eq!(get("log_format")["source"], "default");
+    assert_eq!(get("tokens_file")["value"], "/srv/from-env/tokens.json");
+    assert_eq!(get("tokens_file")["source"], "default");
     assert_eq!(v["environment"]["AWS_SECRET_ACCESS_KEY"], "<redacted>");
     assert_eq!(v["config_file"], file);
 }

@@ -38,8 +38,10 @@ fn serve(data: &Path) -> Daemon {
 }
 
 impl Daemon {
+    /// A GET with the single (admin) token.
     fn get(&self, path: &str) -> Response {
-        request(self.addr, "GET", path, &[], None)
+        let auth = format!("Bearer {TOKEN}");
+        request(self.addr, "GET", path, &[("Authorization", &auth)], None)
     }
 }
 

@@ -239,7 +239,7 @@ impl Daemon {
 
     /// Starts `take_id` and waits on the event stream for its end.
     fn run(&self, take_id: &str) -> Value {
-        let mut events = api_support::EventStream::open(self.addr);
+        let mut events = api_support::EventStream::open_token(self.addr, TOKEN);
         self.post(&format!("/api/v1/takes/{take_id}/start"), &json!({}));
         loop {
             let m = events.next_event();
@@ -252,11 +252,12 @@ impl Daemon {
                 break;
             }
         }
+        let auth = format!("Bearer {TOKEN}");
         request(
             self.addr,
             "GET",
             &format!("/api/v1/takes/{take_id}"),
-            &[],
+            &[("authorization", &auth)],
             None,
         )
         .json()

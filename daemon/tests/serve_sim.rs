@@ -42,7 +42,8 @@ fn serve_with(data: &Path, extra: &[&str]) -> Daemon {
 
 impl Daemon {
     fn get(&self, path: &str) -> Response {
-        request(self.addr, "GET", path, &[], None)
+        let auth = format!("Bearer {TOKEN}");
+        request(self.addr, "GET", path, &[("authorization", &auth)], None)
     }
     fn post(&self, path: &str, body: &Value, token: Option<&str>) -> Response {
         let auth = token.map(|t| format!("Bearer {t}"));
@@ -69,7 +70,7 @@ impl Daemon {
     }
     /// Follows `/api/v1/events` until `done` says so.
     fn follow(&self, mut done: impl FnMut(&str, &Value) -> bool) {
-        let mut events = api_support::EventStream::open(self.addr);
+        let mut events = api_support::EventStream::open_token(self.addr, TOKEN);
         loop {
             let m = events.next_event();
             let (Some(kind), Some(data)) = (m.field("event"), m.field("data")) else {
@@ -435,7 +436,7 @@ fn consecutive_gige_takes_each_capture_every_frame() {
     let daemon = serve_with(data.path(), &["--gige"]);
     for _ in 0..2 {
         let id = daemon.create(0.5);
-        let mut events = api_support::EventStream::open(daemon.addr);
+        let mut events = api_support::EventStream::open_token(daemon.addr, TOKEN);
         let r = daemon.post(
             &format!("/api/v1/takes/{id}/start"),
             &json!({}),
