@@ -438,10 +438,13 @@ pub fn read_page(dir: &Path, cursor: Option<&str>, limit: usize) -> Result<Audit
                 why: why.into(),
             };
             let (g, o) = parse_cursor(text).ok_or_else(|| bad("not a cursor this log gave"))?;
-            if g != current && !rotated.contains(&g) {
-                return Err(bad("its file has been rotated away"));
+            // "Older than a point after the newest record" is every record;
+            // older than a file rotated away is none that is kept.
+            if g > current {
+                (current, len_of(&path_of(current)).map_err(io_error)?)
+            } else {
+                (g, o)
             }
-            (g, o)
         }
     };
     let mut page = Page {
@@ -561,10 +564,24 @@ mod tests {
         let next = read_page(dir.path(), first.next_cursor.as_deref(), 2).unwrap();
         assert_eq!(next.records[0].ts_unix_ns, 0);
         assert_eq!(next.next_cursor, None);
-        for bad in ["x", "1", "99.0", "1.x"] {
+        for bad in ["x", "1", "1.x", ".3"] {
             let err = read_page(dir.path(), Some(bad), 2).unwrap_err();
             assert!(matches!(err, AuditError::Cursor { .. }), "{bad}: {err}");
         }
+        // A well-formed cursor always reads: past the newest record it
+        // starts there, before the oldest kept it finds none, and an offset
+        // past a file's end is its end.
+        let newest = read_page(dir.path(), Some("99.0"), 2).unwrap();
+        assert_eq!(newest.records[0].ts_unix_ns, 19);
+        let none = read_page(dir.path(), Some("0.0"), 2).unwrap();
+        assert!(none.records.is_empty() && none.next_cursor.is_none());
+        let clamped = read_page(
+            dir.path(),
+            Some(&format!("{}.99999999", generations(dir.path()).unwrap()[0])),
+            1,
+        )
+        .unwrap();
+        assert_eq!(clamped.records.len(), 1);
     }
 
     #[test]

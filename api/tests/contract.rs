@@ -1350,6 +1350,6 @@ fn refusals_are_recorded_and_no_secret_is_in_the_log_or_an_answer() {
     }
     // Only an admin reads it.
     assert_eq!(server.get_as("/api/v1/audit", OPERATOR.1).status, 403);
-    let error = api_error(&server.get("/api/v1/audit?cursor=9.0"), 400, "invalid");
+    let error = api_error(&server.get("/api/v1/audit?cursor=9"), 400, "invalid");
     assert_eq!(error["field"], "cursor");
 }
