@@ -3,7 +3,7 @@
 
 import { get } from "./api.js";
 import { clock } from "./format.js";
-import { current, emit, on, advance, lightsMayBeOn, ACTIVE, FINAL } from "./state.js";
+import { current, emit, on, advance, lightsMayBeOn, mayOperate, ACTIVE, FINAL } from "./state.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -50,7 +50,9 @@ function render() {
         ? `LIGHTS MAY BE ON: ${takeId} ${current.starting && state === "planned" ? "arming" : state}`
         : `${takeId}: ${state}`;
   document.body.classList.toggle("live", lit);
-  $("abort").disabled = !lit;
+  // A viewer sees that the lights may be on, but cannot abort (the bar's
+  // note says why).
+  $("abort").disabled = !lit || !mayOperate();
   if (state === "capturing" && capturingSince === null) {
     capturingSince = Date.now();
     timerHandle = setInterval(tick, 1000);
@@ -130,6 +132,7 @@ export function setupProgress() {
     }
     render();
   });
+  on("who", render);
   render();
   adoptRunning();
 }

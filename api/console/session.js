@@ -2,7 +2,7 @@
 
 import { message, post } from "./api.js";
 import { bytes, parseCameras, watts } from "./format.js";
-import { current, emit, on, advance, ACTIVE, FINAL } from "./state.js";
+import { current, emit, on, advance, mayOperate, who, ACTIVE, FINAL, VIEWER_REASON } from "./state.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -151,7 +151,7 @@ async function plan(e) {
       showError(answer.json && answer.json.field, message(answer));
     }
   } finally {
-    $("plan").disabled = false;
+    $("plan").disabled = !mayOperate();
   }
 }
 
@@ -179,7 +179,7 @@ async function control(action) {
 async function mark(edge) {
   const name = $("segment-name").value.trim();
   $("segment-error").textContent = "";
-  if (current.takeId === null || current.state !== "capturing") return;
+  if (current.takeId === null || current.state !== "capturing" || !mayOperate()) return;
   const answer = await post(`/api/v1/takes/${encodeURIComponent(current.takeId)}/segments`, {
     name,
     edge,
@@ -200,16 +200,48 @@ function shortcut(e) {
   }
 }
 
+/** The controls a viewer token may not use, and what each does. */
+const OPERATOR_CONTROLS = {
+  plan: "Planning a session",
+  start: "Start",
+  stop: "Stop",
+  abort: "Abort",
+  "mark-start": "Marking a segment",
+  "mark-end": "Marking a segment",
+};
+
+/** A viewer's controls stay disabled, each saying why (its title, and the
+ * note in the bar that never scrolls away). */
+function renderScope() {
+  const viewer = who.scope !== null && !mayOperate();
+  for (const [id, what] of Object.entries(OPERATOR_CONTROLS)) {
+    if (viewer) {
+      $(id).disabled = true;
+      $(id).title = `${what} ${VIEWER_REASON}.`;
+    } else {
+      $(id).removeAttribute("title");
+    }
+  }
+  const note = $("scope-note");
+  note.hidden = !viewer;
+  note.textContent = viewer
+    ? `${who.name} is a viewer token: it may only watch. Planning, Start, Stop, Abort and ` +
+      "segment marks need an operator token."
+    : "";
+}
+
 function render() {
   const { takeId, state } = current;
   const capturing = state === "capturing";
-  $("start").disabled = takeId === null || state !== "planned" || current.starting;
-  $("stop").disabled = takeId === null || !(state === "planned" || ACTIVE.has(state));
-  $("mark-start").disabled = !capturing;
-  $("mark-end").disabled = !capturing;
+  const operate = mayOperate();
+  $("start").disabled = !operate || takeId === null || state !== "planned" || current.starting;
+  $("stop").disabled = !operate || takeId === null || !(state === "planned" || ACTIVE.has(state));
+  $("mark-start").disabled = !operate || !capturing;
+  $("mark-end").disabled = !operate || !capturing;
   // A new session may be planned while nothing is running.
-  $("plan").disabled = ACTIVE.has(state) || current.starting;
+  $("plan").disabled = !operate || ACTIVE.has(state) || current.starting;
   if (FINAL.has(state)) $("summary").hidden = true;
+  renderScope();
 }
 
 export function setupSession() {
@@ -221,5 +253,6 @@ export function setupSession() {
   $("mark-end").addEventListener("click", () => mark("end"));
   document.addEventListener("keydown", shortcut);
   on("take", render);
+  on("who", render);
   render();
 }

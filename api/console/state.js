@@ -18,6 +18,22 @@ export const current = {
   starting: false,
 };
 
+/** Who is logged in: the token's name and scope (POST /api/v1/auth). */
+export const who = { name: null, scope: null };
+
+/** Why a viewer's controls are disabled, shown beside them. */
+export const VIEWER_REASON = "needs an operator token; a viewer token may only watch";
+
+/** Whether the token may plan, start, stop, abort and mark (operator or admin). */
+export function mayOperate() {
+  return who.scope === "operator" || who.scope === "admin";
+}
+
+export function setWho(name, scope) {
+  Object.assign(who, { name, scope });
+  emit("who", { ...who });
+}
+
 export function emit(name, detail) {
   bus.dispatchEvent(new CustomEvent(name, { detail }));
 }
