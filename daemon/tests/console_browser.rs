@@ -14,7 +14,11 @@ use std::process::{Child, Command, Stdio};
 use api_support::{Response, request};
 use serde_json::Value;
 
+/// The single (admin) token, for the test's own API calls.
 const TOKEN: &str = "console-browser-test-token-0123456789";
+/// The browser's tokens, from the tokens file (issue 28).
+const OPERATOR: &str = "console-browser-operator-0123456789";
+const VIEWER: &str = "console-browser-viewer-0123456789";
 const PYTHON: &str = "/usr/bin/python3";
 const CHROMIUM: &str = "/usr/bin/chromium";
 const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
@@ -32,7 +36,32 @@ impl Drop for Daemon {
     }
 }
 
+/// `data/tokens.json` with an operator and a viewer token (mode 600).
+fn write_tokens_file(data: &Path) {
+    use lightstage_api::auth::{hex, sha256};
+    use lightstage_schemas::{Scope, TokenEntry, TokensFile};
+    use std::os::unix::fs::PermissionsExt;
+    let entry = |name: &str, secret: &str, scope| TokenEntry {
+        name: name.into(),
+        scope,
+        sha256: hex(&sha256(secret.as_bytes())),
+        created_unix_ns: 0,
+    };
+    let file = TokensFile {
+        version: 1,
+        tokens: vec![
+            entry("operator-1", OPERATOR, Scope::Operator),
+            entry("viewer-1", VIEWER, Scope::Viewer),
+        ],
+    };
+    std::fs::create_dir_all(data).unwrap();
+    let path = data.join("tokens.json");
+    std::fs::write(&path, serde_json::to_string(&file).unwrap()).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+}
+
 fn serve(data: &Path) -> Daemon {
+    write_tokens_file(data);
     let (child, addr) = api_support::spawn_serve_sim(data, TOKEN, &[], true);
     Daemon { child, addr }
 }
@@ -115,7 +144,8 @@ fn a_take_run_from_the_console_in_chromium() {
     let run = Command::new(PYTHON)
         .arg(script())
         .args(["--url", &format!("http://{}", daemon.addr)])
-        .args(["--token", TOKEN])
+        .args(["--token", OPERATOR])
+        .args(["--viewer-token", VIEWER])
         .arg("--screenshots")
         .arg(&shots)
         .stderr(Stdio::inherit())
@@ -146,6 +176,7 @@ fn a_take_run_from_the_console_in_chromium() {
         "capturing.png",
         "camera-dialog.png",
         "takes.png",
+        "viewer.png",
     ] {
         assert!(shots.join(name).is_file(), "{name} was not saved");
     }

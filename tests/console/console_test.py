@@ -2,15 +2,21 @@
 """The operator console in a real browser (issue 14).
 
 Drives Debian's chromium through chromedriver with Selenium against a
-running `lightstage serve --sim`: a wrong token then the right one, a session
-with one bad field and its error beside that field, a take on every camera
-with progress and thumbnails, segment marks by button and by shortcut, a
-camera's larger preview, one-click abort, and a browser console free of
-errors. Screenshots at 1280x800 go to --screenshots.
+running `lightstage serve --sim`. As an operator: a wrong token then the
+right one, a session with one bad field and its error beside that field, a
+take on every camera with progress and thumbnails, segment marks by button
+and by shortcut, a camera's larger preview, one-click abort. As a viewer
+(issue 28): every control that plans, starts, stops, aborts or marks is
+disabled with the reason shown, while the take an operator starts is
+followed over the event stream and its thumbnails load (the session
+cookie). Both browser consoles free of errors. Screenshots at 1280x800 go
+to --screenshots.
 
 Run by daemon/tests/console_browser.rs; by hand:
     /usr/bin/python3 tests/console/console_test.py --url http://127.0.0.1:8460 \
-        --token "$(cat lightstage-data/token)" --screenshots /tmp/shots
+        --token "$(lightstage token add op --scope operator)" \
+        --viewer-token "$(lightstage token add watcher --scope viewer)" \
+        --screenshots /tmp/shots    # after systemctl reload / kill -HUP
 
 Prints the take's id as the last line of stdout, as JSON.
 Exit status 0 when every check held.
@@ -150,17 +156,18 @@ class Console:
         )
 
 
-def log_in(c, token):
+def log_in(c, token, wrong_first=True):
     c.driver.get(c.url + "/")
     c.wait("the login form", lambda d: c.by_id("token").is_displayed())
     if c.by_id("app").is_displayed():
         raise Check("the console is open before logging in")
-    c.type_into("token", "not-the-token-0123456789")
-    c.by_id("token").send_keys(Keys.ENTER)
-    c.wait("the wrong-token error", lambda d: "Wrong token" in c.text_of("login-error"))
-    if c.by_id("app").is_displayed():
-        raise Check("a wrong token opened the console")
-    c.shot("login.png")
+    if wrong_first:
+        c.type_into("token", "not-the-token-0123456789")
+        c.by_id("token").send_keys(Keys.ENTER)
+        c.wait("the wrong-token error", lambda d: "Wrong token" in c.text_of("login-error"))
+        if c.by_id("app").is_displayed():
+            raise Check("a wrong token opened the console")
+        c.shot("login.png")
     c.type_into("token", token)
     c.by_id("token").send_keys(Keys.ENTER)
     c.wait("the console after login", lambda d: c.by_id("app").is_displayed())
@@ -379,6 +386,66 @@ def api_post(c, token, path, body=None):
         return json.load(answer)
 
 
+# The controls a viewer may not use.
+OPERATOR_CONTROLS = ("plan", "start", "stop", "abort", "mark-start", "mark-end")
+
+
+def check_viewer_controls(c):
+    """Every operator control is disabled and says why."""
+    note = c.text_of("scope-note")
+    if not c.by_id("scope-note").is_displayed() or "viewer" not in note or "operator token" not in note:
+        raise Check(f"the viewer's reason is not shown in the bar: {note!r}")
+    for id_ in OPERATOR_CONTROLS:
+        control = c.by_id(id_)
+        if control.is_enabled():
+            raise Check(f"{id_} is enabled for a viewer")
+        if "operator token" not in (control.get_attribute("title") or ""):
+            raise Check(f"{id_} does not say why it is disabled: {control.get_attribute('title')!r}")
+
+
+def watch_as_viewer(c, viewer_token, operator_token):
+    """A viewer follows an operator's take over the event stream (its
+    session cookie: EventSource sends no header) and sees its thumbnails,
+    and can neither abort it nor plan or mark."""
+    log_in(c, viewer_token, wrong_first=False)
+    check_viewer_controls(c)
+    created = api_post(
+        c,
+        operator_token,
+        "/api/v1/sessions",
+        {
+            "pattern": {"kind": "olat"},
+            "duration": {"seconds": 30},
+            "cameras": [0, 1, 2, 3],
+            "photosensitivity_acknowledged": True,
+        },
+    )
+    take_id = created["take_id"]
+    api_post(c, operator_token, f"/api/v1/takes/{take_id}/start")
+    c.wait(
+        "the viewer's console to follow the operator's take",
+        lambda d: take_id in c.text_of("bar-state") and "capturing" in c.text_of("bar-state"),
+        timeout=60,
+    )
+    c.wait("progress above 0 for the viewer", lambda d: progress_value(c) > 0)
+    c.wait(
+        "a thumbnail for the viewer",
+        lambda d: d.execute_script(NON_BLANK_THUMBNAILS_JS) >= 1,
+        timeout=THUMBNAILS_TIMEOUT_S,
+    )
+    check_viewer_controls(c)
+    c.driver.execute_script("window.scrollTo(0, 0);")
+    c.shot("viewer.png")
+    api_post(c, operator_token, f"/api/v1/takes/{take_id}/abort")
+    c.wait("the viewer to see the take end", lambda d: c.text_of("bar-state") == f"{take_id}: aborted")
+    c.wait(
+        "the viewer's final thumbnails",
+        lambda d: d.find_element(By.TAG_NAME, "body").get_attribute("data-final-thumbnails") == take_id,
+        timeout=40,
+    )
+    return take_id
+
+
 def abort_a_take_started_elsewhere(c, token):
     """A session script's take: the console follows it and can abort it."""
     created = api_post(
@@ -412,9 +479,9 @@ EXPECTED_REFUSALS = {
 }
 
 
-def check_console_log(c):
+def check_console_log(c, expected=EXPECTED_REFUSALS):
     unexpected = []
-    left = dict(EXPECTED_REFUSALS)
+    left = dict(expected)
     for entry in c.driver.get_log("browser"):
         print(f"console: browser log {entry['level']} {entry['message']}", file=sys.stderr)
         if entry["level"] != "SEVERE":
@@ -438,13 +505,16 @@ def check_console_log(c):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--url", required=True)
-    parser.add_argument("--token", required=True)
+    parser.add_argument("--token", required=True, help="an operator (or admin) token")
+    parser.add_argument("--viewer-token", required=True)
     parser.add_argument("--screenshots", required=True)
     args = parser.parse_args()
     os.makedirs(args.screenshots, exist_ok=True)
     c = Console(args.url, args.screenshots)
     try:
         log_in(c, args.token)
+        if c.by_id("scope-note").is_displayed():
+            raise Check(f"an operator is told: {c.text_of('scope-note')!r}")
         take_id = plan_session(c)
         capture(c)
         mark_segments(c)
@@ -452,6 +522,11 @@ def main():
         abort(c, take_id)
         abort_a_take_started_elsewhere(c, args.token)
         check_console_log(c)
+        c.quit()
+        # A second browser, with its own storage and cookies.
+        c = Console(args.url, args.screenshots)
+        watch_as_viewer(c, args.viewer_token, args.token)
+        check_console_log(c, {})
     except Exception as e:  # a Check, or WebDriver's own
         print(f"console: FAILED: {type(e).__name__}: {e}", file=sys.stderr)
         try:
