@@ -39,9 +39,20 @@ cleanup() {
 }
 trap cleanup EXIT
 
+# The token is the single token, an admin token: every operation is
+# allowed. schemathesis's ignored_auth check probes each operation once
+# without it and once with a made-up token (docs/security.md): one wrong
+# token per operation from this address within seconds, 19 today, against
+# the 20 a minute after which the daemon refuses the address for a minute
+# (the back-off, tested in api/tests/contract.rs). One more operation would
+# make the rest of the run 429, so the limit is raised for this run only.
+cat >"$work/config.toml" <<'TOML'
+[limits]
+failed_logins_per_minute = 1000000
+TOML
 # The CI scale (1/64) keeps every simulated camera's frames small.
-LIGHTSTAGE_TOKEN=$token "$bin" serve --sim --bind 127.0.0.1:0 --data "$work/data" \
-    2>"$work/serve.log" &
+LIGHTSTAGE_TOKEN=$token "$bin" serve --sim --config "$work/config.toml" --bind 127.0.0.1:0 \
+    --data "$work/data" 2>"$work/serve.log" &
 server_pid=$!
 addr=
 for _ in $(seq 1 600); do
