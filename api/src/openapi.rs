@@ -721,6 +721,50 @@ mod tests {
         );
     }
 
+    /// The scope table of `docs/security.md`, from [`ROUTES`], between its
+    /// markers; `LIGHTSTAGE_BLESS=1` rewrites it.
+    fn security_table() -> String {
+        let mut table = String::from("| method | path | needs |\n|---|---|---|\n");
+        for route in ROUTES {
+            let needs = match route.access {
+                Access::Open => "nothing".to_owned(),
+                Access::Needs(scope) => format!("`{scope}`"),
+            };
+            table.push_str(&format!(
+                "| {} | `{}` | {needs} |\n",
+                route.method, route.path
+            ));
+        }
+        let console: Vec<String> = crate::console::PATHS
+            .iter()
+            .map(|p| format!("`{p}`"))
+            .collect();
+        table.push_str(&format!(
+            "| GET | {} | nothing (the console's files) |\n",
+            console.join(", ")
+        ));
+        table
+    }
+
+    #[test]
+    fn security_doc_lists_every_routes_scope() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/security.md");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let (begin, end) = ("<!-- routes:begin -->\n", "<!-- routes:end -->");
+        let start = text.find(begin).expect("the begin marker") + begin.len();
+        let stop = text.find(end).expect("the end marker");
+        let table = security_table();
+        if std::env::var_os("LIGHTSTAGE_BLESS").is_some() {
+            let fresh = format!("{}{table}{}", &text[..start], &text[stop..]);
+            std::fs::write(&path, fresh).unwrap();
+            return;
+        }
+        assert!(
+            text[start..stop] == table,
+            "docs/security.md's scope table is stale: rerun with LIGHTSTAGE_BLESS=1"
+        );
+    }
+
     /// Stateful testing follows these from a new session to every call on
     /// its take; a link to a missing operation or parameter would be
     /// silently useless.
