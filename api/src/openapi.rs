@@ -806,6 +806,30 @@ mod tests {
         );
     }
 
+    /// The authorization layer's lookup: a served route that is in no
+    /// table has no access, and the layer refuses it (500) for everyone.
+    #[test]
+    fn every_route_has_an_access_and_nothing_else_does() {
+        for route in ROUTES {
+            assert_eq!(access_of(route.method, route.path), Some(route.access));
+        }
+        assert_eq!(
+            access_of("HEAD", "/api/v1/health"),
+            Some(Access::Needs(Scope::Viewer)),
+            "HEAD is a GET"
+        );
+        assert_eq!(access_of("GET", "/"), Some(Access::Open));
+        assert_eq!(access_of("GET", "/console/{file}"), Some(Access::Open));
+        assert_eq!(access_of("POST", "/console/{file}"), None);
+        assert_eq!(access_of("GET", "/api/v1/secrets"), None);
+        assert_eq!(access_of("DELETE", "/api/v1/health"), None);
+        assert_eq!(access_of("GET", "/api/v1/live"), Some(Access::Open));
+        assert_eq!(
+            access_of("GET", "/api/v1/audit"),
+            Some(Access::Needs(Scope::Admin))
+        );
+    }
+
     #[test]
     fn operation_ids_are_unique_and_paths_are_versioned() {
         let mut ids: Vec<_> = ROUTES.iter().map(|r| r.operation_id).collect();
