@@ -73,6 +73,12 @@ units=$root/usr/lib/systemd/system
 for f in /lib/systemd/system/*.target /lib/systemd/system/*.slice; do
     [ -e "$units/$(basename "$f")" ] || cp "$f" "$units/"
 done
+# So are the programs of the package's dependencies the units run:
+# ExecReload's /bin/kill (procps, a Depends; dpkg ran with --force-depends).
+dpkg-deb -f "$deb" Depends | grep -qw procps ||
+    fail "the package does not depend on procps, whose /bin/kill the units' ExecReload runs"
+mkdir -p "$root/bin"
+[ -e "$root/bin/kill" ] || cp /bin/kill "$root/bin/kill"
 # Any warning (an unknown key, a missing man page, a missing binary) fails.
 verify=$(MANPATH=$root/usr/share/man systemd-analyze verify --root="$root" \
     lightstage.service lightstage-node@a.service 2>&1) || fail "systemd-analyze verify: $verify"
