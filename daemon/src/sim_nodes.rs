@@ -64,6 +64,7 @@ impl SimNodes {
                 NodeAssignment {
                     url,
                     cameras: cameras.clone(),
+                    tls_sha256: None,
                 },
             );
         }

@@ -310,6 +310,7 @@ fn controller(specs: &[&str], url: &str, node_cameras: &[u32], data: &Path) -> D
         NodeAssignment {
             url: url.into(),
             cameras: node_cameras.to_vec(),
+            tls_sha256: None,
         },
     )]
     .into();

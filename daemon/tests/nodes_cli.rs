@@ -617,6 +617,7 @@ fn controller_service(
         lightstage_schemas::NodeAssignment {
             url: url.into(),
             cameras: vec![0],
+            tls_sha256: None,
         },
     )]
     .into();
@@ -720,6 +721,7 @@ fn the_daemons_capture_service_is_the_controller_of_a_dome_with_nodes() {
                 lightstage_schemas::NodeAssignment {
                     url,
                     cameras: ids.clone(),
+                    tls_sha256: None,
                 },
             )
         })

@@ -1182,6 +1182,7 @@ fn the_token_goes_only_to_nodes_the_operator_gave_never_to_a_url_only_the_take_n
                 lightstage_schemas::NodeAssignment {
                     url: url.clone(),
                     cameras: vec![1, 3],
+                    tls_sha256: None,
                 },
             ),
             (
@@ -1189,6 +1190,7 @@ fn the_token_goes_only_to_nodes_the_operator_gave_never_to_a_url_only_the_take_n
                 lightstage_schemas::NodeAssignment {
                     url: "http://127.0.0.1:9".into(),
                     cameras: vec![2, 4, 5],
+                    tls_sha256: None,
                 },
             ),
         ]

@@ -663,6 +663,12 @@ impl DomeCalibration {
                     &node.url,
                 ));
             }
+            check_node_tls(
+                self.schema_version,
+                &f,
+                &node.url,
+                node.tls_sha256.as_deref(),
+            )?;
             if node.cameras.is_empty() {
                 return Err(ValidationError::new(
                     f("cameras"),
@@ -703,5 +709,40 @@ impl DomeCalibration {
         dome.validate()
             .map_err(|e| crate::DocumentError::invalid(path.display().to_string(), e))?;
         Ok(dome)
+    }
+}
+
+/// A node's `tls_sha256` against its URL: `https://` needs one (the
+/// certificate is pinned, never looked up), `http://` takes none, and the
+/// field is schema version 6.
+fn check_node_tls(
+    version: u32,
+    field: &dyn Fn(&str) -> String,
+    url: &str,
+    tls_sha256: Option<&str>,
+) -> Result<(), ValidationError> {
+    let https = url.starts_with("https://");
+    match tls_sha256 {
+        None if https => Err(ValidationError::new(
+            field("tls_sha256"),
+            "the SHA-256 of the node's certificate for an https:// node (`lightstage certs make` prints it)",
+            "absent",
+        )),
+        None => Ok(()),
+        Some(_) if version < 6 => Err(ValidationError::new(
+            "schema_version",
+            "at least 6 for devices.nodes.*.tls_sha256",
+            version,
+        )),
+        Some(pin) if !https => Err(ValidationError::new(
+            field("tls_sha256"),
+            "only with an https:// url (a plain http:// node has no certificate)",
+            pin,
+        )),
+        Some(pin) => crate::nodes::parse_tls_sha256(pin)
+            .map(|_| ())
+            .map_err(|_| {
+                ValidationError::new(field("tls_sha256"), crate::nodes::TLS_SHA256_LIMIT, pin)
+            }),
     }
 }

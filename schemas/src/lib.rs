@@ -66,7 +66,9 @@ pub use take::{
 /// 5: each step's `t_source`; the outcome's `fps_reason`,
 /// `clock_sample_errors` and `bus_bytes_per_step`; `fps_source`
 /// `sync_device_clock` no longer written.
-pub const SCHEMA_VERSION: u32 = 5;
+/// 6: `devices.nodes.*.tls_sha256`, the pinned certificate of an
+/// `https://` capture node.
+pub const SCHEMA_VERSION: u32 = 6;
 
 /// Reads a JSON document, naming the offending field on failure.
 ///

@@ -30,6 +30,52 @@ pub struct NodeAssignment {
     pub url: String,
     /// The ids of the cameras the node ingests.
     pub cameras: Vec<u32>,
+    /// The SHA-256 of the node's TLS certificate (DER), 64 hex digits with
+    /// or without `:` between bytes (schema version 6). Required for an
+    /// `https://` URL, refused for `http://`: the controller and the take
+    /// readers accept exactly this certificate and send the token to no
+    /// other (docs/security.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(length(min = 64, max = 95))]
+    pub tls_sha256: Option<String>,
+}
+
+/// Bytes of a SHA-256 certificate fingerprint.
+pub const TLS_SHA256_BYTES: usize = 32;
+/// What a `tls_sha256` must be, for messages.
+pub const TLS_SHA256_LIMIT: &str = "64 hex digits, optionally `:` between bytes (as `lightstage certs make` or `openssl x509 -fingerprint -sha256` print it)";
+
+/// Parses a certificate fingerprint: 64 hex digits in either case, with
+/// or without a `:` between every two (what `openssl x509 -fingerprint
+/// -sha256` prints, after its `SHA256 Fingerprint=`).
+pub fn parse_tls_sha256(text: &str) -> Result<[u8; TLS_SHA256_BYTES], String> {
+    let text = text.trim();
+    let hex: Vec<u8> = if text.contains(':') {
+        let groups: Vec<&str> = text.split(':').collect();
+        if groups.len() != TLS_SHA256_BYTES || groups.iter().any(|g| g.len() != 2) {
+            return Err(format!("{text:?}: expected {TLS_SHA256_LIMIT}"));
+        }
+        groups.concat().into_bytes()
+    } else {
+        text.as_bytes().to_vec()
+    };
+    if hex.len() != 2 * TLS_SHA256_BYTES {
+        return Err(format!("{text:?}: expected {TLS_SHA256_LIMIT}"));
+    }
+    let mut out = [0u8; TLS_SHA256_BYTES];
+    for (i, pair) in hex.chunks(2).enumerate() {
+        let digit = |b: u8| (b as char).to_digit(16);
+        match (digit(pair[0]), digit(pair[1])) {
+            (Some(h), Some(l)) => out[i] = (h * 16 + l) as u8,
+            _ => return Err(format!("{text:?}: expected {TLS_SHA256_LIMIT}")),
+        }
+    }
+    Ok(out)
+}
+
+/// The printed form of a fingerprint: 64 lowercase hex digits, no colons.
+pub fn format_tls_sha256(sha256: &[u8; TLS_SHA256_BYTES]) -> String {
+    sha256.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Whether `name` may name a node: a plain name, not the controller's.

@@ -17,6 +17,7 @@ fn dome_with(nodes: &[(&str, &str, Vec<u32>)]) -> DomeCalibration {
                     NodeAssignment {
                         url: u.to_string(),
                         cameras: c.clone(),
+                        tls_sha256: None,
                     },
                 )
             })
@@ -98,4 +99,79 @@ fn an_unknown_key_under_a_node_is_an_error_naming_it() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("devices.nodes.a"), "{e}");
+}
+
+const PIN: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+
+fn pinned(url: &str, pin: Option<&str>) -> DomeCalibration {
+    let mut dome = dome_with(&[("node-a", url, vec![0])]);
+    let devices = dome.devices.as_mut().unwrap();
+    devices.nodes.get_mut("node-a").unwrap().tls_sha256 = pin.map(str::to_owned);
+    dome
+}
+
+#[test]
+fn an_https_node_needs_its_certificate_pin_and_http_takes_none() {
+    pinned("https://10.0.0.11:8470", Some(PIN))
+        .validate()
+        .unwrap();
+    let colons = PIN
+        .as_bytes()
+        .chunks(2)
+        .map(|c| std::str::from_utf8(c).unwrap().to_ascii_uppercase())
+        .collect::<Vec<_>>()
+        .join(":");
+    pinned("https://10.0.0.11:8470", Some(&colons))
+        .validate()
+        .unwrap();
+    for (url, pin) in [
+        ("https://10.0.0.11:8470", None),
+        ("http://10.0.0.11:8470", Some(PIN)),
+        ("https://10.0.0.11:8470", Some(&PIN[1..])),
+        (
+            "https://10.0.0.11:8470",
+            Some("zz23456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef"),
+        ),
+    ] {
+        assert_eq!(
+            field_of(&pinned(url, pin)),
+            "devices.nodes.node-a.tls_sha256",
+            "{url} {pin:?}"
+        );
+    }
+}
+
+#[test]
+fn a_pin_needs_schema_version_6_and_round_trips() {
+    let mut dome = pinned("https://10.0.0.11:8470", Some(PIN));
+    let text = serde_json::to_string(&dome).unwrap();
+    let back: DomeCalibration = lightstage_schemas::from_json_str("dome", &text).unwrap();
+    assert_eq!(back, dome);
+    dome.schema_version = 5;
+    assert_eq!(field_of(&dome), "schema_version");
+    // A version-5 file without pins still reads and validates.
+    let mut old = dome_with(&[("node-a", "http://10.0.0.11:8470", vec![0])]);
+    old.schema_version = 5;
+    let text = serde_json::to_string(&old).unwrap();
+    assert!(!text.contains("tls_sha256"));
+    let back: DomeCalibration = lightstage_schemas::from_json_str("dome", &text).unwrap();
+    back.validate().unwrap();
+}
+
+#[test]
+fn fingerprints_parse_in_both_printed_forms() {
+    use lightstage_schemas::nodes::{format_tls_sha256, parse_tls_sha256};
+    let bytes = parse_tls_sha256(PIN).unwrap();
+    assert_eq!(format_tls_sha256(&bytes), PIN);
+    let openssl = "01:23:45:67:89:AB:CD:EF:01:23:45:67:89:AB:CD:EF:01:23:45:67:89:AB:CD:EF:01:23:45:67:89:AB:CD:EF";
+    assert_eq!(parse_tls_sha256(openssl).unwrap(), bytes);
+    for bad in [
+        "",
+        "01:23",
+        &PIN[2..],
+        "0:123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef",
+        "+1",
+    ] {
+        assert!(parse_tls_sha256(bad).is_err(), "{bad}");
+    }
 }

@@ -403,6 +403,7 @@ fn write_dome(
                 NodeAssignment {
                     url,
                     cameras: cameras.clone(),
+                    tls_sha256: None,
                 },
             )
         })
