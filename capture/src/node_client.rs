@@ -1,5 +1,7 @@
-//! The controller's client of a capture node's API: ureq, synchronous,
-//! without TLS (the same client the take reader uses for node parts).
+//! The controller's client of a capture node's API: ureq, synchronous;
+//! plain HTTP, or HTTPS accepting only the node's pinned certificate
+//! (`lightstage_take::tls`, the same client the take reader uses for node
+//! parts).
 
 use std::io::Read;
 use std::time::Duration;
@@ -26,6 +28,10 @@ pub enum NodeError {
     },
     #[error("node {node}: {message}")]
     Protocol { node: String, message: String },
+    /// TLS refused: no pin for an `https://` node, or a certificate other
+    /// than the pinned one. Nothing was sent.
+    #[error("{message}")]
+    Tls { node: String, message: String },
 }
 
 impl NodeError {
@@ -33,7 +39,8 @@ impl NodeError {
         match self {
             Self::Unreachable { node, .. }
             | Self::Refused { node, .. }
-            | Self::Protocol { node, .. } => node,
+            | Self::Protocol { node, .. }
+            | Self::Tls { node, .. } => node,
         }
     }
 }
@@ -44,7 +51,9 @@ pub struct NodeClient {
     pub name: String,
     base: String,
     auth: String,
-    agent: ureq::Agent,
+    /// The agent, or why none could be made (a TLS setting); every call
+    /// then fails with it before connecting.
+    agent: Result<ureq::Agent, String>,
 }
 
 /// The most bytes of a node's JSON answer read.
@@ -53,13 +62,28 @@ const MAX_ANSWER_BYTES: u64 = 1 << 20;
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(1);
 
 impl NodeClient {
-    pub fn new(name: &str, url: &str, token: &str) -> Self {
-        let agent = ureq::Agent::config_builder()
+    /// The client of node `name` at `url`; `tls_sha256` is the pin of its
+    /// certificate, which an `https://` URL needs (`devices.nodes`).
+    pub fn new(name: &str, url: &str, tls_sha256: Option<&str>, token: &str) -> Self {
+        let config = ureq::Agent::config_builder()
             // Statuses are answers to read, not transport errors.
             .http_status_as_error(false)
             .timeout_connect(Some(CONNECT_TIMEOUT))
-            .build()
-            .new_agent();
+            .build();
+        let agent = match (url.starts_with("https://"), tls_sha256) {
+            (false, None) => Ok(config.new_agent()),
+            (true, Some(pin)) => lightstage_schemas::nodes::parse_tls_sha256(pin)
+                .map_err(|e| format!("node {name}: tls_sha256 {e}"))
+                .and_then(|pin| lightstage_take::tls::pinned_agent(name, pin, config)),
+            (true, None) => Err(format!(
+                "node {name}: {url} is https:// but devices.nodes.{name} has no tls_sha256 \
+                 (the SHA-256 `lightstage certs make` printed for the node's certificate); \
+                 nothing was sent"
+            )),
+            (false, Some(_)) => Err(format!(
+                "node {name}: tls_sha256 is set but {url} is plain http://; use https://"
+            )),
+        };
         Self {
             name: name.into(),
             base: url.trim_end_matches('/').into(),
@@ -79,22 +103,30 @@ impl NodeClient {
         timeout: Duration,
     ) -> Result<T, NodeError> {
         let url = format!("{}{path}", self.base);
-        let unreachable = |e: ureq::Error| NodeError::Unreachable {
+        let agent = self.agent.as_ref().map_err(|message| NodeError::Tls {
             node: self.name.clone(),
-            url: url.clone(),
-            message: e.to_string(),
+            message: message.clone(),
+        })?;
+        let unreachable = |e: ureq::Error| match lightstage_take::tls::pin_mismatch(&e) {
+            Some(mismatch) => NodeError::Tls {
+                node: self.name.clone(),
+                message: mismatch.to_string(),
+            },
+            None => NodeError::Unreachable {
+                node: self.name.clone(),
+                url: url.clone(),
+                message: e.to_string(),
+            },
         };
         let answer = match body {
-            None => self
-                .agent
+            None => agent
                 .get(&url)
                 .config()
                 .timeout_global(Some(timeout))
                 .build()
                 .header("Authorization", &self.auth)
                 .call(),
-            Some(body) => self
-                .agent
+            Some(body) => agent
                 .post(&url)
                 .config()
                 .timeout_global(Some(timeout))

@@ -126,7 +126,12 @@ fn clients(
                 .copied()
                 .filter(|c| cameras.contains(c))
                 .collect();
-            (!mine.is_empty()).then(|| (NodeClient::new(name, &n.url, &link.token), mine))
+            (!mine.is_empty()).then(|| {
+                (
+                    NodeClient::new(name, &n.url, n.tls_sha256.as_deref(), &link.token),
+                    mine,
+                )
+            })
         })
         .collect()
 }
@@ -238,6 +243,7 @@ fn node_error_detail(e: &NodeError) -> String {
             status, message, ..
         } => format!("the node refused the probe ({status}): {message}"),
         NodeError::Protocol { message, .. } => format!("the node's answer: {message}"),
+        NodeError::Tls { message, .. } => format!("TLS refused, nothing sent: {message}"),
     }
 }
 
@@ -619,7 +625,12 @@ pub fn node_clients(rig: &super::rig::Rig) -> Vec<(NodeClient, String)> {
     devices
         .nodes
         .iter()
-        .map(|(name, n)| (NodeClient::new(name, &n.url, &link.token), n.url.clone()))
+        .map(|(name, n)| {
+            (
+                NodeClient::new(name, &n.url, n.tls_sha256.as_deref(), &link.token),
+                n.url.clone(),
+            )
+        })
         .collect()
 }
 

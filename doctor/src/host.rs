@@ -39,13 +39,21 @@ pub trait Host {
     fn free_bytes(&self, dir: &Path) -> Result<u64, String>;
     /// Writes `bytes` to a scratch file in `dir`, timed, then removes it.
     fn write_probe(&self, dir: &Path, bytes: u64) -> Result<WriteProbe, String>;
-    /// A node's software version from `GET /api/v1/node`.
-    fn node_version(&self, name: &str, url: &str, token: &str) -> Result<String, String>;
+    /// A node's software version from `GET /api/v1/node` (at its URL,
+    /// over TLS pinned to its `tls_sha256` when it has one).
+    fn node_version(
+        &self,
+        name: &str,
+        node: &lightstage_schemas::NodeAssignment,
+        token: &str,
+    ) -> Result<String, String>;
 }
 
-/// Asks a node (name, URL, token) for its software version. The binary
-/// hands in its node client: the doctor speaks no HTTP of its own.
-pub type NodeVersionProbe = Box<dyn Fn(&str, &str, &str) -> Result<String, String>>;
+/// Asks a node (name, its `devices.nodes` entry, token) for its software
+/// version. The binary hands in its node client: the doctor speaks no HTTP
+/// of its own.
+pub type NodeVersionProbe =
+    Box<dyn Fn(&str, &lightstage_schemas::NodeAssignment, &str) -> Result<String, String>>;
 
 /// The real host, with `/proc`, `/sys`, `/dev`, `/run` and `/etc` read
 /// under `root`.
@@ -171,8 +179,13 @@ impl Host for RootHost {
         result
     }
 
-    fn node_version(&self, name: &str, url: &str, token: &str) -> Result<String, String> {
-        (self.node_version)(name, url, token)
+    fn node_version(
+        &self,
+        name: &str,
+        node: &lightstage_schemas::NodeAssignment,
+        token: &str,
+    ) -> Result<String, String> {
+        (self.node_version)(name, node, token)
     }
 }
 

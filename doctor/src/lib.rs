@@ -764,7 +764,7 @@ fn node_checks(host: &dyn Host, inputs: &Inputs<'_>) -> Vec<Check> {
     nodes
         .iter()
         .map(|(name, n)| {
-            let answer = host.node_version(name, &n.url, &inputs.token);
+            let answer = host.node_version(name, n, &inputs.token);
             checks::node(name, &n.url, answer, &ours)
         })
         .collect()

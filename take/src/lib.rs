@@ -28,6 +28,8 @@ pub mod parts;
 #[cfg(feature = "remote")]
 pub mod remote;
 pub mod store;
+#[cfg(feature = "tls")]
+pub mod tls;
 pub mod trust;
 
 pub use parts::{MultiPartTake, PartConnector, PartSources, StoredCamera};

@@ -2,9 +2,11 @@
 //!
 //! `GET {url}/api/v1/takes/{take_id}/files/{rel}` with
 //! `Authorization: Bearer <token>` and `Range: bytes=a-b`, `HEAD` for a
-//! length (`docs/protocols/node-api.md`, "Camera files"). Plain HTTP/1.1
-//! through ureq without its default features (no TLS, no compression):
-//! synchronous, so the reader needs no async runtime, and ten packages.
+//! length (`docs/protocols/node-api.md`, "Camera files"). HTTP/1.1
+//! through ureq without its default features (no compression):
+//! synchronous, so the reader needs no async runtime. An `https://` node
+//! is read over TLS that accepts only its pinned certificate
+//! (`crate::tls`); plain `http://` otherwise.
 
 use std::fmt;
 use std::io::Read;
@@ -80,12 +82,14 @@ impl PartConnector for HttpParts {
         // The operator's node, not the take's URL: the same scheme, host
         // and port, and the only ones the token goes to.
         let url = node.origin.to_string();
-        let store = HttpStore::new(&url, take_id, self.token.as_deref()).map_err(|message| {
-            TakeError::Part {
-                part: part.name.clone(),
-                message,
-            }
-        })?;
+        let pin = node.tls_sha256.map(|pin| (part.name.as_str(), pin));
+        let store =
+            HttpStore::with_pin(&url, take_id, self.token.as_deref(), pin).map_err(|message| {
+                TakeError::Part {
+                    part: part.name.clone(),
+                    message,
+                }
+            })?;
         Ok(Arc::new(store))
     }
 }
@@ -108,13 +112,34 @@ impl fmt::Debug for HttpStore {
 }
 
 impl HttpStore {
-    /// A store for take `take_id` on the node at `url` (`http://host:port`;
-    /// the nodes serve plain HTTP on the capture network).
+    /// A store for take `take_id` on the node at `url` (`http://host:port`).
     pub fn new(url: &str, take_id: &str, token: Option<&str>) -> Result<Self, String> {
+        Self::with_pin(url, take_id, token, None)
+    }
+
+    /// A store on the node at `url`: `http://`, or `https://` with `pin`
+    /// (the node's name and the SHA-256 of its certificate), the only
+    /// certificate accepted.
+    pub fn with_pin(
+        url: &str,
+        take_id: &str,
+        token: Option<&str>,
+        pin: Option<(&str, [u8; lightstage_schemas::nodes::TLS_SHA256_BYTES])>,
+    ) -> Result<Self, String> {
         let url = url.trim_end_matches('/');
-        if !url.starts_with("http://") {
+        let https = url.starts_with("https://");
+        if !https && !url.starts_with("http://") {
+            return Err(format!("url {url:?}: a node URL is http:// or https://"));
+        }
+        if https && pin.is_none() {
             return Err(format!(
-                "url {url:?}: only http:// node URLs are read (the node API is plain HTTP)"
+                "url {url:?}: an https:// node is read only with its certificate pinned \
+                 (tls_sha256 of --node, [nodes] or the dome file)"
+            ));
+        }
+        if !https && pin.is_some() {
+            return Err(format!(
+                "url {url:?}: a pinned node is read over https://, not plain HTTP"
             ));
         }
         url.parse::<ureq::http::Uri>()
@@ -128,14 +153,17 @@ impl HttpStore {
             return Err("the token is not visible ASCII (what a header carries)".into());
         }
         let ms = |v| Some(Duration::from_millis(v));
-        let agent = Agent::config_builder()
+        let config = Agent::config_builder()
             // Statuses are answers to read, not transport errors.
             .http_status_as_error(false)
             .timeout_connect(ms(CONNECT_TIMEOUT_MS))
             .timeout_recv_response(ms(RESPONSE_TIMEOUT_MS))
             .timeout_recv_body(ms(BODY_TIMEOUT_MS))
-            .build()
-            .new_agent();
+            .build();
+        let agent = match pin {
+            Some((node, pin)) => crate::tls::pinned_agent(node, pin, config)?,
+            None => config.new_agent(),
+        };
         Ok(Self {
             base: format!("{url}/api/v1/takes/{take_id}/files/"),
             auth: token.map(|t| format!("Bearer {t}")),
@@ -331,7 +359,12 @@ mod tests {
     #[test]
     fn only_plain_http_urls_and_plain_take_ids_make_a_store() {
         let err = HttpStore::new("https://10.0.0.1:8470", "t", None).unwrap_err();
-        assert!(err.contains("only http://"), "{err}");
+        assert!(err.contains("pinned"), "{err}");
+        assert!(HttpStore::new("ftp://10.0.0.1:8470", "t", None).is_err());
+        assert!(
+            HttpStore::with_pin("http://10.0.0.1:8470", "t", None, Some(("n", [0; 32]))).is_err()
+        );
+        HttpStore::with_pin("https://10.0.0.1:8470", "t", None, Some(("n", [0; 32]))).unwrap();
         assert!(HttpStore::new("http://127.0.0.1:1", "../t", None).is_err());
         assert!(HttpStore::new("http://127.0.0.1:1", "t", Some("a\nb")).is_err());
         let store = HttpStore::new("http://127.0.0.1:1/", "t", Some("secret-token")).unwrap();

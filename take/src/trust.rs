@@ -8,7 +8,9 @@
 //! `--node NAME=URL` (`docs/take-format.md`, "Which nodes get the token").
 //! A part is read over its node's API only when its name and URL match an
 //! entry ([`TrustedNodes::check`]); the requests then go to the entry's
-//! origin. This list is where TLS pins will attach.
+//! origin. An `https://` node carries its certificate's pin
+//! (`tls_sha256`), and its parts are read over TLS that accepts only that
+//! certificate (`crate::tls`).
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -105,6 +107,9 @@ pub struct TrustedNode {
     /// Where it was given (`--node`, `the config file ... line 4`, `--dome
     /// F`), for messages.
     pub source: String,
+    /// The SHA-256 of its TLS certificate: always for `https://`, never
+    /// for `http://`.
+    pub tls_sha256: Option<[u8; lightstage_schemas::nodes::TLS_SHA256_BYTES]>,
 }
 
 /// The operator's nodes by name (see the module's documentation).
@@ -132,6 +137,18 @@ impl TrustedNodes {
     /// same name replaces an earlier one (the caller adds the config file
     /// first and `--node` last, so the flag wins).
     pub fn insert(&mut self, name: &str, url: &str, source: &str) -> Result<(), BadTrustedNode> {
+        self.insert_pinned(name, url, None, source)
+    }
+
+    /// [`insert`](Self::insert) with the node's certificate pin, which an
+    /// `https://` URL needs and an `http://` one refuses.
+    pub fn insert_pinned(
+        &mut self,
+        name: &str,
+        url: &str,
+        tls_sha256: Option<&str>,
+        source: &str,
+    ) -> Result<(), BadTrustedNode> {
         let bad = |message: String| BadTrustedNode {
             name: name.to_owned(),
             given_at: source.to_owned(),
@@ -143,12 +160,14 @@ impl TrustedNodes {
             ));
         }
         let origin = NodeOrigin::parse(url).map_err(bad)?;
+        let tls_sha256 = check_pin(&origin, tls_sha256).map_err(bad)?;
         self.nodes.insert(
             name.to_owned(),
             TrustedNode {
                 url: url.trim_end_matches('/').to_owned(),
                 origin,
                 source: source.to_owned(),
+                tls_sha256,
             },
         );
         Ok(())
@@ -179,9 +198,47 @@ impl TrustedNodes {
     }
 }
 
-/// Checks a `--node NAME=URL` argument and splits it.
-pub fn parse_node_arg(text: &str) -> Result<(String, String), String> {
-    let (name, url) = text
+/// The pin a node at `origin` may have: one for `https`, none for `http`.
+fn check_pin(
+    origin: &NodeOrigin,
+    tls_sha256: Option<&str>,
+) -> Result<Option<[u8; lightstage_schemas::nodes::TLS_SHA256_BYTES]>, String> {
+    match (origin.scheme.as_str(), tls_sha256) {
+        ("https", None) => Err(format!(
+            "{origin}: an https:// node needs its certificate's SHA-256 (tls_sha256; \
+             `lightstage certs make` prints it): its certificate is pinned, never looked up"
+        )),
+        ("https", Some(pin)) => lightstage_schemas::nodes::parse_tls_sha256(pin)
+            .map(Some)
+            .map_err(|e| format!("tls_sha256 {e}")),
+        (_, Some(_)) => Err(format!(
+            "{origin}: tls_sha256 is only for an https:// node (plain HTTP has no certificate)"
+        )),
+        (_, None) => Ok(None),
+    }
+}
+
+/// A `--node` argument: `NAME=URL`, or `NAME=https://...,tls_sha256=FP`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeArg {
+    pub name: String,
+    pub url: String,
+    pub tls_sha256: Option<String>,
+}
+
+impl fmt::Display for NodeArg {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}={}", self.name, self.url)?;
+        match &self.tls_sha256 {
+            Some(pin) => write!(f, ",tls_sha256={pin}"),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Checks a `--node NAME=URL[,tls_sha256=FP]` argument and splits it.
+pub fn parse_node_arg(text: &str) -> Result<NodeArg, String> {
+    let (name, rest) = text
         .split_once('=')
         .ok_or_else(|| format!("--node {text:?}: expected NAME=URL"))?;
     if !lightstage_schemas::nodes::valid_node_name(name) {
@@ -189,8 +246,24 @@ pub fn parse_node_arg(text: &str) -> Result<(String, String), String> {
             "--node {text:?}: {name:?} is not a node name (1 to 64 of [A-Za-z0-9_-], starting alphanumeric)"
         ));
     }
-    NodeOrigin::parse(url).map_err(|e| format!("--node {text:?}: {e}"))?;
-    Ok((name.to_owned(), url.to_owned()))
+    let (url, pin) = match rest.split_once(',') {
+        None => (rest, None),
+        Some((url, extra)) => match extra.strip_prefix("tls_sha256=") {
+            Some(pin) => (url, Some(pin)),
+            None => {
+                return Err(format!(
+                    "--node {text:?}: after the URL only `,tls_sha256=FINGERPRINT` may follow"
+                ));
+            }
+        },
+    };
+    let origin = NodeOrigin::parse(url).map_err(|e| format!("--node {text:?}: {e}"))?;
+    check_pin(&origin, pin).map_err(|e| format!("--node {text:?}: {e}"))?;
+    Ok(NodeArg {
+        name: name.to_owned(),
+        url: url.to_owned(),
+        tls_sha256: pin.map(str::to_owned),
+    })
 }
 
 #[cfg(test)]
@@ -259,12 +332,43 @@ mod tests {
 
     #[test]
     fn node_arguments_are_a_node_name_and_a_url() {
+        let arg = parse_node_arg("n-1=http://10.0.0.2:8081").unwrap();
         assert_eq!(
-            parse_node_arg("n-1=http://10.0.0.2:8081").unwrap(),
-            ("n-1".to_owned(), "http://10.0.0.2:8081".to_owned())
+            (arg.name.as_str(), arg.url.as_str(), arg.tls_sha256),
+            ("n-1", "http://10.0.0.2:8081", None)
         );
         for bad in ["n1", "=http://x", "n1=", "controller=http://x", "n1=x:80"] {
             assert!(parse_node_arg(bad).is_err(), "{bad}");
         }
+    }
+
+    const PIN: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+
+    #[test]
+    fn an_https_node_is_trusted_only_with_its_pin() {
+        let text = format!("n-1=https://10.0.0.2:8470,tls_sha256={PIN}");
+        let arg = parse_node_arg(&text).unwrap();
+        assert_eq!(arg.tls_sha256.as_deref(), Some(PIN));
+        assert_eq!(arg.to_string(), text);
+        for bad in [
+            "n-1=https://10.0.0.2:8470".to_owned(),
+            format!("n-1=http://10.0.0.2:8470,tls_sha256={PIN}"),
+            format!("n-1=https://10.0.0.2:8470,sha={PIN}"),
+            "n-1=https://10.0.0.2:8470,tls_sha256=abc".to_owned(),
+        ] {
+            assert!(parse_node_arg(&bad).is_err(), "{bad}");
+        }
+        let mut nodes = TrustedNodes::new();
+        let err = nodes
+            .insert("n-1", "https://10.0.0.2:8470", "--dome d.json")
+            .unwrap_err();
+        assert!(err.to_string().contains("tls_sha256"), "{err}");
+        assert!(err.to_string().contains("certs make"), "{err}");
+        nodes
+            .insert_pinned("n-1", "https://10.0.0.2:8470", Some(PIN), "--node")
+            .unwrap();
+        let node = nodes.check("n-1", "https://10.0.0.2:8470/").unwrap();
+        assert_eq!(node.tls_sha256.map(|p| p[0]), Some(0x01));
+        assert!(nodes.check("n-1", "http://10.0.0.2:8470").is_none());
     }
 }

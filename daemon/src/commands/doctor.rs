@@ -163,9 +163,18 @@ fn write_text(out: &mut impl Write, report: &Report) -> std::io::Result<()> {
 /// How long a node has to answer the doctor.
 const NODE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
-fn node_version(name: &str, url: &str, token: &str) -> Result<String, String> {
-    lightstage_capture::node_client::NodeClient::new(name, url, token)
-        .info(NODE_TIMEOUT)
-        .map(|i| i.software_version)
-        .map_err(|e| e.to_string())
+fn node_version(
+    name: &str,
+    node: &lightstage_schemas::NodeAssignment,
+    token: &str,
+) -> Result<String, String> {
+    lightstage_capture::node_client::NodeClient::new(
+        name,
+        &node.url,
+        node.tls_sha256.as_deref(),
+        token,
+    )
+    .info(NODE_TIMEOUT)
+    .map(|i| i.software_version)
+    .map_err(|e| e.to_string())
 }

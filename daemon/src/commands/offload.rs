@@ -84,8 +84,12 @@ pub(crate) fn finish_capture_offload(
     let mut nodes = serde_json::Map::new();
     if let (Some(link), Some(devices)) = (&rig.nodes, &rig.calibration.devices) {
         for (name, node) in &devices.nodes {
-            let client =
-                lightstage_capture::node_client::NodeClient::new(name, &node.url, &link.token);
+            let client = lightstage_capture::node_client::NodeClient::new(
+                name,
+                &node.url,
+                node.tls_sha256.as_deref(),
+                &link.token,
+            );
             let outcome = wait_node_offload(&client, take_id)?;
             nodes.insert(name.clone(), serde_json::to_value(&outcome)?);
             if !outcome.ok {

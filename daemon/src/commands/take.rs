@@ -112,8 +112,10 @@ pub(crate) struct PartArgs {
     /// this name and URL (same scheme, host and port) is read over its API
     /// (from this URL). Repeatable; with the config file's [nodes] table
     /// and the --dome file's nodes, the only nodes that get the token.
+    /// An `https://` node also gives its certificate's SHA-256:
+    /// `NAME=https://HOST:PORT,tls_sha256=FINGERPRINT` (docs/security.md).
     #[arg(long = "node", value_name = "NAME=URL", value_parser = lightstage_take::trust::parse_node_arg)]
-    nodes: Vec<(String, String)>,
+    nodes: Vec<lightstage_take::trust::NodeArg>,
     /// A dome calibration file whose devices.nodes are trusted nodes (the
     /// dome file the take was captured with; the take's own snapshot is
     /// never trusted).
@@ -142,7 +144,14 @@ impl PartArgs {
             out.push(format!("--part={name}={}", dir.display()));
         }
         for (name, node) in self.trusted()?.iter() {
-            out.push(format!("--node={name}={}", node.url));
+            let arg = lightstage_take::trust::NodeArg {
+                name: name.to_owned(),
+                url: node.url.clone(),
+                tls_sha256: node
+                    .tls_sha256
+                    .map(|p| lightstage_schemas::nodes::format_tls_sha256(&p)),
+            };
+            out.push(format!("--node={arg}"));
         }
         Ok(out)
     }
@@ -162,11 +171,11 @@ impl PartArgs {
                 .with_context(|| format!("--dome {}", path.display()))?;
             let source = format!("--dome {}", path.display());
             for (name, node) in dome.devices.iter().flat_map(|d| &d.nodes) {
-                nodes.insert(name, &node.url, &source)?;
+                nodes.insert_pinned(name, &node.url, node.tls_sha256.as_deref(), &source)?;
             }
         }
-        for (name, url) in &self.nodes {
-            nodes.insert(name, url, "--node")?;
+        for arg in &self.nodes {
+            nodes.insert_pinned(&arg.name, &arg.url, arg.tls_sha256.as_deref(), "--node")?;
         }
         Ok(nodes)
     }
