@@ -14,6 +14,7 @@ pub mod openapi;
 pub mod preview;
 pub mod rate;
 pub mod service;
+pub mod tls;
 pub mod token;
 
 use std::convert::Infallible;
@@ -139,13 +140,15 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         .with_state(state)
 }
 
-/// Serves `router` on `listener` until `shutdown` completes, then gives
+/// Serves `router` on `listener` (a `TcpListener`, or a
+/// [`tls::ApiListener`] for TLS) until `shutdown` completes, then gives
 /// in-flight requests [`SHUTDOWN_GRACE_MS`] to finish.
 pub async fn serve(
-    listener: tokio::net::TcpListener,
+    listener: impl Into<tls::ApiListener>,
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    let listener: tls::ApiListener = listener.into();
     let (fired_tx, mut fired_rx) = tokio::sync::watch::channel(false);
     let signal = async move {
         shutdown.await;

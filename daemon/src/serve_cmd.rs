@@ -68,11 +68,64 @@ impl Default for ApiLimits {
     }
 }
 
-/// Loads the token, binds `bind`, logs where both are, and serves until
-/// SIGINT or SIGTERM.
+/// Where and how a daemon listens (`bind`, `tls_cert`/`tls_key`,
+/// `insecure_http`), checked by the caller before anything starts.
+#[derive(Debug, Clone)]
+pub struct Listen {
+    pub bind: SocketAddr,
+    /// `None`: plain HTTP.
+    pub tls: Option<lightstage_api::tls::ServerTls>,
+    /// Plain HTTP on an address other hosts reach, which `insecure_http`
+    /// allowed: warned about at every start.
+    pub insecure: bool,
+}
+
+impl Listen {
+    /// Binds, and with TLS starts the handshake task (inside a runtime).
+    /// Logs the certificate's fingerprint, or the insecure-HTTP warning.
+    pub async fn bind(&self, source: &str) -> Result<lightstage_api::tls::ApiListener, ServeError> {
+        let listener = tokio::net::TcpListener::bind(self.bind)
+            .await
+            .map_err(|e| ServeError::Bind {
+                addr: self.bind,
+                source: e,
+            })?;
+        match &self.tls {
+            Some(tls) => {
+                log::info(
+                    source,
+                    format!(
+                        "TLS certificate sha256 {}",
+                        lightstage_schemas::nodes::format_tls_sha256(
+                            &lightstage_take::tls::cert_sha256(&tls.leaf_der)
+                        )
+                    ),
+                );
+                Ok(lightstage_api::tls::ApiListener::tls(listener, tls))
+            }
+            None => {
+                if self.insecure {
+                    log::warn(
+                        source,
+                        format!(
+                            "serving plain HTTP on {} to other hosts (insecure_http): the token, \
+                             the previews and the takes cross the network in clear; give \
+                             --tls-cert and --tls-key",
+                            self.bind
+                        ),
+                    );
+                }
+                Ok(listener.into())
+            }
+        }
+    }
+}
+
+/// Loads the token, binds as `listen` says, logs where both are, and
+/// serves until SIGINT or SIGTERM.
 pub fn serve(
     service: Arc<dyn CaptureService>,
-    bind: SocketAddr,
+    listen: Listen,
     token: &TokenChoice,
     limits: ApiLimits,
 ) -> Result<(), ServeError> {
@@ -81,9 +134,7 @@ pub fn serve(
         .build()
         .map_err(ServeError::Runtime)?;
     runtime.block_on(async {
-        let listener = tokio::net::TcpListener::bind(bind)
-            .await
-            .map_err(|source| ServeError::Bind { addr: bind, source })?;
+        let listener = listen.bind(SOURCE).await?;
         run_with(service, listener, token, limits, stop_signal()).await
     })
 }
@@ -93,7 +144,7 @@ pub fn serve(
 /// `<data_dir>/token`).
 pub async fn run(
     service: Arc<dyn CaptureService>,
-    listener: tokio::net::TcpListener,
+    listener: impl Into<lightstage_api::tls::ApiListener>,
     data_dir: &Path,
     env_token: Option<&str>,
     shutdown: impl Future<Output = ()> + Send + 'static,
@@ -110,14 +161,16 @@ pub async fn run(
 /// scripts and tests can wait for.
 pub async fn run_with(
     service: Arc<dyn CaptureService>,
-    listener: tokio::net::TcpListener,
+    listener: impl Into<lightstage_api::tls::ApiListener>,
     token: &TokenChoice,
     limits: ApiLimits,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
+    let listener: lightstage_api::tls::ApiListener = listener.into();
     let (token, source) = token.load()?;
     log::info(SOURCE, source.describe());
-    let addr = listener.local_addr().map_err(ServeError::Serve)?;
+    let addr = axum::serve::Listener::local_addr(&listener).map_err(ServeError::Serve)?;
+    let scheme = if listener.is_tls() { "https" } else { "http" };
     if !addr.ip().is_loopback() {
         log::warn(
             SOURCE,
@@ -127,7 +180,7 @@ pub async fn run_with(
     log::info(
         SOURCE,
         format!(
-            "listening on {addr} (API at http://{addr}/api/v1, OpenAPI at /api/v1/openapi.json)"
+            "listening on {addr} (API at {scheme}://{addr}/api/v1, OpenAPI at /api/v1/openapi.json)"
         ),
     );
     let mut config = ApiConfig::new(token);

@@ -112,6 +112,21 @@ pub enum SettingsError {
         what: &'static str,
         how: &'static str,
     },
+    /// A certificate without its key, or a key without its certificate.
+    #[error("{given} ({from}) needs {missing} too: TLS takes a certificate and its key")]
+    TlsHalf {
+        given: &'static str,
+        from: Source,
+        missing: &'static str,
+    },
+    /// Plain HTTP on an address other hosts reach.
+    #[error(
+        "bind {addr} ({from}) is reachable from other hosts, and without TLS the token and the \
+         previews would cross the network in clear: give --tls-cert and --tls-key (`lightstage \
+         certs make` writes them), or --insecure-http (`insecure_http = true`) to serve plain \
+         HTTP anyway"
+    )]
+    InsecureBind { addr: SocketAddr, from: Source },
 }
 
 /// The API limits of `[limits]`.
@@ -154,11 +169,61 @@ struct FileConfig {
     limits: Option<Spanned<FileLimits>>,
     simulator: Option<Spanned<FileSim>>,
     // The controller's take readers (and `config show`).
-    nodes: Option<Spanned<BTreeMap<String, Spanned<String>>>>,
+    nodes: Option<Spanned<BTreeMap<String, Spanned<FileNode>>>>,
+    // TLS (docs/security.md); both commands.
+    tls_cert: Option<Spanned<PathBuf>>,
+    tls_key: Option<Spanned<PathBuf>>,
+    insecure_http: Option<Spanned<bool>>,
+}
+
+/// A `[nodes]` entry: `name = "URL"`, or `name = { url = "https://...",
+/// tls_sha256 = "..." }` for a node whose certificate is pinned.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+enum FileNode {
+    Url(String),
+    Pinned(FilePinnedNode),
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FilePinnedNode {
+    url: String,
+    tls_sha256: Option<String>,
+}
+
+impl FileNode {
+    fn entry(&self) -> NodeEntry {
+        match self {
+            Self::Url(url) => NodeEntry {
+                url: url.clone(),
+                tls_sha256: None,
+            },
+            Self::Pinned(p) => NodeEntry {
+                url: p.url.clone(),
+                tls_sha256: p.tls_sha256.clone(),
+            },
+        }
+    }
+}
+
+/// A trusted node of `[nodes]`: its URL and, for `https://`, the SHA-256
+/// of its certificate.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeEntry {
+    pub url: String,
+    pub tls_sha256: Option<String>,
+}
+
+/// TLS for the listener: a PEM certificate (chain) and its PEM key.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TlsSettings {
+    pub cert: Setting<PathBuf>,
+    pub key: Setting<PathBuf>,
 }
 
 /// The keys `node serve` takes.
-const NODE_KEYS: &str = "bind, data, token_file, log_format, offload, offload_rate_mb_s";
+const NODE_KEYS: &str = "bind, data, token_file, log_format, offload, offload_rate_mb_s, tls_cert, tls_key, insecure_http";
 
 /// The flags as given (each `None` or `false` when absent).
 #[derive(Debug, Clone, Default)]
@@ -180,6 +245,9 @@ pub struct Flags {
     pub nodes: Option<u32>,
     pub node_data: Option<PathBuf>,
     pub sim_faults: Vec<String>,
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
+    pub insecure_http: bool,
 }
 
 /// The simulator's settings, when the dome is simulated.
@@ -225,8 +293,12 @@ pub struct Settings {
     pub on_node_loss: Setting<NodeLoss>,
     pub limits: Limits,
     /// `[nodes]`: the capture nodes the take readers send the token to
-    /// (name, URL), besides `--node` and a `--dome` file's.
-    pub nodes: Vec<(String, Setting<String>)>,
+    /// (name, URL and pin), besides `--node` and a `--dome` file's.
+    pub nodes: Vec<(String, Setting<NodeEntry>)>,
+    /// The listener's certificate and key; `None`: plain HTTP.
+    pub tls: Option<TlsSettings>,
+    /// Plain HTTP on a non-loopback address, allowed (and warned about).
+    pub insecure_http: Setting<bool>,
 }
 
 /// The config file to read: `--config F` (which must exist), else the
@@ -403,12 +475,14 @@ fn refuse_serve_keys(file: &FileConfig, layer: &FileLayer<'_>) -> Result<(), Set
 fn file_nodes(
     file: &FileConfig,
     layer: &FileLayer<'_>,
-) -> Result<Vec<(String, Setting<String>)>, SettingsError> {
+) -> Result<Vec<(String, Setting<NodeEntry>)>, SettingsError> {
     let Some(table) = &file.nodes else {
         return Ok(Vec::new());
     };
     let mut out = Vec::new();
-    for (name, url) in table.get_ref() {
+    for (name, node) in table.get_ref() {
+        let entry = node.get_ref().entry();
+        let url = node;
         if !lightstage_schemas::nodes::valid_node_name(name) {
             return Err(layer.error(
                 url,
@@ -417,12 +491,14 @@ fn file_nodes(
                 ),
             ));
         }
-        lightstage_take::trust::NodeOrigin::parse(url.get_ref())
-            .map_err(|m| layer.error(url, format!("nodes.{name}: {m}")))?;
+        // The same checks as the take readers' list makes.
+        lightstage_take::TrustedNodes::new()
+            .insert_pinned(name, &entry.url, entry.tls_sha256.as_deref(), "")
+            .map_err(|e| layer.error(url, format!("nodes.{name}: {}", e.message)))?;
         out.push((
             name.clone(),
             Setting {
-                value: url.get_ref().clone(),
+                value: entry,
                 source: layer.source(url),
             },
         ));
@@ -440,9 +516,15 @@ pub fn trusted_nodes(
     let parsed = parse_file(path, text)?;
     let layer = FileLayer { path, text };
     let mut nodes = lightstage_take::TrustedNodes::new();
-    for (name, url) in file_nodes(&parsed, &layer)? {
+    for (name, node) in file_nodes(&parsed, &layer)? {
+        let entry = &node.value;
         nodes
-            .insert(&name, &url.value, &url.source.to_string())
+            .insert_pinned(
+                &name,
+                &entry.url,
+                entry.tls_sha256.as_deref(),
+                &node.source.to_string(),
+            )
             .map_err(|e| SettingsError::Read {
                 path: path.display().to_string(),
                 message: e.to_string(),
@@ -489,6 +571,7 @@ impl Settings {
         let common = Common::resolve(role, flags, env, &parsed, &layer)?;
         let serve = ServePart::resolve(flags, env, &parsed, &layer)?;
         let nodes = file_nodes(&parsed, &layer)?;
+        let (tls, insecure_http) = resolve_tls(flags, env, &parsed, &layer)?;
         Ok(Self {
             role,
             config_file: file.map(|(p, _)| p.to_owned()),
@@ -505,8 +588,72 @@ impl Settings {
             on_node_loss: serve.on_node_loss,
             limits: serve.limits,
             nodes,
+            tls,
+            insecure_http,
         })
     }
+
+    /// Whether the listener may start as configured: plain HTTP only on a
+    /// loopback address unless `insecure_http` allows it. `Ok(true)` when
+    /// it serves plain HTTP to other hosts, which the caller warns about
+    /// at every start.
+    pub fn check_listen(&self) -> Result<bool, SettingsError> {
+        let exposed = !self.bind.value.ip().is_loopback();
+        if !exposed || self.tls.is_some() {
+            return Ok(false);
+        }
+        if self.insecure_http.value {
+            return Ok(true);
+        }
+        Err(SettingsError::InsecureBind {
+            addr: self.bind.value,
+            from: self.bind.source.clone(),
+        })
+    }
+}
+
+/// `tls_cert`, `tls_key` (both or neither) and `insecure_http`.
+fn resolve_tls(
+    flags: &Flags,
+    env: &BTreeMap<String, String>,
+    file: &FileConfig,
+    layer: &FileLayer<'_>,
+) -> Result<(Option<TlsSettings>, Setting<bool>), SettingsError> {
+    let path = |t: &str| Ok(PathBuf::from(t));
+    let cert = pick(
+        flags.tls_cert.clone(),
+        env_value(env, "LIGHTSTAGE_TLS_CERT", path)?,
+        spanned(&file.tls_cert, layer),
+    );
+    let key = pick(
+        flags.tls_key.clone(),
+        env_value(env, "LIGHTSTAGE_TLS_KEY", path)?,
+        spanned(&file.tls_key, layer),
+    );
+    let tls = match (cert, key) {
+        (Some(cert), Some(key)) => Some(TlsSettings { cert, key }),
+        (None, None) => None,
+        (Some(cert), None) => {
+            return Err(SettingsError::TlsHalf {
+                given: "tls_cert",
+                from: cert.source,
+                missing: "tls_key (--tls-key, LIGHTSTAGE_TLS_KEY)",
+            });
+        }
+        (None, Some(key)) => {
+            return Err(SettingsError::TlsHalf {
+                given: "tls_key",
+                from: key.source,
+                missing: "tls_cert (--tls-cert, LIGHTSTAGE_TLS_CERT)",
+            });
+        }
+    };
+    let insecure = switch(
+        flags.insecure_http,
+        env_value(env, "LIGHTSTAGE_INSECURE_HTTP", parse_bool)?,
+        spanned(&file.insecure_http, layer),
+    );
+    Ok((tls, insecure))
 }
 
 /// The settings both commands take.
@@ -825,6 +972,12 @@ impl Settings {
         if let Some(r) = &self.offload_rate_mb_s {
             add("offload_rate_mb_s", r.value.to_string(), &r.source);
         }
+        if let Some(t) = &self.tls {
+            add("tls_cert", quote(&t.cert.value), &t.cert.source);
+            add("tls_key", quote(&t.key.value), &t.key.source);
+        }
+        let i = &self.insecure_http;
+        add("insecure_http", i.value.to_string(), &i.source);
         if self.role == Role::Serve {
             self.serve_entries(&mut add);
         }
@@ -882,12 +1035,12 @@ impl Settings {
             let faults = format!("{:?}", s.faults.value);
             add("simulator.faults", faults, &s.faults.source);
         }
-        for (name, url) in &self.nodes {
-            add(
-                &format!("nodes.{name}"),
-                format!("{:?}", url.value),
-                &url.source,
-            );
+        for (name, node) in &self.nodes {
+            let value = match &node.value.tls_sha256 {
+                None => format!("{:?}", node.value.url),
+                Some(pin) => format!("{{ url = {:?}, tls_sha256 = {:?} }}", node.value.url, pin),
+            };
+            add(&format!("nodes.{name}"), value, &node.source);
         }
     }
 
@@ -1160,6 +1313,114 @@ faults = [\"camera-drop=3:0.1\"]
         assert_eq!(bind["value"], "127.0.0.1:9000");
         assert_eq!(json["settings"][0]["source"], "c.toml line 2");
         assert!(!json.to_string().contains("s3cr3t"));
+    }
+
+    #[test]
+    fn a_pinned_node_of_the_nodes_table_is_trusted_with_its_pin() {
+        let pin = "ab".repeat(32);
+        let text = format!(
+            "sim = true\n[nodes]\nnode-a = {{ url = \"https://10.0.0.2:8470\", tls_sha256 = \"{pin}\" }}\n"
+        );
+        let s = resolve(Role::Serve, &Flags::default(), &[], &text).unwrap();
+        assert_eq!(s.nodes[0].1.value.tls_sha256.as_deref(), Some(pin.as_str()));
+        let shown = s.show(&BTreeMap::new());
+        assert!(
+            shown.contains(&format!(
+                "nodes.node-a = {{ url = \"https://10.0.0.2:8470\", tls_sha256 = \"{pin}\" }}  # c.toml line 3"
+            )),
+            "{shown}"
+        );
+        let trusted = trusted_nodes(Path::new("c.toml"), &text).unwrap();
+        let a = trusted.check("node-a", "https://10.0.0.2:8470").unwrap();
+        assert_eq!(a.tls_sha256, Some([0xab; 32]));
+        for (text, want) in [
+            (
+                "[nodes]\nnode-a = \"https://10.0.0.2:8470\"\n".to_owned(),
+                "c.toml line 2: nodes.node-a: https://10.0.0.2:8470: an https:// node needs",
+            ),
+            (
+                format!(
+                    "[nodes]\nnode-a = {{ url = \"http://10.0.0.2\", tls_sha256 = \"{pin}\" }}\n"
+                ),
+                "only for an https:// node",
+            ),
+            (
+                "[nodes]\nnode-a = { url = \"https://10.0.0.2\", tls_sha256 = \"ab\" }\n"
+                    .to_owned(),
+                "tls_sha256",
+            ),
+        ] {
+            let err = trusted_nodes(Path::new("c.toml"), &text).unwrap_err();
+            assert!(err.to_string().contains(want), "{text:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn tls_needs_both_files_and_plain_http_stays_on_loopback_unless_allowed() {
+        let flags = Flags {
+            tls_cert: Some("c.pem".into()),
+            ..Flags::default()
+        };
+        let err = resolve(Role::Serve, &flags, &[], "sim = true\n").unwrap_err();
+        assert!(
+            err.to_string().contains("tls_cert (flag) needs tls_key"),
+            "{err}"
+        );
+        let err = resolve(
+            Role::Node,
+            &Flags::default(),
+            &[],
+            "data = \"/d\"\ntls_key = \"k.pem\"\n",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("tls_key (c.toml line 2) needs tls_cert"),
+            "{err}"
+        );
+        // Loopback: plain HTTP, no warning.
+        let s = resolve(Role::Serve, &Flags::default(), &[], "sim = true\n").unwrap();
+        assert_eq!(s.check_listen(), Ok(false));
+        // Another host's reach without TLS: refused, naming the bind's source.
+        let exposed = "sim = true\nbind = \"0.0.0.0:8460\"\n";
+        let s = resolve(Role::Serve, &Flags::default(), &[], exposed).unwrap();
+        let err = s.check_listen().unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("bind 0.0.0.0:8460 (c.toml line 2)"), "{text}");
+        assert!(text.contains("--insecure-http"), "{text}");
+        // Allowed by the file, the environment or the flag: starts, warned.
+        for (flags, env, file) in [
+            (Flags::default(), vec![], "insecure_http = true\n"),
+            (
+                Flags::default(),
+                vec![("LIGHTSTAGE_INSECURE_HTTP", "1")],
+                "",
+            ),
+            (
+                Flags {
+                    insecure_http: true,
+                    ..Flags::default()
+                },
+                vec![],
+                "",
+            ),
+        ] {
+            let s = resolve(Role::Serve, &flags, &env, &format!("{exposed}{file}")).unwrap();
+            assert_eq!(s.check_listen(), Ok(true));
+        }
+        // With TLS: allowed, no warning.
+        let tls = format!("{exposed}tls_cert = \"c.pem\"\ntls_key = \"k.pem\"\n");
+        let s = resolve(Role::Serve, &Flags::default(), &[], &tls).unwrap();
+        assert_eq!(s.check_listen(), Ok(false));
+        let shown = s.show(&BTreeMap::new());
+        assert!(
+            shown.contains("tls_cert = \"c.pem\"  # c.toml line 3"),
+            "{shown}"
+        );
+        assert!(
+            shown.contains("insecure_http = false  # default"),
+            "{shown}"
+        );
     }
 
     #[test]

@@ -7,6 +7,7 @@ pub(crate) mod args;
 pub(crate) mod assets;
 pub(crate) mod camera;
 pub(crate) mod capture;
+pub(crate) mod certs;
 pub(crate) mod config;
 pub(crate) mod devices;
 pub(crate) mod doctor;
@@ -69,6 +70,9 @@ pub(crate) enum Command {
     /// A capture node: owns some of a dome's cameras for a controller.
     #[command(subcommand)]
     Node(node::NodeCommand),
+    /// TLS certificates for `serve` and `node serve` (docs/security.md).
+    #[command(subcommand)]
+    Certs(certs::CertsCommand),
     /// Capture nodes on paper: capacity, node count, camera assignment.
     #[command(subcommand)]
     Nodes(nodes::NodesCommand),
@@ -104,6 +108,7 @@ impl Command {
             Command::Report(args) => report::report(&args),
             Command::Node(command) => node::run(&command),
             Command::Nodes(command) => nodes::run(&command),
+            Command::Certs(command) => certs::run(&command),
             Command::Doctor(args) => doctor::run(&args),
             Command::GenerateAssets(args) => assets::run(&args, cli()),
         }

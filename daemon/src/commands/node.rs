@@ -66,6 +66,7 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
         &args.daemon.flags(),
     )?;
     lightstage_daemon::log::set_format(settings.log_format.value);
+    let listen = crate::commands::serve::listen(&settings)?;
     let data = settings.data.value.clone();
     std::fs::create_dir_all(&data).with_context(|| format!("--data {}", data.display()))?;
     let (token, source) = crate::commands::serve::token_choice(&settings)
@@ -92,19 +93,17 @@ fn serve(args: &NodeServeArgs) -> anyhow::Result<()> {
             format!("marked part {id} interrupted (the node died while capturing it)"),
         );
     }
-    let bind = settings.bind.value;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("the tokio runtime")?;
     runtime.block_on(async {
-        let listener = tokio::net::TcpListener::bind(bind)
-            .await
-            .with_context(|| format!("--bind {bind}"))?;
-        let addr = listener.local_addr()?;
+        let listener = listen.bind(SOURCE).await?;
+        let addr = axum::serve::Listener::local_addr(&listener)?;
+        let scheme = if listener.is_tls() { "https" } else { "http" };
         log::info(
             SOURCE,
-            format!("listening on {addr} (http://{addr}/api/v1/node)"),
+            format!("listening on {addr} ({scheme}://{addr}/api/v1/node)"),
         );
         lightstage_api::serve(listener, router(state), stop_signal())
             .await

@@ -69,8 +69,23 @@ pub(crate) struct DaemonArgs {
     pub(crate) config: Option<PathBuf>,
     /// Address to listen on (default: loopback, serve 127.0.0.1:8460,
     /// node serve 127.0.0.1:8470). A node's endpoints all need the token.
+    /// An address other hosts reach needs --tls-cert and --tls-key, or
+    /// --insecure-http.
     #[arg(long)]
     bind: Option<SocketAddr>,
+    /// Serve HTTPS with this PEM certificate (chain, leaf first); with
+    /// --tls-key. `lightstage certs make` writes both (docs/security.md).
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The PEM private key of --tls-cert (mode 0600); a key that is not the
+    /// certificate's is refused at start.
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Serve plain HTTP on a non-loopback --bind (refused without it): the
+    /// token and the previews then cross the network in clear, and every
+    /// start logs a warning.
+    #[arg(long)]
+    insecure_http: bool,
     /// Where takes (a node's parts) and the generated token live (serve's
     /// default: `lightstage-data`; a node needs one).
     #[arg(long)]
@@ -98,9 +113,28 @@ impl DaemonArgs {
             log_format: self.log_format,
             offload: self.offload.offload.clone(),
             offload_rate_mb_s: self.offload.offload_rate_mb_s,
+            tls_cert: self.tls_cert.clone(),
+            tls_key: self.tls_key.clone(),
+            insecure_http: self.insecure_http,
             ..Flags::default()
         }
     }
+}
+
+/// The listener the settings ask for, checked before anything else
+/// starts: plain HTTP on a non-loopback address only with
+/// `insecure_http`, and a certificate whose key is its own.
+pub(crate) fn listen(s: &Settings) -> anyhow::Result<serve_cmd::Listen> {
+    let insecure = s.check_listen()?;
+    let tls = match &s.tls {
+        Some(t) => Some(lightstage_api::tls::load(&t.cert.value, &t.key.value)?),
+        None => None,
+    };
+    Ok(serve_cmd::Listen {
+        bind: s.bind.value,
+        tls,
+        insecure,
+    })
 }
 
 /// A `--sim-fault` checked at parse time, kept as written.
@@ -214,6 +248,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let settings = resolve(Role::Serve, args.daemon.config.as_deref(), &args.flags())?;
     lightstage_daemon::log::set_format(settings.log_format.value);
     settings.require_dome()?;
+    let listen = listen(&settings)?;
     if let Some(n) = &settings.sim.as_ref().and_then(|s| s.nodes.clone())
         && !settings.sim.as_ref().is_some_and(|s| s.gige.value)
     {
@@ -316,7 +351,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
         previews_per_s: l.previews_per_s.value,
         sse_keep_alive_ms: l.sse_keep_alive_ms.value,
     };
-    serve_cmd::serve(Arc::new(service), settings.bind.value, &token, limits)?;
+    serve_cmd::serve(Arc::new(service), listen, &token, limits)?;
     Ok(())
 }
 
