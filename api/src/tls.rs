@@ -119,6 +119,9 @@ pub fn load(cert: &Path, key: &Path) -> Result<ServerTls, TlsError> {
         .with_single_cert(chain.clone(), key_der)
         .map_err(config_err)?;
     config.alpn_protocols = vec![b"http/1.1".to_vec()];
+    // Our order of suites, not the client's: the strongest a client
+    // offers wins, whatever order it lists them in.
+    config.ignore_client_order = true;
     Ok(ServerTls {
         config: Arc::new(config),
         leaf_der: Arc::new(chain[0].to_vec()),
