@@ -16,7 +16,6 @@
 //! round). The last line, `BENCH_JSON {...}`, is for `docs/regen-figures.sh`.
 
 #[path = "../tests/support/mod.rs"]
-#[allow(dead_code)]
 mod support;
 
 use std::net::SocketAddr;

@@ -119,6 +119,75 @@ fn a_take_run_from_the_console_in_chromium() {
         .stderr(Stdio::inherit())
         .output()
         .expect("python3 runs");
+    check_console_take(&daemon, &run, &shots);
+}
+
+/// The same browser run against `serve` over TLS (docs/security.md): the
+/// console's relative URLs, its event stream and previews all over HTTPS.
+#[test]
+fn a_take_run_from_the_console_over_https_in_chromium() {
+    if let Some(why) = missing_browser() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI needs the browser test: {why}"
+        );
+        eprintln!("skipped: {why} (apt-get install chromium chromium-driver python3-selenium)");
+        return;
+    }
+    let data = tempfile::tempdir().unwrap();
+    let certs = data.path().join("certs");
+    let made = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args([
+            "certs",
+            "make",
+            "--name",
+            "localhost",
+            "--ip",
+            "127.0.0.1",
+            "--out",
+        ])
+        .arg(&certs)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let (cert, key) = (certs.join("cert.pem"), certs.join("key.pem"));
+    let tls = [
+        "--tls-cert",
+        cert.to_str().unwrap(),
+        "--tls-key",
+        key.to_str().unwrap(),
+    ];
+    let (child, addr) = api_support::spawn_serve_sim(&data.path().join("data"), TOKEN, &tls, true);
+    let _daemon = Daemon { child, addr };
+    let shots = screenshots_dir(data.path());
+    let run = Command::new(PYTHON)
+        .arg(script())
+        .args(["--url", &format!("https://localhost:{}", addr.port())])
+        .args(["--token", TOKEN])
+        .arg("--cafile")
+        .arg(&cert)
+        .arg("--screenshots")
+        .arg(&shots)
+        .stderr(Stdio::inherit())
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "the browser test over HTTPS failed: {stdout}"
+    );
+    let last = stdout.lines().last().expect("the script prints the take");
+    let printed: Value = serde_json::from_str(last).unwrap();
+    assert!(printed["take_id"].is_string(), "{printed}");
+    assert!(shots.join("capturing.png").is_file());
+}
+
+/// The take the browser ran, checked over the API, and its screenshots.
+fn check_console_take(daemon: &Daemon, run: &std::process::Output, shots: &Path) {
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
         run.status.success(),

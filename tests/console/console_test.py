@@ -22,6 +22,7 @@ import os
 import struct
 import sys
 import time
+import ssl
 import urllib.request
 
 from selenium import webdriver
@@ -72,8 +73,13 @@ def png_size(path):
 
 
 class Console:
-    def __init__(self, url, screenshots):
+    def __init__(self, url, screenshots, cafile=None):
         options = webdriver.ChromeOptions()
+        # Over HTTPS with a self-signed certificate: the browser takes it
+        # (it cannot be handed a CA file); this script's own requests check
+        # it against --cafile.
+        options.accept_insecure_certs = cafile is not None
+        self.ssl = ssl.create_default_context(cafile=cafile) if cafile else None
         options.binary_location = "/usr/bin/chromium"
         for arg in (
             "--headless=new",
@@ -375,7 +381,7 @@ def api_post(c, token, path, body=None):
     request.add_header("Authorization", f"Bearer {token}")
     if data is not None:
         request.add_header("Content-Type", "application/json")
-    with urllib.request.urlopen(request, timeout=60) as answer:
+    with urllib.request.urlopen(request, timeout=60, context=c.ssl) as answer:
         return json.load(answer)
 
 
@@ -440,9 +446,10 @@ def main():
     parser.add_argument("--url", required=True)
     parser.add_argument("--token", required=True)
     parser.add_argument("--screenshots", required=True)
+    parser.add_argument("--cafile", help="the certificate of an https:// --url")
     args = parser.parse_args()
     os.makedirs(args.screenshots, exist_ok=True)
-    c = Console(args.url, args.screenshots)
+    c = Console(args.url, args.screenshots, args.cafile)
     try:
         log_in(c, args.token)
         take_id = plan_session(c)

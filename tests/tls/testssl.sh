@@ -61,13 +61,16 @@ for _ in $(seq 1 600); do
 done
 [ -n "$addr" ] || { echo "the daemon did not start" >&2; cat "$work/serve.log" >&2; exit 1; }
 
-# --ip one: localhost's first address only (127.0.0.1, which the
-# certificate names); no DNS, no network beyond loopback.
+# The address itself (the certificate names 127.0.0.1) and --nodns none:
+# testssl.sh would otherwise ask the resolver for CAA and PTR records, and
+# nothing of this step may leave loopback.
 status=0
+t0=$(date +%s)
 # shellcheck disable=SC2086 # CHECKS is a list of flags
-timeout 600 testssl $CHECKS --add-ca "$work/certs/cert.pem" --ip one \
+timeout 600 testssl $CHECKS --add-ca "$work/certs/cert.pem" --nodns none \
     --jsonfile "$work/testssl.json" --warnings off --color 0 --quiet \
-    "localhost:${addr##*:}" >"$work/testssl.txt" 2>&1 || status=$?
+    "$addr" >"$work/testssl.txt" 2>&1 || status=$?
+echo "testssl: ran ${CHECKS:-every check} against $addr in $(($(date +%s) - t0)) s"
 # testssl's exit status counts findings loosely; the JSON is the verdict.
 if [ ! -s "$work/testssl.json" ]; then
     echo "testssl.sh wrote no findings (exit $status):" >&2
