@@ -257,12 +257,18 @@ impl Fixture {
 /// on 127.0.0.1 port 0; stops when dropped.
 struct Node {
     addr: SocketAddr,
+    scheme: &'static str,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Node {
     fn serve(takes_root: &Path) -> Self {
+        Self::serve_with(takes_root, None)
+    }
+
+    /// The node's files over TLS with `tls` (its URL is then https://).
+    fn serve_with(takes_root: &Path, tls: Option<lightstage_api::tls::ServerTls>) -> Self {
         let token = Token::new(TOKEN).unwrap();
         let router = files_router(takes_root.to_owned()).layer(middleware::from_fn_with_state(
             token,
@@ -270,6 +276,7 @@ impl Node {
         ));
         let (addr_tx, addr_rx) = std::sync::mpsc::channel();
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let tls_given = tls.is_some();
         let thread = std::thread::spawn(move || {
             let rt = tokio::runtime::Builder::new_multi_thread()
                 .worker_threads(1)
@@ -279,6 +286,10 @@ impl Node {
             rt.block_on(async move {
                 let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
                 addr_tx.send(listener.local_addr().unwrap()).unwrap();
+                let listener = match &tls {
+                    Some(tls) => lightstage_api::tls::ApiListener::tls(listener, tls),
+                    None => listener.into(),
+                };
                 lightstage_api::serve(listener, router, async {
                     let _ = stopped.await;
                 })
@@ -288,13 +299,14 @@ impl Node {
         });
         Self {
             addr: addr_rx.recv().unwrap(),
+            scheme: if tls_given { "https" } else { "http" },
             stop: Some(stop),
             thread: Some(thread),
         }
     }
 
     fn url(&self) -> String {
-        format!("http://{}", self.addr)
+        format!("{}://{}", self.scheme, self.addr)
     }
 }
 
@@ -821,6 +833,78 @@ fn a_stopped_nodes_part_is_read_from_its_recorded_directory_or_named_with_the_re
     ] {
         assert!(text.contains(needed), "{needed:?} not in: {text}");
     }
+}
+
+#[test]
+fn take_gather_reads_a_pinned_https_node_and_refuses_a_wrong_pin_naming_both() {
+    let f = fixture();
+    let certs = f.controller.parent().unwrap().join("certs");
+    let make = |dir: &Path| {
+        let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args([
+                "certs",
+                "make",
+                "--name",
+                "localhost",
+                "--ip",
+                "127.0.0.1",
+                "--out",
+            ])
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8(out.stdout).unwrap();
+        text.lines()
+            .find_map(|l| l.strip_prefix("tls_sha256 = \""))
+            .unwrap()
+            .trim_end_matches('"')
+            .to_owned()
+    };
+    let pin = make(&certs.join("n1"));
+    let other = make(&certs.join("other"));
+    let tls =
+        lightstage_api::tls::load(&certs.join("n1/cert.pem"), &certs.join("n1/key.pem")).unwrap();
+    let n1 = Node::serve_with(&f.nodes["n1"].0, Some(tls));
+    f.write_parts(&node_urls(&[("n1", &n1)]));
+    let out = f.controller.parent().unwrap().join("gathered");
+    let n2_part = format!("n2={}", f.nodes["n2"].1.display());
+    let gather = |pin: &str| {
+        Command::new(env!("CARGO_BIN_EXE_lightstage"))
+            .args(["take", "gather"])
+            .arg(&f.controller)
+            .arg("--out")
+            .arg(&out)
+            .args(["--part", &n2_part])
+            .args(["--node", &format!("n1={},tls_sha256={pin}", n1.url())])
+            .env("LIGHTSTAGE_TOKEN", TOKEN)
+            .output()
+            .unwrap()
+    };
+    let wrong = gather(&other);
+    assert!(
+        !wrong.status.success(),
+        "{} {}",
+        String::from_utf8_lossy(&wrong.stdout),
+        String::from_utf8_lossy(&wrong.stderr)
+    );
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(
+        err.contains("node n1") && err.contains(&pin) && err.contains(&other),
+        "{err}"
+    );
+    let done = gather(&pin);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let gathered = MultiPartTake::open(&out, &PartSources::default()).unwrap();
+    assert_frames_equal_parts(&gathered, &f);
 }
 
 #[test]

@@ -207,9 +207,15 @@ impl HttpStore {
             }
             request.call()
         };
-        result.map_err(|e| TakeError::Unreachable {
-            location: self.url(rel),
-            message: e.to_string(),
+        result.map_err(|e| match crate::tls::pin_mismatch(&e) {
+            // Not "unreachable": the node answered with another
+            // certificate, which must stop the read, never send it to the
+            // part's recorded directory instead.
+            Some(mismatch) => self.remote(rel, mismatch.to_string()),
+            None => TakeError::Unreachable {
+                location: self.url(rel),
+                message: e.to_string(),
+            },
         })
     }
 
