@@ -140,15 +140,16 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
         .with_state(state)
 }
 
-/// Serves `router` on `listener` (a `TcpListener`, or a
-/// [`tls::ApiListener`] for TLS) until `shutdown` completes, then gives
+/// Serves `router` on `listener` until `shutdown` completes, then gives
 /// in-flight requests [`SHUTDOWN_GRACE_MS`] to finish.
-pub async fn serve(
-    listener: impl Into<tls::ApiListener>,
+pub async fn serve<L>(
+    listener: L,
     router: Router,
     shutdown: impl Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    let listener: tls::ApiListener = listener.into();
+) -> std::io::Result<()>
+where
+    L: axum::serve::Listener<Addr = SocketAddr>,
+{
     let (fired_tx, mut fired_rx) = tokio::sync::watch::channel(false);
     let signal = async move {
         shutdown.await;
