@@ -570,8 +570,8 @@ impl Settings {
         }
         let common = Common::resolve(role, flags, env, &parsed, &layer)?;
         let serve = ServePart::resolve(flags, env, &parsed, &layer)?;
-        let nodes = file_nodes(&parsed, &layer)?;
         let (tls, insecure_http) = resolve_tls(flags, env, &parsed, &layer)?;
+        let nodes = file_nodes(&parsed, &layer)?;
         Ok(Self {
             role,
             config_file: file.map(|(p, _)| p.to_owned()),
