@@ -154,9 +154,11 @@ fn serve_tls(data: &Path, made: &Made) -> (Daemon, Vec<String>) {
 }
 
 /// `curl` with the made certificate as its CA; returns (status, body).
+/// It gives up after 5 s, half the server's handshake timeout: a server
+/// whose accepts waited on another client's handshake would fail it.
 fn curl(made: &Made, addr: SocketAddr, version: &[&str], path: &str) -> (String, String) {
     let out = Command::new("curl")
-        .args(["-sS", "--max-time", "20", "--cacert"])
+        .args(["-sS", "--max-time", "5", "--cacert"])
         .arg(&made.cert)
         .args(version)
         .args(["-w", "\n%{http_code}"])
