@@ -17,6 +17,7 @@ pub mod openapi;
 pub mod preview;
 pub mod rate;
 pub mod service;
+pub mod tls;
 pub mod token;
 pub mod tokens_file;
 
