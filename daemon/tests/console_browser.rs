@@ -193,13 +193,27 @@ fn a_take_run_from_the_console_over_https_in_chromium() {
         "--tls-key",
         key.to_str().unwrap(),
     ];
-    let (child, addr) = api_support::spawn_serve_sim(&data.path().join("data"), TOKEN, &tls, true);
+    // A viewer token in the daemon's tokens file, as an operator makes one.
+    let data_dir = data.path().join("data");
+    let added = Command::new(env!("CARGO_BIN_EXE_lightstage"))
+        .args(["token", "add", "watcher", "--scope", "viewer", "--data"])
+        .arg(&data_dir)
+        .output()
+        .unwrap();
+    assert!(
+        added.status.success(),
+        "{}",
+        String::from_utf8_lossy(&added.stderr)
+    );
+    let viewer = String::from_utf8_lossy(&added.stdout).trim().to_owned();
+    let (child, addr) = api_support::spawn_serve_sim(&data_dir, TOKEN, &tls, true);
     let _daemon = Daemon { child, addr };
     let shots = screenshots_dir(data.path());
     let run = Command::new(PYTHON)
         .arg(script())
         .args(["--url", &format!("https://localhost:{}", addr.port())])
         .args(["--token", TOKEN])
+        .args(["--viewer-token", &viewer])
         .arg("--cafile")
         .arg(&cert)
         .arg("--screenshots")

@@ -531,7 +531,7 @@ def main():
         check_console_log(c)
         c.quit()
         # A second browser, with its own storage and cookies.
-        c = Console(args.url, args.screenshots)
+        c = Console(args.url, args.screenshots, args.cafile)
         watch_as_viewer(c, args.viewer_token, args.token)
         check_console_log(c, {})
     except Exception as e:  # a Check, or WebDriver's own
