@@ -128,8 +128,18 @@ fn the_console_serves_its_files_with_their_headers() {
     }
 }
 
+/// Each browser run is a Chromium, a simulated dome and a 120 s take on
+/// two cores: two at once starve each other's thumbnails past the 45 s
+/// the script allows, so they run one at a time.
+static ONE_BROWSER: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_browser() -> std::sync::MutexGuard<'static, ()> {
+    ONE_BROWSER.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 #[test]
 fn a_take_run_from_the_console_in_chromium() {
+    let _browser = one_browser();
     if let Some(why) = missing_browser() {
         assert!(
             std::env::var_os("CI").is_none(),
@@ -158,6 +168,7 @@ fn a_take_run_from_the_console_in_chromium() {
 /// console's relative URLs, its event stream and previews all over HTTPS.
 #[test]
 fn a_take_run_from_the_console_over_https_in_chromium() {
+    let _browser = one_browser();
     if let Some(why) = missing_browser() {
         assert!(
             std::env::var_os("CI").is_none(),
