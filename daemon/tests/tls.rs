@@ -156,10 +156,12 @@ fn serve_tls(data: &Path, made: &Made) -> (Daemon, Vec<String>) {
 /// `curl` with the made certificate as its CA; returns (status, body).
 /// It gives up after 5 s, half the server's handshake timeout: a server
 /// whose accepts waited on another client's handshake would fail it.
+/// It sends the daemon's token, as every read but `/live` needs one.
 fn curl(made: &Made, addr: SocketAddr, version: &[&str], path: &str) -> (String, String) {
     let out = Command::new("curl")
         .args(["-sS", "--max-time", "5", "--cacert"])
         .arg(&made.cert)
+        .args(["-H", &format!("Authorization: Bearer {TOKEN}")])
         .args(version)
         .args(["-w", "\n%{http_code}"])
         .arg(format!("https://localhost:{}{path}", addr.port()))
