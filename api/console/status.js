@@ -9,6 +9,9 @@ const $ = (id) => document.getElementById(id);
 /** The events list keeps this many, newest first. */
 export const EVENTS_KEPT = 50;
 const STORAGE_POLL_MS = 2000;
+const DEVICES_POLL_MS = 2000;
+/** The devices table lists at most this many, those not present first. */
+export const DEVICES_SHOWN = 40;
 
 function describe(m) {
   switch (m.event) {
@@ -74,6 +77,36 @@ async function refreshStorage() {
   setTimeout(refreshStorage, STORAGE_POLL_MS);
 }
 
+function deviceName(d) {
+  const where = d.node ? ` on ${d.node}` : "";
+  return `${d.kind.replace("_", " ")} ${d.id}${where}`;
+}
+
+/** `GET /api/v1/devices`: the counts, then the devices not present first. */
+async function refreshDevices() {
+  const answer = await get("/api/v1/devices");
+  if (answer.ok) {
+    const list = answer.json;
+    $("devices-summary").textContent =
+      `${list.present} present, ${list.missing} missing, ${list.error} error`;
+    const rank = { missing: 0, error: 1, present: 2 };
+    const devices = [...list.devices].sort((a, b) => (rank[a.state] ?? 3) - (rank[b.state] ?? 3));
+    const body = $("devices-body");
+    body.replaceChildren();
+    for (const d of devices.slice(0, DEVICES_SHOWN)) {
+      const tr = document.createElement("tr");
+      tr.dataset.device = `${d.kind}-${d.id}`;
+      const state = cell(d.state);
+      state.className = `state device-${d.state}`;
+      const since = d.since ? new Date(d.since).toLocaleTimeString("en-GB") : "";
+      tr.append(cell(deviceName(d)), state, cell(since), cell(d.ok ? "" : d.detail));
+      tr.title = d.uri;
+      body.append(tr);
+    }
+  }
+  setTimeout(refreshDevices, DEVICES_POLL_MS);
+}
+
 /** A progress event's counts in the takes list, between refetches. */
 function updateTakeRow(status) {
   const row = document.querySelector(`#takes-body tr[data-take="${CSS.escape(status.take_id)}"]`);
@@ -111,4 +144,5 @@ export function setupStatus() {
   });
   refreshTakes();
   refreshStorage();
+  refreshDevices();
 }

@@ -167,6 +167,7 @@ pub fn router(service: Arc<dyn CaptureService>, config: ApiConfig) -> Router {
     Router::new()
         .route("/api/v1/live", get(live))
         .route("/api/v1/health", get(health))
+        .route("/api/v1/devices", get(devices))
         .route("/api/v1/takes", get(list_takes))
         .route("/api/v1/takes/{take_id}", get(take_status))
         .route("/api/v1/takes/{take_id}/cameras", get(take_cameras))
@@ -507,6 +508,12 @@ pub fn check_segment_name(name: &str) -> Result<(), Failure> {
 
 async fn health(State(state): State<AppState>) -> Result<axum::Json<DomeHealth>, Failure> {
     call(&state, |s| Ok(s.health())).await.map(axum::Json)
+}
+
+async fn devices(
+    State(state): State<AppState>,
+) -> Result<axum::Json<lightstage_schemas::DeviceList>, Failure> {
+    call(&state, |s| Ok(s.devices())).await.map(axum::Json)
 }
 
 async fn list_takes(State(state): State<AppState>) -> Result<axum::Json<Vec<TakeStatus>>, Failure> {

@@ -36,6 +36,7 @@ pub fn render(snapshot: &MetricsSnapshot) -> String {
         }
         write_metric(&mut out, name, "gauge", &float(*value));
     }
+    dropped += write_labeled(&mut out, snapshot);
     write_metric(
         &mut out,
         "api_metrics_dropped",
@@ -43,6 +44,57 @@ pub fn render(snapshot: &MetricsSnapshot) -> String {
         &dropped.to_string(),
     );
     out
+}
+
+/// The labelled gauges, each name's HELP and TYPE once; returns how many
+/// samples were left out for a bad metric or label name.
+fn write_labeled(out: &mut String, snapshot: &MetricsSnapshot) -> u64 {
+    let mut dropped = 0;
+    let mut by_name: std::collections::BTreeMap<&str, Vec<&lightstage_schemas::LabeledGauge>> =
+        std::collections::BTreeMap::new();
+    for g in &snapshot.labeled_gauges {
+        let taken =
+            snapshot.counters.contains_key(&g.name) || snapshot.gauges.contains_key(&g.name);
+        if !valid_suffix(&g.name) || taken || !g.labels.keys().all(|k| valid_label(k)) {
+            dropped += 1;
+            continue;
+        }
+        by_name.entry(&g.name).or_default().push(g);
+    }
+    for (name, samples) in by_name {
+        let _ = writeln!(out, "# HELP {PREFIX}{name} lightstage gauge {name}.");
+        let _ = writeln!(out, "# TYPE {PREFIX}{name} gauge");
+        for g in samples {
+            let labels: Vec<String> = g
+                .labels
+                .iter()
+                .map(|(k, v)| format!("{k}=\"{}\"", escape_label(v)))
+                .collect();
+            let _ = writeln!(
+                out,
+                "{PREFIX}{name}{{{}}} {}",
+                labels.join(","),
+                float(g.value)
+            );
+        }
+    }
+    dropped
+}
+
+/// A label name: `[a-zA-Z_][a-zA-Z0-9_]*`, not starting with `__`.
+fn valid_label(name: &str) -> bool {
+    !name.is_empty()
+        && !name.starts_with("__")
+        && !name.starts_with(|c: char| c.is_ascii_digit())
+        && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_')
+}
+
+/// A label value as the exposition format quotes it.
+fn escape_label(value: &str) -> String {
+    value
+        .replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
 }
 
 fn write_metric(out: &mut String, name: &str, kind: &str, value: &str) {
@@ -114,6 +166,47 @@ lightstage_api_metrics_dropped 0
         assert_eq!(text.matches("\nlightstage_bytes ").count(), 1, "{text}");
         assert!(
             text.ends_with("lightstage_api_metrics_dropped 4\n"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn labelled_gauges_share_one_help_and_escape_their_values() {
+        let gauge = |kind: &str, id: &str, v: f64| lightstage_schemas::LabeledGauge {
+            name: "device_present".into(),
+            labels: [
+                ("kind".to_string(), kind.to_string()),
+                ("id".into(), id.into()),
+            ]
+            .into_iter()
+            .collect(),
+            value: v,
+        };
+        let mut s = MetricsSnapshot::default();
+        s.labeled_gauges.push(gauge("camera", "3", 1.0));
+        s.labeled_gauges.push(gauge("led_bus", "a\"b\\c\nd", 0.0));
+        s.labeled_gauges.push(lightstage_schemas::LabeledGauge {
+            name: "bad".into(),
+            labels: [("0x".to_string(), "v".to_string())].into_iter().collect(),
+            value: 1.0,
+        });
+        let text = render(&s);
+        assert_eq!(
+            text.matches("# TYPE lightstage_device_present gauge")
+                .count(),
+            1
+        );
+        assert!(
+            text.contains("lightstage_device_present{id=\"3\",kind=\"camera\"} 1\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains(r#"lightstage_device_present{id="a\"b\\c\nd",kind="led_bus"} 0"#),
+            "{text}"
+        );
+        assert!(!text.contains("lightstage_bad"), "{text}");
+        assert!(
+            text.ends_with("lightstage_api_metrics_dropped 1\n"),
             "{text}"
         );
     }

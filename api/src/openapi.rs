@@ -136,6 +136,17 @@ pub const ROUTES: &[Route] = &[
         errors: &[500],
     },
     Route {
+        method: "GET",
+        path: "/api/v1/devices",
+        operation_id: "devices",
+        access: Access::Needs(Scope::Viewer),
+        summary: "Every device of the calibration: present, missing or error, and since when",
+        request: None,
+        status: 200,
+        response: Body::Json("DeviceList"),
+        errors: &[500],
+    },
+    Route {
         method: "POST",
         path: "/api/v1/sessions",
         operation_id: "create_session",
@@ -615,6 +626,7 @@ fn component_schemas() -> serde_json::Map<String, Value> {
     generator.subschema_for::<TakeStatus>();
     generator.subschema_for::<ProgressEvent>();
     generator.subschema_for::<DomeHealth>();
+    generator.subschema_for::<lightstage_schemas::DeviceList>();
     generator.subschema_for::<ApiError>();
     generator.subschema_for::<MetricsSnapshot>();
     generator.subschema_for::<DomeLayout>();

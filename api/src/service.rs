@@ -54,6 +54,10 @@ pub struct PreviewFrame {
 /// The capture pipeline as the API sees it.
 pub trait CaptureService: Send + Sync + 'static {
     fn health(&self) -> DomeHealth;
+    /// Every device of the calibration and its state, as health keeps it.
+    fn devices(&self) -> lightstage_schemas::DeviceList {
+        lightstage_schemas::DeviceList::of(self.health().devices)
+    }
     /// Plans and validates a take (limits, disk space, devices) and writes
     /// it in state `planned`. Nothing reaches a device.
     fn create_session(&self, config: SessionConfig) -> Result<SessionCreated, ServiceError>;

@@ -126,21 +126,23 @@ pub fn probe_opened(
     uri: &str,
     opened: Result<Box<dyn CameraRunner>, CaptureError>,
 ) -> DeviceHealth {
-    let answer = opened
-        .map_err(|e| match e {
-            // The health entry names the camera already.
-            CaptureError::Device { message, .. } => message,
-            other => other.to_string(),
-        })
-        .and_then(|mut runner| runner.probe())
-        .and_then(|found| check_geometry(cam, &found));
-    DeviceHealth::probed(
-        "camera",
-        cam.id,
-        uri,
-        answer,
-        lightstage_take::unix_now_ns(),
-    )
+    let now = lightstage_take::unix_now_ns();
+    let runner = match opened {
+        Ok(runner) => runner,
+        // Nothing answered the open (no device, no reply from the
+        // address): the camera is missing, not wrong.
+        Err(e) => {
+            let detail = match e {
+                // The health entry names the camera already.
+                CaptureError::Device { message, .. } => message,
+                other => other.to_string(),
+            };
+            return DeviceHealth::missing("camera", cam.id, uri, detail, now);
+        }
+    };
+    let mut runner = runner;
+    let answer = runner.probe().and_then(|found| check_geometry(cam, &found));
+    DeviceHealth::probed("camera", cam.id, uri, answer, now)
 }
 
 /// Keeps probes off the cameras a take holds, and a take from opening a

@@ -59,14 +59,25 @@ impl SteppedLeds {
                 Ok(())
             };
             let mut failed = false;
+            let mut darkened = false;
             for command in &rx {
                 let result = match command {
-                    Command::Apply if !failed => jobs.iter_mut().try_for_each(|j| {
+                    Command::Apply if !failed && !darkened => jobs.iter_mut().try_for_each(|j| {
                         let levels = j.steps.next_step()?;
                         j.bus.broadcast(&Message::SetLevels(levels))
                     }),
                     Command::Apply => Ok(()),
-                    Command::Dark => dark(&mut jobs),
+                    Command::Dark => {
+                        // No step is set after the lights went off: the
+                        // step channels close, so a plan walker blocked on
+                        // a full one ends (a take that ends early would
+                        // otherwise wait on it for ever).
+                        darkened = true;
+                        for j in jobs.iter_mut() {
+                            j.steps = Box::new(lightstage_drivers::led::VecSteps::new(Vec::new()));
+                        }
+                        dark(&mut jobs)
+                    }
                 };
                 let (m, cv) = &*shared;
                 let mut s = lock(m);

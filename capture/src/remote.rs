@@ -162,6 +162,47 @@ pub fn check_nodes_for(
     Ok(())
 }
 
+/// Every node of `dome` asked for its info at once: one `node` entry each
+/// (`id` its place in `devices.nodes`, `node` its name). One that does not
+/// answer at all is `missing`; one that refuses or answers wrongly (a
+/// wrong token, a pin that does not match) is `error`.
+pub fn probe_nodes(dome: &DomeCalibration, link: &NodeLink) -> Vec<DeviceHealth> {
+    let Some(devices) = &dome.devices else {
+        return Vec::new();
+    };
+    let nodes: Vec<(u32, &String, &lightstage_schemas::NodeAssignment)> = devices
+        .nodes
+        .iter()
+        .enumerate()
+        .map(|(k, (name, n))| (k as u32, name, n))
+        .collect();
+    on_each(&nodes, |_, (id, name, n)| {
+        let client = NodeClient::new(name, &n.url, n.tls_sha256.as_deref(), &link.token);
+        let now = lightstage_take::unix_now_ns();
+        let health = match client.info(PROBE_TIMEOUT) {
+            Ok(info) => DeviceHealth::probed(
+                "node",
+                *id,
+                &n.url,
+                Ok(format!(
+                    "answers{}",
+                    info.active_take
+                        .map_or_else(String::new, |t| format!(", capturing {t}"))
+                )),
+                now,
+            ),
+            Err(e @ NodeError::Unreachable { .. }) => {
+                DeviceHealth::missing("node", *id, &n.url, node_error_detail(&e), now)
+            }
+            Err(e) => DeviceHealth::probed("node", *id, &n.url, Err(node_error_detail(&e)), now),
+        };
+        DeviceHealth {
+            node: Some((*name).clone()),
+            ..health
+        }
+    })
+}
+
 /// How long a node may take to probe the cameras it is asked about (each
 /// within its driver's timeouts; the node probes several at once).
 pub const CAMERA_PROBE_TIMEOUT: Duration = Duration::from_secs(30);
@@ -216,6 +257,15 @@ fn node_camera_health(
                 "the node has no camera probe (404): it is too old to be asked; not checkable"
                     .into(),
             );
+        }
+        Err(e @ NodeError::Unreachable { .. }) => {
+            return entries
+                .iter()
+                .map(|c| DeviceHealth {
+                    node: Some(node.into()),
+                    ..DeviceHealth::missing("camera", c.id, &c.uri, node_error_detail(&e), now)
+                })
+                .collect();
         }
         Err(e) => return failed(HealthCheck::Probed, node_error_detail(&e)),
     };

@@ -55,14 +55,18 @@ fn sim_render_config(scale: f64, noise: bool, seed: u64) -> RenderConfig {
     render
 }
 
+/// A sync generator's transport, or why it did not open.
+type SyncOpened = Result<Box<dyn HidTransport + Send>, OpenFault>;
+
 /// What [`Rig::open_common`] opens.
 struct RigParts {
     label: String,
     calibration: DomeCalibration,
     scale: f64,
     bus_uris: BTreeMap<u16, String>,
-    /// The sync generator and its URI; none for a software-timed rig.
-    sync: Option<(Box<dyn HidTransport + Send>, String)>,
+    /// The sync generator's URI and its transport (or why it did not
+    /// open); none for a software-timed rig.
+    sync: Option<(SyncOpened, String)>,
     cameras: Reach,
     bus_config: BusConfig,
     sync_options: DriverOptions,
@@ -90,6 +94,13 @@ pub struct Rig {
     dmx_urls: Vec<String>,
     /// How the cameras are reached (opened for a take, probed for health).
     access: CameraAccess,
+    /// Why each configured bus that is not open is not (kept until it
+    /// opens again); a bus in neither `buses` nor here is lent to a take.
+    bus_faults: BTreeMap<u16, DeviceHealth>,
+    /// Why the sync generator is not open, when it is not.
+    sync_fault: Option<DeviceHealth>,
+    bus_config: BusConfig,
+    sync_options: DriverOptions,
     /// The capture nodes of `calibration.devices.nodes`, when it has any:
     /// this rig is then their controller.
     pub nodes: Option<super::remote::NodeLink>,
@@ -220,7 +231,7 @@ impl Rig {
         // simulated as it is: software-timed.
         let has_sync = dome.devices.as_ref().is_none_or(|d| d.sync.is_some());
         let sync = if has_sync {
-            Some((open_sim_sync(&mut sim)?, SYNC_URI.to_owned()))
+            Some((open_sim_sync(&mut sim), SYNC_URI.to_owned()))
         } else {
             None
         };
@@ -231,7 +242,7 @@ impl Rig {
             .map(|c| scaled_camera(c, scale))
             .collect();
         sim_output_urls(&sim, &mut calibration);
-        Self::open_common(RigParts {
+        let rig = Self::open_common(RigParts {
             label: "sim".into(),
             calibration,
             scale,
@@ -256,11 +267,28 @@ impl Rig {
             } else {
                 DriverOptions::default()
             },
-        })
+        })?;
+        rig.require_all()?;
+        Ok(rig)
     }
 
-    /// Opens a real rig from the calibration's `devices`.
+    /// Opens a real rig from the calibration's `devices`; every device
+    /// must answer (a one-shot capture needs them all).
     pub fn open_hardware(dome: &DomeCalibration, label: String) -> Result<Self, CaptureError> {
+        let rig = Self::open_hardware_tolerant(dome, label)?;
+        rig.require_all()?;
+        Ok(rig)
+    }
+
+    /// Opens a real rig from the calibration's `devices` with whatever is
+    /// there: a bus or sync generator that does not open is kept as a
+    /// fault ([`Rig::bus_health`] reports it) and tried again by
+    /// [`Rig::reconnect`]. Only a calibration that cannot describe a rig is
+    /// an error.
+    pub fn open_hardware_tolerant(
+        dome: &DomeCalibration,
+        label: String,
+    ) -> Result<Self, CaptureError> {
         let devices = dome.devices.clone().ok_or_else(|| CaptureError::Invalid {
             field: "devices".into(),
             limit: "required for a real dome".into(),
@@ -274,11 +302,7 @@ impl Rig {
                     limit: "a hid:// URI".into(),
                     message: format!("{e}"),
                 })?;
-                let transport = open_hid(&uri).map_err(|message| CaptureError::Device {
-                    device: sync_uri.clone(),
-                    message,
-                })?;
-                Some((transport, sync_uri))
+                Some((open_hid(&uri), sync_uri))
             }
             None => None,
         };
@@ -311,71 +335,162 @@ impl Rig {
                 message: e.to_string(),
             }
         })?;
-        let mut buses = Vec::new();
-        let mut addresses = BTreeMap::new();
-        let mut ring_capacity = u16::MAX;
-        for bus in splitter.buses() {
-            let uri_text = bus_uris.get(&bus).ok_or_else(|| CaptureError::Device {
-                device: format!("led bus {bus}"),
-                message: "no port is configured for it".into(),
-            })?;
-            let device = |message: String| CaptureError::Device {
-                device: format!("led bus {bus} ({uri_text})"),
-                message,
-            };
-            let uri: DeviceUri = uri_text.parse().map_err(|e| device(format!("{e}")))?;
-            let transport = SerialTransport::open_uri(&uri).map_err(|e| device(e.to_string()))?;
-            let mut led = LedBus::new(bus, transport, bus_config);
-            let wanted = splitter.addresses(bus).to_vec();
-            let found = led
-                .discover(wanted.iter().copied())
-                .map_err(|e| device(e.to_string()))?;
-            if let Some(missing) = wanted.iter().find(|a| !found.iter().any(|(f, _)| f == *a)) {
-                return Err(device(format!("controller {missing} does not answer")));
-            }
-            for (_, id) in &found {
-                ring_capacity = ring_capacity.min(id.ring_capacity);
-            }
-            addresses.insert(bus, wanted);
-            buses.push(led);
-        }
-        if ring_capacity < 4 {
-            return Err(CaptureError::Device {
-                device: "led controllers".into(),
-                message: format!("a ring of {ring_capacity} steps is too small to stream"),
-            });
-        }
-        let (sync, sync_uri) = match sync {
-            Some((transport, uri)) => {
-                let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
-                let mut sync = SyncGenerator::new(transport, host_clock, sync_options);
-                sync.status().map_err(|e| CaptureError::Device {
-                    device: uri.clone(),
-                    message: e.to_string(),
-                })?;
-                (Some(sync), Some(uri))
-            }
-            None => (None, None),
-        };
+        let addresses: BTreeMap<u16, Vec<u8>> = splitter
+            .buses()
+            .into_iter()
+            .map(|bus| (bus, splitter.addresses(bus).to_vec()))
+            .collect();
         let dmx = open_dmx(&calibration)?;
         let dmx_urls = dmx.as_ref().map_or_else(Vec::new, |d| {
             d.stats().into_iter().map(|(url, _)| url).collect()
         });
-        Ok(Self {
+        let mut rig = Self {
             label,
             calibration,
             scale,
-            buses,
+            buses: Vec::new(),
             bus_uris,
             addresses,
-            ring_capacity,
-            sync,
-            sync_uri,
+            ring_capacity: u16::MAX,
+            sync: None,
+            sync_uri: sync.as_ref().map(|(_, uri)| uri.clone()),
             dmx,
             dmx_urls,
             access: CameraAccess::new(cameras),
             nodes: None,
-        })
+            bus_faults: BTreeMap::new(),
+            sync_fault: None,
+            bus_config,
+            sync_options,
+        };
+        let buses: Vec<u16> = rig.addresses.keys().copied().collect();
+        for bus in buses {
+            rig.open_bus(bus);
+        }
+        if let Some((transport, _)) = sync {
+            rig.start_sync(transport);
+        }
+        Ok(rig)
+    }
+
+    /// The first device that did not open, as an error: for the callers
+    /// that need every device (a one-shot capture, the simulator).
+    pub fn require_all(&self) -> Result<(), CaptureError> {
+        let first = self.bus_faults.values().next().or(self.sync_fault.as_ref());
+        match first {
+            None => Ok(()),
+            Some(d) => Err(CaptureError::Device {
+                device: match d.kind.as_str() {
+                    "led_bus" => format!("led bus {} ({})", d.id, d.uri),
+                    _ => d.uri.clone(),
+                },
+                message: d.detail.clone(),
+            }),
+        }
+    }
+
+    /// Opens bus `bus` by its URI (re-resolving a by-id symlink) and finds
+    /// its controllers: on success it joins `buses`, else its fault is
+    /// kept. Returns what was found.
+    fn open_bus(&mut self, bus: u16) -> DeviceHealth {
+        let uri = self.bus_uris.get(&bus).cloned().unwrap_or_default();
+        let wanted = self.addresses.get(&bus).cloned().unwrap_or_default();
+        let now = lightstage_take::unix_now_ns();
+        let id = u32::from(bus);
+        let found = if uri.is_empty() {
+            Err(OpenFault::Error("no port is configured for it".into()))
+        } else {
+            open_led_bus(bus, &uri, &wanted, self.bus_config)
+        };
+        match found {
+            Ok((led, ring)) => {
+                self.ring_capacity = self.ring_capacity.min(ring);
+                self.buses.retain(|b| b.bus() != bus);
+                self.buses.push(led);
+                self.buses.sort_by_key(|b| b.bus());
+                self.bus_faults.remove(&bus);
+                DeviceHealth::probed(
+                    "led_bus",
+                    id,
+                    &uri,
+                    Ok(format!("{} controllers answer", wanted.len())),
+                    now,
+                )
+            }
+            Err(fault) => {
+                let health = fault.health("led_bus", id, &uri, now);
+                self.bus_faults.insert(bus, health.clone());
+                health
+            }
+        }
+    }
+
+    /// Starts the sync generator on `transport` and reads its status, or
+    /// keeps why it is not there.
+    fn start_sync(&mut self, transport: SyncOpened) {
+        let uri = self.sync_uri.clone().unwrap_or_default();
+        let now = lightstage_take::unix_now_ns();
+        let opened = transport.and_then(|t| {
+            let host_clock: Arc<dyn HostClock> = Arc::new(MonotonicClock::new());
+            let mut sync = SyncGenerator::new(t, host_clock, self.sync_options);
+            sync.status()
+                .map(|_| sync)
+                .map_err(|e| OpenFault::Error(e.to_string()))
+        });
+        match opened {
+            Ok(sync) => {
+                self.sync = Some(sync);
+                self.sync_fault = None;
+            }
+            Err(fault) => {
+                self.sync = None;
+                self.sync_fault = Some(fault.health("sync", 0, &uri, now));
+            }
+        }
+    }
+
+    /// Opens the sync generator again: re-enumerates the HID devices (or
+    /// the simulator's) for its URI.
+    fn reopen_sync(&mut self) {
+        let Some(uri) = self.sync_uri.clone() else {
+            return;
+        };
+        // Dropping the old generator first closes its device handle.
+        self.sync = None;
+        let transport = match &self.access.reach {
+            Reach::Sim(sim) => open_sim_sync(&mut sim.lock().unwrap_or_else(|p| p.into_inner())),
+            Reach::Hardware => match uri.parse::<DeviceUri>() {
+                Ok(parsed) => open_hid(&parsed),
+                Err(e) => Err(OpenFault::Error(e.to_string())),
+            },
+        };
+        self.start_sync(transport);
+    }
+
+    /// Tries again to open the rig's devices in `keys` (`led_bus` and
+    /// `sync` entries; others are ignored) that are not open, and returns
+    /// what each attempt found. Only devices the rig holds itself are
+    /// touched, so a rig lent to a take is never reached here.
+    pub fn reconnect(&mut self, keys: &[(String, u32)]) -> Vec<DeviceHealth> {
+        let mut out = Vec::new();
+        for (kind, id) in keys {
+            match kind.as_str() {
+                "led_bus" => {
+                    let Ok(bus) = u16::try_from(*id) else {
+                        continue;
+                    };
+                    if self.bus_faults.contains_key(&bus) {
+                        out.push(self.open_bus(bus));
+                    }
+                }
+                "sync" if self.sync.is_none() && self.sync_uri.is_some() => {
+                    self.reopen_sync();
+                    out.extend(self.sync_health());
+                }
+                _ => {}
+            }
+        }
+        out
     }
 
     /// Why every take on this rig is software-timed, if it must be: no
@@ -604,25 +719,17 @@ impl Rig {
     }
 
     /// The LED buses (a telemetry read of each bus's first controller),
-    /// the DMX outputs and the sync generator (a status read). Devices lent
-    /// to a running take are reported busy.
+    /// the DMX outputs and the sync generator (a status read). A bus or
+    /// generator whose read fails is closed and opened again at once (a
+    /// port that went away is then `missing`, and one whose new device is
+    /// behind the same path is found again); one not open is reported as
+    /// its fault says. Devices lent to a running take are reported busy.
     pub fn bus_health(&mut self) -> Vec<DeviceHealth> {
         let mut out = Vec::new();
-        for (bus, uri) in &self.bus_uris {
-            let led = self.buses.iter_mut().find(|b| b.bus() == *bus);
-            let id = u32::from(*bus);
-            out.push(match led {
-                None => busy("led_bus", id, uri, "streaming a take"),
-                Some(led) => {
-                    let first = self.addresses.get(bus).and_then(|a| a.first()).copied();
-                    let answer = match first.map(|a| led.status(a)) {
-                        Some(Ok(t)) => Ok(format!("controller telemetry {t:?}")),
-                        Some(Err(e)) => Err(e.to_string()),
-                        None => Err("no controllers".into()),
-                    };
-                    DeviceHealth::probed("led_bus", id, uri, answer, lightstage_take::unix_now_ns())
-                }
-            });
+        let buses: Vec<(u16, String)> =
+            self.bus_uris.iter().map(|(b, u)| (*b, u.clone())).collect();
+        for (bus, uri) in buses {
+            out.push(self.one_bus_health(bus, &uri));
         }
         for (k, url) in self.dmx_urls.iter().enumerate() {
             // UDP to a DMX node has no answer to wait for.
@@ -641,37 +748,153 @@ impl Rig {
                 ),
             });
         }
-        if let Some(uri) = self.sync_uri.clone() {
-            out.push(match self.sync.as_mut() {
-                None => busy("sync", 0, &uri, "running a take"),
-                Some(sync) => {
-                    let answer = sync
-                        .status()
-                        .map(|s| format!("{:?}, pulse counter {}", s.state, s.pulse_counter))
-                        .map_err(|e| e.to_string());
-                    DeviceHealth::probed("sync", 0, &uri, answer, lightstage_take::unix_now_ns())
-                }
-            });
+        if self.sync.is_some()
+            && let Some(Err(_)) = self.sync_status()
+        {
+            self.reopen_sync();
         }
+        out.extend(self.sync_health());
         out
     }
+
+    fn one_bus_health(&mut self, bus: u16, uri: &str) -> DeviceHealth {
+        let id = u32::from(bus);
+        if let Some(fault) = self.bus_faults.get(&bus) {
+            return fault.clone();
+        }
+        let first = self.addresses.get(&bus).and_then(|a| a.first()).copied();
+        let Some(led) = self.buses.iter_mut().find(|b| b.bus() == bus) else {
+            return busy("led_bus", id, uri, "streaming a take");
+        };
+        let answer = match first.map(|a| led.status(a)) {
+            Some(Ok(t)) => Ok(format!("controller telemetry {t:?}")),
+            Some(Err(e)) => Err(e.to_string()),
+            None => Err("no controllers".into()),
+        };
+        match answer {
+            Ok(text) => {
+                DeviceHealth::probed("led_bus", id, uri, Ok(text), lightstage_take::unix_now_ns())
+            }
+            Err(read) => {
+                // Closed and opened again: the port may be gone, or back
+                // under a new device node behind the same path.
+                self.buses.retain(|b| b.bus() != bus);
+                let mut again = self.open_bus(bus);
+                if again.ok {
+                    again.detail = format!("reopened after a failed read ({read})");
+                }
+                again
+            }
+        }
+    }
+
+    fn sync_status(&mut self) -> Option<Result<String, String>> {
+        self.sync.as_mut().map(|sync| {
+            sync.status()
+                .map(|s| format!("{:?}, pulse counter {}", s.state, s.pulse_counter))
+                .map_err(|e| e.to_string())
+        })
+    }
+
+    /// The sync generator's entry: a status read when it is open, its
+    /// fault when it is not, busy when a take has it.
+    fn sync_health(&mut self) -> Option<DeviceHealth> {
+        let uri = self.sync_uri.clone()?;
+        if let Some(fault) = &self.sync_fault {
+            return Some(fault.clone());
+        }
+        Some(match self.sync_status() {
+            None => busy("sync", 0, &uri, "running a take"),
+            Some(answer) => {
+                DeviceHealth::probed("sync", 0, &uri, answer, lightstage_take::unix_now_ns())
+            }
+        })
+    }
+}
+
+/// Why a device of the rig did not open.
+#[derive(Debug, Clone)]
+pub(crate) enum OpenFault {
+    /// Nothing is there (no port at the path, no HID device).
+    Missing(String),
+    /// Something is there and answers wrongly, or not at all.
+    Error(String),
+}
+
+impl OpenFault {
+    fn health(&self, kind: &str, id: u32, uri: &str, now_ns: u64) -> DeviceHealth {
+        match self {
+            Self::Missing(m) => DeviceHealth::missing(kind, id, uri, m.clone(), now_ns),
+            Self::Error(m) => DeviceHealth::probed(kind, id, uri, Err(m.clone()), now_ns),
+        }
+    }
+}
+
+/// Opens bus `bus` at `uri_text` and identifies its controllers `wanted`:
+/// the first one is asked alone first, so a port where nothing answers
+/// costs one controller's timeouts, not every controller's. Returns the
+/// bus and the smallest ring its controllers report.
+fn open_led_bus(
+    bus: u16,
+    uri_text: &str,
+    wanted: &[u8],
+    config: BusConfig,
+) -> Result<(LedBus<SerialTransport>, u16), OpenFault> {
+    use lightstage_drivers::led::serial::SerialOpenError;
+    let uri: DeviceUri = uri_text
+        .parse()
+        .map_err(|e| OpenFault::Error(format!("{e}")))?;
+    let transport = SerialTransport::open_uri(&uri).map_err(|e| match e {
+        SerialOpenError::NotFound { .. } => OpenFault::Missing(e.to_string()),
+        other => OpenFault::Error(other.to_string()),
+    })?;
+    let mut led = LedBus::new(bus, transport, config);
+    let mut found = Vec::new();
+    if let Some(first) = wanted.first() {
+        let id = led
+            .identify(*first)
+            .map_err(|e| OpenFault::Error(format!("controller {first}: {e}")))?;
+        found.push((*first, id));
+    }
+    found.extend(
+        led.discover(wanted.iter().skip(1).copied())
+            .map_err(|e| OpenFault::Error(e.to_string()))?,
+    );
+    if let Some(missing) = wanted.iter().find(|a| !found.iter().any(|(f, _)| f == *a)) {
+        return Err(OpenFault::Error(format!(
+            "controller {missing} does not answer"
+        )));
+    }
+    let ring = found
+        .iter()
+        .map(|(_, id)| id.ring_capacity)
+        .min()
+        .unwrap_or(u16::MAX);
+    if ring < 4 {
+        return Err(OpenFault::Error(format!(
+            "a ring of {ring} steps is too small to stream"
+        )));
+    }
+    Ok((led, ring))
 }
 
 fn busy(kind: &str, id: u32, uri: &str, detail: &str) -> DeviceHealth {
     DeviceHealth::known(kind, id, uri, HealthCheck::Busy, true, detail.into())
 }
 
-/// The simulated dome's sync generator through its HID transport.
-fn open_sim_sync(sim: &mut SimDome) -> Result<Box<dyn HidTransport + Send>, CaptureError> {
-    let uri: DeviceUri = SYNC_URI.parse().map_err(|e| CaptureError::Device {
-        device: SYNC_URI.into(),
-        message: format!("{e}"),
-    })?;
-    let transport = sim.open_sync(&uri).map_err(|e| CaptureError::Device {
-        device: SYNC_URI.into(),
-        message: e.to_string(),
-    })?;
-    Ok(Box::new(transport))
+/// The simulated dome's sync generator through its HID transport; an
+/// unplugged one is missing.
+fn open_sim_sync(sim: &mut SimDome) -> SyncOpened {
+    let uri: DeviceUri = SYNC_URI
+        .parse()
+        .map_err(|e| OpenFault::Error(format!("{e}")))?;
+    match sim.open_sync(&uri) {
+        Ok(transport) => Ok(Box::new(transport)),
+        Err(e @ lightstage_simulator::dome::SimDomeError::Unplugged { .. }) => {
+            Err(OpenFault::Missing(e.to_string()))
+        }
+        Err(e) => Err(OpenFault::Error(e.to_string())),
+    }
 }
 
 /// The simulated DMX outputs are fixtures on loopback ports: the rig's
@@ -749,14 +972,23 @@ pub(crate) fn open_hardware_camera(
     }
 }
 
+/// Opens the sync generator by its URI: no matching device is missing;
+/// one that matches and will not open is an error.
 #[cfg(feature = "hid")]
-fn open_hid(uri: &DeviceUri) -> Result<Box<dyn HidTransport + Send>, String> {
+fn open_hid(uri: &DeviceUri) -> SyncOpened {
     HidBackend::open(uri)
         .map(|b| Box::new(b) as Box<dyn HidTransport + Send>)
-        .map_err(|e| e.to_string())
+        .map_err(|e| match e {
+            lightstage_drivers::sync::SyncError::DeviceNotFound { .. } => {
+                OpenFault::Missing(e.to_string())
+            }
+            other => OpenFault::Error(other.to_string()),
+        })
 }
 
 #[cfg(not(feature = "hid"))]
-fn open_hid(uri: &DeviceUri) -> Result<Box<dyn HidTransport + Send>, String> {
-    Err(format!("`{uri}`: this build has no HID support"))
+fn open_hid(uri: &DeviceUri) -> SyncOpened {
+    Err(OpenFault::Error(format!(
+        "`{uri}`: this build has no HID support"
+    )))
 }

@@ -114,8 +114,9 @@ struct Inner {
     nodes: Vec<(lightstage_capture::node_client::NodeClient, String)>,
     /// The devices' health as last probed; `health` answers from it.
     health: HealthKeeper,
-    /// Ends the refresher thread when replaced or dropped.
-    refresher: Mutex<Option<std::sync::mpsc::Sender<()>>>,
+    /// Wakes the supervision loop (a take ended: its devices are probed
+    /// at once); dropping it ends the loop.
+    refresher: Mutex<Option<std::sync::mpsc::Sender<Wake>>>,
 }
 
 /// Called on a take's control thread once its final state is on disk, with
@@ -221,7 +222,7 @@ impl DomeService {
             return;
         };
         refresh_round(&self.inner);
-        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let (tx, rx) = std::sync::mpsc::channel::<Wake>();
         let weak = Arc::downgrade(&self.inner);
         let spawned = std::thread::Builder::new()
             .name("supervision".into())
@@ -282,22 +283,22 @@ impl DomeService {
         lights: Option<&[u32]>,
     ) -> Result<Vec<String>, ServiceError> {
         let inner = &self.inner;
-        let needs = Needs::of(&inner.calibration, lights);
+        let session_cameras: Vec<u32> = cameras.map_or_else(
+            || inner.calibration.cameras.iter().map(|c| c.id).collect(),
+            <[u32]>::to_vec,
+        );
+        let needs = Needs::of(&inner.calibration, lights, &session_cameras);
         let mut failed: Vec<DeviceHealth> = Vec::new();
         let buses = lock(&inner.rig).as_mut().map(Rig::bus_health);
         if let Some(buses) = buses {
             inner.health.store(&buses);
             failed.extend(buses.into_iter().filter(|d| !d.ok && needs.device(d)));
         }
-        if let Some(link) = inner.health.node_link() {
+        if !needs.nodes.is_empty() {
             // Every capture node of the session's cameras answers with the
             // token, or no take is written.
-            let session_cameras: Vec<u32> = cameras.map_or_else(
-                || inner.calibration.cameras.iter().map(|c| c.id).collect(),
-                <[u32]>::to_vec,
-            );
-            lightstage_capture::remote::check_nodes_for(&inner.calibration, &session_cameras, link)
-                .map_err(service_error)?;
+            let nodes = inner.health.probe_nodes();
+            failed.extend(nodes.into_iter().filter(|d| !d.ok && needs.device(d)));
         }
         let found = inner.health.probe(cameras);
         failed.extend(
@@ -563,6 +564,11 @@ impl CaptureService for DomeService {
                     hook(&inner.takes_root.join(&status.take_id), &status);
                 }
                 *lock(&inner.active) = None;
+                // The devices are probed now, so health says at once
+                // what the take left behind.
+                if let Some(tx) = lock(&inner.refresher).as_ref() {
+                    let _ = tx.send(Wake::Refresh);
+                }
                 // Wakes anyone waiting for the take to end.
                 let _ = events.send(ProgressEvent::State {
                     take_id: status.take_id.clone(),
@@ -829,8 +835,40 @@ impl CaptureService for DomeService {
             m.gauges
                 .insert("capture_preview_copies".into(), c.preview_copies() as f64);
         }
+        device_metrics(&mut m, &self.health().devices);
         m
     }
+}
+
+/// `devices_present`, `devices_missing`, `devices_error`, and one
+/// `device_present{kind, id[, node]}` (1 or 0) per device.
+fn device_metrics(m: &mut MetricsSnapshot, devices: &[DeviceHealth]) {
+    use lightstage_schemas::DeviceState;
+    for state in [
+        DeviceState::Present,
+        DeviceState::Missing,
+        DeviceState::Error,
+    ] {
+        let n = devices.iter().filter(|d| d.state == state).count();
+        m.gauges
+            .insert(format!("devices_{}", state.as_str()), n as f64);
+    }
+    m.labeled_gauges.extend(devices.iter().map(|d| {
+        let mut labels: BTreeMap<String, String> = [
+            ("kind".to_string(), d.kind.clone()),
+            ("id".to_string(), d.id.to_string()),
+        ]
+        .into_iter()
+        .collect();
+        if let Some(node) = &d.node {
+            labels.insert("node".into(), node.clone());
+        }
+        lightstage_schemas::LabeledGauge {
+            name: "device_present".into(),
+            labels,
+            value: f64::from(u8::from(d.state == DeviceState::Present)),
+        }
+    }));
 }
 
 /// A camera of a take that has not started.
@@ -918,14 +956,25 @@ fn devices_error(failed: &[DeviceHealth]) -> ServiceError {
 struct Needs {
     buses: std::collections::BTreeSet<u32>,
     outputs: std::collections::BTreeSet<u32>,
+    /// The capture nodes that ingest any of the session's cameras.
+    nodes: std::collections::BTreeSet<String>,
 }
 
 impl Needs {
-    fn of(dome: &lightstage_schemas::DomeCalibration, lights: Option<&[u32]>) -> Self {
+    fn of(
+        dome: &lightstage_schemas::DomeCalibration,
+        lights: Option<&[u32]>,
+        cameras: &[u32],
+    ) -> Self {
         let chosen = |id: u32| lights.is_none_or(|l| l.contains(&id));
+        let remote = lightstage_capture::remote::remote_cameras(dome);
         let mut needs = Needs {
             buses: Default::default(),
             outputs: Default::default(),
+            nodes: cameras
+                .iter()
+                .filter_map(|c| remote.get(c).cloned())
+                .collect(),
         };
         for light in dome.lights.iter().filter(|l| chosen(l.id)) {
             match &light.dmx {
@@ -936,12 +985,13 @@ impl Needs {
         needs
     }
 
-    /// Whether a bus-level device (LED bus, DMX output, sync) is needed;
-    /// the sync generator always is.
+    /// Whether a device other than a camera (LED bus, DMX output, sync
+    /// generator, capture node) is needed; the sync generator always is.
     fn device(&self, d: &DeviceHealth) -> bool {
         match d.kind.as_str() {
             "led_bus" => self.buses.contains(&d.id),
             "led_output" => self.outputs.contains(&d.id),
+            "node" => d.node.as_ref().is_some_and(|n| self.nodes.contains(n)),
             _ => true,
         }
     }
@@ -968,53 +1018,116 @@ impl std::fmt::Debug for Supervision {
     }
 }
 
-/// Probes every device each `probe_every` while idle and ticks each
-/// `tick.0`, until `stop`'s sender is dropped or the service is.
+/// What wakes the supervision loop early.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wake {
+    /// A take ended: probe every device now, not at the next round.
+    Refresh,
+}
+
+/// The shortest the loop sleeps, so a retry that is due now and fails at
+/// once cannot spin it.
+const MIN_WAKE: Duration = Duration::from_millis(50);
+
+/// Probes every device each `probe_every` while idle, retries those that
+/// are not present when their back-off is due, and ticks each `tick.0`,
+/// until `stop`'s sender is dropped or the service is.
 fn supervision_loop(
     inner: &std::sync::Weak<Inner>,
-    stop: &std::sync::mpsc::Receiver<()>,
+    stop: &std::sync::mpsc::Receiver<Wake>,
     supervision: &Supervision,
 ) {
     let tick_every = supervision.tick.as_ref().map(|(every, _)| *every);
-    let wake_every = tick_every.map_or(supervision.probe_every, |t| t.min(supervision.probe_every));
     let mut next_probe = std::time::Instant::now() + supervision.probe_every;
+    let mut next_tick = std::time::Instant::now();
     loop {
-        if let Some((_, tick)) = &supervision.tick {
+        let now = std::time::Instant::now();
+        if let Some((every, tick)) = &supervision.tick
+            && now >= next_tick
+        {
             let Some(inner) = inner.upgrade() else { return };
             tick(&DomeService { inner });
+            next_tick = now + *every;
         }
-        match stop.recv_timeout(wake_every) {
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
-            _ => return,
-        }
-        if std::time::Instant::now() >= next_probe {
-            let Some(inner) = inner.upgrade() else { return };
+        let next_retry = match inner.upgrade() {
+            Some(inner) => inner.health.next_retry(),
+            None => return,
+        };
+        let wake_at = [Some(next_probe), next_retry, tick_every.map(|_| next_tick)]
+            .into_iter()
+            .flatten()
+            .min()
+            .unwrap_or(next_probe);
+        let sleep = wake_at
+            .saturating_duration_since(std::time::Instant::now())
+            .max(MIN_WAKE);
+        let refresh = match stop.recv_timeout(sleep) {
+            Ok(Wake::Refresh) => true,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => false,
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => return,
+        };
+        let Some(inner) = inner.upgrade() else { return };
+        if refresh || std::time::Instant::now() >= next_probe {
             refresh_round(&inner);
             next_probe = std::time::Instant::now() + supervision.probe_every;
+        } else {
+            retry_round(&inner);
         }
     }
 }
 
+/// Tries again the devices whose back-off is due: the rig's buses and
+/// sync generator while the rig is here (a running take has it, and
+/// nothing it holds is touched), the cameras no take holds, the nodes.
+fn retry_round(inner: &Inner) {
+    let due = inner.health.due(std::time::Instant::now());
+    if due.is_empty() {
+        return;
+    }
+    if !due.rig.is_empty() {
+        let fresh = lock(&inner.rig).as_mut().map(|rig| rig.reconnect(&due.rig));
+        let fresh = fresh.unwrap_or_default();
+        inner.health.store(&fresh);
+        // Those not tried (the rig is lent to a take, or it holds them
+        // open already) wait their next turn.
+        let untried: Vec<_> = due
+            .rig
+            .iter()
+            .filter(|(kind, id)| !fresh.iter().any(|d| &d.kind == kind && d.id == *id))
+            .cloned()
+            .collect();
+        inner.health.postpone(&untried);
+    }
+    if !due.cameras.is_empty() {
+        inner.health.probe(Some(&due.cameras));
+    }
+    if due.nodes {
+        inner.health.probe_nodes();
+    }
+}
+
 fn status_line(inner: &Inner) -> String {
+    use lightstage_schemas::DeviceState;
     let devices = inner.health.kept();
-    let ok = devices.iter().filter(|d| d.ok).count();
+    let present = devices
+        .iter()
+        .filter(|d| d.state == DeviceState::Present)
+        .count();
     let take = lock(&inner.active).as_ref().map_or_else(
         || "idle".to_string(),
         |a| format!("capturing {}", a.take_id),
     );
-    let mut line = format!("{take}; {ok} of {} devices ok", devices.len());
-    let bad: Vec<String> = devices
-        .iter()
-        .filter(|d| !d.ok)
-        .map(|d| d.name())
-        .take(3)
-        .collect();
-    if !bad.is_empty() {
-        line.push_str(&format!(" (not ok: {}", bad.join(", ")));
-        if devices.len() - ok > bad.len() {
-            line.push_str(", ...");
+    let mut line = format!("{take}; {present} of {} devices present", devices.len());
+    for state in [DeviceState::Missing, DeviceState::Error] {
+        let named: Vec<&DeviceHealth> = devices.iter().filter(|d| d.state == state).collect();
+        if named.is_empty() {
+            continue;
         }
-        line.push(')');
+        let first: Vec<String> = named.iter().take(3).map(|d| d.name()).collect();
+        line.push_str(&format!("; {}: {}", state.as_str(), first.join(", ")));
+        if named.len() > first.len() {
+            line.push_str(&format!(" and {} more", named.len() - first.len()));
+        }
     }
     line
 }
@@ -1030,4 +1143,5 @@ fn refresh_round(inner: &Inner) {
     }
     // A take started meanwhile holds its cameras: they are skipped.
     inner.health.probe(None);
+    inner.health.probe_nodes();
 }

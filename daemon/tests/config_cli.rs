@@ -269,7 +269,7 @@ fn serve_notifies_systemd_ready_then_watchdog_until_its_loop_wedges() {
     let widest = pings.windows(2).map(|w| w[1] - w[0]).max().unwrap();
     assert!(widest < watchdog, "pings {widest:?} apart");
     assert!(
-        statuses.iter().any(|s| s.contains("devices ok")),
+        statuses.iter().any(|s| s.contains("devices present")),
         "{statuses:?}"
     );
     // The loop wedged: the last ping came, then none for twice WatchdogSec.

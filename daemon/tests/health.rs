@@ -352,9 +352,16 @@ fn a_silent_camera_on_a_node_is_refused_naming_the_node_and_the_camera() {
     let on_node: Vec<_> = health
         .devices
         .iter()
-        .filter(|d| d.node.as_deref() == Some("node-a"))
+        .filter(|d| d.kind == "camera" && d.node.as_deref() == Some("node-a"))
         .collect();
     assert_eq!(on_node.len(), 2, "{health:?}");
+    // The node itself has an entry of its own, present: it answered.
+    let node = health.devices.iter().find(|d| d.kind == "node").unwrap();
+    assert_eq!(
+        (node.node.as_deref(), node.state),
+        (Some("node-a"), lightstage_schemas::DeviceState::Present),
+        "{node:?}"
+    );
     let healthy = on_node.iter().find(|d| d.id == 0).unwrap();
     assert!(
         healthy.ok && healthy.check == HealthCheck::Probed,

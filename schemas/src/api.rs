@@ -36,6 +36,66 @@ pub struct DeviceHealth {
     /// is not `probed`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checked_unix_ns: Option<u64>,
+    /// `present`, `missing` (never seen, or gone) or `error` (it answers
+    /// wrongly; `last_error` says how). Kept by the service across probes.
+    #[serde(default)]
+    pub state: DeviceState,
+    /// When the device entered `state`, Unix ns (the service's clock).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub since_unix_ns: Option<u64>,
+    /// `since_unix_ns` as RFC 3339 UTC, for people and scripts that read
+    /// the JSON by eye.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub since: Option<String>,
+    /// The most recent failure, kept after the device is back.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_error: Option<String>,
+}
+
+/// A device's state as the service keeps it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DeviceState {
+    /// It answered its last probe (or a take holds it and watches it).
+    Present,
+    /// Never seen since the service started, or gone: the port, HID
+    /// device, camera or node does not answer at all.
+    #[default]
+    Missing,
+    /// It is there but answers wrongly (a size that is not the
+    /// calibration's, a controller that does not answer on its bus).
+    Error,
+}
+
+impl DeviceState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Present => "present",
+            Self::Missing => "missing",
+            Self::Error => "error",
+        }
+    }
+}
+
+/// `GET /api/v1/devices`: every device of the calibration and its state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DeviceList {
+    pub devices: Vec<DeviceHealth>,
+    pub present: u32,
+    pub missing: u32,
+    pub error: u32,
+}
+
+impl DeviceList {
+    pub fn of(devices: Vec<DeviceHealth>) -> Self {
+        let count = |s: DeviceState| devices.iter().filter(|d| d.state == s).count() as u32;
+        Self {
+            present: count(DeviceState::Present),
+            missing: count(DeviceState::Missing),
+            error: count(DeviceState::Error),
+            devices,
+        }
+    }
 }
 
 impl DeviceHealth {
@@ -57,6 +117,14 @@ impl DeviceHealth {
             node: None,
             check: HealthCheck::Probed,
             checked_unix_ns: Some(checked_unix_ns),
+            state: if ok {
+                DeviceState::Present
+            } else {
+                DeviceState::Error
+            },
+            since_unix_ns: None,
+            since: None,
+            last_error: None,
         }
     }
 
@@ -78,6 +146,23 @@ impl DeviceHealth {
             node: None,
             check,
             checked_unix_ns: None,
+            state: if ok {
+                DeviceState::Present
+            } else {
+                DeviceState::Missing
+            },
+            since_unix_ns: None,
+            since: None,
+            last_error: None,
+        }
+    }
+
+    /// A probe that found nothing there at all (no port, no HID device,
+    /// no answer from the address): `missing`.
+    pub fn missing(kind: &str, id: u32, uri: &str, detail: String, checked_unix_ns: u64) -> Self {
+        Self {
+            state: DeviceState::Missing,
+            ..Self::probed(kind, id, uri, Err(detail), checked_unix_ns)
         }
     }
 
@@ -255,6 +340,17 @@ pub struct ApiError {
 pub struct MetricsSnapshot {
     pub counters: BTreeMap<String, u64>,
     pub gauges: BTreeMap<String, f64>,
+    /// Gauges with labels (e.g. `device_present{kind="camera",id="3"}`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub labeled_gauges: Vec<LabeledGauge>,
+}
+
+/// One sample of a labelled gauge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LabeledGauge {
+    pub name: String,
+    pub labels: BTreeMap<String, String>,
+    pub value: f64,
 }
 
 /// `GET /api/v1/dome`: where the lights and cameras are, for the console's

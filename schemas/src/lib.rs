@@ -31,11 +31,13 @@ pub mod schema;
 pub mod session;
 pub mod sim_dome;
 pub mod take;
+pub mod time;
 
 pub use api::{
-    ApiError, CameraCondition, CameraCounters, DeviceHealth, DomeHealth, DomeLayout, DomeStep,
-    HealthCheck, LayoutCamera, LayoutPoint, LitLight, MetricsSnapshot, NodeStorage, ProgressEvent,
-    SegmentEdge, SegmentMark, SessionCreated, StorageStatus, TakeCameras, TakeStatus,
+    ApiError, CameraCondition, CameraCounters, DeviceHealth, DeviceList, DeviceState, DomeHealth,
+    DomeLayout, DomeStep, HealthCheck, LabeledGauge, LayoutCamera, LayoutPoint, LitLight,
+    MetricsSnapshot, NodeStorage, ProgressEvent, SegmentEdge, SegmentMark, SessionCreated,
+    StorageStatus, TakeCameras, TakeStatus,
 };
 pub use auth::{
     AuditPage, AuditRecord, AuthSession, LiveStatus, Liveness, Scope, TokenEntry, TokensFile,

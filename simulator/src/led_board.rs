@@ -758,31 +758,70 @@ pub fn controllers_by_bus(dome: &DomeCalibration) -> BTreeMap<u16, Vec<Controlle
 pub struct SimLedDome {
     pub boards: Vec<LedBoard>,
     pub log: Arc<LatchedLog>,
+    /// How each bus's board was made, to make it again on a replug.
+    made: BTreeMap<u16, (Vec<ControllerSpec>, BoardConfig)>,
+    trigger: Arc<TriggerLine>,
 }
 
 impl SimLedDome {
     /// Starts one board per bus of `dome`; `config(bus)` sets each up.
     pub fn start(
         dome: &DomeCalibration,
-        trigger: &TriggerLine,
+        trigger: &Arc<TriggerLine>,
         config: impl Fn(u16) -> BoardConfig,
     ) -> std::io::Result<Self> {
         let log = LatchedLog::new();
         let by_bus = controllers_by_bus(dome);
         log.set_expected_buses(by_bus.len());
-        let boards = by_bus
+        let made: BTreeMap<u16, (Vec<ControllerSpec>, BoardConfig)> = by_bus
             .into_iter()
-            .map(|(bus, specs)| {
+            .map(|(bus, specs)| (bus, (specs, config(bus))))
+            .collect();
+        let boards = made
+            .iter()
+            .map(|(bus, (specs, config))| {
                 LedBoard::spawn(
-                    bus,
-                    specs,
-                    config(bus),
+                    *bus,
+                    specs.clone(),
+                    config.clone(),
                     trigger.subscribe(),
                     Arc::clone(&log),
                 )
             })
             .collect::<std::io::Result<Vec<_>>>()?;
-        Ok(Self { boards, log })
+        Ok(Self {
+            boards,
+            log,
+            made,
+            trigger: Arc::clone(trigger),
+        })
+    }
+
+    /// Plugs bus `bus`'s cable back in: its board, unplugged or not, is
+    /// replaced by a new one on a new pty (a new `/dev/pts/N`, as a USB
+    /// adapter plugged in again gets a new `/dev/ttyUSBN`). Returns the new
+    /// board's path.
+    pub fn replug(&mut self, bus: u16) -> std::io::Result<std::path::PathBuf> {
+        let (specs, config) = self.made.get(&bus).cloned().ok_or_else(|| {
+            std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("the dome has no bus {bus}"),
+            )
+        })?;
+        let board = LedBoard::spawn(
+            bus,
+            specs,
+            config,
+            self.trigger.subscribe(),
+            Arc::clone(&self.log),
+        )?;
+        let path = board.path().to_path_buf();
+        match self.boards.iter_mut().find(|b| b.bus == bus) {
+            // Dropping the old board ends its thread and closes its pty.
+            Some(old) => *old = board,
+            None => self.boards.push(board),
+        }
+        Ok(path)
     }
 
     pub fn board(&self, bus: u16) -> Option<&LedBoard> {

@@ -388,6 +388,7 @@ impl CaptureService for FakeService {
                 ),
                 ("fps_achieved".into(), 89.75),
             ]),
+            labeled_gauges: Vec::new(),
         }
     }
 

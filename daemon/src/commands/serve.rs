@@ -228,7 +228,9 @@ fn open_rig(s: &Settings) -> anyhow::Result<Rig> {
         let (path, source) = dome_arg.context("a dome")?;
         let dome =
             crate::commands::plan::load_dome(&path).with_context(|| format!("dome ({source})"))?;
-        return Rig::open_hardware(&dome, path).context("--dome");
+        // The daemon starts with what is there; the supervision loop
+        // opens the rest as it appears.
+        return Rig::open_hardware_tolerant(&dome, path).context("--dome");
     };
     let dome =
         crate::commands::plan::load_dome(dome_arg.as_ref().map_or("sim", |(p, _)| p.as_str()))?;

@@ -63,6 +63,11 @@ pub(crate) enum SimCommand {
         /// A device fault, repeatable (grammar: docs/simulator.md).
         #[arg(long = "sim-fault", value_name = "SPEC", value_parser = parse_sim_fault)]
         sim_fault: Vec<lightstage_simulator::faults::SimFault>,
+        /// Print `lit BUS N` whenever the number of lit outputs a bus's
+        /// board drives changes (and once per bus at start): what the
+        /// boards really drive, for tests that pull a cable elsewhere.
+        #[arg(long, hide = true)]
+        report_lit: bool,
     },
     /// Render what a simulated camera sees under some lights.
     Render(super::render::RenderArgs),
@@ -82,6 +87,7 @@ pub(crate) fn run(command: SimCommand) -> anyhow::Result<()> {
             gige_base,
             render,
             sim_fault,
+            report_lit,
         } => serve(&ServeArgs {
             dome: &dome,
             baud,
@@ -90,6 +96,7 @@ pub(crate) fn run(command: SimCommand) -> anyhow::Result<()> {
             gige: gige.then(|| gige_base.unwrap_or_default()),
             render,
             faults: lightstage_simulator::faults::SimFaults::new(sim_fault),
+            report_lit,
         }),
         SimCommand::Render(args) => super::render::render(&args),
         SimCommand::GigeCamera { address, serial } => gige_camera(address, serial),
@@ -113,6 +120,7 @@ struct ServeArgs<'a> {
     pub gige: Option<GigeBase>,
     pub render: bool,
     pub faults: lightstage_simulator::faults::SimFaults,
+    pub report_lit: bool,
 }
 
 /// Starts the dome, prints `KIND ID URI REACH` per device and `ready`, then
@@ -171,11 +179,40 @@ fn serve(args: &ServeArgs<'_>) -> anyhow::Result<()> {
     writeln!(out, "ready")?;
     out.flush()?;
     drop(out);
-    match args.seconds {
-        Some(s) => std::thread::sleep(Duration::from_secs_f64(s)),
+    let until = args
+        .seconds
+        .map(|s| std::time::Instant::now() + Duration::from_secs_f64(s));
+    if args.report_lit {
+        report_lit(&sim, until)?;
+        return Ok(());
+    }
+    match until {
+        Some(t) => std::thread::sleep(t.saturating_duration_since(std::time::Instant::now())),
         None => loop {
             std::thread::park();
         },
+    }
+    Ok(())
+}
+
+/// How often `--report-lit` looks at the boards.
+const LIT_POLL: Duration = Duration::from_millis(10);
+
+/// Prints `lit BUS N` for each bus at start and whenever N changes, until
+/// `until` (or for ever).
+fn report_lit(sim: &SimDome, until: Option<std::time::Instant>) -> anyhow::Result<()> {
+    let mut last: std::collections::BTreeMap<u16, u64> = std::collections::BTreeMap::new();
+    while until.is_none_or(|t| std::time::Instant::now() < t) {
+        let mut out = std::io::stdout().lock();
+        for board in &sim.leds.boards {
+            let lit = board.stats().lit_outputs;
+            if last.insert(board.bus(), lit) != Some(lit) {
+                writeln!(out, "lit {} {lit}", board.bus())?;
+            }
+        }
+        out.flush()?;
+        drop(out);
+        std::thread::sleep(LIT_POLL);
     }
     Ok(())
 }

@@ -1,0 +1,483 @@
+//! Issue 29: an unattended daemon. `serve --dome F` starts with whatever
+//! devices are there, keeps a state for each (`GET /api/v1/devices`), and
+//! reconnects by itself when they come back. Every fault here comes from
+//! outside the daemon's process, as in the field: a separate `sim serve`
+//! process holds the LED buses (reached through symlinks the test
+//! re-points, as udev's by-id links are) and GigE cameras, and one more
+//! camera runs as its own process, SIGKILLed and SIGSTOPped.
+
+mod api_support;
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use lightstage_schemas::{
+    DomeCalibration, DomeDevices, PatternKind, PatternSpec, PixelFormat, SessionConfig,
+    SimDomeSpec, TakeLength,
+};
+
+const TOKEN: &str = "devices-test-token-0123456789abcdef";
+/// Where `sim serve`'s cameras bind (camera `i` at `.i+1`), and the
+/// separate camera: addresses no other test of the workspace uses.
+const SIM_GIGE_BASE: &str = "127.0.29.0";
+const LONE_CAMERA: &str = "127.0.29.100";
+/// The camera the separate process is.
+const LONE_ID: u32 = 3;
+const BAUD: u32 = 3_000_000;
+
+/// A child process killed when dropped.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    fn pid(&self) -> String {
+        self.0.id().to_string()
+    }
+
+    fn signal(&self, signal: &str) {
+        let ok = Command::new("kill")
+            .args([signal, &self.pid()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill {signal} {}", self.pid());
+    }
+}
+
+fn lightstage() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_lightstage"))
+}
+
+/// The dome both sides use: 4 cameras at the simulated GigE camera's size
+/// (256x128 Bayer RG8), 40 lights on 2 buses.
+fn small_dome() -> DomeCalibration {
+    let mut dome = DomeCalibration::simulated(&SimDomeSpec {
+        lights: 40,
+        cameras: 4,
+        buses: 2,
+        ..SimDomeSpec::default()
+    });
+    for cam in &mut dome.cameras {
+        let (sx, sy) = (256.0 / f64::from(cam.width), 128.0 / f64::from(cam.height));
+        for v in &mut cam.k[0] {
+            *v *= sx;
+        }
+        for v in &mut cam.k[1] {
+            *v *= sy;
+        }
+        cam.width = 256;
+        cam.height = 128;
+        cam.pixel_format = PixelFormat::BayerRG8;
+    }
+    dome
+}
+
+/// `lightstage sim serve --gige --report-lit`, with what it printed: the
+/// LED buses' ptys, the cameras' URIs, and each bus's lit outputs as the
+/// boards report them.
+struct SimServe {
+    proc: Proc,
+    ptys: BTreeMap<u16, PathBuf>,
+    cameras: BTreeMap<u32, String>,
+    lit: Arc<Mutex<BTreeMap<u16, u64>>>,
+}
+
+impl SimServe {
+    fn start(dome_file: &Path) -> Self {
+        let mut child = lightstage()
+            .args(["sim", "serve", "--gige", "--gige-base", SIM_GIGE_BASE])
+            .args(["--report-lit", "--baud", &BAUD.to_string(), "--dome"])
+            .arg(dome_file)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let proc = Proc(child);
+        let (mut ptys, mut cameras) = (BTreeMap::new(), BTreeMap::new());
+        loop {
+            let line = lines.next().expect("sim serve says ready").unwrap();
+            if line == "ready" {
+                break;
+            }
+            let parts: Vec<&str> = line.split_whitespace().collect();
+            match parts.as_slice() {
+                ["led_bus", id, uri, ..] => {
+                    let path = uri.trim_start_matches("serial://");
+                    let path = path.split('?').next().unwrap();
+                    ptys.insert(id.parse().unwrap(), PathBuf::from(path));
+                }
+                ["camera", id, uri, ..] if uri.starts_with("gige://") => {
+                    cameras.insert(id.parse().unwrap(), (*uri).to_owned());
+                }
+                _ => {}
+            }
+        }
+        let lit = Arc::new(Mutex::new(BTreeMap::new()));
+        let seen = Arc::clone(&lit);
+        std::thread::spawn(move || {
+            for line in lines.map_while(Result::ok) {
+                if let ["lit", bus, n] = line.split_whitespace().collect::<Vec<_>>().as_slice() {
+                    seen.lock()
+                        .unwrap()
+                        .insert(bus.parse().unwrap(), n.parse().unwrap());
+                }
+            }
+        });
+        Self {
+            proc,
+            ptys,
+            cameras,
+            lit,
+        }
+    }
+
+    fn lit_total(&self) -> Option<u64> {
+        let lit = self.lit.lock().unwrap();
+        (lit.len() == self.ptys.len()).then(|| lit.values().sum())
+    }
+}
+
+/// `lightstage sim gige-camera --address LONE_CAMERA`, once it is ready.
+fn lone_camera() -> Proc {
+    let mut child = lightstage()
+        .args(["sim", "gige-camera", "--address", LONE_CAMERA])
+        .args(["--serial", "SIMLONE003"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let proc = Proc(child);
+    let line = lines.next().expect("the camera says ready").unwrap();
+    assert!(line.starts_with("ready gige://"), "{line}");
+    std::thread::spawn(move || for _ in lines.map_while(Result::ok) {});
+    proc
+}
+
+/// Points `links/bus-N` at `target` in one rename, as udev re-points a
+/// by-id link (no moment without a link once one exists).
+fn point_link(links: &Path, bus: u16, target: &Path) {
+    let link = links.join(format!("bus-{bus}"));
+    let staged = links.join(format!(".bus-{bus}.new"));
+    let _ = std::fs::remove_file(&staged);
+    std::os::unix::fs::symlink(target, &staged).unwrap();
+    std::fs::rename(&staged, &link).unwrap();
+}
+
+/// The controller's calibration: no sync generator (software-timed), the
+/// buses behind `links`, cameras 0-2 on `sim serve`, camera 3 alone.
+fn controller_dome(dome: &DomeCalibration, links: &Path) -> DomeCalibration {
+    let mut dome = dome.clone();
+    let base: std::net::Ipv4Addr = SIM_GIGE_BASE.parse().unwrap();
+    for cam in &mut dome.cameras {
+        cam.uri = if cam.id == LONE_ID {
+            format!("gige://{LONE_CAMERA}")
+        } else {
+            let addr = u32::from(base) + cam.id + 1;
+            format!("gige://{}", std::net::Ipv4Addr::from(addr))
+        };
+    }
+    let buses: std::collections::BTreeSet<u16> = dome.lights.iter().map(|l| l.bus).collect();
+    dome.devices = Some(DomeDevices {
+        sync: None,
+        led_buses: buses
+            .iter()
+            .map(|b| {
+                let path = links.join(format!("bus-{b}"));
+                (*b, format!("serial://{}?baud={BAUD}", path.display()))
+            })
+            .collect(),
+        led_outputs: Vec::new(),
+        nodes: BTreeMap::new(),
+    });
+    dome
+}
+
+/// `lightstage serve --dome F` on a loopback port.
+fn serve(dome_file: &Path, data: &Path) -> (Proc, SocketAddr) {
+    let mut child = lightstage()
+        .args(["serve", "--bind", "127.0.0.1:0", "--dome"])
+        .arg(dome_file)
+        .arg("--data")
+        .arg(data)
+        .env("LIGHTSTAGE_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let proc = Proc(child);
+    let addr = loop {
+        let line = lines.next().expect("serve says where it listens").unwrap();
+        eprintln!("serve: {line}");
+        if let Some(rest) = line.strip_prefix("lightstage: listening on ") {
+            break rest.split_whitespace().next().unwrap().parse().unwrap();
+        }
+    };
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            eprintln!("serve: {line}");
+        }
+    });
+    (proc, addr)
+}
+
+fn call(addr: SocketAddr, method: &str, path: &str, body: Option<&str>) -> api_support::Response {
+    let auth = format!("Bearer {TOKEN}");
+    api_support::request(
+        addr,
+        method,
+        path,
+        &[
+            ("Authorization", &auth),
+            ("Content-Type", "application/json"),
+        ],
+        body.map(str::as_bytes),
+    )
+}
+
+/// (kind id) to state, from `GET /api/v1/devices`.
+fn states(addr: SocketAddr) -> BTreeMap<String, String> {
+    let r = call(addr, "GET", "/api/v1/devices", None);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let list = r.json();
+    list["devices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| {
+            (
+                format!("{} {}", d["kind"].as_str().unwrap(), d["id"]),
+                d["state"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect()
+}
+
+/// Polls `what` until it holds, or panics after `within` with the last
+/// devices seen. Returns how long it took.
+fn wait_for(
+    addr: SocketAddr,
+    within: Duration,
+    what: &str,
+    ok: impl Fn(&BTreeMap<String, String>) -> bool,
+) -> Duration {
+    let started = Instant::now();
+    loop {
+        let seen = states(addr);
+        if ok(&seen) {
+            return started.elapsed();
+        }
+        assert!(
+            started.elapsed() < within,
+            "{what}: not within {within:?}; devices: {seen:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn every(state: &'static str) -> impl Fn(&BTreeMap<String, String>) -> bool {
+    move |s| !s.is_empty() && s.values().all(|v| v == state)
+}
+
+fn session_body(seconds: f64) -> String {
+    let mut c = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 5),
+        TakeLength::Seconds(seconds),
+    );
+    c.photosensitivity_acknowledged = true;
+    c.fps = 30.0;
+    serde_json::to_string(&c).unwrap()
+}
+
+/// Creates and starts a take; returns its id.
+fn start_take(addr: SocketAddr, seconds: f64) -> String {
+    let r = call(
+        addr,
+        "POST",
+        "/api/v1/sessions",
+        Some(&session_body(seconds)),
+    );
+    assert_eq!(r.status, 201, "{}", r.text());
+    let id = r.json()["take_id"].as_str().unwrap().to_owned();
+    let r = call(addr, "POST", &format!("/api/v1/takes/{id}/start"), None);
+    assert_eq!(r.status, 200, "{}", r.text());
+    id
+}
+
+fn status(addr: SocketAddr, id: &str) -> serde_json::Value {
+    let r = call(addr, "GET", &format!("/api/v1/takes/{id}"), None);
+    assert_eq!(r.status, 200, "{}", r.text());
+    r.json()
+}
+
+fn wait_final(addr: SocketAddr, id: &str, within: Duration) -> serde_json::Value {
+    let started = Instant::now();
+    loop {
+        let s = status(addr, id);
+        let state = s["state"].as_str().unwrap();
+        if !matches!(state, "planned" | "armed" | "capturing") {
+            return s;
+        }
+        assert!(started.elapsed() < within, "take {id} still {state}: {s}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn complete_take(addr: SocketAddr) {
+    let id = start_take(addr, 1.0);
+    let s = wait_final(addr, &id, Duration::from_secs(60));
+    assert_eq!(s["state"], "complete", "{s}");
+    assert_eq!(s["frames_missing"], 0, "{s}");
+    assert_eq!(s["frames_triggered"], 30, "{s}");
+}
+
+#[test]
+fn serve_starts_without_its_devices_and_follows_them_as_they_go_and_come_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let links = dir.path().join("by-id");
+    std::fs::create_dir_all(&links).unwrap();
+    let dome = small_dome();
+    let sim_file = dir.path().join("sim-dome.json");
+    std::fs::write(&sim_file, serde_json::to_vec_pretty(&dome).unwrap()).unwrap();
+    let controller_file = dir.path().join("dome.json");
+    let controller = controller_dome(&dome, &links);
+    std::fs::write(
+        &controller_file,
+        serde_json::to_vec_pretty(&controller).unwrap(),
+    )
+    .unwrap();
+
+    // Nothing is there: serve starts anyway, every device missing, and a
+    // session is refused naming them.
+    let (_serve, addr) = serve(&controller_file, &dir.path().join("data"));
+    wait_for(
+        addr,
+        Duration::from_secs(5),
+        "all missing",
+        every("missing"),
+    );
+    let r = call(addr, "POST", "/api/v1/sessions", Some(&session_body(1.0)));
+    assert_eq!(r.status, 503, "{}", r.text());
+    let refusal = r.text();
+    for name in ["led_bus 0", "led_bus 1", "camera 0", "camera 3"] {
+        assert!(refusal.contains(name), "{name}: {refusal}");
+    }
+
+    // The simulator and the lone camera start, the links appear: every
+    // device is present within 15 s and a take completes.
+    let sim = SimServe::start(&sim_file);
+    for (bus, pty) in &sim.ptys {
+        point_link(&links, *bus, pty);
+    }
+    assert_eq!(sim.cameras.len(), 4, "{:?}", sim.cameras);
+    let lone = lone_camera();
+    let took = wait_for(
+        addr,
+        Duration::from_secs(15),
+        "all present",
+        every("present"),
+    );
+    eprintln!("figure: all present {took:?} after the devices appeared");
+    complete_take(addr);
+
+    // The lone camera is SIGKILLed mid-take: within 2 s the take ends
+    // (its fault event names the camera and why) and every board of the
+    // simulator is dark; its final state follows once the other cameras'
+    // frames in flight have settled.
+    let mut events = api_support::EventStream::open_token(addr, TOKEN);
+    let id = start_take(addr, 20.0);
+    let started = Instant::now();
+    while status(addr, &id)["frames_captured"].as_u64().unwrap() == 0 {
+        assert!(started.elapsed() < Duration::from_secs(10), "no frame came");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(sim.lit_total().is_some_and(|n| n > 0), "{:?}", sim.lit);
+    lone.signal("-KILL");
+    let killed = Instant::now();
+    let fault = loop {
+        let m = events.next_event();
+        if m.field("event") == Some("fault") {
+            break m.field("data").unwrap_or_default().to_owned();
+        }
+    };
+    let faulted = killed.elapsed();
+    assert!(fault.contains(&format!("camera {LONE_ID}")), "{fault}");
+    assert!(
+        faulted < Duration::from_secs(2),
+        "the fault came {faulted:?} after the kill: {fault}"
+    );
+    while sim.lit_total() != Some(0) {
+        assert!(
+            killed.elapsed() < Duration::from_secs(2),
+            "still lit 2 s after the kill: {:?}",
+            sim.lit
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let dark = killed.elapsed();
+    let s = wait_final(addr, &id, Duration::from_secs(10));
+    let ended = killed.elapsed();
+    assert_eq!(s["state"], "failed", "{s}");
+    let reason = s["reason"].as_str().unwrap();
+    assert!(reason.contains(&format!("camera {LONE_ID}")), "{reason}");
+    eprintln!(
+        "figure: after the camera's SIGKILL: fault {faulted:?}, boards dark {dark:?}, \
+         take final {ended:?}"
+    );
+    let lone_key = format!("camera {LONE_ID}");
+    wait_for(addr, Duration::from_secs(15), "lone camera gone", |s| {
+        s[&lone_key] != "present"
+    });
+    drop(lone);
+    let lone = lone_camera();
+    wait_for(
+        addr,
+        Duration::from_secs(15),
+        "camera back",
+        every("present"),
+    );
+    complete_take(addr);
+
+    // The simulator is SIGKILLed between takes and started again, with
+    // new ptys behind the same links: missing, then present, and the next
+    // take completes, with the same serve process.
+    sim.proc.signal("-KILL");
+    drop(sim);
+    wait_for(addr, Duration::from_secs(20), "buses missing", |s| {
+        s["led_bus 0"] == "missing" && s["led_bus 1"] == "missing" && s["camera 0"] != "present"
+    });
+    let sim = SimServe::start(&sim_file);
+    for (bus, pty) in &sim.ptys {
+        point_link(&links, *bus, pty);
+    }
+    let back = wait_for(addr, Duration::from_secs(15), "all back", every("present"));
+    eprintln!("figure: all present {back:?} after the simulator restarted");
+    complete_take(addr);
+
+    // The lone camera is stopped and resumed between takes.
+    lone.signal("-STOP");
+    wait_for(addr, Duration::from_secs(20), "stopped camera", |s| {
+        matches!(s[&lone_key].as_str(), "error" | "missing")
+    });
+    lone.signal("-CONT");
+    wait_for(
+        addr,
+        Duration::from_secs(15),
+        "resumed camera",
+        every("present"),
+    );
+    complete_take(addr);
+}
