@@ -69,3 +69,64 @@ fn a_software_timed_take_sets_every_step_and_triggers_every_frame() {
         }
     }
 }
+
+/// A software-timed take that ends long before its plan does (an abort
+/// here; a camera lost in the field ends it the same way): the plan walker,
+/// ahead of the frame clock and blocked on a full bus channel, is released
+/// when the lights go off, so the take ends instead of waiting for ever.
+#[test]
+fn a_software_timed_take_ended_early_returns_with_its_lights_off() {
+    let dome = DomeCalibration::simulated(&SimDomeSpec {
+        cameras: 3,
+        ..SimDomeSpec::default()
+    });
+    let mut rig = Rig::open_sim(&dome, CI_SCALE, 3_000_000).unwrap();
+    let sim = rig.sim().unwrap();
+    let data = tempfile::tempdir().unwrap();
+    // 60 s at 90 fps: thousands of steps beyond the walker's window.
+    let planned = plan_take(
+        &rig.calibration,
+        session(PatternKind::Group, 5, 60.0, None),
+        data.path(),
+    )
+    .unwrap();
+    let options = RunOptions {
+        software_trigger: true,
+        ..RunOptions::default()
+    };
+    let control = std::sync::Arc::new(RunControl::default());
+    let (done_tx, done_rx) = std::sync::mpsc::channel();
+    let run_control = std::sync::Arc::clone(&control);
+    let runner = std::thread::spawn(move || {
+        let status = run_take(&mut rig, planned, &run_control, &options, &|_| {});
+        let _ = done_tx.send(());
+        status
+    });
+    let started = std::time::Instant::now();
+    while control.status().is_none_or(|s| s.frames_triggered < 90) {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(30),
+            "no frames"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    control.request_abort();
+    let aborted = std::time::Instant::now();
+    // The run's own bounds (late frames settle for 2 s) and a margin; a
+    // walker still blocked never sends.
+    done_rx
+        .recv_timeout(std::time::Duration::from_secs(20))
+        .expect("the take returned after its abort");
+    let status = runner.join().unwrap();
+    eprintln!("returned {:?} after the abort", aborted.elapsed());
+    assert_eq!(status.state, TakeState::Aborted, "{:?}", status.reason);
+    assert!(
+        status.frames_triggered < 5_400,
+        "{}",
+        status.frames_triggered
+    );
+    let sim = sim.lock().unwrap();
+    for board in &sim.leds.boards {
+        assert_eq!(board.stats().lit_outputs, 0, "bus {} is lit", board.bus());
+    }
+}
