@@ -1058,9 +1058,12 @@ fn supervision_loop(
             .flatten()
             .min()
             .unwrap_or(next_probe);
+        // Never longer than the first retry's wait: a retry another caller
+        // scheduled meanwhile (a session's check found a device gone) is
+        // then tried on time.
         let sleep = wake_at
             .saturating_duration_since(std::time::Instant::now())
-            .max(MIN_WAKE);
+            .clamp(MIN_WAKE, lightstage_capture::health::RETRY_FIRST);
         let refresh = match stop.recv_timeout(sleep) {
             Ok(Wake::Refresh) => true,
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => false,

@@ -481,3 +481,62 @@ fn serve_starts_without_its_devices_and_follows_them_as_they_go_and_come_back() 
     );
     complete_take(addr);
 }
+
+/// Under `serve --sim`, the sync generator's cable is pulled and plugged
+/// back by the simulator's own faults (timed from its start): the device
+/// goes `missing` (a session is refused naming it), then `present`, and a
+/// take completes, with no restart.
+#[test]
+fn the_sync_generator_unplugged_and_plugged_back_under_serve_sim() {
+    let data = tempfile::tempdir().unwrap();
+    let (child, addr) = api_support::spawn_serve_sim(
+        data.path(),
+        TOKEN,
+        &[
+            "--sim-fault",
+            "sync-unplug@start+2",
+            "--sim-fault",
+            "sync-replug@start+5",
+        ],
+        true,
+    );
+    let _serve = Proc(child);
+    let sync_is = |state: &'static str| move |s: &BTreeMap<String, String>| s["sync 0"] == state;
+    wait_for(addr, Duration::from_secs(5), "sync present", sync_is("present"));
+    // The unplug is noticed by the next probe: a session's own check.
+    let started = Instant::now();
+    let refusal = loop {
+        let r = call(addr, "POST", "/api/v1/sessions", Some(&sim_session_body()));
+        if r.status == 503 {
+            break r.text();
+        }
+        assert_eq!(r.status, 201, "{}", r.text());
+        let id = r.json()["take_id"].as_str().unwrap().to_owned();
+        call(addr, "POST", &format!("/api/v1/takes/{id}/abort"), None);
+        assert!(started.elapsed() < Duration::from_secs(10), "never refused");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(refusal.contains("sync 0"), "{refusal}");
+    assert_eq!(states(addr)["sync 0"], "missing");
+    let back = wait_for(addr, Duration::from_secs(15), "sync back", sync_is("present"));
+    eprintln!("figure: sync present {back:?} after it was seen missing");
+    let r = call(addr, "POST", "/api/v1/sessions", Some(&sim_session_body()));
+    assert_eq!(r.status, 201, "{}", r.text());
+    let id = r.json()["take_id"].as_str().unwrap().to_owned();
+    let r = call(addr, "POST", &format!("/api/v1/takes/{id}/start"), None);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let s = wait_final(addr, &id, Duration::from_secs(60));
+    assert_eq!(s["state"], "complete", "{s}");
+    assert_eq!(s["frames_missing"], 0, "{s}");
+}
+
+/// A 1 s Group-5 session of three cameras of the default simulated dome.
+fn sim_session_body() -> String {
+    let mut c = SessionConfig::new(
+        PatternSpec::new(PatternKind::Group, 5),
+        TakeLength::Seconds(1.0),
+    );
+    c.photosensitivity_acknowledged = true;
+    c.cameras = Some(vec![0, 1, 2]);
+    serde_json::to_string(&c).unwrap()
+}
