@@ -7,6 +7,7 @@
 //! camera runs as its own process, SIGKILLed and SIGSTOPped.
 
 mod api_support;
+mod device_support;
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -16,20 +17,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use lightstage_schemas::{
-    DomeCalibration, DomeDevices, PatternKind, PatternSpec, PixelFormat, SessionConfig,
-    SimDomeSpec, TakeLength,
-};
+use device_support::*;
+use lightstage_schemas::{PatternKind, PatternSpec, SessionConfig, TakeLength};
 
 const TOKEN: &str = "devices-test-token-0123456789abcdef";
-/// Where `sim serve`'s cameras bind (camera `i` at `.i+1`), and the
-/// separate camera: addresses no other test of the workspace uses.
-const SIM_GIGE_BASE: &str = "127.0.29.0";
-const LONE_CAMERA: &str = "127.0.29.100";
-/// The camera the separate process is.
-const LONE_ID: u32 = 3;
-const BAUD: u32 = 3_000_000;
-
 /// A child process killed when dropped.
 struct Proc(Child);
 
@@ -57,30 +48,6 @@ impl Proc {
 
 fn lightstage() -> Command {
     Command::new(env!("CARGO_BIN_EXE_lightstage"))
-}
-
-/// The dome both sides use: 4 cameras at the simulated GigE camera's size
-/// (256x128 Bayer RG8), 40 lights on 2 buses.
-fn small_dome() -> DomeCalibration {
-    let mut dome = DomeCalibration::simulated(&SimDomeSpec {
-        lights: 40,
-        cameras: 4,
-        buses: 2,
-        ..SimDomeSpec::default()
-    });
-    for cam in &mut dome.cameras {
-        let (sx, sy) = (256.0 / f64::from(cam.width), 128.0 / f64::from(cam.height));
-        for v in &mut cam.k[0] {
-            *v *= sx;
-        }
-        for v in &mut cam.k[1] {
-            *v *= sy;
-        }
-        cam.width = 256;
-        cam.height = 128;
-        cam.pixel_format = PixelFormat::BayerRG8;
-    }
-    dome
 }
 
 /// `lightstage sim serve --gige --report-lit`, with what it printed: the
@@ -164,45 +131,6 @@ fn lone_camera() -> Proc {
     assert!(line.starts_with("ready gige://"), "{line}");
     std::thread::spawn(move || for _ in lines.map_while(Result::ok) {});
     proc
-}
-
-/// Points `links/bus-N` at `target` in one rename, as udev re-points a
-/// by-id link (no moment without a link once one exists).
-fn point_link(links: &Path, bus: u16, target: &Path) {
-    let link = links.join(format!("bus-{bus}"));
-    let staged = links.join(format!(".bus-{bus}.new"));
-    let _ = std::fs::remove_file(&staged);
-    std::os::unix::fs::symlink(target, &staged).unwrap();
-    std::fs::rename(&staged, &link).unwrap();
-}
-
-/// The controller's calibration: no sync generator (software-timed), the
-/// buses behind `links`, cameras 0-2 on `sim serve`, camera 3 alone.
-fn controller_dome(dome: &DomeCalibration, links: &Path) -> DomeCalibration {
-    let mut dome = dome.clone();
-    let base: std::net::Ipv4Addr = SIM_GIGE_BASE.parse().unwrap();
-    for cam in &mut dome.cameras {
-        cam.uri = if cam.id == LONE_ID {
-            format!("gige://{LONE_CAMERA}")
-        } else {
-            let addr = u32::from(base) + cam.id + 1;
-            format!("gige://{}", std::net::Ipv4Addr::from(addr))
-        };
-    }
-    let buses: std::collections::BTreeSet<u16> = dome.lights.iter().map(|l| l.bus).collect();
-    dome.devices = Some(DomeDevices {
-        sync: None,
-        led_buses: buses
-            .iter()
-            .map(|b| {
-                let path = links.join(format!("bus-{b}"));
-                (*b, format!("serial://{}?baud={BAUD}", path.display()))
-            })
-            .collect(),
-        led_outputs: Vec::new(),
-        nodes: BTreeMap::new(),
-    });
-    dome
 }
 
 /// `lightstage serve --dome F` on a loopback port.
@@ -455,6 +383,9 @@ fn serve_starts_without_its_devices_and_follows_them_as_they_go_and_come_back() 
     // new ptys behind the same links: missing, then present, and the next
     // take completes, with the same serve process.
     sim.proc.signal("-KILL");
+    for bus in sim.ptys.keys() {
+        remove_link(&links, *bus);
+    }
     drop(sim);
     wait_for(addr, Duration::from_secs(20), "buses missing", |s| {
         s["led_bus 0"] == "missing" && s["led_bus 1"] == "missing" && s["camera 0"] != "present"
@@ -502,7 +433,12 @@ fn the_sync_generator_unplugged_and_plugged_back_under_serve_sim() {
     );
     let _serve = Proc(child);
     let sync_is = |state: &'static str| move |s: &BTreeMap<String, String>| s["sync 0"] == state;
-    wait_for(addr, Duration::from_secs(5), "sync present", sync_is("present"));
+    wait_for(
+        addr,
+        Duration::from_secs(5),
+        "sync present",
+        sync_is("present"),
+    );
     // The unplug is noticed by the next probe: a session's own check.
     let started = Instant::now();
     let refusal = loop {
@@ -518,7 +454,12 @@ fn the_sync_generator_unplugged_and_plugged_back_under_serve_sim() {
     };
     assert!(refusal.contains("sync 0"), "{refusal}");
     assert_eq!(states(addr)["sync 0"], "missing");
-    let back = wait_for(addr, Duration::from_secs(15), "sync back", sync_is("present"));
+    let back = wait_for(
+        addr,
+        Duration::from_secs(15),
+        "sync back",
+        sync_is("present"),
+    );
     eprintln!("figure: sync present {back:?} after it was seen missing");
     let r = call(addr, "POST", "/api/v1/sessions", Some(&sim_session_body()));
     assert_eq!(r.status, 201, "{}", r.text());
@@ -539,4 +480,142 @@ fn sim_session_body() -> String {
     c.photosensitivity_acknowledged = true;
     c.cameras = Some(vec![0, 1, 2]);
     serde_json::to_string(&c).unwrap()
+}
+
+/// The lone camera of the figures, apart from the other tests' addresses.
+const FIGURE_CAMERA: &str = "127.0.29.101";
+
+/// `sim gige-camera` at `address`, once ready.
+fn camera_at(address: &str) -> Proc {
+    let mut child = lightstage()
+        .args(["sim", "gige-camera", "--address", address])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let proc = Proc(child);
+    let line = lines.next().expect("the camera says ready").unwrap();
+    assert!(line.starts_with("ready gige://"), "{line}");
+    std::thread::spawn(move || for _ in lines.map_while(Result::ok) {});
+    proc
+}
+
+fn state_of(
+    service: &lightstage_daemon::service::DomeService,
+    kind: &str,
+    id: u32,
+) -> lightstage_schemas::DeviceState {
+    use lightstage_api::service::CaptureService;
+    let list = service.devices();
+    health_of(&list.devices, kind, id).state
+}
+
+/// Pulls a device with `plug(false)`, has a session's check find it gone
+/// (as an operator's next session would), puts it back with `plug(true)`,
+/// and
+/// returns how long the service's own supervision took to mark it present.
+fn one_replug(
+    service: &lightstage_daemon::service::DomeService,
+    kind: &str,
+    id: u32,
+    cameras: &[u32],
+    plug: &mut dyn FnMut(bool),
+) -> Duration {
+    use lightstage_api::service::CaptureService;
+    use lightstage_schemas::DeviceState;
+    plug(false);
+    let mut config: SessionConfig = serde_json::from_str(&session_body(1.0)).unwrap();
+    config.cameras = Some(cameras.to_vec());
+    let refused = service.create_session(config).unwrap_err();
+    assert!(
+        format!("{refused:?}").contains(&format!("{kind} {id}")),
+        "{refused:?}"
+    );
+    assert_ne!(state_of(service, kind, id), DeviceState::Present);
+    plug(true);
+    let back = Instant::now();
+    while state_of(service, kind, id) != DeviceState::Present {
+        assert!(
+            back.elapsed() < Duration::from_secs(20),
+            "{kind} {id} never came back"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    back.elapsed()
+}
+
+fn median_and_max(mut d: Vec<Duration>) -> (Duration, Duration) {
+    d.sort();
+    (d[d.len() / 2], *d.last().unwrap())
+}
+
+/// The figure of issue 29: from a device's return to `present`, over 10
+/// replugs each of an LED bus (a new pty behind its link), the sync
+/// generator (its cable) and a GigE camera (its process killed and
+/// started again), with the supervision loop the daemon runs.
+#[test]
+fn replugged_devices_are_present_again_within_the_retry_wait() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut sim, mut rig) = linked_rig(dir.path());
+    // Camera 3 is a process at an address of its own.
+    let mut dome = rig.calibration.clone();
+    dome.cameras[3].uri = format!("gige://{FIGURE_CAMERA}");
+    drop(rig);
+    rig = lightstage_capture::rig::Rig::open_hardware_tolerant(&dome, "linked".into()).unwrap();
+    let mut camera = Some(camera_at(FIGURE_CAMERA));
+    let data = tempfile::tempdir().unwrap();
+    let (linked, _) = lightstage_daemon::service::DomeService::new(rig, data.path()).unwrap();
+    let supervision = |service: &lightstage_daemon::service::DomeService| {
+        service.set_supervision(Some(lightstage_daemon::service::Supervision {
+            probe_every: Duration::from_secs(10),
+            tick: None,
+        }));
+    };
+    supervision(&linked);
+    let simulated_rig = lightstage_capture::rig::Rig::open_sim(
+        &small_dome(),
+        lightstage_simulator::render::CI_SCALE,
+        BAUD,
+    )
+    .unwrap();
+    let sync = simulated_rig.sim().unwrap().lock().unwrap().sync.clone();
+    let data2 = tempfile::tempdir().unwrap();
+    let (simulated, _) =
+        lightstage_daemon::service::DomeService::new(simulated_rig, data2.path()).unwrap();
+    supervision(&simulated);
+
+    let links = dir.path().to_path_buf();
+    let (mut bus, mut sync_times, mut cam) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..10 {
+        bus.push(one_replug(&linked, "led_bus", 1, &[3], &mut |back| {
+            if back {
+                point_link(&links, 1, &sim.leds.replug(1).unwrap());
+            } else {
+                sim.leds.boards[1].unplug();
+            }
+        }));
+        sync_times.push(one_replug(&simulated, "sync", 0, &[0], &mut |back| {
+            if back { sync.replug() } else { sync.unplug() }
+        }));
+        cam.push(one_replug(&linked, "camera", 3, &[3], &mut |back| {
+            camera = None;
+            if back {
+                camera = Some(camera_at(FIGURE_CAMERA));
+            }
+        }));
+    }
+    for (kind, times) in [
+        ("led bus", bus),
+        ("sync generator", sync_times),
+        ("camera", cam),
+    ] {
+        let (median, max) = median_and_max(times);
+        eprintln!(
+            "figure: {kind}: back to present in median {median:?}, max {max:?} over 10 replugs"
+        );
+        // The first retry comes 0.5 s after the failure the session's
+        // check found; a retry that then fails waits 1 s more.
+        assert!(max < Duration::from_secs(3), "{kind}: {max:?}");
+    }
 }
