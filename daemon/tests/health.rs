@@ -277,9 +277,14 @@ impl Drop for NodeChild {
 }
 
 fn node_process(data: &Path) -> (NodeChild, String) {
+    node_process_at(data, "127.0.0.1:0")
+}
+
+/// A node serving on `bind` (a port of its own, or one a killed node had).
+fn node_process_at(data: &Path, bind: &str) -> (NodeChild, String) {
     let mut child = NodeChild(
         Command::new(env!("CARGO_BIN_EXE_lightstage"))
-            .args(["node", "serve", "--bind", "127.0.0.1:0", "--data"])
+            .args(["node", "serve", "--bind", bind, "--data"])
             .arg(data)
             .env("LIGHTSTAGE_TOKEN", TOKEN)
             .stderr(Stdio::piped())
@@ -584,4 +589,60 @@ fn start_checks_the_devices_again() {
     assert!(device.starts_with("led_bus 4 ("), "{device}");
     let status = service.status(&created.take_id).unwrap();
     assert_eq!(status.state, TakeState::Planned, "nothing started");
+}
+
+/// Issue 29, point 2: a capture node killed and started again (on its
+/// port) is `missing` once a check finds it gone, then `present` again by
+/// the service's own retries, with no restart of the controller: over 10
+/// restarts.
+#[test]
+fn a_restarted_capture_node_is_present_again_without_a_restart() {
+    use lightstage_schemas::DeviceState;
+    let _guard = ONE_GIGE_DOME.lock().unwrap_or_else(|p| p.into_inner());
+    let node_dir = tempfile::tempdir().unwrap();
+    let (node, addr) = node_process(node_dir.path());
+    let mut node = Some(node);
+    let data = tempfile::tempdir().unwrap();
+    let service = controller(&[], &format!("http://{addr}"), &[0, 1], data.path());
+    service.set_supervision(Some(lightstage_daemon::service::Supervision {
+        probe_every: Duration::from_secs(10),
+        tick: None,
+    }));
+    let node_state = || {
+        let health = service.health();
+        let d = health.devices.iter().find(|d| d.kind == "node").unwrap();
+        (d.state, d.name())
+    };
+    assert_eq!(node_state().0, DeviceState::Present);
+    let mut times = Vec::new();
+    for _ in 0..10 {
+        drop(node.take());
+        let (device, message) =
+            device_error(service.create_session(session(&[0, 2], 1.0)).unwrap_err());
+        assert!(
+            device.contains("node node-a (http://"),
+            "{device}: {message}"
+        );
+        assert_eq!(node_state().0, DeviceState::Missing, "{message}");
+        node = Some(node_process_at(node_dir.path(), &addr).0);
+        let back = Instant::now();
+        while node_state().0 != DeviceState::Present {
+            assert!(
+                back.elapsed() < Duration::from_secs(15),
+                "{:?}",
+                node_state()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        times.push(back.elapsed());
+    }
+    times.sort();
+    eprintln!(
+        "figure: capture node: back to present in median {:?}, max {:?} over 10 restarts",
+        times[5], times[9]
+    );
+    // A session that needs it is created again.
+    service
+        .create_session(session(&[0, 2], 1.0))
+        .expect("the node is back");
 }

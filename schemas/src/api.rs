@@ -169,6 +169,7 @@ impl DeviceHealth {
     /// `kind id (uri)`, or `camera id on node N (uri)`: how errors name it.
     pub fn name(&self) -> String {
         match &self.node {
+            Some(node) if self.kind == "node" => format!("node {node} ({})", self.uri),
             Some(node) => format!("{} {} on node {node} ({})", self.kind, self.id, self.uri),
             None => format!("{} {} ({})", self.kind, self.id, self.uri),
         }
