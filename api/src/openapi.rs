@@ -354,7 +354,7 @@ pub const ROUTES: &[Route] = &[
         method: "GET",
         path: "/api/v1/openapi.json",
         operation_id: "openapi",
-        access: Access::Open,
+        access: Access::Needs(Scope::Viewer),
         summary: "This document",
         request: None,
         status: 200,

@@ -116,7 +116,7 @@ fn every_route_answers_as_its_declared_security_says() {
     let service = FakeService::new(Pace::Manual);
     let server = Server::start(service.clone());
     let take = create(&server, 30);
-    let doc = server.get_anon("/api/v1/openapi.json").json();
+    let doc = server.get("/api/v1/openapi.json").json();
     let callers = [
         (None, None),
         (Some(Scope::Viewer), Some(VIEWER.1)),

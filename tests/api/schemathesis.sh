@@ -65,9 +65,13 @@ done
 
 # `events` is a Server-Sent Events stream that never ends, which a
 # request/response tester cannot read; api/tests/contract.rs tests it.
+# The document needs a viewer token like every read, so it is fetched with
+# the token and schemathesis reads the served copy from a file.
+curl -sSf -H "Authorization: Bearer $token" "http://$addr/api/v1/openapi.json" \
+    -o "$work/openapi.json"
 status=0
 PYTHONPATH="$PWD/tests/api${PYTHONPATH:+:$PYTHONPATH}" SCHEMATHESIS_HOOKS=st_hooks \
-    python3 -m schemathesis.cli run "http://$addr/api/v1/openapi.json" \
+    python3 -m schemathesis.cli run "$work/openapi.json" --url "http://$addr" \
     --header "Authorization: Bearer $token" \
     --checks all \
     --exclude-operation-id events \
