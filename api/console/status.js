@@ -10,7 +10,7 @@ const $ = (id) => document.getElementById(id);
 export const EVENTS_KEPT = 50;
 const STORAGE_POLL_MS = 2000;
 const DEVICES_POLL_MS = 2000;
-/** The devices table lists at most this many, those not present first. */
+/** The devices table lists at most this many of those not present. */
 export const DEVICES_SHOWN = 40;
 
 function describe(m) {
@@ -82,15 +82,18 @@ function deviceName(d) {
   return `${d.kind.replace("_", " ")} ${d.id}${where}`;
 }
 
-/** `GET /api/v1/devices`: the counts, then the devices not present first. */
+/** `GET /api/v1/devices`: the counts, then the devices that are not present. */
 async function refreshDevices() {
   const answer = await get("/api/v1/devices");
   if (answer.ok) {
     const list = answer.json;
     $("devices-summary").textContent =
       `${list.present} present, ${list.missing} missing, ${list.error} error`;
-    const rank = { missing: 0, error: 1, present: 2 };
-    const devices = [...list.devices].sort((a, b) => (rank[a.state] ?? 3) - (rank[b.state] ?? 3));
+    const rank = { missing: 0, error: 1 };
+    const devices = list.devices
+      .filter((d) => d.state !== "present")
+      .sort((a, b) => (rank[a.state] ?? 2) - (rank[b.state] ?? 2));
+    $("devices-table").hidden = devices.length === 0;
     const body = $("devices-body");
     body.replaceChildren();
     for (const d of devices.slice(0, DEVICES_SHOWN)) {
