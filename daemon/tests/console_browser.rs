@@ -6,6 +6,7 @@
 //! message, except under `CI`, where it fails (`.ci/run` installs them).
 
 mod api_support;
+mod cert_support;
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -179,25 +180,8 @@ fn a_take_run_from_the_console_over_https_in_chromium() {
     }
     let data = tempfile::tempdir().unwrap();
     let certs = data.path().join("certs");
-    let made = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-        .args([
-            "certs",
-            "make",
-            "--name",
-            "localhost",
-            "--ip",
-            "127.0.0.1",
-            "--out",
-        ])
-        .arg(&certs)
-        .output()
-        .unwrap();
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
-    let (cert, key) = (certs.join("cert.pem"), certs.join("key.pem"));
+    let made = cert_support::certs_make(&certs);
+    let (cert, key) = (made.cert, made.key);
     let tls = [
         "--tls-cert",
         cert.to_str().unwrap(),

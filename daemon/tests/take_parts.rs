@@ -3,6 +3,8 @@
 //! token layer on 127.0.0.1 (in process), read back through
 //! `MultiPartTake`, gathered (library and binary) and exported.
 
+mod cert_support;
+
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -839,32 +841,7 @@ fn a_stopped_nodes_part_is_read_from_its_recorded_directory_or_named_with_the_re
 fn take_gather_reads_a_pinned_https_node_and_refuses_a_wrong_pin_naming_both() {
     let f = fixture();
     let certs = f.controller.parent().unwrap().join("certs");
-    let make = |dir: &Path| {
-        let out = Command::new(env!("CARGO_BIN_EXE_lightstage"))
-            .args([
-                "certs",
-                "make",
-                "--name",
-                "localhost",
-                "--ip",
-                "127.0.0.1",
-                "--out",
-            ])
-            .arg(dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let text = String::from_utf8(out.stdout).unwrap();
-        text.lines()
-            .find_map(|l| l.strip_prefix("tls_sha256 = \""))
-            .unwrap()
-            .trim_end_matches('"')
-            .to_owned()
-    };
+    let make = |dir: &Path| cert_support::certs_make(dir).sha256;
     let pin = make(&certs.join("n1"));
     let other = make(&certs.join("other"));
     let tls =

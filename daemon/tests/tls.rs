@@ -8,11 +8,14 @@
 //! curl and openssl are the peers: without them a test skips, unless `CI`
 //! is set, where it fails.
 
+mod cert_support;
 mod peer_support;
+
+use cert_support::{Made, certs_make};
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -44,47 +47,6 @@ fn missing_tool(tools: &[&str]) -> Option<String> {
                 .is_ok_and(|o| o.status.success())
         })
         .map(|tool| format!("{tool} is not installed"))
-}
-
-/// A made certificate: its directory, files and printed fingerprint.
-struct Made {
-    cert: PathBuf,
-    key: PathBuf,
-    sha256: String,
-}
-
-/// `lightstage certs make --out DIR --name localhost --ip 127.0.0.1`.
-fn certs_make(dir: &Path) -> Made {
-    let out = Command::new(BIN)
-        .args([
-            "certs",
-            "make",
-            "--name",
-            "localhost",
-            "--ip",
-            "127.0.0.1",
-            "--out",
-        ])
-        .arg(dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let stdout = String::from_utf8(out.stdout).unwrap();
-    let sha256 = stdout
-        .lines()
-        .find_map(|l| l.strip_prefix("tls_sha256 = \""))
-        .and_then(|l| l.strip_suffix('"'))
-        .unwrap_or_else(|| panic!("no fingerprint printed: {stdout}"))
-        .to_owned();
-    Made {
-        cert: dir.join("cert.pem"),
-        key: dir.join("key.pem"),
-        sha256,
-    }
 }
 
 /// Starts `lightstage ARGS...` with the token and waits for its
