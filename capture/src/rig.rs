@@ -21,7 +21,9 @@ use lightstage_simulator::u3v_camera::U3vFaults;
 
 use super::CaptureError;
 use super::camera_access::{CameraAccess, Reach};
-use super::cameras::{CameraRunner, GigeRunner, U3vRunner, max_payload_bytes};
+#[cfg(feature = "usb")]
+use super::cameras::U3vRunner;
+use super::cameras::{CameraRunner, GigeRunner, max_payload_bytes};
 use super::dmx::DmxOutputs;
 use lightstage_simulator::gige_camera::{GigeBase, SimGigeConfig};
 
