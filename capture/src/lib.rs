@@ -231,6 +231,7 @@ pub fn plan_take_as(
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let writer = TakeWriter::create_for(takes_root, manifest, &local)?;
     if layout.soak_discard_frames {

@@ -165,6 +165,7 @@ impl<'a> Run<'a> {
             ingest_cpu_ns: None,
             nodes: Vec::new(),
             write_bytes_per_s: 0.0,
+            location: None,
         };
         let mut run = Self {
             writer,

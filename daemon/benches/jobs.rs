@@ -93,6 +93,7 @@ fn write_take(root: &Path, setup: &Setup) -> PathBuf {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root, manifest).expect("take");
     take.write_pattern_table(&plan.pattern_table())

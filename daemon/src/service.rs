@@ -415,6 +415,7 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
         ingest_cpu_ns: o.ingest_cpu_ns,
         nodes: Vec::new(),
         write_bytes_per_s: 0.0,
+        location: m.location().map(str::to_owned),
     }
 }
 

@@ -77,6 +77,7 @@ fn write_take(root: &Path) -> std::path::PathBuf {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();
@@ -473,6 +474,7 @@ fn simulated_frames_export_to_their_linear_radiance() {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root.path(), manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();
@@ -629,6 +631,7 @@ fn write_olat_take(root: &Path) -> std::path::PathBuf {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();

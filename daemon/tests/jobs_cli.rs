@@ -94,6 +94,7 @@ fn write_take(
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     take.write_pattern_table(&plan.pattern_table()).unwrap();

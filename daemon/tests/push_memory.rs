@@ -107,6 +107,7 @@ fn make_take(root: &Path, take_id: &str, files: u32, file_bytes: u64) -> PathBuf
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let dir = root.join(take_id);
     std::fs::create_dir_all(dir.join("cameras")).unwrap();

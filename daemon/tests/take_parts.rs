@@ -93,6 +93,7 @@ fn manifest(cameras: Vec<u32>) -> (TakeManifest, Plan) {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     (manifest, plan)
 }

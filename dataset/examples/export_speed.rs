@@ -82,6 +82,7 @@ fn main() {
         frames_journaled: frames,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root.path(), manifest).expect("take");
     take.write_pattern_table(&[PatternTableEntry {

@@ -405,6 +405,7 @@ mod tests {
             frames_journaled: 0,
             trigger: None,
             outcome: None,
+            tombstone: None,
         };
         let mut writer = TakeWriter::create(root, manifest).unwrap();
         let mut singles = Vec::new();

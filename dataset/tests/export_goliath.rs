@@ -152,6 +152,7 @@ fn write_take(root: &Path, patterns: bool) -> PathBuf {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     let mut take = TakeWriter::create(root, manifest).unwrap();
     if patterns {

@@ -210,6 +210,11 @@ pub struct TakeStatus {
     /// The capture nodes of a multi-part take (empty on one host).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub nodes: Vec<crate::nodes::NodeSummary>,
+    /// Where the take is when disk retention deleted its local copy (its
+    /// `s3://` address; the take's state is unchanged); absent while the
+    /// take is on this host's disk.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub location: Option<String>,
 }
 
 /// One message of `GET /api/v1/events` (Server-Sent Events, one JSON per

@@ -55,8 +55,8 @@ pub use plan::{LimitsChecked, PatternTableEntry, PlanStep, PlanSummary, StepKind
 pub use session::{PatternKind, PatternSpec, Segment, SessionConfig, TakeLength};
 pub use sim_dome::SimDomeSpec;
 pub use take::{
-    CameraFrameStatus, EventKind, EventRecord, FpsSource, StepRecord, TakeManifest, TakeOutcome,
-    TakeState, TimeSource, TriggerKind,
+    CameraFrameStatus, EventKind, EventRecord, FpsSource, RetentionReason, StepRecord,
+    TakeManifest, TakeOutcome, TakeState, TakeTombstone, TimeSource, TriggerKind,
 };
 
 /// Version of the stored record formats written by this build.
@@ -72,7 +72,10 @@ pub use take::{
 /// `sync_device_clock` no longer written.
 /// 6: `devices.nodes.*.tls_sha256`, the pinned certificate of an
 /// `https://` capture node.
-pub const SCHEMA_VERSION: u32 = 6;
+/// 7: a take's `tombstone` (its local copy deleted by disk retention once
+/// verified in object storage, with its `location`), and `location` in a
+/// take's status.
+pub const SCHEMA_VERSION: u32 = 7;
 
 /// Reads a JSON document, naming the offending field on failure.
 ///

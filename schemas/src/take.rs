@@ -132,6 +132,51 @@ pub struct TakeManifest {
     /// What the run measured; set with the final state.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outcome: Option<TakeOutcome>,
+    /// Version 7 on, only on a tombstone: the take's local copy was
+    /// deleted by disk retention once verified in object storage; this
+    /// manifest is all that is left on disk. The state stays as it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tombstone: Option<TakeTombstone>,
+}
+
+impl TakeManifest {
+    /// Where the take's files are when its local copy was deleted.
+    pub fn location(&self) -> Option<&str> {
+        self.tombstone.as_ref().map(|t| t.location.as_str())
+    }
+}
+
+/// What is left of a take whose local copy retention deleted
+/// (`docs/take-format.md`, "Tombstones").
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct TakeTombstone {
+    /// The take's address in object storage, `s3://BUCKET/PREFIX/<take-id>`,
+    /// where it was verified before its local files were deleted.
+    pub location: String,
+    /// When the local files were deleted, Unix nanoseconds.
+    pub deleted_unix_ns: u64,
+    /// Which rule of the retention policy deleted it.
+    pub reason: RetentionReason,
+    /// The policy as it was written (`age=7d,floor=200G`).
+    pub policy: String,
+    /// Bytes the deleted files held on disk (allocated blocks).
+    pub bytes_freed: u64,
+    /// Objects of `objects.json` checked (size and SHA-256) in the bucket
+    /// and against the local files before the deletion.
+    pub objects_verified: u64,
+}
+
+/// Why retention deleted a take's local copy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RetentionReason {
+    /// The take was older than the policy's `age`.
+    Age,
+    /// Free space was under the policy's `floor`.
+    Floor,
+    /// A session did not fit: free space was under what it needs (the
+    /// floor raised to the session's bytes for that pass).
+    Session,
 }
 
 /// Status of one camera's frame for one step.

@@ -58,6 +58,7 @@ fn manifest(take_id: &str, cameras: Vec<u32>) -> (TakeManifest, Plan) {
         frames_journaled: 0,
         trigger: None,
         outcome: None,
+        tombstone: None,
     };
     (manifest, plan)
 }

@@ -1034,6 +1034,7 @@ mod tests {
             frames_journaled: 0,
             trigger: None,
             outcome: None,
+            tombstone: None,
         }
     }
 

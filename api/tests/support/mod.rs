@@ -240,6 +240,7 @@ impl CaptureService for FakeService {
             ingest_cpu_ns: None,
             nodes: Vec::new(),
             write_bytes_per_s: 0.0,
+            location: None,
         });
         Ok(SessionCreated {
             take_id,
