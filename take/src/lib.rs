@@ -30,6 +30,7 @@ pub mod remote;
 pub mod store;
 #[cfg(feature = "tls")]
 pub mod tls;
+pub mod tombstone;
 pub mod trust;
 
 pub use parts::{MultiPartTake, PartConnector, PartSources, StoredCamera};
@@ -130,6 +131,66 @@ pub enum TakeError {
     NotFinished { state: TakeState },
     #[error("--out {path}: the directory is not empty; gather into a new or empty directory")]
     OutNotEmpty { path: PathBuf },
+    /// A tombstone: disk retention deleted the take's local files once it
+    /// was verified in object storage, and only `take.json` is left.
+    #[error(
+        "take {take_id}: its local copy was deleted by disk retention after the take was verified at {location}; read it from there (e.g. `lightstage export {location} --out DIR`, or `lightstage take pull {location} --out DIR`)"
+    )]
+    Offloaded { take_id: String, location: String },
+    /// A manifest written by a newer build than this one reads.
+    #[error(
+        "{path}: `schema_version` {found} is newer than this build reads (at most {supported})"
+    )]
+    NewerVersion {
+        path: String,
+        found: u32,
+        supported: u32,
+    },
+}
+
+/// Checks a `take.json` as read from `location`: a version this build
+/// reads, and a calibration within its limits (it sizes every buffer a
+/// reader allocates). A tombstone passes: see [`refuse_tombstone`].
+pub fn check_manifest(manifest: &TakeManifest, location: &str) -> Result<(), TakeError> {
+    if manifest.schema_version > lightstage_schemas::SCHEMA_VERSION {
+        return Err(TakeError::NewerVersion {
+            path: location.to_owned(),
+            found: manifest.schema_version,
+            supported: lightstage_schemas::SCHEMA_VERSION,
+        });
+    }
+    manifest
+        .calibration
+        .validate()
+        .map_err(|e| TakeError::Corrupt {
+            path: location.into(),
+            message: format!("calibration.{e}"),
+        })
+}
+
+/// `Offloaded` for a tombstone, whose frames and journals are gone: the
+/// readers of a take's contents refuse it, naming where the take is.
+pub fn refuse_tombstone(manifest: &TakeManifest) -> Result<(), TakeError> {
+    match manifest.location() {
+        Some(location) => Err(TakeError::Offloaded {
+            take_id: manifest.take_id.clone(),
+            location: location.to_owned(),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The manifest of the take at `dir`, checked ([`check_manifest`]); a
+/// tombstone reads too (listings show it, with its `location`).
+pub fn read_manifest(dir: &Path) -> Result<TakeManifest, TakeError> {
+    let path = dir.join("take.json");
+    let manifest: TakeManifest =
+        lightstage_schemas::read_json_file(&path).map_err(|e| TakeError::Corrupt {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    check_manifest(&manifest, &path.display().to_string())?;
+    Ok(manifest)
 }
 
 fn untrusted_configured(part: &str, configured: &Option<(String, String)>) -> String {
@@ -839,21 +900,11 @@ pub struct TakeReader {
 }
 
 impl TakeReader {
+    /// Opens the take at `dir`; a tombstone is `Offloaded` (its files are
+    /// gone), which [`read_manifest`] reads.
     pub fn open(dir: &Path) -> Result<Self, TakeError> {
-        let path = dir.join("take.json");
-        let manifest: TakeManifest =
-            lightstage_schemas::read_json_file(&path).map_err(|e| TakeError::Corrupt {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
-        // The calibration sizes every frame buffer a reader allocates.
-        manifest
-            .calibration
-            .validate()
-            .map_err(|e| TakeError::Corrupt {
-                path: path.clone(),
-                message: format!("calibration.{e}"),
-            })?;
+        let manifest = read_manifest(dir)?;
+        refuse_tombstone(&manifest)?;
         Ok(Self {
             dir: dir.to_owned(),
             manifest,
@@ -1003,7 +1054,7 @@ mod tests {
         SimDomeSpec, TakeLength,
     };
 
-    fn manifest(take_id: &str) -> TakeManifest {
+    pub(crate) fn manifest(take_id: &str) -> TakeManifest {
         let mut dome = DomeCalibration::simulated(&SimDomeSpec {
             lights: 40,
             cameras: 3,

@@ -131,16 +131,12 @@ fn read_doc<T: serde::de::DeserializeOwned>(
     lightstage_schemas::from_json_str(&location, text).map_err(|e| corrupt(e.to_string()))
 }
 
-/// Reads and checks a `take.json` (its calibration sizes every buffer).
+/// Reads and checks a `take.json` (its calibration sizes every buffer);
+/// a tombstone, whose files are gone, is `Offloaded`.
 fn read_manifest(store: &dyn TakeStore) -> Result<TakeManifest, TakeError> {
     let manifest: TakeManifest = read_doc(store, "take.json")?;
-    manifest
-        .calibration
-        .validate()
-        .map_err(|e| TakeError::Corrupt {
-            path: store.location("take.json").into(),
-            message: format!("calibration.{e}"),
-        })?;
+    crate::check_manifest(&manifest, &store.location("take.json"))?;
+    crate::refuse_tombstone(&manifest)?;
     Ok(manifest)
 }
 
