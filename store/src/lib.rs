@@ -28,6 +28,7 @@ pub mod offload;
 pub mod pull;
 pub mod push;
 pub mod reader;
+pub mod retention;
 pub mod url;
 pub mod verify;
 

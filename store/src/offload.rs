@@ -61,11 +61,22 @@ struct Queue {
     stopping: bool,
 }
 
-#[derive(Debug)]
+/// Called on the worker thread with each outcome, once it is recorded.
+pub type OnFinished = Arc<dyn Fn(&OffloadOutcome) + Send + Sync>;
+
 struct Shared {
     queue: Mutex<Queue>,
     /// Signalled when a job is queued, finishes, or the worker must stop.
     changed: Condvar,
+    on_finished: Mutex<Option<OnFinished>>,
+}
+
+impl fmt::Debug for Shared {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Shared")
+            .field("queue", &self.queue)
+            .finish_non_exhaustive()
+    }
 }
 
 fn lock(m: &Mutex<Queue>) -> MutexGuard<'_, Queue> {
@@ -98,6 +109,7 @@ impl Offloader {
         let shared = Arc::new(Shared {
             queue: Mutex::new(Queue::default()),
             changed: Condvar::new(),
+            on_finished: Mutex::new(None),
         });
         let worker = {
             let shared = Arc::clone(&shared);
@@ -111,6 +123,17 @@ impl Offloader {
             uploader,
             worker: Some(worker),
         })
+    }
+
+    /// Calls `hook` after every upload from now on, with its outcome (e.g.
+    /// to run disk retention once a take is in the bucket). It runs on the
+    /// worker thread, so the next upload waits for it: keep it short.
+    pub fn set_on_finished(&self, hook: OnFinished) {
+        *self
+            .shared
+            .on_finished
+            .lock()
+            .unwrap_or_else(|p| p.into_inner()) = Some(hook);
     }
 
     /// Queues `job` behind the others; never blocks on an upload.
@@ -228,13 +251,23 @@ fn work(shared: Arc<Shared>, uploader: &dyn Uploader) {
             ),
             Some(e) => eprintln!("offload: take {} failed: {e}", job.take_id),
         }
-        let mut q = lock(&shared.queue);
-        q.active = None;
-        if q.finished.len() >= OFFLOAD_HISTORY {
-            q.finished.pop_front();
+        {
+            let mut q = lock(&shared.queue);
+            q.active = None;
+            if q.finished.len() >= OFFLOAD_HISTORY {
+                q.finished.pop_front();
+            }
+            q.finished.push_back(outcome.clone());
+            shared.changed.notify_all();
         }
-        q.finished.push_back(outcome);
-        shared.changed.notify_all();
+        let hook = shared
+            .on_finished
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        if let Some(hook) = hook {
+            hook(&outcome);
+        }
     }
 }
 
@@ -401,6 +434,38 @@ mod tests {
         );
         // Unknown takes are not waited for forever.
         assert!(off.wait_for("zzz", Duration::from_millis(1)).is_none());
+    }
+
+    #[test]
+    fn each_outcome_reaches_the_hook_once_it_is_recorded() {
+        let (tx, rx) = mpsc::channel();
+        let off = Arc::new(Offloader::start(Arc::new(Gate { go: Mutex::new(rx) })).unwrap());
+        let (heard_tx, heard) = mpsc::channel();
+        let heard_tx = Mutex::new(heard_tx);
+        let weak = Arc::downgrade(&off);
+        off.set_on_finished(Arc::new(move |o: &OffloadOutcome| {
+            // Recorded before the hook hears it: status already has it.
+            let recorded = weak
+                .upgrade()
+                .is_some_and(|off| off.status().finished.iter().any(|f| f == o));
+            heard_tx
+                .lock()
+                .unwrap()
+                .send((o.take_id.clone(), o.ok, recorded))
+                .unwrap();
+        }));
+        off.enqueue(job("a")).unwrap();
+        tx.send(Ok(UploadReport::default())).unwrap();
+        assert_eq!(
+            heard.recv_timeout(Duration::from_secs(10)).unwrap(),
+            ("a".to_string(), true, true)
+        );
+        off.enqueue(job("b")).unwrap();
+        tx.send(Err("gone".into())).unwrap();
+        assert_eq!(
+            heard.recv_timeout(Duration::from_secs(10)).unwrap(),
+            ("b".to_string(), false, true)
+        );
     }
 
     #[test]

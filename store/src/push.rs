@@ -118,10 +118,10 @@ pub struct PushSummary {
 
 /// One local file to push.
 #[derive(Debug, Clone)]
-struct LocalFile {
-    path: PathBuf,
-    key: String,
-    size_bytes: u64,
+pub(crate) struct LocalFile {
+    pub(crate) path: PathBuf,
+    pub(crate) key: String,
+    pub(crate) size_bytes: u64,
 }
 
 /// Pushes the take directory `take_dir` to `dest` (`s3://BUCKET/PREFIX`;
@@ -173,8 +173,9 @@ fn check_options(opts: &PushOptions) -> Result<MemoryPlan, StoreError> {
 }
 
 /// The take's manifest (refused unless final) and its files to push,
-/// sorted by key.
-fn scan_take(
+/// sorted by key. A tombstone is refused: pushed, its lone `take.json`
+/// would replace the take's manifests in the bucket.
+pub(crate) fn scan_take(
     take_dir: &Path,
     part: Option<&str>,
 ) -> Result<(TakeManifest, Vec<LocalFile>), StoreError> {
@@ -184,6 +185,7 @@ fn scan_take(
             location: manifest_path.display().to_string(),
             message: e.to_string(),
         })?;
+    lightstage_take::refuse_tombstone(&manifest)?;
     if !manifest.state.is_final() {
         return Err(StoreError::NotFinished {
             path: take_dir.to_owned(),

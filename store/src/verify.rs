@@ -64,6 +64,17 @@ fn problem(object: &StoredObject, n: u64, sha256: &str) -> Option<String> {
 /// memory of one chunk) and checks its size and SHA-256.
 pub fn verify_bucket(bucket: &Bucket, take_url: &S3Url) -> Result<VerifySummary, StoreError> {
     let objects = crate::pull::read_objects(bucket, take_url)?;
+    verify_objects(bucket, take_url, &objects)
+}
+
+/// [`verify_bucket`] against `objects`, the take's `objects.json` as the
+/// caller read it (retention checks its local files against the same
+/// list).
+pub fn verify_objects(
+    bucket: &Bucket,
+    take_url: &S3Url,
+    objects: &TakeObjects,
+) -> Result<VerifySummary, StoreError> {
     let store = bucket.store().clone();
     let mut bad = Vec::new();
     for object in &objects.objects {
@@ -103,7 +114,7 @@ pub fn verify_bucket(bucket: &Bucket, take_url: &S3Url) -> Result<VerifySummary,
             }
         }
     }
-    Ok(summary(take_url.to_string(), &objects, bad))
+    Ok(summary(take_url.to_string(), objects, bad))
 }
 
 fn summary(take: String, objects: &TakeObjects, bad: Vec<BadObject>) -> VerifySummary {
