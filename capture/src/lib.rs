@@ -192,21 +192,7 @@ pub fn plan_take_as(
             message: format!("{} us does not fit a frame", config.exposure_us),
         });
     }
-    let cameras: Vec<u32> = match (&layout.cameras, &config.cameras) {
-        (Some(ids), _) | (None, Some(ids)) => ids.clone(),
-        (None, None) => dome.cameras.iter().map(|c| c.id).collect(),
-    };
-    let local: Vec<u32> = match &layout.local {
-        Some(ids) => ids.clone(),
-        None => {
-            let remote = remote::remote_cameras(dome);
-            cameras
-                .iter()
-                .copied()
-                .filter(|c| !remote.contains_key(c))
-                .collect()
-        }
-    };
+    let (cameras, local) = take_cameras(dome, &config, layout);
     let frames = plan.frame_count();
     let bytes_planned = planned_bytes(dome, &cameras, &local, frames)?;
     if !layout.soak_discard_frames {
@@ -274,6 +260,43 @@ pub fn planned_bytes(
         }
     }
     Ok(bytes_per_frame.saturating_mul(frames))
+}
+
+/// The take's cameras, and those of them whose files this host writes.
+fn take_cameras(
+    dome: &lightstage_schemas::DomeCalibration,
+    config: &SessionConfig,
+    layout: &TakeLayout,
+) -> (Vec<u32>, Vec<u32>) {
+    let cameras: Vec<u32> = match (&layout.cameras, &config.cameras) {
+        (Some(ids), _) | (None, Some(ids)) => ids.clone(),
+        (None, None) => dome.cameras.iter().map(|c| c.id).collect(),
+    };
+    let local: Vec<u32> = match &layout.local {
+        Some(ids) => ids.clone(),
+        None => {
+            let remote = remote::remote_cameras(dome);
+            cameras
+                .iter()
+                .copied()
+                .filter(|c| !remote.contains_key(c))
+                .collect()
+        }
+    };
+    (cameras, local)
+}
+
+/// The free bytes [`plan_take`] requires on the data disk for `config`
+/// (its frames plus [`DISK_MARGIN_BYTES`]), as its disk refusal counts
+/// them: what disk retention makes room for before a session is refused.
+pub fn disk_needed_bytes(
+    dome: &lightstage_schemas::DomeCalibration,
+    config: &SessionConfig,
+) -> Result<u64, CaptureError> {
+    let plan = Plan::new(dome, config)?;
+    let (cameras, local) = take_cameras(dome, config, &TakeLayout::default());
+    let bytes = planned_bytes(dome, &cameras, &local, plan.frame_count())?;
+    Ok(bytes.saturating_add(DISK_MARGIN_BYTES))
 }
 
 /// Room on the data disk for `bytes_planned` plus the margin.

@@ -106,6 +106,8 @@ struct Inner {
     events: broadcast::Sender<ProgressEvent>,
     run_options: RunOptions,
     after_take: Mutex<Option<AfterTake>>,
+    /// Frees disk space before a session is refused for it (retention).
+    make_room: Mutex<Option<MakeRoom>>,
     /// The simulated dome's latched log: what the controllers latched, for
     /// the dome view (`None` on hardware, which does not report it).
     latched: Option<Arc<LatchedLog>>,
@@ -121,6 +123,10 @@ struct Inner {
 /// Called on a take's control thread once its final state is on disk, with
 /// the take's directory (e.g. to queue its offload).
 pub type AfterTake = Arc<dyn Fn(&Path, &TakeStatus) + Send + Sync>;
+
+/// Called when a session does not fit on the disk, with the bytes it needs
+/// free, before it is refused (`507`); the session is planned again after.
+pub type MakeRoom = Arc<dyn Fn(&DomeService, u64) + Send + Sync>;
 
 /// The daemon's sessions over one rig.
 #[derive(Clone)]
@@ -189,6 +195,7 @@ impl DomeService {
                     events,
                     run_options,
                     after_take: Mutex::new(None),
+                    make_room: Mutex::new(None),
                     latched,
                 }),
             },
@@ -240,6 +247,27 @@ impl DomeService {
     /// Calls `hook` after every take this service runs from now on.
     pub fn set_after_take(&self, hook: AfterTake) {
         *lock(&self.inner.after_take) = Some(hook);
+    }
+
+    /// Calls `hook` before a session is refused for disk space.
+    pub fn set_make_room(&self, hook: MakeRoom) {
+        *lock(&self.inner.make_room) = Some(hook);
+    }
+
+    /// The takes the service holds: the running one and the planned ones.
+    pub fn takes_in_use(&self) -> std::collections::BTreeSet<String> {
+        let mut ids: std::collections::BTreeSet<String> =
+            lock(&self.inner.planned).keys().cloned().collect();
+        ids.extend(lock(&self.inner.active).as_ref().map(|a| a.take_id.clone()));
+        ids
+    }
+
+    /// Records that `take_id`'s local copy is gone and where it is now, for
+    /// the status the service keeps of the takes it ran.
+    pub fn set_take_location(&self, take_id: &str, location: &str) {
+        if let Some(s) = lock(&self.inner.finished).get_mut(take_id) {
+            s.location = Some(location.to_owned());
+        }
     }
 
     pub fn takes_root(&self) -> &Path {
@@ -328,11 +356,29 @@ impl DomeService {
             });
         }
         let dir = self.inner.takes_root.join(take_id);
-        let reader = TakeReader::open(&dir).map_err(|_| ServiceError::NotFound {
-            what: "take",
-            id: take_id.into(),
-        })?;
-        Ok(status_of_manifest(&reader.manifest, &dir))
+        // A tombstone is listed too, with its location.
+        let manifest =
+            lightstage_take::read_manifest(&dir).map_err(|_| ServiceError::NotFound {
+                what: "take",
+                id: take_id.into(),
+            })?;
+        Ok(status_of_manifest(&manifest, &dir))
+    }
+
+    /// [`plan_take`] once more after the make-room hook ran for what
+    /// `config` needs; the refusal as it was without a hook.
+    fn plan_after_making_room(
+        &self,
+        config: SessionConfig,
+        refusal: String,
+    ) -> Result<PlannedTake, ServiceError> {
+        let Some(hook) = lock(&self.inner.make_room).clone() else {
+            return Err(ServiceError::InsufficientStorage(refusal));
+        };
+        let need = lightstage_capture::disk_needed_bytes(&self.inner.calibration, &config)
+            .map_err(service_error)?;
+        hook(self, need);
+        plan_take(&self.inner.calibration, config, &self.inner.takes_root).map_err(service_error)
     }
 }
 
@@ -370,6 +416,18 @@ fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<
             .to_owned(),
         pixels,
     })
+}
+
+/// A 404 naming where the take is when retention deleted the local copy
+/// of the take a preview would be read from.
+fn refuse_offloaded_preview(dir: &Path, camera: u32) -> Result<(), ServiceError> {
+    match TakeReader::open(dir) {
+        Err(e @ lightstage_take::TakeError::Offloaded { .. }) => Err(ServiceError::NotFound {
+            what: "preview frame of camera",
+            id: format!("{camera} ({e})"),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// How long a preview waits for the camera's next frame (a running take
@@ -454,8 +512,15 @@ impl CaptureService for DomeService {
         // running take holds is busy, and the rest is checked.
         let warnings = self.check_devices(config.cameras.as_deref(), config.lights.as_deref())?;
         self.room_to_plan()?;
-        let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)
-            .map_err(service_error)?;
+        let first = plan_take(
+            &self.inner.calibration,
+            config.clone(),
+            &self.inner.takes_root,
+        );
+        let mut planned = match first {
+            Err(CaptureError::Disk(refusal)) => self.plan_after_making_room(config, refusal)?,
+            other => other.map_err(service_error)?,
+        };
         // Checked again: another request may have planned meanwhile.
         if let Err(e) = self.room_to_plan() {
             let _ = planned
@@ -714,6 +779,9 @@ impl CaptureService for DomeService {
             });
         }
         let status = control.and_then(|c| c.status());
+        if let Some(s) = &status {
+            refuse_offloaded_preview(Path::new(&s.take), camera)?;
+        }
         status
             .and_then(|s| preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered)))
             .ok_or_else(|| ServiceError::NotFound {
