@@ -12,6 +12,7 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use lightstage_simulator::gige_camera::GigeBase;
+use lightstage_store::retention::RetainPolicy;
 use serde::Deserialize;
 use toml::Spanned;
 
@@ -120,6 +121,11 @@ pub enum SettingsError {
         from: Source,
         missing: &'static str,
     },
+    /// Retention without an offload target to verify takes in.
+    #[error(
+        "retain ({from}) needs offload: a take's local copy is deleted only once it is verified in the offload target (--offload s3://BUCKET/PREFIX, LIGHTSTAGE_OFFLOAD or `offload` in the config file)"
+    )]
+    RetainNeedsOffload { from: Source },
     /// Plain HTTP on an address other hosts reach.
     #[error(
         "bind {addr} ({from}) is reachable from other hosts, and without TLS the token and the \
@@ -165,6 +171,7 @@ struct FileConfig {
     offload: Option<Spanned<String>>,
     offload_rate_mb_s: Option<Spanned<f64>>,
     // Serve only.
+    retain: Option<Spanned<String>>,
     tokens_file: Option<Spanned<PathBuf>>,
     dome: Option<Spanned<String>>,
     sim: Option<Spanned<bool>>,
@@ -239,6 +246,7 @@ pub struct Flags {
     pub log_format: Option<LogFormat>,
     pub offload: Option<String>,
     pub offload_rate_mb_s: Option<f64>,
+    pub retain: Option<RetainPolicy>,
     pub dome: Option<PathBuf>,
     pub sim: bool,
     pub software_trigger: bool,
@@ -298,6 +306,8 @@ pub struct Settings {
     pub log_format: Setting<LogFormat>,
     pub offload: Option<Setting<String>>,
     pub offload_rate_mb_s: Option<Setting<f64>>,
+    /// Serve: disk retention, which needs `offload` (docs/storage.md).
+    pub retain: Option<Setting<RetainPolicy>>,
     /// Serve: the calibration file, or none for the built-in simulated dome.
     pub dome: Option<Setting<PathBuf>>,
     pub sim: Option<SimSettings>,
@@ -444,6 +454,10 @@ fn parse_rate(text: &str) -> Result<f64, String> {
         .ok_or_else(|| "expected a rate in MB/s above 0".into())
 }
 
+fn parse_retain(text: &str) -> Result<RetainPolicy, String> {
+    text.parse::<RetainPolicy>().map_err(|e| e.to_string())
+}
+
 fn parse_node_loss(text: &str) -> Result<NodeLoss, String> {
     match text {
         "continue" => Ok(NodeLoss::Continue),
@@ -455,6 +469,7 @@ fn parse_node_loss(text: &str) -> Result<NodeLoss, String> {
 /// A node serve config naming a serve-only key is refused at that key.
 fn refuse_serve_keys(file: &FileConfig, layer: &FileLayer<'_>) -> Result<(), SettingsError> {
     let spans = [
+        ("retain", file.retain.as_ref().map(|s| s.span())),
         ("tokens_file", file.tokens_file.as_ref().map(|s| s.span())),
         ("dome", file.dome.as_ref().map(|s| s.span())),
         ("sim", file.sim.as_ref().map(|s| s.span())),
@@ -583,6 +598,13 @@ impl Settings {
         }
         let common = Common::resolve(role, flags, env, &parsed, &layer)?;
         let serve = ServePart::resolve(flags, env, &parsed, &layer)?;
+        if let Some(r) = &serve.retain
+            && common.offload.is_none()
+        {
+            return Err(SettingsError::RetainNeedsOffload {
+                from: r.source.clone(),
+            });
+        }
         let (tls, insecure_http) = resolve_tls(flags, env, &parsed, &layer)?;
         let nodes = file_nodes(&parsed, &layer)?;
         let tokens_file = or_default(
@@ -607,6 +629,7 @@ impl Settings {
             log_format: common.log_format,
             offload: common.offload,
             offload_rate_mb_s: common.offload_rate_mb_s,
+            retain: serve.retain,
             dome: serve.dome,
             sim: serve.sim,
             software_trigger: serve.software_trigger,
@@ -784,6 +807,7 @@ fn switch(
 
 /// The settings only `serve` takes.
 struct ServePart {
+    retain: Option<Setting<RetainPolicy>>,
     dome: Option<Setting<PathBuf>>,
     sim: Option<SimSettings>,
     software_trigger: Setting<bool>,
@@ -835,7 +859,19 @@ impl ServePart {
                 }
             }
         }
+        let file_retain = match &file.retain {
+            Some(r) => Some((
+                parse_retain(r.get_ref()).map_err(|m| layer.error(r, m))?,
+                layer.source(r),
+            )),
+            None => None,
+        };
         Ok(Self {
+            retain: pick(
+                flags.retain,
+                env_value(env, "LIGHTSTAGE_RETAIN", parse_retain)?,
+                file_retain,
+            ),
             dome,
             sim: sim_settings,
             software_trigger: switch(
@@ -1032,6 +1068,9 @@ impl Settings {
     }
 
     fn serve_entries(&self, add: &mut impl FnMut(&str, String, &Source)) {
+        if let Some(r) = &self.retain {
+            add("retain", format!("{:?}", r.value.to_string()), &r.source);
+        }
         let t = &self.tokens_file;
         add(
             "tokens_file",
@@ -1566,6 +1605,102 @@ faults = [\"camera-drop=3:0.1\"]
         assert!(
             err.to_string()
                 .contains("line 2: `tokens_file` is for `lightstage serve`"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn retain_layers_like_the_rest_needs_offload_and_is_for_serve_only() {
+        let file = "offload = \"s3://b/p\"\nretain = \"floor=200G,age=7d\"\n";
+        let s = resolve(Role::Serve, &Flags::default(), &[], file).unwrap();
+        let r = s.retain.as_ref().unwrap();
+        assert_eq!(r.value.floor_bytes, Some(200 << 30));
+        assert_eq!(r.source, at(2));
+        let shown = s.show(&BTreeMap::new());
+        assert!(
+            shown.contains("retain = \"age=1w,floor=200G\"  # c.toml line 2"),
+            "{shown}"
+        );
+        let json = s.show_json(&BTreeMap::new());
+        let entry = json["settings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["key"] == "retain")
+            .unwrap()
+            .clone();
+        assert_eq!(entry["value"], "age=1w,floor=200G");
+        let env = [("LIGHTSTAGE_RETAIN", "age=2d")];
+        let s = resolve(Role::Serve, &Flags::default(), &env, file).unwrap();
+        let r = s.retain.unwrap();
+        assert_eq!(
+            (r.value.floor_bytes, r.source),
+            (None, Source::Env("LIGHTSTAGE_RETAIN"))
+        );
+        let flags = Flags {
+            retain: Some("floor=1T".parse().unwrap()),
+            ..Flags::default()
+        };
+        let s = resolve(Role::Serve, &flags, &env, file).unwrap();
+        assert_eq!(s.retain.unwrap().source, Source::Flag);
+        // Without it, nothing is deleted, and nothing is listed.
+        let s = resolve(
+            Role::Serve,
+            &Flags::default(),
+            &[],
+            "offload = \"s3://b/p\"\n",
+        )
+        .unwrap();
+        assert!(s.retain.is_none());
+        assert!(!s.show(&BTreeMap::new()).contains("retain"));
+
+        let err =
+            resolve(Role::Serve, &Flags::default(), &[], "retain = \"age=7d\"\n").unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with("retain (c.toml line 1) needs offload"),
+            "{err}"
+        );
+        let err = resolve(Role::Serve, &flags, &[], "").unwrap_err();
+        assert!(
+            err.to_string().starts_with("retain (flag) needs offload"),
+            "{err}"
+        );
+        let err = resolve(
+            Role::Serve,
+            &Flags::default(),
+            &[],
+            "offload = \"s3://b/p\"\n\nretain = \"age=7y\"\n",
+        )
+        .unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.starts_with("c.toml line 3: retain: age \"7y\": expected"),
+            "{text}"
+        );
+        assert!(text.contains("36500d"), "{text}");
+        let err = resolve(
+            Role::Serve,
+            &Flags::default(),
+            &[("LIGHTSTAGE_RETAIN", "floor=0")],
+            "offload = \"s3://b/p\"\n",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string()
+                .starts_with("LIGHTSTAGE_RETAIN=\"floor=0\": retain: floor"),
+            "{err}"
+        );
+        let err = resolve(
+            Role::Node,
+            &Flags::default(),
+            &[],
+            "data = \"/d\"\noffload = \"s3://b/p\"\nretain = \"age=7d\"\n",
+        )
+        .unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("line 3: `retain` is for `lightstage serve`"),
             "{err}"
         );
     }

@@ -66,6 +66,15 @@ pub(crate) struct ServeArgs {
     /// Where the --nodes processes keep their parts (default: `<data>/nodes`).
     #[arg(long)]
     node_data: Option<PathBuf>,
+    /// Disk retention: a take's local copy is deleted (a tombstone
+    /// `take.json` with its `s3://` location stays) only once `take verify`
+    /// of its copy in the --offload target passes, and only when it is
+    /// older than `age` or free space is under `floor` (oldest first, until
+    /// it is back over); also before a session is refused for space.
+    /// `age=7d`, `floor=200G`, or both: `age=7d,floor=200G` (s, m, h, d, w;
+    /// K, M, G, T, P in powers of 1024, KB...PB in powers of 1000).
+    #[arg(long, value_name = "POLICY", value_parser = parse_retain)]
+    retain: Option<lightstage_store::retention::RetainPolicy>,
     /// Test-only fault: the supervision loop blocks for good this many
     /// seconds after start, so systemd's watchdog pings stop.
     #[arg(long, hide = true, value_name = "SECONDS")]
@@ -154,6 +163,11 @@ pub(crate) fn listen(s: &Settings) -> anyhow::Result<serve_cmd::Listen> {
 /// How often an idle daemon probes its devices for `GET /api/v1/health`.
 const HEALTH_REFRESH: std::time::Duration = std::time::Duration::from_secs(10);
 
+fn parse_retain(text: &str) -> Result<lightstage_store::retention::RetainPolicy, String> {
+    text.parse()
+        .map_err(|e: lightstage_store::retention::PolicyError| e.to_string())
+}
+
 fn check_sim_fault(text: &str) -> Result<String, String> {
     crate::commands::args::parse_sim_fault(text).map(|_| text.to_owned())
 }
@@ -177,6 +191,7 @@ impl ServeArgs {
             node_data: self.node_data.clone(),
             sim_faults: self.sim_fault.clone(),
             tokens_file: self.tokens_file.clone(),
+            retain: self.retain,
             ..self.daemon.flags()
         }
     }
@@ -359,6 +374,7 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
             }
         }));
     }
+    start_retention(&settings, &service, offloader.as_deref())?;
     log::info(
         SOURCE,
         format!("takes under {}", service.takes_root().display()),
@@ -381,6 +397,46 @@ pub(crate) fn run(args: &ServeArgs) -> anyhow::Result<()> {
 
 /// The daemon's name on its log lines.
 const SOURCE: &str = "lightstage";
+
+/// Disk retention, when the settings ask for it: a pass now and every
+/// minute on its own thread, one after each offload, and one before a
+/// session is refused for space.
+fn start_retention(
+    settings: &Settings,
+    service: &DomeService,
+    offloader: Option<&lightstage_store::offload::Offloader>,
+) -> anyhow::Result<()> {
+    use lightstage_daemon::retention::{RETENTION_EVERY, Retention, Trigger};
+    let Some(policy) = &settings.retain else {
+        return Ok(());
+    };
+    // The settings refuse retain without offload.
+    let (Some(offloader), Some(target)) = (offloader, &settings.offload) else {
+        anyhow::bail!("retain ({}) needs offload", policy.source);
+    };
+    let check = lightstage_store::retention::BucketCheck::from_env(&target.value)
+        .with_context(|| format!("retain ({}): offload {}", policy.source, target.value))?;
+    let retention = Arc::new(Retention::new(policy.value, Arc::new(check)));
+    log::info(
+        SOURCE,
+        format!(
+            "retention {} ({}): a take's local copy is deleted once verified at {}",
+            policy.value, policy.source, target.value
+        ),
+    );
+    let waker = Arc::clone(&retention)
+        .start(service.clone(), RETENTION_EVERY)
+        .context("starting the retention thread")?;
+    offloader.set_on_finished(Arc::new(move |outcome| {
+        if outcome.ok {
+            waker.offloaded(&outcome.take_id);
+        }
+    }));
+    service.set_make_room(Arc::new(move |service, need_bytes| {
+        retention.pass(service, &Trigger::Session { need_bytes });
+    }));
+    Ok(())
+}
 
 /// How often `STATUS=` is refreshed when systemd set no watchdog.
 const STATUS_EVERY: std::time::Duration = std::time::Duration::from_secs(10);
