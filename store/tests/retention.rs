@@ -249,6 +249,13 @@ fn under_the_floor_only_verified_takes_go_oldest_first_and_the_rest_stay_whole()
         "{err}"
     );
     assert!(TakeReader::open(&b).unwrap().camera(1).is_ok());
+    // Pulled back into its directory, a tombstone is the take again.
+    let url = w.target.join("a");
+    lightstage_store::pull::pull_take_from(&w.bucket, &url, &a, 2).unwrap();
+    let back = TakeReader::open(&a).unwrap();
+    assert!(back.manifest.tombstone.is_none());
+    assert_eq!(back.steps().unwrap().len() as u64, FRAMES);
+    assert!(back.camera(1).is_ok());
 }
 
 fn local(dir: &Path) -> lightstage_store::retention::LocalTake {
