@@ -182,6 +182,23 @@ impl Retention {
     }
 }
 
+/// A 404 naming where the take is, when the take a preview would be read
+/// from is a tombstone (its frames are in the bucket, not here).
+pub fn refuse_offloaded_preview(
+    dir: &std::path::Path,
+    camera: u32,
+) -> Result<(), lightstage_api::service::ServiceError> {
+    match lightstage_take::TakeReader::open(dir) {
+        Err(e @ lightstage_take::TakeError::Offloaded { .. }) => {
+            Err(lightstage_api::service::ServiceError::NotFound {
+                what: "preview frame of camera",
+                id: format!("{camera} ({e})"),
+            })
+        }
+        _ => Ok(()),
+    }
+}
+
 fn reason_name(reason: RetentionReason) -> &'static str {
     match reason {
         RetentionReason::Age => "older than the policy's age",
@@ -225,5 +242,53 @@ fn log_event(event: &PassEvent) {
             SOURCE,
             format!("retention: deleting take {take_id} failed: {error}"),
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lightstage_schemas::{
+        DomeCalibration, PatternKind, PatternSpec, SessionConfig, SimDomeSpec, TakeLength,
+        TakeState, TakeTombstone,
+    };
+
+    #[test]
+    fn a_preview_of_a_buried_take_says_where_the_take_went() {
+        let root = tempfile::tempdir().unwrap();
+        let dome = DomeCalibration::simulated(&SimDomeSpec {
+            lights: 20,
+            cameras: 2,
+            ..SimDomeSpec::default()
+        });
+        let mut config = SessionConfig::new(
+            PatternSpec::new(PatternKind::Group, 5),
+            TakeLength::Frames(3),
+        );
+        config.photosensitivity_acknowledged = true;
+        let mut planned = lightstage_capture::plan_take(&dome, config, root.path()).unwrap();
+        planned.writer.set_state(TakeState::Complete, None).unwrap();
+        let dir = planned.writer.dir().to_owned();
+        drop(planned);
+        assert_eq!(refuse_offloaded_preview(&dir, 1), Ok(()));
+        lightstage_take::tombstone::bury(
+            &dir,
+            TakeTombstone {
+                location: "s3://b/p/t".into(),
+                deleted_unix_ns: 1,
+                reason: RetentionReason::Floor,
+                policy: "floor=1G".into(),
+                bytes_freed: 0,
+                objects_verified: 1,
+            },
+        )
+        .unwrap();
+        let err = refuse_offloaded_preview(&dir, 1).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.starts_with("no such preview frame of camera: 1 (take "),
+            "{text}"
+        );
+        assert!(text.contains("verified at s3://b/p/t"), "{text}");
     }
 }

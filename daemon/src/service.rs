@@ -418,18 +418,6 @@ fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<
     })
 }
 
-/// A 404 naming where the take is when retention deleted the local copy
-/// of the take a preview would be read from.
-fn refuse_offloaded_preview(dir: &Path, camera: u32) -> Result<(), ServiceError> {
-    match TakeReader::open(dir) {
-        Err(e @ lightstage_take::TakeError::Offloaded { .. }) => Err(ServiceError::NotFound {
-            what: "preview frame of camera",
-            id: format!("{camera} ({e})"),
-        }),
-        _ => Ok(()),
-    }
-}
-
 /// How long a preview waits for the camera's next frame (a running take
 /// copies one only when asked); then the newest copy there is.
 const PREVIEW_WAIT: Duration = Duration::from_millis(500);
@@ -780,7 +768,7 @@ impl CaptureService for DomeService {
         }
         let status = control.and_then(|c| c.status());
         if let Some(s) = &status {
-            refuse_offloaded_preview(Path::new(&s.take), camera)?;
+            crate::retention::refuse_offloaded_preview(Path::new(&s.take), camera)?;
         }
         status
             .and_then(|s| preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered)))
