@@ -61,6 +61,7 @@ pub fn bury(dir: &Path, mut record: TakeTombstone) -> Result<TakeTombstone, Take
     manifest.schema_version = manifest
         .schema_version
         .max(lightstage_schemas::SCHEMA_VERSION);
+    manifest.updated_unix_ns = crate::unix_now_ns();
     manifest.tombstone = Some(record.clone());
     let text = serde_json::to_vec_pretty(&manifest).map_err(|e| TakeError::Corrupt {
         path: manifest_path.clone(),
@@ -161,6 +162,7 @@ mod tests {
         let root = tempfile::tempdir().unwrap();
         let dir = take(root.path(), TakeState::Complete);
         let before = disk_bytes(&dir).unwrap();
+        let updated_before = read_manifest(&dir).unwrap().updated_unix_ns;
         let written = bury(&dir, record()).unwrap();
         assert!(written.bytes_freed > 0 && written.bytes_freed < before);
         let names: Vec<_> = std::fs::read_dir(&dir)
@@ -171,6 +173,7 @@ mod tests {
         let m = read_manifest(&dir).unwrap();
         assert_eq!(m.state, TakeState::Complete);
         assert_eq!(m.location(), Some("s3://b/p/t1"));
+        assert!(m.updated_unix_ns > updated_before, "the manifest changed");
         assert_eq!(m.schema_version, lightstage_schemas::SCHEMA_VERSION);
         assert_eq!(
             m.tombstone.as_ref().unwrap().bytes_freed,
