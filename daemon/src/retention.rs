@@ -183,16 +183,17 @@ impl Retention {
 }
 
 /// A 404 naming where the take is, when the take a preview would be read
-/// from is a tombstone (its frames are in the bucket, not here).
+/// from is a tombstone (its frames are in the bucket, not here); `Ok` for
+/// any other error of `TakeReader::open`, which the caller handles.
 pub fn refuse_offloaded_preview(
-    dir: &std::path::Path,
     camera: u32,
+    error: &lightstage_take::TakeError,
 ) -> Result<(), lightstage_api::service::ServiceError> {
-    match lightstage_take::TakeReader::open(dir) {
-        Err(e @ lightstage_take::TakeError::Offloaded { .. }) => {
+    match error {
+        lightstage_take::TakeError::Offloaded { .. } => {
             Err(lightstage_api::service::ServiceError::NotFound {
                 what: "preview frame of camera",
-                id: format!("{camera} ({e})"),
+                id: format!("{camera} ({error})"),
             })
         }
         _ => Ok(()),
@@ -270,7 +271,12 @@ mod tests {
         planned.writer.set_state(TakeState::Complete, None).unwrap();
         let dir = planned.writer.dir().to_owned();
         drop(planned);
-        assert_eq!(refuse_offloaded_preview(&dir, 1), Ok(()));
+        let opened = |dir: &std::path::Path| lightstage_take::TakeReader::open(dir).map(|_| ());
+        assert!(opened(&dir).is_ok());
+        let other = lightstage_take::TakeError::NotFound {
+            location: "x".into(),
+        };
+        assert_eq!(refuse_offloaded_preview(1, &other), Ok(()));
         lightstage_take::tombstone::bury(
             &dir,
             TakeTombstone {
@@ -283,7 +289,7 @@ mod tests {
             },
         )
         .unwrap();
-        let err = refuse_offloaded_preview(&dir, 1).unwrap_err();
+        let err = refuse_offloaded_preview(1, &opened(&dir).unwrap_err()).unwrap_err();
         let text = err.to_string();
         assert!(
             text.starts_with("no such preview frame of camera: 1 (take "),

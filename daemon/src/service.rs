@@ -392,8 +392,19 @@ const PREVIEW_LOOKBACK_FRAMES: u64 = 1_000;
 /// The newest good frame of `camera` in the take at `dir`, looking back
 /// from `triggered` (a take still ending has journaled fewer frames on
 /// disk than it has written) or the manifest's journaled count.
-fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<PreviewFrame> {
-    let take = TakeReader::open(dir).ok()?;
+/// A take whose local copy retention deleted is a 404 naming where it is.
+fn preview_from_take(
+    dir: &Path,
+    camera: u32,
+    triggered: Option<u64>,
+) -> Result<Option<PreviewFrame>, ServiceError> {
+    match TakeReader::open(dir) {
+        Ok(take) => Ok(newest_frame(&take, camera, triggered)),
+        Err(e) => crate::retention::refuse_offloaded_preview(camera, &e).map(|()| None),
+    }
+}
+
+fn newest_frame(take: &TakeReader, camera: u32, triggered: Option<u64>) -> Option<PreviewFrame> {
     let cam = take.manifest.calibration.camera(camera)?.clone();
     let file = take.camera(camera).ok()?;
     let end = take.manifest.frames_journaled.max(triggered.unwrap_or(0));
@@ -766,16 +777,14 @@ impl CaptureService for DomeService {
                 pixels: latest.pixels.clone(),
             });
         }
-        let status = control.and_then(|c| c.status());
-        if let Some(s) = &status {
-            crate::retention::refuse_offloaded_preview(Path::new(&s.take), camera)?;
-        }
-        status
-            .and_then(|s| preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered)))
-            .ok_or_else(|| ServiceError::NotFound {
-                what: "preview frame (no take has captured one yet) of camera",
-                id: camera.to_string(),
-            })
+        let found = match control.and_then(|c| c.status()) {
+            Some(s) => preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered))?,
+            None => None,
+        };
+        found.ok_or_else(|| ServiceError::NotFound {
+            what: "preview frame (no take has captured one yet) of camera",
+            id: camera.to_string(),
+        })
     }
 
     fn layout(&self) -> DomeLayout {
