@@ -106,6 +106,8 @@ struct Inner {
     events: broadcast::Sender<ProgressEvent>,
     run_options: RunOptions,
     after_take: Mutex<Option<AfterTake>>,
+    /// Frees disk space before a session is refused for it (retention).
+    make_room: Mutex<Option<MakeRoom>>,
     /// The simulated dome's latched log: what the controllers latched, for
     /// the dome view (`None` on hardware, which does not report it).
     latched: Option<Arc<LatchedLog>>,
@@ -122,6 +124,10 @@ struct Inner {
 /// Called on a take's control thread once its final state is on disk, with
 /// the take's directory (e.g. to queue its offload).
 pub type AfterTake = Arc<dyn Fn(&Path, &TakeStatus) + Send + Sync>;
+
+/// Called when a session does not fit on the disk, with the bytes it needs
+/// free, before it is refused (`507`); the session is planned again after.
+pub type MakeRoom = Arc<dyn Fn(&DomeService, u64) + Send + Sync>;
 
 /// The daemon's sessions over one rig.
 #[derive(Clone)]
@@ -190,6 +196,7 @@ impl DomeService {
                     events,
                     run_options,
                     after_take: Mutex::new(None),
+                    make_room: Mutex::new(None),
                     latched,
                 }),
             },
@@ -241,6 +248,27 @@ impl DomeService {
     /// Calls `hook` after every take this service runs from now on.
     pub fn set_after_take(&self, hook: AfterTake) {
         *lock(&self.inner.after_take) = Some(hook);
+    }
+
+    /// Calls `hook` before a session is refused for disk space.
+    pub fn set_make_room(&self, hook: MakeRoom) {
+        *lock(&self.inner.make_room) = Some(hook);
+    }
+
+    /// The takes the service holds: the running one and the planned ones.
+    pub fn takes_in_use(&self) -> std::collections::BTreeSet<String> {
+        let mut ids: std::collections::BTreeSet<String> =
+            lock(&self.inner.planned).keys().cloned().collect();
+        ids.extend(lock(&self.inner.active).as_ref().map(|a| a.take_id.clone()));
+        ids
+    }
+
+    /// Records that `take_id`'s local copy is gone and where it is now, for
+    /// the status the service keeps of the takes it ran.
+    pub fn set_take_location(&self, take_id: &str, location: &str) {
+        if let Some(s) = lock(&self.inner.finished).get_mut(take_id) {
+            s.location = Some(location.to_owned());
+        }
     }
 
     pub fn takes_root(&self) -> &Path {
@@ -329,11 +357,29 @@ impl DomeService {
             });
         }
         let dir = self.inner.takes_root.join(take_id);
-        let reader = TakeReader::open(&dir).map_err(|_| ServiceError::NotFound {
-            what: "take",
-            id: take_id.into(),
-        })?;
-        Ok(status_of_manifest(&reader.manifest, &dir))
+        // A tombstone is listed too, with its location.
+        let manifest =
+            lightstage_take::read_manifest(&dir).map_err(|_| ServiceError::NotFound {
+                what: "take",
+                id: take_id.into(),
+            })?;
+        Ok(status_of_manifest(&manifest, &dir))
+    }
+
+    /// [`plan_take`] once more after the make-room hook ran for what
+    /// `config` needs; the refusal as it was without a hook.
+    fn plan_after_making_room(
+        &self,
+        config: SessionConfig,
+        refusal: String,
+    ) -> Result<PlannedTake, ServiceError> {
+        let Some(hook) = lock(&self.inner.make_room).clone() else {
+            return Err(ServiceError::InsufficientStorage(refusal));
+        };
+        let need = lightstage_capture::disk_needed_bytes(&self.inner.calibration, &config)
+            .map_err(service_error)?;
+        hook(self, need);
+        plan_take(&self.inner.calibration, config, &self.inner.takes_root).map_err(service_error)
     }
 }
 
@@ -347,8 +393,19 @@ const PREVIEW_LOOKBACK_FRAMES: u64 = 1_000;
 /// The newest good frame of `camera` in the take at `dir`, looking back
 /// from `triggered` (a take still ending has journaled fewer frames on
 /// disk than it has written) or the manifest's journaled count.
-fn preview_from_take(dir: &Path, camera: u32, triggered: Option<u64>) -> Option<PreviewFrame> {
-    let take = TakeReader::open(dir).ok()?;
+/// A take whose local copy retention deleted is a 404 naming where it is.
+fn preview_from_take(
+    dir: &Path,
+    camera: u32,
+    triggered: Option<u64>,
+) -> Result<Option<PreviewFrame>, ServiceError> {
+    match TakeReader::open(dir) {
+        Ok(take) => Ok(newest_frame(&take, camera, triggered)),
+        Err(e) => crate::retention::refuse_offloaded_preview(camera, &e).map(|()| None),
+    }
+}
+
+fn newest_frame(take: &TakeReader, camera: u32, triggered: Option<u64>) -> Option<PreviewFrame> {
     let cam = take.manifest.calibration.camera(camera)?.clone();
     let file = take.camera(camera).ok()?;
     let end = take.manifest.frames_journaled.max(triggered.unwrap_or(0));
@@ -416,6 +473,7 @@ fn status_of_manifest(m: &lightstage_schemas::TakeManifest, dir: &Path) -> TakeS
         ingest_cpu_ns: o.ingest_cpu_ns,
         nodes: Vec::new(),
         write_bytes_per_s: 0.0,
+        location: m.location().map(str::to_owned),
     }
 }
 
@@ -454,8 +512,15 @@ impl CaptureService for DomeService {
         // running take holds is busy, and the rest is checked.
         let warnings = self.check_devices(config.cameras.as_deref(), config.lights.as_deref())?;
         self.room_to_plan()?;
-        let mut planned = plan_take(&self.inner.calibration, config, &self.inner.takes_root)
-            .map_err(service_error)?;
+        let first = plan_take(
+            &self.inner.calibration,
+            config.clone(),
+            &self.inner.takes_root,
+        );
+        let mut planned = match first {
+            Err(CaptureError::Disk(refusal)) => self.plan_after_making_room(config, refusal)?,
+            other => other.map_err(service_error)?,
+        };
         // Checked again: another request may have planned meanwhile.
         if let Err(e) = self.room_to_plan() {
             let _ = planned
@@ -718,13 +783,14 @@ impl CaptureService for DomeService {
                 pixels: latest.pixels.clone(),
             });
         }
-        let status = control.and_then(|c| c.status());
-        status
-            .and_then(|s| preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered)))
-            .ok_or_else(|| ServiceError::NotFound {
-                what: "preview frame (no take has captured one yet) of camera",
-                id: camera.to_string(),
-            })
+        let found = match control.and_then(|c| c.status()) {
+            Some(s) => preview_from_take(Path::new(&s.take), camera, Some(s.frames_triggered))?,
+            None => None,
+        };
+        found.ok_or_else(|| ServiceError::NotFound {
+            what: "preview frame (no take has captured one yet) of camera",
+            id: camera.to_string(),
+        })
     }
 
     fn layout(&self) -> DomeLayout {
