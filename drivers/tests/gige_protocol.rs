@@ -360,6 +360,20 @@ fn command_strategy() -> impl Strategy<Value = Command> {
                 extended_ids: true,
             })
         }),
+        (
+            any::<u32>(),
+            any::<u32>(),
+            any::<u32>(),
+            prop::option::of(any::<u64>())
+        )
+            .prop_map(|(device_key, group_key, group_mask, action_time_ns)| {
+                Command::Action(gvcp::ActionCommand {
+                    device_key,
+                    group_key,
+                    group_mask,
+                    action_time_ns,
+                })
+            }),
     ]
 }
 

@@ -434,8 +434,10 @@ fn initial_memory(config: &SimGigeConfig) -> Vec<u8> {
     s.w32(0x0600, 1); // network interfaces
     s.w32(0x0900, 0); // message channels
     s.w32(0x0904, 1); // stream channels
-    // Capabilities: user name, serial, heartbeat disable, pending ack,
-    // packet resend, write memory (Aravis numbering: bit 0 = LSB).
+    // Capabilities: serial, pending ack, packet resend, write memory
+    // (Aravis numbering: bit 0 = LSB). No action (0x40), scheduled action
+    // (0x0002_0000) or IEEE 1588 (0x0008_0000), as Aravis's fake camera:
+    // the action trigger kind refuses it.
     s.w32(
         reg::GVCP_CAPABILITY,
         (1 << 1) | (1 << 2) | (1 << 5) | (1 << 30),
@@ -896,6 +898,9 @@ fn handle(shared: &Shared, from: SocketAddr, command: &Command) -> (u16, AckPayl
             )
         }
         Command::PacketResend(_) => (status::SUCCESS, AckPayload::WriteReg { index: 0 }),
+        // Its capability register says it has no actions (as Aravis's fake
+        // camera): refuse rather than pretend to have fired.
+        Command::Action(_) => (status::NOT_IMPLEMENTED, AckPayload::Action),
     }
 }
 

@@ -460,3 +460,75 @@ fn a_payload_above_the_stream_limit_is_refused_before_any_buffer_exists() {
     }
     assert!(err.to_string().contains("PayloadSize"), "{err}");
 }
+
+/// The simulated camera, like Aravis's fake camera, advertises no
+/// scheduled actions: the action trigger kind refuses it, naming it and
+/// the register; an ACTION_CMD sent to it anyway is answered NOT_IMPLEMENTED.
+#[test]
+fn a_camera_without_scheduled_actions_is_refused_by_name() {
+    use lightstage_drivers::gige::gvcp::{ActionCommand, ActionError};
+    use lightstage_drivers::gige::{ActionKeys, ActionSender};
+    let address = Ipv4Addr::new(127, 0, 1, 30);
+    let _sim = sim(
+        30,
+        SimGigeConfig {
+            serial: "SIMACT30".into(),
+            ..SimGigeConfig::default()
+        },
+    );
+    let camera = open(address);
+    let capability = camera.gvcp_capability().unwrap();
+    assert_eq!(capability & reg::capability::SCHEDULED_ACTION, 0);
+    let err = camera.require_scheduled_actions().unwrap_err();
+    let GigeError::MissingCapability {
+        camera: named,
+        capability: read,
+        ..
+    } = &err
+    else {
+        panic!("{err:?}");
+    };
+    assert_eq!(*read, capability);
+    assert!(
+        named.contains("SIMACT30") && named.contains("127.0.1.30"),
+        "{named}"
+    );
+    let text = err.to_string();
+    assert!(text.contains(&format!("0x{capability:08x}")), "{text}");
+    // Configuring it for actions is refused before any feature is written.
+    let keys = ActionKeys {
+        device_key: 1,
+        group_key: 1,
+        group_mask: 1,
+        signal: 1,
+    };
+    assert!(matches!(
+        camera.configure_actions(&keys),
+        Err(GigeError::MissingCapability { .. })
+    ));
+    assert!(matches!(
+        camera.enable_ptp(),
+        Err(GigeError::MissingCapability { bit, .. }) if bit == reg::capability::IEEE1588
+    ));
+    let mut sender = ActionSender::new(transport(address));
+    let acks = sender
+        .send(
+            &ActionCommand {
+                device_key: 1,
+                group_key: 1,
+                group_mask: 1,
+                action_time_ns: Some(1_000_000),
+            },
+            Some(1),
+            1000,
+        )
+        .unwrap();
+    assert_eq!(acks.acknowledged, 0);
+    assert_eq!(
+        acks.refused,
+        vec![ActionError::Refused {
+            status: lightstage_drivers::gige::gvcp::status::NOT_IMPLEMENTED
+        }]
+    );
+    assert_eq!(camera.timestamp_tick_frequency_hz().unwrap(), 1_000_000_000);
+}

@@ -34,6 +34,17 @@ impl UdpTransport {
         })
     }
 
+    /// As [`UdpTransport::bind`], allowed to send to a broadcast `peer`
+    /// (SO_BROADCAST): one ACTION_CMD for every camera of a subnet.
+    pub fn bind_broadcast(
+        local: Ipv4Addr,
+        peer: SocketAddr,
+    ) -> Result<UdpTransport, TransportError> {
+        let t = UdpTransport::bind(local, peer)?;
+        t.socket.set_broadcast(true).map_err(io)?;
+        Ok(t)
+    }
+
     /// Asks for a `bytes` kernel receive buffer (capped by the system's
     /// rmem_max): a frame arrives as a burst faster than a thread is woken.
     pub fn set_recv_buffer(&self, bytes: usize) -> Result<(), TransportError> {

@@ -68,6 +68,19 @@ pub enum GigeError {
     BadPacketSize { requested: u32, min: u32, max: u32 },
     #[error("PayloadSize {bytes} bytes exceeds the limit {max} (StreamOptions::max_payload_bytes)")]
     PayloadTooLarge { bytes: u64, max: u64 },
+    #[error(
+        "camera {camera} lacks {what} (GVCP capability register 0x0934 reads 0x{capability:08x}, bit 0x{bit:08x} clear)"
+    )]
+    MissingCapability {
+        camera: String,
+        what: &'static str,
+        bit: u32,
+        capability: u32,
+    },
+    #[error("camera {camera} reports a timestamp tick frequency of 0 (0x093C/0x0940)")]
+    NoTickFrequency { camera: String },
+    #[error(transparent)]
+    Action(#[from] gvcp::ActionError),
 }
 
 /// Control-channel timing.
@@ -115,6 +128,7 @@ fn name(c: &Command) -> &'static str {
         Command::ReadMem { .. } => "READMEM",
         Command::WriteMem { .. } => "WRITEMEM",
         Command::PacketResend(_) => "PACKETRESEND",
+        Command::Action(_) => "ACTION",
     }
 }
 
@@ -420,6 +434,28 @@ impl<T: DatagramTransport> GigeCamera<T> {
         lock(&self.client).stats()
     }
 
+    /// How errors name this camera: its serial and address (what a
+    /// dome's calibration and `devices list` show).
+    pub fn name(&self) -> String {
+        let [a, b, c, d] = self.info.current_ip;
+        format!("serial {:?} at {a}.{b}.{c}.{d}", self.info.serial)
+    }
+
+    /// One bootstrap register, bypassing GenApi (and its cache).
+    pub fn read_reg(&self, address: u32) -> Result<u32, GigeError> {
+        lock(&self.client).read_reg(address)
+    }
+
+    pub fn write_reg(&self, address: u32, value: u32) -> Result<(), GigeError> {
+        lock(&self.client).write_reg(address, value)
+    }
+
+    /// Executes a Command feature by GenICam name.
+    pub fn execute_command(&self, name: &str) -> Result<(), GigeError> {
+        let mut c = lock(&self.client);
+        Ok(self.genapi.execute(&mut Port(&mut c), name)?)
+    }
+
     /// Gives control back (CCP = 0), so another host may take it.
     pub fn close(self) -> Result<(), GigeError> {
         self.release()
@@ -536,6 +572,9 @@ impl<T: DatagramTransport> GigeCamera<T> {
             c.write_reg(reg::SC0_PORT, u32::from(host_port))?;
             scps
         };
+        // Read once here, not per frame; a camera without the registers
+        // still streams, its frames just have no time in ns.
+        let tick_frequency_hz = self.timestamp_tick_frequency_hz().ok().filter(|&hz| hz > 0);
         let data_len = (packet_size as usize)
             .saturating_sub(gvsp::PACKET_OVERHEAD)
             .max(4);
@@ -553,6 +592,7 @@ impl<T: DatagramTransport> GigeCamera<T> {
             control: Arc::clone(&self.client),
             assembler,
             timeouts: 0,
+            tick_frequency_hz,
         })
     }
 }
@@ -701,11 +741,24 @@ pub struct GigeStream<S, T> {
     control: Arc<Mutex<GvcpClient<T>>>,
     assembler: Assembler,
     timeouts: u64,
+    tick_frequency_hz: Option<u64>,
 }
 
 impl<S: DatagramTransport, T: DatagramTransport> GigeStream<S, T> {
     pub fn counters(&self) -> GvspCounters {
         self.assembler.counters()
+    }
+
+    /// The camera's timestamp tick frequency, read when the stream opened.
+    pub fn tick_frequency_hz(&self) -> Option<u64> {
+        self.tick_frequency_hz
+    }
+
+    /// A frame's GVSP leader timestamp in ns: PTP time on a camera whose
+    /// PTP port is on (its ticks are then ns). `None` when the camera
+    /// reported no tick frequency.
+    pub fn leader_time_ns(&self, frame: &Frame) -> Option<u64> {
+        super::action::ticks_to_ns(frame.device_timestamp, self.tick_frequency_hz?)
     }
 
     fn send_resends(&mut self) -> Result<(), GigeError> {

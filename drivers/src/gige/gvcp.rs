@@ -25,6 +25,13 @@ pub const FLAG_EXTENDED_IDS: u8 = 0x10;
 pub const MAX_MEMORY_CHUNK: usize = 512;
 /// Bytes of bootstrap registers a discovery ack carries.
 pub const DISCOVERY_DATA_LEN: usize = 0xF8;
+/// ACTION_CMD flag: the command carries a 64-bit `action_time` and the
+/// device fires at that time of its PTP clock instead of on arrival.
+pub const FLAG_SCHEDULED_ACTION: u8 = 0x80;
+/// Bytes of an ACTION_CMD payload: device key, group key, group mask.
+pub const ACTION_LEN: usize = 12;
+/// Bytes of a scheduled ACTION_CMD payload: the above and `action_time`.
+pub const SCHEDULED_ACTION_LEN: usize = 20;
 
 pub mod code {
     pub const DISCOVERY_CMD: u16 = 0x0002;
@@ -41,6 +48,8 @@ pub mod code {
     pub const WRITEMEM_CMD: u16 = 0x0086;
     pub const WRITEMEM_ACK: u16 = 0x0087;
     pub const PENDING_ACK: u16 = 0x0089;
+    pub const ACTION_CMD: u16 = 0x0100;
+    pub const ACTION_ACK: u16 = 0x0101;
 }
 
 /// GVCP status codes (the ack header's first field).
@@ -53,6 +62,12 @@ pub mod status {
     pub const BAD_ALIGNMENT: u16 = 0x8005;
     pub const ACCESS_DENIED: u16 = 0x8006;
     pub const BUSY: u16 = 0x8007;
+    /// A scheduled action reached a device with no reference (PTP) time.
+    pub const NO_REF_TIME: u16 = 0x8013;
+    /// The device's scheduled-action queue is full.
+    pub const OVERFLOW: u16 = 0x8015;
+    /// A scheduled action's time had already passed on arrival.
+    pub const ACTION_LATE: u16 = 0x8016;
     pub const ERROR: u16 = 0x8FFF;
 }
 
@@ -94,6 +109,19 @@ pub enum Command {
         data: Vec<u8>,
     },
     PacketResend(PacketResend),
+    Action(ActionCommand),
+}
+
+/// ACTION_CMD: every device whose action device key equals `device_key`,
+/// and one of whose action groups has `group_key` and a mask sharing a bit
+/// with `group_mask`, fires that action signal; at PTP time
+/// `action_time_ns` when it is given (a scheduled action), else on arrival.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActionCommand {
+    pub device_key: u32,
+    pub group_key: u32,
+    pub group_mask: u32,
+    pub action_time_ns: Option<u64>,
 }
 
 /// FORCEIP: the device with this MAC takes this address.
@@ -156,6 +184,8 @@ pub enum AckPayload {
     Pending {
         timeout_ms: u16,
     },
+    /// ACTION_ACK (no payload; the status says how the action went).
+    Action,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -246,8 +276,46 @@ pub fn encode_command(
                 out.extend_from_slice(&(r.last_packet & 0x00FF_FFFF).to_be_bytes());
             }
         }
+        Command::Action(a) => encode_action(a, ack, request_id, out),
     }
     Ok(())
+}
+
+fn encode_action(a: &ActionCommand, ack: u8, request_id: u16, out: &mut Vec<u8>) {
+    let (flags, len) = match a.action_time_ns {
+        Some(_) => (ack | FLAG_SCHEDULED_ACTION, SCHEDULED_ACTION_LEN),
+        None => (ack, ACTION_LEN),
+    };
+    put_header(out, flags, code::ACTION_CMD, len, request_id);
+    out.extend_from_slice(&a.device_key.to_be_bytes());
+    out.extend_from_slice(&a.group_key.to_be_bytes());
+    out.extend_from_slice(&a.group_mask.to_be_bytes());
+    if let Some(t) = a.action_time_ns {
+        out.extend_from_slice(&t.to_be_bytes());
+    }
+}
+
+fn decode_action(flags: u8, p: &[u8]) -> Result<ActionCommand, GvcpError> {
+    // The flag, not the length, says whether the time is there: a 20-byte
+    // payload without it is malformed rather than a time to guess at.
+    let scheduled = flags & FLAG_SCHEDULED_ACTION != 0;
+    let want = if scheduled {
+        SCHEDULED_ACTION_LEN
+    } else {
+        ACTION_LEN
+    };
+    if p.len() != want {
+        return Err(GvcpError::BadPayload {
+            what: "ACTION",
+            len: p.len(),
+        });
+    }
+    Ok(ActionCommand {
+        device_key: be32(p, 0),
+        group_key: be32(p, 4),
+        group_mask: be32(p, 8),
+        action_time_ns: scheduled.then(|| be64(p, 12)),
+    })
 }
 
 fn check_len(len: usize) -> Result<(), GvcpError> {
@@ -377,6 +445,7 @@ pub fn decode_command(bytes: &[u8]) -> Result<CommandPacket, GvcpError> {
                 })
             }
         }
+        code::ACTION_CMD => Command::Action(decode_action(flags, p)?),
         code => return Err(GvcpError::UnknownCode { code }),
     };
     Ok(CommandPacket {
@@ -397,6 +466,7 @@ pub fn encode_ack(ack: &AckPacket, out: &mut Vec<u8>) {
         AckPayload::ReadMem { data, .. } => (code::READMEM_ACK, 4 + data.len()),
         AckPayload::WriteMem { .. } => (code::WRITEMEM_ACK, 4),
         AckPayload::Pending { .. } => (code::PENDING_ACK, 4),
+        AckPayload::Action => (code::ACTION_ACK, 0),
     };
     out.extend_from_slice(&ack.status.to_be_bytes());
     out.extend_from_slice(&answer.to_be_bytes());
@@ -404,7 +474,7 @@ pub fn encode_ack(ack: &AckPacket, out: &mut Vec<u8>) {
     out.extend_from_slice(&ack.ack_id.to_be_bytes());
     match &ack.payload {
         AckPayload::Discovery(d) => out.extend_from_slice(d),
-        AckPayload::ForceIp => {}
+        AckPayload::ForceIp | AckPayload::Action => {}
         AckPayload::ReadReg { values } => {
             for v in values {
                 out.extend_from_slice(&v.to_be_bytes());
@@ -481,6 +551,12 @@ pub fn decode_ack(bytes: &[u8]) -> Result<AckPacket, GvcpError> {
                 timeout_ms: be16(p, 2),
             }
         }
+        code::ACTION_ACK => {
+            if !p.is_empty() {
+                return Err(bad("ACTION ack"));
+            }
+            AckPayload::Action
+        }
         code => return Err(GvcpError::UnknownCode { code }),
     };
     Ok(AckPacket {
@@ -488,6 +564,42 @@ pub fn decode_ack(bytes: &[u8]) -> Result<AckPacket, GvcpError> {
         ack_id,
         payload,
     })
+}
+
+/// How a device answered an ACTION_CMD, when it did not succeed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
+pub enum ActionError {
+    #[error("the device has no PTP reference time for a scheduled action (NO_REF_TIME 0x8013)")]
+    NoRefTime,
+    #[error("the device's scheduled-action queue is full (OVERFLOW 0x8015)")]
+    Overflow,
+    #[error("the action time had passed when the device got the command (ACTION_LATE 0x8016)")]
+    Late,
+    #[error("the device refused the action with status 0x{status:04x}")]
+    Refused { status: u16 },
+}
+
+impl ActionError {
+    /// The error an ACTION_ACK's `status` means; `None` for success.
+    pub fn from_status(status: u16) -> Option<ActionError> {
+        match status {
+            status::SUCCESS => None,
+            status::NO_REF_TIME => Some(ActionError::NoRefTime),
+            status::OVERFLOW => Some(ActionError::Overflow),
+            status::ACTION_LATE => Some(ActionError::Late),
+            status => Some(ActionError::Refused { status }),
+        }
+    }
+
+    /// The status code this error stands for.
+    pub fn status(self) -> u16 {
+        match self {
+            ActionError::NoRefTime => status::NO_REF_TIME,
+            ActionError::Overflow => status::OVERFLOW,
+            ActionError::Late => status::ACTION_LATE,
+            ActionError::Refused { status } => status,
+        }
+    }
 }
 
 /// The identity fields of a discovery ack.

@@ -16,11 +16,45 @@ pub const USER_DEFINED_NAME: u32 = 0x00E8;
 pub const FIRST_URL: u32 = 0x0200;
 pub const URL_LEN: usize = 512;
 pub const SECOND_URL: u32 = 0x0400;
+/// Number of action signals the device has.
+pub const NUMBER_OF_ACTION_SIGNALS: u32 = 0x0908;
+/// Action device key (write-only on most devices).
+pub const ACTION_DEVICE_KEY: u32 = 0x090C;
 pub const GVCP_CAPABILITY: u32 = 0x0934;
+/// GVCP capability bits, numbered from the LSB as Aravis numbers them
+/// (the spec counts from the MSB: ACTION is its bit 25).
+pub mod capability {
+    pub const ACTION: u32 = 0x0000_0040;
+    pub const SCHEDULED_ACTION: u32 = 0x0002_0000;
+    pub const IEEE1588: u32 = 0x0008_0000;
+}
 /// Heartbeat timeout, in ms.
 pub const HEARTBEAT_TIMEOUT: u32 = 0x0938;
 pub const TIMESTAMP_TICK_FREQUENCY_HIGH: u32 = 0x093C;
 pub const TIMESTAMP_TICK_FREQUENCY_LOW: u32 = 0x0940;
+/// Timestamp control: writing [`TIMESTAMP_CONTROL_LATCH`] copies the
+/// device clock into the latched-value registers.
+pub const TIMESTAMP_CONTROL: u32 = 0x0944;
+pub const TIMESTAMP_CONTROL_RESET: u32 = 1 << 0;
+pub const TIMESTAMP_CONTROL_LATCH: u32 = 1 << 1;
+pub const TIMESTAMP_VALUE_HIGH: u32 = 0x0948;
+pub const TIMESTAMP_VALUE_LOW: u32 = 0x094C;
+/// GVCP configuration; [`GVCP_CONFIGURATION_IEEE1588`] enables PTP.
+pub const GVCP_CONFIGURATION: u32 = 0x0954;
+pub const GVCP_CONFIGURATION_IEEE1588: u32 = 0x0008_0000;
+/// IEEE 1588 status: the port state in the low 4 bits.
+pub const IEEE1588_STATUS: u32 = 0x096C;
+pub const IEEE1588_STATUS_STATE_MASK: u32 = 0xF;
+/// Depth of the scheduled-action queue.
+pub const SCHEDULED_ACTION_QUEUE_SIZE: u32 = 0x0970;
+/// Action group key of action signal `i` (0-based).
+pub const fn action_group_key(i: u32) -> u32 {
+    0x9800 + 0x10 * i
+}
+/// Action group mask of action signal `i` (0-based).
+pub const fn action_group_mask(i: u32) -> u32 {
+    0x9804 + 0x10 * i
+}
 /// Control channel privilege (CCP).
 pub const CONTROL_CHANNEL_PRIVILEGE: u32 = 0x0A00;
 pub const CCP_EXCLUSIVE: u32 = 1 << 0;
