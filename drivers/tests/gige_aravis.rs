@@ -327,3 +327,34 @@ fn strings_and_the_trigger_selector_through_genapi_on_the_aravis_fake_camera() {
     assert_eq!(register(&mut camera, FRAME_START_MODE), 0);
     camera.close().unwrap();
 }
+
+/// Aravis's fake camera answers neither actions nor PTP (Aravis issue 184):
+/// its capability register lacks scheduled actions, so the action trigger
+/// kind refuses it, naming it and quoting the register.
+#[test]
+fn the_aravis_fake_camera_is_refused_for_scheduled_actions_by_name() {
+    let Some(_guard) =
+        fake_camera("the_aravis_fake_camera_is_refused_for_scheduled_actions_by_name")
+    else {
+        return;
+    };
+    let camera = open();
+    let capability = camera.gvcp_capability().unwrap();
+    let err = camera.require_scheduled_actions().unwrap_err();
+    match &err {
+        GigeError::MissingCapability {
+            camera: named,
+            capability: read,
+            ..
+        } => {
+            assert_eq!(*read, capability);
+            assert!(named.contains(&camera.info().serial), "{named}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(
+        err.to_string().contains(&format!("0x{capability:08x}")),
+        "{err}"
+    );
+    camera.close().unwrap();
+}
