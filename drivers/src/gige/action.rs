@@ -181,20 +181,20 @@ impl<T: DatagramTransport> GigeCamera<T> {
     }
 
     /// Latches the device clock and reads it, in ns (PTP time on a camera
-    /// whose PTP port is on).
+    /// whose PTP port is on). The latch goes through GenApi when the XML
+    /// has it (`TimestampLatch`, legacy `GevTimestampControlLatch`), else
+    /// bootstrap 0x0944; the value is always read from 0x0948/0x094C, the
+    /// bootstrap registers GenApi's `TimestampLatchValue` stands for on a
+    /// GigE camera, because GenApi values pass through f64 here, which
+    /// rounds a present-day PTP time (about 1.7e18 ns) to 256 ns.
     pub fn latch_timestamp_ns(&self) -> Result<u64, GigeError> {
-        let latch = first_present(self, &["TimestampLatch", "GevTimestampControlLatch"]);
-        let value = first_present(self, &["TimestampLatchValue", "GevTimestampValue"]);
-        let ticks = if let (Some(latch), Some(value)) = (latch, value) {
-            self.execute_command(latch)?;
-            self.read_number(value)?.max(0.0) as u64
-        } else {
-            self.write_reg(reg::TIMESTAMP_CONTROL, reg::TIMESTAMP_CONTROL_LATCH)?;
-            let high = self.read_reg(reg::TIMESTAMP_VALUE_HIGH)?;
-            let low = self.read_reg(reg::TIMESTAMP_VALUE_LOW)?;
-            (u64::from(high) << 32) | u64::from(low)
-        };
-        self.ticks_to_ns(ticks)
+        match first_present(self, &["TimestampLatch", "GevTimestampControlLatch"]) {
+            Some(latch) => self.execute_command(latch)?,
+            None => self.write_reg(reg::TIMESTAMP_CONTROL, reg::TIMESTAMP_CONTROL_LATCH)?,
+        }
+        let high = self.read_reg(reg::TIMESTAMP_VALUE_HIGH)?;
+        let low = self.read_reg(reg::TIMESTAMP_VALUE_LOW)?;
+        self.ticks_to_ns((u64::from(high) << 32) | u64::from(low))
     }
 
     /// A GVSP leader timestamp (`Frame::device_timestamp`) in ns.
