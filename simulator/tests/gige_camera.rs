@@ -170,6 +170,8 @@ fn external_trigger_frames_carry_the_edge_index_and_time() {
         assert!(frame.status.is_complete());
         assert_eq!(decode_test_image_index(frame.image()), Some(index));
         assert_eq!(frame.device_timestamp, 1_000_000 * index);
+        // Its ticks are ns (1 GHz in 0x093C/0x0940), as a PTP camera's.
+        assert_eq!(stream.leader_time_ns(&frame), Some(1_000_000 * index));
         assert_eq!(
             frame.image(),
             test_image(index, 64, 32, PixelFormat::BAYER_RG8)
@@ -510,7 +512,11 @@ fn a_camera_without_scheduled_actions_is_refused_by_name() {
         camera.enable_ptp(),
         Err(GigeError::MissingCapability { bit, .. }) if bit == reg::capability::IEEE1588
     ));
-    let mut sender = ActionSender::new(transport(address));
+    // The broadcast-capable socket a dome uses, aimed at one camera here.
+    let socket =
+        UdpTransport::bind_broadcast(Ipv4Addr::LOCALHOST, SocketAddr::from((address, GVCP_PORT)))
+            .unwrap();
+    let mut sender = ActionSender::new(socket);
     let acks = sender
         .send(
             &ActionCommand {
