@@ -256,7 +256,7 @@ fn a_camera_without_scheduled_actions_or_ptp_is_refused_before_any_write() {
     assert_eq!(
         err,
         GigeError::MissingCapability {
-            camera: "serial \"PTPCAM7\" at 192.0.2.7".into(),
+            camera: "gige://192.0.2.7 (serial \"PTPCAM7\")".into(),
             what: "scheduled action commands",
             bit: capability::SCHEDULED_ACTION,
             capability: capability::ACTION,
@@ -264,7 +264,7 @@ fn a_camera_without_scheduled_actions_or_ptp_is_refused_before_any_write() {
     );
     assert!(
         err.to_string()
-            .contains("PTPCAM7\" at 192.0.2.7 lacks scheduled action commands"),
+            .contains("gige://192.0.2.7 (serial \"PTPCAM7\") lacks scheduled action commands"),
         "{err}"
     );
     assert!(matches!(

@@ -102,7 +102,7 @@ impl<T: DatagramTransport> GigeCamera<T> {
     }
 
     /// Refuses a camera that cannot be triggered by scheduled actions
-    /// (Aravis's fake camera and our simulator advertise neither bit):
+    /// (Aravis's fake camera and our simulator lack the bit):
     /// the error names it and the register's value.
     pub fn require_scheduled_actions(&self) -> Result<u32, GigeError> {
         self.require_capability(capability::ACTION, "action commands")?;

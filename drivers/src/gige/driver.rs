@@ -79,8 +79,6 @@ pub enum GigeError {
     },
     #[error("camera {camera} reports a timestamp tick frequency of 0 (0x093C/0x0940)")]
     NoTickFrequency { camera: String },
-    #[error(transparent)]
-    Action(#[from] gvcp::ActionError),
 }
 
 /// Control-channel timing.
@@ -434,11 +432,11 @@ impl<T: DatagramTransport> GigeCamera<T> {
         lock(&self.client).stats()
     }
 
-    /// How errors name this camera: its serial and address (what a
-    /// dome's calibration and `devices list` show).
+    /// How errors name this camera: its URI, as a dome's calibration and
+    /// `devices list` write it, and its serial.
     pub fn name(&self) -> String {
         let [a, b, c, d] = self.info.current_ip;
-        format!("serial {:?} at {a}.{b}.{c}.{d}", self.info.serial)
+        format!("gige://{a}.{b}.{c}.{d} (serial {:?})", self.info.serial)
     }
 
     /// One bootstrap register, bypassing GenApi (and its cache).
