@@ -329,10 +329,17 @@ impl DomeService {
             failed.extend(nodes.into_iter().filter(|d| !d.ok && needs.device(d)));
         }
         let found = inner.health.probe(cameras);
+        // A camera of a node that failed is that node's failure, named once.
+        let failed_nodes: Vec<String> = failed
+            .iter()
+            .filter(|d| d.kind == "node")
+            .filter_map(|d| d.node.clone())
+            .collect();
         failed.extend(
             found
                 .iter()
                 .filter(|d| !d.ok && d.check != HealthCheck::NotCheckable)
+                .filter(|d| d.node.as_ref().is_none_or(|n| !failed_nodes.contains(n)))
                 .cloned(),
         );
         if !failed.is_empty() {

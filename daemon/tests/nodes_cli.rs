@@ -661,7 +661,13 @@ fn a_node_gone_before_the_session_is_refused_naming_it_before_a_take_is_written(
     );
     let e = service.create_session(one_second_session()).unwrap_err();
     match &e {
-        ServiceError::Device { device, .. } => assert_eq!(device, "node node-a", "{e}"),
+        ServiceError::Device { device, .. } => {
+            assert_eq!(
+                device,
+                &format!("node node-a (http://127.0.0.1:{port})"),
+                "{e}"
+            )
+        }
         other => panic!("a 503 naming the node, not {other:?}"),
     }
     let takes = std::fs::read_dir(data.path().join("takes"))
@@ -686,7 +692,7 @@ fn a_node_that_refuses_the_token_is_refused_naming_it() {
     let _ = node.wait();
     match &e {
         ServiceError::Device { device, message } => {
-            assert_eq!(device, "node node-a");
+            assert_eq!(device, &format!("node node-a (http://{addr})"));
             assert!(
                 message.contains("401") && message.contains("token"),
                 "{message}"
