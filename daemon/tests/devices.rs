@@ -118,19 +118,7 @@ impl SimServe {
 
 /// `lightstage sim gige-camera --address LONE_CAMERA`, once it is ready.
 fn lone_camera() -> Proc {
-    let mut child = lightstage()
-        .args(["sim", "gige-camera", "--address", LONE_CAMERA])
-        .args(["--serial", "SIMLONE003"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let proc = Proc(child);
-    let line = lines.next().expect("the camera says ready").unwrap();
-    assert!(line.starts_with("ready gige://"), "{line}");
-    std::thread::spawn(move || for _ in lines.map_while(Result::ok) {});
-    proc
+    camera_at(LONE_CAMERA)
 }
 
 /// `lightstage serve --dome F` on a loopback port.
@@ -489,6 +477,7 @@ const FIGURE_CAMERA: &str = "127.0.29.101";
 fn camera_at(address: &str) -> Proc {
     let mut child = lightstage()
         .args(["sim", "gige-camera", "--address", address])
+        .args(["--serial", "SIMLONE003"])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
